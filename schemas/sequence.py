@@ -1,0 +1,71 @@
+"""What was found on disk for a sequence, and the optional `sequence.yaml` overrides."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, model_validator
+
+from schemas.base import StrictModel
+from schemas.camera import CameraRig
+
+UNIT_TO_METRES = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+Units = Literal["m", "cm", "mm"]
+
+
+class SequenceOverrides(StrictModel):
+    """Keys a `SEQ/sequence.yaml` may set; every key optional (unknown keys are ignored with a warning)."""
+
+    units: Units = "cm"
+    """Length unit of the calibration, point clouds and Panoptic 3D keypoints."""
+    fps: float = Field(30.0, gt=0)
+    frames: tuple[int, ...] | None = None
+    """Frame numbers to use (default: every frame found)."""
+    fit_cameras: tuple[str, ...] | None = None
+    """Cameras whose detections are fitted (default: every camera with OpenPose detections)."""
+    eval_cameras: tuple[str, ...] = ()
+    """Held-out cameras used for evaluation only."""
+    y_down: bool = True
+    """The world's y axis points down (Panoptic convention); recorded, never silently flipped."""
+
+
+class Modalities(StrictModel):
+    """Which optional inputs the sequence has."""
+
+    openpose: bool
+    images: bool
+    ptclouds: bool
+    panoptic3d: bool
+    gt: bool
+
+
+class SequenceManifest(StrictModel):
+    """A sequence as found on disk: cameras (metres), frames, modalities and units."""
+
+    root: str
+    """Sequence directory (absolute path)."""
+    name: str
+    calibration_file: str
+    rig: CameraRig
+    frames: tuple[int, ...] = Field(min_length=1)
+    """Frame numbers, ascending; the frame axis of every artifact follows this order."""
+    fps: float
+    units: Units
+    """Units on disk (converted to metres on reading)."""
+    y_down: bool
+    modalities: Modalities
+    detection_files: int
+    """Number of OpenPose files found for the fitting cameras."""
+    missing_detection_files: int
+    """Fitting-camera × frame combinations with no OpenPose file (treated as empty views)."""
+
+    @model_validator(mode="after")
+    def _sorted_unique(self) -> SequenceManifest:
+        if list(self.frames) != sorted(set(self.frames)):
+            raise ValueError("frames must be unique and ascending")
+        return self
+
+    @property
+    def unit_scale(self) -> float:
+        """Multiply on-disk lengths by this to get metres."""
+        return UNIT_TO_METRES[self.units]
