@@ -1,0 +1,264 @@
+"""Run, resume, sweep, inspect and export: the operations behind the CLI."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pipeline import graph as G
+from pipeline.errors import InputError, StoreError
+from pipeline.panoptic import discover_sequence
+from pipeline.scheduling import compute, validate_scheduler
+from pipeline.stages import KEYPOINT_STAGES, STAGES
+from pipeline.store import DONE, ArtifactStore, Instance
+from schemas.config import ConfigError, PipelineConfig
+from schemas.data_manifest import DataManifest
+from schemas.keypoints import TOTAL_137
+
+log = logging.getLogger(__name__)
+REPO_ROOT = Path(__file__).resolve().parent.parent
+DATA_MANIFEST = REPO_ROOT / "data_manifest.yaml"
+
+
+def load_data_manifest() -> DataManifest:
+    return DataManifest.load(DATA_MANIFEST)
+
+
+def store_location(work: str) -> str:
+    return work.rstrip("/") + "/store.zarr"
+
+
+@dataclass
+class RunResult:
+    summary: G.RunSummary
+    plan: G.Plan
+    instances: dict[str, Instance]
+    metrics: dict[str, dict[str, float]]
+
+    @property
+    def ok(self) -> bool:
+        return not self.summary.failed
+
+
+def parse_frames(spec: str | None, all_frames: tuple[int, ...]) -> tuple[int, ...] | None:
+    """'A:B' selects frame numbers A <= f < B ('A:' and ':B' allowed); None = all."""
+    if spec is None:
+        return None
+    a, sep, b = spec.partition(":")
+    if not sep:
+        raise ValueError(f"--frames {spec!r}: expected A:B (frame numbers, B exclusive)")
+    try:
+        lo = int(a) if a else all_frames[0]
+        hi = int(b) if b else all_frames[-1] + 1
+    except ValueError:
+        raise ValueError(f"--frames {spec!r}: A and B must be integers") from None
+    sel = tuple(f for f in all_frames if lo <= f < hi)
+    if not sel:
+        raise ValueError(f"--frames {spec!r} selects no frame; the sequence has frames {all_frames[0]}..{all_frames[-1]}")
+    return sel
+
+
+def run_pipeline(
+    seq: str | Path,
+    work: str,
+    config: PipelineConfig | None = None,
+    scheduler: str = "local",
+    workers: int | None = None,
+    frames: str | None = None,
+    until: str | None = None,
+    progress: bool = True,
+    stages: list[G.Stage] | None = None,
+) -> RunResult:
+    """Plan and run the graph; finished frames of unchanged instances are never recomputed."""
+    validate_scheduler(scheduler)
+    config = config or PipelineConfig()
+    manifest = discover_sequence(seq)  # whole-sequence problems stop here, before any compute
+    location = store_location(work)
+    store = ArtifactStore(location)
+    ctx = G.RunContext(manifest, location)
+    plan = G.plan(stages or STAGES, config, ctx, load_data_manifest(), until, parse_frames(frames, manifest.frames))
+    instances = G.ensure_instances(plan, store)
+    graph, keys, cached = G.build_graph(plan, instances)
+    t0 = time.perf_counter()
+    records = compute(graph, keys, scheduler, workers, progress=progress)
+    summary = G.RunSummary(records=list(records), cached=cached, keys={p.stage.name: p.key for p in plan.stages})
+    summary.seconds = time.perf_counter() - t0
+    for p in plan.stages:
+        instances[p.stage.name].set_attrs(last_run=_now())
+    metrics = stage_metrics(plan, instances)
+    _write_run_log(work, summary, metrics, scheduler)
+    return RunResult(summary, plan, instances, metrics)
+
+
+def stage_metrics(plan: G.Plan, instances: dict[str, Instance]) -> dict[str, dict[str, float]]:
+    out = {}
+    for p in plan.stages:
+        if p.stage.summarize is not None:
+            inst = instances[p.stage.name]
+            out[p.stage.name] = p.stage.summarize(inst, inst.status() == DONE)
+    return out
+
+
+def _write_run_log(work: str, summary: G.RunSummary, metrics: dict, scheduler: str) -> None:
+    if "://" in work:
+        return
+    runs = Path(work) / "runs"
+    runs.mkdir(parents=True, exist_ok=True)
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S-%f")
+    payload = {"scheduler": scheduler, **summary.to_json(), "metrics": metrics}
+    (runs / f"run_{stamp}.json").write_text(json.dumps(payload, indent=1, default=float))
+
+
+def _now() -> str:
+    return _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+
+
+def format_summary(result: RunResult) -> str:
+    s = result.summary
+    lines = [f"{'stage':<14} {'key':<17} {'cached':>7} {'computed':>9} {'failed':>7} {'skipped':>8}"]
+    for p in result.plan.stages:
+        n = p.stage.name
+        lines.append(
+            f"{n:<14} {p.key:<17} {s.cached.get(n, 0):>7} {s.count(n, DONE):>9} {s.count(n, G.FAILED):>7} "
+            f"{s.count(n, G.SKIPPED):>8}"
+        )
+    for stage, m in result.metrics.items():
+        lines.append(f"{stage}: " + ", ".join(f"{k}={_fmt(v)}" for k, v in m.items()))
+    fails = [r for r in s.records if r.status == G.FAILED]
+    if fails:
+        lines.append(f"{len(fails)} task(s) failed:")
+        lines += [f"  {r.error.splitlines()[0]}" for r in fails[:20]]
+        if len(fails) > 20:
+            lines.append(f"  ... and {len(fails) - 20} more (see `totalcapture status`)")
+    lines.append(f"wall time {s.seconds:.1f} s")
+    return "\n".join(lines)
+
+
+def _fmt(v) -> str:
+    return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+
+# ------------------------------------------------------------------------------------------------ status
+def status_table(work: str) -> str:
+    location = store_location(work)
+    if "://" not in location and not Path(location).exists():
+        raise StoreError(f"{location}: no artifact store here (run `totalcapture run` first)")
+    store = ArtifactStore(location, create=False)
+    lines = [f"{'stage':<14} {'key':<17} {'frames':>6} {'done':>6} {'failed':>6} {'missing':>7}  last run / config"]
+    for inst in store.instances():
+        st = G.frames_status(inst)
+        attrs = inst.attrs
+        cfg = json.dumps(attrs.get("config", {}), separators=(",", ":"))
+        lines.append(
+            f"{inst.stage:<14} {inst.key:<17} {len(inst.frames):>6} {st['done']:>6} {st['failed']:>6} "
+            f"{st['missing']:>7}  {attrs.get('last_run', '-')} {cfg[:80]}"
+        )
+        for frame, err in list(inst.errors().items())[:5]:
+            lines.append(f"    failed frame {frame}: {err.splitlines()[0][:150]}")
+    if len(lines) == 1:
+        lines.append("(no stage instances)")
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------------------------ sweep
+def parse_set(spec: str, config: PipelineConfig) -> tuple[str, str, list]:
+    """'stage.param=v1,v2' -> (stage, param, values validated against the config model)."""
+    path, sep, values = spec.partition("=")
+    stage, dot, param = path.partition(".")
+    if not sep or not dot or not values:
+        raise ConfigError(f"--set {spec!r}: expected stage.param=v1,v2,...")
+    if stage not in PipelineConfig.model_fields:
+        raise ConfigError(f"--set {spec!r}: unknown stage {stage!r}; stages: {list(PipelineConfig.model_fields)}")
+    section = getattr(config, stage)
+    if param not in type(section).model_fields:
+        raise ConfigError(f"--set {spec!r}: {stage} has no parameter {param!r}; known: {list(type(section).model_fields)}")
+    import yaml
+
+    parsed = [yaml.safe_load(v) for v in values.split(",")]
+    for v in parsed:
+        with_value(config, stage, param, v)  # validate every value before running anything
+    return stage, param, parsed
+
+
+def with_value(config: PipelineConfig, stage: str, param: str, value) -> PipelineConfig:
+    from pydantic import ValidationError
+
+    data = config.model_dump(mode="json")
+    data[stage][param] = value
+    try:
+        return PipelineConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(f"--set {stage}.{param}={value!r}: {exc.errors()[0]['msg']}") from exc
+
+
+def run_sweep(seq, work, spec: str, config: PipelineConfig | None = None, **run_kwargs) -> tuple[str, list[RunResult]]:
+    config = config or PipelineConfig()
+    stage, param, values = parse_set(spec, config)
+    results = []
+    for v in values:
+        results.append(run_pipeline(seq, work, with_value(config, stage, param, v), until=stage, **run_kwargs))
+    metric_names: list[str] = []
+    for r in results:
+        for k in r.metrics.get(stage, {}):
+            if k not in metric_names:
+                metric_names.append(k)
+    head = f"{param:<20} {'key':<17} {'computed':>8} {'failed':>6} " + " ".join(f"{m:>14}" for m in metric_names)
+    lines = [head]
+    for v, r in zip(values, results):
+        m = r.metrics.get(stage, {})
+        s = r.summary
+        lines.append(
+            f"{v!s:<20} {s.keys[stage]:<17} {sum(s.count(n, DONE) for n in s.keys):>8} {len(s.failed):>6} "
+            + " ".join(f"{_fmt(m.get(k, float('nan'))):>14}" for k in metric_names)
+        )
+    return "\n".join(lines), results
+
+
+# ------------------------------------------------------------------------------------------------ export
+def latest_instance(store: ArtifactStore, stage: str, key: str | None = None) -> Instance:
+    insts = store.instances(stage)
+    if key is not None:
+        insts = [i for i in insts if i.key == key]
+    if not insts:
+        raise StoreError(f"{store.location}: no instance of stage {stage!r}{f' with key {key}' if key else ''}")
+    return max(insts, key=lambda i: (i.attrs.get("last_run") or "", i.attrs.get("created") or ""))
+
+
+def export_keypoints(work: str, stage: str, out: str | Path, key: str | None = None) -> Path:
+    """Write `keypoints3d.npz` (DESIGN.md §4): frames, body25, hand_left, hand_right, face70; metres; NaN = missing."""
+    if stage not in KEYPOINT_STAGES:
+        raise ValueError(f"--stage {stage!r} produces no 3D keypoints; exportable: {sorted(KEYPOINT_STAGES)}")
+    store = ArtifactStore(store_location(work), create=False)
+    inst = latest_instance(store, stage, key)
+    done = inst.status() == DONE
+    if not done.any():
+        raise StoreError(f"{inst.path}: no finished frame to export")
+    kp = inst.read_all(KEYPOINT_STAGES[stage])[done][:, 0]  # person 0
+    frames = np.asarray(inst.frames)[done]
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    arrays = {"frames": frames.astype(np.int64)}
+    for name, sl in TOTAL_137.slices.items():
+        arrays[name] = kp[:, sl, :3].astype(np.float64)
+        arrays[f"{name}_confidence"] = kp[:, sl, 3].astype(np.float32)
+    path = out / "keypoints3d.npz"
+    np.savez_compressed(path, **arrays)
+    return path
+
+
+def check_sequence(seq: str | Path) -> str:
+    m = discover_sequence(seq)
+    return (
+        f"{m.name}: {len(m.frames)} frames ({m.frames[0]}..{m.frames[-1]}), {len(m.rig.fit_cameras)} fitting and "
+        f"{len(m.rig.eval_cameras)} evaluation cameras, units {m.units}, {m.detection_files} OpenPose files "
+        f"({m.missing_detection_files} missing)"
+    )
+
+
+

@@ -1,0 +1,84 @@
+"""Running a dask graph on the chosen scheduler, with a progress bar."""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import sys
+from collections.abc import Iterator
+
+from tqdm import tqdm
+
+log = logging.getLogger(__name__)
+LOCAL_SCHEDULERS = ("synchronous", "threads", "local")
+
+
+def describe(scheduler: str) -> str:
+    if scheduler.startswith("tcp://") or scheduler.startswith("tls://"):
+        return f"distributed cluster at {scheduler}"
+    return {"synchronous": "synchronous (one thread)", "threads": "thread pool", "local": "dask LocalCluster"}.get(
+        scheduler, scheduler
+    )
+
+
+def validate_scheduler(scheduler: str) -> None:
+    if scheduler in LOCAL_SCHEDULERS or "://" in scheduler:
+        return
+    raise ValueError(
+        f"--scheduler {scheduler!r}: expected one of {', '.join(LOCAL_SCHEDULERS)} or a cluster address tcp://HOST:PORT"
+    )
+
+
+@contextlib.contextmanager
+def distributed_client(scheduler: str, workers: int | None) -> Iterator[object]:
+    """A `distributed.Client` for 'local' (a new LocalCluster) or an existing cluster's address."""
+    from distributed import Client, LocalCluster
+
+    if scheduler == "local":
+        n = workers or os.cpu_count() or 1
+        with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+            with Client(cluster) as client:
+                yield client
+    else:
+        try:
+            client = Client(scheduler, timeout="15s")
+        except OSError as exc:
+            raise ConnectionError(f"--scheduler {scheduler}: cannot connect to the dask scheduler ({exc})") from exc
+        with client:
+            yield client
+
+
+def compute(graph: dict, keys: list[str], scheduler: str, workers: int | None, progress: bool = True) -> list:
+    """Compute `keys` of a dict graph; returns their results in order."""
+    if not keys:
+        return []
+    show = progress and len(keys) > 1
+    if scheduler in ("synchronous", "threads"):
+        import dask
+        from dask.callbacks import Callback
+
+        bar = tqdm(total=len(keys), desc="tasks", unit="task", file=sys.stderr, disable=not show, leave=False)
+        wanted = set(keys)
+
+        class _Bar(Callback):
+            def _posttask(self, key, result, dsk, state, worker_id):
+                if key in wanted:
+                    bar.update(1)
+
+        get = dask.get if scheduler == "synchronous" else dask.threaded.get
+        kwargs = {} if scheduler == "synchronous" else {"num_workers": workers or os.cpu_count() or 1}
+        with _Bar():
+            results = get(graph, keys, **kwargs)
+        bar.close()
+        return list(results)
+
+    from distributed import as_completed
+
+    with distributed_client(scheduler, workers) as client:
+        futures = client.get(graph, keys, sync=False)
+        bar = tqdm(total=len(keys), desc="tasks", unit="task", file=sys.stderr, disable=not show, leave=False)
+        for _ in as_completed(futures):
+            bar.update(1)
+        bar.close()
+        return client.gather(futures)
