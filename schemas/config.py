@@ -31,6 +31,9 @@ class TriangulateConfig(StrictModel):
     """Image width at which `inlier_threshold_px` applies."""
     max_pairs: int = Field(64, ge=1)
     """At most this many view pairs (the most confident ones) are tried as RANSAC hypotheses per keypoint."""
+    ransac_success_probability: float = Field(0.999, gt=0.0, lt=1.0)
+    """Adaptive RANSAC stops trying pairs (most confident first) once an all-inlier pair would have been drawn
+    with this probability given the best inlier ratio w so far, i.e. after log(1 - p) / log(1 - w^2) pairs."""
     gauss_newton_iterations: int = Field(3, ge=0, le=50)
     """Gauss-Newton refinement steps on the reprojection error after the weighted DLT."""
     undistort_iterations: int = Field(10, ge=1, le=100)

@@ -1,0 +1,232 @@
+"""Pinhole camera with Brown-Conrady lens distortion (OpenCV / Panoptic convention), in pure numpy.
+
+Conventions, stated once for the whole module:
+
+- `x_cam = R @ X_world + t` (metres); the camera looks down its +z axis.
+- normalized coordinates `(x, y) = x_cam[:2] / z`, on the z = 1 plane.
+- pixel `= K @ [distort(x, y), 1]`, distortion coefficients `(k1, k2, p1, p2, k3)` as in OpenCV:
+  `r2 = x^2 + y^2`, `radial = 1 + k1 r2 + k2 r2^2 + k3 r2^3`,
+  `x_d = x radial + 2 p1 x y + p2 (r2 + 2 x^2)`, `y_d = y radial + p1 (r2 + 2 y^2) + 2 p2 x y`.
+- camera arrays are stacked over views: K (view, 3, 3), dist (view, 5), R (view, 3, 3), t (view, 3) metres.
+
+Everything is computed in float64. Leading batch dimensions are handled by `_flatten_middle`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import numpy as np
+
+
+class Projection(NamedTuple):
+    """Pixels and depths of world points projected into every view."""
+
+    uv: np.ndarray
+    """(view, ..., point, 2) float64, pixels (distorted image coordinates); NaN where depth <= 0."""
+    depth: np.ndarray
+    """(view, ..., point) float64, metres: z of the point in each camera frame."""
+
+
+def _flatten_middle(
+    x: np.ndarray, n_lead: int, n_trail: int
+) -> tuple[np.ndarray, Callable[[np.ndarray, int, int], np.ndarray]]:
+    """Merge the dims between `n_lead` leading and `n_trail` trailing dims into one; return it and the inverse.
+
+    `x` of shape (*lead, *middle, *trail) becomes (*lead, prod(middle), *trail). The returned
+    `unflatten(y, n_lead_y, n_trail_y)` reshapes an output (*lead_y, prod(middle), *trail_y) back to
+    (*lead_y, *middle, *trail_y).
+    """
+    lead = x.shape[:n_lead]
+    middle = x.shape[n_lead : x.ndim - n_trail]
+    trail = x.shape[x.ndim - n_trail :]
+    flat = x.reshape(*lead, int(np.prod(middle, dtype=np.int64)), *trail)
+
+    def unflatten(y: np.ndarray, n_lead_y: int, n_trail_y: int) -> np.ndarray:
+        return y.reshape(*y.shape[:n_lead_y], *middle, *y.shape[y.ndim - n_trail_y :])
+
+    return flat, unflatten
+
+
+def as_camera_arrays(
+    K: np.ndarray, dist: np.ndarray | None, R: np.ndarray, t: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Check stacked camera arrays and return them as float64.
+
+    Args:
+        K: (view, 3, 3) intrinsics, pixels.
+        dist: (view, 5) distortion (k1, k2, p1, p2, k3); None means no distortion (zeros are returned).
+        R: (view, 3, 3) world-to-camera rotations.
+        t: (view, 3) world-to-camera translations, metres.
+
+    Raises:
+        ValueError: naming the argument, the shape got and the shape expected, or non-finite values.
+    """
+    K = np.asarray(K, dtype=np.float64)
+    if K.ndim != 3 or K.shape[1:] != (3, 3):
+        raise ValueError(f"K: expected shape (view, 3, 3), got {K.shape}")
+    n_view = K.shape[0]
+    arrays = {"K": K}
+    if dist is None:
+        dist = np.zeros((n_view, 5))
+    for name, value, shape, shape_text in (
+        ("dist", dist, (n_view, 5), "(view, 5)"),
+        ("R", R, (n_view, 3, 3), "(view, 3, 3)"),
+        ("t", t, (n_view, 3), "(view, 3)"),
+    ):
+        a = np.asarray(value, dtype=np.float64)
+        if a.shape != shape:
+            raise ValueError(f"{name}: expected shape {shape_text} = {shape} (view = {n_view} from K), got {a.shape}")
+        arrays[name] = a
+    for name, a in arrays.items():
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{name}: camera arrays must be finite, got NaN or inf")
+    return arrays["K"], arrays["dist"], arrays["R"], arrays["t"]
+
+
+def distort_normalized(xy: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Apply lens distortion to normalized coordinates.
+
+    Args:
+        xy: (..., 2) undistorted normalized coordinates (z = 1 plane).
+        dist: (..., 5) distortion (k1, k2, p1, p2, k3); its leading dims broadcast against those of `xy`.
+
+    Returns:
+        (..., 2) float64 distorted normalized coordinates.
+    """
+    xy = np.asarray(xy, dtype=np.float64)
+    dist = np.asarray(dist, dtype=np.float64)
+    if xy.ndim < 1 or xy.shape[-1] != 2:
+        raise ValueError(f"xy: expected shape (..., 2), got {xy.shape}")
+    if dist.ndim < 1 or dist.shape[-1] != 5:
+        raise ValueError(f"dist: expected shape (..., 5), got {dist.shape}")
+    x, y = xy[..., 0], xy[..., 1]
+    k1, k2, p1, p2, k3 = (dist[..., i] for i in range(5))
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+    yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+    return np.stack(np.broadcast_arrays(xd, yd), axis=-1)
+
+
+def undistort_normalized(xy_distorted: np.ndarray, dist: np.ndarray, iterations: int = 10) -> np.ndarray:
+    """Invert `distort_normalized` by OpenCV's fixed-point iteration.
+
+    Each step sets `xy = (xy_d - tangential(xy)) / radial(xy)`, starting from `xy_d`. As in OpenCV, a point
+    whose radial factor turns non-positive (the iteration left the valid region) is returned undistorted as
+    its input. Non-finite inputs give non-finite outputs.
+
+    Args:
+        xy_distorted: (..., 2) distorted normalized coordinates.
+        dist: (..., 5) distortion (k1, k2, p1, p2, k3); its leading dims broadcast against those of `xy_distorted`.
+        iterations: number of fixed-point steps (>= 1).
+
+    Returns:
+        (..., 2) float64 undistorted normalized coordinates.
+    """
+    xy_distorted = np.asarray(xy_distorted, dtype=np.float64)
+    dist = np.asarray(dist, dtype=np.float64)
+    if xy_distorted.ndim < 1 or xy_distorted.shape[-1] != 2:
+        raise ValueError(f"xy_distorted: expected shape (..., 2), got {xy_distorted.shape}")
+    if dist.ndim < 1 or dist.shape[-1] != 5:
+        raise ValueError(f"dist: expected shape (..., 5), got {dist.shape}")
+    if int(iterations) < 1:
+        raise ValueError(f"iterations: expected >= 1, got {iterations}")
+    x0, y0 = xy_distorted[..., 0], xy_distorted[..., 1]
+    k1, k2, p1, p2, k3 = (dist[..., i] for i in range(5))
+    x0, y0, k1, k2, p1, p2, k3 = np.broadcast_arrays(x0, y0, k1, k2, p1, p2, k3)
+    x, y = x0.copy(), y0.copy()
+    failed = np.zeros(x.shape, dtype=bool)
+    with np.errstate(all="ignore"):
+        for _ in range(int(iterations)):
+            r2 = x * x + y * y
+            radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            failed |= ~(radial > 0.0) & np.isfinite(radial)
+            dx = 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+            dy = p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+            x = (x0 - dx) / radial
+            y = (y0 - dy) / radial
+            x = np.where(failed, x0, x)
+            y = np.where(failed, y0, y)
+    return np.stack([x, y], axis=-1)
+
+
+def projection_matrices(K: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Distortion-free 3x4 projection matrices `K [R | t]`.
+
+    Args:
+        K: (view, 3, 3) intrinsics, pixels.
+        R: (view, 3, 3) world-to-camera rotations.
+        t: (view, 3) world-to-camera translations, metres.
+
+    Returns:
+        (view, 3, 4) float64; `P @ [X, 1]` gives homogeneous undistorted pixel coordinates.
+    """
+    K, _, R, t = as_camera_arrays(K, None, R, t)
+    Rt = np.concatenate([R, t[:, :, None]], axis=2)  # (view, 3, 4)
+    return K @ Rt
+
+
+def project_points(
+    points_world: np.ndarray, K: np.ndarray, dist: np.ndarray, R: np.ndarray, t: np.ndarray
+) -> Projection:
+    """Project world points into every view, with lens distortion.
+
+    Args:
+        points_world: (..., point, 3) metres, world frame.
+        K: (view, 3, 3) intrinsics, pixels.
+        dist: (view, 5) distortion (k1, k2, p1, p2, k3).
+        R: (view, 3, 3) world-to-camera rotations.
+        t: (view, 3) world-to-camera translations, metres.
+
+    Returns:
+        `Projection(uv, depth)`: uv (view, ..., point, 2) pixels, NaN for points with depth <= 0;
+        depth (view, ..., point) metres.
+    """
+    K, dist, R, t = as_camera_arrays(K, dist, R, t)
+    points_world = np.asarray(points_world, dtype=np.float64)
+    if points_world.ndim < 2 or points_world.shape[-1] != 3:
+        raise ValueError(f"points_world: expected shape (..., point, 3), got {points_world.shape}")
+    pts, unflatten = _flatten_middle(points_world, 0, 1)  # (M, 3), M = prod(..., point)
+    points_cam = pts[None] @ R.transpose(0, 2, 1) + t[:, None, :]  # (view, M, 3) = R_v @ X_m + t_v
+    depth = points_cam[..., 2]
+    with np.errstate(all="ignore"):
+        xy = points_cam[..., :2] / depth[..., None]  # (view, M, 2)
+        xy_d = distort_normalized(xy, dist[:, None, :])
+        u = K[:, None, 0, 0] * xy_d[..., 0] + K[:, None, 0, 1] * xy_d[..., 1] + K[:, None, 0, 2]
+        v = K[:, None, 1, 1] * xy_d[..., 1] + K[:, None, 1, 2]
+    uv = np.stack([u, v], axis=-1)
+    uv[~(depth > 0)] = np.nan
+    return Projection(uv=unflatten(uv, 1, 1), depth=unflatten(depth, 1, 0))
+
+
+def undistort_pixels(uv: np.ndarray, K: np.ndarray, dist: np.ndarray, iterations: int = 10) -> np.ndarray:
+    """Map distorted pixels to undistorted normalized coordinates (ideal pinhole, z = 1 plane).
+
+    Args:
+        uv: (view, ..., 2) pixels, distorted image coordinates.
+        K: (view, 3, 3) intrinsics, pixels.
+        dist: (view, 5) distortion (k1, k2, p1, p2, k3).
+        iterations: fixed-point steps of `undistort_normalized`.
+
+    Returns:
+        (view, ..., 2) float64 undistorted normalized coordinates.
+    """
+    K = np.asarray(K, dtype=np.float64)
+    if K.ndim != 3 or K.shape[1:] != (3, 3):
+        raise ValueError(f"K: expected shape (view, 3, 3), got {K.shape}")
+    dist = np.asarray(dist, dtype=np.float64)
+    if dist.shape != (K.shape[0], 5):
+        raise ValueError(f"dist: expected shape (view, 5) = {(K.shape[0], 5)}, got {dist.shape}")
+    uv = np.asarray(uv, dtype=np.float64)
+    if uv.ndim < 2 or uv.shape[0] != K.shape[0] or uv.shape[-1] != 2:
+        raise ValueError(f"uv: expected shape (view, ..., 2) with view = {K.shape[0]}, got {uv.shape}")
+    flat, unflatten = _flatten_middle(uv, 1, 1)  # (view, M, 2)
+    K_inv = np.linalg.inv(K)  # (view, 3, 3)
+    with np.errstate(all="ignore"):
+        # K^-1 [u, v, 1]; the last row of K is (0, 0, 1), so the result has z = 1.
+        xd = K_inv[:, None, 0, 0] * flat[..., 0] + K_inv[:, None, 0, 1] * flat[..., 1] + K_inv[:, None, 0, 2]
+        yd = K_inv[:, None, 1, 1] * flat[..., 1] + K_inv[:, None, 1, 2]
+    xy = undistort_normalized(np.stack([xd, yd], axis=-1), dist[:, None, :], iterations)
+    return unflatten(xy, 1, 1)
