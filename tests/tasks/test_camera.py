@@ -28,9 +28,7 @@ def _rig(rng: np.random.Generator, n_view: int, radius: float = 3.0):
         rot = np.stack([x, np.cross(z, x), z])
         f = rng.uniform(1400, 1600)
         K.append([[f, 0.0, 960 + rng.normal(0, 5)], [0.0, f * 1.001, 540 + rng.normal(0, 5)], [0.0, 0.0, 1.0]])
-        dist.append(
-            [rng.uniform(-0.3, -0.15), rng.uniform(0.05, 0.2), rng.normal(0, 5e-4), rng.normal(0, 5e-4), -0.02]
-        )
+        dist.append([rng.uniform(-0.3, -0.15), rng.uniform(0.05, 0.2), rng.normal(0, 5e-4), rng.normal(0, 5e-4), -0.02])
         R.append(rot)
         t.append(-rot @ centre)
         rvec.append(cv2.Rodrigues(rot)[0][:, 0])
