@@ -339,12 +339,19 @@ def _residuals(
     ru = np.where(in_front, u - u_obs, 0.0)  # (P, V)
     rv = np.where(in_front, v - v_obs, 0.0)
     cost = (wt * (ru * ru + rv * rv)).sum(axis=1)
-    # du/dX = (P0 - u P2)[:3] / w, dv/dX = (P1 - v P2)[:3] / w: (P, V, 3)
-    ju = (P[None, :, 0, :3] - u[..., None] * P[None, :, 2, :3]) * inv_w[..., None]
-    jv = (P[None, :, 1, :3] - v[..., None] * P[None, :, 2, :3]) * inv_w[..., None]
+    # du/dX = (P0 - u P2)[:3] / w, dv/dX = (P1 - v P2)[:3] / w, stacked over views: (P, 2V, 3)
+    jac = np.concatenate(
+        [
+            (P[None, :, 0, :3] - u[..., None] * P[None, :, 2, :3]) * inv_w[..., None],
+            (P[None, :, 1, :3] - v[..., None] * P[None, :, 2, :3]) * inv_w[..., None],
+        ],
+        axis=1,
+    )
+    jac_w = jac * np.concatenate([wt, wt], axis=1)[..., None]  # (P, 2V, 3)
+    jtj_full = jac_w.transpose(0, 2, 1) @ jac  # (P, 3, 3)
     a, b = np.triu_indices(3)  # (6,) entries 00, 01, 02, 11, 12, 22
-    jtj = (wt[..., None] * (ju[..., a] * ju[..., b] + jv[..., a] * jv[..., b])).sum(axis=1)  # (P, 6)
-    jtr = (wt[..., None] * (ju * ru[..., None] + jv * rv[..., None])).sum(axis=1)  # (P, 3)
+    jtj = jtj_full[:, a, b]  # (P, 6)
+    jtr = (jac_w.transpose(0, 2, 1) @ np.concatenate([ru, rv], axis=1)[..., None])[..., 0]  # (P, 3)
     return cost, jtj, jtr
 
 
