@@ -266,8 +266,10 @@ def discover_sequence(root: str | Path) -> SequenceManifest:
     if not found:
         raise InputError(f"{root}: empty sequence: no OpenPose files under {op_root}/<camera>/")
 
-    fit = overrides.fit_cameras if overrides.fit_cameras is not None else tuple(
-        c.name for c in cameras if c.name in found and c.name not in overrides.eval_cameras
+    fit = (
+        overrides.fit_cameras
+        if overrides.fit_cameras is not None
+        else tuple(c.name for c in cameras if c.name in found and c.name not in overrides.eval_cameras)
     )
     try:
         rig = CameraRig(cameras=tuple(cameras), fit_cameras=tuple(fit), eval_cameras=overrides.eval_cameras)

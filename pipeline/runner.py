@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline import graph as G
-from pipeline.errors import InputError, StoreError
+from pipeline.errors import StoreError
 from pipeline.panoptic import discover_sequence
 from pipeline.scheduling import compute, validate_scheduler
 from pipeline.stages import KEYPOINT_STAGES, STAGES
@@ -60,7 +60,9 @@ def parse_frames(spec: str | None, all_frames: tuple[int, ...]) -> tuple[int, ..
         raise ValueError(f"--frames {spec!r}: A and B must be integers") from None
     sel = tuple(f for f in all_frames if lo <= f < hi)
     if not sel:
-        raise ValueError(f"--frames {spec!r} selects no frame; the sequence has frames {all_frames[0]}..{all_frames[-1]}")
+        raise ValueError(
+            f"--frames {spec!r} selects no frame; the sequence has frames {all_frames[0]}..{all_frames[-1]}"
+        )
     return sel
 
 
@@ -74,6 +76,7 @@ def run_pipeline(
     until: str | None = None,
     progress: bool = True,
     stages: list[G.Stage] | None = None,
+    data_manifest: DataManifest | None = None,
 ) -> RunResult:
     """Plan and run the graph; finished frames of unchanged instances are never recomputed."""
     validate_scheduler(scheduler)
@@ -82,7 +85,8 @@ def run_pipeline(
     location = store_location(work)
     store = ArtifactStore(location)
     ctx = G.RunContext(manifest, location)
-    plan = G.plan(stages or STAGES, config, ctx, load_data_manifest(), until, parse_frames(frames, manifest.frames))
+    declared = data_manifest or load_data_manifest()
+    plan = G.plan(stages or STAGES, config, ctx, declared, until, parse_frames(frames, manifest.frames))
     instances = G.ensure_instances(plan, store)
     graph, keys, cached = G.build_graph(plan, instances)
     t0 = time.perf_counter()
@@ -177,7 +181,9 @@ def parse_set(spec: str, config: PipelineConfig) -> tuple[str, str, list]:
         raise ConfigError(f"--set {spec!r}: unknown stage {stage!r}; stages: {list(PipelineConfig.model_fields)}")
     section = getattr(config, stage)
     if param not in type(section).model_fields:
-        raise ConfigError(f"--set {spec!r}: {stage} has no parameter {param!r}; known: {list(type(section).model_fields)}")
+        raise ConfigError(
+            f"--set {spec!r}: {stage} has no parameter {param!r}; known: {list(type(section).model_fields)}"
+        )
     import yaml
 
     parsed = [yaml.safe_load(v) for v in values.split(",")]
@@ -259,6 +265,3 @@ def check_sequence(seq: str | Path) -> str:
         f"{len(m.rig.eval_cameras)} evaluation cameras, units {m.units}, {m.detection_files} OpenPose files "
         f"({m.missing_detection_files} missing)"
     )
-
-
-

@@ -35,9 +35,13 @@ def distributed_client(scheduler: str, workers: int | None) -> Iterator[object]:
     """A `distributed.Client` for 'local' (a new LocalCluster) or an existing cluster's address."""
     from distributed import Client, LocalCluster
 
+    for name in ("distributed", "distributed.nanny", "distributed.scheduler", "distributed.core", "distributed.http"):
+        logging.getLogger(name).setLevel(max(logging.WARNING, logging.getLogger().level))
     if scheduler == "local":
         n = workers or os.cpu_count() or 1
-        with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        with LocalCluster(
+            n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=logging.WARNING
+        ) as cluster:
             with Client(cluster) as client:
                 yield client
     else:

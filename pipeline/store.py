@@ -11,6 +11,7 @@ import asyncio
 import datetime as _dt
 import hashlib
 import json
+import os
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -79,13 +80,13 @@ class ArraySpec:
 class ArtifactStore:
     """The store at `WORK/store.zarr` (a path or an fsspec URL)."""
 
-    def __init__(self, location: str, *, create: bool = True):
+    def __init__(self, location: str, *, create: bool = True, check_writable: bool = True):
         self.location = str(location)
-        if not _is_url(self.location):
+        if create and check_writable and not _is_url(self.location):
             path = Path(self.location)
             try:
                 path.mkdir(parents=True, exist_ok=True)
-                probe = path / ".write_test"
+                probe = path / f".write_test.{os.getpid()}.{threading.get_ident()}"
                 probe.write_text("ok")
                 probe.unlink()
             except OSError as exc:
@@ -103,7 +104,7 @@ class ArtifactStore:
         if stores is None:
             stores = _local.stores = {}
         if location not in stores:
-            stores[location] = cls(location)
+            stores[location] = cls(location, check_writable=False)
         return stores[location]
 
     # ------------------------------------------------------------------ instances
@@ -125,7 +126,9 @@ class ArtifactStore:
             raise StoreError(f"{self.location}: no instance {stage}/{key}")
         return Instance(self, stage, key)
 
-    def ensure_instance(self, stage: str, key: str, attrs: dict, frames: tuple[int, ...], arrays: list[ArraySpec]) -> Instance:
+    def ensure_instance(
+        self, stage: str, key: str, attrs: dict, frames: tuple[int, ...], arrays: list[ArraySpec]
+    ) -> Instance:
         """Create the instance's group and arrays, or check that an existing one matches."""
         path = f"{stage}/{key}"
         if path in self.root:
@@ -169,9 +172,11 @@ class ArtifactStore:
             )
 
     def chunk_exists(self, key: str) -> bool:
-        return asyncio.run(self._store.exists(key)) if not hasattr(self._store, "root") else (
-            Path(self._store.root) / key
-        ).exists()
+        return (
+            asyncio.run(self._store.exists(key))
+            if not hasattr(self._store, "root")
+            else (Path(self._store.root) / key).exists()
+        )
 
 
 class Instance:

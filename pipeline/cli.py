@@ -1,0 +1,176 @@
+"""The `totalcapture` command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import sys
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+
+from pipeline.errors import InputError, StoreError
+
+log = logging.getLogger("totalcapture")
+EXIT_OK, EXIT_FAILED_FRAMES, EXIT_BAD_INPUT = 0, 1, 2
+
+
+def _version() -> str:
+    try:
+        return version("totalcapture")
+    except PackageNotFoundError:
+        return "0+unknown"
+
+
+def _load_config(path: str | None):
+    from schemas.config import PipelineConfig
+
+    return PipelineConfig.from_yaml(path) if path else PipelineConfig()
+
+
+def _add_run_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", help="pipeline config YAML (see `totalcapture config --defaults`)")
+    p.add_argument(
+        "--scheduler",
+        default="local",
+        help="synchronous | threads | local (a dask LocalCluster, default) | tcp://HOST:PORT (an existing cluster)",
+    )
+    p.add_argument("--workers", type=int, default=None, help="workers for threads/local (default: number of cores)")
+    p.add_argument("--frames", help="frame numbers A:B to compute (B exclusive; default: all)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="totalcapture",
+        description="Markerless capture of body, hands and face from a calibrated multiview rig.",
+    )
+    parser.add_argument("--version", action="version", version=f"totalcapture {_version()}")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("run", help="run the pipeline on a sequence (resumes; reuses cached stages)")
+    p.add_argument("seq", help="sequence directory (Panoptic layout)")
+    p.add_argument("--work", required=True, help="work directory (or fsspec URL) holding store.zarr")
+    p.add_argument("--until", help="stop after this stage (and what it needs)")
+    _add_run_options(p)
+
+    p = sub.add_parser("status", help="per stage instance: key, frames done / failed / missing")
+    p.add_argument("work")
+
+    p = sub.add_parser("sweep", help="run several values of one parameter, reusing cached upstream stages")
+    p.add_argument("seq")
+    p.add_argument("--work", required=True)
+    p.add_argument("--set", dest="set_", required=True, metavar="STAGE.PARAM=V1,V2,...")
+    _add_run_options(p)
+
+    p = sub.add_parser("config", help="print, validate or describe the pipeline config")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--defaults", action="store_true", help="print the full default config as YAML")
+    g.add_argument("--validate", metavar="CFG.yaml", help="check a config file")
+    g.add_argument("--schema", action="store_true", help="print the JSON schema of the config")
+
+    p = sub.add_parser("export", help="write a stage's results (keypoints3d.npz) to a directory")
+    p.add_argument("work")
+    p.add_argument("--stage", required=True)
+    p.add_argument("--key", help="instance key (default: the most recently run instance)")
+    p.add_argument("--out", required=True)
+
+    p = sub.add_parser("check", help="scan a sequence directory and report what was found")
+    p.add_argument("seq")
+
+    p = sub.add_parser("demo", help="write the built-in sample and run the whole pipeline on it")
+    p.add_argument("--work", default="demo_work", help="work directory (default: ./demo_work)")
+    _add_run_options(p)
+
+    p = sub.add_parser("models", help="bundled body models")
+    msub = p.add_subparsers(dest="models_command", required=True)
+    mb = msub.add_parser("build", help="rebuild assets/ from the Anny body model (needs the [anny] extra)")
+    mb.add_argument("--out", default=str(Path(__file__).resolve().parent.parent / "assets"))
+    ms = msub.add_parser("show", help="render a contact sheet of a model")
+    ms.add_argument("--model", default="frankenstein")
+    ms.add_argument("--out", required=True)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.WARNING,
+        format="%(levelname)s %(name)s: %(message)s",
+    )
+    try:
+        return _dispatch(args)
+    except (InputError, StoreError, ValueError, FileNotFoundError, ConnectionError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("interrupted; finished frames are kept, rerun the same command to resume", file=sys.stderr)
+        return 130
+
+
+def _dispatch(args) -> int:
+    from pipeline import runner
+
+    if args.command == "run":
+        result = runner.run_pipeline(
+            args.seq, args.work, _load_config(args.config), args.scheduler, args.workers, args.frames, args.until,
+            progress=not args.no_progress,
+        )  # fmt: skip
+        print(runner.format_summary(result))
+        return EXIT_OK if result.ok else EXIT_FAILED_FRAMES
+    if args.command == "status":
+        print(runner.status_table(args.work))
+        return EXIT_OK
+    if args.command == "sweep":
+        table, results = runner.run_sweep(
+            args.seq, args.work, args.set_, _load_config(args.config), scheduler=args.scheduler,
+            workers=args.workers, frames=args.frames, progress=not args.no_progress,
+        )  # fmt: skip
+        print(table)
+        return EXIT_OK if all(r.ok for r in results) else EXIT_FAILED_FRAMES
+    if args.command == "config":
+        from schemas.config import PipelineConfig
+
+        if args.defaults:
+            print(PipelineConfig().to_yaml(), end="")
+        elif args.schema:
+            print(json.dumps(PipelineConfig.model_json_schema(), indent=1))
+        else:
+            PipelineConfig.from_yaml(args.validate)
+            print(f"{args.validate}: valid")
+        return EXIT_OK
+    if args.command == "export":
+        path = runner.export_keypoints(args.work, args.stage, args.out, args.key)
+        print(f"wrote {path}")
+        return EXIT_OK
+    if args.command == "check":
+        print(runner.check_sequence(args.seq))
+        return EXIT_OK
+    if args.command == "demo":
+        from pipeline.demo import run_demo
+
+        return run_demo(args.work, args.config, args.scheduler, args.workers, args.frames, not args.no_progress)
+    if args.command == "models":
+        return _models(args)
+    raise AssertionError(args.command)
+
+
+def _models(args) -> int:
+    if args.models_command == "build":
+        try:
+            from pipeline.anny_export import models_build_main
+        except ImportError as exc:
+            raise ValueError(
+                f"`models build` needs the optional [anny] extra (pip install -e '.[anny]'): {exc}"
+            ) from exc
+        return models_build_main(args.out)
+    from pipeline.model_show import models_show_main
+
+    return models_show_main(args.model, args.out)
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("PYTHONUNBUFFERED", "1")
+    sys.exit(main())

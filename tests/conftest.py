@@ -1,0 +1,23 @@
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+
+from pipeline.demo_sample import write_sample
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+@pytest.fixture(scope="session")
+def sample_master(tmp_path_factory) -> Path:
+    """A small built-in sample (8 frames, 6 views, 640x360); copy it before modifying it."""
+    return write_sample(tmp_path_factory.mktemp("sample") / "seq", n_frames=8, n_views=6, width=640, height=360)
+
+
+@pytest.fixture
+def sample_seq(sample_master, tmp_path) -> Path:
+    """A private copy of the small sample, safe to modify."""
+    dst = tmp_path / "seq"
+    shutil.copytree(sample_master, dst)
+    return dst

@@ -1,0 +1,68 @@
+import numpy as np
+import pytest
+import yaml
+
+from schemas.config import ConfigError, PipelineConfig
+from schemas.keypoints import BODY_25, COCO19, COCO19_TO_BODY25, FACE_70, HAND_21, TOTAL_137
+
+
+def test_layout_sizes_and_order():
+    assert (len(BODY_25), len(HAND_21), len(FACE_70), len(COCO19), len(TOTAL_137)) == (25, 21, 70, 19, 137)
+    assert BODY_25.names[8] == "MidHip" and BODY_25.names[24] == "RHeel"
+    assert HAND_21.names[4] == "Thumb4" and HAND_21.names[20] == "Little4"
+    assert FACE_70.names[68] == "RPupil"
+
+
+def test_mirror_maps_swap_sides():
+    for layout in (BODY_25, FACE_70, COCO19):
+        m = np.asarray(layout.mirror)
+        assert np.array_equal(m[m], np.arange(len(layout)))
+        for i, name in enumerate(layout.names):
+            if name.startswith("R") and name[1].isupper():
+                # same part on the other side; face contours run in opposite directions (iBUG: 17 <-> 26)
+                assert layout.names[m[i]].rstrip("0123456789") == "L" + name[1:].rstrip("0123456789"), name
+    assert FACE_70.mirror[0] == 16 and FACE_70.mirror[36] == 45 and FACE_70.mirror[48] == 54
+    total = TOTAL_137.mirror
+    assert total[TOTAL_137.slices["hand_left"].start] == TOTAL_137.slices["hand_right"].start
+
+
+def test_coco19_mapping():
+    for i, name in enumerate(COCO19.names):
+        target = "MidHip" if name == "BodyCenter" else name
+        assert BODY_25.names[COCO19_TO_BODY25[i]] == target
+
+
+def test_config_yaml_round_trip(tmp_path):
+    text = PipelineConfig().to_yaml()
+    path = tmp_path / "cfg.yaml"
+    path.write_text(text)
+    assert PipelineConfig.from_yaml(path) == PipelineConfig()
+    data = yaml.safe_load(text)
+    data["triangulate"]["inlier_threshold_px"] = 20
+    path.write_text(yaml.safe_dump(data))
+    assert PipelineConfig.from_yaml(path).triangulate.inlier_threshold_px == 20
+
+
+@pytest.mark.parametrize(
+    "body, message",
+    [
+        ({"triangulate": {"min_confidence": 2.0}}, r"cfg.yaml: invalid config:\n  triangulate.min_confidence"),
+        ({"triangulate": {"no_such_param": 1}}, r"triangulate.no_such_param: Extra inputs are not permitted"),
+        ({"nonexistent_stage": {}}, r"nonexistent_stage"),
+        ([1, 2], r"expected a mapping"),
+    ],
+)
+def test_config_errors_name_file_and_field(tmp_path, body, message):
+    path = tmp_path / "cfg.yaml"
+    path.write_text(yaml.safe_dump(body))
+    with pytest.raises(ConfigError, match=message):
+        PipelineConfig.from_yaml(path)
+
+
+def test_config_missing_and_malformed_file(tmp_path):
+    with pytest.raises(ConfigError, match="nope.yaml: cannot read"):
+        PipelineConfig.from_yaml(tmp_path / "nope.yaml")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("triangulate: [unclosed")
+    with pytest.raises(ConfigError, match="bad.yaml: not valid YAML"):
+        PipelineConfig.from_yaml(bad)
