@@ -85,8 +85,6 @@ def animate_figure(n_frames: int, fps: float = 30.0, seed: int = 0) -> np.ndarra
     phase = rng.uniform(0, 2 * np.pi, size=4)
     out = np.empty((n_frames, len(TOTAL_137), 3))
     idx = {n: i for i, n in enumerate(body_names)}
-    for side, arm in ((1, ("LShoulder", "LElbow", "LWrist")), (-1, ("RShoulder", "RElbow", "RWrist"))):
-        pass  # arms are posed per frame below
     hand_l, hand_r, face = _hand_rest(1.0), _hand_rest(-1.0), _face_rest()
     for f in range(n_frames):
         pts = np.empty((len(TOTAL_137), 3))
