@@ -220,9 +220,7 @@ class BodyModel:
         kind = np.asarray(self.rotation_kind).astype(np.int8)
         block = np.asarray(self.pose_block).astype(np.int8)
         if kind.shape != (n_j,) or block.shape != (n_j,):
-            raise ValueError(
-                f"rotation_kind / pose_block: shapes {kind.shape} / {block.shape}, expected ({n_j},) each"
-            )
+            raise ValueError(f"rotation_kind / pose_block: shapes {kind.shape} / {block.shape}, expected ({n_j},) each")
         allowed = {
             ROT_AXIS_ANGLE: (BLOCK_GLOBAL, BLOCK_BODY),
             ROT_EULER_SCALE: (BLOCK_HAND_LEFT, BLOCK_HAND_RIGHT),
@@ -373,9 +371,7 @@ class BodyModel:
                 raise ValueError(f"pack_params: unknown block {name!r}, expected one of {BLOCK_NAMES}")
             v = np.asarray(value, dtype=np.float64).ravel()
             if v.size != self.block_sizes[name]:
-                raise ValueError(
-                    f"pack_params: block {name!r} has {v.size} values, expected {self.block_sizes[name]}"
-                )
+                raise ValueError(f"pack_params: block {name!r} has {v.size} values, expected {self.block_sizes[name]}")
             p[self.param_slices[name]] = v
         return p
 
