@@ -84,6 +84,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--work", default="demo_work", help="work directory (default: ./demo_work)")
     _add_run_options(p)
 
+    p = sub.add_parser("simulate", help="render a simulated multiview capture (Panoptic layout + ground truth)")
+    p.add_argument("out", help="sequence directory to write")
+    p.add_argument("--frames", type=int, default=None, help="number of frames (default 60)")
+    p.add_argument("--views", type=int, default=None, help="fitting views (default 16)")
+    p.add_argument("--eval-views", type=int, default=None, help="held-out evaluation views (default 5)")
+    p.add_argument("--width", type=int, default=None)
+    p.add_argument("--height", type=int, default=None)
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--motion", default=None, help="gesture (default) | static | hands")
+    p.add_argument("--clothing", action=argparse.BooleanOptionalAction, default=None)
+    p.add_argument("--noise-scale", type=float, default=None)
+    p.add_argument("--preview", default=None, metavar="FILE.png", help="also write a contact sheet")
+    p.add_argument("--scheduler", default="local", help="synchronous | threads | local | tcp://HOST:PORT")
+    p.add_argument("--workers", type=int, default=None)
+
     p = sub.add_parser("models", help="bundled body models")
     msub = p.add_subparsers(dest="models_command", required=True)
     mb = msub.add_parser("build", help="rebuild assets/ from the Anny body model (needs the [anny] extra)")
@@ -154,6 +169,10 @@ def _dispatch(args) -> int:
         return run_demo(args.work, args.config, args.scheduler, args.workers, args.frames, not args.no_progress)
     if args.command == "models":
         return _models(args)
+    if args.command == "simulate":
+        from pipeline.simulate import simulate_main
+
+        return simulate_main(args)
     raise AssertionError(args.command)
 
 
