@@ -193,3 +193,13 @@ def test_resume_after_sigkill_recomputes_only_unfinished_frames(tmp_path):
     ref_work = tmp_path / "ref"
     run_pipeline(seq, str(ref_work), scheduler="threads", progress=False)
     _assert_same(resumed, _arrays(ref_work)[0])
+
+
+def test_fsspec_url_store(sample_master, reference):
+    """WORK may be any fsspec URL; here an in-memory filesystem."""
+    work = "memory://tc-test-work"
+    r = run_pipeline(sample_master, work, scheduler="threads", workers=2, progress=False)
+    assert r.ok and r.summary.count("triangulate", DONE) == 8
+    _assert_same(_arrays(work)[0], reference)
+    again = run_pipeline(sample_master, work, scheduler="synchronous", progress=False)
+    assert again.summary.records == []
