@@ -152,3 +152,242 @@ def load_model(path: str | Path) -> BodyModel:
     """Read a `BodyModel` written by `save_model`; sizes are validated and errors name the file and array."""
     path = Path(path)
     return model_from_arrays(read_npz(path), path)
+
+
+# ------------------------------------------------------------------------------------------------ Frankenstein
+
+_FRANKEN_ARRAYS = (
+    "part_vertex_start",
+    "part_joint_start",
+    "body_joint_map",
+    "attach_joint",
+    "alignment",
+    "seam_vertex",
+    "seam_ring",
+    "seam_part",
+    "seam_body_verts",
+    "seam_body_bary",
+    "internal_to_output",
+)
+
+
+def save_frankenstein(path: str | Path, fm) -> Path:
+    """Write a `tasks.frankenstein.Frankenstein` (model + extras under ``franken_*`` keys) to a compressed .npz."""
+    extra = {f"franken_{k}": np.asarray(getattr(fm, k)) for k in _FRANKEN_ARRAYS}
+    extra["franken_part_names"] = np.asarray(fm.part_names)
+    return save_model(path, fm.model, extra)
+
+
+def load_frankenstein(path: str | Path):
+    """Read a Frankenstein model written by `save_frankenstein`."""
+    from tasks.frankenstein import Frankenstein
+
+    path = Path(path)
+    arrays = read_npz(path)
+    model = model_from_arrays(arrays, path)
+    kw = {k: _get(arrays, f"franken_{k}", path) for k in _FRANKEN_ARRAYS}
+    kw["part_names"] = tuple(str(n) for n in _get(arrays, "franken_part_names", path))
+    return Frankenstein(model=model, **kw)
+
+
+# ------------------------------------------------------------------------------------- licensed part models
+
+SMPL_JOINT_NAMES = (
+    "pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2", "left_ankle",
+    "right_ankle", "spine3", "left_foot", "right_foot", "neck", "left_collar", "right_collar", "head",
+    "left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist",
+    "left_hand", "right_hand",
+)  # fmt: skip
+_SMPLH_FINGERS = tuple(f"{f}{k}" for f in ("index", "middle", "pinky", "ring", "thumb") for k in (1, 2, 3))
+SMPLH_JOINT_NAMES = SMPL_JOINT_NAMES[:22] + tuple(f"left_{n}" for n in _SMPLH_FINGERS) + tuple(
+    f"right_{n}" for n in _SMPLH_FINGERS
+)
+MANO_JOINT_NAMES = ("wrist",) + _SMPLH_FINGERS
+FLAME_JOINT_NAMES = ("global", "neck", "jaw", "left_eye", "right_eye")
+
+
+def _array(arrays, key, source, shape, dtype=np.float64):
+    """Fetch `key` and check its shape against `shape` (None = any size on that axis)."""
+    a = np.asarray(_get(arrays, key, source))
+    if sp.issparse(a):
+        a = a.toarray()
+    if a.dtype == object:
+        raise ModelFileError(f"{source}: array {key!r} holds Python objects, expected numbers")
+    if a.ndim != len(shape) or any(s is not None and s != n for s, n in zip(shape, a.shape)):
+        want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
+        raise ModelFileError(f"{source}: array {key!r} has shape {a.shape}, expected {want}")
+    return a.astype(dtype)
+
+
+def _read_licensed(path: Path) -> dict[str, np.ndarray]:
+    path = Path(path)
+    if not path.is_file():
+        raise ModelFileError(f"{path}: model file not found")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except ValueError as e:
+        raise ModelFileError(
+            f"{path}: holds pickled objects; convert it to plain arrays (e.g. the chumpy-free .npz release)"
+        ) from e
+    except (zipfile.BadZipFile, OSError, EOFError) as e:
+        raise ModelFileError(f"{path}: not a readable .npz file ({e})") from e
+
+
+def _lbs_core(arrays, source, num_shape=None, shape_offset=0):
+    """Template, faces, shape basis, J_regressor-derived joints, weights, parents of an SMPL-family file."""
+    v = _array(arrays, "v_template", source, (None, 3))
+    n_v = v.shape[0]
+    faces = _array(arrays, "f", source, (None, 3), np.int64)
+    shapedirs = _array(arrays, "shapedirs", source, (n_v, 3, None))
+    jreg = _array(arrays, "J_regressor", source, (None, n_v))
+    n_j = jreg.shape[0]
+    weights = _array(arrays, "weights", source, (n_v, n_j))
+    kin = _array(arrays, "kintree_table", source, (2, n_j), np.int64)
+    parents = kin[0].copy()
+    parents[0] = -1
+    if np.any(parents[1:] < 0) or np.any(parents[1:] >= np.arange(1, n_j)):
+        raise ModelFileError(f"{source}: array 'kintree_table' is not in tree order (parents[j] < j)")
+    if faces.size and (faces.min() < 0 or faces.max() >= n_v):
+        raise ModelFileError(f"{source}: array 'f' indexes vertices outside [0, {n_v})")
+    if "posedirs" in arrays:
+        logger.info("%s: pose-corrective blendshapes (posedirs) are ignored (paper §3.2)", source)
+    stop = shapedirs.shape[2] if num_shape is None else min(shape_offset + num_shape, shapedirs.shape[2])
+    sd = shapedirs[:, :, shape_offset:stop]
+    joints = jreg @ v  # (J, V) @ (V, 3)
+    jsd = np.einsum("jv,vak->jak", jreg, sd)  # rest joints linear in identity
+    w = sp.csr_array(np.clip(weights, 0.0, None))
+    w = sp.csr_array(w.multiply(1.0 / np.asarray(w.sum(axis=1)).reshape(-1, 1)))
+    return v, faces, shapedirs, sd, joints, jsd, w, parents
+
+
+def _joint_keypoints(prefix, names, n_v):
+    n_j = len(names)
+    reg = sp.csr_array((np.ones(n_j), (np.arange(n_j), n_v + np.arange(n_j))), shape=(n_j, n_v + n_j))
+    return np.array([f"{prefix}/{n}" for n in names]), reg
+
+
+def _make(name, v, faces, sd, ed, parents, names, joints, jsd, w, kind, block, part, nb, source, kp_prefix):
+    from tasks.body_model import BodyModel
+
+    kp_names, kp_reg = _joint_keypoints(kp_prefix, names, v.shape[0])
+    try:
+        return BodyModel(
+            name=name,
+            verts_template=v,
+            faces=faces,
+            shapedirs=sd,
+            num_body_identity=nb,
+            exprdirs=ed,
+            parents=parents,
+            joint_names=np.array(names),
+            joints_template=joints,
+            joint_shapedirs=jsd,
+            skinning_weights=w,
+            joint_frames_rest=np.broadcast_to(np.eye(3), (len(names), 3, 3)),
+            rotation_kind=kind,
+            pose_block=block,
+            keypoint_names=kp_names,
+            keypoint_regressor=kp_reg,
+            vertex_part=np.full(v.shape[0], part),
+            metadata={"source": str(source)},
+        )
+    except (ValueError, TypeError) as e:
+        raise ModelFileError(f"{source}: {e}") from e
+
+
+def _names(default, n_j):
+    return list(default) if len(default) == n_j else [f"joint_{j}" for j in range(n_j)]
+
+
+def load_smpl(path: str | Path, num_betas: int = 10, rigid_hands: bool = True) -> BodyModel:
+    """A body part from an SMPL / SMPL+H .npz (keys v_template, shapedirs, J_regressor, weights,
+    kintree_table, f). With `rigid_hands`, joints below the wrists (SMPL hand joints, SMPL+H fingers) are fixed
+    (the Frankenstein grafts hand parts there anyway)."""
+    from tasks.body_model import BLOCK_BODY, BLOCK_FIXED, BLOCK_GLOBAL, PART_BODY, ROT_AXIS_ANGLE, ROT_FIXED
+
+    path = Path(path)
+    a = _read_licensed(path)
+    v, faces, _, sd, joints, jsd, w, parents = _lbs_core(a, path, num_betas)
+    n_j = parents.size
+    names = _names(SMPLH_JOINT_NAMES if n_j == 52 else SMPL_JOINT_NAMES, n_j)
+    kind = np.full(n_j, ROT_AXIS_ANGLE)
+    block = np.full(n_j, BLOCK_BODY)
+    block[0] = BLOCK_GLOBAL
+    if rigid_hands and "left_wrist" in names:
+        below = np.zeros(n_j, dtype=bool)
+        for wrist in ("left_wrist", "right_wrist"):
+            inside = np.zeros(n_j, dtype=bool)
+            inside[names.index(wrist)] = True
+            for j in range(1, n_j):
+                inside[j] |= inside[parents[j]]
+            inside[names.index(wrist)] = False
+            below |= inside
+        kind[below], block[below] = ROT_FIXED, BLOCK_FIXED
+    ed = np.zeros((v.shape[0], 3, 0))
+    return _make("smplh" if n_j == 52 else "smpl", v, faces, sd, ed, parents, names, joints, jsd, w, kind, block,
+                 PART_BODY, sd.shape[2], path, "smpl")  # fmt: skip
+
+
+def load_mano(path: str | Path, side: str, betas: np.ndarray | None = None) -> BodyModel:
+    """A hand part from a MANO .npz (keys v_template, shapedirs, J_regressor, weights, kintree_table, f):
+    the shape is fixed at `betas` (default the mean; hands use bone scales), finger joints become Euler XYZ +
+    bone-scale joints of the `side` ("left" / "right") hand block; the pose PCA (hands_components) is ignored."""
+    from tasks.body_model import (
+        BLOCK_GLOBAL,
+        BLOCK_HAND_LEFT,
+        BLOCK_HAND_RIGHT,
+        PART_HAND_LEFT,
+        PART_HAND_RIGHT,
+        ROT_AXIS_ANGLE,
+        ROT_EULER_SCALE,
+    )
+
+    if side not in ("left", "right"):
+        raise ValueError(f"side: {side!r}, expected 'left' or 'right'")
+    path = Path(path)
+    a = _read_licensed(path)
+    v, faces, shapedirs, _, _, _, w, parents = _lbs_core(a, path, 0)
+    jreg = _array(a, "J_regressor", path, (None, v.shape[0]))
+    if betas is not None:
+        b = np.asarray(betas, dtype=np.float64).ravel()
+        if b.size > shapedirs.shape[2]:
+            raise ValueError(f"betas: {b.size} values, the file has {shapedirs.shape[2]} shape components")
+        v = v + shapedirs[:, :, : b.size] @ b
+    joints = jreg @ v
+    n_j = parents.size
+    names = _names(MANO_JOINT_NAMES, n_j)
+    kind = np.full(n_j, ROT_EULER_SCALE)
+    kind[0] = ROT_AXIS_ANGLE
+    block = np.full(n_j, BLOCK_HAND_LEFT if side == "left" else BLOCK_HAND_RIGHT)
+    block[0] = BLOCK_GLOBAL
+    n_v = v.shape[0]
+    part = PART_HAND_LEFT if side == "left" else PART_HAND_RIGHT
+    return _make(f"mano_{side}", v, faces, np.zeros((n_v, 3, 0)), np.zeros((n_v, 3, 0)), parents, names, joints,
+                 np.zeros((n_j, 3, 0)), w, kind, block, part, 0, path, f"mano_{side}")  # fmt: skip
+
+
+def load_flame(path: str | Path, num_shape: int = 300, num_expression: int = 100) -> BodyModel:
+    """A face part from a FLAME .npz (keys v_template, shapedirs [shape then expression columns], J_regressor,
+    weights, kintree_table, f): face identity = the first `num_shape` columns, expression = the next
+    `num_expression`; the neck, jaw and eye joints are axis-angle joints."""
+    from tasks.body_model import BLOCK_BODY, BLOCK_GLOBAL, PART_FACE, ROT_AXIS_ANGLE
+
+    path = Path(path)
+    a = _read_licensed(path)
+    v, faces, shapedirs, sd, joints, jsd, w, parents = _lbs_core(a, path, num_shape)
+    if shapedirs.shape[2] < num_shape + num_expression:
+        raise ModelFileError(
+            f"{path}: array 'shapedirs' has {shapedirs.shape[2]} components, expected at least "
+            f"num_shape + num_expression = {num_shape + num_expression}"
+        )
+    ed = shapedirs[:, :, num_shape : num_shape + num_expression]
+    if "expressiondirs" in a:
+        logger.info("%s: ignoring 'expressiondirs'; expressions are read from shapedirs", path)
+    n_j = parents.size
+    names = _names(FLAME_JOINT_NAMES, n_j)
+    kind = np.full(n_j, ROT_AXIS_ANGLE)
+    block = np.full(n_j, BLOCK_BODY)
+    block[0] = BLOCK_GLOBAL
+    return _make("flame", v, faces, sd, ed, parents, names, joints, jsd, w, kind, block, PART_FACE, 0, path,
+                 "flame")  # fmt: skip

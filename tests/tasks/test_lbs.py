@@ -34,14 +34,14 @@ def finite_difference(fun, p, h=1e-6):
 
 
 def assert_jacobian_blocks(model, jac, fd, label):
-    """Relative error (max abs error / max abs value of the block) <= 1e-6 for every non-empty block."""
+    """Relative error (max abs error / max abs value of the block, floored at 1e-3) <= 1e-6 for every block."""
     checked = 0
     for name in BLOCK_NAMES:
         sl = model.param_slices[name]
         if sl.stop == sl.start:
             continue
         ref = fd[..., sl]
-        err = np.abs(jac[..., sl] - ref).max() / max(np.abs(ref).max(), 1e-12)
+        err = np.abs(jac[..., sl] - ref).max() / max(np.abs(ref).max(), 1e-3)  # zero blocks: abs error
         assert err <= 1e-6, f"{label}: block {name} relative error {err:.3g}"
         checked += 1
     assert checked >= 3
