@@ -1,0 +1,106 @@
+"""Levenberg-Marquardt for dense least squares, float64, on normal equations from analytic Jacobians.
+
+Minimises ``0.5 * ||r(x)||^2``. Damping follows Ceres' trust-region LM: solve ``(J^T J + mu D) dx = -J^T r`` with
+``D = diag(J^T J)`` clipped to ``[min_diagonal, max_diagonal]``; the step is accepted when the gain ratio
+``rho = (actual decrease) / (decrease predicted by the linear model) > 0``; then
+``mu *= max(1/3, 1 - (2 rho - 1)^3)``, ``nu = 2`` (Nielsen), otherwise ``mu *= nu``, ``nu *= 2``.
+Stops on relative cost decrease below `ftol`, step size below `xtol * (||x|| + xtol)`, gradient max-norm below
+`gtol`, or `max_iterations`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import numpy as np
+import scipy.linalg
+
+
+@dataclasses.dataclass(frozen=True)
+class LMSettings:
+    max_iterations: int = 30
+    ftol: float = 1e-6
+    xtol: float = 1e-8
+    gtol: float = 1e-10
+    initial_mu: float = 1e-4
+    min_diagonal: float = 1e-6
+    max_diagonal: float = 1e32
+
+
+@dataclasses.dataclass(frozen=True)
+class LMResult:
+    x: np.ndarray
+    """(P,) float64 solution."""
+    cost: float
+    """0.5 * ||r||^2 at the solution."""
+    initial_cost: float
+    iterations: int
+    """Accepted + rejected iterations."""
+    evaluations: int
+    """Residual/Jacobian evaluations."""
+    reason: str
+
+
+ResidualFn = Callable[[np.ndarray, bool], tuple[np.ndarray, np.ndarray | None]]
+"""fn(x (P,), want_jacobian) -> (r (M,), J (M, P) or None)."""
+
+
+def levenberg_marquardt(fn: ResidualFn, x0: np.ndarray, settings: LMSettings = LMSettings(),
+                        free: np.ndarray | None = None) -> LMResult:  # fmt: skip
+    """Minimise 0.5 ||fn(x)||^2 from `x0`; only the entries where `free` (P,) bool is True move."""
+    x = np.asarray(x0, dtype=np.float64).copy()
+    free = np.ones(x.size, dtype=bool) if free is None else np.asarray(free, dtype=bool)
+    if free.shape != x.shape:
+        raise ValueError(f"free: shape {free.shape}, expected {x.shape}")
+    r, jac = fn(x, True)
+    evaluations = 1
+    cost = 0.5 * float(r @ r)
+    if not np.isfinite(cost):
+        raise FloatingPointError(f"levenberg_marquardt: non-finite initial cost {cost}")
+    initial_cost = cost
+    mu, nu = settings.initial_mu, 2.0
+    reason = "max_iterations"
+    iterations = 0
+    jf = jac[:, free]
+    jtj, g = jf.T @ jf, jf.T @ r
+    for iterations in range(1, settings.max_iterations + 1):  # noqa: B007 (reported after the loop)
+        if np.max(np.abs(g), initial=0.0) <= settings.gtol:
+            reason = "gradient"
+            break
+        diag = np.clip(np.diag(jtj), settings.min_diagonal, settings.max_diagonal)
+        a = jtj + mu * np.diag(diag)
+        try:
+            step = -scipy.linalg.solve(a, g, assume_a="pos", check_finite=False)
+        except (np.linalg.LinAlgError, scipy.linalg.LinAlgError):
+            mu, nu = mu * nu, nu * 2
+            continue
+        predicted = -(g @ step + 0.5 * step @ (jtj @ step))  # decrease of the linear model
+        x_new = x.copy()
+        x_new[free] += step
+        r_new, _ = fn(x_new, False)
+        evaluations += 1
+        cost_new = 0.5 * float(r_new @ r_new)
+        actual = cost - cost_new
+        rho = actual / predicted if predicted > 0 else -1.0
+        if np.isfinite(cost_new) and rho > 0:
+            x_norm = np.linalg.norm(x[free])
+            x, cost = x_new, cost_new
+            mu *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+            nu = 2.0
+            if actual <= settings.ftol * (cost + actual):
+                reason = "ftol"
+                break
+            if np.linalg.norm(step) <= settings.xtol * (x_norm + settings.xtol):
+                reason = "xtol"
+                break
+            r, jac = fn(x, True)
+            evaluations += 1
+            jf = jac[:, free]
+            jtj, g = jf.T @ jf, jf.T @ r
+        else:
+            mu, nu = mu * nu, nu * 2.0
+            if mu > 1e16:
+                reason = "damping"
+                break
+    return LMResult(x, cost, initial_cost, iterations, evaluations, reason)
