@@ -3,20 +3,20 @@ assets:
   - path: assets/anny_groundtruth.npz
     source: anny==0.6.2
     license: Apache-2.0 (Anny code) / CC0-1.0 (MakeHuman assets)
-    sha256: 9dc0a278441f01a79e5e841a87b132f59b9d64c35ce69b88f653024f525749bd
-    size: 8296827
+    sha256: 601e66a993a0ef92a020559f4d006cfc547b31981b72d327aa7a3cb62a63f5c8
+    size: 8296948
     description: "full Anny mesh and rig (ground truth for the simulator)"
   - path: assets/anny_body.npz
     source: anny==0.6.2
     license: Apache-2.0 (Anny code) / CC0-1.0 (MakeHuman assets)
-    sha256: a8ff266391a764033b3f0ab18a18f89a8f544c1d5f91654787bf5b5452032cb3
-    size: 1023601
+    sha256: 9a1ef9e22f6f4841e146e59d84fcebedd122195d7bd97f7314eaeb956e34d4e9
+    size: 1023633
     description: "Anny body re-meshed (quadric decimation), SMPL-like 24 joints"
   - path: assets/anny_face.npz
     source: anny==0.6.2
     license: Apache-2.0 (Anny code) / CC0-1.0 (MakeHuman assets)
-    sha256: 935882d8b93d49d4cf625f6a01640b68e8fdbbec07631343b2a7742655864265
-    size: 3011337
+    sha256: c06cbf95feaa14598d7954d954b8773d542f8aaa4932399fd04d744d35cd2ac8
+    size: 3011429
     description: "Anny head part, full resolution, 52 facial actions"
   - path: assets/anny_hand_left.npz
     source: anny==0.6.2

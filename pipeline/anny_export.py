@@ -93,18 +93,19 @@ L/RHeel               vertex skinned > 0.5 to foot that is extremal along (0, -1
 HAND Wrist            joint wrist
 HAND Thumb1..3        joints finger1-1, finger1-2, finger1-3; Index/Middle/Ring/Little1..3: finger2..5-1..3
 HAND *4 (tips)        vertex skinned > 0.5 to finger?-3 extremal along the bone direction (head ?-2 -> head ?-3)
-FACE Jaw0..16         frontal silhouette of the face skin (head-skin vertices in front of the ears' plane,
-                      below the brows): for 17 rays in the XY plane from the eye-corner centre, at angles
-                      190 deg (subject's right) ... 270 deg (down, #8) ... 350 deg, the vertex with the largest
-                      projection on the ray among those within 5 deg of it; #8 on the midline
+FACE Jaw0..16         occluding contour of the face skin seen from the front: for 17 rays in the XY plane
+                      from the eye-corner centre at angles 190 deg (subject's right) ... 270 deg (down, #8)
+                      ... 350 deg, starting on the ellipse through the outer eye corner and the lower-lip
+                      border, march outward in 1 mm steps casting rays along -Z; the contour is the last hit
+                      before the skin depth drops by > 2.5 mm per mm (surface turning away) or the ray misses
 FACE R/LBrow          5 points on the skin hit by rays along -Z at x from the inner eye corner to 15 % of the
-                      eye width beyond the outer one, at height upper-lid top + 0.45 eye width + an arch of
+                      eye width beyond the outer one, at height upper-lid top + 0.6 eye width + an arch of
                       0.08 eye width * sin(pi t); order outer->inner (right), inner->outer (left)
 FACE NoseBridge27..30 midline (x = 0) skin points from the eye-corner height (#27) to the nose tip (#30, the
                       most forward midline point between eyes and mouth), evenly spaced in height
 FACE Nostril31..35    #33 subnasale (most concave midline point between nose tip and mouth); #31/#35 at the
-                      alar half-width (x of the steepest depth drop of the skin across the nose at 30 % of
-                      the subnasale-tip height) and 15 % of that height; #32/#34 halfway in x, at 8 %
+                      alar half-width (x in [0.35, 1] eye width of the steepest depth drop of the skin across
+                      the nose at 30 % of the subnasale-tip height) and 15 % of that height; #32/#34 halfway in x, at 8 %
 FACE R/LEye36..47     eyelid rim = the edges shared by head-skin and eye-cavity triangles; corners = its
                       extremal-|x| vertices; lid points at 1/3 and 2/3 of the corner-to-corner x span on the
                       upper and lower chains; order as iBUG (outer corner first for the right eye, inner
@@ -113,7 +114,7 @@ FACE InnerLip60..67   lip line = edges shared by head-skin and mouth-cavity tria
                       #61..63 upper chain at x = -w/4, 0, w/4; #65..67 lower chain at w/4, 0, -w/4
 FACE OuterLip48..59   #48/#54 = the mouth corners; upper vermilion border at x = -w/3, -w/6, 0, w/6, w/3,
                       height = upper lip line + 0.4 * (subnasale - lip line) * sqrt(1 - (2x/w)^2); lower
-                      border at w/3 .. -w/3, lip line - 0.45 * (lip line - labiomental fold) * sqrt(...)
+                      border at w/3 .. -w/3, lip line - 1.25 * (upper height) * sqrt(...)
 FACE R/LPupil 68/69   the most forward vertex of the eye_front (cornea) triangles of each eye
 ====================  ====================================================================================
 
@@ -576,8 +577,6 @@ def build_keypoint_defs(src: AnnySource, verts_mean: np.ndarray, heads_mean: np.
     y_tip = ys[i_tip]
     sel = (ys > y_lip + 0.003) & (ys < y_tip)
     y_sn = ys[np.nonzero(sel)[0][np.argmin(zs[sel])]]
-    sel = (ys < y_lip - 0.005) & (ys > y_lip - 0.05)
-    y_fold = ys[np.nonzero(sel)[0][np.argmin(zs[sel])]]
 
     kp_face: dict[int, SurfacePoint] = {}
     # ---- nose bridge and tip
@@ -587,7 +586,7 @@ def build_keypoint_defs(src: AnnySource, verts_mean: np.ndarray, heads_mean: np.
     # ---- nostrils
     kp_face[33] = skin.closest(skin.ray_front(0.0, y_sn))
     y_al = y_sn + 0.3 * (y_tip - y_sn)
-    xs = np.linspace(0.0, 0.04, 161)
+    xs = np.linspace(0.35 * eye_w, 1.0 * eye_w, 131)
     hit, _, pts = cast_rays(
         verts_mean, faces[skin.sub], np.stack([xs, np.full_like(xs, y_al), np.full_like(xs, 2.0)], 1),
         np.tile([0.0, 0.0, -1.0], (len(xs), 1)),
@@ -599,7 +598,7 @@ def build_keypoint_defs(src: AnnySource, verts_mean: np.ndarray, heads_mean: np.
     # ---- brows (left: 22 inner .. 26 outer)
     for k, t in zip(range(22, 27), np.linspace(0.0, 1.0, 5)):
         x = inner[0] + t * 1.15 * eye_w
-        y = lid_top + 0.45 * eye_w + 0.08 * eye_w * np.sin(np.pi * t)
+        y = lid_top + 0.6 * eye_w + 0.08 * eye_w * np.sin(np.pi * t)
         kp_face[k] = skin.closest(skin.ray_front(x, y))
     kp_face.update(leye)
     # ---- lips
@@ -615,8 +614,9 @@ def build_keypoint_defs(src: AnnySource, verts_mean: np.ndarray, heads_mean: np.
     kp_face[63] = skin.closest(_chain_at(up_chain, mouth_w / 4))
     kp_face[66] = skin.closest(_chain_at(lo_chain, 0.0))
     kp_face[65] = skin.closest(_chain_at(lo_chain, mouth_w / 4))
-    y_up0, y_lo0 = _chain_at(up_chain, 0.0)[1], _chain_at(lo_chain, 0.0)[1]
-    h_up, h_lo = 0.4 * (y_sn - y_up0), 0.45 * (y_lo0 - y_fold)
+    y_up0 = _chain_at(up_chain, 0.0)[1]
+    h_up = 0.4 * (y_sn - y_up0)
+    h_lo = 1.25 * h_up
     for k_up, k_lo, x in ((51, 57, 0.0), (52, 56, mouth_w / 6), (53, 55, mouth_w / 3)):
         f = np.sqrt(max(0.0, 1 - (2 * x / mouth_w) ** 2))
         kp_face[k_up] = skin.closest(skin.ray_front(x, _chain_at(up_chain, x)[1] + h_up * f))
@@ -627,22 +627,24 @@ def build_keypoint_defs(src: AnnySource, verts_mean: np.ndarray, heads_mean: np.
     band = hp[(hp[:, 1] > y_eye - 0.06) & (hp[:, 1] < y_eye + 0.02) & (hp[:, 0] > 0)]
     ear_cands = band[band[:, 0] > 0.9 * band[:, 0].max()]
     ear_v = hv[np.argmin(np.linalg.norm(hp - ear_cands.mean(axis=0), axis=1))]
-    ear_z = verts_mean[ear_v, 2]
-    face_sel = (hp[:, 2] > ear_z + 0.015) & (hp[:, 1] < lid_top + 0.2 * eye_w)
-    fv, fp = hv[face_sel], hp[face_sel]
-    centre = np.array([0.0, y_eye])
-    rel = fp[:, :2] - centre
-    ang = np.arctan2(rel[:, 1], rel[:, 0]) % (2 * np.pi)
+    y_lobot = y_lip - 1.25 * 0.4 * (y_sn - y_lip)
+    a_ell, b_ell = outer[0], y_eye - y_lobot
+    steps = np.arange(0.0, 0.12, 0.001)
     for k in range(8, 17):
         phi = np.deg2rad(190.0 + 10.0 * k)
         d = np.array([np.cos(phi), np.sin(phi)])
-        diff = np.abs((ang - phi + np.pi) % (2 * np.pi) - np.pi)
-        near = diff < np.deg2rad(5.0)
-        if k == 8:
-            near &= np.abs(fp[:, 0]) < 0.004
-        cand = np.nonzero(near)[0]
-        best = cand[np.argmax(rel[cand] @ d)]
-        kp_face[k] = vertex_point(int(fv[best]))
+        r0 = 1.0 / np.sqrt((d[0] / a_ell) ** 2 + (d[1] / b_ell) ** 2)
+        xy = np.array([0.0, y_eye]) + (r0 + steps)[:, None] * d
+        hit, _, pts = cast_rays(
+            verts_mean, faces[skin.sub], np.column_stack([xy, np.full(len(xy), 2.0)]),
+            np.tile([0.0, 0.0, -1.0], (len(xy), 1)),
+        )  # fmt: skip
+        z = np.where(hit, pts[:, 2], -np.inf)
+        # occluding contour: last point before the skin turns away (slope > 2.5) or the depth jumps (> 10 mm)
+        dz = z[:-1] - z[1:]
+        stop = np.nonzero((dz > 0.0025) | ~np.isfinite(dz))[0]
+        i = int(stop[0]) if stop.size else len(z) - 1
+        kp_face[k] = skin.closest(pts[i])
     if True:  # the chin on the exact midline
         p8 = allsurf.point(kp_face[8])
         kp_face[8] = skin.closest(np.array([0.0, p8[1], p8[2]]))

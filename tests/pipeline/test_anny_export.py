@@ -59,7 +59,7 @@ def chain(parents, local, joints_rest):
     return g, p
 
 
-def verify_lbs(model, local, beta, psi, trans=np.zeros(3)):
+def verify_lbs(model, local, beta, psi, trans=None):
     """Vertices (V, 3), world rotations, posed joints of `model` for local rotations (J, 3, 3)."""
     v = model.verts_template + model.shapedirs @ beta
     if model.num_expression:
@@ -72,7 +72,7 @@ def verify_lbs(model, local, beta, psi, trans=np.zeros(3)):
         col = w[:, [jj]].toarray().ravel()
         nz = col > 0
         out[nz] += col[nz, None] * ((v[nz] - j[jj]) @ g[jj].T + p[jj])
-    return out + trans, g, p
+    return out + (0.0 if trans is None else trans), g, p
 
 
 def anny_coeffs(src, id_coef, psi):
