@@ -19,6 +19,7 @@ from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel
+from threadpoolctl import threadpool_limits
 
 from pipeline.errors import FrameError, StoreError
 from pipeline.store import DONE, FAILED, MISSING, ArraySpec, ArtifactStore, Instance, instance_key
@@ -285,7 +286,9 @@ def run_task(spec: TaskSpec, *_deps: Any) -> TaskRecord:
         return TaskRecord(spec.stage.name, spec.frame, SKIPPED, time.perf_counter() - t0, str(exc))
     config = spec.config_cls.model_validate_json(spec.config_json)
     try:
-        outputs = spec.stage.func(config=config, **kwargs)
+        # one task per core: a multithreaded BLAS inside a task only oversubscribes the machine
+        with threadpool_limits(limits=1):
+            outputs = spec.stage.func(config=config, **kwargs)
         missing = sorted(set(spec.stage.outputs) - set(outputs))
         if missing:
             raise StoreError(f"stage {spec.stage.name!r} returned no {missing}")

@@ -46,15 +46,118 @@ class TriangulateConfig(StrictModel):
     """Minimum inlier views for a FACE_70 keypoint."""
 
 
+class PointcloudConfig(StrictModel):
+    """Reading multiview-stereo point clouds (`SEQ/ptclouds/ptcloud_<frame>.ply`)."""
+
+    voxel_size: float = Field(0.01, gt=0.0)
+    """Voxel-downsampling size, metres."""
+    max_points: int = Field(40000, ge=100)
+    """Points kept per frame after downsampling (a deterministic subsample beyond this)."""
+    normal_radius: float = Field(0.03, gt=0.0)
+    """Search radius (metres) for estimating normals of clouds that have none."""
+    min_extent: float = Field(0.3, gt=0.0)
+    """A person-sized cloud spans at least this much (metres, 5-95 percentile box diagonal)."""
+    max_extent: float = Field(5.0, gt=0.0)
+    """... and at most this much; outside the range the cloud is taken to be in the wrong units."""
+    on_bad_cloud: Literal["fail", "empty"] = "empty"
+    """A missing, empty or wrong-unit cloud: fail the frame, or store an empty cloud (ICP then skips the term)."""
+
+
+FitModelName = Literal["frankenstein", "body_only"]
+
+
+class FitWeightsConfig(StrictModel):
+    """Sigmas of the fitting terms: each residual is divided by its sigma (metres, radians or unitless)."""
+
+    sigma_body: float = Field(0.02, gt=0)
+    """BODY_25 keypoint sigma, metres."""
+    sigma_hand: float = Field(0.01, gt=0)
+    """HAND_21 keypoint sigma, metres."""
+    sigma_face: float = Field(0.006, gt=0)
+    """FACE_70 keypoint sigma, metres."""
+    robust_scale: float = Field(0.05, gt=0)
+    """Cauchy scale of the keypoint term, metres: residuals much larger count less."""
+    sigma_icp: float = Field(0.01, gt=0)
+    """Point-to-plane sigma, metres."""
+    sigma_seam: float = Field(0.002, gt=0)
+    """Seam sigma, metres."""
+    sigma_identity: float = Field(1.0, gt=0)
+    """Prior sigma of identity coefficients (1 = standard normal)."""
+    sigma_expression: float = Field(1.0, gt=0)
+    """Prior sigma of expression coefficients."""
+    sigma_body_pose: float = Field(1.0, gt=0)
+    """Prior sigma of body joint rotation-vector components, radians (zero mean)."""
+    sigma_hand_pose: float = Field(1.0, gt=0)
+    """Prior sigma of hand joint Euler angles, radians (zero mean)."""
+    sigma_hand_scale: float = Field(0.05, gt=0)
+    """Prior sigma of hand bone scales around 1."""
+
+
+class _FitBase(StrictModel):
+    model: FitModelName = "frankenstein"
+    """Model to fit: the Frankenstein, or the body-only baseline (paper Table 1 "SMPL"). Same in every fit stage."""
+    max_iterations: int = Field(30, ge=1, le=500)
+    """Levenberg-Marquardt iterations per solve."""
+    ftol: float = Field(1e-5, gt=0)
+    """Stop when the relative cost decrease of an accepted step falls below this."""
+
+
+class FitTorsoConfig(_FitBase):
+    """Phase 1: shoulders and hips only, global rotation and translation, from a closed-form start."""
+
+    weights: FitWeightsConfig = FitWeightsConfig()
+    max_iterations: int = Field(15, ge=1, le=500)
+
+
+class FitKeypointsConfig(_FitBase):
+    """Phase 2: every keypoint, every parameter, weak priors."""
+
+    weights: FitWeightsConfig = FitWeightsConfig()
+    robust_rounds: int = Field(2, ge=1, le=10)
+    """Solves with re-computed robust weights."""
+
+
+class FitIcpConfig(_FitBase):
+    """Phase 3 (run twice): keypoints + point-to-plane ICP to the cloud + seams + priors."""
+
+    weights: FitWeightsConfig = FitWeightsConfig(sigma_identity=0.5)
+    max_iterations: int = Field(15, ge=1, le=500)
+    max_distance: float = Field(0.05, gt=0)
+    """Correspondences farther than this (metres) are dropped."""
+    max_normal_angle_deg: float = Field(45.0, gt=0, le=180)
+    """Correspondences whose normals differ by more than this are dropped."""
+    max_vertices: int = Field(2500, ge=10)
+    """Model vertices used by ICP (an even subset of the body part; hands and face are masked out)."""
+    min_matches: int = Field(200, ge=0)
+    """With fewer correspondences the ICP term is skipped for the frame (keypoints, seams and priors only)."""
+
+
 class PipelineConfig(StrictModel):
     """Every stage's config; each stage receives only its own section."""
 
     ingest: IngestConfig = IngestConfig()
     triangulate: TriangulateConfig = TriangulateConfig()
+    pointcloud: PointcloudConfig = PointcloudConfig()
+    fit_torso: FitTorsoConfig = FitTorsoConfig()
+    fit_keypoints: FitKeypointsConfig = FitKeypointsConfig()
+    fit_icp: FitIcpConfig = FitIcpConfig()
 
     @model_validator(mode="after")
     def _check(self) -> PipelineConfig:
+        models = {s: getattr(self, s).model for s in ("fit_torso", "fit_keypoints", "fit_icp")}
+        if len(set(models.values())) > 1:
+            raise ValueError(
+                f"every fit stage must fit the same model, got {models}; set `model:` to one value in all three "
+                "(or use `totalcapture run --model NAME`)"
+            )
         return self
+
+    def with_model(self, model: str) -> PipelineConfig:
+        """The same config fitting `model` in every fit stage."""
+        data = self.model_dump(mode="json")
+        for s in ("fit_torso", "fit_keypoints", "fit_icp"):
+            data[s]["model"] = model
+        return PipelineConfig.model_validate(data)
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> PipelineConfig:

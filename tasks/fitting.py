@@ -10,7 +10,8 @@ Jacobians of `tasks.lbs`:
   with a KD-tree once per solve, kept when within `max_distance` and when the normals agree within
   `max_normal_angle_deg`; hand and face vertices are masked out (paper footnote);
 - seam: the last two rings of each grafted part held to their barycentric correspondences on the body's rest
-  surface, ``(v_seam - sum_b bary_b v_b) / sigma_seam`` at rest pose;
+  surface, ``(v_seam - sum_b bary_b v_b - offset_mean) / sigma_seam`` at rest pose, where ``offset_mean`` is
+  that difference at mean identity (zero on ring 0; ring 1 sits a few mm inside the replaced body surface);
 - prior: standard normal on identity and expression coefficients, zero-mean normal on body and hand joint
   angles (per-joint variance `sigma_*_pose` radians), hand bone scales near 1 (`sigma_hand_scale`).
 """
@@ -63,6 +64,9 @@ class FitModel:
     icp_plan: lbs.MapPlan
     seam_rows: sp.csr_array | None = None
     """(S, V) CSR on internal rest vertices: seam vertex minus its body correspondence; None without seams."""
+    seam_rest: np.ndarray | None = None
+    """(S, 3) the same differences at mean identity: the seam term keeps them (ring 1 lies off the body surface
+    by construction, so driving them to zero would fight the shape)."""
 
     @staticmethod
     def build(model: BodyModel, target_names: tuple[str, ...], target_group: np.ndarray,
@@ -81,11 +85,12 @@ class FitModel:
             ids = ids[np.linspace(0, ids.size - 1, max_icp_vertices).round().astype(np.int64)]
         n_ext = model.num_verts_out + model.num_joints
         select = sp.csr_array((np.ones(ids.size), (np.arange(ids.size), ids)), shape=(ids.size, n_ext))
-        seam_rows = None
+        seam_rows, seam_rest = None, None
         if seam_map is not None and seam_map.shape[0]:
             seam_rows = sp.csr_array(seam_map[:, : model.num_verts])
+            seam_rest = seam_rows @ model.verts_template  # (S, 3) offsets at mean identity
         return FitModel(model, tgt, np.asarray(target_group)[tgt].astype(np.int8), ids,
-                        lbs.make_map_plan(model, select, "output"), seam_rows)  # fmt: skip
+                        lbs.make_map_plan(model, select, "output"), seam_rows, seam_rest)  # fmt: skip
 
 
 @dataclasses.dataclass(frozen=True)
@@ -192,7 +197,7 @@ class _Problem:
     def _seam(self, out: lbs.LbsOutput, want_jac: bool):
         model = self.fm.model
         s = self.fm.seam_rows
-        r = (s @ out.verts_rest).ravel() / self.weights.sigma_seam  # (S*3,)
+        r = (s @ out.verts_rest - self.fm.seam_rest).ravel() / self.weights.sigma_seam  # (S*3,)
         if not want_jac:
             return r, None
         jac = np.zeros((r.size, model.num_params))

@@ -1,4 +1,7 @@
 import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")  # before numpy: tests run small problems, threads only contend
 import shutil
 from pathlib import Path
 
@@ -6,7 +9,6 @@ import pytest
 
 from pipeline.demo_sample import write_sample
 
-os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
 @pytest.fixture(scope="session")
