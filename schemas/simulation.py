@@ -1,0 +1,116 @@
+"""Config of the multiview studio simulator (`totalcapture simulate`)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, model_validator
+
+from schemas.base import StrictModel
+
+
+class SimulationConfig(StrictModel):
+    """A simulated capture: subject, motion, camera dome, rendering, detection and point-cloud noise.
+
+    Pixel noise figures apply at `reference_width_px` and scale with the image width and by `noise_scale`.
+    """
+
+    frames: int = Field(60, ge=1)
+    """Number of frames to simulate."""
+    fps: float = Field(30.0, gt=0.0)
+    """Frame rate of the motion, frames per second."""
+    views: int = Field(16, ge=2)
+    """Fitting cameras (their detections and depth maps feed the pipeline)."""
+    eval_views: int = Field(5, ge=0)
+    """Held-out evaluation cameras (images, detections and ground-truth masks; not used for fitting)."""
+    width: int = Field(960, ge=64, le=8192)
+    """Image width, pixels."""
+    height: int = Field(540, ge=64, le=8192)
+    """Image height, pixels."""
+    seed: int = Field(0, ge=0)
+    """Seed of every random choice (identity, clothing, cameras, motion phases, noise)."""
+    motion: Literal["gesture", "static", "hands"] = "gesture"
+    """Motion preset: arm gestures with torso twist, head turns and a weight shift; standing still; or close-up
+    finger work. Fingers and face move in every preset."""
+    clothing: bool = True
+    """Dress the subject (shirt, trousers or skirt, hair) as displacement fields over the body."""
+    noise_scale: float = Field(1.0, ge=0.0)
+    """Multiplier of every 2D detection noise sigma (0 = exact projections, outliers still drawn)."""
+
+    # ---- subject
+    identity_scale: float = Field(0.8, ge=0.0, le=3.0)
+    """Standard deviation of the random identity coefficients (the model's basis has unit variance)."""
+    clothing_thickness_m: tuple[float, float] = (0.01, 0.04)
+    """Range of cloth and hair thickness (displacement along the rest normals), metres."""
+
+    # ---- cameras
+    dome_radius_m: tuple[float, float] = (2.5, 3.0)
+    """Range of camera distances from the dome centre, metres."""
+    focal_px: tuple[float, float] = (1100.0, 1250.0)
+    """Range of focal lengths at `reference_width_px`, pixels (scaled to `width`)."""
+    max_distortion_k1: float = Field(0.05, ge=0.0, le=0.5)
+    """Radial distortion k1 is drawn in [-value, value / 2]; k2 and the tangential terms are smaller."""
+
+    # ---- rendering
+    image_format: Literal["jpg", "png"] = "jpg"
+    """Format of the colour images under hdImgs/."""
+    jpeg_quality: int = Field(92, ge=50, le=100)
+    """JPEG quality of the colour images."""
+    sensor_noise: float = Field(2.0, ge=0.0)
+    """Standard deviation of the additive sensor noise, in 8-bit grey levels."""
+
+    # ---- 2D detections
+    reference_width_px: float = Field(1920.0, gt=0.0)
+    """Image width at which the pixel noise figures below apply."""
+    sigma_body_px: float = Field(2.0, ge=0.0)
+    """Detection noise of BODY_25 keypoints, pixels at `reference_width_px`."""
+    sigma_hand_px: float = Field(1.5, ge=0.0)
+    """Detection noise of HAND_21 keypoints, pixels at `reference_width_px`."""
+    sigma_face_px: float = Field(1.0, ge=0.0)
+    """Detection noise of FACE_70 keypoints, pixels at `reference_width_px`."""
+    outlier_rate: float = Field(0.02, ge=0.0, le=1.0)
+    """Fraction of reported keypoints that are outliers (large offsets or left/right swaps)."""
+    swap_fraction: float = Field(0.3, ge=0.0, le=1.0)
+    """Share of the outliers that are left/right swaps (the keypoint reported at its mirror's position)."""
+    outlier_offset_px: tuple[float, float] = (60.0, 300.0)
+    """Range of outlier offsets, pixels at `reference_width_px`."""
+    occlusion_margin_m: float = Field(0.015, ge=0.0)
+    """A keypoint is occluded in a view when the ray to it hits the mesh more than this (plus the keypoint's
+    depth below the surface) in front of it, metres."""
+    occluded_drop_rate: float = Field(0.6, ge=0.0, le=1.0)
+    """Probability that an occluded keypoint is not reported at all."""
+    occluded_max_confidence: float = Field(0.3, gt=0.0, le=1.0)
+    """Occluded keypoints that are reported get confidences up to this value (and 3x the pixel noise)."""
+    part_drop_occluded_fraction: float = Field(0.5, ge=0.0, le=1.0)
+    """A hand or the face whose keypoints are occluded beyond this fraction is dropped with probability 1/2."""
+
+    # ---- point clouds
+    point_stride_px: int = Field(2, ge=1, le=16)
+    """Depth maps of the fitting views are sampled every this many pixels before fusion."""
+    voxel_size_m: float = Field(0.008, gt=0.0)
+    """Voxel size of the fused point cloud, metres."""
+    point_min_views: int = Field(3, ge=1)
+    """Voxels seen by fewer fitting views than this are dropped (holes where few views see the surface)."""
+    point_sigma_m: float = Field(0.003, ge=0.0)
+    """Isotropic noise of the fused points, metres."""
+    point_outlier_rate: float = Field(0.01, ge=0.0, le=1.0)
+    """Fraction of the fused points that are outliers scattered around the subject."""
+    point_keep_hands: float = Field(0.35, ge=0.0, le=1.0)
+    """Fraction of the hand points kept (MVS is sparser on hands)."""
+    point_keep_face: float = Field(0.6, ge=0.0, le=1.0)
+    """Fraction of the face points kept (MVS is sparser on faces)."""
+    normal_noise_rad: float = Field(0.08, ge=0.0)
+    """Standard deviation of the point-normal perturbation, radians."""
+
+    @model_validator(mode="after")
+    def _check(self) -> SimulationConfig:
+        for name in ("clothing_thickness_m", "dome_radius_m", "focal_px", "outlier_offset_px"):
+            lo, hi = getattr(self, name)
+            if not 0 < lo <= hi:
+                raise ValueError(f"{name}: expected 0 < low <= high, got ({lo}, {hi})")
+        if self.point_min_views > self.views:
+            raise ValueError(
+                f"point_min_views = {self.point_min_views} exceeds views = {self.views}: no point could be fused; "
+                "lower point_min_views or add views"
+            )
+        return self
