@@ -59,7 +59,8 @@ class Stage:
     outputs: tuple[str, ...]
     config_section: str
     version: str
-    dim_sizes: Callable[[RunContext], dict[str, int]]
+    dim_sizes: Callable[[RunContext, BaseModel], dict[str, int]]
+    """(context, the stage's config) -> sizes of the dims its outputs use."""
     kind: Literal["frame", "reduction"] = "frame"
     summarize: Callable[[Instance, np.ndarray], dict[str, float]] | None = None
     """(instance, done-mask over frames) -> summary metrics, shown by `sweep` and `run`."""
@@ -213,7 +214,7 @@ def plan(
         key = instance_key(s.name, s.version, _canonical(cfg), upstream)
         keys[s.name] = key
         sizes = {"frame": len(all_frames), "person": 1, "xyz": 3, "uv": 2, "xyc": 3, "xyzc": 4}
-        sizes.update(s.dim_sizes(context))
+        sizes.update(s.dim_sizes(context, cfg))
         specs = []
         for out in s.outputs:
             decl = data_manifest.array(s.name, out)
@@ -280,10 +281,15 @@ def run_task(spec: TaskSpec, *_deps: Any) -> TaskRecord:
     store = ArtifactStore.cached(spec.context.store_location)
     inst = store.instance(spec.stage.name, spec.key)
     index = 0 if spec.frame is None else inst.frame_index(spec.frame)
+    where = f"{spec.stage.name}, frame {spec.frame}" if spec.frame is not None else spec.stage.name
     try:
         kwargs = _read_inputs(spec, store)
     except _UpstreamNotDone as exc:
         return TaskRecord(spec.stage.name, spec.frame, SKIPPED, time.perf_counter() - t0, str(exc))
+    except StoreError as exc:  # a cached input that cannot be read: this frame fails, the run goes on
+        message = f"{where}: reading inputs: {exc}"
+        inst.mark_failed(index, message)
+        return TaskRecord(spec.stage.name, spec.frame, FAILED, time.perf_counter() - t0, message)
     config = spec.config_cls.model_validate_json(spec.config_json)
     try:
         # one task per core: a multithreaded BLAS inside a task only oversubscribes the machine
@@ -294,7 +300,6 @@ def run_task(spec: TaskSpec, *_deps: Any) -> TaskRecord:
             raise StoreError(f"stage {spec.stage.name!r} returned no {missing}")
         inst.write_frame(index, {k: outputs[k] for k in spec.stage.outputs})
     except Exception as exc:  # recorded per frame; the run goes on
-        where = f"{spec.stage.name}, frame {spec.frame}" if spec.frame is not None else spec.stage.name
         if isinstance(exc, (FrameError, StoreError, ValueError)):
             message = f"{where}: {exc}"
         else:

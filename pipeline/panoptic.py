@@ -188,6 +188,37 @@ def write_openpose(path: str | Path, people: list[np.ndarray]) -> None:
     path.write_text(json.dumps({"version": 1.3, "people": entries}))
 
 
+# --------------------------------------------------------------------------------------------- point clouds
+def pointcloud_path(root: str | Path, frame: int) -> Path:
+    return Path(root) / "ptclouds" / f"ptcloud_{frame:08d}.ply"
+
+
+def read_pointcloud(path: str | Path, unit_scale: float) -> tuple[np.ndarray, np.ndarray | None]:
+    """Read a PLY point cloud; returns points (N, 3) metres and normals (N, 3) or None."""
+    import open3d as o3d
+
+    path = Path(path)
+    if not path.exists():
+        raise FrameError(f"{path}: point cloud file not found")
+    pcd = o3d.io.read_point_cloud(str(path), format="ply")
+    pts = np.asarray(pcd.points, dtype=np.float64) * unit_scale
+    if pts.shape[0] == 0:
+        raise FrameError(f"{path}: empty or unreadable point cloud")
+    nrm = np.asarray(pcd.normals, dtype=np.float64) if pcd.has_normals() else None
+    return pts, nrm
+
+
+def write_pointcloud(path: str | Path, points: np.ndarray, normals: np.ndarray | None, unit_scale: float) -> None:
+    """Write points (N, 3) metres (+ normals) as binary PLY in units of `unit_scale` metres."""
+    import open3d as o3d
+
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, np.float64) / unit_scale))
+    if normals is not None:
+        pcd.normals = o3d.utility.Vector3dVector(np.asarray(normals, np.float64))
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    o3d.io.write_point_cloud(str(path), pcd, write_ascii=False)
+
+
 # --------------------------------------------------------------------------------------------- images
 def image_path(root: str | Path, camera: str, frame: int) -> Path | None:
     base = Path(root) / "hdImgs" / camera / f"{camera}_{frame:08d}"

@@ -40,7 +40,7 @@ def distributed_client(scheduler: str, workers: int | None) -> Iterator[object]:
     if scheduler == "local":
         n = workers or os.cpu_count() or 1
         with LocalCluster(
-            n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=logging.WARNING
+            n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0", silence_logs=logging.WARNING
         ) as cluster:
             with Client(cluster) as client:
                 yield client

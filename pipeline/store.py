@@ -27,6 +27,8 @@ from schemas.data_manifest import ArrayDecl
 MISSING, DONE, FAILED = 0, 1, 2
 STATUS, ERROR = "_status", "_error"
 _ARRAY_CONFIG = {"write_empty_chunks": True}  # an all-NaN frame is still a written frame
+# The array config is not persisted: arrays reopened by a worker would drop empty (all-fill) chunks again.
+zarr.config.set({"array.write_empty_chunks": True})
 _local = threading.local()
 
 

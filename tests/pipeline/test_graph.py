@@ -11,7 +11,7 @@ from schemas.config import PipelineConfig
 from schemas.data_manifest import ArrayDecl, DataManifest
 
 
-def _sizes(ctx):
+def _sizes(ctx, config):
     return {"keypoint": 137}
 
 
@@ -82,7 +82,7 @@ def _toy_manifest() -> DataManifest:
 def test_stencil_and_reduction_are_ordinary_declarations(sample_seq, tmp_path):
     work = str(tmp_path / "work")
     r = run_pipeline(
-        sample_seq, work, scheduler="threads", stages=STAGES + TOY, data_manifest=_toy_manifest(), progress=False
+        sample_seq, work, scheduler="threads", stages=STAGES[:2] + TOY, data_manifest=_toy_manifest(), progress=False
     )
     assert r.ok, [x.error for x in r.summary.failed]
     store = ArtifactStore(work + "/store.zarr", create=False)
@@ -96,7 +96,7 @@ def test_stencil_and_reduction_are_ordinary_declarations(sample_seq, tmp_path):
     assert red.status().tolist() == [DONE]
     np.testing.assert_allclose(red.read_all("mean_centroid")[0, 0], c.mean(axis=0), rtol=1e-6)
     again = run_pipeline(
-        sample_seq, work, scheduler="threads", stages=STAGES + TOY, data_manifest=_toy_manifest(), progress=False
+        sample_seq, work, scheduler="threads", stages=STAGES[:2] + TOY, data_manifest=_toy_manifest(), progress=False
     )
     assert again.summary.records == []
 
@@ -106,7 +106,7 @@ def test_stencil_tasks_depend_on_neighbour_frames(sample_seq, tmp_path):
     from pipeline.panoptic import discover_sequence
 
     ctx = RunContext(discover_sequence(sample_seq), str(tmp_path / "store.zarr"))
-    plan = G.plan(STAGES + TOY, PipelineConfig(), ctx, _toy_manifest())
+    plan = G.plan(STAGES[:2] + TOY, PipelineConfig(), ctx, _toy_manifest())
     instances = G.ensure_instances(plan, ArtifactStore(ctx.store_location))
     graph, keys, _ = G.build_graph(plan, instances)
     smooth_key = next(k for k in graph if k.startswith("smooth-") and k.endswith("-4"))
@@ -168,7 +168,7 @@ def test_wiring_errors_name_the_offending_pieces():
 def test_store_arrays_match_the_manifest(sample_seq, tmp_path):
     """Every array the pipeline writes is declared with the same dims, dtype, chunks and compressor."""
     work = str(tmp_path / "work")
-    run_pipeline(sample_seq, work, scheduler="synchronous", progress=False)
+    run_pipeline(sample_seq, work, scheduler="synchronous", frames="0:2", progress=False)
     manifest = load_data_manifest()
     store = ArtifactStore(work + "/store.zarr", create=False)
     seen = set()

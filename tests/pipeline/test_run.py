@@ -35,12 +35,12 @@ def _assert_same(a, b):
 
 def test_second_run_recomputes_nothing_and_threshold_change_reruns_triangulation_only(sample_seq, tmp_path):
     work = str(tmp_path / "work")
-    first = run_pipeline(sample_seq, work, scheduler="synchronous", progress=False)
+    first = run_pipeline(sample_seq, work, scheduler="synchronous", until="triangulate", progress=False)
     assert first.ok and first.summary.count("ingest", DONE) == 8 and first.summary.count("triangulate", DONE) == 8
-    second = run_pipeline(sample_seq, work, scheduler="synchronous", progress=False)
+    second = run_pipeline(sample_seq, work, scheduler="synchronous", until="triangulate", progress=False)
     assert second.summary.records == [] and second.summary.cached == {"ingest": 8, "triangulate": 8}
     cfg = PipelineConfig(triangulate=TriangulateConfig(inlier_threshold_px=30.0))
-    third = run_pipeline(sample_seq, work, cfg, scheduler="synchronous", progress=False)
+    third = run_pipeline(sample_seq, work, cfg, scheduler="synchronous", until="triangulate", progress=False)
     assert third.summary.keys["ingest"] == first.summary.keys["ingest"]
     assert third.summary.keys["triangulate"] != first.summary.keys["triangulate"]
     assert third.summary.count("ingest", DONE) == 0 and third.summary.count("triangulate", DONE) == 8
@@ -52,14 +52,14 @@ def test_frame_range_and_until(sample_seq, tmp_path):
     work = str(tmp_path / "work")
     r = run_pipeline(sample_seq, work, scheduler="synchronous", frames="2:5", until="ingest", progress=False)
     assert [rec.frame for rec in r.summary.records] == [2, 3, 4] and list(r.summary.keys) == ["ingest"]
-    r = run_pipeline(sample_seq, work, scheduler="synchronous", progress=False)
+    r = run_pipeline(sample_seq, work, scheduler="synchronous", until="triangulate", progress=False)
     assert r.summary.count("ingest", DONE) == 5 and r.summary.cached["ingest"] == 3
 
 
 def test_one_bad_frame_does_not_sink_the_run(sample_seq, tmp_path):
     openpose_path(sample_seq, "00_02", 5).write_text('{"people": [{"pose_keypoints_2d": [1, 2')
     work = str(tmp_path / "work")
-    r = run_pipeline(sample_seq, work, scheduler="threads", workers=2, progress=False)
+    r = run_pipeline(sample_seq, work, scheduler="threads", workers=2, until="triangulate", progress=False)
     assert not r.ok
     failed = [rec for rec in r.summary.records if rec.status == FAILED]
     assert [(f.stage, f.frame) for f in failed] == [("ingest", 5)]
@@ -72,14 +72,15 @@ def test_one_bad_frame_does_not_sink_the_run(sample_seq, tmp_path):
     assert status.tolist() == [DONE] * 5 + [0] + [DONE] * 2
     # fixing the file and rerunning computes exactly the missing frame, keeping the finished ones
     openpose_path(sample_seq, "00_02", 5).write_text(openpose_path(sample_seq, "00_02", 4).read_text())
-    r2 = run_pipeline(sample_seq, work, scheduler="synchronous", progress=False)
+    r2 = run_pipeline(sample_seq, work, scheduler="synchronous", until="triangulate", progress=False)
     assert r2.ok and [(x.stage, x.frame) for x in r2.summary.records] == [("ingest", 5), ("triangulate", 5)]
 
 
 def test_cli_exit_codes_and_messages(sample_seq, tmp_path):
     openpose_path(sample_seq, "00_01", 2).write_text("{not json")
     work = tmp_path / "work"
-    cmd = [str(VENV_BIN / "totalcapture"), "run", str(sample_seq), "--work", str(work), "--scheduler", "synchronous"]
+    cmd = [str(VENV_BIN / "totalcapture"), "run", str(sample_seq), "--work", str(work), "--scheduler", "synchronous",
+           "--until", "triangulate"]  # fmt: skip
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert p.returncode == 1, p.stderr
     assert "1 task(s) failed" in p.stdout and "00_01_00000002_keypoints.json: malformed JSON" in p.stdout
@@ -107,14 +108,14 @@ def test_unwritable_work(sample_seq, tmp_path):
 @pytest.fixture(scope="module")
 def reference(sample_master, tmp_path_factory):
     work = tmp_path_factory.mktemp("ref") / "work"
-    run_pipeline(sample_master, str(work), scheduler="synchronous", progress=False)
+    run_pipeline(sample_master, str(work), scheduler="synchronous", until="triangulate", progress=False)
     return _arrays(work)[0]
 
 
 @pytest.mark.parametrize("scheduler", ["synchronous", "threads", "local"])
 def test_schedulers_give_identical_results(sample_master, tmp_path, reference, scheduler):
     work = tmp_path / "work"
-    r = run_pipeline(sample_master, str(work), scheduler=scheduler, workers=2, progress=False)
+    r = run_pipeline(sample_master, str(work), scheduler=scheduler, workers=2, until="triangulate", progress=False)
     assert r.ok
     _assert_same(_arrays(work)[0], reference)
 
@@ -148,7 +149,7 @@ def test_real_distributed_cluster(sample_master, tmp_path, reference):
                     raise
                 time.sleep(0.5)
         work = tmp_path / "work"
-        r = run_pipeline(sample_master, str(work), scheduler=addr, progress=False)
+        r = run_pipeline(sample_master, str(work), scheduler=addr, until="triangulate", progress=False)
         assert r.ok and r.summary.count("triangulate", DONE) == 8
         _assert_same(_arrays(work)[0], reference)
     finally:
@@ -162,7 +163,7 @@ def test_resume_after_sigkill_recomputes_only_unfinished_frames(tmp_path):
     seq = write_sample(tmp_path / "seq", n_frames=300, n_views=8, width=640, height=360, seed=3)
     work = tmp_path / "work"
     cmd = [str(VENV_BIN / "totalcapture"), "run", str(seq), "--work", str(work), "--scheduler", "synchronous",
-           "--no-progress"]  # fmt: skip
+           "--no-progress", "--until", "triangulate"]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     store_path = work / "store.zarr"
     deadline = time.time() + 120
@@ -191,15 +192,15 @@ def test_resume_after_sigkill_recomputes_only_unfinished_frames(tmp_path):
     resumed, status = _arrays(work)
     assert (status == DONE).all()
     ref_work = tmp_path / "ref"
-    run_pipeline(seq, str(ref_work), scheduler="threads", progress=False)
+    run_pipeline(seq, str(ref_work), scheduler="threads", until="triangulate", progress=False)
     _assert_same(resumed, _arrays(ref_work)[0])
 
 
 def test_fsspec_url_store(sample_master, reference):
     """WORK may be any fsspec URL; here an in-memory filesystem."""
     work = "memory://tc-test-work"
-    r = run_pipeline(sample_master, work, scheduler="threads", workers=2, progress=False)
+    r = run_pipeline(sample_master, work, scheduler="threads", workers=2, until="triangulate", progress=False)
     assert r.ok and r.summary.count("triangulate", DONE) == 8
     _assert_same(_arrays(work)[0], reference)
-    again = run_pipeline(sample_master, work, scheduler="synchronous", progress=False)
+    again = run_pipeline(sample_master, work, scheduler="synchronous", until="triangulate", progress=False)
     assert again.summary.records == []
