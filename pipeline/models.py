@@ -14,7 +14,13 @@ from pipeline.model_io import load_model
 from schemas.keypoints import TOTAL_137
 from tasks import lbs
 from tasks.body_model import BodyModel
-from tasks.frankenstein import Frankenstein, PartSpec, body_only_baseline, build_frankenstein, closest_points_barycentric
+from tasks.frankenstein import (
+    Frankenstein,
+    PartSpec,
+    body_only_baseline,
+    build_frankenstein,
+    closest_points_barycentric,
+)
 
 log = logging.getLogger(__name__)
 ASSETS = Path(__file__).resolve().parent.parent / "assets"
@@ -28,18 +34,18 @@ def _asset(name: str) -> Path:
     return path
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def groundtruth_model() -> BodyModel:
     """The full-resolution Anny model the simulator poses (13,718 vertices, full rig)."""
     return load_model(_asset("anny_groundtruth.npz"))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def body_part() -> BodyModel:
     return load_model(_asset("anny_body.npz"))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def default_frankenstein() -> Frankenstein:
     """Anny body + Anny face + two Anny hands, stitched (parts are already in the body's rest frame).
 
@@ -84,7 +90,7 @@ def _complete_keypoints(fm: Frankenstein, reference: BodyModel) -> Frankenstein:
     return dataclasses.replace(fm, model=new_model)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def body_only_model() -> BodyModel:
     """The body part alone with rigid hands and no face expressions (the paper's "SMPL" baseline)."""
     return body_only_baseline(body_part())

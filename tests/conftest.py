@@ -2,13 +2,13 @@ import os
 
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")  # before numpy: tests run small problems, threads only contend
-import shutil
-from pathlib import Path
 
-import pytest
+import shutil  # noqa: E402
+from pathlib import Path  # noqa: E402
 
-from pipeline.demo_sample import write_sample
+import pytest  # noqa: E402
 
+from pipeline.demo_sample import write_sample  # noqa: E402
 
 
 @pytest.fixture(scope="session")
