@@ -19,19 +19,29 @@ Jacobian of a posed point ``x = t + sum_j w_j G_j [p - J_j; 1]`` (``G_j = [GA_j,
   basis column and ``H_j = dGt_j/dbeta - GA_j dJ_j/dbeta`` (rest joints move with identity).
 
 For a sparse map ``A`` these sums are taken over the rows of A first, so the cost scales with the non-zeros of A
-and of the skinning weights of the points A touches, times the depth of the tree.
+and of the skinning weights of the points A touches, times the depth of the tree. `make_map_plan` does all the
+parameter-independent bookkeeping once: the (joint k, row m) pairs where some descendant of k touches row m, a
+sparse matrix (pairs, skinning entries) that forms the subtree sums with one product, and, for ``sparse=True``,
+the CSR layout of the result (row pointers, sorted column indices and the position of every computed value), so
+`map_jacobian` only fills a preallocated data array.
+
+Caching (all per model object, invisible in results): the rest shape keeps the last identity / expression
+contribution of each basis group, so a call whose identity (or expression) coefficients equal the previous
+call's skips that matrix product; the keypoint plan and the all-vertex plan are built once; the rotation
+derivatives of a state are computed once per `LbsOutput` and shared by all Jacobians taken at it.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import threading
 import weakref
 
 import numpy as np
 import scipy.sparse as sp
 
-from tasks.body_model import BodyModel
-from tasks.rotations import euler_xyz_to_rotmat_derivative, rotvec_to_rotmat_derivative
+from tasks.body_model import ROT_AXIS_ANGLE, ROT_EULER_SCALE, BodyModel
+from tasks.rotations import _EPS_SKEW, _rodrigues_coefficients
 
 # ------------------------------------------------------------------------------------------ model structure
 
@@ -41,10 +51,22 @@ class _Structure:
     """Static, parameter-independent data derived from a model once (cached per model object)."""
 
     levels: tuple[np.ndarray, ...]  # joints of depth 1, 2, ... (tree order within a level)
-    groups: tuple[tuple[str, np.ndarray, np.ndarray, np.ndarray], ...]
-    # per basis group (name, vertex support (n,), compact basis (n*3, K) for the forward, param columns (K,))
+    groups: tuple[tuple, ...]
+    # per basis group (name, vertex support (n,), compact basis (n*3, K) for the forward, param columns (K,),
+    # basis columns (slice))
     joint_identity_nonzero: np.ndarray  # (Ks,) bool: identity column moves some joint
-    keypoint_plan: MapPlan | None
+    aa_joints: np.ndarray  # (Na,) axis-angle joints (root first if it is one)
+    aa_cols: np.ndarray  # (Na, 3) their parameter columns
+    aa_frames: np.ndarray  # (Na, 3, 3) F_j (identity for the root)
+    eu_joints: np.ndarray  # (Ne,) Euler + bone-scale joints
+    eu_cols: np.ndarray  # (Ne, 6) their rotation then scale parameter columns
+    eu_frames: np.ndarray  # (Ne, 3, 3) F_j
+    anc_ptr: np.ndarray  # (J + 1,) CSR pointers of the ancestors-or-self lists
+    anc_idx: np.ndarray  # (sum depth + J,) ancestors-or-self of each joint
+    trip_rank: np.ndarray  # (J, 2) rank of the joint's rotation / scale column triplet in column order, -1 if none
+    trip_col: np.ndarray  # (NT,) first parameter column of each triplet, by rank
+    memo: dict  # keypoint / vertex plans and the rest-shape memo
+    lock: threading.Lock
 
 
 _STRUCTURES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
@@ -54,8 +76,9 @@ def _structure(model: BodyModel) -> _Structure:
     s = _STRUCTURES.get(model)
     if s is not None:
         return s
-    depth = np.zeros(model.num_joints, dtype=np.int64)
-    for j in range(1, model.num_joints):
+    n_j = model.num_joints
+    depth = np.zeros(n_j, dtype=np.int64)
+    for j in range(1, n_j):
         depth[j] = depth[model.parents[j]] + 1
     levels = tuple(np.nonzero(depth == d)[0] for d in range(1, int(depth.max()) + 1))
     groups = []
@@ -72,11 +95,41 @@ def _structure(model: BodyModel) -> _Structure:
         support = np.nonzero(np.any(b != 0, axis=(1, 2)))[0]
         compact = np.ascontiguousarray(b[support]).reshape(support.size * 3, b.shape[2])
         groups.append((name, support, compact, np.arange(pcols.start, pcols.stop), cols))
+    jcols = model.joint_param_columns  # (J, 6)
+    aa = np.nonzero(model.rotation_kind == ROT_AXIS_ANGLE)[0]
+    aa_frames = model.joint_frames_rest[aa].copy()
+    aa_frames[aa == 0] = np.eye(3)  # the root rotates in model axes
+    eu = np.nonzero(model.rotation_kind == ROT_EULER_SCALE)[0]
+    anc_lists = []
+    for j in range(n_j):
+        chain = [j]
+        while model.parents[chain[-1]] >= 0:
+            chain.append(int(model.parents[chain[-1]]))
+        anc_lists.append(chain)
+    anc_ptr = np.concatenate([[0], np.cumsum([len(c) for c in anc_lists])]).astype(np.int64)
+    anc_idx = np.concatenate([np.asarray(c, dtype=np.int64) for c in anc_lists])
+    # column triplets (3 consecutive columns: a joint's rotation or its bone scales), ranked by column
+    starts = jcols[:, [0, 3]]  # (J, 2)
+    valid = starts >= 0
+    trip_col = np.sort(starts[valid])
+    trip_rank = -np.ones((n_j, 2), dtype=np.int64)
+    trip_rank[valid] = np.searchsorted(trip_col, starts[valid])
     s = _Structure(
         levels=levels,
         groups=tuple(groups),
         joint_identity_nonzero=np.any(model.joint_shapedirs != 0, axis=(0, 1)),
-        keypoint_plan=None,
+        aa_joints=aa,
+        aa_cols=jcols[aa, :3],
+        aa_frames=aa_frames,
+        eu_joints=eu,
+        eu_cols=jcols[eu],
+        eu_frames=model.joint_frames_rest[eu].copy(),
+        anc_ptr=anc_ptr,
+        anc_idx=anc_idx,
+        trip_rank=trip_rank,
+        trip_col=trip_col,
+        memo={},
+        lock=threading.Lock(),
     )
     _STRUCTURES[model] = s
     return s
@@ -87,7 +140,7 @@ def _structure(model: BodyModel) -> _Structure:
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class LbsOutput:
-    """Result of `forward`. World frame, metres."""
+    """Result of `forward`. World frame, metres. Arrays are read-only views shared with internal caches."""
 
     verts: np.ndarray
     """(V_out, 3) posed output vertices."""
@@ -101,7 +154,7 @@ class LbsOutput:
     params: np.ndarray
     """(P,) the packed parameters used."""
     verts_rest: np.ndarray
-    """(V, 3) internal vertices after identity and expression, rest pose."""
+    """(V, 3) internal vertices after identity and expression, rest pose (read-only)."""
     joints_rest: np.ndarray
     """(J, 3) rest joint centres at this identity."""
     local_linear: np.ndarray
@@ -110,24 +163,57 @@ class LbsOutput:
     """(J, 3, 3) GA_j, the accumulated linear part."""
     world_origin: np.ndarray
     """(J, 3) Gt_j, joint centres before translation."""
+    cache: dict = dataclasses.field(default_factory=dict, repr=False, compare=False)
+    """Derivative data shared by the Jacobians taken at this state (filled lazily; not part of the result)."""
+
+
+def _rest_verts(model: BodyModel, params: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Read-only rest vertices (V, 3) and their transpose (3, V), and fresh joints (J, 3).
+
+    Memoised per model: the last result, and the last contribution of each basis group (so a call that changes
+    only the expression reuses the identity products); see the module docstring."""
+    s = _structure(model)
+    sl = model.param_slices
+    beta = params[sl["body_identity"].start : sl["face_identity"].stop]  # (Ks,)
+    joints = model.joints_template + model.joint_shapedirs @ beta  # (J, 3, Ks) @ (Ks,) -> (J, 3)
+    coeffs = params[sl["body_identity"].start : sl["face_expression"].stop]
+    key = coeffs.tobytes()
+    hit = s.memo.get("rest")
+    if hit is not None and hit[0] == key:
+        return hit[1], hit[2], joints
+    verts = model.verts_template.copy()
+    for name, support, compact, _, _ in s.groups:
+        c = params[sl[name]]
+        if not np.any(c):
+            continue
+        gkey = c.tobytes()
+        ghit = s.memo.get(("rest", name))
+        if ghit is not None and ghit[0] == gkey:
+            contrib = ghit[1]
+        else:
+            contrib = (compact @ c).reshape(-1, 3)  # (n*3, K) @ (K,) -> (n, 3)
+            s.memo[("rest", name)] = (gkey, contrib)  # one tuple: atomic replacement
+        if support.size == verts.shape[0]:
+            verts += contrib
+        else:
+            verts[support] += contrib
+    verts_t = np.ascontiguousarray(verts.T)
+    verts.setflags(write=False)
+    verts_t.setflags(write=False)
+    s.memo["rest"] = (key, verts, verts_t)
+    return verts, verts_t, joints
 
 
 def rest_shape(model: BodyModel, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Internal vertices (V, 3) and joint centres (J, 3) at rest pose for the identity/expression in `params`."""
-    blocks = model.unpack_params(params)
-    beta = np.concatenate([blocks["body_identity"], blocks["face_identity"]])  # (Ks,)
-    coeffs = {
-        "body_identity": blocks["body_identity"],
-        "face_identity": blocks["face_identity"],
-        "face_expression": blocks["face_expression"],
-    }
-    verts = model.verts_template.copy()
-    for name, support, compact, _, _ in _structure(model).groups:
-        c = coeffs[name]
-        if np.any(c != 0):
-            verts[support] += (compact @ c).reshape(-1, 3)  # (n*3, K) @ (K,) -> (n, 3)
-    joints = model.joints_template + model.joint_shapedirs @ beta  # (J, 3, Ks) @ (Ks,) -> (J, 3)
-    return verts, joints
+    """Internal vertices (V, 3) and joint centres (J, 3) at rest pose for the identity/expression in `params`.
+
+    Repeated calls with unchanged identity (or expression) coefficients reuse the previous basis product.
+    """
+    params = np.asarray(params, dtype=np.float64)
+    if params.shape != (model.num_params,):
+        model.unpack_params(params)  # raises the shape error
+    verts, _, joints = _rest_verts(model, params)
+    return verts.copy(), joints
 
 
 def _check_scales(model: BodyModel, blocks: dict[str, np.ndarray]) -> None:
@@ -137,40 +223,92 @@ def _check_scales(model: BodyModel, blocks: dict[str, np.ndarray]) -> None:
             raise ValueError(f"params: block {name!r} has a bone scale {s.min():.3g}, expected scales > 0")
 
 
+def _rodrigues(r: np.ndarray, with_derivative: bool):
+    """R (n, 3, 3) and optionally dR (n, 3, 3, 3) of rotation vectors r (n, 3); the formulas of
+    `tasks.rotations.rotvec_to_rotmat_derivative` without its generic batching (R = I + a K + b K^2)."""
+    theta2 = np.einsum("ni,ni->n", r, r)
+    coef = _rodrigues_coefficients(theta2, with_derivative)
+    a, b = coef[0], coef[1]
+    n = r.shape[0]
+    k = np.zeros((n, 9))
+    k[:, 1], k[:, 2], k[:, 3] = -r[:, 2], r[:, 1], r[:, 2]
+    k[:, 5], k[:, 6], k[:, 7] = -r[:, 0], -r[:, 1], r[:, 0]
+    k = k.reshape(n, 3, 3)  # [r]_x
+    eye = np.eye(3)
+    k2 = r[:, :, None] * r[:, None, :] - theta2[:, None, None] * eye  # [r]_x^2 = r r^T - |r|^2 I
+    rot = eye + a[:, None, None] * k + b[:, None, None] * k2
+    if not with_derivative:
+        return rot, None
+    da, db = coef[2], coef[3]
+    # E_c K + K E_c = r e_c^T + e_c r^T - 2 r_c I, indexed [n, c, i, j]
+    sym = (
+        r[:, None, :, None] * eye[None, :, None, :]
+        + eye[None, :, :, None] * r[:, None, None, :]
+        - 2.0 * r[:, :, None, None] * eye[None, None]
+    )
+    # dR/dr_c = (a'/t) r_c K + a E_c + (b'/t) r_c K^2 + b (E_c K + K E_c)
+    d = (
+        (da[:, None] * r)[:, :, None, None] * k[:, None]
+        + a[:, None, None, None] * _EPS_SKEW[None]
+        + (db[:, None] * r)[:, :, None, None] * k2[:, None]
+        + b[:, None, None, None] * sym
+    )
+    return rot, d
+
+
+def _axis_matrices(c: np.ndarray, s: np.ndarray, with_derivative: bool):
+    """R_x, R_y, R_z (each (n, 3, 3)) of cosines / sines (n, 3) and optionally their angle derivatives."""
+    n = c.shape[0]
+    m = np.zeros((6 if with_derivative else 3, n, 9))
+    cx, cy, cz, sx, sy, sz = c[:, 0], c[:, 1], c[:, 2], s[:, 0], s[:, 1], s[:, 2]
+    m[0, :, 0] = 1.0
+    m[0, :, 4], m[0, :, 5], m[0, :, 7], m[0, :, 8] = cx, -sx, sx, cx
+    m[1, :, 4] = 1.0
+    m[1, :, 0], m[1, :, 2], m[1, :, 6], m[1, :, 8] = cy, sy, -sy, cy
+    m[2, :, 8] = 1.0
+    m[2, :, 0], m[2, :, 1], m[2, :, 3], m[2, :, 4] = cz, -sz, sz, cz
+    if with_derivative:
+        m[3, :, 4], m[3, :, 5], m[3, :, 7], m[3, :, 8] = -sx, -cx, cx, -sx
+        m[4, :, 0], m[4, :, 2], m[4, :, 6], m[4, :, 8] = -sy, cy, -cy, -sy
+        m[5, :, 0], m[5, :, 1], m[5, :, 3], m[5, :, 4] = -sz, -cz, cz, -sz
+    return m.reshape(-1, n, 3, 3)
+
+
 def local_linear_parts(model: BodyModel, params: np.ndarray, with_derivative: bool = False):
     """Local linear parts A_j (J, 3, 3) and, optionally, dA (J, 6, 3, 3): d A_j / d q_jc for the joint's three
     rotation parameters then three bone scales (zero where the joint has no such parameter)."""
-    blocks = model.unpack_params(params)
-    _check_scales(model, blocks)
+    params = np.asarray(params, dtype=np.float64)
+    if params.shape != (model.num_params,):
+        model.unpack_params(params)  # raises the shape error
+    s = _structure(model)
     n_j = model.num_joints
-    a_loc = np.broadcast_to(np.eye(3), (n_j, 3, 3)).copy()
+    a_loc = np.empty((n_j, 3, 3))
+    a_loc[:] = np.eye(3)
     d_loc = np.zeros((n_j, 6, 3, 3)) if with_derivative else None
-    f = model.joint_frames_rest
-    # root: global rotation in model axes
-    r0, dr0 = rotvec_to_rotmat_derivative(blocks["global_rotation"])
-    a_loc[0] = r0
-    if with_derivative:
-        d_loc[0, :3] = dr0
-    body = model.block_joints("body_pose")
-    if body.size:
-        r, dr = rotvec_to_rotmat_derivative(blocks["body_pose"])  # (n, 3, 3), (n, 3, 3, 3)
-        fb = f[body]
-        a_loc[body] = fb @ r @ np.swapaxes(fb, 1, 2)  # F R F^T
+    if s.aa_joints.size:
+        r, dr = _rodrigues(params[s.aa_cols], with_derivative)  # (n, 3, 3), (n, 3, 3, 3)
+        f = s.aa_frames
+        ft = np.swapaxes(f, 1, 2)
+        a_loc[s.aa_joints] = f @ r @ ft  # F R F^T
         if with_derivative:
-            d_loc[body, :3] = fb[:, None] @ dr @ np.swapaxes(fb, 1, 2)[:, None]
-    for pose_name, scale_name in (("hand_left_pose", "hand_left_scale"), ("hand_right_pose", "hand_right_scale")):
-        hj = model.block_joints(pose_name)
-        if not hj.size:
-            continue
-        r, dr = euler_xyz_to_rotmat_derivative(blocks[pose_name])  # (n, 3, 3), (n, 3, 3, 3)
-        s = blocks[scale_name]  # (n, 3)
-        fh, fht = f[hj], np.swapaxes(f[hj], 1, 2)
-        a_loc[hj] = fh @ (r * s[:, None, :]) @ fht  # F R diag(s) F^T
+            d_loc[s.aa_joints, :3] = f[:, None] @ dr @ ft[:, None]
+    if s.eu_joints.size:
+        scale = params[s.eu_cols[:, 3:]]  # (n, 3)
+        if scale.min() <= 0:
+            _check_scales(model, model.unpack_params(params))
+        ang = params[s.eu_cols[:, :3]]
+        m = _axis_matrices(np.cos(ang), np.sin(ang), with_derivative)  # (3 or 6, n, 3, 3)
+        ryz = m[1] @ m[2]
+        r = m[0] @ ryz  # R_x R_y R_z
+        f = s.eu_frames
+        ft = np.swapaxes(f, 1, 2)
+        a_loc[s.eu_joints] = f @ (r * scale[:, None, :]) @ ft  # F R diag(s) F^T
         if with_derivative:
-            d_loc[hj, :3] = fh[:, None] @ (dr * s[:, None, None, :]) @ fht[:, None]
-            eye = np.eye(3)
+            rx = m[0]
+            dr = np.stack([m[3] @ ryz, rx @ m[4] @ m[2], rx @ m[1] @ m[5]], axis=1)  # (n, 3, 3, 3)
+            d_loc[s.eu_joints, :3] = f[:, None] @ (dr * scale[:, None, None, :]) @ ft[:, None]
             # d/ds_c: F R E_cc F^T ; (R E_cc)[a, b] = R[a, c] delta_bc
-            d_loc[hj, 3:] = fh[:, None] @ (r[:, None, :, :] * eye[None, :, None, :]) @ fht[:, None]
+            d_loc[s.eu_joints, 3:] = f[:, None] @ (r[:, None, :, :] * np.eye(3)[None, :, None, :]) @ ft[:, None]
     return a_loc, d_loc
 
 
@@ -184,23 +322,36 @@ def kinematic_chain(model: BodyModel, local_linear: np.ndarray, joints_rest: np.
     for lev in _structure(model).levels:
         p = par[lev]
         ga[lev] = ga[p] @ local_linear[lev]  # (n, 3, 3)
-        gt[lev] = gt[p] + np.einsum("nab,nb->na", ga[p], joints_rest[lev] - joints_rest[p])
+        gt[lev] = gt[p] + (ga[p] @ (joints_rest[lev] - joints_rest[p])[:, :, None])[:, :, 0]
     return ga, gt
 
 
 def forward(model: BodyModel, params: np.ndarray) -> LbsOutput:
     """Posed vertices, joints and keypoints of `model` for packed `params` (P,)."""
-    params = np.asarray(params, dtype=np.float64)
-    verts_rest, joints_rest = rest_shape(model, params)
+    params = np.array(params, dtype=np.float64)  # a private copy: the output refers to it
+    if params.shape != (model.num_params,):
+        model.unpack_params(params)  # raises the shape error
+    params.setflags(write=False)
+    verts_rest, verts_rest_t, joints_rest = _rest_verts(model, params)
     a_loc, _ = local_linear_parts(model, params)
     ga, gt = kinematic_chain(model, a_loc, joints_rest)
     trans = params[model.param_slices["translation"]]
-    # skinning transform T_j = [GA_j, Gt_j - GA_j J_j], blended per vertex: (V, J) @ (J, 12) -> (V, 12)
-    t_off = gt - np.einsum("jab,jb->ja", ga, joints_rest)
-    blended = model.skinning_weights @ np.concatenate([ga.reshape(-1, 9), t_off], axis=1)
-    verts = np.einsum("vab,vb->va", blended[:, :9].reshape(-1, 3, 3), verts_rest) + blended[:, 9:] + trans
+    # skinning transform T_j = [GA_j, Gt_j - GA_j J_j]; tj[j, 3b + a] = GA_j[a, b], tj[j, 9 + a] = offset
+    tj = np.empty((model.num_joints, 12))
+    tj[:, :9] = np.swapaxes(ga, 1, 2).reshape(-1, 9)
+    tj[:, 9:] = gt - (ga @ joints_rest[:, :, None])[:, :, 0]
+    # blended transforms, transposed so that each coefficient is a contiguous row: (12, V)
+    bt = (model.skinning_weights @ tj).T.copy()  # ((V, J) @ (J, 12)).T
+    # v[a] = sum_b T[a, b] p[b] + T[a, 3] + t[a], on (3, V) row blocks
+    verts_t = bt[9:12]
+    verts_t += trans[:, None]
+    verts_t += bt[0:3] * verts_rest_t[0]
+    verts_t += bt[3:6] * verts_rest_t[1]
+    verts_t += bt[6:9] * verts_rest_t[2]
     if model.blend is not None:
-        verts = model.blend @ verts  # (V_out, V) @ (V, 3)
+        verts = model.blend @ verts_t.T  # (V_out, V) @ (V, 3)
+    else:
+        verts = np.ascontiguousarray(verts_t.T)
     joints = gt + trans
     transforms = np.zeros((model.num_joints, 4, 4))
     transforms[:, :3, :3] = ga
@@ -236,10 +387,15 @@ class MapPlan:
     w_row: np.ndarray  # (E,) skinning entries of the used points: point index in [0, U)
     w_joint: np.ndarray  # (E,) joint of the entry
     w_value: np.ndarray  # (E,) weight
-    t_entry: np.ndarray  # (T,) triples (row m, point u, entry e): entry index
-    t_key: np.ndarray  # (T,) joint * M + m
-    t_coef: np.ndarray  # (T,) a_mu * w_e
-    groups: tuple  # (name, point idx (n,), A columns (M, n) CSR, rows touched (R,), basis (n, 3, K), pcols, is_id)
+    w_points: sp.csr_array  # (U, J) skinning weights of the used points
+    pair_joint: np.ndarray  # (Q,) joint k of each (joint, row) pair, sorted by joint then row
+    pair_row: np.ndarray  # (Q,) row m
+    pair_weight: np.ndarray  # (Q,) sum_{u, j in desc(k)} A_mu w_uj
+    pair_map: sp.csr_array  # (Q, E) entry (q, e): A_mu w_e summed over e's joint in desc(k_q), u = point of e
+    joint_chunks: tuple  # per joint with parameters: (k, pair start, pair stop, parameter columns (n,))
+    groups: tuple  # (name, point idx (n,), A columns (R, n) CSR, rows (R,), basis (n, 3, K), pcols, basis slice,
+    # joint term?, (A W) rows (R, J) CSR)
+    cache: dict = dataclasses.field(default_factory=dict, repr=False, compare=False)  # lazily: the CSR layout
 
 
 def _expand_ragged(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
@@ -280,9 +436,10 @@ def make_map_plan(model: BodyModel, a: sp.sparray | sp.spmatrix, space: str = "o
     used = np.unique(a.indices)
     vert_used = used[used < n_v]
     joint_used = used[used >= n_v] - n_v
+    n_u = used.size
     pos = np.full(n_v + n_j, -1, dtype=np.int64)
-    pos[used] = np.arange(used.size)
-    a_c = sp.csr_array((a.data, pos[a.indices], a.indptr), shape=(m_rows, used.size))
+    pos[used] = np.arange(n_u)
+    a_c = sp.csr_array((a.data, pos[a.indices], a.indptr), shape=(m_rows, n_u))
     # skinning rows of the used points: internal vertices then joint centres (weight 1 on their joint)
     w = model.skinning_weights
     wv = w[vert_used] if vert_used.size else sp.csr_array((0, n_j))
@@ -293,6 +450,8 @@ def make_map_plan(model: BodyModel, a: sp.sparray | sp.spmatrix, space: str = "o
     w_joint = np.concatenate([wv.indices.astype(np.int64), joint_used])
     w_value = np.concatenate([wv.data, np.ones(joint_used.size)])
     w_ptr = np.concatenate([[0], np.cumsum(np.concatenate([counts_v, np.ones(joint_used.size, np.int64)]))])
+    n_e = w_joint.size
+    w_points = sp.csr_array((w_value, w_joint, w_ptr), shape=(n_u, n_j))
     # triples (m, u, e) for A_mu != 0 and e in the skinning row of u
     coo_rows = np.repeat(np.arange(m_rows), np.diff(a_c.indptr))
     u = a_c.indices
@@ -300,23 +459,43 @@ def make_map_plan(model: BodyModel, a: sp.sparray | sp.spmatrix, space: str = "o
     t_entry = _expand_ragged(w_ptr[u], cnt)
     t_m = np.repeat(coo_rows, cnt)
     t_coef = np.repeat(a_c.data, cnt) * w_value[t_entry]
-    t_key = w_joint[t_entry] * m_rows + t_m
+    t_joint = w_joint[t_entry]
+    # links (triple, ancestor-or-self k of its joint) -> pairs (k, m), sorted by k then m
+    s = _structure(model)
+    n_anc = s.anc_ptr[t_joint + 1] - s.anc_ptr[t_joint]
+    l_joint = s.anc_idx[_expand_ragged(s.anc_ptr[t_joint], n_anc)]
+    l_triple = np.repeat(np.arange(t_m.size), n_anc)
+    pair_key, l_pair = np.unique(l_joint * m_rows + t_m[l_triple], return_inverse=True)
+    pair_joint, pair_row = pair_key // m_rows, pair_key % m_rows
+    n_q = pair_key.size
+    pair_map = sp.csr_array(
+        sp.coo_array((t_coef[l_triple], (l_pair.ravel(), t_entry[l_triple])), shape=(n_q, n_e)).tocsr()
+    )
+    pair_weight = np.asarray(pair_map.sum(axis=1)).ravel()
+    bounds = np.searchsorted(pair_joint, np.arange(n_j + 1))
+    cols = model.joint_param_columns
+    chunks = []
+    for k in range(n_j):
+        dofs = np.nonzero(cols[k] >= 0)[0]
+        if dofs.size and bounds[k + 1] > bounds[k]:
+            chunks.append((k, int(bounds[k]), int(bounds[k + 1]), cols[k, dofs]))
+    # (A W)_mj, for the identity joint term
+    aw = sp.csr_array(sp.coo_array((t_coef, (t_m, t_joint)), shape=(m_rows, n_j)).tocsr())
     # identity / expression groups restricted to points with a non-zero basis
     groups = []
-    structure = _structure(model)
-    for name, support, _, pcols, cols in structure.groups:
+    for name, support, _, pcols, bcols in s.groups:
         in_support = np.zeros(n_v, dtype=bool)
         in_support[support] = True
         is_identity = name != "face_expression"
         pts = np.nonzero(in_support[vert_used])[0]
-        basis_v = model.shapedirs[vert_used[pts], :, cols] if is_identity else model.exprdirs[vert_used[pts]]
+        basis_v = model.shapedirs[vert_used[pts], :, bcols] if is_identity else model.exprdirs[vert_used[pts]]
         if is_identity and joint_used.size:
-            jb = model.joint_shapedirs[joint_used][:, :, cols]
+            jb = model.joint_shapedirs[joint_used][:, :, bcols]
             jpts = np.nonzero(np.any(jb != 0, axis=(1, 2)))[0]
             pts = np.concatenate([pts, vert_used.size + jpts])
             basis_v = np.concatenate([basis_v, jb[jpts]], axis=0)
         sub = a_c[:, pts] if pts.size else sp.csr_array((m_rows, 0))
-        joint_term = is_identity and bool(np.any(structure.joint_identity_nonzero[cols]))
+        joint_term = is_identity and bool(np.any(s.joint_identity_nonzero[bcols]))
         if joint_term:
             rows = np.arange(m_rows)
         else:
@@ -327,12 +506,13 @@ def make_map_plan(model: BodyModel, a: sp.sparray | sp.spmatrix, space: str = "o
             (
                 name,
                 pts,
-                sub[rows],
+                sp.csr_array(sub[rows]),
                 rows,
                 np.ascontiguousarray(basis_v),
                 pcols,
-                slice(cols.start, cols.stop) if is_identity else None,
+                slice(bcols.start, bcols.stop) if is_identity else None,
                 joint_term,
+                sp.csr_array(aw[rows]) if joint_term else None,
             )
         )
     return MapPlan(
@@ -344,19 +524,91 @@ def make_map_plan(model: BodyModel, a: sp.sparray | sp.spmatrix, space: str = "o
         w_row=w_row,
         w_joint=w_joint,
         w_value=w_value,
-        t_entry=t_entry,
-        t_key=t_key,
-        t_coef=t_coef,
+        w_points=w_points,
+        pair_joint=pair_joint,
+        pair_row=pair_row,
+        pair_weight=pair_weight,
+        pair_map=pair_map,
+        joint_chunks=tuple(chunks),
         groups=tuple(groups),
     )
 
 
+def _sparse_layout(model: BodyModel, plan: MapPlan):
+    """CSR layout of the (3M, P) Jacobian: (indptr, indices, translation positions (Mt, 3) and rows (Mt,),
+    per joint chunk positions (q, n, 3), per group positions (R, 3, K)), cached in the plan.
+
+    Row 3m + a holds, in column order: the translation column a (if row m sums to non-zero), the column triplets
+    of the joints whose subtree touches row m (ranked by column), then the identity / expression columns.
+    """
+    hit = plan.cache.get("layout")
+    if hit is not None:
+        return hit
+    s = _structure(model)
+    m_rows = plan.num_rows
+    n_t = s.trip_col.size
+    with_dofs = np.zeros(model.num_joints, dtype=bool)
+    for k, _, _, _ in plan.joint_chunks:
+        with_dofs[k] = True
+    # pattern (M, NT): triplet t present in row m
+    pattern = np.zeros((m_rows, max(n_t, 1)), dtype=bool)
+    qsel = with_dofs[plan.pair_joint]
+    for side in (0, 1):
+        rank = s.trip_rank[plan.pair_joint, side]
+        ok = qsel & (rank >= 0)
+        pattern[plan.pair_row[ok], rank[ok]] = True
+    n_trip = pattern.sum(axis=1)  # (M,)
+    within = np.cumsum(pattern, axis=1) - 1  # (M, NT) index of the triplet within its row
+    tr = (plan.row_sum != 0).astype(np.int64)  # (M,)
+    in_group = []
+    g_total = np.zeros(m_rows, dtype=np.int64)
+    for g in plan.groups:
+        mask = np.zeros(m_rows, dtype=np.int64)
+        mask[g[3]] = 1
+        in_group.append(g_total.copy())  # offset of this group's columns within the row's group part
+        g_total += mask * g[5].size
+    length = tr + 3 * n_trip + g_total  # (M,) entries per row 3m + a
+    first = 3 * np.concatenate([[0], np.cumsum(length)[:-1]])  # (M,) start of row 3m
+    indptr = np.concatenate([[0], np.cumsum(np.repeat(length, 3))])
+    nnz = int(indptr[-1])
+    idx_dtype = np.int32 if nnz < 2**31 - 1 else np.int64
+    indptr = indptr.astype(idx_dtype)
+    indices = np.empty(nnz, dtype=idx_dtype)
+    a3 = np.arange(3)
+    # translation
+    mt = np.nonzero(tr)[0]
+    pos_tr = first[mt, None] + a3 * length[mt, None]  # (Mt, 3)
+    indices[pos_tr] = model.param_slices["translation"].start + a3
+    # joint chunks
+    chunk_pos = []
+    for k, q0, q1, pcols in plan.joint_chunks:
+        ms = plan.pair_row[q0:q1]
+        slot = np.empty((ms.size, pcols.size), dtype=np.int64)  # (q, n) offset within the row
+        for side in range(pcols.size // 3):
+            r = within[ms, s.trip_rank[k, side]]
+            slot[:, 3 * side : 3 * side + 3] = 3 * r[:, None] + a3
+        p = (first[ms] + tr[ms])[:, None, None] + slot[:, :, None] + a3 * length[ms][:, None, None]  # (q, n, 3)
+        indices[p] = pcols[None, :, None]
+        chunk_pos.append(p)
+    # identity / expression groups
+    group_pos = []
+    for g, goff in zip(plan.groups, in_group):
+        rows, pcols = g[3], g[5]
+        base = first[rows] + tr[rows] + 3 * n_trip[rows] + goff[rows]  # (R,)
+        p = base[:, None, None] + a3[None, :, None] * length[rows][:, None, None] + np.arange(pcols.size)
+        indices[p] = pcols[None, None, :]
+        group_pos.append(p)
+    layout = (indptr, indices, pos_tr, mt, tuple(chunk_pos), tuple(group_pos))
+    plan.cache["layout"] = layout
+    return layout
+
+
 def keypoint_plan(model: BodyModel) -> MapPlan:
     """The (cached) plan of the model's keypoint regressor."""
-    s = _structure(model)
-    if s.keypoint_plan is None:
-        object.__setattr__(s, "keypoint_plan", make_map_plan(model, model.keypoint_regressor, "output"))
-    return s.keypoint_plan
+    memo = _structure(model).memo
+    if "keypoint_plan" not in memo:
+        memo["keypoint_plan"] = make_map_plan(model, model.keypoint_regressor, "output")
+    return memo["keypoint_plan"]
 
 
 def _identity_joint_terms(model: BodyModel, out: LbsOutput) -> np.ndarray:
@@ -372,99 +624,72 @@ def _identity_joint_terms(model: BodyModel, out: LbsOutput) -> np.ndarray:
     return dgt - ga @ jsd
 
 
+def _pose_derivatives(model: BodyModel, out: LbsOutput) -> np.ndarray:
+    """M_kc = GA_p(k) (dA_kc) GA_k^-1, (J, 6, 3, 3), computed once per state."""
+    m_kc = out.cache.get("m_kc")
+    if m_kc is None:
+        _, d_loc = local_linear_parts(model, out.params, with_derivative=True)
+        ga = out.world_linear
+        ga_par = np.concatenate([np.eye(3)[None], ga[model.parents[1:]]], axis=0)  # the root's parent part is I
+        m_kc = ga_par[:, None] @ d_loc @ np.linalg.inv(ga)[:, None]
+        out.cache["m_kc"] = m_kc
+    return m_kc
+
+
 def map_jacobian(model: BodyModel, out: LbsOutput, plan: MapPlan, sparse: bool = False):
     """Jacobian of ``A @ points`` w.r.t. the packed parameters, at the state `out`.
 
-    Returns (M, 3, P) float64 dense, or, with ``sparse=True``, a (3M, P) CSR array (row 3m + xyz).
+    Returns (M, 3, P) float64 dense, or, with ``sparse=True``, a (3M, P) CSR array (row 3m + xyz) with sorted
+    column indices; its pattern is structural (fixed by the plan), so it may hold explicit zeros.
     """
     n_j, m_rows, n_p = model.num_joints, plan.num_rows, model.num_params
     ga, gt, jr = out.world_linear, out.world_origin, out.joints_rest
-    _, d_loc = local_linear_parts(model, out.params, with_derivative=True)
-    # M_kc = GA_p (dA_kc) GA_k^-1, (J, 6, 3, 3); the root's parent part is the identity
-    ga_par = np.concatenate([np.eye(3)[None], ga[model.parents[1:]]], axis=0)
-    m_kc = ga_par[:, None] @ d_loc @ np.linalg.inv(ga)[:, None]
+    m_kc = _pose_derivatives(model, out)
     # points moved by each of their joints: x_e = GA_j (p_u - J_j) + Gt_j, (E, 3)
     pts = np.concatenate([out.verts_rest[plan.vert_used], jr[plan.joint_used]], axis=0)
-    x_e = np.einsum("eab,eb->ea", ga[plan.w_joint], pts[plan.w_row] - jr[plan.w_joint]) + gt[plan.w_joint]
-    # Y[c, j, m] = sum_u A_mu w_uj x_uj[c] (c = 0..2), Y[3] = sum_u A_mu w_uj, Y[4] = sum |A_mu| w_uj
-    size = n_j * m_rows
-    xt = x_e[plan.t_entry]
-    y = np.stack(
-        [np.bincount(plan.t_key, plan.t_coef * xt[:, c], minlength=size) for c in range(3)]
-        + [
-            np.bincount(plan.t_key, plan.t_coef, minlength=size),
-            np.bincount(plan.t_key, np.abs(plan.t_coef), minlength=size),
-        ]
-    ).reshape(5, n_j, m_rows)
-    y_direct = y[3].copy()  # (J, M) (A W)_mj, for the identity joint term
-    for j in range(n_j - 1, 0, -1):  # subtree sums: R_k = sum_{j in desc(k)} Y_j
-        y[:, model.parents[j]] += y[:, j]
-    # d[k, m] = R_mk - Q_mk Gt_k, (J, M, 3)
-    d = np.moveaxis(y[:3], 0, -1) - y[3][:, :, None] * gt[:, None, :]
-    cols = model.joint_param_columns  # (J, 6)
-    rows_out, cols_out, vals_out = [], [], []
+    wj = plan.w_joint
+    x_e = (ga[wj] @ (pts[plan.w_row] - jr[wj])[:, :, None])[:, :, 0] + gt[wj]
+    # d_q = sum_{u, j in desc(k)} A_mu w_uj x_uj - (sum A_mu w_uj) Gt_k for pairs q = (k, m), (Q, 3)
+    d = plan.pair_map @ x_e - plan.pair_weight[:, None] * gt[plan.pair_joint]
+    layout = _sparse_layout(model, plan) if sparse else None
     if sparse:
-        jac = None
+        indptr, indices, pos_tr, mt, chunk_pos, group_pos = layout
+        data = np.empty(indices.size)
+        data[pos_tr] = plan.row_sum[mt, None]
     else:
         jac = np.zeros((m_rows, 3, n_p))
-    # translation
-    tsl = model.param_slices["translation"]
-    if sparse:
-        nzr = np.nonzero(plan.row_sum)[0]
-        rows_out.append((3 * nzr[:, None] + np.arange(3)).ravel())
-        cols_out.append(np.tile(np.arange(tsl.start, tsl.stop), nzr.size))
-        vals_out.append(np.repeat(plan.row_sum[nzr], 3))
-    else:
+        tsl = model.param_slices["translation"]
         jac[:, np.arange(3), tsl.start + np.arange(3)] = plan.row_sum[:, None]
-    # rotations and bone scales, joint by joint
-    for k in range(n_j):
-        dofs = np.nonzero(cols[k] >= 0)[0]
-        if not dofs.size:
-            continue
-        mk = m_kc[k, dofs]  # (n, 3, 3)
+    # rotations and bone scales, joint by joint: v[q, c, a] = sum_b M_kc[a, b] d_q[b]
+    for i, (k, q0, q1, pcols) in enumerate(plan.joint_chunks):
+        n = pcols.size
+        mk = m_kc[k, :n].reshape(3 * n, 3)  # (n * 3a, 3b)
+        v = (d[q0:q1] @ mk.T).reshape(q1 - q0, n, 3)
         if sparse:
-            ms = np.nonzero(y[4, k] > 0)[0]
-            if not ms.size:
-                continue
-            v = np.einsum("nab,mb->man", mk, d[k, ms])  # (m, 3, n)
-            rows_out.append(np.repeat(3 * ms[:, None] + np.arange(3), dofs.size, axis=1).ravel())
-            cols_out.append(np.tile(cols[k, dofs], 3 * ms.size))
-            vals_out.append(v.ravel())
+            data[chunk_pos[i]] = v
         else:
-            jac[:, :, cols[k, dofs]] = np.einsum("nab,mb->man", mk, d[k])
+            jac[plan.pair_row[q0:q1, None], :, pcols[None, :]] = v
     # identity and expression
     h = None
-    blended = None
     if plan.groups:
-        wu = sp.csr_array(
-            (
-                plan.w_value,
-                plan.w_joint,
-                np.concatenate([[0], np.cumsum(np.bincount(plan.w_row, minlength=pts.shape[0]))]),
-            ),
-            shape=(pts.shape[0], n_j),
-        )
-        blended = (wu @ ga.reshape(n_j, 9)).reshape(-1, 3, 3)  # (U, 3, 3) sum_j w_uj GA_j
-    for _name, gpts, sub, rows, basis, pcols, idcols, joint_term in plan.groups:
+        blended = (plan.w_points @ ga.reshape(n_j, 9)).reshape(-1, 3, 3)  # (U, 3, 3) sum_j w_uj GA_j
+    for i, (_name, gpts, sub, rows, basis, pcols, idcols, joint_term, aw_rows) in enumerate(plan.groups):
         n_k = pcols.size
-        moved = np.einsum("nab,nbk->nak", blended[gpts], basis).reshape(gpts.size, 3 * n_k)  # (n, 3K)
+        moved = (blended[gpts] @ basis).reshape(gpts.size, 3 * n_k)  # (n, 3, 3) @ (n, 3, K) -> (n, 3K)
         block = sub @ moved  # (R, 3K)
         if joint_term:
             if h is None:
                 h = _identity_joint_terms(model, out)  # (J, 3, Ks)
-            block = block + y_direct[:, rows].T @ h[:, :, idcols].reshape(n_j, 3 * n_k)
+            block += aw_rows @ h[:, :, idcols].reshape(n_j, 3 * n_k)  # (R, J) @ (J, 3K)
         if sparse:
-            rows_out.append(np.repeat(3 * rows[:, None] + np.arange(3), n_k, axis=1).ravel())
-            cols_out.append(np.tile(pcols, 3 * rows.size))
-            vals_out.append(block.ravel())
+            data[group_pos[i]] = block.reshape(rows.size, 3, n_k)
         else:
             jac[rows[:, None], :, pcols[None, :]] = np.swapaxes(block.reshape(rows.size, 3, n_k), 1, 2)
     if not sparse:
         return jac
-    r = np.concatenate(rows_out) if rows_out else np.zeros(0, np.int64)
-    c = np.concatenate(cols_out) if cols_out else np.zeros(0, np.int64)
-    v = np.concatenate(vals_out) if vals_out else np.zeros(0)
-    return sp.csr_array((v, (r, c)), shape=(3 * m_rows, n_p))
+    result = sp.csr_array((data, indices, indptr), shape=(3 * m_rows, n_p), copy=False)
+    result.has_sorted_indices = True
+    return result
 
 
 def linear_map_jacobian(
@@ -480,13 +705,25 @@ def keypoint_jacobian(model: BodyModel, out: LbsOutput) -> np.ndarray:
 
 
 def vertex_jacobian(model: BodyModel, out: LbsOutput, vertex_ids: np.ndarray | None = None, sparse: bool = True):
-    """Jacobian of the posed output vertices `vertex_ids` (default: all): CSR (3M, P) or dense (M, 3, P)."""
+    """Jacobian of the posed output vertices `vertex_ids` (default: all): CSR (3M, P) or dense (M, 3, P).
+
+    The plan of the last `vertex_ids` (and of all vertices) is cached per model.
+    """
     n_out = model.num_verts_out
     ids = np.arange(n_out) if vertex_ids is None else np.asarray(vertex_ids, dtype=np.int64)
     if ids.size and (ids.min() < 0 or ids.max() >= n_out):
         raise ValueError(f"vertex_ids: values in [{ids.min()}, {ids.max()}], expected in [0, {n_out})")
-    a = sp.csr_array((np.ones(ids.size), (np.arange(ids.size), ids)), shape=(ids.size, n_out))
-    return linear_map_jacobian(model, out, a, "output", sparse=sparse)
+    memo = _structure(model).memo
+    slot = "vertex_plan_all" if vertex_ids is None else "vertex_plan_ids"
+    key = b"" if vertex_ids is None else ids.tobytes()
+    hit = memo.get(slot)
+    if hit is not None and hit[0] == key:
+        plan = hit[1]
+    else:
+        a = sp.csr_array((np.ones(ids.size), (np.arange(ids.size), ids)), shape=(ids.size, n_out))
+        plan = make_map_plan(model, a, "output")
+        memo[slot] = (key, plan)
+    return map_jacobian(model, out, plan, sparse=sparse)
 
 
 __all__ = [
