@@ -71,11 +71,12 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--validate", metavar="CFG.yaml", help="check a config file")
     g.add_argument("--schema", action="store_true", help="print the JSON schema of the config")
 
-    p = sub.add_parser("export", help="write a stage's results (keypoints3d.npz) to a directory")
+    p = sub.add_parser("export", help="write a stage's results (keypoints3d.npz, meshes) to a directory")
     p.add_argument("work")
-    p.add_argument("--stage", required=True)
+    p.add_argument("--stage", required=True, help="stage name; fit_icp = its last pass, fit_icp:1 = the first")
     p.add_argument("--key", help="instance key (default: the most recently run instance)")
-    p.add_argument("--out", required=True)
+    p.add_argument("--format", dest="mesh_format", default="ply", choices=("ply", "obj"), help="mesh format")
+    p.add_argument("--out", help="output directory (default: WORK/results/<stage>)")
 
     p = sub.add_parser("check", help="scan a sequence directory and report what was found")
     p.add_argument("seq")
@@ -157,8 +158,8 @@ def _dispatch(args) -> int:
             print(f"{args.validate}: valid")
         return EXIT_OK
     if args.command == "export":
-        path = runner.export_keypoints(args.work, args.stage, args.out, args.key)
-        print(f"wrote {path}")
+        for kind, path in runner.export_stage(args.work, args.stage, args.out, args.key, args.mesh_format).items():
+            print(f"wrote {kind}: {path}")
         return EXIT_OK
     if args.command == "check":
         print(runner.check_sequence(args.seq))

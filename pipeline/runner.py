@@ -236,26 +236,68 @@ def latest_instance(store: ArtifactStore, stage: str, key: str | None = None) ->
     return max(insts, key=lambda i: (i.attrs.get("last_run") or "", i.attrs.get("created") or ""))
 
 
-def export_keypoints(work: str, stage: str, out: str | Path, key: str | None = None) -> Path:
-    """Write `keypoints3d.npz` (DESIGN.md §4): frames, body25, hand_left, hand_right, face70; metres; NaN = missing."""
+def resolve_stage_name(name: str) -> str:
+    """'fit_icp' -> its last pass ('fit_icp_2'); 'fit_icp:1' -> 'fit_icp_1'; other names unchanged."""
+    base, _, number = name.partition(":")
+    passes = sorted(s.name for s in STAGES if s.name.startswith(base + "_") and s.name[len(base) + 1 :].isdigit())
+    if number:
+        chosen = f"{base}_{number}"
+        if chosen not in passes:
+            raise ValueError(f"--stage {name!r}: no pass {number}; passes: {passes or 'none'}")
+        return chosen
+    if base not in {s.name for s in STAGES} and passes:
+        return passes[-1]
+    return base
+
+
+def export_stage(work: str, stage: str, out: str | Path | None = None, key: str | None = None,
+                 mesh_format: str | None = "ply") -> dict[str, Path]:  # fmt: skip
+    """Write a stage's results: `keypoints3d.npz` (DESIGN.md §4: frames, body25, hand_left, hand_right, face70;
+    metres, world frame, NaN = missing) and, for fit stages, `meshes/mesh_<frame:08d>.<ply|obj>`.
+
+    Default `out`: WORK/results/<stage>. Returns the written paths by kind.
+    """
+    stage = resolve_stage_name(stage)
     if stage not in KEYPOINT_STAGES:
-        raise ValueError(f"--stage {stage!r} produces no 3D keypoints; exportable: {sorted(KEYPOINT_STAGES)}")
+        raise ValueError(f"--stage {stage!r} produces no 3D keypoints or meshes; exportable: {sorted(KEYPOINT_STAGES)}")
+    if mesh_format not in (None, "ply", "obj"):
+        raise ValueError(f"--format {mesh_format!r}: expected ply or obj")
     store = ArtifactStore(store_location(work), create=False)
     inst = latest_instance(store, stage, key)
     done = inst.status() == DONE
     if not done.any():
         raise StoreError(f"{inst.path}: no finished frame to export")
-    kp = inst.read_all(KEYPOINT_STAGES[stage])[done][:, 0]  # person 0
-    frames = np.asarray(inst.frames)[done]
-    out = Path(out)
+    idx = np.flatnonzero(done)
+    frames = np.asarray(inst.frames)[idx]
+    out = Path(out) if out is not None else Path(work) / "results" / stage
     out.mkdir(parents=True, exist_ok=True)
+    written: dict[str, Path] = {}
+    kp_all = inst.read_all(KEYPOINT_STAGES[stage])[idx][:, 0]  # person 0
     arrays = {"frames": frames.astype(np.int64)}
     for name, sl in TOTAL_137.slices.items():
-        arrays[name] = kp[:, sl, :3].astype(np.float64)
-        arrays[f"{name}_confidence"] = kp[:, sl, 3].astype(np.float32)
+        arrays[name] = kp_all[:, sl, :3].astype(np.float64)
+        if kp_all.shape[-1] == 4:
+            arrays[f"{name}_confidence"] = kp_all[:, sl, 3].astype(np.float32)
     path = out / "keypoints3d.npz"
     np.savez_compressed(path, **arrays)
-    return path
+    written["keypoints"] = path
+    if "vertices" in inst.array_names() and mesh_format is not None:
+        from pipeline.meshio import write_mesh
+        from pipeline.models import get_model
+
+        model, _ = get_model(inst.attrs["config"]["model"])
+        mesh_dir = out / "meshes"
+        mesh_dir.mkdir(exist_ok=True)
+        for i, f in zip(idx, frames):
+            verts = inst.read_frame("vertices", int(i))[0]
+            write_mesh(mesh_dir / f"mesh_{f:08d}.{mesh_format}", verts, model.faces)
+        written["meshes"] = mesh_dir
+    return written
+
+
+def export_keypoints(work: str, stage: str, out: str | Path | None = None, key: str | None = None) -> Path:
+    """Only the keypoints file of `export_stage`."""
+    return export_stage(work, stage, out, key, mesh_format=None)["keypoints"]
 
 
 def check_sequence(seq: str | Path) -> str:
