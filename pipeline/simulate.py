@@ -19,6 +19,7 @@ generator seeded by (seed, purpose, frame, view), so the output does not depend 
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import os
@@ -45,6 +46,7 @@ from tasks.render import (
     dome_cameras,
     make_scene,
     mesh_roi,
+    pixel_directions,
     random_appearance,
     shade_view,
     vertex_normals,
@@ -299,6 +301,13 @@ def make_rig(config: SimulationConfig) -> tuple[list[Camera], list[str], list[st
 
 
 # --------------------------------------------------------------------------------------------- per frame
+@functools.lru_cache(maxsize=64)
+def _pixel_directions(camera_key: bytes, width: int, height: int) -> np.ndarray:
+    """Undistorted pixel directions of a camera (K and dist as bytes), cached per worker process across frames."""
+    arr = np.frombuffer(camera_key, dtype=np.float64)
+    return pixel_directions(arr[:9].reshape(3, 3), arr[9:14], width, height).astype(np.float32)
+
+
 def simulate_frame(out_dir: str, frame: int, verts_world: np.ndarray, keypoints_world: np.ndarray, static: dict,
                    backgrounds: list[np.ndarray]) -> dict:  # fmt: skip
     """Render, detect, fuse and write one frame. Returns visibility (view, 137) bool, timings and counts."""
@@ -317,7 +326,8 @@ def simulate_frame(out_dir: str, frame: int, verts_world: np.ndarray, keypoints_
     rois = mesh_roi(verts_world, cam["K"], cam["dist"], cam["R"], cam["t"], w, h)
     images, fit_hits, masks = [], [], {}
     for v in range(len(names)):
-        hits = cast_view(scene, cam["K"][v], cam["dist"][v], cam["R"][v], cam["t"][v], w, h, rois[v], nthreads)
+        xy = _pixel_directions(cam["K"][v].tobytes() + cam["dist"][v].tobytes(), w, h)
+        hits = cast_view(scene, cam["K"][v], cam["dist"][v], cam["R"][v], cam["t"][v], w, h, rois[v], nthreads, xy)
         rng_v = _rng(cfg.seed, _SEED_FRAME, frame, 1, v)
         gain = float(static["gains"][v])
         images.append(
@@ -537,7 +547,7 @@ def _write_groundtruth(out: Path, model, config, subject, results, names, ev) ->
     )
 
 
-def write_preview(seq_dir: str | Path, out_png: str | Path, frame: int | None = None, n_views: int = 6) -> Path:
+def write_preview(seq_dir: str | Path, out_png: str | Path, frame: int | None = None, n_views: int = 5) -> Path:
     """Contact sheet of a simulated sequence: several views with their detections drawn, and the point cloud.
 
     Args:
@@ -602,7 +612,7 @@ def write_preview(seq_dir: str | Path, out_png: str | Path, frame: int | None = 
         tiles.append(np.zeros_like(tiles[0]))
     rows = [np.concatenate(tiles[i : i + cols], axis=1) for i in range(0, len(tiles), cols)]
     grid = np.concatenate(rows, axis=0)
-    scale = min(1.0, 1800.0 / grid.shape[1])
+    scale = min(1.0, 1440.0 / grid.shape[1])
     if scale < 1.0:
         grid = cv2.resize(grid, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
     out_png = Path(out_png)

@@ -103,8 +103,11 @@ def fuse_point_cloud(
     region = vertex_sparse_region[faces[tri, 0]]
 
     # voxel fusion: voxel id per sample, then per-voxel means and distinct-view counts
-    key = np.floor(points / voxel_size).astype(np.int64)
-    _, voxel, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    cell = np.floor(points / voxel_size).astype(np.int64)
+    cell -= cell.min(axis=0)
+    extent = cell.max(axis=0) + 1
+    key = (cell[:, 0] * extent[1] + cell[:, 1]) * extent[2] + cell[:, 2]  # one int64 per voxel (row-major)
+    _, voxel, counts = np.unique(key, return_inverse=True, return_counts=True)
     voxel = voxel.ravel()
     n_vox = counts.shape[0]
     mean = np.stack([np.bincount(voxel, weights=points[:, d], minlength=n_vox) for d in range(3)], axis=1)

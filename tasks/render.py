@@ -195,6 +195,7 @@ def cast_view(
     height: int,
     roi: np.ndarray | None = None,
     nthreads: int = 0,
+    xy_normalized: np.ndarray | None = None,
 ) -> ViewHits:
     """Ray-cast one camera: a ray per pixel through its undistorted direction.
 
@@ -204,6 +205,8 @@ def cast_view(
         width, height: image size, pixels.
         roi: optional (4,) pixel box `u0, v0, u1, v1` outside which nothing is hit (from `mesh_roi`).
         nthreads: open3d threads (0 = all cores).
+        xy_normalized: optional (height, width, 2) undistorted normalized coordinates of every pixel of this camera
+            (`pixel_directions`), to reuse across frames.
     """
     K, dist, R, t = as_camera_arrays(K[None], dist[None], R[None], t[None])
     u0, v0, u1, v1 = (0, 0, width, height) if roi is None else (int(x) for x in roi)
@@ -212,9 +215,12 @@ def cast_view(
     bary = np.zeros((height, width, 2), dtype=np.float32)
     if u1 <= u0 or v1 <= v0:
         return ViewHits(depth, triangle, bary)
-    vv, uu = np.mgrid[v0:v1, u0:u1]
-    uv = np.stack([uu, vv], axis=-1).reshape(1, -1, 2).astype(np.float64)
-    xy = undistort_pixels(uv, K, dist)[0]  # (ray, 2) normalized, z = 1
+    if xy_normalized is not None:
+        xy = np.asarray(xy_normalized[v0:v1, u0:u1], dtype=np.float64).reshape(-1, 2)
+    else:
+        vv, uu = np.mgrid[v0:v1, u0:u1]
+        uv = np.stack([uu, vv], axis=-1).reshape(1, -1, 2).astype(np.float64)
+        xy = undistort_pixels(uv, K, dist)[0]  # (ray, 2) normalized, z = 1
     dirs_cam = np.concatenate([xy, np.ones((xy.shape[0], 1))], axis=1)
     dirs_world = dirs_cam @ R[0]  # R^T d for row vectors; |d_z| = 1 so s = z-depth
     centre = -R[0].T @ t[0]
@@ -225,6 +231,13 @@ def cast_view(
     triangle[v0:v1, u0:u1] = tri.reshape(shape)
     bary[v0:v1, u0:u1] = np.where(hit[:, None], uvb, 0.0).reshape(*shape, 2)
     return ViewHits(depth, triangle, bary)
+
+
+def pixel_directions(K: np.ndarray, dist: np.ndarray, width: int, height: int) -> np.ndarray:
+    """(height, width, 2) float64 undistorted normalized coordinates of every pixel centre of one camera."""
+    vv, uu = np.mgrid[0:height, 0:width]
+    uv = np.stack([uu, vv], axis=-1).reshape(1, -1, 2).astype(np.float64)
+    return undistort_pixels(uv, np.asarray(K)[None], np.asarray(dist)[None])[0].reshape(height, width, 2)
 
 
 def interpolate(values: np.ndarray, faces: np.ndarray, triangle: np.ndarray, bary: np.ndarray) -> np.ndarray:
@@ -383,6 +396,7 @@ def shade_view(
         gain: exposure of this camera (multiplies the person's radiance).
     """
     img = np.array(background, dtype=np.float32, copy=True)
+    img *= np.float32(255.0)
     mask = hits.mask
     if np.any(mask):
         tri = hits.triangle[mask]
@@ -396,9 +410,13 @@ def shade_view(
         key, fill = key / np.linalg.norm(key), fill / np.linalg.norm(fill)
         shade = 0.3 + 0.6 * np.clip(n @ key, 0.0, None) + 0.25 * np.clip(n @ fill, 0.0, None)
         region = vertex_region[hits_majority_vertex(faces, tri, bary)]
-        img[mask] = (albedo(p_rest, region, appearance) * (gain * shade)[:, None]).astype(np.float32)
-    noise = rng.standard_normal(img.shape, dtype=np.float32) * np.float32(sensor_noise)
-    return np.clip(img * 255.0 + noise + 0.5, 0, 255).astype(np.uint8)
+        img[mask] = (albedo(p_rest, region, appearance) * (255.0 * gain * shade)[:, None]).astype(np.float32)
+    noise = rng.standard_normal(img.shape, dtype=np.float32)
+    noise *= np.float32(sensor_noise)
+    img += noise
+    img += np.float32(0.5)
+    np.clip(img, 0.0, 255.0, out=img)
+    return img.astype(np.uint8)
 
 
 def hits_majority_vertex(faces: np.ndarray, triangle: np.ndarray, bary: np.ndarray) -> np.ndarray:
