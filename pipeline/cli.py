@@ -23,10 +23,11 @@ def _version() -> str:
         return "0+unknown"
 
 
-def _load_config(path: str | None):
+def _load_config(path: str | None, model: str | None = None):
     from schemas.config import PipelineConfig
 
-    return PipelineConfig.from_yaml(path) if path else PipelineConfig()
+    config = PipelineConfig.from_yaml(path) if path else PipelineConfig()
+    return config.with_model(model) if model else config
 
 
 def _add_run_options(p: argparse.ArgumentParser) -> None:
@@ -38,6 +39,9 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--workers", type=int, default=None, help="workers for threads/local (default: number of cores)")
     p.add_argument("--frames", help="frame numbers A:B to compute (B exclusive; default: all)")
+    p.add_argument(
+        "--model", choices=("frankenstein", "body_only"), help="model for every fit stage (overrides the config)"
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -77,6 +81,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--key", help="instance key (default: the most recently run instance)")
     p.add_argument("--format", dest="mesh_format", default="ply", choices=("ply", "obj"), help="mesh format")
     p.add_argument("--out", help="output directory (default: WORK/results/<stage>)")
+
+    p = sub.add_parser("evaluate", help="accuracy of every stage against a simulated sequence's ground truth")
+    p.add_argument("work")
+    p.add_argument("--gt", required=True, help="the sequence's gt/ folder (written by `totalcapture simulate`)")
+    p.add_argument("--surface-every", type=int, default=1, help="evaluate surfaces on every n-th frame")
+    p.add_argument("--report", help="directory for evaluation.json and plots (default: WORK/report)")
 
     p = sub.add_parser("check", help="scan a sequence directory and report what was found")
     p.add_argument("seq")
@@ -131,7 +141,7 @@ def _dispatch(args) -> int:
 
     if args.command == "run":
         result = runner.run_pipeline(
-            args.seq, args.work, _load_config(args.config), args.scheduler, args.workers, args.frames, args.until,
+            args.seq, args.work, _load_config(args.config, args.model), args.scheduler, args.workers, args.frames, args.until,
             progress=not args.no_progress,
         )  # fmt: skip
         print(runner.format_summary(result))
@@ -141,7 +151,7 @@ def _dispatch(args) -> int:
         return EXIT_OK
     if args.command == "sweep":
         table, results = runner.run_sweep(
-            args.seq, args.work, args.set_, _load_config(args.config), scheduler=args.scheduler,
+            args.seq, args.work, args.set_, _load_config(args.config, args.model), scheduler=args.scheduler,
             workers=args.workers, frames=args.frames, progress=not args.no_progress,
         )  # fmt: skip
         print(table)
@@ -161,13 +171,22 @@ def _dispatch(args) -> int:
         for kind, path in runner.export_stage(args.work, args.stage, args.out, args.key, args.mesh_format).items():
             print(f"wrote {kind}: {path}")
         return EXIT_OK
+    if args.command == "evaluate":
+        from pipeline.evaluate import evaluate, format_table, write_report
+
+        results = evaluate(args.work, args.gt, surface_every=args.surface_every)
+        print(format_table(results))
+        for path in write_report(results, args.report or Path(args.work) / "report"):
+            print(f"wrote {path}")
+        return EXIT_OK
     if args.command == "check":
         print(runner.check_sequence(args.seq))
         return EXIT_OK
     if args.command == "demo":
         from pipeline.demo import run_demo
 
-        return run_demo(args.work, args.config, args.scheduler, args.workers, args.frames, not args.no_progress)
+        return run_demo(args.work, _load_config(args.config, args.model), args.scheduler, args.workers, args.frames,
+                        not args.no_progress)  # fmt: skip
     if args.command == "models":
         return _models(args)
     if args.command == "simulate":
