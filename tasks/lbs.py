@@ -496,10 +496,12 @@ def make_map_plan(model: BodyModel, a: sp.sparray | sp.spmatrix, space: str = "o
             basis_v = np.concatenate([basis_v, jb[jpts]], axis=0)
         sub = a_c[:, pts] if pts.size else sp.csr_array((m_rows, 0))
         joint_term = is_identity and bool(np.any(s.joint_identity_nonzero[bcols]))
+        touched = np.diff(sub.indptr) > 0
         if joint_term:
-            rows = np.arange(m_rows)
-        else:
-            rows = np.nonzero(np.diff(sub.indptr) > 0)[0]
+            # rows that reach a joint whose H = dGt/dbeta - GA dJ/dbeta can be non-zero for these columns
+            h_joints = _identity_joint_support(model, bcols)
+            touched |= np.diff(aw[:, h_joints].indptr) > 0
+        rows = np.nonzero(touched)[0]
         if rows.size == 0:
             continue
         groups.append(
@@ -532,6 +534,32 @@ def make_map_plan(model: BodyModel, a: sp.sparray | sp.spmatrix, space: str = "o
         joint_chunks=tuple(chunks),
         groups=tuple(groups),
     )
+
+
+_VECTORISE_PAIRS = 4096  # dense Jacobians of maps with at most this many (joint, row) pairs gather all at once
+
+
+def _dense_dofs(model: BodyModel, plan: MapPlan):
+    """(pair index, dof index, parameter column) of every (pair, parameter) entry, each (N,), cached."""
+    hit = plan.cache.get("dense_dofs")
+    if hit is None:
+        cols = model.joint_param_columns[plan.pair_joint]  # (Q, 6)
+        q_idx, c_idx = np.nonzero(cols >= 0)
+        hit = (q_idx, c_idx, cols[q_idx, c_idx])
+        plan.cache["dense_dofs"] = hit
+    return hit
+
+
+def _identity_joint_support(model: BodyModel, cols: slice) -> np.ndarray:
+    """(J,) bool: joints whose H_j (see `_identity_joint_terms`) can be non-zero for the identity columns `cols`:
+    the joint or its parent moves with them, or its parent's origin does."""
+    moves = np.any(model.joint_shapedirs[:, :, cols] != 0, axis=(1, 2))  # (J,)
+    dgt = np.zeros_like(moves)
+    dgt[0] = moves[0]
+    for j in range(1, model.num_joints):
+        p = model.parents[j]
+        dgt[j] = dgt[p] or moves[j] or moves[p]
+    return dgt | moves
 
 
 def _sparse_layout(model: BodyModel, plan: MapPlan):
@@ -636,13 +664,23 @@ def _pose_derivatives(model: BodyModel, out: LbsOutput) -> np.ndarray:
     return m_kc
 
 
-def map_jacobian(model: BodyModel, out: LbsOutput, plan: MapPlan, sparse: bool = False):
+def map_jacobian(
+    model: BodyModel, out: LbsOutput, plan: MapPlan, sparse: bool = False, project: np.ndarray | None = None
+):
     """Jacobian of ``A @ points`` w.r.t. the packed parameters, at the state `out`.
 
     Returns (M, 3, P) float64 dense, or, with ``sparse=True``, a (3M, P) CSR array (row 3m + xyz) with sorted
     column indices; its pattern is structural (fixed by the plan), so it may hold explicit zeros.
+    With `project` (M, 3) (e.g. point-to-plane normals), returns instead the dense (M, P) Jacobian of the scalars
+    ``project[m] . (A @ points)[m]``, i.e. ``einsum("ma,map->mp", project, J)`` without forming J.
     """
     n_j, m_rows, n_p = model.num_joints, plan.num_rows, model.num_params
+    if sparse and project is not None:
+        raise ValueError("map_jacobian: `sparse=True` and `project` are exclusive; the projection is dense (M, P)")
+    if project is not None:
+        project = np.asarray(project, dtype=np.float64)
+        if project.shape != (m_rows, 3):
+            raise ValueError(f"project: shape {project.shape}, expected ({m_rows}, 3), one row per map row")
     ga, gt, jr = out.world_linear, out.world_origin, out.joints_rest
     m_kc = _pose_derivatives(model, out)
     # points moved by each of their joints: x_e = GA_j (p_u - J_j) + Gt_j, (E, 3)
@@ -651,24 +689,42 @@ def map_jacobian(model: BodyModel, out: LbsOutput, plan: MapPlan, sparse: bool =
     x_e = (ga[wj] @ (pts[plan.w_row] - jr[wj])[:, :, None])[:, :, 0] + gt[wj]
     # d_q = sum_{u, j in desc(k)} A_mu w_uj x_uj - (sum A_mu w_uj) Gt_k for pairs q = (k, m), (Q, 3)
     d = plan.pair_map @ x_e - plan.pair_weight[:, None] * gt[plan.pair_joint]
-    layout = _sparse_layout(model, plan) if sparse else None
+    tcols = model.param_slices["translation"].start + np.arange(3)
     if sparse:
-        indptr, indices, pos_tr, mt, chunk_pos, group_pos = layout
+        indptr, indices, pos_tr, mt, chunk_pos, group_pos = _sparse_layout(model, plan)
         data = np.empty(indices.size)
         data[pos_tr] = plan.row_sum[mt, None]
-    else:
+    elif project is None:
         jac = np.zeros((m_rows, 3, n_p))
-        tsl = model.param_slices["translation"]
-        jac[:, np.arange(3), tsl.start + np.arange(3)] = plan.row_sum[:, None]
-    # rotations and bone scales, joint by joint: v[q, c, a] = sum_b M_kc[a, b] d_q[b]
-    for i, (k, q0, q1, pcols) in enumerate(plan.joint_chunks):
+        jac[:, np.arange(3), tcols] = plan.row_sum[:, None]
+    else:
+        jac = np.zeros((m_rows, n_p))
+        jac[:, tcols] = plan.row_sum[:, None] * project
+        d_proj = None
+    # rotations and bone scales: v[q, c, a] = sum_b M_kc[a, b] d_q[b] for pairs q = (k, m)
+    chunks = plan.joint_chunks
+    if not sparse and d.shape[0] <= _VECTORISE_PAIRS:
+        q_idx, c_idx, p_col = _dense_dofs(model, plan)
+        v = np.einsum("nab,nb->na", m_kc[plan.pair_joint[q_idx], c_idx], d[q_idx])  # (N, 3)
+        rows_q = plan.pair_row[q_idx]
+        if project is None:
+            jac[rows_q, :, p_col] = v
+        else:
+            jac[rows_q, p_col] = np.einsum("na,na->n", v, project[rows_q])
+        chunks = ()
+    for i, (k, q0, q1, pcols) in enumerate(chunks):
         n = pcols.size
-        mk = m_kc[k, :n].reshape(3 * n, 3)  # (n * 3a, 3b)
-        v = (d[q0:q1] @ mk.T).reshape(q1 - q0, n, 3)
-        if sparse:
+        mk = m_kc[k, :n]  # (n, 3a, 3b)
+        ms = plan.pair_row[q0:q1]
+        if project is not None and d_proj is None:
+            d_proj = project[plan.pair_row]  # (Q, 3) the projection of each pair's row
+        v = (d[q0:q1] @ mk.reshape(3 * n, 3).T).reshape(q1 - q0, n, 3)
+        if project is not None:
+            jac[ms[:, None], pcols[None, :]] = np.einsum("qca,qa->qc", v, d_proj[q0:q1])
+        elif sparse:
             data[chunk_pos[i]] = v
         else:
-            jac[plan.pair_row[q0:q1, None], :, pcols[None, :]] = v
+            jac[ms[:, None], :, pcols[None, :]] = v
     # identity and expression
     h = None
     if plan.groups:
@@ -681,10 +737,13 @@ def map_jacobian(model: BodyModel, out: LbsOutput, plan: MapPlan, sparse: bool =
             if h is None:
                 h = _identity_joint_terms(model, out)  # (J, 3, Ks)
             block += aw_rows @ h[:, :, idcols].reshape(n_j, 3 * n_k)  # (R, J) @ (J, 3K)
+        block = block.reshape(rows.size, 3, n_k)
         if sparse:
-            data[group_pos[i]] = block.reshape(rows.size, 3, n_k)
+            data[group_pos[i]] = block
+        elif project is None:
+            jac[rows[:, None], :, pcols[None, :]] = np.swapaxes(block, 1, 2)
         else:
-            jac[rows[:, None], :, pcols[None, :]] = np.swapaxes(block.reshape(rows.size, 3, n_k), 1, 2)
+            jac[rows[:, None], pcols[None, :]] = np.einsum("rak,ra->rk", block, project[rows])
     if not sparse:
         return jac
     result = sp.csr_array((data, indices, indptr), shape=(3 * m_rows, n_p), copy=False)
