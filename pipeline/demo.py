@@ -1,42 +1,56 @@
-"""`totalcapture demo`: write the built-in sample, run the whole pipeline on it, compare with its ground truth."""
+"""`totalcapture demo`: simulate the built-in sample (cached), run the whole pipeline, evaluate, write a report."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
-import numpy as np
-
 from pipeline import runner
-from pipeline.demo_sample import write_sample
+
+DEMO_SIMULATION = {"frames": 60, "views": 16, "eval_views": 5, "width": 960, "height": 540, "seed": 0}
 
 
-def keypoint_errors_mm(estimate: dict, gt: dict) -> dict[str, tuple[float, float]]:
-    """Per part: (mean error in mm over keypoints present in both, fraction of ground-truth keypoints recovered)."""
-    out = {}
-    idx = np.searchsorted(gt["frames"], estimate["frames"])
-    for part in ("body25", "hand_left", "hand_right", "face70"):
-        e = np.linalg.norm(estimate[part] - gt[part][idx], axis=-1)
-        out[part] = (
-            float(np.nanmean(e) * 1000) if np.isfinite(e).any() else float("nan"),
-            float(np.isfinite(e).mean()),
-        )
-    return out
+def ensure_sample(work_dir: Path, scheduler: str, workers: int | None, progress: bool, **overrides) -> Path:
+    """The simulated sample under WORK/sample, re-simulated only when its options changed."""
+    from pipeline.simulate import simulate
+    from schemas.simulation import SimulationConfig
+
+    config = SimulationConfig(**{**DEMO_SIMULATION, **overrides})
+    seq = work_dir / "sample"
+    stamp = seq / "gt" / "simulation.json"
+    if stamp.exists():
+        try:
+            if json.loads(stamp.read_text()).get("config") == config.model_dump(mode="json"):
+                return seq
+        except (json.JSONDecodeError, OSError):
+            pass
+    print(f"simulating the built-in sample into {seq} (once; cached afterwards)")
+    return simulate(seq, config, scheduler=scheduler, workers=workers, progress=progress)
 
 
-def run_demo(work: str, config_path: str | None, scheduler: str, workers: int | None, frames: str | None,
-             progress: bool) -> int:  # fmt: skip
-    from schemas.config import PipelineConfig
+def run_demo(work: str, config, scheduler: str, workers: int | None, frames: str | None, progress: bool) -> int:
+    from pipeline.evaluate import evaluate, format_table, write_report
+    from pipeline.report import write_index, write_overlays
 
     work_dir = Path(work)
-    seq = write_sample(work_dir / "sample")
+    seq = ensure_sample(work_dir, scheduler, workers, progress)
     print(f"built-in sample: {runner.check_sequence(seq)}")
-    config = PipelineConfig.from_yaml(config_path) if config_path else PipelineConfig()
     result = runner.run_pipeline(seq, str(work_dir), config, scheduler, workers, frames, progress=progress)
-    print(runner.format_summary(result))
-    path = runner.export_keypoints(str(work_dir), "triangulate", work_dir / "results" / "triangulate")
-    print(f"exported {path}")
-    est, gt = np.load(path), np.load(seq / "gt" / "keypoints3d.npz")
-    print("triangulation vs ground truth:")
-    for part, (err, frac) in keypoint_errors_mm(dict(est), dict(gt)).items():
-        print(f"  {part:<11} mean error {err:6.2f} mm, {100 * frac:5.1f}% of keypoints triangulated")
+    summary = runner.format_summary(result)
+    print(summary)
+    last = result.plan.stages[-1].stage.name
+    for kind, path in runner.export_stage(str(work_dir), last).items():
+        print(f"exported {kind}: {path}")
+    report_dir = work_dir / "report"
+    evaluation = evaluate(str(work_dir), seq / "gt", surface_every=5)
+    print("accuracy against the simulator's ground truth (mm):")
+    print(format_table(evaluation))
+    write_report(evaluation, report_dir)
+    overlays = write_overlays(str(work_dir), seq, last, report_dir)
+    if overlays.get("silhouette_iou"):
+        print(
+            "silhouette IoU on held-out views: "
+            + ", ".join(f"{c} {v:.3f}" for c, v in overlays["silhouette_iou"].items())
+        )
+    print(f"report: {write_index(report_dir, evaluation, overlays, summary)}")
     return 0 if result.ok else 1

@@ -26,6 +26,7 @@ from scipy.spatial import cKDTree
 
 from tasks import lbs
 from tasks.body_model import BodyModel
+from tasks.render import vertex_normals
 from tasks.rotations import rotmat_to_rotvec
 from tasks.solver import LMSettings, levenberg_marquardt
 
@@ -301,7 +302,7 @@ def fit_frame(fm: FitModel, targets: np.ndarray, target_names: tuple[str, ...], 
         robust = 1.0 / np.sqrt(1.0 + (np.nan_to_num(d, nan=0.0) / weights.robust_scale) ** 2)
         problem = _Problem(fm, weights, np.nan_to_num(tgt[:, :3]), base * robust, use_prior=use_prior)
         if cloud is not None:
-            rows, pts, nrm = icp_correspondences(out.verts[fm.icp_vertices], _vertex_normals(model, out.verts)[fm.icp_vertices],
+            rows, pts, nrm = icp_correspondences(out.verts[fm.icp_vertices], vertex_normals(out.verts, model.faces)[fm.icp_vertices],
                                                  cloud[0], cloud[1], icp_max_distance, icp_max_normal_angle_deg)  # fmt: skip
             problem.icp_rows, problem.icp_points, problem.icp_normals = rows, pts, nrm
             matches = int(rows.size)
@@ -313,16 +314,6 @@ def fit_frame(fm: FitModel, targets: np.ndarray, target_names: tuple[str, ...], 
     kp = np.full((len(target_names), 3), np.nan)
     kp[fm.keypoint_target_index] = out.keypoints
     return FitResult(x, out.verts, kp, costs, iterations, matches)
-
-
-def _vertex_normals(model: BodyModel, verts: np.ndarray) -> np.ndarray:
-    """(V_out, 3) unit area-weighted vertex normals."""
-    f = model.faces
-    fn = np.cross(verts[f[:, 1]] - verts[f[:, 0]], verts[f[:, 2]] - verts[f[:, 0]])  # (T, 3)
-    n = np.zeros_like(verts)
-    for c in range(3):
-        np.add.at(n, f[:, c], fn)
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
 
 
 def icp_correspondences(verts: np.ndarray, vert_normals: np.ndarray, points: np.ndarray, normals: np.ndarray,
