@@ -172,7 +172,8 @@ def status_table(work: str) -> str:
 
 # ------------------------------------------------------------------------------------------------ sweep
 def parse_set(spec: str, config: PipelineConfig) -> tuple[str, str, list]:
-    """'stage.param=v1,v2' -> (stage, param, values validated against the config model)."""
+    """'stage.param=v1,v2' (param may be nested: 'fit_icp.weights.sigma_icp') -> (stage, param, values), every
+    value validated against the config model before anything runs."""
     path, sep, values = spec.partition("=")
     stage, dot, param = path.partition(".")
     if not sep or not dot or not values:
@@ -180,15 +181,17 @@ def parse_set(spec: str, config: PipelineConfig) -> tuple[str, str, list]:
     if stage not in PipelineConfig.model_fields:
         raise ConfigError(f"--set {spec!r}: unknown stage {stage!r}; stages: {list(PipelineConfig.model_fields)}")
     section = getattr(config, stage)
-    if param not in type(section).model_fields:
-        raise ConfigError(
-            f"--set {spec!r}: {stage} has no parameter {param!r}; known: {list(type(section).model_fields)}"
-        )
+    walked = stage
+    for name in param.split("."):
+        fields = type(section).model_fields if hasattr(type(section), "model_fields") else {}
+        if name not in fields:
+            raise ConfigError(f"--set {spec!r}: {walked} has no parameter {name!r}; known: {list(fields)}")
+        section, walked = getattr(section, name), f"{walked}.{name}"
     import yaml
 
     parsed = [yaml.safe_load(v) for v in values.split(",")]
     for v in parsed:
-        with_value(config, stage, param, v)  # validate every value before running anything
+        with_value(config, stage, param, v)
     return stage, param, parsed
 
 
@@ -196,7 +199,11 @@ def with_value(config: PipelineConfig, stage: str, param: str, value) -> Pipelin
     from pydantic import ValidationError
 
     data = config.model_dump(mode="json")
-    data[stage][param] = value
+    node = data[stage]
+    *parents, leaf = param.split(".")
+    for name in parents:
+        node = node[name]
+    node[leaf] = value
     try:
         return PipelineConfig.model_validate(data)
     except ValidationError as exc:
@@ -204,11 +211,13 @@ def with_value(config: PipelineConfig, stage: str, param: str, value) -> Pipelin
 
 
 def run_sweep(seq, work, spec: str, config: PipelineConfig | None = None, **run_kwargs) -> tuple[str, list[RunResult]]:
+    """Run the graph once per value, up to the last stage configured by the swept section."""
     config = config or PipelineConfig()
-    stage, param, values = parse_set(spec, config)
+    section, param, values = parse_set(spec, config)
+    stage = [s.name for s in STAGES if s.config_section == section][-1]
     results = []
     for v in values:
-        results.append(run_pipeline(seq, work, with_value(config, stage, param, v), until=stage, **run_kwargs))
+        results.append(run_pipeline(seq, work, with_value(config, section, param, v), until=stage, **run_kwargs))
     metric_names: list[str] = []
     for r in results:
         for k in r.metrics.get(stage, {}):

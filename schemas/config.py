@@ -79,8 +79,8 @@ class FitWeightsConfig(StrictModel):
     """Cauchy scale of the keypoint term, metres: residuals much larger count less."""
     sigma_icp: float = Field(0.01, gt=0)
     """Point-to-plane sigma, metres."""
-    sigma_seam: float = Field(0.002, gt=0)
-    """Seam sigma, metres."""
+    sigma_seam: float = Field(0.01, gt=0)
+    """Seam sigma, metres (tighter seams bias the body shape: the hand parts have no shape of their own)."""
     sigma_identity: float = Field(1.0, gt=0)
     """Prior sigma of identity coefficients (1 = standard normal)."""
     sigma_expression: float = Field(1.0, gt=0)
@@ -120,7 +120,7 @@ class FitKeypointsConfig(_FitBase):
 class FitIcpConfig(_FitBase):
     """Phase 3 (run twice): keypoints + point-to-plane ICP to the cloud + seams + priors."""
 
-    weights: FitWeightsConfig = FitWeightsConfig(sigma_identity=0.5)
+    weights: FitWeightsConfig = FitWeightsConfig(sigma_identity=0.5, sigma_icp=0.02)
     max_iterations: int = Field(15, ge=1, le=500)
     max_distance: float = Field(0.05, gt=0)
     """Correspondences farther than this (metres) are dropped."""

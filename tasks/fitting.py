@@ -43,7 +43,7 @@ class Weights:
     sigma_face: float = 0.006
     robust_scale: float = 0.05
     sigma_icp: float = 0.01
-    sigma_seam: float = 0.002
+    sigma_seam: float = 0.01
     sigma_identity: float = 1.0
     sigma_expression: float = 1.0
     sigma_body_pose: float = 1.0
@@ -264,7 +264,7 @@ def torso_initialisation(fm: FitModel, targets: np.ndarray, names: tuple[str, ..
 
 def fit_frame(fm: FitModel, targets: np.ndarray, target_names: tuple[str, ...], x0: np.ndarray | None,
               weights: Weights, settings: LMSettings, *, free_blocks: tuple[str, ...] | None = None,
-              torso_only: bool = False, irls_rounds: int = 2, cloud: tuple[np.ndarray, np.ndarray] | None = None,
+              torso_only: bool = False, groups: tuple[int, ...] | None = None, irls_rounds: int = 2, cloud: tuple[np.ndarray, np.ndarray] | None = None,
               icp_max_distance: float = 0.05, icp_max_normal_angle_deg: float = 45.0,
               use_prior: bool = True) -> FitResult:  # fmt: skip
     """One fitting phase.
@@ -274,16 +274,18 @@ def fit_frame(fm: FitModel, targets: np.ndarray, target_names: tuple[str, ...], 
         x0: (P,) start, or None for the closed-form torso initialisation.
         free_blocks: parameter blocks that move (None = all).
         torso_only: use only the four torso keypoints.
+        groups: keypoint groups used (0 body, 1 hands, 2 face); None = all.
+        irls_rounds: solves; the first is plain least squares, later ones use Cauchy weights from the previous.
         cloud: (points (N, 3) metres, normals (N, 3)) for the ICP term, or None.
     """
     model = fm.model
     tgt = np.asarray(targets, dtype=np.float64)[fm.keypoint_target_index]  # (K_model, 4)
     if x0 is None:
         x0 = torso_initialisation(fm, np.asarray(targets, dtype=np.float64), target_names)
-    only = None
+    only = None if groups is None else np.isin(fm.keypoint_group, groups)
     if torso_only:
         names = [str(n) for n in model.keypoint_names]
-        only = np.asarray([n in TORSO_KEYPOINTS for n in names])
+        only = np.asarray([n in TORSO_KEYPOINTS for n in names]) & (True if only is None else only)
     free = None
     if free_blocks is not None:
         free = np.zeros(model.num_params, bool)
@@ -296,10 +298,12 @@ def fit_frame(fm: FitModel, targets: np.ndarray, target_names: tuple[str, ...], 
     iterations = 0
     matches = 0
     rounds = max(1, irls_rounds)
-    for _ in range(rounds):
+    for round_ in range(rounds):
         out = lbs.forward(model, x)
         d = np.linalg.norm(out.keypoints - tgt[:, :3], axis=1)
         robust = 1.0 / np.sqrt(1.0 + (np.nan_to_num(d, nan=0.0) / weights.robust_scale) ** 2)
+        if round_ == 0 and rounds > 1:
+            robust = np.ones_like(robust)  # far from the solution every residual looks like an outlier
         problem = _Problem(fm, weights, np.nan_to_num(tgt[:, :3]), base * robust, use_prior=use_prior)
         if cloud is not None:
             rows, pts, nrm = icp_correspondences(out.verts[fm.icp_vertices], vertex_normals(out.verts, model.faces)[fm.icp_vertices],

@@ -78,9 +78,12 @@ def levenberg_marquardt(fn: ResidualFn, x0: np.ndarray, settings: LMSettings = L
         predicted = -(g @ step + 0.5 * step @ (jtj @ step))  # decrease of the linear model
         x_new = x.copy()
         x_new[free] += step
-        r_new, _ = fn(x_new, False)
+        try:
+            r_new, _ = fn(x_new, False)
+            cost_new = 0.5 * float(r_new @ r_new)
+        except (ValueError, FloatingPointError):  # the step left the valid domain (e.g. a bone scale <= 0)
+            cost_new = np.inf
         evaluations += 1
-        cost_new = 0.5 * float(r_new @ r_new)
         actual = cost - cost_new
         rho = actual / predicted if predicted > 0 else -1.0
         if np.isfinite(cost_new) and rho > 0:
