@@ -1,0 +1,143 @@
+"""CPU raycast rendering of a posed mesh with per-vertex colours (open3d `RaycastingScene`), for model pictures.
+
+Pure functions, no I/O. Camera: orthographic, looking along ``forward`` with ``up`` towards the top of the image;
+pixel (u, v) has u to the right, v down, pixel centres at integer + 0.5. Shading: Lambert with a light at the
+camera (``ambient + (1 - ambient) |n . l|``, two-sided), colours interpolated barycentrically over the hit
+triangle. Units: metres for geometry, pixels in the image; colours are RGB floats in [0, 1], images uint8 RGB.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import cv2
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True)
+class OrthoView:
+    """An orthographic camera."""
+
+    centre: np.ndarray
+    """(3,) metres: the world point at the image centre."""
+    forward: np.ndarray
+    """(3,) unit viewing direction (from the camera into the scene)."""
+    up: np.ndarray
+    """(3,) unit direction shown as image up (orthogonal to forward)."""
+    metres_per_pixel: float
+    width: int
+    height: int
+
+    @property
+    def right(self) -> np.ndarray:
+        """(3,) unit direction shown as image right."""
+        return np.cross(self.forward, self.up)
+
+
+def fit_view(points: np.ndarray, forward, up, width: int, height: int, margin: float = 0.06) -> OrthoView:
+    """The orthographic view along `forward` that frames `points` (N, 3) in a width x height image."""
+    f = np.asarray(forward, dtype=np.float64)
+    f = f / np.linalg.norm(f)
+    u = np.asarray(up, dtype=np.float64)
+    u = u - f * (u @ f)
+    if np.linalg.norm(u) < 1e-9:
+        raise ValueError(f"up: {up} is parallel to forward {forward}; expected a direction across the view")
+    u = u / np.linalg.norm(u)
+    r = np.cross(f, u)
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    x, y = pts @ r, pts @ u
+    mid = 0.5 * (np.array([x.min(), y.min()]) + np.array([x.max(), y.max()]))
+    depth = pts @ f
+    centre = mid[0] * r + mid[1] * u + depth.min() * f
+    span = max((x.max() - x.min()) / width, (y.max() - y.min()) / height, 1e-9)
+    return OrthoView(centre, f, u, span * (1.0 + 2.0 * margin), int(width), int(height))
+
+
+def project(points: np.ndarray, view: OrthoView) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel coordinates (N, 2) and depth along the view (N,) of world points (N, 3)."""
+    d = np.asarray(points, dtype=np.float64).reshape(-1, 3) - view.centre
+    s = 1.0 / view.metres_per_pixel
+    uv = np.stack([0.5 * view.width + s * (d @ view.right), 0.5 * view.height - s * (d @ view.up)], axis=1)
+    return uv, d @ view.forward
+
+
+def raycast(verts: np.ndarray, faces: np.ndarray, view: OrthoView) -> dict[str, np.ndarray]:
+    """Ray hits of a mesh: "t" (H, W) depth (inf where missed), "tri" (H, W) triangle or -1, "bary" (H, W, 3),
+    "normal" (H, W, 3) unit geometric normals.
+
+    verts: (V, 3) metres; faces: (T, 3) vertex indices.
+    """
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(
+        o3d.core.Tensor(np.ascontiguousarray(verts, dtype=np.float32)),
+        o3d.core.Tensor(np.ascontiguousarray(faces, dtype=np.uint32)),
+    )
+    h, w = view.height, view.width
+    uu, vv = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+    s = view.metres_per_pixel
+    origin = (
+        view.centre
+        + ((uu - 0.5 * w) * s)[..., None] * view.right
+        - ((vv - 0.5 * h) * s)[..., None] * view.up
+        - 10.0 * view.forward  # start well in front of the mesh
+    )
+    rays = np.concatenate([origin, np.broadcast_to(view.forward, origin.shape)], axis=-1).astype(np.float32)
+    hit = scene.cast_rays(o3d.core.Tensor(rays))
+    t = hit["t_hit"].numpy().astype(np.float64) - 10.0
+    tri = hit["primitive_ids"].numpy().astype(np.int64)
+    missed = ~np.isfinite(t)
+    tri[missed] = -1
+    uv = hit["primitive_uvs"].numpy().astype(np.float64)
+    bary = np.stack([1.0 - uv[..., 0] - uv[..., 1], uv[..., 0], uv[..., 1]], axis=-1)
+    bary[missed] = 0.0
+    return {"t": np.where(missed, np.inf, t), "tri": tri, "bary": bary, "normal": hit["primitive_normals"].numpy()}
+
+
+def shade(hits: dict[str, np.ndarray], faces: np.ndarray, vertex_colors: np.ndarray, view: OrthoView,
+          background=(1.0, 1.0, 1.0), ambient: float = 0.35) -> np.ndarray:  # fmt: skip
+    """(H, W, 3) float image in [0, 1]: Lambert-shaded interpolated vertex colours (V, 3) over the `hits`."""
+    tri = hits["tri"]
+    img = np.empty(tri.shape + (3,))
+    img[:] = np.asarray(background, dtype=np.float64)
+    mask = tri >= 0
+    corners = np.asarray(faces, dtype=np.int64)[tri[mask]]  # (n, 3)
+    col = np.einsum("nc,nck->nk", hits["bary"][mask], np.asarray(vertex_colors, dtype=np.float64)[corners])
+    lam = np.abs(hits["normal"][mask] @ view.forward)  # light at the camera, two-sided
+    img[mask] = np.clip(col * (ambient + (1.0 - ambient) * lam)[:, None], 0.0, 1.0)
+    return img
+
+
+def draw_markers(image: np.ndarray, uv: np.ndarray, colors: np.ndarray, radius: int = 3,
+                 visible: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+    """Filled circles at `uv` (N, 2) px in `colors` (N, 3) [0, 1] on a uint8 image (H, W, 3), in place; hidden
+    ones (``visible`` False) as rings. Returns the image."""
+    vis = np.ones(len(uv), bool) if visible is None else np.asarray(visible, bool)
+    for (x, y), c, v in zip(np.asarray(uv), np.asarray(colors), vis):
+        if not (np.isfinite(x) and np.isfinite(y)):
+            continue
+        rgb = tuple(int(round(255 * float(k))) for k in c)
+        cv2.circle(image, (int(round(x)), int(round(y))), radius, rgb, -1 if v else 1, lineType=cv2.LINE_AA)
+    return image
+
+
+def render_mesh(verts: np.ndarray, faces: np.ndarray, vertex_colors: np.ndarray, view: OrthoView,
+                markers: np.ndarray | None = None, marker_colors: np.ndarray | None = None,
+                marker_radius: int = 3, background=(1.0, 1.0, 1.0)) -> np.ndarray:  # fmt: skip
+    """(H, W, 3) uint8 RGB image of the mesh (verts (V, 3), faces (T, 3), vertex_colors (V, 3) in [0, 1]) seen
+    through `view`, with optional markers (N, 3) world points drawn on top (rings where the mesh hides them)."""
+    hits = raycast(verts, faces, view)
+    img = (255.0 * shade(hits, faces, vertex_colors, view, background)).round().astype(np.uint8)
+    if markers is not None and len(markers):
+        uv, depth = project(markers, view)
+        px = np.clip(np.floor(uv).astype(np.int64), 0, [view.width - 1, view.height - 1])
+        surface = hits["t"][px[:, 1], px[:, 0]]
+        tol = 4.0 * view.metres_per_pixel + 0.01
+        visible = depth <= surface + tol
+        colors = np.tile([[1.0, 0.0, 0.0]], (len(markers), 1)) if marker_colors is None else marker_colors
+        draw_markers(img, uv, colors, marker_radius, visible)
+    return img
+
+
+__all__ = ["OrthoView", "draw_markers", "fit_view", "project", "raycast", "render_mesh", "shade"]
