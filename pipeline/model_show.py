@@ -151,11 +151,11 @@ def models_show_main(model_name: str, out: str) -> int:
     """Render the contact sheet of the bundled model `model_name` to the PNG `out`."""
     from pipeline.models import get_model
 
-    model, fm = get_model(model_name or "frankenstein")
-    sheet = contact_sheet(model, fm)
     path = Path(out)
     if path.suffix.lower() != ".png":
         raise ValueError(f"--out: {out!r}, expected a .png path")
+    model, fm = get_model(model_name or "frankenstein")
+    sheet = contact_sheet(model, fm)
     path.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(path), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 9]):
         raise OSError(f"{path}: could not write the PNG")
