@@ -27,8 +27,8 @@ from scipy.spatial import cKDTree
 from tasks import lbs
 from tasks.body_model import BodyModel
 from tasks.render import vertex_normals
-from tasks.rotations import rotmat_to_rotvec
-from tasks.solver import LMSettings, levenberg_marquardt
+from tasks.rotations import rotmat_to_rotvec, rotvec_to_rotmat, rotvec_to_rotmat_derivative
+from tasks.solver import LMSettings, NormalEquations, levenberg_marquardt
 
 TERMS = ("keypoints", "icp", "seam", "prior")
 TORSO_KEYPOINTS = ("body25.RShoulder", "body25.LShoulder", "body25.RHip", "body25.LHip")
@@ -68,6 +68,20 @@ class FitModel:
     seam_rest: np.ndarray | None = None
     """(S, 3) the same differences at mean identity: the seam term keeps them (ring 1 lies off the body surface
     by construction, so driving them to zero would fight the shape)."""
+    seam_cols: np.ndarray | None = None
+    """(C,) parameter columns the seam depends on (identity and expression coefficients)."""
+    seam_jac: np.ndarray | None = None
+    """(3S, C) the seam differences minus `seam_rest` are linear in those coefficients, ``seam_jac @ x[seam_cols]``
+    (metres; zero at mean identity), so the seam term needs no model evaluation."""
+    seam_jtj: np.ndarray | None = None
+    """(C, C) ``seam_jac^T seam_jac``, constant."""
+    icp_cols: np.ndarray | None = None
+    """(C',) parameter columns of the structural pattern of the ICP vertex Jacobian (the others are zero)."""
+    rigid_root: bool = False
+    """The root's local linear part is the plain Rodrigues rotation of `global_rotation`, so a phase that moves
+    only translation and global rotation is a rigid motion of precomputed keypoints (see `fit_frame`)."""
+    keypoint_row_sum: np.ndarray | None = None
+    """(K_model,) row sums of the keypoint regressor (how much of a rigid translation a keypoint follows)."""
 
     @staticmethod
     def build(model: BodyModel, target_names: tuple[str, ...], target_group: np.ndarray,
@@ -86,12 +100,44 @@ class FitModel:
             ids = ids[np.linspace(0, ids.size - 1, max_icp_vertices).round().astype(np.int64)]
         n_ext = model.num_verts_out + model.num_joints
         select = sp.csr_array((np.ones(ids.size), (np.arange(ids.size), ids)), shape=(ids.size, n_ext))
-        seam_rows, seam_rest = None, None
+        plan = lbs.make_map_plan(model, select, "output")
+        seam = {}
         if seam_map is not None and seam_map.shape[0]:
             seam_rows = sp.csr_array(seam_map[:, : model.num_verts])
             seam_rest = seam_rows @ model.verts_template  # (S, 3) offsets at mean identity
-        return FitModel(model, tgt, np.asarray(target_group)[tgt].astype(np.int8), ids,
-                        lbs.make_map_plan(model, select, "output"), seam_rows, seam_rest)  # fmt: skip
+            cols, jac = _seam_linear(model, seam_rows)
+            seam = dict(seam_rows=seam_rows, seam_rest=seam_rest, seam_cols=cols, seam_jac=jac, seam_jtj=jac.T @ jac)
+        x = model.default_params()
+        out = lbs.forward(model, x)
+        icp_cols = np.unique(lbs.map_jacobian(model, out, plan, sparse=True).indices).astype(np.int64)
+        r_test = np.array([0.3, -1.2, 2.0])
+        x[model.param_slices["global_rotation"]] = r_test
+        rigid = bool(np.allclose(lbs.local_linear_parts(model, x)[0][0], rotvec_to_rotmat(r_test), atol=1e-12))
+        row_sum = np.asarray(model.keypoint_regressor.sum(axis=1)).ravel()
+        return FitModel(model, tgt, np.asarray(target_group)[tgt].astype(np.int8), ids, plan, **seam,
+                        icp_cols=icp_cols, rigid_root=rigid, keypoint_row_sum=row_sum)  # fmt: skip
+
+
+def _seam_linear(model: BodyModel, seam_rows: sp.csr_array) -> tuple[np.ndarray, np.ndarray]:
+    """Columns (C,) and constant Jacobian (3S, C) of the seam differences ``seam_rows @ verts_rest`` (row 3s + xyz)
+    with respect to the identity and expression coefficients (rest vertices are linear in them)."""
+    ps = model.param_slices
+    cols, blocks = [], []
+    for block, basis, bcols in (
+        ("body_identity", model.shapedirs, slice(0, model.num_body_identity)),
+        ("face_identity", model.shapedirs, slice(model.num_body_identity, model.num_identity)),
+        ("face_expression", model.exprdirs, slice(0, model.num_expression)),
+    ):
+        sl = ps[block]
+        if sl.stop == sl.start:
+            continue
+        k = bcols.stop - bcols.start
+        b = np.ascontiguousarray(basis[:, :, bcols]).reshape(model.num_verts, -1)  # (V, 3k)
+        blocks.append((seam_rows @ b).reshape(-1, k))  # (S, 3, k) -> (3S, k)
+        cols.append(np.arange(sl.start, sl.stop))
+    if not cols:
+        return np.zeros(0, np.int64), np.zeros((3 * seam_rows.shape[0], 0))
+    return np.concatenate(cols), np.concatenate(blocks, axis=1)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -133,6 +179,65 @@ def _prior_layout(model: BodyModel, w: Weights) -> tuple[np.ndarray, np.ndarray,
     return np.concatenate(idx), np.concatenate(inv), np.concatenate(mean)
 
 
+class _ForwardCache:
+    """`lbs.forward` at the last point whose Jacobian was taken and at the last point evaluated: LM evaluates a
+    trial step without the Jacobian and, on acceptance, asks for it at the same point."""
+
+    def __init__(self, model: BodyModel):
+        self.model = model
+        self.pinned: tuple[bytes, lbs.LbsOutput] | None = None
+        self.last: tuple[bytes, lbs.LbsOutput] | None = None
+
+    def __call__(self, x: np.ndarray, pin: bool = False) -> lbs.LbsOutput:
+        key = x.tobytes()
+        for hit in (self.last, self.pinned):
+            if hit is not None and hit[0] == key:
+                out = hit[1]
+                break
+        else:
+            out = lbs.forward(self.model, x)
+        if pin:
+            self.pinned = (key, out)
+        self.last = (key, out)
+        return out
+
+
+@dataclasses.dataclass
+class _Rigid:
+    """Keypoints of a phase where only translation t and global rotation r move: with everything else fixed,
+    ``k(x) = A(r) (k0 - s c) + s (c + t)`` for the keypoints k0 at r = 0, t = 0, the root joint c and the
+    regressor row sums s (the root transform acts on every posed point about the root joint)."""
+
+    k0: np.ndarray  # (K, 3)
+    centre: np.ndarray  # (3,)
+    row_sum: np.ndarray  # (K,)
+    rot_cols: np.ndarray  # (3,)
+    trans_cols: np.ndarray  # (3,)
+
+    @staticmethod
+    def at(fm: FitModel, x: np.ndarray) -> _Rigid:
+        ps = fm.model.param_slices
+        x0 = x.copy()
+        x0[ps["global_rotation"]] = 0.0
+        x0[ps["translation"]] = 0.0
+        out = lbs.forward(fm.model, x0)
+        rot = np.arange(ps["global_rotation"].start, ps["global_rotation"].stop)
+        trans = np.arange(ps["translation"].start, ps["translation"].stop)
+        return _Rigid(out.keypoints.copy(), out.joints[0].copy(), fm.keypoint_row_sum, rot, trans)
+
+    def keypoints(self, x: np.ndarray, want_jac: bool = False):
+        """(K, 3) keypoints and, optionally, their Jacobian (K, 3, 6) over [translation, global rotation]."""
+        a, da = rotvec_to_rotmat_derivative(x[self.rot_cols])  # (3, 3), (3c, 3, 3)
+        rel = self.k0 - self.row_sum[:, None] * self.centre  # (K, 3)
+        kp = rel @ a.T + self.row_sum[:, None] * (self.centre + x[self.trans_cols])
+        if not want_jac:
+            return kp, None
+        jac = np.empty((kp.shape[0], 3, 6))
+        jac[:, :, :3] = self.row_sum[:, None, None] * np.eye(3)
+        jac[:, :, 3:] = np.einsum("cab,kb->kac", da, rel)
+        return kp, jac
+
+
 @dataclasses.dataclass
 class _Problem:
     fm: FitModel
@@ -144,78 +249,112 @@ class _Problem:
     icp_rows: np.ndarray | None = None  # (M',) rows into fm.icp_vertices
     use_seam: bool = True
     use_prior: bool = True
+    rigid: _Rigid | None = None
+    """Set: only translation and global rotation move (no ICP); keypoints come from `_Rigid`."""
+    forward: _ForwardCache | None = None
 
     def __post_init__(self):
         self.prior_idx, self.prior_inv, self.prior_mean = _prior_layout(self.fm.model, self.weights)
         self.kp_rows = np.flatnonzero(self.keypoint_scale > 0)
+        if self.forward is None:
+            self.forward = _ForwardCache(self.fm.model)
+        if self.rigid is not None and self.icp_rows is not None and self.icp_rows.size:
+            raise ValueError("_Problem: the rigid keypoint path has no ICP term")
 
-    def residuals(self, x: np.ndarray, want_jac: bool, split: bool = False):
+    def _terms(self, x: np.ndarray, want_jac: bool):
+        """Per term: (name, residuals (n,), Jacobian block (n, C) or None, its columns (C,) or None = all P);
+        the prior's block is the diagonal (n,) of its (n, n) block on columns `prior_idx`."""
         model = self.fm.model
-        out = lbs.forward(model, x)
-        res, jacs, parts = [], [], {}
-        # keypoints: (K', 3)
+        terms = []
         rows = self.kp_rows
         kp_scale = self.keypoint_scale[rows, None]
-        r = (out.keypoints[rows] - self.targets[rows]) * kp_scale
-        res.append(r.ravel())
-        parts["keypoints"] = r.ravel()
-        if want_jac:
-            jk = lbs.keypoint_jacobian(model, out)[rows] * kp_scale[:, :, None]  # (K', 3, P)
-            jacs.append(jk.reshape(-1, model.num_params))
-        # icp: (M',)
+        if self.rigid is not None:
+            out = None
+            kp, jk = self.rigid.keypoints(x, want_jac)
+            kcols = np.concatenate([self.rigid.trans_cols, self.rigid.rot_cols])
+        else:
+            out = self.forward(x, pin=want_jac)
+            kp, kcols = out.keypoints, None
+            jk = lbs.keypoint_jacobian(model, out) if want_jac else None
+        r = ((kp[rows] - self.targets[rows]) * kp_scale).ravel()
+        jb = (jk[rows] * kp_scale[:, :, None]).reshape(r.size, -1) if want_jac else None
+        terms.append(("keypoints", r, jb, kcols))
         if self.icp_rows is not None and self.icp_rows.size:
             v = out.verts[self.fm.icp_vertices[self.icp_rows]]
             r = np.einsum("ma,ma->m", self.icp_normals, v - self.icp_points) / self.weights.sigma_icp
-            res.append(r)
-            parts["icp"] = r
-            if want_jac:
-                jv = lbs.map_jacobian(model, out, self.fm.icp_plan, sparse=True)  # (3M, P) CSR
-                m = self.icp_rows
-                n = self.icp_normals / self.weights.sigma_icp
-                proj = sp.csr_array((n.ravel(), (np.repeat(np.arange(m.size), 3), (3 * m[:, None] + np.arange(3)).ravel())),
-                                    shape=(m.size, jv.shape[0]))  # fmt: skip
-                jacs.append((proj @ jv).toarray())
-        # seam at rest pose: linear in identity/expression
+            jb = self._icp_jacobian(out) if want_jac else None
+            terms.append(("icp", r, jb, self.fm.icp_cols))
         if self.use_seam and self.fm.seam_rows is not None:
-            r, jseam = self._seam(out, want_jac)
-            res.append(r)
-            parts["seam"] = r
-            if want_jac:
-                jacs.append(jseam)
+            inv = 1.0 / self.weights.sigma_seam
+            r = (self.fm.seam_jac @ x[self.fm.seam_cols]) * inv
+            terms.append(("seam", r, self.fm.seam_jac * inv if want_jac else None, self.fm.seam_cols))
         if self.use_prior and self.prior_idx.size:
             r = (x[self.prior_idx] - self.prior_mean) * self.prior_inv
-            res.append(r)
-            parts["prior"] = r
-            if want_jac:
-                jp = np.zeros((self.prior_idx.size, model.num_params))
-                jp[np.arange(self.prior_idx.size), self.prior_idx] = self.prior_inv
-                jacs.append(jp)
-        r_all = np.concatenate(res)
-        if split:
-            return out, parts
-        return r_all, (np.concatenate(jacs, axis=0) if want_jac else None)
+            terms.append(("prior", r, self.prior_inv if want_jac else None, self.prior_idx))
+        return out, terms
 
-    def _seam(self, out: lbs.LbsOutput, want_jac: bool):
-        model = self.fm.model
-        s = self.fm.seam_rows
-        r = (s @ out.verts_rest - self.fm.seam_rest).ravel() / self.weights.sigma_seam  # (S*3,)
+    def _icp_jacobian(self, out: lbs.LbsOutput) -> np.ndarray:
+        """(M', C') point-to-plane rows on the structural columns `fm.icp_cols`, from the sparse vertex Jacobian."""
+        jv = lbs.map_jacobian(self.fm.model, out, self.fm.icp_plan, sparse=True)  # (3M, P) CSR
+        m = self.icp_rows
+        n = self.icp_normals / self.weights.sigma_icp
+        proj = sp.csr_array((n.ravel(), (np.repeat(np.arange(m.size), 3), (3 * m[:, None] + np.arange(3)).ravel())),
+                            shape=(m.size, jv.shape[0]))  # fmt: skip
+        j = proj @ jv  # (M', P) CSR
+        pos = np.full(self.fm.model.num_params, -1, np.int64)
+        pos[self.fm.icp_cols] = np.arange(self.fm.icp_cols.size)
+        dense = np.zeros((m.size, self.fm.icp_cols.size))
+        dense[np.repeat(np.arange(m.size), np.diff(j.indptr)), pos[j.indices]] = j.data
+        return dense
+
+    def residuals(self, x: np.ndarray, want_jac: bool, split: bool = False):
+        """Stacked residuals and, with `want_jac`, the dense (M, P) Jacobian (for tests and reference solvers)."""
+        out, terms = self._terms(x, want_jac)
+        if split:
+            if out is None:
+                out = self.forward(x)
+            return out, {name: r for name, r, _, _ in terms}
+        r_all = np.concatenate([t[1] for t in terms])
         if not want_jac:
-            return r, None
-        jac = np.zeros((r.size, model.num_params))
-        ps = model.param_slices
-        for block, basis, cols in (
-            ("body_identity", model.shapedirs, slice(0, model.num_body_identity)),
-            ("face_identity", model.shapedirs, slice(model.num_body_identity, model.num_identity)),
-            ("face_expression", model.exprdirs, slice(0, model.num_expression)),
-        ):
-            sl = ps[block]
-            if sl.stop == sl.start:
-                continue
-            b = basis[:, :, cols].reshape(model.num_verts, -1)  # (V, 3*k) with index 3*... per xyz
-            k = cols.stop - cols.start
-            d = (s @ b).reshape(-1, 3, k)  # (S, 3, k)
-            jac[:, sl] = d.reshape(-1, k) / self.weights.sigma_seam
-        return r, jac
+            return r_all, None
+        n_p = self.fm.model.num_params
+        blocks = []
+        for name, r, jb, cols in terms:
+            full = np.zeros((r.size, n_p))
+            if name == "prior":
+                full[np.arange(r.size), cols] = jb
+            elif cols is None:
+                full[:] = jb
+            else:
+                full[:, cols] = jb
+            blocks.append(full)
+        return r_all, np.concatenate(blocks, axis=0)
+
+    def normal_equations(self, x: np.ndarray, want_jac: bool):
+        """Residuals and, with `want_jac`, `NormalEquations` assembled term by term (the seam's J^T J is constant,
+        the prior's diagonal, the ICP block compact): the solver's fast path."""
+        _, terms = self._terms(x, want_jac)
+        r_all = np.concatenate([t[1] for t in terms])
+        if not want_jac:
+            return r_all, None
+        n_p = self.fm.model.num_params
+        jtj = np.zeros((n_p, n_p))
+        jtr = np.zeros(n_p)
+        for name, r, jb, cols in terms:
+            if name == "prior":
+                jtj[cols, cols] += jb * jb
+                jtr[cols] += jb * r
+            elif name == "seam":
+                inv = 1.0 / self.weights.sigma_seam
+                jtj[np.ix_(cols, cols)] += self.fm.seam_jtj * (inv * inv)
+                jtr[cols] += jb.T @ r
+            elif cols is None:
+                jtj += jb.T @ jb
+                jtr += jb.T @ r
+            else:
+                jtj[np.ix_(cols, cols)] += jb.T @ jb
+                jtr[cols] += jb.T @ r
+        return r_all, NormalEquations(jtj, jtr)
 
 
 # ------------------------------------------------------------------------------------------------ fitting
@@ -266,7 +405,7 @@ def fit_frame(fm: FitModel, targets: np.ndarray, target_names: tuple[str, ...], 
               weights: Weights, settings: LMSettings, *, free_blocks: tuple[str, ...] | None = None,
               torso_only: bool = False, groups: tuple[int, ...] | None = None, irls_rounds: int = 2, cloud: tuple[np.ndarray, np.ndarray] | None = None,
               icp_max_distance: float = 0.05, icp_max_normal_angle_deg: float = 45.0,
-              use_prior: bool = True) -> FitResult:  # fmt: skip
+              use_prior: bool = True, fast: bool = True, solve=None) -> FitResult:  # fmt: skip
     """One fitting phase.
 
     Args:
@@ -277,6 +416,12 @@ def fit_frame(fm: FitModel, targets: np.ndarray, target_names: tuple[str, ...], 
         groups: keypoint groups used (0 body, 1 hands, 2 face); None = all.
         irls_rounds: solves; the first is plain least squares, later ones use Cauchy weights from the previous.
         cloud: (points (N, 3) metres, normals (N, 3)) for the ICP term, or None.
+        fast: assemble the normal equations term by term (and, when only translation and global rotation move
+            without ICP, fit the rigid motion of precomputed keypoints); False stacks the dense Jacobian of the
+            whole model at every step (the reference path: same problem, same iterates up to round-off).
+        solve: replaces `levenberg_marquardt` (same signature and result fields `x`, `iterations`), e.g. a
+            reference solver for benchmarks; it receives the dense-Jacobian residual function when `fast` is
+            False.
     """
     model = fm.model
     tgt = np.asarray(targets, dtype=np.float64)[fm.keypoint_target_index]  # (K_model, 4)
@@ -295,24 +440,35 @@ def fit_frame(fm: FitModel, targets: np.ndarray, target_names: tuple[str, ...], 
     if not (base > 0).any():
         raise FitError("no keypoint target available for this phase")
     x = np.asarray(x0, dtype=np.float64).copy()
+    rigid = None
+    if fast and cloud is None and free is not None and fm.rigid_root:
+        moving = np.zeros(model.num_params, bool)
+        moving[model.param_slices["translation"]] = moving[model.param_slices["global_rotation"]] = True
+        if not (free & ~moving).any():
+            rigid = _Rigid.at(fm, x)
+    forward = _ForwardCache(model)
     iterations = 0
     matches = 0
     rounds = max(1, irls_rounds)
     for round_ in range(rounds):
-        out = lbs.forward(model, x)
-        d = np.linalg.norm(out.keypoints - tgt[:, :3], axis=1)
+        out = None if rigid is not None else forward(x)
+        kp_now = rigid.keypoints(x)[0] if rigid is not None else out.keypoints
+        d = np.linalg.norm(kp_now - tgt[:, :3], axis=1)
         robust = 1.0 / np.sqrt(1.0 + (np.nan_to_num(d, nan=0.0) / weights.robust_scale) ** 2)
         if round_ == 0 and rounds > 1:
             robust = np.ones_like(robust)  # far from the solution every residual looks like an outlier
-        problem = _Problem(fm, weights, np.nan_to_num(tgt[:, :3]), base * robust, use_prior=use_prior)
+        problem = _Problem(fm, weights, np.nan_to_num(tgt[:, :3]), base * robust, use_prior=use_prior,
+                           rigid=rigid, forward=forward)  # fmt: skip
         if cloud is not None:
             rows, pts, nrm = icp_correspondences(out.verts[fm.icp_vertices], vertex_normals(out.verts, model.faces)[fm.icp_vertices],
                                                  cloud[0], cloud[1], icp_max_distance, icp_max_normal_angle_deg)  # fmt: skip
             problem.icp_rows, problem.icp_points, problem.icp_normals = rows, pts, nrm
             matches = int(rows.size)
-        res = levenberg_marquardt(problem.residuals, x, settings, free)
+        fn = problem.normal_equations if fast else problem.residuals
+        res = (solve or levenberg_marquardt)(fn, x, settings, free)
         x = res.x
         iterations += res.iterations
+    problem.rigid = None  # the final state: full model (vertices and all keypoints)
     out, parts = problem.residuals(x, False, split=True)
     costs = np.array([float(parts[t] @ parts[t]) if t in parts else 0.0 for t in TERMS])
     kp = np.full((len(target_names), 3), np.nan)

@@ -6,6 +6,11 @@ Minimises ``0.5 * ||r(x)||^2``. Damping follows Ceres' trust-region LM: solve ``
 ``mu *= max(1/3, 1 - (2 rho - 1)^3)``, ``nu = 2`` (Nielsen), otherwise ``mu *= nu``, ``nu *= 2``.
 Stops on relative cost decrease below `ftol`, step size below `xtol * (||x|| + xtol)`, gradient max-norm below
 `gtol`, or `max_iterations`.
+
+The residual function returns either the dense Jacobian or, to skip stacking it, the normal equations
+(`NormalEquations`: ``J^T J`` and ``J^T r`` over all parameters, e.g. assembled term by term from sparse or
+diagonal blocks); the solver only ever needs those two. It asks for the Jacobian only at accepted points, and at
+a point it has just evaluated without one, so a function may reuse its last model evaluation.
 """
 
 from __future__ import annotations
@@ -42,8 +47,26 @@ class LMResult:
     reason: str
 
 
-ResidualFn = Callable[[np.ndarray, bool], tuple[np.ndarray, np.ndarray | None]]
-"""fn(x (P,), want_jacobian) -> (r (M,), J (M, P) or None)."""
+@dataclasses.dataclass(frozen=True)
+class NormalEquations:
+    """``J^T J`` (P, P) and ``J^T r`` (P,) of a residual vector, over all P parameters."""
+
+    jtj: np.ndarray
+    jtr: np.ndarray
+
+
+ResidualFn = Callable[[np.ndarray, bool], tuple[np.ndarray, "np.ndarray | NormalEquations | None"]]
+"""fn(x (P,), want_jacobian) -> (r (M,), J (M, P) or NormalEquations, or None without want_jacobian)."""
+
+
+def _normal(jac, r: np.ndarray, free: np.ndarray, all_free: bool) -> tuple[np.ndarray, np.ndarray]:
+    """J^T J and J^T r restricted to the free parameters."""
+    if isinstance(jac, NormalEquations):
+        if all_free:
+            return jac.jtj, jac.jtr
+        return jac.jtj[np.ix_(free, free)], jac.jtr[free]
+    jf = jac if all_free else jac[:, free]
+    return jf.T @ jf, jf.T @ r
 
 
 def levenberg_marquardt(fn: ResidualFn, x0: np.ndarray, settings: LMSettings = LMSettings(),
@@ -62,14 +85,15 @@ def levenberg_marquardt(fn: ResidualFn, x0: np.ndarray, settings: LMSettings = L
     mu, nu = settings.initial_mu, 2.0
     reason = "max_iterations"
     iterations = 0
-    jf = jac[:, free]
-    jtj, g = jf.T @ jf, jf.T @ r
+    all_free = bool(free.all())
+    jtj, g = _normal(jac, r, free, all_free)
     for iterations in range(1, settings.max_iterations + 1):  # noqa: B007 (reported after the loop)
         if np.max(np.abs(g), initial=0.0) <= settings.gtol:
             reason = "gradient"
             break
         diag = np.clip(np.diag(jtj), settings.min_diagonal, settings.max_diagonal)
-        a = jtj + mu * np.diag(diag)
+        a = jtj.copy()
+        a.flat[:: a.shape[0] + 1] += mu * diag
         try:
             step = -scipy.linalg.solve(a, g, assume_a="pos", check_finite=False)
         except (np.linalg.LinAlgError, scipy.linalg.LinAlgError):
@@ -99,8 +123,7 @@ def levenberg_marquardt(fn: ResidualFn, x0: np.ndarray, settings: LMSettings = L
                 break
             r, jac = fn(x, True)
             evaluations += 1
-            jf = jac[:, free]
-            jtj, g = jf.T @ jf, jf.T @ r
+            jtj, g = _normal(jac, r, free, all_free)
         else:
             mu, nu = mu * nu, nu * 2.0
             if mu > 1e16:
