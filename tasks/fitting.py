@@ -82,6 +82,14 @@ class FitModel:
     only translation and global rotation is a rigid motion of precomputed keypoints (see `fit_frame`)."""
     keypoint_row_sum: np.ndarray | None = None
     """(K_model,) row sums of the keypoint regressor (how much of a rigid translation a keypoint follows)."""
+    keypoint_blocks: tuple = ()
+    """((keypoint rows (n,), parameter columns (C,)), ...): keypoints grouped by the parameter blocks their
+    Jacobian touches (body, each hand, face), with the union of their structural columns; J^T J is summed per
+    group on those columns only."""
+    keypoint_basis: np.ndarray | None = None
+    """(U_v, 3, C_rest) identity + expression basis of the internal vertices the keypoint regressor uses
+    (`lbs.keypoint_plan(model).vert_used`), on the columns `keypoint_basis_cols`: keypoints without the mesh."""
+    keypoint_basis_cols: np.ndarray | None = None
 
     @staticmethod
     def build(model: BodyModel, target_names: tuple[str, ...], target_group: np.ndarray,
@@ -114,8 +122,71 @@ class FitModel:
         x[model.param_slices["global_rotation"]] = r_test
         rigid = bool(np.allclose(lbs.local_linear_parts(model, x)[0][0], rotvec_to_rotmat(r_test), atol=1e-12))
         row_sum = np.asarray(model.keypoint_regressor.sum(axis=1)).ravel()
+        kplan = lbs.keypoint_plan(model)
+        ps = model.param_slices
+        basis_cols = np.concatenate([np.arange(ps[b].start, ps[b].stop) for b in ("body_identity", "face_identity")]
+                                    + [np.arange(ps["face_expression"].start, ps["face_expression"].stop)])  # fmt: skip
+        basis = np.concatenate([model.shapedirs[kplan.vert_used], model.exprdirs[kplan.vert_used]], axis=2)
         return FitModel(model, tgt, np.asarray(target_group)[tgt].astype(np.int8), ids, plan, **seam,
-                        icp_cols=icp_cols, rigid_root=rigid, keypoint_row_sum=row_sum)  # fmt: skip
+                        icp_cols=icp_cols, rigid_root=rigid, keypoint_row_sum=row_sum,
+                        keypoint_blocks=_keypoint_blocks(model, out, kplan), keypoint_basis=basis,
+                        keypoint_basis_cols=basis_cols)  # fmt: skip
+
+
+def _keypoint_blocks(model: BodyModel, out: lbs.LbsOutput, plan: lbs.MapPlan) -> tuple:
+    """Keypoints grouped by the set of parameter blocks their (structural) Jacobian touches."""
+    jac = lbs.map_jacobian(model, out, plan, sparse=True)  # (3K, P) CSR, structural pattern
+    block_of = np.empty(model.num_params, np.int64)
+    for i, sl in enumerate(model.param_slices.values()):
+        block_of[sl] = i
+    keys: dict[tuple, list[int]] = {}
+    cols_of = []
+    for k in range(model.num_keypoints):
+        cols = np.unique(jac.indices[jac.indptr[3 * k] : jac.indptr[3 * k + 3]])
+        cols_of.append(cols)
+        keys.setdefault(tuple(np.unique(block_of[cols])), []).append(k)
+    return tuple(
+        (np.asarray(ks, np.int64), np.unique(np.concatenate([cols_of[k] for k in ks])).astype(np.int64))
+        for ks in keys.values()
+    )
+
+
+def keypoint_state(fm: FitModel, x: np.ndarray) -> lbs.LbsOutput:
+    """The model state at `x` restricted to what the keypoints and their Jacobian need: posing only the few internal
+    vertices and joints the keypoint regressor uses (`lbs.keypoint_plan`), a fraction of a forward's cost.
+
+    ``keypoints``, ``joints`` and the joint transforms equal ``lbs.forward(fm.model, x)``'s; ``verts`` is None and
+    ``verts_rest`` is filled only on the regressor's support, so the state is good for `lbs.keypoint_jacobian`
+    (which reads only the kinematic chain and the rest points of its plan) and nothing else.
+    """
+    model = fm.model
+    plan = lbs.keypoint_plan(model)
+    ps = model.param_slices
+    params = np.array(x, dtype=np.float64)
+    params.setflags(write=False)
+    beta = params[ps["body_identity"].start : ps["face_identity"].stop]
+    joints_rest = model.joints_template + model.joint_shapedirs @ beta  # (J, 3)
+    support = model.verts_template[plan.vert_used] + fm.keypoint_basis @ params[fm.keypoint_basis_cols]  # (U_v, 3)
+    a_loc, _ = lbs.local_linear_parts(model, params)
+    ga, gt = lbs.kinematic_chain(model, a_loc, joints_rest)
+    tj = np.empty((model.num_joints, 3, 4))
+    tj[:, :, :3] = ga
+    tj[:, :, 3] = gt - (ga @ joints_rest[:, :, None])[:, :, 0]
+    blended = (plan.w_points @ tj.reshape(-1, 12)).reshape(-1, 3, 4)  # (U, 3, 4) sum_j w_uj T_j
+    pts = np.concatenate([support, joints_rest[plan.joint_used]], axis=0)  # (U, 3)
+    posed = np.einsum("uab,ub->ua", blended[:, :, :3], pts) + blended[:, :, 3]
+    trans = params[ps["translation"]]
+    posed += trans
+    verts_rest = np.zeros((model.num_verts, 3))
+    verts_rest[plan.vert_used] = support
+    joints = gt + trans
+    transforms = np.zeros((model.num_joints, 4, 4))
+    transforms[:, :3, :3] = ga
+    transforms[:, :3, 3] = joints
+    transforms[:, 3, 3] = 1.0
+    return lbs.LbsOutput(verts=None, joints=joints, joint_transforms=transforms, keypoints=plan.a_compact @ posed,
+                         params=params, verts_rest=verts_rest, joints_rest=joints_rest, local_linear=a_loc,
+                         world_linear=ga, world_origin=gt)  # fmt: skip
 
 
 def _seam_linear(model: BodyModel, seam_rows: sp.csr_array) -> tuple[np.ndarray, np.ndarray]:
@@ -183,8 +254,9 @@ class _ForwardCache:
     """`lbs.forward` at the last point whose Jacobian was taken and at the last point evaluated: LM evaluates a
     trial step without the Jacobian and, on acceptance, asks for it at the same point."""
 
-    def __init__(self, model: BodyModel):
+    def __init__(self, model: BodyModel, evaluate=None):
         self.model = model
+        self.evaluate = evaluate or (lambda x: lbs.forward(model, x))
         self.pinned: tuple[bytes, lbs.LbsOutput] | None = None
         self.last: tuple[bytes, lbs.LbsOutput] | None = None
 
@@ -195,7 +267,7 @@ class _ForwardCache:
                 out = hit[1]
                 break
         else:
-            out = lbs.forward(self.model, x)
+            out = self.evaluate(x)
         if pin:
             self.pinned = (key, out)
         self.last = (key, out)
@@ -252,8 +324,11 @@ class _Problem:
     rigid: _Rigid | None = None
     """Set: only translation and global rotation move (no ICP); keypoints come from `_Rigid`."""
     forward: _ForwardCache | None = None
+    fast_keypoints: bool = True
+    """Without ICP, evaluate the keypoints and their Jacobian on `keypoint_state` instead of a full forward."""
 
     def __post_init__(self):
+        self._keypoint_states = _ForwardCache(self.fm.model, lambda x: keypoint_state(self.fm, x))
         self.prior_idx, self.prior_inv, self.prior_mean = _prior_layout(self.fm.model, self.weights)
         self.kp_rows = np.flatnonzero(self.keypoint_scale > 0)
         if self.forward is None:
@@ -268,10 +343,15 @@ class _Problem:
         terms = []
         rows = self.kp_rows
         kp_scale = self.keypoint_scale[rows, None]
+        with_icp = self.icp_rows is not None and self.icp_rows.size > 0
         if self.rigid is not None:
             out = None
             kp, jk = self.rigid.keypoints(x, want_jac)
             kcols = np.concatenate([self.rigid.trans_cols, self.rigid.rot_cols])
+        elif not with_icp and self.fast_keypoints:
+            state = self._keypoint_states(x, pin=want_jac)
+            out, kp, kcols = None, state.keypoints, None
+            jk = lbs.keypoint_jacobian(model, state) if want_jac else None
         else:
             out = self.forward(x, pin=want_jac)
             kp, kcols = out.keypoints, None
@@ -279,7 +359,7 @@ class _Problem:
         r = ((kp[rows] - self.targets[rows]) * kp_scale).ravel()
         jb = (jk[rows] * kp_scale[:, :, None]).reshape(r.size, -1) if want_jac else None
         terms.append(("keypoints", r, jb, kcols))
-        if self.icp_rows is not None and self.icp_rows.size:
+        if with_icp:
             v = out.verts[self.fm.icp_vertices[self.icp_rows]]
             r = np.einsum("ma,ma->m", self.icp_normals, v - self.icp_points) / self.weights.sigma_icp
             jb = self._icp_jacobian(out) if want_jac else None
@@ -292,6 +372,21 @@ class _Problem:
             r = (x[self.prior_idx] - self.prior_mean) * self.prior_inv
             terms.append(("prior", r, self.prior_inv if want_jac else None, self.prior_idx))
         return out, terms
+
+    def _keypoint_blocks(self):
+        """`fm.keypoint_blocks` restricted to the keypoints in use, as rows of the keypoint residual vector."""
+        hit = getattr(self, "_kp_blocks", None)
+        if hit is None:
+            pos = np.full(self.fm.model.num_keypoints, -1, np.int64)
+            pos[self.kp_rows] = np.arange(self.kp_rows.size)
+            hit = []
+            for ks, bcols in self.fm.keypoint_blocks:
+                p = pos[ks]
+                p = p[p >= 0]
+                if p.size:
+                    hit.append(((3 * p[:, None] + np.arange(3)).ravel(), bcols))
+            self._kp_blocks = hit
+        return hit
 
     def _icp_jacobian(self, out: lbs.LbsOutput) -> np.ndarray:
         """(M', C') point-to-plane rows on the structural columns `fm.icp_cols`, from the sparse vertex Jacobian."""
@@ -341,7 +436,12 @@ class _Problem:
         jtj = np.zeros((n_p, n_p))
         jtr = np.zeros(n_p)
         for name, r, jb, cols in terms:
-            if name == "prior":
+            if name == "keypoints" and cols is None:
+                for rows, bcols in self._keypoint_blocks():
+                    b = jb[np.ix_(rows, bcols)]
+                    jtj[np.ix_(bcols, bcols)] += b.T @ b
+                jtr += jb.T @ r
+            elif name == "prior":
                 jtj[cols, cols] += jb * jb
                 jtr[cols] += jb * r
             elif name == "seam":
@@ -451,14 +551,17 @@ def fit_frame(fm: FitModel, targets: np.ndarray, target_names: tuple[str, ...], 
     matches = 0
     rounds = max(1, irls_rounds)
     for round_ in range(rounds):
-        out = None if rigid is not None else forward(x)
-        kp_now = rigid.keypoints(x)[0] if rigid is not None else out.keypoints
+        out = forward(x) if cloud is not None or not fast else None
+        if rigid is not None:
+            kp_now = rigid.keypoints(x)[0]
+        else:
+            kp_now = out.keypoints if out is not None else keypoint_state(fm, x).keypoints
         d = np.linalg.norm(kp_now - tgt[:, :3], axis=1)
         robust = 1.0 / np.sqrt(1.0 + (np.nan_to_num(d, nan=0.0) / weights.robust_scale) ** 2)
         if round_ == 0 and rounds > 1:
             robust = np.ones_like(robust)  # far from the solution every residual looks like an outlier
         problem = _Problem(fm, weights, np.nan_to_num(tgt[:, :3]), base * robust, use_prior=use_prior,
-                           rigid=rigid, forward=forward)  # fmt: skip
+                           rigid=rigid, forward=forward, fast_keypoints=fast)  # fmt: skip
         if cloud is not None:
             rows, pts, nrm = icp_correspondences(out.verts[fm.icp_vertices], vertex_normals(out.verts, model.faces)[fm.icp_vertices],
                                                  cloud[0], cloud[1], icp_max_distance, icp_max_normal_angle_deg)  # fmt: skip

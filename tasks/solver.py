@@ -20,6 +20,7 @@ from collections.abc import Callable
 
 import numpy as np
 import scipy.linalg
+import scipy.linalg.lapack
 
 
 @dataclasses.dataclass(frozen=True)
@@ -94,11 +95,11 @@ def levenberg_marquardt(fn: ResidualFn, x0: np.ndarray, settings: LMSettings = L
         diag = np.clip(np.diag(jtj), settings.min_diagonal, settings.max_diagonal)
         a = jtj.copy()
         a.flat[:: a.shape[0] + 1] += mu * diag
-        try:
-            step = -scipy.linalg.solve(a, g, assume_a="pos", check_finite=False)
-        except (np.linalg.LinAlgError, scipy.linalg.LinAlgError):
+        _, sol, info = scipy.linalg.lapack.dposv(a, g)  # Cholesky solve; info > 0: not positive definite
+        if info != 0 or not np.all(np.isfinite(sol)):
             mu, nu = mu * nu, nu * 2
             continue
+        step = -sol
         predicted = -(g @ step + 0.5 * step @ (jtj @ step))  # decrease of the linear model
         x_new = x.copy()
         x_new[free] += step
