@@ -6,6 +6,7 @@ import contextlib
 import logging
 import os
 import sys
+import warnings
 from collections.abc import Iterator
 
 from tqdm import tqdm
@@ -79,7 +80,9 @@ def compute(graph: dict, keys: list[str], scheduler: str, workers: int | None, p
 
     from distributed import as_completed
 
-    with distributed_client(scheduler, workers) as client:
+    with distributed_client(scheduler, workers) as client, warnings.catch_warnings():
+        # graphs that embed per-frame arrays (the simulator's posed meshes, ~20 MB) are sent once, knowingly
+        warnings.filterwarnings("ignore", message="Sending large graph", category=UserWarning)
         futures = client.get(graph, keys, sync=False)
         bar = tqdm(total=len(keys), desc="tasks", unit="task", file=sys.stderr, disable=not show, leave=False)
         for _ in as_completed(futures):
