@@ -113,3 +113,44 @@ def test_icp_correspondences_respect_thresholds():
     np.testing.assert_allclose(matched, pts[rows])
     empty = icp_correspondences(verts, vn, np.zeros((0, 3)), np.zeros((0, 3)), 0.05, 45)
     assert empty[0].size == 0
+
+
+def test_fast_paths_equal_the_reference(fm):
+    """Normal equations assembled per term equal the stacked dense Jacobian's; the keypoint-only state equals a full
+    forward (keypoints and their Jacobian); the rigid torso path and the fast phases reach the reference iterates."""
+    from tasks.fitting import keypoint_state
+
+    rng = np.random.default_rng(3)
+    model = fm.model
+    x = _random_params(model, rng, 0.5)
+    tg, out = _targets(fm, _random_params(model, rng, 0.5), rng, 0.0)
+    full = lbs.forward(model, x)
+    state = keypoint_state(fm, x)
+    np.testing.assert_allclose(state.keypoints, full.keypoints, atol=1e-12)
+    np.testing.assert_allclose(lbs.keypoint_jacobian(model, state), lbs.keypoint_jacobian(model, full), atol=1e-10)
+    verts = out.verts[fm.icp_vertices]
+    for with_icp in (False, True):
+        prob = _Problem(fm, Weights(), np.nan_to_num(tg[fm.keypoint_target_index, :3]),
+                        np.full(model.num_keypoints, 0.7) / 0.02)  # fmt: skip
+        if with_icp:
+            prob.icp_rows = np.arange(0, verts.shape[0], 3)
+            prob.icp_points, prob.icp_normals = (
+                verts[prob.icp_rows] + 0.01,
+                np.tile([0.0, 0.6, 0.8], (len(prob.icp_rows), 1)),
+            )
+        r, jac = prob.residuals(x, True)
+        r2, ne = prob.normal_equations(x, True)
+        np.testing.assert_allclose(r2, r, atol=1e-10)
+        np.testing.assert_allclose(ne.jtj, jac.T @ jac, rtol=1e-9, atol=1e-6)
+        np.testing.assert_allclose(ne.jtr, jac.T @ r, rtol=1e-9, atol=1e-6)
+    w = Weights()
+    kw = dict(torso_only=True, free_blocks=("translation", "global_rotation"), irls_rounds=2)
+    fast = fit_frame(fm, tg, TOTAL_137.names, None, w, LMSettings(max_iterations=15), **kw)
+    ref = fit_frame(fm, tg, TOTAL_137.names, None, w, LMSettings(max_iterations=15), fast=False, **kw)
+    assert fm.rigid_root and fast.iterations == ref.iterations
+    np.testing.assert_allclose(fast.params, ref.params, atol=1e-9)
+    np.testing.assert_allclose(fast.costs, ref.costs, rtol=1e-9, atol=1e-12)
+    fast2 = fit_frame(fm, tg, TOTAL_137.names, fast.params, w, LMSettings(max_iterations=10))
+    ref2 = fit_frame(fm, tg, TOTAL_137.names, fast.params, w, LMSettings(max_iterations=10), fast=False)
+    np.testing.assert_allclose(fast2.params, ref2.params, atol=1e-7)
+    np.testing.assert_allclose(fast2.costs, ref2.costs, rtol=1e-7, atol=1e-9)

@@ -43,3 +43,25 @@ def test_free_mask_keeps_fixed_parameters():
     np.testing.assert_allclose(res.x[[0, 2]], [1.0, 3.0], atol=1e-6)
     with pytest.raises(ValueError, match="free: shape"):
         levenberg_marquardt(fn, np.zeros(3), free=np.ones(2, bool))
+
+
+def test_normal_equations_give_the_same_iterates():
+    from tasks.solver import NormalEquations
+
+    t = np.linspace(0, 4, 50)
+    y = 2.5 * np.exp(-1.3 * t) + 0.5
+
+    def fn(x, want_jac):
+        e = np.exp(-x[1] * t)
+        r = x[0] * e + x[2] - y
+        return r, (np.stack([e, -x[0] * t * e, np.ones_like(t)], axis=1) if want_jac else None)
+
+    def fn_ne(x, want_jac):
+        r, jac = fn(x, want_jac)
+        return r, (NormalEquations(jac.T @ jac, jac.T @ r) if want_jac else None)
+
+    for free in (None, np.array([True, True, False])):
+        a = levenberg_marquardt(fn, np.array([1.0, 0.5, 0.0]), LMSettings(max_iterations=50), free)
+        b = levenberg_marquardt(fn_ne, np.array([1.0, 0.5, 0.0]), LMSettings(max_iterations=50), free)
+        np.testing.assert_allclose(b.x, a.x, rtol=1e-10)
+        assert a.iterations == b.iterations
