@@ -3,32 +3,32 @@ assets:
   - path: assets/anny_groundtruth.npz
     source: anny==0.6.2
     license: Apache-2.0 (Anny code) / CC0-1.0 (MakeHuman assets)
-    sha256: 601e66a993a0ef92a020559f4d006cfc547b31981b72d327aa7a3cb62a63f5c8
-    size: 8296948
+    sha256: 2ed1e7ccf287230c3d203626d75c924b32e13235c75f814610a4ab328607980c
+    size: 8297015
     description: "full Anny mesh and rig (ground truth for the simulator)"
   - path: assets/anny_body.npz
     source: anny==0.6.2
     license: Apache-2.0 (Anny code) / CC0-1.0 (MakeHuman assets)
-    sha256: 9a1ef9e22f6f4841e146e59d84fcebedd122195d7bd97f7314eaeb956e34d4e9
-    size: 1023633
+    sha256: 6cc9cb363cb94bcfe4adf3af636c6a7c0118e31f580a3cac7de0a574b2b87249
+    size: 1024607
     description: "Anny body re-meshed (quadric decimation), SMPL-like 24 joints"
   - path: assets/anny_face.npz
     source: anny==0.6.2
     license: Apache-2.0 (Anny code) / CC0-1.0 (MakeHuman assets)
-    sha256: c06cbf95feaa14598d7954d954b8773d542f8aaa4932399fd04d744d35cd2ac8
-    size: 3011429
+    sha256: 0eaff103720c085421ed7ade415e52e0dee294e938850109145a1f79ac122971
+    size: 3012346
     description: "Anny head part, full resolution, 52 facial actions"
   - path: assets/anny_hand_left.npz
     source: anny==0.6.2
     license: Apache-2.0 (Anny code) / CC0-1.0 (MakeHuman assets)
-    sha256: 9b9e46fef7d5c7db6d83accf67fe878096460f73819bf46cef14d4d46d4c2689
-    size: 254607
+    sha256: f3684b9b1393909529046be0fd2520002c2bafb4ecd86b6513ca3a3d5d5ff605
+    size: 256410
     description: "Anny hand left part, full resolution, 16 joints"
   - path: assets/anny_hand_right.npz
     source: anny==0.6.2
     license: Apache-2.0 (Anny code) / CC0-1.0 (MakeHuman assets)
-    sha256: efd8b745c2798cca095ee5a9cb7e1f71c39385d63d72eec39e7491220ddfbb7a
-    size: 255284
+    sha256: 0c1e3ae03d63c52e192215eef01b2ff5635a2d98faa179d1cb8c862a3f0091d9
+    size: 257077
     description: "Anny hand right part, full resolution, 16 joints"
   - path: assets/anny_regions.npz
     source: anny==0.6.2

@@ -38,7 +38,22 @@ babies), each local change active with probability 0.3 and then uniform in [-1, 
 coefficient space (Gram matrix of the blendshapes, metric = Euclidean over the part's vertices), so every component
 is a blendshape combination ``d_k`` and the rest joints follow exactly: ``joint_shapedirs = heads_blendshapes @ d_k``.
 Components are scaled to unit variance of the samples (SMPL-like betas). ``metadata`` records the explained variance
-ratios. Rest frame of every axis-angle joint: identity (SMPL-like); of the Euler hand joints: Anny's bone frame
+ratios.
+
+One reference identity for all models. Every exported model has its template and rest joints at the SAME identity:
+the mean coefficients ``c_ref`` of the ground-truth sample set (``anny_coef_mean``, identical in every file). Each
+part's components are the principal directions of its own sample set about that set's own mean (the part's own
+variation, e.g. no head translation from body local changes in the face basis), but the basis is expressed around
+``c_ref``: template = rest mesh at ``c_ref`` restricted to the part (vertex subset for face / hands, the decimation
+interpolation for the body), ``identity = c_ref + sum_k beta_k d_k``. So at zero coefficients the face part equals
+the ground truth's head, the hands its hands and the body part its (interpolated) body, vertex for vertex and joint
+for joint; the Frankenstein at zero identity is the ground truth's mean identity. (Centring the part PCAs on their
+own sample means would shift the parts apart by the mean effect of the local changes a part does not sample -- the
+local-change blendshape coefficients are one-sided, with non-zero means: the part sample means lie RMS 11 mm (head),
+6 mm (hands), 4 mm (body) from ``c_ref``, which put the Frankenstein's face keypoints up to 15 mm and its hand
+keypoints 10 mm off the ground truth.) ``metadata["sample_mean_offset_mm"]`` records that RMS distance per part.
+
+Rest frame of every axis-angle joint: identity (SMPL-like); of the Euler hand joints: Anny's bone frame
 (``cached`` Procrustes orientation at the mean identity, Y along the bone).
 
 Body-part skeleton (24 joints, SMPL order); each joint's centre is the head of its first Anny bone (or the mean
@@ -335,16 +350,19 @@ def local_changes_for(src: AnnySource, part: str) -> list[str]:
 class Pca:
     """PCA of rest meshes in Anny's identity-coefficient space (see module docstring)."""
 
-    coef_mean: np.ndarray  # (822,) mean coefficients of the samples
+    coef_mean: np.ndarray  # (822,) reference identity the basis is expressed around (default: the samples' mean)
     coef_dirs: np.ndarray  # (K, 822) coefficient direction of each unit-variance component
     explained: np.ndarray  # (K,) explained variance ratio of each component
     total_std_mm: float  # RMS per-vertex deviation of the samples from their mean, mm
+    mean_offset_mm: float = 0.0  # RMS per-vertex distance of the samples' mean from coef_mean, mm
 
 
-def pca_in_coeff_space(dirs_flat: np.ndarray, coeffs: np.ndarray, k: int) -> Pca:
+def pca_in_coeff_space(dirs_flat: np.ndarray, coeffs: np.ndarray, k: int, reference: np.ndarray | None = None) -> Pca:
     """PCA of the meshes ``coeffs @ dirs_flat`` (Euclidean metric over the flattened vertex coordinates).
 
     dirs_flat: (C, D) blendshapes, D = 3 * vertices. coeffs: (N, C) samples. k: components kept.
+    reference: (C,) identity the basis is expressed around (``coef_mean``); default the samples' mean. The
+    components are always the principal directions of the samples about their own mean.
     """
     mean = coeffs.mean(axis=0)
     cc = coeffs - mean  # (N, C)
@@ -361,8 +379,12 @@ def pca_in_coeff_space(dirs_flat: np.ndarray, coeffs: np.ndarray, k: int) -> Pca
     unit_dirs = (cc.T @ u[:, :k]) / s[:k]  # (C, K): vertex component = B @ w_k, unit norm
     coef_dirs = (unit_dirs * std).T  # (K, C): unit-variance components
     var = s**2
-    total = float(np.sqrt(var.sum() / (n - 1) / (dirs_flat.shape[1] / 3))) * 1e3
-    return Pca(coef_mean=mean, coef_dirs=coef_dirs, explained=var[:k] / var.sum(), total_std_mm=total)
+    n_v = dirs_flat.shape[1] / 3
+    total = float(np.sqrt(var.sum() / (n - 1) / n_v)) * 1e3
+    ref = mean if reference is None else np.asarray(reference, dtype=np.float64)
+    offset = float(np.linalg.norm((mean - ref) @ dirs_flat) / np.sqrt(n_v)) * 1e3
+    return Pca(coef_mean=ref, coef_dirs=coef_dirs, explained=var[:k] / var.sum(), total_std_mm=total,
+               mean_offset_mm=offset)  # fmt: skip
 
 
 # ------------------------------------------------------------------------------------------- mesh helpers
@@ -446,7 +468,8 @@ def decimate(verts: np.ndarray, faces: np.ndarray, target_verts: int) -> tuple[n
     import open3d as o3d
 
     mesh = o3d.geometry.TriangleMesh(
-        o3d.utility.Vector3dVector(np.array(verts, dtype=np.float64)), o3d.utility.Vector3iVector(np.array(faces, dtype=np.int32))
+        o3d.utility.Vector3dVector(np.array(verts, dtype=np.float64)),
+        o3d.utility.Vector3iVector(np.array(faces, dtype=np.int32)),
     )
     out = mesh.simplify_quadric_decimation(target_number_of_triangles=int(2 * target_verts))
     out.remove_unreferenced_vertices()
@@ -641,7 +664,8 @@ def build_keypoint_defs(src: AnnySource, verts_mean: np.ndarray, heads_mean: np.
         )  # fmt: skip
         z = np.where(hit, pts[:, 2], -np.inf)
         # occluding contour: last point before the skin turns away (slope > 2.5) or the depth jumps (> 10 mm)
-        dz = z[:-1] - z[1:]
+        with np.errstate(invalid="ignore"):  # -inf - -inf where both rays miss: NaN, a stop like a miss
+            dz = z[:-1] - z[1:]
         stop = np.nonzero((dz > 0.0025) | ~np.isfinite(dz))[0]
         i = int(stop[0]) if stop.size else len(z) - 1
         kp_face[k] = skin.closest(pts[i])
@@ -914,13 +938,16 @@ def build_models(seed: int = 0) -> tuple[dict[str, Any], dict[str, dict[str, np.
     labels = src.bone_labels
     meta_base = {"source": f"anny=={ANNY_VERSION}", "license": "Apache-2.0 (code) / CC0 (MakeHuman assets)",
                  "frame": "x subject's left, y up, z forward, metres", "seed": seed, "n_samples": N_SAMPLES,
-                 "sampling": "phenotypes U(0,1), age U(0.5,1); each local change active w.p. 0.3, U(-1,1)"}  # fmt: skip
+                 "sampling": "phenotypes U(0,1), age U(0.5,1); each local change active w.p. 0.3, U(-1,1)",
+                 "reference_identity": "anny_coef_mean = mean of the ground-truth samples, "
+                                       "shared by every model"}  # fmt: skip
     models, extras = {}, {}
 
     # ---- ground truth: full mesh, full rig
     c_all = sample_identity_coeffs(src, rng, N_SAMPLES, local_changes_for(src, "all"))
     pca_gt = pca_in_coeff_space(dirs_flat, c_all, N_ID_GROUNDTRUTH)
-    verts_gt, heads_gt, shape_gt, jshape_gt = rest_of(pca_gt.coef_mean, pca_gt.coef_dirs)
+    c_ref = pca_gt.coef_mean  # the one reference identity of every exported model (module docstring)
+    verts_gt, heads_gt, shape_gt, jshape_gt = rest_of(c_ref, pca_gt.coef_dirs)
     frames_all = _orthonormalize(_joint_frames(src, pca_gt.coef_mean))
     defs = build_keypoint_defs(src, verts_gt, heads_gt)
     kp_names = [d.name for d in defs]
@@ -935,7 +962,7 @@ def build_models(seed: int = 0) -> tuple[dict[str, Any], dict[str, dict[str, np.
         jshape_gt, src.weights, frames_all, hand_side, kp_names, reg, 0,
         {**meta_base, "description": "full Anny mesh and rig (ground truth for the simulator)",
          "explained_variance": pca_gt.explained.tolist(), "facial_actions": src.facial_action_labels,
-         "sample_rms_mm": pca_gt.total_std_mm},
+         "sample_rms_mm": pca_gt.total_std_mm, "sample_mean_offset_mm": pca_gt.mean_offset_mm},
     )  # fmt: skip
     extras["anny_groundtruth"] = {"anny_coef_mean": pca_gt.coef_mean, "anny_coef_dirs": pca_gt.coef_dirs,
                                   "explained_variance": pca_gt.explained}  # fmt: skip
@@ -948,7 +975,7 @@ def build_models(seed: int = 0) -> tuple[dict[str, Any], dict[str, dict[str, np.
     dirs_b = (interp @ src.id_dirs.transpose(1, 0, 2).reshape(n_v, -1)).reshape(len(verts_b), -1, 3)
     dirs_b_flat = dirs_b.transpose(1, 0, 2).reshape(dirs_b.shape[1], -1)
     c_body = sample_identity_coeffs(src, rng, N_SAMPLES, local_changes_for(src, "body"))
-    pca_b = pca_in_coeff_space(dirs_b_flat, c_body, N_ID_BODY)
+    pca_b = pca_in_coeff_space(dirs_b_flat, c_body, N_ID_BODY, c_ref)
     vb_mean, hb_mean, _, jshape_b_all = rest_of(pca_b.coef_mean, pca_b.coef_dirs)
     verts_b = interp @ vb_mean
     shape_b = np.einsum("kc,vcx->vxk", pca_b.coef_dirs, dirs_b)
@@ -965,7 +992,7 @@ def build_models(seed: int = 0) -> tuple[dict[str, Any], dict[str, dict[str, np.
         np.tile(np.eye(3), (len(groups), 1, 1)), [None] * len(groups), kp_names, reg_b, 0,
         {**meta_base, "description": "Anny body re-meshed (quadric decimation), SMPL-like 24 joints",
          "explained_variance": pca_b.explained.tolist(), "joint_bones": {n: g for n, _, g, _ in _BODY_JOINTS},
-         "sample_rms_mm": pca_b.total_std_mm},
+         "sample_rms_mm": pca_b.total_std_mm, "sample_mean_offset_mm": pca_b.mean_offset_mm},
     )  # fmt: skip
     extras["anny_body"] = {"anny_coef_mean": pca_b.coef_mean, "anny_coef_dirs": pca_b.coef_dirs,
                            "explained_variance": pca_b.explained, "interp_indptr": interp.indptr,
@@ -995,7 +1022,7 @@ def build_models(seed: int = 0) -> tuple[dict[str, Any], dict[str, dict[str, np.
     hi = src.head_index
     dirs_h = src.id_dirs[:, hi]
     c_head = sample_identity_coeffs(src, rng, N_SAMPLES, local_changes_for(src, "head"))
-    pca_h = pca_in_coeff_space(dirs_h.reshape(dirs_h.shape[0], -1), c_head, N_ID_FACE)
+    pca_h = pca_in_coeff_space(dirs_h.reshape(dirs_h.shape[0], -1), c_head, N_ID_FACE, c_ref)
     vh, hh, sh, jsh = rest_of(pca_h.coef_mean, pca_h.coef_dirs)
     head_groups = [["neck01", "neck02", "neck03"], ["head"], ["eye.L"], ["eye.R"]]
     faces_h = sub_faces(hi)
@@ -1009,7 +1036,7 @@ def build_models(seed: int = 0) -> tuple[dict[str, Any], dict[str, dict[str, np.
         np.tile(np.eye(3), (4, 1, 1)), [None] * 4, [d.name for d in face_defs], reg_h, 1,
         {**meta_base, "description": "Anny head part, full resolution, 52 facial actions",
          "explained_variance": pca_h.explained.tolist(), "facial_actions": src.facial_action_labels,
-         "sample_rms_mm": pca_h.total_std_mm},
+         "sample_rms_mm": pca_h.total_std_mm, "sample_mean_offset_mm": pca_h.mean_offset_mm},
     )  # fmt: skip
     extras["anny_face"] = {"anny_coef_mean": pca_h.coef_mean, "anny_coef_dirs": pca_h.coef_dirs,
                            "explained_variance": pca_h.explained, "full_index": hi}  # fmt: skip
@@ -1019,7 +1046,7 @@ def build_models(seed: int = 0) -> tuple[dict[str, Any], dict[str, dict[str, np.
     for side, hand in (("L", "hand_left"), ("R", "hand_right")):
         ix = src.hand_index[side]
         dirs_k = src.id_dirs[:, ix]
-        pca_k = pca_in_coeff_space(dirs_k.reshape(dirs_k.shape[0], -1), c_hand, N_ID_HAND)
+        pca_k = pca_in_coeff_space(dirs_k.reshape(dirs_k.shape[0], -1), c_hand, N_ID_HAND, c_ref)
         vk, hk, sk, jsk = rest_of(pca_k.coef_mean, pca_k.coef_dirs)
         groups_k = [[f"wrist.{side}"] + [f"metacarpal{k}.{side}" for k in range(1, 5)]]
         names_k = [f"{hand[5:]}_wrist"]
@@ -1039,7 +1066,8 @@ def build_models(seed: int = 0) -> tuple[dict[str, Any], dict[str, dict[str, np.
             np.einsum("jb,bxk->jxk", cm_k, jsk), src.weights[ix] @ _merge_matrix(labels, groups_k, 0), frames_k,
             [side] * 16, [d.name for d in hand_defs], reg_k, 2 if side == "L" else 3,
             {**meta_base, "description": f"Anny {hand.replace('_', ' ')} part, full resolution, 16 joints",
-             "explained_variance": pca_k.explained.tolist(), "sample_rms_mm": pca_k.total_std_mm},
+             "explained_variance": pca_k.explained.tolist(), "sample_rms_mm": pca_k.total_std_mm,
+             "sample_mean_offset_mm": pca_k.mean_offset_mm},
         )  # fmt: skip
         extras[f"anny_{hand}"] = {"anny_coef_mean": pca_k.coef_mean, "anny_coef_dirs": pca_k.coef_dirs,
                                   "explained_variance": pca_k.explained, "full_index": ix}  # fmt: skip

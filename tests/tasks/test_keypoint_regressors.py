@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.model_io import load_model, read_npz
+from pipeline.model_io import load_model
 from schemas.keypoints import FACE_70, TOTAL_137
 from tasks import lbs
 
@@ -74,16 +74,17 @@ def test_face70_contours_ordered_as_ibug(models):
 
 
 def test_face_part_keypoints_equal_groundtruth_face(models):
-    """The face part is a vertex subset of the full mesh: same points (up to the identity means)."""
-    gt, face_model = models["anny_groundtruth"], models["anny_face"]
-    idx = read_npz(ASSETS / "anny_regions.npz")["head_full_index"]
-    a = gt.shapedirs[idx].reshape(len(idx) * 3, -1)
-    beta = np.linalg.lstsq(a, (face_model.verts_template - gt.verts_template[idx]).ravel(), rcond=None)[0]
-    p = gt.default_params()
-    p[gt.param_slices["body_identity"]] = beta
-    gt = lbs.forward(gt, p).keypoints[TOTAL_137.slices["face70"]]
-    face = rest_keypoints(face_model)
-    assert np.linalg.norm(gt - face, axis=1).max() <= 5e-3
+    """The face part is a vertex subset of the full mesh at the same reference identity: the same points."""
+    gt = rest_keypoints(models["anny_groundtruth"])[TOTAL_137.slices["face70"]]
+    face = rest_keypoints(models["anny_face"])
+    assert np.linalg.norm(gt - face, axis=1).max() <= 1e-5
+
+
+@pytest.mark.parametrize("side", ["left", "right"])
+def test_hand_part_keypoints_equal_groundtruth_hand(models, side):
+    gt = rest_keypoints(models["anny_groundtruth"])[TOTAL_137.slices[f"hand_{side}"]]
+    hand = rest_keypoints(models[f"anny_hand_{side}"])
+    assert np.linalg.norm(gt - hand, axis=1).max() <= 1e-5
 
 
 def _gt_pose_from_body(gt, body, body_rotvec):
@@ -99,17 +100,8 @@ def _gt_pose_from_body(gt, body, body_rotvec):
 
 
 def test_groundtruth_and_body_keypoints_agree(models):
-    """Same identity (body mean, fitted in the ground-truth basis) and pose: keypoints within 5 mm."""
+    """Same identity (zero coefficients: both at the shared reference identity) and pose: keypoints within 5 mm."""
     gt, body = models["anny_groundtruth"], models["anny_body"]
-    ex = read_npz(ASSETS / "anny_body.npz")
-    import scipy.sparse as sp
-
-    interp = sp.csr_array(
-        (ex["interp_data"].astype(np.float64), ex["interp_indices"], ex["interp_indptr"]), shape=tuple(ex["interp_shape"])
-    )
-    a = (interp @ gt.shapedirs.reshape(gt.num_verts, -1)).reshape(body.num_verts * 3, -1)
-    rhs = (body.verts_template - interp @ gt.verts_template).ravel()
-    beta = np.linalg.lstsq(a, rhs, rcond=None)[0]
     rng = np.random.default_rng(0)
     # surface keypoints whose position depends on merged body bones (fingers, toes) only compare at rest
     body_kp = [i for i, n in enumerate(TOTAL_137.names) if n.startswith(("body25.", "face70."))]
@@ -120,7 +112,6 @@ def test_groundtruth_and_body_keypoints_agree(models):
                 rv[j] = 0.0
         pb = body.pack_params(global_rotation=rv[0], body_pose=rv[body.block_joints("body_pose")])
         pg = _gt_pose_from_body(gt, body, rv)
-        pg[gt.param_slices["body_identity"]] = beta
         kb, kg = lbs.forward(body, pb).keypoints, lbs.forward(gt, pg).keypoints
         # finger joint centres are absent from the body part (approximated from the surface): not compared
         at_rest = [i for i, n in enumerate(TOTAL_137.names) if not (n.startswith("hand_") and n[-1] in "123")]
@@ -128,5 +119,4 @@ def test_groundtruth_and_body_keypoints_agree(models):
         err = np.linalg.norm(kb[sel] - kg[sel], axis=1)
         worst = int(sel[np.argmax(err)])
         print(f"trial {trial}: max {err.max() * 1e3:.2f} mm ({TOTAL_137.names[worst]}), mean {err.mean() * 1e3:.2f} mm")
-        # at rest <= 5 mm; posed, the decimated inner-lip line adds up to ~0.5 mm (reported, tolerance 6 mm)
-        assert err.max() <= (5e-3 if trial == 0 else 6e-3), f"trial {trial}: {TOTAL_137.names[worst]} differs by {err.max() * 1e3:.2f} mm"
+        assert err.max() <= 5e-3, f"trial {trial}: {TOTAL_137.names[worst]} differs by {err.max() * 1e3:.2f} mm"

@@ -1,8 +1,9 @@
 """The three bundled models (Frankenstein, body-only, ground truth) agree on their keypoints; Frankenstein C rows and
 seams.
 
-Identity: the mean of each model (default params), with the ground-truth identity fitted (least squares in its
-basis) to the body part's mean mesh, as the body part was exported from that basis.
+Identity: zero coefficients everywhere (default params). Every bundled model is exported at the same reference
+identity (the ground-truth mean, `pipeline.anny_export`), so zero identity is the same person on all three models;
+`test_parts_share_the_reference_identity` checks this at the source.
 
 Pose: a moderate random rotation vector (0.25 rad per axis) on each body-part joint, applied
 - to the body-only model and the Frankenstein through the joint of the same name (the Frankenstein keeps the body
@@ -20,8 +21,6 @@ Excluded keypoints, and why:
   truth;
 - posed, the hands (HAND_21, all 21 points) when comparing against the body-only model: its hands are rigid
   while the rotations of the merged wrist bones move the others' fingers differently.
-The Frankenstein's face identity is fitted (least squares) to the ground-truth head at that identity, since the
-face part has its own mean. The Frankenstein comparisons currently fail (strict xfail, see FRANKENSTEIN_GAP).
 """
 
 from __future__ import annotations
@@ -47,26 +46,43 @@ HANDS = np.array([n.startswith("hand_") for n in NAMES])
 
 @pytest.fixture(scope="module")
 def models():
-    from pipeline.model_io import read_npz
-
     fr, body_only, gt = FM.model, models_mod.body_only_model(), models_mod.groundtruth_model()
-    body = models_mod.body_part()
-    ex = read_npz(models_mod.ASSETS / "anny_body.npz")
-    interp = sp.csr_array(
+    return {"frankenstein": fr, "body_only": body_only, "groundtruth": gt, "body": models_mod.body_part()}
+
+
+def _interp(ex) -> sp.csr_array:
+    return sp.csr_array(
         (ex["interp_data"].astype(np.float64), ex["interp_indices"], ex["interp_indptr"]),
         shape=tuple(ex["interp_shape"]),
     )
-    a = (interp @ gt.shapedirs.reshape(gt.num_verts, -1)).reshape(body.num_verts * 3, -1)
-    beta = np.linalg.lstsq(a, (body.verts_template - interp @ gt.verts_template).ravel(), rcond=None)[0]
-    # the face part has its own mean: fit the Frankenstein's face identity to the ground-truth head at that identity
-    head = read_npz(models_mod.ASSETS / "anny_regions.npz")["head_full_index"]
-    target = (gt.verts_template + gt.shapedirs @ beta)[head]  # (n, 3)
-    f0, f1 = FM.part_vertex_start[FM.part_names.index("face") : FM.part_names.index("face") + 2]
-    cols = slice(fr.num_body_identity, fr.num_identity)
-    a = fr.shapedirs[f0:f1, :, cols].reshape((f1 - f0) * 3, -1)
-    face_beta = np.linalg.lstsq(a, (target - fr.verts_template[f0:f1]).ravel(), rcond=None)[0]
-    return {"frankenstein": fr, "body_only": body_only, "groundtruth": gt, "body": body, "gt_beta": beta,
-            "face_beta": face_beta}  # fmt: skip
+
+
+def test_parts_share_the_reference_identity(models):
+    """At zero coefficients the face part is the ground truth's head, the hands its hands, the body part its
+    (interpolated) body, vertices and joints; all files carry the same Anny reference coefficients."""
+    from pipeline.model_io import load_model, read_npz
+
+    gt, body = models["groundtruth"], models["body"]
+    regions = read_npz(models_mod.ASSETS / "anny_regions.npz")
+    ref = read_npz(models_mod.ASSETS / "anny_groundtruth.npz")["anny_coef_mean"]
+    ex = read_npz(models_mod.ASSETS / "anny_body.npz")
+    np.testing.assert_array_equal(ex["anny_coef_mean"], ref)
+    np.testing.assert_allclose(body.verts_template, _interp(ex) @ gt.verts_template, atol=1e-6)
+    for jn, bone in (("pelvis", "root"), ("neck", "neck01"), ("head", "head"), ("left_wrist", "wrist.L"),
+                     ("right_wrist", "wrist.R"), ("left_knee", "lowerleg01.L")):  # fmt: skip
+        np.testing.assert_allclose(body.joints_template[body.joint_index(jn)],
+                                   gt.joints_template[gt.joint_index(bone)], atol=1e-6)  # fmt: skip
+    parts = (("anny_face", "head", {"neck": "neck01", "head": "head", "left_eye": "eye.L", "right_eye": "eye.R"}),
+             ("anny_hand_left", "hand_left", {"left_wrist": "wrist.L", "left_index1": "finger2-1.L"}),
+             ("anny_hand_right", "hand_right", {"right_wrist": "wrist.R", "right_pinky3": "finger5-3.R"}))  # fmt: skip
+    for name, region, joints in parts:
+        part = load_model(models_mod.ASSETS / f"{name}.npz")
+        np.testing.assert_array_equal(read_npz(models_mod.ASSETS / f"{name}.npz")["anny_coef_mean"], ref)
+        idx = regions[f"{region}_full_index"]
+        np.testing.assert_allclose(part.verts_template, gt.verts_template[idx], atol=1e-6, err_msg=name)
+        for jn, bone in joints.items():
+            pj, gj = part.joints_template[part.joint_index(jn)], gt.joints_template[gt.joint_index(bone)]
+            np.testing.assert_allclose(pj, gj, atol=1e-6, err_msg=f"{name}:{jn}")
 
 
 def _params(models, rotvec: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -79,14 +95,11 @@ def _params(models, rotvec: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
             if str(jn) in rotvec:
                 pose[j] = rotvec[str(jn)]
         out[name] = m.pack_params(global_rotation=pose[0], body_pose=pose[m.block_joints("body_pose")])
-    out["frankenstein"][models["frankenstein"].param_slices["face_identity"]] = models["face_beta"]
     gt, bones = models["groundtruth"], dict(models["body"].metadata)["joint_bones"]
     pose = np.zeros((gt.num_joints, 3))
     for jn, rv in rotvec.items():
         pose[gt.joint_index(bones[jn][0])] = rv
-    p = gt.pack_params(global_rotation=pose[0], body_pose=pose[gt.block_joints("body_pose")])
-    p[gt.param_slices["body_identity"]] = models["gt_beta"]
-    out["groundtruth"] = p
+    out["groundtruth"] = gt.pack_params(global_rotation=pose[0], body_pose=pose[gt.block_joints("body_pose")])
     return out
 
 
@@ -106,15 +119,9 @@ def _random_rotvec(models, seed: int) -> dict[str, np.ndarray]:
     return {str(n): rng.normal(scale=0.25, size=3) for n in body.joint_names if str(n) not in still}
 
 
-FRANKENSTEIN_GAP = pytest.mark.xfail(
-    strict=True,
-    reason="known (reported): with its face identity fitted, the Frankenstein's transferred BODY_25 nose/eyes/ears "
-    "are 11-14 mm off and its hands (parts without identity basis) ~10 mm off the ground truth; at zero face "
-    "identity the face part's mean is ~15 mm off the body mean",
-)
 PAIRS = [
-    pytest.param(("frankenstein", "body_only"), marks=FRANKENSTEIN_GAP, id="frankenstein-body_only"),
-    pytest.param(("frankenstein", "groundtruth"), marks=FRANKENSTEIN_GAP, id="frankenstein-groundtruth"),
+    pytest.param(("frankenstein", "body_only"), id="frankenstein-body_only"),
+    pytest.param(("frankenstein", "groundtruth"), id="frankenstein-groundtruth"),
     pytest.param(("body_only", "groundtruth"), id="body_only-groundtruth"),
 ]
 
@@ -137,6 +144,7 @@ def test_keypoints_agree_across_models(models, pair, seed):
     keep = _compared(a, b, seed is not None)
     err = np.linalg.norm(kps[a] - kps[b], axis=1)[keep]
     worst = np.asarray(NAMES)[keep][int(np.argmax(err))]
+    print(f"{a} vs {b}, seed {seed}: max {err.max() * 1e3:.2f} mm ({worst}), mean {err.mean() * 1e3:.2f} mm")
     assert err.max() <= 5e-3, f"{a} vs {b}, seed {seed}: {worst} differs by {err.max() * 1e3:.2f} mm"
 
 
