@@ -19,8 +19,8 @@ The stitched model is an ordinary `BodyModel` whose *internal* vertices are the 
   1 its neighbours) is ``(1 - β_r) part_vertex + β_r body_surface_point`` with ``β = seam_body_weights``
   (default (1, 0.5): the boundary sits on the body surface, the next ring halfway), the body point being the
   barycentric closest point on the body rest surface (ring 0: on the kept body triangles; ring 1: on any).
-- **Seam.** Of each part's boundary loops, the loop closest (mean distance) to the kept body vertices is the
-  seam; the seam constraint data (both rings, barycentric correspondences) is kept for the fitter's E_seam.
+- **Seam.** Of each part's boundary loops, the longest (the opening the part is attached by; small holes such as
+  tear ducts are not seams) is the seam; the seam constraint data (both rings, barycentric correspondences) is kept for the fitter's E_seam.
 """
 
 from __future__ import annotations
@@ -130,6 +130,17 @@ def boundary_loops(faces: np.ndarray, num_verts: int) -> list[np.ndarray]:
     on = np.zeros(num_verts, dtype=bool)
     on[e0] = on[e1] = True
     return [np.nonzero(on & (label == lab))[0] for lab in np.unique(label[on])]
+
+
+def _loop_length(verts: np.ndarray, faces: np.ndarray, loop: np.ndarray) -> float:
+    """Total length (metres) of the boundary edges (edges used by one triangle) between vertices of `loop`."""
+    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    uniq, count = np.unique(edges, axis=0, return_counts=True)
+    boundary = uniq[count == 1]
+    on = np.zeros(verts.shape[0], dtype=bool)
+    on[loop] = True
+    b = boundary[on[boundary[:, 0]] & on[boundary[:, 1]]]
+    return float(np.linalg.norm(verts[b[:, 0]] - verts[b[:, 1]], axis=1).sum())
 
 
 def vertex_adjacency(faces: np.ndarray, num_verts: int) -> sp.csr_array:
@@ -404,8 +415,8 @@ def build_frankenstein(
         if not loops or kept_tree is None:
             logger.warning("%s: part %r has no boundary loop facing the body; no seam", pname, m.name)
             continue
-        dist = [kept_tree.query(m.verts_template[lp])[0].mean() for lp in loops]
-        ring0 = loops[int(np.argmin(dist))]
+        # the opening a part is attached by is its longest boundary; small holes (tear ducts, nostrils) are not
+        ring0 = loops[int(np.argmax([_loop_length(m.verts_template, m.faces, lp) for lp in loops]))]
         on0 = np.zeros(m.num_verts, dtype=bool)
         on0[ring0] = True
         adj = vertex_adjacency(m.faces, m.num_verts)

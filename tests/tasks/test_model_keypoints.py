@@ -162,3 +162,24 @@ def test_frankenstein_seam_gap_at_rest_within_2mm():
     gap = seam_gap(FM, lbs.forward(m, m.default_params()).verts)
     assert gap.size > 0
     assert gap.max() <= 2e-3, f"seam gap {gap.max() * 1e3:.2f} mm"
+
+
+def test_default_seams_are_the_attachment_openings():
+    """The face seam is the neck opening (not a small hole such as a tear duct), the hand seams the wrists."""
+    from pipeline.models import default_frankenstein
+    from tasks.body_model import PART_FACE, PART_HAND_LEFT
+    from tasks.frankenstein import seam_gap
+
+    fm = default_frankenstein()
+    model = fm.model
+    out = lbs.forward(model, model.default_params())
+    ring0 = fm.internal_to_output[fm.seam_vertex[fm.seam_ring == 0]]
+    part = fm.seam_part[fm.seam_ring == 0]
+    names = [str(n) for n in model.keypoint_names]
+    chin = out.keypoints[names.index("face70.Jaw8")]
+    nose = out.keypoints[names.index("face70.Nostril2")]
+    neck = out.verts[ring0[part == PART_FACE], 1]  # model frame: +y up
+    assert neck.mean() < chin[1] and neck.max() < nose[1] - 0.03
+    wrist = out.keypoints[names.index("hand_left.Wrist")]
+    assert np.linalg.norm(out.verts[ring0[part == PART_HAND_LEFT]] - wrist, axis=1).max() < 0.06
+    assert seam_gap(fm, out.verts).max() <= 0.002
