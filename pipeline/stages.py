@@ -243,6 +243,23 @@ def summarize_fit(inst: Instance, done: np.ndarray) -> dict[str, float]:
 
 FIT_OUTPUTS = ("params", "vertices", "keypoints", "costs", "iterations", "icp_matches")
 
+
+@functools.cache
+def _models_fingerprint() -> str:
+    """Short hash of the bundled model files: rebuilt assets give fit stages new cache keys."""
+    import hashlib
+
+    from pipeline.models import ASSETS
+
+    digest = hashlib.sha256()
+    for path in sorted(ASSETS.glob("anny_*.npz")):
+        digest.update(path.name.encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()[:12]
+
+
+FIT_VERSION = f"1+models.{_models_fingerprint()}"
+
 STAGES: list[Stage] = [
     Stage(
         name="ingest",
@@ -281,7 +298,7 @@ STAGES: list[Stage] = [
         inputs={"keypoints3d": Input("triangulate.keypoints3d")},
         outputs=FIT_OUTPUTS,
         config_section="fit_torso",
-        version="1",
+        version=FIT_VERSION,
         dim_sizes=_fit_sizes,
         summarize=summarize_fit,
         description="phase 1: torso keypoints, global rotation + translation",
@@ -292,7 +309,7 @@ STAGES: list[Stage] = [
         inputs={"keypoints3d": Input("triangulate.keypoints3d"), "params": Input("fit_torso.params")},
         outputs=FIT_OUTPUTS,
         config_section="fit_keypoints",
-        version="1",
+        version=FIT_VERSION,
         dim_sizes=_fit_sizes,
         summarize=summarize_fit,
         description="phase 2: all keypoints, weak priors",
@@ -310,7 +327,7 @@ STAGES: list[Stage] = [
             },
             outputs=FIT_OUTPUTS,
             config_section="fit_icp",
-            version="1",
+            version=FIT_VERSION,
             dim_sizes=_fit_sizes,
             summarize=summarize_fit,
             description=f"phase 3, pass {i}: ICP to the point cloud",
