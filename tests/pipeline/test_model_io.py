@@ -135,7 +135,10 @@ def test_licensed_file_errors(tmp_path):
     np.savez(tmp_path / "pickled.npz", v_template=np.array([object()], dtype=object))
     with pytest.raises(ModelFileError, match=r"pickled\.npz: holds pickled objects"):
         load_flame(tmp_path / "pickled.npz")
-    with pytest.raises(ModelFileError, match=r"flame\.npz: array 'shapedirs' has 5 components, expected at least num_shape \+ num_expression = 103"):
+    with pytest.raises(
+        ModelFileError,
+        match=r"flame\.npz: array 'shapedirs' has 5 components, expected at least num_shape \+ num_expression = 103",
+    ):
         load_flame(_write_smpl_layout(tmp_path / "flame.npz", make_face()), num_shape=3)
     with pytest.raises(ValueError, match="side: 'middle', expected 'left' or 'right'"):
         load_mano(path, "middle")
