@@ -121,7 +121,7 @@ class FitIcpConfig(_FitBase):
     """Phase 3 (run twice): keypoints + point-to-plane ICP to the cloud + seams + priors."""
 
     weights: FitWeightsConfig = FitWeightsConfig(sigma_identity=0.5, sigma_icp=0.02)
-    max_iterations: int = Field(15, ge=1, le=500)
+    max_iterations: int = Field(30, ge=1, le=500)
     max_distance: float = Field(0.05, gt=0)
     """Correspondences farther than this (metres) are dropped."""
     max_normal_angle_deg: float = Field(45.0, gt=0, le=180)
