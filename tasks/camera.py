@@ -133,23 +133,120 @@ def undistort_normalized(xy_distorted: np.ndarray, dist: np.ndarray, iterations:
         raise ValueError(f"dist: expected shape (..., 5), got {dist.shape}")
     if int(iterations) < 1:
         raise ValueError(f"iterations: expected >= 1, got {iterations}")
-    x0, y0 = xy_distorted[..., 0], xy_distorted[..., 1]
+    x, y = undistort_normalized_xy(xy_distorted[..., 0], xy_distorted[..., 1], dist, iterations)
+    return np.stack([x, y], axis=-1)
+
+
+# Fixed-point steps done on all points before the converged ones are set aside.
+_UNDISTORT_STEPS_BEFORE_COMPACTION = 4
+
+
+def undistort_normalized_xy(
+    x_distorted: np.ndarray, y_distorted: np.ndarray, dist: np.ndarray, iterations: int = 10
+) -> tuple[np.ndarray, np.ndarray]:
+    """`undistort_normalized` on separate x and y arrays (no stacking); returns (x, y) float64 arrays.
+
+    `x_distorted`, `y_distorted`: (...) distorted normalized coordinates; `dist`: (..., 5), broadcasting against
+    them. Points that reach an exact fixed point of the iteration (bitwise unchanged by a step) are set aside,
+    since further steps cannot change them; the result is the same as running all `iterations` steps on all
+    points.
+    """
+    dist = np.asarray(dist, dtype=np.float64)
+    if int(iterations) < 1:
+        raise ValueError(f"iterations: expected >= 1, got {iterations}")
+    iterations = int(iterations)
     k1, k2, p1, p2, k3 = (dist[..., i] for i in range(5))
-    x0, y0, k1, k2, p1, p2, k3 = np.broadcast_arrays(x0, y0, k1, k2, p1, p2, k3)
-    x, y = x0.copy(), y0.copy()
-    failed = np.zeros(x.shape, dtype=bool)
+    x0 = np.asarray(x_distorted, dtype=np.float64)
+    y0 = np.asarray(y_distorted, dtype=np.float64)
+    shape = np.broadcast_shapes(x0.shape, y0.shape, k1.shape)
+    x0, y0 = (np.array(np.broadcast_to(a, shape)) for a in (x0, y0))
     with np.errstate(all="ignore"):
-        for _ in range(int(iterations)):
-            r2 = x * x + y * y
-            radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-            failed |= ~(radial > 0.0) & np.isfinite(radial)
-            dx = 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
-            dy = p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-            x = (x0 - dx) / radial
-            y = (y0 - dy) / radial
+        coef = (k1, k2, 2.0 * p1, p2, p1, 2.0 * p2, k3)
+        x, y, failed = x0, y0, None
+        n_first = min(iterations, _UNDISTORT_STEPS_BEFORE_COMPACTION)
+        for i in range(n_first):
+            x_new, y_new, bad = _undistort_step(x, y, x0, y0, coef)
+            if bad is not None:
+                failed = bad if failed is None else failed | bad
+            if i + 1 < iterations and i + 1 == n_first:
+                moving = (x_new != x) | (y_new != y)  # NaN keeps moving
+            x, y = x_new, y_new
+        if iterations > n_first:
+            # Continue on the points still moving only, as flat arrays.
+            idx = np.flatnonzero(moving)
+            xs, ys = x.reshape(-1)[idx], y.reshape(-1)[idx]
+            x0s, y0s = x0.reshape(-1)[idx], y0.reshape(-1)[idx]
+            coef_s = tuple(np.broadcast_to(c, shape).reshape(-1)[idx] if np.ndim(c) else c for c in coef)
+            failed_s = None
+            for i in range(n_first, iterations):
+                if idx.size == 0:
+                    break
+                x_new, y_new, bad = _undistort_step(xs, ys, x0s, y0s, coef_s)
+                if bad is not None:
+                    failed_s = bad if failed_s is None else failed_s | bad
+                if i + 1 < iterations and (i - n_first) % 2 == 1:
+                    keep = (x_new != xs) | (y_new != ys)
+                    if not keep.all():
+                        x.reshape(-1)[idx] = x_new
+                        y.reshape(-1)[idx] = y_new
+                        if failed_s is not None:
+                            failed = _set_failed(failed, shape, idx[failed_s])
+                            failed_s = failed_s[keep]
+                        idx = idx[keep]
+                        x_new, y_new, x0s, y0s = x_new[keep], y_new[keep], x0s[keep], y0s[keep]
+                        coef_s = tuple(c[keep] if np.ndim(c) else c for c in coef_s)
+                xs, ys = x_new, y_new
+            x.reshape(-1)[idx] = xs
+            y.reshape(-1)[idx] = ys
+            if failed_s is not None:
+                failed = _set_failed(failed, shape, idx[failed_s])
+        if failed is not None:
             x = np.where(failed, x0, x)
             y = np.where(failed, y0, y)
-    return np.stack([x, y], axis=-1)
+    return x, y
+
+
+def _set_failed(failed: np.ndarray | None, shape: tuple[int, ...], flat_idx: np.ndarray) -> np.ndarray:
+    if failed is None:
+        failed = np.zeros(shape, dtype=bool)
+    failed.reshape(-1)[flat_idx] = True
+    return failed
+
+
+def _undistort_step(x, y, x0, y0, coef):
+    """One fixed-point step; returns x, y and the points whose radial factor is finite and <= 0 (or None)."""
+    k1, k2, p1_2, p2, p1, p2_2, k3 = coef
+    xx = x * x
+    yy = y * y
+    r2 = xx + yy
+    radial = r2 * k3
+    radial += k2
+    radial *= r2
+    radial += k1
+    radial *= r2
+    radial += 1.0
+    bad = radial <= 0.0
+    if bad.any():
+        bad &= np.isfinite(radial)
+    else:
+        bad = None
+    xx *= 2.0
+    xx += r2
+    xx *= p2  # p2 (r2 + 2 x^2)
+    yy *= 2.0
+    yy += r2
+    yy *= p1  # p1 (r2 + 2 y^2)
+    xy = p1_2 * x
+    xy *= y
+    xy += xx  # dx = 2 p1 x y + p2 (r2 + 2 x^2)
+    yx = p2_2 * x
+    yx *= y
+    yx += yy  # dy = p1 (r2 + 2 y^2) + 2 p2 x y
+    x_new = x0 - xy
+    x_new /= radial
+    y_new = y0 - yx
+    y_new /= radial
+    return x_new, y_new, bad
 
 
 def projection_matrices(K: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:

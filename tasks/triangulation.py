@@ -25,14 +25,17 @@ import numpy as np
 
 from schemas.config import TriangulateConfig
 from schemas.keypoints import GROUP_BODY, GROUP_FACE, GROUP_HAND
-from tasks.camera import as_camera_arrays, project_points, projection_matrices, undistort_pixels
+from tasks.camera import as_camera_arrays, projection_matrices, undistort_normalized_xy
 
 # Problems (frame x keypoint) per block, chosen so that the RANSAC scoring arrays
 # (problem, hypothesis, view, 3) float64 stay around 16 MB.
 _BLOCK_ELEMENTS = 2_000_000
 
-# Flat indices into a row-major 4x4 symmetric matrix: the 3x3 block (00, 01, 02, 11, 12, 22), then column 3.
-_SYM3_AND_COL3 = np.array([0, 1, 2, 5, 6, 10, 3, 7, 11])
+# Of the 10 upper entries of a symmetric 4x4 (row-major: 00 01 02 03 11 12 13 22 23 33): the 3x3 block
+# (00, 01, 02, 11, 12, 22), then column 3 (03, 13, 23).
+_SYM3_AND_COL3_OF_10 = np.array([0, 1, 2, 4, 5, 7, 3, 6, 8])
+# The 16 row-major entries of the full 4x4 from the 10 upper ones.
+_SYM4_FULL = np.array([0, 1, 2, 3, 1, 4, 5, 6, 2, 5, 7, 8, 3, 6, 8, 9])
 
 # RANSAC hypotheses scored in the first round; each further round scores twice as many.
 _FIRST_ROUND_PAIRS = 8
@@ -111,14 +114,21 @@ def triangulate(
     min_views_of_group[GROUP_FACE] = config.min_views_face
     min_views = min_views_of_group[keypoint_group.astype(np.int64)]  # (keypoint,)
 
+    P_pix = projection_matrices(K, R, t)  # (view, 3, 4), undistorted pixels
+    P_norm = np.concatenate([R, t[:, :, None]], axis=2)  # (view, 3, 4), normalized coordinates
+    dlt_map, gn_map = _camera_maps(P_pix, P_norm)
+    pair_i, pair_j = np.triu_indices(n_view, 1)
     cams = _Cameras(
         K=K,
+        K_inv=np.linalg.inv(K),
         dist=dist,
-        R=R,
-        t=t,
-        P_pix=projection_matrices(K, R, t),  # (view, 3, 4), undistorted pixels
-        P_norm=np.concatenate([R, t[:, :, None]], axis=2),  # (view, 3, 4), normalized coordinates
+        P_pix_cm=P_pix.transpose(1, 0, 2).reshape(3 * n_view, 4),
+        P_norm_cm=P_norm.transpose(1, 0, 2).reshape(3 * n_view, 4),
         threshold_px=config.inlier_threshold_px * image_width / config.reference_width_px,  # (view,)
+        dlt_map=dlt_map,
+        gn_map=gn_map,
+        pair_i=pair_i,
+        pair_j=pair_j,
     )
 
     xyz = np.full((n_frame, n_kp, 3), np.nan)
@@ -136,64 +146,75 @@ def triangulate(
         for f0 in range(0, n_frame, block_frames):
             f1 = min(n_frame, f0 + block_frames)
             n_b = f1 - f0
-            # (frame, view, keypoint, 3) -> (problem = frame * keypoint, view, 3)
-            block = np.asarray(detections[f0:f1], dtype=np.float64).transpose(0, 2, 1, 3).reshape(-1, n_view, 3)
-            out = _triangulate_problems(block, cams, config, n_pairs)
-            x_b, conf_b, n_in_b, err_b, mask_b = out
+            # (frame, view, keypoint, 3) -> (3, view, problem = frame * keypoint)
+            block = np.asarray(detections[f0:f1], dtype=np.float64).transpose(3, 1, 0, 2).reshape(3, n_view, -1)
+            n_p = block.shape[2]
+            if n_p == 1:  # matrix products with a single column take other code paths (other rounding)
+                block = np.concatenate([block, block], axis=2)
+            x_b, conf_b, n_in_b, err_b, mask_b = _triangulate_problems(block, cams, config, n_pairs)
+            x_b, conf_b, n_in_b, err_b, mask_b = x_b[:n_p], conf_b[:n_p], n_in_b[:n_p], err_b[:n_p], mask_b[:, :n_p]
             supported = (n_in_b >= np.tile(min_views, n_b)) & np.all(np.isfinite(x_b), axis=1)
-            mask_b &= supported[:, None]
+            mask_b &= supported
             xyz[f0:f1] = np.where(supported[:, None], x_b, np.nan).reshape(n_b, n_kp, 3)
             confidence[f0:f1] = np.where(supported, np.clip(conf_b, 0.0, 1.0), 0.0).reshape(n_b, n_kp)
             inlier_views[f0:f1] = np.where(supported, n_in_b, 0).reshape(n_b, n_kp)
             reprojection_error[f0:f1] = np.where(supported, err_b, np.nan).reshape(n_b, n_kp)
-            inlier_mask[f0:f1] = mask_b.reshape(n_b, n_kp, n_view).transpose(0, 2, 1)
+            inlier_mask[f0:f1] = mask_b.reshape(n_view, n_b, n_kp).transpose(1, 0, 2)
     return Triangulation(xyz, confidence, inlier_views, reprojection_error, inlier_mask)
 
 
 @dataclass(frozen=True)
 class _Cameras:
     K: np.ndarray  # (view, 3, 3)
+    K_inv: np.ndarray  # (view, 3, 3)
     dist: np.ndarray  # (view, 5)
-    R: np.ndarray  # (view, 3, 3)
-    t: np.ndarray  # (view, 3)
-    P_pix: np.ndarray  # (view, 3, 4): K [R | t]
-    P_norm: np.ndarray  # (view, 3, 4): [R | t]
+    P_pix_cm: np.ndarray  # (3 * view, 4): rows of K [R | t], component-major (row c * view + v = P_v[c])
+    P_norm_cm: np.ndarray  # (3 * view, 4): rows of [R | t], component-major
     threshold_px: np.ndarray  # (view,) inlier threshold, pixels
+    dlt_map: np.ndarray  # (view, 10, 4): per-view DLT normal from features (x^2 + y^2, x, y, 1)
+    gn_map: np.ndarray  # (view, 9, 7): per-view J^T W J (6) and J^T W r (3) from the weights of `_residuals`
+    pair_i: np.ndarray  # (Q,) view pairs i < j
+    pair_j: np.ndarray
 
 
 def _triangulate_problems(
     block: np.ndarray, cams: _Cameras, config: TriangulateConfig, n_pairs: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Triangulate a block of independent problems; returns xyz (P,3), conf (P,), n_in (P,), err (P,), mask (P,V).
+    """Triangulate a block of independent problems; returns xyz (P,3), conf (P,), n_in (P,), err (P,), mask (V,P).
 
-    `block`: (problem, view, 3) pixel x, pixel y, confidence, float64.
+    `block`: (3, view, problem) pixel x, pixel y, confidence, float64 (components first, problems last, so that
+    every per-view quantity below is a contiguous (view, problem) array and sums over views are row sums).
     """
-    n_prob, n_view, _ = block.shape
-    uv = block[..., :2]  # (P, V, 2) distorted pixels
-    conf = block[..., 2]  # (P, V)
-    valid = np.all(np.isfinite(block), axis=-1) & (conf > 0) & (conf >= config.min_confidence)
-    uv = np.where(valid[..., None], uv, 0.0)
+    _, n_view, n_prob = block.shape
+    u_d, v_d, conf = block[0], block[1], block[2]  # (V, P)
+    valid = np.isfinite(u_d) & np.isfinite(v_d) & np.isfinite(conf) & (conf > 0) & (conf >= config.min_confidence)
 
-    # Undistort: (V, P, 2) normalized coordinates -> back to (P, V, 2).
-    xn = undistort_pixels(uv.transpose(1, 0, 2), cams.K, cams.dist, config.undistort_iterations).transpose(1, 0, 2)
-    valid &= np.all(np.isfinite(xn), axis=-1)
-    xn = np.where(valid[..., None], xn, 0.0)
+    # Undistort the valid detections; the others are put at the principal point (converges at once).
+    Ki = cams.K_inv
+    xd = np.where(valid, Ki[:, 0, 0, None] * u_d + Ki[:, 0, 1, None] * v_d + Ki[:, 0, 2, None], 0.0)
+    yd = np.where(valid, Ki[:, 1, 1, None] * v_d + Ki[:, 1, 2, None], 0.0)
+    x, y = undistort_normalized_xy(xd, yd, cams.dist[:, None, :], config.undistort_iterations)
+    valid &= np.isfinite(x) & np.isfinite(y)
+    x = np.where(valid, x, 0.0)
+    y = np.where(valid, y, 0.0)
     conf = np.where(valid, conf, 0.0)
-    # Undistorted pixels: K [x, y, 1].
     Kv = cams.K
-    u_obs = Kv[None, :, 0, 0] * xn[..., 0] + Kv[None, :, 0, 1] * xn[..., 1] + Kv[None, :, 0, 2]  # (P, V)
-    v_obs = Kv[None, :, 1, 1] * xn[..., 1] + Kv[None, :, 1, 2]  # (P, V)
+    u_obs = Kv[:, 0, 0, None] * x + Kv[:, 0, 1, None] * y + Kv[:, 0, 2, None]  # (V, P) undistorted pixels
+    v_obs = Kv[:, 1, 1, None] * y + Kv[:, 1, 2, None]
 
-    # DLT rows in normalized coordinates: x P3 - P1, y P3 - P2, with P = [R | t]; per-view normal matrices.
-    Pn = cams.P_norm
-    row_x = xn[..., 0, None] * Pn[None, :, 2, :] - Pn[None, :, 0, :]  # (P, V, 4)
-    row_y = xn[..., 1, None] * Pn[None, :, 2, :] - Pn[None, :, 1, :]  # (P, V, 4)
-    normal = row_x[..., :, None] * row_x[..., None, :] + row_y[..., :, None] * row_y[..., None, :]  # (P, V, 4, 4)
-    normal = normal.reshape(n_prob, n_view, 16)
+    # Per-view DLT normal matrices in normalized coordinates, 10 upper entries, as a linear map of the features
+    # (x^2 + y^2, x, y, 1): (V, 10, 4) @ (V, 4, P).
+    feats = np.empty((n_view, 4, n_prob))
+    np.multiply(x, x, out=feats[:, 0])
+    feats[:, 0] += y * y
+    feats[:, 1] = x
+    feats[:, 2] = y
+    feats[:, 3] = 1.0
 
     # --- RANSAC over the most confident view pairs, in rounds (adaptive stopping) ---------------------------
-    pair_i, pair_j = np.triu_indices(n_view, 1)  # (Q,)
-    pair_score = conf[:, pair_i] * conf[:, pair_j]  # (P, Q)
+    conf_pv = np.ascontiguousarray(conf.T)  # (P, V)
+    pair_i, pair_j = cams.pair_i, cams.pair_j  # (Q,)
+    pair_score = conf_pv[:, pair_i] * conf_pv[:, pair_j]  # (P, Q)
     if n_pairs < pair_i.size:
         top = np.argpartition(-pair_score, n_pairs - 1, axis=1)[:, :n_pairs]  # (P, H), unordered
     else:
@@ -202,53 +223,67 @@ def _triangulate_problems(
     order = np.argsort(-top_score, axis=1, kind="stable")
     top = np.take_along_axis(top, order, axis=1)  # (P, H), most confident first
     top_score = np.take_along_axis(top_score, order, axis=1)
-    compact = normal[..., _SYM3_AND_COL3]  # (P, V, 9)
+    # Unweighted per-view normals, 9 entries (3x3 block, then column 3), flattened over (view, problem).
+    compact = (cams.dlt_map[:, _SYM3_AND_COL3_OF_10] @ feats).transpose(1, 0, 2).reshape(9, n_view * n_prob)
     # Invalid views get a negative threshold so that they are never inliers.
-    thr2_eff = np.where(valid, (cams.threshold_px**2)[None, :], -1.0)  # (P, V)
-    n_valid = valid.sum(axis=1)  # (P,)
+    thr2_eff = np.where(valid, (cams.threshold_px**2)[:, None], -1.0)  # (V, P)
+    n_valid = valid.sum(axis=0)  # (P,)
     tie_scale = float(n_view) * float(cams.threshold_px.max() ** 2) + 1.0  # > any summed squared inlier error
     log_fail = np.log1p(-config.ransac_success_probability)
 
     best_key = np.full(n_prob, -np.inf)
-    inliers = np.zeros((n_prob, n_view), dtype=bool)
+    inliers = np.zeros((n_view, n_prob), dtype=bool)
     active = np.arange(n_prob)
+    all_active = True
     start, size = 0, min(_FIRST_ROUND_PAIRS, n_pairs)
     while active.size and start < n_pairs:
         stop = min(n_pairs, start + size)
-        vi = pair_i[top[active, start:stop]]  # (A, h)
-        vj = pair_j[top[active, start:stop]]
-        hyp_ok = top_score[active, start:stop] > 0  # (A, h)
-        c_a = compact[active]  # (A, V, 9)
-        m = np.take_along_axis(c_a, vi[..., None], axis=1) + np.take_along_axis(c_a, vj[..., None], axis=1)
-        # Inhomogeneous 2-view DLT: minimize |A [X, 1]|^2 -> N33 X = -n3, (A, h, 3).
-        X_hyp = _solve_sym3(m[..., :6], -m[..., 6:])
-        hyp_ok &= np.all(np.isfinite(X_hyp), axis=-1)
-        X_hyp = np.where(hyp_ok[..., None], X_hyp, 0.0)
-        key, inl = _score_hypotheses(X_hyp, cams.P_pix, u_obs[active], v_obs[active], thr2_eff[active], tie_scale)
+        n_act, n_h = active.size, stop - start
+        pairs = top[active, start:stop].T  # (h, A)
+        hyp_ok = top_score[active, start:stop].T > 0  # (h, A)
+        col = active[None, :]
+        m = np.take(compact, pair_i[pairs] * n_prob + col, axis=1)  # (9, h, A)
+        m += np.take(compact, pair_j[pairs] * n_prob + col, axis=1)
+        # Inhomogeneous 2-view DLT: minimize |A [X, 1]|^2 -> N33 X = -n3.
+        X_hyp = _solve_sym3_cm(m[:6], -m[6:])  # (3, h, A)
+        hyp_ok &= np.all(np.isfinite(X_hyp), axis=0)
+        X_hyp = np.where(hyp_ok, X_hyp, 0.0)
+        if all_active:
+            u_a, v_a, thr_a = u_obs, v_obs, thr2_eff
+        else:
+            u_a, v_a, thr_a = u_obs[:, active], v_obs[:, active], thr2_eff[:, active]
+        key, inl = _score_hypotheses(X_hyp, cams.P_pix_cm, u_a, v_a, thr_a, tie_scale)  # (h, A), (V, h, A)
         key = np.where(hyp_ok, key, -np.inf)
-        b = np.argmax(key, axis=1)  # (A,)
-        key_b = key[np.arange(active.size), b]
+        b = np.argmax(key, axis=0)  # (A,)
+        ar = np.arange(n_act)
+        key_b = key[b, ar]
         improved = key_b > best_key[active]
         upd = active[improved]
         best_key[upd] = key_b[improved]
-        inliers[upd] = inl[improved, b[improved]]
+        inliers[:, upd] = inl[:, b[improved], ar[improved]]
         # Adaptive stop: enough pairs tried to have drawn an all-inlier pair with the wanted probability,
         # given the best inlier ratio so far: stop >= log(1 - p) / log(1 - ratio^2).
-        ratio = inliers[active].sum(axis=1) / np.maximum(n_valid[active], 1)
+        in_a = inliers if all_active else inliers[:, active]
+        ratio = in_a.sum(axis=0) / np.maximum(n_valid[active], 1)
         needed = log_fail / np.log1p(-(ratio * ratio))
         if stop >= n_pairs:
             break
         exhausted = ~(top_score[active, stop] > 0)  # no valid pair left
-        active = active[~((stop >= needed) | exhausted)]
+        keep = ~((stop >= needed) | exhausted)
+        if not keep.all():
+            active = active[keep]
+            all_active = False
         start, size = stop, 2 * size
+        del n_h
 
     # --- confidence-weighted DLT on the inliers --------------------------------------------------------------
-    weight = np.where(inliers, conf, 0.0)  # (P, V)
-    normal_w = (weight[:, None, :] @ normal)[:, 0, :].reshape(n_prob, 4, 4)  # (P,1,V) @ (P,V,16) -> (P, 4, 4)
+    weight = np.where(inliers, conf, 0.0)  # (V, P)
+    normal_w = (cams.dlt_map @ (feats * weight[:, None, :])).sum(axis=0)  # (10, P)
+    normal_w = normal_w[_SYM4_FULL].T.reshape(n_prob, 4, 4)
     scale = np.trace(normal_w, axis1=1, axis2=2)
     scale = np.where(scale > 0, scale, 1.0)
     normal_w = normal_w / scale[:, None, None]
-    enough = inliers.sum(axis=1) >= 2
+    enough = inliers.sum(axis=0) >= 2
     normal_w[~enough] = np.eye(4)
     _, vecs = np.linalg.eigh(normal_w)  # ascending eigenvalues
     Xh = vecs[:, :, 0]  # (P, 4)
@@ -257,110 +292,127 @@ def _triangulate_problems(
 
     # --- Gauss-Newton on the weighted undistorted pixel reprojection error -----------------------------------
     ok = np.all(np.isfinite(X), axis=1)
-    X = np.where(ok[:, None], X, 0.0)
-    cost, jtj, jtr = _residuals(X, cams.P_pix, u_obs, v_obs, weight)
-    for _ in range(config.gauss_newton_iterations):
-        step = _solve_sym3(jtj, -jtr)  # (P, 3)
+    X = np.ascontiguousarray(np.where(ok[:, None], X, 0.0).T)  # (3, P)
+    n_gn = config.gauss_newton_iterations
+    cost, jtj, jtr = _residuals(X, cams, u_obs, v_obs, weight, n_gn > 0)
+    for it in range(n_gn):
+        step = _solve_sym3_cm(jtj, -jtr)  # (3, P)
         X_new = X + np.where(np.isfinite(step), step, 0.0)
-        cost_new, jtj_new, jtr_new = _residuals(X_new, cams.P_pix, u_obs, v_obs, weight)
+        cost_new, jtj_new, jtr_new = _residuals(X_new, cams, u_obs, v_obs, weight, it + 1 < n_gn)
         better = cost_new < cost  # keep the previous point where the step did not reduce the cost
-        X = np.where(better[:, None], X_new, X)
-        cost = np.where(better, cost_new, cost)
-        jtj = np.where(better[:, None], jtj_new, jtj)
-        jtr = np.where(better[:, None], jtr_new, jtr)
-    X[~ok] = np.nan
+        X = np.where(better, X_new, X)
+        if it + 1 < n_gn:
+            cost = np.where(better, cost_new, cost)
+            jtj = np.where(better, jtj_new, jtj)
+            jtr = np.where(better, jtr_new, jtr)
+    X[:, ~ok] = 0.0
 
     # --- final inliers, confidence and image-space reprojection error -----------------------------------------
-    hom = _project_hom(X[:, None, :], cams.P_pix)[:, 0]  # (P, V, 3)
-    w = hom[..., 2]
-    ex = hom[..., 0] - u_obs * w
-    ey = hom[..., 1] - v_obs * w
-    inliers = (w > 0) & (ex * ex + ey * ey < thr2_eff * (w * w)) & ok[:, None]  # (P, V)
-    n_in = inliers.sum(axis=1)
-    conf_mean = np.where(inliers, conf, 0.0).sum(axis=1) / np.maximum(n_in, 1)
-    uv_proj = project_points(np.where(ok[:, None], X, 0.0), cams.K, cams.dist, cams.R, cams.t).uv  # (V, P, 2)
-    err_img = np.linalg.norm(uv_proj.transpose(1, 0, 2) - uv, axis=-1)  # (P, V)
-    err_mean = np.where(inliers, err_img, 0.0).sum(axis=1) / np.where(n_in > 0, n_in, np.nan)
+    hom = (cams.P_pix_cm @ _with_ones(X)).reshape(3, n_view, n_prob)
+    w = hom[2]
+    ex = hom[0] - u_obs * w
+    ey = hom[1] - v_obs * w
+    inliers = (w > 0) & (ex * ex + ey * ey < thr2_eff * (w * w)) & ok  # (V, P)
+    n_in = inliers.sum(axis=0)
+    conf_mean = np.where(inliers, conf, 0.0).sum(axis=0) / np.maximum(n_in, 1)
+    # Distorted projections (as `tasks.camera.project_points`) against the detections.
+    cam = (cams.P_norm_cm @ _with_ones(X)).reshape(3, n_view, n_prob)
+    xn = cam[0] / cam[2]
+    yn = cam[1] / cam[2]
+    d = cams.dist[:, :, None]
+    k1, k2, p1, p2, k3 = d[:, 0], d[:, 1], d[:, 2], d[:, 3], d[:, 4]
+    r2 = xn * xn + yn * yn
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xdist = xn * radial + 2.0 * p1 * xn * yn + p2 * (r2 + 2.0 * xn * xn)
+    ydist = yn * radial + p1 * (r2 + 2.0 * yn * yn) + 2.0 * p2 * xn * yn
+    eu = Kv[:, 0, 0, None] * xdist + Kv[:, 0, 1, None] * ydist + Kv[:, 0, 2, None] - u_d
+    ev = Kv[:, 1, 1, None] * ydist + Kv[:, 1, 2, None] - v_d
+    err_img = np.sqrt(eu * eu + ev * ev)  # (V, P)
+    err_mean = np.where(inliers, err_img, 0.0).sum(axis=0) / np.where(n_in > 0, n_in, np.nan)
+    X = X.T.copy()
+    X[~ok] = np.nan
     return X, conf_mean, n_in, err_mean, inliers
 
 
+def _with_ones(X: np.ndarray) -> np.ndarray:
+    """(3, ...) points -> (4, N) homogeneous, flattened."""
+    out = np.empty((4, X[0].size))
+    out[:3] = X.reshape(3, -1)
+    out[3] = 1.0
+    return out
+
+
 def _score_hypotheses(
-    X_hyp: np.ndarray, P: np.ndarray, u_obs: np.ndarray, v_obs: np.ndarray, thr2: np.ndarray, tie_scale: float
+    X_hyp: np.ndarray, P_cm: np.ndarray, u_obs: np.ndarray, v_obs: np.ndarray, thr2: np.ndarray, tie_scale: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """Inliers and ranking key of point hypotheses.
 
-    `X_hyp`: (A, h, 3) points; `P`: (V, 3, 4) pixel projection matrices; `u_obs`, `v_obs`: (A, V) undistorted
-    pixels; `thr2`: (A, V) squared thresholds, negative for missing views. Returns key (A, h) = inlier count *
-    tie_scale - summed squared inlier error (higher is better) and the inlier mask (A, h, V).
+    `X_hyp`: (3, h, A) points; `P_cm`: (3V, 4) pixel projection rows, component-major; `u_obs`, `v_obs`: (V, A)
+    undistorted pixels; `thr2`: (V, A) squared thresholds, negative for missing views. Returns key (h, A) =
+    inlier count * tie_scale - summed squared inlier error (higher is better) and the inlier mask (V, h, A).
     """
-    hom = _project_hom(X_hyp, P)  # (A, h, V, 3)
-    w = hom[..., 2]
+    _, n_h, n_a = X_hyp.shape
+    n_view = u_obs.shape[0]
+    hom = (P_cm @ _with_ones(X_hyp)).reshape(3, n_view, n_h, n_a)
+    w = hom[2]
     inv_w = 1.0 / w
-    du = hom[..., 0] * inv_w - u_obs[:, None, :]
-    dv = hom[..., 1] * inv_w - v_obs[:, None, :]
-    e2 = du * du + dv * dv  # (A, h, V) squared pixel error
-    inl = (e2 < thr2[:, None, :]) & (w > 0)
-    key = inl.sum(axis=-1) * tie_scale - np.where(inl, e2, 0.0).sum(axis=-1)
+    du = hom[0] * inv_w
+    du -= u_obs[:, None, :]
+    dv = hom[1] * inv_w
+    dv -= v_obs[:, None, :]
+    du *= du
+    dv *= dv
+    du += dv  # (V, h, A) squared pixel error
+    inl = du < thr2[:, None, :]
+    inl &= w > 0
+    key = inl.sum(axis=0) * tie_scale - np.where(inl, du, 0.0).sum(axis=0)
     return key, inl
 
 
-def _project_hom(X: np.ndarray, P: np.ndarray) -> np.ndarray:
-    """Homogeneous projections of points into all views.
-
-    `X`: (A, B, 3) points; `P`: (V, 3, 4). Returns (A, B, V, 3) = P_v @ [X, 1].
-    """
-    n_a, n_b, _ = X.shape
-    n_view = P.shape[0]
-    P_flat = P.transpose(2, 0, 1).reshape(4, n_view * 3)  # [k, v*3 + i] = P[v, i, k]
-    out = X.reshape(n_a * n_b, 3) @ P_flat[:3] + P_flat[3]  # (A*B, 3V)
-    return out.reshape(n_a, n_b, n_view, 3)
-
-
 def _residuals(
-    X: np.ndarray,
-    P: np.ndarray,
-    u_obs: np.ndarray,
-    v_obs: np.ndarray,
-    weight: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    X: np.ndarray, cams: _Cameras, u_obs: np.ndarray, v_obs: np.ndarray, weight: np.ndarray, jacobian: bool
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
     """Weighted squared reprojection cost (P,) and the Gauss-Newton normal terms.
 
-    `X`: (P, 3); `P`: (V, 3, 4) pixel projection matrices; `u_obs`, `v_obs`, `weight`: (P, V).
-    Views with non-positive depth get zero weight. Returns cost (P,), J^T W J as 6 symmetric entries
-    (P, 6) (00, 01, 02, 11, 12, 22) and J^T W r (P, 3).
+    `X`: (3, P); `u_obs`, `v_obs`, `weight`: (V, P). Views with non-positive depth get zero weight. Returns
+    cost (P,), J^T W J as 6 symmetric entries (6, P) (00, 01, 02, 11, 12, 22) and J^T W r (3, P) (None, None
+    unless `jacobian`). With du/dX = (P0 - u P2) / w and dv/dX = (P1 - v P2) / w (P = K [R | t], first 3
+    columns), J^T W J and J^T W r are linear in per-view weights (wt/w^2 (1, -u, -v, u^2 + v^2), wt/w (ru, rv,
+    -(u ru + v rv))) with constant per-view coefficients: a small matrix product per view, summed over views.
     """
-    hom = _project_hom(X[:, None, :], P)[:, 0]  # (P, V, 3)
-    w = hom[..., 2]
+    n_view, n_prob = u_obs.shape
+    hom = (cams.P_pix_cm @ _with_ones(X)).reshape(3, n_view, n_prob)
+    w = hom[2]
     in_front = w > 0
     wt = np.where(in_front, weight, 0.0)
     inv_w = np.where(in_front, 1.0 / w, 0.0)
-    u = hom[..., 0] * inv_w
-    v = hom[..., 1] * inv_w
-    ru = np.where(in_front, u - u_obs, 0.0)  # (P, V)
-    rv = np.where(in_front, v - v_obs, 0.0)
-    cost = (wt * (ru * ru + rv * rv)).sum(axis=1)
-    # du/dX = (P0 - u P2)[:3] / w, dv/dX = (P1 - v P2)[:3] / w, stacked over views: (P, 2V, 3)
-    jac = np.concatenate(
-        [
-            (P[None, :, 0, :3] - u[..., None] * P[None, :, 2, :3]) * inv_w[..., None],
-            (P[None, :, 1, :3] - v[..., None] * P[None, :, 2, :3]) * inv_w[..., None],
-        ],
-        axis=1,
-    )
-    jac_w = jac * np.concatenate([wt, wt], axis=1)[..., None]  # (P, 2V, 3)
-    jtj_full = jac_w.transpose(0, 2, 1) @ jac  # (P, 3, 3)
-    a, b = np.triu_indices(3)  # (6,) entries 00, 01, 02, 11, 12, 22
-    jtj = jtj_full[:, a, b]  # (P, 6)
-    jtr = (jac_w.transpose(0, 2, 1) @ np.concatenate([ru, rv], axis=1)[..., None])[..., 0]  # (P, 3)
-    return cost, jtj, jtr
+    u = hom[0] * inv_w
+    v = hom[1] * inv_w
+    ru = u - u_obs  # (V, P); zero weight where not in front
+    rv = v - v_obs
+    cost = (wt * (ru * ru + rv * rv)).sum(axis=0)
+    if not jacobian:
+        return cost, None, None
+    g = np.empty((n_view, 7, n_prob))
+    a = wt * inv_w * inv_w
+    b = wt * inv_w
+    g[:, 0] = a
+    np.multiply(a, u, out=g[:, 1])
+    np.multiply(a, v, out=g[:, 2])
+    np.multiply(a, u * u + v * v, out=g[:, 3])
+    np.multiply(b, ru, out=g[:, 4])
+    np.multiply(b, rv, out=g[:, 5])
+    np.multiply(b, u * ru + v * rv, out=g[:, 6])
+    terms = (cams.gn_map @ g).sum(axis=0)  # (V, 9, 7) @ (V, 7, P) -> (9, P)
+    return cost, terms[:6], terms[6:]
 
 
-def _solve_sym3(m: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Solve symmetric 3x3 systems by the adjugate; NaN where (near-)singular.
+def _solve_sym3_cm(m: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Solve symmetric 3x3 systems by the adjugate; NaN where (near-)singular. Components first.
 
-    `m`: (..., 6) entries 00, 01, 02, 11, 12, 22; `b`: (..., 3). Returns (..., 3).
+    `m`: (6, ...) entries 00, 01, 02, 11, 12, 22; `b`: (3, ...). Returns (3, ...).
     """
-    a00, a01, a02, a11, a12, a22 = (m[..., i] for i in range(6))
+    a00, a01, a02, a11, a12, a22 = m
     c00 = a11 * a22 - a12 * a12
     c01 = a02 * a12 - a01 * a22
     c02 = a01 * a12 - a02 * a11
@@ -371,8 +423,31 @@ def _solve_sym3(m: np.ndarray, b: np.ndarray) -> np.ndarray:
     size = np.abs(a00) + np.abs(a11) + np.abs(a22)
     singular = ~(np.abs(det) > 1e-14 * size**3)
     inv_det = np.where(singular, np.nan, 1.0 / np.where(singular, 1.0, det))
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    x0 = (c00 * b0 + c01 * b1 + c02 * b2) * inv_det
-    x1 = (c01 * b0 + c11 * b1 + c12 * b2) * inv_det
-    x2 = (c02 * b0 + c12 * b1 + c22 * b2) * inv_det
-    return np.stack([x0, x1, x2], axis=-1)
+    b0, b1, b2 = b
+    out = np.empty((3,) + np.shape(a00))
+    out[0] = (c00 * b0 + c01 * b1 + c02 * b2) * inv_det
+    out[1] = (c01 * b0 + c11 * b1 + c12 * b2) * inv_det
+    out[2] = (c02 * b0 + c12 * b1 + c22 * b2) * inv_det
+    return out
+
+
+def _camera_maps(P_pix: np.ndarray, P_norm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-view constant maps: DLT normal (V, 10, 4) of features (x^2+y^2, x, y, 1), and Gauss-Newton (V, 9, 7)."""
+    a, b = np.triu_indices(4)  # 10 upper entries of a symmetric 4x4, row-major
+    r0, r1, r2 = P_norm[:, 0], P_norm[:, 1], P_norm[:, 2]  # (V, 4)
+
+    def sym(p, q):  # entries (a, b) of p q^T + q p^T
+        return p[:, a] * q[:, b] + q[:, a] * p[:, b]
+
+    dlt = np.stack([r2[:, a] * r2[:, b], -sym(r2, r0), -sym(r2, r1), r0[:, a] * r0[:, b] + r1[:, a] * r1[:, b]], -1)
+    a3, b3 = np.triu_indices(3)
+    q0, q1, q2 = P_pix[:, 0, :3], P_pix[:, 1, :3], P_pix[:, 2, :3]  # (V, 3)
+    gn = np.zeros((P_pix.shape[0], 9, 7))
+    gn[:, :6, 0] = q0[:, a3] * q0[:, b3] + q1[:, a3] * q1[:, b3]
+    gn[:, :6, 1] = -(q0[:, a3] * q2[:, b3] + q2[:, a3] * q0[:, b3])
+    gn[:, :6, 2] = -(q1[:, a3] * q2[:, b3] + q2[:, a3] * q1[:, b3])
+    gn[:, :6, 3] = q2[:, a3] * q2[:, b3]
+    gn[:, 6:, 4] = q0
+    gn[:, 6:, 5] = q1
+    gn[:, 6:, 6] = -q2
+    return dlt, gn
