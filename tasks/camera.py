@@ -138,7 +138,7 @@ def undistort_normalized(xy_distorted: np.ndarray, dist: np.ndarray, iterations:
 
 
 # Fixed-point steps done on all points before the converged ones are set aside.
-_UNDISTORT_STEPS_BEFORE_COMPACTION = 4
+_UNDISTORT_STEPS_BEFORE_COMPACTION = 8
 
 
 def undistort_normalized_xy(
@@ -161,41 +161,28 @@ def undistort_normalized_xy(
     shape = np.broadcast_shapes(x0.shape, y0.shape, k1.shape)
     x0, y0 = (np.array(np.broadcast_to(a, shape)) for a in (x0, y0))
     with np.errstate(all="ignore"):
-        coef = (k1, k2, 2.0 * p1, p2, p1, 2.0 * p2, k3)
+        # Coefficients as full contiguous arrays: broadcasting them in every step costs more than one copy.
+        coef = tuple(np.array(np.broadcast_to(c, shape)) for c in (k1, k2, 2.0 * p1, p2, p1, 2.0 * p2, k3))
         x, y, failed = x0, y0, None
         n_first = min(iterations, _UNDISTORT_STEPS_BEFORE_COMPACTION)
         for i in range(n_first):
             x_new, y_new, bad = _undistort_step(x, y, x0, y0, coef)
             if bad is not None:
                 failed = bad if failed is None else failed | bad
-            if i + 1 < iterations and i + 1 == n_first:
+            if i + 1 == n_first and iterations > n_first:
                 moving = (x_new != x) | (y_new != y)  # NaN keeps moving
             x, y = x_new, y_new
         if iterations > n_first:
-            # Continue on the points still moving only, as flat arrays.
+            # Continue on the points still moving only, as flat arrays; the others are at a fixed point.
             idx = np.flatnonzero(moving)
             xs, ys = x.reshape(-1)[idx], y.reshape(-1)[idx]
             x0s, y0s = x0.reshape(-1)[idx], y0.reshape(-1)[idx]
-            coef_s = tuple(np.broadcast_to(c, shape).reshape(-1)[idx] if np.ndim(c) else c for c in coef)
+            coef_s = tuple(c.reshape(-1)[idx] for c in coef)
             failed_s = None
-            for i in range(n_first, iterations):
-                if idx.size == 0:
-                    break
-                x_new, y_new, bad = _undistort_step(xs, ys, x0s, y0s, coef_s)
+            for _ in range(n_first, iterations):
+                xs, ys, bad = _undistort_step(xs, ys, x0s, y0s, coef_s)
                 if bad is not None:
                     failed_s = bad if failed_s is None else failed_s | bad
-                if i + 1 < iterations and (i - n_first) % 2 == 1:
-                    keep = (x_new != xs) | (y_new != ys)
-                    if not keep.all():
-                        x.reshape(-1)[idx] = x_new
-                        y.reshape(-1)[idx] = y_new
-                        if failed_s is not None:
-                            failed = _set_failed(failed, shape, idx[failed_s])
-                            failed_s = failed_s[keep]
-                        idx = idx[keep]
-                        x_new, y_new, x0s, y0s = x_new[keep], y_new[keep], x0s[keep], y0s[keep]
-                        coef_s = tuple(c[keep] if np.ndim(c) else c for c in coef_s)
-                xs, ys = x_new, y_new
             x.reshape(-1)[idx] = xs
             y.reshape(-1)[idx] = ys
             if failed_s is not None:
