@@ -227,7 +227,7 @@ def main() -> None:
         "ours_outliers_rejected": float(
             1 - (result.inlier_mask & outlier & detected).sum() / (outlier & detected).sum()
         ),
-        "targets": {"ms_per_frame_max": 10.0, "speedup_min": 20.0},
+        "targets": {"ms_per_frame_max": 10.0, "speedup_min": 20.0, "speedup_vs_robust_loop_min": 20.0},
         "machine": {
             "platform": platform.platform(),
             "processor": platform.processor() or platform.machine(),
@@ -237,6 +237,8 @@ def main() -> None:
         },
     }
     report["meets_targets"] = bool(ours_ms <= 10.0 and report["speedup"] >= 20.0)
+    # The best-pair baseline does about 1/30 of the work; the like-for-like target is against the robust loop.
+    report["meets_robust_loop_target"] = bool(ours_ms <= 10.0 and report["speedup_vs_robust_loop"] >= 20.0)
 
     rows = [
         ("ours (vectorized RANSAC + GN)", ours_ms, report["ours"]),
