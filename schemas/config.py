@@ -113,6 +113,9 @@ class FitKeypointsConfig(_FitBase):
     """Phase 2: every keypoint, every parameter, weak priors."""
 
     weights: FitWeightsConfig = FitWeightsConfig()
+    ftol: float = Field(1e-4, gt=0)
+    """Stop when the relative cost decrease of an accepted step falls below this (the last 1e-4 of the cost moves
+    no keypoint by a visible amount, and costs a third of the phase's time)."""
     robust_rounds: int = Field(2, ge=1, le=10)
     """Solves with re-computed robust weights."""
 
