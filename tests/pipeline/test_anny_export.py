@@ -6,6 +6,7 @@ checking the exported arrays independently of `tasks.lbs`.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -244,5 +245,23 @@ def test_rebuild_equals_committed(tmp_path):
         for k in old:
             if old[k].dtype.kind == "f":
                 np.testing.assert_allclose(new[k], old[k], rtol=1e-5, atol=1e-6, err_msg=f"{name}:{k}")
+            elif k == "metadata_json":  # numbers in it (explained variance) carry BLAS rounding in the last digits
+                _assert_close_json(json.loads(str(new[k])), json.loads(str(old[k])), f"{name}:{k}")
             else:
                 np.testing.assert_array_equal(new[k], old[k], err_msg=f"{name}:{k}")
+
+
+def _assert_close_json(a, b, where: str) -> None:
+    """Equal JSON values, floats compared to 1e-9 relative."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        assert sorted(a) == sorted(b), where
+        for key in a:
+            _assert_close_json(a[key], b[key], f"{where}.{key}")
+    elif isinstance(a, list) and isinstance(b, list):
+        assert len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b)):
+            _assert_close_json(x, y, f"{where}[{i}]")
+    elif isinstance(a, float) or isinstance(b, float):
+        assert np.isclose(a, b, rtol=1e-9, atol=1e-15), f"{where}: {a} != {b}"
+    else:
+        assert a == b, f"{where}: {a!r} != {b!r}"
