@@ -126,17 +126,7 @@ def test_wiring_errors_name_the_offending_pieces():
                             ("keypoints3d", "inlier_views", "reprojection_error"), "triangulate", "1", _sizes)]  # fmt: skip
     with pytest.raises(WiringError, match=r"inputs \['detections2d'\] are not parameters of .*wrong_signature"):
         check_wiring(bad, manifest)
-    undeclared = STAGES + [
-        Stage(
-            "centroid",
-            centroid,
-            {"keypoints3d": Input("triangulate.keypoints3d")},
-            ("centroid",),
-            "triangulate",
-            "1",
-            _sizes,
-        )
-    ]
+    undeclared = STAGES + [TOY[0]]  # centroid: declared only in the toy manifest
     with pytest.raises(WiringError, match=r"artifact centroid.centroid is not declared in data_manifest.yaml"):
         check_wiring(undeclared, manifest)
     dangling = [
