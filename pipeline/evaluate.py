@@ -114,13 +114,15 @@ def write_report(results: dict[str, dict], report_dir: str | Path) -> list[Path]
     metrics = [("body_mm", "body keypoints"), ("hands_mm", "hand keypoints"), ("face_mm", "face keypoints"),
                ("surface_mm", "surface (mean of both directions)")]  # fmt: skip
     fig, axes = plt.subplots(len(metrics), 1, figsize=(9, 2.6 * len(metrics)), sharex=True)
+    colours = {stage: f"C{i}" for i, stage in enumerate(STAGE_ORDER)}  # one colour per stage in every panel
     for ax, (m, title) in zip(axes, metrics):
         for stage, r in results.items():
             pf = r["per_frame"]
             if m in pf:
                 x = pf["surface_frame"] if m == "surface_mm" else pf["frame"]
-                ax.plot(x, pf[m], marker=".", label=stage)
-        ax.set_ylabel("mm")
+                ax.plot(x, pf[m], marker=".", label=stage, color=colours.get(stage))
+        ax.set_yscale("log")  # the torso phase is centimetres off, the final fits millimetres
+        ax.set_ylabel("mm (log)")
         ax.set_title(title, fontsize=10)
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8, ncol=3)
