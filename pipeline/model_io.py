@@ -96,7 +96,13 @@ def read_npz(path: str | Path) -> dict[str, np.ndarray]:
     try:
         with np.load(path, allow_pickle=False) as z:
             return {k: z[k] for k in z.files}
-    except (zipfile.BadZipFile, OSError, ValueError, EOFError) as e:
+    except ValueError as e:
+        if zipfile.is_zipfile(path) and "allow_pickle" in str(e):
+            raise ModelFileError(
+                f"{path}: holds pickled objects; convert it to plain arrays (e.g. the chumpy-free .npz release)"
+            ) from e
+        raise ModelFileError(f"{path}: not a readable .npz file ({e})") from e
+    except (zipfile.BadZipFile, OSError, EOFError) as e:
         raise ModelFileError(f"{path}: not a readable .npz file ({e})") from e
 
 
@@ -219,21 +225,6 @@ def _array(arrays, key, source, shape, dtype=np.float64):
     return a.astype(dtype)
 
 
-def _read_licensed(path: Path) -> dict[str, np.ndarray]:
-    path = Path(path)
-    if not path.is_file():
-        raise ModelFileError(f"{path}: model file not found")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
-    except ValueError as e:
-        raise ModelFileError(
-            f"{path}: holds pickled objects; convert it to plain arrays (e.g. the chumpy-free .npz release)"
-        ) from e
-    except (zipfile.BadZipFile, OSError, EOFError) as e:
-        raise ModelFileError(f"{path}: not a readable .npz file ({e})") from e
-
-
 def _lbs_core(arrays, source, num_shape=None, shape_offset=0):
     """Template, faces, shape basis, J_regressor-derived joints, weights, parents of an SMPL-family file."""
     v = _array(arrays, "v_template", source, (None, 3))
@@ -307,7 +298,7 @@ def load_smpl(path: str | Path, num_betas: int = 10, rigid_hands: bool = True) -
     from tasks.body_model import BLOCK_BODY, BLOCK_FIXED, BLOCK_GLOBAL, PART_BODY, ROT_AXIS_ANGLE, ROT_FIXED
 
     path = Path(path)
-    a = _read_licensed(path)
+    a = read_npz(path)
     v, faces, _, sd, joints, jsd, w, parents = _lbs_core(a, path, num_betas)
     n_j = parents.size
     names = _names(SMPLH_JOINT_NAMES if n_j == 52 else SMPL_JOINT_NAMES, n_j)
@@ -346,7 +337,7 @@ def load_mano(path: str | Path, side: str, betas: np.ndarray | None = None) -> B
     if side not in ("left", "right"):
         raise ValueError(f"side: {side!r}, expected 'left' or 'right'")
     path = Path(path)
-    a = _read_licensed(path)
+    a = read_npz(path)
     v, faces, shapedirs, _, _, _, w, parents = _lbs_core(a, path, 0)
     jreg = _array(a, "J_regressor", path, (None, v.shape[0]))
     if betas is not None:
@@ -374,7 +365,7 @@ def load_flame(path: str | Path, num_shape: int = 300, num_expression: int = 100
     from tasks.body_model import BLOCK_BODY, BLOCK_GLOBAL, PART_FACE, ROT_AXIS_ANGLE
 
     path = Path(path)
-    a = _read_licensed(path)
+    a = read_npz(path)
     v, faces, shapedirs, sd, joints, jsd, w, parents = _lbs_core(a, path, num_shape)
     if shapedirs.shape[2] < num_shape + num_expression:
         raise ModelFileError(
