@@ -11,7 +11,8 @@ from pipeline.panoptic import openpose_path, write_calibration, write_openpose
 from schemas.camera import Camera
 from schemas.keypoints import TOTAL_137
 from tasks.camera import project_points
-from tasks.stick_figure import animate_figure, dome_cameras, noisy_detections
+from tasks.render import dome_cameras
+from tasks.stick_figure import animate_figure, noisy_detections
 
 CM = 0.01
 
@@ -24,12 +25,12 @@ def write_sample(
     Reuses an existing sample written with the same options.
     """
     out = Path(out)
-    options = {"n_frames": n_frames, "n_views": n_views, "width": width, "height": height, "seed": seed, "v": 1}
+    options = {"n_frames": n_frames, "n_views": n_views, "width": width, "height": height, "seed": seed, "v": 2}
     stamp = out / "sample_options.json"
     if stamp.exists() and json.loads(stamp.read_text()) == options:
         return out
     out.mkdir(parents=True, exist_ok=True)
-    cams = dome_cameras(n_views, width, height, seed)
+    cams = dome_cameras(n_views, 0, width, height, np.random.default_rng(seed + 1))
     names = [f"00_{i:02d}" for i in range(n_views)]
     cameras = [
         Camera(name=n, K=cams["K"][i].tolist(), distortion=tuple(cams["dist"][i]), R=cams["R"][i].tolist(),

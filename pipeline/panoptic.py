@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import re
 from pathlib import Path
 
@@ -372,7 +371,3 @@ def read_frame_detections(
         except InputError as exc:  # malformed JSON in one file is a per-frame problem
             raise FrameError(f"camera {cam}, frame {frame}: {exc}") from exc
     return det, people
-
-
-def is_finite_number(x: object) -> bool:
-    return isinstance(x, (int, float)) and math.isfinite(x)

@@ -304,11 +304,6 @@ def export_stage(work: str, stage: str, out: str | Path | None = None, key: str 
     return written
 
 
-def export_keypoints(work: str, stage: str, out: str | Path | None = None, key: str | None = None) -> Path:
-    """Only the keypoints file of `export_stage`."""
-    return export_stage(work, stage, out, key, mesh_format=None)["keypoints"]
-
-
 def check_sequence(seq: str | Path) -> str:
     m = discover_sequence(seq)
     return (

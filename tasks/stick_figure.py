@@ -122,35 +122,6 @@ def animate_figure(n_frames: int, fps: float = 30.0, seed: int = 0) -> np.ndarra
     return out
 
 
-def dome_cameras(n_views: int, width: int, height: int, seed: int = 0, radius: float = 2.8) -> dict[str, np.ndarray]:
-    """Cameras spread over a dome looking at the subject (y-down world).
-
-    Returns K (view,3,3), dist (view,5), R (view,3,3), t (view,3) metres.
-    """
-    rng = np.random.default_rng(seed + 1)
-    golden = np.pi * (3 - np.sqrt(5))
-    K, dist, R, t = [], [], [], []
-    target = np.array([0.0, -1.0, 0.0])
-    f = 1400.0 * width / 1920.0
-    for i in range(n_views):
-        az = i * golden + rng.uniform(-0.1, 0.1)
-        elev = np.deg2rad(-10 + 50 * ((i * 0.618) % 1.0))
-        c = target + radius * np.array([np.cos(elev) * np.cos(az), -np.sin(elev), np.cos(elev) * np.sin(az)])
-        z = (target - c) / np.linalg.norm(target - c)
-        down = np.array([0.0, 1.0, 0.0])
-        y = down - (down @ z) * z
-        y /= np.linalg.norm(y)
-        x = np.cross(y, z)
-        Ri = np.stack([x, y, z])
-        K.append([[f * rng.uniform(0.98, 1.02), 0, width / 2 + rng.uniform(-5, 5)],
-                  [0, f * rng.uniform(0.98, 1.02), height / 2 + rng.uniform(-5, 5)], [0, 0, 1]])  # fmt: skip
-        dist.append([rng.uniform(-0.05, 0.05), rng.uniform(-0.02, 0.02), rng.uniform(-1e-3, 1e-3),
-                     rng.uniform(-1e-3, 1e-3), 0.0])  # fmt: skip
-        R.append(Ri)
-        t.append(-Ri @ c)
-    return {"K": np.asarray(K), "dist": np.asarray(dist), "R": np.asarray(R), "t": np.asarray(t)}
-
-
 def noisy_detections(
     uv: np.ndarray, width: int, height: int, rng: np.random.Generator, sigma_px: float, outlier_rate: float
 ) -> np.ndarray:
