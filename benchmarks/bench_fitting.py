@@ -59,8 +59,8 @@ def _sample(path: str | None, frames: int, tmp: Path) -> Path:
     demo = ROOT / "demo_work" / "sample"
     if (demo / "sequence.yaml").exists():
         return demo
-    from pipeline.simulate import simulate
-    from schemas.simulation import SimulationConfig
+    from totalcapture.pipeline.sim.simulate import simulate
+    from totalcapture.schemas.simulation import SimulationConfig
 
     out = tmp / "sample"
     simulate(out, SimulationConfig(frames=frames, views=16, eval_views=2), scheduler="threads", workers=2,
@@ -69,7 +69,7 @@ def _sample(path: str | None, frames: int, tmp: Path) -> Path:
 
 
 def _inputs(seq: Path, work: Path):
-    from pipeline.runner import ArtifactStore, latest_instance, run_pipeline, store_location
+    from totalcapture.pipeline.engine.runner import ArtifactStore, latest_instance, run_pipeline, store_location
 
     for until in ("triangulate", "pointcloud"):
         run_pipeline(seq, str(work), until=until, scheduler="synchronous", progress=False)
@@ -80,7 +80,7 @@ def _inputs(seq: Path, work: Path):
 
 def _run_stages(cfg, kp, pts, nrm, cnt):
     """The four fit stages of one frame; returns their outputs and times (s)."""
-    from pipeline import stages as S
+    from totalcapture.pipeline import stages as S
 
     outs, times = [], []
     t = time.perf_counter()
@@ -103,7 +103,7 @@ class _Solver:
         self.kind, self.seconds, self.nfev = kind, 0.0, 0
 
     def __call__(self, fn, x0, settings, free):
-        from tasks.solver import levenberg_marquardt
+        from totalcapture.tasks.capture.solver import levenberg_marquardt
 
         t = time.perf_counter()
         if self.kind == "ours":
@@ -138,9 +138,9 @@ class _Res:
 
 def _phases(cfg, kp, pts, nrm, cnt, kind: str):
     """The four phases through `fit_frame` with the given solver: per phase (seconds, final cost, evaluations)."""
-    from pipeline import stages as S
-    from schemas.keypoints import TOTAL_137
-    from tasks.fitting import fit_frame
+    from totalcapture.pipeline import stages as S
+    from totalcapture.schemas.keypoints import TOTAL_137
+    from totalcapture.tasks.capture.fitting import fit_frame
 
     names = TOTAL_137.names
     n = int(cnt)
@@ -169,7 +169,7 @@ def _phases(cfg, kp, pts, nrm, cnt, kind: str):
 
 
 def _workers(seq: Path, tmp: Path, workers: int) -> float:
-    from pipeline.runner import run_pipeline
+    from totalcapture.pipeline.engine.runner import run_pipeline
 
     work = tmp / f"work_w{workers}"
     shutil.rmtree(work, ignore_errors=True)
@@ -187,8 +187,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=RESULTS)
     args = ap.parse_args(argv)
 
-    from pipeline import stages as S
-    from schemas.config import PipelineConfig
+    from totalcapture.pipeline import stages as S
+    from totalcapture.schemas.config import PipelineConfig
 
     tmp = Path(tempfile.mkdtemp(prefix="bench_fitting_"))
     try:
@@ -202,7 +202,7 @@ def main(argv=None) -> int:
         times = np.array([_run_stages(cfg, kp[f], pts[f], nrm[f], cnt[f])[1] for f in range(n_frames)])  # (F, 4)
         rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         traced = []
-        from pipeline import stages as st
+        from totalcapture.pipeline import stages as st
 
         prev = None
         for i, name in enumerate(STAGES):

@@ -46,10 +46,9 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 import scipy.sparse as sp  # noqa: E402
-
-from tasks import lbs  # noqa: E402
-from tasks.frankenstein import PartSpec, build_frankenstein  # noqa: E402
-from tasks.synthetic_models import body_region_masks, make_body, make_face, make_hand  # noqa: E402
+from totalcapture.tasks.models import lbs  # noqa: E402
+from totalcapture.tasks.models.frankenstein import PartSpec, build_frankenstein  # noqa: E402
+from totalcapture.tasks.models.synthetic import body_region_masks, make_body, make_face, make_hand  # noqa: E402
 
 logger = logging.getLogger("bench_models")
 ROOT = Path(__file__).resolve().parents[1]
@@ -73,7 +72,7 @@ def synthetic_frankenstein():
 def anny_frankenstein():
     """The default Frankenstein (`pipeline.models.default_frankenstein`), or None without the assets."""
     try:
-        from pipeline.models import default_frankenstein
+        from totalcapture.pipeline.io.models import default_frankenstein
 
         return default_frankenstein().model
     except FileNotFoundError as err:
@@ -154,8 +153,7 @@ def torch_reference(n_keypoints: int = 137) -> dict | None:
         import roma
         import torch
         from anny.models.rigged_model import RiggedModelWithLinearBlendShapes
-
-        from pipeline.anny_export import load_anny_model
+        from totalcapture.pipeline.build.anny_export import load_anny_model
     except ImportError as err:
         logger.info("no torch reference: %s", err)
         return None

@@ -24,13 +24,12 @@ import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
-
-from pipeline.panoptic import discover_sequence, read_frame_detections  # noqa: E402
-from pipeline.simulate import simulate, write_preview  # noqa: E402
-from schemas.config import TriangulateConfig  # noqa: E402
-from schemas.keypoints import TOTAL_137  # noqa: E402
-from schemas.simulation import SimulationConfig  # noqa: E402
-from tasks.triangulation import triangulate  # noqa: E402
+from totalcapture.pipeline.io.panoptic import discover_sequence, read_frame_detections  # noqa: E402
+from totalcapture.pipeline.sim.simulate import simulate, write_preview  # noqa: E402
+from totalcapture.schemas.config import TriangulateConfig  # noqa: E402
+from totalcapture.schemas.keypoints import TOTAL_137  # noqa: E402
+from totalcapture.schemas.simulation import SimulationConfig  # noqa: E402
+from totalcapture.tasks.capture.triangulation import triangulate  # noqa: E402
 
 
 def triangulation_error_mm(seq: Path) -> dict[str, float]:

@@ -30,11 +30,10 @@ from pathlib import Path  # noqa: E402
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
-
-from schemas.config import TriangulateConfig  # noqa: E402
-from schemas.keypoints import TOTAL_137  # noqa: E402
-from tasks.camera import project_points  # noqa: E402
-from tasks.triangulation import triangulate  # noqa: E402
+from totalcapture.schemas.config import TriangulateConfig  # noqa: E402
+from totalcapture.schemas.keypoints import TOTAL_137  # noqa: E402
+from totalcapture.tasks.capture.triangulation import triangulate  # noqa: E402
+from totalcapture.tasks.geometry.camera import project_points  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "triangulation.json"
 

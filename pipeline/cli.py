@@ -10,7 +10,8 @@ import sys
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
-from pipeline.errors import InputError, StoreError
+from totalcapture import ASSETS_DIR, resource_path
+from totalcapture.pipeline.engine.errors import InputError, StoreError
 
 log = logging.getLogger("totalcapture")
 EXIT_OK, EXIT_FAILED_FRAMES, EXIT_BAD_INPUT = 0, 1, 2
@@ -24,7 +25,7 @@ def _version() -> str:
 
 
 def _load_config(path: str | None, model: str | None = None):
-    from schemas.config import PipelineConfig
+    from totalcapture.schemas.config import PipelineConfig
 
     config = PipelineConfig.from_yaml(path) if path else PipelineConfig()
     return config.with_model(model) if model else config
@@ -113,7 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("models", help="bundled body models")
     msub = p.add_subparsers(dest="models_command", required=True)
     mb = msub.add_parser("build", help="rebuild assets/ from the Anny body model (needs the [anny] extra)")
-    mb.add_argument("--out", default=str(Path(__file__).resolve().parent.parent / "assets"))
+    mb.add_argument("--out", default=str(resource_path(ASSETS_DIR)))
     ms = msub.add_parser("show", help="render a contact sheet of a model")
     ms.add_argument("--model", default="frankenstein")
     ms.add_argument("--out", required=True)
@@ -137,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _dispatch(args) -> int:
-    from pipeline import runner
+    from totalcapture.pipeline.engine import runner
 
     if args.command == "run":
         result = runner.run_pipeline(
@@ -157,7 +158,7 @@ def _dispatch(args) -> int:
         print(table)
         return EXIT_OK if all(r.ok for r in results) else EXIT_FAILED_FRAMES
     if args.command == "config":
-        from schemas.config import PipelineConfig
+        from totalcapture.schemas.config import PipelineConfig
 
         if args.defaults:
             print(PipelineConfig().to_yaml(), end="")
@@ -172,7 +173,7 @@ def _dispatch(args) -> int:
             print(f"wrote {kind}: {path}")
         return EXIT_OK
     if args.command == "evaluate":
-        from pipeline.evaluate import evaluate, format_table, write_report
+        from totalcapture.pipeline.report.evaluate import evaluate, format_table, write_report
 
         results = evaluate(args.work, args.gt, surface_every=args.surface_every)
         print(format_table(results))
@@ -183,14 +184,14 @@ def _dispatch(args) -> int:
         print(runner.check_sequence(args.seq))
         return EXIT_OK
     if args.command == "demo":
-        from pipeline.demo import run_demo
+        from totalcapture.pipeline.demo import run_demo
 
         return run_demo(args.work, _load_config(args.config, args.model), args.scheduler, args.workers, args.frames,
                         not args.no_progress)  # fmt: skip
     if args.command == "models":
         return _models(args)
     if args.command == "simulate":
-        from pipeline.simulate import simulate_main
+        from totalcapture.pipeline.sim.simulate import simulate_main
 
         return simulate_main(args)
     raise AssertionError(args.command)
@@ -199,13 +200,13 @@ def _dispatch(args) -> int:
 def _models(args) -> int:
     if args.models_command == "build":
         try:
-            from pipeline.anny_export import models_build_main
+            from totalcapture.pipeline.build.anny_export import models_build_main
         except ImportError as exc:
             raise ValueError(
                 f"`models build` needs the optional [anny] extra (pip install -e '.[anny]'): {exc}"
             ) from exc
         return models_build_main(args.out)
-    from pipeline.model_show import models_show_main
+    from totalcapture.pipeline.build.model_show import models_show_main
 
     return models_show_main(args.model, args.out)
 

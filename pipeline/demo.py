@@ -5,15 +5,15 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from pipeline import runner
+from totalcapture.pipeline.engine import runner
 
 DEMO_SIMULATION = {"frames": 60, "views": 16, "eval_views": 5, "width": 960, "height": 540, "seed": 0}
 
 
 def ensure_sample(work_dir: Path, scheduler: str, workers: int | None, progress: bool, **overrides) -> Path:
     """The simulated sample under WORK/sample, re-simulated only when its options changed."""
-    from pipeline.simulate import simulate
-    from schemas.simulation import SimulationConfig
+    from totalcapture.pipeline.sim.simulate import simulate
+    from totalcapture.schemas.simulation import SimulationConfig
 
     config = SimulationConfig(**{**DEMO_SIMULATION, **overrides})
     seq = work_dir / "sample"
@@ -29,8 +29,8 @@ def ensure_sample(work_dir: Path, scheduler: str, workers: int | None, progress:
 
 
 def run_demo(work: str, config, scheduler: str, workers: int | None, frames: str | None, progress: bool) -> int:
-    from pipeline.evaluate import evaluate, format_table, write_report
-    from pipeline.report import write_index, write_overlays
+    from totalcapture.pipeline.report.evaluate import evaluate, format_table, write_report
+    from totalcapture.pipeline.report.overlays import write_index, write_overlays
 
     work_dir = Path(work)
     seq = ensure_sample(work_dir, scheduler, workers, progress)

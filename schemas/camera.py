@@ -6,8 +6,7 @@ import math
 
 import numpy as np
 from pydantic import Field, field_validator, model_validator
-
-from schemas.base import StrictModel
+from totalcapture.schemas.base import StrictModel
 
 Matrix3 = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
 

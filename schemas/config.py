@@ -7,8 +7,7 @@ from typing import Literal
 
 import yaml
 from pydantic import Field, ValidationError, model_validator
-
-from schemas.base import StrictModel
+from totalcapture.schemas.base import StrictModel
 
 
 class IngestConfig(StrictModel):

@@ -7,8 +7,7 @@ from typing import Literal
 
 import yaml
 from pydantic import Field, ValidationError, model_validator
-
-from schemas.base import StrictModel
+from totalcapture.schemas.base import StrictModel
 
 DIM_NAMES = ("frame", "person", "view", "keypoint", "joint", "vertex", "point", "param", "term", "group")
 TRAILING_DIMS = {"xyz": 3, "uv": 2, "xyc": 3, "xyzc": 4}

@@ -10,8 +10,7 @@ from functools import cached_property
 
 import numpy as np
 from pydantic import model_validator
-
-from schemas.base import StrictModel
+from totalcapture.schemas.base import StrictModel
 
 GROUP_BODY, GROUP_HAND, GROUP_FACE = 0, 1, 2
 

@@ -5,9 +5,8 @@ from __future__ import annotations
 from typing import Literal
 
 from pydantic import Field, model_validator
-
-from schemas.base import StrictModel
-from schemas.camera import CameraRig
+from totalcapture.schemas.base import StrictModel
+from totalcapture.schemas.camera import CameraRig
 
 UNIT_TO_METRES = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 Units = Literal["m", "cm", "mm"]

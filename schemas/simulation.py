@@ -5,8 +5,7 @@ from __future__ import annotations
 from typing import Literal
 
 from pydantic import Field, model_validator
-
-from schemas.base import StrictModel
+from totalcapture.schemas.base import StrictModel
 
 
 class SimulationConfig(StrictModel):

@@ -7,8 +7,7 @@ import shutil  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import pytest  # noqa: E402
-
-from pipeline.demo_sample import write_sample  # noqa: E402
+from totalcapture.pipeline.sim.stick_sample import write_sample  # noqa: E402
 
 
 @pytest.fixture(scope="session")

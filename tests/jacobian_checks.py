@@ -1,8 +1,7 @@
 """Shared helpers of the Jacobian tests: random parameters, central differences, per-block comparison."""
 
 import numpy as np
-
-from tasks.body_model import BLOCK_NAMES
+from totalcapture.tasks.models.body_model import BLOCK_NAMES
 
 
 def random_params(model, rng, scale=0.3):

@@ -11,15 +11,14 @@ import shutil
 
 import numpy as np
 import pytest
-
-from pipeline.evaluate import evaluate
-from pipeline.panoptic import openpose_path, pointcloud_path, read_openpose, write_openpose
-from pipeline.runner import run_pipeline
-from pipeline.simulate import simulate
-from pipeline.store import DONE, FAILED, ArtifactStore
-from schemas.config import PipelineConfig, PointcloudConfig
-from schemas.keypoints import TOTAL_137
-from schemas.simulation import SimulationConfig
+from totalcapture.pipeline.engine.runner import run_pipeline
+from totalcapture.pipeline.engine.store import DONE, FAILED, ArtifactStore
+from totalcapture.pipeline.io.panoptic import openpose_path, pointcloud_path, read_openpose, write_openpose
+from totalcapture.pipeline.report.evaluate import evaluate
+from totalcapture.pipeline.sim.simulate import simulate
+from totalcapture.schemas.config import PipelineConfig, PointcloudConfig
+from totalcapture.schemas.keypoints import TOTAL_137
+from totalcapture.schemas.simulation import SimulationConfig
 
 SIM = SimulationConfig(frames=3, views=16, eval_views=2, width=640, height=360, seed=5)
 
@@ -60,7 +59,7 @@ def test_frankenstein_beats_the_body_only_baseline(fitted):
 
 
 def test_export_and_report(fitted, sim, capsys):
-    from pipeline.cli import main
+    from totalcapture.pipeline.cli import main
 
     work = fitted[0]
     assert main(["export", str(work), "--stage", "fit_icp", "--format", "obj", "--out", str(work / "exp")]) == 0
@@ -92,7 +91,7 @@ def test_bad_frames_are_reported_and_the_run_goes_on(sim_copy, tmp_path, caplog)
         kp[torso] = (np.nan, np.nan, 0.0)
         write_openpose(path, [kp])
     # frame 1: the point cloud is in millimetres instead of centimetres (an order of magnitude off)
-    from pipeline.panoptic import read_pointcloud, write_pointcloud
+    from totalcapture.pipeline.io.panoptic import read_pointcloud, write_pointcloud
 
     pts, nrm = read_pointcloud(pointcloud_path(seq, 1), 0.01)
     write_pointcloud(pointcloud_path(seq, 1), pts, nrm, 0.001)

@@ -2,9 +2,8 @@
 
 import numpy as np
 import yaml
-
-from pipeline.cli import main
-from schemas.config import PipelineConfig
+from totalcapture.pipeline.cli import main
+from totalcapture.schemas.config import PipelineConfig
 
 
 def test_config_defaults_is_the_full_default_yaml(capsys, tmp_path):

@@ -1,8 +1,7 @@
 import numpy as np
 import pytest
 from pydantic import ValidationError
-
-from schemas.camera import Camera, CameraRig
+from totalcapture.schemas.camera import Camera, CameraRig
 
 K = [[1000.0, 0, 480], [0, 1000.0, 270], [0, 0, 1]]
 I3 = np.eye(3).tolist()

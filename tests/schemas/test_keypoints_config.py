@@ -1,9 +1,8 @@
 import numpy as np
 import pytest
 import yaml
-
-from schemas.config import ConfigError, PipelineConfig
-from schemas.keypoints import BODY_25, COCO19, COCO19_TO_BODY25, FACE_70, HAND_21, TOTAL_137
+from totalcapture.schemas.config import ConfigError, PipelineConfig
+from totalcapture.schemas.keypoints import BODY_25, COCO19, COCO19_TO_BODY25, FACE_70, HAND_21, TOTAL_137
 
 
 def test_layout_sizes_and_order():

@@ -1,0 +1,313 @@
+"""Run, resume, sweep, inspect and export: the operations behind the CLI."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from totalcapture import DATA_MANIFEST as DATA_MANIFEST_NAME
+from totalcapture import resource_path
+from totalcapture.pipeline.engine import graph as G
+from totalcapture.pipeline.engine.errors import StoreError
+from totalcapture.pipeline.engine.scheduling import compute, validate_scheduler
+from totalcapture.pipeline.engine.store import DONE, ArtifactStore, Instance
+from totalcapture.pipeline.io.panoptic import discover_sequence
+from totalcapture.pipeline.stages import KEYPOINT_STAGES, STAGES
+from totalcapture.schemas.config import ConfigError, PipelineConfig
+from totalcapture.schemas.data_manifest import DataManifest
+from totalcapture.schemas.keypoints import TOTAL_137
+
+log = logging.getLogger(__name__)
+DATA_MANIFEST = resource_path(DATA_MANIFEST_NAME)
+
+
+def load_data_manifest() -> DataManifest:
+    return DataManifest.load(DATA_MANIFEST)
+
+
+def store_location(work: str) -> str:
+    return work.rstrip("/") + "/store.zarr"
+
+
+@dataclass
+class RunResult:
+    summary: G.RunSummary
+    plan: G.Plan
+    instances: dict[str, Instance]
+    metrics: dict[str, dict[str, float]]
+
+    @property
+    def ok(self) -> bool:
+        return not self.summary.failed
+
+
+def parse_frames(spec: str | None, all_frames: tuple[int, ...]) -> tuple[int, ...] | None:
+    """'A:B' selects frame numbers A <= f < B ('A:' and ':B' allowed); None = all."""
+    if spec is None:
+        return None
+    a, sep, b = spec.partition(":")
+    if not sep:
+        raise ValueError(f"--frames {spec!r}: expected A:B (frame numbers, B exclusive)")
+    try:
+        lo = int(a) if a else all_frames[0]
+        hi = int(b) if b else all_frames[-1] + 1
+    except ValueError:
+        raise ValueError(f"--frames {spec!r}: A and B must be integers") from None
+    sel = tuple(f for f in all_frames if lo <= f < hi)
+    if not sel:
+        raise ValueError(
+            f"--frames {spec!r} selects no frame; the sequence has frames {all_frames[0]}..{all_frames[-1]}"
+        )
+    return sel
+
+
+def run_pipeline(
+    seq: str | Path,
+    work: str,
+    config: PipelineConfig | None = None,
+    scheduler: str = "local",
+    workers: int | None = None,
+    frames: str | None = None,
+    until: str | None = None,
+    progress: bool = True,
+    stages: list[G.Stage] | None = None,
+    data_manifest: DataManifest | None = None,
+) -> RunResult:
+    """Plan and run the graph; finished frames of unchanged instances are never recomputed."""
+    validate_scheduler(scheduler)
+    config = config or PipelineConfig()
+    manifest = discover_sequence(seq)  # whole-sequence problems stop here, before any compute
+    location = store_location(work)
+    store = ArtifactStore(location)
+    ctx = G.RunContext(manifest, location)
+    declared = data_manifest or load_data_manifest()
+    plan = G.plan(stages or STAGES, config, ctx, declared, until, parse_frames(frames, manifest.frames))
+    instances = G.ensure_instances(plan, store)
+    graph, keys, cached = G.build_graph(plan, instances)
+    t0 = time.perf_counter()
+    records = compute(graph, keys, scheduler, workers, progress=progress)
+    summary = G.RunSummary(records=list(records), cached=cached, keys={p.stage.name: p.key for p in plan.stages})
+    summary.seconds = time.perf_counter() - t0
+    for p in plan.stages:
+        instances[p.stage.name].set_attrs(last_run=_now())
+    metrics = stage_metrics(plan, instances)
+    _write_run_log(work, summary, metrics, scheduler)
+    return RunResult(summary, plan, instances, metrics)
+
+
+def stage_metrics(plan: G.Plan, instances: dict[str, Instance]) -> dict[str, dict[str, float]]:
+    out = {}
+    for p in plan.stages:
+        if p.stage.summarize is not None:
+            inst = instances[p.stage.name]
+            out[p.stage.name] = p.stage.summarize(inst, inst.status() == DONE)
+    return out
+
+
+def _write_run_log(work: str, summary: G.RunSummary, metrics: dict, scheduler: str) -> None:
+    if "://" in work:
+        return
+    runs = Path(work) / "runs"
+    runs.mkdir(parents=True, exist_ok=True)
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S-%f")
+    payload = {"scheduler": scheduler, **summary.to_json(), "metrics": metrics}
+    (runs / f"run_{stamp}.json").write_text(json.dumps(payload, indent=1, default=float))
+
+
+def _now() -> str:
+    return _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+
+
+def format_summary(result: RunResult) -> str:
+    s = result.summary
+    lines = [f"{'stage':<14} {'key':<17} {'cached':>7} {'computed':>9} {'failed':>7} {'skipped':>8}"]
+    for p in result.plan.stages:
+        n = p.stage.name
+        lines.append(
+            f"{n:<14} {p.key:<17} {s.cached.get(n, 0):>7} {s.count(n, DONE):>9} {s.count(n, G.FAILED):>7} "
+            f"{s.count(n, G.SKIPPED):>8}"
+        )
+    for stage, m in result.metrics.items():
+        lines.append(f"{stage}: " + ", ".join(f"{k}={_fmt(v)}" for k, v in m.items()))
+    fails = [r for r in s.records if r.status == G.FAILED]
+    if fails:
+        lines.append(f"{len(fails)} task(s) failed:")
+        lines += [f"  {r.error.splitlines()[0]}" for r in fails[:20]]
+        if len(fails) > 20:
+            lines.append(f"  ... and {len(fails) - 20} more (see `totalcapture status`)")
+    lines.append(f"wall time {s.seconds:.1f} s")
+    return "\n".join(lines)
+
+
+def _fmt(v) -> str:
+    return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+
+# ------------------------------------------------------------------------------------------------ status
+def status_table(work: str) -> str:
+    location = store_location(work)
+    if "://" not in location and not Path(location).exists():
+        raise StoreError(f"{location}: no artifact store here (run `totalcapture run` first)")
+    store = ArtifactStore(location, create=False)
+    lines = [f"{'stage':<14} {'key':<17} {'frames':>6} {'done':>6} {'failed':>6} {'missing':>7}  last run / config"]
+    for inst in store.instances():
+        st = G.frames_status(inst)
+        attrs = inst.attrs
+        cfg = json.dumps(attrs.get("config", {}), separators=(",", ":"))
+        lines.append(
+            f"{inst.stage:<14} {inst.key:<17} {len(inst.frames):>6} {st['done']:>6} {st['failed']:>6} "
+            f"{st['missing']:>7}  {attrs.get('last_run', '-')} {cfg[:80]}"
+        )
+        for frame, err in list(inst.errors().items())[:5]:
+            lines.append(f"    failed frame {frame}: {err.splitlines()[0][:150]}")
+    if len(lines) == 1:
+        lines.append("(no stage instances)")
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------------------------ sweep
+def parse_set(spec: str, config: PipelineConfig) -> tuple[str, str, list]:
+    """'stage.param=v1,v2' (param may be nested: 'fit_icp.weights.sigma_icp') -> (stage, param, values), every
+    value validated against the config model before anything runs."""
+    path, sep, values = spec.partition("=")
+    stage, dot, param = path.partition(".")
+    if not sep or not dot or not values:
+        raise ConfigError(f"--set {spec!r}: expected stage.param=v1,v2,...")
+    if stage not in PipelineConfig.model_fields:
+        raise ConfigError(f"--set {spec!r}: unknown stage {stage!r}; stages: {list(PipelineConfig.model_fields)}")
+    section = getattr(config, stage)
+    walked = stage
+    for name in param.split("."):
+        fields = type(section).model_fields if hasattr(type(section), "model_fields") else {}
+        if name not in fields:
+            raise ConfigError(f"--set {spec!r}: {walked} has no parameter {name!r}; known: {list(fields)}")
+        section, walked = getattr(section, name), f"{walked}.{name}"
+    import yaml
+
+    parsed = [yaml.safe_load(v) for v in values.split(",")]
+    for v in parsed:
+        with_value(config, stage, param, v)
+    return stage, param, parsed
+
+
+def with_value(config: PipelineConfig, stage: str, param: str, value) -> PipelineConfig:
+    from pydantic import ValidationError
+
+    data = config.model_dump(mode="json")
+    node = data[stage]
+    *parents, leaf = param.split(".")
+    for name in parents:
+        node = node[name]
+    node[leaf] = value
+    try:
+        return PipelineConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(f"--set {stage}.{param}={value!r}: {exc.errors()[0]['msg']}") from exc
+
+
+def run_sweep(seq, work, spec: str, config: PipelineConfig | None = None, **run_kwargs) -> tuple[str, list[RunResult]]:
+    """Run the graph once per value, up to the last stage configured by the swept section."""
+    config = config or PipelineConfig()
+    section, param, values = parse_set(spec, config)
+    stage = [s.name for s in STAGES if s.config_section == section][-1]
+    results = []
+    for v in values:
+        results.append(run_pipeline(seq, work, with_value(config, section, param, v), until=stage, **run_kwargs))
+    metric_names: list[str] = []
+    for r in results:
+        for k in r.metrics.get(stage, {}):
+            if k not in metric_names:
+                metric_names.append(k)
+    head = f"{param:<20} {'key':<17} {'computed':>8} {'failed':>6} " + " ".join(f"{m:>14}" for m in metric_names)
+    lines = [head]
+    for v, r in zip(values, results):
+        m = r.metrics.get(stage, {})
+        s = r.summary
+        lines.append(
+            f"{v!s:<20} {s.keys[stage]:<17} {sum(s.count(n, DONE) for n in s.keys):>8} {len(s.failed):>6} "
+            + " ".join(f"{_fmt(m.get(k, float('nan'))):>14}" for k in metric_names)
+        )
+    return "\n".join(lines), results
+
+
+# ------------------------------------------------------------------------------------------------ export
+def latest_instance(store: ArtifactStore, stage: str, key: str | None = None) -> Instance:
+    insts = store.instances(stage)
+    if key is not None:
+        insts = [i for i in insts if i.key == key]
+    if not insts:
+        raise StoreError(f"{store.location}: no instance of stage {stage!r}{f' with key {key}' if key else ''}")
+    return max(insts, key=lambda i: (i.attrs.get("last_run") or "", i.attrs.get("created") or ""))
+
+
+def resolve_stage_name(name: str) -> str:
+    """'fit_icp' -> its last pass ('fit_icp_2'); 'fit_icp:1' -> 'fit_icp_1'; other names unchanged."""
+    base, _, number = name.partition(":")
+    passes = sorted(s.name for s in STAGES if s.name.startswith(base + "_") and s.name[len(base) + 1 :].isdigit())
+    if number:
+        chosen = f"{base}_{number}"
+        if chosen not in passes:
+            raise ValueError(f"--stage {name!r}: no pass {number}; passes: {passes or 'none'}")
+        return chosen
+    if base not in {s.name for s in STAGES} and passes:
+        return passes[-1]
+    return base
+
+
+def export_stage(work: str, stage: str, out: str | Path | None = None, key: str | None = None,
+                 mesh_format: str | None = "ply") -> dict[str, Path]:  # fmt: skip
+    """Write a stage's results: `keypoints3d.npz` (DESIGN.md §4: frames, body25, hand_left, hand_right, face70;
+    metres, world frame, NaN = missing) and, for fit stages, `meshes/mesh_<frame:08d>.<ply|obj>`.
+
+    Default `out`: WORK/results/<stage>. Returns the written paths by kind.
+    """
+    stage = resolve_stage_name(stage)
+    if stage not in KEYPOINT_STAGES:
+        raise ValueError(f"--stage {stage!r} produces no 3D keypoints or meshes; exportable: {sorted(KEYPOINT_STAGES)}")
+    if mesh_format not in (None, "ply", "obj"):
+        raise ValueError(f"--format {mesh_format!r}: expected ply or obj")
+    store = ArtifactStore(store_location(work), create=False)
+    inst = latest_instance(store, stage, key)
+    done = inst.status() == DONE
+    if not done.any():
+        raise StoreError(f"{inst.path}: no finished frame to export")
+    idx = np.flatnonzero(done)
+    frames = np.asarray(inst.frames)[idx]
+    out = Path(out) if out is not None else Path(work) / "results" / stage
+    out.mkdir(parents=True, exist_ok=True)
+    written: dict[str, Path] = {}
+    kp_all = inst.read_all(KEYPOINT_STAGES[stage])[idx][:, 0]  # person 0
+    arrays = {"frames": frames.astype(np.int64)}
+    for name, sl in TOTAL_137.slices.items():
+        arrays[name] = kp_all[:, sl, :3].astype(np.float64)
+        if kp_all.shape[-1] == 4:
+            arrays[f"{name}_confidence"] = kp_all[:, sl, 3].astype(np.float32)
+    path = out / "keypoints3d.npz"
+    np.savez_compressed(path, **arrays)
+    written["keypoints"] = path
+    if "vertices" in inst.array_names() and mesh_format is not None:
+        from totalcapture.pipeline.io.meshes import write_mesh
+        from totalcapture.pipeline.io.models import get_model
+
+        model, _ = get_model(inst.attrs["config"]["model"])
+        mesh_dir = out / "meshes"
+        mesh_dir.mkdir(exist_ok=True)
+        for i, f in zip(idx, frames):
+            verts = inst.read_frame("vertices", int(i))[0]
+            write_mesh(mesh_dir / f"mesh_{f:08d}.{mesh_format}", verts, model.faces)
+        written["meshes"] = mesh_dir
+    return written
+
+
+def check_sequence(seq: str | Path) -> str:
+    m = discover_sequence(seq)
+    return (
+        f"{m.name}: {len(m.frames)} frames ({m.frames[0]}..{m.frames[-1]}), {len(m.rig.fit_cameras)} fitting and "
+        f"{len(m.rig.eval_cameras)} evaluation cameras, units {m.units}, {m.detection_files} OpenPose files "
+        f"({m.missing_detection_files} missing)"
+    )

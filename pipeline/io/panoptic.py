@@ -1,0 +1,372 @@
+"""Readers and writers of the CMU Panoptic Studio layout (DESIGN.md §5) and OpenPose JSON.
+
+Everything read is converted to metres at this boundary; every problem is reported with the path.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import re
+from pathlib import Path
+
+import numpy as np
+import yaml
+from pydantic import ValidationError
+from totalcapture.pipeline.engine.errors import FrameError, InputError
+from totalcapture.schemas.camera import Camera, CameraRig
+from totalcapture.schemas.keypoints import TOTAL_137
+from totalcapture.schemas.sequence import UNIT_TO_METRES, Modalities, SequenceManifest, SequenceOverrides
+
+log = logging.getLogger(__name__)
+
+OPENPOSE_FIELDS = (
+    ("pose_keypoints_2d", "body25", 25),
+    ("hand_left_keypoints_2d", "hand_left", 21),
+    ("hand_right_keypoints_2d", "hand_right", 21),
+    ("face_keypoints_2d", "face70", 70),
+)
+_OPENPOSE_NAME = re.compile(r"^(?P<cam>.+)_(?P<frame>\d{8})_keypoints\.json$")
+
+
+def _load_json(path: Path) -> object:
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: file not found") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read ({exc.strerror or exc})") from exc
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        what = "truncated" if exc.pos >= len(text.rstrip()) else "malformed"
+        raise InputError(f"{path}: {what} JSON at line {exc.lineno} column {exc.colno}: {exc.msg}") from exc
+
+
+# --------------------------------------------------------------------------------------------- calibration
+def read_calibration(path: str | Path, unit_scale: float) -> list[Camera]:
+    """Read a Panoptic `calibration_<seq>.json`; t is converted to metres by `unit_scale`."""
+    path = Path(path)
+    data = _load_json(path)
+    if not isinstance(data, dict) or not isinstance(data.get("cameras"), list):
+        raise InputError(f"{path}: expected an object with a 'cameras' list")
+    cameras = []
+    for i, entry in enumerate(data["cameras"]):
+        where = f"{path}: cameras[{i}]"
+        if not isinstance(entry, dict):
+            raise InputError(f"{where}: expected an object, got {type(entry).__name__}")
+        name = entry.get("name")
+        if name is not None:
+            where += f" (name {name!r})"
+        missing = [k for k in ("name", "K", "R", "t", "resolution") if k not in entry]
+        if missing:
+            raise InputError(f"{where}: missing keys {missing}")
+        try:
+            K = np.asarray(entry["K"], dtype=np.float64)
+            R = np.asarray(entry["R"], dtype=np.float64)
+            t = np.asarray(entry["t"], dtype=np.float64).reshape(-1)
+            dist = np.asarray(entry.get("distCoef", [0, 0, 0, 0, 0]), dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"{where}: non-numeric calibration values ({exc})") from exc
+        for key, arr, shape in (("K", K, (3, 3)), ("R", R, (3, 3)), ("t", t, (3,))):
+            if arr.shape != shape:
+                raise InputError(f"{where}: {key} has shape {arr.shape}, expected {shape}")
+        if dist.shape[0] not in (4, 5, 8):
+            raise InputError(f"{where}: distCoef has {dist.shape[0]} values, expected 5 (k1 k2 p1 p2 k3)")
+        dist = np.concatenate([dist, np.zeros(5)])[:5] if dist.shape[0] < 5 else dist[:5]
+        try:
+            cameras.append(
+                Camera(
+                    name=str(name),
+                    K=K.tolist(),
+                    distortion=tuple(dist.tolist()),
+                    R=R.tolist(),
+                    t=tuple((t * unit_scale).tolist()),
+                    resolution=tuple(int(v) for v in entry["resolution"]),
+                )
+            )
+        except ValidationError as exc:
+            raise InputError(f"{where}: {_first_error(exc)}") from exc
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"{where}: {exc}") from exc
+    if not cameras:
+        raise InputError(f"{path}: the calibration lists no cameras")
+    return cameras
+
+
+def write_calibration(path: str | Path, cameras: list[Camera], unit_scale: float, source: str = "totalcapture") -> None:
+    """Write cameras (metres) as a Panoptic calibration JSON in units of `unit_scale` metres."""
+    out = []
+    for c in cameras:
+        panel, _, node = c.name.partition("_")
+        out.append(
+            {
+                "name": c.name,
+                "type": "hd",
+                "resolution": list(c.resolution),
+                "panel": int(panel) if panel.isdigit() else 0,
+                "node": int(node) if node.isdigit() else 0,
+                "K": [list(r) for r in c.K],
+                "distCoef": list(c.distortion),
+                "R": [list(r) for r in c.R],
+                "t": [[v / unit_scale] for v in c.t],
+            }
+        )
+    Path(path).write_text(json.dumps({"calibDataSource": source, "cameras": out}, indent=1))
+
+
+def _first_error(exc: ValidationError) -> str:
+    err = exc.errors()[0]
+    loc = ".".join(str(p) for p in err["loc"])
+    return f"{loc + ': ' if loc else ''}{err['msg']}"
+
+
+# --------------------------------------------------------------------------------------------- openpose
+def openpose_path(root: str | Path, camera: str, frame: int) -> Path:
+    return Path(root) / "openpose" / camera / f"{camera}_{frame:08d}_keypoints.json"
+
+
+def read_openpose(path: str | Path) -> tuple[np.ndarray, int]:
+    """Read one OpenPose JSON file.
+
+    Returns:
+        keypoints: (137, 3) float32 pixel x, y, confidence in the TOTAL_137 layout of the person with the highest
+            mean body confidence; missing (`0,0,0`) entries are NaN, NaN, 0.
+        people: number of `people` entries in the file.
+    """
+    path = Path(path)
+    data = _load_json(path)
+    if not isinstance(data, dict) or not isinstance(data.get("people", None), list):
+        raise FrameError(f"{path}: expected an object with a 'people' list")
+    out = np.full((len(TOTAL_137), 3), np.nan, dtype=np.float32)
+    out[:, 2] = 0.0
+    people = data["people"]
+    if not people:
+        return out, 0
+    parsed = []
+    for p_idx, person in enumerate(people):
+        if not isinstance(person, dict):
+            raise FrameError(f"{path}: people[{p_idx}] is not an object")
+        kp = np.zeros((len(TOTAL_137), 3), dtype=np.float64)
+        for field, part, n in OPENPOSE_FIELDS:
+            values = person.get(field)
+            if values is None or (isinstance(values, list) and len(values) == 0):
+                continue
+            try:
+                arr = np.asarray(values, dtype=np.float64).reshape(-1)
+            except (TypeError, ValueError):
+                raise FrameError(f"{path}: people[{p_idx}].{field} is not a list of numbers") from None
+            if arr.shape[0] != 3 * n:
+                raise FrameError(
+                    f"{path}: people[{p_idx}].{field} has {arr.shape[0]} values, expected {3 * n} ({n} x, y, c)"
+                )
+            if not np.all(np.isfinite(arr)):
+                raise FrameError(f"{path}: people[{p_idx}].{field} contains NaN or infinite values")
+            kp[TOTAL_137.slices[part]] = arr.reshape(n, 3)
+        parsed.append(kp)
+    body = TOTAL_137.slices["body25"]
+    best = int(np.argmax([p[body, 2].mean() for p in parsed]))
+    kp = parsed[best]
+    missing = (kp[:, 2] <= 0) | ((kp[:, 0] == 0) & (kp[:, 1] == 0))
+    out[~missing] = kp[~missing]
+    return out, len(people)
+
+
+def write_openpose(path: str | Path, people: list[np.ndarray]) -> None:
+    """Write OpenPose JSON; `people` is a list of (137, 3) arrays (NaN / conf 0 = missing, written as 0,0,0)."""
+    entries = []
+    for kp in people:
+        kp = np.where(np.isfinite(kp) & (kp[:, 2:3] > 0), kp, 0.0)
+        entry = {"person_id": [-1]}
+        for field, part, _n in OPENPOSE_FIELDS:
+            entry[field] = [round(float(v), 3) for v in kp[TOTAL_137.slices[part]].reshape(-1)]
+        entries.append(entry)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"version": 1.3, "people": entries}))
+
+
+# --------------------------------------------------------------------------------------------- point clouds
+def pointcloud_path(root: str | Path, frame: int) -> Path:
+    return Path(root) / "ptclouds" / f"ptcloud_{frame:08d}.ply"
+
+
+def read_pointcloud(path: str | Path, unit_scale: float) -> tuple[np.ndarray, np.ndarray | None]:
+    """Read a PLY point cloud; returns points (N, 3) metres and normals (N, 3) or None."""
+    import open3d as o3d
+
+    path = Path(path)
+    if not path.exists():
+        raise FrameError(f"{path}: point cloud file not found")
+    pcd = o3d.io.read_point_cloud(str(path), format="ply")
+    pts = np.asarray(pcd.points, dtype=np.float64) * unit_scale
+    if pts.shape[0] == 0:
+        raise FrameError(f"{path}: empty or unreadable point cloud")
+    nrm = np.asarray(pcd.normals, dtype=np.float64) if pcd.has_normals() else None
+    return pts, nrm
+
+
+def write_pointcloud(path: str | Path, points: np.ndarray, normals: np.ndarray | None, unit_scale: float) -> None:
+    """Write points (N, 3) metres (+ normals) as binary PLY in units of `unit_scale` metres."""
+    import open3d as o3d
+
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, np.float64) / unit_scale))
+    if normals is not None:
+        pcd.normals = o3d.utility.Vector3dVector(np.asarray(normals, np.float64))
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    o3d.io.write_point_cloud(str(path), pcd, write_ascii=False)
+
+
+# --------------------------------------------------------------------------------------------- images
+def image_path(root: str | Path, camera: str, frame: int) -> Path | None:
+    base = Path(root) / "hdImgs" / camera / f"{camera}_{frame:08d}"
+    for ext in (".jpg", ".png"):
+        if base.with_suffix(ext).exists():
+            return base.with_suffix(ext)
+    return None
+
+
+def read_image(root: str | Path, camera: str, frame: int) -> np.ndarray:
+    """Read one colour image as (height, width, 3) uint8 RGB."""
+    import cv2
+
+    path = image_path(root, camera, frame)
+    if path is None:
+        raise FrameError(f"{Path(root) / 'hdImgs' / camera}: no image for frame {frame} (.jpg or .png)")
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise FrameError(f"{path}: cannot decode image")
+    return img[:, :, ::-1].copy()
+
+
+# --------------------------------------------------------------------------------------------- sequence
+def read_sequence_yaml(path: Path) -> SequenceOverrides:
+    if not path.exists():
+        return SequenceOverrides()
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise InputError(f"{path}: not valid YAML: {exc}") from exc
+    if not isinstance(data, dict):
+        raise InputError(f"{path}: expected a mapping, got {type(data).__name__}")
+    known = set(SequenceOverrides.model_fields)
+    for key in sorted(set(data) - known):
+        log.warning("%s: unknown key %r ignored (known: %s)", path, key, ", ".join(sorted(known)))
+    try:
+        return SequenceOverrides.model_validate({k: v for k, v in data.items() if k in known})
+    except ValidationError as exc:
+        raise InputError(f"{path}: {_first_error(exc)}") from exc
+
+
+def discover_sequence(root: str | Path) -> SequenceManifest:
+    """Scan a sequence directory; whole-sequence problems raise `InputError` before any compute."""
+    root = Path(root).resolve()
+    if not root.is_dir():
+        raise InputError(f"{root}: sequence directory not found")
+    overrides = read_sequence_yaml(root / "sequence.yaml")
+    calib_files = sorted(root.glob("calibration_*.json"))
+    if not calib_files:
+        raise InputError(f"{root}: no calibration_<seq>.json found")
+    if len(calib_files) > 1:
+        raise InputError(f"{root}: several calibration files found: {[p.name for p in calib_files]}")
+    calib = calib_files[0]
+    name = calib.stem[len("calibration_") :]
+    cameras = read_calibration(calib, UNIT_TO_METRES[overrides.units])
+    known = {c.name for c in cameras}
+
+    op_root = root / "openpose"
+    found: dict[str, set[int]] = {}
+    if op_root.is_dir():
+        for cam_dir in sorted(p for p in op_root.iterdir() if p.is_dir()):
+            frames = set()
+            for f in cam_dir.iterdir():
+                m = _OPENPOSE_NAME.match(f.name)
+                if m is None or m["cam"] != cam_dir.name:
+                    continue
+                frames.add(int(m["frame"]))
+            if frames:
+                found[cam_dir.name] = frames
+    unknown = sorted(set(found) - known)
+    if unknown:
+        raise InputError(
+            f"{op_root}: detections for cameras the calibration {calib.name} lacks: {unknown}; "
+            f"calibrated cameras: {sorted(known)}"
+        )
+    if not found:
+        raise InputError(f"{root}: empty sequence: no OpenPose files under {op_root}/<camera>/")
+
+    fit = (
+        overrides.fit_cameras
+        if overrides.fit_cameras is not None
+        else tuple(c.name for c in cameras if c.name in found and c.name not in overrides.eval_cameras)
+    )
+    try:
+        rig = CameraRig(cameras=tuple(cameras), fit_cameras=tuple(fit), eval_cameras=overrides.eval_cameras)
+    except ValidationError as exc:
+        raise InputError(f"{root / 'sequence.yaml'}: {_first_error(exc)}") from exc
+    if len(rig.fit_cameras) < 2:
+        raise InputError(f"{root}: at least 2 fitting cameras are needed, found {list(rig.fit_cameras)}")
+
+    all_frames = set().union(*(found.get(c, set()) for c in rig.fit_cameras))
+    if overrides.frames is not None:
+        absent = sorted(set(overrides.frames) - all_frames)
+        if absent:
+            raise InputError(
+                f"{root / 'sequence.yaml'}: frames {absent[:10]}{'...' if len(absent) > 10 else ''} "
+                "have no OpenPose file in any fitting camera"
+            )
+        frames = sorted(set(overrides.frames))
+    else:
+        frames = sorted(all_frames)
+    if not frames:
+        raise InputError(f"{root}: empty sequence: the fitting cameras have no OpenPose files")
+    frame_set = set(frames)
+    n_files = sum(len(found.get(c, set()) & frame_set) for c in rig.fit_cameras)
+    n_missing = len(frames) * len(rig.fit_cameras) - n_files
+    if n_missing:
+        log.warning("%s: %d camera-frame OpenPose files missing; those views are treated as empty", root, n_missing)
+    first_cam = rig.fit_cameras[0]
+    return SequenceManifest(
+        root=str(root),
+        name=name,
+        calibration_file=str(calib),
+        rig=rig,
+        frames=tuple(frames),
+        fps=overrides.fps,
+        units=overrides.units,
+        y_down=overrides.y_down,
+        modalities=Modalities(
+            openpose=True,
+            images=(root / "hdImgs" / first_cam).is_dir(),
+            ptclouds=(root / "ptclouds").is_dir(),
+            panoptic3d=(root / "hdPose3d_stage1_coco19").is_dir(),
+            gt=(root / "gt").is_dir(),
+        ),
+        detection_files=n_files,
+        missing_detection_files=n_missing,
+    )
+
+
+def read_frame_detections(
+    manifest: SequenceManifest, frame: int, cameras: tuple[str, ...], require_all_views: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
+    """Detections of one frame for `cameras`.
+
+    Returns:
+        detections: (view, 137, 3) float32 pixel x, y, confidence (NaN, NaN, 0 = missing).
+        people: (view,) int16 number of people OpenPose reported in each view (-1 = no file).
+    """
+    det = np.full((len(cameras), len(TOTAL_137), 3), np.nan, dtype=np.float32)
+    det[..., 2] = 0.0
+    people = np.full(len(cameras), -1, dtype=np.int16)
+    for v, cam in enumerate(cameras):
+        path = openpose_path(manifest.root, cam, frame)
+        if not path.exists():
+            if require_all_views:
+                raise FrameError(f"{path}: missing OpenPose file (camera {cam}, frame {frame})")
+            continue
+        try:
+            det[v], people[v] = read_openpose(path)
+        except InputError as exc:  # malformed JSON in one file is a per-frame problem
+            raise FrameError(f"camera {cam}, frame {frame}: {exc}") from exc
+    return det, people

@@ -1,0 +1,90 @@
+"""`WORK/report/`: fitted meshes over input frames for two cameras, silhouette IoU on held-out views, index.html."""
+
+from __future__ import annotations
+
+import html
+import json
+from pathlib import Path
+
+import numpy as np
+from totalcapture.pipeline.engine.runner import ArtifactStore, latest_instance, store_location
+from totalcapture.pipeline.engine.store import DONE
+from totalcapture.pipeline.io.panoptic import discover_sequence, image_path, read_image
+
+
+def _read_mask(seq: Path, cam: str, frame: int) -> np.ndarray | None:
+    import cv2
+
+    path = seq / "gt" / "masks" / cam / f"{cam}_{frame:08d}.png"
+    if not path.exists():
+        return None
+    m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    return None if m is None else m > 127
+
+
+def write_overlays(work: str, seq: str | Path, stage: str, report_dir: str | Path, n_cameras: int = 2,
+                   frame: int | None = None) -> dict:  # fmt: skip
+    """Images of the fitted mesh over the input frames of `n_cameras` cameras (held-out ones first) and, where
+    ground-truth masks exist, the silhouette IoU of every finished frame in those cameras."""
+    import cv2
+    from totalcapture.pipeline.io.models import get_model
+    from totalcapture.tasks.viz.overlay import iou, mask_border, overlay, render_silhouette_and_shading
+
+    seq = Path(seq)
+    manifest = discover_sequence(seq)
+    inst = latest_instance(ArtifactStore(store_location(work), create=False), stage)
+    model, _ = get_model(inst.attrs["config"]["model"])
+    done = np.flatnonzero(inst.status() == DONE)
+    if done.size == 0:
+        return {}
+    frames = np.asarray(inst.frames)
+    pick = int(done[len(done) // 2]) if frame is None else inst.frame_index(frame)
+    cams = list(manifest.rig.eval_cameras) + [c for c in manifest.rig.fit_cameras if c not in manifest.rig.eval_cameras]
+    cams = [c for c in cams if image_path(seq, c, int(frames[pick])) is not None][:n_cameras]
+    out_dir = Path(report_dir) / "figures"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    result: dict = {"stage": stage, "frame": int(frames[pick]), "images": [], "silhouette_iou": {}}
+    for cam in cams:
+        c = manifest.rig.by_name(cam)
+        args = (c.K_array, np.asarray(c.distortion), c.R_array, c.t_array, *c.resolution)
+        verts = inst.read_frame("vertices", pick)[0].astype(np.float64)
+        mask, shade = render_silhouette_and_shading(verts, model.faces, *args)
+        gt_mask = _read_mask(seq, cam, int(frames[pick]))
+        img = overlay(read_image(seq, cam, int(frames[pick])), mask, shade,
+                      outline=None if gt_mask is None else mask_border(gt_mask))  # fmt: skip
+        path = out_dir / f"overlay_{stage}_{cam}_{int(frames[pick]):08d}.png"
+        cv2.imwrite(str(path), img[:, :, ::-1])
+        result["images"].append(str(path))
+        ious = []
+        for i in done:
+            gm = _read_mask(seq, cam, int(frames[i]))
+            if gm is not None:
+                m, _ = render_silhouette_and_shading(
+                    inst.read_frame("vertices", int(i))[0].astype(np.float64), model.faces, *args
+                )
+                ious.append(iou(m, gm))
+        if ious:
+            result["silhouette_iou"][cam] = float(np.mean(ious))
+    return result
+
+
+def write_index(report_dir: str | Path, evaluation: dict | None, overlays: dict, summary_text: str) -> Path:
+    """A small index.html linking the figures and tables."""
+    report_dir = Path(report_dir)
+    parts = ["<html><head><meta charset='utf-8'><title>totalcapture report</title></head><body>",
+             "<h1>totalcapture report</h1>", f"<h2>Run</h2><pre>{html.escape(summary_text)}</pre>"]  # fmt: skip
+    if evaluation:
+        from totalcapture.pipeline.report.evaluate import format_table
+
+        parts.append(f"<h2>Accuracy against ground truth</h2><pre>{html.escape(format_table(evaluation))}</pre>")
+        parts.append("<img src='figures/errors_per_frame.png' width='800'>")
+    if overlays:
+        parts.append(f"<h2>Fitted mesh ({overlays['stage']}, frame {overlays['frame']})</h2>")
+        if overlays["silhouette_iou"]:
+            parts.append(f"<p>silhouette IoU on held-out views: {json.dumps(overlays['silhouette_iou'])}</p>")
+        for p in overlays["images"]:
+            parts.append(f"<img src='figures/{Path(p).name}' width='640'>")
+    parts.append("</body></html>")
+    path = report_dir / "index.html"
+    path.write_text("\n".join(parts))
+    return path

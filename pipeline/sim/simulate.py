@@ -1,0 +1,657 @@
+"""The multiview studio simulator: a clothed moving subject rendered into the Panoptic layout, plus ground truth.
+
+`simulate(out_dir, config)` writes (DESIGN.md §5; lengths in centimetres, world y pointing down, as real Panoptic
+data)::
+
+    calibration_sim.json                         every camera (fitting + evaluation), t in cm
+    sequence.yaml                                units: cm, fps, frames, fit_cameras, eval_cameras
+    hdImgs/<cam>/<cam>_<frame:08d>.jpg|png       colour images
+    openpose/<cam>/<cam>_<frame:08d>_keypoints.json
+    ptclouds/ptcloud_<frame:08d>.ply             MVS-like point cloud with normals, cm
+    hdPose3d_stage1_coco19/body3DScene_<frame:08d>.json, hdHand3d/handRecon3D_hd<frame:08d>.json,
+    hdFace3d/faceRecon3D_hd<frame:08d>.json      ground-truth 3D keypoints in Panoptic JSON, cm
+    gt/                                          ground truth (metres; see the README.md written there)
+
+The motion, identity, clothing and cameras are drawn in the driver; each frame (ray casting, shading, detections,
+point cloud, writing) is one dask task run through `pipeline.scheduling.compute`. Every random draw comes from a
+generator seeded by (seed, purpose, frame, view), so the output does not depend on the scheduler.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import logging
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+from totalcapture import ASSETS_DIR, resource_path
+from totalcapture.pipeline.engine import scheduling
+from totalcapture.pipeline.io.panoptic import openpose_path, write_calibration, write_openpose
+from totalcapture.schemas.camera import Camera
+from totalcapture.schemas.keypoints import COCO19_TO_BODY25, TOTAL_137
+from totalcapture.schemas.simulation import SimulationConfig
+from totalcapture.tasks.models.body_model import BodyModel
+from totalcapture.tasks.models.lbs import forward, rest_shape
+from totalcapture.tasks.sim.clothing import dress, random_garments, segment_body, sparse_region
+from totalcapture.tasks.sim.clouds import fuse_point_cloud
+from totalcapture.tasks.sim.detections import simulate_detections
+from totalcapture.tasks.sim.motion import make_motion, to_world
+from totalcapture.tasks.sim.render import (
+    REGION_SKIN,
+    background_image,
+    cast_view,
+    dome_cameras,
+    make_scene,
+    mesh_roi,
+    pixel_directions,
+    random_appearance,
+    shade_view,
+    vertex_normals,
+)
+
+log = logging.getLogger(__name__)
+
+CM = 0.01
+"""Metres per centimetre (the on-disk unit)."""
+GROUNDTRUTH_MODEL = resource_path(ASSETS_DIR, "anny_groundtruth.npz")
+SEQUENCE_NAME = "sim"
+STAGES = ("render", "detect", "pointcloud", "write")
+
+# seed purposes (first entries of the SeedSequence of each generator)
+_SEED_MOTION, _SEED_CLOTHING, _SEED_APPEARANCE, _SEED_CAMERAS, _SEED_FRAME, _SEED_BACKGROUND = range(6)
+
+
+def _rng(seed: int, *purpose: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence([seed, *purpose]))
+
+
+def load_groundtruth_model(path: str | Path = GROUNDTRUTH_MODEL) -> BodyModel:
+    """The full-resolution ground-truth model (`assets/anny_groundtruth.npz`)."""
+    from totalcapture.pipeline.io.model_files import load_model
+
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(
+            f"{path}: the ground-truth body model is missing; rebuild it with `totalcapture models build`"
+        )
+    model = load_model(path)
+    if list(model.keypoint_names) != list(TOTAL_137.names):
+        raise ValueError(f"{path}: the simulator needs keypoints in the TOTAL_137 layout, got {model.num_keypoints}")
+    return model
+
+
+# --------------------------------------------------------------------------------------------- file writers
+def write_ply(path: Path, points: np.ndarray, normals: np.ndarray | None = None, faces: np.ndarray | None = None):
+    """Binary little-endian PLY: float32 x y z [nx ny nz] per vertex, optional uchar-int32 triangle list."""
+    points = np.asarray(points, dtype=np.float32)
+    fields = ["x", "y", "z"]
+    cols = [points]
+    if normals is not None:
+        fields += ["nx", "ny", "nz"]
+        cols.append(np.asarray(normals, dtype=np.float32))
+    header = ["ply", "format binary_little_endian 1.0", f"element vertex {points.shape[0]}"]
+    header += [f"property float {f}" for f in fields]
+    if faces is not None:
+        header += [f"element face {faces.shape[0]}", "property list uchar int vertex_indices"]
+    header.append("end_header")
+    vert = np.ascontiguousarray(np.concatenate(cols, axis=1), dtype="<f4")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "wb") as fh:
+        fh.write(("\n".join(header) + "\n").encode("ascii"))
+        fh.write(vert.tobytes())
+        if faces is not None:
+            rec = np.zeros(faces.shape[0], dtype=[("n", "u1"), ("v", "<i4", (3,))])
+            rec["n"] = 3
+            rec["v"] = faces
+            fh.write(rec.tobytes())
+
+
+def read_ply(path: str | Path) -> dict[str, np.ndarray]:
+    """Read a PLY written by `write_ply`: points (N, 3), normals (N, 3) if present, faces (T, 3) if present."""
+    data = Path(path).read_bytes()
+    end = data.index(b"end_header\n") + len(b"end_header\n")
+    header = data[:end].decode("ascii").splitlines()
+    n_v = n_f = 0
+    props = []
+    for line in header:
+        parts = line.split()
+        if parts[:2] == ["element", "vertex"]:
+            n_v = int(parts[2])
+        elif parts[:2] == ["element", "face"]:
+            n_f = int(parts[2])
+        elif parts[:2] == ["property", "float"]:
+            props.append(parts[2])
+    vert = np.frombuffer(data, dtype="<f4", count=n_v * len(props), offset=end).reshape(n_v, len(props))
+    out = {"points": vert[:, :3].astype(np.float64)}
+    if "nx" in props:
+        out["normals"] = vert[:, 3:6].astype(np.float64)
+    if n_f:
+        rec = np.frombuffer(data, dtype=[("n", "u1"), ("v", "<i4", (3,))], count=n_f, offset=end + vert.nbytes)
+        out["faces"] = rec["v"].astype(np.int64)
+    return out
+
+
+def _write_image(path: Path, rgb: np.ndarray, config: SimulationConfig) -> None:
+    import cv2
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    params = [cv2.IMWRITE_JPEG_QUALITY, config.jpeg_quality] if path.suffix == ".jpg" else []
+    if not cv2.imwrite(str(path), rgb[:, :, ::-1], params):
+        raise OSError(f"{path}: cannot write image")
+
+
+def _write_mask(path: Path, mask: np.ndarray) -> None:
+    import cv2
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(path), mask.astype(np.uint8) * 255):
+        raise OSError(f"{path}: cannot write mask")
+
+
+def write_panoptic3d(root: Path, frame: int, keypoints_world: np.ndarray, unit_scale: float = CM) -> None:
+    """Ground-truth keypoints (137, 3) metres as Panoptic hdPose3d (coco19) / hdHand3d / hdFace3d JSON."""
+    kp = keypoints_world / unit_scale
+    s = TOTAL_137.slices
+    body = kp[s["body25"]][list(COCO19_TO_BODY25)]
+    joints19 = np.concatenate([body, np.ones((19, 1))], axis=1)
+    files = {
+        root / "hdPose3d_stage1_coco19" / f"body3DScene_{frame:08d}.json": {
+            "version": 0.7,
+            "univTime": frame / 30.0,
+            "fpsType": "hd_29_97",
+            "bodies": [{"id": 0, "joints19": [round(float(v), 4) for v in joints19.ravel()]}],
+        },
+        root / "hdHand3d" / f"handRecon3D_hd{frame:08d}.json": {
+            "version": 0.5,
+            "people": [
+                {
+                    "id": 0,
+                    **{
+                        side: {
+                            "landmarks": [round(float(v), 4) for v in kp[s[part]].ravel()],
+                            "averageScore": [1.0] * 21,
+                            "validity": True,
+                        }
+                        for side, part in (("left_hand", "hand_left"), ("right_hand", "hand_right"))
+                    },
+                }
+            ],
+        },
+        root / "hdFace3d" / f"faceRecon3D_hd{frame:08d}.json": {
+            "version": 0.5,
+            "people": [
+                {
+                    "id": 0,
+                    "face70": {
+                        "landmarks": [round(float(v), 4) for v in kp[s["face70"]].ravel()],
+                        "averageScore": [1.0] * 70,
+                        "validity": True,
+                    },
+                }
+            ],
+        },
+    }
+    for path, obj in files.items():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(obj))
+
+
+# --------------------------------------------------------------------------------------------- the subject
+def build_subject(model: BodyModel, config: SimulationConfig) -> dict:
+    """Motion (world parameters), clothing, appearance and posed meshes of the whole sequence (driver side).
+
+    Returns a dict with params_world (F, P), verts_world (F, V, 3) clothed posed vertices, keypoints_world
+    (F, 137, 3), the clothing displacement (V, 3) model frame, vertex regions, verts_rest_clothed (V, 3), the
+    `Appearance`, facing (radians) and the floor offset.
+    """
+    rng_motion = _rng(config.seed, _SEED_MOTION)
+    params_model = make_motion(
+        model, config.frames, config.fps, config.motion, rng_motion, scale_identity=config.identity_scale
+    )
+    facing = float(rng_motion.uniform(-np.pi, np.pi))
+    p0 = params_model[0]
+    verts_rest, _ = rest_shape(model, _rest_params(model, p0))
+    kp_rest = forward(model, _rest_params(model, p0)).keypoints
+    if config.clothing:
+        garments = random_garments(_rng(config.seed, _SEED_CLOTHING), config.clothing_thickness_m)
+        seg = segment_body(verts_rest, kp_rest)
+        clothing = dress(verts_rest, model.faces, kp_rest, garments, config.clothing_thickness_m, seg)
+        displacement, region = clothing.displacement, clothing.region
+    else:
+        seg = segment_body(verts_rest, kp_rest)
+        displacement = np.zeros_like(verts_rest)
+        region = np.full(verts_rest.shape[0], REGION_SKIN, dtype=np.int8)
+    sparse = sparse_region(verts_rest, kp_rest, seg)
+    clothed = model.with_changes(verts_template=model.verts_template + displacement)
+
+    # model frame (y up, z forward) -> world (y down): a rotation by pi about x, then a random facing about y
+    c, s = np.cos(facing), np.sin(facing)
+    rot = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]) @ np.diag([1.0, -1.0, -1.0])
+    lowest = forward(model, p0).verts @ rot.T
+    offset = np.array([0.0, -lowest[:, 1].max(), 0.0])  # feet on the floor y = 0 at frame 0
+    params_world = to_world(model, params_model, rot, offset)
+    n_f = config.frames
+    verts_world = np.empty((n_f, clothed.num_verts_out, 3))
+    keypoints_world = np.empty((n_f, len(TOTAL_137), 3))
+    for f in range(n_f):
+        verts_world[f] = forward(clothed, params_world[f]).verts
+        keypoints_world[f] = forward(model, params_world[f]).keypoints
+    verts_rest_clothed = verts_rest + displacement
+    return {
+        "params_world": params_world,
+        "verts_world": verts_world,
+        "keypoints_world": keypoints_world,
+        "displacement": displacement,
+        "region": region,
+        "sparse_region": sparse,
+        "verts_rest_clothed": verts_rest_clothed,
+        "appearance": random_appearance(_rng(config.seed, _SEED_APPEARANCE)),
+        "facing": facing,
+        "offset": offset,
+        "model_to_world": rot,
+    }
+
+
+def _identity_mask(model: BodyModel) -> np.ndarray:
+    """(P,) 1 on the identity blocks, 0 elsewhere (rest shape of the identity, neutral expression)."""
+    m = np.zeros(model.num_params)
+    for name in ("body_identity", "face_identity"):
+        m[model.param_slices[name]] = 1.0
+    return m
+
+
+def _rest_params(model: BodyModel, params: np.ndarray) -> np.ndarray:
+    p = model.default_params()
+    mask = _identity_mask(model).astype(bool)
+    p[mask] = params[mask]
+    return p
+
+
+def make_rig(config: SimulationConfig) -> tuple[list[Camera], list[str], list[str]]:
+    """The camera dome: all cameras (metres), the fitting and the evaluation camera names."""
+    cams = dome_cameras(
+        config.views,
+        config.eval_views,
+        config.width,
+        config.height,
+        _rng(config.seed, _SEED_CAMERAS),
+        radius_m=config.dome_radius_m,
+        focal_px=config.focal_px,
+        reference_width_px=config.reference_width_px,
+        max_k1=config.max_distortion_k1,
+    )
+    cameras, fit, ev = [], [], []
+    for i in range(cams["K"].shape[0]):
+        name = f"00_{i:02d}"
+        cameras.append(
+            Camera(
+                name=name,
+                K=cams["K"][i].tolist(),
+                distortion=tuple(float(x) for x in cams["dist"][i]),
+                R=cams["R"][i].tolist(),
+                t=tuple(float(x) for x in cams["t"][i]),
+                resolution=(config.width, config.height),
+            )
+        )
+        (ev if cams["is_eval"][i] else fit).append(name)
+    return cameras, fit, ev
+
+
+# --------------------------------------------------------------------------------------------- per frame
+@functools.lru_cache(maxsize=64)
+def _pixel_directions(camera_key: bytes, width: int, height: int) -> np.ndarray:
+    """Undistorted pixel directions of a camera (K and dist as bytes), cached per worker process across frames."""
+    arr = np.frombuffer(camera_key, dtype=np.float64)
+    return pixel_directions(arr[:9].reshape(3, 3), arr[9:14], width, height).astype(np.float32)
+
+
+def simulate_frame(out_dir: str, frame: int, verts_world: np.ndarray, keypoints_world: np.ndarray, static: dict,
+                   backgrounds: list[np.ndarray]) -> dict:  # fmt: skip
+    """Render, detect, fuse and write one frame. Returns visibility (view, 137) bool, timings and counts."""
+    cfg: SimulationConfig = static["config"]
+    root = Path(out_dir)
+    nthreads = static["nthreads"]
+    cam = static["cameras"]
+    names, is_eval = static["names"], static["is_eval"]
+    w, h = cfg.width, cfg.height
+    timings = dict.fromkeys(STAGES, 0.0)
+
+    t0 = time.perf_counter()
+    faces = static["faces"]
+    scene = make_scene(verts_world, faces)
+    normals = vertex_normals(verts_world, faces)
+    rois = mesh_roi(verts_world, cam["K"], cam["dist"], cam["R"], cam["t"], w, h)
+    images, fit_hits, masks = [], [], {}
+    for v in range(len(names)):
+        xy = _pixel_directions(cam["K"][v].tobytes() + cam["dist"][v].tobytes(), w, h)
+        hits = cast_view(scene, cam["K"][v], cam["dist"][v], cam["R"][v], cam["t"][v], w, h, rois[v], nthreads, xy)
+        rng_v = _rng(cfg.seed, _SEED_FRAME, frame, 1, v)
+        gain = float(static["gains"][v])
+        images.append(
+            shade_view(
+                hits,
+                faces,
+                normals,
+                static["verts_rest"],
+                static["region"],
+                static["appearance"],
+                backgrounds[v],
+                rng_v,
+                cfg.sensor_noise,
+                gain,
+            )  # fmt: skip
+        )
+        if is_eval[v]:
+            masks[names[v]] = hits.mask
+        else:
+            fit_hits.append(hits)
+    timings["render"] += time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    det = simulate_detections(keypoints_world, scene, cam["K"], cam["dist"], cam["R"], cam["t"], w, h, cfg,
+                              _rng(cfg.seed, _SEED_FRAME, frame, 2), nthreads)  # fmt: skip
+    timings["detect"] += time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    fit = ~is_eval
+    cloud = fuse_point_cloud(
+        fit_hits, cam["K"][fit], cam["dist"][fit], cam["R"][fit], cam["t"][fit], faces, normals,
+        static["sparse_region"], _rng(cfg.seed, _SEED_FRAME, frame, 3), stride=cfg.point_stride_px,
+        voxel_size=cfg.voxel_size_m, min_views=cfg.point_min_views, sigma=cfg.point_sigma_m,
+        outlier_rate=cfg.point_outlier_rate, keep_hands=cfg.point_keep_hands, keep_face=cfg.point_keep_face,
+        normal_noise=cfg.normal_noise_rad,
+    )  # fmt: skip
+    timings["pointcloud"] += time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    ext = cfg.image_format
+    for v, name in enumerate(names):
+        _write_image(root / "hdImgs" / name / f"{name}_{frame:08d}.{ext}", images[v], cfg)
+        write_openpose(openpose_path(root, name, frame), [det.keypoints[v]])
+    for name, mask in masks.items():
+        _write_mask(root / "gt" / "masks" / name / f"{name}_{frame:08d}.png", mask)
+    write_ply(root / "ptclouds" / f"ptcloud_{frame:08d}.ply", cloud.points / CM, cloud.normals)
+    write_ply(root / "gt" / "meshes" / f"mesh_{frame:08d}.ply", verts_world, faces=faces)
+    write_panoptic3d(root, frame, keypoints_world)
+    timings["write"] += time.perf_counter() - t0
+    return {
+        "frame": frame,
+        "visible": det.visible,
+        "occluded": det.occluded,
+        "timings": timings,
+        "points": int(cloud.points.shape[0]),
+    }
+
+
+# --------------------------------------------------------------------------------------------- driver
+_README = """# Ground truth of a simulated capture
+
+Written by `totalcapture simulate` (seed {seed}, motion `{motion}`, clothing {clothing}, noise scale {noise}).
+
+Axes: the calibration's world frame (`../calibration_{name}.json`): **y points down**, the floor is the plane
+y = 0, the subject stands near the origin. The sequence itself (calibration, point clouds, Panoptic 3D JSON) is in
+**centimetres** (`units: cm` in `../sequence.yaml`); everything in this folder is in **metres**, same axes.
+
+- `meshes/mesh_<frame:08d>.ply`: the rendered (clothed) surface, metres; same topology every frame.
+- `keypoints3d.npz`: `frames` (F,), `body25` (F,25,3), `hand_left` (F,21,3), `hand_right` (F,21,3),
+  `face70` (F,70,3), metres (the body's keypoints, under the clothing); NaN = missing (none here).
+- `params.npz`: `frames`, `params` (F,P) packed parameters of the ground-truth model `{model}`
+  (`assets/anny_groundtruth.npz`, blocks in `tasks.body_model.BLOCK_NAMES` order) giving the *unclothed* body in
+  this world frame (metres), `block_names`, `block_sizes`; `clothing_displacement` (V,3) metres, model frame,
+  added to the rest-pose vertices before skinning gives the rendered mesh; `vertex_region` (V,) 0 skin,
+  1 shirt, 2 trousers/skirt, 3 hair.
+- `visibility.npz`: `cameras` (view,), `visible` / `occluded` (F, view, 137) bool: the keypoint projects into the
+  image and is / is not hidden by the mesh (TOTAL_137 order).
+- `masks/<cam>/<cam>_<frame:08d>.png`: silhouettes (0 / 255) of the evaluation cameras {eval_cams}.
+"""
+
+
+def simulate(
+    out_dir: str | Path,
+    config: SimulationConfig | None = None,
+    scheduler: str = "local",
+    workers: int | None = None,
+    progress: bool = True,
+    model: BodyModel | None = None,
+) -> Path:
+    """Simulate a capture into `out_dir` (module docstring); returns the directory.
+
+    Args:
+        out_dir: sequence directory (created; existing files of the same names are overwritten).
+        config: the simulation; default `SimulationConfig()`.
+        scheduler: synchronous | threads | local | tcp://HOST:PORT (frames are independent tasks).
+        workers: number of workers (default: all cores).
+        model: the ground-truth model (default: `assets/anny_groundtruth.npz`).
+    """
+    config = SimulationConfig() if config is None else config
+    if not isinstance(config, SimulationConfig):
+        raise TypeError(f"config: expected SimulationConfig, got {type(config).__name__}")
+    scheduling.validate_scheduler(scheduler)
+    out = Path(out_dir).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    model = load_groundtruth_model() if model is None else model
+
+    t0 = time.perf_counter()
+    subject = build_subject(model, config)
+    cameras, fit, ev = make_rig(config)
+    t_subject = time.perf_counter() - t0
+    names = [c.name for c in cameras]
+    is_eval = np.array([n in ev for n in names])
+    arrays = {
+        "K": np.stack([c.K_array for c in cameras]),
+        "dist": np.array([c.distortion for c in cameras]),
+        "R": np.stack([c.R_array for c in cameras]),
+        "t": np.stack([c.t_array for c in cameras]),
+    }
+    write_calibration(out / f"calibration_{SEQUENCE_NAME}.json", cameras, CM, source="totalcapture simulate")
+    n_workers = workers or os.cpu_count() or 1
+    static = {
+        "config": config,
+        "cameras": arrays,
+        "names": names,
+        "is_eval": is_eval,
+        "faces": np.asarray(model.faces),
+        "verts_rest": subject["verts_rest_clothed"],
+        "region": subject["region"],
+        "sparse_region": subject["sparse_region"],
+        "appearance": subject["appearance"],
+        "gains": _rng(config.seed, _SEED_CAMERAS, 1).uniform(0.93, 1.07, len(names)),
+        "nthreads": 1 if (n_workers > 1 or scheduler not in ("synchronous",)) else 0,
+    }
+    graph: dict = {"static": static}
+    for v in range(len(names)):
+        graph[("background", v)] = (background_image, config.width, config.height, config.seed * 1000 + v)
+    bg_keys = [("background", v) for v in range(len(names))]
+    keys = []
+    for f in range(config.frames):
+        key = ("frame", f)
+        graph[key] = (simulate_frame, str(out), f, subject["verts_world"][f], subject["keypoints_world"][f],
+                      "static", bg_keys)  # fmt: skip
+        keys.append(key)
+    t0 = time.perf_counter()
+    results = scheduling.compute(graph, keys, scheduler, workers, progress=progress)
+    t_frames = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    _write_groundtruth(out, model, config, subject, results, names, ev)
+    seq = {
+        "units": "cm",
+        "fps": config.fps,
+        "frames": list(range(config.frames)),
+        "fit_cameras": fit,
+        "eval_cameras": ev,
+    }
+    import yaml
+
+    (out / "sequence.yaml").write_text(yaml.safe_dump(seq, sort_keys=False))
+    t_gt = time.perf_counter() - t0
+    totals = {s: float(sum(r["timings"][s] for r in results)) for s in STAGES}
+    totals["write"] += t_gt
+    summary = {
+        "seconds_total": time.perf_counter() - t_start,
+        "seconds_subject": t_subject,
+        "seconds_frames_wall": t_frames,
+        "seconds_by_stage_cpu": totals,
+        "points_per_frame": float(np.mean([r["points"] for r in results])),
+    }
+    (out / "gt" / "simulation.json").write_text(
+        json.dumps({"config": config.model_dump(mode="json"), "timing": summary}, indent=1, sort_keys=True)
+    )
+    log.info(
+        "simulated %d frames x %d views into %s in %.1f s", config.frames, len(names), out, summary["seconds_total"]
+    )
+    return out
+
+
+def _write_groundtruth(out: Path, model, config, subject, results, names, ev) -> None:
+    gt = out / "gt"
+    gt.mkdir(parents=True, exist_ok=True)
+    frames = np.arange(config.frames)
+    kp = subject["keypoints_world"]
+    arrays = {"frames": frames}
+    for part, sl in TOTAL_137.slices.items():
+        arrays[part] = kp[:, sl].astype(np.float64)
+    np.savez_compressed(gt / "keypoints3d.npz", **arrays)
+    np.savez_compressed(
+        gt / "params.npz",
+        frames=frames,
+        params=subject["params_world"],
+        block_names=np.array(list(model.param_slices)),
+        block_sizes=np.array([model.block_sizes[b] for b in model.param_slices]),
+        clothing_displacement=subject["displacement"],
+        vertex_region=subject["region"],
+        model_to_world=subject["model_to_world"],
+        floor_offset=subject["offset"],
+    )
+    results = sorted(results, key=lambda r: r["frame"])
+    np.savez_compressed(
+        gt / "visibility.npz",
+        cameras=np.array(names),
+        visible=np.stack([r["visible"] for r in results]),
+        occluded=np.stack([r["occluded"] for r in results]),
+    )
+    (gt / "README.md").write_text(
+        _README.format(
+            seed=config.seed,
+            motion=config.motion,
+            clothing="on" if config.clothing else "off",
+            noise=config.noise_scale,
+            name=SEQUENCE_NAME,
+            model=model.name,
+            eval_cams=", ".join(ev) or "(none)",
+        )  # fmt: skip
+    )
+
+
+def write_preview(seq_dir: str | Path, out_png: str | Path, frame: int | None = None, n_views: int = 5) -> Path:
+    """Contact sheet of a simulated sequence: several views with their detections drawn, and the point cloud.
+
+    Args:
+        seq_dir: a sequence written by `simulate`. out_png: the PNG to write.
+        frame: frame to show (default: the middle one). n_views: number of camera views in the sheet.
+    """
+    import cv2
+    from totalcapture.pipeline.io.panoptic import discover_sequence, read_calibration, read_frame_detections, read_image
+    from totalcapture.schemas.keypoints import BODY_25, FACE_70, HAND_21
+
+    man = discover_sequence(seq_dir)
+    frame = man.frames[len(man.frames) // 2] if frame is None else frame
+    cams = list(man.rig.fit_cameras) + list(man.rig.eval_cameras)
+    pick = [cams[i] for i in np.unique(np.linspace(0, len(cams) - 1, n_views).round().astype(int))]
+    det, _ = read_frame_detections(man, frame, tuple(pick))
+    tiles = []
+    s = TOTAL_137.slices
+    colours = {"body25": (0, 220, 255), "hand_left": (255, 120, 0), "hand_right": (0, 90, 255), "face70": (0, 255, 0)}
+    layouts = {"body25": BODY_25, "hand_left": HAND_21, "hand_right": HAND_21, "face70": FACE_70}
+    for v, name in enumerate(pick):
+        img = read_image(seq_dir, name, frame)[:, :, ::-1].copy()  # BGR for cv2
+        thick = max(1, img.shape[1] // 480)
+        for part, sl in s.items():
+            kp = det[v, sl]
+            for a, b in layouts[part].edges:
+                if kp[a, 2] > 0 and kp[b, 2] > 0:
+                    pa, pb = tuple(int(x) for x in kp[a, :2]), tuple(int(x) for x in kp[b, :2])
+                    cv2.line(img, pa, pb, colours[part], thick, cv2.LINE_AA)
+            for x, y, c in kp:
+                if c > 0:
+                    radius = thick + (1 if part == "body25" else 0)
+                    cv2.circle(img, (int(x), int(y)), radius, colours[part], -1, cv2.LINE_AA)
+        role = "eval" if name in man.rig.eval_cameras else "fit"
+        cv2.putText(img, f"{name} ({role}) frame {frame}", (8, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 2)
+        tiles.append(img)
+    # the point cloud, splatted into the first camera, coloured by normal
+    cloud = read_ply(Path(seq_dir) / "ptclouds" / f"ptcloud_{frame:08d}.ply")
+    cam = {c.name: c for c in read_calibration(man.calibration_file, man.unit_scale)}[pick[0]]
+    from totalcapture.tasks.geometry.camera import project_points
+
+    h, w = tiles[0].shape[:2]
+    pts = cloud["points"] * man.unit_scale
+    proj = project_points(
+        pts, cam.K_array[None], np.asarray(cam.distortion)[None], cam.R_array[None], cam.t_array[None]
+    )
+    uv, depth = proj.uv[0], proj.depth[0]
+    order = np.argsort(-depth)
+    ok = order[np.all(np.isfinite(uv[order]), axis=1)]
+    sheet = np.full((h, w, 3), 30, dtype=np.uint8)
+    col = ((cloud["normals"][ok] * 0.5 + 0.5) * 255).astype(np.uint8)
+    u = np.clip(uv[ok, 0].round().astype(int), 0, w - 1)
+    vv = np.clip(uv[ok, 1].round().astype(int), 0, h - 1)
+    for du in (0, 1):
+        for dv in (0, 1):
+            sheet[np.clip(vv + dv, 0, h - 1), np.clip(u + du, 0, w - 1)] = col[:, ::-1]
+    cv2.putText(sheet, f"point cloud ({len(pts)} points) from {pick[0]}", (8, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.6,
+                (255, 255, 255), 2)  # fmt: skip
+    tiles.append(sheet)
+    cols = 3
+    while len(tiles) % cols:
+        tiles.append(np.zeros_like(tiles[0]))
+    rows = [np.concatenate(tiles[i : i + cols], axis=1) for i in range(0, len(tiles), cols)]
+    grid = np.concatenate(rows, axis=0)
+    scale = min(1.0, 1440.0 / grid.shape[1])
+    if scale < 1.0:
+        grid = cv2.resize(grid, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    out_png = Path(out_png)
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(out_png), grid):
+        raise OSError(f"{out_png}: cannot write the preview")
+    return out_png
+
+
+def simulate_main(args) -> int:
+    """`totalcapture simulate`: arguments left at None take the `SimulationConfig` defaults."""
+    fields = {
+        "frames": args.frames,
+        "views": args.views,
+        "eval_views": args.eval_views,
+        "width": args.width,
+        "height": args.height,
+        "seed": args.seed,
+        "motion": args.motion,
+        "clothing": args.clothing,
+        "noise_scale": args.noise_scale,
+    }
+    config = SimulationConfig(**{k: v for k, v in fields.items() if v is not None})
+    out = simulate(args.out, config, scheduler=args.scheduler, workers=args.workers)
+    if getattr(args, "preview", None):
+        write_preview(out, args.preview)
+    s = json.loads((out / "gt" / "simulation.json").read_text())["timing"]
+    print(
+        f"simulated {config.frames} frames x {config.views}+{config.eval_views} views "
+        f"({config.width}x{config.height}) into {out} in {s['seconds_total']:.1f} s"
+    )
+    return 0
+
+
+__all__ = [
+    "load_groundtruth_model",
+    "read_ply",
+    "simulate",
+    "simulate_main",
+    "write_ply",
+    "write_panoptic3d",
+    "write_preview",
+]

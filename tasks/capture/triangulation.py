@@ -1,0 +1,452 @@
+"""Robust multiview triangulation of 2D keypoint detections into 3D keypoints, vectorized over frames x keypoints.
+
+Per keypoint and frame (a "problem"), all at once for a block of problems:
+
+1. undistort the detections (`tasks.camera.undistort_pixels`); drop missing ones (NaN / inf / confidence 0) and
+   those below `min_confidence`;
+2. RANSAC over view pairs: the `max_pairs` pairs with the highest confidence product each give a 2-view linear
+   (DLT) hypothesis; its inliers are the views with positive depth whose undistorted reprojection error is below
+   the per-camera threshold `inlier_threshold_px * image_width / reference_width_px`; the hypothesis with the
+   most inliers wins, ties broken by the lower summed squared inlier error; pairs are scored in rounds
+   (8, 16, 32, ...) and a keypoint stops once `ransac_success_probability` is reached (adaptive RANSAC);
+3. confidence-weighted homogeneous DLT on the inliers (smallest eigenvector of the 4x4 normal matrix), then
+   `gauss_newton_iterations` confidence-weighted Gauss-Newton steps on the undistorted pixel reprojection error;
+4. inliers recomputed with the refined point; keypoints with fewer inlier views than their group's minimum
+   (body / hand / face) are unsupported: NaN position, confidence 0, no inlier views.
+
+Camera conventions are those of `tasks.camera` (`x_cam = R X + t`, metres; OpenCV distortion).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from totalcapture.schemas.config import TriangulateConfig
+from totalcapture.schemas.keypoints import GROUP_BODY, GROUP_FACE, GROUP_HAND
+from totalcapture.tasks.geometry.camera import as_camera_arrays, projection_matrices, undistort_normalized_xy
+
+# Problems (frame x keypoint) per block, chosen so that the RANSAC scoring arrays
+# (problem, hypothesis, view, 3) float64 stay around 16 MB.
+_BLOCK_ELEMENTS = 2_000_000
+
+# Of the 10 upper entries of a symmetric 4x4 (row-major: 00 01 02 03 11 12 13 22 23 33): the 3x3 block
+# (00, 01, 02, 11, 12, 22), then column 3 (03, 13, 23).
+_SYM3_AND_COL3_OF_10 = np.array([0, 1, 2, 4, 5, 7, 3, 6, 8])
+# The 16 row-major entries of the full 4x4 from the 10 upper ones.
+_SYM4_FULL = np.array([0, 1, 2, 3, 1, 4, 5, 6, 2, 5, 7, 8, 3, 6, 8, 9])
+
+# RANSAC hypotheses scored in the first round; each further round scores twice as many.
+_FIRST_ROUND_PAIRS = 8
+
+
+@dataclass(frozen=True)
+class Triangulation:
+    """3D keypoints with their support, per frame."""
+
+    xyz: np.ndarray
+    """(frame, keypoint, 3) float64, metres, world frame; NaN where unsupported."""
+    confidence: np.ndarray
+    """(frame, keypoint) float32 in [0, 1]: mean confidence of the inlier detections; 0 where unsupported."""
+    inlier_views: np.ndarray
+    """(frame, keypoint) int16: number of inlier views; 0 where unsupported."""
+    reprojection_error: np.ndarray
+    """(frame, keypoint) float32, pixels: mean distance, in the (distorted) image, between the projected point and
+    the inlier detections; NaN where unsupported."""
+    inlier_mask: np.ndarray
+    """(frame, view, keypoint) bool: detections used for the point; all False where unsupported."""
+
+
+def triangulate(
+    detections: np.ndarray,
+    K: np.ndarray,
+    dist: np.ndarray,
+    R: np.ndarray,
+    t: np.ndarray,
+    image_width: np.ndarray,
+    keypoint_group: np.ndarray,
+    config: TriangulateConfig,
+) -> Triangulation:
+    """Triangulate 2D detections from calibrated views into 3D keypoints, robustly (RANSAC + Gauss-Newton).
+
+    Args:
+        detections: (frame, view, keypoint, 3) pixel x, pixel y, confidence; NaN, inf or confidence 0 = missing.
+        K: (view, 3, 3) intrinsics, pixels.
+        dist: (view, 5) distortion (k1, k2, p1, p2, k3).
+        R: (view, 3, 3) world-to-camera rotations.
+        t: (view, 3) world-to-camera translations, metres.
+        image_width: (view,) image widths, pixels; scale the inlier threshold per camera.
+        keypoint_group: (keypoint,) int8: GROUP_BODY (0), GROUP_HAND (1) or GROUP_FACE (2).
+        config: thresholds and iteration counts.
+
+    Returns:
+        A `Triangulation` (see its fields for shapes, dtypes and units).
+    """
+    K, dist, R, t = as_camera_arrays(K, dist, R, t)
+    n_view = K.shape[0]
+    detections = np.asarray(detections)
+    if detections.ndim != 4 or detections.shape[1] != n_view or detections.shape[3] != 3:
+        raise ValueError(
+            f"detections: expected shape (frame, view, keypoint, 3) with view = {n_view}, got {detections.shape}"
+        )
+    n_frame, _, n_kp, _ = detections.shape
+    image_width = np.asarray(image_width, dtype=np.float64)
+    if image_width.shape != (n_view,):
+        raise ValueError(f"image_width: expected shape (view,) = ({n_view},), got {image_width.shape}")
+    if not np.all(np.isfinite(image_width) & (image_width > 0)):
+        raise ValueError(f"image_width: expected finite positive pixel widths, got {image_width}")
+    keypoint_group = np.asarray(keypoint_group)
+    if keypoint_group.shape != (n_kp,):
+        raise ValueError(f"keypoint_group: expected shape (keypoint,) = ({n_kp},), got {keypoint_group.shape}")
+    known = np.isin(keypoint_group, [GROUP_BODY, GROUP_HAND, GROUP_FACE])
+    if not np.all(known):
+        raise ValueError(
+            f"keypoint_group: values must be {GROUP_BODY} (body), {GROUP_HAND} (hand) or {GROUP_FACE} (face), "
+            f"got {np.unique(keypoint_group[~known]).tolist()}"
+        )
+    if not isinstance(config, TriangulateConfig):
+        raise TypeError(f"config: expected TriangulateConfig, got {type(config).__name__}")
+
+    min_views_of_group = np.zeros(3, dtype=np.int64)
+    min_views_of_group[GROUP_BODY] = config.min_views_body
+    min_views_of_group[GROUP_HAND] = config.min_views_hand
+    min_views_of_group[GROUP_FACE] = config.min_views_face
+    min_views = min_views_of_group[keypoint_group.astype(np.int64)]  # (keypoint,)
+
+    P_pix = projection_matrices(K, R, t)  # (view, 3, 4), undistorted pixels
+    P_norm = np.concatenate([R, t[:, :, None]], axis=2)  # (view, 3, 4), normalized coordinates
+    dlt_map, gn_map = _camera_maps(P_pix, P_norm)
+    pair_i, pair_j = np.triu_indices(n_view, 1)
+    cams = _Cameras(
+        K=K,
+        K_inv=np.linalg.inv(K),
+        dist=dist,
+        P_pix_cm=P_pix.transpose(1, 0, 2).reshape(3 * n_view, 4),
+        P_norm_cm=P_norm.transpose(1, 0, 2).reshape(3 * n_view, 4),
+        threshold_px=config.inlier_threshold_px * image_width / config.reference_width_px,  # (view,)
+        dlt_map=dlt_map,
+        gn_map=gn_map,
+        pair_i=pair_i,
+        pair_j=pair_j,
+    )
+
+    xyz = np.full((n_frame, n_kp, 3), np.nan)
+    confidence = np.zeros((n_frame, n_kp), dtype=np.float32)
+    inlier_views = np.zeros((n_frame, n_kp), dtype=np.int16)
+    reprojection_error = np.full((n_frame, n_kp), np.nan, dtype=np.float32)
+    inlier_mask = np.zeros((n_frame, n_view, n_kp), dtype=bool)
+    if n_frame == 0 or n_kp == 0 or n_view < 2:
+        return Triangulation(xyz, confidence, inlier_views, reprojection_error, inlier_mask)
+
+    n_pairs = min(config.max_pairs, n_view * (n_view - 1) // 2)
+    # The largest RANSAC round scores about n_pairs / 2 pairs per problem.
+    block_frames = max(1, _BLOCK_ELEMENTS // (n_kp * max(1, n_pairs // 2) * n_view * 3))
+    with np.errstate(all="ignore"):
+        for f0 in range(0, n_frame, block_frames):
+            f1 = min(n_frame, f0 + block_frames)
+            n_b = f1 - f0
+            # (frame, view, keypoint, 3) -> (3, view, problem = frame * keypoint)
+            block = np.asarray(detections[f0:f1], dtype=np.float64).transpose(3, 1, 0, 2).reshape(3, n_view, -1)
+            n_p = block.shape[2]
+            if n_p == 1:  # matrix products with a single column take other code paths (other rounding)
+                block = np.concatenate([block, block], axis=2)
+            x_b, conf_b, n_in_b, err_b, mask_b = _triangulate_problems(block, cams, config, n_pairs)
+            x_b, conf_b, n_in_b, err_b, mask_b = x_b[:n_p], conf_b[:n_p], n_in_b[:n_p], err_b[:n_p], mask_b[:, :n_p]
+            supported = (n_in_b >= np.tile(min_views, n_b)) & np.all(np.isfinite(x_b), axis=1)
+            mask_b &= supported
+            xyz[f0:f1] = np.where(supported[:, None], x_b, np.nan).reshape(n_b, n_kp, 3)
+            confidence[f0:f1] = np.where(supported, np.clip(conf_b, 0.0, 1.0), 0.0).reshape(n_b, n_kp)
+            inlier_views[f0:f1] = np.where(supported, n_in_b, 0).reshape(n_b, n_kp)
+            reprojection_error[f0:f1] = np.where(supported, err_b, np.nan).reshape(n_b, n_kp)
+            inlier_mask[f0:f1] = mask_b.reshape(n_view, n_b, n_kp).transpose(1, 0, 2)
+    return Triangulation(xyz, confidence, inlier_views, reprojection_error, inlier_mask)
+
+
+@dataclass(frozen=True)
+class _Cameras:
+    K: np.ndarray  # (view, 3, 3)
+    K_inv: np.ndarray  # (view, 3, 3)
+    dist: np.ndarray  # (view, 5)
+    P_pix_cm: np.ndarray  # (3 * view, 4): rows of K [R | t], component-major (row c * view + v = P_v[c])
+    P_norm_cm: np.ndarray  # (3 * view, 4): rows of [R | t], component-major
+    threshold_px: np.ndarray  # (view,) inlier threshold, pixels
+    dlt_map: np.ndarray  # (view, 10, 4): per-view DLT normal from features (x^2 + y^2, x, y, 1)
+    gn_map: np.ndarray  # (view, 9, 7): per-view J^T W J (6) and J^T W r (3) from the weights of `_residuals`
+    pair_i: np.ndarray  # (Q,) view pairs i < j
+    pair_j: np.ndarray
+
+
+def _triangulate_problems(
+    block: np.ndarray, cams: _Cameras, config: TriangulateConfig, n_pairs: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Triangulate a block of independent problems; returns xyz (P,3), conf (P,), n_in (P,), err (P,), mask (V,P).
+
+    `block`: (3, view, problem) pixel x, pixel y, confidence, float64 (components first, problems last, so that
+    every per-view quantity below is a contiguous (view, problem) array and sums over views are row sums).
+    """
+    _, n_view, n_prob = block.shape
+    u_d, v_d, conf = block[0], block[1], block[2]  # (V, P)
+    valid = np.isfinite(u_d) & np.isfinite(v_d) & np.isfinite(conf) & (conf > 0) & (conf >= config.min_confidence)
+
+    # Undistort the valid detections; the others are put at the principal point (converges at once).
+    Ki = cams.K_inv
+    xd = np.where(valid, Ki[:, 0, 0, None] * u_d + Ki[:, 0, 1, None] * v_d + Ki[:, 0, 2, None], 0.0)
+    yd = np.where(valid, Ki[:, 1, 1, None] * v_d + Ki[:, 1, 2, None], 0.0)
+    x, y = undistort_normalized_xy(xd, yd, cams.dist[:, None, :], config.undistort_iterations)
+    valid &= np.isfinite(x) & np.isfinite(y)
+    x = np.where(valid, x, 0.0)
+    y = np.where(valid, y, 0.0)
+    conf = np.where(valid, conf, 0.0)
+    Kv = cams.K
+    u_obs = Kv[:, 0, 0, None] * x + Kv[:, 0, 1, None] * y + Kv[:, 0, 2, None]  # (V, P) undistorted pixels
+    v_obs = Kv[:, 1, 1, None] * y + Kv[:, 1, 2, None]
+
+    # Per-view DLT normal matrices in normalized coordinates, 10 upper entries, as a linear map of the features
+    # (x^2 + y^2, x, y, 1): (V, 10, 4) @ (V, 4, P).
+    feats = np.empty((n_view, 4, n_prob))
+    np.multiply(x, x, out=feats[:, 0])
+    feats[:, 0] += y * y
+    feats[:, 1] = x
+    feats[:, 2] = y
+    feats[:, 3] = 1.0
+
+    # --- RANSAC over the most confident view pairs, in rounds (adaptive stopping) ---------------------------
+    conf_pv = np.ascontiguousarray(conf.T)  # (P, V)
+    pair_i, pair_j = cams.pair_i, cams.pair_j  # (Q,)
+    pair_score = conf_pv[:, pair_i] * conf_pv[:, pair_j]  # (P, Q)
+    if n_pairs < pair_i.size:
+        top = np.argpartition(-pair_score, n_pairs - 1, axis=1)[:, :n_pairs]  # (P, H), unordered
+    else:
+        top = np.broadcast_to(np.arange(pair_i.size), (n_prob, pair_i.size))
+    top_score = np.take_along_axis(pair_score, top, axis=1)  # (P, H)
+    order = np.argsort(-top_score, axis=1, kind="stable")
+    top = np.take_along_axis(top, order, axis=1)  # (P, H), most confident first
+    top_score = np.take_along_axis(top_score, order, axis=1)
+    # Unweighted per-view normals, 9 entries (3x3 block, then column 3), flattened over (view, problem).
+    compact = (cams.dlt_map[:, _SYM3_AND_COL3_OF_10] @ feats).transpose(1, 0, 2).reshape(9, n_view * n_prob)
+    # Invalid views get a negative threshold so that they are never inliers.
+    thr2_eff = np.where(valid, (cams.threshold_px**2)[:, None], -1.0)  # (V, P)
+    n_valid = valid.sum(axis=0)  # (P,)
+    tie_scale = float(n_view) * float(cams.threshold_px.max() ** 2) + 1.0  # > any summed squared inlier error
+    log_fail = np.log1p(-config.ransac_success_probability)
+
+    best_key = np.full(n_prob, -np.inf)
+    inliers = np.zeros((n_view, n_prob), dtype=bool)
+    active = np.arange(n_prob)
+    all_active = True
+    start, size = 0, min(_FIRST_ROUND_PAIRS, n_pairs)
+    while active.size and start < n_pairs:
+        stop = min(n_pairs, start + size)
+        n_act, n_h = active.size, stop - start
+        pairs = top[active, start:stop].T  # (h, A)
+        hyp_ok = top_score[active, start:stop].T > 0  # (h, A)
+        col = active[None, :]
+        m = np.take(compact, pair_i[pairs] * n_prob + col, axis=1)  # (9, h, A)
+        m += np.take(compact, pair_j[pairs] * n_prob + col, axis=1)
+        # Inhomogeneous 2-view DLT: minimize |A [X, 1]|^2 -> N33 X = -n3.
+        X_hyp = _solve_sym3_cm(m[:6], -m[6:])  # (3, h, A)
+        hyp_ok &= np.all(np.isfinite(X_hyp), axis=0)
+        X_hyp = np.where(hyp_ok, X_hyp, 0.0)
+        if all_active:
+            u_a, v_a, thr_a = u_obs, v_obs, thr2_eff
+        else:
+            u_a, v_a, thr_a = u_obs[:, active], v_obs[:, active], thr2_eff[:, active]
+        key, inl = _score_hypotheses(X_hyp, cams.P_pix_cm, u_a, v_a, thr_a, tie_scale)  # (h, A), (V, h, A)
+        key = np.where(hyp_ok, key, -np.inf)
+        b = np.argmax(key, axis=0)  # (A,)
+        ar = np.arange(n_act)
+        key_b = key[b, ar]
+        improved = key_b > best_key[active]
+        upd = active[improved]
+        best_key[upd] = key_b[improved]
+        inliers[:, upd] = inl[:, b[improved], ar[improved]]
+        # Adaptive stop: enough pairs tried to have drawn an all-inlier pair with the wanted probability,
+        # given the best inlier ratio so far: stop >= log(1 - p) / log(1 - ratio^2).
+        in_a = inliers if all_active else inliers[:, active]
+        ratio = in_a.sum(axis=0) / np.maximum(n_valid[active], 1)
+        needed = log_fail / np.log1p(-(ratio * ratio))
+        if stop >= n_pairs:
+            break
+        exhausted = ~(top_score[active, stop] > 0)  # no valid pair left
+        keep = ~((stop >= needed) | exhausted)
+        if not keep.all():
+            active = active[keep]
+            all_active = False
+        start, size = stop, 2 * size
+        del n_h
+
+    # --- confidence-weighted DLT on the inliers --------------------------------------------------------------
+    weight = np.where(inliers, conf, 0.0)  # (V, P)
+    normal_w = (cams.dlt_map @ (feats * weight[:, None, :])).sum(axis=0)  # (10, P)
+    normal_w = normal_w[_SYM4_FULL].T.reshape(n_prob, 4, 4)
+    scale = np.trace(normal_w, axis1=1, axis2=2)
+    scale = np.where(scale > 0, scale, 1.0)
+    normal_w = normal_w / scale[:, None, None]
+    enough = inliers.sum(axis=0) >= 2
+    normal_w[~enough] = np.eye(4)
+    _, vecs = np.linalg.eigh(normal_w)  # ascending eigenvalues
+    Xh = vecs[:, :, 0]  # (P, 4)
+    X = Xh[:, :3] / Xh[:, 3:4]
+    X[~enough] = np.nan
+
+    # --- Gauss-Newton on the weighted undistorted pixel reprojection error -----------------------------------
+    ok = np.all(np.isfinite(X), axis=1)
+    X = np.ascontiguousarray(np.where(ok[:, None], X, 0.0).T)  # (3, P)
+    n_gn = config.gauss_newton_iterations
+    cost, jtj, jtr = _residuals(X, cams, u_obs, v_obs, weight, n_gn > 0)
+    for it in range(n_gn):
+        step = _solve_sym3_cm(jtj, -jtr)  # (3, P)
+        X_new = X + np.where(np.isfinite(step), step, 0.0)
+        cost_new, jtj_new, jtr_new = _residuals(X_new, cams, u_obs, v_obs, weight, it + 1 < n_gn)
+        better = cost_new < cost  # keep the previous point where the step did not reduce the cost
+        X = np.where(better, X_new, X)
+        if it + 1 < n_gn:
+            cost = np.where(better, cost_new, cost)
+            jtj = np.where(better, jtj_new, jtj)
+            jtr = np.where(better, jtr_new, jtr)
+    X[:, ~ok] = 0.0
+
+    # --- final inliers, confidence and image-space reprojection error -----------------------------------------
+    hom = (cams.P_pix_cm @ _with_ones(X)).reshape(3, n_view, n_prob)
+    w = hom[2]
+    ex = hom[0] - u_obs * w
+    ey = hom[1] - v_obs * w
+    inliers = (w > 0) & (ex * ex + ey * ey < thr2_eff * (w * w)) & ok  # (V, P)
+    n_in = inliers.sum(axis=0)
+    conf_mean = np.where(inliers, conf, 0.0).sum(axis=0) / np.maximum(n_in, 1)
+    # Distorted projections (as `tasks.camera.project_points`) against the detections.
+    cam = (cams.P_norm_cm @ _with_ones(X)).reshape(3, n_view, n_prob)
+    xn = cam[0] / cam[2]
+    yn = cam[1] / cam[2]
+    d = cams.dist[:, :, None]
+    k1, k2, p1, p2, k3 = d[:, 0], d[:, 1], d[:, 2], d[:, 3], d[:, 4]
+    r2 = xn * xn + yn * yn
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xdist = xn * radial + 2.0 * p1 * xn * yn + p2 * (r2 + 2.0 * xn * xn)
+    ydist = yn * radial + p1 * (r2 + 2.0 * yn * yn) + 2.0 * p2 * xn * yn
+    eu = Kv[:, 0, 0, None] * xdist + Kv[:, 0, 1, None] * ydist + Kv[:, 0, 2, None] - u_d
+    ev = Kv[:, 1, 1, None] * ydist + Kv[:, 1, 2, None] - v_d
+    err_img = np.sqrt(eu * eu + ev * ev)  # (V, P)
+    err_mean = np.where(inliers, err_img, 0.0).sum(axis=0) / np.where(n_in > 0, n_in, np.nan)
+    X = X.T.copy()
+    X[~ok] = np.nan
+    return X, conf_mean, n_in, err_mean, inliers
+
+
+def _with_ones(X: np.ndarray) -> np.ndarray:
+    """(3, ...) points -> (4, N) homogeneous, flattened."""
+    out = np.empty((4, X[0].size))
+    out[:3] = X.reshape(3, -1)
+    out[3] = 1.0
+    return out
+
+
+def _score_hypotheses(
+    X_hyp: np.ndarray, P_cm: np.ndarray, u_obs: np.ndarray, v_obs: np.ndarray, thr2: np.ndarray, tie_scale: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Inliers and ranking key of point hypotheses.
+
+    `X_hyp`: (3, h, A) points; `P_cm`: (3V, 4) pixel projection rows, component-major; `u_obs`, `v_obs`: (V, A)
+    undistorted pixels; `thr2`: (V, A) squared thresholds, negative for missing views. Returns key (h, A) =
+    inlier count * tie_scale - summed squared inlier error (higher is better) and the inlier mask (V, h, A).
+    """
+    _, n_h, n_a = X_hyp.shape
+    n_view = u_obs.shape[0]
+    hom = (P_cm @ _with_ones(X_hyp)).reshape(3, n_view, n_h, n_a)
+    w = hom[2]
+    inv_w = 1.0 / w
+    du = hom[0] * inv_w
+    du -= u_obs[:, None, :]
+    dv = hom[1] * inv_w
+    dv -= v_obs[:, None, :]
+    du *= du
+    dv *= dv
+    du += dv  # (V, h, A) squared pixel error
+    inl = du < thr2[:, None, :]
+    inl &= w > 0
+    key = inl.sum(axis=0) * tie_scale - np.where(inl, du, 0.0).sum(axis=0)
+    return key, inl
+
+
+def _residuals(
+    X: np.ndarray, cams: _Cameras, u_obs: np.ndarray, v_obs: np.ndarray, weight: np.ndarray, jacobian: bool
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """Weighted squared reprojection cost (P,) and the Gauss-Newton normal terms.
+
+    `X`: (3, P); `u_obs`, `v_obs`, `weight`: (V, P). Views with non-positive depth get zero weight. Returns
+    cost (P,), J^T W J as 6 symmetric entries (6, P) (00, 01, 02, 11, 12, 22) and J^T W r (3, P) (None, None
+    unless `jacobian`). With du/dX = (P0 - u P2) / w and dv/dX = (P1 - v P2) / w (P = K [R | t], first 3
+    columns), J^T W J and J^T W r are linear in per-view weights (wt/w^2 (1, -u, -v, u^2 + v^2), wt/w (ru, rv,
+    -(u ru + v rv))) with constant per-view coefficients: a small matrix product per view, summed over views.
+    """
+    n_view, n_prob = u_obs.shape
+    hom = (cams.P_pix_cm @ _with_ones(X)).reshape(3, n_view, n_prob)
+    w = hom[2]
+    in_front = w > 0
+    wt = np.where(in_front, weight, 0.0)
+    inv_w = np.where(in_front, 1.0 / w, 0.0)
+    u = hom[0] * inv_w
+    v = hom[1] * inv_w
+    ru = u - u_obs  # (V, P); zero weight where not in front
+    rv = v - v_obs
+    cost = (wt * (ru * ru + rv * rv)).sum(axis=0)
+    if not jacobian:
+        return cost, None, None
+    g = np.empty((n_view, 7, n_prob))
+    a = wt * inv_w * inv_w
+    b = wt * inv_w
+    g[:, 0] = a
+    np.multiply(a, u, out=g[:, 1])
+    np.multiply(a, v, out=g[:, 2])
+    np.multiply(a, u * u + v * v, out=g[:, 3])
+    np.multiply(b, ru, out=g[:, 4])
+    np.multiply(b, rv, out=g[:, 5])
+    np.multiply(b, u * ru + v * rv, out=g[:, 6])
+    terms = (cams.gn_map @ g).sum(axis=0)  # (V, 9, 7) @ (V, 7, P) -> (9, P)
+    return cost, terms[:6], terms[6:]
+
+
+def _solve_sym3_cm(m: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Solve symmetric 3x3 systems by the adjugate; NaN where (near-)singular. Components first.
+
+    `m`: (6, ...) entries 00, 01, 02, 11, 12, 22; `b`: (3, ...). Returns (3, ...).
+    """
+    a00, a01, a02, a11, a12, a22 = m
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    size = np.abs(a00) + np.abs(a11) + np.abs(a22)
+    singular = ~(np.abs(det) > 1e-14 * size**3)
+    inv_det = np.where(singular, np.nan, 1.0 / np.where(singular, 1.0, det))
+    b0, b1, b2 = b
+    out = np.empty((3,) + np.shape(a00))
+    out[0] = (c00 * b0 + c01 * b1 + c02 * b2) * inv_det
+    out[1] = (c01 * b0 + c11 * b1 + c12 * b2) * inv_det
+    out[2] = (c02 * b0 + c12 * b1 + c22 * b2) * inv_det
+    return out
+
+
+def _camera_maps(P_pix: np.ndarray, P_norm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-view constant maps: DLT normal (V, 10, 4) of features (x^2+y^2, x, y, 1), and Gauss-Newton (V, 9, 7)."""
+    a, b = np.triu_indices(4)  # 10 upper entries of a symmetric 4x4, row-major
+    r0, r1, r2 = P_norm[:, 0], P_norm[:, 1], P_norm[:, 2]  # (V, 4)
+
+    def sym(p, q):  # entries (a, b) of p q^T + q p^T
+        return p[:, a] * q[:, b] + q[:, a] * p[:, b]
+
+    dlt = np.stack([r2[:, a] * r2[:, b], -sym(r2, r0), -sym(r2, r1), r0[:, a] * r0[:, b] + r1[:, a] * r1[:, b]], -1)
+    a3, b3 = np.triu_indices(3)
+    q0, q1, q2 = P_pix[:, 0, :3], P_pix[:, 1, :3], P_pix[:, 2, :3]  # (V, 3)
+    gn = np.zeros((P_pix.shape[0], 9, 7))
+    gn[:, :6, 0] = q0[:, a3] * q0[:, b3] + q1[:, a3] * q1[:, b3]
+    gn[:, :6, 1] = -(q0[:, a3] * q2[:, b3] + q2[:, a3] * q0[:, b3])
+    gn[:, :6, 2] = -(q1[:, a3] * q2[:, b3] + q2[:, a3] * q1[:, b3])
+    gn[:, :6, 3] = q2[:, a3] * q2[:, b3]
+    gn[:, 6:, 4] = q0
+    gn[:, 6:, 5] = q1
+    gn[:, 6:, 6] = -q2
+    return dlt, gn

@@ -1,0 +1,138 @@
+"""A multiview-stereo-like point cloud fused from rendered depth maps.
+
+Each fitting view's depth map is sampled every `stride` pixels and back-projected; the samples of all views are
+fused in a voxel grid (one point per voxel: the mean of its samples, the mean of their surface normals). Voxels
+seen by fewer than `min_views` views are dropped (holes where few views see the surface, as MVS needs several
+views to agree), hand and face voxels are thinned (MVS is sparser there), every point gets isotropic Gaussian
+noise, normals a small random tilt, and a fraction of outliers is scattered around the subject.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from totalcapture.tasks.geometry.camera import undistort_pixels
+from totalcapture.tasks.sim.render import ViewHits, interpolate
+
+
+@dataclasses.dataclass(frozen=True)
+class PointCloud:
+    """A fused point cloud, world frame."""
+
+    points: np.ndarray
+    """(point, 3) float32 metres."""
+    normals: np.ndarray
+    """(point, 3) float32 unit normals (pointing out of the surface, towards the cameras that saw it)."""
+    views: np.ndarray
+    """(point,) int16 number of views that saw the voxel (0 for outliers)."""
+
+
+def backproject(
+    hits: ViewHits, K: np.ndarray, dist: np.ndarray, R: np.ndarray, t: np.ndarray, stride: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """World points of the hit pixels of one view on a `stride` grid.
+
+    Args:
+        hits: the view's ray-cast result. K (3, 3), dist (5,), R (3, 3), t (3,) metres: its camera.
+
+    Returns:
+        points_world (N, 3) metres, triangle (N,), bary (N, 2) of the samples.
+    """
+    depth = hits.depth[::stride, ::stride]
+    tri = hits.triangle[::stride, ::stride]
+    sel = tri >= 0
+    vv, uu = np.nonzero(sel)
+    uv = np.stack([uu * stride, vv * stride], axis=-1).astype(np.float64)[None]
+    xy = undistort_pixels(uv, K[None], dist[None])[0]  # (N, 2)
+    z = depth[sel].astype(np.float64)
+    points_cam = np.concatenate([xy * z[:, None], z[:, None]], axis=1)
+    points_world = (points_cam - t) @ R  # R^T (x - t) for row vectors
+    return points_world, tri[sel], hits.bary[::stride, ::stride][sel]
+
+
+def fuse_point_cloud(
+    views_hits: list[ViewHits],
+    K: np.ndarray,
+    dist: np.ndarray,
+    R: np.ndarray,
+    t: np.ndarray,
+    faces: np.ndarray,
+    normals_world: np.ndarray,
+    vertex_sparse_region: np.ndarray,
+    rng: np.random.Generator,
+    stride: int = 2,
+    voxel_size: float = 0.008,
+    min_views: int = 3,
+    sigma: float = 0.003,
+    outlier_rate: float = 0.01,
+    keep_hands: float = 0.35,
+    keep_face: float = 0.6,
+    normal_noise: float = 0.08,
+) -> PointCloud:
+    """Fuse the depth maps of the fitting views into an MVS-like point cloud (module docstring).
+
+    Args:
+        views_hits: one `ViewHits` per fitting view.
+        K (view, 3, 3), dist (view, 5), R (view, 3, 3), t (view, 3) metres: those views' cameras.
+        faces: (triangle, 3) mesh triangles; normals_world: (vertex, 3) unit vertex normals, world frame.
+        vertex_sparse_region: (vertex,) int8: 0 body, 1 hand, 2 face (thinned with keep_hands / keep_face).
+        rng: random generator (thinning, noise, outliers).
+        stride: depth-map sampling step, pixels. voxel_size: fusion voxel edge, metres.
+        min_views: minimum number of views that saw a voxel. sigma: point noise, metres.
+        outlier_rate: outliers as a fraction of the kept points. normal_noise: normal tilt sigma, radians.
+    """
+    if len(views_hits) != K.shape[0]:
+        raise ValueError(f"views_hits: {len(views_hits)} views, expected {K.shape[0]} (one per camera)")
+    pts, tris, barys, view_of = [], [], [], []
+    for v, hits in enumerate(views_hits):
+        p, tri, b = backproject(hits, K[v], dist[v], R[v], t[v], stride)
+        pts.append(p)
+        tris.append(tri)
+        barys.append(b)
+        view_of.append(np.full(p.shape[0], v, dtype=np.int64))
+    points = np.concatenate(pts)
+    if points.shape[0] == 0:
+        empty = np.zeros((0, 3), dtype=np.float32)
+        return PointCloud(empty, empty.copy(), np.zeros(0, dtype=np.int16))
+    tri = np.concatenate(tris)
+    bary = np.concatenate(barys)
+    view_of = np.concatenate(view_of)
+    normals = interpolate(normals_world, faces, tri, bary)
+    region = vertex_sparse_region[faces[tri, 0]]
+
+    # voxel fusion: voxel id per sample, then per-voxel means and distinct-view counts
+    cell = np.floor(points / voxel_size).astype(np.int64)
+    cell -= cell.min(axis=0)
+    extent = cell.max(axis=0) + 1
+    key = (cell[:, 0] * extent[1] + cell[:, 1]) * extent[2] + cell[:, 2]  # one int64 per voxel (row-major)
+    _, voxel, counts = np.unique(key, return_inverse=True, return_counts=True)
+    voxel = voxel.ravel()
+    n_vox = counts.shape[0]
+    mean = np.stack([np.bincount(voxel, weights=points[:, d], minlength=n_vox) for d in range(3)], axis=1)
+    mean /= counts[:, None]
+    nsum = np.stack([np.bincount(voxel, weights=normals[:, d], minlength=n_vox) for d in range(3)], axis=1)
+    pair = np.unique(voxel * K.shape[0] + view_of)
+    n_views = np.bincount(pair // K.shape[0], minlength=n_vox)
+    reg = np.zeros(n_vox, dtype=np.int64)
+    reg[voxel] = region  # any sample's region (voxels are small)
+
+    keep = n_views >= min_views
+    u = rng.random(n_vox)
+    keep &= ~((reg == 1) & (u >= keep_hands)) & ~((reg == 2) & (u >= keep_face))
+    mean, nsum, n_views = mean[keep], nsum[keep], n_views[keep]
+    nrm = nsum / np.maximum(np.linalg.norm(nsum, axis=1, keepdims=True), 1e-12)
+    mean = mean + rng.normal(scale=sigma, size=mean.shape)
+    nrm = nrm + rng.normal(scale=normal_noise, size=nrm.shape)
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+
+    n_out = int(rng.binomial(mean.shape[0], outlier_rate)) if mean.shape[0] else 0
+    if n_out:
+        lo, hi = mean.min(axis=0) - 0.15, mean.max(axis=0) + 0.15
+        out_pts = rng.uniform(lo, hi, size=(n_out, 3))
+        out_nrm = rng.normal(size=(n_out, 3))
+        out_nrm /= np.linalg.norm(out_nrm, axis=1, keepdims=True)
+        mean = np.concatenate([mean, out_pts])
+        nrm = np.concatenate([nrm, out_nrm])
+        n_views = np.concatenate([n_views, np.zeros(n_out, dtype=n_views.dtype)])
+    return PointCloud(mean.astype(np.float32), nrm.astype(np.float32), n_views.astype(np.int16))

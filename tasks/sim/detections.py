@@ -1,0 +1,178 @@
+"""OpenPose-like 2D detections of ground-truth keypoints: projection, occlusion, noise, outliers, confidences.
+
+The model of a detector (per view, per keypoint of the TOTAL_137 layout):
+
+- the keypoint is projected with the full camera model (`tasks.camera.project_points`); behind the camera or
+  outside the image it is missing;
+- it is *occluded* when the ray from the camera centre towards it hits the mesh more than
+  `depth_below_surface + margin` in front of it (joint centres lie inside the body, so their own depth below the
+  surface is allowed); occluded keypoints are dropped with `occluded_drop_rate`, otherwise reported with 3x the
+  pixel noise and a confidence of at most `occluded_max_confidence`; a hand or the face that is mostly occluded
+  is dropped as a whole half of the time (OpenPose's hand and face detectors fail as a whole);
+- visible keypoints get Gaussian pixel noise of sigma (body / hand / face) scaled by `width / reference_width`
+  and `noise_scale`, and a confidence `base * exp(-|noise|^2 / (2 (2 sigma)^2))` jittered, in (0, 1];
+- a fraction `outlier_rate` of the reported keypoints are outliers: a left/right swap (reported at the mirrored
+  keypoint's position, with a normal confidence) or a large random offset.
+
+Missing entries are NaN, NaN, 0 (the project's convention; `pipeline.panoptic.write_openpose` writes 0, 0, 0).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import open3d as o3d
+from totalcapture.schemas.keypoints import GROUP_BODY, GROUP_FACE, GROUP_HAND, TOTAL_137
+from totalcapture.schemas.simulation import SimulationConfig
+from totalcapture.tasks.geometry.camera import as_camera_arrays, project_points
+from totalcapture.tasks.sim.render import cast
+
+_BASE_CONFIDENCE = np.array([0.9, 0.8, 0.85])  # indexed by GROUP_BODY, GROUP_HAND, GROUP_FACE
+
+
+@dataclasses.dataclass(frozen=True)
+class Detections:
+    """Simulated detections of one frame."""
+
+    keypoints: np.ndarray
+    """(view, keypoint, 3) float32 pixel x, y, confidence; NaN, NaN, 0 = missing."""
+    visible: np.ndarray
+    """(view, keypoint) bool: ground truth, the keypoint projects inside the image and is not occluded."""
+    occluded: np.ndarray
+    """(view, keypoint) bool: ground truth, inside the image but hidden by the mesh."""
+    outlier: np.ndarray
+    """(view, keypoint) bool: the reported position is an outlier (offset or left/right swap)."""
+    uv: np.ndarray
+    """(view, keypoint, 2) float64 exact projections, pixels (NaN behind the camera)."""
+
+
+def keypoint_depth_below_surface(scene: o3d.t.geometry.RaycastingScene, keypoints_world: np.ndarray) -> np.ndarray:
+    """(keypoint,) distance of each keypoint to the closest mesh point, metres (0 for surface keypoints)."""
+    q = o3d.core.Tensor(np.ascontiguousarray(keypoints_world, dtype=np.float32))
+    return scene.compute_distance(q).numpy().astype(np.float64)
+
+
+def occlusion(
+    scene: o3d.t.geometry.RaycastingScene,
+    keypoints_world: np.ndarray,
+    centres_world: np.ndarray,
+    margin_m: float,
+    nthreads: int = 0,
+) -> np.ndarray:
+    """(view, keypoint) bool: the first mesh hit on the ray camera -> keypoint lies in front of it by more than
+    the keypoint's depth below the surface (x1.3) plus `margin_m`.
+
+    Args:
+        keypoints_world: (keypoint, 3) metres. centres_world: (view, 3) camera centres, metres.
+    """
+    below = keypoint_depth_below_surface(scene, keypoints_world)  # (keypoint,)
+    dirs = keypoints_world[None, :, :] - centres_world[:, None, :]  # (view, keypoint, 3), s = 1 at the keypoint
+    dist = np.linalg.norm(dirs, axis=-1)
+    origins = np.broadcast_to(centres_world[:, None, :], dirs.shape)
+    t_hit, _, _ = cast(scene, origins.reshape(-1, 3), dirs.reshape(-1, 3), nthreads)
+    t_hit = t_hit.reshape(dist.shape).astype(np.float64)
+    allowed = (1.3 * below[None, :] + margin_m) / dist  # in units of the ray parameter
+    return np.isfinite(t_hit) & (t_hit < 1.0 - allowed)
+
+
+def simulate_detections(
+    keypoints_world: np.ndarray,
+    scene: o3d.t.geometry.RaycastingScene,
+    K: np.ndarray,
+    dist: np.ndarray,
+    R: np.ndarray,
+    t: np.ndarray,
+    width: int,
+    height: int,
+    config: SimulationConfig,
+    rng: np.random.Generator,
+    nthreads: int = 0,
+) -> Detections:
+    """OpenPose-like detections of one frame in every view (module docstring).
+
+    Args:
+        keypoints_world: (137, 3) ground-truth keypoints in the TOTAL_137 layout, metres, world frame.
+        scene: ray-casting scene of the (clothed) mesh of this frame, world frame.
+        K: (view, 3, 3), dist: (view, 5), R: (view, 3, 3), t: (view, 3) metres: the cameras.
+        width, height: image size, pixels.
+        config: noise, outlier and occlusion parameters.
+        rng: random generator (consumed in a fixed order: same state, same detections).
+    """
+    K, dist, R, t = as_camera_arrays(K, dist, R, t)
+    kp = np.asarray(keypoints_world, dtype=np.float64)
+    n_kp = len(TOTAL_137)
+    if kp.shape != (n_kp, 3):
+        raise ValueError(f"keypoints_world: expected shape ({n_kp}, 3) (TOTAL_137 layout), got {kp.shape}")
+    n_view = K.shape[0]
+    proj = project_points(kp, K, dist, R, t)
+    uv = proj.uv  # (view, keypoint, 2)
+    finite = np.all(np.isfinite(uv), axis=-1) & (proj.depth > 0) & np.all(np.isfinite(kp), axis=-1)[None]
+    inside = finite & (uv[..., 0] >= 0) & (uv[..., 0] <= width - 1) & (uv[..., 1] >= 0) & (uv[..., 1] <= height - 1)
+    centres = -np.einsum("vba,vb->va", R, t)  # -R^T t
+    occl = occlusion(scene, np.nan_to_num(kp), centres, config.occlusion_margin_m, nthreads) & inside
+    visible = inside & ~occl
+
+    group = TOTAL_137.group  # (keypoint,)
+    sigma_of_group = np.array([config.sigma_body_px, config.sigma_hand_px, config.sigma_face_px])
+    px = width / config.reference_width_px
+    sigma = sigma_of_group[group][None, :] * px * config.noise_scale * np.where(occl, 3.0, 1.0)  # (view, keypoint)
+
+    # random draws, in a fixed order and always of full size (determinism does not depend on the data)
+    shape = (n_view, n_kp)
+    noise = rng.standard_normal((*shape, 2))
+    jitter = rng.uniform(0.9, 1.0, shape)
+    drop_u = rng.random(shape)
+    occl_conf = rng.uniform(0.05, 1.0, shape) * config.occluded_max_confidence
+    outlier_u = rng.random(shape)
+    swap_u = rng.random(shape)
+    offset_dir = rng.uniform(0, 2 * np.pi, shape)
+    offset_len = rng.uniform(*config.outlier_offset_px, shape) * px
+    outlier_conf = rng.uniform(0.3, 0.9, shape)
+    part_u = rng.random((n_view, 3))
+
+    pos = uv + noise * sigma[..., None]
+    ref_sigma = np.maximum(sigma_of_group[group][None, :] * px * np.maximum(config.noise_scale, 1e-6), 1e-9)
+    r2 = np.sum((noise * sigma[..., None]) ** 2, axis=-1) / (2.0 * (2.0 * ref_sigma) ** 2)
+    conf = _BASE_CONFIDENCE[group][None, :] * np.exp(-r2) * jitter
+    conf = np.where(occl, np.minimum(conf, occl_conf), conf)
+    reported = inside & ~(occl & (drop_u < config.occluded_drop_rate))
+
+    # whole hands / face dropped when mostly occluded
+    s = TOTAL_137.slices
+    for p, part in enumerate(("hand_left", "hand_right", "face70")):
+        sl = s[part]
+        n_in = inside[:, sl].sum(axis=1)
+        frac = occl[:, sl].sum(axis=1) / np.maximum(n_in, 1)
+        drop = (frac > config.part_drop_occluded_fraction) & (part_u[:, p] < 0.5)
+        reported[:, sl] &= ~drop[:, None]
+
+    # outliers: left/right swaps (to the mirror keypoint's projection) or large offsets
+    mirror = TOTAL_137.mirror
+    outlier = reported & (outlier_u < config.outlier_rate)
+    swap = outlier & (swap_u < config.swap_fraction) & (mirror != np.arange(n_kp))[None, :]
+    swap &= np.all(np.isfinite(uv[:, mirror]), axis=-1)
+    pos = np.where(swap[..., None], uv[:, mirror] + noise * sigma[..., None], pos)
+    offset = outlier & ~swap
+    delta = np.stack([np.cos(offset_dir), np.sin(offset_dir)], axis=-1) * offset_len[..., None]
+    pos = np.where(offset[..., None], pos + delta, pos)
+    conf = np.where(outlier & ~occl, outlier_conf * _BASE_CONFIDENCE[group][None, :], conf)
+    in_image = (pos[..., 0] >= 0) & (pos[..., 0] <= width - 1) & (pos[..., 1] >= 0) & (pos[..., 1] <= height - 1)
+    reported &= in_image
+
+    out = np.full((*shape, 3), np.nan, dtype=np.float32)
+    out[..., 2] = 0.0
+    out[reported, :2] = pos[reported]
+    out[reported, 2] = np.clip(conf[reported], 0.01, 1.0)
+    return Detections(keypoints=out, visible=visible, occluded=occl, outlier=outlier & reported, uv=uv)
+
+
+__all__ = [
+    "Detections",
+    "GROUP_BODY",
+    "GROUP_FACE",
+    "GROUP_HAND",
+    "keypoint_depth_below_surface",
+    "occlusion",
+    "simulate_detections",
+]

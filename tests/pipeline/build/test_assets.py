@@ -1,0 +1,40 @@
+"""Bundled assets: declared in data_manifest.yaml with the right checksum, loadable without torch."""
+
+import hashlib
+from pathlib import Path
+
+import yaml
+from totalcapture import resource_path
+from totalcapture.pipeline.engine.runner import load_data_manifest
+from totalcapture.pipeline.io.model_files import load_model
+
+PACKAGE_ROOT = resource_path()
+
+
+def test_every_asset_is_declared_with_its_sha256():
+    manifest = load_data_manifest()
+    declared = {Path(a.path).name: a for a in manifest.assets.values()}
+    on_disk = {p.name for p in (PACKAGE_ROOT / "assets").glob("*.npz")}
+    assert on_disk == set(declared), "assets/*.npz and data_manifest.yaml disagree"
+    for name, decl in declared.items():
+        digest = hashlib.sha256((PACKAGE_ROOT / decl.path).read_bytes()).hexdigest()
+        assert digest == decl.sha256, f"{name}: sha256 {digest} != declared {decl.sha256}"
+        assert decl.source == "anny==0.6.2" and "Apache-2.0" in decl.license and "CC0" in decl.license
+    generated = yaml.safe_load((PACKAGE_ROOT / "assets" / "assets_manifest.yaml").read_text())["assets"]
+    assert {Path(a["path"]).name: a["sha256"] for a in generated} == {n: d.sha256 for n, d in declared.items()}
+    assert (PACKAGE_ROOT / "assets" / "NOTICE").read_text().count("CC0") >= 1
+
+
+def test_assets_load_without_torch():
+    import subprocess
+    import sys
+
+    for p in sorted((PACKAGE_ROOT / "assets").glob("anny_[bfgh]*.npz")):
+        assert load_model(p).num_verts > 1000
+    code = (
+        "import sys; from totalcapture.pipeline.io.models import get_model; from totalcapture.tasks.models import lbs\n"
+        "for n in ('frankenstein', 'body_only', 'groundtruth'):\n"
+        "    m, _ = get_model(n); lbs.forward(m, m.default_params())\n"
+        "assert 'torch' not in sys.modules and 'anny' not in sys.modules, 'runtime imported torch'\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=PACKAGE_ROOT)

@@ -1,0 +1,163 @@
+"""Fitting terms and phases on the default Frankenstein: Jacobians, closed-form start, recovery of known poses."""
+
+import numpy as np
+import pytest
+from totalcapture.pipeline.io.models import get_model
+from totalcapture.schemas.keypoints import TOTAL_137
+from totalcapture.tasks.capture.fitting import (
+    FitError,
+    FitModel,
+    Weights,
+    _Problem,
+    fit_frame,
+    icp_correspondences,
+    torso_initialisation,
+)
+from totalcapture.tasks.capture.solver import LMSettings
+from totalcapture.tasks.geometry.rotations import rotvec_to_rotmat
+from totalcapture.tasks.models import lbs
+
+
+@pytest.fixture(scope="module")
+def fm():
+    model, frank = get_model("frankenstein")
+    return FitModel.build(model, TOTAL_137.names, TOTAL_137.group, frank.icp_mask, frank.seam_map(), 400)
+
+
+def _random_params(model, rng, scale=1.0, identity=1.0):
+    x = model.default_params()
+    ps = model.param_slices
+    x[ps["global_rotation"]] = [np.pi, 0.4, 0.1]  # upside-down model axes -> a y-down world, as in Panoptic data
+    x[ps["translation"]] = [0.2, -1.0, 0.1]
+    x[ps["body_pose"]] += rng.normal(0, 0.15 * scale, x[ps["body_pose"]].size)
+    for side in ("left", "right"):
+        x[ps[f"hand_{side}_pose"]] += rng.normal(0, 0.2 * scale, x[ps[f"hand_{side}_pose"]].size)
+    x[ps["body_identity"]] = rng.normal(0, scale, x[ps["body_identity"]].size) * identity
+    x[ps["face_expression"]] = np.abs(rng.normal(0, 0.3 * scale, x[ps["face_expression"]].size))
+    return x
+
+
+def _targets(fm, x, rng, noise):
+    out = lbs.forward(fm.model, x)
+    tg = np.full((len(TOTAL_137), 4), np.nan)
+    tg[fm.keypoint_target_index, :3] = out.keypoints + rng.normal(0, noise, out.keypoints.shape)
+    tg[:, 3] = 0.9
+    return tg, out
+
+
+def test_full_residual_jacobian_matches_finite_differences(fm):
+    """Every term together (keypoints, ICP, seam, prior): analytic vs central differences on 40 parameters."""
+    rng = np.random.default_rng(1)
+    model = fm.model
+    x = _random_params(model, rng, 0.5)
+    tg, out = _targets(fm, _random_params(model, rng, 0.5), rng, 0.0)
+    verts = out.verts[fm.icp_vertices]
+    nrm = rng.normal(size=verts.shape)
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    prob = _Problem(
+        fm, Weights(), np.nan_to_num(tg[fm.keypoint_target_index, :3]), np.full(model.num_keypoints, 0.7) / 0.02
+    )
+    prob.icp_rows = np.arange(0, verts.shape[0], 2)
+    prob.icp_points, prob.icp_normals = verts[prob.icp_rows] + 0.01, nrm[prob.icp_rows]
+    r, jac = prob.residuals(x, True)
+    cols = rng.choice(model.num_params, 40, replace=False)
+    h = 1e-6
+    for c in cols:
+        e = np.zeros_like(x)
+        e[c] = h
+        fd = (prob.residuals(x + e, False)[0] - prob.residuals(x - e, False)[0]) / (2 * h)
+        scale = max(np.abs(fd).max(), 1.0)
+        assert np.abs(jac[:, c] - fd).max() / scale < 1e-5, f"param {c}"
+
+
+def test_torso_initialisation_recovers_a_rigid_motion(fm):
+    model = fm.model
+    x = model.default_params()
+    ps = model.param_slices
+    x[ps["global_rotation"]] = [0.3, -2.0, 0.5]
+    x[ps["translation"]] = [1.0, -0.5, 2.0]
+    tg, out = _targets(fm, x, np.random.default_rng(0), 0.0)
+    x0 = torso_initialisation(fm, tg, TOTAL_137.names)
+    np.testing.assert_allclose(
+        rotvec_to_rotmat(x0[ps["global_rotation"]]), rotvec_to_rotmat(x[ps["global_rotation"]]), atol=1e-9
+    )
+    np.testing.assert_allclose(lbs.forward(model, x0).verts, out.verts, atol=1e-9)
+    tg[[TOTAL_137.names.index(n) for n in ("body25.RHip", "body25.LHip")], :3] = np.nan
+    with pytest.raises(FitError, match="at least 3 of the 4 torso keypoints"):
+        torso_initialisation(fm, tg, TOTAL_137.names)
+
+
+def test_phases_recover_a_known_pose_from_noisy_keypoints(fm):
+    """3 mm keypoint noise, mean identity (so the truth has closed seams): the fitted keypoints land within about
+    two noise sigmas of the truth (3 mm per axis is 4.7 mm in 3D; the priors pull the body joints a little more)."""
+    rng = np.random.default_rng(0)
+    x_true = _random_params(fm.model, rng, identity=0.0)
+    tg, out = _targets(fm, x_true, rng, 0.003)
+    truth = np.full((len(TOTAL_137), 3), np.nan)
+    truth[fm.keypoint_target_index] = out.keypoints
+    w = Weights()
+    r1 = fit_frame(fm, tg, TOTAL_137.names, None, w, LMSettings(max_iterations=15), torso_only=True,
+                   free_blocks=("translation", "global_rotation"), irls_rounds=1)  # fmt: skip
+    r2 = fit_frame(fm, tg, TOTAL_137.names, r1.params, w, LMSettings(max_iterations=30))
+    err = np.linalg.norm(r2.keypoints - truth, axis=1) * 1000
+    s = TOTAL_137.slices
+    assert np.nanmean(err[s["body25"]]) < 6
+    assert np.nanmean(err[s["hand_left"]]) < 5 and np.nanmean(err[s["hand_right"]]) < 5
+    assert np.nanmean(err[s["face70"]]) < 3  # face keypoints have sigma 6 mm and 70 of them constrain the head
+    assert r2.costs[0] < r1.costs[0] * 1e-1 + 200
+
+
+def test_icp_correspondences_respect_thresholds():
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-1, 1, (500, 3))
+    nrm = np.tile([0.0, 0.0, 1.0], (500, 1))
+    verts = pts[:10] + [0, 0, 0.01]
+    vn = np.tile([0.0, 0.0, 1.0], (10, 1))
+    vn[3] = [1.0, 0.0, 0.0]  # normal at 90 degrees: rejected
+    verts[5] += [0, 0, 1.0]  # too far: rejected
+    rows, matched, mn = icp_correspondences(verts, vn, pts, nrm, max_distance=0.05, max_normal_angle_deg=45)
+    assert 3 not in rows and 5 not in rows and len(rows) == 8
+    np.testing.assert_allclose(matched, pts[rows])
+    empty = icp_correspondences(verts, vn, np.zeros((0, 3)), np.zeros((0, 3)), 0.05, 45)
+    assert empty[0].size == 0
+
+
+def test_fast_paths_equal_the_reference(fm):
+    """Normal equations assembled per term equal the stacked dense Jacobian's; the keypoint-only state equals a full
+    forward (keypoints and their Jacobian); the rigid torso path and the fast phases reach the reference iterates."""
+    from totalcapture.tasks.capture.fitting import keypoint_state
+
+    rng = np.random.default_rng(3)
+    model = fm.model
+    x = _random_params(model, rng, 0.5)
+    tg, out = _targets(fm, _random_params(model, rng, 0.5), rng, 0.0)
+    full = lbs.forward(model, x)
+    state = keypoint_state(fm, x)
+    np.testing.assert_allclose(state.keypoints, full.keypoints, atol=1e-12)
+    np.testing.assert_allclose(lbs.keypoint_jacobian(model, state), lbs.keypoint_jacobian(model, full), atol=1e-10)
+    verts = out.verts[fm.icp_vertices]
+    for with_icp in (False, True):
+        prob = _Problem(fm, Weights(), np.nan_to_num(tg[fm.keypoint_target_index, :3]),
+                        np.full(model.num_keypoints, 0.7) / 0.02)  # fmt: skip
+        if with_icp:
+            prob.icp_rows = np.arange(0, verts.shape[0], 3)
+            prob.icp_points, prob.icp_normals = (
+                verts[prob.icp_rows] + 0.01,
+                np.tile([0.0, 0.6, 0.8], (len(prob.icp_rows), 1)),
+            )
+        r, jac = prob.residuals(x, True)
+        r2, ne = prob.normal_equations(x, True)
+        np.testing.assert_allclose(r2, r, atol=1e-10)
+        np.testing.assert_allclose(ne.jtj, jac.T @ jac, rtol=1e-9, atol=1e-6)
+        np.testing.assert_allclose(ne.jtr, jac.T @ r, rtol=1e-9, atol=1e-6)
+    w = Weights()
+    kw = dict(torso_only=True, free_blocks=("translation", "global_rotation"), irls_rounds=2)
+    fast = fit_frame(fm, tg, TOTAL_137.names, None, w, LMSettings(max_iterations=15), **kw)
+    ref = fit_frame(fm, tg, TOTAL_137.names, None, w, LMSettings(max_iterations=15), fast=False, **kw)
+    assert fm.rigid_root and fast.iterations == ref.iterations
+    np.testing.assert_allclose(fast.params, ref.params, atol=1e-9)
+    np.testing.assert_allclose(fast.costs, ref.costs, rtol=1e-9, atol=1e-12)
+    fast2 = fit_frame(fm, tg, TOTAL_137.names, fast.params, w, LMSettings(max_iterations=10))
+    ref2 = fit_frame(fm, tg, TOTAL_137.names, fast.params, w, LMSettings(max_iterations=10), fast=False)
+    np.testing.assert_allclose(fast2.params, ref2.params, atol=1e-7)
+    np.testing.assert_allclose(fast2.costs, ref2.costs, rtol=1e-7, atol=1e-9)

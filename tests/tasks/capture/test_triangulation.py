@@ -1,0 +1,228 @@
+"""Robust triangulation: exactness, noise-consistent accuracy, outlier rejection, groups, missing data, contract."""
+
+from __future__ import annotations
+
+import warnings
+
+import cv2
+import numpy as np
+import pytest
+import totalcapture.tasks.capture.triangulation as triangulation_module
+from totalcapture.schemas.config import TriangulateConfig
+from totalcapture.tasks.capture.triangulation import Triangulation, triangulate
+from totalcapture.tasks.geometry.camera import project_points, projection_matrices
+
+
+def _rig(rng: np.random.Generator, n_view: int, radius: float = 3.0, distortion: bool = True):
+    """Cameras uniformly on a sphere looking at (about) the origin, HD intrinsics, small distortion.
+
+    Returns K (V,3,3), dist (V,5), R (V,3,3), t (V,3) metres, image_width (V,) pixels.
+    """
+    K, dist, R, t = [], [], [], []
+    for _ in range(n_view):
+        centre = rng.normal(size=3)
+        centre *= radius / np.linalg.norm(centre)
+        z = rng.normal(0, 0.05, size=3) - centre
+        z /= np.linalg.norm(z)
+        up = np.array([0.0, 0.0, 1.0]) if abs(z[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+        x = np.cross(z, up)
+        x /= np.linalg.norm(x)
+        rot = np.stack([x, np.cross(z, x), z])
+        f = rng.uniform(1400, 1600)
+        K.append([[f, 0.0, 960 + rng.normal(0, 5)], [0.0, f * 1.001, 540 + rng.normal(0, 5)], [0.0, 0.0, 1.0]])
+        d = [rng.uniform(-0.1, 0.0), rng.uniform(0.0, 0.05), rng.normal(0, 2e-4), rng.normal(0, 2e-4), 0.0]
+        dist.append(d if distortion else [0.0] * 5)
+        R.append(rot)
+        t.append(-rot @ centre)
+    return np.array(K), np.array(dist), np.array(R), np.array(t), np.full(n_view, 1920.0)
+
+
+def _detect(points_world, K, dist, R, t):
+    """Noiseless detections (frame, view, keypoint, 3) of points (frame, keypoint, 3), confidence 1."""
+    uv, _ = project_points(points_world, K, dist, R, t)  # (view, frame, keypoint, 2)
+    uv = uv.transpose(1, 0, 2, 3)
+    return np.concatenate([uv, np.ones(uv.shape[:-1] + (1,))], axis=-1)
+
+
+def _body(n_kp: int) -> np.ndarray:
+    return np.zeros(n_kp, dtype=np.int8)
+
+
+def test_two_views_noiseless_match_cv2_triangulate_points():
+    rng = np.random.default_rng(10)
+    K, dist, R, t, width = _rig(rng, 2, distortion=False)
+    points = rng.uniform(-0.7, 0.7, size=(3, 40, 3))
+    det = _detect(points, K, dist, R, t)
+    res = triangulate(det, K, dist, R, t, width, _body(40), TriangulateConfig())
+    P = projection_matrices(K, R, t)
+    uv = det[..., :2].reshape(3, 2, -1, 2)  # (frame, view, keypoint, 2)
+    ref_h = cv2.triangulatePoints(P[0], P[1], uv[:, 0].reshape(-1, 2).T, uv[:, 1].reshape(-1, 2).T)
+    ref = (ref_h[:3] / ref_h[3]).T.reshape(3, 40, 3)
+    np.testing.assert_allclose(res.xyz, ref, rtol=1e-6, atol=1e-6 * 0.7)
+    np.testing.assert_allclose(res.xyz, points, atol=1e-9)
+    assert np.all(res.inlier_views == 2) and np.all(res.inlier_mask)
+    assert np.all(res.reprojection_error < 1e-6)
+
+
+def test_noisy_outlier_views_error_consistent_with_noise():
+    """Points seen by 8-31 of 31 cameras, sigma = 1 px noise, 30% outlier views (30-300 px off).
+
+    Bound: a view at distance d with focal f constrains the point in the two directions orthogonal to its ray,
+    with standard deviation sigma * d / f each. Fisher information of n views is
+    sum_v (f / (sigma d))^2 (I - r_v r_v^T); for rays spread over the sphere E[I - r r^T] = 2/3 I, so per axis
+    sigma_3D = sigma * d / (f * sqrt(2 n / 3)) and the RMS 3D error is
+    sqrt(3) sigma_3D = (3 / sqrt(2)) * sigma * d / (f * sqrt(n)), with n the number of (true) inlier views.
+    Here (sigma = 1, d ~ 3 m, f ~ 1500, n ~ 6-22) that is about 1-2 mm. The maximum-likelihood estimate
+    reaches this bound at small noise; the confidence weights (0.5-1, not matched to the noise) lose a few
+    percent. We assert the RMS error over all points is below 1.5 times the bound averaged over the points,
+    and that >= 95% of outlier detections are rejected and >= 95% of good ones kept.
+    """
+    rng = np.random.default_rng(11)
+    n_view, n_frame, n_kp, sigma = 31, 4, 100, 1.0
+    K, dist, R, t, width = _rig(rng, n_view)
+    points = rng.uniform(-0.6, 0.6, size=(n_frame, n_kp, 3))
+    det = _detect(points, K, dist, R, t)
+    seen = np.zeros((n_frame, n_view, n_kp), dtype=bool)
+    n_seen = rng.integers(8, n_view + 1, size=(n_frame, n_kp))
+    for f in range(n_frame):  # test-data construction only
+        for j in range(n_kp):
+            seen[f, rng.choice(n_view, n_seen[f, j], replace=False), j] = True
+    outlier = seen & (rng.random(seen.shape) < 0.3)
+    det[..., :2] += rng.normal(0, sigma, det[..., :2].shape)
+    angle = rng.uniform(0, 2 * np.pi, outlier.sum())
+    det[outlier, :2] += rng.uniform(30, 300, outlier.sum())[:, None] * np.stack([np.cos(angle), np.sin(angle)], -1)
+    det[..., 2] = np.where(outlier, rng.uniform(0.3, 0.9, seen.shape), rng.uniform(0.5, 1.0, seen.shape))
+    det[~seen] = 0.0
+
+    res = triangulate(det, K, dist, R, t, width, _body(n_kp), TriangulateConfig())
+
+    good = seen & ~outlier
+    n_good = good.sum(axis=1)  # (frame, keypoint)
+    d = np.linalg.norm(points[:, None] - (-np.einsum("vji,vj->vi", R, t))[None, :, None], axis=-1)  # (f, v, j)
+    d_mean = (np.where(good, d, 0).sum(axis=1)) / n_good
+    f_mean = K[:, 0, 0].mean()
+    bound_ms = ((3 / np.sqrt(2)) * sigma * d_mean / (f_mean * np.sqrt(n_good))) ** 2  # (frame, keypoint)
+    err2 = np.sum((res.xyz - points) ** 2, axis=-1)
+    assert np.all(np.isfinite(err2))
+    rms, rms_bound = np.sqrt(err2.mean()), np.sqrt(bound_ms.mean())
+    assert rms < 1.5 * rms_bound, f"RMS 3D error {rms * 1e3:.3f} mm vs bound {rms_bound * 1e3:.3f} mm"
+    rejected = 1.0 - (res.inlier_mask & outlier).sum() / outlier.sum()
+    kept = (res.inlier_mask & good).sum() / good.sum()
+    assert rejected >= 0.95 and kept >= 0.95, (rejected, kept)
+    # Reported statistics are consistent with the data.
+    np.testing.assert_array_equal(res.inlier_views, res.inlier_mask.sum(axis=1))
+    assert np.all(res.reprojection_error < 12.0) and np.median(res.reprojection_error) < 2.5 * sigma
+    assert np.all((res.confidence >= 0.5) & (res.confidence <= 1.0))
+
+
+def test_groups_minimum_views():
+    rng = np.random.default_rng(12)
+    K, dist, R, t, width = _rig(rng, 6)
+    points = rng.uniform(-0.5, 0.5, size=(2, 6, 3))
+    det = _detect(points, K, dist, R, t)
+    group = np.array([0, 0, 1, 1, 2, 2], dtype=np.int8)
+    det[:, 3:, :] = 0.0  # every keypoint seen by 3 views only
+    det[:, 2, 0] = np.nan  # keypoint 0: 2 views
+    cfg = TriangulateConfig(min_views_body=2, min_views_hand=3, min_views_face=4)
+    res = triangulate(det, K, dist, R, t, width, group, cfg)
+    supported = np.array([True, True, True, True, False, False])
+    for f in range(2):
+        np.testing.assert_array_equal(np.isfinite(res.xyz[f]).all(axis=1), supported)
+        np.testing.assert_array_equal(res.inlier_views[f], [2, 3, 3, 3, 0, 0])
+    np.testing.assert_allclose(res.xyz[:, supported], points[:, supported], atol=1e-6)
+    assert np.all(res.confidence[:, ~supported] == 0) and np.all(res.confidence[:, supported] == 1)
+    assert np.all(np.isnan(res.reprojection_error[:, ~supported]))
+    assert not res.inlier_mask[:, :, ~supported].any()
+
+
+def test_nan_inf_and_low_confidence_detections_are_ignored():
+    rng = np.random.default_rng(13)
+    K, dist, R, t, width = _rig(rng, 8)
+    points = rng.uniform(-0.5, 0.5, size=(3, 10, 3))
+    det = _detect(points, K, dist, R, t)
+    det[..., :2] += rng.normal(0, 0.5, det[..., :2].shape)
+    det[..., 2] = rng.uniform(0.3, 1.0, det.shape[:-1])
+    bad = det.copy()
+    bad[0, 0, :, 0] = np.nan
+    bad[0, 1, :, 1] = np.inf
+    bad[1, 2, :, 2] = np.nan
+    bad[1, 3, :, 2] = -np.inf
+    bad[2, 4, :, :2] = 1e300  # finite but absurd: undistortion overflows
+    bad[2, 5, :, 2] = 0.05  # below min_confidence
+    bad[2, 5, :, :2] = 5.0  # ... and wrong
+    dropped = det.copy()
+    dropped[0, :2, :, 2] = 0
+    dropped[1, 2:4, :, 2] = 0
+    dropped[2, 4:6, :, 2] = 0
+    cfg = TriangulateConfig()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        res = triangulate(bad, K, dist, R, t, width, _body(10), cfg)
+    ref = triangulate(dropped, K, dist, R, t, width, _body(10), cfg)
+    np.testing.assert_allclose(res.xyz, ref.xyz, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(res.inlier_mask, ref.inlier_mask)
+    assert not res.inlier_mask[0, :2].any() and not res.inlier_mask[2, 4:6].any()
+    np.testing.assert_allclose(res.xyz, points, atol=5e-3)
+
+
+def test_all_missing_frames_give_nan_without_warnings():
+    rng = np.random.default_rng(14)
+    K, dist, R, t, width = _rig(rng, 5)
+    det = np.full((4, 5, 137, 3), np.nan)
+    det[1] = 0.0
+    det[2, :, :, 2] = 1.0  # confident but NaN positions
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        res = triangulate(det, K, dist, R, t, width, _body(137), TriangulateConfig())
+    assert np.isnan(res.xyz).all() and np.isnan(res.reprojection_error).all()
+    assert not res.confidence.any() and not res.inlier_views.any() and not res.inlier_mask.any()
+
+
+def test_output_contract_and_blocking(monkeypatch):
+    """dtypes and shapes; results independent of how frames are split into blocks."""
+    rng = np.random.default_rng(15)
+    K, dist, R, t, width = _rig(rng, 7)
+    n_frame, n_kp = 5, 9
+    points = rng.uniform(-0.5, 0.5, size=(n_frame, n_kp, 3))
+    det = _detect(points, K, dist, R, t).astype(np.float32)
+    det[..., :2] += rng.normal(0, 1.0, det[..., :2].shape).astype(np.float32)
+    det[:, 0, :, :2] += 80.0  # one outlier view
+    group = np.array([0, 0, 0, 1, 1, 1, 2, 2, 2], dtype=np.int8)
+    res = triangulate(det, K, dist, R, t, width, group, TriangulateConfig())
+    assert isinstance(res, Triangulation)
+    for name, shape, dtype in [
+        ("xyz", (n_frame, n_kp, 3), np.float64),
+        ("confidence", (n_frame, n_kp), np.float32),
+        ("inlier_views", (n_frame, n_kp), np.int16),
+        ("reprojection_error", (n_frame, n_kp), np.float32),
+        ("inlier_mask", (n_frame, 7, n_kp), np.bool_),
+    ]:
+        value = getattr(res, name)
+        assert value.shape == shape and value.dtype == dtype, (name, value.shape, value.dtype)
+    assert not res.inlier_mask[:, 0].any() and res.inlier_mask[:, 1:].all()
+    monkeypatch.setattr(triangulation_module, "_BLOCK_ELEMENTS", 1)  # one frame per block
+    res_blocks = triangulate(det, K, dist, R, t, width, group, TriangulateConfig())
+    for name in ("xyz", "confidence", "inlier_views", "reprojection_error", "inlier_mask"):
+        np.testing.assert_array_equal(getattr(res_blocks, name), getattr(res, name))
+    empty = triangulate(det[:0], K, dist, R, t, width, group, TriangulateConfig())
+    assert empty.xyz.shape == (0, n_kp, 3) and empty.inlier_mask.shape == (0, 7, n_kp)
+
+
+def test_input_errors_name_the_argument():
+    rng = np.random.default_rng(16)
+    K, dist, R, t, width = _rig(rng, 3)
+    det = np.zeros((2, 3, 4, 3))
+    group = _body(4)
+    cfg = TriangulateConfig()
+    with pytest.raises(ValueError, match=r"detections: expected shape \(frame, view, keypoint, 3\) with view = 3"):
+        triangulate(np.zeros((2, 4, 4, 3)), K, dist, R, t, width, group, cfg)
+    with pytest.raises(ValueError, match=r"image_width: expected shape \(view,\) = \(3,\), got \(2,\)"):
+        triangulate(det, K, dist, R, t, width[:2], group, cfg)
+    with pytest.raises(ValueError, match=r"keypoint_group: expected shape \(keypoint,\) = \(4,\), got \(5,\)"):
+        triangulate(det, K, dist, R, t, width, _body(5), cfg)
+    with pytest.raises(ValueError, match=r"keypoint_group: values must be 0 \(body\).*got \[7\]"):
+        triangulate(det, K, dist, R, t, width, np.array([0, 1, 2, 7], dtype=np.int8), cfg)
+    with pytest.raises(ValueError, match=r"R: expected shape \(view, 3, 3\)"):
+        triangulate(det, K, dist, R[:2], t, width, group, cfg)
+    with pytest.raises(TypeError, match="config: expected TriangulateConfig"):
+        triangulate(det, K, dist, R, t, width, group, {"min_confidence": 0.1})

@@ -1,0 +1,100 @@
+"""Property tests of tasks.rotations: validity, round trips, derivatives, tiny/huge angles, dtypes, batch shapes."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+from totalcapture.tasks.geometry.rotations import (
+    euler_xyz_to_rotmat,
+    euler_xyz_to_rotmat_derivative,
+    rotmat_to_rotvec,
+    rotvec_to_rotmat,
+    rotvec_to_rotmat_derivative,
+)
+
+RNG = np.random.default_rng(0)
+
+
+def _random_rotvecs(shape, max_angle=np.pi):
+    axis = RNG.normal(size=(*shape, 3))
+    axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
+    return axis * RNG.uniform(0, max_angle, size=(*shape, 1))
+
+
+@pytest.mark.parametrize("shape", [(), (5,), (2, 3, 4)])
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_rotvec_to_rotmat_is_rotation_and_matches_scipy(shape, dtype):
+    r = _random_rotvecs(shape).astype(dtype)
+    rot = rotvec_to_rotmat(r)
+    assert rot.shape == (*shape, 3, 3) and rot.dtype == dtype
+    tol = 1e-5 if dtype == np.float32 else 1e-12
+    np.testing.assert_allclose(rot @ np.swapaxes(rot, -1, -2), np.broadcast_to(np.eye(3), rot.shape), atol=tol)
+    np.testing.assert_allclose(np.linalg.det(rot), 1.0, atol=tol)
+    ref = Rotation.from_rotvec(r.reshape(-1, 3).astype(np.float64)).as_matrix().reshape(rot.shape)
+    np.testing.assert_allclose(rot, ref, atol=tol)
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-12, 1e-6, 0.049, 0.051, 1.0, 3.0, np.pi - 1e-9])
+def test_rotvec_round_trip(angle):
+    axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    r = axis * angle
+    back = rotmat_to_rotvec(rotvec_to_rotmat(r))
+    if angle > np.pi - 1e-6:  # r and -r are the same rotation at pi
+        back = back if back @ r > 0 else -back
+    np.testing.assert_allclose(back, r, atol=1e-9)
+
+
+def test_rotmat_to_rotvec_batch_matches_scipy():
+    r = _random_rotvecs((4, 50))
+    rot = Rotation.from_rotvec(r.reshape(-1, 3)).as_matrix().reshape(4, 50, 3, 3)
+    np.testing.assert_allclose(rotmat_to_rotvec(rot), r, atol=1e-10)
+
+
+def test_huge_angles_are_periodic():
+    axis = np.array([0.0, 0.0, 1.0])
+    np.testing.assert_allclose(rotvec_to_rotmat(axis * (0.3 + 4 * np.pi)), rotvec_to_rotmat(axis * 0.3), atol=1e-12)
+
+
+def _central_difference(fun, x, h=1e-6):
+    out = []
+    for c in range(3):
+        e = np.zeros(3)
+        e[c] = h
+        out.append((fun(x + e) - fun(x - e)) / (2 * h))
+    return np.stack(out, axis=-3)
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-9, 1e-4, 0.04, 0.06, 0.7, 2.5, 3.1])
+def test_rotvec_derivative_matches_finite_differences(angle):
+    axis = np.array([0.6, 0.0, -0.8])
+    r = axis * angle + (RNG.normal(size=3) * 1e-3 if angle > 0.01 else 0.0)
+    rot, d = rotvec_to_rotmat_derivative(r)
+    np.testing.assert_allclose(rot, rotvec_to_rotmat(r), atol=1e-15)
+    np.testing.assert_allclose(d, _central_difference(rotvec_to_rotmat, r), atol=1e-8)
+
+
+def test_rotvec_derivative_at_zero_is_the_generators():
+    _, d = rotvec_to_rotmat_derivative(np.zeros(3))
+    gen = np.array([[[0, 0, 0], [0, 0, -1], [0, 1, 0]], [[0, 0, 1], [0, 0, 0], [-1, 0, 0]],
+                    [[0, -1, 0], [1, 0, 0], [0, 0, 0]]], dtype=float)
+    np.testing.assert_allclose(d, gen, atol=1e-15)
+
+
+@pytest.mark.parametrize("shape", [(), (7,), (2, 3)])
+def test_euler_xyz_matches_scipy_and_derivative(shape):
+    e = RNG.uniform(-np.pi, np.pi, size=(*shape, 3))
+    rot = euler_xyz_to_rotmat(e)
+    ref = Rotation.from_euler("XYZ", e.reshape(-1, 3)).as_matrix().reshape(rot.shape)
+    np.testing.assert_allclose(rot, ref, atol=1e-12)
+    rot2, d = euler_xyz_to_rotmat_derivative(e)
+    np.testing.assert_allclose(rot2, rot, atol=1e-15)
+    flat = e.reshape(-1, 3)
+    dflat = d.reshape(-1, 3, 3, 3)
+    for n in range(flat.shape[0]):
+        np.testing.assert_allclose(dflat[n], _central_difference(euler_xyz_to_rotmat, flat[n]), atol=1e-8)
+
+
+def test_bad_shapes_raise():
+    with pytest.raises(ValueError, match=r"rotvec: shape \(4,\), expected \(\.\.\., 3\)"):
+        rotvec_to_rotmat(np.zeros(4))
+    with pytest.raises(ValueError, match="rotmat: shape"):
+        rotmat_to_rotvec(np.zeros((3, 4)))
