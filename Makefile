@@ -26,7 +26,8 @@ test: $(STAMP)
 	if [ $$rc -eq 5 ]; then echo "pytest collected no tests: that is a failure"; exit 1; fi; exit $$rc
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check schemas tasks pipeline tests benchmarks
+	$(VENV)/bin/ruff check schemas tasks pipeline tests benchmarks __init__.py
+	$(VENV)/bin/ruff format --check schemas tasks pipeline tests benchmarks __init__.py
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_triangulation.py

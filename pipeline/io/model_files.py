@@ -204,8 +204,8 @@ SMPL_JOINT_NAMES = (
     "left_hand", "right_hand",
 )  # fmt: skip
 _SMPLH_FINGERS = tuple(f"{f}{k}" for f in ("index", "middle", "pinky", "ring", "thumb") for k in (1, 2, 3))
-SMPLH_JOINT_NAMES = SMPL_JOINT_NAMES[:22] + tuple(f"left_{n}" for n in _SMPLH_FINGERS) + tuple(
-    f"right_{n}" for n in _SMPLH_FINGERS
+SMPLH_JOINT_NAMES = (
+    SMPL_JOINT_NAMES[:22] + tuple(f"left_{n}" for n in _SMPLH_FINGERS) + tuple(f"right_{n}" for n in _SMPLH_FINGERS)
 )
 MANO_JOINT_NAMES = ("wrist",) + _SMPLH_FINGERS
 FLAME_JOINT_NAMES = ("global", "neck", "jaw", "left_eye", "right_eye")

@@ -74,8 +74,10 @@ def test_rotvec_derivative_matches_finite_differences(angle):
 
 def test_rotvec_derivative_at_zero_is_the_generators():
     _, d = rotvec_to_rotmat_derivative(np.zeros(3))
-    gen = np.array([[[0, 0, 0], [0, 0, -1], [0, 1, 0]], [[0, 0, 1], [0, 0, 0], [-1, 0, 0]],
-                    [[0, -1, 0], [1, 0, 0], [0, 0, 0]]], dtype=float)
+    gen = np.array(
+        [[[0, 0, 0], [0, 0, -1], [0, 1, 0]], [[0, 0, 1], [0, 0, 0], [-1, 0, 0]], [[0, -1, 0], [1, 0, 0], [0, 0, 0]]],
+        dtype=float,
+    )
     np.testing.assert_allclose(d, gen, atol=1e-15)
 
 

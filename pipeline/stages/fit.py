@@ -1,0 +1,155 @@
+"""The fit stages' adapters (paper §4: torso, keypoints, ICP passes)."""
+
+from __future__ import annotations
+
+import functools
+import logging
+
+import numpy as np
+from totalcapture.pipeline.engine.errors import FrameError
+from totalcapture.pipeline.engine.graph import RunContext
+from totalcapture.pipeline.engine.store import Instance
+from totalcapture.schemas.config import (
+    FitIcpConfig,
+    FitKeypointsConfig,
+    FitTorsoConfig,
+)
+from totalcapture.schemas.keypoints import TOTAL_137
+
+log = logging.getLogger(__name__)
+
+
+# ------------------------------------------------------------------------------------------------ fitting
+@functools.lru_cache(maxsize=8)
+def fit_model(name: str, max_icp_vertices: int):
+    """The model to fit, prepared once per process (`tasks.fitting.FitModel`)."""
+    from totalcapture.pipeline.io.models import get_model
+    from totalcapture.tasks.capture.fitting import FitModel
+
+    model, fm = get_model(name)
+    icp_mask = fm.icp_mask if fm is not None else None
+    seam = fm.seam_map() if fm is not None else None
+    return FitModel.build(model, TOTAL_137.names, TOTAL_137.group, icp_mask, seam, max_icp_vertices)
+
+
+def _weights(config):
+    from totalcapture.tasks.capture.fitting import Weights
+
+    return Weights(**config.weights.model_dump())
+
+
+def _settings(config):
+    from totalcapture.tasks.capture.solver import LMSettings
+
+    return LMSettings(max_iterations=config.max_iterations, ftol=config.ftol)
+
+
+def _fit_outputs(results) -> dict[str, np.ndarray]:
+    return {
+        "params": np.stack([r.params for r in results]),
+        "vertices": np.stack([r.verts for r in results]).astype(np.float32),
+        "keypoints": np.stack([r.keypoints for r in results]).astype(np.float32),
+        "costs": np.stack([r.costs for r in results]).astype(np.float32),
+        "iterations": np.asarray([r.iterations for r in results], np.int16),
+        "icp_matches": np.asarray([r.icp_matches for r in results], np.int32),
+    }
+
+
+def _check_targets(keypoints3d: np.ndarray) -> None:
+    if not np.isfinite(keypoints3d[..., :3]).any():
+        raise FrameError("no triangulated keypoint in this frame")
+
+
+def fit_torso_frame(keypoints3d: np.ndarray, config: FitTorsoConfig) -> dict[str, np.ndarray]:
+    """Phase 1: global rotation and translation to the shoulders and hips (closed-form start, then LM).
+
+    keypoints3d: (person, keypoint, xyzc) metres. Outputs per person: params (param,) float64, vertices
+    (vertex, xyz), keypoints (keypoint, xyz) in TOTAL_137 order, costs (term,), iterations, icp_matches.
+    """
+    from totalcapture.tasks.capture.fitting import FitError, fit_frame
+
+    fm = fit_model(config.model, 1)
+    _check_targets(keypoints3d)
+    try:
+        res = [fit_frame(fm, kp, TOTAL_137.names, None, _weights(config), _settings(config),
+                         free_blocks=("translation", "global_rotation"), torso_only=True, irls_rounds=1)
+               for kp in keypoints3d]  # fmt: skip
+    except FitError as exc:
+        raise FrameError(str(exc)) from exc
+    return _fit_outputs(res)
+
+
+def fit_keypoints_frame(keypoints3d: np.ndarray, params: np.ndarray, config: FitKeypointsConfig):
+    """Phase 2: all keypoints, all parameters, weak priors, from the torso fit (`params` (person, param))."""
+    from totalcapture.tasks.capture.fitting import fit_frame
+
+    fm = fit_model(config.model, 1)
+    res = [fit_frame(fm, kp, TOTAL_137.names, x0, _weights(config), _settings(config), irls_rounds=config.robust_rounds)
+           for kp, x0 in zip(keypoints3d, params)]  # fmt: skip
+    return _fit_outputs(res)
+
+
+def fit_icp_frame(keypoints3d: np.ndarray, params: np.ndarray, points: np.ndarray, normals: np.ndarray,
+                  count: np.ndarray, config: FitIcpConfig):  # fmt: skip
+    """Phase 3: keypoints + point-to-plane ICP (new correspondences per solve) + seams + priors.
+
+    points, normals: (point, xyz) metres padded with NaN; count () valid points. Without a usable cloud (count below
+    `min_matches`) the frame is fitted without the ICP term (icp_matches = 0 records it).
+    """
+    from totalcapture.tasks.capture.fitting import fit_frame
+
+    fm = fit_model(config.model, config.max_vertices)
+    n = int(count)
+    cloud = (points[:n].astype(np.float64), normals[:n].astype(np.float64)) if n >= config.min_matches else None
+    if cloud is None and n > 0:
+        log.warning(
+            "fit_icp: only %d cloud points (< min_matches %d): fitting without the ICP term", n, config.min_matches
+        )
+    res = []
+    for kp, x0 in zip(keypoints3d, params):
+        r = fit_frame(fm, kp, TOTAL_137.names, x0, _weights(config), _settings(config), irls_rounds=1, cloud=cloud,
+                      icp_max_distance=config.max_distance, icp_max_normal_angle_deg=config.max_normal_angle_deg)  # fmt: skip
+        res.append(r)
+    return _fit_outputs(res)
+
+
+def _fit_sizes(ctx: RunContext, config) -> dict[str, int]:
+    fm = fit_model(config.model, 1)
+    return {"param": fm.model.num_params, "vertex": fm.model.num_verts_out, "keypoint": len(TOTAL_137), "term": 4}
+
+
+def summarize_fit(inst: Instance, done: np.ndarray) -> dict[str, float]:
+    """Mean final cost per term and iterations over finished frames; keypoint residual to the targets is in
+    `totalcapture evaluate`."""
+    if not done.any():
+        return {"frames": 0}
+    from totalcapture.tasks.capture.fitting import TERMS
+
+    costs = inst.read_all("costs")[done][:, 0]
+    out = {"frames": int(done.sum())}
+    out.update({f"cost_{t}": float(costs[:, i].mean()) for i, t in enumerate(TERMS)})
+    out["iterations"] = float(inst.read_all("iterations")[done].mean())
+    matches = inst.read_all("icp_matches")[done]
+    if matches.any():
+        out["icp_matches"] = float(matches.mean())
+    return out
+
+
+FIT_OUTPUTS = ("params", "vertices", "keypoints", "costs", "iterations", "icp_matches")
+
+
+@functools.cache
+def _models_fingerprint() -> str:
+    """Short hash of the bundled model files: rebuilt assets give fit stages new cache keys."""
+    import hashlib
+
+    from totalcapture.pipeline.io.models import ASSETS
+
+    digest = hashlib.sha256()
+    for path in sorted(ASSETS.glob("anny_*.npz")):
+        digest.update(path.name.encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()[:12]
+
+
+FIT_VERSION = f"1+models.{_models_fingerprint()}"

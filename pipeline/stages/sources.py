@@ -1,0 +1,67 @@
+"""Source stages: they read the sequence on disk (OpenPose detections, point clouds)."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+from totalcapture.pipeline.engine.errors import FrameError
+from totalcapture.pipeline.engine.graph import RunContext
+from totalcapture.pipeline.io.panoptic import pointcloud_path, read_frame_detections, read_pointcloud
+from totalcapture.schemas.config import (
+    IngestConfig,
+    PointcloudConfig,
+)
+from totalcapture.schemas.keypoints import TOTAL_137
+from totalcapture.schemas.sequence import SequenceManifest
+
+log = logging.getLogger(__name__)
+
+
+# ------------------------------------------------------------------------------------------------ ingest
+def ingest_frame(manifest: SequenceManifest, frame: int, config: IngestConfig) -> dict[str, np.ndarray]:
+    """Read one frame's OpenPose detections for the fitting cameras.
+
+    Returns detections2d (person=1, view, keypoint=137, xyc) float32 pixels (NaN, NaN, 0 = missing) and
+    people_count (view,) int16 (-1 = no file).
+    """
+    det, people = read_frame_detections(manifest, frame, manifest.rig.fit_cameras, config.require_all_views)
+    return {"detections2d": det[None], "people_count": people}
+
+
+def _ingest_sizes(ctx: RunContext, config) -> dict[str, int]:
+    return {"view": len(ctx.manifest.rig.fit_cameras), "keypoint": len(TOTAL_137)}
+
+
+# ------------------------------------------------------------------------------------------------ pointcloud
+def pointcloud_frame(manifest: SequenceManifest, frame: int, config: PointcloudConfig) -> dict[str, np.ndarray]:
+    """Read, check (units), downsample and give normals to one frame's point cloud.
+
+    Returns points (point, xyz) and normals (point, xyz) float32 padded with NaN to `max_points`, metres, world
+    frame, and count () int32. A bad cloud fails the frame or, with `on_bad_cloud: empty`, stores count 0 (ICP
+    is then skipped for the frame) and logs why.
+    """
+    from totalcapture.tasks.capture.pointcloud import CloudError, prepare_cloud
+
+    pts_out = np.full((config.max_points, 3), np.nan, dtype=np.float32)
+    nrm_out = pts_out.copy()
+    path = pointcloud_path(manifest.root, frame)
+    if not manifest.modalities.ptclouds:  # the sequence has no clouds at all: nothing to warn about per frame
+        return {"points": pts_out, "normals": nrm_out, "count": np.asarray(0, np.int32)}
+    try:
+        pts, nrm = read_pointcloud(path, manifest.unit_scale)
+        pts, nrm = prepare_cloud(pts, nrm, config.voxel_size, config.max_points, config.normal_radius,
+                                 config.min_extent, config.max_extent)  # fmt: skip
+    except (FrameError, CloudError) as exc:
+        message = str(exc) if str(path) in str(exc) else f"{path}: {exc}"
+        if config.on_bad_cloud == "fail":
+            raise FrameError(message) from exc
+        log.warning("frame %d: %s; stored an empty cloud, ICP will skip this frame", frame, message)
+        return {"points": pts_out, "normals": nrm_out, "count": np.asarray(0, np.int32)}
+    pts_out[: len(pts)] = pts
+    nrm_out[: len(nrm)] = nrm
+    return {"points": pts_out, "normals": nrm_out, "count": np.asarray(len(pts), np.int32)}
+
+
+def _pointcloud_sizes(ctx: RunContext, config: PointcloudConfig) -> dict[str, int]:
+    return {"point": config.max_points}

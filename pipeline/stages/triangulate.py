@@ -1,0 +1,66 @@
+"""The triangulation stage adapter."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+from totalcapture.pipeline.engine.graph import RunContext
+from totalcapture.pipeline.engine.store import Instance
+from totalcapture.schemas.config import (
+    TriangulateConfig,
+)
+from totalcapture.schemas.keypoints import TOTAL_137
+
+log = logging.getLogger(__name__)
+
+
+# ------------------------------------------------------------------------------------------------ triangulate
+def triangulate_frame(detections2d: np.ndarray, cameras: dict, config: TriangulateConfig) -> dict[str, np.ndarray]:
+    """Triangulate one frame.
+
+    Args:
+        detections2d: (person, view, keypoint, xyc) float32 pixels.
+        cameras: stacked fitting-camera arrays K (view,3,3), dist (view,5), R (view,3,3), t (view,3) metres,
+            size (view,2) pixels.
+    Returns keypoints3d (person, keypoint, xyzc) float32 metres + confidence, inlier_views (person, keypoint)
+    int16, reprojection_error (person, keypoint) float32 pixels.
+    """
+    from totalcapture.tasks.capture.triangulation import triangulate
+
+    res = triangulate(
+        detections2d.astype(np.float64),  # persons play the role of the frame axis
+        cameras["K"],
+        cameras["dist"],
+        cameras["R"],
+        cameras["t"],
+        cameras["size"][:, 0].astype(np.float64),
+        TOTAL_137.group,
+        config,
+    )
+    xyzc = np.concatenate([res.xyz, res.confidence[..., None]], axis=-1)
+    return {
+        "keypoints3d": xyzc.astype(np.float32),
+        "inlier_views": res.inlier_views.astype(np.int16),
+        "reprojection_error": res.reprojection_error.astype(np.float32),
+    }
+
+
+def _triangulate_sizes(ctx: RunContext, config) -> dict[str, int]:
+    return {"keypoint": len(TOTAL_137)}
+
+
+def summarize_triangulation(inst: Instance, done: np.ndarray) -> dict[str, float]:
+    """Fraction of keypoints triangulated, mean reprojection error (px), mean inlier views, over finished frames."""
+    if not done.any():
+        return {"frames": 0}
+    kp = inst.read_all("keypoints3d")[done]
+    ok = np.isfinite(kp[..., 0])
+    err = inst.read_all("reprojection_error")[done]
+    views = inst.read_all("inlier_views")[done]
+    out = {"frames": int(done.sum()), "triangulated": float(ok.mean())}
+    for name, sl in TOTAL_137.slices.items():
+        out[f"triangulated_{name}"] = float(ok[..., sl].mean())
+    out["reproj_err_px"] = float(np.nanmean(err[ok])) if ok.any() else float("nan")
+    out["inlier_views"] = float(views[ok].mean()) if ok.any() else 0.0
+    return out
