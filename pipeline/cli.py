@@ -56,7 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("run", help="run the pipeline on a sequence (resumes; reuses cached stages)")
-    p.add_argument("seq", help="sequence directory (Panoptic layout)")
+    p.add_argument(
+        "seq", help="sequence directory (Panoptic layout), or a dataset file DATASET.yaml (sequences: [...])"
+    )
     p.add_argument("--work", required=True, help="work directory (or fsspec URL) holding store.zarr")
     p.add_argument("--until", help="stop after this stage (and what it needs)")
     _add_run_options(p)
@@ -65,9 +67,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("work")
 
     p = sub.add_parser("sweep", help="run several values of one parameter, reusing cached upstream stages")
-    p.add_argument("seq")
+    p.add_argument("seq", help="sequence directory or dataset file")
     p.add_argument("--work", required=True)
     p.add_argument("--set", dest="set_", required=True, metavar="STAGE.PARAM=V1,V2,...")
+    p.add_argument("--until", help="stop after this stage (default: the last stage the swept section configures)")
     _add_run_options(p)
 
     p = sub.add_parser("config", help="print, validate or describe the pipeline config")
@@ -81,13 +84,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stage", required=True, help="stage name; fit_icp = its last pass, fit_icp:1 = the first")
     p.add_argument("--key", help="instance key (default: the most recently run instance)")
     p.add_argument("--format", dest="mesh_format", default="ply", choices=("ply", "obj"), help="mesh format")
-    p.add_argument("--out", help="output directory (default: WORK/results/<stage>)")
+    p.add_argument("--out", help="output directory (default: WORK/results/<stage>, or WORK/results/<seq>/<stage>)")
+    p.add_argument("--sequence", help="which sequence of a dataset run (the name `status` lists)")
 
     p = sub.add_parser("evaluate", help="accuracy of every stage against a simulated sequence's ground truth")
     p.add_argument("work")
     p.add_argument("--gt", required=True, help="the sequence's gt/ folder (written by `totalcapture simulate`)")
     p.add_argument("--surface-every", type=int, default=1, help="evaluate surfaces on every n-th frame")
     p.add_argument("--report", help="directory for evaluation.json and plots (default: WORK/report)")
+    p.add_argument("--sequence", help="which sequence of a dataset run (the name `status` lists)")
 
     p = sub.add_parser("check", help="scan a sequence directory and report what was found")
     p.add_argument("seq")
@@ -153,7 +158,7 @@ def _dispatch(args) -> int:
     if args.command == "sweep":
         table, results = runner.run_sweep(
             args.seq, args.work, args.set_, _load_config(args.config, args.model), scheduler=args.scheduler,
-            workers=args.workers, frames=args.frames, progress=not args.no_progress,
+            workers=args.workers, frames=args.frames, progress=not args.no_progress, until=args.until,
         )  # fmt: skip
         print(table)
         return EXIT_OK if all(r.ok for r in results) else EXIT_FAILED_FRAMES
@@ -169,13 +174,15 @@ def _dispatch(args) -> int:
             print(f"{args.validate}: valid")
         return EXIT_OK
     if args.command == "export":
-        for kind, path in runner.export_stage(args.work, args.stage, args.out, args.key, args.mesh_format).items():
+        for kind, path in runner.export_stage(
+            args.work, args.stage, args.out, args.key, args.mesh_format, args.sequence
+        ).items():
             print(f"wrote {kind}: {path}")
         return EXIT_OK
     if args.command == "evaluate":
         from totalcapture.pipeline.report.evaluate import evaluate, format_table, write_report
 
-        results = evaluate(args.work, args.gt, surface_every=args.surface_every)
+        results = evaluate(args.work, args.gt, surface_every=args.surface_every, sequence=args.sequence)
         print(format_table(results))
         for path in write_report(results, args.report or Path(args.work) / "report"):
             print(f"wrote {path}")

@@ -9,7 +9,11 @@ import yaml
 from pydantic import Field, ValidationError, model_validator
 from totalcapture.schemas.base import StrictModel
 
-DIM_NAMES = ("frame", "person", "view", "keypoint", "joint", "vertex", "point", "param", "term", "group")
+DIM_NAMES = (
+    "frame", "person", "view", "keypoint", "joint", "vertex", "point", "param", "term", "group",
+    "component", "sequence", "subject", "task",
+)  # fmt: skip
+"""Named dims; `frame` leads every per-frame stage's arrays (the chunk axis); reductions use the others."""
 TRAILING_DIMS = {"xyz": 3, "uv": 2, "xyc": 3, "xyzc": 4}
 
 
@@ -17,7 +21,7 @@ class ArrayDecl(StrictModel):
     """One zarr array a stage writes."""
 
     dims: tuple[str, ...] = Field(min_length=1)
-    """Named dims; the first is always `frame` (the chunk axis)."""
+    """Named dims: a per-frame stage's arrays start with `frame` (the chunk axis); a reduction's have no frame axis."""
     dtype: Literal["float32", "float64", "int8", "int16", "int32", "int64", "uint8", "bool"]
     chunks: tuple[int, ...]
     """Chunk length per dim; -1 = the whole dim."""
@@ -26,8 +30,8 @@ class ArrayDecl(StrictModel):
 
     @model_validator(mode="after")
     def _check(self) -> ArrayDecl:
-        if self.dims[0] != "frame":
-            raise ValueError(f"first dim must be 'frame' (the chunk axis), got {self.dims}")
+        if "frame" in self.dims[1:]:
+            raise ValueError(f"'frame' can only be the first dim (the chunk axis), got {self.dims}")
         if len(self.chunks) != len(self.dims):
             raise ValueError(f"chunks {self.chunks} must have one entry per dim {self.dims}")
         for d in self.dims:

@@ -1,25 +1,38 @@
 """Stage declarations turned into a dask graph; the "run only what is missing" rule lives here, once.
 
-A `Stage` is data: name, kind (per-frame or reduction), the task function, its named inputs bound to upstream
-artifacts (`"stage.artifact"`, optionally read over a stencil of frame offsets) or to run context values
-(`"context.<name>"`), its outputs, its config section and code version. `plan()` checks the wiring and resolves
-cache keys; `execute()` schedules one dask task per unfinished frame (or one per reduction).
+A `Stage` is data: name, kind, the task function, its named inputs bound to upstream artifacts (`"stage.artifact"`)
+or to run context values (`"context.<name>"`), its outputs, its config section and code version. Kinds:
+
+- `frame`: one task per frame. An input from another per-frame stage is read at frame offsets (`offsets=(-1, 0, 1)`
+  is a t-1, t, t+1 stencil; frames outside the sequence arrive as None); an input from a reduction is *broadcast*
+  (the same value for every frame).
+- `reduction`: one task per sequence (`over="frames"`) or per dataset (`over="dataset"`), writing arrays with dims
+  of its own (no frame axis). A per-frame input arrives as `FrameSeries` (values over all frames + done mask); in a
+  dataset reduction, every input is a dict sequence name -> value.
+
+`plan()` checks the wiring and resolves cache keys per (stage, sequence) instance, then the frames each instance must
+provide (the requested frames plus the halo its stencil readers need, clamped at the sequence ends; every frame for
+a reduction's inputs) and which of them are out of date. A frame is up to date when it is done and its stored
+*stamp* equals what it would be computed from now: the stamps of the upstream frames it reads, or the fingerprint
+of the files a source stage reads. An edited input file therefore reruns exactly that frame and what depends on it.
 """
 
 from __future__ import annotations
 
+import hashlib
 import inspect
 import json
 import logging
+import os
 import time
 import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from pathlib import Path
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 from pydantic import BaseModel
-from threadpoolctl import threadpool_limits
 from totalcapture.pipeline.engine.errors import FrameError, StoreError
 from totalcapture.pipeline.engine.store import DONE, FAILED, MISSING, ArraySpec, ArtifactStore, Instance, instance_key
 from totalcapture.schemas.config import PipelineConfig
@@ -28,16 +41,17 @@ from totalcapture.schemas.sequence import SequenceManifest
 
 log = logging.getLogger(__name__)
 SKIPPED = 3  # status reported (never stored) for frames whose upstream failed
+EDGE = "edge"  # stamp of a stencil neighbour outside the sequence
+CONTEXT_INPUTS = ("manifest", "frame", "cameras")
 
 
 @dataclass(frozen=True)
 class Input:
-    """A task argument bound to an upstream artifact, read at frame offsets (a stencil) or over all frames."""
+    """A task argument bound to an upstream artifact ('stage.artifact') or a context value ('context.<name>')."""
 
     source: str
-    """'stage.artifact' or 'context.<name>'."""
     offsets: tuple[int, ...] = (0,)
-    """Frame offsets read for a per-frame stage: (0,) = the same frame; (-1, 0, 1) = a 3-frame stencil."""
+    """Frame offsets read from a per-frame upstream: (0,) = the same frame; (-1, 0, 1) = a 3-frame stencil."""
 
     @property
     def stage(self) -> str:
@@ -46,6 +60,17 @@ class Input:
     @property
     def artifact(self) -> str:
         return self.source.split(".", 1)[1]
+
+
+class FrameSeries(NamedTuple):
+    """A per-frame artifact as a reduction sees it."""
+
+    values: np.ndarray
+    """(frame, ...) every frame of the sequence (unfinished frames hold the fill value)."""
+    done: np.ndarray
+    """(frame,) bool, frames that finished."""
+    frames: tuple[int, ...]
+    """frame numbers."""
 
 
 @dataclass(frozen=True)
@@ -58,20 +83,33 @@ class Stage:
     outputs: tuple[str, ...]
     config_section: str
     version: str
-    dim_sizes: Callable[[RunContext, BaseModel], dict[str, int]]
-    """(context, the stage's config) -> sizes of the dims its outputs use."""
+    dim_sizes: Callable[[Any, BaseModel], dict[str, int]]
+    """(context, the stage's config) -> sizes of the dims its outputs use (context: `RunContext`, or
+    `DatasetContext` for a dataset reduction)."""
     kind: Literal["frame", "reduction"] = "frame"
+    over: Literal["frames", "dataset"] = "frames"
+    """What a reduction reduces: the frames of one sequence, or every sequence of the dataset."""
     summarize: Callable[[Instance, np.ndarray], dict[str, float]] | None = None
     """(instance, done-mask over frames) -> summary metrics, shown by `sweep` and `run`."""
+    files: Callable[[SequenceManifest, int, BaseModel], list[Path]] | None = None
+    """(manifest, frame, config) -> the input files a frame reads; their fingerprint is part of the frame's stamp."""
+    keypoints_artifact: str | None = None
+    """The output holding 3D keypoints in the TOTAL_137 layout, if any (exported, evaluated)."""
+    key_extra: Callable[[BaseModel], str] | None = None
+    """(config) -> extra text for the cache key, evaluated when planning (e.g. a fingerprint of model files)."""
     description: str = ""
 
     def upstream_stages(self) -> list[str]:
         return sorted({i.stage for i in self.inputs.values() if i.stage != "context"})
 
+    @property
+    def per_dataset(self) -> bool:
+        return self.kind == "reduction" and self.over == "dataset"
+
 
 @dataclass(frozen=True)
 class RunContext:
-    """What every task may read besides artifacts: the sequence manifest and the store location."""
+    """What every task of one sequence may read besides artifacts: the sequence manifest and the store location."""
 
     manifest: SequenceManifest
     store_location: str
@@ -83,30 +121,72 @@ class RunContext:
             return frame
         if name == "cameras":
             return self.manifest.rig.arrays(self.manifest.rig.fit_cameras)
-        raise KeyError(f"unknown context input {name!r} (known: manifest, frame, cameras)")
+        raise KeyError(f"unknown context input {name!r} (known: {', '.join(CONTEXT_INPUTS)})")
 
 
 @dataclass(frozen=True)
-class PlannedStage:
+class DatasetContext:
+    """The context of a dataset-wide reduction: every sequence of the run."""
+
+    manifests: tuple[SequenceManifest, ...]
+    store_location: str
+
+
+@dataclass(frozen=True)
+class PlannedInstance:
+    """One stage instance: a stage applied to one sequence (or to the dataset, for a dataset reduction)."""
+
     stage: Stage
+    sequence: str | None
+    """Sequence name; None for a dataset reduction."""
     key: str
     config: BaseModel
-    upstream: dict[str, str]
+    upstream: dict[str, Any]
+    """Input stage -> its instance key (a dataset reduction: sequence -> key per input stage)."""
     arrays: tuple[ArraySpec, ...]
+    context: RunContext | DatasetContext
+
+    @property
+    def name(self) -> str:
+        return self.stage.name
+
+    @property
+    def frames(self) -> tuple[int, ...] | None:
+        """All frame numbers of the instance's sequence; None for a reduction."""
+        return None if self.stage.kind == "reduction" else self.context.manifest.frames
 
 
 @dataclass
 class Plan:
-    stages: list[PlannedStage]
-    context: RunContext
-    frames: tuple[int, ...]
-    """Frames (numbers) this run computes; instances cover every frame of the sequence."""
+    instances: list[PlannedInstance]
+    contexts: dict[str, RunContext]
+    """Sequence name -> its context, in dataset order."""
+    requested: dict[str, tuple[int, ...]]
+    """Sequence name -> frame numbers this run was asked for (before halos)."""
 
-    def planned(self, name: str) -> PlannedStage:
-        for p in self.stages:
-            if p.stage.name == name:
+    @property
+    def stages(self) -> list[PlannedInstance]:
+        return self.instances
+
+    @property
+    def stage_names(self) -> list[str]:
+        return list(dict.fromkeys(p.name for p in self.instances))
+
+    def planned(self, name: str, sequence: str | None = None) -> PlannedInstance:
+        for p in self.instances:
+            if p.name == name and (sequence is None or p.sequence in (sequence, None)):
                 return p
-        raise KeyError(name)
+        raise KeyError(name if sequence is None else f"{name} of {sequence}")
+
+    def instances_of(self, name: str) -> list[PlannedInstance]:
+        return [p for p in self.instances if p.name == name]
+
+    def lookup(self, name: str, sequence: str | None) -> PlannedInstance:
+        """The instance of `name` a consumer in `sequence` reads (a dataset reduction serves every sequence)."""
+        for p in self.instances:
+            if p.name == name and (p.sequence == sequence or p.sequence is None):
+                return p
+        raise KeyError(f"{name} of {sequence}")
 
 
 class WiringError(ValueError):
@@ -115,22 +195,30 @@ class WiringError(ValueError):
 
 # ------------------------------------------------------------------------------------------------ checking
 def check_wiring(stages: list[Stage], manifest: DataManifest) -> list[Stage]:
-    """Check inputs bind to signatures, artifacts are declared and have one producer, no cycles; return topo order."""
+    """Check inputs bind to signatures, artifacts are declared (with the right kind of dims) and have one producer,
+    stencils read per-frame stages, no cycles; return the stages in dependency order."""
     problems: list[str] = []
-    producers: dict[str, str] = {}
-    by_name = {}
+    producers: dict[str, Stage] = {}
+    by_name: dict[str, Stage] = {}
     for s in stages:
         if s.name in by_name:
             problems.append(f"stage {s.name!r} declared twice")
         by_name[s.name] = s
+        declared = manifest.artifacts.get(s.name, {})
         for out in s.outputs:
             full = f"{s.name}.{out}"
             if full in producers:
                 problems.append(f"artifact {full} has two producers")
-            producers[full] = s.name
-            if out not in manifest.artifacts.get(s.name, {}):
+            producers[full] = s
+            if out not in declared:
                 problems.append(f"artifact {full} is not declared in data_manifest.yaml")
-        for out in manifest.artifacts.get(s.name, {}):
+                continue
+            dims = declared[out].dims
+            if s.kind == "frame" and dims[0] != "frame":
+                problems.append(f"artifact {full}: a per-frame stage's arrays start with dim 'frame', got {dims}")
+            if s.kind == "reduction" and "frame" in dims[:1]:
+                problems.append(f"artifact {full}: a reduction's arrays have dims of their own, not 'frame' {dims}")
+        for out in declared:
             if out not in s.outputs:
                 problems.append(f"data_manifest.yaml declares {s.name}.{out} but stage {s.name!r} does not write it")
         params = inspect.signature(s.func).parameters
@@ -144,11 +232,22 @@ def check_wiring(stages: list[Stage], manifest: DataManifest) -> list[Stage]:
     for s in stages:
         for arg, inp in s.inputs.items():
             if inp.stage == "context":
+                if inp.artifact not in CONTEXT_INPUTS:
+                    problems.append(f"stage {s.name!r} input {arg!r}: unknown context value {inp.artifact!r}")
+                elif s.per_dataset:
+                    problems.append(f"stage {s.name!r} input {arg!r}: a dataset reduction has no per-sequence context")
                 continue
-            if inp.source not in producers:
+            up = producers.get(inp.source)
+            if up is None:
                 problems.append(f"stage {s.name!r} input {arg!r} reads {inp.source}, which no stage produces")
-            if s.kind == "reduction" and inp.offsets != (0,):
-                problems.append(f"stage {s.name!r}: a reduction reads whole artifacts; offsets make no sense")
+                continue
+            if inp.offsets != (0,) and (s.kind != "frame" or up.kind != "frame"):
+                problems.append(
+                    f"stage {s.name!r} input {arg!r}: offsets {inp.offsets} need a per-frame stage reading a "
+                    f"per-frame stage ({s.name} is a {s.kind}, {up.name} a {up.kind})"
+                )
+            if 0 not in inp.offsets and s.kind == "frame":
+                problems.append(f"stage {s.name!r} input {arg!r}: a stencil must include offset 0, got {inp.offsets}")
     if problems:
         raise WiringError("invalid stage wiring:\n  " + "\n  ".join(problems))
     order, state = [], {}
@@ -174,15 +273,35 @@ def _canonical(config: BaseModel) -> str:
     return json.dumps(config.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
 
 
+def _hash(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def sequence_fingerprint(manifest: SequenceManifest) -> str:
+    """Identity of a sequence for cache keys (cameras, frames, units; not where it lies on disk)."""
+    return _hash(manifest.model_dump_json(exclude={"root", "modalities"}))
+
+
 def plan(
     stages: list[Stage],
     config: PipelineConfig,
-    context: RunContext,
+    contexts: RunContext | list[RunContext],
     data_manifest: DataManifest,
     until: str | None = None,
-    frames: tuple[int, ...] | None = None,
+    frames: tuple[int, ...] | dict[str, tuple[int, ...]] | None = None,
 ) -> Plan:
-    """Resolve the stages to run (up to and including `until`), their configs, cache keys and array specs."""
+    """Resolve the stages to run (up to and including `until`), their configs, cache keys and array specs, for one
+    sequence or every sequence of a dataset (`contexts` in dataset order). `frames`: the frame numbers asked for
+    (for every sequence, or per sequence name); None = all."""
+    contexts = [contexts] if isinstance(contexts, RunContext) else list(contexts)
+    names_seen: dict[str, str] = {}
+    for c in contexts:
+        if c.manifest.name in names_seen:
+            raise WiringError(
+                f"two sequences are both named {c.manifest.name!r} ({names_seen[c.manifest.name]} and "
+                f"{c.manifest.root}); sequence names must be unique within a dataset"
+            )
+        names_seen[c.manifest.name] = c.manifest.root
     order = check_wiring(stages, data_manifest)
     names = [s.name for s in order]
     if until is not None:
@@ -196,71 +315,172 @@ def plan(
                 needed.add(n)
                 todo += by_name[n].upstream_stages()
         order = [s for s in order if s.name in needed]
-    all_frames = context.manifest.frames
-    if frames is None:
-        frames = all_frames
-    unknown = sorted(set(frames) - set(all_frames))
-    if unknown:
-        raise WiringError(f"frames {unknown[:10]} are not in the sequence (frames {all_frames[0]}..{all_frames[-1]})")
-    keys: dict[str, str] = {}
-    planned = []
-    manifest_json = context.manifest.model_dump_json(exclude={"root", "modalities"})
+    requested: dict[str, tuple[int, ...]] = {}
+    for c in contexts:
+        all_frames = c.manifest.frames
+        want = frames.get(c.manifest.name) if isinstance(frames, dict) else frames
+        want = all_frames if want is None else tuple(sorted(want))
+        unknown = sorted(set(want) - set(all_frames))
+        if unknown:
+            raise WiringError(
+                f"{c.manifest.name}: frames {unknown[:10]} are not in the sequence "
+                f"(frames {all_frames[0]}..{all_frames[-1]})"
+            )
+        requested[c.manifest.name] = want
+    location = contexts[0].store_location
+    dataset_ctx = DatasetContext(tuple(c.manifest for c in contexts), location)
+    keys: dict[tuple[str, str | None], str] = {}
+    instances: list[PlannedInstance] = []
     for s in order:
         cfg = getattr(config, s.config_section)
-        upstream = {u: keys[u] for u in s.upstream_stages()}
-        if not upstream:  # a source stage: its identity is the sequence it reads
-            upstream = {"sequence": _hash(manifest_json)}
-        key = instance_key(s.name, s.version, _canonical(cfg), upstream)
-        keys[s.name] = key
-        sizes = {"frame": len(all_frames), "person": 1, "xyz": 3, "uv": 2, "xyc": 3, "xyzc": 4}
-        sizes.update(s.dim_sizes(context, cfg))
-        specs = []
-        for out in s.outputs:
-            decl = data_manifest.array(s.name, out)
-            try:
-                shape = tuple(sizes[d] for d in decl.dims)
-            except KeyError as exc:
-                raise WiringError(f"stage {s.name!r} gives no size for dim {exc.args[0]!r} of {out}") from None
-            if s.kind == "reduction":
-                shape = (1,) + shape[1:]
-            specs.append(ArraySpec(out, decl, shape))
-        planned.append(PlannedStage(s, key, cfg, upstream, tuple(specs)))
-    return Plan(planned, context, tuple(sorted(frames)))
+        extra = s.key_extra(cfg) if s.key_extra is not None else ""
+        version = f"{s.version}+{extra}" if extra else s.version
+        targets: list[RunContext | None] = [None] if s.per_dataset else list(contexts)
+        for c in targets:
+            seq = None if c is None else c.manifest.name
+            upstream: dict[str, Any] = {}
+            for u in s.upstream_stages():
+                if seq is None:
+                    upstream[u] = {k[1]: v for k, v in keys.items() if k[0] == u and k[1] is not None} or keys[
+                        (u, None)
+                    ]
+                else:
+                    upstream[u] = keys.get((u, seq), keys.get((u, None)))
+            if not upstream:  # a source stage: its identity is the sequence it reads
+                upstream = {"sequence": sequence_fingerprint(c.manifest)} if c is not None else {}
+            key = instance_key(s.name, version, _canonical(cfg), upstream)
+            keys[(s.name, seq)] = key
+            ctx = dataset_ctx if c is None else c
+            sizes = {"person": 1, "xyz": 3, "uv": 2, "xyc": 3, "xyzc": 4, "sequence": len(contexts)}
+            if c is not None:
+                sizes["frame"] = len(c.manifest.frames)
+            sizes.update(s.dim_sizes(ctx, cfg))
+            specs = []
+            for out in s.outputs:
+                decl = data_manifest.array(s.name, out)
+                try:
+                    shape = tuple(sizes[d] for d in decl.dims)
+                except KeyError as exc:
+                    raise WiringError(f"stage {s.name!r} gives no size for dim {exc.args[0]!r} of {out}") from None
+                specs.append(ArraySpec(out, decl, shape))
+            instances.append(PlannedInstance(s, seq, key, cfg, upstream, tuple(specs), ctx))
+    return Plan(instances, {c.manifest.name: c for c in contexts}, requested)
 
 
-def _hash(text: str) -> str:
-    import hashlib
-
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
-def ensure_instances(p: Plan, store: ArtifactStore) -> dict[str, Instance]:
+def ensure_instances(p: Plan, store: ArtifactStore) -> dict[tuple[str, str | None], Instance]:
+    """Create (or open and check) every planned instance; keyed by (stage, sequence)."""
     out = {}
-    for ps in p.stages:
-        frames = p.context.manifest.frames if ps.stage.kind == "frame" else (-1,)
+    for pi in p.instances:
+        if pi.sequence is None:
+            sequence: Any = [c.manifest.root for c in p.contexts.values()]
+        else:
+            sequence = pi.context.manifest.root
         attrs = {
-            "stage": ps.stage.name,
-            "version": ps.stage.version,
-            "config": ps.config.model_dump(mode="json"),
-            "upstream": ps.upstream,
-            "sequence": p.context.manifest.root,
-            "reduces_frames": list(p.context.manifest.frames) if ps.stage.kind == "reduction" else None,
+            "stage": pi.name,
+            "version": pi.stage.version,
+            "config": pi.config.model_dump(mode="json"),
+            "upstream": pi.upstream,
+            "sequence": sequence,
+            "sequence_name": pi.sequence,
         }
-        out[ps.stage.name] = store.ensure_instance(ps.stage.name, ps.key, attrs, tuple(frames), list(ps.arrays))
+        out[(pi.name, pi.sequence)] = store.ensure_instance(pi.name, pi.key, attrs, pi.frames, list(pi.arrays))
     return out
+
+
+# ------------------------------------------------------------------------------------------------ stamps
+def file_fingerprint(paths: list[Path]) -> str:
+    """Hash of (name, size, modification time in ns) of each file; a missing file counts as 'missing'."""
+    parts = []
+    for path in paths:
+        try:
+            st = os.stat(path)
+            parts.append(f"{Path(path).name}:{st.st_size}:{st.st_mtime_ns}")
+        except OSError:
+            parts.append(f"{Path(path).name}:missing")
+    return _hash("|".join(parts))
+
+
+def _combine(parts: list[str]) -> str:
+    return _hash("|".join(parts))
+
+
+class _Stamper:
+    """Stored stamps and statuses of upstream instances; at planning they are read once per instance, inside a
+    task only the entries the frame reads."""
+
+    def __init__(self, plan: Plan, instances: dict[tuple[str, str | None], Instance] | None = None,
+                 store: ArtifactStore | None = None):  # fmt: skip
+        self.plan, self.instances, self.store = plan, instances, store
+        self._stored: dict[tuple[str, str | None], np.ndarray] = {}
+        self._status: dict[tuple[str, str | None], np.ndarray] = {}
+
+    def _inst(self, pi: PlannedInstance) -> Instance:
+        if self.instances is not None:
+            return self.instances[(pi.name, pi.sequence)]
+        return self.store.instance(pi.name, pi.key)
+
+    def stored(self, pi: PlannedInstance) -> np.ndarray:
+        """(frame,) stamps of an instance (cached)."""
+        k = (pi.name, pi.sequence)
+        if k not in self._stored:
+            self._stored[k] = self._inst(pi).stamps()
+        return self._stored[k]
+
+    def status(self, pi: PlannedInstance) -> np.ndarray:
+        k = (pi.name, pi.sequence)
+        if k not in self._status:
+            self._status[k] = self._inst(pi).status()
+        return self._status[k]
+
+    def stamp_at(self, pi: PlannedInstance, index: int) -> str:
+        if self.instances is not None:
+            return str(self.stored(pi)[index])
+        return self._inst(pi).stamp_at(index)
+
+
+def expected_stamp(pi: PlannedInstance, index: int, plan: Plan, stamps: _Stamper) -> str:
+    """The stamp a frame (index into its sequence; 0 for a reduction) gets when computed from the upstream state
+    `stamps` sees (the store at planning, and the same store inside the task)."""
+    s = pi.stage
+    parts = []
+    if s.files is not None:
+        frame = pi.context.manifest.frames[index]
+        parts.append("files:" + file_fingerprint(s.files(pi.context.manifest, frame, pi.config)))
+    for arg, inp in sorted(s.inputs.items()):
+        if inp.stage == "context":
+            continue
+        for up in _upstream_instances(plan, pi, inp):
+            if up.stage.kind == "reduction":  # broadcast (or a reduction read by a reduction)
+                parts.append(f"{arg}:{stamps.stamp_at(up, 0)}")
+            elif s.kind == "reduction":  # every frame, with its done mask
+                done = stamps.status(up) == DONE
+                parts.append(f"{arg}:{_combine([st if d else '-' for st, d in zip(stamps.stored(up), done)])}")
+            else:
+                n = len(up.context.manifest.frames)
+                for off in inp.offsets:
+                    j = index + off
+                    parts.append(f"{arg}{off:+d}:{stamps.stamp_at(up, j) if 0 <= j < n else EDGE}")
+    return _combine(parts)
+
+
+def _upstream_instances(plan: Plan, pi: PlannedInstance, inp: Input) -> list[PlannedInstance]:
+    """The instances an input reads: the same sequence's, or every sequence's for a dataset reduction."""
+    if pi.sequence is None:
+        return plan.instances_of(inp.stage)
+    return [plan.lookup(inp.stage, pi.sequence)]
 
 
 # ------------------------------------------------------------------------------------------------ tasks
 @dataclass(frozen=True)
 class TaskSpec:
-    """Everything a worker needs to run one frame of one stage (picklable)."""
+    """Everything a worker needs to run one frame of one stage instance (picklable)."""
 
     stage: Stage
     key: str
-    upstream: dict[str, str]
+    sequence: str | None
     config_json: str
     config_cls: type
-    context: RunContext
+    store_location: str
     frame: int | None
     """Frame number for a per-frame stage; None for a reduction."""
 
@@ -272,32 +492,41 @@ class TaskRecord:
     status: int
     seconds: float
     error: str = ""
+    sequence: str | None = None
 
 
-def run_task(spec: TaskSpec, *_deps: Any) -> TaskRecord:
-    """Read inputs, call the stage function, write outputs and mark the frame; never raises for bad data."""
+def run_task(spec: TaskSpec, plan: Plan, *_deps: Any) -> TaskRecord:
+    """Read inputs, call the stage function, write outputs, stamp and mark the frame; never raises for bad data.
+
+    `plan` is one graph key shared by every task (sent once per worker, not once per task)."""
     t0 = time.perf_counter()
-    store = ArtifactStore.cached(spec.context.store_location)
+    store = ArtifactStore.cached(spec.store_location)
+    pi = plan.lookup(spec.stage.name, spec.sequence)
     inst = store.instance(spec.stage.name, spec.key)
     index = 0 if spec.frame is None else inst.frame_index(spec.frame)
-    where = f"{spec.stage.name}, frame {spec.frame}" if spec.frame is not None else spec.stage.name
+    where = spec.stage.name if spec.frame is None else f"{spec.stage.name}, frame {spec.frame}"
+    if spec.sequence is not None and len(plan.contexts) > 1:
+        where = f"{spec.sequence}: {where}"
+
+    def record(status: int, error: str = "") -> TaskRecord:
+        return TaskRecord(spec.stage.name, spec.frame, status, time.perf_counter() - t0, error, spec.sequence)
+
     try:
-        kwargs = _read_inputs(spec, store)
+        kwargs = _read_inputs(spec, plan, pi, store)
+        stamp = expected_stamp(pi, index, plan, _Stamper(plan, store=store))
     except _UpstreamNotDone as exc:
-        return TaskRecord(spec.stage.name, spec.frame, SKIPPED, time.perf_counter() - t0, str(exc))
+        return record(SKIPPED, str(exc))
     except StoreError as exc:  # a cached input that cannot be read: this frame fails, the run goes on
         message = f"{where}: reading inputs: {exc}"
         inst.mark_failed(index, message)
-        return TaskRecord(spec.stage.name, spec.frame, FAILED, time.perf_counter() - t0, message)
+        return record(FAILED, message)
     config = spec.config_cls.model_validate_json(spec.config_json)
     try:
-        # one task per core: a multithreaded BLAS inside a task only oversubscribes the machine
-        with threadpool_limits(limits=1):
-            outputs = spec.stage.func(config=config, **kwargs)
+        outputs = spec.stage.func(config=config, **kwargs)
         missing = sorted(set(spec.stage.outputs) - set(outputs))
         if missing:
             raise StoreError(f"stage {spec.stage.name!r} returned no {missing}")
-        inst.write_frame(index, {k: outputs[k] for k in spec.stage.outputs})
+        inst.write_frame(index, {k: outputs[k] for k in spec.stage.outputs}, stamp)
     except Exception as exc:  # recorded per frame; the run goes on
         if isinstance(exc, (FrameError, StoreError, ValueError)):
             message = f"{where}: {exc}"
@@ -305,38 +534,52 @@ def run_task(spec: TaskSpec, *_deps: Any) -> TaskRecord:
             message = f"{where}: {type(exc).__name__}: {exc}\n{traceback.format_exc(limit=6)}"
         log.warning("%s", message.splitlines()[0])
         inst.mark_failed(index, message)
-        return TaskRecord(spec.stage.name, spec.frame, FAILED, time.perf_counter() - t0, message)
-    return TaskRecord(spec.stage.name, spec.frame, DONE, time.perf_counter() - t0)
+        return record(FAILED, message)
+    return record(DONE)
+
+
+def _instance(store: ArtifactStore, pi: PlannedInstance) -> Instance:
+    return store.instance(pi.name, pi.key)
 
 
 class _UpstreamNotDone(Exception):
     pass
 
 
-def _read_inputs(spec: TaskSpec, store: ArtifactStore) -> dict[str, Any]:
-    frames = spec.context.manifest.frames
+def _read_inputs(spec: TaskSpec, plan: Plan, pi: PlannedInstance, store: ArtifactStore) -> dict[str, Any]:
     kwargs: dict[str, Any] = {}
     for arg, inp in spec.stage.inputs.items():
         if inp.stage == "context":
-            kwargs[arg] = spec.context.value(inp.artifact, spec.frame)
+            kwargs[arg] = pi.context.value(inp.artifact, spec.frame)
             continue
-        up = store.instance(inp.stage, spec.upstream[inp.stage])
-        if spec.frame is None:  # reduction: every frame, with its done mask
-            st = up.status()
-            kwargs[arg] = (up.read_all(inp.artifact), st == DONE)
-            continue
-        t = frames.index(spec.frame)
-        values = []
-        for off in inp.offsets:
-            j = t + off
-            if not 0 <= j < len(frames):
-                values.append(None)  # outside the sequence: the stage decides what to do at the boundary
-                continue
-            if not up.frame_done(j):
-                raise _UpstreamNotDone(f"skipped: upstream {inp.stage} has no result for frame {frames[j]}")
-            values.append(up.read_frame(inp.artifact, j))
-        kwargs[arg] = values[0] if inp.offsets == (0,) else values
+        ups = _upstream_instances(plan, pi, inp)
+        if pi.sequence is None and ups[0].sequence is not None:  # a dataset reduction reading per-sequence stages
+            kwargs[arg] = {up.sequence: _read_one(store, up, inp, spec, None) for up in ups}
+        else:
+            kwargs[arg] = _read_one(store, ups[0], inp, spec, spec.frame)
     return kwargs
+
+
+def _read_one(store: ArtifactStore, up: PlannedInstance, inp: Input, spec: TaskSpec, frame: int | None) -> Any:
+    inst = _instance(store, up)
+    if up.stage.kind == "reduction":  # broadcast: one value for every frame
+        if not inst.frame_done(0):
+            raise _UpstreamNotDone(f"skipped: reduction {up.name} has no result")
+        return inst.read_reduction(inp.artifact)
+    if frame is None:  # a reduction reads every frame, with its done mask
+        return FrameSeries(inst.read_all(inp.artifact), inst.status() == DONE, tuple(inst.frames))
+    frames = up.context.manifest.frames
+    t = frames.index(frame)
+    values = []
+    for off in inp.offsets:
+        j = t + off
+        if not 0 <= j < len(frames):
+            values.append(None)  # outside the sequence: the stage decides what to do at the boundary
+            continue
+        if not inst.frame_done(j):
+            raise _UpstreamNotDone(f"skipped: upstream {up.name} has no result for frame {frames[j]}")
+        values.append(inst.read_frame(inp.artifact, j))
+    return values[0] if inp.offsets == (0,) else values
 
 
 # ------------------------------------------------------------------------------------------------ graph
@@ -345,6 +588,8 @@ class RunSummary:
     records: list[TaskRecord] = field(default_factory=list)
     cached: dict[str, int] = field(default_factory=dict)
     keys: dict[str, str] = field(default_factory=dict)
+    """Stage -> instance key (the first sequence's, for a dataset; `instance_keys` has them all)."""
+    instance_keys: dict[str, dict[str | None, str]] = field(default_factory=dict)
     seconds: float = 0.0
 
     def count(self, stage: str, status: int) -> int:
@@ -358,6 +603,7 @@ class RunSummary:
         return {
             "seconds": round(self.seconds, 3),
             "keys": self.keys,
+            "instance_keys": {s: {str(q): k for q, k in v.items()} for s, v in self.instance_keys.items()},
             "cached": self.cached,
             "computed": {s: self.count(s, DONE) for s in self.keys},
             "failed": [r.__dict__ for r in self.records if r.status == FAILED],
@@ -366,51 +612,92 @@ class RunSummary:
         }
 
 
-def build_graph(p: Plan, instances: dict[str, Instance]) -> tuple[dict, list[str], dict[str, int]]:
-    """A dask task graph (dict form): one task per unfinished frame per stage, dependencies along the stencils.
+def needed_frames(p: Plan) -> dict[tuple[str, str | None], set[int]]:
+    """Frame indices each per-frame instance must provide: the requested frames, plus the halo its stencil readers
+    need (clamped at the sequence ends), plus every frame for a reduction's inputs. Reductions map to {0}."""
+    need: dict[tuple[str, str | None], set[int]] = {}
+    for pi in p.instances:
+        if pi.stage.kind == "reduction":
+            need[(pi.name, pi.sequence)] = {0}
+        else:
+            frames = pi.context.manifest.frames
+            req = set(p.requested[pi.sequence])
+            need[(pi.name, pi.sequence)] = {i for i, f in enumerate(frames) if f in req}
+    for pi in reversed(p.instances):
+        mine = need[(pi.name, pi.sequence)]
+        for inp in pi.stage.inputs.values():
+            if inp.stage == "context":
+                continue
+            for up in _upstream_instances(p, pi, inp):
+                k = (up.name, up.sequence)
+                if up.stage.kind == "reduction":
+                    continue
+                n = len(up.context.manifest.frames)
+                if pi.stage.kind == "reduction":
+                    need[k] |= set(range(n))
+                else:
+                    need[k] |= {i + off for i in mine for off in inp.offsets if 0 <= i + off < n}
+    return need
 
-    Returns (graph, output task keys, number of cached frames per stage).
+
+def build_graph(p: Plan, instances: dict[tuple[str, str | None], Instance]) -> tuple[dict, list[str], dict[str, int]]:
+    """A dask task graph (dict form): one task per out-of-date needed frame per instance, dependencies along the
+    stencils, broadcasts and reductions.
+
+    Returns (graph, output task keys, number of up-to-date needed frames per stage).
     """
     graph: dict = {}
     outputs: list[str] = []
     cached: dict[str, int] = {}
-    all_frames = p.context.manifest.frames
-    scheduled: dict[tuple[str, int | None], str] = {}
-    for ps in p.stages:
-        inst = instances[ps.stage.name]
-        status = inst.status()
-        config_json = ps.config.model_dump_json()
-        if ps.stage.kind == "reduction":
-            todo: list[int | None] = [None] if status[0] != DONE or _any_upstream_scheduled(ps, scheduled) else []
-            cached[ps.stage.name] = 0 if todo else 1
-        else:
-            todo = [f for f in p.frames if status[all_frames.index(f)] != DONE]
-            cached[ps.stage.name] = len(p.frames) - len(todo)
-        for f in todo:
-            deps = []
-            for inp in ps.stage.inputs.values():
-                if inp.stage == "context":
-                    continue
-                if f is None:
-                    deps += [k for (s, _), k in scheduled.items() if s == inp.stage]
-                    continue
-                t = all_frames.index(f)
-                for off in inp.offsets:
-                    if 0 <= t + off < len(all_frames):
-                        k = scheduled.get((inp.stage, all_frames[t + off]))
-                        if k is not None:
-                            deps.append(k)
-            task_key = f"{ps.stage.name}-{ps.key}-{'all' if f is None else f}"
-            spec = TaskSpec(ps.stage, ps.key, ps.upstream, config_json, type(ps.config), p.context, f)
-            graph[task_key] = (run_task, spec, *sorted(set(deps)))
-            scheduled[(ps.stage.name, f)] = task_key
+    stamper = _Stamper(p, instances)
+    need = needed_frames(p)
+    plan_key = f"plan-{_hash(repr([(q.name, q.sequence, q.key) for q in p.instances]))}"
+    graph[plan_key] = p
+    scheduled: dict[tuple[str, str | None, int], str] = {}
+    for pi in p.instances:
+        k = (pi.name, pi.sequence)
+        status = stamper.status(pi)
+        stored = stamper.stored(pi)
+        config_json = pi.config.model_dump_json()
+        todo = []
+        for i in sorted(need[k]):
+            deps = _dependencies(p, pi, i, scheduled)
+            if deps or status[i] != DONE:
+                todo.append((i, deps))
+                continue
+            if stored[i] != expected_stamp(pi, i, p, stamper):
+                todo.append((i, deps))
+        cached[pi.name] = cached.get(pi.name, 0) + len(need[k]) - len(todo)
+        for i, deps in todo:
+            frame = None if pi.stage.kind == "reduction" else pi.context.manifest.frames[i]
+            task_key = f"{pi.name}-{pi.key}-{'all' if frame is None else frame}"
+            spec = TaskSpec(pi.stage, pi.key, pi.sequence, config_json, type(pi.config), pi.context.store_location,
+                            frame)  # fmt: skip
+            graph[task_key] = (run_task, spec, plan_key, *sorted(set(deps)))
+            scheduled[(pi.name, pi.sequence, i)] = task_key
             outputs.append(task_key)
     return graph, outputs, cached
 
 
-def _any_upstream_scheduled(ps: PlannedStage, scheduled: dict) -> bool:
-    ups = set(ps.stage.upstream_stages())
-    return any(s in ups for s, _ in scheduled)
+def _dependencies(p: Plan, pi: PlannedInstance, index: int, scheduled: dict) -> list[str]:
+    """Task keys scheduled in this run that frame `index` of `pi` reads."""
+    deps = []
+    for inp in pi.stage.inputs.values():
+        if inp.stage == "context":
+            continue
+        for up in _upstream_instances(p, pi, inp):
+            if up.stage.kind == "reduction":
+                key = scheduled.get((up.name, up.sequence, 0))
+                deps += [key] if key else []
+            elif pi.stage.kind == "reduction":
+                deps += [v for (s, sq, _), v in scheduled.items() if s == up.name and sq == up.sequence]
+            else:
+                n = len(up.context.manifest.frames)
+                for off in inp.offsets:
+                    if 0 <= index + off < n:
+                        key = scheduled.get((up.name, up.sequence, index + off))
+                        deps += [key] if key else []
+    return deps
 
 
 def frames_status(inst: Instance) -> dict[str, int]:

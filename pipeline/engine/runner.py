@@ -13,13 +13,14 @@ import numpy as np
 from totalcapture import DATA_MANIFEST as DATA_MANIFEST_NAME
 from totalcapture import resource_path
 from totalcapture.pipeline.engine import graph as G
-from totalcapture.pipeline.engine.errors import StoreError
+from totalcapture.pipeline.engine.errors import InputError, StoreError
 from totalcapture.pipeline.engine.scheduling import compute, validate_scheduler
 from totalcapture.pipeline.engine.store import DONE, ArtifactStore, Instance
 from totalcapture.pipeline.io.panoptic import discover_sequence
 from totalcapture.pipeline.stages import KEYPOINT_STAGES, STAGES
 from totalcapture.schemas.config import ConfigError, PipelineConfig
 from totalcapture.schemas.data_manifest import DataManifest
+from totalcapture.schemas.dataset import DatasetManifest, is_dataset_file
 from totalcapture.schemas.keypoints import TOTAL_137
 
 log = logging.getLogger(__name__)
@@ -66,6 +67,23 @@ def parse_frames(spec: str | None, all_frames: tuple[int, ...]) -> tuple[int, ..
     return sel
 
 
+def load_sequences(source: str | Path, location: str) -> list[G.RunContext]:
+    """The sequences of a run: one sequence directory, or every sequence of a dataset file (in its order).
+
+    Whole-sequence problems (missing calibration, unknown cameras, ...) stop here, before any compute."""
+    if is_dataset_file(source):
+        ds = DatasetManifest.load(source)
+        out = []
+        for entry in ds.sequences:
+            try:
+                manifest = discover_sequence(entry.path)
+            except InputError as exc:
+                raise InputError(f"{source}: sequence {entry.display_name!r}: {exc}") from exc
+            out.append(G.RunContext(manifest.model_copy(update={"name": entry.display_name}), location))
+        return out
+    return [G.RunContext(discover_sequence(source), location)]
+
+
 def run_pipeline(
     seq: str | Path,
     work: str,
@@ -78,34 +96,45 @@ def run_pipeline(
     stages: list[G.Stage] | None = None,
     data_manifest: DataManifest | None = None,
 ) -> RunResult:
-    """Plan and run the graph; finished frames of unchanged instances are never recomputed."""
+    """Plan and run the graph for a sequence directory or a dataset file (every sequence in one graph); out-of-date
+    frames are computed, finished frames of unchanged instances never are."""
     validate_scheduler(scheduler)
     config = config or PipelineConfig()
-    manifest = discover_sequence(seq)  # whole-sequence problems stop here, before any compute
     location = store_location(work)
+    contexts = load_sequences(seq, location)
     store = ArtifactStore(location)
-    ctx = G.RunContext(manifest, location)
     declared = data_manifest or load_data_manifest()
-    plan = G.plan(stages or STAGES, config, ctx, declared, until, parse_frames(frames, manifest.frames))
+    wanted = {c.manifest.name: parse_frames(frames, c.manifest.frames) for c in contexts}
+    plan = G.plan(stages or STAGES, config, contexts, declared, until, wanted)
     instances = G.ensure_instances(plan, store)
     graph, keys, cached = G.build_graph(plan, instances)
     t0 = time.perf_counter()
     records = compute(graph, keys, scheduler, workers, progress=progress)
-    summary = G.RunSummary(records=list(records), cached=cached, keys={p.stage.name: p.key for p in plan.stages})
+    summary = G.RunSummary(records=list(records), cached=cached)
+    for pi in plan.instances:
+        summary.keys.setdefault(pi.name, pi.key)
+        summary.instance_keys.setdefault(pi.name, {})[pi.sequence] = pi.key
     summary.seconds = time.perf_counter() - t0
-    for p in plan.stages:
-        instances[p.stage.name].set_attrs(last_run=_now())
+    for inst in instances.values():
+        inst.set_attrs(last_run=_now())
     metrics = stage_metrics(plan, instances)
     _write_run_log(work, summary, metrics, scheduler)
     return RunResult(summary, plan, instances, metrics)
 
 
-def stage_metrics(plan: G.Plan, instances: dict[str, Instance]) -> dict[str, dict[str, float]]:
+def stage_metrics(plan: G.Plan, instances: dict) -> dict[str, dict[str, float]]:
+    """Summary metrics per stage (of the first sequence's instance; per sequence as 'stage[seq]' in a dataset)."""
     out = {}
-    for p in plan.stages:
-        if p.stage.summarize is not None:
-            inst = instances[p.stage.name]
-            out[p.stage.name] = p.stage.summarize(inst, inst.status() == DONE)
+    several = len(plan.contexts) > 1
+    for pi in plan.instances:
+        if pi.stage.summarize is not None:
+            inst = instances[(pi.name, pi.sequence)]
+            name = f"{pi.name}[{pi.sequence}]" if several and pi.sequence else pi.name
+            out[name] = pi.stage.summarize(inst, inst.status() == DONE)
+    if several:  # the plain stage name holds the first sequence's figures, as for a single sequence
+        for pi in plan.instances:
+            if f"{pi.name}[{pi.sequence}]" in out:
+                out.setdefault(pi.name, out[f"{pi.name}[{pi.sequence}]"])
     return out
 
 
@@ -125,14 +154,18 @@ def _now() -> str:
 
 def format_summary(result: RunResult) -> str:
     s = result.summary
-    lines = [f"{'stage':<14} {'key':<17} {'cached':>7} {'computed':>9} {'failed':>7} {'skipped':>8}"]
-    for p in result.plan.stages:
-        n = p.stage.name
+    several = len(result.plan.contexts) > 1
+    lines = [f"{'stage':<14} {'cached':>7} {'computed':>9} {'failed':>7} {'skipped':>8}  key"]
+    for n in result.plan.stage_names:
+        keys = sorted(set(s.instance_keys.get(n, {}).values()))
+        key = keys[0] if len(keys) == 1 else f"{len(keys)} instances"
         lines.append(
-            f"{n:<14} {p.key:<17} {s.cached.get(n, 0):>7} {s.count(n, DONE):>9} {s.count(n, G.FAILED):>7} "
-            f"{s.count(n, G.SKIPPED):>8}"
+            f"{n:<14} {s.cached.get(n, 0):>7} {s.count(n, DONE):>9} {s.count(n, G.FAILED):>7} "
+            f"{s.count(n, G.SKIPPED):>8}  {key}"
         )
     for stage, m in result.metrics.items():
+        if several and "[" not in stage:
+            continue
         lines.append(f"{stage}: " + ", ".join(f"{k}={_fmt(v)}" for k, v in m.items()))
     fails = [r for r in s.records if r.status == G.FAILED]
     if fails:
@@ -154,13 +187,18 @@ def status_table(work: str) -> str:
     if "://" not in location and not Path(location).exists():
         raise StoreError(f"{location}: no artifact store here (run `totalcapture run` first)")
     store = ArtifactStore(location, create=False)
-    lines = [f"{'stage':<14} {'key':<17} {'frames':>6} {'done':>6} {'failed':>6} {'missing':>7}  last run / config"]
+    lines = [
+        f"{'stage':<14} {'sequence':<16} {'key':<17} {'frames':>6} {'done':>6} {'failed':>6} {'missing':>7}  "
+        "last run / config"
+    ]
     for inst in store.instances():
         st = G.frames_status(inst)
         attrs = inst.attrs
         cfg = json.dumps(attrs.get("config", {}), separators=(",", ":"))
+        seq = attrs.get("sequence_name") or ("(dataset)" if isinstance(attrs.get("sequence"), list) else "-")
+        size = "reduce" if inst.is_reduction else len(inst.frames)
         lines.append(
-            f"{inst.stage:<14} {inst.key:<17} {len(inst.frames):>6} {st['done']:>6} {st['failed']:>6} "
+            f"{inst.stage:<14} {seq:<16} {inst.key:<17} {size:>6} {st['done']:>6} {st['failed']:>6} "
             f"{st['missing']:>7}  {attrs.get('last_run', '-')} {cfg[:80]}"
         )
         for frame, err in list(inst.errors().items())[:5]:
@@ -210,11 +248,13 @@ def with_value(config: PipelineConfig, stage: str, param: str, value) -> Pipelin
         raise ConfigError(f"--set {stage}.{param}={value!r}: {exc.errors()[0]['msg']}") from exc
 
 
-def run_sweep(seq, work, spec: str, config: PipelineConfig | None = None, **run_kwargs) -> tuple[str, list[RunResult]]:
-    """Run the graph once per value, up to the last stage configured by the swept section."""
+def run_sweep(seq, work, spec: str, config: PipelineConfig | None = None, until: str | None = None,
+              **run_kwargs) -> tuple[str, list[RunResult]]:  # fmt: skip
+    """Run the graph once per value, up to `until` (default: the last stage configured by the swept section);
+    the table shows `until`'s summary metrics."""
     config = config or PipelineConfig()
     section, param, values = parse_set(spec, config)
-    stage = [s.name for s in STAGES if s.config_section == section][-1]
+    stage = until or [s.name for s in STAGES if s.config_section == section][-1]
     results = []
     for v in values:
         results.append(run_pipeline(seq, work, with_value(config, section, param, v), until=stage, **run_kwargs))
@@ -236,12 +276,24 @@ def run_sweep(seq, work, spec: str, config: PipelineConfig | None = None, **run_
 
 
 # ------------------------------------------------------------------------------------------------ export
-def latest_instance(store: ArtifactStore, stage: str, key: str | None = None) -> Instance:
+def latest_instance(store: ArtifactStore, stage: str, key: str | None = None, sequence: str | None = None) -> Instance:
+    """The most recently run instance of `stage` (of `sequence`, in a dataset store)."""
     insts = store.instances(stage)
     if key is not None:
         insts = [i for i in insts if i.key == key]
+    if sequence is not None:
+        insts = [i for i in insts if i.attrs.get("sequence_name") == sequence]
+    else:
+        names = sorted({i.attrs.get("sequence_name") for i in insts if i.attrs.get("sequence_name")})
+        if len(names) > 1:
+            raise StoreError(
+                f"{store.location}: stage {stage!r} has instances for several sequences {names}; choose one with "
+                "--sequence NAME"
+            )
     if not insts:
-        raise StoreError(f"{store.location}: no instance of stage {stage!r}{f' with key {key}' if key else ''}")
+        what = f" with key {key}" if key else ""
+        what += f" for sequence {sequence!r}" if sequence else ""
+        raise StoreError(f"{store.location}: no instance of stage {stage!r}{what}")
     return max(insts, key=lambda i: (i.attrs.get("last_run") or "", i.attrs.get("created") or ""))
 
 
@@ -260,7 +312,7 @@ def resolve_stage_name(name: str) -> str:
 
 
 def export_stage(work: str, stage: str, out: str | Path | None = None, key: str | None = None,
-                 mesh_format: str | None = "ply") -> dict[str, Path]:  # fmt: skip
+                 mesh_format: str | None = "ply", sequence: str | None = None) -> dict[str, Path]:  # fmt: skip
     """Write a stage's results: `keypoints3d.npz` (DESIGN.md §4: frames, body25, hand_left, hand_right, face70;
     metres, world frame, NaN = missing) and, for fit stages, `meshes/mesh_<frame:08d>.<ply|obj>`.
 
@@ -272,13 +324,14 @@ def export_stage(work: str, stage: str, out: str | Path | None = None, key: str 
     if mesh_format not in (None, "ply", "obj"):
         raise ValueError(f"--format {mesh_format!r}: expected ply or obj")
     store = ArtifactStore(store_location(work), create=False)
-    inst = latest_instance(store, stage, key)
+    inst = latest_instance(store, stage, key, sequence)
     done = inst.status() == DONE
     if not done.any():
         raise StoreError(f"{inst.path}: no finished frame to export")
     idx = np.flatnonzero(done)
     frames = np.asarray(inst.frames)[idx]
-    out = Path(out) if out is not None else Path(work) / "results" / stage
+    default = Path(work) / "results" / stage if sequence is None else Path(work) / "results" / sequence / stage
+    out = Path(out) if out is not None else default
     out.mkdir(parents=True, exist_ok=True)
     written: dict[str, Path] = {}
     kp_all = inst.read_all(KEYPOINT_STAGES[stage])[idx][:, 0]  # person 0
@@ -305,7 +358,12 @@ def export_stage(work: str, stage: str, out: str | Path | None = None, key: str 
 
 
 def check_sequence(seq: str | Path) -> str:
-    m = discover_sequence(seq)
+    if is_dataset_file(seq):
+        return "\n".join(_check_one(c.manifest) for c in load_sequences(seq, ""))
+    return _check_one(discover_sequence(seq))
+
+
+def _check_one(m) -> str:
     return (
         f"{m.name}: {len(m.frames)} frames ({m.frames[0]}..{m.frames[-1]}), {len(m.rig.fit_cameras)} fitting and "
         f"{len(m.rig.eval_cameras)} evaluation cameras, units {m.units}, {m.detection_files} OpenPose files "

@@ -15,14 +15,6 @@ log = logging.getLogger(__name__)
 LOCAL_SCHEDULERS = ("synchronous", "threads", "local")
 
 
-def describe(scheduler: str) -> str:
-    if scheduler.startswith("tcp://") or scheduler.startswith("tls://"):
-        return f"distributed cluster at {scheduler}"
-    return {"synchronous": "synchronous (one thread)", "threads": "thread pool", "local": "dask LocalCluster"}.get(
-        scheduler, scheduler
-    )
-
-
 def validate_scheduler(scheduler: str) -> None:
     if scheduler in LOCAL_SCHEDULERS or "://" in scheduler:
         return
@@ -55,32 +47,47 @@ def distributed_client(scheduler: str, workers: int | None) -> Iterator[object]:
 
 
 def compute(graph: dict, keys: list[str], scheduler: str, workers: int | None, progress: bool = True) -> list:
-    """Compute `keys` of a dict graph; returns their results in order."""
+    """Compute `keys` of a dict graph; returns their results in order.
+
+    BLAS thread limits are set per process: once around the whole computation for the in-process schedulers (never
+    from several threads at once), by a worker plugin for distributed workers."""
     if not keys:
         return []
     show = progress and len(keys) > 1
     if scheduler in ("synchronous", "threads"):
-        import dask
-        from dask.callbacks import Callback
+        from threadpoolctl import threadpool_limits
 
-        bar = tqdm(total=len(keys), desc="tasks", unit="task", file=sys.stderr, disable=not show, leave=False)
-        wanted = set(keys)
+        with threadpool_limits(limits=1):
+            return _compute_local(graph, keys, scheduler, workers, show)
+    return _compute_distributed(graph, keys, scheduler, workers, show)
 
-        class _Bar(Callback):
-            def _posttask(self, key, result, dsk, state, worker_id):
-                if key in wanted:
-                    bar.update(1)
 
-        get = dask.get if scheduler == "synchronous" else dask.threaded.get
-        kwargs = {} if scheduler == "synchronous" else {"num_workers": workers or os.cpu_count() or 1}
-        with _Bar():
-            results = get(graph, keys, **kwargs)
-        bar.close()
-        return list(results)
+def _compute_local(graph: dict, keys: list[str], scheduler: str, workers: int | None, show: bool) -> list:
+    import dask
+    from dask.callbacks import Callback
 
+    bar = tqdm(total=len(keys), desc="tasks", unit="task", file=sys.stderr, disable=not show, leave=False)
+    wanted = set(keys)
+
+    class _Bar(Callback):
+        def _posttask(self, key, result, dsk, state, worker_id):
+            if key in wanted:
+                bar.update(1)
+
+    get = dask.get if scheduler == "synchronous" else dask.threaded.get
+    kwargs = {} if scheduler == "synchronous" else {"num_workers": workers or os.cpu_count() or 1}
+    with _Bar():
+        results = get(graph, keys, **kwargs)
+    bar.close()
+    return list(results)
+
+
+def _compute_distributed(graph: dict, keys: list[str], scheduler: str, workers: int | None, show: bool) -> list:
     from distributed import as_completed
+    from totalcapture.pipeline.engine.worker_setup import SingleThreadedBLAS
 
     with distributed_client(scheduler, workers) as client, warnings.catch_warnings():
+        client.register_plugin(SingleThreadedBLAS(), name=SingleThreadedBLAS.name)
         # graphs that embed per-frame arrays (the simulator's posed meshes, ~20 MB) are sent once, knowingly
         warnings.filterwarnings("ignore", message="Sending large graph", category=UserWarning)
         futures = client.get(graph, keys, sync=False)

@@ -1,8 +1,11 @@
 """The zarr v3 artifact store: one group per stage instance, the frame axis as chunk axis.
 
-This is the only module that opens zarr. Layout: `<root>/<stage>/<key>/<artifact>` plus two bookkeeping arrays per
-instance, `_status` (frame,) int8 (0 missing, 1 done, 2 failed) and `_error` (frame,) str. A frame's status is set
-to done only after all of its outputs are written, so a killed run never leaves a frame that looks finished.
+This is the only module that opens zarr. Layout: `<root>/<stage>/<key>/<artifact>` plus bookkeeping arrays per
+instance: `_status` (0 missing, 1 done, 2 failed) int8, `_error` str and `_stamp` str (a hash of exactly what the
+frame was computed from: the upstream frames' stamps or the input files' fingerprints), each over `frame` for a
+per-frame stage or over `task` (length 1) for a reduction, and for per-frame stages the coordinate `frame` (the frame
+numbers). A frame's status is set to done only after all of its outputs and its stamp are written, so a killed run
+never leaves a frame that looks finished. Every group opens with `xarray.open_zarr(store, group="<stage>/<key>")`.
 """
 
 from __future__ import annotations
@@ -24,11 +27,16 @@ from totalcapture.pipeline.engine.errors import StoreError
 from totalcapture.schemas.data_manifest import ArrayDecl
 
 MISSING, DONE, FAILED = 0, 1, 2
-STATUS, ERROR = "_status", "_error"
-_ARRAY_CONFIG = {"write_empty_chunks": True}  # an all-NaN frame is still a written frame
-# The array config is not persisted: arrays reopened by a worker would drop empty (all-fill) chunks again.
-zarr.config.set({"array.write_empty_chunks": True})
+STATUS, ERROR, STAMP, FRAME_COORD = "_status", "_error", "_stamp", "frame"
+BOOKKEEPING = (STATUS, ERROR, STAMP, FRAME_COORD)
+# An all-NaN frame is still a written frame. The array config is not persisted in the store, so every handle that
+# writes applies it again (`_writable`); nothing is set process-wide.
+_ARRAY_CONFIG = {"write_empty_chunks": True}
 _local = threading.local()
+
+
+def _writable(arr):
+    return arr.with_config(_ARRAY_CONFIG)
 
 
 def instance_key(stage: str, version: str, config_json: str, upstream: dict[str, str]) -> str:
@@ -123,31 +131,50 @@ class ArtifactStore:
         return f"{stage}/{key}" in self.root
 
     def instance(self, stage: str, key: str) -> Instance:
-        if not self.has_instance(stage, key):
-            raise StoreError(f"{self.location}: no instance {stage}/{key}")
-        return Instance(self, stage, key)
+        """An existing instance (handles are kept: opening zarr metadata costs milliseconds per array)."""
+        cache = self.__dict__.setdefault("_instances", {})
+        path = f"{stage}/{key}"
+        if path not in cache:
+            if not self.has_instance(stage, key):
+                raise StoreError(f"{self.location}: no instance {stage}/{key}")
+            cache[path] = Instance(self, stage, key)
+        return cache[path]
 
     def ensure_instance(
-        self, stage: str, key: str, attrs: dict, frames: tuple[int, ...], arrays: list[ArraySpec]
+        self, stage: str, key: str, attrs: dict, frames: tuple[int, ...] | None, arrays: list[ArraySpec]
     ) -> Instance:
-        """Create the instance's group and arrays, or check that an existing one matches."""
+        """Create the instance's group and arrays, or check that an existing one matches.
+
+        frames: the frame numbers of a per-frame stage's sequence, or None for a reduction (one task, own dims).
+        """
         path = f"{stage}/{key}"
+        n = 1 if frames is None else len(frames)
+        task_dim = ["task"] if frames is None else ["frame"]
         if path in self.root:
             inst = Instance(self, stage, key)
-            if tuple(inst.frames) != tuple(frames):
+            if frames is not None and tuple(inst.frames) != tuple(frames):
                 raise StoreError(
                     f"{self.location}/{path}: cached instance covers frames {inst.frames[0]}..{inst.frames[-1]} "
                     f"({len(inst.frames)}), the sequence now has {len(frames)}; use a new --work directory"
+                )
+            if STAMP not in inst.group:  # written before stamps existed: every frame counts as out of date
+                inst.group.create_array(
+                    STAMP, shape=(n,), chunks=(1,), dtype=str, fill_value="", dimension_names=task_dim
                 )
             for spec in arrays:
                 self._check_array(inst, spec)
             return inst
         group = self.root.require_group(path)
-        group.attrs.update({**attrs, "frames": list(frames), "created": _now()})
-        n = len(frames)
-        group.create_array(STATUS, shape=(n,), chunks=(1,), dtype="int8", fill_value=0, dimension_names=["frame"],
+        group.attrs.update({**attrs, "frames": list(frames or ()), "kind": "frame" if frames else "reduction",
+                            "created": _now()})  # fmt: skip
+        group.create_array(STATUS, shape=(n,), chunks=(1,), dtype="int8", fill_value=0, dimension_names=task_dim,
                            config=_ARRAY_CONFIG)  # fmt: skip
-        group.create_array(ERROR, shape=(n,), chunks=(1,), dtype=str, fill_value="", dimension_names=["frame"])
+        group.create_array(ERROR, shape=(n,), chunks=(1,), dtype=str, fill_value="", dimension_names=task_dim)
+        group.create_array(STAMP, shape=(n,), chunks=(1,), dtype=str, fill_value="", dimension_names=task_dim)
+        if frames is not None:
+            coord = group.create_array(FRAME_COORD, shape=(n,), chunks=(n,), dtype="int64", fill_value=-1,
+                                       dimension_names=["frame"])  # fmt: skip
+            coord[:] = np.asarray(frames, dtype=np.int64)
         for spec in arrays:
             group.create_array(
                 spec.name,
@@ -187,6 +214,16 @@ class Instance:
         self.store, self.stage, self.key = store, stage, key
         self.path = f"{stage}/{key}"
         self.group = store.root[self.path]
+        self._handles: dict[str, object] = {}
+        self._attrs: dict | None = None
+
+    def _array(self, name: str, writable: bool = False):
+        """A kept handle of one array of the group (shapes and codecs never change after creation)."""
+        k = (name, writable)
+        if k not in self._handles:
+            arr = self.group[name]
+            self._handles[k] = _writable(arr) if writable else arr
+        return self._handles[k]
 
     @property
     def attrs(self) -> dict:
@@ -194,7 +231,12 @@ class Instance:
 
     @property
     def frames(self) -> list[int]:
-        return list(self.group.attrs["frames"])
+        """Frame numbers of a per-frame instance ([] for a reduction)."""
+        return list(self.group.attrs.get("frames", []))
+
+    @property
+    def is_reduction(self) -> bool:
+        return self.group.attrs.get("kind") == "reduction" or self.frames in ([], [-1])
 
     def frame_index(self, frame: int) -> int:
         try:
@@ -203,44 +245,60 @@ class Instance:
             raise StoreError(f"{self.path}: frame {frame} is not in this instance") from None
 
     def status(self) -> np.ndarray:
-        """(frame,) int8: MISSING, DONE or FAILED."""
-        return np.asarray(self.group[STATUS][:])
+        """(frame,) int8 (or (task,) for a reduction): MISSING, DONE or FAILED."""
+        return np.asarray(self._array(STATUS)[:])
+
+    def stamps(self) -> np.ndarray:
+        """(frame,) str: what each finished frame was computed from ('' = unknown)."""
+        if STAMP not in self.group:
+            return np.full(len(self.status()), "", dtype=object)
+        return np.asarray([str(v) for v in self._array(STAMP)[:]], dtype=object)
+
+    def stamp_at(self, index: int) -> str:
+        return str(self._array(STAMP)[index]) if STAMP in self.group else ""
 
     def frame_done(self, index: int) -> bool:
-        return int(self.group[STATUS][index]) == DONE
+        return int(self._array(STATUS)[index]) == DONE
 
     def errors(self) -> dict[int, str]:
+        """Frame number (or -1 for a reduction) -> error text of failed tasks."""
         st = self.status()
-        errs = self.group[ERROR]
-        frames = self.frames
+        errs = self._array(ERROR)
+        frames = self.frames or [-1]
         return {frames[i]: str(errs[i]) for i in np.flatnonzero(st == FAILED)}
 
     def array_names(self) -> list[str]:
-        return sorted(k for k, _ in self.group.arrays() if not k.startswith("_"))
+        return sorted(k for k, _ in self.group.arrays() if k not in BOOKKEEPING)
 
-    def write_frame(self, index: int, outputs: dict[str, np.ndarray]) -> None:
-        """Write one frame of every output, then mark it done (in that order)."""
+    def write_frame(self, index: int, outputs: dict[str, np.ndarray], stamp: str = "") -> None:
+        """Write one frame of every output (the whole arrays for a reduction), its stamp, then mark it done."""
         for name, value in outputs.items():
-            arr = self.group[name]
+            arr = self._array(name, writable=True)
             value = np.asarray(value)
-            expected = tuple(arr.shape[1:])
+            expected = tuple(arr.shape) if self.is_reduction else tuple(arr.shape[1:])
             if value.shape != expected:
                 raise StoreError(
-                    f"{self.path}/{name}: task returned shape {value.shape} for one frame, expected {expected}"
+                    f"{self.path}/{name}: task returned shape {value.shape}"
+                    f"{'' if self.is_reduction else ' for one frame'}, expected {expected}"
                 )
-            arr[index] = value.astype(arr.dtype, copy=False)
-        self.group[ERROR][index] = ""
-        self.group[STATUS][index] = DONE
+            if self.is_reduction:
+                arr[...] = value.astype(arr.dtype, copy=False)
+            else:
+                arr[index] = value.astype(arr.dtype, copy=False)
+        self._array(ERROR)[index] = ""
+        if STAMP in self.group:
+            self._array(STAMP)[index] = stamp
+        self._array(STATUS, writable=True)[index] = DONE
 
     def mark_failed(self, index: int, message: str) -> None:
-        self.group[ERROR][index] = message[:4000]
-        self.group[STATUS][index] = FAILED
+        self._array(ERROR)[index] = message[:4000]
+        self._array(STATUS, writable=True)[index] = FAILED
 
     def read_frame(self, name: str, index: int) -> np.ndarray:
         """Strict read of one finished frame: a frame not marked done, or a missing chunk, is an error."""
         if not self.frame_done(index):
             raise StoreError(f"{self.path}: frame {self.frames[index]} of {name!r} is not finished")
-        arr = self.group[name]
+        arr = self._array(name)
         chunk_key = f"{self.path}/{name}/c/" + "/".join([str(index)] + ["0"] * (arr.ndim - 1))
         if arr.chunks[0] == 1 and all(c == s for c, s in zip(arr.chunks[1:], arr.shape[1:])):
             if not self.store.chunk_exists(chunk_key):
@@ -248,8 +306,14 @@ class Instance:
         return np.asarray(arr[index])
 
     def read_all(self, name: str) -> np.ndarray:
-        """All frames of one array (unfinished frames are left as the fill value); used for summaries/export."""
-        return np.asarray(self.group[name][:])
+        """All frames of one array (unfinished frames are left as the fill value), or a reduction's whole array."""
+        return np.asarray(self._array(name)[...])
+
+    def read_reduction(self, name: str) -> np.ndarray:
+        """Strict read of a finished reduction's array."""
+        if not self.frame_done(0):
+            raise StoreError(f"{self.path}: reduction {self.stage!r} is not finished")
+        return np.asarray(self._array(name)[...])
 
     def set_attrs(self, **values) -> None:
         self.group.attrs.update(values)

@@ -16,7 +16,7 @@ from totalcapture.tasks.capture.metrics import keypoint_errors, summarize_distan
 
 log = logging.getLogger(__name__)
 GROUPS = {"body": ("body25",), "hands": ("hand_left", "hand_right"), "face": ("face70",)}
-STAGE_ORDER = ("triangulate", "fit_torso", "fit_keypoints", "fit_icp_1", "fit_icp_2")
+STAGE_ORDER = tuple(KEYPOINT_STAGES)  # the stage table's order
 
 
 def _load_gt_keypoints(gt_dir: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -32,11 +32,12 @@ def _load_gt_keypoints(gt_dir: Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def evaluate(work: str, gt_dir: str | Path, stages: tuple[str, ...] = STAGE_ORDER, surface_every: int = 1,
-             key: str | None = None) -> dict[str, dict]:  # fmt: skip
+             key: str | None = None, sequence: str | None = None) -> dict[str, dict]:  # fmt: skip
     """Metrics per stage (those present in the store): keypoint error per group (mm) and, for fit stages, mean /
     90th-percentile distance (mm) from the ground-truth surface to the fitted surface and back.
 
-    `surface_every`: evaluate surfaces on every n-th frame (keypoints use every frame). Also returns per-frame
+    `surface_every`: evaluate surfaces on every n-th frame (keypoints use every frame); `sequence`: which sequence
+    of a dataset store (the one whose `gt_dir` this is). Also returns per-frame
     arrays under "per_frame" for the plots.
     """
     gt_dir = Path(gt_dir)
@@ -46,7 +47,7 @@ def evaluate(work: str, gt_dir: str | Path, stages: tuple[str, ...] = STAGE_ORDE
     for stage in stages:
         if not store.instances(stage):
             continue
-        inst = latest_instance(store, stage, key if stage == stages[-1] else None)
+        inst = latest_instance(store, stage, key if stage == stages[-1] else None, sequence)
         done = inst.status() == DONE
         frames = np.asarray(inst.frames)
         sel = np.flatnonzero(done & np.isin(frames, gt_frames))

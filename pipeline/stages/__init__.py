@@ -8,14 +8,21 @@ from __future__ import annotations
 from totalcapture.pipeline.engine.graph import Input, Stage
 from totalcapture.pipeline.stages.fit import (
     FIT_OUTPUTS,
-    FIT_VERSION,
     _fit_sizes,
     fit_icp_frame,
     fit_keypoints_frame,
     fit_torso_frame,
+    models_key,
     summarize_fit,
 )
-from totalcapture.pipeline.stages.sources import _ingest_sizes, _pointcloud_sizes, ingest_frame, pointcloud_frame
+from totalcapture.pipeline.stages.sources import (
+    _ingest_sizes,
+    _pointcloud_sizes,
+    ingest_files,
+    ingest_frame,
+    pointcloud_files,
+    pointcloud_frame,
+)
 from totalcapture.pipeline.stages.triangulate import _triangulate_sizes, summarize_triangulation, triangulate_frame
 
 STAGES: list[Stage] = [
@@ -26,6 +33,7 @@ STAGES: list[Stage] = [
         outputs=("detections2d", "people_count"),
         config_section="ingest",
         version="1",
+        files=ingest_files,
         dim_sizes=_ingest_sizes,
         description="OpenPose detections of the fitting cameras",
     ),
@@ -36,6 +44,7 @@ STAGES: list[Stage] = [
         outputs=("keypoints3d", "inlier_views", "reprojection_error"),
         config_section="triangulate",
         version="1",
+        keypoints_artifact="keypoints3d",
         dim_sizes=_triangulate_sizes,
         summarize=summarize_triangulation,
         description="RANSAC + weighted DLT + Gauss-Newton triangulation",
@@ -47,6 +56,7 @@ STAGES: list[Stage] = [
         outputs=("points", "normals", "count"),
         config_section="pointcloud",
         version="1",
+        files=pointcloud_files,
         dim_sizes=_pointcloud_sizes,
         description="multiview-stereo point clouds: units, voxel downsampling, normals",
     ),
@@ -56,7 +66,9 @@ STAGES: list[Stage] = [
         inputs={"keypoints3d": Input("triangulate.keypoints3d")},
         outputs=FIT_OUTPUTS,
         config_section="fit_torso",
-        version=FIT_VERSION,
+        version="1",
+        key_extra=models_key,
+        keypoints_artifact="keypoints",
         dim_sizes=_fit_sizes,
         summarize=summarize_fit,
         description="phase 1: torso keypoints, global rotation + translation",
@@ -67,7 +79,9 @@ STAGES: list[Stage] = [
         inputs={"keypoints3d": Input("triangulate.keypoints3d"), "params": Input("fit_torso.params")},
         outputs=FIT_OUTPUTS,
         config_section="fit_keypoints",
-        version=FIT_VERSION,
+        version="1",
+        key_extra=models_key,
+        keypoints_artifact="keypoints",
         dim_sizes=_fit_sizes,
         summarize=summarize_fit,
         description="phase 2: all keypoints, weak priors",
@@ -85,7 +99,9 @@ STAGES: list[Stage] = [
             },
             outputs=FIT_OUTPUTS,
             config_section="fit_icp",
-            version=FIT_VERSION,
+            version="1",
+            key_extra=models_key,
+            keypoints_artifact="keypoints",
             dim_sizes=_fit_sizes,
             summarize=summarize_fit,
             description=f"phase 3, pass {i}: ICP to the point cloud",
@@ -94,11 +110,5 @@ STAGES: list[Stage] = [
     ],
 ]
 
-KEYPOINT_STAGES = {
-    "triangulate": "keypoints3d",
-    "fit_torso": "keypoints",
-    "fit_keypoints": "keypoints",
-    "fit_icp_1": "keypoints",
-    "fit_icp_2": "keypoints",
-}
-"""Stages whose output holds 3D keypoints in the TOTAL_137 layout (exportable as keypoints3d.npz)."""
+KEYPOINT_STAGES = {s.name: s.keypoints_artifact for s in STAGES if s.keypoints_artifact}
+"""Stages whose output holds 3D keypoints in the TOTAL_137 layout (exportable as keypoints3d.npz), in table order."""

@@ -152,4 +152,6 @@ def _models_fingerprint() -> str:
     return digest.hexdigest()[:12]
 
 
-FIT_VERSION = f"1+models.{_models_fingerprint()}"
+def models_key(config) -> str:
+    """Extra cache-key text of the fit stages (computed when planning, never at import): the model files' hash."""
+    return f"models.{_models_fingerprint()}"

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 
 import numpy as np
 from totalcapture.pipeline.engine.errors import FrameError
 from totalcapture.pipeline.engine.graph import RunContext
-from totalcapture.pipeline.io.panoptic import pointcloud_path, read_frame_detections, read_pointcloud
+from totalcapture.pipeline.io.panoptic import openpose_path, pointcloud_path, read_frame_detections, read_pointcloud
 from totalcapture.schemas.config import (
     IngestConfig,
     PointcloudConfig,
@@ -27,6 +28,11 @@ def ingest_frame(manifest: SequenceManifest, frame: int, config: IngestConfig) -
     """
     det, people = read_frame_detections(manifest, frame, manifest.rig.fit_cameras, config.require_all_views)
     return {"detections2d": det[None], "people_count": people}
+
+
+def ingest_files(manifest: SequenceManifest, frame: int, config: IngestConfig) -> list[Path]:
+    """The OpenPose files one frame reads (one per fitting camera)."""
+    return [openpose_path(manifest.root, cam, frame) for cam in manifest.rig.fit_cameras]
 
 
 def _ingest_sizes(ctx: RunContext, config) -> dict[str, int]:
@@ -61,6 +67,11 @@ def pointcloud_frame(manifest: SequenceManifest, frame: int, config: PointcloudC
     pts_out[: len(pts)] = pts
     nrm_out[: len(nrm)] = nrm
     return {"points": pts_out, "normals": nrm_out, "count": np.asarray(len(pts), np.int32)}
+
+
+def pointcloud_files(manifest: SequenceManifest, frame: int, config: PointcloudConfig) -> list[Path]:
+    """The point-cloud file one frame reads (none when the sequence has no clouds)."""
+    return [pointcloud_path(manifest.root, frame)] if manifest.modalities.ptclouds else []
 
 
 def _pointcloud_sizes(ctx: RunContext, config: PointcloudConfig) -> dict[str, int]:

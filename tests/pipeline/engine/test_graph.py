@@ -1,103 +1,25 @@
-"""Graph builder: wiring checks, stencil and reduction declarations, and the manifest/code agreement."""
+"""Graph builder: wiring checks, task dependencies along stencils and reductions, the manifest/code agreement.
 
-import numpy as np
+Values of every declaration kind, under every runner, are in test_wiring.py."""
+
+import engine_toys
 import pytest
+from engine_toys import centroid, decl, toy_manifest
 from totalcapture.pipeline.engine.graph import Input, RunContext, Stage, WiringError, check_wiring
 from totalcapture.pipeline.engine.runner import load_data_manifest, run_pipeline
-from totalcapture.pipeline.engine.store import DONE, ArtifactStore, _compressors
+from totalcapture.pipeline.engine.store import ArtifactStore, _compressors
 from totalcapture.pipeline.stages import STAGES
 from totalcapture.schemas.config import PipelineConfig
-from totalcapture.schemas.data_manifest import ArrayDecl, DataManifest
+from totalcapture.schemas.data_manifest import DataManifest
 
 
 def _sizes(ctx, config):
     return {"keypoint": 137}
 
 
-def centroid(keypoints3d, config):
-    """(person, keypoint, xyzc) -> (person, xyz) mean of triangulated keypoints."""
-    return {"centroid": np.nanmean(keypoints3d[..., :3], axis=1)}
-
-
-def smooth(centroid, config):
-    """3-frame stencil: mean of the centroid at t-1, t, t+1 (those inside the sequence)."""
-    present = [c for c in centroid if c is not None]
-    return {"smoothed": np.mean(present, axis=0), "stencil_size": np.asarray([len(present)], dtype=np.int16)}
-
-
-def mean_over_frames(centroid, config):
-    values, done = centroid
-    return {"mean_centroid": values[done].mean(axis=0)}
-
-
-def _decl(dims, dtype="float32"):
-    return ArrayDecl(dims=dims, dtype=dtype, chunks=tuple([1] + [-1] * (len(dims) - 1)))
-
-
-TOY = [
-    Stage(
-        "centroid",
-        centroid,
-        {"keypoints3d": Input("triangulate.keypoints3d")},
-        ("centroid",),
-        "triangulate",
-        "1",
-        _sizes,
-    ),
-    Stage(
-        "smooth",
-        smooth,
-        {"centroid": Input("centroid.centroid", offsets=(-1, 0, 1))},
-        ("smoothed", "stencil_size"),
-        "triangulate",
-        "1",
-        _sizes,
-    ),  # fmt: skip
-    Stage(
-        "reduce",
-        mean_over_frames,
-        {"centroid": Input("centroid.centroid")},
-        ("mean_centroid",),
-        "triangulate",
-        "1",
-        _sizes,
-        kind="reduction",
-    ),  # fmt: skip
-]
-
-
-def _toy_manifest() -> DataManifest:
-    base = load_data_manifest()
-    artifacts = dict(base.artifacts)
-    artifacts["centroid"] = {"centroid": _decl(("frame", "person", "xyz"))}
-    artifacts["smooth"] = {
-        "smoothed": _decl(("frame", "person", "xyz")),
-        "stencil_size": _decl(("frame", "person"), "int16"),
-    }
-    artifacts["reduce"] = {"mean_centroid": _decl(("frame", "person", "xyz"))}
-    return DataManifest(artifacts=artifacts)
-
-
-def test_stencil_and_reduction_are_ordinary_declarations(sample_seq, tmp_path):
-    work = str(tmp_path / "work")
-    r = run_pipeline(
-        sample_seq, work, scheduler="threads", stages=STAGES[:2] + TOY, data_manifest=_toy_manifest(), progress=False
-    )
-    assert r.ok, [x.error for x in r.summary.failed]
-    store = ArtifactStore(work + "/store.zarr", create=False)
-    c = store.instances("centroid")[0].read_all("centroid")[:, 0]
-    s = store.instances("smooth")[0]
-    sm = s.read_all("smoothed")[:, 0]
-    np.testing.assert_allclose(sm[1:-1], (c[:-2] + c[1:-1] + c[2:]) / 3, rtol=1e-6)
-    np.testing.assert_allclose(sm[0], (c[0] + c[1]) / 2, rtol=1e-6)
-    assert s.read_all("stencil_size")[:, 0].tolist() == [2, 3, 3, 3, 3, 3, 3, 2]
-    red = store.instances("reduce")[0]
-    assert red.status().tolist() == [DONE]
-    np.testing.assert_allclose(red.read_all("mean_centroid")[0, 0], c.mean(axis=0), rtol=1e-6)
-    again = run_pipeline(
-        sample_seq, work, scheduler="threads", stages=STAGES[:2] + TOY, data_manifest=_toy_manifest(), progress=False
-    )
-    assert again.summary.records == []
+TOY = engine_toys.TOY
+_toy_manifest = toy_manifest
+_decl = decl
 
 
 def test_stencil_tasks_depend_on_neighbour_frames(sample_seq, tmp_path):
@@ -109,10 +31,14 @@ def test_stencil_tasks_depend_on_neighbour_frames(sample_seq, tmp_path):
     instances = G.ensure_instances(plan, ArtifactStore(ctx.store_location))
     graph, keys, _ = G.build_graph(plan, instances)
     smooth_key = next(k for k in graph if k.startswith("smooth-") and k.endswith("-4"))
-    deps = [d.rsplit("-", 1)[1] for d in graph[smooth_key][2:]]
+    deps = [d.rsplit("-", 1)[1] for d in graph[smooth_key][3:]]  # (run_task, spec, plan key, *deps)
     assert sorted(deps) == ["3", "4", "5"]
     reduce_key = next(k for k in graph if k.startswith("reduce-"))
-    assert len(graph[reduce_key]) - 2 == 8  # the reduction waits for every centroid frame
+    assert len(graph[reduce_key]) - 3 == 8  # the reduction waits for every centroid frame
+    centred_key = next(k for k in graph if k.startswith("centred-") and k.endswith("-2"))
+    assert reduce_key in graph[centred_key][3:]  # a broadcast input waits for the reduction
+    dataset_key = next(k for k in graph if k.startswith("dataset_mean-"))
+    assert len(graph[dataset_key]) - 3 == 8
 
 
 def test_wiring_errors_name_the_offending_pieces():

@@ -1,0 +1,95 @@
+"""Toy stages on top of ingest + triangulate for the engine's wiring tests: per-frame, stencils, reductions with
+dims of their own, broadcasts and a dataset reduction. Shared by the engine tests (tests/ is on the test path)."""
+
+from __future__ import annotations
+
+import numpy as np
+from totalcapture.pipeline.engine.graph import FrameSeries, Input, Stage
+from totalcapture.pipeline.engine.runner import load_data_manifest
+from totalcapture.pipeline.stages import STAGES
+from totalcapture.schemas.data_manifest import ArrayDecl, DataManifest
+
+
+def _sizes(ctx, config):
+    return {}
+
+
+def centroid(keypoints3d, config):
+    """(person, keypoint, xyzc) -> (person, xyz) mean of triangulated keypoints."""
+    return {"centroid": np.nanmean(keypoints3d[..., :3], axis=1)}
+
+
+def smooth(centroid, config):
+    """3-frame stencil: mean of the centroid at t-1, t, t+1 (those inside the sequence)."""
+    present = [c for c in centroid if c is not None]
+    return {"smoothed": np.mean(present, axis=0), "stencil_size": np.asarray([len(present)], dtype=np.int16)}
+
+
+def smooth_again(smoothed, config):
+    """A stencil on a stencil: the halo of a frame range grows by one frame per level."""
+    present = [c for c in smoothed if c is not None]
+    return {"smoothed2": np.mean(present, axis=0)}
+
+
+def mean_over_frames(centroid: FrameSeries, config):
+    """A reduction with dims of its own: (person, xyz) mean over finished frames, and how many there were."""
+    return {
+        "mean_centroid": centroid.values[centroid.done].mean(axis=0),
+        "frames_used": np.asarray([centroid.done.sum()], np.int32),
+    }
+
+
+def centred(centroid, mean_centroid, config):
+    """A per-frame stage reading a broadcast (the reduction's value, the same for every frame)."""
+    return {"centred": centroid - mean_centroid}
+
+
+def dataset_mean(centroid: dict[str, FrameSeries], config):
+    """A dataset reduction: one mean per sequence (dataset order) and the mean over all finished frames."""
+    per = np.stack([c.values[c.done].mean(axis=0) for c in centroid.values()])
+    pooled = np.concatenate([c.values[c.done] for c in centroid.values()]).mean(axis=0)
+    return {"per_sequence": per, "pooled": pooled}
+
+
+def relative_to_dataset(centroid, pooled, config):
+    """Per-frame stage reading a dataset-wide reduction."""
+    return {"relative": centroid - pooled}
+
+
+def _stage(name, func, inputs, outputs, **kw):
+    return Stage(name, func, inputs, outputs, "triangulate", "1", _sizes, **kw)
+
+
+TOY = [
+    _stage("centroid", centroid, {"keypoints3d": Input("triangulate.keypoints3d")}, ("centroid",)),
+    _stage("smooth", smooth, {"centroid": Input("centroid.centroid", offsets=(-1, 0, 1))}, ("smoothed", "stencil_size")),
+    _stage("smooth2", smooth_again, {"smoothed": Input("smooth.smoothed", offsets=(-1, 0, 1))}, ("smoothed2",)),
+    _stage("reduce", mean_over_frames, {"centroid": Input("centroid.centroid")}, ("mean_centroid", "frames_used"),
+           kind="reduction"),
+    _stage("centred", centred, {"centroid": Input("centroid.centroid"), "mean_centroid": Input("reduce.mean_centroid")},
+           ("centred",)),
+    _stage("dataset_mean", dataset_mean, {"centroid": Input("centroid.centroid")}, ("per_sequence", "pooled"),
+           kind="reduction", over="dataset"),
+    _stage("relative", relative_to_dataset, {"centroid": Input("centroid.centroid"), "pooled": Input("dataset_mean.pooled")},
+           ("relative",)),
+]  # fmt: skip
+PIPELINE = STAGES[:2] + TOY
+
+
+def decl(dims, dtype="float32"):
+    first = 1 if dims[0] == "frame" else -1
+    return ArrayDecl(dims=dims, dtype=dtype, chunks=tuple([first] + [-1] * (len(dims) - 1)))
+
+
+def toy_manifest() -> DataManifest:
+    base = load_data_manifest()
+    artifacts = dict(base.artifacts)
+    per_frame = ("frame", "person", "xyz")
+    artifacts["centroid"] = {"centroid": decl(per_frame)}
+    artifacts["smooth"] = {"smoothed": decl(per_frame), "stencil_size": decl(("frame", "person"), "int16")}
+    artifacts["smooth2"] = {"smoothed2": decl(per_frame)}
+    artifacts["reduce"] = {"mean_centroid": decl(("person", "xyz")), "frames_used": decl(("person",), "int32")}
+    artifacts["centred"] = {"centred": decl(per_frame)}
+    artifacts["dataset_mean"] = {"per_sequence": decl(("sequence", "person", "xyz")), "pooled": decl(("person", "xyz"))}
+    artifacts["relative"] = {"relative": decl(per_frame)}
+    return DataManifest(artifacts=artifacts)
