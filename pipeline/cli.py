@@ -101,6 +101,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--work", default="demo_work", help="work directory (default: ./demo_work)")
     _add_run_options(p)
 
+    p = sub.add_parser("sample", help="write the procedural stick-figure sample (seconds; OpenPose JSON, no images)")
+    p.add_argument("out", help="sequence directory to write")
+    p.add_argument("--frames", type=int, default=30)
+    p.add_argument("--views", type=int, default=12)
+    p.add_argument("--seed", type=int, default=0)
+
     p = sub.add_parser("simulate", help="render a simulated multiview capture (Panoptic layout + ground truth)")
     p.add_argument("out", help="sequence directory to write")
     p.add_argument("--frames", type=int, default=None, help="number of frames (default 60)")
@@ -197,6 +203,11 @@ def _dispatch(args) -> int:
                         not args.no_progress)  # fmt: skip
     if args.command == "models":
         return _models(args)
+    if args.command == "sample":
+        from totalcapture.pipeline.sim.stick_sample import write_sample
+
+        print(f"wrote {write_sample(args.out, n_frames=args.frames, n_views=args.views, seed=args.seed)}")
+        return EXIT_OK
     if args.command == "simulate":
         from totalcapture.pipeline.sim.simulate import simulate_main
 

@@ -29,7 +29,7 @@ def _toy_stage(module, version):
 
 def test_a_code_change_without_a_version_bump_fails(tmp_path, monkeypatch):
     src = tmp_path / "toy_stage_module.py"
-    body = textwrap.dedent('''
+    body = textwrap.dedent("""
         from totalcapture.tasks.geometry import rotations
 
         def run(config):
@@ -37,7 +37,7 @@ def test_a_code_change_without_a_version_bump_fails(tmp_path, monkeypatch):
 
         def sizes(ctx, config):
             return {}
-    ''')
+    """)
     src.write_text(body)
     monkeypatch.syspath_prepend(str(tmp_path))
     module = importlib.import_module("toy_stage_module")
