@@ -236,3 +236,24 @@ def test_dataset_file_errors_name_the_file(tmp_path, sample_master):
 
     with pytest.raises(InputError, match=r"d.yaml: sequence 'nowhere': .*nowhere: sequence directory not found"):
         run_pipeline(bad, str(tmp_path / "w"), scheduler="synchronous", progress=False)
+
+
+def test_status_export_and_sweep_understand_datasets(dataset_file, tmp_path):
+    from totalcapture.pipeline.engine import runner
+    from totalcapture.pipeline.engine.errors import StoreError
+
+    work = str(tmp_path / "work")
+    r = runner.run_pipeline(dataset_file, work, scheduler="threads", workers=2, until="triangulate", progress=False)
+    assert r.ok and r.summary.count("triangulate", DONE) == 11  # 6 + 5 frames, one graph
+    table = runner.status_table(work)
+    assert "walk_a" in table and "second" in table
+    with pytest.raises(StoreError, match=r"several sequences \['second', 'walk_a'\]; choose one with --sequence"):
+        runner.export_stage(work, "triangulate")
+    written = runner.export_stage(work, "triangulate", sequence="second")
+    assert written["keypoints"] == tmp_path / "work" / "results" / "second" / "triangulate" / "keypoints3d.npz"
+    assert np.load(written["keypoints"])["body25"].shape == (5, 25, 3)
+    text, results = runner.run_sweep(dataset_file, work, "triangulate.min_confidence=0.1,0.3", until="triangulate",
+                                     scheduler="synchronous", progress=False)  # fmt: skip
+    assert results[0].summary.records == []  # 0.1 is the default: cached
+    assert results[1].summary.count("triangulate", DONE) == 11 and results[1].summary.count("ingest", DONE) == 0
+    assert "0.3" in text
