@@ -1,6 +1,8 @@
 # The catalog: every array the pipeline writes, and every bundled asset, declared once.
-# dims: named dims (the first, `frame`, is the chunk axis); chunks: -1 = whole dim; compressor: zstd | blosc | none.
-# Every stage instance also holds `_status` (frame,) int8 and `_error` (frame,) str, written by the store itself.
+# dims: named dims. A per-frame stage's arrays start with `frame` (the chunk axis); a reduction's arrays have dims of
+# their own (e.g. [component, vertex, xyz], [sequence, param]) and no frame axis. chunks: -1 = whole dim;
+# compressor: zstd | blosc | none. Every stage instance also holds `_status` int8, `_error` str and `_stamp` str over
+# `frame` (over `task`, length 1, for a reduction) and the coordinate `frame`, written by the store itself.
 artifacts:
   ingest:
     detections2d:
