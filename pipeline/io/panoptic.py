@@ -14,6 +14,7 @@ import numpy as np
 import yaml
 from pydantic import ValidationError
 from totalcapture.pipeline.engine.errors import FrameError, InputError
+from totalcapture.pipeline.io.meshes import read_point_cloud, write_point_cloud
 from totalcapture.schemas.camera import Camera, CameraRig
 from totalcapture.schemas.keypoints import TOTAL_137
 from totalcapture.schemas.sequence import UNIT_TO_METRES, Modalities, SequenceManifest, SequenceOverrides
@@ -192,29 +193,21 @@ def pointcloud_path(root: str | Path, frame: int) -> Path:
 
 
 def read_pointcloud(path: str | Path, unit_scale: float) -> tuple[np.ndarray, np.ndarray | None]:
-    """Read a PLY point cloud; returns points (N, 3) metres and normals (N, 3) or None."""
-    import open3d as o3d
-
-    path = Path(path)
-    if not path.exists():
-        raise FrameError(f"{path}: point cloud file not found")
-    pcd = o3d.io.read_point_cloud(str(path), format="ply")
-    pts = np.asarray(pcd.points, dtype=np.float64) * unit_scale
-    if pts.shape[0] == 0:
-        raise FrameError(f"{path}: empty or unreadable point cloud")
-    nrm = np.asarray(pcd.normals, dtype=np.float64) if pcd.has_normals() else None
-    return pts, nrm
+    """Read a sequence's PLY point cloud (`pipeline.io.meshes`); returns points (N, 3) metres and normals (N, 3)
+    or None. A missing, empty or unreadable file is a `FrameError` naming it."""
+    try:
+        pts, nrm = read_point_cloud(path)
+    except (FileNotFoundError, ValueError) as exc:
+        raise FrameError(str(exc)) from exc
+    return pts * unit_scale, nrm
 
 
-def write_pointcloud(path: str | Path, points: np.ndarray, normals: np.ndarray | None, unit_scale: float) -> None:
-    """Write points (N, 3) metres (+ normals) as binary PLY in units of `unit_scale` metres."""
-    import open3d as o3d
-
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, np.float64) / unit_scale))
-    if normals is not None:
-        pcd.normals = o3d.utility.Vector3dVector(np.asarray(normals, np.float64))
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    o3d.io.write_point_cloud(str(path), pcd, write_ascii=False)
+def write_pointcloud(
+    path: str | Path, points: np.ndarray, normals: np.ndarray | None, unit_scale: float, dtype=np.float64
+) -> None:
+    """Write points (N, 3) metres (+ normals) as binary PLY in units of `unit_scale` metres, stored as `dtype`."""
+    nrm = None if normals is None else np.asarray(normals, dtype)
+    write_point_cloud(path, (np.asarray(points, np.float64) / unit_scale).astype(dtype), nrm)
 
 
 # --------------------------------------------------------------------------------------------- images

@@ -29,10 +29,13 @@ from pathlib import Path
 import numpy as np
 from totalcapture import ASSETS_DIR, resource_path
 from totalcapture.pipeline.engine import scheduling
+from totalcapture.pipeline.io.meshes import read_point_cloud, write_mesh, write_point_cloud
 from totalcapture.pipeline.io.panoptic import openpose_path, write_calibration, write_openpose
 from totalcapture.schemas.camera import Camera
 from totalcapture.schemas.keypoints import COCO19_TO_BODY25, TOTAL_137
+from totalcapture.schemas.sequence import UNIT_TO_METRES
 from totalcapture.schemas.simulation import SimulationConfig
+from totalcapture.tasks.geometry.mesh import raycasting_scene, vertex_normals
 from totalcapture.tasks.models.body_model import BodyModel
 from totalcapture.tasks.models.lbs import forward, rest_shape
 from totalcapture.tasks.sim.clothing import dress, random_garments, segment_body, sparse_region
@@ -44,18 +47,18 @@ from totalcapture.tasks.sim.render import (
     background_image,
     cast_view,
     dome_cameras,
-    make_scene,
     mesh_roi,
     pixel_directions,
     random_appearance,
     shade_view,
-    vertex_normals,
 )
 
 log = logging.getLogger(__name__)
 
-CM = 0.01
-"""Metres per centimetre (the on-disk unit)."""
+UNITS = "cm"
+"""Length unit of the simulated sequence on disk (Panoptic's), written to its sequence.yaml."""
+CM = UNIT_TO_METRES[UNITS]
+"""Metres per on-disk unit."""
 GROUNDTRUTH_MODEL = resource_path(ASSETS_DIR, "anny_groundtruth.npz")
 SEQUENCE_NAME = "sim"
 STAGES = ("render", "detect", "pointcloud", "write")
@@ -84,56 +87,6 @@ def load_groundtruth_model(path: str | Path = GROUNDTRUTH_MODEL) -> BodyModel:
 
 
 # --------------------------------------------------------------------------------------------- file writers
-def write_ply(path: Path, points: np.ndarray, normals: np.ndarray | None = None, faces: np.ndarray | None = None):
-    """Binary little-endian PLY: float32 x y z [nx ny nz] per vertex, optional uchar-int32 triangle list."""
-    points = np.asarray(points, dtype=np.float32)
-    fields = ["x", "y", "z"]
-    cols = [points]
-    if normals is not None:
-        fields += ["nx", "ny", "nz"]
-        cols.append(np.asarray(normals, dtype=np.float32))
-    header = ["ply", "format binary_little_endian 1.0", f"element vertex {points.shape[0]}"]
-    header += [f"property float {f}" for f in fields]
-    if faces is not None:
-        header += [f"element face {faces.shape[0]}", "property list uchar int vertex_indices"]
-    header.append("end_header")
-    vert = np.ascontiguousarray(np.concatenate(cols, axis=1), dtype="<f4")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "wb") as fh:
-        fh.write(("\n".join(header) + "\n").encode("ascii"))
-        fh.write(vert.tobytes())
-        if faces is not None:
-            rec = np.zeros(faces.shape[0], dtype=[("n", "u1"), ("v", "<i4", (3,))])
-            rec["n"] = 3
-            rec["v"] = faces
-            fh.write(rec.tobytes())
-
-
-def read_ply(path: str | Path) -> dict[str, np.ndarray]:
-    """Read a PLY written by `write_ply`: points (N, 3), normals (N, 3) if present, faces (T, 3) if present."""
-    data = Path(path).read_bytes()
-    end = data.index(b"end_header\n") + len(b"end_header\n")
-    header = data[:end].decode("ascii").splitlines()
-    n_v = n_f = 0
-    props = []
-    for line in header:
-        parts = line.split()
-        if parts[:2] == ["element", "vertex"]:
-            n_v = int(parts[2])
-        elif parts[:2] == ["element", "face"]:
-            n_f = int(parts[2])
-        elif parts[:2] == ["property", "float"]:
-            props.append(parts[2])
-    vert = np.frombuffer(data, dtype="<f4", count=n_v * len(props), offset=end).reshape(n_v, len(props))
-    out = {"points": vert[:, :3].astype(np.float64)}
-    if "nx" in props:
-        out["normals"] = vert[:, 3:6].astype(np.float64)
-    if n_f:
-        rec = np.frombuffer(data, dtype=[("n", "u1"), ("v", "<i4", (3,))], count=n_f, offset=end + vert.nbytes)
-        out["faces"] = rec["v"].astype(np.int64)
-    return out
-
-
 def _write_image(path: Path, rgb: np.ndarray, config: SimulationConfig) -> None:
     import cv2
 
@@ -321,7 +274,7 @@ def simulate_frame(out_dir: str, frame: int, verts_world: np.ndarray, keypoints_
 
     t0 = time.perf_counter()
     faces = static["faces"]
-    scene = make_scene(verts_world, faces)
+    scene = raycasting_scene(verts_world, faces)
     normals = vertex_normals(verts_world, faces)
     rois = mesh_roi(verts_world, cam["K"], cam["dist"], cam["R"], cam["t"], w, h)
     images, fit_hits, masks = [], [], {}
@@ -373,8 +326,8 @@ def simulate_frame(out_dir: str, frame: int, verts_world: np.ndarray, keypoints_
         write_openpose(openpose_path(root, name, frame), [det.keypoints[v]])
     for name, mask in masks.items():
         _write_mask(root / "gt" / "masks" / name / f"{name}_{frame:08d}.png", mask)
-    write_ply(root / "ptclouds" / f"ptcloud_{frame:08d}.ply", cloud.points / CM, cloud.normals)
-    write_ply(root / "gt" / "meshes" / f"mesh_{frame:08d}.ply", verts_world, faces=faces)
+    write_point_cloud(root / "ptclouds" / f"ptcloud_{frame:08d}.ply", cloud.points / CM, cloud.normals)  # float32
+    write_mesh(root / "gt" / "meshes" / f"mesh_{frame:08d}.ply", verts_world.astype(np.float32), faces)
     write_panoptic3d(root, frame, keypoints_world)
     timings["write"] += time.perf_counter() - t0
     return {
@@ -479,7 +432,7 @@ def simulate(
     t0 = time.perf_counter()
     _write_groundtruth(out, model, config, subject, results, names, ev)
     seq = {
-        "units": "cm",
+        "units": UNITS,
         "fps": config.fps,
         "frames": list(range(config.frames)),
         "fit_cameras": fit,
@@ -584,12 +537,12 @@ def write_preview(seq_dir: str | Path, out_png: str | Path, frame: int | None = 
         cv2.putText(img, f"{name} ({role}) frame {frame}", (8, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 2)
         tiles.append(img)
     # the point cloud, splatted into the first camera, coloured by normal
-    cloud = read_ply(Path(seq_dir) / "ptclouds" / f"ptcloud_{frame:08d}.ply")
+    cloud_points, cloud_normals = read_point_cloud(Path(seq_dir) / "ptclouds" / f"ptcloud_{frame:08d}.ply")
     cam = {c.name: c for c in read_calibration(man.calibration_file, man.unit_scale)}[pick[0]]
     from totalcapture.tasks.geometry.camera import project_points
 
     h, w = tiles[0].shape[:2]
-    pts = cloud["points"] * man.unit_scale
+    pts = cloud_points * man.unit_scale
     proj = project_points(
         pts, cam.K_array[None], np.asarray(cam.distortion)[None], cam.R_array[None], cam.t_array[None]
     )
@@ -597,7 +550,7 @@ def write_preview(seq_dir: str | Path, out_png: str | Path, frame: int | None = 
     order = np.argsort(-depth)
     ok = order[np.all(np.isfinite(uv[order]), axis=1)]
     sheet = np.full((h, w, 3), 30, dtype=np.uint8)
-    col = ((cloud["normals"][ok] * 0.5 + 0.5) * 255).astype(np.uint8)
+    col = ((cloud_normals[ok] * 0.5 + 0.5) * 255).astype(np.uint8)
     u = np.clip(uv[ok, 0].round().astype(int), 0, w - 1)
     vv = np.clip(uv[ok, 1].round().astype(int), 0, h - 1)
     for du in (0, 1):
@@ -648,10 +601,8 @@ def simulate_main(args) -> int:
 
 __all__ = [
     "load_groundtruth_model",
-    "read_ply",
     "simulate",
     "simulate_main",
-    "write_ply",
     "write_panoptic3d",
     "write_preview",
 ]

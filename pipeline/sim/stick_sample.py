@@ -9,11 +9,13 @@ import numpy as np
 from totalcapture.pipeline.io.panoptic import openpose_path, write_calibration, write_openpose
 from totalcapture.schemas.camera import Camera
 from totalcapture.schemas.keypoints import TOTAL_137
+from totalcapture.schemas.sequence import UNIT_TO_METRES
 from totalcapture.tasks.geometry.camera import project_points
 from totalcapture.tasks.sim.render import dome_cameras
 from totalcapture.tasks.sim.stick_figure import animate_figure, noisy_detections
 
-CM = 0.01
+UNITS = "cm"
+"""Length unit of the sample on disk."""
 
 
 def write_sample(
@@ -36,7 +38,9 @@ def write_sample(
                t=tuple(cams["t"][i]), resolution=(width, height))
         for i, n in enumerate(names)
     ]  # fmt: skip
-    write_calibration(out / "calibration_sample.json", cameras, CM, source="totalcapture built-in sample")
+    write_calibration(
+        out / "calibration_sample.json", cameras, UNIT_TO_METRES[UNITS], source="totalcapture built-in sample"
+    )
     kp = animate_figure(n_frames, seed=seed)  # (frame, 137, 3) metres
     rng = np.random.default_rng(seed + 7)
     sigma = 1.5 * width / 1920.0
@@ -45,7 +49,7 @@ def write_sample(
         det = noisy_detections(uv, width, height, rng, sigma, outlier_rate=0.05)
         for v, n in enumerate(names):
             write_openpose(openpose_path(out, n, f), [det[v]])
-    (out / "sequence.yaml").write_text("units: cm\nfps: 30\n")
+    (out / "sequence.yaml").write_text(f"units: {UNITS}\nfps: 30\n")
     gt = out / "gt"
     gt.mkdir(exist_ok=True)
     arrays = {"frames": np.arange(n_frames)}

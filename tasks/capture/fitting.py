@@ -24,10 +24,10 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 from totalcapture.tasks.capture.solver import LMSettings, NormalEquations, levenberg_marquardt
+from totalcapture.tasks.geometry.mesh import vertex_normals
 from totalcapture.tasks.geometry.rotations import rotmat_to_rotvec, rotvec_to_rotmat, rotvec_to_rotmat_derivative
 from totalcapture.tasks.models import lbs
 from totalcapture.tasks.models.body_model import BodyModel
-from totalcapture.tasks.sim.render import vertex_normals
 
 TERMS = ("keypoints", "icp", "seam", "prior")
 TORSO_KEYPOINTS = ("body25.RShoulder", "body25.LShoulder", "body25.RHip", "body25.LHip")

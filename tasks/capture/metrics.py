@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from totalcapture.tasks.geometry.mesh import point_to_surface
 
 
 def keypoint_errors(estimate: np.ndarray, truth: np.ndarray) -> np.ndarray:
@@ -15,15 +16,6 @@ def keypoint_errors(estimate: np.ndarray, truth: np.ndarray) -> np.ndarray:
     if estimate.shape != truth.shape or estimate.shape[-1] != 3:
         raise ValueError(f"estimate {estimate.shape} and truth {truth.shape} must both be (frame, keypoint, 3)")
     return np.linalg.norm(estimate - truth, axis=-1)
-
-
-def point_to_surface(points: np.ndarray, verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Unsigned distance (N,) in metres from points (N, 3) to the triangle mesh (verts (V, 3), faces (T, 3))."""
-    import open3d as o3d
-
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(np.asarray(verts, np.float32)), o3d.core.Tensor(np.asarray(faces, np.uint32)))
-    return scene.compute_distance(o3d.core.Tensor(np.asarray(points, np.float32))).numpy().astype(np.float64)
 
 
 def surface_distances(fit_verts: np.ndarray, fit_faces: np.ndarray, gt_verts: np.ndarray, gt_faces: np.ndarray,

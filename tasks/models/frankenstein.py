@@ -33,6 +33,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
+from totalcapture.tasks.geometry.mesh import closest_points_barycentric, vertex_adjacency
 from totalcapture.tasks.models.body_model import (
     BLOCK_BODY,
     BLOCK_FIXED,
@@ -140,44 +141,6 @@ def _loop_length(verts: np.ndarray, faces: np.ndarray, loop: np.ndarray) -> floa
     on[loop] = True
     b = boundary[on[boundary[:, 0]] & on[boundary[:, 1]]]
     return float(np.linalg.norm(verts[b[:, 0]] - verts[b[:, 1]], axis=1).sum())
-
-
-def vertex_adjacency(faces: np.ndarray, num_verts: int) -> sp.csr_array:
-    """(V, V) symmetric 0/1 adjacency of a triangle mesh."""
-    f = np.asarray(faces, dtype=np.int64)
-    i = np.concatenate([f[:, 0], f[:, 1], f[:, 2], f[:, 1], f[:, 2], f[:, 0]])
-    j = np.concatenate([f[:, 1], f[:, 2], f[:, 0], f[:, 0], f[:, 1], f[:, 2]])
-    a = sp.csr_array((np.ones(i.size), (i, j)), shape=(num_verts, num_verts))
-    a.data[:] = 1.0
-    return a
-
-
-def closest_points_barycentric(verts: np.ndarray, faces: np.ndarray, query: np.ndarray):
-    """Closest points of `query` (N, 3) on a triangle mesh: triangle index (N,), barycentrics (N, 3), points."""
-    import open3d as o3d
-
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(np.asarray(verts, np.float32)), o3d.core.Tensor(np.asarray(faces, np.uint32)))
-    res = scene.compute_closest_points(o3d.core.Tensor(np.asarray(query, np.float32)))
-    tri = res["primitive_ids"].numpy().astype(np.int64)
-    a, b, c = (verts[faces[tri, k]] for k in range(3))
-    # barycentrics of the query's projection, float64, clamped to the triangle
-    q = query
-    v0, v1, v2 = b - a, c - a, q - a
-    d00, d01, d11 = (v0 * v0).sum(1), (v0 * v1).sum(1), (v1 * v1).sum(1)
-    d20, d21 = (v2 * v0).sum(1), (v2 * v1).sum(1)
-    den = np.where(np.abs(d00 * d11 - d01 * d01) > 1e-30, d00 * d11 - d01 * d01, 1.0)
-    bv = (d11 * d20 - d01 * d21) / den
-    bw = (d00 * d21 - d01 * d20) / den
-    bary = np.clip(np.stack([1.0 - bv - bw, bv, bw], 1), 0.0, None)
-    bary /= bary.sum(1, keepdims=True)
-    # where the projection fell outside, fall back to open3d's (float32) answer
-    uv = res["primitive_uvs"].numpy().astype(np.float64)
-    o3d_bary = np.stack([1.0 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], 1)
-    outside = (np.stack([1.0 - bv - bw, bv, bw], 1) < -1e-9).any(1)
-    bary[outside] = o3d_bary[outside]
-    points = np.einsum("nk,nka->na", bary, np.stack([a, b, c], 1))
-    return tri, bary, points
 
 
 # ------------------------------------------------------------------------------------------------- builder
@@ -585,9 +548,7 @@ __all__ = [
     "body_only_baseline",
     "boundary_loops",
     "build_frankenstein",
-    "closest_points_barycentric",
     "fit_similarity",
     "frankenstein_gamma",
     "seam_gap",
-    "vertex_adjacency",
 ]

@@ -14,13 +14,13 @@ import dataclasses
 
 import numpy as np
 from totalcapture.schemas.keypoints import TOTAL_137
+from totalcapture.tasks.geometry.mesh import vertex_normals
 from totalcapture.tasks.sim.render import (
     REGION_HAIR,
     REGION_LOWER,
     REGION_SHIRT,
     REGION_SKIN,
     fractal_noise,
-    vertex_normals,
 )
 
 SEG_TORSO, SEG_UPPER_ARM, SEG_FOREARM, SEG_HAND, SEG_THIGH, SEG_SHIN, SEG_FOOT, SEG_NECK, SEG_HEAD = range(9)

@@ -26,7 +26,7 @@ import open3d as o3d
 from totalcapture.schemas.keypoints import GROUP_BODY, GROUP_FACE, GROUP_HAND, TOTAL_137
 from totalcapture.schemas.simulation import SimulationConfig
 from totalcapture.tasks.geometry.camera import as_camera_arrays, project_points
-from totalcapture.tasks.sim.render import cast
+from totalcapture.tasks.geometry.mesh import cast_rays
 
 _BASE_CONFIDENCE = np.array([0.9, 0.8, 0.85])  # indexed by GROUP_BODY, GROUP_HAND, GROUP_FACE
 
@@ -70,7 +70,7 @@ def occlusion(
     dirs = keypoints_world[None, :, :] - centres_world[:, None, :]  # (view, keypoint, 3), s = 1 at the keypoint
     dist = np.linalg.norm(dirs, axis=-1)
     origins = np.broadcast_to(centres_world[:, None, :], dirs.shape)
-    t_hit, _, _ = cast(scene, origins.reshape(-1, 3), dirs.reshape(-1, 3), nthreads)
+    t_hit = cast_rays(scene, origins.reshape(-1, 3), dirs.reshape(-1, 3), nthreads).t_hit
     t_hit = t_hit.reshape(dist.shape).astype(np.float64)
     allowed = (1.3 * below[None, :] + margin_m) / dist  # in units of the ray parameter
     return np.isfinite(t_hit) & (t_hit < 1.0 - allowed)

@@ -20,8 +20,7 @@ import dataclasses
 import numpy as np
 import open3d as o3d
 from totalcapture.tasks.geometry.camera import as_camera_arrays, project_points, undistort_pixels
-
-INVALID_ID = np.uint32(0xFFFFFFFF)
+from totalcapture.tasks.geometry.mesh import cast_rays
 
 REGION_SKIN, REGION_SHIRT, REGION_LOWER, REGION_HAIR = 0, 1, 2, 3
 """Surface regions of a (clothed) subject, used for texturing: skin, shirt, trousers/skirt, hair."""
@@ -121,41 +120,6 @@ def dome_cameras(
 
 
 # ------------------------------------------------------------------------------------------------ scene
-def make_scene(verts: np.ndarray, faces: np.ndarray) -> o3d.t.geometry.RaycastingScene:
-    """A ray-casting scene holding one triangle mesh.
-
-    Args:
-        verts: (vertex, 3) metres, world frame.
-        faces: (triangle, 3) vertex indices.
-    """
-    verts = np.asarray(verts)
-    faces = np.asarray(faces)
-    if verts.ndim != 2 or verts.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3:
-        raise ValueError(f"verts, faces: expected (vertex, 3) and (triangle, 3), got {verts.shape}, {faces.shape}")
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(
-        o3d.core.Tensor(np.ascontiguousarray(verts, dtype=np.float32)),
-        o3d.core.Tensor(np.ascontiguousarray(faces, dtype=np.uint32)),
-    )
-    return scene
-
-
-def cast(scene: o3d.t.geometry.RaycastingScene, origins: np.ndarray, dirs: np.ndarray, nthreads: int = 0):
-    """First hits of rays `origins + s dirs` (s in units of |dirs|).
-
-    Returns:
-        t_hit (ray,) float32 (inf = miss), triangle (ray,) int64 (-1 = miss), bary (ray, 2) float32 (u, v of the
-        hit: point = (1 - u - v) a + u b + v c).
-    """
-    rays = np.concatenate([np.broadcast_to(origins, dirs.shape), dirs], axis=-1).astype(np.float32)
-    out = scene.cast_rays(o3d.core.Tensor(np.ascontiguousarray(rays)), nthreads=nthreads)
-    t_hit = out["t_hit"].numpy()
-    prim = out["primitive_ids"].numpy()
-    tri = prim.astype(np.int64)
-    tri[prim == INVALID_ID] = -1
-    return t_hit, tri, out["primitive_uvs"].numpy()
-
-
 @dataclasses.dataclass(frozen=True)
 class ViewHits:
     """What each pixel of one view sees (row-major over the full image)."""
@@ -223,7 +187,7 @@ def cast_view(
     dirs_cam = np.concatenate([xy, np.ones((xy.shape[0], 1))], axis=1)
     dirs_world = dirs_cam @ R[0]  # R^T d for row vectors; |d_z| = 1 so s = z-depth
     centre = -R[0].T @ t[0]
-    t_hit, tri, uvb = cast(scene, centre[None], dirs_world, nthreads)
+    t_hit, tri, uvb, _ = cast_rays(scene, centre[None], dirs_world, nthreads)
     hit = tri >= 0
     shape = (v1 - v0, u1 - u0)
     depth[v0:v1, u0:u1] = np.where(hit, t_hit, 0.0).reshape(shape)
@@ -246,19 +210,6 @@ def interpolate(values: np.ndarray, faces: np.ndarray, triangle: np.ndarray, bar
     return (1.0 - u - v) * values[tri[:, 0]] + u * values[tri[:, 1]] + v * values[tri[:, 2]]
 
 
-def vertex_normals(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(vertex, 3) unit area-weighted vertex normals of a triangle mesh (counter-clockwise = outside)."""
-    a, b, c = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
-    fn = np.cross(b - a, c - a)  # (T, 3), |fn| = 2 area
-    n = np.zeros_like(verts)
-    for k in range(3):
-        for d in range(3):
-            n[:, d] += np.bincount(faces[:, k], weights=fn[:, d], minlength=verts.shape[0])
-    norm = np.linalg.norm(n, axis=1, keepdims=True)
-    return n / np.where(norm > 0, norm, 1.0)
-
-
-# ------------------------------------------------------------------------------------------------ textures
 def value_noise(p: np.ndarray, scale: float, seed: int) -> np.ndarray:
     """Smooth lattice value noise in [0, 1] at points p (N, D) with lattice spacing `scale` (same units)."""
     q = np.asarray(p, dtype=np.float64) / scale

@@ -12,6 +12,7 @@ import dataclasses
 
 import cv2
 import numpy as np
+from totalcapture.tasks.geometry.mesh import cast_rays, raycasting_scene
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,13 +68,7 @@ def raycast(verts: np.ndarray, faces: np.ndarray, view: OrthoView) -> dict[str, 
 
     verts: (V, 3) metres; faces: (T, 3) vertex indices.
     """
-    import open3d as o3d
-
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(
-        o3d.core.Tensor(np.ascontiguousarray(verts, dtype=np.float32)),
-        o3d.core.Tensor(np.ascontiguousarray(faces, dtype=np.uint32)),
-    )
+    scene = raycasting_scene(verts, faces)
     h, w = view.height, view.width
     uu, vv = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
     s = view.metres_per_pixel
@@ -83,16 +78,15 @@ def raycast(verts: np.ndarray, faces: np.ndarray, view: OrthoView) -> dict[str, 
         - ((vv - 0.5 * h) * s)[..., None] * view.up
         - 10.0 * view.forward  # start well in front of the mesh
     )
-    rays = np.concatenate([origin, np.broadcast_to(view.forward, origin.shape)], axis=-1).astype(np.float32)
-    hit = scene.cast_rays(o3d.core.Tensor(rays))
-    t = hit["t_hit"].numpy().astype(np.float64) - 10.0
-    tri = hit["primitive_ids"].numpy().astype(np.int64)
+    hit = cast_rays(scene, origin, view.forward)
+    t = hit.t_hit.astype(np.float64) - 10.0
+    tri = hit.triangle
     missed = ~np.isfinite(t)
     tri[missed] = -1
-    uv = hit["primitive_uvs"].numpy().astype(np.float64)
+    uv = hit.uv.astype(np.float64)
     bary = np.stack([1.0 - uv[..., 0] - uv[..., 1], uv[..., 0], uv[..., 1]], axis=-1)
     bary[missed] = 0.0
-    return {"t": np.where(missed, np.inf, t), "tri": tri, "bary": bary, "normal": hit["primitive_normals"].numpy()}
+    return {"t": np.where(missed, np.inf, t), "tri": tri, "bary": bary, "normal": hit.normal}
 
 
 def shade(hits: dict[str, np.ndarray], faces: np.ndarray, vertex_colors: np.ndarray, view: OrthoView,

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
-from totalcapture.tasks.sim.render import cast_view, interpolate, make_scene, vertex_normals
+from totalcapture.tasks.geometry.mesh import raycasting_scene, vertex_normals
+from totalcapture.tasks.sim.render import cast_view, interpolate
 
 
 def render_silhouette_and_shading(verts: np.ndarray, faces: np.ndarray, K: np.ndarray, dist: np.ndarray,
@@ -14,7 +15,7 @@ def render_silhouette_and_shading(verts: np.ndarray, faces: np.ndarray, K: np.nd
         verts: (vertex, 3) metres, world; faces (triangle, 3); K (3,3), dist (5,), R (3,3), t (3,) metres.
     Returns (mask (height, width) bool, shading (height, width) float32 in [0, 1], headlight Lambert).
     """
-    hits = cast_view(make_scene(verts, faces), K, dist, R, t, width, height)
+    hits = cast_view(raycasting_scene(verts, faces), K, dist, R, t, width, height)
     mask = hits.mask
     shade = np.zeros((height, width), np.float32)
     if mask.any():

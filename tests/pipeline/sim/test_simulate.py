@@ -10,14 +10,16 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from totalcapture.pipeline.io.meshes import read_mesh, read_point_cloud
 from totalcapture.pipeline.io.panoptic import discover_sequence, read_calibration, read_frame_detections
-from totalcapture.pipeline.sim.simulate import CM, make_rig, read_ply, simulate, simulate_main
+from totalcapture.pipeline.sim.simulate import CM, make_rig, simulate, simulate_main
 from totalcapture.schemas.config import TriangulateConfig
 from totalcapture.schemas.keypoints import COCO19_TO_BODY25, TOTAL_137
 from totalcapture.schemas.simulation import SimulationConfig
 from totalcapture.tasks.capture.triangulation import triangulate
 from totalcapture.tasks.geometry.camera import project_points
-from totalcapture.tasks.sim.render import make_scene, rasterize_triangles
+from totalcapture.tasks.geometry.mesh import raycasting_scene
+from totalcapture.tasks.sim.render import rasterize_triangles
 
 SAMPLE = SimulationConfig(frames=2, views=16, eval_views=2, width=480, height=270, seed=1)
 
@@ -70,29 +72,29 @@ def test_centimetre_y_down_conversion_round_trips(sample):
     face = json.loads((sample / "hdFace3d" / "faceRecon3D_hd00000000.json").read_text())
     assert np.allclose(np.reshape(face["people"][0]["face70"]["landmarks"], (70, 3)) * CM, gt["face70"][0], atol=1e-5)
     # y points down: the head is above (more negative y than) the ankles, the feet stand on y = 0
-    mesh = read_ply(sample / "gt" / "meshes" / "mesh_00000000.ply")
+    mesh_verts, mesh_faces = read_mesh(sample / "gt" / "meshes" / "mesh_00000000.ply")
     assert body[0, 1] < body[11, 1] - 1.2
-    assert abs(mesh["points"][:, 1].max()) < 0.03
+    assert abs(mesh_verts[:, 1].max()) < 0.03
     # the point cloud (cm) lies on the ground-truth surface (m)
-    cloud = read_ply(sample / "ptclouds" / "ptcloud_00000000.ply")
-    scene = make_scene(mesh["points"], mesh["faces"])
+    cloud_points, cloud_normals = read_point_cloud(sample / "ptclouds" / "ptcloud_00000000.ply")
+    scene = raycasting_scene(mesh_verts, mesh_faces)
     import open3d as o3d
 
-    d = scene.compute_distance(o3d.core.Tensor((cloud["points"] * CM).astype(np.float32))).numpy()
+    d = scene.compute_distance(o3d.core.Tensor((cloud_points * CM).astype(np.float32))).numpy()
     assert np.median(d) < 0.006 and np.mean(d < 0.02) > 0.95
-    assert np.allclose(np.linalg.norm(cloud["normals"], axis=1), 1.0, atol=1e-4)
+    assert np.allclose(np.linalg.norm(cloud_normals, axis=1), 1.0, atol=1e-4)
 
 
 def test_masks_match_projected_gt_mesh_and_depth(sample):
     man = discover_sequence(sample)
     cams = {c.name: c for c in read_calibration(man.calibration_file, man.unit_scale)}
-    mesh = read_ply(sample / "gt" / "meshes" / "mesh_00000001.ply")
+    mesh_verts, mesh_faces = read_mesh(sample / "gt" / "meshes" / "mesh_00000001.ply")
     for name in man.rig.eval_cameras:
         c = cams[name]
         mask = cv2.imread(str(sample / "gt" / "masks" / name / f"{name}_00000001.png"), cv2.IMREAD_GRAYSCALE) > 0
-        uv = project_points(mesh["points"], c.K_array[None], np.asarray(c.distortion)[None], c.R_array[None],
+        uv = project_points(mesh_verts, c.K_array[None], np.asarray(c.distortion)[None], c.R_array[None],
                             c.t_array[None]).uv[0]  # fmt: skip
-        raster = rasterize_triangles(uv[mesh["faces"]], *c.resolution)
+        raster = rasterize_triangles(uv[mesh_faces], *c.resolution)
         iou = (mask & raster).sum() / (mask | raster).sum()
         assert iou >= 0.99, (name, iou)
 

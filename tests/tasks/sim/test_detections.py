@@ -6,8 +6,9 @@ import numpy as np
 import open3d as o3d
 from totalcapture.schemas.keypoints import TOTAL_137
 from totalcapture.schemas.simulation import SimulationConfig
+from totalcapture.tasks.geometry.mesh import raycasting_scene
 from totalcapture.tasks.sim.detections import occlusion, simulate_detections
-from totalcapture.tasks.sim.render import dome_cameras, make_scene
+from totalcapture.tasks.sim.render import dome_cameras
 
 W, H = 960, 540
 
@@ -23,7 +24,7 @@ def _keypoints(rng):
 
 def _far_scene():
     m = o3d.geometry.TriangleMesh.create_box(0.1, 0.1, 0.1)  # far away: occludes nothing
-    return make_scene(np.asarray(m.vertices) + [20.0, 0.0, 20.0], np.asarray(m.triangles))
+    return raycasting_scene(np.asarray(m.vertices) + [20.0, 0.0, 20.0], np.asarray(m.triangles))
 
 
 def _run(config, seed=0, scene=None, kp=None, n=8):
@@ -94,7 +95,7 @@ def test_keypoint_behind_torso_is_not_confidently_visible():
     centres = -np.einsum("vba,vb->va", cams["R"], cams["t"])
     torso = o3d.geometry.TriangleMesh.create_sphere(radius=0.2, resolution=30)
     tv, tf = np.asarray(torso.vertices) + [0.0, -1.0, 0.0], np.asarray(torso.triangles)
-    scene = make_scene(tv, tf)
+    scene = raycasting_scene(tv, tf)
     kp = np.tile([0.0, -1.0, 0.0], (len(TOTAL_137), 1)).astype(float)
     # keypoint 4 (RWrist) 0.3 m behind the torso centre as seen from view 0; keypoint 7 (LWrist) in front of it
     d0 = (np.array([0.0, -1.0, 0.0]) - centres[0]) / np.linalg.norm(np.array([0.0, -1.0, 0.0]) - centres[0])

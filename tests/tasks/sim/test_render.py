@@ -6,18 +6,17 @@ import numpy as np
 import open3d as o3d
 import pytest
 from totalcapture.tasks.geometry.camera import project_points
+from totalcapture.tasks.geometry.mesh import raycasting_scene, vertex_normals
 from totalcapture.tasks.sim.render import (
     REGION_SHIRT,
     background_image,
     cast_view,
     dome_cameras,
-    make_scene,
     mesh_roi,
     random_appearance,
     rasterize_triangles,
     shade_view,
     value_noise,
-    vertex_normals,
 )
 
 W, H = 320, 240
@@ -53,7 +52,7 @@ def test_dome_cameras_look_at_subject():
 
 def test_depth_and_mask_agree_and_distortion_is_exact():
     verts, faces = _sphere()
-    scene = make_scene(verts, faces)
+    scene = raycasting_scene(verts, faces)
     cams = _rig()
     for v in range(3):
         K, d, R, t = cams["K"][v], cams["dist"][v], cams["R"][v], cams["t"][v]
@@ -79,7 +78,7 @@ def test_depth_and_mask_agree_and_distortion_is_exact():
 def test_mask_matches_projected_mesh():
     verts, faces = _sphere(radius=0.45)
     verts = verts * [1.0, 1.6, 0.7] + [0.0, 0.6, 0.0]  # an ellipsoid, so silhouettes are not circles
-    scene = make_scene(verts, faces)
+    scene = raycasting_scene(verts, faces)
     cams = _rig()
     for v in range(4):
         K, d, R, t = cams["K"][v], cams["dist"][v], cams["R"][v], cams["t"][v]
@@ -96,16 +95,9 @@ def test_rasterize_triangles_pixel_centres():
     assert np.array_equal(m, rasterize_triangles(uv[:, ::-1], 8, 8))  # winding does not matter
 
 
-def test_vertex_normals_point_outwards():
-    verts, faces = _sphere()
-    n = vertex_normals(verts, faces)
-    radial = (verts - [0.0, -1.0, 0.0]) / 0.3
-    assert np.all(np.einsum("vd,vd->v", n, radial) > 0.99)
-
-
 def test_shading_is_deterministic_textured_and_keeps_background():
     verts, faces = _sphere()
-    scene = make_scene(verts, faces)
+    scene = raycasting_scene(verts, faces)
     cams = _rig()
     K, d, R, t = cams["K"][0], cams["dist"][0], cams["R"][0], cams["t"][0]
     hits = cast_view(scene, K, d, R, t, W, H)

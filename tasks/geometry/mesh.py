@@ -1,0 +1,219 @@
+"""Triangle-mesh utilities: vertex normals, adjacency, closest points, ray casting (the one open3d scene helper).
+
+Meshes are ``verts`` (vertex, 3) float64 metres and ``faces`` (triangle, 3) int vertex indices, counter-clockwise
+seen from outside. Barycentric weights ``bary`` (..., 3) weight the triangle's corners ``faces[tri, 0..2]``.
+open3d's `RaycastingScene` works in float32; every function here that uses it says so. open3d is imported inside
+the functions that need it (capture code imports this module for `vertex_normals` alone).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, NamedTuple
+
+import numpy as np
+import scipy.sparse as sp
+
+if TYPE_CHECKING:
+    import open3d as o3d
+
+INVALID_ID = np.uint32(0xFFFFFFFF)
+"""open3d's primitive id of a ray that hits nothing."""
+
+
+def vertex_normals(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(vertex, 3) unit area-weighted vertex normals of a triangle mesh (counter-clockwise = outside)."""
+    a, b, c = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
+    fn = np.cross(b - a, c - a)  # (T, 3), |fn| = 2 area
+    n = np.zeros_like(verts)
+    for k in range(3):
+        for d in range(3):
+            n[:, d] += np.bincount(faces[:, k], weights=fn[:, d], minlength=verts.shape[0])
+    norm = np.linalg.norm(n, axis=1, keepdims=True)
+    return n / np.where(norm > 0, norm, 1.0)
+
+
+def vertex_adjacency(faces: np.ndarray, num_verts: int) -> sp.csr_array:
+    """(V, V) symmetric 0/1 adjacency of a triangle mesh."""
+    f = np.asarray(faces, dtype=np.int64)
+    i = np.concatenate([f[:, 0], f[:, 1], f[:, 2], f[:, 1], f[:, 2], f[:, 0]])
+    j = np.concatenate([f[:, 1], f[:, 2], f[:, 0], f[:, 0], f[:, 1], f[:, 2]])
+    a = sp.csr_array((np.ones(i.size), (i, j)), shape=(num_verts, num_verts))
+    a.data[:] = 1.0
+    return a
+
+
+def shared_edge_vertices(faces: np.ndarray, mask_a: np.ndarray, mask_b: np.ndarray) -> np.ndarray:
+    """Sorted vertex indices on the edges shared by a triangle of `mask_a` and one of `mask_b` ((triangle,) bool)."""
+
+    def edges(mask):
+        f = faces[mask]
+        e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+        return {tuple(sorted(x)) for x in e.tolist()}
+
+    shared = edges(mask_a) & edges(mask_b)
+    return np.unique(np.array(sorted(shared), dtype=np.int64).ravel())
+
+
+def barycentric_matrix(faces: np.ndarray, tri: np.ndarray, bary: np.ndarray, n_verts: int) -> sp.csr_array:
+    """(Q, n_verts) sparse interpolation matrix of surface points (tri (Q,), bary (Q, 3))."""
+    rows = np.repeat(np.arange(len(tri)), 3)
+    m = sp.csr_array((bary.ravel(), (rows, faces[tri].ravel())), shape=(len(tri), n_verts))
+    m.sum_duplicates()
+    m.eliminate_zeros()
+    return m
+
+
+# ------------------------------------------------------------------------------------------------ ray casting
+def raycasting_scene(verts: np.ndarray, faces: np.ndarray) -> o3d.t.geometry.RaycastingScene:
+    """An open3d ray-casting scene holding one triangle mesh (stored as float32 vertices, uint32 faces).
+
+    Args:
+        verts: (vertex, 3) metres.
+        faces: (triangle, 3) vertex indices.
+    """
+    import open3d as o3d
+
+    verts = np.asarray(verts)
+    faces = np.asarray(faces)
+    if verts.ndim != 2 or verts.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3:
+        raise ValueError(f"verts, faces: expected (vertex, 3) and (triangle, 3), got {verts.shape}, {faces.shape}")
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(
+        o3d.core.Tensor(np.ascontiguousarray(verts, dtype=np.float32)),
+        o3d.core.Tensor(np.ascontiguousarray(faces, dtype=np.uint32)),
+    )
+    return scene
+
+
+class RayHits(NamedTuple):
+    """First hits of a batch of rays (leading dims ``...`` those of the rays)."""
+
+    t_hit: np.ndarray
+    """(...,) float32: ray parameter of the hit in units of |dir| (inf = miss)."""
+    triangle: np.ndarray
+    """(...,) int64: hit triangle, -1 = miss."""
+    uv: np.ndarray
+    """(..., 2) float32: barycentric (u, v) of the hit: point = (1 - u - v) a + u b + v c."""
+    normal: np.ndarray
+    """(..., 3) float32: unit geometric normal of the hit triangle."""
+
+
+def cast_rays(
+    scene: o3d.t.geometry.RaycastingScene, origins: np.ndarray, dirs: np.ndarray, nthreads: int = 0
+) -> RayHits:
+    """First hits of rays ``origins + s dirs`` (float32 inside open3d).
+
+    Args:
+        scene: from `raycasting_scene`.
+        origins: (..., 3) metres; dirs: (..., 3); the two broadcast against each other.
+        nthreads: open3d threads (0 = all cores).
+    """
+    import open3d as o3d
+
+    o, d = np.broadcast_arrays(np.asarray(origins), np.asarray(dirs))
+    rays = np.concatenate([o, d], axis=-1).astype(np.float32)
+    out = scene.cast_rays(o3d.core.Tensor(np.ascontiguousarray(rays)), nthreads=nthreads)
+    prim = out["primitive_ids"].numpy()
+    tri = prim.astype(np.int64)
+    tri[prim == INVALID_ID] = -1
+    return RayHits(out["t_hit"].numpy(), tri, out["primitive_uvs"].numpy(), out["primitive_normals"].numpy())
+
+
+def point_to_surface(points: np.ndarray, verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Unsigned distance (N,) in metres from points (N, 3) to the mesh (float32 inside open3d)."""
+    import open3d as o3d
+
+    scene = raycasting_scene(verts, faces)
+    return scene.compute_distance(o3d.core.Tensor(np.asarray(points, np.float32))).numpy().astype(np.float64)
+
+
+# ------------------------------------------------------------------------------------------------ closest points
+def _closest_triangles(verts: np.ndarray, faces: np.ndarray, query: np.ndarray) -> dict[str, np.ndarray]:
+    import open3d as o3d
+
+    scene = raycasting_scene(verts, faces)
+    res = scene.compute_closest_points(o3d.core.Tensor(np.asarray(query, np.float32)))
+    return {"tri": res["primitive_ids"].numpy().astype(np.int64), "uv": res["primitive_uvs"].numpy()}
+
+
+def closest_points_barycentric(
+    verts: np.ndarray, faces: np.ndarray, query: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Closest points of `query` (N, 3) on a mesh: triangle (N,) (open3d, float32), barycentrics (N, 3) float64
+    of the query's projection onto that triangle clamped to it (open3d's where the projection falls outside),
+    points (N, 3)."""
+    hit = _closest_triangles(verts, faces, query)
+    tri = hit["tri"]
+    a, b, c = (verts[faces[tri, k]] for k in range(3))
+    q = query
+    v0, v1, v2 = b - a, c - a, q - a
+    d00, d01, d11 = (v0 * v0).sum(1), (v0 * v1).sum(1), (v1 * v1).sum(1)
+    d20, d21 = (v2 * v0).sum(1), (v2 * v1).sum(1)
+    den = np.where(np.abs(d00 * d11 - d01 * d01) > 1e-30, d00 * d11 - d01 * d01, 1.0)
+    bv = (d11 * d20 - d01 * d21) / den
+    bw = (d00 * d21 - d01 * d20) / den
+    bary = np.clip(np.stack([1.0 - bv - bw, bv, bw], 1), 0.0, None)
+    bary /= bary.sum(1, keepdims=True)
+    uv = hit["uv"].astype(np.float64)
+    o3d_bary = np.stack([1.0 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], 1)
+    outside = (np.stack([1.0 - bv - bw, bv, bw], 1) < -1e-9).any(1)
+    bary[outside] = o3d_bary[outside]
+    points = np.einsum("nk,nka->na", bary, np.stack([a, b, c], 1))
+    return tri, bary, points
+
+
+def closest_points_exact(verts: np.ndarray, faces: np.ndarray, query: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Closest surface points: triangle (Q,) found by open3d (float32), barycentrics (Q, 3) float64 of the exact
+    closest point of that triangle (Ericson's region test: exact zeros on edges and corners)."""
+    tri = _closest_triangles(verts, faces, query)["tri"]
+    a, b, c = (verts[faces[tri, i]] for i in range(3))
+    out = np.empty((len(tri), 3))
+    for i in range(len(tri)):
+        out[i] = _closest_on_triangle(query[i], a[i], b[i], c[i])
+    return tri, out
+
+
+def _closest_on_triangle(p, a, b, c) -> np.ndarray:
+    """Barycentric weights of the closest point to p on triangle abc (Ericson, Real-Time Collision Detection)."""
+    ab, ac, ap = b - a, c - a, p - a
+    d1, d2 = ab @ ap, ac @ ap
+    if d1 <= 0 and d2 <= 0:
+        return np.array([1.0, 0.0, 0.0])
+    bp = p - b
+    d3, d4 = ab @ bp, ac @ bp
+    if d3 >= 0 and d4 <= d3:
+        return np.array([0.0, 1.0, 0.0])
+    vc = d1 * d4 - d3 * d2
+    if vc <= 0 and d1 >= 0 and d3 <= 0:
+        v = d1 / (d1 - d3)
+        return np.array([1 - v, v, 0.0])
+    cp = p - c
+    d5, d6 = ab @ cp, ac @ cp
+    if d6 >= 0 and d5 <= d6:
+        return np.array([0.0, 0.0, 1.0])
+    vb = d5 * d2 - d1 * d6
+    if vb <= 0 and d2 >= 0 and d6 <= 0:
+        w = d2 / (d2 - d6)
+        return np.array([1 - w, 0.0, w])
+    va = d3 * d6 - d5 * d4
+    if va <= 0 and (d4 - d3) >= 0 and (d5 - d6) >= 0:
+        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        return np.array([0.0, 1 - w, w])
+    denom = 1.0 / (va + vb + vc)
+    v, w = vb * denom, vc * denom
+    return np.array([1 - v - w, v, w])
+
+
+def decimate(verts: np.ndarray, faces: np.ndarray, target_verts: int) -> tuple[np.ndarray, np.ndarray]:
+    """Quadric decimation (open3d) to about `target_verts` vertices; returns (verts (V', 3), faces (T', 3) int64)."""
+    import open3d as o3d
+
+    mesh = o3d.geometry.TriangleMesh(
+        o3d.utility.Vector3dVector(np.array(verts, dtype=np.float64)),
+        o3d.utility.Vector3iVector(np.array(faces, dtype=np.int32)),
+    )
+    out = mesh.simplify_quadric_decimation(target_number_of_triangles=int(2 * target_verts))
+    out.remove_unreferenced_vertices()
+    out.remove_degenerate_triangles()
+    out.remove_unreferenced_vertices()
+    return np.asarray(out.vertices, dtype=np.float64), np.asarray(out.triangles, dtype=np.int64)
