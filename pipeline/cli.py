@@ -12,6 +12,7 @@ from pathlib import Path
 
 from totalcapture import ASSETS_DIR, resource_path
 from totalcapture.pipeline.engine.errors import InputError, StoreError
+from totalcapture.schemas.config import BUNDLED_FIT_MODELS
 
 log = logging.getLogger("totalcapture")
 EXIT_OK, EXIT_FAILED_FRAMES, EXIT_BAD_INPUT = 0, 1, 2
@@ -40,9 +41,7 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--workers", type=int, default=None, help="workers for threads/local (default: number of cores)")
     p.add_argument("--frames", help="frame numbers A:B to compute (B exclusive; default: all)")
-    p.add_argument(
-        "--model", choices=("frankenstein", "body_only"), help="model for every fit stage (overrides the config)"
-    )
+    p.add_argument("--model", choices=BUNDLED_FIT_MODELS, help="model for every fit stage (overrides the config)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 

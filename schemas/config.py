@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
+from typing import Literal, get_args
 
 import yaml
 from pydantic import Field, ValidationError, model_validator
@@ -13,8 +13,6 @@ from totalcapture.schemas.base import StrictModel
 class IngestConfig(StrictModel):
     """Reading a sequence from disk into `detections2d`."""
 
-    person_selection: Literal["highest_mean_body_confidence"] = "highest_mean_body_confidence"
-    """Which OpenPose `people` entry to keep when a view sees several."""
     require_all_views: bool = False
     """Fail a frame when a fitting camera has no OpenPose file for it (otherwise the view is treated as empty)."""
 
@@ -62,7 +60,10 @@ class PointcloudConfig(StrictModel):
     """A missing, empty or wrong-unit cloud: fail the frame, or store an empty cloud (ICP then skips the term)."""
 
 
-FitModelName = Literal["frankenstein", "body_only"]
+BundledFitModel = Literal["frankenstein", "body_only"]
+"""The bundled models a fit stage can fit (the one list of their names)."""
+BUNDLED_FIT_MODELS: tuple[str, ...] = get_args(BundledFitModel)
+FitModelName = BundledFitModel
 
 
 class FitWeightsConfig(StrictModel):

@@ -15,14 +15,6 @@ log = logging.getLogger(__name__)
 LOCAL_SCHEDULERS = ("synchronous", "threads", "local")
 
 
-def describe(scheduler: str) -> str:
-    if scheduler.startswith("tcp://") or scheduler.startswith("tls://"):
-        return f"distributed cluster at {scheduler}"
-    return {"synchronous": "synchronous (one thread)", "threads": "thread pool", "local": "dask LocalCluster"}.get(
-        scheduler, scheduler
-    )
-
-
 def validate_scheduler(scheduler: str) -> None:
     if scheduler in LOCAL_SCHEDULERS or "://" in scheduler:
         return

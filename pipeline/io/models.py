@@ -11,6 +11,7 @@ import numpy as np
 import scipy.sparse as sp
 from totalcapture import ASSETS_DIR, resource_path
 from totalcapture.pipeline.io.model_files import load_model
+from totalcapture.schemas.config import BUNDLED_FIT_MODELS
 from totalcapture.schemas.keypoints import TOTAL_137
 from totalcapture.tasks.models import lbs
 from totalcapture.tasks.models.body_model import BodyModel
@@ -24,7 +25,8 @@ from totalcapture.tasks.models.frankenstein import (
 
 log = logging.getLogger(__name__)
 ASSETS = resource_path(ASSETS_DIR)
-MODEL_NAMES = ("frankenstein", "body_only", "groundtruth")
+MODEL_NAMES = (*BUNDLED_FIT_MODELS, "groundtruth")
+"""Every bundled model: the fittable ones, then the simulator's ground truth."""
 
 
 def _asset(name: str) -> Path:

@@ -309,12 +309,6 @@ class BodyModel:
             raise ValueError(f"joint name {name!r} not in model {self.name!r}; joints: {list(self.joint_names)}")
         return int(hits[0])
 
-    def part_mask(self, part: str) -> np.ndarray:
-        """(V_out,) bool: output vertices labelled `part` (one of PART_NAMES)."""
-        if part not in PART_NAMES:
-            raise ValueError(f"part: {part!r}, expected one of {PART_NAMES}")
-        return self.vertex_part == PART_NAMES.index(part)
-
     # -------------------------------------------------------------------------------------- parameter layout
     def block_joints(self, block: str) -> np.ndarray:
         """Joint indices (in joint order) driven by a per-joint block such as "body_pose"."""
