@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -83,6 +84,97 @@ class Camera(StrictModel):
         return -self.R_array.T @ self.t_array
 
 
+@dataclasses.dataclass(frozen=True, eq=False)
+class CameraArrays:
+    """Cameras stacked over `view`, as the task functions take them (the `Camera` model, float64 arrays).
+
+    Built by `CameraRig.arrays` / `CameraArrays.from_cameras`, or from arrays (checked: shapes, finiteness).
+    """
+
+    K: np.ndarray
+    """(view, 3, 3) intrinsics, pixels."""
+    dist: np.ndarray
+    """(view, 5) distortion (k1, k2, p1, p2, k3); None at construction means none (zeros)."""
+    R: np.ndarray
+    """(view, 3, 3) world-to-camera rotations."""
+    t: np.ndarray
+    """(view, 3) world-to-camera translations, metres."""
+    size: np.ndarray | None = None
+    """(view, 2) int64 image width, height in pixels; None where no image size is known."""
+
+    def __post_init__(self):
+        K = np.asarray(self.K, dtype=np.float64)
+        if K.ndim != 3 or K.shape[1:] != (3, 3):
+            raise ValueError(f"K: expected shape (view, 3, 3), got {K.shape}")
+        n_view = K.shape[0]
+        arrays = {"K": K}
+        dist = np.zeros((n_view, 5)) if self.dist is None else self.dist
+        for name, value, shape, shape_text in (
+            ("dist", dist, (n_view, 5), "(view, 5)"),
+            ("R", self.R, (n_view, 3, 3), "(view, 3, 3)"),
+            ("t", self.t, (n_view, 3), "(view, 3)"),
+        ):
+            a = np.asarray(value, dtype=np.float64)
+            if a.shape != shape:
+                raise ValueError(
+                    f"{name}: expected shape {shape_text} = {shape} (view = {n_view} from K), got {a.shape}"
+                )
+            arrays[name] = a
+        for name, a in arrays.items():
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"{name}: camera arrays must be finite, got NaN or inf")
+        if self.size is not None:
+            size = np.asarray(self.size)
+            if size.shape != (n_view, 2) or not np.all(size > 0):
+                raise ValueError(f"size: expected (view, 2) = ({n_view}, 2) positive pixel sizes, got {size.tolist()}")
+            arrays["size"] = size.astype(np.int64)
+        for name, a in arrays.items():
+            object.__setattr__(self, name, a)
+
+    @classmethod
+    def from_cameras(cls, cameras: list[Camera] | tuple[Camera, ...]) -> CameraArrays:
+        """Stack `Camera` models (in order)."""
+        return cls(
+            K=np.stack([c.K_array for c in cameras]),
+            dist=np.asarray([c.distortion for c in cameras], dtype=np.float64),
+            R=np.stack([c.R_array for c in cameras]),
+            t=np.stack([c.t_array for c in cameras]),
+            size=np.asarray([c.resolution for c in cameras], dtype=np.int64),
+        )
+
+    @property
+    def n_views(self) -> int:
+        return int(self.K.shape[0])
+
+    @property
+    def image_width(self) -> np.ndarray:
+        """(view,) float64 image widths, pixels."""
+        return self.image_sizes()[:, 0].astype(np.float64)
+
+    def image_size(self, view: int = 0) -> tuple[int, int]:
+        """(width, height) of one view, pixels."""
+        w, h = self.image_sizes()[view]
+        return int(w), int(h)
+
+    def image_sizes(self) -> np.ndarray:
+        """(view, 2) int64 width, height per view, pixels (an error when no size is known)."""
+        if self.size is None:
+            raise ValueError("cameras: no image size given (CameraArrays.size is None)")
+        return self.size
+
+    @property
+    def centres_world(self) -> np.ndarray:
+        """(view, 3) camera centres ``-R^T t``, metres, world frame."""
+        return -np.einsum("vba,vb->va", self.R, self.t)
+
+    def select(self, index) -> CameraArrays:
+        """The cameras at `index` (an int, a sequence of ints, or a (view,) bool mask), keeping the view axis."""
+        ix = np.atleast_1d(np.asarray(index))
+        return CameraArrays(
+            self.K[ix], self.dist[ix], self.R[ix], self.t[ix], None if self.size is None else self.size[ix]
+        )
+
+
 class CameraRig(StrictModel):
     """All cameras of a sequence, with the subsets used for fitting and for evaluation."""
 
@@ -119,13 +211,6 @@ class CameraRig(StrictModel):
     def subset(self, names: tuple[str, ...] | list[str]) -> list[Camera]:
         return [self.by_name(n) for n in names]
 
-    def arrays(self, names: tuple[str, ...] | list[str]) -> dict[str, np.ndarray]:
-        """Stacked camera arrays for `names`: K (V,3,3), dist (V,5), R (V,3,3), t (V,3) metres, size (V,2) px."""
-        cams = self.subset(names)
-        return {
-            "K": np.stack([c.K_array for c in cams]),
-            "dist": np.asarray([c.distortion for c in cams], dtype=np.float64),
-            "R": np.stack([c.R_array for c in cams]),
-            "t": np.stack([c.t_array for c in cams]),
-            "size": np.asarray([c.resolution for c in cams], dtype=np.int64),
-        }
+    def arrays(self, names: tuple[str, ...] | list[str]) -> CameraArrays:
+        """The cameras `names`, stacked in that order."""
+        return CameraArrays.from_cameras(self.subset(names))

@@ -45,10 +45,9 @@ def write_overlays(work: str, seq: str | Path, stage: str, report_dir: str | Pat
     out_dir.mkdir(parents=True, exist_ok=True)
     result: dict = {"stage": stage, "frame": int(frames[pick]), "images": [], "silhouette_iou": {}}
     for cam in cams:
-        c = manifest.rig.by_name(cam)
-        args = (c.K_array, np.asarray(c.distortion), c.R_array, c.t_array, *c.resolution)
+        camera = manifest.rig.arrays([cam])
         verts = inst.read_frame("vertices", pick)[0].astype(np.float64)
-        mask, shade = render_silhouette_and_shading(verts, model.faces, *args)
+        mask, shade = render_silhouette_and_shading(verts, model.faces, camera)
         gt_mask = _read_mask(seq, cam, int(frames[pick]))
         img = overlay(read_image(seq, cam, int(frames[pick])), mask, shade,
                       outline=None if gt_mask is None else mask_border(gt_mask))  # fmt: skip
@@ -60,7 +59,7 @@ def write_overlays(work: str, seq: str | Path, stage: str, report_dir: str | Pat
             gm = _read_mask(seq, cam, int(frames[i]))
             if gm is not None:
                 m, _ = render_silhouette_and_shading(
-                    inst.read_frame("vertices", int(i))[0].astype(np.float64), model.faces, *args
+                    inst.read_frame("vertices", int(i))[0].astype(np.float64), model.faces, camera
                 )
                 ious.append(iou(m, gm))
         if ious:

@@ -31,7 +31,7 @@ from totalcapture import ASSETS_DIR, resource_path
 from totalcapture.pipeline.engine import scheduling
 from totalcapture.pipeline.io.meshes import read_point_cloud, write_mesh, write_point_cloud
 from totalcapture.pipeline.io.panoptic import openpose_path, write_calibration, write_openpose
-from totalcapture.schemas.camera import Camera
+from totalcapture.schemas.camera import Camera, CameraArrays
 from totalcapture.schemas.keypoints import COCO19_TO_BODY25, TOTAL_137
 from totalcapture.schemas.sequence import UNIT_TO_METRES
 from totalcapture.schemas.simulation import SimulationConfig
@@ -225,7 +225,7 @@ def _rest_params(model: BodyModel, params: np.ndarray) -> np.ndarray:
 
 def make_rig(config: SimulationConfig) -> tuple[list[Camera], list[str], list[str]]:
     """The camera dome: all cameras (metres), the fitting and the evaluation camera names."""
-    cams = dome_cameras(
+    cams, is_eval = dome_cameras(
         config.views,
         config.eval_views,
         config.width,
@@ -237,19 +237,19 @@ def make_rig(config: SimulationConfig) -> tuple[list[Camera], list[str], list[st
         max_k1=config.max_distortion_k1,
     )
     cameras, fit, ev = [], [], []
-    for i in range(cams["K"].shape[0]):
+    for i in range(cams.n_views):
         name = f"00_{i:02d}"
         cameras.append(
             Camera(
                 name=name,
-                K=cams["K"][i].tolist(),
-                distortion=tuple(float(x) for x in cams["dist"][i]),
-                R=cams["R"][i].tolist(),
-                t=tuple(float(x) for x in cams["t"][i]),
+                K=cams.K[i].tolist(),
+                distortion=tuple(float(x) for x in cams.dist[i]),
+                R=cams.R[i].tolist(),
+                t=tuple(float(x) for x in cams.t[i]),
                 resolution=(config.width, config.height),
             )
         )
-        (ev if cams["is_eval"][i] else fit).append(name)
+        (ev if is_eval[i] else fit).append(name)
     return cameras, fit, ev
 
 
@@ -276,11 +276,11 @@ def simulate_frame(out_dir: str, frame: int, verts_world: np.ndarray, keypoints_
     faces = static["faces"]
     scene = raycasting_scene(verts_world, faces)
     normals = vertex_normals(verts_world, faces)
-    rois = mesh_roi(verts_world, cam["K"], cam["dist"], cam["R"], cam["t"], w, h)
+    rois = mesh_roi(verts_world, cam)
     images, fit_hits, masks = [], [], {}
     for v in range(len(names)):
-        xy = _pixel_directions(cam["K"][v].tobytes() + cam["dist"][v].tobytes(), w, h)
-        hits = cast_view(scene, cam["K"][v], cam["dist"][v], cam["R"][v], cam["t"][v], w, h, rois[v], nthreads, xy)
+        xy = _pixel_directions(cam.K[v].tobytes() + cam.dist[v].tobytes(), w, h)
+        hits = cast_view(scene, cam.select(v), rois[v], nthreads, xy)
         rng_v = _rng(cfg.seed, _SEED_FRAME, frame, 1, v)
         gain = float(static["gains"][v])
         images.append(
@@ -304,14 +304,13 @@ def simulate_frame(out_dir: str, frame: int, verts_world: np.ndarray, keypoints_
     timings["render"] += time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    det = simulate_detections(keypoints_world, scene, cam["K"], cam["dist"], cam["R"], cam["t"], w, h, cfg,
-                              _rng(cfg.seed, _SEED_FRAME, frame, 2), nthreads)  # fmt: skip
+    det = simulate_detections(keypoints_world, scene, cam, cfg, _rng(cfg.seed, _SEED_FRAME, frame, 2), nthreads)
     timings["detect"] += time.perf_counter() - t0
 
     t0 = time.perf_counter()
     fit = ~is_eval
     cloud = fuse_point_cloud(
-        fit_hits, cam["K"][fit], cam["dist"][fit], cam["R"][fit], cam["t"][fit], faces, normals,
+        fit_hits, cam.select(fit), faces, normals,
         static["sparse_region"], _rng(cfg.seed, _SEED_FRAME, frame, 3), stride=cfg.point_stride_px,
         voxel_size=cfg.voxel_size_m, min_views=cfg.point_min_views, sigma=cfg.point_sigma_m,
         outlier_rate=cfg.point_outlier_rate, keep_hands=cfg.point_keep_hands, keep_face=cfg.point_keep_face,
@@ -394,12 +393,7 @@ def simulate(
     t_subject = time.perf_counter() - t0
     names = [c.name for c in cameras]
     is_eval = np.array([n in ev for n in names])
-    arrays = {
-        "K": np.stack([c.K_array for c in cameras]),
-        "dist": np.array([c.distortion for c in cameras]),
-        "R": np.stack([c.R_array for c in cameras]),
-        "t": np.stack([c.t_array for c in cameras]),
-    }
+    arrays = CameraArrays.from_cameras(cameras)
     write_calibration(out / f"calibration_{SEQUENCE_NAME}.json", cameras, CM, source="totalcapture simulate")
     n_workers = workers or os.cpu_count() or 1
     static = {

@@ -31,11 +31,11 @@ def write_sample(
     if stamp.exists() and json.loads(stamp.read_text()) == options:
         return out
     out.mkdir(parents=True, exist_ok=True)
-    cams = dome_cameras(n_views, 0, width, height, np.random.default_rng(seed + 1))
+    cams, _ = dome_cameras(n_views, 0, width, height, np.random.default_rng(seed + 1))
     names = [f"00_{i:02d}" for i in range(n_views)]
     cameras = [
-        Camera(name=n, K=cams["K"][i].tolist(), distortion=tuple(cams["dist"][i]), R=cams["R"][i].tolist(),
-               t=tuple(cams["t"][i]), resolution=(width, height))
+        Camera(name=n, K=cams.K[i].tolist(), distortion=tuple(cams.dist[i]), R=cams.R[i].tolist(),
+               t=tuple(cams.t[i]), resolution=(width, height))
         for i, n in enumerate(names)
     ]  # fmt: skip
     write_calibration(
@@ -45,7 +45,7 @@ def write_sample(
     rng = np.random.default_rng(seed + 7)
     sigma = 1.5 * width / 1920.0
     for f in range(n_frames):
-        uv = project_points(kp[f], cams["K"], cams["dist"], cams["R"], cams["t"]).uv  # (view, 137, 2)
+        uv = project_points(kp[f], cams.K, cams.dist, cams.R, cams.t).uv  # (view, 137, 2)
         det = noisy_detections(uv, width, height, rng, sigma, outlier_rate=0.05)
         for v, n in enumerate(names):
             write_openpose(openpose_path(out, n, f), [det[v]])

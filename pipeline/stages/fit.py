@@ -32,18 +32,6 @@ def fit_model(name: str, max_icp_vertices: int):
     return FitModel.build(model, TOTAL_137.names, TOTAL_137.group, icp_mask, seam, max_icp_vertices)
 
 
-def _weights(config):
-    from totalcapture.tasks.capture.fitting import Weights
-
-    return Weights(**config.weights.model_dump())
-
-
-def _settings(config):
-    from totalcapture.tasks.capture.solver import LMSettings
-
-    return LMSettings(max_iterations=config.max_iterations, ftol=config.ftol)
-
-
 def _fit_outputs(results) -> dict[str, np.ndarray]:
     return {
         "params": np.stack([r.params for r in results]),
@@ -66,14 +54,13 @@ def fit_torso_frame(keypoints3d: np.ndarray, config: FitTorsoConfig) -> dict[str
     keypoints3d: (person, keypoint, xyzc) metres. Outputs per person: params (param,) float64, vertices
     (vertex, xyz), keypoints (keypoint, xyz) in TOTAL_137 order, costs (term,), iterations, icp_matches.
     """
-    from totalcapture.tasks.capture.fitting import FitError, fit_frame
+    from totalcapture.tasks.capture.fitting import FitError, FitPhase, fit_frame
 
     fm = fit_model(config.model, 1)
     _check_targets(keypoints3d)
+    phase = FitPhase.torso(config)
     try:
-        res = [fit_frame(fm, kp, TOTAL_137.names, None, _weights(config), _settings(config),
-                         free_blocks=("translation", "global_rotation"), torso_only=True, irls_rounds=1)
-               for kp in keypoints3d]  # fmt: skip
+        res = [fit_frame(fm, kp, TOTAL_137.names, None, phase) for kp in keypoints3d]
     except FitError as exc:
         raise FrameError(str(exc)) from exc
     return _fit_outputs(res)
@@ -81,11 +68,11 @@ def fit_torso_frame(keypoints3d: np.ndarray, config: FitTorsoConfig) -> dict[str
 
 def fit_keypoints_frame(keypoints3d: np.ndarray, params: np.ndarray, config: FitKeypointsConfig):
     """Phase 2: all keypoints, all parameters, weak priors, from the torso fit (`params` (person, param))."""
-    from totalcapture.tasks.capture.fitting import fit_frame
+    from totalcapture.tasks.capture.fitting import FitPhase, fit_frame
 
     fm = fit_model(config.model, 1)
-    res = [fit_frame(fm, kp, TOTAL_137.names, x0, _weights(config), _settings(config), irls_rounds=config.robust_rounds)
-           for kp, x0 in zip(keypoints3d, params)]  # fmt: skip
+    phase = FitPhase.keypoints(config)
+    res = [fit_frame(fm, kp, TOTAL_137.names, x0, phase) for kp, x0 in zip(keypoints3d, params)]
     return _fit_outputs(res)
 
 
@@ -96,9 +83,10 @@ def fit_icp_frame(keypoints3d: np.ndarray, params: np.ndarray, points: np.ndarra
     points, normals: (point, xyz) metres padded with NaN; count () valid points. Without a usable cloud (count below
     `min_matches`) the frame is fitted without the ICP term (icp_matches = 0 records it).
     """
-    from totalcapture.tasks.capture.fitting import fit_frame
+    from totalcapture.tasks.capture.fitting import FitPhase, fit_frame
 
     fm = fit_model(config.model, config.max_vertices)
+    phase = FitPhase.icp(config)
     n = int(count)
     cloud = (points[:n].astype(np.float64), normals[:n].astype(np.float64)) if n >= config.min_matches else None
     if cloud is None and n > 0:
@@ -107,9 +95,7 @@ def fit_icp_frame(keypoints3d: np.ndarray, params: np.ndarray, points: np.ndarra
         )
     res = []
     for kp, x0 in zip(keypoints3d, params):
-        r = fit_frame(fm, kp, TOTAL_137.names, x0, _weights(config), _settings(config), irls_rounds=1, cloud=cloud,
-                      icp_max_distance=config.max_distance, icp_max_normal_angle_deg=config.max_normal_angle_deg)  # fmt: skip
-        res.append(r)
+        res.append(fit_frame(fm, kp, TOTAL_137.names, x0, phase, cloud=cloud))
     return _fit_outputs(res)
 
 

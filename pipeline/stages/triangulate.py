@@ -7,6 +7,7 @@ import logging
 import numpy as np
 from totalcapture.pipeline.engine.graph import RunContext
 from totalcapture.pipeline.engine.store import Instance
+from totalcapture.schemas.camera import CameraArrays
 from totalcapture.schemas.config import (
     TriangulateConfig,
 )
@@ -16,28 +17,20 @@ log = logging.getLogger(__name__)
 
 
 # ------------------------------------------------------------------------------------------------ triangulate
-def triangulate_frame(detections2d: np.ndarray, cameras: dict, config: TriangulateConfig) -> dict[str, np.ndarray]:
+def triangulate_frame(
+    detections2d: np.ndarray, cameras: CameraArrays, config: TriangulateConfig
+) -> dict[str, np.ndarray]:
     """Triangulate one frame.
 
     Args:
         detections2d: (person, view, keypoint, xyc) float32 pixels.
-        cameras: stacked fitting-camera arrays K (view,3,3), dist (view,5), R (view,3,3), t (view,3) metres,
-            size (view,2) pixels.
+        cameras: the fitting cameras (`CameraRig.arrays`), metres, with their image sizes.
     Returns keypoints3d (person, keypoint, xyzc) float32 metres + confidence, inlier_views (person, keypoint)
     int16, reprojection_error (person, keypoint) float32 pixels.
     """
     from totalcapture.tasks.capture.triangulation import triangulate
 
-    res = triangulate(
-        detections2d.astype(np.float64),  # persons play the role of the frame axis
-        cameras["K"],
-        cameras["dist"],
-        cameras["R"],
-        cameras["t"],
-        cameras["size"][:, 0].astype(np.float64),
-        TOTAL_137.group,
-        config,
-    )
+    res = triangulate(detections2d.astype(np.float64), cameras, TOTAL_137.group, config)  # persons as frames
     xyzc = np.concatenate([res.xyz, res.confidence[..., None]], axis=-1)
     return {
         "keypoints3d": xyzc.astype(np.float32),

@@ -23,6 +23,7 @@ import dataclasses
 import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
+from totalcapture.schemas.config import FitIcpConfig, FitKeypointsConfig, FitTorsoConfig, FitWeightsConfig
 from totalcapture.tasks.capture.solver import LMSettings, NormalEquations, levenberg_marquardt
 from totalcapture.tasks.geometry.mesh import vertex_normals
 from totalcapture.tasks.geometry.rotations import rotmat_to_rotvec, rotvec_to_rotmat, rotvec_to_rotmat_derivative
@@ -34,20 +35,47 @@ TORSO_KEYPOINTS = ("body25.RShoulder", "body25.LShoulder", "body25.RHip", "body2
 
 
 @dataclasses.dataclass(frozen=True)
-class Weights:
-    """Sigmas (metres / radians / unitless) of each term; a sigma of inf switches a term off."""
+class FitPhase:
+    """What one fitting phase solves: term weights, solver settings and the phase's options (built from the fit
+    stage's config by `torso`, `keypoints` or `icp`)."""
 
-    sigma_body: float = 0.02
-    sigma_hand: float = 0.01
-    sigma_face: float = 0.006
-    robust_scale: float = 0.05
-    sigma_icp: float = 0.01
-    sigma_seam: float = 0.01
-    sigma_identity: float = 1.0
-    sigma_expression: float = 1.0
-    sigma_body_pose: float = 1.0
-    sigma_hand_pose: float = 1.0
-    sigma_hand_scale: float = 0.05
+    weights: FitWeightsConfig = FitWeightsConfig()
+    """Sigmas of the terms (metres / radians / unitless); a sigma of inf switches a term off."""
+    settings: LMSettings = LMSettings()
+    free_blocks: tuple[str, ...] | None = None
+    """Parameter blocks that move (None = all)."""
+    torso_only: bool = False
+    """Use only the four torso keypoints."""
+    groups: tuple[int, ...] | None = None
+    """Keypoint groups used (0 body, 1 hands, 2 face); None = all."""
+    irls_rounds: int = 2
+    """Solves; the first is plain least squares, later ones use Cauchy weights from the previous."""
+    icp_max_distance: float = 0.05
+    """ICP correspondences farther than this (metres) are dropped."""
+    icp_max_normal_angle_deg: float = 45.0
+    """ICP correspondences whose normals differ by more than this are dropped."""
+    use_prior: bool = True
+
+    @staticmethod
+    def _settings(config) -> LMSettings:
+        return LMSettings(max_iterations=config.max_iterations, ftol=config.ftol)
+
+    @classmethod
+    def torso(cls, config: FitTorsoConfig) -> FitPhase:
+        """Phase 1: global rotation and translation to the shoulders and hips, one plain solve."""
+        return cls(config.weights, cls._settings(config), free_blocks=("translation", "global_rotation"),
+                   torso_only=True, irls_rounds=1)  # fmt: skip
+
+    @classmethod
+    def keypoints(cls, config: FitKeypointsConfig) -> FitPhase:
+        """Phase 2: every keypoint, every parameter, `robust_rounds` solves."""
+        return cls(config.weights, cls._settings(config), irls_rounds=config.robust_rounds)
+
+    @classmethod
+    def icp(cls, config: FitIcpConfig) -> FitPhase:
+        """Phase 3: keypoints + point-to-plane ICP, one solve with fresh correspondences."""
+        return cls(config.weights, cls._settings(config), irls_rounds=1, icp_max_distance=config.max_distance,
+                   icp_max_normal_angle_deg=config.max_normal_angle_deg)  # fmt: skip
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -229,7 +257,7 @@ class FitError(ValueError):
 
 
 # ------------------------------------------------------------------------------------------------ terms
-def _prior_layout(model: BodyModel, w: Weights) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _prior_layout(model: BodyModel, w: FitWeightsConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Indices, 1/sigma and mean of every parameter with a prior (P_prior,)."""
     idx, inv, mean = [], [], []
     sigmas = {
@@ -312,7 +340,7 @@ class _Rigid:
 @dataclasses.dataclass
 class _Problem:
     fm: FitModel
-    weights: Weights
+    weights: FitWeightsConfig
     targets: np.ndarray  # (K_model, 3)
     keypoint_scale: np.ndarray  # (K_model,) sqrt(conf) * robust / sigma, 0 = unused
     icp_points: np.ndarray | None = None  # (M', 3) matched cloud points
@@ -457,7 +485,7 @@ class _Problem:
 
 
 # ------------------------------------------------------------------------------------------------ fitting
-def _keypoint_scale(fm: FitModel, targets_xyz: np.ndarray, conf: np.ndarray, w: Weights,
+def _keypoint_scale(fm: FitModel, targets_xyz: np.ndarray, conf: np.ndarray, w: FitWeightsConfig,
                     only: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
     sig = np.array([w.sigma_body, w.sigma_hand, w.sigma_face])[fm.keypoint_group]
     ok = np.isfinite(targets_xyz).all(axis=1) & (conf > 0)
@@ -501,19 +529,14 @@ def torso_initialisation(fm: FitModel, targets: np.ndarray, names: tuple[str, ..
 
 
 def fit_frame(fm: FitModel, targets: np.ndarray, target_names: tuple[str, ...], x0: np.ndarray | None,
-              weights: Weights, settings: LMSettings, *, free_blocks: tuple[str, ...] | None = None,
-              torso_only: bool = False, groups: tuple[int, ...] | None = None, irls_rounds: int = 2, cloud: tuple[np.ndarray, np.ndarray] | None = None,
-              icp_max_distance: float = 0.05, icp_max_normal_angle_deg: float = 45.0,
-              use_prior: bool = True, fast: bool = True, solve=None) -> FitResult:  # fmt: skip
+              phase: FitPhase, *, cloud: tuple[np.ndarray, np.ndarray] | None = None, fast: bool = True,
+              solve=None) -> FitResult:  # fmt: skip
     """One fitting phase.
 
     Args:
         targets: (K_target, 4) keypoints xyz (metres, world) + confidence; NaN xyz = missing.
         x0: (P,) start, or None for the closed-form torso initialisation.
-        free_blocks: parameter blocks that move (None = all).
-        torso_only: use only the four torso keypoints.
-        groups: keypoint groups used (0 body, 1 hands, 2 face); None = all.
-        irls_rounds: solves; the first is plain least squares, later ones use Cauchy weights from the previous.
+        phase: what to solve (`FitPhase`: weights, solver settings, free blocks, keypoints used, ICP thresholds).
         cloud: (points (N, 3) metres, normals (N, 3)) for the ICP term, or None.
         fast: assemble the normal equations term by term (and, when only translation and global rotation move
             without ICP, fit the rigid motion of precomputed keypoints); False stacks the dense Jacobian of the
@@ -522,12 +545,15 @@ def fit_frame(fm: FitModel, targets: np.ndarray, target_names: tuple[str, ...], 
             reference solver for benchmarks; it receives the dense-Jacobian residual function when `fast` is
             False.
     """
+    if not isinstance(phase, FitPhase):
+        raise TypeError(f"phase: expected FitPhase, got {type(phase).__name__}")
+    weights, settings, free_blocks = phase.weights, phase.settings, phase.free_blocks
     model = fm.model
     tgt = np.asarray(targets, dtype=np.float64)[fm.keypoint_target_index]  # (K_model, 4)
     if x0 is None:
         x0 = torso_initialisation(fm, np.asarray(targets, dtype=np.float64), target_names)
-    only = None if groups is None else np.isin(fm.keypoint_group, groups)
-    if torso_only:
+    only = None if phase.groups is None else np.isin(fm.keypoint_group, phase.groups)
+    if phase.torso_only:
         names = [str(n) for n in model.keypoint_names]
         only = np.asarray([n in TORSO_KEYPOINTS for n in names]) & (True if only is None else only)
     free = None
@@ -548,7 +574,7 @@ def fit_frame(fm: FitModel, targets: np.ndarray, target_names: tuple[str, ...], 
     forward = _ForwardCache(model)
     iterations = 0
     matches = 0
-    rounds = max(1, irls_rounds)
+    rounds = max(1, phase.irls_rounds)
     for round_ in range(rounds):
         out = forward(x) if cloud is not None or not fast else None
         if rigid is not None:
@@ -559,11 +585,11 @@ def fit_frame(fm: FitModel, targets: np.ndarray, target_names: tuple[str, ...], 
         robust = 1.0 / np.sqrt(1.0 + (np.nan_to_num(d, nan=0.0) / weights.robust_scale) ** 2)
         if round_ == 0 and rounds > 1:
             robust = np.ones_like(robust)  # far from the solution every residual looks like an outlier
-        problem = _Problem(fm, weights, np.nan_to_num(tgt[:, :3]), base * robust, use_prior=use_prior,
+        problem = _Problem(fm, weights, np.nan_to_num(tgt[:, :3]), base * robust, use_prior=phase.use_prior,
                            rigid=rigid, forward=forward, fast_keypoints=fast)  # fmt: skip
         if cloud is not None:
             rows, pts, nrm = icp_correspondences(out.verts[fm.icp_vertices], vertex_normals(out.verts, model.faces)[fm.icp_vertices],
-                                                 cloud[0], cloud[1], icp_max_distance, icp_max_normal_angle_deg)  # fmt: skip
+                                                 cloud[0], cloud[1], phase.icp_max_distance, phase.icp_max_normal_angle_deg)  # fmt: skip
             problem.icp_rows, problem.icp_points, problem.icp_normals = rows, pts, nrm
             matches = int(rows.size)
         fn = problem.normal_equations if fast else problem.residuals

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from totalcapture.schemas.config import TriangulateConfig
 from totalcapture.schemas.keypoints import GROUP_BODY, GROUP_FACE, GROUP_HAND
-from totalcapture.tasks.geometry.camera import as_camera_arrays, projection_matrices, undistort_normalized_xy
+from totalcapture.tasks.geometry.camera import CameraArrays, projection_matrices, undistort_normalized_xy
 
 # Problems (frame x keypoint) per block, chosen so that the RANSAC scoring arrays
 # (problem, hypothesis, view, 3) float64 stay around 16 MB.
@@ -59,11 +59,7 @@ class Triangulation:
 
 def triangulate(
     detections: np.ndarray,
-    K: np.ndarray,
-    dist: np.ndarray,
-    R: np.ndarray,
-    t: np.ndarray,
-    image_width: np.ndarray,
+    cameras: CameraArrays,
     keypoint_group: np.ndarray,
     config: TriangulateConfig,
 ) -> Triangulation:
@@ -71,18 +67,16 @@ def triangulate(
 
     Args:
         detections: (frame, view, keypoint, 3) pixel x, pixel y, confidence; NaN, inf or confidence 0 = missing.
-        K: (view, 3, 3) intrinsics, pixels.
-        dist: (view, 5) distortion (k1, k2, p1, p2, k3).
-        R: (view, 3, 3) world-to-camera rotations.
-        t: (view, 3) world-to-camera translations, metres.
-        image_width: (view,) image widths, pixels; scale the inlier threshold per camera.
+        cameras: the views (with their image sizes: the widths scale the inlier threshold per camera).
         keypoint_group: (keypoint,) int8: GROUP_BODY (0), GROUP_HAND (1) or GROUP_FACE (2).
         config: thresholds and iteration counts.
 
     Returns:
         A `Triangulation` (see its fields for shapes, dtypes and units).
     """
-    K, dist, R, t = as_camera_arrays(K, dist, R, t)
+    if not isinstance(cameras, CameraArrays):
+        raise TypeError(f"cameras: expected CameraArrays, got {type(cameras).__name__}")
+    K, dist, R, t = cameras.K, cameras.dist, cameras.R, cameras.t
     n_view = K.shape[0]
     detections = np.asarray(detections)
     if detections.ndim != 4 or detections.shape[1] != n_view or detections.shape[3] != 3:
@@ -90,11 +84,7 @@ def triangulate(
             f"detections: expected shape (frame, view, keypoint, 3) with view = {n_view}, got {detections.shape}"
         )
     n_frame, _, n_kp, _ = detections.shape
-    image_width = np.asarray(image_width, dtype=np.float64)
-    if image_width.shape != (n_view,):
-        raise ValueError(f"image_width: expected shape (view,) = ({n_view},), got {image_width.shape}")
-    if not np.all(np.isfinite(image_width) & (image_width > 0)):
-        raise ValueError(f"image_width: expected finite positive pixel widths, got {image_width}")
+    image_width = cameras.image_width
     keypoint_group = np.asarray(keypoint_group)
     if keypoint_group.shape != (n_kp,):
         raise ValueError(f"keypoint_group: expected shape (keypoint,) = ({n_kp},), got {keypoint_group.shape}")

@@ -7,7 +7,8 @@ Conventions, stated once for the whole module:
 - pixel `= K @ [distort(x, y), 1]`, distortion coefficients `(k1, k2, p1, p2, k3)` as in OpenCV:
   `r2 = x^2 + y^2`, `radial = 1 + k1 r2 + k2 r2^2 + k3 r2^3`,
   `x_d = x radial + 2 p1 x y + p2 (r2 + 2 x^2)`, `y_d = y radial + p1 (r2 + 2 y^2) + 2 p2 x y`.
-- camera arrays are stacked over views: K (view, 3, 3), dist (view, 5), R (view, 3, 3), t (view, 3) metres.
+- camera arrays are stacked over views: K (view, 3, 3), dist (view, 5), R (view, 3, 3), t (view, 3) metres;
+  above these primitives cameras travel as one `CameraArrays` value (`schemas.camera`, re-exported here).
 
 Everything is computed in float64. Leading batch dimensions are handled by `_flatten_middle`.
 """
@@ -18,6 +19,7 @@ from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
+from totalcapture.schemas.camera import CameraArrays
 
 
 class Projection(NamedTuple):
@@ -52,7 +54,7 @@ def _flatten_middle(
 def as_camera_arrays(
     K: np.ndarray, dist: np.ndarray | None, R: np.ndarray, t: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Check stacked camera arrays and return them as float64.
+    """Check stacked camera arrays and return them as float64 (the checks of `schemas.camera.CameraArrays`).
 
     Args:
         K: (view, 3, 3) intrinsics, pixels.
@@ -63,26 +65,8 @@ def as_camera_arrays(
     Raises:
         ValueError: naming the argument, the shape got and the shape expected, or non-finite values.
     """
-    K = np.asarray(K, dtype=np.float64)
-    if K.ndim != 3 or K.shape[1:] != (3, 3):
-        raise ValueError(f"K: expected shape (view, 3, 3), got {K.shape}")
-    n_view = K.shape[0]
-    arrays = {"K": K}
-    if dist is None:
-        dist = np.zeros((n_view, 5))
-    for name, value, shape, shape_text in (
-        ("dist", dist, (n_view, 5), "(view, 5)"),
-        ("R", R, (n_view, 3, 3), "(view, 3, 3)"),
-        ("t", t, (n_view, 3), "(view, 3)"),
-    ):
-        a = np.asarray(value, dtype=np.float64)
-        if a.shape != shape:
-            raise ValueError(f"{name}: expected shape {shape_text} = {shape} (view = {n_view} from K), got {a.shape}")
-        arrays[name] = a
-    for name, a in arrays.items():
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"{name}: camera arrays must be finite, got NaN or inf")
-    return arrays["K"], arrays["dist"], arrays["R"], arrays["t"]
+    c = CameraArrays(K, dist, R, t)
+    return c.K, c.dist, c.R, c.t
 
 
 def distort_normalized(xy: np.ndarray, dist: np.ndarray) -> np.ndarray:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from totalcapture.tasks.geometry.camera import undistort_pixels
+from totalcapture.tasks.geometry.camera import CameraArrays, undistort_pixels
 from totalcapture.tasks.sim.render import ViewHits, interpolate
 
 
@@ -28,13 +28,11 @@ class PointCloud:
     """(point,) int16 number of views that saw the voxel (0 for outliers)."""
 
 
-def backproject(
-    hits: ViewHits, K: np.ndarray, dist: np.ndarray, R: np.ndarray, t: np.ndarray, stride: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def backproject(hits: ViewHits, camera: CameraArrays, stride: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """World points of the hit pixels of one view on a `stride` grid.
 
     Args:
-        hits: the view's ray-cast result. K (3, 3), dist (5,), R (3, 3), t (3,) metres: its camera.
+        hits: the view's ray-cast result. camera: its camera (view = 1).
 
     Returns:
         points_world (N, 3) metres, triangle (N,), bary (N, 2) of the samples.
@@ -44,7 +42,8 @@ def backproject(
     sel = tri >= 0
     vv, uu = np.nonzero(sel)
     uv = np.stack([uu * stride, vv * stride], axis=-1).astype(np.float64)[None]
-    xy = undistort_pixels(uv, K[None], dist[None])[0]  # (N, 2)
+    xy = undistort_pixels(uv, camera.K, camera.dist)[0]  # (N, 2)
+    R, t = camera.R[0], camera.t[0]
     z = depth[sel].astype(np.float64)
     points_cam = np.concatenate([xy * z[:, None], z[:, None]], axis=1)
     points_world = (points_cam - t) @ R  # R^T (x - t) for row vectors
@@ -53,10 +52,7 @@ def backproject(
 
 def fuse_point_cloud(
     views_hits: list[ViewHits],
-    K: np.ndarray,
-    dist: np.ndarray,
-    R: np.ndarray,
-    t: np.ndarray,
+    cameras: CameraArrays,
     faces: np.ndarray,
     normals_world: np.ndarray,
     vertex_sparse_region: np.ndarray,
@@ -74,7 +70,7 @@ def fuse_point_cloud(
 
     Args:
         views_hits: one `ViewHits` per fitting view.
-        K (view, 3, 3), dist (view, 5), R (view, 3, 3), t (view, 3) metres: those views' cameras.
+        cameras: those views' cameras.
         faces: (triangle, 3) mesh triangles; normals_world: (vertex, 3) unit vertex normals, world frame.
         vertex_sparse_region: (vertex,) int8: 0 body, 1 hand, 2 face (thinned with keep_hands / keep_face).
         rng: random generator (thinning, noise, outliers).
@@ -82,11 +78,11 @@ def fuse_point_cloud(
         min_views: minimum number of views that saw a voxel. sigma: point noise, metres.
         outlier_rate: outliers as a fraction of the kept points. normal_noise: normal tilt sigma, radians.
     """
-    if len(views_hits) != K.shape[0]:
-        raise ValueError(f"views_hits: {len(views_hits)} views, expected {K.shape[0]} (one per camera)")
+    if len(views_hits) != cameras.n_views:
+        raise ValueError(f"views_hits: {len(views_hits)} views, expected {cameras.n_views} (one per camera)")
     pts, tris, barys, view_of = [], [], [], []
     for v, hits in enumerate(views_hits):
-        p, tri, b = backproject(hits, K[v], dist[v], R[v], t[v], stride)
+        p, tri, b = backproject(hits, cameras.select(v), stride)
         pts.append(p)
         tris.append(tri)
         barys.append(b)
@@ -112,8 +108,8 @@ def fuse_point_cloud(
     mean = np.stack([np.bincount(voxel, weights=points[:, d], minlength=n_vox) for d in range(3)], axis=1)
     mean /= counts[:, None]
     nsum = np.stack([np.bincount(voxel, weights=normals[:, d], minlength=n_vox) for d in range(3)], axis=1)
-    pair = np.unique(voxel * K.shape[0] + view_of)
-    n_views = np.bincount(pair // K.shape[0], minlength=n_vox)
+    pair = np.unique(voxel * cameras.n_views + view_of)
+    n_views = np.bincount(pair // cameras.n_views, minlength=n_vox)
     reg = np.zeros(n_vox, dtype=np.int64)
     reg[voxel] = region  # any sample's region (voxels are small)
 

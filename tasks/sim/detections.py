@@ -25,7 +25,7 @@ import numpy as np
 import open3d as o3d
 from totalcapture.schemas.keypoints import GROUP_BODY, GROUP_FACE, GROUP_HAND, TOTAL_137
 from totalcapture.schemas.simulation import SimulationConfig
-from totalcapture.tasks.geometry.camera import as_camera_arrays, project_points
+from totalcapture.tasks.geometry.camera import CameraArrays, project_points
 from totalcapture.tasks.geometry.mesh import cast_rays
 
 _BASE_CONFIDENCE = np.array([0.9, 0.8, 0.85])  # indexed by GROUP_BODY, GROUP_HAND, GROUP_FACE
@@ -79,12 +79,7 @@ def occlusion(
 def simulate_detections(
     keypoints_world: np.ndarray,
     scene: o3d.t.geometry.RaycastingScene,
-    K: np.ndarray,
-    dist: np.ndarray,
-    R: np.ndarray,
-    t: np.ndarray,
-    width: int,
-    height: int,
+    cameras: CameraArrays,
     config: SimulationConfig,
     rng: np.random.Generator,
     nthreads: int = 0,
@@ -94,12 +89,12 @@ def simulate_detections(
     Args:
         keypoints_world: (137, 3) ground-truth keypoints in the TOTAL_137 layout, metres, world frame.
         scene: ray-casting scene of the (clothed) mesh of this frame, world frame.
-        K: (view, 3, 3), dist: (view, 5), R: (view, 3, 3), t: (view, 3) metres: the cameras.
-        width, height: image size, pixels.
+        cameras: the views, with their image sizes.
         config: noise, outlier and occlusion parameters.
         rng: random generator (consumed in a fixed order: same state, same detections).
     """
-    K, dist, R, t = as_camera_arrays(K, dist, R, t)
+    K, dist, R, t = cameras.K, cameras.dist, cameras.R, cameras.t
+    width, height = (cameras.image_sizes()[:, k : k + 1] for k in (0, 1))  # (view, 1) pixels
     kp = np.asarray(keypoints_world, dtype=np.float64)
     n_kp = len(TOTAL_137)
     if kp.shape != (n_kp, 3):

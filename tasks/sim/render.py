@@ -19,7 +19,7 @@ import dataclasses
 
 import numpy as np
 import open3d as o3d
-from totalcapture.tasks.geometry.camera import as_camera_arrays, project_points, undistort_pixels
+from totalcapture.tasks.geometry.camera import CameraArrays, project_points, undistort_pixels
 from totalcapture.tasks.geometry.mesh import cast_rays
 
 REGION_SKIN, REGION_SHIRT, REGION_LOWER, REGION_HAIR = 0, 1, 2, 3
@@ -68,7 +68,7 @@ def dome_cameras(
     reference_width_px: float = 1920.0,
     max_k1: float = 0.05,
     centre: tuple[float, float, float] = (0.0, -0.95, 0.0),
-) -> dict[str, np.ndarray]:
+) -> tuple[CameraArrays, np.ndarray]:
     """A Panoptic-like dome: cameras over a sphere around the subject at varied heights, all looking at it.
 
     Fitting and evaluation cameras are interleaved along one golden-angle spiral over elevations -12..50 degrees
@@ -84,7 +84,7 @@ def dome_cameras(
         centre: dome centre (world, y down), metres.
 
     Returns:
-        K (view, 3, 3), dist (view, 5), R (view, 3, 3), t (view, 3) metres, is_eval (view,) bool.
+        the cameras (image size width x height) and is_eval (view,) bool.
     """
     n = n_fit + n_eval
     if n_fit < 2 or n_eval < 0:
@@ -116,7 +116,8 @@ def dome_cameras(
     is_eval = np.zeros(n, dtype=bool)
     if n_eval:
         is_eval[np.floor((np.arange(n_eval) + 0.5) * n / n_eval).astype(np.int64)] = True  # spacing >= 1: distinct
-    return {"K": K, "dist": dist, "R": R, "t": t, "is_eval": is_eval}
+    size = np.tile([width, height], (n, 1))
+    return CameraArrays(K, dist, R, t, size), is_eval
 
 
 # ------------------------------------------------------------------------------------------------ scene
@@ -137,25 +138,22 @@ class ViewHits:
         return self.triangle >= 0
 
 
-def mesh_roi(verts: np.ndarray, K, dist, R, t, width: int, height: int, margin: int = 3) -> np.ndarray:
-    """Pixel box of the mesh in each view: (view, 4) int64 rows `u0, v0, u1, v1` (inclusive-exclusive), clipped."""
-    uv = project_points(verts, K, dist, R, t).uv  # (view, vertex, 2)
+def mesh_roi(verts: np.ndarray, cameras: CameraArrays, margin: int = 3) -> np.ndarray:
+    """Pixel box of the mesh in each view: (view, 4) int64 rows `u0, v0, u1, v1` (inclusive-exclusive), clipped to
+    each camera's image size."""
+    uv = project_points(verts, cameras.K, cameras.dist, cameras.R, cameras.t).uv  # (view, vertex, 2)
     with np.errstate(invalid="ignore"):
         lo = np.floor(np.nanmin(uv, axis=1)).astype(np.int64) - margin
         hi = np.ceil(np.nanmax(uv, axis=1)).astype(np.int64) + margin + 1
-    lo = np.clip(lo, 0, [width, height])
-    hi = np.clip(hi, 0, [width, height])
+    size = cameras.image_sizes()  # (view, 2) width, height
+    lo = np.clip(lo, 0, size)
+    hi = np.clip(hi, 0, size)
     return np.concatenate([lo, np.maximum(hi, lo)], axis=1)
 
 
 def cast_view(
     scene: o3d.t.geometry.RaycastingScene,
-    K: np.ndarray,
-    dist: np.ndarray,
-    R: np.ndarray,
-    t: np.ndarray,
-    width: int,
-    height: int,
+    camera: CameraArrays,
     roi: np.ndarray | None = None,
     nthreads: int = 0,
     xy_normalized: np.ndarray | None = None,
@@ -164,14 +162,16 @@ def cast_view(
 
     Args:
         scene: the mesh, world frame.
-        K: (3, 3), dist: (5,), R: (3, 3), t: (3,) metres: one camera.
-        width, height: image size, pixels.
+        camera: one camera (view = 1), with its image size.
         roi: optional (4,) pixel box `u0, v0, u1, v1` outside which nothing is hit (from `mesh_roi`).
         nthreads: open3d threads (0 = all cores).
         xy_normalized: optional (height, width, 2) undistorted normalized coordinates of every pixel of this camera
             (`pixel_directions`), to reuse across frames.
     """
-    K, dist, R, t = as_camera_arrays(K[None], dist[None], R[None], t[None])
+    if camera.n_views != 1:
+        raise ValueError(f"camera: expected one view, got {camera.n_views} (use cameras.select(v))")
+    K, dist, R, t = camera.K, camera.dist, camera.R, camera.t
+    width, height = camera.image_size()
     u0, v0, u1, v1 = (0, 0, width, height) if roi is None else (int(x) for x in roi)
     depth = np.zeros((height, width), dtype=np.float32)
     triangle = np.full((height, width), -1, dtype=np.int64)

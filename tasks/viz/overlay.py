@@ -3,19 +3,23 @@
 from __future__ import annotations
 
 import numpy as np
+from totalcapture.schemas.camera import CameraArrays
 from totalcapture.tasks.geometry.mesh import raycasting_scene, vertex_normals
 from totalcapture.tasks.sim.render import cast_view, interpolate
 
 
-def render_silhouette_and_shading(verts: np.ndarray, faces: np.ndarray, K: np.ndarray, dist: np.ndarray,
-                                  R: np.ndarray, t: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def render_silhouette_and_shading(
+    verts: np.ndarray, faces: np.ndarray, camera: CameraArrays
+) -> tuple[np.ndarray, np.ndarray]:
     """Ray-cast a mesh into one camera (lens distortion included).
 
     Args:
-        verts: (vertex, 3) metres, world; faces (triangle, 3); K (3,3), dist (5,), R (3,3), t (3,) metres.
+        verts: (vertex, 3) metres, world; faces (triangle, 3); camera: one view with its image size.
     Returns (mask (height, width) bool, shading (height, width) float32 in [0, 1], headlight Lambert).
     """
-    hits = cast_view(raycasting_scene(verts, faces), K, dist, R, t, width, height)
+    width, height = camera.image_size()
+    R = camera.R[0]
+    hits = cast_view(raycasting_scene(verts, faces), camera)
     mask = hits.mask
     shade = np.zeros((height, width), np.float32)
     if mask.any():

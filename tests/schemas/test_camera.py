@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 from pydantic import ValidationError
-from totalcapture.schemas.camera import Camera, CameraRig
+from totalcapture.schemas.camera import Camera, CameraArrays, CameraRig
 
 K = [[1000.0, 0, 480], [0, 1000.0, 270], [0, 0, 1]]
 I3 = np.eye(3).tolist()
@@ -49,8 +49,22 @@ def test_rig_unique_names_and_known_subsets():
         cameras=(cam(), cam("00_01"), cam("00_02")), fit_cameras=("00_00", "00_01"), eval_cameras=("00_02",)
     )
     arrays = rig.arrays(rig.fit_cameras)
-    assert (
-        arrays["K"].shape == (2, 3, 3)
-        and arrays["dist"].shape == (2, 5)
-        and arrays["size"].tolist() == [[960, 540]] * 2
-    )
+    assert arrays.K.shape == (2, 3, 3) and arrays.dist.shape == (2, 5) and arrays.size.tolist() == [[960, 540]] * 2
+    one = arrays.select(1)
+    assert one.n_views == 1 and one.image_size() == (960, 540) and np.array_equal(one.t[0], arrays.t[1])
+
+
+def test_camera_arrays_check_their_shapes():
+    K3 = np.tile(np.eye(3), (2, 1, 1))
+    with pytest.raises(ValueError, match=r"K: expected shape \(view, 3, 3\), got \(3, 3\)"):
+        CameraArrays(np.eye(3), None, np.eye(3)[None], np.zeros((1, 3)))
+    with pytest.raises(ValueError, match=r"t: expected shape \(view, 3\) = \(2, 3\) \(view = 2 from K\), got \(2, 1\)"):
+        CameraArrays(K3, None, K3, np.zeros((2, 1)))
+    with pytest.raises(ValueError, match="R: camera arrays must be finite"):
+        CameraArrays(K3, None, K3 * np.nan, np.zeros((2, 3)))
+    with pytest.raises(ValueError, match=r"size: expected \(view, 2\) = \(2, 2\) positive pixel sizes"):
+        CameraArrays(K3, None, K3, np.zeros((2, 3)), np.zeros((2, 2)))
+    cams = CameraArrays(K3, None, K3, np.zeros((2, 3)))
+    assert np.array_equal(cams.dist, np.zeros((2, 5)))
+    with pytest.raises(ValueError, match="no image size given"):
+        cams.image_width

@@ -3,11 +3,12 @@
 import numpy as np
 import pytest
 from totalcapture.pipeline.io.models import get_model
+from totalcapture.schemas.config import FitWeightsConfig
 from totalcapture.schemas.keypoints import TOTAL_137
 from totalcapture.tasks.capture.fitting import (
     FitError,
     FitModel,
-    Weights,
+    FitPhase,
     _Problem,
     fit_frame,
     icp_correspondences,
@@ -55,7 +56,10 @@ def test_full_residual_jacobian_matches_finite_differences(fm):
     nrm = rng.normal(size=verts.shape)
     nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
     prob = _Problem(
-        fm, Weights(), np.nan_to_num(tg[fm.keypoint_target_index, :3]), np.full(model.num_keypoints, 0.7) / 0.02
+        fm,
+        FitWeightsConfig(),
+        np.nan_to_num(tg[fm.keypoint_target_index, :3]),
+        np.full(model.num_keypoints, 0.7) / 0.02,
     )
     prob.icp_rows = np.arange(0, verts.shape[0], 2)
     prob.icp_points, prob.icp_normals = verts[prob.icp_rows] + 0.01, nrm[prob.icp_rows]
@@ -95,10 +99,10 @@ def test_phases_recover_a_known_pose_from_noisy_keypoints(fm):
     tg, out = _targets(fm, x_true, rng, 0.003)
     truth = np.full((len(TOTAL_137), 3), np.nan)
     truth[fm.keypoint_target_index] = out.keypoints
-    w = Weights()
-    r1 = fit_frame(fm, tg, TOTAL_137.names, None, w, LMSettings(max_iterations=15), torso_only=True,
-                   free_blocks=("translation", "global_rotation"), irls_rounds=1)  # fmt: skip
-    r2 = fit_frame(fm, tg, TOTAL_137.names, r1.params, w, LMSettings(max_iterations=30))
+    torso = FitPhase(settings=LMSettings(max_iterations=15), torso_only=True,
+                     free_blocks=("translation", "global_rotation"), irls_rounds=1)  # fmt: skip
+    r1 = fit_frame(fm, tg, TOTAL_137.names, None, torso)
+    r2 = fit_frame(fm, tg, TOTAL_137.names, r1.params, FitPhase(settings=LMSettings(max_iterations=30)))
     err = np.linalg.norm(r2.keypoints - truth, axis=1) * 1000
     s = TOTAL_137.slices
     assert np.nanmean(err[s["body25"]]) < 6
@@ -137,7 +141,7 @@ def test_fast_paths_equal_the_reference(fm):
     np.testing.assert_allclose(lbs.keypoint_jacobian(model, state), lbs.keypoint_jacobian(model, full), atol=1e-10)
     verts = out.verts[fm.icp_vertices]
     for with_icp in (False, True):
-        prob = _Problem(fm, Weights(), np.nan_to_num(tg[fm.keypoint_target_index, :3]),
+        prob = _Problem(fm, FitWeightsConfig(), np.nan_to_num(tg[fm.keypoint_target_index, :3]),
                         np.full(model.num_keypoints, 0.7) / 0.02)  # fmt: skip
         if with_icp:
             prob.icp_rows = np.arange(0, verts.shape[0], 3)
@@ -150,14 +154,30 @@ def test_fast_paths_equal_the_reference(fm):
         np.testing.assert_allclose(r2, r, atol=1e-10)
         np.testing.assert_allclose(ne.jtj, jac.T @ jac, rtol=1e-9, atol=1e-6)
         np.testing.assert_allclose(ne.jtr, jac.T @ r, rtol=1e-9, atol=1e-6)
-    w = Weights()
-    kw = dict(torso_only=True, free_blocks=("translation", "global_rotation"), irls_rounds=2)
-    fast = fit_frame(fm, tg, TOTAL_137.names, None, w, LMSettings(max_iterations=15), **kw)
-    ref = fit_frame(fm, tg, TOTAL_137.names, None, w, LMSettings(max_iterations=15), fast=False, **kw)
+    torso = FitPhase(settings=LMSettings(max_iterations=15), torso_only=True,
+                     free_blocks=("translation", "global_rotation"), irls_rounds=2)  # fmt: skip
+    fast = fit_frame(fm, tg, TOTAL_137.names, None, torso)
+    ref = fit_frame(fm, tg, TOTAL_137.names, None, torso, fast=False)
     assert fm.rigid_root and fast.iterations == ref.iterations
     np.testing.assert_allclose(fast.params, ref.params, atol=1e-9)
     np.testing.assert_allclose(fast.costs, ref.costs, rtol=1e-9, atol=1e-12)
-    fast2 = fit_frame(fm, tg, TOTAL_137.names, fast.params, w, LMSettings(max_iterations=10))
-    ref2 = fit_frame(fm, tg, TOTAL_137.names, fast.params, w, LMSettings(max_iterations=10), fast=False)
+    phase = FitPhase(settings=LMSettings(max_iterations=10))
+    fast2 = fit_frame(fm, tg, TOTAL_137.names, fast.params, phase)
+    ref2 = fit_frame(fm, tg, TOTAL_137.names, fast.params, phase, fast=False)
     np.testing.assert_allclose(fast2.params, ref2.params, atol=1e-7)
     np.testing.assert_allclose(fast2.costs, ref2.costs, rtol=1e-7, atol=1e-9)
+
+
+def test_phases_are_built_from_the_stage_configs(fm):
+    from totalcapture.schemas.config import FitIcpConfig, FitKeypointsConfig, FitTorsoConfig
+
+    icp_config = FitIcpConfig(max_distance=0.03, max_normal_angle_deg=30.0, max_iterations=7)
+    icp = FitPhase.icp(icp_config)
+    assert icp.weights is icp_config.weights and icp.irls_rounds == 1 and icp.settings.max_iterations == 7
+    assert (icp.icp_max_distance, icp.icp_max_normal_angle_deg) == (0.03, 30.0)
+    torso = FitPhase.torso(FitTorsoConfig())
+    assert torso.torso_only and torso.free_blocks == ("translation", "global_rotation") and torso.irls_rounds == 1
+    kp = FitPhase.keypoints(FitKeypointsConfig(robust_rounds=3, ftol=1e-3))
+    assert kp.irls_rounds == 3 and kp.settings.ftol == 1e-3 and kp.free_blocks is None and not kp.torso_only
+    with pytest.raises(TypeError, match="phase: expected FitPhase, got FitWeightsConfig"):
+        fit_frame(fm, np.zeros((len(TOTAL_137), 4)), TOTAL_137.names, None, FitWeightsConfig())

@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 import pytest
 import totalcapture.tasks.capture.triangulation as triangulation_module
+from totalcapture.schemas.camera import CameraArrays
 from totalcapture.schemas.config import TriangulateConfig
 from totalcapture.tasks.capture.triangulation import Triangulation, triangulate
 from totalcapture.tasks.geometry.camera import project_points, projection_matrices
@@ -37,6 +38,12 @@ def _rig(rng: np.random.Generator, n_view: int, radius: float = 3.0, distortion:
     return np.array(K), np.array(dist), np.array(R), np.array(t), np.full(n_view, 1920.0)
 
 
+def _cams(K, dist, R, t, width):
+    """The cameras as one value (height 1080 px)."""
+    width = np.asarray(width)
+    return CameraArrays(K, dist, R, t, np.stack([width, np.full(width.shape, 1080.0)], axis=-1))
+
+
 def _detect(points_world, K, dist, R, t):
     """Noiseless detections (frame, view, keypoint, 3) of points (frame, keypoint, 3), confidence 1."""
     uv, _ = project_points(points_world, K, dist, R, t)  # (view, frame, keypoint, 2)
@@ -53,7 +60,7 @@ def test_two_views_noiseless_match_cv2_triangulate_points():
     K, dist, R, t, width = _rig(rng, 2, distortion=False)
     points = rng.uniform(-0.7, 0.7, size=(3, 40, 3))
     det = _detect(points, K, dist, R, t)
-    res = triangulate(det, K, dist, R, t, width, _body(40), TriangulateConfig())
+    res = triangulate(det, _cams(K, dist, R, t, width), _body(40), TriangulateConfig())
     P = projection_matrices(K, R, t)
     uv = det[..., :2].reshape(3, 2, -1, 2)  # (frame, view, keypoint, 2)
     ref_h = cv2.triangulatePoints(P[0], P[1], uv[:, 0].reshape(-1, 2).T, uv[:, 1].reshape(-1, 2).T)
@@ -94,7 +101,7 @@ def test_noisy_outlier_views_error_consistent_with_noise():
     det[..., 2] = np.where(outlier, rng.uniform(0.3, 0.9, seen.shape), rng.uniform(0.5, 1.0, seen.shape))
     det[~seen] = 0.0
 
-    res = triangulate(det, K, dist, R, t, width, _body(n_kp), TriangulateConfig())
+    res = triangulate(det, _cams(K, dist, R, t, width), _body(n_kp), TriangulateConfig())
 
     good = seen & ~outlier
     n_good = good.sum(axis=1)  # (frame, keypoint)
@@ -124,7 +131,7 @@ def test_groups_minimum_views():
     det[:, 3:, :] = 0.0  # every keypoint seen by 3 views only
     det[:, 2, 0] = np.nan  # keypoint 0: 2 views
     cfg = TriangulateConfig(min_views_body=2, min_views_hand=3, min_views_face=4)
-    res = triangulate(det, K, dist, R, t, width, group, cfg)
+    res = triangulate(det, _cams(K, dist, R, t, width), group, cfg)
     supported = np.array([True, True, True, True, False, False])
     for f in range(2):
         np.testing.assert_array_equal(np.isfinite(res.xyz[f]).all(axis=1), supported)
@@ -157,8 +164,8 @@ def test_nan_inf_and_low_confidence_detections_are_ignored():
     cfg = TriangulateConfig()
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        res = triangulate(bad, K, dist, R, t, width, _body(10), cfg)
-    ref = triangulate(dropped, K, dist, R, t, width, _body(10), cfg)
+        res = triangulate(bad, _cams(K, dist, R, t, width), _body(10), cfg)
+    ref = triangulate(dropped, _cams(K, dist, R, t, width), _body(10), cfg)
     np.testing.assert_allclose(res.xyz, ref.xyz, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(res.inlier_mask, ref.inlier_mask)
     assert not res.inlier_mask[0, :2].any() and not res.inlier_mask[2, 4:6].any()
@@ -173,7 +180,7 @@ def test_all_missing_frames_give_nan_without_warnings():
     det[2, :, :, 2] = 1.0  # confident but NaN positions
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        res = triangulate(det, K, dist, R, t, width, _body(137), TriangulateConfig())
+        res = triangulate(det, _cams(K, dist, R, t, width), _body(137), TriangulateConfig())
     assert np.isnan(res.xyz).all() and np.isnan(res.reprojection_error).all()
     assert not res.confidence.any() and not res.inlier_views.any() and not res.inlier_mask.any()
 
@@ -188,7 +195,7 @@ def test_output_contract_and_blocking(monkeypatch):
     det[..., :2] += rng.normal(0, 1.0, det[..., :2].shape).astype(np.float32)
     det[:, 0, :, :2] += 80.0  # one outlier view
     group = np.array([0, 0, 0, 1, 1, 1, 2, 2, 2], dtype=np.int8)
-    res = triangulate(det, K, dist, R, t, width, group, TriangulateConfig())
+    res = triangulate(det, _cams(K, dist, R, t, width), group, TriangulateConfig())
     assert isinstance(res, Triangulation)
     for name, shape, dtype in [
         ("xyz", (n_frame, n_kp, 3), np.float64),
@@ -201,10 +208,10 @@ def test_output_contract_and_blocking(monkeypatch):
         assert value.shape == shape and value.dtype == dtype, (name, value.shape, value.dtype)
     assert not res.inlier_mask[:, 0].any() and res.inlier_mask[:, 1:].all()
     monkeypatch.setattr(triangulation_module, "_BLOCK_ELEMENTS", 1)  # one frame per block
-    res_blocks = triangulate(det, K, dist, R, t, width, group, TriangulateConfig())
+    res_blocks = triangulate(det, _cams(K, dist, R, t, width), group, TriangulateConfig())
     for name in ("xyz", "confidence", "inlier_views", "reprojection_error", "inlier_mask"):
         np.testing.assert_array_equal(getattr(res_blocks, name), getattr(res, name))
-    empty = triangulate(det[:0], K, dist, R, t, width, group, TriangulateConfig())
+    empty = triangulate(det[:0], _cams(K, dist, R, t, width), group, TriangulateConfig())
     assert empty.xyz.shape == (0, n_kp, 3) and empty.inlier_mask.shape == (0, 7, n_kp)
 
 
@@ -215,14 +222,16 @@ def test_input_errors_name_the_argument():
     group = _body(4)
     cfg = TriangulateConfig()
     with pytest.raises(ValueError, match=r"detections: expected shape \(frame, view, keypoint, 3\) with view = 3"):
-        triangulate(np.zeros((2, 4, 4, 3)), K, dist, R, t, width, group, cfg)
-    with pytest.raises(ValueError, match=r"image_width: expected shape \(view,\) = \(3,\), got \(2,\)"):
-        triangulate(det, K, dist, R, t, width[:2], group, cfg)
+        triangulate(np.zeros((2, 4, 4, 3)), _cams(K, dist, R, t, width), group, cfg)
+    with pytest.raises(ValueError, match=r"size: expected \(view, 2\) = \(3, 2\) positive pixel sizes"):
+        triangulate(det, _cams(K, dist, R, t, width[:2]), group, cfg)
     with pytest.raises(ValueError, match=r"keypoint_group: expected shape \(keypoint,\) = \(4,\), got \(5,\)"):
-        triangulate(det, K, dist, R, t, width, _body(5), cfg)
+        triangulate(det, _cams(K, dist, R, t, width), _body(5), cfg)
     with pytest.raises(ValueError, match=r"keypoint_group: values must be 0 \(body\).*got \[7\]"):
-        triangulate(det, K, dist, R, t, width, np.array([0, 1, 2, 7], dtype=np.int8), cfg)
+        triangulate(det, _cams(K, dist, R, t, width), np.array([0, 1, 2, 7], dtype=np.int8), cfg)
     with pytest.raises(ValueError, match=r"R: expected shape \(view, 3, 3\)"):
-        triangulate(det, K, dist, R[:2], t, width, group, cfg)
+        triangulate(det, _cams(K, dist, R[:2], t, width), group, cfg)
     with pytest.raises(TypeError, match="config: expected TriangulateConfig"):
-        triangulate(det, K, dist, R, t, width, group, {"min_confidence": 0.1})
+        triangulate(det, _cams(K, dist, R, t, width), group, {"min_confidence": 0.1})
+    with pytest.raises(TypeError, match="cameras: expected CameraArrays, got tuple"):
+        triangulate(det, (K, dist, R, t), group, cfg)

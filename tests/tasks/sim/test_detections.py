@@ -14,7 +14,7 @@ W, H = 960, 540
 
 
 def _cams(n=8, seed=0):
-    return dome_cameras(n, 0, W, H, np.random.default_rng(seed))
+    return dome_cameras(n, 0, W, H, np.random.default_rng(seed))[0]
 
 
 def _keypoints(rng):
@@ -31,9 +31,7 @@ def _run(config, seed=0, scene=None, kp=None, n=8):
     cams = _cams(n)
     kp = _keypoints(np.random.default_rng(1)) if kp is None else kp
     scene = _far_scene() if scene is None else scene
-    det = simulate_detections(
-        kp, scene, cams["K"], cams["dist"], cams["R"], cams["t"], W, H, config, np.random.default_rng(seed)
-    )
+    det = simulate_detections(kp, scene, cams, config, np.random.default_rng(seed))
     return det, cams
 
 
@@ -92,7 +90,7 @@ def test_same_rng_same_detections():
 
 def test_keypoint_behind_torso_is_not_confidently_visible():
     cams = _cams(8)
-    centres = -np.einsum("vba,vb->va", cams["R"], cams["t"])
+    centres = cams.centres_world
     torso = o3d.geometry.TriangleMesh.create_sphere(radius=0.2, resolution=30)
     tv, tf = np.asarray(torso.vertices) + [0.0, -1.0, 0.0], np.asarray(torso.triangles)
     scene = raycasting_scene(tv, tf)
@@ -104,8 +102,7 @@ def test_keypoint_behind_torso_is_not_confidently_visible():
     occl = occlusion(scene, kp, centres, margin_m=0.015)
     assert occl[0, 4] and not occl[0, 7]
     for seed in range(20):
-        det = simulate_detections(kp, scene, cams["K"], cams["dist"], cams["R"], cams["t"], W, H,
-                                  SimulationConfig(), np.random.default_rng(seed))  # fmt: skip
+        det = simulate_detections(kp, scene, cams, SimulationConfig(), np.random.default_rng(seed))  # fmt: skip
         assert det.occluded[0, 4] and not det.visible[0, 4]
         assert det.keypoints[0, 4, 2] <= 0.3
         assert det.visible[0, 7]

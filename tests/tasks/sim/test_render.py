@@ -29,7 +29,7 @@ def _sphere(centre=(0.0, -1.0, 0.0), radius=0.3):
 
 
 def _rig(n_fit=6, n_eval=2, seed=0):
-    return dome_cameras(n_fit, n_eval, W, H, np.random.default_rng(seed), max_k1=0.08)
+    return dome_cameras(n_fit, n_eval, W, H, np.random.default_rng(seed), max_k1=0.08)[0]
 
 
 def _raster(verts, faces, K, dist, R, t):
@@ -39,15 +39,15 @@ def _raster(verts, faces, K, dist, R, t):
 
 
 def test_dome_cameras_look_at_subject():
-    cams = _rig(10, 4)
-    assert cams["K"].shape == (14, 3, 3) and cams["is_eval"].sum() == 4
-    centres = -np.einsum("vba,vb->va", cams["R"], cams["t"])
+    cams, is_eval = dome_cameras(10, 4, W, H, np.random.default_rng(0), max_k1=0.08)
+    assert cams.K.shape == (14, 3, 3) and is_eval.sum() == 4 and cams.image_size(13) == (W, H)
+    centres = cams.centres_world
     r = np.linalg.norm(centres - [0.0, -0.95, 0.0], axis=1)
     assert np.all((r > 2.45) & (r < 3.05))
     assert centres[:, 1].min() < -2.0 and centres[:, 1].max() > -1.0  # varied heights (y down)
-    uv = project_points(np.array([[0.0, -0.95, 0.0]]), cams["K"], cams["dist"], cams["R"], cams["t"]).uv[:, 0]
+    uv = project_points(np.array([[0.0, -0.95, 0.0]]), cams.K, cams.dist, cams.R, cams.t).uv[:, 0]
     assert np.all(np.abs(uv - [W / 2, H / 2]) < 0.15 * W)
-    assert np.any(cams["dist"][:, 0] != 0)
+    assert np.any(cams.dist[:, 0] != 0)
 
 
 def test_depth_and_mask_agree_and_distortion_is_exact():
@@ -55,8 +55,8 @@ def test_depth_and_mask_agree_and_distortion_is_exact():
     scene = raycasting_scene(verts, faces)
     cams = _rig()
     for v in range(3):
-        K, d, R, t = cams["K"][v], cams["dist"][v], cams["R"][v], cams["t"][v]
-        hits = cast_view(scene, K, d, R, t, W, H)
+        K, d, R, t = cams.K[v], cams.dist[v], cams.R[v], cams.t[v]
+        hits = cast_view(scene, cams.select(v))
         assert np.array_equal(hits.mask, hits.depth > 0)
         # back-project hit pixels with their depth, re-project with the camera model: the same pixel
         vv, uu = np.nonzero(hits.mask)
@@ -70,8 +70,8 @@ def test_depth_and_mask_agree_and_distortion_is_exact():
         uv = project_points(p_world, K[None], d[None], R[None], t[None]).uv[0]
         assert np.abs(uv - np.stack([uu, vv], -1)).max() < 0.02
         # the ROI-restricted render is identical
-        roi = mesh_roi(verts, K[None], d[None], R[None], t[None], W, H)[0]
-        hits_roi = cast_view(scene, K, d, R, t, W, H, roi)
+        roi = mesh_roi(verts, cams.select(v))[0]
+        hits_roi = cast_view(scene, cams.select(v), roi)
         assert np.array_equal(hits_roi.triangle, hits.triangle)
 
 
@@ -81,8 +81,8 @@ def test_mask_matches_projected_mesh():
     scene = raycasting_scene(verts, faces)
     cams = _rig()
     for v in range(4):
-        K, d, R, t = cams["K"][v], cams["dist"][v], cams["R"][v], cams["t"][v]
-        mask = cast_view(scene, K, d, R, t, W, H).mask
+        K, d, R, t = cams.K[v], cams.dist[v], cams.R[v], cams.t[v]
+        mask = cast_view(scene, cams.select(v)).mask
         raster = _raster(verts, faces, K, d, R, t)
         iou = (mask & raster).sum() / (mask | raster).sum()
         assert iou >= 0.995, (v, iou)
@@ -99,8 +99,7 @@ def test_shading_is_deterministic_textured_and_keeps_background():
     verts, faces = _sphere()
     scene = raycasting_scene(verts, faces)
     cams = _rig()
-    K, d, R, t = cams["K"][0], cams["dist"][0], cams["R"][0], cams["t"][0]
-    hits = cast_view(scene, K, d, R, t, W, H)
+    hits = cast_view(scene, cams.select(0))
     bg = background_image(W, H, seed=3)
     assert bg.shape == (H, W, 3) and np.array_equal(bg, background_image(W, H, seed=3))
     app = random_appearance(np.random.default_rng(1))
