@@ -67,4 +67,4 @@ def test_camera_arrays_check_their_shapes():
     cams = CameraArrays(K3, None, K3, np.zeros((2, 3)))
     assert np.array_equal(cams.dist, np.zeros((2, 5)))
     with pytest.raises(ValueError, match="no image size given"):
-        cams.image_width
+        _ = cams.image_width
