@@ -32,6 +32,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 from totalcapture.schemas.config import TriangulateConfig  # noqa: E402
 from totalcapture.schemas.keypoints import TOTAL_137  # noqa: E402
+from totalcapture.schemas.camera import CameraArrays  # noqa: E402
 from totalcapture.tasks.capture.triangulation import triangulate  # noqa: E402
 from totalcapture.tasks.geometry.camera import project_points  # noqa: E402
 
@@ -183,12 +184,13 @@ def main() -> None:
     truth, det, outlier = make_detections(rng, args.frames, len(group), cams)
     config = TriangulateConfig()
     K, dist, R, t, width = cams
+    cameras = CameraArrays(K, dist, R, t, np.stack([width, np.full_like(width, 1080.0)], axis=-1))
 
-    triangulate(det[:5], K, dist, R, t, width, group, config)  # warm-up
+    triangulate(det[:5], cameras, group, config)  # warm-up
     times = []
     for _ in range(args.repeats):
         t0 = time.perf_counter()
-        result = triangulate(det, K, dist, R, t, width, group, config)
+        result = triangulate(det, cameras, group, config)
         times.append(time.perf_counter() - t0)
     ours_ms = 1e3 * min(times) / args.frames
     ours_median_ms = 1e3 * float(np.median(times)) / args.frames

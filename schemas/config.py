@@ -63,7 +63,49 @@ class PointcloudConfig(StrictModel):
 BundledFitModel = Literal["frankenstein", "body_only"]
 """The bundled models a fit stage can fit (the one list of their names)."""
 BUNDLED_FIT_MODELS: tuple[str, ...] = get_args(BundledFitModel)
-FitModelName = BundledFitModel
+FitModelName = Literal[BundledFitModel, "custom"]
+"""A bundled model, or "custom": a Frankenstein stitched from the user's licensed part files (`parts`)."""
+PART_ROLES = ("body", "face", "hand_left", "hand_right")
+
+
+class ModelPartFile(StrictModel):
+    """One licensed part file (SMPL / SMPL+H for the body, FLAME for the face, MANO for the hands)."""
+
+    path: Path
+    """The .npz file (the public key layout: v_template, shapedirs, J_regressor, weights, kintree_table, f)."""
+    sha256: str | None = Field(None, pattern=r"^[0-9a-f]{64}$")
+    """Digest of the file's bytes. Left out, it is filled in when the config is loaded for a run (so the fit stages'
+    cache keys follow the file's content); a run refuses a file whose content no longer matches."""
+
+
+class ModelPartsConfig(StrictModel):
+    """A Frankenstein from the user's part files (DESIGN.md §6), all in the body's rest frame, metres.
+
+    Each grafted part replaces the body vertices within `replace_distance` of its rest surface and hangs from its
+    attach joint. The TOTAL_137 keypoints are transferred from the bundled ground-truth model by closest points on
+    the stitched rest surface, so the parts should share its rest frame and pose (y up, z forward).
+    """
+
+    body: ModelPartFile
+    face: ModelPartFile | None = None
+    hand_left: ModelPartFile | None = None
+    hand_right: ModelPartFile | None = None
+    body_identity: int = Field(10, ge=0)
+    """Body shape components kept (SMPL betas)."""
+    face_identity: int = Field(100, ge=0)
+    """FLAME shape components kept (the first columns of its shapedirs)."""
+    face_expression: int = Field(50, ge=0)
+    """FLAME expression components kept (the shapedirs columns after the shape ones)."""
+    face_attach: str = "head"
+    hand_left_attach: str = "left_wrist"
+    hand_right_attach: str = "right_wrist"
+    """Body joints the parts hang from (SMPL joint names; files with other joint counts name them joint_<j>)."""
+    replace_distance: float = Field(0.01, gt=0)
+    """Body vertices closer than this (metres) to a grafted part's rest surface are replaced by it."""
+
+    def files(self) -> dict[str, ModelPartFile]:
+        """Role -> file, for the parts given."""
+        return {r: getattr(self, r) for r in PART_ROLES if getattr(self, r) is not None}
 
 
 class FitWeightsConfig(StrictModel):
@@ -95,11 +137,23 @@ class FitWeightsConfig(StrictModel):
 
 class _FitBase(StrictModel):
     model: FitModelName = "frankenstein"
-    """Model to fit: the Frankenstein, or the body-only baseline (paper Table 1 "SMPL"). Same in every fit stage."""
+    """Model to fit: the Frankenstein, the body-only baseline (paper Table 1 "SMPL"), or "custom" (a Frankenstein
+    from `parts`). Same in every fit stage."""
+    parts: ModelPartsConfig | None = None
+    """The part files of `model: custom` (nothing otherwise)."""
     max_iterations: int = Field(30, ge=1, le=500)
     """Levenberg-Marquardt iterations per solve."""
     ftol: float = Field(1e-5, gt=0)
     """Stop when the relative cost decrease of an accepted step falls below this."""
+
+    @model_validator(mode="after")
+    def _parts_iff_custom(self):
+        if (self.model == "custom") != (self.parts is not None):
+            raise ValueError(
+                f"model {self.model!r} with parts {'set' if self.parts is not None else 'unset'}: `parts` (the part "
+                "files) goes with `model: custom` and only with it"
+            )
+        return self
 
 
 class FitTorsoConfig(_FitBase):
@@ -135,6 +189,10 @@ class FitIcpConfig(_FitBase):
     """With fewer correspondences the ICP term is skipped for the frame (keypoints, seams and priors only)."""
 
 
+FIT_STAGES = ("fit_torso", "fit_keypoints", "fit_icp")
+"""The config sections that fit a model (they must agree on it)."""
+
+
 class PipelineConfig(StrictModel):
     """Every stage's config; each stage receives only its own section."""
 
@@ -147,19 +205,34 @@ class PipelineConfig(StrictModel):
 
     @model_validator(mode="after")
     def _check(self) -> PipelineConfig:
-        models = {s: getattr(self, s).model for s in ("fit_torso", "fit_keypoints", "fit_icp")}
+        models = {s: getattr(self, s).model for s in FIT_STAGES}
         if len(set(models.values())) > 1:
             raise ValueError(
                 f"every fit stage must fit the same model, got {models}; set `model:` to one value in all three "
                 "(or use `totalcapture run --model NAME`)"
             )
+        parts = {s: getattr(self, s).parts for s in FIT_STAGES}
+        if len({p.model_dump_json() if p else None for p in parts.values()}) > 1:
+            raise ValueError(
+                "every fit stage must fit the same parts; give `parts:` the same files in all three "
+                "(or use `totalcapture run --model-parts ...`)"
+            )
         return self
 
     def with_model(self, model: str) -> PipelineConfig:
-        """The same config fitting `model` in every fit stage."""
+        """The same config fitting the bundled `model` in every fit stage."""
         data = self.model_dump(mode="json")
-        for s in ("fit_torso", "fit_keypoints", "fit_icp"):
+        for s in FIT_STAGES:
             data[s]["model"] = model
+            data[s]["parts"] = None
+        return PipelineConfig.model_validate(data)
+
+    def with_parts(self, parts: ModelPartsConfig) -> PipelineConfig:
+        """The same config fitting a Frankenstein from `parts` in every fit stage."""
+        data = self.model_dump(mode="json")
+        for s in FIT_STAGES:
+            data[s]["model"] = "custom"
+            data[s]["parts"] = parts.model_dump(mode="json")
         return PipelineConfig.model_validate(data)
 
     @classmethod

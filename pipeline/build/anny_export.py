@@ -149,12 +149,26 @@ from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
+from totalcapture.tasks.geometry.mesh import barycentric_matrix, closest_points_exact, decimate
+from totalcapture.tasks.models.anny_parts import (
+    BODY_JOINTS,
+    FINGER_NAMES,
+    M_ANNY_TO_MODEL,
+    build_keypoint_defs,
+    centre_matrix,
+    identity_rest,
+    keypoint_regressor,
+    make_model,
+    merge_matrix,
+    orthonormalize,
+    pca_in_coeff_space,
+    sub_faces,
+    to_model,
+)
 
 logger = logging.getLogger(__name__)
 
 ANNY_VERSION = "0.6.2"
-M_ANNY_TO_MODEL = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
-"""Rotation taking Anny's world axes (Z up, -Y forward) to the model frame (Y up, Z forward)."""
 
 N_SAMPLES = 3000
 N_ID_GROUNDTRUTH = 48
@@ -172,39 +186,6 @@ ASSET_FILES = (
 _HEAD_LC_PREFIXES = ("l-cheek", "r-cheek", "chin", "l-ear", "r-ear", "eyebrows", "l-eye", "r-eye", "forehead",
                      "head", "mouth", "nose", "neck", "measure-neck")  # fmt: skip
 _HAND_LC_PREFIXES = ("l-hand", "r-hand", "measure-wrist")
-_FINGER_NAMES = ("thumb", "index", "middle", "ring", "pinky")
-
-# body-part joints: (name, parent, anny bones merged (L side with {s}), centre = head of first or mean of heads)
-_BODY_JOINTS = (
-    ("pelvis", -1, ["root", "pelvis.L", "pelvis.R", "spine05"], None),
-    ("left_hip", 0, ["upperleg01.L", "upperleg02.L"], None),
-    ("right_hip", 0, ["upperleg01.R", "upperleg02.R"], None),
-    ("spine1", 0, ["spine04"], None),
-    ("left_knee", 1, ["lowerleg01.L", "lowerleg02.L"], None),
-    ("right_knee", 2, ["lowerleg01.R", "lowerleg02.R"], None),
-    ("spine2", 3, ["spine03", "spine02"], None),
-    ("left_ankle", 4, ["foot.L"], None),
-    ("right_ankle", 5, ["foot.R"], None),
-    ("spine3", 6, ["spine01"], None),
-    ("left_foot", 7, [f"toe{t}-{k}.L" for t in range(1, 6) for k in range(1, 4) if not (t == 1 and k == 3)],
-     [f"toe{t}-1.L" for t in range(1, 6)]),
-    ("right_foot", 8, [f"toe{t}-{k}.R" for t in range(1, 6) for k in range(1, 4) if not (t == 1 and k == 3)],
-     [f"toe{t}-1.R" for t in range(1, 6)]),
-    ("neck", 9, ["neck01", "neck02", "neck03"], None),
-    ("left_collar", 9, ["clavicle.L", "shoulder01.L"], None),
-    ("right_collar", 9, ["clavicle.R", "shoulder01.R"], None),
-    ("head", 12, ["head", "eye.L", "eye.R"], None),
-    ("left_shoulder", 13, ["upperarm01.L", "upperarm02.L"], None),
-    ("right_shoulder", 14, ["upperarm01.R", "upperarm02.R"], None),
-    ("left_elbow", 16, ["lowerarm01.L", "lowerarm02.L"], None),
-    ("right_elbow", 17, ["lowerarm01.R", "lowerarm02.R"], None),
-    ("left_wrist", 18, ["wrist.L"] + [f"metacarpal{k}.L" for k in range(1, 5)], None),
-    ("right_wrist", 19, ["wrist.R"] + [f"metacarpal{k}.R" for k in range(1, 5)], None),
-    ("left_hand", 20, [f"finger{f}-{k}.L" for f in range(1, 6) for k in range(1, 4)],
-     [f"finger{f}-1.L" for f in range(2, 6)]),
-    ("right_hand", 21, [f"finger{f}-{k}.R" for f in range(1, 6) for k in range(1, 4)],
-     [f"finger{f}-1.R" for f in range(2, 6)]),
-)  # fmt: skip
 
 
 # ------------------------------------------------------------------------------------------------ Anny loading
@@ -247,10 +228,6 @@ def load_anny_part(kind: str):
     return anny.Anny(rig=rig, topology=kind, local_changes="all", phenotypes="all", skinning_method="lbs", **kw)
 
 
-def _to_model(a: np.ndarray) -> np.ndarray:
-    return np.einsum("ij,...j->...i", M_ANNY_TO_MODEL, a)
-
-
 def load_source() -> AnnySource:
     """Extract the full Anny model into numpy arrays (model frame, float64)."""
     import torch
@@ -260,8 +237,8 @@ def load_source() -> AnnySource:
     labels = list(m.blendshape_labels)
     expr_index = np.array([i for i, x in enumerate(labels) if x.startswith("facial_action:")])
     id_index = np.array([i for i, x in enumerate(labels) if not x.startswith("facial_action:")])
-    bs = _to_model(m.blendshapes.detach().numpy().astype(np.float64))
-    hb = _to_model(m.bone_heads_blendshapes.detach().numpy().astype(np.float64))
+    bs = to_model(m.blendshapes.detach().numpy().astype(np.float64))
+    hb = to_model(m.bone_heads_blendshapes.detach().numpy().astype(np.float64))
     n_v, n_b = m.template_vertices.shape[0], len(m.bone_labels)
     w = m.vertex_bone_weights.detach().numpy().astype(np.float64)
     wi = m.vertex_bone_indices.detach().numpy()
@@ -281,11 +258,11 @@ def load_source() -> AnnySource:
         return np.array([pos[int(v)] for v in p.base_mesh_vertex_indices.numpy()])
 
     return AnnySource(
-        verts_template=_to_model(m.template_vertices.detach().numpy().astype(np.float64)),
+        verts_template=to_model(m.template_vertices.detach().numpy().astype(np.float64)),
         faces=m.faces.numpy().astype(np.int64),
         id_dirs=bs[id_index],
         expr_dirs=bs[expr_index],
-        heads_template=_to_model(m.template_bone_heads.detach().numpy().astype(np.float64)),
+        heads_template=to_model(m.template_bone_heads.detach().numpy().astype(np.float64)),
         heads_id_dirs=hb[id_index],
         weights=weights,
         bone_labels=list(m.bone_labels),
@@ -345,475 +322,6 @@ def local_changes_for(src: AnnySource, part: str) -> list[str]:
     return [x for x in lcs if x not in head and "nipple" not in x]
 
 
-# ----------------------------------------------------------------------------------------------------- PCA
-@dataclass
-class Pca:
-    """PCA of rest meshes in Anny's identity-coefficient space (see module docstring)."""
-
-    coef_mean: np.ndarray  # (822,) reference identity the basis is expressed around (default: the samples' mean)
-    coef_dirs: np.ndarray  # (K, 822) coefficient direction of each unit-variance component
-    explained: np.ndarray  # (K,) explained variance ratio of each component
-    total_std_mm: float  # RMS per-vertex deviation of the samples from their mean, mm
-    mean_offset_mm: float = 0.0  # RMS per-vertex distance of the samples' mean from coef_mean, mm
-
-
-def pca_in_coeff_space(dirs_flat: np.ndarray, coeffs: np.ndarray, k: int, reference: np.ndarray | None = None) -> Pca:
-    """PCA of the meshes ``coeffs @ dirs_flat`` (Euclidean metric over the flattened vertex coordinates).
-
-    dirs_flat: (C, D) blendshapes, D = 3 * vertices. coeffs: (N, C) samples. k: components kept.
-    reference: (C,) identity the basis is expressed around (``coef_mean``); default the samples' mean. The
-    components are always the principal directions of the samples about their own mean.
-    """
-    mean = coeffs.mean(axis=0)
-    cc = coeffs - mean  # (N, C)
-    gram = dirs_flat @ dirs_flat.T  # (C, C) = B^T B
-    evals, evecs = np.linalg.eigh(gram)
-    evals = np.clip(evals, 0.0, None)
-    sqrt_gram = (evecs * np.sqrt(evals)) @ evecs.T  # G^(1/2), symmetric
-    u, s, _ = np.linalg.svd(cc @ sqrt_gram, full_matrices=False)  # X X^T = C G C^T
-    # fix the sign of each component for determinism: largest-magnitude coefficient of u positive
-    signs = np.sign(u[np.argmax(np.abs(u), axis=0), np.arange(u.shape[1])])
-    u = u * signs
-    n = coeffs.shape[0]
-    std = s[:k] / np.sqrt(n - 1)
-    unit_dirs = (cc.T @ u[:, :k]) / s[:k]  # (C, K): vertex component = B @ w_k, unit norm
-    coef_dirs = (unit_dirs * std).T  # (K, C): unit-variance components
-    var = s**2
-    n_v = dirs_flat.shape[1] / 3
-    total = float(np.sqrt(var.sum() / (n - 1) / n_v)) * 1e3
-    ref = mean if reference is None else np.asarray(reference, dtype=np.float64)
-    offset = float(np.linalg.norm((mean - ref) @ dirs_flat) / np.sqrt(n_v)) * 1e3
-    return Pca(coef_mean=ref, coef_dirs=coef_dirs, explained=var[:k] / var.sum(), total_std_mm=total,
-               mean_offset_mm=offset)  # fmt: skip
-
-
-# ------------------------------------------------------------------------------------------- mesh helpers
-def closest_points(verts: np.ndarray, faces: np.ndarray, query: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Closest surface points: triangle index (Q,) and barycentric weights (Q, 3) of each query point."""
-    import open3d as o3d
-
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(verts.astype(np.float32)), o3d.core.Tensor(faces.astype(np.uint32)))
-    ans = scene.compute_closest_points(o3d.core.Tensor(query.astype(np.float32)))
-    tri = ans["primitive_ids"].numpy().astype(np.int64)
-    return tri, _exact_barycentric(verts, faces, tri, query)
-
-
-def _exact_barycentric(verts, faces, tri, query) -> np.ndarray:
-    """Barycentric weights (float64) of the closest point of each triangle ``tri`` to ``query``."""
-    a, b, c = (verts[faces[tri, i]] for i in range(3))
-    out = np.empty((len(tri), 3))
-    for i in range(len(tri)):
-        out[i] = _closest_on_triangle(query[i], a[i], b[i], c[i])
-    return out
-
-
-def _closest_on_triangle(p, a, b, c) -> np.ndarray:
-    """Barycentric weights of the closest point to p on triangle abc (Ericson, Real-Time Collision Detection)."""
-    ab, ac, ap = b - a, c - a, p - a
-    d1, d2 = ab @ ap, ac @ ap
-    if d1 <= 0 and d2 <= 0:
-        return np.array([1.0, 0.0, 0.0])
-    bp = p - b
-    d3, d4 = ab @ bp, ac @ bp
-    if d3 >= 0 and d4 <= d3:
-        return np.array([0.0, 1.0, 0.0])
-    vc = d1 * d4 - d3 * d2
-    if vc <= 0 and d1 >= 0 and d3 <= 0:
-        v = d1 / (d1 - d3)
-        return np.array([1 - v, v, 0.0])
-    cp = p - c
-    d5, d6 = ab @ cp, ac @ cp
-    if d6 >= 0 and d5 <= d6:
-        return np.array([0.0, 0.0, 1.0])
-    vb = d5 * d2 - d1 * d6
-    if vb <= 0 and d2 >= 0 and d6 <= 0:
-        w = d2 / (d2 - d6)
-        return np.array([1 - w, 0.0, w])
-    va = d3 * d6 - d5 * d4
-    if va <= 0 and (d4 - d3) >= 0 and (d5 - d6) >= 0:
-        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        return np.array([0.0, 1 - w, w])
-    denom = 1.0 / (va + vb + vc)
-    v, w = vb * denom, vc * denom
-    return np.array([1 - v - w, v, w])
-
-
-def barycentric_matrix(faces: np.ndarray, tri: np.ndarray, bary: np.ndarray, n_verts: int) -> sp.csr_array:
-    """(Q, n_verts) sparse interpolation matrix of surface points (triangle, barycentric)."""
-    rows = np.repeat(np.arange(len(tri)), 3)
-    m = sp.csr_array((bary.ravel(), (rows, faces[tri].ravel())), shape=(len(tri), n_verts))
-    m.sum_duplicates()
-    m.eliminate_zeros()
-    return m
-
-
-def cast_rays(verts, faces, origins, dirs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """First hits of rays: hit mask (R,), triangle (R,), hit points (R, 3)."""
-    import open3d as o3d
-
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(verts.astype(np.float32)), o3d.core.Tensor(faces.astype(np.uint32)))
-    rays = np.concatenate([origins, dirs], axis=1).astype(np.float32)
-    ans = scene.cast_rays(o3d.core.Tensor(rays))
-    t = ans["t_hit"].numpy().astype(np.float64)
-    hit = np.isfinite(t)
-    tri = np.where(hit, ans["primitive_ids"].numpy().astype(np.int64), -1)
-    pts = origins + np.where(hit, t, 0.0)[:, None] * dirs
-    return hit, tri, pts
-
-
-def decimate(verts: np.ndarray, faces: np.ndarray, target_verts: int) -> tuple[np.ndarray, np.ndarray]:
-    """Quadric decimation (open3d) to about `target_verts` vertices; returns (verts, faces)."""
-    import open3d as o3d
-
-    mesh = o3d.geometry.TriangleMesh(
-        o3d.utility.Vector3dVector(np.array(verts, dtype=np.float64)),
-        o3d.utility.Vector3iVector(np.array(faces, dtype=np.int32)),
-    )
-    out = mesh.simplify_quadric_decimation(target_number_of_triangles=int(2 * target_verts))
-    out.remove_unreferenced_vertices()
-    out.remove_degenerate_triangles()
-    out.remove_unreferenced_vertices()
-    return np.asarray(out.vertices, dtype=np.float64), np.asarray(out.triangles, dtype=np.int64)
-
-
-# ---------------------------------------------------------------------------------------------- keypoints
-@dataclass
-class SurfacePoint:
-    tri: int
-    bary: np.ndarray  # (3,)
-
-
-@dataclass
-class KeypointDef:
-    """A keypoint on the full Anny mesh: joint combination {bone label: weight} or a surface point."""
-
-    name: str
-    joints: dict[str, float] | None = None
-    surface: SurfacePoint | None = None
-
-
-class _Surface:
-    """Closest-point / ray queries on the full Anny rest mesh at the mean identity (model frame)."""
-
-    def __init__(self, verts, faces, face_mask=None):
-        self.verts, self.faces = verts, faces
-        self.sub = np.nonzero(face_mask)[0] if face_mask is not None else np.arange(len(faces))
-
-    def closest(self, p: np.ndarray) -> SurfacePoint:
-        tri, bary = closest_points(self.verts, self.faces[self.sub], p[None])
-        return SurfacePoint(int(self.sub[tri[0]]), bary[0])
-
-    def ray_front(self, x: float, y: float) -> np.ndarray:
-        """Skin point hit by the ray along -Z through (x, y)."""
-        hit, tri, pts = cast_rays(self.verts, self.faces[self.sub], np.array([[x, y, 2.0]]), np.array([[0, 0, -1.0]]))
-        if not hit[0]:
-            raise RuntimeError(f"keypoint construction: no skin hit at x={x:.4f}, y={y:.4f}")
-        return pts[0]
-
-    def point(self, sp_: SurfacePoint) -> np.ndarray:
-        return sp_.bary @ self.verts[self.faces[sp_.tri]]
-
-
-def _boundary_loop(faces: np.ndarray, mask_a: np.ndarray, mask_b: np.ndarray) -> np.ndarray:
-    """Vertex indices on the edges shared by a triangle of mask_a and a triangle of mask_b."""
-
-    def edges(mask):
-        f = faces[mask]
-        e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-        return {tuple(sorted(x)) for x in e.tolist()}
-
-    shared = edges(mask_a) & edges(mask_b)
-    return np.unique(np.array(sorted(shared), dtype=np.int64).ravel())
-
-
-def _chain_at(points: np.ndarray, x: float) -> np.ndarray:
-    """Linear interpolation of a chain of 3D points (sorted by x inside) at abscissa x."""
-    order = np.argsort(points[:, 0])
-    p = points[order]
-    return np.array([np.interp(x, p[:, 0], p[:, k]) for k in range(3)])
-
-
-def build_keypoint_defs(src: AnnySource, verts_mean: np.ndarray, heads_mean: np.ndarray) -> list[KeypointDef]:
-    """The 137 keypoints (`TOTAL_137` order) on the full Anny mesh at the mean identity (module docstring)."""
-    from totalcapture.schemas.keypoints import BODY_25, FACE_70, HAND_21
-
-    faces, seg = src.faces, src.face_labels
-    skin = _Surface(verts_mean, faces, seg["head"])
-    allsurf = _Surface(verts_mean, faces)
-    bone = {lab: i for i, lab in enumerate(src.bone_labels)}
-    w = src.weights.toarray()
-
-    def mirror(sp_: SurfacePoint, surf: _Surface) -> SurfacePoint:
-        p = surf.point(sp_) * np.array([-1.0, 1.0, 1.0])
-        return surf.closest(p)
-
-    def vertex_point(v: int) -> SurfacePoint:
-        t = int(np.nonzero((faces == v).any(axis=1))[0][0])
-        b = (faces[t] == v).astype(np.float64)
-        return SurfacePoint(t, b)
-
-    # ---- eyes: eyelid rim loops (left eye, +x)
-    rim = _boundary_loop(faces, seg["head"], seg["eye_cavity.L"])
-    if rim.size < 6:
-        raise RuntimeError("keypoint construction: left eyelid rim (head / eye_cavity.L boundary) not found")
-    rp = verts_mean[rim]
-    inner, outer = rp[np.argmin(rp[:, 0])], rp[np.argmax(rp[:, 0])]
-    eye_w = outer[0] - inner[0]
-    # line between the corners splits upper / lower lids
-    t_line = (rp[:, 0] - inner[0]) / eye_w
-    y_line = inner[1] + t_line * (outer[1] - inner[1])
-    upper, lower = rp[rp[:, 1] >= y_line], rp[rp[:, 1] < y_line]
-    upper = np.vstack([inner, upper, outer])
-    lower = np.vstack([inner, lower, outer])
-    leye = {
-        42: skin.closest(inner),
-        43: skin.closest(_chain_at(upper, inner[0] + eye_w / 3)),
-        44: skin.closest(_chain_at(upper, inner[0] + 2 * eye_w / 3)),
-        45: skin.closest(outer),
-        46: skin.closest(_chain_at(lower, inner[0] + 2 * eye_w / 3)),
-        47: skin.closest(_chain_at(lower, inner[0] + eye_w / 3)),
-    }
-    y_eye = 0.5 * (inner[1] + outer[1])
-    lid_top = upper[:, 1].max()
-    # ---- pupils
-    ef = np.unique(faces[seg["eye_front.L"]])
-    lpupil = vertex_point(int(ef[np.argmax(verts_mean[ef, 2])]))
-
-    # ---- midline profile (x = 0) of the skin
-    ys = np.linspace(y_eye - 0.16, y_eye + 0.02, 721)
-    hit, _, pts = cast_rays(
-        verts_mean, faces[skin.sub], np.stack([np.zeros_like(ys), ys, np.full_like(ys, 2.0)], 1),
-        np.tile([0.0, 0.0, -1.0], (len(ys), 1)),
-    )  # fmt: skip
-    zs = np.where(hit, pts[:, 2], -np.inf)
-    # lip line: the mouth cavity loop
-    lip = _boundary_loop(faces, seg["head"], seg["mouth_cavity"])
-    if lip.size < 6:
-        raise RuntimeError("keypoint construction: lip line (head / mouth_cavity boundary) not found")
-    lp = verts_mean[lip]
-    lp = lp[lp[:, 2] > lp[:, 2].max() - 0.03]  # the front (lips), not the inner cavity rim
-    y_lip = lp[np.argmin(np.abs(lp[:, 0])), 1]
-    sel = (ys > y_lip + 0.01) & (ys < y_eye - 0.01)
-    i_tip = np.nonzero(sel)[0][np.argmax(zs[sel])]
-    y_tip = ys[i_tip]
-    sel = (ys > y_lip + 0.003) & (ys < y_tip)
-    y_sn = ys[np.nonzero(sel)[0][np.argmin(zs[sel])]]
-
-    kp_face: dict[int, SurfacePoint] = {}
-    # ---- nose bridge and tip
-    for k, t in zip(range(27, 31), np.linspace(0.0, 1.0, 4)):
-        y = y_eye + t * (y_tip - y_eye)
-        kp_face[k] = skin.closest(skin.ray_front(0.0, y))
-    # ---- nostrils
-    kp_face[33] = skin.closest(skin.ray_front(0.0, y_sn))
-    y_al = y_sn + 0.3 * (y_tip - y_sn)
-    xs = np.linspace(0.35 * eye_w, 1.0 * eye_w, 131)
-    hit, _, pts = cast_rays(
-        verts_mean, faces[skin.sub], np.stack([xs, np.full_like(xs, y_al), np.full_like(xs, 2.0)], 1),
-        np.tile([0.0, 0.0, -1.0], (len(xs), 1)),
-    )  # fmt: skip
-    dz = np.diff(np.where(hit, pts[:, 2], np.nan))
-    x_al = xs[int(np.nanargmin(dz)) + 1]
-    kp_face[35] = skin.closest(skin.ray_front(x_al, y_sn + 0.15 * (y_tip - y_sn)))
-    kp_face[34] = skin.closest(skin.ray_front(0.5 * x_al, y_sn + 0.08 * (y_tip - y_sn)))
-    # ---- brows (left: 22 inner .. 26 outer)
-    for k, t in zip(range(22, 27), np.linspace(0.0, 1.0, 5)):
-        x = inner[0] + t * 1.15 * eye_w
-        y = lid_top + 0.6 * eye_w + 0.08 * eye_w * np.sin(np.pi * t)
-        kp_face[k] = skin.closest(skin.ray_front(x, y))
-    kp_face.update(leye)
-    # ---- lips
-    corner = lp[np.argmax(lp[:, 0])]
-    mouth_w = 2 * corner[0]
-    y_mid = lp[np.argmin(np.abs(lp[:, 0])), 1]
-    lp_line = corner[1] + (y_mid - corner[1]) * 0  # corners' height splits the chains
-    up_chain = np.vstack([corner * [-1, 1, 1], lp[lp[:, 1] >= lp_line], corner])
-    lo_chain = np.vstack([corner * [-1, 1, 1], lp[lp[:, 1] < lp_line], corner])
-    kp_face[64] = skin.closest(corner)
-    kp_face[54] = kp_face[64]
-    kp_face[62] = skin.closest(_chain_at(up_chain, 0.0))
-    kp_face[63] = skin.closest(_chain_at(up_chain, mouth_w / 4))
-    kp_face[66] = skin.closest(_chain_at(lo_chain, 0.0))
-    kp_face[65] = skin.closest(_chain_at(lo_chain, mouth_w / 4))
-    y_up0 = _chain_at(up_chain, 0.0)[1]
-    h_up = 0.4 * (y_sn - y_up0)
-    h_lo = 1.25 * h_up
-    for k_up, k_lo, x in ((51, 57, 0.0), (52, 56, mouth_w / 6), (53, 55, mouth_w / 3)):
-        f = np.sqrt(max(0.0, 1 - (2 * x / mouth_w) ** 2))
-        kp_face[k_up] = skin.closest(skin.ray_front(x, _chain_at(up_chain, x)[1] + h_up * f))
-        kp_face[k_lo] = skin.closest(skin.ray_front(x, _chain_at(lo_chain, x)[1] - h_lo * f))
-    # ---- jaw: frontal silhouette of the face skin in front of the ears, below the brows
-    hv = np.unique(faces[seg["head"]])
-    hp = verts_mean[hv]
-    band = hp[(hp[:, 1] > y_eye - 0.06) & (hp[:, 1] < y_eye + 0.02) & (hp[:, 0] > 0)]
-    ear_cands = band[band[:, 0] > 0.9 * band[:, 0].max()]
-    ear_v = hv[np.argmin(np.linalg.norm(hp - ear_cands.mean(axis=0), axis=1))]
-    y_lobot = y_lip - 1.25 * 0.4 * (y_sn - y_lip)
-    a_ell, b_ell = outer[0], y_eye - y_lobot
-    steps = np.arange(0.0, 0.12, 0.001)
-    for k in range(8, 17):
-        phi = np.deg2rad(190.0 + 10.0 * k)
-        d = np.array([np.cos(phi), np.sin(phi)])
-        r0 = 1.0 / np.sqrt((d[0] / a_ell) ** 2 + (d[1] / b_ell) ** 2)
-        xy = np.array([0.0, y_eye]) + (r0 + steps)[:, None] * d
-        hit, _, pts = cast_rays(
-            verts_mean, faces[skin.sub], np.column_stack([xy, np.full(len(xy), 2.0)]),
-            np.tile([0.0, 0.0, -1.0], (len(xy), 1)),
-        )  # fmt: skip
-        z = np.where(hit, pts[:, 2], -np.inf)
-        # occluding contour: last point before the skin turns away (slope > 2.5) or the depth jumps (> 10 mm)
-        with np.errstate(invalid="ignore"):  # -inf - -inf where both rays miss: NaN, a stop like a miss
-            dz = z[:-1] - z[1:]
-        stop = np.nonzero((dz > 0.0025) | ~np.isfinite(dz))[0]
-        i = int(stop[0]) if stop.size else len(z) - 1
-        kp_face[k] = skin.closest(pts[i])
-    if True:  # the chin on the exact midline
-        p8 = allsurf.point(kp_face[8])
-        kp_face[8] = skin.closest(np.array([0.0, p8[1], p8[2]]))
-    # ---- mirror the left side into the right side (FACE_70.mirror)
-    mir = FACE_70.mirror
-    for k in range(70):
-        if k not in kp_face and mir[k] in kp_face and k < 68:
-            kp_face[k] = mirror(kp_face[mir[k]], skin)
-    # midline points snapped to x = 0 exactly where constructed by rays already; pupils:
-    eye_surf = _Surface(verts_mean, faces, seg["eye_front.L"] | seg["eye_front.R"])
-    kp_face[69] = lpupil
-    kp_face[68] = mirror(lpupil, eye_surf)
-    missing = [k for k in range(70) if k not in kp_face]
-    if missing:
-        raise RuntimeError(f"keypoint construction: FACE_70 points {missing} not constructed")
-
-    # ---- body surface points (left, then mirrored)
-    def extremal(bone_label: str, direction: np.ndarray) -> SurfacePoint:
-        vs = np.nonzero(w[:, bone[bone_label]] > 0.5)[0]
-        return vertex_point(int(vs[np.argmax(verts_mean[vs] @ direction)]))
-
-    body_surf = {
-        "LBigToe": extremal("toe1-2.L", np.array([0.0, 0.0, 1.0])),
-        "LSmallToe": extremal("toe5-3.L", np.array([0.0, 0.0, 1.0])),
-        "LHeel": extremal("foot.L", np.array([0.0, -1.0, -1.0]) / np.sqrt(2)),
-        "LEar": vertex_point(int(ear_v)),
-    }
-    for name in ("BigToe", "SmallToe", "Heel", "Ear"):
-        body_surf["R" + name] = mirror(body_surf["L" + name], allsurf)
-    body_surf["Nose"] = kp_face[30]
-    body_surf["LEye"], body_surf["REye"] = kp_face[69], kp_face[68]
-    body_joints = {
-        "Neck": {"neck01": 1.0},
-        "MidHip": {"upperleg01.L": 0.5, "upperleg01.R": 0.5},
-    }
-    for side, s in (("R", "R"), ("L", "L")):
-        for name, b in (("Shoulder", "upperarm01"), ("Elbow", "lowerarm01"), ("Wrist", "wrist"),
-                        ("Hip", "upperleg01"), ("Knee", "lowerleg01"), ("Ankle", "foot")):  # fmt: skip
-            body_joints[side + name] = {f"{b}.{s}": 1.0}
-
-    defs: list[KeypointDef] = []
-    for name in BODY_25.names:
-        if name in body_joints:
-            defs.append(KeypointDef(f"body25.{name}", joints=body_joints[name]))
-        else:
-            defs.append(KeypointDef(f"body25.{name}", surface=body_surf[name]))
-    tips_left = {}
-    for f in range(1, 6):
-        d = heads_mean[bone[f"finger{f}-3.L"]] - heads_mean[bone[f"finger{f}-2.L"]]
-        tips_left[f] = extremal(f"finger{f}-3.L", d / np.linalg.norm(d))
-    for hand, s in (("hand_left", "L"), ("hand_right", "R")):
-        for i, name in enumerate(HAND_21.names):
-            if i == 0:
-                defs.append(KeypointDef(f"{hand}.{name}", joints={f"wrist.{s}": 1.0}))
-                continue
-            f, k = 1 + (i - 1) // 4, 1 + (i - 1) % 4
-            if k < 4:
-                defs.append(KeypointDef(f"{hand}.{name}", joints={f"finger{f}-{k}.{s}": 1.0}))
-            else:
-                tip = tips_left[f] if s == "L" else mirror(tips_left[f], allsurf)
-                defs.append(KeypointDef(f"{hand}.{name}", surface=tip))
-    for i, name in enumerate(FACE_70.names):
-        defs.append(KeypointDef(f"face70.{name}", surface=kp_face[i]))
-    return defs
-
-
-def keypoint_regressor(
-    defs: list[KeypointDef],
-    full_verts: np.ndarray,
-    full_faces: np.ndarray,
-    full_heads: dict[str, np.ndarray],
-    model_joint_of_bone: dict[str, int],
-    n_joints: int,
-    interp: sp.csr_array | None,
-    part_verts: np.ndarray,
-    part_faces: np.ndarray,
-    part_index: np.ndarray | None = None,
-) -> sp.csr_array:
-    """(K, V_out + J) regressor of the keypoint definitions on a model.
-
-    full_verts / full_faces: the full Anny mean rest mesh; full_heads: bone label -> mean rest head.
-    model_joint_of_bone: Anny bone label -> model joint whose centre is exactly that head.
-    part_verts / part_faces: the model's mean rest mesh. part_index: (V_out,) full-mesh vertex of each model vertex
-    when the model is a vertex subset of the full mesh (exact transfer), else None (closest point).
-    """
-    n_out = part_verts.shape[0]
-    rows, cols, vals = [], [], []
-    full_to_part = None
-    if part_index is not None:
-        full_to_part = -np.ones(full_verts.shape[0], dtype=np.int64)
-        full_to_part[part_index] = np.arange(len(part_index))
-
-    def surface_weights(p: np.ndarray, tri: int | None, bary: np.ndarray | None) -> list[tuple[int, float]]:
-        if full_to_part is not None and tri is not None:
-            idx = full_to_part[full_faces[tri]]
-            if np.all(idx >= 0):
-                return [(int(i), float(b)) for i, b in zip(idx, bary) if b != 0.0]
-        t, b = closest_points(part_verts, part_faces, p[None])
-        return [(int(i), float(x)) for i, x in zip(part_faces[t[0]], b[0]) if x != 0.0]
-
-    for r, d in enumerate(defs):
-        entries: list[tuple[int, float]] = []
-        if d.joints is not None:
-            if all(b in model_joint_of_bone for b in d.joints):
-                entries = [(n_out + model_joint_of_bone[b], wt) for b, wt in d.joints.items()]
-            else:  # joint centre absent from the model: convex combination of nearby surface points
-                target = sum(wt * full_heads[b] for b, wt in d.joints.items())
-                dist = np.linalg.norm(full_verts - target, axis=1)
-                near = np.argsort(dist)[:8]
-                a = _convex_weights(full_verts[near], target)
-                for v, av in zip(near, a):
-                    t = int(np.nonzero((full_faces == v).any(axis=1))[0][0])
-                    bary = (full_faces[t] == v).astype(np.float64)
-                    entries += [(i, av * x) for i, x in surface_weights(full_verts[v], t, bary)]
-        else:
-            sp_ = d.surface
-            p = sp_.bary @ full_verts[full_faces[sp_.tri]]
-            entries = surface_weights(p, sp_.tri, sp_.bary)
-        for c, v in entries:
-            rows.append(r)
-            cols.append(c)
-            vals.append(v)
-    m = sp.csr_array((vals, (rows, cols)), shape=(len(defs), n_out + n_joints))
-    m.sum_duplicates()
-    return m
-
-
-def _convex_weights(points: np.ndarray, target: np.ndarray, iters: int = 2000) -> np.ndarray:
-    """Non-negative weights summing to 1 whose combination of `points` (n, 3) is closest to `target` (3,)."""
-    n = len(points)
-    a = np.full(n, 1.0 / n)
-    g = points @ points.T
-    step = 1.0 / (np.linalg.eigvalsh(g).max() + 1e-12)
-    for _ in range(iters):  # projected gradient on the simplex
-        a = _project_simplex(a - step * (g @ a - points @ target))
-    return a
-
-
-def _project_simplex(v: np.ndarray) -> np.ndarray:
-    u = np.sort(v)[::-1]
-    css = np.cumsum(u) - 1.0
-    k = np.nonzero(u - css / np.arange(1, len(v) + 1) > 0)[0][-1]
-    return np.maximum(v - css[k] / (k + 1), 0.0)
-
-
 # ------------------------------------------------------------------------------------------ model assembly
 def _joint_frames(src: AnnySource, coef_mean: np.ndarray) -> np.ndarray:
     """(B, 3, 3) Anny's rest bone frames at the mean identity, in the model frame."""
@@ -826,94 +334,6 @@ def _joint_frames(src: AnnySource, coef_mean: np.ndarray) -> np.ndarray:
         rest = m.get_rest_model(torch.as_tensor(c[None], dtype=torch.float64))
     r = rest["rest_bone_poses"][0, :, :3, :3].numpy()
     return np.einsum("ij,bjk->bik", M_ANNY_TO_MODEL, r)
-
-
-def _merge_matrix(bone_labels: list[str], groups: list[list[str]], default: int) -> sp.csr_array:
-    """(B, J) 0/1 map of each Anny bone to the model joint it is merged into (unlisted bones -> default)."""
-    col = np.full(len(bone_labels), default)
-    for j, g in enumerate(groups):
-        for b in g:
-            col[bone_labels.index(b)] = j
-    return sp.csr_array((np.ones(len(bone_labels)), (np.arange(len(bone_labels)), col)),
-                        shape=(len(bone_labels), len(groups)))  # fmt: skip
-
-
-def _centre_matrix(bone_labels: list[str], centres: list[list[str]]) -> np.ndarray:
-    """(J, B) averaging matrix: joint centre = mean of the listed bone heads."""
-    a = np.zeros((len(centres), len(bone_labels)))
-    for j, c in enumerate(centres):
-        for b in c:
-            a[j, bone_labels.index(b)] = 1.0 / len(c)
-    return a
-
-
-def _make_model(
-    name: str,
-    verts_mean: np.ndarray,
-    faces: np.ndarray,
-    shapedirs: np.ndarray,
-    exprdirs: np.ndarray,
-    parents: list[int],
-    joint_names: list[str],
-    joints_mean: np.ndarray,
-    joint_shapedirs: np.ndarray,
-    weights: sp.csr_array,
-    frames: np.ndarray,
-    hand_side: list[str | None],
-    kp_names: list[str],
-    kp_reg: sp.csr_array,
-    part: int,
-    metadata: dict,
-):
-    from totalcapture.tasks.models.body_model import (
-        BLOCK_BODY,
-        BLOCK_GLOBAL,
-        BLOCK_HAND_LEFT,
-        BLOCK_HAND_RIGHT,
-        ROT_AXIS_ANGLE,
-        ROT_EULER_SCALE,
-        BodyModel,
-    )
-
-    n_j = len(parents)
-    kind = np.full(n_j, ROT_AXIS_ANGLE, dtype=np.int8)
-    block = np.full(n_j, BLOCK_BODY, dtype=np.int8)
-    fr = np.tile(np.eye(3), (n_j, 1, 1))
-    for j, s in enumerate(hand_side):
-        if s is not None and j > 0:
-            kind[j] = ROT_EULER_SCALE
-            block[j] = BLOCK_HAND_LEFT if s == "L" else BLOCK_HAND_RIGHT
-            fr[j] = frames[j]
-    block[0] = BLOCK_GLOBAL
-    w = sp.csr_array(weights)
-    w.eliminate_zeros()
-    w = sp.csr_array(sp.diags_array(1.0 / np.asarray(w.sum(axis=1)).ravel()) @ w)
-    return BodyModel(
-        name=name,
-        verts_template=verts_mean,
-        faces=faces,
-        shapedirs=shapedirs,
-        num_body_identity=shapedirs.shape[2] if part in (0, 2, 3) else 0,
-        exprdirs=exprdirs,
-        parents=np.asarray(parents),
-        joint_names=np.asarray(joint_names),
-        joints_template=joints_mean,
-        joint_shapedirs=joint_shapedirs,
-        skinning_weights=w,
-        joint_frames_rest=fr,
-        rotation_kind=kind,
-        pose_block=block,
-        keypoint_names=np.asarray(kp_names),
-        keypoint_regressor=kp_reg,
-        vertex_part=np.full(verts_mean.shape[0], part, dtype=np.int8),
-        metadata=metadata,
-    )
-
-
-def _orthonormalize(frames: np.ndarray) -> np.ndarray:
-    u, _, vt = np.linalg.svd(frames)
-    r = u @ vt
-    return r
 
 
 def build_models(seed: int = 0) -> tuple[dict[str, Any], dict[str, dict[str, np.ndarray]], dict[str, np.ndarray]]:
@@ -929,11 +349,7 @@ def build_models(seed: int = 0) -> tuple[dict[str, Any], dict[str, dict[str, np.
     expr = np.moveaxis(src.expr_dirs, 0, -1)  # (V, 3, 52)
 
     def rest_of(coef_mean, dirs):
-        verts = src.verts_template + np.einsum("c,cvx->vx", coef_mean, src.id_dirs)
-        heads = src.heads_template + np.einsum("c,cbx->bx", coef_mean, src.heads_id_dirs)
-        shape = np.einsum("kc,cvx->vxk", dirs, src.id_dirs)
-        jshape = np.einsum("kc,cbx->bxk", dirs, src.heads_id_dirs)
-        return verts, heads, shape, jshape
+        return identity_rest(src.verts_template, src.id_dirs, src.heads_template, src.heads_id_dirs, coef_mean, dirs)
 
     labels = src.bone_labels
     meta_base = {"source": f"anny=={ANNY_VERSION}", "license": "Apache-2.0 (code) / CC0 (MakeHuman assets)",
@@ -948,8 +364,8 @@ def build_models(seed: int = 0) -> tuple[dict[str, Any], dict[str, dict[str, np.
     pca_gt = pca_in_coeff_space(dirs_flat, c_all, N_ID_GROUNDTRUTH)
     c_ref = pca_gt.coef_mean  # the one reference identity of every exported model (module docstring)
     verts_gt, heads_gt, shape_gt, jshape_gt = rest_of(c_ref, pca_gt.coef_dirs)
-    frames_all = _orthonormalize(_joint_frames(src, pca_gt.coef_mean))
-    defs = build_keypoint_defs(src, verts_gt, heads_gt)
+    frames_all = orthonormalize(_joint_frames(src, pca_gt.coef_mean))
+    defs = build_keypoint_defs(src.faces, src.face_labels, labels, src.weights, verts_gt, heads_gt)
     kp_names = [d.name for d in defs]
     if kp_names != list(TOTAL_137.names):
         raise RuntimeError("keypoint definitions are not in TOTAL_137 order")
@@ -957,7 +373,7 @@ def build_models(seed: int = 0) -> tuple[dict[str, Any], dict[str, dict[str, np.
     hand_side = [lab[-1] if lab.startswith(("finger", "metacarpal")) else None for lab in labels]
     reg = keypoint_regressor(defs, verts_gt, src.faces, heads_by_label, {b: i for i, b in enumerate(labels)},
                              len(labels), None, verts_gt, src.faces, np.arange(n_v))  # fmt: skip
-    models["anny_groundtruth"] = _make_model(
+    models["anny_groundtruth"] = make_model(
         "anny_groundtruth", verts_gt, src.faces, shape_gt, expr, list(src.bone_parents), labels, heads_gt,
         jshape_gt, src.weights, frames_all, hand_side, kp_names, reg, 0,
         {**meta_base, "description": "full Anny mesh and rig (ground truth for the simulator)",
@@ -969,7 +385,7 @@ def build_models(seed: int = 0) -> tuple[dict[str, Any], dict[str, dict[str, np.
 
     # ---- body part: decimated topology
     verts_b, faces_b = decimate(verts_gt, src.faces, 7000)
-    tri, bary = closest_points(verts_gt, src.faces, verts_b)
+    tri, bary = closest_points_exact(verts_gt, src.faces, verts_b)
     interp = barycentric_matrix(src.faces, tri, bary, n_v)  # (Vb, V)
     verts_b = interp @ verts_gt  # exactly on the full surface
     dirs_b = (interp @ src.id_dirs.transpose(1, 0, 2).reshape(n_v, -1)).reshape(len(verts_b), -1, 3)
@@ -979,19 +395,19 @@ def build_models(seed: int = 0) -> tuple[dict[str, Any], dict[str, dict[str, np.
     vb_mean, hb_mean, _, jshape_b_all = rest_of(pca_b.coef_mean, pca_b.coef_dirs)
     verts_b = interp @ vb_mean
     shape_b = np.einsum("kc,vcx->vxk", pca_b.coef_dirs, dirs_b)
-    groups = [g for _, _, g, _ in _BODY_JOINTS]
-    centres = [c if c is not None else g[:1] for _, _, g, c in _BODY_JOINTS]
-    cm = _centre_matrix(labels, centres)
-    w_b = interp @ (src.weights @ _merge_matrix(labels, groups, 0))
+    groups = [g for _, _, g, _ in BODY_JOINTS]
+    centres = [c if c is not None else g[:1] for _, _, g, c in BODY_JOINTS]
+    cm = centre_matrix(labels, centres)
+    w_b = interp @ (src.weights @ merge_matrix(labels, groups, 0))
     joint_of_bone = {c[0]: j for j, c in enumerate(centres) if len(c) == 1}
     reg_b = keypoint_regressor(defs, verts_gt, src.faces, heads_by_label, joint_of_bone, len(groups), interp,
                                verts_b, faces_b, None)  # fmt: skip
-    models["anny_body"] = _make_model(
-        "anny_body", verts_b, faces_b, shape_b, np.zeros((len(verts_b), 3, 0)), [p for _, p, _, _ in _BODY_JOINTS],
-        [n for n, _, _, _ in _BODY_JOINTS], cm @ hb_mean, np.einsum("jb,bxk->jxk", cm, jshape_b_all), w_b,
+    models["anny_body"] = make_model(
+        "anny_body", verts_b, faces_b, shape_b, np.zeros((len(verts_b), 3, 0)), [p for _, p, _, _ in BODY_JOINTS],
+        [n for n, _, _, _ in BODY_JOINTS], cm @ hb_mean, np.einsum("jb,bxk->jxk", cm, jshape_b_all), w_b,
         np.tile(np.eye(3), (len(groups), 1, 1)), [None] * len(groups), kp_names, reg_b, 0,
         {**meta_base, "description": "Anny body re-meshed (quadric decimation), SMPL-like 24 joints",
-         "explained_variance": pca_b.explained.tolist(), "joint_bones": {n: g for n, _, g, _ in _BODY_JOINTS},
+         "explained_variance": pca_b.explained.tolist(), "joint_bones": {n: g for n, _, g, _ in BODY_JOINTS},
          "sample_rms_mm": pca_b.total_std_mm, "sample_mean_offset_mm": pca_b.mean_offset_mm},
     )  # fmt: skip
     extras["anny_body"] = {"anny_coef_mean": pca_b.coef_mean, "anny_coef_dirs": pca_b.coef_dirs,
@@ -1012,11 +428,8 @@ def build_models(seed: int = 0) -> tuple[dict[str, Any], dict[str, dict[str, np.
     regions["hand_left_full_index"] = src.hand_index["L"]
     regions["hand_right_full_index"] = src.hand_index["R"]
 
-    def sub_faces(index):
-        inv = -np.ones(n_v, dtype=np.int64)
-        inv[index] = np.arange(len(index))
-        f = inv[src.faces]
-        return f[(f >= 0).all(axis=1)]
+    def part_faces(index):
+        return sub_faces(src.faces, index, n_v)
 
     # ---- face part
     hi = src.head_index
@@ -1025,14 +438,14 @@ def build_models(seed: int = 0) -> tuple[dict[str, Any], dict[str, dict[str, np.
     pca_h = pca_in_coeff_space(dirs_h.reshape(dirs_h.shape[0], -1), c_head, N_ID_FACE, c_ref)
     vh, hh, sh, jsh = rest_of(pca_h.coef_mean, pca_h.coef_dirs)
     head_groups = [["neck01", "neck02", "neck03"], ["head"], ["eye.L"], ["eye.R"]]
-    faces_h = sub_faces(hi)
-    cm_h = _centre_matrix(labels, [g[:1] for g in head_groups])
+    faces_h = part_faces(hi)
+    cm_h = centre_matrix(labels, [g[:1] for g in head_groups])
     face_defs = [d for d in defs if d.name.startswith("face70.")]
     reg_h = keypoint_regressor(face_defs, verts_gt, src.faces, heads_by_label,
                                {g[0]: j for j, g in enumerate(head_groups)}, 4, None, vh[hi], faces_h, hi)  # fmt: skip
-    models["anny_face"] = _make_model(
+    models["anny_face"] = make_model(
         "anny_face", vh[hi], faces_h, sh[hi], expr[hi], [-1, 0, 1, 1], ["neck", "head", "left_eye", "right_eye"],
-        cm_h @ hh, np.einsum("jb,bxk->jxk", cm_h, jsh), src.weights[hi] @ _merge_matrix(labels, head_groups, 0),
+        cm_h @ hh, np.einsum("jb,bxk->jxk", cm_h, jsh), src.weights[hi] @ merge_matrix(labels, head_groups, 0),
         np.tile(np.eye(3), (4, 1, 1)), [None] * 4, [d.name for d in face_defs], reg_h, 1,
         {**meta_base, "description": "Anny head part, full resolution, 52 facial actions",
          "explained_variance": pca_h.explained.tolist(), "facial_actions": src.facial_action_labels,
@@ -1053,17 +466,17 @@ def build_models(seed: int = 0) -> tuple[dict[str, Any], dict[str, dict[str, np.
         for f in range(1, 6):
             for k in range(1, 4):
                 groups_k.append([f"finger{f}-{k}.{side}"])
-                names_k.append(f"{hand[5:]}_{_FINGER_NAMES[f - 1]}{k}")
+                names_k.append(f"{hand[5:]}_{FINGER_NAMES[f - 1]}{k}")
         parents_k = [-1] + [0 if (j - 1) % 3 == 0 else j - 1 for j in range(1, 16)]
-        cm_k = _centre_matrix(labels, [g[:1] for g in groups_k])
+        cm_k = centre_matrix(labels, [g[:1] for g in groups_k])
         frames_k = np.stack([frames_all[labels.index(g[0])] for g in groups_k])
-        faces_k = sub_faces(ix)
+        faces_k = part_faces(ix)
         hand_defs = [d for d in defs if d.name.startswith(hand + ".")]
         reg_k = keypoint_regressor(hand_defs, verts_gt, src.faces, heads_by_label,
                                    {g[0]: j for j, g in enumerate(groups_k)}, 16, None, vk[ix], faces_k, ix)  # fmt: skip
-        models[f"anny_{hand}"] = _make_model(
+        models[f"anny_{hand}"] = make_model(
             f"anny_{hand}", vk[ix], faces_k, sk[ix], np.zeros((len(ix), 3, 0)), parents_k, names_k, cm_k @ hk,
-            np.einsum("jb,bxk->jxk", cm_k, jsk), src.weights[ix] @ _merge_matrix(labels, groups_k, 0), frames_k,
+            np.einsum("jb,bxk->jxk", cm_k, jsk), src.weights[ix] @ merge_matrix(labels, groups_k, 0), frames_k,
             [side] * 16, [d.name for d in hand_defs], reg_k, 2 if side == "L" else 3,
             {**meta_base, "description": f"Anny {hand.replace('_', ' ')} part, full resolution, 16 joints",
              "explained_variance": pca_k.explained.tolist(), "sample_rms_mm": pca_k.total_std_mm,
@@ -1189,18 +602,3 @@ def models_build_main(out_dir: str) -> int:
         print(line)
     print(f"total {total / 1e6:.2f} MB, built in {time.time() - t0:.0f} s into {out_dir}")
     return 0
-
-
-# ------------------------------------------------------------------------------- Anny-side pose conversion
-def anny_world_poses(rest_bone_poses: np.ndarray, rot_world: np.ndarray, joints_posed: np.ndarray) -> np.ndarray:
-    """Anny 'world' bone poses (B, 4, 4) (Anny frame) giving the same skinning transforms as the model's LBS.
-
-    rest_bone_poses: (B, 4, 4) Anny rest bone poses (Anny frame). rot_world: (B, 3, 3) world rotation G_b of each
-    bone (model frame); joints_posed: (B, 3) posed bone heads (model frame).
-    """
-    m = M_ANNY_TO_MODEL
-    g = np.einsum("ji,bjk,kl->bil", m, rot_world, m)  # M^T G M
-    out = np.tile(np.eye(4), (len(g), 1, 1))
-    out[:, :3, :3] = g @ rest_bone_poses[:, :3, :3]
-    out[:, :3, 3] = joints_posed @ m  # M^T p
-    return out

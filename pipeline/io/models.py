@@ -2,26 +2,20 @@
 
 from __future__ import annotations
 
-import dataclasses
 import functools
+import hashlib
 import logging
 from pathlib import Path
 
 import numpy as np
-import scipy.sparse as sp
 from totalcapture import ASSETS_DIR, resource_path
-from totalcapture.pipeline.io.model_files import load_model
-from totalcapture.schemas.config import BUNDLED_FIT_MODELS
+from totalcapture.pipeline.io.model_files import ModelFileError, load_flame, load_mano, load_model, load_smpl
+from totalcapture.schemas.config import BUNDLED_FIT_MODELS, ModelPartsConfig, PipelineConfig
 from totalcapture.schemas.keypoints import TOTAL_137
-from totalcapture.tasks.models import lbs
+from totalcapture.tasks.geometry.mesh import point_to_surface
 from totalcapture.tasks.models.body_model import BodyModel
-from totalcapture.tasks.models.frankenstein import (
-    Frankenstein,
-    PartSpec,
-    body_only_baseline,
-    build_frankenstein,
-    closest_points_barycentric,
-)
+from totalcapture.tasks.models.frankenstein import Frankenstein, PartSpec, body_only_baseline, build_frankenstein
+from totalcapture.tasks.models.keypoint_transfer import complete_keypoints
 
 log = logging.getLogger(__name__)
 ASSETS = resource_path(ASSETS_DIR)
@@ -62,34 +56,7 @@ def default_frankenstein() -> Frankenstein:
         PartSpec(load_model(_asset("anny_hand_left.npz")), regions["body_hand_left"], "left_wrist"),
         PartSpec(load_model(_asset("anny_hand_right.npz")), regions["body_hand_right"], "right_wrist"),
     )
-    return _complete_keypoints(fm, groundtruth_model())
-
-
-def _complete_keypoints(fm: Frankenstein, reference: BodyModel) -> Frankenstein:
-    model = fm.model
-    have = {str(n): i for i, n in enumerate(model.keypoint_names)}
-    ref_names = [str(n) for n in reference.keypoint_names]
-    missing = [n for n in TOTAL_137.names if n not in have and n in ref_names]
-    if not missing:
-        return fm
-    ref_out = lbs.forward(reference, reference.default_params())
-    target = ref_out.keypoints[[ref_names.index(n) for n in missing]]  # (k, 3) rest positions
-    rest = lbs.forward(model, model.default_params())
-    tri, bary, pts = closest_points_barycentric(rest.verts, model.faces.astype(np.int64), target)
-    far = np.linalg.norm(pts - target, axis=1)
-    if far.max() > 0.02:
-        log.warning("transferred keypoints up to %.1f mm from the stitched surface", 1000 * far.max())
-    n_ext = model.num_verts_out + model.num_joints
-    extra = sp.csr_array(
-        (bary.ravel(), (np.repeat(np.arange(len(missing)), 3), model.faces[tri].astype(np.int64).ravel())),
-        shape=(len(missing), n_ext),
-    )
-    order = [n for n in TOTAL_137.names if n in have or n in missing]
-    stacked = sp.vstack([model.keypoint_regressor, extra]).tocsr()
-    index = {**have, **{n: len(have) + i for i, n in enumerate(missing)}}
-    reg = sp.csr_array(stacked[[index[n] for n in order]])
-    new_model = model.with_changes(keypoint_names=np.asarray(order), keypoint_regressor=reg)
-    return dataclasses.replace(fm, model=new_model)
+    return complete_keypoints(fm, groundtruth_model(), TOTAL_137.names)
 
 
 @functools.cache
@@ -98,8 +65,75 @@ def body_only_model() -> BodyModel:
     return body_only_baseline(body_part())
 
 
-def get_model(name: str) -> tuple[BodyModel, Frankenstein | None]:
-    """(model, its Frankenstein extras or None) for a name in MODEL_NAMES."""
+def file_sha256(path: str | Path) -> str:
+    """Hex sha256 of a file's bytes."""
+    digest = hashlib.sha256()
+    with Path(path).open("rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def resolve_model_parts(config: PipelineConfig) -> PipelineConfig:
+    """`config` with every custom part file's path made absolute and its sha256 filled in (the fit stages' cache keys
+    then follow the files' content). Errors name the file."""
+    parts = config.fit_torso.parts
+    if parts is None:
+        return config
+    update = {}
+    for role, part in parts.files().items():
+        path = part.path.expanduser().resolve()
+        if not path.is_file():
+            raise ModelFileError(f"{path}: {role} part file not found (fit stages' parts.{role}.path)")
+        digest = file_sha256(path)
+        if part.sha256 is not None and part.sha256 != digest:
+            raise ModelFileError(f"{path}: {role} part file changed: sha256 {digest}, the config says {part.sha256}")
+        update[role] = part.model_copy(update={"path": path, "sha256": digest})
+    return config.with_parts(parts.model_copy(update=update))
+
+
+@functools.cache
+def custom_frankenstein(parts: ModelPartsConfig) -> Frankenstein:
+    """A Frankenstein from the user's part files (`schemas.config.ModelPartsConfig`), keypoints transferred from the
+    ground-truth model. Every file must carry the sha256 `resolve_model_parts` fills in, and still match it."""
+    for role, part in parts.files().items():
+        if part.sha256 is None:
+            raise ModelFileError(
+                f"{part.path}: {role} part file has no sha256 in the config (load the config through "
+                "`resolve_model_parts`, as `totalcapture run` does, so the cache key follows the file)"
+            )
+        digest = file_sha256(part.path) if part.path.is_file() else "missing"
+        if digest != part.sha256:
+            raise ModelFileError(f"{part.path}: {role} part file changed since the config was resolved (sha256 "
+                                 f"{digest}, expected {part.sha256}); rerun to resolve it again")  # fmt: skip
+    body = load_smpl(parts.body.path, num_betas=parts.body_identity)
+    loaded = {}
+    if parts.face is not None:
+        loaded["face"] = (load_flame(parts.face.path, parts.face_identity, parts.face_expression), parts.face_attach)
+    for side in ("left", "right"):
+        part = getattr(parts, f"hand_{side}")
+        if part is not None:
+            loaded[f"hand_{side}"] = (load_mano(part.path, side), getattr(parts, f"hand_{side}_attach"))
+    specs = {}
+    for role, (model, attach) in loaded.items():
+        replaces = point_to_surface(body.verts_template, model.verts_template, model.faces) < parts.replace_distance
+        if not replaces.any():
+            raise ModelFileError(
+                f"{getattr(parts, role).path}: the {role} part is nowhere within replace_distance = "
+                f"{parts.replace_distance} m of the body's rest surface; give the parts in the body's rest frame"
+            )
+        specs[role] = PartSpec(model, replaces, attach)
+    fm = build_frankenstein(body, specs.get("face"), specs.get("hand_left"), specs.get("hand_right"), name="custom")
+    return complete_keypoints(fm, groundtruth_model(), TOTAL_137.names)
+
+
+def get_model(name: str, parts: ModelPartsConfig | None = None) -> tuple[BodyModel, Frankenstein | None]:
+    """(model, its Frankenstein extras or None) for a name in MODEL_NAMES, or "custom" with its `parts`."""
+    if name == "custom":
+        if parts is None:
+            raise ValueError("model 'custom' needs its part files (the fit stages' `parts`)")
+        fm = custom_frankenstein(parts)
+        return fm.model, fm
     if name == "frankenstein":
         fm = default_frankenstein()
         return fm.model, fm
@@ -107,4 +141,10 @@ def get_model(name: str) -> tuple[BodyModel, Frankenstein | None]:
         return body_only_model(), None
     if name == "groundtruth":
         return groundtruth_model(), None
-    raise ValueError(f"unknown model {name!r}; known: {', '.join(MODEL_NAMES)}")
+    raise ValueError(f"unknown model {name!r}; known: {', '.join(MODEL_NAMES)}, custom")
+
+
+def model_of_config(config: dict) -> tuple[BodyModel, Frankenstein | None]:
+    """The model a fit stage instance fitted, from its stored config (`model`, and `parts` for "custom")."""
+    parts = config.get("parts")
+    return get_model(config["model"], None if parts is None else ModelPartsConfig.model_validate(parts))

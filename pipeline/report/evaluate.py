@@ -64,9 +64,9 @@ def evaluate(work: str, gt_dir: str | Path, stages: tuple[str, ...] = STAGE_ORDE
             with np.errstate(all="ignore"):
                 entry["per_frame"][f"{group}_mm"] = (np.nanmean(e, axis=1) * 1000).tolist()
         if "vertices" in inst.array_names() and (gt_dir / "meshes").is_dir():
-            from totalcapture.pipeline.io.models import get_model
+            from totalcapture.pipeline.io.models import model_of_config
 
-            model, _ = get_model(inst.attrs["config"]["model"])
+            model, _ = model_of_config(inst.attrs["config"])
             g2f, f2g, per = [], [], []
             for i, f in zip(sel[::surface_every], frames[sel][::surface_every]):
                 gt_v, gt_f = read_mesh(gt_dir / "meshes" / f"mesh_{f:08d}.ply")

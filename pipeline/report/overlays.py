@@ -27,13 +27,13 @@ def write_overlays(work: str, seq: str | Path, stage: str, report_dir: str | Pat
     """Images of the fitted mesh over the input frames of `n_cameras` cameras (held-out ones first) and, where
     ground-truth masks exist, the silhouette IoU of every finished frame in those cameras."""
     import cv2
-    from totalcapture.pipeline.io.models import get_model
+    from totalcapture.pipeline.io.models import model_of_config
     from totalcapture.tasks.viz.overlay import iou, mask_border, overlay, render_silhouette_and_shading
 
     seq = Path(seq)
     manifest = discover_sequence(seq)
     inst = latest_instance(ArtifactStore(store_location(work), create=False), stage)
-    model, _ = get_model(inst.attrs["config"]["model"])
+    model, _ = model_of_config(inst.attrs["config"])
     done = np.flatnonzero(inst.status() == DONE)
     if done.size == 0:
         return {}

@@ -37,21 +37,17 @@ from totalcapture.schemas.sequence import UNIT_TO_METRES
 from totalcapture.schemas.simulation import SimulationConfig
 from totalcapture.tasks.geometry.mesh import raycasting_scene, vertex_normals
 from totalcapture.tasks.models.body_model import BodyModel
-from totalcapture.tasks.models.lbs import forward, rest_shape
-from totalcapture.tasks.sim.clothing import dress, random_garments, segment_body, sparse_region
 from totalcapture.tasks.sim.clouds import fuse_point_cloud
 from totalcapture.tasks.sim.detections import simulate_detections
-from totalcapture.tasks.sim.motion import make_motion, to_world
 from totalcapture.tasks.sim.render import (
-    REGION_SKIN,
     background_image,
     cast_view,
     dome_cameras,
     mesh_roi,
     pixel_directions,
-    random_appearance,
     shade_view,
 )
+from totalcapture.tasks.sim.subject import SEED_CAMERAS, SEED_FRAME, build_subject, seeded_rng
 
 log = logging.getLogger(__name__)
 
@@ -62,13 +58,6 @@ CM = UNIT_TO_METRES[UNITS]
 GROUNDTRUTH_MODEL = resource_path(ASSETS_DIR, "anny_groundtruth.npz")
 SEQUENCE_NAME = "sim"
 STAGES = ("render", "detect", "pointcloud", "write")
-
-# seed purposes (first entries of the SeedSequence of each generator)
-_SEED_MOTION, _SEED_CLOTHING, _SEED_APPEARANCE, _SEED_CAMERAS, _SEED_FRAME, _SEED_BACKGROUND = range(6)
-
-
-def _rng(seed: int, *purpose: int) -> np.random.Generator:
-    return np.random.default_rng(np.random.SeedSequence([seed, *purpose]))
 
 
 def load_groundtruth_model(path: str | Path = GROUNDTRUTH_MODEL) -> BodyModel:
@@ -152,77 +141,6 @@ def write_panoptic3d(root: Path, frame: int, keypoints_world: np.ndarray, unit_s
         path.write_text(json.dumps(obj))
 
 
-# --------------------------------------------------------------------------------------------- the subject
-def build_subject(model: BodyModel, config: SimulationConfig) -> dict:
-    """Motion (world parameters), clothing, appearance and posed meshes of the whole sequence (driver side).
-
-    Returns a dict with params_world (F, P), verts_world (F, V, 3) clothed posed vertices, keypoints_world
-    (F, 137, 3), the clothing displacement (V, 3) model frame, vertex regions, verts_rest_clothed (V, 3), the
-    `Appearance`, facing (radians) and the floor offset.
-    """
-    rng_motion = _rng(config.seed, _SEED_MOTION)
-    params_model = make_motion(
-        model, config.frames, config.fps, config.motion, rng_motion, scale_identity=config.identity_scale
-    )
-    facing = float(rng_motion.uniform(-np.pi, np.pi))
-    p0 = params_model[0]
-    verts_rest, _ = rest_shape(model, _rest_params(model, p0))
-    kp_rest = forward(model, _rest_params(model, p0)).keypoints
-    if config.clothing:
-        garments = random_garments(_rng(config.seed, _SEED_CLOTHING), config.clothing_thickness_m)
-        seg = segment_body(verts_rest, kp_rest)
-        clothing = dress(verts_rest, model.faces, kp_rest, garments, config.clothing_thickness_m, seg)
-        displacement, region = clothing.displacement, clothing.region
-    else:
-        seg = segment_body(verts_rest, kp_rest)
-        displacement = np.zeros_like(verts_rest)
-        region = np.full(verts_rest.shape[0], REGION_SKIN, dtype=np.int8)
-    sparse = sparse_region(verts_rest, kp_rest, seg)
-    clothed = model.with_changes(verts_template=model.verts_template + displacement)
-
-    # model frame (y up, z forward) -> world (y down): a rotation by pi about x, then a random facing about y
-    c, s = np.cos(facing), np.sin(facing)
-    rot = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]) @ np.diag([1.0, -1.0, -1.0])
-    lowest = forward(model, p0).verts @ rot.T
-    offset = np.array([0.0, -lowest[:, 1].max(), 0.0])  # feet on the floor y = 0 at frame 0
-    params_world = to_world(model, params_model, rot, offset)
-    n_f = config.frames
-    verts_world = np.empty((n_f, clothed.num_verts_out, 3))
-    keypoints_world = np.empty((n_f, len(TOTAL_137), 3))
-    for f in range(n_f):
-        verts_world[f] = forward(clothed, params_world[f]).verts
-        keypoints_world[f] = forward(model, params_world[f]).keypoints
-    verts_rest_clothed = verts_rest + displacement
-    return {
-        "params_world": params_world,
-        "verts_world": verts_world,
-        "keypoints_world": keypoints_world,
-        "displacement": displacement,
-        "region": region,
-        "sparse_region": sparse,
-        "verts_rest_clothed": verts_rest_clothed,
-        "appearance": random_appearance(_rng(config.seed, _SEED_APPEARANCE)),
-        "facing": facing,
-        "offset": offset,
-        "model_to_world": rot,
-    }
-
-
-def _identity_mask(model: BodyModel) -> np.ndarray:
-    """(P,) 1 on the identity blocks, 0 elsewhere (rest shape of the identity, neutral expression)."""
-    m = np.zeros(model.num_params)
-    for name in ("body_identity", "face_identity"):
-        m[model.param_slices[name]] = 1.0
-    return m
-
-
-def _rest_params(model: BodyModel, params: np.ndarray) -> np.ndarray:
-    p = model.default_params()
-    mask = _identity_mask(model).astype(bool)
-    p[mask] = params[mask]
-    return p
-
-
 def make_rig(config: SimulationConfig) -> tuple[list[Camera], list[str], list[str]]:
     """The camera dome: all cameras (metres), the fitting and the evaluation camera names."""
     cams, is_eval = dome_cameras(
@@ -230,7 +148,7 @@ def make_rig(config: SimulationConfig) -> tuple[list[Camera], list[str], list[st
         config.eval_views,
         config.width,
         config.height,
-        _rng(config.seed, _SEED_CAMERAS),
+        seeded_rng(config.seed, SEED_CAMERAS),
         radius_m=config.dome_radius_m,
         focal_px=config.focal_px,
         reference_width_px=config.reference_width_px,
@@ -281,7 +199,7 @@ def simulate_frame(out_dir: str, frame: int, verts_world: np.ndarray, keypoints_
     for v in range(len(names)):
         xy = _pixel_directions(cam.K[v].tobytes() + cam.dist[v].tobytes(), w, h)
         hits = cast_view(scene, cam.select(v), rois[v], nthreads, xy)
-        rng_v = _rng(cfg.seed, _SEED_FRAME, frame, 1, v)
+        rng_v = seeded_rng(cfg.seed, SEED_FRAME, frame, 1, v)
         gain = float(static["gains"][v])
         images.append(
             shade_view(
@@ -304,14 +222,14 @@ def simulate_frame(out_dir: str, frame: int, verts_world: np.ndarray, keypoints_
     timings["render"] += time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    det = simulate_detections(keypoints_world, scene, cam, cfg, _rng(cfg.seed, _SEED_FRAME, frame, 2), nthreads)
+    det = simulate_detections(keypoints_world, scene, cam, cfg, seeded_rng(cfg.seed, SEED_FRAME, frame, 2), nthreads)
     timings["detect"] += time.perf_counter() - t0
 
     t0 = time.perf_counter()
     fit = ~is_eval
     cloud = fuse_point_cloud(
         fit_hits, cam.select(fit), faces, normals,
-        static["sparse_region"], _rng(cfg.seed, _SEED_FRAME, frame, 3), stride=cfg.point_stride_px,
+        static["sparse_region"], seeded_rng(cfg.seed, SEED_FRAME, frame, 3), stride=cfg.point_stride_px,
         voxel_size=cfg.voxel_size_m, min_views=cfg.point_min_views, sigma=cfg.point_sigma_m,
         outlier_rate=cfg.point_outlier_rate, keep_hands=cfg.point_keep_hands, keep_face=cfg.point_keep_face,
         normal_noise=cfg.normal_noise_rad,
@@ -402,11 +320,11 @@ def simulate(
         "names": names,
         "is_eval": is_eval,
         "faces": np.asarray(model.faces),
-        "verts_rest": subject["verts_rest_clothed"],
-        "region": subject["region"],
-        "sparse_region": subject["sparse_region"],
-        "appearance": subject["appearance"],
-        "gains": _rng(config.seed, _SEED_CAMERAS, 1).uniform(0.93, 1.07, len(names)),
+        "verts_rest": subject.verts_rest_clothed,
+        "region": subject.region,
+        "sparse_region": subject.sparse_region,
+        "appearance": subject.appearance,
+        "gains": seeded_rng(config.seed, SEED_CAMERAS, 1).uniform(0.93, 1.07, len(names)),
         "nthreads": 1 if (n_workers > 1 or scheduler not in ("synchronous",)) else 0,
     }
     graph: dict = {"static": static}
@@ -416,7 +334,7 @@ def simulate(
     keys = []
     for f in range(config.frames):
         key = ("frame", f)
-        graph[key] = (simulate_frame, str(out), f, subject["verts_world"][f], subject["keypoints_world"][f],
+        graph[key] = (simulate_frame, str(out), f, subject.verts_world[f], subject.keypoints_world[f],
                       "static", bg_keys)  # fmt: skip
         keys.append(key)
     t0 = time.perf_counter()
@@ -458,7 +376,7 @@ def _write_groundtruth(out: Path, model, config, subject, results, names, ev) ->
     gt = out / "gt"
     gt.mkdir(parents=True, exist_ok=True)
     frames = np.arange(config.frames)
-    kp = subject["keypoints_world"]
+    kp = subject.keypoints_world
     arrays = {"frames": frames}
     for part, sl in TOTAL_137.slices.items():
         arrays[part] = kp[:, sl].astype(np.float64)
@@ -466,13 +384,13 @@ def _write_groundtruth(out: Path, model, config, subject, results, names, ev) ->
     np.savez_compressed(
         gt / "params.npz",
         frames=frames,
-        params=subject["params_world"],
+        params=subject.params_world,
         block_names=np.array(list(model.param_slices)),
         block_sizes=np.array([model.block_sizes[b] for b in model.param_slices]),
-        clothing_displacement=subject["displacement"],
-        vertex_region=subject["region"],
-        model_to_world=subject["model_to_world"],
-        floor_offset=subject["offset"],
+        clothing_displacement=subject.displacement,
+        vertex_region=subject.region,
+        model_to_world=subject.model_to_world,
+        floor_offset=subject.offset,
     )
     results = sorted(results, key=lambda r: r["frame"])
     np.savez_compressed(

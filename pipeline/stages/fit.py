@@ -6,11 +6,12 @@ import functools
 import logging
 
 import numpy as np
-from totalcapture.pipeline.engine.errors import FrameError
+from totalcapture.pipeline.engine.errors import FrameError, InputError
 from totalcapture.pipeline.engine.graph import RunContext
 from totalcapture.pipeline.engine.store import Instance
 from totalcapture.schemas.config import (
     FitIcpConfig,
+    ModelPartsConfig,
     FitKeypointsConfig,
     FitTorsoConfig,
 )
@@ -21,12 +22,17 @@ log = logging.getLogger(__name__)
 
 # ------------------------------------------------------------------------------------------------ fitting
 @functools.lru_cache(maxsize=8)
-def fit_model(name: str, max_icp_vertices: int):
-    """The model to fit, prepared once per process (`tasks.fitting.FitModel`)."""
+def fit_model(name: str, max_icp_vertices: int, parts: ModelPartsConfig | None = None):
+    """The model to fit (a bundled name, or "custom" with its `parts`), prepared once per process
+    (`tasks.fitting.FitModel`)."""
+    from totalcapture.pipeline.io.model_files import ModelFileError
     from totalcapture.pipeline.io.models import get_model
     from totalcapture.tasks.capture.fitting import FitModel
 
-    model, fm = get_model(name)
+    try:
+        model, fm = get_model(name, parts)
+    except ModelFileError as exc:
+        raise InputError(str(exc)) from exc
     icp_mask = fm.icp_mask if fm is not None else None
     seam = fm.seam_map() if fm is not None else None
     return FitModel.build(model, TOTAL_137.names, TOTAL_137.group, icp_mask, seam, max_icp_vertices)
@@ -56,7 +62,7 @@ def fit_torso_frame(keypoints3d: np.ndarray, config: FitTorsoConfig) -> dict[str
     """
     from totalcapture.tasks.capture.fitting import FitError, FitPhase, fit_frame
 
-    fm = fit_model(config.model, 1)
+    fm = fit_model(config.model, 1, config.parts)
     _check_targets(keypoints3d)
     phase = FitPhase.torso(config)
     try:
@@ -70,7 +76,7 @@ def fit_keypoints_frame(keypoints3d: np.ndarray, params: np.ndarray, config: Fit
     """Phase 2: all keypoints, all parameters, weak priors, from the torso fit (`params` (person, param))."""
     from totalcapture.tasks.capture.fitting import FitPhase, fit_frame
 
-    fm = fit_model(config.model, 1)
+    fm = fit_model(config.model, 1, config.parts)
     phase = FitPhase.keypoints(config)
     res = [fit_frame(fm, kp, TOTAL_137.names, x0, phase) for kp, x0 in zip(keypoints3d, params)]
     return _fit_outputs(res)
@@ -85,7 +91,7 @@ def fit_icp_frame(keypoints3d: np.ndarray, params: np.ndarray, points: np.ndarra
     """
     from totalcapture.tasks.capture.fitting import FitPhase, fit_frame
 
-    fm = fit_model(config.model, config.max_vertices)
+    fm = fit_model(config.model, config.max_vertices, config.parts)
     phase = FitPhase.icp(config)
     n = int(count)
     cloud = (points[:n].astype(np.float64), normals[:n].astype(np.float64)) if n >= config.min_matches else None
@@ -100,7 +106,7 @@ def fit_icp_frame(keypoints3d: np.ndarray, params: np.ndarray, points: np.ndarra
 
 
 def _fit_sizes(ctx: RunContext, config) -> dict[str, int]:
-    fm = fit_model(config.model, 1)
+    fm = fit_model(config.model, 1, config.parts)
     return {"param": fm.model.num_params, "vertex": fm.model.num_verts_out, "keypoint": len(TOTAL_137), "term": 4}
 
 

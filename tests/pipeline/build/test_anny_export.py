@@ -17,6 +17,7 @@ torch = pytest.importorskip("torch")
 
 from totalcapture.pipeline.build import anny_export as ax  # noqa: E402
 from totalcapture.pipeline.io.model_files import load_model, read_npz  # noqa: E402
+from totalcapture.tasks.models import anny_parts as ap  # noqa: E402
 
 ASSETS = resource_path(ASSETS_DIR)
 PARTS = ("anny_groundtruth", "anny_body", "anny_face", "anny_hand_left", "anny_hand_right")
@@ -89,11 +90,11 @@ def anny_world_forward(src, id_coef, psi, g_bones, p_bones):
     c = anny_coeffs(src, id_coef, psi)
     with torch.no_grad():
         rest = m.get_rest_model(c)
-        w = ax.anny_world_poses(rest["rest_bone_poses"][0].numpy(), g_bones, p_bones)
+        w = ap.anny_world_poses(rest["rest_bone_poses"][0].numpy(), g_bones, p_bones)
         out = anny.models.rigged_model.RiggedModelWithLinearBlendShapes.forward(
             m, torch.as_tensor(w[None]), c, pose_parameterization="world"
         )
-    return ax._to_model(out["vertices"][0].numpy())
+    return ap.to_model(out["vertices"][0].numpy())
 
 
 def project(src, ex, c):
@@ -132,17 +133,17 @@ def test_groundtruth_matches_anny_native_pose(src, models, extras):
             rest = m.get_rest_model(c)
             out = anny.models.rigged_model.RiggedModelWithLinearBlendShapes.forward(m, torch.as_tensor(d[None]), c)
             full = m.get_rest_vertices(anny_coeffs(src, ids[s], psi))[0].numpy()
-        trunc.append(np.linalg.norm(ax._to_model(full) - ax._to_model(rest["rest_vertices"][0].numpy()), axis=1))
+        trunc.append(np.linalg.norm(ap.to_model(full) - ap.to_model(rest["rest_vertices"][0].numpy()), axis=1))
         # pose of the exported model from Anny's bone poses: T = W P^-1, G_model = M G M^T
         w_, p_ = out["bone_poses"][0].numpy(), rest["rest_bone_poses"][0].numpy()
-        g = np.einsum("ij,bjk,lk->bil", ax.M_ANNY_TO_MODEL, w_[:, :3, :3] @ np.transpose(p_[:, :3, :3], (0, 2, 1)),
-                      ax.M_ANNY_TO_MODEL)  # fmt: skip
+        g = np.einsum("ij,bjk,lk->bil", ap.M_ANNY_TO_MODEL, w_[:, :3, :3] @ np.transpose(p_[:, :3, :3], (0, 2, 1)),
+                      ap.M_ANNY_TO_MODEL)  # fmt: skip
         local = g.copy()
         local[1:] = np.transpose(g[model.parents[1:]], (0, 2, 1)) @ g[1:]
         joints = model.joints_template + model.joint_shapedirs @ beta
-        trans = ax._to_model(w_[0, :3, 3]) - joints[0]
+        trans = ap.to_model(w_[0, :3, 3]) - joints[0]
         ours, _, _ = verify_lbs(model, local, beta, psi, trans)
-        errs.append(np.linalg.norm(ours - ax._to_model(out["vertices"][0].numpy()), axis=1))
+        errs.append(np.linalg.norm(ours - ap.to_model(out["vertices"][0].numpy()), axis=1))
     e, t = np.concatenate(errs) * 1e3, np.concatenate(trunc) * 1e3
     print(f"groundtruth vs Anny: max {e.max():.4f} mm mean {e.mean():.5f} mm; "
           f"PCA truncation mean {t.mean():.2f} mm max {t.max():.2f} mm")  # fmt: skip
@@ -175,7 +176,7 @@ def test_part_matches_anny(src, models, extras, name):
     labels = src.bone_labels
     rng = np.random.default_rng(2)
     meta_groups = {
-        "anny_body": [g for _, _, g, _ in ax._BODY_JOINTS],
+        "anny_body": [g for _, _, g, _ in ap.BODY_JOINTS],
         "anny_face": [["neck01", "neck02", "neck03"], ["head"], ["eye.L"], ["eye.R"]],
     }
     if name.startswith("anny_hand"):
@@ -208,8 +209,8 @@ def test_part_matches_anny(src, models, extras, name):
         ref = anny_world_forward(src, c_proj, psi, gb, pb)
         c_full = anny_coeffs(src, ids[s_], psi)
         with torch.no_grad():
-            full_rest = ax._to_model(src.model.get_rest_vertices(c_full)[0].numpy())
-            proj_rest = ax._to_model(src.model.get_rest_vertices(anny_coeffs(src, c_proj, psi))[0].numpy())
+            full_rest = ap.to_model(src.model.get_rest_vertices(c_full)[0].numpy())
+            proj_rest = ap.to_model(src.model.get_rest_vertices(anny_coeffs(src, c_proj, psi))[0].numpy())
         if interp is not None:
             ref, full_rest, proj_rest = interp @ ref, interp @ full_rest, interp @ proj_rest
         else:
@@ -229,7 +230,7 @@ def test_assets_fast_subset(src, extras):
     """The PCA of the ground truth (first stage of the build) reproduces the committed basis."""
     rng = np.random.default_rng(0)
     c = ax.sample_identity_coeffs(src, rng, ax.N_SAMPLES, ax.local_changes_for(src, "all"))
-    pca = ax.pca_in_coeff_space(src.id_dirs.reshape(len(src.id_dirs), -1), c, ax.N_ID_GROUNDTRUTH)
+    pca = ap.pca_in_coeff_space(src.id_dirs.reshape(len(src.id_dirs), -1), c, ax.N_ID_GROUNDTRUTH)
     ex = extras["anny_groundtruth"]
     np.testing.assert_allclose(pca.coef_dirs.astype(np.float32), ex["anny_coef_dirs"], rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(pca.coef_mean.astype(np.float32), ex["anny_coef_mean"], rtol=1e-5, atol=1e-7)

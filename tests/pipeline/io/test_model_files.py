@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from model_layouts import write_smpl_layout as _write_smpl_layout
 from totalcapture.pipeline.io.model_files import (
     ModelFileError,
     load_flame,
@@ -15,7 +16,7 @@ from totalcapture.pipeline.io.model_files import (
 )
 from totalcapture.tasks.geometry.rotations import rotvec_to_rotmat
 from totalcapture.tasks.models import lbs
-from totalcapture.tasks.models.frankenstein import PartSpec, align_model, build_frankenstein, fit_similarity, seam_gap
+from totalcapture.tasks.models.frankenstein import PartSpec, build_frankenstein, fit_similarity, seam_gap
 from totalcapture.tasks.models.synthetic import body_region_masks, make_body, make_face, make_hand
 
 
@@ -56,33 +57,6 @@ def test_bad_project_files_name_file_and_array(tmp_path):
     np.savez(tmp_path / "short.npz", **arrays)
     with pytest.raises(ModelFileError, match=r"short\.npz: shapedirs: shape \(10, 3, 4\), expected \(544, 3, Ks\)"):
         load_model(tmp_path / "short.npz")
-
-
-def _joint_regressor(verts, joints):
-    """(J, V): each joint the mean of its nearest vertices (the tube ring centred on it)."""
-    d = np.linalg.norm(verts[None] - joints[:, None], axis=2)
-    near = d <= d.min(axis=1, keepdims=True) + 1e-9
-    return near / near.sum(axis=1, keepdims=True)
-
-
-def _write_smpl_layout(path, model, extra_dirs=None, transform=None):
-    """Write a part in the public SMPL-family .npz key layout (optionally moved by a similarity)."""
-    if transform is not None:
-        model = align_model(model, transform)
-    shapedirs = model.shapedirs if extra_dirs is None else np.concatenate([model.shapedirs, extra_dirs], 2)
-    if transform is not None and extra_dirs is not None:
-        shapedirs = np.concatenate([model.shapedirs, np.einsum("ab,vbk->vak", transform[:3, :3], extra_dirs)], 2)
-    np.savez(
-        path,
-        v_template=model.verts_template,
-        shapedirs=shapedirs,
-        J_regressor=_joint_regressor(model.verts_template, model.joints_template),
-        weights=model.skinning_weights.toarray(),
-        kintree_table=np.stack([model.parents, np.arange(model.num_joints)]).astype(np.int64),
-        f=model.faces.astype(np.uint32),
-        posedirs=np.zeros((model.num_verts, 3, 9)),
-    )
-    return path
 
 
 def test_foreign_topology_frankenstein_from_smpl_flame_mano_files(tmp_path):
