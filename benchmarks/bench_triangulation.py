@@ -30,9 +30,9 @@ from pathlib import Path  # noqa: E402
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
+from totalcapture.schemas.camera import CameraArrays  # noqa: E402
 from totalcapture.schemas.config import TriangulateConfig  # noqa: E402
 from totalcapture.schemas.keypoints import TOTAL_137  # noqa: E402
-from totalcapture.schemas.camera import CameraArrays  # noqa: E402
 from totalcapture.tasks.capture.triangulation import triangulate  # noqa: E402
 from totalcapture.tasks.geometry.camera import project_points  # noqa: E402
 

@@ -107,6 +107,12 @@ def write_point_cloud(path: str | Path, points: np.ndarray, normals: np.ndarray 
             raise ValueError(f"{path}: normals {normals.shape} and points {points.shape} differ in shape")
         cloud.point.normals = o3d.core.Tensor(normals)
     path.parent.mkdir(parents=True, exist_ok=True)
+    if points.shape[0] == 0:  # open3d refuses to write an empty cloud; an empty PLY says "nothing seen" on disk
+        kind = "float" if points.dtype == np.float32 else "double"
+        names = ["x", "y", "z"] + (["nx", "ny", "nz"] if normals is not None else [])
+        header = ["ply", "format binary_little_endian 1.0", "element vertex 0"]
+        path.write_text("\n".join(header + [f"property {kind} {n}" for n in names] + ["end_header", ""]))
+        return
     if not o3d.t.io.write_point_cloud(str(path), cloud, write_ascii=False):
         raise OSError(f"{path}: could not write point cloud")
 

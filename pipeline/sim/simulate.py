@@ -449,7 +449,10 @@ def write_preview(seq_dir: str | Path, out_png: str | Path, frame: int | None = 
         cv2.putText(img, f"{name} ({role}) frame {frame}", (8, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 2)
         tiles.append(img)
     # the point cloud, splatted into the first camera, coloured by normal
-    cloud_points, cloud_normals = read_point_cloud(Path(seq_dir) / "ptclouds" / f"ptcloud_{frame:08d}.ply")
+    try:
+        cloud_points, cloud_normals = read_point_cloud(Path(seq_dir) / "ptclouds" / f"ptcloud_{frame:08d}.ply")
+    except ValueError:  # the simulator writes an empty cloud where no fitting view saw enough of the body
+        cloud_points = cloud_normals = np.zeros((0, 3))
     cam = {c.name: c for c in read_calibration(man.calibration_file, man.unit_scale)}[pick[0]]
     from totalcapture.tasks.geometry.camera import project_points
 

@@ -11,9 +11,9 @@ from totalcapture.pipeline.engine.graph import RunContext
 from totalcapture.pipeline.engine.store import Instance
 from totalcapture.schemas.config import (
     FitIcpConfig,
-    ModelPartsConfig,
     FitKeypointsConfig,
     FitTorsoConfig,
+    ModelPartsConfig,
 )
 from totalcapture.schemas.keypoints import TOTAL_137
 

@@ -37,6 +37,9 @@ def test_point_cloud_round_trip_keeps_float32(tmp_path):
     assert np.array_equal(p, pts.astype(np.float64)) and np.array_equal(n, nrm.astype(np.float64))
     write_point_cloud(tmp_path / "no_normals.ply", pts)
     assert read_point_cloud(tmp_path / "no_normals.ply")[1] is None
+    write_point_cloud(tmp_path / "empty.ply", pts[:0], nrm[:0])  # a frame where nothing was seen
+    with pytest.raises(ValueError, match=r"empty\.ply: empty or unreadable point cloud"):
+        read_point_cloud(tmp_path / "empty.ply")
 
 
 def test_panoptic_cloud_units(tmp_path):

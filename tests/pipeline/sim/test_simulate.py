@@ -103,9 +103,7 @@ def test_visible_body_keypoints_triangulate_within_5mm(sample):
     man = discover_sequence(sample)
     fit = man.rig.fit_cameras
     det = np.stack([read_frame_detections(man, f, fit)[0] for f in man.frames])
-    arr = man.rig.arrays(fit)
-    tri = triangulate(det, arr["K"], arr["dist"], arr["R"], arr["t"], arr["size"][:, 0], TOTAL_137.group,
-                      TriangulateConfig())  # fmt: skip
+    tri = triangulate(det, man.rig.arrays(fit), TOTAL_137.group, TriangulateConfig())
     gt = np.load(sample / "gt" / "keypoints3d.npz")["body25"]
     vis = np.load(sample / "gt" / "visibility.npz")
     names = list(vis["cameras"])
