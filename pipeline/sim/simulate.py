@@ -29,43 +29,35 @@ from pathlib import Path
 import numpy as np
 from totalcapture import ASSETS_DIR, resource_path
 from totalcapture.pipeline.engine import scheduling
+from totalcapture.pipeline.io.meshes import read_point_cloud, write_mesh, write_point_cloud
 from totalcapture.pipeline.io.panoptic import openpose_path, write_calibration, write_openpose
-from totalcapture.schemas.camera import Camera
+from totalcapture.schemas.camera import Camera, CameraArrays
 from totalcapture.schemas.keypoints import COCO19_TO_BODY25, TOTAL_137
+from totalcapture.schemas.sequence import UNIT_TO_METRES
 from totalcapture.schemas.simulation import SimulationConfig
+from totalcapture.tasks.geometry.mesh import raycasting_scene, vertex_normals
 from totalcapture.tasks.models.body_model import BodyModel
-from totalcapture.tasks.models.lbs import forward, rest_shape
-from totalcapture.tasks.sim.clothing import dress, random_garments, segment_body, sparse_region
 from totalcapture.tasks.sim.clouds import fuse_point_cloud
 from totalcapture.tasks.sim.detections import simulate_detections
-from totalcapture.tasks.sim.motion import make_motion, to_world
 from totalcapture.tasks.sim.render import (
-    REGION_SKIN,
     background_image,
     cast_view,
     dome_cameras,
-    make_scene,
     mesh_roi,
     pixel_directions,
-    random_appearance,
     shade_view,
-    vertex_normals,
 )
+from totalcapture.tasks.sim.subject import SEED_CAMERAS, SEED_FRAME, build_subject, seeded_rng
 
 log = logging.getLogger(__name__)
 
-CM = 0.01
-"""Metres per centimetre (the on-disk unit)."""
+UNITS = "cm"
+"""Length unit of the simulated sequence on disk (Panoptic's), written to its sequence.yaml."""
+CM = UNIT_TO_METRES[UNITS]
+"""Metres per on-disk unit."""
 GROUNDTRUTH_MODEL = resource_path(ASSETS_DIR, "anny_groundtruth.npz")
 SEQUENCE_NAME = "sim"
 STAGES = ("render", "detect", "pointcloud", "write")
-
-# seed purposes (first entries of the SeedSequence of each generator)
-_SEED_MOTION, _SEED_CLOTHING, _SEED_APPEARANCE, _SEED_CAMERAS, _SEED_FRAME, _SEED_BACKGROUND = range(6)
-
-
-def _rng(seed: int, *purpose: int) -> np.random.Generator:
-    return np.random.default_rng(np.random.SeedSequence([seed, *purpose]))
 
 
 def load_groundtruth_model(path: str | Path = GROUNDTRUTH_MODEL) -> BodyModel:
@@ -84,56 +76,6 @@ def load_groundtruth_model(path: str | Path = GROUNDTRUTH_MODEL) -> BodyModel:
 
 
 # --------------------------------------------------------------------------------------------- file writers
-def write_ply(path: Path, points: np.ndarray, normals: np.ndarray | None = None, faces: np.ndarray | None = None):
-    """Binary little-endian PLY: float32 x y z [nx ny nz] per vertex, optional uchar-int32 triangle list."""
-    points = np.asarray(points, dtype=np.float32)
-    fields = ["x", "y", "z"]
-    cols = [points]
-    if normals is not None:
-        fields += ["nx", "ny", "nz"]
-        cols.append(np.asarray(normals, dtype=np.float32))
-    header = ["ply", "format binary_little_endian 1.0", f"element vertex {points.shape[0]}"]
-    header += [f"property float {f}" for f in fields]
-    if faces is not None:
-        header += [f"element face {faces.shape[0]}", "property list uchar int vertex_indices"]
-    header.append("end_header")
-    vert = np.ascontiguousarray(np.concatenate(cols, axis=1), dtype="<f4")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "wb") as fh:
-        fh.write(("\n".join(header) + "\n").encode("ascii"))
-        fh.write(vert.tobytes())
-        if faces is not None:
-            rec = np.zeros(faces.shape[0], dtype=[("n", "u1"), ("v", "<i4", (3,))])
-            rec["n"] = 3
-            rec["v"] = faces
-            fh.write(rec.tobytes())
-
-
-def read_ply(path: str | Path) -> dict[str, np.ndarray]:
-    """Read a PLY written by `write_ply`: points (N, 3), normals (N, 3) if present, faces (T, 3) if present."""
-    data = Path(path).read_bytes()
-    end = data.index(b"end_header\n") + len(b"end_header\n")
-    header = data[:end].decode("ascii").splitlines()
-    n_v = n_f = 0
-    props = []
-    for line in header:
-        parts = line.split()
-        if parts[:2] == ["element", "vertex"]:
-            n_v = int(parts[2])
-        elif parts[:2] == ["element", "face"]:
-            n_f = int(parts[2])
-        elif parts[:2] == ["property", "float"]:
-            props.append(parts[2])
-    vert = np.frombuffer(data, dtype="<f4", count=n_v * len(props), offset=end).reshape(n_v, len(props))
-    out = {"points": vert[:, :3].astype(np.float64)}
-    if "nx" in props:
-        out["normals"] = vert[:, 3:6].astype(np.float64)
-    if n_f:
-        rec = np.frombuffer(data, dtype=[("n", "u1"), ("v", "<i4", (3,))], count=n_f, offset=end + vert.nbytes)
-        out["faces"] = rec["v"].astype(np.int64)
-    return out
-
-
 def _write_image(path: Path, rgb: np.ndarray, config: SimulationConfig) -> None:
     import cv2
 
@@ -199,104 +141,33 @@ def write_panoptic3d(root: Path, frame: int, keypoints_world: np.ndarray, unit_s
         path.write_text(json.dumps(obj))
 
 
-# --------------------------------------------------------------------------------------------- the subject
-def build_subject(model: BodyModel, config: SimulationConfig) -> dict:
-    """Motion (world parameters), clothing, appearance and posed meshes of the whole sequence (driver side).
-
-    Returns a dict with params_world (F, P), verts_world (F, V, 3) clothed posed vertices, keypoints_world
-    (F, 137, 3), the clothing displacement (V, 3) model frame, vertex regions, verts_rest_clothed (V, 3), the
-    `Appearance`, facing (radians) and the floor offset.
-    """
-    rng_motion = _rng(config.seed, _SEED_MOTION)
-    params_model = make_motion(
-        model, config.frames, config.fps, config.motion, rng_motion, scale_identity=config.identity_scale
-    )
-    facing = float(rng_motion.uniform(-np.pi, np.pi))
-    p0 = params_model[0]
-    verts_rest, _ = rest_shape(model, _rest_params(model, p0))
-    kp_rest = forward(model, _rest_params(model, p0)).keypoints
-    if config.clothing:
-        garments = random_garments(_rng(config.seed, _SEED_CLOTHING), config.clothing_thickness_m)
-        seg = segment_body(verts_rest, kp_rest)
-        clothing = dress(verts_rest, model.faces, kp_rest, garments, config.clothing_thickness_m, seg)
-        displacement, region = clothing.displacement, clothing.region
-    else:
-        seg = segment_body(verts_rest, kp_rest)
-        displacement = np.zeros_like(verts_rest)
-        region = np.full(verts_rest.shape[0], REGION_SKIN, dtype=np.int8)
-    sparse = sparse_region(verts_rest, kp_rest, seg)
-    clothed = model.with_changes(verts_template=model.verts_template + displacement)
-
-    # model frame (y up, z forward) -> world (y down): a rotation by pi about x, then a random facing about y
-    c, s = np.cos(facing), np.sin(facing)
-    rot = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]) @ np.diag([1.0, -1.0, -1.0])
-    lowest = forward(model, p0).verts @ rot.T
-    offset = np.array([0.0, -lowest[:, 1].max(), 0.0])  # feet on the floor y = 0 at frame 0
-    params_world = to_world(model, params_model, rot, offset)
-    n_f = config.frames
-    verts_world = np.empty((n_f, clothed.num_verts_out, 3))
-    keypoints_world = np.empty((n_f, len(TOTAL_137), 3))
-    for f in range(n_f):
-        verts_world[f] = forward(clothed, params_world[f]).verts
-        keypoints_world[f] = forward(model, params_world[f]).keypoints
-    verts_rest_clothed = verts_rest + displacement
-    return {
-        "params_world": params_world,
-        "verts_world": verts_world,
-        "keypoints_world": keypoints_world,
-        "displacement": displacement,
-        "region": region,
-        "sparse_region": sparse,
-        "verts_rest_clothed": verts_rest_clothed,
-        "appearance": random_appearance(_rng(config.seed, _SEED_APPEARANCE)),
-        "facing": facing,
-        "offset": offset,
-        "model_to_world": rot,
-    }
-
-
-def _identity_mask(model: BodyModel) -> np.ndarray:
-    """(P,) 1 on the identity blocks, 0 elsewhere (rest shape of the identity, neutral expression)."""
-    m = np.zeros(model.num_params)
-    for name in ("body_identity", "face_identity"):
-        m[model.param_slices[name]] = 1.0
-    return m
-
-
-def _rest_params(model: BodyModel, params: np.ndarray) -> np.ndarray:
-    p = model.default_params()
-    mask = _identity_mask(model).astype(bool)
-    p[mask] = params[mask]
-    return p
-
-
 def make_rig(config: SimulationConfig) -> tuple[list[Camera], list[str], list[str]]:
     """The camera dome: all cameras (metres), the fitting and the evaluation camera names."""
-    cams = dome_cameras(
+    cams, is_eval = dome_cameras(
         config.views,
         config.eval_views,
         config.width,
         config.height,
-        _rng(config.seed, _SEED_CAMERAS),
+        seeded_rng(config.seed, SEED_CAMERAS),
         radius_m=config.dome_radius_m,
         focal_px=config.focal_px,
         reference_width_px=config.reference_width_px,
         max_k1=config.max_distortion_k1,
     )
     cameras, fit, ev = [], [], []
-    for i in range(cams["K"].shape[0]):
+    for i in range(cams.n_views):
         name = f"00_{i:02d}"
         cameras.append(
             Camera(
                 name=name,
-                K=cams["K"][i].tolist(),
-                distortion=tuple(float(x) for x in cams["dist"][i]),
-                R=cams["R"][i].tolist(),
-                t=tuple(float(x) for x in cams["t"][i]),
+                K=cams.K[i].tolist(),
+                distortion=tuple(float(x) for x in cams.dist[i]),
+                R=cams.R[i].tolist(),
+                t=tuple(float(x) for x in cams.t[i]),
                 resolution=(config.width, config.height),
             )
         )
-        (ev if cams["is_eval"][i] else fit).append(name)
+        (ev if is_eval[i] else fit).append(name)
     return cameras, fit, ev
 
 
@@ -321,14 +192,14 @@ def simulate_frame(out_dir: str, frame: int, verts_world: np.ndarray, keypoints_
 
     t0 = time.perf_counter()
     faces = static["faces"]
-    scene = make_scene(verts_world, faces)
+    scene = raycasting_scene(verts_world, faces)
     normals = vertex_normals(verts_world, faces)
-    rois = mesh_roi(verts_world, cam["K"], cam["dist"], cam["R"], cam["t"], w, h)
+    rois = mesh_roi(verts_world, cam)
     images, fit_hits, masks = [], [], {}
     for v in range(len(names)):
-        xy = _pixel_directions(cam["K"][v].tobytes() + cam["dist"][v].tobytes(), w, h)
-        hits = cast_view(scene, cam["K"][v], cam["dist"][v], cam["R"][v], cam["t"][v], w, h, rois[v], nthreads, xy)
-        rng_v = _rng(cfg.seed, _SEED_FRAME, frame, 1, v)
+        xy = _pixel_directions(cam.K[v].tobytes() + cam.dist[v].tobytes(), w, h)
+        hits = cast_view(scene, cam.select(v), rois[v], nthreads, xy)
+        rng_v = seeded_rng(cfg.seed, SEED_FRAME, frame, 1, v)
         gain = float(static["gains"][v])
         images.append(
             shade_view(
@@ -351,15 +222,14 @@ def simulate_frame(out_dir: str, frame: int, verts_world: np.ndarray, keypoints_
     timings["render"] += time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    det = simulate_detections(keypoints_world, scene, cam["K"], cam["dist"], cam["R"], cam["t"], w, h, cfg,
-                              _rng(cfg.seed, _SEED_FRAME, frame, 2), nthreads)  # fmt: skip
+    det = simulate_detections(keypoints_world, scene, cam, cfg, seeded_rng(cfg.seed, SEED_FRAME, frame, 2), nthreads)
     timings["detect"] += time.perf_counter() - t0
 
     t0 = time.perf_counter()
     fit = ~is_eval
     cloud = fuse_point_cloud(
-        fit_hits, cam["K"][fit], cam["dist"][fit], cam["R"][fit], cam["t"][fit], faces, normals,
-        static["sparse_region"], _rng(cfg.seed, _SEED_FRAME, frame, 3), stride=cfg.point_stride_px,
+        fit_hits, cam.select(fit), faces, normals,
+        static["sparse_region"], seeded_rng(cfg.seed, SEED_FRAME, frame, 3), stride=cfg.point_stride_px,
         voxel_size=cfg.voxel_size_m, min_views=cfg.point_min_views, sigma=cfg.point_sigma_m,
         outlier_rate=cfg.point_outlier_rate, keep_hands=cfg.point_keep_hands, keep_face=cfg.point_keep_face,
         normal_noise=cfg.normal_noise_rad,
@@ -373,8 +243,8 @@ def simulate_frame(out_dir: str, frame: int, verts_world: np.ndarray, keypoints_
         write_openpose(openpose_path(root, name, frame), [det.keypoints[v]])
     for name, mask in masks.items():
         _write_mask(root / "gt" / "masks" / name / f"{name}_{frame:08d}.png", mask)
-    write_ply(root / "ptclouds" / f"ptcloud_{frame:08d}.ply", cloud.points / CM, cloud.normals)
-    write_ply(root / "gt" / "meshes" / f"mesh_{frame:08d}.ply", verts_world, faces=faces)
+    write_point_cloud(root / "ptclouds" / f"ptcloud_{frame:08d}.ply", cloud.points / CM, cloud.normals)  # float32
+    write_mesh(root / "gt" / "meshes" / f"mesh_{frame:08d}.ply", verts_world.astype(np.float32), faces)
     write_panoptic3d(root, frame, keypoints_world)
     timings["write"] += time.perf_counter() - t0
     return {
@@ -441,12 +311,7 @@ def simulate(
     t_subject = time.perf_counter() - t0
     names = [c.name for c in cameras]
     is_eval = np.array([n in ev for n in names])
-    arrays = {
-        "K": np.stack([c.K_array for c in cameras]),
-        "dist": np.array([c.distortion for c in cameras]),
-        "R": np.stack([c.R_array for c in cameras]),
-        "t": np.stack([c.t_array for c in cameras]),
-    }
+    arrays = CameraArrays.from_cameras(cameras)
     write_calibration(out / f"calibration_{SEQUENCE_NAME}.json", cameras, CM, source="totalcapture simulate")
     n_workers = workers or os.cpu_count() or 1
     static = {
@@ -455,11 +320,11 @@ def simulate(
         "names": names,
         "is_eval": is_eval,
         "faces": np.asarray(model.faces),
-        "verts_rest": subject["verts_rest_clothed"],
-        "region": subject["region"],
-        "sparse_region": subject["sparse_region"],
-        "appearance": subject["appearance"],
-        "gains": _rng(config.seed, _SEED_CAMERAS, 1).uniform(0.93, 1.07, len(names)),
+        "verts_rest": subject.verts_rest_clothed,
+        "region": subject.region,
+        "sparse_region": subject.sparse_region,
+        "appearance": subject.appearance,
+        "gains": seeded_rng(config.seed, SEED_CAMERAS, 1).uniform(0.93, 1.07, len(names)),
         "nthreads": 1 if (n_workers > 1 or scheduler not in ("synchronous",)) else 0,
     }
     graph: dict = {"static": static}
@@ -469,7 +334,7 @@ def simulate(
     keys = []
     for f in range(config.frames):
         key = ("frame", f)
-        graph[key] = (simulate_frame, str(out), f, subject["verts_world"][f], subject["keypoints_world"][f],
+        graph[key] = (simulate_frame, str(out), f, subject.verts_world[f], subject.keypoints_world[f],
                       "static", bg_keys)  # fmt: skip
         keys.append(key)
     t0 = time.perf_counter()
@@ -479,7 +344,7 @@ def simulate(
     t0 = time.perf_counter()
     _write_groundtruth(out, model, config, subject, results, names, ev)
     seq = {
-        "units": "cm",
+        "units": UNITS,
         "fps": config.fps,
         "frames": list(range(config.frames)),
         "fit_cameras": fit,
@@ -511,7 +376,7 @@ def _write_groundtruth(out: Path, model, config, subject, results, names, ev) ->
     gt = out / "gt"
     gt.mkdir(parents=True, exist_ok=True)
     frames = np.arange(config.frames)
-    kp = subject["keypoints_world"]
+    kp = subject.keypoints_world
     arrays = {"frames": frames}
     for part, sl in TOTAL_137.slices.items():
         arrays[part] = kp[:, sl].astype(np.float64)
@@ -519,13 +384,13 @@ def _write_groundtruth(out: Path, model, config, subject, results, names, ev) ->
     np.savez_compressed(
         gt / "params.npz",
         frames=frames,
-        params=subject["params_world"],
+        params=subject.params_world,
         block_names=np.array(list(model.param_slices)),
         block_sizes=np.array([model.block_sizes[b] for b in model.param_slices]),
-        clothing_displacement=subject["displacement"],
-        vertex_region=subject["region"],
-        model_to_world=subject["model_to_world"],
-        floor_offset=subject["offset"],
+        clothing_displacement=subject.displacement,
+        vertex_region=subject.region,
+        model_to_world=subject.model_to_world,
+        floor_offset=subject.offset,
     )
     results = sorted(results, key=lambda r: r["frame"])
     np.savez_compressed(
@@ -584,12 +449,15 @@ def write_preview(seq_dir: str | Path, out_png: str | Path, frame: int | None = 
         cv2.putText(img, f"{name} ({role}) frame {frame}", (8, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 2)
         tiles.append(img)
     # the point cloud, splatted into the first camera, coloured by normal
-    cloud = read_ply(Path(seq_dir) / "ptclouds" / f"ptcloud_{frame:08d}.ply")
+    try:
+        cloud_points, cloud_normals = read_point_cloud(Path(seq_dir) / "ptclouds" / f"ptcloud_{frame:08d}.ply")
+    except ValueError:  # the simulator writes an empty cloud where no fitting view saw enough of the body
+        cloud_points = cloud_normals = np.zeros((0, 3))
     cam = {c.name: c for c in read_calibration(man.calibration_file, man.unit_scale)}[pick[0]]
     from totalcapture.tasks.geometry.camera import project_points
 
     h, w = tiles[0].shape[:2]
-    pts = cloud["points"] * man.unit_scale
+    pts = cloud_points * man.unit_scale
     proj = project_points(
         pts, cam.K_array[None], np.asarray(cam.distortion)[None], cam.R_array[None], cam.t_array[None]
     )
@@ -597,7 +465,7 @@ def write_preview(seq_dir: str | Path, out_png: str | Path, frame: int | None = 
     order = np.argsort(-depth)
     ok = order[np.all(np.isfinite(uv[order]), axis=1)]
     sheet = np.full((h, w, 3), 30, dtype=np.uint8)
-    col = ((cloud["normals"][ok] * 0.5 + 0.5) * 255).astype(np.uint8)
+    col = ((cloud_normals[ok] * 0.5 + 0.5) * 255).astype(np.uint8)
     u = np.clip(uv[ok, 0].round().astype(int), 0, w - 1)
     vv = np.clip(uv[ok, 1].round().astype(int), 0, h - 1)
     for du in (0, 1):
@@ -648,10 +516,8 @@ def simulate_main(args) -> int:
 
 __all__ = [
     "load_groundtruth_model",
-    "read_ply",
     "simulate",
     "simulate_main",
-    "write_ply",
     "write_panoptic3d",
     "write_preview",
 ]

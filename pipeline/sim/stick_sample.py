@@ -9,11 +9,13 @@ import numpy as np
 from totalcapture.pipeline.io.panoptic import openpose_path, write_calibration, write_openpose
 from totalcapture.schemas.camera import Camera
 from totalcapture.schemas.keypoints import TOTAL_137
+from totalcapture.schemas.sequence import UNIT_TO_METRES
 from totalcapture.tasks.geometry.camera import project_points
 from totalcapture.tasks.sim.render import dome_cameras
 from totalcapture.tasks.sim.stick_figure import animate_figure, noisy_detections
 
-CM = 0.01
+UNITS = "cm"
+"""Length unit of the sample on disk."""
 
 
 def write_sample(
@@ -29,23 +31,25 @@ def write_sample(
     if stamp.exists() and json.loads(stamp.read_text()) == options:
         return out
     out.mkdir(parents=True, exist_ok=True)
-    cams = dome_cameras(n_views, 0, width, height, np.random.default_rng(seed + 1))
+    cams, _ = dome_cameras(n_views, 0, width, height, np.random.default_rng(seed + 1))
     names = [f"00_{i:02d}" for i in range(n_views)]
     cameras = [
-        Camera(name=n, K=cams["K"][i].tolist(), distortion=tuple(cams["dist"][i]), R=cams["R"][i].tolist(),
-               t=tuple(cams["t"][i]), resolution=(width, height))
+        Camera(name=n, K=cams.K[i].tolist(), distortion=tuple(cams.dist[i]), R=cams.R[i].tolist(),
+               t=tuple(cams.t[i]), resolution=(width, height))
         for i, n in enumerate(names)
     ]  # fmt: skip
-    write_calibration(out / "calibration_sample.json", cameras, CM, source="totalcapture built-in sample")
+    write_calibration(
+        out / "calibration_sample.json", cameras, UNIT_TO_METRES[UNITS], source="totalcapture built-in sample"
+    )
     kp = animate_figure(n_frames, seed=seed)  # (frame, 137, 3) metres
     rng = np.random.default_rng(seed + 7)
     sigma = 1.5 * width / 1920.0
     for f in range(n_frames):
-        uv = project_points(kp[f], cams["K"], cams["dist"], cams["R"], cams["t"]).uv  # (view, 137, 2)
+        uv = project_points(kp[f], cams.K, cams.dist, cams.R, cams.t).uv  # (view, 137, 2)
         det = noisy_detections(uv, width, height, rng, sigma, outlier_rate=0.05)
         for v, n in enumerate(names):
             write_openpose(openpose_path(out, n, f), [det[v]])
-    (out / "sequence.yaml").write_text("units: cm\nfps: 30\n")
+    (out / "sequence.yaml").write_text(f"units: {UNITS}\nfps: 30\n")
     gt = out / "gt"
     gt.mkdir(exist_ok=True)
     arrays = {"frames": np.arange(n_frames)}

@@ -6,13 +6,14 @@ import functools
 import logging
 
 import numpy as np
-from totalcapture.pipeline.engine.errors import FrameError
+from totalcapture.pipeline.engine.errors import FrameError, InputError
 from totalcapture.pipeline.engine.graph import RunContext
 from totalcapture.pipeline.engine.store import Instance
 from totalcapture.schemas.config import (
     FitIcpConfig,
     FitKeypointsConfig,
     FitTorsoConfig,
+    ModelPartsConfig,
 )
 from totalcapture.schemas.keypoints import TOTAL_137
 
@@ -21,27 +22,20 @@ log = logging.getLogger(__name__)
 
 # ------------------------------------------------------------------------------------------------ fitting
 @functools.lru_cache(maxsize=8)
-def fit_model(name: str, max_icp_vertices: int):
-    """The model to fit, prepared once per process (`tasks.fitting.FitModel`)."""
+def fit_model(name: str, max_icp_vertices: int, parts: ModelPartsConfig | None = None):
+    """The model to fit (a bundled name, or "custom" with its `parts`), prepared once per process
+    (`tasks.fitting.FitModel`)."""
+    from totalcapture.pipeline.io.model_files import ModelFileError
     from totalcapture.pipeline.io.models import get_model
     from totalcapture.tasks.capture.fitting import FitModel
 
-    model, fm = get_model(name)
+    try:
+        model, fm = get_model(name, parts)
+    except ModelFileError as exc:
+        raise InputError(str(exc)) from exc
     icp_mask = fm.icp_mask if fm is not None else None
     seam = fm.seam_map() if fm is not None else None
     return FitModel.build(model, TOTAL_137.names, TOTAL_137.group, icp_mask, seam, max_icp_vertices)
-
-
-def _weights(config):
-    from totalcapture.tasks.capture.fitting import Weights
-
-    return Weights(**config.weights.model_dump())
-
-
-def _settings(config):
-    from totalcapture.tasks.capture.solver import LMSettings
-
-    return LMSettings(max_iterations=config.max_iterations, ftol=config.ftol)
 
 
 def _fit_outputs(results) -> dict[str, np.ndarray]:
@@ -66,14 +60,13 @@ def fit_torso_frame(keypoints3d: np.ndarray, config: FitTorsoConfig) -> dict[str
     keypoints3d: (person, keypoint, xyzc) metres. Outputs per person: params (param,) float64, vertices
     (vertex, xyz), keypoints (keypoint, xyz) in TOTAL_137 order, costs (term,), iterations, icp_matches.
     """
-    from totalcapture.tasks.capture.fitting import FitError, fit_frame
+    from totalcapture.tasks.capture.fitting import FitError, FitPhase, fit_frame
 
-    fm = fit_model(config.model, 1)
+    fm = fit_model(config.model, 1, config.parts)
     _check_targets(keypoints3d)
+    phase = FitPhase.torso(config)
     try:
-        res = [fit_frame(fm, kp, TOTAL_137.names, None, _weights(config), _settings(config),
-                         free_blocks=("translation", "global_rotation"), torso_only=True, irls_rounds=1)
-               for kp in keypoints3d]  # fmt: skip
+        res = [fit_frame(fm, kp, TOTAL_137.names, None, phase) for kp in keypoints3d]
     except FitError as exc:
         raise FrameError(str(exc)) from exc
     return _fit_outputs(res)
@@ -81,11 +74,11 @@ def fit_torso_frame(keypoints3d: np.ndarray, config: FitTorsoConfig) -> dict[str
 
 def fit_keypoints_frame(keypoints3d: np.ndarray, params: np.ndarray, config: FitKeypointsConfig):
     """Phase 2: all keypoints, all parameters, weak priors, from the torso fit (`params` (person, param))."""
-    from totalcapture.tasks.capture.fitting import fit_frame
+    from totalcapture.tasks.capture.fitting import FitPhase, fit_frame
 
-    fm = fit_model(config.model, 1)
-    res = [fit_frame(fm, kp, TOTAL_137.names, x0, _weights(config), _settings(config), irls_rounds=config.robust_rounds)
-           for kp, x0 in zip(keypoints3d, params)]  # fmt: skip
+    fm = fit_model(config.model, 1, config.parts)
+    phase = FitPhase.keypoints(config)
+    res = [fit_frame(fm, kp, TOTAL_137.names, x0, phase) for kp, x0 in zip(keypoints3d, params)]
     return _fit_outputs(res)
 
 
@@ -96,9 +89,10 @@ def fit_icp_frame(keypoints3d: np.ndarray, params: np.ndarray, points: np.ndarra
     points, normals: (point, xyz) metres padded with NaN; count () valid points. Without a usable cloud (count below
     `min_matches`) the frame is fitted without the ICP term (icp_matches = 0 records it).
     """
-    from totalcapture.tasks.capture.fitting import fit_frame
+    from totalcapture.tasks.capture.fitting import FitPhase, fit_frame
 
-    fm = fit_model(config.model, config.max_vertices)
+    fm = fit_model(config.model, config.max_vertices, config.parts)
+    phase = FitPhase.icp(config)
     n = int(count)
     cloud = (points[:n].astype(np.float64), normals[:n].astype(np.float64)) if n >= config.min_matches else None
     if cloud is None and n > 0:
@@ -107,14 +101,12 @@ def fit_icp_frame(keypoints3d: np.ndarray, params: np.ndarray, points: np.ndarra
         )
     res = []
     for kp, x0 in zip(keypoints3d, params):
-        r = fit_frame(fm, kp, TOTAL_137.names, x0, _weights(config), _settings(config), irls_rounds=1, cloud=cloud,
-                      icp_max_distance=config.max_distance, icp_max_normal_angle_deg=config.max_normal_angle_deg)  # fmt: skip
-        res.append(r)
+        res.append(fit_frame(fm, kp, TOTAL_137.names, x0, phase, cloud=cloud))
     return _fit_outputs(res)
 
 
 def _fit_sizes(ctx: RunContext, config) -> dict[str, int]:
-    fm = fit_model(config.model, 1)
+    fm = fit_model(config.model, 1, config.parts)
     return {"param": fm.model.num_params, "vertex": fm.model.num_verts_out, "keypoint": len(TOTAL_137), "term": 4}
 
 

@@ -6,14 +6,15 @@ import numpy as np
 import open3d as o3d
 from totalcapture.schemas.keypoints import TOTAL_137
 from totalcapture.schemas.simulation import SimulationConfig
+from totalcapture.tasks.geometry.mesh import raycasting_scene
 from totalcapture.tasks.sim.detections import occlusion, simulate_detections
-from totalcapture.tasks.sim.render import dome_cameras, make_scene
+from totalcapture.tasks.sim.render import dome_cameras
 
 W, H = 960, 540
 
 
 def _cams(n=8, seed=0):
-    return dome_cameras(n, 0, W, H, np.random.default_rng(seed))
+    return dome_cameras(n, 0, W, H, np.random.default_rng(seed))[0]
 
 
 def _keypoints(rng):
@@ -23,16 +24,14 @@ def _keypoints(rng):
 
 def _far_scene():
     m = o3d.geometry.TriangleMesh.create_box(0.1, 0.1, 0.1)  # far away: occludes nothing
-    return make_scene(np.asarray(m.vertices) + [20.0, 0.0, 20.0], np.asarray(m.triangles))
+    return raycasting_scene(np.asarray(m.vertices) + [20.0, 0.0, 20.0], np.asarray(m.triangles))
 
 
 def _run(config, seed=0, scene=None, kp=None, n=8):
     cams = _cams(n)
     kp = _keypoints(np.random.default_rng(1)) if kp is None else kp
     scene = _far_scene() if scene is None else scene
-    det = simulate_detections(
-        kp, scene, cams["K"], cams["dist"], cams["R"], cams["t"], W, H, config, np.random.default_rng(seed)
-    )
+    det = simulate_detections(kp, scene, cams, config, np.random.default_rng(seed))
     return det, cams
 
 
@@ -91,10 +90,10 @@ def test_same_rng_same_detections():
 
 def test_keypoint_behind_torso_is_not_confidently_visible():
     cams = _cams(8)
-    centres = -np.einsum("vba,vb->va", cams["R"], cams["t"])
+    centres = cams.centres_world
     torso = o3d.geometry.TriangleMesh.create_sphere(radius=0.2, resolution=30)
     tv, tf = np.asarray(torso.vertices) + [0.0, -1.0, 0.0], np.asarray(torso.triangles)
-    scene = make_scene(tv, tf)
+    scene = raycasting_scene(tv, tf)
     kp = np.tile([0.0, -1.0, 0.0], (len(TOTAL_137), 1)).astype(float)
     # keypoint 4 (RWrist) 0.3 m behind the torso centre as seen from view 0; keypoint 7 (LWrist) in front of it
     d0 = (np.array([0.0, -1.0, 0.0]) - centres[0]) / np.linalg.norm(np.array([0.0, -1.0, 0.0]) - centres[0])
@@ -103,8 +102,7 @@ def test_keypoint_behind_torso_is_not_confidently_visible():
     occl = occlusion(scene, kp, centres, margin_m=0.015)
     assert occl[0, 4] and not occl[0, 7]
     for seed in range(20):
-        det = simulate_detections(kp, scene, cams["K"], cams["dist"], cams["R"], cams["t"], W, H,
-                                  SimulationConfig(), np.random.default_rng(seed))  # fmt: skip
+        det = simulate_detections(kp, scene, cams, SimulationConfig(), np.random.default_rng(seed))  # fmt: skip
         assert det.occluded[0, 4] and not det.visible[0, 4]
         assert det.keypoints[0, 4, 2] <= 0.3
         assert det.visible[0, 7]
