@@ -345,9 +345,9 @@ def export_stage(work: str, stage: str, out: str | Path | None = None, key: str 
     written["keypoints"] = path
     if "vertices" in inst.array_names() and mesh_format is not None:
         from totalcapture.pipeline.io.meshes import write_mesh
-        from totalcapture.pipeline.io.models import get_model
+        from totalcapture.pipeline.io.models import model_of_config
 
-        model, _ = get_model(inst.attrs["config"]["model"])
+        model, _ = model_of_config(inst.attrs["config"])
         mesh_dir = out / "meshes"
         mesh_dir.mkdir(exist_ok=True)
         for i, f in zip(idx, frames):
