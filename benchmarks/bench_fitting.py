@@ -1,30 +1,49 @@
-"""Fitting speed (issue 5, Speed): per-frame median time of each fit stage on one core, against
-`scipy.optimize.least_squares` with its finite-difference Jacobian, peak memory, and 1 vs 2 workers.
+"""Fitting speed (issues 5 and 8): per-frame stage times on one core, our LM against
+`scipy.optimize.least_squares` with our analytic Jacobian and with finite differences, peak memory per worker
+process, and the whole pipeline on 1 vs 2 workers.
 
 Run: `OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1 .venv/bin/python benchmarks/bench_fitting.py`
 (`--sample SEQ` to use an existing sequence; default `demo_work/sample` if present, else a short simulated one;
-`--baseline-frames N` frames for the scipy baseline; `--no-workers` skips the 1-vs-2 worker runs).
-Writes `benchmarks/results/fitting.json`.
+`--baseline-frames N` frames for the solver comparison; `--no-workers` skips the 1-vs-2 worker runs).
+Writes `benchmarks/results/fitting.json`; `benchmarks/readme_table.py` renders the README's speed table from it.
 
 What is measured:
 
-- ``stage_ms``: the stage functions of `pipeline.stages` (`fit_torso_frame`, `fit_keypoints_frame`,
-  `fit_icp_frame` twice, each from the previous one's parameters) called directly on the triangulated keypoints
-  and prepared clouds read back from the store (`run_pipeline(..., until=...)` for triangulate and pointcloud), per frame, median;
-  the fitted models are prepared beforehand (`fit_model` is cached per process, as in a worker).
-- ``baseline``: on the first `--baseline-frames` frames, every phase solved again with
-  `scipy.optimize.least_squares(method="trf", jac="2-point")` in place of our LM (through `fit_frame(solve=...)`):
-  same start, same residual function (our residual-only evaluation), same robust rounds and ICP correspondences,
-  same `ftol` and the same iteration cap (``max_nfev`` = max_iterations + 1: trf evaluates once per iteration,
-  finite differences not counted). Reported
-  per phase: both times, the ratio, both final costs (sum of squared residuals of the phase, all terms) and
-  residual evaluations (scipy's include its finite differences). The torso phase is a 6-parameter rigid fit on
-  both sides (its residual is ours), so there the ratio is about 1: the fixed cost is the final model evaluation.
-- ``memory``: peak resident set of this process after the stage runs (one worker holds the same models and data;
-  with a simulated sample it includes the simulation's renderer, so pass `--sample` for a clean figure),
-  and the tracemalloc peak of one frame of each stage (allocations during the call).
+- ``stage_ms``: the four phases through the pipeline's stage functions (`fit_torso_frame`, `fit_keypoints_frame`,
+  `fit_icp_frame` twice, each from the previous one's parameters) on the triangulated keypoints and prepared
+  clouds read back from the store, per frame, median; the fitted models are prepared beforehand (`fit_model` is
+  cached per process, as in a worker).
+- ``solvers``: on the first `--baseline-frames` frames, every phase solved by four solvers through
+  `fit_frame(solve=...)`, each phase from the same start (our production fit's previous phase), so every solver
+  gets the same problem (same start, robust weights of the first round, ICP correspondences):
+
+  - ``ours``: our LM on the normal equations assembled term by term (`fast=True`, what the pipeline runs);
+  - ``ours_dense``: our LM on the dense residual/Jacobian function (`fast=False`);
+  - ``scipy_jac``: `least_squares(method="trf", jac=<our analytic Jacobian>)` on that same dense function: the
+    solver-vs-solver comparison (same residuals, same Jacobian, same start);
+  - ``scipy_fd``: `least_squares(method="trf", jac="2-point")` on our residual-only evaluation (the cheapest we
+    have; the Jacobian by finite differences).
+
+  Stopping semantics are matched as far as the two solvers allow: the same ``ftol`` (relative cost decrease; trf
+  also asks for a gain ratio > 0.25), ``xtol`` (step against ``||x||``, the same formula), ``gtol`` (max-norm of
+  the gradient; trf's without bounds is the same), and the same iteration cap: ``max_nfev`` = max_iterations + 1,
+  since trf evaluates the residuals once per iteration (accepted or not) plus once at the start, as ours does
+  (finite differences and Jacobian calls are not counted by either). scipy's options are its defaults otherwise
+  (``x_scale=1``, exact trust-region solves): in a trial on frame 0 of the demo sample, ``x_scale="jac"`` (the
+  Marquardt scaling ``D = diag(J^T J)`` ours uses) and ``method="lm"`` (MINPACK) were both slower than this,
+  so this is the strongest of the three. Reported per solver and phase: the whole `fit_frame` time,
+  the time inside the solver, final cost (sum of squared residuals of the phase, all terms), iterations,
+  residual-only evaluations and evaluations with the Jacobian (the finite-difference ones counted as residual
+  evaluations). Ratios are scipy's time over ours, measured in the same process: against ``ours`` (what the
+  pipeline runs) and, for ``scipy_jac``, against ``ours_dense`` too (the same function on both sides, so the
+  solvers alone). The torso phase is a 6-parameter rigid fit, so the fixed costs (closed-form start, final
+  model evaluation) dominate there.
+- ``memory``: the peak RSS of each dask worker process during the two pipeline runs (VmHWM, sampled; see
+  `benchmarks/_memory.py` for why not ``ru_maxrss``), and, separately, of this benchmark process (it holds the
+  models, all frames' inputs and the scipy runs, and hosts the LocalCluster's scheduler and nannies), plus the
+  tracemalloc peak of one frame of each stage (Python allocations during the call).
 - ``workers``: wall time of `run_pipeline` on the sample with `scheduler="local"` (processes), 1 worker vs 2, each
-  on a fresh work directory, all stages from ingest to fit_icp_2.
+  on a fresh work directory, all stages from ingest to fit_icp_2 (cluster start-up included).
 """
 
 from __future__ import annotations
@@ -37,7 +56,6 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 import argparse  # noqa: E402
 import json  # noqa: E402
 import platform  # noqa: E402
-import resource  # noqa: E402
 import shutil  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
@@ -45,12 +63,74 @@ import tracemalloc  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
+from _memory import WorkerPeaks, self_peak_mb  # noqa: E402
 from scipy.optimize import least_squares  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "fitting.json"
-TARGETS = {"torso_plus_keypoints_ms": 150.0, "icp_ms": 500.0, "baseline_ratio": 20.0, "workers_speedup": 1.7}
-STAGES = ("fit_torso", "fit_keypoints", "fit_icp_1", "fit_icp_2")
+PHASES = ("fit_torso", "fit_keypoints", "fit_icp_1", "fit_icp_2")
+SOLVERS = ("ours", "ours_dense", "scipy_jac", "scipy_fd")
+TARGETS = {
+    "torso_plus_keypoints_ms": 150.0,
+    "icp_ms": 500.0,
+    "baseline_ratio": 20.0,
+    "baseline_cost_tolerance": 1e-3,
+    "workers_speedup": 1.7,
+}
+"""Issue 5: torso + keypoints <= 150 ms, each ICP pass <= 500 ms per frame, >= 20x faster than the scipy baseline
+at equal or lower final cost (ours at most `baseline_cost_tolerance` relatively above scipy's in every phase),
+2 workers >= 1.7x 1 worker. Issue 8 makes the analytic-Jacobian run the solver baseline; the ratio target is
+checked against both scipy rows."""
+
+
+# ==================================================================================================================
+# ADAPTER: every call this benchmark makes into `tasks.capture.fitting` and `pipeline.stages.fit` is in this one
+# function (the fit API is being refactored: update here only).
+# ==================================================================================================================
+def fit_phase(cfg, phase: int, frame: tuple, x0: np.ndarray | None, *, solve=None, fast: bool = True,
+              stage: bool = False) -> tuple[np.ndarray, float]:  # fmt: skip
+    """One fit phase of one frame, with the arguments the pipeline's stage function uses.
+
+    Args:
+        cfg: the `PipelineConfig`.
+        phase: index into PHASES (0 fit_torso, 1 fit_keypoints, 2 and 3 fit_icp).
+        frame: (keypoints3d (person, K, 4), points (N, 3), normals (N, 3), count ()) as the store holds them.
+        x0: (P,) start (the previous phase's parameters); None for the torso phase (closed-form start).
+        solve: replaces our `levenberg_marquardt` (`fit_frame`'s hook); None = ours.
+        fast: False = the dense residual/Jacobian path of `fit_frame`.
+        stage: True = through the pipeline stage function (what a worker runs); `solve`, `fast` unused.
+    Returns (params (P,) of the first person, final cost: sum of squared residuals of all terms).
+    """
+    from totalcapture.pipeline.stages import fit as F
+    from totalcapture.schemas.keypoints import TOTAL_137
+    from totalcapture.tasks.capture.fitting import fit_frame
+
+    kp, pts, nrm, cnt = frame
+    conf = (cfg.fit_torso, cfg.fit_keypoints, cfg.fit_icp, cfg.fit_icp)[phase]
+    if stage:
+        if phase == 0:
+            out = F.fit_torso_frame(kp, conf)
+        elif phase == 1:
+            out = F.fit_keypoints_frame(kp, x0[None], conf)
+        else:
+            out = F.fit_icp_frame(kp, x0[None], pts, nrm, cnt, conf)
+        return out["params"][0], float(out["costs"][0].astype(np.float64).sum())
+    if phase == 0:
+        fm = F.fit_model(conf.model, 1)
+        kw = dict(free_blocks=("translation", "global_rotation"), torso_only=True, irls_rounds=1)
+    elif phase == 1:
+        fm, kw = F.fit_model(conf.model, 1), dict(irls_rounds=conf.robust_rounds)
+    else:
+        n = int(cnt)
+        cloud = (pts[:n].astype(np.float64), nrm[:n].astype(np.float64)) if n >= conf.min_matches else None
+        fm = F.fit_model(conf.model, conf.max_vertices)
+        kw = dict(irls_rounds=1, cloud=cloud, icp_max_distance=conf.max_distance,
+                  icp_max_normal_angle_deg=conf.max_normal_angle_deg)  # fmt: skip
+    res = fit_frame(fm, kp[0], TOTAL_137.names, x0, F._weights(conf), F._settings(conf), fast=fast, solve=solve, **kw)
+    return res.params, float(res.costs.sum())
+
+
+# ==================================================================================================================
 
 
 def _sample(path: str | None, frames: int, tmp: Path) -> Path:
@@ -78,104 +158,171 @@ def _inputs(seq: Path, work: Path):
     return (tri.read_all("keypoints3d"), pc.read_all("points"), pc.read_all("normals"), pc.read_all("count"))
 
 
-def _run_stages(cfg, kp, pts, nrm, cnt):
-    """The four fit stages of one frame; returns their outputs and times (s)."""
-    from totalcapture.pipeline import stages as S
-
-    outs, times = [], []
-    t = time.perf_counter()
-    outs.append(S.fit_torso_frame(kp, cfg.fit_torso))
-    times.append(time.perf_counter() - t)
-    t = time.perf_counter()
-    outs.append(S.fit_keypoints_frame(kp, outs[-1]["params"], cfg.fit_keypoints))
-    times.append(time.perf_counter() - t)
-    for _ in range(2):
+def _run_stages(cfg, frame) -> list[float]:
+    """The four stage functions on one frame, each from the previous one's parameters; their times (s)."""
+    times, x = [], None
+    for phase in range(len(PHASES)):
         t = time.perf_counter()
-        outs.append(S.fit_icp_frame(kp, outs[-1]["params"], pts, nrm, cnt, cfg.fit_icp))
+        x, _ = fit_phase(cfg, phase, frame, x, stage=True)
         times.append(time.perf_counter() - t)
-    return outs, times
+    return times
 
 
-class _Solver:
-    """A `fit_frame(solve=...)` hook: our LM or scipy's least_squares (2-point Jacobian), timing every solve."""
+class _Result:
+    """What `fit_frame` reads from a solver's result."""
 
-    def __init__(self, kind: str):
-        self.kind, self.seconds, self.nfev = kind, 0.0, 0
-
-    def __call__(self, fn, x0, settings, free):
-        from totalcapture.tasks.capture.solver import levenberg_marquardt
-
-        t = time.perf_counter()
-        if self.kind == "ours":
-            res = levenberg_marquardt(fn, x0, settings, free)
-            self.nfev += res.evaluations
-        else:
-            free = np.ones(x0.size, bool) if free is None else free
-
-            def residuals(z):
-                self.nfev += 1
-                x = x0.copy()
-                x[free] = z
-                try:
-                    return fn(x, False)[0]
-                except (ValueError, FloatingPointError):  # outside the domain (a bone scale <= 0)
-                    return np.full(size, 1e6)
-
-            size = residuals(x0[free]).size
-            sol = least_squares(residuals, x0[free], jac="2-point", method="trf", ftol=settings.ftol, xtol=1e-8,
-                                gtol=1e-10, max_nfev=settings.max_iterations + 1)  # fmt: skip
-            x = x0.copy()
-            x[free] = sol.x
-            res = _Res(x, sol.nfev)
-        self.seconds += time.perf_counter() - t
-        return res
-
-
-class _Res:
-    def __init__(self, x, iterations):
+    def __init__(self, x: np.ndarray, iterations: int):
         self.x, self.iterations = x, iterations
 
 
-def _phases(cfg, kp, pts, nrm, cnt, kind: str):
-    """The four phases through `fit_frame` with the given solver: per phase (seconds, final cost, evaluations)."""
-    from totalcapture.pipeline import stages as S
-    from totalcapture.schemas.keypoints import TOTAL_137
-    from totalcapture.tasks.capture.fitting import fit_frame
+class Solver:
+    """A `fit_frame(solve=...)` hook (see the module docstring for the kinds): times the solves and counts
+    iterations, residual-only evaluations (`nfev`) and evaluations with the Jacobian (`njev`)."""
 
-    names = TOTAL_137.names
-    n = int(cnt)
-    cloud = (pts[:n].astype(np.float64), nrm[:n].astype(np.float64))
-    kp = kp[0]
-    rows = []
-    calls = [
-        (S.fit_model(cfg.fit_torso.model, 1), cfg.fit_torso, dict(free_blocks=("translation", "global_rotation"),
-                                                                  torso_only=True, irls_rounds=1)),
-        (S.fit_model(cfg.fit_keypoints.model, 1), cfg.fit_keypoints, dict(irls_rounds=cfg.fit_keypoints.robust_rounds)),
-    ] + [
-        (S.fit_model(cfg.fit_icp.model, cfg.fit_icp.max_vertices), cfg.fit_icp,
-         dict(irls_rounds=1, cloud=cloud, icp_max_distance=cfg.fit_icp.max_distance,
-              icp_max_normal_angle_deg=cfg.fit_icp.max_normal_angle_deg))
-    ] * 2  # fmt: skip
-    x = None
-    for fm, c, kw in calls:
-        solver = _Solver(kind)
+    def __init__(self, kind: str):
+        if kind not in SOLVERS:
+            raise ValueError(f"solver kind {kind!r}: expected one of {SOLVERS}")
+        self.kind = kind
+        self.seconds = 0.0
+        self.iterations = self.nfev = self.njev = 0
+
+    def __call__(self, fn, x0: np.ndarray, settings, free: np.ndarray | None):
+        from totalcapture.tasks.capture.solver import levenberg_marquardt
+
+        def counted(x, want_jac):
+            if want_jac:
+                self.njev += 1
+            else:
+                self.nfev += 1
+            return fn(x, want_jac)
+
         t = time.perf_counter()
-        res = fit_frame(fm, kp, names, x, S._weights(c), S._settings(c), solve=solver, **kw)
-        total = time.perf_counter() - t
-        rows.append({"seconds": total, "solver_seconds": solver.seconds, "cost": float(res.costs.sum()),
-                     "evaluations": solver.nfev})  # fmt: skip
-        x = res.params
+        if self.kind.startswith("ours"):
+            res = levenberg_marquardt(counted, x0, settings, free)
+            self.iterations += res.iterations
+        else:
+            res = self._scipy(counted, x0, settings, free)
+        self.seconds += time.perf_counter() - t
+        return res
+
+    def _scipy(self, fn, x0, settings, free):
+        free = np.ones(x0.size, bool) if free is None else np.asarray(free, bool)
+
+        def expand(z):
+            x = x0.copy()
+            x[free] = z
+            return x
+
+        size = []
+
+        def residuals(z):
+            try:
+                r = fn(expand(z), False)[0]
+            except (ValueError, FloatingPointError):  # outside the domain (a bone scale <= 0), as ours treats it
+                return np.full(size[0], 1e6)  # the first evaluation, at the (valid) start, set the size
+            size[:] = [r.size]
+            return r
+
+        def jacobian(z):
+            return fn(expand(z), True)[1][:, free]
+
+        jac = jacobian if self.kind == "scipy_jac" else "2-point"
+        sol = least_squares(residuals, x0[free], jac=jac, method="trf", ftol=settings.ftol,
+                            xtol=settings.xtol, gtol=settings.gtol, max_nfev=settings.max_iterations + 1)  # fmt: skip
+        self.iterations += int(sol.nfev) - 1  # trf: one residual evaluation per iteration after the first
+        return _Result(expand(sol.x), int(sol.nfev) - 1)
+
+    def record(self, seconds: float, cost: float) -> dict:
+        return {"seconds": seconds, "solver_seconds": self.seconds, "cost": cost, "iterations": self.iterations,
+                "nfev": self.nfev, "njev": self.njev}  # fmt: skip
+
+
+def _compare(cfg, frame) -> dict[str, list[dict]]:
+    """Per solver kind, per phase: the record of `Solver.record`; every phase starts where our production fit's
+    previous phase ended."""
+    starts, rows = [], {k: [] for k in SOLVERS}
+    x = None
+    for phase in range(len(PHASES)):
+        starts.append(x)
+        solver = Solver("ours")
+        t = time.perf_counter()
+        x, cost = fit_phase(cfg, phase, frame, x, solve=solver, fast=True)
+        rows["ours"].append(solver.record(time.perf_counter() - t, cost))
+    for kind in SOLVERS[1:]:
+        for phase in range(len(PHASES)):
+            solver = Solver(kind)
+            t = time.perf_counter()
+            _, cost = fit_phase(cfg, phase, frame, starts[phase], solve=solver, fast=kind == "scipy_fd")
+            rows[kind].append(solver.record(time.perf_counter() - t, cost))
     return rows
 
 
-def _workers(seq: Path, tmp: Path, workers: int) -> float:
+def _summarise_solvers(frames: list[dict]) -> dict:
+    """Totals over frames and phases, ratios, and the cost condition of the ratio target."""
+    tot = {k: sum(r["seconds"] for f in frames for r in f["rows"][k]) for k in SOLVERS}
+    sol = {k: sum(r["solver_seconds"] for f in frames for r in f["rows"][k]) for k in SOLVERS}
+    out = {"frames": len(frames), "total_seconds": tot, "solver_seconds": sol}
+    for ref in ("scipy_jac", "scipy_fd"):
+        per_phase = [r["seconds"] / o["seconds"] for f in frames for o, r in zip(f["rows"]["ours"], f["rows"][ref])]
+        excess = [
+            (o["cost"] - r["cost"]) / r["cost"] for f in frames for o, r in zip(f["rows"]["ours"], f["rows"][ref])
+        ]
+        out[ref] = {
+            "ratio_all_phases": tot[ref] / tot["ours"],
+            "ratio_per_phase_median": float(np.median(per_phase)),
+            "ratio_per_phase_min": float(np.min(per_phase)),
+            "ratio_without_torso": sum(r["seconds"] for f in frames for r in f["rows"][ref][1:])
+            / sum(r["seconds"] for f in frames for r in f["rows"]["ours"][1:]),
+            "ours_cost_excess_max": float(np.max(excess)),
+            "ours_cost_excess_per_phase": excess,
+        }
+    out["scipy_jac"]["ratio_all_phases_vs_ours_dense"] = tot["scipy_jac"] / tot["ours_dense"]
+    out["scipy_jac"]["solver_ratio_vs_ours_dense"] = sol["scipy_jac"] / sol["ours_dense"]
+    return out
+
+
+def _workers(seq: Path, tmp: Path, workers: int) -> tuple[float, dict]:
     from totalcapture.pipeline.engine.runner import run_pipeline
 
     work = tmp / f"work_w{workers}"
     shutil.rmtree(work, ignore_errors=True)
-    t = time.perf_counter()
-    run_pipeline(seq, str(work), scheduler="local", workers=workers, progress=False)
-    return time.perf_counter() - t
+    with WorkerPeaks() as peaks:
+        t = time.perf_counter()
+        run_pipeline(seq, str(work), scheduler="local", workers=workers, progress=False)
+        seconds = time.perf_counter() - t
+    return seconds, peaks.summary()
+
+
+def _print(report: dict) -> None:
+    print(f"{'stage':<15}{'ours ms (median)':>18}{'traced MB':>11}")
+    for s in PHASES:
+        print(f"{s:<15}{report['stage_ms'][s]:>18.1f}{report['memory']['tracemalloc_peak_mb'][s]:>11.1f}")
+    print(f"fit_torso + fit_keypoints: {report['torso_plus_keypoints_ms']:.1f} ms (target <= 150)")
+    print(f"\n{'frame':<6}{'stage':<15}" + "".join(f"{k + ' ms':>15}" for k in SOLVERS)
+          + "".join(f"{k + ' cost':>17}" for k in SOLVERS) + "   iterations / nfev / njev")  # fmt: skip
+    for f in report["solvers"]["per_frame"]:
+        for p, s in enumerate(PHASES):
+            rows = [f["rows"][k][p] for k in SOLVERS]
+            its = "  ".join(f"{r['iterations']}/{r['nfev']}/{r['njev']}" for r in rows)
+            print(f"{f['frame']:<6}{s:<15}" + "".join(f"{1000 * r['seconds']:>15.1f}" for r in rows)
+                  + "".join(f"{r['cost']:>17.4f}" for r in rows) + "   " + its)  # fmt: skip
+    sm = report["solvers"]["summary"]
+    for ref in ("scipy_jac", "scipy_fd"):
+        print(f"{ref}: all phases {sm[ref]['ratio_all_phases']:.1f}x our time (median per phase "
+              f"{sm[ref]['ratio_per_phase_median']:.1f}x, min {sm[ref]['ratio_per_phase_min']:.1f}x); our cost at "
+              f"most {100 * sm[ref]['ours_cost_excess_max']:+.3f}% relative to its")  # fmt: skip
+    print(f"scipy_jac vs ours on the same dense function: {sm['scipy_jac']['ratio_all_phases_vs_ours_dense']:.1f}x "
+          f"(solver time only {sm['scipy_jac']['solver_ratio_vs_ours_dense']:.1f}x)")  # fmt: skip
+    w = report["workers"]
+    if w:
+        print(f"\npipeline, {w['frames']} frames, scheduler local: 1 worker {w['workers_1_s']:.1f} s, "
+              f"2 workers {w['workers_2_s']:.1f} s, speed-up {w['speedup']:.2f}x (target >= 1.7x)")  # fmt: skip
+        for n in ("1", "2"):
+            print(f"peak RSS per worker process, {n} worker(s): {report['memory']['workers'][n]['peak_rss_mb']} MB")
+    bp = report["memory"]["benchmark_process_peak_rss_mb"]
+    print(f"this benchmark process: {bp['after_stage_timing']:.0f} MB after the stage timing, {bp['at_end']:.0f} MB "
+          "at the end")  # fmt: skip
+    print("met:", ", ".join(f"{k} {'yes' if v else 'NO'}" for k, v in report["met"].items()))
 
 
 def main(argv=None) -> int:
@@ -187,86 +334,70 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=RESULTS)
     args = ap.parse_args(argv)
 
-    from totalcapture.pipeline import stages as S
     from totalcapture.schemas.config import PipelineConfig
 
+    load_start = os.getloadavg()
     tmp = Path(tempfile.mkdtemp(prefix="bench_fitting_"))
     try:
         seq = _sample(args.sample, args.frames, tmp)
         kp, pts, nrm, cnt = _inputs(seq, tmp / "work_inputs")
+        frames = [(kp[f], pts[f], nrm[f], cnt[f]) for f in range(kp.shape[0])]
         cfg = PipelineConfig()
-        S.fit_model(cfg.fit_torso.model, 1)
-        S.fit_model(cfg.fit_icp.model, cfg.fit_icp.max_vertices)
-        n_frames = kp.shape[0]
-        _run_stages(cfg, kp[0], pts[0], nrm[0], cnt[0])  # warm-up (plans, caches)
-        times = np.array([_run_stages(cfg, kp[f], pts[f], nrm[f], cnt[f])[1] for f in range(n_frames)])  # (F, 4)
-        rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-        traced = []
-        from totalcapture.pipeline import stages as st
-
-        prev = None
-        for i, name in enumerate(STAGES):
+        _run_stages(cfg, frames[0])  # warm-up: models prepared, plans and caches built
+        times = np.array([_run_stages(cfg, fr) for fr in frames])  # (F, 4) seconds
+        rss_after_stages = self_peak_mb()
+        traced, x = [], None
+        for phase in range(len(PHASES)):
             tracemalloc.start()
-            if i == 0:
-                prev = st.fit_torso_frame(kp[0], cfg.fit_torso)
-            elif i == 1:
-                prev = st.fit_keypoints_frame(kp[0], prev["params"], cfg.fit_keypoints)
-            else:
-                prev = st.fit_icp_frame(kp[0], prev["params"], pts[0], nrm[0], cnt[0], cfg.fit_icp)
+            x, _ = fit_phase(cfg, phase, frames[0], x, stage=True)
             traced.append(tracemalloc.get_traced_memory()[1] / 2**20)
             tracemalloc.stop()
-            del name
-        med = np.median(times, axis=0) * 1000
-        baseline = []
-        for f in range(min(args.baseline_frames, n_frames)):
-            ours = _phases(cfg, kp[f], pts[f], nrm[f], cnt[f], "ours")
-            ref = _phases(cfg, kp[f], pts[f], nrm[f], cnt[f], "scipy")
-            baseline.append({"frame": f, "ours": ours, "scipy": ref})
-        speed = {}
+        per_frame = [
+            {"frame": f, "rows": _compare(cfg, frames[f])} for f in range(min(args.baseline_frames, len(frames)))
+        ]
+        speed, worker_mem = {}, {}
         if not args.no_workers:
-            t1 = _workers(seq, tmp, 1)
-            t2 = _workers(seq, tmp, 2)
-            speed = {"frames": n_frames, "workers_1_s": t1, "workers_2_s": t2, "speedup": t1 / t2}
+            t1, worker_mem["1"] = _workers(seq, tmp, 1)
+            t2, worker_mem["2"] = _workers(seq, tmp, 2)
+            speed = {"frames": len(frames), "workers_1_s": t1, "workers_2_s": t2, "speedup": t1 / t2}
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
+    med = np.median(times, axis=0) * 1000
+    summary = _summarise_solvers(per_frame) if per_frame else {}
     report = {
-        "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "threads": 1},
+        "machine": {
+            "platform": platform.platform(),
+            "cpus": os.cpu_count(),
+            "threads": 1,
+            "load_average_1_5_15_min": {"start": load_start, "end": os.getloadavg()},
+        },  # fmt: skip
         "sample": str(seq) if args.sample or "demo_work" in str(seq) else f"simulated, {args.frames} frames",
-        "frames": n_frames,
-        "stage_ms": {s: float(m) for s, m in zip(STAGES, med)},
+        "frames": len(frames),
+        "stage_ms": {s: float(m) for s, m in zip(PHASES, med)},
         "torso_plus_keypoints_ms": float(np.median(times[:, 0] + times[:, 1]) * 1000),
-        "memory": {"peak_rss_mb": rss_mb, "tracemalloc_peak_mb": dict(zip(STAGES, traced))},
-        "baseline": baseline,
+        "memory": {
+            "workers": worker_mem,
+            "benchmark_process_peak_rss_mb": {"after_stage_timing": rss_after_stages, "at_end": self_peak_mb()},
+            "tracemalloc_peak_mb": dict(zip(PHASES, traced)),
+        },
+        "solvers": {"kinds": list(SOLVERS), "per_frame": per_frame, "summary": summary},
         "workers": speed,
         "targets": TARGETS,
     }
-    print(f"{'stage':<15}{'ours ms (median)':>18}{'traced MB':>11}")
-    for s, m, tr in zip(STAGES, med, traced):
-        print(f"{s:<15}{m:>18.1f}{tr:>11.1f}")
-    print(f"fit_torso + fit_keypoints: {report['torso_plus_keypoints_ms']:.1f} ms (target <= 150); "
-          f"peak RSS {rss_mb:.0f} MB")  # fmt: skip
-    print(f"\n{'frame':<6}{'stage':<15}{'ours ms':>9}{'scipy ms':>11}{'ratio':>8}{'cost ours':>12}{'cost scipy':>12}"
-          f"{'evals':>7}{'scipy evals':>12}")  # fmt: skip
-    ratios = []
-    for b in baseline:
-        for s, o, r in zip(STAGES, b["ours"], b["scipy"]):
-            ratio = r["seconds"] / o["seconds"]
-            ratios.append(ratio)
-            o["ratio"] = ratio
-            print(f"{b['frame']:<6}{s:<15}{1000 * o['seconds']:>9.1f}{1000 * r['seconds']:>11.0f}{ratio:>8.0f}"
-                  f"{o['cost']:>12.3f}{r['cost']:>12.3f}{o['evaluations']:>7}{r['evaluations']:>12}")  # fmt: skip
-    if ratios:
-        tot = [sum(p["seconds"] for p in b[k]) for b in baseline for k in ("ours", "scipy")]
-        report["baseline_ratio_all_phases"] = float(sum(tot[1::2]) / sum(tot[0::2]))
-        print(f"all four phases: ours {1000 * sum(tot[0::2]):.0f} ms, scipy {1000 * sum(tot[1::2]):.0f} ms, "
-              f"ratio {report['baseline_ratio_all_phases']:.0f}x")  # fmt: skip
-        report["baseline_ratio_min"] = float(min(ratios))
-        report["baseline_ratio_median"] = float(np.median(ratios))
-        print(f"ratio scipy/ours: min {min(ratios):.0f}x, median {np.median(ratios):.0f}x (target >= 20x)")
+    met = {
+        "torso_plus_keypoints_ms": report["torso_plus_keypoints_ms"] <= TARGETS["torso_plus_keypoints_ms"],
+        "icp_ms": max(report["stage_ms"]["fit_icp_1"], report["stage_ms"]["fit_icp_2"]) <= TARGETS["icp_ms"],
+    }
+    for ref in ("scipy_jac", "scipy_fd") if summary else ():
+        met[f"baseline_ratio_{ref}"] = bool(
+            summary[ref]["ratio_all_phases"] >= TARGETS["baseline_ratio"]
+            and summary[ref]["ours_cost_excess_max"] <= TARGETS["baseline_cost_tolerance"]
+        )
     if speed:
-        print(f"\npipeline, {n_frames} frames, scheduler local: 1 worker {speed['workers_1_s']:.1f} s, "
-              f"2 workers {speed['workers_2_s']:.1f} s, speed-up {speed['speedup']:.2f}x (target >= 1.7x)")  # fmt: skip
+        met["workers_speedup"] = speed["speedup"] >= TARGETS["workers_speedup"]
+    report["met"] = {k: bool(v) for k, v in met.items()}
+    _print(report)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=2) + "\n")
     print(f"wrote {args.out}")

@@ -3,7 +3,9 @@
 Runs `pipeline.simulate.simulate` on a dask LocalCluster of `--workers` single-threaded processes (default 2) and
 reports the wall time (target <= 120 s) and the share of the per-frame CPU time spent rendering (ray casting and
 shading), detecting, fusing point clouds and writing files. Optionally writes the preview contact sheet.
-Also measures the triangulation accuracy of visible body keypoints against ground truth at the default noise.
+Also measures the triangulation accuracy of visible body keypoints against ground truth at the default noise,
+and the peak memory of each worker process (VmHWM, see `benchmarks/_memory.py`) and, separately, of this process
+(the driver: the LocalCluster's scheduler and nannies, the subject and its posed meshes).
 Prints a table and writes `benchmarks/results/simulate.json`.
 
 Run: `.venv/bin/python benchmarks/bench_simulate.py [--preview assets/preview_sample.png]`
@@ -24,6 +26,7 @@ import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
+from _memory import WorkerPeaks, self_peak_mb  # noqa: E402
 from totalcapture.pipeline.io.panoptic import discover_sequence, read_frame_detections  # noqa: E402
 from totalcapture.pipeline.sim.simulate import simulate, write_preview  # noqa: E402
 from totalcapture.schemas.config import TriangulateConfig  # noqa: E402
@@ -59,11 +62,14 @@ def main() -> int:
     ap.add_argument("--json", default=str(Path(__file__).parent / "results" / "simulate.json"))
     args = ap.parse_args()
     config = SimulationConfig(frames=args.frames)
+    load_start = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(args.out) if args.out else Path(tmp) / "seq"
         t0 = time.perf_counter()
-        simulate(out, config, scheduler="local", workers=args.workers, progress=False)
+        with WorkerPeaks() as peaks:
+            simulate(out, config, scheduler="local", workers=args.workers, progress=False)
         wall = time.perf_counter() - t0
+        driver_mb = self_peak_mb()
         timing = json.loads((out / "gt" / "simulation.json").read_text())["timing"]
         accuracy = triangulation_error_mm(out)
         if args.preview:
@@ -88,8 +94,14 @@ def main() -> int:
         "seconds_driver": timing["seconds_subject"],
         "points_per_frame": timing["points_per_frame"],
         "output_megabytes": size_mb,
+        "memory": {"worker": peaks.summary(), "benchmark_process_peak_rss_mb": round(driver_mb, 1)},
         "triangulation_body_error": accuracy,
-        "machine": {"cpu_count": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version()},
+        "machine": {
+            "cpu_count": os.cpu_count(),
+            "platform": platform.platform(),
+            "python": platform.python_version(),
+            "load_average_1_5_15_min": {"start": load_start, "end": os.getloadavg()},
+        },
     }
     print(f"simulate {config.frames} frames x {config.views}+{config.eval_views} views {config.width}x{config.height}"
           f" on {args.workers} workers: {wall:.1f} s wall (target 120 s)")  # fmt: skip
@@ -97,6 +109,8 @@ def main() -> int:
     for k, v in stages.items():
         print(f"{k:<12}{v:>10.1f}{shares[k]:>8.1%}")
     print(f"output {size_mb:.0f} MB, {timing['points_per_frame']:.0f} points/frame")
+    print(f"peak RSS per worker process: {', '.join(f'{m:.0f}' for m in peaks.summary()['peak_rss_mb'])} MB; "
+          f"this process (driver, scheduler): {driver_mb:.0f} MB")  # fmt: skip
     print("body triangulation error (visible in >= 2 views): mean {mean_mm:.2f} mm, median {median_mm:.2f} mm, "
           "p95 {p95_mm:.2f} mm".format(**accuracy))  # fmt: skip
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)

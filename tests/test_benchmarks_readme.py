@@ -1,0 +1,48 @@
+"""The README's speed table is what `benchmarks/readme_table.py` renders from the committed benchmark JSON."""
+
+from __future__ import annotations
+
+import copy
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def table():
+    spec = importlib.util.spec_from_file_location("readme_table", ROOT / "benchmarks" / "readme_table.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_readme_speed_table_matches_the_benchmark_json(table):
+    readme = (ROOT / "README.md").read_text()
+    rendered = table.render(table.load_results(ROOT / "benchmarks" / "results"))
+    assert table.readme_region(readme) == rendered, (
+        "README.md's speed table differs from benchmarks/results/*.json: run "
+        "`.venv/bin/python benchmarks/readme_table.py --write`"
+    )
+
+
+def test_a_missed_target_is_shown_as_not_met(table):
+    results = table.load_results(ROOT / "benchmarks" / "results")
+    worse = copy.deepcopy(results)
+    worse["simulate"]["wall_seconds"] = 2 * worse["simulate"]["target_wall_seconds"]
+    worse["fitting"]["met"] = {k: False for k in worse["fitting"]["met"]}
+    rows = [r.strip("| ").split(" | ") for r in table.render(worse).splitlines() if "benchmarks/bench_" in r]
+    sim = [r for r in rows if r[0].startswith("simulating")]
+    assert len(sim) == 1 and sim[0][3].endswith("**not met**")
+    fit = [r for r in rows if "bench_fitting" in r[4] and r[3] != "–"]
+    assert len(fit) >= 3 and all(r[3].endswith("**not met**") for r in fit)
+    assert table.render(worse) != table.render(results)
+
+
+def test_region_markers_are_required(table):
+    with pytest.raises(ValueError, match="speed-table"):
+        table.readme_region("no markers here")
+    text = f"a\n{table.BEGIN}\nold\n{table.END}\nb\n"
+    assert table.replace_region(text, "new\n") == f"a\n{table.BEGIN}\nnew\n{table.END}\nb\n"
