@@ -82,7 +82,7 @@ def _fitting(j: dict) -> list[tuple]:
                            ("scipy_fd", "with a finite-difference Jacobian")):  # fmt: skip
             s = sm[ref]
             excess = 100 * s["ours_cost_excess_max"]
-            cost = f"our final cost at most {excess:+.2f}% from its" if excess > 0 else "our final cost ≤ its"
+            cost = f"our final cost at most {excess:.3f}% above its" if excess > 0 else "our final cost ≤ its"
             extra = (f"; {num(s['ratio_all_phases_vs_ours_dense'])}× our LM on the same dense Jacobian"
                      if "ratio_all_phases_vs_ours_dense" in s else "")  # fmt: skip
             rows.append((
@@ -160,6 +160,15 @@ def render(results: dict[str, dict]) -> str:
         except KeyError as exc:
             raise KeyError(f"benchmarks/results/{name}.json: no field {exc} (rerun the benchmark?)") from exc
         lines += ["| " + " | ".join(cell.replace("|", "\\|") for cell in row) + " |" for row in rows]
+    loads = []
+    for name in FILES:
+        machine = results[name].get("machine")
+        la = machine.get("load_average_1_5_15_min") if isinstance(machine, dict) else None
+        if la:
+            loads.append(f"{name} {la['start'][0]:.1f} at the start, {la['end'][0]:.1f} at the end")
+    if loads:
+        lines += ["", "Other jobs share these 2 cores, so absolute times grow with the load (1-minute load average "
+                  f"recorded by the benchmarks: {'; '.join(loads)}); ratios are measured within one run."]  # fmt: skip
     return "\n".join(lines) + "\n"
 
 
