@@ -31,6 +31,10 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_triangulation.py
+	$(PY) benchmarks/bench_models.py
+	$(PY) benchmarks/bench_simulate.py
+	$(PY) benchmarks/bench_fitting.py
+	$(PY) benchmarks/readme_table.py --write
 
 clean:
 	rm -rf demo_work .pytest_cache

@@ -85,7 +85,7 @@ checked against both scipy rows."""
 
 # ==================================================================================================================
 # ADAPTER: every call this benchmark makes into `tasks.capture.fitting` and `pipeline.stages.fit` is in this one
-# function (the fit API is being refactored: update here only).
+# function.
 # ==================================================================================================================
 def fit_phase(cfg, phase: int, frame: tuple, x0: np.ndarray | None, *, solve=None, fast: bool = True,
               stage: bool = False) -> tuple[np.ndarray, float]:  # fmt: skip
@@ -103,7 +103,7 @@ def fit_phase(cfg, phase: int, frame: tuple, x0: np.ndarray | None, *, solve=Non
     """
     from totalcapture.pipeline.stages import fit as F
     from totalcapture.schemas.keypoints import TOTAL_137
-    from totalcapture.tasks.capture.fitting import fit_frame
+    from totalcapture.tasks.capture.fitting import FitPhase, fit_frame
 
     kp, pts, nrm, cnt = frame
     conf = (cfg.fit_torso, cfg.fit_keypoints, cfg.fit_icp, cfg.fit_icp)[phase]
@@ -115,18 +115,16 @@ def fit_phase(cfg, phase: int, frame: tuple, x0: np.ndarray | None, *, solve=Non
         else:
             out = F.fit_icp_frame(kp, x0[None], pts, nrm, cnt, conf)
         return out["params"][0], float(out["costs"][0].astype(np.float64).sum())
+    cloud = None
     if phase == 0:
-        fm = F.fit_model(conf.model, 1)
-        kw = dict(free_blocks=("translation", "global_rotation"), torso_only=True, irls_rounds=1)
+        fm, spec = F.fit_model(conf.model, 1), FitPhase.torso(conf)
     elif phase == 1:
-        fm, kw = F.fit_model(conf.model, 1), dict(irls_rounds=conf.robust_rounds)
+        fm, spec = F.fit_model(conf.model, 1), FitPhase.keypoints(conf)
     else:
         n = int(cnt)
         cloud = (pts[:n].astype(np.float64), nrm[:n].astype(np.float64)) if n >= conf.min_matches else None
-        fm = F.fit_model(conf.model, conf.max_vertices)
-        kw = dict(irls_rounds=1, cloud=cloud, icp_max_distance=conf.max_distance,
-                  icp_max_normal_angle_deg=conf.max_normal_angle_deg)  # fmt: skip
-    res = fit_frame(fm, kp[0], TOTAL_137.names, x0, F._weights(conf), F._settings(conf), fast=fast, solve=solve, **kw)
+        fm, spec = F.fit_model(conf.model, conf.max_vertices), FitPhase.icp(conf)
+    res = fit_frame(fm, kp[0], TOTAL_137.names, x0, spec, cloud=cloud, fast=fast, solve=solve)
     return res.params, float(res.costs.sum())
 
 

@@ -39,10 +39,7 @@ def triangulation_error_mm(seq: Path) -> dict[str, float]:
     man = discover_sequence(seq)
     fit = man.rig.fit_cameras
     det = np.stack([read_frame_detections(man, f, fit)[0] for f in man.frames])
-    arr = man.rig.arrays(fit)
-    tri = triangulate(
-        det, arr["K"], arr["dist"], arr["R"], arr["t"], arr["size"][:, 0], TOTAL_137.group, TriangulateConfig()
-    )
+    tri = triangulate(det, man.rig.arrays(fit), TOTAL_137.group, TriangulateConfig())
     gt = np.load(seq / "gt" / "keypoints3d.npz")["body25"]
     vis = np.load(seq / "gt" / "visibility.npz")
     names = list(vis["cameras"])
