@@ -250,12 +250,19 @@ class Instance:
 
     def stamps(self) -> np.ndarray:
         """(frame,) str: what each finished frame was computed from ('' = unknown)."""
-        if STAMP not in self.group:
+        if not self.has_stamps:
             return np.full(len(self.status()), "", dtype=object)
         return np.asarray([str(v) for v in self._array(STAMP)[:]], dtype=object)
 
     def stamp_at(self, index: int) -> str:
-        return str(self._array(STAMP)[index]) if STAMP in self.group else ""
+        return str(self._array(STAMP)[index]) if self.has_stamps else ""
+
+    @property
+    def has_stamps(self) -> bool:
+        """Written by this version of the engine (earlier stores have no `_stamp`: their frames rerun once)."""
+        if "_has_stamps" not in self.__dict__:
+            self._has_stamps = STAMP in self.group
+        return self._has_stamps
 
     def frame_done(self, index: int) -> bool:
         return int(self._array(STATUS)[index]) == DONE
@@ -286,7 +293,7 @@ class Instance:
             else:
                 arr[index] = value.astype(arr.dtype, copy=False)
         self._array(ERROR)[index] = ""
-        if STAMP in self.group:
+        if self.has_stamps:
             self._array(STAMP)[index] = stamp
         self._array(STATUS, writable=True)[index] = DONE
 

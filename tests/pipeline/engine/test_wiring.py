@@ -257,3 +257,16 @@ def test_status_export_and_sweep_understand_datasets(dataset_file, tmp_path):
     assert results[0].summary.records == []  # 0.1 is the default: cached
     assert results[1].summary.count("triangulate", DONE) == 11 and results[1].summary.count("ingest", DONE) == 0
     assert "0.3" in text
+
+
+def test_a_store_written_before_stamps_reruns_its_frames_once(sample_seq, tmp_path):
+    import zarr
+
+    work = tmp_path / "work"
+    assert _run(sample_seq, work, "synchronous", until="triangulate").ok
+    (tri,) = _store(work).instances("triangulate")
+    root = zarr.open_group(str(work) + "/store.zarr", mode="a")
+    del root[f"{tri.path}/_stamp"]  # as an earlier version of the engine wrote it
+    r = _run(sample_seq, work, "threads", until="triangulate")
+    assert _computed(r) == {"triangulate": list(range(8))}  # ingest kept its stamps: only triangulate reruns
+    assert _run(sample_seq, work, "threads", until="triangulate").summary.records == []
