@@ -69,3 +69,18 @@ def test_installed_wheel_runs_outside_the_repository(wheel, tmp_path):
               "--no-progress")  # fmt: skip
     assert re.search(r"^fit_icp_2\s+0\s+3\s+0\s+0\s", out, re.M), out  # cached 0, computed 3, no failures
     assert (outside / "work" / "store.zarr" / "fit_icp_2").is_dir()
+
+
+def test_every_sub_package_is_listed_in_pyproject():
+    """The root is mapped to `totalcapture` with an explicit package list: a new folder must be added to it."""
+    import tomllib
+
+    listed = set(tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    on_disk = {"totalcapture"} | {
+        "totalcapture." + ".".join(p.parent.relative_to(REPO).parts)
+        for top in ("schemas", "tasks", "pipeline")
+        for p in (REPO / top).rglob("__init__.py")
+    }
+    assert listed == on_disk, (
+        f"pyproject.toml packages: missing {sorted(on_disk - listed)}, stale {sorted(listed - on_disk)}"
+    )
