@@ -252,6 +252,11 @@ def test_status_export_and_sweep_understand_datasets(dataset_file, tmp_path):
     written = runner.export_stage(work, "triangulate", sequence="second")
     assert written["keypoints"] == tmp_path / "work" / "results" / "second" / "triangulate" / "keypoints3d.npz"
     assert np.load(written["keypoints"])["body25"].shape == (5, 25, 3)
+    from totalcapture.pipeline.report.evaluate import evaluate
+
+    gt = dataset_file.parent / "walk_b" / "gt"
+    per_stage = evaluate(work, gt, sequence="second")
+    assert per_stage["triangulate"]["frames"] == 5 and per_stage["triangulate"]["body_mm"] < 20
     text, results = runner.run_sweep(dataset_file, work, "triangulate.min_confidence=0.1,0.3", until="triangulate",
                                      scheduler="synchronous", progress=False)  # fmt: skip
     assert results[0].summary.records == []  # 0.1 is the default: cached
