@@ -237,12 +237,43 @@ def test_assets_fast_subset(src, extras):
 
 
 @pytest.mark.slow
-def test_rebuild_equals_committed(tmp_path):
-    """A full rebuild gives the committed arrays (float32 storage)."""
+def test_rebuild_reproduces_committed(tmp_path):
+    """A full rebuild gives the committed models: the same geometry everywhere, the same arrays (float32 storage)
+    where this platform's quadric decimation gives the committed body mesh.
+
+    open3d's decimation is not reproducible across CPUs: on some machines it yields the same 7,008-vertex body with
+    another face order and vertex numbering, and the sparse regressors built on it pick slightly different support.
+    The models must then still agree geometrically: keypoints within 0.2 mm, surfaces within 1 mm.
+    """
+    from totalcapture.tasks.geometry.mesh import point_to_surface
+    from totalcapture.tasks.models import lbs
+
     ax.build_assets(tmp_path, seed=0)
+    same_topology = np.array_equal(
+        read_npz(tmp_path / "anny_body.npz")["faces"], read_npz(ASSETS / "anny_body.npz")["faces"]
+    )
+    rng = np.random.default_rng(0)
+    for name in PARTS:
+        new, old = load_model(tmp_path / f"{name}.npz"), load_model(ASSETS / f"{name}.npz")
+        assert (new.num_verts, new.num_params, new.num_joints) == (old.num_verts, old.num_params, old.num_joints), name
+        for trial in range(3):
+            x = old.default_params() + (0.1 * rng.standard_normal(old.num_params) if trial else 0.0)
+            a, b = lbs.forward(new, x), lbs.forward(old, x)
+            ka, kb = np.asarray(a.keypoints), np.asarray(b.keypoints)
+            np.testing.assert_array_equal(np.isfinite(ka), np.isfinite(kb), err_msg=name)
+            ok = np.isfinite(kb[:, 0])
+            assert np.linalg.norm(ka[ok] - kb[ok], axis=1).max() < 2e-4, f"{name}: keypoints moved"
+            va, vb = np.asarray(a.verts), np.asarray(b.verts)
+            if np.array_equal(new.faces, old.faces):
+                assert np.abs(va - vb).max() < 1e-5, f"{name}: vertices moved"
+            else:
+                assert point_to_surface(va, vb, old.faces).max() < 1e-3, f"{name}: surface moved"
+                assert point_to_surface(vb, va, new.faces).max() < 1e-3, f"{name}: surface moved"
     for name in ax.ASSET_FILES:
         new, old = read_npz(tmp_path / name), read_npz(ASSETS / name)
         assert sorted(new) == sorted(old), name
+        if not same_topology:
+            continue
         for k in old:
             if old[k].dtype.kind == "f":
                 np.testing.assert_allclose(new[k], old[k], rtol=1e-5, atol=1e-6, err_msg=f"{name}:{k}")
