@@ -38,7 +38,7 @@ def run_demo(work: str, config, scheduler: str, workers: int | None, frames: str
     result = runner.run_pipeline(seq, str(work_dir), config, scheduler, workers, frames, progress=progress)
     summary = runner.format_summary(result)
     print(summary)
-    last = result.plan.stages[-1].stage.name
+    last = result.plan.stage_names[-1]
     for kind, path in runner.export_stage(str(work_dir), last).items():
         print(f"exported {kind}: {path}")
     report_dir = work_dir / "report"

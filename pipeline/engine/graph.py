@@ -164,29 +164,22 @@ class Plan:
     requested: dict[str, tuple[int, ...]]
     """Sequence name -> frame numbers this run was asked for (before halos)."""
 
-    @property
-    def stages(self) -> list[PlannedInstance]:
-        return self.instances
+    def __post_init__(self):
+        self._by_key = {(p.name, p.sequence): p for p in self.instances}
 
     @property
     def stage_names(self) -> list[str]:
         return list(dict.fromkeys(p.name for p in self.instances))
-
-    def planned(self, name: str, sequence: str | None = None) -> PlannedInstance:
-        for p in self.instances:
-            if p.name == name and (sequence is None or p.sequence in (sequence, None)):
-                return p
-        raise KeyError(name if sequence is None else f"{name} of {sequence}")
 
     def instances_of(self, name: str) -> list[PlannedInstance]:
         return [p for p in self.instances if p.name == name]
 
     def lookup(self, name: str, sequence: str | None) -> PlannedInstance:
         """The instance of `name` a consumer in `sequence` reads (a dataset reduction serves every sequence)."""
-        for p in self.instances:
-            if p.name == name and (p.sequence == sequence or p.sequence is None):
-                return p
-        raise KeyError(f"{name} of {sequence}")
+        found = self._by_key.get((name, sequence)) or self._by_key.get((name, None))
+        if found is None:
+            raise KeyError(f"{name} of {sequence}")
+        return found
 
 
 class WiringError(ValueError):
@@ -473,14 +466,10 @@ def _upstream_instances(plan: Plan, pi: PlannedInstance, inp: Input) -> list[Pla
 # ------------------------------------------------------------------------------------------------ tasks
 @dataclass(frozen=True)
 class TaskSpec:
-    """Everything a worker needs to run one frame of one stage instance (picklable)."""
+    """Which task to run: the rest (stage, key, config, store) is the plan's instance (picklable)."""
 
-    stage: Stage
-    key: str
+    stage: str
     sequence: str | None
-    config_json: str
-    config_cls: type
-    store_location: str
     frame: int | None
     """Frame number for a per-frame stage; None for a reduction."""
 
@@ -500,19 +489,20 @@ def run_task(spec: TaskSpec, plan: Plan, *_deps: Any) -> TaskRecord:
 
     `plan` is one graph key shared by every task (sent once per worker, not once per task)."""
     t0 = time.perf_counter()
-    store = ArtifactStore.cached(spec.store_location)
-    pi = plan.lookup(spec.stage.name, spec.sequence)
-    inst = store.instance(spec.stage.name, spec.key)
+    pi = plan.lookup(spec.stage, spec.sequence)
+    stage = pi.stage
+    store = ArtifactStore.cached(pi.context.store_location)
+    inst = store.instance(stage.name, pi.key)
     index = 0 if spec.frame is None else inst.frame_index(spec.frame)
-    where = spec.stage.name if spec.frame is None else f"{spec.stage.name}, frame {spec.frame}"
+    where = stage.name if spec.frame is None else f"{stage.name}, frame {spec.frame}"
     if spec.sequence is not None and len(plan.contexts) > 1:
         where = f"{spec.sequence}: {where}"
 
     def record(status: int, error: str = "") -> TaskRecord:
-        return TaskRecord(spec.stage.name, spec.frame, status, time.perf_counter() - t0, error, spec.sequence)
+        return TaskRecord(stage.name, spec.frame, status, time.perf_counter() - t0, error, spec.sequence)
 
     try:
-        kwargs = _read_inputs(spec, plan, pi, store)
+        kwargs = _read_inputs(plan, pi, spec.frame, store)
         stamp = expected_stamp(pi, index, plan, _Stamper(plan, store=store))
     except _UpstreamNotDone as exc:
         return record(SKIPPED, str(exc))
@@ -520,13 +510,12 @@ def run_task(spec: TaskSpec, plan: Plan, *_deps: Any) -> TaskRecord:
         message = f"{where}: reading inputs: {exc}"
         inst.mark_failed(index, message)
         return record(FAILED, message)
-    config = spec.config_cls.model_validate_json(spec.config_json)
     try:
-        outputs = spec.stage.func(config=config, **kwargs)
-        missing = sorted(set(spec.stage.outputs) - set(outputs))
+        outputs = stage.func(config=pi.config, **kwargs)
+        missing = sorted(set(stage.outputs) - set(outputs))
         if missing:
-            raise StoreError(f"stage {spec.stage.name!r} returned no {missing}")
-        inst.write_frame(index, {k: outputs[k] for k in spec.stage.outputs}, stamp)
+            raise StoreError(f"stage {stage.name!r} returned no {missing}")
+        inst.write_frame(index, {k: outputs[k] for k in stage.outputs}, stamp)
     except Exception as exc:  # recorded per frame; the run goes on
         if isinstance(exc, (FrameError, StoreError, ValueError)):
             message = f"{where}: {exc}"
@@ -546,21 +535,21 @@ class _UpstreamNotDone(Exception):
     pass
 
 
-def _read_inputs(spec: TaskSpec, plan: Plan, pi: PlannedInstance, store: ArtifactStore) -> dict[str, Any]:
+def _read_inputs(plan: Plan, pi: PlannedInstance, frame: int | None, store: ArtifactStore) -> dict[str, Any]:
     kwargs: dict[str, Any] = {}
-    for arg, inp in spec.stage.inputs.items():
+    for arg, inp in pi.stage.inputs.items():
         if inp.stage == "context":
-            kwargs[arg] = pi.context.value(inp.artifact, spec.frame)
+            kwargs[arg] = pi.context.value(inp.artifact, frame)
             continue
         ups = _upstream_instances(plan, pi, inp)
         if pi.sequence is None and ups[0].sequence is not None:  # a dataset reduction reading per-sequence stages
-            kwargs[arg] = {up.sequence: _read_one(store, up, inp, spec, None) for up in ups}
+            kwargs[arg] = {up.sequence: _read_one(store, up, inp, None) for up in ups}
         else:
-            kwargs[arg] = _read_one(store, ups[0], inp, spec, spec.frame)
+            kwargs[arg] = _read_one(store, ups[0], inp, frame)
     return kwargs
 
 
-def _read_one(store: ArtifactStore, up: PlannedInstance, inp: Input, spec: TaskSpec, frame: int | None) -> Any:
+def _read_one(store: ArtifactStore, up: PlannedInstance, inp: Input, frame: int | None) -> Any:
     inst = _instance(store, up)
     if up.stage.kind == "reduction":  # broadcast: one value for every frame
         if not inst.frame_done(0):
@@ -587,10 +576,14 @@ def _read_one(store: ArtifactStore, up: PlannedInstance, inp: Input, spec: TaskS
 class RunSummary:
     records: list[TaskRecord] = field(default_factory=list)
     cached: dict[str, int] = field(default_factory=dict)
-    keys: dict[str, str] = field(default_factory=dict)
-    """Stage -> instance key (the first sequence's, for a dataset; `instance_keys` has them all)."""
     instance_keys: dict[str, dict[str | None, str]] = field(default_factory=dict)
+    """Stage -> sequence (None for a dataset reduction) -> instance key, in plan order."""
     seconds: float = 0.0
+
+    @property
+    def keys(self) -> dict[str, str]:
+        """Stage -> instance key (the first sequence's, for a dataset)."""
+        return {s: next(iter(v.values())) for s, v in self.instance_keys.items()}
 
     def count(self, stage: str, status: int) -> int:
         return sum(1 for r in self.records if r.stage == stage and r.status == status)
@@ -658,7 +651,6 @@ def build_graph(p: Plan, instances: dict[tuple[str, str | None], Instance]) -> t
         k = (pi.name, pi.sequence)
         status = stamper.status(pi)
         stored = stamper.stored(pi)
-        config_json = pi.config.model_dump_json()
         todo = []
         for i in sorted(need[k]):
             deps = _dependencies(p, pi, i, scheduled)
@@ -671,9 +663,7 @@ def build_graph(p: Plan, instances: dict[tuple[str, str | None], Instance]) -> t
         for i, deps in todo:
             frame = None if pi.stage.kind == "reduction" else pi.context.manifest.frames[i]
             task_key = f"{pi.name}-{pi.key}-{'all' if frame is None else frame}"
-            spec = TaskSpec(pi.stage, pi.key, pi.sequence, config_json, type(pi.config), pi.context.store_location,
-                            frame)  # fmt: skip
-            graph[task_key] = (run_task, spec, plan_key, *sorted(set(deps)))
+            graph[task_key] = (run_task, TaskSpec(pi.name, pi.sequence, frame), plan_key, *sorted(set(deps)))
             scheduled[(pi.name, pi.sequence, i)] = task_key
             outputs.append(task_key)
     return graph, outputs, cached

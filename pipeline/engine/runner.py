@@ -112,7 +112,6 @@ def run_pipeline(
     records = compute(graph, keys, scheduler, workers, progress=progress)
     summary = G.RunSummary(records=list(records), cached=cached)
     for pi in plan.instances:
-        summary.keys.setdefault(pi.name, pi.key)
         summary.instance_keys.setdefault(pi.name, {})[pi.sequence] = pi.key
     summary.seconds = time.perf_counter() - t0
     for inst in instances.values():

@@ -2,7 +2,7 @@
 
 A stage's results depend on the code of its adapter module and of every `totalcapture` module that one imports,
 transitively (the engine excepted: it moves data, it does not compute it). `stage_sources` finds those modules by
-reading their import statements (no import side effects) and hashes their source. `code_versions.json` (next to the
+reading their import statements (the modules are parsed, not run) and hashes their source. `code_versions.json` (next to the
 stage table) records, per stage, the declared `version` and that hash; a test fails when the code changed but the
 version did not, so a change that alters results reruns cached work once its version is bumped.
 
