@@ -152,6 +152,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--motion", default=None, help="gesture (default) | static | hands")
     p.add_argument("--clothing", action=argparse.BooleanOptionalAction, default=None)
     p.add_argument("--noise-scale", type=float, default=None)
+    p.add_argument("--drop-frames", default=None, metavar="FIRST:COUNT",
+                   help="no detections at all in these frames (tests gap filling)")  # fmt: skip
+    p.add_argument("--drop-camera", default=None, metavar="VIEW:FIRST:COUNT",
+                   help="fitting view VIEW has no detections for COUNT frames from FIRST")  # fmt: skip
     p.add_argument("--preview", default=None, metavar="FILE.png", help="also write a contact sheet")
     p.add_argument("--scheduler", default="local", help="synchronous | threads | local | tcp://HOST:PORT")
     p.add_argument("--workers", type=int, default=None)

@@ -20,9 +20,10 @@ def ensure_sample(work_dir: Path, scheduler: str, workers: int | None, progress:
     stamp = seq / "gt" / "simulation.json"
     if stamp.exists():
         try:
-            if json.loads(stamp.read_text()).get("config") == config.model_dump(mode="json"):
+            # compared as configs, so a sample written before a new option (at its default) stays cached
+            if SimulationConfig.model_validate(json.loads(stamp.read_text()).get("config")) == config:
                 return seq
-        except (json.JSONDecodeError, OSError):
+        except (json.JSONDecodeError, OSError, ValueError):
             pass
     print(f"simulating the built-in sample into {seq} (once; cached afterwards)")
     return simulate(seq, config, scheduler=scheduler, workers=workers, progress=progress)

@@ -189,7 +189,57 @@ class FitIcpConfig(_FitBase):
     """With fewer correspondences the ICP term is skipped for the frame (keypoints, seams and priors only)."""
 
 
-FIT_STAGES = ("fit_torso", "fit_keypoints", "fit_icp")
+class IdentityConfig(FitIcpConfig):
+    """The sequence identity (a reduction after `fit_keypoints`): one body shape, face identity and set of hand
+    bone scales per person and sequence, fitted jointly over key frames; later stages keep it fixed."""
+
+    mode: Literal["sequence", "per_frame"] = "sequence"
+    """`sequence`: the later stages hold the identity fixed at the joint estimate; `per_frame`: they fit it per frame
+    (the behaviour before the sequence identity, kept for comparison)."""
+    key_frames: int = Field(8, ge=1, le=64)
+    """Frames in the joint fit (the best-triangulated frame of each of this many equal runs of time)."""
+    use_cloud: bool = True
+    """Include the ICP term (each key frame's point cloud) in the joint fit."""
+    rounds: int = Field(2, ge=1, le=5)
+    """Joint solves, each with fresh ICP correspondences and robust weights."""
+
+
+class FlowConfig(FitIcpConfig):
+    """The optical-flow propagation passes (paper §5.4; `flow_1`..`flow_3`): each vertex of the previous pass's fits
+    at t-1 and t+1 is moved into frame t by dense optical flow in every fitting view where it is visible, the moved
+    2D positions are triangulated, and the model is re-fitted at t with them as extra targets."""
+
+    method: Literal["dis", "farneback"] = "dis"
+    """OpenCV dense flow: DIS (fast, preset `dis_preset`) or Farnebäck."""
+    dis_preset: Literal["ultrafast", "fast", "medium"] = "medium"
+    max_flow_vertices: int = Field(1500, ge=10)
+    """Vertices propagated (an even subset of the whole mesh, body, hands and face)."""
+    crop_margin_px: int = Field(24, ge=0)
+    """Margin around the projected meshes of both frames: flow is computed on that crop only."""
+    fb_threshold_px: float = Field(2.0, gt=0)
+    """Forward-backward consistency threshold at the reference diagonal (scaled by each image's diagonal)."""
+    reference_diagonal_px: float = Field(2202.9, gt=0)
+    """Image diagonal the pixel thresholds are given at (1920 x 1080)."""
+    inlier_threshold_px: float = Field(8.0, gt=0)
+    """Triangulation inlier threshold of the propagated 2D positions at the reference diagonal."""
+    min_views: int = Field(2, ge=2)
+    """Views a propagated vertex needs (after the consistency check and the triangulation's outlier rejection)."""
+    visibility_tolerance_m: float = Field(0.01, gt=0)
+    """A vertex is visible in a view when the first hit of the ray towards it is within this of the vertex."""
+    sigma_vertex: float = Field(0.01, gt=0)
+    """Metres: one standard deviation of a propagated vertex target."""
+    vertex_robust_scale: float = Field(0.03, gt=0)
+    """Cauchy scale (metres) of the propagated-vertex residuals."""
+    own_weight: float = Field(1.0, ge=0)
+    """Confidence of the vertex's own position in the previous pass (the third candidate of the paper)."""
+    robust_rounds: int = Field(2, ge=1, le=5)
+    max_frame_gap: int = Field(1, ge=1)
+    """Neighbours more than this many frame numbers away are not used (a stencil never silently spans a gap)."""
+    fill_missing: bool = True
+    """A frame without a fit in the previous pass (e.g. no detections) is fitted from its propagated neighbours."""
+
+
+FIT_STAGES = ("fit_torso", "fit_keypoints", "identity", "fit_icp", "flow")
 """The config sections that fit a model (they must agree on it)."""
 
 
@@ -202,19 +252,21 @@ class PipelineConfig(StrictModel):
     fit_torso: FitTorsoConfig = FitTorsoConfig()
     fit_keypoints: FitKeypointsConfig = FitKeypointsConfig()
     fit_icp: FitIcpConfig = FitIcpConfig()
+    identity: IdentityConfig = IdentityConfig()
+    flow: FlowConfig = FlowConfig()
 
     @model_validator(mode="after")
     def _check(self) -> PipelineConfig:
         models = {s: getattr(self, s).model for s in FIT_STAGES}
         if len(set(models.values())) > 1:
             raise ValueError(
-                f"every fit stage must fit the same model, got {models}; set `model:` to one value in all three "
+                f"every fit stage must fit the same model, got {models}; set `model:` to one value in all of them "
                 "(or use `totalcapture run --model NAME`)"
             )
         parts = {s: getattr(self, s).parts for s in FIT_STAGES}
         if len({p.model_dump_json() if p else None for p in parts.values()}) > 1:
             raise ValueError(
-                "every fit stage must fit the same parts; give `parts:` the same files in all three "
+                "every fit stage must fit the same parts; give `parts:` the same files in all of them "
                 "(or use `totalcapture run --model-parts ...`)"
             )
         return self

@@ -11,7 +11,7 @@ from totalcapture.schemas.base import StrictModel
 
 DIM_NAMES = (
     "frame", "person", "view", "keypoint", "joint", "vertex", "point", "param", "term", "group",
-    "component", "sequence", "subject", "task",
+    "component", "sequence", "subject", "task", "key_frame", "candidate", "flow_vertex",
 )  # fmt: skip
 """Named dims; `frame` leads every per-frame stage's arrays (the chunk axis); reductions use the others."""
 TRAILING_DIMS = {"xyz": 3, "uv": 2, "xyc": 3, "xyzc": 4}

@@ -101,8 +101,31 @@ class SimulationConfig(StrictModel):
     normal_noise_rad: float = Field(0.08, ge=0.0)
     """Standard deviation of the point-normal perturbation, radians."""
 
+    drop_frames: tuple[int, int] | None = None
+    """(first frame, count): no detection at all in these frames (every view's OpenPose file lists no person), so
+    gap filling is exercised; images and clouds are still written."""
+    drop_camera: tuple[int, int, int] | None = None
+    """(fitting view index, first frame, count): that view has no detection for a stretch of frames."""
+
+    def detections_dropped(self, view: int, frame: int) -> bool:
+        """Whether the detections of fitting view `view` at `frame` are dropped by `drop_frames` / `drop_camera`."""
+        if self.drop_frames is not None and self.drop_frames[0] <= frame < sum(self.drop_frames):
+            return True
+        if self.drop_camera is not None:
+            cam, first, count = self.drop_camera
+            return view == cam and first <= frame < first + count
+        return False
+
     @model_validator(mode="after")
     def _check(self) -> SimulationConfig:
+        if self.drop_frames is not None and (self.drop_frames[0] < 0 or self.drop_frames[1] < 1):
+            raise ValueError(f"drop_frames: expected (first >= 0, count >= 1), got {self.drop_frames}")
+        if self.drop_camera is not None:
+            cam, first, count = self.drop_camera
+            if not 0 <= cam < self.views or first < 0 or count < 1:
+                raise ValueError(
+                    f"drop_camera: expected (view in 0..{self.views - 1}, first >= 0, count >= 1), got {self.drop_camera}"
+                )
         for name in ("clothing_thickness_m", "dome_radius_m", "focal_px", "outlier_offset_px"):
             lo, hi = getattr(self, name)
             if not 0 < lo <= hi:

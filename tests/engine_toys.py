@@ -56,6 +56,21 @@ def relative_to_dataset(centroid, pooled, config):
     return {"relative": centroid - pooled}
 
 
+def gap_fill(centroid, config):
+    """An optional stencil: absent neighbours (failed upstream) arrive as None; the frame's own value, if absent,
+    is filled with the mean of the neighbours present."""
+    own = centroid[1]
+    present = [c for c in (centroid[0], centroid[2]) if c is not None]
+    if own is None and not present:
+        raise ValueError("nothing to fill from")
+    value = own if own is not None else np.mean(present, axis=0)
+    return {
+        "filled_centroid": value,
+        "was_filled": np.asarray([own is None], np.int8),
+        "neighbours": np.asarray([len(present)], np.int16),
+    }
+
+
 def _stage(name, func, inputs, outputs, **kw):
     return Stage(name, func, inputs, outputs, "triangulate", "1", _sizes, **kw)
 
@@ -74,6 +89,10 @@ TOY = [
            ("relative",)),
 ]  # fmt: skip
 PIPELINE = STAGES[:2] + TOY
+GAP_PIPELINE = STAGES[:2] + TOY[:1] + [
+    _stage("gap_fill", gap_fill, {"centroid": Input("centroid.centroid", (-1, 0, 1), optional=True)},
+           ("filled_centroid", "was_filled", "neighbours")),
+]  # fmt: skip
 
 
 def decl(dims, dtype="float32"):
@@ -92,4 +111,6 @@ def toy_manifest() -> DataManifest:
     artifacts["centred"] = {"centred": decl(per_frame)}
     artifacts["dataset_mean"] = {"per_sequence": decl(("sequence", "person", "xyz")), "pooled": decl(("person", "xyz"))}
     artifacts["relative"] = {"relative": decl(per_frame)}
+    artifacts["gap_fill"] = {"filled_centroid": decl(per_frame), "was_filled": decl(("frame", "person"), "int8"),
+                             "neighbours": decl(("frame", "person"), "int16")}  # fmt: skip
     return DataManifest(artifacts=artifacts)

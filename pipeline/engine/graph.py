@@ -52,6 +52,12 @@ class Input:
     source: str
     offsets: tuple[int, ...] = (0,)
     """Frame offsets read from a per-frame upstream: (0,) = the same frame; (-1, 0, 1) = a 3-frame stencil."""
+    lazy: bool = False
+    """For a reduction reading a per-frame artifact: `FrameSeries.values` is a `LazyFrames` that reads a frame when
+    indexed (for large per-frame arrays of which the reduction uses a few frames, e.g. point clouds)."""
+    optional: bool = False
+    """An upstream frame (or reduction) that failed or was skipped arrives as None instead of skipping this task
+    (for stages that fill gaps, e.g. the flow passes); frames outside the sequence are None either way."""
 
     @property
     def stage(self) -> str:
@@ -62,11 +68,25 @@ class Input:
         return self.source.split(".", 1)[1]
 
 
+class LazyFrames:
+    """A per-frame artifact of one instance, read frame by frame: ``values[i]`` is frame index i (finished only)."""
+
+    def __init__(self, inst: Instance, name: str):
+        self.inst, self.name = inst, name
+
+    def __len__(self) -> int:
+        return len(self.inst.frames)
+
+    def __getitem__(self, index) -> np.ndarray:
+        return self.inst.read_frame(self.name, int(index))
+
+
 class FrameSeries(NamedTuple):
     """A per-frame artifact as a reduction sees it."""
 
-    values: np.ndarray
-    """(frame, ...) every frame of the sequence (unfinished frames hold the fill value)."""
+    values: np.ndarray | LazyFrames
+    """(frame, ...) every frame of the sequence (unfinished frames hold the fill value), or `LazyFrames` for a
+    `lazy` input."""
     done: np.ndarray
     """(frame,) bool, frames that finished."""
     frames: tuple[int, ...]
@@ -444,15 +464,22 @@ def expected_stamp(pi: PlannedInstance, index: int, plan: Plan, stamps: _Stamper
             continue
         for up in _upstream_instances(plan, pi, inp):
             if up.stage.kind == "reduction":  # broadcast (or a reduction read by a reduction)
-                parts.append(f"{arg}:{stamps.stamp_at(up, 0)}")
+                done = not inp.optional or stamps.status(up)[0] == DONE
+                parts.append(f"{arg}:{stamps.stamp_at(up, 0) if done else '-'}")
             elif s.kind == "reduction":  # every frame, with its done mask
                 done = stamps.status(up) == DONE
                 parts.append(f"{arg}:{_combine([st if d else '-' for st, d in zip(stamps.stored(up), done)])}")
             else:
                 n = len(up.context.manifest.frames)
+                status = stamps.status(up) if inp.optional else None
                 for off in inp.offsets:
                     j = index + off
-                    parts.append(f"{arg}{off:+d}:{stamps.stamp_at(up, j) if 0 <= j < n else EDGE}")
+                    if not 0 <= j < n:
+                        parts.append(f"{arg}{off:+d}:{EDGE}")
+                    elif status is not None and status[j] != DONE:  # an optional input that is absent
+                        parts.append(f"{arg}{off:+d}:-")
+                    else:
+                        parts.append(f"{arg}{off:+d}:{stamps.stamp_at(up, j)}")
     return _combine(parts)
 
 
@@ -553,10 +580,13 @@ def _read_one(store: ArtifactStore, up: PlannedInstance, inp: Input, frame: int 
     inst = _instance(store, up)
     if up.stage.kind == "reduction":  # broadcast: one value for every frame
         if not inst.frame_done(0):
+            if inp.optional:
+                return None
             raise _UpstreamNotDone(f"skipped: reduction {up.name} has no result")
         return inst.read_reduction(inp.artifact)
     if frame is None:  # a reduction reads every frame, with its done mask
-        return FrameSeries(inst.read_all(inp.artifact), inst.status() == DONE, tuple(inst.frames))
+        values = LazyFrames(inst, inp.artifact) if inp.lazy else inst.read_all(inp.artifact)
+        return FrameSeries(values, inst.status() == DONE, tuple(inst.frames))
     frames = up.context.manifest.frames
     t = frames.index(frame)
     values = []
@@ -566,6 +596,9 @@ def _read_one(store: ArtifactStore, up: PlannedInstance, inp: Input, frame: int 
             values.append(None)  # outside the sequence: the stage decides what to do at the boundary
             continue
         if not inst.frame_done(j):
+            if inp.optional:
+                values.append(None)
+                continue
             raise _UpstreamNotDone(f"skipped: upstream {up.name} has no result for frame {frames[j]}")
         values.append(inst.read_frame(inp.artifact, j))
     return values[0] if inp.offsets == (0,) else values

@@ -238,9 +238,11 @@ def simulate_frame(out_dir: str, frame: int, verts_world: np.ndarray, keypoints_
 
     t0 = time.perf_counter()
     ext = cfg.image_format
+    fit_index = np.cumsum(~is_eval) - 1  # view -> index among the fitting views
     for v, name in enumerate(names):
         _write_image(root / "hdImgs" / name / f"{name}_{frame:08d}.{ext}", images[v], cfg)
-        write_openpose(openpose_path(root, name, frame), [det.keypoints[v]])
+        dropped = not is_eval[v] and cfg.detections_dropped(int(fit_index[v]), frame)
+        write_openpose(openpose_path(root, name, frame), [] if dropped else [det.keypoints[v]])
     for name, mask in masks.items():
         _write_mask(root / "gt" / "masks" / name / f"{name}_{frame:08d}.png", mask)
     write_point_cloud(root / "ptclouds" / f"ptcloud_{frame:08d}.ply", cloud.points / CM, cloud.normals)  # float32
@@ -489,6 +491,18 @@ def write_preview(seq_dir: str | Path, out_png: str | Path, frame: int | None = 
     return out_png
 
 
+def _ints(text: str | None, n: int, usage: str) -> tuple[int, ...] | None:
+    if text is None:
+        return None
+    try:
+        values = tuple(int(v) for v in text.split(":"))
+    except ValueError:
+        values = ()
+    if len(values) != n:
+        raise SystemExit(f"simulate: expected {usage}, got {text!r}")
+    return values
+
+
 def simulate_main(args) -> int:
     """`totalcapture simulate`: arguments left at None take the `SimulationConfig` defaults."""
     fields = {
@@ -501,6 +515,8 @@ def simulate_main(args) -> int:
         "motion": args.motion,
         "clothing": args.clothing,
         "noise_scale": args.noise_scale,
+        "drop_frames": _ints(args.drop_frames, 2, "--drop-frames FIRST:COUNT"),
+        "drop_camera": _ints(args.drop_camera, 3, "--drop-camera VIEW:FIRST:COUNT"),
     }
     config = SimulationConfig(**{k: v for k, v in fields.items() if v is not None})
     out = simulate(args.out, config, scheduler=args.scheduler, workers=args.workers)

@@ -23,7 +23,18 @@ from totalcapture.pipeline.stages.sources import (
     pointcloud_files,
     pointcloud_frame,
 )
+from totalcapture.pipeline.stages.temporal import (
+    _flow_sizes,
+    _identity_sizes,
+    flow_frame,
+    identity_reduce,
+    summarize_flow,
+    summarize_identity,
+)
 from totalcapture.pipeline.stages.triangulate import _triangulate_sizes, summarize_triangulation, triangulate_frame
+
+FLOW_PASSES = 3
+"""Optical-flow propagation passes (paper §5.4: three)."""
 
 STAGES: list[Stage] = [
     Stage(
@@ -66,7 +77,7 @@ STAGES: list[Stage] = [
         inputs={"keypoints3d": Input("triangulate.keypoints3d")},
         outputs=FIT_OUTPUTS,
         config_section="fit_torso",
-        version="1",
+        version="2",
         key_extra=models_key,
         keypoints_artifact="keypoints",
         dim_sizes=_fit_sizes,
@@ -79,12 +90,31 @@ STAGES: list[Stage] = [
         inputs={"keypoints3d": Input("triangulate.keypoints3d"), "params": Input("fit_torso.params")},
         outputs=FIT_OUTPUTS,
         config_section="fit_keypoints",
-        version="1",
+        version="2",
         key_extra=models_key,
         keypoints_artifact="keypoints",
         dim_sizes=_fit_sizes,
         summarize=summarize_fit,
         description="phase 2: all keypoints, weak priors",
+    ),
+    Stage(
+        name="identity",
+        func=identity_reduce,
+        inputs={
+            "params": Input("fit_keypoints.params"),
+            "keypoints3d": Input("triangulate.keypoints3d"),
+            "points": Input("pointcloud.points", lazy=True),
+            "normals": Input("pointcloud.normals", lazy=True),
+            "count": Input("pointcloud.count"),
+        },
+        outputs=("params", "key_frames", "fixed", "cost"),
+        config_section="identity",
+        version="1",
+        kind="reduction",
+        key_extra=models_key,
+        dim_sizes=_identity_sizes,
+        summarize=summarize_identity,
+        description="one identity per person and sequence, fitted jointly over key frames",
     ),
     *[
         Stage(
@@ -96,10 +126,12 @@ STAGES: list[Stage] = [
                 "points": Input("pointcloud.points"),
                 "normals": Input("pointcloud.normals"),
                 "count": Input("pointcloud.count"),
+                "identity": Input("identity.params"),
+                "identity_fixed": Input("identity.fixed"),
             },
             outputs=FIT_OUTPUTS,
             config_section="fit_icp",
-            version="1",
+            version="2",
             key_extra=models_key,
             keypoints_artifact="keypoints",
             dim_sizes=_fit_sizes,
@@ -107,6 +139,33 @@ STAGES: list[Stage] = [
             description=f"phase 3, pass {i}: ICP to the point cloud",
         )
         for i in (1, 2)
+    ],
+    *[
+        Stage(
+            name=f"flow_{i}",
+            func=flow_frame,
+            inputs={
+                "params": Input(f"{'fit_icp_2' if i == 1 else f'flow_{i - 1}'}.params", (-1, 0, 1), optional=True),
+                "vertices": Input(f"{'fit_icp_2' if i == 1 else f'flow_{i - 1}'}.vertices", (-1, 0, 1), optional=True),
+                "keypoints3d": Input("triangulate.keypoints3d", optional=True),
+                "identity": Input("identity.params", optional=True),
+                "identity_fixed": Input("identity.fixed", optional=True),
+                "points": Input("pointcloud.points", optional=True),
+                "normals": Input("pointcloud.normals", optional=True),
+                "count": Input("pointcloud.count", optional=True),
+                "manifest": Input("context.manifest"),
+                "frame": Input("context.frame"),
+            },
+            outputs=(*FIT_OUTPUTS, "propagated", "support", "filled"),
+            config_section="flow",
+            version="1",
+            key_extra=models_key,
+            keypoints_artifact="keypoints",
+            dim_sizes=_flow_sizes,
+            summarize=summarize_flow,
+            description=f"optical-flow propagation, pass {i}: neighbours' meshes moved by flow, re-fitted",
+        )
+        for i in range(1, FLOW_PASSES + 1)
     ],
 ]
 

@@ -83,11 +83,13 @@ def fit_keypoints_frame(keypoints3d: np.ndarray, params: np.ndarray, config: Fit
 
 
 def fit_icp_frame(keypoints3d: np.ndarray, params: np.ndarray, points: np.ndarray, normals: np.ndarray,
-                  count: np.ndarray, config: FitIcpConfig):  # fmt: skip
+                  count: np.ndarray, config: FitIcpConfig, identity: np.ndarray | None = None,
+                  identity_fixed: np.ndarray | None = None):  # fmt: skip
     """Phase 3: keypoints + point-to-plane ICP (new correspondences per solve) + seams + priors.
 
     points, normals: (point, xyz) metres padded with NaN; count () valid points. Without a usable cloud (count below
-    `min_matches`) the frame is fitted without the ICP term (icp_matches = 0 records it).
+    `min_matches`) the frame is fitted without the ICP term (icp_matches = 0 records it). identity (person, param)
+    with identity_fixed (person,): the sequence identity, set and held fixed where `identity_fixed` says so.
     """
     from totalcapture.tasks.capture.fitting import FitPhase, fit_frame
 
@@ -100,14 +102,32 @@ def fit_icp_frame(keypoints3d: np.ndarray, params: np.ndarray, points: np.ndarra
             "fit_icp: only %d cloud points (< min_matches %d): fitting without the ICP term", n, config.min_matches
         )
     res = []
-    for kp, x0 in zip(keypoints3d, params):
-        res.append(fit_frame(fm, kp, TOTAL_137.names, x0, phase, cloud=cloud))
+    for p, (kp, x0) in enumerate(zip(keypoints3d, params)):
+        x0, phase_p = hold_identity(fm, x0, identity, identity_fixed, p, phase)
+        res.append(fit_frame(fm, kp, TOTAL_137.names, x0, phase_p, cloud=cloud))
     return _fit_outputs(res)
+
+
+def hold_identity(fm, x0: np.ndarray, identity: np.ndarray | None, fixed: np.ndarray | None, person: int, phase):
+    """The start and phase of a per-frame fit under the sequence identity: identity columns set and held fixed
+    (unchanged when the identity stage runs in `per_frame` mode or has no result)."""
+    from totalcapture.tasks.capture.fitting import IDENTITY_BLOCKS
+    from totalcapture.tasks.capture.identity import identity_columns
+
+    if identity is None or fixed is None or not fixed[person]:
+        return x0, phase
+    cols = identity_columns(fm)
+    x = np.array(x0, dtype=np.float64)
+    x[cols] = identity[person, cols]
+    return x, phase.with_fixed(IDENTITY_BLOCKS)
 
 
 def _fit_sizes(ctx: RunContext, config) -> dict[str, int]:
     fm = fit_model(config.model, 1, config.parts)
-    return {"param": fm.model.num_params, "vertex": fm.model.num_verts_out, "keypoint": len(TOTAL_137), "term": 4}
+    from totalcapture.tasks.capture.fitting import TERMS
+
+    return {"param": fm.model.num_params, "vertex": fm.model.num_verts_out, "keypoint": len(TOTAL_137),
+            "term": len(TERMS)}  # fmt: skip
 
 
 def summarize_fit(inst: Instance, done: np.ndarray) -> dict[str, float]:

@@ -9,6 +9,9 @@ Jacobians of `tasks.lbs`:
 - icp: point-to-plane ``n_i^T (v_j - x_i) / sigma_icp`` for model vertex j and its closest cloud point i, found
   with a KD-tree once per solve, kept when within `max_distance` and when the normals agree within
   `max_normal_angle_deg`; hand and face vertices are masked out (paper footnote);
+- vertices (optional): point-to-point ``sqrt(c) * w (v_j - p_j) / sigma_vertex`` to 3D targets for a subset of
+  output vertices (e.g. vertices propagated by optical flow from the neighbouring frames, paper §5.4), each vertex
+  with up to a few candidate positions, Cauchy-reweighted like the keypoints;
 - seam: the last two rings of each grafted part held to their barycentric correspondences on the body's rest
   surface, ``(v_seam - sum_b bary_b v_b - offset_mean) / sigma_seam`` at rest pose, where ``offset_mean`` is
   that difference at mean identity (zero on ring 0; ring 1 sits a few mm inside the replaced body surface);
@@ -30,7 +33,10 @@ from totalcapture.tasks.geometry.rotations import rotmat_to_rotvec, rotvec_to_ro
 from totalcapture.tasks.models import lbs
 from totalcapture.tasks.models.body_model import BodyModel
 
-TERMS = ("keypoints", "icp", "seam", "prior")
+TERMS = ("keypoints", "icp", "seam", "prior", "vertices")
+IDENTITY_BLOCKS = ("body_identity", "face_identity", "hand_left_scale", "hand_right_scale")
+"""Parameter blocks that describe the person rather than the frame (shape, face identity, hand bone scales; the
+part alignments Γ of the paper follow from them)."""
 TORSO_KEYPOINTS = ("body25.RShoulder", "body25.LShoulder", "body25.RHip", "body25.LHip")
 
 
@@ -55,6 +61,11 @@ class FitPhase:
     icp_max_normal_angle_deg: float = 45.0
     """ICP correspondences whose normals differ by more than this are dropped."""
     use_prior: bool = True
+    fixed_blocks: tuple[str, ...] = ()
+    """Parameter blocks held at their start values (e.g. `IDENTITY_BLOCKS` under a sequence identity)."""
+
+    def with_fixed(self, blocks: tuple[str, ...]) -> FitPhase:
+        return dataclasses.replace(self, fixed_blocks=tuple(blocks))
 
     @staticmethod
     def _settings(config) -> LMSettings:
@@ -239,6 +250,31 @@ def _seam_linear(model: BodyModel, seam_rows: sp.csr_array) -> tuple[np.ndarray,
 
 
 @dataclasses.dataclass(frozen=True)
+class VertexTargets:
+    """3D targets for a subset of output vertices, with up to C candidates per vertex."""
+
+    plan: lbs.MapPlan
+    """`lbs.make_map_plan` selecting the M vertices `vertex_ids` (output space)."""
+    vertex_ids: np.ndarray
+    """(M,) int64 output vertex indices."""
+    targets: np.ndarray
+    """(C, M, 3) metres; NaN = no candidate."""
+    confidence: np.ndarray
+    """(C, M) in [0, 1]; 0 = unused."""
+    sigma: float = 0.01
+    """Metres: a residual of sigma is one standard deviation."""
+    robust_scale: float = 0.03
+    """Cauchy scale (metres) of the reweighting between solves."""
+
+    @staticmethod
+    def plan_for(model: BodyModel, vertex_ids: np.ndarray) -> lbs.MapPlan:
+        ids = np.asarray(vertex_ids, np.int64)
+        n_ext = model.num_verts_out + model.num_joints
+        select = sp.csr_array((np.ones(ids.size), (np.arange(ids.size), ids)), shape=(ids.size, n_ext))
+        return lbs.make_map_plan(model, select, "output")
+
+
+@dataclasses.dataclass(frozen=True)
 class FitResult:
     params: np.ndarray
     """(P,) float64."""
@@ -247,7 +283,7 @@ class FitResult:
     keypoints: np.ndarray
     """(K_target, 3) model keypoints in the target layout (NaN where the model has none)."""
     costs: np.ndarray
-    """(4,) final cost of each term in TERMS (sum of squared residuals in sigmas)."""
+    """(5,) final cost of each term in TERMS (sum of squared residuals in sigmas)."""
     iterations: int
     icp_matches: int
 
@@ -353,6 +389,10 @@ class _Problem:
     forward: _ForwardCache | None = None
     fast_keypoints: bool = True
     """Without ICP, evaluate the keypoints and their Jacobian on `keypoint_state` instead of a full forward."""
+    vertex_ids: np.ndarray | None = None  # (M,) output vertices of the vertex term
+    vertex_plan: lbs.MapPlan | None = None
+    vertex_targets: np.ndarray | None = None  # (C, M, 3) NaN-free (0 where unused)
+    vertex_scale: np.ndarray | None = None  # (C, M) sqrt(conf) * robust / sigma, 0 = unused
 
     def __post_init__(self):
         self._keypoint_states = _ForwardCache(self.fm.model, lambda x: keypoint_state(self.fm, x))
@@ -371,11 +411,12 @@ class _Problem:
         rows = self.kp_rows
         kp_scale = self.keypoint_scale[rows, None]
         with_icp = self.icp_rows is not None and self.icp_rows.size > 0
+        with_vertices = self.vertex_plan is not None and bool((self.vertex_scale > 0).any())
         if self.rigid is not None:
             out = None
             kp, jk = self.rigid.keypoints(x, want_jac)
             kcols = np.concatenate([self.rigid.trans_cols, self.rigid.rot_cols])
-        elif not with_icp and self.fast_keypoints:
+        elif not with_icp and not with_vertices and self.fast_keypoints:
             state = self._keypoint_states(x, pin=want_jac)
             out, kp, kcols = None, state.keypoints, None
             jk = lbs.keypoint_jacobian(model, state) if want_jac else None
@@ -384,13 +425,15 @@ class _Problem:
             kp, kcols = out.keypoints, None
             jk = lbs.keypoint_jacobian(model, out) if want_jac else None
         r = ((kp[rows] - self.targets[rows]) * kp_scale).ravel()
-        jb = (jk[rows] * kp_scale[:, :, None]).reshape(r.size, -1) if want_jac else None
+        jb = (jk[rows] * kp_scale[:, :, None]).reshape(r.size, jk.shape[-1]) if want_jac else None
         terms.append(("keypoints", r, jb, kcols))
         if with_icp:
             v = out.verts[self.fm.icp_vertices[self.icp_rows]]
             r = np.einsum("ma,ma->m", self.icp_normals, v - self.icp_points) / self.weights.sigma_icp
             jb = self._icp_jacobian(out) if want_jac else None
             terms.append(("icp", r, jb, self.fm.icp_cols))
+        if with_vertices:
+            terms.append(("vertices", *self._vertex_term(out, want_jac)))
         if self.use_seam and self.fm.seam_rows is not None:
             inv = 1.0 / self.weights.sigma_seam
             r = (self.fm.seam_jac @ x[self.fm.seam_cols]) * inv
@@ -414,6 +457,27 @@ class _Problem:
                     hit.append(((3 * p[:, None] + np.arange(3)).ravel(), bcols))
             self._kp_blocks = hit
         return hit
+
+    def _vertex_term(self, out: lbs.LbsOutput, want_jac: bool):
+        """Residuals (C * M * 3,) of the vertex targets and, with `want_jac`, the compact pieces of their normal
+        equations: (Jv (3M, C') on columns `cols`, row weights sum_c s_c^2 (3M,), sum_c s_c^2 (v - p_c) (3M,)) —
+        the C candidates of a vertex share its Jacobian, so J^T J = Jv^T diag(w) Jv without stacking C copies."""
+        diff = out.verts[self.vertex_ids][None] - self.vertex_targets  # (C, M, 3)
+        r = (diff * self.vertex_scale[:, :, None]).ravel()
+        if not want_jac:
+            return r, None, None
+        jv = lbs.map_jacobian(self.fm.model, out, self.vertex_plan, sparse=True)  # (3M, P) CSR
+        cols = getattr(self, "_vertex_cols", None)
+        if cols is None:
+            cols = self._vertex_cols = np.unique(jv.indices).astype(np.int64)
+        pos = np.full(self.fm.model.num_params, -1, np.int64)
+        pos[cols] = np.arange(cols.size)
+        dense = np.zeros((jv.shape[0], cols.size))
+        dense[np.repeat(np.arange(jv.shape[0]), np.diff(jv.indptr)), pos[jv.indices]] = jv.data
+        s2 = self.vertex_scale**2  # (C, M)
+        w = np.repeat(s2.sum(axis=0), 3)  # (3M,)
+        wr = (s2[:, :, None] * diff).sum(axis=0).ravel()  # (3M,)
+        return r, (dense, w, wr), cols
 
     def _icp_jacobian(self, out: lbs.LbsOutput) -> np.ndarray:
         """(M', C') point-to-plane rows on the structural columns `fm.icp_cols`, from the sparse vertex Jacobian."""
@@ -443,7 +507,12 @@ class _Problem:
         blocks = []
         for name, r, jb, cols in terms:
             full = np.zeros((r.size, n_p))
-            if name == "prior":
+            if name == "vertices":  # stack the shared vertex Jacobian once per candidate, scaled
+                dense = jb[0]
+                n_c = self.vertex_scale.shape[0]
+                scale = np.repeat(self.vertex_scale, 3, axis=1)  # (C, 3M)
+                full[:, cols] = (scale[:, :, None] * dense[None]).reshape(n_c * dense.shape[0], -1)
+            elif name == "prior":
                 full[np.arange(r.size), cols] = jb
             elif cols is None:
                 full[:] = jb
@@ -471,6 +540,10 @@ class _Problem:
             elif name == "prior":
                 jtj[cols, cols] += jb * jb
                 jtr[cols] += jb * r
+            elif name == "vertices":
+                dense, w, wr = jb
+                jtj[np.ix_(cols, cols)] += dense.T @ (w[:, None] * dense)
+                jtr[cols] += dense.T @ wr
             elif name == "seam":
                 inv = 1.0 / self.weights.sigma_seam
                 jtj[np.ix_(cols, cols)] += self.fm.seam_jtj * (inv * inv)
@@ -530,7 +603,7 @@ def torso_initialisation(fm: FitModel, targets: np.ndarray, names: tuple[str, ..
 
 def fit_frame(fm: FitModel, targets: np.ndarray, target_names: tuple[str, ...], x0: np.ndarray | None,
               phase: FitPhase, *, cloud: tuple[np.ndarray, np.ndarray] | None = None, fast: bool = True,
-              solve=None) -> FitResult:  # fmt: skip
+              solve=None, vertex_targets: VertexTargets | None = None) -> FitResult:  # fmt: skip
     """One fitting phase.
 
     Args:
@@ -544,6 +617,7 @@ def fit_frame(fm: FitModel, targets: np.ndarray, target_names: tuple[str, ...], 
         solve: replaces `levenberg_marquardt` (same signature and result fields `x`, `iterations`), e.g. a
             reference solver for benchmarks; it receives the dense-Jacobian residual function when `fast` is
             False.
+        vertex_targets: 3D targets for a subset of vertices (`VertexTargets`), or None.
     """
     if not isinstance(phase, FitPhase):
         raise TypeError(f"phase: expected FitPhase, got {type(phase).__name__}")
@@ -561,12 +635,24 @@ def fit_frame(fm: FitModel, targets: np.ndarray, target_names: tuple[str, ...], 
         free = np.zeros(model.num_params, bool)
         for b in free_blocks:
             free[model.param_slices[b]] = True
+    if phase.fixed_blocks:
+        free = np.ones(model.num_params, bool) if free is None else free
+        for b in phase.fixed_blocks:
+            if b in model.param_slices:
+                free[model.param_slices[b]] = False
     base = _keypoint_scale(fm, tgt[:, :3], tgt[:, 3], weights, only)
-    if not (base > 0).any():
+    vt = vertex_targets
+    if vt is not None:
+        v_ok = np.isfinite(vt.targets).all(axis=2) & (vt.confidence > 0)  # (C, M)
+        v_base = np.where(v_ok, np.sqrt(np.clip(vt.confidence, 0, 1)) / vt.sigma, 0.0)
+        v_tgt = np.where(v_ok[:, :, None], vt.targets, 0.0)
+        if not (v_base > 0).any():
+            vt = None
+    if not (base > 0).any() and vt is None:
         raise FitError("no keypoint target available for this phase")
     x = np.asarray(x0, dtype=np.float64).copy()
     rigid = None
-    if fast and cloud is None and free is not None and fm.rigid_root:
+    if fast and cloud is None and vt is None and free is not None and fm.rigid_root:
         moving = np.zeros(model.num_params, bool)
         moving[model.param_slices["translation"]] = moving[model.param_slices["global_rotation"]] = True
         if not (free & ~moving).any():
@@ -576,7 +662,7 @@ def fit_frame(fm: FitModel, targets: np.ndarray, target_names: tuple[str, ...], 
     matches = 0
     rounds = max(1, phase.irls_rounds)
     for round_ in range(rounds):
-        out = forward(x) if cloud is not None or not fast else None
+        out = forward(x) if cloud is not None or vt is not None or not fast else None
         if rigid is not None:
             kp_now = rigid.keypoints(x)[0]
         else:
@@ -587,6 +673,13 @@ def fit_frame(fm: FitModel, targets: np.ndarray, target_names: tuple[str, ...], 
             robust = np.ones_like(robust)  # far from the solution every residual looks like an outlier
         problem = _Problem(fm, weights, np.nan_to_num(tgt[:, :3]), base * robust, use_prior=phase.use_prior,
                            rigid=rigid, forward=forward, fast_keypoints=fast)  # fmt: skip
+        if vt is not None:
+            dv = np.linalg.norm(out.verts[vt.vertex_ids][None] - v_tgt, axis=2)  # (C, M)
+            v_robust = 1.0 / np.sqrt(1.0 + (dv / vt.robust_scale) ** 2)
+            if round_ == 0 and rounds > 1:
+                v_robust = np.ones_like(v_robust)
+            problem.vertex_ids, problem.vertex_plan = vt.vertex_ids, vt.plan
+            problem.vertex_targets, problem.vertex_scale = v_tgt, v_base * v_robust
         if cloud is not None:
             rows, pts, nrm = icp_correspondences(out.verts[fm.icp_vertices], vertex_normals(out.verts, model.faces)[fm.icp_vertices],
                                                  cloud[0], cloud[1], phase.icp_max_distance, phase.icp_max_normal_angle_deg)  # fmt: skip

@@ -14,7 +14,7 @@ import engine_toys
 import numpy as np
 import pytest
 import xarray as xr
-from engine_toys import PIPELINE, toy_manifest
+from engine_toys import GAP_PIPELINE, PIPELINE, toy_manifest
 from totalcapture.pipeline.engine.graph import WiringError, check_wiring
 from totalcapture.pipeline.engine.runner import run_pipeline
 from totalcapture.pipeline.engine.store import DONE, ArtifactStore
@@ -177,6 +177,36 @@ def test_a_failed_frame_is_retried_and_the_reduction_follows(sample_seq, tmp_pat
     r = _run(sample_seq, work, "threads", until="reduce")
     assert _computed(r) == {"ingest": [3], "triangulate": [3], "centroid": [3], "reduce": [None]}
     assert red.read_all("frames_used").tolist() == [8]
+
+
+@pytest.mark.parametrize("scheduler", ["synchronous", "threads"])
+def test_optional_stencil_fills_a_failed_frame_and_reruns_when_it_is_fixed(sample_seq, tmp_path, scheduler):
+    """An optional stencil input: a failed upstream frame arrives as None (the frame and its neighbours still run);
+    once the input is repaired, exactly that frame and its stencil neighbours rerun."""
+    work = tmp_path / "work"
+    path = openpose_path(sample_seq, "00_02", 3)
+    good = path.read_text()
+    path.write_text("{not json")
+
+    def run():
+        return run_pipeline(sample_seq, str(work), scheduler=scheduler, workers=2, stages=GAP_PIPELINE,
+                            data_manifest=toy_manifest(), progress=False)  # fmt: skip
+
+    r = run()
+    assert [(x.stage, x.frame) for x in r.summary.records if x.status == 2] == [("ingest", 3)]
+    assert sorted(x.frame for x in r.summary.records if x.stage == "gap_fill" and x.status == DONE) == list(range(8))
+    (gap,) = _store(work).instances("gap_fill")
+    (cen,) = _store(work).instances("centroid")
+    c = cen.read_all("centroid")[:, 0]
+    filled = gap.read_all("filled_centroid")[:, 0]
+    np.testing.assert_allclose(filled[3], (c[2] + c[4]) / 2, rtol=1e-6)
+    assert gap.read_all("was_filled")[:, 0].tolist() == [0, 0, 0, 1, 0, 0, 0, 0]
+    assert gap.read_all("neighbours")[:, 0].tolist() == [1, 2, 1, 2, 1, 2, 2, 1]
+    path.write_text(good)
+    r = run()
+    assert _computed(r) == {"ingest": [3], "triangulate": [3], "centroid": [3], "gap_fill": [2, 3, 4]}
+    assert gap.read_all("was_filled")[:, 0].tolist() == [0] * 8
+    assert run().summary.records == []
 
 
 def test_groups_open_with_xarray_with_named_dims(reference):

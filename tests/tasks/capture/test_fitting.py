@@ -181,3 +181,68 @@ def test_phases_are_built_from_the_stage_configs(fm):
     assert kp.irls_rounds == 3 and kp.settings.ftol == 1e-3 and kp.free_blocks is None and not kp.torso_only
     with pytest.raises(TypeError, match="phase: expected FitPhase, got FitWeightsConfig"):
         fit_frame(fm, np.zeros((len(TOTAL_137), 4)), TOTAL_137.names, None, FitWeightsConfig())
+
+
+def _vertex_problem(fm, rng, x_target):
+    from totalcapture.tasks.capture.fitting import VertexTargets
+
+    model = fm.model
+    ids = np.linspace(0, model.num_verts_out - 1, 150).round().astype(np.int64)
+    target_verts = lbs.forward(model, x_target).verts[ids]
+    cand = np.stack([target_verts + rng.normal(0, 0.002, target_verts.shape) for _ in range(3)])
+    conf = rng.uniform(0.3, 1.0, (3, ids.size))
+    cand[1, ::7] = np.nan  # missing candidates
+    conf[2, ::5] = 0.0
+    return VertexTargets(VertexTargets.plan_for(model, ids), ids, cand, conf, sigma=0.01, robust_scale=0.03)
+
+
+def test_vertex_term_jacobian_and_normal_equations(fm):
+    """The vertex-target term (several candidates per vertex sharing one Jacobian): analytic vs central differences,
+    and its compact normal equations equal the stacked dense Jacobian's."""
+    rng = np.random.default_rng(5)
+    model = fm.model
+    x = _random_params(model, rng, 0.5)
+    vt = _vertex_problem(fm, rng, _random_params(model, rng, 0.5))
+    ok = np.isfinite(vt.targets).all(axis=2) & (vt.confidence > 0)
+    prob = _Problem(fm, FitWeightsConfig(), np.zeros((model.num_keypoints, 3)), np.zeros(model.num_keypoints))
+    prob.vertex_ids, prob.vertex_plan = vt.vertex_ids, vt.plan
+    prob.vertex_targets = np.where(ok[:, :, None], vt.targets, 0.0)
+    prob.vertex_scale = np.where(ok, np.sqrt(vt.confidence) / vt.sigma, 0.0)
+    r, jac = prob.residuals(x, True)
+    assert r.size >= 3 * 3 * 150
+    for c in rng.choice(model.num_params, 30, replace=False):
+        e = np.zeros_like(x)
+        e[c] = 1e-6
+        fd = (prob.residuals(x + e, False)[0] - prob.residuals(x - e, False)[0]) / 2e-6
+        assert np.abs(jac[:, c] - fd).max() / max(np.abs(fd).max(), 1.0) < 1e-5, f"param {c}"
+    r2, ne = prob.normal_equations(x, True)
+    np.testing.assert_allclose(r2, r, atol=1e-12)
+    np.testing.assert_allclose(ne.jtj, jac.T @ jac, rtol=1e-9, atol=1e-6)
+    np.testing.assert_allclose(ne.jtr, jac.T @ r, rtol=1e-9, atol=1e-6)
+
+
+def test_vertex_targets_pull_the_fit_and_fixed_blocks_stay(fm):
+    """Vertex targets alone (no keypoints) bring a perturbed pose back onto the target mesh; blocks held fixed by
+    the phase keep their start values exactly."""
+    from totalcapture.tasks.capture.fitting import IDENTITY_BLOCKS
+
+    rng = np.random.default_rng(6)
+    model = fm.model
+    x_true = _random_params(model, rng, 0.5, identity=0.0)
+    vt = _vertex_problem(fm, rng, x_true)
+    x0 = x_true.copy()
+    ps = model.param_slices
+    x0[ps["body_pose"]] += rng.normal(0, 0.05, x0[ps["body_pose"]].size)
+    x0[ps["translation"]] += [0.03, -0.02, 0.01]
+    x0[ps["body_identity"]] = 0.3
+    no_keypoints = np.full((len(TOTAL_137), 4), np.nan)
+    phase = FitPhase(settings=LMSettings(max_iterations=30)).with_fixed(IDENTITY_BLOCKS)
+    res = fit_frame(fm, no_keypoints, TOTAL_137.names, x0, phase, vertex_targets=vt)
+    for b in IDENTITY_BLOCKS:
+        np.testing.assert_array_equal(res.params[ps[b]], x0[ps[b]])
+    before = np.linalg.norm(
+        lbs.forward(model, x0).verts[vt.vertex_ids] - lbs.forward(model, x_true).verts[vt.vertex_ids], axis=1
+    )
+    after = np.linalg.norm(res.verts[vt.vertex_ids] - lbs.forward(model, x_true).verts[vt.vertex_ids], axis=1)
+    assert after.mean() < 0.4 * before.mean()
+    assert res.costs[4] > 0 and res.costs[0] == 0  # the vertex term is reported; no keypoint term

@@ -1,0 +1,255 @@
+"""Capture in time (paper §5.4): the sequence identity (a reduction) and the optical-flow propagation passes."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import logging
+
+import numpy as np
+from totalcapture.pipeline.engine.errors import FrameError
+from totalcapture.pipeline.engine.graph import FrameSeries, RunContext
+from totalcapture.pipeline.engine.store import Instance
+from totalcapture.pipeline.stages.fit import _fit_outputs, _fit_sizes, fit_model, hold_identity, summarize_fit
+from totalcapture.schemas.config import FlowConfig, IdentityConfig
+from totalcapture.schemas.keypoints import TOTAL_137
+from totalcapture.schemas.sequence import SequenceManifest
+
+log = logging.getLogger(__name__)
+
+
+# ------------------------------------------------------------------------------------------------ identity
+def identity_reduce(params: FrameSeries, keypoints3d: FrameSeries, points: FrameSeries, normals: FrameSeries,
+                    count: FrameSeries, config: IdentityConfig) -> dict[str, np.ndarray]:  # fmt: skip
+    """One identity per person from `config.key_frames` key frames of `fit_keypoints`, fitted jointly.
+
+    params: (frame, person, param) per-frame fits; keypoints3d: (frame, person, keypoint, xyzc); points, normals:
+    lazily read clouds (point, xyz) metres with `count` valid points. Returns params (person, param) float64 (the
+    identity columns hold the sequence identity), key_frames (person, key_frame) int32 frame numbers (-1 = unused),
+    fixed (person,) int8 (1: later stages hold the identity fixed), cost (person,) float32.
+    """
+    from totalcapture.tasks.capture.fitting import FitPhase
+    from totalcapture.tasks.capture.identity import choose_key_frames, fit_sequence_identity, identity_columns
+
+    fm = fit_model(config.model, config.max_vertices, config.parts)
+    usable = params.done & keypoints3d.done
+    if not usable.any():
+        raise FrameError("identity: no frame has both a fit_keypoints result and triangulated keypoints")
+    n_person, n_param = params.values.shape[1:]
+    out = {
+        "params": np.zeros((n_person, n_param)),
+        "key_frames": np.full((n_person, config.key_frames), -1, np.int32),
+        "fixed": np.zeros(n_person, np.int8),
+        "cost": np.full(n_person, np.nan, np.float32),
+    }
+    frames = np.asarray(params.frames)
+    id_cols = identity_columns(fm)
+    for p in range(n_person):
+        key = choose_key_frames(keypoints3d.values[:, p], usable, config.key_frames)
+        x0 = params.values[key, p].astype(np.float64)
+        out["key_frames"][p, : key.size] = frames[key]
+        if config.mode == "per_frame":
+            out["params"][p] = x0[0]
+            out["params"][p, id_cols] = np.median(params.values[usable, p][:, id_cols], axis=0)
+            continue
+        clouds = None
+        if config.use_cloud:
+            clouds = []
+            for k in key:
+                n = int(count.values[k]) if count.done[k] else 0
+                ok = n >= config.min_matches
+                clouds.append((points.values[k][:n].astype(np.float64), normals.values[k][:n].astype(np.float64))
+                              if ok else None)  # fmt: skip
+        res = fit_sequence_identity(fm, keypoints3d.values[key, p], x0, FitPhase.icp(config), clouds, config.rounds)
+        out["params"][p] = res.params
+        out["fixed"][p] = 1
+        out["cost"][p] = res.cost
+        log.info("identity: person %d from key frames %s (%d iterations)", p, frames[key].tolist(), res.iterations)
+    return out
+
+
+def _identity_sizes(ctx: RunContext, config: IdentityConfig) -> dict[str, int]:
+    fm = fit_model(config.model, 1, config.parts)
+    return {"param": fm.model.num_params, "key_frame": config.key_frames}
+
+
+def summarize_identity(inst: Instance, done: np.ndarray) -> dict[str, float]:
+    if not done.any():
+        return {"frames": 0}
+    keys = inst.read_reduction("key_frames")[0]
+    return {"key_frames": ",".join(str(int(k)) for k in keys if k >= 0), "fixed": int(inst.read_reduction("fixed")[0])}
+
+
+# ------------------------------------------------------------------------------------------------ flow
+@functools.lru_cache(maxsize=4)
+def flow_vertices(model: str, max_vertices: int, max_flow_vertices: int, parts=None):
+    """(vertex ids (M,), `VertexTargets` map plan) of the propagated vertex subset (once per process)."""
+    from totalcapture.tasks.capture.fitting import VertexTargets
+    from totalcapture.tasks.capture.flow import even_vertex_subset
+
+    fm = fit_model(model, max_vertices, parts)
+    ids = even_vertex_subset(fm.model.num_verts_out, max_flow_vertices)
+    return ids, VertexTargets.plan_for(fm.model, ids)
+
+
+def read_grey_images(manifest: SequenceManifest, frame: int, cameras) -> list[np.ndarray | None]:
+    """Per fitting view the (H, W) uint8 grey image of `frame`, None where it is missing or unreadable (logged);
+    an image whose size disagrees with the calibration is an error naming the camera."""
+    import cv2
+    from totalcapture.pipeline.io.panoptic import image_path
+
+    out: list[np.ndarray | None] = []
+    for v, name in enumerate(manifest.rig.fit_cameras):
+        path = image_path(manifest.root, name, frame)
+        img = None if path is None else cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        if img is None:
+            log.warning("flow: %s, frame %d: %s; view skipped", name, frame,
+                        "no image" if path is None else f"{path}: cannot decode")  # fmt: skip
+            out.append(None)
+            continue
+        if cameras.size is not None and tuple(cameras.size[v]) != (img.shape[1], img.shape[0]):
+            w, h = cameras.size[v]
+            raise FrameError(
+                f"{path}: image is {img.shape[1]}x{img.shape[0]} but camera {name} is calibrated for {w}x{h}"
+            )
+        out.append(img)
+    return out
+
+
+def _neighbours(manifest: SequenceManifest, frame: int, max_gap: int) -> tuple[bool, bool]:
+    """Whether the previous and next frames of the sequence are within `max_gap` frame numbers of `frame`."""
+    frames = manifest.frames
+    t = frames.index(frame)
+    prev_ok = t > 0 and frame - frames[t - 1] <= max_gap
+    next_ok = t + 1 < len(frames) and frames[t + 1] - frame <= max_gap
+    for ok, j in ((prev_ok, t - 1), (next_ok, t + 1)):
+        if not ok and 0 <= j < len(frames):
+            log.info("flow: frame %d: neighbour %d is beyond max_frame_gap %d: not used", frame, frames[j], max_gap)
+    return prev_ok, next_ok
+
+
+def _start_params(own, prev, nxt) -> np.ndarray:
+    """The start of a frame's re-fit: its own previous-pass fit, else the mean of its neighbours' (linear in the
+    rotation vectors, which is fine over one frame)."""
+    if own is not None:
+        return np.array(own, dtype=np.float64)
+    present = [x for x in (prev, nxt) if x is not None]
+    return np.mean(present, axis=0).astype(np.float64)
+
+
+def flow_frame(params: list, vertices: list, keypoints3d: np.ndarray | None, identity: np.ndarray | None,
+               identity_fixed: np.ndarray | None, points: np.ndarray | None, normals: np.ndarray | None,
+               count: np.ndarray | None, manifest: SequenceManifest, frame: int,
+               config: FlowConfig) -> dict[str, np.ndarray]:  # fmt: skip
+    """One optical-flow propagation pass at frame t.
+
+    params, vertices: [t-1, t, t+1] of the previous pass ((person, param), (person, vertex, xyz) metres; None where
+    absent); keypoints3d: (person, keypoint, xyzc) or None; identity: (person, param) the sequence identity with
+    `identity_fixed` (person,); points, normals: (point, xyz) padded cloud with `count` valid points.
+    Outputs the fit stages' arrays plus propagated (person, candidate=2 (from t-1, from t+1), flow_vertex, xyz)
+    float32 metres, support (person, candidate, flow_vertex) int16 views, filled (person,) int8.
+    """
+    from totalcapture.tasks.capture.fitting import FitError, FitPhase, VertexTargets, fit_frame
+    from totalcapture.tasks.capture.flow import propagate_mesh
+
+    fm = fit_model(config.model, config.max_vertices, config.parts)
+    ids, plan = flow_vertices(config.model, config.max_vertices, config.max_flow_vertices, config.parts)
+    prev_ok, next_ok = _neighbours(manifest, frame, config.max_frame_gap)
+    nb = {
+        -1: (params[0], vertices[0]) if prev_ok else (None, None),
+        1: (params[2], vertices[2]) if next_ok else (None, None),
+    }
+    own_params, own_verts = params[1], vertices[1]
+    if own_params is None and not config.fill_missing:
+        raise FrameError("no fit in the previous pass (fill_missing is off)")
+    if own_params is None and nb[-1][0] is None and nb[1][0] is None:
+        raise FrameError(
+            "no fit in the previous pass at this frame or at a neighbour within max_frame_gap: cannot fill"
+        )
+    n_person = next(x for x in (own_params, nb[-1][0], nb[1][0]) if x is not None).shape[0]
+    cameras = manifest.rig.arrays(manifest.rig.fit_cameras)
+    images = {0: read_grey_images(manifest, frame, cameras)}
+    for off in (-1, 1):
+        if nb[off][1] is not None:
+            images[off] = read_grey_images(manifest, manifest.frames[manifest.frames.index(frame) + off], cameras)
+    if all(img is None for img in images[0]):
+        log.warning("flow: frame %d: no image in any fitting view: re-fitting without propagated vertices", frame)
+    th_fb, th_in = config.fb_threshold_px, config.inlier_threshold_px
+    n = int(count) if count is not None else 0
+    cloud = (points[:n].astype(np.float64), normals[:n].astype(np.float64)) if n >= config.min_matches else None
+    results, propagated, support, filled = [], [], [], []
+    for p in range(n_person):
+        own_v = None if own_verts is None else own_verts[p].astype(np.float64)
+        cand = np.full((3, ids.size, 3), np.nan)
+        conf = np.zeros((3, ids.size))
+        views = np.zeros((2, ids.size), np.int16)
+        for c, off in enumerate((-1, 1)):
+            src_v = nb[off][1]
+            if src_v is None:
+                continue
+            prop = propagate_mesh(
+                src_v[p].astype(np.float64), fm.model.faces, ids, cameras, images[off], images[0],
+                fb_threshold_px=th_fb, inlier_threshold_px=th_in, min_views=config.min_views,
+                margin_px=config.crop_margin_px, visibility_tolerance=config.visibility_tolerance_m,
+                reference_diagonal_px=config.reference_diagonal_px, method=config.method, preset=config.dis_preset,
+                verts_dst_guess=own_v,
+            )  # fmt: skip
+            cand[c] = prop.xyz
+            conf[c] = np.isfinite(prop.xyz).all(axis=1)
+            views[c] = prop.views
+        if own_v is not None and config.own_weight > 0:
+            cand[2] = own_v[ids]
+            conf[2] = min(1.0, config.own_weight)
+        is_filled = own_params is None
+        x0 = _start_params(None if own_params is None else own_params[p],
+                           None if nb[-1][0] is None else nb[-1][0][p], None if nb[1][0] is None else nb[1][0][p])  # fmt: skip
+        phase = FitPhase.icp(config)
+        phase = dataclasses.replace(
+            phase, irls_rounds=max(2, config.robust_rounds) if is_filled else config.robust_rounds
+        )
+        x0, phase = hold_identity(fm, x0, identity, identity_fixed, p, phase)
+        kp = np.full((len(TOTAL_137), 4), np.nan) if keypoints3d is None else keypoints3d[p]
+        vt = VertexTargets(plan, ids, cand, conf, config.sigma_vertex, config.vertex_robust_scale)
+        try:
+            res = fit_frame(fm, kp, TOTAL_137.names, x0, phase, cloud=cloud, vertex_targets=vt)
+        except FitError as exc:
+            raise FrameError(str(exc)) from exc
+        if is_filled:
+            log.info("flow: frame %d person %d filled from its propagated neighbours", frame, p)
+        results.append(res)
+        propagated.append(cand[:2].astype(np.float32))
+        support.append(views)
+        filled.append(int(is_filled))
+    out = _fit_outputs(results)
+    out["propagated"] = np.stack(propagated)
+    out["support"] = np.stack(support)
+    out["filled"] = np.asarray(filled, np.int8)
+    return out
+
+
+def _flow_sizes(ctx: RunContext, config: FlowConfig) -> dict[str, int]:
+    if len(ctx.manifest.frames) < 2:
+        from totalcapture.pipeline.engine.errors import InputError
+
+        raise InputError(
+            f"{ctx.manifest.root}: the flow passes need at least 2 frames, the sequence has "
+            f"{len(ctx.manifest.frames)} (run with --until fit_icp_2)"
+        )
+    ids, _ = flow_vertices(config.model, config.max_vertices, config.max_flow_vertices, config.parts)
+    return {**_fit_sizes(ctx, config), "candidate": 2, "flow_vertex": int(ids.size)}
+
+
+def summarize_flow(inst: Instance, done: np.ndarray) -> dict[str, float]:
+    """The fit summary plus how many frames were filled from their neighbours (and which) and the mean number of
+    views supporting a propagated vertex."""
+    out = summarize_fit(inst, done)
+    if not done.any():
+        return out
+    filled = inst.read_all("filled")[done][:, 0].astype(bool)
+    frames = np.asarray(inst.frames)[done]
+    out["filled"] = int(filled.sum())
+    if filled.any():
+        out["filled_frames"] = ",".join(str(int(f)) for f in frames[filled])
+    sup = inst.read_all("support")[done].astype(np.float64)
+    out["propagated_fraction"] = float((sup > 0).mean())
+    return out

@@ -1,0 +1,154 @@
+"""Optical-flow propagation: flow accuracy on a rendered pair against the true motion of visible vertices, the
+forward-backward check on occlusion, the visibility test, and the triangulated propagated mesh."""
+
+import numpy as np
+import pytest
+from totalcapture.pipeline.io.models import get_model
+from totalcapture.tasks.capture.flow import (
+    crop_box,
+    even_vertex_subset,
+    propagate_mesh,
+    sample_bilinear,
+    track_points,
+    visible_vertices,
+)
+from totalcapture.tasks.geometry.camera import project_points
+from totalcapture.tasks.geometry.mesh import raycasting_scene, vertex_normals
+from totalcapture.tasks.models import lbs
+from totalcapture.tasks.sim.render import background_image, cast_view, dome_cameras, random_appearance, shade_view
+
+
+def _grey(rgb):
+    return (rgb.astype(np.float32) @ np.array([0.299, 0.587, 0.114], np.float32)).round().astype(np.uint8)
+
+
+@pytest.fixture(scope="module")
+def rendered_pair():
+    """The Frankenstein at two poses 1/30 s apart (the body turns and steps, an arm swings), rendered with the
+    simulator's moving texture in 6 views at 640x360."""
+    model, _ = get_model("frankenstein")
+    ps = model.param_slices
+    x_a = model.default_params()
+    x_a[ps["global_rotation"]] = [np.pi, 0.0, 0.0]  # model y-up -> the simulator's y-down world
+    x_b = x_a.copy()
+    x_b[ps["global_rotation"]] = [np.pi, 0.03, 0.0]
+    x_b[ps["translation"]] = [0.006, 0.0, 0.004]
+    x_b[ps["body_pose"]][[48, 49, 50]] += [0.0, 0.0, 0.06]  # a shoulder
+    v_a, v_b = lbs.forward(model, x_a).verts, lbs.forward(model, x_b).verts
+    shift = np.array([0.0, -0.95, 0.0]) - v_a.mean(axis=0)
+    v_a, v_b = v_a + shift, v_b + shift
+    rng = np.random.default_rng(4)
+    cams, _ = dome_cameras(6, 0, 640, 360, rng)
+    rest = lbs.forward(model, model.default_params()).verts  # texture coordinates: the mean rest surface
+    region = np.zeros(model.num_verts_out, np.int64)
+    appearance = random_appearance(rng)
+    images = {}
+    for name, verts in (("a", v_a), ("b", v_b)):
+        scene = raycasting_scene(verts, model.faces)
+        normals = vertex_normals(verts, model.faces)
+        views = []
+        for v in range(cams.n_views):
+            hits = cast_view(scene, cams.select(v))
+            rgb = shade_view(hits, model.faces, normals, rest, region, appearance,
+                             background_image(640, 360, 100 + v), np.random.default_rng(v), 1.0)  # fmt: skip
+            views.append(_grey(rgb))
+        images[name] = views
+    return model, cams, v_a, v_b, images
+
+
+def test_flow_end_point_error_on_visible_vertices(rendered_pair):
+    """DIS on the crop moves the visible vertices to their true projections in the next frame: end-point error
+    against the simulator's ground-truth motion (median < 0.5 px, 90th percentile < 1.5 px at 640x360)."""
+    model, cams, v_a, v_b, images = rendered_pair
+    ids = even_vertex_subset(model.num_verts_out, 1500)
+    vis = visible_vertices(v_a, model.faces, cams.centres_world, ids) & visible_vertices(
+        v_b, model.faces, cams.centres_world, ids
+    )
+    uv_a = project_points(v_a[ids], cams.K, cams.dist, cams.R, cams.t).uv
+    uv_b = project_points(v_b[ids], cams.K, cams.dist, cams.R, cams.t).uv
+    errors, motion = [], []
+    for v in range(cams.n_views):
+        pts = np.where(vis[v][:, None], uv_a[v], np.nan)
+        box = crop_box(np.concatenate([pts, uv_b[v]]), 640, 360, 16)
+        moved, fb = track_points(images["a"][v], images["b"][v], pts, box, fb_threshold=1.0)
+        ok = np.isfinite(moved).all(axis=1)
+        assert ok.sum() > 0.7 * vis[v].sum()  # most visible vertices pass the consistency check
+        errors.append(np.linalg.norm(moved[ok] - uv_b[v][ok], axis=1))
+        motion.append(np.linalg.norm(uv_b[v][ok] - uv_a[v][ok], axis=1))
+    err, mot = np.concatenate(errors), np.concatenate(motion)
+    assert np.median(mot) > 1.0  # the pair really moves
+    assert np.median(err) < 0.5 and np.percentile(err, 90) < 1.5, (np.median(err), np.percentile(err, 90))
+
+
+def test_forward_backward_check_drops_points_that_get_occluded():
+    """A textured square slides 10 px over a textured background: background points it covers in the second image
+    have no consistent flow and are dropped; points it leaves alone, and points on the square, are tracked."""
+    import cv2
+
+    rng = np.random.default_rng(0)
+
+    def texture(h, w, blur):
+        t = cv2.GaussianBlur(rng.uniform(0, 255, (h, w)).astype(np.float32), (0, 0), blur)
+        return ((t - t.min()) / (t.max() - t.min()) * 255).astype(np.uint8)
+
+    bg, patch = texture(160, 240, 2.0), texture(60, 60, 1.5)
+    a, b = bg.copy(), bg.copy()
+    a[50:110, 60:120] = patch
+    b[50:110, 70:130] = patch
+    covered = np.array([[125.0, 70.0], [124.0, 80.0], [125.0, 90.0]])  # background in a, under the square in b
+    free = np.array([[30.0, 30.0], [200.0, 40.0], [180.0, 140.0], [20.0, 130.0]])
+    on_square = np.array([[80.0, 70.0], [100.0, 90.0]])
+    uv = np.concatenate([covered, free, on_square])
+    moved, fb = track_points(a, b, uv, (0, 0, 240, 160), fb_threshold=1.0)
+    ok = np.isfinite(moved).all(axis=1)
+    assert not ok[:3].any(), fb[:3]
+    assert ok[3:].all(), fb[3:]
+    np.testing.assert_allclose(moved[3:7], free, atol=0.2)
+    np.testing.assert_allclose(moved[7:] - on_square, [[10.0, 0.0]] * 2, atol=0.2)
+
+
+def test_visibility_agrees_with_the_rendered_depth_buffer(rendered_pair):
+    """A vertex is visible when the ray test says so; the rendered depth map at its pixel agrees (within 1.5 cm) for
+    over 90 % of the vertices the test calls visible and under 25 % of those it calls hidden; a large part of the body is hidden."""
+    model, cams, v_a, _, _ = rendered_pair
+    ids = even_vertex_subset(model.num_verts_out, 3000)
+    for v in (0, 3):
+        vis = visible_vertices(v_a, model.faces, cams.centres_world[v : v + 1], ids)[0]
+        hits = cast_view(raycasting_scene(v_a, model.faces), cams.select(v))
+        proj = project_points(v_a[ids], cams.K[v : v + 1], cams.dist[v : v + 1], cams.R[v : v + 1], cams.t[v : v + 1])
+        px = proj.uv[0].round().astype(int)
+        # the nearest depth-buffer match in the pixel's 3x3 neighbourhood (silhouettes and fingers are a pixel wide)
+        diffs = [np.abs(hits.depth[np.clip(px[:, 1] + dy, 0, 359), np.clip(px[:, 0] + dx, 0, 639)] - proj.depth[0])
+                 for dy in (-1, 0, 1) for dx in (-1, 0, 1)]  # fmt: skip
+        near_ok = np.min(diffs, axis=0) < 0.015
+        exact_ok = diffs[4] < 0.015
+        assert near_ok[vis].mean() > 0.9 and exact_ok[~vis].mean() < 0.25, (near_ok[vis].mean(), exact_ok[~vis].mean())
+        assert 0.2 < vis.mean() < 0.7
+
+
+def test_sample_bilinear_is_exact_on_a_linear_field():
+    yy, xx = np.mgrid[0:20, 0:30].astype(np.float64)
+    field = np.stack([2 * xx + 1, -yy + 3 * xx], axis=-1)
+    uv = np.array([[3.25, 4.5], [28.9, 18.1], [-1.0, 2.0], [np.nan, 1.0]])
+    got = sample_bilinear(field, uv)
+    np.testing.assert_allclose(got[:2], [[2 * 3.25 + 1, -4.5 + 3 * 3.25], [2 * 28.9 + 1, -18.1 + 3 * 28.9]])
+    assert np.isnan(got[2:]).all()
+
+
+def test_propagated_mesh_triangulates_onto_the_next_frame(rendered_pair):
+    """Propagating frame a's mesh into frame b through 6 views: the triangulated vertices lie within a few mm of
+    frame b's true vertices (median < 6 mm, where one pixel is about 7 mm at this resolution), and a view without images is skipped."""
+    model, cams, v_a, v_b, images = rendered_pair
+    ids = even_vertex_subset(model.num_verts_out, 1500)
+    prop = propagate_mesh(v_a, model.faces, ids, cams, images["a"], images["b"], fb_threshold_px=2.0,
+                          inlier_threshold_px=8.0, reference_diagonal_px=float(np.hypot(640, 360)) * 2)  # fmt: skip
+    ok = np.isfinite(prop.xyz).all(axis=1)
+    assert ok.mean() > 0.6, (ok.mean(), prop.visible.sum(0).mean(), prop.tracked.sum(0).mean())
+    err = np.linalg.norm(prop.xyz[ok] - v_b[ids][ok], axis=1)
+    moved = np.linalg.norm(v_b[ids][ok] - v_a[ids][ok], axis=1)
+    assert np.median(err) < 0.006 and np.median(err) < 0.4 * np.median(moved), (np.median(err), np.median(moved))
+    assert (prop.views[ok] >= 2).all() and (prop.tracked.sum(0)[ok] >= prop.views[ok]).all()
+    no_view0 = [None] + images["b"][1:]
+    prop2 = propagate_mesh(v_a, model.faces, ids, cams, images["a"], no_view0, fb_threshold_px=2.0,
+                           inlier_threshold_px=8.0)  # fmt: skip
+    assert not prop2.tracked[0].any() and prop2.tracked[1:].any()
