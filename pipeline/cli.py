@@ -131,6 +131,25 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("check", help="scan a sequence directory and report what was found")
     p.add_argument("seq")
 
+    p = sub.add_parser("detect", help="2D keypoints (body, hands, face) with MediaPipe Holistic -> SEQ/openpose/")
+    p.add_argument("seq", help="sequence directory with images (hdImgs/) or videos (hdVideos/, videos/)")
+    p.add_argument("--cameras", help="comma-separated camera names (default: every camera with images or a video)")
+    p.add_argument("--frames", help="frame numbers A:B to detect (B exclusive; default: all)")
+    p.add_argument("--overwrite", action="store_true", help="redo frames that already have an OpenPose file")
+    p.add_argument("--chunk", type=int, default=0, help="frames per tracking chunk (default 0: the whole camera)")
+    p.add_argument("--workers", type=int, default=1, help="cameras detected in parallel processes")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    p = sub.add_parser("calib", help="camera calibrations")
+    csub = p.add_subparsers(dest="calib_command", required=True)
+    cc = csub.add_parser("convert", help="convert between Panoptic JSON, Pose2Sim/anipose TOML, EasyMocap, OpenCV YAML")
+    cc.add_argument("src", help="calibration file, or folder (EasyMocap intri.yml + extri.yml, OpenCV <cam>.yml)")
+    cc.add_argument("dst", help="output file (.json, .toml) or folder (easymocap, opencv)")
+    cc.add_argument("--from", dest="src_format", choices=("panoptic", "toml", "easymocap", "opencv"))
+    cc.add_argument("--to", dest="dst_format", choices=("panoptic", "toml", "easymocap", "opencv"))
+    cc.add_argument("--from-units", choices=("m", "cm", "mm"), help="length unit of SRC (default: the format's)")
+    cc.add_argument("--to-units", choices=("m", "cm", "mm"), help="length unit of DST (default: the format's)")
+
     p = sub.add_parser("demo", help="write the built-in sample and run the whole pipeline on it")
     p.add_argument("--work", default="demo_work", help="work directory (default: ./demo_work)")
     _add_run_options(p)
@@ -186,6 +205,7 @@ def _dispatch(args) -> int:
     from totalcapture.pipeline.engine import runner
 
     if args.command == "run":
+        _detect_if_needed(args.seq, not args.no_progress)
         result = runner.run_pipeline(
             args.seq, args.work, _load_config(args.config, args.model), args.scheduler, args.workers, args.frames, args.until,
             progress=not args.no_progress,
@@ -230,6 +250,15 @@ def _dispatch(args) -> int:
     if args.command == "check":
         print(runner.check_sequence(args.seq))
         return EXIT_OK
+    if args.command == "detect":
+        return _detect(args)
+    if args.command == "calib":
+        from totalcapture.pipeline.io.calibration_formats import convert_calibration
+
+        for path in convert_calibration(args.src, args.dst, args.src_format, args.dst_format, args.from_units,
+                                        args.to_units):  # fmt: skip
+            print(f"wrote {path}")
+        return EXIT_OK
     if args.command == "demo":
         from totalcapture.pipeline.demo import run_demo
 
@@ -247,6 +276,46 @@ def _dispatch(args) -> int:
 
         return simulate_main(args)
     raise AssertionError(args.command)
+
+
+def _detect_if_needed(seq: str, progress: bool) -> None:
+    """A sequence folder with images or videos but no OpenPose files yet: run the built-in detector first."""
+    from totalcapture.pipeline.io.panoptic import discover_sequence
+    from totalcapture.schemas.dataset import is_dataset_file
+
+    if is_dataset_file(seq):
+        return
+    manifest = discover_sequence(seq)
+    if manifest.modalities.openpose:
+        return
+    from totalcapture.pipeline.detect.holistic import DetectorMissingError, detect_sequence
+
+    print(f"{seq}: no OpenPose detections yet: running the built-in detector (totalcapture detect)", file=sys.stderr)
+    try:
+        report = detect_sequence(manifest, progress=progress)
+    except DetectorMissingError as exc:
+        raise InputError(f"{seq}: no OpenPose detections, and {exc}") from exc
+    print(report.summary(), file=sys.stderr)
+
+
+def _detect(args) -> int:
+    from totalcapture.pipeline.detect.holistic import DetectorMissingError, DetectorSettings, detect_sequence
+    from totalcapture.pipeline.engine.runner import parse_frames
+    from totalcapture.pipeline.io.panoptic import discover_sequence
+
+    manifest = discover_sequence(args.seq)
+    frames = parse_frames(args.frames, manifest.frames)
+    cameras = [c.strip() for c in args.cameras.split(",") if c.strip()] if args.cameras else None
+    if cameras:
+        manifest.rig.subset(cameras)  # unknown names: a KeyError naming the known cameras
+    try:
+        report = detect_sequence(manifest, cameras, frames, DetectorSettings(),
+                                 args.overwrite, args.chunk, args.workers, not args.no_progress)  # fmt: skip
+    except DetectorMissingError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    print(report.summary())
+    return EXIT_OK if not report.failures else EXIT_FAILED_FRAMES
 
 
 def _models(args) -> int:

@@ -17,7 +17,7 @@ from totalcapture.pipeline.engine.errors import FrameError, InputError
 from totalcapture.pipeline.io.meshes import read_point_cloud, write_point_cloud
 from totalcapture.schemas.camera import Camera, CameraRig
 from totalcapture.schemas.keypoints import TOTAL_137
-from totalcapture.schemas.sequence import UNIT_TO_METRES, Modalities, SequenceManifest, SequenceOverrides
+from totalcapture.schemas.sequence import Modalities, SequenceManifest, SequenceOverrides
 
 log = logging.getLogger(__name__)
 
@@ -220,12 +220,19 @@ def image_path(root: str | Path, camera: str, frame: int) -> Path | None:
 
 
 def read_image(root: str | Path, camera: str, frame: int) -> np.ndarray:
-    """Read one colour image as (height, width, 3) uint8 RGB."""
+    """Read one colour image as (height, width, 3) uint8 RGB: from `hdImgs/<cam>/`, else decoded from the camera's
+    video (frame + its `video_offsets` entry)."""
     import cv2
 
     path = image_path(root, camera, frame)
     if path is None:
-        raise FrameError(f"{Path(root) / 'hdImgs' / camera}: no image for frame {frame} (.jpg or .png)")
+        from totalcapture.pipeline.io.video import find_videos, read_video_frame
+
+        video = find_videos(root).get(camera)
+        if video is not None:
+            offset = read_sequence_yaml(Path(root) / "sequence.yaml").video_offsets.get(camera, 0)
+            return read_video_frame(video, frame + offset)
+        raise FrameError(f"{Path(root) / 'hdImgs' / camera}: no image for frame {frame} (.jpg or .png) and no video")
     img = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if img is None:
         raise FrameError(f"{path}: cannot decode image")
@@ -252,20 +259,62 @@ def read_sequence_yaml(path: Path) -> SequenceOverrides:
 
 
 def discover_sequence(root: str | Path) -> SequenceManifest:
-    """Scan a sequence directory; whole-sequence problems raise `InputError` before any compute."""
+    """Scan a sequence directory; whole-sequence problems raise `InputError` before any compute.
+
+    Recognised without a `sequence.yaml`: a calibration in any format of `pipeline.io.calibration_formats`
+    (Panoptic JSON, Pose2Sim / anipose TOML, EasyMocap intri/extri.yml, OpenCV YAML per camera), OpenPose JSON
+    detections, and images (`hdImgs/<cam>/`) or one video per camera (`hdVideos/hd_00_XX.mp4`, `videos/<cam>.<ext>`).
+    A sequence with images or videos but no detections yet is valid (`modalities.openpose` false: run
+    `totalcapture detect` first). When nothing matches, the error lists what was found.
+    """
+    from totalcapture.pipeline.io.calibration_formats import check_units, find_calibration, read_cameras
+    from totalcapture.pipeline.io.video import check_video_size, find_videos, video_info
+
     root = Path(root).resolve()
     if not root.is_dir():
         raise InputError(f"{root}: sequence directory not found")
     overrides = read_sequence_yaml(root / "sequence.yaml")
-    calib_files = sorted(root.glob("calibration_*.json"))
-    if not calib_files:
-        raise InputError(f"{root}: no calibration_<seq>.json found")
-    if len(calib_files) > 1:
-        raise InputError(f"{root}: several calibration files found: {[p.name for p in calib_files]}")
-    calib = calib_files[0]
-    name = calib.stem[len("calibration_") :]
-    cameras = read_calibration(calib, UNIT_TO_METRES[overrides.units])
+    found_calib = find_calibration(root)
+    if found_calib is None:
+        listing = sorted(p.name + ("/" if p.is_dir() else "") for p in root.iterdir())[:30]
+        raise InputError(
+            f"{root}: no calibration found (looked for calibration_<seq>.json, calibration/*.toml or Calib*.toml, "
+            f"calibration/intri.yml + extri.yml, calibration/<cam>.yml); the folder holds: {listing}"
+        )
+    calib, calib_format = found_calib
+    name = calib.stem[len("calibration_") :] if calib_format == "panoptic" else root.name
+    videos_all = find_videos(root)
+    infos = {}
+    for cam, path in videos_all.items():
+        try:
+            infos[cam] = video_info(path)
+        except InputError as exc:
+            if overrides.on_bad_video == "fail":
+                raise InputError(f"{exc} (camera {cam}; set `on_bad_video: skip` in sequence.yaml to skip it)") from exc
+            log.warning("%s; camera %s skipped (on_bad_video: skip)", exc, cam)
+    sizes = {cam: (i.width, i.height) for cam, i in infos.items()}
+    cameras, units = read_cameras(calib, calib_format, overrides.units, sizes)
+    where = f"{calib}" + (f" (units: {units} from {root / 'sequence.yaml'})" if overrides.units else "")
+    if overrides.units is None:
+        check_units(cameras, units, where)
+    else:
+        try:
+            check_units(cameras, units, where)
+        except InputError as exc:
+            log.warning("%s", exc)
     known = {c.name for c in cameras}
+    unknown_videos = sorted(set(videos_all) - known)
+    if unknown_videos:
+        raise InputError(f"{root}: videos of cameras the calibration {calib.name} lacks: {unknown_videos}; "
+                         f"calibrated cameras: {sorted(known)}")  # fmt: skip
+    for cam, info in infos.items():
+        check_video_size(cam, next(c.resolution for c in cameras if c.name == cam), info)
+    offsets = {c: int(overrides.video_offsets.get(c, 0)) for c in infos}
+    unknown_offsets = sorted(set(overrides.video_offsets) - set(infos))
+    if unknown_offsets:
+        log.warning(
+            "%s: video_offsets for cameras without a video ignored: %s", root / "sequence.yaml", unknown_offsets
+        )
 
     op_root = root / "openpose"
     found: dict[str, set[int]] = {}
@@ -285,8 +334,21 @@ def discover_sequence(root: str | Path) -> SequenceManifest:
             f"{op_root}: detections for cameras the calibration {calib.name} lacks: {unknown}; "
             f"calibrated cameras: {sorted(known)}"
         )
-    if not found:
-        raise InputError(f"{root}: empty sequence: no OpenPose files under {op_root}/<camera>/")
+    has_openpose = bool(found)
+    if not has_openpose:
+        # Nothing detected yet: the frames come from the videos or images (to be detected by `totalcapture detect`).
+        for cam, info in infos.items():
+            found[cam] = set(range(max(0, -offsets[cam]), info.frames - offsets[cam]))
+        for cam in known - set(found):
+            imgs = _image_frames(root, cam)
+            if imgs:
+                found[cam] = imgs
+        if not found:
+            listing = sorted(p.name + ("/" if p.is_dir() else "") for p in root.iterdir())[:30]
+            raise InputError(
+                f"{root}: empty sequence: no OpenPose files under {op_root}/<camera>/, no videos (hdVideos/hd_00_XX.mp4, "
+                f"videos/<camera>.mp4) and no images (hdImgs/<camera>/); the folder holds: {listing}"
+            )
 
     fit = (
         overrides.fit_cameras
@@ -301,21 +363,28 @@ def discover_sequence(root: str | Path) -> SequenceManifest:
         raise InputError(f"{root}: at least 2 fitting cameras are needed, found {list(rig.fit_cameras)}")
 
     all_frames = set().union(*(found.get(c, set()) for c in rig.fit_cameras))
+    what = "OpenPose file" if has_openpose else "video frame or image"
     if overrides.frames is not None:
         absent = sorted(set(overrides.frames) - all_frames)
         if absent:
             raise InputError(
                 f"{root / 'sequence.yaml'}: frames {absent[:10]}{'...' if len(absent) > 10 else ''} "
-                "have no OpenPose file in any fitting camera"
+                f"have no {what} in any fitting camera"
             )
         frames = sorted(set(overrides.frames))
     else:
         frames = sorted(all_frames)
     if not frames:
-        raise InputError(f"{root}: empty sequence: the fitting cameras have no OpenPose files")
+        raise InputError(f"{root}: empty sequence: the fitting cameras have no {what}s")
     frame_set = set(frames)
-    n_files = sum(len(found.get(c, set()) & frame_set) for c in rig.fit_cameras)
-    n_missing = len(frames) * len(rig.fit_cameras) - n_files
+    for cam in rig.fit_cameras:
+        if cam in infos and not has_openpose:
+            beyond = len(frame_set - found[cam])
+            if beyond:
+                log.warning("%s: video %s is shorter than the sequence: %d frames missing for camera %s",
+                            root, infos[cam].path, beyond, cam)  # fmt: skip
+    n_files = sum(len(found.get(c, set()) & frame_set) for c in rig.fit_cameras) if has_openpose else 0
+    n_missing = len(frames) * len(rig.fit_cameras) - n_files if has_openpose else 0
     if n_missing:
         log.warning("%s: %d camera-frame OpenPose files missing; those views are treated as empty", root, n_missing)
     first_cam = rig.fit_cameras[0]
@@ -323,21 +392,41 @@ def discover_sequence(root: str | Path) -> SequenceManifest:
         root=str(root),
         name=name,
         calibration_file=str(calib),
+        calibration_format=calib_format,
         rig=rig,
         frames=tuple(frames),
         fps=overrides.fps,
-        units=overrides.units,
+        units=units,
         y_down=overrides.y_down,
         modalities=Modalities(
-            openpose=True,
+            openpose=has_openpose,
             images=(root / "hdImgs" / first_cam).is_dir(),
             ptclouds=(root / "ptclouds").is_dir(),
             panoptic3d=(root / "hdPose3d_stage1_coco19").is_dir(),
             gt=(root / "gt").is_dir(),
+            videos=bool(infos),
         ),
         detection_files=n_files,
         missing_detection_files=n_missing,
+        videos={c: str(Path(i.path).resolve()) for c, i in infos.items()},
+        video_offsets=offsets,
+        video_frames={c: i.frames for c, i in infos.items()},
     )
+
+
+_IMAGE_NAME = re.compile(r"^(?P<cam>.+)_(?P<frame>\d{8})\.(jpg|png)$")
+
+
+def _image_frames(root: Path, camera: str) -> set[int]:
+    folder = root / "hdImgs" / camera
+    if not folder.is_dir():
+        return set()
+    out = set()
+    for f in folder.iterdir():
+        m = _IMAGE_NAME.match(f.name)
+        if m and m["cam"] == camera:
+            out.add(int(m["frame"]))
+    return out
 
 
 def read_frame_detections(

@@ -6,19 +6,27 @@ Per keypoint and frame (a "problem"), all at once for a block of problems:
    those below `min_confidence`;
 2. RANSAC over view pairs: the `max_pairs` pairs with the highest confidence product each give a 2-view linear
    (DLT) hypothesis; its inliers are the views with positive depth whose undistorted reprojection error is below
-   the per-camera threshold `inlier_threshold_px * image_width / reference_width_px`; the hypothesis with the
+   the gate of that camera and keypoint group; the hypothesis with the
    most inliers wins, ties broken by the lower summed squared inlier error; pairs are scored in rounds
    (8, 16, 32, ...) and a keypoint stops once `ransac_success_probability` is reached (adaptive RANSAC);
 3. confidence-weighted homogeneous DLT on the inliers (smallest eigenvector of the 4x4 normal matrix), then
    `gauss_newton_iterations` confidence-weighted Gauss-Newton steps on the undistorted pixel reprojection error;
 4. inliers recomputed with the refined point; keypoints with fewer inlier views than their group's minimum
-   (body / hand / face) are unsupported: NaN position, confidence 0, no inlier views.
+   (body / hand / face) are unsupported: NaN position, confidence 0, no inlier views; so are 2-view points whose
+   rays meet at less than `min_angle_deg`.
+
+Gates (pixels) scale with each camera's image diagonal (`diagonal / reference_diagonal_px`), never its width
+alone. With `adaptive_gate`, steps 1-4 run twice: first with the widest gate `max_gate_px`, then with a gate per
+keypoint group and camera of `adaptive_gate_factor` x the median distance between that group's detections in that
+camera and the first pass's points, clipped to [`inlier_threshold_px`, `max_gate_px`]: a camera whose detector is
+off by 30 px keeps its detections, a camera that is good to 1 px keeps the tight default gate.
 
 Camera conventions are those of `tasks.camera` (`x_cam = R X + t`, metres; OpenCV distortion).
 """
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -67,7 +75,7 @@ def triangulate(
 
     Args:
         detections: (frame, view, keypoint, 3) pixel x, pixel y, confidence; NaN, inf or confidence 0 = missing.
-        cameras: the views (with their image sizes: the widths scale the inlier threshold per camera).
+        cameras: the views (with their image sizes: the diagonals scale the gates per camera).
         keypoint_group: (keypoint,) int8: GROUP_BODY (0), GROUP_HAND (1) or GROUP_FACE (2).
         config: thresholds and iteration counts.
 
@@ -84,7 +92,6 @@ def triangulate(
             f"detections: expected shape (frame, view, keypoint, 3) with view = {n_view}, got {detections.shape}"
         )
     n_frame, _, n_kp, _ = detections.shape
-    image_width = cameras.image_width
     keypoint_group = np.asarray(keypoint_group)
     if keypoint_group.shape != (n_kp,):
         raise ValueError(f"keypoint_group: expected shape (keypoint,) = ({n_kp},), got {keypoint_group.shape}")
@@ -107,26 +114,56 @@ def triangulate(
     P_norm = np.concatenate([R, t[:, :, None]], axis=2)  # (view, 3, 4), normalized coordinates
     dlt_map, gn_map = _camera_maps(P_pix, P_norm)
     pair_i, pair_j = np.triu_indices(n_view, 1)
+    diag_scale = np.hypot(*cameras.image_sizes().T.astype(np.float64)) / config.reference_diagonal_px  # (view,)
     cams = _Cameras(
         K=K,
         K_inv=np.linalg.inv(K),
         dist=dist,
         P_pix_cm=P_pix.transpose(1, 0, 2).reshape(3 * n_view, 4),
         P_norm_cm=P_norm.transpose(1, 0, 2).reshape(3 * n_view, 4),
-        threshold_px=config.inlier_threshold_px * image_width / config.reference_width_px,  # (view,)
         dlt_map=dlt_map,
         gn_map=gn_map,
         pair_i=pair_i,
         pair_j=pair_j,
     )
+    group = keypoint_group.astype(np.int64)
+    base_gate = config.inlier_threshold_px * diag_scale  # (view,)
+    max_gate = np.maximum(config.max_gate_px * diag_scale, base_gate)
+    if config.adaptive_gate and n_frame and n_kp and n_view >= 2:
+        first = _triangulate_all(detections, cams, config, np.repeat(max_gate[:, None], n_kp, 1), min_views)
+        gate = np.repeat(base_gate[:, None], n_kp, 1)  # (view, keypoint)
+        res = first.residual  # (frame, view, keypoint) px, NaN where no detection or no point
+        for g in np.unique(group):
+            with warnings.catch_warnings():  # a camera with no detection of the group: no adaptation
+                warnings.simplefilter("ignore", RuntimeWarning)
+                med = np.nanmedian(np.moveaxis(res[:, :, group == g], 1, 0).reshape(n_view, -1), axis=1)  # (view,)
+            adapted = np.clip(config.adaptive_gate_factor * np.nan_to_num(med, nan=0.0), base_gate, max_gate)
+            gate[:, group == g] = adapted[:, None]
+    else:
+        gate = np.repeat(base_gate[:, None], n_kp, 1)
+    out = _triangulate_all(detections, cams, config, gate, min_views)
+    return _apply_min_angle(out.result, cameras, config.min_angle_deg)
 
+
+@dataclass(frozen=True)
+class _Pass:
+    result: Triangulation
+    residual: np.ndarray  # (frame, view, keypoint) image distance of every valid detection to the point, px
+
+
+def _triangulate_all(
+    detections: np.ndarray, cams: _Cameras, config: TriangulateConfig, gate_px: np.ndarray, min_views: np.ndarray
+) -> _Pass:
+    """One pass over all frames with gates `gate_px` (view, keypoint) pixels."""
+    n_frame, n_view, n_kp, _ = detections.shape
     xyz = np.full((n_frame, n_kp, 3), np.nan)
     confidence = np.zeros((n_frame, n_kp), dtype=np.float32)
     inlier_views = np.zeros((n_frame, n_kp), dtype=np.int16)
     reprojection_error = np.full((n_frame, n_kp), np.nan, dtype=np.float32)
     inlier_mask = np.zeros((n_frame, n_view, n_kp), dtype=bool)
+    residual = np.full((n_frame, n_view, n_kp), np.nan)
     if n_frame == 0 or n_kp == 0 or n_view < 2:
-        return Triangulation(xyz, confidence, inlier_views, reprojection_error, inlier_mask)
+        return _Pass(Triangulation(xyz, confidence, inlier_views, reprojection_error, inlier_mask), residual)
 
     n_pairs = min(config.max_pairs, n_view * (n_view - 1) // 2)
     # The largest RANSAC round scores about n_pairs / 2 pairs per problem.
@@ -137,11 +174,14 @@ def triangulate(
             n_b = f1 - f0
             # (frame, view, keypoint, 3) -> (3, view, problem = frame * keypoint)
             block = np.asarray(detections[f0:f1], dtype=np.float64).transpose(3, 1, 0, 2).reshape(3, n_view, -1)
+            thr = np.tile(gate_px, (1, n_b))  # (view, problem)
             n_p = block.shape[2]
             if n_p == 1:  # matrix products with a single column take other code paths (other rounding)
                 block = np.concatenate([block, block], axis=2)
-            x_b, conf_b, n_in_b, err_b, mask_b = _triangulate_problems(block, cams, config, n_pairs)
-            x_b, conf_b, n_in_b, err_b, mask_b = x_b[:n_p], conf_b[:n_p], n_in_b[:n_p], err_b[:n_p], mask_b[:, :n_p]
+                thr = np.concatenate([thr, thr], axis=1)
+            x_b, conf_b, n_in_b, err_b, mask_b, res_b = _triangulate_problems(block, cams, config, n_pairs, thr)
+            x_b, conf_b, n_in_b, err_b = x_b[:n_p], conf_b[:n_p], n_in_b[:n_p], err_b[:n_p]
+            mask_b, res_b = mask_b[:, :n_p], res_b[:, :n_p]
             supported = (n_in_b >= np.tile(min_views, n_b)) & np.all(np.isfinite(x_b), axis=1)
             mask_b &= supported
             xyz[f0:f1] = np.where(supported[:, None], x_b, np.nan).reshape(n_b, n_kp, 3)
@@ -149,7 +189,34 @@ def triangulate(
             inlier_views[f0:f1] = np.where(supported, n_in_b, 0).reshape(n_b, n_kp)
             reprojection_error[f0:f1] = np.where(supported, err_b, np.nan).reshape(n_b, n_kp)
             inlier_mask[f0:f1] = mask_b.reshape(n_view, n_b, n_kp).transpose(1, 0, 2)
-    return Triangulation(xyz, confidence, inlier_views, reprojection_error, inlier_mask)
+            residual[f0:f1] = np.where(supported[None], res_b, np.nan).reshape(n_view, n_b, n_kp).transpose(1, 0, 2)
+    return _Pass(Triangulation(xyz, confidence, inlier_views, reprojection_error, inlier_mask), residual)
+
+
+def _apply_min_angle(res: Triangulation, cameras: CameraArrays, min_angle_deg: float) -> Triangulation:
+    """Drop 2-view points whose two rays meet at less than `min_angle_deg` (a near-degenerate depth)."""
+    two = res.inlier_views == 2  # (frame, keypoint)
+    if min_angle_deg <= 0 or not two.any():
+        return res
+    f_idx, k_idx = np.nonzero(two)
+    views = np.nonzero(res.inlier_mask[f_idx, :, k_idx])[1].reshape(-1, 2)  # (n, 2): the two inlier views
+    centres = cameras.centres_world  # (view, 3)
+    X = res.xyz[f_idx, k_idx]  # (n, 3)
+    a = X - centres[views[:, 0]]
+    b = X - centres[views[:, 1]]
+    cos = np.einsum("ni,ni->n", a, b) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
+    narrow = ~(cos <= np.cos(np.deg2rad(min_angle_deg)))  # NaN-safe: unknown angle counts as narrow
+    if not narrow.any():
+        return res
+    f_n, k_n = f_idx[narrow], k_idx[narrow]
+    xyz, conf, n_in = res.xyz.copy(), res.confidence.copy(), res.inlier_views.copy()
+    err, mask = res.reprojection_error.copy(), res.inlier_mask.copy()
+    xyz[f_n, k_n] = np.nan
+    conf[f_n, k_n] = 0.0
+    n_in[f_n, k_n] = 0
+    err[f_n, k_n] = np.nan
+    mask[f_n, :, k_n] = False
+    return Triangulation(xyz, conf, n_in, err, mask)
 
 
 @dataclass(frozen=True)
@@ -159,7 +226,6 @@ class _Cameras:
     dist: np.ndarray  # (view, 5)
     P_pix_cm: np.ndarray  # (3 * view, 4): rows of K [R | t], component-major (row c * view + v = P_v[c])
     P_norm_cm: np.ndarray  # (3 * view, 4): rows of [R | t], component-major
-    threshold_px: np.ndarray  # (view,) inlier threshold, pixels
     dlt_map: np.ndarray  # (view, 10, 4): per-view DLT normal from features (x^2 + y^2, x, y, 1)
     gn_map: np.ndarray  # (view, 9, 7): per-view J^T W J (6) and J^T W r (3) from the weights of `_residuals`
     pair_i: np.ndarray  # (Q,) view pairs i < j
@@ -167,12 +233,14 @@ class _Cameras:
 
 
 def _triangulate_problems(
-    block: np.ndarray, cams: _Cameras, config: TriangulateConfig, n_pairs: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Triangulate a block of independent problems; returns xyz (P,3), conf (P,), n_in (P,), err (P,), mask (V,P).
+    block: np.ndarray, cams: _Cameras, config: TriangulateConfig, n_pairs: int, thr_px: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Triangulate a block of independent problems; returns xyz (P,3), conf (P,), n_in (P,), err (P,), mask (V,P)
+    and the image distance of every valid detection to the point (V,P) (NaN where no detection or no point).
 
     `block`: (3, view, problem) pixel x, pixel y, confidence, float64 (components first, problems last, so that
-    every per-view quantity below is a contiguous (view, problem) array and sums over views are row sums).
+    every per-view quantity below is a contiguous (view, problem) array and sums over views are row sums);
+    `thr_px`: (view, problem) inlier gates, pixels.
     """
     _, n_view, n_prob = block.shape
     u_d, v_d, conf = block[0], block[1], block[2]  # (V, P)
@@ -215,9 +283,9 @@ def _triangulate_problems(
     # Unweighted per-view normals, 9 entries (3x3 block, then column 3), flattened over (view, problem).
     compact = (cams.dlt_map[:, _SYM3_AND_COL3_OF_10] @ feats).transpose(1, 0, 2).reshape(9, n_view * n_prob)
     # Invalid views get a negative threshold so that they are never inliers.
-    thr2_eff = np.where(valid, (cams.threshold_px**2)[:, None], -1.0)  # (V, P)
+    thr2_eff = np.where(valid, thr_px * thr_px, -1.0)  # (V, P)
     n_valid = valid.sum(axis=0)  # (P,)
-    tie_scale = float(n_view) * float(cams.threshold_px.max() ** 2) + 1.0  # > any summed squared inlier error
+    tie_scale = float(n_view) * float(thr_px.max() ** 2) + 1.0  # > any summed squared inlier error
     log_fail = np.log1p(-config.ransac_success_probability)
 
     best_key = np.full(n_prob, -np.inf)
@@ -320,7 +388,8 @@ def _triangulate_problems(
     err_mean = np.where(inliers, err_img, 0.0).sum(axis=0) / np.where(n_in > 0, n_in, np.nan)
     X = X.T.copy()
     X[~ok] = np.nan
-    return X, conf_mean, n_in, err_mean, inliers
+    residual = np.where(valid & ok[None], err_img, np.nan)
+    return X, conf_mean, n_in, err_mean, inliers, residual
 
 
 def _with_ones(X: np.ndarray) -> np.ndarray:

@@ -1,0 +1,1 @@
+"""The built-in 2D detector (MediaPipe Holistic, optional extra `[detect]`): images / videos -> OpenPose JSON."""

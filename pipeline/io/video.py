@@ -1,0 +1,156 @@
+"""Videos instead of image folders: one video per camera, decoded lazily with OpenCV (no extraction to disk).
+
+Layouts recognised (DESIGN.md §5): Panoptic ``SEQ/hdVideos/hd_00_XX.mp4`` (camera ``00_XX``), and Pose2Sim /
+EasyMocap ``SEQ/videos/<camera>.<ext>``. A sequence frame ``f`` of camera ``c`` is video frame ``f + offset[c]``
+(`video_offsets` in sequence.yaml, for unsynchronized starts); frames beyond a video's end are missing for that
+camera.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from totalcapture.pipeline.engine.errors import FrameError, InputError
+
+log = logging.getLogger(__name__)
+
+VIDEO_EXTENSIONS = (".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm")
+_PANOPTIC_VIDEO = re.compile(r"^hd_(?P<cam>\d{2}_\d{2})\.mp4$")
+SIZE_TOLERANCE_PX = 16
+"""A calibration's image size may differ from its video's by this much (encoder padding, 1080 -> 1088): a warning;
+more is an error."""
+
+
+@dataclass(frozen=True)
+class VideoInfo:
+    """What a video's container says about it."""
+
+    path: str
+    frames: int
+    """Number of frames (as reported by the container; decoding may find fewer)."""
+    width: int
+    height: int
+    fps: float
+
+
+def find_videos(root: str | Path) -> dict[str, Path]:
+    """Camera name -> video file of a sequence folder (Panoptic ``hdVideos/`` or ``videos/``); empty when none."""
+    root = Path(root)
+    out: dict[str, Path] = {}
+    hd = root / "hdVideos"
+    if hd.is_dir():
+        for f in sorted(hd.iterdir()):
+            m = _PANOPTIC_VIDEO.match(f.name)
+            if m:
+                out[m["cam"]] = f
+    vids = root / "videos"
+    if vids.is_dir():
+        for f in sorted(vids.iterdir()):
+            if f.suffix.lower() in VIDEO_EXTENSIONS and f.is_file():
+                if f.stem in out:
+                    raise InputError(f"{root}: camera {f.stem!r} has two videos: {out[f.stem]} and {f}")
+                out[f.stem] = f
+    return out
+
+
+def _open(path: Path):
+    import cv2
+
+    if not Path(path).is_file():
+        raise InputError(f"{path}: video file not found")
+    cap = cv2.VideoCapture(str(path))
+    if not cap.isOpened():
+        raise InputError(f"{path}: cannot open the video (unreadable or corrupt)")
+    return cap
+
+
+def video_info(path: str | Path) -> VideoInfo:
+    """Frame count, size and rate of a video; an unreadable or corrupt file is an `InputError` naming it."""
+    import cv2
+
+    cap = _open(Path(path))
+    try:
+        frames = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+        width, height = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+        fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
+        ok, img = cap.read()
+    finally:
+        cap.release()
+    if not ok or img is None or frames <= 0 or width <= 0:
+        raise InputError(f"{path}: the video has no decodable frame (corrupt or empty)")
+    return VideoInfo(str(path), frames, width, height, fps)
+
+
+def read_video_frame(path: str | Path, index: int) -> np.ndarray:
+    """Decode one frame (video frame number `index`) as (height, width, 3) uint8 RGB; `FrameError` if absent."""
+    import cv2
+
+    cap = _open(Path(path))
+    try:
+        if index < 0:
+            raise FrameError(f"{path}: frame {index} is before the start of the video")
+        cap.set(cv2.CAP_PROP_POS_FRAMES, int(index))
+        ok, img = cap.read()
+    finally:
+        cap.release()
+    if not ok or img is None:
+        raise FrameError(f"{path}: no frame {index} (the video is shorter, or the frame is corrupt)")
+    return img[:, :, ::-1].copy()
+
+
+def iter_video_frames(path: str | Path, start: int, stop: int) -> Iterator[tuple[int, np.ndarray | None]]:
+    """Decode frames ``start .. stop-1`` in order (one seek, then sequential reads), RGB; None past the end."""
+    import cv2
+
+    cap = _open(Path(path))
+    try:
+        first = max(0, int(start))
+        for missing in range(start, first):
+            yield missing, None
+        cap.set(cv2.CAP_PROP_POS_FRAMES, first)
+        ended = False
+        for i in range(first, stop):
+            if not ended:
+                ok, img = cap.read()
+                ended = not ok or img is None
+            yield i, (None if ended else img[:, :, ::-1].copy())
+    finally:
+        cap.release()
+
+
+def check_video_size(camera: str, calib_size: tuple[int, int], info: VideoInfo) -> None:
+    """Compare a camera's calibrated image size with its video's: a few pixels off warns, more is an error."""
+    dw, dh = abs(calib_size[0] - info.width), abs(calib_size[1] - info.height)
+    if dw == 0 and dh == 0:
+        return
+    msg = (
+        f"camera {camera!r}: the calibration says {calib_size[0]}x{calib_size[1]} px, its video {info.path} is "
+        f"{info.width}x{info.height} px"
+    )
+    if max(dw, dh) <= SIZE_TOLERANCE_PX:
+        log.warning("%s (encoder padding?); using the calibration", msg)
+        return
+    raise InputError(f"{msg}: wrong calibration for this video, or a rotated / rescaled video")
+
+
+def write_video(path: str | Path, frames: list[np.ndarray], fps: float = 30.0) -> Path:
+    """Write RGB frames (height, width, 3) uint8 as an MP4 (mp4v) video; returns the path."""
+    import cv2
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    h, w = frames[0].shape[:2]
+    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+    if not out.isOpened():
+        raise OSError(f"{path}: cannot open a video writer")
+    try:
+        for img in frames:
+            out.write(np.ascontiguousarray(img[:, :, ::-1]))
+    finally:
+        out.release()
+    return path

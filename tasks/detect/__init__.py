@@ -1,0 +1,1 @@
+"""2D keypoint detection: mapping a detector's landmarks onto the OpenPose layouts (pure numpy, no detector)."""
