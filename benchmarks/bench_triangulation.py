@@ -107,7 +107,7 @@ def robust_loop_triangulate(det, cams, config):
     K, dist, R, t, width = cams
     n_frame, n_view, n_kp, _ = det.shape
     P = np.stack([K[v] @ np.hstack([R[v], t[v][:, None]]) for v in range(n_view)])  # (view, 3, 4)
-    thr2 = (config.inlier_threshold_px * width / config.reference_width_px) ** 2
+    thr2 = (config.inlier_threshold_px * np.hypot(width, width * 9 / 16) / config.reference_diagonal_px) ** 2
     log_fail = np.log1p(-config.ransac_success_probability)
     out = np.full((n_frame, n_kp, 3), np.nan)
     for f in range(n_frame):
@@ -182,7 +182,7 @@ def main() -> None:
     cams = make_rig(rng, args.views)
     group = TOTAL_137.group
     truth, det, outlier = make_detections(rng, args.frames, len(group), cams)
-    config = TriangulateConfig()
+    config = TriangulateConfig(adaptive_gate=False)  # the loop baseline has the fixed gate
     K, dist, R, t, width = cams
     cameras = CameraArrays(K, dist, R, t, np.stack([width, np.full_like(width, 1080.0)], axis=-1))
 

@@ -125,7 +125,7 @@ def check_units(cameras_m: list[Camera], units: str, where: str) -> None:
     raise InputError(
         f"{where}: the camera centres span {spread_m:.3g} m when read in {units!r}, outside a rig's "
         f"{lo:g}-{hi:g} m; the calibration looks like it is in {likely!r} ({raw * UNIT_TO_METRES[likely]:.3g} m): "
-        f"set `units: {likely}` in sequence.yaml (or --units {likely})"
+        f"set `units: {likely}` in sequence.yaml"
     )
 
 

@@ -278,8 +278,8 @@ def discover_sequence(root: str | Path) -> SequenceManifest:
     if found_calib is None:
         listing = sorted(p.name + ("/" if p.is_dir() else "") for p in root.iterdir())[:30]
         raise InputError(
-            f"{root}: no calibration found (looked for calibration_<seq>.json, calibration/*.toml or Calib*.toml, "
-            f"calibration/intri.yml + extri.yml, calibration/<cam>.yml); the folder holds: {listing}"
+            f"{root}: no calibration found: no calibration_<seq>.json, calibration/*.toml or Calib*.toml, "
+            f"calibration/intri.yml + extri.yml or calibration/<cam>.yml; the folder holds: {listing}"
         )
     calib, calib_format = found_calib
     name = calib.stem[len("calibration_") :] if calib_format == "panoptic" else root.name
