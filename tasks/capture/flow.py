@@ -175,12 +175,8 @@ def propagate_mesh(verts: np.ndarray, faces: np.ndarray, vertex_ids: np.ndarray,
         detections[v, ok, :2] = moved[ok]
         detections[v, ok, 2] = 1.0
     config = TriangulateConfig(
-        min_confidence=0.5, inlier_threshold_px=inlier_threshold_px, reference_width_px=reference_diagonal_px,
-        min_views_body=min_views, min_views_hand=min_views, min_views_face=min_views,
+        min_confidence=0.5, inlier_threshold_px=inlier_threshold_px, reference_diagonal_px=reference_diagonal_px,
+        adaptive_gate=False, min_views_body=min_views, min_views_hand=min_views, min_views_face=min_views,
     )  # fmt: skip
-    cams = cameras
-    if cameras.size is not None:  # thresholds follow the image diagonal: hand the triangulation diagonals as widths
-        diag = np.hypot(cameras.size[:, 0], cameras.size[:, 1])
-        cams = dataclasses.replace(cameras, size=np.stack([diag.round(), cameras.size[:, 1]], axis=1))
-    tri = triangulate(detections[None], cams, np.full(m, GROUP_BODY, np.int8), config)
+    tri = triangulate(detections[None], cameras, np.full(m, GROUP_BODY, np.int8), config)
     return Propagation(tri.xyz[0], tri.inlier_views[0], tracked, visible)
