@@ -121,9 +121,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="output directory (default: WORK/results/<stage>, or WORK/results/<seq>/<stage>)")
     p.add_argument("--sequence", help="which sequence of a dataset run (the name `status` lists)")
 
-    p = sub.add_parser("evaluate", help="accuracy of every stage against a simulated sequence's ground truth")
+    p = sub.add_parser("evaluate", help="per-stage metrics: accuracy against ground truth, jitter, bones, reprojection")
     p.add_argument("work")
-    p.add_argument("--gt", required=True, help="the sequence's gt/ folder (written by `totalcapture simulate`)")
+    p.add_argument("--gt", help="a gt/ folder (written by `totalcapture simulate`; default: the sequence's, if any)")
+    p.add_argument(
+        "--butterworth",
+        action="append",
+        default=[],
+        metavar="STAGE",
+        help="also evaluate STAGE's keypoints after a zero-phase 4th-order Butterworth low-pass (repeatable)",
+    )
+    p.add_argument("--cutoff", type=float, default=6.0, help="Butterworth cut-off, Hz (default 6, as Pose2Sim)")
+    p.add_argument("--fps", type=float, help="frame rate (default: the sequence's sequence.yaml / gt / Panoptic fps)")
     p.add_argument("--surface-every", type=int, default=1, help="evaluate surfaces on every n-th frame")
     p.add_argument("--report", help="directory for evaluation.json and plots (default: WORK/report)")
     p.add_argument("--sequence", help="which sequence of a dataset run (the name `status` lists)")
@@ -222,7 +231,8 @@ def _dispatch(args) -> int:
     if args.command == "evaluate":
         from totalcapture.pipeline.report.evaluate import evaluate, format_table, write_report
 
-        results = evaluate(args.work, args.gt, surface_every=args.surface_every, sequence=args.sequence)
+        results = evaluate(args.work, args.gt, surface_every=args.surface_every, sequence=args.sequence,
+                           butterworth=tuple(args.butterworth), cutoff_hz=args.cutoff, fps=args.fps)  # fmt: skip
         print(format_table(results))
         for path in write_report(results, args.report or Path(args.work) / "report"):
             print(f"wrote {path}")

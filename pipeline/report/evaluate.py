@@ -1,4 +1,10 @@
-"""`totalcapture evaluate`: per-stage accuracy against a simulated sequence's ground truth, with plots."""
+"""`totalcapture evaluate`: per-stage metrics of a run, with plots.
+
+With ground truth (a simulator's `gt/` folder): keypoint error and acceleration error per group, surface
+distances. With or without it: jitter per group, bone-length variation, reprojection error of the 3D keypoints
+against the 2D detections per camera and group, and coverage. A stage's keypoints smoothed by the Butterworth
+low-pass Pose2Sim users apply can be added as a pseudo-stage row "<stage>+butterworth6Hz".
+"""
 
 from __future__ import annotations
 
@@ -7,16 +13,43 @@ import logging
 from pathlib import Path
 
 import numpy as np
-from totalcapture.pipeline.engine.runner import ArtifactStore, latest_instance, store_location
+from totalcapture.pipeline.engine.runner import ArtifactStore, latest_instance, resolve_stage_name, store_location
 from totalcapture.pipeline.engine.store import DONE
 from totalcapture.pipeline.io.meshes import read_mesh
 from totalcapture.pipeline.stages import KEYPOINT_STAGES
+from totalcapture.schemas.camera import CameraArrays
 from totalcapture.schemas.keypoints import TOTAL_137
-from totalcapture.tasks.capture.metrics import keypoint_errors, summarize_distances, surface_distances
+from totalcapture.tasks.capture.metrics import (
+    BODY_LIMBS,
+    KEYPOINT_GROUPS,
+    LIMB_KEYPOINTS,
+    TOTAL_BONES,
+    acceleration_error,
+    bone_length_cv,
+    butterworth_lowpass,
+    coverage,
+    group_mean,
+    jitter,
+    keypoint_errors,
+    nanmean_or_nan,
+    reprojection_errors,
+    summarize_distances,
+    surface_distances,
+)
 
 log = logging.getLogger(__name__)
 GROUPS = {"body": ("body25",), "hands": ("hand_left", "hand_right"), "face": ("face70",)}
 STAGE_ORDER = tuple(KEYPOINT_STAGES)  # the stage table's order
+DEFAULT_FPS = 30.0
+PANOPTIC_FPS = {"hd_29_97": 29.97, "vga_25": 25.0}
+GT_ROW = "gt"
+"""The ground truth's own jitter and bone variation (the floor a smooth capture approaches), as a row."""
+
+
+def butterworth_row(stage: str, cutoff_hz: float = 6.0) -> str:
+    """Name of the pseudo-stage row of `stage`'s keypoints after the Butterworth low-pass, e.g.
+    'fit_icp_2+butterworth6Hz'."""
+    return f"{stage}+butterworth{cutoff_hz:g}Hz"
 
 
 def _load_gt_keypoints(gt_dir: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -31,105 +64,279 @@ def _load_gt_keypoints(gt_dir: Path) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(data["frames"]), kp
 
 
-def evaluate(work: str, gt_dir: str | Path, stages: tuple[str, ...] = STAGE_ORDER, surface_every: int = 1,
-             key: str | None = None, sequence: str | None = None) -> dict[str, dict]:  # fmt: skip
-    """Metrics per stage (those present in the store): keypoint error per group (mm) and, for fit stages, mean /
-    90th-percentile distance (mm) from the ground-truth surface to the fitted surface and back.
+def sequence_fps(root: str | Path | None) -> float:
+    """Frame rate of a sequence: `fps` of its sequence.yaml, else the simulator's gt/simulation.json config, else
+    Panoptic's hdPose3d `fpsType` (hd_29_97 = 29.97 fps), else 30 fps (logged)."""
+    if root is not None and Path(root).is_dir():
+        root = Path(root)
+        seq_yaml = root / "sequence.yaml"
+        if seq_yaml.exists():
+            import yaml
+
+            fps = (yaml.safe_load(seq_yaml.read_text()) or {}).get("fps")
+            if fps is not None:
+                return float(fps)
+        sim = root / "gt" / "simulation.json"
+        if sim.exists():
+            fps = json.loads(sim.read_text()).get("config", {}).get("fps")
+            if fps is not None:
+                return float(fps)
+        pose = next(iter(sorted((root / "hdPose3d_stage1_coco19").glob("body3DScene_*.json"))), None)
+        if pose is not None:
+            kind = json.loads(pose.read_text()).get("fpsType")
+            if kind in PANOPTIC_FPS:
+                return PANOPTIC_FPS[kind]
+    log.warning("%s: no frame rate found (sequence.yaml fps, gt/simulation.json, Panoptic fpsType); using %g fps",
+                root, DEFAULT_FPS)  # fmt: skip
+    return DEFAULT_FPS
+
+
+class _Detections:
+    """The fitting cameras' 2D detections of the run (ingest's `detections2d`, person 0) and their cameras."""
+
+    def __init__(self, frames: np.ndarray, det: np.ndarray, cameras: CameraArrays, names: tuple[str, ...],
+                 min_confidence: float):  # fmt: skip
+        self.frames, self.det, self.cameras, self.names = frames, det, cameras, names
+        self.min_confidence = min_confidence
+
+    def at(self, frames: np.ndarray) -> np.ndarray:
+        """(frame, view, keypoint, xyc) for `frames` (NaN rows where ingest has no finished frame)."""
+        out = np.full((len(frames), *self.det.shape[1:]), np.nan)
+        out[..., 2] = 0.0
+        pos = np.searchsorted(self.frames, frames)
+        ok = (pos < len(self.frames)) & (self.frames[np.minimum(pos, len(self.frames) - 1)] == frames)
+        out[ok] = self.det[pos[ok]]
+        return out
+
+
+def _load_detections(store: ArtifactStore, sequence: str | None, root: str | None) -> _Detections | None:
+    if not store.instances("ingest") or root is None:
+        return None
+    try:
+        from totalcapture.pipeline.io.panoptic import discover_sequence
+
+        manifest = discover_sequence(root)
+    except Exception as exc:  # a moved or changed sequence: evaluate the rest
+        log.warning("%s: cannot read the sequence's cameras (%s); no reprojection error", root, exc)
+        return None
+    ing = latest_instance(store, "ingest", None, sequence)
+    done = ing.status() == DONE
+    if not done.any():
+        return None
+    det = ing.read_all("detections2d")[done][:, 0].astype(np.float64)  # (frame, view, keypoint, xyc)
+    names = tuple(manifest.rig.fit_cameras)
+    if det.shape[1] != len(names):
+        log.warning("%s: ingest has %d views, the sequence %d fitting cameras; no reprojection error", root,
+                    det.shape[1], len(names))  # fmt: skip
+        return None
+    min_conf = 0.0
+    if store.instances("triangulate"):
+        min_conf = float(latest_instance(store, "triangulate", None, sequence).attrs["config"].get("min_confidence", 0))
+    frames = np.asarray(ing.frames)[done]
+    return _Detections(frames, det, manifest.rig.arrays(names), names, min_conf)
+
+
+def keypoint_metrics(kp: np.ndarray, frames: np.ndarray, all_frames: int, gt_kp: np.ndarray | None = None,
+                     detections: _Detections | None = None) -> dict:  # fmt: skip
+    """The temporal, skeletal, reprojection and coverage metrics of one stage's keypoints.
+
+    Args:
+        kp: (frame, keypoint, 3) metres, TOTAL_137, the finished frames; frames: (frame,) their numbers.
+        all_frames: number of frames the stage was asked for (coverage counts unfinished ones as not found).
+        gt_kp: (frame, keypoint, 3) metres, ground truth at `frames`, or None.
+        detections: the 2D detections and cameras, or None (no reprojection error).
+    Returns a flat dict (mm/frame², %, px, fractions) plus "per_frame" and "per_camera" lists.
+    """
+    out: dict = {"per_frame": {}}
+    pf = out["per_frame"]
+    jit = group_mean(jitter(kp, frames) * 1000)  # {group: (frame,)} mm/frame²
+    for g, v in jit.items():
+        out[f"jitter_{g}_mm"] = nanmean_or_nan(v)
+        pf[f"jitter_{g}_mm"] = v.tolist()
+    if gt_kp is not None:
+        acc = group_mean(acceleration_error(kp, gt_kp, frames) * 1000)
+        for g, v in acc.items():
+            out[f"accel_{g}_mm"] = nanmean_or_nan(v)
+            pf[f"accel_{g}_mm"] = v.tolist()
+    cv = bone_length_cv(kp) * 100  # (bone,) %
+    by_name = {name: float(c) for (name, _, _), c in zip(TOTAL_BONES, cv)}
+    limbs = np.asarray([by_name[b] for b in BODY_LIMBS.values()])
+    out["bone_cv_limbs_pct"] = nanmean_or_nan(limbs)
+    out["bone_cv_max_pct"] = float(np.nanmax(limbs)) if np.isfinite(limbs).any() else float("nan")
+    out["bone_cv_pct"] = by_name
+    scale = len(frames) / max(all_frames, 1)  # unfinished frames count as not found
+    for g, idx in KEYPOINT_GROUPS.items():
+        out[f"coverage_{g}"] = coverage(kp, idx, 0.5) * scale if len(kp) else 0.0
+    out["coverage_limbs"] = coverage(kp, LIMB_KEYPOINTS, 1.0) * scale if len(kp) else 0.0
+    if detections is not None:
+        err = reprojection_errors(kp, detections.at(frames), detections.cameras, detections.min_confidence)
+        per_cam: dict = {"camera": list(detections.names)}
+        with np.errstate(all="ignore"):
+            for g, idx in KEYPOINT_GROUPS.items():
+                e = err[:, :, idx]  # (frame, view, keypoint) px
+                ok = np.isfinite(e)
+                out[f"reproj_{g}_px"] = float(np.median(e[ok])) if ok.any() else float("nan")
+                out[f"reproj_{g}_mean_px"] = float(e[ok].mean()) if ok.any() else float("nan")
+                e_v = np.moveaxis(e, 1, 0).reshape(e.shape[1], -1)  # (view, frame * keypoint)
+                per_cam[f"{g}_median_px"] = np.nanmedian(e_v, axis=1).tolist()
+                per_cam[f"{g}_mean_px"] = np.nanmean(e_v, axis=1).tolist()
+                pf[f"reproj_{g}_px"] = np.nanmedian(e.reshape(len(e), -1), axis=1).tolist()
+        out["per_camera"] = per_cam
+    return out
+
+
+def evaluate(work: str, gt_dir: str | Path | None = None, stages: tuple[str, ...] = STAGE_ORDER, surface_every: int = 1,
+             key: str | None = None, sequence: str | None = None, butterworth: tuple[str, ...] = (),
+             cutoff_hz: float = 6.0, fps: float | None = None) -> dict[str, dict]:  # fmt: skip
+    """Metrics per stage (those present in the store).
+
+    With ground truth (`gt_dir`, or else the sequence's own `gt/` folder when it has one): keypoint error per
+    group (mm, keys `<group>_mm`), acceleration error per group (mm/frame², `accel_<group>_mm`) and, for fit
+    stages, mean / 90th-percentile distance (mm) from the ground-truth surface to the fitted surface and back;
+    then a row "gt" with the ground truth's own jitter and bone variation. Always: jitter (mean |acceleration|,
+    mm/frame², `jitter_<group>_mm`), bone-length coefficient of variation (%, mean and max over the body limbs,
+    per bone), coverage (fraction of frames with each group found, `coverage_<group>`), reprojection error of
+    the keypoints against the fitting cameras' detections (median / mean px, per camera under "per_camera").
 
     `surface_every`: evaluate surfaces on every n-th frame (keypoints use every frame); `sequence`: which sequence
-    of a dataset store (the one whose `gt_dir` this is). Also returns per-frame
-    arrays under "per_frame" for the plots.
+    of a dataset store; `butterworth`: stages whose keypoints are also evaluated after a zero-phase 4th-order
+    Butterworth low-pass at `cutoff_hz` (row `<stage>+butterworth<cutoff>Hz`); `fps`: the frame rate (default:
+    `sequence_fps` of the sequence). Per-frame arrays for the plots are under "per_frame".
     """
-    gt_dir = Path(gt_dir)
-    gt_frames, gt_kp = _load_gt_keypoints(gt_dir)
+    butterworth = tuple(resolve_stage_name(s) for s in butterworth)  # fit_icp = its last pass
+    unknown = [s for s in butterworth if s not in stages]
+    if unknown:
+        raise ValueError(f"--butterworth {unknown}: not a keypoint stage; choose from {list(stages)}")
     store = ArtifactStore(store_location(work), create=False)
+    present = [s for s in stages if store.instances(s)]
+    if not present:
+        raise ValueError(f"{work}: no finished stage to evaluate (stages looked for: {list(stages)})")
+    root = latest_instance(store, present[0], None, sequence).attrs.get("sequence")
+    root = root if isinstance(root, str) else None
+    if gt_dir is None and root is not None and (Path(root) / "gt" / "keypoints3d.npz").exists():
+        gt_dir = Path(root) / "gt"
+        log.info("evaluating against the sequence's ground truth %s", gt_dir)
+    gt_dir = None if gt_dir is None else Path(gt_dir)
+    gt_frames, gt_kp = _load_gt_keypoints(gt_dir) if gt_dir is not None else (None, None)
+    fps = float(fps) if fps is not None else sequence_fps(root)
+    detections = _load_detections(store, sequence, root)
     results: dict[str, dict] = {}
-    for stage in stages:
-        if not store.instances(stage):
-            continue
+    for stage in present:
         inst = latest_instance(store, stage, key if stage == stages[-1] else None, sequence)
         done = inst.status() == DONE
         frames = np.asarray(inst.frames)
-        sel = np.flatnonzero(done & np.isin(frames, gt_frames))
+        sel = np.flatnonzero(done if gt_frames is None else done & np.isin(frames, gt_frames))
         if sel.size == 0:
             continue
-        gi = np.searchsorted(gt_frames, frames[sel])
-        est = inst.read_all(KEYPOINT_STAGES[stage])[sel][:, 0, :, :3]
-        err = keypoint_errors(est, gt_kp[gi])  # (F, 137)
-        entry: dict = {"frames": int(sel.size), "key": inst.key, "per_frame": {"frame": frames[sel].tolist()}}
-        for group, parts in GROUPS.items():
-            cols = np.concatenate([np.arange(137)[TOTAL_137.slices[p]] for p in parts])
-            e = err[:, cols]
-            entry[f"{group}_mm"] = float(np.nanmean(e) * 1000) if np.isfinite(e).any() else float("nan")
-            entry[f"{group}_found"] = float(np.isfinite(e).mean())
-            with np.errstate(all="ignore"):
-                entry["per_frame"][f"{group}_mm"] = (np.nanmean(e, axis=1) * 1000).tolist()
-        if "vertices" in inst.array_names() and (gt_dir / "meshes").is_dir():
-            from totalcapture.pipeline.io.models import model_of_config
-
-            model, _ = model_of_config(inst.attrs["config"])
-            g2f, f2g, per = [], [], []
-            for i, f in zip(sel[::surface_every], frames[sel][::surface_every]):
-                gt_v, gt_f = read_mesh(gt_dir / "meshes" / f"mesh_{f:08d}.ply")
-                d = surface_distances(inst.read_frame("vertices", int(i))[0], model.faces, gt_v, gt_f)
-                g2f.append(d["gt_to_fit"])
-                f2g.append(d["fit_to_gt"])
-                per.append(0.5 * (d["gt_to_fit"].mean() + d["fit_to_gt"].mean()) * 1000)
-            entry["gt_to_fit_mean_mm"], entry["gt_to_fit_p90_mm"] = summarize_distances(np.concatenate(g2f))
-            entry["fit_to_gt_mean_mm"], entry["fit_to_gt_p90_mm"] = summarize_distances(np.concatenate(f2g))
-            entry["surface_mean_mm"] = 0.5 * (entry["gt_to_fit_mean_mm"] + entry["fit_to_gt_mean_mm"])
-            entry["per_frame"]["surface_frame"] = frames[sel][::surface_every].tolist()
-            entry["per_frame"]["surface_mm"] = per
-        results[stage] = entry
+        gi = None if gt_frames is None else np.searchsorted(gt_frames, frames[sel])
+        gt_sel = None if gi is None else gt_kp[gi]
+        est = inst.read_all(KEYPOINT_STAGES[stage])[sel][:, 0, :, :3].astype(np.float64)
+        rows = [(stage, est)]
+        if stage in butterworth:
+            rows.append((butterworth_row(stage, cutoff_hz), butterworth_lowpass(est, frames[sel], fps, cutoff_hz)))
+        for name, kp in rows:
+            entry: dict = {"frames": int(sel.size), "key": inst.key, "fps": fps}
+            entry.update(keypoint_metrics(kp, frames[sel], len(frames), gt_sel, detections))
+            entry["per_frame"]["frame"] = frames[sel].tolist()
+            if gt_sel is not None:
+                _gt_errors(entry, kp, gt_sel)
+            if name == stage and gt_dir is not None and "vertices" in inst.array_names():
+                _surface_errors(entry, inst, sel, frames, gt_dir, surface_every)
+            results[name] = entry
     if not results:
-        raise ValueError(f"{work}: no finished stage to evaluate against {gt_dir}")
+        what = f" against {gt_dir}" if gt_dir is not None else ""
+        raise ValueError(f"{work}: no finished stage to evaluate{what}")
+    if gt_kp is not None:
+        entry = {"frames": int(len(gt_frames)), "key": None, "fps": fps}
+        entry.update(keypoint_metrics(gt_kp, gt_frames, len(gt_frames)))
+        entry["per_frame"]["frame"] = np.asarray(gt_frames).tolist()
+        results[GT_ROW] = entry
     return results
+
+
+def _gt_errors(entry: dict, est: np.ndarray, gt: np.ndarray) -> None:
+    err = keypoint_errors(est, gt)  # (F, 137)
+    for group, parts in GROUPS.items():
+        cols = np.concatenate([np.arange(137)[TOTAL_137.slices[p]] for p in parts])
+        e = err[:, cols]
+        entry[f"{group}_mm"] = float(np.nanmean(e) * 1000) if np.isfinite(e).any() else float("nan")
+        entry[f"{group}_found"] = float(np.isfinite(e).mean())
+        with np.errstate(all="ignore"):
+            entry["per_frame"][f"{group}_mm"] = (np.nanmean(e, axis=1) * 1000).tolist()
+
+
+def _surface_errors(entry: dict, inst, sel: np.ndarray, frames: np.ndarray, gt_dir: Path, surface_every: int) -> None:
+    if not (gt_dir / "meshes").is_dir():
+        return
+    from totalcapture.pipeline.io.models import model_of_config
+
+    model, _ = model_of_config(inst.attrs["config"])
+    g2f, f2g, per = [], [], []
+    for i, f in zip(sel[::surface_every], frames[sel][::surface_every]):
+        gt_v, gt_f = read_mesh(gt_dir / "meshes" / f"mesh_{f:08d}.ply")
+        d = surface_distances(inst.read_frame("vertices", int(i))[0], model.faces, gt_v, gt_f)
+        g2f.append(d["gt_to_fit"])
+        f2g.append(d["fit_to_gt"])
+        per.append(0.5 * (d["gt_to_fit"].mean() + d["fit_to_gt"].mean()) * 1000)
+    entry["gt_to_fit_mean_mm"], entry["gt_to_fit_p90_mm"] = summarize_distances(np.concatenate(g2f))
+    entry["fit_to_gt_mean_mm"], entry["fit_to_gt_p90_mm"] = summarize_distances(np.concatenate(f2g))
+    entry["surface_mean_mm"] = 0.5 * (entry["gt_to_fit_mean_mm"] + entry["fit_to_gt_mean_mm"])
+    entry["per_frame"]["surface_frame"] = frames[sel][::surface_every].tolist()
+    entry["per_frame"]["surface_mm"] = per
 
 
 COLUMNS = (("body_mm", "body"), ("hands_mm", "hands"), ("face_mm", "face"), ("surface_mean_mm", "surface"),
            ("gt_to_fit_mean_mm", "gt->fit"), ("gt_to_fit_p90_mm", "gt->fit p90"), ("fit_to_gt_mean_mm", "fit->gt"),
            ("fit_to_gt_p90_mm", "fit->gt p90"))  # fmt: skip
+TEMPORAL_COLUMNS = (
+    ("accel_body_mm", "acc body"), ("accel_hands_mm", "acc hands"), ("accel_face_mm", "acc face"),
+    ("jitter_body_mm", "jit body"), ("jitter_hands_mm", "jit hands"), ("jitter_face_mm", "jit face"),
+    ("bone_cv_limbs_pct", "boneCV %"), ("bone_cv_max_pct", "boneCV max"),
+)  # fmt: skip
+"""Acceleration error and jitter in mm/frame², bone-length CV over the body limbs in %."""
+GT_FREE_COLUMNS = (
+    ("reproj_body_px", "rep body"), ("reproj_hands_px", "rep hands"), ("reproj_face_px", "rep face"),
+    ("coverage_body", "cov body"), ("coverage_hands", "cov hands"), ("coverage_face", "cov face"),
+    ("coverage_limbs", "cov limbs"),
+)  # fmt: skip
+"""Median reprojection error in px; coverage as fractions of frames."""
 
 
-def format_table(results: dict[str, dict]) -> str:
-    head = f"{'stage (mm)':<15}{'frames':>7}" + "".join(f"{t:>13}" for _, t in COLUMNS)
-    lines = [head]
+def _table(results: dict[str, dict], columns, title: str, fmt: str = ".2f") -> str:
+    width = max(17, *(len(s) + 2 for s in results))
+    lines = [f"{title:<{width}}{'frames':>7}" + "".join(f"{t:>11}" for _, t in columns)]
     for stage, r in results.items():
-        cells = "".join(f"{r[k]:>13.2f}" if k in r else f"{'-':>13}" for k, _ in COLUMNS)
-        lines.append(f"{stage:<15}{r['frames']:>7}{cells}")
+        cells = "".join(f"{r[k]:>11{fmt}}" if k in r else f"{'-':>11}" for k, _ in columns)
+        lines.append(f"{stage:<{width}}{r['frames']:>7}{cells}")
     return "\n".join(lines)
 
 
-def write_report(results: dict[str, dict], report_dir: str | Path) -> list[Path]:
-    """WORK/report/evaluation.json and figures/errors_per_frame.png."""
-    import matplotlib
+def format_table(results: dict[str, dict]) -> str:
+    """The accuracy table (mm; rows with ground truth only), then the temporal table (mm/frame², %) and the
+    ground-truth-free table (px, fractions)."""
+    parts = []
+    with_gt = {s: r for s, r in results.items() if any(k in r for k, _ in COLUMNS)}
+    if with_gt:
+        head = f"{'stage (mm)':<15}{'frames':>7}" + "".join(f"{t:>13}" for _, t in COLUMNS)
+        lines = [head]
+        for stage, r in with_gt.items():
+            cells = "".join(f"{r[k]:>13.2f}" if k in r else f"{'-':>13}" for k, _ in COLUMNS)
+            lines.append(f"{stage:<15}{r['frames']:>7}{cells}")
+        parts.append("\n".join(lines))
+    parts.append(_table(results, TEMPORAL_COLUMNS, "stage (mm/frame²)"))
+    if any("reproj_body_px" in r for r in results.values()) or any("coverage_body" in r for r in results.values()):
+        parts.append(_table({s: r for s, r in results.items() if s != GT_ROW}, GT_FREE_COLUMNS, "stage (px, frac)"))
+    return "\n\n".join(parts)
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+
+def write_report(results: dict[str, dict], report_dir: str | Path) -> list[Path]:
+    """WORK/report/evaluation.json and figures: errors_per_frame.png (with ground truth), acceleration_per_frame.png,
+    bone_cv.png, reprojection_per_camera.png (with detections); see `plots`."""
+    from totalcapture.pipeline.report import plots
 
     report_dir = Path(report_dir)
     (report_dir / "figures").mkdir(parents=True, exist_ok=True)
     written = [report_dir / "evaluation.json"]
     written[0].write_text(json.dumps(results, indent=1))
-    metrics = [("body_mm", "body keypoints"), ("hands_mm", "hand keypoints"), ("face_mm", "face keypoints"),
-               ("surface_mm", "surface (mean of both directions)")]  # fmt: skip
-    fig, axes = plt.subplots(len(metrics), 1, figsize=(9, 2.6 * len(metrics)), sharex=True)
-    colours = {stage: f"C{i}" for i, stage in enumerate(STAGE_ORDER)}  # one colour per stage in every panel
-    for ax, (m, title) in zip(axes, metrics):
-        for stage, r in results.items():
-            pf = r["per_frame"]
-            if m in pf:
-                x = pf["surface_frame"] if m == "surface_mm" else pf["frame"]
-                ax.plot(x, pf[m], marker=".", label=stage, color=colours.get(stage))
-        ax.set_yscale("log")  # the torso phase is centimetres off, the final fits millimetres
-        ax.set_ylabel("mm (log)")
-        ax.set_title(title, fontsize=10)
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8, ncol=3)
-    axes[-1].set_xlabel("frame")
-    fig.tight_layout()
-    path = report_dir / "figures" / "errors_per_frame.png"
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    written.append(path)
+    written += plots.write_figures(results, report_dir / "figures", STAGE_ORDER)
     return written
