@@ -52,7 +52,7 @@ def butterworth_row(stage: str, cutoff_hz: float = 6.0) -> str:
     return f"{stage}+butterworth{cutoff_hz:g}Hz"
 
 
-def _load_gt_keypoints(gt_dir: Path) -> tuple[np.ndarray, np.ndarray]:
+def load_gt_keypoints(gt_dir: Path) -> tuple[np.ndarray, np.ndarray]:
     path = gt_dir / "keypoints3d.npz"
     if not path.exists():
         raise FileNotFoundError(f"{path}: ground-truth keypoints not found (is {gt_dir} a simulator gt/ folder?)")
@@ -91,7 +91,7 @@ def sequence_fps(root: str | Path | None) -> float:
     return DEFAULT_FPS
 
 
-class _Detections:
+class Detections:
     """The fitting cameras' 2D detections of the run (ingest's `detections2d`, person 0) and their cameras."""
 
     def __init__(self, frames: np.ndarray, det: np.ndarray, cameras: CameraArrays, names: tuple[str, ...],
@@ -109,7 +109,9 @@ class _Detections:
         return out
 
 
-def _load_detections(store: ArtifactStore, sequence: str | None, root: str | None) -> _Detections | None:
+def load_detections(store: ArtifactStore, sequence: str | None, root: str | None) -> Detections | None:
+    """The finished frames of the latest ingest instance (of `sequence`) with the fitting cameras of the sequence
+    at `root`, detections below the triangulation's `min_confidence` masked; None when either is unavailable."""
     if not store.instances("ingest") or root is None:
         return None
     try:
@@ -133,11 +135,11 @@ def _load_detections(store: ArtifactStore, sequence: str | None, root: str | Non
     if store.instances("triangulate"):
         min_conf = float(latest_instance(store, "triangulate", None, sequence).attrs["config"].get("min_confidence", 0))
     frames = np.asarray(ing.frames)[done]
-    return _Detections(frames, det, manifest.rig.arrays(names), names, min_conf)
+    return Detections(frames, det, manifest.rig.arrays(names), names, min_conf)
 
 
 def keypoint_metrics(kp: np.ndarray, frames: np.ndarray, all_frames: int, gt_kp: np.ndarray | None = None,
-                     detections: _Detections | None = None) -> dict:  # fmt: skip
+                     detections: Detections | None = None) -> dict:  # fmt: skip
     """The temporal, skeletal, reprojection and coverage metrics of one stage's keypoints.
 
     Args:
@@ -217,9 +219,9 @@ def evaluate(work: str, gt_dir: str | Path | None = None, stages: tuple[str, ...
         gt_dir = Path(root) / "gt"
         log.info("evaluating against the sequence's ground truth %s", gt_dir)
     gt_dir = None if gt_dir is None else Path(gt_dir)
-    gt_frames, gt_kp = _load_gt_keypoints(gt_dir) if gt_dir is not None else (None, None)
+    gt_frames, gt_kp = load_gt_keypoints(gt_dir) if gt_dir is not None else (None, None)
     fps = float(fps) if fps is not None else sequence_fps(root)
-    detections = _load_detections(store, sequence, root)
+    detections = load_detections(store, sequence, root)
     results: dict[str, dict] = {}
     for stage in present:
         inst = latest_instance(store, stage, key if stage == stages[-1] else None, sequence)
