@@ -319,11 +319,12 @@ def format_table(results: dict[str, dict]) -> str:
     parts = []
     with_gt = {s: r for s, r in results.items() if any(k in r for k, _ in COLUMNS)}
     if with_gt:
-        head = f"{'stage (mm)':<15}{'frames':>7}" + "".join(f"{t:>13}" for _, t in COLUMNS)
+        width = max(15, *(len(s) + 2 for s in with_gt))
+        head = f"{'stage (mm)':<{width}}{'frames':>7}" + "".join(f"{t:>13}" for _, t in COLUMNS)
         lines = [head]
         for stage, r in with_gt.items():
             cells = "".join(f"{r[k]:>13.2f}" if k in r else f"{'-':>13}" for k, _ in COLUMNS)
-            lines.append(f"{stage:<15}{r['frames']:>7}{cells}")
+            lines.append(f"{stage:<{width}}{r['frames']:>7}{cells}")
         parts.append("\n".join(lines))
     parts.append(_table(results, TEMPORAL_COLUMNS, "stage (mm/frame²)"))
     if any("reproj_body_px" in r for r in results.values()) or any("coverage_body" in r for r in results.values()):
