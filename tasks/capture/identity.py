@@ -84,7 +84,7 @@ def fit_sequence_identity(fm: FitModel, targets: np.ndarray, x0: np.ndarray, pha
     z = np.empty(n_id + n_k * n_pose)
     z[:n_id] = np.median(x0[:, id_cols], axis=0)
     z[n_id:] = x0[:, pose_cols].ravel()
-    no_id_prior = dataclasses.replace(phase.weights, sigma_identity=np.inf, sigma_hand_scale=np.inf)
+    no_id_prior = phase.weights.model_copy(update={"sigma_identity": np.inf, "sigma_hand_scale": np.inf})
     tgt = np.asarray(targets, np.float64)[:, fm.keypoint_target_index]  # (K, K_model, 4)
     clouds = clouds or [None] * n_k
     iterations = 0
