@@ -155,6 +155,7 @@ STAGES: list[Stage] = [
                 "count": Input("pointcloud.count", optional=True),
                 "manifest": Input("context.manifest"),
                 "frame": Input("context.frame"),
+                **({"filled_before": Input(f"flow_{i - 1}.filled", optional=True)} if i > 1 else {}),
             },
             outputs=(*FIT_OUTPUTS, "propagated", "support", "filled"),
             config_section="flow",

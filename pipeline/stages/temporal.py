@@ -139,13 +139,14 @@ def _start_params(own, prev, nxt) -> np.ndarray:
 
 def flow_frame(params: list, vertices: list, keypoints3d: np.ndarray | None, identity: np.ndarray | None,
                identity_fixed: np.ndarray | None, points: np.ndarray | None, normals: np.ndarray | None,
-               count: np.ndarray | None, manifest: SequenceManifest, frame: int,
-               config: FlowConfig) -> dict[str, np.ndarray]:  # fmt: skip
+               count: np.ndarray | None, manifest: SequenceManifest, frame: int, config: FlowConfig,
+               filled_before: np.ndarray | None = None) -> dict[str, np.ndarray]:  # fmt: skip
     """One optical-flow propagation pass at frame t.
 
     params, vertices: [t-1, t, t+1] of the previous pass ((person, param), (person, vertex, xyz) metres; None where
     absent); keypoints3d: (person, keypoint, xyzc) or None; identity: (person, param) the sequence identity with
-    `identity_fixed` (person,); points, normals: (point, xyz) padded cloud with `count` valid points.
+    `identity_fixed` (person,); points, normals: (point, xyz) padded cloud with `count` valid points;
+    filled_before: (person,) the previous flow pass's `filled` (None for the first pass).
     Outputs the fit stages' arrays plus propagated (person, candidate=2 (from t-1, from t+1), flow_vertex, xyz)
     float32 metres, support (person, candidate, flow_vertex) int16 views, filled (person,) int8.
     """
@@ -219,7 +220,7 @@ def flow_frame(params: list, vertices: list, keypoints3d: np.ndarray | None, ide
         results.append(res)
         propagated.append(cand[:2].astype(np.float32))
         support.append(views)
-        filled.append(int(is_filled))
+        filled.append(int(is_filled or (filled_before is not None and bool(filled_before[p]))))
     out = _fit_outputs(results)
     out["propagated"] = np.stack(propagated)
     out["support"] = np.stack(support)

@@ -1,0 +1,97 @@
+"""Capture in time end to end on a short simulated sequence with a frame whose detections are all missing: the
+sequence identity, the three flow passes, and the gap filled from the propagated neighbours."""
+
+import numpy as np
+import pytest
+from totalcapture.pipeline.engine.errors import InputError
+from totalcapture.pipeline.engine.runner import run_pipeline
+from totalcapture.pipeline.engine.store import DONE, FAILED, ArtifactStore
+from totalcapture.pipeline.report.evaluate import evaluate
+from totalcapture.pipeline.sim.simulate import simulate
+from totalcapture.schemas.config import IdentityConfig, PipelineConfig
+from totalcapture.schemas.simulation import SimulationConfig
+from totalcapture.tasks.capture.metrics import BODY_LIMBS, bone_index, bone_length_cv
+
+SIM = SimulationConfig(frames=6, views=10, eval_views=0, width=640, height=360, seed=11, drop_frames=(3, 1))
+
+
+@pytest.fixture(scope="module")
+def gap_run(tmp_path_factory):
+    seq = simulate(tmp_path_factory.mktemp("gap") / "seq", SIM, scheduler="threads", workers=2, progress=False)
+    work = tmp_path_factory.mktemp("gap_work") / "work"
+    result = run_pipeline(seq, str(work), scheduler="threads", workers=2, progress=False)
+    return seq, work, result
+
+
+def _inst(work, stage):
+    (inst,) = ArtifactStore(str(work) + "/store.zarr", create=False).instances(stage)
+    return inst
+
+
+def test_missing_detections_are_filled_and_reported(gap_run):
+    seq, work, result = gap_run
+    failed = {(r.stage, r.frame) for r in result.summary.records if r.status == FAILED}
+    assert ("fit_torso", 3) in failed and all(f == 3 for _, f in failed)
+    for stage in ("flow_1", "flow_2", "flow_3"):
+        assert (_inst(work, stage).status() == DONE).all(), stage
+        assert _inst(work, stage).read_all("filled")[:, 0].tolist() == [0, 0, 0, 1, 0, 0]
+    assert result.metrics["flow_3"]["filled_frames"] == "3"
+    ev = evaluate(str(work), seq / "gt")
+    per_frame = np.asarray(ev["flow_3"]["per_frame"]["body_mm"])
+    assert per_frame[3] <= 2 * per_frame.mean(), per_frame  # the filled frame is as good as the others, nearly
+    # the propagated vertices of the filled frame come from both neighbours, through several views each
+    sup = _inst(work, "flow_1").read_all("support")[3, 0]  # (candidate, flow_vertex)
+    assert (sup[0] >= 2).mean() > 0.4 and (sup[1] >= 2).mean() > 0.4
+
+
+def test_sequence_identity_is_held_by_the_later_stages(gap_run):
+    """fit_icp and the flow passes keep the identity's columns; their limb lengths vary far less than the per-frame
+    fit_keypoints'."""
+    _, work, _ = gap_run
+    ident = _inst(work, "identity")
+    assert ident.read_reduction("fixed").tolist() == [1]
+    key_frames = ident.read_reduction("key_frames")[0]
+    assert 3 not in key_frames and (key_frames >= 0).sum() >= 4
+    from totalcapture.pipeline.stages.fit import fit_model
+    from totalcapture.tasks.capture.identity import identity_columns
+
+    cols = identity_columns(fit_model("frankenstein", 1, None))
+    ref = ident.read_reduction("params")[0, cols]
+    for stage in ("fit_icp_1", "fit_icp_2", "flow_3"):
+        inst = _inst(work, stage)
+        done = inst.status() == DONE
+        np.testing.assert_array_equal(inst.read_all("params")[done][:, 0][:, cols], np.tile(ref, (done.sum(), 1)))
+    limbs = bone_index(list(BODY_LIMBS.values()))
+    kp_fit = _inst(work, "fit_keypoints")
+    done = kp_fit.status() == DONE
+    per_frame_cv = bone_length_cv(kp_fit.read_all("keypoints")[done][:, 0], limbs)
+    flow_cv = bone_length_cv(_inst(work, "flow_3").read_all("keypoints")[:, 0], limbs)
+    assert np.nanmax(flow_cv) < 0.005 and np.nanmean(flow_cv) < 0.5 * np.nanmean(per_frame_cv)
+
+
+def test_per_frame_identity_mode_lets_icp_fit_identity(gap_run):
+    """`identity: {mode: per_frame}` (today's behaviour, for comparison) is a new fit_icp instance whose identity
+    columns differ from frame to frame; the upstream fits are reused."""
+    seq, work, _ = gap_run
+    before = {i.key for i in ArtifactStore(str(work) + "/store.zarr", create=False).instances("fit_icp_1")}
+    cfg = PipelineConfig(identity=IdentityConfig(mode="per_frame"))
+    r = run_pipeline(seq, str(work), cfg, scheduler="synchronous", until="fit_icp_1", frames="0:2", progress=False)
+    assert r.summary.cached["fit_keypoints"] == 5  # frame 3 has no fit_keypoints (its torso fit failed)
+    (new,) = [i for i in ArtifactStore(str(work) + "/store.zarr", create=False).instances("fit_icp_1")
+              if i.key not in before]  # fmt: skip
+    from totalcapture.pipeline.stages.fit import fit_model
+    from totalcapture.tasks.capture.identity import identity_columns
+
+    cols = identity_columns(fit_model("frankenstein", 1, None))
+    params = new.read_all("params")[:2, 0]
+    assert not np.allclose(params[0, cols], params[1, cols])
+
+
+def test_a_one_frame_sequence_is_refused_by_the_flow_passes(tmp_path):
+    from totalcapture.pipeline.sim.stick_sample import write_sample
+
+    seq = write_sample(tmp_path / "one", n_frames=1, n_views=4, width=320, height=180)
+    with pytest.raises(InputError, match="flow passes need at least 2 frames.*--until fit_icp_2"):
+        run_pipeline(seq, str(tmp_path / "w"), scheduler="synchronous", progress=False)
+    r = run_pipeline(seq, str(tmp_path / "w"), scheduler="synchronous", until="fit_icp_2", progress=False)
+    assert r.summary.count("fit_icp_2", DONE) == 1
