@@ -193,7 +193,7 @@ def flow_frame(params: list, vertices: list, keypoints3d: np.ndarray | None, ide
                 fb_threshold_px=th_fb, inlier_threshold_px=th_in, min_views=config.min_views,
                 margin_px=config.crop_margin_px, visibility_tolerance=config.visibility_tolerance_m,
                 reference_diagonal_px=config.reference_diagonal_px, method=config.method, preset=config.dis_preset,
-                verts_dst_guess=own_v,
+                verts_dst_guess=own_v, nthreads=1,
             )  # fmt: skip
             cand[c] = prop.xyz
             conf[c] = np.isfinite(prop.xyz).all(axis=1)

@@ -27,7 +27,7 @@ def even_vertex_subset(num_verts: int, count: int) -> np.ndarray:
 
 
 def visible_vertices(verts: np.ndarray, faces: np.ndarray, centres: np.ndarray, vertex_ids: np.ndarray,
-                     tolerance: float = 0.01) -> np.ndarray:  # fmt: skip
+                     tolerance: float = 0.01, nthreads: int = 0) -> np.ndarray:  # fmt: skip
     """(view, M) bool: vertex `vertex_ids[m]` is seen by the camera at `centres[view]`: it faces the camera and the
     first hit of the ray from the camera towards it lies within `tolerance` metres of it.
 
@@ -39,7 +39,7 @@ def visible_vertices(verts: np.ndarray, faces: np.ndarray, centres: np.ndarray, 
     normals = vertex_normals(verts, faces)[vertex_ids]
     dirs = pts[None] - centres[:, None]  # (view, M, 3)
     dist = np.linalg.norm(dirs, axis=2)
-    hits = cast_rays(raycasting_scene(verts, faces), np.broadcast_to(centres[:, None], dirs.shape), dirs)
+    hits = cast_rays(raycasting_scene(verts, faces), np.broadcast_to(centres[:, None], dirs.shape), dirs, nthreads)
     facing = np.einsum("vma,ma->vm", dirs, normals) < 0
     return facing & (hits.t_hit >= 1.0 - tolerance / np.maximum(dist, 1e-9))
 
@@ -135,8 +135,8 @@ def propagate_mesh(verts: np.ndarray, faces: np.ndarray, vertex_ids: np.ndarray,
                    src_images: list[np.ndarray | None], dst_images: list[np.ndarray | None], *,
                    fb_threshold_px: float, inlier_threshold_px: float, min_views: int = 2, margin_px: int = 24,
                    visibility_tolerance: float = 0.01, reference_diagonal_px: float = 2202.9,
-                   method: str = "dis", preset: str = "medium",
-                   verts_dst_guess: np.ndarray | None = None) -> Propagation:  # fmt: skip
+                   method: str = "dis", preset: str = "medium", verts_dst_guess: np.ndarray | None = None,
+                   nthreads: int = 0) -> Propagation:  # fmt: skip
     """Propagate the mesh `verts` (its frame = the source images) into the frame of `dst_images`.
 
     Args:
@@ -147,10 +147,11 @@ def propagate_mesh(verts: np.ndarray, faces: np.ndarray, vertex_ids: np.ndarray,
         fb_threshold_px, inlier_threshold_px: pixels at the reference diagonal, scaled by each view's diagonal.
         verts_dst_guess: (V, 3) the target frame's own fit, if any: its projection widens the crop so fast motion
             stays inside it.
+        nthreads: ray-casting threads (0 = all cores; a task of a parallel run passes 1).
     """
     n_view, m = cameras.n_views, vertex_ids.size
     centres = cameras.centres_world
-    visible = visible_vertices(verts, faces, centres, vertex_ids, visibility_tolerance)
+    visible = visible_vertices(verts, faces, centres, vertex_ids, visibility_tolerance, nthreads)
     uv_src = project_points(verts[vertex_ids], cameras.K, cameras.dist, cameras.R, cameras.t).uv  # (view, M, 2)
     uv_guess = None
     if verts_dst_guess is not None:
