@@ -244,7 +244,9 @@ class FlowConfig(FitIcpConfig):
     """Cauchy scale (metres) of the propagated-vertex residuals."""
     own_weight: float = Field(1.0, ge=0)
     """Confidence of the vertex's own position in the previous pass (the third candidate of the paper)."""
-    robust_rounds: int = Field(2, ge=1, le=5)
+    robust_rounds: int = Field(1, ge=1, le=5)
+    """Solves per frame; the Cauchy weights of the first come from the previous pass's fit (a filled frame, which
+    starts from its neighbours, always gets a second)."""
     max_frame_gap: int = Field(1, ge=1)
     """Neighbours more than this many frame numbers away are not used (a stencil never silently spans a gap)."""
     fill_missing: bool = True

@@ -10,6 +10,7 @@ multiview triangulation, giving each propagated vertex a 3D position in the targ
 from __future__ import annotations
 
 import dataclasses
+import threading
 
 import numpy as np
 from totalcapture.schemas.camera import CameraArrays
@@ -17,6 +18,9 @@ from totalcapture.schemas.config import TriangulateConfig
 from totalcapture.tasks.capture.triangulation import GROUP_BODY, triangulate
 from totalcapture.tasks.geometry.camera import project_points
 from totalcapture.tasks.geometry.mesh import cast_rays, raycasting_scene, vertex_normals
+
+
+_DIS = threading.local()
 
 
 def even_vertex_subset(num_verts: int, count: int) -> np.ndarray:
@@ -64,9 +68,12 @@ def dense_flow(a: np.ndarray, b: np.ndarray, method: str = "dis", preset: str = 
     import cv2
 
     if method == "dis":
-        presets = {"ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST, "fast": cv2.DISOPTICAL_FLOW_PRESET_FAST,
-                   "medium": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM}  # fmt: skip
-        dis = cv2.DISOpticalFlow_create(presets[preset])
+        cache = _DIS.__dict__.setdefault("by_preset", {})  # one object per thread and preset (calc is stateful)
+        dis = cache.get(preset)
+        if dis is None:
+            presets = {"ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST, "fast": cv2.DISOPTICAL_FLOW_PRESET_FAST,
+                       "medium": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM}  # fmt: skip
+            dis = cache[preset] = cv2.DISOpticalFlow_create(presets[preset])
         return dis.calc(a, b, None)
     if method == "farneback":
         return cv2.calcOpticalFlowFarneback(a, b, None, 0.5, 4, 15, 3, 5, 1.1, 0)

@@ -95,3 +95,37 @@ def test_a_one_frame_sequence_is_refused_by_the_flow_passes(tmp_path):
         run_pipeline(seq, str(tmp_path / "w"), scheduler="synchronous", progress=False)
     r = run_pipeline(seq, str(tmp_path / "w"), scheduler="synchronous", until="fit_icp_2", progress=False)
     assert r.summary.count("fit_icp_2", DONE) == 1
+
+
+def test_flow_images_missing_views_are_skipped_and_wrong_sizes_named(tmp_path, caplog):
+    import cv2
+    from totalcapture.pipeline.engine.errors import FrameError
+    from totalcapture.pipeline.io.panoptic import discover_sequence
+    from totalcapture.pipeline.sim.stick_sample import write_sample
+    from totalcapture.pipeline.stages.temporal import _neighbours, read_grey_images
+
+    import logging
+
+    caplog.set_level(logging.INFO)
+    seq = write_sample(tmp_path / "seq", n_frames=3, n_views=3, width=320, height=180)
+    manifest = discover_sequence(seq)
+    cams = manifest.rig.arrays(manifest.rig.fit_cameras)
+    names = manifest.rig.fit_cameras
+    for name in names[:2]:
+        (seq / "hdImgs" / name).mkdir(parents=True)
+        cv2.imwrite(str(seq / "hdImgs" / name / f"{name}_00000001.jpg"), np.zeros((180, 320, 3), np.uint8))
+    (seq / "hdImgs" / names[1] / f"{names[1]}_00000002.jpg").write_bytes(b"not a jpeg")
+    got = read_grey_images(manifest, 1, cams)
+    assert [g is None for g in got] == [False, False, True] and got[0].shape == (180, 320)
+    assert "no image; view skipped" in caplog.text
+    assert read_grey_images(manifest, 2, cams)[1] is None and "cannot decode" in caplog.text
+    cv2.imwrite(str(seq / "hdImgs" / names[0] / f"{names[0]}_00000000.jpg"), np.zeros((200, 320, 3), np.uint8))
+    with pytest.raises(
+        FrameError, match=f"{names[0]}_00000000.jpg: image is 320x200 but camera {names[0]} is calibrated for 320x180"
+    ):
+        read_grey_images(manifest, 0, cams)
+    # frames 0, 1, 2, 5, 6: frame 2's next neighbour (5) is beyond max_frame_gap 1 and is not used, never silently
+    gappy = manifest.model_copy(update={"frames": (0, 1, 2, 5, 6)})
+    assert _neighbours(gappy, 2, 1) == (True, False) and _neighbours(gappy, 5, 1) == (False, True)
+    assert _neighbours(gappy, 5, 3) == (True, True)
+    assert "neighbour 5 is beyond max_frame_gap 1" in caplog.text
