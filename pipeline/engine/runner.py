@@ -310,49 +310,137 @@ def resolve_stage_name(name: str) -> str:
     return base
 
 
-def export_stage(work: str, stage: str, out: str | Path | None = None, key: str | None = None,
-                 mesh_format: str | None = "ply", sequence: str | None = None) -> dict[str, Path]:  # fmt: skip
-    """Write a stage's results: `keypoints3d.npz` (DESIGN.md §4: frames, body25, hand_left, hand_right, face70;
-    metres, world frame, NaN = missing) and, for fit stages, `meshes/mesh_<frame:08d>.<ply|obj>`.
+EXPORT_FORMATS = ("ply", "obj", "glb", "bvh", "trc", "c3d", "easymocap", "params")
+"""`totalcapture export --format` choices: ply / obj = keypoints3d.npz + one mesh per frame (the default);
+glb = animated skinned glTF; bvh = skeleton motion; trc / c3d = marker trajectories; easymocap = EasyMocap
+keypoints3d (+ params for fit stages) JSON; params = per-frame model parameters (.npz)."""
+MODEL_FORMATS = ("glb", "bvh", "params")
+"""Formats that need a fitted model (a fit stage's params)."""
 
+
+def parse_formats(spec: str | None) -> tuple[str, ...]:
+    """'glb,bvh' -> ('glb', 'bvh'); None -> ('ply',). Errors list the choices."""
+    names = tuple(dict.fromkeys(x.strip() for x in (spec or "ply").split(",") if x.strip()))
+    bad = [n for n in names if n not in EXPORT_FORMATS]
+    if bad or not names:
+        raise ValueError(f"--format {spec!r}: unknown {bad or 'empty'}; choose from {', '.join(EXPORT_FORMATS)} "
+                         "(comma-separated for several)")  # fmt: skip
+    if "ply" in names and "obj" in names:
+        raise ValueError("--format: choose one mesh format, ply or obj")
+    return names
+
+
+def _sequence_fps(inst: Instance) -> float | None:
+    seq = inst.attrs.get("sequence")
+    if not seq:
+        return None
+    try:
+        return float(discover_sequence(seq).fps)
+    except Exception as exc:  # the sequence may have moved since the run
+        log.warning("%s: frame rate unavailable (%s); using 30 fps (set --fps)", seq, exc)
+        return None
+
+
+def export_stage(work: str, stage: str, out: str | Path | None = None, key: str | None = None,
+                 mesh_format: str | None = "ply", sequence: str | None = None, *, force: bool = False,
+                 frames: str | None = None, fps: float | None = None) -> dict[str, Path]:  # fmt: skip
+    """Write a stage's results in `mesh_format` (one of `EXPORT_FORMATS`, or several comma-separated).
+
+    ply / obj (the default): `keypoints3d.npz` (DESIGN.md §4: frames, body25, hand_left, hand_right, face70;
+    metres, world frame, NaN = missing) and, for fit stages, `meshes/mesh_<frame:08d>.<ply|obj>` (rewritten on
+    every export, as `totalcapture demo` does). The other formats never overwrite a file without `force`:
+    `<stage>.glb`, `<stage>.bvh`, `keypoints3d.trc`, `keypoints3d.c3d`, `easymocap/`, `params.npz`.
+    frames: 'A:B' selects frame numbers A <= f < B; fps: frame rate (default: the sequence's, else 30).
     Default `out`: WORK/results/<stage>. Returns the written paths by kind.
     """
+    from totalcapture.pipeline.io.params import ExportError
+
     stage = resolve_stage_name(stage)
     if stage not in KEYPOINT_STAGES:
         raise ValueError(f"--stage {stage!r} produces no 3D keypoints or meshes; exportable: {sorted(KEYPOINT_STAGES)}")
-    if mesh_format not in (None, "ply", "obj"):
-        raise ValueError(f"--format {mesh_format!r}: expected ply or obj")
+    formats = parse_formats(mesh_format) if mesh_format is not None else ()
     store = ArtifactStore(store_location(work), create=False)
     inst = latest_instance(store, stage, key, sequence)
     done = inst.status() == DONE
     if not done.any():
         raise StoreError(f"{inst.path}: no finished frame to export")
+    all_frames = np.asarray(inst.frames)
+    if frames is not None:
+        chosen = parse_frames(frames, tuple(int(f) for f in all_frames))
+        done &= np.isin(all_frames, chosen)
+        if not done.any():
+            raise ExportError(f"--frames {frames!r}: no finished frame of {inst.path} in that range")
     idx = np.flatnonzero(done)
-    frames = np.asarray(inst.frames)[idx]
+    frame_numbers = all_frames[idx]
     default = Path(work) / "results" / stage if sequence is None else Path(work) / "results" / sequence / stage
     out = Path(out) if out is not None else default
     out.mkdir(parents=True, exist_ok=True)
     written: dict[str, Path] = {}
     kp_all = inst.read_all(KEYPOINT_STAGES[stage])[idx][:, 0]  # person 0
-    arrays = {"frames": frames.astype(np.int64)}
-    for name, sl in TOTAL_137.slices.items():
-        arrays[name] = kp_all[:, sl, :3].astype(np.float64)
-        if kp_all.shape[-1] == 4:
-            arrays[f"{name}_confidence"] = kp_all[:, sl, 3].astype(np.float32)
-    path = out / "keypoints3d.npz"
-    np.savez_compressed(path, **arrays)
-    written["keypoints"] = path
-    if "vertices" in inst.array_names() and mesh_format is not None:
-        from totalcapture.pipeline.io.meshes import write_mesh
-        from totalcapture.pipeline.io.models import model_of_config
+    confidence = kp_all[:, :, 3].astype(np.float64) if kp_all.shape[-1] == 4 else None
+    keypoints = kp_all[:, :, :3].astype(np.float64)
+    has_model = "params" in inst.array_names() and "vertices" in inst.array_names()
+    rate = fps or _sequence_fps(inst)
+    motion = None
+    if any(f in MODEL_FORMATS for f in formats) or ("easymocap" in formats and has_model):
+        from totalcapture.pipeline.io.params import Motion, motion_of_instance
 
-        model, _ = model_of_config(inst.attrs["config"])
-        mesh_dir = out / "meshes"
-        mesh_dir.mkdir(exist_ok=True)
-        for i, f in zip(idx, frames):
-            verts = inst.read_frame("vertices", int(i))[0]
-            write_mesh(mesh_dir / f"mesh_{f:08d}.{mesh_format}", verts, model.faces)
-        written["meshes"] = mesh_dir
+        if not has_model:
+            need = [f for f in formats if f in MODEL_FORMATS]
+            raise ExportError(f"--stage {stage!r} has no meshes or model parameters; --format {','.join(need)} "
+                              f"needs a fit stage ({', '.join(s for s in KEYPOINT_STAGES if s != 'triangulate')})")  # fmt: skip
+        full = motion_of_instance(inst, rate)
+        keep = np.isin(full.frames, frame_numbers)
+        motion = Motion(full.model, full.frames[keep], full.params[keep], full.fps, full.model_config)
+    rate = rate or 30.0
+    for fmt in formats:
+        t0 = time.perf_counter()
+        if fmt in ("ply", "obj"):
+            arrays = {"frames": frame_numbers.astype(np.int64)}
+            for name, sl in TOTAL_137.slices.items():
+                arrays[name] = kp_all[:, sl, :3].astype(np.float64)
+                if kp_all.shape[-1] == 4:
+                    arrays[f"{name}_confidence"] = kp_all[:, sl, 3].astype(np.float32)
+            path = out / "keypoints3d.npz"
+            np.savez_compressed(path, **arrays)
+            written["keypoints"] = path
+            if has_model:
+                from totalcapture.pipeline.io.meshes import write_mesh
+                from totalcapture.pipeline.io.models import model_of_config
+
+                model, _ = model_of_config(inst.attrs["config"])
+                mesh_dir = out / "meshes"
+                mesh_dir.mkdir(exist_ok=True)
+                for i, f in zip(idx, frame_numbers):
+                    verts = inst.read_frame("vertices", int(i))[0]
+                    write_mesh(mesh_dir / f"mesh_{f:08d}.{fmt}", verts, model.faces)
+                written["meshes"] = mesh_dir
+        elif fmt == "glb":
+            from totalcapture.pipeline.io.export_gltf import write_glb
+
+            written["glb"] = write_glb(out / f"{stage}.glb", motion, force=force).path
+        elif fmt == "bvh":
+            from totalcapture.pipeline.io.export_bvh import write_bvh
+
+            written["bvh"] = write_bvh(out / f"{stage}.bvh", motion, force=force)
+        elif fmt == "params":
+            from totalcapture.pipeline.io.params import write_params_npz
+
+            written["params"] = write_params_npz(out / "params.npz", motion, force=force)
+        elif fmt == "trc":
+            from totalcapture.pipeline.io.export_mocap import write_trc
+
+            written["trc"] = write_trc(out / "keypoints3d.trc", keypoints, frame_numbers, rate, force=force)
+        elif fmt == "c3d":
+            from totalcapture.pipeline.io.export_mocap import write_c3d
+
+            written["c3d"] = write_c3d(out / "keypoints3d.c3d", keypoints, frame_numbers, rate, force=force,
+                                       confidence=confidence)  # fmt: skip
+        elif fmt == "easymocap":
+            from totalcapture.pipeline.io.export_mocap import write_easymocap
+
+            written.update(write_easymocap(out / "easymocap", keypoints, frame_numbers, confidence, motion, force))
+        log.info("export %s: %.2f s", fmt, time.perf_counter() - t0)
     return written
 
 

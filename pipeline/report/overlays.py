@@ -67,17 +67,27 @@ def write_overlays(work: str, seq: str | Path, stage: str, report_dir: str | Pat
     return result
 
 
-def write_index(report_dir: str | Path, evaluation: dict | None, overlays: dict, summary_text: str) -> Path:
-    """A small index.html linking the figures and tables."""
+def write_index(report_dir: str | Path, evaluation: dict | None, overlays: dict, summary_text: str,
+                glb: str | Path | None = None) -> Path:  # fmt: skip
+    """A small index.html linking the figures and tables, with the 3D viewer of `glb` (default: the exported
+    `WORK/results/<stage>/<stage>.glb` of the overlays' stage, when it exists)."""
+    from totalcapture.pipeline.report.viewer import write_viewer
+
     report_dir = Path(report_dir)
+    report_dir.mkdir(parents=True, exist_ok=True)
     parts = ["<html><head><meta charset='utf-8'><title>totalcapture report</title></head><body>",
              "<h1>totalcapture report</h1>", f"<h2>Run</h2><pre>{html.escape(summary_text)}</pre>"]  # fmt: skip
+    if glb is None and overlays.get("stage"):
+        found = report_dir.parent / "results" / overlays["stage"] / f"{overlays['stage']}.glb"
+        glb = found if found.is_file() else None
+    if glb is not None:
+        parts.append(write_viewer(report_dir, glb))
     if evaluation:
         from totalcapture.pipeline.report.evaluate import format_table
 
         parts.append(f"<h2>Accuracy against ground truth</h2><pre>{html.escape(format_table(evaluation))}</pre>")
         parts.append("<img src='figures/errors_per_frame.png' width='800'>")
-    if overlays:
+    if overlays.get("stage"):
         parts.append(f"<h2>Fitted mesh ({overlays['stage']}, frame {overlays['frame']})</h2>")
         if overlays["silhouette_iou"]:
             parts.append(f"<p>silhouette IoU on held-out views: {json.dumps(overlays['silhouette_iou'])}</p>")
