@@ -8,11 +8,11 @@ Conventions of the written file:
 - Rotation channels of every joint: ``Zrotation Xrotation Yrotation`` in degrees, i.e. the local rotation is
   ``Rz(z) @ Rx(x) @ Ry(y)`` (intrinsic ZXY, column vectors), relative to the parent, in the rest frame's axes.
   The root adds ``Xposition Yposition Zposition`` first: the world position of the root joint.
-- Hand joints carry a per-axis bone scale in the model (paper §3.4), which BVH cannot express. Where a joint's
-  parent has a scale that differs from 1 in the motion, the joint gets position channels too
-  (``Xposition Yposition Zposition`` before its rotations): its offset in the parent's frame at that frame, which
-  replaces OFFSET (OFFSET holds the rest value). Joint positions are then exact; the rotations are the scale-free
-  rotations.
+- Hand joints carry a per-axis bone scale in the model (paper §3.4), and per-frame fits may vary the identity
+  (bone lengths), neither of which BVH can express with OFFSETs. A joint whose offset in its parent's frame
+  moves over the frames gets position channels too (``Xposition Yposition Zposition`` before its rotations): its
+  offset at that frame, which replaces OFFSET (OFFSET holds the value at the mean identity). Joint positions are
+  then exact; rotations are the scale-free rotations.
 """
 
 from __future__ import annotations
@@ -23,7 +23,6 @@ from pathlib import Path
 
 import numpy as np
 from totalcapture.pipeline.io.params import WORLD_TO_YUP, ExportError, Motion, check_writable
-from totalcapture.tasks.models.body_model import ROT_EULER_SCALE
 
 EULER_ORDER = "ZXY"
 """Intrinsic order of the rotation channels (scipy's uppercase convention): R = Rz @ Rx @ Ry."""
@@ -56,9 +55,12 @@ def _local_rotations(motion: Motion, rigid: bool) -> np.ndarray:
 
 
 def bvh_tracks(motion: Motion):
-    """(offsets (J, 3), root positions (F, 3), local rotations (F, J, 3, 3), per-joint positions (F, J, 3) or
-    None where a joint needs no position channel) of the motion, y-up."""
-    from totalcapture.tasks.models.lbs import kinematic_chain, rest_shape
+    """(offsets (J, 3), root positions (F, 3), local rotations (F, J, 3, 3), per-joint positions (F, J, 3) with NaN
+    where a joint needs no position channel) of the motion, y-up.
+
+    A joint gets position channels when its offset in the parent's (scale-free) frame moves by more than 1 um over
+    the frames: under a parent with a bone scale, or when the identity (hence the bone lengths) varies per frame."""
+    from totalcapture.tasks.models.lbs import forward, kinematic_chain, rest_shape
 
     model = motion.model
     par = model.parents
@@ -67,29 +69,17 @@ def bvh_tracks(motion: Motion):
     offsets[1:] = jr[1:] - jr[par[1:]]
     rot = _local_rotations(motion, rigid=True)
     rot[:, 0] = WORLD_TO_YUP @ rot[:, 0]
-    root = (WORLD_TO_YUP @ (jr[0] + motion.block("translation")).T).T
-    scales = np.ones((motion.num_frames, model.num_joints, 3))
-    for side, block in (("left", "hand_left_scale"), ("right", "hand_right_scale")):
-        joints = np.flatnonzero(
-            (model.rotation_kind == ROT_EULER_SCALE) & (model.pose_block == (2 if side == "left" else 3))
-        )
-        scales[:, joints] = motion.block(block).reshape(motion.num_frames, -1, 3)
-    parent_scaled = np.zeros(model.num_joints, dtype=bool)
-    parent_scaled[1:] = np.abs(scales[:, par[1:]] - 1).max(axis=(0, 2)) > 1e-6
-    positions = None
-    if parent_scaled.any():
-        # exact joint positions from the scaled chain, expressed in the parent's scale-free BVH frame
-        a_true = _local_rotations(motion, rigid=False)
-        positions = np.zeros((motion.num_frames, model.num_joints, 3))
-        for f in range(motion.num_frames):
-            ga, gt = kinematic_chain(model, a_true[f], jr)
-            q, _ = kinematic_chain(model, rot[f], jr)  # scale-free world rotations (root already y-up)
-            p_world = (WORLD_TO_YUP @ gt.T).T  # positions relative to the root, y-up
-            p_world -= p_world[0]
-            rel = p_world[1:] - p_world[par[1:]]  # (J-1, 3)
-            positions[f, 1:] = np.einsum("jba,jb->ja", q[par[1:]], rel)
-        positions[:, ~parent_scaled] = np.nan
-    return offsets, root, rot, positions
+    n_f, n_j = motion.num_frames, model.num_joints
+    joints = np.stack([forward(model, p).joints for p in motion.params]) @ WORLD_TO_YUP.T  # (F, J, 3) exact, y-up
+    positions = np.zeros((n_f, n_j, 3))
+    for f in range(n_f):
+        q, _ = kinematic_chain(model, rot[f], jr)  # scale-free world rotations (root already y-up)
+        rel = joints[f, 1:] - joints[f, par[1:]]  # (J-1, 3)
+        positions[f, 1:] = np.einsum("jba,jb->ja", q[par[1:]], rel)  # in the parent's frame
+    moves = np.abs(positions - offsets[None]).max(axis=(0, 2)) > 1e-6
+    moves[0] = False
+    positions[:, ~moves] = np.nan
+    return offsets, joints[:, 0], rot, positions
 
 
 def _sanitize(name: str) -> str:
@@ -108,9 +98,7 @@ def write_bvh(path: str | Path, motion: Motion, force: bool = False) -> Path:
     if len(set(names)) != n_j:
         raise ExportError(f"model {model.name!r}: joint names are not unique once spaces are replaced")
     euler = Rotation.from_matrix(rot.reshape(-1, 3, 3)).as_euler(EULER_ORDER, degrees=True).reshape(n_f, n_j, 3)
-    has_pos = np.zeros(n_j, dtype=bool)
-    if positions is not None:
-        has_pos = ~np.isnan(positions[0, :, 0])
+    has_pos = ~np.isnan(positions[0, :, 0])
     children: list[list[int]] = [[] for _ in range(n_j)]
     for j in range(1, n_j):
         children[int(model.parents[j])].append(j)
