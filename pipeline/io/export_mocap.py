@@ -144,9 +144,9 @@ def write_easymocap(out_dir: str | Path, keypoints: np.ndarray, frames: np.ndarr
         from totalcapture.tasks.models.lbs import rest_shape
 
         par_dir.mkdir(parents=True, exist_ok=True)
-        _, jr = rest_shape(motion.model, motion.identity_params())
+        root = np.stack([rest_shape(motion.model, p)[1][0] for p in motion.params])  # (F, 3) rest root joint
         rh = motion.block("global_rotation")
-        th = motion.block("translation") + jr[0] - Rotation.from_rotvec(rh).apply(jr[0])
+        th = motion.block("translation") + root - Rotation.from_rotvec(rh).apply(root)
         for i, f in enumerate(motion.frames):
             b = {n: motion.block(n)[i].tolist() for n in motion.model.param_slices}
             entry = {"id": 0, "Rh": [rh[i].tolist()], "Th": [th[i].tolist()], "poses": [b["body_pose"]],
