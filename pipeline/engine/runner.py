@@ -434,8 +434,7 @@ def export_stage(work: str, stage: str, out: str | Path | None = None, key: str 
         elif fmt == "c3d":
             from totalcapture.pipeline.io.export_mocap import write_c3d
 
-            written["c3d"] = write_c3d(out / "keypoints3d.c3d", keypoints, frame_numbers, rate, force=force,
-                                       confidence=confidence)  # fmt: skip
+            written["c3d"] = write_c3d(out / "keypoints3d.c3d", keypoints, frame_numbers, rate, force=force)
         elif fmt == "easymocap":
             from totalcapture.pipeline.io.export_mocap import write_easymocap
 

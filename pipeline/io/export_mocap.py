@@ -80,11 +80,10 @@ def read_trc(path: str | Path) -> tuple[list[str], np.ndarray, np.ndarray, dict]
     return names, times, xyz.reshape(len(data), n_m, 3), header
 
 
-def write_c3d(path: str | Path, keypoints: np.ndarray, frames: np.ndarray, fps: float, force: bool = False,
-              confidence: np.ndarray | None = None) -> Path:  # fmt: skip
+def write_c3d(path: str | Path, keypoints: np.ndarray, frames: np.ndarray, fps: float, force: bool = False) -> Path:
     """C3D point file (ezc3d). keypoints: (frame, keypoint, xyz) metres, capture world, NaN = missing; written
-    y-up in millimetres with POINT:RATE = fps and POINT:UNITS = mm; residual = 1 - confidence (0 when no
-    confidence is given), -1 for missing points (the C3D convention)."""
+    y-up in millimetres with POINT:RATE = fps and POINT:UNITS = mm; residual 0 for a point, -1 for a missing one
+    (the C3D convention)."""
     import ezc3d
 
     keypoints, frames = np.asarray(keypoints, np.float64), np.asarray(frames, np.int64)
@@ -97,8 +96,6 @@ def write_c3d(path: str | Path, keypoints: np.ndarray, frames: np.ndarray, fps: 
     pts[:3] = np.transpose(np.where(missing[..., None], 0.0, xyz), (2, 1, 0))
     pts[3] = 1.0
     resid = np.zeros((1, n_m, n_f))
-    if confidence is not None:
-        resid[0] = np.clip(1.0 - np.asarray(confidence, np.float64).T, 0, 1)
     resid[0][missing.T] = -1.0
     c3d = ezc3d.c3d()
     c3d["parameters"]["POINT"]["RATE"]["value"] = [float(fps)]

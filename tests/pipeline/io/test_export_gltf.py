@@ -30,7 +30,9 @@ def glb(tmp_path_factory):
 
 def test_glb_passes_the_khronos_validator(glb):
     if shutil.which("node") is None or not (NODE_MODULES / "gltf-validator").is_dir():
-        pytest.skip(f"node or the npm package gltf-validator missing (install with .ci/web-deps.sh into {NODE_MODULES})")
+        pytest.skip(
+            f"node or the npm package gltf-validator missing (install with .ci/web-deps.sh into {NODE_MODULES})"
+        )
     run = subprocess.run(["node", str(Path(__file__).with_name("validate_gltf.cjs")), str(glb[0])], capture_output=True,
                          text=True, env={**os.environ, "NODE_PATH": str(NODE_MODULES)}, timeout=60, check=False)  # fmt: skip
     assert run.returncode == 0, run.stderr

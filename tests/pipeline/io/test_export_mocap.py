@@ -39,8 +39,7 @@ def test_trc_round_trip_with_rate_units_and_missing_markers(keypoints, motion, t
 def test_c3d_has_rate_units_labels_and_points(keypoints, motion, tmp_path):
     import ezc3d
 
-    conf = np.full(keypoints.shape[:2], 0.75)
-    path = write_c3d(tmp_path / "k.c3d", keypoints, motion.frames, 30.0, confidence=conf)
+    path = write_c3d(tmp_path / "k.c3d", keypoints, motion.frames, 30.0)
     c = ezc3d.c3d(str(path))
     assert c["parameters"]["POINT"]["RATE"]["value"][0] == 30
     assert c["parameters"]["POINT"]["UNITS"]["value"] == ["mm"]
@@ -49,7 +48,7 @@ def test_c3d_has_rate_units_labels_and_points(keypoints, motion, tmp_path):
     ok = np.isfinite(keypoints).all(axis=2)
     np.testing.assert_allclose(pts[ok], (keypoints @ WORLD_TO_YUP.T)[ok], atol=1e-5)
     resid = c["data"]["meta_points"]["residuals"][0].T  # (F, M)
-    assert resid[1, 5] < 0 and resid[0, 0] == pytest.approx(0.25)
+    assert resid[1, 5] < 0 and resid[0, 0] == 0
 
 
 def test_easymocap_layout(keypoints, motion, tmp_path):
