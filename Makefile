@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 EXTRAS ?= test
 
-.PHONY: demo test lint bench clean setup
+.PHONY: demo test lint bench clean setup web-deps viewer-bundle
 
 setup: $(STAMP)
 
@@ -17,6 +17,14 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[$(EXTRAS)]'
 	@touch $(STAMP)
+
+# chromium (apt-get) and the npm packages gltf-validator + three in .cache/node/, for the export/viewer tests
+web-deps:
+	@bash .ci/web-deps.sh
+
+# rebuild the vendored report viewer (three.js + viewer_src.js) with esbuild from npm
+viewer-bundle:
+	@bash .ci/web-deps.sh --build-viewer
 
 demo: $(STAMP)
 	$(VENV)/bin/totalcapture demo --work demo_work
@@ -37,4 +45,4 @@ bench: $(STAMP)
 	$(PY) benchmarks/readme_table.py --write
 
 clean:
-	rm -rf demo_work .pytest_cache
+	rm -rf demo_work .pytest_cache .cache/node

@@ -83,3 +83,18 @@ def test_chromium_shows_the_person(report, tmp_path):
     outside = canvas.copy()
     outside[max(int(y0) - 6, 0) : int(y1) + 6, max(int(x0) - 6, 0) : int(x1) + 6] = False
     assert outside.mean() < 0.002, outside.mean()  # and nothing is drawn away from it
+
+
+def test_vendored_bundle_is_the_pinned_three():
+    """The bundle ships with three.js's licence; when the npm package is installed it is the pinned version."""
+    import json
+    from pathlib import Path
+
+    from totalcapture.pipeline.report.viewer import ASSETS, BUNDLE, THREE_VERSION
+
+    bundle = (ASSETS / BUNDLE).read_text()
+    assert "Three.js Authors" in bundle and "SPDX-License-Identifier: MIT" in bundle and "TCViewer" in bundle
+    assert "MIT License" in (ASSETS / "THREE_LICENSE").read_text()
+    installed = Path(__file__).resolve().parents[3] / ".cache" / "node" / "node_modules" / "three" / "package.json"
+    if installed.is_file():
+        assert json.loads(installed.read_text())["version"] == THREE_VERSION
