@@ -10,10 +10,14 @@ Conventions:
   translation ``F_p^T (J_j - J_p)``, and ``F_p^T A_j F_j = R S`` (rotation times a diagonal scale: hand bone
   scales are animated node scales; body joints have S = I). The root gets ``C A_0 F_0`` and ``C (J_0 + t)``.
 - Skin: the model's skinning weights mapped to the output vertices (Frankenstein's blend matrix C applied to the
-  weights and rest positions), cut to the 4 largest influences and renormalized. Both cuts are approximations
-  (exact for the vertices no seam blends and with <= 4 influences); `GlbStats.repose_error_m` measures them.
+  weights and rest positions), cut to the 4 largest influences and renormalized. That is exact except for seam
+  vertices (C mixes part vertices with different weights) and vertices with more than 4 influences; for those,
+  `refit_skin` fits weights and bind positions to the motion's own frames.
 - Face: the expression basis (blend @ exprdirs) as morph targets with per-frame weights = expression coefficients.
-  The model is plain LBS (no pose-dependent correctives), so skin + morphs reproduce it up to the two cuts above.
+- Identity: the mean over the frames is baked into the mesh and the joint offsets. When per-frame fits vary it,
+  the deviation is animated exactly by the identity basis as further morph targets (a fixed basis of Ks targets,
+  not one target per frame) and by animated joint translations.
+The model is plain LBS (no pose-dependent correctives), so nothing else needs baking.
 """
 
 from __future__ import annotations
