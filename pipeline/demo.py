@@ -40,10 +40,11 @@ def run_demo(work: str, config, scheduler: str, workers: int | None, frames: str
     summary = runner.format_summary(result)
     print(summary)
     last = result.plan.stage_names[-1]
-    for kind, path in runner.export_stage(str(work_dir), last).items():
+    for kind, path in runner.export_stage(str(work_dir), last, mesh_format="ply,glb", force=True).items():
         print(f"exported {kind}: {path}")
     report_dir = work_dir / "report"
-    evaluation = evaluate(str(work_dir), seq / "gt", surface_every=5)
+    # the Butterworth row is what a Pose2Sim user would apply to the last per-frame fit instead of the flow passes
+    evaluation = evaluate(str(work_dir), seq / "gt", surface_every=5, butterworth=("fit_icp_2",))
     print("accuracy against the simulator's ground truth (mm):")
     print(format_table(evaluation))
     write_report(evaluation, report_dir)

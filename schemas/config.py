@@ -223,7 +223,9 @@ class FlowConfig(FitIcpConfig):
 
     method: Literal["dis", "farneback"] = "dis"
     """OpenCV dense flow: DIS (fast, preset `dis_preset`) or Farnebäck."""
-    dis_preset: Literal["ultrafast", "fast", "medium"] = "medium"
+    dis_preset: Literal["ultrafast", "fast", "medium"] = "ultrafast"
+    """DIS preset: on the demo sample ultrafast moves visible vertices with a median end-point error of 0.16 px
+    (medium: 0.15 px) at a ninth of the time (`benchmarks/bench_flow.py`)."""
     max_flow_vertices: int = Field(1500, ge=10)
     """Vertices propagated (an even subset of the whole mesh, body, hands and face)."""
     crop_margin_px: int = Field(24, ge=0)

@@ -85,8 +85,12 @@ def write_index(report_dir: str | Path, evaluation: dict | None, overlays: dict,
     if evaluation:
         from totalcapture.pipeline.report.evaluate import format_table
 
-        parts.append(f"<h2>Accuracy against ground truth</h2><pre>{html.escape(format_table(evaluation))}</pre>")
-        parts.append("<img src='figures/errors_per_frame.png' width='800'>")
+        parts.append(f"<h2>Accuracy</h2><pre>{html.escape(format_table(evaluation))}</pre>")
+        figures = report_dir / "figures"
+        for name, width in (("errors_per_frame.png", 800), ("acceleration_per_frame.png", 800), ("bone_cv.png", 640),
+                            ("reprojection_per_camera.png", 800)):  # fmt: skip
+            if (figures / name).is_file():  # the evaluation writes what its inputs allow (gt or not)
+                parts.append(f"<img src='figures/{name}' width='{width}'>")
     if overlays.get("stage"):
         parts.append(f"<h2>Fitted mesh ({overlays['stage']}, frame {overlays['frame']})</h2>")
         if overlays["silhouette_iou"]:

@@ -131,7 +131,7 @@ STAGES: list[Stage] = [
             },
             outputs=FIT_OUTPUTS,
             config_section="fit_icp",
-            version="2",
+            version="3",
             key_extra=models_key,
             keypoints_artifact="keypoints",
             dim_sizes=_fit_sizes,

@@ -103,8 +103,13 @@ def fit_icp_frame(keypoints3d: np.ndarray, params: np.ndarray, points: np.ndarra
         )
     res = []
     for p, (kp, x0) in enumerate(zip(keypoints3d, params)):
-        x0, phase_p = hold_identity(fm, x0, identity, identity_fixed, p, phase)
-        res.append(fit_frame(fm, kp, TOTAL_137.names, x0, phase_p, cloud=cloud))
+        held, phase_p = hold_identity(fm, x0, identity, identity_fixed, p, phase)
+        if phase_p is not phase and not np.array_equal(held, x0):
+            # the pose was fitted with another identity: settle it on the keypoints first, so that the ICP
+            # correspondences (found once per solve) are taken from a consistent start
+            settle = FitPhase(config.weights, phase.settings, fixed_blocks=phase_p.fixed_blocks, irls_rounds=1)
+            held = fit_frame(fm, kp, TOTAL_137.names, held, settle).params
+        res.append(fit_frame(fm, kp, TOTAL_137.names, held, phase_p, cloud=cloud))
     return _fit_outputs(res)
 
 
@@ -115,7 +120,7 @@ def hold_identity(fm, x0: np.ndarray, identity: np.ndarray | None, fixed: np.nda
     from totalcapture.tasks.capture.identity import identity_columns
 
     if identity is None or fixed is None or not fixed[person]:
-        return x0, phase
+        return x0, phase  # the same phase object: callers test `is` to know nothing was held
     cols = identity_columns(fm)
     x = np.array(x0, dtype=np.float64)
     x[cols] = identity[person, cols]
