@@ -155,10 +155,15 @@ def main(argv: list[str] | None = None) -> int:
     cv2.setNumThreads(1)
     with threadpool_limits(1):
         passes = time_flow_passes(seq, work, args.frames)
-        flows = crop_versus_full(seq, args.pairs, [("dis", "medium"), ("dis", "fast"), ("farneback", "default")])
-    crop, full = flows["dis-medium-crop"], flows["dis-medium-full"]
+        flows = crop_versus_full(seq, args.pairs, [("dis", "ultrafast"), ("dis", "medium"), ("farneback", "default")])
+    from totalcapture.schemas.config import FlowConfig
+
+    default = FlowConfig()
+    method = f"{default.method}-{default.dis_preset if default.method == 'dis' else 'default'}"
+    crop, full = flows[f"{method}-crop"], flows[f"{method}-full"]
     report = {
         "sequence": str(seq),
+        "method": method,
         "flow_pass": passes,
         "flow_methods": flows,
         "crop_speedup": full["ms_per_view"] / crop["ms_per_view"],

@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
 README = ROOT / "README.md"
 BEGIN, END = "<!-- speed-table:begin -->", "<!-- speed-table:end -->"
-FILES = ("triangulation", "fitting", "models", "simulate")
+FILES = ("triangulation", "fitting", "models", "simulate", "flow")
 INTRO = (
     "Speed on one core of this 2-core machine, as recorded in `benchmarks/results/*.json` (this table is generated "
     "from them by `python benchmarks/readme_table.py --write`; ratios are against a baseline measured in the same "
@@ -136,7 +136,24 @@ def _simulate(j: dict) -> list[tuple]:
     return rows
 
 
-BUILDERS = {"triangulation": _triangulation, "fitting": _fitting, "models": _models, "simulate": _simulate}
+def _flow(j: dict) -> list[tuple]:
+    t, p = j["targets"], j["flow_pass"]
+    cmd = "`python benchmarks/bench_flow.py`"
+    m = j["flow_methods"]
+    crop, full = m[f"{j['method']}-crop"], m[f"{j['method']}-full"]
+    return [
+        (f"one optical-flow pass (`flow_1`), {p['views']} views, median of {len(p['frames'])} frames",
+         f"{num(p['median_s'])} s/frame", "–", target(f"≤ {tnum(t['flow_pass_s_max'])} s", p["median_s"] <= t["flow_pass_s_max"]), cmd),
+        (f"… dense flow ({j['method']}) on the crop around the person against the whole image, end-point error of the "
+         "ground truth's visible vertices", f"crop {num(crop['ms_per_view'])} ms/view, EPE median {crop['epe_median_px']:.3f} px "
+         f"(full image: {num(full['ms_per_view'])} ms, {full['epe_median_px']:.3f} px)", f"{num(j['crop_speedup'])}×",
+         target(f"≥ {tnum(t['crop_speedup_min'])}× at equal EPE", j["crop_speedup"] >= t["crop_speedup_min"]
+                and j["crop_epe_ratio"] <= 1.02), cmd),
+    ]  # fmt: skip
+
+
+BUILDERS = {"triangulation": _triangulation, "fitting": _fitting, "models": _models, "simulate": _simulate,
+            "flow": _flow}  # fmt: skip
 
 
 def load_results(folder: Path = RESULTS) -> dict[str, dict]:

@@ -93,26 +93,37 @@ def flow_vertices(model: str, max_vertices: int, max_flow_vertices: int, parts=N
 
 
 def read_grey_images(manifest: SequenceManifest, frame: int, cameras) -> list[np.ndarray | None]:
-    """Per fitting view the (H, W) uint8 grey image of `frame`, None where it is missing or unreadable (logged);
-    an image whose size disagrees with the calibration is an error naming the camera."""
+    """Per fitting view the (H, W) uint8 grey image of `frame` (from `hdImgs/`, else decoded from the camera's
+    video), None where it is missing or unreadable (logged). An image up to 16 px larger than the calibration (an
+    encoder padding 1080 to 1088) is cropped to it; any other size disagreement is an error naming the camera."""
     import cv2
-    from totalcapture.pipeline.io.panoptic import image_path
+    from totalcapture.pipeline.io.panoptic import image_path, read_image
 
     out: list[np.ndarray | None] = []
     for v, name in enumerate(manifest.rig.fit_cameras):
         path = image_path(manifest.root, name, frame)
-        img = None if path is None else cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-        if img is None:
+        where = str(path) if path is not None else f"{manifest.root}: camera {name}, frame {frame}"
+        try:
+            if path is not None:
+                img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+                if img is None:
+                    raise FrameError(f"{path}: cannot decode image")
+            else:
+                img = cv2.cvtColor(read_image(manifest.root, name, frame), cv2.COLOR_RGB2GRAY)
+        except FrameError as exc:
             log.warning("flow: %s, frame %d: %s; view skipped", name, frame,
-                        "no image" if path is None else f"{path}: cannot decode")  # fmt: skip
+                        "no image" if path is None and "no video" in str(exc) else exc)  # fmt: skip
             out.append(None)
             continue
-        if cameras.size is not None and tuple(cameras.size[v]) != (img.shape[1], img.shape[0]):
-            w, h = cameras.size[v]
-            raise FrameError(
-                f"{path}: image is {img.shape[1]}x{img.shape[0]} but camera {name} is calibrated for {w}x{h}"
-            )
-        out.append(img)
+        if cameras.size is not None:
+            w, h = (int(x) for x in cameras.size[v])
+            dw, dh = img.shape[1] - w, img.shape[0] - h
+            if not (0 <= dw <= 16 and 0 <= dh <= 16):
+                raise FrameError(
+                    f"{where}: image is {img.shape[1]}x{img.shape[0]} but camera {name} is calibrated for {w}x{h}"
+                )
+            img = img[:h, :w]
+        out.append(np.ascontiguousarray(img))
     return out
 
 

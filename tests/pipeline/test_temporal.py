@@ -119,6 +119,8 @@ def test_flow_images_missing_views_are_skipped_and_wrong_sizes_named(tmp_path, c
     assert [g is None for g in got] == [False, False, True] and got[0].shape == (180, 320)
     assert "no image; view skipped" in caplog.text
     assert read_grey_images(manifest, 2, cams)[1] is None and "cannot decode" in caplog.text
+    cv2.imwrite(str(seq / "hdImgs" / names[0] / f"{names[0]}_00000000.jpg"), np.zeros((188, 320, 3), np.uint8))
+    assert read_grey_images(manifest, 0, cams)[0].shape == (180, 320)  # encoder padding: cropped to the calibration
     cv2.imwrite(str(seq / "hdImgs" / names[0] / f"{names[0]}_00000000.jpg"), np.zeros((200, 320, 3), np.uint8))
     with pytest.raises(
         FrameError, match=f"{names[0]}_00000000.jpg: image is 320x200 but camera {names[0]} is calibrated for 320x180"
