@@ -9,5 +9,10 @@ class FrameError(ValueError):
     """Bad input for one frame: the frame is recorded as failed and the run goes on."""
 
 
+class FrameSkipped(Exception):
+    """A frame has nothing to be computed from yet (e.g. a flow pass inside a gap whose neighbours are filled by a
+    later pass): reported as skipped, nothing is stored, the next run tries again."""
+
+
 class StoreError(RuntimeError):
     """The artifact store is unusable or inconsistent (unwritable, missing chunk, mismatched declaration)."""

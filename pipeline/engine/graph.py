@@ -33,7 +33,7 @@ from typing import Any, Literal, NamedTuple
 
 import numpy as np
 from pydantic import BaseModel
-from totalcapture.pipeline.engine.errors import FrameError, StoreError
+from totalcapture.pipeline.engine.errors import FrameError, FrameSkipped, StoreError
 from totalcapture.pipeline.engine.store import DONE, FAILED, MISSING, ArraySpec, ArtifactStore, Instance, instance_key
 from totalcapture.schemas.config import PipelineConfig
 from totalcapture.schemas.data_manifest import DataManifest
@@ -538,7 +538,10 @@ def run_task(spec: TaskSpec, plan: Plan, *_deps: Any) -> TaskRecord:
         inst.mark_failed(index, message)
         return record(FAILED, message)
     try:
-        outputs = stage.func(config=pi.config, **kwargs)
+        try:
+            outputs = stage.func(config=pi.config, **kwargs)
+        except FrameSkipped as exc:
+            return record(SKIPPED, f"{where}: skipped: {exc}")
         missing = sorted(set(stage.outputs) - set(outputs))
         if missing:
             raise StoreError(f"stage {stage.name!r} returned no {missing}")

@@ -7,7 +7,7 @@ import functools
 import logging
 
 import numpy as np
-from totalcapture.pipeline.engine.errors import FrameError
+from totalcapture.pipeline.engine.errors import FrameError, FrameSkipped
 from totalcapture.pipeline.engine.graph import FrameSeries, RunContext
 from totalcapture.pipeline.engine.store import Instance
 from totalcapture.pipeline.stages.fit import _fit_outputs, _fit_sizes, fit_model, hold_identity, summarize_fit
@@ -175,9 +175,8 @@ def flow_frame(params: list, vertices: list, keypoints3d: np.ndarray | None, ide
     if own_params is None and not config.fill_missing:
         raise FrameError("no fit in the previous pass (fill_missing is off)")
     if own_params is None and nb[-1][0] is None and nb[1][0] is None:
-        raise FrameError(
-            "no fit in the previous pass at this frame or at a neighbour within max_frame_gap: cannot fill"
-        )
+        # inside a gap: a later pass fills this frame from the neighbours this pass fills
+        raise FrameSkipped("no fit in the previous pass at this frame or at a neighbour within max_frame_gap")
     n_person = next(x for x in (own_params, nb[-1][0], nb[1][0]) if x is not None).shape[0]
     cameras = manifest.rig.arrays(manifest.rig.fit_cameras)
     images = {0: read_grey_images(manifest, frame, cameras)}
