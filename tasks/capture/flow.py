@@ -19,7 +19,6 @@ from totalcapture.tasks.capture.triangulation import GROUP_BODY, triangulate
 from totalcapture.tasks.geometry.camera import project_points
 from totalcapture.tasks.geometry.mesh import cast_rays, raycasting_scene, vertex_normals
 
-
 _DIS = threading.local()
 
 

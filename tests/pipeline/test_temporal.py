@@ -98,13 +98,13 @@ def test_a_one_frame_sequence_is_refused_by_the_flow_passes(tmp_path):
 
 
 def test_flow_images_missing_views_are_skipped_and_wrong_sizes_named(tmp_path, caplog):
+    import logging
+
     import cv2
     from totalcapture.pipeline.engine.errors import FrameError
     from totalcapture.pipeline.io.panoptic import discover_sequence
     from totalcapture.pipeline.sim.stick_sample import write_sample
     from totalcapture.pipeline.stages.temporal import _neighbours, read_grey_images
-
-    import logging
 
     caplog.set_level(logging.INFO)
     seq = write_sample(tmp_path / "seq", n_frames=3, n_views=3, width=320, height=180)
