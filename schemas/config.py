@@ -271,6 +271,28 @@ class PipelineConfig(StrictModel):
     identity: IdentityConfig = IdentityConfig()
     flow: FlowConfig = FlowConfig()
 
+    @model_validator(mode="before")
+    @classmethod
+    def _inherit_model(cls, data):
+        """`identity` and `flow` fit the model the other fit sections name, unless they name one themselves (so a
+        config written before those stages existed keeps working)."""
+        if not isinstance(data, dict):
+            return data
+        source = next((data[s] for s in ("fit_icp", "fit_keypoints", "fit_torso")
+                       if isinstance(data.get(s), dict) and "model" in data[s]), None)  # fmt: skip
+        if source is None:
+            return data
+        data = dict(data)
+        for section in ("identity", "flow"):
+            own = data.get(section)
+            own = dict(own) if isinstance(own, dict) else ({} if own is None else own)
+            if isinstance(own, dict) and "model" not in own:
+                own["model"] = source["model"]
+                if "parts" in source and "parts" not in own:
+                    own["parts"] = source["parts"]
+                data[section] = own
+        return data
+
     @model_validator(mode="after")
     def _check(self) -> PipelineConfig:
         models = {s: getattr(self, s).model for s in FIT_STAGES}

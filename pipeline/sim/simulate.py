@@ -515,8 +515,8 @@ def simulate_main(args) -> int:
         "motion": args.motion,
         "clothing": args.clothing,
         "noise_scale": args.noise_scale,
-        "drop_frames": _ints(args.drop_frames, 2, "--drop-frames FIRST:COUNT"),
-        "drop_camera": _ints(args.drop_camera, 3, "--drop-camera VIEW:FIRST:COUNT"),
+        "drop_frames": _ints(getattr(args, "drop_frames", None), 2, "--drop-frames FIRST:COUNT"),
+        "drop_camera": _ints(getattr(args, "drop_camera", None), 3, "--drop-camera VIEW:FIRST:COUNT"),
     }
     config = SimulationConfig(**{k: v for k, v in fields.items() if v is not None})
     out = simulate(args.out, config, scheduler=args.scheduler, workers=args.workers)
