@@ -185,6 +185,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--motion", default=None, help="gesture (default) | static | hands")
     p.add_argument("--clothing", action=argparse.BooleanOptionalAction, default=None)
     p.add_argument("--noise-scale", type=float, default=None)
+    p.add_argument("--preset", choices=("legacy", "realistic"), default=None,
+                   help="realism preset (issue 12): legacy (default) | realistic; the options above override it")  # fmt: skip
     p.add_argument("--drop-frames", default=None, metavar="FIRST:COUNT",
                    help="no detections at all in these frames (tests gap filling)")  # fmt: skip
     p.add_argument("--drop-camera", default=None, metavar="VIEW:FIRST:COUNT",

@@ -101,6 +101,43 @@ class SimulationConfig(StrictModel):
     normal_noise_rad: float = Field(0.08, ge=0.0)
     """Standard deviation of the point-normal perturbation, radians."""
 
+    # ---- realism (issue 12): every option below defaults to the legacy behaviour, so the built-in demo's
+    # simulated sample keeps its bytes; `realistic_config()` turns them all on (the benchmark's "realistic" noise)
+    keypoint_definition: Literal["model", "simulator"] = "model"
+    """"model": detection keypoints are the ground-truth model's regressor keypoints (the fitter's own definition,
+    legacy); "simulator": the simulator's own definition (`tasks.sim.keypoints`: skeleton joint centres with
+    anatomical offsets, its own surface landmarks, view-dependent jaw contour), also written as the ground truth."""
+    detector_noise: Literal["gaussian", "detector"] = "gaussian"
+    """"gaussian": independent Gaussian pixel noise with an error-derived confidence (legacy); "detector": the
+    detector-like model of `tasks.sim.detector_noise` (heavy tails, limb- and time-correlated errors, whole-limb
+    and whole-hand swaps, size- and blur-dependent misses of hands and face, confidence not from the error)."""
+    calibration_rotation_deg: float = Field(0.0, ge=0.0, le=5.0)
+    """Standard deviation of the written calibration's rotation error about each axis, degrees (the images are
+    rendered with the true cameras)."""
+    calibration_translation_m: float = Field(0.0, ge=0.0, le=0.1)
+    """Standard deviation of the written calibration's camera-centre error per axis, metres."""
+    calibration_focal_frac: float = Field(0.0, ge=0.0, le=0.1)
+    """Standard deviation of the written calibration's relative focal-length error."""
+    time_offset_frames: float = Field(0.0, ge=0.0, le=0.5)
+    """Fitting view v sees the subject at frame f + d_v, d_v uniform in [-value, value] (sub-frame
+    synchronisation error; held-out views stay synchronised with the ground truth). Images and clouds follow
+    always, the detections with `detector_noise = "detector"` only."""
+    cloud_normals: Literal["mesh", "estimated"] = "mesh"
+    """"mesh": the point normals are the (tilted) mesh normals (legacy); "estimated": PCA normals of the fused
+    cloud's neighbourhoods, oriented towards the cameras that saw each voxel."""
+    cloud_floor: bool = False
+    """Add floor points (the plane y = 0 around the subject) to the clouds."""
+    cloud_clutter_objects: int = Field(0, ge=0, le=20)
+    """Number of static clutter objects (boxes) near the subject whose points are added to the clouds."""
+    population: Literal["model", "wide"] = "model"
+    """"model": identity coefficients from N(0, identity_scale^2) (legacy, near the mean); "wide": heights drawn
+    uniformly in `height_range_m` and the other identity directions with 1.5x `identity_scale`."""
+    height_range_m: tuple[float, float] = (1.50, 2.00)
+    """Height range of the "wide" population, metres."""
+    background_frames: int = Field(0, ge=0, le=100)
+    """Empty-studio frames written per held-out camera under background/<cam>/ (the background model of the
+    silhouette evaluation, paper §6.1)."""
+
     drop_frames: tuple[int, int] | None = None
     """(first frame, count): no detection at all in these frames (every view's OpenPose file lists no person), so
     gap filling is exercised; images and clouds are still written."""
@@ -126,7 +163,7 @@ class SimulationConfig(StrictModel):
                 raise ValueError(
                     f"drop_camera: expected (view in 0..{self.views - 1}, first >= 0, count >= 1), got {self.drop_camera}"
                 )
-        for name in ("clothing_thickness_m", "dome_radius_m", "focal_px", "outlier_offset_px"):
+        for name in ("clothing_thickness_m", "dome_radius_m", "focal_px", "outlier_offset_px", "height_range_m"):
             lo, hi = getattr(self, name)
             if not 0 < lo <= hi:
                 raise ValueError(f"{name}: expected 0 < low <= high, got ({lo}, {hi})")
@@ -136,3 +173,30 @@ class SimulationConfig(StrictModel):
                 "lower point_min_views or add views"
             )
         return self
+
+
+REALISTIC: dict = {
+    "keypoint_definition": "simulator",
+    "detector_noise": "detector",
+    "calibration_rotation_deg": 0.05,
+    "calibration_translation_m": 0.002,
+    "calibration_focal_frac": 0.002,
+    "time_offset_frames": 0.25,
+    "cloud_normals": "estimated",
+    "cloud_floor": True,
+    "cloud_clutter_objects": 3,
+    "population": "wide",
+    "background_frames": 8,
+}
+"""The `realistic` preset: every realism option of issue 12 on (values justified in the README's benchmark
+section: calibration errors of a well-calibrated dome, about 0.5 px at 960 px; a quarter-frame sync error)."""
+
+PRESETS: dict[str, dict] = {"legacy": {}, "realistic": REALISTIC}
+"""Named presets of `SimulationConfig` fields: "legacy" (the defaults) and "realistic"."""
+
+
+def preset_config(name: str, **fields) -> SimulationConfig:
+    """The `SimulationConfig` of preset `name` ("legacy" | "realistic") with `fields` overriding it."""
+    if name not in PRESETS:
+        raise ValueError(f"preset {name!r}: expected one of {sorted(PRESETS)}")
+    return SimulationConfig(**{**PRESETS[name], **fields})

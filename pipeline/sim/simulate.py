@@ -34,11 +34,14 @@ from totalcapture.pipeline.io.panoptic import openpose_path, write_calibration, 
 from totalcapture.schemas.camera import Camera, CameraArrays
 from totalcapture.schemas.keypoints import COCO19_TO_BODY25, TOTAL_137
 from totalcapture.schemas.sequence import UNIT_TO_METRES
-from totalcapture.schemas.simulation import SimulationConfig
+from totalcapture.schemas.simulation import SimulationConfig, preset_config
+from totalcapture.tasks.geometry.camera import project_points
 from totalcapture.tasks.geometry.mesh import raycasting_scene, vertex_normals
 from totalcapture.tasks.models.body_model import BodyModel
-from totalcapture.tasks.sim.clouds import fuse_point_cloud
-from totalcapture.tasks.sim.detections import simulate_detections
+from totalcapture.tasks.sim import detector_noise
+from totalcapture.tasks.sim.clouds import clutter_points, floor_points, fuse_point_cloud
+from totalcapture.tasks.sim.detections import simulate_detections, simulate_detector_detections
+from totalcapture.tasks.sim.keypoints import JAW, jaw_contour
 from totalcapture.tasks.sim.render import (
     background_image,
     cast_view,
@@ -47,7 +50,15 @@ from totalcapture.tasks.sim.render import (
     pixel_directions,
     shade_view,
 )
-from totalcapture.tasks.sim.subject import SEED_CAMERAS, SEED_FRAME, build_subject, seeded_rng
+from totalcapture.tasks.sim.subject import (
+    SEED_CALIBRATION,
+    SEED_CAMERAS,
+    SEED_CLUTTER,
+    SEED_DETECTOR,
+    SEED_FRAME,
+    build_subject,
+    seeded_rng,
+)
 
 log = logging.getLogger(__name__)
 
@@ -171,6 +182,69 @@ def make_rig(config: SimulationConfig) -> tuple[list[Camera], list[str], list[st
     return cameras, fit, ev
 
 
+def perturb_calibration(cameras: list[Camera], config: SimulationConfig) -> list[Camera]:
+    """The calibration as written (the images are rendered with `cameras`): every camera's rotation perturbed by
+    N(0, calibration_rotation_deg) about each axis, its centre by N(0, calibration_translation_m) per axis and its
+    focal lengths by the factor 1 + N(0, calibration_focal_frac); unchanged when all three are 0."""
+    if not (config.calibration_rotation_deg or config.calibration_translation_m or config.calibration_focal_frac):
+        return list(cameras)
+    from scipy.spatial.transform import Rotation
+
+    rng = seeded_rng(config.seed, SEED_CALIBRATION)
+    out = []
+    for cam in cameras:
+        rot = rng.normal(scale=np.deg2rad(config.calibration_rotation_deg), size=3)
+        dc = rng.normal(scale=config.calibration_translation_m, size=3)
+        df = 1.0 + rng.normal(scale=config.calibration_focal_frac)
+        R = Rotation.from_rotvec(rot).as_matrix() @ cam.R_array
+        centre = -cam.R_array.T @ cam.t_array + dc
+        K = cam.K_array.copy()
+        K[0, 0] *= df
+        K[1, 1] *= df
+        out.append(cam.model_copy(update={"K": K.tolist(), "R": R.tolist(), "t": tuple(float(x) for x in -R @ centre)}))
+    return out
+
+
+def time_offsets(config: SimulationConfig, is_eval: np.ndarray) -> np.ndarray:
+    """(view,) sub-frame time offset of each camera, frames (0 for held-out views; the rendered images, clouds
+    and, with the detector noise, the detections of a fitting view show the subject at frame + offset)."""
+    if config.time_offset_frames == 0:
+        return np.zeros(len(is_eval))
+    d = seeded_rng(config.seed, SEED_CAMERAS, 2).uniform(-config.time_offset_frames, config.time_offset_frames,
+                                                         len(is_eval))  # fmt: skip
+    return np.where(is_eval, 0.0, d)
+
+
+def _at_offset(series: np.ndarray, f: int, offset: float) -> np.ndarray:
+    """series (F, ...) linearly interpolated at frame f + offset (clamped to the sequence)."""
+    x = float(np.clip(f + offset, 0, len(series) - 1))
+    lo = int(np.floor(x))
+    hi = min(lo + 1, len(series) - 1)
+    w = x - lo
+    return (1.0 - w) * series[lo] + w * series[hi]
+
+
+def _detector_inputs(config: SimulationConfig, arrays: CameraArrays, kp: np.ndarray):
+    """The sequence's detector draws (`tasks.sim.detector_noise.draw_series`, back views from the nose-to-ears
+    facing) and the image motion (F, view, 137) of every keypoint, pixels per frame at the reference width."""
+    centres = -np.einsum("vba,vb->va", arrays.R, arrays.t)
+    s = TOTAL_137.slices
+    nose = kp[:, s["body25"]][:, 0]
+    ears = 0.5 * (kp[:, s["body25"]][:, 17] + kp[:, s["body25"]][:, 18])
+    fwd = nose - ears
+    fwd[:, 1] = 0.0  # horizontal facing (world y is vertical)
+    to_cam = centres[None, :, :] - ears[:, None, :]
+    back = np.einsum("fd,fvd->fv", fwd, to_cam) < 0
+    series = detector_noise.draw_series(seeded_rng(config.seed, SEED_DETECTOR), back)
+    uv = project_points(kp, arrays.K, arrays.dist, arrays.R, arrays.t).uv  # (view, F, 137, 2)
+    if kp.shape[0] > 1:
+        vel = np.gradient(uv, axis=1)
+    else:
+        vel = np.zeros_like(uv)
+    speed = np.linalg.norm(vel, axis=-1) * (config.reference_width_px / config.width)
+    return series, np.moveaxis(speed, 0, 1)
+
+
 # --------------------------------------------------------------------------------------------- per frame
 @functools.lru_cache(maxsize=64)
 def _pixel_directions(camera_key: bytes, width: int, height: int) -> np.ndarray:
@@ -180,8 +254,12 @@ def _pixel_directions(camera_key: bytes, width: int, height: int) -> np.ndarray:
 
 
 def simulate_frame(out_dir: str, frame: int, verts_world: np.ndarray, keypoints_world: np.ndarray, static: dict,
-                   backgrounds: list[np.ndarray]) -> dict:  # fmt: skip
-    """Render, detect, fuse and write one frame. Returns visibility (view, 137) bool, timings and counts."""
+                   backgrounds: list[np.ndarray], extra: dict | None = None) -> dict:  # fmt: skip
+    """Render, detect, fuse and write one frame. Returns visibility (view, 137) bool, timings and counts.
+
+    `extra` (realism options, else None): "offsets" (view,) time offsets with "verts_near" (3, V, 3) and
+    "keypoints_near" (3, 137, 3) the subject at frames f-1, f, f+1; "series" this frame's detector draws,
+    "motion" (view, 137) image motion at the reference width."""
     cfg: SimulationConfig = static["config"]
     root = Path(out_dir)
     nthreads = static["nthreads"]
@@ -196,9 +274,16 @@ def simulate_frame(out_dir: str, frame: int, verts_world: np.ndarray, keypoints_
     normals = vertex_normals(verts_world, faces)
     rois = mesh_roi(verts_world, cam)
     images, fit_hits, masks = [], [], {}
+    extra = extra or {}
+    offsets = extra.get("offsets")
     for v in range(len(names)):
         xy = _pixel_directions(cam.K[v].tobytes() + cam.dist[v].tobytes(), w, h)
-        hits = cast_view(scene, cam.select(v), rois[v], nthreads, xy)
+        if offsets is not None and offsets[v] != 0:
+            verts_v = _at_offset(extra["verts_near"], 1, offsets[v])
+            roi = mesh_roi(verts_v, cam.select(v))[0]
+            hits = cast_view(raycasting_scene(verts_v, faces), cam.select(v), roi, nthreads, xy)
+        else:
+            hits = cast_view(scene, cam.select(v), rois[v], nthreads, xy)
         rng_v = seeded_rng(cfg.seed, SEED_FRAME, frame, 1, v)
         gain = float(static["gains"][v])
         images.append(
@@ -222,7 +307,18 @@ def simulate_frame(out_dir: str, frame: int, verts_world: np.ndarray, keypoints_
     timings["render"] += time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    det = simulate_detections(keypoints_world, scene, cam, cfg, seeded_rng(cfg.seed, SEED_FRAME, frame, 2), nthreads)
+    rng_det = seeded_rng(cfg.seed, SEED_FRAME, frame, 2)
+    if cfg.detector_noise == "detector":
+        kp_views = np.repeat(np.asarray(keypoints_world, dtype=np.float64)[None], len(names), axis=0)
+        if offsets is not None:
+            kp_views = np.stack([_at_offset(extra["keypoints_near"], 1, d) for d in offsets])
+        if static.get("keypoint_defs") is not None:  # the jaw line each camera sees is a contour
+            centres = -np.einsum("vba,vb->va", cam.R, cam.t)
+            kp_views[:, JAW] = jaw_contour(static["keypoint_defs"], verts_world, normals, centres)
+        det = simulate_detector_detections(kp_views, scene, cam, cfg, extra["series"], extra["motion"], rng_det,
+                                           nthreads)  # fmt: skip
+    else:
+        det = simulate_detections(keypoints_world, scene, cam, cfg, rng_det, nthreads)
     timings["detect"] += time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -232,7 +328,7 @@ def simulate_frame(out_dir: str, frame: int, verts_world: np.ndarray, keypoints_
         static["sparse_region"], seeded_rng(cfg.seed, SEED_FRAME, frame, 3), stride=cfg.point_stride_px,
         voxel_size=cfg.voxel_size_m, min_views=cfg.point_min_views, sigma=cfg.point_sigma_m,
         outlier_rate=cfg.point_outlier_rate, keep_hands=cfg.point_keep_hands, keep_face=cfg.point_keep_face,
-        normal_noise=cfg.normal_noise_rad,
+        normal_noise=cfg.normal_noise_rad, normals=cfg.cloud_normals, static_points=static.get("static_points"),
     )  # fmt: skip
     timings["pointcloud"] += time.perf_counter() - t0
 
@@ -314,7 +410,8 @@ def simulate(
     names = [c.name for c in cameras]
     is_eval = np.array([n in ev for n in names])
     arrays = CameraArrays.from_cameras(cameras)
-    write_calibration(out / f"calibration_{SEQUENCE_NAME}.json", cameras, CM, source="totalcapture simulate")
+    write_calibration(out / f"calibration_{SEQUENCE_NAME}.json", perturb_calibration(cameras, config), CM,
+                      source="totalcapture simulate")  # fmt: skip
     n_workers = workers or os.cpu_count() or 1
     static = {
         "config": config,
@@ -328,7 +425,13 @@ def simulate(
         "appearance": subject.appearance,
         "gains": seeded_rng(config.seed, SEED_CAMERAS, 1).uniform(0.93, 1.07, len(names)),
         "nthreads": 1 if (n_workers > 1 or scheduler not in ("synchronous",)) else 0,
+        "keypoint_defs": subject.keypoint_defs,
+        "static_points": _static_points(config, subject),
     }
+    offsets = time_offsets(config, is_eval)
+    series = motion = None
+    if config.detector_noise == "detector":
+        series, motion = _detector_inputs(config, arrays, subject.keypoints_world)
     graph: dict = {"static": static}
     for v in range(len(names)):
         graph[("background", v)] = (background_image, config.width, config.height, config.seed * 1000 + v)
@@ -336,11 +439,24 @@ def simulate(
     keys = []
     for f in range(config.frames):
         key = ("frame", f)
+        extra = None
+        if series is not None or offsets.any():
+            extra = {"series": None if series is None else series.frame(f),
+                     "motion": None if motion is None else motion[f]}  # fmt: skip
+            if offsets.any():  # the neighbouring frames; each view's subject is interpolated in the task
+                lo, hi = max(f - 1, 0), min(f + 1, config.frames - 1)
+                extra["offsets"] = offsets
+                extra["verts_near"] = subject.verts_world[[lo, f, hi]]
+                extra["keypoints_near"] = subject.keypoints_world[[lo, f, hi]]
         graph[key] = (simulate_frame, str(out), f, subject.verts_world[f], subject.keypoints_world[f],
-                      "static", bg_keys)  # fmt: skip
+                      "static", bg_keys, extra)  # fmt: skip
         keys.append(key)
+    for v in np.flatnonzero(is_eval) if config.background_frames else ():
+        graph[("empty", v)] = (write_empty_studio, str(out), names[v], ("background", int(v)), config)
+        keys.append(("empty", v))
     t0 = time.perf_counter()
     results = scheduling.compute(graph, keys, scheduler, workers, progress=progress)
+    results = [r for r in results if r is not None]
     t_frames = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -374,6 +490,37 @@ def simulate(
     return out
 
 
+def _static_points(config: SimulationConfig, subject) -> tuple[np.ndarray, np.ndarray] | None:
+    """Floor and clutter points (and normals) of the studio, world metres, or None."""
+    if not config.cloud_floor and not config.cloud_clutter_objects:
+        return None
+    centre = subject.verts_world[0][:, [0, 2]].mean(axis=0)
+    parts = []
+    spacing = 2.0 * config.voxel_size_m
+    if config.cloud_floor:
+        parts.append(floor_points(centre, 1.2, spacing))
+    if config.cloud_clutter_objects:
+        parts.append(clutter_points(seeded_rng(config.seed, SEED_CLUTTER), centre, config.cloud_clutter_objects,
+                                    spacing))  # fmt: skip
+    return np.concatenate([p for p, _ in parts]), np.concatenate([n for _, n in parts])
+
+
+def empty_studio_path(root: str | Path, cam: str, k: int, ext: str) -> Path:
+    """The k-th empty-studio frame of camera `cam` (silhouette evaluation's background model)."""
+    return Path(root) / "background" / cam / f"{cam}_{k:08d}.{ext}"
+
+
+def write_empty_studio(out_dir: str, cam: str, background: np.ndarray, config: SimulationConfig) -> None:
+    """`config.background_frames` images of the empty studio seen by `cam`: its background with fresh sensor
+    noise, written as the colour images are (format, JPEG quality)."""
+    rng = seeded_rng(config.seed, SEED_CAMERAS, 3, int(cam.split("_")[-1]))
+    for k in range(config.background_frames):
+        img = background.astype(np.float32) * np.float32(255.0)
+        img += rng.standard_normal(img.shape, dtype=np.float32) * np.float32(config.sensor_noise) + np.float32(0.5)
+        _write_image(empty_studio_path(out_dir, cam, k, config.image_format), np.clip(img, 0, 255).astype(np.uint8),
+                     config)  # fmt: skip
+
+
 def _write_groundtruth(out: Path, model, config, subject, results, names, ev) -> None:
     gt = out / "gt"
     gt.mkdir(parents=True, exist_ok=True)
@@ -401,6 +548,7 @@ def _write_groundtruth(out: Path, model, config, subject, results, names, ev) ->
         visible=np.stack([r["visible"] for r in results]),
         occluded=np.stack([r["occluded"] for r in results]),
     )
+    np.savez_compressed(gt / "regions.npz", surface_region=subject.sparse_region, height_m=subject.height_m)
     (gt / "README.md").write_text(
         _README.format(
             seed=config.seed,
@@ -518,7 +666,9 @@ def simulate_main(args) -> int:
         "drop_frames": _ints(args.drop_frames, 2, "--drop-frames FIRST:COUNT"),
         "drop_camera": _ints(args.drop_camera, 3, "--drop-camera VIEW:FIRST:COUNT"),
     }
-    config = SimulationConfig(**{k: v for k, v in fields.items() if v is not None})
+    config = preset_config(
+        getattr(args, "preset", None) or "legacy", **{k: v for k, v in fields.items() if v is not None}
+    )
     out = simulate(args.out, config, scheduler=args.scheduler, workers=args.workers)
     if getattr(args, "preview", None):
         write_preview(out, args.preview)
@@ -532,6 +682,8 @@ def simulate_main(args) -> int:
 
 __all__ = [
     "load_groundtruth_model",
+    "empty_studio_path",
+    "perturb_calibration",
     "simulate",
     "simulate_main",
     "write_panoptic3d",

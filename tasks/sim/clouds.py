@@ -5,6 +5,10 @@ fused in a voxel grid (one point per voxel: the mean of its samples, the mean of
 seen by fewer than `min_views` views are dropped (holes where few views see the surface, as MVS needs several
 views to agree), hand and face voxels are thinned (MVS is sparser there), every point gets isotropic Gaussian
 noise, normals a small random tilt, and a fraction of outliers is scattered around the subject.
+
+Realism options (issue 12): `normals="estimated"` replaces the mesh normals by PCA normals of each point's
+neighbourhood in the fused cloud (open3d), oriented towards the cameras that saw the voxel; `static_points` adds
+the floor and clutter objects of the studio (`floor_points`, `clutter_points`) with the same point noise.
 """
 
 from __future__ import annotations
@@ -65,6 +69,8 @@ def fuse_point_cloud(
     keep_hands: float = 0.35,
     keep_face: float = 0.6,
     normal_noise: float = 0.08,
+    normals: str = "mesh",
+    static_points: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> PointCloud:
     """Fuse the depth maps of the fitting views into an MVS-like point cloud (module docstring).
 
@@ -77,7 +83,12 @@ def fuse_point_cloud(
         stride: depth-map sampling step, pixels. voxel_size: fusion voxel edge, metres.
         min_views: minimum number of views that saw a voxel. sigma: point noise, metres.
         outlier_rate: outliers as a fraction of the kept points. normal_noise: normal tilt sigma, radians.
+        normals: "mesh" (interpolated mesh normals, tilted) or "estimated" (from the cloud, oriented towards the
+            cameras that saw each voxel; no extra tilt).
+        static_points: (points (N, 3), normals (N, 3)) of the floor and clutter, world, added with the point noise.
     """
+    if normals not in ("mesh", "estimated"):
+        raise ValueError(f"normals: expected 'mesh' or 'estimated', got {normals!r}")
     if len(views_hits) != cameras.n_views:
         raise ValueError(f"views_hits: {len(views_hits)} views, expected {cameras.n_views} (one per camera)")
     pts, tris, barys, view_of = [], [], [], []
@@ -94,7 +105,8 @@ def fuse_point_cloud(
     tri = np.concatenate(tris)
     bary = np.concatenate(barys)
     view_of = np.concatenate(view_of)
-    normals = interpolate(normals_world, faces, tri, bary)
+    normals_s = interpolate(normals_world, faces, tri, bary)
+    centres = -np.einsum("vba,vb->va", cameras.R, cameras.t)  # (view, 3)
     region = vertex_sparse_region[faces[tri, 0]]
 
     # voxel fusion: voxel id per sample, then per-voxel means and distinct-view counts
@@ -107,7 +119,11 @@ def fuse_point_cloud(
     n_vox = counts.shape[0]
     mean = np.stack([np.bincount(voxel, weights=points[:, d], minlength=n_vox) for d in range(3)], axis=1)
     mean /= counts[:, None]
-    nsum = np.stack([np.bincount(voxel, weights=normals[:, d], minlength=n_vox) for d in range(3)], axis=1)
+    if normals == "estimated":  # the sum of the directions towards the cameras that saw the voxel's samples
+        to_cam = centres[view_of] - points
+        to_cam /= np.maximum(np.linalg.norm(to_cam, axis=1, keepdims=True), 1e-12)
+        normals_s = to_cam
+    nsum = np.stack([np.bincount(voxel, weights=normals_s[:, d], minlength=n_vox) for d in range(3)], axis=1)
     pair = np.unique(voxel * cameras.n_views + view_of)
     n_views = np.bincount(pair // cameras.n_views, minlength=n_vox)
     reg = np.zeros(n_vox, dtype=np.int64)
@@ -119,8 +135,16 @@ def fuse_point_cloud(
     mean, nsum, n_views = mean[keep], nsum[keep], n_views[keep]
     nrm = nsum / np.maximum(np.linalg.norm(nsum, axis=1, keepdims=True), 1e-12)
     mean = mean + rng.normal(scale=sigma, size=mean.shape)
-    nrm = nrm + rng.normal(scale=normal_noise, size=nrm.shape)
-    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+    if static_points is not None and len(static_points[0]):
+        sp, sn = static_points
+        mean = np.concatenate([mean, sp + rng.normal(scale=sigma, size=sp.shape)])
+        nrm = np.concatenate([nrm, sn])
+        n_views = np.concatenate([n_views, np.full(len(sp), min_views, dtype=n_views.dtype)])
+    if normals == "estimated":
+        nrm = estimate_normals(mean, nrm, 3.0 * voxel_size)
+    else:
+        nrm = nrm + rng.normal(scale=normal_noise, size=nrm.shape)
+        nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
 
     n_out = int(rng.binomial(mean.shape[0], outlier_rate)) if mean.shape[0] else 0
     if n_out:
@@ -132,3 +156,55 @@ def fuse_point_cloud(
         nrm = np.concatenate([nrm, out_nrm])
         n_views = np.concatenate([n_views, np.zeros(n_out, dtype=n_views.dtype)])
     return PointCloud(mean.astype(np.float32), nrm.astype(np.float32), n_views.astype(np.int16))
+
+
+def estimate_normals(points: np.ndarray, orient: np.ndarray, radius: float, max_nn: int = 20) -> np.ndarray:
+    """(N, 3) unit PCA normals of each point's neighbourhood (radius metres, at most `max_nn` neighbours; open3d),
+    flipped to agree with `orient` (N, 3) (e.g. the directions towards the cameras)."""
+    import open3d as o3d
+
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=max_nn))
+    n = np.asarray(pc.normals)
+    if n.shape[0] != points.shape[0]:  # open3d leaves normals empty when no neighbour search was possible
+        return orient / np.maximum(np.linalg.norm(orient, axis=1, keepdims=True), 1e-12)
+    flip = np.einsum("nd,nd->n", n, orient) < 0
+    n[flip] *= -1.0
+    return n
+
+
+def floor_points(centre_xz: np.ndarray, radius: float, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """Points (N, 3) and normals (N, 3) of the floor y = 0 (world y down: normals -y) on a `spacing` grid within
+    `radius` of `centre_xz` (2,), metres."""
+    g = np.arange(-radius, radius + 1e-9, spacing)
+    xx, zz = np.meshgrid(g, g, indexing="ij")
+    keep = xx**2 + zz**2 <= radius**2
+    pts = np.stack([xx[keep] + centre_xz[0], np.zeros(keep.sum()), zz[keep] + centre_xz[1]], axis=1)
+    nrm = np.tile([0.0, -1.0, 0.0], (len(pts), 1))
+    return pts, nrm
+
+
+def clutter_points(rng: np.random.Generator, centre_xz: np.ndarray, n_objects: int, spacing: float,
+                   distance: tuple[float, float] = (0.9, 1.6)) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Points and outward normals (N, 3) of `n_objects` boxes (edges 0.2-0.6 m) standing on the floor at
+    `distance` metres from `centre_xz`, sampled on a `spacing` grid over their five visible faces, world frame."""
+    pts, nrms = [np.zeros((0, 3))], [np.zeros((0, 3))]
+    for _ in range(n_objects):
+        size = rng.uniform(0.2, 0.6, 3)
+        ang, dist = rng.uniform(0, 2 * np.pi), rng.uniform(*distance)
+        c = np.array([centre_xz[0] + dist * np.cos(ang), -size[1] / 2, centre_xz[1] + dist * np.sin(ang)])
+        for axis in range(3):
+            for sign in (-1.0, 1.0):
+                if axis == 1 and sign > 0:
+                    continue  # the bottom face lies on the floor
+                a, b = [k for k in range(3) if k != axis]
+                ga = np.arange(-size[a] / 2, size[a] / 2 + 1e-9, spacing)
+                gb = np.arange(-size[b] / 2, size[b] / 2 + 1e-9, spacing)
+                A, B = np.meshgrid(ga, gb, indexing="ij")
+                p = np.zeros((A.size, 3))
+                p[:, a], p[:, b], p[:, axis] = A.ravel(), B.ravel(), sign * size[axis] / 2
+                n = np.zeros_like(p)
+                n[:, axis] = sign
+                pts.append(p + c)
+                nrms.append(n)
+    return np.concatenate(pts), np.concatenate(nrms)

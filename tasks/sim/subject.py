@@ -14,10 +14,12 @@ from totalcapture.schemas.simulation import SimulationConfig
 from totalcapture.tasks.models.body_model import BodyModel
 from totalcapture.tasks.models.lbs import forward, rest_shape
 from totalcapture.tasks.sim.clothing import dress, random_garments, segment_body, sparse_region
+from totalcapture.tasks.sim.keypoints import SimKeypoints, define_keypoints, posed_keypoints
 from totalcapture.tasks.sim.motion import make_motion, to_world
 from totalcapture.tasks.sim.render import REGION_SKIN, Appearance, random_appearance
 
 SEED_MOTION, SEED_CLOTHING, SEED_APPEARANCE, SEED_CAMERAS, SEED_FRAME, SEED_BACKGROUND = range(6)
+SEED_KEYPOINTS, SEED_POPULATION, SEED_DETECTOR, SEED_CALIBRATION, SEED_CLUTTER = range(6, 11)
 """Seed purposes: the first entry after the seed of each generator's SeedSequence."""
 
 
@@ -51,6 +53,10 @@ class Subject:
     """(3,) world translation putting the feet on the floor at frame 0, metres."""
     model_to_world: np.ndarray
     """(3, 3) rotation from the model frame (y up, z forward) to the world (y down)."""
+    keypoint_defs: SimKeypoints | None = None
+    """The simulator's own keypoint definition (config.keypoint_definition = "simulator"), else None."""
+    height_m: float = float("nan")
+    """Stature of the unclothed rest body, metres."""
 
 
 def build_subject(model: BodyModel, config: SimulationConfig) -> Subject:
@@ -64,9 +70,15 @@ def build_subject(model: BodyModel, config: SimulationConfig) -> Subject:
         model, config.frames, config.fps, config.motion, rng_motion, scale_identity=config.identity_scale
     )
     facing = float(rng_motion.uniform(-np.pi, np.pi))
+    if config.population == "wide":
+        params_model = _wide_population(model, params_model, config, seeded_rng(config.seed, SEED_POPULATION))
     p0 = params_model[0]
     verts_rest, _ = rest_shape(model, _rest_params(model, p0))
-    kp_rest = forward(model, _rest_params(model, p0)).keypoints
+    rest_out = forward(model, _rest_params(model, p0))
+    kp_rest = rest_out.keypoints
+    defs = None
+    if config.keypoint_definition == "simulator":
+        defs = define_keypoints(model, rest_out, seeded_rng(config.seed, SEED_KEYPOINTS))
     if config.clothing:
         garments = random_garments(seeded_rng(config.seed, SEED_CLOTHING), config.clothing_thickness_m)
         seg = segment_body(verts_rest, kp_rest)
@@ -90,7 +102,8 @@ def build_subject(model: BodyModel, config: SimulationConfig) -> Subject:
     keypoints_world = np.empty((n_f, len(TOTAL_137), 3))
     for f in range(n_f):
         verts_world[f] = forward(clothed, params_world[f]).verts
-        keypoints_world[f] = forward(model, params_world[f]).keypoints
+        out = forward(model, params_world[f])
+        keypoints_world[f] = out.keypoints if defs is None else posed_keypoints(defs, model, out)
     verts_rest_clothed = verts_rest + displacement
     return Subject(
         params_world=params_world,
@@ -104,7 +117,29 @@ def build_subject(model: BodyModel, config: SimulationConfig) -> Subject:
         facing=facing,
         offset=offset,
         model_to_world=rot,
+        keypoint_defs=defs,
+        height_m=float(verts_rest[:, 1].max() - verts_rest[:, 1].min()),
     )
+
+
+def _wide_population(model: BodyModel, params: np.ndarray, config: SimulationConfig, rng: np.random.Generator):
+    """`params` (F, P) with the body identity widened (x1.5, clipped to +-3.5) and moved along the stature
+    gradient so that the rest body is a height drawn uniformly in `config.height_range_m` (4 Newton steps on the
+    piecewise-linear stature; the identity basis is linear)."""
+    ib = model.param_slices["body_identity"]
+    nb = ib.stop - ib.start
+    beta = np.clip(params[0, ib] * 1.5, -3.5, 3.5)
+    target = float(rng.uniform(*config.height_range_m))
+    p = params[0].copy()
+    for _ in range(4):
+        p[ib] = beta
+        v = rest_shape(model, _rest_params(model, p))[0]
+        top, bottom = int(np.argmax(v[:, 1])), int(np.argmin(v[:, 1]))
+        grad = model.shapedirs[top, 1, :nb] - model.shapedirs[bottom, 1, :nb]
+        beta = beta + (target - (v[top, 1] - v[bottom, 1])) * grad / max(float(grad @ grad), 1e-12)
+    out = params.copy()
+    out[:, ib] = beta
+    return out
 
 
 def _identity_mask(model: BodyModel) -> np.ndarray:
