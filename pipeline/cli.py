@@ -195,6 +195,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scheduler", default="local", help="synchronous | threads | local | tcp://HOST:PORT")
     p.add_argument("--workers", type=int, default=None)
 
+    from totalcapture.pipeline.report.benchmark_suite import add_parser as add_benchmark_parser
+
+    add_benchmark_parser(sub)
+
     p = sub.add_parser("models", help="bundled body models")
     msub = p.add_subparsers(dest="models_command", required=True)
     mb = msub.add_parser("build", help="rebuild assets/ from the Anny body model (needs the [anny] extra)")
@@ -296,6 +300,10 @@ def _dispatch(args) -> int:
                         not args.no_progress)  # fmt: skip
     if args.command == "models":
         return _models(args)
+    if args.command == "benchmark":
+        from totalcapture.pipeline.report.benchmark_suite import benchmark_main
+
+        return benchmark_main(args)
     if args.command == "sample":
         from totalcapture.pipeline.sim.stick_sample import write_sample
 

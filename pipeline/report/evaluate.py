@@ -23,8 +23,10 @@ from totalcapture.tasks.capture.metrics import (
     BODY_LIMBS,
     KEYPOINT_GROUPS,
     LIMB_KEYPOINTS,
+    SURFACE_REGIONS,
     TOTAL_BONES,
     acceleration_error,
+    area_surface_distances,
     bone_length_cv,
     butterworth_lowpass,
     coverage,
@@ -32,6 +34,7 @@ from totalcapture.tasks.capture.metrics import (
     jitter,
     keypoint_errors,
     nanmean_or_nan,
+    region_means,
     reprojection_errors,
     summarize_distances,
     surface_distances,
@@ -53,15 +56,24 @@ def butterworth_row(stage: str, cutoff_hz: float = 6.0) -> str:
 
 
 def load_gt_keypoints(gt_dir: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Ground-truth `frames` (F,) and keypoints (F, 137, 3) metres from `gt_dir/keypoints3d.npz`; any subset of the
+    TOTAL_137 parts (body25, hand_left, hand_right, face70) may be present, the others are NaN (not evaluated)."""
     path = gt_dir / "keypoints3d.npz"
     if not path.exists():
         raise FileNotFoundError(f"{path}: ground-truth keypoints not found (is {gt_dir} a simulator gt/ folder?)")
     data = np.load(path)
-    missing = [k for k in ("frames", *TOTAL_137.slices) if k not in data]
-    if missing:
-        raise ValueError(f"{path}: missing arrays {missing}")
-    kp = np.concatenate([data[k] for k in TOTAL_137.slices], axis=1)  # (F, 137, 3)
-    return np.asarray(data["frames"]), kp
+    parts = [k for k in TOTAL_137.slices if k in data]
+    if "frames" not in data or not parts:
+        raise ValueError(f"{path}: expected 'frames' and at least one of {list(TOTAL_137.slices)}, got {list(data)}")
+    frames = np.asarray(data["frames"])
+    kp = np.full((len(frames), len(TOTAL_137), 3), np.nan)
+    for k in parts:
+        sl = TOTAL_137.slices[k]
+        a = np.asarray(data[k], dtype=np.float64)
+        if a.shape != (len(frames), sl.stop - sl.start, 3):
+            raise ValueError(f"{path}: {k} has shape {a.shape}, expected ({len(frames)}, {sl.stop - sl.start}, 3)")
+        kp[:, sl] = a
+    return frames, kp
 
 
 def sequence_fps(root: str | Path | None) -> float:
@@ -240,8 +252,10 @@ def evaluate(work: str, gt_dir: str | Path | None = None, stages: tuple[str, ...
             entry: dict = {"frames": int(sel.size), "key": inst.key, "fps": fps}
             entry.update(keypoint_metrics(kp, frames[sel], len(frames), gt_sel, detections))
             entry["per_frame"]["frame"] = frames[sel].tolist()
+            entry["failed_frames"] = int(len(frames) - done.sum())
             if gt_sel is not None:
-                _gt_errors(entry, kp, gt_sel)
+                n_gt_frames = int(np.isin(frames, gt_frames).sum())  # unfinished frames count as not found
+                _gt_errors(entry, kp, gt_sel, n_gt_frames)
             if name == stage and gt_dir is not None and "vertices" in inst.array_names():
                 _surface_errors(entry, inst, sel, frames, gt_dir, surface_every)
             results[name] = entry
@@ -256,38 +270,85 @@ def evaluate(work: str, gt_dir: str | Path | None = None, stages: tuple[str, ...
     return results
 
 
-def _gt_errors(entry: dict, est: np.ndarray, gt: np.ndarray) -> None:
+def _gt_errors(entry: dict, est: np.ndarray, gt: np.ndarray, n_frames: int | None = None) -> None:
+    """Keypoint error per group (mm, over the keypoints found), the fraction found among those with ground truth
+    in `n_frames` requested frames (unfinished frames count as not found) and the number missed; groups without
+    ground truth are left out."""
     err = keypoint_errors(est, gt)  # (F, 137)
+    have = np.all(np.isfinite(gt), axis=-1)  # (F, 137)
+    scale = len(est) / max(n_frames or len(est), 1)
     for group, parts in GROUPS.items():
         cols = np.concatenate([np.arange(137)[TOTAL_137.slices[p]] for p in parts])
-        e = err[:, cols]
-        entry[f"{group}_mm"] = float(np.nanmean(e) * 1000) if np.isfinite(e).any() else float("nan")
-        entry[f"{group}_found"] = float(np.isfinite(e).mean())
+        e, h = err[:, cols], have[:, cols]
+        if not h.any():
+            continue
+        ok = np.isfinite(e) & h
+        entry[f"{group}_mm"] = float(e[ok].mean() * 1000) if ok.any() else float("nan")
+        entry[f"{group}_found"] = float(ok.sum() / h.sum() * scale)
+        entry[f"{group}_missed"] = int(h.sum() - ok.sum())
         with np.errstate(all="ignore"):
-            entry["per_frame"][f"{group}_mm"] = (np.nanmean(e, axis=1) * 1000).tolist()
+            entry["per_frame"][f"{group}_mm"] = (np.nanmean(np.where(h, e, np.nan), axis=1) * 1000).tolist()
 
 
-def _surface_errors(entry: dict, inst, sel: np.ndarray, frames: np.ndarray, gt_dir: Path, surface_every: int) -> None:
+def _region_of_parts(vertex_part: np.ndarray) -> np.ndarray:
+    """Surface region (0 body, 1 hands, 2 face) of a model's vertex parts (PART_BODY/FACE/HAND_LEFT/HAND_RIGHT)."""
+    from totalcapture.tasks.models.body_model import PART_FACE, PART_HAND_LEFT, PART_HAND_RIGHT
+
+    vp = np.asarray(vertex_part)
+    return np.where(np.isin(vp, (PART_HAND_LEFT, PART_HAND_RIGHT)), 1, np.where(vp == PART_FACE, 2, 0))
+
+
+def _surface_errors(entry: dict, inst, sel: np.ndarray, frames: np.ndarray, gt_dir: Path, surface_every: int,
+                    samples: int = 20000) -> None:  # fmt: skip
+    """Vertex-sampled surface distances (legacy columns) and the area-weighted ones (`surface_area_mm`, both
+    directions, `samples` points each, per region `surface_<region>_mm` where `gt/regions.npz` labels the ground
+    truth)."""
     if not (gt_dir / "meshes").is_dir():
         return
     from totalcapture.pipeline.io.models import model_of_config
 
     model, _ = model_of_config(inst.attrs["config"])
+    regions_file = gt_dir / "regions.npz"
+    gt_region = np.load(regions_file)["surface_region"] if regions_file.exists() else None
+    fit_region = _region_of_parts(model.vertex_part)
     g2f, f2g, per = [], [], []
+    area = {"gt_to_fit": [], "fit_to_gt": [], "gt_region": [], "fit_region": []}
     for i, f in zip(sel[::surface_every], frames[sel][::surface_every]):
-        gt_v, gt_f = read_mesh(gt_dir / "meshes" / f"mesh_{f:08d}.ply")
-        d = surface_distances(inst.read_frame("vertices", int(i))[0], model.faces, gt_v, gt_f)
+        path = gt_dir / "meshes" / f"mesh_{f:08d}.ply"
+        if not path.exists():
+            continue
+        gt_v, gt_f = read_mesh(path)
+        fit_v = inst.read_frame("vertices", int(i))[0]
+        d = surface_distances(fit_v, model.faces, gt_v, gt_f)
         g2f.append(d["gt_to_fit"])
         f2g.append(d["fit_to_gt"])
         per.append(0.5 * (d["gt_to_fit"].mean() + d["fit_to_gt"].mean()) * 1000)
+        reg = gt_region if gt_region is not None and len(gt_region) == len(gt_v) else np.zeros(len(gt_v), int)
+        a = area_surface_distances(fit_v, model.faces, fit_region, gt_v, gt_f, reg, samples, seed=int(f))
+        for k in area:
+            area[k].append(a[k])
+    if not g2f:
+        return
     entry["gt_to_fit_mean_mm"], entry["gt_to_fit_p90_mm"] = summarize_distances(np.concatenate(g2f))
     entry["fit_to_gt_mean_mm"], entry["fit_to_gt_p90_mm"] = summarize_distances(np.concatenate(f2g))
     entry["surface_mean_mm"] = 0.5 * (entry["gt_to_fit_mean_mm"] + entry["fit_to_gt_mean_mm"])
+    a = {k: np.concatenate(v) for k, v in area.items()}
+    entry["surface_area_gt_to_fit_mm"], _ = summarize_distances(a["gt_to_fit"])
+    entry["surface_area_fit_to_gt_mm"], _ = summarize_distances(a["fit_to_gt"])
+    entry["surface_area_mm"] = 0.5 * (entry["surface_area_gt_to_fit_mm"] + entry["surface_area_fit_to_gt_mm"])
+    if gt_region is not None:
+        g, fr = region_means(a["gt_to_fit"], a["gt_region"]), region_means(a["fit_to_gt"], a["fit_region"])
+        for name in SURFACE_REGIONS:
+            entry[f"surface_{name}_mm"] = (
+                float(np.nanmean([g[name], fr[name]])) if np.isfinite([g[name], fr[name]]).any() else float("nan")
+            )
     entry["per_frame"]["surface_frame"] = frames[sel][::surface_every].tolist()
     entry["per_frame"]["surface_mm"] = per
 
 
 COLUMNS = (("body_mm", "body"), ("hands_mm", "hands"), ("face_mm", "face"), ("surface_mean_mm", "surface"),
+           ("surface_area_mm", "surf area"), ("surface_body_mm", "surf body"), ("surface_hands_mm", "surf hands"),
+           ("surface_face_mm", "surf face"),
            ("gt_to_fit_mean_mm", "gt->fit"), ("gt_to_fit_p90_mm", "gt->fit p90"), ("fit_to_gt_mean_mm", "fit->gt"),
            ("fit_to_gt_p90_mm", "fit->gt p90"))  # fmt: skip
 TEMPORAL_COLUMNS = (
@@ -299,7 +360,8 @@ TEMPORAL_COLUMNS = (
 GT_FREE_COLUMNS = (
     ("reproj_body_px", "rep body"), ("reproj_hands_px", "rep hands"), ("reproj_face_px", "rep face"),
     ("coverage_body", "cov body"), ("coverage_hands", "cov hands"), ("coverage_face", "cov face"),
-    ("coverage_limbs", "cov limbs"),
+    ("coverage_limbs", "cov limbs"), ("body_found", "found body"), ("hands_found", "found hands"),
+    ("face_found", "found face"),
 )  # fmt: skip
 """Median reprojection error in px; coverage as fractions of frames."""
 

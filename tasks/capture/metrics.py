@@ -341,3 +341,76 @@ def summarize_distances(d: np.ndarray) -> tuple[float, float]:
     if d.size == 0:
         return float("nan"), float("nan")
     return float(d.mean() * 1000), float(np.percentile(d, 90) * 1000)
+
+
+SURFACE_REGIONS = ("body", "hands", "face")
+"""Region labels of the area-weighted surface error (index = label)."""
+
+
+def sample_surface(
+    verts: np.ndarray, faces: np.ndarray, n: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """`n` points drawn uniformly by area on a triangle mesh: points (n, 3) and their triangle (n,).
+
+    Args:
+        verts: (V, 3); faces: (T, 3) int. rng: random generator (triangles, then barycentric draws).
+    """
+    v = np.asarray(verts, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    total = area.sum()
+    if not np.isfinite(total) or total <= 0:
+        raise ValueError(f"sample_surface: the mesh has no area (total {total})")
+    tri = rng.choice(len(f), size=n, p=area / total)
+    r1, r2 = rng.random(n), rng.random(n)
+    s = np.sqrt(r1)
+    pts = (1 - s)[:, None] * a[tri] + (s * (1 - r2))[:, None] * b[tri] + (s * r2)[:, None] * c[tri]
+    return pts, tri
+
+
+def face_region(vertex_region: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(T,) region of each triangle: the majority label of its three vertices (ties: the first vertex's)."""
+    lab = np.asarray(vertex_region)[np.asarray(faces)]
+    same12 = lab[:, 1] == lab[:, 2]
+    return np.where(same12 & (lab[:, 0] != lab[:, 1]), lab[:, 1], lab[:, 0])
+
+
+def area_surface_distances(fit_verts: np.ndarray, fit_faces: np.ndarray, fit_region: np.ndarray,
+                           gt_verts: np.ndarray, gt_faces: np.ndarray, gt_region: np.ndarray, n: int = 20000,
+                           seed: int = 0) -> dict[str, np.ndarray]:  # fmt: skip
+    """Surface distances sampled uniformly by area, both directions, with the region of every sample.
+
+    Args:
+        fit_verts, fit_faces: the fitted mesh; fit_region: (V_fit,) its vertices' region (0 body, 1 hands, 2 face).
+        gt_verts, gt_faces, gt_region: the same for the ground-truth mesh.
+        n: samples per direction. seed: seed of the sampling (same seed, same samples).
+    Returns {"gt_to_fit", "fit_to_gt"}: (n,) metres, and {"gt_region", "fit_region"}: (n,) int regions.
+    """
+    rng = np.random.default_rng(seed)
+    gp, gt_tri = sample_surface(gt_verts, gt_faces, n, rng)
+    fp, fit_tri = sample_surface(fit_verts, fit_faces, n, rng)
+    return {
+        "gt_to_fit": point_to_surface(gp, fit_verts, fit_faces),
+        "fit_to_gt": point_to_surface(fp, gt_verts, gt_faces),
+        "gt_region": face_region(gt_region, gt_faces)[gt_tri],
+        "fit_region": face_region(fit_region, fit_faces)[fit_tri],
+    }
+
+
+def region_means(d: np.ndarray, region: np.ndarray) -> dict[str, float]:
+    """Mean distance (mm) per surface region name (NaN where a region has no sample)."""
+    out = {}
+    for r, name in enumerate(SURFACE_REGIONS):
+        sel = (region == r) & np.isfinite(d)
+        out[name] = float(d[sel].mean() * 1000) if sel.any() else float("nan")
+    return out
+
+
+def silhouette_iou(a: np.ndarray, b: np.ndarray) -> float:
+    """Intersection over union of two boolean masks of one shape (1 when both are empty)."""
+    a, b = np.asarray(a, dtype=bool), np.asarray(b, dtype=bool)
+    if a.shape != b.shape:
+        raise ValueError(f"silhouette_iou: mask shapes differ, {a.shape} vs {b.shape}")
+    union = np.count_nonzero(a | b)
+    return 1.0 if union == 0 else float(np.count_nonzero(a & b) / union)
