@@ -29,11 +29,11 @@ from totalcapture.tasks.models.body_model import BodyModel
 from totalcapture.tasks.models.lbs import LbsOutput
 
 BODY_OFFSETS_M: dict[str, tuple[float, float, float]] = {
-    "Neck": (0.0, -0.02, 0.025),
-    "Shoulder": (0.015, 0.035, -0.005),
+    "Neck": (0.0, -0.015, 0.02),
+    "Shoulder": (0.01, 0.025, -0.005),
     "Elbow": (0.0, 0.0, -0.012),
     "Wrist": (0.0, 0.0, 0.008),
-    "Hip": (0.035, 0.045, 0.005),
+    "Hip": (0.025, 0.03, 0.005),
     "Knee": (0.0, 0.0, 0.018),
     "Ankle": (0.008, 0.0, 0.0),
 }
