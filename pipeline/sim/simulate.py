@@ -451,8 +451,8 @@ def simulate(
         graph[key] = (simulate_frame, str(out), f, subject.verts_world[f], subject.keypoints_world[f],
                       "static", bg_keys, extra)  # fmt: skip
         keys.append(key)
-    for v in np.flatnonzero(is_eval) if config.background_frames else ():
-        graph[("empty", v)] = (write_empty_studio, str(out), names[v], ("background", int(v)), config)
+    for v in np.flatnonzero(is_eval).tolist() if config.background_frames else ():
+        graph[("empty", v)] = (write_empty_studio, str(out), names[v], ("background", v), config)
         keys.append(("empty", v))
     t0 = time.perf_counter()
     results = scheduling.compute(graph, keys, scheduler, workers, progress=progress)

@@ -64,7 +64,7 @@ def test_core_errors_match_the_scaled_targets_and_confidence_is_no_oracle():
     cfg = SimulationConfig(width=1920, height=1080, outlier_rate=0.0)
     rng = np.random.default_rng(3)
     errs, confs = [], []
-    for f in range(30):
+    for _ in range(30):
         series = dn.draw_series(rng, np.zeros((1, n_v), dtype=bool))
         series = dn.DetectorSeries(series.gauss, series.mix, np.zeros_like(series.swaps), series.conf_jitter,
                                    np.zeros_like(series.miss_u))  # fmt: skip
