@@ -185,6 +185,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--motion", default=None, help="gesture (default) | static | hands")
     p.add_argument("--clothing", action=argparse.BooleanOptionalAction, default=None)
     p.add_argument("--noise-scale", type=float, default=None)
+    p.add_argument("--preset", choices=("legacy", "realistic"), default=None,
+                   help="realism preset (issue 12): legacy (default) | realistic; the options above override it")  # fmt: skip
     p.add_argument("--drop-frames", default=None, metavar="FIRST:COUNT",
                    help="no detections at all in these frames (tests gap filling)")  # fmt: skip
     p.add_argument("--drop-camera", default=None, metavar="VIEW:FIRST:COUNT",
@@ -192,6 +194,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--preview", default=None, metavar="FILE.png", help="also write a contact sheet")
     p.add_argument("--scheduler", default="local", help="synchronous | threads | local | tcp://HOST:PORT")
     p.add_argument("--workers", type=int, default=None)
+
+    from totalcapture.pipeline.report.benchmark_suite import add_parser as add_benchmark_parser
+
+    add_benchmark_parser(sub)
 
     p = sub.add_parser("models", help="bundled body models")
     msub = p.add_subparsers(dest="models_command", required=True)
@@ -294,6 +300,10 @@ def _dispatch(args) -> int:
                         not args.no_progress)  # fmt: skip
     if args.command == "models":
         return _models(args)
+    if args.command == "benchmark":
+        from totalcapture.pipeline.report.benchmark_suite import benchmark_main
+
+        return benchmark_main(args)
     if args.command == "sample":
         from totalcapture.pipeline.sim.stick_sample import write_sample
 
