@@ -81,7 +81,12 @@ def load_sequences(source: str | Path, location: str) -> list[G.RunContext]:
 
     Whole-sequence problems (missing calibration, unknown cameras, ...) stop here, before any compute."""
     if is_dataset_file(source):
-        ds = DatasetManifest.load(source)
+        try:
+            ds = DatasetManifest.load(source)
+        except InputError:
+            raise
+        except ValueError as exc:  # the schema's messages name the file and the field
+            raise InputError(str(exc)) from exc
         out = []
         for entry in ds.sequences:
             try:

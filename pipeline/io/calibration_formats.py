@@ -160,13 +160,21 @@ def read_cameras(
         units = units or DEFAULT_UNITS[fmt]
         cams = read_calibration(path, UNIT_TO_METRES[units])
     else:
+        import cv2
+
         reader = {"toml": _read_toml, "easymocap": _read_easymocap, "opencv": _read_opencv}[fmt]
-        raw, flavour_units = reader(path, image_sizes or {})
-        if units is None:
-            units = flavour_units or guess_units(camera_spread(_build(raw, 1.0, path)))
-            if flavour_units is None:
-                log.warning("%s: no unit stated by the format; read in %r from the camera spread", path, units)
-        cams = _build(raw, UNIT_TO_METRES[units], path)
+        try:
+            raw, flavour_units = reader(path, image_sizes or {})
+            if units is None:
+                units = flavour_units or guess_units(camera_spread(_build(raw, 1.0, path)))
+                if flavour_units is None:
+                    log.warning("%s: no unit stated by the format; read in %r from the camera spread", path, units)
+            cams = _build(raw, UNIT_TO_METRES[units], path)
+        except InputError:
+            raise
+        except (TypeError, ValueError, OverflowError, IndexError, KeyError, cv2.error) as exc:
+            first = (str(exc).strip().splitlines() or [""])[-1][:200]
+            raise InputError(f"{path}: malformed {fmt} calibration ({type(exc).__name__}: {first})") from exc
     names = [c.name for c in cams]
     dupes = sorted({n for n in names if names.count(n) > 1})
     if dupes:
@@ -222,10 +230,10 @@ def _size(value, where: str) -> tuple[int, int]:
 
 
 def _read_toml(path: Path, image_sizes: dict) -> tuple[list[dict], str | None]:
+    from totalcapture.pipeline.io.panoptic import read_text
+
     try:
-        data = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read ({exc.strerror or exc})") from exc
+        data = tomllib.loads(read_text(path, "calibration"))
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"{path}: not valid TOML: {exc}") from exc
     raw = []
