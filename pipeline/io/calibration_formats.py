@@ -172,7 +172,7 @@ def read_cameras(
             cams = _build(raw, UNIT_TO_METRES[units], path)
         except InputError:
             raise
-        except (TypeError, ValueError, OverflowError, IndexError, KeyError, cv2.error) as exc:
+        except (TypeError, ValueError, OverflowError, IndexError, KeyError, SystemError, cv2.error) as exc:
             first = (str(exc).strip().splitlines() or [""])[-1][:200]
             raise InputError(f"{path}: malformed {fmt} calibration ({type(exc).__name__}: {first})") from exc
     names = [c.name for c in cams]
@@ -260,7 +260,7 @@ def _filestorage(path: Path):
         raise InputError(f"{path}: file not found")
     try:
         fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    except cv2.error as exc:
+    except (cv2.error, SystemError) as exc:  # SystemError: OpenCV's parser failing on a garbled header
         raise InputError(f"{path}: not a valid OpenCV FileStorage YAML ({str(exc).strip().splitlines()[-1]})") from exc
     if not fs.isOpened():
         raise InputError(f"{path}: cannot open as OpenCV FileStorage YAML")
