@@ -303,6 +303,8 @@ def status_table(work: str) -> str:
     location = store_location(work)
     if "://" not in location and not Path(location).exists():
         raise StoreError(f"{location}: no artifact store here (run `totalcapture run` first)")
+    if "://" not in location and not (Path(location) / "zarr.json").exists():
+        return f"{location}: (no stage instances: a run was stopped before it created the store)"
     store = ArtifactStore(location, create=False)
     lines = [
         f"{'stage':<14} {'sequence':<16} {'key':<17} {'frames':>6} {'done':>6} {'failed':>6} {'missing':>7}  "

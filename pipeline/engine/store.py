@@ -42,6 +42,8 @@ from totalcapture.schemas.data_manifest import ArrayDecl
 MISSING, DONE, FAILED = 0, 1, 2
 STATUS, ERROR, STAMP, FRAME_COORD = "_status", "_error", "_stamp", "frame"
 BOOKKEEPING = (STATUS, ERROR, STAMP, FRAME_COORD)
+COMPLETE = "complete"
+"""Group attribute written last when an instance is created."""
 # An all-NaN frame is still a written frame. The array config is not persisted in the store, so every handle that
 # writes applies it again (`_writable`); nothing is set process-wide.
 _ARRAY_CONFIG = {"write_empty_chunks": True}
@@ -182,6 +184,12 @@ class ArtifactStore:
         path = f"{stage}/{key}"
         n = 1 if frames is None else len(frames)
         task_dim = ["task"] if frames is None else ["frame"]
+        if path in self.root and self._incomplete(path, arrays):
+            # a run killed while creating the instance: nothing in it can be finished, so it is created again
+            log.warning("%s/%s: incomplete stage instance (a run was killed creating it); recreating it",
+                        self.location, path)  # fmt: skip
+            del self.root[path]
+            self.__dict__.get("_instances", {}).pop(path, None)
         if path in self.root:
             inst = Instance(self, stage, key)
             if frames is not None and tuple(inst.frames) != tuple(frames):
@@ -222,7 +230,20 @@ class ArtifactStore:
                 attributes={"description": spec.decl.description},
                 config=_ARRAY_CONFIG,
             )
+        group.attrs.update({COMPLETE: True})  # last: an instance without it was never fully created
         return Instance(self, stage, key)
+
+    def _incomplete(self, path: str, arrays: list[ArraySpec]) -> bool:
+        group = self.root[path]
+        attrs = group.attrs
+        if attrs.get(COMPLETE):
+            return False
+        # stores written before the marker existed are complete when their bookkeeping and arrays are all there
+        names = {k for k, _ in group.arrays()}
+        needed = {STATUS, ERROR} | {a.name for a in arrays}
+        if attrs.get("kind") == "frame":
+            needed.add(FRAME_COORD)
+        return "kind" not in attrs or not needed <= names
 
     def _check_array(self, inst: Instance, spec: ArraySpec) -> None:
         arr = inst.group.get(spec.name)
@@ -473,10 +494,12 @@ holder is recognised at once from its process id and start time)."""
 
 
 def _process_start(pid: int) -> float | None:
+    """The start time of a running process (None when it is gone or a zombie)."""
     try:
         import psutil
 
-        return psutil.Process(pid).create_time()
+        proc = psutil.Process(pid)
+        return None if proc.status() == psutil.STATUS_ZOMBIE else proc.create_time()
     except Exception:  # no such process, or psutil unavailable
         return None
 

@@ -253,11 +253,46 @@ def _read_toml(path: Path, image_sizes: dict) -> tuple[list[dict], str | None]:
     return raw, ("m" if pose2sim and raw else None)
 
 
+def _opencv_yaml_loader():
+    """A PyYAML loader for OpenCV FileStorage YAML: any tag (``!!opencv-matrix``) builds a plain node."""
+    import yaml
+
+    class Loader(yaml.SafeLoader):
+        pass
+
+    def plain(loader, suffix, node):
+        if isinstance(node, yaml.MappingNode):
+            return loader.construct_mapping(node)
+        if isinstance(node, yaml.SequenceNode):
+            return loader.construct_sequence(node)
+        return loader.construct_scalar(node)
+
+    Loader.add_multi_constructor("", plain)
+    Loader.add_multi_constructor("tag:yaml.org,2002:", plain)
+    return Loader
+
+
+def _check_yaml_syntax(path: Path) -> None:
+    """Parse the file with PyYAML before OpenCV sees it: OpenCV's parser can crash the process on malformed YAML
+    (found by fuzzing), PyYAML raises."""
+    import yaml
+    from totalcapture.pipeline.io.panoptic import read_text, yaml_problem
+
+    lines = read_text(path, "calibration").splitlines()
+    if lines and lines[0].startswith("%YAML"):  # OpenCV writes YAML 1.0's directive, which PyYAML rejects
+        lines = lines[1:]
+    try:
+        yaml.load("\n".join(lines), Loader=_opencv_yaml_loader())  # noqa: S506 (a safe loader subclass)
+    except (yaml.YAMLError, RecursionError, ValueError, TypeError) as exc:
+        raise InputError(f"{path}: not valid OpenCV FileStorage YAML{yaml_problem(exc)}") from None
+
+
 def _filestorage(path: Path):
     import cv2
 
     if not path.exists():
         raise InputError(f"{path}: file not found")
+    _check_yaml_syntax(path)
     try:
         fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
     except (cv2.error, SystemError) as exc:  # SystemError: OpenCV's parser failing on a garbled header
