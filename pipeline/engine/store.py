@@ -29,6 +29,7 @@ import sys
 import threading
 import time
 import uuid
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -152,13 +153,18 @@ class ArtifactStore:
 
     # ------------------------------------------------------------------ instances
     def instances(self, stage: str | None = None) -> list[Instance]:
+        """Every fully created stage instance (one whose creation a kill interrupted is left out until a run
+        recreates it)."""
         out = []
-        stages = [stage] if stage else sorted(k for k, _ in self.root.groups())
-        for s in stages:
-            if s not in self.root:
-                continue
-            for key, _ in sorted(self.root[s].groups()):
-                out.append(Instance(self, s, key))
+        with warnings.catch_warnings():  # leftovers of killed writes (`*.partial`, half-created arrays) are skipped
+            warnings.filterwarnings("ignore", message="Object at .* is not recognized", category=UserWarning)
+            stages = [stage] if stage else sorted(k for k, _ in self.root.groups())
+            for s in stages:
+                if s not in self.root:
+                    continue
+                for key, _ in sorted(self.root[s].groups()):
+                    if not self._incomplete(f"{s}/{key}", []):
+                        out.append(Instance(self, s, key))
         return out
 
     def has_instance(self, stage: str, key: str) -> bool:
