@@ -2,7 +2,8 @@
 exceptions that may escape a reader are the project's own types (`InputError`, `FrameError`, `StoreError`,
 `ConfigError`, `ModelFileError`), never a bare KeyError / IndexError / ValueError / TypeError traceback.
 
-CI runs `FUZZ_EXAMPLES` examples per reader (env `TC_FUZZ_EXAMPLES`, default 40); the `slow` test runs 10x more."""
+CI runs `FUZZ_EXAMPLES` examples per reader (env `TC_FUZZ_EXAMPLES`, default 40); the `slow` test runs 10x more
+when `TC_FUZZ_LONG=1` (the CI suite runs slow tests too, so it is opt-in)."""
 
 import json
 import os
@@ -118,6 +119,7 @@ def test_mutated_files_raise_only_our_errors(name, fuzz_root):
 
 
 @pytest.mark.slow
+@pytest.mark.skipif(not os.environ.get("TC_FUZZ_LONG"), reason="long fuzzing: set TC_FUZZ_LONG=1 (about 2.5 min)")
 @pytest.mark.parametrize("name", sorted(READERS))
 def test_mutated_files_raise_only_our_errors_long(name, fuzz_root):
     _fuzz_bytes(name, FUZZ_EXAMPLES * 10, fuzz_root)
