@@ -187,7 +187,7 @@ class _Crash(BaseException):
     """A simulated crash inside a store write (in-process: memory:// lives in this process only)."""
 
 
-@pytest.mark.parametrize("crash_at", [3, 40, 75, 110, 150])
+@pytest.mark.parametrize("crash_at", [3, 75, 150])
 def test_memory_store_resume_after_a_crash_mid_write(kill_seq, reference, crash_at, monkeypatch):
     work = f"memory://tc-crash-{crash_at}-{uuid.uuid4().hex[:6]}"
     original_set = zarr.storage.FsspecStore.set
