@@ -1,4 +1,4 @@
-"""Kills at random points: `totalcapture run` is SIGKILLed at random moments (timed, and at the n-th store write,
+"""Kills at random points: `totalcapture run` is SIGKILLed at random moments (at random moments after n more frames finished, and at the n-th store write,
 leaving a half-written chunk file) and rerun until it finishes. After every kill `status` must not report a frame
 as done unless all of its chunks decode to the uninterrupted run's values; after the last run no frame finished
 before a kill was computed again, and every array equals the uninterrupted run's. The same resume property is
@@ -108,10 +108,15 @@ def _chain(seq: Path, work: str, points: list[tuple[str, float]], reference, tmp
     for n, (kind, value) in enumerate([*points, ("none", 0)]):
         log = str(tmp / f"run{n}.log")
         logs.append(log)
+        base = _finished_tasks(location)
         proc = ctx.Process(target=_child, args=(argv, log, int(value) if kind == "write" else 0))
         proc.start()
-        if kind == "time":
-            proc.join(timeout=value)
+        if kind == "progress":  # SIGKILL from outside, at a random moment after n more frames finished
+            frames, delay = value
+            deadline = time.time() + 60
+            while proc.is_alive() and time.time() < deadline and _finished_tasks(location) < base + frames:
+                time.sleep(0.005)
+            time.sleep(delay)
             if proc.is_alive():
                 os.kill(proc.pid, signal.SIGKILL)
         proc.join(timeout=120)
@@ -138,9 +143,16 @@ def _chain(seq: Path, work: str, points: list[tuple[str, float]], reference, tmp
 
 
 KILL_POINT = st.one_of(
-    st.tuples(st.just("write"), st.integers(1, 90)),
-    st.tuples(st.just("time"), st.floats(0.2, 2.5)),
+    st.tuples(st.just("write"), st.integers(1, 40)),
+    st.tuples(st.just("progress"), st.tuples(st.integers(1, 6), st.floats(0.0, 0.05))),
 )
+"""The n-th store write of the run (inside it), or a random moment after the run finished n more frames."""
+
+
+def _finished_tasks(location: str) -> int:
+    """Chunk files of the status arrays: how many frames have finished (read without opening zarr)."""
+    root = Path(location.removeprefix("file://"))
+    return sum(len(list(root.glob(f"{s}/*/_status/c/*"))) for s in STAGES)
 
 
 @settings(max_examples=int(os.environ.get("TC_KILL_EXAMPLES", "2")), deadline=None, database=None, derandomize=True,
