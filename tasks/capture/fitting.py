@@ -144,9 +144,7 @@ class FitModel:
         ids = np.flatnonzero(mask)
         if ids.size > max_icp_vertices:
             ids = ids[np.linspace(0, ids.size - 1, max_icp_vertices).round().astype(np.int64)]
-        n_ext = model.num_verts_out + model.num_joints
-        select = sp.csr_array((np.ones(ids.size), (np.arange(ids.size), ids)), shape=(ids.size, n_ext))
-        plan = lbs.make_map_plan(model, select, "output")
+        plan = vertex_map_plan(model, ids)
         seam = {}
         if seam_map is not None and seam_map.shape[0]:
             seam_rows = sp.csr_array(seam_map[:, : model.num_verts])
@@ -268,10 +266,15 @@ class VertexTargets:
 
     @staticmethod
     def plan_for(model: BodyModel, vertex_ids: np.ndarray) -> lbs.MapPlan:
-        ids = np.asarray(vertex_ids, np.int64)
-        n_ext = model.num_verts_out + model.num_joints
-        select = sp.csr_array((np.ones(ids.size), (np.arange(ids.size), ids)), shape=(ids.size, n_ext))
-        return lbs.make_map_plan(model, select, "output")
+        return vertex_map_plan(model, vertex_ids)
+
+
+def vertex_map_plan(model: BodyModel, vertex_ids: np.ndarray) -> lbs.MapPlan:
+    """`lbs.make_map_plan` selecting the output vertices `vertex_ids` (M,): their posed positions and Jacobian."""
+    ids = np.asarray(vertex_ids, np.int64)
+    n_ext = model.num_verts_out + model.num_joints
+    select = sp.csr_array((np.ones(ids.size), (np.arange(ids.size), ids)), shape=(ids.size, n_ext))
+    return lbs.make_map_plan(model, select, "output")
 
 
 @dataclasses.dataclass(frozen=True)
