@@ -100,6 +100,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("status", help="per stage instance: key, frames done / failed / missing")
     p.add_argument("work")
 
+    p = sub.add_parser("verify", help="check every stored chunk (checksums) and the locks; --repair to recompute")
+    p.add_argument("work")
+    p.add_argument("--repair", action="store_true", help="mark corrupt frames for recomputation, clear stale locks")
+
     p = sub.add_parser("sweep", help="run several values of one parameter, reusing cached upstream stages")
     p.add_argument("seq", help="sequence directory or dataset file")
     p.add_argument("--work", required=True)
@@ -239,6 +243,10 @@ def _dispatch(args) -> int:
     if args.command == "status":
         print(runner.status_table(args.work))
         return EXIT_OK
+    if args.command == "verify":
+        report, bad = runner.verify_store(args.work, args.repair)
+        print(report)
+        return EXIT_OK if not bad or args.repair else EXIT_FAILED_FRAMES
     if args.command == "sweep":
         table, results = runner.run_sweep(
             args.seq, args.work, args.set_, _load_config(args.config, args.model), scheduler=args.scheduler,

@@ -330,9 +330,11 @@ class PipelineConfig(StrictModel):
         """Load a config file; errors name the file and the offending field."""
         path = Path(path)
         try:
-            text = path.read_text()
+            text = path.read_text(encoding="utf-8-sig")
         except OSError as exc:
             raise ConfigError(f"{path}: cannot read config file ({exc.strerror or exc})") from exc
+        except UnicodeDecodeError as exc:
+            raise ConfigError(f"{path}: config file is not UTF-8 text (byte offset {exc.start})") from None
         try:
             data = yaml.safe_load(text) or {}
         except yaml.YAMLError as exc:

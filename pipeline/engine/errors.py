@@ -16,3 +16,15 @@ class FrameSkipped(Exception):
 
 class StoreError(RuntimeError):
     """The artifact store is unusable or inconsistent (unwritable, missing chunk, mismatched declaration)."""
+
+
+class CorruptChunkError(StoreError):
+    """A stored chunk of a finished frame cannot be decoded (checksum mismatch, truncated or garbled file)."""
+
+
+class LockError(StoreError):
+    """A stage instance is being written by another live run (the message names the holder)."""
+
+
+class StoreFullError(StoreError):
+    """The store's file system is full (or out of quota): nothing more can be written; finished frames are kept."""

@@ -13,9 +13,18 @@ import numpy as np
 from totalcapture import DATA_MANIFEST as DATA_MANIFEST_NAME
 from totalcapture import resource_path
 from totalcapture.pipeline.engine import graph as G
-from totalcapture.pipeline.engine.errors import InputError, StoreError
-from totalcapture.pipeline.engine.scheduling import compute, validate_scheduler
-from totalcapture.pipeline.engine.store import DONE, ArtifactStore, Instance
+from totalcapture.pipeline.engine.errors import InputError, StoreError, StoreFullError
+from totalcapture.pipeline.engine.scheduling import TaskFailure, compute, validate_scheduler
+from totalcapture.pipeline.engine.store import (
+    DONE,
+    ArtifactStore,
+    Instance,
+    InstanceLocks,
+    _store_write_error,
+    describe_holder,
+    lock_table,
+)
+from totalcapture.pipeline.engine.store import STATUS as G_STATUS
 from totalcapture.pipeline.io.panoptic import discover_sequence
 from totalcapture.pipeline.stages import KEYPOINT_STAGES, STAGES
 from totalcapture.schemas.config import ConfigError, PipelineConfig
@@ -72,7 +81,12 @@ def load_sequences(source: str | Path, location: str) -> list[G.RunContext]:
 
     Whole-sequence problems (missing calibration, unknown cameras, ...) stop here, before any compute."""
     if is_dataset_file(source):
-        ds = DatasetManifest.load(source)
+        try:
+            ds = DatasetManifest.load(source)
+        except InputError:
+            raise
+        except ValueError as exc:  # the schema's messages name the file and the field
+            raise InputError(str(exc)) from exc
         out = []
         for entry in ds.sequences:
             try:
@@ -106,19 +120,120 @@ def run_pipeline(
     declared = data_manifest or load_data_manifest()
     wanted = {c.manifest.name: parse_frames(frames, c.manifest.frames) for c in contexts}
     plan = G.plan(stages or STAGES, config, contexts, declared, until, wanted)
-    instances = G.ensure_instances(plan, store)
-    graph, keys, cached = G.build_graph(plan, instances)
-    t0 = time.perf_counter()
-    records = compute(graph, keys, scheduler, workers, progress=progress)
-    summary = G.RunSummary(records=list(records), cached=cached)
+    with InstanceLocks(location) as locks:
+        # planning against the store is serialized (a short lock); writing holds one lock per stage instance
+        locks.acquire([SETUP_LOCK], wait_s=SETUP_WAIT_S)
+        try:
+            instances = G.ensure_instances(plan, store)
+        except OSError as exc:
+            raise _store_write_error(f"{location}: creating stage instances", exc) from exc
+        graph, keys, cached = _graph_with_verified_inputs(plan, instances)
+        locks.acquire(_written_instances(plan, graph, keys))
+        locks.release([SETUP_LOCK])
+        t0 = time.perf_counter()
+        raw = compute(graph, keys, scheduler, workers, progress=progress)
+        records = _task_records(raw, graph, plan, store)
+    summary = G.RunSummary(records=records, cached=cached)
     for pi in plan.instances:
         summary.instance_keys.setdefault(pi.name, {})[pi.sequence] = pi.key
     summary.seconds = time.perf_counter() - t0
-    for inst in instances.values():
-        inst.set_attrs(last_run=_now())
+    try:
+        for inst in instances.values():
+            inst.set_attrs(last_run=_now())
+    except OSError as exc:
+        log.warning("%s: last-run times not recorded (%s)", location, exc.strerror or exc)
     metrics = stage_metrics(plan, instances)
     _write_run_log(work, summary, metrics, scheduler)
+    full = [r for r in records if r.status == G.FAILED and "no space left" in r.error]
+    if full:
+        raise StoreFullError(full[0].error.splitlines()[0] + f" ({len(full)} task(s) could not be written)")
     return RunResult(summary, plan, instances, metrics)
+
+
+SETUP_LOCK = "_planning"
+SETUP_WAIT_S = 300.0
+"""How long a run waits for another run's planning (seconds; planning takes well under that)."""
+
+
+def _graph_with_verified_inputs(plan: G.Plan, instances: dict) -> tuple[dict, list[str], dict[str, int]]:
+    """`G.build_graph`, after decoding the cached frames its tasks will read: a corrupt one (checksum mismatch,
+    truncated chunk) is marked not done with a warning, so this run recomputes it."""
+    for _ in range(len(plan.instances) + 1):
+        graph, keys, cached = G.build_graph(plan, instances)
+        bad = 0
+        for (name, seq), indices in _cached_inputs(plan, graph, keys).items():
+            inst = instances[(name, seq)]
+            for index, reason in sorted(inst.verify(indices).items()):
+                inst.invalidate(index, f"corrupt chunk ({reason})")
+                bad += 1
+        if not bad:
+            return graph, keys, cached
+    return graph, keys, cached
+
+
+def _cached_inputs(plan: G.Plan, graph: dict, keys: list[str]) -> dict[tuple[str, str | None], set[int]]:
+    """(stage, sequence) -> indices of frames that scheduled tasks read without recomputing them."""
+    scheduled: dict[tuple[str, str | None], set[int]] = {}
+    specs = [graph[k][1] for k in keys]
+    for spec in specs:
+        pi = plan.lookup(spec.stage, spec.sequence)
+        index = 0 if spec.frame is None else pi.context.manifest.frames.index(spec.frame)
+        scheduled.setdefault((pi.name, pi.sequence), set()).add(index)
+    reads: dict[tuple[str, str | None], set[int]] = {}
+    for spec in specs:
+        pi = plan.lookup(spec.stage, spec.sequence)
+        index = None if spec.frame is None else pi.context.manifest.frames.index(spec.frame)
+        for inp in pi.stage.inputs.values():
+            if inp.stage == "context":
+                continue
+            for up in G._upstream_instances(plan, pi, inp):
+                k = (up.name, up.sequence)
+                if up.stage.kind == "reduction":
+                    want = {0}
+                elif index is None:
+                    want = set(range(len(up.context.manifest.frames)))
+                else:
+                    n = len(up.context.manifest.frames)
+                    want = {index + off for off in inp.offsets if 0 <= index + off < n}
+                reads.setdefault(k, set()).update(want - scheduled.get(k, set()))
+    return {k: v for k, v in reads.items() if v}
+
+
+def _written_instances(plan: G.Plan, graph: dict, keys: list[str]) -> list[str]:
+    """Lock names ('stage/key') of the instances the scheduled tasks write."""
+    return sorted(
+        {f"{spec.stage}/{plan.lookup(spec.stage, spec.sequence).key}" for spec in (graph[k][1] for k in keys)}
+    )
+
+
+def _task_records(raw: list, graph: dict, plan: G.Plan, store: ArtifactStore) -> list[G.TaskRecord]:
+    """Task results as records; a task that never returned (its worker died: killed, out of memory) is a failed
+    frame recorded in the store, and the tasks that depended on it are skipped."""
+    out = []
+    for item in raw:
+        if not isinstance(item, TaskFailure):
+            out.append(item)
+            continue
+        spec = graph[item.key][1]
+        culprit = getattr(item.error, "task", None)
+        culprit = getattr(culprit, "key", culprit)
+        where = spec.stage if spec.frame is None else f"{spec.stage}, frame {spec.frame}"
+        if culprit is not None and str(culprit) != item.key:
+            out.append(G.TaskRecord(spec.stage, spec.frame, G.SKIPPED, 0.0, f"skipped: task {culprit} failed",
+                                    spec.sequence))  # fmt: skip
+            continue
+        text = (str(item.error).splitlines() or [""])[0][:300]
+        if type(item.error).__name__ == "KilledWorker":
+            message = (f"{where}: the workers running this task died ({type(item.error).__name__}: {text}); out of "
+                       "memory (see the workers' memory limit) or killed")  # fmt: skip
+        else:
+            message = f"{where}: {type(item.error).__name__}: {text}"
+        pi = plan.lookup(spec.stage, spec.sequence)
+        inst = store.instance(pi.name, pi.key)
+        inst.mark_failed(0 if spec.frame is None else inst.frame_index(spec.frame), message)
+        log.warning("%s", message)
+        out.append(G.TaskRecord(spec.stage, spec.frame, G.FAILED, 0.0, message, spec.sequence))
+    return out
 
 
 def stage_metrics(plan: G.Plan, instances: dict) -> dict[str, dict[str, float]]:
@@ -141,10 +256,13 @@ def _write_run_log(work: str, summary: G.RunSummary, metrics: dict, scheduler: s
     if "://" in work:
         return
     runs = Path(work) / "runs"
-    runs.mkdir(parents=True, exist_ok=True)
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S-%f")
     payload = {"scheduler": scheduler, **summary.to_json(), "metrics": metrics}
-    (runs / f"run_{stamp}.json").write_text(json.dumps(payload, indent=1, default=float))
+    try:
+        runs.mkdir(parents=True, exist_ok=True)
+        (runs / f"run_{stamp}.json").write_text(json.dumps(payload, indent=1, default=float))
+    except OSError as exc:  # a full or read-only disk: the store holds the results; the log is a convenience
+        log.warning("%s: run log not written (%s)", runs, exc.strerror or exc)
 
 
 def _now() -> str:
@@ -185,6 +303,8 @@ def status_table(work: str) -> str:
     location = store_location(work)
     if "://" not in location and not Path(location).exists():
         raise StoreError(f"{location}: no artifact store here (run `totalcapture run` first)")
+    if "://" not in location and not (Path(location) / "zarr.json").exists():
+        return f"{location}: (no stage instances: a run was stopped before it created the store)"
     store = ArtifactStore(location, create=False)
     lines = [
         f"{'stage':<14} {'sequence':<16} {'key':<17} {'frames':>6} {'done':>6} {'failed':>6} {'missing':>7}  "
@@ -205,6 +325,43 @@ def status_table(work: str) -> str:
     if len(lines) == 1:
         lines.append("(no stage instances)")
     return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------------------------ verify
+def verify_store(work: str, repair: bool = False) -> tuple[str, int]:
+    """Decode every chunk of every finished frame (checksums), list locks; `repair` marks corrupt frames not done
+    (the next run recomputes them) and removes locks of dead runs. Returns (report, number of corrupt frames)."""
+    location = store_location(work)
+    if "://" not in location and not Path(location).exists():
+        raise StoreError(f"{location}: no artifact store here (run `totalcapture run` first)")
+    store = ArtifactStore(location, create=repair, check_writable=repair)
+    lines, n_bad, n_frames = [], 0, 0
+    for inst in store.instances():
+        try:
+            bad = inst.verify()
+            n_frames += int((inst.status() == DONE).sum())
+        except StoreError as exc:  # the status itself is unreadable
+            lines.append(f"CORRUPT {inst.path}: {exc}")
+            n_bad += 1
+            if repair:
+                inst.group[G_STATUS][:] = 0
+                lines.append(f"  repaired: every frame of {inst.path} will be recomputed")
+            continue
+        for index, reason in sorted(bad.items()):
+            frame = "reduction" if inst.is_reduction else f"frame {inst.frames[index]}"
+            lines.append(f"CORRUPT {inst.path} {frame}: {reason}")
+            if repair:
+                inst.invalidate(index, f"corrupt chunk ({reason})")
+        n_bad += len(bad)
+    for name, info, alive in lock_table(location):
+        lines.append(f"LOCK {name}: {'held by' if alive else 'stale, of a dead'} {describe_holder(info)}")
+        if repair and not alive:
+            InstanceLocks(location).files.remove(name)
+            lines.append(f"  removed the stale lock {name}")
+    verdict = "ok" if not n_bad else ("repaired" if repair else "CORRUPT (run `totalcapture verify WORK --repair`)")
+    lines.append(f"{location}: {len(store.instances())} stage instances, {n_frames} finished frames checked, "
+                 f"{n_bad} corrupt: {verdict}")  # fmt: skip
+    return "\n".join(lines), n_bad
 
 
 # ------------------------------------------------------------------------------------------------ sweep

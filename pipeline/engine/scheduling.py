@@ -8,6 +8,7 @@ import os
 import sys
 import warnings
 from collections.abc import Iterator
+from dataclasses import dataclass
 
 from tqdm import tqdm
 
@@ -95,4 +96,13 @@ def _compute_distributed(graph: dict, keys: list[str], scheduler: str, workers: 
         for _ in as_completed(futures):
             bar.update(1)
         bar.close()
-        return client.gather(futures)
+        # a task whose workers died (killed, out of memory) is an error of that task, not of the run
+        return [TaskFailure(k, f.exception()) if f.status == "error" else f.result() for k, f in zip(keys, futures)]
+
+
+@dataclass(frozen=True)
+class TaskFailure:
+    """A task that raised outside the task function (its worker died, or a dependency did): the runner records it."""
+
+    key: str
+    error: BaseException

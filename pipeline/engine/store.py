@@ -6,16 +6,30 @@ frame was computed from: the upstream frames' stamps or the input files' fingerp
 per-frame stage or over `task` (length 1) for a reduction, and for per-frame stages the coordinate `frame` (the frame
 numbers). A frame's status is set to done only after all of its outputs and its stamp are written, so a killed run
 never leaves a frame that looks finished. Every group opens with `xarray.open_zarr(store, group="<stage>/<key>")`.
+
+Integrity: zarr writes every chunk file atomically (a temporary file renamed into place), and every array carries a
+CRC-32C checksum codec, so a truncated or garbled chunk fails to decode (`CorruptChunkError`) instead of reading as
+wrong numbers; `verify_instance` finds such frames and `invalidate` makes the next run recompute them. A run holds a
+lock per stage instance it writes (`InstanceLocks`, files beside the store: `<store>.locks/<stage>/<key>.json` naming
+the holder); a lock whose process died is detected and cleared.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import datetime as _dt
+import errno
 import hashlib
 import json
+import logging
 import os
+import socket
+import sys
 import threading
+import time
+import uuid
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,16 +37,19 @@ import numpy as np
 import zarr
 import zarr.codecs
 import zarr.storage
-from totalcapture.pipeline.engine.errors import StoreError
+from totalcapture.pipeline.engine.errors import CorruptChunkError, LockError, StoreError, StoreFullError
 from totalcapture.schemas.data_manifest import ArrayDecl
 
 MISSING, DONE, FAILED = 0, 1, 2
 STATUS, ERROR, STAMP, FRAME_COORD = "_status", "_error", "_stamp", "frame"
 BOOKKEEPING = (STATUS, ERROR, STAMP, FRAME_COORD)
+COMPLETE = "complete"
+"""Group attribute written last when an instance is created."""
 # An all-NaN frame is still a written frame. The array config is not persisted in the store, so every handle that
 # writes applies it again (`_writable`); nothing is set process-wide.
 _ARRAY_CONFIG = {"write_empty_chunks": True}
 _local = threading.local()
+log = logging.getLogger(__name__)
 
 
 def _writable(arr):
@@ -62,11 +79,29 @@ def open_zarr_store(location: str):
 
 
 def _compressors(name: str):
+    """The bytes-to-bytes codecs of a declared compressor, each followed by a CRC-32C checksum of the chunk."""
+    checksum = zarr.codecs.Crc32cCodec()
     return {
-        "zstd": (zarr.codecs.ZstdCodec(level=3),),
-        "blosc": (zarr.codecs.BloscCodec(cname="zstd", clevel=5),),
-        "none": None,
+        "zstd": (zarr.codecs.ZstdCodec(level=3), checksum),
+        "blosc": (zarr.codecs.BloscCodec(cname="zstd", clevel=5), checksum),
+        "none": (checksum,),
     }[name]
+
+
+def _full_disk(exc: OSError) -> bool:
+    return exc.errno in (errno.ENOSPC, errno.EDQUOT)
+
+
+def _store_write_error(where: str, exc: OSError) -> StoreError:
+    """A `StoreError` for an OSError raised while writing (full disk, read-only file system, permissions)."""
+    if _full_disk(exc):
+        return StoreFullError(
+            f"{where}: no space left on the store's file system ({exc.strerror}); finished frames are kept: free "
+            "space and rerun the same command to resume"
+        )
+    if exc.errno in (errno.EROFS, errno.EACCES, errno.EPERM):
+        return StoreError(f"{where}: work store is not writable ({exc.strerror}); finished frames are kept")
+    return StoreError(f"{where}: writing the store failed ({exc.strerror or exc})")
 
 
 def _fill_value(dtype: str):
@@ -118,13 +153,18 @@ class ArtifactStore:
 
     # ------------------------------------------------------------------ instances
     def instances(self, stage: str | None = None) -> list[Instance]:
+        """Every fully created stage instance (one whose creation a kill interrupted is left out until a run
+        recreates it)."""
         out = []
-        stages = [stage] if stage else sorted(k for k, _ in self.root.groups())
-        for s in stages:
-            if s not in self.root:
-                continue
-            for key, _ in sorted(self.root[s].groups()):
-                out.append(Instance(self, s, key))
+        with warnings.catch_warnings():  # leftovers of killed writes (`*.partial`, half-created arrays) are skipped
+            warnings.filterwarnings("ignore", message="Object at .* is not recognized", category=UserWarning)
+            stages = [stage] if stage else sorted(k for k, _ in self.root.groups())
+            for s in stages:
+                if s not in self.root:
+                    continue
+                for key, _ in sorted(self.root[s].groups()):
+                    if not self._incomplete(f"{s}/{key}", []):
+                        out.append(Instance(self, s, key))
         return out
 
     def has_instance(self, stage: str, key: str) -> bool:
@@ -150,6 +190,12 @@ class ArtifactStore:
         path = f"{stage}/{key}"
         n = 1 if frames is None else len(frames)
         task_dim = ["task"] if frames is None else ["frame"]
+        if path in self.root and self._incomplete(path, arrays):
+            # a run killed while creating the instance: nothing in it can be finished, so it is created again
+            log.warning("%s/%s: incomplete stage instance (a run was killed creating it); recreating it",
+                        self.location, path)  # fmt: skip
+            del self.root[path]
+            self.__dict__.get("_instances", {}).pop(path, None)
         if path in self.root:
             inst = Instance(self, stage, key)
             if frames is not None and tuple(inst.frames) != tuple(frames):
@@ -167,10 +213,13 @@ class ArtifactStore:
         group = self.root.require_group(path)
         group.attrs.update({**attrs, "frames": list(frames or ()), "kind": "frame" if frames else "reduction",
                             "created": _now()})  # fmt: skip
+        book = _compressors("zstd")
         group.create_array(STATUS, shape=(n,), chunks=(1,), dtype="int8", fill_value=0, dimension_names=task_dim,
-                           config=_ARRAY_CONFIG)  # fmt: skip
-        group.create_array(ERROR, shape=(n,), chunks=(1,), dtype=str, fill_value="", dimension_names=task_dim)
-        group.create_array(STAMP, shape=(n,), chunks=(1,), dtype=str, fill_value="", dimension_names=task_dim)
+                           config=_ARRAY_CONFIG, compressors=book)  # fmt: skip
+        group.create_array(ERROR, shape=(n,), chunks=(1,), dtype=str, fill_value="", dimension_names=task_dim,
+                           compressors=book)  # fmt: skip
+        group.create_array(STAMP, shape=(n,), chunks=(1,), dtype=str, fill_value="", dimension_names=task_dim,
+                           compressors=book)  # fmt: skip
         if frames is not None:
             coord = group.create_array(FRAME_COORD, shape=(n,), chunks=(n,), dtype="int64", fill_value=-1,
                                        dimension_names=["frame"])  # fmt: skip
@@ -187,7 +236,20 @@ class ArtifactStore:
                 attributes={"description": spec.decl.description},
                 config=_ARRAY_CONFIG,
             )
+        group.attrs.update({COMPLETE: True})  # last: an instance without it was never fully created
         return Instance(self, stage, key)
+
+    def _incomplete(self, path: str, arrays: list[ArraySpec]) -> bool:
+        group = self.root[path]
+        attrs = group.attrs
+        if attrs.get(COMPLETE):
+            return False
+        # stores written before the marker existed are complete when their bookkeeping and arrays are all there
+        names = {k for k, _ in group.arrays()}
+        needed = {STATUS, ERROR} | {a.name for a in arrays}
+        if attrs.get("kind") == "frame":
+            needed.add(FRAME_COORD)
+        return "kind" not in attrs or not needed <= names
 
     def _check_array(self, inst: Instance, spec: ArraySpec) -> None:
         arr = inst.group.get(spec.name)
@@ -198,6 +260,24 @@ class ArtifactStore:
             raise StoreError(
                 f"{where}: cached array is {arr.dtype}{tuple(arr.shape)}, declaration wants {spec.decl.dtype}{spec.shape}"
             )
+
+    def chunk_names(self, prefix: str) -> set[str]:
+        """Chunk keys under `prefix` (an array's `.../c`), relative to it ('3/0/0'); one listing per array."""
+        if hasattr(self._store, "root"):
+            base = Path(self._store.root) / prefix
+            if not base.is_dir():
+                return set()
+            return {
+                str(Path(dirpath, f).relative_to(base).as_posix())
+                for dirpath, _, files in os.walk(base)
+                for f in files
+                if not f.endswith(".partial")
+            }
+
+        async def _list():
+            return [k async for k in self._store.list_prefix(prefix + "/")]
+
+        return {k[len(prefix) + 1 :] for k in asyncio.run(_list())}
 
     def chunk_exists(self, key: str) -> bool:
         return (
@@ -246,7 +326,13 @@ class Instance:
 
     def status(self) -> np.ndarray:
         """(frame,) int8 (or (task,) for a reduction): MISSING, DONE or FAILED."""
-        return np.asarray(self._array(STATUS)[:])
+        try:
+            return np.asarray(self._array(STATUS)[:])
+        except Exception as exc:  # a garbled status chunk: name it; `verify --repair` resets it
+            raise CorruptChunkError(
+                f"{self.store.location}/{self.path}/{STATUS}: cannot decode the frame status ({type(exc).__name__}: "
+                f"{exc}); run `totalcapture verify WORK --repair`"
+            ) from exc
 
     def stamps(self) -> np.ndarray:
         """(frame,) str: what each finished frame was computed from ('' = unknown)."""
@@ -278,7 +364,18 @@ class Instance:
         return sorted(k for k, _ in self.group.arrays() if k not in BOOKKEEPING)
 
     def write_frame(self, index: int, outputs: dict[str, np.ndarray], stamp: str = "") -> None:
-        """Write one frame of every output (the whole arrays for a reduction), its stamp, then mark it done."""
+        """Write one frame of every output (the whole arrays for a reduction), its stamp, then mark it done.
+
+        A full disk or read-only file system raises `StoreFullError` / `StoreError`; the frame stays not done."""
+        try:
+            self._write_frame(index, outputs, stamp)
+        except OSError as exc:
+            raise _store_write_error(f"{self.store.location}/{self.path}, {self._where(index)}", exc) from exc
+
+    def _where(self, index: int) -> str:
+        return "reduction" if self.is_reduction else f"frame {self.frames[index]}"
+
+    def _write_frame(self, index: int, outputs: dict[str, np.ndarray], stamp: str) -> None:
         for name, value in outputs.items():
             arr = self._array(name, writable=True)
             value = np.asarray(value)
@@ -298,19 +395,78 @@ class Instance:
         self._array(STATUS, writable=True)[index] = DONE
 
     def mark_failed(self, index: int, message: str) -> None:
-        self._array(ERROR)[index] = message[:4000]
-        self._array(STATUS, writable=True)[index] = FAILED
+        """Record a failed frame (best effort: on a full or read-only store the failure is only logged)."""
+        try:
+            self._array(ERROR)[index] = message[:4000]
+            self._array(STATUS, writable=True)[index] = FAILED
+        except OSError as exc:
+            log.warning("%s/%s: cannot record the failure of %s (%s)", self.store.location, self.path,
+                        self._where(index), exc.strerror or exc)  # fmt: skip
+
+    def invalidate(self, index: int, reason: str) -> None:
+        """Mark a frame not done (its chunks will be rewritten by the next run), logging why."""
+        log.warning("%s/%s: %s: %s; it will be recomputed", self.store.location, self.path, self._where(index), reason)
+        self._array(STATUS, writable=True)[index] = MISSING
+        if self.has_stamps:
+            self._array(STAMP)[index] = ""
 
     def read_frame(self, name: str, index: int) -> np.ndarray:
         """Strict read of one finished frame: a frame not marked done, or a missing chunk, is an error."""
         if not self.frame_done(index):
             raise StoreError(f"{self.path}: frame {self.frames[index]} of {name!r} is not finished")
         arr = self._array(name)
-        chunk_key = f"{self.path}/{name}/c/" + "/".join([str(index)] + ["0"] * (arr.ndim - 1))
-        if arr.chunks[0] == 1 and all(c == s for c, s in zip(arr.chunks[1:], arr.shape[1:])):
-            if not self.store.chunk_exists(chunk_key):
+        if _frame_chunked(arr):
+            if not self.store.chunk_exists(self._chunk_key(name, arr, index)):
                 raise StoreError(f"{self.path}/{name}: chunk for frame {self.frames[index]} is missing on disk")
-        return np.asarray(arr[index])
+        return self._decode(name, arr, index)
+
+    def _chunk_key(self, name: str, arr, index: int) -> str:
+        return f"{self.path}/{name}/c/" + "/".join([str(index)] + ["0"] * (arr.ndim - 1))
+
+    def _decode(self, name: str, arr, index) -> np.ndarray:
+        try:
+            return np.asarray(arr[index])
+        except Exception as exc:  # checksum mismatch, truncated or garbled compressed data, ...
+            what = self._where(index) if isinstance(index, int) else "the array"
+            raise CorruptChunkError(
+                f"{self.store.location}/{self.path}/{name}: the chunk of {what} is corrupt ({type(exc).__name__}: "
+                f"{str(exc)[:200]}); run `totalcapture verify WORK --repair`, then rerun to recompute it"
+            ) from exc
+
+    def verify(self, indices=None) -> dict[int, str]:
+        """Decode every chunk of the finished frames (or of `indices`, if done): index -> what is wrong.
+
+        A chunk that fails its checksum or cannot be decoded, or a missing chunk of a whole-frame chunked array,
+        makes its frame corrupt. Reductions are checked as one task (index 0)."""
+        status = self.status()
+        done = np.flatnonzero(status == DONE)
+        if indices is not None:
+            done = np.intersect1d(done, np.asarray(sorted(indices), dtype=np.int64))
+        bad: dict[int, str] = {}
+        if len(done) == 0:
+            return bad
+        names = self.array_names() + ([STAMP] if self.has_stamps else [])
+        for name in names:
+            arr = self._array(name)
+            if self.is_reduction:
+                try:
+                    np.asarray(arr[...])
+                except Exception as exc:
+                    bad.setdefault(0, f"{name}: cannot decode ({type(exc).__name__})")
+                continue
+            present = self.store.chunk_names(f"{self.path}/{name}/c") if _frame_chunked(arr) else None
+            for i in done:
+                i = int(i)
+                if i in bad:
+                    continue
+                if present is not None and self._chunk_key(name, arr, i).rsplit("/c/", 1)[1] not in present:
+                    bad[i] = f"{name}: chunk missing"
+                    continue
+                try:
+                    np.asarray(arr[i])
+                except Exception as exc:
+                    bad[i] = f"{name}: cannot decode ({type(exc).__name__}: {str(exc)[:120]})"
+        return bad
 
     def read_all(self, name: str) -> np.ndarray:
         """All frames of one array (unfinished frames are left as the fill value), or a reduction's whole array."""
@@ -326,5 +482,210 @@ class Instance:
         self.group.attrs.update(values)
 
 
+def _frame_chunked(arr) -> bool:
+    """One chunk per frame holding the whole frame (the layout of every per-frame artifact)."""
+    return arr.chunks[0] == 1 and all(c == n for c, n in zip(arr.chunks[1:], arr.shape[1:]))
+
+
 def _now() -> str:
     return _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+
+
+# ------------------------------------------------------------------------------------------------ locks
+LOCK_HEARTBEAT_S = 20.0
+"""A held lock's heartbeat is rewritten this often."""
+LOCK_STALE_S = 120.0
+"""A lock held from another host whose heartbeat is older than this belongs to a dead run (on this host a dead
+holder is recognised at once from its process id and start time)."""
+
+
+def _process_start(pid: int) -> float | None:
+    """The start time of a running process (None when it is gone or a zombie)."""
+    try:
+        import psutil
+
+        proc = psutil.Process(pid)
+        return None if proc.status() == psutil.STATUS_ZOMBIE else proc.create_time()
+    except Exception:  # no such process, or psutil unavailable
+        return None
+
+
+def _holder_alive(info: dict) -> bool:
+    """Whether the run that wrote lock `info` may still be running."""
+    if info.get("host") == socket.gethostname():
+        start = _process_start(int(info.get("pid", -1)))
+        return start is not None and abs(start - float(info.get("process_start") or start)) < 1.0
+    return time.time() - float(info.get("heartbeat", 0)) < LOCK_STALE_S
+
+
+def describe_holder(info: dict) -> str:
+    return (
+        f"run pid {info.get('pid')} on host {info.get('host')}, started {info.get('started')}, last heartbeat "
+        f"{time.time() - float(info.get('heartbeat', 0)):.0f} s ago ({info.get('command', '?')})"
+    )
+
+
+class _LockFiles:
+    """Lock files at `<store location>.locks/<name>.json`: a local folder, or any fsspec URL."""
+
+    def __init__(self, location: str):
+        self.base = location.rstrip("/") + ".locks"
+        self.local = not _is_url(self.base) or self.base.startswith("file://")
+        if self.local:
+            self.base = self.base.removeprefix("file://")
+        else:
+            import fsspec
+
+            self.fs, self.root = fsspec.core.url_to_fs(self.base)
+
+    def path(self, name: str) -> str:
+        return f"{self.base}/{name}.json"
+
+    def create(self, name: str, text: str) -> bool:
+        """Write the file if it does not exist (atomically on a local file system); False if it exists."""
+        if self.local:
+            p = Path(self.path(name))
+            p.parent.mkdir(parents=True, exist_ok=True)
+            try:
+                fd = os.open(p, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            except FileExistsError:
+                return False
+            with os.fdopen(fd, "w") as fh:
+                fh.write(text)
+            return True
+        p = f"{self.root}/{name}.json"
+        if self.fs.exists(p):
+            return False
+        self.fs.pipe_file(p, text.encode())
+        return json.loads(self.fs.cat_file(p)).get("id") == json.loads(text)["id"]  # best effort on object stores
+
+    def read(self, name: str) -> dict | None:
+        try:
+            text = Path(self.path(name)).read_text() if self.local else self.fs.cat_file(f"{self.root}/{name}.json")
+            return json.loads(text)
+        except (FileNotFoundError, json.JSONDecodeError, ValueError):
+            return None  # gone, or being written: read again
+
+    def write(self, name: str, text: str) -> None:
+        if self.local:
+            p = Path(self.path(name))
+            tmp = p.with_suffix(f".{uuid.uuid4().hex}.tmp")
+            tmp.write_text(text)
+            os.replace(tmp, p)
+        else:
+            self.fs.pipe_file(f"{self.root}/{name}.json", text.encode())
+
+    def remove(self, name: str) -> None:
+        try:
+            if self.local:
+                os.unlink(self.path(name))
+            else:
+                self.fs.rm_file(f"{self.root}/{name}.json")
+        except FileNotFoundError:
+            pass
+
+    def names(self) -> list[str]:
+        if self.local:
+            base = Path(self.base)
+            return (
+                sorted(str(p.relative_to(base).with_suffix("")) for p in base.rglob("*.json")) if base.is_dir() else []
+            )
+        if not self.fs.exists(self.root):
+            return []
+        return sorted(p[len(self.root) + 1 : -5] for p in self.fs.find(self.root) if p.endswith(".json"))
+
+
+class InstanceLocks:
+    """Locks on stage instances (`stage/key`) held by this run, with a heartbeat thread while held.
+
+    `acquire` takes all or none: a lock held by a live run raises `LockError` naming the holder (or, with `wait_s`,
+    waits that long for it); a lock whose holder died (SIGKILL, a lost machine) is cleared with a warning."""
+
+    def __init__(self, location: str):
+        self.files = _LockFiles(location)
+        self.location = location
+        self.held: dict[str, dict] = {}
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def _info(self) -> dict:
+        now = time.time()
+        return {
+            "id": uuid.uuid4().hex,
+            "host": socket.gethostname(),
+            "pid": os.getpid(),
+            "process_start": _process_start(os.getpid()),
+            "started": _now(),
+            "heartbeat": now,
+            "command": " ".join(sys.argv)[:300],
+        }
+
+    def acquire(self, names: list[str], wait_s: float = 0.0) -> None:
+        deadline = time.monotonic() + wait_s
+        for name in sorted(set(names) - set(self.held)):
+            while True:
+                info = self._info()
+                try:
+                    created = self.files.create(name, json.dumps(info))
+                except OSError as exc:
+                    self.release()
+                    raise _store_write_error(f"{self.files.path(name)}: taking the lock", exc) from exc
+                if created:
+                    self.held[name] = info
+                    break
+                other = self.files.read(name)
+                if other is None:
+                    time.sleep(0.01)
+                    continue
+                if not _holder_alive(other):
+                    log.warning("%s: cleared the stale lock of a run that died (%s)", self.files.path(name),
+                                describe_holder(other))  # fmt: skip
+                    if self.files.read(name) == other:
+                        self.files.remove(name)
+                    continue
+                if time.monotonic() < deadline:
+                    time.sleep(0.1)
+                    continue
+                self.release()
+                raise LockError(
+                    f"{self.location}/{name}: stage instance is being written by another {describe_holder(other)}; "
+                    "wait for it to finish or use another --work (a dead run's lock is cleared automatically)"
+                )
+        if self.held and self._thread is None:
+            self._thread = threading.Thread(target=self._beat, name="totalcapture-lock-heartbeat", daemon=True)
+            self._thread.start()
+
+    def _beat(self) -> None:
+        while not self._stop.wait(LOCK_HEARTBEAT_S):
+            for name, info in list(self.held.items()):
+                info["heartbeat"] = time.time()
+                with contextlib.suppress(OSError):
+                    self.files.write(name, json.dumps(info))
+
+    def release(self, names: list[str] | None = None) -> None:
+        for name in list(self.held) if names is None else names:
+            info = self.held.pop(name, None)
+            if info is not None and (self.files.read(name) or {}).get("id") == info["id"]:
+                with contextlib.suppress(OSError):
+                    self.files.remove(name)
+        if not self.held and self._thread is not None:
+            self._stop.set()
+            self._thread.join(timeout=5)
+            self._thread, self._stop = None, threading.Event()
+
+    def __enter__(self) -> InstanceLocks:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
+def lock_table(location: str) -> list[tuple[str, dict, bool]]:
+    """Every lock file beside a store: (name, holder info, holder alive)."""
+    files = _LockFiles(location)
+    out = []
+    for name in files.names():
+        info = files.read(name)
+        if info is not None:
+            out.append((name, info, _holder_alive(info)))
+    return out

@@ -160,13 +160,21 @@ def read_cameras(
         units = units or DEFAULT_UNITS[fmt]
         cams = read_calibration(path, UNIT_TO_METRES[units])
     else:
+        import cv2
+
         reader = {"toml": _read_toml, "easymocap": _read_easymocap, "opencv": _read_opencv}[fmt]
-        raw, flavour_units = reader(path, image_sizes or {})
-        if units is None:
-            units = flavour_units or guess_units(camera_spread(_build(raw, 1.0, path)))
-            if flavour_units is None:
-                log.warning("%s: no unit stated by the format; read in %r from the camera spread", path, units)
-        cams = _build(raw, UNIT_TO_METRES[units], path)
+        try:
+            raw, flavour_units = reader(path, image_sizes or {})
+            if units is None:
+                units = flavour_units or guess_units(camera_spread(_build(raw, 1.0, path)))
+                if flavour_units is None:
+                    log.warning("%s: no unit stated by the format; read in %r from the camera spread", path, units)
+            cams = _build(raw, UNIT_TO_METRES[units], path)
+        except InputError:
+            raise
+        except (TypeError, ValueError, OverflowError, IndexError, KeyError, SystemError, cv2.error) as exc:
+            first = (str(exc).strip().splitlines() or [""])[-1][:200]
+            raise InputError(f"{path}: malformed {fmt} calibration ({type(exc).__name__}: {first})") from exc
     names = [c.name for c in cams]
     dupes = sorted({n for n in names if names.count(n) > 1})
     if dupes:
@@ -222,10 +230,10 @@ def _size(value, where: str) -> tuple[int, int]:
 
 
 def _read_toml(path: Path, image_sizes: dict) -> tuple[list[dict], str | None]:
+    from totalcapture.pipeline.io.panoptic import read_text
+
     try:
-        data = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read ({exc.strerror or exc})") from exc
+        data = tomllib.loads(read_text(path, "calibration"))
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"{path}: not valid TOML: {exc}") from exc
     raw = []
@@ -245,14 +253,49 @@ def _read_toml(path: Path, image_sizes: dict) -> tuple[list[dict], str | None]:
     return raw, ("m" if pose2sim and raw else None)
 
 
+def _opencv_yaml_loader():
+    """A PyYAML loader for OpenCV FileStorage YAML: any tag (``!!opencv-matrix``) builds a plain node."""
+    import yaml
+
+    class Loader(yaml.SafeLoader):
+        pass
+
+    def plain(loader, suffix, node):
+        if isinstance(node, yaml.MappingNode):
+            return loader.construct_mapping(node)
+        if isinstance(node, yaml.SequenceNode):
+            return loader.construct_sequence(node)
+        return loader.construct_scalar(node)
+
+    Loader.add_multi_constructor("", plain)
+    Loader.add_multi_constructor("tag:yaml.org,2002:", plain)
+    return Loader
+
+
+def _check_yaml_syntax(path: Path) -> None:
+    """Parse the file with PyYAML before OpenCV sees it: OpenCV's parser can crash the process on malformed YAML
+    (found by fuzzing), PyYAML raises."""
+    import yaml
+    from totalcapture.pipeline.io.panoptic import read_text, yaml_problem
+
+    lines = read_text(path, "calibration").splitlines()
+    if lines and lines[0].startswith("%YAML"):  # OpenCV writes YAML 1.0's directive, which PyYAML rejects
+        lines = lines[1:]
+    try:
+        yaml.load("\n".join(lines), Loader=_opencv_yaml_loader())  # noqa: S506 (a safe loader subclass)
+    except (yaml.YAMLError, RecursionError, ValueError, TypeError) as exc:
+        raise InputError(f"{path}: not valid OpenCV FileStorage YAML{yaml_problem(exc)}") from None
+
+
 def _filestorage(path: Path):
     import cv2
 
     if not path.exists():
         raise InputError(f"{path}: file not found")
+    _check_yaml_syntax(path)
     try:
         fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    except cv2.error as exc:
+    except (cv2.error, SystemError) as exc:  # SystemError: OpenCV's parser failing on a garbled header
         raise InputError(f"{path}: not a valid OpenCV FileStorage YAML ({str(exc).strip().splitlines()[-1]})") from exc
     if not fs.isOpened():
         raise InputError(f"{path}: cannot open as OpenCV FileStorage YAML")

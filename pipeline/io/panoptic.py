@@ -30,18 +30,42 @@ OPENPOSE_FIELDS = (
 _OPENPOSE_NAME = re.compile(r"^(?P<cam>.+)_(?P<frame>\d{8})_keypoints\.json$")
 
 
-def _load_json(path: Path) -> object:
+def read_text(path: Path, what: str = "file") -> str:
+    """A text file as UTF-8 (a byte-order mark is dropped); unreadable or non-UTF-8 files are an `InputError`
+    naming the file and the problem (not found, permission denied, a symlink loop, the offending byte)."""
     try:
-        text = path.read_text()
+        data = path.read_bytes()
     except FileNotFoundError:
-        raise FileNotFoundError(f"{path}: file not found") from None
+        raise InputError(f"{path}: {what} not found") from None
     except OSError as exc:
-        raise InputError(f"{path}: cannot read ({exc.strerror or exc})") from exc
+        raise InputError(f"{path}: cannot read {what} ({exc.strerror or exc})") from exc
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        hint = " (it looks like UTF-16)" if data[:2] in (b"\xff\xfe", b"\xfe\xff") else ""
+        raise InputError(
+            f"{path}: {what} is not UTF-8 text: byte 0x{data[exc.start]:02x} at offset {exc.start}{hint}"
+        ) from None
+
+
+def yaml_problem(exc: Exception) -> str:
+    """' at line L column C: problem' of a YAML parse error, on one line."""
+    mark = getattr(exc, "problem_mark", None)
+    where = f" at line {mark.line + 1} column {mark.column + 1}" if mark is not None else ""
+    problem = getattr(exc, "problem", None) or " ".join(str(exc).split())
+    return f"{where}: {problem}"
+
+
+def _load_json(path: Path) -> object:
+    text = read_text(path)
     try:
         return json.loads(text)
     except json.JSONDecodeError as exc:
-        what = "truncated" if exc.pos >= len(text.rstrip()) else "malformed"
+        cut = exc.pos >= len(text.rstrip()) or exc.msg.startswith("Unterminated string")
+        what = "truncated" if cut else "malformed"
         raise InputError(f"{path}: {what} JSON at line {exc.lineno} column {exc.colno}: {exc.msg}") from exc
+    except RecursionError:
+        raise InputError(f"{path}: malformed JSON (nested too deeply)") from None
 
 
 # --------------------------------------------------------------------------------------------- calibration
@@ -67,7 +91,7 @@ def read_calibration(path: str | Path, unit_scale: float) -> list[Camera]:
             R = np.asarray(entry["R"], dtype=np.float64)
             t = np.asarray(entry["t"], dtype=np.float64).reshape(-1)
             dist = np.asarray(entry.get("distCoef", [0, 0, 0, 0, 0]), dtype=np.float64).reshape(-1)
-        except (TypeError, ValueError) as exc:
+        except (TypeError, ValueError, OverflowError) as exc:
             raise InputError(f"{where}: non-numeric calibration values ({exc})") from exc
         for key, arr, shape in (("K", K, (3, 3)), ("R", R, (3, 3)), ("t", t, (3,))):
             if arr.shape != shape:
@@ -88,7 +112,7 @@ def read_calibration(path: str | Path, unit_scale: float) -> list[Camera]:
             )
         except ValidationError as exc:
             raise InputError(f"{where}: {_first_error(exc)}") from exc
-        except (TypeError, ValueError) as exc:
+        except (TypeError, ValueError, OverflowError) as exc:
             raise InputError(f"{where}: {exc}") from exc
     if not cameras:
         raise InputError(f"{path}: the calibration lists no cameras")
@@ -155,7 +179,7 @@ def read_openpose(path: str | Path) -> tuple[np.ndarray, int]:
                 continue
             try:
                 arr = np.asarray(values, dtype=np.float64).reshape(-1)
-            except (TypeError, ValueError):
+            except (TypeError, ValueError, OverflowError):
                 raise FrameError(f"{path}: people[{p_idx}].{field} is not a list of numbers") from None
             if arr.shape[0] != 3 * n:
                 raise FrameError(
@@ -241,16 +265,16 @@ def read_image(root: str | Path, camera: str, frame: int) -> np.ndarray:
 
 # --------------------------------------------------------------------------------------------- sequence
 def read_sequence_yaml(path: Path) -> SequenceOverrides:
-    if not path.exists():
+    if not path.exists() and not path.is_symlink():
         return SequenceOverrides()
     try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as exc:
-        raise InputError(f"{path}: not valid YAML: {exc}") from exc
+        data = yaml.safe_load(read_text(path)) or {}
+    except (yaml.YAMLError, RecursionError) as exc:
+        raise InputError(f"{path}: not valid YAML{yaml_problem(exc)}") from exc
     if not isinstance(data, dict):
         raise InputError(f"{path}: expected a mapping, got {type(data).__name__}")
     known = set(SequenceOverrides.model_fields)
-    for key in sorted(set(data) - known):
+    for key in sorted(map(str, set(data) - known)):
         log.warning("%s: unknown key %r ignored (known: %s)", path, key, ", ".join(sorted(known)))
     try:
         return SequenceOverrides.model_validate({k: v for k, v in data.items() if k in known})
