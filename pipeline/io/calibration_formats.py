@@ -253,8 +253,13 @@ def _read_toml(path: Path, image_sizes: dict) -> tuple[list[dict], str | None]:
     return raw, ("m" if pose2sim and raw else None)
 
 
+class _Matrix(dict):
+    """An ``!!opencv-matrix`` mapping (rows, cols, dt, data) as PyYAML read it."""
+
+
 def _opencv_yaml_loader():
-    """A PyYAML loader for OpenCV FileStorage YAML: any tag (``!!opencv-matrix``) builds a plain node."""
+    """A PyYAML loader for OpenCV FileStorage YAML: ``!!opencv-matrix`` builds a `_Matrix`, any other tag a plain
+    node."""
     import yaml
 
     class Loader(yaml.SafeLoader):
@@ -262,73 +267,101 @@ def _opencv_yaml_loader():
 
     def plain(loader, suffix, node):
         if isinstance(node, yaml.MappingNode):
-            return loader.construct_mapping(node)
+            return loader.construct_mapping(node, deep=True)
         if isinstance(node, yaml.SequenceNode):
-            return loader.construct_sequence(node)
+            return loader.construct_sequence(node, deep=True)
         return loader.construct_scalar(node)
 
+    def matrix(loader, node):
+        if not isinstance(node, yaml.MappingNode):
+            raise yaml.constructor.ConstructorError(None, None, "an opencv-matrix must be a mapping", node.start_mark)
+        return _Matrix(loader.construct_mapping(node, deep=True))
+
+    Loader.add_constructor("tag:yaml.org,2002:opencv-matrix", matrix)
     Loader.add_multi_constructor("", plain)
     Loader.add_multi_constructor("tag:yaml.org,2002:", plain)
     return Loader
 
 
-def _check_yaml_syntax(path: Path) -> None:
-    """Parse the file with PyYAML before OpenCV sees it: OpenCV's parser can crash the process on malformed YAML
-    (found by fuzzing), PyYAML raises."""
+def _filestorage(path: Path) -> dict:
+    """An OpenCV FileStorage YAML file (as OpenCV, EasyMocap and Pose2Sim write it) read by PyYAML.
+
+    OpenCV's own parser is not used on input files: fuzzing found garbled files that make it corrupt memory and
+    abort the process, where PyYAML raises. Matrices stay `_Matrix` mappings until `_mat` checks them.
+    """
     import yaml
     from totalcapture.pipeline.io.panoptic import read_text, yaml_problem
 
+    if not path.exists():
+        raise InputError(f"{path}: file not found")
     lines = read_text(path, "calibration").splitlines()
     if lines and lines[0].startswith("%YAML"):  # OpenCV writes YAML 1.0's directive, which PyYAML rejects
         lines = lines[1:]
     try:
-        yaml.load("\n".join(lines), Loader=_opencv_yaml_loader())  # noqa: S506 (a safe loader subclass)
-    except (yaml.YAMLError, RecursionError, ValueError, TypeError) as exc:
+        doc = yaml.load("\n".join(lines), Loader=_opencv_yaml_loader())  # noqa: S506 (a safe loader subclass)
+    except (yaml.YAMLError, RecursionError, ValueError, TypeError, OverflowError) as exc:
         raise InputError(f"{path}: not valid OpenCV FileStorage YAML{yaml_problem(exc)}") from None
+    if not isinstance(doc, dict):
+        raise InputError(f"{path}: not OpenCV FileStorage YAML (expected a mapping of named entries at the top)")
+    return doc
 
 
-def _filestorage(path: Path):
-    import cv2
-
-    if not path.exists():
-        raise InputError(f"{path}: file not found")
-    _check_yaml_syntax(path)
+def _numbers(values, path: Path, key: str) -> np.ndarray:
     try:
-        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    except (cv2.error, SystemError) as exc:  # SystemError: OpenCV's parser failing on a garbled header
-        raise InputError(f"{path}: not a valid OpenCV FileStorage YAML ({str(exc).strip().splitlines()[-1]})") from exc
-    if not fs.isOpened():
-        raise InputError(f"{path}: cannot open as OpenCV FileStorage YAML")
-    return fs
+        out = np.asarray(values, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError):
+        raise InputError(f"{path}: {key} holds values that are not numbers") from None
+    if out.dtype == object or out.ndim > 1:
+        raise InputError(f"{path}: {key} is not a flat list of numbers")
+    return out.ravel()
 
 
-def _mat(fs, key: str, path: Path, required: bool = True) -> np.ndarray | None:
-    node = fs.getNode(key)
-    if node.empty():
+def _mat(doc: dict, key: str, path: Path, required: bool = True) -> np.ndarray | None:
+    """Entry `key` of a FileStorage document as float64: a matrix (rows, cols), a list (n,) or a number (1,)."""
+    value = doc.get(key)
+    if value is None:
         if required:
             raise InputError(f"{path}: missing {key}")
         return None
-    if node.isInt() or node.isReal():
-        return np.asarray([node.real()])
-    if node.isSeq():
-        return np.asarray([node.at(i).real() for i in range(node.size())])
-    m = node.mat()
-    if m is None:
-        raise InputError(f"{path}: {key} is not a matrix")
-    return np.asarray(m, np.float64)
+    if isinstance(value, bool) or isinstance(value, str):
+        raise InputError(f"{path}: {key} is {value!r}, not a number or matrix")
+    if isinstance(value, (int, float)):
+        return np.asarray([float(value)])
+    if isinstance(value, list):
+        return _numbers(value, path, key)
+    if not isinstance(value, _Matrix):
+        raise InputError(f"{path}: {key} is not a matrix (expected !!opencv-matrix with rows, cols, dt, data)")
+    missing = [k for k in ("rows", "cols", "data") if k not in value]
+    if missing:
+        raise InputError(f"{path}: {key} (opencv-matrix) misses {missing}")
+    rows, cols, dt = value["rows"], value["cols"], str(value.get("dt", "d"))
+    channels = int(dt[0]) if dt[:1].isdigit() else 1
+    if not all(isinstance(n, int) and not isinstance(n, bool) and 0 < n <= 10_000 for n in (rows, cols)):
+        raise InputError(f"{path}: {key}: rows / cols must be positive integers, got {rows!r} / {cols!r}")
+    data = _numbers(value["data"] if isinstance(value["data"], list) else [value["data"]], path, key)
+    if data.size != rows * cols * channels:
+        raise InputError(f"{path}: {key}: {data.size} values for a {rows}x{cols} matrix with {channels} channel(s)")
+    return data.reshape(rows, cols * channels)
+
+
+def _name_list(doc: dict, path: Path) -> list[str] | None:
+    names = doc.get("names")
+    if names is None:
+        return None
+    if not isinstance(names, list) or not all(isinstance(n, (str, int)) and not isinstance(n, bool) for n in names):
+        raise InputError(f"{path}: `names` must be a list of camera names")
+    return [str(n) for n in names]
 
 
 def _read_easymocap(path: Path, image_sizes: dict) -> tuple[list[dict], str | None]:
     folder = path if path.is_dir() else path.parent
     intri_path, extri_path = folder / "intri.yml", folder / "extri.yml"
     intri, extri = _filestorage(intri_path), _filestorage(extri_path)
-    names_node = intri.getNode("names")
-    if names_node.empty() or not names_node.isSeq():
+    names = _name_list(intri, intri_path)
+    if not names:
         raise InputError(f"{intri_path}: missing the `names` list")
-    names = [names_node.at(i).string() for i in range(names_node.size())]
-    ext_node = extri.getNode("names")
-    if not ext_node.empty():
-        ext_names = [ext_node.at(i).string() for i in range(ext_node.size())]
+    ext_names = _name_list(extri, extri_path)
+    if ext_names is not None:
         if sorted(ext_names) != sorted(names):
             raise InputError(f"{extri_path}: names {ext_names} differ from {intri_path}'s {names}")
     raw = []
@@ -365,8 +398,8 @@ def _read_opencv(path: Path, image_sizes: dict) -> tuple[list[dict], str | None]
         T = _mat(fs, "T", f, required=False)
         if T is None:
             T = _mat(fs, "tvec", f)
-        name_node = fs.getNode("camera_name")
-        name = name_node.string() if not name_node.empty() and name_node.string() else f.stem
+        camera_name = fs.get("camera_name")
+        name = str(camera_name) if isinstance(camera_name, (str, int)) and str(camera_name) else f.stem
         w, h = _mat(fs, "image_width", f, False), _mat(fs, "image_height", f, False)
         if w is not None and h is not None:
             size = (int(w.ravel()[0]), int(h.ravel()[0]))

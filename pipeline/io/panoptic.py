@@ -223,7 +223,8 @@ def read_pointcloud(path: str | Path, unit_scale: float) -> tuple[np.ndarray, np
         pts, nrm = read_point_cloud(path)
     except (FileNotFoundError, ValueError) as exc:
         raise FrameError(str(exc)) from exc
-    return pts * unit_scale, nrm
+    with np.errstate(invalid="ignore"):  # non-finite points are dropped by the pointcloud stage
+        return pts * unit_scale, nrm
 
 
 def write_pointcloud(

@@ -132,6 +132,10 @@ CATALOGUE = [
      lambda r: read_cameras(r / "formats/easymocap"), InputError, r"extri.yml: names .*'09_09'.* differ from"),
     ("opencv-missing-matrix", lambda r, m: (r / "formats/opencv/00_01.yml").write_text("%YAML:1.0\n---\nimage_width: 64\n"),
      lambda r: read_cameras(r / "formats/opencv"), InputError, r"00_01.yml: missing camera_matrix"),
+    # OpenCV's own parser corrupted memory on a matrix like this one (found by fuzzing): PyYAML reads it now
+    ("opencv-matrix-size", lambda r, m: (r / "formats/opencv/00_01.yml").write_text(
+        "%YAML:1.0\n---\ncamera_matrix: !!opencv-matrix\n  rows: 3\n  cols: 3\n  dt: d\n  data: [1, 0, 2]\n"),
+     lambda r: read_cameras(r / "formats/opencv"), InputError, r"00_01.yml: camera_matrix: 3 values for a 3x3 matrix"),
     # --- sequence.yaml
     ("seqyaml-invalid", lambda r, m: _yaml(r, "fps: [30\n"), _discover, InputError, r"sequence.yaml: not valid YAML at line 2 column 1: expected ',' or ']'"),
     ("seqyaml-wrong-type", lambda r, m: _yaml(r, "fps: fast\n"), _discover, InputError,
