@@ -1,0 +1,438 @@
+"""Cross-view association: group the 2D people detected in every view into 3D persons, per frame; triangulate them.
+
+The method follows the multi-view multi-person literature: geometric affinities between the detections of every
+two views, then a grouping that is cycle-consistent (Dong et al., "Fast and Robust Multi-Person 3D Pose Estimation
+from Multiple Views", CVPR 2019, use epipolar affinities and a cycle-consistent matching), done here as the greedy
+constrained clustering of Tanke & Gall ("Iterative Greedy Matching for 3D Human Pose Tracking from Multiple Views",
+GCPR 2019), which is cheaper and handles people missing in some views without knowing how many people there are:
+
+1. **Affinities** (all pairs of detections of different views at once): for every body keypoint confident in
+   both, the distance d between the two camera rays through it (their closest approach, in front of both
+   cameras), metres; the pair's affinity is the mean over those keypoints of max(0, 1 - d / `ray_distance_m`),
+   unknown (not zero) with fewer than `min_common_keypoints` of them. Metres, unlike epipolar pixel distances,
+   do not depend on the camera distance.
+2. **Clustering**: agglomerative average linkage, largest mean affinity first, stopping below `min_affinity`,
+   never merging two clusters that hold detections of the same view. A cluster is a set of detections with at
+   most one per view, so the grouping is cycle-consistent by construction (A~B and B~C put A, B, C together).
+3. **Verification**: every cluster's body is triangulated (`tasks.capture.triangulation.triangulate`, robust);
+   a view whose confident body keypoints are less than `min_inlier_fraction` inliers leaves its cluster; a
+   cluster with fewer than `min_views` views or `min_body_keypoints_3d` body keypoints is rejected (false
+   detections end here).
+4. **Attachment**: a left-over detection joins the person, among those with no detection in its view, whose
+   reprojected body it matches (median distance below `attach_gate_px`; Hungarian per view).
+5. **Hands and face** go with their body detection; a view's hand whose wrist ray passes farther than
+   `hand_wrist_gate_m` from the person's triangulated body wrist is dropped for that view (a hand detector
+   attaching the hand of a nearby person).
+
+`triangulate_persons` then triangulates every person's 137 keypoints with the robust triangulation, all persons
+of all frames in one call. Camera conventions are those of `tasks.geometry.camera`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from totalcapture.schemas.camera import CameraArrays
+from totalcapture.schemas.keypoints import BODY_25, GROUP_BODY, TOTAL_137
+from totalcapture.schemas.multiperson import AssociationConfig
+from totalcapture.tasks.capture.triangulation import triangulate
+from totalcapture.tasks.geometry.camera import project_points, undistort_normalized_xy
+
+_N_KP = len(TOTAL_137)
+_BODY = np.flatnonzero(TOTAL_137.group == GROUP_BODY)
+_HANDS = ("hand_left", "hand_right")
+_BODY_WRIST = np.array([BODY_25.index("LWrist"), BODY_25.index("RWrist")])  # of hand_left, hand_right
+_HAND_WRIST = np.array([TOTAL_137.slices[h].start for h in _HANDS])
+
+
+@dataclasses.dataclass(frozen=True)
+class Association:
+    """3D persons of every frame as the detections they are made of (F frames, P = most persons in a frame)."""
+
+    detection: np.ndarray
+    """(frame, person, view) int64: index of the person's detection in that view, -1 where none (and for padding
+    persons); persons are sorted by number of views, most first."""
+    hand_kept: np.ndarray
+    """(frame, person, view, 2) bool: the left / right hand of that detection belongs to the person."""
+    n_views: np.ndarray
+    """(frame, person) int64: number of views of the person; 0 for padding."""
+    affinity: np.ndarray
+    """(frame, person) float64: mean pairwise affinity inside the person's cluster; NaN for padding."""
+    body_world: np.ndarray
+    """(frame, person, 25, 3) float64 body keypoints of the verification triangulation, metres; NaN if none."""
+    n_persons: np.ndarray
+    """(frame,) int64: persons found."""
+    n_ignored: np.ndarray
+    """(frame,) int64: detections with keypoints but fewer than `min_body_keypoints` confident body keypoints."""
+    n_unassigned: np.ndarray
+    """(frame,) int64: usable detections that belong to no person (false detections, unverifiable views)."""
+    n_hands_dropped: np.ndarray
+    """(frame,) int64: hands dropped because their wrist disagrees with the body's."""
+
+
+@dataclasses.dataclass(frozen=True)
+class PersonKeypoints:
+    """Triangulated 3D keypoints of every person (TOTAL_137 layout)."""
+
+    xyz: np.ndarray
+    """(frame, person, keypoint, 3) float64, metres, world; NaN where unsupported."""
+    confidence: np.ndarray
+    """(frame, person, keypoint) float32 in [0, 1]; 0 where unsupported."""
+    inlier_views: np.ndarray
+    """(frame, person, keypoint) int16; 0 where unsupported."""
+    reprojection_error: np.ndarray
+    """(frame, person, keypoint) float32, pixels; NaN where unsupported."""
+
+
+def associate(detections: np.ndarray, cameras: CameraArrays, config: AssociationConfig) -> Association:
+    """Group the detections of all views into 3D persons, frame by frame (module docstring).
+
+    Args:
+        detections: (frame, view, detection, 137, 3) pixel x, y, confidence in any person order per view;
+            NaN / confidence 0 = missing (and padding).
+        cameras: the views (with image sizes).
+        config: affinity, clustering, verification and hand thresholds.
+    """
+    det = _check(detections, cameras, config)
+    n_f, n_v, n_d = det.shape[:3]
+    body = det[..., _BODY, :]  # (frame, view, detection, 25, 3)
+    ok = np.isfinite(body[..., 0]) & np.isfinite(body[..., 1]) & (body[..., 2] > 0)
+    ok &= body[..., 2] >= config.min_confidence
+    has_any = np.any(np.nan_to_num(det[..., 2], nan=0.0) > 0, axis=-1)  # (frame, view, detection)
+    usable = ok.sum(axis=-1) >= config.min_body_keypoints
+    n_ignored = np.sum(has_any & ~usable, axis=(1, 2))
+    origin = cameras.centres_world  # (view, 3)
+    dirs = _rays(body[..., :2], ok, cameras)  # (frame, view, detection, 25, 3) unit, world
+
+    # --- steps 1-2 per frame: clusters as (frame, view -> detection) candidates
+    cand_frame, cand_map, cand_aff = [], [], []
+    for f in range(n_f):
+        v_i, d_i = np.nonzero(usable[f])
+        if v_i.size < 2:
+            continue
+        labels, aff = _cluster(origin[v_i], dirs[f, v_i, d_i], ok[f, v_i, d_i], v_i, config)
+        for c in np.unique(labels):
+            members = labels == c
+            if members.sum() < config.min_views:
+                continue
+            m = np.full(n_v, -1, dtype=np.int64)
+            m[v_i[members]] = d_i[members]
+            cand_frame.append(f)
+            cand_map.append(m)
+            cand_aff.append(aff[c])
+    cand_frame = np.asarray(cand_frame, dtype=np.int64)
+    cand_map = np.asarray(cand_map, dtype=np.int64).reshape(-1, n_v)
+    cand_aff = np.asarray(cand_aff, dtype=np.float64)
+
+    # --- step 3: verification by robust triangulation of the candidates' bodies
+    body_c = _gather(det[..., _BODY, :], cand_frame, cand_map)  # (cand, view, 25, 3)
+    ok_c = _gather_mask(ok, cand_frame, cand_map)  # (cand, view, 25)
+    tri = triangulate(body_c, cameras, np.full(_BODY.size, GROUP_BODY, np.int8), config.triangulate)
+    n_ok = ok_c.sum(axis=-1)
+    inlier_frac = (tri.inlier_mask & ok_c).sum(axis=-1) / np.maximum(n_ok, 1)  # (cand, view)
+    cand_map = np.where(inlier_frac >= config.min_inlier_fraction, cand_map, -1)
+    n_views_c = (cand_map >= 0).sum(axis=1)
+    n_kp3d = np.isfinite(tri.xyz[..., 0]).sum(axis=1)
+    keep = (n_views_c >= config.min_views) & (n_kp3d >= config.min_body_keypoints_3d)
+    cand_frame, cand_map, cand_aff = cand_frame[keep], cand_map[keep], cand_aff[keep]
+    body_xyz = tri.xyz[keep]  # (person, 25, 3)
+
+    # --- step 4: attach left-over detections to persons missing in their view
+    cand_map = _attach(body, ok, usable, cand_frame, cand_map, body_xyz, cameras, config)
+
+    # --- step 5: hands whose wrist disagrees with the body's
+    hand_kept = _check_hands(det, cand_frame, cand_map, body_xyz, cameras, config)  # (person, view, 2)
+
+    # --- to (frame, person, ...) arrays, persons sorted by views then affinity
+    n_views_c = (cand_map >= 0).sum(axis=1)
+    order = np.lexsort((-cand_aff, -n_views_c, cand_frame))
+    cand_frame, cand_map, cand_aff = cand_frame[order], cand_map[order], cand_aff[order]
+    hand_kept, body_xyz, n_views_c = hand_kept[order], body_xyz[order], n_views_c[order]
+    n_persons = np.bincount(cand_frame, minlength=n_f).astype(np.int64)
+    n_p = int(n_persons.max()) if n_f else 0
+    start = np.concatenate([[0], np.cumsum(n_persons)[:-1]])
+    slot = np.arange(cand_frame.size) - start[cand_frame]
+    detection = np.full((n_f, n_p, n_v), -1, dtype=np.int64)
+    detection[cand_frame, slot] = cand_map
+    kept = np.zeros((n_f, n_p, n_v, 2), dtype=bool)
+    kept[cand_frame, slot] = hand_kept & (cand_map >= 0)[..., None]
+    views = np.zeros((n_f, n_p), dtype=np.int64)
+    views[cand_frame, slot] = n_views_c
+    affinity = np.full((n_f, n_p), np.nan)
+    affinity[cand_frame, slot] = cand_aff
+    body_world = np.full((n_f, n_p, _BODY.size, 3), np.nan)
+    body_world[cand_frame, slot] = body_xyz
+    assigned = np.zeros((n_f, n_v, n_d), dtype=bool)
+    fi, pi, vi = np.nonzero(detection >= 0)
+    assigned[fi, vi, detection[fi, pi, vi]] = True
+    has_hand = np.zeros((n_f, n_p, n_v, 2), dtype=bool)
+    for h, part in enumerate(_HANDS):
+        hk = np.any(np.nan_to_num(det[..., TOTAL_137.slices[part], 2], nan=0.0) > 0, axis=-1)  # (f, v, d)
+        has_hand[fi, pi, vi, h] = hk[fi, vi, detection[fi, pi, vi]]
+    return Association(
+        detection=detection,
+        hand_kept=kept,
+        n_views=views,
+        affinity=affinity,
+        body_world=body_world,
+        n_persons=n_persons,
+        n_ignored=n_ignored.astype(np.int64),
+        n_unassigned=np.sum(usable & ~assigned, axis=(1, 2)).astype(np.int64),
+        n_hands_dropped=np.sum(has_hand & ~kept, axis=(1, 2, 3)).astype(np.int64),
+    )
+
+
+def person_detections(detections: np.ndarray, association: Association) -> np.ndarray:
+    """(frame, person, view, 137, 3) float64: each person's detections, dropped hands and absent views missing.
+
+    Args:
+        detections: (frame, view, detection, 137, 3) as given to `associate`.
+        association: its result.
+    """
+    det = np.asarray(detections, dtype=np.float64)
+    a = association.detection  # (frame, person, view)
+    n_f, n_p, n_v = a.shape
+    if det.shape[:2] != (n_f, n_v):
+        raise ValueError(f"detections: expected (frame, view) = ({n_f}, {n_v}) as the association, got {det.shape}")
+    f = np.arange(n_f)[:, None, None]
+    v = np.arange(n_v)[None, None, :]
+    out = det[f, v, np.maximum(a, 0)]  # (frame, person, view, 137, 3)
+    out[a < 0] = (np.nan, np.nan, 0.0)
+    for h, part in enumerate(_HANDS):
+        drop = (a >= 0) & ~association.hand_kept[..., h]
+        sl = out[:, :, :, TOTAL_137.slices[part]]
+        sl[drop] = (np.nan, np.nan, 0.0)
+        out[:, :, :, TOTAL_137.slices[part]] = sl
+    return out
+
+
+def triangulate_persons(
+    detections: np.ndarray, association: Association, cameras: CameraArrays, config: AssociationConfig
+) -> PersonKeypoints:
+    """Triangulate every associated person's 137 keypoints (robust triangulation, one call for all).
+
+    Args:
+        detections: (frame, view, detection, 137, 3) as given to `associate`.
+        association: its result.
+        cameras: the views. config: its `triangulate` settings are used.
+    """
+    per = person_detections(detections, association)  # (frame, person, view, 137, 3)
+    n_f, n_p, n_v = per.shape[:3]
+    flat = per.reshape(n_f * n_p, n_v, _N_KP, 3)
+    live = np.flatnonzero(association.n_views.reshape(-1) > 0)
+    tri = triangulate(flat[live], cameras, TOTAL_137.group, config.triangulate)
+    xyz = np.full((n_f * n_p, _N_KP, 3), np.nan)
+    conf = np.zeros((n_f * n_p, _N_KP), dtype=np.float32)
+    n_in = np.zeros((n_f * n_p, _N_KP), dtype=np.int16)
+    err = np.full((n_f * n_p, _N_KP), np.nan, dtype=np.float32)
+    xyz[live], conf[live], n_in[live], err[live] = tri.xyz, tri.confidence, tri.inlier_views, tri.reprojection_error
+    shape = (n_f, n_p, _N_KP)
+    return PersonKeypoints(xyz.reshape(*shape, 3), conf.reshape(shape), n_in.reshape(shape), err.reshape(shape))
+
+
+# ------------------------------------------------------------------------------------------------ internals
+def _check(detections: np.ndarray, cameras: CameraArrays, config: AssociationConfig) -> np.ndarray:
+    if not isinstance(cameras, CameraArrays):
+        raise TypeError(f"cameras: expected CameraArrays, got {type(cameras).__name__}")
+    if not isinstance(config, AssociationConfig):
+        raise TypeError(f"config: expected AssociationConfig, got {type(config).__name__}")
+    det = np.asarray(detections, dtype=np.float64)
+    n_v = cameras.n_views
+    if det.ndim != 5 or det.shape[1] != n_v or det.shape[3:] != (_N_KP, 3):
+        raise ValueError(
+            f"detections: expected shape (frame, view, detection, {_N_KP}, 3) with view = {n_v}, got {det.shape}"
+        )
+    return det
+
+
+def _rays(uv: np.ndarray, ok: np.ndarray, cameras: CameraArrays) -> np.ndarray:
+    """Unit world directions (..., 3) of the camera rays through pixels uv (frame, view, ..., 2); 0 where not ok."""
+    K_inv = np.linalg.inv(cameras.K)  # (view, 3, 3)
+    n_v = cameras.n_views
+    u = np.where(ok, uv[..., 0], 0.0)
+    v = np.where(ok, uv[..., 1], 0.0)
+    extra = (None,) * (u.ndim - 2)
+    ki = K_inv[(slice(None), slice(None), slice(None)) + extra]  # (view, 3, 3, 1...) for broadcasting below
+    xd = ki[:, 0, 0] * u + ki[:, 0, 1] * v + ki[:, 0, 2]  # (frame, view, ...)
+    yd = ki[:, 1, 1] * v + ki[:, 1, 2]
+    dist = cameras.dist.reshape((1, n_v) + (1,) * (u.ndim - 2) + (5,))
+    x, y = undistort_normalized_xy(xd, yd, dist)
+    d_cam = np.stack([x, y, np.ones_like(x)], axis=-1)  # (frame, view, ..., 3)
+    Rt = cameras.R.transpose(0, 2, 1).reshape((1, n_v) + (1,) * (u.ndim - 2) + (3, 3))
+    d_world = np.einsum("...ab,...b->...a", Rt, d_cam)  # R^T d
+    d_world /= np.linalg.norm(d_world, axis=-1, keepdims=True)
+    return np.where(ok[..., None], d_world, 0.0)
+
+
+def _cluster(
+    origin: np.ndarray, dirs: np.ndarray, ok: np.ndarray, view: np.ndarray, config: AssociationConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """Greedy average-linkage clustering of N detections, at most one per view in a cluster.
+
+    Args:
+        origin: (N, 3) camera centres of the detections, metres; dirs: (N, 25, 3) unit ray directions;
+        ok: (N, 25) confident keypoints; view: (N,) view of each detection.
+
+    Returns:
+        labels (N,) cluster of each detection (the index of one of its members), and (N,) the mean pairwise
+        affinity inside the cluster of that index (NaN for a single detection).
+    """
+    n = view.size
+    n_v = int(view.max()) + 1
+    iu, ju = np.triu_indices(n, 1)
+    other_view = view[iu] != view[ju]
+    iu, ju = iu[other_view], ju[other_view]
+    # Components first, (3, N, 25), so that every product below is a flat (pair, keypoint) array.
+    d = np.moveaxis(dirs, -1, 0)
+    d1, d2 = d[:, iu], d[:, ju]  # (3, M, 25)
+    w0 = (origin[iu] - origin[ju]).T[:, :, None]  # (3, M, 1): p1 - p2
+    # Closest approach of the rays p1 + s d1 and p2 + t d2 (unit d): with b = d1.d2, e1 = d1.w0, e2 = d2.w0,
+    # s = (b e2 - e1) / (1 - b^2), t = (e2 - b e1) / (1 - b^2).
+    b = d1[0] * d2[0] + d1[1] * d2[1] + d1[2] * d2[2]  # (M, 25)
+    e1 = d1[0] * w0[0] + d1[1] * w0[1] + d1[2] * w0[2]
+    e2 = d2[0] * w0[0] + d2[1] * w0[1] + d2[2] * w0[2]
+    den = 1.0 - b * b  # |d1 x d2|^2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = (b * e2 - e1) / den
+        t = (e2 - b * e1) / den
+        gap = w0 + s * d1 - t * d2  # (3, M, 25): between the two closest points
+        dist = np.sqrt(gap[0] * gap[0] + gap[1] * gap[1] + gap[2] * gap[2])
+    common = ok[iu] & ok[ju] & (den > 1e-12) & (s > 0) & (t > 0)
+    n_common = common.sum(axis=1)
+    aff_k = np.clip(1.0 - np.where(common, dist, np.inf) / config.ray_distance_m, 0.0, 1.0)
+    aff = aff_k.sum(axis=1) / np.maximum(n_common, 1)
+    known = n_common >= config.min_common_keypoints
+    S = np.zeros((n, n))
+    W = np.zeros((n, n))
+    S[iu, ju] = S[ju, iu] = np.where(known, aff, 0.0)
+    W[iu, ju] = W[ju, iu] = known
+    L = np.full((n, n), -np.inf)
+    has = W > 0
+    L[has] = S[has] / W[has]
+    occ = np.zeros((n, n_v), dtype=bool)
+    occ[np.arange(n), view] = True
+    labels = np.arange(n)
+    intra_s = np.zeros(n)
+    intra_w = np.zeros(n)
+    alive = np.ones(n, dtype=bool)
+    for _ in range(n - 1):
+        k = int(np.argmax(L))
+        a, b = divmod(k, n)
+        if not L[a, b] >= config.min_affinity:
+            break
+        intra_s[a] += intra_s[b] + S[a, b]
+        intra_w[a] += intra_w[b] + W[a, b]
+        S[a] += S[b]
+        W[a] += W[b]
+        S[:, a] = S[a]
+        W[:, a] = W[a]
+        occ[a] |= occ[b]
+        alive[b] = False
+        L[b] = -np.inf
+        L[:, b] = -np.inf
+        labels[labels == b] = a
+        allowed = alive & ~np.any(occ & occ[a], axis=1) & (W[a] > 0)
+        row = np.full(n, -np.inf)
+        row[allowed] = S[a, allowed] / W[a, allowed]
+        L[a] = row
+        L[:, a] = row
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean_aff = np.where(intra_w > 0, intra_s / intra_w, np.nan)
+    return labels, mean_aff
+
+
+def _gather(arr: np.ndarray, frame: np.ndarray, vmap: np.ndarray) -> np.ndarray:
+    """(cand, view, ...) rows arr[frame, view, vmap] of (frame, view, detection, ..., 3) keypoints, missing where
+    vmap < 0."""
+    n_v = vmap.shape[1]
+    out = arr[frame[:, None], np.arange(n_v)[None], np.maximum(vmap, 0)].copy()
+    out[vmap < 0] = (np.nan, np.nan, 0.0)
+    return out
+
+
+def _gather_mask(mask: np.ndarray, frame: np.ndarray, vmap: np.ndarray) -> np.ndarray:
+    n_v = vmap.shape[1]
+    return mask[frame[:, None], np.arange(n_v)[None], np.maximum(vmap, 0)] & (vmap >= 0)[..., None]
+
+
+def _attach(
+    body: np.ndarray,
+    ok: np.ndarray,
+    usable: np.ndarray,
+    frame: np.ndarray,
+    vmap: np.ndarray,
+    body_xyz: np.ndarray,
+    cameras: CameraArrays,
+    config: AssociationConfig,
+) -> np.ndarray:
+    """Step 4: the person -> detection maps (person, view) with left-over detections attached.
+
+    `body`: (frame, view, detection, 25, 3) detections; `ok`: their confident keypoints; `usable`: (frame, view,
+    detection); `frame`, `vmap`, `body_xyz`: the verified persons (person,), (person, view), (person, 25, 3).
+    """
+    vmap = vmap.copy()
+    if frame.size == 0:
+        return vmap
+    n_f, n_v, n_d = usable.shape
+    left = usable.copy()
+    p_i, v_i = np.nonzero(vmap >= 0)
+    left[frame[p_i], v_i, vmap[p_i, v_i]] = False
+    if not left.any():
+        return vmap
+    uv = project_points(np.nan_to_num(body_xyz, nan=0.0), cameras.K, cameras.dist, cameras.R, cameras.t).uv
+    uv = np.where(np.isfinite(body_xyz[None, ..., :1]), uv, np.nan)  # (view, person, 25, 2)
+    scale = cameras.image_sizes()[:, 0] / 1920.0  # (view,)
+    for f in np.unique(frame):
+        persons = np.flatnonzero(frame == f)
+        for v in np.flatnonzero(left[f].any(axis=1)):
+            free = persons[vmap[persons, v] < 0]
+            dets = np.flatnonzero(left[f, v])
+            if free.size == 0:
+                continue
+            diff = body[f, v, dets, None, :, :2] - uv[v, None, free]  # (det, person, 25, 2)
+            d = np.where(ok[f, v, dets, None], np.linalg.norm(diff, axis=-1), np.nan)
+            with np.errstate(all="ignore"):
+                n_common = np.sum(np.isfinite(d), axis=-1)
+                med = np.nanmedian(np.where(n_common[..., None] > 0, d, 0.0), axis=-1) / scale[v]
+            cost = np.where(n_common >= config.min_common_keypoints, med, np.inf)
+            gate = config.attach_gate_px
+            r, c = linear_sum_assignment(np.where(cost < gate, cost, 1e6))
+            good = cost[r, c] < gate
+            vmap[free[c[good]], v] = dets[r[good]]
+    return vmap
+
+
+def _check_hands(
+    det: np.ndarray,
+    frame: np.ndarray,
+    vmap: np.ndarray,
+    body_xyz: np.ndarray,
+    cameras: CameraArrays,
+    config: AssociationConfig,
+) -> np.ndarray:
+    """Step 5: (person, view, 2) bool, the left / right hand of each detection of each person is kept.
+
+    A hand is dropped when the ray of its wrist keypoint passes farther than `hand_wrist_gate_m` from the
+    person's triangulated body wrist (or that wrist is behind the camera); kept when either is missing.
+    """
+    n_v = vmap.shape[1]
+    kept = np.ones(vmap.shape + (2,), dtype=bool)
+    if frame.size == 0:
+        return kept
+    hw = det[frame[:, None], np.arange(n_v)[None], np.maximum(vmap, 0)][:, :, _HAND_WRIST]  # (person, view, 2, 3)
+    ok = np.isfinite(hw[..., 0]) & np.isfinite(hw[..., 1]) & (np.nan_to_num(hw[..., 2], nan=0.0) > 0)
+    ok &= (vmap >= 0)[..., None]
+    dirs = _rays(hw[None, ..., :2].transpose(0, 2, 1, 3, 4), ok[None].transpose(0, 2, 1, 3), cameras)[0]
+    dirs = dirs.transpose(1, 0, 2, 3)  # (person, view, 2, 3)
+    wrist = body_xyz[:, _BODY_WRIST]  # (person, 2, 3)
+    rel = wrist[:, None] - cameras.centres_world[None, :, None]  # (person, view, 2, 3)
+    along = np.einsum("pvhd,pvhd->pvh", rel, dirs)
+    off = np.linalg.norm(rel - along[..., None] * dirs, axis=-1)
+    known = ok & np.all(np.isfinite(wrist), axis=-1)[:, None]
+    bad = known & ~((along > 0) & (off <= config.hand_wrist_gate_m))
+    return kept & ~bad
+
+
+__all__ = ["Association", "PersonKeypoints", "associate", "person_detections", "triangulate_persons"]
