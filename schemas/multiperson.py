@@ -71,14 +71,22 @@ class AssociationConfig(StrictModel):
     """Greedy merging stops when the best mean affinity between two clusters falls below this."""
     min_views: int = Field(2, ge=2)
     """A 3D person needs this many views whose body triangulates consistently; fewer = rejected."""
+    min_view_fraction: float = Field(0.15, ge=0.0, le=1.0)
+    """A person detected in fewer than this fraction of the views its body projects into (in front of the camera,
+    `min_body_keypoints` inside the image) is rejected: with 16 views, 2 agreeing false detections are, 3 views of
+    a mostly occluded person are not."""
     min_inlier_fraction: float = Field(0.5, gt=0.0, le=1.0)
     """A view stays in its person when at least this fraction of its confident body keypoints are triangulation
     inliers; otherwise the detection is taken out (and may be re-attached elsewhere)."""
     min_body_keypoints_3d: int = Field(6, ge=1, le=25)
     """A person needs this many triangulated body keypoints."""
+    duplicate_distance_m: float = Field(0.2, gt=0.0)
+    """Two persons of a frame whose triangulated bodies are this close (mean over body keypoints) are merged, the
+    one with more views keeping its detections where both have one, metres."""
     attach_gate_px: float = Field(25.0, gt=0.0)
-    """Left-over detections are attached to a person seen in no detection of their view when the median distance
-    between their body keypoints and the person's reprojected body is below this (pixels at 1920 px width)."""
+    """In a view it lacks, a person takes the left-over detection, or one of a person with fewer views, whose body
+    keypoints lie closest to its reprojected body if their median distance is below this (pixels at 1920 px
+    width)."""
     hand_wrist_gate_m: float = Field(0.07, gt=0.0)
     """A view's hand is dropped when its wrist's ray passes farther than this from the body's 3D wrist, metres."""
     triangulate: TriangulateConfig = TriangulateConfig()

@@ -18,8 +18,14 @@ GCPR 2019), which is cheaper and handles people missing in some views without kn
    a view whose confident body keypoints are less than `min_inlier_fraction` inliers leaves its cluster; a
    cluster with fewer than `min_views` views or `min_body_keypoints_3d` body keypoints is rejected (false
    detections end here).
-4. **Attachment**: a left-over detection joins the person, among those with no detection in its view, whose
-   reprojected body it matches (median distance below `attach_gate_px`; Hungarian per view).
+   Two verified persons of a frame whose bodies lie within `duplicate_distance_m` are one person split in two
+   clusters: merged.
+4. **Claims**: per frame, persons in order of decreasing views each take, in every view they lack, the detection
+   (left over, or held by a weaker person) whose body keypoints lie closest to their reprojected body (median
+   below `attach_gate_px`). Two views of two different people can agree by chance (both people near the line
+   between two cameras, a "phantom" person); the stronger persons take such detections back and the phantom,
+   left with fewer than `min_views` views, is dropped. So is a person detected in fewer than `min_view_fraction`
+   of the views its body projects into (two false detections that agree by chance).
 5. **Hands and face** go with their body detection; a view's hand whose wrist ray passes farther than
    `hand_wrist_gate_m` from the person's triangulated body wrist is dropped for that view (a hand detector
    attaching the hand of a nearby person).
@@ -139,8 +145,16 @@ def associate(detections: np.ndarray, cameras: CameraArrays, config: Association
     cand_frame, cand_map, cand_aff = cand_frame[keep], cand_map[keep], cand_aff[keep]
     body_xyz = tri.xyz[keep]  # (person, 25, 3)
 
-    # --- step 4: attach left-over detections to persons missing in their view
-    cand_map = _attach(body, ok, usable, cand_frame, cand_map, body_xyz, cameras, config)
+    # --- step 3b: one person split in two clusters (their bodies coincide) becomes one
+    cand_map, gone = _merge_duplicates(cand_frame, cand_map, body_xyz, config.duplicate_distance_m)
+    cand_frame, cand_map, cand_aff, body_xyz = cand_frame[~gone], cand_map[~gone], cand_aff[~gone], body_xyz[~gone]
+
+    # --- step 4: stronger persons claim the detections that fit their reprojected body in views they lack
+    cand_map = _claim(body, ok, usable, cand_frame, cand_map, cand_aff, body_xyz, cameras, config)
+    n_views_c = (cand_map >= 0).sum(axis=1)
+    expected = _views_in_image(body_xyz, cameras, config.min_body_keypoints)  # (person,)
+    keep = (n_views_c >= config.min_views) & (n_views_c >= config.min_view_fraction * expected)
+    cand_frame, cand_map, cand_aff, body_xyz = cand_frame[keep], cand_map[keep], cand_aff[keep], body_xyz[keep]
 
     # --- step 5: hands whose wrist disagrees with the body's
     hand_kept = _check_hands(det, cand_frame, cand_map, body_xyz, cameras, config)  # (person, view, 2)
@@ -343,6 +357,38 @@ def _cluster(
     return labels, mean_aff
 
 
+def _merge_duplicates(
+    frame: np.ndarray, vmap: np.ndarray, body_xyz: np.ndarray, distance_m: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Merge persons of one frame whose bodies lie within `distance_m` (mean over common body keypoints).
+
+    The person with more views absorbs the other (closest pairs first); in a view both have, it keeps its own
+    detection. Returns the maps (person, view) and (person,) bool, merged into another (to be removed).
+    """
+    vmap = vmap.copy()
+    n = frame.size
+    gone = np.zeros(n, dtype=bool)
+    if n < 2:
+        return vmap, gone
+    iu, ju = np.triu_indices(n, 1)
+    same = frame[iu] == frame[ju]
+    iu, ju = iu[same], ju[same]
+    d = np.linalg.norm(body_xyz[iu] - body_xyz[ju], axis=-1)  # (pair, 25), NaN where either is missing
+    n_common = np.sum(np.isfinite(d), axis=1)
+    mean_d = np.where(n_common > 0, np.nansum(d, axis=1) / np.maximum(n_common, 1), np.inf)
+    close = np.flatnonzero(mean_d < distance_m)
+    for k in close[np.argsort(mean_d[close])]:
+        a, b = iu[k], ju[k]
+        if gone[a] or gone[b]:
+            continue
+        if (vmap[b] >= 0).sum() > (vmap[a] >= 0).sum():
+            a, b = b, a
+        vmap[a] = np.where(vmap[a] >= 0, vmap[a], vmap[b])
+        vmap[b] = -1
+        gone[b] = True
+    return vmap, gone
+
+
 def _gather(arr: np.ndarray, frame: np.ndarray, vmap: np.ndarray) -> np.ndarray:
     """(cand, view, ...) rows arr[frame, view, vmap] of (frame, view, detection, ..., 3) keypoints, missing where
     vmap < 0."""
@@ -357,51 +403,83 @@ def _gather_mask(mask: np.ndarray, frame: np.ndarray, vmap: np.ndarray) -> np.nd
     return mask[frame[:, None], np.arange(n_v)[None], np.maximum(vmap, 0)] & (vmap >= 0)[..., None]
 
 
-def _attach(
+def _claim(
     body: np.ndarray,
     ok: np.ndarray,
     usable: np.ndarray,
     frame: np.ndarray,
     vmap: np.ndarray,
+    affinity: np.ndarray,
     body_xyz: np.ndarray,
     cameras: CameraArrays,
     config: AssociationConfig,
 ) -> np.ndarray:
-    """Step 4: the person -> detection maps (person, view) with left-over detections attached.
+    """Step 4: the person -> detection maps (person, view) after the claims.
+
+    Per frame, persons in order of decreasing views (then affinity): in every view a person lacks, it takes the
+    usable detection, left over or held by a weaker person, whose confident body keypoints lie closest to its
+    reprojected body (median distance below `attach_gate_px`, pixels at 1920 px width).
 
     `body`: (frame, view, detection, 25, 3) detections; `ok`: their confident keypoints; `usable`: (frame, view,
-    detection); `frame`, `vmap`, `body_xyz`: the verified persons (person,), (person, view), (person, 25, 3).
+    detection); `frame`, `vmap`, `affinity`, `body_xyz`: the persons (person,), (person, view), (person,),
+    (person, 25, 3).
     """
     vmap = vmap.copy()
     if frame.size == 0:
         return vmap
-    n_f, n_v, n_d = usable.shape
-    left = usable.copy()
-    p_i, v_i = np.nonzero(vmap >= 0)
-    left[frame[p_i], v_i, vmap[p_i, v_i]] = False
-    if not left.any():
-        return vmap
+    n_v, n_d = usable.shape[1:]
     uv = project_points(np.nan_to_num(body_xyz, nan=0.0), cameras.K, cameras.dist, cameras.R, cameras.t).uv
     uv = np.where(np.isfinite(body_xyz[None, ..., :1]), uv, np.nan)  # (view, person, 25, 2)
     scale = cameras.image_sizes()[:, 0] / 1920.0  # (view,)
+    views = np.arange(n_v)
     for f in np.unique(frame):
         persons = np.flatnonzero(frame == f)
-        for v in np.flatnonzero(left[f].any(axis=1)):
-            free = persons[vmap[persons, v] < 0]
-            dets = np.flatnonzero(left[f, v])
-            if free.size == 0:
+        persons = persons[np.lexsort((-np.nan_to_num(affinity[persons]), -(vmap[persons] >= 0).sum(axis=1)))]
+        rank = np.full(vmap.shape[0], np.iinfo(np.int64).max)
+        rank[persons] = np.arange(persons.size)
+        owner = np.full((n_v, n_d), -1)
+        p_i, v_i = np.nonzero(vmap[persons] >= 0)
+        owner[v_i, vmap[persons[p_i], v_i]] = persons[p_i]
+        pts = body[f, :, :, :, :2]  # (view, detection, 25, 2)
+        for r, p in enumerate(persons):
+            lacking = vmap[p] < 0  # (view,)
+            free = usable[f] & lacking[:, None] & ((owner < 0) | (rank[np.maximum(owner, 0)] > r))
+            if not free.any():
                 continue
-            diff = body[f, v, dets, None, :, :2] - uv[v, None, free]  # (det, person, 25, 2)
-            d = np.where(ok[f, v, dets, None], np.linalg.norm(diff, axis=-1), np.nan)
-            with np.errstate(all="ignore"):
-                n_common = np.sum(np.isfinite(d), axis=-1)
-                med = np.nanmedian(np.where(n_common[..., None] > 0, d, 0.0), axis=-1) / scale[v]
-            cost = np.where(n_common >= config.min_common_keypoints, med, np.inf)
-            gate = config.attach_gate_px
-            r, c = linear_sum_assignment(np.where(cost < gate, cost, 1e6))
-            good = cost[r, c] < gate
-            vmap[free[c[good]], v] = dets[r[good]]
+            d = np.linalg.norm(pts - uv[:, p, None], axis=-1)  # (view, detection, 25)
+            d = np.where(ok[f] & np.isfinite(d), d, np.inf)
+            n_common = np.sum(np.isfinite(d), axis=-1)
+            med = np.where(n_common >= config.min_common_keypoints, _finite_median(d), np.inf) / scale[:, None]
+            cost = np.where(free, med, np.inf)
+            best = np.argmin(cost, axis=1)  # (view,)
+            take = np.flatnonzero(cost[views, best] < config.attach_gate_px)
+            for v in take:
+                prev = owner[v, best[v]]
+                if prev >= 0:
+                    vmap[prev, v] = -1
+                vmap[p, v] = best[v]
+                owner[v, best[v]] = p
     return vmap
+
+
+def _views_in_image(body_xyz: np.ndarray, cameras: CameraArrays, min_keypoints: int) -> np.ndarray:
+    """(person,) number of views in which at least `min_keypoints` of the body (person, 25, 3) project in front of
+    the camera and inside the image."""
+    proj = project_points(np.nan_to_num(body_xyz, nan=0.0), cameras.K, cameras.dist, cameras.R, cameras.t)
+    size = cameras.image_sizes().astype(np.float64)[:, None, None, :]  # (view, 1, 1, 2)
+    uv = proj.uv  # (view, person, 25, 2)
+    inside = np.all((uv >= 0) & (uv <= size - 1), axis=-1) & (proj.depth > 0)
+    inside &= np.isfinite(body_xyz[None, ..., 0])
+    return np.sum(inside.sum(axis=-1) >= min_keypoints, axis=0)
+
+
+def _finite_median(d: np.ndarray) -> np.ndarray:
+    """Median over the last axis of the finite entries of `d` (inf = missing); inf where none."""
+    n = np.sum(np.isfinite(d), axis=-1)
+    srt = np.sort(d, axis=-1)  # missing (inf) last
+    lo = np.take_along_axis(srt, np.maximum((n - 1) // 2, 0)[..., None], axis=-1)[..., 0]
+    hi = np.take_along_axis(srt, np.maximum(n // 2, 0)[..., None], axis=-1)[..., 0]
+    return np.where(n > 0, 0.5 * (lo + hi), np.inf)
 
 
 def _check_hands(
