@@ -29,6 +29,8 @@ class CrowdConfig(StrictModel):
     """Paths are redrawn until every two pelvises stay this far apart at every frame, metres."""
     noise_scale: float = Field(1.0, ge=0.0)
     """Multiplier of the detector-like 2D errors of `tasks.sim.detector_noise` (0 = exact projections)."""
+    limb_swaps: bool = True
+    """Whole-limb left/right swaps of the detector model (arms, legs, hands), independent of `noise_scale`."""
     reference_width_px: float = Field(1920.0, gt=0.0)
     """Image width at which the pixel figures apply."""
     min_body_keypoints: int = Field(6, ge=1, le=25)

@@ -104,7 +104,7 @@ def crowd_keypoints(
         # The figure faces -z at zero yaw; turn it to face along its path: R_y(a) (0, 0, -1) = (-sin a, 0, -cos a).
         a = heading[:, p]
         c, s = np.cos(a), np.sin(a)
-        x, z = fig[..., 0], fig[..., 2]
+        x, z = fig[..., 0].copy(), fig[..., 2].copy()
         fig[..., 0] = c[:, None] * x + s[:, None] * z + centre_xz[:, p, None, 0]
         fig[..., 2] = -s[:, None] * x + c[:, None] * z + centre_xz[:, p, None, 1]
         out[:, p] = np.where(present[:, p, None, None], fig, np.nan)
@@ -216,7 +216,7 @@ def simulate_crowd(
         # whole-limb left/right swaps: one side's keypoints reported at the other side's positions
         src = np.broadcast_to(n_idx, (n_f, n_v, _N_KP)).copy()
         for s_i, pairs in enumerate(dn.SWAP_INDEX):
-            on = series.swaps[..., s_i]  # (frame, view)
+            on = series.swaps[..., s_i] & config.limb_swaps  # (frame, view)
             src[..., pairs[:, 0]] = np.where(on[..., None], pairs[None, None, :, 1], src[..., pairs[:, 0]])
             src[..., pairs[:, 1]] = np.where(on[..., None], pairs[None, None, :, 0], src[..., pairs[:, 1]])
         uv_src = np.take_along_axis(uv[:, :, p], src[..., None], axis=2)
