@@ -71,21 +71,28 @@ class AssociationConfig(StrictModel):
     """Two detections with fewer body keypoints confident in both have no affinity (unknown, not zero)."""
     min_affinity: float = Field(0.35, gt=0.0, le=1.0)
     """Greedy merging stops when the best mean affinity between two clusters falls below this."""
+    min_cluster_affinity: float = Field(0.5, ge=0.0, le=1.0)
+    """A cluster's mean pairwise affinity must reach this: a real person's views agree better than the merging
+    threshold demands (about 0.7 with the detector-like noise of the simulator, against 0.4-0.55 for two or three
+    false detections that agree by chance)."""
     min_views: int = Field(2, ge=2)
     """A 3D person needs this many views whose body triangulates consistently; fewer = rejected."""
-    min_view_fraction: float = Field(0.15, ge=0.0, le=1.0)
-    """A person detected in fewer than this fraction of the views its body projects into (in front of the camera,
-    `min_body_keypoints` inside the image) is rejected: with 16 views, 2 agreeing false detections are, 3 views of
-    a mostly occluded person are not."""
+    min_view_fraction: float = Field(0.3, ge=0.0, le=1.0)
+    """A person detected in fewer than this fraction of the views that should see it (its body projects inside
+    the image, in front of the camera, with less than half of its box covered by a nearer person) is rejected:
+    two false detections agreeing by chance are not seen by the other cameras."""
     min_inlier_fraction: float = Field(0.5, gt=0.0, le=1.0)
     """A view stays in its person when at least this fraction of its confident body keypoints are triangulation
     inliers; otherwise the detection is taken out (and may be re-attached elsewhere)."""
     min_body_keypoints_3d: int = Field(6, ge=1, le=25)
     """A person needs this many triangulated body keypoints."""
+    bone_scale_range: tuple[float, float] = (0.5, 1.6)
+    """A person's median ratio of bone lengths (torso, shoulders, hips, arms, legs) to typical adult ones must lie
+    in this range."""
     duplicate_distance_m: float = Field(0.2, gt=0.0)
     """Two persons of a frame whose triangulated bodies are this close (mean over body keypoints) are merged, the
     one with more views keeping its detections where both have one, metres."""
-    attach_gate_px: float = Field(25.0, gt=0.0)
+    attach_gate_px: float = Field(40.0, gt=0.0)
     """In a view it lacks, a person takes the left-over detection, or one of a person with fewer views, whose body
     keypoints lie closest to its reprojected body if their median distance is below this (pixels at 1920 px
     width)."""

@@ -16,8 +16,10 @@ GCPR 2019), which is cheaper and handles people missing in some views without kn
    most one per view, so the grouping is cycle-consistent by construction (A~B and B~C put A, B, C together).
 3. **Verification**: every cluster's body is triangulated (`tasks.capture.triangulation.triangulate`, robust);
    a view whose confident body keypoints are less than `min_inlier_fraction` inliers leaves its cluster; a
-   cluster with fewer than `min_views` views or `min_body_keypoints_3d` body keypoints is rejected (false
-   detections end here).
+   cluster with fewer than `min_views` views or `min_body_keypoints_3d` body keypoints, a mean pairwise affinity
+   below `min_cluster_affinity`, or whose bones are not
+   of human size (median ratio to typical adult bone lengths outside `bone_scale_range`), is rejected (false
+   detections end here: chance agreements of two views triangulate to dwarfs, giants or contorted bodies).
    Two verified persons of a frame whose bodies lie within `duplicate_distance_m` are one person split in two
    clusters: merged.
 4. **Claims**: per frame, persons in order of decreasing views each take, in every view they lack, the detection
@@ -25,7 +27,8 @@ GCPR 2019), which is cheaper and handles people missing in some views without kn
    below `attach_gate_px`). Two views of two different people can agree by chance (both people near the line
    between two cameras, a "phantom" person); the stronger persons take such detections back and the phantom,
    left with fewer than `min_views` views, is dropped. So is a person detected in fewer than `min_view_fraction`
-   of the views its body projects into (two false detections that agree by chance).
+   of the views that should see it, those its body projects into without being hidden behind a nearer person
+   (negative evidence: two false detections that agree by chance are not seen by the other cameras).
 5. **Hands and face** go with their body detection; a view's hand whose wrist ray passes farther than
    `hand_wrist_gate_m` from the person's triangulated body wrist is dropped for that view (a hand detector
    attaching the hand of a nearby person).
@@ -37,6 +40,7 @@ of all frames in one call. Camera conventions are those of `tasks.geometry.camer
 from __future__ import annotations
 
 import dataclasses
+import warnings
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -51,6 +55,15 @@ _BODY = np.flatnonzero(TOTAL_137.group == GROUP_BODY)
 _HANDS = ("hand_left", "hand_right")
 _BODY_WRIST = np.array([BODY_25.index("LWrist"), BODY_25.index("RWrist")])  # of hand_left, hand_right
 _HAND_WRIST = np.array([TOTAL_137.slices[h].start for h in _HANDS])
+_BONES = np.array(
+    [[BODY_25.index(a), BODY_25.index(b)] for a, b in (
+        ("Neck", "MidHip"), ("RShoulder", "LShoulder"), ("RHip", "LHip"), ("RShoulder", "RElbow"),
+        ("LShoulder", "LElbow"), ("RElbow", "RWrist"), ("LElbow", "LWrist"), ("RHip", "RKnee"), ("LHip", "LKnee"),
+        ("RKnee", "RAnkle"), ("LKnee", "LAnkle"),
+    )]
+)  # fmt: skip
+_BONE_LENGTH_M = np.array([0.5, 0.36, 0.2, 0.28, 0.28, 0.26, 0.26, 0.42, 0.42, 0.41, 0.41])
+"""Typical adult lengths of `_BONES` (between OpenPose keypoints), metres."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -142,6 +155,7 @@ def associate(detections: np.ndarray, cameras: CameraArrays, config: Association
     n_views_c = (cand_map >= 0).sum(axis=1)
     n_kp3d = np.isfinite(tri.xyz[..., 0]).sum(axis=1)
     keep = (n_views_c >= config.min_views) & (n_kp3d >= config.min_body_keypoints_3d)
+    keep &= _human_sized(tri.xyz, config.bone_scale_range) & (cand_aff >= config.min_cluster_affinity)
     cand_frame, cand_map, cand_aff = cand_frame[keep], cand_map[keep], cand_aff[keep]
     body_xyz = tri.xyz[keep]  # (person, 25, 3)
 
@@ -152,7 +166,7 @@ def associate(detections: np.ndarray, cameras: CameraArrays, config: Association
     # --- step 4: stronger persons claim the detections that fit their reprojected body in views they lack
     cand_map = _claim(body, ok, usable, cand_frame, cand_map, cand_aff, body_xyz, cameras, config)
     n_views_c = (cand_map >= 0).sum(axis=1)
-    expected = _views_in_image(body_xyz, cameras, config.min_body_keypoints)  # (person,)
+    expected = _expected_views(body_xyz, cand_frame, cand_map, body, ok, usable, cameras, config.min_body_keypoints)
     keep = (n_views_c >= config.min_views) & (n_views_c >= config.min_view_fraction * expected)
     cand_frame, cand_map, cand_aff, body_xyz = cand_frame[keep], cand_map[keep], cand_aff[keep], body_xyz[keep]
 
@@ -462,15 +476,69 @@ def _claim(
     return vmap
 
 
-def _views_in_image(body_xyz: np.ndarray, cameras: CameraArrays, min_keypoints: int) -> np.ndarray:
-    """(person,) number of views in which at least `min_keypoints` of the body (person, 25, 3) project in front of
-    the camera and inside the image."""
+def _human_sized(body_xyz: np.ndarray, scale_range: tuple[float, float]) -> np.ndarray:
+    """(person,) bool: the median ratio of the body's bone lengths (person, 25, 3) to typical adult ones lies in
+    `scale_range` (at least 3 bones known)."""
+    length = np.linalg.norm(body_xyz[:, _BONES[:, 0]] - body_xyz[:, _BONES[:, 1]], axis=-1)  # (person, bone)
+    ratio = length / _BONE_LENGTH_M
+    known = np.isfinite(ratio)
+    med = _finite_median(np.where(known, ratio, np.inf))
+    return (known.sum(axis=1) >= 3) & (med >= scale_range[0]) & (med <= scale_range[1])
+
+
+def _expected_views(
+    body_xyz: np.ndarray,
+    frame: np.ndarray,
+    vmap: np.ndarray,
+    body: np.ndarray,
+    ok: np.ndarray,
+    usable: np.ndarray,
+    cameras: CameraArrays,
+    min_keypoints: int,
+) -> np.ndarray:
+    """(person,) number of views that should see each person: its own views, and those where at least
+    `min_keypoints` of its body (person, 25, 3) project in front of the camera and inside the image without half
+    of its projected body box being covered by the box of the detection of a person nearer to that camera.
+
+    `frame`, `vmap`: the persons' frames (person,) and detections (person, view); `body`, `ok`, `usable`: the
+    detections (frame, view, detection, 25, 3), their confident keypoints and usable detections.
+    """
+    n_v = cameras.n_views
     proj = project_points(np.nan_to_num(body_xyz, nan=0.0), cameras.K, cameras.dist, cameras.R, cameras.t)
     size = cameras.image_sizes().astype(np.float64)[:, None, None, :]  # (view, 1, 1, 2)
     uv = proj.uv  # (view, person, 25, 2)
-    inside = np.all((uv >= 0) & (uv <= size - 1), axis=-1) & (proj.depth > 0)
-    inside &= np.isfinite(body_xyz[None, ..., 0])
-    return np.sum(inside.sum(axis=-1) >= min_keypoints, axis=0)
+    inside = np.all((uv >= 0) & (uv <= size - 1), axis=-1) & (proj.depth > 0) & np.isfinite(body_xyz[None, ..., 0])
+    in_image = (inside.sum(axis=-1) >= min_keypoints).T  # (person, view)
+    pts = np.where(inside[..., None], uv, np.nan).transpose(1, 0, 2, 3)  # (person, view, 25, 2)
+    p_lo, p_hi = _boxes(pts)  # (person, view, 2)
+    d_pts = np.where(ok[..., None], body[..., :2], np.nan)[frame]  # (person, view, detection, 25, 2)
+    d_lo, d_hi = _boxes(d_pts)  # (person, view, detection, 2)
+    ov = np.clip(np.minimum(p_hi[:, :, None], d_hi) - np.maximum(p_lo[:, :, None], d_lo), 0.0, None)
+    area = np.prod(p_hi - p_lo, axis=-1)  # (person, view)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cover = np.nan_to_num(ov[..., 0] * ov[..., 1] / area[..., None], nan=0.0)  # (person, view, detection)
+    # occluders: detections of other persons nearer to the camera (unassigned detections hide nobody)
+    n_f, _, n_d = usable.shape
+    owner = np.full((n_f, n_v, n_d), -1)
+    p_i, v_i = np.nonzero(vmap >= 0)
+    owner[frame[p_i], v_i, vmap[p_i, v_i]] = p_i
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # bodies with no keypoint
+        depth = np.nanmedian(np.where(np.isfinite(body_xyz[None, ..., 0]), proj.depth, np.nan), axis=-1).T  # (p, v)
+    occ = owner[frame]  # (person, view, detection)
+    occ_depth = np.where(occ >= 0, depth[np.maximum(occ, 0), np.arange(n_v)[None, :, None]], np.inf)
+    nearer = (occ >= 0) & (occ != np.arange(frame.size)[:, None, None]) & (occ_depth < depth[..., None] - 0.1)
+    covered = np.any(nearer & (cover >= 0.5), axis=-1)
+    return np.sum((in_image & ~covered) | (vmap >= 0), axis=1)
+
+
+def _boxes(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bounding boxes (..., 2) low and high corners of points (..., n, 2), NaN = missing (box NaN if none)."""
+    finite = np.isfinite(pts[..., 0])
+    lo = np.min(np.where(finite[..., None], pts, np.inf), axis=-2)
+    hi = np.max(np.where(finite[..., None], pts, -np.inf), axis=-2)
+    empty = ~finite.any(axis=-1)
+    return np.where(empty[..., None], np.nan, lo), np.where(empty[..., None], np.nan, hi)
 
 
 def _finite_median(d: np.ndarray) -> np.ndarray:

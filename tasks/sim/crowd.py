@@ -235,7 +235,9 @@ def simulate_crowd(
             ok[..., sl] &= (u < p_found)[..., None]
         pos = uv_src + err
         ok &= np.all(np.isfinite(pos), axis=-1)
-        ok &= (pos[..., 0] >= 0) & (pos[..., 0] <= w_[..., 0] - 1) & (pos[..., 1] >= 0) & (pos[..., 1] <= h_[..., 0] - 1)
+        ok &= (
+            (pos[..., 0] >= 0) & (pos[..., 0] <= w_[..., 0] - 1) & (pos[..., 1] >= 0) & (pos[..., 1] <= h_[..., 0] - 1)
+        )
         det[:, :, p, :, :2] = np.where(ok[..., None], pos, np.nan)
         det[:, :, p, :, 2] = np.where(ok, np.clip(conf, 0.01, 1.0), 0.0)
 
@@ -290,7 +292,9 @@ def _box_occlusion(
         d_person = np.nanmedian(np.where(body_in, depth[..., _BODY], np.nan), axis=3)  # (frame, view, person)
     pad = 0.1 * (hi - lo)  # the skeleton's box is a little smaller than the body's silhouette
     lo, hi = lo - pad, hi + pad
-    ov = np.clip(np.minimum(hi[:, :, :, None], hi[:, :, None, :]) - np.maximum(lo[:, :, :, None], lo[:, :, None, :]), 0, None)
+    ov = np.clip(
+        np.minimum(hi[:, :, :, None], hi[:, :, None, :]) - np.maximum(lo[:, :, :, None], lo[:, :, None, :]), 0, None
+    )
     inter = ov[..., 0] * ov[..., 1]  # (frame, view, a, b)
     area = np.prod(hi - lo, axis=-1)  # (frame, view, a)
     nearer = d_person[:, :, None, :] < d_person[:, :, :, None] - 0.1  # b nearer than a by > 10 cm
@@ -333,7 +337,7 @@ def _mix_up_hands(
     d = np.linalg.norm(wrists[:, :, :, :, None, None] - hand_wrists[:, :, None, None], axis=-1)
     has_hand = hand_from >= 0  # (f, v, b, t): b's own hand reported
     ok = has_hand[:, :, None, None] & ~np.eye(n_p, dtype=bool)[None, None, :, None, :, None]
-    ok &= (hand_from[:, :, None, None] == np.arange(n_p)[None, None, None, None, :, None])  # b's own hand, not a mix
+    ok &= hand_from[:, :, None, None] == np.arange(n_p)[None, None, None, None, :, None]  # b's own hand, not a mix
     d = np.where(ok & np.isfinite(d), d, np.inf).reshape(n_f, n_v, n_p, 2, n_p * 2)
     best = np.argmin(d, axis=-1)
     d_best = np.take_along_axis(d, best[..., None], axis=-1)[..., 0]

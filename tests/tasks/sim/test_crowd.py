@@ -84,7 +84,9 @@ def test_hands_near_another_persons_hand_are_mixed_up_and_labelled():
     b = a + np.array([0.5, 0.0, 0.0])
     b[LEFT_HAND] = a[LEFT_HAND] + np.array([0.02, 0.0, 0.01])  # b's left hand on a's left hand (a hand-shake)
     gt = np.stack([a, b])[None]
-    seq = simulate_crowd(cams, _exact(n_people=2, frames=1, mixup_probability=1.0), np.random.default_rng(6), keypoints_world=gt)
+    seq = simulate_crowd(
+        cams, _exact(n_people=2, frames=1, mixup_probability=1.0), np.random.default_rng(6), keypoints_world=gt
+    )
     mixed = (seq.hand_from >= 0) & (seq.hand_from != seq.person[..., None])
     assert mixed[..., 0].sum() >= 2  # in most views one of the two left hands was swapped
     f, v, d = np.nonzero(mixed[..., 0])

@@ -1,0 +1,160 @@
+"""Cross-view association: exact recovery of shuffled people, missing views, false detections, hand mix-ups."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from totalcapture.schemas.keypoints import TOTAL_137
+from totalcapture.schemas.multiperson import AssociationConfig, CrowdConfig
+from totalcapture.tasks.capture.association import associate, person_detections, triangulate_persons
+from totalcapture.tasks.sim.crowd import crowd_keypoints, simulate_crowd
+from totalcapture.tasks.sim.render import dome_cameras
+
+LEFT_HAND = TOTAL_137.slices["hand_left"]
+CONFIG = AssociationConfig()
+
+
+def _cams(n_view=16, seed=0):
+    return dome_cameras(n_view, 0, 1920, 1080, np.random.default_rng(seed), radius_m=(3.0, 3.4))[0]
+
+
+def _crowd(cams, seed, **kw):
+    base = dict(people=3, frames=8, false_per_view=0.0, mixup_probability=0.0)
+    return simulate_crowd(cams, CrowdConfig(**(base | kw)), np.random.default_rng(seed))
+
+
+def _true_person(seq, assoc):
+    """(frame, person) the true person of each associated person, -2 if its detections are of several (or
+    false), -1 for padding."""
+    n_f, n_p, _ = assoc.detection.shape
+    out = np.full((n_f, n_p), -1)
+    for f in range(n_f):
+        for p in range(n_p):
+            views = np.flatnonzero(assoc.detection[f, p] >= 0)
+            if views.size:
+                who = np.unique(seq.person[f, views, assoc.detection[f, p, views]])
+                out[f, p] = who[0] if who.size == 1 and who[0] >= 0 else -2
+    return out
+
+
+def _assigned_views(seq, assoc, who, person):
+    """(frame,) number of views assigned to the associated person that is `person` (0 if none)."""
+    return np.array([(assoc.detection[f, who[f] == person] >= 0).sum() for f in range(who.shape[0])])
+
+
+def test_permuted_people_per_view_are_recovered_exactly():
+    cams = _cams()
+    seq = _crowd(cams, 1, noise_scale=0.3)
+    assoc = associate(seq.detections, cams, CONFIG)
+    who = _true_person(seq, assoc)
+    np.testing.assert_array_equal(assoc.n_persons, 3)
+    assert np.all(np.sort(who, axis=1) == [0, 1, 2])  # each true person exactly once per frame, nobody mixed
+    for p in range(3):  # every detection of every person is used
+        np.testing.assert_array_equal(_assigned_views(seq, assoc, who, p), seq.views_detected[:, p])
+    assert np.all(assoc.n_unassigned == 0) and np.all(assoc.n_ignored == 0)
+    # and the triangulated bodies are those people
+    xyz = triangulate_persons(seq.detections, assoc, cams, CONFIG).xyz
+    for f in range(seq.person.shape[0]):
+        for p in range(3):
+            err = np.linalg.norm(xyz[f, who[f] == p][0, :25] - seq.keypoints_world[f, p, :25], axis=-1)
+            assert np.nanmedian(err) < 0.03
+
+
+def _views_seeing(seq, person, n):
+    """The first `n` views that report `person` in every frame."""
+    return np.flatnonzero(np.all(np.any(seq.person == person, axis=2), axis=0))[:n]
+
+
+@pytest.mark.parametrize(
+    ("n_kept", "config"),
+    [
+        (8, CONFIG),  # seen by half of the cameras
+        (3, AssociationConfig(min_view_fraction=0.0)),  # by 3, negative evidence switched off
+    ],
+    ids=["half", "three"],
+)
+def test_people_missing_in_some_views_are_found_with_the_views_that_see_them(n_kept, config):
+    cams = _cams()
+    seq = _crowd(cams, 2)
+    det = seq.detections.copy()
+    kept_views = _views_seeing(seq, 0, n_kept)
+    assert kept_views.size == n_kept
+    hidden = ~np.isin(np.arange(16), kept_views)
+    det[(seq.person == 0) & hidden[None, :, None]] = (np.nan, np.nan, 0.0)
+    assoc = associate(det, cams, config)
+    who = _true_person(seq, assoc)
+    seen = np.any(seq.person == 0, axis=2) & ~hidden  # (frame, view)
+    np.testing.assert_array_equal(_assigned_views(seq, assoc, who, 0), seen.sum(axis=1))
+    for p in (1, 2):
+        np.testing.assert_array_equal(_assigned_views(seq, assoc, who, p), seq.views_detected[:, p])
+    assert not (who == -2).any()
+
+
+def test_a_person_seen_by_too_few_of_the_cameras_that_should_see_it_is_rejected():
+    cams = _cams()
+    seq = _crowd(cams, 2)
+    det = seq.detections.copy()
+    det[(seq.person == 0) & ~np.isin(np.arange(16), _views_seeing(seq, 0, 3))[None, :, None]] = (np.nan, np.nan, 0.0)
+    who = _true_person(seq, associate(det, cams, CONFIG))  # 3 of 16 unoccluded views < min_view_fraction 0.3
+    assert not (who == 0).any() and np.all(np.sort(who, axis=1)[:, -2:] == [1, 2])
+
+
+def test_false_detections_are_rejected():
+    cams = _cams()
+    seq = _crowd(cams, 3, false_per_view=1.0, max_false_per_view=3)
+    assert seq.false_detection.sum() > 80  # more than 10 per frame
+    assoc = associate(seq.detections, cams, CONFIG)
+    who = _true_person(seq, assoc)
+    np.testing.assert_array_equal(assoc.n_persons, 3)
+    assert np.all(np.sort(who, axis=1) == [0, 1, 2])  # no person holds a false detection
+    n_true = (seq.person >= 0).sum()
+    assert assoc.n_unassigned.sum() - seq.false_detection.sum() <= 0.01 * n_true  # >= 99 % of the true ones used
+
+
+def test_a_hand_of_another_person_is_dropped_for_that_view_only():
+    cams = _cams()
+    cfg = CrowdConfig(people=2, frames=1, noise_scale=0.3, false_per_view=0.0, mixup_probability=0.0)
+    kp, _, _ = crowd_keypoints(CrowdConfig(people=2, frames=1), np.random.default_rng(4))
+    seq = simulate_crowd(cams, cfg, np.random.default_rng(5), keypoints_world=kp)
+    det = seq.detections.copy()
+    views = np.flatnonzero(np.all([(seq.person[0] == p).any(axis=1) for p in (0, 1)], axis=0))
+    v = views[0]
+    d0 = np.flatnonzero(seq.person[0, v] == 0)[0]
+    d1 = np.flatnonzero(seq.person[0, v] == 1)[0]
+    assert det[0, v, d1, LEFT_HAND, 2].min() > 0
+    det[0, v, d0, LEFT_HAND] = det[0, v, d1, LEFT_HAND]  # person 0's left hand in view v is person 1's
+    assoc = associate(det, cams, CONFIG)
+    who = _true_person(seq, assoc)
+    p0 = np.flatnonzero(who[0] == 0)[0]
+    assert not assoc.hand_kept[0, p0, v, 0]
+    assert assoc.n_hands_dropped[0] == 1
+    per = person_detections(det, assoc)
+    assert np.all(per[0, p0, v, LEFT_HAND, 2] == 0)
+    others = (assoc.detection[0, p0] >= 0) & (np.arange(16) != v)
+    assert np.all(assoc.hand_kept[0, p0, others, 0])
+    # person 0's left hand triangulates where it is, not between the two people
+    xyz = triangulate_persons(det, assoc, cams, CONFIG).xyz
+    err = np.linalg.norm(xyz[0, p0, LEFT_HAND] - kp[0, 0, LEFT_HAND], axis=-1)
+    assert np.nanmedian(err) < 0.02
+
+
+def test_a_realistic_sequence_with_mix_ups_and_ghosts_finds_everyone_once():
+    cams = _cams(seed=1)
+    seq = _crowd(cams, 6, frames=10, false_per_view=0.3, mixup_probability=0.5)
+    assoc = associate(seq.detections, cams, CONFIG)
+    who = _true_person(seq, assoc)
+    assert np.all(np.sort(who, axis=1) == [0, 1, 2])
+
+
+def test_views_without_body_keypoints_are_ignored_and_counted_and_bad_input_is_named():
+    cams = _cams(n_view=6)
+    seq = _crowd(cams, 7, frames=2)
+    det = seq.detections.copy()
+    v, d = np.nonzero(seq.person[0] == 1)
+    det[0, v[0], d[0], :25] = (np.nan, np.nan, 0.0)  # only hands and face left
+    assoc = associate(det, cams, CONFIG)
+    assert assoc.n_ignored.tolist() == [1, 0]
+    with pytest.raises(ValueError, match=r"detections: expected shape \(frame, view, detection, 137, 3\)"):
+        associate(det[:, :5], cams, CONFIG)
+    with pytest.raises(TypeError, match="config: expected AssociationConfig"):
+        associate(det, cams, CrowdConfig())
