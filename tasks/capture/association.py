@@ -15,13 +15,12 @@ GCPR 2019), which is cheaper and handles people missing in some views without kn
    never merging two clusters that hold detections of the same view. A cluster is a set of detections with at
    most one per view, so the grouping is cycle-consistent by construction (A~B and B~C put A, B, C together).
 3. **Verification**: every cluster's body is triangulated (`tasks.capture.triangulation.triangulate`, robust);
-   a view whose confident body keypoints are less than `min_inlier_fraction` inliers leaves its cluster; a
-   cluster with fewer than `min_views` views or `min_body_keypoints_3d` body keypoints, a mean pairwise affinity
-   below `min_cluster_affinity`, or whose bones are not
-   of human size (median ratio to typical adult bone lengths outside `bone_scale_range`), is rejected (false
-   detections end here: chance agreements of two views triangulate to dwarfs, giants or contorted bodies).
-   Two verified persons of a frame whose bodies lie within `duplicate_distance_m` are one person split in two
-   clusters: merged.
+   a view whose confident body keypoints are less than `min_inlier_fraction` inliers leaves its cluster. A
+   cluster is rejected with fewer than `min_views` views or `min_body_keypoints_3d` body keypoints, a mean
+   pairwise affinity below `min_cluster_affinity`, or bones not of human size (median ratio to typical adult
+   bone lengths outside `bone_scale_range`): chance agreements of false detections end here. Two verified
+   persons of a frame whose bodies lie within `duplicate_distance_m` are one person split in two clusters:
+   merged.
 4. **Claims**: per frame, persons in order of decreasing views each take, in every view they lack, the detection
    (left over, or held by a weaker person) whose body keypoints lie closest to their reprojected body (median
    below `attach_gate_px`). Two views of two different people can agree by chance (both people near the line
@@ -43,7 +42,6 @@ import dataclasses
 import warnings
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 from totalcapture.schemas.camera import CameraArrays
 from totalcapture.schemas.keypoints import BODY_25, GROUP_BODY, TOTAL_137
 from totalcapture.schemas.multiperson import AssociationConfig
