@@ -22,12 +22,14 @@ GCPR 2019), which is cheaper and handles people missing in some views without kn
    persons of a frame whose bodies lie within `duplicate_distance_m` are one person split in two clusters:
    merged.
 4. **Claims**: per frame, persons in order of decreasing views each take, in every view they lack, the detection
-   (left over, or held by a weaker person) whose body keypoints lie closest to their reprojected body (median
-   below `attach_gate_px`). Two views of two different people can agree by chance (both people near the line
-   between two cameras, a "phantom" person); the stronger persons take such detections back and the phantom,
-   left with fewer than `min_views` views, is dropped. So is a person detected in fewer than `min_view_fraction`
+   (left over, or held by a weaker person that it fits better or that is a fragment of it, most of whose
+   detections fit it) whose body keypoints lie closest to their
+   reprojected body (median below `attach_gate_px`). Two views of two different people can agree by chance (both
+   people near the line between two cameras, a "phantom" person); the stronger persons take such detections
+   back, and a person left with fewer than `min_views` views is dropped. So is a person detected in fewer than `min_view_fraction`
    of the views that should see it, those its body projects into without being hidden behind a nearer person
-   (negative evidence: two false detections that agree by chance are not seen by the other cameras).
+   (negative evidence: two false detections that agree by chance are not seen by the other cameras). The claims
+   and checks run twice, so that the detections of the persons dropped in the first round can be claimed.
 5. **Hands and face** go with their body detection; a view's hand whose wrist ray passes farther than
    `hand_wrist_gate_m` from the person's triangulated body wrist is dropped for that view (a hand detector
    attaching the hand of a nearby person).
@@ -162,11 +164,13 @@ def associate(detections: np.ndarray, cameras: CameraArrays, config: Association
     cand_frame, cand_map, cand_aff, body_xyz = cand_frame[~gone], cand_map[~gone], cand_aff[~gone], body_xyz[~gone]
 
     # --- step 4: stronger persons claim the detections that fit their reprojected body in views they lack
-    cand_map = _claim(body, ok, usable, cand_frame, cand_map, cand_aff, body_xyz, cameras, config)
-    n_views_c = (cand_map >= 0).sum(axis=1)
-    expected = _expected_views(body_xyz, cand_frame, cand_map, body, ok, usable, cameras, config.min_body_keypoints)
-    keep = (n_views_c >= config.min_views) & (n_views_c >= config.min_view_fraction * expected)
-    cand_frame, cand_map, cand_aff, body_xyz = cand_frame[keep], cand_map[keep], cand_aff[keep], body_xyz[keep]
+    # (twice: the detections of persons rejected after the first round are free for the second)
+    for _ in range(2):
+        cand_map = _claim(body, ok, usable, cand_frame, cand_map, cand_aff, body_xyz, cameras, config)
+        n_views_c = (cand_map >= 0).sum(axis=1)
+        expected = _expected_views(body_xyz, cand_frame, cand_map, body, ok, usable, cameras, config.min_body_keypoints)
+        keep = (n_views_c >= config.min_views) & (n_views_c >= config.min_view_fraction * expected)
+        cand_frame, cand_map, cand_aff, body_xyz = cand_frame[keep], cand_map[keep], cand_aff[keep], body_xyz[keep]
 
     # --- step 5: hands whose wrist disagrees with the body's
     hand_kept = _check_hands(det, cand_frame, cand_map, body_xyz, cameras, config)  # (person, view, 2)
@@ -429,8 +433,9 @@ def _claim(
     """Step 4: the person -> detection maps (person, view) after the claims.
 
     Per frame, persons in order of decreasing views (then affinity): in every view a person lacks, it takes the
-    usable detection, left over or held by a weaker person, whose confident body keypoints lie closest to its
-    reprojected body (median distance below `attach_gate_px`, pixels at 1920 px width).
+    usable detection, left over or held by a weaker person that it fits better than its holder (or that is a
+    fragment of it: most of whose detections fit it), whose confident body keypoints lie closest to its reprojected
+    body (median distance below `attach_gate_px`, pixels at 1920 px width).
 
     `body`: (frame, view, detection, 25, 3) detections; `ok`: their confident keypoints; `usable`: (frame, view,
     detection); `frame`, `vmap`, `affinity`, `body_xyz`: the persons (person,), (person, view), (person,),
@@ -452,19 +457,27 @@ def _claim(
         owner = np.full((n_v, n_d), -1)
         p_i, v_i = np.nonzero(vmap[persons] >= 0)
         owner[v_i, vmap[persons[p_i], v_i]] = persons[p_i]
-        pts = body[f, :, :, :, :2]  # (view, detection, 25, 2)
+        # cost[i, v, d]: median distance of detection d of view v to the reprojected body of persons[i]
+        d = np.linalg.norm(body[f, None, :, :, :, :2] - uv[:, persons].transpose(1, 0, 2, 3)[:, :, None], axis=-1)
+        d = np.where(ok[f][None] & np.isfinite(d), d, np.inf)  # (person, view, detection, 25)
+        n_common = np.sum(np.isfinite(d), axis=-1)
+        cost = np.where(n_common >= config.min_common_keypoints, _finite_median(d), np.inf) / scale[:, None]
         for r, p in enumerate(persons):
             lacking = vmap[p] < 0  # (view,)
-            free = usable[f] & lacking[:, None] & ((owner < 0) | (rank[np.maximum(owner, 0)] > r))
+            held = owner >= 0
+            holder = np.where(held, rank[np.maximum(owner, 0)], 0)  # (view, detection) row of the holder in cost
+            holder_cost = np.where(held, cost[holder, views[:, None], np.arange(n_d)[None]], np.inf)
+            # a weaker person most of whose detections fit this one's body is a fragment of it
+            their = vmap[persons]  # (person, view)
+            fits = (cost[r][views[None, :], np.maximum(their, 0)] < config.attach_gate_px) & (their >= 0)
+            fragment = (2 * fits.sum(axis=1) > (their >= 0).sum(axis=1)) & (np.arange(persons.size) > r)
+            weaker_and_worse = held & (holder > r) & ((cost[r] < holder_cost) | fragment[holder])
+            free = usable[f] & lacking[:, None] & (~held | weaker_and_worse)
             if not free.any():
                 continue
-            d = np.linalg.norm(pts - uv[:, p, None], axis=-1)  # (view, detection, 25)
-            d = np.where(ok[f] & np.isfinite(d), d, np.inf)
-            n_common = np.sum(np.isfinite(d), axis=-1)
-            med = np.where(n_common >= config.min_common_keypoints, _finite_median(d), np.inf) / scale[:, None]
-            cost = np.where(free, med, np.inf)
-            best = np.argmin(cost, axis=1)  # (view,)
-            take = np.flatnonzero(cost[views, best] < config.attach_gate_px)
+            c = np.where(free, cost[r], np.inf)
+            best = np.argmin(c, axis=1)  # (view,)
+            take = np.flatnonzero(c[views, best] < config.attach_gate_px)
             for v in take:
                 prev = owner[v, best[v]]
                 if prev >= 0:
