@@ -17,6 +17,79 @@ artifacts:
       chunks: [1, -1]
       compressor: zstd
       description: number of people OpenPose reported per view (-1 = no file)
+    body3d:
+      dims: [frame, person, keypoint, xyz]
+      dtype: float32
+      chunks: [1, -1, -1, -1]
+      compressor: zstd
+      description: coarse body keypoints of each person from the association (max_people > 1), metres, world; NaN otherwise (and for non-body keypoints)
+    person_views:
+      dims: [frame, person]
+      dtype: int16
+      chunks: [1, -1]
+      compressor: zstd
+      description: views in which each person has a detection (0 = empty slot)
+    persons_found:
+      dims: [frame]
+      dtype: int16
+      chunks: [1]
+      compressor: zstd
+      description: 3D persons the association found (max_people > 1; -1 = association not run)
+    persons_dropped:
+      dims: [frame]
+      dtype: int16
+      chunks: [1]
+      compressor: zstd
+      description: persons beyond max_people, the least supported, left out (logged)
+    detections_ignored:
+      dims: [frame]
+      dtype: int16
+      chunks: [1]
+      compressor: zstd
+      description: detections with keypoints but too few confident body keypoints, ignored
+    detections_unassigned:
+      dims: [frame]
+      dtype: int16
+      chunks: [1]
+      compressor: zstd
+      description: usable detections that belong to no person (false detections, unverifiable views)
+    hands_dropped:
+      dims: [frame]
+      dtype: int16
+      chunks: [1]
+      compressor: zstd
+      description: hands dropped because their wrist disagrees with the body's (a hand of another person)
+  track:
+    frames:
+      dims: [seq_frame]
+      dtype: int32
+      chunks: [-1]
+      compressor: zstd
+      description: frame number of each row of the other track arrays
+    source:
+      dims: [seq_frame, person]
+      dtype: int16
+      chunks: [-1, -1]
+      compressor: zstd
+      description: the ingest person (association order) in each track slot per frame; -1 = none (free slot, coasting track)
+    track_id:
+      dims: [seq_frame, person]
+      dtype: int32
+      chunks: [-1, -1]
+      compressor: zstd
+      description: identity of the track in each slot per frame (0.. in order of first appearance); -1 where source is -1
+    new_ids:
+      dims: [seq_frame]
+      dtype: int16
+      chunks: [-1]
+      compressor: zstd
+      description: identities started per frame
+    ended_early:
+      dims: [seq_frame]
+      dtype: int16
+      chunks: [-1]
+      compressor: zstd
+      description: tracks ended per frame to make room for a new person (their identity not kept, logged)
   triangulate:
     keypoints3d:
       dims: [frame, person, keypoint, xyzc]

@@ -8,6 +8,8 @@ from typing import Literal, get_args
 import yaml
 from pydantic import Field, ValidationError, model_validator
 from totalcapture.schemas.base import StrictModel
+from totalcapture.schemas.multiperson import AssociationConfig, TrackingConfig
+from totalcapture.schemas.triangulation import TriangulateConfig
 
 
 class IngestConfig(StrictModel):
@@ -15,44 +17,15 @@ class IngestConfig(StrictModel):
 
     require_all_views: bool = False
     """Fail a frame when a fitting camera has no OpenPose file for it (otherwise the view is treated as empty)."""
-
-
-class TriangulateConfig(StrictModel):
-    """Robust multiview triangulation of 2D detections into 3D keypoints."""
-
-    min_confidence: float = Field(0.1, ge=0.0, le=1.0)
-    """Detections with confidence below this are ignored."""
-    inlier_threshold_px: float = Field(12.0, gt=0.0)
-    """RANSAC inlier reprojection threshold in pixels for a 1920x1080 image; scaled per camera by its image
-    diagonal / `reference_diagonal_px` (so a portrait 1088x1920 camera gets the same gate as a landscape one). With
-    `adaptive_gate` it is the smallest gate."""
-    reference_diagonal_px: float = Field(2202.9, gt=0.0)
-    """Image diagonal at which the pixel thresholds apply (1920x1080)."""
-    adaptive_gate: bool = True
-    """Adapt the gate to the residuals: a first pass with `max_gate_px`, then per keypoint group and camera
-    gate = clip(`adaptive_gate_factor` x median residual of that group in that camera, inlier_threshold_px,
-    max_gate_px), so the same defaults hold for 1 px and 30 px detector noise."""
-    adaptive_gate_factor: float = Field(2.5, gt=0.0)
-    """Gate / median residual (2.5 keeps ~99 % of Gaussian 2D errors)."""
-    max_gate_px: float = Field(60.0, gt=0.0)
-    """Largest gate (pixels at `reference_diagonal_px`), and the gate of the first pass."""
-    min_angle_deg: float = Field(2.0, ge=0.0, lt=90.0)
-    """A point seen by only 2 inlier views needs at least this angle between their rays (else unsupported)."""
-    max_pairs: int = Field(64, ge=1)
-    """At most this many view pairs (the most confident ones) are tried as RANSAC hypotheses per keypoint."""
-    ransac_success_probability: float = Field(0.999, gt=0.0, lt=1.0)
-    """Adaptive RANSAC stops trying pairs (most confident first) once an all-inlier pair would have been drawn
-    with this probability given the best inlier ratio w so far, i.e. after log(1 - p) / log(1 - w^2) pairs."""
-    gauss_newton_iterations: int = Field(3, ge=0, le=50)
-    """Gauss-Newton refinement steps on the reprojection error after the weighted DLT."""
-    undistort_iterations: int = Field(10, ge=1, le=100)
-    """Fixed-point iterations used to undistort detections."""
-    min_views_body: int = Field(2, ge=2)
-    """Minimum inlier views for a BODY_25 keypoint."""
-    min_views_hand: int = Field(2, ge=2)
-    """Minimum inlier views for a HAND_21 keypoint."""
-    min_views_face: int = Field(2, ge=2)
-    """Minimum inlier views for a FACE_70 keypoint."""
+    max_people: int = Field(1, ge=1, le=16)
+    """People captured at once, the size of the person axis of every artifact. 1: the most confident person of
+    each view is read (single-person capture). More: every person of every view is read, the people of all views
+    are grouped into 3D persons per frame (`association`) and linked over time by the `track` stage; a frame with
+    more persons keeps the best supported (most views) and logs the others."""
+    max_detections_per_view: int = Field(12, ge=1)
+    """With max_people > 1: a view reporting more people keeps the most confident (mean body confidence), logged."""
+    association: AssociationConfig = AssociationConfig()
+    """Grouping the people of all views into 3D persons (used with max_people > 1)."""
 
 
 class PointcloudConfig(StrictModel):
@@ -270,14 +243,28 @@ class PipelineConfig(StrictModel):
     fit_icp: FitIcpConfig = FitIcpConfig()
     identity: IdentityConfig = IdentityConfig()
     flow: FlowConfig = FlowConfig()
+    track: TrackingConfig = TrackingConfig(max_people=1)
+    """Linking the persons of successive frames (runs with `ingest.max_people` > 1); its `max_people` is
+    `ingest.max_people` unless given (then they must agree)."""
+
+    @property
+    def max_people(self) -> int:
+        """Size of the person axis of every artifact."""
+        return self.ingest.max_people
 
     @model_validator(mode="before")
     @classmethod
     def _inherit_model(cls, data):
         """`identity` and `flow` fit the model the other fit sections name, unless they name one themselves (so a
-        config written before those stages existed keeps working)."""
+        config written before those stages existed keeps working); `track` tracks `ingest.max_people` people."""
         if not isinstance(data, dict):
             return data
+        ingest = data.get("ingest")
+        people = ingest.get("max_people") if isinstance(ingest, dict) else getattr(ingest, "max_people", None)
+        track = data.get("track")
+        if people is not None and (track is None or (isinstance(track, dict) and "max_people" not in track)):
+            data = dict(data)
+            data["track"] = {**(track or {}), "max_people": people}
         source = next((data[s] for s in ("fit_icp", "fit_keypoints", "fit_torso")
                        if isinstance(data.get(s), dict) and "model" in data[s]), None)  # fmt: skip
         if source is None:
@@ -295,6 +282,11 @@ class PipelineConfig(StrictModel):
 
     @model_validator(mode="after")
     def _check(self) -> PipelineConfig:
+        if self.track.max_people != self.ingest.max_people:
+            raise ValueError(
+                f"track.max_people ({self.track.max_people}) must equal ingest.max_people ({self.ingest.max_people}) "
+                "(or be left out)"
+            )
         models = {s: getattr(self, s).model for s in FIT_STAGES}
         if len(set(models.values())) > 1:
             raise ValueError(

@@ -11,9 +11,10 @@ from totalcapture.schemas.base import StrictModel
 
 DIM_NAMES = (
     "frame", "person", "view", "keypoint", "joint", "vertex", "point", "param", "term", "group",
-    "component", "sequence", "subject", "task", "key_frame", "candidate", "flow_vertex",
+    "component", "sequence", "subject", "task", "key_frame", "candidate", "flow_vertex", "seq_frame",
 )  # fmt: skip
-"""Named dims; `frame` leads every per-frame stage's arrays (the chunk axis); reductions use the others."""
+"""Named dims; `frame` leads every per-frame stage's arrays (the chunk axis); reductions use the others
+(`seq_frame`: every frame of the sequence in a reduction's array, e.g. the track slots per frame)."""
 TRAILING_DIMS = {"xyz": 3, "uv": 2, "xyc": 3, "xyzc": 4}
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pydantic import Field, model_validator
 from totalcapture.schemas.base import StrictModel
-from totalcapture.schemas.config import TriangulateConfig
+from totalcapture.schemas.triangulation import TriangulateConfig
 
 
 class CrowdConfig(StrictModel):

@@ -118,6 +118,10 @@ class Stage:
     key_extra: Callable[[BaseModel], str] | None = None
     """(config) -> extra text for the cache key, evaluated when planning (e.g. a fingerprint of model files)."""
     description: str = ""
+    active: Callable[[BaseModel], bool] | None = None
+    """(the stage's config) -> whether the stage runs at all (e.g. tracking only with several people); an inactive
+    stage is left out of the plan, and an input bound to it arrives as None (its consumers behave as without it:
+    their cache keys and stamps do not mention it)."""
 
     def upstream_stages(self) -> list[str]:
         return sorted({i.stage for i in self.inputs.values() if i.stage != "context"})
@@ -183,6 +187,8 @@ class Plan:
     """Sequence name -> its context, in dataset order."""
     requested: dict[str, tuple[int, ...]]
     """Sequence name -> frame numbers this run was asked for (before halos)."""
+    inactive: frozenset[str] = frozenset()
+    """Stages left out because their `active` says so under this config (inputs bound to them arrive as None)."""
 
     def __post_init__(self):
         self._by_key = {(p.name, p.sequence): p for p in self.instances}
@@ -328,6 +334,10 @@ def plan(
                 needed.add(n)
                 todo += by_name[n].upstream_stages()
         order = [s for s in order if s.name in needed]
+    inactive = frozenset(
+        s.name for s in order if s.active is not None and not s.active(getattr(config, s.config_section))
+    )
+    order = [s for s in order if s.name not in inactive]
     requested: dict[str, tuple[int, ...]] = {}
     for c in contexts:
         all_frames = c.manifest.frames
@@ -353,6 +363,8 @@ def plan(
             seq = None if c is None else c.manifest.name
             upstream: dict[str, Any] = {}
             for u in s.upstream_stages():
+                if u in inactive:
+                    continue
                 if seq is None:
                     upstream[u] = {k[1]: v for k, v in keys.items() if k[0] == u and k[1] is not None} or keys[
                         (u, None)
@@ -364,7 +376,7 @@ def plan(
             key = instance_key(s.name, version, _canonical(cfg), upstream)
             keys[(s.name, seq)] = key
             ctx = dataset_ctx if c is None else c
-            sizes = {"person": 1, "xyz": 3, "uv": 2, "xyc": 3, "xyzc": 4, "sequence": len(contexts)}
+            sizes = {"person": config.max_people, "xyz": 3, "uv": 2, "xyc": 3, "xyzc": 4, "sequence": len(contexts)}
             if c is not None:
                 sizes["frame"] = len(c.manifest.frames)
             sizes.update(s.dim_sizes(ctx, cfg))
@@ -377,7 +389,7 @@ def plan(
                     raise WiringError(f"stage {s.name!r} gives no size for dim {exc.args[0]!r} of {out}") from None
                 specs.append(ArraySpec(out, decl, shape))
             instances.append(PlannedInstance(s, seq, key, cfg, upstream, tuple(specs), ctx))
-    return Plan(instances, {c.manifest.name: c for c in contexts}, requested)
+    return Plan(instances, {c.manifest.name: c for c in contexts}, requested, inactive)
 
 
 def ensure_instances(p: Plan, store: ArtifactStore) -> dict[tuple[str, str | None], Instance]:
@@ -484,7 +496,10 @@ def expected_stamp(pi: PlannedInstance, index: int, plan: Plan, stamps: _Stamper
 
 
 def _upstream_instances(plan: Plan, pi: PlannedInstance, inp: Input) -> list[PlannedInstance]:
-    """The instances an input reads: the same sequence's, or every sequence's for a dataset reduction."""
+    """The instances an input reads: the same sequence's, or every sequence's for a dataset reduction; none for an
+    inactive stage."""
+    if inp.stage in plan.inactive:
+        return []
     if pi.sequence is None:
         return plan.instances_of(inp.stage)
     return [plan.lookup(inp.stage, pi.sequence)]
@@ -572,7 +587,9 @@ def _read_inputs(plan: Plan, pi: PlannedInstance, frame: int | None, store: Arti
             kwargs[arg] = pi.context.value(inp.artifact, frame)
             continue
         ups = _upstream_instances(plan, pi, inp)
-        if pi.sequence is None and ups[0].sequence is not None:  # a dataset reduction reading per-sequence stages
+        if not ups:  # an inactive stage
+            kwargs[arg] = None
+        elif pi.sequence is None and ups[0].sequence is not None:  # a dataset reduction reading per-sequence stages
             kwargs[arg] = {up.sequence: _read_one(store, up, inp, None) for up in ups}
         else:
             kwargs[arg] = _read_one(store, ups[0], inp, frame)

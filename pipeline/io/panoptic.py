@@ -159,17 +159,55 @@ def read_openpose(path: str | Path) -> tuple[np.ndarray, int]:
             mean body confidence; missing (`0,0,0`) entries are NaN, NaN, 0.
         people: number of `people` entries in the file.
     """
+    parsed = _parse_openpose(path)
+    out = np.full((len(TOTAL_137), 3), np.nan, dtype=np.float32)
+    out[:, 2] = 0.0
+    if not parsed:
+        return out, 0
+    best = int(np.argmax(_body_confidence(np.stack(parsed))))
+    kp = parsed[best]
+    missing = (kp[:, 2] <= 0) | ((kp[:, 0] == 0) & (kp[:, 1] == 0))
+    out[~missing] = kp[~missing]
+    return out, len(parsed)
+
+
+def read_openpose_people(path: str | Path, max_people: int | None = None) -> tuple[np.ndarray, int]:
+    """Read every person of one OpenPose JSON file.
+
+    Returns:
+        keypoints: (person, 137, 3) float32 pixel x, y, confidence in the TOTAL_137 layout, in file order; missing
+            (`0,0,0`) entries are NaN, NaN, 0. With `max_people`, a file listing more keeps the `max_people` of
+            highest mean body confidence (in file order; the others are logged).
+        people: number of `people` entries in the file.
+    """
+    parsed = _parse_openpose(path)
+    if not parsed:
+        return np.zeros((0, len(TOTAL_137), 3), np.float32), 0
+    kp = np.stack(parsed)
+    if max_people is not None and len(parsed) > max_people:
+        keep = np.sort(np.argsort(-_body_confidence(kp), kind="stable")[:max_people])
+        log.warning("%s: %d people, more than max_detections_per_view = %d; kept the most confident %s",
+                    path, len(parsed), max_people, keep.tolist())  # fmt: skip
+        kp = kp[keep]
+    missing = (kp[..., 2] <= 0) | ((kp[..., 0] == 0) & (kp[..., 1] == 0))
+    kp[missing] = (np.nan, np.nan, 0.0)
+    return kp.astype(np.float32), len(parsed)
+
+
+def _body_confidence(people: np.ndarray) -> np.ndarray:
+    """(person,) mean body confidence of (person, 137, 3) keypoints as parsed (missing = 0)."""
+    return people[:, TOTAL_137.slices["body25"], 2].mean(axis=1)
+
+
+def _parse_openpose(path: str | Path) -> list[np.ndarray]:
+    """The `people` of one OpenPose JSON file as (137, 3) float64 arrays in the TOTAL_137 layout, as written
+    (missing = 0, 0, 0); malformed entries raise `FrameError` naming the file, person and field."""
     path = Path(path)
     data = _load_json(path)
     if not isinstance(data, dict) or not isinstance(data.get("people", None), list):
         raise FrameError(f"{path}: expected an object with a 'people' list")
-    out = np.full((len(TOTAL_137), 3), np.nan, dtype=np.float32)
-    out[:, 2] = 0.0
-    people = data["people"]
-    if not people:
-        return out, 0
     parsed = []
-    for p_idx, person in enumerate(people):
+    for p_idx, person in enumerate(data["people"]):
         if not isinstance(person, dict):
             raise FrameError(f"{path}: people[{p_idx}] is not an object")
         kp = np.zeros((len(TOTAL_137), 3), dtype=np.float64)
@@ -189,12 +227,7 @@ def read_openpose(path: str | Path) -> tuple[np.ndarray, int]:
                 raise FrameError(f"{path}: people[{p_idx}].{field} contains NaN or infinite values")
             kp[TOTAL_137.slices[part]] = arr.reshape(n, 3)
         parsed.append(kp)
-    body = TOTAL_137.slices["body25"]
-    best = int(np.argmax([p[body, 2].mean() for p in parsed]))
-    kp = parsed[best]
-    missing = (kp[:, 2] <= 0) | ((kp[:, 0] == 0) & (kp[:, 1] == 0))
-    out[~missing] = kp[~missing]
-    return out, len(people)
+    return parsed
 
 
 def write_openpose(path: str | Path, people: list[np.ndarray]) -> None:
@@ -476,4 +509,35 @@ def read_frame_detections(
             det[v], people[v] = read_openpose(path)
         except InputError as exc:  # malformed JSON in one file is a per-frame problem
             raise FrameError(f"camera {cam}, frame {frame}: {exc}") from exc
+    return det, people
+
+
+def read_frame_people(
+    manifest: SequenceManifest, frame: int, cameras: tuple[str, ...], require_all_views: bool = False,
+    max_per_view: int | None = None,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Every person of one frame for `cameras` (multi-person capture).
+
+    Returns:
+        detections: (view, detection, 137, 3) float32 pixel x, y, confidence in file order per view, padded with
+            NaN, NaN, 0 to the most people of a view (at least 1); at most `max_per_view` per view.
+        people: (view,) int16 number of people OpenPose reported in each view (-1 = no file).
+    """
+    per_view, people = [], np.full(len(cameras), -1, dtype=np.int16)
+    for v, cam in enumerate(cameras):
+        path = openpose_path(manifest.root, cam, frame)
+        if not path.exists():
+            if require_all_views:
+                raise FrameError(f"{path}: missing OpenPose file (camera {cam}, frame {frame})")
+            per_view.append(np.zeros((0, len(TOTAL_137), 3), np.float32))
+            continue
+        try:
+            kp, people[v] = read_openpose_people(path, max_per_view)
+        except InputError as exc:  # malformed JSON in one file is a per-frame problem
+            raise FrameError(f"camera {cam}, frame {frame}: {exc}") from exc
+        per_view.append(kp)
+    det = np.full((len(cameras), max(1, max(len(k) for k in per_view)), len(TOTAL_137), 3), np.nan, np.float32)
+    det[..., 2] = 0.0
+    for v, kp in enumerate(per_view):
+        det[v, : len(kp)] = kp
     return det, people

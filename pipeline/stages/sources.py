@@ -23,11 +23,17 @@ log = logging.getLogger(__name__)
 def ingest_frame(manifest: SequenceManifest, frame: int, config: IngestConfig) -> dict[str, np.ndarray]:
     """Read one frame's OpenPose detections for the fitting cameras.
 
-    Returns detections2d (person=1, view, keypoint=137, xyc) float32 pixels (NaN, NaN, 0 = missing) and
-    people_count (view,) int16 (-1 = no file).
+    Returns detections2d (person, view, keypoint=137, xyc) float32 pixels (NaN, NaN, 0 = missing) and
+    people_count (view,) int16 (-1 = no file). With max_people = 1 the person is the most confident of each view;
+    with more, every person is read and associated across views (`stages.people.ingest_people`, which also says
+    what the other outputs hold).
     """
+    from totalcapture.pipeline.stages.people import ingest_people, single_person_extras
+
+    if config.max_people > 1:
+        return ingest_people(manifest, frame, config)
     det, people = read_frame_detections(manifest, frame, manifest.rig.fit_cameras, config.require_all_views)
-    return {"detections2d": det[None], "people_count": people}
+    return {"detections2d": det[None], "people_count": people, **single_person_extras(det[None])}
 
 
 def ingest_files(manifest: SequenceManifest, frame: int, config: IngestConfig) -> list[Path]:

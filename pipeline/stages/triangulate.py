@@ -18,18 +18,29 @@ log = logging.getLogger(__name__)
 
 # ------------------------------------------------------------------------------------------------ triangulate
 def triangulate_frame(
-    detections2d: np.ndarray, cameras: CameraArrays, config: TriangulateConfig
+    detections2d: np.ndarray,
+    cameras: CameraArrays,
+    config: TriangulateConfig,
+    frame: int | None = None,
+    track_source: np.ndarray | None = None,
+    track_frames: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """Triangulate one frame.
 
     Args:
         detections2d: (person, view, keypoint, xyc) float32 pixels.
         cameras: the fitting cameras (`CameraRig.arrays`), metres, with their image sizes.
+        frame, track_source, track_frames: with several people, the `track` slots ((seq_frame, person) and
+            (seq_frame,)): person k of the outputs is the track in slot k; None (single person): as given.
     Returns keypoints3d (person, keypoint, xyzc) float32 metres + confidence, inlier_views (person, keypoint)
     int16, reprojection_error (person, keypoint) float32 pixels.
     """
     from totalcapture.tasks.capture.triangulation import triangulate
 
+    if track_source is not None:
+        from totalcapture.pipeline.stages.people import to_track_slots
+
+        detections2d = to_track_slots(detections2d, track_source, track_frames, frame)
     res = triangulate(detections2d.astype(np.float64), cameras, TOTAL_137.group, config)  # persons as frames
     xyzc = np.concatenate([res.xyz, res.confidence[..., None]], axis=-1)
     return {

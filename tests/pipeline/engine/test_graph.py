@@ -27,7 +27,7 @@ def test_stencil_tasks_depend_on_neighbour_frames(sample_seq, tmp_path):
     from totalcapture.pipeline.io.panoptic import discover_sequence
 
     ctx = RunContext(discover_sequence(sample_seq), str(tmp_path / "store.zarr"))
-    plan = G.plan(STAGES[:2] + TOY, PipelineConfig(), ctx, _toy_manifest())
+    plan = G.plan(STAGES[:3] + TOY, PipelineConfig(), ctx, _toy_manifest())
     instances = G.ensure_instances(plan, ArtifactStore(ctx.store_location))
     graph, keys, _ = G.build_graph(plan, instances)
     smooth_key = next(k for k in graph if k.startswith("smooth-") and k.endswith("-4"))

@@ -1,0 +1,145 @@
+"""Several people at once (issue 15): the multi-person ingest (per-frame association) and the `track` reduction.
+
+With `ingest.max_people` = K > 1, ingest reads every person of every view, groups them into 3D persons per frame
+(`tasks.capture.association`) and writes them best supported first; `track` links the persons of successive
+frames (`tasks.capture.tracking`) from the coarse 3D body ingest writes per person (the association's verification
+triangulation: no second triangulation of every frame inside the reduction), and `triangulate` puts every person in
+the slot of their track. With K = 1 none of this runs (the `track` stage is inactive).
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+from totalcapture.pipeline.engine.graph import FrameSeries, RunContext
+from totalcapture.pipeline.engine.store import Instance
+from totalcapture.pipeline.io.panoptic import read_frame_people
+from totalcapture.schemas.config import IngestConfig
+from totalcapture.schemas.keypoints import GROUP_BODY, TOTAL_137
+from totalcapture.schemas.multiperson import TrackingConfig
+from totalcapture.schemas.sequence import SequenceManifest
+
+log = logging.getLogger(__name__)
+
+_BODY = np.flatnonzero(TOTAL_137.group == GROUP_BODY)
+COUNTS = ("persons_found", "persons_dropped", "detections_ignored", "detections_unassigned", "hands_dropped")
+"""The per-frame association summary ingest writes, (frame,) int16 each; -1 = association not run (max_people 1)."""
+
+
+def ingest_people(manifest: SequenceManifest, frame: int, config: IngestConfig) -> dict[str, np.ndarray]:
+    """Read and associate every person of one frame (max_people > 1).
+
+    Returns detections2d (person=K, view, 137, xyc) float32 pixels, the persons best supported first (most views),
+    empty slots NaN, NaN, 0; people_count (view,) int16; body3d (person, 137, xyz) float32 metres, the body
+    keypoints of the association's triangulation (others NaN); person_views (person,) int16; and the `COUNTS`.
+    """
+    from totalcapture.tasks.capture.association import associate, person_detections
+
+    cams = manifest.rig.fit_cameras
+    det, people = read_frame_people(manifest, frame, cams, config.require_all_views, config.max_detections_per_view)
+    cameras = manifest.rig.arrays(cams)
+    assoc = associate(det[None].astype(np.float64), cameras, config.association)
+    per = person_detections(det[None], assoc)[0]  # (P, view, 137, 3), best supported first
+    n_k, n_v, n_p = config.max_people, len(cams), per.shape[0]
+    if n_p > n_k:
+        log.warning(
+            "frame %d: %d persons, more than max_people = %d; kept the best supported (views %s), dropped persons "
+            "seen in %s views", frame, n_p, n_k, assoc.n_views[0, :n_k].tolist(), assoc.n_views[0, n_k:].tolist(),
+        )  # fmt: skip
+    n = min(n_p, n_k)
+    out = np.full((n_k, n_v, len(TOTAL_137), 3), np.nan, np.float32)
+    out[..., 2] = 0.0
+    out[:n] = per[:n]
+    body = np.full((n_k, len(TOTAL_137), 3), np.nan, np.float32)
+    body[:n, _BODY] = assoc.body_world[0, :n]
+    views = np.zeros(n_k, np.int16)
+    views[:n] = assoc.n_views[0, :n]
+    if assoc.n_ignored[0]:
+        log.info("frame %d: %d detections with people but too few body keypoints ignored", frame, assoc.n_ignored[0])
+    counts = (n_p, max(0, n_p - n_k), assoc.n_ignored[0], assoc.n_unassigned[0], assoc.n_hands_dropped[0])
+    return {
+        "detections2d": out,
+        "people_count": people,
+        "body3d": body,
+        "person_views": views,
+        **{name: np.asarray(c, np.int16) for name, c in zip(COUNTS, counts)},
+    }
+
+
+def single_person_extras(detections2d: np.ndarray) -> dict[str, np.ndarray]:
+    """The multi-person arrays of a single-person ingest: no association (body3d NaN, counts -1), person_views =
+    views with any keypoint of the person. detections2d: (1, view, 137, xyc)."""
+    views = np.any(detections2d[..., 2] > 0, axis=-1).sum(axis=-1).astype(np.int16)  # (1,)
+    return {
+        "body3d": np.full((1, len(TOTAL_137), 3), np.nan, np.float32),
+        "person_views": views,
+        **{name: np.asarray(-1, np.int16) for name in COUNTS},
+    }
+
+
+# ------------------------------------------------------------------------------------------------ track
+def track_reduce(body3d: FrameSeries, person_views: FrameSeries, manifest: SequenceManifest,
+                 config: TrackingConfig) -> dict[str, np.ndarray]:  # fmt: skip
+    """Link the persons of every frame into tracks (`tasks.capture.tracking.track_persons`).
+
+    body3d: (frame, person, 137, xyz) coarse bodies of ingest; person_views: (frame, person) views per person
+    (the support: more views = better). The frame rate is the sequence's. Returns frames (seq_frame,) int32 frame
+    numbers; source (seq_frame, person) int16, the ingest person in each slot (-1 = none: free slot, coasting
+    track or frame not ingested); track_id (seq_frame, person) int32 (-1 where source is -1); new_ids (seq_frame,)
+    int16 tracks started, ended_early (seq_frame,) int16 tracks ended to make room (their identity not kept).
+    """
+    from totalcapture.tasks.capture.tracking import track_persons
+
+    cfg = config.model_copy(update={"fps": float(manifest.fps)})
+    xyz = np.array(body3d.values, dtype=np.float64)
+    xyz[~body3d.done] = np.nan
+    support = np.where(person_views.done[:, None], np.asarray(person_views.values, np.float64), 0.0)
+    tracks = track_persons(xyz, support, cfg)
+    first = np.full(tracks.n_ids, -1)
+    f_i, s_i = np.nonzero(tracks.person_id >= 0)
+    for f, s in zip(f_i[::-1], s_i[::-1]):  # first frame of each id
+        first[tracks.person_id[f, s]] = f
+    new_ids = np.bincount(first[first >= 0], minlength=len(body3d.frames))
+    log.info("track: %d identities over %d frames", tracks.n_ids, len(body3d.frames))
+    return {
+        "frames": np.asarray(body3d.frames, np.int32),
+        "source": tracks.source.astype(np.int16),
+        "track_id": tracks.person_id.astype(np.int32),
+        "new_ids": new_ids.astype(np.int16),
+        "ended_early": tracks.ended_early.astype(np.int16),
+    }
+
+
+def _track_sizes(ctx: RunContext, config: TrackingConfig) -> dict[str, int]:
+    return {"seq_frame": len(ctx.manifest.frames)}
+
+
+def track_active(config: TrackingConfig) -> bool:
+    """`track` runs only with several people."""
+    return config.max_people > 1
+
+
+def summarize_track(inst: Instance, done: np.ndarray) -> dict[str, float]:
+    if not done.any():
+        return {"frames": 0}
+    ids = inst.read_reduction("track_id")
+    return {
+        "identities": int(ids.max()) + 1 if (ids >= 0).any() else 0,
+        "tracked_person_frames": int((ids >= 0).sum()),
+        "ended_early": int(inst.read_reduction("ended_early").sum()),
+    }
+
+
+def to_track_slots(detections2d: np.ndarray, source: np.ndarray, frames: np.ndarray, frame: int) -> np.ndarray:
+    """(slot, view, 137, xyc) the persons of `frame` moved to their track's slot (empty slots NaN, NaN, 0).
+
+    detections2d: (person, view, 137, xyc) of ingest; source (seq_frame, slot) and frames (seq_frame,) of `track`.
+    """
+    hit = np.flatnonzero(np.asarray(frames) == frame)
+    if hit.size != 1:
+        raise ValueError(f"track has no row for frame {frame}")
+    src = np.asarray(source[hit[0]], np.int64)
+    out = detections2d[np.maximum(src, 0)].copy()
+    out[src < 0] = (np.nan, np.nan, 0.0)
+    return out

@@ -1,0 +1,47 @@
+"""Settings of the robust multiview triangulation (`tasks.capture.triangulation`); re-exported by `schemas.config`."""
+
+from __future__ import annotations
+
+from pydantic import Field
+from totalcapture.schemas.base import StrictModel
+
+
+class TriangulateConfig(StrictModel):
+    """Robust multiview triangulation of 2D detections into 3D keypoints."""
+
+    min_confidence: float = Field(0.1, ge=0.0, le=1.0)
+    """Detections with confidence below this are ignored."""
+    inlier_threshold_px: float = Field(12.0, gt=0.0)
+    """RANSAC inlier reprojection threshold in pixels for a 1920x1080 image; scaled per camera by its image
+    diagonal / `reference_diagonal_px` (so a portrait 1088x1920 camera gets the same gate as a landscape one). With
+    `adaptive_gate` it is the smallest gate."""
+    reference_diagonal_px: float = Field(2202.9, gt=0.0)
+    """Image diagonal at which the pixel thresholds apply (1920x1080)."""
+    adaptive_gate: bool = True
+    """Adapt the gate to the residuals: a first pass with `max_gate_px`, then per keypoint group and camera
+    gate = clip(`adaptive_gate_factor` x median residual of that group in that camera, inlier_threshold_px,
+    max_gate_px), so the same defaults hold for 1 px and 30 px detector noise."""
+    adaptive_gate_factor: float = Field(2.5, gt=0.0)
+    """Gate / median residual (2.5 keeps ~99 % of Gaussian 2D errors)."""
+    max_gate_px: float = Field(60.0, gt=0.0)
+    """Largest gate (pixels at `reference_diagonal_px`), and the gate of the first pass."""
+    min_angle_deg: float = Field(2.0, ge=0.0, lt=90.0)
+    """A point seen by only 2 inlier views needs at least this angle between their rays (else unsupported)."""
+    max_pairs: int = Field(64, ge=1)
+    """At most this many view pairs (the most confident ones) are tried as RANSAC hypotheses per keypoint."""
+    ransac_success_probability: float = Field(0.999, gt=0.0, lt=1.0)
+    """Adaptive RANSAC stops trying pairs (most confident first) once an all-inlier pair would have been drawn
+    with this probability given the best inlier ratio w so far, i.e. after log(1 - p) / log(1 - w^2) pairs."""
+    gauss_newton_iterations: int = Field(3, ge=0, le=50)
+    """Gauss-Newton refinement steps on the reprojection error after the weighted DLT."""
+    undistort_iterations: int = Field(10, ge=1, le=100)
+    """Fixed-point iterations used to undistort detections."""
+    min_views_body: int = Field(2, ge=2)
+    """Minimum inlier views for a BODY_25 keypoint."""
+    min_views_hand: int = Field(2, ge=2)
+    """Minimum inlier views for a HAND_21 keypoint."""
+    min_views_face: int = Field(2, ge=2)
+    """Minimum inlier views for a FACE_70 keypoint."""
+
+
+__all__ = ["TriangulateConfig"]
