@@ -178,6 +178,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--views", type=int, default=12)
     p.add_argument("--seed", type=int, default=0)
 
+    p = sub.add_parser("simulate-crowd", help="write a simulated multi-person sequence (OpenPose JSON, no images)")
+    p.add_argument("out", help="sequence directory to write")
+    p.add_argument("--people", type=int, default=3)
+    p.add_argument("--frames", type=int, default=60)
+    p.add_argument("--views", type=int, default=16)
+    p.add_argument("--width", type=int, default=1920)
+    p.add_argument("--height", type=int, default=1080)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--noise-scale", type=float, default=1.0, help="multiplier of the detector-like 2D errors")
+
     p = sub.add_parser("simulate", help="render a simulated multiview capture (Panoptic layout + ground truth)")
     p.add_argument("out", help="sequence directory to write")
     p.add_argument("--frames", type=int, default=None, help="number of frames (default 60)")
@@ -317,6 +327,10 @@ def _dispatch(args) -> int:
 
         print(f"wrote {write_sample(args.out, n_frames=args.frames, n_views=args.views, seed=args.seed)}")
         return EXIT_OK
+    if args.command == "simulate-crowd":
+        from totalcapture.pipeline.sim.crowd_sample import simulate_crowd_main
+
+        return simulate_crowd_main(args)
     if args.command == "simulate":
         from totalcapture.pipeline.sim.simulate import simulate_main
 

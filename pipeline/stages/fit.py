@@ -49,6 +49,47 @@ def _fit_outputs(results) -> dict[str, np.ndarray]:
     }
 
 
+class _NoFit:
+    """The result of a person slot with nothing to fit (several people: an empty slot, or a failed fit): NaN
+    arrays, 0 iterations, 0 ICP matches."""
+
+    def __init__(self, fm):
+        from totalcapture.tasks.capture.fitting import TERMS
+
+        self.params = np.full(fm.model.num_params, np.nan)
+        self.verts = np.full((fm.model.num_verts_out, 3), np.nan)
+        self.keypoints = np.full((len(TOTAL_137), 3), np.nan)
+        self.costs = np.full(len(TERMS), np.nan)
+        self.iterations = 0
+        self.icp_matches = 0
+
+
+def fit_persons(fm, keypoints3d: np.ndarray, starts, fit_one) -> list:
+    """`fit_one(person, keypoints (keypoint, xyzc), start)` for every person, as a list of results.
+
+    A single person is fitted as is (a `FitError` fails the frame, as ever). With several, a slot without
+    triangulated keypoints or without a start (NaN params: the previous phase had nothing) gets NaN results, and a
+    person whose fit fails gets NaN results and a warning, so that one person does not fail the others.
+    `starts`: (person, param) or None."""
+    from totalcapture.tasks.capture.fitting import FitError
+
+    n_person = keypoints3d.shape[0]
+    if n_person == 1:
+        return [fit_one(0, keypoints3d[0], None if starts is None else starts[0])]
+    out = []
+    for p in range(n_person):
+        x0 = None if starts is None else starts[p]
+        if not np.isfinite(keypoints3d[p, :, :3]).any() or (x0 is not None and not np.all(np.isfinite(x0))):
+            out.append(_NoFit(fm))
+            continue
+        try:
+            out.append(fit_one(p, keypoints3d[p], x0))
+        except FitError as exc:
+            log.warning("person %d: %s; no fit for this person in this frame", p, exc)
+            out.append(_NoFit(fm))
+    return out
+
+
 def _check_targets(keypoints3d: np.ndarray) -> None:
     if not np.isfinite(keypoints3d[..., :3]).any():
         raise FrameError("no triangulated keypoint in this frame")
@@ -66,7 +107,7 @@ def fit_torso_frame(keypoints3d: np.ndarray, config: FitTorsoConfig) -> dict[str
     _check_targets(keypoints3d)
     phase = FitPhase.torso(config)
     try:
-        res = [fit_frame(fm, kp, TOTAL_137.names, None, phase) for kp in keypoints3d]
+        res = fit_persons(fm, keypoints3d, None, lambda p, kp, x0: fit_frame(fm, kp, TOTAL_137.names, None, phase))
     except FitError as exc:
         raise FrameError(str(exc)) from exc
     return _fit_outputs(res)
@@ -78,7 +119,7 @@ def fit_keypoints_frame(keypoints3d: np.ndarray, params: np.ndarray, config: Fit
 
     fm = fit_model(config.model, 1, config.parts)
     phase = FitPhase.keypoints(config)
-    res = [fit_frame(fm, kp, TOTAL_137.names, x0, phase) for kp, x0 in zip(keypoints3d, params)]
+    res = fit_persons(fm, keypoints3d, params, lambda p, kp, x0: fit_frame(fm, kp, TOTAL_137.names, x0, phase))
     return _fit_outputs(res)
 
 
@@ -101,16 +142,37 @@ def fit_icp_frame(keypoints3d: np.ndarray, params: np.ndarray, points: np.ndarra
         log.warning(
             "fit_icp: only %d cloud points (< min_matches %d): fitting without the ICP term", n, config.min_matches
         )
-    res = []
-    for p, (kp, x0) in enumerate(zip(keypoints3d, params)):
+    shares = person_clouds(fm, params, cloud, config.min_matches) if cloud is not None else None
+
+    def fit_one(p, kp, x0):
         held, phase_p = hold_identity(fm, x0, identity, identity_fixed, p, phase)
         if phase_p is not phase and not np.array_equal(held, x0):
             # the pose was fitted with another identity: settle it on the keypoints first, so that the ICP
             # correspondences (found once per solve) are taken from a consistent start
             settle = FitPhase(config.weights, phase.settings, fixed_blocks=phase_p.fixed_blocks, irls_rounds=1)
             held = fit_frame(fm, kp, TOTAL_137.names, held, settle).params
-        res.append(fit_frame(fm, kp, TOTAL_137.names, held, phase_p, cloud=cloud))
-    return _fit_outputs(res)
+        return fit_frame(fm, kp, TOTAL_137.names, held, phase_p, cloud=cloud if shares is None else shares[p])
+
+    return _fit_outputs(fit_persons(fm, keypoints3d, params, fit_one))
+
+
+def person_clouds(fm, params: np.ndarray, cloud: tuple[np.ndarray, np.ndarray], min_matches: int) -> list | None:
+    """Several people: each person's share of the cloud, the points nearest to their current surface (the ICP
+    vertices posed by `params` (person, param), the previous phase's fit), None for a share below `min_matches`
+    (that person is fitted without the ICP term, logged). One person: None (the whole cloud is theirs)."""
+    from totalcapture.tasks.capture.cloud_share import person_shares
+    from totalcapture.tasks.models.lbs import forward
+
+    if params.shape[0] == 1:
+        return None
+    surfaces = [forward(fm.model, x).verts[fm.icp_vertices] if np.all(np.isfinite(x)) else None for x in params]
+    out = []
+    for p, (pts, nrm) in enumerate(person_shares(cloud[0], cloud[1], surfaces)):
+        if surfaces[p] is not None and len(pts) < min_matches:
+            log.warning("fit_icp: person %d has %d cloud points (< min_matches %d): fitted without the ICP term",
+                        p, len(pts), min_matches)  # fmt: skip
+        out.append((pts, nrm) if len(pts) >= min_matches else None)
+    return out
 
 
 def hold_identity(fm, x0: np.ndarray, identity: np.ndarray | None, fixed: np.ndarray | None, person: int, phase):

@@ -10,7 +10,7 @@ import numpy as np
 from totalcapture.pipeline.engine.errors import FrameError, FrameSkipped
 from totalcapture.pipeline.engine.graph import FrameSeries, RunContext
 from totalcapture.pipeline.engine.store import Instance
-from totalcapture.pipeline.stages.fit import _fit_outputs, _fit_sizes, fit_model, hold_identity, summarize_fit
+from totalcapture.pipeline.stages.fit import _fit_outputs, _fit_sizes, _NoFit, fit_model, hold_identity, summarize_fit
 from totalcapture.schemas.config import FlowConfig, IdentityConfig
 from totalcapture.schemas.keypoints import TOTAL_137
 from totalcapture.schemas.sequence import SequenceManifest
@@ -45,12 +45,17 @@ def identity_reduce(params: FrameSeries, keypoints3d: FrameSeries, points: Frame
     frames = np.asarray(params.frames)
     id_cols = identity_columns(fm)
     for p in range(n_person):
-        key = choose_key_frames(keypoints3d.values[:, p], usable, config.key_frames)
+        # several people: a slot is empty in some frames (NaN fits there)
+        usable_p = usable & np.all(np.isfinite(params.values[:, p]), axis=-1)
+        if not usable_p.any():
+            log.warning("identity: person %d has no fit in any frame; identity left free (fitted per frame)", p)
+            continue
+        key = choose_key_frames(keypoints3d.values[:, p], usable_p, config.key_frames)
         x0 = params.values[key, p].astype(np.float64)
         out["key_frames"][p, : key.size] = frames[key]
         if config.mode == "per_frame":
             out["params"][p] = x0[0]
-            out["params"][p, id_cols] = np.median(params.values[usable, p][:, id_cols], axis=0)
+            out["params"][p, id_cols] = np.median(params.values[usable_p, p][:, id_cols], axis=0)
             continue
         clouds = None
         if config.use_cloud:
@@ -188,15 +193,28 @@ def flow_frame(params: list, vertices: list, keypoints3d: np.ndarray | None, ide
     th_fb, th_in = config.fb_threshold_px, config.inlier_threshold_px
     n = int(count) if count is not None else 0
     cloud = (points[:n].astype(np.float64), normals[:n].astype(np.float64)) if n >= config.min_matches else None
+    shares = None
+    if n_person > 1 and cloud is not None:  # each person ICPs to the points nearest their previous-pass surface
+        from totalcapture.tasks.capture.cloud_share import person_shares
+
+        surf = [None if own_verts is None else own_verts[p][fm.icp_vertices] for p in range(n_person)]
+        shares = [(c if len(c[0]) >= config.min_matches else None) for c in person_shares(*cloud, surf)]
     results, propagated, support, filled = [], [], [], []
     for p in range(n_person):
-        own_v = None if own_verts is None else own_verts[p].astype(np.float64)
+        if n_person > 1 and not _has_fit(p, own_params, nb):  # an empty slot (several people)
+            results.append(_NoFit(fm))
+            propagated.append(np.full((2, ids.size, 3), np.nan, np.float32))
+            support.append(np.zeros((2, ids.size), np.int16))
+            filled.append(0)
+            continue
+        own_v = _person(own_verts, p)
+        own_v = None if own_v is None else own_v.astype(np.float64)
         cand = np.full((3, ids.size, 3), np.nan)
         conf = np.zeros((3, ids.size))
         views = np.zeros((2, ids.size), np.int16)
         for c, off in enumerate((-1, 1)):
             src_v = nb[off][1]
-            if src_v is None:
+            if src_v is None or not np.all(np.isfinite(src_v[p])):  # no neighbour (or an empty slot there)
                 continue
             prop = propagate_mesh(
                 src_v[p].astype(np.float64), fm.model.faces, ids, cameras, images[off], images[0],
@@ -211,9 +229,9 @@ def flow_frame(params: list, vertices: list, keypoints3d: np.ndarray | None, ide
         if own_v is not None and config.own_weight > 0:
             cand[2] = own_v[ids]
             conf[2] = min(1.0, config.own_weight)
-        is_filled = own_params is None
-        x0 = _start_params(None if own_params is None else own_params[p],
-                           None if nb[-1][0] is None else nb[-1][0][p], None if nb[1][0] is None else nb[1][0][p])  # fmt: skip
+        own_p, prev_p, next_p = (_person(x, p) for x in (own_params, nb[-1][0], nb[1][0]))
+        is_filled = own_p is None
+        x0 = _start_params(own_p, prev_p, next_p)
         phase = FitPhase.icp(config)
         phase = dataclasses.replace(
             phase, irls_rounds=max(2, config.robust_rounds) if is_filled else config.robust_rounds
@@ -222,7 +240,8 @@ def flow_frame(params: list, vertices: list, keypoints3d: np.ndarray | None, ide
         kp = np.full((len(TOTAL_137), 4), np.nan) if keypoints3d is None else keypoints3d[p]
         vt = VertexTargets(plan, ids, cand, conf, config.sigma_vertex, config.vertex_robust_scale)
         try:
-            res = fit_frame(fm, kp, TOTAL_137.names, x0, phase, cloud=cloud, vertex_targets=vt)
+            res = fit_frame(fm, kp, TOTAL_137.names, x0, phase, cloud=cloud if shares is None else shares[p],
+                            vertex_targets=vt)  # fmt: skip
         except FitError as exc:
             raise FrameError(str(exc)) from exc
         if is_filled:
@@ -236,6 +255,19 @@ def flow_frame(params: list, vertices: list, keypoints3d: np.ndarray | None, ide
     out["support"] = np.stack(support)
     out["filled"] = np.asarray(filled, np.int8)
     return out
+
+
+def _person(x: np.ndarray | None, p: int) -> np.ndarray | None:
+    """Person p's row of a previous-pass array, None where absent (no array, or NaN: an empty slot)."""
+    if x is None or not np.all(np.isfinite(x[p])):
+        return None
+    return x[p]
+
+
+def _has_fit(p: int, own_params, nb: dict) -> bool:
+    """Person p has a previous-pass fit at t or at a usable neighbour (not an empty slot)."""
+    present = [x for x in (own_params, nb[-1][0], nb[1][0]) if x is not None]
+    return any(np.all(np.isfinite(x[p])) for x in present)
 
 
 def _flow_sizes(ctx: RunContext, config: FlowConfig) -> dict[str, int]:
