@@ -186,3 +186,22 @@ def test_fit_icp_gives_each_person_the_points_of_their_own_surface():
     np.testing.assert_array_equal(shares[0][0], pts[:300])
     np.testing.assert_array_equal(shares[1][0], pts[300:])
     assert person_clouds(fm, x[:1], (pts, np.ones_like(pts)), 50) is None  # one person: the whole cloud
+
+
+def test_simulate_crowd_writes_a_sequence_run_accepts(tmp_path, capsys):
+    from totalcapture.pipeline.cli import main
+
+    out = tmp_path / "crowd"
+    assert main(["simulate-crowd", str(out), "--people", "2", "--frames", "2", "--views", "4", "--width", "640",
+                 "--height", "360", "--seed", "3"]) == 0  # fmt: skip
+    assert "run it: totalcapture run" in capsys.readouterr().out
+    manifest = discover_sequence(out)
+    assert manifest.units == "cm" and manifest.frames == (0, 1) and len(manifest.rig.fit_cameras) == 4
+    gt = np.load(out / "gt" / "keypoints3d.npz")
+    assert gt["body25"].shape == (2, 2, 25, 3) and gt["present"].all()
+    labels = np.load(out / "gt" / "detections.npz")
+    cam = str(labels["cameras"][1])
+    people = json.loads(openpose_path(out, cam, 1).read_text())["people"]
+    assert len(people) == int((labels["person"][1, 1] >= 0).sum() + labels["false_detection"][1, 1].sum())
+    config = PipelineConfig.from_yaml(out / "crowd_config.yaml")
+    assert config.max_people == 2 and config.track.max_people == 2
