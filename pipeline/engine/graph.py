@@ -10,6 +10,9 @@ or to run context values (`"context.<name>"`), its outputs, its config section a
   of its own (no frame axis). A per-frame input arrives as `FrameSeries` (values over all frames + done mask); in a
   dataset reduction, every input is a dict sequence name -> value.
 
+A stage with `active` runs only where its config says so (e.g. `track`, with several people); otherwise it is left
+out of the plan and inputs bound to it arrive as None, without entering their consumers' keys or stamps.
+
 `plan()` checks the wiring and resolves cache keys per (stage, sequence) instance, then the frames each instance must
 provide (the requested frames plus the halo its stencil readers need, clamped at the sequence ends; every frame for
 a reduction's inputs) and which of them are out of date. A frame is up to date when it is done and its stored
