@@ -191,6 +191,12 @@ artifacts:
       chunks: [-1]
       compressor: zstd
       description: final cost of the joint fit (half the sum of squared residuals in sigmas); NaN in per_frame mode
+    track_id:
+      dims: [person]
+      dtype: int32
+      chunks: [-1]
+      compressor: zstd
+      description: the track (several people) whose frames the identity is fitted from; later stages hold it only where the slot holds that track; -1 = single person
   fit_icp_1: *fit_outputs
   fit_icp_2: *fit_outputs
   flow_1: &flow_outputs

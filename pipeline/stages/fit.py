@@ -125,16 +125,21 @@ def fit_keypoints_frame(keypoints3d: np.ndarray, params: np.ndarray, config: Fit
 
 def fit_icp_frame(keypoints3d: np.ndarray, params: np.ndarray, points: np.ndarray, normals: np.ndarray,
                   count: np.ndarray, config: FitIcpConfig, identity: np.ndarray | None = None,
-                  identity_fixed: np.ndarray | None = None):  # fmt: skip
+                  identity_fixed: np.ndarray | None = None, frame: int | None = None,
+                  identity_track: np.ndarray | None = None, track_id: np.ndarray | None = None,
+                  track_frames: np.ndarray | None = None):  # fmt: skip
     """Phase 3: keypoints + point-to-plane ICP (new correspondences per solve) + seams + priors.
 
     points, normals: (point, xyz) metres padded with NaN; count () valid points. Without a usable cloud (count below
     `min_matches`) the frame is fitted without the ICP term (icp_matches = 0 records it). identity (person, param)
-    with identity_fixed (person,): the sequence identity, set and held fixed where `identity_fixed` says so.
+    with identity_fixed (person,): the sequence identity, set and held fixed where `identity_fixed` says so (with
+    several people, only in the frames where the slot holds the track the identity is of: `identity_track`,
+    `track_id`, `track_frames`, `frame`; see `identity_here`).
     """
     from totalcapture.tasks.capture.fitting import FitPhase, fit_frame
 
     fm = fit_model(config.model, config.max_vertices, config.parts)
+    identity_fixed = identity_here(identity_fixed, identity_track, track_id, track_frames, frame)
     phase = FitPhase.icp(config)
     n = int(count)
     cloud = (points[:n].astype(np.float64), normals[:n].astype(np.float64)) if n >= config.min_matches else None
@@ -173,6 +178,22 @@ def person_clouds(fm, params: np.ndarray, cloud: tuple[np.ndarray, np.ndarray], 
                         p, len(pts), min_matches)  # fmt: skip
         out.append((pts, nrm) if len(pts) >= min_matches else None)
     return out
+
+
+def identity_here(
+    identity_fixed: np.ndarray | None,
+    identity_track: np.ndarray | None,
+    track_id: np.ndarray | None,
+    track_frames: np.ndarray | None,
+    frame: int | None,
+) -> np.ndarray | None:
+    """`identity_fixed` (person,) for this frame: with several people, a slot holds its sequence identity only
+    while it holds the track that identity is of (a slot reused by a new person fits that person's shape)."""
+    if identity_fixed is None or track_id is None or identity_track is None:
+        return identity_fixed
+    row = np.flatnonzero(np.asarray(track_frames) == frame)
+    now = track_id[row[0]] if row.size else np.full(len(identity_fixed), -1)
+    return np.where(now == identity_track, identity_fixed, 0).astype(identity_fixed.dtype)
 
 
 def hold_identity(fm, x0: np.ndarray, identity: np.ndarray | None, fixed: np.ndarray | None, person: int, phase):

@@ -10,7 +10,15 @@ import numpy as np
 from totalcapture.pipeline.engine.errors import FrameError, FrameSkipped
 from totalcapture.pipeline.engine.graph import FrameSeries, RunContext
 from totalcapture.pipeline.engine.store import Instance
-from totalcapture.pipeline.stages.fit import _fit_outputs, _fit_sizes, _NoFit, fit_model, hold_identity, summarize_fit
+from totalcapture.pipeline.stages.fit import (
+    _fit_outputs,
+    _fit_sizes,
+    _NoFit,
+    fit_model,
+    hold_identity,
+    identity_here,
+    summarize_fit,
+)
 from totalcapture.schemas.config import FlowConfig, IdentityConfig
 from totalcapture.schemas.keypoints import TOTAL_137
 from totalcapture.schemas.sequence import SequenceManifest
@@ -20,13 +28,17 @@ log = logging.getLogger(__name__)
 
 # ------------------------------------------------------------------------------------------------ identity
 def identity_reduce(params: FrameSeries, keypoints3d: FrameSeries, points: FrameSeries, normals: FrameSeries,
-                    count: FrameSeries, config: IdentityConfig) -> dict[str, np.ndarray]:  # fmt: skip
+                    count: FrameSeries, config: IdentityConfig,
+                    track_id: np.ndarray | None = None) -> dict[str, np.ndarray]:  # fmt: skip
     """One identity per person from `config.key_frames` key frames of `fit_keypoints`, fitted jointly.
 
     params: (frame, person, param) per-frame fits; keypoints3d: (frame, person, keypoint, xyzc); points, normals:
-    lazily read clouds (point, xyz) metres with `count` valid points. Returns params (person, param) float64 (the
-    identity columns hold the sequence identity), key_frames (person, key_frame) int32 frame numbers (-1 = unused),
-    fixed (person,) int8 (1: later stages hold the identity fixed), cost (person,) float32.
+    lazily read clouds (point, xyz) metres with `count` valid points; track_id: (frame, person) the `track` ids per
+    slot (several people; None for one): a slot that held several people over the sequence gets the identity of
+    the one it held longest, from their frames only. Returns params (person, param) float64 (the identity columns
+    hold the sequence identity), key_frames (person, key_frame) int32 frame numbers (-1 = unused), fixed (person,)
+    int8 (1: later stages hold the identity fixed), cost (person,) float32, track_id (person,) int32 the track the
+    identity is of (-1: a single person, or none).
     """
     from totalcapture.tasks.capture.fitting import FitPhase
     from totalcapture.tasks.capture.identity import choose_key_frames, fit_sequence_identity, identity_columns
@@ -41,12 +53,20 @@ def identity_reduce(params: FrameSeries, keypoints3d: FrameSeries, points: Frame
         "key_frames": np.full((n_person, config.key_frames), -1, np.int32),
         "fixed": np.zeros(n_person, np.int8),
         "cost": np.full(n_person, np.nan, np.float32),
+        "track_id": np.full(n_person, -1, np.int32),
     }
     frames = np.asarray(params.frames)
     id_cols = identity_columns(fm)
     for p in range(n_person):
         # several people: a slot is empty in some frames (NaN fits there)
         usable_p = usable & np.all(np.isfinite(params.values[:, p]), axis=-1)
+        if track_id is not None and (usable_p & (track_id[:, p] >= 0)).any():
+            ids, n = np.unique(track_id[usable_p & (track_id[:, p] >= 0), p], return_counts=True)
+            out["track_id"][p] = ids[np.argmax(n)]
+            usable_p &= track_id[:, p] == out["track_id"][p]
+            if ids.size > 1:
+                log.info("identity: slot %d held tracks %s; its identity is track %d's", p, ids.tolist(),
+                         out["track_id"][p])  # fmt: skip
         if not usable_p.any():
             log.warning("identity: person %d has no fit in any frame; identity left free (fitted per frame)", p)
             continue
@@ -156,13 +176,15 @@ def _start_params(own, prev, nxt) -> np.ndarray:
 def flow_frame(params: list, vertices: list, keypoints3d: np.ndarray | None, identity: np.ndarray | None,
                identity_fixed: np.ndarray | None, points: np.ndarray | None, normals: np.ndarray | None,
                count: np.ndarray | None, manifest: SequenceManifest, frame: int, config: FlowConfig,
-               filled_before: np.ndarray | None = None) -> dict[str, np.ndarray]:  # fmt: skip
+               filled_before: np.ndarray | None = None, identity_track: np.ndarray | None = None,
+               track_id: np.ndarray | None = None, track_frames: np.ndarray | None = None) -> dict[str, np.ndarray]:  # fmt: skip
     """One optical-flow propagation pass at frame t.
 
     params, vertices: [t-1, t, t+1] of the previous pass ((person, param), (person, vertex, xyz) metres; None where
     absent); keypoints3d: (person, keypoint, xyzc) or None; identity: (person, param) the sequence identity with
     `identity_fixed` (person,); points, normals: (point, xyz) padded cloud with `count` valid points;
-    filled_before: (person,) the previous flow pass's `filled` (None for the first pass).
+    filled_before: (person,) the previous flow pass's `filled` (None for the first pass); identity_track, track_id,
+    track_frames: several people, see `identity_here`.
     Outputs the fit stages' arrays plus propagated (person, candidate=2 (from t-1, from t+1), flow_vertex, xyz)
     float32 metres, support (person, candidate, flow_vertex) int16 views, filled (person,) int8.
     """
@@ -170,6 +192,7 @@ def flow_frame(params: list, vertices: list, keypoints3d: np.ndarray | None, ide
     from totalcapture.tasks.capture.flow import propagate_mesh
 
     fm = fit_model(config.model, config.max_vertices, config.parts)
+    identity_fixed = identity_here(identity_fixed, identity_track, track_id, track_frames, frame)
     ids, plan = flow_vertices(config.model, config.max_vertices, config.max_flow_vertices, config.parts)
     prev_ok, next_ok = _neighbours(manifest, frame, config.max_frame_gap)
     nb = {

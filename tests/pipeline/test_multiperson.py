@@ -205,3 +205,39 @@ def test_simulate_crowd_writes_a_sequence_run_accepts(tmp_path, capsys):
     assert len(people) == int((labels["person"][1, 1] >= 0).sum() + labels["false_detection"][1, 1].sum())
     config = PipelineConfig.from_yaml(out / "crowd_config.yaml")
     assert config.max_people == 2 and config.track.max_people == 2
+
+
+def test_a_reused_slot_gets_the_identity_of_the_person_it_held_longest():
+    from totalcapture.pipeline.engine.graph import FrameSeries
+    from totalcapture.pipeline.stages.fit import fit_model, identity_here
+    from totalcapture.pipeline.stages.temporal import identity_reduce
+    from totalcapture.schemas.config import IdentityConfig
+    from totalcapture.tasks.capture.identity import identity_columns
+
+    config = IdentityConfig(model="body_only", mode="per_frame", key_frames=4)
+    fm = fit_model("body_only", config.max_vertices)
+    cols = identity_columns(fm)
+    n_f = 6
+    params = np.zeros((n_f, 2, fm.model.num_params))
+    params[:4, 0, cols] = 1.0  # slot 0: track 0 in frames 0-3, then track 5 (another person) in frames 4-5
+    params[4:, 0, cols] = 2.0
+    params[:, 1] = np.nan  # slot 1: never used
+    track = np.array([[0, -1]] * 4 + [[5, -1]] * 2, np.int32)
+    kp = np.zeros((n_f, 2, len(TOTAL_137), 4))
+    done = np.ones(n_f, bool)
+    frames = tuple(range(10, 10 + n_f))
+    series = lambda v: FrameSeries(v, done, frames)  # noqa: E731
+    out = identity_reduce(series(params), series(kp), series(None), series(None), series(np.zeros(n_f)), config,
+                          track_id=track)  # fmt: skip
+    np.testing.assert_array_equal(out["params"][0, cols], 1.0)  # track 0's shape, not a blend with track 5's
+    assert out["track_id"].tolist() == [0, -1]
+    assert set(out["key_frames"][0][out["key_frames"][0] >= 0]) <= {10, 11, 12, 13}
+    single = identity_reduce(series(params[:, :1]), series(kp[:, :1]), series(None), series(None),
+                             series(np.zeros(n_f)), config)  # fmt: skip
+    assert single["track_id"].tolist() == [-1]
+    # later stages hold it only while the slot holds track 0
+    fixed = np.array([1, 0], np.int8)
+    tf = np.asarray(frames)
+    assert identity_here(fixed, out["track_id"], track, tf, 11).tolist() == [1, 0]
+    assert identity_here(fixed, out["track_id"], track, tf, 14).tolist() == [0, 0]
+    assert identity_here(fixed, None, None, None, 14) is fixed  # single person: unchanged
