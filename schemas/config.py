@@ -158,6 +158,16 @@ class _FitBase(StrictModel):
     ftol: float = Field(1e-5, gt=0)
     """Stop when the relative cost decrease of an accepted step falls below this."""
 
+    @model_validator(mode="before")
+    @classmethod
+    def _weights_over_section_defaults(cls, data):
+        """A partial `weights:` mapping changes only the sigmas it names: the others keep this section's defaults
+        (fit_icp and flow default to other sigmas than FitWeightsConfig's own)."""
+        field = cls.model_fields.get("weights")
+        if field is None or not isinstance(data, dict) or not isinstance(data.get("weights"), dict):
+            return data
+        return {**data, "weights": {**field.default.model_dump(), **data["weights"]}}
+
     @model_validator(mode="after")
     def _parts_iff_custom(self):
         if (self.model == "custom") != (self.parts is not None):

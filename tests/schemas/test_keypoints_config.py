@@ -65,3 +65,21 @@ def test_config_missing_and_malformed_file(tmp_path):
     bad.write_text("triangulate: [unclosed")
     with pytest.raises(ConfigError, match="bad.yaml: not valid YAML"):
         PipelineConfig.from_yaml(bad)
+
+
+def test_partial_weights_keep_the_section_defaults(tmp_path):
+    path = tmp_path / "partial.yaml"
+    path.write_text(yaml.safe_dump({"flow": {"weights": {"sigma_hand": 0.02}}, "fit_keypoints": {"weights": {}}}))
+    config = PipelineConfig.from_yaml(path)
+    defaults = PipelineConfig()
+    assert config.flow.weights.sigma_hand == 0.02
+    # the flow section's own defaults (not FitWeightsConfig's) for every sigma the file does not name
+    expected = defaults.flow.weights.model_copy(update={"sigma_hand": 0.02})
+    assert (
+        config.flow.weights == expected
+        and config.flow.weights.sigma_icp == 0.02 != defaults.fit_keypoints.weights.sigma_icp
+    )
+    assert config.fit_keypoints.weights == defaults.fit_keypoints.weights
+    path.write_text(yaml.safe_dump({"flow": {"weights": {"sigma_hnad": 0.02}}}))
+    with pytest.raises(ConfigError, match="sigma_hnad"):
+        PipelineConfig.from_yaml(path)
