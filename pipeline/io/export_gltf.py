@@ -161,7 +161,7 @@ def skinning_matrices(motion: Motion) -> tuple[np.ndarray, np.ndarray]:
 
 
 def refit_skin(skin: SkinData, motion: Motion, vertex_ids: np.ndarray, weight_prior: float = 0.01,
-               rounds: int = 3) -> SkinData:  # fmt: skip
+               rounds: int = 10) -> SkinData:  # fmt: skip
     """`skin` with the 4 weights and bind positions of `vertex_ids` refitted to the motion's own frames.
 
     The seam vertices of a Frankenstein model (rows of the blend matrix that mix part vertices with different
