@@ -133,6 +133,10 @@ class FitWeightsConfig(StrictModel):
     """Cauchy scale of the keypoint term, metres: residuals much larger count less."""
     sigma_icp: float = Field(0.01, gt=0)
     """Point-to-plane sigma, metres."""
+    icp_inside_weight: float = Field(1.0, gt=0, le=1)
+    """Weight of a point-to-plane residual whose model vertex lies *inside* the cloud (behind its matched point along
+    the point's outward normal): clothing and hair sit outside the body, so the body may stay under them while
+    poking out through the cloud costs the full weight. 1 = symmetric ICP."""
     sigma_seam: float = Field(0.01, gt=0)
     """Seam sigma, metres (tighter seams bias the body shape: the hand parts have no shape of their own)."""
     sigma_identity: float = Field(1.0, gt=0)
@@ -199,7 +203,10 @@ class FitKeypointsConfig(_FitBase):
 class FitIcpConfig(_FitBase):
     """Phase 3 (run twice): keypoints + point-to-plane ICP to the cloud + seams + priors."""
 
-    weights: FitWeightsConfig = FitWeightsConfig(sigma_identity=0.5, sigma_icp=0.02)
+    weights: FitWeightsConfig = FitWeightsConfig(sigma_identity=0.5, sigma_icp=0.02, icp_inside_weight=0.3)
+    """Looser ICP than FitWeightsConfig's, and asymmetric: the body may sit 1/0.3 times more freely under the cloud
+    (clothing) than outside it. Chosen on the dev seed (demo sample): with symmetric ICP, fit_icp_2's body keypoint
+    error was 30 % above fit_keypoints'; at 0.3 it is 15 % below, at 0.7 mm more area-weighted surface error."""
     max_iterations: int = Field(30, ge=1, le=500)
     max_distance: float = Field(0.05, gt=0)
     """Correspondences farther than this (metres) are dropped."""

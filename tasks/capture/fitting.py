@@ -8,7 +8,8 @@ Jacobians of `tasks.lbs`:
   weights ``w_k = 1 / sqrt(1 + (d_k / s)^2)`` (iteratively reweighted between solves, `robust_scale` s metres);
 - icp: point-to-plane ``n_i^T (v_j - x_i) / sigma_icp`` for model vertex j and its closest cloud point i, found
   with a KD-tree once per solve, kept when within `max_distance` and when the normals agree within
-  `max_normal_angle_deg`; hand and face vertices are masked out (paper footnote);
+  `max_normal_angle_deg`; hand and face vertices are masked out (paper footnote); a vertex inside the cloud
+  (``n_i^T (v_j - x_i) < 0``, under clothing) counts `icp_inside_weight` times;
 - vertices (optional): point-to-point ``sqrt(c) * w (v_j - p_j) / sigma_vertex`` to 3D targets for a subset of
   output vertices (e.g. vertices propagated by optical flow from the neighbouring frames, paper §5.4), each vertex
   with up to a few candidate positions, Cauchy-reweighted like the keypoints;
@@ -434,6 +435,11 @@ class _Problem:
             v = out.verts[self.fm.icp_vertices[self.icp_rows]]
             r = np.einsum("ma,ma->m", self.icp_normals, v - self.icp_points) / self.weights.sigma_icp
             jb = self._icp_jacobian(out) if want_jac else None
+            inside = self.weights.icp_inside_weight
+            if inside != 1.0:  # asymmetric: piecewise linear in r, continuous at 0
+                s = np.where(r < 0, inside, 1.0)
+                r = r * s
+                jb = jb * s[:, None] if jb is not None else None
             terms.append(("icp", r, jb, self.fm.icp_cols))
         if with_vertices:
             terms.append(("vertices", *self._vertex_term(out, want_jac)))

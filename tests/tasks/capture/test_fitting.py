@@ -46,8 +46,10 @@ def _targets(fm, x, rng, noise):
     return tg, out
 
 
-def test_full_residual_jacobian_matches_finite_differences(fm):
-    """Every term together (keypoints, ICP, seam, prior): analytic vs central differences on 40 parameters."""
+@pytest.mark.parametrize("inside", [1.0, 0.3])
+def test_full_residual_jacobian_matches_finite_differences(fm, inside):
+    """Every term together (keypoints, ICP symmetric and asymmetric, seam, prior): analytic vs central differences
+    on 40 parameters."""
     rng = np.random.default_rng(1)
     model = fm.model
     x = _random_params(model, rng, 0.5)
@@ -57,13 +59,18 @@ def test_full_residual_jacobian_matches_finite_differences(fm):
     nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
     prob = _Problem(
         fm,
-        FitWeightsConfig(),
+        FitWeightsConfig(icp_inside_weight=inside),
         np.nan_to_num(tg[fm.keypoint_target_index, :3]),
         np.full(model.num_keypoints, 0.7) / 0.02,
     )
     prob.icp_rows = np.arange(0, verts.shape[0], 2)
     prob.icp_points, prob.icp_normals = verts[prob.icp_rows] + 0.01, nrm[prob.icp_rows]
     r, jac = prob.residuals(x, True)
+    icp = prob.residuals(x, False, split=True)[1]["icp"]
+    symmetric = np.einsum("ma,ma->m", prob.icp_normals, prob.forward(x).verts[fm.icp_vertices[prob.icp_rows]]
+                          - prob.icp_points) / prob.weights.sigma_icp  # fmt: skip
+    assert (symmetric < 0).sum() > 10 and (symmetric > 0).sum() > 10
+    np.testing.assert_allclose(icp, np.where(symmetric < 0, inside * symmetric, symmetric), rtol=1e-12)
     cols = rng.choice(model.num_params, 40, replace=False)
     h = 1e-6
     for c in cols:
