@@ -46,9 +46,7 @@ def cotangent_laplacian(verts: np.ndarray, faces: np.ndarray) -> sp.csr_array:
         rows += [i, j]
         cols += [j, i]
         vals += [0.5 * cot, 0.5 * cot]
-    off = sp.coo_array(
-        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n_v, n_v)
-    ).tocsr()
+    off = sp.coo_array((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n_v, n_v)).tocsr()
     off.sum_duplicates()
     diag = sp.diags_array(np.asarray(off.sum(axis=1)).ravel())
     return sp.csr_array(off - diag)
@@ -88,6 +86,7 @@ def fit_normal_offsets(
     smoothing_length: float = 0.02,
     keep_weight: float = 1e3,
     ridge: float = 1e-6,
+    smooth_scalar: bool = False,
 ) -> NormalOffsets:
     """Per-vertex displacements along the normal that bring a fitted surface onto a point cloud (eq. 11).
 
@@ -103,6 +102,9 @@ def fit_normal_offsets(
         smoothing_length: metres, ell in the module docstring (0 turns the smoothness off).
         keep_weight: weight of ``delta_i^2`` on `keep_mask` vertices, relative to a data term's 1.
         ridge: weight of ``delta_i^2`` everywhere (keeps the system definite where nothing is observed).
+        smooth_scalar: smooth the scalar field delta (``|L delta|^2``) instead of the paper's displacement field
+            N delta; the paper's form also penalises a uniform offset on a curved surface (``|L n| = 2H``, e.g.
+            about 1250 / m^2 on a 4 cm-radius arm), the scalar form does not.
     """
     verts = np.asarray(verts, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
@@ -145,7 +147,10 @@ def fit_normal_offsets(
     if smoothing_length > 0:
         lap = cotangent_laplacian(verts, faces)  # S
         bilap = lap @ sp.diags_array(1.0 / area) @ lap  # S M^-1 S (S symmetric)
-        smooth = sum(sp.diags_array(normals[:, a]) @ bilap @ sp.diags_array(normals[:, a]) for a in range(3))
+        if smooth_scalar:
+            smooth = bilap
+        else:  # sum over xyz of D_a S M^-1 S D_a, D_a = diag(normals[:, a])
+            smooth = sum(sp.diags_array(normals[:, a]) @ bilap @ sp.diags_array(normals[:, a]) for a in range(3))
         hessian = hessian + smoothing_length**4 * smooth
     rhs = area * c * data
     if not rhs.any():

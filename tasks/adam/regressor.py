@@ -97,11 +97,13 @@ def learn_keypoint_regressor(
             f"valid: {few.size} keypoint(s) have fewer than min_samples = {min_samples} valid samples: {listed}"
         )
     rows, cols, vals = [], [], []
+    tree, tree_key = None, None
     for k in range(n_k):
         s = np.nonzero(valid[:, k])[0]
         x = keypoints[s, k]  # (n, 3)
-        mean_mesh = verts[s].mean(axis=0)  # (V, 3)
-        dist, cand = cKDTree(mean_mesh).query(x.mean(axis=0), k=min(max_candidates, n_v))
+        if tree_key is None or not np.array_equal(s, tree_key):  # keypoints valid in the same samples share it
+            tree, tree_key = cKDTree(verts[s].mean(axis=0)), s  # the mean mesh (V, 3) of these samples
+        dist, cand = tree.query(x.mean(axis=0), k=min(max_candidates, n_v))
         dist, cand = np.atleast_1d(dist), np.atleast_1d(cand)
         cand = cand[dist <= radius]
         if cand.size == 0:

@@ -82,9 +82,7 @@ def fit_shape_space(verts: np.ndarray, num_components: int) -> ShapeSpace:
     _, sing, vt = np.linalg.svd(centred, full_matrices=False)  # sing (min(M, 3V),), vt (., 3V)
     rank = int(np.count_nonzero(sing > _RANK_TOL * max(sing[0], 1e-300)))
     if rank < k:
-        raise ValueError(
-            f"verts: the {n_m} meshes span only {rank} shape directions, fewer than num_components = {k}"
-        )
+        raise ValueError(f"verts: the {n_m} meshes span only {rank} shape directions, fewer than num_components = {k}")
     var = sing**2 / (n_m - 1)
     # a deterministic sign: the largest-magnitude entry of each component is positive
     comp = vt[:k]

@@ -102,6 +102,19 @@ def test_gates_and_no_correspondence_give_zero():
     assert fit_normal_offsets(verts, faces, cloud, cloud_normals=up).matched.all()
 
 
+def test_the_paper_smoothness_shrinks_a_uniform_layer_on_a_small_sphere_and_the_scalar_one_does_not():
+    import open3d as o3d
+
+    sphere = o3d.geometry.TriangleMesh.create_sphere(radius=0.04, resolution=30)  # an arm's radius
+    verts, faces = np.asarray(sphere.vertices), np.asarray(sphere.triangles)
+    d = np.random.default_rng(8).normal(size=(60000, 3))
+    cloud = 0.05 * d / np.linalg.norm(d, axis=1, keepdims=True)
+    paper = fit_normal_offsets(verts, faces, cloud, smoothing_length=0.02).offsets
+    scalar = fit_normal_offsets(verts, faces, cloud, smoothing_length=0.02, smooth_scalar=True).offsets
+    assert paper.mean() < 0.009  # shrunk by the |L n|^2 term
+    np.testing.assert_allclose(scalar, 0.01, atol=5e-4)
+
+
 def test_a_uniform_layer_on_a_sphere_is_recovered():
     import open3d as o3d
 
