@@ -8,8 +8,10 @@ low-pass Pose2Sim users apply can be added as a pseudo-stage row "<stage>+butter
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -185,7 +187,7 @@ def keypoint_metrics(kp: np.ndarray, frames: np.ndarray, all_frames: int, gt_kp:
     if detections is not None:
         err = reprojection_errors(kp, detections.at(frames), detections.cameras, detections.min_confidence)
         per_cam: dict = {"camera": list(detections.names)}
-        with np.errstate(all="ignore"):
+        with _nan_quiet():
             for g, idx in KEYPOINT_GROUPS.items():
                 e = err[:, :, idx]  # (frame, view, keypoint) px
                 ok = np.isfinite(e)
@@ -197,6 +199,14 @@ def keypoint_metrics(kp: np.ndarray, frames: np.ndarray, all_frames: int, gt_kp:
                 pf[f"reproj_{g}_px"] = np.nanmedian(e.reshape(len(e), -1), axis=1).tolist()
         out["per_camera"] = per_cam
     return out
+
+
+@contextlib.contextmanager
+def _nan_quiet():
+    """Rows that are all NaN (unfinished frames, groups not found) are expected here: no RuntimeWarning for them."""
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        yield
 
 
 def evaluate(work: str, gt_dir: str | Path | None = None, stages: tuple[str, ...] = STAGE_ORDER, surface_every: int = 1,
@@ -286,7 +296,7 @@ def _gt_errors(entry: dict, est: np.ndarray, gt: np.ndarray, n_frames: int | Non
         entry[f"{group}_mm"] = float(e[ok].mean() * 1000) if ok.any() else float("nan")
         entry[f"{group}_found"] = float(ok.sum() / h.sum() * scale)
         entry[f"{group}_missed"] = int(h.sum() - ok.sum())
-        with np.errstate(all="ignore"):
+        with _nan_quiet():
             entry["per_frame"][f"{group}_mm"] = (np.nanmean(np.where(h, e, np.nan), axis=1) * 1000).tolist()
 
 
