@@ -57,8 +57,9 @@ def _simulation(noise: str, seed: int, overrides: dict):
 
 
 def run_one(out: Path, noise: str, seed: int, until: str, overrides: dict, workers: int | None,
-            scheduler: str = "local") -> dict:  # fmt: skip
-    """Simulate (or reuse), run and evaluate one (noise, seed); returns {stage: {metric: value}} plus timings."""
+            scheduler: str = "local", pipeline_config=None) -> dict:  # fmt: skip
+    """Simulate (or reuse), run (with `pipeline_config`, default the defaults) and evaluate one (noise, seed);
+    returns {stage: {metric: value}} plus timings."""
     from totalcapture.pipeline.engine import runner
     from totalcapture.pipeline.report.evaluate import evaluate
     from totalcapture.pipeline.report.silhouettes import evaluate_silhouettes
@@ -75,7 +76,8 @@ def run_one(out: Path, noise: str, seed: int, until: str, overrides: dict, worke
         simulate(seq, config, scheduler=scheduler, workers=workers, progress=False)
     t_sim = time.perf_counter() - t0
     t0 = time.perf_counter()
-    result = runner.run_pipeline(seq, str(work), PipelineConfig(), scheduler, workers, None, until, progress=False)
+    config_run = pipeline_config or PipelineConfig()
+    result = runner.run_pipeline(seq, str(work), config_run, scheduler, workers, None, until, progress=False)
     t_run = time.perf_counter() - t0
     metrics = evaluate(str(work), seq / "gt")
     rows = {stage: {k: v for k, v in entry.items() if isinstance(v, (int, float))} for stage, entry in metrics.items()}
@@ -84,7 +86,7 @@ def run_one(out: Path, noise: str, seed: int, until: str, overrides: dict, worke
         sil = evaluate_silhouettes(seq, str(work), fit_stages[-1])
         rows[fit_stages[-1]].update({k: v for k, v in sil.items() if k.endswith("_iou")})
     return {"stages": rows, "ok": bool(result.ok), "seconds_simulate": t_sim, "seconds_run": t_run,
-            "config": config.model_dump(mode="json")}  # fmt: skip
+            "config": config.model_dump(mode="json"), "pipeline_config": config_run.model_dump(mode="json")}  # fmt: skip
 
 
 def aggregate(runs: dict[str, dict[int, dict]]) -> dict:
@@ -133,7 +135,7 @@ def format_suite_table(summary: dict, stages: tuple[str, ...] | None = None) -> 
 
 def run_suite(out: str | Path, split: str = "dev", noise: tuple[str, ...] = NOISE_SETTINGS, until: str = "fit_icp_2",
               seeds: tuple[int, ...] | None = None, workers: int | None = None, scheduler: str = "local",
-              **overrides) -> dict:  # fmt: skip
+              pipeline_config=None, **overrides) -> dict:  # fmt: skip
     """Run the suite into `out`; returns {"split", "seeds", "runs": {noise: {seed: run}}, "summary"} and writes
     `out/benchmark_<split>.json`. `overrides` change `SIM_DEFAULTS` (e.g. frames=4)."""
     if split not in ("dev", "test"):
@@ -148,7 +150,7 @@ def run_suite(out: str | Path, split: str = "dev", noise: tuple[str, ...] = NOIS
     for n in noise:
         for seed in seeds:
             log.warning("benchmark: %s noise, seed %d", n, seed)
-            runs[n][seed] = run_one(out, n, seed, until, overrides, workers, scheduler)
+            runs[n][seed] = run_one(out, n, seed, until, overrides, workers, scheduler, pipeline_config)
     result = {"split": split, "seeds": list(seeds), "until": until, "overrides": overrides, "runs": runs,
               "summary": aggregate(runs)}  # fmt: skip
     (out / f"benchmark_{split}.json").write_text(json.dumps(result, indent=1, default=float))
@@ -160,8 +162,13 @@ def benchmark_main(args) -> int:
     overrides = {k: v for k, v in (("frames", args.frames), ("views", args.views), ("width", args.width),
                                    ("height", args.height)) if v is not None}  # fmt: skip
     seeds = tuple(int(s) for s in args.seeds.split(",")) if args.seeds else None
+    config = None
+    if args.config:
+        from totalcapture.schemas.config import PipelineConfig
+
+        config = PipelineConfig.from_yaml(args.config)
     result = run_suite(args.out, args.split, tuple(args.noise.split(",")), args.until, seeds, args.workers,
-                       args.scheduler, **overrides)  # fmt: skip
+                       args.scheduler, config, **overrides)  # fmt: skip
     print(format_suite_table(result["summary"]))
     print(f"wrote {Path(args.out) / f'benchmark_{args.split}.json'}")
     return 0
@@ -181,6 +188,7 @@ def add_parser(sub) -> None:
     p.add_argument("--height", type=int)
     p.add_argument("--workers", type=int)
     p.add_argument("--scheduler", default="local")
+    p.add_argument("--config", help="pipeline config YAML for every run (default: the defaults), e.g. to compare one")
 
 
 __all__ = ["DEV_SEEDS", "TEST_SEEDS", "aggregate", "benchmark_main", "format_suite_table", "run_suite"]
