@@ -129,6 +129,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fps", type=float, help="frame rate of the animation files (default: the sequence's, else 30)")
     p.add_argument("--out", help="output directory (default: WORK/results/<stage>, or WORK/results/<seq>/<stage>)")
     p.add_argument("--sequence", help="which sequence of a dataset run (the name `status` lists)")
+    p.add_argument("--person", default="all", metavar="K|all",
+                   help="several people: export person slot K only (default: every slot holding a person; "
+                   "each into OUT/person_<k>/)")  # fmt: skip
 
     p = sub.add_parser("evaluate", help="per-stage metrics: accuracy against ground truth, jitter, bones, reprojection")
     p.add_argument("work")
@@ -286,6 +289,7 @@ def _dispatch(args) -> int:
             force=args.force,
             frames=args.frames,
             fps=args.fps,
+            person=args.person,
         ).items():
             size = path.stat().st_size if path.is_file() else sum(f.stat().st_size for f in path.rglob("*"))
             print(f"wrote {kind}: {path} ({size / 1e6:.2f} MB)")

@@ -500,7 +500,8 @@ def _sequence_fps(inst: Instance) -> float | None:
 
 def export_stage(work: str, stage: str, out: str | Path | None = None, key: str | None = None,
                  mesh_format: str | None = "ply", sequence: str | None = None, *, force: bool = False,
-                 frames: str | None = None, fps: float | None = None) -> dict[str, Path]:  # fmt: skip
+                 frames: str | None = None, fps: float | None = None,
+                 person: str | int | None = None) -> dict[str, Path]:  # fmt: skip
     """Write a stage's results in `mesh_format` (one of `EXPORT_FORMATS`, or several comma-separated).
 
     ply / obj (the default): `keypoints3d.npz` (DESIGN.md §4: frames, body25, hand_left, hand_right, face70;
@@ -509,7 +510,13 @@ def export_stage(work: str, stage: str, out: str | Path | None = None, key: str 
     `<stage>.glb`, `<stage>.bvh`, `keypoints3d.trc`, `keypoints3d.c3d`, `easymocap/`, `params.npz`.
     frames: 'A:B' selects frame numbers A <= f < B; fps: frame rate (default: the sequence's, else 30).
     Default `out`: WORK/results/<stage>. Returns the written paths by kind.
+
+    Several person slots (`ingest.max_people` > 1): `person` 'all' / None exports every slot holding a person in
+    an exported frame (empty slots are skipped with a log line), an int only that slot. `keypoints3d.npz` then has
+    a person axis ((frame, person, keypoint, 3), `persons` (person,) the slot numbers) and every other file is
+    written per person under `person_<k>/` (kinds `<kind>_person<k>`). One slot: `person` may be 0 or 'all'.
     """
+    from totalcapture.pipeline.io.export_people import person_dir_name, select_persons
     from totalcapture.pipeline.io.params import ExportError
 
     stage = resolve_stage_name(stage)
@@ -529,38 +536,64 @@ def export_stage(work: str, stage: str, out: str | Path | None = None, key: str 
             raise ExportError(f"--frames {frames!r}: no finished frame of {inst.path} in that range")
     idx = np.flatnonzero(done)
     frame_numbers = all_frames[idx]
+    kp_people = inst.read_all(KEYPOINT_STAGES[stage])[idx]  # (frame, person, keypoint, xyz[c])
+    persons = select_persons(kp_people, person, str(inst.path))
+    several = kp_people.shape[1] > 1
+    has_model = "params" in inst.array_names() and "vertices" in inst.array_names()
+    if any(f in MODEL_FORMATS for f in formats) and not has_model:
+        need = [f for f in formats if f in MODEL_FORMATS]
+        raise ExportError(f"--stage {stage!r} has no meshes or model parameters; --format {','.join(need)} "
+                          f"needs a fit stage ({', '.join(s for s in KEYPOINT_STAGES if s != 'triangulate')})")  # fmt: skip
     default = Path(work) / "results" / stage if sequence is None else Path(work) / "results" / sequence / stage
     out = Path(out) if out is not None else default
     out.mkdir(parents=True, exist_ok=True)
     written: dict[str, Path] = {}
-    kp_all = inst.read_all(KEYPOINT_STAGES[stage])[idx][:, 0]  # person 0
+    if several and any(f in ("ply", "obj") for f in formats):
+        written["keypoints"] = _write_keypoints_npz(out / "keypoints3d.npz", kp_people[:, persons], frame_numbers,
+                                                    persons)  # fmt: skip
+    for k in persons:
+        files = _export_person(inst, stage, out / person_dir_name(k) if several else out, formats, kp_people[:, k],
+                               idx, frame_numbers, k, has_model, fps, force, write_npz=not several)  # fmt: skip
+        written.update({f"{kind}_person{k}" if several else kind: path for kind, path in files.items()})
+    return written
+
+
+def _write_keypoints_npz(path: Path, kp: np.ndarray, frame_numbers: np.ndarray,
+                         persons: list[int] | None = None) -> Path:  # fmt: skip
+    """keypoints3d.npz of kp (frame, [person,] 137, xyz[c]); with `persons`, the arrays keep the person axis."""
+    arrays = {"frames": frame_numbers.astype(np.int64)}
+    if persons is not None:
+        arrays["persons"] = np.asarray(persons, np.int64)
+    for name, sl in TOTAL_137.slices.items():
+        arrays[name] = kp[..., sl, :3].astype(np.float64)
+        if kp.shape[-1] == 4:
+            arrays[f"{name}_confidence"] = kp[..., sl, 3].astype(np.float32)
+    np.savez_compressed(path, **arrays)
+    return path
+
+
+def _export_person(inst, stage: str, out: Path, formats: tuple[str, ...], kp_all: np.ndarray, idx: np.ndarray,
+                   frame_numbers: np.ndarray, person: int, has_model: bool, fps: float | None, force: bool,
+                   write_npz: bool) -> dict[str, Path]:  # fmt: skip
+    """The files of one person slot under `out`: kp_all (frame, 137, xyz[c]) of the exported frames `idx`."""
     confidence = kp_all[:, :, 3].astype(np.float64) if kp_all.shape[-1] == 4 else None
     keypoints = kp_all[:, :, :3].astype(np.float64)
-    has_model = "params" in inst.array_names() and "vertices" in inst.array_names()
     rate = fps or _sequence_fps(inst)
+    written: dict[str, Path] = {}
+    out.mkdir(parents=True, exist_ok=True)
     motion = None
-    if any(f in MODEL_FORMATS for f in formats) or ("easymocap" in formats and has_model):
+    if has_model and any(f in MODEL_FORMATS or f == "easymocap" for f in formats):
         from totalcapture.pipeline.io.params import Motion, motion_of_instance
 
-        if not has_model:
-            need = [f for f in formats if f in MODEL_FORMATS]
-            raise ExportError(f"--stage {stage!r} has no meshes or model parameters; --format {','.join(need)} "
-                              f"needs a fit stage ({', '.join(s for s in KEYPOINT_STAGES if s != 'triangulate')})")  # fmt: skip
-        full = motion_of_instance(inst, rate)
+        full = motion_of_instance(inst, rate, person)
         keep = np.isin(full.frames, frame_numbers)
         motion = Motion(full.model, full.frames[keep], full.params[keep], full.fps, full.model_config)
     rate = rate or 30.0
     for fmt in formats:
         t0 = time.perf_counter()
         if fmt in ("ply", "obj"):
-            arrays = {"frames": frame_numbers.astype(np.int64)}
-            for name, sl in TOTAL_137.slices.items():
-                arrays[name] = kp_all[:, sl, :3].astype(np.float64)
-                if kp_all.shape[-1] == 4:
-                    arrays[f"{name}_confidence"] = kp_all[:, sl, 3].astype(np.float32)
-            path = out / "keypoints3d.npz"
-            np.savez_compressed(path, **arrays)
-            written["keypoints"] = path
+            if write_npz:
+                written["keypoints"] = _write_keypoints_npz(out / "keypoints3d.npz", kp_all, frame_numbers)
             if has_model:
                 from totalcapture.pipeline.io.meshes import write_mesh
                 from totalcapture.pipeline.io.models import model_of_config
@@ -569,8 +602,9 @@ def export_stage(work: str, stage: str, out: str | Path | None = None, key: str 
                 mesh_dir = out / "meshes"
                 mesh_dir.mkdir(exist_ok=True)
                 for i, f in zip(idx, frame_numbers):
-                    verts = inst.read_frame("vertices", int(i))[0]
-                    write_mesh(mesh_dir / f"mesh_{f:08d}.{fmt}", verts, model.faces)
+                    verts = inst.read_frame("vertices", int(i))[person]
+                    if write_npz or np.isfinite(verts).all():  # several people: no mesh where the slot is empty
+                        write_mesh(mesh_dir / f"mesh_{f:08d}.{fmt}", verts, model.faces)
                 written["meshes"] = mesh_dir
         elif fmt == "glb":
             from totalcapture.pipeline.io.export_gltf import write_glb
@@ -596,7 +630,7 @@ def export_stage(work: str, stage: str, out: str | Path | None = None, key: str 
             from totalcapture.pipeline.io.export_mocap import write_easymocap
 
             written.update(write_easymocap(out / "easymocap", keypoints, frame_numbers, confidence, motion, force))
-        log.info("export %s: %.2f s", fmt, time.perf_counter() - t0)
+        log.info("export %s%s: %.2f s", fmt, f" (person {person})" if not write_npz else "", time.perf_counter() - t0)
     return written
 
 

@@ -1,6 +1,6 @@
 """A fitted motion as data: per-frame model parameters read from a fit stage, the `params.npz` file, its loader.
 
-`params.npz` layout (one file per stage export; F frames, P packed parameters, person 0):
+`params.npz` layout (one file per stage export and person; F frames, P packed parameters):
 
 - ``frames`` (F,) int64: frame numbers of the sequence.
 - ``fps`` () float64: frames per second.
@@ -109,8 +109,9 @@ class Motion:
         return forward(self.model, self.params[index])
 
 
-def motion_of_instance(inst, fps: float | None = None) -> Motion:
-    """The finished frames of a fit stage instance (`pipeline.engine.store.Instance`), person 0."""
+def motion_of_instance(inst, fps: float | None = None, person: int = 0) -> Motion:
+    """The finished frames of a fit stage instance (`pipeline.engine.store.Instance`) of slot `person`; with
+    several slots, only the frames where that slot holds a person (finite parameters)."""
     from totalcapture.pipeline.engine.store import DONE
     from totalcapture.pipeline.io.models import model_of_config
 
@@ -124,8 +125,14 @@ def motion_of_instance(inst, fps: float | None = None) -> Motion:
         raise ExportError(f"{inst.path}: no finished frame to export")
     config = inst.attrs["config"]
     model, _ = model_of_config(config)
-    params = inst.read_all("params")[done][:, 0]
+    all_params = inst.read_all("params")[done]
+    params = all_params[:, person]
     frames = np.asarray(inst.frames)[done]
+    if all_params.shape[1] > 1:  # several people: a slot is empty (NaN) where nobody holds it
+        held = np.isfinite(params).all(axis=1)
+        if not held.any():
+            raise ExportError(f"{inst.path}: person slot {person} holds nobody in any finished frame")
+        params, frames = params[held], frames[held]
     return Motion(model, frames, params, float(fps or inst.attrs.get("fps") or DEFAULT_FPS), dict(config))
 
 

@@ -18,6 +18,13 @@ import numpy as np
 from totalcapture.pipeline.engine.runner import ArtifactStore, latest_instance, resolve_stage_name, store_location
 from totalcapture.pipeline.engine.store import DONE
 from totalcapture.pipeline.io.meshes import read_mesh
+from totalcapture.pipeline.report.evaluate_people import (
+    expand_rows,
+    identity_lines,
+    load_gt_people,
+    match_people,
+    people_entry,
+)
 from totalcapture.pipeline.stages import KEYPOINT_STAGES
 from totalcapture.schemas.camera import CameraArrays
 from totalcapture.schemas.keypoints import TOTAL_137
@@ -123,9 +130,11 @@ class Detections:
         return out
 
 
-def load_detections(store: ArtifactStore, sequence: str | None, root: str | None) -> Detections | None:
+def load_detections(store: ArtifactStore, sequence: str | None, root: str | None,
+                    slot: int | None = None) -> Detections | None:  # fmt: skip
     """The finished frames of the latest ingest instance (of `sequence`) with the fitting cameras of the sequence
-    at `root`, detections below the triangulation's `min_confidence` masked; None when either is unavailable."""
+    at `root`, detections below the triangulation's `min_confidence` masked; None when either is unavailable.
+    slot: with several people, the detections of the person in that `track` slot (person 0 of ingest if None)."""
     if not store.instances("ingest") or root is None:
         return None
     try:
@@ -139,7 +148,12 @@ def load_detections(store: ArtifactStore, sequence: str | None, root: str | None
     done = ing.status() == DONE
     if not done.any():
         return None
-    det = ing.read_all("detections2d")[done][:, 0].astype(np.float64)  # (frame, view, keypoint, xyc)
+    if slot is None:
+        det = ing.read_all("detections2d")[done][:, 0].astype(np.float64)  # (frame, view, keypoint, xyc)
+    else:
+        det = _slot_detections(store, sequence, ing, done, slot)
+        if det is None:
+            return None
     names = tuple(manifest.rig.fit_cameras)
     if det.shape[1] != len(names):
         log.warning("%s: ingest has %d views, the sequence %d fitting cameras; no reprojection error", root,
@@ -150,6 +164,27 @@ def load_detections(store: ArtifactStore, sequence: str | None, root: str | None
         min_conf = float(latest_instance(store, "triangulate", None, sequence).attrs["config"].get("min_confidence", 0))
     frames = np.asarray(ing.frames)[done]
     return Detections(frames, det, manifest.rig.arrays(names), names, min_conf)
+
+
+def _slot_detections(store: ArtifactStore, sequence: str | None, ing, done: np.ndarray, slot: int):
+    """(frame, view, keypoint, xyc) of ingest's finished frames: the person `track` put in `slot` (NaN, NaN, 0
+    where the slot is empty); None without a finished `track`."""
+    if not store.instances("track"):
+        return None
+    track = latest_instance(store, "track", None, sequence)
+    try:
+        source, track_frames = track.read_reduction("source"), np.asarray(track.read_reduction("frames"))
+    except Exception as exc:  # an unfinished reduction: evaluate the rest
+        log.warning("%s: no track slots (%s); no per-person reprojection error", track.path, exc)
+        return None
+    frames = np.asarray(ing.frames)[done]
+    pos = np.searchsorted(track_frames, frames)
+    ok = (pos < len(track_frames)) & (track_frames[np.minimum(pos, len(track_frames) - 1)] == frames)
+    src = np.where(ok, np.asarray(source)[np.minimum(pos, len(track_frames) - 1), slot], -1).astype(np.int64)
+    det = ing.read_all("detections2d")[done].astype(np.float64)  # (frame, person, view, keypoint, xyc)
+    out = det[np.arange(len(frames)), np.maximum(src, 0)]
+    out[src < 0] = (np.nan, np.nan, 0.0)
+    return out
 
 
 def keypoint_metrics(kp: np.ndarray, frames: np.ndarray, all_frames: int, gt_kp: np.ndarray | None = None,
@@ -241,9 +276,11 @@ def evaluate(work: str, gt_dir: str | Path | None = None, stages: tuple[str, ...
         gt_dir = Path(root) / "gt"
         log.info("evaluating against the sequence's ground truth %s", gt_dir)
     gt_dir = None if gt_dir is None else Path(gt_dir)
-    gt_frames, gt_kp = load_gt_keypoints(gt_dir) if gt_dir is not None else (None, None)
+    gt_frames, gt_people = load_gt_people(gt_dir) if gt_dir is not None else (None, None)
+    gt_kp = None if gt_people is None or gt_people.shape[1] > 1 else gt_people[:, 0]
     fps = float(fps) if fps is not None else sequence_fps(root)
     detections = load_detections(store, sequence, root)
+    slot_detections: dict[int, Detections | None] = {}
     results: dict[str, dict] = {}
     for stage in present:
         inst = latest_instance(store, stage, key if stage == stages[-1] else None, sequence)
@@ -253,8 +290,17 @@ def evaluate(work: str, gt_dir: str | Path | None = None, stages: tuple[str, ...
         if sel.size == 0:
             continue
         gi = None if gt_frames is None else np.searchsorted(gt_frames, frames[sel])
+        est_people = inst.read_all(KEYPOINT_STAGES[stage])[sel][..., :3].astype(np.float64)  # (F, slot, 137, 3)
+        if est_people.shape[1] > 1 or (gt_people is not None and gt_people.shape[1] > 1):
+            for s in range(est_people.shape[1]):
+                if s not in slot_detections:
+                    slot_detections[s] = load_detections(store, sequence, root, slot=s)
+            gt_sel = None if gi is None else gt_people[gi]
+            results.update(_evaluate_people(stage, inst, est_people, gt_sel, frames, sel, done, fps, butterworth,
+                                            cutoff_hz, slot_detections, gt_frames))  # fmt: skip
+            continue
         gt_sel = None if gi is None else gt_kp[gi]
-        est = inst.read_all(KEYPOINT_STAGES[stage])[sel][:, 0, :, :3].astype(np.float64)
+        est = est_people[:, 0]
         rows = [(stage, est)]
         if stage in butterworth:
             rows.append((butterworth_row(stage, cutoff_hz), butterworth_lowpass(est, frames[sel], fps, cutoff_hz)))
@@ -272,12 +318,62 @@ def evaluate(work: str, gt_dir: str | Path | None = None, stages: tuple[str, ...
     if not results:
         what = f" against {gt_dir}" if gt_dir is not None else ""
         raise ValueError(f"{work}: no finished stage to evaluate{what}")
-    if gt_kp is not None:
-        entry = {"frames": int(len(gt_frames)), "key": None, "fps": fps}
-        entry.update(keypoint_metrics(gt_kp, gt_frames, len(gt_frames)))
-        entry["per_frame"]["frame"] = np.asarray(gt_frames).tolist()
-        results[GT_ROW] = entry
+    if gt_people is not None:
+        persons = []
+        for g in range(gt_people.shape[1]):
+            entry = {"frames": int(len(gt_frames)), "key": None, "fps": fps}
+            entry.update(keypoint_metrics(gt_people[:, g], gt_frames, len(gt_frames)))
+            entry["per_frame"]["frame"] = np.asarray(gt_frames).tolist()
+            persons.append({"person": g, "slot": None, **entry})
+        if len(persons) == 1:
+            results[GT_ROW] = {k: v for k, v in persons[0].items() if k not in ("person", "slot")}
+        else:
+            results[GT_ROW] = people_entry(persons[0], persons, None)
     return results
+
+
+def _evaluate_people(stage: str, inst, est: np.ndarray, gt: np.ndarray | None, frames: np.ndarray,
+                     sel: np.ndarray, done: np.ndarray, fps: float, butterworth: tuple[str, ...], cutoff_hz: float,
+                     detections: dict, gt_frames: np.ndarray | None) -> dict[str, dict]:  # fmt: skip
+    """The rows of one multi-person stage (`evaluate_people`): est (F, slot, 137, 3) and gt (F, person, 137, 3)
+    metres at frames[sel]; detections {slot: Detections | None}. Surfaces are not evaluated per person."""
+    match = None if gt is None else match_people(est, gt)
+    if gt is not None:
+        pairs = [(g, match["slot_of"].get(g)) for g in range(gt.shape[1])]
+        unmatched = [s for s in range(est.shape[1]) if s not in match["slot_of"].values()]
+        if any(s is None for _, s in pairs):
+            log.warning("%s: ground-truth persons %s match no person slot", stage,
+                        [g for g, s in pairs if s is None])  # fmt: skip
+    else:
+        pairs = [(None, s) for s in np.flatnonzero(np.isfinite(est).all(axis=-1).any(axis=(0, 2)))]
+        unmatched = []
+    n_gt_frames = None if gt_frames is None else int(np.isin(frames, gt_frames).sum())
+    names = [stage] + ([butterworth_row(stage, cutoff_hz)] if stage in butterworth else [])
+    rows = {}
+    for name in names:
+        persons = []
+        for g, s in pairs + [(None, s) for s in unmatched]:
+            kp = np.full(est.shape[:1] + est.shape[2:], np.nan) if s is None else est[:, s]
+            if name != stage and s is not None:
+                kp = butterworth_lowpass(kp, frames[sel], fps, cutoff_hz)
+            entry: dict = {"person": None if g is None else int(g), "slot": None if s is None else int(s),
+                           "frames": int(sel.size), "key": inst.key, "fps": fps}  # fmt: skip
+            with _nan_quiet():
+                entry.update(keypoint_metrics(kp, frames[sel], len(frames), None if g is None else gt[:, g],
+                                              None if s is None else detections.get(int(s))))  # fmt: skip
+            entry["per_frame"]["frame"] = frames[sel].tolist()
+            entry["failed_frames"] = int(len(frames) - done.sum())
+            if g is not None:
+                _gt_errors(entry, kp, gt[:, g], n_gt_frames)
+                if s is not None:
+                    entry["identity_switches"] = match["switches"][g]
+            persons.append(entry)
+        if not persons:
+            continue
+        scored = [p for p in persons if gt is None or p["person"] is not None]  # the mean: over gt persons
+        rows[name] = people_entry({"frames": int(sel.size), "key": inst.key, "fps": fps}, scored, match)
+        rows[name]["persons"] = persons
+    return rows
 
 
 def _gt_errors(entry: dict, est: np.ndarray, gt: np.ndarray, n_frames: int | None = None) -> None:
@@ -387,8 +483,12 @@ def _table(results: dict[str, dict], columns, title: str, fmt: str = ".2f") -> s
 
 def format_table(results: dict[str, dict]) -> str:
     """The accuracy table (mm; rows with ground truth only), then the temporal table (mm/frame², %) and the
-    ground-truth-free table (px, fractions)."""
+    ground-truth-free table (px, fractions); several people: a '<stage> (mean)' row, one '<stage>[person g]' row
+    per person and the identity match with its switch count."""
     parts = []
+    ids = identity_lines(results)
+    gt_free = expand_rows({s: r for s, r in results.items() if s != GT_ROW})
+    results = expand_rows(results)
     with_gt = {s: r for s, r in results.items() if any(k in r for k, _ in COLUMNS)}
     if with_gt:
         width = max(15, *(len(s) + 2 for s in with_gt))
@@ -400,7 +500,9 @@ def format_table(results: dict[str, dict]) -> str:
         parts.append("\n".join(lines))
     parts.append(_table(results, TEMPORAL_COLUMNS, "stage (mm/frame²)"))
     if any("reproj_body_px" in r for r in results.values()) or any("coverage_body" in r for r in results.values()):
-        parts.append(_table({s: r for s, r in results.items() if s != GT_ROW}, GT_FREE_COLUMNS, "stage (px, frac)"))
+        parts.append(_table(gt_free, GT_FREE_COLUMNS, "stage (px, frac)"))
+    if ids:
+        parts.append("\n".join(["identities (ground-truth person -> slot, matched once per sequence):", *ids]))
     return "\n\n".join(parts)
 
 
