@@ -25,10 +25,20 @@ def _read_mask(seq: Path, cam: str, frame: int) -> np.ndarray | None:
 def write_overlays(work: str, seq: str | Path, stage: str, report_dir: str | Path, n_cameras: int = 2,
                    frame: int | None = None) -> dict:  # fmt: skip
     """Images of the fitted mesh over the input frames of `n_cameras` cameras (held-out ones first) and, where
-    ground-truth masks exist, the silhouette IoU of every finished frame in those cameras."""
+    ground-truth masks exist, the silhouette IoU of every finished frame in those cameras. Several person slots:
+    every person's mesh in its own colour (`tasks.viz.overlay.PERSON_PALETTE`, slot k), the IoU of their union;
+    `persons` lists the slots shown with their colours."""
     import cv2
     from totalcapture.pipeline.io.models import model_of_config
-    from totalcapture.tasks.viz.overlay import iou, mask_border, overlay, render_silhouette_and_shading
+    from totalcapture.tasks.viz.overlay import (
+        PERSON_PALETTE,
+        iou,
+        mask_border,
+        overlay,
+        overlay_people,
+        render_people,
+        render_silhouette_and_shading,
+    )
 
     seq = Path(seq)
     manifest = discover_sequence(seq)
@@ -44,13 +54,28 @@ def write_overlays(work: str, seq: str | Path, stage: str, report_dir: str | Pat
     out_dir = Path(report_dir) / "figures"
     out_dir.mkdir(parents=True, exist_ok=True)
     result: dict = {"stage": stage, "frame": int(frames[pick]), "images": [], "silhouette_iou": {}}
+    people = inst.read_frame("vertices", pick).astype(np.float64)  # (person, vertex, 3)
+    several = len(people) > 1
+    if several:
+        shown = np.flatnonzero(np.isfinite(people).all(axis=(1, 2)))
+        result["persons"] = {int(k): list(PERSON_PALETTE[k % len(PERSON_PALETTE)]) for k in shown}
+
+    def silhouette(verts_people: np.ndarray, camera) -> np.ndarray:
+        if several:
+            return render_people(verts_people, model.faces, camera)[0] >= 0
+        return render_silhouette_and_shading(verts_people[0], model.faces, camera)[0]
+
     for cam in cams:
         camera = manifest.rig.arrays([cam])
-        verts = inst.read_frame("vertices", pick)[0].astype(np.float64)
-        mask, shade = render_silhouette_and_shading(verts, model.faces, camera)
         gt_mask = _read_mask(seq, cam, int(frames[pick]))
-        img = overlay(read_image(seq, cam, int(frames[pick])), mask, shade,
-                      outline=None if gt_mask is None else mask_border(gt_mask))  # fmt: skip
+        outline = None if gt_mask is None else mask_border(gt_mask)
+        image = read_image(seq, cam, int(frames[pick]))
+        if several:
+            label, shade = render_people(people, model.faces, camera)
+            img = overlay_people(image, label, shade, outline=outline)
+        else:
+            mask, shade = render_silhouette_and_shading(people[0], model.faces, camera)
+            img = overlay(image, mask, shade, outline=outline)
         path = out_dir / f"overlay_{stage}_{cam}_{int(frames[pick]):08d}.png"
         cv2.imwrite(str(path), img[:, :, ::-1])
         result["images"].append(str(path))
@@ -58,10 +83,7 @@ def write_overlays(work: str, seq: str | Path, stage: str, report_dir: str | Pat
         for i in done:
             gm = _read_mask(seq, cam, int(frames[i]))
             if gm is not None:
-                m, _ = render_silhouette_and_shading(
-                    inst.read_frame("vertices", int(i))[0].astype(np.float64), model.faces, camera
-                )
-                ious.append(iou(m, gm))
+                ious.append(iou(silhouette(inst.read_frame("vertices", int(i)).astype(np.float64), camera), gm))
         if ious:
             result["silhouette_iou"][cam] = float(np.mean(ious))
     return result
@@ -70,7 +92,8 @@ def write_overlays(work: str, seq: str | Path, stage: str, report_dir: str | Pat
 def write_index(report_dir: str | Path, evaluation: dict | None, overlays: dict, summary_text: str,
                 glb: str | Path | None = None) -> Path:  # fmt: skip
     """A small index.html linking the figures and tables, with the 3D viewer of `glb` (default: the exported
-    `WORK/results/<stage>/<stage>.glb` of the overlays' stage, when it exists)."""
+    `WORK/results/<stage>/<stage>.glb` of the overlays' stage, else the first `person_<k>/<stage>.glb`, when it
+    exists)."""
     from totalcapture.pipeline.report.viewer import write_viewer
 
     report_dir = Path(report_dir)
@@ -78,8 +101,10 @@ def write_index(report_dir: str | Path, evaluation: dict | None, overlays: dict,
     parts = ["<html><head><meta charset='utf-8'><title>totalcapture report</title></head><body>",
              "<h1>totalcapture report</h1>", f"<h2>Run</h2><pre>{html.escape(summary_text)}</pre>"]  # fmt: skip
     if glb is None and overlays.get("stage"):
-        found = report_dir.parent / "results" / overlays["stage"] / f"{overlays['stage']}.glb"
-        glb = found if found.is_file() else None
+        results = report_dir.parent / "results" / overlays["stage"]
+        name = f"{overlays['stage']}.glb"
+        found = [results / name] + sorted(results.glob(f"person_*/{name}"))  # several people: the first person's
+        glb = next((p for p in found if p.is_file()), None)
     if glb is not None:
         parts.append(write_viewer(report_dir, glb))
     if evaluation:
@@ -93,6 +118,10 @@ def write_index(report_dir: str | Path, evaluation: dict | None, overlays: dict,
                 parts.append(f"<img src='figures/{name}' width='{width}'>")
     if overlays.get("stage"):
         parts.append(f"<h2>Fitted mesh ({overlays['stage']}, frame {overlays['frame']})</h2>")
+        if overlays.get("persons"):
+            legend = ", ".join(f"<span style='color:rgb{tuple(c)}'>&#9632; person slot {k}</span>"
+                               for k, c in overlays["persons"].items())  # fmt: skip
+            parts.append(f"<p>{legend}</p>")
         if overlays["silhouette_iou"]:
             parts.append(f"<p>silhouette IoU on held-out views: {json.dumps(overlays['silhouette_iou'])}</p>")
         for p in overlays["images"]:

@@ -42,6 +42,53 @@ def overlay(image: np.ndarray, mask: np.ndarray, shade: np.ndarray, colour=(80, 
     return np.clip(out, 0, 255).astype(np.uint8)
 
 
+PERSON_PALETTE = ((80, 170, 255), (255, 110, 80), (90, 210, 110), (200, 110, 230), (240, 200, 60), (60, 210, 210),
+                  (230, 90, 160), (160, 160, 160))  # fmt: skip
+"""RGB colour of person slot k (k modulo its length) in the overlays; the first is the single-person colour."""
+
+
+def render_people(verts: np.ndarray, faces: np.ndarray, camera: CameraArrays) -> tuple[np.ndarray, np.ndarray]:
+    """Ray-cast several people's meshes into one camera together (each pixel shows the nearest surface).
+
+    Args:
+        verts: (person, vertex, 3) metres, world (a person with a non-finite vertex is left out); faces
+            (triangle, 3) of the shared topology; camera: one view with its image size.
+    Returns (person (height, width) int16, the slot seen, -1 background; shading (height, width) float32 in
+    [0, 1], headlight Lambert as `render_silhouette_and_shading`).
+    """
+    verts = np.asarray(verts, np.float64)
+    shown = np.flatnonzero(np.isfinite(verts).all(axis=(1, 2)))
+    width, height = camera.image_size()
+    label = np.full((height, width), -1, np.int16)
+    shade = np.zeros((height, width), np.float32)
+    if shown.size == 0:
+        return label, shade
+    n_v, n_t = verts.shape[1], len(faces)
+    all_faces = (np.asarray(faces)[None] + (np.arange(shown.size) * n_v)[:, None, None]).reshape(-1, 3)
+    all_verts = verts[shown].reshape(-1, 3)
+    hits = cast_view(raycasting_scene(all_verts, all_faces), camera)
+    mask = hits.mask
+    if mask.any():
+        label[mask] = shown[hits.triangle[mask] // n_t]
+        normals = interpolate(vertex_normals(all_verts, all_faces), all_faces, hits.triangle[mask], hits.bary[mask])
+        normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
+        shade[mask] = np.clip(-(normals @ camera.R[0][2]), 0.0, 1.0) * 0.8 + 0.2
+    return label, shade
+
+
+def overlay_people(image: np.ndarray, label: np.ndarray, shade: np.ndarray, palette=PERSON_PALETTE,
+                   alpha: float = 0.6, outline: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+    """Blend each person's shaded silhouette (label (height, width) slot, -1 none) over an RGB image in the colour
+    `palette[slot % len(palette)]`; `outline` as in `overlay`."""
+    out = image.astype(np.float32).copy()
+    mask = label >= 0
+    col = np.asarray(palette, np.float32)[label[mask] % len(palette)] * shade[mask][:, None]
+    out[mask] = (1 - alpha) * out[mask] + alpha * col
+    if outline is not None:
+        out[outline] = (255, 230, 0)
+    return np.clip(out, 0, 255).astype(np.uint8)
+
+
 def mask_border(mask: np.ndarray) -> np.ndarray:
     """(height, width) bool: pixels of `mask` with a 4-neighbour outside it."""
     m = np.pad(mask, 1)
