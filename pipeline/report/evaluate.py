@@ -338,14 +338,15 @@ def _evaluate_people(stage: str, inst, est: np.ndarray, gt: np.ndarray | None, f
     """The rows of one multi-person stage (`evaluate_people`): est (F, slot, 137, 3) and gt (F, person, 137, 3)
     metres at frames[sel]; detections {slot: Detections | None}. Surfaces are not evaluated per person."""
     match = None if gt is None else match_people(est, gt)
+    occupied = np.flatnonzero(np.isfinite(est).all(axis=-1).any(axis=(0, 2)))
     if gt is not None:
         pairs = [(g, match["slot_of"].get(g)) for g in range(gt.shape[1])]
-        unmatched = [s for s in range(est.shape[1]) if s not in match["slot_of"].values()]
+        unmatched = [int(s) for s in occupied if s not in match["slot_of"].values()]  # rows without gt metrics
         if any(s is None for _, s in pairs):
             log.warning("%s: ground-truth persons %s match no person slot", stage,
                         [g for g, s in pairs if s is None])  # fmt: skip
     else:
-        pairs = [(None, s) for s in np.flatnonzero(np.isfinite(est).all(axis=-1).any(axis=(0, 2)))]
+        pairs = [(None, int(s)) for s in occupied]
         unmatched = []
     n_gt_frames = None if gt_frames is None else int(np.isin(frames, gt_frames).sum())
     names = [stage] + ([butterworth_row(stage, cutoff_hz)] if stage in butterworth else [])

@@ -135,7 +135,13 @@ def expand_rows(results: dict[str, dict]) -> dict[str, dict]:
         rows[name if "persons" not in r else f"{name} (mean)"] = r
         for p in r.get("persons", ()):
             slot = "no slot" if p.get("slot") is None else f"slot {p['slot']}"
-            label = slot if p.get("person") is None else f"person {p['person']}, {slot}" if name != "gt" else f"person {p['person']}"
+            label = (
+                slot
+                if p.get("person") is None
+                else f"person {p['person']}, {slot}"
+                if name != "gt"
+                else f"person {p['person']}"
+            )
             rows[f"{name}[{label}]"] = {**p, "frames": p.get("frames", r["frames"])}
     return rows
 
