@@ -1,0 +1,277 @@
+"""Dataset scale (issue 16, item 5): the engine's cost per frame against the stages' own compute, the store's files
+and bytes per frame, graph build time and peak memory, for `ingest` + `triangulate` on a long synthetic sequence.
+
+Run: `.venv/bin/python benchmarks/bench_scale.py [--frames 2000] [--views 8] [--build-frames 1000 10000 100000]`
+Writes `benchmarks/results/scale.json` and prints a table. This is the "before" measurement: it calls the engine
+as it is (one dask task per frame and stage) and changes nothing.
+
+What is measured:
+
+- the sequence: `pipeline/sim/stick_sample.py::write_sample` (a moving stick figure's OpenPose JSON per view and
+  frame, the calibration; no images, no clouds), `--frames` x `--views`, 960x540 (generation time reported);
+- ``runs``: `run_pipeline(until="triangulate", scheduler="local")` with 1 and with 2 workers (a LocalCluster of
+  processes started by `scheduling.compute`, start-up included), each into a fresh work directory. Per stage, wall
+  time per frame is the run's whole wall time split over the stages by their share of the summed task seconds
+  (`RunSummary.task_seconds`, measured inside `run_task`: read inputs, call, write, stamp); ``task_ms`` is that
+  per-task time per frame itself. The whole run's wall time per frame (both stages) is reported too;
+- ``compute_ms``: the stage functions called directly in this process, single thread (BLAS limited to 1), on the
+  same frames: `ingest_frame(manifest, frame, config.ingest)` and `triangulate_frame(detections2d, cameras,
+  config.triangulate, frame=f)` on ingest's outputs; ``overhead_ratio`` = run wall per frame / compute per frame
+  (1 worker: the engine's cost over the compute on one core; 2 workers: with the parallel speed-up folded in);
+- ``store``: files and bytes under `WORK/store.zarr/<stage>` after the 2-worker run, per frame;
+- ``graph_build``: `run_pipeline` plans and builds its graph inline (`G.plan`, `G.ensure_instances`,
+  `_graph_with_verified_inputs` -> `G.build_graph`), so these are timed directly, in this process, on a fresh store:
+  for the sequence up to triangulate, and, build only (no compute), for `--build-frames` frames x every stage (the
+  sequence's manifest with its frame list lengthened; the stages' files are never read while nothing is done).
+  A size is skipped when the previous one, scaled linearly, would take more than `--build-budget` seconds; the
+  skipped sizes' times are then extrapolated linearly from the largest measured one (marked ``extrapolated``);
+- ``memory``: peak RSS (VmHWM) of this process (it hosts the LocalCluster's scheduler and nannies) after each
+  phase, and of each worker process (`benchmarks/_memory.py::WorkerPeaks`); the build-only phase's own growth is
+  its RSS peak against the RSS before it.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import logging  # noqa: E402
+import platform  # noqa: E402
+import shutil  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import psutil  # noqa: E402
+from _memory import WorkerPeaks, self_peak_mb  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results" / "scale.json"
+RUN_STAGES = ("ingest", "triangulate")
+TARGETS = {"overhead_fraction_of_compute": 0.20, "graph_build_100k_all_stages_s": 30.0, "scheduler_memory_gb": 2.0}
+"""Issue 16: engine overhead <= 20 % of compute (ingest + triangulate, 10,000 frames), graph build for 100,000
+frames x all stages <= 30 s and <= 2 GB. This benchmark reports against them; it is the baseline, not the fix."""
+
+
+def _rss_mb() -> float:
+    return psutil.Process().memory_info().rss / 2**20
+
+
+def _store_usage(work: Path, stages: tuple[str, ...], frames: int) -> dict:
+    """Files and bytes under WORK/store.zarr/<stage>, in all and per frame."""
+    out = {}
+    for s in stages:
+        files = [p for p in (work / "store.zarr" / s).rglob("*") if p.is_file()]
+        size = sum(p.stat().st_size for p in files)
+        out[s] = {"files": len(files), "bytes": size, "files_per_frame": len(files) / frames,
+                  "bytes_per_frame": size / frames}  # fmt: skip
+    out["total"] = {k: sum(out[s][k] for s in stages) for k in ("files", "bytes", "files_per_frame", "bytes_per_frame")}
+    return out
+
+
+def _compute_times(seq: Path) -> dict:
+    """Stage functions called in-process, one thread, on every frame: seconds in all per stage."""
+    from threadpoolctl import threadpool_limits
+    from totalcapture.pipeline.io.panoptic import discover_sequence
+    from totalcapture.pipeline.stages.sources import ingest_frame
+    from totalcapture.pipeline.stages.triangulate import triangulate_frame
+    from totalcapture.schemas.config import PipelineConfig
+
+    cfg = PipelineConfig()
+    manifest = discover_sequence(seq)
+    cameras = manifest.rig.arrays(manifest.rig.fit_cameras)
+    with threadpool_limits(limits=1):
+        det0 = ingest_frame(manifest, manifest.frames[0], cfg.ingest)["detections2d"]  # warm-up
+        triangulate_frame(det0, cameras, cfg.triangulate, frame=manifest.frames[0])
+        t_ing = t_tri = 0.0
+        for f in manifest.frames:
+            t = time.perf_counter()
+            det = ingest_frame(manifest, f, cfg.ingest)["detections2d"]
+            t_ing += time.perf_counter() - t
+            t = time.perf_counter()
+            triangulate_frame(det, cameras, cfg.triangulate, frame=f)
+            t_tri += time.perf_counter() - t
+    return {"ingest": t_ing, "triangulate": t_tri}
+
+
+def _run(seq: Path, work: Path, workers: int) -> dict:
+    from totalcapture.pipeline.engine.runner import run_pipeline
+
+    shutil.rmtree(work, ignore_errors=True)
+    with WorkerPeaks() as peaks:
+        t = time.perf_counter()
+        res = run_pipeline(seq, str(work), scheduler="local", workers=workers, until="triangulate", progress=False)
+        wall = time.perf_counter() - t
+    s = res.summary
+    failed = len(s.failed)
+    return {"workers": workers, "wall_s": wall, "compute_s_in_run": s.seconds, "failed_tasks": failed,
+            "task_seconds": s.to_json()["task_seconds"], "worker_memory": peaks.summary(),
+            "benchmark_process_peak_rss_mb": self_peak_mb()}  # fmt: skip
+
+
+def _build(seq: Path, work: Path, n_frames: int | None, until: str | None) -> dict:
+    """Plan + create instances + build the graph on a fresh store, no compute; `n_frames` lengthens the frame list."""
+    from totalcapture.pipeline.engine import graph as G
+    from totalcapture.pipeline.engine.runner import (
+        _graph_with_verified_inputs,
+        load_data_manifest,
+        load_sequences,
+        store_location,
+    )
+    from totalcapture.pipeline.engine.store import ArtifactStore
+    from totalcapture.pipeline.stages import STAGES
+    from totalcapture.schemas.config import PipelineConfig
+
+    shutil.rmtree(work, ignore_errors=True)
+    location = store_location(str(work))
+    contexts = load_sequences(seq, location)
+    if n_frames is not None:
+        contexts = [
+            G.RunContext(c.manifest.model_copy(update={"frames": tuple(range(n_frames))}), location) for c in contexts
+        ]
+    rss0 = _rss_mb()
+    t0 = time.perf_counter()
+    p = G.plan(STAGES, PipelineConfig(), contexts, load_data_manifest(), until, None)
+    t1 = time.perf_counter()
+    instances = G.ensure_instances(p, ArtifactStore(location))
+    t2 = time.perf_counter()
+    graph, keys, _ = _graph_with_verified_inputs(p, instances)
+    t3 = time.perf_counter()
+    out = {
+        "frames": len(contexts[0].manifest.frames),
+        "stages": [pi.name for pi in p.instances],
+        "tasks": len(keys),
+        "plan_s": t1 - t0,
+        "ensure_instances_s": t2 - t1,
+        "build_graph_s": t3 - t2,
+        "total_s": t3 - t0,
+        "rss_growth_mb": _rss_mb() - rss0,
+    }
+    del graph, keys, instances, p
+    shutil.rmtree(work, ignore_errors=True)
+    return out
+
+
+def _per_stage(runs: dict, compute: dict, frames: int) -> dict:
+    out = {}
+    total_compute = sum(compute.values())
+    for s in RUN_STAGES:
+        row = {"compute_ms": 1000 * compute[s] / frames}
+        for n, r in runs.items():
+            ts = r["task_seconds"]
+            share = ts[s] / sum(ts[k] for k in RUN_STAGES)
+            wall = 1000 * r["wall_s"] * share / frames
+            row[f"workers_{n}"] = {"wall_ms": wall, "task_ms": 1000 * ts[s] / frames,
+                                   "overhead_ratio": wall / row["compute_ms"]}  # fmt: skip
+        out[s] = row
+    both = {"compute_ms": 1000 * total_compute / frames}
+    for n, r in runs.items():
+        wall = 1000 * r["wall_s"] / frames
+        both[f"workers_{n}"] = {"wall_ms": wall, "overhead_ratio": wall / both["compute_ms"]}
+    out["ingest+triangulate"] = both
+    return out
+
+
+def _print(rep: dict) -> None:
+    ps = rep["per_stage"]
+    print(f"{rep['frames']} frames x {rep['views']} views; wall per frame split by task-time share")
+    print(f"{'stage':<20}{'compute ms':>11}" + "".join(f"{f'wall ms ({n}w)':>14}{f'ratio ({n}w)':>12}"
+                                                     for n in rep["runs"]) + f"{'files/fr':>10}{'KB/fr':>9}")  # fmt: skip
+    for s, row in ps.items():
+        st = rep["store"].get(s if s in rep["store"] else "total", {"files_per_frame": 0.0, "bytes_per_frame": 0.0})
+        print(f"{s:<20}{row['compute_ms']:>11.2f}"
+              + "".join(f"{row[f'workers_{n}']['wall_ms']:>14.2f}{row[f'workers_{n}']['overhead_ratio']:>12.1f}"
+                        for n in rep["runs"])
+              + f"{st['files_per_frame']:>10.2f}{st['bytes_per_frame'] / 1000:>9.2f}")  # fmt: skip
+    for n, r in rep["runs"].items():
+        print(
+            f"{n} worker(s): {r['wall_s']:.1f} s wall, failed tasks {r['failed_tasks']}, worker peak RSS "
+            f"{r['worker_memory']['peak_rss_mb']} MB, this process {r['benchmark_process_peak_rss_mb']:.0f} MB"
+        )
+    print(f"\n{'graph build':<34}{'tasks':>9}{'plan s':>8}{'create s':>9}{'graph s':>9}{'total s':>9}{'+RSS MB':>9}")
+    for b in rep["graph_build"]:
+        tag = " (extrapolated)" if b.get("extrapolated") else ""
+        print(f"{b['label'][:34]:<34}{b['tasks']:>9}{b['plan_s']:>8.2f}{b['ensure_instances_s']:>9.2f}"
+              f"{b['build_graph_s']:>9.2f}{b['total_s']:>9.2f}{b['rss_growth_mb']:>9.0f}{tag}")  # fmt: skip
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=2000)
+    ap.add_argument("--views", type=int, default=8)
+    ap.add_argument("--workers", type=int, nargs="*", default=[1, 2], help="LocalCluster sizes (none: no runs)")
+    ap.add_argument("--build-frames", type=int, nargs="*", default=[1000, 10000, 100000],
+                    help="frame counts for the build-only graph timing over all stages")  # fmt: skip
+    ap.add_argument("--build-budget", type=float, default=90.0, help="seconds one build-only size may take")
+    ap.add_argument("--keep", type=Path, default=None, help="write the sequence and work dirs here and keep them")
+    ap.add_argument("--out", type=Path, default=RESULTS)
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.ERROR)
+
+    from totalcapture.pipeline.sim.stick_sample import write_sample
+
+    load_start = os.getloadavg()
+    tmp = args.keep or Path(tempfile.mkdtemp(prefix="bench_scale_"))
+    tmp.mkdir(parents=True, exist_ok=True)
+    try:
+        t = time.perf_counter()
+        seq = write_sample(tmp / "seq", n_frames=args.frames, n_views=args.views)
+        gen_s = time.perf_counter() - t
+        rss = {"after_generation": self_peak_mb()}
+        compute = _compute_times(seq)
+        rss["after_compute"] = self_peak_mb()
+        builds = [{"label": f"sequence, {args.frames} frames, to triangulate",
+                   **_build(seq, tmp / "build", None, "triangulate")}]  # fmt: skip
+        runs, store = {}, {}
+        for n in args.workers:
+            runs[str(n)] = _run(seq, tmp / f"work_w{n}", n)
+            store = _store_usage(tmp / f"work_w{n}", RUN_STAGES, args.frames)
+        rss["after_runs"] = self_peak_mb()
+        measured = None
+        for n in args.build_frames:
+            label = f"build only, {n} frames, all stages"
+            if measured is not None and measured["total_s"] * n / measured["frames"] > args.build_budget:
+                scale = n / measured["frames"]
+                builds.append({"label": label, "extrapolated": f"linear from {measured['frames']} frames",
+                               "frames": n, "stages": measured["stages"], "tasks": round(measured["tasks"] * scale),
+                               **{k: measured[k] * scale for k in ("plan_s", "ensure_instances_s", "build_graph_s",
+                                                                    "total_s", "rss_growth_mb")}})  # fmt: skip
+                continue
+            measured = {"label": label, **_build(seq, tmp / "build", n, None)}
+            builds.append(measured)
+        rss["at_end"] = self_peak_mb()
+    finally:
+        if args.keep is None:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+    rep = {
+        "machine": {
+            "platform": platform.platform(),
+            "python": platform.python_version(),
+            "cpus": os.cpu_count(),
+            "load_average_1_5_15_min": {"start": load_start, "end": os.getloadavg()},
+        },  # fmt: skip
+        "frames": args.frames,
+        "views": args.views,
+        "generation_s": gen_s,
+        "compute_s": compute,
+        "per_stage": _per_stage(runs, compute, args.frames),
+        "runs": runs,
+        "store": store,
+        "graph_build": builds,
+        "memory": {"benchmark_process_peak_rss_mb": rss},
+        "targets": TARGETS,
+    }
+    _print(rep)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(rep, indent=1) + "\n")
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
