@@ -26,8 +26,10 @@ What is measured:
   A size is skipped when the previous one, scaled linearly, would take more than `--build-budget` seconds; the
   skipped sizes' times are then extrapolated linearly from the largest measured one (marked ``extrapolated``);
 - ``memory``: peak RSS (VmHWM) of this process (it hosts the LocalCluster's scheduler and nannies) after each
-  phase, and of each worker process (`benchmarks/_memory.py::WorkerPeaks`); the build-only phase's own growth is
-  its RSS peak against the RSS before it.
+  phase, and of each worker process (`benchmarks/_memory.py::WorkerPeaks`). Each graph build runs in a fresh
+  spawned process: ``rss_growth_mb`` is its RSS with the plan, instances and graph held minus its RSS before the
+  build (after the imports and a 2-frame warm-up plan, which loads the body models), ``peak_growth_mb`` its VmHWM growth over the build: what the process that builds
+  the graph (the client; the distributed scheduler's own task state comes on top) holds for it.
 """
 
 from __future__ import annotations
@@ -47,7 +49,7 @@ import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import psutil  # noqa: E402
-from _memory import WorkerPeaks, self_peak_mb  # noqa: E402
+from _memory import WorkerPeaks, self_peak_mb, vm_hwm_mb  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "scale.json"
@@ -133,7 +135,11 @@ def _build(seq: Path, work: Path, n_frames: int | None, until: str | None) -> di
         contexts = [
             G.RunContext(c.manifest.model_copy(update={"frames": tuple(range(n_frames))}), location) for c in contexts
         ]
+    # warm-up on 2 frames: the first plan of a process loads the body models (fit stages' cache keys), not graph
+    short = [G.RunContext(c.manifest.model_copy(update={"frames": c.manifest.frames[:2]}), location) for c in contexts]
+    G.plan(STAGES, PipelineConfig(), short, load_data_manifest(), until, None)
     rss0 = _rss_mb()
+    hwm0 = vm_hwm_mb()
     t0 = time.perf_counter()
     p = G.plan(STAGES, PipelineConfig(), contexts, load_data_manifest(), until, None)
     t1 = time.perf_counter()
@@ -149,11 +155,24 @@ def _build(seq: Path, work: Path, n_frames: int | None, until: str | None) -> di
         "ensure_instances_s": t2 - t1,
         "build_graph_s": t3 - t2,
         "total_s": t3 - t0,
+        "ms_per_task": 1000 * (t3 - t0) / max(len(keys), 1),
         "rss_growth_mb": _rss_mb() - rss0,
+        "process_rss_before_mb": rss0,
+        "process_peak_rss_mb": vm_hwm_mb(),
+        "peak_growth_mb": (vm_hwm_mb() or 0.0) - (hwm0 or 0.0),
     }
     del graph, keys, instances, p
     shutil.rmtree(work, ignore_errors=True)
     return out
+
+
+def _build_in_child(seq: Path, work: Path, n_frames: int | None, until: str | None) -> dict:
+    """`_build` in a fresh spawned process, so its memory figures are the build's alone (no earlier phase's)."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn")) as pool:
+        return pool.submit(_build, seq, work, n_frames, until).result()
 
 
 def _per_stage(runs: dict, compute: dict, frames: int) -> dict:
@@ -192,11 +211,14 @@ def _print(rep: dict) -> None:
             f"{n} worker(s): {r['wall_s']:.1f} s wall, failed tasks {r['failed_tasks']}, worker peak RSS "
             f"{r['worker_memory']['peak_rss_mb']} MB, this process {r['benchmark_process_peak_rss_mb']:.0f} MB"
         )
-    print(f"\n{'graph build':<34}{'tasks':>9}{'plan s':>8}{'create s':>9}{'graph s':>9}{'total s':>9}{'+RSS MB':>9}")
+    print(
+        f"\n{'graph build':<34}{'tasks':>9}{'plan s':>8}{'create s':>9}{'graph s':>9}{'total s':>9}{'ms/task':>8}{'+RSS MB':>9}{'+peak MB':>9}"
+    )
     for b in rep["graph_build"]:
         tag = " (extrapolated)" if b.get("extrapolated") else ""
         print(f"{b['label'][:34]:<34}{b['tasks']:>9}{b['plan_s']:>8.2f}{b['ensure_instances_s']:>9.2f}"
-              f"{b['build_graph_s']:>9.2f}{b['total_s']:>9.2f}{b['rss_growth_mb']:>9.0f}{tag}")  # fmt: skip
+              f"{b['build_graph_s']:>9.2f}{b['total_s']:>9.2f}{b['ms_per_task']:>8.2f}{b['rss_growth_mb']:>9.0f}"
+              f"{b['peak_growth_mb']:>9.0f}{tag}")  # fmt: skip
 
 
 def main(argv=None) -> int:
@@ -225,7 +247,7 @@ def main(argv=None) -> int:
         compute = _compute_times(seq)
         rss["after_compute"] = self_peak_mb()
         builds = [{"label": f"sequence, {args.frames} frames, to triangulate",
-                   **_build(seq, tmp / "build", None, "triangulate")}]  # fmt: skip
+                   **_build_in_child(seq, tmp / "build", None, "triangulate")}]  # fmt: skip
         runs, store = {}, {}
         for n in args.workers:
             runs[str(n)] = _run(seq, tmp / f"work_w{n}", n)
@@ -238,10 +260,11 @@ def main(argv=None) -> int:
                 scale = n / measured["frames"]
                 builds.append({"label": label, "extrapolated": f"linear from {measured['frames']} frames",
                                "frames": n, "stages": measured["stages"], "tasks": round(measured["tasks"] * scale),
+                               "ms_per_task": measured["ms_per_task"],
                                **{k: measured[k] * scale for k in ("plan_s", "ensure_instances_s", "build_graph_s",
-                                                                    "total_s", "rss_growth_mb")}})  # fmt: skip
+                                                                    "total_s", "rss_growth_mb", "peak_growth_mb")}})  # fmt: skip
                 continue
-            measured = {"label": label, **_build(seq, tmp / "build", n, None)}
+            measured = {"label": label, **_build_in_child(seq, tmp / "build", n, None)}
             builds.append(measured)
         rss["at_end"] = self_peak_mb()
     finally:
