@@ -142,6 +142,15 @@ class CameraArrays:
             size=np.asarray([c.resolution for c in cameras], dtype=np.int64),
         )
 
+    def to_cameras(self, names: list[str] | tuple[str, ...]) -> list[Camera]:
+        """The inverse of `from_cameras`: one `Camera` per view, named `names` (the image sizes must be known)."""
+        sizes = self.image_sizes()
+        return [
+            Camera(name=n, K=self.K[i].tolist(), distortion=tuple(self.dist[i]), R=self.R[i].tolist(),
+                   t=tuple(self.t[i]), resolution=(int(sizes[i, 0]), int(sizes[i, 1])))
+            for i, n in enumerate(names)
+        ]  # fmt: skip
+
     @property
     def n_views(self) -> int:
         return int(self.K.shape[0])

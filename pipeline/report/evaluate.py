@@ -65,24 +65,13 @@ def butterworth_row(stage: str, cutoff_hz: float = 6.0) -> str:
 
 
 def load_gt_keypoints(gt_dir: Path) -> tuple[np.ndarray, np.ndarray]:
-    """Ground-truth `frames` (F,) and keypoints (F, 137, 3) metres from `gt_dir/keypoints3d.npz`; any subset of the
-    TOTAL_137 parts (body25, hand_left, hand_right, face70) may be present, the others are NaN (not evaluated)."""
-    path = gt_dir / "keypoints3d.npz"
-    if not path.exists():
-        raise FileNotFoundError(f"{path}: ground-truth keypoints not found (is {gt_dir} a simulator gt/ folder?)")
-    data = np.load(path)
-    parts = [k for k in TOTAL_137.slices if k in data]
-    if "frames" not in data or not parts:
-        raise ValueError(f"{path}: expected 'frames' and at least one of {list(TOTAL_137.slices)}, got {list(data)}")
-    frames = np.asarray(data["frames"])
-    kp = np.full((len(frames), len(TOTAL_137), 3), np.nan)
-    for k in parts:
-        sl = TOTAL_137.slices[k]
-        a = np.asarray(data[k], dtype=np.float64)
-        if a.shape != (len(frames), sl.stop - sl.start, 3):
-            raise ValueError(f"{path}: {k} has shape {a.shape}, expected ({len(frames)}, {sl.stop - sl.start}, 3)")
-        kp[:, sl] = a
-    return frames, kp
+    """Ground-truth `frames` (F,) and keypoints (F, 137, 3) metres from `gt_dir/keypoints3d.npz` of one person; any
+    subset of the TOTAL_137 parts (body25, hand_left, hand_right, face70) may be present, the others are NaN (not
+    evaluated). Several people: `load_gt_people`."""
+    frames, kp = load_gt_people(gt_dir)
+    if kp.shape[1] != 1:
+        raise ValueError(f"{gt_dir / 'keypoints3d.npz'}: {kp.shape[1]} people; read it with load_gt_people")
+    return frames, kp[:, 0]
 
 
 def sequence_fps(root: str | Path | None) -> float:

@@ -23,7 +23,6 @@ from pathlib import Path
 import numpy as np
 import yaml
 from totalcapture.pipeline.io.panoptic import openpose_path, write_calibration, write_openpose
-from totalcapture.schemas.camera import Camera
 from totalcapture.schemas.keypoints import TOTAL_137
 from totalcapture.schemas.multiperson import CrowdConfig
 from totalcapture.schemas.sequence import UNIT_TO_METRES
@@ -69,11 +68,7 @@ def write_crowd(
     config = CrowdConfig(people=people, frames=frames, **crowd)
     seq = simulate_crowd(cams, config, np.random.default_rng([seed, 1]))
     names = [f"00_{i:02d}" for i in range(views)]
-    cameras = [
-        Camera(name=n, K=cams.K[i].tolist(), distortion=tuple(cams.dist[i]), R=cams.R[i].tolist(),
-               t=tuple(cams.t[i]), resolution=(width, height))
-        for i, n in enumerate(names)
-    ]  # fmt: skip
+    cameras = cams.to_cameras(names)
     write_calibration(out / f"calibration_{SEQUENCE_NAME}.json", cameras, UNIT_TO_METRES[UNITS],
                       source="totalcapture simulate-crowd")  # fmt: skip
     det = seq.detections

@@ -7,7 +7,6 @@ from pathlib import Path
 
 import numpy as np
 from totalcapture.pipeline.io.panoptic import openpose_path, write_calibration, write_openpose
-from totalcapture.schemas.camera import Camera
 from totalcapture.schemas.keypoints import TOTAL_137
 from totalcapture.schemas.sequence import UNIT_TO_METRES
 from totalcapture.tasks.geometry.camera import project_points
@@ -33,11 +32,7 @@ def write_sample(
     out.mkdir(parents=True, exist_ok=True)
     cams, _ = dome_cameras(n_views, 0, width, height, np.random.default_rng(seed + 1))
     names = [f"00_{i:02d}" for i in range(n_views)]
-    cameras = [
-        Camera(name=n, K=cams.K[i].tolist(), distortion=tuple(cams.dist[i]), R=cams.R[i].tolist(),
-               t=tuple(cams.t[i]), resolution=(width, height))
-        for i, n in enumerate(names)
-    ]  # fmt: skip
+    cameras = cams.to_cameras(names)
     write_calibration(
         out / "calibration_sample.json", cameras, UNIT_TO_METRES[UNITS], source="totalcapture built-in sample"
     )
