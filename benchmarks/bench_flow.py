@@ -54,7 +54,7 @@ def _ensure_inputs(seq: Path | None, work: Path | None) -> tuple[Path, Path]:
 
 def time_flow_passes(seq: Path, work: Path, frames: int) -> dict:
     """Median seconds of `flow_frame` on up to `frames` interior frames (inputs read from fit_icp_2)."""
-    from totalcapture.pipeline.engine.runner import ArtifactStore, latest_instance, store_location
+    from totalcapture.pipeline.engine.runner import ArtifactStore, latest_instance, read_output, store_location
     from totalcapture.pipeline.io.panoptic import discover_sequence
     from totalcapture.pipeline.stages.temporal import flow_frame
     from totalcapture.schemas.config import PipelineConfig
@@ -72,7 +72,7 @@ def time_flow_passes(seq: Path, work: Path, frames: int) -> dict:
         f = fit.frames[i]
         args = {
             "params": [fit.read_frame("params", j) for j in (i - 1, i, i + 1)],
-            "vertices": [fit.read_frame("vertices", j) for j in (i - 1, i, i + 1)],
+            "vertices": [read_output(fit, "vertices", j) for j in (i - 1, i, i + 1)],
             "keypoints3d": tri.read_frame("keypoints3d", i),
             "identity": ident.read_reduction("params"),
             "identity_fixed": ident.read_reduction("fixed"),

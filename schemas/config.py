@@ -245,6 +245,21 @@ class FlowConfig(FitIcpConfig):
     """A frame without a fit in the previous pass (e.g. no detections) is fitted from its propagated neighbours."""
 
 
+class EngineConfig(StrictModel):
+    """How the engine lays work out (never part of a cache key: results do not depend on it)."""
+
+    block_frames: dict[str, int] = {}
+    """Stage name -> frames per block (one task and one shard file per array per block), overriding the stage's
+    declared default. Fixed when a stage instance is created: an existing instance keeps its layout."""
+    min_blocks: int = Field(default=8, ge=1)
+    """A sequence is split into at least this many blocks per stage (short sequences get smaller blocks, so that
+    every worker has work)."""
+    store_derived: list[str] = []
+    """Stages whose derived outputs are stored too: the fit stages' `vertices` (146 KB per frame and person), which
+    are otherwise recomputed from the stored parameters when read (`pipeline.io.params.read_vertices`, a model
+    forward: milliseconds per frame). Fixed when a stage instance is created."""
+
+
 FIT_STAGES = ("fit_torso", "fit_keypoints", "identity", "fit_icp", "flow")
 """The config sections that fit a model (they must agree on it)."""
 
@@ -263,6 +278,8 @@ class PipelineConfig(StrictModel):
     track: TrackingConfig = TrackingConfig(max_people=1)
     """Linking the persons of successive frames (runs with `ingest.max_people` > 1); its `max_people` is
     `ingest.max_people` unless given (then they must agree)."""
+    engine: EngineConfig = EngineConfig()
+    """Frame blocks and what is stored (layout only; no stage reads it)."""
 
     @property
     def max_people(self) -> int:

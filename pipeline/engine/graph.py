@@ -3,9 +3,13 @@
 A `Stage` is data: name, kind, the task function, its named inputs bound to upstream artifacts (`"stage.artifact"`)
 or to run context values (`"context.<name>"`), its outputs, its config section and code version. Kinds:
 
-- `frame`: one task per frame. An input from another per-frame stage is read at frame offsets (`offsets=(-1, 0, 1)`
-  is a t-1, t, t+1 stencil; frames outside the sequence arrive as None); an input from a reduction is *broadcast*
-  (the same value for every frame).
+- `frame`: the function computes one frame; the engine runs it as one task per *block* of frames (`Stage.block`
+  frames, `engine.block_frames` overrides; one shard file per array per block), and keeps status, stamps and
+  failures per frame: a failing frame does not fail its neighbours, and a killed block keeps the frames it wrote
+  (a block writes what it finished every `FLUSH_S` seconds and at its end). An input from another per-frame stage
+  is read at frame offsets (`offsets=(-1, 0, 1)` is a t-1, t, t+1 stencil, read across block edges; frames outside
+  the sequence arrive as None), one read per block; an input from a reduction is *broadcast* (the same value for
+  every frame).
 - `reduction`: one task per sequence (`over="frames"`) or per dataset (`over="dataset"`), writing arrays with dims
   of its own (no frame axis). A per-frame input arrives as `FrameSeries` (values over all frames + done mask); in a
   dataset reduction, every input is a dict sequence name -> value.
@@ -22,6 +26,7 @@ of the files a source stage reads. An edited input file therefore reruns exactly
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import inspect
 import json
@@ -44,6 +49,8 @@ from totalcapture.schemas.sequence import SequenceManifest
 
 log = logging.getLogger(__name__)
 SKIPPED = 3  # status reported (never stored) for frames whose upstream failed
+FLUSH_S = 2.0
+"""A block task writes the frames it finished at least this often (seconds): what a kill can lose of a block."""
 EDGE = "edge"  # stamp of a stencil neighbour outside the sequence
 CONTEXT_INPUTS = ("manifest", "frame", "cameras")
 
@@ -72,16 +79,22 @@ class Input:
 
 
 class LazyFrames:
-    """A per-frame artifact of one instance, read frame by frame: ``values[i]`` is frame index i (finished only)."""
+    """A per-frame artifact of one instance, read frame by frame: ``values[i]`` is frame index i (finished only);
+    a derived artifact that is not stored is derived from the frame's stored outputs."""
 
-    def __init__(self, inst: Instance, name: str):
-        self.inst, self.name = inst, name
+    def __init__(self, inst: Instance, name: str, planned: PlannedInstance | None = None):
+        self.inst, self.name, self.planned = inst, name, planned
 
     def __len__(self) -> int:
         return len(self.inst.frames)
 
     def __getitem__(self, index) -> np.ndarray:
-        return self.inst.read_frame(self.name, int(index))
+        index = int(index)
+        if self.name in self.inst.stored_names or self.planned is None:
+            return self.inst.read_frame(self.name, index)
+        pi = self.planned
+        return derive_frame(pi.stage, self.inst, index, pi.context, pi.config,
+                            lambda n: self.inst.read_frame(n, index))[self.name]  # fmt: skip
 
 
 class FrameSeries(NamedTuple):
@@ -125,6 +138,18 @@ class Stage:
     """(the stage's config) -> whether the stage runs at all (e.g. tracking only with several people); an inactive
     stage is left out of the plan, and an input bound to it arrives as None (its consumers behave as without it:
     their cache keys and stamps do not mention it)."""
+    block: int = 16
+    """Frames per block (one task, one shard file per array) for a long sequence; a short one gets smaller blocks
+    (`engine.min_blocks`). Cheap stages want large blocks (the engine's cost per task is milliseconds), slow ones
+    small blocks (parallelism)."""
+    derived: tuple[str, ...] = ()
+    """Outputs recomputed when read (a fit's vertices from its parameters, a point cloud from its file) instead of
+    stored, unless `engine.store_derived` names the stage (fixed when an instance is created). Readers see no
+    difference: a stage input, `LazyFrames`, `FrameSeries` and `runner.read_output` derive them (bit-identical)."""
+    derive: Callable[[dict[str, np.ndarray], RunContext | None, int, BaseModel], dict[str, np.ndarray]] | None = None
+    """(one frame's stored outputs, context (None when read outside a run and the stage reads no files), frame
+    number, the stage's config) -> that frame's `derived` outputs. For a stage with `files`, the files must be the
+    ones the frame was computed from (checked with its stamp)."""
 
     def upstream_stages(self) -> list[str]:
         return sorted({i.stage for i in self.inputs.values() if i.stage != "context"})
@@ -172,6 +197,8 @@ class PlannedInstance:
     """Input stage -> its instance key (a dataset reduction: sequence -> key per input stage)."""
     arrays: tuple[ArraySpec, ...]
     context: RunContext | DatasetContext
+    block: int = 1
+    """Frames per block of a new instance (an existing one keeps its own: `Instance.block`)."""
 
     @property
     def name(self) -> str:
@@ -243,6 +270,9 @@ def check_wiring(stages: list[Stage], manifest: DataManifest) -> list[Stage]:
         for out in declared:
             if out not in s.outputs:
                 problems.append(f"data_manifest.yaml declares {s.name}.{out} but stage {s.name!r} does not write it")
+        if set(s.derived) - set(s.outputs) or (s.derived and s.derive is None) or s.kind != "frame" and s.derived:
+            problems.append(f"stage {s.name!r}: derived outputs {s.derived} must be outputs of a per-frame stage "
+                            "with a `derive` function")  # fmt: skip
         params = inspect.signature(s.func).parameters
         expected = set(s.inputs) | {"config"}
         missing = sorted(expected - set(params))
@@ -341,6 +371,11 @@ def plan(
         s.name for s in order if s.active is not None and not s.active(getattr(config, s.config_section))
     )
     order = [s for s in order if s.name not in inactive]
+    unknown = sorted(set(config.engine.block_frames) - set(names)) + sorted(
+        set(config.engine.store_derived) - set(names)
+    )
+    if unknown:
+        raise WiringError(f"engine.block_frames / engine.store_derived name unknown stages {unknown}; stages: {names}")
     requested: dict[str, tuple[int, ...]] = {}
     for c in contexts:
         all_frames = c.manifest.frames
@@ -385,13 +420,19 @@ def plan(
             sizes.update(s.dim_sizes(ctx, cfg))
             specs = []
             for out in s.outputs:
+                if out in s.derived and s.name not in config.engine.store_derived:
+                    continue
                 decl = data_manifest.array(s.name, out)
                 try:
                     shape = tuple(sizes[d] for d in decl.dims)
                 except KeyError as exc:
                     raise WiringError(f"stage {s.name!r} gives no size for dim {exc.args[0]!r} of {out}") from None
                 specs.append(ArraySpec(out, decl, shape))
-            instances.append(PlannedInstance(s, seq, key, cfg, upstream, tuple(specs), ctx))
+            block = 1
+            if c is not None and s.kind == "frame":
+                n = len(c.manifest.frames)
+                block = config.engine.block_frames.get(s.name) or min(s.block, max(1, n // config.engine.min_blocks))
+            instances.append(PlannedInstance(s, seq, key, cfg, upstream, tuple(specs), ctx, block))
     return Plan(instances, {c.manifest.name: c for c in contexts}, requested, inactive)
 
 
@@ -411,7 +452,8 @@ def ensure_instances(p: Plan, store: ArtifactStore) -> dict[tuple[str, str | Non
             "sequence": sequence,
             "sequence_name": pi.sequence,
         }
-        out[(pi.name, pi.sequence)] = store.ensure_instance(pi.name, pi.key, attrs, pi.frames, list(pi.arrays))
+        out[(pi.name, pi.sequence)] = store.ensure_instance(pi.name, pi.key, attrs, pi.frames, list(pi.arrays),
+                                                            pi.block, pi.stage.derived)  # fmt: skip
     return out
 
 
@@ -433,14 +475,15 @@ def _combine(parts: list[str]) -> str:
 
 
 class _Stamper:
-    """Stored stamps and statuses of upstream instances; at planning they are read once per instance, inside a
-    task only the entries the frame reads."""
+    """Stored stamps and statuses of upstream instances. At planning (`instances` given) each instance's arrays are
+    read whole, once; inside a task (`store` given) one block-sized span at a time, kept for the task."""
 
     def __init__(self, plan: Plan, instances: dict[tuple[str, str | None], Instance] | None = None,
                  store: ArtifactStore | None = None):  # fmt: skip
         self.plan, self.instances, self.store = plan, instances, store
         self._stored: dict[tuple[str, str | None], np.ndarray] = {}
         self._status: dict[tuple[str, str | None], np.ndarray] = {}
+        self._spans: dict[tuple, np.ndarray] = {}
 
     def _inst(self, pi: PlannedInstance) -> Instance:
         if self.instances is not None:
@@ -460,10 +503,23 @@ class _Stamper:
             self._status[k] = self._inst(pi).status()
         return self._status[k]
 
-    def stamp_at(self, pi: PlannedInstance, index: int) -> str:
+    def _at(self, pi: PlannedInstance, kind: str, index: int):
         if self.instances is not None:
-            return str(self.stored(pi)[index])
-        return self._inst(pi).stamp_at(index)
+            return (self.stored(pi) if kind == "stamp" else self.status(pi))[index]
+        inst = self._inst(pi)
+        per = inst.block
+        b = index // per
+        k = (pi.name, pi.sequence, kind, b)
+        if k not in self._spans:
+            lo, hi = b * per, min((b + 1) * per, 1 if inst.is_reduction else len(inst.frames))
+            self._spans[k] = inst.stamp_span(lo, hi) if kind == "stamp" else inst.status_span(lo, hi)
+        return self._spans[k][index - b * per]
+
+    def stamp_at(self, pi: PlannedInstance, index: int) -> str:
+        return str(self._at(pi, "stamp", index))
+
+    def status_at(self, pi: PlannedInstance, index: int) -> int:
+        return int(self._at(pi, "status", index))
 
 
 def expected_stamp(pi: PlannedInstance, index: int, plan: Plan, stamps: _Stamper) -> str:
@@ -479,23 +535,38 @@ def expected_stamp(pi: PlannedInstance, index: int, plan: Plan, stamps: _Stamper
             continue
         for up in _upstream_instances(plan, pi, inp):
             if up.stage.kind == "reduction":  # broadcast (or a reduction read by a reduction)
-                done = not inp.optional or stamps.status(up)[0] == DONE
+                done = not inp.optional or stamps.status_at(up, 0) == DONE
                 parts.append(f"{arg}:{stamps.stamp_at(up, 0) if done else '-'}")
             elif s.kind == "reduction":  # every frame, with its done mask
                 done = stamps.status(up) == DONE
                 parts.append(f"{arg}:{_combine([st if d else '-' for st, d in zip(stamps.stored(up), done)])}")
             else:
                 n = len(up.context.manifest.frames)
-                status = stamps.status(up) if inp.optional else None
                 for off in inp.offsets:
                     j = index + off
                     if not 0 <= j < n:
                         parts.append(f"{arg}{off:+d}:{EDGE}")
-                    elif status is not None and status[j] != DONE:  # an optional input that is absent
+                    elif inp.optional and stamps.status_at(up, j) != DONE:  # an optional input that is absent
                         parts.append(f"{arg}{off:+d}:-")
                     else:
                         parts.append(f"{arg}{off:+d}:{stamps.stamp_at(up, j)}")
     return _combine(parts)
+
+
+def derive_frame(stage: Stage, inst: Instance, index: int, context: RunContext | None, config: BaseModel,
+                 read: Callable[[str], np.ndarray]) -> dict[str, np.ndarray]:  # fmt: skip
+    """The derived outputs of finished frame `index` of `inst`, recomputed from its stored outputs (`read(name)`
+    reads one) and, for a stage with `files`, the files (which must be those it was computed from)."""
+    frame = inst.frames[index]
+    if stage.files is not None:
+        files = stage.files(context.manifest, frame, config)
+        if inst.stamp_at(index) != _combine(["files:" + file_fingerprint(files)]):
+            raise StoreError(
+                f"{inst.path}: frame {frame}: {', '.join(str(f) for f in files) or 'its input files'} changed since "
+                f"stage {stage.name!r} read them; rerun to update the frame"
+            )
+    stored = {n: read(n) for n in stage.outputs if n not in stage.derived or n in inst.stored_names}
+    return stage.derive(stored, context, frame, config)
 
 
 def _upstream_instances(plan: Plan, pi: PlannedInstance, inp: Input) -> list[PlannedInstance]:
@@ -515,11 +586,11 @@ class TaskSpec:
 
     stage: str
     sequence: str | None
-    frame: int | None
-    """Frame number for a per-frame stage; None for a reduction."""
+    frames: tuple[int, ...] | None
+    """Frame numbers (of one block) for a per-frame stage; None for a reduction."""
 
 
-@dataclass
+@dataclass(slots=True)
 class TaskRecord:
     stage: str
     frame: int | None
@@ -529,102 +600,222 @@ class TaskRecord:
     sequence: str | None = None
 
 
-def run_task(spec: TaskSpec, plan: Plan, *_deps: Any) -> TaskRecord:
-    """Read inputs, call the stage function, write outputs, stamp and mark the frame; never raises for bad data.
+def run_task(spec: TaskSpec, plan: Plan, *_deps: Any) -> list[TaskRecord]:
+    """Run one task (a reduction, or frames of one block): read inputs, call the stage function per frame, write
+    outputs, stamp and mark each frame; never raises for bad data. One record per frame.
 
     `plan` is one graph key shared by every task (sent once per worker, not once per task)."""
-    t0 = time.perf_counter()
     pi = plan.lookup(spec.stage, spec.sequence)
-    stage = pi.stage
     store = ArtifactStore.cached(pi.context.store_location)
-    inst = store.instance(stage.name, pi.key)
-    index = 0 if spec.frame is None else inst.frame_index(spec.frame)
-    where = stage.name if spec.frame is None else f"{stage.name}, frame {spec.frame}"
-    if spec.sequence is not None and len(plan.contexts) > 1:
-        where = f"{spec.sequence}: {where}"
+    inst = store.instance(pi.stage.name, pi.key)
+    if spec.frames is None:
+        return _BlockTask(plan, pi, inst, store, [0], [None]).run()
+    return _BlockTask(plan, pi, inst, store, [inst.frame_index(f) for f in spec.frames], list(spec.frames)).run()
 
-    def record(status: int, error: str = "") -> TaskRecord:
-        return TaskRecord(stage.name, spec.frame, status, time.perf_counter() - t0, error, spec.sequence)
 
-    try:
-        kwargs = _read_inputs(plan, pi, spec.frame, store)
-        stamp = expected_stamp(pi, index, plan, _Stamper(plan, store=store))
-    except _UpstreamNotDone as exc:
-        return record(SKIPPED, str(exc))
-    except StoreError as exc:  # a cached input that cannot be read: this frame fails, the run goes on
-        message = f"{where}: reading inputs: {exc}"
-        inst.mark_failed(index, message)
-        return record(FAILED, message)
-    try:
+class _BlockTask:
+    """The frames of one task, computed one by one and written together every `FLUSH_S` seconds and at the end."""
+
+    def __init__(self, plan: Plan, pi: PlannedInstance, inst: Instance, store: ArtifactStore, indices: list[int],
+                 frames: list[int | None]):  # fmt: skip
+        self.plan, self.pi, self.inst, self.store = plan, pi, inst, store
+        self.indices, self.frames = indices, frames
+        self.inputs = _BlockInputs(plan, pi, indices, store)
+        self.stamper = _Stamper(plan, store=store)
+        self.records: list[TaskRecord] = []
+        self._done: list[tuple[int, dict, str, TaskRecord]] = []
+        self._failed: list[tuple[int, str]] = []
+
+    def _where(self, frame: int | None) -> str:
+        where = self.pi.name if frame is None else f"{self.pi.name}, frame {frame}"
+        if self.pi.sequence is not None and len(self.plan.contexts) > 1:
+            where = f"{self.pi.sequence}: {where}"
+        return where
+
+    def run(self) -> list[TaskRecord]:
+        last = time.perf_counter()
+        for index, frame in zip(self.indices, self.frames):
+            self._frame(index, frame)
+            if time.perf_counter() - last >= FLUSH_S:
+                self._flush()
+                last = time.perf_counter()
+        self._flush()
+        return self.records
+
+    def _record(self, frame: int | None, status: int, t0: float, error: str = "") -> TaskRecord:
+        rec = TaskRecord(self.pi.name, frame, status, time.perf_counter() - t0, error, self.pi.sequence)
+        self.records.append(rec)
+        return rec
+
+    def _fail(self, index: int, frame: int | None, t0: float, message: str) -> None:
+        self._failed.append((index, message))
+        self._record(frame, FAILED, t0, message)
+
+    def _frame(self, index: int, frame: int | None) -> None:
+        t0 = time.perf_counter()
+        stage, where = self.pi.stage, self._where(frame)
         try:
-            outputs = stage.func(config=pi.config, **kwargs)
-        except FrameSkipped as exc:
-            return record(SKIPPED, f"{where}: skipped: {exc}")
-        missing = sorted(set(stage.outputs) - set(outputs))
-        if missing:
-            raise StoreError(f"stage {stage.name!r} returned no {missing}")
-        inst.write_frame(index, {k: outputs[k] for k in stage.outputs}, stamp)
-    except Exception as exc:  # recorded per frame; the run goes on
-        if isinstance(exc, (FrameError, StoreError, ValueError)):
-            message = f"{where}: {exc}"
-        else:
-            message = f"{where}: {type(exc).__name__}: {exc}\n{traceback.format_exc(limit=6)}"
-        log.warning("%s", message.splitlines()[0])
-        inst.mark_failed(index, message)
-        return record(FAILED, message)
-    return record(DONE)
+            kwargs = self.inputs.read(index, frame)
+            stamp = expected_stamp(self.pi, index, self.plan, self.stamper)
+        except _UpstreamNotDone as exc:
+            self._record(frame, SKIPPED, t0, str(exc))
+            return
+        except StoreError as exc:  # a cached input that cannot be read: this frame fails, the run goes on
+            self._fail(index, frame, t0, f"{where}: reading inputs: {exc}")
+            return
+        try:
+            try:
+                outputs = stage.func(config=self.pi.config, **kwargs)
+            except FrameSkipped as exc:
+                self._record(frame, SKIPPED, t0, f"{where}: skipped: {exc}")
+                return
+            missing = sorted(set(stage.outputs) - set(outputs))
+            if missing:
+                raise StoreError(f"stage {stage.name!r} returned no {missing}")
+            checked = self.inst.check_frame({k: outputs[k] for k in stage.outputs})
+        except Exception as exc:  # recorded per frame; the run goes on
+            if isinstance(exc, (FrameError, StoreError, ValueError)):
+                message = f"{where}: {exc}"
+            else:
+                message = f"{where}: {type(exc).__name__}: {exc}\n{traceback.format_exc(limit=6)}"
+            log.warning("%s", message.splitlines()[0])
+            self._fail(index, frame, t0, message)
+            return
+        self._done.append((index, checked, stamp, self._record(frame, DONE, t0)))
 
-
-def _instance(store: ArtifactStore, pi: PlannedInstance) -> Instance:
-    return store.instance(pi.name, pi.key)
+    def _flush(self) -> None:
+        """Write the finished frames (one write per array), then record the failed ones."""
+        if self._done:
+            t0 = time.perf_counter()
+            done, self._done = self._done, []
+            try:
+                self.inst.write_frames([d[0] for d in done], [d[1] for d in done], [d[2] for d in done])
+            except Exception as exc:  # a full or read-only store, or a write that failed: these frames fail
+                text = str(exc) if isinstance(exc, StoreError) else f"{type(exc).__name__}: {exc}"
+                log.warning("%s: writing %d frame(s): %s", self.pi.name, len(done), text)
+                for index, _, _, rec in done:
+                    rec.status, rec.error = FAILED, f"{self._where(rec.frame)}: {text}"
+                    self._failed.append((index, rec.error))
+            share = (time.perf_counter() - t0) / len(done)
+            for *_, rec in done:
+                rec.seconds += share
+        if self._failed:
+            failed, self._failed = self._failed, []
+            self.inst.mark_failed_many([f[0] for f in failed], [f[1] for f in failed])
 
 
 class _UpstreamNotDone(Exception):
     pass
 
 
-def _read_inputs(plan: Plan, pi: PlannedInstance, frame: int | None, store: ArtifactStore) -> dict[str, Any]:
-    kwargs: dict[str, Any] = {}
-    for arg, inp in pi.stage.inputs.items():
-        if inp.stage == "context":
-            kwargs[arg] = pi.context.value(inp.artifact, frame)
-            continue
-        ups = _upstream_instances(plan, pi, inp)
-        if not ups:  # an inactive stage
-            kwargs[arg] = None
-        elif pi.sequence is None and ups[0].sequence is not None:  # a dataset reduction reading per-sequence stages
-            kwargs[arg] = {up.sequence: _read_one(store, up, inp, None) for up in ups}
-        else:
-            kwargs[arg] = _read_one(store, ups[0], inp, frame)
-    return kwargs
+_PER_FRAME = object()
+"""A span that could not be read in one piece (a corrupt or missing chunk): its frames are read one by one."""
+
+
+class _BlockInputs:
+    """The inputs of one task's frames: each upstream per-frame artifact is read once for the block and its
+    stencil halo (across block edges), each broadcast value once."""
+
+    def __init__(self, plan: Plan, pi: PlannedInstance, indices: list[int], store: ArtifactStore):
+        self.plan, self.pi, self.store = plan, pi, store
+        self.lo, self.hi = min(indices), max(indices)
+        self._status: dict[tuple, np.ndarray] = {}
+        self._spans: dict[tuple, Any] = {}
+        self._broadcast: dict[tuple, Any] = {}
+        self._derived: dict[tuple, dict[str, np.ndarray]] = {}
+
+    def read(self, index: int, frame: int | None) -> dict[str, Any]:
+        pi, kwargs = self.pi, {}
+        for arg, inp in pi.stage.inputs.items():
+            if inp.stage == "context":
+                kwargs[arg] = pi.context.value(inp.artifact, frame)
+                continue
+            ups = _upstream_instances(self.plan, pi, inp)
+            if not ups:  # an inactive stage
+                kwargs[arg] = None
+            elif pi.sequence is None and ups[0].sequence is not None:  # a dataset reduction reading sequences
+                kwargs[arg] = {up.sequence: _read_one(self.store, up, inp, None) for up in ups}
+            elif pi.stage.kind == "reduction" or ups[0].stage.kind == "reduction":
+                k = (ups[0].name, ups[0].sequence, inp.artifact, inp.optional)
+                if k not in self._broadcast:
+                    try:
+                        self._broadcast[k] = _read_one(self.store, ups[0], inp, None)
+                    except _UpstreamNotDone as exc:
+                        self._broadcast[k] = exc
+                value = self._broadcast[k]
+                if isinstance(value, _UpstreamNotDone):
+                    raise value
+                kwargs[arg] = value
+            else:
+                kwargs[arg] = self._stencil(ups[0], inp, index)
+        return kwargs
+
+    def _stencil(self, up: PlannedInstance, inp: Input, index: int) -> Any:
+        inst = self.store.instance(up.name, up.key)
+        frames = up.context.manifest.frames
+        n = len(frames)
+        lo, hi = max(0, self.lo + min(inp.offsets)), min(n, self.hi + max(inp.offsets) + 1)
+        sk = (up.name, up.sequence, lo, hi)
+        if sk not in self._status:
+            self._status[sk] = inst.status_span(lo, hi)
+        status = self._status[sk]
+        values = []
+        for off in inp.offsets:
+            j = index + off
+            if not 0 <= j < n:
+                values.append(None)  # outside the sequence: the stage decides what to do at the boundary
+                continue
+            if status[j - lo] != DONE:
+                if inp.optional:
+                    values.append(None)
+                    continue
+                raise _UpstreamNotDone(f"skipped: upstream {up.name} has no result for frame {frames[j]}")
+            if inp.artifact in inst.stored_names:
+                values.append(self._frame(up, inst, inp.artifact, j, lo, hi, status))
+                continue
+            dk = (up.name, up.sequence, j)
+            if dk not in self._derived:  # derived once per frame for every input and offset that reads it
+                read = lambda n, j=j: self._frame(up, inst, n, j, lo, hi, status)  # noqa: E731
+                self._derived[dk] = derive_frame(up.stage, inst, j, up.context, up.config, read)
+            values.append(self._derived[dk][inp.artifact].copy())
+        return values[0] if inp.offsets == (0,) else values
+
+    def _frame(self, up: PlannedInstance, inst: Instance, name: str, j: int, lo: int, hi: int,
+               status: np.ndarray) -> np.ndarray:  # fmt: skip
+        """Stored frame j of `name`, from one read of the span lo..hi-1."""
+        k = (up.name, up.sequence, name, lo, hi)
+        if k not in self._spans:
+            try:
+                self._spans[k] = inst.read_span(name, lo, hi, status == DONE)
+            except StoreError:  # read frame by frame: only the frames that read a bad chunk fail
+                self._spans[k] = _PER_FRAME
+        span = self._spans[k]
+        return inst.read_frame(name, j) if span is _PER_FRAME else span[j - lo].copy()
 
 
 def _read_one(store: ArtifactStore, up: PlannedInstance, inp: Input, frame: int | None) -> Any:
-    inst = _instance(store, up)
+    """A reduction's value (broadcast), or every frame of a per-frame artifact (for a reduction)."""
+    inst = store.instance(up.name, up.key)
     if up.stage.kind == "reduction":  # broadcast: one value for every frame
         if not inst.frame_done(0):
             if inp.optional:
                 return None
             raise _UpstreamNotDone(f"skipped: reduction {up.name} has no result")
         return inst.read_reduction(inp.artifact)
-    if frame is None:  # a reduction reads every frame, with its done mask
-        values = LazyFrames(inst, inp.artifact) if inp.lazy else inst.read_all(inp.artifact)
-        return FrameSeries(values, inst.status() == DONE, tuple(inst.frames))
-    frames = up.context.manifest.frames
-    t = frames.index(frame)
-    values = []
-    for off in inp.offsets:
-        j = t + off
-        if not 0 <= j < len(frames):
-            values.append(None)  # outside the sequence: the stage decides what to do at the boundary
-            continue
-        if not inst.frame_done(j):
-            if inp.optional:
-                values.append(None)
-                continue
-            raise _UpstreamNotDone(f"skipped: upstream {up.name} has no result for frame {frames[j]}")
-        values.append(inst.read_frame(inp.artifact, j))
-    return values[0] if inp.offsets == (0,) else values
+    done = inst.status() == DONE
+    if inp.lazy:
+        values = LazyFrames(inst, inp.artifact, up)
+    elif inp.artifact in inst.stored_names:
+        values = inst.read_all(inp.artifact)
+    else:  # a derived artifact, every finished frame derived
+        lazy = LazyFrames(inst, inp.artifact, up)
+        first = lazy[int(np.flatnonzero(done)[0])] if done.any() else None
+        if first is None:
+            raise StoreError(f"{inst.path}: no finished frame to derive {inp.artifact!r} from")
+        values = np.full((len(done), *first.shape), np.nan if first.dtype.kind == "f" else 0, first.dtype)
+        for i in np.flatnonzero(done):
+            values[i] = lazy[int(i)]
+    return FrameSeries(values, done, tuple(inst.frames))
 
 
 # ------------------------------------------------------------------------------------------------ graph
@@ -655,43 +846,55 @@ class RunSummary:
             "instance_keys": {s: {str(q): k for q, k in v.items()} for s, v in self.instance_keys.items()},
             "cached": self.cached,
             "computed": {s: self.count(s, DONE) for s in self.keys},
-            "failed": [r.__dict__ for r in self.records if r.status == FAILED],
-            "skipped": [r.__dict__ for r in self.records if r.status == SKIPPED],
+            "failed": [dataclasses.asdict(r) for r in self.records if r.status == FAILED],
+            "skipped": [dataclasses.asdict(r) for r in self.records if r.status == SKIPPED],
             "task_seconds": {s: sum(r.seconds for r in self.records if r.stage == s) for s in self.keys},
         }
 
 
-def needed_frames(p: Plan) -> dict[tuple[str, str | None], set[int]]:
-    """Frame indices each per-frame instance must provide: the requested frames, plus the halo its stencil readers
-    need (clamped at the sequence ends), plus every frame for a reduction's inputs. Reductions map to {0}."""
-    need: dict[tuple[str, str | None], set[int]] = {}
+def needed_frames(p: Plan) -> dict[tuple[str, str | None], np.ndarray]:
+    """(frame,) bool per per-frame instance: the frames it must provide: the requested frames, plus the halo its
+    stencil readers need (clamped at the sequence ends), plus every frame for a reduction's inputs. A reduction
+    maps to [True]."""
+    need: dict[tuple[str, str | None], np.ndarray] = {}
     for pi in p.instances:
         if pi.stage.kind == "reduction":
-            need[(pi.name, pi.sequence)] = {0}
+            need[(pi.name, pi.sequence)] = np.ones(1, bool)
         else:
-            frames = pi.context.manifest.frames
-            req = set(p.requested[pi.sequence])
-            need[(pi.name, pi.sequence)] = {i for i, f in enumerate(frames) if f in req}
+            frames = np.asarray(pi.context.manifest.frames)
+            need[(pi.name, pi.sequence)] = np.isin(frames, np.asarray(p.requested[pi.sequence], dtype=frames.dtype))
     for pi in reversed(p.instances):
         mine = need[(pi.name, pi.sequence)]
         for inp in pi.stage.inputs.values():
             if inp.stage == "context":
                 continue
             for up in _upstream_instances(p, pi, inp):
-                k = (up.name, up.sequence)
                 if up.stage.kind == "reduction":
                     continue
-                n = len(up.context.manifest.frames)
+                k = (up.name, up.sequence)
                 if pi.stage.kind == "reduction":
-                    need[k] |= set(range(n))
+                    need[k][:] = True
                 else:
-                    need[k] |= {i + off for i in mine for off in inp.offsets if 0 <= i + off < n}
+                    for off in inp.offsets:  # frame i reads upstream frame i + off
+                        need[k] |= _shifted(mine, off, False)
     return need
 
 
+def _shifted(values: np.ndarray, off: int, fill) -> np.ndarray:
+    """out[j] = values[j - off] (fill where j - off is outside)."""
+    out = np.full_like(values, fill)
+    n = len(values)
+    if abs(off) < n:
+        if off >= 0:
+            out[off:] = values[: n - off]
+        else:
+            out[: n + off] = values[-off:]
+    return out
+
+
 def build_graph(p: Plan, instances: dict[tuple[str, str | None], Instance]) -> tuple[dict, list[str], dict[str, int]]:
-    """A dask task graph (dict form): one task per out-of-date needed frame per instance, dependencies along the
-    stencils, broadcasts and reductions.
+    """A dask task graph (dict form): one task per block holding out-of-date needed frames per per-frame instance
+    (one per reduction), dependencies along the stencils (across block edges), broadcasts and reductions.
 
     Returns (graph, output task keys, number of up-to-date needed frames per stage).
     """
@@ -702,48 +905,58 @@ def build_graph(p: Plan, instances: dict[tuple[str, str | None], Instance]) -> t
     need = needed_frames(p)
     plan_key = f"plan-{_hash(repr([(q.name, q.sequence, q.key) for q in p.instances]))}"
     graph[plan_key] = p
-    scheduled: dict[tuple[str, str | None, int], str] = {}
+    task_of: dict[tuple[str, str | None], np.ndarray] = {}
+    """Instance -> (frame,) number of the task computing the frame in this run (-1: none)."""
     for pi in p.instances:
         k = (pi.name, pi.sequence)
-        status = stamper.status(pi)
-        stored = stamper.stored(pi)
-        todo = []
-        for i in sorted(need[k]):
-            deps = _dependencies(p, pi, i, scheduled)
-            if deps or status[i] != DONE:
-                todo.append((i, deps))
+        mask = need[k]
+        n = len(mask)
+        broadcast: set[int] = set()
+        stencils: list[np.ndarray] = []
+        for inp in pi.stage.inputs.values():
+            if inp.stage == "context":
                 continue
-            if stored[i] != expected_stamp(pi, i, p, stamper):
-                todo.append((i, deps))
-        cached[pi.name] = cached.get(pi.name, 0) + len(need[k]) - len(todo)
-        for i, deps in todo:
-            frame = None if pi.stage.kind == "reduction" else pi.context.manifest.frames[i]
-            task_key = f"{pi.name}-{pi.key}-{'all' if frame is None else frame}"
-            graph[task_key] = (run_task, TaskSpec(pi.name, pi.sequence, frame), plan_key, *sorted(set(deps)))
-            scheduled[(pi.name, pi.sequence, i)] = task_key
-            outputs.append(task_key)
-    return graph, outputs, cached
-
-
-def _dependencies(p: Plan, pi: PlannedInstance, index: int, scheduled: dict) -> list[str]:
-    """Task keys scheduled in this run that frame `index` of `pi` reads."""
-    deps = []
-    for inp in pi.stage.inputs.values():
-        if inp.stage == "context":
-            continue
-        for up in _upstream_instances(p, pi, inp):
-            if up.stage.kind == "reduction":
-                key = scheduled.get((up.name, up.sequence, 0))
-                deps += [key] if key else []
-            elif pi.stage.kind == "reduction":
-                deps += [v for (s, sq, _), v in scheduled.items() if s == up.name and sq == up.sequence]
+            for up in _upstream_instances(p, pi, inp):
+                tasks = task_of[(up.name, up.sequence)]
+                if up.stage.kind == "reduction" or pi.stage.kind == "reduction":
+                    broadcast |= set(np.unique(tasks[tasks >= 0]).tolist())
+                else:
+                    stencils += [_shifted(tasks, -off, -1) for off in inp.offsets]  # [i] = task of frame i + off
+        has_dep = np.full(n, bool(broadcast))
+        for tasks in stencils:
+            has_dep |= tasks >= 0
+        todo = mask & (has_dep | (stamper.status(pi) != DONE))
+        check = np.flatnonzero(mask & ~todo)
+        if check.size:
+            stored = stamper.stored(pi)
+            for i in check:
+                if stored[i] != expected_stamp(pi, int(i), p, stamper):
+                    todo[i] = True
+        cached[pi.name] = cached.get(pi.name, 0) + int(mask.sum() - todo.sum())
+        mine = np.full(n, -1, np.int64)
+        idx = np.flatnonzero(todo)
+        if pi.stage.kind == "reduction":
+            groups = [idx] if idx.size else []
+        else:
+            block = instances[k].block
+            groups = np.split(idx, np.flatnonzero(np.diff(idx // block)) + 1) if idx.size else []
+        for group in groups:
+            deps = set(broadcast)
+            for tasks in stencils:
+                d = tasks[group]
+                deps.update(d[d >= 0].tolist())
+            if pi.stage.kind == "reduction":
+                frames, label = None, "all"
             else:
-                n = len(up.context.manifest.frames)
-                for off in inp.offsets:
-                    if 0 <= index + off < n:
-                        key = scheduled.get((up.name, up.sequence, index + off))
-                        deps += [key] if key else []
-    return deps
+                frames = tuple(int(pi.context.manifest.frames[i]) for i in group)
+                label = str(frames[0]) if len(frames) == 1 else f"{frames[0]}..{frames[-1]}"
+            task_key = f"{pi.name}-{pi.key}-{label}"
+            graph[task_key] = (run_task, TaskSpec(pi.name, pi.sequence, frames), plan_key,
+                               *sorted(outputs[d] for d in deps))  # fmt: skip
+            mine[group] = len(outputs)
+            outputs.append(task_key)
+        task_of[k] = mine
+    return graph, outputs, cached
 
 
 def frames_status(inst: Instance) -> dict[str, int]:

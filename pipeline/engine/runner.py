@@ -173,30 +173,40 @@ def _graph_with_verified_inputs(plan: G.Plan, instances: dict) -> tuple[dict, li
 
 def _cached_inputs(plan: G.Plan, graph: dict, keys: list[str]) -> dict[tuple[str, str | None], set[int]]:
     """(stage, sequence) -> indices of frames that scheduled tasks read without recomputing them."""
-    scheduled: dict[tuple[str, str | None], set[int]] = {}
-    specs = [graph[k][1] for k in keys]
-    for spec in specs:
+    scheduled: dict[tuple[str, str | None], np.ndarray] = {}
+    for spec in (graph[k][1] for k in keys):
         pi = plan.lookup(spec.stage, spec.sequence)
-        index = 0 if spec.frame is None else pi.context.manifest.frames.index(spec.frame)
-        scheduled.setdefault((pi.name, pi.sequence), set()).add(index)
-    reads: dict[tuple[str, str | None], set[int]] = {}
-    for spec in specs:
-        pi = plan.lookup(spec.stage, spec.sequence)
-        index = None if spec.frame is None else pi.context.manifest.frames.index(spec.frame)
+        n = 1 if spec.frames is None else len(pi.context.manifest.frames)
+        mask = scheduled.setdefault((pi.name, pi.sequence), np.zeros(n, bool))
+        if spec.frames is None:
+            mask[0] = True
+        else:
+            index = {f: i for i, f in enumerate(pi.context.manifest.frames)} if n > len(spec.frames) else None
+            mask[[index[f] for f in spec.frames] if index else list(range(n))] = True
+    reads: dict[tuple[str, str | None], np.ndarray] = {}
+    for (name, seq), mask in scheduled.items():
+        pi = plan.lookup(name, seq)
         for inp in pi.stage.inputs.values():
             if inp.stage == "context":
                 continue
             for up in G._upstream_instances(plan, pi, inp):
                 k = (up.name, up.sequence)
+                un = 1 if up.stage.kind == "reduction" else len(up.context.manifest.frames)
+                want = reads.setdefault(k, np.zeros(un, bool))
                 if up.stage.kind == "reduction":
-                    want = {0}
-                elif index is None:
-                    want = set(range(len(up.context.manifest.frames)))
+                    want[0] = True
+                elif pi.stage.kind == "reduction":
+                    want[:] = True
                 else:
-                    n = len(up.context.manifest.frames)
-                    want = {index + off for off in inp.offsets if 0 <= index + off < n}
-                reads.setdefault(k, set()).update(want - scheduled.get(k, set()))
-    return {k: v for k, v in reads.items() if v}
+                    for off in inp.offsets:
+                        want |= G._shifted(mask, off, False)
+    out = {}
+    for k, want in reads.items():
+        own = scheduled.get(k)
+        left = want & ~own if own is not None else want
+        if left.any():
+            out[k] = set(np.flatnonzero(left).tolist())
+    return out
 
 
 def _written_instances(plan: G.Plan, graph: dict, keys: list[str]) -> list[str]:
@@ -207,32 +217,44 @@ def _written_instances(plan: G.Plan, graph: dict, keys: list[str]) -> list[str]:
 
 
 def _task_records(raw: list, graph: dict, plan: G.Plan, store: ArtifactStore) -> list[G.TaskRecord]:
-    """Task results as records; a task that never returned (its worker died: killed, out of memory) is a failed
-    frame recorded in the store, and the tasks that depended on it are skipped."""
+    """Task results as one record per frame; a task that never returned (its worker died: killed, out of memory)
+    fails its frames that were not written yet (those it wrote are kept and counted done), and the tasks that
+    depended on it are skipped."""
     out = []
     for item in raw:
         if not isinstance(item, TaskFailure):
-            out.append(item)
+            out.extend(item)
             continue
         spec = graph[item.key][1]
+        frames = list(spec.frames) if spec.frames is not None else [None]
         culprit = getattr(item.error, "task", None)
         culprit = getattr(culprit, "key", culprit)
-        where = spec.stage if spec.frame is None else f"{spec.stage}, frame {spec.frame}"
         if culprit is not None and str(culprit) != item.key:
-            out.append(G.TaskRecord(spec.stage, spec.frame, G.SKIPPED, 0.0, f"skipped: task {culprit} failed",
-                                    spec.sequence))  # fmt: skip
+            out += [G.TaskRecord(spec.stage, f, G.SKIPPED, 0.0, f"skipped: task {culprit} failed", spec.sequence)
+                    for f in frames]  # fmt: skip
             continue
         text = (str(item.error).splitlines() or [""])[0][:300]
-        if type(item.error).__name__ == "KilledWorker":
-            message = (f"{where}: the workers running this task died ({type(item.error).__name__}: {text}); out of "
-                       "memory (see the workers' memory limit) or killed")  # fmt: skip
-        else:
-            message = f"{where}: {type(item.error).__name__}: {text}"
         pi = plan.lookup(spec.stage, spec.sequence)
         inst = store.instance(pi.name, pi.key)
-        inst.mark_failed(0 if spec.frame is None else inst.frame_index(spec.frame), message)
-        log.warning("%s", message)
-        out.append(G.TaskRecord(spec.stage, spec.frame, G.FAILED, 0.0, message, spec.sequence))
+        indices = [0] if spec.frames is None else [inst.frame_index(f) for f in spec.frames]
+        status = inst.status()
+        failed = []
+        for f, i in zip(frames, indices):
+            if status[i] == DONE:  # written before the worker died
+                out.append(G.TaskRecord(spec.stage, f, DONE, 0.0, "", spec.sequence))
+                continue
+            where = spec.stage if f is None else f"{spec.stage}, frame {f}"
+            if type(item.error).__name__ == "KilledWorker":
+                message = (f"{where}: the workers running this task died ({type(item.error).__name__}: {text}); "
+                           "out of memory (see the workers' memory limit) or killed")  # fmt: skip
+            else:
+                message = f"{where}: {type(item.error).__name__}: {text}"
+            failed.append((i, message))
+            out.append(G.TaskRecord(spec.stage, f, G.FAILED, 0.0, message, spec.sequence))
+        if failed:
+            inst.mark_failed_many([i for i, _ in failed], [m for _, m in failed])
+            log.warning("%s%s", failed[0][1], f" (and {len(failed) - 1} more frames of the block)" if len(failed) > 1
+                        else "")  # fmt: skip
     return out
 
 
@@ -296,6 +318,53 @@ def format_summary(result: RunResult) -> str:
 
 def _fmt(v) -> str:
     return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+
+# ------------------------------------------------------------------------------------------------ outputs
+def _stage_named(name: str) -> G.Stage:
+    for s in STAGES:
+        if s.name == name:
+            return s
+    raise StoreError(f"no stage named {name!r} (stages: {[s.name for s in STAGES]})")
+
+
+def has_output(inst: Instance, name: str) -> bool:
+    """Whether frames of `inst` can give `name`: stored, or derived from what is stored."""
+    if name in inst.stored_names:
+        return True
+    try:
+        return name in _stage_named(inst.stage).derived
+    except StoreError:
+        return False
+
+
+def read_output(inst: Instance, name: str, index: int) -> np.ndarray:
+    """Finished frame `index` of output `name` of a stage instance: read, or derived (a fit's vertices from its
+    parameters, a point cloud from its file) when the instance does not store it."""
+    if name in inst.stored_names:
+        return inst.read_frame(name, index)
+    stage = _stage_named(inst.stage)
+    if name not in stage.derived:
+        raise StoreError(f"{inst.path}: no array {name!r} (arrays: {inst.array_names()})")
+    config = type(getattr(PipelineConfig(), stage.config_section)).model_validate(inst.attrs["config"])
+    context = None
+    if stage.files is not None:  # derived from the sequence's files: find them where the run read them
+        context = _sequence_context(inst.attrs.get("sequence"), inst.store.location)
+    return G.derive_frame(stage, inst, index, context, config, lambda n: inst.read_frame(n, index))[name]
+
+
+def _sequence_context(root, location: str) -> G.RunContext:
+    key = (str(root), location)
+    if key not in _CONTEXTS:
+        try:
+            _CONTEXTS[key] = G.RunContext(discover_sequence(root), location)
+        except Exception as exc:
+            raise StoreError(f"{root}: the sequence this stage read cannot be opened ({exc}); its derived outputs "
+                             "are recomputed from its files") from exc  # fmt: skip
+    return _CONTEXTS[key]
+
+
+_CONTEXTS: dict[tuple[str, str], G.RunContext] = {}
 
 
 # ------------------------------------------------------------------------------------------------ status
@@ -539,7 +608,7 @@ def export_stage(work: str, stage: str, out: str | Path | None = None, key: str 
     kp_people = inst.read_all(KEYPOINT_STAGES[stage])[idx]  # (frame, person, keypoint, xyz[c])
     persons = select_persons(kp_people, person, str(inst.path))
     several = kp_people.shape[1] > 1
-    has_model = "params" in inst.array_names() and "vertices" in inst.array_names()
+    has_model = "params" in inst.array_names() and has_output(inst, "vertices")
     if any(f in MODEL_FORMATS for f in formats) and not has_model:
         need = [f for f in formats if f in MODEL_FORMATS]
         raise ExportError(f"--stage {stage!r} has no meshes or model parameters; --format {','.join(need)} "
@@ -602,7 +671,7 @@ def _export_person(inst, stage: str, out: Path, formats: tuple[str, ...], kp_all
                 mesh_dir = out / "meshes"
                 mesh_dir.mkdir(exist_ok=True)
                 for i, f in zip(idx, frame_numbers):
-                    verts = inst.read_frame("vertices", int(i))[person]
+                    verts = read_output(inst, "vertices", int(i))[person]
                     if write_npz or np.isfinite(verts).all():  # several people: no mesh where the slot is empty
                         write_mesh(mesh_dir / f"mesh_{f:08d}.{fmt}", verts, model.faces)
                 written["meshes"] = mesh_dir

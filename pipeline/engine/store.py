@@ -1,4 +1,4 @@
-"""The zarr v3 artifact store: one group per stage instance, the frame axis as chunk axis.
+"""The zarr v3 artifact store: one group per stage instance, the frame axis as chunk axis, frames in blocks.
 
 This is the only module that opens zarr. Layout: `<root>/<stage>/<key>/<artifact>` plus bookkeeping arrays per
 instance: `_status` (0 missing, 1 done, 2 failed) int8, `_error` str and `_stamp` str (a hash of exactly what the
@@ -6,6 +6,12 @@ frame was computed from: the upstream frames' stamps or the input files' fingerp
 per-frame stage or over `task` (length 1) for a reduction, and for per-frame stages the coordinate `frame` (the frame
 numbers). A frame's status is set to done only after all of its outputs and its stamp are written, so a killed run
 never leaves a frame that looks finished. Every group opens with `xarray.open_zarr(store, group="<stage>/<key>")`.
+
+Blocks: a per-frame instance is created with `block` frames per block (its attribute `block`). Each artifact is a
+zarr v3 *sharded* array, one shard file per block holding one inner chunk per frame (so one frame reads alone), and
+the bookkeeping arrays are chunked by block: one file per array per block. A block is written by one task at a time
+(the engine schedules one task per block), so no two writers ever share a file. Instances written before blocks
+existed have `block` 1 (one chunk file per frame) and keep working.
 
 Integrity: zarr writes every chunk file atomically (a temporary file renamed into place), and every array carries a
 CRC-32C checksum codec, so a truncated or garbled chunk fails to decode (`CorruptChunkError`) instead of reading as
@@ -181,14 +187,18 @@ class ArtifactStore:
         return cache[path]
 
     def ensure_instance(
-        self, stage: str, key: str, attrs: dict, frames: tuple[int, ...] | None, arrays: list[ArraySpec]
-    ) -> Instance:
+        self, stage: str, key: str, attrs: dict, frames: tuple[int, ...] | None, arrays: list[ArraySpec],
+        block: int = 1, optional: tuple[str, ...] = (),
+    ) -> Instance:  # fmt: skip
         """Create the instance's group and arrays, or check that an existing one matches.
 
         frames: the frame numbers of a per-frame stage's sequence, or None for a reduction (one task, own dims).
+        block: frames per block of a new per-frame instance (an existing instance keeps its own). optional: arrays
+        an existing instance may lack (outputs that are only stored on request and otherwise recomputed).
         """
         path = f"{stage}/{key}"
         n = 1 if frames is None else len(frames)
+        block = 1 if frames is None else max(1, min(int(block), n))
         task_dim = ["task"] if frames is None else ["frame"]
         if path in self.root and self._incomplete(path, arrays):
             # a run killed while creating the instance: nothing in it can be finished, so it is created again
@@ -208,27 +218,31 @@ class ArtifactStore:
                     STAMP, shape=(n,), chunks=(1,), dtype=str, fill_value="", dimension_names=task_dim
                 )
             for spec in arrays:
+                if spec.name in optional and spec.name not in inst.group:
+                    continue
                 self._check_array(inst, spec)
             return inst
         group = self.root.require_group(path)
         group.attrs.update({**attrs, "frames": list(frames or ()), "kind": "frame" if frames else "reduction",
-                            "created": _now()})  # fmt: skip
+                            "created": _now(), "block": block})  # fmt: skip
         book = _compressors("zstd")
-        group.create_array(STATUS, shape=(n,), chunks=(1,), dtype="int8", fill_value=0, dimension_names=task_dim,
+        group.create_array(STATUS, shape=(n,), chunks=(block,), dtype="int8", fill_value=0, dimension_names=task_dim,
                            config=_ARRAY_CONFIG, compressors=book)  # fmt: skip
-        group.create_array(ERROR, shape=(n,), chunks=(1,), dtype=str, fill_value="", dimension_names=task_dim,
+        group.create_array(ERROR, shape=(n,), chunks=(block,), dtype=str, fill_value="", dimension_names=task_dim,
                            compressors=book)  # fmt: skip
-        group.create_array(STAMP, shape=(n,), chunks=(1,), dtype=str, fill_value="", dimension_names=task_dim,
+        group.create_array(STAMP, shape=(n,), chunks=(block,), dtype=str, fill_value="", dimension_names=task_dim,
                            compressors=book)  # fmt: skip
         if frames is not None:
             coord = group.create_array(FRAME_COORD, shape=(n,), chunks=(n,), dtype="int64", fill_value=-1,
                                        dimension_names=["frame"])  # fmt: skip
             coord[:] = np.asarray(frames, dtype=np.int64)
         for spec in arrays:
+            sharded = frames is not None and block > 1 and spec.chunks[0] == 1
             group.create_array(
                 spec.name,
                 shape=spec.shape,
                 chunks=spec.chunks,
+                shards=(block, *spec.chunks[1:]) if sharded else None,
                 dtype=spec.decl.dtype,
                 fill_value=_fill_value(spec.decl.dtype),
                 compressors=_compressors(spec.decl.compressor),
@@ -316,13 +330,41 @@ class Instance:
 
     @property
     def is_reduction(self) -> bool:
-        return self.group.attrs.get("kind") == "reduction" or self.frames in ([], [-1])
+        if "_is_reduction" not in self.__dict__:
+            self._is_reduction = self.group.attrs.get("kind") == "reduction" or self.frames in ([], [-1])
+        return self._is_reduction
+
+    @property
+    def block(self) -> int:
+        """Frames per block (1 for a reduction and for instances written before blocks existed)."""
+        if "_block" not in self.__dict__:
+            self._block = int(self.group.attrs.get("block", 1))
+        return self._block
 
     def frame_index(self, frame: int) -> int:
+        index = self.__dict__.get("_index")
+        if index is None:
+            index = self._index = {f: i for i, f in enumerate(self.frames)}
         try:
-            return self.frames.index(frame)
-        except ValueError:
+            return index[frame]
+        except KeyError:
             raise StoreError(f"{self.path}: frame {frame} is not in this instance") from None
+
+    def status_span(self, lo: int, hi: int) -> np.ndarray:
+        """(hi - lo,) int8 status of frames lo..hi-1 (indices)."""
+        try:
+            return np.asarray(self._array(STATUS)[lo:hi])
+        except Exception as exc:
+            raise CorruptChunkError(
+                f"{self.store.location}/{self.path}/{STATUS}: cannot decode the frame status ({type(exc).__name__}: "
+                f"{exc}); run `totalcapture verify WORK --repair`"
+            ) from exc
+
+    def stamp_span(self, lo: int, hi: int) -> np.ndarray:
+        """(hi - lo,) stamps of frames lo..hi-1 (indices) as str objects."""
+        if not self.has_stamps:
+            return np.full(hi - lo, "", dtype=object)
+        return np.asarray([str(v) for v in self._array(STAMP)[lo:hi]], dtype=object)
 
     def status(self) -> np.ndarray:
         """(frame,) int8 (or (task,) for a reduction): MISSING, DONE or FAILED."""
@@ -367,17 +409,16 @@ class Instance:
         """Write one frame of every output (the whole arrays for a reduction), its stamp, then mark it done.
 
         A full disk or read-only file system raises `StoreFullError` / `StoreError`; the frame stays not done."""
-        try:
-            self._write_frame(index, outputs, stamp)
-        except OSError as exc:
-            raise _store_write_error(f"{self.store.location}/{self.path}, {self._where(index)}", exc) from exc
+        self.write_frames([index], [self.check_frame(outputs)], [stamp])
 
-    def _where(self, index: int) -> str:
-        return "reduction" if self.is_reduction else f"frame {self.frames[index]}"
-
-    def _write_frame(self, index: int, outputs: dict[str, np.ndarray], stamp: str) -> None:
+    def check_frame(self, outputs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """One frame's outputs (a reduction's whole arrays) as stored (the arrays' dtypes); a wrong shape raises
+        `StoreError` naming the array. Outputs the instance does not store (`optional` at creation) are dropped."""
+        out = {}
         for name, value in outputs.items():
-            arr = self._array(name, writable=True)
+            if name not in self.stored_names:
+                continue
+            arr = self._array(name)
             value = np.asarray(value)
             expected = tuple(arr.shape) if self.is_reduction else tuple(arr.shape[1:])
             if value.shape != expected:
@@ -385,23 +426,89 @@ class Instance:
                     f"{self.path}/{name}: task returned shape {value.shape}"
                     f"{'' if self.is_reduction else ' for one frame'}, expected {expected}"
                 )
-            if self.is_reduction:
-                arr[...] = value.astype(arr.dtype, copy=False)
-            else:
-                arr[index] = value.astype(arr.dtype, copy=False)
-        self._array(ERROR)[index] = ""
+            out[name] = value.astype(arr.dtype, copy=False)
+        return out
+
+    @property
+    def stored_names(self) -> frozenset[str]:
+        if "_stored_names" not in self.__dict__:
+            self._stored_names = frozenset(self.array_names())
+        return self._stored_names
+
+    def write_frames(self, indices: list[int], outputs: list[dict[str, np.ndarray]], stamps: list[str]) -> None:
+        """Write several frames of one block (outputs as `check_frame` returns them), their stamps, then mark them
+        done: one write per array (a shard rewritten once), status last."""
+        try:
+            self._write_frames(indices, outputs, stamps)
+        except OSError as exc:
+            what = (
+                self._where(indices[0])
+                if len(indices) == 1
+                else f"frames {self.frames[min(indices)]}..{self.frames[max(indices)]}"
+            )
+            raise _store_write_error(f"{self.store.location}/{self.path}, {what}", exc) from exc
+
+    def _where(self, index: int) -> str:
+        return "reduction" if self.is_reduction else f"frame {self.frames[index]}"
+
+    def _write_frames(self, indices: list[int], outputs: list[dict[str, np.ndarray]], stamps: list[str]) -> None:
+        if self.is_reduction:
+            for name, value in outputs[0].items():
+                self._array(name, writable=True)[...] = value
+            self._array(ERROR)[0] = ""
+            if self.has_stamps:
+                self._array(STAMP)[0] = stamps[0]
+            self._array(STATUS, writable=True)[0] = DONE
+            return
+        idx = np.asarray(indices, dtype=np.int64)
+        lo, hi = int(idx.min()), int(idx.max()) + 1
+        rel = idx - lo
+        whole = len(idx) == hi - lo
+        for name in outputs[0]:
+            arr = self._array(name, writable=True)
+            stacked = np.stack([o[name] for o in outputs])
+            if whole:
+                arr[lo:hi] = stacked
+                continue
+            try:  # frames between the written ones keep what they hold (a shard is rewritten as a whole)
+                span = np.asarray(arr[lo:hi])
+            except Exception:  # a corrupt neighbour: write frame by frame instead
+                for k, i in enumerate(idx):
+                    arr[int(i)] = stacked[k]
+                continue
+            span[rel] = stacked
+            arr[lo:hi] = span
+        self._set_span(ERROR, lo, hi, rel, "")
         if self.has_stamps:
-            self._array(STAMP)[index] = stamp
-        self._array(STATUS, writable=True)[index] = DONE
+            self._set_span(STAMP, lo, hi, rel, np.asarray(stamps, dtype=object))
+        self._set_span(STATUS, lo, hi, rel, DONE)
+
+    def _set_span(self, name: str, lo: int, hi: int, rel: np.ndarray, value) -> None:
+        """Set entries lo + rel of a bookkeeping array, writing its span once."""
+        arr = self._array(name, writable=name == STATUS)
+        if len(rel) == hi - lo:
+            span = np.empty(hi - lo, dtype=object if name != STATUS else np.int8)
+        else:
+            span = np.asarray(arr[lo:hi]).astype(object if name != STATUS else np.int8)
+        span[rel] = value
+        arr[lo:hi] = span
 
     def mark_failed(self, index: int, message: str) -> None:
         """Record a failed frame (best effort: on a full or read-only store the failure is only logged)."""
+        self.mark_failed_many([index], [message])
+
+    def mark_failed_many(self, indices: list[int], messages: list[str]) -> None:
+        """Record failed frames of one block, one write per bookkeeping array (best effort, as `mark_failed`)."""
+        if not indices:
+            return
+        idx = np.asarray(indices, dtype=np.int64)
+        lo, hi = int(idx.min()), int(idx.max()) + 1
         try:
-            self._array(ERROR)[index] = message[:4000]
-            self._array(STATUS, writable=True)[index] = FAILED
+            self._set_span(ERROR, lo, hi, idx - lo, np.asarray([m[:4000] for m in messages], dtype=object))
+            self._set_span(STATUS, lo, hi, idx - lo, FAILED)
         except OSError as exc:
             log.warning("%s/%s: cannot record the failure of %s (%s)", self.store.location, self.path,
-                        self._where(index), exc.strerror or exc)  # fmt: skip
+                        self._where(int(idx[0])), exc.strerror or exc)  # fmt: skip
 
     def invalidate(self, index: int, reason: str) -> None:
         """Mark a frame not done (its chunks will be rewritten by the next run), logging why."""
@@ -420,8 +527,23 @@ class Instance:
                 raise StoreError(f"{self.path}/{name}: chunk for frame {self.frames[index]} is missing on disk")
         return self._decode(name, arr, index)
 
+    def read_span(self, name: str, lo: int, hi: int, done: np.ndarray) -> np.ndarray:
+        """Frames lo..hi-1 (indices) of one array in one read; `done` (hi - lo,) bool: frames that must exist (a
+        missing file of a done frame is an error, not fill values). A corrupt chunk raises `CorruptChunkError`
+        (read the frames one by one to find it)."""
+        arr = self._array(name)
+        if _frame_chunked(arr):
+            per = _frames_per_file(arr)
+            for b in np.unique((lo + np.flatnonzero(done)) // per):
+                i = int(b) * per
+                if not self.store.chunk_exists(self._chunk_key(name, arr, i)):
+                    first = lo + int(np.flatnonzero(done & ((lo + np.arange(hi - lo)) // per == b))[0])
+                    raise StoreError(f"{self.path}/{name}: chunk for frame {self.frames[first]} is missing on disk")
+        return self._decode(name, arr, slice(lo, hi))
+
     def _chunk_key(self, name: str, arr, index: int) -> str:
-        return f"{self.path}/{name}/c/" + "/".join([str(index)] + ["0"] * (arr.ndim - 1))
+        """The file holding frame `index` (its shard, for a sharded array)."""
+        return f"{self.path}/{name}/c/" + "/".join([str(index // _frames_per_file(arr))] + ["0"] * (arr.ndim - 1))
 
     def _decode(self, name: str, arr, index) -> np.ndarray:
         try:
@@ -455,17 +577,24 @@ class Instance:
                     bad.setdefault(0, f"{name}: cannot decode ({type(exc).__name__})")
                 continue
             present = self.store.chunk_names(f"{self.path}/{name}/c") if _frame_chunked(arr) else None
-            for i in done:
-                i = int(i)
-                if i in bad:
+            per = _frames_per_file(arr)
+            for b in np.unique(done // per):  # one read per file; frame by frame only where it fails
+                group = [int(i) for i in done[done // per == b] if int(i) not in bad]
+                if not group:
                     continue
-                if present is not None and self._chunk_key(name, arr, i).rsplit("/c/", 1)[1] not in present:
-                    bad[i] = f"{name}: chunk missing"
+                if present is not None and self._chunk_key(name, arr, group[0]).rsplit("/c/", 1)[1] not in present:
+                    bad.update({i: f"{name}: chunk missing" for i in group})
                     continue
                 try:
-                    np.asarray(arr[i])
-                except Exception as exc:
-                    bad[i] = f"{name}: cannot decode ({type(exc).__name__}: {str(exc)[:120]})"
+                    np.asarray(arr[group[0] : group[-1] + 1])
+                    continue
+                except Exception:
+                    pass
+                for i in group:
+                    try:
+                        np.asarray(arr[i])
+                    except Exception as exc:
+                        bad[i] = f"{name}: cannot decode ({type(exc).__name__}: {str(exc)[:120]})"
         return bad
 
     def read_all(self, name: str) -> np.ndarray:
@@ -483,8 +612,14 @@ class Instance:
 
 
 def _frame_chunked(arr) -> bool:
-    """One chunk per frame holding the whole frame (the layout of every per-frame artifact)."""
+    """One (inner) chunk per frame holding the whole frame (the layout of every per-frame artifact)."""
     return arr.chunks[0] == 1 and all(c == n for c, n in zip(arr.chunks[1:], arr.shape[1:]))
+
+
+def _frames_per_file(arr) -> int:
+    """Frames stored in one file: the shard's length along the frame axis, else the chunk's."""
+    shards = getattr(arr, "shards", None)
+    return int(shards[0]) if shards else int(arr.chunks[0])
 
 
 def _now() -> str:

@@ -115,7 +115,7 @@ def motion_of_instance(inst, fps: float | None = None, person: int = 0) -> Motio
     from totalcapture.pipeline.engine.store import DONE
     from totalcapture.pipeline.io.models import model_of_config
 
-    if "params" not in inst.array_names() or "vertices" not in inst.array_names():
+    if "params" not in inst.array_names():
         raise ExportError(
             f"{inst.path}: stage {inst.stage!r} has no model parameters or meshes; export a fit stage "
             "(fit_torso, fit_keypoints, fit_icp, ...) in this format"

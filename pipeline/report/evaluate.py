@@ -15,7 +15,14 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-from totalcapture.pipeline.engine.runner import ArtifactStore, latest_instance, resolve_stage_name, store_location
+from totalcapture.pipeline.engine.runner import (
+    ArtifactStore,
+    has_output,
+    latest_instance,
+    read_output,
+    resolve_stage_name,
+    store_location,
+)
 from totalcapture.pipeline.engine.store import DONE
 from totalcapture.pipeline.io.meshes import read_mesh
 from totalcapture.pipeline.report.evaluate_people import (
@@ -301,7 +308,7 @@ def evaluate(work: str, gt_dir: str | Path | None = None, stages: tuple[str, ...
             if gt_sel is not None:
                 n_gt_frames = int(np.isin(frames, gt_frames).sum())  # unfinished frames count as not found
                 _gt_errors(entry, kp, gt_sel, n_gt_frames)
-            if name == stage and gt_dir is not None and "vertices" in inst.array_names():
+            if name == stage and gt_dir is not None and has_output(inst, "vertices"):
                 _surface_errors(entry, inst, sel, frames, gt_dir, surface_every)
             results[name] = entry
     if not results:
@@ -414,7 +421,7 @@ def _surface_errors(entry: dict, inst, sel: np.ndarray, frames: np.ndarray, gt_d
         if not path.exists():
             continue
         gt_v, gt_f = read_mesh(path)
-        fit_v = inst.read_frame("vertices", int(i))[0]
+        fit_v = read_output(inst, "vertices", int(i))[0]
         d = surface_distances(fit_v, model.faces, gt_v, gt_f)
         g2f.append(d["gt_to_fit"])
         f2g.append(d["fit_to_gt"])

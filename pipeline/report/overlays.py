@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 import numpy as np
-from totalcapture.pipeline.engine.runner import ArtifactStore, latest_instance, store_location
+from totalcapture.pipeline.engine.runner import ArtifactStore, latest_instance, read_output, store_location
 from totalcapture.pipeline.engine.store import DONE
 from totalcapture.pipeline.io.panoptic import discover_sequence, image_path, read_image
 
@@ -54,7 +54,7 @@ def write_overlays(work: str, seq: str | Path, stage: str, report_dir: str | Pat
     out_dir = Path(report_dir) / "figures"
     out_dir.mkdir(parents=True, exist_ok=True)
     result: dict = {"stage": stage, "frame": int(frames[pick]), "images": [], "silhouette_iou": {}}
-    people = inst.read_frame("vertices", pick).astype(np.float64)  # (person, vertex, 3)
+    people = read_output(inst, "vertices", pick).astype(np.float64)  # (person, vertex, 3)
     several = len(people) > 1
     if several:
         shown = np.flatnonzero(np.isfinite(people).all(axis=(1, 2)))
@@ -83,7 +83,7 @@ def write_overlays(work: str, seq: str | Path, stage: str, report_dir: str | Pat
         for i in done:
             gm = _read_mask(seq, cam, int(frames[i]))
             if gm is not None:
-                ious.append(iou(silhouette(inst.read_frame("vertices", int(i)).astype(np.float64), camera), gm))
+                ious.append(iou(silhouette(read_output(inst, "vertices", int(i)).astype(np.float64), camera), gm))
         if ious:
             result["silhouette_iou"][cam] = float(np.mean(ious))
     return result

@@ -100,12 +100,18 @@ def evaluate_silhouettes(seq: str | Path, work: str | None = None, stage: str | 
     cams = list(manifest.rig.eval_cameras)
     inst = model = None
     if work is not None and stage is not None:
-        from totalcapture.pipeline.engine.runner import ArtifactStore, latest_instance, store_location
+        from totalcapture.pipeline.engine.runner import (
+            ArtifactStore,
+            has_output,
+            latest_instance,
+            read_output,
+            store_location,
+        )
         from totalcapture.pipeline.engine.store import DONE
         from totalcapture.pipeline.io.models import model_of_config
 
         inst = latest_instance(ArtifactStore(store_location(work), create=False), stage, None, sequence)
-        if "vertices" not in inst.array_names():
+        if not has_output(inst, "vertices"):
             raise ValueError(f"{stage}: has no vertices to render (choose a fit stage)")
         model, _ = model_of_config(inst.attrs["config"])
         done = np.flatnonzero(inst.status() == DONE)[::every]
@@ -130,7 +136,7 @@ def evaluate_silhouettes(seq: str | Path, work: str | None = None, stage: str | 
             if inst is not None:
                 from totalcapture.tasks.viz.overlay import render_silhouette_and_shading
 
-                verts = inst.read_frame("vertices", int(done[k]))[0].astype(np.float64)
+                verts = read_output(inst, "vertices", int(done[k]))[0].astype(np.float64)
                 fit, _ = render_silhouette_and_shading(verts, model.faces, camera)
                 if sub is not None:
                     rows["fit_vs_bgsub"].append(silhouette_iou(fit, sub))

@@ -9,6 +9,7 @@ from totalcapture.pipeline.engine.graph import Input, Stage
 from totalcapture.pipeline.stages.fit import (
     FIT_OUTPUTS,
     _fit_sizes,
+    derive_vertices,
     fit_icp_frame,
     fit_keypoints_frame,
     fit_torso_frame,
@@ -19,6 +20,7 @@ from totalcapture.pipeline.stages.people import COUNTS, _track_sizes, summarize_
 from totalcapture.pipeline.stages.sources import (
     _ingest_sizes,
     _pointcloud_sizes,
+    derive_cloud,
     ingest_files,
     ingest_frame,
     pointcloud_files,
@@ -36,6 +38,11 @@ from totalcapture.pipeline.stages.triangulate import _triangulate_sizes, summari
 
 FLOW_PASSES = 3
 """Optical-flow propagation passes (paper §5.4: three)."""
+CHEAP_BLOCK = 64
+"""Frames per block of the stages that cost milliseconds per frame (the engine's cost per task is a few ms:
+`benchmarks/bench_scale.py`)."""
+FIT_BLOCK = 4
+"""Frames per block of the fits (seconds per frame: small blocks keep every worker busy on short sequences)."""
 
 STAGES: list[Stage] = [
     Stage(
@@ -47,6 +54,7 @@ STAGES: list[Stage] = [
         version="1",
         files=ingest_files,
         dim_sizes=_ingest_sizes,
+        block=CHEAP_BLOCK,
         description="OpenPose detections of the fitting cameras (several people: associated across views)",
     ),
     Stage(
@@ -81,6 +89,7 @@ STAGES: list[Stage] = [
         version="2",
         keypoints_artifact="keypoints3d",
         dim_sizes=_triangulate_sizes,
+        block=CHEAP_BLOCK,
         summarize=summarize_triangulation,
         description="RANSAC + weighted DLT + Gauss-Newton triangulation",
     ),
@@ -93,6 +102,9 @@ STAGES: list[Stage] = [
         version="1",
         files=pointcloud_files,
         dim_sizes=_pointcloud_sizes,
+        block=CHEAP_BLOCK,
+        derived=("points", "normals"),
+        derive=derive_cloud,
         description="multiview-stereo point clouds: units, voxel downsampling, normals",
     ),
     Stage(
@@ -106,6 +118,9 @@ STAGES: list[Stage] = [
         keypoints_artifact="keypoints",
         dim_sizes=_fit_sizes,
         summarize=summarize_fit,
+        block=FIT_BLOCK,
+        derived=("vertices",),
+        derive=derive_vertices,
         description="phase 1: torso keypoints, global rotation + translation",
     ),
     Stage(
@@ -119,6 +134,9 @@ STAGES: list[Stage] = [
         keypoints_artifact="keypoints",
         dim_sizes=_fit_sizes,
         summarize=summarize_fit,
+        block=FIT_BLOCK,
+        derived=("vertices",),
+        derive=derive_vertices,
         description="phase 2: all keypoints, weak priors",
     ),
     Stage(
@@ -165,6 +183,9 @@ STAGES: list[Stage] = [
             keypoints_artifact="keypoints",
             dim_sizes=_fit_sizes,
             summarize=summarize_fit,
+            block=FIT_BLOCK,
+            derived=("vertices",),
+            derive=derive_vertices,
             description=f"phase 3, pass {i}: ICP to the point cloud",
         )
         for i in (1, 2)
@@ -195,6 +216,9 @@ STAGES: list[Stage] = [
             key_extra=models_key,
             keypoints_artifact="keypoints",
             dim_sizes=_flow_sizes,
+            block=FIT_BLOCK,
+            derived=("vertices",),
+            derive=derive_vertices,
             summarize=summarize_flow,
             description=f"optical-flow propagation, pass {i}: neighbours' meshes moved by flow, re-fitted",
         )

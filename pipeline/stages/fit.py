@@ -238,6 +238,19 @@ def summarize_fit(inst: Instance, done: np.ndarray) -> dict[str, float]:
 FIT_OUTPUTS = ("params", "vertices", "keypoints", "costs", "iterations", "icp_matches")
 
 
+def derive_vertices(stored: dict[str, np.ndarray], context, frame: int, config) -> dict[str, np.ndarray]:
+    """A fit stage's `vertices` (person, vertex, xyz) float32 metres from its stored `params` (person, param): the
+    model's forward, bit-identical to what the fit returned (NaN for an empty slot); a few ms per person."""
+    from totalcapture.tasks.models.lbs import forward
+
+    model = fit_model(config.model, 1, config.parts).model
+    params = np.asarray(stored["params"], dtype=np.float64)
+    verts = np.full((params.shape[0], model.num_verts_out, 3), np.nan, np.float32)
+    for p in np.flatnonzero(np.isfinite(params).all(axis=1)):
+        verts[p] = forward(model, params[p]).verts
+    return {"vertices": verts}
+
+
 @functools.cache
 def _models_fingerprint() -> str:
     """Short hash of the bundled model files: rebuilt assets give fit stages new cache keys."""

@@ -75,6 +75,17 @@ def pointcloud_frame(manifest: SequenceManifest, frame: int, config: PointcloudC
     return {"points": pts_out, "normals": nrm_out, "count": np.asarray(len(pts), np.int32)}
 
 
+def derive_cloud(stored: dict[str, np.ndarray], context: RunContext, frame: int,
+                 config: PointcloudConfig) -> dict[str, np.ndarray]:  # fmt: skip
+    """`points` and `normals` of a frame, prepared again from its file (deterministic: the same arrays the stage
+    computed; about 15 ms for 20k points with normals, 90 ms when they are estimated)."""
+    if int(stored["count"]) == 0:  # no cloud (or a bad one stored as empty): no need to read the file
+        empty = np.full((config.max_points, 3), np.nan, dtype=np.float32)
+        return {"points": empty, "normals": empty.copy()}
+    out = pointcloud_frame(context.manifest, frame, config)
+    return {"points": out["points"], "normals": out["normals"]}
+
+
 def pointcloud_files(manifest: SequenceManifest, frame: int, config: PointcloudConfig) -> list[Path]:
     """The point-cloud file one frame reads (none when the sequence has no clouds)."""
     return [pointcloud_path(manifest.root, frame)] if manifest.modalities.ptclouds else []

@@ -52,14 +52,14 @@ def _arrays(location: str) -> dict[str, dict[str, np.ndarray]]:
 def _child(argv: list[str], log: str, kill_at_write: int) -> None:
     """A forked `totalcapture run` that logs every frame it computes and SIGKILLs itself at its n-th store write,
     leaving that chunk half-written (a `.partial` file, as zarr's atomic write leaves it)."""
-    original = S.Instance.write_frame
+    original = S.Instance.write_frames
 
-    def write_frame(self, index, outputs, stamp=""):
+    def write_frames(self, indices, outputs, stamps):
         with open(log, "a") as fh:
-            fh.write(f"{self.stage} {index}\n")
-        return original(self, index, outputs, stamp)
+            fh.writelines(f"{self.stage} {index}\n" for index in indices)
+        return original(self, indices, outputs, stamps)
 
-    S.Instance.write_frame = write_frame
+    S.Instance.write_frames = write_frames
     if kill_at_write:
         count = [0]
         original_set = zarr.storage.LocalStore.set
@@ -144,13 +144,15 @@ def _chain(seq: Path, work: str, points: list[tuple[str, float]], reference, tmp
 
 KILL_POINT = st.one_of(
     st.tuples(st.just("write"), st.integers(1, 40)),
-    st.tuples(st.just("progress"), st.tuples(st.integers(1, 6), st.floats(0.0, 0.05))),
+    st.tuples(st.just("progress"), st.tuples(st.integers(1, 3), st.floats(0.0, 0.05))),
 )
-"""The n-th store write of the run (inside it), or a random moment after the run finished n more frames."""
+"""The n-th store write of the run (inside it), or a random moment after n more blocks of frames (3 frames each
+here) wrote their status."""
 
 
 def _finished_tasks(location: str) -> int:
-    """Chunk files of the status arrays: how many frames have finished (read without opening zarr)."""
+    """Chunk files of the status arrays (one per block): how many blocks have written frames (read without
+    opening zarr)."""
     root = Path(location.removeprefix("file://"))
     return sum(len(list(root.glob(f"{s}/*/_status/c/*"))) for s in STAGES)
 
@@ -212,14 +214,14 @@ def test_memory_store_resume_after_a_crash_mid_write(kill_seq, reference, crash_
         return await original_set(self, key, value)
 
     computed: list[tuple[str, int]] = []
-    original_write = S.Instance.write_frame
+    original_write = S.Instance.write_frames
 
-    def write_frame(self, index, outputs, stamp=""):
-        computed.append((self.stage, index))
-        return original_write(self, index, outputs, stamp)
+    def write_frames(self, indices, outputs, stamps):
+        computed.extend((self.stage, index) for index in indices)
+        return original_write(self, indices, outputs, stamps)
 
     monkeypatch.setattr(zarr.storage.FsspecStore, "set", set_)
-    monkeypatch.setattr(S.Instance, "write_frame", write_frame)
+    monkeypatch.setattr(S.Instance, "write_frames", write_frames)
     with pytest.raises(_Crash):
         run_pipeline(kill_seq, work, scheduler="synchronous", until="triangulate", progress=False)
     done = _check_done_frames_are_whole(work + "/store.zarr", reference)

@@ -57,13 +57,13 @@ def _slow_write(monkeypatch_target=None):
     """Slow every frame write down (in a forked child) so that a second run meets the first one's locks."""
     from totalcapture.pipeline.engine import store as S
 
-    original = S.Instance.write_frame
+    original = S.Instance.write_frames
 
-    def write_frame(self, index, outputs, stamp=""):
+    def write_frames(self, indices, outputs, stamps):
         time.sleep(0.15)
-        return original(self, index, outputs, stamp)
+        return original(self, indices, outputs, stamps)
 
-    S.Instance.write_frame = write_frame
+    S.Instance.write_frames = write_frames
 
 
 def _slow_child(argv, out):

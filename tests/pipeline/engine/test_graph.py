@@ -98,5 +98,6 @@ def test_store_arrays_match_the_manifest(sample_seq, tmp_path):
             assert [type(c) for c in arr.compressors] == [type(c) for c in (_compressors(decl.compressor) or ())]
             seen.add(f"{inst.stage}.{name}")
     ran = {inst.stage for inst in store.instances()}
+    derived = {f"{s.name}.{a}" for s in STAGES for a in s.derived}  # recomputed when read unless asked for
     declared = {f"{s}.{a}" for s, arrays in manifest.artifacts.items() if s in ran for a in arrays}
-    assert seen == declared
+    assert seen == declared - derived and derived & declared

@@ -173,7 +173,7 @@ def test_resume_after_sigkill_recomputes_only_unfinished_frames(tmp_path):
         done = len(list(store_path.glob("ingest/*/_status/c/*"))) + len(
             list(store_path.glob("triangulate/*/_status/c/*"))
         )
-        if done >= 150:
+        if done >= 8:  # of 2 x 19 blocks (16 frames each; one status chunk file per block)
             proc.send_signal(signal.SIGKILL)
             killed_at = done
             break
