@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Literal, get_args
 
 import yaml
-from pydantic import Field, ValidationError, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 from totalcapture.schemas.base import StrictModel
 from totalcapture.schemas.multiperson import AssociationConfig, TrackingConfig
 from totalcapture.schemas.triangulation import TriangulateConfig
@@ -255,9 +255,18 @@ class EngineConfig(StrictModel):
     """A sequence is split into at least this many blocks per stage (short sequences get smaller blocks, so that
     every worker has work)."""
     store_derived: list[str] = []
-    """Stages whose derived outputs are stored too: the fit stages' `vertices` (146 KB per frame and person), which
-    are otherwise recomputed from the stored parameters when read (`pipeline.io.params.read_vertices`, a model
-    forward: milliseconds per frame). Fixed when a stage instance is created."""
+    """Stages whose derived outputs are stored too (`Stage.derived`): the fit stages' `vertices` (146 KB per frame
+    and person; otherwise recomputed from the stored parameters when read: a model forward, milliseconds) and the
+    `pointcloud` stage's points and normals (otherwise prepared again from the sequence's cloud file when read:
+    ~15 ms per frame, ~90 ms when normals are estimated). Fixed when a stage instance is created."""
+
+    @field_validator("block_frames")
+    @classmethod
+    def _positive_blocks(cls, value: dict[str, int]) -> dict[str, int]:
+        bad = {k: v for k, v in value.items() if v < 1}
+        if bad:
+            raise ValueError(f"block_frames must be >= 1 frame per block, got {bad}")
+        return value
 
 
 FIT_STAGES = ("fit_torso", "fit_keypoints", "identity", "fit_icp", "flow")
