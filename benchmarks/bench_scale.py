@@ -1,9 +1,12 @@
 """Dataset scale (issue 16, item 5): the engine's cost per frame against the stages' own compute, the store's files
 and bytes per frame, graph build time and peak memory, for `ingest` + `triangulate` on a long synthetic sequence.
 
-Run: `.venv/bin/python benchmarks/bench_scale.py [--frames 2000] [--views 8] [--build-frames 1000 10000 100000]`
-Writes `benchmarks/results/scale.json` and prints a table. This is the "before" measurement: it calls the engine
-as it is (one dask task per frame and stage) and changes nothing.
+Run: `.venv/bin/python benchmarks/bench_scale.py [--frames 10000] [--views 8] [--build-frames 1000 10000 100000]
+[--baseline-frames 2000]`. Writes `benchmarks/results/scale.json` and prints a table. The engine runs in frame
+blocks (`Stage.block`, `engine.block_frames`); ``--baseline-frames N`` also runs N frames with one task per frame
+(`engine.block_frames` 1 for every stage: the engine's layout before blocks) with 2 workers, in the same process,
+as the same-run baseline. (`benchmarks/results/scale_before_blocks.json` is this benchmark's run on the engine as
+it was before blocks, commit 8fc7370.)
 
 What is measured:
 
@@ -100,23 +103,30 @@ def _compute_times(seq: Path) -> dict:
     return {"ingest": t_ing, "triangulate": t_tri}
 
 
-def _run(seq: Path, work: Path, workers: int) -> dict:
+def _run(seq: Path, work: Path, workers: int, block: int | None = None) -> dict:
     from totalcapture.pipeline.engine.runner import run_pipeline
+    from totalcapture.schemas.config import PipelineConfig
 
+    config = PipelineConfig()
+    if block is not None:
+        config = PipelineConfig.model_validate({"engine": {"block_frames": {s: block for s in RUN_STAGES}}})
     shutil.rmtree(work, ignore_errors=True)
     with WorkerPeaks() as peaks:
         t = time.perf_counter()
-        res = run_pipeline(seq, str(work), scheduler="local", workers=workers, until="triangulate", progress=False)
+        res = run_pipeline(seq, str(work), config, scheduler="local", workers=workers, until="triangulate",
+                           progress=False)  # fmt: skip
         wall = time.perf_counter() - t
     s = res.summary
     failed = len(s.failed)
-    return {"workers": workers, "wall_s": wall, "compute_s_in_run": s.seconds, "failed_tasks": failed,
+    return {"workers": workers, "block": block or "default", "wall_s": wall, "compute_s_in_run": s.seconds,
+            "frame_records": len(s.records), "failed_tasks": failed,
             "task_seconds": s.to_json()["task_seconds"], "worker_memory": peaks.summary(),
             "benchmark_process_peak_rss_mb": self_peak_mb()}  # fmt: skip
 
 
-def _build(seq: Path, work: Path, n_frames: int | None, until: str | None) -> dict:
-    """Plan + create instances + build the graph on a fresh store, no compute; `n_frames` lengthens the frame list."""
+def _build(seq: Path, work: Path, n_frames: int | None, until: str | None, fresh: bool = True) -> dict:
+    """Plan + create instances + build the graph on a fresh store (or, `fresh` False, on `work` as it is: a replan
+    of a finished run checks every frame's stamp), no compute; `n_frames` lengthens the frame list."""
     from totalcapture.pipeline.engine import graph as G
     from totalcapture.pipeline.engine.runner import (
         _graph_with_verified_inputs,
@@ -128,7 +138,8 @@ def _build(seq: Path, work: Path, n_frames: int | None, until: str | None) -> di
     from totalcapture.pipeline.stages import STAGES
     from totalcapture.schemas.config import PipelineConfig
 
-    shutil.rmtree(work, ignore_errors=True)
+    if fresh:
+        shutil.rmtree(work, ignore_errors=True)
     location = store_location(str(work))
     contexts = load_sequences(seq, location)
     if n_frames is not None:
@@ -162,17 +173,18 @@ def _build(seq: Path, work: Path, n_frames: int | None, until: str | None) -> di
         "peak_growth_mb": (vm_hwm_mb() or 0.0) - (hwm0 or 0.0),
     }
     del graph, keys, instances, p
-    shutil.rmtree(work, ignore_errors=True)
+    if fresh:
+        shutil.rmtree(work, ignore_errors=True)
     return out
 
 
-def _build_in_child(seq: Path, work: Path, n_frames: int | None, until: str | None) -> dict:
+def _build_in_child(seq: Path, work: Path, n_frames: int | None, until: str | None, fresh: bool = True) -> dict:
     """`_build` in a fresh spawned process, so its memory figures are the build's alone (no earlier phase's)."""
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
     with ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn")) as pool:
-        return pool.submit(_build, seq, work, n_frames, until).result()
+        return pool.submit(_build, seq, work, n_frames, until, fresh).result()
 
 
 def _per_stage(runs: dict, compute: dict, frames: int) -> dict:
@@ -192,6 +204,10 @@ def _per_stage(runs: dict, compute: dict, frames: int) -> dict:
         wall = 1000 * r["wall_s"] / frames
         both[f"workers_{n}"] = {"wall_ms": wall, "overhead_ratio": wall / both["compute_ms"]}
     out["ingest+triangulate"] = both
+    if "1" in runs:  # the issue's target: the engine's cost on one worker as a fraction of the compute
+        both["overhead_fraction_of_compute_1w"] = both["workers_1"]["overhead_ratio"] - 1.0
+    if "2" in runs:
+        both["parallel_efficiency_2w"] = both["compute_ms"] / (2 * both["workers_2"]["wall_ms"])
     return out
 
 
@@ -223,7 +239,9 @@ def _print(rep: dict) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=2000)
+    ap.add_argument("--frames", type=int, default=10000)
+    ap.add_argument("--baseline-frames", type=int, default=2000,
+                    help="frames of the same-run baseline with one task per frame (2 workers); 0: none")  # fmt: skip
     ap.add_argument("--views", type=int, default=8)
     ap.add_argument("--workers", type=int, nargs="*", default=[1, 2], help="LocalCluster sizes (none: no runs)")
     ap.add_argument("--build-frames", type=int, nargs="*", default=[1000, 10000, 100000],
@@ -252,6 +270,25 @@ def main(argv=None) -> int:
         for n in args.workers:
             runs[str(n)] = _run(seq, tmp / f"work_w{n}", n)
             store = _store_usage(tmp / f"work_w{n}", RUN_STAGES, args.frames)
+        if args.workers:
+            n = max(args.workers)
+            builds.append({"label": f"replan, {args.frames} frames done, to triangulate",
+                           **_build_in_child(seq, tmp / f"work_w{n}", None, "triangulate", fresh=False)})  # fmt: skip
+        baseline = None
+        if args.baseline_frames:
+            bseq = write_sample(tmp / "seq_base", n_frames=args.baseline_frames, n_views=args.views)
+            bcompute = _compute_times(bseq)
+            b = {str(n): _run(bseq, tmp / "work_base", n, block=1) for n in (2,)}
+            bstore = _store_usage(tmp / "work_base", RUN_STAGES, args.baseline_frames)
+            b_blocks = {"2": _run(bseq, tmp / "work_base_blocks", 2)}
+            baseline = {"frames": args.baseline_frames, "compute_s": bcompute,
+                        "per_frame_tasks": {"per_stage": _per_stage(b, bcompute, args.baseline_frames), "runs": b,
+                                            "store": bstore},
+                        "blocks": {"per_stage": _per_stage(b_blocks, bcompute, args.baseline_frames), "runs": b_blocks,
+                                   "store": _store_usage(tmp / "work_base_blocks", RUN_STAGES, args.baseline_frames)}}  # fmt: skip
+            pf = baseline["per_frame_tasks"]["per_stage"]["ingest+triangulate"]["workers_2"]["wall_ms"]
+            bl = baseline["blocks"]["per_stage"]["ingest+triangulate"]["workers_2"]["wall_ms"]
+            baseline["speedup_blocks_over_per_frame_2w"] = pf / bl
         rss["after_runs"] = self_peak_mb()
         measured = None
         for n in args.build_frames:
@@ -286,10 +323,17 @@ def main(argv=None) -> int:
         "runs": runs,
         "store": store,
         "graph_build": builds,
+        "baseline": baseline,
         "memory": {"benchmark_process_peak_rss_mb": rss},
         "targets": TARGETS,
     }
     _print(rep)
+    if baseline:
+        print(
+            f"same-run baseline, {baseline['frames']} frames, 2 workers: per-frame tasks "
+            f"{baseline['per_frame_tasks']['runs']['2']['wall_s']:.1f} s, blocks "
+            f"{baseline['blocks']['runs']['2']['wall_s']:.1f} s: {baseline['speedup_blocks_over_per_frame_2w']:.2f}x"
+        )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(rep, indent=1) + "\n")
     print(f"wrote {args.out}")

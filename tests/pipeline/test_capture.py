@@ -125,3 +125,43 @@ def test_nan_detections_fail_the_frame_with_the_file_named(sim_copy, tmp_path):
     errs = [x.error for x in r.summary.records if x.status == FAILED]
     assert len(errs) == 1 and "00_00_00000001_keypoints.json" in errs[0] and "NaN" in errs[0]
     assert r.summary.count("triangulate", DONE) == 2
+
+
+def test_derived_outputs_are_not_stored_and_derive_bit_identically(fitted, sim, tmp_path):
+    """Fit vertices and point clouds are recomputed when read (issue 16): a run that stores them (`engine.store_derived`)
+    holds exactly what the derivation gives; the default run stores neither, and an edited cloud file is named."""
+    from totalcapture.pipeline.engine import graph as G
+    from totalcapture.pipeline.engine.runner import has_output, read_output
+    from totalcapture.pipeline.io.panoptic import discover_sequence
+    from totalcapture.pipeline.stages import STAGES
+
+    store = ArtifactStore(str(fitted[0]) + "/store.zarr", create=False)
+    for name, derived in (("fit_icp_2", "vertices"), ("pointcloud", "points"), ("flow_3", "vertices")):
+        inst = store.instances(name)[0]
+        assert derived not in inst.array_names() and has_output(inst, derived)
+    config = PipelineConfig.model_validate({"engine": {"store_derived": ["pointcloud", "fit_torso", "fit_keypoints"]}})
+    work = tmp_path / "work"
+    for until in ("pointcloud", "fit_keypoints"):
+        r = run_pipeline(sim, str(work), config, scheduler="threads", workers=2, until=until, progress=False)
+        assert r.ok
+    ctx = G.RunContext(discover_sequence(sim), str(work / "store.zarr"))
+    stored = ArtifactStore(str(work / "store.zarr"), create=False)
+    for stage in (s for s in STAGES if s.name in config.engine.store_derived):
+        inst = stored.instances(stage.name)[0]
+        cfg = type(getattr(config, stage.config_section)).model_validate(inst.attrs["config"])
+        for i in range(3):
+            again = G.derive_frame(stage, inst, i, ctx, cfg, lambda n, i=i: inst.read_frame(n, i))
+            for name in stage.derived:
+                np.testing.assert_array_equal(again[name], inst.read_frame(name, i), err_msg=f"{stage.name}.{name}")
+    # the default run's derived vertices equal the stored ones of the run that kept them (same fit, same params)
+    franken = store.instance("fit_keypoints", fitted[1].summary.keys["fit_keypoints"])
+    np.testing.assert_array_equal(read_output(franken, "vertices", 1),
+                                  stored.instances("fit_keypoints")[0].read_frame("vertices", 1))  # fmt: skip
+    cloud = pointcloud_path(sim, 2)
+    original = cloud.read_bytes()
+    try:
+        cloud.write_bytes(original[:-12] + b"\0" * 12)  # same size, new contents (and time)
+        with pytest.raises(Exception, match="ptcloud_00000002.ply changed since stage 'pointcloud' read"):
+            read_output(store.instances("pointcloud")[0], "points", 2)
+    finally:
+        cloud.write_bytes(original)

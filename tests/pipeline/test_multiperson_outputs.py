@@ -177,7 +177,9 @@ def test_overlay_gives_each_person_their_colour(crowd, tmp_path):
 
     inst = res.instances[("fit_keypoints", res.plan.instances_of("fit_keypoints")[0].sequence)]
     model, _ = model_of_config(inst.attrs["config"])
-    verts = _array(res, "fit_keypoints", "vertices")[1].astype(np.float64)
+    from totalcapture.pipeline.engine.runner import read_output
+
+    verts = read_output(inst, "vertices", 1).astype(np.float64)
     label, shade = render_people(verts, model.faces, discover_sequence(seq).rig.arrays([cam]))
     assert set(np.unique(label)) >= {-1, 0, 1, 2}
     from totalcapture.tasks.viz.overlay import render_silhouette_and_shading

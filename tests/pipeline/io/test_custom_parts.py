@@ -53,8 +53,10 @@ def test_run_fits_a_frankenstein_of_the_users_parts(part_files, sample_seq, tmp_
     fm = custom_frankenstein(ModelPartsConfig.model_validate(parts))
     assert fm.part_names == ("body", "face", "hand_left", "hand_right")
     assert list(fm.model.keypoint_names) == list(TOTAL_137.names)  # transferred from the ground-truth model
-    verts = inst.read_all("vertices")
-    assert verts.shape[-2:] == (fm.model.num_verts_out, 3) and np.isfinite(verts[:2]).all()
+    from totalcapture.pipeline.engine.runner import read_output
+
+    verts = np.stack([read_output(inst, "vertices", i) for i in range(2)])  # derived from the custom model's params
+    assert verts.shape[-2:] == (fm.model.num_verts_out, 3) and np.isfinite(verts).all()
 
     # an edited part file: new fit instances, the upstream stages are reused
     face = make_face(seed=1)
