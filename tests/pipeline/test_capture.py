@@ -150,7 +150,7 @@ def test_derived_outputs_are_not_stored_and_derive_bit_identically(fitted, sim, 
         inst = stored.instances(stage.name)[0]
         cfg = type(getattr(config, stage.config_section)).model_validate(inst.attrs["config"])
         for i in range(3):
-            again = G.derive_frame(stage, inst, i, ctx, cfg, lambda n, i=i: inst.read_frame(n, i))
+            again = G.derive_frame(stage, inst, i, ctx, cfg, lambda n, i=i, inst=inst: inst.read_frame(n, i))
             for name in stage.derived:
                 np.testing.assert_array_equal(again[name], inst.read_frame(name, i), err_msg=f"{stage.name}.{name}")
     # the default run's derived vertices equal the stored ones of the run that kept them (same fit, same params)
