@@ -41,8 +41,9 @@ FLOW_PASSES = 3
 CHEAP_BLOCK = 64
 """Frames per block of the stages that cost milliseconds per frame (the engine's cost per task is a few ms:
 `benchmarks/bench_scale.py`)."""
-FIT_BLOCK = 4
-"""Frames per block of the fits (seconds per frame: small blocks keep every worker busy on short sequences)."""
+FIT_BLOCK = 16
+"""Frames per block of the fits (about a second per frame: a block is tens of seconds of work, so the graph of a
+long sequence stays small; a short sequence gets smaller blocks through `engine.min_blocks`)."""
 
 STAGES: list[Stage] = [
     Stage(
