@@ -18,6 +18,26 @@ log = logging.getLogger("totalcapture")
 EXIT_OK, EXIT_FAILED_FRAMES, EXIT_BAD_INPUT = 0, 1, 2
 
 
+def _evaluate_index(args, results: dict, report_dir: Path) -> Path:
+    """`evaluate`'s REPORT/index.html: the tables and plots, and the last fitted stage's mesh over the images (two
+    cameras at full size, `--overlay-frames` frames of every camera in one sheet each), when the run has one."""
+    from totalcapture.pipeline.engine.runner import status_table
+    from totalcapture.pipeline.report.camera_sheets import mesh_stage, write_camera_sheets
+    from totalcapture.pipeline.report.evaluate import STAGE_ORDER
+    from totalcapture.pipeline.report.overlays import write_index, write_overlays
+
+    stage = mesh_stage(args.work, STAGE_ORDER, args.sequence)
+    overlays, sheets = {}, {}
+    if stage is not None and args.overlay_frames > 0:
+        sheets = write_camera_sheets(args.work, None, stage, report_dir, args.overlay_frames, sequence=args.sequence)
+        seq = sheets.get("sequence")
+        if seq and not sheets["skipped"].get("*"):
+            overlays = write_overlays(args.work, seq, stage, report_dir)
+        for cam, why in sheets.get("skipped", {}).items():
+            print(f"camera sheets: {cam} skipped ({why})")
+    return write_index(report_dir, results, overlays, status_table(args.work), sheets=sheets)
+
+
 def _version() -> str:
     try:
         return version("totalcapture")
@@ -146,8 +166,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cutoff", type=float, default=6.0, help="Butterworth cut-off, Hz (default 6, as Pose2Sim)")
     p.add_argument("--fps", type=float, help="frame rate (default: the sequence's sequence.yaml / gt / Panoptic fps)")
     p.add_argument("--surface-every", type=int, default=1, help="evaluate surfaces on every n-th frame")
-    p.add_argument("--report", help="directory for evaluation.json and plots (default: WORK/report)")
+    p.add_argument("--report", help="directory for evaluation.json, plots and index.html (default: WORK/report)")
     p.add_argument("--sequence", help="which sequence of a dataset run (the name `status` lists)")
+    p.add_argument("--overlay-frames", type=int, default=3, metavar="K",
+                   help="the report shows the last fitted mesh over K frames of every camera's image (default 3; "
+                   "0: none)")  # fmt: skip
 
     p = sub.add_parser("check", help="scan a sequence directory and report what was found")
     p.add_argument("seq")
@@ -300,8 +323,10 @@ def _dispatch(args) -> int:
         results = evaluate(args.work, args.gt, surface_every=args.surface_every, sequence=args.sequence,
                            butterworth=tuple(args.butterworth), cutoff_hz=args.cutoff, fps=args.fps)  # fmt: skip
         print(format_table(results))
-        for path in write_report(results, args.report or Path(args.work) / "report"):
+        report_dir = Path(args.report or Path(args.work) / "report")
+        for path in write_report(results, report_dir):
             print(f"wrote {path}")
+        print(f"wrote {_evaluate_index(args, results, report_dir)}")
         return EXIT_OK
     if args.command == "check":
         print(runner.check_sequence(args.seq))

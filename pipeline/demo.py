@@ -30,6 +30,7 @@ def ensure_sample(work_dir: Path, scheduler: str, workers: int | None, progress:
 
 
 def run_demo(work: str, config, scheduler: str, workers: int | None, frames: str | None, progress: bool) -> int:
+    from totalcapture.pipeline.report.camera_sheets import write_camera_sheets
     from totalcapture.pipeline.report.evaluate import evaluate, format_table, write_report
     from totalcapture.pipeline.report.overlays import write_index, write_overlays
 
@@ -54,5 +55,6 @@ def run_demo(work: str, config, scheduler: str, workers: int | None, frames: str
             "silhouette IoU on held-out views: "
             + ", ".join(f"{c} {v:.3f}" for c, v in overlays["silhouette_iou"].items())
         )
-    print(f"report: {write_index(report_dir, evaluation, overlays, summary)}")
+    sheets = write_camera_sheets(str(work_dir), seq, last, report_dir)
+    print(f"report: {write_index(report_dir, evaluation, overlays, summary, sheets=sheets)}")
     return 0 if result.ok else 1

@@ -90,10 +90,11 @@ def write_overlays(work: str, seq: str | Path, stage: str, report_dir: str | Pat
 
 
 def write_index(report_dir: str | Path, evaluation: dict | None, overlays: dict, summary_text: str,
-                glb: str | Path | None = None) -> Path:  # fmt: skip
+                glb: str | Path | None = None, sheets: dict | None = None) -> Path:  # fmt: skip
     """A small index.html linking the figures and tables, with the 3D viewer of `glb` (default: the exported
     `WORK/results/<stage>/<stage>.glb` of the overlays' stage, else the first `person_<k>/<stage>.glb`, when it
-    exists)."""
+    exists) and the per-camera sheets of `camera_sheets.write_camera_sheets` (`sheets`, its result)."""
+    from totalcapture.pipeline.report.camera_sheets import sheets_html
     from totalcapture.pipeline.report.viewer import write_viewer
 
     report_dir = Path(report_dir)
@@ -126,6 +127,8 @@ def write_index(report_dir: str | Path, evaluation: dict | None, overlays: dict,
             parts.append(f"<p>silhouette IoU on held-out views: {json.dumps(overlays['silhouette_iou'])}</p>")
         for p in overlays["images"]:
             parts.append(f"<img src='figures/{Path(p).name}' width='640'>")
+    if sheets:
+        parts.append(sheets_html(sheets))
     parts.append("</body></html>")
     path = report_dir / "index.html"
     path.write_text("\n".join(parts))

@@ -134,4 +134,34 @@ def render_mesh(verts: np.ndarray, faces: np.ndarray, vertex_colors: np.ndarray,
     return img
 
 
-__all__ = ["OrthoView", "draw_markers", "fit_view", "project", "raycast", "render_mesh", "shade"]
+TITLE_BAR_PX = 22
+"""Height of the title bar `titled` puts above an image, pixels."""
+
+
+def titled(image: np.ndarray, text: str, bar_px: int = TITLE_BAR_PX) -> np.ndarray:
+    """The uint8 RGB image (H, W, 3) with a white bar of `bar_px` rows above it holding `text` -> (H + bar_px, W, 3)."""
+    bar = np.full((bar_px, image.shape[1], 3), 255, np.uint8)
+    cv2.putText(bar, text, (5, bar_px - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (20, 20, 20), 1, cv2.LINE_AA)
+    return np.concatenate([bar, image], axis=0)
+
+
+def tile_grid(tiles: list[np.ndarray], columns: int, gap: int = 0, background: int = 255) -> np.ndarray:
+    """Tiles (H, W, 3) uint8 of one size laid out row by row, `columns` per row, `gap` px apart; the last row is
+    padded with `background`. Tile k's top-left corner is at row (k // columns) * (H + gap), column
+    (k % columns) * (W + gap)."""
+    if not tiles:
+        raise ValueError("tiles: expected at least one image")
+    h, w = tiles[0].shape[:2]
+    if any(t.shape != tiles[0].shape for t in tiles):
+        raise ValueError(f"tiles: expected one size, got {sorted({t.shape for t in tiles})}")
+    columns = max(1, min(int(columns), len(tiles)))
+    rows = -(-len(tiles) // columns)
+    sheet = np.full((rows * h + (rows - 1) * gap, columns * w + (columns - 1) * gap, 3), background, np.uint8)
+    for k, t in enumerate(tiles):
+        r, c = divmod(k, columns)
+        sheet[r * (h + gap) : r * (h + gap) + h, c * (w + gap) : c * (w + gap) + w] = t
+    return sheet
+
+
+__all__ = ["TITLE_BAR_PX", "OrthoView", "draw_markers", "fit_view", "project", "raycast", "render_mesh", "shade",
+           "tile_grid", "titled"]  # fmt: skip

@@ -8,6 +8,20 @@ from totalcapture.tasks.geometry.mesh import raycasting_scene, vertex_normals
 from totalcapture.tasks.sim.render import cast_view, interpolate
 
 
+def scaled_camera(camera: CameraArrays, scale: float) -> CameraArrays:
+    """One camera (view = 1) seen at `scale` times its image size (for pictures smaller than the image): the
+    intrinsics scaled about the image corner (pixel centres at integers, so c' = s (c + 0.5) - 0.5), the same
+    distortion and pose, the size rounded to whole pixels."""
+    if not scale > 0:
+        raise ValueError(f"scale: expected > 0, got {scale}")
+    width, height = camera.image_size()
+    K = camera.K.copy()
+    K[:, :2, :2] *= scale
+    K[:, :2, 2] = scale * (K[:, :2, 2] + 0.5) - 0.5
+    size = np.array([[max(1, round(width * scale)), max(1, round(height * scale))]])
+    return CameraArrays(K=K, dist=camera.dist, R=camera.R, t=camera.t, size=size)
+
+
 def render_silhouette_and_shading(
     verts: np.ndarray, faces: np.ndarray, camera: CameraArrays
 ) -> tuple[np.ndarray, np.ndarray]:
