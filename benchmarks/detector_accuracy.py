@@ -1,18 +1,24 @@
 """Built-in detector (MediaPipe Holistic) on the simulator's renders: 2D error against the projected ground truth,
 and the triangulation that results with the first 4 and all fitting cameras.
 
-    python benchmarks/detector_accuracy.py SEQ [--work DIR] [--cams 4,8] [--skip-detect]
+    python benchmarks/detector_accuracy.py SEQ [--work DIR] [--cams 4,8] [--skip-detect] [--fit] [--out JSON]
 
 SEQ is a `totalcapture simulate` output (images + gt/). The sequence is copied to DIR/seq without its OpenPose
-files, detected there (`totalcapture detect`), then measured. Prints a table; writes DIR/detector_accuracy.json.
+files, detected there (`totalcapture detect`), then measured. `--fit` also runs the pipeline through
+`fit_keypoints` with the first N fitting cameras (DIR/seq_<N>: links to DIR/seq with `fit_cameras` in its
+sequence.yaml; store DIR/work_<N>) and reports the issue-11 §3 targets: frames with every limb keypoint, frames
+whose fit failed, median reprojection of the fitted keypoints against the detections, keypoint error against the
+ground truth. Prints a table; writes DIR/detector_accuracy.json (or --out).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -70,13 +76,78 @@ def capture(man, det: np.ndarray, gt_kp: np.ndarray, n_cams: int, config: Triang
     return out
 
 
+def linked_sequence(src: Path, dst: Path, fit_cameras: tuple[str, ...]) -> Path:
+    """DIR/seq_<N>: symbolic links to every entry of `src` but its sequence.yaml, which is rewritten with
+    `fit_cameras` (the other keys kept)."""
+    import yaml
+
+    if dst.exists():
+        shutil.rmtree(dst)
+    dst.mkdir(parents=True)
+    for entry in src.iterdir():
+        if entry.name != "sequence.yaml":
+            (dst / entry.name).symlink_to(entry.resolve())
+    seq_yaml = src / "sequence.yaml"
+    data = (yaml.safe_load(seq_yaml.read_text()) or {}) if seq_yaml.exists() else {}
+    data["fit_cameras"] = list(fit_cameras)
+    (dst / "sequence.yaml").write_text(yaml.safe_dump(data))
+    return dst
+
+
+def fit_run(dst: Path, work: Path, n_cams: int, workers: int) -> dict:
+    """`run --until fit_keypoints` with the first `n_cams` fitting cameras, then `evaluate` (the sequence's gt/):
+    per stage (triangulate, fit_keypoints) the frames with every limb keypoint, failed frames, median reprojection
+    px of the keypoints against the detections (per group and over all keypoints), keypoint error (mm)."""
+    from totalcapture.pipeline.engine import runner
+    from totalcapture.pipeline.engine.runner import ArtifactStore, latest_instance, store_location
+    from totalcapture.pipeline.engine.store import DONE
+    from totalcapture.pipeline.report.evaluate import evaluate, load_detections
+    from totalcapture.pipeline.stages import KEYPOINT_STAGES
+    from totalcapture.tasks.capture.metrics import reprojection_errors
+
+    man = discover_sequence(dst)
+    seq = linked_sequence(dst, work / f"seq_{n_cams}", man.rig.fit_cameras[:n_cams])
+    store_dir = work / f"work_{n_cams}"
+    t0 = time.perf_counter()
+    res = runner.run_pipeline(seq, str(store_dir), scheduler="threads", workers=workers, until="fit_keypoints",
+                              progress=False)  # fmt: skip
+    wall = time.perf_counter() - t0
+    stages = ("triangulate", "fit_keypoints")
+    ev = evaluate(str(store_dir), stages=stages)
+    store = ArtifactStore(store_location(str(store_dir)), create=False)
+    det = load_detections(store, None, str(seq))
+    out: dict = {"cams": n_cams, "cameras": list(det.names), "run_ok": bool(res.ok), "run_wall_s": wall}
+    keys = ("frames", "failed_frames", "coverage_limbs", "coverage_body", "coverage_hands", "coverage_face",
+            "reproj_body_px", "reproj_hands_px", "reproj_face_px", "body_mm", "hands_mm", "face_mm",
+            "body_found", "hands_found", "face_found")  # fmt: skip
+    for stage in stages:
+        row = ev[stage]
+        inst = latest_instance(store, stage)
+        n_asked = len(inst.frames)
+        entry = {k: row[k] for k in keys if k in row}
+        entry["frames_asked"] = n_asked
+        entry["failed_pct"] = 100.0 * row["failed_frames"] / max(n_asked, 1)
+        entry["frames_all_limbs_pct"] = 100.0 * row["coverage_limbs"]
+        done = np.flatnonzero(inst.status() == DONE)
+        kp = inst.read_all(KEYPOINT_STAGES[stage])[done][:, 0, :, :3].astype(np.float64)
+        err = reprojection_errors(kp, det.at(np.asarray(inst.frames)[done]), det.cameras, det.min_confidence)
+        entry["reproj_all_median_px"] = float(np.nanmedian(err))
+        entry["reproj_all_p90_px"] = float(np.nanpercentile(err, 90))
+        out[stage] = entry
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("seq")
     ap.add_argument("--work", default="detector_work")
     ap.add_argument("--cams", default="4,8")
     ap.add_argument("--skip-detect", action="store_true")
+    ap.add_argument("--fit", action="store_true", help="also run through fit_keypoints per camera count")
+    ap.add_argument("--workers", type=int, default=2, help="threads of the --fit runs")
+    ap.add_argument("--out", help="results JSON (default: WORK/detector_accuracy.json)")
     args = ap.parse_args(argv)
+    started = time.perf_counter()
     seq, work = Path(args.seq), Path(args.work)
     dst = work / "seq"
     if not args.skip_detect:
@@ -85,12 +156,25 @@ def main(argv=None) -> int:
         if dst.exists():
             shutil.rmtree(dst)
         shutil.copytree(seq, dst, ignore=shutil.ignore_patterns("openpose", "ptclouds"))
+        t0 = time.perf_counter()
         rep = detect_sequence(discover_sequence(dst), settings=DetectorSettings())
+        detect_s = time.perf_counter() - t0
         print(rep.summary())
     man = discover_sequence(dst)
     _, gt_kp = _gt(seq)
     e2d, det = errors_2d(man, gt_kp)
-    result = {"detector_2d": e2d, "capture": {}}
+    sim = seq / "gt" / "simulation.json"
+    result = {
+        "command": "python benchmarks/detector_accuracy.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+        "simulation": json.loads(sim.read_text()).get("config") if sim.exists() else None,
+        "frames": len(man.frames),
+        "fit_cameras": list(man.rig.fit_cameras),
+        "load_average_at_start": list(os.getloadavg()),
+        "detector_2d": e2d,
+        "capture": {},
+    }
+    if not args.skip_detect:
+        result["detect_wall_s"] = detect_s
     print("2D error vs projected ground truth (px):")
     for g, v in e2d.items():
         print(f"  {g:10s} median {v['median_px']:6.2f}  mean {v['mean_px']:6.2f}  p90 {v['p90_px']:6.2f}  "
@@ -102,7 +186,24 @@ def main(argv=None) -> int:
             print(f"  {label:10s} {n} cams: body {c['body25_mm']:.1f} hands {c['hand_left_mm']:.1f}/"
                   f"{c['hand_right_mm']:.1f} face {c['face70_mm']:.1f} mm; frames with all limbs "
                   f"{100 * c['frames_all_limbs']:.0f} %; reprojection median {c['reproj_median_px']:.2f} px")  # fmt: skip
-    (work / "detector_accuracy.json").write_text(json.dumps(result, indent=1))
+    if args.fit:
+        result["fit"] = {}
+        for n in (int(c) for c in args.cams.split(",")):
+            n = min(n, len(man.rig.fit_cameras))
+            r = result["fit"][str(n)] = fit_run(dst, work, n, args.workers)
+            for stage in ("triangulate", "fit_keypoints"):
+                s = r[stage]
+                print(f"  run {n} cams {stage:13s}: frames with all limbs {s['frames_all_limbs_pct']:.1f} %, failed "
+                      f"{s['failed_frames']}/{s['frames_asked']} ({s['failed_pct']:.1f} %), reprojection median "
+                      f"{s['reproj_all_median_px']:.2f} px (body {s['reproj_body_px']:.2f}, hands "
+                      f"{s['reproj_hands_px']:.2f}, face {s['reproj_face_px']:.2f}); body {s.get('body_mm', np.nan):.1f}"
+                      f" hands {s.get('hands_mm', np.nan):.1f} face {s.get('face_mm', np.nan):.1f} mm")  # fmt: skip
+    result["wall_s"] = time.perf_counter() - started
+    result["load_average_at_end"] = list(os.getloadavg())
+    out = Path(args.out) if args.out else work / "detector_accuracy.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=1))
+    print(f"wrote {out}")
     return 0
 
 
