@@ -100,7 +100,7 @@ def write_camera_sheets(work: str, seq: str | Path | None, stage: str, report_di
             if h >= camera.image_size()[1] and w >= width:  # a padded video frame (1080 -> 1088): the calibrated part
                 image = image[: camera.image_size()[1], :width]
             image = cv2.resize(image, tile_size, interpolation=cv2.INTER_AREA)
-            label, shade = render_people(verts, model.faces, small)
+            label, shade = render_people(verts, model.faces, small, crop=True)
             tiles.append(titled(overlay_people(image, label, shade), f"{cam} ({role}) frame {f}"))
             shown.append(f)
         if missing:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from totalcapture.schemas.camera import CameraArrays
 from totalcapture.tasks.geometry.mesh import raycasting_scene, vertex_normals
-from totalcapture.tasks.sim.render import cast_view, interpolate
+from totalcapture.tasks.sim.render import cast_view, interpolate, mesh_roi
 
 
 def scaled_camera(camera: CameraArrays, scale: float) -> CameraArrays:
@@ -61,12 +61,15 @@ PERSON_PALETTE = ((80, 170, 255), (255, 110, 80), (90, 210, 110), (200, 110, 230
 """RGB colour of person slot k (k modulo its length) in the overlays; the first is the single-person colour."""
 
 
-def render_people(verts: np.ndarray, faces: np.ndarray, camera: CameraArrays) -> tuple[np.ndarray, np.ndarray]:
+def render_people(verts: np.ndarray, faces: np.ndarray, camera: CameraArrays,
+                  crop: bool = False) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """Ray-cast several people's meshes into one camera together (each pixel shows the nearest surface).
 
     Args:
         verts: (person, vertex, 3) metres, world (a person with a non-finite vertex is left out); faces
             (triangle, 3) of the shared topology; camera: one view with its image size.
+        crop: cast rays only inside the meshes' projected bounding box (`mesh_roi`, 3 px margin) when every
+            vertex is in front of the camera: the same picture for a fraction of the rays.
     Returns (person (height, width) int16, the slot seen, -1 background; shading (height, width) float32 in
     [0, 1], headlight Lambert as `render_silhouette_and_shading`).
     """
@@ -80,7 +83,10 @@ def render_people(verts: np.ndarray, faces: np.ndarray, camera: CameraArrays) ->
     n_v, n_t = verts.shape[1], len(faces)
     all_faces = (np.asarray(faces)[None] + (np.arange(shown.size) * n_v)[:, None, None]).reshape(-1, 3)
     all_verts = verts[shown].reshape(-1, 3)
-    hits = cast_view(raycasting_scene(all_verts, all_faces), camera)
+    roi = None
+    if crop and ((all_verts @ camera.R[0].T + camera.t[0])[:, 2] > 0).all():
+        roi = mesh_roi(all_verts, camera)[0]
+    hits = cast_view(raycasting_scene(all_verts, all_faces), camera, roi)
     mask = hits.mask
     if mask.any():
         label[mask] = shown[hits.triangle[mask] // n_t]

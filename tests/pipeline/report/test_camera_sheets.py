@@ -116,6 +116,24 @@ def test_scaled_camera_projects_to_the_scaled_pixels(fitted):
         scaled_camera(cam, 0.0)
 
 
+def test_cropped_rendering_is_the_full_rendering(fitted):
+    from totalcapture.tasks.viz.overlay import render_people
+
+    seq, gt, _ = fitted
+    verts, faces = read_mesh(gt / "meshes" / "mesh_00000001.ply")
+    two = np.stack([verts, verts + [0.4, 0.0, 0.0]]).astype(np.float64)  # (person, vertex, 3)
+    for cam in ("00_00", "00_02"):
+        camera = discover_sequence(seq).rig.arrays([cam])
+        full, cropped = render_people(two, faces, camera), render_people(two, faces, camera, crop=True)
+        assert (full[0] >= 0).sum() > 500 and set(np.unique(full[0])) == {-1, 0, 1}
+        np.testing.assert_array_equal(cropped[0], full[0])
+        np.testing.assert_array_equal(cropped[1], full[1])
+    behind = two.copy()
+    behind[0] -= 50.0 * camera.R[0][2]  # far behind the camera: no crop, nothing wrong drawn
+    np.testing.assert_array_equal(render_people(behind, faces, camera, crop=True)[0],
+                                  render_people(behind, faces, camera)[0])  # fmt: skip
+
+
 def test_spread_frames_and_tile_grid():
     assert spread_frames(np.arange(10, 70), 3).tolist() == [10, 40, 69]
     assert spread_frames(np.array([4, 5]), 3).tolist() == [4, 5] and spread_frames(np.arange(5), 0).size == 0
