@@ -19,23 +19,21 @@ EXIT_OK, EXIT_FAILED_FRAMES, EXIT_BAD_INPUT = 0, 1, 2
 
 
 def _evaluate_index(args, results: dict, report_dir: Path) -> Path:
-    """`evaluate`'s REPORT/index.html: the tables and plots, and the last fitted stage's mesh over the images (two
-    cameras at full size, `--overlay-frames` frames of every camera in one sheet each), when the run has one."""
+    """`evaluate`'s REPORT/index.html: the tables and plots, and the last fitted stage's mesh over `--overlay-frames`
+    frames of every camera's images (one sheet per camera), when the run has one. (The demo's report adds two
+    cameras at full size with the silhouette IoU of every frame, `write_overlays`: a minute on the demo sample.)"""
     from totalcapture.pipeline.engine.runner import status_table
     from totalcapture.pipeline.report.camera_sheets import mesh_stage, write_camera_sheets
     from totalcapture.pipeline.report.evaluate import STAGE_ORDER
-    from totalcapture.pipeline.report.overlays import write_index, write_overlays
+    from totalcapture.pipeline.report.overlays import write_index
 
     stage = mesh_stage(args.work, STAGE_ORDER, args.sequence)
-    overlays, sheets = {}, {}
+    sheets = {}
     if stage is not None and args.overlay_frames > 0:
         sheets = write_camera_sheets(args.work, None, stage, report_dir, args.overlay_frames, sequence=args.sequence)
-        seq = sheets.get("sequence")
-        if seq and not sheets["skipped"].get("*"):
-            overlays = write_overlays(args.work, seq, stage, report_dir)
         for cam, why in sheets.get("skipped", {}).items():
             print(f"camera sheets: {cam} skipped ({why})")
-    return write_index(report_dir, results, overlays, status_table(args.work), sheets=sheets)
+    return write_index(report_dir, results, {}, status_table(args.work), sheets=sheets)
 
 
 def _version() -> str:

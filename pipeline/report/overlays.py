@@ -92,8 +92,8 @@ def write_overlays(work: str, seq: str | Path, stage: str, report_dir: str | Pat
 def write_index(report_dir: str | Path, evaluation: dict | None, overlays: dict, summary_text: str,
                 glb: str | Path | None = None, sheets: dict | None = None) -> Path:  # fmt: skip
     """A small index.html linking the figures and tables, with the 3D viewer of `glb` (default: the exported
-    `WORK/results/<stage>/<stage>.glb` of the overlays' stage, else the first `person_<k>/<stage>.glb`, when it
-    exists) and the per-camera sheets of `camera_sheets.write_camera_sheets` (`sheets`, its result)."""
+    `WORK/results/<stage>/<stage>.glb` of the overlays' (else the sheets') stage, else the first
+    `person_<k>/<stage>.glb`, when it exists) and the per-camera sheets of `camera_sheets.write_camera_sheets` (`sheets`, its result)."""
     from totalcapture.pipeline.report.camera_sheets import sheets_html
     from totalcapture.pipeline.report.viewer import write_viewer
 
@@ -101,9 +101,10 @@ def write_index(report_dir: str | Path, evaluation: dict | None, overlays: dict,
     report_dir.mkdir(parents=True, exist_ok=True)
     parts = ["<html><head><meta charset='utf-8'><title>totalcapture report</title></head><body>",
              "<h1>totalcapture report</h1>", f"<h2>Run</h2><pre>{html.escape(summary_text)}</pre>"]  # fmt: skip
-    if glb is None and overlays.get("stage"):
-        results = report_dir.parent / "results" / overlays["stage"]
-        name = f"{overlays['stage']}.glb"
+    stage = overlays.get("stage") or (sheets or {}).get("stage")
+    if glb is None and stage:
+        results = report_dir.parent / "results" / stage
+        name = f"{stage}.glb"
         found = [results / name] + sorted(results.glob(f"person_*/{name}"))  # several people: the first person's
         glb = next((p for p in found if p.is_file()), None)
     if glb is not None:
