@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 from totalcapture.pipeline.engine.errors import FrameError, InputError
-from totalcapture.pipeline.engine.runner import ArtifactStore, latest_instance, store_location
+from totalcapture.pipeline.engine.runner import ArtifactStore, has_output, latest_instance, read_output, store_location
 from totalcapture.pipeline.engine.store import DONE
 
 log = logging.getLogger(__name__)
@@ -40,7 +40,7 @@ def mesh_stage(work: str, stages: tuple[str, ...], sequence: str | None = None) 
     """The last of `stages` present in the store whose latest instance holds fitted `vertices`; None if none."""
     store = ArtifactStore(store_location(work), create=False)
     for stage in reversed(stages):
-        if store.instances(stage) and "vertices" in latest_instance(store, stage, None, sequence).array_names():
+        if store.instances(stage) and has_output(latest_instance(store, stage, None, sequence), "vertices"):
             return stage
     return None
 
@@ -79,7 +79,7 @@ def write_camera_sheets(work: str, seq: str | Path | None, stage: str, report_di
         result["skipped"]["*"] = str(exc)
         return _finish(result, report_dir, started)
     model, _ = model_of_config(inst.attrs["config"])
-    people = [inst.read_frame("vertices", int(i)).astype(np.float64) for i in picks]  # (person, vertex, 3) each
+    people = [read_output(inst, "vertices", int(i)).astype(np.float64) for i in picks]  # (person, vertex, 3) each
     out_dir = report_dir / "figures" / "cameras"
     out_dir.mkdir(parents=True, exist_ok=True)
     roles = {c: "eval" for c in rig.eval_cameras} | {c: "fit" for c in rig.fit_cameras if c not in rig.eval_cameras}
