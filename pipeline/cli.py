@@ -212,6 +212,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scheduler", default="local", help="synchronous | threads | local | tcp://HOST:PORT")
     p.add_argument("--workers", type=int, default=None)
 
+    p = sub.add_parser("simulate-dataset", help="simulate a population of clothed subjects in a few poses each "
+                       "(Adam's training data): OUT/dataset.yaml and OUT/held_out/dataset.yaml")  # fmt: skip
+    p.add_argument("out", help="dataset folder to write")
+    p.add_argument("--subjects", type=int, default=4, help="training subjects (default 4)")
+    p.add_argument("--poses", type=int, default=3, help="poses (frames) per subject (default 3)")
+    p.add_argument("--held-out", type=int, default=2, help="held-out subjects, written under OUT/held_out/ (default 2)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the population")
+    p.add_argument("--views", type=int, default=None, help="fitting views per subject (default 16)")
+    p.add_argument("--eval-views", type=int, default=None, help="held-out evaluation views (default 2)")
+    p.add_argument("--width", type=int, default=None, help="image width (default 480)")
+    p.add_argument("--height", type=int, default=None, help="image height (default 270)")
+    p.add_argument("--noise-scale", type=float, default=None)
+    p.add_argument("--clothing", action=argparse.BooleanOptionalAction, default=None)
+    p.add_argument("--scheduler", default="local", help="synchronous | threads | local | tcp://HOST:PORT")
+    p.add_argument("--workers", type=int, default=None)
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
     from totalcapture.pipeline.report.benchmark_suite import add_parser as add_benchmark_parser
 
     add_benchmark_parser(sub)
@@ -335,6 +352,10 @@ def _dispatch(args) -> int:
         from totalcapture.pipeline.sim.crowd_sample import simulate_crowd_main
 
         return simulate_crowd_main(args)
+    if args.command == "simulate-dataset":
+        from totalcapture.pipeline.sim.dataset import simulate_dataset_main
+
+        return simulate_dataset_main(args)
     if args.command == "simulate":
         from totalcapture.pipeline.sim.simulate import simulate_main
 
