@@ -7,6 +7,7 @@ from typing import Literal, get_args
 
 import yaml
 from pydantic import Field, ValidationError, model_validator
+from totalcapture.schemas.adam import AdamConfig
 from totalcapture.schemas.base import StrictModel
 from totalcapture.schemas.multiperson import AssociationConfig, TrackingConfig
 from totalcapture.schemas.triangulation import TriangulateConfig
@@ -263,6 +264,8 @@ class PipelineConfig(StrictModel):
     track: TrackingConfig = TrackingConfig(max_people=1)
     """Linking the persons of successive frames (runs with `ingest.max_people` > 1); its `max_people` is
     `ingest.max_people` unless given (then they must agree)."""
+    adam: AdamConfig = AdamConfig()
+    """Building Adam over a dataset (paper §5; stages `adam_*`, off unless `build: true`)."""
 
     @property
     def max_people(self) -> int:

@@ -6,6 +6,13 @@ Adapters in the family modules only reshape; compute lives in `totalcapture.task
 from __future__ import annotations
 
 from totalcapture.pipeline.engine.graph import Input, Stage
+from totalcapture.pipeline.stages.adam import (
+    TARGETS_OUTPUTS,
+    _targets_sizes,
+    adam_active,
+    summarize_targets,
+    targets_reduce,
+)
 from totalcapture.pipeline.stages.fit import (
     FIT_OUTPUTS,
     _fit_sizes,
@@ -200,6 +207,24 @@ STAGES: list[Stage] = [
         )
         for i in range(1, FLOW_PASSES + 1)
     ],
+    Stage(
+        name="adam_targets",
+        func=targets_reduce,
+        inputs={
+            "vertices": Input("fit_icp_2.vertices"),
+            "fit_keypoints": Input("fit_icp_2.keypoints"),
+            "keypoints3d": Input("triangulate.keypoints3d"),
+        },
+        outputs=TARGETS_OUTPUTS,
+        config_section="adam",
+        version="1",
+        kind="reduction",
+        over="dataset",
+        dim_sizes=_targets_sizes,
+        summarize=summarize_targets,
+        active=adam_active,
+        description="Adam (paper §5.1): learned detection targets, a sparse vertex regressor over the population",
+    ),
 ]
 
 KEYPOINT_STAGES = {s.name: s.keypoints_artifact for s in STAGES if s.keypoints_artifact}

@@ -1,0 +1,182 @@
+"""Building Adam over a dataset (paper §5): the reductions after the Frankenstein fits of every sequence.
+
+`adam_targets` (§5.1) reads, for every training sequence, the fitted meshes and model keypoints of `fit_icp_2` (the
+last Frankenstein fit that uses the point cloud: its surface is the closest to the subject the build has) and the
+triangulated detections (`triangulate.keypoints3d`), each with its done mask, and learns the sparse detection
+regressor (`tasks.adam.regressor`). Frames whose fit failed (not finished, or off its own detections by more than
+`max_fit_error_m`) are not used; a sequence without a usable frame is excluded and named in the log and in
+`sequence_used`. The stages run only with `adam: {build: true}`.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+from totalcapture.pipeline.engine.graph import DatasetContext, FrameSeries
+from totalcapture.pipeline.engine.store import Instance
+from totalcapture.schemas.adam import AdamConfig
+from totalcapture.schemas.keypoints import GROUP_BODY, TOTAL_137
+
+log = logging.getLogger(__name__)
+
+TARGETS_OUTPUTS = ("vertex_index", "weight", "learned", "samples", "rms_learned", "rms_model", "sequence_used",
+                   "sequence_frames", "sequence_failed")  # fmt: skip
+_BODY = TOTAL_137.group == GROUP_BODY
+
+
+def adam_active(config: AdamConfig) -> bool:
+    """The Adam build stages run only with `adam.build`."""
+    return config.build
+
+
+def _sequence_samples(name: str, vertices: FrameSeries, fit_keypoints: FrameSeries, keypoints3d: FrameSeries,
+                      max_fit_error_m: float):  # fmt: skip
+    """Usable (frame, person) samples of one sequence: verts (n, V, 3), fit keypoints (n, 137, 3), detections
+    (n, 137, 4); the number of frames used and of frames with a failed fit (not finished, non-finite, or off its
+    detections)."""
+    from totalcapture.tasks.adam.targets import fit_keypoint_error
+
+    frames_done = np.asarray(keypoints3d.done, bool)
+    fit_done = np.asarray(vertices.done, bool) & np.asarray(fit_keypoints.done, bool) & frames_done
+    v = np.asarray(vertices.values)[fit_done]  # (f, person, V, 3)
+    fk = np.asarray(fit_keypoints.values)[fit_done]
+    kp = np.asarray(keypoints3d.values)[fit_done]
+    n_f, n_p = v.shape[:2]
+    v, fk, kp = (
+        v.reshape(n_f * n_p, *v.shape[2:]),
+        fk.reshape(n_f * n_p, *fk.shape[2:]),
+        kp.reshape(n_f * n_p, *kp.shape[2:]),
+    )
+    has_person = np.isfinite(kp[..., :3]).all(axis=-1).any(axis=-1)  # slots of several people may be empty
+    finite = np.isfinite(v).all(axis=(1, 2))
+    err = fit_keypoint_error(fk, kp[..., :3], _BODY)
+    ok = has_person & finite & (err <= max_fit_error_m)
+    frame_ok = ok.reshape(n_f, n_p).any(axis=1)
+    failed = int(frames_done.sum() - frame_ok.sum())
+    bad = has_person & ~ok
+    if bad.any():
+        worst = np.nanmax(np.where(bad & finite, err, np.nan)) if (bad & finite).any() else float("nan")
+        log.warning("adam_targets: %s: %d fitted frame(s) not used (failed fit; worst median body keypoint error "
+                    "%.3f m > %.3f m, or non-finite)", name, int(bad.sum()), worst, max_fit_error_m)  # fmt: skip
+    return v[ok], fk[ok], kp[ok], int(frame_ok.sum()), failed
+
+
+def targets_reduce(vertices: dict[str, FrameSeries], fit_keypoints: dict[str, FrameSeries],
+                   keypoints3d: dict[str, FrameSeries], config: AdamConfig) -> dict[str, np.ndarray]:  # fmt: skip
+    """Learn the detection targets from every sequence of the dataset (each input: sequence name -> FrameSeries).
+
+    vertices (frame, person, V, 3) and fit_keypoints (frame, person, 137, 3) of the fit, metres, world;
+    keypoints3d (frame, person, 137, xyzc) triangulated. Returns vertex_index (keypoint, support) int32 (-1 =
+    unused), weight (keypoint, support) float64 (rows >= 0, summing to 1 where learned), learned (keypoint,) int8,
+    samples (keypoint,) int32, rms_learned / rms_model (keypoint,) float32 metres (the learned regressor's and the
+    fit's own keypoints' RMS distance to the detections over the samples used, NaN where not learned), and per
+    sequence (dataset order) sequence_used int8, sequence_frames int32 (frames used), sequence_failed int32.
+    """
+    from totalcapture.tasks.adam.regressor import apply_regressor, learn_keypoint_regressor
+    from totalcapture.tasks.adam.targets import (
+        apply_rigid,
+        nearest_vertex_distance,
+        padded_rows,
+        rigid_to_reference,
+    )
+
+    cfg = config.targets
+    names = list(vertices)
+    parts, used, n_frames, n_failed = [], [], [], []
+    for name in names:
+        v, fk, kp, frames_used, failed = _sequence_samples(name, vertices[name], fit_keypoints[name], keypoints3d[name],
+                                              cfg.max_fit_error_m)  # fmt: skip
+        parts.append((v, fk, kp))
+        used.append(len(v) > 0)
+        n_frames.append(frames_used)
+        n_failed.append(failed)
+    excluded = [n for n, u in zip(names, used) if not u]
+    if excluded:
+        log.warning("adam_targets: %d of %d sequence(s) excluded (no usable fit): %s", len(excluded), len(names),
+                    ", ".join(excluded))  # fmt: skip
+    if not any(used):
+        raise ValueError(f"adam_targets: no sequence has a usable fit (of {len(names)}: {', '.join(names)})")
+    verts = np.concatenate([p[0] for p in parts if len(p[0])]).astype(np.float64)  # (S, V, 3)
+    fit_kp = np.concatenate([p[1] for p in parts if len(p[0])]).astype(np.float64)
+    det = np.concatenate([p[2] for p in parts if len(p[0])]).astype(np.float64)  # (S, 137, 4)
+    valid = np.isfinite(det[..., :3]).all(axis=-1) & (det[..., 3] > cfg.min_confidence)
+    kp = np.where(valid[..., None], det[..., :3], 0.0)
+    rot, t = rigid_to_reference(verts, verts[0])
+    verts_al = apply_rigid(verts, rot, t)
+    kp_al = apply_rigid(kp, rot, t)
+    counts = valid.sum(axis=0)
+    with np.errstate(invalid="ignore"):
+        mean_kp = np.where(counts[:, None] > 0, (kp_al * valid[..., None]).sum(0) / np.maximum(counts, 1)[:, None],
+                           np.nan)  # fmt: skip
+    far = nearest_vertex_distance(verts_al.mean(axis=0), mean_kp) > cfg.radius
+    learn = (counts >= cfg.min_samples) & ~far
+    names_k = list(TOTAL_137.names)
+    if not learn.any():
+        raise ValueError(
+            f"adam_targets: no keypoint has min_samples = {cfg.min_samples} valid detections near the mesh over "
+            f"{len(verts)} frame(s) of {sum(used)} sequence(s) (most: {int(counts.max())})"
+        )
+    if (~learn).any():
+        few = [names_k[k] for k in np.flatnonzero(~learn & ~far)]
+        log.warning("adam_targets: %d keypoint(s) not learned: %d with fewer than %d samples%s, %d farther than "
+                    "%.3f m from the mesh", int((~learn).sum()), len(few), cfg.min_samples,
+                    f" ({', '.join(few[:8])}{', ...' if len(few) > 8 else ''})" if few else "", int(far.sum()),
+                    cfg.radius)  # fmt: skip
+    rows = np.flatnonzero(learn)
+    reg = learn_keypoint_regressor(verts_al, kp_al[:, rows], valid[:, rows], radius=cfg.radius,
+                                   max_support=cfg.max_support, max_candidates=cfg.max_candidates,
+                                   min_samples=cfg.min_samples, keypoint_names=[names_k[k] for k in rows])  # fmt: skip
+    index, weight = padded_rows(reg, rows, len(TOTAL_137), cfg.max_support)
+    # errors on the samples as captured (world frame): the rows sum to one, so the alignment changes nothing
+    pred = apply_regressor(reg, verts)  # (S, learned, 3)
+    rms_learned = np.full(len(TOTAL_137), np.nan, np.float32)
+    rms_model = np.full(len(TOTAL_137), np.nan, np.float32)
+    d_learn = np.sum((pred - kp[:, rows]) ** 2, axis=-1)
+    d_model = np.sum((fit_kp[:, rows] - kp[:, rows]) ** 2, axis=-1)
+    m = valid[:, rows]
+    rms_learned[rows] = np.sqrt((d_learn * m).sum(0) / m.sum(0))
+    m_model = m & np.isfinite(d_model)  # a model without some keypoint has NaN there
+    with np.errstate(invalid="ignore"):
+        rms_model[rows] = np.sqrt(np.where(m_model, d_model, 0.0).sum(0) / m_model.sum(0))
+    log.info("adam_targets: %d keypoints learned from %d frame(s) of %d of %d sequence(s); RMS %.4f m (fit's own "
+             "keypoints %.4f m)", rows.size, len(verts), sum(used), len(names), float(np.nanmean(rms_learned)),
+             float(np.nanmean(rms_model)))  # fmt: skip
+    return {
+        "vertex_index": index,
+        "weight": weight,
+        "learned": learn.astype(np.int8),
+        "samples": counts.astype(np.int32),
+        "rms_learned": rms_learned,
+        "rms_model": rms_model,
+        "sequence_used": np.asarray(used, np.int8),
+        "sequence_frames": np.asarray(n_frames, np.int32),
+        "sequence_failed": np.asarray(n_failed, np.int32),
+    }
+
+
+def _targets_sizes(ctx: DatasetContext, config: AdamConfig) -> dict[str, int]:
+    return {"keypoint": len(TOTAL_137), "support": config.targets.max_support, "sequence": len(ctx.manifests)}
+
+
+def summarize_targets(inst: Instance, done: np.ndarray) -> dict:
+    """Subjects and frames used, subjects excluded (named by their folders), keypoints learned, RMS errors."""
+    if not done.any():
+        return {"learned": 0}
+    used = inst.read_reduction("sequence_used").astype(bool)
+    roots = inst.attrs.get("sequence") or []
+    labels = [str(r).rstrip("/").rsplit("/", 1)[-1] for r in roots] if len(roots) == len(used) else []
+    learned = inst.read_reduction("learned").astype(bool)
+    out = {
+        "subjects_used": int(used.sum()),
+        "subjects_excluded": int((~used).sum()),
+        "frames_used": int(inst.read_reduction("sequence_frames").sum()),
+        "frames_failed": int(inst.read_reduction("sequence_failed").sum()),
+        "keypoints_learned": int(learned.sum()),
+        "rms_learned_m": float(np.nanmean(inst.read_reduction("rms_learned"))),
+        "rms_model_m": float(np.nanmean(inst.read_reduction("rms_model"))),
+        "support_max": int((inst.read_reduction("vertex_index") >= 0).sum(axis=1).max()),
+    }
+    if labels and (~used).any():
+        out["excluded"] = ",".join(label for label, u in zip(labels, used) if not u)
+    return out
