@@ -1,9 +1,14 @@
-"""Config of the Adam build (paper §5): the dataset reductions `adam_*` (section `adam` of `PipelineConfig`)."""
+"""Config of the Adam build (paper §5): the build stages `adam_*` (section `adam` of `PipelineConfig`)."""
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import Field, model_validator
 from totalcapture.schemas.base import StrictModel
+
+AdamFitModel = Literal["frankenstein", "body_only"]
+"""The bundled fit models an Adam build can start from (`schemas.config.BUNDLED_FIT_MODELS`)."""
 
 
 class AdamTargetsConfig(StrictModel):
@@ -31,11 +36,42 @@ class AdamTargetsConfig(StrictModel):
         return self
 
 
+class AdamDeltaConfig(StrictModel):
+    """Fitting clothes and hair (paper §5.2, stage `adam_delta`, per frame): the displacement along each vertex
+    normal that brings the fitted surface onto the point cloud (eq. 11, `tasks.adam.clothing`)."""
+
+    max_distance: float = Field(0.05, gt=0)
+    """Metres: cloud correspondences farther than this are ignored."""
+    max_normal_angle_deg: float = Field(60.0, gt=0, le=180)
+    """Correspondences whose cloud normal is farther than this from the vertex normal are ignored."""
+    smoothing_length: float = Field(0.02, ge=0)
+    """Metres: length of the Laplace-Beltrami smoothness (0 = off)."""
+    keep_weight: float = Field(1e3, ge=0)
+    """W: weight holding the face and hand vertices (coarse in the clouds) on the model, against a data term's 1."""
+    smooth_scalar: bool = True
+    """Smooth the scalar offset field (True) or the paper's displacement field N delta, which also penalises a
+    uniform layer on a curved surface (a sleeve on an arm): `tasks.adam.clothing.fit_normal_offsets`."""
+
+
+class AdamShapeConfig(StrictModel):
+    """The shape space (paper §5.3, stage `adam_shape`, over the dataset): every Δ-fitted surface unposed by
+    inverse LBS, then a PCA over all of them."""
+
+    components: int = Field(40, ge=1, le=400)
+    """K, the identity components kept (the paper: 40); needs at least K + 1 unposed meshes."""
+
+
 class AdamConfig(StrictModel):
     """Building Adam from a captured population (paper §5): dataset reductions run by `totalcapture run DATASET.yaml`
     after the Frankenstein fits of every sequence. Off by default (the single-sequence run is unchanged)."""
 
     build: bool = False
     """Run the Adam build stages (`adam: {build: true}`)."""
+    model: AdamFitModel = "frankenstein"
+    """The model the fit stages fit (its faces, parts and skinning); must be theirs when `build` is on."""
     targets: AdamTargetsConfig = AdamTargetsConfig()
     """Stage `adam_targets` (learned detection targets)."""
+    delta: AdamDeltaConfig = AdamDeltaConfig()
+    """Stage `adam_delta` (clothes and hair)."""
+    shape: AdamShapeConfig = AdamShapeConfig()
+    """Stage `adam_shape` (unposing and PCA)."""

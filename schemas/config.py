@@ -321,6 +321,15 @@ class PipelineConfig(StrictModel):
             )
         return self
 
+    @model_validator(mode="after")
+    def _check_adam(self) -> PipelineConfig:
+        if self.adam.build and self.adam.model != self.fit_icp.model:
+            raise ValueError(
+                f"adam.model ({self.adam.model}) must be the fit stages' model ({self.fit_icp.model}) when adam.build "
+                "is on: the build reads their meshes"
+            )
+        return self
+
     def with_model(self, model: str) -> PipelineConfig:
         """The same config fitting the bundled `model` in every fit stage."""
         data = self.model_dump(mode="json")

@@ -7,9 +7,17 @@ from __future__ import annotations
 
 from totalcapture.pipeline.engine.graph import Input, Stage
 from totalcapture.pipeline.stages.adam import (
+    DELTA_OUTPUTS,
+    SHAPE_OUTPUTS,
     TARGETS_OUTPUTS,
+    _delta_sizes,
+    _shape_sizes,
     _targets_sizes,
     adam_active,
+    delta_frame,
+    shape_reduce,
+    summarize_delta,
+    summarize_shape,
     summarize_targets,
     targets_reduce,
 )
@@ -224,6 +232,37 @@ STAGES: list[Stage] = [
         summarize=summarize_targets,
         active=adam_active,
         description="Adam (paper §5.1): learned detection targets, a sparse vertex regressor over the population",
+    ),
+    Stage(
+        name="adam_delta",
+        func=delta_frame,
+        inputs={
+            "vertices": Input("fit_icp_2.vertices"),
+            "points": Input("pointcloud.points"),
+            "normals": Input("pointcloud.normals"),
+            "count": Input("pointcloud.count"),
+        },
+        outputs=DELTA_OUTPUTS,
+        config_section="adam",
+        version="1",
+        dim_sizes=_delta_sizes,
+        summarize=summarize_delta,
+        active=adam_active,
+        description="Adam (paper §5.2): clothes and hair, per-vertex normal offsets onto the cloud (eq. 11)",
+    ),
+    Stage(
+        name="adam_shape",
+        func=shape_reduce,
+        inputs={"vertices": Input("adam_delta.vertices"), "params": Input("fit_icp_2.params")},
+        outputs=SHAPE_OUTPUTS,
+        config_section="adam",
+        version="1",
+        kind="reduction",
+        over="dataset",
+        dim_sizes=_shape_sizes,
+        summarize=summarize_shape,
+        active=adam_active,
+        description="Adam (paper §5.3): Δ-fitted surfaces unposed by inverse LBS, PCA shape space",
     ),
 ]
 

@@ -5,11 +5,20 @@ last Frankenstein fit that uses the point cloud: its surface is the closest to t
 triangulated detections (`triangulate.keypoints3d`), each with its done mask, and learns the sparse detection
 regressor (`tasks.adam.regressor`). Frames whose fit failed (not finished, or off its own detections by more than
 `max_fit_error_m`) are not used; a sequence without a usable frame is excluded and named in the log and in
-`sequence_used`. The stages run only with `adam: {build: true}`.
+`sequence_used`.
+
+`adam_delta` (§5.2, per frame) moves every vertex of the `fit_icp_2` surface along its normal onto the frame's point
+cloud (eq. 11, `tasks.adam.clothing`), holding the face and hands (coarse in the clouds) on the model.
+
+`adam_shape` (§5.3, over the dataset) unposes every Δ-fitted surface by inverse LBS at its fit's parameters
+(`tasks.adam.unpose`) and takes a PCA of all of them (`tasks.adam.shape_space`): mean and K components.
+
+The stages run only with `adam: {build: true}`.
 """
 
 from __future__ import annotations
 
+import functools
 import logging
 
 import numpy as np
@@ -23,6 +32,30 @@ log = logging.getLogger(__name__)
 TARGETS_OUTPUTS = ("vertex_index", "weight", "learned", "samples", "rms_learned", "rms_model", "sequence_used",
                    "sequence_frames", "sequence_failed")  # fmt: skip
 _BODY = TOTAL_137.group == GROUP_BODY
+
+
+DELTA_OUTPUTS = ("offsets", "matched", "vertices")
+SHAPE_OUTPUTS = ("mean", "components", "stddev", "explained_variance_ratio", "sequence_meshes",
+                 "reconstruction_rms")  # fmt: skip
+
+
+@functools.lru_cache(maxsize=4)
+def adam_base_model(name: str):
+    """(BodyModel, keep mask (vertex,) bool: face and hand vertices) of the fit model an Adam build starts from."""
+    from totalcapture.pipeline.io.models import get_model
+    from totalcapture.tasks.models.body_model import PART_BODY
+
+    model, _ = get_model(name)
+    keep = np.asarray(model.vertex_part) != PART_BODY
+    return model, keep
+
+
+def _check_vertex_count(verts: np.ndarray, model, config: AdamConfig, source: str) -> None:
+    if verts.shape[-2] != model.num_verts_out:
+        raise ValueError(
+            f"{source} has {verts.shape[-2]} vertices per mesh, but adam.model = {config.model!r} has "
+            f"{model.num_verts_out}: set adam.model to the model the fit stages fit"
+        )
 
 
 def adam_active(config: AdamConfig) -> bool:
@@ -180,3 +213,137 @@ def summarize_targets(inst: Instance, done: np.ndarray) -> dict:
     if labels and (~used).any():
         out["excluded"] = ",".join(label for label, u in zip(labels, used) if not u)
     return out
+
+
+# ------------------------------------------------------------------------------------------------ adam_delta
+def delta_frame(vertices: np.ndarray, points: np.ndarray, normals: np.ndarray, count: np.ndarray,
+                config: AdamConfig) -> dict[str, np.ndarray]:  # fmt: skip
+    """Clothes and hair of one frame: normal offsets of the fitted surface onto the cloud (eq. 11).
+
+    vertices (person, V, 3) of the fit, metres, world; points / normals (point, 3) the cloud padded with NaN beyond
+    count (). Returns offsets (person, V) float32 metres along the vertex normals, matched (person, V) int8
+    (1 = a gated cloud correspondence), vertices (person, V, 3) float32 the displaced surface; NaN / 0 for an
+    empty person slot. A frame without a cloud keeps the fit (offsets 0).
+    """
+    from totalcapture.tasks.adam.clothing import fit_normal_offsets
+
+    cfg = config.delta
+    model, keep = adam_base_model(config.model)
+    _check_vertex_count(vertices, model, config, "fit_icp_2.vertices")
+    n = int(count)
+    cloud, cloud_n = np.asarray(points[:n], np.float64), np.asarray(normals[:n], np.float64)
+    n_p, n_v = vertices.shape[:2]
+    offsets = np.full((n_p, n_v), np.nan, np.float32)
+    matched = np.zeros((n_p, n_v), np.int8)
+    displaced = np.full((n_p, n_v, 3), np.nan, np.float32)
+    for p in range(n_p):
+        verts = np.asarray(vertices[p], np.float64)
+        if not np.isfinite(verts).all():  # an empty slot (several people) or a failed person
+            continue
+        fit = fit_normal_offsets(verts, model.faces, cloud, cloud_n, keep_mask=keep, max_distance=cfg.max_distance,
+                                 max_normal_angle=np.deg2rad(cfg.max_normal_angle_deg),
+                                 smoothing_length=cfg.smoothing_length, keep_weight=cfg.keep_weight,
+                                 smooth_scalar=cfg.smooth_scalar)  # fmt: skip
+        offsets[p], matched[p], displaced[p] = fit.offsets, fit.matched, fit.verts_displaced
+    return {"offsets": offsets, "matched": matched, "vertices": displaced}
+
+
+def _delta_sizes(ctx, config: AdamConfig) -> dict[str, int]:
+    return {"vertex": adam_base_model(config.model)[0].num_verts_out}
+
+
+def summarize_delta(inst: Instance, done: np.ndarray) -> dict:
+    if not done.any():
+        return {"frames": 0}
+    off = inst.read_all("offsets")[done]
+    matched = inst.read_all("matched")[done].astype(bool)
+    return {
+        "frames": int(done.sum()),
+        "matched_fraction": float(matched.mean()),
+        "offset_mean_m": float(np.nanmean(off[matched])) if matched.any() else 0.0,
+        "offset_abs_p95_m": float(np.nanpercentile(np.abs(off), 95)),
+    }
+
+
+# ------------------------------------------------------------------------------------------------ adam_shape
+def shape_reduce(vertices: dict[str, FrameSeries], params: dict[str, FrameSeries],
+                 config: AdamConfig) -> dict[str, np.ndarray]:  # fmt: skip
+    """Unpose every Δ-fitted surface of the dataset and fit the shape space (PCA, K = `shape.components`).
+
+    vertices: sequence -> (frame, person, V, 3) adam_delta's displaced surfaces, metres, world; params: sequence ->
+    (frame, person, P) the fit's parameters they were posed with. Returns mean (V, 3) float64 metres, components
+    (K, V, 3) float32 orthonormal, stddev (K,) float64 metres, explained_variance_ratio (K,) float64,
+    sequence_meshes (sequence,) int32 meshes used, reconstruction_rms (sequence,) float32 metres (RMS vertex
+    distance of its meshes to their K-component reconstruction; NaN where none).
+    """
+    from totalcapture.tasks.adam.shape_space import fit_shape_space
+    from totalcapture.tasks.adam.unpose import unpose_surface, vertex_transforms
+    from totalcapture.tasks.models.lbs import forward
+
+    model, _ = adam_base_model(config.model)
+    k = config.shape.components
+    rest, owner, names = [], [], list(vertices)
+    for si, name in enumerate(names):
+        v_s, p_s = vertices[name], params[name]
+        done = np.asarray(v_s.done, bool) & np.asarray(p_s.done, bool)
+        verts = np.asarray(v_s.values)[done]
+        prm = np.asarray(p_s.values)[done]
+        _check_vertex_count(verts, model, config, f"adam_delta.vertices of {name}")
+        for f in range(verts.shape[0]):
+            for p in range(verts.shape[1]):
+                if not (np.isfinite(verts[f, p]).all() and np.isfinite(prm[f, p]).all()):
+                    continue
+                tr = vertex_transforms(model, forward(model, np.asarray(prm[f, p], np.float64)))
+                rest.append(unpose_surface(tr, verts[f, p]))
+                owner.append(si)
+    owner = np.asarray(owner, np.int64)
+    counts = np.bincount(owner, minlength=len(names)) if owner.size else np.zeros(len(names), np.int64)
+    if len(rest) < k + 1:
+        raise ValueError(
+            f"adam_shape: {len(rest)} unposed mesh(es) from {int((counts > 0).sum())} of {len(names)} sequence(s), "
+            f"but components = {k} needs at least {k + 1}: lower adam.shape.components or capture more poses/subjects"
+        )
+    meshes = np.stack(rest)
+    space = fit_shape_space(meshes, k)
+    recon = space.reconstruct(space.project(meshes))
+    d2 = ((recon - meshes) ** 2).sum(axis=-1).mean(axis=-1)  # (mesh,)
+    rms = np.full(len(names), np.nan, np.float32)
+    for si in np.flatnonzero(counts):
+        rms[si] = np.sqrt(d2[owner == si].mean())
+    if (counts == 0).any():
+        log.warning("adam_shape: sequence(s) without a usable mesh: %s",
+                    ", ".join(n for n, c in zip(names, counts) if c == 0))  # fmt: skip
+    log.info("adam_shape: %d components from %d meshes of %d sequence(s); explained variance %.3f", k, len(rest),
+             int((counts > 0).sum()), float(space.explained_variance_ratio.sum()))  # fmt: skip
+    return {
+        "mean": space.mean,
+        "components": space.components.astype(np.float32),
+        "stddev": space.stddev,
+        "explained_variance_ratio": space.explained_variance_ratio,
+        "sequence_meshes": counts.astype(np.int32),
+        "reconstruction_rms": rms,
+    }
+
+
+def _shape_sizes(ctx: DatasetContext, config: AdamConfig) -> dict[str, int]:
+    return {
+        "vertex": adam_base_model(config.model)[0].num_verts_out,
+        "component": config.shape.components,
+        "sequence": len(ctx.manifests),
+    }
+
+
+def summarize_shape(inst: Instance, done: np.ndarray) -> dict:
+    if not done.any():
+        return {"components": 0}
+    meshes = inst.read_reduction("sequence_meshes")
+    return {
+        "components": int(inst.read_reduction("stddev").shape[0]),
+        "meshes": int(meshes.sum()),
+        "subjects_used": int((meshes > 0).sum()),
+        "explained_variance": float(inst.read_reduction("explained_variance_ratio").sum()),
+        # the standard deviation of a whole mesh along component 1, as an RMS per vertex
+        "first_component_rms_m": float(
+            inst.read_reduction("stddev")[0] / np.sqrt(inst.read_reduction("mean").shape[0])
+        ),
+    }

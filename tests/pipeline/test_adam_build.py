@@ -1,4 +1,5 @@
-"""The first Adam build stage in the graph: `adam_targets` over a simulated population (dataset reduction)."""
+"""The Adam build stages in the graph over a simulated population: `adam_targets` and `adam_shape` (dataset
+reductions) and `adam_delta` (per frame)."""
 
 from __future__ import annotations
 
@@ -11,17 +12,22 @@ import pytest
 from totalcapture.pipeline.engine import graph as G
 from totalcapture.pipeline.engine.runner import load_data_manifest, load_sequences, run_pipeline
 from totalcapture.pipeline.engine.store import DONE, FAILED, ArtifactStore
+from totalcapture.pipeline.io.meshes import read_mesh
 from totalcapture.pipeline.sim.dataset import simulate_dataset
 from totalcapture.pipeline.stages import STAGES
-from totalcapture.schemas.adam import AdamConfig, AdamTargetsConfig
+from totalcapture.pipeline.stages.adam import adam_base_model
+from totalcapture.schemas.adam import AdamConfig, AdamShapeConfig, AdamTargetsConfig
 from totalcapture.schemas.config import PipelineConfig
 from totalcapture.schemas.keypoints import GROUP_BODY, TOTAL_137
 from totalcapture.schemas.simulation import SimulationConfig
 from totalcapture.tasks.adam.regressor import apply_regressor
 from totalcapture.tasks.adam.targets import regressor_from_rows
+from totalcapture.tasks.capture.metrics import area_surface_distances
 
 TINY = SimulationConfig(views=8, eval_views=1, width=320, height=180, point_stride_px=1, point_min_views=2)
-BUILD = PipelineConfig(adam=AdamConfig(build=True, targets=AdamTargetsConfig(min_samples=4)))
+BUILD = PipelineConfig(
+    adam=AdamConfig(build=True, targets=AdamTargetsConfig(min_samples=4), shape=AdamShapeConfig(components=4))
+)
 BROKEN = "subject_003"
 
 
@@ -41,6 +47,12 @@ def built(population, tmp_path_factory):
     work = tmp_path_factory.mktemp("work")
     result = run_pipeline(population, str(work), BUILD, "synchronous", until="adam_targets", progress=False)
     return work, result
+
+
+@pytest.fixture(scope="module")
+def shaped(built, population):
+    work, _ = built
+    return run_pipeline(population, str(work), BUILD, "synchronous", until="adam_shape", progress=False)
 
 
 def _targets(result):
@@ -131,3 +143,50 @@ def test_fits_off_their_detections_are_failed_fits(built, population, caplog):
     assert "failed fit" in caplog.text and "subject_001" in caplog.text
     store = ArtifactStore(str(work / "store.zarr"), create=False)
     assert len(store.instances("adam_targets")) == 2  # one per config
+
+
+def test_delta_brings_the_fit_onto_the_clothed_ground_truth(shaped, population):
+    """Area-weighted surface distance (both directions) to the rendered, clothed ground-truth mesh: the
+    Δ-fitted surface is closer than the Frankenstein ICP fit it starts from; face and hands stay on the model."""
+    model, keep = adam_base_model("frankenstein")
+    before, after = [], []
+    for seq in ("subject_000", "subject_001", "subject_002"):
+        delta, fit = shaped.instances[("adam_delta", seq)], shaped.instances[("fit_icp_2", seq)]
+        assert delta.status().tolist() == [DONE, DONE]
+        for i in range(2):
+            gt_v, gt_f = read_mesh(population.parent / seq / "gt" / "meshes" / f"mesh_{i:08d}.ply")
+            for verts, out in ((fit.read_frame("vertices", i)[0], before), (delta.read_frame("vertices", i)[0], after)):
+                d = area_surface_distances(verts.astype(np.float64), model.faces, np.zeros(len(verts), int), gt_v,
+                                           gt_f, np.zeros(len(gt_v), int), 5000, seed=i)  # fmt: skip
+                out.append(0.5 * (d["gt_to_fit"].mean() + d["fit_to_gt"].mean()))
+        offsets = np.abs(delta.read_all("offsets")[:, 0])
+        matched = delta.read_all("matched")[:, 0].astype(bool)
+        assert np.median(offsets[:, keep]) < 0.1 * np.median(offsets[matched & ~keep])
+    print(f"surface error: fit_icp_2 {np.mean(before) * 1000:.2f} mm, adam_delta {np.mean(after) * 1000:.2f} mm")
+    assert np.mean(after) < 0.8 * np.mean(before)
+    assert shaped.instances[("adam_delta", BROKEN)].status().tolist() != [DONE, DONE]  # no fit, no Δ
+
+
+def test_shape_space_of_the_unposed_population(shaped, population):
+    inst = shaped.instances[("adam_shape", None)]
+    assert inst.status()[0] == DONE
+    comp = inst.read_reduction("components").astype(np.float64).reshape(4, -1)
+    np.testing.assert_allclose(comp @ comp.T, np.eye(4), atol=1e-4)
+    std = inst.read_reduction("stddev")
+    assert np.all(np.diff(std) <= 0) and std[-1] > 0
+    assert inst.read_reduction("sequence_meshes").tolist() == [2, 2, 2, 0]
+    assert np.all(inst.read_reduction("reconstruction_rms")[:3] < 0.002)  # 6 meshes, 4 components + the mean
+    mean = inst.read_reduction("mean")
+    pop = json.loads((population.parent / "population.json").read_text())["population"]
+    heights = [p["measured_height_m"] for p in pop[:3]]
+    stature = mean[:, 1].max() - mean[:, 1].min()  # the rest pose stands along y (model frame, y up)
+    assert abs(stature - np.mean(heights)) < 0.03, (stature, heights)
+
+
+def test_too_few_meshes_for_the_components_is_a_clear_error(built, shaped, population):
+    work, _ = built
+    many = BUILD.model_copy(update={"adam": BUILD.adam.model_copy(update={"shape": AdamShapeConfig(components=40)})})
+    result = run_pipeline(population, str(work), many, "synchronous", until="adam_shape", progress=False)
+    (record,) = [r for r in result.summary.records if r.stage == "adam_shape"]
+    assert record.status == FAILED
+    assert "6 unposed mesh(es) from 3 of 4 sequence(s), but components = 40 needs at least 41" in record.error
