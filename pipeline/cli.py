@@ -225,6 +225,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--height", type=int, default=None, help="image height (default 270)")
     p.add_argument("--noise-scale", type=float, default=None)
     p.add_argument("--clothing", action=argparse.BooleanOptionalAction, default=None)
+    p.add_argument("--preset", choices=("legacy", "realistic"), default=None,
+                   help="realism preset of every subject's capture (as `simulate --preset`; default legacy)")  # fmt: skip
     p.add_argument("--scheduler", default="local", help="synchronous | threads | local | tcp://HOST:PORT")
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

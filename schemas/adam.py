@@ -17,8 +17,10 @@ class AdamTargetsConfig(StrictModel):
 
     max_support: int = Field(32, ge=1, le=256)
     """Most vertices per keypoint (SMPL's regressor uses a few tens)."""
-    radius: float = Field(0.1, gt=0)
-    """Metres: a keypoint's candidate vertices lie this close to its mean detected position (subjects aligned)."""
+    radius: float = Field(0.15, gt=0)
+    """Metres: a keypoint's candidate vertices lie this close to its mean detected position (subjects aligned);
+    deep joints (hips) lie about 0.1 m under the skin: on 12 simulated subjects x 3 poses, 0.1 gave held-out hip
+    errors of 25-35 mm, 0.15 gave 8-16 mm (`benchmarks/bench_adam_build.py`)."""
     max_candidates: int = Field(256, ge=1)
     """Nearest candidates within `radius` the first non-negative solve considers."""
     min_samples: int = Field(5, ge=1)

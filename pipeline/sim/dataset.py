@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-from totalcapture.schemas.simulation import SimulationConfig
+from totalcapture.schemas.simulation import PRESETS, SimulationConfig
 from totalcapture.tasks.sim.clothing import Garments, random_garments
 from totalcapture.tasks.sim.subject import SEED_CLOTHING, SEED_POPULATION, seeded_rng
 
@@ -226,8 +226,9 @@ def simulate_dataset(
 def simulate_dataset_main(args) -> int:
     """`totalcapture simulate-dataset`: options left at None take `DEFAULT_BASE`."""
     fields = {k: getattr(args, k) for k in ("views", "eval_views", "width", "height", "noise_scale", "clothing")}
-    base = DEFAULT_BASE.model_copy(update={k: v for k, v in fields.items() if v is not None})
-    base = SimulationConfig.model_validate(base.model_dump())  # validate the combination
+    preset = PRESETS[getattr(args, "preset", None) or "legacy"]
+    base = SimulationConfig.model_validate({**DEFAULT_BASE.model_dump(), **preset,
+                                            **{k: v for k, v in fields.items() if v is not None}})  # fmt: skip
     t0 = time.perf_counter()
     path = simulate_dataset(args.out, args.subjects, args.poses, args.held_out, args.seed, base, args.scheduler,
                             args.workers, progress=not args.no_progress)  # fmt: skip

@@ -1,4 +1,4 @@
-"""Building Adam over a dataset (paper §5): the reductions after the Frankenstein fits of every sequence.
+"""Building Adam over a dataset (paper §5): the stages after the Frankenstein fits of every sequence.
 
 `adam_targets` (§5.1) reads, for every training sequence, the fitted meshes and model keypoints of `fit_icp_2` (the
 last Frankenstein fit that uses the point cloud: its surface is the closest to the subject the build has) and the
@@ -31,12 +31,10 @@ log = logging.getLogger(__name__)
 
 TARGETS_OUTPUTS = ("vertex_index", "weight", "learned", "samples", "rms_learned", "rms_model", "sequence_used",
                    "sequence_frames", "sequence_failed")  # fmt: skip
-_BODY = TOTAL_137.group == GROUP_BODY
-
-
 DELTA_OUTPUTS = ("offsets", "matched", "vertices")
 SHAPE_OUTPUTS = ("mean", "components", "stddev", "explained_variance_ratio", "sequence_meshes",
                  "reconstruction_rms")  # fmt: skip
+_BODY = TOTAL_137.group == GROUP_BODY
 
 
 @functools.lru_cache(maxsize=4)
@@ -118,8 +116,9 @@ def targets_reduce(vertices: dict[str, FrameSeries], fit_keypoints: dict[str, Fr
     names = list(vertices)
     parts, used, n_frames, n_failed = [], [], [], []
     for name in names:
-        v, fk, kp, frames_used, failed = _sequence_samples(name, vertices[name], fit_keypoints[name], keypoints3d[name],
-                                              cfg.max_fit_error_m)  # fmt: skip
+        v, fk, kp, frames_used, failed = _sequence_samples(
+            name, vertices[name], fit_keypoints[name], keypoints3d[name], cfg.max_fit_error_m
+        )
         parts.append((v, fk, kp))
         used.append(len(v) > 0)
         n_frames.append(frames_used)
