@@ -7,6 +7,7 @@ from typing import Literal, get_args
 
 import yaml
 from pydantic import Field, ValidationError, field_validator, model_validator
+from totalcapture.schemas.adam import AdamConfig
 from totalcapture.schemas.base import StrictModel
 from totalcapture.schemas.multiperson import AssociationConfig, TrackingConfig
 from totalcapture.schemas.triangulation import TriangulateConfig
@@ -287,6 +288,8 @@ class PipelineConfig(StrictModel):
     track: TrackingConfig = TrackingConfig(max_people=1)
     """Linking the persons of successive frames (runs with `ingest.max_people` > 1); its `max_people` is
     `ingest.max_people` unless given (then they must agree)."""
+    adam: AdamConfig = AdamConfig()
+    """Building Adam over a dataset (paper §5; stages `adam_*`, off unless `build: true`)."""
     engine: EngineConfig = EngineConfig()
     """Frame blocks and what is stored (layout only; no stage reads it)."""
 
@@ -341,6 +344,15 @@ class PipelineConfig(StrictModel):
             raise ValueError(
                 "every fit stage must fit the same parts; give `parts:` the same files in all of them "
                 "(or use `totalcapture run --model-parts ...`)"
+            )
+        return self
+
+    @model_validator(mode="after")
+    def _check_adam(self) -> PipelineConfig:
+        if self.adam.build and self.adam.model != self.fit_icp.model:
+            raise ValueError(
+                f"adam.model ({self.adam.model}) must be the fit stages' model ({self.fit_icp.model}) when adam.build "
+                "is on: the build reads their meshes"
             )
         return self
 

@@ -1,0 +1,192 @@
+"""The Adam build stages in the graph over a simulated population: `adam_targets` and `adam_shape` (dataset
+reductions) and `adam_delta` (per frame)."""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+import pytest
+from totalcapture.pipeline.engine import graph as G
+from totalcapture.pipeline.engine.runner import load_data_manifest, load_sequences, run_pipeline
+from totalcapture.pipeline.engine.store import DONE, FAILED, ArtifactStore
+from totalcapture.pipeline.io.meshes import read_mesh
+from totalcapture.pipeline.sim.dataset import simulate_dataset
+from totalcapture.pipeline.stages import STAGES
+from totalcapture.pipeline.stages.adam import adam_base_model
+from totalcapture.schemas.adam import AdamConfig, AdamShapeConfig, AdamTargetsConfig
+from totalcapture.schemas.config import PipelineConfig
+from totalcapture.schemas.keypoints import GROUP_BODY, TOTAL_137
+from totalcapture.schemas.simulation import SimulationConfig
+from totalcapture.tasks.adam.regressor import apply_regressor
+from totalcapture.tasks.adam.targets import regressor_from_rows
+from totalcapture.tasks.capture.metrics import area_surface_distances
+
+TINY = SimulationConfig(views=8, eval_views=1, width=320, height=180, point_stride_px=1, point_min_views=2)
+BUILD = PipelineConfig(
+    adam=AdamConfig(build=True, targets=AdamTargetsConfig(min_samples=4), shape=AdamShapeConfig(components=4))
+)
+BROKEN = "subject_003"
+
+
+@pytest.fixture(scope="module")
+def population(tmp_path_factory) -> Path:
+    """Four subjects x 2 poses; the last one's detections are all empty (its fits fail)."""
+    out = tmp_path_factory.mktemp("population")
+    path = simulate_dataset(out, subjects=4, poses=2, held_out=0, seed=3, base=TINY, scheduler="synchronous",
+                            progress=False)  # fmt: skip
+    for f in (out / BROKEN / "openpose").rglob("*.json"):
+        f.write_text(json.dumps({"version": 1.3, "people": []}))
+    return path
+
+
+@pytest.fixture(scope="module")
+def built(population, tmp_path_factory):
+    work = tmp_path_factory.mktemp("work")
+    result = run_pipeline(population, str(work), BUILD, "synchronous", until="adam_targets", progress=False)
+    return work, result
+
+
+@pytest.fixture(scope="module")
+def shaped(built, population):
+    work, _ = built
+    return run_pipeline(population, str(work), BUILD, "synchronous", until="adam_shape", progress=False)
+
+
+def _targets(result):
+    (pi,) = result.plan.instances_of("adam_targets")
+    return result.instances[("adam_targets", None)], pi
+
+
+def test_adam_targets_is_off_by_default(population):
+    contexts = load_sequences(population, "")
+    plan = G.plan(STAGES, PipelineConfig(), contexts, load_data_manifest())
+    assert "adam_targets" in plan.inactive and "adam_targets" not in plan.stage_names
+    plan = G.plan(STAGES, BUILD, contexts, load_data_manifest(), until="adam_targets")
+    (pi,) = plan.instances_of("adam_targets")
+    assert pi.sequence is None  # one instance for the whole dataset
+    assert "fit_icp_2" in plan.stage_names and "flow_1" not in plan.stage_names
+
+
+def test_regressor_is_sparse_non_negative_and_sums_to_one(built):
+    _, result = built
+    inst, _ = _targets(result)
+    assert inst.status()[0] == DONE
+    index, weight = inst.read_reduction("vertex_index"), inst.read_reduction("weight")
+    learned = inst.read_reduction("learned").astype(bool)
+    n_verts = result.instances[("fit_icp_2", "subject_000")].read_all("vertices").shape[2]
+    assert index.shape == weight.shape == (len(TOTAL_137), 32)
+    assert learned.sum() > 100  # body, hands and most of the face from 6 frames
+    assert np.all(learned[TOTAL_137.group == GROUP_BODY][:8])
+    assert np.all(weight >= 0) and np.all((index >= 0) == (weight > 0))
+    assert index.max() < n_verts
+    np.testing.assert_allclose(weight[learned].sum(axis=1), 1.0, atol=1e-9)
+    assert np.all(weight[~learned] == 0)
+    support = (index >= 0).sum(axis=1)
+    assert support[learned].min() >= 1 and support.max() <= 32
+    assert len(np.unique(index[learned][index[learned] >= 0])) > 3 * learned.sum()  # rows are local, not shared
+
+
+def test_learned_targets_predict_the_simulated_keypoints(built, population):
+    """Applied to the fitted meshes, the learned rows land on the ground-truth keypoints the detections come from
+    (the simulator's "model" keypoint definition) about as well as the fit's own keypoints do."""
+    _, result = built
+    inst, _ = _targets(result)
+    index, weight = inst.read_reduction("vertex_index"), inst.read_reduction("weight")
+    learned = inst.read_reduction("learned").astype(bool)
+    body = learned & (TOTAL_137.group == GROUP_BODY)
+    err_learned, err_model = [], []
+    for seq in ("subject_000", "subject_001", "subject_002"):
+        fit = result.instances[("fit_icp_2", seq)]
+        verts = fit.read_all("vertices")[:, 0]
+        reg = regressor_from_rows(index, weight, verts.shape[1])
+        gt = np.load(population.parent / seq / "gt" / "keypoints3d.npz")["body25"]
+        err_learned.append(
+            np.linalg.norm(apply_regressor(reg, verts)[:, :25][:, body[:25]] - gt[:, body[:25]], axis=-1)
+        )
+        err_model.append(np.linalg.norm(fit.read_all("keypoints")[:, 0, :25][:, body[:25]] - gt[:, body[:25]], axis=-1))
+    e_learned, e_model = np.median(np.concatenate(err_learned)), np.median(np.concatenate(err_model))
+    print(f"median body keypoint error to the ground truth: learned {e_learned:.4f} m, fit's own {e_model:.4f} m")
+    assert e_learned < 0.03, e_learned
+    assert e_learned < 1.5 * e_model, (e_learned, e_model)
+    rms = inst.read_reduction("rms_learned")
+    assert np.all(np.isfinite(rms[learned])) and np.all(np.isnan(rms[~learned]))
+
+
+def test_reports_subjects_and_frames_used_and_lists_the_failed_subject(built):
+    work, result = built
+    inst, _ = _targets(result)
+    assert result.instances[("fit_torso", BROKEN)].status().tolist() == [FAILED, FAILED]
+    assert inst.read_reduction("sequence_used").tolist() == [1, 1, 1, 0]
+    assert inst.read_reduction("sequence_frames").tolist() == [2, 2, 2, 0]
+    assert inst.read_reduction("sequence_failed").tolist() == [0, 0, 0, 2]  # its fits failed in both frames
+    m = result.metrics["adam_targets"]
+    assert m["subjects_used"] == 3 and m["subjects_excluded"] == 1 and m["frames_used"] == 6
+    assert m["excluded"] == BROKEN
+    log = json.loads(sorted((work / "runs").glob("run_*.json"))[-1].read_text())
+    assert log["metrics"]["adam_targets"]["excluded"] == BROKEN
+
+
+def test_fits_off_their_detections_are_failed_fits(built, population, caplog):
+    """A gate no fit passes: every frame counts as a failed fit, and the reduction fails naming the sequences;
+    the fits themselves are reused (only the reduction reruns)."""
+    work, _ = built
+    strict = BUILD.model_copy(update={"adam": AdamConfig(build=True, targets=AdamTargetsConfig(max_fit_error_m=1e-4))})
+    with caplog.at_level(logging.WARNING, logger="totalcapture.pipeline.stages.adam"):
+        result = run_pipeline(population, str(work), strict, "synchronous", until="adam_targets", progress=False)
+    assert result.summary.count("fit_icp_2", DONE) == 0  # cached
+    (record,) = [r for r in result.summary.records if r.stage == "adam_targets"]
+    assert record.status == FAILED and "no sequence has a usable fit" in record.error
+    assert "subject_000" in record.error and BROKEN in record.error
+    assert "failed fit" in caplog.text and "subject_001" in caplog.text
+    store = ArtifactStore(str(work / "store.zarr"), create=False)
+    assert len(store.instances("adam_targets")) == 2  # one per config
+
+
+def test_delta_brings_the_fit_onto_the_clothed_ground_truth(shaped, population):
+    """Area-weighted surface distance (both directions) to the rendered, clothed ground-truth mesh: the
+    Δ-fitted surface is closer than the Frankenstein ICP fit it starts from; face and hands stay on the model."""
+    model, keep = adam_base_model("frankenstein")
+    before, after = [], []
+    for seq in ("subject_000", "subject_001", "subject_002"):
+        delta, fit = shaped.instances[("adam_delta", seq)], shaped.instances[("fit_icp_2", seq)]
+        assert delta.status().tolist() == [DONE, DONE]
+        for i in range(2):
+            gt_v, gt_f = read_mesh(population.parent / seq / "gt" / "meshes" / f"mesh_{i:08d}.ply")
+            for verts, out in ((fit.read_frame("vertices", i)[0], before), (delta.read_frame("vertices", i)[0], after)):
+                d = area_surface_distances(verts.astype(np.float64), model.faces, np.zeros(len(verts), int), gt_v,
+                                           gt_f, np.zeros(len(gt_v), int), 5000, seed=i)  # fmt: skip
+                out.append(0.5 * (d["gt_to_fit"].mean() + d["fit_to_gt"].mean()))
+        offsets = np.abs(delta.read_all("offsets")[:, 0])
+        matched = delta.read_all("matched")[:, 0].astype(bool)
+        assert np.median(offsets[:, keep]) < 0.1 * np.median(offsets[matched & ~keep])
+    print(f"surface error: fit_icp_2 {np.mean(before) * 1000:.2f} mm, adam_delta {np.mean(after) * 1000:.2f} mm")
+    assert np.mean(after) < 0.8 * np.mean(before)
+    assert shaped.instances[("adam_delta", BROKEN)].status().tolist() != [DONE, DONE]  # no fit, no Δ
+
+
+def test_shape_space_of_the_unposed_population(shaped, population):
+    inst = shaped.instances[("adam_shape", None)]
+    assert inst.status()[0] == DONE
+    comp = inst.read_reduction("components").astype(np.float64).reshape(4, -1)
+    np.testing.assert_allclose(comp @ comp.T, np.eye(4), atol=1e-4)
+    std = inst.read_reduction("stddev")
+    assert np.all(np.diff(std) <= 0) and std[-1] > 0
+    assert inst.read_reduction("sequence_meshes").tolist() == [2, 2, 2, 0]
+    assert np.all(inst.read_reduction("reconstruction_rms")[:3] < 0.002)  # 6 meshes, 4 components + the mean
+    mean = inst.read_reduction("mean")
+    pop = json.loads((population.parent / "population.json").read_text())["population"]
+    heights = [p["measured_height_m"] for p in pop[:3]]
+    stature = mean[:, 1].max() - mean[:, 1].min()  # the rest pose stands along y (model frame, y up)
+    assert abs(stature - np.mean(heights)) < 0.03, (stature, heights)
+
+
+def test_too_few_meshes_for_the_components_is_a_clear_error(built, shaped, population):
+    work, _ = built
+    many = BUILD.model_copy(update={"adam": BUILD.adam.model_copy(update={"shape": AdamShapeConfig(components=40)})})
+    result = run_pipeline(population, str(work), many, "synchronous", until="adam_shape", progress=False)
+    (record,) = [r for r in result.summary.records if r.stage == "adam_shape"]
+    assert record.status == FAILED
+    assert "6 unposed mesh(es) from 3 of 4 sequence(s), but components = 40 needs at least 41" in record.error
