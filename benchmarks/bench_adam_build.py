@@ -33,7 +33,7 @@ import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
-from totalcapture.pipeline.engine.runner import run_pipeline  # noqa: E402
+from totalcapture.pipeline.engine.runner import read_output, run_pipeline  # noqa: E402
 from totalcapture.pipeline.io.meshes import read_mesh  # noqa: E402
 from totalcapture.pipeline.sim.dataset import DEFAULT_BASE, simulate_dataset  # noqa: E402
 from totalcapture.pipeline.stages.adam import adam_base_model  # noqa: E402
@@ -112,7 +112,7 @@ def main() -> int:
                 if not (fit.frame_done(i) and delta.frame_done(i)):
                     continue
                 gt_v, gt_f = read_mesh(root / "gt" / "meshes" / f"mesh_{f:08d}.ply")
-                for verts, out in ((fit.read_frame("vertices", i)[0], before), (delta.read_frame("vertices", i)[0],
+                for verts, out in ((read_output(fit, "vertices", i)[0], before), (delta.read_frame("vertices", i)[0],
                                                                                  after)):  # fmt: skip
                     d = area_surface_distances(verts.astype(np.float64), model.faces, np.zeros(len(verts), int),
                                                gt_v, gt_f, np.zeros(len(gt_v), int), 20000, seed=f)  # fmt: skip
@@ -133,7 +133,7 @@ def main() -> int:
                 fit, delta = res_h.instances[("fit_icp_2", seq)], res_h.instances[("adam_delta", seq)]
                 gt = _gt_keypoints(Path(ctx.manifest.root))
                 done = fit.status() == 1
-                verts = fit.read_all("vertices")[:, 0][done]
+                verts = np.stack([read_output(fit, "vertices", int(i))[0] for i in np.flatnonzero(done)])
                 pred = apply_regressor(reg, verts)
                 own = fit.read_all("keypoints")[:, 0][done]
                 for g, code in GROUPS.items():

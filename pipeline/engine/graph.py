@@ -199,6 +199,8 @@ class PlannedInstance:
     context: RunContext | DatasetContext
     block: int = 1
     """Frames per block of a new instance (an existing one keeps its own: `Instance.block`)."""
+    derived_arrays: tuple[ArraySpec, ...] = ()
+    """The outputs this instance derives when read instead of storing them (`Stage.derived`)."""
 
     @property
     def name(self) -> str:
@@ -418,21 +420,20 @@ def plan(
             if c is not None:
                 sizes["frame"] = len(c.manifest.frames)
             sizes.update(s.dim_sizes(ctx, cfg))
-            specs = []
+            specs, derived = [], []
             for out in s.outputs:
-                if out in s.derived and s.name not in config.engine.store_derived:
-                    continue
                 decl = data_manifest.array(s.name, out)
                 try:
                     shape = tuple(sizes[d] for d in decl.dims)
                 except KeyError as exc:
                     raise WiringError(f"stage {s.name!r} gives no size for dim {exc.args[0]!r} of {out}") from None
-                specs.append(ArraySpec(out, decl, shape))
+                is_derived = out in s.derived and s.name not in config.engine.store_derived
+                (derived if is_derived else specs).append(ArraySpec(out, decl, shape))
             block = 1
             if c is not None and s.kind == "frame":
                 n = len(c.manifest.frames)
                 block = config.engine.block_frames.get(s.name) or min(s.block, max(1, n // config.engine.min_blocks))
-            instances.append(PlannedInstance(s, seq, key, cfg, upstream, tuple(specs), ctx, block))
+            instances.append(PlannedInstance(s, seq, key, cfg, upstream, tuple(specs), ctx, block, tuple(derived)))
     return Plan(instances, {c.manifest.name: c for c in contexts}, requested, inactive)
 
 
@@ -809,10 +810,9 @@ def _read_one(store: ArtifactStore, up: PlannedInstance, inp: Input, frame: int 
         values = inst.read_all(inp.artifact)
     else:  # a derived artifact, every finished frame derived
         lazy = LazyFrames(inst, inp.artifact, up)
-        first = lazy[int(np.flatnonzero(done)[0])] if done.any() else None
-        if first is None:
-            raise StoreError(f"{inst.path}: no finished frame to derive {inp.artifact!r} from")
-        values = np.full((len(done), *first.shape), np.nan if first.dtype.kind == "f" else 0, first.dtype)
+        (spec,) = (a for a in up.derived_arrays if a.name == inp.artifact)
+        dtype = np.dtype(spec.decl.dtype)
+        values = np.full((len(done), *spec.shape[1:]), np.nan if dtype.kind == "f" else 0, dtype)
         for i in np.flatnonzero(done):
             values[i] = lazy[int(i)]
     return FrameSeries(values, done, tuple(inst.frames))

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from totalcapture.pipeline.engine import graph as G
-from totalcapture.pipeline.engine.runner import load_data_manifest, load_sequences, run_pipeline
+from totalcapture.pipeline.engine.runner import load_data_manifest, load_sequences, read_output, run_pipeline
 from totalcapture.pipeline.engine.store import DONE, FAILED, ArtifactStore
 from totalcapture.pipeline.io.meshes import read_mesh
 from totalcapture.pipeline.sim.dataset import simulate_dataset
@@ -76,7 +76,7 @@ def test_regressor_is_sparse_non_negative_and_sums_to_one(built):
     assert inst.status()[0] == DONE
     index, weight = inst.read_reduction("vertex_index"), inst.read_reduction("weight")
     learned = inst.read_reduction("learned").astype(bool)
-    n_verts = result.instances[("fit_icp_2", "subject_000")].read_all("vertices").shape[2]
+    n_verts = read_output(result.instances[("fit_icp_2", "subject_000")], "vertices", 0).shape[1]
     assert index.shape == weight.shape == (len(TOTAL_137), 32)
     assert learned.sum() > 100  # body, hands and most of the face from 6 frames
     assert np.all(learned[TOTAL_137.group == GROUP_BODY][:8])
@@ -100,7 +100,7 @@ def test_learned_targets_predict_the_simulated_keypoints(built, population):
     err_learned, err_model = [], []
     for seq in ("subject_000", "subject_001", "subject_002"):
         fit = result.instances[("fit_icp_2", seq)]
-        verts = fit.read_all("vertices")[:, 0]
+        verts = np.stack([read_output(fit, "vertices", i)[0] for i in range(len(fit.frames))])
         reg = regressor_from_rows(index, weight, verts.shape[1])
         gt = np.load(population.parent / seq / "gt" / "keypoints3d.npz")["body25"]
         err_learned.append(
@@ -155,7 +155,10 @@ def test_delta_brings_the_fit_onto_the_clothed_ground_truth(shaped, population):
         assert delta.status().tolist() == [DONE, DONE]
         for i in range(2):
             gt_v, gt_f = read_mesh(population.parent / seq / "gt" / "meshes" / f"mesh_{i:08d}.ply")
-            for verts, out in ((fit.read_frame("vertices", i)[0], before), (delta.read_frame("vertices", i)[0], after)):
+            for verts, out in (
+                (read_output(fit, "vertices", i)[0], before),
+                (delta.read_frame("vertices", i)[0], after),
+            ):
                 d = area_surface_distances(verts.astype(np.float64), model.faces, np.zeros(len(verts), int), gt_v,
                                            gt_f, np.zeros(len(gt_v), int), 5000, seed=i)  # fmt: skip
                 out.append(0.5 * (d["gt_to_fit"].mean() + d["fit_to_gt"].mean()))
