@@ -4,6 +4,19 @@
 # compressor: zstd | blosc | none. Every stage instance also holds `_status` int8, `_error` str and `_stamp` str over
 # `frame` (over `task`, length 1, for a reduction) and the coordinate `frame`, written by the store itself.
 artifacts:
+  detect:
+    keypoints2d:
+      dims: [frame, view, keypoint, xyc]
+      dtype: float32
+      chunks: [1, -1, -1, -1]
+      compressor: zstd
+      description: the built-in detector's (MediaPipe Holistic) BODY_25 + HAND_21 x 2 + FACE_70 keypoints of the fitting cameras, pixels (distorted image), confidence; NaN,NaN,0 = missing
+    people_count:
+      dims: [frame, view]
+      dtype: int16
+      chunks: [1, -1]
+      compressor: zstd
+      description: 1 person detected, 0 nobody, -1 no image (past the video's end, or unreadable)
   ingest:
     detections2d:
       dims: [frame, person, view, keypoint, xyc]

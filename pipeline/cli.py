@@ -286,7 +286,6 @@ def _dispatch(args) -> int:
     from totalcapture.pipeline.engine import runner
 
     if args.command == "run":
-        _detect_if_needed(args.seq, not args.no_progress)
         result = runner.run_pipeline(
             args.seq, args.work, _load_config(args.config, args.model), args.scheduler, args.workers, args.frames, args.until,
             progress=not args.no_progress,
@@ -386,26 +385,6 @@ def _dispatch(args) -> int:
 
         return simulate_main(args)
     raise AssertionError(args.command)
-
-
-def _detect_if_needed(seq: str, progress: bool) -> None:
-    """A sequence folder with images or videos but no OpenPose files yet: run the built-in detector first."""
-    from totalcapture.pipeline.io.panoptic import discover_sequence
-    from totalcapture.schemas.dataset import is_dataset_file
-
-    if is_dataset_file(seq):
-        return
-    manifest = discover_sequence(seq)
-    if manifest.modalities.openpose:
-        return
-    from totalcapture.pipeline.detect.holistic import DetectorMissingError, detect_sequence
-
-    print(f"{seq}: no OpenPose detections yet: running the built-in detector (totalcapture detect)", file=sys.stderr)
-    try:
-        report = detect_sequence(manifest, progress=progress)
-    except DetectorMissingError as exc:
-        raise InputError(f"{seq}: no OpenPose detections, and {exc}") from exc
-    print(report.summary(), file=sys.stderr)
 
 
 def _detect(args) -> int:

@@ -13,6 +13,25 @@ from totalcapture.schemas.multiperson import AssociationConfig, TrackingConfig
 from totalcapture.schemas.triangulation import TriangulateConfig
 
 
+class DetectConfig(StrictModel):
+    """The built-in 2D detector as a stage (`detect`): MediaPipe Holistic on the fitting cameras' images or videos,
+    needing the [detect] extra. Holistic's own option names."""
+
+    mode: Literal["auto", "always", "off"] = "auto"
+    """auto: runs on a sequence whose fitting cameras have images or videos but that has no OpenPose files;
+    always: also where OpenPose files exist (its detections replace them); off: never."""
+    min_detection_confidence: float = Field(0.5, ge=0.0, le=1.0)
+    min_tracking_confidence: float = Field(0.5, ge=0.0, le=1.0)
+    refine_face_landmarks: bool = True
+    """478-point face mesh with irises (the pupils of FACE_70)."""
+    part_confidence: float = Field(0.8, gt=0.0, le=1.0)
+    """Confidence given to hand and face points (Holistic gives none for them)."""
+    track_frames: int = Field(32, ge=1, le=4096)
+    """Holistic tracks each camera from frame to frame within runs of this many frames (a fresh tracker at frame
+    indices that are multiples of it): also the stage's block, so results do not depend on scheduling. 1 = every
+    image detected alone."""
+
+
 class IngestConfig(StrictModel):
     """Reading a sequence from disk into `detections2d`."""
 
@@ -277,6 +296,8 @@ FIT_STAGES = ("fit_torso", "fit_keypoints", "identity", "fit_icp", "flow")
 class PipelineConfig(StrictModel):
     """Every stage's config; each stage receives only its own section."""
 
+    detect: DetectConfig = DetectConfig()
+    """The built-in detector (a sequence without OpenPose files)."""
     ingest: IngestConfig = IngestConfig()
     triangulate: TriangulateConfig = TriangulateConfig()
     pointcloud: PointcloudConfig = PointcloudConfig()

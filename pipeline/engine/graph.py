@@ -35,13 +35,14 @@ import os
 import time
 import traceback
 from collections.abc import Callable
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, NamedTuple
 
 import numpy as np
 from pydantic import BaseModel
-from totalcapture.pipeline.engine.errors import FrameError, FrameSkipped, StoreError
+from totalcapture.pipeline.engine.errors import FrameError, FrameSkipped, InputError, StoreError
 from totalcapture.pipeline.engine.store import DONE, FAILED, MISSING, ArraySpec, ArtifactStore, Instance, instance_key
 from totalcapture.schemas.config import PipelineConfig
 from totalcapture.schemas.data_manifest import DataManifest
@@ -150,6 +151,16 @@ class Stage:
     """(one frame's stored outputs, context (None when read outside a run and the stage reads no files), frame
     number, the stage's config) -> that frame's `derived` outputs. For a stage with `files`, the files must be the
     ones the frame was computed from (checked with its stamp)."""
+    active_for: Callable[[RunContext, BaseModel], bool] | None = None
+    """(a sequence's context, the stage's config) -> whether the stage runs on that sequence (e.g. the built-in
+    detector, only on a sequence without detection files); where it does not, an input bound to it arrives as None,
+    as for an inactive stage."""
+    block_state: Callable[[RunContext, BaseModel], AbstractContextManager] | None = None
+    """(context, config) -> a context manager whose value the stage's `func` receives as `state`, one per block,
+    the block's frames in order (a detector that tracks from frame to frame). Results then depend on where blocks
+    start, so such a stage needs `block_of`."""
+    block_of: Callable[[BaseModel], int] | None = None
+    """(config) -> the stage's block, a setting of its own (part of its key), not the engine's layout choice."""
 
     def upstream_stages(self) -> list[str]:
         return sorted({i.stage for i in self.inputs.values() if i.stage != "context"})
@@ -221,6 +232,8 @@ class Plan:
     """Sequence name -> frame numbers this run was asked for (before halos)."""
     inactive: frozenset[str] = frozenset()
     """Stages left out because their `active` says so under this config (inputs bound to them arrive as None)."""
+    absent: frozenset[tuple[str, str]] = frozenset()
+    """(stage, sequence) left out because the stage's `active_for` says so for that sequence (likewise None)."""
 
     def __post_init__(self):
         self._by_key = {(p.name, p.sequence): p for p in self.instances}
@@ -276,7 +289,9 @@ def check_wiring(stages: list[Stage], manifest: DataManifest) -> list[Stage]:
             problems.append(f"stage {s.name!r}: derived outputs {s.derived} must be outputs of a per-frame stage "
                             "with a `derive` function")  # fmt: skip
         params = inspect.signature(s.func).parameters
-        expected = set(s.inputs) | {"config"}
+        expected = set(s.inputs) | {"config"} | ({"state"} if s.block_state is not None else set())
+        if s.block_state is not None and s.block_of is None:
+            problems.append(f"stage {s.name!r}: a `block_state` makes results depend on block starts: give `block_of`")
         missing = sorted(expected - set(params))
         extra = sorted(p for p, v in params.items() if p not in expected and v.default is inspect.Parameter.empty)
         if missing:
@@ -378,6 +393,9 @@ def plan(
     )
     if unknown:
         raise WiringError(f"engine.block_frames / engine.store_derived name unknown stages {unknown}; stages: {names}")
+    fixed = sorted(s.name for s in stages if s.name in config.engine.block_frames and s.block_of is not None)
+    if fixed:
+        raise WiringError(f"engine.block_frames: the block of {fixed} is a setting of the stage's own config section")
     requested: dict[str, tuple[int, ...]] = {}
     for c in contexts:
         all_frames = c.manifest.frames
@@ -394,16 +412,21 @@ def plan(
     dataset_ctx = DatasetContext(tuple(c.manifest for c in contexts), location)
     keys: dict[tuple[str, str | None], str] = {}
     instances: list[PlannedInstance] = []
+    absent: set[tuple[str, str]] = set()
     for s in order:
         cfg = getattr(config, s.config_section)
         extra = s.key_extra(cfg) if s.key_extra is not None else ""
         version = f"{s.version}+{extra}" if extra else s.version
         targets: list[RunContext | None] = [None] if s.per_dataset else list(contexts)
+        if s.active_for is not None:
+            skip = [c for c in targets if c is not None and not s.active_for(c, cfg)]
+            absent |= {(s.name, c.manifest.name) for c in skip}
+            targets = [c for c in targets if c not in skip]
         for c in targets:
             seq = None if c is None else c.manifest.name
             upstream: dict[str, Any] = {}
             for u in s.upstream_stages():
-                if u in inactive:
+                if u in inactive or (u, seq) in absent:
                     continue
                 if seq is None:
                     upstream[u] = {k[1]: v for k, v in keys.items() if k[0] == u and k[1] is not None} or keys[
@@ -433,8 +456,10 @@ def plan(
             if c is not None and s.kind == "frame":
                 n = len(c.manifest.frames)
                 block = config.engine.block_frames.get(s.name) or min(s.block, max(1, n // config.engine.min_blocks))
+                if s.block_of is not None:
+                    block = s.block_of(cfg)
             instances.append(PlannedInstance(s, seq, key, cfg, upstream, tuple(specs), ctx, block, tuple(derived)))
-    return Plan(instances, {c.manifest.name: c for c in contexts}, requested, inactive)
+    return Plan(instances, {c.manifest.name: c for c in contexts}, requested, inactive, frozenset(absent))
 
 
 def ensure_instances(p: Plan, store: ArtifactStore) -> dict[tuple[str, str | None], Instance]:
@@ -573,7 +598,7 @@ def derive_frame(stage: Stage, inst: Instance, index: int, context: RunContext |
 def _upstream_instances(plan: Plan, pi: PlannedInstance, inp: Input) -> list[PlannedInstance]:
     """The instances an input reads: the same sequence's, or every sequence's for a dataset reduction; none for an
     inactive stage."""
-    if inp.stage in plan.inactive:
+    if inp.stage in plan.inactive or (inp.stage, pi.sequence) in plan.absent:
         return []
     if pi.sequence is None:
         return plan.instances_of(inp.stage)
@@ -634,12 +659,27 @@ class _BlockTask:
         return where
 
     def run(self) -> list[TaskRecord]:
-        last = time.perf_counter()
-        for index, frame in zip(self.indices, self.frames):
-            self._frame(index, frame)
-            if time.perf_counter() - last >= FLUSH_S:
-                self._flush()
-                last = time.perf_counter()
+        make_state = self.pi.stage.block_state
+        t0 = time.perf_counter()
+        try:
+            state = make_state(self.pi.context, self.pi.config) if make_state is not None else nullcontext()
+            self._state = state.__enter__()
+        except Exception as exc:  # no state (a detector that cannot start): every frame of the block fails
+            message = f"{self._where(None)}: {exc if isinstance(exc, (FrameError, InputError)) else repr(exc)}"
+            log.warning("%s", message)
+            for index, frame in zip(self.indices, self.frames):
+                self._fail(index, frame, t0, message)
+            self._flush()
+            return self.records
+        try:
+            last = time.perf_counter()
+            for index, frame in zip(self.indices, self.frames):
+                self._frame(index, frame)
+                if time.perf_counter() - last >= FLUSH_S:
+                    self._flush()
+                    last = time.perf_counter()
+        finally:
+            state.__exit__(None, None, None)
         self._flush()
         return self.records
 
@@ -666,6 +706,8 @@ class _BlockTask:
             return
         try:
             try:
+                if stage.block_state is not None:
+                    kwargs["state"] = self._state
                 outputs = stage.func(config=self.pi.config, **kwargs)
             except FrameSkipped as exc:
                 self._record(frame, SKIPPED, t0, f"{where}: skipped: {exc}")

@@ -21,6 +21,15 @@ from totalcapture.pipeline.stages.adam import (
     summarize_targets,
     targets_reduce,
 )
+from totalcapture.pipeline.stages.detect import (
+    DETECT_OUTPUTS,
+    DetectState,
+    _detect_sizes,
+    detect_active_for,
+    detect_block,
+    detect_files,
+    detect_frame,
+)
 from totalcapture.pipeline.stages.fit import (
     FIT_OUTPUTS,
     _fit_sizes,
@@ -62,9 +71,28 @@ long sequence stays small; a short sequence gets smaller blocks through `engine.
 
 STAGES: list[Stage] = [
     Stage(
+        name="detect",
+        func=detect_frame,
+        inputs={"manifest": Input("context.manifest"), "frame": Input("context.frame")},
+        outputs=DETECT_OUTPUTS,
+        config_section="detect",
+        version="1",
+        files=detect_files,
+        dim_sizes=_detect_sizes,
+        active_for=detect_active_for,
+        block_state=DetectState,
+        block_of=detect_block,
+        description="the built-in 2D detector (MediaPipe Holistic) on a sequence without OpenPose files",
+    ),
+    Stage(
         name="ingest",
         func=ingest_frame,
-        inputs={"manifest": Input("context.manifest"), "frame": Input("context.frame")},
+        inputs={
+            "manifest": Input("context.manifest"),
+            "frame": Input("context.frame"),
+            "detected": Input("detect.keypoints2d", optional=True),
+            "detected_people": Input("detect.people_count", optional=True),
+        },
         outputs=("detections2d", "people_count", "body3d", "person_views", *COUNTS),
         config_section="ingest",
         version="1",

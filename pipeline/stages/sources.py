@@ -20,8 +20,10 @@ log = logging.getLogger(__name__)
 
 
 # ------------------------------------------------------------------------------------------------ ingest
-def ingest_frame(manifest: SequenceManifest, frame: int, config: IngestConfig) -> dict[str, np.ndarray]:
-    """Read one frame's OpenPose detections for the fitting cameras.
+def ingest_frame(manifest: SequenceManifest, frame: int, config: IngestConfig, detected: np.ndarray | None = None,
+                 detected_people: np.ndarray | None = None) -> dict[str, np.ndarray]:  # fmt: skip
+    """Read one frame's OpenPose detections for the fitting cameras, or take the built-in detector's (`detected`
+    (view, 137, xyc) and `detected_people` (view,), from the `detect` stage, when it ran on this sequence).
 
     Returns detections2d (person, view, keypoint=137, xyc) float32 pixels (NaN, NaN, 0 = missing) and
     people_count (view,) int16 (-1 = no file). With max_people = 1 the person is the most confident of each view;
@@ -30,6 +32,16 @@ def ingest_frame(manifest: SequenceManifest, frame: int, config: IngestConfig) -
     """
     from totalcapture.pipeline.stages.people import ingest_people, single_person_extras
 
+    if detected is not None:
+        if config.max_people > 1:
+            raise FrameError(f"{manifest.root}: the built-in detector finds one person per camera; capturing "
+                             f"ingest.max_people {config.max_people} needs OpenPose files")  # fmt: skip
+        people = np.asarray(detected_people, np.int16)
+        if config.require_all_views and (people < 0).any():
+            missing = [c for c, n in zip(manifest.rig.fit_cameras, people) if n < 0]
+            raise FrameError(f"frame {frame}: no image for cameras {missing} (ingest.require_all_views)")
+        det = np.asarray(detected, np.float32)
+        return {"detections2d": det[None], "people_count": people, **single_person_extras(det[None])}
     if config.max_people > 1:
         return ingest_people(manifest, frame, config)
     det, people = read_frame_detections(manifest, frame, manifest.rig.fit_cameras, config.require_all_views)

@@ -1,0 +1,172 @@
+"""The built-in 2D detector as a graph stage: MediaPipe Holistic on the fitting cameras of a sequence that has
+images or videos but no OpenPose files (`detect.mode: auto`), feeding `ingest` instead of the JSON files.
+
+Holistic tracks from frame to frame, so the stage keeps one tracker per camera for a run of `detect.track_frames`
+consecutive frames: that run is the stage's block (`Stage.block_of`), its state (`DetectState`) lives for one block,
+and a block's frames are detected in order. A video is decoded in order too (one seek per block). A frame resumed
+alone after an interruption starts a fresh tracker, which can move its points by a pixel or so against an
+uninterrupted run; a rerun of the whole instance reproduces it exactly.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+from totalcapture.pipeline.engine.errors import FrameError, InputError
+from totalcapture.pipeline.engine.graph import RunContext
+from totalcapture.pipeline.io.panoptic import image_path
+from totalcapture.schemas.config import DetectConfig
+from totalcapture.schemas.keypoints import TOTAL_137
+from totalcapture.schemas.sequence import SequenceManifest
+
+log = logging.getLogger(__name__)
+
+DETECT_OUTPUTS = ("keypoints2d", "people_count")
+
+
+def _cameras_with_images(manifest: SequenceManifest) -> list[str]:
+    root = Path(manifest.root)
+    return [c for c in manifest.rig.fit_cameras if c in manifest.videos or (root / "hdImgs" / c).is_dir()]
+
+
+def detect_active_for(context: RunContext, config: DetectConfig) -> bool:
+    """Whether `detect` runs on this sequence; an `InputError` with the install command when it should and the
+    [detect] extra is missing (at planning, before any work)."""
+    manifest = context.manifest
+    if config.mode == "off" or (config.mode == "auto" and manifest.modalities.openpose):
+        return False
+    if not _cameras_with_images(manifest):
+        if config.mode == "always":
+            raise InputError(f"{manifest.root}: detect.mode always, but no fitting camera has images (hdImgs/<cam>/) "
+                             "or a video")  # fmt: skip
+        return False
+    from totalcapture.pipeline.detect.holistic import DetectorMissingError, require_mediapipe
+
+    try:
+        require_mediapipe()
+    except DetectorMissingError as exc:
+        raise InputError(f"{manifest.root}: no OpenPose detections, and {exc}") from exc
+    return True
+
+
+class DetectState:
+    """One block's Holistic trackers (one per camera, made when first needed) and video readers."""
+
+    def __init__(self, context: RunContext, config: DetectConfig):
+        from totalcapture.pipeline.detect.holistic import DetectorSettings, require_mediapipe
+
+        require_mediapipe()
+        self.manifest = context.manifest
+        self.settings = DetectorSettings(
+            min_detection_confidence=config.min_detection_confidence,
+            min_tracking_confidence=config.min_tracking_confidence,
+            refine_face_landmarks=config.refine_face_landmarks,
+            part_confidence=config.part_confidence,
+        )
+        frames = self.manifest.frames
+        self._previous = dict(zip(frames[1:], frames[:-1]))  # frame -> the sequence's frame before it
+        self._trackers: dict[str, tuple[object, int]] = {}  # camera -> (HolisticDetector, last frame)
+        self._videos: dict[str, list] = {}  # camera -> [cv2.VideoCapture, next video frame index, ended]
+
+    def __enter__(self) -> DetectState:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for det, _ in self._trackers.values():
+            det.__exit__(None, None, None)
+        for cap, _, _ in self._videos.values():
+            cap.release()
+        self._trackers.clear()
+        self._videos.clear()
+
+    def tracker(self, camera: str, frame: int):
+        """The camera's tracker for `frame`: a fresh one unless it last saw the sequence's frame before."""
+        from totalcapture.pipeline.detect.holistic import HolisticDetector
+
+        det, last = self._trackers.get(camera, (None, None))
+        if det is None or last is None or last != self._previous.get(frame):
+            if det is not None:
+                det.__exit__(None, None, None)
+            det = HolisticDetector(self.settings)
+        self._trackers[camera] = (det, frame)
+        return det
+
+    def image(self, camera: str, frame: int) -> np.ndarray | None:
+        """(height, width, 3) uint8 RGB of `camera` at sequence frame `frame`; None past the end of its video;
+        `FrameError` when it cannot be read."""
+        import cv2
+
+        path = image_path(self.manifest.root, camera, frame)
+        if path is not None:
+            img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+            if img is None:
+                raise FrameError(f"{path}: cannot decode image")
+            return img[:, :, ::-1].copy()
+        video = self.manifest.videos.get(camera)
+        if video is None:
+            raise FrameError(f"{Path(self.manifest.root) / 'hdImgs' / camera}: no image for frame {frame} and no video")
+        index = frame + self.manifest.video_offsets.get(camera, 0)
+        if index < 0:
+            return None  # before this camera's start (an unsynchronized start): missing
+        if camera not in self._videos:
+            from totalcapture.pipeline.io.video import _open
+
+            self._videos[camera] = [_open(Path(video)), 0, False]
+        entry = self._videos[camera]
+        cap = entry[0]
+        if entry[1] != index:
+            cap.set(cv2.CAP_PROP_POS_FRAMES, index)
+            entry[2] = False
+        ok, img = (False, None) if entry[2] else cap.read()
+        entry[1], entry[2] = index + 1, not ok or img is None
+        return None if entry[2] else img[:, :, ::-1].copy()
+
+
+def detect_frame(manifest: SequenceManifest, frame: int, config: DetectConfig, state: DetectState) -> dict:
+    """Detect the person in every fitting camera's image of one frame.
+
+    Returns keypoints2d (view, keypoint=137, xyc) float32 pixels of the distorted image + confidence (NaN, NaN, 0 =
+    missing), the OpenPose layouts as `ingest` reads them, and people_count (view,) int16: 1 detected, 0 nobody,
+    -1 no image (past a video's end, or unreadable: logged). Fails the frame only when no camera could be read.
+    """
+    cams = manifest.rig.fit_cameras
+    keypoints = np.full((len(cams), len(TOTAL_137), 3), np.nan, dtype=np.float32)
+    keypoints[..., 2] = 0.0
+    count = np.full(len(cams), -1, dtype=np.int16)
+    problems = []
+    for v, cam in enumerate(cams):
+        try:
+            img = state.image(cam, frame)
+        except FrameError as exc:
+            problems.append(str(exc))
+            continue
+        if img is None:
+            continue
+        found = state.tracker(cam, frame).detect(img)
+        count[v] = 0 if found is None else 1
+        if found is not None:
+            keypoints[v] = found
+    if problems and len(problems) == len(cams):
+        raise FrameError("; ".join(problems))
+    for p in problems:
+        log.warning("detect, frame %d: %s (that camera is missing in this frame)", frame, p)
+    return {"keypoints2d": keypoints, "people_count": count}
+
+
+def detect_files(manifest: SequenceManifest, frame: int, config: DetectConfig) -> list[Path]:
+    """The images (or videos) one frame reads."""
+    out = []
+    for cam in manifest.rig.fit_cameras:
+        path = image_path(manifest.root, cam, frame)
+        out.append(path if path is not None else Path(manifest.videos.get(cam, Path(manifest.root) / "hdImgs" / cam)))
+    return out
+
+
+def detect_block(config: DetectConfig) -> int:
+    return config.track_frames
+
+
+def _detect_sizes(ctx: RunContext, config: DetectConfig) -> dict[str, int]:
+    return {"view": len(ctx.manifest.rig.fit_cameras), "keypoint": len(TOTAL_137)}
