@@ -88,8 +88,8 @@ TOY = [
     _stage("relative", relative_to_dataset, {"centroid": Input("centroid.centroid"), "pooled": Input("dataset_mean.pooled")},
            ("relative",)),
 ]  # fmt: skip
-PIPELINE = STAGES[:3] + TOY
-GAP_PIPELINE = STAGES[:3] + TOY[:1] + [
+PIPELINE = STAGES[:4] + TOY
+GAP_PIPELINE = STAGES[:4] + TOY[:1] + [
     _stage("gap_fill", gap_fill, {"centroid": Input("centroid.centroid", (-1, 0, 1), optional=True)},
            ("filled_centroid", "was_filled", "neighbours")),
 ]  # fmt: skip

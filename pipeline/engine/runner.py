@@ -174,15 +174,20 @@ def _graph_with_verified_inputs(plan: G.Plan, instances: dict) -> tuple[dict, li
 def _cached_inputs(plan: G.Plan, graph: dict, keys: list[str]) -> dict[tuple[str, str | None], set[int]]:
     """(stage, sequence) -> indices of frames that scheduled tasks read without recomputing them."""
     scheduled: dict[tuple[str, str | None], np.ndarray] = {}
+    positions: dict[str | None, dict[int, int]] = {}  # sequence -> frame number -> index (built once per sequence)
     for spec in (graph[k][1] for k in keys):
         pi = plan.lookup(spec.stage, spec.sequence)
         n = 1 if spec.frames is None else len(pi.context.manifest.frames)
         mask = scheduled.setdefault((pi.name, pi.sequence), np.zeros(n, bool))
         if spec.frames is None:
             mask[0] = True
+        elif len(spec.frames) == n:
+            mask[:] = True
         else:
-            index = {f: i for i, f in enumerate(pi.context.manifest.frames)} if n > len(spec.frames) else None
-            mask[[index[f] for f in spec.frames] if index else list(range(n))] = True
+            if pi.sequence not in positions:
+                positions[pi.sequence] = {f: i for i, f in enumerate(pi.context.manifest.frames)}
+            index = positions[pi.sequence]
+            mask[[index[f] for f in spec.frames]] = True
     reads: dict[tuple[str, str | None], np.ndarray] = {}
     for (name, seq), mask in scheduled.items():
         pi = plan.lookup(name, seq)

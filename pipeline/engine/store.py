@@ -223,8 +223,9 @@ class ArtifactStore:
                 self._check_array(inst, spec)
             return inst
         group = self.root.require_group(path)
-        group.attrs.update({**attrs, "frames": list(frames or ()), "kind": "frame" if frames else "reduction",
-                            "created": _now(), "block": block})  # fmt: skip
+        # one write of the group's metadata (attrs.update writes it once per key: slow with 100k frame numbers)
+        group.update_attributes({**attrs, "frames": list(frames or ()), "kind": "frame" if frames else "reduction",
+                                 "created": _now(), "block": block})  # fmt: skip
         book = _compressors("zstd")
         group.create_array(STATUS, shape=(n,), chunks=(block,), dtype="int8", fill_value=0, dimension_names=task_dim,
                            config=_ARRAY_CONFIG, compressors=book)  # fmt: skip
@@ -237,12 +238,12 @@ class ArtifactStore:
                                        dimension_names=["frame"])  # fmt: skip
             coord[:] = np.asarray(frames, dtype=np.int64)
         for spec in arrays:
-            sharded = frames is not None and block > 1 and spec.chunks[0] == 1
+            chunks, shards = _block_layout(spec, block if frames is not None else 1)
             group.create_array(
                 spec.name,
                 shape=spec.shape,
-                chunks=spec.chunks,
-                shards=(block, *spec.chunks[1:]) if sharded else None,
+                chunks=chunks,
+                shards=shards,
                 dtype=spec.decl.dtype,
                 fill_value=_fill_value(spec.decl.dtype),
                 compressors=_compressors(spec.decl.compressor),
@@ -369,7 +370,10 @@ class Instance:
     def status(self) -> np.ndarray:
         """(frame,) int8 (or (task,) for a reduction): MISSING, DONE or FAILED."""
         try:
-            return np.asarray(self._array(STATUS)[:])
+            arr = self._array(STATUS)
+            if arr.nchunks_initialized == 0:  # nothing written yet (one listing instead of a read per block)
+                return np.full(arr.shape, MISSING, np.int8)
+            return np.asarray(arr[:])
         except Exception as exc:  # a garbled status chunk: name it; `verify --repair` resets it
             raise CorruptChunkError(
                 f"{self.store.location}/{self.path}/{STATUS}: cannot decode the frame status ({type(exc).__name__}: "
@@ -612,8 +616,26 @@ class Instance:
 
 
 def _frame_chunked(arr) -> bool:
-    """One (inner) chunk per frame holding the whole frame (the layout of every per-frame artifact)."""
-    return arr.chunks[0] == 1 and all(c == n for c, n in zip(arr.chunks[1:], arr.shape[1:]))
+    """Chunks (inner chunks of a shard, or chunks of a block of frames) that hold whole frames: the layout of every
+    per-frame artifact, where a file holds frames `_frames_per_file` at a time."""
+    return all(c == n for c, n in zip(arr.chunks[1:], arr.shape[1:]))
+
+
+SHARD_MIN_FRAME_BYTES = 64 * 1024
+"""A per-frame array with frames at least this large is sharded (one file per block, one inner chunk per frame,
+so that one frame reads alone); a smaller one is one chunk per block: zarr encodes every inner chunk of a shard
+separately, which costs ~0.5 ms per chunk, 36 ms to write a block of 64 frames against 3 ms as one chunk
+(`benchmarks/bench_scale.py`), while reading one frame of a small block-sized chunk costs well under a millisecond."""
+
+
+def _block_layout(spec: ArraySpec, block: int) -> tuple[tuple[int, ...], tuple[int, ...] | None]:
+    """(chunks, shards) of an array in an instance with `block` frames per block: one file per block either way."""
+    if block <= 1 or spec.chunks[0] != 1:
+        return spec.chunks, None
+    frame_bytes = int(np.prod(spec.shape[1:], dtype=np.int64)) * np.dtype(spec.decl.dtype).itemsize
+    if frame_bytes >= SHARD_MIN_FRAME_BYTES:
+        return spec.chunks, (block, *spec.chunks[1:])
+    return (block, *spec.chunks[1:]), None
 
 
 def _frames_per_file(arr) -> int:

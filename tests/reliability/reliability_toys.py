@@ -39,7 +39,7 @@ def pipeline(hungry: bool = False) -> list[Stage]:
     inputs = {"keypoints3d": Input("triangulate.keypoints3d")}
     if hungry:
         inputs["frame"] = Input("context.frame")
-    return STAGES[:3] + [Stage("centroid", func, inputs, ("centroid",), "triangulate", "1", _sizes)]
+    return STAGES[:4] + [Stage("centroid", func, inputs, ("centroid",), "triangulate", "1", _sizes)]
 
 
 def manifest() -> DataManifest:

@@ -1,4 +1,5 @@
-"""Frame blocks (issue 16): one task and one shard file per array per block, while status, stamps and failures stay
+"""Frame blocks (issue 16): one task and one file per array per block (a chunk of the block's frames, or a shard of
+per-frame chunks for large frames), while status, stamps and failures stay
 per frame. Every scenario is compared with the same run in per-frame tasks (`block_frames` 1), which must give
 bit-identical arrays and statuses."""
 
@@ -21,7 +22,7 @@ from totalcapture.pipeline.sim.stick_sample import write_sample
 from totalcapture.schemas.config import ConfigError, PipelineConfig
 
 cloudpickle.register_pickle_by_value(engine_toys)
-PER_FRAME = [s.name for s in PIPELINE if s.kind == "frame"]
+PER_FRAME = [s.name for s in PIPELINE if s.kind == "frame" and s.block_of is None]
 
 
 def _config(block: int) -> PipelineConfig:
@@ -85,11 +86,41 @@ def test_the_store_holds_one_file_per_array_per_block(seq, tmp_path):
             assert len(files) == expected, f"{stage}/{array.name}: {len(files)} files"
     store = ArtifactStore(str(root), create=False)
     inst = store.instances("triangulate")[0]
-    assert inst.block == 4 and inst.group["keypoints3d"].shards[0] == 4 and inst.group["keypoints3d"].chunks[0] == 1
-    # xarray reads the sharded layout; one frame alone reads one inner chunk
+    kp = inst.group["keypoints3d"]
+    assert inst.block == 4 and kp.chunks[0] == 4 and kp.shards is None  # small frames: one chunk per block
     ds = xr.open_zarr(str(root), group=inst.path, consolidated=False)
     np.testing.assert_array_equal(ds.keypoints3d.sel(frame=6).values, inst.read_frame("keypoints3d", 6))
     assert list(ds.frame.values) == list(range(11))
+
+
+def test_large_frames_are_sharded_one_inner_chunk_per_frame(tmp_path):
+    """A per-frame array of >= 64 KiB per frame: one shard file per block, one inner chunk per frame (one frame
+    reads alone); xarray reads it; a missing shard of a finished frame is an error, not fill values."""
+    from totalcapture.pipeline.engine.store import SHARD_MIN_FRAME_BYTES, ArraySpec
+    from totalcapture.schemas.data_manifest import ArrayDecl
+
+    points = -(-SHARD_MIN_FRAME_BYTES // 12)  # (point, xyz) float32: just over the threshold
+    decl = ArrayDecl(dims=("frame", "point", "xyz"), dtype="float32", chunks=(1, -1, -1))
+    small = ArrayDecl(dims=("frame", "xyz"), dtype="float32", chunks=(1, -1))
+    store = ArtifactStore(str(tmp_path / "store.zarr"))
+    specs = [ArraySpec("points", decl, (10, points, 3)), ArraySpec("centre", small, (10, 3))]
+    inst = store.ensure_instance("cloudy", "k", {}, tuple(range(10)), specs, block=4)
+    assert inst.group["points"].shards == (4, points, 3) and inst.group["points"].chunks == (1, points, 3)
+    assert inst.group["centre"].shards is None and inst.group["centre"].chunks == (4, 3)
+    rng = np.random.default_rng(0)
+    values = [{"points": rng.random((points, 3), np.float32), "centre": rng.random(3, np.float32)} for _ in range(10)]
+    for lo in (0, 4, 8):
+        idx = list(range(lo, min(lo + 4, 10)))
+        inst.write_frames(idx, [inst.check_frame(values[i]) for i in idx], ["s"] * len(idx))
+    for name in ("points", "centre"):
+        files = [p for p in (tmp_path / "store.zarr" / "cloudy" / "k" / name / "c").rglob("*") if p.is_file()]
+        assert len(files) == 3, name
+        np.testing.assert_array_equal(inst.read_frame(name, 5), values[5][name])
+    ds = xr.open_zarr(str(tmp_path / "store.zarr"), group=inst.path, consolidated=False)
+    np.testing.assert_array_equal(ds.points.sel(frame=9).values, values[9]["points"])
+    (tmp_path / "store.zarr" / "cloudy" / "k" / "centre" / "c" / "1" / "0").unlink()  # frames 4-7
+    with pytest.raises(Exception, match="centre: chunk for frame 5 is missing on disk"):
+        ArtifactStore(str(tmp_path / "store.zarr"), create=False).instances("cloudy")[0].read_frame("centre", 5)
 
 
 def test_tasks_are_blocks_and_stencils_depend_across_block_edges(seq, tmp_path):
@@ -97,7 +128,7 @@ def test_tasks_are_blocks_and_stencils_depend_across_block_edges(seq, tmp_path):
     plan = G.plan(PIPELINE, _config(4), ctx, toy_manifest())
     instances = G.ensure_instances(plan, ArtifactStore(ctx.store_location))
     graph, keys, _ = G.build_graph(plan, instances)
-    per_frame_stages = [s for s in PIPELINE if s.kind == "frame"]
+    per_frame_stages = [s for s in PIPELINE if s.kind == "frame" and s.name in plan.stage_names]  # detect: absent
     reductions = [
         s for s in PIPELINE if s.kind == "reduction" and (s.active is None or s.active(PipelineConfig().track))
     ]

@@ -27,7 +27,7 @@ def test_stencil_tasks_depend_on_neighbour_frames(sample_seq, tmp_path):
     from totalcapture.pipeline.io.panoptic import discover_sequence
 
     ctx = RunContext(discover_sequence(sample_seq), str(tmp_path / "store.zarr"))
-    plan = G.plan(STAGES[:3] + TOY, PipelineConfig(), ctx, _toy_manifest())
+    plan = G.plan(STAGES[:4] + TOY, PipelineConfig(), ctx, _toy_manifest())
     instances = G.ensure_instances(plan, ArtifactStore(ctx.store_location))
     graph, keys, _ = G.build_graph(plan, instances)
     smooth_key = next(k for k in graph if k.startswith("smooth-") and k.endswith("-4"))
@@ -47,7 +47,7 @@ def test_wiring_errors_name_the_offending_pieces():
     def wrong_signature(detections, config):
         return {}
 
-    bad = [STAGES[0], Stage("triangulate", wrong_signature, {"detections2d": Input("ingest.detections2d")},
+    bad = [*STAGES[:2], Stage("triangulate", wrong_signature, {"detections2d": Input("ingest.detections2d")},
                             ("keypoints3d", "inlier_views", "reprojection_error"), "triangulate", "1", _sizes)]  # fmt: skip
     with pytest.raises(WiringError, match=r"inputs \['detections2d'\] are not parameters of .*wrong_signature"):
         check_wiring(bad, manifest)

@@ -229,11 +229,11 @@ def test_wiring_errors_for_the_new_kinds():
     from totalcapture.pipeline.engine.graph import Input
 
     m = toy_manifest()
-    bad_stencil = [*PIPELINE[:4], _stage("smooth", smooth, {"centroid": Input("centroid.centroid", offsets=(-1, 1))},
+    bad_stencil = [*PIPELINE[:5], _stage("smooth", smooth, {"centroid": Input("centroid.centroid", offsets=(-1, 1))},
                                          ("smoothed", "stencil_size"))]  # fmt: skip
     with pytest.raises(WiringError, match=r"a stencil must include offset 0"):
         check_wiring(bad_stencil, m)
-    stencil_on_reduction = [*PIPELINE[:4], PIPELINE[6],
+    stencil_on_reduction = [*PIPELINE[:5], PIPELINE[7],
                             _stage("centred", centred, {"centroid": Input("centroid.centroid"),
                                                         "mean_centroid": Input("reduce.mean_centroid", offsets=(-1, 0))},
                                    ("centred",))]  # fmt: skip
@@ -244,7 +244,7 @@ def test_wiring_errors_for_the_new_kinds():
     with pytest.raises(WiringError, match=r"reduce.mean_centroid: a reduction's arrays have dims of their own"):
         check_wiring(PIPELINE, frame_dims)
     with pytest.raises(WiringError, match=r"unknown context value 'images'"):
-        check_wiring([*PIPELINE[:3], _stage("centroid", centroid, {"keypoints3d": Input("context.images")},
+        check_wiring([*PIPELINE[:4], _stage("centroid", centroid, {"keypoints3d": Input("context.images")},
                                             ("centroid",))], m)  # fmt: skip
 
 
