@@ -766,12 +766,18 @@ class _BlockInputs:
         self._spans: dict[tuple, Any] = {}
         self._broadcast: dict[tuple, Any] = {}
         self._derived: dict[tuple, dict[str, np.ndarray]] = {}
+        self._context: dict[str, Any] = {}
 
     def read(self, index: int, frame: int | None) -> dict[str, Any]:
         pi, kwargs = self.pi, {}
         for arg, inp in pi.stage.inputs.items():
             if inp.stage == "context":
-                kwargs[arg] = pi.context.value(inp.artifact, frame)
+                if inp.artifact == "frame":
+                    kwargs[arg] = frame
+                else:  # the same for every frame: built once per block
+                    if inp.artifact not in self._context:
+                        self._context[inp.artifact] = pi.context.value(inp.artifact, frame)
+                    kwargs[arg] = self._context[inp.artifact]
                 continue
             ups = _upstream_instances(self.plan, pi, inp)
             if not ups:  # an inactive stage

@@ -468,12 +468,19 @@ class Instance:
         lo, hi = int(idx.min()), int(idx.max()) + 1
         rel = idx - lo
         whole = len(idx) == hi - lo
+        if whole:  # every array of the block at once (zarr's IO and codecs overlap: one event-loop round trip)
+            jobs = [
+                (self._array(n, writable=True), slice(lo, hi), np.stack([o[n] for o in outputs])) for n in outputs[0]
+            ]
+            jobs.append((self._array(ERROR), slice(lo, hi), np.full(hi - lo, "", dtype=object)))
+            if self.has_stamps:
+                jobs.append((self._array(STAMP), slice(lo, hi), np.asarray(stamps, dtype=object)))
+            _write_together(jobs)
+            self._set_span(STATUS, lo, hi, rel, DONE)  # last: the frames are done once everything is written
+            return
         for name in outputs[0]:
             arr = self._array(name, writable=True)
             stacked = np.stack([o[name] for o in outputs])
-            if whole:
-                arr[lo:hi] = stacked
-                continue
             try:  # frames between the written ones keep what they hold (a shard is rewritten as a whole)
                 span = np.asarray(arr[lo:hi])
             except Exception:  # a corrupt neighbour: write frame by frame instead
@@ -613,6 +620,16 @@ class Instance:
 
     def set_attrs(self, **values) -> None:
         self.group.attrs.update(values)
+
+
+def _write_together(jobs: list[tuple]) -> None:
+    """(array, selection, value) writes run concurrently on zarr's event loop."""
+    from zarr.core.sync import sync
+
+    async def _all():
+        await asyncio.gather(*(arr.async_array.setitem(sel, value) for arr, sel, value in jobs))
+
+    sync(_all())
 
 
 def _frame_chunked(arr) -> bool:
