@@ -120,7 +120,8 @@ def _run(seq: Path, work: Path, workers: int, block: int | None = None) -> dict:
     failed = len(s.failed)
     return {"workers": workers, "block": block or "default", "wall_s": wall, "compute_s_in_run": s.seconds,
             "frame_records": len(s.records), "failed_tasks": failed,
-            "task_seconds": s.to_json()["task_seconds"], "worker_memory": peaks.summary(),
+            "task_seconds": s.to_json()["task_seconds"], "compute_seconds_in_run": s.to_json()["compute_seconds"],
+            "worker_memory": peaks.summary(),
             "benchmark_process_peak_rss_mb": self_peak_mb()}  # fmt: skip
 
 
@@ -206,6 +207,11 @@ def _per_stage(runs: dict, compute: dict, frames: int) -> dict:
     out["ingest+triangulate"] = both
     if "1" in runs:  # the issue's target: the engine's cost on one worker as a fraction of the compute
         both["overhead_fraction_of_compute_1w"] = both["workers_1"]["overhead_ratio"] - 1.0
+        # the same with the compute timed inside the run's own worker (the stage functions alone, TaskRecord.compute):
+        # both sides measured at the same time in the same process, so less sensitive to other jobs on the machine
+        inside = sum(runs["1"]["compute_seconds_in_run"][k] for k in RUN_STAGES)
+        both["overhead_fraction_of_in_run_compute_1w"] = runs["1"]["wall_s"] / inside - 1.0
+        both["in_run_compute_ms_1w"] = 1000 * inside / frames
     if "2" in runs:
         both["parallel_efficiency_2w"] = both["compute_ms"] / (2 * both["workers_2"]["wall_ms"])
     return out
@@ -222,6 +228,11 @@ def _print(rep: dict) -> None:
               + "".join(f"{row[f'workers_{n}']['wall_ms']:>14.2f}{row[f'workers_{n}']['overhead_ratio']:>12.1f}"
                         for n in rep["runs"])
               + f"{st['files_per_frame']:>10.2f}{st['bytes_per_frame'] / 1000:>9.2f}")  # fmt: skip
+    both = ps["ingest+triangulate"]
+    if "overhead_fraction_of_compute_1w" in both:
+        print(f"engine overhead on 1 worker: {100 * both['overhead_fraction_of_compute_1w']:.1f} % of the compute "
+              f"timed alone, {100 * both['overhead_fraction_of_in_run_compute_1w']:.1f} % of the stage functions' "
+              f"time inside the run ({both['in_run_compute_ms_1w']:.2f} ms/frame)")  # fmt: skip
     for n, r in rep["runs"].items():
         print(
             f"{n} worker(s): {r['wall_s']:.1f} s wall, failed tasks {r['failed_tasks']}, worker peak RSS "

@@ -622,8 +622,12 @@ class TaskRecord:
     frame: int | None
     status: int
     seconds: float
+    """The frame's share of its task: reading inputs, the stage function, checking, writing (a block's write split
+    over its frames)."""
     error: str = ""
     sequence: str | None = None
+    compute: float = 0.0
+    """Seconds inside the stage function alone (`seconds` minus this is the engine's cost for the frame)."""
 
 
 def run_task(spec: TaskSpec, plan: Plan, *_deps: Any) -> list[TaskRecord]:
@@ -708,7 +712,9 @@ class _BlockTask:
             try:
                 if stage.block_state is not None:
                     kwargs["state"] = self._state
+                t_call = time.perf_counter()
                 outputs = stage.func(config=self.pi.config, **kwargs)
+                compute = time.perf_counter() - t_call
             except FrameSkipped as exc:
                 self._record(frame, SKIPPED, t0, f"{where}: skipped: {exc}")
                 return
@@ -724,7 +730,9 @@ class _BlockTask:
             log.warning("%s", message.splitlines()[0])
             self._fail(index, frame, t0, message)
             return
-        self._done.append((index, checked, stamp, self._record(frame, DONE, t0)))
+        rec = self._record(frame, DONE, t0)
+        rec.compute = compute
+        self._done.append((index, checked, stamp, rec))
 
     def _flush(self) -> None:
         """Write the finished frames (one write per array), then record the failed ones."""
@@ -897,6 +905,7 @@ class RunSummary:
             "failed": [dataclasses.asdict(r) for r in self.records if r.status == FAILED],
             "skipped": [dataclasses.asdict(r) for r in self.records if r.status == SKIPPED],
             "task_seconds": {s: sum(r.seconds for r in self.records if r.stage == s) for s in self.keys},
+            "compute_seconds": {s: sum(r.compute for r in self.records if r.stage == s) for s in self.keys},
         }
 
 
