@@ -55,6 +55,8 @@ def _load_config(path: str | None, model=None):
         base = config.fit_torso.parts
         files = {role: getattr(model, role) for role in ("body", "face", "hand_left", "hand_right")}
         config = config.with_parts(model if base is None else base.model_copy(update=files))
+    elif isinstance(model, Path):
+        config = config.with_model_file(model)
     elif model:
         config = config.with_model(model)
     return resolve_model_parts(config)
@@ -87,7 +89,10 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, default=None, help="workers for threads/local (default: number of cores)")
     p.add_argument("--frames", help="frame numbers A:B to compute (B exclusive; default: all)")
     m = p.add_mutually_exclusive_group()
-    m.add_argument("--model", choices=BUNDLED_FIT_MODELS, help="model for every fit stage (overrides the config)")
+    m.add_argument("--model", choices=(*BUNDLED_FIT_MODELS, "adam"),
+                   help="model for every fit stage (overrides the config; adam: the bundled Adam)")  # fmt: skip
+    m.add_argument("--model-file", dest="model", type=Path, metavar="ADAM.npz",
+                   help="fit the Adam model of this file (a build of `totalcapture adam build`)")  # fmt: skip
     m.add_argument(
         "--model-parts",
         dest="model",
@@ -256,6 +261,18 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_benchmark_parser(sub)
 
+    p = sub.add_parser("adam", help="the Adam model (paper §5): build it from a captured population")
+    asub = p.add_subparsers(dest="adam_command", required=True)
+    ab = asub.add_parser("build", help="run the Adam build over DATASET.yaml (cached in --work) and write the model")
+    ab.add_argument("dataset", help="dataset file of the training population (e.g. from `simulate-dataset`)")
+    ab.add_argument("--work", required=True, help="work directory of the build (reused by a rerun)")
+    ab.add_argument("--out", required=True, help="the Adam model file to write (.npz)")
+    ab.add_argument("--config", help="pipeline config YAML (its `adam:` section; `build` is switched on)")
+    ab.add_argument("--components", type=int, default=None, help="shape components K (default adam.shape: 40)")
+    ab.add_argument("--scheduler", default="local", help="synchronous | threads | local | tcp://HOST:PORT")
+    ab.add_argument("--workers", type=int, default=None)
+    ab.add_argument("--no-progress", action="store_true", help="no progress bar")
+
     p = sub.add_parser("models", help="bundled body models")
     msub = p.add_subparsers(dest="models_command", required=True)
     mb = msub.add_parser("build", help="rebuild assets/ from the Anny body model (needs the [anny] extra)")
@@ -377,6 +394,10 @@ def _dispatch(args) -> int:
         from totalcapture.pipeline.sim.crowd_sample import simulate_crowd_main
 
         return simulate_crowd_main(args)
+    if args.command == "adam":
+        from totalcapture.pipeline.build.adam_build import adam_build_main
+
+        return adam_build_main(args)
     if args.command == "simulate-dataset":
         from totalcapture.pipeline.sim.dataset import simulate_dataset_main
 

@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Literal, get_args
 
 import yaml
-from pydantic import Field, ValidationError, field_validator, model_validator
+from pydantic import Field, ValidationError, field_validator, model_serializer, model_validator
 from totalcapture.schemas.adam import AdamConfig
 from totalcapture.schemas.base import StrictModel
 from totalcapture.schemas.multiperson import AssociationConfig, TrackingConfig
@@ -49,8 +49,9 @@ class PointcloudConfig(StrictModel):
 BundledFitModel = Literal["frankenstein", "body_only"]
 """The bundled models a fit stage can fit (the one list of their names)."""
 BUNDLED_FIT_MODELS: tuple[str, ...] = get_args(BundledFitModel)
-FitModelName = Literal[BundledFitModel, "custom"]
-"""A bundled model, or "custom": a Frankenstein stitched from the user's licensed part files (`parts`)."""
+FitModelName = Literal[BundledFitModel, "adam", "custom"]
+"""A bundled model; "adam": the Adam model (paper §5) of `model_file`, a user's build (`totalcapture adam build`), or
+the bundled asset without it; or "custom": a Frankenstein stitched from the user's licensed part files (`parts`)."""
 PART_ROLES = ("body", "face", "hand_left", "hand_right")
 
 
@@ -131,6 +132,9 @@ class _FitBase(StrictModel):
     from `parts`). Same in every fit stage."""
     parts: ModelPartsConfig | None = None
     """The part files of `model: custom` (nothing otherwise)."""
+    model_file: ModelPartFile | None = None
+    """The Adam file of `model: adam` (a build of `totalcapture adam build`); left out, the bundled Adam asset. Not
+    written out when unset (configs and cache keys of the other models are unchanged by the field)."""
     max_iterations: int = Field(30, ge=1, le=500)
     """Levenberg-Marquardt iterations per solve."""
     ftol: float = Field(1e-5, gt=0)
@@ -153,7 +157,19 @@ class _FitBase(StrictModel):
                 f"model {self.model!r} with parts {'set' if self.parts is not None else 'unset'}: `parts` (the part "
                 "files) goes with `model: custom` and only with it"
             )
+        if self.model_file is not None and self.model != "adam":
+            raise ValueError(
+                f"model {self.model!r} with model_file {str(self.model_file.path)!r}: `model_file` (an Adam build) goes "
+                "with `model: adam` only"
+            )
         return self
+
+    @model_serializer(mode="wrap")
+    def _omit_unset_model_file(self, handler):
+        data = handler(self)
+        if isinstance(data, dict) and data.get("model_file", 0) is None:
+            del data["model_file"]
+        return data
 
 
 class FitTorsoConfig(_FitBase):
@@ -321,8 +337,9 @@ class PipelineConfig(StrictModel):
             own = dict(own) if isinstance(own, dict) else ({} if own is None else own)
             if isinstance(own, dict) and "model" not in own:
                 own["model"] = source["model"]
-                if "parts" in source and "parts" not in own:
-                    own["parts"] = source["parts"]
+                for field in ("parts", "model_file"):
+                    if field in source and field not in own:
+                        own[field] = source[field]
                 data[section] = own
         return data
 
@@ -345,6 +362,12 @@ class PipelineConfig(StrictModel):
                 "every fit stage must fit the same parts; give `parts:` the same files in all of them "
                 "(or use `totalcapture run --model-parts ...`)"
             )
+        files = {s: getattr(self, s).model_file for s in FIT_STAGES}
+        if len({f.model_dump_json() if f else None for f in files.values()}) > 1:
+            raise ValueError(
+                "every fit stage must fit the same Adam file; give `model_file:` the same path in all of them "
+                "(or use `totalcapture run --model-file ...`)"
+            )
         return self
 
     @model_validator(mode="after")
@@ -362,6 +385,16 @@ class PipelineConfig(StrictModel):
         for s in FIT_STAGES:
             data[s]["model"] = model
             data[s]["parts"] = None
+            data[s].pop("model_file", None)
+        return PipelineConfig.model_validate(data)
+
+    def with_model_file(self, path: str | Path, sha256: str | None = None) -> PipelineConfig:
+        """The same config fitting the Adam model of the file `path` (a user's build) in every fit stage."""
+        data = self.model_dump(mode="json")
+        for s in FIT_STAGES:
+            data[s]["model"] = "adam"
+            data[s]["parts"] = None
+            data[s]["model_file"] = {"path": str(path), "sha256": sha256}
         return PipelineConfig.model_validate(data)
 
     def with_parts(self, parts: ModelPartsConfig) -> PipelineConfig:
@@ -370,6 +403,7 @@ class PipelineConfig(StrictModel):
         for s in FIT_STAGES:
             data[s]["model"] = "custom"
             data[s]["parts"] = parts.model_dump(mode="json")
+            data[s].pop("model_file", None)
         return PipelineConfig.model_validate(data)
 
     @classmethod

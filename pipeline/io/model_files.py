@@ -3,7 +3,8 @@
 The project format (``FORMAT_VERSION`` 1) is one compressed ``.npz`` holding the `tasks.body_model.BodyModel`
 fields under their own names, sparse matrices as ``<name>_indptr``, ``<name>_indices``, ``<name>_data``,
 ``<name>_shape`` (CSR), strings as unicode arrays, and ``metadata_json`` (a JSON object as a 0-d string). A
-Frankenstein model adds its extras under the prefix ``franken_`` (see `save_frankenstein`).
+Frankenstein model adds its extras under the prefix ``franken_`` (see `save_frankenstein`), an Adam model under
+``adam_`` with its own ``adam_format_version`` (see `save_adam`).
 """
 
 from __future__ import annotations
@@ -193,6 +194,53 @@ def load_frankenstein(path: str | Path):
     kw = {k: _get(arrays, f"franken_{k}", path) for k in _FRANKEN_ARRAYS}
     kw["part_names"] = tuple(str(n) for n in _get(arrays, "franken_part_names", path))
     return Frankenstein(model=model, **kw)
+
+
+# ----------------------------------------------------------------------------------------------------- Adam
+
+_ADAM_ARRAYS = ("source_vertex", "shape_stddev", "explained_variance_ratio")
+
+
+def save_adam(path: str | Path, adam) -> Path:
+    """Write a `tasks.models.adam.Adam` (model + extras under ``adam_*`` keys, with ``adam_format_version``)."""
+    from totalcapture.tasks.models.adam import ADAM_FORMAT_VERSION
+
+    extra = {f"adam_{k}": np.asarray(getattr(adam, k)) for k in _ADAM_ARRAYS}
+    extra["adam_format_version"] = np.asarray(ADAM_FORMAT_VERSION)
+    extra["adam_open_loops"] = np.asarray(adam.open_loops, dtype=np.int64)
+    return save_model(path, adam.model, extra)
+
+
+def load_adam(path: str | Path):
+    """Read an Adam model written by `save_adam`. A file that does not match what this code expects (not an Adam
+    file, another format version, arrays of the wrong size) raises `ModelFileError` naming the file and the problem."""
+    from totalcapture.tasks.models.adam import ADAM_FORMAT_VERSION, Adam
+
+    path = Path(path)
+    arrays = read_npz(path)
+    if "adam_format_version" not in arrays:
+        kind = "a Frankenstein model file" if "franken_part_names" in arrays else "a plain model file"
+        raise ModelFileError(f"{path}: not an Adam model file (no 'adam_format_version'; looks like {kind}); "
+                             "build one with `totalcapture adam build`")  # fmt: skip
+    version = int(arrays["adam_format_version"])
+    if version != ADAM_FORMAT_VERSION:
+        raise ModelFileError(f"{path}: Adam format version {version}, this code reads version {ADAM_FORMAT_VERSION}; "
+                             "rebuild the model with `totalcapture adam build`")  # fmt: skip
+    model = model_from_arrays(arrays, path)
+    if model.blend is not None:
+        raise ModelFileError(f"{path}: an Adam model has one mesh, but the file holds a blend matrix")
+    kw = {k: np.asarray(_get(arrays, f"adam_{k}", path)) for k in _ADAM_ARRAYS}
+    if kw["source_vertex"].shape != (model.num_verts,):
+        raise ModelFileError(f"{path}: array 'adam_source_vertex' has shape {kw['source_vertex'].shape}, expected "
+                             f"({model.num_verts},) (one per vertex)")  # fmt: skip
+    for k in ("shape_stddev", "explained_variance_ratio"):
+        if kw[k].shape != (model.num_identity,):
+            raise ModelFileError(f"{path}: array 'adam_{k}' has shape {kw[k].shape}, expected "
+                                 f"({model.num_identity},) (one per shape component)")  # fmt: skip
+    return Adam(model=model, source_vertex=kw["source_vertex"].astype(np.int64),
+                shape_stddev=kw["shape_stddev"].astype(np.float64),
+                explained_variance_ratio=kw["explained_variance_ratio"].astype(np.float64),
+                open_loops=int(arrays.get("adam_open_loops", 0)))  # fmt: skip
 
 
 # ------------------------------------------------------------------------------------- licensed part models

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 from totalcapture import ASSETS_DIR, resource_path
 from totalcapture.pipeline.io.model_files import ModelFileError, load_flame, load_mano, load_model, load_smpl
-from totalcapture.schemas.config import BUNDLED_FIT_MODELS, ModelPartsConfig, PipelineConfig
+from totalcapture.schemas.config import BUNDLED_FIT_MODELS, ModelPartFile, ModelPartsConfig, PipelineConfig
 from totalcapture.schemas.keypoints import TOTAL_137
 from totalcapture.tasks.geometry.mesh import point_to_surface
 from totalcapture.tasks.models.body_model import BodyModel
@@ -74,9 +74,50 @@ def file_sha256(path: str | Path) -> str:
     return digest.hexdigest()
 
 
+ADAM_ASSET = "adam.npz"
+"""The bundled Adam model's file name in assets/ (built from the project's simulated population)."""
+
+
+def bundled_adam_path() -> Path:
+    """Where the bundled Adam model lives (it may be missing: `totalcapture adam build` makes one)."""
+    return ASSETS / ADAM_ASSET
+
+
+@functools.cache
+def adam_model(path: Path | None = None, sha256: str | None = None):
+    """The `tasks.models.adam.Adam` of a user's file (`path`, with the sha256 `resolve_model_parts` filled in and the
+    file still matching it) or, with `path` None, the bundled asset. Errors name the file."""
+    from totalcapture.pipeline.io.model_files import load_adam
+
+    if path is None:
+        path = bundled_adam_path()
+        if not path.is_file():
+            raise FileNotFoundError(
+                f"{path}: the bundled Adam model is missing; build one with `totalcapture adam build DATASET.yaml --work "
+                "W --out adam.npz` and select it with `model_file: {path: adam.npz}` (or `--model-file adam.npz`)"
+            )
+    elif sha256 is not None:
+        digest = file_sha256(path) if Path(path).is_file() else "missing"
+        if digest != sha256:
+            raise ModelFileError(f"{path}: Adam file changed since the config was resolved (sha256 {digest}, "
+                                 f"expected {sha256}); rerun to resolve it again")  # fmt: skip
+    return load_adam(path)
+
+
 def resolve_model_parts(config: PipelineConfig) -> PipelineConfig:
-    """`config` with every custom part file's path made absolute and its sha256 filled in (the fit stages' cache keys
-    then follow the files' content). Errors name the file."""
+    """`config` with every custom part file's (and the Adam `model_file`'s) path made absolute and its sha256 filled
+    in (the fit stages' cache keys then follow the files' content). Errors name the file."""
+    adam_file = config.fit_torso.model_file
+    if adam_file is not None:
+        path = adam_file.path.expanduser().resolve()
+        if not path.is_file():
+            raise ModelFileError(f"{path}: Adam model file not found (fit stages' model_file.path)")
+        digest = file_sha256(path)
+        if adam_file.sha256 is not None and adam_file.sha256 != digest:
+            raise ModelFileError(
+                f"{path}: Adam model file changed: sha256 {digest}, the config says {adam_file.sha256}"
+            )
+        return config.with_model_file(path, digest)
     parts = config.fit_torso.parts
     if parts is None:
         return config
@@ -127,8 +168,16 @@ def custom_frankenstein(parts: ModelPartsConfig) -> Frankenstein:
     return complete_keypoints(fm, groundtruth_model(), TOTAL_137.names)
 
 
-def get_model(name: str, parts: ModelPartsConfig | None = None) -> tuple[BodyModel, Frankenstein | None]:
-    """(model, its Frankenstein extras or None) for a name in MODEL_NAMES, or "custom" with its `parts`."""
+def get_model(
+    name: str, parts: ModelPartsConfig | ModelPartFile | None = None
+) -> tuple[BodyModel, Frankenstein | None]:
+    """(model, its Frankenstein extras or None) for a name in MODEL_NAMES, "custom" with its `parts`, or "adam" with
+    its `model_file` (`parts` here; None = the bundled Adam)."""
+    if name == "adam":
+        if parts is not None and not isinstance(parts, ModelPartFile):
+            raise ValueError("model 'adam' takes an Adam file (`model_file`), not part files")
+        adam = adam_model(None if parts is None else parts.path, None if parts is None else parts.sha256)
+        return adam.model, None
     if name == "custom":
         if parts is None:
             raise ValueError("model 'custom' needs its part files (the fit stages' `parts`)")
@@ -145,6 +194,9 @@ def get_model(name: str, parts: ModelPartsConfig | None = None) -> tuple[BodyMod
 
 
 def model_of_config(config: dict) -> tuple[BodyModel, Frankenstein | None]:
-    """The model a fit stage instance fitted, from its stored config (`model`, and `parts` for "custom")."""
-    parts = config.get("parts")
+    """The model a fit stage instance fitted, from its stored config (`model`, and `parts` for "custom" or
+    `model_file` for "adam")."""
+    parts, model_file = config.get("parts"), config.get("model_file")
+    if model_file is not None:
+        return get_model(config["model"], ModelPartFile.model_validate(model_file))
     return get_model(config["model"], None if parts is None else ModelPartsConfig.model_validate(parts))

@@ -13,6 +13,7 @@ from totalcapture.schemas.config import (
     FitIcpConfig,
     FitKeypointsConfig,
     FitTorsoConfig,
+    ModelPartFile,
     ModelPartsConfig,
 )
 from totalcapture.schemas.keypoints import TOTAL_137
@@ -21,19 +22,26 @@ log = logging.getLogger(__name__)
 
 
 # ------------------------------------------------------------------------------------------------ fitting
+def model_source(config) -> ModelPartsConfig | ModelPartFile | None:
+    """The files a fit section's model comes from: its `parts` ("custom"), its `model_file` ("adam"), or None."""
+    return config.parts if config.parts is not None else config.model_file
+
+
 @functools.lru_cache(maxsize=8)
-def fit_model(name: str, max_icp_vertices: int, parts: ModelPartsConfig | None = None):
-    """The model to fit (a bundled name, or "custom" with its `parts`), prepared once per process
-    (`tasks.fitting.FitModel`)."""
+def fit_model(name: str, max_icp_vertices: int, parts: ModelPartsConfig | ModelPartFile | None = None):
+    """The model to fit (a bundled name, "custom" with its `parts`, or "adam" with its `model_file` or None for the
+    bundled Adam: `model_source`), prepared once per process (`tasks.fitting.FitModel`). ICP uses the body vertices
+    (hands and face masked out) of every model."""
     from totalcapture.pipeline.io.model_files import ModelFileError
     from totalcapture.pipeline.io.models import get_model
     from totalcapture.tasks.capture.fitting import FitModel
+    from totalcapture.tasks.models.body_model import PART_BODY
 
     try:
         model, fm = get_model(name, parts)
-    except ModelFileError as exc:
+    except (ModelFileError, FileNotFoundError) as exc:
         raise InputError(str(exc)) from exc
-    icp_mask = fm.icp_mask if fm is not None else None
+    icp_mask = fm.icp_mask if fm is not None else model.vertex_part == PART_BODY
     seam = fm.seam_map() if fm is not None else None
     return FitModel.build(model, TOTAL_137.names, TOTAL_137.group, icp_mask, seam, max_icp_vertices)
 
@@ -103,7 +111,7 @@ def fit_torso_frame(keypoints3d: np.ndarray, config: FitTorsoConfig) -> dict[str
     """
     from totalcapture.tasks.capture.fitting import FitError, FitPhase, fit_frame
 
-    fm = fit_model(config.model, 1, config.parts)
+    fm = fit_model(config.model, 1, model_source(config))
     _check_targets(keypoints3d)
     phase = FitPhase.torso(config)
     try:
@@ -117,7 +125,7 @@ def fit_keypoints_frame(keypoints3d: np.ndarray, params: np.ndarray, config: Fit
     """Phase 2: all keypoints, all parameters, weak priors, from the torso fit (`params` (person, param))."""
     from totalcapture.tasks.capture.fitting import FitPhase, fit_frame
 
-    fm = fit_model(config.model, 1, config.parts)
+    fm = fit_model(config.model, 1, model_source(config))
     phase = FitPhase.keypoints(config)
     res = fit_persons(fm, keypoints3d, params, lambda p, kp, x0: fit_frame(fm, kp, TOTAL_137.names, x0, phase))
     return _fit_outputs(res)
@@ -138,7 +146,7 @@ def fit_icp_frame(keypoints3d: np.ndarray, params: np.ndarray, points: np.ndarra
     """
     from totalcapture.tasks.capture.fitting import FitPhase, fit_frame
 
-    fm = fit_model(config.model, config.max_vertices, config.parts)
+    fm = fit_model(config.model, config.max_vertices, model_source(config))
     identity_fixed = identity_here(identity_fixed, identity_track, track_id, track_frames, frame)
     phase = FitPhase.icp(config)
     n = int(count)
@@ -211,7 +219,7 @@ def hold_identity(fm, x0: np.ndarray, identity: np.ndarray | None, fixed: np.nda
 
 
 def _fit_sizes(ctx: RunContext, config) -> dict[str, int]:
-    fm = fit_model(config.model, 1, config.parts)
+    fm = fit_model(config.model, 1, model_source(config))
     from totalcapture.tasks.capture.fitting import TERMS
 
     return {"param": fm.model.num_params, "vertex": fm.model.num_verts_out, "keypoint": len(TOTAL_137),
@@ -243,7 +251,7 @@ def derive_vertices(stored: dict[str, np.ndarray], context, frame: int, config) 
     model's forward, bit-identical to what the fit returned (NaN for an empty slot); a few ms per person."""
     from totalcapture.tasks.models.lbs import forward
 
-    model = fit_model(config.model, 1, config.parts).model
+    model = fit_model(config.model, 1, model_source(config)).model
     params = np.asarray(stored["params"], dtype=np.float64)
     verts = np.full((params.shape[0], model.num_verts_out, 3), np.nan, np.float32)
     for p in np.flatnonzero(np.isfinite(params).all(axis=1)):
@@ -266,5 +274,12 @@ def _models_fingerprint() -> str:
 
 
 def models_key(config) -> str:
-    """Extra cache-key text of the fit stages (computed when planning, never at import): the model files' hash."""
-    return f"models.{_models_fingerprint()}"
+    """Extra cache-key text of the fit stages (computed when planning, never at import): the model files' hash (and
+    the bundled Adam's with `model: adam` and no `model_file`; a user's file is keyed by its sha256 in the config)."""
+    key = f"models.{_models_fingerprint()}"
+    if config.model == "adam" and config.model_file is None:
+        from totalcapture.pipeline.io.models import bundled_adam_path, file_sha256
+
+        path = bundled_adam_path()
+        key += f".adam.{file_sha256(path)[:12] if path.is_file() else 'missing'}"
+    return key

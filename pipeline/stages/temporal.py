@@ -17,6 +17,7 @@ from totalcapture.pipeline.stages.fit import (
     fit_model,
     hold_identity,
     identity_here,
+    model_source,
     summarize_fit,
 )
 from totalcapture.schemas.config import FlowConfig, IdentityConfig
@@ -43,7 +44,7 @@ def identity_reduce(params: FrameSeries, keypoints3d: FrameSeries, points: Frame
     from totalcapture.tasks.capture.fitting import FitPhase
     from totalcapture.tasks.capture.identity import choose_key_frames, fit_sequence_identity, identity_columns
 
-    fm = fit_model(config.model, config.max_vertices, config.parts)
+    fm = fit_model(config.model, config.max_vertices, model_source(config))
     usable = params.done & keypoints3d.done
     if not usable.any():
         raise FrameError("identity: no frame has both a fit_keypoints result and triangulated keypoints")
@@ -94,7 +95,7 @@ def identity_reduce(params: FrameSeries, keypoints3d: FrameSeries, points: Frame
 
 
 def _identity_sizes(ctx: RunContext, config: IdentityConfig) -> dict[str, int]:
-    fm = fit_model(config.model, 1, config.parts)
+    fm = fit_model(config.model, 1, model_source(config))
     return {"param": fm.model.num_params, "key_frame": config.key_frames}
 
 
@@ -191,9 +192,9 @@ def flow_frame(params: list, vertices: list, keypoints3d: np.ndarray | None, ide
     from totalcapture.tasks.capture.fitting import FitError, FitPhase, VertexTargets, fit_frame
     from totalcapture.tasks.capture.flow import propagate_mesh
 
-    fm = fit_model(config.model, config.max_vertices, config.parts)
+    fm = fit_model(config.model, config.max_vertices, model_source(config))
     identity_fixed = identity_here(identity_fixed, identity_track, track_id, track_frames, frame)
-    ids, plan = flow_vertices(config.model, config.max_vertices, config.max_flow_vertices, config.parts)
+    ids, plan = flow_vertices(config.model, config.max_vertices, config.max_flow_vertices, model_source(config))
     prev_ok, next_ok = _neighbours(manifest, frame, config.max_frame_gap)
     nb = {
         -1: (params[0], vertices[0]) if prev_ok else (None, None),
@@ -301,7 +302,7 @@ def _flow_sizes(ctx: RunContext, config: FlowConfig) -> dict[str, int]:
             f"{ctx.manifest.root}: the flow passes need at least 2 frames, the sequence has "
             f"{len(ctx.manifest.frames)} (run with --until fit_icp_2)"
         )
-    ids, _ = flow_vertices(config.model, config.max_vertices, config.max_flow_vertices, config.parts)
+    ids, _ = flow_vertices(config.model, config.max_vertices, config.max_flow_vertices, model_source(config))
     return {**_fit_sizes(ctx, config), "candidate": 2, "flow_vertex": int(ids.size)}
 
 

@@ -1,0 +1,96 @@
+"""`totalcapture adam build`: run the Adam build over a dataset and write the model file (paper §5).
+
+The build is the pipeline's own graph (`adam: {build: true}`): the Frankenstein fits of every training sequence, the
+learned detection targets (`adam_targets`), the clothes-and-hair offsets (`adam_delta`) and the shape space
+(`adam_shape`), all cached in the work folder (a rerun reuses them). The model is then assembled from those two
+reductions (`tasks.models.adam.build_adam`, a second or two) and written with `pipeline.io.model_files.save_adam`.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+from totalcapture.pipeline.engine.store import DONE
+from totalcapture.schemas.config import PipelineConfig
+
+log = logging.getLogger(__name__)
+
+
+def adam_from_instances(targets, shape, base_name: str, metadata: dict | None = None):
+    """The `tasks.models.adam.Adam` of finished `adam_targets` and `adam_shape` instances (store `Instance`s) built
+    on the bundled model `base_name` (the fit stages' model)."""
+    from totalcapture.pipeline.io.models import get_model
+    from totalcapture.tasks.models.adam import build_adam, seam_loops_of
+
+    for inst, name in ((targets, "adam_targets"), (shape, "adam_shape")):
+        if inst is None or inst.status()[0] != DONE:
+            raise ValueError(f"{name} has not finished: no Adam model to write (see the run summary)")
+    base, fm = get_model(base_name)
+    seams = seam_loops_of(fm) if fm is not None else {}
+    info = {
+        "subjects_used": int(np.count_nonzero(shape.read_reduction("sequence_meshes"))),
+        "meshes": int(shape.read_reduction("sequence_meshes").sum()),
+        "targets_key": targets.key,
+        "shape_key": shape.key,
+        **(metadata or {}),
+    }
+    return build_adam(
+        base,
+        seams,
+        shape.read_reduction("mean"),
+        shape.read_reduction("components"),
+        shape.read_reduction("stddev"),
+        shape.read_reduction("explained_variance_ratio"),
+        (targets.read_reduction("vertex_index"), targets.read_reduction("weight"), targets.read_reduction("learned")),
+        metadata=info,
+    )
+
+
+def build_adam_file(dataset: str | Path, work: str, out: str | Path, config: PipelineConfig | None = None,
+                    scheduler: str = "local", workers: int | None = None, progress: bool = True):  # fmt: skip
+    """Run the build over `dataset` (a dataset.yaml) in `work` and write the Adam model to `out`.
+
+    `config` (default: the defaults) gets `adam.build` switched on. Returns (path written, the `Adam`, the two run
+    results). Raises ValueError when a build stage did not finish (its error is in the run summary)."""
+    from totalcapture.pipeline.engine.runner import run_pipeline
+    from totalcapture.pipeline.io.model_files import save_adam
+
+    config = config or PipelineConfig()
+    if not config.adam.build:
+        config = config.model_copy(update={"adam": config.adam.model_copy(update={"build": True})})
+    results = []
+    for until in ("adam_targets", "adam_shape"):
+        results.append(run_pipeline(dataset, work, config, scheduler, workers, until=until, progress=progress))
+    targets = results[0].instances.get(("adam_targets", None))
+    shape = results[1].instances.get(("adam_shape", None))
+    meta = {"dataset": str(Path(dataset).resolve()), "components_config": config.adam.shape.components}
+    adam = adam_from_instances(targets, shape, config.adam.model, meta)
+    path = save_adam(out, adam)
+    return path, adam, results
+
+
+def adam_build_main(args) -> int:
+    from totalcapture.pipeline.cli import EXIT_OK, _load_config
+    from totalcapture.pipeline.engine.runner import format_summary
+
+    config = _load_config(args.config)
+    if args.components is not None:
+        config = config.model_copy(
+            update={
+                "adam": config.adam.model_copy(
+                    update={"shape": config.adam.shape.model_copy(update={"components": args.components})}
+                )
+            }  # fmt: skip
+        )
+        config = PipelineConfig.model_validate(config.model_dump(mode="json"))
+    path, adam, results = build_adam_file(args.dataset, args.work, args.out, config, args.scheduler, args.workers,
+                                          not args.no_progress)  # fmt: skip
+    for r in results[1:]:
+        print(format_summary(r))
+    m = adam.model
+    print(f"wrote {path}: Adam with {m.num_verts} vertices, {m.faces.shape[0]} triangles, {m.num_joints} joints, "
+          f"{m.num_identity} shape components, {m.num_expression} expressions, "
+          f"{m.metadata.get('keypoints_learned', 0)} learned keypoints")  # fmt: skip
+    return EXIT_OK

@@ -1,0 +1,79 @@
+"""The Adam model file: round trip, and a clear error (naming the file and the problem) for a file that does not match
+what the code expects."""
+
+import numpy as np
+import pytest
+from totalcapture.pipeline.io.model_files import ModelFileError, load_adam, read_npz, save_adam, save_model
+from totalcapture.tasks.adam.shape_space import fit_shape_space
+from totalcapture.tasks.models import lbs
+from totalcapture.tasks.models.adam import ADAM_FORMAT_VERSION, build_adam, seam_loops_of
+from totalcapture.tasks.models.frankenstein import PartSpec, build_frankenstein
+from totalcapture.tasks.models.synthetic import body_region_masks, make_body, make_face, make_hand
+
+
+@pytest.fixture(scope="module")
+def adam():
+    masks = body_region_masks()
+    fm = build_frankenstein(make_body(), PartSpec(make_face(), masks["face"], "head"),
+                            PartSpec(make_hand("left"), masks["hand_left"], "left_wrist"),
+                            PartSpec(make_hand("right"), masks["hand_right"], "right_wrist"))  # fmt: skip
+    m = fm.model
+    rng = np.random.default_rng(0)
+    cols = np.arange(m.param_slices["body_identity"].start, m.param_slices["face_identity"].stop)
+    verts = []
+    for _ in range(8):
+        p = m.default_params()
+        p[cols] = rng.standard_normal(cols.size)
+        verts.append(lbs.forward(m, p).verts.copy())
+    space = fit_shape_space(np.stack(verts), 4)
+    return build_adam(m, seam_loops_of(fm), space.mean, space.components, space.stddev,
+                      space.explained_variance_ratio, joint_samples=8)  # fmt: skip
+
+
+def test_round_trip(adam, tmp_path):
+    path = save_adam(tmp_path / "adam.npz", adam)
+    back = load_adam(path)
+    a, b = adam.model, back.model
+    p = a.default_params() + np.random.default_rng(1).normal(size=a.num_params) * 0.1
+    np.testing.assert_array_equal(lbs.forward(a, p).verts, lbs.forward(b, p).verts)
+    np.testing.assert_array_equal(back.source_vertex, adam.source_vertex)
+    np.testing.assert_array_equal(back.shape_stddev, adam.shape_stddev)
+    assert back.open_loops == adam.open_loops and b.metadata["kind"] == "adam"
+    assert int(read_npz(path)["adam_format_version"]) == ADAM_FORMAT_VERSION
+
+
+def _rewrite(path, out, **changes):
+    arrays = read_npz(path)
+    for k, v in changes.items():
+        if v is None:
+            del arrays[k]
+        else:
+            arrays[k] = v
+    np.savez(out, **arrays)
+    return out
+
+
+def test_files_that_do_not_match_the_code_are_clear_errors(adam, tmp_path):
+    good = save_adam(tmp_path / "adam.npz", adam)
+    plain = save_model(tmp_path / "plain.npz", adam.model)
+    with pytest.raises(ModelFileError, match=r"plain\.npz: not an Adam model file \(no 'adam_format_version'; looks "
+                                             r"like a plain model file\)"):  # fmt: skip
+        load_adam(plain)
+    future = _rewrite(good, tmp_path / "future.npz", adam_format_version=np.asarray(ADAM_FORMAT_VERSION + 1))
+    with pytest.raises(ModelFileError, match=rf"future\.npz: Adam format version {ADAM_FORMAT_VERSION + 1}, this code "
+                                             rf"reads version {ADAM_FORMAT_VERSION}"):  # fmt: skip
+        load_adam(future)
+    cut = _rewrite(good, tmp_path / "cut.npz", adam_source_vertex=np.arange(3))
+    with pytest.raises(ModelFileError, match=r"cut\.npz: array 'adam_source_vertex' has shape \(3,\), expected"):
+        load_adam(cut)
+    gone = _rewrite(good, tmp_path / "gone.npz", adam_shape_stddev=None)
+    with pytest.raises(ModelFileError, match=r"gone\.npz: missing array 'adam_shape_stddev'"):
+        load_adam(gone)
+    shapes = _rewrite(good, tmp_path / "shapes.npz", shapedirs=np.zeros((5, 3, 4)))
+    with pytest.raises(ModelFileError, match=r"shapes\.npz: shapedirs: shape \(5, 3, 4\)"):
+        load_adam(shapes)
+    (tmp_path / "junk.npz").write_bytes(b"not a zip")
+    with pytest.raises(ModelFileError, match=r"junk\.npz: not a readable \.npz file"):
+        load_adam(tmp_path / "junk.npz")
+    with pytest.raises(ModelFileError, match=r"missing\.npz: model file not found"):
+        load_adam(tmp_path / "missing.npz")
