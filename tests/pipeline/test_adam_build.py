@@ -193,3 +193,82 @@ def test_too_few_meshes_for_the_components_is_a_clear_error(built, shaped, popul
     (record,) = [r for r in result.summary.records if r.stage == "adam_shape"]
     assert record.status == FAILED
     assert "6 unposed mesh(es) from 3 of 4 sequence(s), but components = 40 needs at least 41" in record.error
+
+
+# ------------------------------------------------------------------------------------- the model file, fitting
+@pytest.fixture(scope="module")
+def adam_file(built, shaped, population, tmp_path_factory):
+    """`totalcapture adam build` on the population (the build's stages are cached: only the model is assembled)."""
+    from totalcapture.pipeline.cli import main
+
+    work, _ = built
+    tmp = tmp_path_factory.mktemp("adam_file")
+    cfg = tmp / "build.yaml"
+    cfg.write_text(BUILD.to_yaml())
+    out = tmp / "adam.npz"
+    rc = main(["adam", "build", str(population), "--work", str(work), "--out", str(out), "--config", str(cfg),
+               "--scheduler", "synchronous", "--no-progress"])  # fmt: skip
+    assert rc == 0
+    return out
+
+
+def test_adam_build_writes_the_model_of_its_reductions(adam_file, built, shaped):
+    from totalcapture.pipeline.io.model_files import load_adam
+
+    adam = load_adam(adam_file)
+    m = adam.model
+    targets = shaped.instances.get(("adam_targets", None)) or built[1].instances[("adam_targets", None)]
+    shape = shaped.instances[("adam_shape", None)]
+    assert m.name == "adam" and m.num_identity == 4 and m.num_body_identity == 4
+    assert m.metadata["keypoints_learned"] == int(targets.read_reduction("learned").sum())
+    assert m.metadata["targets_key"] == targets.key and m.metadata["shape_key"] == shape.key
+    assert m.metadata["subjects_used"] == 3 and m.metadata["meshes"] == 6
+    base, _ = adam_base_model("frankenstein")
+    np.testing.assert_allclose(m.verts_template, shape.read_reduction("mean")[adam.source_vertex])
+    assert m.num_expression == base.num_expression and m.num_joints == base.num_joints
+    edges = np.sort(np.concatenate([m.faces[:, [0, 1]], m.faces[:, [1, 2]], m.faces[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    assert set(counts.tolist()) <= {1, 2} and (counts == 1).sum() <= 16  # the parts' own small holes only
+
+
+def test_fit_stages_and_flow_track_with_the_built_adam(adam_file, built, population, tmp_path_factory):
+    """A training subject fitted with `model_file: adam.npz` (eq. 12: keypoints + ICP + prior, no seam term), the
+    flow pass included: every frame done, Adam's mesh, and the surface closer to the clothed ground truth than the
+    Frankenstein ICP fit of the build."""
+    from totalcapture.pipeline.io.model_files import load_adam
+    from totalcapture.pipeline.io.models import resolve_model_parts
+
+    work_f, build_result = built
+    adam = load_adam(adam_file)
+    cfg = resolve_model_parts(PipelineConfig().with_model_file(adam_file))
+    assert cfg.fit_icp.model_file.sha256 is not None
+    seq = population.parent / "subject_000"
+    work = tmp_path_factory.mktemp("adam_fit")
+    result = run_pipeline(seq, str(work), cfg, "synchronous", until="flow_1", progress=False)
+    assert result.ok, runner_errors(result)
+    fit = result.instances[("fit_icp_2", None)]
+    assert fit.status().tolist() == [DONE, DONE]
+    assert result.instances[("flow_1", None)].status().tolist() == [DONE, DONE]
+    assert fit.read_all("costs")[:, 0, 2].max() == 0.0  # no seam term
+    frank = build_result.instances[("fit_icp_2", "subject_000")]
+    errors = {}
+    for name, inst, faces in (
+        ("adam", fit, adam.model.faces),
+        ("frankenstein", frank, adam_base_model("frankenstein")[0].faces),
+    ):
+        per = []
+        for i in range(2):
+            verts = read_output(inst, "vertices", i)[0].astype(np.float64)
+            gt_v, gt_f = read_mesh(seq / "gt" / "meshes" / f"mesh_{i:08d}.ply")
+            d = area_surface_distances(verts, faces, np.zeros(len(verts), int), gt_v, gt_f, np.zeros(len(gt_v), int),
+                                       5000, seed=i)  # fmt: skip
+            per.append(0.5 * (d["gt_to_fit"].mean() + d["fit_to_gt"].mean()))
+        errors[name] = float(np.mean(per))
+    assert read_output(fit, "vertices", 0).shape[1] == adam.model.num_verts
+    print(f"surface error on a training subject: Frankenstein ICP {errors['frankenstein'] * 1000:.2f} mm, Adam ICP "
+          f"{errors['adam'] * 1000:.2f} mm")  # fmt: skip
+    assert errors["adam"] < errors["frankenstein"], errors
+
+
+def runner_errors(result) -> str:
+    return "; ".join(f"{r.stage} {r.frame}: {r.error}" for r in result.summary.records if r.error)

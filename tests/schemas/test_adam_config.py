@@ -32,3 +32,27 @@ def test_the_build_model_must_be_the_fit_model():
 def test_targets_candidates_cover_the_support():
     with pytest.raises(ValidationError, match=r"max_candidates \(16\) must be >= max_support \(32\)"):
         AdamTargetsConfig(max_candidates=16)
+
+
+def test_fitting_adam_selects_the_bundled_asset_or_a_users_file(tmp_path):
+    import yaml
+
+    default = PipelineConfig().model_dump(mode="json")
+    assert "model_file" not in default["fit_icp"]  # unset: the other models' configs (and cache keys) are unchanged
+    bundled = PipelineConfig().with_model("adam")
+    assert bundled.flow.model == "adam" and bundled.fit_icp.model_file is None
+    path = tmp_path / "adam.npz"
+    (tmp_path / "c.yaml").write_text(yaml.safe_dump({"fit_torso": {"model": "adam", "model_file": {"path": str(path)}},
+                                                     "fit_keypoints": {"model": "adam", "model_file": {"path": str(path)}},
+                                                     "fit_icp": {"model": "adam", "model_file": {"path": str(path)}}}))  # fmt: skip
+    cfg = PipelineConfig.from_yaml(tmp_path / "c.yaml")
+    assert cfg.identity.model_file.path == path and cfg.flow.model_file.path == path  # inherited
+    assert PipelineConfig.model_validate(cfg.model_dump(mode="json")) == cfg
+    assert cfg.with_model("frankenstein").fit_icp.model_file is None
+    assert PipelineConfig().with_model_file(path).fit_torso.model == "adam"
+    with pytest.raises(ValidationError, match=r"model 'frankenstein' with model_file .*goes with `model: adam` only"):
+        PipelineConfig.model_validate({"fit_icp": {"model_file": {"path": str(path)}}})
+    data = PipelineConfig().with_model_file(path).model_dump(mode="json")
+    data["flow"]["model_file"] = {"path": str(tmp_path / "other.npz")}
+    with pytest.raises(ValidationError, match="every fit stage must fit the same Adam file"):
+        PipelineConfig.model_validate(data)

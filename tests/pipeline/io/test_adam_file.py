@@ -77,3 +77,29 @@ def test_files_that_do_not_match_the_code_are_clear_errors(adam, tmp_path):
         load_adam(tmp_path / "junk.npz")
     with pytest.raises(ModelFileError, match=r"missing\.npz: model file not found"):
         load_adam(tmp_path / "missing.npz")
+
+
+def test_fitting_a_missing_or_wrong_adam_file_names_it(adam, tmp_path, monkeypatch):
+    from totalcapture.pipeline.engine.errors import InputError
+    from totalcapture.pipeline.io import models
+    from totalcapture.pipeline.stages.fit import fit_model
+    from totalcapture.schemas.config import ModelPartFile, PipelineConfig
+
+    monkeypatch.setattr(models, "ASSETS", tmp_path)
+    with pytest.raises(FileNotFoundError, match=r"adam\.npz: the bundled Adam model is missing; build one with "
+                                                r"`totalcapture adam build"):  # fmt: skip
+        models.get_model("adam")
+    plain = save_model(tmp_path / "plain.npz", adam.model)
+    with pytest.raises(InputError, match=r"plain\.npz: not an Adam model file"):
+        fit_model("adam", 10, ModelPartFile(path=plain))
+    with pytest.raises(models.ModelFileError, match=r"nothere\.npz: Adam model file not found"):
+        models.resolve_model_parts(PipelineConfig().with_model_file(tmp_path / "nothere.npz"))
+    good = save_adam(tmp_path / "mine.npz", adam)
+    cfg = models.resolve_model_parts(PipelineConfig().with_model_file(good))
+    assert cfg.fit_icp.model_file.sha256 == models.file_sha256(good) and cfg.flow.model_file.path.is_absolute()
+    model, extras = models.model_of_config(cfg.fit_icp.model_dump(mode="json"))
+    assert extras is None and model.num_verts == adam.model.num_verts
+    good.write_bytes(plain.read_bytes())  # changed after the config was resolved
+    models.adam_model.cache_clear()
+    with pytest.raises(models.ModelFileError, match=r"mine\.npz: Adam file changed since the config was resolved"):
+        models.model_of_config(cfg.fit_icp.model_dump(mode="json"))

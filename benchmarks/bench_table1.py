@@ -1,0 +1,221 @@
+"""Table 1 of the paper on our data: silhouettes, surfaces and keypoints of four fits of held-out subjects.
+
+Run: `.venv/bin/python benchmarks/bench_table1.py [--subjects 12 --poses 3 --held-out 3 --components 20]`
+(`--scheduler local` by default; sets the BLAS thread variables to 1 itself). Writes
+`benchmarks/results/table1.json` and the overlay figure `benchmarks/results/table1_overlay.png`.
+
+What runs, in one process:
+
+1. `simulate_dataset`: a clothed training population and held-out subjects (default capture: 16 fitting + 2
+   held-out views, 480 x 270, default noise);
+2. the Adam build over the training population (`pipeline.build.adam_build.build_adam_file`: the Frankenstein fits,
+   `adam_targets`, `adam_delta`, `adam_shape`, the model assembled) -> `adam.npz`;
+3. the held-out subjects fitted three times, each run in its own work folder: the body-only model (`body_only`,
+   keypoints only: up to `fit_keypoints`), the Frankenstein (up to `fit_icp_2`: its `fit_keypoints` is the
+   "Frankenstein" row, its `fit_icp_2` "Frankenstein ICP"), and Adam (`model_file: adam.npz`, up to `fit_icp_2`,
+   "Adam ICP");
+4. per row, over every held-out subject, finished frame and held-out view: the IoU of the rendered fit with the
+   simulator's true silhouette (and, where the capture has empty-studio frames, with the background-subtraction
+   silhouette of `pipeline.report.silhouettes`), mean and standard deviation; the area-weighted surface distance to
+   the clothed ground-truth mesh (both directions, 20 k samples each, mean of the two); the keypoint error of the
+   fit's own keypoints to the simulated ground-truth keypoints (median per group, mm).
+
+The overlay (the paper's figure): for one held-out frame and view, the true silhouette in red, the rendered fit in
+green, overlap yellow, one panel per row.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_v] = "1"
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import platform  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+from totalcapture.pipeline.build.adam_build import build_adam_file  # noqa: E402
+from totalcapture.pipeline.engine.runner import read_output, run_pipeline  # noqa: E402
+from totalcapture.pipeline.engine.store import DONE  # noqa: E402
+from totalcapture.pipeline.io.meshes import read_mesh  # noqa: E402
+from totalcapture.pipeline.io.models import model_of_config, resolve_model_parts  # noqa: E402
+from totalcapture.pipeline.io.panoptic import discover_sequence, image_path  # noqa: E402
+from totalcapture.pipeline.report.silhouettes import _read_mask, _read_rgb, camera_background, subtract_background  # noqa: E402
+from totalcapture.pipeline.sim.dataset import DEFAULT_BASE, simulate_dataset  # noqa: E402
+from totalcapture.schemas.adam import AdamConfig, AdamShapeConfig  # noqa: E402
+from totalcapture.schemas.config import PipelineConfig  # noqa: E402
+from totalcapture.schemas.keypoints import GROUP_BODY, GROUP_FACE, GROUP_HAND, TOTAL_137  # noqa: E402
+from totalcapture.tasks.capture.metrics import area_surface_distances, silhouette_iou  # noqa: E402
+from totalcapture.tasks.viz.overlay import render_silhouette_and_shading  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+GROUPS = {"body": GROUP_BODY, "hands": GROUP_HAND, "face": GROUP_FACE}
+ROWS = (
+    ("body_only", "body_only", "fit_keypoints"),
+    ("frankenstein", "frankenstein", "fit_keypoints"),
+    ("frankenstein_icp", "frankenstein", "fit_icp_2"),
+    ("adam_icp", "adam", "fit_icp_2"),
+)
+"""(row, run, stage): the paper's SMPL / Franken / Franken ICP / Adam ICP columns."""
+
+
+def _gt_keypoints(seq: Path) -> np.ndarray:
+    gt = np.load(seq / "gt" / "keypoints3d.npz")
+    return np.concatenate([gt[part] for part in TOTAL_137.slices], axis=1)  # (F, 137, 3), TOTAL_137 order
+
+
+def evaluate_row(inst, seqs: dict[str, Path], surface_samples: int) -> tuple[dict, dict]:
+    """Per-sample values of one row: IoU (true and background-subtraction silhouettes), surface and keypoint
+    errors; and the silhouettes of the first frame and view (for the overlay)."""
+    model, _ = model_of_config(next(iter(inst.values())).attrs["config"])
+    vals = {"iou_true": [], "iou_bgsub": [], "surface_mm": [], **{f"kp_{g}": [] for g in GROUPS}, "failed": 0}
+    first = {}
+    for name, seq in seqs.items():
+        fit = inst[name]
+        manifest = discover_sequence(seq)
+        gt_kp = _gt_keypoints(seq)
+        status = fit.status()
+        vals["failed"] += int((status != DONE).sum())
+        kps = fit.read_all("keypoints")[:, 0]
+        for i, f in enumerate(fit.frames):
+            if status[i] != DONE:
+                continue
+            verts = read_output(fit, "vertices", i)[0].astype(np.float64)
+            for g, code in GROUPS.items():
+                sel = TOTAL_137.group == code
+                d = np.linalg.norm(kps[i][sel] - gt_kp[f][sel], axis=-1)
+                vals[f"kp_{g}"].extend(d[np.isfinite(d)].tolist())
+            gt_v, gt_f = read_mesh(seq / "gt" / "meshes" / f"mesh_{f:08d}.ply")
+            d = area_surface_distances(verts, model.faces, np.zeros(len(verts), int), gt_v, gt_f,
+                                       np.zeros(len(gt_v), int), surface_samples, seed=f)  # fmt: skip
+            vals["surface_mm"].append(500 * (d["gt_to_fit"].mean() + d["fit_to_gt"].mean()))
+            for cam in manifest.rig.eval_cameras:
+                fit_mask, _ = render_silhouette_and_shading(verts, model.faces, manifest.rig.arrays([cam]))
+                true = _read_mask(seq / "gt" / "masks" / cam / f"{cam}_{f:08d}.png")
+                if true is not None:
+                    vals["iou_true"].append(silhouette_iou(fit_mask, true))
+                    if not first:
+                        first = {"fit": fit_mask, "true": true, "seq": name, "frame": int(f), "camera": cam}
+                bg = camera_background(seq, cam)
+                img = image_path(seq, cam, f)
+                if bg is not None and img is not None:
+                    rgb = _read_rgb(Path(img))
+                    if rgb is not None:
+                        vals["iou_bgsub"].append(silhouette_iou(fit_mask, subtract_background(rgb, *bg)))
+    return vals, first
+
+
+def _overlay(panels: list[tuple[str, dict]], path: Path) -> None:
+    import cv2
+
+    tiles = []
+    for label, p in panels:
+        img = np.zeros((*p["true"].shape, 3), np.uint8)  # BGR: red = truth, green = fit, both = yellow
+        img[..., 2] = np.where(p["true"], 255, 0)
+        img[..., 1] = np.where(p["fit"], 255, 0)
+        cv2.putText(img, label, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 1, cv2.LINE_AA)
+        tiles.append(img)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), np.concatenate(tiles, axis=1))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--subjects", type=int, default=12)
+    ap.add_argument("--poses", type=int, default=3)
+    ap.add_argument("--held-out", type=int, default=3)
+    ap.add_argument("--components", type=int, default=20)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--surface-samples", type=int, default=20000)
+    ap.add_argument("--scheduler", default="local")
+    ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "table1.json"))
+    ap.add_argument("--figure", default=str(ROOT / "benchmarks" / "results" / "table1_overlay.png"))
+    ap.add_argument("--keep", default=None, help="work in this folder and keep it (default: a temporary one)")
+    args = ap.parse_args()
+    load_before = os.getloadavg()
+    timings = {}
+    cfg = PipelineConfig(adam=AdamConfig(build=True, shape=AdamShapeConfig(components=args.components)))
+    with tempfile.TemporaryDirectory(prefix="bench_table1_") as tmp:
+        tmp = Path(args.keep or tmp)
+        t0 = time.perf_counter()
+        dataset = tmp / "pop" / "dataset.yaml"
+        if not dataset.exists():
+            simulate_dataset(tmp / "pop", args.subjects, args.poses, args.held_out, seed=args.seed, base=DEFAULT_BASE,
+                             scheduler=args.scheduler, workers=args.workers, progress=False)  # fmt: skip
+        timings["simulate_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        adam_path, adam, _ = build_adam_file(dataset, str(tmp / "work_build"), tmp / "adam.npz", cfg, args.scheduler,
+                                             args.workers, progress=False)  # fmt: skip
+        timings["build_s"] = time.perf_counter() - t0
+        held = dataset.parent / "held_out" / "dataset.yaml"
+        runs = {
+            "body_only": (PipelineConfig().with_model("body_only"), "fit_keypoints"),
+            "frankenstein": (PipelineConfig(), "fit_icp_2"),
+            "adam": (resolve_model_parts(PipelineConfig().with_model_file(adam_path)), "fit_icp_2"),
+        }
+        results = {}
+        for run, (rcfg, until) in runs.items():
+            t0 = time.perf_counter()
+            results[run] = run_pipeline(held, str(tmp / f"work_{run}"), rcfg, args.scheduler, args.workers,
+                                        until=until, progress=False)  # fmt: skip
+            timings[f"fit_{run}_s"] = time.perf_counter() - t0
+        seqs = {n: Path(c.manifest.root) for n, c in results["frankenstein"].plan.contexts.items()}
+        table, panels = {}, []
+        t0 = time.perf_counter()
+        for row, run, stage in ROWS:
+            inst = {n: results[run].instances[(stage, n)] for n in seqs}
+            vals, first = evaluate_row(inst, seqs, args.surface_samples)
+            entry = {
+                "model": run,
+                "stage": stage,
+                "samples_iou": len(vals["iou_true"]),
+                "failed_frames": vals["failed"],
+            }
+            for key in ("iou_true", "iou_bgsub"):
+                if vals[key]:
+                    entry[f"{key}_mean"] = round(float(np.mean(vals[key])), 4)
+                    entry[f"{key}_std"] = round(float(np.std(vals[key])), 4)
+            entry["surface_mm"] = round(float(np.mean(vals["surface_mm"])), 2)
+            for g in GROUPS:
+                v = vals[f"kp_{g}"]
+                entry[f"keypoints_{g}_median_mm"] = round(float(np.median(v)) * 1000, 2) if v else None
+            table[row] = entry
+            if first:
+                panels.append((f"{row} IoU {silhouette_iou(first['fit'], first['true']):.3f}", first))
+        timings["evaluate_s"] = time.perf_counter() - t0
+        _overlay(panels, Path(args.figure))
+        adam_info = {k: adam.model.metadata.get(k) for k in ("components", "keypoints_learned", "subjects_used",
+                                                             "meshes", "vertices_dropped")}  # fmt: skip
+        adam_info.update(vertices=adam.model.num_verts, triangles=int(adam.model.faces.shape[0]),
+                         open_loops=adam.open_loops)  # fmt: skip
+    iou = [table[r]["iou_true_mean"] for r, _, _ in ROWS]
+    result = {
+        "command": "benchmarks/bench_table1.py "
+        + " ".join(f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items() if k not in ("out", "keep", "figure")),
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
+        "load_before": [round(x, 2) for x in load_before],
+        "load_after": [round(x, 2) for x in os.getloadavg()],
+        "timings_s": {k: round(v, 1) for k, v in timings.items()},
+        "adam": adam_info,
+        "table": table,
+        "ordering_reproduced": bool(iou[0] < iou[1] < iou[2] <= iou[3]),
+        "adam_icp_surface_vs_frankenstein_icp": round(
+            table["adam_icp"]["surface_mm"] / table["frankenstein_icp"]["surface_mm"], 3
+        ),
+        "figure": str(Path(args.figure).relative_to(ROOT)) if Path(args.figure).is_relative_to(ROOT) else args.figure,
+    }
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=1))
+    print(json.dumps(result, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
