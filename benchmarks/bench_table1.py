@@ -10,7 +10,7 @@ What runs, in one process:
    held-out views, 480 x 270, default noise);
 2. the Adam build over the training population (`pipeline.build.adam_build.build_adam_file`: the Frankenstein fits,
    `adam_targets`, `adam_delta`, `adam_shape`, the model assembled) -> `adam.npz`;
-3. the held-out subjects fitted three times, each run in its own work folder: the body-only model (`body_only`,
+3. the held-out subjects fitted three times (one work folder: ingest, triangulation and clouds are shared): the body-only model (`body_only`,
    keypoints only: up to `fit_keypoints`), the Frankenstein (up to `fit_icp_2`: its `fit_keypoints` is the
    "Frankenstein" row, its `fit_icp_2` "Frankenstein ICP"), and Adam (`model_file: adam.npz`, up to `fit_icp_2`,
    "Adam ICP");
@@ -162,7 +162,7 @@ def main() -> int:
         results = {}
         for run, (rcfg, until) in runs.items():
             t0 = time.perf_counter()
-            results[run] = run_pipeline(held, str(tmp / f"work_{run}"), rcfg, args.scheduler, args.workers,
+            results[run] = run_pipeline(held, str(tmp / "work_held"), rcfg, args.scheduler, args.workers,
                                         until=until, progress=False)  # fmt: skip
             timings[f"fit_{run}_s"] = time.perf_counter() - t0
         seqs = {n: Path(c.manifest.root) for n, c in results["frankenstein"].plan.contexts.items()}

@@ -246,9 +246,10 @@ def test_fit_stages_and_flow_track_with_the_built_adam(adam_file, built, populat
     work = tmp_path_factory.mktemp("adam_fit")
     result = run_pipeline(seq, str(work), cfg, "synchronous", until="flow_1", progress=False)
     assert result.ok, runner_errors(result)
-    fit = result.instances[("fit_icp_2", None)]
+    by_stage = {stage: inst for (stage, _), inst in result.instances.items()}
+    fit = by_stage["fit_icp_2"]
     assert fit.status().tolist() == [DONE, DONE]
-    assert result.instances[("flow_1", None)].status().tolist() == [DONE, DONE]
+    assert by_stage["flow_1"].status().tolist() == [DONE, DONE]
     assert fit.read_all("costs")[:, 0, 2].max() == 0.0  # no seam term
     frank = build_result.instances[("fit_icp_2", "subject_000")]
     errors = {}

@@ -1,0 +1,93 @@
+"""Adam against the Frankenstein it was built from: forward + keypoint Jacobian, and the ICP vertex Jacobian, one core.
+
+Run: `.venv/bin/python benchmarks/bench_adam_model.py ADAM.npz` (a build of `totalcapture adam build`, e.g. the one
+`benchmarks/bench_table1.py --keep DIR` leaves in DIR/adam.npz). Writes `benchmarks/results/adam_model.json`.
+
+Both models are timed in the same process with the same code (`tasks.models.lbs`), median ms over `--repeats`
+calls; the pose parameters change at every call (identity and expression fixed, as in tracking, so the rest-shape
+memo of `lbs` serves both alike):
+
+- ``forward_keypoint_jacobian_ms``: `lbs.forward` + `lbs.keypoint_jacobian` (the keypoint term of every fit);
+- ``forward_icp_jacobian_ms``: `lbs.forward` + `lbs.map_jacobian(sparse=True)` of 2,500 evenly spaced body vertices
+  (the ICP term; plan built beforehand, as `tasks.capture.fitting` does).
+"""
+
+from __future__ import annotations
+
+import os
+
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_v] = "1"
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import platform  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+import scipy.sparse as sp  # noqa: E402
+from totalcapture.pipeline.io.model_files import load_adam  # noqa: E402
+from totalcapture.pipeline.io.models import default_frankenstein  # noqa: E402
+from totalcapture.tasks.models import lbs  # noqa: E402
+from totalcapture.tasks.models.body_model import PART_BODY  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+ICP_VERTICES = 2500
+
+
+def _time(model, repeats: int, seed: int) -> dict[str, float]:
+    rng = np.random.default_rng(seed)
+    body = np.flatnonzero(model.vertex_part == PART_BODY)
+    ids = body[np.linspace(0, body.size - 1, ICP_VERTICES).round().astype(np.int64)]
+    plan = lbs.make_map_plan(model, sp.csr_array((np.ones(ids.size), (np.arange(ids.size), ids)),
+                                                 shape=(ids.size, model.num_verts_out)))  # fmt: skip
+    pose = np.r_[model.param_slices["global_rotation"], model.param_slices["body_pose"],
+                 model.param_slices["hand_left_pose"], model.param_slices["hand_right_pose"]]  # fmt: skip
+    out = {}
+    for name, fun in (
+        ("forward_keypoint_jacobian_ms", lambda o: lbs.keypoint_jacobian(model, o)),
+        ("forward_icp_jacobian_ms", lambda o: lbs.map_jacobian(model, o, plan, sparse=True)),
+    ):
+        times = []
+        for r in range(repeats + 3):
+            p = model.default_params()
+            p[pose] = rng.normal(scale=0.2, size=pose.size)
+            t0 = time.perf_counter()
+            fun(lbs.forward(model, p))
+            if r >= 3:  # warm-up: plans and caches
+                times.append(time.perf_counter() - t0)
+        out[name] = round(float(np.median(times)) * 1000, 3)
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("adam", help="an Adam model file")
+    ap.add_argument("--repeats", type=int, default=50)
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "adam_model.json"))
+    args = ap.parse_args()
+    load_before = os.getloadavg()
+    adam = load_adam(args.adam).model
+    frank = default_frankenstein().model
+    rows = {}
+    for name, model in (("frankenstein", frank), ("adam", adam)):
+        rows[name] = {"vertices": model.num_verts_out, "params": model.num_params, **_time(model, args.repeats, 0)}
+    for key in ("forward_keypoint_jacobian_ms", "forward_icp_jacobian_ms"):
+        rows[f"adam_over_frankenstein_{key[:-3]}"] = round(rows["adam"][key] / rows["frankenstein"][key], 3)
+    result = {
+        "command": f"benchmarks/bench_adam_model.py {args.adam} --repeats {args.repeats}",
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores (one thread)",
+        "load_before": [round(x, 2) for x in load_before],
+        "load_after": [round(x, 2) for x in os.getloadavg()],
+        **rows,
+    }
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=1))
+    print(json.dumps(result, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
