@@ -19,9 +19,13 @@ def test_every_asset_is_declared_with_its_sha256():
     for name, decl in declared.items():
         digest = hashlib.sha256((PACKAGE_ROOT / decl.path).read_bytes()).hexdigest()
         assert digest == decl.sha256, f"{name}: sha256 {digest} != declared {decl.sha256}"
-        assert decl.source == "anny==0.6.2" and "Apache-2.0" in decl.license and "CC0" in decl.license
+        if name == "adam.npz":  # built by the project from its simulated population (the command is the source)
+            assert "totalcapture adam build" in decl.source and "CC0" in decl.license
+        else:
+            assert decl.source == "anny==0.6.2" and "Apache-2.0" in decl.license and "CC0" in decl.license
     generated = yaml.safe_load((PACKAGE_ROOT / "assets" / "assets_manifest.yaml").read_text())["assets"]
-    assert {Path(a["path"]).name: a["sha256"] for a in generated} == {n: d.sha256 for n, d in declared.items()}
+    anny = {n: d.sha256 for n, d in declared.items() if d.source == "anny==0.6.2"}
+    assert {Path(a["path"]).name: a["sha256"] for a in generated} == anny
     assert (PACKAGE_ROOT / "assets" / "NOTICE").read_text().count("CC0") >= 1
 
 
@@ -33,8 +37,20 @@ def test_assets_load_without_torch():
         assert load_model(p).num_verts > 1000
     code = (
         "import sys; from totalcapture.pipeline.io.models import get_model; from totalcapture.tasks.models import lbs\n"
-        "for n in ('frankenstein', 'body_only', 'groundtruth'):\n"
+        "for n in ('frankenstein', 'body_only', 'groundtruth', 'adam'):\n"
         "    m, _ = get_model(n); lbs.forward(m, m.default_params())\n"
         "assert 'torch' not in sys.modules and 'anny' not in sys.modules, 'runtime imported torch'\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True, cwd=PACKAGE_ROOT)
+
+
+def test_bundled_adam_is_the_table1_build():
+    from totalcapture.pipeline.io.model_files import load_adam
+    from totalcapture.pipeline.io.models import bundled_adam_path, get_model
+
+    adam = load_adam(bundled_adam_path())
+    m = adam.model
+    assert m.name == "adam" and m.num_identity == 20 and m.metadata["keypoints_learned"] == 137
+    assert m.metadata["subjects_used"] == 12 and m.metadata["meshes"] == 36
+    model, extras = get_model("adam")
+    assert extras is None and model.num_verts == m.num_verts and model.blend is None

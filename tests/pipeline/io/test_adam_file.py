@@ -86,6 +86,7 @@ def test_fitting_a_missing_or_wrong_adam_file_names_it(adam, tmp_path, monkeypat
     from totalcapture.schemas.config import ModelPartFile, PipelineConfig
 
     monkeypatch.setattr(models, "ASSETS", tmp_path)
+    models.adam_model.cache_clear()  # the bundled one may be loaded already
     with pytest.raises(FileNotFoundError, match=r"adam\.npz: the bundled Adam model is missing; build one with "
                                                 r"`totalcapture adam build"):  # fmt: skip
         models.get_model("adam")
@@ -103,3 +104,4 @@ def test_fitting_a_missing_or_wrong_adam_file_names_it(adam, tmp_path, monkeypat
     models.adam_model.cache_clear()
     with pytest.raises(models.ModelFileError, match=r"mine\.npz: Adam file changed since the config was resolved"):
         models.model_of_config(cfg.fit_icp.model_dump(mode="json"))
+    models.adam_model.cache_clear()
