@@ -105,3 +105,19 @@ def test_fitting_a_missing_or_wrong_adam_file_names_it(adam, tmp_path, monkeypat
     with pytest.raises(models.ModelFileError, match=r"mine\.npz: Adam file changed since the config was resolved"):
         models.model_of_config(cfg.fit_icp.model_dump(mode="json"))
     models.adam_model.cache_clear()
+
+
+def test_command_line_model_options_select_adam(adam, tmp_path):
+    from pathlib import Path
+
+    from totalcapture.pipeline.cli import _load_config, build_parser
+
+    args = build_parser().parse_args(["run", "SEQ", "--work", "W", "--model", "adam"])
+    cfg = _load_config(None, args.model)
+    assert cfg.fit_torso.model == cfg.flow.model == "adam" and cfg.fit_icp.model_file is None
+    path = save_adam(tmp_path / "mine.npz", adam)
+    args = build_parser().parse_args(["run", "SEQ", "--work", "W", "--model-file", str(path)])
+    assert isinstance(args.model, Path)
+    cfg = _load_config(None, args.model)
+    assert cfg.identity.model == "adam" and cfg.identity.model_file.path == path.resolve()
+    assert len(cfg.fit_keypoints.model_file.sha256) == 64
