@@ -38,23 +38,15 @@ import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-import numpy as np  # noqa: E402
 from totalcapture.pipeline.build.adam_build import build_adam_file  # noqa: E402
-from totalcapture.pipeline.engine.runner import read_output, run_pipeline  # noqa: E402
-from totalcapture.pipeline.engine.store import DONE  # noqa: E402
-from totalcapture.pipeline.io.meshes import read_mesh  # noqa: E402
-from totalcapture.pipeline.io.models import model_of_config, resolve_model_parts  # noqa: E402
-from totalcapture.pipeline.io.panoptic import discover_sequence, image_path  # noqa: E402
-from totalcapture.pipeline.report.silhouettes import _read_mask, _read_rgb, camera_background, subtract_background  # noqa: E402
+from totalcapture.pipeline.engine.runner import run_pipeline  # noqa: E402
+from totalcapture.pipeline.io.models import resolve_model_parts  # noqa: E402
+from totalcapture.pipeline.report.table1 import table1, write_overlay  # noqa: E402
 from totalcapture.pipeline.sim.dataset import DEFAULT_BASE, simulate_dataset  # noqa: E402
 from totalcapture.schemas.adam import AdamConfig, AdamShapeConfig  # noqa: E402
 from totalcapture.schemas.config import PipelineConfig  # noqa: E402
-from totalcapture.schemas.keypoints import GROUP_BODY, GROUP_FACE, GROUP_HAND, TOTAL_137  # noqa: E402
-from totalcapture.tasks.capture.metrics import area_surface_distances, silhouette_iou  # noqa: E402
-from totalcapture.tasks.viz.overlay import render_silhouette_and_shading  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-GROUPS = {"body": GROUP_BODY, "hands": GROUP_HAND, "face": GROUP_FACE}
 ROWS = (
     ("body_only", "body_only", "fit_keypoints"),
     ("frankenstein", "frankenstein", "fit_keypoints"),
@@ -62,66 +54,6 @@ ROWS = (
     ("adam_icp", "adam", "fit_icp_2"),
 )
 """(row, run, stage): the paper's SMPL / Franken / Franken ICP / Adam ICP columns."""
-
-
-def _gt_keypoints(seq: Path) -> np.ndarray:
-    gt = np.load(seq / "gt" / "keypoints3d.npz")
-    return np.concatenate([gt[part] for part in TOTAL_137.slices], axis=1)  # (F, 137, 3), TOTAL_137 order
-
-
-def evaluate_row(inst, seqs: dict[str, Path], surface_samples: int) -> tuple[dict, dict]:
-    """Per-sample values of one row: IoU (true and background-subtraction silhouettes), surface and keypoint
-    errors; and the silhouettes of the first frame and view (for the overlay)."""
-    model, _ = model_of_config(next(iter(inst.values())).attrs["config"])
-    vals = {"iou_true": [], "iou_bgsub": [], "surface_mm": [], **{f"kp_{g}": [] for g in GROUPS}, "failed": 0}
-    first = {}
-    for name, seq in seqs.items():
-        fit = inst[name]
-        manifest = discover_sequence(seq)
-        gt_kp = _gt_keypoints(seq)
-        status = fit.status()
-        vals["failed"] += int((status != DONE).sum())
-        kps = fit.read_all("keypoints")[:, 0]
-        for i, f in enumerate(fit.frames):
-            if status[i] != DONE:
-                continue
-            verts = read_output(fit, "vertices", i)[0].astype(np.float64)
-            for g, code in GROUPS.items():
-                sel = TOTAL_137.group == code
-                d = np.linalg.norm(kps[i][sel] - gt_kp[f][sel], axis=-1)
-                vals[f"kp_{g}"].extend(d[np.isfinite(d)].tolist())
-            gt_v, gt_f = read_mesh(seq / "gt" / "meshes" / f"mesh_{f:08d}.ply")
-            d = area_surface_distances(verts, model.faces, np.zeros(len(verts), int), gt_v, gt_f,
-                                       np.zeros(len(gt_v), int), surface_samples, seed=f)  # fmt: skip
-            vals["surface_mm"].append(500 * (d["gt_to_fit"].mean() + d["fit_to_gt"].mean()))
-            for cam in manifest.rig.eval_cameras:
-                fit_mask, _ = render_silhouette_and_shading(verts, model.faces, manifest.rig.arrays([cam]))
-                true = _read_mask(seq / "gt" / "masks" / cam / f"{cam}_{f:08d}.png")
-                if true is not None:
-                    vals["iou_true"].append(silhouette_iou(fit_mask, true))
-                    if not first:
-                        first = {"fit": fit_mask, "true": true, "seq": name, "frame": int(f), "camera": cam}
-                bg = camera_background(seq, cam)
-                img = image_path(seq, cam, f)
-                if bg is not None and img is not None:
-                    rgb = _read_rgb(Path(img))
-                    if rgb is not None:
-                        vals["iou_bgsub"].append(silhouette_iou(fit_mask, subtract_background(rgb, *bg)))
-    return vals, first
-
-
-def _overlay(panels: list[tuple[str, dict]], path: Path) -> None:
-    import cv2
-
-    tiles = []
-    for label, p in panels:
-        img = np.zeros((*p["true"].shape, 3), np.uint8)  # BGR: red = truth, green = fit, both = yellow
-        img[..., 2] = np.where(p["true"], 255, 0)
-        img[..., 1] = np.where(p["fit"], 255, 0)
-        cv2.putText(img, label, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 1, cv2.LINE_AA)
-        tiles.append(img)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(path), np.concatenate(tiles, axis=1))
 
 
 def main() -> int:
@@ -166,30 +98,13 @@ def main() -> int:
                                         until=until, progress=False)  # fmt: skip
             timings[f"fit_{run}_s"] = time.perf_counter() - t0
         seqs = {n: Path(c.manifest.root) for n, c in results["frankenstein"].plan.contexts.items()}
-        table, panels = {}, []
         t0 = time.perf_counter()
+        rows = {row: {n: results[run].instances[(stage, n)] for n in seqs} for row, run, stage in ROWS}
+        table, panels = table1(rows, seqs, args.surface_samples)
         for row, run, stage in ROWS:
-            inst = {n: results[run].instances[(stage, n)] for n in seqs}
-            vals, first = evaluate_row(inst, seqs, args.surface_samples)
-            entry = {
-                "model": run,
-                "stage": stage,
-                "samples_iou": len(vals["iou_true"]),
-                "failed_frames": vals["failed"],
-            }
-            for key in ("iou_true", "iou_bgsub"):
-                if vals[key]:
-                    entry[f"{key}_mean"] = round(float(np.mean(vals[key])), 4)
-                    entry[f"{key}_std"] = round(float(np.std(vals[key])), 4)
-            entry["surface_mm"] = round(float(np.mean(vals["surface_mm"])), 2)
-            for g in GROUPS:
-                v = vals[f"kp_{g}"]
-                entry[f"keypoints_{g}_median_mm"] = round(float(np.median(v)) * 1000, 2) if v else None
-            table[row] = entry
-            if first:
-                panels.append((f"{row} IoU {silhouette_iou(first['fit'], first['true']):.3f}", first))
+            table[row] = {"model": run, "stage": stage, **table[row]}
         timings["evaluate_s"] = time.perf_counter() - t0
-        _overlay(panels, Path(args.figure))
+        write_overlay(panels, Path(args.figure))
         adam_info = {k: adam.model.metadata.get(k) for k in ("components", "keypoints_learned", "subjects_used",
                                                              "meshes", "vertices_dropped")}  # fmt: skip
         adam_info.update(vertices=adam.model.num_verts, triangles=int(adam.model.faces.shape[0]),

@@ -273,3 +273,49 @@ def test_fit_stages_and_flow_track_with_the_built_adam(adam_file, built, populat
 
 def runner_errors(result) -> str:
     return "; ".join(f"{r.stage} {r.frame}: {r.error}" for r in result.summary.records if r.error)
+
+
+@pytest.fixture(scope="module")
+def held_out_set(tmp_path_factory) -> Path:
+    """Two subjects the build never saw (a population of its own seed), 2 poses each."""
+    out = tmp_path_factory.mktemp("held_out")
+    simulate_dataset(out, subjects=1, poses=2, held_out=2, seed=5, base=TINY, scheduler="synchronous", progress=False)
+    return out / "held_out" / "dataset.yaml"
+
+
+def test_table1_on_a_small_held_out_set(adam_file, held_out_set, tmp_path_factory):
+    """The paper's ordering of silhouette IoU on held-out subjects, body-only < Frankenstein < Frankenstein ICP, with
+    Adam ICP (built from 3 subjects, K = 4) level with Frankenstein ICP; the overlay figure is written."""
+    from totalcapture.pipeline.io.models import resolve_model_parts
+    from totalcapture.pipeline.report.table1 import ROW_ORDER, table1, write_overlay
+
+    work = str(tmp_path_factory.mktemp("table1"))
+    runs = {
+        "body_only": run_pipeline(held_out_set, work, PipelineConfig().with_model("body_only"), "synchronous",
+                                  until="fit_keypoints", progress=False),
+        "frankenstein": run_pipeline(held_out_set, work, PipelineConfig(), "synchronous", until="fit_icp_2",
+                                     progress=False),
+        "adam": run_pipeline(held_out_set, work, resolve_model_parts(PipelineConfig().with_model_file(adam_file)),
+                             "synchronous", until="fit_icp_2", progress=False),
+    }  # fmt: skip
+    seqs = {n: Path(c.manifest.root) for n, c in runs["frankenstein"].plan.contexts.items()}
+    assert len(seqs) == 2
+    which = {"body_only": ("body_only", "fit_keypoints"), "frankenstein": ("frankenstein", "fit_keypoints"),
+             "frankenstein_icp": ("frankenstein", "fit_icp_2"), "adam_icp": ("adam", "fit_icp_2")}  # fmt: skip
+    rows = {r: {n: runs[which[r][0]].instances[(which[r][1], n)] for n in seqs} for r in ROW_ORDER}
+    table, panels = table1(rows, seqs, surface_samples=5000)
+    for r in ROW_ORDER:
+        print(r, table[r])
+    iou = [table[r]["iou_true_mean"] for r in ROW_ORDER]
+    assert all(
+        table[r]["samples_iou"] == 4 and table[r]["failed_frames"] == 0 for r in ROW_ORDER
+    )  # 2 x 2 frames, 1 view
+    assert iou[0] < iou[1] < iou[2], iou
+    # measured 0.785 < 0.840 < 0.8525 and Adam ICP 0.8528: level with Frankenstein ICP from 3 training subjects
+    assert iou[3] >= iou[2] - 0.01, iou
+    path = tmp_path_factory.mktemp("fig") / "overlay.png"
+    write_overlay(panels, path)
+    import cv2
+
+    img = cv2.imread(str(path))
+    assert img.shape[1] == 4 * TINY.width and (img[..., 1] & img[..., 2] == 255).any()  # yellow overlap
