@@ -15,8 +15,8 @@ detection targets (`adam_targets`, §5.1). `build_adam` turns them into an ordin
 - **Shape.** ``verts_template`` is the PCA mean, ``shapedirs`` the K components in standard-deviation units (all of
   them the `body_identity` block: one shape space for body, face and hands; no `face_identity`).
 - **Skeleton.** The base skeleton (names, parents, rest frames, rotation kinds, hand bone scales). Rest joints are a
-  sparse, sum-to-one regressor of the rest vertices (as SMPL's ``J_regressor``), learned from the base model's rest
-  surfaces at random identities (`learn_joint_regressor`): ``joints_template = R @ template``,
+  sparse, sum-to-one regressor of the rest vertices of the main surface (as SMPL's ``J_regressor``), learned from
+  the base model's rest surfaces at random identities, ridge-regularised (`learn_joint_regressor`): ``joints_template = R @ template``,
   ``joint_shapedirs = R @ shapedirs``.
 - **Skinning and expressions.** The base's blended into output vertices: ``W = C W_internal``,
   ``exprdirs = C exprdirs_internal`` (the face expression basis is kept from the face part).
@@ -217,15 +217,21 @@ def surface_pieces(faces: np.ndarray, vertex_part: np.ndarray) -> np.ndarray:
 
 
 def learn_joint_regressor(base: BodyModel, keep: np.ndarray, num_samples: int = 64, seed: int = 0,
-                          num_candidates: int = 200) -> sp.csr_array:  # fmt: skip
+                          num_candidates: int = 400, identity_scale: float = 0.5, ridge: float = 0.1,
+                          candidates: np.ndarray | None = None) -> sp.csr_array:  # fmt: skip
     """(J, V_keep) sparse, sum-to-one regressor of rest joints from rest output vertices.
 
-    Learned on the base model's rest surfaces and rest joints at `num_samples` random identities (standard normal
-    coefficients, seeded; the first is the mean), restricted to the output vertices `keep` (V_out,) bool: each
-    joint is the minimum-norm weighting of its `num_candidates` nearest vertices (on the mean) that sums to one and
-    reproduces the joint over the samples. Weights may be negative: a convex combination of the surface cannot
-    follow the base's joints (its knees move 2-8 cm off any convex weighting of the knee surface as the legs
-    lengthen), a signed one reproduces them to 1e-6 m.
+    Learned on the base model's rest surfaces and rest joints at `num_samples` random identities (normal
+    coefficients of standard deviation `identity_scale`, seeded; the first sample is the mean), restricted to the
+    output vertices `keep` (V_out,) bool: each joint is a weighting of its `num_candidates` nearest vertices (on
+    the mean; among `candidates` (V_keep,) bool when given, e.g. the main surface without separate shells) that
+    sums to one and reproduces the joint over the samples, with a ridge pull of relative weight `ridge` towards
+    uniform weights. Weights may be negative: a convex combination of the surface cannot follow the base's joints
+    (its knees move 2-8 cm off any convex weighting of the knee surface as the legs lengthen). The ridge keeps the
+    weights small: the exact minimum-norm solution reproduces the base's joints to 1e-6 m but sums weights of
+    |w|_1 ~ 1e5 for the head, which put Adam's head joint 0.96 m off its head on a population mean (the meshes of a
+    build are not in the base's span); with ridge 0.1 and 400 candidates, on the 12 x 3 population of
+    `benchmarks/bench_table1.py` unposed at their fits, the joints are within 46 mm (95 % within 15 mm: clothing).
     """
     from totalcapture.tasks.models.lbs import forward
 
@@ -237,25 +243,38 @@ def learn_joint_regressor(base: BodyModel, keep: np.ndarray, num_samples: int = 
     for s in range(num_samples):
         p = base.default_params()
         if s:
-            p[cols] = rng.standard_normal(cols.size)
+            p[cols] = rng.standard_normal(cols.size) * identity_scale
         out = forward(base, p)
         verts.append(out.verts[keep])
         joints.append(out.joints)
     verts, joints = np.stack(verts), np.stack(joints)  # (S, V, 3), (S, J, 3)
     n_v, n_j = verts.shape[1], joints.shape[1]
-    n_c = min(num_candidates, n_v)
+    allowed = np.ones(n_v, dtype=bool) if candidates is None else np.asarray(candidates, dtype=bool)
+    pool = np.flatnonzero(allowed)
+    n_c = min(num_candidates, pool.size)
     rows, cols_out, vals = [], [], []
     for j in range(n_j):
-        cand = np.argsort(np.linalg.norm(verts[0] - joints[0, j], axis=1), kind="stable")[:n_c]
+        cand = pool[np.argsort(np.linalg.norm(verts[0, pool] - joints[0, j], axis=1), kind="stable")[:n_c]]
         v = verts[:, cand]  # (S, c, 3)
         ref = v.mean(axis=1, keepdims=True)  # per-sample centre: with sum(w) = 1 it changes nothing
         a = np.transpose(v - ref, (0, 2, 1)).reshape(-1, n_c)  # (S*3, c), row 3s + xyz
         b = (joints[:, j] - ref[:, 0]).reshape(-1)
-        rho = 1e3 * max(float(np.sqrt((a * a).sum() / n_c)), 1e-12)
-        w = np.linalg.lstsq(np.vstack([a, np.full((1, n_c), rho)]), np.append(b, rho), rcond=1e-10)[0]
+        scale = max(float(np.linalg.norm(a, 2)), 1e-12)
+        rho = 1e3 * scale  # the sum-to-one row
+        lhs = np.vstack([a, ridge * scale * np.eye(n_c), np.full((1, n_c), rho)])
+        rhs = np.concatenate([b, np.full(n_c, ridge * scale / n_c), [rho]])
+        w = np.linalg.lstsq(lhs, rhs, rcond=None)[0]
         w = w / w.sum()
         rows.append(np.full(n_c, j)), cols_out.append(cand), vals.append(w)
     return sp.csr_array((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols_out))), shape=(n_j, n_v))
+
+
+def main_piece(faces: np.ndarray, num_verts: int) -> np.ndarray:
+    """(V,) bool: vertices of the connected piece with the most vertices."""
+    f = np.asarray(faces, dtype=np.int64)
+    adj = sp.coo_array((np.ones(f.size), (np.repeat(f[:, 0], 3), f.ravel())), shape=(num_verts, num_verts))
+    _, label = connected_components(adj, directed=False)
+    return label == np.argmax(np.bincount(label))
 
 
 # -------------------------------------------------------------------------------------------------- build
@@ -331,7 +350,7 @@ def build_adam(base: BodyModel, seam_loops: dict[int, np.ndarray], mean: np.ndar
     ed = base.exprdirs.reshape(base.num_verts, 3 * ke)
     exprdirs = (ed if c is None else c @ ed)[source].reshape(n_v, 3, ke)
     # ---- skeleton
-    jreg = learn_joint_regressor(base, keep, joint_samples, seed)  # (J, V)
+    jreg = learn_joint_regressor(base, keep, joint_samples, seed, candidates=main_piece(faces, n_v))  # (J, V)
     joints_template = jreg @ template
     joint_shapedirs = (jreg @ shapedirs.reshape(n_v, 3 * n_k)).reshape(-1, 3, n_k)
     # ---- keypoints
@@ -397,6 +416,7 @@ __all__ = [
     "boundary_cycle",
     "build_adam",
     "learn_joint_regressor",
+    "main_piece",
     "seam_loops_of",
     "stitch_loops",
     "stitched_faces",
