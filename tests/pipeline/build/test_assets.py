@@ -3,6 +3,7 @@
 import hashlib
 from pathlib import Path
 
+import numpy as np
 import yaml
 from totalcapture import resource_path
 from totalcapture.pipeline.engine.runner import load_data_manifest
@@ -54,3 +55,17 @@ def test_bundled_adam_is_the_table1_build():
     assert m.metadata["subjects_used"] == 12 and m.metadata["meshes"] == 36
     model, extras = get_model("adam")
     assert extras is None and model.num_verts == m.num_verts and model.blend is None
+    # the skeleton sits in the body (a joint regressor that extrapolates put the head joint 0.96 m off once) and a
+    # moderate pose stretches no edge (it stretched the neck then)
+    from scipy.spatial import cKDTree
+    from totalcapture.pipeline.build.model_show import random_pose
+    from totalcapture.tasks.models import lbs
+
+    assert cKDTree(m.verts_template).query(m.joints_template)[0].max() < 0.15
+    rest = lbs.forward(m, m.default_params()).verts
+    posed = lbs.forward(m, random_pose(m, seed=0)).verts
+    e = np.concatenate([m.faces[:, [0, 1]], m.faces[:, [1, 2]], m.faces[:, [2, 0]]])
+    ratio = np.linalg.norm(posed[e[:, 0]] - posed[e[:, 1]], axis=1) / np.linalg.norm(
+        rest[e[:, 0]] - rest[e[:, 1]], axis=1
+    ).clip(1e-6)
+    assert np.percentile(ratio, 99.9) < 2.0, np.percentile(ratio, 99.9)
