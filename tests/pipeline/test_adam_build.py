@@ -311,7 +311,7 @@ def test_table1_on_a_small_held_out_set(adam_file, held_out_set, tmp_path_factor
         table[r]["samples_iou"] == 4 and table[r]["failed_frames"] == 0 for r in ROW_ORDER
     )  # 2 x 2 frames, 1 view
     assert iou[0] < iou[1] < iou[2], iou
-    # measured 0.785 < 0.840 < 0.8525 and Adam ICP 0.8528: level with Frankenstein ICP from 3 training subjects
+    # measured 0.785 < 0.840 < 0.8525 and Adam ICP 0.8522: level with Frankenstein ICP from 3 training subjects
     assert iou[3] >= iou[2] - 0.01, iou
     path = tmp_path_factory.mktemp("fig") / "overlay.png"
     write_overlay(panels, path)
