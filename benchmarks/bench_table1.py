@@ -69,6 +69,8 @@ def main() -> int:
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "table1.json"))
     ap.add_argument("--figure", default=str(ROOT / "benchmarks" / "results" / "table1_overlay.png"))
     ap.add_argument("--keep", default=None, help="work in this folder and keep it (default: a temporary one)")
+    ap.add_argument("--no-learned-targets", dest="learned_targets", action="store_false",
+                    help="Adam with the Frankenstein's hand-made keypoints (what the learned targets change)")  # fmt: skip
     args = ap.parse_args()
     load_before = os.getloadavg()
     timings = {}
@@ -83,7 +85,7 @@ def main() -> int:
         timings["simulate_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         adam_path, adam, _ = build_adam_file(dataset, str(tmp / "work_build"), tmp / "adam.npz", cfg, args.scheduler,
-                                             args.workers, progress=False)  # fmt: skip
+                                             args.workers, progress=False, learned_targets=args.learned_targets)  # fmt: skip
         timings["build_s"] = time.perf_counter() - t0
         held = dataset.parent / "held_out" / "dataset.yaml"
         runs = {
@@ -112,7 +114,12 @@ def main() -> int:
     iou = [table[r]["iou_true_mean"] for r, _, _ in ROWS]
     result = {
         "command": "benchmarks/bench_table1.py "
-        + " ".join(f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items() if k not in ("out", "keep", "figure")),
+        + " ".join(
+            f"--{k.replace('_', '-')} {v}"
+            for k, v in vars(args).items()
+            if k not in ("out", "keep", "figure", "learned_targets")
+        )
+        + ("" if args.learned_targets else " --no-learned-targets"),
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
         "load_before": [round(x, 2) for x in load_before],
         "load_after": [round(x, 2) for x in os.getloadavg()],

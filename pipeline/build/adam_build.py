@@ -18,9 +18,10 @@ from totalcapture.schemas.config import PipelineConfig
 log = logging.getLogger(__name__)
 
 
-def adam_from_instances(targets, shape, base_name: str, metadata: dict | None = None):
+def adam_from_instances(targets, shape, base_name: str, metadata: dict | None = None, learned_targets: bool = True):
     """The `tasks.models.adam.Adam` of finished `adam_targets` and `adam_shape` instances (store `Instance`s) built
-    on the bundled model `base_name` (the fit stages' model)."""
+    on the bundled model `base_name` (the fit stages' model); without `learned_targets` it keeps the base's
+    hand-made keypoints (for measuring what the learned ones change)."""
     from totalcapture.pipeline.io.models import get_model
     from totalcapture.tasks.models.adam import build_adam, seam_loops_of
 
@@ -43,13 +44,16 @@ def adam_from_instances(targets, shape, base_name: str, metadata: dict | None = 
         shape.read_reduction("components"),
         shape.read_reduction("stddev"),
         shape.read_reduction("explained_variance_ratio"),
-        (targets.read_reduction("vertex_index"), targets.read_reduction("weight"), targets.read_reduction("learned")),
+        (targets.read_reduction("vertex_index"), targets.read_reduction("weight"), targets.read_reduction("learned"))
+        if learned_targets
+        else None,
         metadata=info,
     )
 
 
 def build_adam_file(dataset: str | Path, work: str, out: str | Path, config: PipelineConfig | None = None,
-                    scheduler: str = "local", workers: int | None = None, progress: bool = True):  # fmt: skip
+                    scheduler: str = "local", workers: int | None = None, progress: bool = True,
+                    learned_targets: bool = True):  # fmt: skip
     """Run the build over `dataset` (a dataset.yaml) in `work` and write the Adam model to `out`.
 
     `config` (default: the defaults) gets `adam.build` switched on. Returns (path written, the `Adam`, the two run
@@ -66,7 +70,7 @@ def build_adam_file(dataset: str | Path, work: str, out: str | Path, config: Pip
     targets = results[0].instances.get(("adam_targets", None))
     shape = results[1].instances.get(("adam_shape", None))
     meta = {"dataset": str(Path(dataset).resolve()), "components_config": config.adam.shape.components}
-    adam = adam_from_instances(targets, shape, config.adam.model, meta)
+    adam = adam_from_instances(targets, shape, config.adam.model, meta, learned_targets)
     path = save_adam(out, adam)
     return path, adam, results
 
