@@ -51,8 +51,8 @@ def test_bundled_adam_is_the_table1_build():
 
     adam = load_adam(bundled_adam_path())
     m = adam.model
-    assert m.name == "adam" and m.num_identity == 20 and m.metadata["keypoints_learned"] == 137
-    assert m.metadata["subjects_used"] == 12 and m.metadata["meshes"] == 36
+    assert m.name == "adam" and m.num_identity == 40 and m.metadata["keypoints_learned"] == 137
+    assert m.metadata["subjects_used"] == 70 and m.metadata["meshes"] == 350
     model, extras = get_model("adam")
     assert extras is None and model.num_verts == m.num_verts and model.blend is None
     # the skeleton sits in the body (a joint regressor that extrapolates put the head joint 0.96 m off once) and a
