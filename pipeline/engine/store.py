@@ -641,8 +641,9 @@ def _frame_chunked(arr) -> bool:
 SHARD_MIN_FRAME_BYTES = 64 * 1024
 """A per-frame array with frames at least this large is sharded (one file per block, one inner chunk per frame,
 so that one frame reads alone); a smaller one is one chunk per block: zarr encodes every inner chunk of a shard
-separately, which costs ~0.5 ms per chunk, 36 ms to write a block of 64 frames against 3 ms as one chunk
-(`benchmarks/bench_scale.py`), while reading one frame of a small block-sized chunk costs well under a millisecond."""
+separately, which costs ~0.4 ms per chunk, 26 ms to write a block of 64 frames of 13 KB against 3.4 ms as one chunk
+(`benchmarks/bench_store_layout.py`), while reading one frame of a small block-sized chunk costs well under a
+millisecond."""
 
 
 def _block_layout(spec: ArraySpec, block: int) -> tuple[tuple[int, ...], tuple[int, ...] | None]:
