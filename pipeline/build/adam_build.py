@@ -58,12 +58,10 @@ def build_adam_file(dataset: str | Path, work: str, out: str | Path, config: Pip
 
     `config` (default: the defaults) gets `adam.build` switched on. Returns (path written, the `Adam`, the two run
     results). Raises ValueError when a build stage did not finish (its error is in the run summary)."""
-    from totalcapture.pipeline.engine.runner import run_pipeline
+    from totalcapture.pipeline.engine.runner import run_pipeline, with_value
     from totalcapture.pipeline.io.model_files import save_adam
 
-    config = config or PipelineConfig()
-    if not config.adam.build:
-        config = config.model_copy(update={"adam": config.adam.model_copy(update={"build": True})})
+    config = with_value(config or PipelineConfig(), "adam", "build", True)
     results = []
     for until in ("adam_targets", "adam_shape"):
         results.append(run_pipeline(dataset, work, config, scheduler, workers, until=until, progress=progress))
@@ -77,18 +75,11 @@ def build_adam_file(dataset: str | Path, work: str, out: str | Path, config: Pip
 
 def adam_build_main(args) -> int:
     from totalcapture.pipeline.cli import EXIT_OK, _load_config
-    from totalcapture.pipeline.engine.runner import format_summary
+    from totalcapture.pipeline.engine.runner import format_summary, with_value
 
     config = _load_config(args.config)
     if args.components is not None:
-        config = config.model_copy(
-            update={
-                "adam": config.adam.model_copy(
-                    update={"shape": config.adam.shape.model_copy(update={"components": args.components})}
-                )
-            }  # fmt: skip
-        )
-        config = PipelineConfig.model_validate(config.model_dump(mode="json"))
+        config = with_value(config, "adam", "shape.components", args.components)
     path, adam, results = build_adam_file(args.dataset, args.work, args.out, config, args.scheduler, args.workers,
                                           not args.no_progress)  # fmt: skip
     for r in results[1:]:

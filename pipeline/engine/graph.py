@@ -4,7 +4,7 @@ A `Stage` is data: name, kind, the task function, its named inputs bound to upst
 or to run context values (`"context.<name>"`), its outputs, its config section and code version. Kinds:
 
 - `frame`: the function computes one frame; the engine runs it as one task per *block* of frames (`Stage.block`
-  frames, `engine.block_frames` overrides; one shard file per array per block), and keeps status, stamps and
+  frames, `engine.block_frames` overrides; one file per array per block), and keeps status, stamps and
   failures per frame: a failing frame does not fail its neighbours, and a killed block keeps the frames it wrote
   (a block writes what it finished every `FLUSH_S` seconds and at its end). An input from another per-frame stage
   is read at frame offsets (`offsets=(-1, 0, 1)` is a t-1, t, t+1 stencil, read across block edges; frames outside
@@ -140,7 +140,7 @@ class Stage:
     stage is left out of the plan, and an input bound to it arrives as None (its consumers behave as without it:
     their cache keys and stamps do not mention it)."""
     block: int = 16
-    """Frames per block (one task, one shard file per array) for a long sequence; a short one gets smaller blocks
+    """Frames per block (one task, one file per array) for a long sequence; a short one gets smaller blocks
     (`engine.min_blocks`). Cheap stages want large blocks (the engine's cost per task is milliseconds), slow ones
     small blocks (parallelism)."""
     derived: tuple[str, ...] = ()
@@ -453,11 +453,11 @@ def plan(
                 is_derived = out in s.derived and s.name not in config.engine.store_derived
                 (derived if is_derived else specs).append(ArraySpec(out, decl, shape))
             block = 1
-            if c is not None and s.kind == "frame":
+            if c is not None and s.kind == "frame" and s.block_of is not None:
+                block = s.block_of(cfg)
+            elif c is not None and s.kind == "frame":
                 n = len(c.manifest.frames)
                 block = config.engine.block_frames.get(s.name) or min(s.block, max(1, n // config.engine.min_blocks))
-                if s.block_of is not None:
-                    block = s.block_of(cfg)
             instances.append(PlannedInstance(s, seq, key, cfg, upstream, tuple(specs), ctx, block, tuple(derived)))
     return Plan(instances, {c.manifest.name: c for c in contexts}, requested, inactive, frozenset(absent))
 

@@ -7,11 +7,11 @@ per-frame stage or over `task` (length 1) for a reduction, and for per-frame sta
 numbers). A frame's status is set to done only after all of its outputs and its stamp are written, so a killed run
 never leaves a frame that looks finished. Every group opens with `xarray.open_zarr(store, group="<stage>/<key>")`.
 
-Blocks: a per-frame instance is created with `block` frames per block (its attribute `block`). Each artifact is a
-zarr v3 *sharded* array, one shard file per block holding one inner chunk per frame (so one frame reads alone), and
-the bookkeeping arrays are chunked by block: one file per array per block. A block is written by one task at a time
-(the engine schedules one task per block), so no two writers ever share a file. Instances written before blocks
-existed have `block` 1 (one chunk file per frame) and keep working.
+Blocks: a per-frame instance is created with `block` frames per block (its attribute `block`). Each artifact has
+one file per block: one chunk of the block's frames, or, for frames of `SHARD_MIN_FRAME_BYTES` or more, a zarr v3
+shard of one inner chunk per frame (so such a frame reads alone); the bookkeeping arrays are chunked by block. A
+block is written by one task at a time (the engine schedules one task per block), so no two writers ever share a
+file. Instances written before blocks existed have `block` 1 (one chunk file per frame) and keep working.
 
 Integrity: zarr writes every chunk file atomically (a temporary file renamed into place), and every array carries a
 CRC-32C checksum codec, so a truncated or garbled chunk fails to decode (`CorruptChunkError`) instead of reading as
@@ -356,10 +356,13 @@ class Instance:
         try:
             return np.asarray(self._array(STATUS)[lo:hi])
         except Exception as exc:
-            raise CorruptChunkError(
-                f"{self.store.location}/{self.path}/{STATUS}: cannot decode the frame status ({type(exc).__name__}: "
-                f"{exc}); run `totalcapture verify WORK --repair`"
-            ) from exc
+            raise self._status_error(exc) from exc
+
+    def _status_error(self, exc: Exception) -> CorruptChunkError:
+        return CorruptChunkError(
+            f"{self.store.location}/{self.path}/{STATUS}: cannot decode the frame status ({type(exc).__name__}: "
+            f"{exc}); run `totalcapture verify WORK --repair`"
+        )
 
     def stamp_span(self, lo: int, hi: int) -> np.ndarray:
         """(hi - lo,) stamps of frames lo..hi-1 (indices) as str objects."""
@@ -375,10 +378,7 @@ class Instance:
                 return np.full(arr.shape, MISSING, np.int8)
             return np.asarray(arr[:])
         except Exception as exc:  # a garbled status chunk: name it; `verify --repair` resets it
-            raise CorruptChunkError(
-                f"{self.store.location}/{self.path}/{STATUS}: cannot decode the frame status ({type(exc).__name__}: "
-                f"{exc}); run `totalcapture verify WORK --repair`"
-            ) from exc
+            raise self._status_error(exc) from exc
 
     def stamps(self) -> np.ndarray:
         """(frame,) str: what each finished frame was computed from ('' = unknown)."""
@@ -441,7 +441,7 @@ class Instance:
 
     def write_frames(self, indices: list[int], outputs: list[dict[str, np.ndarray]], stamps: list[str]) -> None:
         """Write several frames of one block (outputs as `check_frame` returns them), their stamps, then mark them
-        done: one write per array (a shard rewritten once), status last."""
+        done: one write per array (its block file rewritten once), status last."""
         try:
             self._write_frames(indices, outputs, stamps)
         except OSError as exc:
@@ -481,7 +481,7 @@ class Instance:
         for name in outputs[0]:
             arr = self._array(name, writable=True)
             stacked = np.stack([o[name] for o in outputs])
-            try:  # frames between the written ones keep what they hold (a shard is rewritten as a whole)
+            try:  # frames between the written ones keep what they hold (a block file is rewritten as a whole)
                 span = np.asarray(arr[lo:hi])
             except Exception:  # a corrupt neighbour: write frame by frame instead
                 for k, i in enumerate(idx):

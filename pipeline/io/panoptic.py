@@ -280,8 +280,6 @@ def image_path(root: str | Path, camera: str, frame: int) -> Path | None:
 def read_image(root: str | Path, camera: str, frame: int) -> np.ndarray:
     """Read one colour image as (height, width, 3) uint8 RGB: from `hdImgs/<cam>/`, else decoded from the camera's
     video (frame + its `video_offsets` entry)."""
-    import cv2
-
     path = image_path(root, camera, frame)
     if path is None:
         from totalcapture.pipeline.io.video import find_videos, read_video_frame
@@ -291,6 +289,13 @@ def read_image(root: str | Path, camera: str, frame: int) -> np.ndarray:
             offset = read_sequence_yaml(Path(root) / "sequence.yaml").video_offsets.get(camera, 0)
             return read_video_frame(video, frame + offset)
         raise FrameError(f"{Path(root) / 'hdImgs' / camera}: no image for frame {frame} (.jpg or .png) and no video")
+    return read_image_file(path)
+
+
+def read_image_file(path: str | Path) -> np.ndarray:
+    """One image file as (height, width, 3) uint8 RGB; `FrameError` if it cannot be decoded."""
+    import cv2
+
     img = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if img is None:
         raise FrameError(f"{path}: cannot decode image")

@@ -88,39 +88,51 @@ def video_info(path: str | Path) -> VideoInfo:
 
 def read_video_frame(path: str | Path, index: int) -> np.ndarray:
     """Decode one frame (video frame number `index`) as (height, width, 3) uint8 RGB; `FrameError` if absent."""
-    import cv2
-
-    cap = _open(Path(path))
-    try:
+    with VideoReader(path) as video:
         if index < 0:
             raise FrameError(f"{path}: frame {index} is before the start of the video")
-        cap.set(cv2.CAP_PROP_POS_FRAMES, int(index))
-        ok, img = cap.read()
-    finally:
-        cap.release()
-    if not ok or img is None:
+        img = video.read(index)
+    if img is None:
         raise FrameError(f"{path}: no frame {index} (the video is shorter, or the frame is corrupt)")
-    return img[:, :, ::-1].copy()
+    return img
+
+
+class VideoReader:
+    """One open video read mostly in order: `read(i)` decodes video frame i as RGB, seeking only when i is not the
+    frame after the last one read; None past the end (or before 0). Use as a context manager, or `close()`."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self._cap = _open(self.path)
+        self._next, self._ended = 0, False
+
+    def read(self, index: int) -> np.ndarray | None:
+        import cv2
+
+        if index < 0:
+            return None
+        if index != self._next:
+            self._cap.set(cv2.CAP_PROP_POS_FRAMES, int(index))
+            self._ended = False
+        ok, img = (False, None) if self._ended else self._cap.read()
+        self._next, self._ended = index + 1, not ok or img is None
+        return None if self._ended else img[:, :, ::-1].copy()
+
+    def close(self) -> None:
+        self._cap.release()
+
+    def __enter__(self) -> VideoReader:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 def iter_video_frames(path: str | Path, start: int, stop: int) -> Iterator[tuple[int, np.ndarray | None]]:
     """Decode frames ``start .. stop-1`` in order (one seek, then sequential reads), RGB; None past the end."""
-    import cv2
-
-    cap = _open(Path(path))
-    try:
-        first = max(0, int(start))
-        for missing in range(start, first):
-            yield missing, None
-        cap.set(cv2.CAP_PROP_POS_FRAMES, first)
-        ended = False
-        for i in range(first, stop):
-            if not ended:
-                ok, img = cap.read()
-                ended = not ok or img is None
-            yield i, (None if ended else img[:, :, ::-1].copy())
-    finally:
-        cap.release()
+    with VideoReader(path) as video:
+        for i in range(start, stop):
+            yield i, video.read(i)
 
 
 def check_video_size(camera: str, calib_size: tuple[int, int], info: VideoInfo) -> None:

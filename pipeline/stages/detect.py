@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 from totalcapture.pipeline.engine.errors import FrameError, InputError
 from totalcapture.pipeline.engine.graph import RunContext
-from totalcapture.pipeline.io.panoptic import image_path
+from totalcapture.pipeline.io.panoptic import image_path, read_image_file
+from totalcapture.pipeline.io.video import VideoReader
 from totalcapture.schemas.config import DetectConfig
 from totalcapture.schemas.keypoints import TOTAL_137
 from totalcapture.schemas.sequence import SequenceManifest
@@ -68,7 +69,7 @@ class DetectState:
         frames = self.manifest.frames
         self._previous = dict(zip(frames[1:], frames[:-1]))  # frame -> the sequence's frame before it
         self._trackers: dict[str, tuple[object, int]] = {}  # camera -> (HolisticDetector, last frame)
-        self._videos: dict[str, list] = {}  # camera -> [cv2.VideoCapture, next video frame index, ended]
+        self._videos: dict[str, VideoReader] = {}
 
     def __enter__(self) -> DetectState:
         return self
@@ -76,8 +77,8 @@ class DetectState:
     def __exit__(self, *exc) -> None:
         for det, _ in self._trackers.values():
             det.__exit__(None, None, None)
-        for cap, _, _ in self._videos.values():
-            cap.release()
+        for video in self._videos.values():
+            video.close()
         self._trackers.clear()
         self._videos.clear()
 
@@ -94,34 +95,17 @@ class DetectState:
         return det
 
     def image(self, camera: str, frame: int) -> np.ndarray | None:
-        """(height, width, 3) uint8 RGB of `camera` at sequence frame `frame`; None past the end of its video;
-        `FrameError` when it cannot be read."""
-        import cv2
-
+        """(height, width, 3) uint8 RGB of `camera` at sequence frame `frame`; None past the end of its video (or
+        before its start); `FrameError` when it cannot be read."""
         path = image_path(self.manifest.root, camera, frame)
         if path is not None:
-            img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-            if img is None:
-                raise FrameError(f"{path}: cannot decode image")
-            return img[:, :, ::-1].copy()
+            return read_image_file(path)
         video = self.manifest.videos.get(camera)
         if video is None:
             raise FrameError(f"{Path(self.manifest.root) / 'hdImgs' / camera}: no image for frame {frame} and no video")
-        index = frame + self.manifest.video_offsets.get(camera, 0)
-        if index < 0:
-            return None  # before this camera's start (an unsynchronized start): missing
         if camera not in self._videos:
-            from totalcapture.pipeline.io.video import _open
-
-            self._videos[camera] = [_open(Path(video)), 0, False]
-        entry = self._videos[camera]
-        cap = entry[0]
-        if entry[1] != index:
-            cap.set(cv2.CAP_PROP_POS_FRAMES, index)
-            entry[2] = False
-        ok, img = (False, None) if entry[2] else cap.read()
-        entry[1], entry[2] = index + 1, not ok or img is None
-        return None if entry[2] else img[:, :, ::-1].copy()
+            self._videos[camera] = VideoReader(video)
+        return self._videos[camera].read(frame + self.manifest.video_offsets.get(camera, 0))
 
 
 def detect_frame(manifest: SequenceManifest, frame: int, config: DetectConfig, state: DetectState) -> dict:

@@ -41,10 +41,10 @@ def ingest_frame(manifest: SequenceManifest, frame: int, config: IngestConfig, d
             missing = [c for c, n in zip(manifest.rig.fit_cameras, people) if n < 0]
             raise FrameError(f"frame {frame}: no image for cameras {missing} (ingest.require_all_views)")
         det = np.asarray(detected, np.float32)
-        return {"detections2d": det[None], "people_count": people, **single_person_extras(det[None])}
-    if config.max_people > 1:
+    elif config.max_people > 1:
         return ingest_people(manifest, frame, config)
-    det, people = read_frame_detections(manifest, frame, manifest.rig.fit_cameras, config.require_all_views)
+    else:
+        det, people = read_frame_detections(manifest, frame, manifest.rig.fit_cameras, config.require_all_views)
     return {"detections2d": det[None], "people_count": people, **single_person_extras(det[None])}
 
 
