@@ -490,9 +490,9 @@ def file_fingerprint(paths: list[Path]) -> str:
     for path in paths:
         try:
             st = os.stat(path)
-            parts.append(f"{Path(path).name}:{st.st_size}:{st.st_mtime_ns}")
+            parts.append(f"{os.path.basename(path)}:{st.st_size}:{st.st_mtime_ns}")
         except OSError:
-            parts.append(f"{Path(path).name}:missing")
+            parts.append(f"{os.path.basename(path)}:missing")
     return _hash("|".join(parts))
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import gc
 import logging
 import os
 import sys
@@ -14,6 +15,29 @@ from tqdm import tqdm
 
 log = logging.getLogger(__name__)
 LOCAL_SCHEDULERS = ("synchronous", "threads", "local")
+GC_THRESHOLD = (10_000, 20, 20)
+"""Collector thresholds while tasks run (Python's defaults: 700, 10, 10). Parsing OpenPose JSON allocates many
+small objects, so the default collects the young generation every few hundred of them and the whole heap (the
+plan, distributed's state) every few thousand collections: measured, 3-6 % of the stage functions' time in a dask
+worker (`benchmarks/bench_scale.py`). Reference cycles are still collected, less often."""
+
+
+@contextlib.contextmanager
+def task_process() -> Iterator[None]:
+    """One BLAS / OpenMP thread and `GC_THRESHOLD` for the duration, the objects alive at entry (imports, the
+    graph, the plan) frozen out of the collector's scans; everything restored at exit. Not re-entrant across
+    threads: enter it once around a computation, never from several threads at once."""
+    from threadpoolctl import threadpool_limits
+
+    old = gc.get_threshold()
+    gc.set_threshold(*GC_THRESHOLD)
+    gc.freeze()
+    try:
+        with threadpool_limits(limits=1):
+            yield
+    finally:
+        gc.unfreeze()
+        gc.set_threshold(*old)
 
 
 def validate_scheduler(scheduler: str) -> None:
@@ -24,18 +48,33 @@ def validate_scheduler(scheduler: str) -> None:
     )
 
 
+WORKER_PROFILE_ENV = "DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED"
+
+
+def _local_worker_config() -> dict:
+    """Settings of the workers of a LocalCluster this module starts: distributed's statistical profiler (a stack
+    sample of every worker thread each 10 ms, for the dashboard's Profile page) costs about 3 % of the stage
+    functions' time (`benchmarks/bench_scale.py`), so it is off unless `DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED`
+    is set in the environment."""
+    return {} if os.environ.get(WORKER_PROFILE_ENV) else {"distributed.worker.profile.enabled": False}
+
+
 @contextlib.contextmanager
 def distributed_client(scheduler: str, workers: int | None) -> Iterator[object]:
     """A `distributed.Client` for 'local' (a new LocalCluster) or an existing cluster's address."""
+    import dask
     from distributed import Client, LocalCluster
 
     for name in ("distributed", "distributed.nanny", "distributed.scheduler", "distributed.core", "distributed.http"):
         logging.getLogger(name).setLevel(max(logging.WARNING, logging.getLogger().level))
     if scheduler == "local":
         n = workers or os.cpu_count() or 1
-        with LocalCluster(
-            n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0", silence_logs=logging.WARNING
-        ) as cluster:
+        with (
+            dask.config.set(_local_worker_config()),
+            LocalCluster(
+                n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0", silence_logs=logging.WARNING
+            ) as cluster,
+        ):
             with Client(cluster) as client:
                 yield client
     else:
@@ -50,15 +89,14 @@ def distributed_client(scheduler: str, workers: int | None) -> Iterator[object]:
 def compute(graph: dict, keys: list[str], scheduler: str, workers: int | None, progress: bool = True) -> list:
     """Compute `keys` of a dict graph; returns their results in order.
 
-    BLAS thread limits are set per process: once around the whole computation for the in-process schedulers (never
-    from several threads at once), by a worker plugin for distributed workers."""
+    BLAS thread limits and the collector's thresholds (`task_process`) are set per process: once around
+    the whole computation for the in-process schedulers (never from several threads at once), by a worker plugin
+    for distributed workers."""
     if not keys:
         return []
     show = progress and len(keys) > 1
     if scheduler in ("synchronous", "threads"):
-        from threadpoolctl import threadpool_limits
-
-        with threadpool_limits(limits=1):
+        with task_process():
             return _compute_local(graph, keys, scheduler, workers, show)
     return _compute_distributed(graph, keys, scheduler, workers, show)
 
@@ -85,10 +123,10 @@ def _compute_local(graph: dict, keys: list[str], scheduler: str, workers: int | 
 
 def _compute_distributed(graph: dict, keys: list[str], scheduler: str, workers: int | None, show: bool) -> list:
     from distributed import as_completed
-    from totalcapture.pipeline.engine.worker_setup import SingleThreadedBLAS
+    from totalcapture.pipeline.engine.worker_setup import WorkerSetup
 
     with distributed_client(scheduler, workers) as client, warnings.catch_warnings():
-        client.register_plugin(SingleThreadedBLAS(), name=SingleThreadedBLAS.name)
+        client.register_plugin(WorkerSetup(), name=WorkerSetup.name)
         # graphs that embed per-frame arrays (the simulator's posed meshes, ~20 MB) are sent once, knowingly
         warnings.filterwarnings("ignore", message="Sending large graph", category=UserWarning)
         futures = client.get(graph, keys, sync=False)

@@ -420,18 +420,30 @@ class Instance:
         `StoreError` naming the array. Outputs the instance does not store (`optional` at creation) are dropped."""
         out = {}
         for name, value in outputs.items():
-            if name not in self.stored_names:
+            spec = self._frame_spec(name)
+            if spec is None:
                 continue
-            arr = self._array(name)
+            expected, dtype = spec
             value = np.asarray(value)
-            expected = tuple(arr.shape) if self.is_reduction else tuple(arr.shape[1:])
             if value.shape != expected:
                 raise StoreError(
                     f"{self.path}/{name}: task returned shape {value.shape}"
                     f"{'' if self.is_reduction else ' for one frame'}, expected {expected}"
                 )
-            out[name] = value.astype(arr.dtype, copy=False)
+            out[name] = value.astype(dtype, copy=False)
         return out
+
+    def _frame_spec(self, name: str) -> tuple[tuple[int, ...], np.dtype] | None:
+        """(shape of one frame (a reduction's whole shape), dtype) of a stored array, None if not stored; kept,
+        since zarr's shape and dtype properties cost more than the check itself."""
+        specs = self.__dict__.setdefault("_frame_specs", {})
+        if name not in specs:
+            if name not in self.stored_names:
+                specs[name] = None
+            else:
+                arr = self._array(name)
+                specs[name] = (tuple(arr.shape) if self.is_reduction else tuple(arr.shape[1:]), np.dtype(arr.dtype))
+        return specs[name]
 
     @property
     def stored_names(self) -> frozenset[str]:

@@ -1,18 +1,21 @@
-"""Per-process set-up of dask workers (imported only when a distributed scheduler is used)."""
+"""Per-process set-up of distributed workers (imported only when a distributed scheduler is used)."""
 
 from __future__ import annotations
 
 from distributed.diagnostics.plugin import WorkerPlugin
+from totalcapture.pipeline.engine.scheduling import task_process
 
 
-class SingleThreadedBLAS(WorkerPlugin):
-    """One BLAS / OpenMP thread in each worker process, set once per process when the worker starts.
+class WorkerSetup(WorkerPlugin):
+    """`task_process` for the life of a distributed worker process, entered once when the worker starts.
 
     Tasks run one per core; a multithreaded BLAS inside a task only oversubscribes the machine."""
 
-    name = "totalcapture-single-threaded-blas"
+    name = "totalcapture-worker-setup"
 
     def setup(self, worker=None):
-        from threadpoolctl import threadpool_limits
+        self._context = task_process()
+        self._context.__enter__()  # kept for the life of the worker process
 
-        self._limits = threadpool_limits(limits=1)  # kept for the life of the worker process
+    def teardown(self, worker=None):
+        self._context.__exit__(None, None, None)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import re
 from pathlib import Path
 
@@ -147,8 +148,13 @@ def _first_error(exc: ValidationError) -> str:
 
 
 # --------------------------------------------------------------------------------------------- openpose
+def openpose_file(root: str | Path, camera: str, frame: int) -> str:
+    """ROOT/openpose/<camera>/<camera>_<frame:08d>_keypoints.json, as a string."""
+    return f"{os.fspath(root)}/openpose/{camera}/{camera}_{frame:08d}_keypoints.json"
+
+
 def openpose_path(root: str | Path, camera: str, frame: int) -> Path:
-    return Path(root) / "openpose" / camera / f"{camera}_{frame:08d}_keypoints.json"
+    return Path(openpose_file(root, camera, frame))
 
 
 def read_openpose(path: str | Path) -> tuple[np.ndarray, int]:

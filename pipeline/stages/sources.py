@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import logging
+import os
 from pathlib import Path
 
 import numpy as np
 from totalcapture.pipeline.engine.errors import FrameError
 from totalcapture.pipeline.engine.graph import RunContext
-from totalcapture.pipeline.io.panoptic import openpose_path, pointcloud_path, read_frame_detections, read_pointcloud
+from totalcapture.pipeline.io.panoptic import openpose_file, pointcloud_path, read_frame_detections, read_pointcloud
 from totalcapture.schemas.config import (
     IngestConfig,
     PointcloudConfig,
@@ -48,9 +49,11 @@ def ingest_frame(manifest: SequenceManifest, frame: int, config: IngestConfig, d
     return {"detections2d": det[None], "people_count": people, **single_person_extras(det[None])}
 
 
-def ingest_files(manifest: SequenceManifest, frame: int, config: IngestConfig) -> list[Path]:
-    """The OpenPose files one frame reads (one per fitting camera)."""
-    return [openpose_path(manifest.root, cam, frame) for cam in manifest.rig.fit_cameras]
+def ingest_files(manifest: SequenceManifest, frame: int, config: IngestConfig) -> list[str]:
+    """The OpenPose files one frame reads (one per fitting camera); strings, since this runs for every frame's
+    stamp and building Paths costs more than the files' `os.stat`."""
+    root = os.fspath(manifest.root)
+    return [openpose_file(root, cam, frame) for cam in manifest.rig.fit_cameras]
 
 
 def _ingest_sizes(ctx: RunContext, config) -> dict[str, int]:
