@@ -216,6 +216,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--height", type=int, default=1080)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--noise-scale", type=float, default=1.0, help="multiplier of the detector-like 2D errors")
+    p.add_argument(
+        "--bodies",
+        action="store_true",
+        help="people as clothed model meshes: also point clouds of the scene and gt meshes per person",
+    )
+    p.add_argument(
+        "--preset",
+        choices=("legacy", "realistic"),
+        default="realistic",
+        help="with --bodies: the studio simulator's preset of the people, clouds and calibration errors",
+    )
+    p.add_argument("--cloud-width", type=int, default=960, help="with --bodies: image width the cloud is cast at")
 
     p = sub.add_parser("simulate", help="render a simulated multiview capture (Panoptic layout + ground truth)")
     p.add_argument("out", help="sequence directory to write")

@@ -95,7 +95,7 @@ def crowd_keypoints(
     present = (np.arange(n_f)[:, None] >= enter[None]) & (np.arange(n_f)[:, None] < leave[None])  # (frame, person)
     heights = rng.permutation(np.linspace(*config.height_m, n_p)) if n_p > 1 else np.array([np.mean(config.height_m)])
     seeds = rng.integers(0, 2**31, n_p)
-    centre_xz, heading = _paths(config, rng, present)  # (frame, person, 2), (frame, person)
+    centre_xz, heading = crowd_paths(config, rng, present)  # (frame, person, 2), (frame, person)
     out = np.full((n_f, n_p, _N_KP, 3), np.nan)
     for p in range(n_p):
         fig = animate_figure(n_f, config.fps, int(seeds[p]))  # (frame, 137, 3), y down, floor at 0
@@ -111,7 +111,7 @@ def crowd_keypoints(
     return out, present, heights
 
 
-def _paths(config: CrowdConfig, rng: np.random.Generator, present: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def crowd_paths(config: CrowdConfig, rng: np.random.Generator, present: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Pelvis positions (frame, person, 2) (world x, z) and headings (frame, person) radians.
 
     Each person orbits the dome axis, direction and speed random, with a radius that swings between 0.25 and 1
@@ -396,4 +396,4 @@ def _add_false_detections(
     return out, person, false_det, hand_from
 
 
-__all__ = ["FIGURE_HEIGHT_M", "CrowdSequence", "crowd_keypoints", "simulate_crowd"]
+__all__ = ["FIGURE_HEIGHT_M", "CrowdSequence", "crowd_keypoints", "crowd_paths", "simulate_crowd"]
