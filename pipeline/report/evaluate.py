@@ -293,7 +293,7 @@ def evaluate(work: str, gt_dir: str | Path | None = None, stages: tuple[str, ...
                     slot_detections[s] = load_detections(store, sequence, root, slot=s)
             gt_sel = None if gi is None else gt_people[gi]
             results.update(_evaluate_people(stage, inst, est_people, gt_sel, frames, sel, done, fps, butterworth,
-                                            cutoff_hz, slot_detections, gt_frames))  # fmt: skip
+                                            cutoff_hz, slot_detections, gt_frames, gt_dir, surface_every))  # fmt: skip
             continue
         gt_sel = None if gi is None else gt_kp[gi]
         est = est_people[:, 0]
@@ -330,9 +330,12 @@ def evaluate(work: str, gt_dir: str | Path | None = None, stages: tuple[str, ...
 
 def _evaluate_people(stage: str, inst, est: np.ndarray, gt: np.ndarray | None, frames: np.ndarray,
                      sel: np.ndarray, done: np.ndarray, fps: float, butterworth: tuple[str, ...], cutoff_hz: float,
-                     detections: dict, gt_frames: np.ndarray | None) -> dict[str, dict]:  # fmt: skip
+                     detections: dict, gt_frames: np.ndarray | None, gt_dir: Path | None = None,
+                     surface_every: int = 1) -> dict[str, dict]:  # fmt: skip
     """The rows of one multi-person stage (`evaluate_people`): est (F, slot, 137, 3) and gt (F, person, 137, 3)
-    metres at frames[sel]; detections {slot: Detections | None}. Surfaces are not evaluated per person."""
+    metres at frames[sel]; detections {slot: Detections | None}. A fit stage's surfaces are evaluated per matched
+    (gt person, slot) pair where the ground truth has that person's meshes (`gt/meshes/person_<g>/`,
+    `simulate-crowd --bodies`), as `_surface_errors` does for one person."""
     match = None if gt is None else match_people(est, gt)
     occupied = np.flatnonzero(np.isfinite(est).all(axis=-1).any(axis=(0, 2)))
     if gt is not None:
@@ -364,6 +367,8 @@ def _evaluate_people(stage: str, inst, est: np.ndarray, gt: np.ndarray | None, f
                 _gt_errors(entry, kp, gt[:, g], n_gt_frames)
                 if s is not None:
                     entry["identity_switches"] = match["switches"][g]
+                    if name == stage and gt_dir is not None and has_output(inst, "vertices"):
+                        _surface_errors(entry, inst, sel, frames, gt_dir, surface_every, person=g, slot=s)
             persons.append(entry)
         if not persons:
             continue
@@ -402,26 +407,34 @@ def _region_of_parts(vertex_part: np.ndarray) -> np.ndarray:
 
 
 def _surface_errors(entry: dict, inst, sel: np.ndarray, frames: np.ndarray, gt_dir: Path, surface_every: int,
-                    samples: int = 20000) -> None:  # fmt: skip
+                    samples: int = 20000, person: int | None = None, slot: int = 0) -> None:  # fmt: skip
     """Vertex-sampled surface distances (legacy columns) and the area-weighted ones (`surface_area_mm`, both
     directions, `samples` points each, per region `surface_<region>_mm` where `gt/regions.npz` labels the ground
-    truth)."""
-    if not (gt_dir / "meshes").is_dir():
+    truth) of the fit in person slot `slot`. `person`: None for the one person of `gt/meshes/mesh_<frame>.ply`
+    (surface_region (vertex,)), else ground-truth person g of `gt/meshes/person_<g>/` (surface_region (person,
+    vertex)); frames where the slot holds no fit (NaN vertices) or the person has no mesh are skipped."""
+    mesh_dir = gt_dir / "meshes" if person is None else gt_dir / "meshes" / f"person_{person}"
+    if not mesh_dir.is_dir():
         return
     from totalcapture.pipeline.io.models import model_of_config
 
     model, _ = model_of_config(inst.attrs["config"])
     regions_file = gt_dir / "regions.npz"
     gt_region = np.load(regions_file)["surface_region"] if regions_file.exists() else None
+    if gt_region is not None and person is not None:
+        gt_region = gt_region[person] if gt_region.ndim == 2 and person < len(gt_region) else None
     fit_region = _region_of_parts(model.vertex_part)
-    g2f, f2g, per = [], [], []
+    g2f, f2g, per, done = [], [], [], []
     area = {"gt_to_fit": [], "fit_to_gt": [], "gt_region": [], "fit_region": []}
     for i, f in zip(sel[::surface_every], frames[sel][::surface_every]):
-        path = gt_dir / "meshes" / f"mesh_{f:08d}.ply"
+        path = mesh_dir / f"mesh_{f:08d}.ply"
         if not path.exists():
             continue
+        fit_v = read_output(inst, "vertices", int(i))[slot]
+        if not np.all(np.isfinite(fit_v)):
+            continue
         gt_v, gt_f = read_mesh(path)
-        fit_v = read_output(inst, "vertices", int(i))[0]
+        done.append(int(f))
         d = surface_distances(fit_v, model.faces, gt_v, gt_f)
         g2f.append(d["gt_to_fit"])
         f2g.append(d["fit_to_gt"])
@@ -445,7 +458,7 @@ def _surface_errors(entry: dict, inst, sel: np.ndarray, frames: np.ndarray, gt_d
             entry[f"surface_{name}_mm"] = (
                 float(np.nanmean([g[name], fr[name]])) if np.isfinite([g[name], fr[name]]).any() else float("nan")
             )
-    entry["per_frame"]["surface_frame"] = frames[sel][::surface_every].tolist()
+    entry["per_frame"]["surface_frame"] = done
     entry["per_frame"]["surface_mm"] = per
 
 

@@ -194,3 +194,38 @@ def test_overlay_gives_each_person_their_colour(crowd, tmp_path):
         expected = 0.6 * np.asarray(PERSON_PALETTE[k])[None] * shade[px][:, None]
         np.testing.assert_allclose(img[px], expected, atol=1.0)
     assert (img[label < 0] == 0).all()
+
+
+def test_evaluate_compares_surfaces_per_person(crowd, tmp_path):
+    """gt person 0's meshes are its slot's fit itself (error ~0), person 1's the fit moved 3 mm along its normals
+    (error ~3 mm both ways), person 2 has none (no surface metrics); the stage row is the mean of the two."""
+    from totalcapture.pipeline.engine.runner import read_output
+    from totalcapture.pipeline.io.meshes import write_mesh
+    from totalcapture.pipeline.io.models import model_of_config
+    from totalcapture.tasks.geometry.mesh import vertex_normals
+
+    root, _, work, res = crowd
+    gt_dir = tmp_path / "gt"
+    shutil.copytree(root / "gt", gt_dir)
+    slot_of = evaluate(work, stages=("triangulate",))["triangulate"]["person_match"]
+    inst = res.instances[("fit_keypoints", res.plan.instances_of("fit_keypoints")[0].sequence)]
+    faces = model_of_config(inst.attrs["config"])[0].faces
+    for f in (0, 1):
+        verts = read_output(inst, "vertices", f)  # (slot, vertex, 3)
+        v0, v1 = verts[slot_of["0"]], verts[slot_of["1"]]
+        write_mesh(gt_dir / "meshes" / "person_0" / f"mesh_{f:08d}.ply", v0.astype(np.float32), faces)
+        v1 = v1 + 0.003 * vertex_normals(v1, faces)
+        write_mesh(gt_dir / "meshes" / "person_1" / f"mesh_{f:08d}.ply", v1.astype(np.float32), faces)
+    out = evaluate(work, gt_dir=gt_dir, stages=("fit_keypoints",))
+    r = out["fit_keypoints"]
+    persons = {p["person"]: p for p in r["persons"]}
+    assert persons[0]["surface_area_mm"] < 0.05 and persons[0]["surface_mean_mm"] < 0.05
+    assert persons[1]["surface_area_mm"] == pytest.approx(3.0, rel=0.1)
+    assert persons[1]["surface_area_gt_to_fit_mm"] == pytest.approx(3.0, rel=0.1)
+    assert persons[1]["surface_area_fit_to_gt_mm"] == pytest.approx(3.0, rel=0.1)
+    assert persons[1]["per_frame"]["surface_frame"] == [0, 1]
+    assert "surface_area_mm" not in persons[2]
+    mean = 0.5 * (persons[0]["surface_area_mm"] + persons[1]["surface_area_mm"])
+    assert r["surface_area_mm"] == pytest.approx(mean, rel=1e-12)
+    text = format_table(out)
+    assert f"fit_keypoints[person 1, slot {slot_of['1']}]" in text
