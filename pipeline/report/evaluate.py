@@ -309,7 +309,8 @@ def evaluate(work: str, gt_dir: str | Path | None = None, stages: tuple[str, ...
                 n_gt_frames = int(np.isin(frames, gt_frames).sum())  # unfinished frames count as not found
                 _gt_errors(entry, kp, gt_sel, n_gt_frames)
             if name == stage and gt_dir is not None and has_output(inst, "vertices"):
-                _surface_errors(entry, inst, sel, frames, gt_dir, surface_every)
+                one = 0 if (gt_dir / "meshes" / "person_0").is_dir() else None  # a one-person crowd's gt
+                _surface_errors(entry, inst, sel, frames, gt_dir, surface_every, person=one)
             results[name] = entry
     if not results:
         what = f" against {gt_dir}" if gt_dir is not None else ""
