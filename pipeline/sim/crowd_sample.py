@@ -225,5 +225,9 @@ def simulate_crowd_main(args) -> int:
     print(f"wrote {out}: {args.people} people, {args.frames} frames, {args.views} views; "
           f"{int(seq.false_detection.sum())} false detections, person-frames seen in >= 3 views: "
           f"{int(found.sum())} of {int(seq.present.sum())}")  # fmt: skip
+    if bodies:
+        info = json.loads((out / "gt" / "simulation.json").read_text())["bodies"]
+        print(f"bodies: point clouds in {out / 'ptclouds'} ({info['points_per_frame']:.0f} points per frame), "
+              f"meshes per person in {out / 'gt' / 'meshes'}")  # fmt: skip
     print(f"run it: totalcapture run {out} --work WORK --config {out / 'crowd_config.yaml'}")
     return 0

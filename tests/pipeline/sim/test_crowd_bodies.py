@@ -79,3 +79,15 @@ def test_only_keeps_the_same_person_alone_and_the_keypoint_crowd_is_unchanged(bo
     with pytest.raises(ValueError, match=r"only: expected distinct people in 0\.\.1"):
         write_crowd(tmp_path / "bad", PEOPLE, FRAMES, VIEWS, width=480, height=270, seed=3, bodies=True,
                     preset="legacy", only=(2,))  # fmt: skip
+
+
+def test_cli_simulate_crowd_with_bodies(tmp_path, capsys):
+    from totalcapture.pipeline.cli import main
+
+    out = tmp_path / "c"
+    args = ["simulate-crowd", str(out), "--people", "2", "--frames", "1", "--views", "6", "--width", "480",
+            "--height", "270", "--bodies", "--preset", "legacy", "--cloud-width", "480"]  # fmt: skip
+    assert main(args) == 0
+    assert "point clouds in" in capsys.readouterr().out
+    assert (out / "ptclouds" / "ptcloud_00000000.ply").is_file()
+    assert sorted(p.name for p in (out / "gt" / "meshes").iterdir()) == ["person_0", "person_1"]
