@@ -15,7 +15,8 @@ preset's people (wide population, clothing), cloud (estimated normals, floor, cl
   keypoints (`write_crowd(..., only=(k,))`, detections drawn anew), through the single-person pipeline
   (`max_people` 1); the issue's target: crowd body error after the fits within 20 % of this.
 
-Writes `benchmarks/results/multiperson_fit.json`.
+`--min-separation M` draws a closer crowd (`CrowdConfig.min_separation_m`, default 0.5 m between pelvises).
+Writes `benchmarks/results/multiperson_fit.json` (or `--out`).
 Run: `.venv/bin/python benchmarks/bench_multiperson_fit.py [--seeds 201] [--frames 24] [--alone 0 1 2]`
 """
 
