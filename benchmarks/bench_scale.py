@@ -18,7 +18,8 @@ What is measured:
   (`RunSummary.task_seconds`, measured inside `run_task`: read inputs, call, write, stamp); ``task_ms`` is that
   per-task time per frame itself. The whole run's wall time per frame (both stages) is reported too;
 - ``compute_ms``: the stage functions called directly in this process, single thread (BLAS limited to 1), on the
-  same frames: `ingest_frame(manifest, frame, config.ingest)` and `triangulate_frame(detections2d, cameras,
+  same frames, timed before and after the runs (the mean of both; each in ``compute_s_before_and_after_runs``):
+  `ingest_frame(manifest, frame, config.ingest)` and `triangulate_frame(detections2d, cameras,
   config.triangulate, frame=f)` on ingest's outputs; ``overhead_ratio`` = run wall per frame / compute per frame
   (1 worker: the engine's cost over the compute on one core; 2 workers: with the parallel speed-up folded in);
 - ``store``: files and bytes under `WORK/store.zarr/<stage>` after the 2-worker run, per frame;
@@ -281,6 +282,9 @@ def main(argv=None) -> int:
         for n in args.workers:
             runs[str(n)] = _run(seq, tmp / f"work_w{n}", n)
             store = _store_usage(tmp / f"work_w{n}", RUN_STAGES, args.frames)
+        # timed again after the runs: this machine's speed drifts over minutes, so the ratios use the mean of both
+        compute_timings = [compute, _compute_times(seq)]
+        compute = {s: sum(c[s] for c in compute_timings) / 2 for s in RUN_STAGES}
         if args.workers:
             n = max(args.workers)
             builds.append({"label": f"replan, {args.frames} frames done, to triangulate",
@@ -330,6 +334,7 @@ def main(argv=None) -> int:
         "views": args.views,
         "generation_s": gen_s,
         "compute_s": compute,
+        "compute_s_before_and_after_runs": compute_timings,
         "per_stage": _per_stage(runs, compute, args.frames),
         "runs": runs,
         "store": store,
