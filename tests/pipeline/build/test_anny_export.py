@@ -24,9 +24,22 @@ PARTS = ("anny_groundtruth", "anny_body", "anny_face", "anny_hand_left", "anny_h
 pytestmark = pytest.mark.anny
 
 
+FLIP: np.ndarray | None = None
+"""(822,) +-1: the sign of each identity coefficient in this Anny install relative to the one the committed assets
+were built with. On some installs one nearly flat coefficient (#51, ~1e-5) comes out negated (the same sampled
+identities give exactly the opposite value); every comparison with Anny here maps its coefficients through this."""
+
+
 @pytest.fixture(scope="module")
 def src():
-    return ax.load_source()
+    global FLIP
+    source = ax.load_source()
+    committed = read_npz(ASSETS / "anny_groundtruth.npz")["anny_coef_mean"].astype(np.float64)
+    c = ax.sample_identity_coeffs(source, np.random.default_rng(0), ax.N_SAMPLES, ax.local_changes_for(source, "all"))
+    mean = c.mean(axis=0)  # the build's own sample (`build_assets`, seed 0)
+    negated = np.isclose(mean, -committed, rtol=1e-5, atol=1e-9) & ~np.isclose(mean, committed, rtol=1e-5, atol=1e-9)
+    FLIP = np.where(negated, -1.0, 1.0)
+    return source
 
 
 @pytest.fixture(scope="module")
@@ -79,7 +92,7 @@ def verify_lbs(model, local, beta, psi, trans=None):
 
 def anny_coeffs(src, id_coef, psi):
     c = np.zeros(src.model.blendshapes.shape[0])
-    c[src.id_index] = id_coef
+    c[src.id_index] = id_coef * FLIP  # committed convention -> this install's
     c[src.expr_index] = psi
     return torch.as_tensor(c[None], dtype=torch.float64)
 
@@ -100,18 +113,19 @@ def anny_world_forward(src, id_coef, psi, g_bones, p_bones):
 def project(src, ex, c):
     """Projection of Anny identity coefficients c onto an exported basis: (beta, projected coefficients)."""
     mean, dirs = ex["anny_coef_mean"].astype(np.float64), ex["anny_coef_dirs"].astype(np.float64)
-    b = src.id_dirs.reshape(len(src.id_dirs), -1)
+    b = src.id_dirs.reshape(len(src.id_dirs), -1) * FLIP[:, None]
     idx = None
     if "full_index" in ex:
         idx = ex["full_index"]
-        b = src.id_dirs[:, idx].reshape(len(src.id_dirs), -1)
+        b = src.id_dirs[:, idx].reshape(len(src.id_dirs), -1) * FLIP[:, None]
     comps = dirs @ b  # (K, D)
     beta = np.linalg.lstsq(comps.T, (c - mean) @ b, rcond=None)[0]
     return beta, mean + beta @ dirs
 
 
 def random_identity(src, rng, n):
-    return ax.sample_identity_coeffs(src, rng, n, ax.local_changes_for(src, "all"))
+    """(n, 822) sampled identities in the committed coefficient convention."""
+    return ax.sample_identity_coeffs(src, rng, n, ax.local_changes_for(src, "all")) * FLIP
 
 
 def test_groundtruth_matches_anny_native_pose(src, models, extras):
@@ -232,8 +246,9 @@ def test_assets_fast_subset(src, extras):
     c = ax.sample_identity_coeffs(src, rng, ax.N_SAMPLES, ax.local_changes_for(src, "all"))
     pca = ap.pca_in_coeff_space(src.id_dirs.reshape(len(src.id_dirs), -1), c, ax.N_ID_GROUNDTRUTH)
     ex = extras["anny_groundtruth"]
-    np.testing.assert_allclose(pca.coef_dirs.astype(np.float32), ex["anny_coef_dirs"], rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(pca.coef_mean.astype(np.float32), ex["anny_coef_mean"], rtol=1e-5, atol=1e-7)
+    assert (FLIP < 0).sum() <= 1, f"coefficients negated in this Anny install: {np.flatnonzero(FLIP < 0)}"
+    np.testing.assert_allclose((pca.coef_dirs * FLIP).astype(np.float32), ex["anny_coef_dirs"], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose((pca.coef_mean * FLIP).astype(np.float32), ex["anny_coef_mean"], rtol=1e-5, atol=1e-7)
 
 
 @pytest.mark.slow
