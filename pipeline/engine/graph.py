@@ -484,7 +484,7 @@ def ensure_instances(p: Plan, store: ArtifactStore) -> dict[tuple[str, str | Non
 
 
 # ------------------------------------------------------------------------------------------------ stamps
-def file_fingerprint(paths: list[Path]) -> str:
+def file_fingerprint(paths: list[str | Path]) -> str:
     """Hash of (name, size, modification time in ns) of each file; a missing file counts as 'missing'."""
     parts = []
     for path in paths:

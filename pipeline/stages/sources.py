@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import logging
-import os
 from pathlib import Path
 
 import numpy as np
@@ -52,8 +51,7 @@ def ingest_frame(manifest: SequenceManifest, frame: int, config: IngestConfig, d
 def ingest_files(manifest: SequenceManifest, frame: int, config: IngestConfig) -> list[str]:
     """The OpenPose files one frame reads (one per fitting camera); strings, since this runs for every frame's
     stamp and building Paths costs more than the files' `os.stat`."""
-    root = os.fspath(manifest.root)
-    return [openpose_file(root, cam, frame) for cam in manifest.rig.fit_cameras]
+    return [openpose_file(manifest.root, cam, frame) for cam in manifest.rig.fit_cameras]
 
 
 def _ingest_sizes(ctx: RunContext, config) -> dict[str, int]:

@@ -51,6 +51,20 @@ def _flatten_middle(
     return flat, unflatten
 
 
+def scaled_cameras(cameras: CameraArrays, scale) -> CameraArrays:
+    """The cameras seen at `scale` (a float, or (view,) per view) times their image sizes: the intrinsics scaled
+    about the image corner (pixel centres at integers, so c' = s (c + 0.5) - 0.5), the same distortion (it acts on
+    normalized coordinates) and pose, the sizes rounded to whole pixels (at least 1)."""
+    s = np.broadcast_to(np.asarray(scale, np.float64), (cameras.n_views,))
+    if not np.all(s > 0):
+        raise ValueError(f"scale: expected > 0, got {scale}")
+    K = cameras.K.copy()
+    K[:, :2, :2] *= s[:, None, None]
+    K[:, :2, 2] = s[:, None] * (K[:, :2, 2] + 0.5) - 0.5
+    size = np.maximum(1, np.round(cameras.image_sizes() * s[:, None])).astype(np.int64)
+    return CameraArrays(K=K, dist=cameras.dist, R=cameras.R, t=cameras.t, size=size)
+
+
 def as_camera_arrays(
     K: np.ndarray, dist: np.ndarray | None, R: np.ndarray, t: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -64,6 +64,26 @@ def barycentric_matrix(faces: np.ndarray, tri: np.ndarray, bary: np.ndarray, n_v
 
 
 # ------------------------------------------------------------------------------------------------ ray casting
+def stack_meshes(verts: np.ndarray, faces: np.ndarray, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Several meshes of one topology (people) as one mesh.
+
+    Args:
+        verts: (mesh, vertex, 3); faces: (triangle, 3) of one mesh; keep: (mesh,) bool, the meshes to keep.
+    Returns:
+        verts (n * vertex, 3), faces (n * triangle, 3) int64 (the k-th kept mesh's indices offset by k * vertex)
+        and mesh (n * vertex,) int64 the index of each vertex's mesh, for the n kept meshes.
+    """
+    verts = np.asarray(verts)
+    keep = np.asarray(keep)
+    if verts.ndim != 3 or verts.shape[2] != 3 or keep.shape != verts.shape[:1]:
+        raise ValueError(f"verts, keep: expected (mesh, vertex, 3) and (mesh,), got {verts.shape}, {keep.shape}")
+    who = np.flatnonzero(keep)
+    n_v = verts.shape[1]
+    offsets = np.arange(who.size) * n_v  # (n,)
+    all_faces = (np.asarray(faces, np.int64)[None] + offsets[:, None, None]).reshape(-1, 3)  # (n * triangle, 3)
+    return verts[who].reshape(-1, 3), all_faces, np.repeat(who, n_v)
+
+
 def raycasting_scene(verts: np.ndarray, faces: np.ndarray) -> o3d.t.geometry.RaycastingScene:
     """An open3d ray-casting scene holding one triangle mesh (stored as float32 vertices, uint32 faces).
 

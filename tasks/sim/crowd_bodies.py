@@ -25,7 +25,8 @@ from totalcapture.schemas.camera import CameraArrays
 from totalcapture.schemas.keypoints import BODY_25, TOTAL_137
 from totalcapture.schemas.multiperson import CrowdConfig
 from totalcapture.schemas.simulation import SimulationConfig
-from totalcapture.tasks.geometry.mesh import raycasting_scene, vertex_normals
+from totalcapture.tasks.geometry.camera import scaled_cameras
+from totalcapture.tasks.geometry.mesh import raycasting_scene, stack_meshes, vertex_normals
 from totalcapture.tasks.models.body_model import BodyModel
 from totalcapture.tasks.sim.clouds import PointCloud, fuse_point_cloud
 from totalcapture.tasks.sim.crowd import crowd_paths
@@ -142,39 +143,15 @@ def crowd_bodies(
 
 
 def scene_mesh(verts: np.ndarray, faces: np.ndarray, present: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The present people of one frame as one mesh.
-
-    Args:
-        verts: (person, vertex, 3) metres; faces: (triangle, 3) of one person; present: (person,) bool.
-    Returns:
-        verts (n * vertex, 3), faces (n * triangle, 3) int64 (person k's indices offset by k * vertex) and
-        person (n * vertex,) int64 the person of each vertex, for the n present people.
-    """
-    verts = np.asarray(verts)
-    if verts.ndim != 3 or verts.shape[2] != 3 or present.shape != verts.shape[:1]:
-        raise ValueError(f"verts, present: expected (person, vertex, 3) and (person,), got {verts.shape}, "
-                         f"{present.shape}")  # fmt: skip
-    who = np.flatnonzero(present)
-    n_v = verts.shape[1]
-    offsets = np.arange(who.size) * n_v  # (n,)
-    all_faces = (np.asarray(faces, np.int64)[None] + offsets[:, None, None]).reshape(-1, 3)  # (n * triangle, 3)
-    return verts[who].reshape(-1, 3), all_faces, np.repeat(who, n_v)
+    """The present people of one frame as one mesh (`tasks.geometry.mesh.stack_meshes`): verts (n * vertex, 3),
+    faces (n * triangle, 3) int64 and person (n * vertex,) int64 the person of each vertex."""
+    return stack_meshes(verts, faces, present)
 
 
 def scale_cameras(cameras: CameraArrays, width: int) -> CameraArrays:
-    """The same cameras with images `width` pixels wide (intrinsics scaled about the pixel-centre convention,
-    distortion unchanged: it acts on normalized coordinates), to render the cloud at a lower resolution."""
-    if cameras.size is None:
-        raise ValueError("cameras: image sizes are needed to scale them")
-    size = cameras.image_sizes()
-    s = width / size[:, 0].astype(np.float64)  # (view,)
-    K = cameras.K.copy()
-    K[:, 0, 0] *= s
-    K[:, 1, 1] *= s
-    K[:, 0, 2] = (K[:, 0, 2] + 0.5) * s - 0.5
-    K[:, 1, 2] = (K[:, 1, 2] + 0.5) * s - 0.5
-    new_size = np.stack([np.full(len(s), width), np.round(size[:, 1] * s)], axis=1).astype(np.int64)
-    return CameraArrays(K, cameras.dist, cameras.R, cameras.t, new_size)
+    """The same cameras with images `width` pixels wide (`tasks.geometry.camera.scaled_cameras`), to render the
+    cloud at a lower resolution."""
+    return scaled_cameras(cameras, width / cameras.image_sizes()[:, 0].astype(np.float64))
 
 
 def crowd_cloud(

@@ -4,22 +4,17 @@ from __future__ import annotations
 
 import numpy as np
 from totalcapture.schemas.camera import CameraArrays
-from totalcapture.tasks.geometry.mesh import raycasting_scene, vertex_normals
+from totalcapture.tasks.geometry.camera import scaled_cameras
+from totalcapture.tasks.geometry.mesh import raycasting_scene, stack_meshes, vertex_normals
 from totalcapture.tasks.sim.render import cast_view, interpolate, mesh_roi
 
 
 def scaled_camera(camera: CameraArrays, scale: float) -> CameraArrays:
-    """One camera (view = 1) seen at `scale` times its image size (for pictures smaller than the image): the
-    intrinsics scaled about the image corner (pixel centres at integers, so c' = s (c + 0.5) - 0.5), the same
-    distortion and pose, the size rounded to whole pixels."""
+    """One camera (view = 1) seen at `scale` times its image size (for pictures smaller than the image);
+    `tasks.geometry.camera.scaled_cameras`."""
     if not scale > 0:
         raise ValueError(f"scale: expected > 0, got {scale}")
-    width, height = camera.image_size()
-    K = camera.K.copy()
-    K[:, :2, :2] *= scale
-    K[:, :2, 2] = scale * (K[:, :2, 2] + 0.5) - 0.5
-    size = np.array([[max(1, round(width * scale)), max(1, round(height * scale))]])
-    return CameraArrays(K=K, dist=camera.dist, R=camera.R, t=camera.t, size=size)
+    return scaled_cameras(camera, scale)
 
 
 def render_silhouette_and_shading(
@@ -74,15 +69,15 @@ def render_people(verts: np.ndarray, faces: np.ndarray, camera: CameraArrays,
     [0, 1], headlight Lambert as `render_silhouette_and_shading`).
     """
     verts = np.asarray(verts, np.float64)
-    shown = np.flatnonzero(np.isfinite(verts).all(axis=(1, 2)))
+    finite = np.isfinite(verts).all(axis=(1, 2))  # (person,)
+    shown = np.flatnonzero(finite)
     width, height = camera.image_size()
     label = np.full((height, width), -1, np.int16)
     shade = np.zeros((height, width), np.float32)
     if shown.size == 0:
         return label, shade
-    n_v, n_t = verts.shape[1], len(faces)
-    all_faces = (np.asarray(faces)[None] + (np.arange(shown.size) * n_v)[:, None, None]).reshape(-1, 3)
-    all_verts = verts[shown].reshape(-1, 3)
+    n_t = len(faces)
+    all_verts, all_faces, _ = stack_meshes(verts, faces, finite)
     roi = None
     if crop and ((all_verts @ camera.R[0].T + camera.t[0])[:, 2] > 0).all():
         roi = mesh_roi(all_verts, camera)[0]
