@@ -271,6 +271,18 @@ artifacts:
       chunks: [-1]
       compressor: zstd
       description: the same for the fit's own (hand-made) keypoints, metres
+    cv_rms_learned:
+      dims: [keypoint]
+      dtype: float32
+      chunks: [-1]
+      compressor: zstd
+      description: RMS distance to held-out subjects' detections of the target learned without them (adam.targets.cv_folds), metres; NaN = not checked
+    cv_rms_model:
+      dims: [keypoint]
+      dtype: float32
+      chunks: [-1]
+      compressor: zstd
+      description: the same for the fit's own (hand-made) keypoints on the same samples, metres; a target is learned only where cv_rms_learned is the lower
     sequence_used:
       dims: [sequence]
       dtype: int8

@@ -40,6 +40,7 @@ from pathlib import Path  # noqa: E402
 
 from totalcapture.pipeline.build.adam_build import build_adam_file  # noqa: E402
 from totalcapture.pipeline.engine.runner import run_pipeline  # noqa: E402
+from totalcapture.pipeline.io.model_files import load_adam  # noqa: E402
 from totalcapture.pipeline.io.models import resolve_model_parts  # noqa: E402
 from totalcapture.pipeline.report.table1 import table1, write_overlay  # noqa: E402
 from totalcapture.pipeline.sim.dataset import DEFAULT_BASE, simulate_dataset  # noqa: E402
@@ -69,6 +70,11 @@ def main() -> int:
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "table1.json"))
     ap.add_argument("--figure", default=str(ROOT / "benchmarks" / "results" / "table1_overlay.png"))
     ap.add_argument("--keep", default=None, help="work in this folder and keep it (default: a temporary one)")
+    ap.add_argument("--adam", default=None, metavar="FILE",
+                    help="evaluate this Adam build (e.g. assets/adam.npz, built from --subjects/--seed's training "
+                         "population) instead of building one: only the held-out subjects are simulated")  # fmt: skip
+    ap.add_argument("--adam-config", default=None, metavar="YAML",
+                    help="pipeline config of the Adam ICP row (default: the defaults, Adam selected)")  # fmt: skip
     ap.add_argument("--no-learned-targets", dest="learned_targets", action="store_false",
                     help="Adam with the Frankenstein's hand-made keypoints (what the learned targets change)")  # fmt: skip
     args = ap.parse_args()
@@ -79,19 +85,26 @@ def main() -> int:
         tmp = Path(args.keep or tmp)
         t0 = time.perf_counter()
         dataset = tmp / "pop" / "dataset.yaml"
-        if not dataset.exists():
+        held = dataset.parent / "held_out" / "dataset.yaml"
+        if not (held if args.adam else dataset).exists():
             simulate_dataset(tmp / "pop", args.subjects, args.poses, args.held_out, seed=args.seed, base=DEFAULT_BASE,
-                             scheduler=args.scheduler, workers=args.workers, progress=False)  # fmt: skip
+                             scheduler=args.scheduler, workers=args.workers, progress=False,
+                             splits=("held_out",) if args.adam else ("train", "held_out"))  # fmt: skip
         timings["simulate_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        adam_path, adam, _ = build_adam_file(dataset, str(tmp / "work_build"), tmp / "adam.npz", cfg, args.scheduler,
-                                             args.workers, progress=False, learned_targets=args.learned_targets)  # fmt: skip
+        if args.adam:
+            adam_path = Path(args.adam).resolve()
+            adam = load_adam(adam_path)
+        else:
+            adam_path, adam, _ = build_adam_file(dataset, str(tmp / "work_build"), tmp / "adam.npz", cfg,
+                                                 args.scheduler, args.workers, progress=False,
+                                                 learned_targets=args.learned_targets)  # fmt: skip
         timings["build_s"] = time.perf_counter() - t0
-        held = dataset.parent / "held_out" / "dataset.yaml"
+        adam_cfg = PipelineConfig.from_yaml(args.adam_config) if args.adam_config else PipelineConfig()
         runs = {
             "body_only": (PipelineConfig().with_model("body_only"), "fit_keypoints"),
             "frankenstein": (PipelineConfig(), "fit_icp_2"),
-            "adam": (resolve_model_parts(PipelineConfig().with_model_file(adam_path)), "fit_icp_2"),
+            "adam": (resolve_model_parts(adam_cfg.with_model_file(adam_path)), "fit_icp_2"),
         }
         results = {}
         for run, (rcfg, until) in runs.items():
@@ -117,7 +130,7 @@ def main() -> int:
         + " ".join(
             f"--{k.replace('_', '-')} {v}"
             for k, v in vars(args).items()
-            if k not in ("out", "keep", "figure", "learned_targets")
+            if k not in ("out", "keep", "figure", "learned_targets") and v is not None
         )
         + ("" if args.learned_targets else " --no-learned-targets"),
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",

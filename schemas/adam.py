@@ -30,6 +30,12 @@ class AdamTargetsConfig(StrictModel):
     max_fit_error_m: float = Field(0.05, gt=0)
     """A frame whose fit misses its triangulated body keypoints by more than this (median, metres) is a failed fit
     and not used; a subject without any usable frame is excluded (listed)."""
+    cv_folds: int = Field(5, ge=0)
+    """Folds of subjects for the check of each learned target (0 = no check: every keypoint with enough samples
+    is learned): learned on the other folds, a target replaces the model's own keypoint only where it predicts the
+    held-out subjects' detections better (RMS) than the fit's own keypoints do on the same samples. Where the
+    model's keypoint already is the detector's (a simulation that projects the model's keypoints), a learned
+    one only approaches it, and the model's stays."""
 
     @model_validator(mode="after")
     def _check(self) -> AdamTargetsConfig:

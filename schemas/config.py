@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal, get_args
+from typing import ClassVar, Literal, get_args
 
 import yaml
 from pydantic import Field, ValidationError, field_validator, model_serializer, model_validator
@@ -159,15 +159,26 @@ class _FitBase(StrictModel):
     ftol: float = Field(1e-5, gt=0)
     """Stop when the relative cost decrease of an accepted step falls below this."""
 
+    model_weights: ClassVar[dict[str, dict[str, float]]] = {}
+    """Model -> the sigmas of this section's `weights` that default otherwise for that model."""
+
+    @classmethod
+    def weight_defaults(cls, model: str) -> dict[str, float]:
+        """This section's default `weights` for `model`."""
+        return {**cls.model_fields["weights"].default.model_dump(), **cls.model_weights.get(model, {})}
+
     @model_validator(mode="before")
     @classmethod
     def _weights_over_section_defaults(cls, data):
         """A partial `weights:` mapping changes only the sigmas it names: the others keep this section's defaults
-        (fit_icp and flow default to other sigmas than FitWeightsConfig's own)."""
-        field = cls.model_fields.get("weights")
-        if field is None or not isinstance(data, dict) or not isinstance(data.get("weights"), dict):
+        for its model (fit_icp and flow default to other sigmas than FitWeightsConfig's own; Adam to others again)."""
+        if "weights" not in cls.model_fields or not isinstance(data, dict):
             return data
-        return {**data, "weights": {**field.default.model_dump(), **data["weights"]}}
+        weights = data.get("weights", {})
+        model = data.get("model", cls.model_fields["model"].default)
+        if not isinstance(weights, dict) or ("weights" not in data and model not in cls.model_weights):
+            return data
+        return {**data, "weights": {**cls.weight_defaults(model), **weights}}
 
     @model_validator(mode="after")
     def _parts_iff_custom(self):
@@ -215,7 +226,13 @@ class FitIcpConfig(_FitBase):
     weights: FitWeightsConfig = FitWeightsConfig(sigma_identity=0.5, sigma_icp=0.02, icp_inside_weight=0.3)
     """Looser ICP than FitWeightsConfig's, and asymmetric: the body may sit 1/0.3 times more freely under the cloud
     (clothing) than outside it. Chosen on the dev seed (demo sample): with symmetric ICP, fit_icp_2's body keypoint
-    error was 30 % above fit_keypoints'; at 0.3 it is 15 % below, at 0.7 mm more area-weighted surface error."""
+    error was 30 % above fit_keypoints'; at 0.3 it is 15 % below, at 0.7 mm more area-weighted surface error.
+    With `model: adam` the ICP is symmetric and the shape prior a standard normal (`model_weights`)."""
+    model_weights: ClassVar[dict[str, dict[str, float]]] = {"adam": {"icp_inside_weight": 1.0, "sigma_identity": 1.0}}
+    """Adam's shape space holds clothing and hair (paper §5.2-5.3), so its surface belongs on the cloud from both
+    sides, and its components are scaled to the population's standard deviations, so a standard normal is their
+    prior. On 2 held-out dev subjects of the bundled build (`benchmarks/bench_table1.py --adam assets/adam.npz
+    --held-out 8`, the first two), silhouette IoU 0.903 -> 0.931 (symmetric) -> 0.934 (and sigma 1)."""
     max_iterations: int = Field(30, ge=1, le=500)
     max_distance: float = Field(0.05, gt=0)
     """Correspondences farther than this (metres) are dropped."""
@@ -400,32 +417,33 @@ class PipelineConfig(StrictModel):
             )
         return self
 
-    def with_model(self, model: str) -> PipelineConfig:
-        """The same config fitting the bundled `model` in every fit stage."""
+    def _with_fit_model(self, model: str, parts: dict | None = None, model_file: dict | None = None
+                        ) -> PipelineConfig:  # fmt: skip
+        """Every fit stage switched to `model` (with its `parts` / `model_file`). A sigma whose default depends on
+        the model (`model_weights`) and that was left at the old model's default takes the new model's."""
         data = self.model_dump(mode="json")
         for s in FIT_STAGES:
+            section = type(getattr(self, s))
+            old, new = section.weight_defaults(data[s]["model"]), section.weight_defaults(model)
+            data[s]["weights"] = {k: new[k] if v == old[k] and k in old else v for k, v in data[s]["weights"].items()}
             data[s]["model"] = model
-            data[s]["parts"] = None
+            data[s]["parts"] = parts
             data[s].pop("model_file", None)
+            if model_file is not None:
+                data[s]["model_file"] = model_file
         return PipelineConfig.model_validate(data)
+
+    def with_model(self, model: str) -> PipelineConfig:
+        """The same config fitting the bundled `model` in every fit stage."""
+        return self._with_fit_model(model)
 
     def with_model_file(self, path: str | Path, sha256: str | None = None) -> PipelineConfig:
         """The same config fitting the Adam model of the file `path` (a user's build) in every fit stage."""
-        data = self.model_dump(mode="json")
-        for s in FIT_STAGES:
-            data[s]["model"] = "adam"
-            data[s]["parts"] = None
-            data[s]["model_file"] = {"path": str(path), "sha256": sha256}
-        return PipelineConfig.model_validate(data)
+        return self._with_fit_model("adam", model_file={"path": str(path), "sha256": sha256})
 
     def with_parts(self, parts: ModelPartsConfig) -> PipelineConfig:
         """The same config fitting a Frankenstein from `parts` in every fit stage."""
-        data = self.model_dump(mode="json")
-        for s in FIT_STAGES:
-            data[s]["model"] = "custom"
-            data[s]["parts"] = parts.model_dump(mode="json")
-            data[s].pop("model_file", None)
-        return PipelineConfig.model_validate(data)
+        return self._with_fit_model("custom", parts=parts.model_dump(mode="json"))
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> PipelineConfig:

@@ -163,10 +163,10 @@ def benchmark_main(args) -> int:
                                    ("height", args.height)) if v is not None}  # fmt: skip
     seeds = tuple(int(s) for s in args.seeds.split(",")) if args.seeds else None
     config = None
-    if args.config:
-        from totalcapture.schemas.config import PipelineConfig
+    if args.config or args.model:
+        from totalcapture.pipeline.cli import _load_config
 
-        config = PipelineConfig.from_yaml(args.config)
+        config = _load_config(args.config, args.model)
     result = run_suite(args.out, args.split, tuple(args.noise.split(",")), args.until, seeds, args.workers,
                        args.scheduler, config, **overrides)  # fmt: skip
     print(format_suite_table(result["summary"]))
@@ -189,6 +189,12 @@ def add_parser(sub) -> None:
     p.add_argument("--workers", type=int)
     p.add_argument("--scheduler", default="local")
     p.add_argument("--config", help="pipeline config YAML for every run (default: the defaults), e.g. to compare one")
+    m = p.add_mutually_exclusive_group()
+    from totalcapture.schemas.config import BUNDLED_FIT_MODELS
+
+    m.add_argument("--model", choices=(*BUNDLED_FIT_MODELS, "adam"),
+                   help="model of every fit stage (overrides the config's; adam: the bundled Adam)")  # fmt: skip
+    m.add_argument("--model-file", dest="model", type=Path, metavar="ADAM.npz", help="fit this Adam build")
 
 
 __all__ = ["DEV_SEEDS", "TEST_SEEDS", "aggregate", "benchmark_main", "format_suite_table", "run_suite"]

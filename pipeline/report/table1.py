@@ -38,7 +38,15 @@ def evaluate_row(inst, seqs: dict[str, Path], surface_samples: int) -> tuple[dic
     """Per-sample values of one row: IoU (true and background-subtraction silhouettes), surface and keypoint
     errors; and the silhouettes of the first frame and view (for the overlay)."""
     model, _ = model_of_config(next(iter(inst.values())).attrs["config"])
-    vals = {"iou_true": [], "iou_bgsub": [], "surface_mm": [], **{f"kp_{g}": [] for g in GROUPS}, "failed": 0}
+    vals = {
+        "iou_true": [],
+        "iou_bgsub": [],
+        "surface_mm": [],
+        **{f"kp_{g}": [] for g in GROUPS},
+        "failed": 0,
+        "iou_seq": [],
+        "surface_seq": [],
+    }
     first = {}
     for name, seq in seqs.items():
         fit = inst[name]
@@ -59,11 +67,13 @@ def evaluate_row(inst, seqs: dict[str, Path], surface_samples: int) -> tuple[dic
             d = area_surface_distances(verts, model.faces, np.zeros(len(verts), int), gt_v, gt_f,
                                        np.zeros(len(gt_v), int), surface_samples, seed=f)  # fmt: skip
             vals["surface_mm"].append(500 * (d["gt_to_fit"].mean() + d["fit_to_gt"].mean()))
+            vals["surface_seq"].append(name)
             for cam in manifest.rig.eval_cameras:
                 fit_mask, _ = render_silhouette_and_shading(verts, model.faces, manifest.rig.arrays([cam]))
                 true = _read_mask(seq / "gt" / "masks" / cam / f"{cam}_{f:08d}.png")
                 if true is not None:
                     vals["iou_true"].append(silhouette_iou(fit_mask, true))
+                    vals["iou_seq"].append(name)
                     if not first:
                         first = {"fit": fit_mask, "true": true, "seq": name, "frame": int(f), "camera": cam}
                 bg = camera_background(seq, cam)
@@ -93,7 +103,8 @@ def table1(rows: dict[str, dict], seqs: dict[str, Path], surface_samples: int = 
     """Table 1 over held-out sequences.
 
     rows: row name -> {sequence name -> the finished fit stage `Instance` of that row}; seqs: sequence name -> its
-    folder. Returns (row -> metrics, [(label, silhouettes of the row's first frame and view)] for `write_overlay`).
+    folder. Returns (row -> metrics, [(label, silhouettes of the row's first frame and view)] for `write_overlay`);
+    each row's `per_sequence` holds its mean IoU and surface error per held-out sequence.
     """
     table, panels = {}, []
     for row, inst in rows.items():
@@ -107,6 +118,14 @@ def table1(rows: dict[str, dict], seqs: dict[str, Path], surface_samples: int = 
         for g in GROUPS:
             v = vals[f"kp_{g}"]
             entry[f"keypoints_{g}_median_mm"] = round(float(np.median(v)) * 1000, 2) if v else None
+        iou_seq, surf_seq = np.asarray(vals["iou_seq"]), np.asarray(vals["surface_seq"])
+        entry["per_sequence"] = {
+            name: {"iou_true_mean": round(float(np.mean(np.asarray(vals["iou_true"])[iou_seq == name])), 4)
+                   if (iou_seq == name).any() else None,
+                   "surface_mm": round(float(np.mean(np.asarray(vals["surface_mm"])[surf_seq == name])), 2)
+                   if (surf_seq == name).any() else None}
+            for name in seqs
+        }  # fmt: skip
         table[row] = entry
         if first:
             panels.append((f"{row} IoU {silhouette_iou(first['fit'], first['true']):.3f}", first))

@@ -167,6 +167,7 @@ def simulate_dataset(
     scheduler: str = "local",
     workers: int | None = None,
     progress: bool = True,
+    splits: tuple[str, ...] = ("train", HELD_OUT_DIR),
 ) -> Path:
     """Simulate a population (module docstring) into `out_dir`; returns the training dataset file.
 
@@ -176,6 +177,10 @@ def simulate_dataset(
         seed: seed of the population (subject seeds, heights, builds, outfits).
         base: the capture every subject shares (cameras count, image size, noise); default `DEFAULT_BASE`.
         scheduler / workers: as `simulate` (one cluster serves every subject with 'local').
+        splits: the splits simulated ("train", "held_out"): the population is planned in full either way, so the
+            held-out subjects of `splits=("held_out",)` are those of a whole run with the same arguments (the ones an
+            existing build of that training population never saw). The dataset files and `population.json` list
+            the simulated subjects only.
     """
     from totalcapture.pipeline.engine import scheduling
     from totalcapture.pipeline.sim.simulate import load_groundtruth_model, simulate
@@ -183,7 +188,10 @@ def simulate_dataset(
     if poses < 1:
         raise ValueError(f"poses: expected >= 1 pose per subject, got {poses}")
     base = DEFAULT_BASE if base is None else base
-    specs = plan_population(subjects, held_out, seed, base)
+    unknown = set(splits) - {"train", HELD_OUT_DIR}
+    if unknown or not splits:
+        raise ValueError(f"splits: expected some of 'train', {HELD_OUT_DIR!r}, got {list(splits)}")
+    specs = [s for s in plan_population(subjects, held_out, seed, base) if s.split in splits]
     scheduling.validate_scheduler(scheduler)
     out = Path(out_dir).resolve()
     out.mkdir(parents=True, exist_ok=True)
@@ -211,6 +219,7 @@ def simulate_dataset(
         "subjects": subjects,
         "poses": poses,
         "held_out": held_out,
+        "splits": list(splits),
         "seed": seed,
         "pose_interval_s": POSE_INTERVAL_S,
         "base": base.model_dump(

@@ -278,7 +278,7 @@ STAGES: list[Stage] = [
         },
         outputs=TARGETS_OUTPUTS,
         config_section="adam",
-        version="1",
+        version="2",
         kind="reduction",
         over="dataset",
         dim_sizes=_targets_sizes,

@@ -22,6 +22,7 @@ import functools
 import logging
 
 import numpy as np
+import scipy.sparse as sp
 from totalcapture.pipeline.engine.graph import DatasetContext, FrameSeries
 from totalcapture.pipeline.engine.store import Instance
 from totalcapture.schemas.adam import AdamConfig
@@ -29,8 +30,8 @@ from totalcapture.schemas.keypoints import GROUP_BODY, TOTAL_137
 
 log = logging.getLogger(__name__)
 
-TARGETS_OUTPUTS = ("vertex_index", "weight", "learned", "samples", "rms_learned", "rms_model", "sequence_used",
-                   "sequence_frames", "sequence_failed")  # fmt: skip
+TARGETS_OUTPUTS = ("vertex_index", "weight", "learned", "samples", "rms_learned", "rms_model", "cv_rms_learned",
+                   "cv_rms_model", "sequence_used", "sequence_frames", "sequence_failed")  # fmt: skip
 DELTA_OUTPUTS = ("offsets", "matched", "vertices")
 SHAPE_OUTPUTS = ("mean", "components", "stddev", "explained_variance_ratio", "sequence_meshes",
                  "reconstruction_rms")  # fmt: skip
@@ -93,6 +94,38 @@ def _sequence_samples(name: str, vertices: FrameSeries, fit_keypoints: FrameSeri
     return v[ok], fk[ok], kp[ok], int(frame_ok.sum()), failed
 
 
+def _cross_validated_rms(learner, verts, verts_al, kp, kp_al, fit_kp, valid, sequence, learn, folds: int
+                         ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """(keypoint,) RMS distance (metres) to the detections of held-out subjects: of the targets learned without
+    them, and of the fit's own keypoints on the same samples; NaN where a keypoint has no such sample (or
+    `folds` is 0, or fewer than two sequences have samples). Subjects are split into `folds` groups by their
+    order in the dataset; a keypoint short of samples in a fold's training part is not predicted there."""
+    from totalcapture.tasks.adam.regressor import apply_regressor
+
+    k_all = len(learn)
+    sq_learned, sq_model, n = np.zeros(k_all), np.zeros(k_all), np.zeros(k_all)
+    seqs = np.unique(sequence)
+    folds = min(folds, len(seqs))
+    if folds < 2:
+        return np.full(k_all, np.nan), np.full(k_all, np.nan)
+    fold_of = {s: i % folds for i, s in enumerate(seqs)}
+    fold = np.array([fold_of[s] for s in sequence])
+    for f in range(folds):
+        train, test = fold != f, fold == f
+        rows = np.flatnonzero(learn & (valid[train].sum(axis=0) >= learner.keywords["min_samples"]))
+        if rows.size == 0:
+            continue
+        reg = learner(verts_al[train], kp_al[train][:, rows], valid[train][:, rows])
+        pred = apply_regressor(reg, verts[test])  # rows sum to one: world frame as captured
+        m = valid[test][:, rows] & np.isfinite(fit_kp[test][:, rows]).all(axis=-1)
+        sq_learned[rows] += np.where(m, np.sum((pred - kp[test][:, rows]) ** 2, axis=-1), 0.0).sum(axis=0)
+        d_model = np.sum((fit_kp[test][:, rows] - kp[test][:, rows]) ** 2, axis=-1)
+        sq_model[rows] += np.where(m, d_model, 0.0).sum(axis=0)
+        n[rows] += m.sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(n > 0, np.sqrt(sq_learned / n), np.nan), np.where(n > 0, np.sqrt(sq_model / n), np.nan)
+
+
 def targets_reduce(vertices: dict[str, FrameSeries], fit_keypoints: dict[str, FrameSeries],
                    keypoints3d: dict[str, FrameSeries], config: AdamConfig) -> dict[str, np.ndarray]:  # fmt: skip
     """Learn the detection targets from every sequence of the dataset (each input: sequence name -> FrameSeries).
@@ -101,7 +134,9 @@ def targets_reduce(vertices: dict[str, FrameSeries], fit_keypoints: dict[str, Fr
     keypoints3d (frame, person, 137, xyzc) triangulated. Returns vertex_index (keypoint, support) int32 (-1 =
     unused), weight (keypoint, support) float64 (rows >= 0, summing to 1 where learned), learned (keypoint,) int8,
     samples (keypoint,) int32, rms_learned / rms_model (keypoint,) float32 metres (the learned regressor's and the
-    fit's own keypoints' RMS distance to the detections over the samples used, NaN where not learned), and per
+    fit's own keypoints' RMS distance to the detections over the samples used, NaN where not learned),
+    cv_rms_learned / cv_rms_model (keypoint,) float32 metres (the same on held-out subjects, `cv_folds`; a target
+    is learned only where the first is the lower), and per
     sequence (dataset order) sequence_used int8, sequence_frames int32 (frames used), sequence_failed int32.
     """
     from totalcapture.tasks.adam.regressor import apply_regressor, learn_keypoint_regressor
@@ -115,11 +150,11 @@ def targets_reduce(vertices: dict[str, FrameSeries], fit_keypoints: dict[str, Fr
     cfg = config.targets
     names = list(vertices)
     parts, used, n_frames, n_failed = [], [], [], []
-    for name in names:
+    for i, name in enumerate(names):
         v, fk, kp, frames_used, failed = _sequence_samples(
             name, vertices[name], fit_keypoints[name], keypoints3d[name], cfg.max_fit_error_m
         )
-        parts.append((v, fk, kp))
+        parts.append((v, fk, kp, np.full(len(v), i)))
         used.append(len(v) > 0)
         n_frames.append(frames_used)
         n_failed.append(failed)
@@ -132,6 +167,7 @@ def targets_reduce(vertices: dict[str, FrameSeries], fit_keypoints: dict[str, Fr
     verts = np.concatenate([p[0] for p in parts if len(p[0])]).astype(np.float64)  # (S, V, 3)
     fit_kp = np.concatenate([p[1] for p in parts if len(p[0])]).astype(np.float64)
     det = np.concatenate([p[2] for p in parts if len(p[0])]).astype(np.float64)  # (S, 137, 4)
+    sequence = np.concatenate([p[3] for p in parts if len(p[0])])  # (S,) index into names
     valid = np.isfinite(det[..., :3]).all(axis=-1) & (det[..., 3] > cfg.min_confidence)
     kp = np.where(valid[..., None], det[..., :3], 0.0)
     rot, t = rigid_to_reference(verts, verts[0])
@@ -155,10 +191,26 @@ def targets_reduce(vertices: dict[str, FrameSeries], fit_keypoints: dict[str, Fr
                     "%.3f m from the mesh", int((~learn).sum()), len(few), cfg.min_samples,
                     f" ({', '.join(few[:8])}{', ...' if len(few) > 8 else ''})" if few else "", int(far.sum()),
                     cfg.radius)  # fmt: skip
+    learner = functools.partial(learn_keypoint_regressor, radius=cfg.radius, max_support=cfg.max_support,
+                                max_candidates=cfg.max_candidates, min_samples=cfg.min_samples)  # fmt: skip
+    cv_learned, cv_model = _cross_validated_rms(learner, verts, verts_al, kp, kp_al, fit_kp, valid, sequence, learn,
+                                                cfg.cv_folds)  # fmt: skip
+    if cfg.cv_folds and np.isnan(cv_learned).all():
+        log.warning("adam_targets: the cross-validated check needs samples of at least two subjects (%d here); "
+                    "every learned target is kept", len(np.unique(sequence)))  # fmt: skip
+    elif cfg.cv_folds:
+        better = learn & (cv_learned < cv_model)
+        log.info("adam_targets: %d of %d learned targets predict held-out subjects better than the model's own "
+                 "keypoints (%d-fold by subject); the model keeps the rest", int(better.sum()), int(learn.sum()),
+                 cfg.cv_folds)  # fmt: skip
+        if not better.any():
+            log.warning("adam_targets: no learned target beats the model's own keypoints on held-out subjects")
+        learn = better
     rows = np.flatnonzero(learn)
-    reg = learn_keypoint_regressor(verts_al, kp_al[:, rows], valid[:, rows], radius=cfg.radius,
-                                   max_support=cfg.max_support, max_candidates=cfg.max_candidates,
-                                   min_samples=cfg.min_samples, keypoint_names=[names_k[k] for k in rows])  # fmt: skip
+    if rows.size:
+        reg = learner(verts_al, kp_al[:, rows], valid[:, rows], keypoint_names=[names_k[k] for k in rows])
+    else:
+        reg = sp.csr_array((0, verts.shape[1]))
     index, weight = padded_rows(reg, rows, len(TOTAL_137), cfg.max_support)
     # errors on the samples as captured (world frame): the rows sum to one, so the alignment changes nothing
     pred = apply_regressor(reg, verts)  # (S, learned, 3)
@@ -181,6 +233,8 @@ def targets_reduce(vertices: dict[str, FrameSeries], fit_keypoints: dict[str, Fr
         "samples": counts.astype(np.int32),
         "rms_learned": rms_learned,
         "rms_model": rms_model,
+        "cv_rms_learned": cv_learned.astype(np.float32),
+        "cv_rms_model": cv_model.astype(np.float32),
         "sequence_used": np.asarray(used, np.int8),
         "sequence_frames": np.asarray(n_frames, np.int32),
         "sequence_failed": np.asarray(n_failed, np.int32),
@@ -209,6 +263,12 @@ def summarize_targets(inst: Instance, done: np.ndarray) -> dict:
         "rms_model_m": float(np.nanmean(inst.read_reduction("rms_model"))),
         "support_max": int((inst.read_reduction("vertex_index") >= 0).sum(axis=1).max()),
     }
+    cv_learned, cv_model = inst.read_reduction("cv_rms_learned"), inst.read_reduction("cv_rms_model")
+    checked = np.isfinite(cv_learned) & np.isfinite(cv_model)
+    if checked.any():  # over every checked keypoint: what choosing the better of the two gives on held-out subjects
+        out["keypoints_checked"] = int(checked.sum())
+        out["cv_rms_model_m"] = float(np.mean(cv_model[checked]))
+        out["cv_rms_chosen_m"] = float(np.mean(np.where(learned, cv_learned, cv_model)[checked]))
     if labels and (~used).any():
         out["excluded"] = ",".join(label for label, u in zip(labels, used) if not u)
     return out

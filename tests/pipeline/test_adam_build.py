@@ -26,8 +26,15 @@ from totalcapture.tasks.capture.metrics import area_surface_distances
 
 TINY = SimulationConfig(views=8, eval_views=1, width=320, height=180, point_stride_px=1, point_min_views=2)
 BUILD = PipelineConfig(
-    adam=AdamConfig(build=True, targets=AdamTargetsConfig(min_samples=4), shape=AdamShapeConfig(components=4))
+    adam=AdamConfig(
+        build=True, targets=AdamTargetsConfig(min_samples=4, cv_folds=0), shape=AdamShapeConfig(components=4)
+    )
 )
+"""Every keypoint with enough samples learned (no cross-validated check): the regressor's own properties."""
+BUILD_CV = BUILD.model_copy(
+    update={"adam": BUILD.adam.model_copy(update={"targets": AdamTargetsConfig(min_samples=4)})}
+)
+"""The default check: a target is learned only where it beats the model's keypoint on held-out subjects."""
 BROKEN = "subject_003"
 
 
@@ -89,6 +96,52 @@ def test_regressor_is_sparse_non_negative_and_sums_to_one(built):
     assert len(np.unique(index[learned][index[learned] >= 0])) > 3 * learned.sum()  # rows are local, not shared
 
 
+def test_targets_are_kept_only_where_they_beat_the_model_on_held_out_subjects(built, population):
+    """With the default `cv_folds`, the learned set is the unchecked one where the target learned without a
+    subject predicts that subject's detections better than the fit's own keypoints; only adam_targets reruns."""
+    work, unchecked = built
+    checked = run_pipeline(population, str(work), BUILD_CV, "synchronous", until="adam_targets", progress=False)
+    assert {r.stage for r in checked.summary.records if r.status == DONE} == {"adam_targets"}  # fits reused
+    before, _ = _targets(unchecked)
+    inst, _ = _targets(checked)
+    all_learned = before.read_reduction("learned").astype(bool)
+    learned = inst.read_reduction("learned").astype(bool)
+    cv_learned, cv_model = inst.read_reduction("cv_rms_learned"), inst.read_reduction("cv_rms_model")
+    assert np.isfinite(cv_learned[all_learned]).mean() > 0.9 and np.isfinite(cv_model[all_learned]).mean() > 0.9
+    np.testing.assert_array_equal(learned, all_learned & (cv_learned < cv_model))
+    # this simulation's detections are the model's own keypoints plus noise: some targets win, most do not
+    assert 0 < learned.sum() < all_learned.sum()
+    np.testing.assert_allclose(inst.read_reduction("weight")[learned].sum(axis=1), 1.0, atol=1e-9)
+    assert np.all(inst.read_reduction("weight")[~learned] == 0)
+    assert np.all(np.isnan(before.read_reduction("cv_rms_learned")))  # cv_folds = 0: not checked
+
+
+def test_cross_validation_keeps_the_better_of_a_learned_and_a_model_keypoint():
+    """Known answer: keypoint 0 is a mesh vertex the model's keypoint misses by 1 cm (the learned one wins),
+    keypoint 1 is exactly the model's keypoint (the learned one cannot beat it)."""
+    import functools
+
+    from totalcapture.pipeline.stages.adam import _cross_validated_rms
+    from totalcapture.tasks.adam.regressor import learn_keypoint_regressor
+
+    rng = np.random.default_rng(0)
+    verts = rng.uniform(-0.05, 0.05, (12, 40, 3))  # 4 subjects x 3 frames
+    sequence = np.repeat(np.arange(4), 3)
+    kp = np.stack([verts[:, 3], verts[:, 7]], axis=1)  # (12, 2, 3)
+    fit_kp = kp + np.array([[0.01, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    valid = np.ones((12, 2), bool)
+    learner = functools.partial(learn_keypoint_regressor, radius=0.2, max_support=4, max_candidates=40,
+                                min_samples=3)  # fmt: skip
+    cv_learned, cv_model = _cross_validated_rms(learner, verts, verts, kp, kp, fit_kp, valid, sequence,
+                                                np.array([True, True]), folds=4)  # fmt: skip
+    np.testing.assert_allclose(cv_model, [0.01, 0.0], atol=1e-12)
+    assert cv_learned[0] < 1e-6 and not cv_learned[1] < cv_model[1]
+    # one subject only: no held-out subject, nothing checked
+    one = _cross_validated_rms(learner, verts, verts, kp, kp, fit_kp, valid, np.zeros(12, int), np.array([True, True]),
+                               folds=4)  # fmt: skip
+    assert np.isnan(one[0]).all() and np.isnan(one[1]).all()
+
+
 def test_learned_targets_predict_the_simulated_keypoints(built, population):
     """Applied to the fitted meshes, the learned rows land on the ground-truth keypoints the detections come from
     (the simulator's "model" keypoint definition) about as well as the fit's own keypoints do."""
@@ -134,6 +187,7 @@ def test_fits_off_their_detections_are_failed_fits(built, population, caplog):
     the fits themselves are reused (only the reduction reruns)."""
     work, _ = built
     strict = BUILD.model_copy(update={"adam": AdamConfig(build=True, targets=AdamTargetsConfig(max_fit_error_m=1e-4))})
+    before = len(ArtifactStore(str(work / "store.zarr"), create=False).instances("adam_targets"))
     with caplog.at_level(logging.WARNING, logger="totalcapture.pipeline.stages.adam"):
         result = run_pipeline(population, str(work), strict, "synchronous", until="adam_targets", progress=False)
     assert result.summary.count("fit_icp_2", DONE) == 0  # cached
@@ -142,7 +196,7 @@ def test_fits_off_their_detections_are_failed_fits(built, population, caplog):
     assert "subject_000" in record.error and BROKEN in record.error
     assert "failed fit" in caplog.text and "subject_001" in caplog.text
     store = ArtifactStore(str(work / "store.zarr"), create=False)
-    assert len(store.instances("adam_targets")) == 2  # one per config
+    assert len(store.instances("adam_targets")) == before + 1  # one per config
 
 
 def test_delta_brings_the_fit_onto_the_clothed_ground_truth(shaped, population):

@@ -83,3 +83,34 @@ def test_partial_weights_keep_the_section_defaults(tmp_path):
     path.write_text(yaml.safe_dump({"flow": {"weights": {"sigma_hnad": 0.02}}}))
     with pytest.raises(ConfigError, match="sigma_hnad"):
         PipelineConfig.from_yaml(path)
+
+
+def test_adam_defaults_to_symmetric_icp(tmp_path):
+    """Adam's shape space holds the clothing, so its ICP sections default to icp_inside_weight 1.0 (and a
+    standard-normal shape prior); the Frankenstein's stay at 0.3, and a value the user changed survives a switch
+    of model."""
+    defaults = PipelineConfig()
+    icp_sections = ("fit_icp", "identity", "flow")
+    assert all(getattr(defaults, s).weights.icp_inside_weight == 0.3 for s in icp_sections)
+    adam = defaults.with_model("adam")
+    assert all(getattr(adam, s).weights.icp_inside_weight == 1.0 for s in icp_sections)
+    # nothing else moves, and switching back gives the defaults exactly (same cache keys)
+    assert adam.fit_icp.weights.sigma_identity == 1.0 != defaults.fit_icp.weights.sigma_identity
+    restored = adam.fit_icp.weights.model_copy(update={"icp_inside_weight": 0.3, "sigma_identity": 0.5})
+    assert restored == defaults.fit_icp.weights
+    assert adam.with_model("frankenstein") == defaults
+    assert defaults.with_model_file(tmp_path / "a.npz").flow.weights.icp_inside_weight == 1.0
+    # a file naming model: adam gets Adam's default, partial weights included; an explicit value is kept
+    path = tmp_path / "adam.yaml"
+    sections = {s: {"model": "adam"} for s in ("fit_torso", "fit_keypoints", *icp_sections)}
+    sections["fit_icp"]["weights"] = {"sigma_icp": 0.01}
+    sections["flow"]["weights"] = {"icp_inside_weight": 0.5}
+    path.write_text(yaml.safe_dump(sections))
+    config = PipelineConfig.from_yaml(path)
+    assert config.fit_icp.weights.icp_inside_weight == 1.0 and config.fit_icp.weights.sigma_icp == 0.01
+    assert config.identity.weights.icp_inside_weight == 1.0
+    assert config.flow.weights.icp_inside_weight == 0.5
+    assert config.with_model("frankenstein").flow.weights.icp_inside_weight == 0.5
+    assert config.with_model("frankenstein").identity.weights.icp_inside_weight == 0.3
+    # the keypoint-only sections have no ICP term: their weights do not depend on the model
+    assert adam.fit_keypoints.weights == defaults.fit_keypoints.weights
