@@ -46,6 +46,7 @@ from totalcapture.pipeline.report.table1 import table1, write_overlay  # noqa: E
 from totalcapture.pipeline.sim.dataset import DEFAULT_BASE, simulate_dataset  # noqa: E402
 from totalcapture.schemas.adam import AdamConfig, AdamShapeConfig  # noqa: E402
 from totalcapture.schemas.config import PipelineConfig  # noqa: E402
+from totalcapture.schemas.simulation import PRESETS, SimulationConfig  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 ROWS = (
@@ -64,6 +65,9 @@ def main() -> int:
     ap.add_argument("--held-out", type=int, default=3)
     ap.add_argument("--components", type=int, default=20)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--preset", choices=("legacy", "realistic"), default="legacy",
+                    help="every subject's capture (realistic: detections of the simulator's own keypoint definition "
+                         "with detector-like noise, where learned targets can beat the hand-made ones)")  # fmt: skip
     ap.add_argument("--surface-samples", type=int, default=20000)
     ap.add_argument("--scheduler", default="local")
     ap.add_argument("--workers", type=int, default=None)
@@ -81,13 +85,14 @@ def main() -> int:
     load_before = os.getloadavg()
     timings = {}
     cfg = PipelineConfig(adam=AdamConfig(build=True, shape=AdamShapeConfig(components=args.components)))
+    base = SimulationConfig.model_validate({**DEFAULT_BASE.model_dump(), **PRESETS[args.preset]})
     with tempfile.TemporaryDirectory(prefix="bench_table1_") as tmp:
         tmp = Path(args.keep or tmp)
         t0 = time.perf_counter()
         dataset = tmp / "pop" / "dataset.yaml"
         held = dataset.parent / "held_out" / "dataset.yaml"
         if not (held if args.adam else dataset).exists():
-            simulate_dataset(tmp / "pop", args.subjects, args.poses, args.held_out, seed=args.seed, base=DEFAULT_BASE,
+            simulate_dataset(tmp / "pop", args.subjects, args.poses, args.held_out, seed=args.seed, base=base,
                              scheduler=args.scheduler, workers=args.workers, progress=False,
                              splits=("held_out",) if args.adam else ("train", "held_out"))  # fmt: skip
         timings["simulate_s"] = time.perf_counter() - t0
