@@ -89,3 +89,24 @@ def test_bad_counts_are_clear_errors(tmp_path, capsys):
     with pytest.raises(ValueError, match="held_out: expected >= 0"):
         plan_population(2, -1)
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def test_held_out_split_alone_gives_the_same_subjects(dataset, tmp_path):
+    """`splits=("held_out",)` simulates only the held-out subjects of the same plan (an existing build's training
+    population is never re-simulated), with the same images; bad splits are refused."""
+    only = simulate_dataset(tmp_path, subjects=3, poses=2, held_out=2, seed=5, base=TINY, scheduler="synchronous",
+                            progress=False, splits=("held_out",))  # fmt: skip
+    assert not only.exists() and not any(tmp_path.glob("subject_*"))  # no training subject
+    held = DatasetManifest.load(tmp_path / "held_out" / "dataset.yaml")
+    names = [s.display_name for s in held.sequences]
+    assert names == [
+        s.display_name for s in DatasetManifest.load(dataset.parent / "held_out" / "dataset.yaml").sequences
+    ]
+    for name in names:
+        for f in ("gt/keypoints3d.npz", "gt/params.npz"):
+            a, b = np.load(tmp_path / "held_out" / name / f), np.load(dataset.parent / "held_out" / name / f)
+            assert all(np.array_equal(a[k], b[k]) for k in a.files)
+    pop = json.loads((tmp_path / "population.json").read_text())
+    assert pop["splits"] == ["held_out"] and {p["split"] for p in pop["population"]} == {"held_out"}
+    with pytest.raises(ValueError, match="splits"):
+        simulate_dataset(tmp_path, subjects=3, poses=2, held_out=2, base=TINY, splits=("test",))
