@@ -425,7 +425,7 @@ class PipelineConfig(StrictModel):
         for s in FIT_STAGES:
             section = type(getattr(self, s))
             old, new = section.weight_defaults(data[s]["model"]), section.weight_defaults(model)
-            data[s]["weights"] = {k: new[k] if v == old[k] and k in old else v for k, v in data[s]["weights"].items()}
+            data[s]["weights"] = {k: new[k] if k in old and v == old[k] else v for k, v in data[s]["weights"].items()}
             data[s]["model"] = model
             data[s]["parts"] = parts
             data[s].pop("model_file", None)
