@@ -101,6 +101,7 @@ def _cross_validated_rms(learner, verts, verts_al, kp, kp_al, fit_kp, valid, seq
     `folds` is 0, or fewer than two sequences have samples). Subjects are split into `folds` groups by their
     order in the dataset; a keypoint short of samples in a fold's training part is not predicted there."""
     from totalcapture.tasks.adam.regressor import apply_regressor
+    from totalcapture.tasks.adam.targets import nearest_vertex_distance
 
     k_all = len(learn)
     sq_learned, sq_model, n = np.zeros(k_all), np.zeros(k_all), np.zeros(k_all)
@@ -112,10 +113,17 @@ def _cross_validated_rms(learner, verts, verts_al, kp, kp_al, fit_kp, valid, seq
     fold = np.array([fold_of[s] for s in sequence])
     for f in range(folds):
         train, test = fold != f, fold == f
-        rows = np.flatnonzero(learn & (valid[train].sum(axis=0) >= learner.keywords["min_samples"]))
+        counts = valid[train].sum(axis=0)
+        mean_kp = (kp_al[train] * valid[train][..., None]).sum(axis=0) / np.maximum(counts, 1)[:, None]
+        near = nearest_vertex_distance(verts_al[train].mean(axis=0), mean_kp) <= learner.keywords["radius"]
+        rows = np.flatnonzero(learn & (counts >= learner.keywords["min_samples"]) & near)
         if rows.size == 0:
             continue
-        reg = learner(verts_al[train], kp_al[train][:, rows], valid[train][:, rows])
+        try:
+            reg = learner(verts_al[train], kp_al[train][:, rows], valid[train][:, rows])
+        except ValueError as exc:  # a keypoint at the edge of `radius` in this fold: the fold checks nothing
+            log.warning("adam_targets: cross-validation fold %d of %d skipped: %s", f + 1, folds, exc)
+            continue
         pred = apply_regressor(reg, verts[test])  # rows sum to one: world frame as captured
         m = valid[test][:, rows] & np.isfinite(fit_kp[test][:, rows]).all(axis=-1)
         sq_learned[rows] += np.where(m, np.sum((pred - kp[test][:, rows]) ** 2, axis=-1), 0.0).sum(axis=0)
