@@ -26,13 +26,13 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[_v] = "1"
 
 import argparse  # noqa: E402
-import json  # noqa: E402
 import platform  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
+from _results import write_result  # noqa: E402
 from totalcapture.pipeline.engine.runner import read_output, run_pipeline  # noqa: E402
 from totalcapture.pipeline.io.meshes import read_mesh  # noqa: E402
 from totalcapture.pipeline.sim.dataset import DEFAULT_BASE, simulate_dataset  # noqa: E402
@@ -186,10 +186,7 @@ def main() -> int:
             "heldout_reconstruction_rms_mm": round(float(np.mean(held_rms)) * 1000, 2) if held_rms else None,
         },
     }
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=1))
-    print(json.dumps(result, indent=1))
+    write_result(result, args.out, echo=True)
     return 0
 
 

@@ -21,13 +21,13 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[_v] = "1"
 
 import argparse  # noqa: E402
-import json  # noqa: E402
 import platform  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 import scipy.sparse as sp  # noqa: E402
+from _results import write_result  # noqa: E402
 from totalcapture.pipeline.io.model_files import load_adam  # noqa: E402
 from totalcapture.pipeline.io.models import default_frankenstein  # noqa: E402
 from totalcapture.tasks.models import lbs  # noqa: E402
@@ -89,10 +89,7 @@ def main() -> int:
         "load_after": [round(x, 2) for x in os.getloadavg()],
         **rows,
     }
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=1))
-    print(json.dumps(result, indent=1))
+    write_result(result, args.out, echo=True)
     return 0
 
 

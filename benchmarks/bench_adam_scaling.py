@@ -19,7 +19,6 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[_v] = "1"
 
 import argparse  # noqa: E402
-import json  # noqa: E402
 import platform  # noqa: E402
 import shutil  # noqa: E402
 import tempfile  # noqa: E402
@@ -27,6 +26,7 @@ import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
+from _results import write_result  # noqa: E402
 from totalcapture.pipeline.engine.runner import run_pipeline  # noqa: E402
 from totalcapture.pipeline.sim.dataset import DEFAULT_BASE, simulate_dataset  # noqa: E402
 from totalcapture.schemas.adam import AdamConfig, AdamShapeConfig  # noqa: E402
@@ -91,10 +91,7 @@ def main() -> int:
         "parallel_efficiency": round(speedup * base / other, 3),
         "same_shape_space": same,
     }
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=1))
-    print(json.dumps(result, indent=1))
+    write_result(result, args.out, echo=True)
     return 0
 
 

@@ -54,7 +54,6 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
 
 import argparse  # noqa: E402
-import json  # noqa: E402
 import platform  # noqa: E402
 import shutil  # noqa: E402
 import tempfile  # noqa: E402
@@ -64,6 +63,7 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 from _memory import WorkerPeaks, self_peak_mb  # noqa: E402
+from _results import write_result  # noqa: E402
 from scipy.optimize import least_squares  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -396,9 +396,7 @@ def main(argv=None) -> int:
         met["workers_speedup"] = speed["speedup"] >= TARGETS["workers_speedup"]
     report["met"] = {k: bool(v) for k, v in met.items()}
     _print(report)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(report, indent=2) + "\n")
-    print(f"wrote {args.out}")
+    write_result(report, args.out, indent=2)
     return 0
 
 

@@ -36,6 +36,7 @@ import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
+from _results import write_result  # noqa: E402
 from totalcapture.pipeline.engine.runner import run_pipeline  # noqa: E402
 from totalcapture.pipeline.report.evaluate import evaluate  # noqa: E402
 from totalcapture.pipeline.sim.crowd_sample import write_crowd  # noqa: E402
@@ -166,9 +167,7 @@ def main() -> int:
                     "cpu_count": os.cpu_count(), "threads": 1,
                     "load_average_end": os.getloadavg()[0] if hasattr(os, "getloadavg") else None},
     }  # fmt: skip
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(out, indent=1))
-    print(f"wrote {args.out}")
+    write_result(out, args.out, indent=1)
     return 0
 
 

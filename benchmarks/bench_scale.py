@@ -44,7 +44,6 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXP
     os.environ.setdefault(_v, "1")
 
 import argparse  # noqa: E402
-import json  # noqa: E402
 import logging  # noqa: E402
 import platform  # noqa: E402
 import shutil  # noqa: E402
@@ -54,6 +53,7 @@ from pathlib import Path  # noqa: E402
 
 import psutil  # noqa: E402
 from _memory import WorkerPeaks, self_peak_mb, vm_hwm_mb  # noqa: E402
+from _results import write_result  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "scale.json"
@@ -350,9 +350,7 @@ def main(argv=None) -> int:
             f"{baseline['per_frame_tasks']['runs']['2']['wall_s']:.1f} s, blocks "
             f"{baseline['blocks']['runs']['2']['wall_s']:.1f} s: {baseline['speedup_blocks_over_per_frame_2w']:.2f}x"
         )
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(rep, indent=1) + "\n")
-    print(f"wrote {args.out}")
+    write_result(rep, args.out, indent=1)
     return 0
 
 

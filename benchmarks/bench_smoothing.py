@@ -24,13 +24,13 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUME
     os.environ[_var] = "1"
 
 import argparse  # noqa: E402
-import json  # noqa: E402
 import platform  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 import scipy  # noqa: E402
+from _results import write_result  # noqa: E402
 from scipy.signal import butter, filtfilt  # noqa: E402
 from totalcapture.pipeline.engine.runner import ArtifactStore, latest_instance, store_location  # noqa: E402
 from totalcapture.pipeline.engine.store import DONE  # noqa: E402
@@ -180,9 +180,7 @@ def main() -> None:
     for r, v in rows.items():
         print(f"{r:<28}" + "".join(f"{v[c]:>18.3f}" if c in v else f"{'-':>18}" for c in cols))
     print("timing (ms per call on the whole sequence): " + ", ".join(f"{k} {v:.2f}" for k, v in timing.items()))
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(report, indent=2) + "\n")
-    print(f"wrote {args.out}")
+    write_result(report, args.out, indent=2)
 
 
 if __name__ == "__main__":

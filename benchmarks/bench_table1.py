@@ -32,12 +32,12 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[_v] = "1"
 
 import argparse  # noqa: E402
-import json  # noqa: E402
 import platform  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
+from _results import write_result  # noqa: E402
 from totalcapture.pipeline.build.adam_build import build_adam_file  # noqa: E402
 from totalcapture.pipeline.engine.runner import run_pipeline  # noqa: E402
 from totalcapture.pipeline.io.model_files import load_adam  # noqa: E402
@@ -150,10 +150,7 @@ def main() -> int:
         ),
         "figure": str(Path(args.figure).relative_to(ROOT)) if Path(args.figure).is_relative_to(ROOT) else args.figure,
     }
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=1))
-    print(json.dumps(result, indent=1))
+    write_result(result, args.out, echo=True)
     return 0
 
 

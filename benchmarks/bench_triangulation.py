@@ -23,13 +23,13 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUME
     os.environ[_var] = "1"
 
 import argparse  # noqa: E402
-import json  # noqa: E402
 import platform  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
+from _results import write_result  # noqa: E402
 from totalcapture.schemas.camera import CameraArrays  # noqa: E402
 from totalcapture.schemas.config import TriangulateConfig  # noqa: E402
 from totalcapture.schemas.keypoints import TOTAL_137  # noqa: E402
@@ -255,9 +255,7 @@ def main() -> None:
         )
     print(f"speed-up vs same-algorithm loop {report['speedup_vs_robust_loop']:.1f}x")
     print(f"speed-up {report['speedup']:.1f}x; outlier detections rejected {report['ours_outliers_rejected']:.4f}")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(report, indent=2) + "\n")
-    print(f"wrote {args.out}")
+    write_result(report, args.out, indent=2)
 
 
 if __name__ == "__main__":
