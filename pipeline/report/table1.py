@@ -36,17 +36,11 @@ def _gt_keypoints(seq: Path) -> np.ndarray:
 
 def evaluate_row(inst, seqs: dict[str, Path], surface_samples: int) -> tuple[dict, dict]:
     """Per-sample values of one row: IoU (true and background-subtraction silhouettes), surface and keypoint
-    errors; and the silhouettes of the first frame and view (for the overlay)."""
+    errors (the true IoU and the surface also per sequence, under "by_sequence"); and the silhouettes of the first
+    frame and view (for the overlay)."""
     model, _ = model_of_config(next(iter(inst.values())).attrs["config"])
-    vals = {
-        "iou_true": [],
-        "iou_bgsub": [],
-        "surface_mm": [],
-        **{f"kp_{g}": [] for g in GROUPS},
-        "failed": 0,
-        "iou_seq": [],
-        "surface_seq": [],
-    }
+    vals = {"iou_bgsub": [], **{f"kp_{g}": [] for g in GROUPS}, "failed": 0}
+    by_seq = {name: {"iou_true": [], "surface_mm": []} for name in seqs}
     first = {}
     for name, seq in seqs.items():
         fit = inst[name]
@@ -66,14 +60,12 @@ def evaluate_row(inst, seqs: dict[str, Path], surface_samples: int) -> tuple[dic
             gt_v, gt_f = read_mesh(seq / "gt" / "meshes" / f"mesh_{f:08d}.ply")
             d = area_surface_distances(verts, model.faces, np.zeros(len(verts), int), gt_v, gt_f,
                                        np.zeros(len(gt_v), int), surface_samples, seed=f)  # fmt: skip
-            vals["surface_mm"].append(500 * (d["gt_to_fit"].mean() + d["fit_to_gt"].mean()))
-            vals["surface_seq"].append(name)
+            by_seq[name]["surface_mm"].append(500 * (d["gt_to_fit"].mean() + d["fit_to_gt"].mean()))
             for cam in manifest.rig.eval_cameras:
                 fit_mask, _ = render_silhouette_and_shading(verts, model.faces, manifest.rig.arrays([cam]))
                 true = _read_mask(seq / "gt" / "masks" / cam / f"{cam}_{f:08d}.png")
                 if true is not None:
-                    vals["iou_true"].append(silhouette_iou(fit_mask, true))
-                    vals["iou_seq"].append(name)
+                    by_seq[name]["iou_true"].append(silhouette_iou(fit_mask, true))
                     if not first:
                         first = {"fit": fit_mask, "true": true, "seq": name, "frame": int(f), "camera": cam}
                 bg = camera_background(seq, cam)
@@ -82,6 +74,9 @@ def evaluate_row(inst, seqs: dict[str, Path], surface_samples: int) -> tuple[dic
                     rgb = _read_rgb(Path(img))
                     if rgb is not None:
                         vals["iou_bgsub"].append(silhouette_iou(fit_mask, subtract_background(rgb, *bg)))
+    for key in ("iou_true", "surface_mm"):
+        vals[key] = [v for per in by_seq.values() for v in per[key]]
+    vals["by_sequence"] = by_seq
     return vals, first
 
 
@@ -118,13 +113,10 @@ def table1(rows: dict[str, dict], seqs: dict[str, Path], surface_samples: int = 
         for g in GROUPS:
             v = vals[f"kp_{g}"]
             entry[f"keypoints_{g}_median_mm"] = round(float(np.median(v)) * 1000, 2) if v else None
-        iou_seq, surf_seq = np.asarray(vals["iou_seq"]), np.asarray(vals["surface_seq"])
         entry["per_sequence"] = {
-            name: {"iou_true_mean": round(float(np.mean(np.asarray(vals["iou_true"])[iou_seq == name])), 4)
-                   if (iou_seq == name).any() else None,
-                   "surface_mm": round(float(np.mean(np.asarray(vals["surface_mm"])[surf_seq == name])), 2)
-                   if (surf_seq == name).any() else None}
-            for name in seqs
+            name: {"iou_true_mean": round(float(np.mean(per["iou_true"])), 4) if per["iou_true"] else None,
+                   "surface_mm": round(float(np.mean(per["surface_mm"])), 2) if per["surface_mm"] else None}
+            for name, per in vals["by_sequence"].items()
         }  # fmt: skip
         table[row] = entry
         if first:

@@ -94,29 +94,40 @@ def _sequence_samples(name: str, vertices: FrameSeries, fit_keypoints: FrameSeri
     return v[ok], fk[ok], kp[ok], int(frame_ok.sum()), failed
 
 
-def _cross_validated_rms(learner, verts, verts_al, kp, kp_al, fit_kp, valid, sequence, learn, folds: int
+def _samples_and_distance(verts_al: np.ndarray, kp_al: np.ndarray, valid: np.ndarray
+                          ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Per keypoint: valid samples (keypoint,) int, and the distance (metres) from its mean detected position to
+    the nearest vertex of the mean mesh (keypoint,), NaN where it has no sample; all samples aligned."""
+    from totalcapture.tasks.adam.targets import nearest_vertex_distance
+
+    counts = valid.sum(axis=0)
+    with np.errstate(invalid="ignore"):
+        mean_kp = np.where(counts[:, None] > 0, (kp_al * valid[..., None]).sum(0) / np.maximum(counts, 1)[:, None],
+                           np.nan)  # fmt: skip
+    return counts, nearest_vertex_distance(verts_al.mean(axis=0), mean_kp)
+
+
+def _cross_validated_rms(learner, cfg, verts, verts_al, kp, kp_al, fit_kp, valid, sequence, learn
                          ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """(keypoint,) RMS distance (metres) to the detections of held-out subjects: of the targets learned without
     them, and of the fit's own keypoints on the same samples; NaN where a keypoint has no such sample (or
-    `folds` is 0, or fewer than two sequences have samples). Subjects are split into `folds` groups by their
-    order in the dataset; a keypoint short of samples in a fold's training part is not predicted there."""
+    `cfg.cv_folds` is 0, or fewer than two sequences have samples). Subjects are split into `cfg.cv_folds` groups
+    by their order in the dataset; a keypoint short of samples (or farther than `cfg.radius` from the mesh) in a
+    fold's training part is not predicted there."""
     from totalcapture.tasks.adam.regressor import apply_regressor
-    from totalcapture.tasks.adam.targets import nearest_vertex_distance
 
     k_all = len(learn)
     sq_learned, sq_model, n = np.zeros(k_all), np.zeros(k_all), np.zeros(k_all)
     seqs = np.unique(sequence)
-    folds = min(folds, len(seqs))
+    folds = min(cfg.cv_folds, len(seqs))
     if folds < 2:
         return np.full(k_all, np.nan), np.full(k_all, np.nan)
     fold_of = {s: i % folds for i, s in enumerate(seqs)}
     fold = np.array([fold_of[s] for s in sequence])
     for f in range(folds):
         train, test = fold != f, fold == f
-        counts = valid[train].sum(axis=0)
-        mean_kp = (kp_al[train] * valid[train][..., None]).sum(axis=0) / np.maximum(counts, 1)[:, None]
-        near = nearest_vertex_distance(verts_al[train].mean(axis=0), mean_kp) <= learner.keywords["radius"]
-        rows = np.flatnonzero(learn & (counts >= learner.keywords["min_samples"]) & near)
+        counts, dist = _samples_and_distance(verts_al[train], kp_al[train], valid[train])
+        rows = np.flatnonzero(learn & (counts >= cfg.min_samples) & (dist <= cfg.radius))
         if rows.size == 0:
             continue
         try:
@@ -148,12 +159,7 @@ def targets_reduce(vertices: dict[str, FrameSeries], fit_keypoints: dict[str, Fr
     sequence (dataset order) sequence_used int8, sequence_frames int32 (frames used), sequence_failed int32.
     """
     from totalcapture.tasks.adam.regressor import apply_regressor, learn_keypoint_regressor
-    from totalcapture.tasks.adam.targets import (
-        apply_rigid,
-        nearest_vertex_distance,
-        padded_rows,
-        rigid_to_reference,
-    )
+    from totalcapture.tasks.adam.targets import apply_rigid, padded_rows, rigid_to_reference
 
     cfg = config.targets
     names = list(vertices)
@@ -181,11 +187,8 @@ def targets_reduce(vertices: dict[str, FrameSeries], fit_keypoints: dict[str, Fr
     rot, t = rigid_to_reference(verts, verts[0])
     verts_al = apply_rigid(verts, rot, t)
     kp_al = apply_rigid(kp, rot, t)
-    counts = valid.sum(axis=0)
-    with np.errstate(invalid="ignore"):
-        mean_kp = np.where(counts[:, None] > 0, (kp_al * valid[..., None]).sum(0) / np.maximum(counts, 1)[:, None],
-                           np.nan)  # fmt: skip
-    far = nearest_vertex_distance(verts_al.mean(axis=0), mean_kp) > cfg.radius
+    counts, dist = _samples_and_distance(verts_al, kp_al, valid)
+    far = dist > cfg.radius
     learn = (counts >= cfg.min_samples) & ~far
     names_k = list(TOTAL_137.names)
     if not learn.any():
@@ -201,8 +204,8 @@ def targets_reduce(vertices: dict[str, FrameSeries], fit_keypoints: dict[str, Fr
                     cfg.radius)  # fmt: skip
     learner = functools.partial(learn_keypoint_regressor, radius=cfg.radius, max_support=cfg.max_support,
                                 max_candidates=cfg.max_candidates, min_samples=cfg.min_samples)  # fmt: skip
-    cv_learned, cv_model = _cross_validated_rms(learner, verts, verts_al, kp, kp_al, fit_kp, valid, sequence, learn,
-                                                cfg.cv_folds)  # fmt: skip
+    cv_learned, cv_model = _cross_validated_rms(learner, cfg, verts, verts_al, kp, kp_al, fit_kp, valid, sequence,
+                                                learn)  # fmt: skip
     if cfg.cv_folds and np.isnan(cv_learned).all():
         log.warning("adam_targets: the cross-validated check needs samples of at least two subjects (%d here); "
                     "every learned target is kept", len(np.unique(sequence)))  # fmt: skip

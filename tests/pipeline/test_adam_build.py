@@ -130,15 +130,16 @@ def test_cross_validation_keeps_the_better_of_a_learned_and_a_model_keypoint():
     kp = np.stack([verts[:, 3], verts[:, 7]], axis=1)  # (12, 2, 3)
     fit_kp = kp + np.array([[0.01, 0.0, 0.0], [0.0, 0.0, 0.0]])
     valid = np.ones((12, 2), bool)
-    learner = functools.partial(learn_keypoint_regressor, radius=0.2, max_support=4, max_candidates=40,
-                                min_samples=3)  # fmt: skip
-    cv_learned, cv_model = _cross_validated_rms(learner, verts, verts, kp, kp, fit_kp, valid, sequence,
-                                                np.array([True, True]), folds=4)  # fmt: skip
+    cfg = AdamTargetsConfig(radius=0.2, max_support=4, max_candidates=40, min_samples=3, cv_folds=4)
+    learner = functools.partial(learn_keypoint_regressor, radius=cfg.radius, max_support=cfg.max_support,
+                                max_candidates=cfg.max_candidates, min_samples=cfg.min_samples)  # fmt: skip
+    cv_learned, cv_model = _cross_validated_rms(learner, cfg, verts, verts, kp, kp, fit_kp, valid, sequence,
+                                                np.array([True, True]))  # fmt: skip
     np.testing.assert_allclose(cv_model, [0.01, 0.0], atol=1e-12)
     assert cv_learned[0] < 1e-6 and not cv_learned[1] < cv_model[1]
     # one subject only: no held-out subject, nothing checked
-    one = _cross_validated_rms(learner, verts, verts, kp, kp, fit_kp, valid, np.zeros(12, int), np.array([True, True]),
-                               folds=4)  # fmt: skip
+    one = _cross_validated_rms(learner, cfg, verts, verts, kp, kp, fit_kp, valid, np.zeros(12, int),
+                               np.array([True, True]))  # fmt: skip
     assert np.isnan(one[0]).all() and np.isnan(one[1]).all()
 
 
