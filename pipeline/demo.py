@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from totalcapture.pipeline.engine import runner
@@ -12,19 +11,13 @@ DEMO_SIMULATION = {"frames": 60, "views": 16, "eval_views": 5, "width": 960, "he
 
 def ensure_sample(work_dir: Path, scheduler: str, workers: int | None, progress: bool, **overrides) -> Path:
     """The simulated sample under WORK/sample, re-simulated only when its options changed."""
-    from totalcapture.pipeline.sim.simulate import simulate
+    from totalcapture.pipeline.sim.simulate import simulate, simulation_is_current
     from totalcapture.schemas.simulation import SimulationConfig
 
     config = SimulationConfig(**{**DEMO_SIMULATION, **overrides})
     seq = work_dir / "sample"
-    stamp = seq / "gt" / "simulation.json"
-    if stamp.exists():
-        try:
-            # compared as configs, so a sample written before a new option (at its default) stays cached
-            if SimulationConfig.model_validate(json.loads(stamp.read_text()).get("config")) == config:
-                return seq
-        except (json.JSONDecodeError, OSError, ValueError):
-            pass
+    if simulation_is_current(seq, config):
+        return seq
     print(f"simulating the built-in sample into {seq} (once; cached afterwards)")
     return simulate(seq, config, scheduler=scheduler, workers=workers, progress=progress)
 

@@ -63,16 +63,13 @@ def run_one(out: Path, noise: str, seed: int, until: str, overrides: dict, worke
     from totalcapture.pipeline.engine import runner
     from totalcapture.pipeline.report.evaluate import evaluate
     from totalcapture.pipeline.report.silhouettes import evaluate_silhouettes
-    from totalcapture.pipeline.sim.simulate import simulate
+    from totalcapture.pipeline.sim.simulate import simulate, simulation_is_current
     from totalcapture.schemas.config import PipelineConfig
-    from totalcapture.schemas.simulation import SimulationConfig
 
     config = _simulation(noise, seed, overrides)
     seq, work = out / "sequences" / f"{noise}_{seed}", out / "work" / f"{noise}_{seed}"
-    stamp = seq / "gt" / "simulation.json"
     t0 = time.perf_counter()
-    cached = stamp.exists() and SimulationConfig.model_validate(json.loads(stamp.read_text())["config"]) == config
-    if not cached:
+    if not simulation_is_current(seq, config):
         simulate(seq, config, scheduler=scheduler, workers=workers, progress=False)
     t_sim = time.perf_counter() - t0
     t0 = time.perf_counter()

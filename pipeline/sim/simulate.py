@@ -69,6 +69,9 @@ CM = UNIT_TO_METRES[UNITS]
 GROUNDTRUTH_MODEL = resource_path(ASSETS_DIR, "anny_groundtruth.npz")
 SEQUENCE_NAME = "sim"
 STAGES = ("render", "detect", "pointcloud", "write")
+SIMULATOR_VERSION = 2
+"""Bumped when the same `SimulationConfig` gives different data (2: the shirt no longer covers the head above the
+chin); written to gt/simulation.json, so cached samples are re-simulated (`simulation_is_current`)."""
 
 
 def load_groundtruth_model(path: str | Path = GROUNDTRUTH_MODEL) -> BodyModel:
@@ -482,12 +485,30 @@ def simulate(
         "points_per_frame": float(np.mean([r["points"] for r in results])),
     }
     (out / "gt" / "simulation.json").write_text(
-        json.dumps({"config": config.model_dump(mode="json"), "timing": summary}, indent=1, sort_keys=True)
+        json.dumps(
+            {"config": config.model_dump(mode="json"), "simulator_version": SIMULATOR_VERSION, "timing": summary},
+            indent=1,
+            sort_keys=True,
+        )
     )
     log.info(
         "simulated %d frames x %d views into %s in %.1f s", config.frames, len(names), out, summary["seconds_total"]
     )
     return out
+
+
+def simulation_is_current(seq: str | Path, config: SimulationConfig) -> bool:
+    """True when SEQ holds a simulation of `config` by this simulator version (gt/simulation.json).
+
+    Configs are compared as models, so a sample written before a new option existed (at its default) stays
+    current; an unreadable stamp counts as stale."""
+    stamp = Path(seq) / "gt" / "simulation.json"
+    try:
+        info = json.loads(stamp.read_text())
+        same = SimulationConfig.model_validate(info.get("config")) == config
+    except (OSError, ValueError, AttributeError):
+        return False
+    return same and info.get("simulator_version") == SIMULATOR_VERSION
 
 
 def _static_points(config: SimulationConfig, subject) -> tuple[np.ndarray, np.ndarray] | None:
@@ -686,6 +707,7 @@ __all__ = [
     "perturb_calibration",
     "simulate",
     "simulate_main",
+    "simulation_is_current",
     "write_panoptic3d",
     "write_preview",
 ]

@@ -2,10 +2,11 @@
 
 The body is segmented geometrically from its rest-pose TOTAL_137 keypoints (each vertex goes to the bone segment
 it is closest to, relative to the segment's typical radius), so any model with those keypoints can be dressed.
-A `Garments` draw (from a seeded generator) picks a shirt (hem height, sleeve length), trousers (length) or a
-skirt, and a hair volume; each garment has a thickness of 1-4 cm with wrinkle-scale variation (fractal noise at
-1.5-10 cm plus folds across the limbs), and soft edges (a 1.5 cm ramp), so the field is smooth. Displacements are
-along the rest-pose vertex normals, in the model frame (metres).
+The head above the chin is never torso: the torso's wide radius at the neck would otherwise reach the chin, mouth
+and nose, and put the shirt over the lower face. A `Garments` draw (from a seeded generator) picks a shirt (hem
+height, sleeve length), trousers (length) or a skirt, and a hair volume; each garment has a thickness of 1-4 cm
+with wrinkle-scale variation (fractal noise at 1.5-10 cm plus folds across the limbs), and soft edges (a 1.5 cm
+ramp), so the field is smooth. Displacements are along the rest-pose vertex normals, in the model frame (metres).
 """
 
 from __future__ import annotations
@@ -25,6 +26,10 @@ from totalcapture.tasks.sim.render import (
 
 SEG_TORSO, SEG_UPPER_ARM, SEG_FOREARM, SEG_HAND, SEG_THIGH, SEG_SHIN, SEG_FOOT, SEG_NECK, SEG_HEAD = range(9)
 SPARSE_BODY, SPARSE_HAND, SPARSE_FACE = 0, 1, 2
+HEAD_BELOW_CHIN_M, HEAD_RADIUS_M, FACE_HALF_WIDTH_M = 0.01, 0.13, 0.09
+"""Rest vertices higher than the chin (face70 Jaw8) less HEAD_BELOW_CHIN_M, and either within HEAD_RADIUS_M
+(horizontally) of the ears' midpoint or in front of it within FACE_HALF_WIDTH_M of the midline, belong to the
+head, never to the torso (metres)."""
 
 
 def _kp(keypoints_rest: np.ndarray, part: str, name: str) -> np.ndarray:
@@ -87,7 +92,21 @@ def segment_body(verts_rest: np.ndarray, keypoints_rest: np.ndarray) -> Segmenta
     d = np.linalg.norm(verts_rest[:, None, :] - (a[None] + sc[..., None] * ab[None]), axis=-1)  # (V, S)
     best = np.argmin(d / radius[None], axis=1)
     rows = np.arange(verts_rest.shape[0])
-    return Segmentation(segment=label[best], along=s[rows, best], up=up)
+    segment = label[best]
+    # The torso's wide radius at the neck reaches the chin, mouth and jaw (a shirt over the lower face): the head
+    # above the chin is never torso.
+    chin = _kp(keypoints_rest, "face70", "Jaw8")
+    forward = b("Nose") - ears
+    forward -= (forward @ up) * up
+    forward /= np.linalg.norm(forward)
+    rel = verts_rest - ears
+    rel -= np.outer(rel @ up, up)  # horizontal offset from the ears' midpoint
+    fwd = rel @ forward
+    lateral = np.linalg.norm(rel - np.outer(fwd, forward), axis=1)
+    in_column = (np.linalg.norm(rel, axis=1) < HEAD_RADIUS_M) | ((fwd > 0) & (lateral < FACE_HALF_WIDTH_M))
+    above_chin = (verts_rest - chin) @ up > -HEAD_BELOW_CHIN_M
+    segment[(segment == SEG_TORSO) & above_chin & in_column] = SEG_HEAD
+    return Segmentation(segment=segment, along=s[rows, best], up=up)
 
 
 def sparse_region(verts_rest: np.ndarray, keypoints_rest: np.ndarray, seg: Segmentation | None = None) -> np.ndarray:
