@@ -20,7 +20,7 @@ def noise_stats(out: str | Path, preset: str = "realistic", frames: int = 6, see
     """The statistics (module docstring) as a dict."""
     from scipy.stats import spearmanr
     from totalcapture.pipeline.io.panoptic import discover_sequence, read_frame_detections
-    from totalcapture.pipeline.sim.simulate import make_rig, simulate
+    from totalcapture.pipeline.sim.simulate import make_rig, simulate, simulation_is_current
     from totalcapture.schemas.camera import CameraArrays
     from totalcapture.schemas.keypoints import TOTAL_137
     from totalcapture.schemas.simulation import preset_config
@@ -29,7 +29,7 @@ def noise_stats(out: str | Path, preset: str = "realistic", frames: int = 6, see
     out = Path(out)
     c = preset_config(preset, frames=frames, views=8, eval_views=0, width=1920, height=1080, seed=seed,
                       background_frames=0)  # fmt: skip
-    if not (out / "gt" / "simulation.json").exists():
+    if not simulation_is_current(out, c):
         simulate(out, c, scheduler="synchronous", progress=False)
     cams, fit, _ = make_rig(c)
     arr = CameraArrays.from_cameras(cams)

@@ -12,7 +12,14 @@ import numpy as np
 import pytest
 from totalcapture.pipeline.io.meshes import read_mesh, read_point_cloud
 from totalcapture.pipeline.io.panoptic import discover_sequence, read_calibration, read_frame_detections
-from totalcapture.pipeline.sim.simulate import CM, make_rig, simulate, simulate_main
+from totalcapture.pipeline.sim.simulate import (
+    CM,
+    SIMULATOR_VERSION,
+    make_rig,
+    simulate,
+    simulate_main,
+    simulation_is_current,
+)
 from totalcapture.schemas.config import TriangulateConfig
 from totalcapture.schemas.keypoints import COCO19_TO_BODY25, TOTAL_137
 from totalcapture.schemas.simulation import SimulationConfig
@@ -35,6 +42,25 @@ def _files(root: Path) -> dict[str, str]:
         for p in sorted(root.rglob("*"))
         if p.is_file() and p.name != "simulation.json"  # timings differ between runs
     }
+
+
+def test_a_cached_simulation_is_current_only_for_its_config_and_simulator_version(sample, tmp_path):
+    """The demo and the benchmark suite re-simulate a cached sample when its config or the simulator changed."""
+    assert simulation_is_current(sample, SAMPLE)
+    assert not simulation_is_current(sample, SAMPLE.model_copy(update={"seed": 2}))
+    copy = tmp_path / "seq"
+    (copy / "gt").mkdir(parents=True)
+    stamp = json.loads((sample / "gt" / "simulation.json").read_text())
+    assert stamp["simulator_version"] == SIMULATOR_VERSION
+    for broken in (
+        {**stamp, "simulator_version": SIMULATOR_VERSION - 1},
+        {k: v for k, v in stamp.items() if k != "simulator_version"},
+    ):
+        (copy / "gt" / "simulation.json").write_text(json.dumps(broken))
+        assert not simulation_is_current(copy, SAMPLE)
+    (copy / "gt" / "simulation.json").write_text("{not json")
+    assert not simulation_is_current(copy, SAMPLE)
+    assert not simulation_is_current(tmp_path / "missing", SAMPLE)
 
 
 def test_layout_reads_back(sample):
