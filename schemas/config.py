@@ -123,6 +123,11 @@ class FitWeightsConfig(StrictModel):
     """HAND_21 keypoint sigma, metres."""
     sigma_face: float = Field(0.006, gt=0)
     """FACE_70 keypoint sigma, metres."""
+    sigma_face_contour: float | None = Field(None, gt=0)
+    """Sigma of the FACE_70 jaw line (Jaw0..Jaw16), metres; unset = `sigma_face`. A detector's jaw line is the
+    face's silhouette contour, a different surface point in each view, so its triangulation lies off the model's
+    fixed jaw landmarks (SMPLify-X leaves the contour out by default). Not written out when unset, so configs and
+    cache keys without it are unchanged."""
     robust_scale: float = Field(0.05, gt=0)
     """Cauchy scale of the keypoint term, metres: residuals much larger count less."""
     sigma_icp: float = Field(0.01, gt=0)
@@ -143,6 +148,13 @@ class FitWeightsConfig(StrictModel):
     """Prior sigma of hand joint Euler angles, radians (zero mean)."""
     sigma_hand_scale: float = Field(0.05, gt=0)
     """Prior sigma of hand bone scales around 1."""
+
+    @model_serializer(mode="wrap")
+    def _omit_unset_contour(self, handler):
+        data = handler(self)
+        if isinstance(data, dict) and data.get("sigma_face_contour", 0) is None:
+            del data["sigma_face_contour"]
+        return data
 
 
 class _FitBase(StrictModel):

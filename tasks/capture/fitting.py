@@ -90,6 +90,10 @@ class FitPhase:
                    icp_max_normal_angle_deg=config.max_normal_angle_deg)  # fmt: skip
 
 
+FACE_CONTOUR_NAMES = frozenset(f"face70.Jaw{i}" for i in range(17))
+"""TOTAL_137 names of the face's jaw line: the detector reports the silhouette contour there (`sigma_face_contour`)."""
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class FitModel:
     """A model prepared for fitting: which keypoint rows map to which targets, ICP vertices, seams."""
@@ -99,6 +103,8 @@ class FitModel:
     """(K_model,) int64: row of the target keypoint array each model keypoint is compared with."""
     keypoint_group: np.ndarray
     """(K_model,) int8: 0 body, 1 hand, 2 face (sigma group of each model keypoint)."""
+    keypoint_contour: np.ndarray
+    """(K_model,) bool: the model keypoint is compared with a face jaw-line (contour) target (Jaw0..Jaw16)."""
     icp_vertices: np.ndarray
     """(M,) int64 output vertices used by the ICP term."""
     icp_plan: lbs.MapPlan
@@ -164,7 +170,8 @@ class FitModel:
         basis_cols = np.concatenate([np.arange(ps[b].start, ps[b].stop) for b in ("body_identity", "face_identity")]
                                     + [np.arange(ps["face_expression"].start, ps["face_expression"].stop)])  # fmt: skip
         basis = np.concatenate([model.shapedirs[kplan.vert_used], model.exprdirs[kplan.vert_used]], axis=2)
-        return FitModel(model, tgt, np.asarray(target_group)[tgt].astype(np.int8), ids, plan, **seam,
+        contour = np.asarray([n in FACE_CONTOUR_NAMES for n in names], dtype=bool)
+        return FitModel(model, tgt, np.asarray(target_group)[tgt].astype(np.int8), contour, ids, plan, **seam,
                         icp_cols=icp_cols, rigid_root=rigid, keypoint_row_sum=row_sum,
                         keypoint_blocks=_keypoint_blocks(model, out, kplan), keypoint_basis=basis,
                         keypoint_basis_cols=basis_cols)  # fmt: skip
@@ -570,6 +577,8 @@ class _Problem:
 def _keypoint_scale(fm: FitModel, targets_xyz: np.ndarray, conf: np.ndarray, w: FitWeightsConfig,
                     only: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
     sig = np.array([w.sigma_body, w.sigma_hand, w.sigma_face])[fm.keypoint_group]
+    if w.sigma_face_contour is not None:
+        sig = np.where(fm.keypoint_contour, w.sigma_face_contour, sig)
     ok = np.isfinite(targets_xyz).all(axis=1) & (conf > 0)
     if only is not None:
         ok &= only

@@ -114,3 +114,20 @@ def test_adam_defaults_to_symmetric_icp(tmp_path):
     assert config.with_model("frankenstein").identity.weights.icp_inside_weight == 0.3
     # the keypoint-only sections have no ICP term: their weights do not depend on the model
     assert adam.fit_keypoints.weights == defaults.fit_keypoints.weights
+
+
+def test_face_contour_sigma_is_written_out_only_when_set(tmp_path):
+    """Unset, `sigma_face_contour` leaves every section's config (and so every cache key) as before; set in a YAML
+    it reaches each section that names it, round-trips, and switching models keeps it."""
+    default = PipelineConfig().model_dump(mode="json")
+    assert all("sigma_face_contour" not in default[s]["weights"] for s in ("fit_keypoints", "fit_icp", "identity"))
+    path = tmp_path / "c.yaml"
+    path.write_text("fit_icp:\n  weights:\n    sigma_face_contour: 0.05\n")
+    cfg = PipelineConfig.from_yaml(path)
+    assert cfg.fit_icp.weights.sigma_face_contour == 0.05 and cfg.fit_keypoints.weights.sigma_face_contour is None
+    assert cfg.fit_icp.weights.icp_inside_weight == 0.3  # the section's other defaults stay
+    assert PipelineConfig.model_validate(cfg.model_dump(mode="json")) == cfg
+    assert cfg.with_model("adam").fit_icp.weights.sigma_face_contour == 0.05
+    path.write_text("fit_icp:\n  weights:\n    sigma_face_contour: -1\n")
+    with pytest.raises(ConfigError, match="sigma_face_contour"):
+        PipelineConfig.from_yaml(path)

@@ -253,3 +253,37 @@ def test_vertex_targets_pull_the_fit_and_fixed_blocks_stay(fm):
     after = np.linalg.norm(res.verts[vt.vertex_ids] - lbs.forward(model, x_true).verts[vt.vertex_ids], axis=1)
     assert after.mean() < 0.4 * before.mean()
     assert res.costs[4] > 0 and res.costs[0] == 0  # the vertex term is reported; no keypoint term
+
+
+def test_face_contour_sigma_weights_only_the_jaw_line(fm):
+    """`sigma_face_contour` replaces `sigma_face` on the 17 jaw-line keypoints only; unset, nothing changes."""
+    from totalcapture.tasks.capture.fitting import FACE_CONTOUR_NAMES, _keypoint_scale
+
+    names = np.asarray([str(n) for n in fm.model.keypoint_names])
+    assert fm.keypoint_contour.sum() == 17 and set(names[fm.keypoint_contour]) == FACE_CONTOUR_NAMES
+    targets, conf = np.zeros((len(names), 3)), np.full(len(names), 0.81)
+    base = _keypoint_scale(fm, targets, conf, FitWeightsConfig())
+    loose = _keypoint_scale(fm, targets, conf, FitWeightsConfig(sigma_face_contour=0.03))
+    np.testing.assert_allclose(loose[fm.keypoint_contour], 0.9 / 0.03)
+    np.testing.assert_array_equal(loose[~fm.keypoint_contour], base[~fm.keypoint_contour])
+    np.testing.assert_allclose(base[fm.keypoint_contour], 0.9 / 0.006)
+
+
+def test_a_loose_face_contour_keeps_a_biased_jaw_line_from_pulling_the_face(fm):
+    """Jaw-line targets 15 mm off the jaw (as a triangulated silhouette contour is): with the contour's sigma
+    loosened the rest of the face lands closer to the truth than with the face's own sigma."""
+    rng = np.random.default_rng(3)
+    x_true = _random_params(fm.model, rng, identity=0.0)
+    tg, out = _targets(fm, x_true, rng, 0.001)
+    rows = fm.keypoint_target_index[fm.keypoint_contour]
+    face = out.keypoints[fm.keypoint_group == 2]
+    centre = face.mean(axis=0)
+    outward = tg[rows, :3] - centre
+    tg[rows, :3] += 0.015 * outward / np.linalg.norm(outward, axis=1, keepdims=True)
+    inner = (fm.keypoint_group == 2) & ~fm.keypoint_contour
+    errors = []
+    for sigma in (None, 0.06):
+        phase = FitPhase(settings=LMSettings(max_iterations=30), weights=FitWeightsConfig(sigma_face_contour=sigma))
+        fit = fit_frame(fm, tg, TOTAL_137.names, x_true, phase)
+        errors.append(np.linalg.norm(fit.keypoints[inner] - out.keypoints[inner], axis=1).mean() * 1000)
+    assert errors[1] < 0.7 * errors[0], errors
