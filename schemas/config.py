@@ -114,6 +114,14 @@ class ModelPartsConfig(StrictModel):
         return {r: getattr(self, r) for r in PART_ROLES if getattr(self, r) is not None}
 
 
+def _omit_unset(data, key: str):
+    """A serialized config without `key` where it is None: an optional field added later leaves the configs (and
+    cache keys) that do not set it unchanged."""
+    if isinstance(data, dict) and key in data and data[key] is None:
+        del data[key]
+    return data
+
+
 class FitWeightsConfig(StrictModel):
     """Sigmas of the fitting terms: each residual is divided by its sigma (metres, radians or unitless)."""
 
@@ -151,10 +159,7 @@ class FitWeightsConfig(StrictModel):
 
     @model_serializer(mode="wrap")
     def _omit_unset_contour(self, handler):
-        data = handler(self)
-        if isinstance(data, dict) and data.get("sigma_face_contour", 0) is None:
-            del data["sigma_face_contour"]
-        return data
+        return _omit_unset(handler(self), "sigma_face_contour")
 
 
 class _FitBase(StrictModel):
@@ -208,10 +213,7 @@ class _FitBase(StrictModel):
 
     @model_serializer(mode="wrap")
     def _omit_unset_model_file(self, handler):
-        data = handler(self)
-        if isinstance(data, dict) and data.get("model_file", 0) is None:
-            del data["model_file"]
-        return data
+        return _omit_unset(handler(self), "model_file")
 
 
 class FitTorsoConfig(_FitBase):
