@@ -577,8 +577,7 @@ class _Problem:
 def _keypoint_scale(fm: FitModel, targets_xyz: np.ndarray, conf: np.ndarray, w: FitWeightsConfig,
                     only: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
     sig = np.array([w.sigma_body, w.sigma_hand, w.sigma_face])[fm.keypoint_group]
-    if w.sigma_face_contour is not None:
-        sig = np.where(fm.keypoint_contour, w.sigma_face_contour, sig)
+    sig = np.where(fm.keypoint_contour, w.sigma_face_contour, sig)
     ok = np.isfinite(targets_xyz).all(axis=1) & (conf > 0)
     if only is not None:
         ok &= only

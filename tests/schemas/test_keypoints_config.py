@@ -96,7 +96,9 @@ def test_adam_defaults_to_symmetric_icp(tmp_path):
     assert all(getattr(adam, s).weights.icp_inside_weight == 1.0 for s in icp_sections)
     # nothing else moves, and switching back gives the defaults exactly (same cache keys)
     assert adam.fit_icp.weights.sigma_identity == 1.0 != defaults.fit_icp.weights.sigma_identity
-    restored = adam.fit_icp.weights.model_copy(update={"icp_inside_weight": 0.3, "sigma_identity": 0.5})
+    restored = adam.fit_icp.weights.model_copy(
+        update={"icp_inside_weight": 0.3, "sigma_identity": 0.5, "sigma_face_contour": 0.018}
+    )
     assert restored == defaults.fit_icp.weights
     assert adam.with_model("frankenstein") == defaults
     assert defaults.with_model_file(tmp_path / "a.npz").flow.weights.icp_inside_weight == 1.0
@@ -112,22 +114,28 @@ def test_adam_defaults_to_symmetric_icp(tmp_path):
     assert config.flow.weights.icp_inside_weight == 0.5
     assert config.with_model("frankenstein").flow.weights.icp_inside_weight == 0.5
     assert config.with_model("frankenstein").identity.weights.icp_inside_weight == 0.3
-    # the keypoint-only sections have no ICP term: their weights do not depend on the model
-    assert adam.fit_keypoints.weights == defaults.fit_keypoints.weights
+    # the keypoint-only sections have no ICP term: only their jaw-line sigma depends on the model
+    assert adam.fit_keypoints.weights == defaults.fit_keypoints.weights.model_copy(update={"sigma_face_contour": 0.006})
 
 
-def test_face_contour_sigma_is_written_out_only_when_set(tmp_path):
-    """Unset, `sigma_face_contour` leaves every section's config (and so every cache key) as before; set in a YAML
-    it reaches each section that names it, round-trips, and switching models keeps it."""
-    default = PipelineConfig().model_dump(mode="json")
-    assert all("sigma_face_contour" not in default[s]["weights"] for s in ("fit_keypoints", "fit_icp", "identity"))
+def test_face_contour_sigma_defaults_by_model_and_round_trips(tmp_path):
+    """The Frankenstein's keypoint and ICP sections loosen the jaw line (18 mm), Adam keeps the face's 6 mm;
+    switching models moves a default along and keeps a value set by hand; YAML round trip; bad values named."""
+    from totalcapture.schemas.config import FRANKENSTEIN_CONTOUR_SIGMA
+
+    sections = ("fit_keypoints", "fit_icp", "identity", "flow")
+    cfg = PipelineConfig()
+    assert all(getattr(cfg, s).weights.sigma_face_contour == FRANKENSTEIN_CONTOUR_SIGMA == 0.018 for s in sections)
+    adam = cfg.with_model("adam")
+    assert all(getattr(adam, s).weights.sigma_face_contour == getattr(adam, s).weights.sigma_face for s in sections)
+    assert adam.with_model("frankenstein") == cfg
     path = tmp_path / "c.yaml"
     path.write_text("fit_icp:\n  weights:\n    sigma_face_contour: 0.05\n")
-    cfg = PipelineConfig.from_yaml(path)
-    assert cfg.fit_icp.weights.sigma_face_contour == 0.05 and cfg.fit_keypoints.weights.sigma_face_contour is None
-    assert cfg.fit_icp.weights.icp_inside_weight == 0.3  # the section's other defaults stay
-    assert PipelineConfig.model_validate(cfg.model_dump(mode="json")) == cfg
-    assert cfg.with_model("adam").fit_icp.weights.sigma_face_contour == 0.05
+    mine = PipelineConfig.from_yaml(path)
+    assert mine.fit_icp.weights.sigma_face_contour == 0.05 and mine.fit_keypoints.weights.sigma_face_contour == 0.018
+    assert mine.fit_icp.weights.icp_inside_weight == 0.3  # the section's other defaults stay
+    assert PipelineConfig.model_validate(mine.model_dump(mode="json")) == mine
+    assert mine.with_model("adam").fit_icp.weights.sigma_face_contour == 0.05
     path.write_text("fit_icp:\n  weights:\n    sigma_face_contour: -1\n")
     with pytest.raises(ConfigError, match="sigma_face_contour"):
         PipelineConfig.from_yaml(path)

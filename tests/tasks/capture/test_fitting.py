@@ -256,7 +256,7 @@ def test_vertex_targets_pull_the_fit_and_fixed_blocks_stay(fm):
 
 
 def test_face_contour_sigma_weights_only_the_jaw_line(fm):
-    """`sigma_face_contour` replaces `sigma_face` on the 17 jaw-line keypoints only; unset, nothing changes."""
+    """`sigma_face_contour` replaces `sigma_face` on the 17 jaw-line keypoints only."""
     from totalcapture.tasks.capture.fitting import FACE_CONTOUR_NAMES, _keypoint_scale
 
     names = np.asarray([str(n) for n in fm.model.keypoint_names])
@@ -282,7 +282,7 @@ def test_a_loose_face_contour_keeps_a_biased_jaw_line_from_pulling_the_face(fm):
     tg[rows, :3] += 0.015 * outward / np.linalg.norm(outward, axis=1, keepdims=True)
     inner = (fm.keypoint_group == 2) & ~fm.keypoint_contour
     errors = []
-    for sigma in (None, 0.06):
+    for sigma in (0.006, 0.06):
         phase = FitPhase(settings=LMSettings(max_iterations=30), weights=FitWeightsConfig(sigma_face_contour=sigma))
         fit = fit_frame(fm, tg, TOTAL_137.names, x_true, phase)
         errors.append(np.linalg.norm(fit.keypoints[inner] - out.keypoints[inner], axis=1).mean() * 1000)
