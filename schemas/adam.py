@@ -30,6 +30,12 @@ class AdamTargetsConfig(StrictModel):
     max_fit_error_m: float = Field(0.05, gt=0)
     """A frame whose fit misses its triangulated body keypoints by more than this (median, metres) is a failed fit
     and not used; a subject without any usable frame is excluded (listed)."""
+    learn_contour: bool = False
+    """Also learn the face's jaw line (FACE_70 Jaw0..Jaw16). Off: a detector's jaw line is the silhouette contour,
+    a different surface point in each view, so a learned fixed combination of vertices lands where the contours
+    triangulate on average -- off the jaw -- and the model's own jaw landmarks stay. On the benchmark suite's dev
+    and test sequences (realistic noise), the learned jaw targets of a build with them ended 11-14 mm from the true
+    jaw, the Frankenstein's landmarks 8-9 mm."""
     cv_folds: int = Field(5, ge=0)
     """Folds of subjects for the check of each learned target (0 = no check: every keypoint with enough samples
     is learned): learned on the other folds, a target replaces the model's own keypoint only where it predicts the

@@ -254,3 +254,9 @@ class TotalLayout:
 
 
 TOTAL_137 = TotalLayout()
+
+FACE_CONTOUR_NAMES = tuple(f"face70.Jaw{i}" for i in range(17))
+"""TOTAL_137 names of the face's jaw line (FACE_70 Jaw0..Jaw16). Detectors report the face's silhouette contour
+there: a different surface point in each view, which no fixed model landmark or vertex combination follows."""
+FACE_CONTOUR = np.isin(np.asarray(TOTAL_137.names), FACE_CONTOUR_NAMES)
+"""(137,) bool: the jaw line in TOTAL_137 order."""

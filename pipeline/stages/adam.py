@@ -26,7 +26,7 @@ import scipy.sparse as sp
 from totalcapture.pipeline.engine.graph import DatasetContext, FrameSeries
 from totalcapture.pipeline.engine.store import Instance
 from totalcapture.schemas.adam import AdamConfig
-from totalcapture.schemas.keypoints import GROUP_BODY, TOTAL_137
+from totalcapture.schemas.keypoints import FACE_CONTOUR, GROUP_BODY, TOTAL_137
 
 log = logging.getLogger(__name__)
 
@@ -190,6 +190,10 @@ def targets_reduce(vertices: dict[str, FrameSeries], fit_keypoints: dict[str, Fr
     counts, dist = _samples_and_distance(verts_al, kp_al, valid)
     far = dist > cfg.radius
     learn = (counts >= cfg.min_samples) & ~far
+    if not cfg.learn_contour:
+        learn &= ~FACE_CONTOUR
+        log.info("adam_targets: the jaw line (%d keypoints) keeps the model's own landmarks (adam.targets.learn_contour)",
+                 int(FACE_CONTOUR.sum()))  # fmt: skip
     names_k = list(TOTAL_137.names)
     if not learn.any():
         raise ValueError(

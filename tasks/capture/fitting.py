@@ -28,6 +28,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 from totalcapture.schemas.config import FitIcpConfig, FitKeypointsConfig, FitTorsoConfig, FitWeightsConfig
+from totalcapture.schemas.keypoints import FACE_CONTOUR_NAMES
 from totalcapture.tasks.capture.solver import LMSettings, NormalEquations, levenberg_marquardt
 from totalcapture.tasks.geometry.mesh import vertex_normals
 from totalcapture.tasks.geometry.rotations import rotmat_to_rotvec, rotvec_to_rotmat, rotvec_to_rotmat_derivative
@@ -88,10 +89,6 @@ class FitPhase:
         """Phase 3: keypoints + point-to-plane ICP, one solve with fresh correspondences."""
         return cls(config.weights, cls._settings(config), irls_rounds=1, icp_max_distance=config.max_distance,
                    icp_max_normal_angle_deg=config.max_normal_angle_deg)  # fmt: skip
-
-
-FACE_CONTOUR_NAMES = frozenset(f"face70.Jaw{i}" for i in range(17))
-"""TOTAL_137 names of the face's jaw line: the detector reports the silhouette contour there (`sigma_face_contour`)."""
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

@@ -18,7 +18,7 @@ from totalcapture.pipeline.stages import STAGES
 from totalcapture.pipeline.stages.adam import adam_base_model
 from totalcapture.schemas.adam import AdamConfig, AdamShapeConfig, AdamTargetsConfig
 from totalcapture.schemas.config import PipelineConfig
-from totalcapture.schemas.keypoints import GROUP_BODY, TOTAL_137
+from totalcapture.schemas.keypoints import FACE_CONTOUR, GROUP_BODY, TOTAL_137
 from totalcapture.schemas.simulation import SimulationConfig
 from totalcapture.tasks.adam.regressor import apply_regressor
 from totalcapture.tasks.adam.targets import regressor_from_rows
@@ -85,7 +85,8 @@ def test_regressor_is_sparse_non_negative_and_sums_to_one(built):
     learned = inst.read_reduction("learned").astype(bool)
     n_verts = read_output(result.instances[("fit_icp_2", "subject_000")], "vertices", 0).shape[1]
     assert index.shape == weight.shape == (len(TOTAL_137), 32)
-    assert learned.sum() > 100  # body, hands and most of the face from 6 frames
+    assert learned.sum() > 90  # body, hands and most of the face from 6 frames
+    assert not learned[FACE_CONTOUR].any()  # the jaw line keeps the model's landmarks (adam.targets.learn_contour)
     assert np.all(learned[TOTAL_137.group == GROUP_BODY][:8])
     assert np.all(weight >= 0) and np.all((index >= 0) == (weight > 0))
     assert index.max() < n_verts
@@ -114,6 +115,17 @@ def test_targets_are_kept_only_where_they_beat_the_model_on_held_out_subjects(bu
     np.testing.assert_allclose(inst.read_reduction("weight")[learned].sum(axis=1), 1.0, atol=1e-9)
     assert np.all(inst.read_reduction("weight")[~learned] == 0)
     assert np.all(np.isnan(before.read_reduction("cv_rms_learned")))  # cv_folds = 0: not checked
+
+
+def test_the_jaw_line_is_learned_only_when_asked(built, population):
+    """`learn_contour: true` learns the jaw line too (only adam_targets reruns); by default it is left out."""
+    work, _ = built
+    cfg = BUILD.model_copy(update={"adam": BUILD.adam.model_copy(
+        update={"targets": BUILD.adam.targets.model_copy(update={"learn_contour": True})})})  # fmt: skip
+    result = run_pipeline(population, str(work), cfg, "synchronous", until="adam_targets", progress=False)
+    assert {r.stage for r in result.summary.records if r.status == DONE} == {"adam_targets"}
+    inst, _ = _targets(result)
+    assert inst.read_reduction("learned").astype(bool)[FACE_CONTOUR].sum() >= 10
 
 
 def test_cross_validation_keeps_the_better_of_a_learned_and_a_model_keypoint():

@@ -257,10 +257,11 @@ def test_vertex_targets_pull_the_fit_and_fixed_blocks_stay(fm):
 
 def test_face_contour_sigma_weights_only_the_jaw_line(fm):
     """`sigma_face_contour` replaces `sigma_face` on the 17 jaw-line keypoints only."""
-    from totalcapture.tasks.capture.fitting import FACE_CONTOUR_NAMES, _keypoint_scale
+    from totalcapture.schemas.keypoints import FACE_CONTOUR_NAMES
+    from totalcapture.tasks.capture.fitting import _keypoint_scale
 
     names = np.asarray([str(n) for n in fm.model.keypoint_names])
-    assert fm.keypoint_contour.sum() == 17 and set(names[fm.keypoint_contour]) == FACE_CONTOUR_NAMES
+    assert fm.keypoint_contour.sum() == 17 and set(names[fm.keypoint_contour]) == set(FACE_CONTOUR_NAMES)
     targets, conf = np.zeros((len(names), 3)), np.full(len(names), 0.81)
     base = _keypoint_scale(fm, targets, conf, FitWeightsConfig())
     loose = _keypoint_scale(fm, targets, conf, FitWeightsConfig(sigma_face_contour=0.03))
