@@ -51,8 +51,9 @@ def test_bundled_adam_is_the_table1_build():
 
     adam = load_adam(bundled_adam_path())
     m = adam.model
-    # 98 learned targets: those that beat the hand-made keypoints on held-out subjects (adam.targets.cv_folds)
-    assert m.name == "adam" and m.num_identity == 40 and m.metadata["keypoints_learned"] == 98
+    # 82 learned targets: those that beat the hand-made keypoints on held-out subjects (adam.targets.cv_folds),
+    # the jaw line left out (adam.targets.learn_contour)
+    assert m.name == "adam" and m.num_identity == 40 and m.metadata["keypoints_learned"] == 82
     assert m.metadata["subjects_used"] == 70 and m.metadata["meshes"] == 350
     model, extras = get_model("adam")
     assert extras is None and model.num_verts == m.num_verts and model.blend is None
