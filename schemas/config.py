@@ -114,10 +114,11 @@ class ModelPartsConfig(StrictModel):
         return {r: getattr(self, r) for r in PART_ROLES if getattr(self, r) is not None}
 
 
-FRANKENSTEIN_CONTOUR_SIGMA = 0.018
-"""The Frankenstein's jaw-line sigma, metres (3x `sigma_face`). Chosen on the dev seeds under realistic noise
-(`totalcapture benchmark --split dev --noise realistic --config`): face keypoint error 4.8 mm with the face's
-own 6 mm, 4.3 at 18 mm, 4.6 at 60 mm. With Adam the loosened contour raised it from 5.5 to 5.9 mm."""
+FACE_CONTOUR_SIGMA = 0.018
+"""The jaw line's sigma in the keypoint and ICP sections, metres (3x `sigma_face`). Chosen on the dev seeds under
+realistic noise (`totalcapture benchmark --split dev --noise realistic --config`, face keypoint error after
+fit_icp_2): the Frankenstein 4.8 mm with the face's own 6 mm, 4.3 at 18 mm, 4.6 at 60 mm; the bundled Adam (jaw on
+the hand-made landmarks) 4.7 and 4.5 mm. An Adam with learned jaw targets went from 5.5 to 5.9 mm."""
 
 
 def _omit_unset(data, key: str):
@@ -140,9 +141,8 @@ class FitWeightsConfig(StrictModel):
     sigma_face_contour: float = Field(0.006, gt=0)
     """Sigma of the FACE_70 jaw line (Jaw0..Jaw16), metres. A detector's jaw line is the face's silhouette contour,
     a different surface point in each view, so its triangulation lies off a model's fixed jaw landmarks (SMPLify-X
-    leaves the contour out by default). The Frankenstein's keypoint and ICP sections default to
-    `FRANKENSTEIN_CONTOUR_SIGMA`; Adam's learned jaw targets are regressed from such detections and keep
-    `sigma_face`'s value."""
+    leaves the contour out by default). The keypoint and ICP sections default to `FACE_CONTOUR_SIGMA`; an Adam built
+    with `adam.targets.learn_contour` (jaw targets regressed from such detections) wants `sigma_face`'s value."""
     robust_scale: float = Field(0.05, gt=0)
     """Cauchy scale of the keypoint term, metres: residuals much larger count less."""
     sigma_icp: float = Field(0.01, gt=0)
@@ -229,9 +229,7 @@ class FitTorsoConfig(_FitBase):
 class FitKeypointsConfig(_FitBase):
     """Phase 2: every keypoint, every parameter, weak priors."""
 
-    weights: FitWeightsConfig = FitWeightsConfig(sigma_face_contour=FRANKENSTEIN_CONTOUR_SIGMA)
-    model_weights: ClassVar[dict[str, dict[str, float]]] = {"adam": {"sigma_face_contour": 0.006}}
-    """Adam fits its learned jaw targets with the face's sigma."""
+    weights: FitWeightsConfig = FitWeightsConfig(sigma_face_contour=FACE_CONTOUR_SIGMA)
     ftol: float = Field(1e-4, gt=0)
     """Stop when the relative cost decrease of an accepted step falls below this (the last 1e-4 of the cost moves
     no keypoint by a visible amount, and costs a third of the phase's time)."""
@@ -243,17 +241,15 @@ class FitIcpConfig(_FitBase):
     """Phase 3 (run twice): keypoints + point-to-plane ICP to the cloud + seams + priors."""
 
     weights: FitWeightsConfig = FitWeightsConfig(sigma_identity=0.5, sigma_icp=0.02, icp_inside_weight=0.3,
-                                                 sigma_face_contour=FRANKENSTEIN_CONTOUR_SIGMA)  # fmt: skip
+                                                 sigma_face_contour=FACE_CONTOUR_SIGMA)  # fmt: skip
     """Looser ICP than FitWeightsConfig's, and asymmetric: the body may sit 1/0.3 times more freely under the cloud
     (clothing) than outside it. Chosen on the dev seed (demo sample): with symmetric ICP, fit_icp_2's body keypoint
     error was 30 % above fit_keypoints'; at 0.3 it is 15 % below, at 0.7 mm more area-weighted surface error.
     With `model: adam` the ICP is symmetric and the shape prior a standard normal (`model_weights`)."""
-    model_weights: ClassVar[dict[str, dict[str, float]]] = {
-        "adam": {"icp_inside_weight": 1.0, "sigma_identity": 1.0, "sigma_face_contour": 0.006}
-    }
+    model_weights: ClassVar[dict[str, dict[str, float]]] = {"adam": {"icp_inside_weight": 1.0, "sigma_identity": 1.0}}
     """Adam's shape space holds clothing and hair (paper §5.2-5.3), so its surface belongs on the cloud from both
     sides, and its components are scaled to the population's standard deviations, so a standard normal is their
-    prior; its learned jaw targets keep the face's sigma. On 2 held-out dev subjects of the previous bundled build (`benchmarks/bench_table1.py --adam assets/adam.npz
+    prior. On 2 held-out dev subjects of the previous bundled build (`benchmarks/bench_table1.py --adam assets/adam.npz
     --held-out 8`, the first two), silhouette IoU 0.903 -> 0.931 (symmetric) -> 0.934 (and sigma 1)."""
     max_iterations: int = Field(30, ge=1, le=500)
     max_distance: float = Field(0.05, gt=0)

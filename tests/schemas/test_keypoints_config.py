@@ -96,9 +96,7 @@ def test_adam_defaults_to_symmetric_icp(tmp_path):
     assert all(getattr(adam, s).weights.icp_inside_weight == 1.0 for s in icp_sections)
     # nothing else moves, and switching back gives the defaults exactly (same cache keys)
     assert adam.fit_icp.weights.sigma_identity == 1.0 != defaults.fit_icp.weights.sigma_identity
-    restored = adam.fit_icp.weights.model_copy(
-        update={"icp_inside_weight": 0.3, "sigma_identity": 0.5, "sigma_face_contour": 0.018}
-    )
+    restored = adam.fit_icp.weights.model_copy(update={"icp_inside_weight": 0.3, "sigma_identity": 0.5})
     assert restored == defaults.fit_icp.weights
     assert adam.with_model("frankenstein") == defaults
     assert defaults.with_model_file(tmp_path / "a.npz").flow.weights.icp_inside_weight == 1.0
@@ -114,28 +112,29 @@ def test_adam_defaults_to_symmetric_icp(tmp_path):
     assert config.flow.weights.icp_inside_weight == 0.5
     assert config.with_model("frankenstein").flow.weights.icp_inside_weight == 0.5
     assert config.with_model("frankenstein").identity.weights.icp_inside_weight == 0.3
-    # the keypoint-only sections have no ICP term: only their jaw-line sigma depends on the model
-    assert adam.fit_keypoints.weights == defaults.fit_keypoints.weights.model_copy(update={"sigma_face_contour": 0.006})
+    # the keypoint-only sections have no ICP term: their weights do not depend on the model
+    assert adam.fit_keypoints.weights == defaults.fit_keypoints.weights
 
 
-def test_face_contour_sigma_defaults_by_model_and_round_trips(tmp_path):
-    """The Frankenstein's keypoint and ICP sections loosen the jaw line (18 mm), Adam keeps the face's 6 mm;
-    switching models moves a default along and keeps a value set by hand; YAML round trip; bad values named."""
-    from totalcapture.schemas.config import FRANKENSTEIN_CONTOUR_SIGMA
+def test_face_contour_sigma_defaults_and_round_trips(tmp_path):
+    """The keypoint and ICP sections loosen the jaw line to 18 mm (the face: 6 mm), for every model; a value set
+    by hand survives a switch of model; YAML round trip; bad values are named."""
+    from totalcapture.schemas.config import FACE_CONTOUR_SIGMA
 
     sections = ("fit_keypoints", "fit_icp", "identity", "flow")
     cfg = PipelineConfig()
-    assert all(getattr(cfg, s).weights.sigma_face_contour == FRANKENSTEIN_CONTOUR_SIGMA == 0.018 for s in sections)
+    assert all(getattr(cfg, s).weights.sigma_face_contour == FACE_CONTOUR_SIGMA == 0.018 for s in sections)
+    assert cfg.fit_torso.weights.sigma_face_contour == cfg.fit_torso.weights.sigma_face == 0.006
     adam = cfg.with_model("adam")
-    assert all(getattr(adam, s).weights.sigma_face_contour == getattr(adam, s).weights.sigma_face for s in sections)
+    assert all(getattr(adam, s).weights.sigma_face_contour == 0.018 for s in sections)
     assert adam.with_model("frankenstein") == cfg
     path = tmp_path / "c.yaml"
-    path.write_text("fit_icp:\n  weights:\n    sigma_face_contour: 0.05\n")
+    path.write_text("fit_icp:\n  weights:\n    sigma_face_contour: 0.006\n")
     mine = PipelineConfig.from_yaml(path)
-    assert mine.fit_icp.weights.sigma_face_contour == 0.05 and mine.fit_keypoints.weights.sigma_face_contour == 0.018
+    assert mine.fit_icp.weights.sigma_face_contour == 0.006 and mine.fit_keypoints.weights.sigma_face_contour == 0.018
     assert mine.fit_icp.weights.icp_inside_weight == 0.3  # the section's other defaults stay
     assert PipelineConfig.model_validate(mine.model_dump(mode="json")) == mine
-    assert mine.with_model("adam").fit_icp.weights.sigma_face_contour == 0.05
+    assert mine.with_model("adam").fit_icp.weights.sigma_face_contour == 0.006
     path.write_text("fit_icp:\n  weights:\n    sigma_face_contour: -1\n")
     with pytest.raises(ConfigError, match="sigma_face_contour"):
         PipelineConfig.from_yaml(path)
