@@ -2,8 +2,8 @@
 
 Two seed sets: `DEV_SEEDS` for tuning (defaults of the fit may be tuned on them only) and `TEST_SEEDS` for
 reporting (the README's table). Every seed is simulated under each noise setting (`legacy`: the simulator's
-defaults; `realistic`: `schemas.simulation.REALISTIC`), the pipeline runs up to `until` (default `fit_icp_2`,
-skipping the flow passes), `evaluate` measures every stage against the ground truth and the silhouette
+defaults; `realistic`: `schemas.simulation.REALISTIC`), the pipeline runs up to `until` (default `flow_3`, the
+last stage, as `totalcapture run` does), `evaluate` measures every stage against the ground truth and the silhouette
 evaluation runs on the held-out views. The table gives mean ± std across seeds per noise setting, stage and
 metric; the JSON keeps every seed's figures.
 
@@ -130,7 +130,7 @@ def format_suite_table(summary: dict, stages: tuple[str, ...] | None = None) -> 
     return "\n".join(lines)
 
 
-def run_suite(out: str | Path, split: str = "dev", noise: tuple[str, ...] = NOISE_SETTINGS, until: str = "fit_icp_2",
+def run_suite(out: str | Path, split: str = "dev", noise: tuple[str, ...] = NOISE_SETTINGS, until: str = "flow_3",
               seeds: tuple[int, ...] | None = None, workers: int | None = None, scheduler: str = "local",
               pipeline_config=None, **overrides) -> dict:  # fmt: skip
     """Run the suite into `out`; returns {"split", "seeds", "runs": {noise: {seed: run}}, "summary"} and writes
@@ -177,7 +177,11 @@ def add_parser(sub) -> None:
     p.add_argument("out", help="directory for the sequences, work stores and benchmark_<split>.json")
     p.add_argument("--split", choices=("dev", "test"), default="dev", help="dev (tuning) or test (reporting) seeds")
     p.add_argument("--noise", default="legacy,realistic", help="comma-separated subset of legacy,realistic")
-    p.add_argument("--until", default="fit_icp_2", help="last stage of each run (default fit_icp_2: no flow)")
+    p.add_argument(
+        "--until",
+        default="flow_3",
+        help="last stage of each run (default flow_3, the pipeline's last; fit_icp_2 skips the flow passes)",
+    )
     p.add_argument("--seeds", help="comma-separated seeds replacing the split's")
     p.add_argument("--frames", type=int, help=f"frames per sequence (default {SIM_DEFAULTS['frames']})")
     p.add_argument("--views", type=int, help=f"fitting views (default {SIM_DEFAULTS['views']})")
