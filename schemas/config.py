@@ -121,14 +121,6 @@ fit_icp_2): the Frankenstein 4.8 mm with the face's own 6 mm, 4.3 at 18 mm, 4.6 
 the hand-made landmarks) 4.7 and 4.5 mm. An Adam with learned jaw targets went from 5.5 to 5.9 mm."""
 
 
-def _omit_unset(data, key: str):
-    """A serialized config without `key` where it is None: an optional field added later leaves the configs (and
-    cache keys) that do not set it unchanged."""
-    if isinstance(data, dict) and key in data and data[key] is None:
-        del data[key]
-    return data
-
-
 class FitWeightsConfig(StrictModel):
     """Sigmas of the fitting terms: each residual is divided by its sigma (metres, radians or unitless)."""
 
@@ -216,7 +208,10 @@ class _FitBase(StrictModel):
 
     @model_serializer(mode="wrap")
     def _omit_unset_model_file(self, handler):
-        return _omit_unset(handler(self), "model_file")
+        data = handler(self)
+        if isinstance(data, dict) and data.get("model_file", 0) is None:
+            del data["model_file"]
+        return data
 
 
 class FitTorsoConfig(_FitBase):

@@ -190,10 +190,6 @@ def targets_reduce(vertices: dict[str, FrameSeries], fit_keypoints: dict[str, Fr
     counts, dist = _samples_and_distance(verts_al, kp_al, valid)
     far = dist > cfg.radius
     learn = (counts >= cfg.min_samples) & ~far
-    if not cfg.learn_contour:
-        learn &= ~FACE_CONTOUR
-        log.info("adam_targets: the jaw line (%d keypoints) keeps the model's own landmarks (adam.targets.learn_contour)",
-                 int(FACE_CONTOUR.sum()))  # fmt: skip
     names_k = list(TOTAL_137.names)
     if not learn.any():
         raise ValueError(
@@ -206,6 +202,10 @@ def targets_reduce(vertices: dict[str, FrameSeries], fit_keypoints: dict[str, Fr
                     "%.3f m from the mesh", int((~learn).sum()), len(few), cfg.min_samples,
                     f" ({', '.join(few[:8])}{', ...' if len(few) > 8 else ''})" if few else "", int(far.sum()),
                     cfg.radius)  # fmt: skip
+    if not cfg.learn_contour:  # after the warning above, which names keypoints without enough samples
+        learn &= ~FACE_CONTOUR
+        log.info("adam_targets: the jaw line (%d keypoints) keeps the model's own landmarks "
+                 "(adam.targets.learn_contour)", int(FACE_CONTOUR.sum()))  # fmt: skip
     learner = functools.partial(learn_keypoint_regressor, radius=cfg.radius, max_support=cfg.max_support,
                                 max_candidates=cfg.max_candidates, min_samples=cfg.min_samples)  # fmt: skip
     cv_learned, cv_model = _cross_validated_rms(learner, cfg, verts, verts_al, kp, kp_al, fit_kp, valid, sequence,

@@ -49,6 +49,10 @@ class Segmentation:
     """(vertex,) float64: position along the segment's bone, 0 at its proximal end, 1 at its distal end."""
     up: np.ndarray
     """(3,) unit up vector of the model frame (from the ankles to the neck)."""
+    forward: np.ndarray
+    """(3,) unit horizontal forward vector (from the ears' midpoint towards the nose, orthogonal to `up`)."""
+    ears: np.ndarray
+    """(3,) the ears' midpoint, metres."""
 
 
 def segment_body(verts_rest: np.ndarray, keypoints_rest: np.ndarray) -> Segmentation:
@@ -106,7 +110,7 @@ def segment_body(verts_rest: np.ndarray, keypoints_rest: np.ndarray) -> Segmenta
     in_column = (np.linalg.norm(rel, axis=1) < HEAD_RADIUS_M) | ((fwd > 0) & (lateral < FACE_HALF_WIDTH_M))
     above_chin = (verts_rest - chin) @ up > -HEAD_BELOW_CHIN_M
     segment[(segment == SEG_TORSO) & above_chin & in_column] = SEG_HEAD
-    return Segmentation(segment=segment, along=s[rows, best], up=up)
+    return Segmentation(segment=segment, along=s[rows, best], up=up, forward=forward, ears=ears)
 
 
 def sparse_region(verts_rest: np.ndarray, keypoints_rest: np.ndarray, seg: Segmentation | None = None) -> np.ndarray:
@@ -114,11 +118,7 @@ def sparse_region(verts_rest: np.ndarray, keypoints_rest: np.ndarray, seg: Segme
     seg = segment_body(verts_rest, keypoints_rest) if seg is None else seg
     out = np.full(verts_rest.shape[0], SPARSE_BODY, dtype=np.int8)
     out[seg.segment == SEG_HAND] = SPARSE_HAND
-    ears = 0.5 * (_kp(keypoints_rest, "body25", "REar") + _kp(keypoints_rest, "body25", "LEar"))
-    forward = _kp(keypoints_rest, "body25", "Nose") - ears
-    forward -= (forward @ seg.up) * seg.up
-    forward /= np.linalg.norm(forward)
-    front = (verts_rest - ears) @ forward > 0.02
+    front = (verts_rest - seg.ears) @ seg.forward > 0.02
     out[(seg.segment == SEG_HEAD) & front] = SPARSE_FACE
     return out
 
@@ -218,11 +218,8 @@ def dress(
     lower[leg] = _ramp((garments.leg_end - leg_pos[leg]) * leg_len, ramp)
     hair = np.zeros(len(g))
     head = g == SEG_HEAD
-    ears = 0.5 * (_kp(keypoints_rest, "body25", "REar") + _kp(keypoints_rest, "body25", "LEar"))
+    ears, forward = seg.ears, seg.forward
     brow = 0.5 * (_kp(keypoints_rest, "face70", "RBrow2") + _kp(keypoints_rest, "face70", "LBrow2"))
-    forward = _kp(keypoints_rest, "body25", "Nose") - ears
-    forward -= (forward @ up) * up
-    forward /= np.linalg.norm(forward)
     rel = verts_rest - ears
     hr, fr = rel @ up, rel @ forward
     brow_h = (brow - ears) @ up
