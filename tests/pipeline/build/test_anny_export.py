@@ -10,10 +10,11 @@ import json
 
 import numpy as np
 import pytest
+from optional import need
 from totalcapture import ASSETS_DIR, resource_path
 
-anny = pytest.importorskip("anny")
-torch = pytest.importorskip("torch")
+anny = need("anny")
+torch = need("torch")
 
 from totalcapture.pipeline.build import anny_export as ax  # noqa: E402
 from totalcapture.pipeline.io.model_files import load_model, read_npz  # noqa: E402

@@ -4,13 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-pytest.importorskip("open3d")
-models_mod = pytest.importorskip("totalcapture.pipeline.io.models")
-
-from totalcapture.pipeline.build.model_show import PART_COLORS, contact_sheet, models_show_main  # noqa: E402
-from totalcapture.tasks.models import lbs  # noqa: E402
-from totalcapture.tasks.viz.contact_sheet import fit_view, render_mesh  # noqa: E402
+from totalcapture.pipeline.build.model_show import PART_COLORS, contact_sheet, models_show_main
+from totalcapture.pipeline.io import models as models_mod
+from totalcapture.tasks.models import lbs
+from totalcapture.tasks.viz.contact_sheet import fit_view, render_mesh
 
 
 @pytest.fixture(scope="module")

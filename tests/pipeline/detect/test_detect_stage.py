@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from optional import need
 from totalcapture.pipeline.engine import graph as G
 from totalcapture.pipeline.engine.errors import InputError
 from totalcapture.pipeline.engine.runner import load_data_manifest, load_sequences, run_pipeline
@@ -33,7 +34,7 @@ def simulated(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def undetected(simulated, tmp_path_factory) -> Path:
     """The simulated sequence without its OpenPose files; one camera as a video instead of images."""
-    pytest.importorskip("mediapipe")
+    need("mediapipe")
     import cv2
     from totalcapture.pipeline.io.video import write_video
 
@@ -50,6 +51,7 @@ def _plan(seq, config: PipelineConfig, until="ingest"):
 
 
 def test_detect_is_left_out_where_openpose_files_exist(simulated):
+    need("mediapipe")  # mode "always" plans the detector, which checks that it is installed
     plan = _plan(simulated, PipelineConfig())
     name = next(iter(plan.contexts))
     assert ("detect", name) in plan.absent and "detect" not in plan.stage_names
@@ -59,7 +61,7 @@ def test_detect_is_left_out_where_openpose_files_exist(simulated):
 
 
 def test_detect_block_is_its_own_setting(undetected):
-    pytest.importorskip("mediapipe")
+    need("mediapipe")
     plan = _plan(undetected, PipelineConfig(detect=DetectConfig(track_frames=2), engine=EngineConfig(min_blocks=8)))
     assert plan.instances_of("detect")[0].block == 2  # not shrunk by min_blocks, not the engine's choice
     with pytest.raises(G.WiringError, match=r"block of \['detect'\] is a setting of the stage's own config"):
@@ -80,7 +82,7 @@ def test_missing_extra_is_named_when_planning(undetected, monkeypatch):
 def test_the_graph_detects_and_ingest_reads_it(undetected, tmp_path):
     """detect -> ingest -> triangulate on images and one video; the stage's detections equal `totalcapture
     detect`'s with the same tracking chunks (JSON keeps 2 decimals)."""
-    pytest.importorskip("mediapipe")
+    need("mediapipe")
     from totalcapture.pipeline.detect.holistic import detect_sequence
     from totalcapture.pipeline.io.panoptic import discover_sequence, read_frame_detections
 

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from optional import need
 from totalcapture.pipeline.detect import holistic as H
 
 
@@ -21,14 +22,14 @@ def test_missing_extra_names_the_install_command(monkeypatch):
 
 
 def test_unbundled_model_is_refused():
-    pytest.importorskip("mediapipe")
+    need("mediapipe")
     with pytest.raises(ValueError, match="only 1 .* bundled"):
         H.HolisticDetector(H.DetectorSettings(model_complexity=2))
 
 
 def test_detect_from_videos_writes_openpose_and_records_a_short_video(tmp_path):
     """The whole path: videos -> Holistic (tracking per camera) -> OpenPose JSON; blank images: no person."""
-    pytest.importorskip("mediapipe")
+    need("mediapipe")
     import json
 
     from totalcapture.pipeline.io.calibration_formats import write_cameras

@@ -28,11 +28,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from totalcapture.pipeline.io import models as models_mod
 from totalcapture.schemas.keypoints import TOTAL_137
 from totalcapture.tasks.models import lbs
 from totalcapture.tasks.models.frankenstein import seam_gap
 
-models_mod = pytest.importorskip("totalcapture.pipeline.io.models")
 try:
     FM = models_mod.default_frankenstein()
 except FileNotFoundError as err:  # pragma: no cover - assets absent
