@@ -5,7 +5,7 @@ process, and the whole pipeline on 1 vs 2 workers.
 Run: `OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1 .venv/bin/python benchmarks/bench_fitting.py`
 (`--sample SEQ` to use an existing sequence; default `demo_work/sample` if present, else a short simulated one;
 `--baseline-frames N` frames for the solver comparison; `--no-workers` skips the 1-vs-2 worker runs).
-Writes `benchmarks/results/fitting.json`; `benchmarks/readme_table.py` renders the README's speed table from it.
+Writes `benchmarks/results/fitting.json`; `benchmarks/readme_table.py` renders the speed table of docs/speed.md from it.
 
 What is measured:
 

@@ -1,8 +1,8 @@
-"""The README's speed table, rendered from what the benchmarks recorded in `benchmarks/results/*.json`.
+"""The speed table of `docs/speed.md`, rendered from what the benchmarks recorded in `benchmarks/results/*.json`.
 
-Run: `.venv/bin/python benchmarks/readme_table.py` prints the table; `--write` replaces the region of README.md
+Run: `.venv/bin/python benchmarks/readme_table.py` prints the table; `--write` replaces the region of docs/speed.md
 between ``<!-- speed-table:begin -->`` and ``<!-- speed-table:end -->`` with it. `tests/test_benchmarks_readme.py`
-fails when README.md differs from what this renders from the committed JSON, so a figure in the README is always
+fails when docs/speed.md differs from what this renders from the committed JSON, so a figure on that page is always
 one a benchmark measured, targets not met included.
 
 Each row: what was measured, the figure, the ratio against the baseline measured in the same run, the target
@@ -17,7 +17,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
-README = ROOT / "README.md"
+PAGE = ROOT / "docs" / "speed.md"
 BEGIN, END = "<!-- speed-table:begin -->", "<!-- speed-table:end -->"
 FILES = ("triangulation", "fitting", "models", "simulate", "flow")
 INTRO = (
@@ -169,7 +169,7 @@ def load_results(folder: Path = RESULTS) -> dict[str, dict]:
 
 
 def render(results: dict[str, dict]) -> str:
-    """The README region (intro line and markdown table), without the markers."""
+    """The page's region (intro line and markdown table), without the markers."""
     lines = [INTRO, "", "| what | figure | baseline ratio | target | command |", "|---|---|---|---|---|"]
     for name in FILES:
         try:
@@ -189,29 +189,29 @@ def render(results: dict[str, dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def readme_region(text: str) -> str:
+def page_region(text: str) -> str:
     """The text between the markers (exclusive, leading newline dropped); ValueError without exactly one pair."""
     if text.count(BEGIN) != 1 or text.count(END) != 1 or text.index(BEGIN) > text.index(END):
-        raise ValueError(f"README.md: expected one {BEGIN} ... {END} region")
+        raise ValueError(f"expected one {BEGIN} ... {END} region")
     return text.split(BEGIN, 1)[1].split(END, 1)[0].removeprefix("\n")
 
 
 def replace_region(text: str, table: str) -> str:
-    readme_region(text)
+    page_region(text)
     head, rest = text.split(BEGIN, 1)
     return head + BEGIN + "\n" + table + END + rest.split(END, 1)[1]
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--write", action="store_true", help="replace the table in README.md")
+    ap.add_argument("--write", action="store_true", help="replace the table in the page (docs/speed.md)")
     ap.add_argument("--results", type=Path, default=RESULTS)
-    ap.add_argument("--readme", type=Path, default=README)
+    ap.add_argument("--page", type=Path, default=PAGE)
     args = ap.parse_args(argv)
     table = render(load_results(args.results))
     if args.write:
-        args.readme.write_text(replace_region(args.readme.read_text(), table))
-        print(f"wrote the speed table into {args.readme}")
+        args.page.write_text(replace_region(args.page.read_text(), table))
+        print(f"wrote the speed table into {args.page}")
     else:
         print(table, end="")
     return 0

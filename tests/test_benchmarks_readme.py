@@ -1,4 +1,4 @@
-"""The README's speed table is what `benchmarks/readme_table.py` renders from the committed benchmark JSON."""
+"""The speed table of docs/speed.md is what `benchmarks/readme_table.py` renders from the committed benchmark JSON."""
 
 from __future__ import annotations
 
@@ -19,11 +19,15 @@ def table():
     return module
 
 
-def test_readme_speed_table_matches_the_benchmark_json(table):
-    readme = (ROOT / "README.md").read_text()
+def test_the_generator_writes_docs_speed_md(table):
+    assert table.PAGE == ROOT / "docs" / "speed.md"
+
+
+def test_speed_table_matches_the_benchmark_json(table):
+    page = table.PAGE.read_text()
     rendered = table.render(table.load_results(ROOT / "benchmarks" / "results"))
-    assert table.readme_region(readme) == rendered, (
-        "README.md's speed table differs from benchmarks/results/*.json: run "
+    assert table.page_region(page) == rendered, (
+        "docs/speed.md's speed table differs from benchmarks/results/*.json: run "
         "`.venv/bin/python benchmarks/readme_table.py --write`"
     )
 
@@ -43,6 +47,15 @@ def test_a_missed_target_is_shown_as_not_met(table):
 
 def test_region_markers_are_required(table):
     with pytest.raises(ValueError, match="speed-table"):
-        table.readme_region("no markers here")
+        table.page_region("no markers here")
     text = f"a\n{table.BEGIN}\nold\n{table.END}\nb\n"
     assert table.replace_region(text, "new\n") == f"a\n{table.BEGIN}\nnew\n{table.END}\nb\n"
+
+
+def test_write_replaces_only_the_region(table, tmp_path):
+    page = tmp_path / "speed.md"
+    page.write_text(f"# Speed\n\nbefore\n\n{table.BEGIN}\nstale\n{table.END}\n\nafter\n")
+    assert table.main(["--write", "--page", str(page), "--results", str(ROOT / "benchmarks" / "results")]) == 0
+    text = page.read_text()
+    assert table.page_region(text) == table.render(table.load_results(ROOT / "benchmarks" / "results"))
+    assert text.startswith("# Speed\n\nbefore\n\n") and text.endswith("\n\nafter\n")
