@@ -1,4 +1,7 @@
-# The catalog: every array the pipeline writes, and every bundled asset, declared once.
+# The catalog: every array the pipeline writes, and every bundled asset.
+# `artifacts` is GENERATED from the stage table (totalcapture/pipeline/stages/__init__.py): do not edit it here; edit
+# the stage's declaration and run `totalcapture stages --write-manifest` (tests/pipeline/engine/test_catalog.py
+# checks that they agree). `assets` below is kept by hand.
 # dims: named dims. A per-frame stage's arrays start with `frame` (the chunk axis); a reduction's arrays have dims of
 # their own (e.g. [component, vertex, xyz], [sequence, param]) and no frame axis. chunks: -1 = whole dim;
 # compressor: zstd | blosc | none. Every stage instance also holds `_status` int8, `_error` str and `_stamp` str over
@@ -10,353 +13,605 @@ artifacts:
       dtype: float32
       chunks: [1, -1, -1, -1]
       compressor: zstd
-      description: the built-in detector's (MediaPipe Holistic) BODY_25 + HAND_21 x 2 + FACE_70 keypoints of the fitting cameras, pixels (distorted image), confidence; NaN,NaN,0 = missing
+      description: "the built-in detector's (MediaPipe Holistic) BODY_25 + HAND_21 x 2 + FACE_70 keypoints of the fitting cameras, pixels (distorted image), confidence; NaN,NaN,0 = missing"
     people_count:
       dims: [frame, view]
       dtype: int16
       chunks: [1, -1]
       compressor: zstd
-      description: 1 person detected, 0 nobody, -1 no image (past the video's end, or unreadable)
+      description: "1 person detected, 0 nobody, -1 no image (past the video's end, or unreadable)"
   ingest:
     detections2d:
       dims: [frame, person, view, keypoint, xyc]
       dtype: float32
       chunks: [1, -1, -1, -1, -1]
       compressor: zstd
-      description: OpenPose 2D detections of the fitting cameras, pixels (distorted image), confidence; NaN,NaN,0 = missing
+      description: "OpenPose 2D detections of the fitting cameras, pixels (distorted image), confidence; NaN,NaN,0 = missing"
     people_count:
       dims: [frame, view]
       dtype: int16
       chunks: [1, -1]
       compressor: zstd
-      description: number of people OpenPose reported per view (-1 = no file)
+      description: "number of people OpenPose reported per view (-1 = no file)"
     body3d:
       dims: [frame, person, keypoint, xyz]
       dtype: float32
       chunks: [1, -1, -1, -1]
       compressor: zstd
-      description: coarse body keypoints of each person from the association (max_people > 1), metres, world; NaN otherwise (and for non-body keypoints)
+      description: "coarse body keypoints of each person from the association (max_people > 1), metres, world; NaN otherwise (and for non-body keypoints)"
     person_views:
       dims: [frame, person]
       dtype: int16
       chunks: [1, -1]
       compressor: zstd
-      description: views in which each person has a detection (0 = empty slot)
+      description: "views in which each person has a detection (0 = empty slot)"
     persons_found:
       dims: [frame]
       dtype: int16
       chunks: [1]
       compressor: zstd
-      description: 3D persons the association found (max_people > 1; -1 = association not run)
+      description: "3D persons the association found (max_people > 1; -1 = association not run)"
     persons_dropped:
       dims: [frame]
       dtype: int16
       chunks: [1]
       compressor: zstd
-      description: persons beyond max_people, the least supported, left out (logged)
+      description: "persons beyond max_people, the least supported, left out (logged)"
     detections_ignored:
       dims: [frame]
       dtype: int16
       chunks: [1]
       compressor: zstd
-      description: detections with keypoints but too few confident body keypoints, ignored
+      description: "detections with keypoints but too few confident body keypoints, ignored"
     detections_unassigned:
       dims: [frame]
       dtype: int16
       chunks: [1]
       compressor: zstd
-      description: usable detections that belong to no person (false detections, unverifiable views)
+      description: "usable detections that belong to no person (false detections, unverifiable views)"
     hands_dropped:
       dims: [frame]
       dtype: int16
       chunks: [1]
       compressor: zstd
-      description: hands dropped because their wrist disagrees with the body's (a hand of another person)
+      description: "hands dropped because their wrist disagrees with the body's (a hand of another person)"
   track:
     frames:
       dims: [seq_frame]
       dtype: int32
       chunks: [-1]
       compressor: zstd
-      description: frame number of each row of the other track arrays
+      description: "frame number of each row of the other track arrays"
     source:
       dims: [seq_frame, person]
       dtype: int16
       chunks: [-1, -1]
       compressor: zstd
-      description: the ingest person (association order) in each track slot per frame; -1 = none (free slot, coasting track)
+      description: "the ingest person (association order) in each track slot per frame; -1 = none (free slot, coasting track)"
     track_id:
       dims: [seq_frame, person]
       dtype: int32
       chunks: [-1, -1]
       compressor: zstd
-      description: identity of the track in each slot per frame (0.. in order of first appearance); -1 where source is -1
+      description: "identity of the track in each slot per frame (0.. in order of first appearance); -1 where source is -1"
     new_ids:
       dims: [seq_frame]
       dtype: int16
       chunks: [-1]
       compressor: zstd
-      description: identities started per frame
+      description: "identities started per frame"
     ended_early:
       dims: [seq_frame]
       dtype: int16
       chunks: [-1]
       compressor: zstd
-      description: tracks ended per frame to make room for a new person (their identity not kept, logged)
+      description: "tracks ended per frame to make room for a new person (their identity not kept, logged)"
   triangulate:
     keypoints3d:
       dims: [frame, person, keypoint, xyzc]
       dtype: float32
       chunks: [1, -1, -1, -1]
       compressor: zstd
-      description: triangulated keypoints (TOTAL_137 layout), metres, world frame, plus confidence; NaN = unsupported
+      description: "triangulated keypoints (TOTAL_137 layout), metres, world frame, plus confidence; NaN = unsupported"
     inlier_views:
       dims: [frame, person, keypoint]
       dtype: int16
       chunks: [1, -1, -1]
       compressor: zstd
-      description: number of inlier views per keypoint
+      description: "number of inlier views per keypoint"
     reprojection_error:
       dims: [frame, person, keypoint]
       dtype: float32
       chunks: [1, -1, -1]
       compressor: zstd
-      description: mean reprojection error over the inlier views, pixels; NaN = unsupported
+      description: "mean reprojection error over the inlier views, pixels; NaN = unsupported"
   pointcloud:
     points:
       dims: [frame, point, xyz]
       dtype: float32
       chunks: [1, -1, -1]
       compressor: zstd
-      description: voxel-downsampled cloud, metres, world frame, padded with NaN beyond count
+      description: "voxel-downsampled cloud, metres, world frame, padded with NaN beyond count"
     normals:
       dims: [frame, point, xyz]
       dtype: float32
       chunks: [1, -1, -1]
       compressor: zstd
-      description: unit normals of the points (NaN padding)
+      description: "unit normals of the points (NaN padding)"
     count:
       dims: [frame]
       dtype: int32
       chunks: [1]
       compressor: zstd
-      description: number of valid points; 0 = no usable cloud, ICP skipped
-  fit_torso: &fit_outputs
+      description: "number of valid points; 0 = no usable cloud, ICP skipped"
+  fit_torso:
     params:
       dims: [frame, person, param]
       dtype: float64
       chunks: [1, -1, -1]
       compressor: zstd
-      description: packed model parameters (BodyModel.param_slices order)
+      description: "packed model parameters (BodyModel.param_slices order)"
     vertices:
       dims: [frame, person, vertex, xyz]
       dtype: float32
       chunks: [1, -1, -1, -1]
       compressor: zstd
-      description: posed output vertices, metres, world frame
+      description: "posed output vertices, metres, world frame"
     keypoints:
       dims: [frame, person, keypoint, xyz]
       dtype: float32
       chunks: [1, -1, -1, -1]
       compressor: zstd
-      description: model keypoints in the TOTAL_137 layout, metres (NaN where the model has none)
+      description: "model keypoints in the TOTAL_137 layout, metres (NaN where the model has none)"
     costs:
       dims: [frame, person, term]
       dtype: float32
       chunks: [1, -1, -1]
       compressor: zstd
-      description: final cost per term (keypoints, icp, seam, prior, vertices), sum of squared residuals in sigmas
+      description: "final cost per term (keypoints, icp, seam, prior, vertices), sum of squared residuals in sigmas"
     iterations:
       dims: [frame, person]
       dtype: int16
       chunks: [1, -1]
       compressor: zstd
-      description: Levenberg-Marquardt iterations
+      description: "Levenberg-Marquardt iterations"
     icp_matches:
       dims: [frame, person]
       dtype: int32
       chunks: [1, -1]
       compressor: zstd
-      description: ICP correspondences in the last solve (0 = no ICP term)
-  fit_keypoints: *fit_outputs
+      description: "ICP correspondences in the last solve (0 = no ICP term)"
+  fit_keypoints:
+    params:
+      dims: [frame, person, param]
+      dtype: float64
+      chunks: [1, -1, -1]
+      compressor: zstd
+      description: "packed model parameters (BodyModel.param_slices order)"
+    vertices:
+      dims: [frame, person, vertex, xyz]
+      dtype: float32
+      chunks: [1, -1, -1, -1]
+      compressor: zstd
+      description: "posed output vertices, metres, world frame"
+    keypoints:
+      dims: [frame, person, keypoint, xyz]
+      dtype: float32
+      chunks: [1, -1, -1, -1]
+      compressor: zstd
+      description: "model keypoints in the TOTAL_137 layout, metres (NaN where the model has none)"
+    costs:
+      dims: [frame, person, term]
+      dtype: float32
+      chunks: [1, -1, -1]
+      compressor: zstd
+      description: "final cost per term (keypoints, icp, seam, prior, vertices), sum of squared residuals in sigmas"
+    iterations:
+      dims: [frame, person]
+      dtype: int16
+      chunks: [1, -1]
+      compressor: zstd
+      description: "Levenberg-Marquardt iterations"
+    icp_matches:
+      dims: [frame, person]
+      dtype: int32
+      chunks: [1, -1]
+      compressor: zstd
+      description: "ICP correspondences in the last solve (0 = no ICP term)"
   identity:
     params:
       dims: [person, param]
       dtype: float64
       chunks: [-1, -1]
       compressor: zstd
-      description: the sequence identity (its identity columns; the rest is the first key frame's pose)
+      description: "the sequence identity (its identity columns; the rest is the first key frame's pose)"
     key_frames:
       dims: [person, key_frame]
       dtype: int32
       chunks: [-1, -1]
       compressor: zstd
-      description: frame numbers of the key frames of the joint identity fit (-1 = unused)
+      description: "frame numbers of the key frames of the joint identity fit (-1 = unused)"
     fixed:
       dims: [person]
       dtype: int8
       chunks: [-1]
       compressor: zstd
-      description: 1 = later stages hold this identity fixed; 0 = they fit identity per frame (mode per_frame)
+      description: "1 = later stages hold this identity fixed; 0 = they fit identity per frame (mode per_frame)"
     cost:
       dims: [person]
       dtype: float32
       chunks: [-1]
       compressor: zstd
-      description: final cost of the joint fit (half the sum of squared residuals in sigmas); NaN in per_frame mode
+      description: "final cost of the joint fit (half the sum of squared residuals in sigmas); NaN in per_frame mode"
     track_id:
       dims: [person]
       dtype: int32
       chunks: [-1]
       compressor: zstd
-      description: the track (several people) whose frames the identity is fitted from; later stages hold it only where the slot holds that track; -1 = single person
-  fit_icp_1: *fit_outputs
-  fit_icp_2: *fit_outputs
-  flow_1: &flow_outputs
-    <<: *fit_outputs
+      description: "the track (several people) whose frames the identity is fitted from; later stages hold it only where the slot holds that track; -1 = single person"
+  fit_icp_1:
+    params:
+      dims: [frame, person, param]
+      dtype: float64
+      chunks: [1, -1, -1]
+      compressor: zstd
+      description: "packed model parameters (BodyModel.param_slices order)"
+    vertices:
+      dims: [frame, person, vertex, xyz]
+      dtype: float32
+      chunks: [1, -1, -1, -1]
+      compressor: zstd
+      description: "posed output vertices, metres, world frame"
+    keypoints:
+      dims: [frame, person, keypoint, xyz]
+      dtype: float32
+      chunks: [1, -1, -1, -1]
+      compressor: zstd
+      description: "model keypoints in the TOTAL_137 layout, metres (NaN where the model has none)"
+    costs:
+      dims: [frame, person, term]
+      dtype: float32
+      chunks: [1, -1, -1]
+      compressor: zstd
+      description: "final cost per term (keypoints, icp, seam, prior, vertices), sum of squared residuals in sigmas"
+    iterations:
+      dims: [frame, person]
+      dtype: int16
+      chunks: [1, -1]
+      compressor: zstd
+      description: "Levenberg-Marquardt iterations"
+    icp_matches:
+      dims: [frame, person]
+      dtype: int32
+      chunks: [1, -1]
+      compressor: zstd
+      description: "ICP correspondences in the last solve (0 = no ICP term)"
+  fit_icp_2:
+    params:
+      dims: [frame, person, param]
+      dtype: float64
+      chunks: [1, -1, -1]
+      compressor: zstd
+      description: "packed model parameters (BodyModel.param_slices order)"
+    vertices:
+      dims: [frame, person, vertex, xyz]
+      dtype: float32
+      chunks: [1, -1, -1, -1]
+      compressor: zstd
+      description: "posed output vertices, metres, world frame"
+    keypoints:
+      dims: [frame, person, keypoint, xyz]
+      dtype: float32
+      chunks: [1, -1, -1, -1]
+      compressor: zstd
+      description: "model keypoints in the TOTAL_137 layout, metres (NaN where the model has none)"
+    costs:
+      dims: [frame, person, term]
+      dtype: float32
+      chunks: [1, -1, -1]
+      compressor: zstd
+      description: "final cost per term (keypoints, icp, seam, prior, vertices), sum of squared residuals in sigmas"
+    iterations:
+      dims: [frame, person]
+      dtype: int16
+      chunks: [1, -1]
+      compressor: zstd
+      description: "Levenberg-Marquardt iterations"
+    icp_matches:
+      dims: [frame, person]
+      dtype: int32
+      chunks: [1, -1]
+      compressor: zstd
+      description: "ICP correspondences in the last solve (0 = no ICP term)"
+  flow_1:
+    params:
+      dims: [frame, person, param]
+      dtype: float64
+      chunks: [1, -1, -1]
+      compressor: zstd
+      description: "packed model parameters (BodyModel.param_slices order)"
+    vertices:
+      dims: [frame, person, vertex, xyz]
+      dtype: float32
+      chunks: [1, -1, -1, -1]
+      compressor: zstd
+      description: "posed output vertices, metres, world frame"
+    keypoints:
+      dims: [frame, person, keypoint, xyz]
+      dtype: float32
+      chunks: [1, -1, -1, -1]
+      compressor: zstd
+      description: "model keypoints in the TOTAL_137 layout, metres (NaN where the model has none)"
+    costs:
+      dims: [frame, person, term]
+      dtype: float32
+      chunks: [1, -1, -1]
+      compressor: zstd
+      description: "final cost per term (keypoints, icp, seam, prior, vertices), sum of squared residuals in sigmas"
+    iterations:
+      dims: [frame, person]
+      dtype: int16
+      chunks: [1, -1]
+      compressor: zstd
+      description: "Levenberg-Marquardt iterations"
+    icp_matches:
+      dims: [frame, person]
+      dtype: int32
+      chunks: [1, -1]
+      compressor: zstd
+      description: "ICP correspondences in the last solve (0 = no ICP term)"
     propagated:
       dims: [frame, person, candidate, flow_vertex, xyz]
       dtype: float32
       chunks: [1, -1, -1, -1, -1]
       compressor: zstd
-      description: vertices of the previous pass at t-1 and t+1 moved into frame t by optical flow and triangulated, metres; NaN = not propagated
+      description: "vertices of the previous pass at t-1 and t+1 moved into frame t by optical flow and triangulated, metres; NaN = not propagated"
     support:
       dims: [frame, person, candidate, flow_vertex]
       dtype: int16
       chunks: [1, -1, -1, -1]
       compressor: zstd
-      description: views whose consistent flow supports each propagated vertex (0 = none)
+      description: "views whose consistent flow supports each propagated vertex (0 = none)"
     filled:
       dims: [frame, person]
       dtype: int8
       chunks: [1, -1]
       compressor: zstd
-      description: 1 = the previous pass had no fit here (e.g. missing detections); filled from the propagated neighbours
-  flow_2: *flow_outputs
-  flow_3: *flow_outputs
+      description: "1 = the previous pass had no fit here (e.g. missing detections); filled from the propagated neighbours"
+  flow_2:
+    params:
+      dims: [frame, person, param]
+      dtype: float64
+      chunks: [1, -1, -1]
+      compressor: zstd
+      description: "packed model parameters (BodyModel.param_slices order)"
+    vertices:
+      dims: [frame, person, vertex, xyz]
+      dtype: float32
+      chunks: [1, -1, -1, -1]
+      compressor: zstd
+      description: "posed output vertices, metres, world frame"
+    keypoints:
+      dims: [frame, person, keypoint, xyz]
+      dtype: float32
+      chunks: [1, -1, -1, -1]
+      compressor: zstd
+      description: "model keypoints in the TOTAL_137 layout, metres (NaN where the model has none)"
+    costs:
+      dims: [frame, person, term]
+      dtype: float32
+      chunks: [1, -1, -1]
+      compressor: zstd
+      description: "final cost per term (keypoints, icp, seam, prior, vertices), sum of squared residuals in sigmas"
+    iterations:
+      dims: [frame, person]
+      dtype: int16
+      chunks: [1, -1]
+      compressor: zstd
+      description: "Levenberg-Marquardt iterations"
+    icp_matches:
+      dims: [frame, person]
+      dtype: int32
+      chunks: [1, -1]
+      compressor: zstd
+      description: "ICP correspondences in the last solve (0 = no ICP term)"
+    propagated:
+      dims: [frame, person, candidate, flow_vertex, xyz]
+      dtype: float32
+      chunks: [1, -1, -1, -1, -1]
+      compressor: zstd
+      description: "vertices of the previous pass at t-1 and t+1 moved into frame t by optical flow and triangulated, metres; NaN = not propagated"
+    support:
+      dims: [frame, person, candidate, flow_vertex]
+      dtype: int16
+      chunks: [1, -1, -1, -1]
+      compressor: zstd
+      description: "views whose consistent flow supports each propagated vertex (0 = none)"
+    filled:
+      dims: [frame, person]
+      dtype: int8
+      chunks: [1, -1]
+      compressor: zstd
+      description: "1 = the previous pass had no fit here (e.g. missing detections); filled from the propagated neighbours"
+  flow_3:
+    params:
+      dims: [frame, person, param]
+      dtype: float64
+      chunks: [1, -1, -1]
+      compressor: zstd
+      description: "packed model parameters (BodyModel.param_slices order)"
+    vertices:
+      dims: [frame, person, vertex, xyz]
+      dtype: float32
+      chunks: [1, -1, -1, -1]
+      compressor: zstd
+      description: "posed output vertices, metres, world frame"
+    keypoints:
+      dims: [frame, person, keypoint, xyz]
+      dtype: float32
+      chunks: [1, -1, -1, -1]
+      compressor: zstd
+      description: "model keypoints in the TOTAL_137 layout, metres (NaN where the model has none)"
+    costs:
+      dims: [frame, person, term]
+      dtype: float32
+      chunks: [1, -1, -1]
+      compressor: zstd
+      description: "final cost per term (keypoints, icp, seam, prior, vertices), sum of squared residuals in sigmas"
+    iterations:
+      dims: [frame, person]
+      dtype: int16
+      chunks: [1, -1]
+      compressor: zstd
+      description: "Levenberg-Marquardt iterations"
+    icp_matches:
+      dims: [frame, person]
+      dtype: int32
+      chunks: [1, -1]
+      compressor: zstd
+      description: "ICP correspondences in the last solve (0 = no ICP term)"
+    propagated:
+      dims: [frame, person, candidate, flow_vertex, xyz]
+      dtype: float32
+      chunks: [1, -1, -1, -1, -1]
+      compressor: zstd
+      description: "vertices of the previous pass at t-1 and t+1 moved into frame t by optical flow and triangulated, metres; NaN = not propagated"
+    support:
+      dims: [frame, person, candidate, flow_vertex]
+      dtype: int16
+      chunks: [1, -1, -1, -1]
+      compressor: zstd
+      description: "views whose consistent flow supports each propagated vertex (0 = none)"
+    filled:
+      dims: [frame, person]
+      dtype: int8
+      chunks: [1, -1]
+      compressor: zstd
+      description: "1 = the previous pass had no fit here (e.g. missing detections); filled from the propagated neighbours"
   adam_targets:
     vertex_index:
       dims: [keypoint, support]
       dtype: int32
       chunks: [-1, -1]
       compressor: zstd
-      description: learned detection regressor (paper 5.1), vertices of each keypoint's row (indices into fit_icp_2.vertices); -1 = unused
+      description: "learned detection regressor (paper 5.1), vertices of each keypoint's row (indices into fit_icp_2.vertices); -1 = unused"
     weight:
       dims: [keypoint, support]
       dtype: float64
       chunks: [-1, -1]
       compressor: zstd
-      description: weights of those vertices (>= 0, each learned row sums to 1; 0 = unused); keypoint k = sum_j weight[k, j] * vertices[vertex_index[k, j]]
+      description: "weights of those vertices (>= 0, each learned row sums to 1; 0 = unused); keypoint k = sum_j weight[k, j] * vertices[vertex_index[k, j]]"
     learned:
       dims: [keypoint]
       dtype: int8
       chunks: [-1]
       compressor: zstd
-      description: 1 = row learned; 0 = too few valid detections (min_samples) or none near the mesh, row empty
+      description: "1 = row learned; 0 = too few valid detections (min_samples) or none near the mesh, row empty"
     samples:
       dims: [keypoint]
       dtype: int32
       chunks: [-1]
       compressor: zstd
-      description: frames with a valid detection of the keypoint among the frames used
+      description: "frames with a valid detection of the keypoint among the frames used"
     rms_learned:
       dims: [keypoint]
       dtype: float32
       chunks: [-1]
       compressor: zstd
-      description: RMS distance of the learned regressor's keypoint to the detections over the frames used, metres; NaN = not learned
+      description: "RMS distance of the learned regressor's keypoint to the detections over the frames used, metres; NaN = not learned"
     rms_model:
       dims: [keypoint]
       dtype: float32
       chunks: [-1]
       compressor: zstd
-      description: the same for the fit's own (hand-made) keypoints, metres
+      description: "the same for the fit's own (hand-made) keypoints, metres"
     cv_rms_learned:
       dims: [keypoint]
       dtype: float32
       chunks: [-1]
       compressor: zstd
-      description: RMS distance to held-out subjects' detections of the target learned without them (adam.targets.cv_folds), metres; NaN = not checked
+      description: "RMS distance to held-out subjects' detections of the target learned without them (adam.targets.cv_folds), metres; NaN = not checked"
     cv_rms_model:
       dims: [keypoint]
       dtype: float32
       chunks: [-1]
       compressor: zstd
-      description: the same for the fit's own (hand-made) keypoints on the same samples, metres; a target is learned only where cv_rms_learned is the lower
+      description: "the same for the fit's own (hand-made) keypoints on the same samples, metres; a target is learned only where cv_rms_learned is the lower"
     sequence_used:
       dims: [sequence]
       dtype: int8
       chunks: [-1]
       compressor: zstd
-      description: per dataset sequence (dataset order) 1 = used; 0 = excluded (no usable fit)
+      description: "per dataset sequence (dataset order) 1 = used; 0 = excluded (no usable fit)"
     sequence_frames:
       dims: [sequence]
       dtype: int32
       chunks: [-1]
       compressor: zstd
-      description: frames of each sequence used
+      description: "frames of each sequence used"
     sequence_failed:
       dims: [sequence]
       dtype: int32
       chunks: [-1]
       compressor: zstd
-      description: frames of each sequence not used because the fit failed (not finished, or off its detections by more than max_fit_error_m)
+      description: "frames of each sequence not used because the fit failed (not finished, or off its detections by more than max_fit_error_m)"
   adam_delta:
     offsets:
       dims: [frame, person, vertex]
       dtype: float32
       chunks: [1, -1, -1]
       compressor: zstd
-      description: clothes and hair (paper 5.2), displacement of each fit_icp_2 vertex along its normal onto the cloud, metres; NaN = empty slot
+      description: "clothes and hair (paper 5.2), displacement of each fit_icp_2 vertex along its normal onto the cloud, metres; NaN = empty slot"
     matched:
       dims: [frame, person, vertex]
       dtype: int8
       chunks: [1, -1, -1]
       compressor: zstd
-      description: 1 = the vertex had a cloud correspondence within the distance and normal-angle gates
+      description: "1 = the vertex had a cloud correspondence within the distance and normal-angle gates"
     vertices:
       dims: [frame, person, vertex, xyz]
       dtype: float32
       chunks: [1, -1, -1, -1]
       compressor: zstd
-      description: the displaced surface (fit vertices + normals * offsets), metres, world frame
+      description: "the displaced surface (fit vertices + normals * offsets), metres, world frame"
   adam_shape:
     mean:
       dims: [vertex, xyz]
       dtype: float64
       chunks: [-1, -1]
       compressor: zstd
-      description: mean unposed (rest-pose) Δ-fitted mesh of the population, metres (paper 5.3)
+      description: "mean unposed (rest-pose) Δ-fitted mesh of the population, metres (paper 5.3)"
     components:
       dims: [component, vertex, xyz]
       dtype: float32
       chunks: [1, -1, -1]
       compressor: zstd
-      description: orthonormal PCA directions of the unposed meshes, by variance (mesh = mean + sum_k c_k stddev_k components_k)
+      description: "orthonormal PCA directions of the unposed meshes, by variance (mesh = mean + sum_k c_k stddev_k components_k)"
     stddev:
       dims: [component]
       dtype: float64
       chunks: [-1]
       compressor: zstd
-      description: standard deviation of the unposed meshes along each component, metres
+      description: "standard deviation of the unposed meshes along each component, metres"
     explained_variance_ratio:
       dims: [component]
       dtype: float64
       chunks: [-1]
       compressor: zstd
-      description: share of the meshes' total variance each component explains
+      description: "share of the meshes' total variance each component explains"
     sequence_meshes:
       dims: [sequence]
       dtype: int32
       chunks: [-1]
       compressor: zstd
-      description: unposed meshes each dataset sequence contributed (frames x persons with a fit and a Δ)
+      description: "unposed meshes each dataset sequence contributed (frames x persons with a fit and a Δ)"
     reconstruction_rms:
       dims: [sequence]
       dtype: float32
       chunks: [-1]
       compressor: zstd
-      description: RMS vertex distance of each sequence's meshes to their K-component reconstruction, metres; NaN = none
+      description: "RMS vertex distance of each sequence's meshes to their K-component reconstruction, metres; NaN = none"
+
 assets:  # bundled files (generated by `totalcapture models build`; see assets/NOTICE). sha256 checked by tests.
   anny_groundtruth:
     path: assets/anny_groundtruth.npz

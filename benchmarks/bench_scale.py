@@ -132,7 +132,6 @@ def _build(seq: Path, work: Path, n_frames: int | None, until: str | None, fresh
     from totalcapture.pipeline.engine import graph as G
     from totalcapture.pipeline.engine.runner import (
         _graph_with_verified_inputs,
-        load_data_manifest,
         load_sequences,
         store_location,
     )
@@ -150,11 +149,11 @@ def _build(seq: Path, work: Path, n_frames: int | None, until: str | None, fresh
         ]
     # warm-up on 2 frames: the first plan of a process loads the body models (fit stages' cache keys), not graph
     short = [G.RunContext(c.manifest.model_copy(update={"frames": c.manifest.frames[:2]}), location) for c in contexts]
-    G.plan(STAGES, PipelineConfig(), short, load_data_manifest(), until, None)
+    G.plan(STAGES, PipelineConfig(), short, until, None)
     rss0 = _rss_mb()
     hwm0 = vm_hwm_mb()
     t0 = time.perf_counter()
-    p = G.plan(STAGES, PipelineConfig(), contexts, load_data_manifest(), until, None)
+    p = G.plan(STAGES, PipelineConfig(), contexts, until, None)
     t1 = time.perf_counter()
     instances = G.ensure_instances(p, ArtifactStore(location))
     t2 = time.perf_counter()

@@ -10,7 +10,7 @@ import sys
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
-from totalcapture import ASSETS_DIR, resource_path
+from totalcapture import ASSETS_DIR, DATA_MANIFEST, resource_path
 from totalcapture.pipeline.engine.errors import InputError, StoreError
 from totalcapture.schemas.config import BUNDLED_FIT_MODELS
 
@@ -119,6 +119,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--work", required=True, help="work directory (or fsspec URL) holding store.zarr")
     p.add_argument("--until", help="stop after this stage (and what it needs)")
     _add_run_options(p)
+
+    p = sub.add_parser("stages", help="the stage table: kind, inputs, outputs with dims, config section, block")
+    p.add_argument("--json", action="store_true", help="as JSON")
+    p.add_argument("--write-manifest", nargs="?", const=str(resource_path(DATA_MANIFEST)), metavar="PATH",
+                   help="regenerate the `artifacts` of data_manifest.yaml from the table (default: the package's)")  # fmt: skip
 
     p = sub.add_parser("status", help="per stage instance: key, frames done / failed / missing")
     p.add_argument("work")
@@ -311,6 +316,19 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
+def _stages(args) -> int:
+    from totalcapture.pipeline.stages import STAGES
+    from totalcapture.pipeline.stages.catalog import format_table, table_rows, write_manifest
+
+    if args.write_manifest:
+        path = Path(args.write_manifest)
+        print(f"{'wrote' if write_manifest(STAGES, path) else 'unchanged:'} {path}")
+        return EXIT_OK
+    rows = table_rows(STAGES)
+    print(json.dumps(rows, indent=1) if args.json else format_table(rows), end="\n" if args.json else "")
+    return EXIT_OK
+
+
 def _dispatch(args) -> int:
     from totalcapture.pipeline.engine import runner
 
@@ -321,6 +339,8 @@ def _dispatch(args) -> int:
         )  # fmt: skip
         print(runner.format_summary(result))
         return EXIT_OK if result.ok else EXIT_FAILED_FRAMES
+    if args.command == "stages":
+        return _stages(args)
     if args.command == "status":
         print(runner.status_table(args.work))
         return EXIT_OK

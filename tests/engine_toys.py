@@ -4,10 +4,8 @@ dims of their own, broadcasts and a dataset reduction. Shared by the engine test
 from __future__ import annotations
 
 import numpy as np
-from totalcapture.pipeline.engine.graph import FrameSeries, Input, Stage
-from totalcapture.pipeline.engine.runner import load_data_manifest
+from totalcapture.pipeline.engine.graph import FrameSeries, Input, Stage, output
 from totalcapture.pipeline.stages import STAGES
-from totalcapture.schemas.data_manifest import ArrayDecl, DataManifest
 
 
 def _sizes(ctx, config):
@@ -75,42 +73,31 @@ def _stage(name, func, inputs, outputs, **kw):
     return Stage(name, func, inputs, outputs, "triangulate", "1", _sizes, **kw)
 
 
+def decl(dims: tuple[str, ...], dtype: str = "float32"):
+    """A toy array declaration (one frame per chunk along `frame`)."""
+    return output(" ".join(dims), dtype)
+
+
+PER_FRAME = decl(("frame", "person", "xyz"))
 TOY = [
-    _stage("centroid", centroid, {"keypoints3d": Input("triangulate.keypoints3d")}, ("centroid",)),
-    _stage("smooth", smooth, {"centroid": Input("centroid.centroid", offsets=(-1, 0, 1))}, ("smoothed", "stencil_size")),
-    _stage("smooth2", smooth_again, {"smoothed": Input("smooth.smoothed", offsets=(-1, 0, 1))}, ("smoothed2",)),
-    _stage("reduce", mean_over_frames, {"centroid": Input("centroid.centroid")}, ("mean_centroid", "frames_used"),
-           kind="reduction"),
+    _stage("centroid", centroid, {"keypoints3d": Input("triangulate.keypoints3d")}, {"centroid": PER_FRAME}),
+    _stage("smooth", smooth, {"centroid": Input("centroid.centroid", offsets=(-1, 0, 1))},
+           {"smoothed": PER_FRAME, "stencil_size": decl(("frame", "person"), "int16")}),
+    _stage("smooth2", smooth_again, {"smoothed": Input("smooth.smoothed", offsets=(-1, 0, 1))},
+           {"smoothed2": PER_FRAME}),
+    _stage("reduce", mean_over_frames, {"centroid": Input("centroid.centroid")},
+           {"mean_centroid": decl(("person", "xyz")), "frames_used": decl(("person",), "int32")}, kind="reduction"),
     _stage("centred", centred, {"centroid": Input("centroid.centroid"), "mean_centroid": Input("reduce.mean_centroid")},
-           ("centred",)),
-    _stage("dataset_mean", dataset_mean, {"centroid": Input("centroid.centroid")}, ("per_sequence", "pooled"),
+           {"centred": PER_FRAME}),
+    _stage("dataset_mean", dataset_mean, {"centroid": Input("centroid.centroid")},
+           {"per_sequence": decl(("sequence", "person", "xyz")), "pooled": decl(("person", "xyz"))},
            kind="reduction", over="dataset"),
     _stage("relative", relative_to_dataset, {"centroid": Input("centroid.centroid"), "pooled": Input("dataset_mean.pooled")},
-           ("relative",)),
+           {"relative": PER_FRAME}),
 ]  # fmt: skip
 PIPELINE = STAGES[:4] + TOY
 GAP_PIPELINE = STAGES[:4] + TOY[:1] + [
     _stage("gap_fill", gap_fill, {"centroid": Input("centroid.centroid", (-1, 0, 1), optional=True)},
-           ("filled_centroid", "was_filled", "neighbours")),
+           {"filled_centroid": PER_FRAME, "was_filled": decl(("frame", "person"), "int8"),
+            "neighbours": decl(("frame", "person"), "int16")}),
 ]  # fmt: skip
-
-
-def decl(dims, dtype="float32"):
-    first = 1 if dims[0] == "frame" else -1
-    return ArrayDecl(dims=dims, dtype=dtype, chunks=tuple([first] + [-1] * (len(dims) - 1)))
-
-
-def toy_manifest() -> DataManifest:
-    base = load_data_manifest()
-    artifacts = dict(base.artifacts)
-    per_frame = ("frame", "person", "xyz")
-    artifacts["centroid"] = {"centroid": decl(per_frame)}
-    artifacts["smooth"] = {"smoothed": decl(per_frame), "stencil_size": decl(("frame", "person"), "int16")}
-    artifacts["smooth2"] = {"smoothed2": decl(per_frame)}
-    artifacts["reduce"] = {"mean_centroid": decl(("person", "xyz")), "frames_used": decl(("person",), "int32")}
-    artifacts["centred"] = {"centred": decl(per_frame)}
-    artifacts["dataset_mean"] = {"per_sequence": decl(("sequence", "person", "xyz")), "pooled": decl(("person", "xyz"))}
-    artifacts["relative"] = {"relative": decl(per_frame)}
-    artifacts["gap_fill"] = {"filled_centroid": decl(per_frame), "was_filled": decl(("frame", "person"), "int8"),
-                             "neighbours": decl(("frame", "person"), "int16")}  # fmt: skip
-    return DataManifest(artifacts=artifacts)

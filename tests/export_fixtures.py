@@ -40,11 +40,12 @@ def synthetic_motion(model, n_frames: int = N_FRAMES, seed: int = 3, name: str =
 def write_fit_store(work: Path, motion: Motion, stage: str = "fit_icp_2") -> Path:
     """A store at WORK/store.zarr with one finished `stage` instance holding `motion` (and a triangulate
     instance with its keypoints). Returns WORK."""
-    from totalcapture.pipeline.engine.runner import load_data_manifest, store_location
+    from totalcapture.pipeline.engine.runner import store_location
     from totalcapture.pipeline.engine.store import ArraySpec, ArtifactStore
+    from totalcapture.pipeline.stages import STAGES
     from totalcapture.tasks.models.lbs import forward
 
-    manifest = load_data_manifest()
+    declared = {s.name: s.outputs for s in STAGES}
     store = ArtifactStore(store_location(str(work)))
     n_f, m = motion.num_frames, motion.model
     outs = [forward(m, p) for p in motion.params]
@@ -59,7 +60,7 @@ def write_fit_store(work: Path, motion: Motion, stage: str = "fit_icp_2") -> Pat
     for name, arrays in data.items():
         specs = []
         for art in arrays:
-            decl = manifest.artifacts[name][art]
+            decl = declared[name][art]
             specs.append(ArraySpec(art, decl, tuple(sizes[d] for d in decl.dims)))
         attrs = {"stage": name, "config": motion.model_config if name == stage else {}, "sequence_name": "toy"}
         inst = store.ensure_instance(name, "k" + name[:8], attrs, tuple(int(f) for f in motion.frames), specs)

@@ -1,7 +1,10 @@
 """Stage declarations turned into a dask graph; the "run only what is missing" rule lives here, once.
 
 A `Stage` is data: name, kind, the task function, its named inputs bound to upstream artifacts (`"stage.artifact"`)
-or to run context values (`"context.<name>"`), its outputs, its config section and code version. Kinds:
+or to run context values (`"context.<name>"`), its outputs (each an `ArrayDecl`: dims, dtype, chunks, compressor,
+description; `output()` builds one), its config section and code version. The stage table
+(`totalcapture.pipeline.stages.STAGES`) is the one place arrays are declared: `data_manifest.yaml`'s `artifacts` are
+generated from it (`totalcapture stages --write-manifest`). Kinds:
 
 - `frame`: the function computes one frame; the engine runs it as one task per *block* of frames (`Stage.block`
   frames, `engine.block_frames` overrides; one file per array per block), and keeps status, stamps and
@@ -45,7 +48,7 @@ from pydantic import BaseModel
 from totalcapture.pipeline.engine.errors import FrameError, FrameSkipped, InputError, StoreError
 from totalcapture.pipeline.engine.store import DONE, FAILED, MISSING, ArraySpec, ArtifactStore, Instance, instance_key
 from totalcapture.schemas.config import PipelineConfig
-from totalcapture.schemas.data_manifest import DataManifest
+from totalcapture.schemas.data_manifest import ArrayDecl
 from totalcapture.schemas.sequence import SequenceManifest
 
 log = logging.getLogger(__name__)
@@ -117,7 +120,8 @@ class Stage:
     name: str
     func: Callable[..., dict[str, np.ndarray]]
     inputs: dict[str, Input]
-    outputs: tuple[str, ...]
+    outputs: dict[str, ArrayDecl]
+    """Array name -> declaration (`output(...)`): what the stage writes, in this order."""
     config_section: str
     version: str
     dim_sizes: Callable[[Any, BaseModel], dict[str, int]]
@@ -168,6 +172,16 @@ class Stage:
     @property
     def per_dataset(self) -> bool:
         return self.kind == "reduction" and self.over == "dataset"
+
+
+def output(dims: str, dtype: str, doc: str = "", chunks: tuple[int, ...] | None = None,
+           compressor: str = "zstd") -> ArrayDecl:  # fmt: skip
+    """One output array of a stage: named dims, space-separated (a per-frame stage's start with `frame`), dtype,
+    description. `chunks` default: one frame per chunk along `frame`, the whole dim elsewhere (-1)."""
+    names = tuple(dims.split())
+    if chunks is None:
+        chunks = tuple(1 if d == "frame" else -1 for d in names)
+    return ArrayDecl(dims=names, dtype=dtype, chunks=chunks, compressor=compressor, description=doc)
 
 
 @dataclass(frozen=True)
@@ -258,9 +272,9 @@ class WiringError(ValueError):
 
 
 # ------------------------------------------------------------------------------------------------ checking
-def check_wiring(stages: list[Stage], manifest: DataManifest) -> list[Stage]:
-    """Check inputs bind to signatures, artifacts are declared (with the right kind of dims) and have one producer,
-    stencils read per-frame stages, no cycles; return the stages in dependency order."""
+def check_wiring(stages: list[Stage]) -> list[Stage]:
+    """Check inputs bind to signatures, artifacts have the right kind of dims and one producer, stencils read
+    per-frame stages, no cycles; return the stages in dependency order."""
     problems: list[str] = []
     producers: dict[str, Stage] = {}
     by_name: dict[str, Stage] = {}
@@ -268,23 +282,23 @@ def check_wiring(stages: list[Stage], manifest: DataManifest) -> list[Stage]:
         if s.name in by_name:
             problems.append(f"stage {s.name!r} declared twice")
         by_name[s.name] = s
-        declared = manifest.artifacts.get(s.name, {})
-        for out in s.outputs:
+        if not isinstance(s.outputs, dict):
+            problems.append(f"stage {s.name!r}: outputs must map names to output(...) declarations, "
+                            f"got {type(s.outputs).__name__}")  # fmt: skip
+            continue
+        for out, decl in s.outputs.items():
             full = f"{s.name}.{out}"
             if full in producers:
                 problems.append(f"artifact {full} has two producers")
             producers[full] = s
-            if out not in declared:
-                problems.append(f"artifact {full} is not declared in data_manifest.yaml")
+            if not isinstance(decl, ArrayDecl):
+                problems.append(f"artifact {full}: declare it with output(...), got {type(decl).__name__}")
                 continue
-            dims = declared[out].dims
+            dims = decl.dims
             if s.kind == "frame" and dims[0] != "frame":
                 problems.append(f"artifact {full}: a per-frame stage's arrays start with dim 'frame', got {dims}")
             if s.kind == "reduction" and "frame" in dims[:1]:
                 problems.append(f"artifact {full}: a reduction's arrays have dims of their own, not 'frame' {dims}")
-        for out in declared:
-            if out not in s.outputs:
-                problems.append(f"data_manifest.yaml declares {s.name}.{out} but stage {s.name!r} does not write it")
         if set(s.derived) - set(s.outputs) or (s.derived and s.derive is None) or s.kind != "frame" and s.derived:
             problems.append(f"stage {s.name!r}: derived outputs {s.derived} must be outputs of a per-frame stage "
                             "with a `derive` function")  # fmt: skip
@@ -355,7 +369,6 @@ def plan(
     stages: list[Stage],
     config: PipelineConfig,
     contexts: RunContext | list[RunContext],
-    data_manifest: DataManifest,
     until: str | None = None,
     frames: tuple[int, ...] | dict[str, tuple[int, ...]] | None = None,
 ) -> Plan:
@@ -371,7 +384,7 @@ def plan(
                 f"{c.manifest.root}); sequence names must be unique within a dataset"
             )
         names_seen[c.manifest.name] = c.manifest.root
-    order = check_wiring(stages, data_manifest)
+    order = check_wiring(stages)
     names = [s.name for s in order]
     if until is not None:
         if until not in names:
@@ -444,8 +457,7 @@ def plan(
                 sizes["frame"] = len(c.manifest.frames)
             sizes.update(s.dim_sizes(ctx, cfg))
             specs, derived = [], []
-            for out in s.outputs:
-                decl = data_manifest.array(s.name, out)
+            for out, decl in s.outputs.items():
                 try:
                     shape = tuple(sizes[d] for d in decl.dims)
                 except KeyError as exc:

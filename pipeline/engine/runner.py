@@ -108,7 +108,6 @@ def run_pipeline(
     until: str | None = None,
     progress: bool = True,
     stages: list[G.Stage] | None = None,
-    data_manifest: DataManifest | None = None,
 ) -> RunResult:
     """Plan and run the graph for a sequence directory or a dataset file (every sequence in one graph); out-of-date
     frames are computed, finished frames of unchanged instances never are."""
@@ -117,9 +116,8 @@ def run_pipeline(
     location = store_location(work)
     contexts = load_sequences(seq, location)
     store = ArtifactStore(location)
-    declared = data_manifest or load_data_manifest()
     wanted = {c.manifest.name: parse_frames(frames, c.manifest.frames) for c in contexts}
-    plan = G.plan(stages or STAGES, config, contexts, declared, until, wanted)
+    plan = G.plan(stages or STAGES, config, contexts, until, wanted)
     with InstanceLocks(location) as locks:
         # planning against the store is serialized (a short lock); writing holds one lock per stage instance
         locks.acquire([SETUP_LOCK], wait_s=SETUP_WAIT_S)

@@ -30,11 +30,6 @@ from totalcapture.schemas.keypoints import FACE_CONTOUR, GROUP_BODY, TOTAL_137
 
 log = logging.getLogger(__name__)
 
-TARGETS_OUTPUTS = ("vertex_index", "weight", "learned", "samples", "rms_learned", "rms_model", "cv_rms_learned",
-                   "cv_rms_model", "sequence_used", "sequence_frames", "sequence_failed")  # fmt: skip
-DELTA_OUTPUTS = ("offsets", "matched", "vertices")
-SHAPE_OUTPUTS = ("mean", "components", "stddev", "explained_variance_ratio", "sequence_meshes",
-                 "reconstruction_rms")  # fmt: skip
 _BODY = TOTAL_137.group == GROUP_BODY
 
 

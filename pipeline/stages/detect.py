@@ -24,8 +24,6 @@ from totalcapture.schemas.sequence import SequenceManifest
 
 log = logging.getLogger(__name__)
 
-DETECT_OUTPUTS = ("keypoints2d", "people_count")
-
 
 def _cameras_with_images(manifest: SequenceManifest) -> list[str]:
     root = Path(manifest.root)

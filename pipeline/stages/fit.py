@@ -243,9 +243,6 @@ def summarize_fit(inst: Instance, done: np.ndarray) -> dict[str, float]:
     return out
 
 
-FIT_OUTPUTS = ("params", "vertices", "keypoints", "costs", "iterations", "icp_matches")
-
-
 def derive_vertices(stored: dict[str, np.ndarray], context, frame: int, config) -> dict[str, np.ndarray]:
     """A fit stage's `vertices` (person, vertex, xyz) float32 metres from its stored `params` (person, param): the
     model's forward, bit-identical to what the fit returned (NaN for an empty slot); a few ms per person."""

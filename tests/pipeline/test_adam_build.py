@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from totalcapture.pipeline.engine import graph as G
-from totalcapture.pipeline.engine.runner import load_data_manifest, load_sequences, read_output, run_pipeline
+from totalcapture.pipeline.engine.runner import load_sequences, read_output, run_pipeline
 from totalcapture.pipeline.engine.store import DONE, FAILED, ArtifactStore
 from totalcapture.pipeline.io.meshes import read_mesh
 from totalcapture.pipeline.sim.dataset import simulate_dataset
@@ -69,9 +69,9 @@ def _targets(result):
 
 def test_adam_targets_is_off_by_default(population):
     contexts = load_sequences(population, "")
-    plan = G.plan(STAGES, PipelineConfig(), contexts, load_data_manifest())
+    plan = G.plan(STAGES, PipelineConfig(), contexts)
     assert "adam_targets" in plan.inactive and "adam_targets" not in plan.stage_names
-    plan = G.plan(STAGES, BUILD, contexts, load_data_manifest(), until="adam_targets")
+    plan = G.plan(STAGES, BUILD, contexts, until="adam_targets")
     (pi,) = plan.instances_of("adam_targets")
     assert pi.sequence is None  # one instance for the whole dataset
     assert "fit_icp_2" in plan.stage_names and "flow_1" not in plan.stage_names

@@ -7,9 +7,7 @@ import time
 import numpy as np
 from engine_toys import decl
 from totalcapture.pipeline.engine.graph import Input, Stage
-from totalcapture.pipeline.engine.runner import load_data_manifest
 from totalcapture.pipeline.stages import STAGES
-from totalcapture.schemas.data_manifest import DataManifest
 
 HUNGRY_FRAME = 3
 
@@ -39,9 +37,6 @@ def pipeline(hungry: bool = False) -> list[Stage]:
     inputs = {"keypoints3d": Input("triangulate.keypoints3d")}
     if hungry:
         inputs["frame"] = Input("context.frame")
-    return STAGES[:4] + [Stage("centroid", func, inputs, ("centroid",), "triangulate", "1", _sizes)]
-
-
-def manifest() -> DataManifest:
-    base = load_data_manifest()
-    return DataManifest(artifacts={**base.artifacts, "centroid": {"centroid": decl(("frame", "person", "xyz"))}})
+    return STAGES[:4] + [
+        Stage("centroid", func, inputs, {"centroid": decl(("frame", "person", "xyz"))}, "triangulate", "1", _sizes)
+    ]

@@ -74,8 +74,7 @@ def _centroid(work) -> tuple[np.ndarray, np.ndarray, dict]:
 @pytest.fixture(scope="module")
 def toy_reference(sample_master, tmp_path_factory):
     work = tmp_path_factory.mktemp("toyref") / "work"
-    run_pipeline(sample_master, str(work), scheduler="synchronous", progress=False, stages=toys.pipeline(),
-                 data_manifest=toys.manifest())  # fmt: skip
+    run_pipeline(sample_master, str(work), scheduler="synchronous", progress=False, stages=toys.pipeline())
     return _centroid(work)[0]
 
 
@@ -100,7 +99,7 @@ def test_a_worker_killed_mid_task_is_survived(sample_master, tmp_path, toy_refer
         t = threading.Thread(target=killer)
         t.start()
         r = run_pipeline(sample_master, str(work), scheduler=cluster.address, progress=False,
-                         stages=toys.pipeline(), data_manifest=toys.manifest())  # fmt: skip
+                         stages=toys.pipeline())  # fmt: skip
         t.join()
         assert killed and cluster.workers[0].poll() is not None, "the worker was not killed during the run"
         assert r.ok and r.summary.count("centroid", DONE) == 8
@@ -120,7 +119,7 @@ def test_a_worker_out_of_memory_fails_that_frame_only(sample_master, tmp_path, t
     try:
         work = tmp_path / "work"
         r = run_pipeline(sample_master, str(work), scheduler=cluster.address, progress=False,
-                         stages=toys.pipeline(hungry=True), data_manifest=toys.manifest())  # fmt: skip
+                         stages=toys.pipeline(hungry=True))  # fmt: skip
         failed = [(x.stage, x.frame) for x in r.summary.failed]
         assert failed == [("centroid", toys.HUNGRY_FRAME)], r.summary.failed
         error = r.summary.failed[0].error

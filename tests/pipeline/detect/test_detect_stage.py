@@ -13,7 +13,7 @@ import pytest
 from optional import need
 from totalcapture.pipeline.engine import graph as G
 from totalcapture.pipeline.engine.errors import InputError
-from totalcapture.pipeline.engine.runner import load_data_manifest, load_sequences, run_pipeline
+from totalcapture.pipeline.engine.runner import load_sequences, run_pipeline
 from totalcapture.pipeline.engine.store import DONE
 from totalcapture.pipeline.stages import STAGES
 from totalcapture.schemas.config import DetectConfig, EngineConfig, PipelineConfig
@@ -47,7 +47,7 @@ def undetected(simulated, tmp_path_factory) -> Path:
 
 
 def _plan(seq, config: PipelineConfig, until="ingest"):
-    return G.plan(STAGES, config, load_sequences(str(seq), ""), load_data_manifest(), until=until)
+    return G.plan(STAGES, config, load_sequences(str(seq), ""), until=until)
 
 
 def test_detect_is_left_out_where_openpose_files_exist(simulated):

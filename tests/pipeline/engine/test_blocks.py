@@ -13,7 +13,7 @@ import engine_toys
 import numpy as np
 import pytest
 import xarray as xr
-from engine_toys import PIPELINE, toy_manifest
+from engine_toys import PIPELINE
 from totalcapture.pipeline.engine import graph as G
 from totalcapture.pipeline.engine.runner import run_pipeline
 from totalcapture.pipeline.engine.store import DONE, FAILED, MISSING, ArtifactStore
@@ -36,8 +36,7 @@ def seq(tmp_path_factory):
 
 
 def _run(seq, work, block, scheduler="synchronous", **kw):
-    return run_pipeline(seq, str(work), _config(block), scheduler=scheduler, workers=2, stages=PIPELINE,
-                        data_manifest=toy_manifest(), progress=False, **kw)  # fmt: skip
+    return run_pipeline(seq, str(work), _config(block), scheduler=scheduler, workers=2, stages=PIPELINE, progress=False, **kw)  # fmt: skip
 
 
 def _arrays(work) -> dict[str, np.ndarray]:
@@ -125,7 +124,7 @@ def test_large_frames_are_sharded_one_inner_chunk_per_frame(tmp_path):
 
 def test_tasks_are_blocks_and_stencils_depend_across_block_edges(seq, tmp_path):
     ctx = G.RunContext(discover_sequence(seq), str(tmp_path / "store.zarr"))
-    plan = G.plan(PIPELINE, _config(4), ctx, toy_manifest())
+    plan = G.plan(PIPELINE, _config(4), ctx)
     instances = G.ensure_instances(plan, ArtifactStore(ctx.store_location))
     graph, keys, _ = G.build_graph(plan, instances)
     per_frame_stages = [s for s in PIPELINE if s.kind == "frame" and s.name in plan.stage_names]  # detect: absent
@@ -185,7 +184,7 @@ def test_a_killed_block_keeps_the_frames_it_wrote_and_resume_computes_the_rest(s
     monkeypatch.setattr(G, "FLUSH_S", 0.0)  # write after every frame
     work = tmp_path / "work"
     with pytest.raises(_Kill):
-        run_pipeline(seq, str(work), _config(4), scheduler="synchronous", stages=stages, data_manifest=toy_manifest(),
+        run_pipeline(seq, str(work), _config(4), scheduler="synchronous", stages=stages,
                      progress=False)  # fmt: skip
     store = ArtifactStore(str(work) + "/store.zarr", create=False)
     status = store.instances("centroid")[0].status()
@@ -209,12 +208,12 @@ def test_an_existing_instance_keeps_its_block_layout(seq, per_frame, tmp_path):
 
 def test_short_sequences_get_blocks_for_every_worker_and_bad_settings_are_named(seq, tmp_path):
     ctx = G.RunContext(discover_sequence(seq), str(tmp_path / "store.zarr"))
-    plan = G.plan(PIPELINE, PipelineConfig(), ctx, toy_manifest())
+    plan = G.plan(PIPELINE, PipelineConfig(), ctx)
     blocks = {p.name: p.block for p in plan.instances if p.stage.kind == "frame"}
     assert blocks["ingest"] == 1  # 11 frames // min_blocks 8
-    plan = G.plan(PIPELINE, PipelineConfig.model_validate({"engine": {"min_blocks": 2}}), ctx, toy_manifest())
+    plan = G.plan(PIPELINE, PipelineConfig.model_validate({"engine": {"min_blocks": 2}}), ctx)
     assert {p.name: p.block for p in plan.instances}["ingest"] == 5
     with pytest.raises(G.WiringError, match="unknown stages.*'nope'"):
-        G.plan(PIPELINE, PipelineConfig.model_validate({"engine": {"block_frames": {"nope": 3}}}), ctx, toy_manifest())
+        G.plan(PIPELINE, PipelineConfig.model_validate({"engine": {"block_frames": {"nope": 3}}}), ctx)
     with pytest.raises((ConfigError, ValueError), match="block_frames"):
         PipelineConfig.model_validate({"engine": {"block_frames": {"ingest": 0}}})

@@ -6,6 +6,7 @@ parametrizes its pipeline tests over runners)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 
@@ -14,7 +15,7 @@ import engine_toys
 import numpy as np
 import pytest
 import xarray as xr
-from engine_toys import GAP_PIPELINE, PIPELINE, toy_manifest
+from engine_toys import GAP_PIPELINE, PIPELINE
 from totalcapture.pipeline.engine.graph import WiringError, check_wiring
 from totalcapture.pipeline.engine.runner import run_pipeline
 from totalcapture.pipeline.engine.store import DONE, ArtifactStore
@@ -38,8 +39,7 @@ def dataset_file(tmp_path_factory):
 
 
 def _run(seq, work, scheduler, **kw):
-    return run_pipeline(seq, str(work), scheduler=scheduler, workers=2, stages=PIPELINE,
-                        data_manifest=toy_manifest(), progress=False, **kw)  # fmt: skip
+    return run_pipeline(seq, str(work), scheduler=scheduler, workers=2, stages=PIPELINE, progress=False, **kw)  # fmt: skip
 
 
 def _store(work) -> ArtifactStore:
@@ -189,8 +189,7 @@ def test_optional_stencil_fills_a_failed_frame_and_reruns_when_it_is_fixed(sampl
     path.write_text("{not json")
 
     def run():
-        return run_pipeline(sample_seq, str(work), scheduler=scheduler, workers=2, stages=GAP_PIPELINE,
-                            data_manifest=toy_manifest(), progress=False)  # fmt: skip
+        return run_pipeline(sample_seq, str(work), scheduler=scheduler, workers=2, stages=GAP_PIPELINE, progress=False)  # fmt: skip
 
     r = run()
     assert [(x.stage, x.frame) for x in r.summary.records if x.status == 2] == [("ingest", 3)]
@@ -228,24 +227,23 @@ def test_wiring_errors_for_the_new_kinds():
     from engine_toys import _stage, centred, centroid, decl, smooth
     from totalcapture.pipeline.engine.graph import Input
 
-    m = toy_manifest()
     bad_stencil = [*PIPELINE[:5], _stage("smooth", smooth, {"centroid": Input("centroid.centroid", offsets=(-1, 1))},
-                                         ("smoothed", "stencil_size"))]  # fmt: skip
+                                         PIPELINE[5].outputs)]  # fmt: skip
     with pytest.raises(WiringError, match=r"a stencil must include offset 0"):
-        check_wiring(bad_stencil, m)
+        check_wiring(bad_stencil)
     stencil_on_reduction = [*PIPELINE[:5], PIPELINE[7],
                             _stage("centred", centred, {"centroid": Input("centroid.centroid"),
                                                         "mean_centroid": Input("reduce.mean_centroid", offsets=(-1, 0))},
-                                   ("centred",))]  # fmt: skip
+                                   {"centred": decl(("frame", "person", "xyz"))})]  # fmt: skip
     with pytest.raises(WiringError, match=r"offsets \(-1, 0\) need a per-frame stage reading a per-frame stage"):
-        check_wiring(stencil_on_reduction, m)
-    frame_dims = m.model_copy(update={"artifacts": {**m.artifacts, "reduce": {
-        "mean_centroid": decl(("frame", "person", "xyz")), "frames_used": decl(("person",), "int32")}}})  # fmt: skip
+        check_wiring(stencil_on_reduction)
+    frame_dims = [s if s.name != "reduce" else dataclasses.replace(s, outputs={
+        "mean_centroid": decl(("frame", "person", "xyz")), "frames_used": decl(("person",), "int32")}) for s in PIPELINE]  # fmt: skip
     with pytest.raises(WiringError, match=r"reduce.mean_centroid: a reduction's arrays have dims of their own"):
-        check_wiring(PIPELINE, frame_dims)
+        check_wiring(frame_dims)
     with pytest.raises(WiringError, match=r"unknown context value 'images'"):
         check_wiring([*PIPELINE[:4], _stage("centroid", centroid, {"keypoints3d": Input("context.images")},
-                                            ("centroid",))], m)  # fmt: skip
+                                            {"centroid": decl(("frame", "person", "xyz"))})])  # fmt: skip
 
 
 def test_dataset_file_errors_name_the_file(tmp_path, sample_master):
