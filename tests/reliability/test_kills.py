@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zarr.storage
-from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis import HealthCheck, Phase, example, given, settings
 from hypothesis import strategies as st
 from totalcapture.pipeline.engine import store as S
 from totalcapture.pipeline.engine.runner import run_pipeline, status_table
@@ -160,6 +160,9 @@ def _finished_tasks(location: str) -> int:
 @settings(max_examples=int(os.environ.get("TC_KILL_EXAMPLES", "2")), deadline=None, database=None, derandomize=True,
           phases=[Phase.explicit, Phase.generate], print_blob=False, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])  # fmt: skip
 @given(points=st.lists(KILL_POINT, min_size=6, max_size=6), url=st.booleans())
+# a chain that kills by time early, while most blocks are still to do (the drawn chains may kill late, when the run
+# can finish before its point): the kinds the next test counts do not depend on the machine's speed
+@example(points=[("progress", (1, 0.0))] * 3 + [("write", 3)] * 3, url=False)
 def test_random_kills_lose_nothing_and_recompute_nothing(kill_seq, reference, tmp_path_factory, points, url):
     tmp = tmp_path_factory.mktemp("chain")
     work = f"file://{tmp}/work" if url else str(tmp / "work")
