@@ -1,21 +1,21 @@
-"""Body-model speed: forward, rest shape and analytic Jacobians (`tasks.lbs`), median ms on one core.
+"""Body-model speed: forward, rest shape and analytic Jacobians (`tasks.models.lbs`), median ms on one core.
 
 Run: `OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1 .venv/bin/python benchmarks/bench_models.py`
 (add `--no-torch` to skip the torch reference). Writes `benchmarks/results/models.json`.
 
-Models: a synthetic Frankenstein of realistic size (`tasks.synthetic_models`), and the default Anny Frankenstein
-(`pipeline.models.default_frankenstein()`, the one the fitter uses) when the assets are there.
+Models: a synthetic Frankenstein of realistic size (`tasks.models.synthetic`), and the default Anny Frankenstein
+(`pipeline.io.models.default_frankenstein()`, the one the fitter uses) when the assets are there.
 
 What is timed (each a median over repeats; the parameter vector changes at every call so that no cache can
 serve a repeated input):
 
 - ``rest_shape_ms`` / ``forward_ms`` / ``forward_keypoint_jacobian_ms``: *pose-only* changes (identity and
-  expression fixed, as in tracking): the rest-shape memo of `tasks.lbs` is hit;
+  expression fixed, as in tracking): the rest-shape memo of `tasks.models.lbs` is hit;
 - the same with ``_cold``: identity and expression also change at every call (the memo never hits);
 - ``forward_vertex_jacobian_ms``: `lbs.forward` + `lbs.vertex_jacobian(sparse=True)` of all output vertices
   (CSR (3 V_out, P); the plan of all vertices is cached per model, as in use); ``vertex_jacobian_nnz`` its size;
 - ``icp_jacobian_ms``: `lbs.map_jacobian(sparse=True)` of 2,500 evenly spaced output vertices at a fixed state
-  (plan built beforehand, as `tasks.fitting` does); ``icp_projected_ms`` the same with ``project=normals``
+  (plan built beforehand, as `tasks.capture.fitting` does); ``icp_projected_ms`` the same with ``project=normals``
   (dense (M, P) point-to-plane rows); ``icp_plan_ms`` building that plan.
 
 Torch reference (if `torch` and `anny` import): Anny's own model (`anny.Anny`, all 874 blendshapes, 104 bones,
@@ -70,7 +70,7 @@ def synthetic_frankenstein():
 
 
 def anny_frankenstein():
-    """The default Frankenstein (`pipeline.models.default_frankenstein`), or None without the assets."""
+    """The default Frankenstein (`pipeline.io.models.default_frankenstein`), or None without the assets."""
     try:
         from totalcapture.pipeline.io.models import default_frankenstein
 

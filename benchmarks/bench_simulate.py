@@ -1,6 +1,6 @@
 """Benchmark: simulating the demo sample (16 fitting + 5 evaluation views, 60 frames, 960x540) on 2 cores.
 
-Runs `pipeline.simulate.simulate` on a dask LocalCluster of `--workers` single-threaded processes (default 2) and
+Runs `pipeline.sim.simulate.simulate` on a dask LocalCluster of `--workers` single-threaded processes (default 2) and
 reports the wall time (target <= 120 s) and the share of the per-frame CPU time spent rendering (ray casting and
 shading), detecting, fusing point clouds and writing files. Optionally writes the preview contact sheet.
 Also measures the triangulation accuracy of visible body keypoints against ground truth at the default noise,

@@ -3,7 +3,7 @@
 Synthesizes 300 frames x 137 keypoints (TOTAL_137 layout) x 31 views (a 3 m dome, HD cameras, Panoptic-like
 distortion) with 1.5 px detection noise, 20% outlier detections (30-300 px off) and 5% missing ones, then times
 
-- ours: `tasks.triangulation.triangulate` on all frames (best and median of `--repeats` runs);
+- ours: `tasks.capture.triangulation.triangulate` on all frames (best and median of `--repeats` runs);
 - robust loop: the same algorithm written as a loop per frame and keypoint around OpenCV calls
   (on `--robust-loop-frames` frames);
 - baseline: a straightforward loop per frame and keypoint that picks the best view pair (highest confidence

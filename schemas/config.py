@@ -85,7 +85,7 @@ class ModelPartFile(StrictModel):
 
 
 class ModelPartsConfig(StrictModel):
-    """A Frankenstein from the user's part files (DESIGN.md §6), all in the body's rest frame, metres.
+    """A Frankenstein from the user's part files (docs/architecture.md#models), all in the body's rest frame, metres.
 
     Each grafted part replaces the body vertices within `replace_distance` of its rest surface and hangs from its
     attach joint. The TOTAL_137 keypoints are transferred from the bundled ground-truth model by closest points on

@@ -1,7 +1,7 @@
 """Export of the free default body-model parts from the Anny body model (``anny==0.6.2``).
 
 The only module of the project that imports ``torch`` / ``anny`` (inside functions: the runtime never needs
-them). `build_assets` writes five `tasks.body_model.BodyModel` files (the project's .npz format, stored as float32,
+them). `build_assets` writes five `tasks.models.body_model.BodyModel` files (the project's .npz format, stored as float32,
 compressed) plus ``anny_regions.npz``, ``NOTICE`` and ``assets_manifest.yaml`` into ``assets/``:
 
 ==========================  ==========================================================================================
@@ -494,7 +494,7 @@ def _float32(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
 
 
 def write_model(path: Path, model, extra: dict[str, np.ndarray]) -> Path:
-    """`pipeline.model_io` format with float32 storage (read back as float64 by `load_model`)."""
+    """`pipeline.io.model_files` format with float32 storage (read back as float64 by `load_model`)."""
     from totalcapture.pipeline.io.model_files import model_to_arrays
 
     arrays = model_to_arrays(model)

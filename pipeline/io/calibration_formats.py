@@ -1,7 +1,8 @@
 """Camera calibrations in the formats people have, read to and written from `Camera` (metres), one path per format.
 
-Every format here uses the OpenCV camera model of DESIGN.md §5: ``x_cam = R X + t`` (world -> camera), pixel =
-``K · distort(x_cam / z)``, distortion ``(k1, k2, p1, p2[, k3])``. They differ in layout and in length units:
+Every format here uses the OpenCV camera model of docs/architecture.md#camera-model: ``x_cam = R X + t`` (world ->
+camera), pixel = ``K · distort(x_cam / z)``, distortion ``(k1, k2, p1, p2[, k3])``. They differ in layout and in
+length units:
 
 =============  =====================================================  ===========================================
 format         files                                                  rotation / translation, units

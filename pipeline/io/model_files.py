@@ -1,6 +1,6 @@
 """Readers and writers of body-model files: the project's own .npz format and licensed SMPL / MANO / FLAME files.
 
-The project format (``FORMAT_VERSION`` 1) is one compressed ``.npz`` holding the `tasks.body_model.BodyModel`
+The project format (``FORMAT_VERSION`` 1) is one compressed ``.npz`` holding the `tasks.models.body_model.BodyModel`
 fields under their own names, sparse matrices as ``<name>_indptr``, ``<name>_indices``, ``<name>_data``,
 ``<name>_shape`` (CSR), strings as unicode arrays, and ``metadata_json`` (a JSON object as a 0-d string). A
 Frankenstein model adds its extras under the prefix ``franken_`` (see `save_frankenstein`), an Adam model under
@@ -178,7 +178,7 @@ _FRANKEN_ARRAYS = (
 
 
 def save_frankenstein(path: str | Path, fm) -> Path:
-    """Write a `tasks.frankenstein.Frankenstein` (model + extras under ``franken_*`` keys) to a compressed .npz."""
+    """Write a `tasks.models.frankenstein.Frankenstein` (model + extras under ``franken_*`` keys) to a compressed .npz."""
     extra = {f"franken_{k}": np.asarray(getattr(fm, k)) for k in _FRANKEN_ARRAYS}
     extra["franken_part_names"] = np.asarray(fm.part_names)
     return save_model(path, fm.model, extra)

@@ -1,4 +1,4 @@
-"""Readers and writers of the CMU Panoptic Studio layout (DESIGN.md §5) and OpenPose JSON.
+"""Readers and writers of the CMU Panoptic Studio layout (docs/architecture.md#formats-and-units) and OpenPose JSON.
 
 Everything read is converted to metres at this boundary; every problem is reported with the path.
 """

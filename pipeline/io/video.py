@@ -1,9 +1,9 @@
 """Videos instead of image folders: one video per camera, decoded lazily with OpenCV (no extraction to disk).
 
-Layouts recognised (DESIGN.md §5): Panoptic ``SEQ/hdVideos/hd_00_XX.mp4`` (camera ``00_XX``), and Pose2Sim /
-EasyMocap ``SEQ/videos/<camera>.<ext>``. A sequence frame ``f`` of camera ``c`` is video frame ``f + offset[c]``
-(`video_offsets` in sequence.yaml, for unsynchronized starts); frames beyond a video's end are missing for that
-camera.
+Layouts recognised (docs/architecture.md#formats-and-units): Panoptic ``SEQ/hdVideos/hd_00_XX.mp4`` (camera
+``00_XX``), and Pose2Sim / EasyMocap ``SEQ/videos/<camera>.<ext>``. A sequence frame ``f`` of camera ``c`` is video
+frame ``f + offset[c]`` (`video_offsets` in sequence.yaml, for unsynchronized starts); frames beyond a video's end
+are missing for that camera.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """The multiview studio simulator: a clothed moving subject rendered into the Panoptic layout, plus ground truth.
 
-`simulate(out_dir, config)` writes (DESIGN.md §5; lengths in centimetres, world y pointing down, as real Panoptic
-data)::
+`simulate(out_dir, config)` writes (docs/architecture.md#formats-and-units; lengths in centimetres, world y pointing
+down, as real Panoptic data)::
 
     calibration_sim.json                         every camera (fitting + evaluation), t in cm
     sequence.yaml                                units: cm, fps, frames, fit_cameras, eval_cameras
@@ -13,8 +13,8 @@ data)::
     gt/                                          ground truth (metres; see the README.md written there)
 
 The motion, identity, clothing and cameras are drawn in the driver; each frame (ray casting, shading, detections,
-point cloud, writing) is one dask task run through `pipeline.scheduling.compute`. Every random draw comes from a
-generator seeded by (seed, purpose, frame, view), so the output does not depend on the scheduler.
+point cloud, writing) is one dask task run through `pipeline.engine.scheduling.compute`. Every random draw comes from
+a generator seeded by (seed, purpose, frame, view), so the output does not depend on the scheduler.
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 """Per-frame fitting of a body model to 3D keypoints and a point cloud (paper §4).
 
 ``E = E_keypoints + E_icp + E_seam + E_prior``, every term a sum of squared residuals measured in standard
-deviations (a residual of 1 is one sigma), minimised with `tasks.solver.levenberg_marquardt` on the analytic
-Jacobians of `tasks.lbs`:
+deviations (a residual of 1 is one sigma), minimised with `tasks.capture.solver.levenberg_marquardt` on the analytic
+Jacobians of `tasks.models.lbs`:
 
 - keypoints: ``sqrt(c_k) * w_k * (J_k V - y_k) / sigma_group`` for the detections present, with robust Cauchy
   weights ``w_k = 1 / sqrt(1 + (d_k / s)^2)`` (iteratively reweighted between solves, `robust_scale` s metres);

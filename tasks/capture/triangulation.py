@@ -2,7 +2,7 @@
 
 Per keypoint and frame (a "problem"), all at once for a block of problems:
 
-1. undistort the detections (`tasks.camera.undistort_pixels`); drop missing ones (NaN / inf / confidence 0) and
+1. undistort the detections (`tasks.geometry.camera.undistort_pixels`); drop missing ones (NaN / inf / confidence 0) and
    those below `min_confidence`;
 2. RANSAC over view pairs: the `max_pairs` pairs with the highest confidence product each give a 2-view linear
    (DLT) hypothesis; its inliers are the views with positive depth whose undistorted reprojection error is below
@@ -21,7 +21,7 @@ keypoint group and camera of `adaptive_gate_factor` x the median distance betwee
 camera and the first pass's points, clipped to [`inlier_threshold_px`, `max_gate_px`]: a camera whose detector is
 off by 30 px keeps its detections, a camera that is good to 1 px keeps the tight default gate.
 
-Camera conventions are those of `tasks.camera` (`x_cam = R X + t`, metres; OpenCV distortion).
+Camera conventions are those of `tasks.geometry.camera` (`x_cam = R X + t`, metres; OpenCV distortion).
 """
 
 from __future__ import annotations
@@ -372,7 +372,7 @@ def _triangulate_problems(
     inliers = (w > 0) & (ex * ex + ey * ey < thr2_eff * (w * w)) & ok  # (V, P)
     n_in = inliers.sum(axis=0)
     conf_mean = np.where(inliers, conf, 0.0).sum(axis=0) / np.maximum(n_in, 1)
-    # Distorted projections (as `tasks.camera.project_points`) against the detections.
+    # Distorted projections (as `tasks.geometry.camera.project_points`) against the detections.
     cam = (cams.P_norm_cm @ _with_ones(X)).reshape(3, n_view, n_prob)
     xn = cam[0] / cam[2]
     yn = cam[1] / cam[2]

@@ -1,4 +1,6 @@
-"""MediaPipe Holistic landmarks -> the OpenPose layouts of DESIGN.md §5 (BODY_25, HAND_21, FACE_70 = TOTAL_137).
+"""MediaPipe Holistic landmarks -> the OpenPose layouts (BODY_25, HAND_21, FACE_70 = TOTAL_137).
+
+The layouts: docs/architecture.md#keypoint-layouts.
 
 The tables below are the one documented mapping; `holistic_to_total137` applies them to one image's landmarks.
 

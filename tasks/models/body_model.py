@@ -1,6 +1,6 @@
 """The generic linear-blend-skinning body model: a frozen dataclass of arrays and its parameter layout.
 
-Conventions (stated once, used by `tasks.lbs`, `tasks.frankenstein` and `pipeline.model_io`):
+Conventions (stated once, used by `tasks.models.lbs`, `tasks.models.frankenstein` and `pipeline.io.model_files`):
 
 - Units: metres, radians; column vectors; right-handed model frame (any axes; +Y up for the Anny parts).
 - Vertex sets. A model has ``V`` *internal* vertices (the ones that are skinned) and ``V_out`` *output*

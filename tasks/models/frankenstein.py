@@ -2,7 +2,7 @@
 
 The stitched model is an ordinary `BodyModel` whose *internal* vertices are the stacked, aligned part vertices
 ``[body; face; hand_left; hand_right]`` and whose output mesh is ``C @ internal`` (``BodyModel.blend``), so
-`tasks.lbs.forward` and the Jacobians work unchanged. Construction:
+`tasks.models.lbs.forward` and the Jacobians work unchanged. Construction:
 
 - **Skeleton.** The body joints that descend from a part's attach joint (e.g. SMPL's hand joints below the wrist,
   a jaw below the head) are removed and the part's joints are grafted in their place: the part root becomes a
@@ -208,7 +208,7 @@ class Frankenstein:
 
     def seam_map(self, ring: int | None = None) -> sp.csr_array:
         """(S', V + J) CSR in the model's *internal* space: row = part vertex - body correspondence, for
-        `tasks.lbs.linear_map_jacobian(..., space="internal")` (E_seam). `ring` selects one ring."""
+        `tasks.models.lbs.linear_map_jacobian(..., space="internal")` (E_seam). `ring` selects one ring."""
         sel = np.arange(self.seam_vertex.size) if ring is None else np.nonzero(self.seam_ring == ring)[0]
         n = sel.size
         rows = np.concatenate([np.arange(n), np.repeat(np.arange(n), 3)])

@@ -1,8 +1,8 @@
-"""Linear blend skinning of a `tasks.body_model.BodyModel` and analytic Jacobians of sparse linear maps of it.
+"""Linear blend skinning of a `tasks.models.body_model.BodyModel` and analytic Jacobians of sparse linear maps of it.
 
 Small stateless functions taking the model (its arrays) explicitly, in the style of ``smplx/lbs.py``. The
 conventions (joint transforms, rotation parameterisations, keypoint regressor layout) are stated once in the
-`tasks.body_model` module docstring. Shapes: V internal vertices, V_out output vertices, J joints, Ks identity and
+`tasks.models.body_model` module docstring. Shapes: V internal vertices, V_out output vertices, J joints, Ks identity and
 Ke expression components, K keypoints, M rows of a linear map, P packed parameters.
 
 The *extended* point set of a model is ``[internal vertices (V); joint centres (J)]``: a joint centre is the point
@@ -224,7 +224,7 @@ def _check_scales(model: BodyModel, blocks: dict[str, np.ndarray]) -> None:
 
 def _rodrigues(r: np.ndarray, with_derivative: bool):
     """R (n, 3, 3) and optionally dR (n, 3, 3, 3) of rotation vectors r (n, 3); the formulas of
-    `tasks.rotations.rotvec_to_rotmat_derivative` without its generic batching (R = I + a K + b K^2)."""
+    `tasks.geometry.rotations.rotvec_to_rotmat_derivative` without its generic batching (R = I + a K + b K^2)."""
     theta2 = np.einsum("ni,ni->n", r, r)
     coef = _rodrigues_coefficients(theta2, with_derivative)
     a, b = coef[0], coef[1]

@@ -2,7 +2,7 @@
 
 The model of a detector (per view, per keypoint of the TOTAL_137 layout):
 
-- the keypoint is projected with the full camera model (`tasks.camera.project_points`); behind the camera or
+- the keypoint is projected with the full camera model (`tasks.geometry.camera.project_points`); behind the camera or
   outside the image it is missing;
 - it is *occluded* when the ray from the camera centre towards it hits the mesh more than
   `depth_below_surface + margin` in front of it (joint centres lie inside the body, so their own depth below the
@@ -19,7 +19,7 @@ error model is `tasks.sim.detector_noise`): same projection and occlusion, but h
 time-correlated errors, whole-limb swaps, size- and blur-dependent misses of hands and face, and confidences
 that are not computed from the drawn error.
 
-Missing entries are NaN, NaN, 0 (the project's convention; `pipeline.panoptic.write_openpose` writes 0, 0, 0).
+Missing entries are NaN, NaN, 0 (the project's convention; `pipeline.io.panoptic.write_openpose` writes 0, 0, 0).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """A camera dome and CPU ray-cast rendering (open3d `RaycastingScene`) of a textured mesh: colour, mask, depth.
 
-Conventions (shared with `tasks.camera`): `x_cam = R X + t`, metres; pixel `(u, v)` = `K distort(x_cam / z)`;
+Conventions (shared with `tasks.geometry.camera`): `x_cam = R X + t`, metres; pixel `(u, v)` = `K distort(x_cam / z)`;
 the centre of pixel (row i, column j) is at `(u, v) = (j, i)`. The world frame of the simulator is the Panoptic
 one: y points down, the floor is the plane y = 0, the subject stands around the origin.
 

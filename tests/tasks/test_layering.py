@@ -1,4 +1,4 @@
-"""The one-way layering of DESIGN.md §2: pipeline -> tasks -> schemas, and capture never imports sim."""
+"""The one-way layering of docs/architecture.md#layers: pipeline -> tasks -> schemas, and capture never imports sim."""
 
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """The Anny export against Anny itself (runs only where `anny` and `torch` are importable).
 
 The posing here uses a small verification LBS written in this test (local rotation matrices in, vertices out),
-checking the exported arrays independently of `tasks.lbs`.
+checking the exported arrays independently of `tasks.models.lbs`.
 """
 
 from __future__ import annotations

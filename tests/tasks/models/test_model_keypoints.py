@@ -2,7 +2,7 @@
 seams.
 
 Identity: zero coefficients everywhere (default params). Every bundled model is exported at the same reference
-identity (the ground-truth mean, `pipeline.anny_export`), so zero identity is the same person on all three models;
+identity (the ground-truth mean, `pipeline.build.anny_export`), so zero identity is the same person on all three models;
 `test_parts_share_the_reference_identity` checks this at the source.
 
 Pose: a moderate random rotation vector (0.25 rad per axis) on each body-part joint, applied
