@@ -188,8 +188,9 @@ REALISTIC: dict = {
     "population": "wide",
     "background_frames": 8,
 }
-"""The `realistic` preset: every realism option of issue 12 on (values justified in the README's benchmark
-section: calibration errors of a well-calibrated dome, about 0.5 px at 960 px; a quarter-frame sync error)."""
+"""The `realistic` preset: every realism option of issue 12 on (values justified in
+docs/accuracy.md#realistic-simulation: calibration errors of a well-calibrated dome, about 0.5 px at 960 px; a
+quarter-frame sync error)."""
 
 PRESETS: dict[str, dict] = {"legacy": {}, "realistic": REALISTIC}
 """Named presets of `SimulationConfig` fields: "legacy" (the defaults) and "realistic"."""

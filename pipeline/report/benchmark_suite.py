@@ -1,11 +1,11 @@
 """`totalcapture benchmark`: the held-out accuracy suite -- fixed seeds and noise settings, simulated, run, evaluated.
 
-Two seed sets: `DEV_SEEDS` for tuning (defaults of the fit may be tuned on them only) and `TEST_SEEDS` for
-reporting (the README's table). Every seed is simulated under each noise setting (`legacy`: the simulator's
-defaults; `realistic`: `schemas.simulation.REALISTIC`), the pipeline runs up to `until` (default `flow_3`, the
-last stage, as `totalcapture run` does), `evaluate` measures every stage against the ground truth and the silhouette
-evaluation runs on the held-out views. The table gives mean ± std across seeds per noise setting, stage and
-metric; the JSON keeps every seed's figures.
+Two seed sets: `DEV_SEEDS` for tuning (defaults of the fit may be tuned on them only) and `TEST_SEEDS` for reporting
+(the table of docs/accuracy.md#the-benchmark-suite). Every seed is simulated under each noise setting (`legacy`: the
+simulator's defaults; `realistic`: `schemas.simulation.REALISTIC`), the pipeline runs up to `until` (default
+`flow_3`, the last stage, as `totalcapture run` does), `evaluate` measures every stage against the ground truth and
+the silhouette evaluation runs on the held-out views. The table gives mean ± std across seeds per noise setting,
+stage and metric; the JSON keeps every seed's figures.
 
 The default runs are small (8 frames at 960x540, 16 fitting + 3 held-out views: about 2-3 min per run on two
 cores); the simulated sequences and work stores are kept under OUT and reused (a rerun only evaluates).
