@@ -43,9 +43,9 @@ Not covered:
   model files: `key_extra`), third-party packages and their versions, and the engine; behaviour that depends on
   docstrings (`__doc__`);
 - which functions of a module a stage reaches: a module counts whole. Stages that share an adapter module depend
-  on all of it and on all it imports: `identity` and `flow_*` share `pipeline/stages/temporal.py`, so an edit of
-  `tasks/capture/flow.py` (imported there by the flow functions) re-locks `identity` too. Telling them apart would
-  need the functions reached from a stage's hooks, followed through the calls between modules.
+  on all of it and on all it imports, which is why each stage family has its own adapter module (`identity` and
+  the flow passes each their own, so an edit of `tasks/capture/flow.py` moves exactly `flow_*`). Telling apart
+  stages that share a module would need the functions reached from their hooks, followed through the calls.
 
     python -m totalcapture.pipeline.engine.versions            # check (what the test does)
     python -m totalcapture.pipeline.engine.versions --update   # after bumping the versions of changed stages

@@ -46,14 +46,8 @@ from totalcapture.pipeline.stages.sources import (
     pointcloud_files,
     pointcloud_frame,
 )
-from totalcapture.pipeline.stages.temporal import (
-    _flow_sizes,
-    _identity_sizes,
-    flow_frame,
-    identity_reduce,
-    summarize_flow,
-    summarize_identity,
-)
+from totalcapture.pipeline.stages.identity import _identity_sizes, identity_reduce, summarize_identity
+from totalcapture.pipeline.stages.temporal import _flow_sizes, flow_frame, summarize_flow
 from totalcapture.pipeline.stages.triangulate import _triangulate_sizes, summarize_triangulation, triangulate_frame
 
 CHEAP_BLOCK = 64

@@ -210,7 +210,7 @@ def test_simulate_crowd_writes_a_sequence_run_accepts(tmp_path, capsys):
 def test_a_reused_slot_gets_the_identity_of_the_person_it_held_longest():
     from totalcapture.pipeline.engine.graph import FrameSeries
     from totalcapture.pipeline.stages.fit import fit_model, identity_here
-    from totalcapture.pipeline.stages.temporal import identity_reduce
+    from totalcapture.pipeline.stages.identity import identity_reduce
     from totalcapture.schemas.config import IdentityConfig
     from totalcapture.tasks.capture.identity import identity_columns
 

@@ -126,12 +126,11 @@ def test_every_module_behind_the_stages_reformatted_moves_no_stage():
     assert _moved(edited) == set()
 
 
-def test_one_operator_in_the_flow_code_moves_the_stages_that_import_it():
-    # The stages whose closure holds tasks/capture/flow.py: the flow passes, and `identity`, whose adapter module
-    # (pipeline/stages/temporal.py, shared with the flow passes) imports it in its flow functions. A module counts
-    # whole, so an edit there moves `identity` too (telling them apart needs the functions a stage reaches).
+def test_one_operator_in_the_flow_code_moves_exactly_the_flow_stages():
+    # a module counts whole: the stages whose closure holds tasks/capture/flow.py are the flow passes only because
+    # every stage family has its own adapter module (identity's is not the flow passes' temporal.py)
     importers = {s.name for s in STAGES if FLOW in versions.stage_sources(s)}
-    assert importers == FLOW_STAGES | {"identity"}
+    assert importers == FLOW_STAGES
     text = _text(FLOW)
     plus = next(n for n in ast.walk(ast.parse(text)) if isinstance(n, ast.BinOp) and isinstance(n.op, ast.Add))
     lines = [line.encode() for line in text.splitlines(keepends=True)]  # offsets are in UTF-8 bytes
