@@ -125,6 +125,25 @@ artifacts:
       chunks: [1, -1, -1]
       compressor: zstd
       description: "mean reprojection error over the inlier views, pixels; NaN = unsupported"
+  uncertainty:
+    sigma:
+      dims: [frame, person, keypoint]
+      dtype: float32
+      chunks: [1, -1, -1]
+      compressor: zstd
+      description: "expected RMS 3D error of each triangulated keypoint, propagated from the detections' noise through the supporting views, metres; NaN = not triangulated"
+    views:
+      dims: [frame, person, keypoint]
+      dtype: int16
+      chunks: [1, -1, -1]
+      compressor: zstd
+      description: "views whose detection supports the point"
+    jitter:
+      dims: [frame, person, keypoint]
+      dtype: float32
+      chunks: [1, -1, -1]
+      compressor: zstd
+      description: "distance of the keypoint from the midpoint of its neighbours in time (half the second difference), metres; NaN at the ends / gaps"
   pointcloud:
     points:
       dims: [frame, point, xyz]

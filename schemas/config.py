@@ -11,6 +11,7 @@ from totalcapture.schemas.adam import AdamConfig
 from totalcapture.schemas.base import StrictModel
 from totalcapture.schemas.multiperson import AssociationConfig, TrackingConfig
 from totalcapture.schemas.triangulation import TriangulateConfig
+from totalcapture.schemas.uncertainty import UncertaintyConfig
 
 
 class DetectConfig(StrictModel):
@@ -346,6 +347,8 @@ class PipelineConfig(StrictModel):
     """The built-in detector (a sequence without OpenPose files)."""
     ingest: IngestConfig = IngestConfig()
     triangulate: TriangulateConfig = TriangulateConfig()
+    uncertainty: UncertaintyConfig = UncertaintyConfig()
+    """How sure each triangulated keypoint is (stage `uncertainty`)."""
     pointcloud: PointcloudConfig = PointcloudConfig()
     fit_torso: FitTorsoConfig = FitTorsoConfig()
     fit_keypoints: FitKeypointsConfig = FitKeypointsConfig()

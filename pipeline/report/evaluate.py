@@ -308,6 +308,8 @@ def evaluate(work: str, gt_dir: str | Path | None = None, stages: tuple[str, ...
             if gt_sel is not None:
                 n_gt_frames = int(np.isin(frames, gt_frames).sum())  # unfinished frames count as not found
                 _gt_errors(entry, kp, gt_sel, n_gt_frames)
+            if name == stage == "triangulate":
+                _uncertainty(entry, store, sequence, frames[sel], kp, gt_sel)
             if name == stage and gt_dir is not None and has_output(inst, "vertices"):
                 one = 0 if (gt_dir / "meshes" / "person_0").is_dir() else None  # a one-person crowd's gt
                 _surface_errors(entry, inst, sel, frames, gt_dir, surface_every, person=one)
@@ -399,6 +401,35 @@ def _gt_errors(entry: dict, est: np.ndarray, gt: np.ndarray, n_frames: int | Non
             entry["per_frame"][f"{group}_mm"] = (np.nanmean(np.where(h, e, np.nan), axis=1) * 1000).tolist()
 
 
+def _uncertainty(entry: dict, store: ArtifactStore, sequence: str | None, frames: np.ndarray, est: np.ndarray,
+                 gt: np.ndarray | None) -> None:  # fmt: skip
+    """The `uncertainty` stage's view of the triangulation (single person): median predicted sigma per group
+    (`sigma_<group>_mm`) and, with ground truth, RMS actual error / RMS predicted sigma (`sigma_ratio_<group>`, 1 =
+    the uncertainty is right; > 1: it is too confident) over keypoints with both. `est` (frame, 137, 3) metres."""
+    if not store.instances("uncertainty"):
+        return
+    inst = latest_instance(store, "uncertainty", None, sequence)
+    done = inst.status() == DONE
+    index = {int(f): i for i, f in enumerate(inst.frames)}
+    rows = np.asarray([index.get(int(f), -1) for f in frames])
+    have = (rows >= 0) & done[np.maximum(rows, 0)]
+    if not have.any():
+        return
+    sigma = np.full(est.shape[:2], np.nan)
+    sigma[have] = inst.read_all("sigma")[rows[have], 0]
+    err = None if gt is None else np.linalg.norm(est - gt[..., :3], axis=-1)
+    for group, parts in GROUPS.items():
+        cols = np.concatenate([np.arange(len(TOTAL_137))[TOTAL_137.slices[p]] for p in parts])
+        s = sigma[:, cols]
+        if np.isfinite(s).any():
+            entry[f"sigma_{group}_mm"] = float(np.nanmedian(s) * 1e3)
+        if err is not None:
+            e = err[:, cols]
+            both = np.isfinite(s) & np.isfinite(e)
+            if both.any():
+                entry[f"sigma_ratio_{group}"] = float(np.sqrt(np.mean(e[both] ** 2) / np.mean(s[both] ** 2)))
+
+
 def _region_of_parts(vertex_part: np.ndarray) -> np.ndarray:
     """Surface region (0 body, 1 hands, 2 face) of a model's vertex parts (PART_BODY/FACE/HAND_LEFT/HAND_RIGHT)."""
     from totalcapture.tasks.models.body_model import PART_FACE, PART_HAND_LEFT, PART_HAND_RIGHT
@@ -481,6 +512,12 @@ GT_FREE_COLUMNS = (
     ("face_found", "found face"),
 )  # fmt: skip
 """Median reprojection error in px; coverage as fractions of frames."""
+UNCERTAINTY_COLUMNS = (
+    ("sigma_body_mm", "σ body"), ("sigma_hands_mm", "σ hands"), ("sigma_face_mm", "σ face"),
+    ("sigma_ratio_body", "e/σ body"), ("sigma_ratio_hands", "e/σ hands"), ("sigma_ratio_face", "e/σ face"),
+)  # fmt: skip
+"""The `uncertainty` stage on the triangulation: median predicted 3D error (mm) and, with ground truth, RMS actual
+error / RMS predicted (1 = right, > 1 = too confident)."""
 
 
 def _table(results: dict[str, dict], columns, title: str, fmt: str = ".2f") -> str:
@@ -512,6 +549,9 @@ def format_table(results: dict[str, dict]) -> str:
     parts.append(_table(results, TEMPORAL_COLUMNS, "stage (mm/frame²)"))
     if any("reproj_body_px" in r for r in results.values()) or any("coverage_body" in r for r in results.values()):
         parts.append(_table(gt_free, GT_FREE_COLUMNS, "stage (px, frac)"))
+    with_sigma = {s: r for s, r in gt_free.items() if any(k in r for k, _ in UNCERTAINTY_COLUMNS)}
+    if with_sigma:
+        parts.append(_table(with_sigma, UNCERTAINTY_COLUMNS, "uncertainty (mm)"))
     if ids:
         parts.append("\n".join(["identities (ground-truth person -> slot, matched once per sequence):", *ids]))
     return "\n\n".join(parts)

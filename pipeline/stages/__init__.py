@@ -36,6 +36,7 @@ from totalcapture.pipeline.stages.fit import (
     models_key,
     summarize_fit,
 )
+from totalcapture.pipeline.stages.identity import _identity_sizes, identity_reduce, summarize_identity
 from totalcapture.pipeline.stages.people import _track_sizes, summarize_track, track_active, track_reduce
 from totalcapture.pipeline.stages.sources import (
     _ingest_sizes,
@@ -46,9 +47,9 @@ from totalcapture.pipeline.stages.sources import (
     pointcloud_files,
     pointcloud_frame,
 )
-from totalcapture.pipeline.stages.identity import _identity_sizes, identity_reduce, summarize_identity
 from totalcapture.pipeline.stages.temporal import _flow_sizes, flow_frame, summarize_flow
 from totalcapture.pipeline.stages.triangulate import _triangulate_sizes, summarize_triangulation, triangulate_frame
+from totalcapture.pipeline.stages.uncertainty import summarize_uncertainty, uncertainty_frame
 
 CHEAP_BLOCK = 64
 """Frames per block of the stages that cost milliseconds per frame (the engine's cost per task is a few ms:
@@ -297,6 +298,41 @@ STAGES: list[Stage] = [
         block=CHEAP_BLOCK,
         summarize=summarize_triangulation,
         description="RANSAC + weighted DLT + Gauss-Newton triangulation",
+    ),
+    Stage(
+        name="uncertainty",
+        func=uncertainty_frame,
+        inputs={
+            "keypoints3d": Input("triangulate.keypoints3d", (-1, 0, 1), optional=True),
+            "detections2d": Input("ingest.detections2d"),
+            "reprojection_error": Input("triangulate.reprojection_error"),
+            "cameras": Input("context.cameras"),
+            "frame": Input("context.frame"),
+            "track_source": Input("track.source"),
+            "track_frames": Input("track.frames"),
+        },
+        outputs={
+            "sigma": output(
+                "frame person keypoint",
+                "float32",
+                "expected RMS 3D error of each triangulated keypoint, "
+                "propagated from the detections' noise through the supporting views, metres; NaN = not "
+                "triangulated",
+            ),
+            "views": output("frame person keypoint", "int16", "views whose detection supports the point"),
+            "jitter": output(
+                "frame person keypoint",
+                "float32",
+                "distance of the keypoint from the midpoint of its "
+                "neighbours in time (half the second difference), metres; NaN at the ends / gaps",
+            ),
+        },
+        config_section="uncertainty",
+        version="1",
+        dim_sizes=_triangulate_sizes,
+        block=CHEAP_BLOCK,
+        summarize=summarize_uncertainty,
+        description="how sure each triangulated keypoint is: 3D uncertainty from its views, and jitter",
     ),
     Stage(
         name="pointcloud",
