@@ -53,6 +53,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_simulate.py
 	$(PY) benchmarks/bench_fitting.py
 	$(PY) benchmarks/readme_table.py --write
+	$(PY) benchmarks/suite_table.py --write
 
 clean:
 	rm -rf demo_work .pytest_cache .cache/node

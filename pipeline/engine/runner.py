@@ -576,7 +576,7 @@ def export_stage(work: str, stage: str, out: str | Path | None = None, key: str 
                  person: str | int | None = None) -> dict[str, Path]:  # fmt: skip
     """Write a stage's results in `mesh_format` (one of `EXPORT_FORMATS`, or several comma-separated).
 
-    ply / obj (the default): `keypoints3d.npz` (DESIGN.md §4: frames, body25, hand_left, hand_right, face70;
+    ply / obj (the default): `keypoints3d.npz` (docs/formats.md#export-formats: frames, body25, hand_left, hand_right, face70;
     metres, world frame, NaN = missing) and, for fit stages, `meshes/mesh_<frame:08d>.<ply|obj>` (rewritten on
     every export, as `totalcapture demo` does). The other formats never overwrite a file without `force`:
     `<stage>.glb`, `<stage>.bvh`, `keypoints3d.trc`, `keypoints3d.c3d`, `easymocap/`, `params.npz`.

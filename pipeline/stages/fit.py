@@ -30,7 +30,7 @@ def model_source(config) -> ModelPartsConfig | ModelPartFile | None:
 @functools.lru_cache(maxsize=8)
 def fit_model(name: str, max_icp_vertices: int, parts: ModelPartsConfig | ModelPartFile | None = None):
     """The model to fit (a bundled name, "custom" with its `parts`, or "adam" with its `model_file` or None for the
-    bundled Adam: `model_source`), prepared once per process (`tasks.fitting.FitModel`). ICP uses the body vertices
+    bundled Adam: `model_source`), prepared once per process (`tasks.capture.fitting.FitModel`). ICP uses the body vertices
     (hands and face masked out) of every model."""
     from totalcapture.pipeline.io.model_files import ModelFileError
     from totalcapture.pipeline.io.models import get_model

@@ -1,7 +1,7 @@
 """The bad-input catalogue: one malformed input per row, each read by the reader a run uses, each giving one clear
 line that names the file (and camera / frame / field) and the kind of problem. Per-frame problems are `FrameError`s
 (that frame fails, the run goes on: see `test_a_per_frame_problem_fails_only_that_frame`); whole-sequence problems
-are `InputError`s raised before any compute; configs raise `ConfigError`. The README lists these rows."""
+are `InputError`s raised before any compute; configs raise `ConfigError`. docs/guarantees.md lists these rows."""
 
 import json
 import os
