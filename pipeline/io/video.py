@@ -150,6 +150,32 @@ def check_video_size(camera: str, calib_size: tuple[int, int], info: VideoInfo) 
     raise InputError(f"{msg}: wrong calibration for this video, or a rotated / rescaled video")
 
 
+_SIZE_WARNED: set[tuple[str, int, int, int, int]] = set()
+
+
+def match_calibration_size(image: np.ndarray, calib_size: tuple[int, int], camera: str, where: str) -> np.ndarray:
+    """`image` (H, W[, C]) brought to the calibrated (width, height): up to `SIZE_TOLERANCE_PX` larger is cropped
+    (bottom / right), smaller is padded by repeating the last row / column (decoders differ on encoder padding:
+    1088 rows stored, 1080 shown), with one warning per camera and size; more than that raises `FrameError` naming
+    `where`. Pixel coordinates are unchanged (the origin is the top-left corner either way)."""
+    w, h = (int(x) for x in calib_size)
+    ih, iw = image.shape[:2]
+    if (iw, ih) == (w, h):
+        return image
+    if max(abs(iw - w), abs(ih - h)) > SIZE_TOLERANCE_PX:
+        raise FrameError(f"{where}: image is {iw}x{ih} but camera {camera} is calibrated for {w}x{h}")
+    key = (camera, iw, ih, w, h)
+    if key not in _SIZE_WARNED:
+        _SIZE_WARNED.add(key)
+        log.warning("camera %s: images are %dx%d, the calibration %dx%d (encoder padding?): %s to the calibration",
+                    camera, iw, ih, w, h, "cropped" if iw >= w and ih >= h else "cropped / padded")  # fmt: skip
+    out = image[:h, :w]
+    pad = [(0, h - out.shape[0]), (0, w - out.shape[1])] + [(0, 0)] * (image.ndim - 2)
+    if pad[0][1] or pad[1][1]:
+        out = np.pad(out, pad, mode="edge")
+    return np.ascontiguousarray(out)
+
+
 def write_video(path: str | Path, frames: list[np.ndarray], fps: float = 30.0) -> Path:
     """Write RGB frames (height, width, 3) uint8 as an MP4 (mp4v) video; returns the path."""
     import cv2

@@ -41,10 +41,12 @@ def flow_vertices(model: str, max_vertices: int, max_flow_vertices: int, parts=N
 
 def read_grey_images(manifest: SequenceManifest, frame: int, cameras) -> list[np.ndarray | None]:
     """Per fitting view the (H, W) uint8 grey image of `frame` (from `hdImgs/`, else decoded from the camera's
-    video), None where it is missing or unreadable (logged). An image up to 16 px larger than the calibration (an
-    encoder padding 1080 to 1088) is cropped to it; any other size disagreement is an error naming the camera."""
+    video), None where it is missing or unreadable (logged). An image a few pixels larger or smaller than the
+    calibration (an encoder padding 1080 to 1088, or a decoder that drops the padding) is cropped or padded to it
+    (`match_calibration_size`); a larger disagreement is an error naming the camera."""
     import cv2
     from totalcapture.pipeline.io.panoptic import image_path, read_image
+    from totalcapture.pipeline.io.video import match_calibration_size
 
     out: list[np.ndarray | None] = []
     for v, name in enumerate(manifest.rig.fit_cameras):
@@ -63,13 +65,7 @@ def read_grey_images(manifest: SequenceManifest, frame: int, cameras) -> list[np
             out.append(None)
             continue
         if cameras.size is not None:
-            w, h = (int(x) for x in cameras.size[v])
-            dw, dh = img.shape[1] - w, img.shape[0] - h
-            if not (0 <= dw <= 16 and 0 <= dh <= 16):
-                raise FrameError(
-                    f"{where}: image is {img.shape[1]}x{img.shape[0]} but camera {name} is calibrated for {w}x{h}"
-                )
-            img = img[:h, :w]
+            img = match_calibration_size(img, cameras.size[v], name, where)
         out.append(np.ascontiguousarray(img))
     return out
 

@@ -121,6 +121,9 @@ def test_flow_images_missing_views_are_skipped_and_wrong_sizes_named(tmp_path, c
     assert read_grey_images(manifest, 2, cams)[1] is None and "cannot decode" in caplog.text
     cv2.imwrite(str(seq / "hdImgs" / names[0] / f"{names[0]}_00000000.jpg"), np.zeros((188, 320, 3), np.uint8))
     assert read_grey_images(manifest, 0, cams)[0].shape == (180, 320)  # encoder padding: cropped to the calibration
+    cv2.imwrite(str(seq / "hdImgs" / names[0] / f"{names[0]}_00000000.jpg"), np.full((172, 320, 3), 90, np.uint8))
+    padded = read_grey_images(manifest, 0, cams)[0]  # a decoder that drops the padding: padded back, edge rows
+    assert padded.shape == (180, 320) and (padded[172:] == padded[171]).all()
     cv2.imwrite(str(seq / "hdImgs" / names[0] / f"{names[0]}_00000000.jpg"), np.zeros((200, 320, 3), np.uint8))
     with pytest.raises(
         FrameError, match=f"{names[0]}_00000000.jpg: image is 320x200 but camera {names[0]} is calibrated for 320x180"
@@ -131,3 +134,30 @@ def test_flow_images_missing_views_are_skipped_and_wrong_sizes_named(tmp_path, c
     assert _neighbours(gappy, 2, 1) == (True, False) and _neighbours(gappy, 5, 1) == (False, True)
     assert _neighbours(gappy, 5, 3) == (True, True)
     assert "neighbour 5 is beyond max_frame_gap 1" in caplog.text
+
+
+def test_an_encoder_padded_video_is_read_at_the_calibrated_size_by_every_reader(tmp_path, caplog):
+    """A video written 8 rows taller than its calibration (an encoder padding 1080 to 1088), and one 8 rows shorter
+    (a decoder showing 1080 of a 1088 calibration): the same crop / pad and one warning per camera, and the same
+    pixels where both exist."""
+    import logging
+
+    from totalcapture.pipeline.io.video import VideoReader, match_calibration_size, write_video
+
+    caplog.set_level(logging.WARNING)
+    rng = np.random.default_rng(2)
+    frames = [rng.integers(0, 255, (72, 96, 3), dtype=np.uint8) for _ in range(3)]
+    path = write_video(tmp_path / "padded.mp4", frames)
+    with VideoReader(path) as video:
+        decoded = [video.read(i) for i in range(3)]
+    assert decoded[0].shape == (72, 96, 3)
+    cropped = [match_calibration_size(d, (96, 64), "cam01", str(path)) for d in decoded]
+    padded = [match_calibration_size(d[:64], (96, 72), "cam02", str(path)) for d in decoded]
+    assert cropped[0].shape == (64, 96, 3) and padded[0].shape == (72, 96, 3)
+    np.testing.assert_array_equal(cropped[1], decoded[1][:64])
+    np.testing.assert_array_equal(padded[2][:64], decoded[2][:64])
+    assert (padded[2][64:] == padded[2][63]).all()
+    assert caplog.text.count("camera cam01: images are 96x72, the calibration 96x64") == 1
+    assert caplog.text.count("camera cam02: images are 96x64, the calibration 96x72") == 1
+    with pytest.raises(Exception, match="image is 96x72 but camera cam03 is calibrated for 96x40"):
+        match_calibration_size(decoded[0], (96, 40), "cam03", str(path))
