@@ -21,24 +21,21 @@ Timed (median over repeats unless said):
 
 from __future__ import annotations
 
+import json
 import os
+import platform
+import time
+from pathlib import Path
 
-for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ[_v] = "1"
-
-import json  # noqa: E402
-import platform  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-import numpy as np  # noqa: E402
-from totalcapture.pipeline.io.models import default_frankenstein  # noqa: E402
-from totalcapture.tasks.adam.clothing import cotangent_laplacian, fit_normal_offsets  # noqa: E402
-from totalcapture.tasks.adam.regressor import learn_keypoint_regressor, regressor_error  # noqa: E402
-from totalcapture.tasks.adam.shape_space import fit_shape_space  # noqa: E402
-from totalcapture.tasks.adam.unpose import unpose_surface, vertex_transforms  # noqa: E402
-from totalcapture.tasks.geometry.mesh import vertex_normals  # noqa: E402
-from totalcapture.tasks.models.lbs import forward  # noqa: E402
+import _prologue  # noqa: F401  (BLAS and OpenMP threads = 1, before numpy loads)
+import numpy as np
+from totalcapture.pipeline.io.models import default_frankenstein
+from totalcapture.tasks.adam.clothing import cotangent_laplacian, fit_normal_offsets
+from totalcapture.tasks.adam.regressor import learn_keypoint_regressor, regressor_error
+from totalcapture.tasks.adam.shape_space import fit_shape_space
+from totalcapture.tasks.adam.unpose import unpose_surface, vertex_transforms
+from totalcapture.tasks.geometry.mesh import vertex_normals
+from totalcapture.tasks.models.lbs import forward
 
 ROOT = Path(__file__).resolve().parents[1]
 CLOUD_POINTS = 40000

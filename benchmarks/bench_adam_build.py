@@ -20,33 +20,30 @@ Measured:
 
 from __future__ import annotations
 
+import argparse
 import os
+import platform
+import tempfile
+import time
+from pathlib import Path
 
-for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ[_v] = "1"
-
-import argparse  # noqa: E402
-import platform  # noqa: E402
-import tempfile  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-import numpy as np  # noqa: E402
-from _results import write_result  # noqa: E402
-from totalcapture.pipeline.engine.runner import read_output, run_pipeline  # noqa: E402
-from totalcapture.pipeline.io.meshes import read_mesh  # noqa: E402
-from totalcapture.pipeline.sim.dataset import DEFAULT_BASE, simulate_dataset  # noqa: E402
-from totalcapture.pipeline.stages.adam import adam_base_model  # noqa: E402
-from totalcapture.schemas.adam import AdamConfig, AdamShapeConfig  # noqa: E402
-from totalcapture.schemas.config import PipelineConfig  # noqa: E402
-from totalcapture.schemas.keypoints import GROUP_BODY, GROUP_FACE, GROUP_HAND, TOTAL_137  # noqa: E402
-from totalcapture.schemas.simulation import PRESETS, SimulationConfig  # noqa: E402
-from totalcapture.tasks.adam.regressor import apply_regressor  # noqa: E402
-from totalcapture.tasks.adam.shape_space import ShapeSpace  # noqa: E402
-from totalcapture.tasks.adam.targets import regressor_from_rows  # noqa: E402
-from totalcapture.tasks.adam.unpose import unpose_surface, vertex_transforms  # noqa: E402
-from totalcapture.tasks.capture.metrics import area_surface_distances  # noqa: E402
-from totalcapture.tasks.models.lbs import forward  # noqa: E402
+import _prologue  # noqa: F401  (BLAS and OpenMP threads = 1, before numpy loads)
+import numpy as np
+from _results import write_result
+from totalcapture.pipeline.engine.runner import read_output, run_pipeline
+from totalcapture.pipeline.io.meshes import read_mesh
+from totalcapture.pipeline.sim.dataset import DEFAULT_BASE, simulate_dataset
+from totalcapture.pipeline.stages.adam import adam_base_model
+from totalcapture.schemas.adam import AdamConfig, AdamShapeConfig
+from totalcapture.schemas.config import PipelineConfig
+from totalcapture.schemas.keypoints import GROUP_BODY, GROUP_FACE, GROUP_HAND, TOTAL_137
+from totalcapture.schemas.simulation import PRESETS, SimulationConfig
+from totalcapture.tasks.adam.regressor import apply_regressor
+from totalcapture.tasks.adam.shape_space import ShapeSpace
+from totalcapture.tasks.adam.targets import regressor_from_rows
+from totalcapture.tasks.adam.unpose import unpose_surface, vertex_transforms
+from totalcapture.tasks.capture.metrics import area_surface_distances
+from totalcapture.tasks.models.lbs import forward
 
 ROOT = Path(__file__).resolve().parents[1]
 GROUPS = {"body": GROUP_BODY, "hands": GROUP_HAND, "face": GROUP_FACE}

@@ -15,23 +15,20 @@ memo of `lbs` serves both alike):
 
 from __future__ import annotations
 
+import argparse
 import os
+import platform
+import time
+from pathlib import Path
 
-for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ[_v] = "1"
-
-import argparse  # noqa: E402
-import platform  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-import numpy as np  # noqa: E402
-import scipy.sparse as sp  # noqa: E402
-from _results import write_result  # noqa: E402
-from totalcapture.pipeline.io.model_files import load_adam  # noqa: E402
-from totalcapture.pipeline.io.models import default_frankenstein  # noqa: E402
-from totalcapture.tasks.models import lbs  # noqa: E402
-from totalcapture.tasks.models.body_model import PART_BODY  # noqa: E402
+import _prologue  # noqa: F401  (BLAS and OpenMP threads = 1, before numpy loads)
+import numpy as np
+import scipy.sparse as sp
+from _results import write_result
+from totalcapture.pipeline.io.model_files import load_adam
+from totalcapture.pipeline.io.models import default_frankenstein
+from totalcapture.tasks.models import lbs
+from totalcapture.tasks.models.body_model import PART_BODY
 
 ROOT = Path(__file__).resolve().parents[1]
 ICP_VERTICES = 2500

@@ -13,24 +13,21 @@ last reduction are compared between the counts (the scheduler must not change th
 
 from __future__ import annotations
 
+import argparse
 import os
+import platform
+import shutil
+import tempfile
+import time
+from pathlib import Path
 
-for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ[_v] = "1"
-
-import argparse  # noqa: E402
-import platform  # noqa: E402
-import shutil  # noqa: E402
-import tempfile  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-import numpy as np  # noqa: E402
-from _results import write_result  # noqa: E402
-from totalcapture.pipeline.engine.runner import run_pipeline  # noqa: E402
-from totalcapture.pipeline.sim.dataset import DEFAULT_BASE, simulate_dataset  # noqa: E402
-from totalcapture.schemas.adam import AdamConfig, AdamShapeConfig  # noqa: E402
-from totalcapture.schemas.config import PipelineConfig  # noqa: E402
+import _prologue  # noqa: F401  (BLAS and OpenMP threads = 1, before numpy loads)
+import numpy as np
+from _results import write_result
+from totalcapture.pipeline.engine.runner import run_pipeline
+from totalcapture.pipeline.sim.dataset import DEFAULT_BASE, simulate_dataset
+from totalcapture.schemas.adam import AdamConfig, AdamShapeConfig
+from totalcapture.schemas.config import PipelineConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -22,26 +22,23 @@ Run: `.venv/bin/python benchmarks/bench_association.py`
 
 from __future__ import annotations
 
+import argparse
+import json
+import logging
 import os
+import platform
+import time
+from pathlib import Path
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
-    os.environ[_var] = "1"
-
-import argparse  # noqa: E402
-import json  # noqa: E402
-import logging  # noqa: E402
-import platform  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-import numpy as np  # noqa: E402
-from totalcapture.schemas.keypoints import TOTAL_137  # noqa: E402
-from totalcapture.schemas.multiperson import AssociationConfig, CrowdConfig, TrackingConfig  # noqa: E402
-from totalcapture.tasks.capture.association import associate, triangulate_persons  # noqa: E402
-from totalcapture.tasks.capture.tracking import track_persons  # noqa: E402
-from totalcapture.tasks.capture.triangulation import triangulate  # noqa: E402
-from totalcapture.tasks.sim.crowd import CrowdSequence, simulate_crowd  # noqa: E402
-from totalcapture.tasks.sim.render import dome_cameras  # noqa: E402
+import _prologue  # noqa: F401  (BLAS and OpenMP threads = 1, before numpy loads)
+import numpy as np
+from totalcapture.schemas.keypoints import TOTAL_137
+from totalcapture.schemas.multiperson import AssociationConfig, CrowdConfig, TrackingConfig
+from totalcapture.tasks.capture.association import associate, triangulate_persons
+from totalcapture.tasks.capture.tracking import track_persons
+from totalcapture.tasks.capture.triangulation import triangulate
+from totalcapture.tasks.sim.crowd import CrowdSequence, simulate_crowd
+from totalcapture.tasks.sim.render import dome_cameras
 
 RESULTS = Path(__file__).resolve().parent / "results" / "association.json"
 DEV_SEEDS = (1, 2, 3, 4)

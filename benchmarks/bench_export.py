@@ -11,21 +11,18 @@ Run: `.venv/bin/python benchmarks/bench_export.py WORK [--stage flow_3] [--forma
 
 from __future__ import annotations
 
+import argparse
+import json
 import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
-    os.environ[_var] = "1"
-
-import argparse  # noqa: E402
-import json  # noqa: E402
-import platform  # noqa: E402
-import sys  # noqa: E402
-import tempfile  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-import numpy as np  # noqa: E402
-from totalcapture.pipeline.engine.runner import (  # noqa: E402
+import _prologue  # noqa: F401  (BLAS and OpenMP threads = 1, before numpy loads)
+import numpy as np
+from totalcapture.pipeline.engine.runner import (
     EXPORT_FORMATS,
     ArtifactStore,
     export_stage,
@@ -33,11 +30,11 @@ from totalcapture.pipeline.engine.runner import (  # noqa: E402
     resolve_stage_name,
     store_location,
 )
-from totalcapture.pipeline.io.params import WORLD_TO_YUP, motion_of_instance  # noqa: E402
-from totalcapture.tasks.models.lbs import forward  # noqa: E402
+from totalcapture.pipeline.io.params import WORLD_TO_YUP, motion_of_instance
+from totalcapture.tasks.models.lbs import forward
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the test suite's glTF sampler
-from gltf_sampling import pose_glb  # noqa: E402
+from gltf_sampling import pose_glb
 
 RESULTS = Path(__file__).parent / "results" / "export.json"
 

@@ -2,7 +2,7 @@
 `scipy.optimize.least_squares` with our analytic Jacobian and with finite differences, peak memory per worker
 process, and the whole pipeline on 1 vs 2 workers.
 
-Run: `OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1 .venv/bin/python benchmarks/bench_fitting.py`
+Run: `.venv/bin/python benchmarks/bench_fitting.py` (one BLAS thread: `benchmarks/_prologue.py`)
 (`--sample SEQ` to use an existing sequence; default `demo_work/sample` if present, else a short simulated one;
 `--baseline-frames N` frames for the solver comparison; `--no-workers` skips the 1-vs-2 worker runs).
 Writes `benchmarks/results/fitting.json`; `benchmarks/readme_table.py` renders the speed table of docs/speed.md from it.
@@ -48,23 +48,20 @@ What is measured:
 
 from __future__ import annotations
 
+import argparse
 import os
+import platform
+import shutil
+import tempfile
+import time
+import tracemalloc
+from pathlib import Path
 
-for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_v, "1")
-
-import argparse  # noqa: E402
-import platform  # noqa: E402
-import shutil  # noqa: E402
-import tempfile  # noqa: E402
-import time  # noqa: E402
-import tracemalloc  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-import numpy as np  # noqa: E402
-from _memory import WorkerPeaks, self_peak_mb  # noqa: E402
-from _results import write_result  # noqa: E402
-from scipy.optimize import least_squares  # noqa: E402
+import _prologue  # noqa: F401  (BLAS and OpenMP threads = 1, before numpy loads)
+import numpy as np
+from _memory import WorkerPeaks, self_peak_mb
+from _results import write_result
+from scipy.optimize import least_squares
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "fitting.json"

@@ -1,6 +1,6 @@
 """Body-model speed: forward, rest shape and analytic Jacobians (`tasks.models.lbs`), median ms on one core.
 
-Run: `OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1 .venv/bin/python benchmarks/bench_models.py`
+Run: `.venv/bin/python benchmarks/bench_models.py` (one BLAS thread: `benchmarks/_prologue.py`)
 (add `--no-torch` to skip the torch reference). Writes `benchmarks/results/models.json`.
 
 Models: a synthetic Frankenstein of realistic size (`tasks.models.synthetic`), and the default Anny Frankenstein
@@ -32,23 +32,19 @@ like-for-like comparison.
 
 from __future__ import annotations
 
-import os
+import argparse
+import json
+import logging
+import platform
+import time
+from pathlib import Path
 
-for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_v, "1")
-
-import argparse  # noqa: E402
-import json  # noqa: E402
-import logging  # noqa: E402
-import platform  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-import numpy as np  # noqa: E402
-import scipy.sparse as sp  # noqa: E402
-from totalcapture.tasks.models import lbs  # noqa: E402
-from totalcapture.tasks.models.frankenstein import PartSpec, build_frankenstein  # noqa: E402
-from totalcapture.tasks.models.synthetic import body_region_masks, make_body, make_face, make_hand  # noqa: E402
+import _prologue  # noqa: F401  (BLAS and OpenMP threads = 1, before numpy loads)
+import numpy as np
+import scipy.sparse as sp
+from totalcapture.tasks.models import lbs
+from totalcapture.tasks.models.frankenstein import PartSpec, build_frankenstein
+from totalcapture.tasks.models.synthetic import body_region_masks, make_body, make_face, make_hand
 
 logger = logging.getLogger("bench_models")
 ROOT = Path(__file__).resolve().parents[1]

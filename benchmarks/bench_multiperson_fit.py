@@ -22,26 +22,23 @@ Run: `.venv/bin/python benchmarks/bench_multiperson_fit.py [--seeds 201] [--fram
 
 from __future__ import annotations
 
+import argparse
+import json
+import logging
 import os
+import platform
+import tempfile
+import time
+from pathlib import Path
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
-    os.environ[_var] = "1"
-
-import argparse  # noqa: E402
-import json  # noqa: E402
-import logging  # noqa: E402
-import platform  # noqa: E402
-import tempfile  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-import numpy as np  # noqa: E402
-from _results import write_result  # noqa: E402
-from totalcapture.pipeline.engine.runner import run_pipeline  # noqa: E402
-from totalcapture.pipeline.report.evaluate import evaluate  # noqa: E402
-from totalcapture.pipeline.sim.crowd_sample import write_crowd  # noqa: E402
-from totalcapture.pipeline.stages import fit as fit_stages  # noqa: E402
-from totalcapture.schemas.config import PipelineConfig  # noqa: E402
+import _prologue  # noqa: F401  (BLAS and OpenMP threads = 1, before numpy loads)
+import numpy as np
+from _results import write_result
+from totalcapture.pipeline.engine.runner import run_pipeline
+from totalcapture.pipeline.report.evaluate import evaluate
+from totalcapture.pipeline.sim.crowd_sample import write_crowd
+from totalcapture.pipeline.stages import fit as fit_stages
+from totalcapture.schemas.config import PipelineConfig
 
 RESULTS = Path(__file__).resolve().parent / "results" / "multiperson_fit.json"
 STAGES = ("fit_keypoints", "fit_icp_2")

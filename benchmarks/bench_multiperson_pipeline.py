@@ -18,25 +18,22 @@ Run: `.venv/bin/python benchmarks/bench_multiperson_pipeline.py [--seeds 101 102
 
 from __future__ import annotations
 
+import argparse
+import json
+import logging
 import os
+import platform
+import tempfile
+from pathlib import Path
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
-    os.environ[_var] = "1"
-
-import argparse  # noqa: E402
-import json  # noqa: E402
-import logging  # noqa: E402
-import platform  # noqa: E402
-import tempfile  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-import numpy as np  # noqa: E402
-from totalcapture.pipeline.engine.runner import run_pipeline  # noqa: E402
-from totalcapture.pipeline.io.panoptic import discover_sequence  # noqa: E402
-from totalcapture.pipeline.sim.crowd_sample import write_crowd  # noqa: E402
-from totalcapture.schemas.config import PipelineConfig, TriangulateConfig  # noqa: E402
-from totalcapture.schemas.keypoints import TOTAL_137  # noqa: E402
-from totalcapture.tasks.capture.triangulation import triangulate  # noqa: E402
+import _prologue  # noqa: F401  (BLAS and OpenMP threads = 1, before numpy loads)
+import numpy as np
+from totalcapture.pipeline.engine.runner import run_pipeline
+from totalcapture.pipeline.io.panoptic import discover_sequence
+from totalcapture.pipeline.sim.crowd_sample import write_crowd
+from totalcapture.schemas.config import PipelineConfig, TriangulateConfig
+from totalcapture.schemas.keypoints import TOTAL_137
+from totalcapture.tasks.capture.triangulation import triangulate
 
 RESULTS = Path(__file__).resolve().parent / "results" / "multiperson_pipeline.json"
 BODY = TOTAL_137.slices["body25"]

@@ -38,22 +38,19 @@ What is measured:
 
 from __future__ import annotations
 
+import argparse
+import logging
 import os
+import platform
+import shutil
+import tempfile
+import time
+from pathlib import Path
 
-for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
-    os.environ.setdefault(_v, "1")
-
-import argparse  # noqa: E402
-import logging  # noqa: E402
-import platform  # noqa: E402
-import shutil  # noqa: E402
-import tempfile  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-import psutil  # noqa: E402
-from _memory import WorkerPeaks, self_peak_mb, vm_hwm_mb  # noqa: E402
-from _results import write_result  # noqa: E402
+import _prologue  # noqa: F401  (BLAS and OpenMP threads = 1, before numpy loads)
+import psutil
+from _memory import WorkerPeaks, self_peak_mb, vm_hwm_mb
+from _results import write_result
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "scale.json"

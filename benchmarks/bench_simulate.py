@@ -13,26 +13,23 @@ Run: `.venv/bin/python benchmarks/bench_simulate.py [--preview assets/preview_sa
 
 from __future__ import annotations
 
+import argparse
+import json
 import os
+import platform
+import tempfile
+import time
+from pathlib import Path
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
-    os.environ[_var] = "1"
-
-import argparse  # noqa: E402
-import json  # noqa: E402
-import platform  # noqa: E402
-import tempfile  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-import numpy as np  # noqa: E402
-from _memory import WorkerPeaks, self_peak_mb  # noqa: E402
-from totalcapture.pipeline.io.panoptic import discover_sequence, read_frame_detections  # noqa: E402
-from totalcapture.pipeline.sim.simulate import simulate, write_preview  # noqa: E402
-from totalcapture.schemas.config import TriangulateConfig  # noqa: E402
-from totalcapture.schemas.keypoints import TOTAL_137  # noqa: E402
-from totalcapture.schemas.simulation import SimulationConfig  # noqa: E402
-from totalcapture.tasks.capture.triangulation import triangulate  # noqa: E402
+import _prologue  # noqa: F401  (BLAS and OpenMP threads = 1, before numpy loads)
+import numpy as np
+from _memory import WorkerPeaks, self_peak_mb
+from totalcapture.pipeline.io.panoptic import discover_sequence, read_frame_detections
+from totalcapture.pipeline.sim.simulate import simulate, write_preview
+from totalcapture.schemas.config import TriangulateConfig
+from totalcapture.schemas.keypoints import TOTAL_137
+from totalcapture.schemas.simulation import SimulationConfig
+from totalcapture.tasks.capture.triangulation import triangulate
 
 
 def triangulation_error_mm(seq: Path) -> dict[str, float]:

@@ -18,30 +18,26 @@ Run: `.venv/bin/python benchmarks/bench_smoothing.py WORK [--stage fit_icp_2] [-
 
 from __future__ import annotations
 
-import os
+import argparse
+import platform
+import time
+from pathlib import Path
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
-    os.environ[_var] = "1"
-
-import argparse  # noqa: E402
-import platform  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-import numpy as np  # noqa: E402
-import scipy  # noqa: E402
-from _results import write_result  # noqa: E402
-from scipy.signal import butter, filtfilt  # noqa: E402
-from totalcapture.pipeline.engine.runner import ArtifactStore, latest_instance, store_location  # noqa: E402
-from totalcapture.pipeline.engine.store import DONE  # noqa: E402
-from totalcapture.pipeline.report.evaluate import (  # noqa: E402
+import _prologue  # noqa: F401  (BLAS and OpenMP threads = 1, before numpy loads)
+import numpy as np
+import scipy
+from _results import write_result
+from scipy.signal import butter, filtfilt
+from totalcapture.pipeline.engine.runner import ArtifactStore, latest_instance, store_location
+from totalcapture.pipeline.engine.store import DONE
+from totalcapture.pipeline.report.evaluate import (
     butterworth_row,
     load_detections,
     load_gt_keypoints,
     sequence_fps,
 )
-from totalcapture.pipeline.stages import KEYPOINT_STAGES  # noqa: E402
-from totalcapture.tasks.capture.metrics import (  # noqa: E402
+from totalcapture.pipeline.stages import KEYPOINT_STAGES
+from totalcapture.tasks.capture.metrics import (
     BODY_LIMBS,
     KEYPOINT_GROUPS,
     TOTAL_BONES,

@@ -26,27 +26,24 @@ green, overlap yellow, one panel per row.
 
 from __future__ import annotations
 
+import argparse
 import os
+import platform
+import tempfile
+import time
+from pathlib import Path
 
-for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ[_v] = "1"
-
-import argparse  # noqa: E402
-import platform  # noqa: E402
-import tempfile  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-from _results import write_result  # noqa: E402
-from totalcapture.pipeline.build.adam_build import build_adam_file  # noqa: E402
-from totalcapture.pipeline.engine.runner import run_pipeline  # noqa: E402
-from totalcapture.pipeline.io.model_files import load_adam  # noqa: E402
-from totalcapture.pipeline.io.models import resolve_model_parts  # noqa: E402
-from totalcapture.pipeline.report.table1 import table1, write_overlay  # noqa: E402
-from totalcapture.pipeline.sim.dataset import DEFAULT_BASE, simulate_dataset  # noqa: E402
-from totalcapture.schemas.adam import AdamConfig, AdamShapeConfig  # noqa: E402
-from totalcapture.schemas.config import PipelineConfig  # noqa: E402
-from totalcapture.schemas.simulation import PRESETS, SimulationConfig  # noqa: E402
+import _prologue  # noqa: F401  (BLAS and OpenMP threads = 1, before numpy loads)
+from _results import write_result
+from totalcapture.pipeline.build.adam_build import build_adam_file
+from totalcapture.pipeline.engine.runner import run_pipeline
+from totalcapture.pipeline.io.model_files import load_adam
+from totalcapture.pipeline.io.models import resolve_model_parts
+from totalcapture.pipeline.report.table1 import table1, write_overlay
+from totalcapture.pipeline.sim.dataset import DEFAULT_BASE, simulate_dataset
+from totalcapture.schemas.adam import AdamConfig, AdamShapeConfig
+from totalcapture.schemas.config import PipelineConfig
+from totalcapture.schemas.simulation import PRESETS, SimulationConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 ROWS = (

@@ -17,24 +17,20 @@ Run: `.venv/bin/python benchmarks/bench_triangulation.py`
 
 from __future__ import annotations
 
-import os
+import argparse
+import platform
+import time
+from pathlib import Path
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
-    os.environ[_var] = "1"
-
-import argparse  # noqa: E402
-import platform  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-import cv2  # noqa: E402
-import numpy as np  # noqa: E402
-from _results import write_result  # noqa: E402
-from totalcapture.schemas.camera import CameraArrays  # noqa: E402
-from totalcapture.schemas.config import TriangulateConfig  # noqa: E402
-from totalcapture.schemas.keypoints import TOTAL_137  # noqa: E402
-from totalcapture.tasks.capture.triangulation import triangulate  # noqa: E402
-from totalcapture.tasks.geometry.camera import project_points  # noqa: E402
+import _prologue  # noqa: F401  (BLAS and OpenMP threads = 1, before numpy loads)
+import cv2
+import numpy as np
+from _results import write_result
+from totalcapture.schemas.camera import CameraArrays
+from totalcapture.schemas.config import TriangulateConfig
+from totalcapture.schemas.keypoints import TOTAL_137
+from totalcapture.tasks.capture.triangulation import triangulate
+from totalcapture.tasks.geometry.camera import project_points
 
 RESULTS = Path(__file__).resolve().parent / "results" / "triangulation.json"
 
