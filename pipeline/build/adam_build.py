@@ -74,10 +74,10 @@ def build_adam_file(dataset: str | Path, work: str, out: str | Path, config: Pip
 
 
 def adam_build_main(args) -> int:
-    from totalcapture.pipeline.cli import EXIT_OK, _load_config
+    from totalcapture.pipeline.commands.common import EXIT_OK, load_config
     from totalcapture.pipeline.engine.runner import format_summary, with_value
 
-    config = _load_config(args.config)
+    config = load_config(args.config)
     if args.components is not None:
         config = with_value(config, "adam", "shape.components", args.components)
     path, adam, results = build_adam_file(args.dataset, args.work, args.out, config, args.scheduler, args.workers,

@@ -161,9 +161,9 @@ def benchmark_main(args) -> int:
     seeds = tuple(int(s) for s in args.seeds.split(",")) if args.seeds else None
     config = None
     if args.config or args.model:
-        from totalcapture.pipeline.cli import _load_config
+        from totalcapture.pipeline.commands.common import load_config
 
-        config = _load_config(args.config, args.model)
+        config = load_config(args.config, args.model)
     result = run_suite(args.out, args.split, tuple(args.noise.split(",")), args.until, seeds, args.workers,
                        args.scheduler, config, **overrides)  # fmt: skip
     print(format_suite_table(result["summary"]))
@@ -171,9 +171,9 @@ def benchmark_main(args) -> int:
     return 0
 
 
-def add_parser(sub) -> None:
-    """The `benchmark` subcommand's arguments."""
-    p = sub.add_parser("benchmark", help="held-out accuracy suite: fixed seeds x noise settings, mean ± std")
+def register(subparsers) -> None:
+    """The `benchmark` subcommand: its arguments, `benchmark_main` its handler (`totalcapture.pipeline.commands`)."""
+    p = subparsers.add_parser("benchmark", help="held-out accuracy suite: fixed seeds x noise settings, mean ± std")
     p.add_argument("out", help="directory for the sequences, work stores and benchmark_<split>.json")
     p.add_argument("--split", choices=("dev", "test"), default="dev", help="dev (tuning) or test (reporting) seeds")
     p.add_argument("--noise", default="legacy,realistic", help="comma-separated subset of legacy,realistic")
@@ -196,6 +196,7 @@ def add_parser(sub) -> None:
     m.add_argument("--model", choices=(*BUNDLED_FIT_MODELS, "adam"),
                    help="model of every fit stage (overrides the config's; adam: the bundled Adam)")  # fmt: skip
     m.add_argument("--model-file", dest="model", type=Path, metavar="ADAM.npz", help="fit this Adam build")
+    p.set_defaults(handler=benchmark_main)
 
 
 __all__ = ["DEV_SEEDS", "TEST_SEEDS", "aggregate", "benchmark_main", "format_suite_table", "run_suite"]

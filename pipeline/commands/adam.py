@@ -1,0 +1,24 @@
+"""`totalcapture adam build`: the Adam model (paper §5), built from a captured population (`pipeline.build`)."""
+
+from __future__ import annotations
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("adam", help="the Adam model (paper §5): build it from a captured population")
+    asub = p.add_subparsers(dest="adam_command", required=True)
+    ab = asub.add_parser("build", help="run the Adam build over DATASET.yaml (cached in --work) and write the model")
+    ab.add_argument("dataset", help="dataset file of the training population (e.g. from `simulate-dataset`)")
+    ab.add_argument("--work", required=True, help="work directory of the build (reused by a rerun)")
+    ab.add_argument("--out", required=True, help="the Adam model file to write (.npz)")
+    ab.add_argument("--config", help="pipeline config YAML (its `adam:` section; `build` is switched on)")
+    ab.add_argument("--components", type=int, default=None, help="shape components K (default adam.shape: 40)")
+    ab.add_argument("--scheduler", default="local", help="synchronous | threads | local | tcp://HOST:PORT")
+    ab.add_argument("--workers", type=int, default=None)
+    ab.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ab.set_defaults(handler=handle_build)
+
+
+def handle_build(args) -> int:
+    from totalcapture.pipeline.build.adam_build import adam_build_main
+
+    return adam_build_main(args)
