@@ -2,7 +2,9 @@
 
 The group's subcommands are registered by the functions of `SUBCOMMANDS`, in the order of `calib --help`; each has
 the protocol of a command module's `register` (see `totalcapture.pipeline.commands`), called with the group's
-sub-parsers. A module with more calibration commands adds its `register` to the list.
+sub-parsers. A module with more calibration commands (its `register(calib_subparsers)` adding, say, `compute` and
+`sync`) is one more entry of the list, imported at the top of this module; that module should import its heavy
+dependencies inside its handlers, as the others do, or `totalcapture --help` waits for them.
 """
 
 from __future__ import annotations
