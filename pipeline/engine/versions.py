@@ -66,7 +66,7 @@ from pathlib import Path
 
 PACKAGE = "totalcapture"
 CLI = "totalcapture.pipeline.engine.versions"
-EXCLUDED = ("totalcapture.pipeline.engine", "totalcapture.pipeline.cli")
+EXCLUDED = ("totalcapture.pipeline.engine", "totalcapture.pipeline.cli", "totalcapture.pipeline.commands")
 SYMBOL_MODULES = ("totalcapture.schemas.config",)
 """Modules hashed per definition where names are imported from them (the config models every stage imports)."""
 HOOKS = ("func", "files", "key_extra", "dim_sizes", "derive", "block_state", "block_of", "active", "active_for")
