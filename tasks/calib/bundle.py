@@ -1,0 +1,274 @@
+"""Sparse bundle adjustment of camera poses and 3D points with a robust loss.
+
+Residuals: for observation o of point p in camera c, ``s_c (pi(R_c X_p + t_c) - x_o)`` where ``pi`` is the pinhole
+projection to normalized coordinates, ``x_o`` the undistorted normalized detection (the intrinsics are fixed, so
+the distortion is removed once), and ``s_c`` the camera's focal length over its image-diagonal scale: residuals
+are in pixels of a 1920x1080 image, so one robust-loss scale fits every camera. Parameters: a rotation vector and
+a translation per camera and 3 coordinates per point. The gauge is held: the cameras in `fixed` keep their pose,
+and the translation component of largest magnitude of camera `scale_camera` is held, which fixes the unit (the
+scale is set afterwards from the person, `tasks.calib.world`).
+
+The Jacobian has 6 + 3 non-zeros per residual row. Solvers (`method`):
+
+- ``"schur"`` (the default): Levenberg-Marquardt on the normal equations with the points eliminated (the Schur
+  complement: a 6-per-camera reduced system, the points' 3 x 3 blocks inverted in closed form), the robust loss by
+  iteratively reweighted least squares on each observation's 2D residual norm;
+- ``"analytic"``: scipy.optimize.least_squares (trf, lsmr) with the closed-form sparse Jacobian;
+- ``"sparsity"``: least_squares given the sparsity pattern, differencing grouped columns;
+- ``"dense"``: least_squares given nothing (dense finite differences, exact trust-region solves): the baseline of
+  `benchmarks/bench_calib.py`.
+
+least_squares applies its loss to each residual component; the Schur solver to each observation's norm.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.optimize import least_squares
+from totalcapture.tasks.geometry.rotations import rotmat_to_rotvec, rotvec_to_rotmat, rotvec_to_rotmat_derivative
+
+
+@dataclass(frozen=True)
+class BundleResult:
+    R: np.ndarray
+    """(view, 3, 3) world-to-camera rotations."""
+    t: np.ndarray
+    """(view, 3) translations (the reconstruction's unit)."""
+    X: np.ndarray
+    """(point, 3) points."""
+    residual: np.ndarray
+    """(observation,) reprojection error, pixels at the reference diagonal (before the robust loss)."""
+    cost: float
+    nfev: int
+    seconds: float
+    status: int
+
+
+class _Problem:
+    """Observations, the fixed parameters and the map between the parameter vector and (cameras, points)."""
+
+    def __init__(self, cam, pt, xn, s_obs, R0, t0, X0, cam_mask):
+        self.cam, self.pt, self.xn, self.s = cam, pt, xn, s_obs
+        self.n_view, self.n_pt = len(R0), len(X0)
+        self.cam_mask = np.asarray(cam_mask, bool)  # (view, 6): which camera parameters are free
+        self.n_cam_par = int(self.cam_mask.sum())
+        col = np.full((self.n_view, 6), -1)
+        col[self.cam_mask] = np.arange(self.n_cam_par)
+        self.cam_col = col  # (view, 6) column of each camera parameter, -1 when held
+        self.cam0 = np.concatenate([rotmat_to_rotvec(R0), t0], axis=1)  # (view, 6) values of the held ones
+
+    def pack(self, cams: np.ndarray, X: np.ndarray) -> np.ndarray:
+        return np.concatenate([cams[self.cam_mask], X.ravel()])
+
+    def unpack(self, x):
+        cams = self.cam0.copy()
+        cams[self.cam_mask] = x[: self.n_cam_par]
+        return cams, x[self.n_cam_par :].reshape(self.n_pt, 3)
+
+    def camera_points(self, x):
+        cams, X = self.unpack(x)
+        R = rotvec_to_rotmat(cams[:, :3])
+        Xc = np.einsum("nij,nj->ni", R[self.cam], X[self.pt]) + cams[self.cam, 3:]
+        return cams, R, X, Xc
+
+    def residuals(self, x) -> np.ndarray:
+        """(obs, 2) pixels at the reference diagonal."""
+        _, _, _, Xc = self.camera_points(x)
+        return self.s[:, None] * (Xc[:, :2] / Xc[:, 2:3] - self.xn)
+
+    def blocks(self, x):
+        """Residuals (obs, 2) and the Jacobian blocks: d r / d camera (obs, 2, 6), d r / d point (obs, 2, 3)."""
+        cams, R, X, Xc = self.camera_points(x)
+        cam, pt = self.cam, self.pt
+        iz = 1.0 / Xc[:, 2]
+        dp = np.zeros((len(cam), 2, 3))  # d (x/z, y/z) / d x_cam, times the pixel scale
+        dp[:, 0, 0] = iz
+        dp[:, 1, 1] = iz
+        dp[:, 0, 2] = -Xc[:, 0] * iz * iz
+        dp[:, 1, 2] = -Xc[:, 1] * iz * iz
+        dp *= self.s[:, None, None]
+        dR = rotvec_to_rotmat_derivative(cams[:, :3])[1]  # (view, k, 3, 3)
+        dRX = np.einsum("nkij,nj->nik", dR[cam], X[pt])  # (obs, xyz, k): d x_cam / d rotvec_k
+        J_cam = np.concatenate([dp @ dRX, dp], axis=2)  # (obs, 2, 6)
+        J_pt = dp @ R[cam]  # (obs, 2, 3)
+        r = self.s[:, None] * (Xc[:, :2] / Xc[:, 2:3] - self.xn)
+        return r, J_cam, J_pt
+
+    def jacobian(self, x) -> sp.csr_matrix:
+        """The sparse Jacobian (2 obs, free camera parameters + 3 points) in closed form."""
+        _, J_cam, J_pt = self.blocks(x)
+        n = len(self.cam)
+        rows2 = 2 * np.arange(n)[:, None] + np.arange(2)[None, :]  # (obs, 2)
+        col_c = self.cam_col[self.cam]  # (obs, 6)
+        rc = np.broadcast_to(rows2[:, :, None], J_cam.shape)
+        cc = np.broadcast_to(col_c[:, None, :], J_cam.shape)
+        keep = cc >= 0
+        cp = self.n_cam_par + 3 * self.pt[:, None, None] + np.arange(3)[None, None, :]
+        rp = np.broadcast_to(rows2[:, :, None], J_pt.shape)
+        rows = np.concatenate([rc[keep], rp.ravel()])
+        cols = np.concatenate([cc[keep], np.broadcast_to(cp, J_pt.shape).ravel()])
+        vals = np.concatenate([J_cam[keep], J_pt.ravel()])
+        return sp.csr_matrix((vals, (rows, cols)), shape=(2 * n, self.n_cam_par + 3 * self.n_pt))
+
+    def pattern(self) -> sp.csr_matrix:
+        J = self.jacobian(self.pack(self.cam0, np.zeros((self.n_pt, 3)) + [0.0, 0.0, 1.0]))
+        J.data[:] = 1.0
+        return J
+
+
+_LOSSES = {
+    # rho(z) and rho'(z) of z = |r|^2 / f^2 (scipy's definitions)
+    "linear": (lambda z: z, lambda z: np.ones_like(z)),
+    "huber": (lambda z: np.where(z <= 1, z, 2 * np.sqrt(z) - 1), lambda z: np.where(z <= 1, 1.0, 1 / np.sqrt(z))),
+    "soft_l1": (lambda z: 2 * (np.sqrt(1 + z) - 1), lambda z: 1 / np.sqrt(1 + z)),
+    "cauchy": (np.log1p, lambda z: 1 / (1 + z)),
+}
+
+
+def _schur_lm(prob: _Problem, x0: np.ndarray, loss: str, f_scale: float, max_iter: int, ftol: float):
+    """Levenberg-Marquardt with the points eliminated; returns x, cost, iterations, status (1 converged)."""
+    rho, drho = _LOSSES[loss]
+    f2 = f_scale**2
+    n_view, n_pt = prob.n_view, prob.n_pt
+    cam, pt = prob.cam, prob.pt
+    free = prob.cam_mask.ravel()
+
+    def cost_of(r):
+        return 0.5 * f2 * float(rho((r * r).sum(axis=1) / f2).sum())
+
+    x = x0.copy()
+    r, J_c, J_p = prob.blocks(x)
+    cost = cost_of(r)
+    lam, status, it = 1e-3, 0, 0
+    for it in range(1, max_iter + 1):
+        w = drho((r * r).sum(axis=1) / f2)  # IRLS weights per observation
+        Jc_w = J_c * w[:, None, None]
+        Jp_w = J_p * w[:, None, None]
+        U = np.zeros((n_view, 6, 6))
+        np.add.at(U, cam, np.einsum("nki,nkj->nij", Jc_w, J_c))
+        V = np.zeros((n_pt, 3, 3))
+        np.add.at(V, pt, np.einsum("nki,nkj->nij", Jp_w, J_p))
+        Wo = np.einsum("nki,nkj->nij", Jc_w, J_p)  # (obs, 6, 3)
+        gc = np.zeros((n_view, 6))
+        np.add.at(gc, cam, np.einsum("nki,nk->ni", Jc_w, r))
+        gp = np.zeros((n_pt, 3))
+        np.add.at(gp, pt, np.einsum("nki,nk->ni", Jp_w, r))
+        Wp = np.zeros((n_pt, n_view, 6, 3))
+        np.add.at(Wp, (pt, cam), Wo)
+        while True:
+            Ud = U + lam * np.einsum("vii->vi", U)[:, :, None] * np.eye(6)
+            Vd = V + lam * np.einsum("pii->pi", V)[:, :, None] * np.eye(3) + 1e-12 * np.eye(3)
+            Vinv = np.linalg.inv(Vd)
+            Y = np.einsum("pvij,pjk->pvik", Wp, Vinv)  # W V^-1 (pt, view, 6, 3)
+            S = -np.einsum("pvik,pwjk->viwj", Y, Wp).reshape(6 * n_view, 6 * n_view)
+            S += _block_diag(Ud)
+            b = (-gc + np.einsum("pvik,pk->vi", Y, gp)).ravel()
+            dc = np.zeros(6 * n_view)
+            Sf = S[np.ix_(free, free)]
+            try:
+                dc[free] = np.linalg.solve(Sf, b[free])
+            except np.linalg.LinAlgError:
+                dc[free] = np.linalg.lstsq(Sf, b[free], rcond=None)[0]
+            dcv = dc.reshape(n_view, 6)
+            dp = -np.einsum("pij,pj->pi", Vinv, gp + np.einsum("pvik,vi->pk", Wp, dcv))
+            x_new = np.concatenate([dc[free], dp.ravel()]) + x
+            r_new = prob.residuals(x_new)
+            new_cost = cost_of(r_new) if np.all(np.isfinite(r_new)) else np.inf
+            if new_cost < cost:
+                break
+            lam *= 10.0
+            if lam > 1e10:
+                return x, cost, it, 2  # no step lowers the cost: at a minimum to numerical precision
+        x = x_new
+        rel = (cost - new_cost) / max(cost, 1e-300)
+        cost = new_cost
+        lam = max(lam / 10.0, 1e-9)
+        r, J_c, J_p = prob.blocks(x)
+        if rel < ftol:
+            status = 1
+            break
+    return x, cost, it, status
+
+
+def _block_diag(blocks: np.ndarray) -> np.ndarray:
+    n, k, _ = blocks.shape
+    out = np.zeros((n * k, n * k))
+    for v in range(n):
+        out[v * k : (v + 1) * k, v * k : (v + 1) * k] = blocks[v]
+    return out
+
+
+def gauge_mask(t0: np.ndarray, fixed: tuple[int, ...], scale_camera: int | None) -> np.ndarray:
+    """(view, 6) free camera parameters: none of the `fixed` cameras, and not the largest translation component of
+    `scale_camera` (which holds the unit)."""
+    mask = np.ones((len(t0), 6), bool)
+    mask[list(fixed)] = False
+    if scale_camera is not None:
+        mask[scale_camera, 3 + int(np.argmax(np.abs(t0[scale_camera])))] = False
+    return mask
+
+
+def bundle_adjust(
+    R0: np.ndarray,
+    t0: np.ndarray,
+    X0: np.ndarray,
+    cam: np.ndarray,
+    pt: np.ndarray,
+    xn: np.ndarray,
+    scale: np.ndarray,
+    fixed: tuple[int, ...] = (0,),
+    scale_camera: int | None = None,
+    loss: str = "soft_l1",
+    f_scale: float = 3.0,
+    max_nfev: int = 60,
+    method: Literal["schur", "analytic", "sparsity", "dense"] = "schur",
+    ftol: float = 1e-8,
+) -> BundleResult:
+    """Refine camera poses and points by robust least squares on the reprojection error.
+
+    Args:
+        R0, t0: (view, 3, 3), (view, 3) initial poses. X0: (point, 3) initial points (each observed at least twice).
+        cam, pt: (obs,) int camera and point of each observation. xn: (obs, 2) normalized observations.
+        scale: (view,) pixels per normalized unit of each camera (focal / diagonal scale).
+        fixed: cameras whose pose is held. scale_camera: the camera one of whose translation components is held
+            (the unit); None leaves the scale free.
+        loss, f_scale: the robust loss (linear, huber, soft_l1, cauchy) and its scale (pixels).
+        max_nfev: iterations (schur) or function evaluations (least_squares).
+        method: see the module docstring.
+    """
+    cam = np.asarray(cam, np.int64)
+    pt = np.asarray(pt, np.int64)
+    R0, t0, X0 = (np.asarray(a, np.float64) for a in (R0, t0, X0))
+    s_obs = np.asarray(scale, np.float64)[cam]
+    prob = _Problem(cam, pt, np.asarray(xn, np.float64), s_obs, R0, t0, X0, gauge_mask(t0, fixed, scale_camera))
+    x0 = prob.pack(prob.cam0, X0)
+    start = time.perf_counter()
+    if method == "schur":
+        x, cost, nfev, status = _schur_lm(prob, x0, loss, f_scale, max_nfev, ftol)
+    else:
+        kw = {"loss": loss, "f_scale": f_scale, "max_nfev": max_nfev, "ftol": ftol, "xtol": 1e-10, "method": "trf"}
+
+        def fun(x):
+            return prob.residuals(x).ravel()
+
+        if method == "analytic":
+            res = least_squares(fun, x0, jac=prob.jacobian, x_scale="jac", tr_solver="lsmr", **kw)
+        elif method == "sparsity":
+            res = least_squares(fun, x0, jac_sparsity=prob.pattern(), x_scale="jac", tr_solver="lsmr", **kw)
+        elif method == "dense":
+            res = least_squares(fun, x0, x_scale="jac", tr_solver="exact", **kw)
+        else:
+            raise ValueError(f"method: expected schur, analytic, sparsity or dense, got {method!r}")
+        x, cost, nfev, status = res.x, float(res.cost), int(res.nfev), int(res.status)
+    seconds = time.perf_counter() - start
+    cams, X = prob.unpack(x)
+    resid = np.linalg.norm(prob.residuals(x), axis=1)
+    return BundleResult(rotvec_to_rotmat(cams[:, :3]), cams[:, 3:].copy(), X.copy(), resid, cost, nfev, seconds, status)
+
+
+__all__ = ["BundleResult", "bundle_adjust", "gauge_mask"]

@@ -1,0 +1,170 @@
+"""Known-answer scenes for the calibration: a rig of cameras, a person walking through it, detector-like 2D
+keypoints; and views of a calibration board. Used by the tests and `benchmarks/bench_calib.py`.
+
+The person is the simulator's procedural figure (`tasks.sim.stick_figure`), carried along a loop through the
+volume; the cameras are the simulator's dome (`tasks.sim.render.dome_cameras`). World frame: Panoptic, metres,
+y down, the floor at y = 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from totalcapture.schemas.camera import CameraArrays
+from totalcapture.tasks.calib.sync import shift_detections
+from totalcapture.tasks.geometry.camera import project_points
+from totalcapture.tasks.sim.render import dome_cameras
+from totalcapture.tasks.sim.stick_figure import animate_figure, noisy_detections
+
+EYE_HEIGHT_M = 1.66
+"""Eye height of the procedural figure standing (its rest pose), metres."""
+
+
+@dataclass(frozen=True)
+class PeopleScene:
+    cameras: CameraArrays
+    keypoints: np.ndarray
+    """(frame, 137, 3) true keypoints, metres, world (y down)."""
+    detections: np.ndarray
+    """(frame, view, 137, 3) noisy detections: pixel x, y, confidence (NaN, NaN, 0 missing)."""
+
+
+def walking_figure(n_frames: int, fps: float = 30.0, path_radius_m: float = 0.9, seed: int = 0) -> np.ndarray:
+    """(frame, 137, 3) the gesturing figure carried around an ellipse of `path_radius_m` (one loop), turning to
+    face where it walks; metres, y down, floor y = 0."""
+    kp = animate_figure(n_frames, fps=fps, seed=seed)
+    # walking speed varies (people speed up, slow down, pause): one loop at an irregular pace
+    rng = np.random.default_rng(seed + 101)
+    tt = np.arange(n_frames) / fps
+    pace = (
+        1.0
+        + 0.7 * np.sin(2 * np.pi * 0.23 * tt + rng.uniform(0, 6.3))
+        + 0.5 * np.sin(2 * np.pi * 0.61 * tt + rng.uniform(0, 6.3))
+    )
+    pace = np.clip(pace, 0.05, None)
+    a = 2 * np.pi * np.concatenate([[0.0], np.cumsum(pace[:-1])]) / max(pace.sum(), 1e-9) + seed
+    centre = np.stack([path_radius_m * np.cos(a), np.zeros(n_frames), 0.7 * path_radius_m * np.sin(a)], axis=1)
+    yaw = -a
+    c, s = np.cos(yaw), np.sin(yaw)
+    Ry = np.zeros((n_frames, 3, 3))
+    Ry[:, 0, 0], Ry[:, 0, 2], Ry[:, 1, 1], Ry[:, 2, 0], Ry[:, 2, 2] = c, s, 1.0, -s, c
+    mid = kp[:, :25].mean(axis=1, keepdims=True) * np.array([1.0, 0.0, 1.0])
+    return np.einsum("fij,fkj->fki", Ry, kp - mid) + centre[:, None]
+
+
+def people_scene(
+    n_views: int = 4,
+    n_frames: int = 100,
+    width: int = 1920,
+    height: int = 1080,
+    sigma_px: float = 2.0,
+    outlier_rate: float = 0.03,
+    radius_m: tuple[float, float] = (3.6, 4.2),
+    path_radius_m: float = 0.9,
+    seed: int = 0,
+) -> PeopleScene:
+    """A rig of `n_views` dome cameras and a person walking a loop, with Gaussian detector noise (`sigma_px` at
+    1920 px width), gross outliers (`outlier_rate`, offsets of ~8 % of the width) and confidences."""
+    rng = np.random.default_rng(seed)
+    cams, _ = dome_cameras(n_views, 0, width, height, rng, radius_m=radius_m)
+    kp = walking_figure(n_frames, path_radius_m=path_radius_m, seed=seed)
+    uv = project_points(kp, cams.K, cams.dist, cams.R, cams.t).uv  # (view, frame, 137, 2)
+    det = np.stack(
+        [noisy_detections(uv[:, f], width, height, rng, sigma_px * width / 1920.0, outlier_rate)
+         for f in range(n_frames)]
+    )  # fmt: skip
+    return PeopleScene(cams, kp, det)
+
+
+def desynchronize(detections: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """Detections as unsynchronized cameras record them: camera c's frame f shows the moment f + offsets[c]
+    (frames beyond the recording are missing)."""
+    return shift_detections(detections, offsets)
+
+
+# ------------------------------------------------------------------------------------------------ boards
+def checkerboard_image(cols: int, rows: int, square_px: int = 60, margin_px: int = 60) -> np.ndarray:
+    """A flat checkerboard of (cols, rows) inner corners, uint8 grey, white margin; the first inner corner at
+    (margin + square, margin + square) pixels."""
+    nx, ny = cols + 1, rows + 1
+    h, w = ny * square_px + 2 * margin_px, nx * square_px + 2 * margin_px
+    img = np.full((h, w), 255, np.uint8)
+    yy, xx = np.mgrid[0:ny, 0:nx]
+    for i, j in zip(yy[(yy + xx) % 2 == 0], xx[(yy + xx) % 2 == 0]):
+        y0, x0 = margin_px + i * square_px, margin_px + j * square_px
+        img[y0 : y0 + square_px, x0 : x0 + square_px] = 0
+    return img
+
+
+def board_pose(
+    rng: np.random.Generator,
+    distance_m: tuple[float, float] = (0.9, 2.0),
+    tilt_deg: float = 40.0,
+    board_centre_m: tuple[float, float] = (0.0, 0.0),
+):
+    """A random board pose in front of a camera: (R, t) board -> camera with the board point `board_centre_m`
+    (board metres, z = 0) near the optical axis, tilted up to `tilt_deg`."""
+    import cv2
+
+    ax = rng.normal(size=3)
+    ax /= np.linalg.norm(ax)
+    R, _ = cv2.Rodrigues(ax * np.radians(rng.uniform(5, tilt_deg)))
+    d = rng.uniform(*distance_m)
+    centre = np.array([rng.uniform(-0.2, 0.2) * d, rng.uniform(-0.12, 0.12) * d, d])
+    t = centre - R @ np.array([board_centre_m[0], board_centre_m[1], 0.0])
+    return R, t
+
+
+def render_board_view(
+    board: np.ndarray,
+    board_px_to_m: float,
+    board_origin_px: tuple[float, float],
+    K: np.ndarray,
+    dist: np.ndarray,
+    R: np.ndarray,
+    t: np.ndarray,
+    size: tuple[int, int],
+    rng: np.random.Generator,
+    noise: float = 3.0,
+    blur_px: float = 0.0,
+) -> np.ndarray:
+    """Image (uint8 grey, size = (width, height)) of a flat board texture seen by a distorted camera.
+
+    Each image pixel is undistorted, cast onto the board plane (z = 0 in board metres, x right, y down, the
+    origin at `board_origin_px` of the texture) and the texture sampled there (bilinear); off-board pixels get a
+    mid-grey background. Sensor noise (`noise` grey levels) and an optional Gaussian blur are added.
+    """
+    import cv2
+    from totalcapture.tasks.geometry.camera import undistort_pixels
+
+    w, h = size
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    xn = undistort_pixels(np.stack([u, v], -1)[None], K[None], dist[None])[0]  # (h, w, 2)
+    rays = np.concatenate([xn, np.ones((h, w, 1))], axis=-1) @ R  # board frame directions (R^T d)
+    origin = -R.T @ t  # camera centre in the board frame
+    s = -origin[2] / rays[..., 2]
+    pts = origin + s[..., None] * rays  # (h, w, 3), z = 0
+    map_x = (pts[..., 0] / board_px_to_m + board_origin_px[0]).astype(np.float32)
+    map_y = (pts[..., 1] / board_px_to_m + board_origin_px[1]).astype(np.float32)
+    bad = ~(s > 0)
+    map_x[bad] = -1e4
+    map_y[bad] = -1e4
+    img = cv2.remap(board, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=128)
+    img = img.astype(np.float64)
+    if blur_px > 0:
+        img = cv2.GaussianBlur(img, (0, 0), blur_px)
+    img += rng.normal(scale=noise, size=img.shape)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+__all__ = [
+    "EYE_HEIGHT_M",
+    "PeopleScene",
+    "board_pose",
+    "checkerboard_image",
+    "desynchronize",
+    "people_scene",
+    "render_board_view",
+    "walking_figure",
+]
