@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import json
 import logging
@@ -13,7 +14,7 @@ import numpy as np
 from totalcapture import DATA_MANIFEST as DATA_MANIFEST_NAME
 from totalcapture import resource_path
 from totalcapture.pipeline.engine import graph as G
-from totalcapture.pipeline.engine.errors import InputError, StoreError, StoreFullError
+from totalcapture.pipeline.engine.errors import CorruptChunkError, InputError, StoreError, StoreFullError
 from totalcapture.pipeline.engine.scheduling import TaskFailure, compute, validate_scheduler
 from totalcapture.pipeline.engine.store import (
     DONE,
@@ -104,19 +105,24 @@ def run_pipeline(
     config: PipelineConfig | None = None,
     scheduler: str = "local",
     workers: int | None = None,
-    frames: str | None = None,
+    frames: str | tuple[int, ...] | None = None,
     until: str | None = None,
     progress: bool = True,
     stages: list[G.Stage] | None = None,
 ) -> RunResult:
     """Plan and run the graph for a sequence directory or a dataset file (every sequence in one graph); out-of-date
-    frames are computed, finished frames of unchanged instances never are."""
+    frames are computed, finished frames of unchanged instances never are. Before computing, the finished frames
+    the run delivers (its last stages': `--until`'s) are checked cheaply (`check_delivery`) and damaged ones are
+    recomputed with a warning. frames: 'A:B', or the frame numbers themselves."""
     validate_scheduler(scheduler)
     config = config or PipelineConfig()
     location = store_location(work)
     contexts = load_sequences(seq, location)
     store = ArtifactStore(location)
-    wanted = {c.manifest.name: parse_frames(frames, c.manifest.frames) for c in contexts}
+    if frames is None or isinstance(frames, str):
+        wanted = {c.manifest.name: parse_frames(frames, c.manifest.frames) for c in contexts}
+    else:
+        wanted = {c.manifest.name: tuple(sorted(int(f) for f in frames)) for c in contexts}
     plan = G.plan(stages or STAGES, config, contexts, until, wanted)
     with InstanceLocks(location) as locks:
         # planning against the store is serialized (a short lock); writing holds one lock per stage instance
@@ -154,11 +160,20 @@ SETUP_WAIT_S = 300.0
 
 
 def _graph_with_verified_inputs(plan: G.Plan, instances: dict) -> tuple[dict, list[str], dict[str, int]]:
-    """`G.build_graph`, after decoding the cached frames its tasks will read: a corrupt one (checksum mismatch,
-    truncated chunk) is marked not done with a warning, so this run recomputes it."""
-    for _ in range(len(plan.instances) + 1):
+    """`G.build_graph`, after checking the finished frames the run delivers (`check_delivery`: checksums, not
+    decoded) and decoding the cached frames its tasks will read: a damaged one (checksum mismatch, truncated,
+    garbled or missing chunk) is marked not done with a warning, so this run recomputes it."""
+    delivery_checked = False
+    for _ in range(len(plan.instances) + 2):
         graph, keys, cached = G.build_graph(plan, instances)
         bad = 0
+        if not delivery_checked:
+            delivery_checked = True
+            for (name, seq), index, reason in check_delivery(plan, instances, graph, keys):
+                instances[(name, seq)].invalidate(index, f"damaged chunk ({reason})")
+                bad += 1
+            if bad:
+                continue
         for (name, seq), indices in _cached_inputs(plan, graph, keys).items():
             inst = instances[(name, seq)]
             for index, reason in sorted(inst.verify(indices).items()):
@@ -169,8 +184,46 @@ def _graph_with_verified_inputs(plan: G.Plan, instances: dict) -> tuple[dict, li
     return graph, keys, cached
 
 
-def _cached_inputs(plan: G.Plan, graph: dict, keys: list[str]) -> dict[tuple[str, str | None], set[int]]:
-    """(stage, sequence) -> indices of frames that scheduled tasks read without recomputing them."""
+def delivered_instances(plan: G.Plan) -> list[G.PlannedInstance]:
+    """The planned instances whose results the run is asked for: those no other planned instance reads (with
+    `--until STAGE`, that stage's; without, the last stages: `flow_3`, `uncertainty`, ...)."""
+    read: set[tuple[str, str | None]] = set()
+    for pi in plan.instances:
+        for inp in pi.stage.inputs.values():
+            if inp.stage != "context":
+                read |= {(up.name, up.sequence) for up in G._upstream_instances(plan, pi, inp)}
+    return [pi for pi in plan.instances if (pi.name, pi.sequence) not in read]
+
+
+def check_delivery(plan: G.Plan, instances: dict, graph: dict, keys: list[str]) -> list[tuple[tuple, int, str]]:
+    """The damaged finished frames the run would deliver from the store: ((stage, sequence), index, what is
+    wrong) for the requested frames of `delivered_instances` that the graph does not recompute anyway, checked
+    with `Instance.check_chunks` (every chunk file exists, is long enough and matches its CRC-32C; nothing is
+    decompressed)."""
+    scheduled = _scheduled(plan, graph, keys)
+    out = []
+    t0, n = time.perf_counter(), 0
+    for pi in delivered_instances(plan):
+        k = (pi.name, pi.sequence)
+        inst = instances[k]
+        if pi.stage.kind == "reduction":
+            want = np.ones(1, bool)
+        else:
+            frames = np.asarray(pi.context.manifest.frames)
+            want = np.isin(frames, np.asarray(plan.requested[pi.sequence], dtype=frames.dtype))
+        if k in scheduled:
+            want &= ~scheduled[k]
+        indices = np.flatnonzero(want)
+        if indices.size:
+            n += int(indices.size)
+            out += [(k, index, reason) for index, reason in sorted(inst.check_chunks(indices).items())]
+    log.debug("delivery check: %d finished frames checked in %.3f s, %d damaged", n, time.perf_counter() - t0,
+              len(out))  # fmt: skip
+    return out
+
+
+def _scheduled(plan: G.Plan, graph: dict, keys: list[str]) -> dict[tuple[str, str | None], np.ndarray]:
+    """(stage, sequence) -> (frame,) bool: the frames the graph's tasks compute ((1,) for a reduction)."""
     scheduled: dict[tuple[str, str | None], np.ndarray] = {}
     positions: dict[str | None, dict[int, int]] = {}  # sequence -> frame number -> index (built once per sequence)
     for spec in (graph[k][1] for k in keys):
@@ -186,6 +239,12 @@ def _cached_inputs(plan: G.Plan, graph: dict, keys: list[str]) -> dict[tuple[str
                 positions[pi.sequence] = {f: i for i, f in enumerate(pi.context.manifest.frames)}
             index = positions[pi.sequence]
             mask[[index[f] for f in spec.frames]] = True
+    return scheduled
+
+
+def _cached_inputs(plan: G.Plan, graph: dict, keys: list[str]) -> dict[tuple[str, str | None], set[int]]:
+    """(stage, sequence) -> indices of frames that scheduled tasks read without recomputing them."""
+    scheduled = _scheduled(plan, graph, keys)
     reads: dict[tuple[str, str | None], np.ndarray] = {}
     for (name, seq), mask in scheduled.items():
         pi = plan.lookup(name, seq)
@@ -269,7 +328,10 @@ def stage_metrics(plan: G.Plan, instances: dict) -> dict[str, dict[str, float]]:
         if pi.stage.summarize is not None:
             inst = instances[(pi.name, pi.sequence)]
             name = f"{pi.name}[{pi.sequence}]" if several and pi.sequence else pi.name
-            out[name] = pi.stage.summarize(inst, inst.status() == DONE)
+            try:
+                out[name] = pi.stage.summarize(inst, inst.status() == DONE)
+            except CorruptChunkError as exc:  # a cached stage the run did not read: its figures are left out
+                log.warning("%s: no summary figures (%s)", name, exc)
     if several:  # the plain stage name holds the first sequence's figures, as for a single sequence
         for pi in plan.instances:
             if f"{pi.name}[{pi.sequence}]" in out:
@@ -368,6 +430,117 @@ def _sequence_context(root, location: str) -> G.RunContext:
 
 
 _CONTEXTS: dict[tuple[str, str], G.RunContext] = {}
+
+
+# ------------------------------------------------------------------------------------------------ damage on read
+READ_REPAIRS = 4
+"""How many damaged instances one read (`recovering`) recomputes before it gives up and names the repair."""
+
+
+def recovering(fn, *args, **kwargs):
+    """`fn(*args, **kwargs)` (an export, an evaluation, a report), recomputing damaged chunks it meets: on a
+    `CorruptChunkError` that names its damage (`Damage`: a finished frame's chunk truncated, garbled or deleted),
+    the frames are recomputed from their inputs in the store where they are all there (`recompute_damaged`, with
+    warnings that say so) and `fn` is called again; otherwise the error is raised, naming the stage, instance,
+    frames and array, why they were not recomputed here, and the repair commands."""
+    done: set[tuple] = set()
+    while True:
+        try:
+            return fn(*args, **kwargs)
+        except CorruptChunkError as exc:
+            damage = getattr(exc, "damage", None)
+            if damage is None:
+                raise
+            what = (damage.stage, damage.key, damage.array, damage.frames)
+            why = "it was recomputed once already" if what in done else None
+            if why is None and len(done) >= READ_REPAIRS:
+                why = f"{READ_REPAIRS} damaged instances were recomputed already"
+            if why is None:
+                why = recompute_damaged(damage)
+            if why is not None:
+                err = CorruptChunkError(damage.message(note=f"not recomputed here ({why})"))
+                err.damage = damage  # type: ignore[attr-defined]
+                raise err from exc
+            done.add(what)
+
+
+def recompute_damaged(damage) -> str | None:
+    """Recompute the damaged frames of `damage` (a `Damage`) in place when what they were computed from is in the
+    store: the sequence they were computed from is still readable, the run's options rebuild from the instances'
+    own config sections to the same instance key, and every other frame they need is finished and up to date.
+    Returns None when they were recomputed (logged), else why not."""
+    from totalcapture.pipeline.engine.store import Damage
+
+    assert isinstance(damage, Damage)
+    if damage.sequence is None:
+        return "a dataset's stage"
+    try:
+        store = ArtifactStore(damage.location)  # writable: the recomputed frames are written in place
+        inst = store.instance(damage.stage, damage.key)
+        config = _config_of_instance(store, inst)
+        contexts = load_sequences(damage.sequence, damage.location)
+    except (InputError, StoreError, ValueError, OSError) as exc:
+        return f"its inputs cannot be read: {str(exc).splitlines()[0][:200]}"
+    if len(contexts) != 1 or contexts[0].manifest.name != (damage.sequence_name or contexts[0].manifest.name):
+        return f"{damage.sequence} is not the sequence it was computed from"
+    name = contexts[0].manifest.name
+    bad = inst.check_chunks() | dict(damage.bad)  # every damaged frame of the instance, recomputed at once
+    frames = None if inst.is_reduction else tuple(int(inst.frames[i]) for i in sorted(bad))
+    try:
+        plan = G.plan(STAGES, config, contexts, damage.stage, None if frames is None else {name: frames})
+    except (ValueError, InputError) as exc:
+        return f"its stage cannot be planned again ({str(exc).splitlines()[0][:200]})"
+    if plan.lookup(damage.stage, name).key != damage.key:
+        return "the options of the run that computed it cannot be rebuilt from the store"
+    missing = [pi.name for pi in plan.instances if not store.has_instance(pi.name, pi.key)]
+    if missing:
+        return f"its inputs are not in the store (no instance of {', '.join(missing)})"
+    instances = {(pi.name, pi.sequence): store.instance(pi.name, pi.key) for pi in plan.instances}
+    _, keys, _ = G.build_graph(plan, instances)
+    if keys:  # with the damaged frames still marked done, nothing may be out of date
+        return f"{len(keys)} other task(s) of its inputs are out of date or missing (the sequence changed?)"
+    t0 = time.perf_counter()
+    try:
+        for index, reason in sorted(bad.items()):
+            inst.invalidate(index, f"damaged chunk ({reason}) found when read")
+        result = run_pipeline(damage.sequence, damage.work, config, "synchronous", frames=frames,
+                              until=damage.stage, progress=False)  # fmt: skip
+    except (StoreError, InputError, ValueError, OSError) as exc:
+        return f"the recomputation failed: {str(exc).splitlines()[0][:200]}"
+    if not result.ok:
+        return f"the recomputation failed: {result.summary.failed[0].error.splitlines()[0][:200]}"
+    log.warning("%s/%s: recomputed %s from its inputs in the store (%.1f s)", damage.location, inst.path,
+                dataclasses.replace(damage, frames=frames or ()).what, time.perf_counter() - t0)  # fmt: skip
+    return None
+
+
+def raise_damage(inst: Instance, indices=None, names: list[str] | None = None) -> None:
+    """Raise the `CorruptChunkError` (with its `Damage`) of the first array of `inst` whose finished frames among
+    `indices` (default: all) have a damaged chunk (`Instance.check_chunks`); nothing when there is none."""
+    bad = inst.check_chunks(indices, names)
+    if bad:
+        array = next(iter(bad.values())).split(":", 1)[0]
+        raise inst.damaged(array, {i: r for i, r in bad.items() if r.startswith(array + ":")})
+
+
+def _config_of_instance(store: ArtifactStore, inst: Instance) -> PipelineConfig:
+    """The pipeline config of the run that computed `inst`, as far as its cache key goes: the config section of
+    every instance it was computed from (each instance keeps its own in its attributes)."""
+    sections: dict[str, dict] = {}
+    todo, seen = [inst], set()
+    while todo:
+        i = todo.pop()
+        if i.path in seen:
+            continue
+        seen.add(i.path)
+        sections[_stage_named(i.stage).config_section] = i.attrs.get("config", {})
+        for up, key in (i.attrs.get("upstream") or {}).items():
+            if up != "sequence" and isinstance(key, str) and store.has_instance(up, key):
+                todo.append(store.instance(up, key))
+    try:
+        return PipelineConfig.model_validate(sections)
+    except Exception as exc:  # pydantic's ValidationError: the stored sections do not form a config
+        raise ValueError(f"the stored config sections do not validate ({str(exc).splitlines()[0]})") from exc
 
 
 # ------------------------------------------------------------------------------------------------ status
@@ -574,6 +747,17 @@ def export_stage(work: str, stage: str, out: str | Path | None = None, key: str 
                  mesh_format: str | None = "ply", sequence: str | None = None, *, force: bool = False,
                  frames: str | None = None, fps: float | None = None,
                  person: str | int | None = None) -> dict[str, Path]:  # fmt: skip
+    """`_export_stage` (the formats, below), `recovering` from damaged chunks: the exported frames' chunks are
+    checked first (`Instance.check_chunks`), and damaged frames are recomputed from their inputs, or named with the
+    repair commands, before anything is written."""
+    return recovering(_export_stage, work, stage, out, key, mesh_format, sequence, force=force, frames=frames,
+                      fps=fps, person=person)  # fmt: skip
+
+
+def _export_stage(work: str, stage: str, out: str | Path | None = None, key: str | None = None,
+                  mesh_format: str | None = "ply", sequence: str | None = None, *, force: bool = False,
+                  frames: str | None = None, fps: float | None = None,
+                  person: str | int | None = None) -> dict[str, Path]:  # fmt: skip
     """Write a stage's results in `mesh_format` (one of `EXPORT_FORMATS`, or several comma-separated).
 
     ply / obj (the default): `keypoints3d.npz` (docs/formats.md#export-formats: frames, body25, hand_left, hand_right, face70;
@@ -607,6 +791,7 @@ def export_stage(work: str, stage: str, out: str | Path | None = None, key: str 
         if not done.any():
             raise ExportError(f"--frames {frames!r}: no finished frame of {inst.path} in that range")
     idx = np.flatnonzero(done)
+    raise_damage(inst, idx)
     frame_numbers = all_frames[idx]
     kp_people = inst.read_all(KEYPOINT_STAGES[stage])[idx]  # (frame, person, keypoint, xyz[c])
     persons = select_persons(kp_people, person, str(inst.path))

@@ -301,6 +301,18 @@ class ArtifactStore:
             else (Path(self._store.root) / key).exists()
         )
 
+    def read_bytes(self, key: str) -> bytes | None:
+        """The raw bytes of one stored file (a chunk or shard, as encoded: nothing is decoded); None if absent."""
+        if hasattr(self._store, "root"):
+            try:
+                return (Path(self._store.root) / key).read_bytes()
+            except FileNotFoundError:
+                return None
+        from zarr.core.buffer import default_buffer_prototype
+
+        buf = asyncio.run(self._store.get(key, prototype=default_buffer_prototype()))
+        return None if buf is None else buf.to_bytes()
+
 
 class Instance:
     """One stage instance (a group): its arrays, per-frame status and attrs."""
@@ -541,13 +553,16 @@ class Instance:
             self._array(STAMP)[index] = ""
 
     def read_frame(self, name: str, index: int) -> np.ndarray:
-        """Strict read of one finished frame: a frame not marked done, or a missing chunk, is an error."""
+        """Strict read of one finished frame: a frame not marked done, or a missing chunk, is an error (a missing or
+        damaged chunk: `CorruptChunkError` naming the stage, instance, frame and array, with `.damage`)."""
         if not self.frame_done(index):
             raise StoreError(f"{self.path}: frame {self.frames[index]} of {name!r} is not finished")
         arr = self._array(name)
         if _frame_chunked(arr):
-            if not self.store.chunk_exists(self._chunk_key(name, arr, index)):
-                raise StoreError(f"{self.path}/{name}: chunk for frame {self.frames[index]} is missing on disk")
+            key = self._chunk_key(name, arr, index)
+            if not self.store.chunk_exists(key):
+                raise self.damaged(name, {index: f"the chunk file {_relative(key)} is missing on disk"},
+                                   f"chunk for frame {self.frames[index]} is missing on disk")  # fmt: skip
         return self._decode(name, arr, index)
 
     def read_span(self, name: str, lo: int, hi: int, done: np.ndarray) -> np.ndarray:
@@ -562,27 +577,53 @@ class Instance:
                 if not self.store.chunk_exists(self._chunk_key(name, arr, i)):
                     first = lo + int(np.flatnonzero(done & ((lo + np.arange(hi - lo)) // per == b))[0])
                     raise StoreError(f"{self.path}/{name}: chunk for frame {self.frames[first]} is missing on disk")
-        return self._decode(name, arr, slice(lo, hi))
+        return self._decode(name, arr, slice(lo, hi), find=False)
 
     def _chunk_key(self, name: str, arr, index: int) -> str:
         """The file holding frame `index` (its shard, for a sharded array)."""
         return f"{self.path}/{name}/c/" + "/".join([str(index // _frames_per_file(arr))] + ["0"] * (arr.ndim - 1))
 
-    def _decode(self, name: str, arr, index) -> np.ndarray:
+    def _decode(self, name: str, arr, index, find: bool = True) -> np.ndarray:
+        """arr[index]; a chunk that does not decode raises `CorruptChunkError` naming the damaged frames (found by
+        `check_chunks` on the frames read, unless `find` is False: the engine reads spans and retries per frame)."""
         try:
             return np.asarray(arr[index])
         except Exception as exc:  # checksum mismatch, truncated or garbled compressed data, ...
-            what = self._where(index) if isinstance(index, int) else "the array"
-            raise CorruptChunkError(
-                f"{self.store.location}/{self.path}/{name}: the chunk of {what} is corrupt ({type(exc).__name__}: "
-                f"{str(exc)[:200]}); run `totalcapture verify WORK --repair`, then rerun to recompute it"
-            ) from exc
+            what = f"{type(exc).__name__}: {str(exc)[:200]}"
+            if isinstance(index, int):
+                raise self.damaged(name, {index: f"its chunk does not decode ({what})"}) from exc
+            if not find:
+                raise CorruptChunkError(
+                    f"{self.store.location}/{self.path}/{name}: a chunk of the frames read is corrupt ({what}); "
+                    f"{_REPAIR_HINT}"
+                ) from exc
+            raise self.damaged(name, self._find_damage(name, index), fallback=what) from exc
 
-    def verify(self, indices=None) -> dict[int, str]:
+    def _find_damage(self, name: str, index) -> dict[int, str]:
+        """The damaged finished frames among those `index` (a slice or `...`) selects, for one array."""
+        n = 1 if self.is_reduction else len(self.frames)
+        sel = np.arange(n)[index if isinstance(index, slice) else slice(None)]
+        bad = self.check_chunks(sel, [name])
+        return bad or self.verify(sel, [name])
+
+    def damaged(self, name: str, bad: dict[int, str], note: str = "", fallback: str = "") -> CorruptChunkError:
+        """A `CorruptChunkError` for damaged frames `bad` (index -> what is wrong) of array `name`: its message
+        names the stage, instance, frames and array and gives the repair; `.damage` holds the same as `Damage`."""
+        attrs = self.attrs
+        seq = attrs.get("sequence")
+        damage = Damage(self.store.location, self.stage, self.key, name, dict(sorted(bad.items())),
+                        tuple(() if self.is_reduction else (int(self.frames[i]) for i in sorted(bad))),
+                        seq if isinstance(seq, str) else None, attrs.get("sequence_name"))  # fmt: skip
+        err = CorruptChunkError(damage.message(note=note, fallback=fallback))
+        err.damage = damage  # type: ignore[attr-defined]
+        return err
+
+    def verify(self, indices=None, names: list[str] | None = None) -> dict[int, str]:
         """Decode every chunk of the finished frames (or of `indices`, if done): index -> what is wrong.
 
         A chunk that fails its checksum or cannot be decoded, or a missing chunk of a whole-frame chunked array,
-        makes its frame corrupt. Reductions are checked as one task (index 0)."""
+        makes its frame corrupt. Reductions are checked as one task (index 0). `names`: these arrays only (default:
+        every array and the stamps)."""
         status = self.status()
         done = np.flatnonzero(status == DONE)
         if indices is not None:
@@ -590,7 +631,8 @@ class Instance:
         bad: dict[int, str] = {}
         if len(done) == 0:
             return bad
-        names = self.array_names() + ([STAMP] if self.has_stamps else [])
+        if names is None:
+            names = self.array_names() + ([STAMP] if self.has_stamps else [])
         for name in names:
             arr = self._array(name)
             if self.is_reduction:
@@ -620,15 +662,100 @@ class Instance:
                         bad[i] = f"{name}: cannot decode ({type(exc).__name__}: {str(exc)[:120]})"
         return bad
 
+    def check_chunks(self, indices=None, names: list[str] | None = None) -> dict[int, str]:
+        """The cheap integrity check of finished frames (or of `indices`, if done): index -> what is wrong.
+
+        Nothing is decompressed: every file holding those frames of the arrays `names` (default: every stored
+        array) must exist, be long enough for its checksum, and match its CRC-32C (the last codec of every array:
+        `_compressors`); for a shard, its index's checksum and then each inner chunk's (so a damaged frame is named
+        alone). A damaged chunk of a block makes every finished frame of the block damaged (they are recomputed
+        together). Arrays without a trailing checksum codec (none written by this engine) are decoded instead
+        (`verify`). Reductions are checked as one task (index 0)."""
+        status = self.status()
+        done = np.flatnonzero(status == DONE)
+        if indices is not None:
+            done = np.intersect1d(done, np.asarray(sorted(np.asarray(indices).tolist()), dtype=np.int64))
+        bad: dict[int, str] = {}
+        if len(done) == 0:
+            return bad
+        for name in names if names is not None else self.array_names():
+            arr = self._array(name)
+            layout = _crc_layout(arr)
+            if layout is None or (not self.is_reduction and not _frame_chunked(arr)):
+                for i, reason in self.verify(done, [name]).items():
+                    bad.setdefault(i, reason)
+                continue
+            prefix = f"{self.path}/{name}/c"
+            present = self.store.chunk_names(prefix)
+            if self.is_reduction:
+                reason = self._check_reduction_files(name, arr, prefix, present, layout)
+                if reason:
+                    bad.setdefault(0, reason)
+                continue
+            per = _frames_per_file(arr)
+            for b in np.unique(done // per):
+                group = [int(i) for i in done[done // per == b]]
+                key = self._chunk_key(name, arr, group[0])
+                rel = key.rsplit("/c/", 1)[1]
+                data = self.store.read_bytes(key) if rel in present else None
+                if data is None:
+                    found = {i: f"{name}: the chunk file c/{rel} is missing" for i in group}
+                elif layout == "shard":
+                    found = _check_shard(name, arr, rel, data, [i - int(b) * per for i in group], int(b) * per)
+                else:
+                    why = _crc_problem(data)
+                    found = {i: f"{name}: the chunk file c/{rel} {why}" for i in group} if why else {}
+                for i, reason in found.items():
+                    bad.setdefault(i, reason)
+        return bad
+
+    def _check_reduction_files(self, name: str, arr, prefix: str, present: set[str], layout: str) -> str | None:
+        """What is wrong with a reduction's array files (every chunk of its grid must exist), or None."""
+        grid = [-(-n // c) if n else 1 for n, c in zip(arr.shape, arr.shards or arr.chunks)]
+        expected = int(np.prod(grid)) if arr.ndim else 1
+        if len(present) < expected:
+            return f"{name}: {expected - len(present)} of its {expected} chunk files are missing"
+        for rel in sorted(present):
+            data = self.store.read_bytes(f"{prefix}/{rel}")
+            if data is None:
+                return f"{name}: the chunk file c/{rel} is missing"
+            if layout == "shard":
+                inner = int(np.prod([s // c for s, c in zip(arr.shards, arr.chunks)]))
+                found = _check_shard(name, arr, rel, data, list(range(inner)), 0)
+                if found:
+                    return next(iter(found.values()))
+            else:
+                why = _crc_problem(data)
+                if why:
+                    return f"{name}: the chunk file c/{rel} {why}"
+        return None
+
     def read_all(self, name: str) -> np.ndarray:
-        """All frames of one array (unfinished frames are left as the fill value), or a reduction's whole array."""
-        return np.asarray(self._array(name)[...])
+        """All frames of one array (unfinished frames are left as the fill value), or a reduction's whole array.
+
+        A missing file of a finished frame, or a chunk that does not decode, raises `CorruptChunkError` naming the
+        stage, instance, damaged frames and array (found with `check_chunks`), with the repair (`Damage`)."""
+        arr = self._array(name)
+        if not self.is_reduction and _frame_chunked(arr):
+            done = np.flatnonzero(self.status() == DONE)
+            if len(done):
+                per = _frames_per_file(arr)
+                present = self.store.chunk_names(f"{self.path}/{name}/c")
+                missing = {}
+                for b in np.unique(done // per):
+                    rel = self._chunk_key(name, arr, int(b) * per).rsplit("/c/", 1)[1]
+                    if rel not in present:
+                        missing.update({int(i): f"{name}: the chunk file c/{rel} is missing"
+                                        for i in done[done // per == b]})  # fmt: skip
+                if missing:
+                    raise self.damaged(name, missing)
+        return self._decode(name, arr, ...)
 
     def read_reduction(self, name: str) -> np.ndarray:
         """Strict read of a finished reduction's array."""
         if not self.frame_done(0):
             raise StoreError(f"{self.path}: reduction {self.stage!r} is not finished")
-        return np.asarray(self._array(name)[...])
+        return self._decode(name, self._array(name), ...)
 
     def set_attrs(self, **values) -> None:
         self.group.attrs.update(values)
@@ -672,6 +799,130 @@ def _frames_per_file(arr) -> int:
     """Frames stored in one file: the shard's length along the frame axis, else the chunk's."""
     shards = getattr(arr, "shards", None)
     return int(shards[0]) if shards else int(arr.chunks[0])
+
+
+_REPAIR_HINT = "run `totalcapture verify WORK --repair`, then rerun to recompute it"
+_NO_CHUNK = 2**64 - 1
+"""A shard index's offset and length of an inner chunk that was never written."""
+
+
+def _crc_layout(arr) -> str | None:
+    """'chunk' when every chunk file ends with a CRC-32C of the rest (the last codec is `Crc32cCodec`), 'shard' for
+    a shard whose index and inner chunks end with one each, else None."""
+    codecs = arr.metadata.codecs
+    if len(codecs) == 1 and isinstance(codecs[0], zarr.codecs.ShardingCodec):
+        shard = codecs[0]
+        inner_ok = shard.codecs and isinstance(shard.codecs[-1], zarr.codecs.Crc32cCodec)
+        index_ok = shard.index_codecs and isinstance(shard.index_codecs[-1], zarr.codecs.Crc32cCodec)
+        return "shard" if inner_ok and index_ok else None
+    return "chunk" if codecs and isinstance(codecs[-1], zarr.codecs.Crc32cCodec) else None
+
+
+def _crc_problem(data: bytes | memoryview) -> str | None:
+    """What is wrong with an encoded chunk whose last 4 bytes are the CRC-32C of the rest (little-endian), or None."""
+    import google_crc32c  # zarr's own checksum codec uses it
+
+    if len(data) < 5:
+        return f"is truncated ({len(data)} bytes)"
+    if google_crc32c.value(bytes(data[:-4])) != int.from_bytes(bytes(data[-4:]), "little"):
+        return f"fails its CRC-32C checksum (truncated or garbled; {len(data)} bytes)"
+    return None
+
+
+def _check_shard(name: str, arr, rel: str, data: bytes, inner: list[int], first: int) -> dict[int, str]:
+    """Damaged inner chunks `inner` (positions in the shard; frame index `first` + position) of one shard file."""
+    shard = arr.metadata.codecs[0]
+    n_inner = int(np.prod([s // c for s, c in zip(arr.shards, arr.chunks)]))
+    size = 16 * n_inner + 4
+    where = f"{name}: the shard file c/{rel}"
+    if len(data) < size:
+        return {first + k: f"{where} is truncated ({len(data)} bytes, its index alone is {size})" for k in inner}
+    at_end = str(getattr(shard.index_location, "value", shard.index_location)) == "end"
+    index = data[-size:] if at_end else data[:size]
+    why = _crc_problem(index)
+    if why:
+        return {first + k: f"{where}'s index {why}" for k in inner}
+    table = np.frombuffer(index[:-4], dtype="<u8").reshape(n_inner, 2)
+    out = {}
+    for k in inner:
+        offset, length = (int(v) for v in table[k])
+        if offset == _NO_CHUNK and length == _NO_CHUNK:
+            out[first + k] = f"{where} has no chunk for this frame"
+        elif offset + length > len(data):
+            out[first + k] = f"{where} is truncated (the frame's chunk ends at byte {offset + length} of {len(data)})"
+        else:
+            why = _crc_problem(memoryview(data)[offset : offset + length])
+            if why:
+                out[first + k] = f"{where}: the frame's chunk {why}"
+    return out
+
+
+def _relative(key: str) -> str:
+    """'stage/key/array/c/3/0' -> 'c/3/0' (the chunk file, relative to its array)."""
+    return "c/" + key.rsplit("/c/", 1)[1] if "/c/" in key else key
+
+
+@dataclass(frozen=True)
+class Damage:
+    """Damaged finished frames of one array of one stage instance, as a reader found them."""
+
+    location: str
+    """The store (`WORK/store.zarr`)."""
+    stage: str
+    key: str
+    array: str
+    bad: dict[int, str]
+    """Frame index (0 for a reduction) -> what is wrong."""
+    frames: tuple[int, ...]
+    """The damaged frame numbers (() for a reduction)."""
+    sequence: str | None = None
+    """The sequence folder the instance was computed from (None for a dataset's reduction)."""
+    sequence_name: str | None = None
+
+    @property
+    def work(self) -> str:
+        return self.location.removesuffix("/").removesuffix("/store.zarr")
+
+    @property
+    def what(self) -> str:
+        if not self.frames:
+            return "the reduction's result"
+        shown = ", ".join(map(str, self.frames[:10])) + (f" (+{len(self.frames) - 10} more)" if len(self.frames) > 10
+                                                          else "")  # fmt: skip
+        return f"frame {shown}" if len(self.frames) == 1 else f"frames {shown}"
+
+    def repair_commands(self) -> list[str]:
+        """The commands that recompute the damaged frames: mark them for recomputation, then the run."""
+        seq = self.sequence if self.sequence else "SEQ"
+        return [f"totalcapture verify {self.work} --repair",
+                f"totalcapture run {seq} --work {self.work} --until {self.stage}"]  # fmt: skip
+
+    def message(self, note: str = "", fallback: str = "") -> str:
+        first = next(iter(self.bad.values()), fallback or "it does not decode").removeprefix(f"{self.array}: ")
+        why = first if len(set(self.bad.values())) <= 1 else f"{first}; and {len(self.bad) - 1} more"
+        verify, rerun = self.repair_commands()
+        return (
+            f"{self.location}/{self.stage}/{self.key}/{self.array}: {self.what} of stage {self.stage} (instance "
+            f"{self.key}, array {self.array}) {'is' if len(self.frames) <= 1 else 'are'} damaged on disk ({why})"
+            f"{'; ' + note if note else ''}. To recompute "
+            f"{'it' if len(self.frames) <= 1 else 'them'}: `{verify}`, then `{rerun}` (with the --config / --model "
+            "of the run that computed it)"
+        )
+
+
+class _PendingZarrReads(logging.Filter):
+    """asyncio's "Task was destroyed but it is pending!" (and "Task exception was never retrieved") for zarr's
+    sibling chunk reads of a read that failed: the failure itself is reported (`CorruptChunkError`, naming the
+    damaged frames); zarr's internals are not the user's business."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        text = record.getMessage()
+        noise = "Task was destroyed but it is pending" in text or "Task exception was never retrieved" in text
+        return not (noise and "zarr" in text)
+
+
+if not any(isinstance(f, _PendingZarrReads) for f in logging.getLogger("asyncio").filters):
+    logging.getLogger("asyncio").addFilter(_PendingZarrReads())
 
 
 def _now() -> str:

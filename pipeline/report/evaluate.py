@@ -20,6 +20,7 @@ from totalcapture.pipeline.engine.runner import (
     has_output,
     latest_instance,
     read_output,
+    recovering,
     resolve_stage_name,
     store_location,
 )
@@ -243,6 +244,15 @@ def _nan_quiet():
 def evaluate(work: str, gt_dir: str | Path | None = None, stages: tuple[str, ...] = STAGE_ORDER, surface_every: int = 1,
              key: str | None = None, sequence: str | None = None, butterworth: tuple[str, ...] = (),
              cutoff_hz: float = 6.0, fps: float | None = None) -> dict[str, dict]:  # fmt: skip
+    """`evaluate_store` (the metrics, below), `recovering` from damaged chunks: a damaged finished frame it reads
+    is recomputed from its inputs (with a warning saying so), or named with the repair commands."""
+    return recovering(evaluate_store, work, gt_dir, stages, surface_every, key, sequence, butterworth, cutoff_hz, fps)
+
+
+def evaluate_store(work: str, gt_dir: str | Path | None = None, stages: tuple[str, ...] = STAGE_ORDER,
+                   surface_every: int = 1, key: str | None = None, sequence: str | None = None,
+                   butterworth: tuple[str, ...] = (), cutoff_hz: float = 6.0,
+                   fps: float | None = None) -> dict[str, dict]:  # fmt: skip
     """Metrics per stage (those present in the store).
 
     With ground truth (`gt_dir`, or else the sequence's own `gt/` folder when it has one): keypoint error per
