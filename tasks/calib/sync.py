@@ -10,7 +10,10 @@
    wins (integer); a parabola through it and its neighbours gives the sub-frame offset reported.
 3. Without extrinsics, the cameras for step 2 are calibrated from the people (`tasks.calib.extrinsics`) with the
    current offsets, using only the keypoints that move little over the frames the offsets may still be wrong by
-   (their correspondences hardly depend on the offsets); steps 2-3 repeat until the offsets no longer change.
+   (their correspondences hardly depend on the offsets). After the first round, each camera in turn is scored
+   against the keypoints the other cameras triangulate, its pose refitted at each offset (PnP) so that a pose
+   calibrated with a wrong offset cannot favour it. The rounds repeat until the offsets no longer change, then
+   calibrate from every keypoint until they no longer change again.
 
 Offsets: camera c's frame ``f + offset[c]`` shows what the reference camera shows at its frame f (the
 reference's offset is 0). `video_offsets` in sequence.yaml are these shifted so that the smallest is 0.
@@ -210,6 +213,61 @@ def _refine(xn, ok, scale, R, t, ref, max_off, config, threshold_px, around=None
     return out
 
 
+def _aligned(xn, ok, offsets, views):
+    """Observations of `views` re-indexed to the reference's frames: (frame, len(views), keypoint, ...)."""
+    n_f = xn.shape[0]
+    xo = np.full((n_f, len(views)) + xn.shape[2:], np.nan)
+    oko = np.zeros((n_f, len(views), ok.shape[2]), bool)
+    for i, u in enumerate(views):
+        src = np.arange(n_f) + offsets[u]
+        m = (src >= 0) & (src < n_f)
+        xo[m, i] = xn[src[m], u]
+        oko[m, i] = ok[src[m], u]
+    return xo, oko
+
+
+def _refine_multiview(xn, ok, scale, R, t, offsets, v, lo, hi, config, threshold_px):
+    """Camera v's cost of each offset in lo..hi: the keypoints triangulated from the other cameras (at their
+    current offsets) against camera v's detections at frame f + d, its pose refitted (PnP, from the estimate),
+    median reprojection error in pixels. Refitting the pose per offset keeps a pose calibrated with a wrong
+    offset from favouring it."""
+    import cv2
+    from totalcapture.tasks.calib.extrinsics import robust_triangulate
+
+    n_f, n_v, n_k = ok.shape
+    others = [u for u in range(n_v) if u != v]
+    xo, oko = _aligned(xn, ok, offsets, others)
+    pts = np.moveaxis(xo, 1, 2).reshape(n_f * n_k, len(others), 2)
+    okp = np.moveaxis(oko, 1, 2).reshape(n_f * n_k, len(others))
+    X, _ = robust_triangulate(pts, okp, R[others], t[others], scale[others], 5.0 * threshold_px)
+    X = X.reshape(n_f, n_k, 3)
+    rv0 = cv2.Rodrigues(np.asarray(R[v], np.float64))[0]
+    tv0 = np.asarray(t[v], np.float64).reshape(3, 1)
+    cost = {}
+    for d in range(lo, hi + 1):
+        f = np.arange(n_f)
+        f = f[(f + d >= 0) & (f + d < n_f)]
+        if len(f) < config.min_overlap:
+            cost[d] = np.nan
+            continue
+        Xv = X[f].reshape(-1, 3)
+        obs = xn[f + d, v].reshape(-1, 2)
+        m = ok[f + d, v].reshape(-1) & np.all(np.isfinite(Xv), axis=1)
+        if m.sum() < 30:
+            cost[d] = np.nan
+            continue
+        Xv, obs = Xv[m], obs[m]
+        rv, tv, keep = rv0.copy(), tv0.copy(), np.ones(len(Xv), bool)
+        for _ in range(3):
+            _, rv, tv = cv2.solvePnP(Xv[keep], obs[keep], np.eye(3), None, rv, tv, useExtrinsicGuess=True,
+                                     flags=cv2.SOLVEPNP_ITERATIVE)  # fmt: skip
+            proj = cv2.projectPoints(Xv, rv, tv, np.eye(3), None)[0].reshape(-1, 2)
+            err = np.linalg.norm(proj - obs, axis=1) * scale[v]
+            keep = err <= max(3.0 * np.median(err), threshold_px)
+        cost[d] = float(np.median(err))
+    return cost
+
+
 def estimate_offsets(
     detections: np.ndarray,
     K: np.ndarray,
@@ -259,27 +317,41 @@ def estimate_offsets(
         ecfg = extrinsics_config or ExtrinsicsConfig()
         ecfg = ecfg.model_copy(update={"rounds": min(ecfg.rounds, 2), "min_motion": 1e-6,
                                        "keypoints": tuple(range(len(keypoints)))})  # fmt: skip
-        change = None
+        change, full = None, False
         for rounds in range(1, max_rounds + 1):  # noqa: B007 (reported)
             aligned = shift_detections(det, cur)
-            window = SLOW_WINDOW if change is None else max(2, min(change + 1, SLOW_WINDOW))
-            slow = slow_observations(aligned, window, SLOW_QUANTILE)
-            masked = aligned.copy()
-            masked[np.broadcast_to(~slow[:, None], masked.shape[:3])] = (np.nan, np.nan, 0.0)
-            cal = calibrate_from_people(masked, K, dist, sizes, ecfg)
-            if change is None:  # the first round searches every offset, the later ones near the last
-                costs = _refine(xn, ok, scale, cal.R, cal.t, ref, max_off, config, threshold_px)
+            if full:  # the offsets have settled: calibrate from every keypoint to check them
+                masked = aligned
             else:
-                costs = _refine(xn, ok, scale, cal.R, cal.t, ref, max_off, config, threshold_px, cur,
-                                max(3, 2 * change))  # fmt: skip
+                window = SLOW_WINDOW if change is None else max(2, min(change + 1, SLOW_WINDOW))
+                slow = slow_observations(aligned, window, SLOW_QUANTILE)
+                masked = aligned.copy()
+                masked[np.broadcast_to(~slow[:, None], masked.shape[:3])] = (np.nan, np.nan, 0.0)
+            cal = calibrate_from_people(masked, K, dist, sizes, ecfg)
             new = cur.copy()
-            for v, cost in costs.items():
-                new[v] = _best(cost)[0]
+            if change is None or n_v < 3:  # the first round: each camera against the reference, every offset
+                costs = _refine(xn, ok, scale, cal.R, cal.t, ref, max_off, config, threshold_px,
+                                None if change is None else cur, max(3, 2 * (change or 0)))  # fmt: skip
+                for v, cost in costs.items():
+                    new[v] = _best(cost)[0]
+            else:  # then each camera against all the others, in turn (Gauss-Seidel), near its last offset
+                radius = max(3, 2 * change)
+                for v in range(n_v):  # the reference too: it may be the one out of step with the others
+                    lo, hi = max(-max_off, new[v] - radius), min(max_off, new[v] + radius)
+                    c_v = _refine_multiview(xn, ok, scale, cal.R, cal.t, new, v, lo, hi, config, threshold_px)
+                    if any(np.isfinite(c) for c in c_v.values()):
+                        new[v] = _best(c_v)[0]
+                    costs[v] = c_v
+                shift = int(new[ref])
+                new = new - shift  # offsets stay relative to the reference
+                costs = {v: {d - shift: x for d, x in c.items()} for v, c in costs.items() if v != ref}
             history.append(new.copy())
             change = int(np.abs(new - cur).max())
             cur = new
             if change == 0:
-                break
+                if full:
+                    break
+                full = True
         R, t = cal.R, cal.t
     out = []
     for v, cost in costs.items():
