@@ -9,17 +9,23 @@
 artifacts:
   detect:
     keypoints2d:
-      dims: [frame, view, keypoint, xyc]
+      dims: [frame, view, person, keypoint, xyc]
       dtype: float32
-      chunks: [1, -1, -1, -1]
+      chunks: [1, -1, -1, -1, -1]
       compressor: zstd
-      description: "the built-in detector's (MediaPipe Holistic) BODY_25 + HAND_21 x 2 + FACE_70 keypoints of the fitting cameras, pixels (distorted image), confidence; NaN,NaN,0 = missing"
+      description: "the built-in detector's (MediaPipe) BODY_25 + HAND_21 x 2 + FACE_70 keypoints of every person of the fitting cameras (person: a view's people, detect.max_people of them), pixels (distorted image), confidence; NaN,NaN,0 = missing (and padding)"
+    person_id:
+      dims: [frame, view, person]
+      dtype: int32
+      chunks: [1, -1, -1]
+      compressor: zstd
+      description: "the per-camera track of each detection (the OpenPose person_id); -1 = padding"
     people_count:
       dims: [frame, view]
       dtype: int16
       chunks: [1, -1]
       compressor: zstd
-      description: "1 person detected, 0 nobody, -1 no image (past the video's end, or unreadable)"
+      description: "people detected, -1 no image (past the video's end, or unreadable)"
   ingest:
     detections2d:
       dims: [frame, person, view, keypoint, xyc]
@@ -75,6 +81,12 @@ artifacts:
       chunks: [1]
       compressor: zstd
       description: "hands dropped because their wrist disagrees with the body's (a hand of another person)"
+    persons_few_views:
+      dims: [frame]
+      dtype: int16
+      chunks: [1]
+      compressor: zstd
+      description: "persons seen by fewer than ingest.fit_min_views views (bystanders): reported, not fitted"
   track:
     frames:
       dims: [seq_frame]

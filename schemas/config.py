@@ -15,22 +15,57 @@ from totalcapture.schemas.uncertainty import UncertaintyConfig
 
 
 class DetectConfig(StrictModel):
-    """The built-in 2D detector as a stage (`detect`): MediaPipe Holistic on the fitting cameras' images or videos,
-    needing the [detect] extra. Holistic's own option names."""
+    """The built-in 2D detector as a stage (`detect`): MediaPipe's person detector and Holistic's landmark models on
+    the fitting cameras' images or videos, needing the [detect] extra (`pipeline.detect.people`; with
+    `max_people: 1` MediaPipe Holistic on the whole image, `pipeline.detect.holistic`). Holistic's own option names
+    where they are its options."""
 
     mode: Literal["auto", "always", "off"] = "auto"
     """auto: runs on a sequence whose fitting cameras have images or videos but that has no OpenPose files;
     always: also where OpenPose files exist (its detections replace them); off: never."""
+    max_people: int = Field(8, ge=1, le=16)
+    """People detected per image (the size of the stage's `detection` axis). 1: MediaPipe Holistic on the whole
+    image, its one most prominent person (the detector before issue 25). More: every person, each followed by its
+    own landmark pipeline (docs/people.md)."""
     min_detection_confidence: float = Field(0.5, ge=0.0, le=1.0)
+    """Holistic's person detection threshold (max_people 1)."""
+    person_score: float = Field(0.2, gt=0.0, le=1.0)
+    """Score a person detection needs to start a track (max_people > 1): low, since a region without a person is
+    refused by the landmark model's presence score (`min_tracking_confidence`), so a low threshold costs time, not
+    false people."""
     min_tracking_confidence: float = Field(0.5, ge=0.0, le=1.0)
+    """Pose presence the landmark model needs to report a person in a region (a tracked one, or a new one)."""
     refine_face_landmarks: bool = True
     """478-point face mesh with irises (the pupils of FACE_70)."""
     part_confidence: float = Field(0.8, gt=0.0, le=1.0)
     """Confidence given to hand and face points (Holistic gives none for them)."""
+    tiles: bool = True
+    """max_people > 1: also run the person detector on the two end squares of a landscape image (its 224-pixel
+    input misses far-away people in the whole image)."""
+    from_3d: bool = True
+    """max_people > 1: associate the people of all views per frame and look for each 3D person in the views that
+    missed it, at its projected body (the person detector misses people seen from behind or half hidden)."""
     track_frames: int = Field(32, ge=1, le=4096)
-    """Holistic tracks each camera from frame to frame within runs of this many frames (a fresh tracker at frame
-    indices that are multiples of it): also the stage's block, so results do not depend on scheduling. 1 = every
-    image detected alone."""
+    """The detector tracks each camera's people from frame to frame within runs of this many frames (fresh trackers
+    at frame indices that are multiples of it): also the stage's block, so results do not depend on scheduling.
+    1 = every image detected alone."""
+
+
+class PeopleCountConfig(StrictModel):
+    """How `ingest.max_people: auto` finds the number of people (a pre-pass before planning,
+    `pipeline.stages.people.resolve_people`): the people of (a sample of) the frames are associated across views
+    and tracked over time; a track is a participant when it has at least `min_views` views in at least
+    `min_frame_fraction` of the frames; the count is the number of participants."""
+
+    min_views: int = Field(3, ge=2)
+    """Views a person needs in a frame to count there; a person seen by fewer (a bystander at the edge of two
+    cameras) is reported, not fitted."""
+    min_frame_fraction: float = Field(0.1, gt=0.0, le=1.0)
+    """Fraction of the frames in which a track must have `min_views` views to be a participant."""
+    max_people: int = Field(8, ge=1, le=16)
+    """At most this many participants (the most supported kept, the others logged)."""
+    max_frames: int = Field(300, ge=10)
+    """The pre-pass reads at most this many frames, evenly spread over the sequence."""
 
 
 class IngestConfig(StrictModel):
@@ -38,15 +73,47 @@ class IngestConfig(StrictModel):
 
     require_all_views: bool = False
     """Fail a frame when a fitting camera has no OpenPose file for it (otherwise the view is treated as empty)."""
-    max_people: int = Field(1, ge=1, le=16)
-    """People captured at once, the size of the person axis of every artifact. 1: the most confident person of
-    each view is read (single-person capture). More: every person of every view is read, the people of all views
-    are grouped into 3D persons per frame (`association`) and linked over time by the `track` stage; a frame with
-    more persons keeps the best supported (most views) and logs the others."""
+    max_people: int | Literal["auto"] = "auto"
+    """People captured at once, the size of the person axis of every artifact. auto: the number of participants
+    the association finds (`people`), resolved before planning into one of the numbers below (1 on a single-person
+    sequence: exactly the single-person pipeline). 1: the most confident person of each view is read
+    (single-person capture). More: every person of every view is read, the people of all views are grouped into 3D
+    persons per frame (`association`) and linked over time by the `track` stage; a frame with more persons keeps
+    the best supported (most views) and logs the others."""
+    people: PeopleCountConfig = PeopleCountConfig()
+    """How `max_people: auto` counts the people (not written out for a number)."""
+    fit_min_views: int | None = Field(None, ge=2)
+    """With max_people > 1: a person of a frame with fewer views is reported (`persons_few_views`) and left out of
+    the slots, not fitted. Set by `auto` (to `people.min_views`); unset, every associated person is kept."""
     max_detections_per_view: int = Field(12, ge=1)
     """With max_people > 1: a view reporting more people keeps the most confident (mean body confidence), logged."""
     association: AssociationConfig = AssociationConfig()
     """Grouping the people of all views into 3D persons (used with max_people > 1)."""
+
+    @field_validator("max_people")
+    @classmethod
+    def _people_range(cls, value):
+        if value != "auto" and not 1 <= value <= 16:
+            raise ValueError(f"max_people: expected auto or 1..16, got {value}")
+        return value
+
+    @model_serializer(mode="wrap")
+    def _omit_unused(self, handler):
+        """`people` only with auto, `fit_min_views` only when set: the configs (and cache keys) of a given number of
+        people are those from before these settings."""
+        data = handler(self)
+        if isinstance(data, dict):
+            if data.get("max_people") != "auto":
+                data.pop("people", None)
+            if data.get("fit_min_views", 0) is None:
+                del data["fit_min_views"]
+        return data
+
+    @property
+    def people_count(self) -> int:
+        """max_people as a number: auto not yet resolved counts as 1 (what `plan` builds when called without
+        `resolve_people`: the single-person pipeline)."""
+        return 1 if self.max_people == "auto" else int(self.max_people)
 
 
 class PointcloudConfig(StrictModel):
@@ -357,7 +424,7 @@ class PipelineConfig(StrictModel):
     flow: FlowConfig = FlowConfig()
     track: TrackingConfig = TrackingConfig(max_people=1)
     """Linking the persons of successive frames (runs with `ingest.max_people` > 1); its `max_people` is
-    `ingest.max_people` unless given (then they must agree)."""
+    `ingest.max_people` unless given (then they must agree; with auto, leave it out)."""
     adam: AdamConfig = AdamConfig()
     """Building Adam over a dataset (paper §5; stages `adam_*`, off unless `build: true`)."""
     engine: EngineConfig = EngineConfig()
@@ -365,8 +432,26 @@ class PipelineConfig(StrictModel):
 
     @property
     def max_people(self) -> int:
-        """Size of the person axis of every artifact."""
-        return self.ingest.max_people
+        """Size of the person axis of every artifact (`ingest.max_people`; auto not resolved: 1)."""
+        return self.ingest.people_count
+
+    @property
+    def people_resolved(self) -> bool:
+        """Whether `ingest.max_people` is a number (auto resolved, or given)."""
+        return self.ingest.max_people != "auto"
+
+    def with_people(self, people: int, fit_min_views: int | None = None) -> PipelineConfig:
+        """`ingest.max_people: auto` resolved to `people` (and `track.max_people` with it); with several people,
+        `fit_min_views` leaves persons with fewer views out of the slots. One person gives exactly the config of
+        `max_people: 1` (the same cache keys)."""
+        data = self.model_dump(mode="json")
+        data["ingest"]["max_people"] = int(people)
+        data["ingest"].pop("people", None)
+        data["ingest"].pop("fit_min_views", None)
+        if people > 1 and fit_min_views is not None:
+            data["ingest"]["fit_min_views"] = int(fit_min_views)
+        data["track"]["max_people"] = int(people)
+        return PipelineConfig.model_validate(data)
 
     @model_validator(mode="before")
     @classmethod
@@ -378,6 +463,8 @@ class PipelineConfig(StrictModel):
         ingest = data.get("ingest")
         people = ingest.get("max_people") if isinstance(ingest, dict) else getattr(ingest, "max_people", None)
         track = data.get("track")
+        if people == "auto":
+            people = None  # resolved before planning (`with_people`), track's with it
         if people is not None and (track is None or (isinstance(track, dict) and "max_people" not in track)):
             data = dict(data)
             data["track"] = {**(track or {}), "max_people": people}
@@ -399,7 +486,13 @@ class PipelineConfig(StrictModel):
 
     @model_validator(mode="after")
     def _check(self) -> PipelineConfig:
-        if self.track.max_people != self.ingest.max_people:
+        if self.ingest.max_people == "auto":
+            if self.track.max_people != 1:
+                raise ValueError(
+                    f"track.max_people ({self.track.max_people}) with ingest.max_people auto: leave it out (it is "
+                    "the number of people found)"
+                )
+        elif self.track.max_people != self.ingest.max_people:
             raise ValueError(
                 f"track.max_people ({self.track.max_people}) must equal ingest.max_people ({self.ingest.max_people}) "
                 "(or be left out)"

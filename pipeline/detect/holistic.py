@@ -1,10 +1,15 @@
-"""Run MediaPipe Holistic per camera over a sequence's frames and write OpenPose JSON (BODY_25, HAND_21, FACE_70).
+"""Detect people over a sequence's frames and write OpenPose JSON (BODY_25, HAND_21, FACE_70): `totalcapture detect`.
 
-MediaPipe tracks from frame to frame, so detection runs per camera over a chunk of consecutive frames (one
-`Holistic` instance per chunk); cameras run in parallel processes with `workers > 1`. The mapping to the OpenPose
-layouts is `totalcapture.tasks.detect.mediapipe_layout`. A frame that cannot be read or detected is recorded as a
-failure (camera, frame, message) and the other frames go on; a video shorter than the sequence leaves its last
-frames without a file (missing for that camera), logged.
+With `DetectorSettings.max_people` > 1 (the default) every person of every image is detected
+(`pipeline.detect.people.PeopleDetector`: all cameras of a frame together, so that a person found in some views is
+looked for in the others), one JSON entry per person with `person_id` its per-camera track; chunks of consecutive
+frames run in parallel processes with `workers > 1`. With 1, MediaPipe Holistic finds the one most prominent person
+per camera (one `Holistic` instance per chunk; cameras in parallel processes with `workers > 1`).
+
+Both track from frame to frame within a chunk of consecutive frames. The mapping to the OpenPose layouts is
+`totalcapture.tasks.detect.mediapipe_layout`. A frame that cannot be read or detected is recorded as a failure
+(camera, frame, message) and the other frames go on; a video shorter than the sequence leaves its last frames
+without a file (missing for that camera), logged.
 """
 
 from __future__ import annotations
@@ -17,7 +22,8 @@ from pathlib import Path
 
 import numpy as np
 from totalcapture.pipeline.engine.errors import FrameError
-from totalcapture.pipeline.io.panoptic import openpose_path, read_image, write_openpose
+from totalcapture.pipeline.io.panoptic import OPENPOSE_FIELDS, openpose_path, read_image, write_openpose
+from totalcapture.schemas.keypoints import TOTAL_137
 from totalcapture.schemas.sequence import SequenceManifest
 from totalcapture.tasks.detect.mediapipe_layout import holistic_to_total137
 
@@ -44,8 +50,10 @@ def require_mediapipe():
 
 @dataclass(frozen=True)
 class DetectorSettings:
-    """Holistic options (MediaPipe's names)."""
+    """Detector options (Holistic's under MediaPipe's names)."""
 
+    max_people: int = 8
+    """People per image: 1 = MediaPipe Holistic's one person; more = every person (`pipeline.detect.people`)."""
     model_complexity: int = 1
     """Pose landmark model: 1 ("full") is the one the wheel bundles (0 lite and 2 heavy would be downloaded at run
     time, which this project never does)."""
@@ -55,6 +63,20 @@ class DetectorSettings:
     """478-point face mesh with irises (the pupils of FACE_70)."""
     part_confidence: float = 0.8
     """Confidence given to hand and face points (see `holistic_to_total137`)."""
+    person_score: float = 0.2
+    """Several people: the person detector's score that starts a track (`PeopleSettings`)."""
+    tiles: bool = True
+    from_3d: bool = True
+    """Several people: detector on image tiles; look in every view for the people found in others."""
+
+    def people(self):
+        """The `pipeline.detect.people.PeopleSettings` of these settings."""
+        from totalcapture.pipeline.detect.people import PeopleSettings
+
+        return PeopleSettings(max_people=self.max_people, person_score=self.person_score,
+                              min_tracking_confidence=self.min_tracking_confidence,
+                              refine_face_landmarks=self.refine_face_landmarks,
+                              part_confidence=self.part_confidence, tiles=self.tiles, from_3d=self.from_3d)  # fmt: skip
 
 
 class HolisticDetector:
@@ -185,6 +207,114 @@ def detect_camera(
     return report
 
 
+def write_openpose_people(path: str | Path, people: list[np.ndarray], ids: list[int]) -> None:
+    """OpenPose JSON of several people (each (137, 3); NaN / confidence 0 written 0,0,0) with their `person_id`."""
+    import json
+
+    entries = []
+    for kp, pid in zip(people, ids):
+        kp = np.where(np.isfinite(kp) & (kp[:, 2:3] > 0), kp, 0.0)
+        entry = {"person_id": [int(pid)]}
+        for name, part, _n in OPENPOSE_FIELDS:
+            entry[name] = [round(float(v), 3) for v in kp[TOTAL_137.slices[part]].reshape(-1)]
+        entries.append(entry)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"version": 1.3, "people": entries}))
+
+
+def detect_people_frames(manifest: SequenceManifest, cameras: list[str], frames: list[int],
+                         settings: DetectorSettings, overwrite: bool = False, chunk_frames: int = 0,
+                         progress=None) -> DetectReport:  # fmt: skip
+    """Every person of `cameras` over `frames` (consecutive chunks of `chunk_frames`, 0 = one chunk; a fresh
+    `PeopleDetector` per chunk and wherever a frame does not follow the previous one), writing OpenPose JSON. A
+    frame is detected when a camera lacks its file (or `overwrite`); existing files are kept unless `overwrite`."""
+    from totalcapture.pipeline.detect.people import PeopleDetector
+
+    report = DetectReport()
+    todo = [f for f in frames if overwrite or not all(openpose_path(manifest.root, c, f).exists() for c in cameras)]
+    report.skipped_existing = (len(frames) - len(todo)) * len(cameras)
+    if not todo:
+        return report
+    try:
+        cams = manifest.rig.arrays(tuple(cameras))
+    except KeyError:
+        cams = None  # cameras without calibration: no 3D proposals
+    previous = dict(zip(manifest.frames[1:], manifest.frames[:-1]))
+    size = chunk_frames if chunk_frames > 0 else len(todo)
+    for c0 in range(0, len(todo), size):
+        chunk = todo[c0 : c0 + size]
+        with PeopleDetector(len(cameras), settings.people(), cams) as det, _Images(manifest) as reader:
+            last = None
+            for f in chunk:
+                if last is not None and previous.get(f) != last:
+                    for v in range(len(cameras)):
+                        det.reset_view(v)
+                last = f
+                images = []
+                for cam in cameras:
+                    try:
+                        img = reader.image(cam, f)
+                    except FrameError as exc:
+                        img = None
+                        report.failures.append((cam, f, str(exc)))
+                    else:
+                        if img is None:
+                            report.missing.append((cam, f))
+                    images.append(img)
+                try:
+                    kp, ids = det.detect(images, f)
+                except Exception as exc:  # a detector failure is a per-frame failure
+                    report.failures += [(cam, f, f"{type(exc).__name__}: {exc}") for cam in cameras]
+                    continue
+                for v, cam in enumerate(cameras):
+                    path = openpose_path(manifest.root, cam, f)
+                    if images[v] is None or (path.exists() and not overwrite):
+                        continue
+                    keep = np.flatnonzero(ids[v] >= 0)
+                    write_openpose_people(path, list(kp[v, keep]), ids[v, keep].tolist())
+                    report.written += 1
+                if progress is not None:
+                    progress.update(len(cameras))
+    return report
+
+
+class _Images:
+    """Images of a sequence by camera and frame: image files, or videos decoded in order (one reader per camera;
+    None past a video's end)."""
+
+    def __init__(self, manifest: SequenceManifest):
+        self.manifest = manifest
+        self._videos: dict = {}
+
+    def __enter__(self) -> _Images:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for video in self._videos.values():
+            video.close()
+        self._videos.clear()
+
+    def image(self, camera: str, frame: int) -> np.ndarray | None:
+        from totalcapture.pipeline.io.panoptic import image_path, read_image_file
+        from totalcapture.pipeline.io.video import VideoReader
+
+        path = image_path(self.manifest.root, camera, frame)
+        if path is not None:
+            return read_image_file(path)
+        video = self.manifest.videos.get(camera)
+        if video is None:
+            return read_image(self.manifest.root, camera, frame)  # the FrameError naming what is missing
+        if camera not in self._videos:
+            self._videos[camera] = VideoReader(video)
+        return self._videos[camera].read(frame + self.manifest.video_offsets.get(camera, 0))
+
+
+def _detect_people_job(args) -> DetectReport:
+    manifest, cameras, frames, settings, overwrite, chunk_frames = args
+    return detect_people_frames(manifest, cameras, frames, settings, overwrite, chunk_frames)
+
+
 def _detect_camera_job(args) -> DetectReport:
     manifest, camera, frames, settings, overwrite, chunk_frames = args
     return detect_camera(manifest, camera, frames, settings, overwrite, chunk_frames)
@@ -214,7 +344,18 @@ def detect_sequence(
     report = DetectReport()
     bar = tqdm(total=len(cameras) * len(frames), desc="detect", unit="img", disable=not progress)
     try:
-        if workers <= 1 or len(cameras) == 1:
+        if settings.max_people > 1:
+            size = chunk_frames if chunk_frames > 0 else len(frames)
+            chunks = [frames[i : i + size] for i in range(0, len(frames), size)]
+            if workers <= 1 or len(chunks) == 1:
+                report.merge(detect_people_frames(manifest, cameras, frames, settings, overwrite, chunk_frames, bar))
+            else:
+                jobs = [(manifest, cameras, ch, settings, overwrite, chunk_frames) for ch in chunks]
+                with ProcessPoolExecutor(max_workers=workers) as pool:
+                    for r, ch in zip(pool.map(_detect_people_job, jobs), chunks):
+                        report.merge(r)
+                        bar.update(len(ch) * len(cameras))
+        elif workers <= 1 or len(cameras) == 1:
             for cam in cameras:
                 report.merge(detect_camera(manifest, cam, frames, settings, overwrite, chunk_frames, bar))
         else:

@@ -167,12 +167,17 @@ STAGES: list[Stage] = [
         inputs={"manifest": Input("context.manifest"), "frame": Input("context.frame")},
         outputs={
             "keypoints2d": output(
-                "frame view keypoint xyc",
+                "frame view person keypoint xyc",
                 "float32",
-                "the built-in detector's (MediaPipe Holistic) BODY_25 + HAND_21 x 2 + FACE_70 keypoints of the fitting cameras, pixels (distorted image), confidence; NaN,NaN,0 = missing",
+                "the built-in detector's (MediaPipe) BODY_25 + HAND_21 x 2 + FACE_70 keypoints of every person of the fitting cameras (person: a view's people, detect.max_people of them), pixels (distorted image), confidence; NaN,NaN,0 = missing (and padding)",
+            ),
+            "person_id": output(
+                "frame view person",
+                "int32",
+                "the per-camera track of each detection (the OpenPose person_id); -1 = padding",
             ),
             "people_count": output(
-                "frame view", "int16", "1 person detected, 0 nobody, -1 no image (past the video's end, or unreadable)"
+                "frame view", "int16", "people detected, -1 no image (past the video's end, or unreadable)"
             ),
         },
         config_section="detect",
@@ -182,7 +187,7 @@ STAGES: list[Stage] = [
         active_for=detect_active_for,
         block_state=DetectState,
         block_of=detect_block,
-        description="the built-in 2D detector (MediaPipe Holistic) on a sequence without OpenPose files",
+        description="the built-in 2D detector (MediaPipe, every person) on a sequence without OpenPose files",
     ),
     Stage(
         name="ingest",
@@ -224,6 +229,11 @@ STAGES: list[Stage] = [
                 "frame",
                 "int16",
                 "hands dropped because their wrist disagrees with the body's (a hand of another person)",
+            ),
+            "persons_few_views": output(
+                "frame",
+                "int16",
+                "persons seen by fewer than ingest.fit_min_views views (bystanders): reported, not fitted",
             ),
         },
         config_section="ingest",

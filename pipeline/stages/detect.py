@@ -1,11 +1,15 @@
-"""The built-in 2D detector as a graph stage: MediaPipe Holistic on the fitting cameras of a sequence that has
-images or videos but no OpenPose files (`detect.mode: auto`), feeding `ingest` instead of the JSON files.
+"""The built-in 2D detector as a graph stage: every person of every image of the fitting cameras of a sequence that
+has images or videos but no OpenPose files (`detect.mode: auto`), feeding `ingest` instead of the JSON files.
 
-Holistic tracks from frame to frame, so the stage keeps one tracker per camera for a run of `detect.track_frames`
-consecutive frames: that run is the stage's block (`Stage.block_of`), its state (`DetectState`) lives for one block,
-and a block's frames are detected in order. A video is decoded in order too (one seek per block). A frame resumed
-alone after an interruption starts a fresh tracker, which can move its points by a pixel or so against an
-uninterrupted run; a rerun of the whole instance reproduces it exactly.
+With `detect.max_people` > 1 (the default) the detector is `pipeline.detect.people.PeopleDetector`: MediaPipe's
+person detector and one Holistic landmark pipeline per person, per-camera tracks, and people found in some views
+looked for in the others at their projected 3D body; with 1, MediaPipe Holistic on the whole image (one person).
+
+Both track from frame to frame, so the stage keeps its trackers for a run of `detect.track_frames` consecutive
+frames: that run is the stage's block (`Stage.block_of`), its state (`DetectState`) lives for one block, and a
+block's frames are detected in order. A video is decoded in order too (one seek per block). A frame resumed alone
+after an interruption starts fresh trackers, which can move its points by a pixel or so (or find its people in
+another order) against an uninterrupted run; a rerun of the whole instance reproduces it exactly.
 """
 
 from __future__ import annotations
@@ -51,13 +55,15 @@ def detect_active_for(context: RunContext, config: DetectConfig) -> bool:
 
 
 class DetectState:
-    """One block's Holistic trackers (one per camera, made when first needed) and video readers."""
+    """One block's trackers (Holistic: one per camera, made when first needed; several people: one
+    `PeopleDetector` for all cameras) and video readers."""
 
     def __init__(self, context: RunContext, config: DetectConfig):
         from totalcapture.pipeline.detect.holistic import DetectorSettings, require_mediapipe
 
         require_mediapipe()
         self.manifest = context.manifest
+        self.config = config
         self.settings = DetectorSettings(
             min_detection_confidence=config.min_detection_confidence,
             min_tracking_confidence=config.min_tracking_confidence,
@@ -68,6 +74,8 @@ class DetectState:
         self._previous = dict(zip(frames[1:], frames[:-1]))  # frame -> the sequence's frame before it
         self._trackers: dict[str, tuple[object, int]] = {}  # camera -> (HolisticDetector, last frame)
         self._videos: dict[str, VideoReader] = {}
+        self._people = None  # PeopleDetector, made when first needed
+        self._people_last: int | None = None
 
     def __enter__(self) -> DetectState:
         return self
@@ -77,8 +85,24 @@ class DetectState:
             det.__exit__(None, None, None)
         for video in self._videos.values():
             video.close()
+        if self._people is not None:
+            self._people.close()
+            self._people = None
         self._trackers.clear()
         self._videos.clear()
+
+    def people(self, frame: int):
+        """The `PeopleDetector` for `frame`: fresh trackers unless it last saw the sequence's frame before."""
+        from totalcapture.pipeline.detect.people import PeopleDetector
+
+        if self._people is None:
+            cams = self.manifest.rig.fit_cameras
+            self._people = PeopleDetector(len(cams), people_settings(self.config), self.manifest.rig.arrays(cams))
+        elif self._people_last is None or self._people_last != self._previous.get(frame):
+            for v in range(len(self._people.views)):
+                self._people.reset_view(v)
+        self._people_last = frame
+        return self._people
 
     def tracker(self, camera: str, frame: int):
         """The camera's tracker for `frame`: a fresh one unless it last saw the sequence's frame before."""
@@ -106,35 +130,59 @@ class DetectState:
         return self._videos[camera].read(frame + self.manifest.video_offsets.get(camera, 0))
 
 
-def detect_frame(manifest: SequenceManifest, frame: int, config: DetectConfig, state: DetectState) -> dict:
-    """Detect the person in every fitting camera's image of one frame.
+def people_settings(config: DetectConfig):
+    """The `PeopleSettings` of a `DetectConfig`."""
+    from totalcapture.pipeline.detect.people import PeopleSettings
 
-    Returns keypoints2d (view, keypoint=137, xyc) float32 pixels of the distorted image + confidence (NaN, NaN, 0 =
-    missing), the OpenPose layouts as `ingest` reads them, and people_count (view,) int16: 1 detected, 0 nobody,
-    -1 no image (past a video's end, or unreadable: logged). Fails the frame only when no camera could be read.
+    return PeopleSettings(max_people=config.max_people, person_score=config.person_score,
+                          min_tracking_confidence=config.min_tracking_confidence,
+                          refine_face_landmarks=config.refine_face_landmarks, part_confidence=config.part_confidence,
+                          tiles=config.tiles, from_3d=config.from_3d)  # fmt: skip
+
+
+def detect_frame(manifest: SequenceManifest, frame: int, config: DetectConfig, state: DetectState) -> dict:
+    """Detect every person (`detect.max_people` > 1; with 1, Holistic's one person) in every fitting camera's image
+    of one frame.
+
+    Returns keypoints2d (view, person=max_people, keypoint=137, xyc) float32 pixels of the distorted image +
+    confidence (NaN, NaN, 0 = missing), the OpenPose layouts as `ingest` reads them, a view's people first (oldest
+    track first), then padding; person_id (view, person) int32 the per-camera track of each (-1 = padding); and
+    people_count (view,) int16: people detected, -1 no image (past a video's end, or unreadable: logged). Fails
+    the frame only when no camera could be read.
     """
     cams = manifest.rig.fit_cameras
-    keypoints = np.full((len(cams), len(TOTAL_137), 3), np.nan, dtype=np.float32)
+    n_d = config.max_people
+    keypoints = np.full((len(cams), n_d, len(TOTAL_137), 3), np.nan, dtype=np.float32)
     keypoints[..., 2] = 0.0
+    person_id = np.full((len(cams), n_d), -1, dtype=np.int32)
     count = np.full(len(cams), -1, dtype=np.int16)
     problems = []
-    for v, cam in enumerate(cams):
+    images: list[np.ndarray | None] = []
+    for cam in cams:
         try:
-            img = state.image(cam, frame)
+            images.append(state.image(cam, frame))
         except FrameError as exc:
             problems.append(str(exc))
-            continue
+            images.append(None)
+    if problems and len(problems) == len(cams):
+        raise FrameError("; ".join(problems))
+    for p in problems:
+        log.warning("detect, frame %d: %s (that camera is missing in this frame)", frame, p)
+    if n_d > 1:
+        keypoints, person_id = state.people(frame).detect(images, frame)
+        for v, img in enumerate(images):
+            if img is not None:
+                count[v] = int((person_id[v] >= 0).sum())
+        return {"keypoints2d": keypoints, "person_id": person_id, "people_count": count}
+    for v, (cam, img) in enumerate(zip(cams, images)):
         if img is None:
             continue
         found = state.tracker(cam, frame).detect(img)
         count[v] = 0 if found is None else 1
         if found is not None:
-            keypoints[v] = found
-    if problems and len(problems) == len(cams):
-        raise FrameError("; ".join(problems))
-    for p in problems:
-        log.warning("detect, frame %d: %s (that camera is missing in this frame)", frame, p)
-    return {"keypoints2d": keypoints, "people_count": count}
+            keypoints[v, 0] = found
+            person_id[v, 0] = 0
+    return {"keypoints2d": keypoints, "person_id": person_id, "people_count": count}
 
 
 def detect_files(manifest: SequenceManifest, frame: int, config: DetectConfig) -> list[Path]:
@@ -151,4 +199,5 @@ def detect_block(config: DetectConfig) -> int:
 
 
 def _detect_sizes(ctx: RunContext, config: DetectConfig) -> dict[str, int]:
-    return {"view": len(ctx.manifest.rig.fit_cameras), "keypoint": len(TOTAL_137)}
+    # `person` here: the people of one view (the detector's own number), not the capture's person axis
+    return {"view": len(ctx.manifest.rig.fit_cameras), "person": config.max_people, "keypoint": len(TOTAL_137)}

@@ -23,41 +23,59 @@ from totalcapture.schemas.sequence import SequenceManifest
 log = logging.getLogger(__name__)
 
 _BODY = np.flatnonzero(TOTAL_137.group == GROUP_BODY)
-COUNTS = ("persons_found", "persons_dropped", "detections_ignored", "detections_unassigned", "hands_dropped")
+COUNTS = ("persons_found", "persons_dropped", "detections_ignored", "detections_unassigned", "hands_dropped",
+          "persons_few_views")  # fmt: skip
 """The per-frame association summary ingest writes, (frame,) int16 each; -1 = association not run (max_people 1)."""
 
 
-def ingest_people(manifest: SequenceManifest, frame: int, config: IngestConfig) -> dict[str, np.ndarray]:
-    """Read and associate every person of one frame (max_people > 1).
+def ingest_people(manifest: SequenceManifest, frame: int, config: IngestConfig,
+                  detected: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, np.ndarray]:  # fmt: skip
+    """Read (or take from the built-in detector: `detected` = its (view, detection, 137, xyc) and people per view)
+    and associate every person of one frame (max_people > 1).
 
     Returns detections2d (person=K, view, 137, xyc) float32 pixels, the persons best supported first (most views),
     empty slots NaN, NaN, 0; people_count (view,) int16; body3d (person, 137, xyz) float32 metres, the body
     keypoints of the association's triangulation (others NaN); person_views (person,) int16; and the `COUNTS`.
+    With `fit_min_views`, persons with fewer views are left out (counted in persons_few_views, before the cut to
+    max_people).
     """
     from totalcapture.tasks.capture.association import associate, person_detections
 
     cams = manifest.rig.fit_cameras
-    det, people = read_frame_people(manifest, frame, cams, config.require_all_views, config.max_detections_per_view)
+    if detected is None:
+        det, people = read_frame_people(manifest, frame, cams, config.require_all_views,
+                                        config.max_detections_per_view)  # fmt: skip
+    else:
+        det, people = detected
     cameras = manifest.rig.arrays(cams)
     assoc = associate(det[None].astype(np.float64), cameras, config.association)
     per = person_detections(det[None], assoc)[0]  # (P, view, 137, 3), best supported first
+    n_views, body_world = assoc.n_views[0], assoc.body_world[0]
+    few = 0
+    if config.fit_min_views is not None:
+        enough = n_views[: per.shape[0]] >= config.fit_min_views
+        few = int((~enough & (n_views[: per.shape[0]] > 0)).sum())
+        if few:
+            log.info("frame %d: %d persons seen by fewer than %d views (views %s): reported, not fitted", frame, few,
+                     config.fit_min_views, n_views[: per.shape[0]][~enough].tolist())  # fmt: skip
+        per, n_views, body_world = per[enough], n_views[: per.shape[0]][enough], body_world[: per.shape[0]][enough]
     n_k, n_v, n_p = config.max_people, len(cams), per.shape[0]
     if n_p > n_k:
         log.warning(
             "frame %d: %d persons, more than max_people = %d; kept the best supported (views %s), dropped persons "
-            "seen in %s views", frame, n_p, n_k, assoc.n_views[0, :n_k].tolist(), assoc.n_views[0, n_k:].tolist(),
+            "seen in %s views", frame, n_p, n_k, n_views[:n_k].tolist(), n_views[n_k:n_p].tolist(),
         )  # fmt: skip
     n = min(n_p, n_k)
     out = np.full((n_k, n_v, len(TOTAL_137), 3), np.nan, np.float32)
     out[..., 2] = 0.0
     out[:n] = per[:n]
     body = np.full((n_k, len(TOTAL_137), 3), np.nan, np.float32)
-    body[:n, _BODY] = assoc.body_world[0, :n]
+    body[:n, _BODY] = body_world[:n]
     views = np.zeros(n_k, np.int16)
-    views[:n] = assoc.n_views[0, :n]
+    views[:n] = n_views[:n]
     if assoc.n_ignored[0]:
         log.info("frame %d: %d detections with people but too few body keypoints ignored", frame, assoc.n_ignored[0])
-    counts = (n_p, max(0, n_p - n_k), assoc.n_ignored[0], assoc.n_unassigned[0], assoc.n_hands_dropped[0])
+    counts = (n_p, max(0, n_p - n_k), assoc.n_ignored[0], assoc.n_unassigned[0], assoc.n_hands_dropped[0], few)
     return {
         "detections2d": out,
         "people_count": people,

@@ -23,29 +23,52 @@ log = logging.getLogger(__name__)
 def ingest_frame(manifest: SequenceManifest, frame: int, config: IngestConfig, detected: np.ndarray | None = None,
                  detected_people: np.ndarray | None = None) -> dict[str, np.ndarray]:  # fmt: skip
     """Read one frame's OpenPose detections for the fitting cameras, or take the built-in detector's (`detected`
-    (view, 137, xyc) and `detected_people` (view,), from the `detect` stage, when it ran on this sequence).
+    (view, detection, 137, xyc) and `detected_people` (view,), from the `detect` stage, when it ran on this
+    sequence).
 
     Returns detections2d (person, view, keypoint=137, xyc) float32 pixels (NaN, NaN, 0 = missing) and
     people_count (view,) int16 (-1 = no file). With max_people = 1 the person is the most confident of each view;
     with more, every person is read and associated across views (`stages.people.ingest_people`, which also says
-    what the other outputs hold).
+    what the other outputs hold). `max_people: auto` reaches a frame only when the run did not resolve it
+    (`stages.people.resolve_people`): it counts as 1, logged once.
     """
     from totalcapture.pipeline.stages.people import ingest_people, single_person_extras
 
+    if config.max_people == "auto":
+        _warn_unresolved()
     if detected is not None:
-        if config.max_people > 1:
-            raise FrameError(f"{manifest.root}: the built-in detector finds one person per camera; capturing "
-                             f"ingest.max_people {config.max_people} needs OpenPose files")  # fmt: skip
         people = np.asarray(detected_people, np.int16)
         if config.require_all_views and (people < 0).any():
             missing = [c for c, n in zip(manifest.rig.fit_cameras, people) if n < 0]
             raise FrameError(f"frame {frame}: no image for cameras {missing} (ingest.require_all_views)")
-        det = np.asarray(detected, np.float32)
-    elif config.max_people > 1:
+        found = np.asarray(detected, np.float32)  # (view, detection, 137, 3)
+        if config.people_count > 1:
+            return ingest_people(manifest, frame, config, (found, people))
+        det = most_confident(found)
+    elif config.people_count > 1:
         return ingest_people(manifest, frame, config)
     else:
         det, people = read_frame_detections(manifest, frame, manifest.rig.fit_cameras, config.require_all_views)
     return {"detections2d": det[None], "people_count": people, **single_person_extras(det[None])}
+
+
+def most_confident(detections: np.ndarray) -> np.ndarray:
+    """(view, 137, 3) the person of highest mean body confidence of each view of (view, detection, 137, 3) (the
+    first of equals; missing = 0), as a single-person ingest reads an OpenPose file."""
+    conf = np.nan_to_num(detections[:, :, TOTAL_137.slices["body25"], 2], nan=0.0).mean(axis=-1)  # (view, det)
+    best = np.argmax(conf, axis=1)
+    return detections[np.arange(detections.shape[0]), best]
+
+
+_warned = False
+
+
+def _warn_unresolved() -> None:
+    global _warned
+    if not _warned:
+        _warned = True
+        log.warning("ingest.max_people is auto but was not resolved before planning: capturing one person "
+                    "(totalcapture.pipeline.stages.people.resolve_people resolves it)")  # fmt: skip
 
 
 def ingest_files(manifest: SequenceManifest, frame: int, config: IngestConfig) -> list[str]:

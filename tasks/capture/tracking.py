@@ -12,8 +12,9 @@ Per frame, in order:
    Hungarian matching (`scipy.optimize.linear_sum_assignment`); a match needs a cost below the track's gate,
    `gate_m` + `gate_growth_m` per frame missed (the uncertainty of a prediction grows while the person is hidden);
 4. an unmatched track coasts; after `max_missed_frames` missed frames it ends; an unmatched person starts a new
-   track with a new id in a free slot; if none is free the coasting track missed longest is ended to make room
-   (its identity could not be kept: logged).
+   track with a new id in a free slot (one no track held yet, else the one free the longest: a person who enters
+   after another left gets a slot of their own while there are slots); if none is free the coasting track missed
+   longest is ended to make room (its identity could not be kept: logged).
 
 A track keeps its slot of the person axis (size `max_people`) for its whole life, so `(frame, slot)` arrays hold
 the same person in a slot while that person is tracked.
@@ -137,8 +138,11 @@ def track_persons(keypoints_world: np.ndarray, support: np.ndarray, config: Trac
         # new tracks
         for ci in np.flatnonzero(matched_slot < 0):
             free = np.flatnonzero(~alive)
-            if free.size:
-                s = free[0]
+            never = free[ids[free] < 0]
+            if never.size:  # a slot no one held yet: people who enter and leave keep a slot each
+                s = never[0]
+            elif free.size:  # else the slot free the longest
+                s = free[np.argmin(last_frame[free])]
             else:
                 coasting = np.flatnonzero(alive & (last_frame < f))
                 s = coasting[np.argmax(missed[coasting])]
@@ -163,6 +167,64 @@ def track_persons(keypoints_world: np.ndarray, support: np.ndarray, config: Trac
     return Tracks(person_id, source, id_of_person, dropped, next_id, ended_early)
 
 
+@dataclasses.dataclass(frozen=True)
+class PeopleCount:
+    """How many people a sequence holds (`count_people`): its tracks, classified."""
+
+    people: int
+    """Participants kept (at most `max_people`; 0 when nobody was found)."""
+    participants: np.ndarray
+    """(people,) int64 ids of the participants kept, most supported first."""
+    over: np.ndarray
+    """ids of participants beyond `max_people`, left out."""
+    bystanders: np.ndarray
+    """ids of tracks seen in enough frames but never by enough views (at the edge of one or two cameras)."""
+    frames_supported: np.ndarray
+    """(track,) int64 frames in which each track has at least `min_views` views."""
+    frames_seen: np.ndarray
+    """(track,) int64 frames in which each track is seen at all."""
+    max_views: np.ndarray
+    """(track,) int64 the most views each track had in a frame."""
+    n_frames: int
+    """Frames counted."""
+
+
+def count_people(keypoints_world: np.ndarray, n_views: np.ndarray, config: TrackingConfig, min_views: int = 3,
+                 min_frame_fraction: float = 0.1, max_people: int = 8) -> PeopleCount:  # fmt: skip
+    """Count the participants of a sequence: the 3D persons of its frames are tracked (`track_persons`, with room
+    for every person of every frame), and a track is a participant when it has at least `min_views` views in at
+    least `min_frame_fraction` of the frames; at most `max_people` are kept, those with most such frames first.
+    A track seen in that many frames but never by `min_views` views is a bystander.
+
+    Args:
+        keypoints_world: (frame, person, 25 or 137, 3) the persons of every frame, metres (NaN = missing / absent).
+        n_views: (frame, person) views of each person (0 = absent).
+        config: tracking gates (its `max_people` is replaced by the most persons of a frame).
+    """
+    xyz = np.asarray(keypoints_world, np.float64)
+    views = np.asarray(n_views, np.int64)
+    n_f = xyz.shape[0]
+    slots = max(1, int((views > 0).sum(axis=1).max()) if n_f else 1)
+    tracks = track_persons(xyz, views.astype(np.float64), config.model_copy(update={"max_people": slots}))
+    n_ids = tracks.n_ids
+    ids = tracks.id_of_person  # (frame, person)
+    seen = np.zeros(n_ids, np.int64)
+    supported = np.zeros(n_ids, np.int64)
+    most = np.zeros(n_ids, np.int64)
+    f_i, p_i = np.nonzero(ids >= 0)
+    for f, p in zip(f_i, p_i):
+        k = ids[f, p]
+        seen[k] += 1
+        supported[k] += views[f, p] >= min_views
+        most[k] = max(most[k], views[f, p])
+    need = min_frame_fraction * n_f
+    part = np.flatnonzero(supported >= need)
+    part = part[np.argsort(-supported[part], kind="stable")]
+    bystanders = np.flatnonzero((supported < need) & (seen >= need) & (most < min_views))
+    return PeopleCount(int(min(part.size, max_people)), part[:max_people], part[max_people:], bystanders,
+                       supported, seen, most, n_f)  # fmt: skip
+
+
 def to_slots(values: np.ndarray, tracks: Tracks, fill: float = np.nan) -> np.ndarray:
     """(frame, slot, ...) the per-person `values` (frame, person, ...) moved to their track's slot.
 
@@ -178,4 +240,4 @@ def to_slots(values: np.ndarray, tracks: Tracks, fill: float = np.nan) -> np.nda
     return out
 
 
-__all__ = ["Tracks", "to_slots", "track_persons"]
+__all__ = ["PeopleCount", "Tracks", "count_people", "to_slots", "track_persons"]

@@ -81,10 +81,11 @@ def test_missing_extra_is_named_when_planning(undetected, monkeypatch):
 
 def test_the_graph_detects_and_ingest_reads_it(undetected, tmp_path):
     """detect -> ingest -> triangulate on images and one video; the stage's detections equal `totalcapture
-    detect`'s with the same tracking chunks (JSON keeps 2 decimals)."""
+    detect`'s with the same tracking chunks (JSON keeps 2 decimals), one entry per person with its track id."""
     need("mediapipe")
     from totalcapture.pipeline.detect.holistic import detect_sequence
-    from totalcapture.pipeline.io.panoptic import discover_sequence, read_frame_detections
+    from totalcapture.pipeline.io.panoptic import discover_sequence, read_frame_people
+    from totalcapture.pipeline.stages.sources import most_confident
 
     config = PipelineConfig(detect=DetectConfig(track_frames=3))
     result = run_pipeline(str(undetected), str(tmp_path / "work"), config, "synchronous", until="triangulate",
@@ -92,12 +93,16 @@ def test_the_graph_detects_and_ingest_reads_it(undetected, tmp_path):
     name = next(iter(result.plan.contexts))
     det, ing, tri = (result.instances[(s, name)] for s in ("detect", "ingest", "triangulate"))
     assert det.block == 3 and (det.status() == DONE).all() and (ing.status() == DONE).all()
-    kp, count = det.read_all("keypoints2d"), det.read_all("people_count")
-    np.testing.assert_array_equal(ing.read_all("detections2d")[:, 0], kp)
+    kp, count, ids = det.read_all("keypoints2d"), det.read_all("people_count"), det.read_all("person_id")
+    assert kp.shape[2] == config.detect.max_people  # every view's people, padded
+    np.testing.assert_array_equal(count, (ids >= 0).sum(axis=-1))
+    np.testing.assert_array_equal(ing.read_all("detections2d")[:, 0], np.stack([most_confident(k) for k in kp]))
     np.testing.assert_array_equal(ing.read_all("people_count"), count)
-    assert (count == 1).mean() >= 0.75, count  # a person in most images, the video camera included
+    assert (count == 1).mean() >= 0.75, count  # the one person in most images, the video camera included
     video_view = discover_sequence(str(undetected)).rig.fit_cameras.index(VIDEO_CAMERA)
     assert (count[:, video_view] == 1).all()
+    one = ids[count == 1][:, 0]
+    assert (one >= 0).all()
     body = tri.read_all("keypoints3d")[:, 0, :25]
     assert np.isfinite(body[:, [1, 2, 5, 8]]).all()  # neck, shoulders, mid-hip triangulated in every frame
 
@@ -107,6 +112,32 @@ def test_the_graph_detects_and_ingest_reads_it(undetected, tmp_path):
     detect_sequence(man, chunk_frames=3, progress=False)
     man = discover_sequence(str(cli_seq))
     for i, f in enumerate(man.frames):
+        written, people = read_frame_people(man, f, man.rig.fit_cameras)
+        np.testing.assert_array_equal(people, count[i])
+        n = written.shape[1]
+        np.testing.assert_allclose(written, kp[i, :, :n], atol=0.01, equal_nan=True)
+    entry = json.loads(next((cli_seq / "openpose").rglob("*.json")).read_text())["people"][0]
+    assert entry["person_id"][0] >= 0
+
+
+def test_one_person_per_image_is_holistic_on_the_whole_image(undetected, tmp_path):
+    """detect.max_people 1: MediaPipe Holistic, as before the multi-person detector (one entry per view)."""
+    need("mediapipe")
+    from totalcapture.pipeline.detect.holistic import DetectorSettings, detect_sequence
+    from totalcapture.pipeline.io.panoptic import discover_sequence, read_frame_detections
+
+    config = PipelineConfig(detect=DetectConfig(track_frames=5, max_people=1))
+    result = run_pipeline(str(undetected), str(tmp_path / "work"), config, "synchronous", until="ingest",
+                          progress=False)  # fmt: skip
+    name = next(iter(result.plan.contexts))
+    det = result.instances[("detect", name)]
+    kp, count = det.read_all("keypoints2d"), det.read_all("people_count")
+    assert kp.shape[2] == 1 and set(np.unique(count)) <= {-1, 0, 1} and (count == 1).mean() >= 0.75
+    cli_seq = tmp_path / "cli_seq"
+    shutil.copytree(undetected, cli_seq)
+    detect_sequence(discover_sequence(str(cli_seq)), settings=DetectorSettings(max_people=1), chunk_frames=5,
+                    progress=False)  # fmt: skip
+    man = discover_sequence(str(cli_seq))
+    for i, f in enumerate(man.frames):
         written, _ = read_frame_detections(man, f, man.rig.fit_cameras)
-        np.testing.assert_allclose(written, kp[i], atol=0.01, equal_nan=True)
-    assert json.loads(next((cli_seq / "openpose").rglob("*.json")).read_text())["people"]
+        np.testing.assert_allclose(written, kp[i, :, 0], atol=0.01, equal_nan=True)
