@@ -1,9 +1,8 @@
-"""`WORK/report/`: fitted meshes over input frames for two cameras, silhouette IoU on held-out views, index.html."""
+"""`WORK/report/`: fitted meshes over input frames for two cameras, silhouette IoU on held-out views; index.html
+(`html.write_html_report`)."""
 
 from __future__ import annotations
 
-import html
-import json
 from pathlib import Path
 
 import numpy as np
@@ -53,7 +52,7 @@ def write_overlays(work: str, seq: str | Path, stage: str, report_dir: str | Pat
     cams = [c for c in cams if image_path(seq, c, int(frames[pick])) is not None][:n_cameras]
     out_dir = Path(report_dir) / "figures"
     out_dir.mkdir(parents=True, exist_ok=True)
-    result: dict = {"stage": stage, "frame": int(frames[pick]), "images": [], "silhouette_iou": {}}
+    result: dict = {"stage": stage, "frame": int(frames[pick]), "images": [], "cameras": [], "silhouette_iou": {}}
     people = read_output(inst, "vertices", pick).astype(np.float64)  # (person, vertex, 3)
     several = len(people) > 1
     if several:
@@ -79,6 +78,7 @@ def write_overlays(work: str, seq: str | Path, stage: str, report_dir: str | Pat
         path = out_dir / f"overlay_{stage}_{cam}_{int(frames[pick]):08d}.png"
         cv2.imwrite(str(path), img[:, :, ::-1])
         result["images"].append(str(path))
+        result["cameras"].append(cam)
         ious = []
         for i in done:
             gm = _read_mask(seq, cam, int(frames[i]))
@@ -90,47 +90,12 @@ def write_overlays(work: str, seq: str | Path, stage: str, report_dir: str | Pat
 
 
 def write_index(report_dir: str | Path, evaluation: dict | None, overlays: dict, summary_text: str,
-                glb: str | Path | None = None, sheets: dict | None = None) -> Path:  # fmt: skip
-    """A small index.html linking the figures and tables, with the 3D viewer of `glb` (default: the exported
-    `WORK/results/<stage>/<stage>.glb` of the overlays' (else the sheets') stage, else the first
-    `person_<k>/<stage>.glb`, when it exists) and the per-camera sheets of `camera_sheets.write_camera_sheets` (`sheets`, its result)."""
-    from totalcapture.pipeline.report.camera_sheets import sheets_html
-    from totalcapture.pipeline.report.viewer import write_viewer
+                glb: str | Path | None = None, sheets: dict | None = None, work: str | Path | None = None) -> Path:  # fmt: skip
+    """REPORT/index.html (`html.write_html_report`: the verdict and summary, the 3D viewer of `glb` (default: the
+    exported `WORK/results/<stage>/<stage>.glb` of the overlays' (else the sheets') stage, or every
+    `person_<k>/<stage>.glb`), the tables, figures, cameras and the run). `summary_text`: the run summary as the
+    command printed it; work: default REPORT's parent."""
+    from totalcapture.pipeline.report.html import write_html_report
 
-    report_dir = Path(report_dir)
-    report_dir.mkdir(parents=True, exist_ok=True)
-    parts = ["<html><head><meta charset='utf-8'><title>totalcapture report</title></head><body>",
-             "<h1>totalcapture report</h1>", f"<h2>Run</h2><pre>{html.escape(summary_text)}</pre>"]  # fmt: skip
-    stage = overlays.get("stage") or (sheets or {}).get("stage")
-    if glb is None and stage:
-        results = report_dir.parent / "results" / stage
-        name = f"{stage}.glb"
-        found = [results / name] + sorted(results.glob(f"person_*/{name}"))  # several people: the first person's
-        glb = next((p for p in found if p.is_file()), None)
-    if glb is not None:
-        parts.append(write_viewer(report_dir, glb))
-    if evaluation:
-        from totalcapture.pipeline.report.evaluate import format_table
-
-        parts.append(f"<h2>Accuracy</h2><pre>{html.escape(format_table(evaluation))}</pre>")
-        figures = report_dir / "figures"
-        for name, width in (("errors_per_frame.png", 800), ("acceleration_per_frame.png", 800), ("bone_cv.png", 640),
-                            ("reprojection_per_camera.png", 800)):  # fmt: skip
-            if (figures / name).is_file():  # the evaluation writes what its inputs allow (gt or not)
-                parts.append(f"<img src='figures/{name}' width='{width}'>")
-    if overlays.get("stage"):
-        parts.append(f"<h2>Fitted mesh ({overlays['stage']}, frame {overlays['frame']})</h2>")
-        if overlays.get("persons"):
-            legend = ", ".join(f"<span style='color:rgb{tuple(c)}'>&#9632; person slot {k}</span>"
-                               for k, c in overlays["persons"].items())  # fmt: skip
-            parts.append(f"<p>{legend}</p>")
-        if overlays["silhouette_iou"]:
-            parts.append(f"<p>silhouette IoU on held-out views: {json.dumps(overlays['silhouette_iou'])}</p>")
-        for p in overlays["images"]:
-            parts.append(f"<img src='figures/{Path(p).name}' width='640'>")
-    if sheets:
-        parts.append(sheets_html(sheets))
-    parts.append("</body></html>")
-    path = report_dir / "index.html"
-    path.write_text("\n".join(parts))
-    return path
+    return write_html_report(report_dir, evaluation, work=work, overlays=overlays, sheets=sheets, glb=glb,
+                             summary_text=summary_text)  # fmt: skip

@@ -1,4 +1,5 @@
-"""The evaluation figures of the report (matplotlib, Agg): per frame and per stage, one colour per stage."""
+"""The evaluation figures of the report (matplotlib, Agg): per frame and per stage, one colour per stage; each has a
+title, labelled axes with units, and a one-line caption in the report (`FIGURES`)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,18 @@ from pathlib import Path
 import numpy as np
 
 GROUP_NAMES = ("body", "hands", "face")
+FIGURES = (
+    ("errors_per_frame.png", "Keypoint error of body, hands and face against the ground truth, and the distance between "
+     "the fitted and the true surface, per frame (mm, log scale), one line per stage."),
+    ("acceleration_per_frame.png", "Per group, the acceleration error against the ground truth (where there is one) "
+     "and the jitter, the mean |acceleration| of the keypoints, per frame (mm/frame², log scale)."),
+    ("bone_cv.png", "How much the length of each limb's bone varies over the sequence (coefficient of variation, %, "
+     "mean and max over the limbs): a real person's does not; a fitted identity keeps it near 0."),
+    ("reprojection_per_camera.png", "Median distance between each stage's keypoints projected into each camera and "
+     "that camera's 2D detections, per group (px, log scale): a camera far above the others is miscalibrated or "
+     "badly detected."),
+)  # fmt: skip
+"""(file under figures/, its caption in the report), in the report's order."""
 
 
 def _plt():
@@ -31,10 +44,12 @@ def errors_per_frame(results: dict[str, dict], path: Path, colours: dict[str, st
     """Keypoint error per group and surface error per frame (mm, log scale); None without ground truth."""
     metrics = [("body_mm", "body keypoints"), ("hands_mm", "hand keypoints"), ("face_mm", "face keypoints"),
                ("surface_mm", "surface (mean of both directions)")]  # fmt: skip
-    if not any(m in r["per_frame"] for r in results.values() for m, _ in metrics):
+    metrics = [(m, t) for m, t in metrics if any(m in r["per_frame"] for r in results.values())]
+    if not metrics:
         return None
     plt = _plt()
-    fig, axes = plt.subplots(len(metrics), 1, figsize=(9, 2.6 * len(metrics)), sharex=True)
+    fig, axes = plt.subplots(len(metrics), 1, figsize=(9, 2.6 * len(metrics)), sharex=True, squeeze=False)
+    axes = axes[:, 0]
     for ax, (m, title) in zip(axes, metrics):
         for stage, r in results.items():
             pf = r["per_frame"]
@@ -47,6 +62,7 @@ def errors_per_frame(results: dict[str, dict], path: Path, colours: dict[str, st
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8, ncol=3)
     axes[-1].set_xlabel("frame")
+    fig.suptitle("Error against the ground truth per frame", fontsize=12)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
@@ -75,6 +91,7 @@ def acceleration_per_frame(results: dict[str, dict], path: Path, colours: dict[s
             ax.grid(alpha=0.3)
         axes[-1, j].set_xlabel("frame")
     axes[0, 0].legend(fontsize=7, ncol=2)
+    fig.suptitle("Acceleration error and jitter per frame", fontsize=12)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
@@ -95,7 +112,8 @@ def bone_cv(results: dict[str, dict], path: Path, colours: dict[str, str]) -> Pa
     ax.bar(x + 0.2, top, 0.4, color=[colours.get(s) for s in stages], alpha=0.45, hatch="//", label="max over limbs")
     ax.set_xticks(x, stages, rotation=30, ha="right", fontsize=8)
     ax.set_ylabel("bone length CV over frames (%)")
-    ax.set_title("bone-length variation (upper arms, forearms, thighs, shins)", fontsize=10)
+    ax.set_xlabel("stage")
+    ax.set_title("Bone-length variation (upper arms, forearms, thighs, shins)", fontsize=11)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3, axis="y")
     fig.tight_layout()
@@ -126,6 +144,7 @@ def reprojection_per_camera(results: dict[str, dict], path: Path, colours: dict[
     axes[-1].set_xticks(x, cams, rotation=45, fontsize=8)
     axes[-1].set_xlabel("camera")
     axes[0].legend(fontsize=7, ncol=3)
+    fig.suptitle("Reprojection error per camera", fontsize=12)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
