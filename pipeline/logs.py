@@ -72,6 +72,10 @@ QUIET_RECORDS = (
 zarr read that failed (a corrupt chunk: the reader reports it with the stage, frame and array) while its sibling
 reads were still pending; zarr's own logger only describes such internals."""
 
+VERBOSE_ENV = "TOTALCAPTURE_VERBOSE"
+"""Set to 1 by `configure(verbose=True)` (0 otherwise): processes started later (dask workers) inherit it, so that
+`quiet_native_logs` there leaves `-v`'s output alone."""
+
 _state: dict = {"verbose": None, "env_set": [], "filter": None}
 
 
@@ -106,6 +110,7 @@ def configure(verbose: bool = False) -> None:
     """Set up the console for the command line (module docstring); call it before the heavy imports. Calling it
     again (with the other `verbose`) switches."""
     _state["verbose"] = bool(verbose)
+    os.environ[VERBOSE_ENV] = "1" if verbose else "0"
     root = logging.getLogger()
     for h in [h for h in root.handlers if getattr(h, "_totalcapture", False)]:
         root.removeHandler(h)
@@ -140,7 +145,7 @@ def quiet_native_logs() -> None:
     """Set `NATIVE_ENV` (before a native library loads) and install the stderr filter of `NATIVE_LINES`, unless
     `configure(verbose=True)` was called. Idempotent; the detector calls it before importing MediaPipe, so that a
     process that did not go through the command line (a dask worker, a library user) is quiet too."""
-    if _state["verbose"]:
+    if _state["verbose"] or (_state["verbose"] is None and os.environ.get(VERBOSE_ENV) == "1"):
         return
     for name, value in NATIVE_ENV.items():
         if name not in os.environ:

@@ -73,9 +73,13 @@ def test_the_detector_stage_prints_only_the_products_lines(undetected, tmp_path)
 
 
 def test_the_local_cluster_workers_native_lines_are_filtered_too(undetected, tmp_path):
-    """Worker processes never run `configure`: they inherit the filtered stderr (and the environment)."""
+    """Worker processes never run `configure`: they inherit the filtered stderr (and the environment). (One person
+    given: the workers' own log records are not formatted as the command's, and an unresolved `max_people: auto`
+    logs one there.)"""
+    config = tmp_path / "one.yaml"
+    config.write_text("ingest:\n  max_people: 1\n")
     p = _cli("run", undetected, "--work", tmp_path / "w", "--until", "ingest", "--scheduler", "local",
-             "--workers", "2", "--no-progress")  # fmt: skip
+             "--workers", "2", "--no-progress", "--config", config)  # fmt: skip
     assert p.returncode == 0, p.stderr[-3000:]
     assert not _foreign_lines(p.stderr), p.stderr[-3000:]
 
@@ -152,6 +156,7 @@ def test_configure_sets_the_native_variables_and_verbose_removes_them(monkeypatc
         monkeypatch.delenv(name, raising=False)
     monkeypatch.setenv("TF_CPP_MIN_LOG_LEVEL", "1")  # the user's own setting is kept
     monkeypatch.setattr(logs, "_state", {"verbose": None, "env_set": [], "filter": None})
+    monkeypatch.delenv(logs.VERBOSE_ENV, raising=False)
     import logging
 
     root = logging.getLogger()
@@ -164,6 +169,10 @@ def test_configure_sets_the_native_variables_and_verbose_removes_them(monkeypatc
         assert os.environ["GLOG_minloglevel"] == "2" and os.environ["TF_CPP_MIN_LOG_LEVEL"] == "1"
         logs.configure(True)
         assert "GLOG_minloglevel" not in os.environ and os.environ["TF_CPP_MIN_LOG_LEVEL"] == "1"
+        assert os.environ[logs.VERBOSE_ENV] == "1"  # a worker process started now stays verbose
+        logs._state["verbose"] = None  # as in that worker, which never ran `configure`
+        logs.quiet_native_logs()
+        assert "GLOG_minloglevel" not in os.environ
     finally:
         for h in list(root.handlers):
             if h not in handlers:
