@@ -206,6 +206,39 @@ def test_the_report_recomputes_a_damaged_frame_it_shows(report, tmp_path, caplog
     assert kp["frames"] == list(range(SIM.frames))
 
 
+def test_several_people_are_drawn_each_in_its_colour(tmp_path):
+    """Two exported people (person_0/, person_1/ as `export` writes them with several slots), side by side: the
+    viewer draws both, the first in PERSON_PALETTE[0] (blue), the second in PERSON_PALETTE[1] (orange)."""
+    import cv2
+    from export_fixtures import synthetic_motion
+    from totalcapture.pipeline.io.export_gltf import write_glb
+    from totalcapture.pipeline.io.models import default_frankenstein
+    from totalcapture.pipeline.io.params import Motion
+
+    if CHROMIUM is None:
+        pytest.skip("Debian's chromium is not installed (apt-get install chromium; .ci/web-deps.sh does it)")
+    first = synthetic_motion(default_frankenstein().model, n_frames=2)
+    params = first.params.copy()
+    params[:, first.model.param_slices["translation"].start] += 0.9  # 0.9 m to the right
+    second = Motion(first.model, first.frames, params, first.fps, first.model_config)
+    work = tmp_path / "work"
+    for k, motion in enumerate((first, second)):
+        write_glb(work / "results" / "fit_icp_2" / f"person_{k}" / "fit_icp_2.glb", motion)
+    index = write_html_report(work / "report", None, work=work, overlays={"stage": "fit_icp_2"})
+    models = json.loads((index.parent / "viewer" / "model.js").read_text().split("=", 1)[1].rstrip(";\n"))
+    assert [m["color"] for m in models] == [list(PERSON_PALETTE[0]), list(PERSON_PALETTE[1])]
+    assert "person slot 0" in index.read_text() and "person slot 1" in index.read_text()  # the legend
+    shot = tmp_path / "two.png"
+    _chromium(f"--screenshot={shot}", "--window-size=1280,1300", index.as_uri() + "#paused")
+    canvas = _canvas(cv2.imread(str(shot))[:, :, ::-1].astype(int))
+    blue = (canvas[..., 2] > canvas[..., 0] + 40).sum()
+    orange = (canvas[..., 0] > canvas[..., 2] + 40).sum()
+    assert blue > 2000 and orange > 2000, (blue, orange)
+    left = np.flatnonzero((canvas[..., 2] > canvas[..., 0] + 40).any(axis=0)).mean()
+    right = np.flatnonzero((canvas[..., 0] > canvas[..., 2] + 40).any(axis=0)).mean()
+    assert left < right  # the first person on the left, the second (shifted right) on the right
+
+
 # ------------------------------------------------------------------------------------------------ judgements
 def test_docs_report_md_lists_the_thresholds_the_code_judges_by():
     from totalcapture.pipeline.report.html import unit_name
