@@ -79,10 +79,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(
-        level=logging.DEBUG if args.verbose else logging.WARNING,
-        format="%(levelname)s %(name)s: %(message)s",
-    )
+    from totalcapture.pipeline import logs
+
+    logs.configure(args.verbose)  # before the handlers' heavy imports: native loggers quiet unless -v
     try:
         return args.handler(args)
     except (InputError, StoreError, ValueError, FileNotFoundError, ConnectionError) as exc:

@@ -9,6 +9,7 @@ dependencies inside its handlers, as the others do, or `totalcapture --help` wai
 
 from __future__ import annotations
 
+from totalcapture.pipeline.calib.commands import register as register_compute_and_sync
 from totalcapture.pipeline.commands.common import EXIT_OK
 
 
@@ -35,7 +36,7 @@ def handle_convert(args) -> int:
     return EXIT_OK
 
 
-SUBCOMMANDS = [register_convert]
+SUBCOMMANDS = [register_compute_and_sync, register_convert]
 """The `register(calib_subparsers)` functions of the `calib` subcommands, in help order."""
 
 

@@ -40,23 +40,7 @@ def handle(args) -> int:
     report_dir = Path(args.report or Path(args.work) / "report")
     for path in write_report(results, report_dir):
         print(f"wrote {path}")
-    print(f"wrote {_evaluate_index(args, results, report_dir)}")
+    from totalcapture.pipeline.report.html import evaluate_index
+
+    print(f"wrote {evaluate_index(args.work, results, report_dir, args.sequence, args.overlay_frames)}")
     return EXIT_OK
-
-
-def _evaluate_index(args, results: dict, report_dir: Path) -> Path:
-    """`evaluate`'s REPORT/index.html: the tables and plots, and the last fitted stage's mesh over `--overlay-frames`
-    frames of every camera's images (one sheet per camera), when the run has one. (The demo's report adds two
-    cameras at full size with the silhouette IoU of every frame, `write_overlays`: a minute on the demo sample.)"""
-    from totalcapture.pipeline.engine.runner import status_table
-    from totalcapture.pipeline.report.camera_sheets import mesh_stage, write_camera_sheets
-    from totalcapture.pipeline.report.evaluate import STAGE_ORDER
-    from totalcapture.pipeline.report.overlays import write_index
-
-    stage = mesh_stage(args.work, STAGE_ORDER, args.sequence)
-    sheets = {}
-    if stage is not None and args.overlay_frames > 0:
-        sheets = write_camera_sheets(args.work, None, stage, report_dir, args.overlay_frames, sequence=args.sequence)
-        for cam, why in sheets.get("skipped", {}).items():
-            print(f"camera sheets: {cam} skipped ({why})")
-    return write_index(report_dir, results, {}, status_table(args.work), sheets=sheets)

@@ -14,6 +14,11 @@ class WorkerSetup(WorkerPlugin):
     name = "totalcapture-worker-setup"
 
     def setup(self, worker=None):
+        import os
+
+        from totalcapture.pipeline import logs
+
+        logs.configure(os.environ.get(logs.VERBOSE_ENV) == "1")  # the command line's console, in the worker too
         self._context = task_process()
         self._context.__enter__()  # kept for the life of the worker process
 

@@ -8,7 +8,7 @@ import math
 from totalcapture.pipeline.report.benchmark_suite import (
     DEV_SEEDS,
     TEST_SEEDS,
-    add_parser,
+    register,
     aggregate,
     format_suite_table,
 )
@@ -17,7 +17,7 @@ from totalcapture.pipeline.report.benchmark_suite import (
 def test_defaults_run_the_whole_pipeline_on_the_dev_seeds():
     """The issue's targets are on the last stage: the suite runs to flow_3 unless told otherwise."""
     parser = argparse.ArgumentParser()
-    add_parser(parser.add_subparsers())
+    register(parser.add_subparsers())
     args = parser.parse_args(["benchmark", "OUT"])
     assert args.until == "flow_3" and args.split == "dev" and args.noise == "legacy,realistic"
     assert not set(DEV_SEEDS) & set(TEST_SEEDS)
