@@ -8,9 +8,9 @@ import math
 from totalcapture.pipeline.report.benchmark_suite import (
     DEV_SEEDS,
     TEST_SEEDS,
-    register,
     aggregate,
     format_suite_table,
+    register,
 )
 
 
