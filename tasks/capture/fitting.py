@@ -401,9 +401,17 @@ class _Problem:
     vertex_plan: lbs.MapPlan | None = None
     vertex_targets: np.ndarray | None = None  # (C, M, 3) NaN-free (0 where unused)
     vertex_scale: np.ndarray | None = None  # (C, M) sqrt(conf) * robust / sigma, 0 = unused
+    structured: bool = False
+    """`normal_equations` assembles J^T J per group of rows sharing their columns (`lbs.point_groups`: a body
+    vertex touches its kinematic chain, not the hands or the face), on the columns `keep` only: the same normal
+    equations up to round-off for a fraction of the operations. `fit_frame` sets it."""
+    keep: np.ndarray | None = None
+    """(P,) bool: the columns the solver moves (None = all); with `structured`, J^T J and J^T r hold zeros
+    elsewhere (the solver reads only its free block)."""
 
     def __post_init__(self):
         self._keypoint_states = _ForwardCache(self.fm.model, lambda x: keypoint_state(self.fm, x))
+        self._groups_of: dict[str, list] = {}
         self.prior_idx, self.prior_inv, self.prior_mean = _prior_layout(self.fm.model, self.weights)
         self.kp_rows = np.flatnonzero(self.keypoint_scale > 0)
         if self.forward is None:
@@ -537,6 +545,8 @@ class _Problem:
     def normal_equations(self, x: np.ndarray, want_jac: bool):
         """Residuals and, with `want_jac`, `NormalEquations` assembled term by term (the seam's J^T J is constant,
         the prior's diagonal, the ICP block compact): the solver's fast path."""
+        if want_jac and self.structured and self.rigid is None:
+            return self._structured_normal_equations(x)
         _, terms = self._terms(x, want_jac)
         r_all = np.concatenate([t[1] for t in terms])
         if not want_jac:
@@ -568,6 +578,118 @@ class _Problem:
                 jtj[np.ix_(cols, cols)] += jb.T @ jb
                 jtr[cols] += jb.T @ r
         return r_all, NormalEquations(jtj, jtr)
+
+    def _structured_normal_equations(self, x: np.ndarray):
+        """`normal_equations` with the Jacobian, from the sparse Jacobians of keypoints, ICP and vertex targets
+        summed per `lbs.point_groups` group on the kept columns (see `structured`)."""
+        _, terms = self._terms(x, False)
+        r_all = np.concatenate([t[1] for t in terms])
+        model = self.fm.model
+        n_p = model.num_params
+        jtj = np.zeros((n_p, n_p))
+        jtr = np.zeros(n_p)
+        names = {t[0] for t in terms}
+        if "icp" not in names and "vertices" not in names and self.fast_keypoints:
+            state = self._keypoint_states(x, pin=True)  # the state `_terms` just evaluated
+        else:
+            state = self.forward(x, pin=True)
+        for name, r, _, cols in terms:
+            if name == "keypoints":  # few rows on many small chains: the dense Jacobian, by keypoint blocks
+                jk = lbs.keypoint_jacobian(model, state)[self.kp_rows] * self.keypoint_scale[self.kp_rows, None, None]
+                jk = jk.reshape(r.size, n_p)
+                flat = jtj.reshape(-1)
+                for rows, bcols, block in self._keypoint_blocks_kept():
+                    b = jk[np.ix_(rows, bcols)]
+                    flat[block] += (b.T @ b).ravel()
+                jtr += jk.T @ r
+            elif name == "icp":
+                plan = self.fm.icp_plan
+                jac = lbs.map_jacobian(model, state, plan, sparse=True, columns=self.keep)
+                side = np.where(r < 0, self.weights.icp_inside_weight, 1.0)  # r < 0 exactly where inside
+                proj = self.icp_normals * (side / self.weights.sigma_icp)[:, None]
+                _projected_gram(jtj, jtr, jac.data, self._groups("icp", plan, self.icp_rows), proj, r)
+            elif name == "vertices":
+                s2 = self.vertex_scale**2  # (C, M)
+                w = s2.sum(axis=0)
+                used = self._groups_of.get("vertex_points")
+                if used is None:
+                    used = self._groups_of["vertex_points"] = np.flatnonzero(w > 0)
+                diff = state.verts[self.vertex_ids[used]][None] - self.vertex_targets[:, used]  # (C, m, 3)
+                wr = (s2[:, used, None] * diff).sum(axis=0)  # (m, 3)
+                jac = lbs.map_jacobian(model, state, self.vertex_plan, sparse=True, columns=self.keep)
+                _weighted_gram(jtj, jtr, jac.data, self._groups("vertices", self.vertex_plan, used), w[used], wr)
+            elif name == "seam":
+                inv = 1.0 / self.weights.sigma_seam
+                jtj[np.ix_(cols, cols)] += self.fm.seam_jtj * (inv * inv)
+                jtr[cols] += self.fm.seam_jac.T @ r * inv
+            elif name == "prior":
+                jtj[cols, cols] += self.prior_inv * self.prior_inv
+                jtr[cols] += self.prior_inv * r
+        return r_all, NormalEquations(jtj, jtr)
+
+    def _keypoint_blocks_kept(self) -> list:
+        """`_keypoint_blocks` on the kept columns, with the positions of each (c, c) block in the flat J^T J."""
+        hit = self._groups_of.get("keypoint_blocks")
+        if hit is None:
+            n_p = self.fm.model.num_params
+            hit = []
+            for rows, bcols in self._keypoint_blocks():
+                cols = bcols if self.keep is None else bcols[self.keep[bcols]]
+                if cols.size:
+                    hit.append((rows, cols, (cols[:, None] * n_p + cols).ravel()))
+            self._groups_of["keypoint_blocks"] = hit
+        return hit
+
+    def _groups(self, name: str, plan: lbs.MapPlan, points: np.ndarray) -> list:
+        """`lbs.point_groups` of `plan` on the kept columns restricted to the map rows `points` (the term's rows, in
+        its order): [(indices into `points` (n,), columns (c,), CSR data positions (n, 3, c), positions of the
+        (c, c) block in the flattened (P, P) J^T J), ...], per problem."""
+        hit = self._groups_of.get(name)
+        if hit is None:
+            groups = lbs.point_groups(self.fm.model, plan, self.keep)
+            member = np.full(plan.num_rows, -1, np.int64)
+            slot = np.zeros(plan.num_rows, np.int64)
+            for g, grp in enumerate(groups):
+                member[grp.points] = g
+                slot[grp.points] = np.arange(grp.points.size)
+            of = member[points]
+            n_p = self.fm.model.num_params
+            hit = []
+            for g, grp in enumerate(groups):
+                idx = np.flatnonzero(of == g)
+                if idx.size:
+                    block = (grp.cols[:, None] * n_p + grp.cols).ravel()
+                    hit.append((idx, grp.cols, grp.pos[slot[points[idx]]], block))
+            self._groups_of[name] = hit
+        return hit
+
+
+def _weighted_gram(jtj: np.ndarray, jtr: np.ndarray, data: np.ndarray, groups: list, w: np.ndarray,
+                   wr: np.ndarray) -> None:  # fmt: skip
+    """Add ``sum_m w_m J_m^T J_m`` and ``sum_m J_m^T wr_m`` over the map rows m of `groups` (`_Problem._groups`),
+    J_m (3, P) the rows 3m..3m+2 of a sparse Jacobian with CSR `data`; w (n,) >= 0, wr (n, 3)."""
+    d = np.append(data, 0.0)  # structurally empty entries point one past the data
+    root = np.sqrt(w)
+    flat = jtj.reshape(-1)
+    for idx, cols, pos, block in groups:
+        b = d[pos]  # (n, 3, c)
+        bs = (b * root[idx, None, None]).reshape(-1, cols.size)
+        flat[block] += (bs.T @ bs).ravel()
+        jtr[cols] += b.reshape(-1, cols.size).T @ wr[idx].ravel()
+
+
+def _projected_gram(jtj: np.ndarray, jtr: np.ndarray, data: np.ndarray, groups: list, proj: np.ndarray,
+                    r: np.ndarray) -> None:  # fmt: skip
+    """Add ``sum_i g_i g_i^T`` and ``sum_i g_i r_i`` for the scalar rows ``g_i = proj_i^T J_m(i)`` (proj (n, 3),
+    e.g. point-to-plane normals over sigma), m(i) the map row of `groups`' entry i."""
+    d = np.append(data, 0.0)
+    flat = jtj.reshape(-1)
+    for idx, cols, pos, block in groups:
+        b = d[pos]  # (n, 3, c)
+        p = proj[idx]
+        g = b[:, 0] * p[:, 0, None] + b[:, 1] * p[:, 1, None] + b[:, 2] * p[:, 2, None]  # (n, c)
+        flat[block] += (g.T @ g).ravel()
+        jtr[cols] += g.T @ r[idx]
 
 
 # ------------------------------------------------------------------------------------------------ fitting
@@ -699,6 +821,7 @@ def fit_frame(fm: FitModel, targets: np.ndarray, target_names: tuple[str, ...], 
                                                  cloud[0], cloud[1], phase.icp_max_distance, phase.icp_max_normal_angle_deg)  # fmt: skip
             problem.icp_rows, problem.icp_points, problem.icp_normals = rows, pts, nrm
             matches = int(rows.size)
+        problem.structured, problem.keep = fast, free
         fn = problem.normal_equations if fast else problem.residuals
         res = (solve or levenberg_marquardt)(fn, x, settings, free)
         x = res.x

@@ -630,6 +630,53 @@ def _sparse_layout(model: BodyModel, plan: MapPlan):
     return layout
 
 
+@dataclasses.dataclass(frozen=True, eq=False)
+class PointGroup:
+    """Rows of a map whose sparse Jacobian (``map_jacobian(..., sparse=True)``) touches the same columns."""
+
+    points: np.ndarray
+    """(n,) int64 map rows m (Jacobian rows 3m, 3m + 1, 3m + 2)."""
+    cols: np.ndarray
+    """(c,) int64 sorted parameter columns: the union of the structural columns of those rows (kept ones only)."""
+    pos: np.ndarray
+    """(n, 3, c) int64 position of entry (3m + a, cols[k]) in the CSR data; the data's length (one past its end)
+    where the entry is structurally zero (a translation column of another axis), for a gather from the data with a
+    zero appended."""
+
+
+def point_groups(model: BodyModel, plan: MapPlan, keep: np.ndarray | None = None) -> tuple[PointGroup, ...]:
+    """The map's rows grouped by the structural columns of their Jacobian (restricted to the columns `keep` (P,)
+    bool; None = all), cached in the plan per `keep`. With them ``J^T W J`` is a sum of small dense products, one
+    per group on its own columns, instead of one (3M, P) product: a body vertex touches its kinematic chain's
+    rotations, not the hands' or the face's parameters."""
+    keep = np.ones(model.num_params, bool) if keep is None else np.asarray(keep, bool)
+    slot = ("point_groups", keep.tobytes())
+    hit = plan.cache.get(slot)
+    if hit is not None:
+        return hit
+    indptr, indices = _sparse_layout(model, plan)[:2]
+    n_rows, n_p = 3 * plan.num_rows, model.num_params
+    row_of = np.repeat(np.arange(n_rows), np.diff(indptr))
+    where = np.full((n_rows, n_p), indices.size, np.int64)  # position of each (row, column) in the data
+    where[row_of, indices] = np.arange(indices.size)
+    present = (where < indices.size).reshape(plan.num_rows, 3, n_p).any(axis=1) & keep  # (M, P)
+    patterns, inverse = np.unique(present, axis=0, return_inverse=True)
+    inverse = inverse.ravel()
+    order = np.argsort(inverse, kind="stable")
+    bounds = np.searchsorted(inverse[order], np.arange(patterns.shape[0] + 1))
+    groups = []
+    for g, pattern in enumerate(patterns):
+        cols = np.flatnonzero(pattern)
+        if cols.size == 0:
+            continue
+        pts = order[bounds[g] : bounds[g + 1]]
+        rows = 3 * pts[:, None] + np.arange(3)  # (n, 3)
+        groups.append(PointGroup(pts.astype(np.int64), cols.astype(np.int64), where[rows[:, :, None], cols]))
+    out = tuple(groups)
+    plan.cache[slot] = out
+    return out
+
+
 def keypoint_plan(model: BodyModel) -> MapPlan:
     """The (cached) plan of the model's keypoint regressor."""
     memo = _structure(model).memo
@@ -664,7 +711,12 @@ def _pose_derivatives(model: BodyModel, out: LbsOutput) -> np.ndarray:
 
 
 def map_jacobian(
-    model: BodyModel, out: LbsOutput, plan: MapPlan, sparse: bool = False, project: np.ndarray | None = None
+    model: BodyModel,
+    out: LbsOutput,
+    plan: MapPlan,
+    sparse: bool = False,
+    project: np.ndarray | None = None,
+    columns: np.ndarray | None = None,
 ):
     """Jacobian of ``A @ points`` w.r.t. the packed parameters, at the state `out`.
 
@@ -672,10 +724,14 @@ def map_jacobian(
     column indices; its pattern is structural (fixed by the plan), so it may hold explicit zeros.
     With `project` (M, 3) (e.g. point-to-plane normals), returns instead the dense (M, P) Jacobian of the scalars
     ``project[m] . (A @ points)[m]``, i.e. ``einsum("ma,map->mp", project, J)`` without forming J.
+    With `columns` (P,) bool (sparse only): the columns the caller needs; an identity or expression block with
+    none of them is not computed (its entries are zero), e.g. under a sequence identity held fixed.
     """
     n_j, m_rows, n_p = model.num_joints, plan.num_rows, model.num_params
     if sparse and project is not None:
         raise ValueError("map_jacobian: `sparse=True` and `project` are exclusive; the projection is dense (M, P)")
+    if columns is not None and not sparse:
+        raise ValueError("map_jacobian: `columns` needs `sparse=True`")
     if project is not None:
         project = np.asarray(project, dtype=np.float64)
         if project.shape != (m_rows, 3):
@@ -730,6 +786,9 @@ def map_jacobian(
         blended = (plan.w_points @ ga.reshape(n_j, 9)).reshape(-1, 3, 3)  # (U, 3, 3) sum_j w_uj GA_j
     for i, (_name, gpts, sub, rows, basis, pcols, idcols, joint_term, aw_rows) in enumerate(plan.groups):
         n_k = pcols.size
+        if columns is not None and not columns[pcols].any():
+            data[group_pos[i]] = 0.0
+            continue
         moved = (blended[gpts] @ basis).reshape(gpts.size, 3 * n_k)  # (n, 3, 3) @ (n, 3, K) -> (n, 3K)
         block = sub @ moved  # (R, 3K)
         if joint_term:
@@ -787,6 +846,7 @@ def vertex_jacobian(model: BodyModel, out: LbsOutput, vertex_ids: np.ndarray | N
 __all__ = [
     "LbsOutput",
     "MapPlan",
+    "PointGroup",
     "forward",
     "keypoint_jacobian",
     "keypoint_plan",
@@ -795,6 +855,7 @@ __all__ = [
     "local_linear_parts",
     "make_map_plan",
     "map_jacobian",
+    "point_groups",
     "rest_shape",
     "vertex_jacobian",
 ]

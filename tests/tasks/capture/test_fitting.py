@@ -288,3 +288,72 @@ def test_a_loose_face_contour_keeps_a_biased_jaw_line_from_pulling_the_face(fm):
         fit = fit_frame(fm, tg, TOTAL_137.names, x_true, phase)
         errors.append(np.linalg.norm(fit.keypoints[inner] - out.keypoints[inner], axis=1).mean() * 1000)
     assert errors[1] < 0.7 * errors[0], errors
+
+
+@pytest.mark.parametrize("fixed_identity", [False, True])
+def test_structured_normal_equations_equal_the_term_by_term_ones(fm, fixed_identity):
+    """J^T J and J^T r summed per group of rows sharing their columns (`structured`), on the kept columns only, equal
+    the term-by-term assembly (keypoints, asymmetric ICP, vertex targets with several candidates, seam, prior) to
+    round-off on the block the solver reads; the residuals are the same bits."""
+    from totalcapture.tasks.capture.fitting import IDENTITY_BLOCKS
+
+    rng = np.random.default_rng(9)
+    model = fm.model
+    x = _random_params(model, rng, 0.5)
+    tg, out = _targets(fm, _random_params(model, rng, 0.5), rng, 0.0)
+    vt = _vertex_problem(fm, rng, _random_params(model, rng, 0.5))
+    ok = np.isfinite(vt.targets).all(axis=2) & (vt.confidence > 0)
+    verts = out.verts[fm.icp_vertices]
+    keep = np.ones(model.num_params, bool)
+    if fixed_identity:
+        for b in IDENTITY_BLOCKS:
+            keep[model.param_slices[b]] = False
+    scale = np.where(rng.random(model.num_keypoints) < 0.8, 35.0, 0.0)  # some keypoints unused
+    icp_rows = np.arange(0, verts.shape[0], 2)
+    icp_points = verts[icp_rows] + rng.normal(0, 0.01, (icp_rows.size, 3))
+    nrm = rng.normal(size=(icp_rows.size, 3))
+    problems = []
+    for structured in (False, True):
+        prob = _Problem(fm, FitWeightsConfig(icp_inside_weight=0.3), np.nan_to_num(tg[fm.keypoint_target_index, :3]),
+                        scale, structured=structured, keep=keep if fixed_identity else None)  # fmt: skip
+        prob.icp_rows, prob.icp_points = icp_rows, icp_points
+        prob.icp_normals = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+        prob.vertex_ids, prob.vertex_plan = vt.vertex_ids, vt.plan
+        prob.vertex_targets = np.where(ok[:, :, None], vt.targets, 0.0)
+        prob.vertex_scale = np.where(ok, np.sqrt(vt.confidence) / vt.sigma, 0.0)
+        problems.append(prob)
+    (r_ref, ne_ref), (r, ne) = (p.normal_equations(x, True) for p in problems)
+    np.testing.assert_array_equal(r, r_ref)
+    block = np.ix_(keep, keep)
+    scale_jtj = np.abs(ne_ref.jtj).max()
+    np.testing.assert_allclose(ne.jtj[block], ne_ref.jtj[block], rtol=1e-12, atol=1e-12 * scale_jtj)
+    np.testing.assert_allclose(ne.jtr[keep], ne_ref.jtr[keep], rtol=1e-12, atol=1e-12 * np.abs(ne_ref.jtr).max())
+    np.testing.assert_array_equal(ne.jtj, ne.jtj.T)  # exactly symmetric: each block is B^T B
+    np.testing.assert_array_equal(problems[1].normal_equations(x, False)[0], r)
+
+
+def test_fit_frame_with_structured_normal_equations_reaches_the_reference_iterates(fm):
+    """An ICP phase with vertex targets under a held identity: the structured assembly (fit_frame's default) and
+    the stacked dense Jacobian reach the same solution in the same number of iterations."""
+    from totalcapture.tasks.capture.fitting import IDENTITY_BLOCKS
+
+    rng = np.random.default_rng(12)
+    model = fm.model
+    x_true = _random_params(model, rng, 0.5)
+    tg, out = _targets(fm, x_true, rng, 0.002)
+    vt = _vertex_problem(fm, rng, x_true)
+    cloud = (out.verts[fm.icp_vertices] + 0.003, lbs_normals(out.verts, model.faces)[fm.icp_vertices])
+    x0 = x_true.copy()
+    x0[model.param_slices["body_pose"]] += rng.normal(0, 0.03, 72)
+    phase = FitPhase(settings=LMSettings(max_iterations=8)).with_fixed(IDENTITY_BLOCKS)
+    fast = fit_frame(fm, tg, TOTAL_137.names, x0, phase, cloud=cloud, vertex_targets=vt)
+    ref = fit_frame(fm, tg, TOTAL_137.names, x0, phase, cloud=cloud, vertex_targets=vt, fast=False)
+    assert fast.iterations == ref.iterations and fast.icp_matches == ref.icp_matches > 0
+    np.testing.assert_allclose(fast.params, ref.params, atol=1e-9)
+    np.testing.assert_allclose(fast.costs, ref.costs, rtol=1e-9, atol=1e-12)
+
+
+def lbs_normals(verts, faces):
+    from totalcapture.tasks.geometry.mesh import vertex_normals
+
+    return vertex_normals(verts, faces)

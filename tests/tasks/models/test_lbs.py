@@ -126,3 +126,45 @@ def test_body_model_validation_errors(change, message):
     change(f)
     with pytest.raises(ValueError, match=message):
         BodyModel(**f)
+
+
+def test_point_groups_cover_the_sparse_jacobian_and_columns_skip_blocks():
+    """`point_groups` place every structural entry of a sparse map Jacobian exactly once (restricted to the kept
+    columns), the rest of a group's block pointing at the appended zero; `columns` leaves the identity blocks with
+    no kept column at zero and every other entry the same bits."""
+    from totalcapture.pipeline.io.models import get_model
+
+    model, _ = get_model("frankenstein")
+    rng = np.random.default_rng(4)
+    x = model.default_params()
+    x[model.param_slices["body_pose"]] = rng.normal(0, 0.2, 72)
+    ident = model.param_slices["body_identity"]
+    x[ident] = rng.normal(0, 1, ident.stop - ident.start)
+    out = lbs.forward(model, x)
+    ids = np.linspace(0, model.num_verts_out - 1, 400).round().astype(np.int64)
+    a = sp.csr_array((np.ones(ids.size), (np.arange(ids.size), ids)), shape=(ids.size, model.num_verts_out))
+    plan = lbs.make_map_plan(model, a, "output")
+    jac = lbs.map_jacobian(model, out, plan, sparse=True)
+    keep = np.ones(model.num_params, bool)
+    keep[model.param_slices["body_identity"].start : model.param_slices["face_identity"].stop] = False
+    for k in (None, keep):
+        groups = lbs.point_groups(model, plan, k)
+        assert lbs.point_groups(model, plan, k) is groups  # cached in the plan
+        kk = np.ones(model.num_params, bool) if k is None else k
+        pos = np.concatenate([g.pos.ravel() for g in groups])
+        real = pos[pos < jac.data.size]
+        expected = np.flatnonzero(kk[jac.indices])
+        assert np.array_equal(np.sort(real), expected)  # each kept entry once
+        dense = jac.toarray()
+        data = np.append(jac.data, 0.0)
+        for g in groups:
+            rows = 3 * g.points[:, None] + np.arange(3)
+            np.testing.assert_array_equal(data[g.pos], dense[rows[:, :, None], g.cols])
+            assert kk[g.cols].all()
+        assert sorted(np.concatenate([g.points for g in groups]).tolist()) == list(range(ids.size))
+    skipped = lbs.map_jacobian(model, out, plan, sparse=True, columns=keep)
+    held = ~keep[jac.indices]
+    assert held.any() and (skipped.data[held] == 0).all()
+    np.testing.assert_array_equal(skipped.data[~held], jac.data[~held])
+    with pytest.raises(ValueError, match="needs `sparse=True`"):
+        lbs.map_jacobian(model, out, plan, columns=keep)
