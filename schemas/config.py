@@ -53,7 +53,7 @@ class DetectConfig(StrictModel):
 
 class PeopleCountConfig(StrictModel):
     """How `ingest.max_people: auto` finds the number of people (a pre-pass before planning,
-    `pipeline.stages.people.resolve_people`): the people of (a sample of) the frames are associated across views
+    `pipeline.stages.people_count.resolve_people`): the people of (a sample of) the frames are associated across views
     and tracked over time; a track is a participant when it has at least `min_views` views in at least
     `min_frame_fraction` of the frames; the count is the number of participants."""
 

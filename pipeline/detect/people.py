@@ -38,6 +38,7 @@ from totalcapture.schemas.multiperson import AssociationConfig
 from totalcapture.tasks.detect.mediapipe_layout import holistic_to_total137
 from totalcapture.tasks.detect.people import (
     alignment_roi,
+    body_confidence,
     body_roi,
     is_duplicate,
     keep_distinct,
@@ -120,6 +121,9 @@ class PeopleSettings:
     mask_rounds: int = 1
     """Then the detector runs again on the image with the people found painted over, up to this many times while
     it finds new people (it misses people next to more prominent ones)."""
+    min_start_confidence: float = 0.55
+    """A new track needs this mean body confidence (the landmarks' visibility over the 25 BODY_25 points, missing
+    ones 0): a region holding parts of people already found gives a few uncertain landmarks."""
     retry_frames: int = 5
     """A detection whose ROI held no new person is not tried again at the same place for this many frames."""
     min_tracking_confidence: float = 0.5
@@ -290,6 +294,9 @@ class Track:
     """The ROI of the next frame."""
     keypoints: np.ndarray | None = None
     """(137, 3) of the last frame it was seen."""
+    origin: str = "detector"
+    """How it started: "detector", "masked" (the detector on the image with the people found painted over) or
+    "3d" (a person of other views, projected)."""
 
 
 class CameraPeople:
@@ -345,14 +352,15 @@ class CameraPeople:
                     continue
                 if not round_ and any(_explained(roi, t.roi) for t in self.tracks):
                     continue  # (on a masked image the tracked people are painted over)
-                if self.start(rgb, frame, roi):
+                if self.start(rgb, frame, roi, origin="masked" if round_ else "detector"):
                     started = True
                 else:
                     self._failed.append((frame, roi))
             if round_ and not started:
                 break
 
-    def start(self, rgb: np.ndarray, frame: int, roi: np.ndarray, near: np.ndarray | None = None) -> bool:
+    def start(self, rgb: np.ndarray, frame: int, roi: np.ndarray, near: np.ndarray | None = None,
+              origin: str = "detector") -> bool:  # fmt: skip
         """Start a track at `roi` if it holds a person who is none of the tracked ones (and, with `near` (25+, 3)
         the body it was proposed for, who is that person). Returns whether it did."""
         if len(self.tracks) >= self.settings.max_people:
@@ -363,10 +371,13 @@ class CameraPeople:
         if out is None or any(is_duplicate(out[0], t.keypoints, dup, self.settings.covered) for t in self.tracks):
             self.pool.give(g)
             return False
+        if body_confidence(out[0]) < self.settings.min_start_confidence:
+            self.pool.give(g)
+            return False
         if near is not None and not same_person(near, out[0], self.settings.proposal_fraction, min_common=3):
             self.pool.give(g)
             return False
-        self.tracks.append(Track(self._new_id(frame), g, out[1], out[0]))
+        self.tracks.append(Track(self._new_id(frame), g, out[1], out[0], "3d" if near is not None else origin))
         return True
 
     def _drop_duplicates(self) -> None:
@@ -384,23 +395,25 @@ class CameraPeople:
 
 def mask_people(rgb: np.ndarray, people: list[np.ndarray], grow: float = 0.06) -> np.ndarray:
     """A copy of the image with each person (137, 3) painted over: the convex hull of their confident keypoints,
-    grown by `grow` of their size, in the image's median colour (so that the person detector, which finds the
-    most prominent people, sees the others)."""
+    grown by `grow` of their size about its centre, in the image's median colour (so that the person detector,
+    which finds the most prominent people, sees the others)."""
     import cv2
+    from totalcapture.tasks.detect.people import convex_hull
 
     out = rgb.copy()
-    mask = np.zeros(rgb.shape[:2], np.uint8)
+    colour = tuple(int(c) for c in np.median(rgb[::8, ::8].reshape(-1, 3), axis=0))
     for kp in people:
         ok = np.isfinite(kp[:, 0]) & (kp[:, 2] > 0)
         if ok.sum() < 3:
             continue
-        hull = cv2.convexHull(kp[ok, :2].astype(np.float32)).astype(np.int32)
-        one = np.zeros_like(mask)
-        cv2.fillConvexPoly(one, hull, 255)
-        size = np.ptp(kp[ok, :2], axis=0).max()
-        r = max(1, int(grow * size))
-        mask |= cv2.dilate(one, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
-    out[mask > 0] = np.median(rgb[::8, ::8].reshape(-1, 3), axis=0).astype(rgb.dtype)
+        hull = convex_hull(kp[ok, :2])
+        if len(hull) < 3:
+            continue
+        centre = hull.mean(axis=0)
+        size = float(np.ptp(kp[ok, :2], axis=0).max())
+        d = hull - centre
+        hull = centre + d * (1.0 + grow * size / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9))
+        cv2.fillConvexPoly(out, np.round(hull).astype(np.int32), colour)
     return out
 
 

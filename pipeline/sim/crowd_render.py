@@ -88,24 +88,29 @@ def arc_cameras(n: int, width: int, height: int, rng: np.random.Generator, arc_d
     return CameraArrays(ref.K[:n], ref.dist[:n], R, t, ref.image_sizes()[:n])
 
 
-def views_seeing(keypoints: np.ndarray, cameras: CameraArrays, min_keypoints: int = 6) -> np.ndarray:
+def views_seeing(
+    keypoints: np.ndarray, cameras: CameraArrays, min_keypoints: int = 6, margin: float = 0.0
+) -> np.ndarray:
     """(view,) number of frames in which at least `min_keypoints` body keypoints of `keypoints` (frame, 137, 3)
-    project in front of each camera and inside its image."""
+    project in front of each camera and inside its image (grown by `margin` of its size on every side)."""
     proj = project_points(keypoints[:, _BODY], cameras.K, cameras.dist, cameras.R, cameras.t)
     size = cameras.image_sizes().astype(np.float64)[:, None, None, :]
-    inside = np.all((proj.uv >= 0) & (proj.uv <= size - 1), axis=-1) & (proj.depth > 0.3)  # (view, frame, 25)
+    lo, hi = -margin * size, (1.0 + margin) * size - 1
+    inside = np.all((proj.uv >= lo) & (proj.uv <= hi), axis=-1) & (proj.depth > 0.3)  # (view, frame, 25)
     return (inside.sum(axis=-1) >= min_keypoints).sum(axis=-1)
 
 
 def place_bystander(keypoints: np.ndarray, cameras: CameraArrays, rng: np.random.Generator, arena_m: float,
                     max_views: int = 2, taken: list[np.ndarray] = ()) -> tuple[np.ndarray, float, np.ndarray]:  # fmt: skip
     """A floor spot (x, z) and facing outside the arena whose whole body (22 of the 25 body keypoints) 1..`max_views`
-    cameras see in every frame and no other camera sees at all (fewer than 6 keypoints), the most views first. keypoints: (frame, 137, 3) the bystander as built. Returns (spot (2,), heading, views (view,)
-    bool); raises ValueError when no spot of the search works (a rig that sees everything around it)."""
+    cameras see in every frame and no other camera sees at all (no keypoint within 5 % of its image): of 3000 random
+    spots, the one with the most such views, then the largest in their images. keypoints: (frame, 137, 3) the
+    bystander as built. Returns (spot (2,), heading, views (view,) bool); raises ValueError when no spot of the
+    search works (a rig that sees everything around it)."""
     pelvis = keypoints[:, TOTAL_137.slices["body25"].start + _MID_HIP]
     n_f = keypoints.shape[0]
-    best = None
-    for _ in range(4000):
+    best, best_key = None, None
+    for _ in range(3000):
         r = rng.uniform(arena_m + 0.8, arena_m + 6.0)
         a = rng.uniform(-np.pi, np.pi)
         spot = np.array([r * np.sin(a), -r * np.cos(a)])
@@ -113,15 +118,16 @@ def place_bystander(keypoints: np.ndarray, cameras: CameraArrays, rng: np.random
             continue
         heading = float(rng.uniform(-np.pi, np.pi))
         moved = place_on_path(keypoints, pelvis, 0.0, np.tile(spot, (n_f, 1)), np.full(n_f, heading))
-        seen = views_seeing(moved, cameras)  # frames with >= 6 body keypoints in the image
-        whole = views_seeing(moved, cameras, 22)  # ... with (nearly) the whole body
+        seen = views_seeing(moved, cameras, 1, margin=0.05)  # any keypoint near the image
+        whole = views_seeing(moved, cameras, 22)  # (nearly) the whole body in the image
         full = whole == n_f  # the bystander's views: the whole body in every frame
         if (seen[~full] > 0).any() or not full.any() or full.sum() > max_views:
             continue
-        if best is None or full.sum() > best[2].sum():
-            best = (spot, heading, full)
-            if full.sum() == max_views:
-                break
+        uv = project_points(moved[:, _BODY], cameras.K, cameras.dist, cameras.R, cameras.t).uv[full]
+        height = float(np.median(np.nanmax(uv[..., 1], axis=-1) - np.nanmin(uv[..., 1], axis=-1)))
+        key = (int(full.sum()), height)  # most views, then the largest in the image
+        if best_key is None or key > best_key:
+            best, best_key = (spot, heading, full), key
     if best is None:
         raise ValueError(f"no floor spot outside the arena is seen by 1..{max_views} cameras only")
     return best

@@ -30,7 +30,7 @@ def ingest_frame(manifest: SequenceManifest, frame: int, config: IngestConfig, d
     people_count (view,) int16 (-1 = no file). With max_people = 1 the person is the most confident of each view;
     with more, every person is read and associated across views (`stages.people.ingest_people`, which also says
     what the other outputs hold). `max_people: auto` reaches a frame only when the run did not resolve it
-    (`stages.people.resolve_people`): it counts as 1, logged once.
+    (`stages.people_count.resolve_people`): it counts as 1, logged once.
     """
     from totalcapture.pipeline.stages.people import ingest_people, single_person_extras
 
@@ -68,7 +68,7 @@ def _warn_unresolved() -> None:
     if not _warned:
         _warned = True
         log.warning("ingest.max_people is auto but was not resolved before planning: capturing one person "
-                    "(totalcapture.pipeline.stages.people.resolve_people resolves it)")  # fmt: skip
+                    "(totalcapture.pipeline.stages.people_count.resolve_people resolves it)")  # fmt: skip
 
 
 def ingest_files(manifest: SequenceManifest, frame: int, config: IngestConfig) -> list[str]:
