@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import functools
 import logging
+import os
+import threading
 
 import numpy as np
 from totalcapture.pipeline.engine.errors import FrameError, FrameSkipped
@@ -39,35 +42,173 @@ def flow_vertices(model: str, max_vertices: int, max_flow_vertices: int, parts=N
     return ids, VertexTargets.plan_for(fm.model, ids)
 
 
+IMAGE_CACHE_BYTES = 256 * 2**20
+"""Decoded grey images a process keeps (least recently used dropped first). A flow pass reads every frame's images
+three times (as t-1, t and t+1 of its neighbours) and the three passes nine; a block's frames run in order, so a
+window of 3 frames serves one pass, and the scheduler runs a block's later passes soon after its first (dask's
+depth-first order) while the images are still here: 256 MB holds 30 frames of 16 views at 960x540, 4 at 1080p."""
+
+
+class _ArrayCache:
+    """Arrays by key, least recently used dropped first beyond `max_bytes`; read-only once in; thread-safe."""
+
+    def __init__(self, max_bytes: int):
+        self.max_bytes = max_bytes
+        self._items: collections.OrderedDict = collections.OrderedDict()
+        self._bytes = 0
+        self._lock = threading.Lock()
+        self.hits = self.misses = 0
+
+    def get(self, key) -> np.ndarray | None:
+        with self._lock:
+            value = self._items.get(key)
+            if value is None:
+                self.misses += 1
+                return None
+            self._items.move_to_end(key)
+            self.hits += 1
+            return value
+
+    def put(self, key, value: np.ndarray) -> None:
+        value.setflags(write=False)  # shared by every reader of the process
+        with self._lock:
+            if key in self._items or value.nbytes > self.max_bytes:
+                return
+            self._items[key] = value
+            self._bytes += value.nbytes
+            while self._bytes > self.max_bytes:
+                _, old = self._items.popitem(last=False)
+                self._bytes -= old.nbytes
+
+    def clear(self) -> None:
+        with self._lock:
+            self._items.clear()
+            self._bytes = 0
+            self.hits = self.misses = 0
+
+
+_IMAGES = _ArrayCache(IMAGE_CACHE_BYTES)
+_VIDEOS = threading.local()
+"""Per thread: open `VideoReader`s by video path with the next frame each would decode without seeking."""
+_VIDEO_READ_AHEAD = 8
+"""A video frame at most this far after the next one is reached by decoding forward instead of seeking (the frames
+in between go to the image cache: a block asks for them next)."""
+
+
+def clear_caches() -> None:
+    """Forget this process's decoded images (results never depend on them)."""
+    _IMAGES.clear()
+
+
+def _file_key(path) -> tuple:
+    st = os.stat(path)
+    return (str(path), st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino)
+
+
+def _video_frames(path, index: int):
+    """(video frame number, RGB image) pairs ending with `index` (None where the video has no such frame), decoding
+    forward from this thread's open reader of `path` when `index` is at most `_VIDEO_READ_AHEAD` frames ahead."""
+    from totalcapture.pipeline.io.video import VideoReader
+
+    readers = _VIDEOS.__dict__.setdefault("readers", collections.OrderedDict())
+    hit = readers.pop(str(path), None)
+    reader, next_index = hit if hit is not None else (VideoReader(path), 0)
+    readers[str(path)] = (reader, next_index)
+    while len(readers) > 64:  # cameras x sequences this thread reads; the oldest closed
+        readers.popitem(last=False)[1][0].close()
+    first = next_index if 0 <= index - next_index <= _VIDEO_READ_AHEAD else index
+    out = [(i, reader.read(i)) for i in range(first, index + 1)]
+    readers[str(path)] = (reader, index + 1)
+    return out
+
+
 def read_grey_images(manifest: SequenceManifest, frame: int, cameras) -> list[np.ndarray | None]:
     """Per fitting view the (H, W) uint8 grey image of `frame` (from `hdImgs/`, else decoded from the camera's
     video), None where it is missing or unreadable (logged). An image a few pixels larger or smaller than the
     calibration (an encoder padding 1080 to 1088, or a decoder that drops the padding) is cropped or padded to it
-    (`match_calibration_size`); a larger disagreement is an error naming the camera."""
+    (`match_calibration_size`); a larger disagreement is an error naming the camera.
+
+    Each image is decoded once per process while it stays in the cache (`IMAGE_CACHE_BYTES`; keyed by the file's
+    size, times and inode, so a rewritten file is read again); the arrays are read-only. A video is read forward
+    by one open reader per camera (`_video_frames`) instead of being opened and sought for every frame."""
+    names = manifest.rig.fit_cameras
+    images: list[np.ndarray | None] = []
+    for v, (name, source) in enumerate(zip(names, _image_sources(manifest.root, names, frame))):
+        size = None if cameras.size is None else tuple(int(x) for x in cameras.size[v])
+        img = None
+        try:
+            if isinstance(source, FrameError):
+                raise _NoImage(str(source))
+            path, index = source
+            where = str(path) if index is None else f"{manifest.root}: camera {name}, frame {frame}"
+            img = _grey_image(path, index, name, size, where)
+        except _NoImage as exc:
+            log.warning("flow: %s, frame %d: %s; view skipped", name, frame,
+                        "no image" if isinstance(source, FrameError) and "no video" in str(exc) else exc)  # fmt: skip
+        images.append(img)
+    return images
+
+
+def _image_sources(root, cameras, frame: int) -> list[tuple[str, int | None] | FrameError]:
+    """Where `pipeline.io.panoptic.read_image` reads frame `frame` of each camera: (the image file of
+    `hdImgs/<cam>/`, None), else (the camera's video, its frame number: `frame` + the camera's `video_offsets`
+    entry), else the `FrameError` that there is neither; the videos and the offsets looked up once."""
+    from pathlib import Path
+
+    from totalcapture.pipeline.io.panoptic import image_path, read_sequence_yaml
+
+    out: list[tuple[str, int | None] | FrameError] = []
+    videos = offsets = None
+    for camera in cameras:
+        path = image_path(root, camera, frame)
+        if path is not None:
+            out.append((str(path), None))
+            continue
+        if videos is None:
+            from totalcapture.pipeline.io.video import find_videos
+
+            videos = find_videos(root)
+        if camera not in videos:
+            out.append(FrameError(f"{Path(root) / 'hdImgs' / camera}: no image for frame {frame} (.jpg or .png) and no video"))  # fmt: skip
+            continue
+        if offsets is None:
+            offsets = read_sequence_yaml(Path(root) / "sequence.yaml").video_offsets
+        out.append((str(videos[camera]), frame + offsets.get(camera, 0)))
+    return out
+
+
+class _NoImage(FrameError):
+    """A view without a decodable image at this frame (skipped, unlike a size no crop or pad explains)."""
+
+
+def _grey_image(path, index: int | None, camera: str, size: tuple[int, int] | None,
+                where: str) -> np.ndarray:  # fmt: skip
+    """The grey image of an image file (`index` None) or of video frame `index`, at the calibrated `size` (width,
+    height; None: as decoded), from the cache or decoded into it; `_NoImage` when it cannot be decoded."""
     import cv2
-    from totalcapture.pipeline.io.panoptic import image_path, read_image
     from totalcapture.pipeline.io.video import match_calibration_size
 
-    out: list[np.ndarray | None] = []
-    for v, name in enumerate(manifest.rig.fit_cameras):
-        path = image_path(manifest.root, name, frame)
-        where = str(path) if path is not None else f"{manifest.root}: camera {name}, frame {frame}"
-        try:
-            if path is not None:
-                img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-                if img is None:
-                    raise FrameError(f"{path}: cannot decode image")
-            else:
-                img = cv2.cvtColor(read_image(manifest.root, name, frame), cv2.COLOR_RGB2GRAY)
-        except FrameError as exc:
-            log.warning("flow: %s, frame %d: %s; view skipped", name, frame,
-                        "no image" if path is None and "no video" in str(exc) else exc)  # fmt: skip
-            out.append(None)
-            continue
-        if cameras.size is not None:
-            img = match_calibration_size(img, cameras.size[v], name, where)
-        out.append(np.ascontiguousarray(img))
-    return out
+    base = (*_file_key(path), size)
+    key = (*base, index)
+    img = _IMAGES.get(key)
+    if img is not None:
+        return img
+    if index is None:
+        grey = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        if grey is None:
+            raise _NoImage(f"{path}: cannot decode image")
+        decoded = [(None, grey)]
+    else:
+        frames = _video_frames(path, index)
+        decoded = [(i, cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)) for i, rgb in frames if rgb is not None]
+        if not decoded or decoded[-1][0] != index:
+            raise _NoImage(f"{path}: no frame {index} (the video is shorter, or the frame is corrupt)")
+    for i, grey in decoded:
+        if size is not None:
+            grey = match_calibration_size(grey, size, camera, where)
+        img = np.ascontiguousarray(grey)
+        _IMAGES.put((*base, i), img)
+    return img
 
 
 def _neighbours(manifest: SequenceManifest, frame: int, max_gap: int) -> tuple[bool, bool]:
@@ -125,9 +266,9 @@ def flow_frame(params: list, vertices: list, keypoints3d: np.ndarray | None, ide
         raise FrameSkipped("no fit in the previous pass at this frame or at a neighbour within max_frame_gap")
     n_person = next(x for x in (own_params, nb[-1][0], nb[1][0]) if x is not None).shape[0]
     cameras = manifest.rig.arrays(manifest.rig.fit_cameras)
-    images = {0: read_grey_images(manifest, frame, cameras)}
-    for off in (-1, 1):
-        if nb[off][1] is not None:
+    images = {}
+    for off in (-1, 0, 1):  # in frame order: a video is decoded forward
+        if off == 0 or nb[off][1] is not None:
             images[off] = read_grey_images(manifest, manifest.frames[manifest.frames.index(frame) + off], cameras)
     if all(img is None for img in images[0]):
         log.warning("flow: frame %d: no image in any fitting view: re-fitting without propagated vertices", frame)

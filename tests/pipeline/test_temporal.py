@@ -161,3 +161,73 @@ def test_an_encoder_padded_video_is_read_at_the_calibrated_size_by_every_reader(
     assert caplog.text.count("camera cam02: images are 96x64, the calibration 96x72") == 1
     with pytest.raises(Exception, match="image is 96x72 but camera cam03 is calibrated for 96x40"):
         match_calibration_size(decoded[0], (96, 40), "cam03", str(path))
+
+
+def test_flow_images_are_decoded_once_per_process_and_again_when_rewritten(tmp_path):
+    """The image cache of the flow passes: a second read of a frame gives the same (read-only) arrays without
+    decoding, pixel for pixel what a fresh decode gives; a rewritten file is decoded again."""
+    import cv2
+    from totalcapture.pipeline.io.panoptic import discover_sequence
+    from totalcapture.pipeline.sim.stick_sample import write_sample
+    from totalcapture.pipeline.stages import temporal
+
+    seq = write_sample(tmp_path / "seq", n_frames=3, n_views=3, width=160, height=90)
+    manifest = discover_sequence(seq)
+    cams = manifest.rig.arrays(manifest.rig.fit_cameras)
+    rng = np.random.default_rng(0)
+    for name in manifest.rig.fit_cameras:
+        (seq / "hdImgs" / name).mkdir(parents=True)
+        for f in range(3):
+            cv2.imwrite(
+                str(seq / "hdImgs" / name / f"{name}_{f:08d}.png"), rng.integers(0, 255, (90, 160, 3), np.uint8)
+            )
+    temporal.clear_caches()
+    first = temporal.read_grey_images(manifest, 1, cams)
+    assert (temporal._IMAGES.hits, temporal._IMAGES.misses) == (0, 3)
+    again = temporal.read_grey_images(manifest, 1, cams)
+    assert temporal._IMAGES.hits == 3 and all(a is b for a, b in zip(first, again))
+    name = manifest.rig.fit_cameras[0]
+    path = seq / "hdImgs" / name / f"{name}_00000001.png"
+    np.testing.assert_array_equal(first[0], cv2.imread(str(path), cv2.IMREAD_GRAYSCALE))
+    assert not first[0].flags.writeable
+    cv2.imwrite(str(path), np.zeros((90, 160, 3), np.uint8))  # a new file (other size, other inode)
+    assert (temporal.read_grey_images(manifest, 1, cams)[0] == 0).all()
+    small = temporal._ArrayCache(3 * 160 * 90)  # the budget: the least recently used go first
+    for i in range(4):
+        small.put(i, np.zeros((90, 160), np.uint8))
+    assert small.get(0) is None and small.get(3) is not None
+
+
+def test_flow_images_of_a_video_are_read_forward_as_a_fresh_decode_reads_them(tmp_path):
+    """Frames of a camera's video read through the flow passes' open reader (forward, with the video's offset, in
+    any order) are the pixels `read_image` decodes for each frame alone."""
+    import cv2
+    from totalcapture.pipeline.io.calibration_formats import write_cameras
+    from totalcapture.pipeline.io.panoptic import discover_sequence, read_image
+    from totalcapture.pipeline.io.video import write_video
+    from totalcapture.pipeline.stages import temporal
+    from totalcapture.schemas.camera import Camera
+
+    rng = np.random.default_rng(1)
+    seq = tmp_path / "seq"
+    cams = []
+    for i, n in enumerate("abc"):  # around the origin, 3 m away
+        a = 2 * np.pi * i / 3
+        R = [[np.cos(a), 0, -np.sin(a)], [0, 1, 0], [np.sin(a), 0, np.cos(a)]]
+        cams.append(Camera(name=n, K=[[50.0, 0, 32], [0, 50.0, 24], [0, 0, 1]], R=R, t=(0.0, 0.0, 3.0),
+                           resolution=(64, 48)))  # fmt: skip
+    write_cameras(seq / "calibration" / "Calib.toml", cams, "toml")
+    for n in "abc":
+        write_video(seq / "videos" / f"{n}.mp4", [rng.integers(0, 255, (48, 64, 3), np.uint8) for _ in range(14)])
+    (seq / "sequence.yaml").write_text("video_offsets: {b: 2}\n")
+    manifest = discover_sequence(seq)
+    arrays = manifest.rig.arrays(manifest.rig.fit_cameras)
+    temporal.clear_caches()
+    for frame in (3, 2, 4, 5, 9, 6, None, 1, 11):  # None: the cache emptied, so frame 1 is sought backwards
+        if frame is None:
+            assert temporal._IMAGES.hits > 0  # the frames decoded on the way forward were kept
+            temporal.clear_caches()
+            continue
+        got = temporal.read_grey_images(manifest, frame, arrays)
+        for name, img in zip(manifest.rig.fit_cameras, got):
+            np.testing.assert_array_equal(img, cv2.cvtColor(read_image(seq, name, frame), cv2.COLOR_RGB2GRAY))
