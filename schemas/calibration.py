@@ -99,7 +99,7 @@ class SyncConfig(StrictModel):
     """Frame offsets between cameras from the people's motion (`tasks.calib.sync`)."""
 
     max_offset: int = Field(60, ge=0)
-    """Largest offset tried, frames (either way)."""
+    """Largest offset tried, frames (either way); at most a third of the frames."""
     min_confidence: float = Field(0.4, ge=0.0, le=1.0)
     refine_radius: int = Field(3, ge=0)
     """In windows (`window`), offsets within this many frames of the whole sequence's are scored."""

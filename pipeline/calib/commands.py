@@ -45,6 +45,8 @@ def register(calib_subparsers) -> None:
     p.add_argument("--sync", choices=("auto", "always", "never"), default="auto",
                    help="run `calib sync` first: auto (when sequence.yaml declares no video_offsets), always, never")  # fmt: skip
     p.add_argument("--force", action="store_true", help="replace an existing calibration/Calib.toml (kept beside)")
+    p.add_argument("--no-detect", action="store_true",
+                   help="do not run the built-in detector on cameras with videos or images but no detections")  # fmt: skip
     p.set_defaults(handler=handle_compute)
 
     s = calib_subparsers.add_parser(
@@ -80,10 +82,14 @@ def handle_compute(args) -> int:
 
     try:
         opts = ComputeOptions(board=_board(args), world=WorldConfig(person_height_m=args.person_height_m),
-                              intrinsics=args.intrinsics, force=args.force, synchronize=args.sync)  # fmt: skip
+                              intrinsics=args.intrinsics, force=args.force, synchronize=args.sync,
+                              detect=not args.no_detect)  # fmt: skip
         s = compute_calibration(args.seq, opts)
     except (InputError, ValidationError) as exc:
         return _fail(exc)
+    if "detect" in s:
+        d = s["detect"]
+        print(f"detected {', '.join(d['cameras'])} first: {d['written']} OpenPose files, {d['failures']} failed")
     print(f"wrote {s['calibration']}" + (f" (previous kept as {s['previous']})" if s["previous"] else ""))
     if "sync" in s and s["sync"].get("changed"):
         print(f"synchronized first: video_offsets {s['sync']['video_offsets']} written to sequence.yaml")
@@ -116,6 +122,8 @@ def handle_sync(args) -> int:
         line = f"  {c}: {e['offset_frames']:+d} frames (sub-frame {e['subframe']:+.2f}) against {s['reference']}"
         if "drift" in e:
             line += f"; {e['drift']}"
+        if "ambiguous" in e:
+            line += f"; {e['ambiguous']}"
         print(line)
     if s.get("renumbered_detections"):
         print(f"renumbered the detections of {', '.join(s['renumbered_detections'])} (originals in "

@@ -1,7 +1,8 @@
 """`totalcapture calib compute SEQ`: intrinsics from board views (or a calibration reused), camera poses from the
 people in the scene, written as SEQ/calibration/Calib.toml (Pose2Sim TOML, metres) with a report folder.
 
-1. The cameras are those with detections in SEQ/openpose/ (`totalcapture detect SEQ` writes them).
+1. The cameras are those with detections in SEQ/openpose/; cameras with videos or images but no detections are
+   detected first with the built-in detector (`pipeline.calib.detect`: `totalcapture detect` needs a calibration).
 2. Intrinsics per camera (`pipeline.calib.inputs.load_intrinsics`).
 3. When sequence.yaml declares no `video_offsets`, `calib sync` runs first (`pipeline.calib.sync`).
 4. Extrinsics from the people (`tasks.calib.extrinsics`), put on the floor in metres (`tasks.calib.world`).
@@ -39,6 +40,8 @@ class ComputeOptions:
     intrinsics: Path | None = None
     """A calibration whose intrinsics are reused for cameras without board views."""
     force: bool = False
+    detect: bool = True
+    """Run the built-in detector first on cameras with videos or images but no detections."""
     synchronize: str = "auto"
     """auto: run `calib sync` when sequence.yaml declares no video_offsets; always; never."""
 
@@ -78,6 +81,17 @@ def compute_calibration(seq: str | Path, options: ComputeOptions | None = None) 
     seq = Path(seq)
     opts = options or ComputeOptions()
     out = check_output(seq, opts.force)
+    summary: dict = {"sequence": str(seq), "cameras": {}, "seconds": {}}
+    if opts.detect:
+        from totalcapture.pipeline.calib.detect import detect_for_calibration, media_cameras
+
+        undetected = sorted(set(media_cameras(seq)) - set(detection_cameras(seq)))
+        if undetected:
+            t_det = time.perf_counter()
+            rep = detect_for_calibration(seq)
+            summary["detect"] = {"cameras": undetected, "written": rep.written, "failures": len(rep.failures),
+                                 "missing": len(rep.missing)}  # fmt: skip
+            summary["seconds"]["detect"] = time.perf_counter() - t_det
     cameras = detection_cameras(seq)
     if len(cameras) < 2:
         raise InputError(
@@ -89,7 +103,7 @@ def compute_calibration(seq: str | Path, options: ComputeOptions | None = None) 
     t_intr = time.perf_counter()
     report_dir = seq / "calibration" / "report"
     report_dir.mkdir(parents=True, exist_ok=True)
-    summary: dict = {"sequence": str(seq), "cameras": {}, "seconds": {"intrinsics": t_intr - t0}}
+    summary["seconds"]["intrinsics"] = t_intr - t0
 
     from totalcapture.pipeline.calib.sync import declared_offsets, sync_sequence
 

@@ -24,6 +24,9 @@ from totalcapture.schemas.calibration import BoardConfig, SyncConfig
 
 log = logging.getLogger(__name__)
 
+AMBIGUOUS_SUBFRAME = 0.35
+"""A sub-frame estimate this far from its integer offset is reported as ambiguous (maybe one frame off)."""
+
 
 def declared_offsets(seq: Path) -> dict[str, int] | None:
     """The `video_offsets` sequence.yaml declares (None when the key is absent: synchronization not declared)."""
@@ -129,6 +132,9 @@ def sync_sequence(
         if o is not None:
             finite = {d: x for d, x in o.cost.items() if np.isfinite(x)}
             entry["reprojection_px_at_offset"] = finite.get(o.offset)
+            if abs(o.subframe - o.offset) >= AMBIGUOUS_SUBFRAME:
+                entry["ambiguous"] = (f"the error is nearly as low one frame away (sub-frame {o.subframe:+.2f}): "
+                                      "the offset may be off by one; a sharp motion (a jump, a clap) settles it")  # fmt: skip
             if o.windows:
                 entry["windows"] = [{"frames": [a, b], "offset": d} for a, b, d in o.windows]
                 drift = sorted({d for _, _, d in o.windows} - {o.offset})

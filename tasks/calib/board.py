@@ -64,6 +64,8 @@ class Intrinsics:
     """(n, 2) every corner of the views used, pixels (for the coverage picture)."""
     dropped: list[int] = field(default_factory=list)
     """Views dropped as outliers after the first calibration."""
+    median_px: float = float("nan")
+    """Median reprojection error over the corners used, pixels."""
 
 
 def board_object_points(config: BoardConfig, cols: int | None = None, rows: int | None = None) -> np.ndarray:
@@ -214,23 +216,31 @@ def calibrate_intrinsics(views: list[BoardView], size: tuple[int, int], config: 
         obj = [views[i].object_points for i in sel]
         img = [views[i].image_points.reshape(-1, 1, 2) for i in sel]
         rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(obj, img, size, None, None, flags=flags)
-        per = []
+        per, every = [], []
         for o, p, r, t in zip(obj, img, rvecs, tvecs):
             proj, _ = cv2.projectPoints(o, r, t, K, dist)
-            per.append(float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - p.reshape(-1, 2)) ** 2, axis=1)))))
-        return float(rms), K, np.asarray(dist, np.float64).reshape(-1), np.asarray(per)
+            e = np.linalg.norm(proj.reshape(-1, 2) - p.reshape(-1, 2), axis=1)
+            per.append(float(np.sqrt(np.mean(e**2))))
+            every.append(e)
+        return (
+            float(rms),
+            K,
+            np.asarray(dist, np.float64).reshape(-1),
+            np.asarray(per),
+            float(np.median(np.concatenate(every))),
+        )
 
-    rms, K, dist, per = run(idx)
+    rms, K, dist, per, med = run(idx)
     bad = per > max(3.0 * np.median(per), 0.5)
     dropped = []
     if bad.any() and (~bad).sum() >= config.min_views:
         dropped = [i for i, b in zip(idx, bad) if b]
         idx = [i for i, b in zip(idx, bad) if not b]
-        rms, K, dist, per = run(idx)
+        rms, K, dist, per, med = run(idx)
     dist5 = np.zeros(5)
     dist5[: min(5, dist.size)] = dist[:5]
     corners = np.concatenate([views[i].image_points for i in idx])
-    return Intrinsics(np.asarray(K, np.float64), dist5, tuple(size), rms, per, idx, corners, dropped)
+    return Intrinsics(np.asarray(K, np.float64), dist5, tuple(size), rms, per, idx, corners, dropped, med)
 
 
 __all__ = [

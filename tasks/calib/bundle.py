@@ -10,10 +10,12 @@ scale is set afterwards from the person, `tasks.calib.world`).
 
 The Jacobian has 6 + 3 non-zeros per residual row. Solvers (`method`):
 
-- ``"schur"`` (the default): Levenberg-Marquardt on the normal equations with the points eliminated (the Schur
+- ``"analytic"`` (the default): scipy.optimize.least_squares (trf, lsmr) with the closed-form sparse Jacobian;
+- ``"schur"``: the project's own Levenberg-Marquardt on the normal equations with the points eliminated (the Schur
   complement: a 6-per-camera reduced system, the points' 3 x 3 blocks inverted in closed form), the robust loss by
-  iteratively reweighted least squares on each observation's 2D residual norm;
-- ``"analytic"``: scipy.optimize.least_squares (trf, lsmr) with the closed-form sparse Jacobian;
+  iteratively reweighted least squares on each observation's 2D residual norm. Measured
+  (`benchmarks/bench_calib.py`, 4 cameras x 100 frames) it costs about as much per iteration as least_squares but
+  needs more iterations (reweighting converges linearly), so it is not the default;
 - ``"sparsity"``: least_squares given the sparsity pattern, differencing grouped columns;
 - ``"dense"``: least_squares given nothing (dense finite differences, exact trust-region solves): the baseline of
   `benchmarks/bench_calib.py`.
@@ -145,37 +147,34 @@ def _schur_lm(prob: _Problem, x0: np.ndarray, loss: str, f_scale: float, max_ite
     r, J_c, J_p = prob.blocks(x)
     cost = cost_of(r)
     lam, status, it = 1e-3, 0, 0
+    eye6, eye3 = np.eye(6), np.eye(3)
     for it in range(1, max_iter + 1):
         w = drho((r * r).sum(axis=1) / f2)  # IRLS weights per observation
-        Jc_w = J_c * w[:, None, None]
-        Jp_w = J_p * w[:, None, None]
-        U = np.zeros((n_view, 6, 6))
-        np.add.at(U, cam, np.einsum("nki,nkj->nij", Jc_w, J_c))
-        V = np.zeros((n_pt, 3, 3))
-        np.add.at(V, pt, np.einsum("nki,nkj->nij", Jp_w, J_p))
-        Wo = np.einsum("nki,nkj->nij", Jc_w, J_p)  # (obs, 6, 3)
-        gc = np.zeros((n_view, 6))
-        np.add.at(gc, cam, np.einsum("nki,nk->ni", Jc_w, r))
-        gp = np.zeros((n_pt, 3))
-        np.add.at(gp, pt, np.einsum("nki,nk->ni", Jp_w, r))
-        Wp = np.zeros((n_pt, n_view, 6, 3))
-        np.add.at(Wp, (pt, cam), Wo)
+        a0, a1 = J_c[:, 0] * w[:, None], J_c[:, 1] * w[:, None]  # weighted rows (obs, 6)
+        b0, b1 = J_p[:, 0] * w[:, None], J_p[:, 1] * w[:, None]  # (obs, 3)
+        # J^T W J blocks as sums of the two rows' outer products (faster than batched 2-deep matmuls)
+        U = _sum_by(cam, a0[:, :, None] * J_c[:, 0, None, :] + a1[:, :, None] * J_c[:, 1, None, :], n_view)
+        V = _sum_by(pt, b0[:, :, None] * J_p[:, 0, None, :] + b1[:, :, None] * J_p[:, 1, None, :], n_pt)
+        gc = _sum_by(cam, a0 * r[:, :1] + a1 * r[:, 1:], n_view)  # (view, 6)
+        gp = _sum_by(pt, b0 * r[:, :1] + b1 * r[:, 1:], n_pt)  # (pt, 3)
+        Wo = a0[:, :, None] * J_p[:, 0, None, :] + a1[:, :, None] * J_p[:, 1, None, :]  # (obs, 6, 3)
+        Wp = _sum_by(pt * n_view + cam, Wo, n_pt * n_view).reshape(n_pt, n_view, 6, 3)
+        Wf = Wp.transpose(1, 2, 0, 3).reshape(6 * n_view, 3 * n_pt)  # (6 view, 3 pt)
         while True:
-            Ud = U + lam * np.einsum("vii->vi", U)[:, :, None] * np.eye(6)
-            Vd = V + lam * np.einsum("pii->pi", V)[:, :, None] * np.eye(3) + 1e-12 * np.eye(3)
+            Ud = U + lam * np.einsum("vii->vi", U)[:, :, None] * eye6
+            Vd = V + lam * np.einsum("pii->pi", V)[:, :, None] * eye3 + 1e-12 * eye3
             Vinv = np.linalg.inv(Vd)
-            Y = np.einsum("pvij,pjk->pvik", Wp, Vinv)  # W V^-1 (pt, view, 6, 3)
-            S = -np.einsum("pvik,pwjk->viwj", Y, Wp).reshape(6 * n_view, 6 * n_view)
-            S += _block_diag(Ud)
-            b = (-gc + np.einsum("pvik,pk->vi", Y, gp)).ravel()
+            Y = Wp @ Vinv[:, None]  # W V^-1 (pt, view, 6, 3)
+            Yf = Y.transpose(1, 2, 0, 3).reshape(6 * n_view, 3 * n_pt)
+            S = _block_diag(Ud) - Yf @ Wf.T
+            b = -gc.ravel() + Yf @ gp.ravel()
             dc = np.zeros(6 * n_view)
             Sf = S[np.ix_(free, free)]
             try:
                 dc[free] = np.linalg.solve(Sf, b[free])
             except np.linalg.LinAlgError:
                 dc[free] = np.linalg.lstsq(Sf, b[free], rcond=None)[0]
-            dcv = dc.reshape(n_view, 6)
-            dp = -np.einsum("pij,pj->pi", Vinv, gp + np.einsum("pvik,vi->pk", Wp, dcv))
+            dp = -(Vinv @ (gp + (Wf.T @ dc).reshape(n_pt, 3))[:, :, None])[..., 0]
             x_new = np.concatenate([dc[free], dp.ravel()]) + x
             r_new = prob.residuals(x_new)
             new_cost = cost_of(r_new) if np.all(np.isfinite(r_new)) else np.inf
@@ -193,6 +192,13 @@ def _schur_lm(prob: _Problem, x0: np.ndarray, loss: str, f_scale: float, max_ite
             status = 1
             break
     return x, cost, it, status
+
+
+def _sum_by(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
+    """out[i] = sum of values[o] over the o with index[o] == i; values (obs, ...) -> (n, ...)."""
+    m = int(np.prod(values.shape[1:], dtype=np.int64))
+    flat = (index[:, None] * m + np.arange(m)[None]).ravel()
+    return np.bincount(flat, weights=values.reshape(-1), minlength=n * m).reshape((n,) + values.shape[1:])
 
 
 def _block_diag(blocks: np.ndarray) -> np.ndarray:
@@ -226,7 +232,7 @@ def bundle_adjust(
     loss: str = "soft_l1",
     f_scale: float = 3.0,
     max_nfev: int = 60,
-    method: Literal["schur", "analytic", "sparsity", "dense"] = "schur",
+    method: Literal["analytic", "schur", "sparsity", "dense"] = "analytic",
     ftol: float = 1e-8,
 ) -> BundleResult:
     """Refine camera poses and points by robust least squares on the reprojection error.

@@ -182,27 +182,36 @@ class _quiet:
         self._w.__exit__(*a)
 
 
-def calibrate_from_people(
+@dataclass
+class _Prepared:
+    det: np.ndarray
+    frames: np.ndarray
+    xp: np.ndarray
+    okp: np.ndarray
+    scale: np.ndarray
+    edges: list
+    tree: list
+    R: np.ndarray
+    t: np.ndarray
+    X: np.ndarray
+    keep: np.ndarray
+    n_f: int
+    n_k: int
+    t0: float
+    t_pairs: float
+    t_chain: float
+    t_ba: float
+
+
+def _prepare(
     detections: np.ndarray,
     K: np.ndarray,
     dist: np.ndarray,
     sizes: np.ndarray,
     config: ExtrinsicsConfig | None = None,
     names: list[str] | None = None,
-    method: str = "schur",
-) -> PeopleCalibration:
-    """Estimate every camera's pose from synchronized detections of people.
-
-    Args:
-        detections: (frame, view, keypoint, 3) pixel x, y, confidence (BODY_25 first: `config.keypoints` index it).
-        K: (view, 3, 3) intrinsics. dist: (view, 5). sizes: (view, 2) image width, height.
-        names: camera names for the messages (default: indices).
-        method: the bundle adjustment's solver ("schur", "analytic", "sparsity", "dense": `tasks.calib.bundle`).
-
-    Raises:
-        CalibrationError: too few frames, a person who never moves, cameras that share no view.
-    """
-    config = config or ExtrinsicsConfig()
+) -> _Prepared:
+    """Correspondences, pair poses, the tree, the chained poses: everything before the bundle adjustment."""
     t0 = time.perf_counter()
     det = np.asarray(detections, np.float64)[:, :, list(config.keypoints)]
     n_frame, n_view = det.shape[:2]
@@ -255,10 +264,38 @@ def calibrate_from_people(
     t_chain = time.perf_counter()
     R, t = _chain(tree, xp, okp, n_view, scale, config)
     t_ba = time.perf_counter()
+    X, keep = robust_triangulate(xp, okp, R, t, scale, 3.0 * config.outlier_px)
+    return _Prepared(det, frames, xp, okp, scale, edges, tree, R, t, X, keep, n_f, n_k, t0, t_pairs, t_chain, t_ba)
+
+
+def calibrate_from_people(
+    detections: np.ndarray,
+    K: np.ndarray,
+    dist: np.ndarray,
+    sizes: np.ndarray,
+    config: ExtrinsicsConfig | None = None,
+    names: list[str] | None = None,
+    method: str = "analytic",
+) -> PeopleCalibration:
+    """Estimate every camera's pose from synchronized detections of people.
+
+    Args:
+        detections: (frame, view, keypoint, 3) pixel x, y, confidence (BODY_25 first: `config.keypoints` index it).
+        K: (view, 3, 3) intrinsics. dist: (view, 5). sizes: (view, 2) image width, height.
+        names: camera names for the messages (default: indices).
+        method: the bundle adjustment's solver ("analytic", "schur", "sparsity", "dense": `tasks.calib.bundle`).
+
+    Raises:
+        CalibrationError: too few frames, a person who never moves, cameras that share no view.
+    """
+    config = config or ExtrinsicsConfig()
+    p = _prepare(detections, K, dist, sizes, config, names)
+    det, frames, xp, okp, scale, edges, tree = p.det, p.frames, p.xp, p.okp, p.scale, p.edges, p.tree
+    R, t, X, keep, n_f, n_k = p.R, p.t, p.X, p.keep, p.n_f, p.n_k
+    n_view = len(R)
+    t0, t_pairs, t_chain, t_ba = p.t0, p.t_pairs, p.t_chain, p.t_ba
 
     # bundle adjustment rounds
-    thr0 = 3.0 * config.outlier_px
-    X, keep = robust_triangulate(xp, okp, R, t, scale, thr0)
     rounds = []
     root = tree[0].i
     for rnd in range(config.rounds):
@@ -345,5 +382,21 @@ def _check_flatness(X: np.ndarray, config: ExtrinsicsConfig) -> None:
         )
 
 
-__all__ = ["CalibrationError", "PairEdge", "PeopleCalibration", "calibrate_from_people", "pairwise_poses",
+def first_bundle_problem(detections, K, dist, sizes, config: ExtrinsicsConfig | None = None) -> dict:
+    """The arguments of the first bundle-adjustment round of `calibrate_from_people` (for timing solvers on the
+    same problem: `benchmarks/bench_calib.py`)."""
+    config = config or ExtrinsicsConfig()
+    p = _prepare(detections, K, dist, sizes, config)
+    valid = p.keep.sum(axis=1) >= 2
+    pts = np.flatnonzero(valid)
+    remap = np.full(len(p.X), -1)
+    remap[pts] = np.arange(len(pts))
+    p_idx, v_idx = np.nonzero(p.keep & valid[:, None])
+    return {"R0": p.R, "t0": p.t, "X0": p.X[pts], "cam": v_idx, "pt": remap[p_idx], "xn": p.xp[p_idx, v_idx],
+            "scale": p.scale, "fixed": (p.tree[0].i,), "scale_camera": p.tree[0].j, "loss": config.loss,
+            "f_scale": config.loss_scale_px}  # fmt: skip
+
+
+__all__ = [
+    "first_bundle_problem","CalibrationError", "PairEdge", "PeopleCalibration", "calibrate_from_people", "pairwise_poses",
            "robust_triangulate", "spanning_tree"]  # fmt: skip

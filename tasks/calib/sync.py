@@ -226,11 +226,11 @@ def _aligned(xn, ok, offsets, views):
     return xo, oko
 
 
-def _refine_multiview(xn, ok, scale, R, t, offsets, v, lo, hi, config, threshold_px):
+def _refine_multiview(xn, ok, scale, R, t, offsets, v, lo, hi, config, threshold_px, fresh_pose=False):
     """Camera v's cost of each offset in lo..hi: the keypoints triangulated from the other cameras (at their
     current offsets) against camera v's detections at frame f + d, its pose refitted (PnP, from the estimate),
     median reprojection error in pixels. Refitting the pose per offset keeps a pose calibrated with a wrong
-    offset from favouring it."""
+    offset from favouring it; `fresh_pose` starts each fit from scratch (RANSAC EPnP) instead of the estimate."""
     import cv2
     from totalcapture.tasks.calib.extrinsics import robust_triangulate
 
@@ -243,7 +243,7 @@ def _refine_multiview(xn, ok, scale, R, t, offsets, v, lo, hi, config, threshold
     X = X.reshape(n_f, n_k, 3)
     rv0 = cv2.Rodrigues(np.asarray(R[v], np.float64))[0]
     tv0 = np.asarray(t[v], np.float64).reshape(3, 1)
-    cost = {}
+    cost, errors = {}, {}
     for d in range(lo, hi + 1):
         f = np.arange(n_f)
         f = f[(f + d >= 0) & (f + d < n_f)]
@@ -258,13 +258,28 @@ def _refine_multiview(xn, ok, scale, R, t, offsets, v, lo, hi, config, threshold
             continue
         Xv, obs = Xv[m], obs[m]
         rv, tv, keep = rv0.copy(), tv0.copy(), np.ones(len(Xv), bool)
+        if fresh_pose:
+            found, rv, tv, inl = cv2.solvePnPRansac(Xv, obs, np.eye(3), None, flags=cv2.SOLVEPNP_EPNP,
+                                                    reprojectionError=threshold_px / scale[v], iterationsCount=200)  # fmt: skip
+            if not found or inl is None or len(inl) < 10:
+                cost[d] = np.nan
+                continue
+            keep = np.zeros(len(Xv), bool)
+            keep[inl.ravel()] = True
         for _ in range(3):
             _, rv, tv = cv2.solvePnP(Xv[keep], obs[keep], np.eye(3), None, rv, tv, useExtrinsicGuess=True,
                                      flags=cv2.SOLVEPNP_ITERATIVE)  # fmt: skip
             proj = cv2.projectPoints(Xv, rv, tv, np.eye(3), None)[0].reshape(-1, 2)
             err = np.linalg.norm(proj - obs, axis=1) * scale[v]
             keep = err <= max(3.0 * np.median(err), threshold_px)
-        cost[d] = float(np.median(err))
+        errors[d] = err
+    if not errors:
+        return cost
+    # truncated quadratic (MSAC) with one threshold for every offset: more telling than a median under heavy-
+    # tailed, time-correlated detector errors, still blind to gross outliers
+    thr = 2.5 * min(float(np.median(e)) for e in errors.values())
+    for d, e in errors.items():
+        cost[d] = float(np.sqrt(np.mean(np.minimum(e, thr) ** 2)))
     return cost
 
 
@@ -301,7 +316,7 @@ def estimate_offsets(
     diag = np.hypot(*np.asarray(sizes, np.float64).T) / 2202.9
     scale = (np.asarray(K)[:, 0, 0] + np.asarray(K)[:, 1, 1]) / 2.0 / diag
     sig = motion_signal(det, config.min_confidence)
-    max_off = min(config.max_offset, max(0, n_f - config.min_overlap))
+    max_off = min(config.max_offset, n_f // 3)
     corr = {}
     cur = np.zeros(n_v, np.int64)
     for v in range(n_v):
@@ -336,18 +351,34 @@ def estimate_offsets(
                     new[v] = _best(cost)[0]
             else:  # then each camera against all the others, in turn (Gauss-Seidel), near its last offset
                 radius = max(3, 2 * change)
+                best_cost = {v: np.nanmin(list(c.values())) for v, c in costs.items() if len(c)}
+                typical = float(np.median(list(best_cost.values()))) if best_cost else np.inf
                 for v in range(n_v):  # the reference too: it may be the one out of step with the others
-                    lo, hi = max(-max_off, new[v] - radius), min(max_off, new[v] + radius)
-                    c_v = _refine_multiview(xn, ok, scale, cal.R, cal.t, new, v, lo, hi, config, threshold_px)
+                    # a camera much worse than the others, or at the edge of its search, searches everything
+                    c_last = costs.get(v, {})
+                    lost = bool(c_last) and (best_cost.get(v, 0) > 2.0 * typical
+                                             or _best(c_last)[0] in (min(c_last), max(c_last)))  # fmt: skip
+                    if lost:
+                        lo, hi = -max_off, max_off
+                    else:
+                        lo, hi = max(-max_off, new[v] - radius), min(max_off, new[v] + radius)
+                    c_v = _refine_multiview(xn, ok, scale, cal.R, cal.t, new, v, lo, hi, config, threshold_px,
+                                            fresh_pose=lost)  # fmt: skip
                     if any(np.isfinite(c) for c in c_v.values()):
                         new[v] = _best(c_v)[0]
                     costs[v] = c_v
                 shift = int(new[ref])
                 new = new - shift  # offsets stay relative to the reference
                 costs = {v: {d - shift: x for d, x in c.items()} for v, c in costs.items() if v != ref}
+            cycling = any(np.array_equal(new, h) for h in history[:-1])
             history.append(new.copy())
             change = int(np.abs(new - cur).max())
             cur = new
+            if cycling:  # the offsets alternate between values of nearly equal error (ambiguous)
+                if full:
+                    break
+                full, change = True, 0
+                continue
             if change == 0:
                 if full:
                     break

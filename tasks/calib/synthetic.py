@@ -53,6 +53,36 @@ def walking_figure(n_frames: int, fps: float = 30.0, path_radius_m: float = 0.9,
     return np.einsum("fij,fkj->fki", Ry, kp - mid) + centre[:, None]
 
 
+def detector_like_detections(keypoints: np.ndarray, cameras: CameraArrays, rng: np.random.Generator) -> np.ndarray:
+    """Detections with the built-in detector's error model (`tasks.sim.detector_noise`: heavy-tailed Student-t
+    errors matched to MediaPipe on renders, shared by a limb and correlated over frames, left/right limb swaps,
+    scaled with the distance), no occlusion. keypoints (frame, 137, 3) -> (frame, view, 137, 3)."""
+    from totalcapture.schemas.keypoints import TOTAL_137
+    from totalcapture.tasks.sim import detector_noise as dn
+
+    n_f, n_v = keypoints.shape[0], cameras.n_views
+    series = dn.draw_series(rng, np.zeros((n_f, n_v), bool))
+    proj = project_points(keypoints, cameras.K, cameras.dist, cameras.R, cameras.t)
+    uv, depth = np.moveaxis(proj.uv, 0, 1), np.moveaxis(proj.depth, 0, 1)  # (frame, view, 137, ...)
+    width = cameras.image_sizes()[:, 0].astype(np.float64)
+    scale = (dn.group_t_params()[:, 0] * dn.SCALE_CALIBRATION)[TOTAL_137.group]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sigma = scale[None, None] * (width / 1920.0)[None, :, None] * (dn.REFERENCE_DEPTH_M / depth)
+    src = np.broadcast_to(np.arange(len(TOTAL_137)), uv.shape[:3]).copy()
+    for p, pairs in enumerate(dn.SWAP_INDEX):
+        on = series.swaps[:, :, p]
+        for a, b in pairs:
+            src[on, a], src[on, b] = b, a
+    pos = np.take_along_axis(uv, src[..., None], axis=2) + series.gauss * (series.mix * sigma)[..., None]
+    det = np.concatenate([pos, (dn.CONF_BASE[TOTAL_137.group] * series.conf_jitter)[..., None]], axis=-1)
+    w, h = cameras.image_sizes().T
+    inside = (
+        (det[..., 0] >= 0) & (det[..., 0] < w[None, :, None]) & (det[..., 1] >= 0) & (det[..., 1] < h[None, :, None])
+    )
+    det[~(inside & np.isfinite(det[..., 0]))] = (np.nan, np.nan, 0.0)
+    return det
+
+
 def people_scene(
     n_views: int = 4,
     n_frames: int = 100,
@@ -63,12 +93,16 @@ def people_scene(
     radius_m: tuple[float, float] = (3.6, 4.2),
     path_radius_m: float = 0.9,
     seed: int = 0,
+    detector_like: bool = False,
 ) -> PeopleScene:
     """A rig of `n_views` dome cameras and a person walking a loop, with Gaussian detector noise (`sigma_px` at
-    1920 px width), gross outliers (`outlier_rate`, offsets of ~8 % of the width) and confidences."""
+    1920 px width), gross outliers (`outlier_rate`, offsets of ~8 % of the width) and confidences; or, with
+    `detector_like`, the built-in detector's error model (`detector_like_detections`)."""
     rng = np.random.default_rng(seed)
     cams, _ = dome_cameras(n_views, 0, width, height, rng, radius_m=radius_m)
     kp = walking_figure(n_frames, path_radius_m=path_radius_m, seed=seed)
+    if detector_like:
+        return PeopleScene(cams, kp, detector_like_detections(kp, cams, rng))
     uv = project_points(kp, cams.K, cams.dist, cams.R, cams.t).uv  # (view, frame, 137, 2)
     det = np.stack(
         [noisy_detections(uv[:, f], width, height, rng, sigma_px * width / 1920.0, outlier_rate)
@@ -164,6 +198,7 @@ __all__ = [
     "board_pose",
     "checkerboard_image",
     "desynchronize",
+    "detector_like_detections",
     "people_scene",
     "render_board_view",
     "walking_figure",

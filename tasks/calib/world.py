@@ -113,9 +113,9 @@ def world_frame(points: np.ndarray, R: np.ndarray, t: np.ndarray, config: WorldC
     floor_rms = float(np.sqrt(np.mean((low @ normal - h_feet) ** 2))) if len(low) else float("nan")
     tilt = float(np.degrees(np.arccos(np.clip(normal @ down, -1, 1))))
 
-    eyes = np.nanmean(P[:, [R_EYE, L_EYE]], axis=1)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
+        eyes = np.nanmean(P[:, [R_EYE, L_EYE]], axis=1)
         eye_h = h_feet - eyes @ normal  # above the foot-keypoint plane (y down: smaller is higher)
         eye_h = float(np.nanpercentile(eye_h, 90))
     bones = _bone_lengths(P)

@@ -93,3 +93,23 @@ def test_bad_input(tmp_path, scene4, capsys):
     assert a.handler(a) == 2
     err = capsys.readouterr().err
     assert "no intrinsics for cameras cam_a, cam_b, cam_c, cam_d" in err and "--intrinsics" in err
+
+
+def test_compute_detects_an_uncalibrated_rig_first(tmp_path, capsys):
+    """`totalcapture detect` needs a calibration; calib compute runs the detector with stand-in cameras. Blank
+    videos: the detector finds nobody, so the calibration then stops with the too-few-frames message."""
+    from optional import need
+
+    need("mediapipe")
+    from totalcapture.pipeline.calib.detect import uncalibrated_manifest
+    from totalcapture.pipeline.io.video import write_video
+
+    seq = tmp_path / "seq"
+    for c in ("left", "right"):
+        write_video(seq / "videos" / f"{c}.mp4", [np.full((120, 160, 3), 90, np.uint8) for _ in range(3)])
+    m = uncalibrated_manifest(seq)
+    assert m.frames == (0, 1, 2) and sorted(m.videos) == ["left", "right"]
+    a = parse(["compute", str(seq), "--intrinsics", str(tmp_path / "none.toml")])
+    assert a.handler(a) == 2
+    assert (seq / "openpose" / "left" / "left_00000002_keypoints.json").exists()
+    assert "none.toml" in capsys.readouterr().err  # it got past detection, to the intrinsics

@@ -104,3 +104,16 @@ def test_spanning_tree_keeps_the_strongest_edges():
     assert comps == [[0, 1, 2, 3]]
     _, comps = spanning_tree(4, [e(0, 1, 10)])
     assert comps == [[0, 1], [2], [3]]
+
+
+def test_the_built_in_detectors_error_model_stays_within_the_targets():
+    """Heavy-tailed, limb- and time-correlated errors with left/right swaps (`tasks.sim.detector_noise`)."""
+    scene = people_scene(n_views=4, n_frames=100, seed=1, detector_like=True)
+    c = scene.cameras
+    res = calibrate_from_people(scene.detections, c.K, c.dist, c.size)
+    _, R, t = _in_world(res, HEIGHT_M)
+    cmp = compare_rigs(c.K, R, t, c.K, c.R, c.t)
+    assert cmp.rotation_deg.max() < 1.0 and cmp.centre_mm.max() < 50.0, cmp
+    err_true, _ = triangulation_reprojection(scene.detections, c)
+    err_est, _ = triangulation_reprojection(scene.detections, CameraArrays(c.K, c.dist, R, t, c.size))
+    assert err_est <= 1.2 * err_true

@@ -28,7 +28,7 @@ def test_offsets_exact_without_extrinsics(scene):
     assert res.iterations >= 1 and len(res.history) == res.iterations + 1
     for o in res.offsets:
         assert abs(o.subframe - o.offset) < 0.3
-        assert o.correlation.shape == (2 * 60 + 1,)
+        assert o.correlation.shape == (2 * 50 + 1,)  # max_offset: at most a third of the 150 frames
     # sequence.yaml's video offsets: the video frame of sequence frame 0, the smallest 0
     vo = video_offsets(res)
     assert vo.min() == 0 and (vo - vo[0]).tolist() == (TRUE[0] - TRUE).tolist()
