@@ -5,6 +5,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import functools
+import hashlib
 import logging
 import os
 import threading
@@ -47,6 +48,8 @@ IMAGE_CACHE_BYTES = 256 * 2**20
 three times (as t-1, t and t+1 of its neighbours) and the three passes nine; a block's frames run in order, so a
 window of 3 frames serves one pass, and the scheduler runs a block's later passes soon after its first (dask's
 depth-first order) while the images are still here: 256 MB holds 30 frames of 16 views at 960x540, 4 at 1080p."""
+VISIBILITY_CACHE_BYTES = 16 * 2**20
+"""Visibility tests a process keeps: a pass tests the mesh of frame t for its neighbours t-1 and t+1 alike."""
 
 
 class _ArrayCache:
@@ -88,6 +91,7 @@ class _ArrayCache:
 
 
 _IMAGES = _ArrayCache(IMAGE_CACHE_BYTES)
+_VISIBLE = _ArrayCache(VISIBILITY_CACHE_BYTES)
 _VIDEOS = threading.local()
 """Per thread: open `VideoReader`s by video path with the next frame each would decode without seeking."""
 _VIDEO_READ_AHEAD = 8
@@ -96,8 +100,9 @@ in between go to the image cache: a block asks for them next)."""
 
 
 def clear_caches() -> None:
-    """Forget this process's decoded images (results never depend on them)."""
-    _IMAGES.clear()
+    """Forget this process's decoded images and visibility tests (results never depend on them)."""
+    for cache in (_IMAGES, _VISIBLE):
+        cache.clear()
 
 
 def _file_key(path) -> tuple:
@@ -211,6 +216,29 @@ def _grey_image(path, index: int | None, camera: str, size: tuple[int, int] | No
     return img
 
 
+def _digest(*arrays: np.ndarray) -> bytes:
+    h = hashlib.blake2b(digest_size=16)
+    for a in arrays:
+        a = np.ascontiguousarray(a)
+        h.update(repr((a.dtype.str, a.shape)).encode())
+        h.update(a.data)
+    return h.digest()
+
+
+def _visible(verts: np.ndarray, faces: np.ndarray, cameras, ids: np.ndarray, tolerance: float) -> np.ndarray:
+    """`tasks.capture.flow.visible_vertices` of one mesh, from the cache when the same mesh was tested (its
+    neighbour on the other side asked for it), bit for bit the same."""
+    from totalcapture.tasks.capture.flow import visible_vertices
+
+    centres = cameras.centres_world
+    key = (_digest(verts, faces, centres, ids), float(tolerance))
+    hit = _VISIBLE.get(key)
+    if hit is None:
+        hit = visible_vertices(verts, faces, centres, ids, tolerance, nthreads=1)
+        _VISIBLE.put(key, hit)
+    return hit
+
+
 def _neighbours(manifest: SequenceManifest, frame: int, max_gap: int) -> tuple[bool, bool]:
     """Whether the previous and next frames of the sequence are within `max_gap` frame numbers of `frame`."""
     frames = manifest.frames
@@ -298,12 +326,14 @@ def flow_frame(params: list, vertices: list, keypoints3d: np.ndarray | None, ide
             src_v = nb[off][1]
             if src_v is None or not np.all(np.isfinite(src_v[p])):  # no neighbour (or an empty slot there)
                 continue
+            src = src_v[p].astype(np.float64)
             prop = propagate_mesh(
-                src_v[p].astype(np.float64), fm.model.faces, ids, cameras, images[off], images[0],
+                src, fm.model.faces, ids, cameras, images[off], images[0],
                 fb_threshold_px=th_fb, inlier_threshold_px=th_in, min_views=config.min_views,
                 margin_px=config.crop_margin_px, visibility_tolerance=config.visibility_tolerance_m,
                 reference_diagonal_px=config.reference_diagonal_px, method=config.method, preset=config.dis_preset,
                 verts_dst_guess=own_v, nthreads=1,
+                visible=_visible(src, fm.model.faces, cameras, ids, config.visibility_tolerance_m),
             )  # fmt: skip
             cand[c] = prop.xyz
             conf[c] = np.isfinite(prop.xyz).all(axis=1)

@@ -17,7 +17,7 @@ from totalcapture.schemas.camera import CameraArrays
 from totalcapture.schemas.config import TriangulateConfig
 from totalcapture.tasks.capture.triangulation import GROUP_BODY, triangulate
 from totalcapture.tasks.geometry.camera import project_points
-from totalcapture.tasks.geometry.mesh import cast_rays, raycasting_scene, vertex_normals
+from totalcapture.tasks.geometry.mesh import raycasting_scene, segments_occluded, vertex_normals
 
 _DIS = threading.local()
 
@@ -31,8 +31,13 @@ def even_vertex_subset(num_verts: int, count: int) -> np.ndarray:
 
 def visible_vertices(verts: np.ndarray, faces: np.ndarray, centres: np.ndarray, vertex_ids: np.ndarray,
                      tolerance: float = 0.01, nthreads: int = 0) -> np.ndarray:  # fmt: skip
-    """(view, M) bool: vertex `vertex_ids[m]` is seen by the camera at `centres[view]`: it faces the camera and the
-    first hit of the ray from the camera towards it lies within `tolerance` metres of it.
+    """(view, M) bool: vertex `vertex_ids[m]` is seen by the camera at `centres[view]`: it faces the camera and no
+    surface lies on the ray from the camera towards it closer to the camera than `tolerance` metres before it.
+
+    Only the rays of vertices that face the camera are cast (the others are hidden anyway), as occlusion tests (any
+    hit on the segment, `tasks.geometry.mesh.segments_occluded`, float32) rather than first hits: a quarter of the
+    rays' cost, the same answer up to float32 ties at the segment's end (2 of 480,000 tests differ on 20 meshes of
+    the demo). Building the mesh's ray-casting structure is most of what remains.
 
     Args:
         verts: (V, 3) mesh vertices, metres; faces: (F, 3).
@@ -41,10 +46,13 @@ def visible_vertices(verts: np.ndarray, faces: np.ndarray, centres: np.ndarray, 
     pts = verts[vertex_ids]  # (M, 3)
     normals = vertex_normals(verts, faces)[vertex_ids]
     dirs = pts[None] - centres[:, None]  # (view, M, 3)
-    dist = np.linalg.norm(dirs, axis=2)
-    hits = cast_rays(raycasting_scene(verts, faces), np.broadcast_to(centres[:, None], dirs.shape), dirs, nthreads)
     facing = np.einsum("vma,ma->vm", dirs, normals) < 0
-    return facing & (hits.t_hit >= 1.0 - tolerance / np.maximum(dist, 1e-9))
+    view, m = np.nonzero(facing)
+    seg = dirs[view, m]
+    seg *= (1.0 - tolerance / np.maximum(np.linalg.norm(seg, axis=1), 1e-9))[:, None]  # ends `tolerance` short
+    out = np.zeros(facing.shape, bool)
+    out[view, m] = ~segments_occluded(raycasting_scene(verts, faces), centres[view], seg, nthreads)
+    return out
 
 
 def crop_box(uv: np.ndarray, width: int, height: int, margin: int) -> tuple[int, int, int, int] | None:
@@ -142,7 +150,7 @@ def propagate_mesh(verts: np.ndarray, faces: np.ndarray, vertex_ids: np.ndarray,
                    fb_threshold_px: float, inlier_threshold_px: float, min_views: int = 2, margin_px: int = 24,
                    visibility_tolerance: float = 0.01, reference_diagonal_px: float = 2202.9,
                    method: str = "dis", preset: str = "medium", verts_dst_guess: np.ndarray | None = None,
-                   nthreads: int = 0) -> Propagation:  # fmt: skip
+                   nthreads: int = 0, visible: np.ndarray | None = None) -> Propagation:  # fmt: skip
     """Propagate the mesh `verts` (its frame = the source images) into the frame of `dst_images`.
 
     Args:
@@ -154,10 +162,13 @@ def propagate_mesh(verts: np.ndarray, faces: np.ndarray, vertex_ids: np.ndarray,
         verts_dst_guess: (V, 3) the target frame's own fit, if any: its projection widens the crop so fast motion
             stays inside it.
         nthreads: ray-casting threads (0 = all cores; a task of a parallel run passes 1).
+        visible: `visible_vertices(verts, faces, cameras.centres_world, vertex_ids, visibility_tolerance)` when
+            the caller has it already.
     """
     n_view, m = cameras.n_views, vertex_ids.size
     centres = cameras.centres_world
-    visible = visible_vertices(verts, faces, centres, vertex_ids, visibility_tolerance, nthreads)
+    if visible is None:
+        visible = visible_vertices(verts, faces, centres, vertex_ids, visibility_tolerance, nthreads)
     uv_src = project_points(verts[vertex_ids], cameras.K, cameras.dist, cameras.R, cameras.t).uv  # (view, M, 2)
     uv_guess = None
     if verts_dst_guess is not None:

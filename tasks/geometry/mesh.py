@@ -139,6 +139,25 @@ def cast_rays(
     return RayHits(out["t_hit"].numpy(), tri, out["primitive_uvs"].numpy(), out["primitive_normals"].numpy())
 
 
+def segments_occluded(
+    scene: o3d.t.geometry.RaycastingScene, origins: np.ndarray, dirs: np.ndarray, nthreads: int = 0
+) -> np.ndarray:
+    """(...,) bool: the segment from ``origins`` to ``origins + dirs`` hits the mesh (any hit, not the first: an
+    occlusion test, cheaper than `cast_rays`; float32 inside open3d).
+
+    Args:
+        scene: from `raycasting_scene`.
+        origins: (..., 3) metres; dirs: (..., 3); the two broadcast against each other.
+        nthreads: open3d threads (0 = all cores).
+    """
+    import open3d as o3d
+
+    o, d = np.broadcast_arrays(np.asarray(origins), np.asarray(dirs))
+    rays = np.concatenate([o, d], axis=-1).astype(np.float32)
+    hit = scene.test_occlusions(o3d.core.Tensor(np.ascontiguousarray(rays)), tnear=0.0, tfar=1.0, nthreads=nthreads)
+    return hit.numpy().astype(bool)
+
+
 def point_to_surface(points: np.ndarray, verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Unsigned distance (N,) in metres from points (N, 3) to the mesh (float32 inside open3d)."""
     import open3d as o3d

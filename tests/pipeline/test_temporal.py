@@ -231,3 +231,26 @@ def test_flow_images_of_a_video_are_read_forward_as_a_fresh_decode_reads_them(tm
         got = temporal.read_grey_images(manifest, frame, arrays)
         for name, img in zip(manifest.rig.fit_cameras, got):
             np.testing.assert_array_equal(img, cv2.cvtColor(read_image(seq, name, frame), cv2.COLOR_RGB2GRAY))
+
+
+def test_a_mesh_is_tested_for_visibility_once_per_process():
+    """The flow passes' visibility cache: the same mesh (a frame's fit, propagated to both of its neighbours) gives
+    the same array, tested once; a mesh that moved by a micrometre is tested again."""
+    from totalcapture.pipeline.stages import temporal
+    from totalcapture.pipeline.stages.fit import fit_model
+    from totalcapture.schemas.camera import CameraArrays
+    from totalcapture.tasks.capture.flow import even_vertex_subset, visible_vertices
+    from totalcapture.tasks.models import lbs
+
+    fm = fit_model("frankenstein", 1, None)
+    verts = lbs.forward(fm.model, fm.model.default_params()).verts
+    ids = even_vertex_subset(fm.model.num_verts_out, 300)
+    cams = CameraArrays(K=np.tile(np.eye(3), (2, 1, 1)), dist=np.zeros((2, 5)), R=np.tile(np.eye(3), (2, 1, 1)),
+                        t=np.array([[0.0, 0.0, 3.0], [0.5, 0.0, -3.0]]))  # fmt: skip
+    temporal.clear_caches()
+    first = temporal._visible(verts, fm.model.faces, cams, ids, 0.01)
+    assert temporal._visible(verts.copy(), fm.model.faces, cams, ids, 0.01) is first
+    assert (temporal._VISIBLE.hits, temporal._VISIBLE.misses) == (1, 1)
+    np.testing.assert_array_equal(first, visible_vertices(verts, fm.model.faces, cams.centres_world, ids, 0.01))
+    temporal._visible(verts + 1e-6, fm.model.faces, cams, ids, 0.01)
+    assert temporal._VISIBLE.misses == 2 and not first.flags.writeable

@@ -152,3 +152,28 @@ def test_propagated_mesh_triangulates_onto_the_next_frame(rendered_pair):
     prop2 = propagate_mesh(v_a, model.faces, ids, cams, images["a"], no_view0, fb_threshold_px=2.0,
                            inlier_threshold_px=8.0)  # fmt: skip
     assert not prop2.tracked[0].any() and prop2.tracked[1:].any()
+
+
+def test_visibility_by_occlusion_tests_equals_the_first_hit_definition(rendered_pair):
+    """`visible_vertices` (occlusion tests of the facing vertices only) against the definition it replaces (the
+    first hit of every ray from the camera lies within the tolerance of the vertex): the same answer in all 6 views
+    but for float32 ties (at most 1 in 10,000); a precomputed `visible` is what `propagate_mesh` uses."""
+    from totalcapture.tasks.geometry.mesh import cast_rays, segments_occluded
+
+    model, cams, v_a, _, images = rendered_pair
+    ids = even_vertex_subset(model.num_verts_out, 3000)
+    centres = cams.centres_world
+    vis = visible_vertices(v_a, model.faces, centres, ids, 0.01)
+    dirs = v_a[ids][None] - centres[:, None]
+    hits = cast_rays(raycasting_scene(v_a, model.faces), np.broadcast_to(centres[:, None], dirs.shape), dirs)
+    facing = np.einsum("vma,ma->vm", dirs, vertex_normals(v_a, model.faces)[ids]) < 0
+    first_hit = facing & (hits.t_hit >= 1.0 - 0.01 / np.linalg.norm(dirs, axis=2))
+    assert (vis != first_hit).mean() <= 1e-4 and 0.2 < vis.mean() < 0.7
+    scene = raycasting_scene(v_a, model.faces)
+    seg = v_a[ids[:50]] - centres[0]
+    assert segments_occluded(scene, centres[0], 0.5 * seg).sum() < segments_occluded(scene, centres[0], 2 * seg).sum()
+    kw = dict(fb_threshold_px=2.0, inlier_threshold_px=8.0)
+    a = propagate_mesh(v_a, model.faces, ids, cams, images["a"], images["b"], **kw)
+    b = propagate_mesh(v_a, model.faces, ids, cams, images["a"], images["b"], visible=vis, **kw)
+    np.testing.assert_array_equal(a.xyz, b.xyz)
+    np.testing.assert_array_equal(a.visible, vis)
