@@ -657,21 +657,26 @@ def point_groups(model: BodyModel, plan: MapPlan, keep: np.ndarray | None = None
     indptr, indices = _sparse_layout(model, plan)[:2]
     n_rows, n_p = 3 * plan.num_rows, model.num_params
     row_of = np.repeat(np.arange(n_rows), np.diff(indptr))
-    where = np.full((n_rows, n_p), indices.size, np.int64)  # position of each (row, column) in the data
-    where[row_of, indices] = np.arange(indices.size)
-    present = (where < indices.size).reshape(plan.num_rows, 3, n_p).any(axis=1) & keep  # (M, P)
-    patterns, inverse = np.unique(present, axis=0, return_inverse=True)
+    entry_key = row_of * n_p + indices  # ascending: rows in order, sorted columns within a row
+    present = np.zeros((plan.num_rows, n_p), bool)
+    present[row_of // 3, indices] = True
+    present &= keep
+    packed = np.packbits(present, axis=1)  # one byte string per pattern
+    _, first, inverse = np.unique(packed.view(np.dtype((np.void, packed.shape[1]))).ravel(), return_index=True,
+                                  return_inverse=True)  # fmt: skip
     inverse = inverse.ravel()
     order = np.argsort(inverse, kind="stable")
-    bounds = np.searchsorted(inverse[order], np.arange(patterns.shape[0] + 1))
+    bounds = np.searchsorted(inverse[order], np.arange(first.size + 1))
     groups = []
-    for g, pattern in enumerate(patterns):
-        cols = np.flatnonzero(pattern)
+    for g in range(first.size):
+        cols = np.flatnonzero(present[first[g]])
         if cols.size == 0:
             continue
         pts = order[bounds[g] : bounds[g + 1]]
-        rows = 3 * pts[:, None] + np.arange(3)  # (n, 3)
-        groups.append(PointGroup(pts.astype(np.int64), cols.astype(np.int64), where[rows[:, :, None], cols]))
+        want = (3 * pts[:, None, None] + np.arange(3)[:, None]) * n_p + cols  # (n, 3, c) entry keys
+        pos = np.minimum(np.searchsorted(entry_key, want), indices.size - 1)
+        pos = np.where(entry_key[pos] == want, pos, indices.size)
+        groups.append(PointGroup(pts.astype(np.int64), cols.astype(np.int64), pos.astype(np.int64)))
     out = tuple(groups)
     plan.cache[slot] = out
     return out
