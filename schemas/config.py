@@ -45,6 +45,10 @@ class DetectConfig(StrictModel):
     from_3d: bool = True
     """max_people > 1: associate the people of all views per frame and look for each 3D person in the views that
     missed it, at its projected body (the person detector misses people seen from behind or half hidden)."""
+    mask_rounds: int = Field(1, ge=0, le=3)
+    """max_people > 1: run the person detector again on the image with the people found painted over, up to this
+    many times while it finds new people (a person next to a more prominent one; 0 saves about a third of the
+    detector's time where people stand apart: docs/people.md)."""
     track_frames: int = Field(32, ge=1, le=4096)
     """The detector tracks each camera's people from frame to frame within runs of this many frames (fresh trackers
     at frame indices that are multiples of it): also the stage's block, so results do not depend on scheduling.

@@ -67,7 +67,9 @@ class DetectorSettings:
     """Several people: the person detector's score that starts a track (`PeopleSettings`)."""
     tiles: bool = True
     from_3d: bool = True
-    """Several people: detector on image tiles; look in every view for the people found in others."""
+    mask_rounds: int = 1
+    """Several people: detector on image tiles; look in every view for the people found in others; detect again
+    with the people found painted over (`PeopleSettings`)."""
 
     def people(self):
         """The `pipeline.detect.people.PeopleSettings` of these settings."""
@@ -76,7 +78,8 @@ class DetectorSettings:
         return PeopleSettings(max_people=self.max_people, person_score=self.person_score,
                               min_tracking_confidence=self.min_tracking_confidence,
                               refine_face_landmarks=self.refine_face_landmarks,
-                              part_confidence=self.part_confidence, tiles=self.tiles, from_3d=self.from_3d)  # fmt: skip
+                              part_confidence=self.part_confidence, tiles=self.tiles, from_3d=self.from_3d,
+                              mask_rounds=self.mask_rounds)  # fmt: skip
 
 
 class HolisticDetector:

@@ -137,7 +137,7 @@ def people_settings(config: DetectConfig):
     return PeopleSettings(max_people=config.max_people, person_score=config.person_score,
                           min_tracking_confidence=config.min_tracking_confidence,
                           refine_face_landmarks=config.refine_face_landmarks, part_confidence=config.part_confidence,
-                          tiles=config.tiles, from_3d=config.from_3d)  # fmt: skip
+                          tiles=config.tiles, from_3d=config.from_3d, mask_rounds=config.mask_rounds)  # fmt: skip
 
 
 def detect_frame(manifest: SequenceManifest, frame: int, config: DetectConfig, state: DetectState) -> dict:
