@@ -48,6 +48,10 @@ IMAGE_CACHE_BYTES = 256 * 2**20
 three times (as t-1, t and t+1 of its neighbours) and the three passes nine; a block's frames run in order, so a
 window of 3 frames serves one pass, and the scheduler runs a block's later passes soon after its first (dask's
 depth-first order) while the images are still here: 256 MB holds 30 frames of 16 views at 960x540, 4 at 1080p."""
+FLOW_CACHE_BYTES = 128 * 2**20
+"""Dense flows (on the crops around the person) a process keeps: the flows between frames t and t+1 computed at
+frame t (propagating t+1 into t) are the ones frame t+1 needs (propagating t into t+1), the same crop, the same
+images; one pair of frames of 16 views takes about 20 MB at 960x540, 80 MB at 1080p."""
 VISIBILITY_CACHE_BYTES = 16 * 2**20
 """Visibility tests a process keeps: a pass tests the mesh of frame t for its neighbours t-1 and t+1 alike."""
 
@@ -91,6 +95,7 @@ class _ArrayCache:
 
 
 _IMAGES = _ArrayCache(IMAGE_CACHE_BYTES)
+_FLOWS = _ArrayCache(FLOW_CACHE_BYTES)
 _VISIBLE = _ArrayCache(VISIBILITY_CACHE_BYTES)
 _VIDEOS = threading.local()
 """Per thread: open `VideoReader`s by video path with the next frame each would decode without seeking."""
@@ -100,8 +105,8 @@ in between go to the image cache: a block asks for them next)."""
 
 
 def clear_caches() -> None:
-    """Forget this process's decoded images and visibility tests (results never depend on them)."""
-    for cache in (_IMAGES, _VISIBLE):
+    """Forget this process's decoded images, flows and visibility tests (results never depend on them)."""
+    for cache in (_IMAGES, _FLOWS, _VISIBLE):
         cache.clear()
 
 
@@ -136,22 +141,29 @@ def read_grey_images(manifest: SequenceManifest, frame: int, cameras) -> list[np
     Each image is decoded once per process while it stays in the cache (`IMAGE_CACHE_BYTES`; keyed by the file's
     size, times and inode, so a rewritten file is read again); the arrays are read-only. A video is read forward
     by one open reader per camera (`_video_frames`) instead of being opened and sought for every frame."""
+    return _read_views(manifest, frame, cameras)[0]
+
+
+def _read_views(manifest: SequenceManifest, frame: int, cameras) -> tuple[list, list]:
+    """`read_grey_images` and, per view, the image's cache key (None where there is no image)."""
     names = manifest.rig.fit_cameras
     images: list[np.ndarray | None] = []
+    keys: list[tuple | None] = []
     for v, (name, source) in enumerate(zip(names, _image_sources(manifest.root, names, frame))):
         size = None if cameras.size is None else tuple(int(x) for x in cameras.size[v])
-        img = None
+        img = key = None
         try:
             if isinstance(source, FrameError):
                 raise _NoImage(str(source))
             path, index = source
             where = str(path) if index is None else f"{manifest.root}: camera {name}, frame {frame}"
-            img = _grey_image(path, index, name, size, where)
+            img, key = _grey_image(path, index, name, size, where)
         except _NoImage as exc:
             log.warning("flow: %s, frame %d: %s; view skipped", name, frame,
                         "no image" if isinstance(source, FrameError) and "no video" in str(exc) else exc)  # fmt: skip
         images.append(img)
-    return images
+        keys.append(key)
+    return images, keys
 
 
 def _image_sources(root, cameras, frame: int) -> list[tuple[str, int | None] | FrameError]:
@@ -187,9 +199,10 @@ class _NoImage(FrameError):
 
 
 def _grey_image(path, index: int | None, camera: str, size: tuple[int, int] | None,
-                where: str) -> np.ndarray:  # fmt: skip
+                where: str) -> tuple[np.ndarray, tuple]:  # fmt: skip
     """The grey image of an image file (`index` None) or of video frame `index`, at the calibrated `size` (width,
-    height; None: as decoded), from the cache or decoded into it; `_NoImage` when it cannot be decoded."""
+    height; None: as decoded), from the cache or decoded into it, and its cache key; `_NoImage` when it cannot be
+    decoded."""
     import cv2
     from totalcapture.pipeline.io.video import match_calibration_size
 
@@ -197,7 +210,7 @@ def _grey_image(path, index: int | None, camera: str, size: tuple[int, int] | No
     key = (*base, index)
     img = _IMAGES.get(key)
     if img is not None:
-        return img
+        return img, key
     if index is None:
         grey = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
         if grey is None:
@@ -213,7 +226,7 @@ def _grey_image(path, index: int | None, camera: str, size: tuple[int, int] | No
             grey = match_calibration_size(grey, size, camera, where)
         img = np.ascontiguousarray(grey)
         _IMAGES.put((*base, i), img)
-    return img
+    return img, key
 
 
 def _digest(*arrays: np.ndarray) -> bytes:
@@ -237,6 +250,25 @@ def _visible(verts: np.ndarray, faces: np.ndarray, cameras, ids: np.ndarray, tol
         hit = visible_vertices(verts, faces, centres, ids, tolerance, nthreads=1)
         _VISIBLE.put(key, hit)
     return hit
+
+
+def _cached_flows(src_images: list, dst_images: list, src_keys: list, dst_keys: list, method: str, preset: str):
+    """A `flows` argument of `tasks.capture.flow.propagate_mesh`: the dense flows between two frames of a view on a
+    crop from the cache (either direction: the neighbour that propagated the other way computed them), or computed
+    into it; the same bits as computing them."""
+    from totalcapture.tasks.capture.flow import crop_flows
+
+    def flows(v: int, box: tuple[int, int, int, int]):
+        fwd_key = (src_keys[v], dst_keys[v], box, method, preset)
+        bwd_key = (dst_keys[v], src_keys[v], box, method, preset)
+        fwd, bwd = _FLOWS.get(fwd_key), _FLOWS.get(bwd_key)
+        if fwd is None or bwd is None:
+            fwd, bwd = crop_flows(src_images[v], dst_images[v], box, method, preset)
+            _FLOWS.put(fwd_key, fwd)
+            _FLOWS.put(bwd_key, bwd)
+        return fwd, bwd
+
+    return flows
 
 
 def _neighbours(manifest: SequenceManifest, frame: int, max_gap: int) -> tuple[bool, bool]:
@@ -294,10 +326,11 @@ def flow_frame(params: list, vertices: list, keypoints3d: np.ndarray | None, ide
         raise FrameSkipped("no fit in the previous pass at this frame or at a neighbour within max_frame_gap")
     n_person = next(x for x in (own_params, nb[-1][0], nb[1][0]) if x is not None).shape[0]
     cameras = manifest.rig.arrays(manifest.rig.fit_cameras)
-    images = {}
+    images, image_keys = {}, {}
     for off in (-1, 0, 1):  # in frame order: a video is decoded forward
         if off == 0 or nb[off][1] is not None:
-            images[off] = read_grey_images(manifest, manifest.frames[manifest.frames.index(frame) + off], cameras)
+            t = manifest.frames.index(frame) + off
+            images[off], image_keys[off] = _read_views(manifest, manifest.frames[t], cameras)
     if all(img is None for img in images[0]):
         log.warning("flow: frame %d: no image in any fitting view: re-fitting without propagated vertices", frame)
     th_fb, th_in = config.fb_threshold_px, config.inlier_threshold_px
@@ -334,6 +367,8 @@ def flow_frame(params: list, vertices: list, keypoints3d: np.ndarray | None, ide
                 reference_diagonal_px=config.reference_diagonal_px, method=config.method, preset=config.dis_preset,
                 verts_dst_guess=own_v, nthreads=1,
                 visible=_visible(src, fm.model.faces, cameras, ids, config.visibility_tolerance_m),
+                flows=_cached_flows(images[off], images[0], image_keys[off], image_keys[0], config.method,
+                                    config.dis_preset),
             )  # fmt: skip
             cand[c] = prop.xyz
             conf[c] = np.isfinite(prop.xyz).all(axis=1)

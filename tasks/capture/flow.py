@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import threading
+from collections.abc import Callable
 
 import numpy as np
 from totalcapture.schemas.camera import CameraArrays
@@ -105,8 +106,18 @@ def sample_bilinear(field: np.ndarray, uv: np.ndarray) -> np.ndarray:
     return out
 
 
+def crop_flows(src: np.ndarray, dst: np.ndarray, box: tuple[int, int, int, int], method: str = "dis",
+               preset: str = "medium") -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """(forward src -> dst, backward dst -> src) dense flows (h, w, 2) float32 on the crop `box` of two grey images."""
+    x0, y0, x1, y1 = box
+    a = np.ascontiguousarray(src[y0:y1, x0:x1])
+    b = np.ascontiguousarray(dst[y0:y1, x0:x1])
+    return dense_flow(a, b, method, preset), dense_flow(b, a, method, preset)
+
+
 def track_points(src: np.ndarray, dst: np.ndarray, uv: np.ndarray, box: tuple[int, int, int, int],
-                 fb_threshold: float, method: str = "dis", preset: str = "medium") -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+                 fb_threshold: float, method: str = "dis", preset: str = "medium",
+                 flows: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """Move points from image `src` to image `dst` by dense flow on the crop `box`, with a forward–backward check.
 
     Args:
@@ -114,13 +125,11 @@ def track_points(src: np.ndarray, dst: np.ndarray, uv: np.ndarray, box: tuple[in
         uv: (N, 2) pixel positions in `src` (NaN = not tracked).
         box: (x0, y0, x1, y1) the crop flow is computed on.
         fb_threshold: pixels; a point whose round trip src -> dst -> src misses its start by more is dropped.
+        flows: `crop_flows(src, dst, box, method, preset)` when the caller has them already.
     Returns (uv in dst (N, 2), NaN where dropped; forward–backward error (N,) pixels, NaN where not tracked).
     """
     x0, y0, x1, y1 = box
-    a = np.ascontiguousarray(src[y0:y1, x0:x1])
-    b = np.ascontiguousarray(dst[y0:y1, x0:x1])
-    fwd = dense_flow(a, b, method, preset)
-    bwd = dense_flow(b, a, method, preset)
+    fwd, bwd = flows if flows is not None else crop_flows(src, dst, box, method, preset)
     off = np.array([x0, y0], np.float64)
     p = uv - off
     q = p + sample_bilinear(fwd, p)
@@ -150,7 +159,9 @@ def propagate_mesh(verts: np.ndarray, faces: np.ndarray, vertex_ids: np.ndarray,
                    fb_threshold_px: float, inlier_threshold_px: float, min_views: int = 2, margin_px: int = 24,
                    visibility_tolerance: float = 0.01, reference_diagonal_px: float = 2202.9,
                    method: str = "dis", preset: str = "medium", verts_dst_guess: np.ndarray | None = None,
-                   nthreads: int = 0, visible: np.ndarray | None = None) -> Propagation:  # fmt: skip
+                   nthreads: int = 0, visible: np.ndarray | None = None,
+                   flows: Callable[[int, tuple[int, int, int, int]], tuple[np.ndarray, np.ndarray]] | None = None,
+                   ) -> Propagation:  # fmt: skip
     """Propagate the mesh `verts` (its frame = the source images) into the frame of `dst_images`.
 
     Args:
@@ -160,10 +171,14 @@ def propagate_mesh(verts: np.ndarray, faces: np.ndarray, vertex_ids: np.ndarray,
             None where the view has no image (skipped).
         fb_threshold_px, inlier_threshold_px: pixels at the reference diagonal, scaled by each view's diagonal.
         verts_dst_guess: (V, 3) the target frame's own fit, if any: its projection widens the crop so fast motion
-            stays inside it.
+            stays inside it. The crop of a view is the box around the projections of the `vertex_ids` of both
+            meshes, so the two propagations between a pair of frames (t-1 into t at frame t, t into t-1 at frame
+            t-1) crop alike and can share their dense flows.
         nthreads: ray-casting threads (0 = all cores; a task of a parallel run passes 1).
         visible: `visible_vertices(verts, faces, cameras.centres_world, vertex_ids, visibility_tolerance)` when
             the caller has it already.
+        flows: flows(view, box) -> `crop_flows(src_images[view], dst_images[view], box, method, preset)`, e.g.
+            from a cache of the flows between the two frames; None computes them.
     """
     n_view, m = cameras.n_views, vertex_ids.size
     centres = cameras.centres_world
@@ -183,11 +198,12 @@ def propagate_mesh(verts: np.ndarray, faces: np.ndarray, vertex_ids: np.ndarray,
         h, w = src.shape[:2]
         scale = float(np.hypot(w, h)) / reference_diagonal_px
         pts = np.where(visible[v][:, None], uv_src[v], np.nan)
-        box_pts = pts if uv_guess is None else np.concatenate([pts, uv_guess[v]])
+        box_pts = uv_src[v] if uv_guess is None else np.concatenate([uv_src[v], uv_guess[v]])
         box = crop_box(box_pts, w, h, max(8, int(round(margin_px * scale))))
         if box is None:
             continue
-        moved, _ = track_points(src, dst, pts, box, fb_threshold_px * scale, method, preset)
+        pair = None if flows is None else flows(v, box)
+        moved, _ = track_points(src, dst, pts, box, fb_threshold_px * scale, method, preset, pair)
         ok = np.isfinite(moved).all(axis=1)
         tracked[v] = ok
         detections[v, ok, :2] = moved[ok]

@@ -254,3 +254,24 @@ def test_a_mesh_is_tested_for_visibility_once_per_process():
     np.testing.assert_array_equal(first, visible_vertices(verts, fm.model.faces, cams.centres_world, ids, 0.01))
     temporal._visible(verts + 1e-6, fm.model.faces, cams, ids, 0.01)
     assert temporal._VISIBLE.misses == 2 and not first.flags.writeable
+
+
+def test_the_flows_between_two_frames_are_computed_once_for_both_directions():
+    """`_cached_flows`: the propagation t-1 -> t asks for the flows of a view's crop; the propagation t -> t-1 (the
+    other frame's pass) finds them, swapped, without computing; another crop is computed."""
+    from totalcapture.pipeline.stages import temporal
+
+    rng = np.random.default_rng(3)
+    a = [rng.integers(0, 255, (60, 80), np.uint8) for _ in range(2)]
+    b = [np.roll(x, 2, axis=1) for x in a]
+    temporal.clear_caches()
+    forward = temporal._cached_flows(a, b, ["a0", "a1"], ["b0", "b1"], "dis", "ultrafast")
+    backward = temporal._cached_flows(b, a, ["b0", "b1"], ["a0", "a1"], "dis", "ultrafast")
+    box = (4, 4, 70, 50)
+    f1, b1 = forward(1, box)
+    assert temporal._FLOWS.misses == 2
+    b2, f2 = backward(1, box)
+    assert f2 is f1 and b2 is b1 and temporal._FLOWS.hits == 2
+    assert not f1.flags.writeable and f1.shape == (46, 66, 2)
+    forward(1, (0, 0, 80, 60))
+    assert temporal._FLOWS.misses == 4

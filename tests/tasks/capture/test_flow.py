@@ -177,3 +177,37 @@ def test_visibility_by_occlusion_tests_equals_the_first_hit_definition(rendered_
     b = propagate_mesh(v_a, model.faces, ids, cams, images["a"], images["b"], visible=vis, **kw)
     np.testing.assert_array_equal(a.xyz, b.xyz)
     np.testing.assert_array_equal(a.visible, vis)
+
+
+def test_both_propagations_between_two_frames_crop_alike_and_can_share_their_flows(rendered_pair):
+    """Propagating a into b (b's mesh as the guess) and b into a (a's as the guess) crop every view on the same box,
+    so the flows one computed are the other's (forward and backward swapped); given them, the propagation is the
+    same bits as computing them."""
+    from totalcapture.tasks.capture.flow import crop_flows
+
+    model, cams, v_a, v_b, images = rendered_pair
+    ids = even_vertex_subset(model.num_verts_out, 1500)
+    kw = dict(fb_threshold_px=2.0, inlier_threshold_px=8.0)
+    boxes = {}
+
+    def recording(name, src, dst):
+        def flows(v, box):
+            boxes.setdefault(name, {})[v] = box
+            return crop_flows(src[v], dst[v], box, "dis", "medium")
+
+        return flows
+
+    ab = propagate_mesh(v_a, model.faces, ids, cams, images["a"], images["b"], verts_dst_guess=v_b,
+                        flows=recording("ab", images["a"], images["b"]), **kw)  # fmt: skip
+    propagate_mesh(v_b, model.faces, ids, cams, images["b"], images["a"], verts_dst_guess=v_a,
+                   flows=recording("ba", images["b"], images["a"]), **kw)  # fmt: skip
+    assert boxes["ab"] == boxes["ba"] and len(boxes["ab"]) == cams.n_views
+    plain = propagate_mesh(v_a, model.faces, ids, cams, images["a"], images["b"], verts_dst_guess=v_b, **kw)
+    np.testing.assert_array_equal(ab.xyz, plain.xyz)
+    v, box = next(iter(boxes["ab"].items()))
+    fwd, bwd = crop_flows(images["b"][v], images["a"][v], box, "dis", "medium")
+    uv = project_points(v_a[ids[:200]], cams.K[v : v + 1], cams.dist[v : v + 1], cams.R[v : v + 1],
+                        cams.t[v : v + 1]).uv[0]  # fmt: skip
+    shared = track_points(images["a"][v], images["b"][v], uv, box, 2.0, flows=(bwd, fwd))
+    computed = track_points(images["a"][v], images["b"][v], uv, box, 2.0)
+    np.testing.assert_array_equal(shared[0], computed[0])
