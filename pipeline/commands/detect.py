@@ -9,7 +9,7 @@ from totalcapture.pipeline.commands.common import EXIT_BAD_INPUT, EXIT_FAILED_FR
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
-        "detect", help="2D keypoints (body, hands, face) with MediaPipe Holistic -> SEQ/openpose/"
+        "detect", help="2D keypoints (body, hands, face) of every person, MediaPipe -> SEQ/openpose/"
     )
     p.add_argument("seq", help="sequence directory with images (hdImgs/) or videos (hdVideos/, videos/)")
     p.add_argument("--cameras", help="comma-separated camera names (default: every camera with images or a video)")
@@ -17,6 +17,8 @@ def register(subparsers) -> None:
     p.add_argument("--overwrite", action="store_true", help="redo frames that already have an OpenPose file")
     p.add_argument("--chunk", type=int, default=0, help="frames per tracking chunk (default 0: the whole camera)")
     p.add_argument("--workers", type=int, default=1, help="cameras detected in parallel processes")
+    p.add_argument("--max-people", type=int, default=8,
+                   help="people per image (default 8; 1: MediaPipe Holistic's one person per camera)")  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(handler=handle)
 
@@ -32,7 +34,7 @@ def handle(args) -> int:
     if cameras:
         manifest.rig.subset(cameras)  # unknown names: a KeyError naming the known cameras
     try:
-        report = detect_sequence(manifest, cameras, frames, DetectorSettings(),
+        report = detect_sequence(manifest, cameras, frames, DetectorSettings(max_people=args.max_people),
                                  args.overwrite, args.chunk, args.workers, not args.no_progress)  # fmt: skip
     except DetectorMissingError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -40,6 +40,9 @@ class DetectorMissingError(ImportError):
 
 def require_mediapipe():
     """The `mediapipe` module, or `DetectorMissingError` with the install command."""
+    from totalcapture.pipeline.logs import quiet_native_logs
+
+    quiet_native_logs()  # before mediapipe loads its native libraries (idempotent; -v keeps them verbose)
     try:
         import mediapipe
         from mediapipe.python.solutions import holistic  # noqa: F401

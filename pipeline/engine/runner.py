@@ -118,6 +118,12 @@ def run_pipeline(
     config = config or PipelineConfig()
     location = store_location(work)
     contexts = load_sequences(seq, location)
+    if not config.people_resolved and until != "detect":
+        # ingest.max_people: auto -> the participants found (a pre-pass; sequences needing the detector get it first)
+        from totalcapture.pipeline.stages.people_count import resolve_people
+
+        config, _ = resolve_people(config, contexts, lambda cfg: run_pipeline(
+            seq, work, cfg, scheduler, workers, frames, "detect", progress, stages))  # fmt: skip
     store = ArtifactStore(location)
     if frames is None or isinstance(frames, str):
         wanted = {c.manifest.name: parse_frames(frames, c.manifest.frames) for c in contexts}
