@@ -59,13 +59,13 @@ def visible_vertices(verts: np.ndarray, faces: np.ndarray, centres: np.ndarray, 
 def crop_box(uv: np.ndarray, width: int, height: int, margin: int) -> tuple[int, int, int, int] | None:
     """(x0, y0, x1, y1) integer pixel box around the finite points `uv` (N, 2) plus `margin`, clipped to the image;
     None when no point is finite or the box is empty."""
-    ok = np.isfinite(uv).all(axis=1)
+    x, y = uv[:, 0], uv[:, 1]
+    ok = np.isfinite(x) & np.isfinite(y)
     if not ok.any():
         return None
-    lo = np.floor(uv[ok].min(axis=0)) - margin
-    hi = np.ceil(uv[ok].max(axis=0)) + margin + 1
-    x0, y0 = int(max(0, lo[0])), int(max(0, lo[1]))
-    x1, y1 = int(min(width, hi[0])), int(min(height, hi[1]))
+    x, y = x[ok], y[ok]
+    x0, y0 = int(max(0, np.floor(x.min()) - margin)), int(max(0, np.floor(y.min()) - margin))
+    x1, y1 = int(min(width, np.ceil(x.max()) + margin + 1)), int(min(height, np.ceil(y.max()) + margin + 1))
     if x1 - x0 < 8 or y1 - y0 < 8:
         return None
     return x0, y0, x1, y1
@@ -93,14 +93,19 @@ def sample_bilinear(field: np.ndarray, uv: np.ndarray) -> np.ndarray:
     at integers); NaN outside the field."""
     h, w = field.shape[:2]
     x, y = uv[:, 0], uv[:, 1]
-    inside = np.isfinite(uv).all(axis=1) & (x >= 0) & (y >= 0) & (x <= w - 1) & (y <= h - 1)
+    with np.errstate(invalid="ignore"):  # NaN compares False: outside
+        inside = (x >= 0) & (y >= 0) & (x <= w - 1) & (y <= h - 1)
     xs, ys = np.where(inside, x, 0.0), np.where(inside, y, 0.0)
     x0 = np.minimum(np.floor(xs).astype(np.int64), w - 2 if w > 1 else 0)
     y0 = np.minimum(np.floor(ys).astype(np.int64), h - 2 if h > 1 else 0)
     fx, fy = (xs - x0)[:, None], (ys - y0)[:, None]
-    x1, y1 = np.minimum(x0 + 1, w - 1), np.minimum(y0 + 1, h - 1)
-    out = (field[y0, x0] * (1 - fx) * (1 - fy) + field[y0, x1] * fx * (1 - fy)
-           + field[y1, x0] * (1 - fx) * fy + field[y1, x1] * fx * fy)  # fmt: skip
+    flat = field.reshape(h * w, -1)
+    i00 = y0 * w + x0
+    i01 = i00 + (np.minimum(x0 + 1, w - 1) - x0)
+    i10 = i00 + (np.minimum(y0 + 1, h - 1) - y0) * w
+    i11 = i10 + (i01 - i00)
+    out = (flat[i00] * (1 - fx) * (1 - fy) + flat[i01] * fx * (1 - fy)
+           + flat[i10] * (1 - fx) * fy + flat[i11] * fx * fy)  # fmt: skip
     out = out.astype(np.float64)
     out[~inside] = np.nan
     return out

@@ -211,3 +211,27 @@ def test_both_propagations_between_two_frames_crop_alike_and_can_share_their_flo
     shared = track_points(images["a"][v], images["b"][v], uv, box, 2.0, flows=(bwd, fwd))
     computed = track_points(images["a"][v], images["b"][v], uv, box, 2.0)
     np.testing.assert_array_equal(shared[0], computed[0])
+
+
+def test_sample_bilinear_and_crop_box_at_the_edges():
+    """Bilinear samples against a per-point reference (interior, the last row and column, outside, NaN, inf, a
+    one-pixel-wide field) and the crop box of points with NaN and inf rows."""
+    rng = np.random.default_rng(8)
+    for h, w in ((7, 9), (1, 5), (5, 1)):
+        field = rng.random((h, w, 2))
+        uv = np.column_stack([rng.uniform(-1, w, 40), rng.uniform(-1, h, 40)])
+        uv[:5] = [[w - 1, h - 1], [0, 0], [np.nan, 1], [np.inf, 0], [w - 1, 0]]
+        got = sample_bilinear(field, uv)
+        for (x, y), g in zip(uv, got):
+            if not (np.isfinite([x, y]).all() and 0 <= x <= w - 1 and 0 <= y <= h - 1):
+                assert np.isnan(g).all()
+                continue
+            x0, y0 = min(int(np.floor(x)), max(w - 2, 0)), min(int(np.floor(y)), max(h - 2, 0))
+            x1, y1 = min(x0 + 1, w - 1), min(y0 + 1, h - 1)
+            fx, fy = x - x0, y - y0
+            ref = (field[y0, x0] * (1 - fx) * (1 - fy) + field[y0, x1] * fx * (1 - fy)
+                   + field[y1, x0] * (1 - fx) * fy + field[y1, x1] * fx * fy)  # fmt: skip
+            np.testing.assert_allclose(g, ref, rtol=1e-12)
+    pts = np.array([[10.2, 20.7], [np.nan, 5.0], [30.0, np.inf], [55.5, 40.1]])
+    assert crop_box(pts, 50, 45, 4) == (6, 16, 50, 45)
+    assert crop_box(np.full((3, 2), np.nan), 50, 45, 4) is None
