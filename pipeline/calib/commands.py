@@ -101,6 +101,8 @@ def handle_compute(args) -> int:
     for c, e in s["cameras"].items():
         print(f"  {c}: reprojection median {e['reprojection_median_px']:.2f} px over {e['observations_used']} "
               f"keypoints in {e['frames_used']} frames; intrinsics from {e['intrinsics_from']}")  # fmt: skip
+    for w in s.get("warnings", []):
+        print(f"warning: {w}")
     print(f"report: {s['report']} ({s['seconds']['total']:.1f} s)")
     return EXIT_OK
 

@@ -181,6 +181,20 @@ def compute_calibration(seq: str | Path, options: ComputeOptions | None = None) 
 
         plot_coverage(report_dir / f"coverage_{c}.png", c, ci.size, uv, ci.board["corners"] if ci.board else None,
                       title)  # fmt: skip
+    meds = {c: e["reprojection_median_px"] for c, e in summary["cameras"].items() if e["reprojection_median_px"]}
+    typical = float(np.median(list(meds.values()))) if meds else 0.0
+    most = max(e["observations_used"] for e in summary["cameras"].values())
+    summary["warnings"] = [
+        f"camera {c}: reprojection median {meds[c]:.2f} px, {meds[c] / typical:.1f} x the rig's; check its "
+        "synchronization (calib sync) and its intrinsics"
+        for c in meds
+        if typical > 0 and meds[c] > 2.0 * typical
+    ] + [
+        f"camera {c}: calibrated from {e['observations_used']} keypoints, under a third of the best camera's "
+        f"{most}: it saw the person little (or out of step with the others)"
+        for c, e in summary["cameras"].items()
+        if e["observations_used"] < most / 3
+    ]
     hips = wf.similarity.apply(cal.points[:, 8])
     plot_rig_top(report_dir / "rig_top.png", cameras, R, t, hips[np.all(np.isfinite(hips), 1)][:, [0, 2]],
                  f"{len(cameras)} cameras from above; scale from {wf.scale_source.replace('_', ' ')}")  # fmt: skip

@@ -7,7 +7,7 @@
   world's y axis is the floor normal pointing down (Panoptic).
 - **Origin**: the person's mean mid-hip position dropped onto the floor; z along camera 0's viewing direction
   projected onto the floor, x = y x z.
-- **Scale**: with the person's height, their standing eye height (90th percentile over the frames) is
+- **Scale**: with the person's height, their standing eye height (the median over the frames) is
   `eye_height_ratio` x height; without it, the population prior: the median over four limb segments (upper arm,
   forearm, thigh, shank) of the prior length (a fraction of `prior_stature_m`, Drillis & Contini 1966) over the
   reconstructed median length. The prior is good to the spread of adult statures (about 5 %).
@@ -117,7 +117,7 @@ def world_frame(points: np.ndarray, R: np.ndarray, t: np.ndarray, config: WorldC
         warnings.simplefilter("ignore", RuntimeWarning)
         eyes = np.nanmean(P[:, [R_EYE, L_EYE]], axis=1)
         eye_h = h_feet - eyes @ normal  # above the foot-keypoint plane (y down: smaller is higher)
-        eye_h = float(np.nanpercentile(eye_h, 90))
+        eye_h = float(np.nanmedian(eye_h))
     bones = _bone_lengths(P)
     if config.person_height_m is not None:
         if not eye_h > 0:

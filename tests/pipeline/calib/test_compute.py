@@ -65,6 +65,7 @@ def test_the_report(computed):
         assert (rep / f"coverage_{n}.png").stat().st_size > 1000
     assert (rep / "rig_top.png").stat().st_size > 1000
     assert "sync" not in s  # sequence.yaml declares the synchronization
+    assert s["warnings"] == []
     assert s["seconds"]["total"] < 120
 
 

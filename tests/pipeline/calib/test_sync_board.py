@@ -127,3 +127,16 @@ def test_board_bad_input(board_seq, tmp_path, capsys):
     a = parse(["compute", str(seq2), "--force"])
     assert a.handler(a) == 2
     assert "board.mp4: cannot open the video" in capsys.readouterr().err
+
+
+def test_non_square_pixels_are_refused(tmp_path):
+    from totalcapture.pipeline.calib.inputs import board_intrinsics
+    from totalcapture.pipeline.engine.errors import InputError
+    from totalcapture.schemas.calibration import BoardConfig
+    from totalcapture.schemas.camera import CameraArrays
+
+    K = np.array([[[600.0, 0, 480], [0, 640.0, 270], [0, 0, 1]]])  # fy = 1.067 fx
+    cams = CameraArrays(K, np.zeros((1, 5)), np.eye(3)[None], np.zeros((1, 3)), np.array([[960, 540]]))
+    write_board_views(tmp_path, cams, 8, distance_m=(0.7, 1.4), seed=2)
+    with pytest.raises(InputError, match=r"camera cam_a: fx / fy = 0\.9[0-9]+ from the board: non-square pixels"):
+        board_intrinsics(tmp_path, "cam_a", BoardConfig())
