@@ -146,7 +146,9 @@ def test_without_its_inputs_the_reader_names_the_damage_and_the_repair(reference
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
     key = _instance(work).key
-    assert err.startswith("error: ") and len(err.splitlines()) == 1, err
+    lines = err.splitlines()  # (a warning that the gone sequence's frame rate is unknown may come first)
+    assert lines[-1].startswith("error: ") and sum(x.startswith("error: ") for x in lines) == 1, err
+    err = lines[-1]
     assert f"frames 0, 1, 2, 3 of stage {STAGE} (instance {key}, array keypoints) are damaged on disk" in err
     assert "the chunk file c/0/0/0/0 fails its CRC-32C checksum" in err and "not recomputed here" in err
     assert f"`totalcapture verify {work} --repair`, then `totalcapture run {seq} --work {work} --until {STAGE}`" in err

@@ -118,7 +118,10 @@ def test_large_frames_are_sharded_one_inner_chunk_per_frame(tmp_path):
     ds = xr.open_zarr(str(tmp_path / "store.zarr"), group=inst.path, consolidated=False)
     np.testing.assert_array_equal(ds.points.sel(frame=9).values, values[9]["points"])
     (tmp_path / "store.zarr" / "cloudy" / "k" / "centre" / "c" / "1" / "0").unlink()  # frames 4-7
-    with pytest.raises(Exception, match="centre: chunk for frame 5 is missing on disk"):
+    with pytest.raises(
+        Exception,
+        match=r"frame 5 of stage cloudy \(instance k, array centre\) is damaged on disk \(the chunk file c/1/0 is missing",
+    ):
         ArtifactStore(str(tmp_path / "store.zarr"), create=False).instances("cloudy")[0].read_frame("centre", 5)
 
 

@@ -52,7 +52,8 @@ def test_every_stage_has_a_literal_declaration():
 def test_the_stages_command_prints_the_table(capsys):
     assert main(["stages"]) == 0
     text = capsys.readouterr().out
-    assert "flow_2  [frame, config: flow, block: 16, version 2]" in text
+    flow_2 = next(s for s in STAGES if s.name == "flow_2")
+    assert f"flow_2  [frame, config: flow, block: 16, version {flow_2.version}]" in text
     assert "in   filled_before    <- flow_1.filled (optional)" in text
     assert "out  params                   (frame, person, param) float64" in text
     assert "adam_shape  [reduction over dataset, config: adam, block: -" in text
@@ -60,5 +61,6 @@ def test_the_stages_command_prints_the_table(capsys):
     rows = json.loads(capsys.readouterr().out)
     assert [r["name"] for r in rows] == [s.name for s in STAGES]
     flow_2 = rows[[r["name"] for r in rows].index("flow_2")]
+    assert flow_2["version"] == next(s for s in STAGES if s.name == "flow_2").version
     assert flow_2["inputs"]["params"] == "flow_1.params [-1, 0, 1] (optional)"
     assert flow_2["outputs"]["propagated"] == "(frame, person, candidate, flow_vertex, xyz) float32"
