@@ -132,7 +132,7 @@ def fit_icp_stage(name: str, after: str, description: str) -> Stage:
         "track_frames": Input("track.frames"),
         "frame": Input("context.frame"),
     }
-    return fit_stage(name, fit_icp_frame, inputs, "fit_icp", "5", description)
+    return fit_stage(name, fit_icp_frame, inputs, "fit_icp", "6", description)
 
 
 def flow_stage(name: str, after: str, description: str) -> Stage:
@@ -156,7 +156,7 @@ def flow_stage(name: str, after: str, description: str) -> Stage:
     if after.startswith("flow_"):
         inputs["filled_before"] = Input(f"{after}.filled", optional=True)
     outputs = {**FIT_ARRAYS, **FLOW_ARRAYS}
-    return fit_stage(name, flow_frame, inputs, "flow", "5", description, outputs, dim_sizes=_flow_sizes,
+    return fit_stage(name, flow_frame, inputs, "flow", "6", description, outputs, dim_sizes=_flow_sizes,
                      summarize=summarize_flow)  # fmt: skip
 
 
@@ -371,7 +371,7 @@ STAGES: list[Stage] = [
         fit_torso_frame,
         {"keypoints3d": Input("triangulate.keypoints3d")},
         config_section="fit_torso",
-        version="3",
+        version="4",
         description="phase 1: torso keypoints, global rotation + translation",
     ),
     fit_stage(
@@ -379,7 +379,7 @@ STAGES: list[Stage] = [
         fit_keypoints_frame,
         {"keypoints3d": Input("triangulate.keypoints3d"), "params": Input("fit_torso.params")},
         config_section="fit_keypoints",
-        version="3",
+        version="4",
         description="phase 2: all keypoints, weak priors",
     ),
     Stage(

@@ -594,14 +594,10 @@ class _Problem:
         else:
             state = self.forward(x, pin=True)
         for name, r, _, cols in terms:
-            if name == "keypoints":  # few rows on many small chains: the dense Jacobian, by keypoint blocks
-                jk = lbs.keypoint_jacobian(model, state)[self.kp_rows] * self.keypoint_scale[self.kp_rows, None, None]
-                jk = jk.reshape(r.size, n_p)
-                flat = jtj.reshape(-1)
-                for rows, bcols, block in self._keypoint_blocks_kept():
-                    b = jk[np.ix_(rows, bcols)]
-                    flat[block] += (b.T @ b).ravel()
-                jtr += jk.T @ r
+            if name == "keypoints":  # few rows on many small chains: by the coarse keypoint blocks
+                s = self.keypoint_scale[self.kp_rows]
+                jac = lbs.map_jacobian(model, state, lbs.keypoint_plan(model), sparse=True, columns=self.keep)
+                _weighted_gram(jtj, jtr, jac.data, self._keypoint_groups(), s * s, r.reshape(-1, 3) * s[:, None])
             elif name == "icp":
                 plan = self.fm.icp_plan
                 jac = lbs.map_jacobian(model, state, plan, sparse=True, columns=self.keep)
@@ -627,16 +623,22 @@ class _Problem:
                 jtr[cols] += self.prior_inv * r
         return r_all, NormalEquations(jtj, jtr)
 
-    def _keypoint_blocks_kept(self) -> list:
-        """`_keypoint_blocks` on the kept columns, with the positions of each (c, c) block in the flat J^T J."""
+    def _keypoint_groups(self) -> list:
+        """`fm.keypoint_blocks` (keypoints grouped by the parameter blocks they touch) for the keypoints in use, as
+        `_groups` entries on their kept columns: a few dense products instead of one per chain."""
         hit = self._groups_of.get("keypoint_blocks")
         if hit is None:
-            n_p = self.fm.model.num_params
+            model, n_p = self.fm.model, self.fm.model.num_params
+            pos = np.full(model.num_keypoints, -1, np.int64)
+            pos[self.kp_rows] = np.arange(self.kp_rows.size)
             hit = []
-            for rows, bcols in self._keypoint_blocks():
+            for ks, bcols in self.fm.keypoint_blocks:
+                idx = pos[ks]
+                idx = idx[idx >= 0]
                 cols = bcols if self.keep is None else bcols[self.keep[bcols]]
-                if cols.size:
-                    hit.append((rows, cols, (cols[:, None] * n_p + cols).ravel()))
+                if idx.size and cols.size:
+                    grp = lbs.point_group(model, lbs.keypoint_plan(model), self.kp_rows[idx], cols)
+                    hit.append((idx, cols, grp.pos, (cols[:, None] * n_p + cols).ravel()))
             self._groups_of["keypoint_blocks"] = hit
         return hit
 

@@ -644,6 +644,18 @@ class PointGroup:
     zero appended."""
 
 
+def point_group(model: BodyModel, plan: MapPlan, points: np.ndarray, cols: np.ndarray) -> PointGroup:
+    """The `PointGroup` of the map rows `points` (n,) on the columns `cols` (c,) sorted, whichever of them their
+    Jacobian touches (e.g. a coarse group of many small patterns, one dense product instead of many small ones)."""
+    indptr, indices = _sparse_layout(model, plan)[:2]
+    n_p = model.num_params
+    entry_key = np.repeat(np.arange(indptr.size - 1), np.diff(indptr)) * n_p + indices
+    points, cols = np.asarray(points, np.int64), np.asarray(cols, np.int64)
+    want = (3 * points[:, None, None] + np.arange(3)[:, None]) * n_p + cols  # (n, 3, c) entry keys
+    pos = np.minimum(np.searchsorted(entry_key, want), indices.size - 1)
+    return PointGroup(points, cols, np.where(entry_key[pos] == want, pos, indices.size).astype(np.int64))
+
+
 def point_groups(model: BodyModel, plan: MapPlan, keep: np.ndarray | None = None) -> tuple[PointGroup, ...]:
     """The map's rows grouped by the structural columns of their Jacobian (restricted to the columns `keep` (P,)
     bool; None = all), cached in the plan per `keep`. With them ``J^T W J`` is a sum of small dense products, one
@@ -860,6 +872,7 @@ __all__ = [
     "local_linear_parts",
     "make_map_plan",
     "map_jacobian",
+    "point_group",
     "point_groups",
     "rest_shape",
     "vertex_jacobian",

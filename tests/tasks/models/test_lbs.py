@@ -130,8 +130,8 @@ def test_body_model_validation_errors(change, message):
 
 def test_point_groups_cover_the_sparse_jacobian_and_columns_skip_blocks():
     """`point_groups` place every structural entry of a sparse map Jacobian exactly once (restricted to the kept
-    columns), the rest of a group's block pointing at the appended zero; `columns` leaves the identity blocks with
-    no kept column at zero and every other entry the same bits."""
+    columns), the rest of a group's block pointing at the appended zero, as `point_group` does for any rows and
+    columns; `columns` leaves the identity blocks with no kept column at zero and every other entry the same bits."""
     from totalcapture.pipeline.io.models import get_model
 
     model, _ = get_model("frankenstein")
@@ -162,6 +162,9 @@ def test_point_groups_cover_the_sparse_jacobian_and_columns_skip_blocks():
             np.testing.assert_array_equal(data[g.pos], dense[rows[:, :, None], g.cols])
             assert kk[g.cols].all()
         assert sorted(np.concatenate([g.points for g in groups]).tolist()) == list(range(ids.size))
+    coarse = lbs.point_group(model, plan, np.arange(0, ids.size, 7), np.arange(model.num_params))  # all columns
+    rows = 3 * coarse.points[:, None] + np.arange(3)
+    np.testing.assert_array_equal(np.append(jac.data, 0.0)[coarse.pos], jac.toarray()[rows])
     skipped = lbs.map_jacobian(model, out, plan, sparse=True, columns=keep)
     held = ~keep[jac.indices]
     assert held.any() and (skipped.data[held] == 0).all()
