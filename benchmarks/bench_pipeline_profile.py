@@ -45,10 +45,11 @@ Each sample goes to one category (`classify`: the first rule that matches anywhe
   Jacobian, residual-only evaluations, and the rest of the solver (damped Cholesky solves, step control);
   correspondence search (`fitting.icp_correspondences`, `cloud_share.person_shares`: KD-tree build and query);
   fit set-up outside the solver (`fitting.fit_frame`, `identity.fit_sequence_identity`: start, robust weights,
-  vertex normals, the final model evaluation); flow visibility (`flow.visible_vertices`: open3d ray casting);
-  optical flow (`flow.dense_flow`: cv2 DIS); image reading and decoding (`stages.temporal.read_grey_images`:
-  cv2.imread or video); triangulation of the tracked flow vertices (`triangulation` inside
-  `flow.propagate_mesh`); the rest of the propagation (projection, crops, bilinear sampling); keypoint
+  vertex normals, the final model evaluation); flow visibility (`flow.visible_vertices`, `stages.temporal._visible`:
+  open3d ray casting); optical flow (`flow.dense_flow`: cv2 DIS); image reading and decoding
+  (`stages.temporal.read_grey_images`, `_read_views`, `_grey_image`: cv2.imread or video, and the image cache);
+  triangulation of the tracked flow vertices (`triangulation` inside `flow.propagate_mesh`); the rest of the
+  propagation (projection, crops, bilinear sampling); keypoint
   triangulation (`tasks.capture.triangulation`); association and tracking; uncertainty; OpenPose JSON reading
   (`io.panoptic.read_frame_detections`); point-cloud files read (`io.panoptic.read_pointcloud`) and prepared
   (`pointcloud.prepare_cloud`: voxels, normals); other.
@@ -140,9 +141,10 @@ STAGE_RULES = (
     ({("tasks/capture/fitting.py", "icp_correspondences"), ("tasks/capture/cloud_share.py", "person_shares")},
      CORRESPONDENCES),
     ({("tasks/capture/fitting.py", "fit_frame"), ("tasks/capture/identity.py", "fit_sequence_identity")}, FIT_OTHER),
-    ({("tasks/capture/flow.py", "visible_vertices")}, VISIBILITY),
+    ({("tasks/capture/flow.py", "visible_vertices"), ("pipeline/stages/temporal.py", "_visible")}, VISIBILITY),
     ({("tasks/capture/flow.py", "dense_flow")}, OPTICAL_FLOW),
-    ({("pipeline/stages/temporal.py", "read_grey_images")}, IMAGES),
+    ({("pipeline/stages/temporal.py", "read_grey_images"), ("pipeline/stages/temporal.py", "_read_views"),
+      ("pipeline/stages/temporal.py", "_grey_image")}, IMAGES),
 )  # fmt: skip
 FILE_RULES = (
     ("tasks/capture/triangulation.py", TRIANGULATION),
