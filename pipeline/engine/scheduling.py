@@ -52,11 +52,22 @@ WORKER_PROFILE_ENV = "DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED"
 
 
 def _local_worker_config() -> dict:
-    """Settings of the workers of a LocalCluster this module starts: distributed's statistical profiler (a stack
-    sample of every worker thread each 10 ms, for the dashboard's Profile page) costs about 3 % of the stage
-    functions' time (`benchmarks/bench_scale.py`), so it is off unless `DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED`
-    is set in the environment."""
-    return {} if os.environ.get(WORKER_PROFILE_ENV) else {"distributed.worker.profile.enabled": False}
+    """Settings of the workers of a LocalCluster this module starts: their environment (`WORKER_ENVIRON`), and
+    distributed's statistical profiler off (a stack sample of every worker thread each 10 ms, for the dashboard's
+    Profile page, costs about 3 % of the stage functions' time (`benchmarks/bench_scale.py`), so it is off unless `DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED`
+    is set in the environment)."""
+    settings = {"distributed.nanny.pre-spawn-environ": dict(WORKER_ENVIRON)}
+    if not os.environ.get(WORKER_PROFILE_ENV):
+        settings["distributed.worker.profile.enabled"] = False
+    return settings
+
+
+WORKER_ENVIRON = {"MALLOC_TRIM_THRESHOLD_": 33554432, "MALLOC_MMAP_THRESHOLD_": 33554432, "OMP_NUM_THREADS": 1,
+                  "MKL_NUM_THREADS": 1, "OPENBLAS_NUM_THREADS": 1}  # fmt: skip
+"""Environment of a LocalCluster's worker processes. distributed's default trims the heap at 64 KiB
+(`MALLOC_TRIM_THRESHOLD_=65536`): the fits, which allocate and free large temporaries every iteration, then run
+about 2x slower in a worker than in the synchronous scheduler (fit_keypoints 0.128 against 0.061 s/frame on the
+demo); a 32 MiB threshold (and mmap threshold) gives the synchronous speed back."""
 
 
 @contextlib.contextmanager

@@ -1,0 +1,18 @@
+"""A LocalCluster's workers get the product's environment: a heap trim threshold that does not halve the fits'
+speed (distributed's default is 64 KiB), and one BLAS thread per worker."""
+
+from __future__ import annotations
+
+import os
+
+from totalcapture.pipeline.engine.scheduling import WORKER_ENVIRON, distributed_client
+
+
+def _environ() -> dict:
+    return {k: os.environ.get(k) for k in WORKER_ENVIRON}
+
+
+def test_local_workers_run_with_the_worker_environment():
+    with distributed_client("local", 1) as client:
+        (seen,) = client.run(_environ).values()
+    assert seen == {k: str(v) for k, v in WORKER_ENVIRON.items()}
