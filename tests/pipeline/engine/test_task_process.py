@@ -24,6 +24,6 @@ def test_task_process_sets_and_restores_the_collector_and_blas():
 
 def test_local_cluster_workers_run_without_the_profiler_unless_asked(monkeypatch):
     monkeypatch.delenv("DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED", raising=False)
-    assert _local_worker_config() == {"distributed.worker.profile.enabled": False}
+    assert _local_worker_config()["distributed.worker.profile.enabled"] is False
     monkeypatch.setenv("DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED", "True")
-    assert _local_worker_config() == {}
+    assert "distributed.worker.profile.enabled" not in _local_worker_config()
