@@ -5,43 +5,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from totalcapture.schemas.camera import CameraArrays
+from rig_toys import cams as _cams
+from rig_toys import detect as _detect
+from rig_toys import rig as _rig
 from totalcapture.schemas.config import TriangulateConfig, UncertaintyConfig
 from totalcapture.schemas.keypoints import GROUP_BODY, GROUP_HAND
 from totalcapture.tasks.capture.triangulation import triangulate
 from totalcapture.tasks.capture.uncertainty import keypoint_uncertainty, point_jacobians, stencil_jitter
 from totalcapture.tasks.geometry.camera import project_points
-
-
-def _rig(rng: np.random.Generator, n_view: int, radius: float = 3.0, distortion: bool = True):
-    """Cameras on a sphere of `radius` m looking at about the origin, 1920x1080, small distortion: K, dist, R, t,
-    width (V,)."""
-    K, dist, R, t = [], [], [], []
-    for _ in range(n_view):
-        centre = rng.normal(size=3)
-        centre *= radius / np.linalg.norm(centre)
-        z = rng.normal(0, 0.05, size=3) - centre
-        z /= np.linalg.norm(z)
-        up = np.array([0.0, 0.0, 1.0]) if abs(z[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-        x = np.cross(z, up)
-        x /= np.linalg.norm(x)
-        rot = np.stack([x, np.cross(z, x), z])
-        f = rng.uniform(1400, 1600)
-        K.append([[f, 0.0, 960 + rng.normal(0, 5)], [0.0, f * 1.001, 540 + rng.normal(0, 5)], [0.0, 0.0, 1.0]])
-        dist.append([rng.uniform(-0.1, 0.0), rng.uniform(0.0, 0.05), 0.0, 0.0, 0.0] if distortion else [0.0] * 5)
-        R.append(rot)
-        t.append(-rot @ centre)
-    return np.array(K), np.array(dist), np.array(R), np.array(t), np.full(n_view, 1920.0)
-
-
-def _cams(K, dist, R, t, width) -> CameraArrays:
-    return CameraArrays(K, dist, R, t, np.stack([width, np.full(width.shape, 1080.0)], axis=-1))
-
-
-def _detect(points_world, K, dist, R, t):
-    """Noiseless detections (frame, view, keypoint, xyc) of points (frame, keypoint, 3), confidence 1."""
-    uv = project_points(points_world, K, dist, R, t).uv.transpose(1, 0, 2, 3)
-    return np.concatenate([uv, np.ones(uv.shape[:-1] + (1,))], axis=-1)
 
 
 def test_point_jacobians_match_finite_differences():
