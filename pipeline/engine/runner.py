@@ -800,6 +800,7 @@ def _export_stage(work: str, stage: str, out: str | Path | None = None, key: str
     raise_damage(inst, idx)
     frame_numbers = all_frames[idx]
     kp_people = inst.read_all(KEYPOINT_STAGES[stage])[idx]  # (frame, person, keypoint, xyz[c])
+    std_people = joint_std_of(store, inst, frame_numbers)  # (frame, person, keypoint, 3) or None
     persons = select_persons(kp_people, person, str(inst.path))
     several = kp_people.shape[1] > 1
     has_model = "params" in inst.array_names() and has_output(inst, "vertices")
@@ -813,17 +814,42 @@ def _export_stage(work: str, stage: str, out: str | Path | None = None, key: str
     written: dict[str, Path] = {}
     if several and any(f in ("ply", "obj") for f in formats):
         written["keypoints"] = _write_keypoints_npz(out / "keypoints3d.npz", kp_people[:, persons], frame_numbers,
-                                                    persons)  # fmt: skip
+                                                    persons, None if std_people is None else std_people[:, persons])  # fmt: skip
     for k in persons:
         files = _export_person(inst, stage, out / person_dir_name(k) if several else out, formats, kp_people[:, k],
-                               idx, frame_numbers, k, has_model, fps, force, write_npz=not several)  # fmt: skip
+                               idx, frame_numbers, k, has_model, fps, force, write_npz=not several,
+                               std=None if std_people is None else std_people[:, k])  # fmt: skip
         written.update({f"{kind}_person{k}" if several else kind: path for kind, path in files.items()})
     return written
 
 
-def _write_keypoints_npz(path: Path, kp: np.ndarray, frame_numbers: np.ndarray,
-                         persons: list[int] | None = None) -> Path:  # fmt: skip
-    """keypoints3d.npz of kp (frame, [person,] 137, xyz[c]); with `persons`, the arrays keep the person axis."""
+def joint_std_of(store: ArtifactStore, inst: Instance, frame_numbers: np.ndarray) -> np.ndarray | None:
+    """The `joint_uncertainty` stage's per-axis std (frame, person, 137, 3) metres of the fit instance `inst` at
+    `frame_numbers` (NaN where that frame is not done), or None when no instance of it was computed from `inst`
+    (another stage, or not run). The most recently run such instance is used."""
+    found = [i for i in store.instances("joint_uncertainty")
+             if (i.attrs.get("upstream") or {}).get(inst.stage) == inst.key]  # fmt: skip
+    if not found:
+        return None
+    unc = max(found, key=lambda i: (i.attrs.get("last_run") or "", i.attrs.get("created") or ""))
+    done = unc.status() == DONE
+    if not done.any():
+        return None
+    rows = {int(f): r for r, f in enumerate(unc.frames)}
+    std_all = unc.read_all("std")
+    out = np.full((len(frame_numbers), *std_all.shape[1:]), np.nan, np.float32)
+    for i, f in enumerate(frame_numbers):
+        r = rows.get(int(f))
+        if r is not None and done[r]:
+            out[i] = std_all[r]
+    log.info("export: per-axis joint std from %s", unc.path)
+    return out
+
+
+def _write_keypoints_npz(path: Path, kp: np.ndarray, frame_numbers: np.ndarray, persons: list[int] | None = None,
+                         std: np.ndarray | None = None) -> Path:  # fmt: skip
+    """keypoints3d.npz of kp (frame, [person,] 137, xyz[c]); with `persons`, the arrays keep the person axis; with
+    `std` (frame, [person,] 137, 3) metres, `<group>_std` arrays beside each group (per-axis std, world frame)."""
     arrays = {"frames": frame_numbers.astype(np.int64)}
     if persons is not None:
         arrays["persons"] = np.asarray(persons, np.int64)
@@ -831,14 +857,18 @@ def _write_keypoints_npz(path: Path, kp: np.ndarray, frame_numbers: np.ndarray,
         arrays[name] = kp[..., sl, :3].astype(np.float64)
         if kp.shape[-1] == 4:
             arrays[f"{name}_confidence"] = kp[..., sl, 3].astype(np.float32)
+        if std is not None:
+            arrays[f"{name}_std"] = std[..., sl, :].astype(np.float32)
     np.savez_compressed(path, **arrays)
     return path
 
 
 def _export_person(inst, stage: str, out: Path, formats: tuple[str, ...], kp_all: np.ndarray, idx: np.ndarray,
                    frame_numbers: np.ndarray, person: int, has_model: bool, fps: float | None, force: bool,
-                   write_npz: bool) -> dict[str, Path]:  # fmt: skip
-    """The files of one person slot under `out`: kp_all (frame, 137, xyz[c]) of the exported frames `idx`."""
+                   write_npz: bool, std: np.ndarray | None = None) -> dict[str, Path]:  # fmt: skip
+    """The files of one person slot under `out`: kp_all (frame, 137, xyz[c]) of the exported frames `idx`; `std`
+    (frame, 137, 3) metres, the joints' per-axis std (`joint_std_of`), goes into keypoints3d.npz, the glb's
+    extras and `keypoints3d_std.trc`."""
     confidence = kp_all[:, :, 3].astype(np.float64) if kp_all.shape[-1] == 4 else None
     keypoints = kp_all[:, :, :3].astype(np.float64)
     rate = fps or _sequence_fps(inst)
@@ -856,7 +886,7 @@ def _export_person(inst, stage: str, out: Path, formats: tuple[str, ...], kp_all
         t0 = time.perf_counter()
         if fmt in ("ply", "obj"):
             if write_npz:
-                written["keypoints"] = _write_keypoints_npz(out / "keypoints3d.npz", kp_all, frame_numbers)
+                written["keypoints"] = _write_keypoints_npz(out / "keypoints3d.npz", kp_all, frame_numbers, std=std)
             if has_model:
                 from totalcapture.pipeline.io.meshes import write_mesh
                 from totalcapture.pipeline.io.models import model_of_config
@@ -872,7 +902,10 @@ def _export_person(inst, stage: str, out: Path, formats: tuple[str, ...], kp_all
         elif fmt == "glb":
             from totalcapture.pipeline.io.export_gltf import write_glb
 
-            written["glb"] = write_glb(out / f"{stage}.glb", motion, force=force).path
+            motion_std = None
+            if std is not None:  # the motion's frames are the exported frames with parameters
+                motion_std = std[np.searchsorted(frame_numbers, motion.frames)]
+            written["glb"] = write_glb(out / f"{stage}.glb", motion, force=force, keypoint_std=motion_std).path
         elif fmt == "bvh":
             from totalcapture.pipeline.io.export_bvh import write_bvh
 
@@ -885,6 +918,10 @@ def _export_person(inst, stage: str, out: Path, formats: tuple[str, ...], kp_all
             from totalcapture.pipeline.io.export_mocap import write_trc
 
             written["trc"] = write_trc(out / "keypoints3d.trc", keypoints, frame_numbers, rate, force=force)
+            if std is not None:
+                from totalcapture.pipeline.io.export_mocap import write_trc_std
+
+                written["trc_std"] = write_trc_std(out / "keypoints3d_std.trc", std, frame_numbers, rate, force=force)
         elif fmt == "c3d":
             from totalcapture.pipeline.io.export_mocap import write_c3d
 

@@ -293,10 +293,28 @@ def joint_tracks(motion: Motion, skin: SkinData) -> JointTracks:
     return JointTracks(trans, quat, scale)
 
 
-def write_glb(path: str | Path, motion: Motion, force: bool = False, refit: bool = True) -> GlbStats:
+def keypoint_std_extras(std: np.ndarray, n_frames: int) -> dict:
+    """The glTF scene extras `keypointStd`: {"markers": the 137 marker names (as in the TRC), "unit": "m", "axes":
+    "y-up", "values": (frame, marker, 3) nested lists of per-axis standard deviations along the glTF's x, y, z
+    (rounded to 0.01 mm; null = unknown)}, one row per animation frame (the scene's `frames`)."""
+    from totalcapture.pipeline.io.export_mocap import marker_names, std_yup
+
+    std = np.asarray(std, np.float64)
+    if std.shape != (n_frames, len(marker_names()), 3):
+        raise ExportError(f"keypoint_std: shape {std.shape}, expected ({n_frames}, {len(marker_names())}, 3)")
+    values = np.round(std_yup(std), 5).tolist()
+    values = [[[v if np.isfinite(v) else None for v in m] for m in f] for f in values]
+    return {"markers": marker_names(), "unit": "m", "axes": "y-up (the scene's)", "values": values,
+            "what": "per-axis standard deviation of each keypoint's error (joint_uncertainty stage)"}  # fmt: skip
+
+
+def write_glb(path: str | Path, motion: Motion, force: bool = False, refit: bool = True,
+              keypoint_std: np.ndarray | None = None) -> GlbStats:  # fmt: skip
     """Write `motion` as an animated, skinned `.glb` (see the module docstring). With `refit` (default), the
     vertices that plain 4-influence LBS cannot reproduce get weights and bind positions fitted to the motion
-    (`refit_skin`). Errors name the problem."""
+    (`refit_skin`). With `keypoint_std` (frame, 137, 3) metres (the `joint_uncertainty` stage's per-axis std along
+    the capture world's axes, one row per motion frame), the scene's extras get `keypointStd` (`keypoint_std_extras`).
+    Errors name the problem."""
     import pygltflib as g
 
     path = check_writable(path, force)
@@ -415,7 +433,8 @@ def write_glb(path: str | Path, motion: Motion, force: bool = False, refit: bool
         bufferViews=views,
         buffers=[g.Buffer(byteLength=len(blob))],
         extras={"frames": [int(f) for f in motion.frames], "fps": motion.fps,
-                "axes": "y-up: (x, -y, -z) of the capture world (Panoptic, y-down); metres"},
+                "axes": "y-up: (x, -y, -z) of the capture world (Panoptic, y-down); metres",
+                **({} if keypoint_std is None else {"keypointStd": keypoint_std_extras(keypoint_std, n_f)})},
     )  # fmt: skip
     gltf.set_binary_blob(bytes(blob))
     gltf.save_binary(str(path))

@@ -45,10 +45,31 @@ def write_trc(path: str | Path, keypoints: np.ndarray, frames: np.ndarray, fps: 
     frames: (frame,) frame numbers; fps: frames per second. Time = (frame - first frame) / fps."""
     keypoints, frames = np.asarray(keypoints, np.float64), np.asarray(frames, np.int64)
     _check(keypoints, frames, fps)
-    path = check_writable(path, force)
+    return _write_trc_yup(check_writable(path, force), _yup(keypoints), frames, fps)
+
+
+def std_yup(std: np.ndarray) -> np.ndarray:
+    """Per-axis standard deviations (..., 3) of the capture world in the y-up frame of the exports: `WORLD_TO_YUP`
+    is a signed axis permutation, so the stds permute (without the signs); exact, no covariance needed."""
+    perm = np.abs(WORLD_TO_YUP)
+    if not np.array_equal(perm, perm.astype(bool)) or not (perm.sum(axis=0) == 1).all():
+        raise ExportError("WORLD_TO_YUP is not a signed axis permutation: per-axis stds do not map to its axes")
+    return np.einsum("ab,...b->...a", perm, np.asarray(std, np.float64))
+
+
+def write_trc_std(path: str | Path, std: np.ndarray, frames: np.ndarray, fps: float, force: bool = False) -> Path:
+    """The TRC companion of `write_trc`'s file: the same markers, frames and axes (y-up), each cell the marker's
+    per-axis standard deviation in metres (the `joint_uncertainty` stage's `std`) instead of its position; empty
+    where unknown. std: (frame, keypoint, 3) metres along the capture world's axes."""
+    std, frames = np.asarray(std, np.float64), np.asarray(frames, np.int64)
+    _check(std, frames, fps)
+    return _write_trc_yup(check_writable(path, force), std_yup(std), frames, fps)
+
+
+def _write_trc_yup(path: Path, xyz: np.ndarray, frames: np.ndarray, fps: float) -> Path:
+    """The TRC text of (frame, marker, 3) values already in the file's axes and metres."""
     names = marker_names()
-    n_f, n_m = keypoints.shape[:2]
-    xyz = _yup(keypoints)
+    n_f, n_m = xyz.shape[:2]
     lines = [
         f"PathFileType\t4\t(X/Y/Z)\t{path.name}",
         "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",

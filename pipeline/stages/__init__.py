@@ -37,6 +37,11 @@ from totalcapture.pipeline.stages.fit import (
     summarize_fit,
 )
 from totalcapture.pipeline.stages.identity import _identity_sizes, identity_reduce, summarize_identity
+from totalcapture.pipeline.stages.joint_uncertainty import (
+    _joint_uncertainty_sizes,
+    joint_uncertainty_frame,
+    summarize_joint_uncertainty,
+)
 from totalcapture.pipeline.stages.people import _track_sizes, summarize_track, track_active, track_reduce
 from totalcapture.pipeline.stages.sources import (
     _ingest_sizes,
@@ -442,6 +447,41 @@ STAGES: list[Stage] = [
         "flow_3",
         after="flow_2",
         description="optical-flow propagation, pass 3: neighbours' meshes moved by flow, re-fitted",
+    ),
+    Stage(
+        name="joint_uncertainty",
+        func=joint_uncertainty_frame,
+        inputs={
+            "params": Input("flow_3.params"),
+            "keypoints3d": Input("triangulate.keypoints3d", optional=True),
+            "sigma": Input("uncertainty.sigma", optional=True),
+            "identity_fixed": Input("identity.fixed", optional=True),
+            "identity_track": Input("identity.track_id", optional=True),
+            "track_id": Input("track.track_id"),
+            "track_frames": Input("track.frames"),
+            "frame": Input("context.frame"),
+        },
+        outputs={
+            "std": output(
+                "frame person keypoint xyz",
+                "float32",
+                "how sure each keypoint of the final fit (flow_3) is: per-axis standard deviation (world x, y, z) of "
+                "its error, metres, from the fit's Gauss-Newton covariance with the targets' noise, calibrated on the "
+                "simulator's dev seeds; NaN where there is no fit or no such model keypoint",
+            ),
+            "misfit": output(
+                "frame person group",
+                "float32",
+                "per-axis RMS misfit of the fit to its targets per group (body, hands, face) beyond the "
+                "triangulation's noise, metres; NaN for a group without targets",
+            ),
+        },
+        config_section="flow",
+        version="1",
+        dim_sizes=_joint_uncertainty_sizes,
+        block=CHEAP_BLOCK,
+        summarize=summarize_joint_uncertainty,
+        description="how sure each fitted joint of the final fit is: per-axis 3D std from the fit's covariance",
     ),
     Stage(
         name="adam_targets",
