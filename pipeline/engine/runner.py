@@ -825,8 +825,11 @@ def _export_stage(work: str, stage: str, out: str | Path | None = None, key: str
 
 def joint_std_of(store: ArtifactStore, inst: Instance, frame_numbers: np.ndarray) -> np.ndarray | None:
     """The `joint_uncertainty` stage's per-axis std (frame, person, 137, 3) metres of the fit instance `inst` at
-    `frame_numbers` (NaN where that frame is not done), or None when no instance of it was computed from `inst`
-    (another stage, or not run). The most recently run such instance is used."""
+    `frame_numbers` (NaN where that frame is not done), or None when `inst` is not of the fit stage it reads
+    (`flow_3`) or no instance of it was computed from `inst`. The most recently run such instance is used."""
+    fit_stage = next(s.inputs["params"].stage for s in STAGES if s.name == "joint_uncertainty")
+    if inst.stage != fit_stage:
+        return None
     found = [i for i in store.instances("joint_uncertainty")
              if (i.attrs.get("upstream") or {}).get(inst.stage) == inst.key]  # fmt: skip
     if not found:

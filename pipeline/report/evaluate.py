@@ -320,6 +320,8 @@ def evaluate_store(work: str, gt_dir: str | Path | None = None, stages: tuple[st
                 _gt_errors(entry, kp, gt_sel, n_gt_frames)
             if name == stage == "triangulate":
                 _uncertainty(entry, store, sequence, frames[sel], kp, gt_sel)
+            if name == stage:
+                _joint_uncertainty(entry, store, inst, frames[sel], kp, gt_sel)
             if name == stage and gt_dir is not None and has_output(inst, "vertices"):
                 one = 0 if (gt_dir / "meshes" / "person_0").is_dir() else None  # a one-person crowd's gt
                 _surface_errors(entry, inst, sel, frames, gt_dir, surface_every, person=one)
@@ -440,6 +442,43 @@ def _uncertainty(entry: dict, store: ArtifactStore, sequence: str | None, frames
                 entry[f"sigma_ratio_{group}"] = float(np.sqrt(np.mean(e[both] ** 2) / np.mean(s[both] ** 2)))
 
 
+COVERAGE_Z = 1.96
+"""Half-width of the 95 % interval of a Gaussian in standard deviations (the per-axis interval of `cover95_*`)."""
+
+
+def _joint_uncertainty(entry: dict, store: ArtifactStore, inst, frames: np.ndarray, est: np.ndarray,
+                       gt: np.ndarray | None) -> None:  # fmt: skip
+    """The `joint_uncertainty` stage's view of the fit instance `inst` it was computed from (single person): median
+    per-axis std per group (`std_<group>_mm`) and, with ground truth, the share of (frame, keypoint, axis) whose
+    error lies within the 95 % interval ``|e_axis| <= 1.96 std_axis`` (`cover95_<group>`; calibrated to 0.95);
+    per frame (`per_frame`): RMS per-axis std and RMS per-axis error per group (`std_<group>_mm`,
+    `axis_err_<group>_mm`), for the figure. `est` (frame, 137, 3) metres."""
+    from totalcapture.pipeline.engine.runner import joint_std_of
+
+    std = joint_std_of(store, inst, frames)
+    if std is None:
+        return
+    std = std[:, 0].astype(np.float64)  # (frame, 137, 3)
+    err = None if gt is None else np.abs(est - gt[..., :3])
+    pf = entry["per_frame"]
+    for group, parts in GROUPS.items():
+        cols = np.concatenate([np.arange(len(TOTAL_137))[TOTAL_137.slices[p]] for p in parts])
+        s = std[:, cols]
+        if not np.isfinite(s).any():
+            continue
+        entry[f"std_{group}_mm"] = float(np.nanmedian(s) * 1e3)
+        with _nan_quiet():
+            pf[f"std_{group}_mm"] = (np.sqrt(np.nanmean(s**2, axis=(1, 2))) * 1e3).tolist()
+        if err is not None:
+            e = err[:, cols]
+            both = np.isfinite(s) & np.isfinite(e)
+            if both.any():
+                entry[f"cover95_{group}"] = float(np.mean(e[both] <= COVERAGE_Z * s[both]))
+                with _nan_quiet():
+                    pf[f"axis_err_{group}_mm"] = (np.sqrt(np.nanmean(np.where(both, e, np.nan) ** 2, axis=(1, 2)))
+                                                  * 1e3).tolist()  # fmt: skip
+
+
 def _region_of_parts(vertex_part: np.ndarray) -> np.ndarray:
     """Surface region (0 body, 1 hands, 2 face) of a model's vertex parts (PART_BODY/FACE/HAND_LEFT/HAND_RIGHT)."""
     from totalcapture.tasks.models.body_model import PART_FACE, PART_HAND_LEFT, PART_HAND_RIGHT
@@ -528,6 +567,12 @@ UNCERTAINTY_COLUMNS = (
 )  # fmt: skip
 """The `uncertainty` stage on the triangulation: median predicted 3D error (mm) and, with ground truth, RMS actual
 error / RMS predicted (1 = right, > 1 = too confident)."""
+JOINT_UNCERTAINTY_COLUMNS = (
+    ("std_body_mm", "std body"), ("std_hands_mm", "std hands"), ("std_face_mm", "std face"),
+    ("cover95_body", "in95 body"), ("cover95_hands", "in95 hands"), ("cover95_face", "in95 face"),
+)  # fmt: skip
+"""The `joint_uncertainty` stage on the final fit: median per-axis std (mm) and, with ground truth, the share of
+per-axis errors within the 95 % interval (1.96 std; calibrated to 0.95)."""
 
 
 def _table(results: dict[str, dict], columns, title: str, fmt: str = ".2f") -> str:
@@ -562,6 +607,9 @@ def format_table(results: dict[str, dict]) -> str:
     with_sigma = {s: r for s, r in gt_free.items() if any(k in r for k, _ in UNCERTAINTY_COLUMNS)}
     if with_sigma:
         parts.append(_table(with_sigma, UNCERTAINTY_COLUMNS, "uncertainty (mm)"))
+    with_std = {s: r for s, r in gt_free.items() if any(k in r for k, _ in JOINT_UNCERTAINTY_COLUMNS)}
+    if with_std:
+        parts.append(_table(with_std, JOINT_UNCERTAINTY_COLUMNS, "joint uncertainty (mm, frac)"))
     if ids:
         parts.append("\n".join(["identities (ground-truth person -> slot, matched once per sequence):", *ids]))
     return "\n\n".join(parts)
@@ -569,7 +617,8 @@ def format_table(results: dict[str, dict]) -> str:
 
 def write_report(results: dict[str, dict], report_dir: str | Path) -> list[Path]:
     """WORK/report/evaluation.json and figures: errors_per_frame.png (with ground truth), acceleration_per_frame.png,
-    bone_cv.png, reprojection_per_camera.png (with detections); see `plots`."""
+    bone_cv.png, reprojection_per_camera.png (with detections), joint_uncertainty.png (with the joint_uncertainty
+    stage); see `plots`."""
     from totalcapture.pipeline.report import plots
 
     report_dir = Path(report_dir)

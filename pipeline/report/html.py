@@ -331,6 +331,13 @@ COLUMN_GROUPS: tuple[tuple[str, str, tuple[tuple[str, str, float, int], ...]], .
      (("sigma_body_mm", "σ, body (mm)", 1, 2), ("sigma_hands_mm", "σ, hands (mm)", 1, 2),
       ("sigma_face_mm", "σ, face (mm)", 1, 2), ("sigma_ratio_body", "error/σ, body (ratio)", 1, 2),
       ("sigma_ratio_hands", "error/σ, hands (ratio)", 1, 2), ("sigma_ratio_face", "error/σ, face (ratio)", 1, 2))),
+    ("Uncertainty of the fitted joints",
+     "The joint_uncertainty stage's per-axis standard deviation of the final fit's keypoints per group (median) and, "
+     "with ground truth, how often the error along an axis lies within the 95 % interval (±1.96 std): about 95 % "
+     "when the uncertainty is right, fewer when it is too confident.",
+     (("std_body_mm", "std, body (mm)", 1, 2), ("std_hands_mm", "std, hands (mm)", 1, 2),
+      ("std_face_mm", "std, face (mm)", 1, 2), ("cover95_body", "within 95 %, body (%)", 100, 1),
+      ("cover95_hands", "within 95 %, hands (%)", 100, 1), ("cover95_face", "within 95 %, face (%)", 100, 1))),
 )  # fmt: skip
 """The detailed tables: (title, caption, ((evaluation key, header with unit, scale, decimals), ...))."""
 

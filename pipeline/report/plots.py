@@ -18,6 +18,9 @@ FIGURES = (
     ("reprojection_per_camera.png", "Median distance between each stage's keypoints projected into each camera and "
      "that camera's 2D detections, per group (px, log scale): a camera far above the others is miscalibrated or "
      "badly detected."),
+    ("joint_uncertainty.png", "How sure the final fit is of its joints: per group, the RMS per-axis standard "
+     "deviation of the joint_uncertainty stage per frame (mm) with its 95 % half-width (1.96 std), and, with ground "
+     "truth, the RMS per-axis error; the title gives the share of errors within the 95 % interval."),
 )  # fmt: skip
 """(file under figures/, its caption in the report), in the report's order."""
 
@@ -151,6 +154,42 @@ def reprojection_per_camera(results: dict[str, dict], path: Path, colours: dict[
     return path
 
 
+def joint_uncertainty(results: dict[str, dict], path: Path, colours: dict[str, str]) -> Path | None:
+    """Per group: the RMS per-axis std per frame (mm), its 1.96 band, and the RMS per-axis error where there is
+    ground truth, for the stages that have a joint_uncertainty (`evaluate._joint_uncertainty`)."""
+    stages = [s for s, r in results.items() if any(f"std_{g}_mm" in r["per_frame"] for g in GROUP_NAMES)]
+    if not stages:
+        return None
+    plt = _plt()
+    fig, axes = plt.subplots(len(GROUP_NAMES), 1, figsize=(9, 2.6 * len(GROUP_NAMES)), sharex=True, squeeze=False)
+    axes = axes[:, 0]
+    for ax, g in zip(axes, GROUP_NAMES):
+        cover = []
+        for stage in stages:
+            r, c = results[stage], colours.get(stage)
+            pf = r["per_frame"]
+            if f"std_{g}_mm" not in pf:
+                continue
+            x, std = np.asarray(pf["frame"]), np.asarray(pf[f"std_{g}_mm"], float)
+            ax.plot(x, std, color=c, lw=1.5, label=f"{stage}: std")
+            ax.fill_between(x, 0, 1.96 * std, color=c, alpha=0.15, label=f"{stage}: 95 % half-width")
+            if f"axis_err_{g}_mm" in pf:
+                ax.plot(x, pf[f"axis_err_{g}_mm"], color=c, ls="--", marker=".", label=f"{stage}: error")
+            if f"cover95_{g}" in r:
+                cover.append(f"{stage} {100 * r[f'cover95_{g}']:.1f} % within 95 %")
+        ax.set_ylabel("mm per axis")
+        ax.set_ylim(bottom=0)
+        ax.set_title(f"{g}" + (": " + ", ".join(cover) if cover else ""), fontsize=10)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7, ncol=3)
+    axes[-1].set_xlabel("frame")
+    fig.suptitle("Uncertainty of the fitted joints (RMS over the group's keypoints and axes)", fontsize=12)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
 def write_figures(results: dict[str, dict], figures_dir: Path, stage_order: tuple[str, ...]) -> list[Path]:
     """Every figure the results support, under `figures_dir`; returns the written paths."""
     colours = _colours(results, stage_order)
@@ -159,5 +198,6 @@ def write_figures(results: dict[str, dict], figures_dir: Path, stage_order: tupl
         acceleration_per_frame(results, figures_dir / "acceleration_per_frame.png", colours),
         bone_cv(results, figures_dir / "bone_cv.png", colours),
         reprojection_per_camera(results, figures_dir / "reprojection_per_camera.png", colours),
+        joint_uncertainty(results, figures_dir / "joint_uncertainty.png", colours),
     ]
     return [p for p in out if p is not None]
