@@ -49,6 +49,31 @@ class ExtrinsicsConfig(StrictModel):
     """Smallest / largest standard deviation of the reconstructed points: below, the points are nearly planar."""
 
 
+class BoardExtrinsicsConfig(StrictModel):
+    """Camera poses from a board seen by several cameras at the same moments (`tasks.calib.board_extrinsics`)."""
+
+    min_shared_views: int = Field(1, ge=1)
+    """A camera pair is an edge of the camera graph when at least this many moments show the board to both."""
+    max_view_rms_px: float = Field(3.0, gt=0.0)
+    """A view whose board pose (PnP) leaves its corners with a larger RMS error (pixels) is dropped."""
+    reference_diagonal_px: float = Field(2202.9, gt=0.0)
+    """Image diagonal (1920x1080) at which the bundle adjustment's pixel scales apply."""
+    loss: Literal["linear", "huber", "soft_l1", "cauchy"] = "soft_l1"
+    loss_scale_px: float = Field(1.0, gt=0.0)
+    """Residual (pixels at the reference diagonal) where the robust loss starts to down-weight a corner."""
+    outlier_view_px: float = Field(1.5, gt=0.0)
+    """After a round, views whose RMS exceeds max(this, 4 x the median view RMS) (pixels) are left out."""
+    rounds: int = Field(2, ge=1, le=10)
+    max_nfev: int = Field(100, ge=1)
+    ftol: float = Field(1e-8, gt=0.0)
+    max_board_weight: float = Field(30.0, ge=1.0)
+    """Refined with the people: the board's corners weigh (keypoint median residual / corner median residual),
+    at most this, relative to a keypoint."""
+    world_moment: str | None = None
+    """The moment (file name without extension, or frame) whose board sets the world frame when no person is
+    seen: default the first one seen by the most cameras."""
+
+
 class WorldConfig(StrictModel):
     """Where the world frame and its scale come from (`tasks.calib.world`)."""
 
@@ -109,4 +134,4 @@ class SyncConfig(StrictModel):
     """> 0: also estimate the offsets in windows of this many frames (drift report)."""
 
 
-__all__ = ["BoardConfig", "ExtrinsicsConfig", "SyncConfig", "WorldConfig"]
+__all__ = ["BoardConfig", "BoardExtrinsicsConfig", "ExtrinsicsConfig", "SyncConfig", "WorldConfig"]

@@ -98,8 +98,9 @@ def _as_gray(image: np.ndarray) -> np.ndarray:
     return img
 
 
-def detect_checkerboard(image: np.ndarray, config: BoardConfig) -> Detection:
-    """The checkerboard's inner corners in one image (grey or RGB uint8)."""
+def detect_checkerboard(image: np.ndarray, config: BoardConfig, oriented: bool = False) -> Detection:
+    """The checkerboard's inner corners in one image (grey or RGB uint8); with `oriented`, in the order every view
+    agrees on (`orient_checkerboard`: for camera poses from the board)."""
     import cv2
 
     gray = _as_gray(image)
@@ -125,8 +126,62 @@ def detect_checkerboard(image: np.ndarray, config: BoardConfig) -> Detection:
     edge = float(cv2.estimateChessboardSharpness(gray, size, corners.reshape(-1, 1, 2))[0][0])
     if not edge <= MAX_EDGE_PX:
         return Detection(None, f"blurred (edge width {edge:.1f} px > {MAX_EDGE_PX:g})")
+    if oriented:
+        corners = orient_checkerboard(gray, corners, size, config)
+        if corners is None:
+            return Detection(None, "ambiguous orientation (the board's two end cells look alike)")
+        size = tuple(config.corners)
     obj = board_object_points(config, *size)
     return Detection(BoardView(corners.astype(np.float32), obj))
+
+
+def orient_checkerboard(gray: np.ndarray, corners: np.ndarray, size: tuple[int, int], config: BoardConfig):
+    """The corners of a checkerboard found as `size` (either corner order) reordered into the one order every
+    camera agrees on, so that views of the same board from different cameras share its frame.
+
+    A checkerboard's corner grid looks the same under a 180 degree turn and under the mirror of a view from
+    behind; OpenCV returns whichever order it found. Here: the grid is laid out as (rows, cols) of
+    `config.corners`; a printed board is seen from its front, where the board's x (along a row) and y (down the
+    columns) appear counter-clockwise to clockwise as in the image (x right, y down), so a grid seen mirrored has
+    its columns reversed; and of the two orders left, a 180 degree turn apart, the one whose first inner cell
+    (between the first 2 x 2 corners) is darker than the last is kept. The end cells differ in colour only when
+    cols + rows is odd (e.g. 4 x 7 inner corners): for other boards None is returned.
+
+    Args:
+        gray: (h, w) uint8 image. corners: (n, 2) pixels in OpenCV's row-major order for `size` = (per row, rows).
+    Returns:
+        (cols x rows, 2) float64 corners in the order of `board_object_points(config)`, or None (ambiguous).
+    """
+    import cv2
+
+    cols, rows = config.corners
+    if (cols + rows) % 2 == 0:
+        return None
+    a, b = size
+    G = np.asarray(corners, np.float64).reshape(b, a, 2)
+    if (a, b) != (cols, rows):
+        G = G.transpose(1, 0, 2)  # found in the other order: (cols, rows) -> (rows, cols)
+    dx = (G[:, -1] - G[:, 0]).mean(axis=0)  # along a row
+    dy = (G[-1, :] - G[0, :]).mean(axis=0)  # down the columns
+    if dx[0] * dy[1] - dx[1] * dy[0] < 0:  # mirrored: reverse the columns
+        G = G[:, ::-1]
+    # mean brightness of the first and the last inner cell, sampled through the grid's homography
+    src = np.stack(np.meshgrid(np.arange(cols), np.arange(rows)), axis=-1).reshape(-1, 2).astype(np.float64)
+    H, _ = cv2.findHomography(src, G.reshape(-1, 2))
+    if H is None:
+        return None
+    u = np.linspace(0.3, 0.7, 5)
+    cell = np.stack(np.meshgrid(u, u), axis=-1).reshape(-1, 2)
+    pts = np.concatenate([cell, cell + [cols - 2, rows - 2]])
+    img = cv2.perspectiveTransform(pts.reshape(-1, 1, 2), H).reshape(-1, 2)
+    xi = np.clip(np.round(img).astype(int), 0, [gray.shape[1] - 1, gray.shape[0] - 1])
+    val = gray[xi[:, 1], xi[:, 0]].astype(np.float64)
+    first, last = val[: len(cell)].mean(), val[len(cell) :].mean()
+    if abs(first - last) < 10.0:
+        return None
+    if first > last:
+        G = G[::-1, ::-1]
+    return G.reshape(-1, 2)
 
 
 def board_sizes_found(images: list[np.ndarray]) -> list[tuple[int, int]]:
@@ -182,8 +237,12 @@ def detect_charuco(image: np.ndarray, config: BoardConfig) -> Detection:
     return Detection(BoardView(pts, obj))
 
 
-def detect_board(image: np.ndarray, config: BoardConfig) -> Detection:
-    return detect_checkerboard(image, config) if config.kind == "checkerboard" else detect_charuco(image, config)
+def detect_board(image: np.ndarray, config: BoardConfig, oriented: bool = False) -> Detection:
+    """The board in one image. `oriented`: a checkerboard's corners in the order every view agrees on (a ChArUco
+    board's corners are identified by their markers anyway)."""
+    if config.kind == "checkerboard":
+        return detect_checkerboard(image, config, oriented)
+    return detect_charuco(image, config)
 
 
 def _coverage_order(views: list[BoardView], size: tuple[int, int], n: int) -> list[int]:
@@ -255,4 +314,5 @@ __all__ = [
     "detect_board",
     "detect_charuco",
     "detect_checkerboard",
+    "orient_checkerboard",
 ]

@@ -8,14 +8,22 @@ a translation per camera and 3 coordinates per point. The gauge is held: the cam
 and the translation component of largest magnitude of camera `scale_camera` is held, which fixes the unit (the
 scale is set afterwards from the person, `tasks.calib.world`).
 
-The Jacobian has 6 + 3 non-zeros per residual row. Solvers (`method`):
+**Rigid objects** (`RigidObjects`, a calibration board at each moment it was seen): a second kind of structure in
+the same problem. An object carries known points in its own frame (the board's corners, metres); its parameters
+are a pose, a rotation vector and a translation (object -> world: ``X = Q(w) P + d``), 6 per object, and each of
+its observations residual ``s_c (pi(R_c (Q P + d) + t_c) - x_o)``. Points and objects may be mixed in one problem
+(the board and the people refining one rig); objects carry their unit (metres), so no `scale_camera` is needed
+then. Per-observation `weight`s multiply the residuals (a board corner is located far better than a body
+keypoint); the residuals returned are unweighted.
+
+The Jacobian has 6 + 3 non-zeros per residual row of a point, 6 + 6 of an object. Solvers (`method`):
 
 - ``"analytic"`` (the default): scipy.optimize.least_squares (trf, lsmr) with the closed-form sparse Jacobian;
 - ``"schur"``: the project's own Levenberg-Marquardt on the normal equations with the points eliminated (the Schur
   complement: a 6-per-camera reduced system, the points' 3 x 3 blocks inverted in closed form), the robust loss by
   iteratively reweighted least squares on each observation's 2D residual norm. Measured
   (`benchmarks/bench_calib.py`, 4 cameras x 100 frames) it costs about as much per iteration as least_squares but
-  needs more iterations (reweighting converges linearly), so it is not the default;
+  needs more iterations (reweighting converges linearly), so it is not the default; points only (no objects);
 - ``"sparsity"``: least_squares given the sparsity pattern, differencing grouped columns;
 - ``"dense"``: least_squares given nothing (dense finite differences, exact trust-region solves): the baseline of
   `benchmarks/bench_calib.py`.
@@ -49,12 +57,42 @@ class BundleResult:
     nfev: int
     seconds: float
     status: int
+    Q: np.ndarray | None = None
+    """(object, 3, 3) object-to-world rotations of the rigid objects (None without objects)."""
+    d: np.ndarray | None = None
+    """(object, 3) object-to-world translations (the objects' unit: metres for a board)."""
+    object_residual: np.ndarray | None = None
+    """(object observation,) reprojection error of the objects' points, pixels at the reference diagonal."""
+
+
+@dataclass(frozen=True)
+class RigidObjects:
+    """Observations of rigid objects of known shape (a calibration board at each moment it was seen)."""
+
+    Q0: np.ndarray
+    """(object, 3, 3) initial object-to-world rotations."""
+    d0: np.ndarray
+    """(object, 3) initial object-to-world translations."""
+    cam: np.ndarray
+    """(obs,) int camera of each observation."""
+    obj: np.ndarray
+    """(obs,) int object of each observation."""
+    P: np.ndarray
+    """(obs, 3) the observed point in its object's frame (metres for a board)."""
+    xn: np.ndarray
+    """(obs, 2) undistorted normalized observations."""
+    weight: float | np.ndarray = 1.0
+    """Scalar or (obs,): multiplies the residuals (relative to the points' observations)."""
 
 
 class _Problem:
-    """Observations, the fixed parameters and the map between the parameter vector and (cameras, points)."""
+    """Observations, the fixed parameters and the map between the parameter vector and (cameras, points, objects).
 
-    def __init__(self, cam, pt, xn, s_obs, R0, t0, X0, cam_mask):
+    Parameter vector: the free camera parameters, then 3 per point, then 6 per object (rotation vector,
+    translation). Residual rows: the points' observations (2 each), then the objects' observations.
+    """
+
+    def __init__(self, cam, pt, xn, s_obs, R0, t0, X0, cam_mask, objects: RigidObjects | None = None, s_obj=None):
         self.cam, self.pt, self.xn, self.s = cam, pt, xn, s_obs
         self.n_view, self.n_pt = len(R0), len(X0)
         self.cam_mask = np.asarray(cam_mask, bool)  # (view, 6): which camera parameters are free
@@ -63,14 +101,26 @@ class _Problem:
         col[self.cam_mask] = np.arange(self.n_cam_par)
         self.cam_col = col  # (view, 6) column of each camera parameter, -1 when held
         self.cam0 = np.concatenate([rotmat_to_rotvec(R0), t0], axis=1)  # (view, 6) values of the held ones
+        self.objects = objects
+        self.n_obj = 0 if objects is None else len(objects.d0)
+        self.s_obj = s_obj  # (object obs,) pixel scale times weight
+        self.obj0 = (np.zeros((0, 6)) if objects is None
+                     else np.concatenate([rotmat_to_rotvec(objects.Q0), objects.d0], axis=1))  # fmt: skip
+        self.n_par = self.n_cam_par + 3 * self.n_pt + 6 * self.n_obj
 
-    def pack(self, cams: np.ndarray, X: np.ndarray) -> np.ndarray:
-        return np.concatenate([cams[self.cam_mask], X.ravel()])
+    def pack(self, cams: np.ndarray, X: np.ndarray, O: np.ndarray | None = None) -> np.ndarray:
+        O = self.obj0 if O is None else O
+        return np.concatenate([cams[self.cam_mask], X.ravel(), O.ravel()])
 
     def unpack(self, x):
         cams = self.cam0.copy()
         cams[self.cam_mask] = x[: self.n_cam_par]
-        return cams, x[self.n_cam_par :].reshape(self.n_pt, 3)
+        end = self.n_cam_par + 3 * self.n_pt
+        return cams, x[self.n_cam_par : end].reshape(self.n_pt, 3)
+
+    def unpack_objects(self, x) -> np.ndarray:
+        """(object, 6) rotation vectors and translations."""
+        return x[self.n_cam_par + 3 * self.n_pt :].reshape(self.n_obj, 6)
 
     def camera_points(self, x):
         cams, X = self.unpack(x)
@@ -78,47 +128,94 @@ class _Problem:
         Xc = np.einsum("nij,nj->ni", R[self.cam], X[self.pt]) + cams[self.cam, 3:]
         return cams, R, X, Xc
 
-    def residuals(self, x) -> np.ndarray:
-        """(obs, 2) pixels at the reference diagonal."""
-        _, _, _, Xc = self.camera_points(x)
-        return self.s[:, None] * (Xc[:, :2] / Xc[:, 2:3] - self.xn)
+    def _object_points(self, x, cams, R):
+        """World and camera coordinates of the objects' observed points: Xw, Xc (obs, 3); and Q's derivative."""
+        o = self.objects
+        O = self.unpack_objects(x)
+        Q, dQ = rotvec_to_rotmat_derivative(O[:, :3])  # (object, 3, 3), (object, k, 3, 3)
+        Xw = np.einsum("nij,nj->ni", Q[o.obj], o.P) + O[o.obj, 3:]
+        Xc = np.einsum("nij,nj->ni", R[o.cam], Xw) + cams[o.cam, 3:]
+        return Xw, Xc, dQ
 
-    def blocks(self, x):
-        """Residuals (obs, 2) and the Jacobian blocks: d r / d camera (obs, 2, 6), d r / d point (obs, 2, 3)."""
-        cams, R, X, Xc = self.camera_points(x)
-        cam, pt = self.cam, self.pt
+    def residuals(self, x) -> np.ndarray:
+        """(obs + object obs, 2) pixels at the reference diagonal (times the weights)."""
+        cams, R, _, Xc = self.camera_points(x)
+        r = self.s[:, None] * (Xc[:, :2] / Xc[:, 2:3] - self.xn)
+        if self.objects is None:
+            return r
+        _, Xo, _ = self._object_points(x, cams, R)
+        ro = self.s_obj[:, None] * (Xo[:, :2] / Xo[:, 2:3] - self.objects.xn)
+        return np.concatenate([r, ro])
+
+    @staticmethod
+    def _projection_blocks(Xc, Xw, s, dR, cam):
+        """d r / d camera (obs, 2, 6) and d r / d x_cam (obs, 2, 3), scaled by s (obs,)."""
         iz = 1.0 / Xc[:, 2]
         dp = np.zeros((len(cam), 2, 3))  # d (x/z, y/z) / d x_cam, times the pixel scale
         dp[:, 0, 0] = iz
         dp[:, 1, 1] = iz
         dp[:, 0, 2] = -Xc[:, 0] * iz * iz
         dp[:, 1, 2] = -Xc[:, 1] * iz * iz
-        dp *= self.s[:, None, None]
+        dp *= s[:, None, None]
+        dRX = np.einsum("nkij,nj->nik", dR[cam], Xw)  # (obs, xyz, k): d x_cam / d rotvec_k
+        return np.concatenate([dp @ dRX, dp], axis=2), dp
+
+    def blocks(self, x):
+        """Residuals (obs, 2) and the Jacobian blocks of the points' observations: d r / d camera (obs, 2, 6),
+        d r / d point (obs, 2, 3)."""
+        cams, R, X, Xc = self.camera_points(x)
         dR = rotvec_to_rotmat_derivative(cams[:, :3])[1]  # (view, k, 3, 3)
-        dRX = np.einsum("nkij,nj->nik", dR[cam], X[pt])  # (obs, xyz, k): d x_cam / d rotvec_k
-        J_cam = np.concatenate([dp @ dRX, dp], axis=2)  # (obs, 2, 6)
-        J_pt = dp @ R[cam]  # (obs, 2, 3)
+        J_cam, dp = self._projection_blocks(Xc, X[self.pt], self.s, dR, self.cam)
+        J_pt = dp @ R[self.cam]  # (obs, 2, 3)
         r = self.s[:, None] * (Xc[:, :2] / Xc[:, 2:3] - self.xn)
         return r, J_cam, J_pt
 
-    def jacobian(self, x) -> sp.csr_matrix:
-        """The sparse Jacobian (2 obs, free camera parameters + 3 points) in closed form."""
-        _, J_cam, J_pt = self.blocks(x)
-        n = len(self.cam)
-        rows2 = 2 * np.arange(n)[:, None] + np.arange(2)[None, :]  # (obs, 2)
-        col_c = self.cam_col[self.cam]  # (obs, 6)
+    def object_blocks(self, x):
+        """The objects' observations: residuals (obs, 2), d r / d camera (obs, 2, 6), d r / d object (obs, 2, 6)."""
+        o = self.objects
+        cams, X = self.unpack(x)
+        R, dR = rotvec_to_rotmat_derivative(cams[:, :3])
+        Xw, Xc, dQ = self._object_points(x, cams, R)
+        J_cam, dp = self._projection_blocks(Xc, Xw, self.s_obj, dR, o.cam)
+        dQP = np.einsum("nkij,nj->nik", dQ[o.obj], o.P)  # (obs, xyz, k): d X / d object rotvec_k
+        dX = np.concatenate([dQP, np.broadcast_to(np.eye(3), dQP.shape)], axis=2)  # (obs, 3, 6)
+        J_obj = dp @ R[o.cam] @ dX
+        r = self.s_obj[:, None] * (Xc[:, :2] / Xc[:, 2:3] - o.xn)
+        return r, J_cam, J_obj
+
+    def _triplets(self, J_cam, J_st, cam, col0, index, k, row0):
+        """Rows, columns and values of one kind of observation's Jacobian (structure blocks of k columns)."""
+        n = len(cam)
+        rows2 = row0 + 2 * np.arange(n)[:, None] + np.arange(2)[None, :]  # (obs, 2)
+        col_c = self.cam_col[cam]  # (obs, 6)
         rc = np.broadcast_to(rows2[:, :, None], J_cam.shape)
         cc = np.broadcast_to(col_c[:, None, :], J_cam.shape)
         keep = cc >= 0
-        cp = self.n_cam_par + 3 * self.pt[:, None, None] + np.arange(3)[None, None, :]
-        rp = np.broadcast_to(rows2[:, :, None], J_pt.shape)
+        cp = col0 + k * index[:, None, None] + np.arange(k)[None, None, :]
+        rp = np.broadcast_to(rows2[:, :, None], J_st.shape)
         rows = np.concatenate([rc[keep], rp.ravel()])
-        cols = np.concatenate([cc[keep], np.broadcast_to(cp, J_pt.shape).ravel()])
-        vals = np.concatenate([J_cam[keep], J_pt.ravel()])
-        return sp.csr_matrix((vals, (rows, cols)), shape=(2 * n, self.n_cam_par + 3 * self.n_pt))
+        cols = np.concatenate([cc[keep], np.broadcast_to(cp, J_st.shape).ravel()])
+        vals = np.concatenate([J_cam[keep], J_st.ravel()])
+        return rows, cols, vals
+
+    def jacobian(self, x) -> sp.csr_matrix:
+        """The sparse Jacobian (2 obs + 2 object obs, free camera parameters + 3 points + 6 objects), closed form."""
+        _, J_cam, J_pt = self.blocks(x)
+        n = len(self.cam)
+        rows, cols, vals = self._triplets(J_cam, J_pt, self.cam, self.n_cam_par, self.pt, 3, 0)
+        n_rows = 2 * n
+        if self.objects is not None:
+            _, Jo_cam, J_obj = self.object_blocks(x)
+            col0 = self.n_cam_par + 3 * self.n_pt
+            ro, co, vo = self._triplets(Jo_cam, J_obj, self.objects.cam, col0, self.objects.obj, 6, 2 * n)
+            rows, cols, vals = np.concatenate([rows, ro]), np.concatenate([cols, co]), np.concatenate([vals, vo])
+            n_rows += 2 * len(self.objects.cam)
+        return sp.csr_matrix((vals, (rows, cols)), shape=(n_rows, self.n_par))
 
     def pattern(self) -> sp.csr_matrix:
-        J = self.jacobian(self.pack(self.cam0, np.zeros((self.n_pt, 3)) + [0.0, 0.0, 1.0]))
+        O = self.obj0.copy()
+        O[:, 3:] = [0.0, 0.0, 1.0]
+        J = self.jacobian(self.pack(self.cam0, np.zeros((self.n_pt, 3)) + [0.0, 0.0, 1.0], O))
         J.data[:] = 1.0
         return J
 
@@ -234,6 +331,8 @@ def bundle_adjust(
     max_nfev: int = 60,
     method: Literal["analytic", "schur", "sparsity", "dense"] = "analytic",
     ftol: float = 1e-8,
+    objects: RigidObjects | None = None,
+    weight: float | np.ndarray = 1.0,
 ) -> BundleResult:
     """Refine camera poses and points by robust least squares on the reprojection error.
 
@@ -246,14 +345,30 @@ def bundle_adjust(
         loss, f_scale: the robust loss (linear, huber, soft_l1, cauchy) and its scale (pixels).
         max_nfev: iterations (schur) or function evaluations (least_squares).
         method: see the module docstring.
+        objects: rigid objects seen by the cameras (their poses are refined too; `BundleResult.Q`, `.d`).
+        weight: scalar or (obs,): multiplies the points' residuals.
     """
     cam = np.asarray(cam, np.int64)
     pt = np.asarray(pt, np.int64)
     R0, t0, X0 = (np.asarray(a, np.float64) for a in (R0, t0, X0))
-    s_obs = np.asarray(scale, np.float64)[cam]
-    prob = _Problem(cam, pt, np.asarray(xn, np.float64), s_obs, R0, t0, X0, gauge_mask(t0, fixed, scale_camera))
+    X0 = X0.reshape(-1, 3)
+    scale = np.asarray(scale, np.float64)
+    w_pt = np.broadcast_to(np.asarray(weight, np.float64), cam.shape)
+    s_obs = scale[cam] * w_pt
+    s_obj = w_obj = None
+    if objects is not None:
+        objects = RigidObjects(*(np.asarray(a, np.float64) for a in (objects.Q0, objects.d0)),
+                               np.asarray(objects.cam, np.int64), np.asarray(objects.obj, np.int64),
+                               np.asarray(objects.P, np.float64), np.asarray(objects.xn, np.float64),
+                               objects.weight)  # fmt: skip
+        w_obj = np.broadcast_to(np.asarray(objects.weight, np.float64), objects.cam.shape)
+        s_obj = scale[objects.cam] * w_obj
+    prob = _Problem(cam, pt, np.asarray(xn, np.float64), s_obs, R0, t0, X0, gauge_mask(t0, fixed, scale_camera),
+                    objects, s_obj)  # fmt: skip
     x0 = prob.pack(prob.cam0, X0)
     start = time.perf_counter()
+    if method == "schur" and objects is not None:
+        raise ValueError("method schur: points only; use analytic (or sparsity, dense) with rigid objects")
     if method == "schur":
         x, cost, nfev, status = _schur_lm(prob, x0, loss, f_scale, max_nfev, ftol)
     else:
@@ -273,8 +388,15 @@ def bundle_adjust(
         x, cost, nfev, status = res.x, float(res.cost), int(res.nfev), int(res.status)
     seconds = time.perf_counter() - start
     cams, X = prob.unpack(x)
-    resid = np.linalg.norm(prob.residuals(x), axis=1)
-    return BundleResult(rotvec_to_rotmat(cams[:, :3]), cams[:, 3:].copy(), X.copy(), resid, cost, nfev, seconds, status)
+    r_all = np.linalg.norm(prob.residuals(x), axis=1)
+    resid = r_all[: len(cam)] / np.where(w_pt > 0, w_pt, 1.0)
+    R, t = rotvec_to_rotmat(cams[:, :3]), cams[:, 3:].copy()
+    if objects is None:
+        return BundleResult(R, t, X.copy(), resid, cost, nfev, seconds, status)
+    O = prob.unpack_objects(x)
+    r_obj = r_all[len(cam) :] / np.where(w_obj > 0, w_obj, 1.0)
+    return BundleResult(R, t, X.copy(), resid, cost, nfev, seconds, status, rotvec_to_rotmat(O[:, :3]),
+                        O[:, 3:].copy(), r_obj)  # fmt: skip
 
 
-__all__ = ["BundleResult", "bundle_adjust", "gauge_mask"]
+__all__ = ["BundleResult", "RigidObjects", "bundle_adjust", "gauge_mask"]

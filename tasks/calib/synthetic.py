@@ -162,16 +162,29 @@ def render_board_view(
     rng: np.random.Generator,
     noise: float = 3.0,
     blur_px: float = 0.0,
+    box: tuple[int, int, int, int] | None = None,
 ) -> np.ndarray:
     """Image (uint8 grey, size = (width, height)) of a flat board texture seen by a distorted camera.
 
     Each image pixel is undistorted, cast onto the board plane (z = 0 in board metres, x right, y down, the
     origin at `board_origin_px` of the texture) and the texture sampled there (bilinear); off-board pixels get a
-    mid-grey background. Sensor noise (`noise` grey levels) and an optional Gaussian blur are added.
+    mid-grey background. Sensor noise (`noise` grey levels) and an optional Gaussian blur are added. `box`
+    (x0, y0, x1, y1): only those pixels are cast (the rest is background; faster for a board small in the image).
     """
     import cv2
     from totalcapture.tasks.geometry.camera import undistort_pixels
 
+    if box is not None:
+        x0, y0, x1, y1 = (int(b) for b in box)
+        full = np.full((size[1], size[0]), 128.0)
+        if x1 > x0 and y1 > y0:
+            c = np.array([[1.0, 0, -x0], [0, 1.0, -y0], [0, 0, 1]]) @ K  # the box's own pixel frame
+            full[y0:y1, x0:x1] = render_board_view(board, board_px_to_m, board_origin_px, c, dist, R, t,
+                                                   (x1 - x0, y1 - y0), rng, 0.0, 0.0)  # fmt: skip
+        if blur_px > 0:
+            full = cv2.GaussianBlur(full, (0, 0), blur_px)
+        full += rng.normal(scale=noise, size=full.shape)
+        return np.clip(full, 0, 255).astype(np.uint8)
     w, h = size
     v, u = np.mgrid[0:h, 0:w].astype(np.float64)
     xn = undistort_pixels(np.stack([u, v], -1)[None], K[None], dist[None])[0]  # (h, w, 2)
@@ -192,10 +205,99 @@ def render_board_view(
     return np.clip(img, 0, 255).astype(np.uint8)
 
 
+@dataclass(frozen=True)
+class BoardRigScene:
+    """A board moved through a rig: its pose at each moment and what each camera sees of it."""
+
+    cameras: CameraArrays
+    Q: np.ndarray
+    """(moment, 3, 3) board-to-world rotations (board x along a row of corners, y down the columns, z away from
+    the cameras that see its face)."""
+    d: np.ndarray
+    """(moment, 3) board-to-world translations (the board's origin: its first inner corner), metres."""
+    corners_uv: np.ndarray
+    """(view, moment, corner, 2) true corner pixels (NaN where the camera does not see the whole board)."""
+    visible: np.ndarray
+    """(view, moment) bool: the whole board is in the image, its face towards the camera."""
+    images: list
+    """[view][moment] grey uint8 image of the board (None where not visible or not rendered)."""
+    object_points: np.ndarray
+    """(corner, 3) the corners in the board frame, metres (`tasks.calib.board.board_object_points`)."""
+
+
+def board_rig_scene(
+    cameras: CameraArrays,
+    n_moments: int,
+    corners: tuple[int, int] = (4, 7),
+    square_m: float = 0.1,
+    seed: int = 0,
+    centre: tuple[float, float, float] = (0.0, -0.95, 0.0),
+    spread_m: tuple[float, float, float] = (0.6, 0.4, 0.6),
+    render: bool = True,
+    margin_px: float = 8.0,
+    max_view_deg: float = 65.0,
+    blur_px: float = 0.6,
+) -> BoardRigScene:
+    """A checkerboard of `corners` inner corners (`square_m` squares) held at `n_moments` poses in the volume,
+    each turned to face a random camera pair (so most moments are seen by 2-3 cameras, few by all), rendered
+    through the true cameras (`render_board_view`, only around the board) where the whole board is in view
+    with its face towards the camera at most `max_view_deg` off its normal."""
+    from totalcapture.schemas.calibration import BoardConfig
+    from totalcapture.tasks.calib.board import board_object_points
+
+    rng = np.random.default_rng(seed)
+    n_view = cameras.n_views
+    C = -np.einsum("vba,vb->va", cameras.R, cameras.t)  # (view, 3) centres
+    cfg = BoardConfig(corners=tuple(corners), square_mm=1000.0 * square_m)
+    P = board_object_points(cfg).astype(np.float64)  # (corner, 3)
+    mid = P.mean(axis=0)
+    Q = np.zeros((n_moments, 3, 3))
+    d = np.zeros((n_moments, 3))
+    for m in range(n_moments):
+        pos = np.asarray(centre) + rng.uniform(-1, 1, 3) * np.asarray(spread_m)
+        a = rng.integers(n_view)
+        near = np.argsort(np.linalg.norm(C - C[a], axis=1))[1]
+        target = (C[a] + C[near]) / 2 + rng.normal(scale=0.3, size=3)
+        z = pos - target
+        z /= np.linalg.norm(z)
+        x = np.cross(rng.normal(size=3), z)
+        x /= np.linalg.norm(x)
+        Q[m] = np.stack([x, np.cross(z, x), z], axis=1)  # columns: the board's axes in the world
+        d[m] = pos - Q[m] @ mid
+    Xw = np.einsum("mij,cj->mci", Q, P) + d[:, None]  # (moment, corner, 3)
+    uv = project_points(Xw, cameras.K, cameras.dist, cameras.R, cameras.t).uv  # (view, moment, corner, 2)
+    w, h = cameras.image_sizes().T.astype(np.float64)
+    inside = np.all(
+        (uv[..., 0] >= margin_px) & (uv[..., 0] <= w[:, None, None] - 1 - margin_px) & (uv[..., 1] >= margin_px)
+        & (uv[..., 1] <= h[:, None, None] - 1 - margin_px), axis=2
+    )  # fmt: skip
+    to_cam = C[:, None] - (d + np.einsum("mij,j->mi", Q, mid))[None]  # (view, moment, 3)
+    cos = -np.einsum("vmi,mi->vm", to_cam, Q[:, :, 2]) / np.linalg.norm(to_cam, axis=-1)
+    visible = inside & (cos > np.cos(np.radians(max_view_deg)))
+    uv = np.where(visible[..., None, None], uv, np.nan)
+    images: list = [[None] * n_moments for _ in range(n_view)]
+    if render:
+        sq_px = 40
+        tex = checkerboard_image(corners[0], corners[1], square_px=sq_px, margin_px=sq_px)
+        origin = (2 * sq_px - 0.5, 2 * sq_px - 0.5)  # texture pixel of the first inner corner
+        for v, m in zip(*np.nonzero(visible)):
+            R_bc = cameras.R[v] @ Q[m]
+            t_bc = cameras.R[v] @ d[m] + cameras.t[v]
+            pitch = np.linalg.norm(uv[v, m, 1] - uv[v, m, 0])
+            lo = np.floor(uv[v, m].min(axis=0) - 3 * pitch).astype(int)  # the board with its white margin
+            hi = np.ceil(uv[v, m].max(axis=0) + 3 * pitch).astype(int)
+            box = (max(lo[0], 0), max(lo[1], 0), min(hi[0], int(w[v])), min(hi[1], int(h[v])))
+            images[v][m] = render_board_view(tex, square_m / sq_px, origin, cameras.K[v], cameras.dist[v], R_bc, t_bc,
+                                             (int(w[v]), int(h[v])), rng, blur_px=blur_px, box=box)  # fmt: skip
+    return BoardRigScene(cameras, Q, d, uv, visible, images, P)
+
+
 __all__ = [
+    "BoardRigScene",
     "EYE_HEIGHT_M",
     "PeopleScene",
     "board_pose",
+    "board_rig_scene",
     "checkerboard_image",
     "desynchronize",
     "detector_like_detections",

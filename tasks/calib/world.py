@@ -7,6 +7,9 @@
   world's y axis is the floor normal pointing down (Panoptic).
 - **Origin**: the person's mean mid-hip position dropped onto the floor; z along camera 0's viewing direction
   projected onto the floor, x = y x z.
+- **Board**: `board_world_frame` puts the world on a board laid on the floor (`tasks.calib.board_extrinsics`
+  without people); with people and a board, the floor and origin come from the people and the scale from the
+  board (`metric=True`).
 - **Scale**: with the person's height, their standing eye height (the median over the frames) is
   `eye_height_ratio` x height; without it, the population prior: the median over four limb segments (upper arm,
   forearm, thigh, shank) of the prior length (a fraction of `prior_stature_m`, Drillis & Contini 1966) over the
@@ -39,7 +42,7 @@ class WorldFrame:
     similarity: Similarity
     """Reconstruction -> world (metres, y down, floor y = 0)."""
     scale_source: str
-    """'person_height' or 'bone_prior'."""
+    """'person_height', 'bone_prior' or 'board' (metric already)."""
     stature_m: float
     """The person's stature as the calibration measures it (from the eye height), metres."""
     bones_m: dict
@@ -70,12 +73,16 @@ def _bone_lengths(points: np.ndarray) -> dict:
     return out
 
 
-def world_frame(points: np.ndarray, R: np.ndarray, t: np.ndarray, config: WorldConfig | None = None) -> WorldFrame:
+def world_frame(
+    points: np.ndarray, R: np.ndarray, t: np.ndarray, config: WorldConfig | None = None, metric: bool = False
+) -> WorldFrame:
     """The similarity that puts a reconstruction on the floor, in metres.
 
     Args:
         points: (frame, 25, 3) BODY_25 points of the reconstruction (NaN = missing).
         R, t: the cameras in the reconstruction (camera 0 sets the z direction).
+        metric: the reconstruction is in metres already (a board set its scale): scale 1, source 'board'; the
+            person's height, if given, is only measured.
     """
     config = config or WorldConfig()
     P = np.asarray(points, np.float64)
@@ -119,7 +126,9 @@ def world_frame(points: np.ndarray, R: np.ndarray, t: np.ndarray, config: WorldC
         eye_h = h_feet - eyes @ normal  # above the foot-keypoint plane (y down: smaller is higher)
         eye_h = float(np.nanmedian(eye_h))
     bones = _bone_lengths(P)
-    if config.person_height_m is not None:
+    if metric:
+        s, source = 1.0, "board"
+    elif config.person_height_m is not None:
         if not eye_h > 0:
             raise ValueError("world frame: the eyes are never seen above the floor; the height cannot set the scale")
         s = (config.person_height_m * config.eye_height_ratio - config.foot_keypoint_height_m) / eye_h
@@ -148,4 +157,18 @@ def world_frame(points: np.ndarray, R: np.ndarray, t: np.ndarray, config: WorldC
                       floor_rms * s, tilt)  # fmt: skip
 
 
-__all__ = ["FOOT", "SEGMENTS", "SEGMENT_FRACTION", "WorldFrame", "world_frame"]
+def board_world_frame(Q: np.ndarray, d: np.ndarray) -> Similarity:
+    """The world of a board laid on the floor, face up: rig -> world (scale 1).
+
+    The board's pose (board -> rig: ``X = Q P + d``, P in board metres, z = 0 on the board) sets the world:
+    origin at the board's origin (a checkerboard's first inner corner, a ChArUco board's first outer corner), x
+    along the board's x (its rows of corners), y along the board's normal away from the cameras that see its
+    face (into the floor: y down, as Panoptic), z = x cross y (along the board's -y).
+    """
+    Q = np.asarray(Q, np.float64)
+    x, y = Q[:, 0], Q[:, 2]
+    W = np.stack([x, y, np.cross(x, y)])  # rows: the world axes in the rig
+    return Similarity(1.0, W, -W @ np.asarray(d, np.float64))
+
+
+__all__ = ["FOOT", "SEGMENTS", "SEGMENT_FRACTION", "WorldFrame", "board_world_frame", "world_frame"]
