@@ -28,6 +28,10 @@ class JointUncertaintyConfig(StrictModel):
     """Expected RMS 3D error of a target without an `uncertainty` figure, metres (body, hands, face)."""
     default_misfit: Triple = (0.015, 0.006, 0.004)
     """Per-axis misfit of a group with fewer than `min_group_targets` targets in the frame, metres."""
+    prior_spread: bool = True
+    """Count the priors' and seams' own spread (their information at their sigmas) in the propagated noise: a joint
+    no target constrains then keeps its prior's spread (the Laplace limit). False propagates the targets' noise
+    alone (what refitting noisy copies of fixed targets spreads; the Monte Carlo test)."""
     min_group_targets: int = Field(4, ge=1)
     """Targets a group needs in a frame for its misfit to be estimated from its residuals."""
 

@@ -152,7 +152,9 @@ def joint_covariance(fm: FitModel, params: np.ndarray, targets: np.ndarray, targ
     w = scale**2
     js = jf * (w * np.sqrt(noise))[:, None, None]
     js = js.reshape(-1, jf.shape[-1])
-    b = js.T @ js + h_reg  # sum_k s_k^4 tau_k^2 J_k^T J_k, and the priors and seams at their own sigmas
+    b = js.T @ js  # sum_k s_k^4 tau_k^2 J_k^T J_k
+    if config.prior_spread:
+        b = b + h_reg  # the priors and seams at their own sigmas
     try:
         h_inv = scipy.linalg.cho_solve(scipy.linalg.cho_factor(h, lower=True), np.eye(h.shape[0]))
     except np.linalg.LinAlgError:  # not positive definite (a degenerate frame): the pseudo-inverse
