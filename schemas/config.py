@@ -10,6 +10,7 @@ from pydantic import Field, ValidationError, field_validator, model_serializer, 
 from totalcapture.schemas.adam import AdamConfig
 from totalcapture.schemas.base import StrictModel
 from totalcapture.schemas.multiperson import AssociationConfig, TrackingConfig
+from totalcapture.schemas.silhouettes import SilhouettesConfig, SilhouetteTermConfig
 from totalcapture.schemas.triangulation import TriangulateConfig
 from totalcapture.schemas.uncertainty import UncertaintyConfig
 
@@ -327,6 +328,19 @@ class FitIcpConfig(_FitBase):
     """Model vertices used by ICP (an even subset of the body part; hands and face are masked out)."""
     min_matches: int = Field(200, ge=0)
     """With fewer correspondences the ICP term is skipped for the frame (keypoints, seams and priors only)."""
+    silhouette: SilhouetteTermConfig = SilhouetteTermConfig()
+    """The silhouette term, where the `silhouettes` stage ran (by default on sequences without clouds). Not
+    written out at its defaults (configs and cache keys of sections that leave it alone are unchanged)."""
+
+    @model_serializer(mode="wrap")
+    def _omit_unset_model_file(self, handler):
+        data = handler(self)
+        if isinstance(data, dict):
+            if data.get("model_file", 0) is None:
+                del data["model_file"]
+            if self.silhouette == SilhouetteTermConfig():
+                data.pop("silhouette", None)
+        return data
 
 
 class IdentityConfig(FitIcpConfig):
@@ -421,6 +435,8 @@ class PipelineConfig(StrictModel):
     uncertainty: UncertaintyConfig = UncertaintyConfig()
     """How sure each triangulated keypoint is (stage `uncertainty`)."""
     pointcloud: PointcloudConfig = PointcloudConfig()
+    silhouettes: SilhouettesConfig = SilhouettesConfig()
+    """Person masks per fitting view (stage `silhouettes`; by default on sequences without point clouds)."""
     fit_torso: FitTorsoConfig = FitTorsoConfig()
     fit_keypoints: FitKeypointsConfig = FitKeypointsConfig()
     fit_icp: FitIcpConfig = FitIcpConfig()

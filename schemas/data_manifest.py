@@ -12,11 +12,12 @@ from totalcapture.schemas.base import StrictModel
 DIM_NAMES = (
     "frame", "person", "view", "keypoint", "joint", "vertex", "point", "param", "term", "group",
     "component", "sequence", "subject", "task", "key_frame", "candidate", "flow_vertex", "seq_frame",
-    "support",
+    "support", "mask_y", "mask_x",
 )  # fmt: skip
 """Named dims; `frame` leads every per-frame stage's arrays (the chunk axis); reductions use the others
 (`seq_frame`: every frame of the sequence in a reduction's array, e.g. the track slots per frame; `support`: the
-non-zero entries of a sparse row padded to a fixed count, e.g. the vertices of a learned keypoint regressor)."""
+non-zero entries of a sparse row padded to a fixed count, e.g. the vertices of a learned keypoint regressor;
+`mask_y`, `mask_x`: the rows and columns of a reduced-resolution image mask)."""
 TRAILING_DIMS = {"xyz": 3, "uv": 2, "xyc": 3, "xyzc": 4}
 
 

@@ -137,6 +137,9 @@ class SimulationConfig(StrictModel):
     background_frames: int = Field(0, ge=0, le=100)
     """Empty-studio frames written per held-out camera under background/<cam>/ (the background model of the
     silhouette evaluation, paper §6.1)."""
+    background_fit_views: bool = False
+    """Write the empty-studio frames of the fitting cameras too (their silhouettes by background subtraction, the
+    `silhouettes` stage)."""
 
     drop_frames: tuple[int, int] | None = None
     """(first frame, count): no detection at all in these frames (every view's OpenPose file lists no person), so

@@ -454,7 +454,8 @@ def simulate(
         graph[key] = (simulate_frame, str(out), f, subject.verts_world[f], subject.keypoints_world[f],
                       "static", bg_keys, extra)  # fmt: skip
         keys.append(key)
-    for v in np.flatnonzero(is_eval).tolist() if config.background_frames else ():
+    empty_views = is_eval | config.background_fit_views
+    for v in np.flatnonzero(empty_views).tolist() if config.background_frames else ():
         graph[("empty", v)] = (write_empty_studio, str(out), names[v], ("background", v), config)
         keys.append(("empty", v))
     t0 = time.perf_counter()

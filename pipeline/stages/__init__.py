@@ -43,6 +43,13 @@ from totalcapture.pipeline.stages.joint_uncertainty import (
     summarize_joint_uncertainty,
 )
 from totalcapture.pipeline.stages.people import _track_sizes, summarize_track, track_active, track_reduce
+from totalcapture.pipeline.stages.silhouettes import (
+    _silhouette_sizes,
+    silhouettes_active_for,
+    silhouettes_files,
+    silhouettes_frame,
+    summarize_silhouettes,
+)
 from totalcapture.pipeline.stages.sources import (
     _ingest_sizes,
     _pointcloud_sizes,
@@ -136,8 +143,10 @@ def fit_icp_stage(name: str, after: str, description: str) -> Stage:
         "track_id": Input("track.track_id"),
         "track_frames": Input("track.frames"),
         "frame": Input("context.frame"),
+        "masks": Input("silhouettes.masks"),
+        "cameras": Input("context.cameras"),
     }
-    return fit_stage(name, fit_icp_frame, inputs, "fit_icp", "6", description)
+    return fit_stage(name, fit_icp_frame, inputs, "fit_icp", "7", description)
 
 
 def flow_stage(name: str, after: str, description: str) -> Stage:
@@ -370,6 +379,30 @@ STAGES: list[Stage] = [
         derived=("points", "normals"),
         derive=derive_cloud,
         description="multiview-stereo point clouds: units, voxel downsampling, normals",
+    ),
+    Stage(
+        name="silhouettes",
+        func=silhouettes_frame,
+        inputs={"manifest": Input("context.manifest"), "frame": Input("context.frame")},
+        outputs={
+            "masks": output(
+                "frame view mask_y mask_x",
+                "uint8",
+                "person masks of the fitting views, image size / silhouettes.reduction: 1 person, 0 background, "
+                "255 no silhouette",
+            ),
+            "source": output(
+                "frame view", "int8", "where each mask comes from: 0 none, 1 background subtraction, 2 segmentation"
+            ),
+        },
+        config_section="silhouettes",
+        version="1",
+        files=silhouettes_files,
+        active_for=silhouettes_active_for,
+        dim_sizes=_silhouette_sizes,
+        block=CHEAP_BLOCK,
+        summarize=summarize_silhouettes,
+        description="person silhouettes per fitting view (sequences without clouds): background subtraction or segmentation",
     ),
     fit_stage(
         "fit_torso",

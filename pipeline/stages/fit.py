@@ -135,8 +135,11 @@ def fit_icp_frame(keypoints3d: np.ndarray, params: np.ndarray, points: np.ndarra
                   count: np.ndarray, config: FitIcpConfig, identity: np.ndarray | None = None,
                   identity_fixed: np.ndarray | None = None, frame: int | None = None,
                   identity_track: np.ndarray | None = None, track_id: np.ndarray | None = None,
-                  track_frames: np.ndarray | None = None):  # fmt: skip
-    """Phase 3: keypoints + point-to-plane ICP (new correspondences per solve) + seams + priors.
+                  track_frames: np.ndarray | None = None, masks: np.ndarray | None = None,
+                  cameras=None):  # fmt: skip
+    """Phase 3: keypoints + point-to-plane ICP (new correspondences per solve) + seams + priors, and the silhouette
+    term where the `silhouettes` stage ran (`masks` (view, mask_y, mask_x) uint8, `cameras` the fitting views): in
+    a frame without a usable cloud, or in every frame with `config.silhouette.with_cloud` (`silhouette_targets`).
 
     points, normals: (point, xyz) metres padded with NaN; count () valid points. Without a usable cloud (count below
     `min_matches`) the frame is fitted without the ICP term (icp_matches = 0 records it). identity (person, param)
@@ -156,6 +159,9 @@ def fit_icp_frame(keypoints3d: np.ndarray, params: np.ndarray, points: np.ndarra
             "fit_icp: only %d cloud points (< min_matches %d): fitting without the ICP term", n, config.min_matches
         )
     shares = person_clouds(fm, params, cloud, config.min_matches) if cloud is not None else None
+    silhouettes = None
+    if masks is not None and (cloud is None or config.silhouette.with_cloud):
+        silhouettes = silhouette_targets(fm, masks, cameras, config.silhouette)
 
     def fit_one(p, kp, x0):
         held, phase_p = hold_identity(fm, x0, identity, identity_fixed, p, phase)
@@ -164,9 +170,23 @@ def fit_icp_frame(keypoints3d: np.ndarray, params: np.ndarray, points: np.ndarra
             # correspondences (found once per solve) are taken from a consistent start
             settle = FitPhase(config.weights, phase.settings, fixed_blocks=phase_p.fixed_blocks, irls_rounds=1)
             held = fit_frame(fm, kp, TOTAL_137.names, held, settle).params
-        return fit_frame(fm, kp, TOTAL_137.names, held, phase_p, cloud=cloud if shares is None else shares[p])
+        return fit_frame(fm, kp, TOTAL_137.names, held, phase_p, cloud=cloud if shares is None else shares[p],
+                         silhouettes=silhouettes)  # fmt: skip
 
     return _fit_outputs(fit_persons(fm, keypoints3d, params, fit_one))
+
+
+def silhouette_targets(fm, masks: np.ndarray, cameras, config):
+    """The `tasks.capture.silhouette.SilhouetteTargets` of one frame's masks (view, mask_y, mask_x) in the fitting
+    views `cameras`, with the term's settings (`SilhouetteTermConfig`, pixels at its reference width, scaled by the
+    cameras' mean image width), or None where no view has a silhouette."""
+    from totalcapture.tasks.capture.silhouette import SilhouetteTargets
+
+    px = float(np.mean(cameras.image_width)) / config.reference_width_px
+    return SilhouetteTargets.from_masks(
+        masks, cameras, fm.model.faces, sigma_px=config.sigma_px * px, max_inside_px=config.max_inside_px * px,
+        robust_px=config.robust_px * px, max_pairs_per_view=config.max_pairs_per_view, rounds=config.rounds,
+    )  # fmt: skip
 
 
 def person_clouds(fm, params: np.ndarray, cloud: tuple[np.ndarray, np.ndarray], min_matches: int) -> list | None:

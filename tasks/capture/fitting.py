@@ -10,6 +10,9 @@ Jacobians of `tasks.models.lbs`:
   with a KD-tree once per solve, kept when within `max_distance` and when the normals agree within
   `max_normal_angle_deg`; hand and face vertices are masked out (paper footnote); a vertex inside the cloud
   (``n_i^T (v_j - x_i) < 0``, under clothing) counts `icp_inside_weight` times;
+- silhouette (optional, `tasks.capture.silhouette`): the signed distance (image pixels) of each contour-generator
+  vertex's projection to the person mask's contour in every view, ``w D_c(pi_c(v_j)) / sigma_px``, pairs and
+  Cauchy weights fixed per solve; its cost is reported in the ``icp`` entry of the costs (the surface terms);
 - vertices (optional): point-to-point ``sqrt(c) * w (v_j - p_j) / sigma_vertex`` to 3D targets for a subset of
   output vertices (e.g. vertices propagated by optical flow from the neighbouring frames, paper §5.4), each vertex
   with up to a few candidate positions, Cauchy-reweighted like the keypoints;
@@ -29,6 +32,7 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 from totalcapture.schemas.config import FitIcpConfig, FitKeypointsConfig, FitTorsoConfig, FitWeightsConfig
 from totalcapture.schemas.keypoints import FACE_CONTOUR_NAMES
+from totalcapture.tasks.capture.silhouette import SilhouetteTargets
 from totalcapture.tasks.capture.solver import LMSettings, NormalEquations, levenberg_marquardt
 from totalcapture.tasks.geometry.mesh import vertex_normals
 from totalcapture.tasks.geometry.rotations import rotmat_to_rotvec, rotvec_to_rotmat, rotvec_to_rotmat_derivative
@@ -291,7 +295,8 @@ class FitResult:
     keypoints: np.ndarray
     """(K_target, 3) model keypoints in the target layout (NaN where the model has none)."""
     costs: np.ndarray
-    """(5,) final cost of each term in TERMS (sum of squared residuals in sigmas)."""
+    """(5,) final cost of each term in TERMS (sum of squared residuals in sigmas; the silhouette term's cost is
+    counted in ``icp``, the surface terms)."""
     iterations: int
     icp_matches: int
 
@@ -408,6 +413,13 @@ class _Problem:
     keep: np.ndarray | None = None
     """(P,) bool: the columns the solver moves (None = all); with `structured`, J^T J and J^T r hold zeros
     elsewhere (the solver reads only its free block)."""
+    silhouettes: SilhouetteTargets | None = None
+    """The views' distance fields of the silhouette term (`attach_silhouettes` sets the rest)."""
+    sil_view: np.ndarray | None = None  # (n,) view of each pair
+    sil_rows: np.ndarray | None = None  # (n,) rows of `sil_plan` (into `sil_ids`)
+    sil_ids: np.ndarray | None = None  # (m,) output vertices of the pairs
+    sil_plan: lbs.MapPlan | None = None
+    sil_scale: np.ndarray | None = None  # (n,) robust weight * term weight / sigma_px
 
     def __post_init__(self):
         self._keypoint_states = _ForwardCache(self.fm.model, lambda x: keypoint_state(self.fm, x))
@@ -428,11 +440,12 @@ class _Problem:
         kp_scale = self.keypoint_scale[rows, None]
         with_icp = self.icp_rows is not None and self.icp_rows.size > 0
         with_vertices = self.vertex_plan is not None and bool((self.vertex_scale > 0).any())
+        with_sil = self.sil_rows is not None and self.sil_rows.size > 0
         if self.rigid is not None:
             out = None
             kp, jk = self.rigid.keypoints(x, want_jac)
             kcols = np.concatenate([self.rigid.trans_cols, self.rigid.rot_cols])
-        elif not with_icp and not with_vertices and self.fast_keypoints:
+        elif not with_icp and not with_vertices and not with_sil and self.fast_keypoints:
             state = self._keypoint_states(x, pin=want_jac)
             out, kp, kcols = None, state.keypoints, None
             jk = lbs.keypoint_jacobian(model, state) if want_jac else None
@@ -453,6 +466,10 @@ class _Problem:
                 r = r * s
                 jb = jb * s[:, None] if jb is not None else None
             terms.append(("icp", r, jb, self.fm.icp_cols))
+        if with_sil:
+            r, g = self._silhouette(out.verts, want_jac)
+            terms.append(("silhouette", r, self._projected_rows(out, self.sil_plan, self.sil_rows, g) if want_jac
+                          else None, None))  # fmt: skip
         if with_vertices:
             terms.append(("vertices", *self._vertex_term(out, want_jac)))
         if self.use_seam and self.fm.seam_rows is not None:
@@ -499,6 +516,20 @@ class _Problem:
         w = np.repeat(s2.sum(axis=0), 3)  # (3M,)
         wr = (s2[:, :, None] * diff).sum(axis=0).ravel()  # (3M,)
         return r, (dense, w, wr), cols
+
+    def _silhouette(self, verts: np.ndarray, want_jac: bool):
+        """Silhouette residuals (n,) in sigmas at the posed vertices `verts` (V_out, 3) and, with `want_jac`, their
+        gradients (n, 3) with respect to the pairs' vertices."""
+        r, g = self.silhouettes.residuals(verts[self.sil_ids[self.sil_rows]], self.sil_view, want_jac)
+        return r * self.sil_scale, (g * self.sil_scale[:, None] if g is not None else None)
+
+    def _projected_rows(self, out: lbs.LbsOutput, plan: lbs.MapPlan, rows: np.ndarray, proj: np.ndarray) -> np.ndarray:
+        """(n, P) dense rows ``proj_i^T J_v(rows_i)`` from the sparse Jacobian of the vertices of `plan`."""
+        jv = lbs.map_jacobian(self.fm.model, out, plan, sparse=True)  # (3M, P) CSR
+        n = rows.size
+        sel = sp.csr_array((proj.ravel(), (np.repeat(np.arange(n), 3), (3 * rows[:, None] + np.arange(3)).ravel())),
+                           shape=(n, jv.shape[0]))  # fmt: skip
+        return (sel @ jv).toarray()
 
     def _icp_jacobian(self, out: lbs.LbsOutput) -> np.ndarray:
         """(M', C') point-to-plane rows on the structural columns `fm.icp_cols`, from the sparse vertex Jacobian."""
@@ -589,7 +620,7 @@ class _Problem:
         jtj = np.zeros((n_p, n_p))
         jtr = np.zeros(n_p)
         names = {t[0] for t in terms}
-        if "icp" not in names and "vertices" not in names and self.fast_keypoints:
+        if not names & {"icp", "vertices", "silhouette"} and self.fast_keypoints:
             state = self._keypoint_states(x, pin=True)  # the state `_terms` just evaluated
         else:
             state = self.forward(x, pin=True)
@@ -604,6 +635,10 @@ class _Problem:
                 side = np.where(r < 0, self.weights.icp_inside_weight, 1.0)  # r < 0 exactly where inside
                 proj = self.icp_normals * (side / self.weights.sigma_icp)[:, None]
                 _projected_gram(jtj, jtr, jac.data, self._groups("icp", plan, self.icp_rows), proj, r)
+            elif name == "silhouette":
+                jac = lbs.map_jacobian(model, state, self.sil_plan, sparse=True, columns=self.keep)
+                _, g = self._silhouette(state.verts, True)
+                _projected_gram(jtj, jtr, jac.data, self._groups("silhouette", self.sil_plan, self.sil_rows), g, r)
             elif name == "vertices":
                 s2 = self.vertex_scale**2  # (C, M)
                 w = s2.sum(axis=0)
@@ -741,7 +776,8 @@ def torso_initialisation(fm: FitModel, targets: np.ndarray, names: tuple[str, ..
 
 def fit_frame(fm: FitModel, targets: np.ndarray, target_names: tuple[str, ...], x0: np.ndarray | None,
               phase: FitPhase, *, cloud: tuple[np.ndarray, np.ndarray] | None = None, fast: bool = True,
-              solve=None, vertex_targets: VertexTargets | None = None) -> FitResult:  # fmt: skip
+              solve=None, vertex_targets: VertexTargets | None = None,
+              silhouettes: SilhouetteTargets | None = None) -> FitResult:  # fmt: skip
     """One fitting phase.
 
     Args:
@@ -756,6 +792,8 @@ def fit_frame(fm: FitModel, targets: np.ndarray, target_names: tuple[str, ...], 
             reference solver for benchmarks; it receives the dense-Jacobian residual function when `fast` is
             False.
         vertex_targets: 3D targets for a subset of vertices (`VertexTargets`), or None.
+        silhouettes: the views' person masks as distance fields (`SilhouetteTargets`) for the silhouette term, or
+            None; its pairs (contour vertices per view) are chosen once per solve, like ICP's correspondences.
     """
     if not isinstance(phase, FitPhase):
         raise TypeError(f"phase: expected FitPhase, got {type(phase).__name__}")
@@ -790,7 +828,7 @@ def fit_frame(fm: FitModel, targets: np.ndarray, target_names: tuple[str, ...], 
         raise FitError("no keypoint target available for this phase")
     x = np.asarray(x0, dtype=np.float64).copy()
     rigid = None
-    if fast and cloud is None and vt is None and free is not None and fm.rigid_root:
+    if fast and cloud is None and vt is None and silhouettes is None and free is not None and fm.rigid_root:
         moving = np.zeros(model.num_params, bool)
         moving[model.param_slices["translation"]] = moving[model.param_slices["global_rotation"]] = True
         if not (free & ~moving).any():
@@ -798,9 +836,9 @@ def fit_frame(fm: FitModel, targets: np.ndarray, target_names: tuple[str, ...], 
     forward = _ForwardCache(model)
     iterations = 0
     matches = 0
-    rounds = max(1, phase.irls_rounds)
+    rounds = max(1, phase.irls_rounds, silhouettes.rounds if silhouettes is not None else 1)
     for round_ in range(rounds):
-        out = forward(x) if cloud is not None or vt is not None or not fast else None
+        out = forward(x) if cloud is not None or vt is not None or silhouettes is not None or not fast else None
         if rigid is not None:
             kp_now = rigid.keypoints(x)[0]
         else:
@@ -823,6 +861,8 @@ def fit_frame(fm: FitModel, targets: np.ndarray, target_names: tuple[str, ...], 
                                                  cloud[0], cloud[1], phase.icp_max_distance, phase.icp_max_normal_angle_deg)  # fmt: skip
             problem.icp_rows, problem.icp_points, problem.icp_normals = rows, pts, nrm
             matches = int(rows.size)
+        if silhouettes is not None:
+            attach_silhouettes(problem, out.verts, silhouettes)
         problem.structured, problem.keep = fast, free
         fn = problem.normal_equations if fast else problem.residuals
         res = (solve or levenberg_marquardt)(fn, x, settings, free)
@@ -831,9 +871,24 @@ def fit_frame(fm: FitModel, targets: np.ndarray, target_names: tuple[str, ...], 
     problem.rigid = None  # the final state: full model (vertices and all keypoints)
     out, parts = problem.residuals(x, False, split=True)
     costs = np.array([float(parts[t] @ parts[t]) if t in parts else 0.0 for t in TERMS])
+    if "silhouette" in parts:
+        costs[TERMS.index("icp")] += float(parts["silhouette"] @ parts["silhouette"])
     kp = np.full((len(target_names), 3), np.nan)
     kp[fm.keypoint_target_index] = out.keypoints
     return FitResult(x, out.verts, kp, costs, iterations, matches)
+
+
+def attach_silhouettes(problem: _Problem, verts: np.ndarray, targets: SilhouetteTargets) -> int:
+    """Give `problem` the silhouette pairs of one solve, chosen at the mesh `verts` (V_out, 3) metres
+    (`SilhouetteTargets.select`: contour vertices per view, gated, with Cauchy weights); returns their number."""
+    view, vert, weight = targets.select(verts)
+    ids, rows = np.unique(vert, return_inverse=True)
+    problem.silhouettes = targets
+    problem.sil_view, problem.sil_rows, problem.sil_ids = view, rows.astype(np.int64).ravel(), ids
+    problem.sil_plan = vertex_map_plan(problem.fm.model, ids) if ids.size else None
+    problem.sil_scale = weight / targets.sigma_px
+    problem._groups_of.pop("silhouette", None)
+    return int(view.size)
 
 
 def icp_correspondences(verts: np.ndarray, vert_normals: np.ndarray, points: np.ndarray, normals: np.ndarray,
