@@ -430,6 +430,8 @@ STAGES: list[Stage] = [
             "normals": Input("pointcloud.normals", lazy=True),
             "count": Input("pointcloud.count"),
             "track_id": Input("track.track_id"),
+            "masks": Input("silhouettes.masks", lazy=True),
+            "cameras": Input("context.cameras"),
         },
         outputs={
             "params": output(
@@ -457,7 +459,7 @@ STAGES: list[Stage] = [
             ),
         },
         config_section="identity",
-        version="2",
+        version="3",
         kind="reduction",
         key_extra=models_key,
         dim_sizes=_identity_sizes,

@@ -11,6 +11,7 @@ from totalcapture.pipeline.engine.store import Instance
 from totalcapture.pipeline.stages.fit import (
     fit_model,
     model_source,
+    silhouette_targets,
 )
 from totalcapture.schemas.config import IdentityConfig
 
@@ -19,7 +20,8 @@ log = logging.getLogger(__name__)
 
 def identity_reduce(params: FrameSeries, keypoints3d: FrameSeries, points: FrameSeries, normals: FrameSeries,
                     count: FrameSeries, config: IdentityConfig,
-                    track_id: np.ndarray | None = None) -> dict[str, np.ndarray]:  # fmt: skip
+                    track_id: np.ndarray | None = None, masks: FrameSeries | None = None,
+                    cameras=None) -> dict[str, np.ndarray]:  # fmt: skip
     """One identity per person from `config.key_frames` key frames of `fit_keypoints`, fitted jointly.
 
     params: (frame, person, param) per-frame fits; keypoints3d: (frame, person, keypoint, xyzc); points, normals:
@@ -28,7 +30,9 @@ def identity_reduce(params: FrameSeries, keypoints3d: FrameSeries, points: Frame
     the one it held longest, from their frames only. Returns params (person, param) float64 (the identity columns
     hold the sequence identity), key_frames (person, key_frame) int32 frame numbers (-1 = unused), fixed (person,)
     int8 (1: later stages hold the identity fixed), cost (person,) float32, track_id (person,) int32 the track the
-    identity is of (-1: a single person, or none).
+    identity is of (-1: a single person, or none). masks: lazily read person masks (view, mask_y, mask_x) of the
+    `silhouettes` stage (None where it did not run), with `cameras` the fitting views: the silhouette term in the
+    key frames without a usable cloud (in all with `config.silhouette.with_cloud`).
     """
     from totalcapture.tasks.capture.fitting import FitPhase
     from totalcapture.tasks.capture.identity import choose_key_frames, fit_sequence_identity, identity_columns
@@ -75,7 +79,13 @@ def identity_reduce(params: FrameSeries, keypoints3d: FrameSeries, points: Frame
                 ok = n >= config.min_matches
                 clouds.append((points.values[k][:n].astype(np.float64), normals.values[k][:n].astype(np.float64))
                               if ok else None)  # fmt: skip
-        res = fit_sequence_identity(fm, keypoints3d.values[key, p], x0, FitPhase.icp(config), clouds, config.rounds)
+        sils = None
+        if masks is not None:
+            sils = [silhouette_targets(fm, masks.values[k], cameras, config.silhouette)
+                    if masks.done[k] and (clouds is None or clouds[i] is None or config.silhouette.with_cloud) else None
+                    for i, k in enumerate(key)]  # fmt: skip
+        res = fit_sequence_identity(fm, keypoints3d.values[key, p], x0, FitPhase.icp(config), clouds, config.rounds,
+                                    sils)  # fmt: skip
         out["params"][p] = res.params
         out["fixed"][p] = 1
         out["cost"][p] = res.cost

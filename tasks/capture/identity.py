@@ -19,6 +19,7 @@ from totalcapture.tasks.capture.fitting import (
     FitPhase,
     _keypoint_scale,
     _Problem,
+    attach_silhouettes,
     icp_correspondences,
 )
 from totalcapture.tasks.capture.solver import NormalEquations, levenberg_marquardt
@@ -60,7 +61,7 @@ class SequenceIdentity:
 
 def fit_sequence_identity(fm: FitModel, targets: np.ndarray, x0: np.ndarray, phase: FitPhase,
                           clouds: list[tuple[np.ndarray, np.ndarray] | None] | None = None,
-                          rounds: int = 2) -> SequenceIdentity:  # fmt: skip
+                          rounds: int = 2, silhouettes: list | None = None) -> SequenceIdentity:  # fmt: skip
     """Joint fit of one identity and K per-frame poses.
 
     Args:
@@ -69,6 +70,8 @@ def fit_sequence_identity(fm: FitModel, targets: np.ndarray, x0: np.ndarray, pha
         phase: the terms' weights and solver settings (the identity prior is applied once, not K times).
         clouds: per key frame (points (N, 3), normals (N, 3)) for the ICP term, or None.
         rounds: solves, each with fresh ICP correspondences and Cauchy weights from the previous solution.
+        silhouettes: per key frame its `tasks.capture.silhouette.SilhouetteTargets` for the silhouette term, or None
+            (then at least the targets' `rounds` solves, each with fresh contour vertices).
     """
     model = fm.model
     n_k, n_p = x0.shape
@@ -87,6 +90,8 @@ def fit_sequence_identity(fm: FitModel, targets: np.ndarray, x0: np.ndarray, pha
     no_id_prior = phase.weights.model_copy(update={"sigma_identity": np.inf, "sigma_hand_scale": np.inf})
     tgt = np.asarray(targets, np.float64)[:, fm.keypoint_target_index]  # (K, K_model, 4)
     clouds = clouds or [None] * n_k
+    silhouettes = silhouettes or [None] * n_k
+    rounds = max([rounds] + [s.rounds for s in silhouettes if s is not None])
     iterations = 0
     cost = np.nan
     for round_ in range(max(1, rounds)):
@@ -106,6 +111,9 @@ def fit_sequence_identity(fm: FitModel, targets: np.ndarray, x0: np.ndarray, pha
                 rows, pts, nrm = icp_correspondences(out.verts[fm.icp_vertices], vn, clouds[k][0], clouds[k][1],
                                                      phase.icp_max_distance, phase.icp_max_normal_angle_deg)  # fmt: skip
                 prob.icp_rows, prob.icp_points, prob.icp_normals = rows, pts, nrm
+            if silhouettes[k] is not None:
+                attach_silhouettes(prob, out.verts, silhouettes[k])
+                prob.structured = True  # the silhouette rows are many: J^T J per group of rows
             problems.append(prob)
 
         def joint(zz: np.ndarray, want_jac: bool, problems=problems):
