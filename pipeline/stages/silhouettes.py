@@ -50,16 +50,17 @@ def _reduce(image: np.ndarray, reduction: int) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=64)
-def _background(root: str, camera: str, reduction: int, min_sigma: float) -> tuple[np.ndarray, np.ndarray] | None:
-    """The Gaussian background model (mean, sigma) (h, w, 3) float32 of `camera`'s empty-studio frames at the reduced
-    size, or None without two of them; once per process and camera."""
+def _background(root: str, camera: str, min_sigma: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """The Gaussian background model (mean, sigma) (H, W, 3) of `camera`'s empty-studio frames (float16: 12 bytes a
+    pixel), or None without two of them; once per process and camera."""
     from totalcapture.pipeline.report.silhouettes import _read_rgb, background_model
 
     files = sorted((Path(root) / "background" / camera).glob(f"{camera}_*.*"))
-    imgs = [_reduce(im, reduction) for im in (_read_rgb(f) for f in files) if im is not None]
+    imgs = [im for im in (_read_rgb(f) for f in files) if im is not None]
     if len(imgs) < 2:
         return None
-    return background_model(np.stack(imgs), min_sigma)
+    mean, sigma = background_model(np.stack(imgs), min_sigma)
+    return mean.astype(np.float16), sigma.astype(np.float16)
 
 
 @functools.lru_cache(maxsize=1)
@@ -96,7 +97,7 @@ def silhouettes_frame(manifest: SequenceManifest, frame: int, config: Silhouette
     for v, cam in enumerate(cams):
         bg = None
         if config.source in ("auto", "background"):
-            bg = _background(str(manifest.root), cam, config.reduction, config.min_sigma)
+            bg = _background(str(manifest.root), cam, config.min_sigma)
         if bg is None and config.source == "background":
             continue
         try:
@@ -105,16 +106,15 @@ def silhouettes_frame(manifest: SequenceManifest, frame: int, config: Silhouette
             log.warning("silhouettes: %s, frame %d: %s; view without a silhouette", cam, frame, exc)
             continue
         if bg is not None:
-            small = _reduce(rgb, config.reduction)
-            if small.shape[:2] != bg[0].shape[:2]:
+            if rgb.shape[:2] != bg[0].shape[:2]:
                 raise FrameError(f"silhouettes: {cam}: image {rgb.shape[1]}x{rgb.shape[0]} differs from its "
                                  "empty-studio frames")  # fmt: skip
-            m = subtract_background(small, *bg, threshold=config.threshold)
+            full = subtract_background(rgb, *bg, threshold=config.threshold)  # at full size: the clean-up's scale
             source[v] = SOURCE_BACKGROUND
         else:
-            prob = segment_person(rgb, config.segmentation_threshold).astype(np.float32)
-            m = _reduce(prob, config.reduction) > 0.5
+            full = segment_person(rgb, config.segmentation_threshold)
             source[v] = SOURCE_SEGMENTATION
+        m = _reduce(full.astype(np.float32), config.reduction) > 0.5
         masks[v, : m.shape[0], : m.shape[1]] = m.astype(np.uint8)
     return {"masks": masks, "source": source}
 
