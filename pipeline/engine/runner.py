@@ -657,11 +657,14 @@ def with_value(config: PipelineConfig, stage: str, param: str, value) -> Pipelin
 
 def run_sweep(seq, work, spec: str, config: PipelineConfig | None = None, until: str | None = None,
               **run_kwargs) -> tuple[str, list[RunResult]]:  # fmt: skip
-    """Run the graph once per value, up to `until` (default: the last stage configured by the swept section);
+    """Run the graph once per value, up to `until` (default: the last stage configured by the swept section that
+    writes keypoints, else its last stage);
     the table shows `until`'s summary metrics."""
     config = config or PipelineConfig()
     section, param, values = parse_set(spec, config)
-    stage = until or [s.name for s in STAGES if s.config_section == section][-1]
+    of_section = [s.name for s in STAGES if s.config_section == section]
+    fits = [s for s in of_section if s in KEYPOINT_STAGES]  # `flow`: flow_3, not joint_uncertainty (same section)
+    stage = until or (fits or of_section)[-1]
     results = []
     for v in values:
         results.append(run_pipeline(seq, work, with_value(config, section, param, v), until=stage, **run_kwargs))
