@@ -658,8 +658,7 @@ def with_value(config: PipelineConfig, stage: str, param: str, value) -> Pipelin
 def run_sweep(seq, work, spec: str, config: PipelineConfig | None = None, until: str | None = None,
               **run_kwargs) -> tuple[str, list[RunResult]]:  # fmt: skip
     """Run the graph once per value, up to `until` (default: the last stage configured by the swept section that
-    writes keypoints, else its last stage);
-    the table shows `until`'s summary metrics."""
+    writes keypoints, else its last stage); the table shows `until`'s summary metrics."""
     config = config or PipelineConfig()
     section, param, values = parse_set(spec, config)
     of_section = [s.name for s in STAGES if s.config_section == section]
