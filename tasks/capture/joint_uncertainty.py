@@ -43,9 +43,9 @@ from totalcapture.tasks.capture.fitting import IDENTITY_BLOCKS, FitModel, _keypo
 from totalcapture.tasks.models import lbs
 
 GROUP_NAMES = ("body", "hands", "face")
+"""Keypoint groups (`FitModel.keypoint_group` 0, 1, 2), in the order of the config's per-group lists."""
 CHI2_3_MEDIAN_OVER_3 = 0.78868
 """Median of chi2(3) / 3: the median of |r|^2 / 3 for an isotropic Gaussian residual of unit per-axis variance."""
-"""Keypoint groups (`FitModel.keypoint_group` 0, 1, 2), in the order of the config's per-group lists."""
 
 
 class JointCovariance(NamedTuple):
