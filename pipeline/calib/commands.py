@@ -21,7 +21,8 @@ def _corners(text: str) -> tuple[int, int]:
 
 def _board_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--board", choices=("checkerboard", "charuco"), default="checkerboard",
-                   help="the board in calibration/intrinsics/<camera>/ (default checkerboard)")  # fmt: skip
+                   help="the board in calibration/intrinsics/<camera>/ and extrinsics/<camera>/ (default "
+                        "checkerboard)")  # fmt: skip
     p.add_argument("--corners", type=_corners, default=(4, 7),
                    help="checkerboard inner corners, or ChArUco squares, COLSxROWS (default 4x7)")  # fmt: skip
     p.add_argument("--square-mm", type=float, default=60.0, help="square side, millimetres (default 60)")
@@ -44,6 +45,9 @@ def register(calib_subparsers) -> None:
                    help="the person's height (metres): sets the scale (default: a population prior)")  # fmt: skip
     p.add_argument("--sync", choices=("auto", "always", "never"), default="auto",
                    help="run `calib sync` first: auto (when sequence.yaml declares no video_offsets), always, never")  # fmt: skip
+    p.add_argument("--world-moment", default=None,
+                   help="with views in calibration/extrinsics/ and no person: the moment (file name or number) "
+                        "whose board is the floor (default: the first seen by the most cameras)")  # fmt: skip
     p.add_argument("--force", action="store_true", help="replace an existing calibration/Calib.toml (kept beside)")
     p.add_argument("--no-detect", action="store_true",
                    help="do not run the built-in detector on cameras with videos or images but no detections")  # fmt: skip
@@ -78,10 +82,11 @@ def handle_compute(args) -> int:
     from pydantic import ValidationError
     from totalcapture.pipeline.calib.compute import ComputeOptions, compute_calibration
     from totalcapture.pipeline.engine.errors import InputError
-    from totalcapture.schemas.calibration import WorldConfig
+    from totalcapture.schemas.calibration import BoardExtrinsicsConfig, WorldConfig
 
     try:
         opts = ComputeOptions(board=_board(args), world=WorldConfig(person_height_m=args.person_height_m),
+                              board_extrinsics=BoardExtrinsicsConfig(world_moment=args.world_moment),
                               intrinsics=args.intrinsics, force=args.force, synchronize=args.sync,
                               detect=not args.no_detect)  # fmt: skip
         s = compute_calibration(args.seq, opts)
@@ -94,13 +99,21 @@ def handle_compute(args) -> int:
     if "sync" in s and s["sync"].get("changed"):
         print(f"synchronized first: video_offsets {s['sync']['video_offsets']} written to sequence.yaml")
     w = s["world"]
-    print(f"scale from {w['scale_source'].replace('_', ' ')}; the person measures {w['stature_measured_m']:.2f} m; "
-          f"floor from the {w['floor_from'].replace('_', ' ')}")  # fmt: skip
+    measured = f"; the person measures {w['stature_measured_m']:.2f} m" if "stature_measured_m" in w else ""
+    floor = "the board of moment " + w["reference_moment"] if w["floor_from"] == "board" else "the " + w["floor_from"]
+    print(f"scale from {w['scale_source'].replace('_', ' ')}{measured}; floor from {floor.replace('_', ' ')}")
     if "note" in w:
         print(f"note: {w['note']}")
+    print(f"camera poses from {s['extrinsics_from'].replace('+', ' and ')}")
+    for n in s.get("notes", []):
+        print(f"note: {n}")
     for c, e in s["cameras"].items():
-        print(f"  {c}: reprojection median {e['reprojection_median_px']:.2f} px over {e['observations_used']} "
-              f"keypoints in {e['frames_used']} frames; intrinsics from {e['intrinsics_from']}")  # fmt: skip
+        over = (f"{e['observations_used']} keypoints in {e['frames_used']} frames" if "frames_used" in e
+                else f"{e['observations_used']} board corners in {e['board_views_used']} views")  # fmt: skip
+        line = f"  {c}: reprojection median {e['reprojection_median_px']:.2f} px over {over}"
+        if "board_views_used" in e and "frames_used" in e:
+            line += f", board {e['board_views_used']} views ({e['board_reprojection_median_px']:.2f} px)"
+        print(line + f"; intrinsics from {e['intrinsics_from']}")
     for w in s.get("warnings", []):
         print(f"warning: {w}")
     print(f"report: {s['report']} ({s['seconds']['total']:.1f} s)")

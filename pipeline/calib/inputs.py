@@ -3,6 +3,8 @@
 ```
 SEQ/openpose/<cam>/<cam>_<frame:08d>_keypoints.json   detections (the built-in detector's, or OpenPose's)
 SEQ/calibration/intrinsics/<cam>/                      board views: images, or one video (every N-th frame)
+SEQ/calibration/extrinsics/<cam>/                      views of one board several cameras see at the same moments
+                                                       (same file names / number in them, or the same video frame)
 SEQ/calibration/Calib.toml (or any readable calibration)  intrinsics to reuse when a camera has no board views
 SEQ/sequence.yaml                                      video_offsets (declared synchronization)
 ```
@@ -87,27 +89,42 @@ class BoardImages:
     images: list[np.ndarray] = field(repr=False)
     """Grey uint8 images."""
     size: tuple[int, int]
+    moments: list[str] = field(default_factory=list)
+    """Per image, the moment it shows (`moment_key`): equal across cameras for views taken at the same instant."""
 
 
-def board_folder(seq: Path, camera: str) -> Path:
-    return Path(seq) / "calibration" / "intrinsics" / camera
+_TRAILING_NUMBER = re.compile(r"(\d+)$")
 
 
-def board_cameras(seq: Path) -> list[str]:
-    root = Path(seq) / "calibration" / "intrinsics"
+def moment_key(stem: str) -> str:
+    """The moment of a board image from its file name without extension: the number it ends with (leading zeros
+    dropped: cam_a_0007 and 7 are the same moment), else the whole name."""
+    m = _TRAILING_NUMBER.search(stem)
+    return str(int(m.group(1))) if m else stem
+
+
+def board_folder(seq: Path, camera: str, kind: str = "intrinsics") -> Path:
+    """SEQ/calibration/<kind>/<camera>/, kind 'intrinsics' or 'extrinsics'."""
+    return Path(seq) / "calibration" / kind / camera
+
+
+def board_cameras(seq: Path, kind: str = "intrinsics") -> list[str]:
+    """Cameras with a folder in SEQ/calibration/<kind>/ (kind 'intrinsics' or 'extrinsics')."""
+    root = Path(seq) / "calibration" / kind
     return sorted(d.name for d in root.iterdir() if d.is_dir()) if root.is_dir() else []
 
 
-def read_board_images(seq: Path, camera: str, every: int) -> BoardImages:
-    """The board views of one camera: the images of its folder, or every `every`-th frame of its one video."""
+def read_board_images(seq: Path, camera: str, every: int, kind: str = "intrinsics") -> BoardImages:
+    """The board views of one camera: the images of its folder, or every `every`-th frame of its one video
+    (folder SEQ/calibration/<kind>/<camera>/)."""
     import cv2
     from totalcapture.pipeline.io.video import VIDEO_EXTENSIONS, iter_video_frames, video_info
 
-    folder = board_folder(seq, camera)
+    folder = board_folder(seq, camera, kind)
     files = sorted(p for p in folder.iterdir() if p.is_file())
     images = [p for p in files if p.suffix.lower() in IMAGE_EXTENSIONS]
     videos = [p for p in files if p.suffix.lower() in VIDEO_EXTENSIONS]
-    out, names = [], []
+    out, names, moments = [], [], []
     if images:
         source = str(folder)
         for p in images:
@@ -116,6 +133,7 @@ def read_board_images(seq: Path, camera: str, every: int) -> BoardImages:
                 raise InputError(f"camera {camera}: {p}: cannot read the image (unreadable or corrupt)")
             out.append(img)
             names.append(p.name)
+            moments.append(moment_key(p.stem))
     elif videos:
         if len(videos) > 1:
             raise InputError(f"camera {camera}: {folder} holds {len(videos)} videos; keep one (or images)")
@@ -125,6 +143,7 @@ def read_board_images(seq: Path, camera: str, every: int) -> BoardImages:
             if img is not None and f % every == 0:
                 out.append(cv2.cvtColor(img, cv2.COLOR_RGB2GRAY))
                 names.append(f"{videos[0].name}#{f}")
+                moments.append(str(f))
         if not out:
             raise InputError(f"camera {camera}: {videos[0]}: no frame could be decoded")
     else:
@@ -136,7 +155,13 @@ def read_board_images(seq: Path, camera: str, every: int) -> BoardImages:
             + ", ".join(f"{w}x{h}" for w, h in sizes)
             + "; one camera's views must all have its image size"
         )
-    return BoardImages(camera, source, names, out, sizes[0])
+    if len(set(moments)) < len(moments):
+        dup = sorted({k for k in moments if moments.count(k) > 1})
+        raise InputError(
+            f"camera {camera}: several board images show moment {dup[0]} ({folder}); name each view once, by "
+            "the moment it was taken (the same name or number in every camera)"
+        )
+    return BoardImages(camera, source, names, out, sizes[0], moments)
 
 
 # ------------------------------------------------------------------------------------------------ intrinsics
@@ -151,9 +176,22 @@ class CameraIntrinsics:
     """Board calibration details (views tried / used / rejected, RMS, corners) when from a board."""
 
 
+def _sizes_hint(images: list[np.ndarray], config: BoardConfig) -> str:
+    """For a checkerboard found in no image: which sizes the images do show (a few images searched)."""
+    from totalcapture.tasks.calib.board import board_sizes_found
+
+    if config.kind != "checkerboard":
+        return ""
+    sizes = board_sizes_found(images[:: max(1, len(images) // 6)][:6])
+    if not sizes:
+        return "; no checkerboard of any size was found (is it in view, sharp and whole?)"
+    return ("; the images show a board of " + " / ".join(f"{c}x{r}" for c, r in sizes) + " inner corners"
+            f": pass --corners {sizes[0][0]}x{sizes[0][1]}")  # fmt: skip
+
+
 def board_intrinsics(seq: Path, camera: str, config: BoardConfig) -> CameraIntrinsics:
     """Intrinsics of one camera from its board views; errors name the camera and what was found."""
-    from totalcapture.tasks.calib.board import BoardError, board_sizes_found, calibrate_intrinsics, detect_board
+    from totalcapture.tasks.calib.board import BoardError, calibrate_intrinsics, detect_board
 
     imgs = read_board_images(seq, camera, config.video_every)
     dets = [detect_board(im, config) for im in imgs.images]
@@ -166,14 +204,7 @@ def board_intrinsics(seq: Path, camera: str, config: BoardConfig) -> CameraIntri
     what = f"{config.corners[0]}x{config.corners[1]} {config.kind}"
     if not views:
         msg = f"camera {camera}: the {what} was found in none of the {len(dets)} images tried ({imgs.source})"
-        if config.kind == "checkerboard":
-            sizes = board_sizes_found(imgs.images[:: max(1, len(imgs.images) // 6)][:6])
-            if sizes:
-                msg += "; the images show a board of " + " / ".join(f"{c}x{r}" for c, r in sizes) + " inner corners"
-                msg += f": pass --corners {sizes[0][0]}x{sizes[0][1]}"
-            else:
-                msg += "; no checkerboard of any size was found (is it in view, sharp and whole?)"
-        raise InputError(msg)
+        raise InputError(msg + _sizes_hint(imgs.images, config))
     try:
         res = calibrate_intrinsics(views, imgs.size, config)
     except BoardError as exc:
@@ -193,6 +224,50 @@ def board_intrinsics(seq: Path, camera: str, config: BoardConfig) -> CameraIntri
              "dropped_outlier_views": len(res.dropped), "rms_px": res.rms_px, "corners": res.corners,
              "source": imgs.source}  # fmt: skip
     return CameraIntrinsics(res.K, res.dist, res.size, "board", board)
+
+
+def board_extrinsic_views(seq: Path, cameras: list[str], config: BoardConfig) -> tuple[list[dict], dict]:
+    """Per camera (in `cameras` order), moment -> the board in its view of SEQ/calibration/extrinsics/<camera>/,
+    corners in the order every camera agrees on; and per camera what was found (images, found, rejected).
+
+    Raises:
+        InputError: a checkerboard whose 180 degree turn looks the same (no common frame), a camera in whose
+            views the board is never found (named, with the count of images tried).
+    """
+    from totalcapture.tasks.calib.board import detect_board
+
+    cols, rows = config.corners
+    if config.kind == "checkerboard" and (cols + rows) % 2 == 0:
+        raise InputError(
+            f"the {cols}x{rows} checkerboard looks the same turned by 180 degrees, so cameras cannot agree on its "
+            "corners: camera poses from a board need a checkerboard with an odd and an even number of inner "
+            "corners (e.g. 4x7), or a ChArUco board"
+        )
+    views, info = [], {}
+    for c in cameras:
+        per: dict = {}
+        if c in board_cameras(seq, "extrinsics"):
+            imgs = read_board_images(seq, c, config.video_every, "extrinsics")
+            reasons: dict[str, int] = {}
+            for img, k in zip(imgs.images, imgs.moments):
+                d = detect_board(img, config, oriented=True)
+                if d.view is None:
+                    key = d.reason.split(" (")[0]
+                    reasons[key] = reasons.get(key, 0) + 1
+                else:
+                    per[k] = d.view
+            info[c] = {"images": len(imgs.images), "found": len(per), "rejected": reasons, "source": imgs.source,
+                       "size": imgs.size}  # fmt: skip
+            if not per:
+                raise InputError(
+                    f"camera {c}: the {cols}x{rows} {config.kind} was found in none of the {len(imgs.images)} "
+                    f"extrinsic board images tried ({imgs.source}; "
+                    + (", ".join(f"{n} {k}" for k, n in sorted(reasons.items())) or "none")
+                    + ")"
+                    + _sizes_hint(imgs.images, config)
+                )
+        views.append(per)
+    return views, info
 
 
 def reusable_intrinsics(path: Path | None, seq: Path) -> tuple[dict, str | None]:
@@ -251,9 +326,11 @@ __all__ = [
     "BoardImages",
     "CameraIntrinsics",
     "board_cameras",
+    "board_extrinsic_views",
     "board_intrinsics",
     "detection_cameras",
     "load_intrinsics",
+    "moment_key",
     "read_board_images",
     "read_detections",
 ]

@@ -40,14 +40,15 @@ def plot_coverage(path: Path, camera: str, size: tuple[int, int], keypoints_uv: 
 
 
 def plot_rig_top(path: Path, names: list[str], R: np.ndarray, t: np.ndarray, path_xz: np.ndarray | None,
-                 title: str) -> Path:  # fmt: skip
-    """The cameras (centres, viewing directions) and the person's path from above: world x right, z up the
-    page (y points down into the floor, Panoptic)."""
+                 title: str, path_label: str = "person (mid hip)") -> Path:  # fmt: skip
+    """The cameras (centres, viewing directions) and the person's path (or the board's positions, `path_label`)
+    from above: world x right, z up the page (y points down into the floor, Panoptic)."""
     plt = _plt()
     C = -np.einsum("vba,vb->va", R, t)
     fig, ax = plt.subplots(figsize=(6.4, 6.4), dpi=100)
     if path_xz is not None and len(path_xz):
-        ax.plot(path_xz[:, 0], path_xz[:, 1], "-", color="tab:green", lw=1, label="person (mid hip)")
+        style = "-" if path_label.startswith("person") else "s"
+        ax.plot(path_xz[:, 0], path_xz[:, 1], style, color="tab:green", lw=1, ms=3, label=path_label)
     span = max(np.ptp(C[:, [0, 2]], axis=0).max(), 1.0)
     for n, c, r in zip(names, C, R):
         d = r[2]

@@ -64,4 +64,20 @@ def write_board_views(root: str | Path, cameras, n_views: int, corners=(4, 7), s
     return root
 
 
-__all__ = ["camera_names", "write_board_views", "write_people_sequence", "write_true_calibration"]
+def write_board_rig_views(root: str | Path, scene) -> Path:
+    """SEQ/calibration/extrinsics/<cam>/moment_XXX.png: the views of a `tasks.calib.synthetic.board_rig_scene`
+    (the same file name in every camera that saw the board at that moment)."""
+    import cv2
+
+    root = Path(root)
+    for v, n in enumerate(camera_names(len(scene.images))):
+        folder = root / "calibration" / "extrinsics" / n
+        folder.mkdir(parents=True, exist_ok=True)
+        for m, img in enumerate(scene.images[v]):
+            if img is not None:
+                cv2.imwrite(str(folder / f"moment_{m:03d}.png"), img)
+    return root
+
+
+__all__ = ["camera_names", "write_board_rig_views", "write_board_views", "write_people_sequence",
+           "write_true_calibration"]  # fmt: skip

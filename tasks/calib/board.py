@@ -186,7 +186,7 @@ def orient_checkerboard(gray: np.ndarray, corners: np.ndarray, size: tuple[int, 
 
 def board_sizes_found(images: list[np.ndarray]) -> list[tuple[int, int]]:
     """The checkerboard sizes (inner corners, cols x rows with cols <= rows) the images show, whatever the size
-    asked for (cv2.CALIB_CB_LARGER from a 3 x 3 seed)."""
+    asked for (cv2.CALIB_CB_LARGER from a 3 x 3 seed), largest first, without those inside a larger one."""
     import cv2
 
     out = set()
@@ -196,7 +196,9 @@ def board_sizes_found(images: list[np.ndarray]) -> list[tuple[int, int]]:
         if found and meta is not None:
             r, c = meta.shape[:2]
             out.add((min(r, c), max(r, c)))
-    return sorted(out)
+    # a board small in an image may not grow beyond its seed: drop the sizes that fit in a larger one found
+    whole = [a for a in out if not any(b != a and b[0] >= a[0] and b[1] >= a[1] for b in out)]
+    return sorted(whole, key=lambda a: -a[0] * a[1])
 
 
 def _charuco(config: BoardConfig):

@@ -295,7 +295,7 @@ def calibrate_from_board(
                             objects=objs, ftol=config.ftol)  # fmt: skip
         R, t, Q, d = res.R, res.t, res.Q, res.d
         # view RMS in the image's own pixels (all views, also the ones left out, to re-admit them)
-        err = _board_errors(R, t, Q, d, cam, obj, P, uv, K, dist)
+        err = board_errors(R, t, Q, d, cam, obj, P, uv, K, dist)
         view_rms = np.sqrt(np.bincount(view_id, err**2, len(keys)) / np.bincount(view_id, minlength=len(keys)))
         med = float(np.median(view_rms[keep]))
         rounds.append({"views": int(keep.sum()), "observations": int(o.sum()), "median_view_rms_px": med,
@@ -335,7 +335,7 @@ def _still_connected(keys, keep, n_view) -> bool:
     return len(spanning_tree(n_view, edges)[1]) == 1 and all(len(vs) >= 2 for vs in by_moment.values())
 
 
-def _board_errors(R, t, Q, d, cam, obj, P, uv, K, dist) -> np.ndarray:
+def board_errors(R, t, Q, d, cam, obj, P, uv, K, dist) -> np.ndarray:
     """(obs,) distance in the (distorted) image between the projected board corners and the detections, px."""
     Xw = np.einsum("nij,nj->ni", Q[obj], P) + d[obj]
     err = np.zeros(len(cam))
@@ -446,7 +446,7 @@ def refine_with_people(
     uv = det[frames][..., :2]
     err = reprojection_pixels(X, np.moveaxis(uv, 1, 2).reshape(n_f * n_k, n_view, 2), K, dist, R, t)
     err = np.where(used, np.moveaxis(err.reshape(n_f, n_k, n_view), 2, 1), np.nan)
-    b_err = _board_errors(R, t, Q, d, ob["cam"], ob["obj"], ob["P"], ob["uv"], K, dist)
+    b_err = board_errors(R, t, Q, d, ob["cam"], ob["obj"], ob["P"], ob["uv"], K, dist)
     return JointCalibration(R, t, Q, d, frames, points, used, err, weight, float(np.median(b_err)), rounds,
                             time.perf_counter() - t0)  # fmt: skip
 
@@ -460,6 +460,7 @@ def _normalized_residual(R, t, Q, d, ob) -> np.ndarray:
 __all__ = [
     "BoardCalibration",
     "JointCalibration",
+    "board_errors",
     "board_view_poses",
     "calibrate_from_board",
     "refine_with_people",
