@@ -15,6 +15,12 @@
   cameras (960 x 540): focal (%), principal point (px), RMS.
 - **Sync**: `--sync-seeds` scenes desynchronized by random integer offsets (up to +-12 frames), recovered without
   extrinsics: how many exactly.
+- **Extrinsics from a board** (`--board-seeds`, `--board-moments`): a 4 x 7 checkerboard (100 mm squares) at 24
+  poses in the 4-camera rig above, each turned towards a camera pair (chained over pairs), rendered and detected;
+  the poses from the board alone (metric: scale error and the centres without a similarity; the world on the
+  board of the reference moment), refined with the person (Gaussian and detector-like noise), and aniposelib's
+  `calibrate_rows` on the same images. `--only board_extrinsics` runs this section alone and merges it into
+  the JSON.
 - **calib compute** on a 4-camera x 100-frame sequence on disk (intrinsics reused), wall time, with the
   synchronization declared and with `calib sync` run first.
 
@@ -46,6 +52,7 @@ from totalcapture.tasks.calib.synthetic import (
     board_pose,
     checkerboard_image,
     desynchronize,
+    detector_like_detections,
     people_scene,
     render_board_view,
 )
@@ -291,6 +298,156 @@ def _aniposelib(python: str | None, n_poses: int = 14, seed: int = 4):
                     "ours: cv2.calibrateCamera per camera, each view's pose free (RMS and median over the corners)"}  # fmt: skip
 
 
+ANIPOSE_EXTRINSICS_SCRIPT = r"""
+import json, sys, glob, os, time
+import cv2, numpy as np
+from aniposelib.boards import Checkerboard
+from aniposelib.cameras import CameraGroup
+folder, names, intr_path = sys.argv[1], sys.argv[2].split(","), sys.argv[3]
+intr = json.load(open(intr_path))
+board = Checkerboard(4, 7, square_length=0.1)
+rows_all = []
+for n in names:
+    rows = []
+    for f in sorted(glob.glob(os.path.join(folder, n, "*.png"))):
+        corners, ids = board.detect_image(cv2.imread(f))
+        if corners is not None and len(corners):
+            rows.append({"framenum": (0, int(os.path.basename(f)[7:10])), "corners": corners, "ids": ids})
+    rows_all.append(board.fill_points_rows(rows))
+cg = CameraGroup.from_names(names)
+for cam, n in zip(cg.cameras, names):
+    cam.set_size(intr[n]["size"])
+    cam.set_camera_matrix(np.array(intr[n]["K"]))
+    cam.set_distortions(np.array(intr[n]["dist"]))
+t0 = time.perf_counter()
+err = cg.calibrate_rows(rows_all, board, init_intrinsics=False, init_extrinsics=True, verbose=False)
+print("RESULT" + json.dumps({"error": float(err), "seconds": time.perf_counter() - t0,
+                             "views": [len(r) for r in rows_all],
+                             "rvecs": np.asarray(cg.get_rotations()).tolist(),
+                             "tvecs": np.asarray(cg.get_translations()).tolist(),
+                             "K": [c.get_camera_matrix().tolist() for c in cg.cameras]}))
+"""
+
+
+def _board_extrinsics(seeds, n_moments: int, python: str | None, n_frames: int = 100):
+    """Extrinsics from a board: a 4 x 7 checkerboard of 100 mm squares at `n_moments` poses in the volume, each
+    turned towards a random camera pair, rendered into the 4-camera 1920 x 1080 rig of the people benchmark
+    (intrinsics known); the poses forgotten and recovered from the board alone and refined with the person
+    (Gaussian 2 px + 3 % outliers, and the detector's error model); aniposelib's board calibration
+    (`calibrate_rows`, the same images, the true intrinsics to start from) on the same views."""
+
+    from totalcapture.tasks.calib.board_extrinsics import calibrate_from_board, refine_with_people
+    from totalcapture.tasks.calib.geometry import centres, rotation_angle_deg
+    from totalcapture.tasks.calib.synthetic import board_rig_scene
+    from totalcapture.tasks.calib.world import board_world_frame
+
+    cfg = BoardConfig(corners=(4, 7), square_mm=100)
+    rows = []
+    for seed in seeds:
+        people = people_scene(n_views=4, n_frames=n_frames, sigma_px=2.0, outlier_rate=0.03, seed=seed)
+        c = people.cameras
+        scene = board_rig_scene(c, n_moments, corners=(4, 7), square_m=0.1, seed=seed)
+        t0 = time.perf_counter()
+        views = [{} for _ in range(4)]
+        for v, m in zip(*np.nonzero(scene.visible)):
+            d = detect_board(scene.images[v][m], cfg, oriented=True)
+            if d.view is not None:
+                views[v][f"{m:03d}"] = d.view
+        t_detect = time.perf_counter() - t0
+        cal = calibrate_from_board(views, c.K, c.dist, c.size)
+        cmp = compare_rigs(c.K, cal.R, cal.t, c.K, c.R, c.t)
+        m = int(cal.moments[cal.reference])
+        Rw, tw = board_world_frame(cal.Q[cal.reference], cal.d[cal.reference]).apply_to_cameras(cal.R, cal.t)
+        Rt, tt = board_world_frame(scene.Q[m], scene.d[m]).apply_to_cameras(c.R, c.t)
+        row = {"seed": seed, "board_views_visible": int(scene.visible.sum()),
+               "board_views_found": sum(len(x) for x in views),
+               "moments_seen_by": np.bincount(scene.visible.sum(axis=0), minlength=5).tolist(),
+               "detect_seconds": t_detect, "seconds": cal.seconds["total"],
+               "board": {"rotation_deg_max": float(cmp.rotation_deg.max()), "centre_mm_max": float(cmp.centre_mm.max()),
+                         "scale_error_pct": float(100 * (cmp.scale - 1)),
+                         "centre_rigid_mm_max": float(cmp.centre_rigid_mm.max()),
+                         "world_rotation_deg_max": float(rotation_angle_deg(Rw, Rt).max()),
+                         "world_centre_mm_max": float(1000 * np.linalg.norm(centres(Rw, tw) - centres(Rt, tt), axis=1).max()),
+                         "board_median_view_rms_px": cal.rounds[-1]["median_view_rms_px"]}}  # fmt: skip
+        for label, det in (("board+people", people.detections),
+                           ("board+people_detector_like", detector_like_detections(people.keypoints, c,
+                                                                                   np.random.default_rng(seed)))):  # fmt: skip
+            j = refine_with_people(cal, det, c.K, c.dist, c.size)
+            cj = compare_rigs(c.K, j.R, j.t, c.K, c.R, c.t)
+            err_true, _ = triangulation_reprojection(det, c)
+            err, _ = triangulation_reprojection(det, CameraArrays(c.K, c.dist, j.R, j.t, c.size))
+            row[label] = {"rotation_deg_max": float(cj.rotation_deg.max()), "centre_mm_max": float(cj.centre_mm.max()),
+                          "scale_error_pct": float(100 * (cj.scale - 1)),
+                          "centre_rigid_mm_max": float(cj.centre_rigid_mm.max()), "board_weight": j.board_weight,
+                          "board_median_px": j.board_median_px, "reprojection_ratio": err / err_true,
+                          "seconds": j.seconds}  # fmt: skip
+        row["aniposelib"] = _anipose_board_rig(python, scene, c, cfg)
+        rows.append(row)
+        b, jp = row["board"], row["board+people"]
+        an = row["aniposelib"]
+        print(f"  board seed {seed}: {row['board_views_found']}/{row['board_views_visible']} views, rot "
+              f"{b['rotation_deg_max']:.3f} deg, centre {b['centre_mm_max']:.1f} mm, scale {b['scale_error_pct']:+.2f} %,"
+              f" world {b['world_centre_mm_max']:.1f} mm; +people rot {jp['rotation_deg_max']:.3f} centre "
+              f"{jp['centre_mm_max']:.1f} mm; aniposelib "
+              + (f"rot {an['rotation_deg_max']:.3f} centre {an['centre_mm_max']:.1f} mm" if an.get("ran") else "not run"))  # fmt: skip
+    keys = ("rotation_deg_max", "centre_mm_max", "scale_error_pct", "centre_rigid_mm_max")
+    worst = {k: {m: max(abs(r[k][m]) for r in rows) for m in keys}
+             for k in ("board", "board+people", "board+people_detector_like")}  # fmt: skip
+    ran = [r["aniposelib"] for r in rows if r["aniposelib"].get("ran")]
+    if ran:
+        worst["aniposelib"] = {m: max(abs(a[m]) for a in ran) for m in keys}
+    return {"cameras": 4, "image": [1920, 1080], "board": "checkerboard 4x7 inner corners, 100 mm squares",
+            "moments": n_moments, "frames_people": n_frames, "runs": rows, "worst": worst}  # fmt: skip
+
+
+def _board_met(section: dict) -> dict:
+    w = section["worst"]
+    return {
+        "board_extrinsics_rotations_within_1deg": w["board"]["rotation_deg_max"] <= TARGETS["rotation_deg"]
+        and w["board+people"]["rotation_deg_max"] <= TARGETS["rotation_deg"],
+        "board_extrinsics_centres_within_50mm": w["board"]["centre_mm_max"] <= TARGETS["centre_mm"]
+        and w["board+people"]["centre_mm_max"] <= TARGETS["centre_mm"],
+    }
+
+
+def _anipose_board_rig(python, scene, c, cfg):
+    """aniposelib's calibrate_rows on the scene's board images (written to disk), the true intrinsics given."""
+    import subprocess
+
+    import cv2
+    from totalcapture.tasks.geometry.rotations import rotvec_to_rotmat
+
+    if not python:
+        return {"ran": False, "why": "no --aniposelib-python given (aniposelib lives in its own venv)"}
+    names = ["cam0", "cam1", "cam2", "cam3"]
+    with tempfile.TemporaryDirectory() as tmp:
+        for v, n in enumerate(names):
+            Path(tmp, n).mkdir()
+            for m, img in enumerate(scene.images[v]):
+                if img is not None:
+                    cv2.imwrite(str(Path(tmp, n, f"moment_{m:03d}.png")), img)
+        intr = {n: {"K": c.K[v].tolist(), "dist": c.dist[v].tolist(), "size": [int(x) for x in c.size[v]]}
+                for v, n in enumerate(names)}  # fmt: skip
+        Path(tmp, "intr.json").write_text(json.dumps(intr))
+        try:
+            out = subprocess.run([python, "-c", ANIPOSE_EXTRINSICS_SCRIPT, tmp, ",".join(names),
+                                  str(Path(tmp, "intr.json"))], capture_output=True, text=True, timeout=900)  # fmt: skip
+        except (OSError, subprocess.TimeoutExpired) as exc:
+            return {"ran": False, "why": f"{type(exc).__name__}: {exc}"}
+    line = [x for x in out.stdout.splitlines() if x.startswith("RESULT")]
+    if out.returncode or not line:
+        return {"ran": False, "why": (out.stderr or out.stdout)[-500:]}
+    a = json.loads(line[0][6:])
+    R = rotvec_to_rotmat(np.array(a["rvecs"], np.float64))
+    t = np.array(a["tvecs"], np.float64)
+    cmp = compare_rigs(c.K, R, t, c.K, c.R, c.t)
+    Ka = np.array(a["K"])
+    return {"ran": True, "views": a["views"], "error_px": a["error"], "seconds": a["seconds"],
+            "rotation_deg_max": float(cmp.rotation_deg.max()), "centre_mm_max": float(cmp.centre_mm.max()),
+            "scale_error_pct": float(100 * (cmp.scale - 1)), "centre_rigid_mm_max": float(cmp.centre_rigid_mm.max()),
+            "focal_pct_max_after": float(100 * np.abs(Ka[:, 0, 0] / c.K[:, 0, 0] - 1).max())}  # fmt: skip
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, default=3)
@@ -300,8 +457,27 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=RESULTS)
     ap.add_argument("--aniposelib-python", default=None,
                     help="a Python with aniposelib installed (its own venv) for the board comparison")  # fmt: skip
+    ap.add_argument("--board-seeds", type=int, default=3)
+    ap.add_argument("--board-moments", type=int, default=24)
+    ap.add_argument("--only", choices=("board_extrinsics",), default=None,
+                    help="run only this section and merge it into the existing --out file")  # fmt: skip
     args = ap.parse_args(argv)
     t_start = time.perf_counter()
+    if args.only == "board_extrinsics":
+        print("extrinsics from a board")
+        section = _board_extrinsics(range(args.board_seeds), args.board_moments, args.aniposelib_python)
+        result = json.loads(Path(args.out).read_text()) if Path(args.out).exists() else {"benchmark": "calib"}
+        result["extrinsics_from_board"] = section
+        result.setdefault("met", {}).update(_board_met(section))
+        result["extrinsics_from_board"]["seconds"] = time.perf_counter() - t_start
+        result["extrinsics_from_board"]["command"] = (
+            "python benchmarks/bench_calib.py --only board_extrinsics --aniposelib-python /tmp/anipose_venv/bin/python"
+        )
+        result["extrinsics_from_board"]["machine"] = {"load_average_1_5_15_min": list(os.getloadavg()),
+                                                      "cpus": os.cpu_count()}  # fmt: skip
+        write_result(result, args.out)
+        print(_board_met(section))
+        return 0
     print("extrinsics from people")
     people = _people(range(args.seeds), args.noise_px, args.outliers)
     print("extrinsics from people, harder noise")
@@ -322,6 +498,8 @@ def main(argv=None) -> int:
     print("aniposelib")
     anipose = _aniposelib(args.aniposelib_python)
     print(" ", anipose)
+    print("extrinsics from a board")
+    board_ext = _board_extrinsics(range(args.board_seeds), args.board_moments, args.aniposelib_python)
     w = people["worst"]["height"]
     met = {
         "focal_within_2pct": max(boards["checkerboard"]["worst_focal_pct"], boards["charuco"]["worst_focal_pct"])
@@ -332,6 +510,7 @@ def main(argv=None) -> int:
         "reprojection_within_1.2x": w["reprojection_ratio"] <= TARGETS["reprojection_ratio"],
         "sync_exact": sync["exact"] == sync["of"] and sync150["exact"] == sync150["of"],
         "compute_under_2_min": max(v["wall_seconds"] for v in compute.values()) <= TARGETS["compute_seconds"],
+        **_board_met(board_ext),
     }
     result = {
         "benchmark": "calib",
@@ -349,6 +528,7 @@ def main(argv=None) -> int:
         "sync_150_frames_detector_like": sync_det,
         "calib_compute": compute,
         "aniposelib": anipose,
+        "extrinsics_from_board": board_ext,
         "seconds": time.perf_counter() - t_start,
         "machine": {
             "platform": platform.platform(),

@@ -66,7 +66,7 @@ class BoardExtrinsicsConfig(StrictModel):
     rounds: int = Field(2, ge=1, le=10)
     max_nfev: int = Field(100, ge=1)
     ftol: float = Field(1e-8, gt=0.0)
-    max_board_weight: float = Field(30.0, ge=1.0)
+    max_board_weight: float = Field(100.0, ge=1.0)
     """Refined with the people: the board's corners weigh (keypoint median residual / corner median residual),
     at most this, relative to a keypoint."""
     world_moment: str | None = None

@@ -237,8 +237,10 @@ def board_rig_scene(
     margin_px: float = 8.0,
     max_view_deg: float = 65.0,
     blur_px: float = 0.6,
+    kind: str = "checkerboard",
 ) -> BoardRigScene:
-    """A checkerboard of `corners` inner corners (`square_m` squares) held at `n_moments` poses in the volume,
+    """A checkerboard of `corners` inner corners (`square_m` squares; `kind` 'charuco': a ChArUco board of
+    `corners` squares, markers 0.75 x the square, its origin at the outer corner) held at `n_moments` poses in the volume,
     each turned to face a random camera pair (so most moments are seen by 2-3 cameras, few by all), rendered
     through the true cameras (`render_board_view`, only around the board) where the whole board is in view
     with its face towards the camera at most `max_view_deg` off its normal."""
@@ -248,8 +250,13 @@ def board_rig_scene(
     rng = np.random.default_rng(seed)
     n_view = cameras.n_views
     C = -np.einsum("vba,vb->va", cameras.R, cameras.t)  # (view, 3) centres
-    cfg = BoardConfig(corners=tuple(corners), square_mm=1000.0 * square_m)
-    P = board_object_points(cfg).astype(np.float64)  # (corner, 3)
+    cfg = BoardConfig(kind=kind, corners=tuple(corners), square_mm=1000.0 * square_m)
+    if kind == "charuco":  # corners = squares; the origin at the board's outer corner
+        from totalcapture.tasks.calib.board import _charuco
+
+        P = np.asarray(_charuco(cfg).getChessboardCorners(), np.float64)
+    else:
+        P = board_object_points(cfg).astype(np.float64)  # (corner, 3)
     mid = P.mean(axis=0)
     Q = np.zeros((n_moments, 3, 3))
     d = np.zeros((n_moments, 3))
@@ -278,8 +285,14 @@ def board_rig_scene(
     images: list = [[None] * n_moments for _ in range(n_view)]
     if render:
         sq_px = 40
-        tex = checkerboard_image(corners[0], corners[1], square_px=sq_px, margin_px=sq_px)
-        origin = (2 * sq_px - 0.5, 2 * sq_px - 0.5)  # texture pixel of the first inner corner
+        if kind == "charuco":
+            from totalcapture.tasks.calib.board import charuco_board_image
+
+            tex = charuco_board_image(cfg, square_px=sq_px, margin_px=sq_px)
+            origin = (sq_px - 0.5, sq_px - 0.5)  # texture pixel of the board's outer corner
+        else:
+            tex = checkerboard_image(corners[0], corners[1], square_px=sq_px, margin_px=sq_px)
+            origin = (2 * sq_px - 0.5, 2 * sq_px - 0.5)  # texture pixel of the first inner corner
         for v, m in zip(*np.nonzero(visible)):
             R_bc = cameras.R[v] @ Q[m]
             t_bc = cameras.R[v] @ d[m] + cameras.t[v]

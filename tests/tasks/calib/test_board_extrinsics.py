@@ -142,3 +142,22 @@ def test_a_board_whose_turn_looks_the_same_is_refused_for_poses():
     assert detect_board(img, cfg).view is not None  # fine for the intrinsics
     det = detect_board(img, cfg, oriented=True)
     assert det.view is None and det.reason.startswith("ambiguous orientation")
+
+
+def test_poses_from_a_charuco_board():
+    # 1920 x 1080: the markers of 100 mm squares must be large enough in the image to be read at 4 m
+    people = people_scene(n_views=4, n_frames=20, seed=3)
+    c = people.cameras
+    scene = board_rig_scene(c, 16, corners=(5, 7), square_m=0.1, seed=3, kind="charuco")
+    cfg = BoardConfig(kind="charuco", corners=(5, 7), square_mm=100)
+    views = [{} for _ in range(4)]
+    for v, m in zip(*np.nonzero(scene.visible)):
+        d = detect_board(scene.images[v][m], cfg, oriented=True)
+        if d.view is not None:
+            views[v][f"{m:03d}"] = d.view
+            # the corners are known by their markers: each matches its true projection
+            idx = np.argmin(np.linalg.norm(scene.object_points[None] - d.view.object_points[:, None], axis=2), 1)
+            assert np.linalg.norm(d.view.image_points - scene.corners_uv[v, m][idx], axis=1).max() < 1.5
+    cal = calibrate_from_board(views, c.K, c.dist, c.size)
+    cmp = compare_rigs(c.K, cal.R, cal.t, c.K, c.R, c.t)
+    assert cmp.rotation_deg.max() < 0.3 and cmp.centre_mm.max() < 15.0 and abs(cmp.scale - 1) < 0.005, cmp
