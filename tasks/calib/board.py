@@ -6,6 +6,7 @@ refined to sub-pixel, blurred and partial views rejected, then OpenCV's pinhole 
   rejected when its corners' edges are blurred (cv2.estimateChessboardSharpness: mean edge width above
   `max_edge_px`) or the board touches the image border. When the board is not found in any view, the same
   detector is run allowing a larger board (cv2.CALIB_CB_LARGER) to say which sizes the images do show.
+- Oriented (for camera poses, `orient_checkerboard`): the corners in the one order every camera agrees on.
 - ChArUco: cv2.aruco.CharucoDetector; a view keeps its corners when at least half the board's are found and
   they are not all on one line.
 - Calibration: the `max_views` views that spread the corners most over the image (greedy coverage of an 8 x 8
@@ -139,13 +140,14 @@ def orient_checkerboard(gray: np.ndarray, corners: np.ndarray, size: tuple[int, 
     """The corners of a checkerboard found as `size` (either corner order) reordered into the one order every
     camera agrees on, so that views of the same board from different cameras share its frame.
 
-    A checkerboard's corner grid looks the same under a 180 degree turn and under the mirror of a view from
-    behind; OpenCV returns whichever order it found. Here: the grid is laid out as (rows, cols) of
-    `config.corners`; a printed board is seen from its front, where the board's x (along a row) and y (down the
-    columns) appear counter-clockwise to clockwise as in the image (x right, y down), so a grid seen mirrored has
-    its columns reversed; and of the two orders left, a 180 degree turn apart, the one whose first inner cell
-    (between the first 2 x 2 corners) is darker than the last is kept. The end cells differ in colour only when
-    cols + rows is odd (e.g. 4 x 7 inner corners): for other boards None is returned.
+    A checkerboard's corner grid looks the same turned by 180 degrees, and its corners may come in either order
+    (along the rows or the columns, from either end); OpenCV returns whichever it found. Here: the grid is laid
+    out as (rows, cols) of `config.corners`; a printed board is seen from its front, where the turn from its x
+    axis (along a row) to its y axis (down a column) has the sense of the image's x (right) to y (down), so a
+    grid found with the other sense has its columns reversed; of the two orders left, a 180 degree turn apart,
+    the one whose first inner cell (between the first 2 x 2 corners) is darker than the last is kept. The end
+    cells differ in colour only when cols + rows is odd (e.g. 4 x 7 inner corners): for other boards None is
+    returned.
 
     Args:
         gray: (h, w) uint8 image. corners: (n, 2) pixels in OpenCV's row-major order for `size` = (per row, rows).
