@@ -170,7 +170,7 @@ def flow_stage(name: str, after: str, description: str) -> Stage:
     if after.startswith("flow_"):
         inputs["filled_before"] = Input(f"{after}.filled", optional=True)
     outputs = {**FIT_ARRAYS, **FLOW_ARRAYS}
-    return fit_stage(name, flow_frame, inputs, "flow", "6", description, outputs, dim_sizes=_flow_sizes,
+    return fit_stage(name, flow_frame, inputs, "flow", "7", description, outputs, dim_sizes=_flow_sizes,
                      summarize=summarize_flow)  # fmt: skip
 
 

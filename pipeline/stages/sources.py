@@ -9,6 +9,7 @@ import numpy as np
 from totalcapture.pipeline.engine.errors import FrameError
 from totalcapture.pipeline.engine.graph import RunContext
 from totalcapture.pipeline.io.panoptic import openpose_file, pointcloud_path, read_frame_detections, read_pointcloud
+from totalcapture.pipeline.stages.array_cache import ArrayCache, file_key
 from totalcapture.schemas.config import (
     IngestConfig,
     PointcloudConfig,
@@ -118,8 +119,26 @@ def derive_cloud(stored: dict[str, np.ndarray], context: RunContext, frame: int,
     if int(stored["count"]) == 0:  # no cloud (or a bad one stored as empty): no need to read the file
         empty = np.full((config.max_points, 3), np.nan, dtype=np.float32)
         return {"points": empty, "normals": empty.copy()}
-    out = pointcloud_frame(context.manifest, frame, config)
-    return {"points": out["points"], "normals": out["normals"]}
+    manifest = context.manifest
+    path = pointcloud_path(manifest.root, frame)
+    try:
+        key = (*file_key(path), manifest.unit_scale, config.model_dump_json())
+    except OSError:  # gone: pointcloud_frame says what is wrong
+        key = None
+    both = None if key is None else _CLOUDS.get(key)
+    if both is None:
+        out = pointcloud_frame(manifest, frame, config)
+        both = np.stack([out["points"], out["normals"]])
+        if key is not None:
+            _CLOUDS.put(key, both)
+    return {"points": both[0], "normals": both[1]}
+
+
+CLOUD_CACHE_BYTES = 64 * 2**20
+"""Prepared clouds a process keeps for `derive_cloud`: identity, fit_icp_1/2 and the three flow passes each read a
+frame's cloud (six preparations of the same file, ~6 ms each at 20k points); 64 MB holds 130 frames of 20k points
+(the scheduler runs a block's later stages soon after its first). Read-only; a hit is the same bits."""
+_CLOUDS = ArrayCache(CLOUD_CACHE_BYTES)
 
 
 def pointcloud_files(manifest: SequenceManifest, frame: int, config: PointcloudConfig) -> list[Path]:

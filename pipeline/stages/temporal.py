@@ -7,13 +7,14 @@ import dataclasses
 import functools
 import hashlib
 import logging
-import os
 import threading
 
 import numpy as np
 from totalcapture.pipeline.engine.errors import FrameError, FrameSkipped
 from totalcapture.pipeline.engine.graph import RunContext
 from totalcapture.pipeline.engine.store import Instance
+from totalcapture.pipeline.stages.array_cache import ArrayCache as _ArrayCache
+from totalcapture.pipeline.stages.array_cache import file_key
 from totalcapture.pipeline.stages.fit import (
     _fit_outputs,
     _fit_sizes,
@@ -56,44 +57,6 @@ VISIBILITY_CACHE_BYTES = 16 * 2**20
 """Visibility tests a process keeps: a pass tests the mesh of frame t for its neighbours t-1 and t+1 alike."""
 
 
-class _ArrayCache:
-    """Arrays by key, least recently used dropped first beyond `max_bytes`; read-only once in; thread-safe."""
-
-    def __init__(self, max_bytes: int):
-        self.max_bytes = max_bytes
-        self._items: collections.OrderedDict = collections.OrderedDict()
-        self._bytes = 0
-        self._lock = threading.Lock()
-        self.hits = self.misses = 0
-
-    def get(self, key) -> np.ndarray | None:
-        with self._lock:
-            value = self._items.get(key)
-            if value is None:
-                self.misses += 1
-                return None
-            self._items.move_to_end(key)
-            self.hits += 1
-            return value
-
-    def put(self, key, value: np.ndarray) -> None:
-        value.setflags(write=False)  # shared by every reader of the process
-        with self._lock:
-            if key in self._items or value.nbytes > self.max_bytes:
-                return
-            self._items[key] = value
-            self._bytes += value.nbytes
-            while self._bytes > self.max_bytes:
-                _, old = self._items.popitem(last=False)
-                self._bytes -= old.nbytes
-
-    def clear(self) -> None:
-        with self._lock:
-            self._items.clear()
-            self._bytes = 0
-            self.hits = self.misses = 0
-
-
 _IMAGES = _ArrayCache(IMAGE_CACHE_BYTES)
 _FLOWS = _ArrayCache(FLOW_CACHE_BYTES)
 _VISIBLE = _ArrayCache(VISIBILITY_CACHE_BYTES)
@@ -108,11 +71,6 @@ def clear_caches() -> None:
     """Forget this process's decoded images, flows and visibility tests (results never depend on them)."""
     for cache in (_IMAGES, _FLOWS, _VISIBLE):
         cache.clear()
-
-
-def _file_key(path) -> tuple:
-    st = os.stat(path)
-    return (str(path), st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino)
 
 
 def _video_frames(path, index: int):
@@ -206,7 +164,7 @@ def _grey_image(path, index: int | None, camera: str, size: tuple[int, int] | No
     import cv2
     from totalcapture.pipeline.io.video import match_calibration_size
 
-    base = (*_file_key(path), size)
+    base = (*file_key(path), size)
     key = (*base, index)
     img = _IMAGES.get(key)
     if img is not None:

@@ -145,6 +145,114 @@ def track_points(src: np.ndarray, dst: np.ndarray, uv: np.ndarray, box: tuple[in
     return out, fb
 
 
+def triangulate_tracks(uv: np.ndarray, cameras: CameraArrays, start: np.ndarray, gate_px: np.ndarray,
+                       min_views: int = 2, iterations: int = 3, min_angle_deg: float = 2.0,
+                       ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Triangulate tracked points from a known nearby start: Gauss-Newton on the distorted pixel reprojection error.
+
+    A propagated vertex starts where it was in its source frame, a few millimetres to centimetres from where it is
+    now, so no hypotheses are needed: the first step fits every view that tracked it, the later ones only the
+    views near the current point (the forward-backward check has removed most bad tracks). The
+    sums run over the tracked (view, point) pairs only, a third to a half of all pairs.
+
+    Args:
+        uv: (view, M, 2) tracked pixel positions (distorted image), NaN where not tracked.
+        start: (M, 3) metres, world: where each point starts (finite).
+        gate_px: (view,) inlier gate, pixels.
+        min_views: inlier views a point needs; with exactly 2, their rays must meet at `min_angle_deg` or more.
+        iterations: Gauss-Newton steps: the first on all tracked views, the second with Cauchy weights at the gate's
+            scale, the others on the views within the gate.
+    Returns (xyz (M, 3) metres, NaN where unsupported; inlier views (M,) int16, 0 where unsupported).
+    """
+    n_view, m = uv.shape[:2]
+    view, pt = np.nonzero(np.isfinite(uv).all(axis=2))
+    uo, vo = uv[view, pt, 0], uv[view, pt, 1]
+    R = cameras.R[view].reshape(-1, 9).T  # (9, N): row-major entries
+    t, K, d = cameras.t[view].T, cameras.K[view], cameras.dist[view].T
+    k1, k2, p1, p2, k3 = d
+    fx, sk, cx, fy, cy = K[:, 0, 0], K[:, 0, 1], K[:, 0, 2], K[:, 1, 1], K[:, 1, 2]
+    gate2 = (np.asarray(gate_px, np.float64) ** 2)[view]
+    X = np.array(start, dtype=np.float64)
+    n_obs = view.size
+
+    def project(X):
+        """Residuals (2, N) pixels, their Jacobians (2, 3, N), depth (N,)."""
+        x0, x1, x2 = X[pt].T
+        cz = R[6] * x0 + R[7] * x1 + R[8] * x2 + t[2]
+        iz = 1.0 / cz
+        x = (R[0] * x0 + R[1] * x1 + R[2] * x2 + t[0]) * iz
+        y = (R[3] * x0 + R[4] * x1 + R[5] * x2 + t[1]) * iz
+        xx, yy, xy = x * x, y * y, x * y
+        r2 = xx + yy
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        dr = k1 + r2 * (2.0 * k2 + 3.0 * r2 * k3)  # d radial / d r2
+        xd = x * radial + 2.0 * p1 * xy + p2 * (r2 + 2.0 * xx)
+        yd = y * radial + p1 * (r2 + 2.0 * yy) + 2.0 * p2 * xy
+        res = np.stack([fx * xd + sk * yd + cx - uo, fy * yd + cy - vo])
+        # d(xd, yd) / d(x, y) = [[a, b], [b, e]]
+        a = radial + 2.0 * xx * dr + 2.0 * p1 * y + 6.0 * p2 * x
+        b = 2.0 * xy * dr + 2.0 * p1 * x + 2.0 * p2 * y
+        e = radial + 2.0 * yy * dr + 6.0 * p1 * y + 2.0 * p2 * x
+        # d(u, v) / d(x, y) = [[fx, sk], [0, fy]] @ [[a, b], [b, e]], times d(x, y) / d(camera point) =
+        # [[1, 0, -x], [0, 1, -y]] / z, times R
+        jac = np.empty((2, 3, n_obs))
+        for r, (ja, jb) in enumerate(((fx * a + sk * b, fx * b + sk * e), (fy * b, fy * e))):
+            ja, jb = ja * iz, jb * iz
+            jc = -(ja * x + jb * y)
+            for j in range(3):
+                jac[r, j] = ja * R[j] + jb * R[3 + j] + jc * R[6 + j]
+        return res, jac, cz
+
+    res, jac, depth = project(X)
+    weight = np.ones(n_obs)
+    for it in range(iterations):
+        w = np.where(depth > 0, weight, 0.0)
+        sums = np.empty((9, m))
+        for q, (i, j) in enumerate(((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))):
+            sums[q] = np.bincount(pt, w * (jac[0, i] * jac[0, j] + jac[1, i] * jac[1, j]), m)
+        for i in range(3):
+            sums[6 + i] = np.bincount(pt, w * (jac[0, i] * res[0] + jac[1, i] * res[1]), m)
+        step = _solve_sym3(sums[:6], -sums[6:])
+        X = X + np.where(np.isfinite(step), step, 0.0).T
+        res, jac, depth = project(X)
+        e2 = res[0] * res[0] + res[1] * res[1]
+        # after the first step: Cauchy weights at the gate's scale, then the gate itself
+        weight = 1.0 / (1.0 + e2 / gate2) if it == 0 else (e2 < gate2).astype(np.float64)
+    inl = (depth > 0) & (e2 < gate2) if iterations else np.ones(n_obs, bool)
+    n_in = np.bincount(pt, inl, m).astype(np.int64)
+    ok = n_in >= min_views
+    two = ok & (n_in == 2)
+    if two.any() and min_angle_deg > 0:  # two rays meeting at a narrow angle: a near-degenerate depth
+        sel = inl & two[pt]
+        order = np.argsort(pt[sel], kind="stable")
+        vv = view[sel][order].reshape(-1, 2)
+        pp = pt[sel][order][::2]
+        centres = cameras.centres_world
+        a, b = X[pp] - centres[vv[:, 0]], X[pp] - centres[vv[:, 1]]
+        cos = np.einsum("ni,ni->n", a, b) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
+        ok[pp[~(cos <= np.cos(np.deg2rad(min_angle_deg)))]] = False
+    ok &= np.isfinite(X).all(axis=1)
+    return np.where(ok[:, None], X, np.nan), np.where(ok, n_in, 0).astype(np.int16)
+
+
+def _solve_sym3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(3, M) solutions of the symmetric 3x3 systems with upper entries `a` (6, M: 00 01 02 11 12 22) and right
+    sides `b` (3, M), by the adjugate (NaN where singular)."""
+    a00, a01, a02, a11, a12, a22 = a
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = np.where(np.abs(det) > 0, 1.0 / det, np.nan)
+    b0, b1, b2 = b
+    return np.stack([(c00 * b0 + c01 * b1 + c02 * b2) * inv, (c01 * b0 + c11 * b1 + c12 * b2) * inv,
+                     (c02 * b0 + c12 * b1 + c22 * b2) * inv])  # fmt: skip
+
+
 @dataclasses.dataclass(frozen=True)
 class Propagation:
     """A mesh propagated from one frame into another."""
@@ -166,7 +274,7 @@ def propagate_mesh(verts: np.ndarray, faces: np.ndarray, vertex_ids: np.ndarray,
                    method: str = "dis", preset: str = "medium", verts_dst_guess: np.ndarray | None = None,
                    nthreads: int = 0, visible: np.ndarray | None = None,
                    flows: Callable[[int, tuple[int, int, int, int]], tuple[np.ndarray, np.ndarray]] | None = None,
-                   ) -> Propagation:  # fmt: skip
+                   triangulation: str = "tracks") -> Propagation:  # fmt: skip
     """Propagate the mesh `verts` (its frame = the source images) into the frame of `dst_images`.
 
     Args:
@@ -184,6 +292,9 @@ def propagate_mesh(verts: np.ndarray, faces: np.ndarray, vertex_ids: np.ndarray,
             the caller has it already.
         flows: flows(view, box) -> `crop_flows(src_images[view], dst_images[view], box, method, preset)`, e.g.
             from a cache of the flows between the two frames; None computes them.
+        triangulation: "tracks": `triangulate_tracks` from each vertex's source position (Gauss-Newton, the
+            views near the point); "robust": the keypoints' RANSAC triangulation (`triangulation.triangulate`, no
+            use of the start; about three times the time, the same points to a fraction of a millimetre).
     """
     n_view, m = cameras.n_views, vertex_ids.size
     centres = cameras.centres_world
@@ -202,17 +313,24 @@ def propagate_mesh(verts: np.ndarray, faces: np.ndarray, vertex_ids: np.ndarray,
             continue
         h, w = src.shape[:2]
         scale = float(np.hypot(w, h)) / reference_diagonal_px
-        pts = np.where(visible[v][:, None], uv_src[v], np.nan)
+        seen = np.flatnonzero(visible[v])  # only these are tracked (the others would be NaN throughout)
         box_pts = uv_src[v] if uv_guess is None else np.concatenate([uv_src[v], uv_guess[v]])
         box = crop_box(box_pts, w, h, max(8, int(round(margin_px * scale))))
         if box is None:
             continue
         pair = None if flows is None else flows(v, box)
-        moved, _ = track_points(src, dst, pts, box, fb_threshold_px * scale, method, preset, pair)
+        moved, _ = track_points(src, dst, uv_src[v, seen], box, fb_threshold_px * scale, method, preset, pair)
         ok = np.isfinite(moved).all(axis=1)
-        tracked[v] = ok
-        detections[v, ok, :2] = moved[ok]
-        detections[v, ok, 2] = 1.0
+        rows = seen[ok]
+        tracked[v, rows] = True
+        detections[v, rows, :2] = moved[ok]
+        detections[v, rows, 2] = 1.0
+    if triangulation == "tracks":
+        gate = inlier_threshold_px * np.hypot(*cameras.image_sizes().T.astype(np.float64)) / reference_diagonal_px
+        xyz, views = triangulate_tracks(detections[..., :2], cameras, verts[vertex_ids], gate, min_views)
+        return Propagation(xyz, views, tracked, visible)
+    if triangulation != "robust":
+        raise ValueError(f"unknown triangulation {triangulation!r} (tracks or robust)")
     config = TriangulateConfig(
         min_confidence=0.5, inlier_threshold_px=inlier_threshold_px, reference_diagonal_px=reference_diagonal_px,
         adaptive_gate=False, min_views_body=min_views, min_views_hand=min_views, min_views_face=min_views,

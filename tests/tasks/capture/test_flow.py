@@ -235,3 +235,57 @@ def test_sample_bilinear_and_crop_box_at_the_edges():
     pts = np.array([[10.2, 20.7], [np.nan, 5.0], [30.0, np.inf], [55.5, 40.1]])
     assert crop_box(pts, 50, 45, 4) == (6, 16, 50, 45)
     assert crop_box(np.full((3, 2), np.nan), 50, 45, 4) is None
+
+
+def test_tracked_vertices_triangulate_as_the_robust_triangulation_does(rendered_pair):
+    """`triangulate_tracks` (Gauss-Newton from the source vertices) against the keypoints' RANSAC triangulation on
+    the same tracked 2D positions of a rendered pair: the same supported vertices and inlier views (but for a
+    handful at the gate), the same points to a hundredth of a millimetre in the median; `propagate_mesh` uses it
+    by default and keeps the robust one on request."""
+    model, cams, v_a, v_b, images = rendered_pair
+    ids = even_vertex_subset(model.num_verts_out, 1500)
+    kw = dict(fb_threshold_px=2.0, inlier_threshold_px=8.0, reference_diagonal_px=float(np.hypot(640, 360)) * 2)
+    robust = propagate_mesh(v_a, model.faces, ids, cams, images["a"], images["b"], triangulation="robust", **kw)
+    tracks = propagate_mesh(v_a, model.faces, ids, cams, images["a"], images["b"], **kw)
+    both = np.isfinite(robust.xyz).all(1) & np.isfinite(tracks.xyz).all(1)
+    assert both.mean() > 0.6 and (np.isfinite(robust.xyz).all(1) != np.isfinite(tracks.xyz).all(1)).mean() < 0.005
+    diff = np.linalg.norm(robust.xyz[both] - tracks.xyz[both], axis=1)
+    assert np.median(diff) < 1e-5 and np.percentile(diff, 99) < 2e-4, (np.median(diff), diff.max())
+    assert (robust.views != tracks.views).mean() < 0.005
+    with pytest.raises(ValueError, match="unknown triangulation"):
+        propagate_mesh(v_a, model.faces, ids, cams, images["a"], images["b"], triangulation="dlt", **kw)
+
+
+def test_tracked_vertex_triangulation_drops_outlier_views_and_unsupported_points():
+    """Exact projections of points 2 cm from their start in 8 distorted views: recovered to 10 micrometres in three steps; a view
+    moved 40 px off is not an inlier and does not move the point; a point seen by one view, or by two views along
+    nearly the same ray, is unsupported (NaN, 0 views)."""
+    from totalcapture.schemas.camera import CameraArrays
+    from totalcapture.tasks.capture.flow import triangulate_tracks
+
+    rng = np.random.default_rng(2)
+    cams, _ = dome_cameras(8, 0, 640, 360, rng)
+    cams = CameraArrays(K=cams.K, dist=np.tile([-0.1, 0.02, 0.001, -0.001, 0.0], (8, 1)), R=cams.R, t=cams.t,
+                        size=cams.size)  # fmt: skip
+    truth = rng.normal([0.0, -1.0, 0.0], 0.3, (200, 3))
+    start = truth + rng.normal(0.0, 0.02, truth.shape)
+    uv = project_points(truth, cams.K, cams.dist, cams.R, cams.t).uv  # (view, M, 2)
+    uv[:, 5:, :][rng.random((8, 195)) < 0.3] = np.nan  # not tracked
+    uv[3, :5] += 40.0  # an outlier view for the first five
+    uv[:, 190] = np.nan
+    uv[0, 190] = project_points(truth[190:191], cams.K[:1], cams.dist[:1], cams.R[:1], cams.t[:1]).uv[0, 0]
+    xyz, views = triangulate_tracks(uv, cams, start, np.full(8, 4.0))
+    ok = np.isfinite(xyz).all(1)
+    assert not ok[190] and views[190] == 0
+    tracked = np.isfinite(uv).all(2).sum(0)
+    good = ok & (tracked >= 2)
+    assert good.sum() > 180
+    np.testing.assert_allclose(xyz[good], truth[good], atol=1e-5)
+    assert (views[:5] == 7).all()
+    np.testing.assert_array_equal(views[5:190][good[5:190]], tracked[5:190][good[5:190]])
+    # two views along nearly the same ray: a degenerate depth
+    near = CameraArrays(K=cams.K[:2], dist=cams.dist[:2], R=np.stack([cams.R[0]] * 2),
+                        t=np.stack([cams.t[0], cams.t[0] + [0.01, 0.0, 0.0]]), size=cams.size[:2])  # fmt: skip
+    uv2 = project_points(truth[:3], near.K, near.dist, near.R, near.t).uv
+    xyz2, views2 = triangulate_tracks(uv2, near, truth[:3] + 0.001, np.full(2, 4.0))
+    assert np.isnan(xyz2).all() and (views2 == 0).all()
