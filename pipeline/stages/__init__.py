@@ -459,7 +459,7 @@ STAGES: list[Stage] = [
             ),
         },
         config_section="identity",
-        version="3",
+        version="4",
         kind="reduction",
         key_extra=models_key,
         dim_sizes=_identity_sizes,

@@ -3,8 +3,10 @@
 Per-frame fits trade identity against pose, so their identities wander from frame to frame (bone lengths vary by
 several percent). The sequence identity is the minimum of ``sum_f E_f(pose_f, identity)`` over K key frames with the
 same terms as the per-frame fits (keypoints, ICP with correspondences fixed per solve, seams, priors — the identity
-prior counted once), solved by Levenberg–Marquardt on the joint normal equations: every frame's ``J^T J`` is
-scattered into one (n_id + K n_pose) square system whose identity block couples the frames.
+prior counted once), solved by Levenberg–Marquardt on the joint normal equations: a block-arrow system (each
+frame's pose block, its coupling to the identity, the identity block summed over the frames) solved by the Schur
+complement of the pose blocks, K Cholesky factorisations of n_pose and one of n_id, instead of a dense Cholesky of
+the (n_id + K n_pose) square system (a tenth of the arithmetic at 8 key frames).
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import scipy.linalg
 from totalcapture.tasks.capture.fitting import (
     IDENTITY_BLOCKS,
     FitError,
@@ -117,19 +120,17 @@ def fit_sequence_identity(fm: FitModel, targets: np.ndarray, x0: np.ndarray, pha
             problems.append(prob)
 
         def joint(zz: np.ndarray, want_jac: bool, problems=problems):
-            rs, jtj, jtr = [], None, None
-            if want_jac:
-                jtj = np.zeros((zz.size, zz.size))
-                jtr = np.zeros(zz.size)
+            rs, blocks = [], []
             for k, prob in enumerate(problems):
                 r, ne = prob.normal_equations(zz[index[k]], want_jac)
                 rs.append(r)
                 if want_jac:
-                    idx = index[k]
-                    jtj[np.ix_(idx, idx)] += ne.jtj
-                    jtr[idx] += ne.jtr
+                    blocks.append(ne)
             r_all = np.concatenate(rs)
-            return r_all, (NormalEquations(jtj, jtr) if want_jac else None)
+            if not want_jac:
+                return r_all, None
+            jtr = np.concatenate([sum(ne.jtr[id_cols] for ne in blocks), *[ne.jtr[pose_cols] for ne in blocks]])
+            return r_all, NormalEquations(_ArrowNormal.of(blocks, id_cols, pose_cols), jtr)
 
         res = levenberg_marquardt(joint, z, phase.settings)
         z, cost = res.x, res.cost
@@ -137,3 +138,73 @@ def fit_sequence_identity(fm: FitModel, targets: np.ndarray, x0: np.ndarray, pha
     key = z[index]  # (K, P)
     params = key[0].copy()
     return SequenceIdentity(params, key, float(cost), iterations)
+
+
+@dataclasses.dataclass(frozen=True)
+class _ArrowNormal:
+    """J^T J of K frames sharing the identity, kept as blocks (a block-arrow matrix, `solver.StructuredNormal`):
+    the identity block summed over the frames, each frame's identity-pose coupling and its own pose block (frames
+    do not couple otherwise). Order of the joint vector: identity, then each frame's pose."""
+
+    ii: np.ndarray
+    """(n_id, n_id) sum over frames of J^T J on the identity columns."""
+    ip: np.ndarray
+    """(K, n_id, n_pose) each frame's identity-pose block."""
+    pp: np.ndarray
+    """(K, n_pose, n_pose) each frame's pose block."""
+
+    @classmethod
+    def of(cls, blocks: list[NormalEquations], id_cols: np.ndarray, pose_cols: np.ndarray) -> _ArrowNormal:
+        ii = sum(ne.jtj[np.ix_(id_cols, id_cols)] for ne in blocks)
+        ip = np.stack([ne.jtj[np.ix_(id_cols, pose_cols)] for ne in blocks])
+        pp = np.stack([ne.jtj[np.ix_(pose_cols, pose_cols)] for ne in blocks])
+        return cls(ii, ip, pp)
+
+    def dense(self) -> np.ndarray:
+        """(n_id + K n_pose) square: the same matrix, dense (for tests)."""
+        n_id, (n_k, _, n_pose) = self.ii.shape[0], self.pp.shape
+        out = np.zeros((n_id + n_k * n_pose,) * 2)
+        out[:n_id, :n_id] = self.ii
+        for k in range(n_k):
+            sl = slice(n_id + k * n_pose, n_id + (k + 1) * n_pose)
+            out[:n_id, sl], out[sl, :n_id], out[sl, sl] = self.ip[k], self.ip[k].T, self.pp[k]
+        return out
+
+    def diagonal(self) -> np.ndarray:
+        return np.concatenate([np.diag(self.ii), np.einsum("kaa->ka", self.pp).ravel()])
+
+    def matvec(self, x: np.ndarray) -> np.ndarray:
+        n_id, (n_k, _, n_pose) = self.ii.shape[0], self.pp.shape
+        xi, xp = x[:n_id], x[n_id:].reshape(n_k, n_pose)
+        yi = self.ii @ xi + np.einsum("kab,kb->a", self.ip, xp)
+        yp = np.einsum("kab,a->kb", self.ip, xi) + np.einsum("kab,kb->ka", self.pp, xp)
+        return np.concatenate([yi, yp.ravel()])
+
+    def solve_damped(self, damping: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+        """x with (this + diag(damping)) x = b, by the Schur complement of the pose blocks (each frame's pose block
+        factored alone, then the identity's reduced system); None where a block is not positive definite."""
+        n_id, (n_k, _, n_pose) = self.ii.shape[0], self.pp.shape
+        bi, bp = b[:n_id], b[n_id:].reshape(n_k, n_pose)
+        di, dp = damping[:n_id], damping[n_id:].reshape(n_k, n_pose)
+        s = self.ii.copy()
+        s.flat[:: n_id + 1] += di
+        rhs = bi.copy()
+        factors = []
+        for k in range(n_k):
+            c = self.pp[k].copy()
+            c.flat[:: n_pose + 1] += dp[k]
+            try:
+                f = scipy.linalg.cho_factor(c, lower=True, check_finite=False)
+            except np.linalg.LinAlgError:
+                return None
+            w = scipy.linalg.cho_solve(f, np.column_stack([self.ip[k].T, bp[k]]), check_finite=False)
+            s -= self.ip[k] @ w[:, :n_id]
+            rhs -= self.ip[k] @ w[:, n_id]
+            factors.append(w)
+        try:
+            xi = scipy.linalg.cho_solve(scipy.linalg.cho_factor(s, lower=True, check_finite=False), rhs,
+                                        check_finite=False)  # fmt: skip
+        except np.linalg.LinAlgError:
+            return None
+        xp = [w[:, n_id] - w[:, :n_id] @ xi for w in factors]  # C_k^-1 (b_k - B_k^T x_id)
+        return np.concatenate([xi, *xp])

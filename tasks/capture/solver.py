@@ -9,7 +9,9 @@ Stops on relative cost decrease below `ftol`, step size below `xtol * (||x|| + x
 
 The residual function returns either the dense Jacobian or, to skip stacking it, the normal equations
 (`NormalEquations`: ``J^T J`` and ``J^T r`` over all parameters, e.g. assembled term by term from sparse or
-diagonal blocks); the solver only ever needs those two. It asks for the Jacobian only at accepted points, and at
+diagonal blocks); the solver only ever needs those two. ``J^T J`` may also come in a structure of its own
+(`StructuredNormal`: its diagonal, products, damped solves), e.g. the block-arrow system of a sequence identity
+solved by a Schur complement. It asks for the Jacobian only at accepted points, and at
 a point it has just evaluated without one, so a function may reuse its last model evaluation.
 """
 
@@ -17,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
+from typing import Protocol
 
 import numpy as np
 import scipy.linalg
@@ -50,10 +53,25 @@ class LMResult:
 
 @dataclasses.dataclass(frozen=True)
 class NormalEquations:
-    """``J^T J`` (P, P) and ``J^T r`` (P,) of a residual vector, over all P parameters."""
+    """``J^T J`` (P, P) and ``J^T r`` (P,) of a residual vector, over all P parameters. ``jtj`` may instead be a
+    `StructuredNormal` (every parameter free): the solver then never forms the dense matrix."""
 
-    jtj: np.ndarray
+    jtj: np.ndarray | StructuredNormal
     jtr: np.ndarray
+
+
+class StructuredNormal(Protocol):
+    """A ``J^T J`` kept in a structure of its own (e.g. block-arrow: `tasks.capture.identity`), for problems whose
+    dense Cholesky would cost most of the solve."""
+
+    def diagonal(self) -> np.ndarray:
+        """(P,) the diagonal."""
+
+    def matvec(self, x: np.ndarray) -> np.ndarray:
+        """(P,) ``J^T J x``."""
+
+    def solve_damped(self, damping: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+        """(P,) the solution of ``(J^T J + diag(damping)) x = b``; None where that is not positive definite."""
 
 
 ResidualFn = Callable[[np.ndarray, bool], tuple[np.ndarray, "np.ndarray | NormalEquations | None"]]
@@ -65,6 +83,8 @@ def _normal(jac, r: np.ndarray, free: np.ndarray, all_free: bool) -> tuple[np.nd
     if isinstance(jac, NormalEquations):
         if all_free:
             return jac.jtj, jac.jtr
+        if not isinstance(jac.jtj, np.ndarray):
+            raise ValueError("levenberg_marquardt: a structured J^T J needs every parameter free")
         return jac.jtj[np.ix_(free, free)], jac.jtr[free]
     jf = jac if all_free else jac[:, free]
     return jf.T @ jf, jf.T @ r
@@ -88,19 +108,26 @@ def levenberg_marquardt(fn: ResidualFn, x0: np.ndarray, settings: LMSettings = L
     iterations = 0
     all_free = bool(free.all())
     jtj, g = _normal(jac, r, free, all_free)
+    structured = not isinstance(jtj, np.ndarray)
     for iterations in range(1, settings.max_iterations + 1):  # noqa: B007 (reported after the loop)
         if np.max(np.abs(g), initial=0.0) <= settings.gtol:
             reason = "gradient"
             break
-        diag = np.clip(np.diag(jtj), settings.min_diagonal, settings.max_diagonal)
-        a = jtj.copy()
-        a.flat[:: a.shape[0] + 1] += mu * diag
-        _, sol, info = scipy.linalg.lapack.dposv(a, g)  # Cholesky solve; info > 0: not positive definite
+        if structured:
+            diag = np.clip(jtj.diagonal(), settings.min_diagonal, settings.max_diagonal)
+            sol = jtj.solve_damped(mu * diag, g)
+            info = 1 if sol is None else 0
+        else:
+            diag = np.clip(np.diag(jtj), settings.min_diagonal, settings.max_diagonal)
+            a = jtj.copy()
+            a.flat[:: a.shape[0] + 1] += mu * diag
+            _, sol, info = scipy.linalg.lapack.dposv(a, g)  # Cholesky solve; info > 0: not positive definite
         if info != 0 or not np.all(np.isfinite(sol)):
             mu, nu = mu * nu, nu * 2
             continue
         step = -sol
-        predicted = -(g @ step + 0.5 * step @ (jtj @ step))  # decrease of the linear model
+        jtj_step = jtj.matvec(step) if structured else jtj @ step
+        predicted = -(g @ step + 0.5 * step @ jtj_step)  # decrease of the linear model
         x_new = x.copy()
         x_new[free] += step
         try:
