@@ -36,6 +36,7 @@ from pydantic import ValidationError
 from totalcapture.pipeline.engine.errors import InputError
 from totalcapture.schemas.camera import Camera
 from totalcapture.schemas.sequence import UNIT_TO_METRES
+from totalcapture.tasks.geometry.rotations import rotmat_to_rotvec, rotvec_to_rotmat
 
 log = logging.getLogger(__name__)
 
@@ -215,9 +216,7 @@ def _build(raw: list[dict], scale: float, path: Path) -> list[Camera]:
 
 
 def _rodrigues(rvec: np.ndarray) -> np.ndarray:
-    import cv2
-
-    return cv2.Rodrigues(np.asarray(rvec, np.float64).reshape(3, 1))[0]
+    return rotvec_to_rotmat(np.asarray(rvec, np.float64).reshape(3))
 
 
 def _size(value, where: str) -> tuple[int, int]:
@@ -445,9 +444,7 @@ def write_cameras(path: str | Path, cameras: list[Camera], fmt: str, units: str 
 
 
 def _rvec(R: np.ndarray) -> np.ndarray:
-    import cv2
-
-    return cv2.Rodrigues(np.asarray(R, np.float64))[0].reshape(3)
+    return rotmat_to_rotvec(np.asarray(R, np.float64))
 
 
 def _num(v: float) -> str:

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 from totalcapture.pipeline.io.params import WORLD_TO_YUP, ExportError, Motion, check_writable
+from totalcapture.tasks.geometry.rotations import euler_to_rotmat, rotmat_to_euler
 
 EULER_ORDER = "ZXY"
 """Intrinsic order of the rotation channels (scipy's uppercase convention): R = Rz @ Rx @ Ry."""
@@ -88,7 +89,6 @@ def _sanitize(name: str) -> str:
 
 def write_bvh(path: str | Path, motion: Motion, force: bool = False) -> Path:
     """Write `motion` as BVH (conventions in the module docstring)."""
-    from scipy.spatial.transform import Rotation
 
     path = check_writable(path, force)
     model = motion.model
@@ -97,7 +97,7 @@ def write_bvh(path: str | Path, motion: Motion, force: bool = False) -> Path:
     names = [_sanitize(str(n)) for n in model.joint_names]
     if len(set(names)) != n_j:
         raise ExportError(f"model {model.name!r}: joint names are not unique once spaces are replaced")
-    euler = Rotation.from_matrix(rot.reshape(-1, 3, 3)).as_euler(EULER_ORDER, degrees=True).reshape(n_f, n_j, 3)
+    euler = rotmat_to_euler(rot, EULER_ORDER, degrees=True)  # (F, J, 3)
     has_pos = ~np.isnan(positions[0, :, 0])
     children: list[list[int]] = [[] for _ in range(n_j)]
     for j in range(1, n_j):
@@ -194,7 +194,6 @@ def bvh_joint_positions(bvh: Bvh) -> np.ndarray:
     """(F, J, 3) world joint positions by forward kinematics: p_j = p_p + Q_p t_j, Q_j = Q_p R_j, where t_j is the
     joint's position channels if it has them, else its OFFSET (the root: OFFSET + its channels), and R_j the product of its rotation channels in
     file order."""
-    from scipy.spatial.transform import Rotation
 
     n_f, n_j = bvh.motion.shape[0], len(bvh.names)
     q = np.zeros((n_f, n_j, 3, 3))
@@ -214,8 +213,8 @@ def bvh_joint_positions(bvh: Bvh) -> np.ndarray:
         rots = [(c[0], vals[:, k]) for k, c in enumerate(chans) if c.endswith("rotation")]
         r = np.broadcast_to(np.eye(3), (n_f, 3, 3)).copy()
         if rots:
-            r = Rotation.from_euler("".join(a for a, _ in rots), np.stack([v for _, v in rots], axis=1),
-                                    degrees=True).as_matrix()  # fmt: skip
+            order = "".join(a for a, _ in rots)
+            r = euler_to_rotmat(np.stack([v for _, v in rots], axis=1), order, degrees=True)
         parent = bvh.parents[j]
         if parent < 0:
             p[:, j], q[:, j] = t, r

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 import scipy.sparse as sp
 from totalcapture.pipeline.io.params import WORLD_TO_YUP, ExportError, Motion, check_writable
+from totalcapture.tasks.geometry.rotations import rotmat_to_quat
 from totalcapture.tasks.models.body_model import ROT_EULER_SCALE
 
 log = logging.getLogger(__name__)
@@ -266,7 +267,6 @@ def joint_tracks(motion: Motion, skin: SkinData) -> JointTracks:
     translation is ``F_p^T (A_j (J_j - J_fj) + J_fj - J_p)`` (``F_p^T (J_j - J_p)`` when the identity is constant)
     and the root's ``C (A_0 (J_0 - J_f0) + J_f0 + t)``: then node_j @ inverse_bind_j equals the model's skinning
     transform of frame f."""
-    from scipy.spatial.transform import Rotation
     from totalcapture.tasks.models.lbs import local_linear_parts, rest_shape
 
     model = motion.model
@@ -281,7 +281,7 @@ def joint_tracks(motion: Motion, skin: SkinData) -> JointTracks:
     m[:, 0] = WORLD_TO_YUP @ a_loc[:, 0] @ fr[0]
     scale = np.linalg.norm(m, axis=2)  # (F, J, 3) column norms
     rot = m / scale[:, :, None, :]
-    quat = Rotation.from_matrix(rot.reshape(-1, 3, 3)).as_quat().reshape(n_f, n_j, 4)  # xyzw
+    quat = rotmat_to_quat(rot)  # (F, J, 4) xyzw
     # consecutive quaternions in the same hemisphere (glTF interpolates linearly between keys)
     flip = np.einsum("fjq,fjq->fj", quat[1:], quat[:-1]) < 0
     sign = np.concatenate([np.ones((1, n_j)), np.cumprod(np.where(flip, -1.0, 1.0), axis=0)], axis=0)

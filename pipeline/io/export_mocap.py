@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 from totalcapture.pipeline.io.params import WORLD_TO_YUP, ExportError, Motion, check_writable
 from totalcapture.schemas.keypoints import TOTAL_137
+from totalcapture.tasks.geometry.rotations import rotvec_to_rotmat
 
 
 def marker_names() -> list[str]:
@@ -137,13 +138,12 @@ def write_easymocap(out_dir: str | Path, keypoints: np.ndarray, frames: np.ndarr
         path.write_text(json.dumps([{"id": 0, "keypoints3d": np.round(kp4[f], 6).tolist()}]))
     written = {"easymocap_keypoints3d": kp_dir}
     if motion is not None:
-        from scipy.spatial.transform import Rotation
         from totalcapture.tasks.models.lbs import rest_shape
 
         par_dir.mkdir(parents=True, exist_ok=True)
         root = np.stack([rest_shape(motion.model, p)[1][0] for p in motion.params])  # (F, 3) rest root joint
         rh = motion.block("global_rotation")
-        th = motion.block("translation") + root - Rotation.from_rotvec(rh).apply(root)
+        th = motion.block("translation") + root - np.einsum("fij,fj->fi", rotvec_to_rotmat(rh), root)
         for i, f in enumerate(motion.frames):
             b = {n: motion.block(n)[i].tolist() for n in motion.model.param_slices}
             entry = {"id": 0, "Rh": [rh[i].tolist()], "Th": [th[i].tolist()], "poses": [b["body_pose"]],

@@ -22,8 +22,7 @@ import dataclasses
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
-from scipy.spatial import cKDTree
-from totalcapture.tasks.geometry.mesh import vertex_normals
+from totalcapture.tasks.geometry.mesh import match_to_cloud, vertex_normals
 
 
 def cotangent_laplacian(verts: np.ndarray, faces: np.ndarray) -> sp.csr_array:
@@ -82,7 +81,7 @@ def fit_normal_offsets(
     cloud_normals: np.ndarray | None = None,
     keep_mask: np.ndarray | None = None,
     max_distance: float = 0.05,
-    max_normal_angle: float = np.deg2rad(60.0),
+    max_normal_angle_deg: float = 60.0,
     smoothing_length: float = 0.02,
     keep_weight: float = 1e3,
     ridge: float = 1e-6,
@@ -97,7 +96,7 @@ def fit_normal_offsets(
         cloud_normals: (point, 3) unit outward normals of the cloud, or None (then no angle gate).
         keep_mask: (vertex,) bool: vertices held near the model (face, hands), or None.
         max_distance: metres; a correspondence farther than this is ignored.
-        max_normal_angle: radians; a correspondence whose cloud normal is farther than this from the vertex
+        max_normal_angle_deg: degrees; a correspondence whose cloud normal is farther than this from the vertex
             normal is ignored.
         smoothing_length: metres, ell in the module docstring (0 turns the smoothness off).
         keep_weight: weight of ``delta_i^2`` on `keep_mask` vertices, relative to a data term's 1.
@@ -134,11 +133,7 @@ def fit_normal_offsets(
     data = np.zeros(n_v)
     matched = np.zeros(n_v, dtype=bool)
     if cloud.shape[0]:
-        dist, idx = cKDTree(cloud).query(verts, distance_upper_bound=max_distance)
-        matched = np.isfinite(dist)
-        idx = np.where(matched, idx, 0)
-        if cloud_normals is not None:
-            matched &= (normals * cloud_normals[idx]).sum(axis=1) >= np.cos(max_normal_angle)
+        matched, idx = match_to_cloud(verts, normals, cloud, cloud_normals, max_distance, max_normal_angle_deg)
         data = np.where(matched, (normals * (cloud[idx] - verts)).sum(axis=1), 0.0)
     area = vertex_areas(verts, faces)
     area = np.maximum(area, 1e-9 * max(area.max(), 1e-300))  # unreferenced vertices: a tiny, finite mass

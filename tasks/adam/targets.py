@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
+from totalcapture.tasks.geometry.rotations import procrustes
 
 
 def fit_keypoint_error(fit_keypoints: np.ndarray, keypoints: np.ndarray, use: np.ndarray) -> np.ndarray:
@@ -36,15 +37,7 @@ def rigid_to_reference(verts: np.ndarray, reference: np.ndarray) -> tuple[np.nda
     reference = np.asarray(reference, np.float64)
     if verts.ndim != 3 or verts.shape[1:] != reference.shape:
         raise ValueError(f"verts {verts.shape} and reference {reference.shape}: expected (sample, V, 3) and (V, 3)")
-    c_src = verts.mean(axis=1)  # (S, 3)
-    c_ref = reference.mean(axis=0)
-    cov = np.einsum("svi,vj->sij", verts - c_src[:, None], reference - c_ref)  # (S, 3, 3) = sum src^T ref
-    u, _, vt = np.linalg.svd(cov)
-    d = np.sign(np.linalg.det(np.einsum("sij,sjk->sik", u, vt)))
-    fix = np.ones((len(verts), 3))
-    fix[:, 2] = d
-    rot = np.einsum("sji,sj,skj->sik", vt, fix, u)  # V diag(1,1,d) U^T
-    t = c_ref - np.einsum("sij,sj->si", rot, c_src)
+    _, rot, t, _ = procrustes(verts, np.broadcast_to(reference, verts.shape))
     return rot, t
 
 

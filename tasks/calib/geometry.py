@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from totalcapture.tasks.geometry.camera import project_points, undistort_pixels
+from totalcapture.tasks.geometry.rotations import procrustes
 
 
 def normalized_observations(detections: np.ndarray, K: np.ndarray, dist: np.ndarray, min_confidence: float):
@@ -103,18 +104,8 @@ class Similarity:
 
 def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool = True) -> Similarity:
     """The similarity (or rigid motion) minimising sum |s Q src + d - dst|^2 (Umeyama 1991). src, dst: (n, 3)."""
-    src, dst = np.asarray(src, np.float64), np.asarray(dst, np.float64)
-    mu_s, mu_d = src.mean(0), dst.mean(0)
-    a, b = src - mu_s, dst - mu_d
-    cov = b.T @ a / len(src)
-    U, S, Vt = np.linalg.svd(cov)
-    D = np.eye(3)
-    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
-        D[2, 2] = -1
-    Q = U @ D @ Vt
-    var = (a**2).sum() / len(src)
-    s = float(np.trace(np.diag(S) @ D) / var) if with_scale and var > 0 else 1.0
-    return Similarity(s, Q, mu_d - s * Q @ mu_s)
+    scale, rot, t, _ = procrustes(src, dst, with_scale=with_scale)
+    return Similarity(float(scale), rot, t)
 
 
 def rotation_angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:

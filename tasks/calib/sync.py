@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from totalcapture.schemas.calibration import SyncConfig
 from totalcapture.tasks.calib.geometry import normalized_observations, triangulate_normalized
+from totalcapture.tasks.geometry.rotations import rotmat_to_rotvec
 
 SLOW_WINDOW = 8
 """Frames (either way) over which a keypoint must move little to calibrate from while the offsets are uncertain."""
@@ -241,7 +242,7 @@ def _refine_multiview(xn, ok, scale, R, t, offsets, v, lo, hi, config, threshold
     okp = np.moveaxis(oko, 1, 2).reshape(n_f * n_k, len(others))
     X, _ = robust_triangulate(pts, okp, R[others], t[others], scale[others], 5.0 * threshold_px)
     X = X.reshape(n_f, n_k, 3)
-    rv0 = cv2.Rodrigues(np.asarray(R[v], np.float64))[0]
+    rv0 = rotmat_to_rotvec(np.asarray(R[v], np.float64)).reshape(3, 1)
     tv0 = np.asarray(t[v], np.float64).reshape(3, 1)
     cost, errors = {}, {}
     for d in range(lo, hi + 1):

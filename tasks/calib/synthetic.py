@@ -14,6 +14,7 @@ import numpy as np
 from totalcapture.schemas.camera import CameraArrays
 from totalcapture.tasks.calib.sync import shift_detections
 from totalcapture.tasks.geometry.camera import project_points
+from totalcapture.tasks.geometry.rotations import rotvec_to_rotmat
 from totalcapture.tasks.sim.render import dome_cameras
 from totalcapture.tasks.sim.stick_figure import animate_figure, noisy_detections
 
@@ -139,11 +140,9 @@ def board_pose(
 ):
     """A random board pose in front of a camera: (R, t) board -> camera with the board point `board_centre_m`
     (board metres, z = 0) near the optical axis, tilted up to `tilt_deg`."""
-    import cv2
-
     ax = rng.normal(size=3)
     ax /= np.linalg.norm(ax)
-    R, _ = cv2.Rodrigues(ax * np.radians(rng.uniform(5, tilt_deg)))
+    R = rotvec_to_rotmat(ax * np.radians(rng.uniform(5, tilt_deg)))
     d = rng.uniform(*distance_m)
     centre = np.array([rng.uniform(-0.2, 0.2) * d, rng.uniform(-0.12, 0.12) * d, d])
     t = centre - R @ np.array([board_centre_m[0], board_centre_m[1], 0.0])

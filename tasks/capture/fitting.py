@@ -26,12 +26,16 @@ import dataclasses
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.spatial import cKDTree
 from totalcapture.schemas.config import FitIcpConfig, FitKeypointsConfig, FitTorsoConfig, FitWeightsConfig
 from totalcapture.schemas.keypoints import FACE_CONTOUR_NAMES
 from totalcapture.tasks.capture.solver import LMSettings, NormalEquations, levenberg_marquardt
-from totalcapture.tasks.geometry.mesh import vertex_normals
-from totalcapture.tasks.geometry.rotations import rotmat_to_rotvec, rotvec_to_rotmat, rotvec_to_rotmat_derivative
+from totalcapture.tasks.geometry.mesh import match_to_cloud, vertex_normals
+from totalcapture.tasks.geometry.rotations import (
+    procrustes,
+    rotmat_to_rotvec,
+    rotvec_to_rotmat,
+    rotvec_to_rotmat_derivative,
+)
 from totalcapture.tasks.models import lbs
 from totalcapture.tasks.models.body_model import BodyModel
 
@@ -728,9 +732,7 @@ def torso_initialisation(fm: FitModel, targets: np.ndarray, names: tuple[str, ..
         raise FitError(f"torso phase needs at least 3 of the 4 torso keypoints (shoulders, hips); found {len(src)}")
     src, dst = np.asarray(src), np.asarray(dst)
     cs, cd = src.mean(0), dst.mean(0)
-    u, _, vt = np.linalg.svd((dst - cd).T @ (src - cs))
-    d = np.sign(np.linalg.det(u @ vt))
-    rot = u @ np.diag([1.0, 1.0, d]) @ vt  # dst ≈ rot @ src + (cd - rot @ cs)
+    rot = procrustes(src, dst)[1]  # dst ≈ rot @ src + (cd - rot @ cs)
     j0 = out.joints[0]
     ps = model.param_slices
     x[ps["global_rotation"]] = rotmat_to_rotvec(rot)
@@ -847,10 +849,6 @@ def icp_correspondences(verts: np.ndarray, vert_normals: np.ndarray, points: np.
     """
     if points.shape[0] == 0:
         return np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3))
-    dist, idx = cKDTree(points).query(verts, k=1, distance_upper_bound=max_distance)
-    ok = np.isfinite(dist)
-    idx_ok = np.where(ok, idx, 0)
-    cos = np.einsum("ma,ma->m", vert_normals, normals[idx_ok])
-    ok &= cos >= np.cos(np.deg2rad(max_normal_angle_deg))
+    ok, idx = match_to_cloud(verts, vert_normals, points, normals, max_distance, max_normal_angle_deg)
     rows = np.flatnonzero(ok)
-    return rows, points[idx_ok[rows]], normals[idx_ok[rows]]
+    return rows, points[idx[rows]], normals[idx[rows]]

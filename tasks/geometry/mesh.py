@@ -167,12 +167,44 @@ def point_to_surface(points: np.ndarray, verts: np.ndarray, faces: np.ndarray) -
 
 
 # ------------------------------------------------------------------------------------------------ closest points
-def _closest_triangles(verts: np.ndarray, faces: np.ndarray, query: np.ndarray) -> dict[str, np.ndarray]:
+def match_to_cloud(
+    query: np.ndarray,
+    query_normals: np.ndarray | None,
+    points: np.ndarray,
+    point_normals: np.ndarray | None,
+    max_distance: float,
+    max_normal_angle_deg: float | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The closest cloud point of each query point, kept when it is within `max_distance` and, with both normals
+    and an angle given, when its normal is within `max_normal_angle_deg` of the query's (the ICP gate of paper
+    §4 and the clothing offsets of §5.2).
+
+    query: (Q, 3) metres, query_normals: (Q, 3) unit or None; points: (N, 3) metres, point_normals: (N, 3) unit or
+    None. Returns matched (Q,) bool and index (Q,) int64 into `points` (0 where not matched).
+    """
+    from scipy.spatial import cKDTree
+
+    if points.shape[0] == 0:
+        return np.zeros(len(query), bool), np.zeros(len(query), np.int64)
+    dist, idx = cKDTree(points).query(query, k=1, distance_upper_bound=max_distance)
+    matched = np.isfinite(dist)
+    idx = np.where(matched, idx, 0)
+    if max_normal_angle_deg is not None and query_normals is not None and point_normals is not None:
+        cos = np.einsum("ma,ma->m", query_normals, point_normals[idx])
+        matched &= cos >= np.cos(np.deg2rad(max_normal_angle_deg))
+        idx = np.where(matched, idx, 0)
+    return matched, idx
+
+
+def closest_triangles(verts: np.ndarray, faces: np.ndarray, query: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """open3d's closest surface points of `query` (N, 3): triangle (N,) int64 and barycentrics (N, 3) float64 (of
+    open3d's float32 answer)."""
     import open3d as o3d
 
     scene = raycasting_scene(verts, faces)
     res = scene.compute_closest_points(o3d.core.Tensor(np.asarray(query, np.float32)))
-    return {"tri": res["primitive_ids"].numpy().astype(np.int64), "uv": res["primitive_uvs"].numpy()}
+    uv = res["primitive_uvs"].numpy().astype(np.float64)
+    return res["primitive_ids"].numpy().astype(np.int64), np.stack([1.0 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], 1)
 
 
 def closest_points_barycentric(
@@ -181,8 +213,7 @@ def closest_points_barycentric(
     """Closest points of `query` (N, 3) on a mesh: triangle (N,) (open3d, float32), barycentrics (N, 3) float64
     of the query's projection onto that triangle clamped to it (open3d's where the projection falls outside),
     points (N, 3)."""
-    hit = _closest_triangles(verts, faces, query)
-    tri = hit["tri"]
+    tri, o3d_bary = closest_triangles(verts, faces, query)
     a, b, c = (verts[faces[tri, k]] for k in range(3))
     q = query
     v0, v1, v2 = b - a, c - a, q - a
@@ -193,8 +224,6 @@ def closest_points_barycentric(
     bw = (d00 * d21 - d01 * d20) / den
     bary = np.clip(np.stack([1.0 - bv - bw, bv, bw], 1), 0.0, None)
     bary /= bary.sum(1, keepdims=True)
-    uv = hit["uv"].astype(np.float64)
-    o3d_bary = np.stack([1.0 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], 1)
     outside = (np.stack([1.0 - bv - bw, bv, bw], 1) < -1e-9).any(1)
     bary[outside] = o3d_bary[outside]
     points = np.einsum("nk,nka->na", bary, np.stack([a, b, c], 1))
@@ -204,43 +233,48 @@ def closest_points_barycentric(
 def closest_points_exact(verts: np.ndarray, faces: np.ndarray, query: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Closest surface points: triangle (Q,) found by open3d (float32), barycentrics (Q, 3) float64 of the exact
     closest point of that triangle (Ericson's region test: exact zeros on edges and corners)."""
-    tri = _closest_triangles(verts, faces, query)["tri"]
-    a, b, c = (verts[faces[tri, i]] for i in range(3))
-    out = np.empty((len(tri), 3))
-    for i in range(len(tri)):
-        out[i] = _closest_on_triangle(query[i], a[i], b[i], c[i])
-    return tri, out
+    query = np.asarray(query, np.float64)
+    tri = closest_triangles(verts, faces, query)[0]
+    a, b, c = (np.asarray(verts, np.float64)[faces[tri, i]] for i in range(3))
+    return tri, closest_on_triangles(query, a, b, c)
 
 
-def _closest_on_triangle(p, a, b, c) -> np.ndarray:
-    """Barycentric weights of the closest point to p on triangle abc (Ericson, Real-Time Collision Detection)."""
+def closest_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """(Q, 3) barycentric weights of the closest point to p on triangle abc (each (Q, 3)), by the Voronoi regions
+    of Ericson, Real-Time Collision Detection §5.1.5, in the book's order (the first region that holds wins)."""
+
+    def dot(x, y):
+        return np.einsum("qa,qa->q", x, y)
+
     ab, ac, ap = b - a, c - a, p - a
-    d1, d2 = ab @ ap, ac @ ap
-    if d1 <= 0 and d2 <= 0:
-        return np.array([1.0, 0.0, 0.0])
+    d1, d2 = dot(ab, ap), dot(ac, ap)
     bp = p - b
-    d3, d4 = ab @ bp, ac @ bp
-    if d3 >= 0 and d4 <= d3:
-        return np.array([0.0, 1.0, 0.0])
-    vc = d1 * d4 - d3 * d2
-    if vc <= 0 and d1 >= 0 and d3 <= 0:
-        v = d1 / (d1 - d3)
-        return np.array([1 - v, v, 0.0])
+    d3, d4 = dot(ab, bp), dot(ac, bp)
     cp = p - c
-    d5, d6 = ab @ cp, ac @ cp
-    if d6 >= 0 and d5 <= d6:
-        return np.array([0.0, 0.0, 1.0])
-    vb = d5 * d2 - d1 * d6
-    if vb <= 0 and d2 >= 0 and d6 <= 0:
-        w = d2 / (d2 - d6)
-        return np.array([1 - w, 0.0, w])
-    va = d3 * d6 - d5 * d4
-    if va <= 0 and (d4 - d3) >= 0 and (d5 - d6) >= 0:
-        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        return np.array([0.0, 1 - w, w])
-    denom = 1.0 / (va + vb + vc)
-    v, w = vb * denom, vc * denom
-    return np.array([1 - v - w, v, w])
+    d5, d6 = dot(ab, cp), dot(ac, cp)
+    vc, vb, va = d1 * d4 - d3 * d2, d5 * d2 - d1 * d6, d3 * d6 - d5 * d4
+    with np.errstate(divide="ignore", invalid="ignore"):
+        v_ab = d1 / (d1 - d3)
+        w_ac = d2 / (d2 - d6)
+        w_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        denom = 1.0 / (va + vb + vc)
+    v_in, w_in = vb * denom, vc * denom
+    zero, one = np.zeros_like(d1), np.ones_like(d1)
+    regions = [  # (condition, barycentrics), tested in order
+        ((d1 <= 0) & (d2 <= 0), (one, zero, zero)),
+        ((d3 >= 0) & (d4 <= d3), (zero, one, zero)),
+        ((vc <= 0) & (d1 >= 0) & (d3 <= 0), (1 - v_ab, v_ab, zero)),
+        ((d6 >= 0) & (d5 <= d6), (zero, zero, one)),
+        ((vb <= 0) & (d2 >= 0) & (d6 <= 0), (1 - w_ac, zero, w_ac)),
+        ((va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0), (zero, 1 - w_bc, w_bc)),
+    ]
+    out = np.stack([1 - v_in - w_in, v_in, w_in], 1)
+    taken = np.zeros(len(d1), bool)
+    for cond, weights in regions:
+        sel = cond & ~taken
+        out[sel] = np.stack(weights, 1)[sel]
+        taken |= sel
+    return out
 
 
 def decimate(verts: np.ndarray, faces: np.ndarray, target_verts: int) -> tuple[np.ndarray, np.ndarray]:

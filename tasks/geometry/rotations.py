@@ -1,10 +1,14 @@
-"""Rotation conversions and their derivatives (roma-style names: ``source_to_target``).
+"""Rotations, the project's one module for them: conversions between rotation vectors, matrices, quaternions and
+Euler angles, their derivatives, and the Procrustes (Kabsch / Umeyama) alignment of point sets. roma-style names:
+``source_to_target``. Euler angles in an arbitrary axis order (for file formats such as BVH) go through scipy's
+`Rotation`; everything the solvers differentiate is written out here.
 
 Conventions, stated once: rotation matrices act on column vectors (``x' = R @ x``); a rotation vector ``r`` is
 ``angle * unit_axis`` in radians (right-hand rule); ``euler_xyz`` angles ``(a, b, c)`` are *intrinsic* X-Y-Z:
 ``R = R_x(a) @ R_y(b) @ R_z(c)``. Every function takes any number of leading batch dimensions ``...`` and keeps
 the input floating dtype (float32 stays float32; integers become float64). Derivatives are returned with the
-parameter component first: ``d[..., c, :, :] = dR / d p_c``.
+parameter component first: ``d[..., c, :, :] = dR / d p_c``. Quaternions are (x, y, z, w), scalar last (glTF's and
+scipy's order).
 """
 
 from __future__ import annotations
@@ -127,10 +131,11 @@ def euler_xyz_to_rotmat_derivative(euler_xyz: np.ndarray) -> tuple[np.ndarray, n
     return rx @ ryz, d
 
 
-def rotmat_to_rotvec(rotmat: np.ndarray) -> np.ndarray:
-    """Rotation vectors (angle in [0, pi]) of rotation matrices, via a robust (Shepperd) quaternion.
+def rotmat_to_quat(rotmat: np.ndarray) -> np.ndarray:
+    """Unit quaternions (x, y, z, w), w >= 0, of rotation matrices, by Shepperd's method (the largest of the trace
+    and the diagonal picks the stable branch).
 
-    rotmat: (..., 3, 3) rotation matrices. Returns (..., 3) radians.
+    rotmat: (..., 3, 3) rotation matrices. Returns (..., 4).
     """
     m = _float(rotmat, "rotmat", (3, 3))
     shape = m.shape[:-2]
@@ -154,6 +159,33 @@ def rotmat_to_rotvec(rotmat: np.ndarray) -> np.ndarray:
         q[sel, 3] = m[sel, k, j] - m[sel, j, k]
     q /= np.linalg.norm(q, axis=-1, keepdims=True)
     q = np.where(q[:, 3:4] < 0, -q, q)  # w >= 0 -> angle in [0, pi]
+    return q.reshape(*shape, 4)
+
+
+def quat_to_rotmat(quat: np.ndarray) -> np.ndarray:
+    """Rotation matrices of quaternions (x, y, z, w) (normalised first).
+
+    quat: (..., 4). Returns (..., 3, 3).
+    """
+    q = _float(quat, "quat", (4,))
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    rows = [
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ]
+    return np.stack([np.stack(r, -1) for r in rows], -2)
+
+
+def rotmat_to_rotvec(rotmat: np.ndarray) -> np.ndarray:
+    """Rotation vectors (angle in [0, pi]) of rotation matrices, via a robust (Shepperd) quaternion.
+
+    rotmat: (..., 3, 3) rotation matrices. Returns (..., 3) radians.
+    """
+    m = _float(rotmat, "rotmat", (3, 3))
+    shape = m.shape[:-2]
+    q = rotmat_to_quat(m).reshape(-1, 4)
     v = q[:, :3]
     sin_half = np.linalg.norm(v, axis=-1)
     angle = 2.0 * np.arctan2(sin_half, q[:, 3])
@@ -161,3 +193,104 @@ def rotmat_to_rotvec(rotmat: np.ndarray) -> np.ndarray:
     small = sin_half < 1e-7
     scale = np.where(small, 2.0 / np.maximum(q[:, 3], 1e-30), angle / np.where(small, 1.0, sin_half))
     return (v * scale[:, None]).reshape(*shape, 3)
+
+
+def rotmat_to_euler_xyz(rotmat: np.ndarray) -> np.ndarray:
+    """Intrinsic X-Y-Z Euler angles (the inverse of `euler_xyz_to_rotmat`), b in [-pi/2, pi/2]; at gimbal lock
+    (|b| = pi/2) the whole remaining rotation goes to a and c = 0.
+
+    rotmat: (..., 3, 3). Returns (..., 3) radians.
+    """
+    m = _float(rotmat, "rotmat", (3, 3))
+    # R = R_x(a) R_y(b) R_z(c): R[0, 2] = sin b, R[1, 2] = -sin a cos b, R[2, 2] = cos a cos b,
+    # R[0, 1] = -cos b sin c, R[0, 0] = cos b cos c
+    b = np.arcsin(np.clip(m[..., 0, 2], -1.0, 1.0))
+    lock = np.abs(m[..., 0, 2]) > 1.0 - 1e-12
+    a = np.where(lock, np.arctan2(m[..., 2, 1], m[..., 1, 1]), np.arctan2(-m[..., 1, 2], m[..., 2, 2]))
+    c = np.where(lock, 0.0, np.arctan2(-m[..., 0, 1], m[..., 0, 0]))
+    return np.stack([a, b, c], -1)
+
+
+def rotmat_to_euler(rotmat: np.ndarray, order: str, degrees: bool = False) -> np.ndarray:
+    """Euler angles in any axis order, scipy's convention (upper case: intrinsic, lower case: extrinsic), for
+    formats that name their own order (BVH). rotmat: (..., 3, 3). Returns (..., 3)."""
+    from scipy.spatial.transform import Rotation
+
+    m = _float(rotmat, "rotmat", (3, 3))
+    out = Rotation.from_matrix(m.reshape(-1, 3, 3)).as_euler(order, degrees=degrees)
+    return out.reshape(*m.shape[:-2], 3)
+
+
+def euler_to_rotmat(angles: np.ndarray, order: str, degrees: bool = False) -> np.ndarray:
+    """Rotation matrices of Euler angles in any axis order (scipy's convention, as `rotmat_to_euler`).
+
+    angles: (..., len(order)). Returns (..., 3, 3).
+    """
+    from scipy.spatial.transform import Rotation
+
+    a = np.asarray(angles, dtype=np.float64)
+    out = Rotation.from_euler(order, a.reshape(-1, len(order)), degrees=degrees).as_matrix()
+    return out.reshape(*a.shape[:-1], 3, 3)
+
+
+def rodrigues_flat(r: np.ndarray, with_derivative: bool):
+    """R (n, 3, 3) and optionally dR (n, 3, 3, 3) of rotation vectors r (n, 3): the formulas of
+    `rotvec_to_rotmat_derivative` for one flat batch, with K^2 = r r^T - |r|^2 I written out (the skinning's hot
+    path; None instead of dR without the derivative)."""
+    theta2 = np.einsum("ni,ni->n", r, r)
+    coef = _rodrigues_coefficients(theta2, with_derivative)
+    a, b = coef[0], coef[1]
+    n = r.shape[0]
+    k = np.zeros((n, 9))
+    k[:, 1], k[:, 2], k[:, 3] = -r[:, 2], r[:, 1], r[:, 2]
+    k[:, 5], k[:, 6], k[:, 7] = -r[:, 0], -r[:, 1], r[:, 0]
+    k = k.reshape(n, 3, 3)  # [r]_x
+    eye = np.eye(3)
+    k2 = r[:, :, None] * r[:, None, :] - theta2[:, None, None] * eye  # [r]_x^2 = r r^T - |r|^2 I
+    rot = eye + a[:, None, None] * k + b[:, None, None] * k2
+    if not with_derivative:
+        return rot, None
+    da, db = coef[2], coef[3]
+    # E_c K + K E_c = r e_c^T + e_c r^T - 2 r_c I, indexed [n, c, i, j]
+    sym = (
+        r[:, None, :, None] * eye[None, :, None, :]
+        + eye[None, :, :, None] * r[:, None, None, :]
+        - 2.0 * r[:, :, None, None] * eye[None, None]
+    )
+    # dR/dr_c = (a'/t) r_c K + a E_c + (b'/t) r_c K^2 + b (E_c K + K E_c)
+    d = (
+        (da[:, None] * r)[:, :, None, None] * k[:, None]
+        + a[:, None, None, None] * _EPS_SKEW[None]
+        + (db[:, None] * r)[:, :, None, None] * k2[:, None]
+        + b[:, None, None, None] * sym
+    )
+    return rot, d
+
+
+def procrustes(src: np.ndarray, dst: np.ndarray, with_scale: bool = False):
+    """The rigid motion (Kabsch) or similarity (Umeyama 1991) minimising sum |s R src + t - dst|^2, never a
+    reflection.
+
+    src, dst: (..., n, 3) corresponding points (n >= 3 for a unique answer). Returns scale (...,) (1 without
+    `with_scale`), R (..., 3, 3) and t (..., 3): ``dst ≈ scale * src @ R.T + t``; the singular values (..., 3) of
+    the cross-covariance come back too (small second value: collinear points, the rotation is not determined).
+    """
+    src = _float(src, "src", (3,)).astype(np.float64, copy=False)
+    dst = _float(dst, "dst", (3,)).astype(np.float64, copy=False)
+    if src.shape != dst.shape or src.ndim < 2:
+        raise ValueError(f"src / dst: shapes {src.shape} / {dst.shape}, expected equal (..., n, 3)")
+    mu_s, mu_d = src.mean(-2), dst.mean(-2)
+    a, b = src - mu_s[..., None, :], dst - mu_d[..., None, :]
+    cov = np.swapaxes(b, -1, -2) @ a  # (..., 3, 3) sum_n b_n a_n^T
+    u, sing, vt = np.linalg.svd(cov)
+    d = np.sign(np.linalg.det(u @ vt))
+    fix = np.ones(sing.shape)
+    fix[..., 2] = np.where(d < 0, -1.0, 1.0)
+    rot = (u * fix[..., None, :]) @ vt  # U diag(1, 1, d) V^T
+    if with_scale:
+        var = (a**2).sum((-1, -2))
+        scale = np.where(var > 0, (sing * fix).sum(-1) / np.where(var > 0, var, 1.0), 1.0)  # coincident: 1
+    else:
+        scale = np.ones(sing.shape[:-1])
+    t = mu_d - scale[..., None] * np.einsum("...ij,...j->...i", rot, mu_s)
+    return scale, rot, t, sing

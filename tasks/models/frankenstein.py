@@ -34,6 +34,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 from totalcapture.tasks.geometry.mesh import closest_points_barycentric, vertex_adjacency
+from totalcapture.tasks.geometry.rotations import procrustes
 from totalcapture.tasks.models.body_model import (
     BLOCK_BODY,
     BLOCK_FIXED,
@@ -68,21 +69,12 @@ def fit_similarity(src_pts: np.ndarray, dst_pts: np.ndarray, with_scale: bool = 
     dst = np.asarray(dst_pts, dtype=np.float64)
     if src.ndim != 2 or src.shape[1] != 3 or src.shape != dst.shape or src.shape[0] < 3:
         raise ValueError(f"src_pts / dst_pts: shapes {src.shape} / {dst.shape}, expected equal (N, 3), N >= 3")
-    mu_s, mu_d = src.mean(0), dst.mean(0)
-    xs, xd = src - mu_s, dst - mu_d
-    cov = xd.T @ xs / src.shape[0]  # (3, 3)
-    u, d, vt = np.linalg.svd(cov)
-    if d[1] < 1e-12 * max(d[0], 1e-300):
+    scale, rot, t, sing = procrustes(src, dst, with_scale=with_scale)
+    if sing[1] < 1e-12 * max(sing[0], 1e-300):
         raise ValueError("src_pts: points are collinear or coincident, a similarity is not determined")
-    sign = np.ones(3)
-    if np.linalg.det(u) * np.linalg.det(vt) < 0:
-        sign[2] = -1.0
-    rot = u @ np.diag(sign) @ vt
-    var_s = (xs**2).sum() / src.shape[0]
-    scale = float((d * sign).sum() / var_s) if with_scale else 1.0
     out = np.eye(4)
-    out[:3, :3] = scale * rot
-    out[:3, 3] = mu_d - scale * rot @ mu_s
+    out[:3, :3] = float(scale) * rot
+    out[:3, 3] = t
     return out
 
 

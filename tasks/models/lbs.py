@@ -39,7 +39,7 @@ import weakref
 
 import numpy as np
 import scipy.sparse as sp
-from totalcapture.tasks.geometry.rotations import _EPS_SKEW, _rodrigues_coefficients
+from totalcapture.tasks.geometry.rotations import rodrigues_flat
 from totalcapture.tasks.models.body_model import ROT_AXIS_ANGLE, ROT_EULER_SCALE, BodyModel
 
 # ------------------------------------------------------------------------------------------ model structure
@@ -222,39 +222,6 @@ def _check_scales(model: BodyModel, blocks: dict[str, np.ndarray]) -> None:
             raise ValueError(f"params: block {name!r} has a bone scale {s.min():.3g}, expected scales > 0")
 
 
-def _rodrigues(r: np.ndarray, with_derivative: bool):
-    """R (n, 3, 3) and optionally dR (n, 3, 3, 3) of rotation vectors r (n, 3); the formulas of
-    `tasks.geometry.rotations.rotvec_to_rotmat_derivative` without its generic batching (R = I + a K + b K^2)."""
-    theta2 = np.einsum("ni,ni->n", r, r)
-    coef = _rodrigues_coefficients(theta2, with_derivative)
-    a, b = coef[0], coef[1]
-    n = r.shape[0]
-    k = np.zeros((n, 9))
-    k[:, 1], k[:, 2], k[:, 3] = -r[:, 2], r[:, 1], r[:, 2]
-    k[:, 5], k[:, 6], k[:, 7] = -r[:, 0], -r[:, 1], r[:, 0]
-    k = k.reshape(n, 3, 3)  # [r]_x
-    eye = np.eye(3)
-    k2 = r[:, :, None] * r[:, None, :] - theta2[:, None, None] * eye  # [r]_x^2 = r r^T - |r|^2 I
-    rot = eye + a[:, None, None] * k + b[:, None, None] * k2
-    if not with_derivative:
-        return rot, None
-    da, db = coef[2], coef[3]
-    # E_c K + K E_c = r e_c^T + e_c r^T - 2 r_c I, indexed [n, c, i, j]
-    sym = (
-        r[:, None, :, None] * eye[None, :, None, :]
-        + eye[None, :, :, None] * r[:, None, None, :]
-        - 2.0 * r[:, :, None, None] * eye[None, None]
-    )
-    # dR/dr_c = (a'/t) r_c K + a E_c + (b'/t) r_c K^2 + b (E_c K + K E_c)
-    d = (
-        (da[:, None] * r)[:, :, None, None] * k[:, None]
-        + a[:, None, None, None] * _EPS_SKEW[None]
-        + (db[:, None] * r)[:, :, None, None] * k2[:, None]
-        + b[:, None, None, None] * sym
-    )
-    return rot, d
-
-
 def _axis_matrices(c: np.ndarray, s: np.ndarray, with_derivative: bool):
     """R_x, R_y, R_z (each (n, 3, 3)) of cosines / sines (n, 3) and optionally their angle derivatives."""
     n = c.shape[0]
@@ -285,7 +252,7 @@ def local_linear_parts(model: BodyModel, params: np.ndarray, with_derivative: bo
     a_loc[:] = np.eye(3)
     d_loc = np.zeros((n_j, 6, 3, 3)) if with_derivative else None
     if s.aa_joints.size:
-        r, dr = _rodrigues(params[s.aa_cols], with_derivative)  # (n, 3, 3), (n, 3, 3, 3)
+        r, dr = rodrigues_flat(params[s.aa_cols], with_derivative)  # (n, 3, 3), (n, 3, 3, 3)
         f = s.aa_frames
         ft = np.swapaxes(f, 1, 2)
         a_loc[s.aa_joints] = f @ r @ ft  # F R F^T

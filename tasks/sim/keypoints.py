@@ -25,6 +25,7 @@ import dataclasses
 
 import numpy as np
 from totalcapture.schemas.keypoints import BODY_25, GROUP_BODY, GROUP_FACE, GROUP_HAND, TOTAL_137
+from totalcapture.tasks.geometry.mesh import closest_triangles
 from totalcapture.tasks.models.body_model import BodyModel
 from totalcapture.tasks.models.lbs import LbsOutput
 
@@ -70,19 +71,6 @@ class SimKeypoints:
     """(17, C) output-vertex indices of the contour candidates of each jaw landmark (padded by repeating)."""
     jaw_candidate_dist: np.ndarray
     """(17, C) their rest distance to the nominal jaw landmark, metres."""
-
-
-def _closest_on_mesh(verts: np.ndarray, faces: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(N,) triangle and (N, 3) barycentric coordinates of the closest surface points."""
-    import open3d as o3d
-
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(verts.astype(np.float32)), o3d.core.Tensor(faces.astype(np.uint32)))
-    ans = scene.compute_closest_points(o3d.core.Tensor(points.astype(np.float32)))
-    tri = ans["primitive_ids"].numpy().astype(np.int64)
-    uv = ans["primitive_uvs"].numpy().astype(np.float64)
-    bary = np.stack([1.0 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], axis=1)
-    return tri, bary
 
 
 def _tangent_offsets(rng: np.random.Generator, n: int, magnitude: float) -> np.ndarray:
@@ -141,7 +129,7 @@ def define_keypoints(model: BodyModel, rest: LbsOutput, rng: np.random.Generator
     faces = np.asarray(model.faces)
     tri = np.full(n_k, -1, dtype=np.int64)
     bary = np.zeros((n_k, 3))
-    tri[surf], bary[surf] = _closest_on_mesh(rest.verts, faces, surf_target[surf])
+    tri[surf], bary[surf] = closest_triangles(rest.verts, faces, surf_target[surf])
     # MidHip: the mean of the two own hips, attached to the pelvis joint of the regressor's first joint
     mid, rh, lh = (BODY_25.index(n) for n in ("MidHip", "RHip", "LHip"))
     rest_point[mid] = 0.5 * (rest_point[rh] + rest_point[lh]) + variation[mid]

@@ -19,9 +19,8 @@ import logging
 import re
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 from totalcapture.schemas.keypoints import HAND_21, TOTAL_137
-from totalcapture.tasks.geometry.rotations import rotvec_to_rotmat
+from totalcapture.tasks.geometry.rotations import rotmat_to_euler_xyz, rotmat_to_rotvec, rotvec_to_rotmat
 from totalcapture.tasks.models.body_model import BLOCK_HAND_LEFT, BLOCK_HAND_RIGHT, BodyModel
 from totalcapture.tasks.models.lbs import forward, rest_shape
 
@@ -358,14 +357,14 @@ def _to_params(model, local, root, trans, identity, expression) -> np.ndarray:
     a = np.einsum("jba,jbc,jcd->jad", frames, local, frames)  # F^T R F
     blocks = dict(identity)
     blocks["translation"] = trans
-    blocks["global_rotation"] = Rotation.from_matrix(root).as_rotvec()
+    blocks["global_rotation"] = rotmat_to_rotvec(root)
     body = model.block_joints("body_pose")
     if body.size:
-        blocks["body_pose"] = Rotation.from_matrix(a[body]).as_rotvec()
+        blocks["body_pose"] = rotmat_to_rotvec(a[body])
     for name in ("hand_left_pose", "hand_right_pose"):
         hj = model.block_joints(name)
         if hj.size:
-            blocks[name] = Rotation.from_matrix(a[hj]).as_euler("XYZ")
+            blocks[name] = rotmat_to_euler_xyz(a[hj])
     if model.num_expression:
         blocks["face_expression"] = expression
     return model.pack_params(**blocks)
@@ -387,8 +386,7 @@ def to_world(model: BodyModel, params: np.ndarray, rotation: np.ndarray, offset:
     for p in flat:
         _, joints_rest = rest_shape(model, p)
         j0 = joints_rest[0]
-        r0 = Rotation.from_rotvec(p[sl_r]).as_matrix()
-        p[sl_r] = Rotation.from_matrix(rotation @ r0).as_rotvec()
+        p[sl_r] = rotmat_to_rotvec(rotation @ rotvec_to_rotmat(p[sl_r]))
         p[sl_t] = rotation @ (p[sl_t] + j0) + offset - j0
     return flat.reshape(params.shape)
 

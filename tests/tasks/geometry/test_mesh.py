@@ -8,8 +8,10 @@ import pytest
 from totalcapture.tasks.geometry.mesh import (
     barycentric_matrix,
     cast_rays,
+    closest_on_triangles,
     closest_points_barycentric,
     closest_points_exact,
+    match_to_cloud,
     point_to_surface,
     raycasting_scene,
     shared_edge_vertices,
@@ -83,3 +85,37 @@ def test_cast_rays_hits_and_misses():
 def test_scene_rejects_bad_shapes():
     with pytest.raises(ValueError, match=r"verts, faces: expected \(vertex, 3\)"):
         raycasting_scene(np.zeros((4, 2)), np.zeros((1, 3), int))
+
+
+def test_closest_on_triangles_matches_a_dense_search_in_every_region():
+    rng = np.random.default_rng(1)
+    a, b, c = (rng.normal(size=(300, 3)) for _ in range(3))
+    p = rng.normal(size=(300, 3)) * 2.0  # many fall outside: corner and edge regions too
+    w = closest_on_triangles(p, a, b, c)
+    assert np.all(w >= -1e-12) and np.allclose(w.sum(1), 1.0)
+    got = np.linalg.norm(w[:, :1] * a + w[:, 1:2] * b + w[:, 2:] * c - p, axis=1)
+    u, v = np.meshgrid(np.linspace(0, 1, 201), np.linspace(0, 1, 201))
+    keep = u + v <= 1.0
+    u, v = u[keep], v[keep]
+    grid = a[:, None] + u[None, :, None] * (b - a)[:, None] + v[None, :, None] * (c - a)[:, None]  # (300, G, 3)
+    dense = np.linalg.norm(grid - p[:, None], axis=2).min(1)
+    assert np.all(got <= dense + 1e-12)  # never worse than any sampled point
+    np.testing.assert_allclose(got, dense, atol=2e-2)
+    regions = {tuple(np.flatnonzero(np.abs(x) < 1e-15)) for x in w}
+    assert {(), (0,), (1,), (2,), (0, 1), (0, 2), (1, 2)} <= regions  # inside, three edges, three corners
+
+
+def test_match_to_cloud_gates_distance_and_normal_angle():
+    query = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [2.0, 0.0, 0.0]])
+    up = np.tile([0.0, 0.0, 1.0], (3, 1))
+    tilt = np.radians(50.0)
+    points = np.array([[0.0, 0.0, 0.01], [1.0, 0.0, 0.01], [2.5, 0.0, 0.0]])
+    normals = np.array([[0.0, 0.0, 1.0], [np.sin(tilt), 0.0, np.cos(tilt)], [0.0, 0.0, 1.0]])
+    matched, idx = match_to_cloud(query, up, points, normals, max_distance=0.1, max_normal_angle_deg=45.0)
+    assert matched.tolist() == [True, False, False] and idx.tolist() == [0, 0, 0]
+    matched, idx = match_to_cloud(query, up, points, normals, max_distance=0.1, max_normal_angle_deg=60.0)
+    assert matched.tolist() == [True, True, False] and idx[:2].tolist() == [0, 1]
+    matched, _ = match_to_cloud(query, None, points, None, max_distance=1.0)
+    assert matched.all()
+    matched, idx = match_to_cloud(query, up, np.zeros((0, 3)), np.zeros((0, 3)), 1.0, 45.0)
+    assert not matched.any() and idx.shape == (3,)

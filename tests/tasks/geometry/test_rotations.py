@@ -1,11 +1,18 @@
-"""Property tests of tasks.rotations: validity, round trips, derivatives, tiny/huge angles, dtypes, batch shapes."""
+"""Property tests of tasks.geometry.rotations: validity, round trips, derivatives, tiny/huge angles, dtypes, batch shapes."""
 
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 from totalcapture.tasks.geometry.rotations import (
+    euler_to_rotmat,
     euler_xyz_to_rotmat,
     euler_xyz_to_rotmat_derivative,
+    procrustes,
+    quat_to_rotmat,
+    rodrigues_flat,
+    rotmat_to_euler,
+    rotmat_to_euler_xyz,
+    rotmat_to_quat,
     rotmat_to_rotvec,
     rotvec_to_rotmat,
     rotvec_to_rotmat_derivative,
@@ -100,3 +107,68 @@ def test_bad_shapes_raise():
         rotvec_to_rotmat(np.zeros(4))
     with pytest.raises(ValueError, match="rotmat: shape"):
         rotmat_to_rotvec(np.zeros((3, 4)))
+
+
+def test_quaternions_match_scipy_and_round_trip():
+    R = Rotation.random(200, random_state=4).as_matrix()
+    q = rotmat_to_quat(R)
+    ref = Rotation.from_matrix(R).as_quat()
+    ref = np.where(ref[:, 3:4] < 0, -ref, ref)  # scipy does not fix the sign
+    np.testing.assert_allclose(q, ref, atol=1e-12)
+    assert (q[:, 3] >= 0).all()
+    np.testing.assert_allclose(quat_to_rotmat(q), R, atol=1e-12)
+    np.testing.assert_allclose(quat_to_rotmat(5.0 * q[:3]), R[:3], atol=1e-12)  # normalised first
+    assert rotmat_to_quat(np.broadcast_to(np.eye(3), (2, 3, 3, 3))).shape == (2, 3, 4)
+
+
+def test_euler_xyz_inverse_and_gimbal_lock():
+    rng = np.random.default_rng(5)
+    e = rng.uniform(-1.5, 1.5, (100, 3))
+    np.testing.assert_allclose(rotmat_to_euler_xyz(euler_xyz_to_rotmat(e)), e, atol=1e-10)
+    locked = euler_xyz_to_rotmat(np.array([0.3, np.pi / 2, 0.2]))
+    np.testing.assert_allclose(euler_xyz_to_rotmat(rotmat_to_euler_xyz(locked)), locked, atol=1e-9)
+
+
+@pytest.mark.parametrize("order", ["ZXY", "xyz", "YXZ"])
+def test_any_order_euler_round_trip(order):
+    R = Rotation.random(50, random_state=6).as_matrix().reshape(5, 10, 3, 3)
+    e = rotmat_to_euler(R, order, degrees=True)
+    assert e.shape == (5, 10, 3)
+    np.testing.assert_allclose(euler_to_rotmat(e, order, degrees=True), R, atol=1e-12)
+
+
+def test_rodrigues_flat_matches_the_batched_formulas():
+    r = np.random.default_rng(7).normal(size=(40, 3)) * np.r_[1e-4, 0.3, 2.0][np.arange(40) % 3, None]
+    rot, d = rodrigues_flat(r, True)
+    rot2, d2 = rotvec_to_rotmat_derivative(r)
+    np.testing.assert_allclose(rot, rot2, atol=1e-14)
+    np.testing.assert_allclose(d, d2, atol=1e-13)
+    assert rodrigues_flat(r, False)[1] is None
+
+
+@pytest.mark.parametrize("with_scale", [False, True])
+def test_procrustes_recovers_a_known_motion(with_scale):
+    rng = np.random.default_rng(8)
+    src = rng.normal(size=(4, 30, 3))
+    R = Rotation.random(4, random_state=9).as_matrix()
+    s = np.array([0.5, 1.0, 2.0, 3.0]) if with_scale else np.ones(4)
+    t = rng.normal(size=(4, 3))
+    dst = s[:, None, None] * np.einsum("bij,bnj->bni", R, src) + t[:, None]
+    scale, rot, trans, sing = procrustes(src, dst, with_scale=with_scale)
+    np.testing.assert_allclose(scale, s, rtol=1e-12)
+    np.testing.assert_allclose(rot, R, atol=1e-12)
+    np.testing.assert_allclose(trans, t, atol=1e-12)
+    assert sing.shape == (4, 3)
+
+
+def test_procrustes_never_reflects_and_handles_coincident_points():
+    rng = np.random.default_rng(10)
+    src = rng.normal(size=(20, 3))
+    mirrored = src * np.array([1.0, 1.0, -1.0])  # only a reflection would map it exactly
+    _, rot, _, _ = procrustes(src, mirrored)
+    assert np.linalg.det(rot) == pytest.approx(1.0)
+    scale, _, trans, _ = procrustes(np.zeros((5, 3)), np.ones((5, 3)), with_scale=True)
+    assert scale == 1.0
+    np.testing.assert_allclose(trans, 1.0)
+    with pytest.raises(ValueError, match="expected equal"):
+        procrustes(src, src[:5])
