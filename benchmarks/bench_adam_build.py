@@ -44,13 +44,14 @@ from totalcapture.tasks.adam.targets import regressor_from_rows
 from totalcapture.tasks.adam.unpose import unpose_surface, vertex_transforms
 from totalcapture.tasks.capture.metrics import area_surface_distances
 from totalcapture.tasks.models.lbs import forward
+from totalcapture.pipeline.io import layout
 
 ROOT = Path(__file__).resolve().parents[1]
 GROUPS = {"body": GROUP_BODY, "hands": GROUP_HAND, "face": GROUP_FACE}
 
 
 def _gt_keypoints(seq: Path) -> np.ndarray:
-    gt = np.load(seq / "gt" / "keypoints3d.npz")
+    gt = np.load(layout.gt_keypoints_file(seq))
     return np.concatenate([gt[part] for part in TOTAL_137.slices], axis=1)  # (F, 137, 3), TOTAL_137 order
 
 
@@ -108,7 +109,7 @@ def main() -> int:
             for i, f in enumerate(fit.frames):
                 if not (fit.frame_done(i) and delta.frame_done(i)):
                     continue
-                gt_v, gt_f = read_mesh(root / "gt" / "meshes" / f"mesh_{f:08d}.ply")
+                gt_v, gt_f = read_mesh(layout.gt_mesh_file(root, f))
                 for verts, out in ((read_output(fit, "vertices", i)[0], before), (delta.read_frame("vertices", i)[0],
                                                                                  after)):  # fmt: skip
                     d = area_surface_distances(verts.astype(np.float64), model.faces, np.zeros(len(verts), int),

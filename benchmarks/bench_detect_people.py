@@ -40,6 +40,7 @@ import numpy as np
 from _results import write_result
 from scipy.optimize import linear_sum_assignment
 from totalcapture.schemas.keypoints import TOTAL_137
+from totalcapture.pipeline.io import layout
 
 RESULTS = Path(__file__).resolve().parent / "results" / "detect_people.json"
 GROUPS = ("body25", "hand_left", "hand_right", "face70")
@@ -51,7 +52,7 @@ def truth(seq: Path, manifest, with_bystanders: bool = True):
     image and not half covered by the body box of a nearer person)."""
     from totalcapture.tasks.geometry.camera import project_points
 
-    gt = np.load(seq / "gt" / "keypoints3d.npz")
+    gt = np.load(layout.gt_keypoints_file(seq))
     kp = np.concatenate([gt[g] for g in GROUPS], axis=2)
     n_part = kp.shape[1]
     if with_bystanders:

@@ -24,6 +24,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from totalcapture.pipeline.io import layout
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -104,16 +105,16 @@ def crop_versus_full(seq: Path, pairs: int, methods: list[tuple[str, str]]) -> d
         for mode in ("crop", "full"):
             errs, secs = [], []
             for a, b in zip(frames[:-1], frames[1:]):
-                va, faces = read_mesh(seq / "gt" / "meshes" / f"mesh_{a:08d}.ply")
-                vb, _ = read_mesh(seq / "gt" / "meshes" / f"mesh_{b:08d}.ply")
+                va, faces = read_mesh(layout.gt_mesh_file(seq, a))
+                vb, _ = read_mesh(layout.gt_mesh_file(seq, b))
                 ids = np.arange(0, va.shape[0], max(1, va.shape[0] // 3000))
                 vis = visible_vertices(va, faces, cams.centres_world, ids, nthreads=1)
                 vis &= visible_vertices(vb, faces, cams.centres_world, ids, nthreads=1)
                 uva = project_points(va[ids], cams.K, cams.dist, cams.R, cams.t).uv
                 uvb = project_points(vb[ids], cams.K, cams.dist, cams.R, cams.t).uv
                 for v, name in enumerate(manifest.rig.fit_cameras):
-                    ia = cv2.imread(str(seq / "hdImgs" / name / f"{name}_{a:08d}.jpg"), cv2.IMREAD_GRAYSCALE)
-                    ib = cv2.imread(str(seq / "hdImgs" / name / f"{name}_{b:08d}.jpg"), cv2.IMREAD_GRAYSCALE)
+                    ia = cv2.imread(str(layout.image_file(seq, name, a)), cv2.IMREAD_GRAYSCALE)
+                    ib = cv2.imread(str(layout.image_file(seq, name, b)), cv2.IMREAD_GRAYSCALE)
                     h, w = ia.shape
                     pts = np.where(vis[v][:, None], uva[v], np.nan)
                     if mode == "crop":

@@ -39,6 +39,7 @@ from totalcapture.pipeline.report.evaluate import evaluate
 from totalcapture.pipeline.sim.crowd_sample import write_crowd
 from totalcapture.pipeline.stages import fit as fit_stages
 from totalcapture.schemas.config import PipelineConfig
+from totalcapture.pipeline.io import layout
 
 RESULTS = Path(__file__).resolve().parent / "results" / "multiperson_fit.json"
 STAGES = ("fit_keypoints", "fit_icp_2")
@@ -85,7 +86,7 @@ def run_seed(seed: int, people: int, frames: int, views: int, alone: list[int], 
     result = {
         "seed": seed,
         "simulate_s": sim_s,
-        "points_per_frame": json.loads((root / "gt" / "simulation.json").read_text())["bodies"]["points_per_frame"],
+        "points_per_frame": json.loads((layout.gt_simulation_file(root)).read_text())["bodies"]["points_per_frame"],
         "person_match": rows["fit_icp_2"].get("person_match"),
         "identity_switches": rows["fit_icp_2"].get("identity_switches"),
         "mean": {stage: _pick(rows[stage]) for stage in STAGES},

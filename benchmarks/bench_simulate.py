@@ -30,6 +30,7 @@ from totalcapture.schemas.config import TriangulateConfig
 from totalcapture.schemas.keypoints import TOTAL_137
 from totalcapture.schemas.simulation import SimulationConfig
 from totalcapture.tasks.capture.triangulation import triangulate
+from totalcapture.pipeline.io import layout
 
 
 def triangulation_error_mm(seq: Path) -> dict[str, float]:
@@ -37,7 +38,7 @@ def triangulation_error_mm(seq: Path) -> dict[str, float]:
     fit = man.rig.fit_cameras
     det = np.stack([read_frame_detections(man, f, fit)[0] for f in man.frames])
     tri = triangulate(det, man.rig.arrays(fit), TOTAL_137.group, TriangulateConfig())
-    gt = np.load(seq / "gt" / "keypoints3d.npz")["body25"]
+    gt = np.load(layout.gt_keypoints_file(seq))["body25"]
     vis = np.load(seq / "gt" / "visibility.npz")
     names = list(vis["cameras"])
     n_vis = vis["visible"][:, [names.index(c) for c in fit], :25].sum(axis=1)
@@ -64,7 +65,7 @@ def main() -> int:
             simulate(out, config, scheduler="local", workers=args.workers, progress=False)
         wall = time.perf_counter() - t0
         driver_mb = self_peak_mb()
-        timing = json.loads((out / "gt" / "simulation.json").read_text())["timing"]
+        timing = json.loads((layout.gt_simulation_file(out)).read_text())["timing"]
         accuracy = triangulation_error_mm(out)
         if args.preview:
             write_preview(out, args.preview)

@@ -27,13 +27,14 @@ from totalcapture.schemas.config import TriangulateConfig
 from totalcapture.schemas.keypoints import TOTAL_137
 from totalcapture.tasks.capture.triangulation import triangulate
 from totalcapture.tasks.geometry.camera import project_points
+from totalcapture.pipeline.io import layout
 
 GROUPS = ("body25", "hand_left", "hand_right", "face70")
 LIMBS = np.array([2, 3, 4, 5, 6, 7, 9, 10, 11, 12, 13, 14])  # BODY_25 shoulders .. ankles
 
 
 def _gt(seq: Path) -> tuple[np.ndarray, np.ndarray]:
-    d = np.load(seq / "gt" / "keypoints3d.npz")
+    d = np.load(layout.gt_keypoints_file(seq))
     return d["frames"], np.concatenate([d[k] for k in GROUPS], axis=1)  # (F, 137, 3) metres
 
 
@@ -163,7 +164,7 @@ def main(argv=None) -> int:
     man = discover_sequence(dst)
     _, gt_kp = _gt(seq)
     e2d, det = errors_2d(man, gt_kp)
-    sim = seq / "gt" / "simulation.json"
+    sim = layout.gt_simulation_file(seq)
     result = {
         "command": "python benchmarks/detector_accuracy.py " + " ".join(argv if argv is not None else sys.argv[1:]),
         "simulation": json.loads(sim.read_text()).get("config") if sim.exists() else None,

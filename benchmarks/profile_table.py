@@ -16,10 +16,13 @@ import argparse
 import json
 from pathlib import Path
 
+from totalcapture.pipeline.report import pages
+
 ROOT = Path(__file__).resolve().parents[1]
 RESULT = ROOT / "benchmarks" / "results" / "pipeline_profile.json"
 PAGE = ROOT / "docs" / "speed.md"
-BEGIN, END = "<!-- profile-table:begin -->", "<!-- profile-table:end -->"
+REGION = "profile-table"
+BEGIN, END = pages.markers(REGION)
 OUTSIDE = "(outside tasks)"
 MIN_SHARE = 0.005
 """Categories below this share of the demo run are summed into one row."""
@@ -166,16 +169,12 @@ def render(result: dict) -> str:
 
 
 def page_region(text: str) -> str:
-    """The text between the markers (without the newline after the begin marker)."""
-    if text.count(BEGIN) != 1 or text.count(END) != 1 or text.index(BEGIN) > text.index(END):
-        raise ValueError(f"expected one {BEGIN} ... {END} region")
-    return text.split(BEGIN, 1)[1].split(END, 1)[0].removeprefix("\n")
+    """The generated region of the page (`pipeline.report.pages`)."""
+    return pages.page_region(text, REGION)
 
 
 def replace_region(text: str, table: str) -> str:
-    page_region(text)
-    head, rest = text.split(BEGIN, 1)
-    return head + BEGIN + "\n" + table + END + rest.split(END, 1)[1]
+    return pages.replace_region(text, REGION, table)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -15,10 +15,13 @@ import argparse
 import json
 from pathlib import Path
 
+from totalcapture.pipeline.report import pages
+
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
 PAGE = ROOT / "docs" / "speed.md"
-BEGIN, END = "<!-- speed-table:begin -->", "<!-- speed-table:end -->"
+REGION = "speed-table"
+BEGIN, END = pages.markers(REGION)
 FILES = ("triangulation", "fitting", "models", "simulate", "flow")
 INTRO = (
     "Speed on one core of this 2-core machine, as recorded in `benchmarks/results/*.json` (this table is generated "
@@ -190,16 +193,12 @@ def render(results: dict[str, dict]) -> str:
 
 
 def page_region(text: str) -> str:
-    """The text between the markers (exclusive, leading newline dropped); ValueError without exactly one pair."""
-    if text.count(BEGIN) != 1 or text.count(END) != 1 or text.index(BEGIN) > text.index(END):
-        raise ValueError(f"expected one {BEGIN} ... {END} region")
-    return text.split(BEGIN, 1)[1].split(END, 1)[0].removeprefix("\n")
+    """The generated region of the page (`pipeline.report.pages`)."""
+    return pages.page_region(text, REGION)
 
 
 def replace_region(text: str, table: str) -> str:
-    page_region(text)
-    head, rest = text.split(BEGIN, 1)
-    return head + BEGIN + "\n" + table + END + rest.split(END, 1)[1]
+    return pages.replace_region(text, REGION, table)
 
 
 def main(argv: list[str] | None = None) -> int:

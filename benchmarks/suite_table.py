@@ -16,12 +16,15 @@ import argparse
 import json
 from pathlib import Path
 
+from totalcapture.pipeline.report import pages
+
 from totalcapture.pipeline.report.benchmark_suite import format_suite_table
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
 PAGE = ROOT / "docs" / "accuracy.md"
-BEGIN, END = "<!-- benchmark-table:begin -->", "<!-- benchmark-table:end -->"
+REGION = "benchmark-table"
+BEGIN, END = pages.markers(REGION)
 RUNS = (("benchmark_test.json", ""), ("benchmark_test_adam.json", ", Adam"))
 """(file, label appended to its stage names); the first run's stages are all shown."""
 MODEL_FREE = ("triangulate",)
@@ -64,16 +67,12 @@ def render(results: list[dict]) -> str:
 
 
 def page_region(text: str) -> str:
-    """The text between the markers (exclusive, leading newline dropped); ValueError without exactly one pair."""
-    if text.count(BEGIN) != 1 or text.count(END) != 1 or text.index(BEGIN) > text.index(END):
-        raise ValueError(f"expected one {BEGIN} ... {END} region")
-    return text.split(BEGIN, 1)[1].split(END, 1)[0].removeprefix("\n")
+    """The generated region of the page (`pipeline.report.pages`)."""
+    return pages.page_region(text, REGION)
 
 
 def replace_region(text: str, table: str) -> str:
-    page_region(text)
-    head, rest = text.split(BEGIN, 1)
-    return head + BEGIN + "\n" + table + END + rest.split(END, 1)[1]
+    return pages.replace_region(text, REGION, table)
 
 
 def main(argv: list[str] | None = None) -> int:

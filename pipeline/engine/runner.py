@@ -32,6 +32,7 @@ from totalcapture.schemas.config import ConfigError, PipelineConfig
 from totalcapture.schemas.data_manifest import DataManifest
 from totalcapture.schemas.dataset import DatasetManifest, is_dataset_file
 from totalcapture.schemas.keypoints import TOTAL_137
+from totalcapture.pipeline.io import layout
 
 log = logging.getLogger(__name__)
 DATA_MANIFEST = resource_path(DATA_MANIFEST_NAME)
@@ -867,7 +868,7 @@ def _export_person(inst, stage: str, out: Path, formats: tuple[str, ...], kp_all
                 for i, f in zip(idx, frame_numbers):
                     verts = read_output(inst, "vertices", int(i))[person]
                     if write_npz or np.isfinite(verts).all():  # several people: no mesh where the slot is empty
-                        write_mesh(mesh_dir / f"mesh_{f:08d}.{fmt}", verts, model.faces)
+                        write_mesh(mesh_dir / layout.mesh_file_name(f, fmt), verts, model.faces)
                 written["meshes"] = mesh_dir
         elif fmt == "glb":
             from totalcapture.pipeline.io.export_gltf import write_glb

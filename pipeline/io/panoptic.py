@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import re
 from pathlib import Path
 
@@ -19,6 +18,7 @@ from totalcapture.pipeline.io.meshes import read_point_cloud, write_point_cloud
 from totalcapture.schemas.camera import Camera, CameraRig
 from totalcapture.schemas.keypoints import TOTAL_137
 from totalcapture.schemas.sequence import Modalities, SequenceManifest, SequenceOverrides
+from totalcapture.pipeline.io import layout
 
 log = logging.getLogger(__name__)
 
@@ -148,13 +148,8 @@ def _first_error(exc: ValidationError) -> str:
 
 
 # --------------------------------------------------------------------------------------------- openpose
-def openpose_file(root: str | Path, camera: str, frame: int) -> str:
-    """ROOT/openpose/<camera>/<camera>_<frame:08d>_keypoints.json, as a string."""
-    return f"{os.fspath(root)}/openpose/{camera}/{camera}_{frame:08d}_keypoints.json"
-
-
 def openpose_path(root: str | Path, camera: str, frame: int) -> Path:
-    return Path(openpose_file(root, camera, frame))
+    return Path(layout.openpose_file(root, camera, frame))
 
 
 def read_openpose(path: str | Path) -> tuple[np.ndarray, int]:
@@ -251,10 +246,6 @@ def write_openpose(path: str | Path, people: list[np.ndarray]) -> None:
 
 
 # --------------------------------------------------------------------------------------------- point clouds
-def pointcloud_path(root: str | Path, frame: int) -> Path:
-    return Path(root) / "ptclouds" / f"ptcloud_{frame:08d}.ply"
-
-
 def read_pointcloud(path: str | Path, unit_scale: float) -> tuple[np.ndarray, np.ndarray | None]:
     """Read a sequence's PLY point cloud (`pipeline.io.meshes`); returns points (N, 3) metres and normals (N, 3)
     or None. A missing, empty or unreadable file is a `FrameError` naming it."""

@@ -56,6 +56,7 @@ from totalcapture.tasks.capture.metrics import (
     summarize_distances,
     surface_distances,
 )
+from totalcapture.pipeline.io import layout
 
 log = logging.getLogger(__name__)
 GROUPS = {"body": ("body25",), "hands": ("hand_left", "hand_right"), "face": ("face70",)}
@@ -94,7 +95,7 @@ def sequence_fps(root: str | Path | None) -> float:
             fps = (yaml.safe_load(seq_yaml.read_text()) or {}).get("fps")
             if fps is not None:
                 return float(fps)
-        sim = root / "gt" / "simulation.json"
+        sim = layout.gt_simulation_file(root)
         if sim.exists():
             fps = json.loads(sim.read_text()).get("config", {}).get("fps")
             if fps is not None:
@@ -278,7 +279,7 @@ def evaluate_store(work: str, gt_dir: str | Path | None = None, stages: tuple[st
         raise ValueError(f"{work}: no finished stage to evaluate (stages looked for: {list(stages)})")
     root = latest_instance(store, present[0], None, sequence).attrs.get("sequence")
     root = root if isinstance(root, str) else None
-    if gt_dir is None and root is not None and (Path(root) / "gt" / "keypoints3d.npz").exists():
+    if gt_dir is None and root is not None and (layout.gt_keypoints_file(Path(root))).exists():
         gt_dir = Path(root) / "gt"
         log.info("evaluating against the sequence's ground truth %s", gt_dir)
     gt_dir = None if gt_dir is None else Path(gt_dir)
@@ -469,7 +470,7 @@ def _surface_errors(entry: dict, inst, sel: np.ndarray, frames: np.ndarray, gt_d
     g2f, f2g, per, done = [], [], [], []
     area = {"gt_to_fit": [], "fit_to_gt": [], "gt_region": [], "fit_region": []}
     for i, f in zip(sel[::surface_every], frames[sel][::surface_every]):
-        path = mesh_dir / f"mesh_{f:08d}.ply"
+        path = mesh_dir / layout.mesh_file_name(f, "ply")
         if not path.exists():
             continue
         fit_v = read_output(inst, "vertices", int(i))[slot]

@@ -9,12 +9,13 @@ import numpy as np
 from totalcapture.pipeline.engine.runner import ArtifactStore, latest_instance, read_output, store_location
 from totalcapture.pipeline.engine.store import DONE
 from totalcapture.pipeline.io.panoptic import discover_sequence, image_path, read_image
+from totalcapture.pipeline.io import layout
 
 
 def _read_mask(seq: Path, cam: str, frame: int) -> np.ndarray | None:
     import cv2
 
-    path = seq / "gt" / "masks" / cam / f"{cam}_{frame:08d}.png"
+    path = layout.gt_mask_file(seq, cam, frame)
     if not path.exists():
         return None
     m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)

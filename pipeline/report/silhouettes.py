@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 from totalcapture.tasks.capture.metrics import silhouette_iou
+from totalcapture.pipeline.io import layout
 
 log = logging.getLogger(__name__)
 MIN_SIGMA = 3.0
@@ -78,7 +79,7 @@ def _read_mask(path: Path) -> np.ndarray | None:
 
 def camera_background(seq: Path, cam: str) -> tuple[np.ndarray, np.ndarray] | None:
     """The background model of camera `cam` from `seq/background/<cam>/*`, or None without (two) frames."""
-    files = sorted((seq / "background" / cam).glob(f"{cam}_*.*"))
+    files = sorted(layout.empty_studio_dir(seq, cam).glob(f"{cam}_*.*"))
     imgs = [im for im in (_read_rgb(f) for f in files) if im is not None]
     if len(imgs) < 2:
         return None
@@ -125,7 +126,7 @@ def evaluate_silhouettes(seq: str | Path, work: str | None = None, stage: str | 
         camera = manifest.rig.arrays([cam])
         rows: dict[str, list[float]] = {"bgsub_vs_true": [], "fit_vs_bgsub": [], "fit_vs_true": []}
         for k, f in enumerate(frames):
-            true = _read_mask(seq / "gt" / "masks" / cam / f"{cam}_{f:08d}.png")
+            true = _read_mask(layout.gt_mask_file(seq, cam, f))
             img_path = image_path(seq, cam, f)
             sub = None
             if bg is not None and img_path is not None:

@@ -23,6 +23,7 @@ from totalcapture.pipeline.report.silhouettes import _read_mask, _read_rgb, came
 from totalcapture.schemas.keypoints import GROUP_BODY, GROUP_FACE, GROUP_HAND, TOTAL_137
 from totalcapture.tasks.capture.metrics import area_surface_distances, silhouette_iou
 from totalcapture.tasks.viz.overlay import render_silhouette_and_shading
+from totalcapture.pipeline.io import layout
 
 GROUPS = {"body": GROUP_BODY, "hands": GROUP_HAND, "face": GROUP_FACE}
 ROW_ORDER = ("body_only", "frankenstein", "frankenstein_icp", "adam_icp")
@@ -30,7 +31,7 @@ ROW_ORDER = ("body_only", "frankenstein", "frankenstein_icp", "adam_icp")
 
 
 def _gt_keypoints(seq: Path) -> np.ndarray:
-    gt = np.load(seq / "gt" / "keypoints3d.npz")
+    gt = np.load(layout.gt_keypoints_file(seq))
     return np.concatenate([gt[part] for part in TOTAL_137.slices], axis=1)  # (F, 137, 3), TOTAL_137 order
 
 
@@ -57,13 +58,13 @@ def evaluate_row(inst, seqs: dict[str, Path], surface_samples: int) -> tuple[dic
                 sel = TOTAL_137.group == code
                 d = np.linalg.norm(kps[i][sel] - gt_kp[f][sel], axis=-1)
                 vals[f"kp_{g}"].extend(d[np.isfinite(d)].tolist())
-            gt_v, gt_f = read_mesh(seq / "gt" / "meshes" / f"mesh_{f:08d}.ply")
+            gt_v, gt_f = read_mesh(layout.gt_mesh_file(seq, f))
             d = area_surface_distances(verts, model.faces, np.zeros(len(verts), int), gt_v, gt_f,
                                        np.zeros(len(gt_v), int), surface_samples, seed=f)  # fmt: skip
             by_seq[name]["surface_mm"].append(500 * (d["gt_to_fit"].mean() + d["fit_to_gt"].mean()))
             for cam in manifest.rig.eval_cameras:
                 fit_mask, _ = render_silhouette_and_shading(verts, model.faces, manifest.rig.arrays([cam]))
-                true = _read_mask(seq / "gt" / "masks" / cam / f"{cam}_{f:08d}.png")
+                true = _read_mask(layout.gt_mask_file(seq, cam, f))
                 if true is not None:
                     by_seq[name]["iou_true"].append(silhouette_iou(fit_mask, true))
                     if not first:

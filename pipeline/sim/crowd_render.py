@@ -52,6 +52,7 @@ from totalcapture.tasks.sim.render import (
     shade_view,
 )
 from totalcapture.tasks.sim.subject import build_subject, seeded_rng
+from totalcapture.pipeline.io import layout
 
 UNITS = "cm"
 SEQUENCE_NAME = "crowd"
@@ -269,7 +270,7 @@ def write_crowd_images(
         images = render_frame(np.nan_to_num(verts_all[f]), faces, looks, present_all[f], cams, backgrounds, rngs,
                               sim_config.sensor_noise, gains, directions)  # fmt: skip
         for v, name in enumerate(names):
-            _write_image(out / "hdImgs" / name / f"{name}_{f:08d}.jpg", images[v], image_config)
+            _write_image(layout.image_file(out, name, f), images[v], image_config)
     seq = {"units": UNITS, "fps": config.fps, "frames": list(range(frames)), "fit_cameras": names, "eval_cameras": []}
     (out / "sequence.yaml").write_text(yaml.safe_dump(seq, sort_keys=False))
     gt = out / "gt"

@@ -34,13 +34,14 @@ from pathlib import Path
 import numpy as np
 import yaml
 from totalcapture.pipeline.io.meshes import write_mesh, write_point_cloud
-from totalcapture.pipeline.io.panoptic import openpose_path, pointcloud_path, write_calibration, write_openpose
+from totalcapture.pipeline.io.panoptic import openpose_path, write_calibration, write_openpose
 from totalcapture.schemas.keypoints import TOTAL_137
 from totalcapture.schemas.multiperson import CrowdConfig
 from totalcapture.schemas.sequence import UNIT_TO_METRES
 from totalcapture.schemas.simulation import SimulationConfig, preset_config
 from totalcapture.tasks.sim.crowd import CrowdSequence, simulate_crowd
 from totalcapture.tasks.sim.render import dome_cameras
+from totalcapture.pipeline.io import layout
 
 UNITS = "cm"
 SEQUENCE_NAME = "crowd"
@@ -206,12 +207,12 @@ def _write_bodies(out: Path, body, cams, config: SimulationConfig, seed: int, cl
     for f in range(body.present.shape[0]):
         cloud = crowd_cloud(body.verts_world[f], body.faces, body.sparse_region, body.present[f], cloud_cams, config,
                             np.random.default_rng([seed, 4, f]), static, nthreads=1, directions=directions)  # fmt: skip
-        write_point_cloud(pointcloud_path(out, f), cloud.points / cm, cloud.normals)
+        write_point_cloud(layout.pointcloud_file(out, f), cloud.points / cm, cloud.normals)
         n_points.append(cloud.points.shape[0])
         for k in np.flatnonzero(body.present[f]):
-            write_mesh(out / "gt" / "meshes" / f"person_{k}" / f"mesh_{f:08d}.ply",
+            write_mesh(layout.gt_mesh_file(out, f, person=k),
                        body.verts_world[f, k].astype(np.float32), body.faces)  # fmt: skip
-    np.savez_compressed(out / "gt" / "regions.npz", surface_region=body.sparse_region, height_m=body.height_m)
+    np.savez_compressed(layout.gt_regions_file(out), surface_region=body.sparse_region, height_m=body.height_m)
     return float(np.mean(n_points))
 
 
@@ -226,7 +227,7 @@ def simulate_crowd_main(args) -> int:
           f"{int(seq.false_detection.sum())} false detections, person-frames seen in >= 3 views: "
           f"{int(found.sum())} of {int(seq.present.sum())}")  # fmt: skip
     if bodies:
-        info = json.loads((out / "gt" / "simulation.json").read_text())["bodies"]
+        info = json.loads((layout.gt_simulation_file(out)).read_text())["bodies"]
         print(f"bodies: point clouds in {out / 'ptclouds'} ({info['points_per_frame']:.0f} points per frame), "
               f"meshes per person in {out / 'gt' / 'meshes'}")  # fmt: skip
     print(f"run it: totalcapture run {out} --work WORK --config {out / 'crowd_config.yaml'}")

@@ -33,6 +33,7 @@ import yaml
 from totalcapture.schemas.simulation import PRESETS, SimulationConfig
 from totalcapture.tasks.sim.clothing import Garments, random_garments
 from totalcapture.tasks.sim.subject import SEED_CLOTHING, SEED_POPULATION, seeded_rng
+from totalcapture.pipeline.io import layout
 
 log = logging.getLogger(__name__)
 
@@ -203,7 +204,7 @@ def simulate_dataset(
             folder = out / spec.name if spec.split == "train" else out / HELD_OUT_DIR / spec.name
             simulate(folder, subject_config(spec, poses, base), scheduler=sched, workers=workers, progress=progress,
                      model=model)  # fmt: skip
-            measured = float(np.load(folder / "gt" / "regions.npz")["height_m"])
+            measured = float(np.load(layout.gt_regions_file(folder))["height_m"])
             records.append({**asdict(spec), "outfit": list(spec.outfit), "measured_height_m": round(measured, 4),
                             "path": str(folder.relative_to(out))})  # fmt: skip
             log.info("%s: %s, %.2f m, build %.2f, %s", spec.name, spec.split, measured, spec.build_scale, spec.outfit)

@@ -14,6 +14,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+from totalcapture.pipeline.io import layout
 
 
 def noise_stats(out: str | Path, preset: str = "realistic", frames: int = 6, seed: int = 1) -> dict:
@@ -34,7 +35,7 @@ def noise_stats(out: str | Path, preset: str = "realistic", frames: int = 6, see
     cams, fit, _ = make_rig(c)
     arr = CameraArrays.from_cameras(cams)
     man = discover_sequence(out)
-    gt = np.load(out / "gt" / "keypoints3d.npz")
+    gt = np.load(layout.gt_keypoints_file(out))
     kp = np.concatenate([gt[k] for k in TOTAL_137.slices], axis=1)
     errs = {g: [] for g in TOTAL_137.slices}
     found = {g: [] for g in TOTAL_137.slices}

@@ -50,6 +50,7 @@ from totalcapture.tasks.sim.render import (
     pixel_directions,
     shade_view,
 )
+from totalcapture.tasks.geometry.rotations import rotvec_to_rotmat
 from totalcapture.tasks.sim.subject import (
     SEED_CALIBRATION,
     SEED_CAMERAS,
@@ -59,6 +60,7 @@ from totalcapture.tasks.sim.subject import (
     build_subject,
     seeded_rng,
 )
+from totalcapture.pipeline.io import layout
 
 log = logging.getLogger(__name__)
 
@@ -113,14 +115,15 @@ def write_panoptic3d(root: Path, frame: int, keypoints_world: np.ndarray, unit_s
     s = TOTAL_137.slices
     body = kp[s["body25"]][list(COCO19_TO_BODY25)]
     joints19 = np.concatenate([body, np.ones((19, 1))], axis=1)
+    names = layout.panoptic3d_files(root, frame)
     files = {
-        root / "hdPose3d_stage1_coco19" / f"body3DScene_{frame:08d}.json": {
+        names["body"]: {
             "version": 0.7,
             "univTime": frame / 30.0,
             "fpsType": "hd_29_97",
             "bodies": [{"id": 0, "joints19": [round(float(v), 4) for v in joints19.ravel()]}],
         },
-        root / "hdHand3d" / f"handRecon3D_hd{frame:08d}.json": {
+        names["hands"]: {
             "version": 0.5,
             "people": [
                 {
@@ -136,7 +139,7 @@ def write_panoptic3d(root: Path, frame: int, keypoints_world: np.ndarray, unit_s
                 }
             ],
         },
-        root / "hdFace3d" / f"faceRecon3D_hd{frame:08d}.json": {
+        names["face"]: {
             "version": 0.5,
             "people": [
                 {
@@ -191,7 +194,6 @@ def perturb_calibration(cameras: list[Camera], config: SimulationConfig) -> list
     focal lengths by the factor 1 + N(0, calibration_focal_frac); unchanged when all three are 0."""
     if not (config.calibration_rotation_deg or config.calibration_translation_m or config.calibration_focal_frac):
         return list(cameras)
-    from scipy.spatial.transform import Rotation
 
     rng = seeded_rng(config.seed, SEED_CALIBRATION)
     out = []
@@ -199,7 +201,7 @@ def perturb_calibration(cameras: list[Camera], config: SimulationConfig) -> list
         rot = rng.normal(scale=np.deg2rad(config.calibration_rotation_deg), size=3)
         dc = rng.normal(scale=config.calibration_translation_m, size=3)
         df = 1.0 + rng.normal(scale=config.calibration_focal_frac)
-        R = Rotation.from_rotvec(rot).as_matrix() @ cam.R_array
+        R = rotvec_to_rotmat(rot) @ cam.R_array
         centre = -cam.R_array.T @ cam.t_array + dc
         K = cam.K_array.copy()
         K[0, 0] *= df
@@ -339,13 +341,13 @@ def simulate_frame(out_dir: str, frame: int, verts_world: np.ndarray, keypoints_
     ext = cfg.image_format
     fit_index = np.cumsum(~is_eval) - 1  # view -> index among the fitting views
     for v, name in enumerate(names):
-        _write_image(root / "hdImgs" / name / f"{name}_{frame:08d}.{ext}", images[v], cfg)
+        _write_image(layout.image_file(root, name, frame, ext), images[v], cfg)
         dropped = not is_eval[v] and cfg.detections_dropped(int(fit_index[v]), frame)
         write_openpose(openpose_path(root, name, frame), [] if dropped else [det.keypoints[v]])
     for name, mask in masks.items():
-        _write_mask(root / "gt" / "masks" / name / f"{name}_{frame:08d}.png", mask)
-    write_point_cloud(root / "ptclouds" / f"ptcloud_{frame:08d}.ply", cloud.points / CM, cloud.normals)  # float32
-    write_mesh(root / "gt" / "meshes" / f"mesh_{frame:08d}.ply", verts_world.astype(np.float32), faces)
+        _write_mask(layout.gt_mask_file(root, name, frame), mask)
+    write_point_cloud(layout.pointcloud_file(root, frame), cloud.points / CM, cloud.normals)  # float32
+    write_mesh(layout.gt_mesh_file(root, frame), verts_world.astype(np.float32), faces)
     write_panoptic3d(root, frame, keypoints_world)
     timings["write"] += time.perf_counter() - t0
     return {
@@ -484,7 +486,7 @@ def simulate(
         "seconds_by_stage_cpu": totals,
         "points_per_frame": float(np.mean([r["points"] for r in results])),
     }
-    (out / "gt" / "simulation.json").write_text(
+    (layout.gt_simulation_file(out)).write_text(
         json.dumps(
             {"config": config.model_dump(mode="json"), "simulator_version": SIMULATOR_VERSION, "timing": summary},
             indent=1,
@@ -502,7 +504,7 @@ def simulation_is_current(seq: str | Path, config: SimulationConfig) -> bool:
 
     Configs are compared as models, so a sample written before a new option existed (at its default) stays
     current; an unreadable stamp counts as stale."""
-    stamp = Path(seq) / "gt" / "simulation.json"
+    stamp = layout.gt_simulation_file(Path(seq))
     try:
         info = json.loads(stamp.read_text())
         same = SimulationConfig.model_validate(info.get("config")) == config
@@ -526,11 +528,6 @@ def _static_points(config: SimulationConfig, subject) -> tuple[np.ndarray, np.nd
     return np.concatenate([p for p, _ in parts]), np.concatenate([n for _, n in parts])
 
 
-def empty_studio_path(root: str | Path, cam: str, k: int, ext: str) -> Path:
-    """The k-th empty-studio frame of camera `cam` (silhouette evaluation's background model)."""
-    return Path(root) / "background" / cam / f"{cam}_{k:08d}.{ext}"
-
-
 def write_empty_studio(out_dir: str, cam: str, background: np.ndarray, config: SimulationConfig) -> None:
     """`config.background_frames` images of the empty studio seen by `cam`: its background with fresh sensor
     noise, written as the colour images are (format, JPEG quality)."""
@@ -538,7 +535,7 @@ def write_empty_studio(out_dir: str, cam: str, background: np.ndarray, config: S
     for k in range(config.background_frames):
         img = background.astype(np.float32) * np.float32(255.0)
         img += rng.standard_normal(img.shape, dtype=np.float32) * np.float32(config.sensor_noise) + np.float32(0.5)
-        _write_image(empty_studio_path(out_dir, cam, k, config.image_format), np.clip(img, 0, 255).astype(np.uint8),
+        _write_image(layout.empty_studio_file(out_dir, cam, k, config.image_format), np.clip(img, 0, 255).astype(np.uint8),
                      config)  # fmt: skip
 
 
@@ -621,7 +618,7 @@ def write_preview(seq_dir: str | Path, out_png: str | Path, frame: int | None = 
         tiles.append(img)
     # the point cloud, splatted into the first camera, coloured by normal
     try:
-        cloud_points, cloud_normals = read_point_cloud(Path(seq_dir) / "ptclouds" / f"ptcloud_{frame:08d}.ply")
+        cloud_points, cloud_normals = read_point_cloud(layout.pointcloud_file(Path(seq_dir), frame))
     except ValueError:  # the simulator writes an empty cloud where no fitting view saw enough of the body
         cloud_points = cloud_normals = np.zeros((0, 3))
     cam = {c.name: c for c in read_calibration(man.calibration_file, man.unit_scale)}[pick[0]]
@@ -693,7 +690,7 @@ def simulate_main(args) -> int:
     out = simulate(args.out, config, scheduler=args.scheduler, workers=args.workers)
     if getattr(args, "preview", None):
         write_preview(out, args.preview)
-    s = json.loads((out / "gt" / "simulation.json").read_text())["timing"]
+    s = json.loads((layout.gt_simulation_file(out)).read_text())["timing"]
     print(
         f"simulated {config.frames} frames x {config.views}+{config.eval_views} views "
         f"({config.width}x{config.height}) into {out} in {s['seconds_total']:.1f} s"
@@ -703,7 +700,6 @@ def simulate_main(args) -> int:
 
 __all__ = [
     "load_groundtruth_model",
-    "empty_studio_path",
     "perturb_calibration",
     "simulate",
     "simulate_main",

@@ -8,13 +8,14 @@ from pathlib import Path
 import numpy as np
 from totalcapture.pipeline.engine.errors import FrameError
 from totalcapture.pipeline.engine.graph import RunContext
-from totalcapture.pipeline.io.panoptic import openpose_file, pointcloud_path, read_frame_detections, read_pointcloud
+from totalcapture.pipeline.io.panoptic import read_frame_detections, read_pointcloud
 from totalcapture.schemas.config import (
     IngestConfig,
     PointcloudConfig,
 )
 from totalcapture.schemas.keypoints import TOTAL_137
 from totalcapture.schemas.sequence import SequenceManifest
+from totalcapture.pipeline.io import layout
 
 log = logging.getLogger(__name__)
 
@@ -74,7 +75,7 @@ def _warn_unresolved() -> None:
 def ingest_files(manifest: SequenceManifest, frame: int, config: IngestConfig) -> list[str]:
     """The OpenPose files one frame reads (one per fitting camera); strings, since this runs for every frame's
     stamp and building Paths costs more than the files' `os.stat`."""
-    return [openpose_file(manifest.root, cam, frame) for cam in manifest.rig.fit_cameras]
+    return [layout.openpose_file(manifest.root, cam, frame) for cam in manifest.rig.fit_cameras]
 
 
 def _ingest_sizes(ctx: RunContext, config) -> dict[str, int]:
@@ -93,7 +94,7 @@ def pointcloud_frame(manifest: SequenceManifest, frame: int, config: PointcloudC
 
     pts_out = np.full((config.max_points, 3), np.nan, dtype=np.float32)
     nrm_out = pts_out.copy()
-    path = pointcloud_path(manifest.root, frame)
+    path = layout.pointcloud_file(manifest.root, frame)
     if not manifest.modalities.ptclouds:  # the sequence has no clouds at all: nothing to warn about per frame
         return {"points": pts_out, "normals": nrm_out, "count": np.asarray(0, np.int32)}
     try:
@@ -124,7 +125,7 @@ def derive_cloud(stored: dict[str, np.ndarray], context: RunContext, frame: int,
 
 def pointcloud_files(manifest: SequenceManifest, frame: int, config: PointcloudConfig) -> list[Path]:
     """The point-cloud file one frame reads (none when the sequence has no clouds)."""
-    return [pointcloud_path(manifest.root, frame)] if manifest.modalities.ptclouds else []
+    return [layout.pointcloud_file(manifest.root, frame)] if manifest.modalities.ptclouds else []
 
 
 def _pointcloud_sizes(ctx: RunContext, config: PointcloudConfig) -> dict[str, int]:

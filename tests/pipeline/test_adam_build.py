@@ -23,6 +23,7 @@ from totalcapture.schemas.simulation import SimulationConfig
 from totalcapture.tasks.adam.regressor import apply_regressor
 from totalcapture.tasks.adam.targets import regressor_from_rows
 from totalcapture.tasks.capture.metrics import area_surface_distances
+from totalcapture.pipeline.io import layout
 
 TINY = SimulationConfig(views=8, eval_views=1, width=320, height=180, point_stride_px=1, point_min_views=2)
 BUILD = PipelineConfig(
@@ -168,7 +169,7 @@ def test_learned_targets_predict_the_simulated_keypoints(built, population):
         fit = result.instances[("fit_icp_2", seq)]
         verts = np.stack([read_output(fit, "vertices", i)[0] for i in range(len(fit.frames))])
         reg = regressor_from_rows(index, weight, verts.shape[1])
-        gt = np.load(population.parent / seq / "gt" / "keypoints3d.npz")["body25"]
+        gt = np.load(population.parent / layout.gt_keypoints_file(seq))["body25"]
         err_learned.append(
             np.linalg.norm(apply_regressor(reg, verts)[:, :25][:, body[:25]] - gt[:, body[:25]], axis=-1)
         )
@@ -221,7 +222,7 @@ def test_delta_brings_the_fit_onto_the_clothed_ground_truth(shaped, population):
         delta, fit = shaped.instances[("adam_delta", seq)], shaped.instances[("fit_icp_2", seq)]
         assert delta.status().tolist() == [DONE, DONE]
         for i in range(2):
-            gt_v, gt_f = read_mesh(population.parent / seq / "gt" / "meshes" / f"mesh_{i:08d}.ply")
+            gt_v, gt_f = read_mesh(population.parent / layout.gt_mesh_file(seq, i))
             for verts, out in (
                 (read_output(fit, "vertices", i)[0], before),
                 (delta.read_frame("vertices", i)[0], after),
@@ -327,7 +328,7 @@ def test_fit_stages_and_flow_track_with_the_built_adam(adam_file, built, populat
         per = []
         for i in range(2):
             verts = read_output(inst, "vertices", i)[0].astype(np.float64)
-            gt_v, gt_f = read_mesh(seq / "gt" / "meshes" / f"mesh_{i:08d}.ply")
+            gt_v, gt_f = read_mesh(layout.gt_mesh_file(seq, i))
             d = area_surface_distances(verts, faces, np.zeros(len(verts), int), gt_v, gt_f, np.zeros(len(gt_v), int),
                                        5000, seed=i)  # fmt: skip
             per.append(0.5 * (d["gt_to_fit"].mean() + d["fit_to_gt"].mean()))

@@ -13,12 +13,13 @@ import numpy as np
 import pytest
 from totalcapture.pipeline.engine.runner import run_pipeline
 from totalcapture.pipeline.engine.store import DONE, FAILED, ArtifactStore
-from totalcapture.pipeline.io.panoptic import openpose_path, pointcloud_path, read_openpose, write_openpose
+from totalcapture.pipeline.io.panoptic import openpose_path, read_openpose, write_openpose
 from totalcapture.pipeline.report.evaluate import evaluate
 from totalcapture.pipeline.sim.simulate import simulate
 from totalcapture.schemas.config import PipelineConfig, PointcloudConfig
 from totalcapture.schemas.keypoints import TOTAL_137
 from totalcapture.schemas.simulation import SimulationConfig
+from totalcapture.pipeline.io import layout
 
 SIM = SimulationConfig(frames=3, views=16, eval_views=2, width=640, height=360, seed=5)
 
@@ -93,10 +94,10 @@ def test_bad_frames_are_reported_and_the_run_goes_on(sim_copy, tmp_path, caplog)
     # frame 1: the point cloud is in millimetres instead of centimetres (an order of magnitude off)
     from totalcapture.pipeline.io.panoptic import read_pointcloud, write_pointcloud
 
-    pts, nrm = read_pointcloud(pointcloud_path(seq, 1), 0.01)
-    write_pointcloud(pointcloud_path(seq, 1), pts, nrm, 0.001)
+    pts, nrm = read_pointcloud(layout.pointcloud_file(seq, 1), 0.01)
+    write_pointcloud(layout.pointcloud_file(seq, 1), pts, nrm, 0.001)
     # frame 2: no point cloud at all
-    pointcloud_path(seq, 2).unlink()
+    layout.pointcloud_file(seq, 2).unlink()
     work = tmp_path / "work"
     r = run_pipeline(seq, str(work), scheduler="synchronous", progress=False)
     failed = {(x.stage, x.frame): x.error for x in r.summary.records if x.status == FAILED}
@@ -157,7 +158,7 @@ def test_derived_outputs_are_not_stored_and_derive_bit_identically(fitted, sim, 
     franken = store.instance("fit_keypoints", fitted[1].summary.keys["fit_keypoints"])
     np.testing.assert_array_equal(read_output(franken, "vertices", 1),
                                   stored.instances("fit_keypoints")[0].read_frame("vertices", 1))  # fmt: skip
-    cloud = pointcloud_path(sim, 2)
+    cloud = layout.pointcloud_file(sim, 2)
     original = cloud.read_bytes()
     try:
         cloud.write_bytes(original[:-12] + b"\0" * 12)  # same size, new contents (and time)

@@ -4,6 +4,7 @@ import numpy as np
 import yaml
 from totalcapture.pipeline.cli import main
 from totalcapture.schemas.config import PipelineConfig
+from totalcapture.pipeline.io import layout
 
 
 def test_config_defaults_is_the_full_default_yaml(capsys, tmp_path):
@@ -29,7 +30,7 @@ def test_export_writes_design_layout(sample_seq, tmp_path, capsys):
     assert data["frames"].tolist() == list(range(8))
     shapes = {k: data[k].shape for k in ("body25", "hand_left", "hand_right", "face70")}
     assert shapes == {"body25": (8, 25, 3), "hand_left": (8, 21, 3), "hand_right": (8, 21, 3), "face70": (8, 70, 3)}
-    gt = np.load(sample_seq / "gt" / "keypoints3d.npz")
+    gt = np.load(layout.gt_keypoints_file(sample_seq))
     err = np.linalg.norm(data["body25"] - gt["body25"], axis=-1)
     assert np.nanmean(err) < 0.005  # metres, world frame: the sample's noise gives ~2 mm
     assert main(["export", str(work), "--stage", "ingest", "--out", str(out)]) == 2

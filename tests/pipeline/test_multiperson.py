@@ -19,6 +19,7 @@ from totalcapture.pipeline.sim.crowd_sample import write_crowd
 from totalcapture.schemas.config import PipelineConfig, TriangulateConfig
 from totalcapture.schemas.keypoints import TOTAL_137
 from totalcapture.tasks.capture.triangulation import triangulate
+from totalcapture.pipeline.io import layout
 
 PEOPLE, FRAMES, VIEWS = 3, 8, 8
 BODY = TOTAL_137.slices["body25"]
@@ -197,7 +198,7 @@ def test_simulate_crowd_writes_a_sequence_run_accepts(tmp_path, capsys):
     assert "run it: totalcapture run" in capsys.readouterr().out
     manifest = discover_sequence(out)
     assert manifest.units == "cm" and manifest.frames == (0, 1) and len(manifest.rig.fit_cameras) == 4
-    gt = np.load(out / "gt" / "keypoints3d.npz")
+    gt = np.load(layout.gt_keypoints_file(out))
     assert gt["body25"].shape == (2, 2, 25, 3) and gt["present"].all()
     labels = np.load(out / "gt" / "detections.npz")
     cam = str(labels["cameras"][1])

@@ -9,6 +9,7 @@ import pytest
 from optional import need
 from scipy.optimize import linear_sum_assignment
 from totalcapture.tasks.geometry.camera import project_points
+from totalcapture.pipeline.io import layout
 
 FRAMES, VIEWS = 3, 4
 
@@ -23,7 +24,7 @@ def rendered(tmp_path_factory):
 
 def _truth(seq, manifest):
     """(frame, view, person, 25, 2) the true body keypoints projected."""
-    gt = np.load(seq / "gt" / "keypoints3d.npz")["body25"]  # (frame, person, 25, 3)
+    gt = np.load(layout.gt_keypoints_file(seq))["body25"]  # (frame, person, 25, 3)
     cams = manifest.rig.arrays(manifest.rig.fit_cameras)
     uv = project_points(gt.reshape(-1, 25, 3), cams.K, cams.dist, cams.R, cams.t).uv
     return uv.reshape(VIEWS, FRAMES, gt.shape[1], 25, 2).transpose(1, 0, 2, 3, 4)
@@ -134,7 +135,7 @@ def test_detect_stage_and_auto_capture_both_people(rendered, tmp_path):
     name = next(iter(res.plan.contexts))
     assert res.summary.cached.get("detect", 0) >= 1  # the detector ran once, in the pre-pass
     kp = res.instances[("triangulate", name)].read_all("keypoints3d")[..., :25, :3]  # (frame, slot, 25, 3)
-    gt = np.load(rendered / "gt" / "keypoints3d.npz")["body25"]
+    gt = np.load(layout.gt_keypoints_file(rendered))["body25"]
     for f in range(FRAMES):
         d = np.nanmedian(np.linalg.norm(kp[f, :, None] - gt[f, None], axis=-1), axis=-1)  # (slot, person)
         r, c = linear_sum_assignment(np.nan_to_num(d, nan=1e3))

@@ -11,6 +11,7 @@ import pytest
 from totalcapture.pipeline.engine import runner
 from totalcapture.pipeline.report.evaluate import butterworth_row, evaluate, format_table, sequence_fps
 from totalcapture.pipeline.sim.stick_sample import write_sample
+from totalcapture.pipeline.io import layout
 
 
 @pytest.fixture(scope="module")
@@ -77,7 +78,7 @@ def test_sequence_fps(tmp_path):
     (tmp_path / "hdPose3d_stage1_coco19" / "body3DScene_00000000.json").write_text('{"fpsType": "hd_29_97"}')
     assert sequence_fps(tmp_path) == 29.97
     (tmp_path / "gt").mkdir()
-    (tmp_path / "gt" / "simulation.json").write_text('{"config": {"fps": 24.0}}')
+    (layout.gt_simulation_file(tmp_path)).write_text('{"config": {"fps": 24.0}}')
     assert sequence_fps(tmp_path) == 24.0
     (tmp_path / "sequence.yaml").write_text("units: cm\nfps: 60\n")
     assert sequence_fps(tmp_path) == 60.0

@@ -13,6 +13,7 @@ from totalcapture.pipeline.io.panoptic import discover_sequence, read_pointcloud
 from totalcapture.pipeline.sim.crowd_sample import write_crowd
 from totalcapture.tasks.capture.cloud_share import nearest_person
 from totalcapture.tasks.geometry.mesh import point_to_surface
+from totalcapture.pipeline.io import layout
 
 PEOPLE, FRAMES, VIEWS = 2, 2, 6
 
@@ -28,17 +29,17 @@ def test_bodies_crowd_writes_clouds_and_gt_meshes_with_every_person_in_the_cloud
     root, seq = bodies
     man = discover_sequence(root)
     assert man.modalities.ptclouds and man.frames == tuple(range(FRAMES))
-    gt = np.load(root / "gt" / "keypoints3d.npz")
+    gt = np.load(layout.gt_keypoints_file(root))
     assert gt["body25"].shape == (FRAMES, PEOPLE, 25, 3) and gt["present"].all()
-    regions = np.load(root / "gt" / "regions.npz")
+    regions = np.load(layout.gt_regions_file(root))
     n_v = regions["surface_region"].shape[1]
     assert regions["surface_region"].shape == (PEOPLE, n_v) and regions["height_m"].shape == (PEOPLE,)
-    info = json.loads((root / "gt" / "simulation.json").read_text())["bodies"]
+    info = json.loads((layout.gt_simulation_file(root)).read_text())["bodies"]
     assert len(set(info["person_seeds"])) == PEOPLE  # one identity per person
     for f in range(FRAMES):
-        pts, nrm = read_pointcloud(root / "ptclouds" / f"ptcloud_{f:08d}.ply", man.unit_scale)  # metres
+        pts, nrm = read_pointcloud(layout.pointcloud_file(root, f), man.unit_scale)  # metres
         assert pts.ndim == 2 and pts.shape[1] == 3 and nrm.shape == pts.shape
-        meshes = [read_mesh(root / "gt" / "meshes" / f"person_{k}" / f"mesh_{f:08d}.ply") for k in range(PEOPLE)]
+        meshes = [read_mesh(layout.gt_mesh_file(root, f, person=k)) for k in range(PEOPLE)]
         assert all(v.shape == (n_v, 3) for v, _ in meshes) and meshes[0][1].shape == meshes[1][1].shape
         # the ground-truth keypoints lie inside their own mesh's box (the keypoints and the mesh move together)
         for k, (v, _) in enumerate(meshes):
@@ -66,8 +67,8 @@ def test_only_keeps_the_same_person_alone_and_the_keypoint_crowd_is_unchanged(bo
     root, _ = bodies
     one, seq = write_crowd(tmp_path / "one", PEOPLE, FRAMES, VIEWS, width=480, height=270, seed=3, bodies=True,
                            preset="legacy", cloud_width=960, only=(1,))  # fmt: skip
-    np.testing.assert_array_equal(np.load(one / "gt" / "keypoints3d.npz")["body25"][:, 0],
-                                  np.load(root / "gt" / "keypoints3d.npz")["body25"][:, 1])  # fmt: skip
+    np.testing.assert_array_equal(np.load(layout.gt_keypoints_file(one))["body25"][:, 0],
+                                  np.load(layout.gt_keypoints_file(root))["body25"][:, 1])  # fmt: skip
     a, _ = read_mesh(one / "gt" / "meshes" / "person_0" / "mesh_00000001.ply")
     b, _ = read_mesh(root / "gt" / "meshes" / "person_1" / "mesh_00000001.ply")
     np.testing.assert_array_equal(a, b)

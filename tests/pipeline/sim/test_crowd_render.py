@@ -6,6 +6,7 @@ import json
 import numpy as np
 from totalcapture.pipeline.io.panoptic import discover_sequence, read_image
 from totalcapture.pipeline.sim.crowd_render import views_seeing, write_crowd_images
+from totalcapture.pipeline.io import layout
 
 
 def test_a_rendered_crowd_with_a_bystander_and_a_late_person(tmp_path):
@@ -15,7 +16,7 @@ def test_a_rendered_crowd_with_a_bystander_and_a_late_person(tmp_path):
     assert man.frames == (0, 1, 2, 3) and len(man.rig.fit_cameras) == 6 and not man.modalities.openpose
     img = read_image(seq, man.rig.fit_cameras[0], 0)
     assert img.shape == (270, 480, 3) and img.dtype == np.uint8
-    gt = np.load(seq / "gt" / "keypoints3d.npz")
+    gt = np.load(layout.gt_keypoints_file(seq))
     assert gt["present"].tolist() == [[True, False], [True, False], [True, True], [True, True]]
     assert np.isnan(gt["body25"][0, 1]).all() and np.isfinite(gt["body25"][2, 1]).all()
     by = np.load(seq / "gt" / "bystanders.npz")
@@ -23,7 +24,7 @@ def test_a_rendered_crowd_with_a_bystander_and_a_late_person(tmp_path):
     cams = man.rig.arrays(man.rig.fit_cameras)
     seen = views_seeing(by["keypoints"][:, 0], cams)
     assert (seen[by["views"][0]] == 4).all() and (seen[~by["views"][0]] == 0).all()
-    info = json.loads((seq / "gt" / "simulation.json").read_text())
+    info = json.loads((layout.gt_simulation_file(seq)).read_text())
     assert info["bystanders"] == 1 and info["bystander_views"] == [int(by["views"].sum())]
     # the bystander is drawn where it stands, and nothing else changes (same people, paths and noise)
     without = write_crowd_images(tmp_path / "none", people=2, frames=4, views=6, width=480, height=270, seed=3,

@@ -14,6 +14,7 @@ from totalcapture.schemas.dataset import DatasetManifest
 from totalcapture.schemas.simulation import SimulationConfig
 from totalcapture.tasks.sim.clothing import random_garments
 from totalcapture.tasks.sim.subject import SEED_CLOTHING, seeded_rng
+from totalcapture.pipeline.io import layout
 
 TINY = SimulationConfig(views=8, eval_views=1, width=320, height=180, point_stride_px=1, point_min_views=2)
 
@@ -45,10 +46,10 @@ def test_subjects_differ_in_height_build_outfit_and_pose(dataset):
     heights = {}
     for p in pop:
         seq = dataset.parent / p["path"]
-        heights[p["name"]] = float(np.load(seq / "gt" / "regions.npz")["height_m"])
+        heights[p["name"]] = float(np.load(layout.gt_regions_file(seq))["height_m"])
         assert abs(heights[p["name"]] - p["height_m"]) < 0.01  # the stature asked for is the one simulated
         assert 1.45 < heights[p["name"]] < 2.05
-        kp = np.load(seq / "gt" / "keypoints3d.npz")["body25"]
+        kp = np.load(layout.gt_keypoints_file(seq))["body25"]
         wrists = kp[:, [4, 7]]  # the poses differ: the wrists move by centimetres between poses
         assert np.linalg.norm(wrists[1] - wrists[0], axis=-1).max() > 0.05
     for split in ("train", "held_out"):

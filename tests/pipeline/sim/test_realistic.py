@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 from totalcapture.pipeline.io.meshes import read_point_cloud
 from totalcapture.pipeline.io.panoptic import discover_sequence, read_calibration
-from totalcapture.pipeline.sim.simulate import GROUNDTRUTH_MODEL, empty_studio_path, make_rig, simulate
+from totalcapture.pipeline.sim.simulate import GROUNDTRUTH_MODEL, make_rig, simulate
 from totalcapture.schemas.simulation import REALISTIC, SimulationConfig, preset_config
+from totalcapture.pipeline.io import layout
 
 pytestmark = pytest.mark.skipif(not GROUNDTRUTH_MODEL.exists(), reason="assets/anny_groundtruth.npz missing")
 SMALL = {"frames": 2, "views": 4, "eval_views": 2, "width": 320, "height": 180, "point_min_views": 2, "seed": 5}
@@ -31,7 +32,7 @@ def realistic(tmp_path_factory) -> Path:
 
 
 def test_realistic_sample(realistic):
-    cfg = SimulationConfig.model_validate(json.loads((realistic / "gt" / "simulation.json").read_text())["config"])
+    cfg = SimulationConfig.model_validate(json.loads((layout.gt_simulation_file(realistic)).read_text())["config"])
     man = discover_sequence(realistic)
     # the written calibration differs from the rendering cameras by a small amount
     true = {c.name: c for c in make_rig(cfg)[0]}
@@ -42,10 +43,10 @@ def test_realistic_sample(realistic):
         assert 0 < abs(cam.K_array[0, 0] / t.K_array[0, 0] - 1) < 0.02
     # empty-studio frames of the held-out cameras only
     for cam in man.rig.eval_cameras:
-        assert all(empty_studio_path(realistic, cam, k, "jpg").exists() for k in range(cfg.background_frames))
+        assert all(layout.empty_studio_file(realistic, cam, k, "jpg").exists() for k in range(cfg.background_frames))
     assert not (realistic / "background" / man.rig.fit_cameras[0]).exists()
     # regions, heights
-    reg = np.load(realistic / "gt" / "regions.npz")
+    reg = np.load(layout.gt_regions_file(realistic))
     assert set(np.unique(reg["surface_region"])) == {0, 1, 2}
     assert 1.45 < float(reg["height_m"]) < 2.05
     # clouds: floor points (y = 0, normals up: -y) and estimated normals of unit length

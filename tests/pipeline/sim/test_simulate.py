@@ -27,6 +27,7 @@ from totalcapture.tasks.capture.triangulation import triangulate
 from totalcapture.tasks.geometry.camera import project_points
 from totalcapture.tasks.geometry.mesh import raycasting_scene
 from totalcapture.tasks.sim.render import rasterize_triangles
+from totalcapture.pipeline.io import layout
 
 SAMPLE = SimulationConfig(frames=2, views=16, eval_views=2, width=480, height=270, seed=1)
 
@@ -50,15 +51,15 @@ def test_a_cached_simulation_is_current_only_for_its_config_and_simulator_versio
     assert not simulation_is_current(sample, SAMPLE.model_copy(update={"seed": 2}))
     copy = tmp_path / "seq"
     (copy / "gt").mkdir(parents=True)
-    stamp = json.loads((sample / "gt" / "simulation.json").read_text())
+    stamp = json.loads((layout.gt_simulation_file(sample)).read_text())
     assert stamp["simulator_version"] == SIMULATOR_VERSION
     for broken in (
         {**stamp, "simulator_version": SIMULATOR_VERSION - 1},
         {k: v for k, v in stamp.items() if k != "simulator_version"},
     ):
-        (copy / "gt" / "simulation.json").write_text(json.dumps(broken))
+        (layout.gt_simulation_file(copy)).write_text(json.dumps(broken))
         assert not simulation_is_current(copy, SAMPLE)
-    (copy / "gt" / "simulation.json").write_text("{not json")
+    (layout.gt_simulation_file(copy)).write_text("{not json")
     assert not simulation_is_current(copy, SAMPLE)
     assert not simulation_is_current(tmp_path / "missing", SAMPLE)
 
@@ -89,7 +90,7 @@ def test_centimetre_y_down_conversion_round_trips(sample):
         assert np.allclose(read[c.name].t_array, c.t_array, atol=1e-12)
         assert np.allclose(read[c.name].R_array, c.R_array) and np.allclose(read[c.name].K_array, c.K_array)
     assert list(man.rig.fit_cameras) == fit and list(man.rig.eval_cameras) == ev
-    gt = np.load(sample / "gt" / "keypoints3d.npz")
+    gt = np.load(layout.gt_keypoints_file(sample))
     body = gt["body25"][0]
     # Panoptic 3D JSON in cm, same axes
     j19 = json.loads((sample / "hdPose3d_stage1_coco19" / "body3DScene_00000000.json").read_text())
@@ -130,7 +131,7 @@ def test_visible_body_keypoints_triangulate_within_5mm(sample):
     fit = man.rig.fit_cameras
     det = np.stack([read_frame_detections(man, f, fit)[0] for f in man.frames])
     tri = triangulate(det, man.rig.arrays(fit), TOTAL_137.group, TriangulateConfig())
-    gt = np.load(sample / "gt" / "keypoints3d.npz")["body25"]
+    gt = np.load(layout.gt_keypoints_file(sample))["body25"]
     vis = np.load(sample / "gt" / "visibility.npz")
     names = list(vis["cameras"])
     fit_idx = [names.index(c) for c in fit]
