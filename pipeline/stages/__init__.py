@@ -37,7 +37,19 @@ from totalcapture.pipeline.stages.fit import (
     summarize_fit,
 )
 from totalcapture.pipeline.stages.identity import _identity_sizes, identity_reduce, summarize_identity
+from totalcapture.pipeline.stages.joint_uncertainty import (
+    _joint_uncertainty_sizes,
+    joint_uncertainty_frame,
+    summarize_joint_uncertainty,
+)
 from totalcapture.pipeline.stages.people import _track_sizes, summarize_track, track_active, track_reduce
+from totalcapture.pipeline.stages.silhouettes import (
+    _silhouette_sizes,
+    silhouettes_active_for,
+    silhouettes_files,
+    silhouettes_frame,
+    summarize_silhouettes,
+)
 from totalcapture.pipeline.stages.sources import (
     _ingest_sizes,
     _pointcloud_sizes,
@@ -131,8 +143,10 @@ def fit_icp_stage(name: str, after: str, description: str) -> Stage:
         "track_id": Input("track.track_id"),
         "track_frames": Input("track.frames"),
         "frame": Input("context.frame"),
+        "masks": Input("silhouettes.masks"),
+        "cameras": Input("context.cameras"),
     }
-    return fit_stage(name, fit_icp_frame, inputs, "fit_icp", "6", description)
+    return fit_stage(name, fit_icp_frame, inputs, "fit_icp", "7", description)
 
 
 def flow_stage(name: str, after: str, description: str) -> Stage:
@@ -366,6 +380,30 @@ STAGES: list[Stage] = [
         derive=derive_cloud,
         description="multiview-stereo point clouds: units, voxel downsampling, normals",
     ),
+    Stage(
+        name="silhouettes",
+        func=silhouettes_frame,
+        inputs={"manifest": Input("context.manifest"), "frame": Input("context.frame")},
+        outputs={
+            "masks": output(
+                "frame view mask_y mask_x",
+                "uint8",
+                "person masks of the fitting views, image size / silhouettes.reduction: 1 person, 0 background, "
+                "255 no silhouette",
+            ),
+            "source": output(
+                "frame view", "int8", "where each mask comes from: 0 none, 1 background subtraction, 2 segmentation"
+            ),
+        },
+        config_section="silhouettes",
+        version="1",
+        files=silhouettes_files,
+        active_for=silhouettes_active_for,
+        dim_sizes=_silhouette_sizes,
+        block=CHEAP_BLOCK,
+        summarize=summarize_silhouettes,
+        description="person silhouettes per fitting view (sequences without clouds): background subtraction or segmentation",
+    ),
     fit_stage(
         "fit_torso",
         fit_torso_frame,
@@ -392,6 +430,8 @@ STAGES: list[Stage] = [
             "normals": Input("pointcloud.normals", lazy=True),
             "count": Input("pointcloud.count"),
             "track_id": Input("track.track_id"),
+            "masks": Input("silhouettes.masks", lazy=True),
+            "cameras": Input("context.cameras"),
         },
         outputs={
             "params": output(
@@ -419,7 +459,7 @@ STAGES: list[Stage] = [
             ),
         },
         config_section="identity",
-        version="2",
+        version="3",
         kind="reduction",
         key_extra=models_key,
         dim_sizes=_identity_sizes,
@@ -442,6 +482,41 @@ STAGES: list[Stage] = [
         "flow_3",
         after="flow_2",
         description="optical-flow propagation, pass 3: neighbours' meshes moved by flow, re-fitted",
+    ),
+    Stage(
+        name="joint_uncertainty",
+        func=joint_uncertainty_frame,
+        inputs={
+            "params": Input("flow_3.params"),
+            "keypoints3d": Input("triangulate.keypoints3d", optional=True),
+            "sigma": Input("uncertainty.sigma", optional=True),
+            "identity_fixed": Input("identity.fixed", optional=True),
+            "identity_track": Input("identity.track_id", optional=True),
+            "track_id": Input("track.track_id"),
+            "track_frames": Input("track.frames"),
+            "frame": Input("context.frame"),
+        },
+        outputs={
+            "std": output(
+                "frame person keypoint xyz",
+                "float32",
+                "how sure each keypoint of the final fit (flow_3) is: per-axis standard deviation (world x, y, z) of "
+                "its error, metres, from the fit's Gauss-Newton covariance with the targets' noise, calibrated on the "
+                "simulator's dev seeds; NaN where there is no fit or no such model keypoint",
+            ),
+            "misfit": output(
+                "frame person group",
+                "float32",
+                "per-axis RMS misfit of the fit to its targets per group (body, hands, face) beyond the "
+                "triangulation's noise, metres; NaN for a group without targets",
+            ),
+        },
+        config_section="flow",
+        version="1",
+        dim_sizes=_joint_uncertainty_sizes,
+        block=CHEAP_BLOCK,
+        summarize=summarize_joint_uncertainty,
+        description="how sure each fitted joint of the final fit is: per-axis 3D std from the fit's covariance",
     ),
     Stage(
         name="adam_targets",
