@@ -57,6 +57,7 @@ from totalcapture.tasks.calib.synthetic import (
     render_board_view,
 )
 from totalcapture.tasks.calib.world import world_frame
+from totalcapture.tasks.geometry.rotations import rotvec_to_rotmat
 
 RESULTS = Path(__file__).resolve().parent / "results" / "calib.json"
 HEIGHT_M = EYE_HEIGHT_M / WorldConfig().eye_height_ratio
@@ -254,7 +255,7 @@ def _aniposelib(python: str | None, n_poses: int = 14, seed: int = 4):
     Ks = [K_BOARD, K_BOARD * np.array([[1.04, 1, 1.01], [1, 1.04, 0.99], [1, 1, 1]])]
     dists = [DIST_BOARD, DIST_BOARD * 0.6]
     ang = np.radians([-25.0, 25.0])
-    Rc = [cv2.Rodrigues(np.array([0.0, -a, 0.0]))[0] for a in ang]
+    Rc = [rotvec_to_rotmat(np.array([0.0, -a, 0.0])) for a in ang]
     Cc = [np.array([-1.6 * np.sin(a), 0.0, -1.6 * np.cos(a)]) for a in ang]
     tex = checkerboard_image(4, 7, 60, 60)
     px_m, origin = 0.06 / 60, (119.5, 119.5)
@@ -264,7 +265,7 @@ def _aniposelib(python: str | None, n_poses: int = 14, seed: int = 4):
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(n_poses):
             ax = rng.normal(size=3)
-            Rb = cv2.Rodrigues(ax / np.linalg.norm(ax) * np.radians(rng.uniform(5, 30)))[0]
+            Rb = rotvec_to_rotmat(ax / np.linalg.norm(ax) * np.radians(rng.uniform(5, 30)))
             tb = np.array([rng.uniform(-0.25, 0.25), rng.uniform(-0.15, 0.15), rng.uniform(-0.3, 0.3)]) - Rb @ mid
             for n, K, d, R, C in zip(names, Ks, dists, Rc, Cc):
                 Path(tmp, n).mkdir(exist_ok=True)

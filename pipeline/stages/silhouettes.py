@@ -7,11 +7,11 @@ from __future__ import annotations
 
 import functools
 import logging
-from pathlib import Path
 
 import numpy as np
 from totalcapture.pipeline.engine.errors import FrameError
 from totalcapture.pipeline.engine.graph import RunContext
+from totalcapture.pipeline.io import layout
 from totalcapture.schemas.config import SilhouettesConfig
 from totalcapture.schemas.sequence import SequenceManifest
 from totalcapture.tasks.capture.silhouette import MASK_NONE
@@ -55,7 +55,7 @@ def _background(root: str, camera: str, min_sigma: float) -> tuple[np.ndarray, n
     pixel), or None without two of them; once per process and camera."""
     from totalcapture.pipeline.report.silhouettes import _read_rgb, background_model
 
-    files = sorted((Path(root) / "background" / camera).glob(f"{camera}_*.*"))
+    files = sorted(layout.empty_studio_dir(root, camera).glob(f"{camera}_*.*"))
     imgs = [im for im in (_read_rgb(f) for f in files) if im is not None]
     if len(imgs) < 2:
         return None

@@ -35,9 +35,9 @@ from totalcapture.schemas.calibration import BoardExtrinsicsConfig, ExtrinsicsCo
 from totalcapture.tasks.calib.board import BoardView
 from totalcapture.tasks.calib.bundle import RigidObjects, bundle_adjust
 from totalcapture.tasks.calib.extrinsics import CalibrationError, PairEdge, robust_triangulate, spanning_tree
-from totalcapture.tasks.calib.geometry import normalized_observations, reprojection_pixels
+from totalcapture.tasks.calib.geometry import normalized_observations, reprojection_pixels, rotation_angle_deg
 from totalcapture.tasks.geometry.camera import project_points, undistort_pixels
-from totalcapture.tasks.geometry.rotations import rotvec_to_rotmat
+from totalcapture.tasks.geometry.rotations import nearest_rotation, rotvec_to_rotmat
 
 
 @dataclass(frozen=True)
@@ -73,25 +73,13 @@ class BoardCalibration:
     keys (obs,) as (camera, moment); for `refine_with_people`."""
 
 
-def _chordal_mean(Rs: np.ndarray) -> np.ndarray:
-    """(n, 3, 3) -> the rotation nearest their mean (chordal L2 mean)."""
-    U, _, Vt = np.linalg.svd(Rs.mean(axis=0))
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
-    return U @ D @ Vt
-
-
-def _angles_deg(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
-    c = (np.trace(Ra @ np.swapaxes(Rb, -1, -2), axis1=-2, axis2=-1) - 1.0) / 2.0
-    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
-
-
 def _robust_mean_pose(Rs: np.ndarray, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Average poses (n, 3, 3), (n, 3): the chordal mean, then the mean of those within 3 x the median angle (at
     least 0.5 deg) of it. Returns R, t and which agreed (n,) bool."""
-    R = _chordal_mean(Rs)
-    ang = _angles_deg(Rs, R[None])
+    R = nearest_rotation(Rs.mean(axis=0))
+    ang = rotation_angle_deg(Rs, R[None])
     ok = ang <= max(3.0 * float(np.median(ang)), 0.5)
-    R = _chordal_mean(Rs[ok])
+    R = nearest_rotation(Rs[ok].mean(axis=0))
     return R, ts[ok].mean(axis=0), ok
 
 

@@ -267,6 +267,16 @@ def rodrigues_flat(r: np.ndarray, with_derivative: bool):
     return rot, d
 
 
+def nearest_rotation(matrix: np.ndarray) -> np.ndarray:
+    """The rotation nearest each matrix in the Frobenius norm (U diag(1, 1, det) V^T of its SVD): the chordal
+    mean of rotations when given their average. matrix: (..., 3, 3). Returns (..., 3, 3)."""
+    m = _float(matrix, "matrix", (3, 3)).astype(np.float64, copy=False)
+    u, _, vt = np.linalg.svd(m)
+    fix = np.ones(m.shape[:-1])
+    fix[..., 2] = np.where(np.linalg.det(u @ vt) < 0, -1.0, 1.0)
+    return (u * fix[..., None, :]) @ vt
+
+
 def procrustes(src: np.ndarray, dst: np.ndarray, with_scale: bool = False):
     """The rigid motion (Kabsch) or similarity (Umeyama 1991) minimising sum |s R src + t - dst|^2, never a
     reflection.

@@ -7,6 +7,7 @@ from totalcapture.tasks.geometry.rotations import (
     euler_to_rotmat,
     euler_xyz_to_rotmat,
     euler_xyz_to_rotmat_derivative,
+    nearest_rotation,
     procrustes,
     quat_to_rotmat,
     rodrigues_flat,
@@ -172,3 +173,14 @@ def test_procrustes_never_reflects_and_handles_coincident_points():
     np.testing.assert_allclose(trans, 1.0)
     with pytest.raises(ValueError, match="expected equal"):
         procrustes(src, src[:5])
+
+
+def test_nearest_rotation_projects_onto_rotations():
+    R = Rotation.random(30, random_state=11).as_matrix()
+    np.testing.assert_allclose(nearest_rotation(R), R, atol=1e-12)  # a rotation is its own nearest
+    noisy = R + np.random.default_rng(12).normal(scale=0.05, size=R.shape)
+    P = nearest_rotation(noisy)
+    np.testing.assert_allclose(P @ np.swapaxes(P, -1, -2), np.broadcast_to(np.eye(3), P.shape), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.det(P), 1.0)
+    np.testing.assert_allclose(nearest_rotation(-np.eye(3)) @ nearest_rotation(-np.eye(3)).T, np.eye(3), atol=1e-12)
+    assert np.linalg.det(nearest_rotation(-np.eye(3))) == pytest.approx(1.0)  # never a reflection
