@@ -31,6 +31,7 @@ import _prologue  # noqa: F401  (BLAS and OpenMP threads = 1, before numpy loads
 import numpy as np
 from _results import write_result
 from totalcapture.pipeline.engine.runner import read_output, run_pipeline
+from totalcapture.pipeline.io import layout
 from totalcapture.pipeline.io.meshes import read_mesh
 from totalcapture.pipeline.sim.dataset import DEFAULT_BASE, simulate_dataset
 from totalcapture.pipeline.stages.adam import adam_base_model
@@ -44,7 +45,6 @@ from totalcapture.tasks.adam.targets import regressor_from_rows
 from totalcapture.tasks.adam.unpose import unpose_surface, vertex_transforms
 from totalcapture.tasks.capture.metrics import area_surface_distances
 from totalcapture.tasks.models.lbs import forward
-from totalcapture.pipeline.io import layout
 
 ROOT = Path(__file__).resolve().parents[1]
 GROUPS = {"body": GROUP_BODY, "hands": GROUP_HAND, "face": GROUP_FACE}

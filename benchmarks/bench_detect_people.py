@@ -39,8 +39,8 @@ import _prologue  # noqa: F401  (BLAS and OpenMP threads = 1, before numpy loads
 import numpy as np
 from _results import write_result
 from scipy.optimize import linear_sum_assignment
-from totalcapture.schemas.keypoints import TOTAL_137
 from totalcapture.pipeline.io import layout
+from totalcapture.schemas.keypoints import TOTAL_137
 
 RESULTS = Path(__file__).resolve().parent / "results" / "detect_people.json"
 GROUPS = ("body25", "hand_left", "hand_right", "face70")

@@ -35,11 +35,11 @@ import _prologue  # noqa: F401  (BLAS and OpenMP threads = 1, before numpy loads
 import numpy as np
 from _results import write_result
 from totalcapture.pipeline.engine.runner import run_pipeline
+from totalcapture.pipeline.io import layout
 from totalcapture.pipeline.report.evaluate import evaluate
 from totalcapture.pipeline.sim.crowd_sample import write_crowd
 from totalcapture.pipeline.stages import fit as fit_stages
 from totalcapture.schemas.config import PipelineConfig
-from totalcapture.pipeline.io import layout
 
 RESULTS = Path(__file__).resolve().parent / "results" / "multiperson_fit.json"
 STAGES = ("fit_keypoints", "fit_icp_2")

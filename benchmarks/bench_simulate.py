@@ -24,13 +24,13 @@ from pathlib import Path
 import _prologue  # noqa: F401  (BLAS and OpenMP threads = 1, before numpy loads)
 import numpy as np
 from _memory import WorkerPeaks, self_peak_mb
+from totalcapture.pipeline.io import layout
 from totalcapture.pipeline.io.panoptic import discover_sequence, read_frame_detections
 from totalcapture.pipeline.sim.simulate import simulate, write_preview
 from totalcapture.schemas.config import TriangulateConfig
 from totalcapture.schemas.keypoints import TOTAL_137
 from totalcapture.schemas.simulation import SimulationConfig
 from totalcapture.tasks.capture.triangulation import triangulate
-from totalcapture.pipeline.io import layout
 
 
 def triangulation_error_mm(seq: Path) -> dict[str, float]:

@@ -22,12 +22,12 @@ import time
 from pathlib import Path
 
 import numpy as np
+from totalcapture.pipeline.io import layout
 from totalcapture.pipeline.io.panoptic import discover_sequence, read_frame_detections
 from totalcapture.schemas.config import TriangulateConfig
 from totalcapture.schemas.keypoints import TOTAL_137
 from totalcapture.tasks.capture.triangulation import triangulate
 from totalcapture.tasks.geometry.camera import project_points
-from totalcapture.pipeline.io import layout
 
 GROUPS = ("body25", "hand_left", "hand_right", "face70")
 LIMBS = np.array([2, 3, 4, 5, 6, 7, 9, 10, 11, 12, 13, 14])  # BODY_25 shoulders .. ankles

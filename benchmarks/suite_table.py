@@ -17,7 +17,6 @@ import json
 from pathlib import Path
 
 from totalcapture.pipeline.report import pages
-
 from totalcapture.pipeline.report.benchmark_suite import format_suite_table
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -5,6 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from totalcapture.pipeline.engine import runner
+from totalcapture.pipeline.io import layout
+from totalcapture.pipeline.stages import KEYPOINT_STAGES
 
 DEMO_SIMULATION = {"frames": 60, "views": 16, "eval_views": 5, "width": 960, "height": 540, "seed": 0}
 
@@ -33,12 +35,13 @@ def run_demo(work: str, config, scheduler: str, workers: int | None, frames: str
     result = runner.run_pipeline(seq, str(work_dir), config, scheduler, workers, frames, progress=progress)
     summary = runner.format_summary(result)
     print(summary)
-    last = result.plan.stage_names[-1]
+    # the last stage with meshes and keypoints (joint_uncertainty, after flow_3, annotates it)
+    last = [s for s in result.plan.stage_names if s in KEYPOINT_STAGES][-1]
     for kind, path in runner.export_stage(str(work_dir), last, mesh_format="ply,glb", force=True).items():
         print(f"exported {kind}: {path}")
     report_dir = work_dir / "report"
     # the Butterworth row is what a Pose2Sim user would apply to the last per-frame fit instead of the flow passes
-    evaluation = evaluate(str(work_dir), seq / "gt", surface_every=5, butterworth=("fit_icp_2",))
+    evaluation = evaluate(str(work_dir), layout.gt_dir(seq), surface_every=5, butterworth=("fit_icp_2",))
     print("accuracy against the simulator's ground truth (mm):")
     print(format_table(evaluation))
     write_report(evaluation, report_dir)

@@ -26,13 +26,13 @@ from totalcapture.pipeline.engine.store import (
     lock_table,
 )
 from totalcapture.pipeline.engine.store import STATUS as G_STATUS
+from totalcapture.pipeline.io import layout
 from totalcapture.pipeline.io.panoptic import discover_sequence
 from totalcapture.pipeline.stages import KEYPOINT_STAGES, STAGES
 from totalcapture.schemas.config import ConfigError, PipelineConfig
 from totalcapture.schemas.data_manifest import DataManifest
 from totalcapture.schemas.dataset import DatasetManifest, is_dataset_file
 from totalcapture.schemas.keypoints import TOTAL_137
-from totalcapture.pipeline.io import layout
 
 log = logging.getLogger(__name__)
 DATA_MANIFEST = resource_path(DATA_MANIFEST_NAME)

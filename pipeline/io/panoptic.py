@@ -14,11 +14,11 @@ import numpy as np
 import yaml
 from pydantic import ValidationError
 from totalcapture.pipeline.engine.errors import FrameError, InputError
+from totalcapture.pipeline.io import layout
 from totalcapture.pipeline.io.meshes import read_point_cloud, write_point_cloud
 from totalcapture.schemas.camera import Camera, CameraRig
 from totalcapture.schemas.keypoints import TOTAL_137
 from totalcapture.schemas.sequence import Modalities, SequenceManifest, SequenceOverrides
-from totalcapture.pipeline.io import layout
 
 log = logging.getLogger(__name__)
 

@@ -25,6 +25,7 @@ from totalcapture.pipeline.engine.runner import (
     store_location,
 )
 from totalcapture.pipeline.engine.store import DONE
+from totalcapture.pipeline.io import layout
 from totalcapture.pipeline.io.meshes import read_mesh
 from totalcapture.pipeline.report.evaluate_people import (
     expand_rows,
@@ -56,7 +57,6 @@ from totalcapture.tasks.capture.metrics import (
     summarize_distances,
     surface_distances,
 )
-from totalcapture.pipeline.io import layout
 
 log = logging.getLogger(__name__)
 GROUPS = {"body": ("body25",), "hands": ("hand_left", "hand_right"), "face": ("face70",)}

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 from totalcapture.pipeline.engine.runner import ArtifactStore, latest_instance, read_output, store_location
 from totalcapture.pipeline.engine.store import DONE
-from totalcapture.pipeline.io.panoptic import discover_sequence, image_path, read_image
 from totalcapture.pipeline.io import layout
+from totalcapture.pipeline.io.panoptic import discover_sequence, image_path, read_image
 
 
 def _read_mask(seq: Path, cam: str, frame: int) -> np.ndarray | None:

@@ -15,8 +15,8 @@ import logging
 from pathlib import Path
 
 import numpy as np
-from totalcapture.tasks.capture.metrics import silhouette_iou
 from totalcapture.pipeline.io import layout
+from totalcapture.tasks.capture.metrics import silhouette_iou
 
 log = logging.getLogger(__name__)
 MIN_SIGMA = 3.0

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 from totalcapture.pipeline.engine.runner import read_output
 from totalcapture.pipeline.engine.store import DONE
+from totalcapture.pipeline.io import layout
 from totalcapture.pipeline.io.meshes import read_mesh
 from totalcapture.pipeline.io.models import model_of_config
 from totalcapture.pipeline.io.panoptic import discover_sequence, image_path
@@ -23,7 +24,6 @@ from totalcapture.pipeline.report.silhouettes import _read_mask, _read_rgb, came
 from totalcapture.schemas.keypoints import GROUP_BODY, GROUP_FACE, GROUP_HAND, TOTAL_137
 from totalcapture.tasks.capture.metrics import area_surface_distances, silhouette_iou
 from totalcapture.tasks.viz.overlay import render_silhouette_and_shading
-from totalcapture.pipeline.io import layout
 
 GROUPS = {"body": GROUP_BODY, "hands": GROUP_HAND, "face": GROUP_FACE}
 ROW_ORDER = ("body_only", "frankenstein", "frankenstein_icp", "adam_icp")

@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 import yaml
+from totalcapture.pipeline.io import layout
 from totalcapture.pipeline.io.panoptic import write_calibration
 from totalcapture.schemas.camera import CameraArrays
 from totalcapture.schemas.keypoints import BODY_25, TOTAL_137
@@ -52,7 +53,6 @@ from totalcapture.tasks.sim.render import (
     shade_view,
 )
 from totalcapture.tasks.sim.subject import build_subject, seeded_rng
-from totalcapture.pipeline.io import layout
 
 UNITS = "cm"
 SEQUENCE_NAME = "crowd"

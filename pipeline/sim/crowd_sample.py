@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 import yaml
+from totalcapture.pipeline.io import layout
 from totalcapture.pipeline.io.meshes import write_mesh, write_point_cloud
 from totalcapture.pipeline.io.panoptic import openpose_path, write_calibration, write_openpose
 from totalcapture.schemas.keypoints import TOTAL_137
@@ -41,7 +42,6 @@ from totalcapture.schemas.sequence import UNIT_TO_METRES
 from totalcapture.schemas.simulation import SimulationConfig, preset_config
 from totalcapture.tasks.sim.crowd import CrowdSequence, simulate_crowd
 from totalcapture.tasks.sim.render import dome_cameras
-from totalcapture.pipeline.io import layout
 
 UNITS = "cm"
 SEQUENCE_NAME = "crowd"

@@ -30,10 +30,10 @@ from pathlib import Path
 
 import numpy as np
 import yaml
+from totalcapture.pipeline.io import layout
 from totalcapture.schemas.simulation import PRESETS, SimulationConfig
 from totalcapture.tasks.sim.clothing import Garments, random_garments
 from totalcapture.tasks.sim.subject import SEED_CLOTHING, SEED_POPULATION, seeded_rng
-from totalcapture.pipeline.io import layout
 
 log = logging.getLogger(__name__)
 

@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 from totalcapture import ASSETS_DIR, resource_path
 from totalcapture.pipeline.engine import scheduling
+from totalcapture.pipeline.io import layout
 from totalcapture.pipeline.io.meshes import read_point_cloud, write_mesh, write_point_cloud
 from totalcapture.pipeline.io.panoptic import openpose_path, write_calibration, write_openpose
 from totalcapture.schemas.camera import Camera, CameraArrays
@@ -37,6 +38,7 @@ from totalcapture.schemas.sequence import UNIT_TO_METRES
 from totalcapture.schemas.simulation import SimulationConfig, preset_config
 from totalcapture.tasks.geometry.camera import project_points
 from totalcapture.tasks.geometry.mesh import raycasting_scene, vertex_normals
+from totalcapture.tasks.geometry.rotations import rotvec_to_rotmat
 from totalcapture.tasks.models.body_model import BodyModel
 from totalcapture.tasks.sim import detector_noise
 from totalcapture.tasks.sim.clouds import clutter_points, floor_points, fuse_point_cloud
@@ -50,7 +52,6 @@ from totalcapture.tasks.sim.render import (
     pixel_directions,
     shade_view,
 )
-from totalcapture.tasks.geometry.rotations import rotvec_to_rotmat
 from totalcapture.tasks.sim.subject import (
     SEED_CALIBRATION,
     SEED_CAMERAS,
@@ -60,7 +61,6 @@ from totalcapture.tasks.sim.subject import (
     build_subject,
     seeded_rng,
 )
-from totalcapture.pipeline.io import layout
 
 log = logging.getLogger(__name__)
 

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 from totalcapture.pipeline.engine.errors import FrameError
 from totalcapture.pipeline.engine.graph import RunContext
+from totalcapture.pipeline.io import layout
 from totalcapture.pipeline.io.panoptic import read_frame_detections, read_pointcloud
 from totalcapture.pipeline.stages.array_cache import ArrayCache, file_key
 from totalcapture.schemas.config import (
@@ -16,7 +17,6 @@ from totalcapture.schemas.config import (
 )
 from totalcapture.schemas.keypoints import TOTAL_137
 from totalcapture.schemas.sequence import SequenceManifest
-from totalcapture.pipeline.io import layout
 
 log = logging.getLogger(__name__)
 
@@ -121,7 +121,7 @@ def derive_cloud(stored: dict[str, np.ndarray], context: RunContext, frame: int,
         empty = np.full((config.max_points, 3), np.nan, dtype=np.float32)
         return {"points": empty, "normals": empty.copy()}
     manifest = context.manifest
-    path = pointcloud_path(manifest.root, frame)
+    path = layout.pointcloud_file(manifest.root, frame)
     try:
         key = (*file_key(path), manifest.unit_scale, config.model_dump_json())
     except OSError:  # gone: pointcloud_frame says what is wrong

@@ -12,6 +12,7 @@ import pytest
 from totalcapture.pipeline.engine import graph as G
 from totalcapture.pipeline.engine.runner import load_sequences, read_output, run_pipeline
 from totalcapture.pipeline.engine.store import DONE, FAILED, ArtifactStore
+from totalcapture.pipeline.io import layout
 from totalcapture.pipeline.io.meshes import read_mesh
 from totalcapture.pipeline.sim.dataset import simulate_dataset
 from totalcapture.pipeline.stages import STAGES
@@ -23,7 +24,6 @@ from totalcapture.schemas.simulation import SimulationConfig
 from totalcapture.tasks.adam.regressor import apply_regressor
 from totalcapture.tasks.adam.targets import regressor_from_rows
 from totalcapture.tasks.capture.metrics import area_surface_distances
-from totalcapture.pipeline.io import layout
 
 TINY = SimulationConfig(views=8, eval_views=1, width=320, height=180, point_stride_px=1, point_min_views=2)
 BUILD = PipelineConfig(

@@ -13,13 +13,13 @@ import numpy as np
 import pytest
 from totalcapture.pipeline.engine.runner import run_pipeline
 from totalcapture.pipeline.engine.store import DONE, FAILED, ArtifactStore
+from totalcapture.pipeline.io import layout
 from totalcapture.pipeline.io.panoptic import openpose_path, read_openpose, write_openpose
 from totalcapture.pipeline.report.evaluate import evaluate
 from totalcapture.pipeline.sim.simulate import simulate
 from totalcapture.schemas.config import PipelineConfig, PointcloudConfig
 from totalcapture.schemas.keypoints import TOTAL_137
 from totalcapture.schemas.simulation import SimulationConfig
-from totalcapture.pipeline.io import layout
 
 SIM = SimulationConfig(frames=3, views=16, eval_views=2, width=640, height=360, seed=5)
 

@@ -3,8 +3,8 @@
 import numpy as np
 import yaml
 from totalcapture.pipeline.cli import main
-from totalcapture.schemas.config import PipelineConfig
 from totalcapture.pipeline.io import layout
+from totalcapture.schemas.config import PipelineConfig
 
 
 def test_config_defaults_is_the_full_default_yaml(capsys, tmp_path):

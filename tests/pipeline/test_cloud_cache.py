@@ -5,7 +5,8 @@ import numpy as np
 
 
 def _sequence_with_clouds(tmp_path):
-    from totalcapture.pipeline.io.panoptic import discover_sequence, pointcloud_path, write_pointcloud
+    from totalcapture.pipeline.io.layout import pointcloud_file as pointcloud_path
+    from totalcapture.pipeline.io.panoptic import discover_sequence, write_pointcloud
     from totalcapture.pipeline.sim.stick_sample import write_sample
 
     seq = write_sample(tmp_path / "seq", n_frames=2, n_views=3, width=160, height=90)
@@ -19,7 +20,7 @@ def _sequence_with_clouds(tmp_path):
 
 def test_a_cloud_is_prepared_once_per_process_and_again_when_its_file_changes(tmp_path):
     from totalcapture.pipeline.engine.graph import RunContext
-    from totalcapture.pipeline.io.panoptic import pointcloud_path
+    from totalcapture.pipeline.io.layout import pointcloud_file as pointcloud_path
     from totalcapture.pipeline.stages import sources
     from totalcapture.schemas.config import PointcloudConfig
 

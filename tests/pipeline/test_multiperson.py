@@ -14,12 +14,12 @@ import numpy as np
 import pytest
 from scipy.optimize import linear_sum_assignment
 from totalcapture.pipeline.engine.runner import run_pipeline
+from totalcapture.pipeline.io import layout
 from totalcapture.pipeline.io.panoptic import discover_sequence, openpose_path, read_openpose, write_openpose
 from totalcapture.pipeline.sim.crowd_sample import write_crowd
 from totalcapture.schemas.config import PipelineConfig, TriangulateConfig
 from totalcapture.schemas.keypoints import TOTAL_137
 from totalcapture.tasks.capture.triangulation import triangulate
-from totalcapture.pipeline.io import layout
 
 PEOPLE, FRAMES, VIEWS = 3, 8, 8
 BODY = TOTAL_137.slices["body25"]

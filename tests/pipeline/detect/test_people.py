@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from optional import need
 from scipy.optimize import linear_sum_assignment
-from totalcapture.tasks.geometry.camera import project_points
 from totalcapture.pipeline.io import layout
+from totalcapture.tasks.geometry.camera import project_points
 
 FRAMES, VIEWS = 3, 4
 

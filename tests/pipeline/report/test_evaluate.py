@@ -9,9 +9,9 @@ import shutil
 import numpy as np
 import pytest
 from totalcapture.pipeline.engine import runner
+from totalcapture.pipeline.io import layout
 from totalcapture.pipeline.report.evaluate import butterworth_row, evaluate, format_table, sequence_fps
 from totalcapture.pipeline.sim.stick_sample import write_sample
-from totalcapture.pipeline.io import layout
 
 
 @pytest.fixture(scope="module")

@@ -8,12 +8,12 @@ import json
 
 import numpy as np
 import pytest
+from totalcapture.pipeline.io import layout
 from totalcapture.pipeline.io.meshes import read_mesh
 from totalcapture.pipeline.io.panoptic import discover_sequence, read_pointcloud
 from totalcapture.pipeline.sim.crowd_sample import write_crowd
 from totalcapture.tasks.capture.cloud_share import nearest_person
 from totalcapture.tasks.geometry.mesh import point_to_surface
-from totalcapture.pipeline.io import layout
 
 PEOPLE, FRAMES, VIEWS = 2, 2, 6
 

@@ -4,9 +4,9 @@ seen by one or two cameras only, people who enter and leave."""
 import json
 
 import numpy as np
+from totalcapture.pipeline.io import layout
 from totalcapture.pipeline.io.panoptic import discover_sequence, read_image
 from totalcapture.pipeline.sim.crowd_render import views_seeing, write_crowd_images
-from totalcapture.pipeline.io import layout
 
 
 def test_a_rendered_crowd_with_a_bystander_and_a_late_person(tmp_path):

@@ -8,13 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 from totalcapture.pipeline.cli import main
+from totalcapture.pipeline.io import layout
 from totalcapture.pipeline.io.panoptic import discover_sequence
 from totalcapture.pipeline.sim.dataset import OUTFITS, outfit_class, plan_population, simulate_dataset
 from totalcapture.schemas.dataset import DatasetManifest
 from totalcapture.schemas.simulation import SimulationConfig
 from totalcapture.tasks.sim.clothing import random_garments
 from totalcapture.tasks.sim.subject import SEED_CLOTHING, seeded_rng
-from totalcapture.pipeline.io import layout
 
 TINY = SimulationConfig(views=8, eval_views=1, width=320, height=180, point_stride_px=1, point_min_views=2)
 

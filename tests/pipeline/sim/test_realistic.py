@@ -7,11 +7,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from totalcapture.pipeline.io import layout
 from totalcapture.pipeline.io.meshes import read_point_cloud
 from totalcapture.pipeline.io.panoptic import discover_sequence, read_calibration
 from totalcapture.pipeline.sim.simulate import GROUNDTRUTH_MODEL, make_rig, simulate
 from totalcapture.schemas.simulation import REALISTIC, SimulationConfig, preset_config
-from totalcapture.pipeline.io import layout
 
 pytestmark = pytest.mark.skipif(not GROUNDTRUTH_MODEL.exists(), reason="assets/anny_groundtruth.npz missing")
 SMALL = {"frames": 2, "views": 4, "eval_views": 2, "width": 320, "height": 180, "point_min_views": 2, "seed": 5}

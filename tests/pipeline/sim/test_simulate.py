@@ -10,6 +10,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from totalcapture.pipeline.io import layout
 from totalcapture.pipeline.io.meshes import read_mesh, read_point_cloud
 from totalcapture.pipeline.io.panoptic import discover_sequence, read_calibration, read_frame_detections
 from totalcapture.pipeline.sim.simulate import (
@@ -27,7 +28,6 @@ from totalcapture.tasks.capture.triangulation import triangulate
 from totalcapture.tasks.geometry.camera import project_points
 from totalcapture.tasks.geometry.mesh import raycasting_scene
 from totalcapture.tasks.sim.render import rasterize_triangles
-from totalcapture.pipeline.io import layout
 
 SAMPLE = SimulationConfig(frames=2, views=16, eval_views=2, width=480, height=270, seed=1)
 
