@@ -175,6 +175,19 @@ artifacts:
       chunks: [1]
       compressor: zstd
       description: "number of valid points; 0 = no usable cloud, ICP skipped"
+  silhouettes:
+    masks:
+      dims: [frame, view, mask_y, mask_x]
+      dtype: uint8
+      chunks: [1, -1, -1, -1]
+      compressor: zstd
+      description: "person masks of the fitting views, image size / silhouettes.reduction: 1 person, 0 background, 255 no silhouette"
+    source:
+      dims: [frame, view]
+      dtype: int8
+      chunks: [1, -1]
+      compressor: zstd
+      description: "where each mask comes from: 0 none, 1 background subtraction, 2 segmentation"
   fit_torso:
     params:
       dims: [frame, person, param]
@@ -519,6 +532,19 @@ artifacts:
       chunks: [1, -1]
       compressor: zstd
       description: "1 = the previous pass had no fit here (e.g. missing detections); filled from the propagated neighbours"
+  joint_uncertainty:
+    std:
+      dims: [frame, person, keypoint, xyz]
+      dtype: float32
+      chunks: [1, -1, -1, -1]
+      compressor: zstd
+      description: "how sure each keypoint of the final fit (flow_3) is: per-axis standard deviation (world x, y, z) of its error, metres, from the fit's Gauss-Newton covariance with the targets' noise, calibrated on the simulator's dev seeds; NaN where there is no fit or no such model keypoint"
+    misfit:
+      dims: [frame, person, group]
+      dtype: float32
+      chunks: [1, -1, -1]
+      compressor: zstd
+      description: "per-axis RMS misfit of the fit to its targets per group (body, hands, face) beyond the triangulation's noise, metres; NaN for a group without targets"
   adam_targets:
     vertex_index:
       dims: [keypoint, support]
