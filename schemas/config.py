@@ -363,6 +363,11 @@ class FlowConfig(FitIcpConfig):
     at t-1 and t+1 is moved into frame t by dense optical flow in every fitting view where it is visible, the moved
     2D positions are triangulated, and the model is re-fitted at t with them as extra targets."""
 
+    ftol: float = Field(1e-3, gt=0)
+    """Stop when the relative cost decrease of an accepted step falls below this. A pass starts from the previous
+    pass's fit, so the first step does most of the work: on the demo (frames 8-51) 1e-3 takes 3.0 / 2.0 / 2.0 LM
+    iterations per frame in the three passes against 4.1 / 3.1 / 2.9 at 1e-5, with flow_3's keypoint and
+    acceleration errors the same to 0.01 % (one iteration: hands' acceleration error +2.8 %)."""
     method: Literal["dis", "farneback"] = "dis"
     """OpenCV dense flow: DIS (fast, preset `dis_preset`) or Farnebäck."""
     dis_preset: Literal["ultrafast", "fast", "medium"] = "ultrafast"

@@ -275,3 +275,22 @@ def test_the_flows_between_two_frames_are_computed_once_for_both_directions():
     assert not f1.flags.writeable and f1.shape == (46, 66, 2)
     forward(1, (0, 0, 80, 60))
     assert temporal._FLOWS.misses == 4
+
+
+def test_the_flow_passes_stop_early_with_the_result_of_a_tight_stop(gap_run):
+    """The flow passes stop at a relative cost decrease of 1e-3 (`flow.ftol`): against the same passes run to 1e-5,
+    fewer LM iterations and flow_3's keypoints within 0.1 mm on average, 3 mm at most (the keypoint errors are
+    ~10 mm)."""
+    seq, work, result = gap_run
+    assert PipelineConfig().flow.ftol == 1e-3
+    tight = PipelineConfig.model_validate({"flow": {"ftol": 1e-5}})
+    again = run_pipeline(seq, str(work), tight, scheduler="threads", workers=2, progress=False)
+    assert again.summary.keys["fit_icp_2"] == result.summary.keys["fit_icp_2"]  # only the flow passes ran again
+    assert again.summary.count("flow_3", DONE) == 6
+    store = ArtifactStore(str(work) + "/store.zarr", create=False)
+    early, full = (store.instance("flow_3", r.summary.keys["flow_3"]) for r in (result, again))
+    iters = {n: [store.instance(n, r.summary.keys[n]).read_all("iterations").sum() for r in (result, again)]
+             for n in ("flow_1", "flow_2", "flow_3")}  # fmt: skip
+    assert all(a < b for a, b in iters.values()), iters
+    diff = np.linalg.norm(early.read_all("keypoints") - full.read_all("keypoints"), axis=-1)
+    assert np.nanmax(diff) < 3e-3 and np.nanmean(diff) < 1e-4, (np.nanmax(diff), np.nanmean(diff))
