@@ -18,6 +18,8 @@ from totalcapture.schemas.data_manifest import ArrayDecl
 FLOW = "totalcapture.tasks.capture.flow"
 CONFIG = "totalcapture.schemas.config"
 FLOW_STAGES = {"flow_1", "flow_2", "flow_3"}
+FLOW_SECTION_STAGES = FLOW_STAGES | {"joint_uncertainty"}
+"""The stages whose config section is `flow` (joint_uncertainty reads the final fit's)."""
 
 
 def _stage(name):
@@ -145,12 +147,13 @@ def test_one_operator_in_the_flow_code_moves_exactly_the_flow_stages():
 def test_a_config_section_edit_moves_only_the_stages_of_that_section():
     text = _text(CONFIG)
     assert _stage("flow_1").config_section == "flow"
-    assert _moved({CONFIG: _first_default(text, "FlowConfig")}) == FLOW_STAGES
+    assert _moved({CONFIG: _first_default(text, "FlowConfig")}) == FLOW_SECTION_STAGES
     assert _moved({CONFIG: _first_default(text, "DetectConfig")}) == {"detect"}
     assert _moved({CONFIG: _first_default(text, "PointcloudConfig")}) == {"pointcloud"}
     # a base class moves the sections derived from it: identity and flow are FitIcpConfig's
     assert (
-        _moved({CONFIG: _first_default(text, "FitIcpConfig")}) == {"fit_icp_1", "fit_icp_2", "identity"} | FLOW_STAGES
+        _moved({CONFIG: _first_default(text, "FitIcpConfig")})
+        == {"fit_icp_1", "fit_icp_2", "identity"} | FLOW_SECTION_STAGES
     )
     # PipelineConfig itself: its validators change the values a stage receives, which are in the stage's cache key
     pipeline = _class(ast.parse(text), "PipelineConfig")
