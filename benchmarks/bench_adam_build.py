@@ -78,14 +78,25 @@ def main() -> int:
         tmp = Path(args.keep or tmp)
         t0 = time.perf_counter()
         base = SimulationConfig.model_validate({**DEFAULT_BASE.model_dump(), **PRESETS[args.preset]})
-        dataset = simulate_dataset(tmp / "pop", args.subjects, args.poses, args.held_out, seed=0, base=base,
-                                   scheduler=args.scheduler, workers=args.workers, progress=False)  # fmt: skip
+        dataset = simulate_dataset(
+            tmp / "pop",
+            args.subjects,
+            args.poses,
+            args.held_out,
+            seed=0,
+            base=base,
+            scheduler=args.scheduler,
+            workers=args.workers,
+            progress=False,
+        )
         simulate_s = time.perf_counter() - t0
         t0 = time.perf_counter()
-        res = run_pipeline(dataset, str(tmp / "work"), cfg, args.scheduler, args.workers, until="adam_shape",
-                           progress=False)  # fmt: skip
-        res_t = run_pipeline(dataset, str(tmp / "work"), cfg, args.scheduler, args.workers, until="adam_targets",
-                             progress=False)  # fmt: skip
+        res = run_pipeline(
+            dataset, str(tmp / "work"), cfg, args.scheduler, args.workers, until="adam_shape", progress=False
+        )
+        res_t = run_pipeline(
+            dataset, str(tmp / "work"), cfg, args.scheduler, args.workers, until="adam_targets", progress=False
+        )
         run_s = time.perf_counter() - t0
         failed = [r.error for r in (*res.summary.failed, *res_t.summary.failed) if r.stage.startswith("adam")]
         if failed:
@@ -110,23 +121,36 @@ def main() -> int:
                 if not (fit.frame_done(i) and delta.frame_done(i)):
                     continue
                 gt_v, gt_f = read_mesh(layout.gt_mesh_file(root, f))
-                for verts, out in ((read_output(fit, "vertices", i)[0], before), (delta.read_frame("vertices", i)[0],
-                                                                                 after)):  # fmt: skip
-                    d = area_surface_distances(verts.astype(np.float64), model.faces, np.zeros(len(verts), int),
-                                               gt_v, gt_f, np.zeros(len(gt_v), int), 20000, seed=f)  # fmt: skip
+                for verts, out in (
+                    (read_output(fit, "vertices", i)[0], before),
+                    (delta.read_frame("vertices", i)[0], after),
+                ):
+                    d = area_surface_distances(
+                        verts.astype(np.float64),
+                        model.faces,
+                        np.zeros(len(verts), int),
+                        gt_v,
+                        gt_f,
+                        np.zeros(len(gt_v), int),
+                        20000,
+                        seed=f,
+                    )
                     out.append(500 * (d["gt_to_fit"].mean() + d["fit_to_gt"].mean()))
 
         # held-out subjects: their fits and Δ, the learned targets and the shape space applied to them
         held = dataset.parent / "held_out" / "dataset.yaml"
         err = {"learned": {g: [] for g in GROUPS}, "model": {g: [] for g in GROUPS}}
         held_rms = []
-        space = ShapeSpace(mean=shape.read_reduction("mean"),
-                           components=shape.read_reduction("components").astype(np.float64),
-                           stddev=shape.read_reduction("stddev"),
-                           explained_variance_ratio=shape.read_reduction("explained_variance_ratio"))  # fmt: skip
+        space = ShapeSpace(
+            mean=shape.read_reduction("mean"),
+            components=shape.read_reduction("components").astype(np.float64),
+            stddev=shape.read_reduction("stddev"),
+            explained_variance_ratio=shape.read_reduction("explained_variance_ratio"),
+        )
         if args.held_out:
-            res_h = run_pipeline(held, str(tmp / "work_held"), cfg, args.scheduler, args.workers,
-                                 until="adam_delta", progress=False)  # fmt: skip
+            res_h = run_pipeline(
+                held, str(tmp / "work_held"), cfg, args.scheduler, args.workers, until="adam_delta", progress=False
+            )
             for seq, ctx in res_h.plan.contexts.items():
                 fit, delta = res_h.instances[("fit_icp_2", seq)], res_h.instances[("adam_delta", seq)]
                 gt = _gt_keypoints(Path(ctx.manifest.root))
@@ -148,9 +172,7 @@ def main() -> int:
         train_recon = shape.read_reduction("reconstruction_rms")
     result = {
         "command": "benchmarks/bench_adam_build.py "
-        + " ".join(
-            f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items() if k not in ("out", "keep")
-        ),  # fmt: skip
+        + " ".join(f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items() if k not in ("out", "keep")),
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
         "load_before": [round(x, 2) for x in load_before],
         "load_after": [round(x, 2) for x in os.getloadavg()],
@@ -170,7 +192,7 @@ def main() -> int:
                 for w in err
                 for g, v in err[w].items()
                 if v and np.concatenate(v).size
-            },  # fmt: skip
+            },
         },
         "delta": {
             "frames": len(before),

@@ -37,10 +37,15 @@ ICP_VERTICES = 2500
 def _setup(model):
     body = np.flatnonzero(model.vertex_part == PART_BODY)
     ids = body[np.linspace(0, body.size - 1, ICP_VERTICES).round().astype(np.int64)]
-    plan = lbs.make_map_plan(model, sp.csr_array((np.ones(ids.size), (np.arange(ids.size), ids)),
-                                                 shape=(ids.size, model.num_verts_out)))  # fmt: skip
-    pose = np.r_[model.param_slices["global_rotation"], model.param_slices["body_pose"],
-                 model.param_slices["hand_left_pose"], model.param_slices["hand_right_pose"]]  # fmt: skip
+    plan = lbs.make_map_plan(
+        model, sp.csr_array((np.ones(ids.size), (np.arange(ids.size), ids)), shape=(ids.size, model.num_verts_out))
+    )
+    pose = np.r_[
+        model.param_slices["global_rotation"],
+        model.param_slices["body_pose"],
+        model.param_slices["hand_left_pose"],
+        model.param_slices["hand_right_pose"],
+    ]
     return {
         "forward_keypoint_jacobian_ms": lambda o: lbs.keypoint_jacobian(model, o),
         "forward_icp_jacobian_ms": lambda o: lbs.map_jacobian(model, o, plan, sparse=True),

@@ -63,8 +63,17 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="bench_adam_scaling_") as tmp:
         tmp = Path(tmp)
         t0 = time.perf_counter()
-        dataset = simulate_dataset(tmp / "pop", args.subjects, args.poses, 0, seed=0, base=DEFAULT_BASE,
-                                   scheduler="local", workers=max(counts), progress=False)  # fmt: skip
+        dataset = simulate_dataset(
+            tmp / "pop",
+            args.subjects,
+            args.poses,
+            0,
+            seed=0,
+            base=DEFAULT_BASE,
+            scheduler="local",
+            workers=max(counts),
+            progress=False,
+        )
         simulate_s = time.perf_counter() - t0
         for w in (*counts, *counts):
             seconds, arrays[w] = build_seconds(dataset, tmp / f"work_{w}", cfg, w)

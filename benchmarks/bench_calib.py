@@ -61,15 +61,26 @@ from totalcapture.tasks.geometry.rotations import rotvec_to_rotmat
 
 RESULTS = Path(__file__).resolve().parent / "results" / "calib.json"
 HEIGHT_M = EYE_HEIGHT_M / WorldConfig().eye_height_ratio
-TARGETS = {"focal_pct": 2.0, "centre_mm": 50.0, "rotation_deg": 1.0, "reprojection_ratio": 1.2,
-           "compute_seconds": 120.0}  # fmt: skip
+TARGETS = {
+    "focal_pct": 2.0,
+    "centre_mm": 50.0,
+    "rotation_deg": 1.0,
+    "reprojection_ratio": 1.2,
+    "compute_seconds": 120.0,
+}
 
 
 def _people(seeds, noise_px, outliers, n_frames=100, detector_like=False):
     rows = []
     for seed in seeds:
-        scene = people_scene(n_views=4, n_frames=n_frames, sigma_px=noise_px, outlier_rate=outliers, seed=seed,
-                             detector_like=detector_like)  # fmt: skip
+        scene = people_scene(
+            n_views=4,
+            n_frames=n_frames,
+            sigma_px=noise_px,
+            outlier_rate=outliers,
+            seed=seed,
+            detector_like=detector_like,
+        )
         c = scene.cameras
         t0 = time.perf_counter()
         cal = calibrate_from_people(scene.detections, c.K, c.dist, c.size)
@@ -81,21 +92,33 @@ def _people(seeds, noise_px, outliers, n_frames=100, detector_like=False):
             R, t = wf.similarity.apply_to_cameras(cal.R, cal.t)
             cmp = compare_rigs(c.K, R, t, c.K, c.R, c.t)
             err, _ = triangulation_reprojection(scene.detections, CameraArrays(c.K, c.dist, R, t, c.size))
-            row[label] = {"rotation_deg_max": float(cmp.rotation_deg.max()),
-                          "centre_mm_max": float(cmp.centre_mm.max()),
-                          "scale_error_pct": float(100 * (cmp.scale - 1)),
-                          "centre_rigid_mm_max": float(cmp.centre_rigid_mm.max()),
-                          "reprojection_px": err, "reprojection_ratio": err / err_true}  # fmt: skip
+            row[label] = {
+                "rotation_deg_max": float(cmp.rotation_deg.max()),
+                "centre_mm_max": float(cmp.centre_mm.max()),
+                "scale_error_pct": float(100 * (cmp.scale - 1)),
+                "centre_rigid_mm_max": float(cmp.centre_rigid_mm.max()),
+                "reprojection_px": err,
+                "reprojection_ratio": err / err_true,
+            }
         rows.append(row)
-        print(f"  seed {seed}: {seconds:.1f} s, rot {row['height']['rotation_deg_max']:.3f} deg, centre "
-              f"{row['height']['centre_mm_max']:.1f} mm, scale {row['height']['scale_error_pct']:+.2f} % "
-              f"(prior {row['bone_prior']['scale_error_pct']:+.2f} %), reproj x{row['height']['reprojection_ratio']:.3f}")  # fmt: skip
+        print(
+            f"  seed {seed}: {seconds:.1f} s, rot {row['height']['rotation_deg_max']:.3f} deg, centre "
+            f"{row['height']['centre_mm_max']:.1f} mm, scale {row['height']['scale_error_pct']:+.2f} % "
+            f"(prior {row['bone_prior']['scale_error_pct']:+.2f} %), reproj x{row['height']['reprojection_ratio']:.3f}"
+        )
     worst = {k: {m: max(abs(r[k][m]) for r in rows) for m in rows[0][k]} for k in ("height", "bone_prior")}
     body = np.linalg.norm(scene.detections[:, :, :25, :2] - _true_uv(scene)[:, :, :25], axis=-1)
-    return {"noise": "detector_like" if detector_like else "gaussian", "noise_px": noise_px,
-            "outlier_rate": outliers, "median_body_error_px_last_seed": float(np.nanmedian(body)),
-            "frames": n_frames, "cameras": 4, "runs": rows,
-            "worst": worst, "median_seconds": float(np.median([r["seconds"] for r in rows]))}  # fmt: skip
+    return {
+        "noise": "detector_like" if detector_like else "gaussian",
+        "noise_px": noise_px,
+        "outlier_rate": outliers,
+        "median_body_error_px_last_seed": float(np.nanmedian(body)),
+        "frames": n_frames,
+        "cameras": 4,
+        "runs": rows,
+        "worst": worst,
+        "median_seconds": float(np.median([r["seconds"] for r in rows])),
+    }
 
 
 def _true_uv(scene):
@@ -116,8 +139,11 @@ def _bundle(seed, subset_frames):
         rec = {"observations": len(prob["cam"]), "points": len(prob["X0"]), "parameters": n_par}
         for m in methods:
             res = bundle_adjust(**prob, method=m, max_nfev=100)
-            rec[m] = {"seconds": res.seconds, "iterations_or_nfev": res.nfev,
-                      "median_px": float(np.median(res.residual))}  # fmt: skip
+            rec[m] = {
+                "seconds": res.seconds,
+                "iterations_or_nfev": res.nfev,
+                "median_px": float(np.median(res.residual)),
+            }
             print(f"  BA {label} {m}: {res.seconds:.2f} s, {res.nfev} it, median {np.median(res.residual):.3f} px")
         if "dense" in rec:
             rec["dense_over_sparsity"] = rec["dense"]["seconds"] / rec["sparsity"]["seconds"]
@@ -148,18 +174,34 @@ def _board(n_views, seeds):
             t0 = time.perf_counter()
             views = []
             for _ in range(n_views):
-                img = render_board_view(tex, px_m, origin, K_BOARD, DIST_BOARD, *board_pose(rng, dist_m, 40, mid),
-                                        (960, 540), rng, blur_px=0.6)  # fmt: skip
+                img = render_board_view(
+                    tex,
+                    px_m,
+                    origin,
+                    K_BOARD,
+                    DIST_BOARD,
+                    *board_pose(rng, dist_m, 40, mid),
+                    (960, 540),
+                    rng,
+                    blur_px=0.6,
+                )
                 d = detect_board(img, cfg)
                 if d.view is not None:
                     views.append(d.view)
             res = calibrate_intrinsics(views, (960, 540), cfg)
             f_err = 100 * np.abs(np.diag(res.K)[:2] / np.diag(K_BOARD)[:2] - 1)
-            rows[kind].append({"seed": seed, "views_found": len(views), "views_used": len(res.used),
-                               "focal_pct_max": float(f_err.max()),
-                               "principal_point_px_max": float(np.abs(res.K[:2, 2] - K_BOARD[:2, 2]).max()),
-                               "k1_error": float(res.dist[0] - DIST_BOARD[0]), "rms_px": res.rms_px,
-                               "seconds": time.perf_counter() - t0})  # fmt: skip
+            rows[kind].append(
+                {
+                    "seed": seed,
+                    "views_found": len(views),
+                    "views_used": len(res.used),
+                    "focal_pct_max": float(f_err.max()),
+                    "principal_point_px_max": float(np.abs(res.K[:2, 2] - K_BOARD[:2, 2]).max()),
+                    "k1_error": float(res.dist[0] - DIST_BOARD[0]),
+                    "rms_px": res.rms_px,
+                    "seconds": time.perf_counter() - t0,
+                }
+            )
             print(f"  {kind} seed {seed}: focal {f_err.max():.3f} %, rms {res.rms_px:.3f} px")
     return {k: {"runs": v, "worst_focal_pct": max(r["focal_pct_max"] for r in v)} for k, v in rows.items()}
 
@@ -175,17 +217,29 @@ def _sync(seeds, n_frames, detector_like=False):
         res = estimate_offsets(desynchronize(scene.detections, off), c.K, c.dist, c.size)
         got, exp = res.integer_offsets(), off[res.reference] - off
         sub = max(abs(o.subframe - o.offset) for o in res.offsets)
-        rows.append({"seed": seed, "true": (-off).tolist(), "found": got.tolist(), "exact": got.tolist() == exp.tolist(),
-                     "rounds": res.iterations, "max_subframe_deviation": sub,
-                     "seconds": time.perf_counter() - t0})  # fmt: skip
+        rows.append(
+            {
+                "seed": seed,
+                "true": (-off).tolist(),
+                "found": got.tolist(),
+                "exact": got.tolist() == exp.tolist(),
+                "rounds": res.iterations,
+                "max_subframe_deviation": sub,
+                "seconds": time.perf_counter() - t0,
+            }
+        )
         print(
             f"  sync {n_frames} frames seed {seed}: {'exact' if rows[-1]['exact'] else 'WRONG'} "
             f"({rows[-1]['seconds']:.1f} s, {res.iterations} rounds)"
         )
-    return {"frames": n_frames, "noise": "detector_like" if detector_like else "gaussian 3 px, 5 % outliers",
-            "runs": rows,
-            "exact": sum(r["exact"] for r in rows), "of": len(rows),
-            "median_seconds": float(np.median([r["seconds"] for r in rows]))}  # fmt: skip
+    return {
+        "frames": n_frames,
+        "noise": "detector_like" if detector_like else "gaussian 3 px, 5 % outliers",
+        "runs": rows,
+        "exact": sum(r["exact"] for r in rows),
+        "of": len(rows),
+        "median_seconds": float(np.median([r["seconds"] for r in rows])),
+    }
 
 
 def _compute():
@@ -205,11 +259,15 @@ def _compute():
 
             cams, _ = read_cameras(seq / "calibration" / "Calib.toml")
             c = scene.cameras
-            cmp = compare_rigs(c.K, np.stack([x.R_array for x in cams]), np.stack([x.t_array for x in cams]),
-                               c.K, c.R, c.t)  # fmt: skip
-            out[label] = {"wall_seconds": wall, "rotation_deg_max": float(cmp.rotation_deg.max()),
-                          "centre_mm_max": float(cmp.centre_mm.max()),
-                          "video_offsets": (s.get("sync") or {}).get("video_offsets")}  # fmt: skip
+            cmp = compare_rigs(
+                c.K, np.stack([x.R_array for x in cams]), np.stack([x.t_array for x in cams]), c.K, c.R, c.t
+            )
+            out[label] = {
+                "wall_seconds": wall,
+                "rotation_deg_max": float(cmp.rotation_deg.max()),
+                "centre_mm_max": float(cmp.centre_mm.max()),
+                "video_offsets": (s.get("sync") or {}).get("video_offsets"),
+            }
             print(f"  calib compute ({label}): {wall:.1f} s")
     return out
 
@@ -273,30 +331,46 @@ def _aniposelib(python: str | None, n_poses: int = 14, seed: int = 4):
                 cv2.imwrite(str(Path(tmp, n, f"view_{k:02d}.png")), img)
         cfg = BoardConfig(corners=(4, 7), square_mm=60)
         for n, K in zip(names, Ks):
-            views = [d.view for d in (detect_board(cv2.imread(str(p), 0), cfg)
-                                      for p in sorted(Path(tmp, n).glob("*.png"))) if d.view is not None]  # fmt: skip
+            views = [
+                d.view
+                for d in (detect_board(cv2.imread(str(p), 0), cfg) for p in sorted(Path(tmp, n).glob("*.png")))
+                if d.view is not None
+            ]
             res = calibrate_intrinsics(views, (960, 540), cfg)
-            ours[n] = {"views": len(views), "rms_px": res.rms_px, "median_reprojection_px": res.median_px,
-                       "focal_pct": float(100 * np.abs(np.diag(res.K)[:2] / np.diag(K)[:2] - 1).max())}  # fmt: skip
+            ours[n] = {
+                "views": len(views),
+                "rms_px": res.rms_px,
+                "median_reprojection_px": res.median_px,
+                "focal_pct": float(100 * np.abs(np.diag(res.K)[:2] / np.diag(K)[:2] - 1).max()),
+            }
         try:
-            out = subprocess.run([python, "-c", ANIPOSE_SCRIPT, tmp, ",".join(names)], capture_output=True, text=True,
-                                 timeout=900)  # fmt: skip
+            out = subprocess.run(
+                [python, "-c", ANIPOSE_SCRIPT, tmp, ",".join(names)], capture_output=True, text=True, timeout=900
+            )
         except (OSError, subprocess.TimeoutExpired) as exc:
             return {"ran": False, "why": f"{type(exc).__name__}: {exc}", "ours": ours}
     line = [x for x in out.stdout.splitlines() if x.startswith("RESULT")]
     if out.returncode or not line:
         return {"ran": False, "why": (out.stderr or out.stdout)[-500:], "ours": ours}
     a = json.loads(line[0][6:])
-    theirs = {n: {"views": v, "focal_pct": float(100 * np.abs(np.diag(np.array(Ka))[:2] / np.diag(K)[:2] - 1).max())}
-              for n, v, Ka, K in zip(names, a["views"], a["K"], Ks)}  # fmt: skip
-    ver = subprocess.run([python, "-c", "import importlib.metadata as m; print(m.version('aniposelib'))"],
-                         capture_output=True, text=True).stdout.strip()  # fmt: skip
-    return {"ran": True, "aniposelib_version": ver, "poses": n_poses, "image": [960, 540],
-            "aniposelib": {"median_reprojection_px": a["median_reprojection_px"], "cameras": theirs},
-            "ours": ours,
-            "note": "aniposelib: intrinsics from cv2.initCameraMatrix2D (no distortion) refined with the extrinsics "
-                    "in its joint bundle adjustment of the views both cameras see (median error over the points); "
-                    "ours: cv2.calibrateCamera per camera, each view's pose free (RMS and median over the corners)"}  # fmt: skip
+    theirs = {
+        n: {"views": v, "focal_pct": float(100 * np.abs(np.diag(np.array(Ka))[:2] / np.diag(K)[:2] - 1).max())}
+        for n, v, Ka, K in zip(names, a["views"], a["K"], Ks)
+    }
+    ver = subprocess.run(
+        [python, "-c", "import importlib.metadata as m; print(m.version('aniposelib'))"], capture_output=True, text=True
+    ).stdout.strip()
+    return {
+        "ran": True,
+        "aniposelib_version": ver,
+        "poses": n_poses,
+        "image": [960, 540],
+        "aniposelib": {"median_reprojection_px": a["median_reprojection_px"], "cameras": theirs},
+        "ours": ours,
+        "note": "aniposelib: intrinsics from cv2.initCameraMatrix2D (no distortion) refined with the extrinsics "
+        "in its joint bundle adjustment of the views both cameras see (median error over the points); "
+        "ours: cv2.calibrateCamera per camera, each view's pose free (RMS and median over the corners)",
+    }
 
 
 ANIPOSE_EXTRINSICS_SCRIPT = r"""
@@ -360,45 +434,69 @@ def _board_extrinsics(seeds, n_moments: int, python: str | None, n_frames: int =
         m = int(cal.moments[cal.reference])
         Rw, tw = board_world_frame(cal.Q[cal.reference], cal.d[cal.reference]).apply_to_cameras(cal.R, cal.t)
         Rt, tt = board_world_frame(scene.Q[m], scene.d[m]).apply_to_cameras(c.R, c.t)
-        row = {"seed": seed, "board_views_visible": int(scene.visible.sum()),
-               "board_views_found": sum(len(x) for x in views),
-               "moments_seen_by": np.bincount(scene.visible.sum(axis=0), minlength=5).tolist(),
-               "detect_seconds": t_detect, "seconds": cal.seconds["total"],
-               "board": {"rotation_deg_max": float(cmp.rotation_deg.max()), "centre_mm_max": float(cmp.centre_mm.max()),
-                         "scale_error_pct": float(100 * (cmp.scale - 1)),
-                         "centre_rigid_mm_max": float(cmp.centre_rigid_mm.max()),
-                         "world_rotation_deg_max": float(rotation_angle_deg(Rw, Rt).max()),
-                         "world_centre_mm_max": float(1000 * np.linalg.norm(centres(Rw, tw) - centres(Rt, tt), axis=1).max()),
-                         "board_median_view_rms_px": cal.rounds[-1]["median_view_rms_px"]}}  # fmt: skip
-        for label, det in (("board+people", people.detections),
-                           ("board+people_detector_like", detector_like_detections(people.keypoints, c,
-                                                                                   np.random.default_rng(seed)))):  # fmt: skip
+        row = {
+            "seed": seed,
+            "board_views_visible": int(scene.visible.sum()),
+            "board_views_found": sum(len(x) for x in views),
+            "moments_seen_by": np.bincount(scene.visible.sum(axis=0), minlength=5).tolist(),
+            "detect_seconds": t_detect,
+            "seconds": cal.seconds["total"],
+            "board": {
+                "rotation_deg_max": float(cmp.rotation_deg.max()),
+                "centre_mm_max": float(cmp.centre_mm.max()),
+                "scale_error_pct": float(100 * (cmp.scale - 1)),
+                "centre_rigid_mm_max": float(cmp.centre_rigid_mm.max()),
+                "world_rotation_deg_max": float(rotation_angle_deg(Rw, Rt).max()),
+                "world_centre_mm_max": float(1000 * np.linalg.norm(centres(Rw, tw) - centres(Rt, tt), axis=1).max()),
+                "board_median_view_rms_px": cal.rounds[-1]["median_view_rms_px"],
+            },
+        }
+        for label, det in (
+            ("board+people", people.detections),
+            ("board+people_detector_like", detector_like_detections(people.keypoints, c, np.random.default_rng(seed))),
+        ):
             j = refine_with_people(cal, det, c.K, c.dist, c.size)
             cj = compare_rigs(c.K, j.R, j.t, c.K, c.R, c.t)
             err_true, _ = triangulation_reprojection(det, c)
             err, _ = triangulation_reprojection(det, CameraArrays(c.K, c.dist, j.R, j.t, c.size))
-            row[label] = {"rotation_deg_max": float(cj.rotation_deg.max()), "centre_mm_max": float(cj.centre_mm.max()),
-                          "scale_error_pct": float(100 * (cj.scale - 1)),
-                          "centre_rigid_mm_max": float(cj.centre_rigid_mm.max()), "board_weight": j.board_weight,
-                          "board_median_px": j.board_median_px, "reprojection_ratio": err / err_true,
-                          "seconds": j.seconds}  # fmt: skip
+            row[label] = {
+                "rotation_deg_max": float(cj.rotation_deg.max()),
+                "centre_mm_max": float(cj.centre_mm.max()),
+                "scale_error_pct": float(100 * (cj.scale - 1)),
+                "centre_rigid_mm_max": float(cj.centre_rigid_mm.max()),
+                "board_weight": j.board_weight,
+                "board_median_px": j.board_median_px,
+                "reprojection_ratio": err / err_true,
+                "seconds": j.seconds,
+            }
         row["aniposelib"] = _anipose_board_rig(python, scene, c, cfg)
         rows.append(row)
         b, jp = row["board"], row["board+people"]
         an = row["aniposelib"]
-        print(f"  board seed {seed}: {row['board_views_found']}/{row['board_views_visible']} views, rot "
-              f"{b['rotation_deg_max']:.3f} deg, centre {b['centre_mm_max']:.1f} mm, scale {b['scale_error_pct']:+.2f} %,"
-              f" world {b['world_centre_mm_max']:.1f} mm; +people rot {jp['rotation_deg_max']:.3f} centre "
-              f"{jp['centre_mm_max']:.1f} mm; aniposelib "
-              + (f"rot {an['rotation_deg_max']:.3f} centre {an['centre_mm_max']:.1f} mm" if an.get("ran") else "not run"))  # fmt: skip
+        print(
+            f"  board seed {seed}: {row['board_views_found']}/{row['board_views_visible']} views, rot "
+            f"{b['rotation_deg_max']:.3f} deg, centre {b['centre_mm_max']:.1f} mm, scale {b['scale_error_pct']:+.2f} %,"
+            f" world {b['world_centre_mm_max']:.1f} mm; +people rot {jp['rotation_deg_max']:.3f} centre "
+            f"{jp['centre_mm_max']:.1f} mm; aniposelib "
+            + (f"rot {an['rotation_deg_max']:.3f} centre {an['centre_mm_max']:.1f} mm" if an.get("ran") else "not run")
+        )
     keys = ("rotation_deg_max", "centre_mm_max", "scale_error_pct", "centre_rigid_mm_max")
-    worst = {k: {m: max(abs(r[k][m]) for r in rows) for m in keys}
-             for k in ("board", "board+people", "board+people_detector_like")}  # fmt: skip
+    worst = {
+        k: {m: max(abs(r[k][m]) for r in rows) for m in keys}
+        for k in ("board", "board+people", "board+people_detector_like")
+    }
     ran = [r["aniposelib"] for r in rows if r["aniposelib"].get("ran")]
     if ran:
         worst["aniposelib"] = {m: max(abs(a[m]) for a in ran) for m in keys}
-    return {"cameras": 4, "image": [1920, 1080], "board": "checkerboard 4x7 inner corners, 100 mm squares",
-            "moments": n_moments, "frames_people": n_frames, "runs": rows, "worst": worst}  # fmt: skip
+    return {
+        "cameras": 4,
+        "image": [1920, 1080],
+        "board": "checkerboard 4x7 inner corners, 100 mm squares",
+        "moments": n_moments,
+        "frames_people": n_frames,
+        "runs": rows,
+        "worst": worst,
+    }
 
 
 def _board_met(section: dict) -> dict:
@@ -427,12 +525,18 @@ def _anipose_board_rig(python, scene, c, cfg):
             for m, img in enumerate(scene.images[v]):
                 if img is not None:
                     cv2.imwrite(str(Path(tmp, n, f"moment_{m:03d}.png")), img)
-        intr = {n: {"K": c.K[v].tolist(), "dist": c.dist[v].tolist(), "size": [int(x) for x in c.size[v]]}
-                for v, n in enumerate(names)}  # fmt: skip
+        intr = {
+            n: {"K": c.K[v].tolist(), "dist": c.dist[v].tolist(), "size": [int(x) for x in c.size[v]]}
+            for v, n in enumerate(names)
+        }
         Path(tmp, "intr.json").write_text(json.dumps(intr))
         try:
-            out = subprocess.run([python, "-c", ANIPOSE_EXTRINSICS_SCRIPT, tmp, ",".join(names),
-                                  str(Path(tmp, "intr.json"))], capture_output=True, text=True, timeout=900)  # fmt: skip
+            out = subprocess.run(
+                [python, "-c", ANIPOSE_EXTRINSICS_SCRIPT, tmp, ",".join(names), str(Path(tmp, "intr.json"))],
+                capture_output=True,
+                text=True,
+                timeout=900,
+            )
         except (OSError, subprocess.TimeoutExpired) as exc:
             return {"ran": False, "why": f"{type(exc).__name__}: {exc}"}
     line = [x for x in out.stdout.splitlines() if x.startswith("RESULT")]
@@ -443,10 +547,17 @@ def _anipose_board_rig(python, scene, c, cfg):
     t = np.array(a["tvecs"], np.float64)
     cmp = compare_rigs(c.K, R, t, c.K, c.R, c.t)
     Ka = np.array(a["K"])
-    return {"ran": True, "views": a["views"], "error_px": a["error"], "seconds": a["seconds"],
-            "rotation_deg_max": float(cmp.rotation_deg.max()), "centre_mm_max": float(cmp.centre_mm.max()),
-            "scale_error_pct": float(100 * (cmp.scale - 1)), "centre_rigid_mm_max": float(cmp.centre_rigid_mm.max()),
-            "focal_pct_max_after": float(100 * np.abs(Ka[:, 0, 0] / c.K[:, 0, 0] - 1).max())}  # fmt: skip
+    return {
+        "ran": True,
+        "views": a["views"],
+        "error_px": a["error"],
+        "seconds": a["seconds"],
+        "rotation_deg_max": float(cmp.rotation_deg.max()),
+        "centre_mm_max": float(cmp.centre_mm.max()),
+        "scale_error_pct": float(100 * (cmp.scale - 1)),
+        "centre_rigid_mm_max": float(cmp.centre_rigid_mm.max()),
+        "focal_pct_max_after": float(100 * np.abs(Ka[:, 0, 0] / c.K[:, 0, 0] - 1).max()),
+    }
 
 
 def main(argv=None) -> int:
@@ -456,12 +567,19 @@ def main(argv=None) -> int:
     ap.add_argument("--outliers", type=float, default=0.03)
     ap.add_argument("--sync-seeds", type=int, default=6)
     ap.add_argument("--out", type=Path, default=RESULTS)
-    ap.add_argument("--aniposelib-python", default=None,
-                    help="a Python with aniposelib installed (its own venv) for the board comparison")  # fmt: skip
+    ap.add_argument(
+        "--aniposelib-python",
+        default=None,
+        help="a Python with aniposelib installed (its own venv) for the board comparison",
+    )
     ap.add_argument("--board-seeds", type=int, default=3)
     ap.add_argument("--board-moments", type=int, default=24)
-    ap.add_argument("--only", choices=("board_extrinsics",), default=None,
-                    help="run only this section and merge it into the existing --out file")  # fmt: skip
+    ap.add_argument(
+        "--only",
+        choices=("board_extrinsics",),
+        default=None,
+        help="run only this section and merge it into the existing --out file",
+    )
     args = ap.parse_args(argv)
     t_start = time.perf_counter()
     if args.only == "board_extrinsics":
@@ -474,8 +592,10 @@ def main(argv=None) -> int:
         result["extrinsics_from_board"]["command"] = (
             "python benchmarks/bench_calib.py --only board_extrinsics --aniposelib-python /tmp/anipose_venv/bin/python"
         )
-        result["extrinsics_from_board"]["machine"] = {"load_average_1_5_15_min": list(os.getloadavg()),
-                                                      "cpus": os.cpu_count()}  # fmt: skip
+        result["extrinsics_from_board"]["machine"] = {
+            "load_average_1_5_15_min": list(os.getloadavg()),
+            "cpus": os.cpu_count(),
+        }
         write_result(result, args.out)
         print(_board_met(section))
         return 0
@@ -536,7 +656,7 @@ def main(argv=None) -> int:
             "python": platform.python_version(),
             "cpus": os.cpu_count(),
             "load_average_1_5_15_min": list(os.getloadavg()),
-        },  # fmt: skip
+        },
         "notes": [
             "extrinsics_from_people / _harder: Gaussian noise (noise_px at 1920 px width) plus gross outliers (~8 % "
             "of the width). _detector_like: the built-in detector's error model (tasks.sim.detector_noise: "

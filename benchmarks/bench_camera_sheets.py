@@ -44,8 +44,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     load_start = list(os.getloadavg())
     with tempfile.TemporaryDirectory() as tmp:
-        base, base_all = _median_seconds(lambda: write_overlays(args.work, args.seq, args.stage, Path(tmp) / "a"),
-                                         args.repeats)  # fmt: skip
+        base, base_all = _median_seconds(
+            lambda: write_overlays(args.work, args.seq, args.stage, Path(tmp) / "a"), args.repeats
+        )
         listing = {}
 
         def sheets():
@@ -70,9 +71,11 @@ def main(argv=None) -> int:
         "load_average_at_end": list(os.getloadavg()),
         "cpu_count": os.cpu_count(),
     }
-    print(f"camera sheets: {result['cameras']} cameras x {args.frames} frames in {new:.2f} s (median of "
-          f"{args.repeats}; {sum(sizes) / 1e6:.1f} MB of PNG); existing two-camera overlays + IoU: {base:.2f} s "
-          f"({new / base:.2f} x)")  # fmt: skip
+    print(
+        f"camera sheets: {result['cameras']} cameras x {args.frames} frames in {new:.2f} s (median of "
+        f"{args.repeats}; {sum(sizes) / 1e6:.1f} MB of PNG); existing two-camera overlays + IoU: {base:.2f} s "
+        f"({new / base:.2f} x)"
+    )
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(result, indent=1))
     print(f"wrote {args.out}")

@@ -117,7 +117,7 @@ def quality(det: np.ndarray, uv, in_image, unoccluded, n_part: int, gate_px: flo
         "per_person_recall_in_image": [
             float(found[..., p][in_image[..., p]].mean()) if in_image[..., p].any() else None
             for p in range(in_image.shape[2])
-        ],  # fmt: skip
+        ],
     }
     if (~part).any():
         out["bystander_found_in_their_views"] = float(found[..., ~part][in_image[..., ~part]].mean())
@@ -129,8 +129,10 @@ def quality(det: np.ndarray, uv, in_image, unoccluded, n_part: int, gate_px: flo
         sl = TOTAL_137.slices[g]
         e = err[:, sl]
         want = np.isfinite(uv[f_i, v_i, p_i][:, sl, 0])
-        groups[g] = {"median_px": float(np.nanmedian(e)) if np.isfinite(e).any() else None,
-                     "detected": float(np.isfinite(e)[want].mean()) if want.any() else None}  # fmt: skip
+        groups[g] = {
+            "median_px": float(np.nanmedian(e)) if np.isfinite(e).any() else None,
+            "detected": float(np.isfinite(e)[want].mean()) if want.any() else None,
+        }
     out["groups"] = groups
     return out
 
@@ -169,9 +171,12 @@ def run_detectors(manifest, variants: dict[str, dict]) -> dict[str, dict]:
     out = {}
     for name in names:
         k = kp[name] if name == "holistic_one_pass" else np.stack(kp[name])
-        out[name] = {"keypoints": k, "ms_per_image": 1000 * seconds[name].sum() / (n_f * n_v),
-                     "ms_per_image_after_first_frame": 1000 * seconds[name][1:].sum() / max((n_f - 1) * n_v, 1),
-                     "proposals_3d": people[name].proposed if name in people else None}  # fmt: skip
+        out[name] = {
+            "keypoints": k,
+            "ms_per_image": 1000 * seconds[name].sum() / (n_f * n_v),
+            "ms_per_image_after_first_frame": 1000 * seconds[name][1:].sum() / max((n_f - 1) * n_v, 1),
+            "proposals_3d": people[name].proposed if name in people else None,
+        }
     for h in holistic:
         h.__exit__(None, None, None)
     for det in people.values():
@@ -272,8 +277,14 @@ def main() -> None:
     work = Path(args.work or tempfile.mkdtemp(prefix="bench_detect_people_"))
     load0 = os.getloadavg()
     t0 = time.perf_counter()
-    common = {"frames": args.frames, "views": args.views, "width": args.width, "height": args.height,
-              "seed": args.seed, "rig": args.rig}  # fmt: skip
+    common = {
+        "frames": args.frames,
+        "views": args.views,
+        "width": args.width,
+        "height": args.height,
+        "seed": args.seed,
+        "rig": args.rig,
+    }
     crowd = work / "crowd"
     if not (crowd / "sequence.yaml").exists():
         write_crowd_images(crowd, people=args.people, bystanders=args.bystanders, **common)
@@ -286,7 +297,7 @@ def main() -> None:
         "command": "python benchmarks/bench_detect_people.py "
         + " ".join(
             f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items() if k not in ("work", "out", "skip_ablations")
-        ),  # fmt: skip
+        ),
         "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "threads": 1},
         "load_average_before": list(load0),
         "scene": {**common, "people": args.people, "bystanders": args.bystanders, "render_seconds": t_render},
@@ -298,8 +309,13 @@ def main() -> None:
         kp_gt, n_part, uv, in_image, unocc = truth(seq, man, with_bystanders=label == "crowd")
         variants = {"people": {}}
         if label == "crowd" and not args.skip_ablations:
-            variants.update({"people_no_3d": {"from_3d": False}, "people_no_mask": {"mask_rounds": 0},
-                             "people_no_tiles": {"tiles": False}})  # fmt: skip
+            variants.update(
+                {
+                    "people_no_3d": {"from_3d": False},
+                    "people_no_mask": {"mask_rounds": 0},
+                    "people_no_tiles": {"tiles": False},
+                }
+            )
         rows = {}
         for name, r in run_detectors(man, variants).items():
             kp = r.pop("keypoints")
@@ -309,8 +325,14 @@ def main() -> None:
             / rows["holistic_one_pass"]["ms_per_image_after_first_frame"]
         )
         detector[label] = rows
-        print(label, {k: (round(v["ms_per_image"]), round(v["recall_unoccluded"], 3), round(v["precision"], 3))
-                      for k, v in rows.items() if isinstance(v, dict)})  # fmt: skip
+        print(
+            label,
+            {
+                k: (round(v["ms_per_image"]), round(v["recall_unoccluded"], 3), round(v["precision"], 3))
+                for k, v in rows.items()
+                if isinstance(v, dict)
+            },
+        )
     detector["people_ms_per_image_crowd_over_single"] = (
         detector["crowd"]["people"]["ms_per_image_after_first_frame"]
         / detector["single"]["people"]["ms_per_image_after_first_frame"]
@@ -321,8 +343,19 @@ def main() -> None:
         man = discover_sequence(seq)
         kp_gt, n_part, *_ = truth(seq, man, with_bystanders=label == "crowd")
         runs[label] = pipeline(seq, work / f"store_{label}", args.until, kp_gt, n_part)
-        print(label, {k: runs[label][k] for k in ("resolved_max_people", "found_fraction", "identity_switches",
-                                                   "bystander_in_a_slot_frames", "seconds_per_frame")})  # fmt: skip
+        print(
+            label,
+            {
+                k: runs[label][k]
+                for k in (
+                    "resolved_max_people",
+                    "found_fraction",
+                    "identity_switches",
+                    "bystander_in_a_slot_frames",
+                    "seconds_per_frame",
+                )
+            },
+        )
     runs["crowd_over_single_seconds_per_frame"] = (
         runs["crowd"]["seconds_per_frame"] / runs["single"]["seconds_per_frame"]
     )

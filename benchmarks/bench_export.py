@@ -51,8 +51,14 @@ def glb_repose_error_mm(path: Path, work: str, stage: str) -> dict:
         expected = forward(motion.model, motion.params[i]).verts @ WORLD_TO_YUP.T
         errors.append(np.linalg.norm(pose_glb(path, i / motion.fps) - expected, axis=1))
     err = np.concatenate(errors) * 1e3
-    return {"frames": motion.num_frames, "vertices": int(errors[0].size), "p50": float(np.percentile(err, 50)),
-            "p99": float(np.percentile(err, 99)), "p99.9": float(np.percentile(err, 99.9)), "max": float(err.max())}  # fmt: skip
+    return {
+        "frames": motion.num_frames,
+        "vertices": int(errors[0].size),
+        "p50": float(np.percentile(err, 50)),
+        "p99": float(np.percentile(err, 99)),
+        "p99.9": float(np.percentile(err, 99.9)),
+        "max": float(err.max()),
+    }
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -71,13 +77,20 @@ def main(argv: list[str] | None = None) -> dict:
             seconds = time.perf_counter() - t0
             files = {kind: _size(path) for kind, path in written.items()}
             n_files = sum(1 if p.is_file() else sum(1 for f in p.rglob("*") if f.is_file()) for p in written.values())
-            row = {"format": fmt, "seconds": round(seconds, 3), "bytes": sum(files.values()), "files": n_files,
-                   "by_kind": files}  # fmt: skip
+            row = {
+                "format": fmt,
+                "seconds": round(seconds, 3),
+                "bytes": sum(files.values()),
+                "files": n_files,
+                "by_kind": files,
+            }
             if fmt == "glb":
                 row["repose_error_mm"] = glb_repose_error_mm(written["glb"], args.work, stage)
         rows.append(row)
-        print(f"{fmt:10s} {seconds:7.2f} s  {sum(files.values()) / 1e6:8.2f} MB  {n_files:5d} files"
-              + (f"  re-posed: {row['repose_error_mm']}" if "repose_error_mm" in row else ""))  # fmt: skip
+        print(
+            f"{fmt:10s} {seconds:7.2f} s  {sum(files.values()) / 1e6:8.2f} MB  {n_files:5d} files"
+            + (f"  re-posed: {row['repose_error_mm']}" if "repose_error_mm" in row else "")
+        )
     result = {
         "stage": stage,
         "work": str(args.work),

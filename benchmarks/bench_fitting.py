@@ -84,8 +84,9 @@ checked against both scipy rows."""
 # ADAPTER: every call this benchmark makes into `tasks.capture.fitting` and `pipeline.stages.fit` is in this one
 # function.
 # ==================================================================================================================
-def fit_phase(cfg, phase: int, frame: tuple, x0: np.ndarray | None, *, solve=None, fast: bool = True,
-              stage: bool = False) -> tuple[np.ndarray, float]:  # fmt: skip
+def fit_phase(
+    cfg, phase: int, frame: tuple, x0: np.ndarray | None, *, solve=None, fast: bool = True, stage: bool = False
+) -> tuple[np.ndarray, float]:
     """One fit phase of one frame, with the arguments the pipeline's stage function uses.
 
     Args:
@@ -138,8 +139,9 @@ def _sample(path: str | None, frames: int, tmp: Path) -> Path:
     from totalcapture.schemas.simulation import SimulationConfig
 
     out = tmp / "sample"
-    simulate(out, SimulationConfig(frames=frames, views=16, eval_views=2), scheduler="threads", workers=2,
-             progress=False)  # fmt: skip
+    simulate(
+        out, SimulationConfig(frames=frames, views=16, eval_views=2), scheduler="threads", workers=2, progress=False
+    )
     return out
 
 
@@ -222,14 +224,28 @@ class Solver:
             return fn(expand(z), True)[1][:, free]
 
         jac = jacobian if self.kind == "scipy_jac" else "2-point"
-        sol = least_squares(residuals, x0[free], jac=jac, method="trf", ftol=settings.ftol,
-                            xtol=settings.xtol, gtol=settings.gtol, max_nfev=settings.max_iterations + 1)  # fmt: skip
+        sol = least_squares(
+            residuals,
+            x0[free],
+            jac=jac,
+            method="trf",
+            ftol=settings.ftol,
+            xtol=settings.xtol,
+            gtol=settings.gtol,
+            max_nfev=settings.max_iterations + 1,
+        )
         self.iterations += int(sol.nfev) - 1  # trf: one residual evaluation per iteration after the first
         return _Result(expand(sol.x), int(sol.nfev) - 1)
 
     def record(self, seconds: float, cost: float) -> dict:
-        return {"seconds": seconds, "solver_seconds": self.seconds, "cost": cost, "iterations": self.iterations,
-                "nfev": self.nfev, "njev": self.njev}  # fmt: skip
+        return {
+            "seconds": seconds,
+            "solver_seconds": self.seconds,
+            "cost": cost,
+            "iterations": self.iterations,
+            "nfev": self.nfev,
+            "njev": self.njev,
+        }
 
 
 def _compare(cfg, frame) -> dict[str, list[dict]]:
@@ -293,30 +309,47 @@ def _print(report: dict) -> None:
     for s in PHASES:
         print(f"{s:<15}{report['stage_ms'][s]:>18.1f}{report['memory']['tracemalloc_peak_mb'][s]:>11.1f}")
     print(f"fit_torso + fit_keypoints: {report['torso_plus_keypoints_ms']:.1f} ms (target <= 150)")
-    print(f"\n{'frame':<6}{'stage':<15}" + "".join(f"{k + ' ms':>15}" for k in SOLVERS)
-          + "".join(f"{k + ' cost':>17}" for k in SOLVERS) + "   iterations / nfev / njev")  # fmt: skip
+    print(
+        f"\n{'frame':<6}{'stage':<15}"
+        + "".join(f"{k + ' ms':>15}" for k in SOLVERS)
+        + "".join(f"{k + ' cost':>17}" for k in SOLVERS)
+        + "   iterations / nfev / njev"
+    )
     for f in report["solvers"]["per_frame"]:
         for p, s in enumerate(PHASES):
             rows = [f["rows"][k][p] for k in SOLVERS]
             its = "  ".join(f"{r['iterations']}/{r['nfev']}/{r['njev']}" for r in rows)
-            print(f"{f['frame']:<6}{s:<15}" + "".join(f"{1000 * r['seconds']:>15.1f}" for r in rows)
-                  + "".join(f"{r['cost']:>17.4f}" for r in rows) + "   " + its)  # fmt: skip
+            print(
+                f"{f['frame']:<6}{s:<15}"
+                + "".join(f"{1000 * r['seconds']:>15.1f}" for r in rows)
+                + "".join(f"{r['cost']:>17.4f}" for r in rows)
+                + "   "
+                + its
+            )
     sm = report["solvers"]["summary"]
     for ref in ("scipy_jac", "scipy_fd"):
-        print(f"{ref}: all phases {sm[ref]['ratio_all_phases']:.1f}x our time (median per phase "
-              f"{sm[ref]['ratio_per_phase_median']:.1f}x, min {sm[ref]['ratio_per_phase_min']:.1f}x); our cost at "
-              f"most {100 * sm[ref]['ours_cost_excess_max']:+.3f}% relative to its")  # fmt: skip
-    print(f"scipy_jac vs ours on the same dense function: {sm['scipy_jac']['ratio_all_phases_vs_ours_dense']:.1f}x "
-          f"(solver time only {sm['scipy_jac']['solver_ratio_vs_ours_dense']:.1f}x)")  # fmt: skip
+        print(
+            f"{ref}: all phases {sm[ref]['ratio_all_phases']:.1f}x our time (median per phase "
+            f"{sm[ref]['ratio_per_phase_median']:.1f}x, min {sm[ref]['ratio_per_phase_min']:.1f}x); our cost at "
+            f"most {100 * sm[ref]['ours_cost_excess_max']:+.3f}% relative to its"
+        )
+    print(
+        f"scipy_jac vs ours on the same dense function: {sm['scipy_jac']['ratio_all_phases_vs_ours_dense']:.1f}x "
+        f"(solver time only {sm['scipy_jac']['solver_ratio_vs_ours_dense']:.1f}x)"
+    )
     w = report["workers"]
     if w:
-        print(f"\npipeline, {w['frames']} frames, scheduler local: 1 worker {w['workers_1_s']:.1f} s, "
-              f"2 workers {w['workers_2_s']:.1f} s, speed-up {w['speedup']:.2f}x (target >= 1.7x)")  # fmt: skip
+        print(
+            f"\npipeline, {w['frames']} frames, scheduler local: 1 worker {w['workers_1_s']:.1f} s, "
+            f"2 workers {w['workers_2_s']:.1f} s, speed-up {w['speedup']:.2f}x (target >= 1.7x)"
+        )
         for n in ("1", "2"):
             print(f"peak RSS per worker process, {n} worker(s): {report['memory']['workers'][n]['peak_rss_mb']} MB")
     bp = report["memory"]["benchmark_process_peak_rss_mb"]
-    print(f"this benchmark process: {bp['after_stage_timing']:.0f} MB after the stage timing, {bp['at_end']:.0f} MB "
-          "at the end")  # fmt: skip
+    print(
+        f"this benchmark process: {bp['after_stage_timing']:.0f} MB after the stage timing, {bp['at_end']:.0f} MB "
+        "at the end"
+    )
     print("met:", ", ".join(f"{k} {'yes' if v else 'NO'}" for k, v in report["met"].items()))
 
 
@@ -366,7 +399,7 @@ def main(argv=None) -> int:
             "cpus": os.cpu_count(),
             "threads": 1,
             "load_average_1_5_15_min": {"start": load_start, "end": os.getloadavg()},
-        },  # fmt: skip
+        },
         "sample": str(seq) if args.sample or "demo_work" in str(seq) else f"simulated, {args.frames} frames",
         "frames": len(frames),
         "stage_ms": {s: float(m) for s, m in zip(PHASES, med)},

@@ -32,8 +32,13 @@ RESULTS = Path(__file__).resolve().parent / "results"
 def _machine() -> dict:
     import cv2
 
-    return {"platform": platform.platform(), "python": platform.python_version(), "numpy": np.__version__,
-            "opencv": cv2.__version__, "load_average_1_5_15_min": list(os.getloadavg())}  # fmt: skip
+    return {
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "opencv": cv2.__version__,
+        "load_average_1_5_15_min": list(os.getloadavg()),
+    }
 
 
 def _ensure_inputs(seq: Path | None, work: Path | None) -> tuple[Path, Path]:
@@ -85,8 +90,13 @@ def time_flow_passes(seq: Path, work: Path, frames: int) -> dict:
         out = flow_frame(**args, manifest=manifest, frame=f, config=config)
         times.append(time.perf_counter() - t0)
         supported.append(float((out["support"] > 0).mean()))
-    return {"frames": idx, "seconds": times, "median_s": float(np.median(times)), "views": len(manifest.rig.fit_cameras),
-            "propagated_fraction": float(np.mean(supported))}  # fmt: skip
+    return {
+        "frames": idx,
+        "seconds": times,
+        "median_s": float(np.median(times)),
+        "views": len(manifest.rig.fit_cameras),
+        "propagated_fraction": float(np.mean(supported)),
+    }
 
 
 def crop_versus_full(seq: Path, pairs: int, methods: list[tuple[str, str]]) -> dict:
@@ -125,18 +135,21 @@ def crop_versus_full(seq: Path, pairs: int, methods: list[tuple[str, str]]) -> d
                         continue
                     x0, y0, x1, y1 = box
                     t0 = time.perf_counter()
-                    flow = dense_flow(np.ascontiguousarray(ia[y0:y1, x0:x1]), np.ascontiguousarray(ib[y0:y1, x0:x1]),
-                                      method, preset)  # fmt: skip
+                    flow = dense_flow(
+                        np.ascontiguousarray(ia[y0:y1, x0:x1]), np.ascontiguousarray(ib[y0:y1, x0:x1]), method, preset
+                    )
                     secs.append(time.perf_counter() - t0)
                     moved = pts - [x0, y0] + sample_bilinear(flow, pts - [x0, y0]) + [x0, y0]
                     ok = np.isfinite(moved).all(axis=1)
                     errs.append(np.linalg.norm(moved[ok] - uvb[v][ok], axis=1))
             e = np.concatenate(errs)
             out[f"{method}-{preset}-{mode}"] = {
-                "epe_median_px": float(np.median(e)), "epe_mean_px": float(e.mean()),
-                "epe_p90_px": float(np.percentile(e, 90)), "ms_per_view": 1e3 * float(np.median(secs)),
+                "epe_median_px": float(np.median(e)),
+                "epe_mean_px": float(e.mean()),
+                "epe_p90_px": float(np.percentile(e, 90)),
+                "ms_per_view": 1e3 * float(np.median(secs)),
                 "points": int(e.size),
-            }  # fmt: skip
+            }
     return out
 
 

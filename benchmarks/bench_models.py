@@ -206,9 +206,18 @@ def main(argv: list[str] | None = None) -> None:
     if anny is not None:
         models.append(anny)
     rows = [bench(mdl, args.repeats) for mdl in models]
-    keys = ("rest_shape_ms", "rest_shape_cold_ms", "forward_ms", "forward_cold_ms", "forward_keypoint_jacobian_ms",
-            "forward_keypoint_jacobian_cold_ms", "forward_vertex_jacobian_ms", "icp_jacobian_ms", "icp_projected_ms",
-            "icp_plan_ms")  # fmt: skip
+    keys = (
+        "rest_shape_ms",
+        "rest_shape_cold_ms",
+        "forward_ms",
+        "forward_cold_ms",
+        "forward_keypoint_jacobian_ms",
+        "forward_keypoint_jacobian_cold_ms",
+        "forward_vertex_jacobian_ms",
+        "icp_jacobian_ms",
+        "icp_projected_ms",
+        "icp_plan_ms",
+    )
     logger.info("%-24s %7s %4s %4s  %s  (ms)", "model", "V", "J", "P", " ".join(f"{k[:-3]:>10.10s}" for k in keys))
     for r in rows:
         vals = " ".join(f"{r[k]:10.2f}" if r[k] is not None else f"{'-':>10s}" for k in keys)
@@ -218,8 +227,10 @@ def main(argv: list[str] | None = None) -> None:
     if ref is not None:
         logger.info(
             "torch Anny: forward %.1f ms, keypoint jacrev %.0f ms, vertex jacfwd %.0f ms",
-            ref["forward_ms"], ref["forward_keypoint_jacobian_ms"], ref["forward_vertex_jacobian_ms"],
-        )  # fmt: skip
+            ref["forward_ms"],
+            ref["forward_keypoint_jacobian_ms"],
+            ref["forward_vertex_jacobian_ms"],
+        )
         if anny is not None:
             ours = rows[-1]
             ratios = {

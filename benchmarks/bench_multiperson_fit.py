@@ -55,8 +55,7 @@ def _run(root: Path, work: Path, people: int, scheduler: str, workers: int) -> t
     params (frame, person, param)."""
     config = PipelineConfig.model_validate({"ingest": {"max_people": people}})
     t0 = time.perf_counter()
-    res = run_pipeline(root, str(work), config, scheduler=scheduler, workers=workers, until="fit_icp_2",
-                       progress=False)  # fmt: skip
+    res = run_pipeline(root, str(work), config, scheduler=scheduler, workers=workers, until="fit_icp_2", progress=False)
     wall = time.perf_counter() - t0
     if not res.ok:
         raise RuntimeError(f"{work}: failed frames {res.summary.failed}")
@@ -76,8 +75,9 @@ def _per_person(rows: dict) -> dict[int, dict]:
     return out
 
 
-def run_seed(seed: int, people: int, frames: int, views: int, alone: list[int], tmp: Path, scheduler: str,
-             workers: int, **crowd) -> dict:  # fmt: skip
+def run_seed(
+    seed: int, people: int, frames: int, views: int, alone: list[int], tmp: Path, scheduler: str, workers: int, **crowd
+) -> dict:
     t0 = time.perf_counter()
     root, seq = write_crowd(tmp / f"seq{seed}", people, frames, views, seed=seed, bodies=True, **crowd)
     sim_s = time.perf_counter() - t0
@@ -107,8 +107,9 @@ def run_seed(seed: int, people: int, frames: int, views: int, alone: list[int], 
     both = np.isfinite(params) & np.isfinite(params_w)
     result["whole_cloud_params_max_abs_diff"] = float(np.max(np.abs(params - params_w)[both])) if both.any() else None
     for k in alone:
-        one, _ = write_crowd(tmp / f"alone{seed}_{k}", people, frames, views, seed=seed, bodies=True, only=(k,),
-                             **crowd)  # fmt: skip
+        one, _ = write_crowd(
+            tmp / f"alone{seed}_{k}", people, frames, views, seed=seed, bodies=True, only=(k,), **crowd
+        )
         rows_a, _, wall_a, _ = _run(one, tmp / f"work{seed}_alone{k}", 1, scheduler, workers)
         persons.setdefault(k, {})["alone"] = {stage: _pick(rows_a[stage]) for stage in STAGES}
         persons[k]["alone_wall_s"] = wall_a
@@ -128,11 +129,18 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=24)
     ap.add_argument("--views", type=int, default=16)
     ap.add_argument("--alone", type=int, nargs="*", default=[0], help="people also simulated and fitted alone")
-    ap.add_argument("--scheduler", default="threads", help="in-process (threads | synchronous): the whole-cloud "
-                    "variant replaces a function of this process")  # fmt: skip
+    ap.add_argument(
+        "--scheduler",
+        default="threads",
+        help="in-process (threads | synchronous): the whole-cloud variant replaces a function of this process",
+    )
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--min-separation", type=float, default=None,
-                    help="CrowdConfig.min_separation_m (default 0.5 m between pelvises): closer crowds")  # fmt: skip
+    ap.add_argument(
+        "--min-separation",
+        type=float,
+        default=None,
+        help="CrowdConfig.min_separation_m (default 0.5 m between pelvises): closer crowds",
+    )
     ap.add_argument("--out", type=Path, default=RESULTS)
     args = ap.parse_args()
     crowd = {} if args.min_separation is None else {"min_separation_m": args.min_separation}
@@ -142,29 +150,60 @@ def main() -> int:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for seed in args.seeds:
-            rows.append(run_seed(seed, args.people, args.frames, args.views, args.alone, Path(tmp), args.scheduler,
-                                 args.workers, **crowd))  # fmt: skip
+            rows.append(
+                run_seed(
+                    seed,
+                    args.people,
+                    args.frames,
+                    args.views,
+                    args.alone,
+                    Path(tmp),
+                    args.scheduler,
+                    args.workers,
+                    **crowd,
+                )
+            )
             r = rows[-1]
             for g, p in r["persons"].items():
                 line = [f"seed {seed} person {g} (slot {p.get('slot')}):"]
                 for stage in (*STAGES, "fit_icp_2_whole_cloud"):
                     m = p.get(stage, {})
-                    line.append(f"{stage} body {m.get('body_mm', float('nan')):.1f} surf "
-                                f"{m.get('surface_area_mm', float('nan')):.2f}")  # fmt: skip
+                    line.append(
+                        f"{stage} body {m.get('body_mm', float('nan')):.1f} surf "
+                        f"{m.get('surface_area_mm', float('nan')):.2f}"
+                    )
                 if "alone" in p:
-                    line.append("alone: " + ", ".join(
-                        f"{s} body {p['alone'][s].get('body_mm', float('nan')):.1f} surf "
-                        f"{p['alone'][s].get('surface_area_mm', float('nan')):.2f}" for s in STAGES))  # fmt: skip
+                    line.append(
+                        "alone: "
+                        + ", ".join(
+                            f"{s} body {p['alone'][s].get('body_mm', float('nan')):.1f} surf "
+                            f"{p['alone'][s].get('surface_area_mm', float('nan')):.2f}"
+                            for s in STAGES
+                        )
+                    )
                 print("; ".join(line))
-            print(f"seed {seed}: identity switches {r['identity_switches']}, crowd run {r['wall_s']:.0f} s; whole "
-                  f"cloud vs shares: params differ by at most {r['whole_cloud_params_max_abs_diff']}")  # fmt: skip
+            print(
+                f"seed {seed}: identity switches {r['identity_switches']}, crowd run {r['wall_s']:.0f} s; whole "
+                f"cloud vs shares: params differ by at most {r['whole_cloud_params_max_abs_diff']}"
+            )
     out = {
-        "people": args.people, "frames": args.frames, "views": args.views, "preset": "realistic", "crowd": crowd,
-        "alone": args.alone, "scheduler": args.scheduler, "workers": args.workers, "per_seed": rows,
-        "machine": {"python": platform.python_version(), "processor": platform.processor() or platform.machine(),
-                    "cpu_count": os.cpu_count(), "threads": 1,
-                    "load_average_end": os.getloadavg()[0] if hasattr(os, "getloadavg") else None},
-    }  # fmt: skip
+        "people": args.people,
+        "frames": args.frames,
+        "views": args.views,
+        "preset": "realistic",
+        "crowd": crowd,
+        "alone": args.alone,
+        "scheduler": args.scheduler,
+        "workers": args.workers,
+        "per_seed": rows,
+        "machine": {
+            "python": platform.python_version(),
+            "processor": platform.processor() or platform.machine(),
+            "cpu_count": os.cpu_count(),
+            "threads": 1,
+            "load_average_end": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
+        },
+    }
     write_result(out, args.out, indent=1)
     return 0
 

@@ -56,8 +56,9 @@ def oracle(seq, cameras, n_f: int, n_p: int) -> np.ndarray:
 def run_seed(seed: int, people: int, frames: int, views: int, tmp: Path, **crowd) -> dict:
     root, seq = write_crowd(tmp / f"seq{seed}", people, frames, views, seed=seed, **crowd)
     config = PipelineConfig.model_validate({"ingest": {"max_people": people}})
-    res = run_pipeline(root, str(tmp / f"work{seed}"), config, scheduler="synchronous", until="triangulate",
-                       progress=False)  # fmt: skip
+    res = run_pipeline(
+        root, str(tmp / f"work{seed}"), config, scheduler="synchronous", until="triangulate", progress=False
+    )
     seq_name = next(iter(res.plan.contexts))
     kp = np.asarray(res.instances[("triangulate", seq_name)].group["keypoints3d"][...])[..., :3].astype(np.float64)
     gt = seq.keypoints_world
@@ -102,9 +103,12 @@ def main() -> int:
     ap.add_argument("--people", type=int, default=3)
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--views", type=int, default=16)
-    ap.add_argument("--stress", action="store_true",
-                    help="the association benchmark's harder crowd: 4 people, 1.5 x noise, 0.5 ghosts per view, "
-                         "hand mix-ups 0.5 (writes multiperson_pipeline_stress.json)")  # fmt: skip
+    ap.add_argument(
+        "--stress",
+        action="store_true",
+        help="the association benchmark's harder crowd: 4 people, 1.5 x noise, 0.5 ghosts per view, "
+        "hand mix-ups 0.5 (writes multiperson_pipeline_stress.json)",
+    )
     args = ap.parse_args()
     crowd = STRESS if args.stress else {}
     people = 4 if args.stress else args.people
@@ -114,23 +118,35 @@ def main() -> int:
         for seed in args.seeds:
             rows.append(run_seed(seed, people, args.frames, args.views, Path(tmp), **crowd))
             r = rows[-1]
-            print(f"seed {seed}: found {r['found_fraction']:.3f}, switches {r['identity_switches']}, body "
-                  f"{r['body_error_m'] * 1000:.1f} mm vs oracle {r['oracle_body_error_m'] * 1000:.1f} mm "
-                  f"(x{r['error_ratio']:.3f}); ms/frame {', '.join(f'{k} {v:.1f}' for k, v in r['ms_per_frame'].items() if k != 'track')}"
-                  f", track {r['track_ms_total']:.0f} ms total")  # fmt: skip
+            print(
+                f"seed {seed}: found {r['found_fraction']:.3f}, switches {r['identity_switches']}, body "
+                f"{r['body_error_m'] * 1000:.1f} mm vs oracle {r['oracle_body_error_m'] * 1000:.1f} mm "
+                f"(x{r['error_ratio']:.3f}); ms/frame {', '.join(f'{k} {v:.1f}' for k, v in r['ms_per_frame'].items() if k != 'track')}"
+                f", track {r['track_ms_total']:.0f} ms total"
+            )
     out = {
-        "people": people, "crowd": crowd, "frames": args.frames, "views": args.views, "per_seed": rows,
+        "people": people,
+        "crowd": crowd,
+        "frames": args.frames,
+        "views": args.views,
+        "per_seed": rows,
         "found_fraction_min": min(r["found_fraction"] for r in rows),
         "identity_switches_total": sum(r["identity_switches"] for r in rows),
         "error_ratio_max": max(r["error_ratio"] for r in rows),
-        "machine": {"python": platform.python_version(), "processor": platform.processor() or platform.machine(),
-                    "cpu_count": os.cpu_count(), "threads": 1},
-    }  # fmt: skip
+        "machine": {
+            "python": platform.python_version(),
+            "processor": platform.processor() or platform.machine(),
+            "cpu_count": os.cpu_count(),
+            "threads": 1,
+        },
+    }
     results = RESULTS.with_name(RESULTS.stem + "_stress.json") if args.stress else RESULTS
     results.parent.mkdir(parents=True, exist_ok=True)
     results.write_text(json.dumps(out, indent=1))
-    print(f"found >= {out['found_fraction_min']:.3f}, switches {out['identity_switches_total']}, error ratio <= "
-          f"{out['error_ratio_max']:.3f}; wrote {results}")  # fmt: skip
+    print(
+        f"found >= {out['found_fraction_min']:.3f}, switches {out['identity_switches_total']}, error ratio <= "
+        f"{out['error_ratio_max']:.3f}; wrote {results}"
+    )
     return 0
 
 

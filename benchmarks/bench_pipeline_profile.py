@@ -129,23 +129,44 @@ IN_TASK_ENGINE = (
     (("pipeline/engine/graph.py", "_BlockInputs.read"), ENGINE_READS),
 )
 OUTSIDE_RULES = (
-    ({("pipeline/engine/graph.py", "plan"), ("pipeline/engine/graph.py", "ensure_instances"),
-      ("pipeline/engine/runner.py", "_graph_with_verified_inputs"), ("pipeline/engine/runner.py", "load_sequences"),
-      ("pipeline/engine/graph.py", "build_graph")}, ENGINE_PLANNING),
-    ({("pipeline/engine/runner.py", "stage_metrics"), ("pipeline/engine/runner.py", "_write_run_log"),
-      ("pipeline/engine/runner.py", "_task_records"), ("pipeline/engine/store.py", "Instance.set_attrs")},
-     ENGINE_AFTER),
-)  # fmt: skip
+    (
+        {
+            ("pipeline/engine/graph.py", "plan"),
+            ("pipeline/engine/graph.py", "ensure_instances"),
+            ("pipeline/engine/runner.py", "_graph_with_verified_inputs"),
+            ("pipeline/engine/runner.py", "load_sequences"),
+            ("pipeline/engine/graph.py", "build_graph"),
+        },
+        ENGINE_PLANNING,
+    ),
+    (
+        {
+            ("pipeline/engine/runner.py", "stage_metrics"),
+            ("pipeline/engine/runner.py", "_write_run_log"),
+            ("pipeline/engine/runner.py", "_task_records"),
+            ("pipeline/engine/store.py", "Instance.set_attrs"),
+        },
+        ENGINE_AFTER,
+    ),
+)
 MODEL_FUNCS = {("pipeline/stages/fit.py", "fit_model"), ("pipeline/stages/temporal.py", "flow_vertices")}
 STAGE_RULES = (
-    ({("tasks/capture/fitting.py", "icp_correspondences"), ("tasks/capture/cloud_share.py", "person_shares")},
-     CORRESPONDENCES),
+    (
+        {("tasks/capture/fitting.py", "icp_correspondences"), ("tasks/capture/cloud_share.py", "person_shares")},
+        CORRESPONDENCES,
+    ),
     ({("tasks/capture/fitting.py", "fit_frame"), ("tasks/capture/identity.py", "fit_sequence_identity")}, FIT_OTHER),
     ({("tasks/capture/flow.py", "visible_vertices"), ("pipeline/stages/temporal.py", "_visible")}, VISIBILITY),
     ({("tasks/capture/flow.py", "dense_flow")}, OPTICAL_FLOW),
-    ({("pipeline/stages/temporal.py", "read_grey_images"), ("pipeline/stages/temporal.py", "_read_views"),
-      ("pipeline/stages/temporal.py", "_grey_image")}, IMAGES),
-)  # fmt: skip
+    (
+        {
+            ("pipeline/stages/temporal.py", "read_grey_images"),
+            ("pipeline/stages/temporal.py", "_read_views"),
+            ("pipeline/stages/temporal.py", "_grey_image"),
+        },
+        IMAGES,
+    ),
+)
 FILE_RULES = (
     ("tasks/capture/triangulation.py", TRIANGULATION),
     ("tasks/capture/association.py", ASSOCIATION),
@@ -153,15 +174,22 @@ FILE_RULES = (
     ("tasks/capture/uncertainty.py", UNCERTAINTY),
 )
 FUNCTION_RULES = (
-    ({("pipeline/io/panoptic.py", "read_frame_detections"), ("pipeline/io/panoptic.py", "read_frame_people"),
-      ("pipeline/io/panoptic.py", "_parse_openpose")}, DETECTIONS),
+    (
+        {
+            ("pipeline/io/panoptic.py", "read_frame_detections"),
+            ("pipeline/io/panoptic.py", "read_frame_people"),
+            ("pipeline/io/panoptic.py", "_parse_openpose"),
+        },
+        DETECTIONS,
+    ),
     ({("pipeline/io/panoptic.py", "read_pointcloud"), ("pipeline/io/meshes.py", "read_point_cloud")}, CLOUD_READ),
     ({("tasks/capture/pointcloud.py", "prepare_cloud")}, CLOUD_PREPARE),
-)  # fmt: skip
+)
 
 
-def classify(stack: list[tuple[str, str]], stage: str | None, evaluating: str | None,
-             stage_funcs: set[tuple[str, str]]) -> str:  # fmt: skip
+def classify(
+    stack: list[tuple[str, str]], stage: str | None, evaluating: str | None, stage_funcs: set[tuple[str, str]]
+) -> str:
     """The category of one sample: `stack` (root -> leaf) of (file relative to the package, qualified name) for
     the package's frames (other frames as (library path, name)), the stage whose task runs (None: no task), which
     evaluation of the solver's residual function runs ("jacobian", "residual", None)."""
@@ -348,13 +376,20 @@ class Probe:
             out[stage] = {
                 "seconds": sum(c["seconds"] for c in cats.values()),
                 "categories": {
-                    name: {"seconds": c["seconds"], "detail": dict(sorted(c["detail"].items(), key=lambda kv: -kv[1])[:6])}
+                    name: {
+                        "seconds": c["seconds"],
+                        "detail": dict(sorted(c["detail"].items(), key=lambda kv: -kv[1])[:6]),
+                    }
                     for name, c in sorted(cats.items(), key=lambda kv: -kv[1]["seconds"])
                 },
                 "self_top": dict(sorted(leaves[stage].items(), key=lambda kv: -kv[1])[:12]),
-            }  # fmt: skip
-        return {"samples": self.samples, "interval_ms": self.interval * 1000, "stages": out,
-                "solver": {s: dict(v) for s, v in self.solver.items()}}  # fmt: skip
+            }
+        return {
+            "samples": self.samples,
+            "interval_ms": self.interval * 1000,
+            "stages": out,
+            "solver": {s: dict(v) for s, v in self.solver.items()},
+        }
 
 
 # ------------------------------------------------------------------------------------------------ one run
@@ -440,8 +475,18 @@ def run_in_process(seq: Path, work: Path, sampled: bool, interval_ms: float, cod
     """`one_run` in a fresh Python process (cold caches, as a `totalcapture run`), importing `totalcapture` from
     `code` (a `snapshot`; None: this checkout)."""
     out = work.with_suffix(".json")
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--child-seq", str(seq), "--child-work", str(work),
-           "--child-out", str(out), "--interval-ms", str(interval_ms)] + (["--child-sampled"] if sampled else [])  # fmt: skip
+    cmd = [
+        sys.executable,
+        str(Path(__file__).resolve()),
+        "--child-seq",
+        str(seq),
+        "--child-work",
+        str(work),
+        "--child-out",
+        str(out),
+        "--interval-ms",
+        str(interval_ms),
+    ] + (["--child-sampled"] if sampled else [])
     env = dict(os.environ)
     if code is not None:  # ahead of the editable install's finder, which comes after sys.path
         env["PYTHONPATH"] = os.pathsep.join([str(code), *filter(None, [env.get("PYTHONPATH")])])
@@ -481,11 +526,16 @@ def summarize_profile(sampled: dict, frames: int) -> dict:
     for stage, s in prof["stages"].items():
         stages[stage] = {
             "sampled_s_per_frame": s["seconds"] / frames,
-            "categories": {name: {"s_per_frame": c["seconds"] / frames, "share": c["seconds"] / s["seconds"],
-                                  "detail": {k: v / frames for k, v in c["detail"].items()}}
-                           for name, c in s["categories"].items()},
+            "categories": {
+                name: {
+                    "s_per_frame": c["seconds"] / frames,
+                    "share": c["seconds"] / s["seconds"],
+                    "detail": {k: v / frames for k, v in c["detail"].items()},
+                }
+                for name, c in s["categories"].items()
+            },
             "self_top_s_per_frame": {k: v / frames for k, v in s["self_top"].items()},
-        }  # fmt: skip
+        }
     solver = {}
     for stage, f in prof["solver"].items():
         evals = f.get("jacobian_seconds", 0.0) + f.get("residual_seconds", 0.0)
@@ -507,28 +557,44 @@ def summarize_profile(sampled: dict, frames: int) -> dict:
         "engine_share": engine / total if total else 0.0,
         "categories": {
             k: {"s_per_frame": v / frames, "share": v / total} for k, v in sorted(whole.items(), key=lambda kv: -kv[1])
-        },  # fmt: skip
+        },
         "stages": stages,
         "solver": solver,
     }
 
 
-def profile_sequence(label: str, seq: Path, sim: dict, work_root: Path, interval_ms: float, plain: bool,
-                     code: Path | None) -> dict:  # fmt: skip
+def profile_sequence(
+    label: str, seq: Path, sim: dict, work_root: Path, interval_ms: float, plain: bool, code: Path | None
+) -> dict:
     from totalcapture.pipeline.io.panoptic import discover_sequence
 
     man = discover_sequence(seq)
     frames = len(man.frames)
-    entry = {"label": label, "sequence": str(seq.relative_to(ROOT) if seq.is_relative_to(ROOT) else seq),
-             "simulation": sim, "frames": frames, "fitting_views": len(man.rig.fit_cameras)}  # fmt: skip
+    entry = {
+        "label": label,
+        "sequence": str(seq.relative_to(ROOT) if seq.is_relative_to(ROOT) else seq),
+        "simulation": sim,
+        "frames": frames,
+        "fitting_views": len(man.rig.fit_cameras),
+    }
     if plain:
         run = run_in_process(seq, work_root / f"{label}_plain", False, interval_ms, code)
-        entry["plain"] = {"wall_seconds": run["wall_seconds"], "ok": run["ok"], "stages": run["stages"],
-                          "per_frame": per_frame(run, frames), "load": run["load_average_1_5_15_min"]}  # fmt: skip
+        entry["plain"] = {
+            "wall_seconds": run["wall_seconds"],
+            "ok": run["ok"],
+            "stages": run["stages"],
+            "per_frame": per_frame(run, frames),
+            "load": run["load_average_1_5_15_min"],
+        }
     run = run_in_process(seq, work_root / f"{label}_sampled", True, interval_ms, code)
-    entry["sampled"] = {"wall_seconds": run["wall_seconds"], "ok": run["ok"], "stages": run["stages"],
-                        "per_frame": per_frame(run, frames), "load": run["load_average_1_5_15_min"],
-                        "profile": summarize_profile(run, frames)}  # fmt: skip
+    entry["sampled"] = {
+        "wall_seconds": run["wall_seconds"],
+        "ok": run["ok"],
+        "stages": run["stages"],
+        "per_frame": per_frame(run, frames),
+        "load": run["load_average_1_5_15_min"],
+        "profile": summarize_profile(run, frames),
+    }
     if plain:
         entry["sampling_overhead"] = run["wall_seconds"] / entry["plain"]["wall_seconds"]
     return entry
@@ -565,15 +631,22 @@ def main(argv: list[str] | None = None) -> int:
     demo_dir = cache / ("demo" if demo == DEMO_SIMULATION else f"demo_{args.frames_demo}")
     sequences = [
         ("demo", ensure_sample(demo_dir, "local", args.sim_workers, False, **demo), demo),
-        (f"seed{args.seed_second}", ensure_sample(cache / f"seed{args.seed_second}_{args.frames_second}", "local",
-                                                  args.sim_workers, False, **second), second),
-    ]  # fmt: skip
+        (
+            f"seed{args.seed_second}",
+            ensure_sample(
+                cache / f"seed{args.seed_second}_{args.frames_second}", "local", args.sim_workers, False, **second
+            ),
+            second,
+        ),
+    ]
     simulate_s = time.perf_counter() - t0
     work_root = cache / "work"
     work_root.mkdir(parents=True, exist_ok=True)
     code, commit = (None, None) if args.code == "worktree" else snapshot(args.code, cache)
-    entries = [profile_sequence(label, seq, sim, work_root, args.interval_ms, not args.no_plain, code)
-               for label, seq, sim in sequences]  # fmt: skip
+    entries = [
+        profile_sequence(label, seq, sim, work_root, args.interval_ms, not args.no_plain, code)
+        for label, seq, sim in sequences
+    ]
     result = {
         "benchmark": "pipeline_profile",
         "until": UNTIL,
@@ -582,11 +655,17 @@ def main(argv: list[str] | None = None) -> int:
         "code": {"commit": commit, "source": "working tree" if commit is None else "git archive of the commit"},
         "simulate_seconds_if_not_cached": simulate_s,
         "sequences": entries,
-        "machine": {"platform": platform.platform(), "python": platform.python_version(), "cores": os.cpu_count(),
-                    "numpy": np.__version__, "scipy": scipy.__version__, "opencv": cv2.__version__,
-                    "open3d": open3d.__version__,
-                    "load_average_1_5_15_min": {"start": load_start, "end": list(os.getloadavg())}},
-    }  # fmt: skip
+        "machine": {
+            "platform": platform.platform(),
+            "python": platform.python_version(),
+            "cores": os.cpu_count(),
+            "numpy": np.__version__,
+            "scipy": scipy.__version__,
+            "opencv": cv2.__version__,
+            "open3d": open3d.__version__,
+            "load_average_1_5_15_min": {"start": load_start, "end": list(os.getloadavg())},
+        },
+    }
     write_result(result, args.out)
     return 0
 

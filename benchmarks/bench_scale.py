@@ -70,8 +70,12 @@ def _store_usage(work: Path, stages: tuple[str, ...], frames: int) -> dict:
     for s in stages:
         files = [p for p in (work / "store.zarr" / s).rglob("*") if p.is_file()]
         size = sum(p.stat().st_size for p in files)
-        out[s] = {"files": len(files), "bytes": size, "files_per_frame": len(files) / frames,
-                  "bytes_per_frame": size / frames}  # fmt: skip
+        out[s] = {
+            "files": len(files),
+            "bytes": size,
+            "files_per_frame": len(files) / frames,
+            "bytes_per_frame": size / frames,
+        }
     out["total"] = {k: sum(out[s][k] for s in stages) for k in ("files", "bytes", "files_per_frame", "bytes_per_frame")}
     return out
 
@@ -111,16 +115,24 @@ def _run(seq: Path, work: Path, workers: int, block: int | None = None) -> dict:
     shutil.rmtree(work, ignore_errors=True)
     with WorkerPeaks() as peaks:
         t = time.perf_counter()
-        res = run_pipeline(seq, str(work), config, scheduler="local", workers=workers, until="triangulate",
-                           progress=False)  # fmt: skip
+        res = run_pipeline(
+            seq, str(work), config, scheduler="local", workers=workers, until="triangulate", progress=False
+        )
         wall = time.perf_counter() - t
     s = res.summary
     failed = len(s.failed)
-    return {"workers": workers, "block": block or "default", "wall_s": wall, "compute_s_in_run": s.seconds,
-            "frame_records": len(s.records), "failed_tasks": failed,
-            "task_seconds": s.to_json()["task_seconds"], "compute_seconds_in_run": s.to_json()["compute_seconds"],
-            "worker_memory": peaks.summary(),
-            "benchmark_process_peak_rss_mb": self_peak_mb()}  # fmt: skip
+    return {
+        "workers": workers,
+        "block": block or "default",
+        "wall_s": wall,
+        "compute_s_in_run": s.seconds,
+        "frame_records": len(s.records),
+        "failed_tasks": failed,
+        "task_seconds": s.to_json()["task_seconds"],
+        "compute_seconds_in_run": s.to_json()["compute_seconds"],
+        "worker_memory": peaks.summary(),
+        "benchmark_process_peak_rss_mb": self_peak_mb(),
+    }
 
 
 def _build(seq: Path, work: Path, n_frames: int | None, until: str | None, fresh: bool = True) -> dict:
@@ -194,8 +206,11 @@ def _per_stage(runs: dict, compute: dict, frames: int) -> dict:
             ts = r["task_seconds"]
             share = ts[s] / sum(ts[k] for k in RUN_STAGES)
             wall = 1000 * r["wall_s"] * share / frames
-            row[f"workers_{n}"] = {"wall_ms": wall, "task_ms": 1000 * ts[s] / frames,
-                                   "overhead_ratio": wall / row["compute_ms"]}  # fmt: skip
+            row[f"workers_{n}"] = {
+                "wall_ms": wall,
+                "task_ms": 1000 * ts[s] / frames,
+                "overhead_ratio": wall / row["compute_ms"],
+            }
         out[s] = row
     both = {"compute_ms": 1000 * total_compute / frames}
     for n, r in runs.items():
@@ -217,19 +232,28 @@ def _per_stage(runs: dict, compute: dict, frames: int) -> dict:
 def _print(rep: dict) -> None:
     ps = rep["per_stage"]
     print(f"{rep['frames']} frames x {rep['views']} views; wall per frame split by task-time share")
-    print(f"{'stage':<20}{'compute ms':>11}" + "".join(f"{f'wall ms ({n}w)':>14}{f'ratio ({n}w)':>12}"
-                                                     for n in rep["runs"]) + f"{'files/fr':>10}{'KB/fr':>9}")  # fmt: skip
+    print(
+        f"{'stage':<20}{'compute ms':>11}"
+        + "".join(f"{f'wall ms ({n}w)':>14}{f'ratio ({n}w)':>12}" for n in rep["runs"])
+        + f"{'files/fr':>10}{'KB/fr':>9}"
+    )
     for s, row in ps.items():
         st = rep["store"].get(s if s in rep["store"] else "total", {"files_per_frame": 0.0, "bytes_per_frame": 0.0})
-        print(f"{s:<20}{row['compute_ms']:>11.2f}"
-              + "".join(f"{row[f'workers_{n}']['wall_ms']:>14.2f}{row[f'workers_{n}']['overhead_ratio']:>12.1f}"
-                        for n in rep["runs"])
-              + f"{st['files_per_frame']:>10.2f}{st['bytes_per_frame'] / 1000:>9.2f}")  # fmt: skip
+        print(
+            f"{s:<20}{row['compute_ms']:>11.2f}"
+            + "".join(
+                f"{row[f'workers_{n}']['wall_ms']:>14.2f}{row[f'workers_{n}']['overhead_ratio']:>12.1f}"
+                for n in rep["runs"]
+            )
+            + f"{st['files_per_frame']:>10.2f}{st['bytes_per_frame'] / 1000:>9.2f}"
+        )
     both = ps["ingest+triangulate"]
     if "overhead_fraction_of_compute_1w" in both:
-        print(f"engine overhead on 1 worker: {100 * both['overhead_fraction_of_compute_1w']:.1f} % of the compute "
-              f"timed alone, {100 * both['overhead_fraction_of_in_run_compute_1w']:.1f} % of the stage functions' "
-              f"time inside the run ({both['in_run_compute_ms_1w']:.2f} ms/frame)")  # fmt: skip
+        print(
+            f"engine overhead on 1 worker: {100 * both['overhead_fraction_of_compute_1w']:.1f} % of the compute "
+            f"timed alone, {100 * both['overhead_fraction_of_in_run_compute_1w']:.1f} % of the stage functions' "
+            f"time inside the run ({both['in_run_compute_ms_1w']:.2f} ms/frame)"
+        )
     for n, r in rep["runs"].items():
         print(
             f"{n} worker(s): {r['wall_s']:.1f} s wall, failed tasks {r['failed_tasks']}, worker peak RSS "
@@ -240,20 +264,31 @@ def _print(rep: dict) -> None:
     )
     for b in rep["graph_build"]:
         tag = " (extrapolated)" if b.get("extrapolated") else ""
-        print(f"{b['label'][:34]:<34}{b['tasks']:>9}{b['plan_s']:>8.2f}{b['ensure_instances_s']:>9.2f}"
-              f"{b['build_graph_s']:>9.2f}{b['total_s']:>9.2f}{b['ms_per_task']:>8.2f}{b['rss_growth_mb']:>9.0f}"
-              f"{b['peak_growth_mb']:>9.0f}{tag}")  # fmt: skip
+        print(
+            f"{b['label'][:34]:<34}{b['tasks']:>9}{b['plan_s']:>8.2f}{b['ensure_instances_s']:>9.2f}"
+            f"{b['build_graph_s']:>9.2f}{b['total_s']:>9.2f}{b['ms_per_task']:>8.2f}{b['rss_growth_mb']:>9.0f}"
+            f"{b['peak_growth_mb']:>9.0f}{tag}"
+        )
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=10000)
-    ap.add_argument("--baseline-frames", type=int, default=2000,
-                    help="frames of the same-run baseline with one task per frame (2 workers); 0: none")  # fmt: skip
+    ap.add_argument(
+        "--baseline-frames",
+        type=int,
+        default=2000,
+        help="frames of the same-run baseline with one task per frame (2 workers); 0: none",
+    )
     ap.add_argument("--views", type=int, default=8)
     ap.add_argument("--workers", type=int, nargs="*", default=[1, 2], help="LocalCluster sizes (none: no runs)")
-    ap.add_argument("--build-frames", type=int, nargs="*", default=[1000, 10000, 100000],
-                    help="frame counts for the build-only graph timing over all stages")  # fmt: skip
+    ap.add_argument(
+        "--build-frames",
+        type=int,
+        nargs="*",
+        default=[1000, 10000, 100000],
+        help="frame counts for the build-only graph timing over all stages",
+    )
     ap.add_argument("--build-budget", type=float, default=90.0, help="seconds one build-only size may take")
     ap.add_argument("--keep", type=Path, default=None, help="write the sequence and work dirs here and keep them")
     ap.add_argument("--out", type=Path, default=RESULTS)
@@ -272,8 +307,12 @@ def main(argv=None) -> int:
         rss = {"after_generation": self_peak_mb()}
         compute = _compute_times(seq)
         rss["after_compute"] = self_peak_mb()
-        builds = [{"label": f"sequence, {args.frames} frames, to triangulate",
-                   **_build_in_child(seq, tmp / "build", None, "triangulate")}]  # fmt: skip
+        builds = [
+            {
+                "label": f"sequence, {args.frames} frames, to triangulate",
+                **_build_in_child(seq, tmp / "build", None, "triangulate"),
+            }
+        ]
         runs, store = {}, {}
         for n in args.workers:
             runs[str(n)] = _run(seq, tmp / f"work_w{n}", n)
@@ -283,8 +322,12 @@ def main(argv=None) -> int:
         compute = {s: sum(c[s] for c in compute_timings) / 2 for s in RUN_STAGES}
         if args.workers:
             n = max(args.workers)
-            builds.append({"label": f"replan, {args.frames} frames done, to triangulate",
-                           **_build_in_child(seq, tmp / f"work_w{n}", None, "triangulate", fresh=False)})  # fmt: skip
+            builds.append(
+                {
+                    "label": f"replan, {args.frames} frames done, to triangulate",
+                    **_build_in_child(seq, tmp / f"work_w{n}", None, "triangulate", fresh=False),
+                }
+            )
         baseline = None
         if args.baseline_frames:
             bseq = write_sample(tmp / "seq_base", n_frames=args.baseline_frames, n_views=args.views)
@@ -292,11 +335,20 @@ def main(argv=None) -> int:
             b = {str(n): _run(bseq, tmp / "work_base", n, block=1) for n in (2,)}
             bstore = _store_usage(tmp / "work_base", RUN_STAGES, args.baseline_frames)
             b_blocks = {"2": _run(bseq, tmp / "work_base_blocks", 2)}
-            baseline = {"frames": args.baseline_frames, "compute_s": bcompute,
-                        "per_frame_tasks": {"per_stage": _per_stage(b, bcompute, args.baseline_frames), "runs": b,
-                                            "store": bstore},
-                        "blocks": {"per_stage": _per_stage(b_blocks, bcompute, args.baseline_frames), "runs": b_blocks,
-                                   "store": _store_usage(tmp / "work_base_blocks", RUN_STAGES, args.baseline_frames)}}  # fmt: skip
+            baseline = {
+                "frames": args.baseline_frames,
+                "compute_s": bcompute,
+                "per_frame_tasks": {
+                    "per_stage": _per_stage(b, bcompute, args.baseline_frames),
+                    "runs": b,
+                    "store": bstore,
+                },
+                "blocks": {
+                    "per_stage": _per_stage(b_blocks, bcompute, args.baseline_frames),
+                    "runs": b_blocks,
+                    "store": _store_usage(tmp / "work_base_blocks", RUN_STAGES, args.baseline_frames),
+                },
+            }
             pf = baseline["per_frame_tasks"]["per_stage"]["ingest+triangulate"]["workers_2"]["wall_ms"]
             bl = baseline["blocks"]["per_stage"]["ingest+triangulate"]["workers_2"]["wall_ms"]
             baseline["speedup_blocks_over_per_frame_2w"] = pf / bl
@@ -306,11 +358,27 @@ def main(argv=None) -> int:
             label = f"build only, {n} frames, all stages"
             if measured is not None and measured["total_s"] * n / measured["frames"] > args.build_budget:
                 scale = n / measured["frames"]
-                builds.append({"label": label, "extrapolated": f"linear from {measured['frames']} frames",
-                               "frames": n, "stages": measured["stages"], "tasks": round(measured["tasks"] * scale),
-                               "ms_per_task": measured["ms_per_task"],
-                               **{k: measured[k] * scale for k in ("plan_s", "ensure_instances_s", "build_graph_s",
-                                                                    "total_s", "rss_growth_mb", "peak_growth_mb")}})  # fmt: skip
+                builds.append(
+                    {
+                        "label": label,
+                        "extrapolated": f"linear from {measured['frames']} frames",
+                        "frames": n,
+                        "stages": measured["stages"],
+                        "tasks": round(measured["tasks"] * scale),
+                        "ms_per_task": measured["ms_per_task"],
+                        **{
+                            k: measured[k] * scale
+                            for k in (
+                                "plan_s",
+                                "ensure_instances_s",
+                                "build_graph_s",
+                                "total_s",
+                                "rss_growth_mb",
+                                "peak_growth_mb",
+                            )
+                        },
+                    }
+                )
                 continue
             measured = {"label": label, **_build_in_child(seq, tmp / "build", n, None)}
             builds.append(measured)
@@ -325,7 +393,7 @@ def main(argv=None) -> int:
             "python": platform.python_version(),
             "cpus": os.cpu_count(),
             "load_average_1_5_15_min": {"start": load_start, "end": os.getloadavg()},
-        },  # fmt: skip
+        },
         "frames": args.frames,
         "views": args.views,
         "generation_s": gen_s,

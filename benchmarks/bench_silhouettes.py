@@ -75,8 +75,17 @@ def main() -> int:
     out = Path(args.out)
     results: dict = {}
     for seed in args.seeds:
-        sim = preset_config("realistic", frames=args.frames, views=args.views, eval_views=3, width=960,
-                            height=540, motion="gesture", seed=seed, background_fit_views=True)  # fmt: skip
+        sim = preset_config(
+            "realistic",
+            frames=args.frames,
+            views=args.views,
+            eval_views=3,
+            width=960,
+            height=540,
+            motion="gesture",
+            seed=seed,
+            background_fit_views=True,
+        )
         seq = out / "sequences" / f"realistic_{seed}"
         if not simulation_is_current(seq, sim):
             simulate(seq, sim, scheduler="synchronous", progress=False)
@@ -87,9 +96,12 @@ def main() -> int:
                 seq if variant == "clouds" else bare, work, variant, args.until, extra
             )
             r = results[str(seed)][variant]["stages"][args.until]
-            print(f"seed {seed} {variant:12s} surface {r.get('surface_area_mm', float('nan')):6.2f} mm  "
-                  f"IoU {r.get('fit_vs_true_iou', float('nan')):.3f}  body {r.get('body_mm', float('nan')):5.1f} mm  "
-                  f"({results[str(seed)][variant]['seconds_run']:.0f} s)", flush=True)  # fmt: skip
+            print(
+                f"seed {seed} {variant:12s} surface {r.get('surface_area_mm', float('nan')):6.2f} mm  "
+                f"IoU {r.get('fit_vs_true_iou', float('nan')):.3f}  body {r.get('body_mm', float('nan')):5.1f} mm  "
+                f"({results[str(seed)][variant]['seconds_run']:.0f} s)",
+                flush=True,
+            )
     name = "_".join(str(s) for s in args.seeds)
     (out / f"silhouettes_{name}.json").write_text(json.dumps({"args": vars(args), "results": results}, indent=1))
     return 0

@@ -44,8 +44,12 @@ def triangulation_error_mm(seq: Path) -> dict[str, float]:
     n_vis = vis["visible"][:, [names.index(c) for c in fit], :25].sum(axis=1)
     ok = (n_vis >= 2) & np.all(np.isfinite(tri.xyz[:, :25]), axis=-1)
     err = np.linalg.norm(tri.xyz[:, :25] - gt, axis=-1)[ok] * 1000
-    return {"mean_mm": float(err.mean()), "median_mm": float(np.median(err)), "p95_mm": float(np.percentile(err, 95)),
-            "supported_fraction": float(ok.mean())}  # fmt: skip
+    return {
+        "mean_mm": float(err.mean()),
+        "median_mm": float(np.median(err)),
+        "p95_mm": float(np.percentile(err, 95)),
+        "supported_fraction": float(ok.mean()),
+    }
 
 
 def main() -> int:
@@ -81,7 +85,7 @@ def main() -> int:
             "width": config.width,
             "height": config.height,
             "workers": args.workers,
-        },  # fmt: skip
+        },
         "wall_seconds": wall,
         "target_wall_seconds": 120.0,
         "seconds_by_stage_cpu": stages,
@@ -98,16 +102,22 @@ def main() -> int:
             "load_average_1_5_15_min": {"start": load_start, "end": os.getloadavg()},
         },
     }
-    print(f"simulate {config.frames} frames x {config.views}+{config.eval_views} views {config.width}x{config.height}"
-          f" on {args.workers} workers: {wall:.1f} s wall (target 120 s)")  # fmt: skip
+    print(
+        f"simulate {config.frames} frames x {config.views}+{config.eval_views} views {config.width}x{config.height}"
+        f" on {args.workers} workers: {wall:.1f} s wall (target 120 s)"
+    )
     print(f"{'stage':<12}{'cpu s':>10}{'share':>8}")
     for k, v in stages.items():
         print(f"{k:<12}{v:>10.1f}{shares[k]:>8.1%}")
     print(f"output {size_mb:.0f} MB, {timing['points_per_frame']:.0f} points/frame")
-    print(f"peak RSS per worker process: {', '.join(f'{m:.0f}' for m in peaks.summary()['peak_rss_mb'])} MB; "
-          f"this process (driver, scheduler): {driver_mb:.0f} MB")  # fmt: skip
-    print("body triangulation error (visible in >= 2 views): mean {mean_mm:.2f} mm, median {median_mm:.2f} mm, "
-          "p95 {p95_mm:.2f} mm".format(**accuracy))  # fmt: skip
+    print(
+        f"peak RSS per worker process: {', '.join(f'{m:.0f}' for m in peaks.summary()['peak_rss_mb'])} MB; "
+        f"this process (driver, scheduler): {driver_mb:.0f} MB"
+    )
+    print(
+        "body triangulation error (visible in >= 2 views): mean {mean_mm:.2f} mm, median {median_mm:.2f} mm, "
+        "p95 {p95_mm:.2f} mm".format(**accuracy)
+    )
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(result, indent=1))
     return 0

@@ -46,8 +46,15 @@ CACHE = ROOT / ".cache" / "bench_pipeline_profile"
 UNTIL = "flow_3"
 EVALUATED = ("fit_icp_2", "flow_3")
 METRICS = ("body_mm", "hands_mm", "face_mm", "accel_body_mm", "accel_hands_mm", "accel_face_mm", "surface_area_mm")
-LIMITS = {"body_mm": 0.03, "hands_mm": 0.03, "face_mm": 0.03, "surface_area_mm": 0.03, "accel_body_mm": 0.10,
-          "accel_hands_mm": 0.10, "accel_face_mm": 0.10}  # fmt: skip
+LIMITS = {
+    "body_mm": 0.03,
+    "hands_mm": 0.03,
+    "face_mm": 0.03,
+    "surface_area_mm": 0.03,
+    "accel_body_mm": 0.10,
+    "accel_hands_mm": 0.10,
+    "accel_face_mm": 0.10,
+}
 """The issue's accuracy budget at flow_3: keypoints and surface within +3 %, acceleration within +10 %."""
 
 
@@ -76,10 +83,17 @@ def one_run(seq: Path, work: Path, scheduler: str, workers: int | None, evaluate
     stages: dict[str, dict] = {}
     for name in result.plan.stage_names:
         recs = [r for r in result.summary.records if r.stage == name]
-        stages[name] = {"tasks_seconds": sum(r.seconds for r in recs), "frames": len(recs),
-                        "failed": sum(r.status == 2 for r in recs)}  # fmt: skip
-    out = {"wall_seconds": wall, "ok": result.ok, "stages": stages,
-           "load_average_1_5_15_min": {"start": load_start, "end": load_end}}  # fmt: skip
+        stages[name] = {
+            "tasks_seconds": sum(r.seconds for r in recs),
+            "frames": len(recs),
+            "failed": sum(r.status == 2 for r in recs),
+        }
+    out = {
+        "wall_seconds": wall,
+        "ok": result.ok,
+        "stages": stages,
+        "load_average_1_5_15_min": {"start": load_start, "end": load_end},
+    }
     if evaluate:
         from totalcapture.pipeline.report.evaluate import evaluate as evaluate_work
 
@@ -95,18 +109,35 @@ def _child(args) -> int:
     import totalcapture
 
     print(f"  totalcapture from {Path(totalcapture.__file__).parent}", flush=True)
-    res = one_run(Path(args.child_seq), Path(args.child_work), args.child_scheduler, args.child_workers,
-                  not args.child_no_eval)  # fmt: skip
+    res = one_run(
+        Path(args.child_seq), Path(args.child_work), args.child_scheduler, args.child_workers, not args.child_no_eval
+    )
     Path(args.child_out).write_text(json.dumps(res, indent=1, default=float))
     return 0
 
 
-def run_in_process(seq: Path, work: Path, code: Path | None, scheduler: str = "synchronous",
-                   workers: int | None = None, evaluate: bool = True) -> dict:  # fmt: skip
+def run_in_process(
+    seq: Path,
+    work: Path,
+    code: Path | None,
+    scheduler: str = "synchronous",
+    workers: int | None = None,
+    evaluate: bool = True,
+) -> dict:
     """`one_run` in a fresh Python process importing `totalcapture` from `code` (a snapshot; None: the checkout)."""
     out = work.with_suffix(".json")
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--child-seq", str(seq), "--child-work", str(work),
-           "--child-out", str(out), "--child-scheduler", scheduler]  # fmt: skip
+    cmd = [
+        sys.executable,
+        str(Path(__file__).resolve()),
+        "--child-seq",
+        str(seq),
+        "--child-work",
+        str(work),
+        "--child-out",
+        str(out),
+        "--child-scheduler",
+        scheduler,
+    ]
     if workers is not None:
         cmd += ["--child-workers", str(workers)]
     if not evaluate:
@@ -114,8 +145,10 @@ def run_in_process(seq: Path, work: Path, code: Path | None, scheduler: str = "s
     env = dict(os.environ)
     if code is not None:  # ahead of the editable install's finder, which comes after sys.path
         env["PYTHONPATH"] = os.pathsep.join([str(code), *filter(None, [env.get("PYTHONPATH")])])
-    print(f"run of {seq} with {code or 'the checkout'} ({scheduler}{'' if workers is None else f', {workers}'})",
-          flush=True)  # fmt: skip
+    print(
+        f"run of {seq} with {code or 'the checkout'} ({scheduler}{'' if workers is None else f', {workers}'})",
+        flush=True,
+    )
     subprocess.run(cmd, check=True, env=env)
     res = json.loads(out.read_text())
     total = sum(s["tasks_seconds"] for s in res["stages"].values())
@@ -193,8 +226,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.frames_second:
         second = {**DEMO_SIMULATION, "frames": args.frames_second, "seed": args.seed_second}
         name = f"seed{args.seed_second}_{args.frames_second}"
-        sequences.append((f"seed{args.seed_second}", ensure_sample(cache / name, "local", args.sim_workers, False,
-                                                                   **second)))  # fmt: skip
+        sequences.append(
+            (f"seed{args.seed_second}", ensure_sample(cache / name, "local", args.sim_workers, False, **second))
+        )
     work_root = cache / "work_speedup"
     work_root.mkdir(parents=True, exist_ok=True)
     base_code, base_sha = snapshot(args.baseline, cache)
@@ -208,10 +242,18 @@ def main(argv: list[str] | None = None) -> int:
             for which in order:
                 code = base_code if which == "baseline" else new_code
                 runs[which].append(run_in_process(seq, work_root / f"{label}_{which}_{rep}", code))
-        entry = {"label": label, "sequence": str(seq.relative_to(ROOT) if seq.is_relative_to(ROOT) else seq),
-                 "frames": frames, "runs": runs, **compare(runs["baseline"], runs["new"], frames)}  # fmt: skip
-        print(f"{label}: {entry['baseline_total_task_s_per_frame']:.3f} -> {entry['new_total_task_s_per_frame']:.3f} "
-              f"task-s/frame, {entry['ratio']:.2f}x", flush=True)  # fmt: skip
+        entry = {
+            "label": label,
+            "sequence": str(seq.relative_to(ROOT) if seq.is_relative_to(ROOT) else seq),
+            "frames": frames,
+            "runs": runs,
+            **compare(runs["baseline"], runs["new"], frames),
+        }
+        print(
+            f"{label}: {entry['baseline_total_task_s_per_frame']:.3f} -> {entry['new_total_task_s_per_frame']:.3f} "
+            f"task-s/frame, {entry['ratio']:.2f}x",
+            flush=True,
+        )
         entries.append(entry)
     result = {
         "benchmark": "speedup",
@@ -229,12 +271,21 @@ def main(argv: list[str] | None = None) -> int:
         walls = {}
         for n in (1, 2):
             res = run_in_process(demo, work_root / f"demo_workers_{n}", new_code, "local", n, evaluate=False)
-            walls[n] = {"wall_seconds": res["wall_seconds"], "task_s_per_frame": sum(
-                s["tasks_seconds"] for s in res["stages"].values()) / frames, "load": res["load_average_1_5_15_min"]}  # fmt: skip
+            walls[n] = {
+                "wall_seconds": res["wall_seconds"],
+                "task_s_per_frame": sum(s["tasks_seconds"] for s in res["stages"].values()) / frames,
+                "load": res["load_average_1_5_15_min"],
+            }
         result["workers"] = {"runs": walls, "ratio_2_over_1": walls[1]["wall_seconds"] / walls[2]["wall_seconds"]}
-    result["machine"] = {"platform": platform.platform(), "python": platform.python_version(), "cores": os.cpu_count(),
-                         "numpy": np.__version__, "scipy": scipy.__version__, "opencv": cv2.__version__,
-                         "load_average_1_5_15_min": {"start": load_start, "end": list(os.getloadavg())}}  # fmt: skip
+    result["machine"] = {
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "cores": os.cpu_count(),
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "opencv": cv2.__version__,
+        "load_average_1_5_15_min": {"start": load_start, "end": list(os.getloadavg())},
+    }
     write_result(result, args.out)
     return 0
 

@@ -62,22 +62,38 @@ def main() -> int:
     ap.add_argument("--held-out", type=int, default=3)
     ap.add_argument("--components", type=int, default=20)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--preset", choices=("legacy", "realistic"), default="legacy",
-                    help="every subject's capture (realistic: detections of the simulator's own keypoint definition "
-                         "with detector-like noise, where learned targets can beat the hand-made ones)")  # fmt: skip
+    ap.add_argument(
+        "--preset",
+        choices=("legacy", "realistic"),
+        default="legacy",
+        help="every subject's capture (realistic: detections of the simulator's own keypoint definition "
+        "with detector-like noise, where learned targets can beat the hand-made ones)",
+    )
     ap.add_argument("--surface-samples", type=int, default=20000)
     ap.add_argument("--scheduler", default="local")
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "table1.json"))
     ap.add_argument("--figure", default=str(ROOT / "benchmarks" / "results" / "table1_overlay.png"))
     ap.add_argument("--keep", default=None, help="work in this folder and keep it (default: a temporary one)")
-    ap.add_argument("--adam", default=None, metavar="FILE",
-                    help="evaluate this Adam build (e.g. assets/adam.npz, built from --subjects/--seed's training "
-                         "population) instead of building one: only the held-out subjects are simulated")  # fmt: skip
-    ap.add_argument("--adam-config", default=None, metavar="YAML",
-                    help="pipeline config of the Adam ICP row (default: the defaults, Adam selected)")  # fmt: skip
-    ap.add_argument("--no-learned-targets", dest="learned_targets", action="store_false",
-                    help="Adam with the Frankenstein's hand-made keypoints (what the learned targets change)")  # fmt: skip
+    ap.add_argument(
+        "--adam",
+        default=None,
+        metavar="FILE",
+        help="evaluate this Adam build (e.g. assets/adam.npz, built from --subjects/--seed's training "
+        "population) instead of building one: only the held-out subjects are simulated",
+    )
+    ap.add_argument(
+        "--adam-config",
+        default=None,
+        metavar="YAML",
+        help="pipeline config of the Adam ICP row (default: the defaults, Adam selected)",
+    )
+    ap.add_argument(
+        "--no-learned-targets",
+        dest="learned_targets",
+        action="store_false",
+        help="Adam with the Frankenstein's hand-made keypoints (what the learned targets change)",
+    )
     args = ap.parse_args()
     load_before = os.getloadavg()
     timings = {}
@@ -89,18 +105,34 @@ def main() -> int:
         dataset = tmp / "pop" / "dataset.yaml"
         held = dataset.parent / "held_out" / "dataset.yaml"
         if not (held if args.adam else dataset).exists():
-            simulate_dataset(tmp / "pop", args.subjects, args.poses, args.held_out, seed=args.seed, base=base,
-                             scheduler=args.scheduler, workers=args.workers, progress=False,
-                             splits=("held_out",) if args.adam else ("train", "held_out"))  # fmt: skip
+            simulate_dataset(
+                tmp / "pop",
+                args.subjects,
+                args.poses,
+                args.held_out,
+                seed=args.seed,
+                base=base,
+                scheduler=args.scheduler,
+                workers=args.workers,
+                progress=False,
+                splits=("held_out",) if args.adam else ("train", "held_out"),
+            )
         timings["simulate_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         if args.adam:
             adam_path = Path(args.adam).resolve()
             adam = load_adam(adam_path)
         else:
-            adam_path, adam, _ = build_adam_file(dataset, str(tmp / "work_build"), tmp / "adam.npz", cfg,
-                                                 args.scheduler, args.workers, progress=False,
-                                                 learned_targets=args.learned_targets)  # fmt: skip
+            adam_path, adam, _ = build_adam_file(
+                dataset,
+                str(tmp / "work_build"),
+                tmp / "adam.npz",
+                cfg,
+                args.scheduler,
+                args.workers,
+                progress=False,
+                learned_targets=args.learned_targets,
+            )
         timings["build_s"] = time.perf_counter() - t0
         adam_cfg = PipelineConfig.from_yaml(args.adam_config) if args.adam_config else PipelineConfig()
         runs = {
@@ -111,8 +143,9 @@ def main() -> int:
         results = {}
         for run, (rcfg, until) in runs.items():
             t0 = time.perf_counter()
-            results[run] = run_pipeline(held, str(tmp / "work_held"), rcfg, args.scheduler, args.workers,
-                                        until=until, progress=False)  # fmt: skip
+            results[run] = run_pipeline(
+                held, str(tmp / "work_held"), rcfg, args.scheduler, args.workers, until=until, progress=False
+            )
             timings[f"fit_{run}_s"] = time.perf_counter() - t0
         seqs = {n: Path(c.manifest.root) for n, c in results["frankenstein"].plan.contexts.items()}
         t0 = time.perf_counter()
@@ -122,10 +155,13 @@ def main() -> int:
             table[row] = {"model": run, "stage": stage, **table[row]}
         timings["evaluate_s"] = time.perf_counter() - t0
         write_overlay(panels, Path(args.figure))
-        adam_info = {k: adam.model.metadata.get(k) for k in ("components", "keypoints_learned", "subjects_used",
-                                                             "meshes", "vertices_dropped")}  # fmt: skip
-        adam_info.update(vertices=adam.model.num_verts, triangles=int(adam.model.faces.shape[0]),
-                         open_loops=adam.open_loops)  # fmt: skip
+        adam_info = {
+            k: adam.model.metadata.get(k)
+            for k in ("components", "keypoints_learned", "subjects_used", "meshes", "vertices_dropped")
+        }
+        adam_info.update(
+            vertices=adam.model.num_verts, triangles=int(adam.model.faces.shape[0]), open_loops=adam.open_loops
+        )
     iou = [table[r]["iou_true_mean"] for r, _, _ in ROWS]
     result = {
         "command": "benchmarks/bench_table1.py "

@@ -53,10 +53,12 @@ def errors_2d(man, gt_kp: np.ndarray) -> dict:
         e = err[..., sl][inside[..., sl]]
         found = np.isfinite(e)
         e = e[found]
-        out[g] = {"median_px": float(np.median(e)) if e.size else float("nan"),
-                  "mean_px": float(np.mean(e)) if e.size else float("nan"),
-                  "p90_px": float(np.percentile(e, 90)) if e.size else float("nan"),
-                  "detected": float(found.mean())}  # fmt: skip
+        out[g] = {
+            "median_px": float(np.median(e)) if e.size else float("nan"),
+            "mean_px": float(np.mean(e)) if e.size else float("nan"),
+            "p90_px": float(np.percentile(e, 90)) if e.size else float("nan"),
+            "detected": float(found.mean()),
+        }
     return out, det
 
 
@@ -110,17 +112,32 @@ def fit_run(dst: Path, work: Path, n_cams: int, workers: int) -> dict:
     seq = linked_sequence(dst, work / f"seq_{n_cams}", man.rig.fit_cameras[:n_cams])
     store_dir = work / f"work_{n_cams}"
     t0 = time.perf_counter()
-    res = runner.run_pipeline(seq, str(store_dir), scheduler="threads", workers=workers, until="fit_keypoints",
-                              progress=False)  # fmt: skip
+    res = runner.run_pipeline(
+        seq, str(store_dir), scheduler="threads", workers=workers, until="fit_keypoints", progress=False
+    )
     wall = time.perf_counter() - t0
     stages = ("triangulate", "fit_keypoints")
     ev = evaluate(str(store_dir), stages=stages)
     store = ArtifactStore(store_location(str(store_dir)), create=False)
     det = load_detections(store, None, str(seq))
     out: dict = {"cams": n_cams, "cameras": list(det.names), "run_ok": bool(res.ok), "run_wall_s": wall}
-    keys = ("frames", "failed_frames", "coverage_limbs", "coverage_body", "coverage_hands", "coverage_face",
-            "reproj_body_px", "reproj_hands_px", "reproj_face_px", "body_mm", "hands_mm", "face_mm",
-            "body_found", "hands_found", "face_found")  # fmt: skip
+    keys = (
+        "frames",
+        "failed_frames",
+        "coverage_limbs",
+        "coverage_body",
+        "coverage_hands",
+        "coverage_face",
+        "reproj_body_px",
+        "reproj_hands_px",
+        "reproj_face_px",
+        "body_mm",
+        "hands_mm",
+        "face_mm",
+        "body_found",
+        "hands_found",
+        "face_found",
+    )
     for stage in stages:
         row = ev[stage]
         inst = latest_instance(store, stage)
@@ -178,15 +195,19 @@ def main(argv=None) -> int:
         result["detect_wall_s"] = detect_s
     print("2D error vs projected ground truth (px):")
     for g, v in e2d.items():
-        print(f"  {g:10s} median {v['median_px']:6.2f}  mean {v['mean_px']:6.2f}  p90 {v['p90_px']:6.2f}  "
-              f"detected {100 * v['detected']:5.1f} %")  # fmt: skip
+        print(
+            f"  {g:10s} median {v['median_px']:6.2f}  mean {v['mean_px']:6.2f}  p90 {v['p90_px']:6.2f}  "
+            f"detected {100 * v['detected']:5.1f} %"
+        )
     for label, cfg in (("default", TriangulateConfig()), ("fixed gate", TriangulateConfig(adaptive_gate=False))):
         for n in (int(c) for c in args.cams.split(",")):
             c = capture(man, det, gt_kp, min(n, len(man.rig.fit_cameras)), cfg)
             result["capture"][f"{label}/{n}"] = c
-            print(f"  {label:10s} {n} cams: body {c['body25_mm']:.1f} hands {c['hand_left_mm']:.1f}/"
-                  f"{c['hand_right_mm']:.1f} face {c['face70_mm']:.1f} mm; frames with all limbs "
-                  f"{100 * c['frames_all_limbs']:.0f} %; reprojection median {c['reproj_median_px']:.2f} px")  # fmt: skip
+            print(
+                f"  {label:10s} {n} cams: body {c['body25_mm']:.1f} hands {c['hand_left_mm']:.1f}/"
+                f"{c['hand_right_mm']:.1f} face {c['face70_mm']:.1f} mm; frames with all limbs "
+                f"{100 * c['frames_all_limbs']:.0f} %; reprojection median {c['reproj_median_px']:.2f} px"
+            )
     if args.fit:
         result["fit"] = {}
         for n in (int(c) for c in args.cams.split(",")):
@@ -194,11 +215,13 @@ def main(argv=None) -> int:
             r = result["fit"][str(n)] = fit_run(dst, work, n, args.workers)
             for stage in ("triangulate", "fit_keypoints"):
                 s = r[stage]
-                print(f"  run {n} cams {stage:13s}: frames with all limbs {s['frames_all_limbs_pct']:.1f} %, failed "
-                      f"{s['failed_frames']}/{s['frames_asked']} ({s['failed_pct']:.1f} %), reprojection median "
-                      f"{s['reproj_all_median_px']:.2f} px (body {s['reproj_body_px']:.2f}, hands "
-                      f"{s['reproj_hands_px']:.2f}, face {s['reproj_face_px']:.2f}); body {s.get('body_mm', np.nan):.1f}"
-                      f" hands {s.get('hands_mm', np.nan):.1f} face {s.get('face_mm', np.nan):.1f} mm")  # fmt: skip
+                print(
+                    f"  run {n} cams {stage:13s}: frames with all limbs {s['frames_all_limbs_pct']:.1f} %, failed "
+                    f"{s['failed_frames']}/{s['frames_asked']} ({s['failed_pct']:.1f} %), reprojection median "
+                    f"{s['reproj_all_median_px']:.2f} px (body {s['reproj_body_px']:.2f}, hands "
+                    f"{s['reproj_hands_px']:.2f}, face {s['reproj_face_px']:.2f}); body {s.get('body_mm', np.nan):.1f}"
+                    f" hands {s.get('hands_mm', np.nan):.1f} face {s.get('face_mm', np.nan):.1f} mm"
+                )
     result["wall_s"] = time.perf_counter() - started
     result["load_average_at_end"] = list(os.getloadavg())
     out = Path(args.out) if args.out else work / "detector_accuracy.json"

@@ -68,9 +68,15 @@ def _stage_rows(result: dict) -> list[str]:
     demo, *others = result["sequences"]
     prof = demo["sampled"]["profile"]
     stages = list(_timing(demo)["per_frame"])
-    head = ["stage", *(f"task s/frame, {s['label']} ({s['frames']} frames)" for s in result["sequences"]),
-            "engine share of the task", "LM iterations / frame", "LM solves; evaluations with / without Jacobian, per frame",
-            "evaluations' share of the solver", f"largest costs in the stage ({demo['label']}, share of its sampled time)"]  # fmt: skip
+    head = [
+        "stage",
+        *(f"task s/frame, {s['label']} ({s['frames']} frames)" for s in result["sequences"]),
+        "engine share of the task",
+        "LM iterations / frame",
+        "LM solves; evaluations with / without Jacobian, per frame",
+        "evaluations' share of the solver",
+        f"largest costs in the stage ({demo['label']}, share of its sampled time)",
+    ]
     rows = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     totals = [0.0] * len(result["sequences"])
     for stage in stages:
@@ -84,8 +90,10 @@ def _stage_rows(result: dict) -> list[str]:
         cells.append(num(pf["lm_iterations_per_frame"]) if "lm_iterations_per_frame" in pf else "–")
         sv = prof["solver"].get(stage)
         if sv:
-            cells.append(f"{num(sv['solves_per_frame'])}; {num(sv['jacobian_evaluations_per_frame'])} / "
-                         f"{num(sv['residual_evaluations_per_frame'])}")  # fmt: skip
+            cells.append(
+                f"{num(sv['solves_per_frame'])}; {num(sv['jacobian_evaluations_per_frame'])} / "
+                f"{num(sv['residual_evaluations_per_frame'])}"
+            )
             cells.append(pct(sv["evaluations_fraction_of_solver"]))
         else:
             cells += ["–", "–"]
@@ -100,8 +108,13 @@ def _stage_rows(result: dict) -> list[str]:
 def _category_rows(result: dict) -> list[str]:
     demo, *others = result["sequences"]
     cats = demo["sampled"]["profile"]["categories"]
-    head = ["category", f"s/frame, {demo['label']}", f"share, {demo['label']}",
-            *(f"share, {s['label']}" for s in others), f"where ({demo['label']}: innermost function of the package)"]  # fmt: skip
+    head = [
+        "category",
+        f"s/frame, {demo['label']}",
+        f"share, {demo['label']}",
+        *(f"share, {s['label']}" for s in others),
+        f"where ({demo['label']}: innermost function of the package)",
+    ]
     rows = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     rest = {"s": 0.0, "share": 0.0, "others": [0.0] * len(others), "n": 0}
     for name, c in cats.items():
@@ -112,11 +125,25 @@ def _category_rows(result: dict) -> list[str]:
             rest["others"] = [a + b for a, b in zip(rest["others"], shares)]
             rest["n"] += 1
             continue
-        rows.append("| " + " | ".join([name, num(c["s_per_frame"]), pct(c["share"]), *map(pct, shares),
-                                       _where(demo, name)]) + " |")  # fmt: skip
+        rows.append(
+            "| "
+            + " | ".join([name, num(c["s_per_frame"]), pct(c["share"]), *map(pct, shares), _where(demo, name)])
+            + " |"
+        )
     if rest["n"]:
-        rows.append("| " + " | ".join([f"{rest['n']} others, each < {pct(MIN_SHARE)}", num(rest["s"]),
-                                       pct(rest["share"]), *map(pct, rest["others"]), ""]) + " |")  # fmt: skip
+        rows.append(
+            "| "
+            + " | ".join(
+                [
+                    f"{rest['n']} others, each < {pct(MIN_SHARE)}",
+                    num(rest["s"]),
+                    pct(rest["share"]),
+                    *map(pct, rest["others"]),
+                    "",
+                ]
+            )
+            + " |"
+        )
     return rows
 
 
@@ -148,8 +175,16 @@ def render(result: dict) -> str:
         f"{timing}, per frame of the sequence (a reduction's one task divided by the frames too); the shares and the "
         "solver's counts are from a sampled run of the same sequence in a fresh process."
     )
-    lines = [intro, "", *_stage_rows(result), "", "Cost categories of the whole run, from the sampled runs:", "",
-             *_category_rows(result), ""]  # fmt: skip
+    lines = [
+        intro,
+        "",
+        *_stage_rows(result),
+        "",
+        "Cost categories of the whole run, from the sampled runs:",
+        "",
+        *_category_rows(result),
+        "",
+    ]
     facts = []
     for s in seqs:
         sp = s["sampled"]["profile"]

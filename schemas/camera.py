@@ -146,10 +146,16 @@ class CameraArrays:
         """The inverse of `from_cameras`: one `Camera` per view, named `names` (the image sizes must be known)."""
         sizes = self.image_sizes()
         return [
-            Camera(name=n, K=self.K[i].tolist(), distortion=tuple(self.dist[i]), R=self.R[i].tolist(),
-                   t=tuple(self.t[i]), resolution=(int(sizes[i, 0]), int(sizes[i, 1])))
+            Camera(
+                name=n,
+                K=self.K[i].tolist(),
+                distortion=tuple(self.dist[i]),
+                R=self.R[i].tolist(),
+                t=tuple(self.t[i]),
+                resolution=(int(sizes[i, 0]), int(sizes[i, 1])),
+            )
             for i, n in enumerate(names)
-        ]  # fmt: skip
+        ]
 
     @property
     def n_views(self) -> int:

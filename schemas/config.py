@@ -308,8 +308,9 @@ class FitKeypointsConfig(_FitBase):
 class FitIcpConfig(_FitBase):
     """Phase 3 (run twice): keypoints + point-to-plane ICP to the cloud + seams + priors."""
 
-    weights: FitWeightsConfig = FitWeightsConfig(sigma_identity=0.5, sigma_icp=0.02, icp_inside_weight=0.3,
-                                                 sigma_face_contour=FACE_CONTOUR_SIGMA)  # fmt: skip
+    weights: FitWeightsConfig = FitWeightsConfig(
+        sigma_identity=0.5, sigma_icp=0.02, icp_inside_weight=0.3, sigma_face_contour=FACE_CONTOUR_SIGMA
+    )
     """Looser ICP than FitWeightsConfig's, and asymmetric: the body may sit 1/0.3 times more freely under the cloud
     (clothing) than outside it. Chosen on the dev seed (demo sample): with symmetric ICP, fit_icp_2's body keypoint
     error was 30 % above fit_keypoints'; at 0.3 it is 15 % below, at 0.7 mm more area-weighted surface error.
@@ -493,8 +494,14 @@ class PipelineConfig(StrictModel):
         if people is not None and (track is None or (isinstance(track, dict) and "max_people" not in track)):
             data = dict(data)
             data["track"] = {**(track or {}), "max_people": people}
-        source = next((data[s] for s in ("fit_icp", "fit_keypoints", "fit_torso")
-                       if isinstance(data.get(s), dict) and "model" in data[s]), None)  # fmt: skip
+        source = next(
+            (
+                data[s]
+                for s in ("fit_icp", "fit_keypoints", "fit_torso")
+                if isinstance(data.get(s), dict) and "model" in data[s]
+            ),
+            None,
+        )
         if source is None:
             return data
         data = dict(data)
@@ -551,8 +558,7 @@ class PipelineConfig(StrictModel):
             )
         return self
 
-    def _with_fit_model(self, model: str, parts: dict | None = None, model_file: dict | None = None
-                        ) -> PipelineConfig:  # fmt: skip
+    def _with_fit_model(self, model: str, parts: dict | None = None, model_file: dict | None = None) -> PipelineConfig:
         """Every fit stage switched to `model` (with its `parts` / `model_file`). A sigma whose default depends on
         the model (`model_weights`) and that was left at the old model's default takes the new model's."""
         data = self.model_dump(mode="json")

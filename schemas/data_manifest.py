@@ -10,10 +10,28 @@ from pydantic import Field, ValidationError, model_validator
 from totalcapture.schemas.base import StrictModel
 
 DIM_NAMES = (
-    "frame", "person", "view", "keypoint", "joint", "vertex", "point", "param", "term", "group",
-    "component", "sequence", "subject", "task", "key_frame", "candidate", "flow_vertex", "seq_frame",
-    "support", "mask_y", "mask_x",
-)  # fmt: skip
+    "frame",
+    "person",
+    "view",
+    "keypoint",
+    "joint",
+    "vertex",
+    "point",
+    "param",
+    "term",
+    "group",
+    "component",
+    "sequence",
+    "subject",
+    "task",
+    "key_frame",
+    "candidate",
+    "flow_vertex",
+    "seq_frame",
+    "support",
+    "mask_y",
+    "mask_x",
+)
 """Named dims; `frame` leads every per-frame stage's arrays (the chunk axis); reductions use the others
 (`seq_frame`: every frame of the sequence in a reduction's array, e.g. the track slots per frame; `support`: the
 non-zero entries of a sparse row padded to a fixed count, e.g. the vertices of a learned keypoint regressor;

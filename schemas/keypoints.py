@@ -85,7 +85,7 @@ BODY_25 = KeypointLayout(
         "RBigToe",
         "RSmallToe",
         "RHeel",
-    ),  # fmt: skip
+    ),
     edges=(
         (1, 8),
         (1, 2),
@@ -111,7 +111,7 @@ BODY_25 = KeypointLayout(
         (11, 22),
         (22, 23),
         (11, 24),
-    ),  # fmt: skip
+    ),
     mirror=_pairs_to_mirror(
         25, [(2, 5), (3, 6), (4, 7), (9, 12), (10, 13), (11, 14), (15, 16), (17, 18), (19, 22), (20, 23), (21, 24)]
     ),
@@ -128,9 +128,16 @@ HAND_21 = KeypointLayout(
 
 def _face_names() -> tuple[str, ...]:
     groups = [
-        ("Jaw", 17), ("RBrow", 5), ("LBrow", 5), ("NoseBridge", 4), ("Nostril", 5), ("REye", 6), ("LEye", 6),
-        ("OuterLip", 12), ("InnerLip", 8),
-    ]  # fmt: skip
+        ("Jaw", 17),
+        ("RBrow", 5),
+        ("LBrow", 5),
+        ("NoseBridge", 4),
+        ("Nostril", 5),
+        ("REye", 6),
+        ("LEye", 6),
+        ("OuterLip", 12),
+        ("InnerLip", 8),
+    ]
     names = [f"{g}{i}" for g, n in groups for i in range(n)]
     return tuple(names + ["RPupil", "LPupil"])
 
@@ -138,9 +145,16 @@ def _face_names() -> tuple[str, ...]:
 def _face_edges() -> tuple[tuple[int, int], ...]:
     edges: list[tuple[int, int]] = []
     for start, stop, closed in [
-        (0, 17, False), (17, 22, False), (22, 27, False), (27, 31, False), (31, 36, False), (36, 42, True),
-        (42, 48, True), (48, 60, True), (60, 68, True),
-    ]:  # fmt: skip
+        (0, 17, False),
+        (17, 22, False),
+        (22, 27, False),
+        (27, 31, False),
+        (31, 36, False),
+        (36, 42, True),
+        (42, 48, True),
+        (48, 60, True),
+        (60, 68, True),
+    ]:
         idx = list(range(start, stop))
         edges += list(zip(idx[:-1], idx[1:]))
         if closed:
@@ -183,7 +197,7 @@ COCO19 = KeypointLayout(
         "LEar",
         "REye",
         "REar",
-    ),  # fmt: skip
+    ),
     edges=(
         (0, 1),
         (0, 3),
@@ -203,7 +217,7 @@ COCO19 = KeypointLayout(
         (15, 16),
         (1, 17),
         (17, 18),
-    ),  # fmt: skip
+    ),
     mirror=_pairs_to_mirror(19, [(3, 9), (4, 10), (5, 11), (6, 12), (7, 13), (8, 14), (15, 17), (16, 18)]),
 )
 

@@ -81,23 +81,57 @@ def decl(dims: tuple[str, ...], dtype: str = "float32"):
 PER_FRAME = decl(("frame", "person", "xyz"))
 TOY = [
     _stage("centroid", centroid, {"keypoints3d": Input("triangulate.keypoints3d")}, {"centroid": PER_FRAME}),
-    _stage("smooth", smooth, {"centroid": Input("centroid.centroid", offsets=(-1, 0, 1))},
-           {"smoothed": PER_FRAME, "stencil_size": decl(("frame", "person"), "int16")}),
-    _stage("smooth2", smooth_again, {"smoothed": Input("smooth.smoothed", offsets=(-1, 0, 1))},
-           {"smoothed2": PER_FRAME}),
-    _stage("reduce", mean_over_frames, {"centroid": Input("centroid.centroid")},
-           {"mean_centroid": decl(("person", "xyz")), "frames_used": decl(("person",), "int32")}, kind="reduction"),
-    _stage("centred", centred, {"centroid": Input("centroid.centroid"), "mean_centroid": Input("reduce.mean_centroid")},
-           {"centred": PER_FRAME}),
-    _stage("dataset_mean", dataset_mean, {"centroid": Input("centroid.centroid")},
-           {"per_sequence": decl(("sequence", "person", "xyz")), "pooled": decl(("person", "xyz"))},
-           kind="reduction", over="dataset"),
-    _stage("relative", relative_to_dataset, {"centroid": Input("centroid.centroid"), "pooled": Input("dataset_mean.pooled")},
-           {"relative": PER_FRAME}),
-]  # fmt: skip
+    _stage(
+        "smooth",
+        smooth,
+        {"centroid": Input("centroid.centroid", offsets=(-1, 0, 1))},
+        {"smoothed": PER_FRAME, "stencil_size": decl(("frame", "person"), "int16")},
+    ),
+    _stage(
+        "smooth2", smooth_again, {"smoothed": Input("smooth.smoothed", offsets=(-1, 0, 1))}, {"smoothed2": PER_FRAME}
+    ),
+    _stage(
+        "reduce",
+        mean_over_frames,
+        {"centroid": Input("centroid.centroid")},
+        {"mean_centroid": decl(("person", "xyz")), "frames_used": decl(("person",), "int32")},
+        kind="reduction",
+    ),
+    _stage(
+        "centred",
+        centred,
+        {"centroid": Input("centroid.centroid"), "mean_centroid": Input("reduce.mean_centroid")},
+        {"centred": PER_FRAME},
+    ),
+    _stage(
+        "dataset_mean",
+        dataset_mean,
+        {"centroid": Input("centroid.centroid")},
+        {"per_sequence": decl(("sequence", "person", "xyz")), "pooled": decl(("person", "xyz"))},
+        kind="reduction",
+        over="dataset",
+    ),
+    _stage(
+        "relative",
+        relative_to_dataset,
+        {"centroid": Input("centroid.centroid"), "pooled": Input("dataset_mean.pooled")},
+        {"relative": PER_FRAME},
+    ),
+]
 PIPELINE = STAGES[:4] + TOY
-GAP_PIPELINE = STAGES[:4] + TOY[:1] + [
-    _stage("gap_fill", gap_fill, {"centroid": Input("centroid.centroid", (-1, 0, 1), optional=True)},
-           {"filled_centroid": PER_FRAME, "was_filled": decl(("frame", "person"), "int8"),
-            "neighbours": decl(("frame", "person"), "int16")}),
-]  # fmt: skip
+GAP_PIPELINE = (
+    STAGES[:4]
+    + TOY[:1]
+    + [
+        _stage(
+            "gap_fill",
+            gap_fill,
+            {"centroid": Input("centroid.centroid", (-1, 0, 1), optional=True)},
+            {
+                "filled_centroid": PER_FRAME,
+                "was_filled": decl(("frame", "person"), "int8"),
+                "neighbours": decl(("frame", "person"), "int16"),
+            },
+        ),
+    ]
+)

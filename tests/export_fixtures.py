@@ -18,8 +18,10 @@ def synthetic_motion(model, n_frames: int = N_FRAMES, seed: int = 3, name: str =
     sl = model.param_slices
     base = model.default_params()
     ident = rng.normal(0, 0.5, model.num_identity)
-    poses = {k: rng.normal(0, s, sl[k].stop - sl[k].start) for k, s in
-             (("body_pose", 0.15), ("hand_left_pose", 0.25), ("hand_right_pose", 0.25))}  # fmt: skip
+    poses = {
+        k: rng.normal(0, s, sl[k].stop - sl[k].start)
+        for k, s in (("body_pose", 0.15), ("hand_left_pose", 0.25), ("hand_right_pose", 0.25))
+    }
     params = np.tile(base, (n_frames, 1))
     for f in range(n_frames):
         a = (f + 1) / n_frames
@@ -50,13 +52,31 @@ def write_fit_store(work: Path, motion: Motion, stage: str = "fit_icp_2") -> Pat
     n_f, m = motion.num_frames, motion.model
     outs = [forward(m, p) for p in motion.params]
     kp = np.stack([o.keypoints for o in outs])[:, None]
-    sizes = {"frame": n_f, "person": 1, "param": m.num_params, "vertex": m.num_verts_out, "keypoint": kp.shape[2],
-             "term": 4, "xyz": 3, "xyzc": 4}  # fmt: skip
-    data = {stage: {"params": motion.params[:, None], "vertices": np.stack([o.verts for o in outs])[:, None],
-                    "keypoints": kp, "costs": np.zeros((n_f, 1, 4)), "iterations": np.ones((n_f, 1)),
-                    "icp_matches": np.zeros((n_f, 1))},
-            "triangulate": {"keypoints3d": np.concatenate([kp, np.ones(kp.shape[:3] + (1,))], axis=3),
-                            "inlier_views": np.full(kp.shape[:3], 4), "reprojection_error": np.zeros(kp.shape[:3])}}  # fmt: skip
+    sizes = {
+        "frame": n_f,
+        "person": 1,
+        "param": m.num_params,
+        "vertex": m.num_verts_out,
+        "keypoint": kp.shape[2],
+        "term": 4,
+        "xyz": 3,
+        "xyzc": 4,
+    }
+    data = {
+        stage: {
+            "params": motion.params[:, None],
+            "vertices": np.stack([o.verts for o in outs])[:, None],
+            "keypoints": kp,
+            "costs": np.zeros((n_f, 1, 4)),
+            "iterations": np.ones((n_f, 1)),
+            "icp_matches": np.zeros((n_f, 1)),
+        },
+        "triangulate": {
+            "keypoints3d": np.concatenate([kp, np.ones(kp.shape[:3] + (1,))], axis=3),
+            "inlier_views": np.full(kp.shape[:3], 4),
+            "reprojection_error": np.zeros(kp.shape[:3]),
+        },
+    }
     for name, arrays in data.items():
         specs = []
         for art in arrays:

@@ -24,8 +24,9 @@ def accessor(gltf, blob: bytes, index: int) -> np.ndarray:
         data = read(acc.bufferView, dtype, acc.count * width, acc.byteOffset or 0).copy()
     if acc.sparse is not None:
         sp_ = acc.sparse
-        idx = read(sp_.indices.bufferView, np.dtype(_DTYPES[sp_.indices.componentType]), sp_.count,
-                   sp_.indices.byteOffset or 0).astype(np.int64)  # fmt: skip
+        idx = read(
+            sp_.indices.bufferView, np.dtype(_DTYPES[sp_.indices.componentType]), sp_.count, sp_.indices.byteOffset or 0
+        ).astype(np.int64)
         vals = read(sp_.values.bufferView, dtype, sp_.count * width, sp_.values.byteOffset or 0)
         data = data.reshape(acc.count, width)
         data[idx] = vals.reshape(-1, width)
@@ -34,9 +35,13 @@ def accessor(gltf, blob: bytes, index: int) -> np.ndarray:
 
 def _quat_to_mat(q: np.ndarray) -> np.ndarray:
     x, y, z, w = q / np.linalg.norm(q)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])  # fmt: skip
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def _sample(times: np.ndarray, values: np.ndarray, t: float) -> np.ndarray:
@@ -57,8 +62,13 @@ def pose_glb(path, t: float) -> np.ndarray:
     n = len(gltf.nodes)
     trs = []
     for node in gltf.nodes:
-        trs.append([np.array(node.translation or [0, 0, 0], float), np.array(node.rotation or [0, 0, 0, 1], float),
-                    np.array(node.scale or [1, 1, 1], float)])  # fmt: skip
+        trs.append(
+            [
+                np.array(node.translation or [0, 0, 0], float),
+                np.array(node.rotation or [0, 0, 0, 1], float),
+                np.array(node.scale or [1, 1, 1], float),
+            ]
+        )
     mesh_node = next(i for i, nd in enumerate(gltf.nodes) if nd.skin is not None)
     mesh = gltf.meshes[gltf.nodes[mesh_node].mesh]
     weights = np.array(mesh.weights or [], float)

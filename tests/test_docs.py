@@ -61,8 +61,12 @@ def _code_files() -> list[Path]:
 def _repo_text_files() -> list[Path]:
     """Files git tracks or would track (ignored ones left out), readable as UTF-8."""
     try:
-        listing = subprocess.run(["git", "ls-files", "--cached", "--others", "--exclude-standard", "-z"], cwd=ROOT,
-                                 capture_output=True, check=True).stdout.decode()  # fmt: skip
+        listing = subprocess.run(
+            ["git", "ls-files", "--cached", "--others", "--exclude-standard", "-z"],
+            cwd=ROOT,
+            capture_output=True,
+            check=True,
+        ).stdout.decode()
     except (OSError, subprocess.CalledProcessError):
         pytest.skip("not a git checkout: the repository's files are unknown")
     out = []

@@ -33,8 +33,13 @@ sys.exit(main((["-v"] if verbose else []) + sys.argv[2:]))
 
 
 def _cli(*argv: str, verbose: bool = False, timeout: float = 600) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-c", PRELUDE, "-v" if verbose else "-q", *map(str, argv)],
-                          capture_output=True, text=True, timeout=timeout, check=False)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-c", PRELUDE, "-v" if verbose else "-q", *map(str, argv)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
+    )
 
 
 def _foreign_lines(stderr: str) -> list[str]:
@@ -57,8 +62,17 @@ def undetected(tmp_path_factory) -> Path:
 
 
 def test_the_detector_stage_prints_only_the_products_lines(undetected, tmp_path):
-    run = ["run", undetected, "--work", tmp_path / "quiet", "--until", "ingest", "--scheduler", "synchronous",
-           "--no-progress"]  # fmt: skip
+    run = [
+        "run",
+        undetected,
+        "--work",
+        tmp_path / "quiet",
+        "--until",
+        "ingest",
+        "--scheduler",
+        "synchronous",
+        "--no-progress",
+    ]
     p = _cli(*run)
     assert p.returncode == 0, p.stderr[-3000:]
     assert "detect " in p.stdout and "ingest " in p.stdout  # the run summary, on stdout
@@ -78,8 +92,21 @@ def test_the_local_cluster_workers_native_lines_are_filtered_too(undetected, tmp
     logs one there.)"""
     config = tmp_path / "one.yaml"
     config.write_text("ingest:\n  max_people: 1\n")
-    p = _cli("run", undetected, "--work", tmp_path / "w", "--until", "ingest", "--scheduler", "local",
-             "--workers", "2", "--no-progress", "--config", config)  # fmt: skip
+    p = _cli(
+        "run",
+        undetected,
+        "--work",
+        tmp_path / "w",
+        "--until",
+        "ingest",
+        "--scheduler",
+        "local",
+        "--workers",
+        "2",
+        "--no-progress",
+        "--config",
+        config,
+    )
     assert p.returncode == 0, p.stderr[-3000:]
     assert not _foreign_lines(p.stderr), p.stderr[-3000:]
 

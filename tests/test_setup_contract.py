@@ -56,8 +56,11 @@ def test_ci_runs_the_readme_commands_and_nothing_else():
 
 
 EXTRAS = os.environ.get("TOTALCAPTURE_MAKE_TEST")
-PROMISED = {"test": ["pytest", "ruff", "hypothesis", "pygltflib", "ezc3d"], "detect": ["mediapipe", "google.protobuf"],
-            "anny": ["anny", "torch"]}  # fmt: skip
+PROMISED = {
+    "test": ["pytest", "ruff", "hypothesis", "pygltflib", "ezc3d"],
+    "detect": ["mediapipe", "google.protobuf"],
+    "anny": ["anny", "torch"],
+}
 
 
 @pytest.mark.skipif(EXTRAS is None, reason="not run by `make test` (which says which extras it installed)")

@@ -18,8 +18,10 @@ def wheel(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("dist")
     proc = subprocess.run(
         [sys.executable, "-m", "pip", "wheel", str(REPO), "--no-deps", "-w", str(out)],
-        capture_output=True, text=True, cwd=out,
-    )  # fmt: skip
+        capture_output=True,
+        text=True,
+        cwd=out,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     log = proc.stdout + proc.stderr
     ours = [line for line in log.splitlines() if "Warning" in line and "pip" not in line.lower()]
@@ -32,8 +34,12 @@ def test_wheel_contents_are_namespaced_and_carry_the_data(wheel):
     names = zipfile.ZipFile(wheel).namelist()
     top = {n.split("/", 1)[0] for n in names}
     assert top == {"totalcapture", next(t for t in top if t.endswith(".dist-info"))}, top
-    for needed in ("totalcapture/data_manifest.yaml", "totalcapture/assets/anny_body.npz",
-                   "totalcapture/pipeline/stages/code_versions.json", "totalcapture/tasks/capture/fitting.py"):  # fmt: skip
+    for needed in (
+        "totalcapture/data_manifest.yaml",
+        "totalcapture/assets/anny_body.npz",
+        "totalcapture/pipeline/stages/code_versions.json",
+        "totalcapture/tasks/capture/fitting.py",
+    ):
         assert needed in names, needed
     assert not any(n.startswith("totalcapture/tests/") or n.startswith("totalcapture/benchmarks/") for n in names)
     meta = zipfile.ZipFile(wheel).read(next(n for n in names if n.endswith("METADATA"))).decode()
@@ -44,8 +50,12 @@ def test_installed_wheel_runs_outside_the_repository(wheel, tmp_path):
     venv = tmp_path / "venv"
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
     py = venv / "bin" / "python"
-    site = subprocess.run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
-                          capture_output=True, text=True, check=True).stdout.strip()  # fmt: skip
+    site = subprocess.run(
+        [str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.strip()
     # dependencies come from the test environment (a path entry: its editable-install hook is not run)
     Path(site, "deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
     subprocess.run([str(py), "-m", "pip", "install", "--no-deps", "--no-index", "-q", str(wheel)], check=True)
@@ -59,14 +69,21 @@ def test_installed_wheel_runs_outside_the_repository(wheel, tmp_path):
         assert proc.returncode == 0, f"{args}: {proc.stderr[-3000:]}"
         return proc.stdout
 
-    where = subprocess.run([str(py), "-c", "import totalcapture, totalcapture.pipeline.cli as c; print(c.__file__)"],
-                           capture_output=True, text=True, cwd=outside, env=env, check=True).stdout  # fmt: skip
+    where = subprocess.run(
+        [str(py), "-c", "import totalcapture, totalcapture.pipeline.cli as c; print(c.__file__)"],
+        capture_output=True,
+        text=True,
+        cwd=outside,
+        env=env,
+        check=True,
+    ).stdout
     assert where.startswith(str(venv)), where
     assert run("--version").strip().startswith("totalcapture 0.")
     assert "fit_icp:" in run("config", "--defaults")
     run("sample", str(outside / "seq"), "--frames", "3", "--views", "5")
-    out = run("run", str(outside / "seq"), "--work", str(outside / "work"), "--scheduler", "synchronous",
-              "--no-progress")  # fmt: skip
+    out = run(
+        "run", str(outside / "seq"), "--work", str(outside / "work"), "--scheduler", "synchronous", "--no-progress"
+    )
     assert re.search(r"^fit_icp_2\s+0\s+3\s+0\s+0\s", out, re.M), out  # cached 0, computed 3, no failures
     assert (outside / "work" / "store.zarr" / "fit_icp_2").is_dir()
 

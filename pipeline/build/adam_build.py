@@ -51,9 +51,16 @@ def adam_from_instances(targets, shape, base_name: str, metadata: dict | None = 
     )
 
 
-def build_adam_file(dataset: str | Path, work: str, out: str | Path, config: PipelineConfig | None = None,
-                    scheduler: str = "local", workers: int | None = None, progress: bool = True,
-                    learned_targets: bool = True):  # fmt: skip
+def build_adam_file(
+    dataset: str | Path,
+    work: str,
+    out: str | Path,
+    config: PipelineConfig | None = None,
+    scheduler: str = "local",
+    workers: int | None = None,
+    progress: bool = True,
+    learned_targets: bool = True,
+):
     """Run the build over `dataset` (a dataset.yaml) in `work` and write the Adam model to `out`.
 
     `config` (default: the defaults) gets `adam.build` switched on. Returns (path written, the `Adam`, the two run
@@ -80,12 +87,15 @@ def adam_build_main(args) -> int:
     config = load_config(args.config)
     if args.components is not None:
         config = with_value(config, "adam", "shape.components", args.components)
-    path, adam, results = build_adam_file(args.dataset, args.work, args.out, config, args.scheduler, args.workers,
-                                          not args.no_progress)  # fmt: skip
+    path, adam, results = build_adam_file(
+        args.dataset, args.work, args.out, config, args.scheduler, args.workers, not args.no_progress
+    )
     for r in results[1:]:
         print(format_summary(r))
     m = adam.model
-    print(f"wrote {path}: Adam with {m.num_verts} vertices, {m.faces.shape[0]} triangles, {m.num_joints} joints, "
-          f"{m.num_identity} shape components, {m.num_expression} expressions, "
-          f"{m.metadata.get('keypoints_learned', 0)} learned keypoints")  # fmt: skip
+    print(
+        f"wrote {path}: Adam with {m.num_verts} vertices, {m.faces.shape[0]} triangles, {m.num_joints} joints, "
+        f"{m.num_identity} shape components, {m.num_expression} expressions, "
+        f"{m.metadata.get('keypoints_learned', 0)} learned keypoints"
+    )
     return EXIT_OK

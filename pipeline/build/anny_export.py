@@ -183,8 +183,22 @@ ASSET_FILES = (
     "anny_hand_right.npz",
     "anny_regions.npz",
 )
-_HEAD_LC_PREFIXES = ("l-cheek", "r-cheek", "chin", "l-ear", "r-ear", "eyebrows", "l-eye", "r-eye", "forehead",
-                     "head", "mouth", "nose", "neck", "measure-neck")  # fmt: skip
+_HEAD_LC_PREFIXES = (
+    "l-cheek",
+    "r-cheek",
+    "chin",
+    "l-ear",
+    "r-ear",
+    "eyebrows",
+    "l-eye",
+    "r-eye",
+    "forehead",
+    "head",
+    "mouth",
+    "nose",
+    "neck",
+    "measure-neck",
+)
 _HAND_LC_PREFIXES = ("l-hand", "r-hand", "measure-wrist")
 
 
@@ -246,8 +260,22 @@ def load_source() -> AnnySource:
     weights.sum_duplicates()
     weights.eliminate_zeros()
     seg = {}
-    for lab in ("head", "hand.L", "hand.R", "eye_cavity.L", "eye_cavity.R", "mouth_cavity", "eye_front.L",
-                "eye_front.R", "eye_back.L", "eye_back.R", "tongue", "foot.L", "foot.R", "body"):  # fmt: skip
+    for lab in (
+        "head",
+        "hand.L",
+        "hand.R",
+        "eye_cavity.L",
+        "eye_cavity.R",
+        "mouth_cavity",
+        "eye_front.L",
+        "eye_front.R",
+        "eye_back.L",
+        "eye_back.R",
+        "tongue",
+        "foot.L",
+        "foot.R",
+        "body",
+    ):
         with torch.no_grad():
             seg[lab] = get_face_segmentation_mask(m, [lab]).numpy().astype(bool)
     base = m.base_mesh_vertex_indices.numpy()
@@ -352,11 +380,15 @@ def build_models(seed: int = 0) -> tuple[dict[str, Any], dict[str, dict[str, np.
         return identity_rest(src.verts_template, src.id_dirs, src.heads_template, src.heads_id_dirs, coef_mean, dirs)
 
     labels = src.bone_labels
-    meta_base = {"source": f"anny=={ANNY_VERSION}", "license": "Apache-2.0 (code) / CC0 (MakeHuman assets)",
-                 "frame": "x subject's left, y up, z forward, metres", "seed": seed, "n_samples": N_SAMPLES,
-                 "sampling": "phenotypes U(0,1), age U(0.5,1); each local change active w.p. 0.3, U(-1,1)",
-                 "reference_identity": "anny_coef_mean = mean of the ground-truth samples, "
-                                       "shared by every model"}  # fmt: skip
+    meta_base = {
+        "source": f"anny=={ANNY_VERSION}",
+        "license": "Apache-2.0 (code) / CC0 (MakeHuman assets)",
+        "frame": "x subject's left, y up, z forward, metres",
+        "seed": seed,
+        "n_samples": N_SAMPLES,
+        "sampling": "phenotypes U(0,1), age U(0.5,1); each local change active w.p. 0.3, U(-1,1)",
+        "reference_identity": "anny_coef_mean = mean of the ground-truth samples, shared by every model",
+    }
     models, extras = {}, {}
 
     # ---- ground truth: full mesh, full rig
@@ -371,17 +403,48 @@ def build_models(seed: int = 0) -> tuple[dict[str, Any], dict[str, dict[str, np.
         raise RuntimeError("keypoint definitions are not in TOTAL_137 order")
     heads_by_label = {lab: heads_gt[i] for i, lab in enumerate(labels)}
     hand_side = [lab[-1] if lab.startswith(("finger", "metacarpal")) else None for lab in labels]
-    reg = keypoint_regressor(defs, verts_gt, src.faces, heads_by_label, {b: i for i, b in enumerate(labels)},
-                             len(labels), None, verts_gt, src.faces, np.arange(n_v))  # fmt: skip
+    reg = keypoint_regressor(
+        defs,
+        verts_gt,
+        src.faces,
+        heads_by_label,
+        {b: i for i, b in enumerate(labels)},
+        len(labels),
+        None,
+        verts_gt,
+        src.faces,
+        np.arange(n_v),
+    )
     models["anny_groundtruth"] = make_model(
-        "anny_groundtruth", verts_gt, src.faces, shape_gt, expr, list(src.bone_parents), labels, heads_gt,
-        jshape_gt, src.weights, frames_all, hand_side, kp_names, reg, 0,
-        {**meta_base, "description": "full Anny mesh and rig (ground truth for the simulator)",
-         "explained_variance": pca_gt.explained.tolist(), "facial_actions": src.facial_action_labels,
-         "sample_rms_mm": pca_gt.total_std_mm, "sample_mean_offset_mm": pca_gt.mean_offset_mm},
-    )  # fmt: skip
-    extras["anny_groundtruth"] = {"anny_coef_mean": pca_gt.coef_mean, "anny_coef_dirs": pca_gt.coef_dirs,
-                                  "explained_variance": pca_gt.explained}  # fmt: skip
+        "anny_groundtruth",
+        verts_gt,
+        src.faces,
+        shape_gt,
+        expr,
+        list(src.bone_parents),
+        labels,
+        heads_gt,
+        jshape_gt,
+        src.weights,
+        frames_all,
+        hand_side,
+        kp_names,
+        reg,
+        0,
+        {
+            **meta_base,
+            "description": "full Anny mesh and rig (ground truth for the simulator)",
+            "explained_variance": pca_gt.explained.tolist(),
+            "facial_actions": src.facial_action_labels,
+            "sample_rms_mm": pca_gt.total_std_mm,
+            "sample_mean_offset_mm": pca_gt.mean_offset_mm,
+        },
+    )
+    extras["anny_groundtruth"] = {
+        "anny_coef_mean": pca_gt.coef_mean,
+        "anny_coef_dirs": pca_gt.coef_dirs,
+        "explained_variance": pca_gt.explained,
+    }
 
     # ---- body part: decimated topology
     verts_b, faces_b = decimate(verts_gt, src.faces, 7000)
@@ -400,20 +463,43 @@ def build_models(seed: int = 0) -> tuple[dict[str, Any], dict[str, dict[str, np.
     cm = centre_matrix(labels, centres)
     w_b = interp @ (src.weights @ merge_matrix(labels, groups, 0))
     joint_of_bone = {c[0]: j for j, c in enumerate(centres) if len(c) == 1}
-    reg_b = keypoint_regressor(defs, verts_gt, src.faces, heads_by_label, joint_of_bone, len(groups), interp,
-                               verts_b, faces_b, None)  # fmt: skip
+    reg_b = keypoint_regressor(
+        defs, verts_gt, src.faces, heads_by_label, joint_of_bone, len(groups), interp, verts_b, faces_b, None
+    )
     models["anny_body"] = make_model(
-        "anny_body", verts_b, faces_b, shape_b, np.zeros((len(verts_b), 3, 0)), [p for _, p, _, _ in BODY_JOINTS],
-        [n for n, _, _, _ in BODY_JOINTS], cm @ hb_mean, np.einsum("jb,bxk->jxk", cm, jshape_b_all), w_b,
-        np.tile(np.eye(3), (len(groups), 1, 1)), [None] * len(groups), kp_names, reg_b, 0,
-        {**meta_base, "description": "Anny body re-meshed (quadric decimation), SMPL-like 24 joints",
-         "explained_variance": pca_b.explained.tolist(), "joint_bones": {n: g for n, _, g, _ in BODY_JOINTS},
-         "sample_rms_mm": pca_b.total_std_mm, "sample_mean_offset_mm": pca_b.mean_offset_mm},
-    )  # fmt: skip
-    extras["anny_body"] = {"anny_coef_mean": pca_b.coef_mean, "anny_coef_dirs": pca_b.coef_dirs,
-                           "explained_variance": pca_b.explained, "interp_indptr": interp.indptr,
-                           "interp_indices": interp.indices, "interp_data": interp.data,
-                           "interp_shape": np.asarray(interp.shape)}  # fmt: skip
+        "anny_body",
+        verts_b,
+        faces_b,
+        shape_b,
+        np.zeros((len(verts_b), 3, 0)),
+        [p for _, p, _, _ in BODY_JOINTS],
+        [n for n, _, _, _ in BODY_JOINTS],
+        cm @ hb_mean,
+        np.einsum("jb,bxk->jxk", cm, jshape_b_all),
+        w_b,
+        np.tile(np.eye(3), (len(groups), 1, 1)),
+        [None] * len(groups),
+        kp_names,
+        reg_b,
+        0,
+        {
+            **meta_base,
+            "description": "Anny body re-meshed (quadric decimation), SMPL-like 24 joints",
+            "explained_variance": pca_b.explained.tolist(),
+            "joint_bones": {n: g for n, _, g, _ in BODY_JOINTS},
+            "sample_rms_mm": pca_b.total_std_mm,
+            "sample_mean_offset_mm": pca_b.mean_offset_mm,
+        },
+    )
+    extras["anny_body"] = {
+        "anny_coef_mean": pca_b.coef_mean,
+        "anny_coef_dirs": pca_b.coef_dirs,
+        "explained_variance": pca_b.explained,
+        "interp_indptr": interp.indptr,
+        "interp_indices": interp.indices,
+        "interp_data": interp.data,
+        "interp_shape": np.asarray(interp.shape),
+    }
 
     # ---- regions
     regions = {}
@@ -441,18 +527,49 @@ def build_models(seed: int = 0) -> tuple[dict[str, Any], dict[str, dict[str, np.
     faces_h = part_faces(hi)
     cm_h = centre_matrix(labels, [g[:1] for g in head_groups])
     face_defs = [d for d in defs if d.name.startswith("face70.")]
-    reg_h = keypoint_regressor(face_defs, verts_gt, src.faces, heads_by_label,
-                               {g[0]: j for j, g in enumerate(head_groups)}, 4, None, vh[hi], faces_h, hi)  # fmt: skip
+    reg_h = keypoint_regressor(
+        face_defs,
+        verts_gt,
+        src.faces,
+        heads_by_label,
+        {g[0]: j for j, g in enumerate(head_groups)},
+        4,
+        None,
+        vh[hi],
+        faces_h,
+        hi,
+    )
     models["anny_face"] = make_model(
-        "anny_face", vh[hi], faces_h, sh[hi], expr[hi], [-1, 0, 1, 1], ["neck", "head", "left_eye", "right_eye"],
-        cm_h @ hh, np.einsum("jb,bxk->jxk", cm_h, jsh), src.weights[hi] @ merge_matrix(labels, head_groups, 0),
-        np.tile(np.eye(3), (4, 1, 1)), [None] * 4, [d.name for d in face_defs], reg_h, 1,
-        {**meta_base, "description": "Anny head part, full resolution, 52 facial actions",
-         "explained_variance": pca_h.explained.tolist(), "facial_actions": src.facial_action_labels,
-         "sample_rms_mm": pca_h.total_std_mm, "sample_mean_offset_mm": pca_h.mean_offset_mm},
-    )  # fmt: skip
-    extras["anny_face"] = {"anny_coef_mean": pca_h.coef_mean, "anny_coef_dirs": pca_h.coef_dirs,
-                           "explained_variance": pca_h.explained, "full_index": hi}  # fmt: skip
+        "anny_face",
+        vh[hi],
+        faces_h,
+        sh[hi],
+        expr[hi],
+        [-1, 0, 1, 1],
+        ["neck", "head", "left_eye", "right_eye"],
+        cm_h @ hh,
+        np.einsum("jb,bxk->jxk", cm_h, jsh),
+        src.weights[hi] @ merge_matrix(labels, head_groups, 0),
+        np.tile(np.eye(3), (4, 1, 1)),
+        [None] * 4,
+        [d.name for d in face_defs],
+        reg_h,
+        1,
+        {
+            **meta_base,
+            "description": "Anny head part, full resolution, 52 facial actions",
+            "explained_variance": pca_h.explained.tolist(),
+            "facial_actions": src.facial_action_labels,
+            "sample_rms_mm": pca_h.total_std_mm,
+            "sample_mean_offset_mm": pca_h.mean_offset_mm,
+        },
+    )
+    extras["anny_face"] = {
+        "anny_coef_mean": pca_h.coef_mean,
+        "anny_coef_dirs": pca_h.coef_dirs,
+        "explained_variance": pca_h.explained,
+        "full_index": hi,
+    }
 
     # ---- hand parts
     c_hand = sample_identity_coeffs(src, rng, N_SAMPLES, local_changes_for(src, "hand"))
@@ -472,18 +589,48 @@ def build_models(seed: int = 0) -> tuple[dict[str, Any], dict[str, dict[str, np.
         frames_k = np.stack([frames_all[labels.index(g[0])] for g in groups_k])
         faces_k = part_faces(ix)
         hand_defs = [d for d in defs if d.name.startswith(hand + ".")]
-        reg_k = keypoint_regressor(hand_defs, verts_gt, src.faces, heads_by_label,
-                                   {g[0]: j for j, g in enumerate(groups_k)}, 16, None, vk[ix], faces_k, ix)  # fmt: skip
+        reg_k = keypoint_regressor(
+            hand_defs,
+            verts_gt,
+            src.faces,
+            heads_by_label,
+            {g[0]: j for j, g in enumerate(groups_k)},
+            16,
+            None,
+            vk[ix],
+            faces_k,
+            ix,
+        )
         models[f"anny_{hand}"] = make_model(
-            f"anny_{hand}", vk[ix], faces_k, sk[ix], np.zeros((len(ix), 3, 0)), parents_k, names_k, cm_k @ hk,
-            np.einsum("jb,bxk->jxk", cm_k, jsk), src.weights[ix] @ merge_matrix(labels, groups_k, 0), frames_k,
-            [side] * 16, [d.name for d in hand_defs], reg_k, 2 if side == "L" else 3,
-            {**meta_base, "description": f"Anny {hand.replace('_', ' ')} part, full resolution, 16 joints",
-             "explained_variance": pca_k.explained.tolist(), "sample_rms_mm": pca_k.total_std_mm,
-             "sample_mean_offset_mm": pca_k.mean_offset_mm},
-        )  # fmt: skip
-        extras[f"anny_{hand}"] = {"anny_coef_mean": pca_k.coef_mean, "anny_coef_dirs": pca_k.coef_dirs,
-                                  "explained_variance": pca_k.explained, "full_index": ix}  # fmt: skip
+            f"anny_{hand}",
+            vk[ix],
+            faces_k,
+            sk[ix],
+            np.zeros((len(ix), 3, 0)),
+            parents_k,
+            names_k,
+            cm_k @ hk,
+            np.einsum("jb,bxk->jxk", cm_k, jsk),
+            src.weights[ix] @ merge_matrix(labels, groups_k, 0),
+            frames_k,
+            [side] * 16,
+            [d.name for d in hand_defs],
+            reg_k,
+            2 if side == "L" else 3,
+            {
+                **meta_base,
+                "description": f"Anny {hand.replace('_', ' ')} part, full resolution, 16 joints",
+                "explained_variance": pca_k.explained.tolist(),
+                "sample_rms_mm": pca_k.total_std_mm,
+                "sample_mean_offset_mm": pca_k.mean_offset_mm,
+            },
+        )
+        extras[f"anny_{hand}"] = {
+            "anny_coef_mean": pca_k.coef_mean,
+            "anny_coef_dirs": pca_k.coef_dirs,
+            "explained_variance": pca_k.explained,
+            "full_index": ix,
+        }
     logger.info("models built in %.1f s", time.time() - t0)
     return models, extras, regions
 
@@ -536,8 +683,10 @@ regressors added, stored as float32.
 
 def write_manifest(out_dir: Path, info: dict[str, dict[str, Any]]) -> Path:
     """``assets_manifest.yaml`` listing every asset file (path, source, license, sha256, size, description)."""
-    lines = ["# Bundled assets derived from anny==0.6.2 (see NOTICE); generated by `totalcapture models build`.",
-             "assets:"]  # fmt: skip
+    lines = [
+        "# Bundled assets derived from anny==0.6.2 (see NOTICE); generated by `totalcapture models build`.",
+        "assets:",
+    ]
     for name, d in info.items():
         lines += [
             f"  - path: assets/{name}",
@@ -597,8 +746,10 @@ def models_build_main(out_dir: str) -> int:
         total += d["size"]
         line = f"{name:24s} {d['size'] / 1e6:6.2f} MB  sha256 {d['sha256'][:16]}"
         if "verts" in d:
-            line += (f"  {d['verts']} verts, {d['joints']} joints, {d['identity']} identity "
-                     f"({100 * d['explained']:.1f} % var), {d['expression']} expression")  # fmt: skip
+            line += (
+                f"  {d['verts']} verts, {d['joints']} joints, {d['identity']} identity "
+                f"({100 * d['explained']:.1f} % var), {d['expression']} expression"
+            )
         print(line)
     print(f"total {total / 1e6:.2f} MB, built in {time.time() - t0:.0f} s into {out_dir}")
     return 0

@@ -27,8 +27,12 @@ PART_COLORS = np.array(
     ]
 )
 SEAM_COLORS = np.array([[0.85, 0.05, 0.05], [1.0, 0.55, 0.0]])  # ring 0, ring 1
-KEYPOINT_COLORS = {"body25": [0.1, 0.2, 0.9], "hand_left": [0.0, 0.55, 0.1], "hand_right": [0.0, 0.55, 0.1],
-                   "face70": [0.8, 0.0, 0.8]}  # fmt: skip
+KEYPOINT_COLORS = {
+    "body25": [0.1, 0.2, 0.9],
+    "hand_left": [0.0, 0.55, 0.1],
+    "hand_right": [0.0, 0.55, 0.1],
+    "face70": [0.8, 0.0, 0.8],
+}
 UP = np.array([0.0, 1.0, 0.0])  # Anny parts: +Y up (see tasks.body_model)
 
 
@@ -132,8 +136,10 @@ def contact_sheet(model: BodyModel, fm=None, panel: tuple[int, int] = (300, 420)
     rows = [np.concatenate(p + [blank] * (n - len(p)), axis=1) for p in (panels_top, panels_bottom)]
     sheet = np.concatenate(rows, axis=0)
     header = np.full((34, sheet.shape[1], 3), 255, np.uint8)
-    text = (f"{model.name}: {model.num_verts_out} vertices, {model.num_joints} joints, {model.num_params} params, "
-            f"{model.num_keypoints} keypoints")  # fmt: skip
+    text = (
+        f"{model.name}: {model.num_verts_out} vertices, {model.num_joints} joints, {model.num_params} params, "
+        f"{model.num_keypoints} keypoints"
+    )
     cv2.putText(header, text, (8, 23), cv2.FONT_HERSHEY_SIMPLEX, 0.65, (0, 0, 0), 1, cv2.LINE_AA)
     return np.concatenate([header, sheet], axis=0)
 

@@ -20,18 +20,29 @@ def _corners(text: str) -> tuple[int, int]:
 
 
 def _board_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--board", choices=("checkerboard", "charuco"), default="checkerboard",
-                   help="the board in calibration/intrinsics/<camera>/ and extrinsics/<camera>/ (default "
-                        "checkerboard)")  # fmt: skip
-    p.add_argument("--corners", type=_corners, default=(4, 7),
-                   help="checkerboard inner corners, or ChArUco squares, COLSxROWS (default 4x7)")  # fmt: skip
+    p.add_argument(
+        "--board",
+        choices=("checkerboard", "charuco"),
+        default="checkerboard",
+        help="the board in calibration/intrinsics/<camera>/ and extrinsics/<camera>/ (default checkerboard)",
+    )
+    p.add_argument(
+        "--corners",
+        type=_corners,
+        default=(4, 7),
+        help="checkerboard inner corners, or ChArUco squares, COLSxROWS (default 4x7)",
+    )
     p.add_argument("--square-mm", type=float, default=60.0, help="square side, millimetres (default 60)")
     p.add_argument("--marker-mm", type=float, default=None, help="ChArUco marker side, mm (default 0.75 x square)")
     p.add_argument("--aruco-dict", default="DICT_4X4_50", help="ChArUco dictionary (default DICT_4X4_50)")
     p.add_argument("--every", type=int, default=10, help="from a board video, try every N-th frame (default 10)")
     p.add_argument("--k3", action="store_true", help="also estimate the k3 distortion coefficient")
-    p.add_argument("--intrinsics", type=Path, default=None,
-                   help="a calibration whose intrinsics to reuse for cameras without board views")  # fmt: skip
+    p.add_argument(
+        "--intrinsics",
+        type=Path,
+        default=None,
+        help="a calibration whose intrinsics to reuse for cameras without board views",
+    )
 
 
 def register(calib_subparsers) -> None:
@@ -41,16 +52,30 @@ def register(calib_subparsers) -> None:
     )
     p.add_argument("seq", help="sequence folder (detections in openpose/, board views in calibration/intrinsics/)")
     _board_options(p)
-    p.add_argument("--person-height-m", type=float, default=None,
-                   help="the person's height (metres): sets the scale (default: a population prior)")  # fmt: skip
-    p.add_argument("--sync", choices=("auto", "always", "never"), default="auto",
-                   help="run `calib sync` first: auto (when sequence.yaml declares no video_offsets), always, never")  # fmt: skip
-    p.add_argument("--world-moment", default=None,
-                   help="with views in calibration/extrinsics/ and no person: the moment (file name or number) "
-                        "whose board is the floor (default: the first seen by the most cameras)")  # fmt: skip
+    p.add_argument(
+        "--person-height-m",
+        type=float,
+        default=None,
+        help="the person's height (metres): sets the scale (default: a population prior)",
+    )
+    p.add_argument(
+        "--sync",
+        choices=("auto", "always", "never"),
+        default="auto",
+        help="run `calib sync` first: auto (when sequence.yaml declares no video_offsets), always, never",
+    )
+    p.add_argument(
+        "--world-moment",
+        default=None,
+        help="with views in calibration/extrinsics/ and no person: the moment (file name or number) "
+        "whose board is the floor (default: the first seen by the most cameras)",
+    )
     p.add_argument("--force", action="store_true", help="replace an existing calibration/Calib.toml (kept beside)")
-    p.add_argument("--no-detect", action="store_true",
-                   help="do not run the built-in detector on cameras with videos or images but no detections")  # fmt: skip
+    p.add_argument(
+        "--no-detect",
+        action="store_true",
+        help="do not run the built-in detector on cameras with videos or images but no detections",
+    )
     p.set_defaults(handler=handle_compute)
 
     s = calib_subparsers.add_parser(
@@ -67,8 +92,15 @@ def register(calib_subparsers) -> None:
 def _board(args):
     from totalcapture.schemas.calibration import BoardConfig
 
-    return BoardConfig(kind=args.board, corners=tuple(args.corners), square_mm=args.square_mm,
-                       marker_mm=args.marker_mm, aruco_dict=args.aruco_dict, video_every=args.every, k3=args.k3)  # fmt: skip
+    return BoardConfig(
+        kind=args.board,
+        corners=tuple(args.corners),
+        square_mm=args.square_mm,
+        marker_mm=args.marker_mm,
+        aruco_dict=args.aruco_dict,
+        video_every=args.every,
+        k3=args.k3,
+    )
 
 
 def _fail(exc) -> int:
@@ -85,10 +117,15 @@ def handle_compute(args) -> int:
     from totalcapture.schemas.calibration import BoardExtrinsicsConfig, WorldConfig
 
     try:
-        opts = ComputeOptions(board=_board(args), world=WorldConfig(person_height_m=args.person_height_m),
-                              board_extrinsics=BoardExtrinsicsConfig(world_moment=args.world_moment),
-                              intrinsics=args.intrinsics, force=args.force, synchronize=args.sync,
-                              detect=not args.no_detect)  # fmt: skip
+        opts = ComputeOptions(
+            board=_board(args),
+            world=WorldConfig(person_height_m=args.person_height_m),
+            board_extrinsics=BoardExtrinsicsConfig(world_moment=args.world_moment),
+            intrinsics=args.intrinsics,
+            force=args.force,
+            synchronize=args.sync,
+            detect=not args.no_detect,
+        )
         s = compute_calibration(args.seq, opts)
     except (InputError, ValidationError) as exc:
         return _fail(exc)
@@ -108,8 +145,11 @@ def handle_compute(args) -> int:
     for n in s.get("notes", []):
         print(f"note: {n}")
     for c, e in s["cameras"].items():
-        over = (f"{e['observations_used']} keypoints in {e['frames_used']} frames" if "frames_used" in e
-                else f"{e['observations_used']} board corners in {e['board_views_used']} views")  # fmt: skip
+        over = (
+            f"{e['observations_used']} keypoints in {e['frames_used']} frames"
+            if "frames_used" in e
+            else f"{e['observations_used']} board corners in {e['board_views_used']} views"
+        )
         line = f"  {c}: reprojection median {e['reprojection_median_px']:.2f} px over {over}"
         if "board_views_used" in e and "frames_used" in e:
             line += f", board {e['board_views_used']} views ({e['board_reprojection_median_px']:.2f} px)"
@@ -141,8 +181,9 @@ def handle_sync(args) -> int:
             line += f"; {e['ambiguous']}"
         print(line)
     if s.get("renumbered_detections"):
-        print(f"renumbered the detections of {', '.join(s['renumbered_detections'])} (originals in "
-              "openpose_before_sync/)")  # fmt: skip
+        print(
+            f"renumbered the detections of {', '.join(s['renumbered_detections'])} (originals in openpose_before_sync/)"
+        )
     if "note" in s:
         print(f"note: {s['note']}")
     return EXIT_OK

@@ -96,8 +96,12 @@ def compute_calibration(seq: str | Path, options: ComputeOptions | None = None) 
         if undetected:
             t_det = time.perf_counter()
             rep = detect_for_calibration(seq)
-            summary["detect"] = {"cameras": undetected, "written": rep.written, "failures": len(rep.failures),
-                                 "missing": len(rep.missing)}  # fmt: skip
+            summary["detect"] = {
+                "cameras": undetected,
+                "written": rep.written,
+                "failures": len(rep.failures),
+                "missing": len(rep.missing),
+            }
             summary["seconds"]["detect"] = time.perf_counter() - t_det
     people_cams = detection_cameras(seq)
     if board_cams:
@@ -178,13 +182,20 @@ def compute_calibration(seq: str | Path, options: ComputeOptions | None = None) 
         if ci.board:
             entry["board"] = {k: v2 for k, v2 in ci.board.items() if k != "corners"}
         summary["cameras"][c] = entry
-        title = (f"{entry['observations_used']} {ex.unit}, median "
-                 f"{entry['reprojection_median_px'] or float('nan'):.2f} px")  # fmt: skip
+        title = (
+            f"{entry['observations_used']} {ex.unit}, median {entry['reprojection_median_px'] or float('nan'):.2f} px"
+        )
         if ci.board:
             title += f"; intrinsics board {ci.board['used']} views, RMS {ci.board['rms_px']:.2f} px"
         corners = [a for a in (ci.board["corners"] if ci.board else None, ex.board_uv.get(c)) if a is not None]
-        plot_coverage(report_dir / f"coverage_{c}.png", c, ci.size, ex.keypoints_uv.get(c),
-                      np.concatenate(corners) if corners else None, title)  # fmt: skip
+        plot_coverage(
+            report_dir / f"coverage_{c}.png",
+            c,
+            ci.size,
+            ex.keypoints_uv.get(c),
+            np.concatenate(corners) if corners else None,
+            title,
+        )
     meds = {c: e["reprojection_median_px"] for c, e in summary["cameras"].items() if e["reprojection_median_px"]}
     typical = float(np.median(list(meds.values()))) if meds else 0.0
     most = max(e["observations_used"] for e in summary["cameras"].values())
@@ -203,9 +214,15 @@ def compute_calibration(seq: str | Path, options: ComputeOptions | None = None) 
         if e["observations_used"] < most / 3
     ]
     summary["warnings"] += ex.warnings
-    plot_rig_top(report_dir / "rig_top.png", cameras, R, t, ex.path_xz,
-                 f"{len(cameras)} cameras from above; {ex.source}; scale from "
-                 f"{ex.world['scale_source'].replace('_', ' ')}", ex.path_label)  # fmt: skip
+    plot_rig_top(
+        report_dir / "rig_top.png",
+        cameras,
+        R,
+        t,
+        ex.path_xz,
+        f"{len(cameras)} cameras from above; {ex.source}; scale from {ex.world['scale_source'].replace('_', ' ')}",
+        ex.path_label,
+    )
     (report_dir / "calibration.json").write_text(json.dumps(summary, indent=2, default=_json))
     summary["report"] = str(report_dir)
     return summary
@@ -287,12 +304,27 @@ def _extrinsics_from_people(seq, cameras, det, K, dist, sizes, opts) -> _Extrins
         raise InputError(f"{seq}: cannot calibrate from the people: {exc}") from exc
     R, t = wf.similarity.apply_to_cameras(cal.R, cal.t)
     per, uv_of = _people_stats(cal.used, cal.residual_px, det[cal.frames], opts.extrinsics.keypoints, cameras)
-    graph = {"edges": [{"cameras": [cameras[e.i], cameras[e.j]], "shared": e.shared, "inliers": e.inliers}
-                       for e in cal.edges],
-             "tree": [[cameras[i], cameras[j]] for i, j in cal.tree]}  # fmt: skip
+    graph = {
+        "edges": [
+            {"cameras": [cameras[e.i], cameras[e.j]], "shared": e.shared, "inliers": e.inliers} for e in cal.edges
+        ],
+        "tree": [[cameras[i], cameras[j]] for i, j in cal.tree],
+    }
     hips = wf.similarity.apply(cal.points[:, 8])
-    return _Extrinsics(R, t, "people", _world_summary(wf, opts, cameras), cal.rounds, graph, per, "keypoints",
-                       uv_of, {}, hips[np.all(np.isfinite(hips), 1)][:, [0, 2]], seconds=cal.seconds)  # fmt: skip
+    return _Extrinsics(
+        R,
+        t,
+        "people",
+        _world_summary(wf, opts, cameras),
+        cal.rounds,
+        graph,
+        per,
+        "keypoints",
+        uv_of,
+        {},
+        hips[np.all(np.isfinite(hips), 1)][:, [0, 2]],
+        seconds=cal.seconds,
+    )
 
 
 def _extrinsics_from_board(seq, cameras, intr, det, K, dist, sizes, opts) -> _Extrinsics:
@@ -332,14 +364,25 @@ def _extrinsics_from_board(seq, cameras, intr, det, K, dist, sizes, opts) -> _Ex
         "square_mm": board_cfg.square_mm,
         "moments_seen_by_two_or_more": n_moments,
         "reference_moment": cal.moments[cal.reference],
-        "views": {c: {**{k: v for k, v in info[c].items() if k != "size"}, "used": int(cal.used[i]),
-                      "dropped": int(cal.dropped[i])} for i, c in enumerate(cameras)},
+        "views": {
+            c: {
+                **{k: v for k, v in info[c].items() if k != "size"},
+                "used": int(cal.used[i]),
+                "dropped": int(cal.dropped[i]),
+            }
+            for i, c in enumerate(cameras)
+        },
         "rounds": cal.rounds,
         "seconds": cal.seconds,
-    }  # fmt: skip
-    graph = {"edges": [{"cameras": [cameras[e.i], cameras[e.j]], "shared_moments": e.shared,
-                        "agreeing_moments": e.inliers} for e in cal.edges],
-             "tree": [[cameras[i], cameras[j]] for i, j in cal.tree], "root": cameras[cal.root]}  # fmt: skip
+    }
+    graph = {
+        "edges": [
+            {"cameras": [cameras[e.i], cameras[e.j]], "shared_moments": e.shared, "agreeing_moments": e.inliers}
+            for e in cal.edges
+        ],
+        "tree": [[cameras[i], cameras[j]] for i, j in cal.tree],
+        "root": cameras[cal.root],
+    }
     weak = [f"{cameras[e.i]}-{cameras[e.j]}" for e in cal.edges if (e.i, e.j) in cal.tree and e.inliers < 3]
     if weak:
         warnings.append(
@@ -351,33 +394,54 @@ def _extrinsics_from_board(seq, cameras, intr, det, K, dist, sizes, opts) -> _Ex
     per = {}
     for i, c in enumerate(cameras):
         e = err[ob["cam"] == i]
-        per[c] = {"board_views_used": int(cal.used[i]), "board_views_dropped": int(cal.dropped[i]),
-                  "board_reprojection_median_px": float(np.median(e)) if e.size else None,
-                  "board_reprojection_rms_px": float(np.sqrt(np.mean(e**2))) if e.size else None}  # fmt: skip
+        per[c] = {
+            "board_views_used": int(cal.used[i]),
+            "board_views_dropped": int(cal.dropped[i]),
+            "board_reprojection_median_px": float(np.median(e)) if e.size else None,
+            "board_reprojection_rms_px": float(np.sqrt(np.mean(e**2))) if e.size else None,
+        }
     if joint is None:
         if det is None:
             notes.append("no detections of people: the camera poses come from the board alone")
         sim = board_world_frame(cal.Q[cal.reference], cal.d[cal.reference])
         R, t = sim.apply_to_cameras(cal.R, cal.t)
-        world = {"scale_source": "board", "floor_from": "board", "reference_moment": cal.moments[cal.reference],
-                 "axes": f"metres; the board of moment {cal.moments[cal.reference]} is the floor: origin at its "
-                         "first corner, x along its rows of corners, y down through it (away from the cameras), "
-                         "z = x cross y"}  # fmt: skip
+        world = {
+            "scale_source": "board",
+            "floor_from": "board",
+            "reference_moment": cal.moments[cal.reference],
+            "axes": f"metres; the board of moment {cal.moments[cal.reference]} is the floor: origin at its "
+            "first corner, x along its rows of corners, y down through it (away from the cameras), "
+            "z = x cross y",
+        }
         for i, c in enumerate(cameras):
             per[c]["observations_used"] = int((ob["cam"] == i).sum())
             per[c]["reprojection_median_px"] = per[c]["board_reprojection_median_px"]
             per[c]["reprojection_rms_px"] = per[c]["board_reprojection_rms_px"]
         centres_b = sim.apply(cal.d + np.einsum("mij,j->mi", cal.Q, ob["P"].mean(axis=0)))
-        return _Extrinsics(R, t, "board", world, cal.rounds, graph, per, "board corners", {}, board_uv,
-                           centres_b[:, [0, 2]], "board (centre per moment)", cal.seconds, board, notes,
-                           warnings)  # fmt: skip
+        return _Extrinsics(
+            R,
+            t,
+            "board",
+            world,
+            cal.rounds,
+            graph,
+            per,
+            "board corners",
+            {},
+            board_uv,
+            centres_b[:, [0, 2]],
+            "board (centre per moment)",
+            cal.seconds,
+            board,
+            notes,
+            warnings,
+        )
     try:
         wf = world_frame(joint.points[:, : min(25, joint.points.shape[1])], joint.R, joint.t, opts.world, metric=True)
     except ValueError as exc:
         raise InputError(f"{seq}: cannot find the floor from the people: {exc}") from exc
     R, t = wf.similarity.apply_to_cameras(joint.R, joint.t)
-    pstats, uv_of = _people_stats(joint.used, joint.residual_px, det[joint.frames], opts.extrinsics.keypoints,
-                                  cameras)  # fmt: skip
+    pstats, uv_of = _people_stats(joint.used, joint.residual_px, det[joint.frames], opts.extrinsics.keypoints, cameras)
     err_j = board_errors(joint.R, joint.t, joint.Q, joint.d, ob["cam"], ob["obj"], ob["P"], ob["uv"], K, dist)
     for i, c in enumerate(cameras):
         e = err_j[ob["cam"] == i]
@@ -386,10 +450,23 @@ def _extrinsics_from_board(seq, cameras, intr, det, K, dist, sizes, opts) -> _Ex
     board["weight_against_keypoints"] = joint.board_weight
     board["median_px_after_people"] = joint.board_median_px
     hips = wf.similarity.apply(joint.points[:, 8])
-    return _Extrinsics(R, t, "board+people", _world_summary(wf, opts, cameras), joint.rounds, graph, per,
-                       "keypoints", uv_of, board_uv, hips[np.all(np.isfinite(hips), 1)][:, [0, 2]],
-                       seconds={"board": cal.seconds, "joint": joint.seconds}, board=board, note=notes,
-                       warnings=warnings)  # fmt: skip
+    return _Extrinsics(
+        R,
+        t,
+        "board+people",
+        _world_summary(wf, opts, cameras),
+        joint.rounds,
+        graph,
+        per,
+        "keypoints",
+        uv_of,
+        board_uv,
+        hips[np.all(np.isfinite(hips), 1)][:, [0, 2]],
+        seconds={"board": cal.seconds, "joint": joint.seconds},
+        board=board,
+        note=notes,
+        warnings=warnings,
+    )
 
 
 def _json(x):

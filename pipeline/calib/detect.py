@@ -66,14 +66,29 @@ def uncalibrated_manifest(seq: Path):
     names = tuple(c.name for c in cams)
     yaml_over = read_sequence_yaml(seq / "sequence.yaml")
     return SequenceManifest(
-        root=str(seq), name=seq.name, calibration_file="(none: stand-in cameras for detection)",
-        calibration_format="toml", rig=CameraRig(cameras=tuple(cams), fit_cameras=names), frames=tuple(sorted(frames)),
-        fps=yaml_over.fps, units="m", y_down=True,
-        modalities=Modalities(openpose=False, images=any("frames" in m for m in media.values()), ptclouds=False,
-                              panoptic3d=False, gt=False, videos=bool(videos)),
-        detection_files=0, missing_detection_files=0, videos=videos,
-        video_offsets={c: int(offsets.get(c, 0)) for c in videos}, video_frames=n_frames,
-    )  # fmt: skip
+        root=str(seq),
+        name=seq.name,
+        calibration_file="(none: stand-in cameras for detection)",
+        calibration_format="toml",
+        rig=CameraRig(cameras=tuple(cams), fit_cameras=names),
+        frames=tuple(sorted(frames)),
+        fps=yaml_over.fps,
+        units="m",
+        y_down=True,
+        modalities=Modalities(
+            openpose=False,
+            images=any("frames" in m for m in media.values()),
+            ptclouds=False,
+            panoptic3d=False,
+            gt=False,
+            videos=bool(videos),
+        ),
+        detection_files=0,
+        missing_detection_files=0,
+        videos=videos,
+        video_offsets={c: int(offsets.get(c, 0)) for c in videos},
+        video_frames=n_frames,
+    )
 
 
 def detect_for_calibration(seq: str | Path, workers: int = 1, progress: bool = False):
@@ -83,8 +98,16 @@ def detect_for_calibration(seq: str | Path, workers: int = 1, progress: bool = F
 
     manifest = uncalibrated_manifest(Path(seq))
     try:
-        return detect_sequence(manifest, list(manifest.rig.fit_cameras), list(manifest.frames),
-                               DetectorSettings(max_people=1), False, 0, workers, progress)  # fmt: skip
+        return detect_sequence(
+            manifest,
+            list(manifest.rig.fit_cameras),
+            list(manifest.frames),
+            DetectorSettings(max_people=1),
+            False,
+            0,
+            workers,
+            progress,
+        )
     except DetectorMissingError as exc:
         raise InputError(str(exc)) from exc
 

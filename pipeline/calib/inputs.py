@@ -185,8 +185,10 @@ def _sizes_hint(images: list[np.ndarray], config: BoardConfig) -> str:
     sizes = board_sizes_found(images[:: max(1, len(images) // 6)][:6])
     if not sizes:
         return "; no checkerboard of any size was found (is it in view, sharp and whole?)"
-    return ("; the images show a board of " + " / ".join(f"{c}x{r}" for c, r in sizes) + " inner corners"
-            f": pass --corners {sizes[0][0]}x{sizes[0][1]}")  # fmt: skip
+    return (
+        "; the images show a board of " + " / ".join(f"{c}x{r}" for c, r in sizes) + " inner corners"
+        f": pass --corners {sizes[0][0]}x{sizes[0][1]}"
+    )
 
 
 def board_intrinsics(seq: Path, camera: str, config: BoardConfig) -> CameraIntrinsics:
@@ -220,9 +222,16 @@ def board_intrinsics(seq: Path, camera: str, config: BoardConfig) -> CameraIntri
             f"camera {camera}: fx / fy = {ratio:.3f} from the board: non-square pixels (an anamorphic video or "
             "unevenly resized images?); the calibration assumes nearly square pixels"
         )
-    board = {"images": len(dets), "usable": len(views), "used": len(res.used), "rejected": reasons,
-             "dropped_outlier_views": len(res.dropped), "rms_px": res.rms_px, "corners": res.corners,
-             "source": imgs.source}  # fmt: skip
+    board = {
+        "images": len(dets),
+        "usable": len(views),
+        "used": len(res.used),
+        "rejected": reasons,
+        "dropped_outlier_views": len(res.dropped),
+        "rms_px": res.rms_px,
+        "corners": res.corners,
+        "source": imgs.source,
+    }
     return CameraIntrinsics(res.K, res.dist, res.size, "board", board)
 
 
@@ -256,8 +265,13 @@ def board_extrinsic_views(seq: Path, cameras: list[str], config: BoardConfig) ->
                     reasons[key] = reasons.get(key, 0) + 1
                 else:
                     per[k] = d.view
-            info[c] = {"images": len(imgs.images), "found": len(per), "rejected": reasons, "source": imgs.source,
-                       "size": imgs.size}  # fmt: skip
+            info[c] = {
+                "images": len(imgs.images),
+                "found": len(per),
+                "rejected": reasons,
+                "source": imgs.source,
+                "size": imgs.size,
+            }
             if not per:
                 raise InputError(
                     f"camera {c}: the {cols}x{rows} {config.kind} was found in none of the {len(imgs.images)} "

@@ -17,8 +17,9 @@ def _plt():
     return plt
 
 
-def plot_coverage(path: Path, camera: str, size: tuple[int, int], keypoints_uv: np.ndarray,
-                  board_uv: np.ndarray | None, title: str) -> Path:  # fmt: skip
+def plot_coverage(
+    path: Path, camera: str, size: tuple[int, int], keypoints_uv: np.ndarray, board_uv: np.ndarray | None, title: str
+) -> Path:
     """Keypoints (and board corners) used, over the image rectangle (image y down)."""
     plt = _plt()
     w, h = size
@@ -39,8 +40,15 @@ def plot_coverage(path: Path, camera: str, size: tuple[int, int], keypoints_uv: 
     return path
 
 
-def plot_rig_top(path: Path, names: list[str], R: np.ndarray, t: np.ndarray, path_xz: np.ndarray | None,
-                 title: str, path_label: str = "person (mid hip)") -> Path:  # fmt: skip
+def plot_rig_top(
+    path: Path,
+    names: list[str],
+    R: np.ndarray,
+    t: np.ndarray,
+    path_xz: np.ndarray | None,
+    title: str,
+    path_label: str = "person (mid hip)",
+) -> Path:
     """The cameras (centres, viewing directions) and the person's path (or the board's positions, `path_label`)
     from above: world x right, z up the page (y points down into the floor, Panoptic)."""
     plt = _plt()
@@ -82,8 +90,9 @@ def plot_sync(result, names: list[str], path: Path) -> Path:
         ax2.plot(d, [o.cost[k] for k in d], ".-", color="tab:red", lw=1, ms=3)
         ax2.set_ylabel("reprojection (px)", color="tab:red", fontsize=8)
         ax.axvline(o.offset, color="k", ls="--", lw=0.8)
-        ax.set_title(f"{names[o.camera]} vs {names[result.reference]}: offset {o.offset} ({o.subframe:+.2f})",
-                     fontsize=9)  # fmt: skip
+        ax.set_title(
+            f"{names[o.camera]} vs {names[result.reference]}: offset {o.offset} ({o.subframe:+.2f})", fontsize=9
+        )
     axes[-1, 0].set_xlabel("offset (frames)")
     fig.tight_layout()
     fig.savefig(path)

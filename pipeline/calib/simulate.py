@@ -37,8 +37,15 @@ def write_true_calibration(path: str | Path, cameras) -> Path:
     return Path(path)
 
 
-def write_board_views(root: str | Path, cameras, n_views: int, corners=(4, 7), square_m: float = 0.06,
-                      distance_m=(0.8, 1.6), seed: int = 0) -> Path:  # fmt: skip
+def write_board_views(
+    root: str | Path,
+    cameras,
+    n_views: int,
+    corners=(4, 7),
+    square_m: float = 0.06,
+    distance_m=(0.8, 1.6),
+    seed: int = 0,
+) -> Path:
     """SEQ/calibration/intrinsics/<cam>/view_XX.png: a checkerboard of `corners` inner corners rendered through
     each camera (`tasks.calib.synthetic.render_board_view`)."""
     import cv2
@@ -58,8 +65,7 @@ def write_board_views(root: str | Path, cameras, n_views: int, corners=(4, 7), s
         size = tuple(int(x) for x in cameras.size[v])
         for k in range(n_views):
             R, t = board_pose(rng, distance_m, 40.0, mid)
-            img = render_board_view(tex, px_to_m, origin, cameras.K[v], cameras.dist[v], R, t, size, rng,
-                                    blur_px=0.6)  # fmt: skip
+            img = render_board_view(tex, px_to_m, origin, cameras.K[v], cameras.dist[v], R, t, size, rng, blur_px=0.6)
             cv2.imwrite(str(folder / f"view_{k:02d}.png"), img)
     return root
 
@@ -79,5 +85,10 @@ def write_board_rig_views(root: str | Path, scene) -> Path:
     return root
 
 
-__all__ = ["camera_names", "write_board_rig_views", "write_board_views", "write_people_sequence",
-           "write_true_calibration"]  # fmt: skip
+__all__ = [
+    "camera_names",
+    "write_board_rig_views",
+    "write_board_views",
+    "write_people_sequence",
+    "write_true_calibration",
+]

@@ -133,8 +133,10 @@ def sync_sequence(
             finite = {d: x for d, x in o.cost.items() if np.isfinite(x)}
             entry["reprojection_px_at_offset"] = finite.get(o.offset)
             if abs(o.subframe - o.offset) >= AMBIGUOUS_SUBFRAME:
-                entry["ambiguous"] = (f"the error is nearly as low one frame away (sub-frame {o.subframe:+.2f}): "
-                                      "the offset may be off by one; a sharp motion (a jump, a clap) settles it")  # fmt: skip
+                entry["ambiguous"] = (
+                    f"the error is nearly as low one frame away (sub-frame {o.subframe:+.2f}): "
+                    "the offset may be off by one; a sharp motion (a jump, a clap) settles it"
+                )
             if o.windows:
                 entry["windows"] = [{"frames": [a, b], "offset": d} for a, b, d in o.windows]
                 drift = sorted({d for _, _, d in o.windows} - {o.offset})
@@ -151,8 +153,10 @@ def sync_sequence(
 
         no_video = sorted(set(changed) - set(find_videos(seq)))
         if no_video:
-            summary["note"] = (f"cameras {', '.join(no_video)} have no video: video_offsets do not apply to "
-                               "image folders; their detections were renumbered, their images were not")  # fmt: skip
+            summary["note"] = (
+                f"cameras {', '.join(no_video)} have no video: video_offsets do not apply to "
+                "image folders; their detections were renumbered, their images were not"
+            )
     report_dir = Path(report_dir) if report_dir else seq / "calibration" / "report"
     report_dir.mkdir(parents=True, exist_ok=True)
     (report_dir / "sync.json").write_text(json.dumps(summary, indent=2, default=float))

@@ -30,8 +30,9 @@ def register_convert(calib_subparsers) -> None:
 def handle_convert(args) -> int:
     from totalcapture.pipeline.io.calibration_formats import convert_calibration
 
-    for path in convert_calibration(args.src, args.dst, args.src_format, args.dst_format, args.from_units,
-                                    args.to_units):  # fmt: skip
+    for path in convert_calibration(
+        args.src, args.dst, args.src_format, args.dst_format, args.from_units, args.to_units
+    ):
         print(f"wrote {path}")
     return EXIT_OK
 

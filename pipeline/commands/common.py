@@ -57,10 +57,18 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, default=None, help="workers for threads/local (default: number of cores)")
     p.add_argument("--frames", help="frame numbers A:B to compute (B exclusive; default: all)")
     m = p.add_mutually_exclusive_group()
-    m.add_argument("--model", choices=(*BUNDLED_FIT_MODELS, "adam"),
-                   help="model for every fit stage (overrides the config; adam: the bundled Adam)")  # fmt: skip
-    m.add_argument("--model-file", dest="model", type=Path, metavar="ADAM.npz",
-                   help="fit the Adam model of this file (a build of `totalcapture adam build`)")  # fmt: skip
+    m.add_argument(
+        "--model",
+        choices=(*BUNDLED_FIT_MODELS, "adam"),
+        help="model for every fit stage (overrides the config; adam: the bundled Adam)",
+    )
+    m.add_argument(
+        "--model-file",
+        dest="model",
+        type=Path,
+        metavar="ADAM.npz",
+        help="fit the Adam model of this file (a build of `totalcapture adam build`)",
+    )
     m.add_argument(
         "--model-parts",
         dest="model",

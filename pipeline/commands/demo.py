@@ -15,5 +15,6 @@ def register(subparsers) -> None:
 def handle(args) -> int:
     from totalcapture.pipeline.demo import run_demo
 
-    return run_demo(args.work, load_config(args.config, args.model), args.scheduler, args.workers, args.frames,
-                    not args.no_progress)  # fmt: skip
+    return run_demo(
+        args.work, load_config(args.config, args.model), args.scheduler, args.workers, args.frames, not args.no_progress
+    )

@@ -17,8 +17,12 @@ def register(subparsers) -> None:
     p.add_argument("--overwrite", action="store_true", help="redo frames that already have an OpenPose file")
     p.add_argument("--chunk", type=int, default=0, help="frames per tracking chunk (default 0: the whole camera)")
     p.add_argument("--workers", type=int, default=1, help="cameras detected in parallel processes")
-    p.add_argument("--max-people", type=int, default=8,
-                   help="people per image (default 8; 1: MediaPipe Holistic's one person per camera)")  # fmt: skip
+    p.add_argument(
+        "--max-people",
+        type=int,
+        default=8,
+        help="people per image (default 8; 1: MediaPipe Holistic's one person per camera)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(handler=handle)
 
@@ -34,8 +38,16 @@ def handle(args) -> int:
     if cameras:
         manifest.rig.subset(cameras)  # unknown names: a KeyError naming the known cameras
     try:
-        report = detect_sequence(manifest, cameras, frames, DetectorSettings(max_people=args.max_people),
-                                 args.overwrite, args.chunk, args.workers, not args.no_progress)  # fmt: skip
+        report = detect_sequence(
+            manifest,
+            cameras,
+            frames,
+            DetectorSettings(max_people=args.max_people),
+            args.overwrite,
+            args.chunk,
+            args.workers,
+            not args.no_progress,
+        )
     except DetectorMissingError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -25,17 +25,28 @@ def register(subparsers) -> None:
     p.add_argument("--surface-every", type=int, default=1, help="evaluate surfaces on every n-th frame")
     p.add_argument("--report", help="directory for evaluation.json, plots and index.html (default: WORK/report)")
     p.add_argument("--sequence", help="which sequence of a dataset run (the name `status` lists)")
-    p.add_argument("--overlay-frames", type=int, default=3, metavar="K",
-                   help="the report shows the last fitted mesh over K frames of every camera's image (default 3; "
-                   "0: none)")  # fmt: skip
+    p.add_argument(
+        "--overlay-frames",
+        type=int,
+        default=3,
+        metavar="K",
+        help="the report shows the last fitted mesh over K frames of every camera's image (default 3; 0: none)",
+    )
     p.set_defaults(handler=handle)
 
 
 def handle(args) -> int:
     from totalcapture.pipeline.report.evaluate import evaluate, format_table, write_report
 
-    results = evaluate(args.work, args.gt, surface_every=args.surface_every, sequence=args.sequence,
-                       butterworth=tuple(args.butterworth), cutoff_hz=args.cutoff, fps=args.fps)  # fmt: skip
+    results = evaluate(
+        args.work,
+        args.gt,
+        surface_every=args.surface_every,
+        sequence=args.sequence,
+        butterworth=tuple(args.butterworth),
+        cutoff_hz=args.cutoff,
+        fps=args.fps,
+    )
     print(format_table(results))
     report_dir = Path(args.report or Path(args.work) / "report")
     for path in write_report(results, report_dir):

@@ -20,8 +20,14 @@ def handle(args) -> int:
     from totalcapture.pipeline.engine import runner
 
     result = runner.run_pipeline(
-        args.seq, args.work, load_config(args.config, args.model), args.scheduler, args.workers, args.frames, args.until,
+        args.seq,
+        args.work,
+        load_config(args.config, args.model),
+        args.scheduler,
+        args.workers,
+        args.frames,
+        args.until,
         progress=not args.no_progress,
-    )  # fmt: skip
+    )
     print(runner.format_summary(result))
     return EXIT_OK if result.ok else EXIT_FAILED_FRAMES

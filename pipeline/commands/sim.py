@@ -58,19 +58,34 @@ def register(subparsers) -> None:
     p.add_argument("--motion", default=None, help="gesture (default) | static | hands")
     p.add_argument("--clothing", action=argparse.BooleanOptionalAction, default=None)
     p.add_argument("--noise-scale", type=float, default=None)
-    p.add_argument("--preset", choices=("legacy", "realistic"), default=None,
-                   help="realism preset (issue 12): legacy (default) | realistic; the options above override it")  # fmt: skip
-    p.add_argument("--drop-frames", default=None, metavar="FIRST:COUNT",
-                   help="no detections at all in these frames (tests gap filling)")  # fmt: skip
-    p.add_argument("--drop-camera", default=None, metavar="VIEW:FIRST:COUNT",
-                   help="fitting view VIEW has no detections for COUNT frames from FIRST")  # fmt: skip
+    p.add_argument(
+        "--preset",
+        choices=("legacy", "realistic"),
+        default=None,
+        help="realism preset (issue 12): legacy (default) | realistic; the options above override it",
+    )
+    p.add_argument(
+        "--drop-frames",
+        default=None,
+        metavar="FIRST:COUNT",
+        help="no detections at all in these frames (tests gap filling)",
+    )
+    p.add_argument(
+        "--drop-camera",
+        default=None,
+        metavar="VIEW:FIRST:COUNT",
+        help="fitting view VIEW has no detections for COUNT frames from FIRST",
+    )
     p.add_argument("--preview", default=None, metavar="FILE.png", help="also write a contact sheet")
     p.add_argument("--scheduler", default="local", help="synchronous | threads | local | tcp://HOST:PORT")
     p.add_argument("--workers", type=int, default=None)
     p.set_defaults(handler=handle_simulate)
 
-    p = subparsers.add_parser("simulate-dataset", help="simulate a population of clothed subjects in a few poses each "
-                              "(Adam's training data): OUT/dataset.yaml and OUT/held_out/dataset.yaml")  # fmt: skip
+    p = subparsers.add_parser(
+        "simulate-dataset",
+        help="simulate a population of clothed subjects in a few poses each "
+        "(Adam's training data): OUT/dataset.yaml and OUT/held_out/dataset.yaml",
+    )
     p.add_argument("out", help="dataset folder to write")
     p.add_argument("--subjects", type=int, default=4, help="training subjects (default 4)")
     p.add_argument("--poses", type=int, default=3, help="poses (frames) per subject (default 3)")
@@ -82,8 +97,12 @@ def register(subparsers) -> None:
     p.add_argument("--height", type=int, default=None, help="image height (default 270)")
     p.add_argument("--noise-scale", type=float, default=None)
     p.add_argument("--clothing", action=argparse.BooleanOptionalAction, default=None)
-    p.add_argument("--preset", choices=("legacy", "realistic"), default=None,
-                   help="realism preset of every subject's capture (as `simulate --preset`; default legacy)")  # fmt: skip
+    p.add_argument(
+        "--preset",
+        choices=("legacy", "realistic"),
+        default=None,
+        help="realism preset of every subject's capture (as `simulate --preset`; default legacy)",
+    )
     p.add_argument("--scheduler", default="local", help="synchronous | threads | local | tcp://HOST:PORT")
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

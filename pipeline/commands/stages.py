@@ -12,8 +12,13 @@ from totalcapture.pipeline.commands.common import EXIT_OK
 def register(subparsers) -> None:
     p = subparsers.add_parser("stages", help="the stage table: kind, inputs, outputs with dims, config section, block")
     p.add_argument("--json", action="store_true", help="as JSON")
-    p.add_argument("--write-manifest", nargs="?", const=str(resource_path(DATA_MANIFEST)), metavar="PATH",
-                   help="regenerate the `artifacts` of data_manifest.yaml from the table (default: the package's)")  # fmt: skip
+    p.add_argument(
+        "--write-manifest",
+        nargs="?",
+        const=str(resource_path(DATA_MANIFEST)),
+        metavar="PATH",
+        help="regenerate the `artifacts` of data_manifest.yaml from the table (default: the package's)",
+    )
     p.set_defaults(handler=handle)
 
 

@@ -19,8 +19,15 @@ def handle(args) -> int:
     from totalcapture.pipeline.engine import runner
 
     table, results = runner.run_sweep(
-        args.seq, args.work, args.set_, load_config(args.config, args.model), scheduler=args.scheduler,
-        workers=args.workers, frames=args.frames, progress=not args.no_progress, until=args.until,
-    )  # fmt: skip
+        args.seq,
+        args.work,
+        args.set_,
+        load_config(args.config, args.model),
+        scheduler=args.scheduler,
+        workers=args.workers,
+        frames=args.frames,
+        progress=not args.no_progress,
+        until=args.until,
+    )
     print(table)
     return EXIT_OK if all(r.ok for r in results) else EXIT_FAILED_FRAMES

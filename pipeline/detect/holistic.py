@@ -78,11 +78,16 @@ class DetectorSettings:
         """The `pipeline.detect.people.PeopleSettings` of these settings."""
         from totalcapture.pipeline.detect.people import PeopleSettings
 
-        return PeopleSettings(max_people=self.max_people, person_score=self.person_score,
-                              min_tracking_confidence=self.min_tracking_confidence,
-                              refine_face_landmarks=self.refine_face_landmarks,
-                              part_confidence=self.part_confidence, tiles=self.tiles, from_3d=self.from_3d,
-                              mask_rounds=self.mask_rounds)  # fmt: skip
+        return PeopleSettings(
+            max_people=self.max_people,
+            person_score=self.person_score,
+            min_tracking_confidence=self.min_tracking_confidence,
+            refine_face_landmarks=self.refine_face_landmarks,
+            part_confidence=self.part_confidence,
+            tiles=self.tiles,
+            from_3d=self.from_3d,
+            mask_rounds=self.mask_rounds,
+        )
 
 
 class HolisticDetector:
@@ -125,8 +130,14 @@ class HolisticDetector:
         pose = None
         if res.pose_landmarks is not None:
             pose = np.array([(p.x * w, p.y * h, p.visibility) for p in res.pose_landmarks.landmark], np.float64)
-        return holistic_to_total137(pose, xy(res.left_hand_landmarks), xy(res.right_hand_landmarks),
-                                    xy(res.face_landmarks), (w, h), self.settings.part_confidence)  # fmt: skip
+        return holistic_to_total137(
+            pose,
+            xy(res.left_hand_landmarks),
+            xy(res.right_hand_landmarks),
+            xy(res.face_landmarks),
+            (w, h),
+            self.settings.part_confidence,
+        )
 
 
 @dataclass
@@ -147,8 +158,10 @@ class DetectReport:
         self.failures += other.failures
 
     def summary(self) -> str:
-        lines = [f"detect: wrote {self.written} OpenPose files, kept {self.skipped_existing} existing, "
-                 f"{len(self.missing)} camera-frames without an image, {len(self.failures)} failed"]  # fmt: skip
+        lines = [
+            f"detect: wrote {self.written} OpenPose files, kept {self.skipped_existing} existing, "
+            f"{len(self.missing)} camera-frames without an image, {len(self.failures)} failed"
+        ]
         lines += [f"  camera {c}, frame {f}: {m}" for c, f, m in self.failures[:20]]
         return "\n".join(lines)
 
@@ -208,8 +221,11 @@ def detect_camera(
                 if progress is not None:
                     progress.update(1)
     if report.missing:
-        log.warning("camera %s: %d frames have no image (video shorter than the sequence): treated as missing",
-                    camera, len(report.missing))  # fmt: skip
+        log.warning(
+            "camera %s: %d frames have no image (video shorter than the sequence): treated as missing",
+            camera,
+            len(report.missing),
+        )
     return report
 
 
@@ -229,9 +245,15 @@ def write_openpose_people(path: str | Path, people: list[np.ndarray], ids: list[
     path.write_text(json.dumps({"version": 1.3, "people": entries}))
 
 
-def detect_people_frames(manifest: SequenceManifest, cameras: list[str], frames: list[int],
-                         settings: DetectorSettings, overwrite: bool = False, chunk_frames: int = 0,
-                         progress=None) -> DetectReport:  # fmt: skip
+def detect_people_frames(
+    manifest: SequenceManifest,
+    cameras: list[str],
+    frames: list[int],
+    settings: DetectorSettings,
+    overwrite: bool = False,
+    chunk_frames: int = 0,
+    progress=None,
+) -> DetectReport:
     """Every person of `cameras` over `frames` (consecutive chunks of `chunk_frames`, 0 = one chunk; a fresh
     `PeopleDetector` per chunk and wherever a frame does not follow the previous one), writing OpenPose JSON. A
     frame is detected when a camera lacks its file (or `overwrite`); existing files are kept unless `overwrite`."""

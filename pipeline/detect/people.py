@@ -221,10 +221,13 @@ class PersonLandmarks:
             warnings.simplefilter("ignore")
             self._graph = solution(
                 graph_config=_LANDMARK_GRAPH,
-                side_inputs={"model_complexity": 1, "enable_segmentation": False,
-                             "refine_face_landmarks": settings.refine_face_landmarks},
+                side_inputs={
+                    "model_complexity": 1,
+                    "enable_segmentation": False,
+                    "refine_face_landmarks": settings.refine_face_landmarks,
+                },
                 calculator_params={_PRESENCE_PARAM: settings.min_tracking_confidence},
-            )  # fmt: skip
+            )
 
     def reset(self) -> None:
         """Forget the hands' and face's tracking (before following another person)."""
@@ -234,8 +237,9 @@ class PersonLandmarks:
         """(137, 3) float32 keypoints and the next ROI (4,), or None when the ROI holds no person."""
         h, w = rgb.shape[:2]
         cx, cy, side, rot = (float(x) for x in roi)
-        rect = self._rect.NormalizedRect(x_center=cx / w, y_center=cy / h, width=side / w, height=side / h,
-                                         rotation=rot)  # fmt: skip
+        rect = self._rect.NormalizedRect(
+            x_center=cx / w, y_center=cy / h, width=side / w, height=side / h, rotation=rot
+        )
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             res = self._graph.process({"image": rgb, "roi": rect})
@@ -247,8 +251,14 @@ class PersonLandmarks:
         def xy(lms):
             return None if lms is None else np.array([(p.x, p.y) for p in lms.landmark], np.float64) * scale
 
-        kp = holistic_to_total137(pose, xy(res.left_hand_landmarks), xy(res.right_hand_landmarks),
-                                  xy(res.face_landmarks), (w, h), self.settings.part_confidence)  # fmt: skip
+        kp = holistic_to_total137(
+            pose,
+            xy(res.left_hand_landmarks),
+            xy(res.right_hand_landmarks),
+            xy(res.face_landmarks),
+            (w, h),
+            self.settings.part_confidence,
+        )
         aux = xy(res.auxiliary_landmarks)
         nxt = alignment_roi(aux[0], aux[1]) if aux is not None and len(aux) >= 2 else roi
         return kp, nxt
@@ -359,8 +369,9 @@ class CameraPeople:
             if round_ and not started:
                 break
 
-    def start(self, rgb: np.ndarray, frame: int, roi: np.ndarray, near: np.ndarray | None = None,
-              origin: str = "detector") -> bool:  # fmt: skip
+    def start(
+        self, rgb: np.ndarray, frame: int, roi: np.ndarray, near: np.ndarray | None = None, origin: str = "detector"
+    ) -> bool:
         """Start a track at `roi` if it holds a person who is none of the tracked ones (and, with `near` (25+, 3)
         the body it was proposed for, who is that person). Returns whether it did."""
         if len(self.tracks) >= self.settings.max_people:

@@ -97,8 +97,9 @@ class LazyFrames:
         if self.name in self.inst.stored_names or self.planned is None:
             return self.inst.read_frame(self.name, index)
         pi = self.planned
-        return derive_frame(pi.stage, self.inst, index, pi.context, pi.config,
-                            lambda n: self.inst.read_frame(n, index))[self.name]  # fmt: skip
+        return derive_frame(
+            pi.stage, self.inst, index, pi.context, pi.config, lambda n: self.inst.read_frame(n, index)
+        )[self.name]
 
 
 class FrameSeries(NamedTuple):
@@ -174,8 +175,9 @@ class Stage:
         return self.kind == "reduction" and self.over == "dataset"
 
 
-def output(dims: str, dtype: str, doc: str = "", chunks: tuple[int, ...] | None = None,
-           compressor: str = "zstd") -> ArrayDecl:  # fmt: skip
+def output(
+    dims: str, dtype: str, doc: str = "", chunks: tuple[int, ...] | None = None, compressor: str = "zstd"
+) -> ArrayDecl:
     """One output array of a stage: named dims, space-separated (a per-frame stage's start with `frame`), dtype,
     description. `chunks` default: one frame per chunk along `frame`, the whole dim elsewhere (-1)."""
     names = tuple(dims.split())
@@ -283,8 +285,9 @@ def check_wiring(stages: list[Stage]) -> list[Stage]:
             problems.append(f"stage {s.name!r} declared twice")
         by_name[s.name] = s
         if not isinstance(s.outputs, dict):
-            problems.append(f"stage {s.name!r}: outputs must map names to output(...) declarations, "
-                            f"got {type(s.outputs).__name__}")  # fmt: skip
+            problems.append(
+                f"stage {s.name!r}: outputs must map names to output(...) declarations, got {type(s.outputs).__name__}"
+            )
             continue
         for out, decl in s.outputs.items():
             full = f"{s.name}.{out}"
@@ -300,8 +303,10 @@ def check_wiring(stages: list[Stage]) -> list[Stage]:
             if s.kind == "reduction" and "frame" in dims[:1]:
                 problems.append(f"artifact {full}: a reduction's arrays have dims of their own, not 'frame' {dims}")
         if set(s.derived) - set(s.outputs) or (s.derived and s.derive is None) or s.kind != "frame" and s.derived:
-            problems.append(f"stage {s.name!r}: derived outputs {s.derived} must be outputs of a per-frame stage "
-                            "with a `derive` function")  # fmt: skip
+            problems.append(
+                f"stage {s.name!r}: derived outputs {s.derived} must be outputs of a per-frame stage "
+                "with a `derive` function"
+            )
         params = inspect.signature(s.func).parameters
         expected = set(s.inputs) | {"config"} | ({"state"} if s.block_state is not None else set())
         if s.block_state is not None and s.block_of is None:
@@ -490,8 +495,9 @@ def ensure_instances(p: Plan, store: ArtifactStore) -> dict[tuple[str, str | Non
             "sequence": sequence,
             "sequence_name": pi.sequence,
         }
-        out[(pi.name, pi.sequence)] = store.ensure_instance(pi.name, pi.key, attrs, pi.frames, list(pi.arrays),
-                                                            pi.block, pi.stage.derived)  # fmt: skip
+        out[(pi.name, pi.sequence)] = store.ensure_instance(
+            pi.name, pi.key, attrs, pi.frames, list(pi.arrays), pi.block, pi.stage.derived
+        )
     return out
 
 
@@ -516,8 +522,12 @@ class _Stamper:
     """Stored stamps and statuses of upstream instances. At planning (`instances` given) each instance's arrays are
     read whole, once; inside a task (`store` given) one block-sized span at a time, kept for the task."""
 
-    def __init__(self, plan: Plan, instances: dict[tuple[str, str | None], Instance] | None = None,
-                 store: ArtifactStore | None = None):  # fmt: skip
+    def __init__(
+        self,
+        plan: Plan,
+        instances: dict[tuple[str, str | None], Instance] | None = None,
+        store: ArtifactStore | None = None,
+    ):
         self.plan, self.instances, self.store = plan, instances, store
         self._stored: dict[tuple[str, str | None], np.ndarray] = {}
         self._status: dict[tuple[str, str | None], np.ndarray] = {}
@@ -591,8 +601,14 @@ def expected_stamp(pi: PlannedInstance, index: int, plan: Plan, stamps: _Stamper
     return _combine(parts)
 
 
-def derive_frame(stage: Stage, inst: Instance, index: int, context: RunContext | None, config: BaseModel,
-                 read: Callable[[str], np.ndarray]) -> dict[str, np.ndarray]:  # fmt: skip
+def derive_frame(
+    stage: Stage,
+    inst: Instance,
+    index: int,
+    context: RunContext | None,
+    config: BaseModel,
+    read: Callable[[str], np.ndarray],
+) -> dict[str, np.ndarray]:
     """The derived outputs of finished frame `index` of `inst`, recomputed from its stored outputs (`read(name)`
     reads one) and, for a stage with `files`, the files (which must be those it was computed from)."""
     frame = inst.frames[index]
@@ -658,8 +674,15 @@ def run_task(spec: TaskSpec, plan: Plan, *_deps: Any) -> list[TaskRecord]:
 class _BlockTask:
     """The frames of one task, computed one by one and written together every `FLUSH_S` seconds and at the end."""
 
-    def __init__(self, plan: Plan, pi: PlannedInstance, inst: Instance, store: ArtifactStore, indices: list[int],
-                 frames: list[int | None]):  # fmt: skip
+    def __init__(
+        self,
+        plan: Plan,
+        pi: PlannedInstance,
+        inst: Instance,
+        store: ArtifactStore,
+        indices: list[int],
+        frames: list[int | None],
+    ):
         self.plan, self.pi, self.inst, self.store = plan, pi, inst, store
         self.indices, self.frames = indices, frames
         self.inputs = _BlockInputs(plan, pi, indices, store)
@@ -849,8 +872,9 @@ class _BlockInputs:
             values.append(self._derived[dk][inp.artifact].copy())
         return values[0] if inp.offsets == (0,) else values
 
-    def _frame(self, up: PlannedInstance, inst: Instance, name: str, j: int, lo: int, hi: int,
-               status: np.ndarray) -> np.ndarray:  # fmt: skip
+    def _frame(
+        self, up: PlannedInstance, inst: Instance, name: str, j: int, lo: int, hi: int, status: np.ndarray
+    ) -> np.ndarray:
         """Stored frame j of `name`, from one read of the span lo..hi-1."""
         k = (up.name, up.sequence, name, lo, hi)
         if k not in self._spans:
@@ -1020,8 +1044,12 @@ def build_graph(p: Plan, instances: dict[tuple[str, str | None], Instance]) -> t
                 frames = tuple(int(pi.context.manifest.frames[i]) for i in group)
                 label = str(frames[0]) if len(frames) == 1 else f"{frames[0]}..{frames[-1]}"
             task_key = f"{pi.name}-{pi.key}-{label}"
-            graph[task_key] = (run_task, TaskSpec(pi.name, pi.sequence, frames), plan_key,
-                               *sorted(outputs[d] for d in deps))  # fmt: skip
+            graph[task_key] = (
+                run_task,
+                TaskSpec(pi.name, pi.sequence, frames),
+                plan_key,
+                *sorted(outputs[d] for d in deps),
+            )
             mine[group] = len(outputs)
             outputs.append(task_key)
         task_of[k] = mine

@@ -123,8 +123,11 @@ def run_pipeline(
         # ingest.max_people: auto -> the participants found (a pre-pass; sequences needing the detector get it first)
         from totalcapture.pipeline.stages.people_count import resolve_people
 
-        config, _ = resolve_people(config, contexts, lambda cfg: run_pipeline(
-            seq, work, cfg, scheduler, workers, frames, "detect", progress, stages))  # fmt: skip
+        config, _ = resolve_people(
+            config,
+            contexts,
+            lambda cfg: run_pipeline(seq, work, cfg, scheduler, workers, frames, "detect", progress, stages),
+        )
     store = ArtifactStore(location)
     if frames is None or isinstance(frames, str):
         wanted = {c.manifest.name: parse_frames(frames, c.manifest.frames) for c in contexts}
@@ -224,8 +227,7 @@ def check_delivery(plan: G.Plan, instances: dict, graph: dict, keys: list[str]) 
         if indices.size:
             n += int(indices.size)
             out += [(k, index, reason) for index, reason in sorted(inst.check_chunks(indices).items())]
-    log.debug("delivery check: %d finished frames checked in %.3f s, %d damaged", n, time.perf_counter() - t0,
-              len(out))  # fmt: skip
+    log.debug("delivery check: %d finished frames checked in %.3f s, %d damaged", n, time.perf_counter() - t0, len(out))
     return out
 
 
@@ -299,8 +301,10 @@ def _task_records(raw: list, graph: dict, plan: G.Plan, store: ArtifactStore) ->
         culprit = getattr(item.error, "task", None)
         culprit = getattr(culprit, "key", culprit)
         if culprit is not None and str(culprit) != item.key:
-            out += [G.TaskRecord(spec.stage, f, G.SKIPPED, 0.0, f"skipped: task {culprit} failed", spec.sequence)
-                    for f in frames]  # fmt: skip
+            out += [
+                G.TaskRecord(spec.stage, f, G.SKIPPED, 0.0, f"skipped: task {culprit} failed", spec.sequence)
+                for f in frames
+            ]
             continue
         text = (str(item.error).splitlines() or [""])[0][:300]
         pi = plan.lookup(spec.stage, spec.sequence)
@@ -314,16 +318,19 @@ def _task_records(raw: list, graph: dict, plan: G.Plan, store: ArtifactStore) ->
                 continue
             where = spec.stage if f is None else f"{spec.stage}, frame {f}"
             if type(item.error).__name__ == "KilledWorker":
-                message = (f"{where}: the workers running this task died ({type(item.error).__name__}: {text}); "
-                           "out of memory (see the workers' memory limit) or killed")  # fmt: skip
+                message = (
+                    f"{where}: the workers running this task died ({type(item.error).__name__}: {text}); "
+                    "out of memory (see the workers' memory limit) or killed"
+                )
             else:
                 message = f"{where}: {type(item.error).__name__}: {text}"
             failed.append((i, message))
             out.append(G.TaskRecord(spec.stage, f, G.FAILED, 0.0, message, spec.sequence))
         if failed:
             inst.mark_failed_many([i for i, _ in failed], [m for _, m in failed])
-            log.warning("%s%s", failed[0][1], f" (and {len(failed) - 1} more frames of the block)" if len(failed) > 1
-                        else "")  # fmt: skip
+            log.warning(
+                "%s%s", failed[0][1], f" (and {len(failed) - 1} more frames of the block)" if len(failed) > 1 else ""
+            )
     return out
 
 
@@ -431,8 +438,10 @@ def _sequence_context(root, location: str) -> G.RunContext:
         try:
             _CONTEXTS[key] = G.RunContext(discover_sequence(root), location)
         except Exception as exc:
-            raise StoreError(f"{root}: the sequence this stage read cannot be opened ({exc}); its derived outputs "
-                             "are recomputed from its files") from exc  # fmt: skip
+            raise StoreError(
+                f"{root}: the sequence this stage read cannot be opened ({exc}); its derived outputs "
+                "are recomputed from its files"
+            ) from exc
     return _CONTEXTS[key]
 
 
@@ -510,14 +519,20 @@ def recompute_damaged(damage) -> str | None:
     try:
         for index, reason in sorted(bad.items()):
             inst.invalidate(index, f"damaged chunk ({reason}) found when read")
-        result = run_pipeline(damage.sequence, damage.work, config, "synchronous", frames=frames,
-                              until=damage.stage, progress=False)  # fmt: skip
+        result = run_pipeline(
+            damage.sequence, damage.work, config, "synchronous", frames=frames, until=damage.stage, progress=False
+        )
     except (StoreError, InputError, ValueError, OSError) as exc:
         return f"the recomputation failed: {str(exc).splitlines()[0][:200]}"
     if not result.ok:
         return f"the recomputation failed: {result.summary.failed[0].error.splitlines()[0][:200]}"
-    log.warning("%s/%s: recomputed %s from its inputs in the store (%.1f s)", damage.location, inst.path,
-                dataclasses.replace(damage, frames=frames or ()).what, time.perf_counter() - t0)  # fmt: skip
+    log.warning(
+        "%s/%s: recomputed %s from its inputs in the store (%.1f s)",
+        damage.location,
+        inst.path,
+        dataclasses.replace(damage, frames=frames or ()).what,
+        time.perf_counter() - t0,
+    )
     return None
 
 
@@ -611,8 +626,10 @@ def verify_store(work: str, repair: bool = False) -> tuple[str, int]:
             InstanceLocks(location).files.remove(name)
             lines.append(f"  removed the stale lock {name}")
     verdict = "ok" if not n_bad else ("repaired" if repair else "CORRUPT (run `totalcapture verify WORK --repair`)")
-    lines.append(f"{location}: {len(store.instances())} stage instances, {n_frames} finished frames checked, "
-                 f"{n_bad} corrupt: {verdict}")  # fmt: skip
+    lines.append(
+        f"{location}: {len(store.instances())} stage instances, {n_frames} finished frames checked, "
+        f"{n_bad} corrupt: {verdict}"
+    )
     return "\n".join(lines), n_bad
 
 
@@ -656,8 +673,9 @@ def with_value(config: PipelineConfig, stage: str, param: str, value) -> Pipelin
         raise ConfigError(f"--set {stage}.{param}={value!r}: {exc.errors()[0]['msg']}") from exc
 
 
-def run_sweep(seq, work, spec: str, config: PipelineConfig | None = None, until: str | None = None,
-              **run_kwargs) -> tuple[str, list[RunResult]]:  # fmt: skip
+def run_sweep(
+    seq, work, spec: str, config: PipelineConfig | None = None, until: str | None = None, **run_kwargs
+) -> tuple[str, list[RunResult]]:
     """Run the graph once per value, up to `until` (default: the last stage configured by the swept section that
     writes keypoints, else its last stage); the table shows `until`'s summary metrics."""
     config = config or PipelineConfig()
@@ -734,8 +752,10 @@ def parse_formats(spec: str | None) -> tuple[str, ...]:
     names = tuple(dict.fromkeys(x.strip() for x in (spec or "ply").split(",") if x.strip()))
     bad = [n for n in names if n not in EXPORT_FORMATS]
     if bad or not names:
-        raise ValueError(f"--format {spec!r}: unknown {bad or 'empty'}; choose from {', '.join(EXPORT_FORMATS)} "
-                         "(comma-separated for several)")  # fmt: skip
+        raise ValueError(
+            f"--format {spec!r}: unknown {bad or 'empty'}; choose from {', '.join(EXPORT_FORMATS)} "
+            "(comma-separated for several)"
+        )
     if "ply" in names and "obj" in names:
         raise ValueError("--format: choose one mesh format, ply or obj")
     return names
@@ -752,21 +772,40 @@ def _sequence_fps(inst: Instance) -> float | None:
         return None
 
 
-def export_stage(work: str, stage: str, out: str | Path | None = None, key: str | None = None,
-                 mesh_format: str | None = "ply", sequence: str | None = None, *, force: bool = False,
-                 frames: str | None = None, fps: float | None = None,
-                 person: str | int | None = None) -> dict[str, Path]:  # fmt: skip
+def export_stage(
+    work: str,
+    stage: str,
+    out: str | Path | None = None,
+    key: str | None = None,
+    mesh_format: str | None = "ply",
+    sequence: str | None = None,
+    *,
+    force: bool = False,
+    frames: str | None = None,
+    fps: float | None = None,
+    person: str | int | None = None,
+) -> dict[str, Path]:
     """`_export_stage` (the formats, below), `recovering` from damaged chunks: the exported frames' chunks are
     checked first (`Instance.check_chunks`), and damaged frames are recomputed from their inputs, or named with the
     repair commands, before anything is written."""
-    return recovering(_export_stage, work, stage, out, key, mesh_format, sequence, force=force, frames=frames,
-                      fps=fps, person=person)  # fmt: skip
+    return recovering(
+        _export_stage, work, stage, out, key, mesh_format, sequence, force=force, frames=frames, fps=fps, person=person
+    )
 
 
-def _export_stage(work: str, stage: str, out: str | Path | None = None, key: str | None = None,
-                  mesh_format: str | None = "ply", sequence: str | None = None, *, force: bool = False,
-                  frames: str | None = None, fps: float | None = None,
-                  person: str | int | None = None) -> dict[str, Path]:  # fmt: skip
+def _export_stage(
+    work: str,
+    stage: str,
+    out: str | Path | None = None,
+    key: str | None = None,
+    mesh_format: str | None = "ply",
+    sequence: str | None = None,
+    *,
+    force: bool = False,
+    frames: str | None = None,
+    fps: float | None = None,
+    person: str | int | None = None,
+) -> dict[str, Path]:
     """Write a stage's results in `mesh_format` (one of `EXPORT_FORMATS`, or several comma-separated).
 
     ply / obj (the default): `keypoints3d.npz` (docs/formats.md#export-formats: frames, body25, hand_left, hand_right, face70;
@@ -809,19 +848,38 @@ def _export_stage(work: str, stage: str, out: str | Path | None = None, key: str
     has_model = "params" in inst.array_names() and has_output(inst, "vertices")
     if any(f in MODEL_FORMATS for f in formats) and not has_model:
         need = [f for f in formats if f in MODEL_FORMATS]
-        raise ExportError(f"--stage {stage!r} has no meshes or model parameters; --format {','.join(need)} "
-                          f"needs a fit stage ({', '.join(s for s in KEYPOINT_STAGES if s != 'triangulate')})")  # fmt: skip
+        raise ExportError(
+            f"--stage {stage!r} has no meshes or model parameters; --format {','.join(need)} "
+            f"needs a fit stage ({', '.join(s for s in KEYPOINT_STAGES if s != 'triangulate')})"
+        )
     default = Path(work) / "results" / stage if sequence is None else Path(work) / "results" / sequence / stage
     out = Path(out) if out is not None else default
     out.mkdir(parents=True, exist_ok=True)
     written: dict[str, Path] = {}
     if several and any(f in ("ply", "obj") for f in formats):
-        written["keypoints"] = _write_keypoints_npz(out / "keypoints3d.npz", kp_people[:, persons], frame_numbers,
-                                                    persons, None if std_people is None else std_people[:, persons])  # fmt: skip
+        written["keypoints"] = _write_keypoints_npz(
+            out / "keypoints3d.npz",
+            kp_people[:, persons],
+            frame_numbers,
+            persons,
+            None if std_people is None else std_people[:, persons],
+        )
     for k in persons:
-        files = _export_person(inst, stage, out / person_dir_name(k) if several else out, formats, kp_people[:, k],
-                               idx, frame_numbers, k, has_model, fps, force, write_npz=not several,
-                               std=None if std_people is None else std_people[:, k])  # fmt: skip
+        files = _export_person(
+            inst,
+            stage,
+            out / person_dir_name(k) if several else out,
+            formats,
+            kp_people[:, k],
+            idx,
+            frame_numbers,
+            k,
+            has_model,
+            fps,
+            force,
+            write_npz=not several,
+            std=None if std_people is None else std_people[:, k],
+        )
         written.update({f"{kind}_person{k}" if several else kind: path for kind, path in files.items()})
     return written
 
@@ -833,8 +891,9 @@ def joint_std_of(store: ArtifactStore, inst: Instance, frame_numbers: np.ndarray
     fit_stage = next(s.inputs["params"].stage for s in STAGES if s.name == "joint_uncertainty")
     if inst.stage != fit_stage:
         return None
-    found = [i for i in store.instances("joint_uncertainty")
-             if (i.attrs.get("upstream") or {}).get(inst.stage) == inst.key]  # fmt: skip
+    found = [
+        i for i in store.instances("joint_uncertainty") if (i.attrs.get("upstream") or {}).get(inst.stage) == inst.key
+    ]
     if not found:
         return None
     unc = max(found, key=lambda i: (i.attrs.get("last_run") or "", i.attrs.get("created") or ""))
@@ -852,8 +911,13 @@ def joint_std_of(store: ArtifactStore, inst: Instance, frame_numbers: np.ndarray
     return out
 
 
-def _write_keypoints_npz(path: Path, kp: np.ndarray, frame_numbers: np.ndarray, persons: list[int] | None = None,
-                         std: np.ndarray | None = None) -> Path:  # fmt: skip
+def _write_keypoints_npz(
+    path: Path,
+    kp: np.ndarray,
+    frame_numbers: np.ndarray,
+    persons: list[int] | None = None,
+    std: np.ndarray | None = None,
+) -> Path:
     """keypoints3d.npz of kp (frame, [person,] 137, xyz[c]); with `persons`, the arrays keep the person axis; with
     `std` (frame, [person,] 137, 3) metres, `<group>_std` arrays beside each group (per-axis std, world frame)."""
     arrays = {"frames": frame_numbers.astype(np.int64)}
@@ -869,9 +933,21 @@ def _write_keypoints_npz(path: Path, kp: np.ndarray, frame_numbers: np.ndarray, 
     return path
 
 
-def _export_person(inst, stage: str, out: Path, formats: tuple[str, ...], kp_all: np.ndarray, idx: np.ndarray,
-                   frame_numbers: np.ndarray, person: int, has_model: bool, fps: float | None, force: bool,
-                   write_npz: bool, std: np.ndarray | None = None) -> dict[str, Path]:  # fmt: skip
+def _export_person(
+    inst,
+    stage: str,
+    out: Path,
+    formats: tuple[str, ...],
+    kp_all: np.ndarray,
+    idx: np.ndarray,
+    frame_numbers: np.ndarray,
+    person: int,
+    has_model: bool,
+    fps: float | None,
+    force: bool,
+    write_npz: bool,
+    std: np.ndarray | None = None,
+) -> dict[str, Path]:
     """The files of one person slot under `out`: kp_all (frame, 137, xyz[c]) of the exported frames `idx`; `std`
     (frame, 137, 3) metres, the joints' per-axis std (`joint_std_of`), goes into keypoints3d.npz, the glb's
     extras and `keypoints3d_std.trc`."""

@@ -62,8 +62,13 @@ def _local_worker_config() -> dict:
     return settings
 
 
-WORKER_ENVIRON = {"MALLOC_TRIM_THRESHOLD_": 33554432, "MALLOC_MMAP_THRESHOLD_": 33554432, "OMP_NUM_THREADS": 1,
-                  "MKL_NUM_THREADS": 1, "OPENBLAS_NUM_THREADS": 1}  # fmt: skip
+WORKER_ENVIRON = {
+    "MALLOC_TRIM_THRESHOLD_": 33554432,
+    "MALLOC_MMAP_THRESHOLD_": 33554432,
+    "OMP_NUM_THREADS": 1,
+    "MKL_NUM_THREADS": 1,
+    "OPENBLAS_NUM_THREADS": 1,
+}
 """Environment of a LocalCluster's worker processes. distributed's default trims the heap at 64 KiB
 (`MALLOC_TRIM_THRESHOLD_=65536`): the fits, which allocate and free large temporaries every iteration, then run
 about 2x slower in a worker than in the synchronous scheduler (fit_keypoints 0.128 against 0.061 s/frame on the

@@ -187,9 +187,15 @@ class ArtifactStore:
         return cache[path]
 
     def ensure_instance(
-        self, stage: str, key: str, attrs: dict, frames: tuple[int, ...] | None, arrays: list[ArraySpec],
-        block: int = 1, optional: tuple[str, ...] = (),
-    ) -> Instance:  # fmt: skip
+        self,
+        stage: str,
+        key: str,
+        attrs: dict,
+        frames: tuple[int, ...] | None,
+        arrays: list[ArraySpec],
+        block: int = 1,
+        optional: tuple[str, ...] = (),
+    ) -> Instance:
         """Create the instance's group and arrays, or check that an existing one matches.
 
         frames: the frame numbers of a per-frame stage's sequence, or None for a reduction (one task, own dims).
@@ -202,8 +208,9 @@ class ArtifactStore:
         task_dim = ["task"] if frames is None else ["frame"]
         if path in self.root and self._incomplete(path, arrays):
             # a run killed while creating the instance: nothing in it can be finished, so it is created again
-            log.warning("%s/%s: incomplete stage instance (a run was killed creating it); recreating it",
-                        self.location, path)  # fmt: skip
+            log.warning(
+                "%s/%s: incomplete stage instance (a run was killed creating it); recreating it", self.location, path
+            )
             del self.root[path]
             self.__dict__.get("_instances", {}).pop(path, None)
         if path in self.root:
@@ -224,18 +231,36 @@ class ArtifactStore:
             return inst
         group = self.root.require_group(path)
         # one write of the group's metadata (attrs.update writes it once per key: slow with 100k frame numbers)
-        group.update_attributes({**attrs, "frames": list(frames or ()), "kind": "frame" if frames else "reduction",
-                                 "created": _now(), "block": block})  # fmt: skip
+        group.update_attributes(
+            {
+                **attrs,
+                "frames": list(frames or ()),
+                "kind": "frame" if frames else "reduction",
+                "created": _now(),
+                "block": block,
+            }
+        )
         book = _compressors("zstd")
-        group.create_array(STATUS, shape=(n,), chunks=(block,), dtype="int8", fill_value=0, dimension_names=task_dim,
-                           config=_ARRAY_CONFIG, compressors=book)  # fmt: skip
-        group.create_array(ERROR, shape=(n,), chunks=(block,), dtype=str, fill_value="", dimension_names=task_dim,
-                           compressors=book)  # fmt: skip
-        group.create_array(STAMP, shape=(n,), chunks=(block,), dtype=str, fill_value="", dimension_names=task_dim,
-                           compressors=book)  # fmt: skip
+        group.create_array(
+            STATUS,
+            shape=(n,),
+            chunks=(block,),
+            dtype="int8",
+            fill_value=0,
+            dimension_names=task_dim,
+            config=_ARRAY_CONFIG,
+            compressors=book,
+        )
+        group.create_array(
+            ERROR, shape=(n,), chunks=(block,), dtype=str, fill_value="", dimension_names=task_dim, compressors=book
+        )
+        group.create_array(
+            STAMP, shape=(n,), chunks=(block,), dtype=str, fill_value="", dimension_names=task_dim, compressors=book
+        )
         if frames is not None:
-            coord = group.create_array(FRAME_COORD, shape=(n,), chunks=(n,), dtype="int64", fill_value=-1,
-                                       dimension_names=["frame"])  # fmt: skip
+            coord = group.create_array(
+                FRAME_COORD, shape=(n,), chunks=(n,), dtype="int64", fill_value=-1, dimension_names=["frame"]
+            )
             coord[:] = np.asarray(frames, dtype=np.int64)
         for spec in arrays:
             chunks, shards = _block_layout(spec, block if frames is not None else 1)
@@ -542,8 +567,13 @@ class Instance:
             self._set_span(ERROR, lo, hi, idx - lo, np.asarray([m[:4000] for m in messages], dtype=object))
             self._set_span(STATUS, lo, hi, idx - lo, FAILED)
         except OSError as exc:
-            log.warning("%s/%s: cannot record the failure of %s (%s)", self.store.location, self.path,
-                        self._where(int(idx[0])), exc.strerror or exc)  # fmt: skip
+            log.warning(
+                "%s/%s: cannot record the failure of %s (%s)",
+                self.store.location,
+                self.path,
+                self._where(int(idx[0])),
+                exc.strerror or exc,
+            )
 
     def invalidate(self, index: int, reason: str) -> None:
         """Mark a frame not done (its chunks will be rewritten by the next run), logging why."""
@@ -561,8 +591,11 @@ class Instance:
         if _frame_chunked(arr):
             key = self._chunk_key(name, arr, index)
             if not self.store.chunk_exists(key):
-                raise self.damaged(name, {index: f"the chunk file {_relative(key)} is missing on disk"},
-                                   f"chunk for frame {self.frames[index]} is missing on disk")  # fmt: skip
+                raise self.damaged(
+                    name,
+                    {index: f"the chunk file {_relative(key)} is missing on disk"},
+                    f"chunk for frame {self.frames[index]} is missing on disk",
+                )
         return self._decode(name, arr, index)
 
     def read_span(self, name: str, lo: int, hi: int, done: np.ndarray) -> np.ndarray:
@@ -611,9 +644,16 @@ class Instance:
         names the stage, instance, frames and array and gives the repair; `.damage` holds the same as `Damage`."""
         attrs = self.attrs
         seq = attrs.get("sequence")
-        damage = Damage(self.store.location, self.stage, self.key, name, dict(sorted(bad.items())),
-                        tuple(() if self.is_reduction else (int(self.frames[i]) for i in sorted(bad))),
-                        seq if isinstance(seq, str) else None, attrs.get("sequence_name"))  # fmt: skip
+        damage = Damage(
+            self.store.location,
+            self.stage,
+            self.key,
+            name,
+            dict(sorted(bad.items())),
+            tuple(() if self.is_reduction else (int(self.frames[i]) for i in sorted(bad))),
+            seq if isinstance(seq, str) else None,
+            attrs.get("sequence_name"),
+        )
         err = CorruptChunkError(damage.message(note=note, fallback=fallback))
         err.damage = damage  # type: ignore[attr-defined]
         return err
@@ -745,8 +785,9 @@ class Instance:
                 for b in np.unique(done // per):
                     rel = self._chunk_key(name, arr, int(b) * per).rsplit("/c/", 1)[1]
                     if rel not in present:
-                        missing.update({int(i): f"{name}: the chunk file c/{rel} is missing"
-                                        for i in done[done // per == b]})  # fmt: skip
+                        missing.update(
+                            {int(i): f"{name}: the chunk file c/{rel} is missing" for i in done[done // per == b]}
+                        )
                 if missing:
                     raise self.damaged(name, missing)
         return self._decode(name, arr, ...)
@@ -887,15 +928,18 @@ class Damage:
     def what(self) -> str:
         if not self.frames:
             return "the reduction's result"
-        shown = ", ".join(map(str, self.frames[:10])) + (f" (+{len(self.frames) - 10} more)" if len(self.frames) > 10
-                                                          else "")  # fmt: skip
+        shown = ", ".join(map(str, self.frames[:10])) + (
+            f" (+{len(self.frames) - 10} more)" if len(self.frames) > 10 else ""
+        )
         return f"frame {shown}" if len(self.frames) == 1 else f"frames {shown}"
 
     def repair_commands(self) -> list[str]:
         """The commands that recompute the damaged frames: mark them for recomputation, then the run."""
         seq = self.sequence if self.sequence else "SEQ"
-        return [f"totalcapture verify {self.work} --repair",
-                f"totalcapture run {seq} --work {self.work} --until {self.stage}"]  # fmt: skip
+        return [
+            f"totalcapture verify {self.work} --repair",
+            f"totalcapture run {seq} --work {self.work} --until {self.stage}",
+        ]
 
     def message(self, note: str = "", fallback: str = "") -> str:
         first = next(iter(self.bad.values()), fallback or "it does not decode").removeprefix(f"{self.array}: ")
@@ -1076,8 +1120,11 @@ class InstanceLocks:
                     time.sleep(0.01)
                     continue
                 if not _holder_alive(other):
-                    log.warning("%s: cleared the stale lock of a run that died (%s)", self.files.path(name),
-                                describe_holder(other))  # fmt: skip
+                    log.warning(
+                        "%s: cleared the stale lock of a run that died (%s)",
+                        self.files.path(name),
+                        describe_holder(other),
+                    )
                     if self.files.read(name) == other:
                         self.files.remove(name)
                     continue

@@ -205,8 +205,16 @@ def _build(raw: list[dict], scale: float, path: Path) -> list[Camera]:
             raise InputError(f"{where}: rational / thin-prism distortion (k4..) is not supported")
         dist = np.concatenate([dist, np.zeros(5)])[:5]
         try:
-            out.append(Camera(name=str(entry["name"]), K=K.tolist(), distortion=tuple(dist.tolist()), R=R.tolist(),
-                              t=tuple((t * scale).tolist()), resolution=entry["size"]))  # fmt: skip
+            out.append(
+                Camera(
+                    name=str(entry["name"]),
+                    K=K.tolist(),
+                    distortion=tuple(dist.tolist()),
+                    R=R.tolist(),
+                    t=tuple((t * scale).tolist()),
+                    resolution=entry["size"],
+                )
+            )
         except ValidationError as exc:
             err = exc.errors()[0]
             raise InputError(f"{where}: {'.'.join(map(str, err['loc']))}: {err['msg']}") from exc
@@ -246,8 +254,16 @@ def _read_toml(path: Path, image_sizes: dict) -> tuple[list[dict], str | None]:
             raise InputError(f"{where}: missing keys {missing}")
         if table.get("fisheye", False):
             raise InputError(f"{where}: fisheye cameras are not supported (the OpenCV pinhole model only)")
-        raw.append({"name": str(table.get("name", key)), "K": table["matrix"], "dist": table["distortions"],
-                    "R": table["rotation"], "t": table["translation"], "size": _size(table["size"], where)})  # fmt: skip
+        raw.append(
+            {
+                "name": str(table.get("name", key)),
+                "K": table["matrix"],
+                "dist": table["distortions"],
+                "R": table["rotation"],
+                "t": table["translation"],
+                "size": _size(table["size"], where),
+            }
+        )
     # Pose2Sim writes `fisheye` per camera and states metres; anipose's unit is its board's (unknown here).
     pose2sim = all("fisheye" in t for k, t in data.items() if k != "metadata" and isinstance(t, dict))
     return raw, ("m" if pose2sim and raw else None)
@@ -378,10 +394,10 @@ def _read_easymocap(path: Path, image_sizes: dict) -> tuple[list[dict], str | No
             size = tuple(int(v) for v in image_sizes[name])
         else:
             size = (int(round(2 * K[0, 2])), int(round(2 * K[1, 2])))
-            log.warning("%s: no image size for camera %r (H_/W_); taking twice the principal point %s",
-                        intri_path, name, size)  # fmt: skip
-        raw.append({"name": name, "K": K, "dist": np.zeros(5) if dist is None else dist, "R": R, "t": T,
-                    "size": size})  # fmt: skip
+            log.warning(
+                "%s: no image size for camera %r (H_/W_); taking twice the principal point %s", intri_path, name, size
+            )
+        raw.append({"name": name, "K": K, "dist": np.zeros(5) if dist is None else dist, "R": R, "t": T, "size": size})
     return raw, "m"
 
 
@@ -407,8 +423,7 @@ def _read_opencv(path: Path, image_sizes: dict) -> tuple[list[dict], str | None]
             size = tuple(int(v) for v in image_sizes[name])
         else:
             raise InputError(f"{f}: missing image_width / image_height")
-        raw.append({"name": name, "K": K, "dist": np.zeros(5) if dist is None else dist, "R": R, "t": T,
-                    "size": size})  # fmt: skip
+        raw.append({"name": name, "K": K, "dist": np.zeros(5) if dist is None else dist, "R": R, "t": T, "size": size})
     return raw, "m"
 
 
@@ -488,10 +503,17 @@ def _write_easymocap(folder: Path, cameras: list[Camera], scale: float) -> list[
     header = "%YAML:1.0\n---\nnames:\n" + "".join(f'  - "{c.name}"\n' for c in cameras)
     intri, extri = [header], [header]
     for c in cameras:
-        intri += [_cv_matrix(f"K_{c.name}", c.K_array), _cv_matrix(f"dist_{c.name}", np.asarray(c.distortion)[None]),
-                  f"H_{c.name}: {c.resolution[1]}\n", f"W_{c.name}: {c.resolution[0]}\n"]  # fmt: skip
-        extri += [_cv_matrix(f"R_{c.name}", _rvec(c.R_array)[:, None]), _cv_matrix(f"Rot_{c.name}", c.R_array),
-                  _cv_matrix(f"T_{c.name}", (c.t_array * scale)[:, None])]  # fmt: skip
+        intri += [
+            _cv_matrix(f"K_{c.name}", c.K_array),
+            _cv_matrix(f"dist_{c.name}", np.asarray(c.distortion)[None]),
+            f"H_{c.name}: {c.resolution[1]}\n",
+            f"W_{c.name}: {c.resolution[0]}\n",
+        ]
+        extri += [
+            _cv_matrix(f"R_{c.name}", _rvec(c.R_array)[:, None]),
+            _cv_matrix(f"Rot_{c.name}", c.R_array),
+            _cv_matrix(f"T_{c.name}", (c.t_array * scale)[:, None]),
+        ]
     paths = [folder / "intri.yml", folder / "extri.yml"]
     paths[0].write_text("".join(intri))
     paths[1].write_text("".join(extri))

@@ -123,8 +123,14 @@ def write_bvh(path: str | Path, motion: Motion, force: bool = False) -> Path:
             emit(c, depth + 1)
         if not children[j]:
             end = 0.5 * offsets[j]
-            lines.extend([f"{pad}  End Site", f"{pad}  {{", f"{pad}    OFFSET {end[0]:.6f} {end[1]:.6f} {end[2]:.6f}",
-                      f"{pad}  }}"])  # fmt: skip
+            lines.extend(
+                [
+                    f"{pad}  End Site",
+                    f"{pad}  {{",
+                    f"{pad}    OFFSET {end[0]:.6f} {end[1]:.6f} {end[2]:.6f}",
+                    f"{pad}  }}",
+                ]
+            )
         lines.append(f"{pad}}}")
 
     emit(0, 0)
@@ -186,8 +192,14 @@ def read_bvh(path: str | Path) -> Bvh:
     n_c = sum(len(c) for c in channels)
     if values.size != n_f * n_c:
         fail(f"MOTION has {values.size} values, expected {n_f} frames x {n_c} channels")
-    return Bvh(tuple(names), np.asarray(parents), np.asarray(offsets, dtype=np.float64), tuple(channels),
-               values.reshape(n_f, n_c), frame_time)  # fmt: skip
+    return Bvh(
+        tuple(names),
+        np.asarray(parents),
+        np.asarray(offsets, dtype=np.float64),
+        tuple(channels),
+        values.reshape(n_f, n_c),
+        frame_time,
+    )
 
 
 def bvh_joint_positions(bvh: Bvh) -> np.ndarray:

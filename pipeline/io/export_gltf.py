@@ -102,18 +102,27 @@ def skin_data(motion: Motion) -> SkinData:
         names += [f"expression_{k:03d}" for k in range(model.num_expression)]
     spread = motion.identity_spread()
     if spread > 1e-6:
-        log.info("identity varies over the frames (up to %.3g from its mean): animated as identity morph targets "
-                 "and joint offsets; export a stage after a shared identity for a rig with one body", spread)  # fmt: skip
+        log.info(
+            "identity varies over the frames (up to %.3g from its mean): animated as identity morph targets "
+            "and joint offsets; export a stage after a shared identity for a rig with one body",
+            spread,
+        )
         cols = np.r_[model.param_slices["body_identity"], model.param_slices["face_identity"]]
         ident = motion.params[:, cols]
         morphs.append(basis(model.shapedirs))
         weights.append(ident - ident.mean(axis=0))
         names += [f"identity_{k:03d}" for k in range(model.num_identity)]
     n_v = verts_bind.shape[0]
-    return SkinData(verts_bind, joints4, weights4,
-                    np.concatenate(morphs) if morphs else np.zeros((0, n_v, 3)),
-                    np.concatenate(weights, axis=1) if weights else np.zeros((motion.num_frames, 0)),
-                    tuple(names), joints_bind, model.joint_frames_rest)  # fmt: skip
+    return SkinData(
+        verts_bind,
+        joints4,
+        weights4,
+        np.concatenate(morphs) if morphs else np.zeros((0, n_v, 3)),
+        np.concatenate(weights, axis=1) if weights else np.zeros((motion.num_frames, 0)),
+        tuple(names),
+        joints_bind,
+        model.joint_frames_rest,
+    )
 
 
 def top_influences(weights: sp.csr_array, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -161,8 +170,9 @@ def skinning_matrices(motion: Motion) -> tuple[np.ndarray, np.ndarray]:
     return s, verts
 
 
-def refit_skin(skin: SkinData, motion: Motion, vertex_ids: np.ndarray, weight_prior: float = 0.01,
-               rounds: int = 10) -> SkinData:  # fmt: skip
+def refit_skin(
+    skin: SkinData, motion: Motion, vertex_ids: np.ndarray, weight_prior: float = 0.01, rounds: int = 10
+) -> SkinData:
     """`skin` with the 4 weights and bind positions of `vertex_ids` refitted to the motion's own frames.
 
     The seam vertices of a Frankenstein model (rows of the blend matrix that mix part vertices with different
@@ -175,8 +185,9 @@ def refit_skin(skin: SkinData, motion: Motion, vertex_ids: np.ndarray, weight_pr
         return skin
     s, target = skinning_matrices(motion)  # (F, J, 3, 4), (F, V_out, 3)
     model = motion.model
-    w_all = sp.csr_array((model.blend if model.blend is not None else sp.identity(model.num_verts))
-                         @ model.skinning_weights)  # fmt: skip
+    w_all = sp.csr_array(
+        (model.blend if model.blend is not None else sp.identity(model.num_verts)) @ model.skinning_weights
+    )
     # candidate sets: (B,) items of (vertex, 4 joints, mask, prior weights)
     item_v, item_j, item_m, item_w = [], [], [], []
     for v in vertex_ids:
@@ -304,12 +315,18 @@ def keypoint_std_extras(std: np.ndarray, n_frames: int) -> dict:
         raise ExportError(f"keypoint_std: shape {std.shape}, expected ({n_frames}, {len(marker_names())}, 3)")
     values = np.round(std_yup(std), 5).tolist()
     values = [[[v if np.isfinite(v) else None for v in m] for m in f] for f in values]
-    return {"markers": marker_names(), "unit": "m", "axes": "y-up (the scene's)", "values": values,
-            "what": "per-axis standard deviation of each keypoint's error (joint_uncertainty stage)"}  # fmt: skip
+    return {
+        "markers": marker_names(),
+        "unit": "m",
+        "axes": "y-up (the scene's)",
+        "values": values,
+        "what": "per-axis standard deviation of each keypoint's error (joint_uncertainty stage)",
+    }
 
 
-def write_glb(path: str | Path, motion: Motion, force: bool = False, refit: bool = True,
-              keypoint_std: np.ndarray | None = None) -> GlbStats:  # fmt: skip
+def write_glb(
+    path: str | Path, motion: Motion, force: bool = False, refit: bool = True, keypoint_std: np.ndarray | None = None
+) -> GlbStats:
     """Write `motion` as an animated, skinned `.glb` (see the module docstring). With `refit` (default), the
     vertices that plain 4-influence LBS cannot reproduce get weights and bind positions fitted to the motion
     (`refit_skin`). With `keypoint_std` (frame, 137, 3) metres (the `joint_uncertainty` stage's per-axis std along
@@ -356,13 +373,22 @@ def write_glb(path: str | Path, motion: Motion, force: bool = False, refit: bool
         rows = np.flatnonzero(np.any(d32 != 0, axis=1)).astype(np.uint32)
         if rows.size * 16 >= d32.shape[0] * 12 or rows.size == 0:
             return add(d32, g.FLOAT, g.VEC3, g.ARRAY_BUFFER, minmax=True)
-        sparse = g.Sparse(count=int(rows.size),
-                          indices=g.AccessorSparseIndices(bufferView=view(rows), componentType=g.UNSIGNED_INT),
-                          values=g.AccessorSparseValues(bufferView=view(d32[rows])))  # fmt: skip
-        accessors.append(g.Accessor(componentType=g.FLOAT, count=int(d32.shape[0]), type=g.VEC3, sparse=sparse,
-                                    byteOffset=None,
-                                    min=[float(v) for v in np.minimum(d32.min(axis=0), 0)],
-                                    max=[float(v) for v in np.maximum(d32.max(axis=0), 0)]))  # fmt: skip
+        sparse = g.Sparse(
+            count=int(rows.size),
+            indices=g.AccessorSparseIndices(bufferView=view(rows), componentType=g.UNSIGNED_INT),
+            values=g.AccessorSparseValues(bufferView=view(d32[rows])),
+        )
+        accessors.append(
+            g.Accessor(
+                componentType=g.FLOAT,
+                count=int(d32.shape[0]),
+                type=g.VEC3,
+                sparse=sparse,
+                byteOffset=None,
+                min=[float(v) for v in np.minimum(d32.min(axis=0), 0)],
+                max=[float(v) for v in np.maximum(d32.max(axis=0), 0)],
+            )
+        )
         return len(accessors) - 1
 
     f32 = np.float32
@@ -385,9 +411,12 @@ def write_glb(path: str | Path, motion: Motion, force: bool = False, refit: bool
     scaled = model.rotation_kind == ROT_EULER_SCALE
     nodes = [g.Node(name=f"{model.name}_mesh", mesh=0, skin=0)]
     for j in range(n_j):
-        node = g.Node(name=names[j], children=children[j] or [],
-                      translation=[float(v) for v in tracks.translation[0, j]],
-                      rotation=[float(v) for v in tracks.rotation[0, j]])  # fmt: skip
+        node = g.Node(
+            name=names[j],
+            children=children[j] or [],
+            translation=[float(v) for v in tracks.translation[0, j]],
+            rotation=[float(v) for v in tracks.rotation[0, j]],
+        )
         if scaled[j]:
             node.scale = [float(v) for v in tracks.scale[0, j]]
         nodes.append(node)
@@ -397,10 +426,12 @@ def write_glb(path: str | Path, motion: Motion, force: bool = False, refit: bool
     samplers, channels = [], []
 
     def animate(node: int, path_name: str, values: np.ndarray, atype: str) -> None:
-        samplers.append(g.AnimationSampler(input=t_acc, output=add(values.astype(f32), g.FLOAT, atype),
-                                           interpolation="LINEAR"))  # fmt: skip
-        channels.append(g.AnimationChannel(sampler=len(samplers) - 1,
-                                           target=g.AnimationChannelTarget(node=node, path=path_name)))  # fmt: skip
+        samplers.append(
+            g.AnimationSampler(input=t_acc, output=add(values.astype(f32), g.FLOAT, atype), interpolation="LINEAR")
+        )
+        channels.append(
+            g.AnimationChannel(sampler=len(samplers) - 1, target=g.AnimationChannelTarget(node=node, path=path_name))
+        )
 
     moving = np.abs(tracks.translation - tracks.translation[:1]).max(axis=(0, 2)) > 0  # (J,) offsets that vary
     moving[0] = True
@@ -414,28 +445,45 @@ def write_glb(path: str | Path, motion: Motion, force: bool = False, refit: bool
     if ke:
         animate(0, "weights", skin.morph_weights.reshape(-1), g.SCALAR)
 
-    prim = g.Primitive(attributes=g.Attributes(POSITION=pos, JOINTS_0=jnt, WEIGHTS_0=wgt), indices=idx,
-                       material=0, targets=targets or None)  # fmt: skip
-    mesh = g.Mesh(name=model.name, primitives=[prim], weights=[0.0] * ke if ke else None,
-                  extras={"targetNames": list(skin.morph_names)} if ke else {})  # fmt: skip
+    prim = g.Primitive(
+        attributes=g.Attributes(POSITION=pos, JOINTS_0=jnt, WEIGHTS_0=wgt),
+        indices=idx,
+        material=0,
+        targets=targets or None,
+    )
+    mesh = g.Mesh(
+        name=model.name,
+        primitives=[prim],
+        weights=[0.0] * ke if ke else None,
+        extras={"targetNames": list(skin.morph_names)} if ke else {},
+    )
     gltf = g.GLTF2(
         asset=g.Asset(version="2.0", generator="totalcapture export (pygltflib)"),
         scene=0,
         scenes=[g.Scene(name="capture", nodes=[0, 1])],
         nodes=nodes,
         meshes=[mesh],
-        materials=[g.Material(name="skin", doubleSided=True,
-                              pbrMetallicRoughness=g.PbrMetallicRoughness(baseColorFactor=[0.8, 0.62, 0.52, 1.0],
-                                                                          metallicFactor=0.0, roughnessFactor=0.8))],
+        materials=[
+            g.Material(
+                name="skin",
+                doubleSided=True,
+                pbrMetallicRoughness=g.PbrMetallicRoughness(
+                    baseColorFactor=[0.8, 0.62, 0.52, 1.0], metallicFactor=0.0, roughnessFactor=0.8
+                ),
+            )
+        ],
         skins=[g.Skin(name="skeleton", joints=list(range(1, n_j + 1)), skeleton=1, inverseBindMatrices=ibm_acc)],
         animations=[g.Animation(name="capture", samplers=samplers, channels=channels)],
         accessors=accessors,
         bufferViews=views,
         buffers=[g.Buffer(byteLength=len(blob))],
-        extras={"frames": [int(f) for f in motion.frames], "fps": motion.fps,
-                "axes": "y-up: (x, -y, -z) of the capture world (Panoptic, y-down); metres",
-                **({} if keypoint_std is None else {"keypointStd": keypoint_std_extras(keypoint_std, n_f)})},
-    )  # fmt: skip
+        extras={
+            "frames": [int(f) for f in motion.frames],
+            "fps": motion.fps,
+            "axes": "y-up: (x, -y, -z) of the capture world (Panoptic, y-down); metres",
+            **({} if keypoint_std is None else {"keypointStd": keypoint_std_extras(keypoint_std, n_f)}),
+        },
+    )
     gltf.set_binary_blob(bytes(blob))
     gltf.save_binary(str(path))
     return GlbStats(path, path.stat().st_size, skin.verts_bind.shape[0], n_j, ke, n_f)

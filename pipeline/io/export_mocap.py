@@ -97,8 +97,9 @@ def read_trc(path: str | Path) -> tuple[list[str], np.ndarray, np.ndarray, dict]
     data = [r.split("\t") for r in rows[6:] if r.strip()]
     n_m = len(names)
     times = np.array([float(r[1]) for r in data])
-    xyz = np.array([[float(c) if c else np.nan for c in (r[2:] + [""] * (3 * n_m - len(r) + 2))[: 3 * n_m]]
-                    for r in data])  # fmt: skip
+    xyz = np.array(
+        [[float(c) if c else np.nan for c in (r[2:] + [""] * (3 * n_m - len(r) + 2))[: 3 * n_m]] for r in data]
+    )
     return names, times, xyz.reshape(len(data), n_m, 3), header
 
 
@@ -131,8 +132,14 @@ def write_c3d(path: str | Path, keypoints: np.ndarray, frames: np.ndarray, fps: 
     return path
 
 
-def write_easymocap(out_dir: str | Path, keypoints: np.ndarray, frames: np.ndarray, confidence: np.ndarray | None,
-                    motion: Motion | None, force: bool = False) -> dict[str, Path]:  # fmt: skip
+def write_easymocap(
+    out_dir: str | Path,
+    keypoints: np.ndarray,
+    frames: np.ndarray,
+    confidence: np.ndarray | None,
+    motion: Motion | None,
+    force: bool = False,
+) -> dict[str, Path]:
     """EasyMocap layout under `out_dir`: ``keypoints3d/<frame:06d>.json`` = ``[{"id": 0, "keypoints3d":
     [[x, y, z, c] x 137]}]`` (BODY_25 + hand left + hand right + face, EasyMocap's "total" order; metres, capture
     world; c = confidence, 1 for model keypoints, 0 = missing) and, with a `motion`,
@@ -167,10 +174,16 @@ def write_easymocap(out_dir: str | Path, keypoints: np.ndarray, frames: np.ndarr
         th = motion.block("translation") + root - np.einsum("fij,fj->fi", rotvec_to_rotmat(rh), root)
         for i, f in enumerate(motion.frames):
             b = {n: motion.block(n)[i].tolist() for n in motion.model.param_slices}
-            entry = {"id": 0, "Rh": [rh[i].tolist()], "Th": [th[i].tolist()], "poses": [b["body_pose"]],
-                     "shapes": [b["body_identity"] + b["face_identity"]], "expression": [b["face_expression"]],
-                     "handl": [b["hand_left_pose"] + b["hand_left_scale"]],
-                     "handr": [b["hand_right_pose"] + b["hand_right_scale"]]}  # fmt: skip
+            entry = {
+                "id": 0,
+                "Rh": [rh[i].tolist()],
+                "Th": [th[i].tolist()],
+                "poses": [b["body_pose"]],
+                "shapes": [b["body_identity"] + b["face_identity"]],
+                "expression": [b["face_expression"]],
+                "handl": [b["hand_left_pose"] + b["hand_left_scale"]],
+                "handr": [b["hand_right_pose"] + b["hand_right_scale"]],
+            }
             (par_dir / f"{int(f):06d}.json").write_text(json.dumps([entry]))
         written["easymocap_params"] = par_dir
     return written

@@ -49,9 +49,11 @@ def select_persons(keypoints: np.ndarray, person: str | int | None, where: str) 
         raise ExportError(f"--person {person!r}: expected a slot number (0..{n_slots - 1}) or 'all'") from None
     held = np.flatnonzero(occupied).tolist()
     if not 0 <= k < n_slots:
-        raise ExportError(f"--person {k}: {where} has {n_slots} person slot(s) (0..{n_slots - 1}); "
-                          f"those holding a person: {held}")  # fmt: skip
+        raise ExportError(
+            f"--person {k}: {where} has {n_slots} person slot(s) (0..{n_slots - 1}); those holding a person: {held}"
+        )
     if not occupied[k] and n_slots > 1:
-        raise ExportError(f"--person {k}: slot {k} of {where} holds no person in the exported frames; "
-                          f"those holding a person: {held}")  # fmt: skip
+        raise ExportError(
+            f"--person {k}: slot {k} of {where} holds no person in the exported frames; those holding a person: {held}"
+        )
     return [k]

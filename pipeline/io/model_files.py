@@ -220,37 +220,68 @@ def load_adam(path: str | Path):
     arrays = read_npz(path)
     if "adam_format_version" not in arrays:
         kind = "a Frankenstein model file" if "franken_part_names" in arrays else "a plain model file"
-        raise ModelFileError(f"{path}: not an Adam model file (no 'adam_format_version'; looks like {kind}); "
-                             "build one with `totalcapture adam build`")  # fmt: skip
+        raise ModelFileError(
+            f"{path}: not an Adam model file (no 'adam_format_version'; looks like {kind}); "
+            "build one with `totalcapture adam build`"
+        )
     version = int(arrays["adam_format_version"])
     if version != ADAM_FORMAT_VERSION:
-        raise ModelFileError(f"{path}: Adam format version {version}, this code reads version {ADAM_FORMAT_VERSION}; "
-                             "rebuild the model with `totalcapture adam build`")  # fmt: skip
+        raise ModelFileError(
+            f"{path}: Adam format version {version}, this code reads version {ADAM_FORMAT_VERSION}; "
+            "rebuild the model with `totalcapture adam build`"
+        )
     model = model_from_arrays(arrays, path)
     if model.blend is not None:
         raise ModelFileError(f"{path}: an Adam model has one mesh, but the file holds a blend matrix")
     kw = {k: np.asarray(_get(arrays, f"adam_{k}", path)) for k in _ADAM_ARRAYS}
     if kw["source_vertex"].shape != (model.num_verts,):
-        raise ModelFileError(f"{path}: array 'adam_source_vertex' has shape {kw['source_vertex'].shape}, expected "
-                             f"({model.num_verts},) (one per vertex)")  # fmt: skip
+        raise ModelFileError(
+            f"{path}: array 'adam_source_vertex' has shape {kw['source_vertex'].shape}, expected "
+            f"({model.num_verts},) (one per vertex)"
+        )
     for k in ("shape_stddev", "explained_variance_ratio"):
         if kw[k].shape != (model.num_identity,):
-            raise ModelFileError(f"{path}: array 'adam_{k}' has shape {kw[k].shape}, expected "
-                                 f"({model.num_identity},) (one per shape component)")  # fmt: skip
-    return Adam(model=model, source_vertex=kw["source_vertex"].astype(np.int64),
-                shape_stddev=kw["shape_stddev"].astype(np.float64),
-                explained_variance_ratio=kw["explained_variance_ratio"].astype(np.float64),
-                open_loops=int(arrays.get("adam_open_loops", 0)))  # fmt: skip
+            raise ModelFileError(
+                f"{path}: array 'adam_{k}' has shape {kw[k].shape}, expected "
+                f"({model.num_identity},) (one per shape component)"
+            )
+    return Adam(
+        model=model,
+        source_vertex=kw["source_vertex"].astype(np.int64),
+        shape_stddev=kw["shape_stddev"].astype(np.float64),
+        explained_variance_ratio=kw["explained_variance_ratio"].astype(np.float64),
+        open_loops=int(arrays.get("adam_open_loops", 0)),
+    )
 
 
 # ------------------------------------------------------------------------------------- licensed part models
 
 SMPL_JOINT_NAMES = (
-    "pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2", "left_ankle",
-    "right_ankle", "spine3", "left_foot", "right_foot", "neck", "left_collar", "right_collar", "head",
-    "left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist",
-    "left_hand", "right_hand",
-)  # fmt: skip
+    "pelvis",
+    "left_hip",
+    "right_hip",
+    "spine1",
+    "left_knee",
+    "right_knee",
+    "spine2",
+    "left_ankle",
+    "right_ankle",
+    "spine3",
+    "left_foot",
+    "right_foot",
+    "neck",
+    "left_collar",
+    "right_collar",
+    "head",
+    "left_shoulder",
+    "right_shoulder",
+    "left_elbow",
+    "right_elbow",
+    "left_wrist",
+    "right_wrist",
+    "left_hand",
+    "right_hand",
+)
 _SMPLH_FINGERS = tuple(f"{f}{k}" for f in ("index", "middle", "pinky", "ring", "thumb") for k in (1, 2, 3))
 SMPLH_JOINT_NAMES = (
     SMPL_JOINT_NAMES[:22] + tuple(f"left_{n}" for n in _SMPLH_FINGERS) + tuple(f"right_{n}" for n in _SMPLH_FINGERS)
@@ -370,8 +401,24 @@ def load_smpl(path: str | Path, num_betas: int = 10, rigid_hands: bool = True) -
             below |= inside
         kind[below], block[below] = ROT_FIXED, BLOCK_FIXED
     ed = np.zeros((v.shape[0], 3, 0))
-    return _make("smplh" if n_j == 52 else "smpl", v, faces, sd, ed, parents, names, joints, jsd, w, kind, block,
-                 PART_BODY, sd.shape[2], path, "smpl")  # fmt: skip
+    return _make(
+        "smplh" if n_j == 52 else "smpl",
+        v,
+        faces,
+        sd,
+        ed,
+        parents,
+        names,
+        joints,
+        jsd,
+        w,
+        kind,
+        block,
+        PART_BODY,
+        sd.shape[2],
+        path,
+        "smpl",
+    )
 
 
 def load_mano(path: str | Path, side: str, betas: np.ndarray | None = None) -> BodyModel:
@@ -408,8 +455,24 @@ def load_mano(path: str | Path, side: str, betas: np.ndarray | None = None) -> B
     block[0] = BLOCK_GLOBAL
     n_v = v.shape[0]
     part = PART_HAND_LEFT if side == "left" else PART_HAND_RIGHT
-    return _make(f"mano_{side}", v, faces, np.zeros((n_v, 3, 0)), np.zeros((n_v, 3, 0)), parents, names, joints,
-                 np.zeros((n_j, 3, 0)), w, kind, block, part, 0, path, f"mano_{side}")  # fmt: skip
+    return _make(
+        f"mano_{side}",
+        v,
+        faces,
+        np.zeros((n_v, 3, 0)),
+        np.zeros((n_v, 3, 0)),
+        parents,
+        names,
+        joints,
+        np.zeros((n_j, 3, 0)),
+        w,
+        kind,
+        block,
+        part,
+        0,
+        path,
+        f"mano_{side}",
+    )
 
 
 def load_flame(path: str | Path, num_shape: int = 300, num_expression: int = 100) -> BodyModel:
@@ -434,5 +497,4 @@ def load_flame(path: str | Path, num_shape: int = 300, num_expression: int = 100
     kind = np.full(n_j, ROT_AXIS_ANGLE)
     block = np.full(n_j, BLOCK_BODY)
     block[0] = BLOCK_GLOBAL
-    return _make("flame", v, faces, sd, ed, parents, names, joints, jsd, w, kind, block, PART_FACE, 0, path,
-                 "flame")  # fmt: skip
+    return _make("flame", v, faces, sd, ed, parents, names, joints, jsd, w, kind, block, PART_FACE, 0, path, "flame")

@@ -99,8 +99,10 @@ def adam_model(path: Path | None = None, sha256: str | None = None):
     elif sha256 is not None:
         digest = file_sha256(path) if Path(path).is_file() else "missing"
         if digest != sha256:
-            raise ModelFileError(f"{path}: Adam file changed since the config was resolved (sha256 {digest}, "
-                                 f"expected {sha256}); rerun to resolve it again")  # fmt: skip
+            raise ModelFileError(
+                f"{path}: Adam file changed since the config was resolved (sha256 {digest}, "
+                f"expected {sha256}); rerun to resolve it again"
+            )
     return load_adam(path)
 
 
@@ -145,8 +147,10 @@ def custom_frankenstein(parts: ModelPartsConfig) -> Frankenstein:
             )
         digest = file_sha256(part.path) if part.path.is_file() else "missing"
         if digest != part.sha256:
-            raise ModelFileError(f"{part.path}: {role} part file changed since the config was resolved (sha256 "
-                                 f"{digest}, expected {part.sha256}); rerun to resolve it again")  # fmt: skip
+            raise ModelFileError(
+                f"{part.path}: {role} part file changed since the config was resolved (sha256 "
+                f"{digest}, expected {part.sha256}); rerun to resolve it again"
+            )
     body = load_smpl(parts.body.path, num_betas=parts.body_identity)
     loaded = {}
     if parts.face is not None:

@@ -187,8 +187,13 @@ def read_openpose_people(path: str | Path, max_people: int | None = None) -> tup
     kp = np.stack(parsed)
     if max_people is not None and len(parsed) > max_people:
         keep = np.sort(np.argsort(-_body_confidence(kp), kind="stable")[:max_people])
-        log.warning("%s: %d people, more than max_detections_per_view = %d; kept the most confident %s",
-                    path, len(parsed), max_people, keep.tolist())  # fmt: skip
+        log.warning(
+            "%s: %d people, more than max_detections_per_view = %d; kept the most confident %s",
+            path,
+            len(parsed),
+            max_people,
+            keep.tolist(),
+        )
         kp = kp[keep]
     missing = (kp[..., 2] <= 0) | ((kp[..., 0] == 0) & (kp[..., 1] == 0))
     kp[missing] = (np.nan, np.nan, 0.0)
@@ -365,8 +370,10 @@ def discover_sequence(root: str | Path) -> SequenceManifest:
     known = {c.name for c in cameras}
     unknown_videos = sorted(set(videos_all) - known)
     if unknown_videos:
-        raise InputError(f"{root}: videos of cameras the calibration {calib.name} lacks: {unknown_videos}; "
-                         f"calibrated cameras: {sorted(known)}")  # fmt: skip
+        raise InputError(
+            f"{root}: videos of cameras the calibration {calib.name} lacks: {unknown_videos}; "
+            f"calibrated cameras: {sorted(known)}"
+        )
     for cam, info in infos.items():
         check_video_size(cam, next(c.resolution for c in cameras if c.name == cam), info)
     offsets = {c: int(overrides.video_offsets.get(c, 0)) for c in infos}
@@ -441,8 +448,13 @@ def discover_sequence(root: str | Path) -> SequenceManifest:
         if cam in infos and not has_openpose:
             beyond = len(frame_set - found[cam])
             if beyond:
-                log.warning("%s: video %s is shorter than the sequence: %d frames missing for camera %s",
-                            root, infos[cam].path, beyond, cam)  # fmt: skip
+                log.warning(
+                    "%s: video %s is shorter than the sequence: %d frames missing for camera %s",
+                    root,
+                    infos[cam].path,
+                    beyond,
+                    cam,
+                )
     n_files = sum(len(found.get(c, set()) & frame_set) for c in rig.fit_cameras) if has_openpose else 0
     n_missing = len(frames) * len(rig.fit_cameras) - n_files if has_openpose else 0
     if n_missing:
@@ -515,9 +527,12 @@ def read_frame_detections(
 
 
 def read_frame_people(
-    manifest: SequenceManifest, frame: int, cameras: tuple[str, ...], require_all_views: bool = False,
+    manifest: SequenceManifest,
+    frame: int,
+    cameras: tuple[str, ...],
+    require_all_views: bool = False,
     max_per_view: int | None = None,
-) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+) -> tuple[np.ndarray, np.ndarray]:
     """Every person of one frame for `cameras` (multi-person capture).
 
     Returns:

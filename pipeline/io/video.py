@@ -167,8 +167,15 @@ def match_calibration_size(image: np.ndarray, calib_size: tuple[int, int], camer
     key = (camera, iw, ih, w, h)
     if key not in _SIZE_WARNED:
         _SIZE_WARNED.add(key)
-        log.warning("camera %s: images are %dx%d, the calibration %dx%d (encoder padding?): %s to the calibration",
-                    camera, iw, ih, w, h, "cropped" if iw >= w and ih >= h else "cropped / padded")  # fmt: skip
+        log.warning(
+            "camera %s: images are %dx%d, the calibration %dx%d (encoder padding?): %s to the calibration",
+            camera,
+            iw,
+            ih,
+            w,
+            h,
+            "cropped" if iw >= w and ih >= h else "cropped / padded",
+        )
     out = image[:h, :w]
     pad = [(0, h - out.shape[0]), (0, w - out.shape[1])] + [(0, 0)] * (image.ndim - 2)
     if pad[0][1] or pad[1][1]:

@@ -64,8 +64,12 @@ def instance_dataset(inst):
         model, _ = model_of_config(attrs["config"])
         if model.num_joints == sizes["joint"]:
             coords["joint"] = [str(n) for n in model.joint_names]
-    meta = {"stage": inst.stage, "key": inst.key, "config": json.dumps(attrs.get("config", {}), sort_keys=True),
-            "sequence": str(attrs.get("sequence", ""))}  # fmt: skip
+    meta = {
+        "stage": inst.stage,
+        "key": inst.key,
+        "config": json.dumps(attrs.get("config", {}), sort_keys=True),
+        "sequence": str(attrs.get("sequence", "")),
+    }
     return xr.Dataset(variables, coords=coords, attrs=meta)
 
 

@@ -56,8 +56,16 @@ def _simulation(noise: str, seed: int, overrides: dict):
     return preset_config(noise, **fields)
 
 
-def run_one(out: Path, noise: str, seed: int, until: str, overrides: dict, workers: int | None,
-            scheduler: str = "local", pipeline_config=None) -> dict:  # fmt: skip
+def run_one(
+    out: Path,
+    noise: str,
+    seed: int,
+    until: str,
+    overrides: dict,
+    workers: int | None,
+    scheduler: str = "local",
+    pipeline_config=None,
+) -> dict:
     """Simulate (or reuse), run (with `pipeline_config`, default the defaults) and evaluate one (noise, seed);
     returns {stage: {metric: value}} plus timings."""
     from totalcapture.pipeline.engine import runner
@@ -82,8 +90,14 @@ def run_one(out: Path, noise: str, seed: int, until: str, overrides: dict, worke
     if fit_stages:
         sil = evaluate_silhouettes(seq, str(work), fit_stages[-1])
         rows[fit_stages[-1]].update({k: v for k, v in sil.items() if k.endswith("_iou")})
-    return {"stages": rows, "ok": bool(result.ok), "seconds_simulate": t_sim, "seconds_run": t_run,
-            "config": config.model_dump(mode="json"), "pipeline_config": config_run.model_dump(mode="json")}  # fmt: skip
+    return {
+        "stages": rows,
+        "ok": bool(result.ok),
+        "seconds_simulate": t_sim,
+        "seconds_run": t_run,
+        "config": config.model_dump(mode="json"),
+        "pipeline_config": config_run.model_dump(mode="json"),
+    }
 
 
 def aggregate(runs: dict[str, dict[int, dict]]) -> dict:
@@ -101,7 +115,7 @@ def aggregate(runs: dict[str, dict[int, dict]]) -> dict:
                     "mean": float(np.nanmean(v)) if np.isfinite(v).any() else float("nan"),
                     "std": float(np.nanstd(v)) if np.isfinite(v).any() else float("nan"),
                     "n": int(np.isfinite(v).sum()),
-                }  # fmt: skip
+                }
                 for k, v in row.items()
             }
             for stage, row in stages.items()
@@ -130,9 +144,17 @@ def format_suite_table(summary: dict, stages: tuple[str, ...] | None = None) -> 
     return "\n".join(lines)
 
 
-def run_suite(out: str | Path, split: str = "dev", noise: tuple[str, ...] = NOISE_SETTINGS, until: str = "flow_3",
-              seeds: tuple[int, ...] | None = None, workers: int | None = None, scheduler: str = "local",
-              pipeline_config=None, **overrides) -> dict:  # fmt: skip
+def run_suite(
+    out: str | Path,
+    split: str = "dev",
+    noise: tuple[str, ...] = NOISE_SETTINGS,
+    until: str = "flow_3",
+    seeds: tuple[int, ...] | None = None,
+    workers: int | None = None,
+    scheduler: str = "local",
+    pipeline_config=None,
+    **overrides,
+) -> dict:
     """Run the suite into `out`; returns {"split", "seeds", "runs": {noise: {seed: run}}, "summary"} and writes
     `out/benchmark_<split>.json`. `overrides` change `SIM_DEFAULTS` (e.g. frames=4)."""
     if split not in ("dev", "test"):
@@ -148,24 +170,42 @@ def run_suite(out: str | Path, split: str = "dev", noise: tuple[str, ...] = NOIS
         for seed in seeds:
             log.warning("benchmark: %s noise, seed %d", n, seed)
             runs[n][seed] = run_one(out, n, seed, until, overrides, workers, scheduler, pipeline_config)
-    result = {"split": split, "seeds": list(seeds), "until": until, "overrides": overrides, "runs": runs,
-              "summary": aggregate(runs)}  # fmt: skip
+    result = {
+        "split": split,
+        "seeds": list(seeds),
+        "until": until,
+        "overrides": overrides,
+        "runs": runs,
+        "summary": aggregate(runs),
+    }
     (out / f"benchmark_{split}.json").write_text(json.dumps(result, indent=1, default=float))
     return result
 
 
 def benchmark_main(args) -> int:
     """`totalcapture benchmark OUT`: run the suite, print the table, write the JSON."""
-    overrides = {k: v for k, v in (("frames", args.frames), ("views", args.views), ("width", args.width),
-                                   ("height", args.height)) if v is not None}  # fmt: skip
+    overrides = {
+        k: v
+        for k, v in (("frames", args.frames), ("views", args.views), ("width", args.width), ("height", args.height))
+        if v is not None
+    }
     seeds = tuple(int(s) for s in args.seeds.split(",")) if args.seeds else None
     config = None
     if args.config or args.model:
         from totalcapture.pipeline.commands.common import load_config
 
         config = load_config(args.config, args.model)
-    result = run_suite(args.out, args.split, tuple(args.noise.split(",")), args.until, seeds, args.workers,
-                       args.scheduler, config, **overrides)  # fmt: skip
+    result = run_suite(
+        args.out,
+        args.split,
+        tuple(args.noise.split(",")),
+        args.until,
+        seeds,
+        args.workers,
+        args.scheduler,
+        config,
+        **overrides,
+    )
     print(format_suite_table(result["summary"]))
     print(f"wrote {Path(args.out) / f'benchmark_{args.split}.json'}")
     return 0
@@ -193,8 +233,11 @@ def register(subparsers) -> None:
     m = p.add_mutually_exclusive_group()
     from totalcapture.schemas.config import BUNDLED_FIT_MODELS
 
-    m.add_argument("--model", choices=(*BUNDLED_FIT_MODELS, "adam"),
-                   help="model of every fit stage (overrides the config's; adam: the bundled Adam)")  # fmt: skip
+    m.add_argument(
+        "--model",
+        choices=(*BUNDLED_FIT_MODELS, "adam"),
+        help="model of every fit stage (overrides the config's; adam: the bundled Adam)",
+    )
     m.add_argument("--model-file", dest="model", type=Path, metavar="ADAM.npz", help="fit this Adam build")
     p.set_defaults(handler=benchmark_main)
 

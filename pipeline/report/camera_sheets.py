@@ -45,9 +45,15 @@ def mesh_stage(work: str, stages: tuple[str, ...], sequence: str | None = None) 
     return None
 
 
-def write_camera_sheets(work: str, seq: str | Path | None, stage: str, report_dir: str | Path,
-                        frames_per_camera: int = DEFAULT_FRAMES, tile_width: int = DEFAULT_TILE_WIDTH,
-                        sequence: str | None = None) -> dict:  # fmt: skip
+def write_camera_sheets(
+    work: str,
+    seq: str | Path | None,
+    stage: str,
+    report_dir: str | Path,
+    frames_per_camera: int = DEFAULT_FRAMES,
+    tile_width: int = DEFAULT_TILE_WIDTH,
+    sequence: str | None = None,
+) -> dict:
     """One PNG per camera: `frames_per_camera` tiles (the same frames for every camera, spread over `stage`'s
     finished frames), each the camera's image with every person's fitted mesh shaded over it in the person's colour
     (`tasks.viz.overlay.PERSON_PALETTE`), titled "camera (fit|eval) frame N".
@@ -104,8 +110,13 @@ def write_camera_sheets(work: str, seq: str | Path | None, stage: str, report_di
             tiles.append(titled(overlay_people(image, label, shade), f"{cam} ({role}) frame {f}"))
             shown.append(f)
         if missing:
-            log.warning("camera %s: no image for frame(s) %s (%s)%s", cam, [f for f, _ in missing], missing[0][1],
-                        "; camera skipped in the report" if not tiles else "")  # fmt: skip
+            log.warning(
+                "camera %s: no image for frame(s) %s (%s)%s",
+                cam,
+                [f for f, _ in missing],
+                missing[0][1],
+                "; camera skipped in the report" if not tiles else "",
+            )
         if not tiles:
             result["skipped"][cam] = missing[0][1]
             continue
@@ -115,8 +126,15 @@ def write_camera_sheets(work: str, seq: str | Path | None, stage: str, report_di
             result["skipped"][cam] = f"{path}: could not write"
             continue
         sizes.append(tile_size)
-        result["sheets"].append({"camera": cam, "role": role, "path": str(path.relative_to(report_dir)),
-                                 "frames": shown, "tile_size": list(tile_size)})  # fmt: skip
+        result["sheets"].append(
+            {
+                "camera": cam,
+                "role": role,
+                "path": str(path.relative_to(report_dir)),
+                "frames": shown,
+                "tile_size": list(tile_size),
+            }
+        )
     result["tile_size"] = list(max(sizes)) if sizes else None
     return _finish(result, report_dir, started)
 
@@ -134,12 +152,15 @@ def sheets_html(sheets: dict, width: int = 1200) -> str:
 
     if not sheets or not (sheets.get("sheets") or sheets.get("skipped")):
         return ""
-    parts = [f"<h2>Fitted mesh on every camera ({html.escape(sheets['stage'])}, frames "
-             f"{', '.join(map(str, sheets['frames']))})</h2>",
-             f"<p>listed in <a href='{SHEETS_JSON}'>{SHEETS_JSON}</a></p>"]  # fmt: skip
+    parts = [
+        f"<h2>Fitted mesh on every camera ({html.escape(sheets['stage'])}, frames "
+        f"{', '.join(map(str, sheets['frames']))})</h2>",
+        f"<p>listed in <a href='{SHEETS_JSON}'>{SHEETS_JSON}</a></p>",
+    ]
     for s in sheets["sheets"]:
-        parts.append(f"<p>{html.escape(s['camera'])} ({s['role']})<br><img src='{html.escape(s['path'])}' "
-                     f"width='{width}'></p>")  # fmt: skip
+        parts.append(
+            f"<p>{html.escape(s['camera'])} ({s['role']})<br><img src='{html.escape(s['path'])}' width='{width}'></p>"
+        )
     if sheets.get("skipped"):
         items = "".join(f"<li>{html.escape(c)}: {html.escape(why)}</li>" for c, why in sheets["skipped"].items())
         parts.append(f"<p>cameras without a readable image:</p><ul>{items}</ul>")

@@ -105,16 +105,20 @@ def sequence_fps(root: str | Path | None) -> float:
             kind = json.loads(pose.read_text()).get("fpsType")
             if kind in PANOPTIC_FPS:
                 return PANOPTIC_FPS[kind]
-    log.warning("%s: no frame rate found (sequence.yaml fps, gt/simulation.json, Panoptic fpsType); using %g fps",
-                root, DEFAULT_FPS)  # fmt: skip
+    log.warning(
+        "%s: no frame rate found (sequence.yaml fps, gt/simulation.json, Panoptic fpsType); using %g fps",
+        root,
+        DEFAULT_FPS,
+    )
     return DEFAULT_FPS
 
 
 class Detections:
     """The fitting cameras' 2D detections of the run (ingest's `detections2d`, person 0) and their cameras."""
 
-    def __init__(self, frames: np.ndarray, det: np.ndarray, cameras: CameraArrays, names: tuple[str, ...],
-                 min_confidence: float):  # fmt: skip
+    def __init__(
+        self, frames: np.ndarray, det: np.ndarray, cameras: CameraArrays, names: tuple[str, ...], min_confidence: float
+    ):
         self.frames, self.det, self.cameras, self.names = frames, det, cameras, names
         self.min_confidence = min_confidence
 
@@ -128,8 +132,9 @@ class Detections:
         return out
 
 
-def load_detections(store: ArtifactStore, sequence: str | None, root: str | None,
-                    slot: int | None = None) -> Detections | None:  # fmt: skip
+def load_detections(
+    store: ArtifactStore, sequence: str | None, root: str | None, slot: int | None = None
+) -> Detections | None:
     """The finished frames of the latest ingest instance (of `sequence`) with the fitting cameras of the sequence
     at `root`, detections below the triangulation's `min_confidence` masked; None when either is unavailable.
     slot: with several people, the detections of the person in that `track` slot (person 0 of ingest if None)."""
@@ -154,8 +159,12 @@ def load_detections(store: ArtifactStore, sequence: str | None, root: str | None
             return None
     names = tuple(manifest.rig.fit_cameras)
     if det.shape[1] != len(names):
-        log.warning("%s: ingest has %d views, the sequence %d fitting cameras; no reprojection error", root,
-                    det.shape[1], len(names))  # fmt: skip
+        log.warning(
+            "%s: ingest has %d views, the sequence %d fitting cameras; no reprojection error",
+            root,
+            det.shape[1],
+            len(names),
+        )
         return None
     min_conf = 0.0
     if store.instances("triangulate"):
@@ -185,8 +194,13 @@ def _slot_detections(store: ArtifactStore, sequence: str | None, ing, done: np.n
     return out
 
 
-def keypoint_metrics(kp: np.ndarray, frames: np.ndarray, all_frames: int, gt_kp: np.ndarray | None = None,
-                     detections: Detections | None = None) -> dict:  # fmt: skip
+def keypoint_metrics(
+    kp: np.ndarray,
+    frames: np.ndarray,
+    all_frames: int,
+    gt_kp: np.ndarray | None = None,
+    detections: Detections | None = None,
+) -> dict:
     """The temporal, skeletal, reprojection and coverage metrics of one stage's keypoints.
 
     Args:
@@ -242,18 +256,33 @@ def _nan_quiet():
         yield
 
 
-def evaluate(work: str, gt_dir: str | Path | None = None, stages: tuple[str, ...] = STAGE_ORDER, surface_every: int = 1,
-             key: str | None = None, sequence: str | None = None, butterworth: tuple[str, ...] = (),
-             cutoff_hz: float = 6.0, fps: float | None = None) -> dict[str, dict]:  # fmt: skip
+def evaluate(
+    work: str,
+    gt_dir: str | Path | None = None,
+    stages: tuple[str, ...] = STAGE_ORDER,
+    surface_every: int = 1,
+    key: str | None = None,
+    sequence: str | None = None,
+    butterworth: tuple[str, ...] = (),
+    cutoff_hz: float = 6.0,
+    fps: float | None = None,
+) -> dict[str, dict]:
     """`evaluate_store` (the metrics, below), `recovering` from damaged chunks: a damaged finished frame it reads
     is recomputed from its inputs (with a warning saying so), or named with the repair commands."""
     return recovering(evaluate_store, work, gt_dir, stages, surface_every, key, sequence, butterworth, cutoff_hz, fps)
 
 
-def evaluate_store(work: str, gt_dir: str | Path | None = None, stages: tuple[str, ...] = STAGE_ORDER,
-                   surface_every: int = 1, key: str | None = None, sequence: str | None = None,
-                   butterworth: tuple[str, ...] = (), cutoff_hz: float = 6.0,
-                   fps: float | None = None) -> dict[str, dict]:  # fmt: skip
+def evaluate_store(
+    work: str,
+    gt_dir: str | Path | None = None,
+    stages: tuple[str, ...] = STAGE_ORDER,
+    surface_every: int = 1,
+    key: str | None = None,
+    sequence: str | None = None,
+    butterworth: tuple[str, ...] = (),
+    cutoff_hz: float = 6.0,
+    fps: float | None = None,
+) -> dict[str, dict]:
     """Metrics per stage (those present in the store).
 
     With ground truth (`gt_dir`, or else the sequence's own `gt/` folder when it has one): keypoint error per
@@ -303,8 +332,24 @@ def evaluate_store(work: str, gt_dir: str | Path | None = None, stages: tuple[st
                 if s not in slot_detections:
                     slot_detections[s] = load_detections(store, sequence, root, slot=s)
             gt_sel = None if gi is None else gt_people[gi]
-            results.update(_evaluate_people(stage, inst, est_people, gt_sel, frames, sel, done, fps, butterworth,
-                                            cutoff_hz, slot_detections, gt_frames, gt_dir, surface_every))  # fmt: skip
+            results.update(
+                _evaluate_people(
+                    stage,
+                    inst,
+                    est_people,
+                    gt_sel,
+                    frames,
+                    sel,
+                    done,
+                    fps,
+                    butterworth,
+                    cutoff_hz,
+                    slot_detections,
+                    gt_frames,
+                    gt_dir,
+                    surface_every,
+                )
+            )
             continue
         gt_sel = None if gi is None else gt_kp[gi]
         est = est_people[:, 0]
@@ -344,10 +389,22 @@ def evaluate_store(work: str, gt_dir: str | Path | None = None, stages: tuple[st
     return results
 
 
-def _evaluate_people(stage: str, inst, est: np.ndarray, gt: np.ndarray | None, frames: np.ndarray,
-                     sel: np.ndarray, done: np.ndarray, fps: float, butterworth: tuple[str, ...], cutoff_hz: float,
-                     detections: dict, gt_frames: np.ndarray | None, gt_dir: Path | None = None,
-                     surface_every: int = 1) -> dict[str, dict]:  # fmt: skip
+def _evaluate_people(
+    stage: str,
+    inst,
+    est: np.ndarray,
+    gt: np.ndarray | None,
+    frames: np.ndarray,
+    sel: np.ndarray,
+    done: np.ndarray,
+    fps: float,
+    butterworth: tuple[str, ...],
+    cutoff_hz: float,
+    detections: dict,
+    gt_frames: np.ndarray | None,
+    gt_dir: Path | None = None,
+    surface_every: int = 1,
+) -> dict[str, dict]:
     """The rows of one multi-person stage (`evaluate_people`): est (F, slot, 137, 3) and gt (F, person, 137, 3)
     metres at frames[sel]; detections {slot: Detections | None}. A fit stage's surfaces are evaluated per matched
     (gt person, slot) pair where the ground truth has that person's meshes (`gt/meshes/person_<g>/`,
@@ -358,8 +415,7 @@ def _evaluate_people(stage: str, inst, est: np.ndarray, gt: np.ndarray | None, f
         pairs = [(g, match["slot_of"].get(g)) for g in range(gt.shape[1])]
         unmatched = [int(s) for s in occupied if s not in match["slot_of"].values()]  # rows without gt metrics
         if any(s is None for _, s in pairs):
-            log.warning("%s: ground-truth persons %s match no person slot", stage,
-                        [g for g, s in pairs if s is None])  # fmt: skip
+            log.warning("%s: ground-truth persons %s match no person slot", stage, [g for g, s in pairs if s is None])
     else:
         pairs = [(None, int(s)) for s in occupied]
         unmatched = []
@@ -372,11 +428,23 @@ def _evaluate_people(stage: str, inst, est: np.ndarray, gt: np.ndarray | None, f
             kp = np.full(est.shape[:1] + est.shape[2:], np.nan) if s is None else est[:, s]
             if name != stage and s is not None:
                 kp = butterworth_lowpass(kp, frames[sel], fps, cutoff_hz)
-            entry: dict = {"person": None if g is None else int(g), "slot": None if s is None else int(s),
-                           "frames": int(sel.size), "key": inst.key, "fps": fps}  # fmt: skip
+            entry: dict = {
+                "person": None if g is None else int(g),
+                "slot": None if s is None else int(s),
+                "frames": int(sel.size),
+                "key": inst.key,
+                "fps": fps,
+            }
             with _nan_quiet():
-                entry.update(keypoint_metrics(kp, frames[sel], len(frames), None if g is None else gt[:, g],
-                                              None if s is None else detections.get(int(s))))  # fmt: skip
+                entry.update(
+                    keypoint_metrics(
+                        kp,
+                        frames[sel],
+                        len(frames),
+                        None if g is None else gt[:, g],
+                        None if s is None else detections.get(int(s)),
+                    )
+                )
             entry["per_frame"]["frame"] = frames[sel].tolist()
             entry["failed_frames"] = int(len(frames) - done.sum())
             if g is not None:
@@ -414,8 +482,9 @@ def _gt_errors(entry: dict, est: np.ndarray, gt: np.ndarray, n_frames: int | Non
             entry["per_frame"][f"{group}_mm"] = (np.nanmean(np.where(h, e, np.nan), axis=1) * 1000).tolist()
 
 
-def _uncertainty(entry: dict, store: ArtifactStore, sequence: str | None, frames: np.ndarray, est: np.ndarray,
-                 gt: np.ndarray | None) -> None:  # fmt: skip
+def _uncertainty(
+    entry: dict, store: ArtifactStore, sequence: str | None, frames: np.ndarray, est: np.ndarray, gt: np.ndarray | None
+) -> None:
     """The `uncertainty` stage's view of the triangulation (single person): median predicted sigma per group
     (`sigma_<group>_mm`) and, with ground truth, RMS actual error / RMS predicted sigma (`sigma_ratio_<group>`, 1 =
     the uncertainty is right; > 1: it is too confident) over keypoints with both. `est` (frame, 137, 3) metres."""
@@ -447,8 +516,9 @@ COVERAGE_Z = 1.96
 """Half-width of the 95 % interval of a Gaussian in standard deviations (the per-axis interval of `cover95_*`)."""
 
 
-def _joint_uncertainty(entry: dict, store: ArtifactStore, inst, frames: np.ndarray, est: np.ndarray,
-                       gt: np.ndarray | None) -> None:  # fmt: skip
+def _joint_uncertainty(
+    entry: dict, store: ArtifactStore, inst, frames: np.ndarray, est: np.ndarray, gt: np.ndarray | None
+) -> None:
     """The `joint_uncertainty` stage's view of the fit instance `inst` it was computed from (single person): median
     per-axis std per group (`std_<group>_mm`) and, with ground truth, the share of (frame, keypoint, axis) whose
     error lies within the 95 % interval ``|e_axis| <= 1.96 std_axis`` (`cover95_<group>`; calibrated to 0.95);
@@ -476,8 +546,9 @@ def _joint_uncertainty(entry: dict, store: ArtifactStore, inst, frames: np.ndarr
             if both.any():
                 entry[f"cover95_{group}"] = float(np.mean(e[both] <= COVERAGE_Z * s[both]))
                 with _nan_quiet():
-                    pf[f"axis_err_{group}_mm"] = (np.sqrt(np.nanmean(np.where(both, e, np.nan) ** 2, axis=(1, 2)))
-                                                  * 1e3).tolist()  # fmt: skip
+                    pf[f"axis_err_{group}_mm"] = (
+                        np.sqrt(np.nanmean(np.where(both, e, np.nan) ** 2, axis=(1, 2))) * 1e3
+                    ).tolist()
 
 
 def _region_of_parts(vertex_part: np.ndarray) -> np.ndarray:
@@ -488,8 +559,17 @@ def _region_of_parts(vertex_part: np.ndarray) -> np.ndarray:
     return np.where(np.isin(vp, (PART_HAND_LEFT, PART_HAND_RIGHT)), 1, np.where(vp == PART_FACE, 2, 0))
 
 
-def _surface_errors(entry: dict, inst, sel: np.ndarray, frames: np.ndarray, gt_dir: Path, surface_every: int,
-                    samples: int = 20000, person: int | None = None, slot: int = 0) -> None:  # fmt: skip
+def _surface_errors(
+    entry: dict,
+    inst,
+    sel: np.ndarray,
+    frames: np.ndarray,
+    gt_dir: Path,
+    surface_every: int,
+    samples: int = 20000,
+    person: int | None = None,
+    slot: int = 0,
+) -> None:
     """Vertex-sampled surface distances (legacy columns) and the area-weighted ones (`surface_area_mm`, both
     directions, `samples` points each, per region `surface_<region>_mm` where `gt/regions.npz` labels the ground
     truth) of the fit in person slot `slot`. `person`: None for the one person of `gt/meshes/mesh_<frame>.ply`
@@ -544,34 +624,62 @@ def _surface_errors(entry: dict, inst, sel: np.ndarray, frames: np.ndarray, gt_d
     entry["per_frame"]["surface_mm"] = per
 
 
-COLUMNS = (("body_mm", "body"), ("hands_mm", "hands"), ("face_mm", "face"), ("surface_mean_mm", "surface"),
-           ("surface_area_mm", "surf area"), ("surface_body_mm", "surf body"), ("surface_hands_mm", "surf hands"),
-           ("surface_face_mm", "surf face"),
-           ("gt_to_fit_mean_mm", "gt->fit"), ("gt_to_fit_p90_mm", "gt->fit p90"), ("fit_to_gt_mean_mm", "fit->gt"),
-           ("fit_to_gt_p90_mm", "fit->gt p90"))  # fmt: skip
+COLUMNS = (
+    ("body_mm", "body"),
+    ("hands_mm", "hands"),
+    ("face_mm", "face"),
+    ("surface_mean_mm", "surface"),
+    ("surface_area_mm", "surf area"),
+    ("surface_body_mm", "surf body"),
+    ("surface_hands_mm", "surf hands"),
+    ("surface_face_mm", "surf face"),
+    ("gt_to_fit_mean_mm", "gt->fit"),
+    ("gt_to_fit_p90_mm", "gt->fit p90"),
+    ("fit_to_gt_mean_mm", "fit->gt"),
+    ("fit_to_gt_p90_mm", "fit->gt p90"),
+)
 TEMPORAL_COLUMNS = (
-    ("accel_body_mm", "acc body"), ("accel_hands_mm", "acc hands"), ("accel_face_mm", "acc face"),
-    ("jitter_body_mm", "jit body"), ("jitter_hands_mm", "jit hands"), ("jitter_face_mm", "jit face"),
-    ("bone_cv_limbs_pct", "boneCV %"), ("bone_cv_max_pct", "boneCV max"),
-)  # fmt: skip
+    ("accel_body_mm", "acc body"),
+    ("accel_hands_mm", "acc hands"),
+    ("accel_face_mm", "acc face"),
+    ("jitter_body_mm", "jit body"),
+    ("jitter_hands_mm", "jit hands"),
+    ("jitter_face_mm", "jit face"),
+    ("bone_cv_limbs_pct", "boneCV %"),
+    ("bone_cv_max_pct", "boneCV max"),
+)
 """Acceleration error and jitter in mm/frame², bone-length CV over the body limbs in %."""
 GT_FREE_COLUMNS = (
-    ("reproj_body_px", "rep body"), ("reproj_hands_px", "rep hands"), ("reproj_face_px", "rep face"),
-    ("coverage_body", "cov body"), ("coverage_hands", "cov hands"), ("coverage_face", "cov face"),
-    ("coverage_limbs", "cov limbs"), ("body_found", "found body"), ("hands_found", "found hands"),
+    ("reproj_body_px", "rep body"),
+    ("reproj_hands_px", "rep hands"),
+    ("reproj_face_px", "rep face"),
+    ("coverage_body", "cov body"),
+    ("coverage_hands", "cov hands"),
+    ("coverage_face", "cov face"),
+    ("coverage_limbs", "cov limbs"),
+    ("body_found", "found body"),
+    ("hands_found", "found hands"),
     ("face_found", "found face"),
-)  # fmt: skip
+)
 """Median reprojection error in px; coverage as fractions of frames."""
 UNCERTAINTY_COLUMNS = (
-    ("sigma_body_mm", "σ body"), ("sigma_hands_mm", "σ hands"), ("sigma_face_mm", "σ face"),
-    ("sigma_ratio_body", "e/σ body"), ("sigma_ratio_hands", "e/σ hands"), ("sigma_ratio_face", "e/σ face"),
-)  # fmt: skip
+    ("sigma_body_mm", "σ body"),
+    ("sigma_hands_mm", "σ hands"),
+    ("sigma_face_mm", "σ face"),
+    ("sigma_ratio_body", "e/σ body"),
+    ("sigma_ratio_hands", "e/σ hands"),
+    ("sigma_ratio_face", "e/σ face"),
+)
 """The `uncertainty` stage on the triangulation: median predicted 3D error (mm) and, with ground truth, RMS actual
 error / RMS predicted (1 = right, > 1 = too confident)."""
 JOINT_UNCERTAINTY_COLUMNS = (
-    ("std_body_mm", "std body"), ("std_hands_mm", "std hands"), ("std_face_mm", "std face"),
-    ("cover95_body", "in95 body"), ("cover95_hands", "in95 hands"), ("cover95_face", "in95 face"),
-)  # fmt: skip
+    ("std_body_mm", "std body"),
+    ("std_hands_mm", "std hands"),
+    ("std_face_mm", "std face"),
+    ("cover95_body", "in95 body"),
+    ("cover95_hands", "in95 hands"),
+    ("cover95_face", "in95 face"),
+)
 """The `joint_uncertainty` stage on the final fit: median per-axis std (mm) and, with ground truth, the share of
 per-axis errors within the 95 % interval (1.96 std; calibrated to 0.95)."""
 

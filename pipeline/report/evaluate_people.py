@@ -79,8 +79,7 @@ def match_people(est: np.ndarray, gt: np.ndarray) -> dict:
         sw = met[:, s, g] & (nearest[:, s] != g)  # frames where both have a body and another gt person is nearer
         switches[g] = int(sw.sum())
         switched |= sw
-    return {"slot_of": slot_of, "cost_m": cost.tolist(), "switches": switches,
-            "identity_switches": int(switched.sum())}  # fmt: skip
+    return {"slot_of": slot_of, "cost_m": cost.tolist(), "switches": switches, "identity_switches": int(switched.sum())}
 
 
 def mean_entry(entries: list[dict]) -> dict:
@@ -152,6 +151,7 @@ def identity_lines(results: dict[str, dict]) -> list[str]:
     for name, r in results.items():
         if "person_match" in r:
             pairs = ", ".join(f"person {g} -> slot {s}" for g, s in r["person_match"].items())
-            lines.append(f"{name}: {pairs or 'no person matched'}; {r['identity_switches']} frames with an "
-                         "identity switch")  # fmt: skip
+            lines.append(
+                f"{name}: {pairs or 'no person matched'}; {r['identity_switches']} frames with an identity switch"
+            )
     return lines

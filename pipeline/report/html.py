@@ -82,62 +82,187 @@ class Threshold:
         """'green ≤ 8 px, amber ≤ 16 px, red above' (the page's and the docs' wording)."""
         u = f" {self.unit}" if self.unit not in ("", "%") else self.unit
         if self.band:
-            return (f"green within {1 / self.green:.2f}–{self.green:g}, amber within {1 / self.amber:.2f}–"
-                    f"{self.amber:g}, red outside")  # fmt: skip
+            return (
+                f"green within {1 / self.green:.2f}–{self.green:g}, amber within {1 / self.amber:.2f}–"
+                f"{self.amber:g}, red outside"
+            )
         op, beyond = ("≥", "below") if self.higher else ("≤", "above")
         return f"green {op} {self.green:g}{u}, amber {op} {self.amber:g}{u}, red {beyond}"
 
 
 THRESHOLDS: tuple[Threshold, ...] = (
-    Threshold("failed_pct", "failed frames", "%", 1.0, 5.0,
-              "frames asked for that did not finish (failed, or skipped because an input failed); target < 1 %",
-              short="failed"),
-    Threshold("coverage_body_pct", "coverage, body", "%", 95.0, 80.0,
-              "frames where at least half the body keypoints were found; target ≥ 95 %", higher=True,
-              short="cover. body"),
-    Threshold("coverage_hands_pct", "coverage, hands", "%", 95.0, 80.0,
-              "frames where at least half the hand keypoints were found", higher=True, short="cover. hands"),
-    Threshold("coverage_face_pct", "coverage, face", "%", 95.0, 80.0,
-              "frames where at least half the face keypoints were found", higher=True, short="cover. face"),
-    Threshold("reproj_body_px", "reprojection, body", "px", 8.0, 16.0,
-              "median distance of the body keypoints projected into the fitting cameras from their 2D detections; "
-              "target ≤ 8 px at 1080p (scale with the image height)", short="reproj. body"),
-    Threshold("reproj_hands_px", "reprojection, hands", "px", 8.0, 16.0, "the same for the hand keypoints",
-              short="reproj. hands"),
-    Threshold("reproj_face_px", "reprojection, face", "px", 8.0, 16.0, "the same for the face keypoints",
-              short="reproj. face"),
-    Threshold("bone_cv_limbs_pct", "bone-length variation", "%", 2.0, 5.0,
-              "coefficient of variation over the frames of the upper arms', forearms', thighs' and shins' lengths, "
-              "mean over the limbs: a person's bones do not change length", digits=2, short="bone CV"),
-    Threshold("jitter_body_mm", "jitter, body", "mm/frame²", 3.0, 10.0,
-              "mean absolute acceleration of the body keypoints (second differences of consecutive frames) at 30 fps: "
-              "human motion stays below about 3 mm/frame² (3 m/s²); detection noise adds to it", per_frame2=True,
-              short="jitter body"),
-    Threshold("accel_body_mm", "acceleration error, body", "mm/frame²", 1.0, 3.0,
-              "mean acceleration error of the body keypoints against the ground truth at 30 fps (the demo's final "
-              "stage: 0.4)", per_frame2=True, short="accel. err. body"),
-    Threshold("body_mm", "error, body", "mm", 20.0, 40.0,
-              "mean 3D body keypoint error against the ground truth; target ≤ 20 mm", short="error body"),
-    Threshold("hands_mm", "error, hands", "mm", 10.0, 20.0,
-              "mean 3D hand keypoint error against the ground truth; target ≤ 10 mm", short="error hands"),
-    Threshold("face_mm", "error, face", "mm", 6.0, 12.0,
-              "mean 3D face keypoint error against the ground truth; target ≤ 6 mm", short="error face"),
-    Threshold("surface_mm", "surface error", "mm", 12.0, 24.0,
-              "mean distance between the fitted and the true surface, both ways, area-weighted; target ≤ 12 mm",
-              short="surface error"),
-    Threshold("silhouette_iou", "silhouette IoU", "", 0.90, 0.80,
-              "overlap of the fitted mesh's silhouette with the true masks in the held-out cameras; target ≥ 0.90",
-              higher=True, digits=3, short="silh. IoU"),
-    Threshold("sigma_body_mm", "σ, body", "mm", 20.0, 40.0,
-              "the uncertainty stage's expected 3D error of the triangulated body keypoints (median)",
-              short="σ body"),
-    Threshold("sigma_ratio_body", "error / σ, body", "", 1.5, 2.0,
-              "RMS actual error / RMS predicted σ of the triangulated body keypoints against the ground truth: 1 = "
-              "the uncertainty is right, above 1 it is too confident", band=True, digits=2, short="error/σ body"),
-    Threshold("identity_switch_pct", "identity switches", "%", 0.0, 1.0,
-              "frames in which a person slot holds another ground-truth person than the one it was matched to",
-              short="identity switches"),
-)  # fmt: skip
+    Threshold(
+        "failed_pct",
+        "failed frames",
+        "%",
+        1.0,
+        5.0,
+        "frames asked for that did not finish (failed, or skipped because an input failed); target < 1 %",
+        short="failed",
+    ),
+    Threshold(
+        "coverage_body_pct",
+        "coverage, body",
+        "%",
+        95.0,
+        80.0,
+        "frames where at least half the body keypoints were found; target ≥ 95 %",
+        higher=True,
+        short="cover. body",
+    ),
+    Threshold(
+        "coverage_hands_pct",
+        "coverage, hands",
+        "%",
+        95.0,
+        80.0,
+        "frames where at least half the hand keypoints were found",
+        higher=True,
+        short="cover. hands",
+    ),
+    Threshold(
+        "coverage_face_pct",
+        "coverage, face",
+        "%",
+        95.0,
+        80.0,
+        "frames where at least half the face keypoints were found",
+        higher=True,
+        short="cover. face",
+    ),
+    Threshold(
+        "reproj_body_px",
+        "reprojection, body",
+        "px",
+        8.0,
+        16.0,
+        "median distance of the body keypoints projected into the fitting cameras from their 2D detections; "
+        "target ≤ 8 px at 1080p (scale with the image height)",
+        short="reproj. body",
+    ),
+    Threshold(
+        "reproj_hands_px",
+        "reprojection, hands",
+        "px",
+        8.0,
+        16.0,
+        "the same for the hand keypoints",
+        short="reproj. hands",
+    ),
+    Threshold(
+        "reproj_face_px", "reprojection, face", "px", 8.0, 16.0, "the same for the face keypoints", short="reproj. face"
+    ),
+    Threshold(
+        "bone_cv_limbs_pct",
+        "bone-length variation",
+        "%",
+        2.0,
+        5.0,
+        "coefficient of variation over the frames of the upper arms', forearms', thighs' and shins' lengths, "
+        "mean over the limbs: a person's bones do not change length",
+        digits=2,
+        short="bone CV",
+    ),
+    Threshold(
+        "jitter_body_mm",
+        "jitter, body",
+        "mm/frame²",
+        3.0,
+        10.0,
+        "mean absolute acceleration of the body keypoints (second differences of consecutive frames) at 30 fps: "
+        "human motion stays below about 3 mm/frame² (3 m/s²); detection noise adds to it",
+        per_frame2=True,
+        short="jitter body",
+    ),
+    Threshold(
+        "accel_body_mm",
+        "acceleration error, body",
+        "mm/frame²",
+        1.0,
+        3.0,
+        "mean acceleration error of the body keypoints against the ground truth at 30 fps (the demo's final "
+        "stage: 0.4)",
+        per_frame2=True,
+        short="accel. err. body",
+    ),
+    Threshold(
+        "body_mm",
+        "error, body",
+        "mm",
+        20.0,
+        40.0,
+        "mean 3D body keypoint error against the ground truth; target ≤ 20 mm",
+        short="error body",
+    ),
+    Threshold(
+        "hands_mm",
+        "error, hands",
+        "mm",
+        10.0,
+        20.0,
+        "mean 3D hand keypoint error against the ground truth; target ≤ 10 mm",
+        short="error hands",
+    ),
+    Threshold(
+        "face_mm",
+        "error, face",
+        "mm",
+        6.0,
+        12.0,
+        "mean 3D face keypoint error against the ground truth; target ≤ 6 mm",
+        short="error face",
+    ),
+    Threshold(
+        "surface_mm",
+        "surface error",
+        "mm",
+        12.0,
+        24.0,
+        "mean distance between the fitted and the true surface, both ways, area-weighted; target ≤ 12 mm",
+        short="surface error",
+    ),
+    Threshold(
+        "silhouette_iou",
+        "silhouette IoU",
+        "",
+        0.90,
+        0.80,
+        "overlap of the fitted mesh's silhouette with the true masks in the held-out cameras; target ≥ 0.90",
+        higher=True,
+        digits=3,
+        short="silh. IoU",
+    ),
+    Threshold(
+        "sigma_body_mm",
+        "σ, body",
+        "mm",
+        20.0,
+        40.0,
+        "the uncertainty stage's expected 3D error of the triangulated body keypoints (median)",
+        short="σ body",
+    ),
+    Threshold(
+        "sigma_ratio_body",
+        "error / σ, body",
+        "",
+        1.5,
+        2.0,
+        "RMS actual error / RMS predicted σ of the triangulated body keypoints against the ground truth: 1 = "
+        "the uncertainty is right, above 1 it is too confident",
+        band=True,
+        digits=2,
+        short="error/σ body",
+    ),
+    Threshold(
+        "identity_switch_pct",
+        "identity switches",
+        "%",
+        0.0,
+        1.0,
+        "frames in which a person slot holds another ground-truth person than the one it was matched to",
+        short="identity switches",
+    ),
+)
 """The summary's figures and how each is judged (targets from docs/accuracy.md where the project has one)."""
 
 THRESHOLD_BY_KEY = {t.key: t for t in THRESHOLDS}
@@ -153,8 +278,19 @@ def summary_values(row: dict, iou: float | None = None) -> dict[str, float]:
     for g in ("body", "hands", "face"):
         if f"coverage_{g}" in row:
             out[f"coverage_{g}_pct"] = 100.0 * row[f"coverage_{g}"]
-    for key in ("reproj_body_px", "reproj_hands_px", "reproj_face_px", "bone_cv_limbs_pct", "jitter_body_mm",
-                "accel_body_mm", "body_mm", "hands_mm", "face_mm", "sigma_body_mm", "sigma_ratio_body"):  # fmt: skip
+    for key in (
+        "reproj_body_px",
+        "reproj_hands_px",
+        "reproj_face_px",
+        "bone_cv_limbs_pct",
+        "jitter_body_mm",
+        "accel_body_mm",
+        "body_mm",
+        "hands_mm",
+        "face_mm",
+        "sigma_body_mm",
+        "sigma_ratio_body",
+    ):
         if key in row:
             out[key] = row[key]
     surface = row.get("surface_area_mm", row.get("surface_mean_mm"))
@@ -187,8 +323,16 @@ def summary_rows(evaluation: dict[str, dict], iou: dict[str, float] | None = Non
         for label, slot, row in parts:
             values = summary_values(row, (iou or {}).get(stage))
             judged = {k: THRESHOLD_BY_KEY[k].judge(v, fps) for k, v in values.items() if k in THRESHOLD_BY_KEY}
-            rows.append({"label": label, "stage": stage, "slot": slot, "fps": fps, "values": values,
-                         "judged": {k: c for k, c in judged.items() if c is not None}})  # fmt: skip
+            rows.append(
+                {
+                    "label": label,
+                    "stage": stage,
+                    "slot": slot,
+                    "fps": fps,
+                    "values": values,
+                    "judged": {k: c for k, c in judged.items() if c is not None},
+                }
+            )
     return rows
 
 
@@ -211,9 +355,13 @@ def verdict(rows: list[dict], stage_order: tuple[str, ...]) -> dict | None:
                 problems.append((RANK[colour], r, key, colour))
     problems.sort(key=lambda p: -p[0])
     colours = [c for r in mine for c in r["judged"].values()]
-    return {"stage": stage, "colour": max(colours, key=RANK.__getitem__) if colours else None, "rows": mine,
-            "problems": [(r, key, colour) for _, r, key, colour in problems],
-            "counts": {c: colours.count(c) for c in (GREEN, AMBER, RED)}}  # fmt: skip
+    return {
+        "stage": stage,
+        "colour": max(colours, key=RANK.__getitem__) if colours else None,
+        "rows": mine,
+        "problems": [(r, key, colour) for _, r, key, colour in problems],
+        "counts": {c: colours.count(c) for c in (GREEN, AMBER, RED)},
+    }
 
 
 # ------------------------------------------------------------------------------------------------ HTML pieces
@@ -247,8 +395,10 @@ def table(head: list[str], rows: list[list[str]], caption: str = "", sortable: b
     body = "\n".join(f"<tr>{''.join(r)}</tr>" for r in rows)
     classes = " ".join(c for c in ("sortable" if sortable else "", cls) if c)
     cap = f"<caption>{caption}</caption>" if caption else ""
-    return (f"<div class='scroll'><table class='{classes}'>{cap}<thead><tr>{th}</tr></thead>"
-            f"<tbody>\n{body}\n</tbody></table></div>")  # fmt: skip
+    return (
+        f"<div class='scroll'><table class='{classes}'>{cap}<thead><tr>{th}</tr></thead>"
+        f"<tbody>\n{body}\n</tbody></table></div>"
+    )
 
 
 def _label_cell(text: str, slot: int | None = None) -> str:
@@ -286,59 +436,111 @@ def summary_header(t: Threshold) -> str:
 
 
 def thresholds_table() -> str:
-    body = [[f"<th scope='row'>{html.escape(t.label)}</th>", f"<td class='unit'>{html.escape(unit_name(t))}</td>",
-             f"<td>{html.escape(t.rule())}</td>", f"<td class='text'>{html.escape(t.why)}</td>"]
-            for t in THRESHOLDS]  # fmt: skip
+    body = [
+        [
+            f"<th scope='row'>{html.escape(t.label)}</th>",
+            f"<td class='unit'>{html.escape(unit_name(t))}</td>",
+            f"<td>{html.escape(t.rule())}</td>",
+            f"<td class='text'>{html.escape(t.why)}</td>",
+        ]
+        for t in THRESHOLDS
+    ]
     return table(["figure", "unit", "judgement", "what it is"], body, sortable=False, cls="thresholds")
 
 
 COLUMN_GROUPS: tuple[tuple[str, str, tuple[tuple[str, str, float, int], ...]], ...] = (
-    ("Keypoints against the ground truth",
-     "Mean 3D distance of each group's keypoints from the ground truth, the share of ground-truth keypoints found, "
-     "and identity switches (several people).",
-     (("body_mm", "body (mm)", 1, 2), ("hands_mm", "hands (mm)", 1, 2), ("face_mm", "face (mm)", 1, 2),
-      ("body_found", "body found (%)", 100, 1), ("hands_found", "hands found (%)", 100, 1),
-      ("face_found", "face found (%)", 100, 1), ("identity_switches", "identity switches (frames)", 1, 0))),
-    ("Surface against the ground truth",
-     "Distances between the fitted and the true surface (mean of both directions; area-weighted samples unless "
-     "'per vertex'; p90: 90th percentile).",
-     (("surface_area_mm", "surface, area-weighted (mm)", 1, 2), ("surface_body_mm", "surface, body (mm)", 1, 2),
-      ("surface_hands_mm", "surface, hands (mm)", 1, 2), ("surface_face_mm", "surface, face (mm)", 1, 2),
-      ("surface_mean_mm", "surface, per vertex (mm)", 1, 2), ("gt_to_fit_mean_mm", "true → fit, mean (mm)", 1, 2),
-      ("gt_to_fit_p90_mm", "true → fit, p90 (mm)", 1, 2), ("fit_to_gt_mean_mm", "fit → true, mean (mm)", 1, 2),
-      ("fit_to_gt_p90_mm", "fit → true, p90 (mm)", 1, 2))),
-    ("Motion and skeleton",
-     "Acceleration error against the ground truth and jitter (mean |acceleration|) per group, and how much the "
-     "limbs' bone lengths vary over the frames. The ground truth's own row is the floor a smooth capture reaches.",
-     (("accel_body_mm", "accel. error, body (mm/frame²)", 1, 2),
-      ("accel_hands_mm", "accel. error, hands (mm/frame²)", 1, 2),
-      ("accel_face_mm", "accel. error, face (mm/frame²)", 1, 2), ("jitter_body_mm", "jitter, body (mm/frame²)", 1, 2),
-      ("jitter_hands_mm", "jitter, hands (mm/frame²)", 1, 2), ("jitter_face_mm", "jitter, face (mm/frame²)", 1, 2),
-      ("bone_cv_limbs_pct", "bone CV, limbs mean (%)", 1, 2), ("bone_cv_max_pct", "bone CV, limbs max (%)", 1, 2))),
-    ("Against the detections",
-     "Reprojection error of the keypoints against the fitting cameras' 2D detections (median and mean over "
-     "cameras, frames and keypoints) and coverage (frames with each group found; unfinished frames count as not "
-     "found).",
-     (("reproj_body_px", "reproj. body, median (px)", 1, 2), ("reproj_hands_px", "reproj. hands, median (px)", 1, 2),
-      ("reproj_face_px", "reproj. face, median (px)", 1, 2), ("reproj_body_mean_px", "reproj. body, mean (px)", 1, 2),
-      ("reproj_hands_mean_px", "reproj. hands, mean (px)", 1, 2),
-      ("reproj_face_mean_px", "reproj. face, mean (px)", 1, 2), ("coverage_body", "coverage, body (%)", 100, 1),
-      ("coverage_hands", "coverage, hands (%)", 100, 1), ("coverage_face", "coverage, face (%)", 100, 1),
-      ("coverage_limbs", "coverage, limbs (%)", 100, 1), ("failed_frames", "unfinished frames", 1, 0))),
-    ("Uncertainty of the triangulation",
-     "The uncertainty stage's expected 3D error per group (median σ) and, with ground truth, RMS actual error / RMS "
-     "σ (1 = the uncertainty is right; above 1 it is too confident).",
-     (("sigma_body_mm", "σ, body (mm)", 1, 2), ("sigma_hands_mm", "σ, hands (mm)", 1, 2),
-      ("sigma_face_mm", "σ, face (mm)", 1, 2), ("sigma_ratio_body", "error/σ, body (ratio)", 1, 2),
-      ("sigma_ratio_hands", "error/σ, hands (ratio)", 1, 2), ("sigma_ratio_face", "error/σ, face (ratio)", 1, 2))),
-    ("Uncertainty of the fitted joints",
-     "The joint_uncertainty stage's per-axis standard deviation of the final fit's keypoints per group (median) and, "
-     "with ground truth, how often the error along an axis lies within the 95 % interval (±1.96 std): about 95 % "
-     "when the uncertainty is right, fewer when it is too confident.",
-     (("std_body_mm", "std, body (mm)", 1, 2), ("std_hands_mm", "std, hands (mm)", 1, 2),
-      ("std_face_mm", "std, face (mm)", 1, 2), ("cover95_body", "within 95 %, body (%)", 100, 1),
-      ("cover95_hands", "within 95 %, hands (%)", 100, 1), ("cover95_face", "within 95 %, face (%)", 100, 1))),
-)  # fmt: skip
+    (
+        "Keypoints against the ground truth",
+        "Mean 3D distance of each group's keypoints from the ground truth, the share of ground-truth keypoints found, "
+        "and identity switches (several people).",
+        (
+            ("body_mm", "body (mm)", 1, 2),
+            ("hands_mm", "hands (mm)", 1, 2),
+            ("face_mm", "face (mm)", 1, 2),
+            ("body_found", "body found (%)", 100, 1),
+            ("hands_found", "hands found (%)", 100, 1),
+            ("face_found", "face found (%)", 100, 1),
+            ("identity_switches", "identity switches (frames)", 1, 0),
+        ),
+    ),
+    (
+        "Surface against the ground truth",
+        "Distances between the fitted and the true surface (mean of both directions; area-weighted samples unless "
+        "'per vertex'; p90: 90th percentile).",
+        (
+            ("surface_area_mm", "surface, area-weighted (mm)", 1, 2),
+            ("surface_body_mm", "surface, body (mm)", 1, 2),
+            ("surface_hands_mm", "surface, hands (mm)", 1, 2),
+            ("surface_face_mm", "surface, face (mm)", 1, 2),
+            ("surface_mean_mm", "surface, per vertex (mm)", 1, 2),
+            ("gt_to_fit_mean_mm", "true → fit, mean (mm)", 1, 2),
+            ("gt_to_fit_p90_mm", "true → fit, p90 (mm)", 1, 2),
+            ("fit_to_gt_mean_mm", "fit → true, mean (mm)", 1, 2),
+            ("fit_to_gt_p90_mm", "fit → true, p90 (mm)", 1, 2),
+        ),
+    ),
+    (
+        "Motion and skeleton",
+        "Acceleration error against the ground truth and jitter (mean |acceleration|) per group, and how much the "
+        "limbs' bone lengths vary over the frames. The ground truth's own row is the floor a smooth capture reaches.",
+        (
+            ("accel_body_mm", "accel. error, body (mm/frame²)", 1, 2),
+            ("accel_hands_mm", "accel. error, hands (mm/frame²)", 1, 2),
+            ("accel_face_mm", "accel. error, face (mm/frame²)", 1, 2),
+            ("jitter_body_mm", "jitter, body (mm/frame²)", 1, 2),
+            ("jitter_hands_mm", "jitter, hands (mm/frame²)", 1, 2),
+            ("jitter_face_mm", "jitter, face (mm/frame²)", 1, 2),
+            ("bone_cv_limbs_pct", "bone CV, limbs mean (%)", 1, 2),
+            ("bone_cv_max_pct", "bone CV, limbs max (%)", 1, 2),
+        ),
+    ),
+    (
+        "Against the detections",
+        "Reprojection error of the keypoints against the fitting cameras' 2D detections (median and mean over "
+        "cameras, frames and keypoints) and coverage (frames with each group found; unfinished frames count as not "
+        "found).",
+        (
+            ("reproj_body_px", "reproj. body, median (px)", 1, 2),
+            ("reproj_hands_px", "reproj. hands, median (px)", 1, 2),
+            ("reproj_face_px", "reproj. face, median (px)", 1, 2),
+            ("reproj_body_mean_px", "reproj. body, mean (px)", 1, 2),
+            ("reproj_hands_mean_px", "reproj. hands, mean (px)", 1, 2),
+            ("reproj_face_mean_px", "reproj. face, mean (px)", 1, 2),
+            ("coverage_body", "coverage, body (%)", 100, 1),
+            ("coverage_hands", "coverage, hands (%)", 100, 1),
+            ("coverage_face", "coverage, face (%)", 100, 1),
+            ("coverage_limbs", "coverage, limbs (%)", 100, 1),
+            ("failed_frames", "unfinished frames", 1, 0),
+        ),
+    ),
+    (
+        "Uncertainty of the triangulation",
+        "The uncertainty stage's expected 3D error per group (median σ) and, with ground truth, RMS actual error / RMS "
+        "σ (1 = the uncertainty is right; above 1 it is too confident).",
+        (
+            ("sigma_body_mm", "σ, body (mm)", 1, 2),
+            ("sigma_hands_mm", "σ, hands (mm)", 1, 2),
+            ("sigma_face_mm", "σ, face (mm)", 1, 2),
+            ("sigma_ratio_body", "error/σ, body (ratio)", 1, 2),
+            ("sigma_ratio_hands", "error/σ, hands (ratio)", 1, 2),
+            ("sigma_ratio_face", "error/σ, face (ratio)", 1, 2),
+        ),
+    ),
+    (
+        "Uncertainty of the fitted joints",
+        "The joint_uncertainty stage's per-axis standard deviation of the final fit's keypoints per group (median) and, "
+        "with ground truth, how often the error along an axis lies within the 95 % interval (±1.96 std): about 95 % "
+        "when the uncertainty is right, fewer when it is too confident.",
+        (
+            ("std_body_mm", "std, body (mm)", 1, 2),
+            ("std_hands_mm", "std, hands (mm)", 1, 2),
+            ("std_face_mm", "std, face (mm)", 1, 2),
+            ("cover95_body", "within 95 %, body (%)", 100, 1),
+            ("cover95_hands", "within 95 %, hands (%)", 100, 1),
+            ("cover95_face", "within 95 %, face (%)", 100, 1),
+        ),
+    ),
+)
 """The detailed tables: (title, caption, ((evaluation key, header with unit, scale, decimals), ...))."""
 
 
@@ -360,9 +562,10 @@ def detail_tables(evaluation: dict[str, dict]) -> str:
                 v = r.get(key)
                 cells.append(_cell(v * scale if isinstance(v, (int, float)) and scale != 1 else v, digits))
             body.append(cells)
-        parts.append(f"<h3>{html.escape(title)}</h3>"
-                     + table(["stage", "frames"] + [html.escape(h) for _, h, _, _ in cols], body,
-                             caption=html.escape(caption)))  # fmt: skip
+        parts.append(
+            f"<h3>{html.escape(title)}</h3>"
+            + table(["stage", "frames"] + [html.escape(h) for _, h, _, _ in cols], body, caption=html.escape(caption))
+        )
     ids = identity_lines(evaluation)
     if ids:
         parts.append("<h3>Identities</h3><ul>" + "".join(f"<li>{html.escape(x)}</li>" for x in ids) + "</ul>")
@@ -375,13 +578,16 @@ def figures_section(report_dir: Path) -> str:
     items = []
     for name, caption in FIGURES:
         if (report_dir / "figures" / name).is_file():
-            items.append(f"<figure><img src='figures/{name}' alt='{html.escape(caption, quote=True)}'>"
-                         f"<figcaption>{html.escape(caption)}</figcaption></figure>")  # fmt: skip
+            items.append(
+                f"<figure><img src='figures/{name}' alt='{html.escape(caption, quote=True)}'>"
+                f"<figcaption>{html.escape(caption)}</figcaption></figure>"
+            )
     return "<section id='figures'><h2>Figures</h2>" + "\n".join(items) + "</section>" if items else ""
 
 
-def cameras_section(report_dir: Path, evaluation: dict | None, overlays: dict, sheets: dict | None,
-                    stage_order: tuple[str, ...]) -> str:  # fmt: skip
+def cameras_section(
+    report_dir: Path, evaluation: dict | None, overlays: dict, sheets: dict | None, stage_order: tuple[str, ...]
+) -> str:
     """Per camera: its name and role, its median reprojection error (the last stage with detections), its
     silhouette IoU, its sheet of the fitted mesh over its images and the demo's full-size overlay."""
     cams: dict[str, dict] = {}
@@ -405,9 +611,11 @@ def cameras_section(report_dir: Path, evaluation: dict | None, overlays: dict, s
     order = sorted(cams, key=lambda c: ({"fit": 0, "eval": 1}.get(cams[c].get("role"), 2), c))
     parts = ["<section id='cameras'><h2>Cameras</h2>"]
     if sheets and sheets.get("sheets"):
-        parts.append(f"<p class='caption'>Per camera: the fitted mesh of {html.escape(sheets['stage'])} shaded over "
-                     f"frames {', '.join(map(str, sheets['frames']))} of its images (listed in "
-                     f"<a href='camera_sheets.json'>camera_sheets.json</a>).</p>")  # fmt: skip
+        parts.append(
+            f"<p class='caption'>Per camera: the fitted mesh of {html.escape(sheets['stage'])} shaded over "
+            f"frames {', '.join(map(str, sheets['frames']))} of its images (listed in "
+            f"<a href='camera_sheets.json'>camera_sheets.json</a>).</p>"
+        )
     t_rep, t_iou = THRESHOLD_BY_KEY["reproj_body_px"], THRESHOLD_BY_KEY["silhouette_iou"]
     for cam in order:
         c = cams[cam]
@@ -426,15 +634,19 @@ def cameras_section(report_dir: Path, evaluation: dict | None, overlays: dict, s
             parts.append("<p>" + "; ".join(facts) + "</p>")
         if "sheet" in c:
             s = c["sheet"]
-            parts.append(f"<figure><img src='{html.escape(s['path'], quote=True)}' alt='camera {html.escape(cam)}'>"
-                         f"<figcaption>Camera {html.escape(cam)}: the fitted mesh over frames "
-                         f"{', '.join(map(str, s['frames']))}.</figcaption></figure>")  # fmt: skip
+            parts.append(
+                f"<figure><img src='{html.escape(s['path'], quote=True)}' alt='camera {html.escape(cam)}'>"
+                f"<figcaption>Camera {html.escape(cam)}: the fitted mesh over frames "
+                f"{', '.join(map(str, s['frames']))}.</figcaption></figure>"
+            )
         for p in c.get("overlays", []):
             name = Path(p).name
-            parts.append(f"<figure><img src='figures/{html.escape(name, quote=True)}' alt='overlay {html.escape(cam)}'>"
-                         f"<figcaption>Camera {html.escape(cam)} at full size: the fitted mesh of "
-                         f"{html.escape(overlays.get('stage', ''))}, frame {overlays.get('frame')}, over the image"
-                         f"{' (the true silhouette outlined)' if cam in iou else ''}.</figcaption></figure>")  # fmt: skip
+            parts.append(
+                f"<figure><img src='figures/{html.escape(name, quote=True)}' alt='overlay {html.escape(cam)}'>"
+                f"<figcaption>Camera {html.escape(cam)} at full size: the fitted mesh of "
+                f"{html.escape(overlays.get('stage', ''))}, frame {overlays.get('frame')}, over the image"
+                f"{' (the true silhouette outlined)' if cam in iou else ''}.</figcaption></figure>"
+            )
         parts.append("</section>")
     skipped = (sheets or {}).get("skipped") or {}
     if skipped:
@@ -455,36 +667,74 @@ def run_section(work: Path | None, summary_text: str | None) -> str:
             fails.setdefault(r["stage"], []).append(r)
         body = []
         for s in stages:
-            body.append([_label_cell(s), _cell(payload.get("cached", {}).get(s, 0), 0),
-                         _cell(payload.get("computed", {}).get(s, 0), 0),
-                         _cell(sum(1 for r in payload.get("failed", []) if r["stage"] == s), 0),
-                         _cell(sum(1 for r in payload.get("skipped", []) if r["stage"] == s), 0),
-                         _cell(payload.get("task_seconds", {}).get(s), 2),
-                         f"<td><code>{html.escape(str(payload['keys'][s]))}</code></td>"])  # fmt: skip
-        parts.append(f"<p>The latest run ({html.escape(name)}): wall time {_fmt(payload.get('seconds'), 1)} s, "
-                     f"scheduler {html.escape(str(payload.get('scheduler', '?')))}.</p>")  # fmt: skip
-        parts.append(table(["stage", "cached (frames)", "computed (frames)", "failed (frames)", "skipped (frames)",
-                            "task time (s)", "instance key"], body))  # fmt: skip
+            body.append(
+                [
+                    _label_cell(s),
+                    _cell(payload.get("cached", {}).get(s, 0), 0),
+                    _cell(payload.get("computed", {}).get(s, 0), 0),
+                    _cell(sum(1 for r in payload.get("failed", []) if r["stage"] == s), 0),
+                    _cell(sum(1 for r in payload.get("skipped", []) if r["stage"] == s), 0),
+                    _cell(payload.get("task_seconds", {}).get(s), 2),
+                    f"<td><code>{html.escape(str(payload['keys'][s]))}</code></td>",
+                ]
+            )
+        parts.append(
+            f"<p>The latest run ({html.escape(name)}): wall time {_fmt(payload.get('seconds'), 1)} s, "
+            f"scheduler {html.escape(str(payload.get('scheduler', '?')))}.</p>"
+        )
+        parts.append(
+            table(
+                [
+                    "stage",
+                    "cached (frames)",
+                    "computed (frames)",
+                    "failed (frames)",
+                    "skipped (frames)",
+                    "task time (s)",
+                    "instance key",
+                ],
+                body,
+            )
+        )
         metrics = payload.get("metrics") or {}
-        mrows = [[_label_cell(stage), "<td class='text'>" + " · ".join(
+        mrows = [
+            [
+                _label_cell(stage),
+                "<td class='text'>"
+                + " · ".join(
                     f"{html.escape(k)} <b>{html.escape(_fmt(v, 4 if isinstance(v, float) else 0))}</b>"
-                    for k, v in m.items()) + "</td>"] for stage, m in metrics.items()]  # fmt: skip
+                    for k, v in m.items()
+                )
+                + "</td>",
+            ]
+            for stage, m in metrics.items()
+        ]
         if mrows:
-            parts.append("<h3>Stage figures of the run</h3>" + table(["stage", "figures (the stage's own summary)"],
-                                                                     mrows, sortable=False))  # fmt: skip
+            parts.append(
+                "<h3>Stage figures of the run</h3>"
+                + table(["stage", "figures (the stage's own summary)"], mrows, sortable=False)
+            )
         failed = payload.get("failed", [])
         if failed:
-            frows = [[_label_cell(r["stage"]), _cell(r.get("frame"), 0),
-                      f"<td class='text'>{html.escape(str(r.get('error', '')).splitlines()[0][:300])}</td>"]
-                     for r in failed[:50]]  # fmt: skip
+            frows = [
+                [
+                    _label_cell(r["stage"]),
+                    _cell(r.get("frame"), 0),
+                    f"<td class='text'>{html.escape(str(r.get('error', '')).splitlines()[0][:300])}</td>",
+                ]
+                for r in failed[:50]
+            ]
             parts.append(f"<h3>Failed frames ({len(failed)})</h3>" + table(["stage", "frame", "error"], frows))
     status = _status_rows(work)
     if status:
-        parts.append("<h3>The store</h3>" + table(["stage", "sequence", "instance key", "frames", "done", "failed",
-                                                   "missing", "last run"], status))  # fmt: skip
+        parts.append(
+            "<h3>The store</h3>"
+            + table(["stage", "sequence", "instance key", "frames", "done", "failed", "missing", "last run"], status)
+        )
     if summary_text:
-        parts.append("<details><summary>as printed by the command</summary><pre>"
-                     f"{html.escape(summary_text)}</pre></details>")  # fmt: skip
+        parts.append(
+            f"<details><summary>as printed by the command</summary><pre>{html.escape(summary_text)}</pre></details>"
+        )
     if len(parts) == 1:
         return ""
     parts.append("</section>")
@@ -517,11 +767,18 @@ def _status_rows(work: Path | None) -> list[list[str]]:
             st = frames_status(inst)
             attrs = inst.attrs
             seq = attrs.get("sequence_name") or ("(dataset)" if isinstance(attrs.get("sequence"), list) else "–")
-            rows.append([_label_cell(inst.stage), f"<td>{html.escape(str(seq))}</td>",
-                         f"<td><code>{html.escape(inst.key)}</code></td>",
-                         _cell("reduction" if inst.is_reduction else len(inst.frames), 0),
-                         _cell(st["done"], 0), _cell(st["failed"], 0, RED if st["failed"] else None),
-                         _cell(st["missing"], 0), f"<td>{html.escape(str(attrs.get('last_run', '–')))}</td>"])  # fmt: skip
+            rows.append(
+                [
+                    _label_cell(inst.stage),
+                    f"<td>{html.escape(str(seq))}</td>",
+                    f"<td><code>{html.escape(inst.key)}</code></td>",
+                    _cell("reduction" if inst.is_reduction else len(inst.frames), 0),
+                    _cell(st["done"], 0),
+                    _cell(st["failed"], 0, RED if st["failed"] else None),
+                    _cell(st["missing"], 0),
+                    f"<td>{html.escape(str(attrs.get('last_run', '–')))}</td>",
+                ]
+            )
         return rows
     except StoreError as exc:
         log.warning("%s: the store's status is not in the report (%s)", work, exc)
@@ -529,8 +786,9 @@ def _status_rows(work: Path | None) -> list[list[str]]:
 
 
 # ------------------------------------------------------------------------------------------------ the viewer
-def viewer_section(report_dir: Path, work: Path | None, stage: str | None, glb: Path | None = None,
-                   sequence: str | None = None) -> str:  # fmt: skip
+def viewer_section(
+    report_dir: Path, work: Path | None, stage: str | None, glb: Path | None = None, sequence: str | None = None
+) -> str:
     """The 3D viewer of `stage`: its exported .glb files (WORK/results/[<sequence>/]<stage>/<stage>.glb, or one per
     person under person_<k>/; or `glb`) in the persons' colours, and its keypoints from the store."""
     from totalcapture.pipeline.report.viewer import ViewerModel, write_viewer
@@ -553,15 +811,18 @@ def viewer_section(report_dir: Path, work: Path | None, stage: str | None, glb: 
         keypoints = _with_labels(keypoints, [f"person slot {k}" for k in _slots(keypoints)])
     section = write_viewer(report_dir, models=models, keypoints=keypoints)
     if not section and stage:
-        section = (f"<section id='viewer'><h2>3D viewer</h2><p>No exported mesh of {html.escape(stage)}: "
-                   f"<code>totalcapture export WORK --stage {html.escape(stage)} --format glb</code>, then write the "
-                   "report again.</p></section>")  # fmt: skip
+        section = (
+            f"<section id='viewer'><h2>3D viewer</h2><p>No exported mesh of {html.escape(stage)}: "
+            f"<code>totalcapture export WORK --stage {html.escape(stage)} --format glb</code>, then write the "
+            "report again.</p></section>"
+        )
     return section
 
 
 def _slots(kp) -> list[int]:
-    return [int(label.rsplit(" ", 1)[-1]) if label.rsplit(" ", 1)[-1].isdigit() else k
-            for k, label in enumerate(kp.labels)]  # fmt: skip
+    return [
+        int(label.rsplit(" ", 1)[-1]) if label.rsplit(" ", 1)[-1].isdigit() else k for k, label in enumerate(kp.labels)
+    ]
 
 
 def _with_labels(kp, labels: list[str]):
@@ -681,9 +942,17 @@ SCRIPT_SORT = """<script>
 </script>"""
 
 
-def write_html_report(report_dir: str | Path, evaluation: dict | None = None, *, work: str | Path | None = None,
-                      overlays: dict | None = None, sheets: dict | None = None, glb: str | Path | None = None,
-                      summary_text: str | None = None, sequence: str | None = None) -> Path:  # fmt: skip
+def write_html_report(
+    report_dir: str | Path,
+    evaluation: dict | None = None,
+    *,
+    work: str | Path | None = None,
+    overlays: dict | None = None,
+    sheets: dict | None = None,
+    glb: str | Path | None = None,
+    summary_text: str | None = None,
+    sequence: str | None = None,
+) -> Path:
     """Write REPORT/index.html (module docstring) and its viewer files; returns the page's path.
 
     evaluation: `evaluate.evaluate`'s results (None: no accuracy sections); work: the work directory (its store
@@ -694,12 +963,29 @@ def write_html_report(report_dir: str | Path, evaluation: dict | None = None, *,
     is recomputed from its inputs or reported (`runner.recovering`)."""
     from totalcapture.pipeline.engine.runner import recovering
 
-    return recovering(_write_html_report, Path(report_dir), evaluation, None if work is None else Path(work),
-                      overlays or {}, sheets, glb, summary_text, sequence)  # fmt: skip
+    return recovering(
+        _write_html_report,
+        Path(report_dir),
+        evaluation,
+        None if work is None else Path(work),
+        overlays or {},
+        sheets,
+        glb,
+        summary_text,
+        sequence,
+    )
 
 
-def _write_html_report(report_dir: Path, evaluation: dict | None, work: Path | None, overlays: dict,
-                       sheets: dict | None, glb, summary_text: str | None, sequence: str | None) -> Path:  # fmt: skip
+def _write_html_report(
+    report_dir: Path,
+    evaluation: dict | None,
+    work: Path | None,
+    overlays: dict,
+    sheets: dict | None,
+    glb,
+    summary_text: str | None,
+    sequence: str | None,
+) -> Path:
     from totalcapture.pipeline.report.evaluate import STAGE_ORDER
 
     report_dir.mkdir(parents=True, exist_ok=True)
@@ -716,30 +1002,42 @@ def _write_html_report(report_dir: Path, evaluation: dict | None, work: Path | N
     v = verdict(rows, STAGE_ORDER)
     written = _dt.datetime.now().astimezone().strftime("%Y-%m-%d %H:%M")
     seq_name = sequence or _sequence_of(work) or Path(str((sheets or {}).get("sequence") or "")).name or None
-    body = [f"<h1>totalcapture report</h1><p class='sub'>{html.escape(str(seq_name or ''))}"
-            f"{' · ' if seq_name else ''}work directory <code>{html.escape(str(work))}</code> · written {written}</p>",
-            "<nav><a href='#summary'>summary</a><a href='#viewer'>3D viewer</a><a href='#tables'>tables</a>"
-            "<a href='#figures'>figures</a><a href='#cameras'>cameras</a><a href='#run'>run</a>"
-            "<a href='#thresholds'>how figures are judged</a></nav>"]  # fmt: skip
+    body = [
+        f"<h1>totalcapture report</h1><p class='sub'>{html.escape(str(seq_name or ''))}"
+        f"{' · ' if seq_name else ''}work directory <code>{html.escape(str(work))}</code> · written {written}</p>",
+        "<nav><a href='#summary'>summary</a><a href='#viewer'>3D viewer</a><a href='#tables'>tables</a>"
+        "<a href='#figures'>figures</a><a href='#cameras'>cameras</a><a href='#run'>run</a>"
+        "<a href='#thresholds'>how figures are judged</a></nav>",
+    ]
     body.append(_summary_html(rows, v))
     body.append(viewer_section(report_dir, work, viewer_stage, Path(glb) if glb else None, sequence))
     if evaluation:
-        body.append(f"<section id='tables'><h2>Accuracy tables</h2>{detail_tables(evaluation)}"
-                    "<p class='caption'>Click a column's header to sort by it. The same figures are in "
-                    "<a href='evaluation.json'>evaluation.json</a>.</p></section>")  # fmt: skip
+        body.append(
+            f"<section id='tables'><h2>Accuracy tables</h2>{detail_tables(evaluation)}"
+            "<p class='caption'>Click a column's header to sort by it. The same figures are in "
+            "<a href='evaluation.json'>evaluation.json</a>.</p></section>"
+        )
     body.append(figures_section(report_dir))
     body.append(cameras_section(report_dir, evaluation, overlays, sheets, STAGE_ORDER))
     body.append(run_section(work, summary_text))
-    body.append("<section id='thresholds'><h2>How the figures are judged</h2><p class='caption'>Each figure of the "
-                "summary is green, amber or red by these rules (targets of the project where it has one: "
-                "docs/accuracy.md; the rules are in docs/report.md). Jitter and acceleration are judged at 30 fps: "
-                "at another frame rate a value counts as value × (fps / 30)².</p>"
-                f"{thresholds_table()}</section>")  # fmt: skip
-    page = ["<!DOCTYPE html>", "<html lang='en'><head><meta charset='utf-8'>",
-            "<meta name='viewport' content='width=device-width, initial-scale=1'>",
-            f"<title>totalcapture report{' · ' + html.escape(str(seq_name)) if seq_name else ''}</title>",
-            SCRIPT_HEAD, f"<style>{STYLE}</style></head><body>", *[b for b in body if b], SCRIPT_SORT,
-            "</body></html>"]  # fmt: skip
+    body.append(
+        "<section id='thresholds'><h2>How the figures are judged</h2><p class='caption'>Each figure of the "
+        "summary is green, amber or red by these rules (targets of the project where it has one: "
+        "docs/accuracy.md; the rules are in docs/report.md). Jitter and acceleration are judged at 30 fps: "
+        "at another frame rate a value counts as value × (fps / 30)².</p>"
+        f"{thresholds_table()}</section>"
+    )
+    page = [
+        "<!DOCTYPE html>",
+        "<html lang='en'><head><meta charset='utf-8'>",
+        "<meta name='viewport' content='width=device-width, initial-scale=1'>",
+        f"<title>totalcapture report{' · ' + html.escape(str(seq_name)) if seq_name else ''}</title>",
+        SCRIPT_HEAD,
+        f"<style>{STYLE}</style></head><body>",
+        *[b for b in body if b],
+        SCRIPT_SORT,
+        "</body></html>",
+    ]
     path = report_dir / "index.html"
     path.write_text("\n".join(page), encoding="utf-8")
     return path
@@ -748,26 +1046,33 @@ def _write_html_report(report_dir: Path, evaluation: dict | None, work: Path | N
 def _summary_html(rows: list[dict], v: dict | None) -> str:
     parts = ["<section id='summary'><h2>Is the capture good?</h2>"]
     if v is None:
-        parts.append("<p>No evaluation: run <code>totalcapture evaluate WORK</code> for the figures and their "
-                     "judgement.</p></section>")  # fmt: skip
+        parts.append(
+            "<p>No evaluation: run <code>totalcapture evaluate WORK</code> for the figures and their "
+            "judgement.</p></section>"
+        )
         return "\n".join(parts)
     colour = v["colour"]
     head = {GREEN: "Good", AMBER: "Usable, with care", RED: "Not good yet", None: "Not judged"}[colour]
     counts = ", ".join(f"{n} {c}" for c, n in v["counts"].items() if n)
-    parts.append(f"<div class='verdict {colour or ''}'><strong>{MARK.get(colour, '')} {head}</strong> — the last "
-                 f"stage, <code>{html.escape(v['stage'])}</code>: {counts or 'no figure to judge'}.")  # fmt: skip
+    parts.append(
+        f"<div class='verdict {colour or ''}'><strong>{MARK.get(colour, '')} {head}</strong> — the last "
+        f"stage, <code>{html.escape(v['stage'])}</code>: {counts or 'no figure to judge'}."
+    )
     if v["problems"]:
         items = []
         for r, key, c in v["problems"][:6]:
             t = THRESHOLD_BY_KEY[key]
             who = f" ({html.escape(r['label'].split(' · ', 1)[1])})" if " · " in r["label"] else ""
             unit = "" if not t.unit or t.unit == "%" else " "
-            items.append(f"<li><span class='{c}'>{MARK[c]}</span> {html.escape(t.label)}{who}: "
-                         f"{_fmt(r['values'][key], t.digits)}{unit}{html.escape(t.unit)} ({html.escape(t.rule())})"
-                         "</li>")  # fmt: skip
+            items.append(
+                f"<li><span class='{c}'>{MARK[c]}</span> {html.escape(t.label)}{who}: "
+                f"{_fmt(r['values'][key], t.digits)}{unit}{html.escape(t.unit)} ({html.escape(t.rule())})"
+                "</li>"
+            )
         more = len(v["problems"]) - len(items)
-        parts.append("<ul>" + "".join(items) + (f"<li>and {more} more in the table below</li>" if more > 0 else "")
-                     + "</ul>")  # fmt: skip
+        parts.append(
+            "<ul>" + "".join(items) + (f"<li>and {more} more in the table below</li>" if more > 0 else "") + "</ul>"
+        )
     parts.append("</div>")
     parts.append(
         "<p class='caption'>Per stage (and per person), the figures that say whether the capture is good, "
@@ -794,8 +1099,9 @@ def _sequence_of(work: Path) -> str | None:
     return ", ".join(sorted(names)) or None
 
 
-def evaluate_index(work: str | Path, results: dict, report_dir: str | Path, sequence: str | None = None,
-                   overlay_frames: int = 3) -> Path:  # fmt: skip
+def evaluate_index(
+    work: str | Path, results: dict, report_dir: str | Path, sequence: str | None = None, overlay_frames: int = 3
+) -> Path:
     """`totalcapture evaluate`'s REPORT/index.html: the last fitted stage's mesh over `overlay_frames` frames of
     every camera's images (one sheet per camera; 0: none), when the run has one, then the page
     (`write_html_report`). (The demo's report adds two cameras at full size with the silhouette IoU of every frame,
@@ -815,5 +1121,6 @@ def _evaluate_index(work: str, results: dict, report_dir: Path, sequence: str | 
         sheets = write_camera_sheets(work, None, stage, report_dir, overlay_frames, sequence=sequence)
         for cam, why in sheets.get("skipped", {}).items():
             print(f"camera sheets: {cam} skipped ({why})")
-    return _write_html_report(report_dir, results, Path(work), {"stage": stage} if stage else {}, sheets, None,
-                              None, sequence)  # fmt: skip
+    return _write_html_report(
+        report_dir, results, Path(work), {"stage": stage} if stage else {}, sheets, None, None, sequence
+    )

@@ -22,8 +22,9 @@ def _read_mask(seq: Path, cam: str, frame: int) -> np.ndarray | None:
     return None if m is None else m > 127
 
 
-def write_overlays(work: str, seq: str | Path, stage: str, report_dir: str | Path, n_cameras: int = 2,
-                   frame: int | None = None) -> dict:  # fmt: skip
+def write_overlays(
+    work: str, seq: str | Path, stage: str, report_dir: str | Path, n_cameras: int = 2, frame: int | None = None
+) -> dict:
     """Images of the fitted mesh over the input frames of `n_cameras` cameras (held-out ones first) and, where
     ground-truth masks exist, the silhouette IoU of every finished frame in those cameras. Several person slots:
     every person's mesh in its own colour (`tasks.viz.overlay.PERSON_PALETTE`, slot k), the IoU of their union;
@@ -90,13 +91,21 @@ def write_overlays(work: str, seq: str | Path, stage: str, report_dir: str | Pat
     return result
 
 
-def write_index(report_dir: str | Path, evaluation: dict | None, overlays: dict, summary_text: str,
-                glb: str | Path | None = None, sheets: dict | None = None, work: str | Path | None = None) -> Path:  # fmt: skip
+def write_index(
+    report_dir: str | Path,
+    evaluation: dict | None,
+    overlays: dict,
+    summary_text: str,
+    glb: str | Path | None = None,
+    sheets: dict | None = None,
+    work: str | Path | None = None,
+) -> Path:
     """REPORT/index.html (`html.write_html_report`: the verdict and summary, the 3D viewer of `glb` (default: the
     exported `WORK/results/<stage>/<stage>.glb` of the overlays' (else the sheets') stage, or every
     `person_<k>/<stage>.glb`), the tables, figures, cameras and the run). `summary_text`: the run summary as the
     command printed it; work: default REPORT's parent."""
     from totalcapture.pipeline.report.html import write_html_report
 
-    return write_html_report(report_dir, evaluation, work=work, overlays=overlays, sheets=sheets, glb=glb,
-                             summary_text=summary_text)  # fmt: skip
+    return write_html_report(
+        report_dir, evaluation, work=work, overlays=overlays, sheets=sheets, glb=glb, summary_text=summary_text
+    )

@@ -9,19 +9,34 @@ import numpy as np
 
 GROUP_NAMES = ("body", "hands", "face")
 FIGURES = (
-    ("errors_per_frame.png", "Keypoint error of body, hands and face against the ground truth, and the distance between "
-     "the fitted and the true surface, per frame (mm, log scale), one line per stage."),
-    ("acceleration_per_frame.png", "Per group, the acceleration error against the ground truth (where there is one) "
-     "and the jitter, the mean |acceleration| of the keypoints, per frame (mm/frame², log scale)."),
-    ("bone_cv.png", "How much the length of each limb's bone varies over the sequence (coefficient of variation, %, "
-     "mean and max over the limbs): a real person's does not; a fitted identity keeps it near 0."),
-    ("reprojection_per_camera.png", "Median distance between each stage's keypoints projected into each camera and "
-     "that camera's 2D detections, per group (px, log scale): a camera far above the others is miscalibrated or "
-     "badly detected."),
-    ("joint_uncertainty.png", "How sure the final fit is of its joints: per group, the RMS per-axis standard "
-     "deviation of the joint_uncertainty stage per frame (mm) with its 95 % half-width (1.96 std), and, with ground "
-     "truth, the RMS per-axis error; the title gives the share of errors within the 95 % interval."),
-)  # fmt: skip
+    (
+        "errors_per_frame.png",
+        "Keypoint error of body, hands and face against the ground truth, and the distance between "
+        "the fitted and the true surface, per frame (mm, log scale), one line per stage.",
+    ),
+    (
+        "acceleration_per_frame.png",
+        "Per group, the acceleration error against the ground truth (where there is one) "
+        "and the jitter, the mean |acceleration| of the keypoints, per frame (mm/frame², log scale).",
+    ),
+    (
+        "bone_cv.png",
+        "How much the length of each limb's bone varies over the sequence (coefficient of variation, %, "
+        "mean and max over the limbs): a real person's does not; a fitted identity keeps it near 0.",
+    ),
+    (
+        "reprojection_per_camera.png",
+        "Median distance between each stage's keypoints projected into each camera and "
+        "that camera's 2D detections, per group (px, log scale): a camera far above the others is miscalibrated or "
+        "badly detected.",
+    ),
+    (
+        "joint_uncertainty.png",
+        "How sure the final fit is of its joints: per group, the RMS per-axis standard "
+        "deviation of the joint_uncertainty stage per frame (mm) with its 95 % half-width (1.96 std), and, with ground "
+        "truth, the RMS per-axis error; the title gives the share of errors within the 95 % interval.",
+    ),
+)
 """(file under figures/, its caption in the report), in the report's order."""
 
 
@@ -45,8 +60,12 @@ def _colours(results: dict[str, dict], stage_order: tuple[str, ...]) -> dict[str
 
 def errors_per_frame(results: dict[str, dict], path: Path, colours: dict[str, str]) -> Path | None:
     """Keypoint error per group and surface error per frame (mm, log scale); None without ground truth."""
-    metrics = [("body_mm", "body keypoints"), ("hands_mm", "hand keypoints"), ("face_mm", "face keypoints"),
-               ("surface_mm", "surface (mean of both directions)")]  # fmt: skip
+    metrics = [
+        ("body_mm", "body keypoints"),
+        ("hands_mm", "hand keypoints"),
+        ("face_mm", "face keypoints"),
+        ("surface_mm", "surface (mean of both directions)"),
+    ]
     metrics = [(m, t) for m, t in metrics if any(m in r["per_frame"] for r in results.values())]
     if not metrics:
         return None
@@ -78,8 +97,9 @@ def acceleration_per_frame(results: dict[str, dict], path: Path, colours: dict[s
     if not kinds:
         return None
     plt = _plt()
-    fig, axes = plt.subplots(len(GROUP_NAMES), len(kinds), figsize=(7 * len(kinds), 2.6 * len(GROUP_NAMES)),
-                             sharex=True, squeeze=False)  # fmt: skip
+    fig, axes = plt.subplots(
+        len(GROUP_NAMES), len(kinds), figsize=(7 * len(kinds), 2.6 * len(GROUP_NAMES)), sharex=True, squeeze=False
+    )
     titles = {"accel": "acceleration error", "jitter": "jitter |acceleration|"}
     for j, kind in enumerate(kinds):
         for i, g in enumerate(GROUP_NAMES):
@@ -132,14 +152,20 @@ def reprojection_per_camera(results: dict[str, dict], path: Path, colours: dict[
         return None
     plt = _plt()
     cams = results[stages[0]]["per_camera"]["camera"]
-    fig, axes = plt.subplots(len(GROUP_NAMES), 1, figsize=(max(8, 0.6 * len(cams) * max(1, len(stages)) / 2), 8),
-                             sharex=True)  # fmt: skip
+    fig, axes = plt.subplots(
+        len(GROUP_NAMES), 1, figsize=(max(8, 0.6 * len(cams) * max(1, len(stages)) / 2), 8), sharex=True
+    )
     width = 0.8 / len(stages)
     x = np.arange(len(cams))
     for ax, g in zip(axes, GROUP_NAMES):
         for k, s in enumerate(stages):
-            ax.bar(x - 0.4 + (k + 0.5) * width, results[s]["per_camera"][f"{g}_median_px"], width, label=s,
-                   color=colours.get(s))  # fmt: skip
+            ax.bar(
+                x - 0.4 + (k + 0.5) * width,
+                results[s]["per_camera"][f"{g}_median_px"],
+                width,
+                label=s,
+                color=colours.get(s),
+            )
         ax.set_yscale("log")
         ax.set_ylabel("median px (log)")
         ax.set_title(f"{g}: reprojection error against the detections", fontsize=10)

@@ -34,8 +34,13 @@ def background_model(frames: np.ndarray, min_sigma: float = MIN_SIGMA) -> tuple[
     return x.mean(axis=0), np.maximum(x.std(axis=0), np.float32(min_sigma))
 
 
-def subtract_background(image: np.ndarray, mean: np.ndarray, sigma: np.ndarray, threshold: float = THRESHOLD,
-                        min_area_fraction: float = 0.05) -> np.ndarray:  # fmt: skip
+def subtract_background(
+    image: np.ndarray,
+    mean: np.ndarray,
+    sigma: np.ndarray,
+    threshold: float = THRESHOLD,
+    min_area_fraction: float = 0.05,
+) -> np.ndarray:
     """(H, W) bool foreground of `image` (H, W, 3) uint8 against the background model, cleaned: opening (removes
     speckle), closing (bridges thin gaps), holes filled, components smaller than `min_area_fraction` of the
     largest dropped. The structuring elements scale with the image width (3 and 7 px at 960 px)."""
@@ -86,8 +91,9 @@ def camera_background(seq: Path, cam: str) -> tuple[np.ndarray, np.ndarray] | No
     return background_model(np.stack(imgs))
 
 
-def evaluate_silhouettes(seq: str | Path, work: str | None = None, stage: str | None = None, every: int = 1,
-                         sequence: str | None = None) -> dict:  # fmt: skip
+def evaluate_silhouettes(
+    seq: str | Path, work: str | None = None, stage: str | None = None, every: int = 1, sequence: str | None = None
+) -> dict:
     """Silhouette IoUs on the held-out cameras of `seq`.
 
     Returns {"cameras": {cam: {"bgsub_vs_true", "fit_vs_bgsub", "fit_vs_true"}}, and the means over cameras

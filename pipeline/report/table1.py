@@ -59,8 +59,16 @@ def evaluate_row(inst, seqs: dict[str, Path], surface_samples: int) -> tuple[dic
                 d = np.linalg.norm(kps[i][sel] - gt_kp[f][sel], axis=-1)
                 vals[f"kp_{g}"].extend(d[np.isfinite(d)].tolist())
             gt_v, gt_f = read_mesh(layout.gt_mesh_file(seq, f))
-            d = area_surface_distances(verts, model.faces, np.zeros(len(verts), int), gt_v, gt_f,
-                                       np.zeros(len(gt_v), int), surface_samples, seed=f)  # fmt: skip
+            d = area_surface_distances(
+                verts,
+                model.faces,
+                np.zeros(len(verts), int),
+                gt_v,
+                gt_f,
+                np.zeros(len(gt_v), int),
+                surface_samples,
+                seed=f,
+            )
             by_seq[name]["surface_mm"].append(500 * (d["gt_to_fit"].mean() + d["fit_to_gt"].mean()))
             for cam in manifest.rig.eval_cameras:
                 fit_mask, _ = render_silhouette_and_shading(verts, model.faces, manifest.rig.arrays([cam]))
@@ -115,10 +123,12 @@ def table1(rows: dict[str, dict], seqs: dict[str, Path], surface_samples: int = 
             v = vals[f"kp_{g}"]
             entry[f"keypoints_{g}_median_mm"] = round(float(np.median(v)) * 1000, 2) if v else None
         entry["per_sequence"] = {
-            name: {"iou_true_mean": round(float(np.mean(per["iou_true"])), 4) if per["iou_true"] else None,
-                   "surface_mm": round(float(np.mean(per["surface_mm"])), 2) if per["surface_mm"] else None}
+            name: {
+                "iou_true_mean": round(float(np.mean(per["iou_true"])), 4) if per["iou_true"] else None,
+                "surface_mm": round(float(np.mean(per["surface_mm"])), 2) if per["surface_mm"] else None,
+            }
             for name, per in vals["by_sequence"].items()
-        }  # fmt: skip
+        }
         table[row] = entry
         if first:
             panels.append((f"{row} IoU {silhouette_iou(first['fit'], first['true']):.3f}", first))

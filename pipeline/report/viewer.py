@@ -60,8 +60,14 @@ class ViewerKeypoints:
     fps: float = 30.0
 
 
-def write_viewer(report_dir: str | Path, glb: str | Path | None = None, autoplay: bool = True, *,
-                 models: list[ViewerModel] | None = None, keypoints: ViewerKeypoints | None = None) -> str:  # fmt: skip
+def write_viewer(
+    report_dir: str | Path,
+    glb: str | Path | None = None,
+    autoplay: bool = True,
+    *,
+    models: list[ViewerModel] | None = None,
+    keypoints: ViewerKeypoints | None = None,
+) -> str:
     """Copy the viewer and the models (`models`, or the one `glb`) next to `report_dir/index.html`; returns the
     HTML of the viewer section ('' when there is neither a model nor keypoints)."""
     from totalcapture.pipeline.io.params import WORLD_TO_YUP
@@ -79,8 +85,14 @@ def write_viewer(report_dir: str | Path, glb: str | Path | None = None, autoplay
     out.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(ASSETS / BUNDLE, out / "viewer.js")
     shutil.copyfile(ASSETS / "THREE_LICENSE", out / "THREE_LICENSE")
-    entries = [{"label": m.label, "color": None if m.color is None else list(m.color),
-                "glbBase64": base64.b64encode(Path(m.glb).read_bytes()).decode()} for m in models]  # fmt: skip
+    entries = [
+        {
+            "label": m.label,
+            "color": None if m.color is None else list(m.color),
+            "glbBase64": base64.b64encode(Path(m.glb).read_bytes()).decode(),
+        }
+        for m in models
+    ]
     (out / "model.js").write_text("window.TC_VIEWER_MODELS = " + json.dumps(entries) + ";\n")
     kp = None
     if keypoints is not None:
@@ -96,7 +108,7 @@ def write_viewer(report_dir: str | Path, glb: str | Path | None = None, autoplay
                     "data": base64.b64encode(np.ascontiguousarray(yup[:, k], "<f4").tobytes()).decode(),
                 }
                 for k, (color, label) in enumerate(zip(keypoints.colors, keypoints.labels))
-            ],  # fmt: skip
+            ],
         }
     (out / "keypoints.js").write_text("window.TC_VIEWER_KEYPOINTS = " + json.dumps(kp) + ";\n")
     opts = {**VIEW, "autoplay": autoplay}
@@ -107,8 +119,11 @@ def write_viewer(report_dir: str | Path, glb: str | Path | None = None, autoplay
         if m.color is not None and m.label
     )
     if not models and keypoints is not None:
-        legend = "".join(f"<span class='person'><span class='swatch' style='background:rgb{tuple(c)}'></span>"
-                         f"{html.escape(label)}</span>" for c, label in zip(keypoints.colors, keypoints.labels))  # fmt: skip
+        legend = "".join(
+            f"<span class='person'><span class='swatch' style='background:rgb{tuple(c)}'></span>"
+            f"{html.escape(label)}</span>"
+            for c, label in zip(keypoints.colors, keypoints.labels)
+        )
     names = ", ".join(html.escape(Path(m.glb).name) for m in models) or "no exported .glb: keypoints only"
     toggle = (
         "<label><input id='tc-keypoints' type='checkbox' checked> keypoints and bones</label>" if kp is not None else ""

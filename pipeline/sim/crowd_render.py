@@ -74,9 +74,16 @@ class Look:
     """`tasks.sim.render.Appearance`."""
 
 
-def arc_cameras(n: int, width: int, height: int, rng: np.random.Generator, arc_deg: float = 200.0,
-                radius_m: tuple[float, float] = DOME_RADIUS_M, focal_px: tuple[float, float] = (1100.0, 1250.0),
-                reference_width_px: float = 1920.0) -> CameraArrays:  # fmt: skip
+def arc_cameras(
+    n: int,
+    width: int,
+    height: int,
+    rng: np.random.Generator,
+    arc_deg: float = 200.0,
+    radius_m: tuple[float, float] = DOME_RADIUS_M,
+    focal_px: tuple[float, float] = (1100.0, 1250.0),
+    reference_width_px: float = 1920.0,
+) -> CameraArrays:
     """A lab rig: `n` cameras on an arc of `arc_deg` around the arena (open on the other side), 1.2-2.6 m high,
     looking at the arena's centre at 0.95 m; mild distortion as `dome_cameras`."""
     az = np.deg2rad(np.linspace(-arc_deg / 2, arc_deg / 2, n)) + rng.uniform(-0.04, 0.04, n)
@@ -101,8 +108,14 @@ def views_seeing(
     return (inside.sum(axis=-1) >= min_keypoints).sum(axis=-1)
 
 
-def place_bystander(keypoints: np.ndarray, cameras: CameraArrays, rng: np.random.Generator, arena_m: float,
-                    max_views: int = 2, taken: list[np.ndarray] = ()) -> tuple[np.ndarray, float, np.ndarray]:  # fmt: skip
+def place_bystander(
+    keypoints: np.ndarray,
+    cameras: CameraArrays,
+    rng: np.random.Generator,
+    arena_m: float,
+    max_views: int = 2,
+    taken: list[np.ndarray] = (),
+) -> tuple[np.ndarray, float, np.ndarray]:
     """A floor spot (x, z) and facing outside the arena whose whole body (22 of the 25 body keypoints) 1..`max_views`
     cameras see in every frame and no other camera sees at all (no keypoint within 5 % of its image): of 3000 random
     spots, the one with the most such views, then the largest in their images. keypoints: (frame, 137, 3) the
@@ -149,10 +162,19 @@ def _front_roi(verts: np.ndarray, cameras: CameraArrays, margin: int = 3) -> np.
     return rois
 
 
-def render_frame(verts: np.ndarray, faces: np.ndarray, looks: list[Look], present: np.ndarray,
-                 cameras: CameraArrays, backgrounds: list[np.ndarray], rngs: list[np.random.Generator],
-                 sensor_noise: float = 2.0, gains: np.ndarray | None = None, directions=None,
-                 nthreads: int = 0) -> list[np.ndarray]:  # fmt: skip
+def render_frame(
+    verts: np.ndarray,
+    faces: np.ndarray,
+    looks: list[Look],
+    present: np.ndarray,
+    cameras: CameraArrays,
+    backgrounds: list[np.ndarray],
+    rngs: list[np.random.Generator],
+    sensor_noise: float = 2.0,
+    gains: np.ndarray | None = None,
+    directions=None,
+    nthreads: int = 0,
+) -> list[np.ndarray]:
     """The images (height, width, 3) uint8 RGB of one frame in every view: the present people (person, vertex, 3)
     metres in one ray-casting scene (they occlude each other), each shaded with its own `Look`."""
     all_v, all_f, _ = stack_meshes(verts, faces, present)
@@ -179,8 +201,9 @@ def render_frame(verts: np.ndarray, faces: np.ndarray, looks: list[Look], presen
                 continue
             local = ViewHits(hits.depth, np.where(mine, hits.triangle - k * n_t, -1), hits.bary)
             n_k = normals[k * verts.shape[1] : (k + 1) * verts.shape[1]]
-            shaded = shade_view(local, faces, n_k, looks[p].verts_rest, looks[p].region, looks[p].appearance, bg,
-                                rngs[v], 0.0, gain)  # fmt: skip
+            shaded = shade_view(
+                local, faces, n_k, looks[p].verts_rest, looks[p].region, looks[p].appearance, bg, rngs[v], 0.0, gain
+            )
             img[mine] = shaded[mine]
         img += rngs[v].standard_normal(img.shape, dtype=np.float32) * np.float32(sensor_noise)
         out.append(np.clip(img + 0.5, 0, 255).astype(np.uint8))
@@ -229,8 +252,14 @@ def write_crowd_images(
     seeds = np.random.default_rng([seed, 3]).integers(0, 2**31, people + bystanders)
     subject_cfgs = [preset_config(preset, seed=int(s), **base) for s in seeds]
     model = load_groundtruth_model()
-    body = crowd_bodies(model, config, subject_cfgs[:people], np.random.default_rng([seed, 2]),
-                        None if enter is None else np.asarray(enter), None if leave is None else np.asarray(leave))  # fmt: skip
+    body = crowd_bodies(
+        model,
+        config,
+        subject_cfgs[:people],
+        np.random.default_rng([seed, 2]),
+        None if enter is None else np.asarray(enter),
+        None if leave is None else np.asarray(leave),
+    )
     subjects = [build_subject(model, sc) for sc in subject_cfgs]
     looks = [Look(s.verts_rest_clothed, s.region, s.appearance) for s in subjects]
     faces = np.asarray(model.faces, np.int64)
@@ -253,9 +282,12 @@ def write_crowd_images(
     names = [f"00_{i:02d}" for i in range(views)]
     cameras = cams.to_cameras(names)
     sim_config = preset_config(preset, seed=seed, **base)
-    write_calibration(out / f"calibration_{SEQUENCE_NAME}.json",
-                      perturb_calibration(cameras, sim_config.model_copy(update={"seed": seed})),
-                      UNIT_TO_METRES[UNITS], source="totalcapture crowd_render")  # fmt: skip
+    write_calibration(
+        out / f"calibration_{SEQUENCE_NAME}.json",
+        perturb_calibration(cameras, sim_config.model_copy(update={"seed": seed})),
+        UNIT_TO_METRES[UNITS],
+        source="totalcapture crowd_render",
+    )
     verts_all = body.verts_world
     present_all = body.present
     if bystanders:
@@ -267,8 +299,18 @@ def write_crowd_images(
     image_config = sim_config.model_copy(update={"jpeg_quality": jpeg_quality, "image_format": "jpg"})
     for f in range(frames):
         rngs = [seeded_rng(seed, 4, f, 1, v) for v in range(views)]
-        images = render_frame(np.nan_to_num(verts_all[f]), faces, looks, present_all[f], cams, backgrounds, rngs,
-                              sim_config.sensor_noise, gains, directions)  # fmt: skip
+        images = render_frame(
+            np.nan_to_num(verts_all[f]),
+            faces,
+            looks,
+            present_all[f],
+            cams,
+            backgrounds,
+            rngs,
+            sim_config.sensor_noise,
+            gains,
+            directions,
+        )
         for v, name in enumerate(names):
             _write_image(layout.image_file(out, name, f), images[v], image_config)
     seq = {"units": UNITS, "fps": config.fps, "frames": list(range(frames)), "fit_cameras": names, "eval_cameras": []}
@@ -282,10 +324,22 @@ def write_crowd_images(
     by_kp_arr = np.stack(by_kp, axis=1) if bystanders else np.zeros((frames, 0, len(TOTAL_137), 3))
     by_views_arr = np.stack(by_views) if bystanders else np.zeros((0, views), bool)
     np.savez_compressed(gt / "bystanders.npz", keypoints=by_kp_arr, views=by_views_arr, cameras=np.array(names))
-    info = {"people": people, "bystanders": bystanders, "bystander_views": by_views_arr.sum(axis=1).tolist(),
-            "frames": frames, "views": views, "width": width, "height": height, "seed": seed, "preset": preset,
-            "rig": rig, "enter": None if enter is None else list(enter), "leave": None if leave is None else list(leave),
-            "person_seeds": seeds.tolist(), "crowd": config.model_dump(mode="json")}  # fmt: skip
+    info = {
+        "people": people,
+        "bystanders": bystanders,
+        "bystander_views": by_views_arr.sum(axis=1).tolist(),
+        "frames": frames,
+        "views": views,
+        "width": width,
+        "height": height,
+        "seed": seed,
+        "preset": preset,
+        "rig": rig,
+        "enter": None if enter is None else list(enter),
+        "leave": None if leave is None else list(leave),
+        "person_seeds": seeds.tolist(),
+        "crowd": config.model_dump(mode="json"),
+    }
     if clouds:
         from totalcapture.pipeline.sim.crowd_sample import _write_bodies
 
@@ -341,8 +395,16 @@ def people_errors(detected: np.ndarray, gt_uv: np.ndarray, gt_inside: np.ndarray
     for g, sl in TOTAL_137.slices.items():
         eg = e[:, sl]
         eg = eg[np.isfinite(eg)]
-        errs[g] = {"median_px": float(np.median(eg)) if eg.size else float("nan"),
-                   "detected": float(np.isfinite(e[:, sl]).mean()) if e.size else 0.0}  # fmt: skip
+        errs[g] = {
+            "median_px": float(np.median(eg)) if eg.size else float("nan"),
+            "detected": float(np.isfinite(e[:, sl]).mean()) if e.size else 0.0,
+        }
     n_truth = int(gt_inside.sum())
-    return {"recall": n_found / max(n_truth, 1), "precision": n_found / max(n_real, 1), "groups": errs,
-            "true_people_in_views": n_truth, "detections": n_real, "matched": matched}  # fmt: skip
+    return {
+        "recall": n_found / max(n_truth, 1),
+        "precision": n_found / max(n_real, 1),
+        "groups": errs,
+        "true_people_in_views": n_truth,
+        "detections": n_real,
+        "matched": matched,
+    }

@@ -116,8 +116,9 @@ def write_crowd(
         from totalcapture.pipeline.sim.simulate import perturb_calibration
 
         written = perturb_calibration(cameras, sim_config.model_copy(update={"seed": seed}))
-    write_calibration(out / f"calibration_{SEQUENCE_NAME}.json", written, UNIT_TO_METRES[UNITS],
-                      source="totalcapture simulate-crowd")  # fmt: skip
+    write_calibration(
+        out / f"calibration_{SEQUENCE_NAME}.json", written, UNIT_TO_METRES[UNITS], source="totalcapture simulate-crowd"
+    )
     det = seq.detections
     real = np.any(det[..., 2] > 0, axis=-1)  # (frame, view, detection): not padding
     n_e = max(1, int(real.sum(axis=-1).max()))
@@ -140,16 +141,29 @@ def write_crowd(
     for part, sl in TOTAL_137.slices.items():
         arrays[part] = seq.keypoints_world[:, :, sl]
     np.savez_compressed(gt / "keypoints3d.npz", **arrays)
-    np.savez_compressed(gt / "detections.npz", cameras=np.array(names), person=person, false_detection=false_det,
-                        hand_from=hand_from)  # fmt: skip
+    np.savez_compressed(
+        gt / "detections.npz", cameras=np.array(names), person=person, false_detection=false_det, hand_from=hand_from
+    )
     readme = _README.format(people=people, frames=frames, views=views, seed=seed)
-    info = {"people": people, "frames": frames, "views": views, "width": width, "height": height, "seed": seed,
-            "crowd": config.model_dump(mode="json")}  # fmt: skip
+    info = {
+        "people": people,
+        "frames": frames,
+        "views": views,
+        "width": width,
+        "height": height,
+        "seed": seed,
+        "crowd": config.model_dump(mode="json"),
+    }
     if body is not None:
         points = _write_bodies(out, body, cams, sim_config, seed, cloud_width, config.arena_radius_m)
         readme += _README_BODIES.format(preset=preset, seeds=body.seeds.tolist())
-        info["bodies"] = {"preset": preset, "person_seeds": body.seeds.tolist(), "only": None if only is None else
-                          list(only), "cloud_width": cloud_width, "points_per_frame": points}  # fmt: skip
+        info["bodies"] = {
+            "preset": preset,
+            "person_seeds": body.seeds.tolist(),
+            "only": None if only is None else list(only),
+            "cloud_width": cloud_width,
+            "points_per_frame": points,
+        }
     (gt / "README.md").write_text(readme)
     (gt / "simulation.json").write_text(json.dumps(info, indent=1))
     return out, seq
@@ -173,13 +187,20 @@ def _select_people(body, only: tuple[int, ...]):
     idx = np.asarray(only, np.int64)
     if idx.size == 0 or np.any(idx < 0) or np.any(idx >= body.present.shape[1]) or len(set(only)) != idx.size:
         raise ValueError(f"only: expected distinct people in 0..{body.present.shape[1] - 1}, got {only}")
-    return dataclasses.replace(body, verts_world=body.verts_world[:, idx], keypoints_world=body.keypoints_world[:, idx],
-                               present=body.present[:, idx], sparse_region=body.sparse_region[idx],
-                               height_m=body.height_m[idx], seeds=body.seeds[idx])  # fmt: skip
+    return dataclasses.replace(
+        body,
+        verts_world=body.verts_world[:, idx],
+        keypoints_world=body.keypoints_world[:, idx],
+        present=body.present[:, idx],
+        sparse_region=body.sparse_region[idx],
+        height_m=body.height_m[idx],
+        seeds=body.seeds[idx],
+    )
 
 
-def _write_bodies(out: Path, body, cams, config: SimulationConfig, seed: int, cloud_width: int,
-                  arena_m: float) -> float:  # fmt: skip
+def _write_bodies(
+    out: Path, body, cams, config: SimulationConfig, seed: int, cloud_width: int, arena_m: float
+) -> float:
     """Per frame the scene's cloud and each present person's gt mesh; gt/regions.npz. Returns points per frame.
 
     The floor (when `config.cloud_floor`) covers the arena (`arena_m` radius) and 0.5 m more; clutter objects
@@ -191,27 +212,45 @@ def _write_bodies(out: Path, body, cams, config: SimulationConfig, seed: int, cl
     cm = UNIT_TO_METRES[UNITS]
     cloud_cams = scale_cameras(cams, cloud_width)
     sizes = cloud_cams.image_sizes()
-    directions = [pixel_directions(cloud_cams.K[v], cloud_cams.dist[v], int(sizes[v, 0]), int(sizes[v, 1]))
-                  .astype(np.float32) for v in range(cloud_cams.n_views)]  # fmt: skip
+    directions = [
+        pixel_directions(cloud_cams.K[v], cloud_cams.dist[v], int(sizes[v, 0]), int(sizes[v, 1])).astype(np.float32)
+        for v in range(cloud_cams.n_views)
+    ]
     static = None
     spacing = 2.0 * config.voxel_size_m
     parts = []
     if config.cloud_floor:
         parts.append(floor_points(np.zeros(2), arena_m + 0.5, spacing))
     if config.cloud_clutter_objects:
-        parts.append(clutter_points(np.random.default_rng([seed, 5]), np.zeros(2), config.cloud_clutter_objects,
-                                    spacing, distance=(arena_m + 0.6, arena_m + 1.2)))  # fmt: skip
+        parts.append(
+            clutter_points(
+                np.random.default_rng([seed, 5]),
+                np.zeros(2),
+                config.cloud_clutter_objects,
+                spacing,
+                distance=(arena_m + 0.6, arena_m + 1.2),
+            )
+        )
     if parts:
         static = (np.concatenate([p for p, _ in parts]), np.concatenate([n for _, n in parts]))
     n_points = []
     for f in range(body.present.shape[0]):
-        cloud = crowd_cloud(body.verts_world[f], body.faces, body.sparse_region, body.present[f], cloud_cams, config,
-                            np.random.default_rng([seed, 4, f]), static, nthreads=1, directions=directions)  # fmt: skip
+        cloud = crowd_cloud(
+            body.verts_world[f],
+            body.faces,
+            body.sparse_region,
+            body.present[f],
+            cloud_cams,
+            config,
+            np.random.default_rng([seed, 4, f]),
+            static,
+            nthreads=1,
+            directions=directions,
+        )
         write_point_cloud(layout.pointcloud_file(out, f), cloud.points / cm, cloud.normals)
         n_points.append(cloud.points.shape[0])
         for k in np.flatnonzero(body.present[f]):
-            write_mesh(layout.gt_mesh_file(out, f, person=k),
-                       body.verts_world[f, k].astype(np.float32), body.faces)  # fmt: skip
+            write_mesh(layout.gt_mesh_file(out, f, person=k), body.verts_world[f, k].astype(np.float32), body.faces)
     np.savez_compressed(layout.gt_regions_file(out), surface_region=body.sparse_region, height_m=body.height_m)
     return float(np.mean(n_points))
 
@@ -219,16 +258,30 @@ def _write_bodies(out: Path, body, cams, config: SimulationConfig, seed: int, cl
 def simulate_crowd_main(args) -> int:
     """`totalcapture simulate-crowd OUT --people --frames --views ...`."""
     bodies = getattr(args, "bodies", False)
-    out, seq = write_crowd(args.out, args.people, args.frames, args.views, args.width, args.height, args.seed,
-                           bodies=bodies, preset=getattr(args, "preset", "realistic"),
-                           cloud_width=getattr(args, "cloud_width", 960), noise_scale=args.noise_scale)  # fmt: skip
+    out, seq = write_crowd(
+        args.out,
+        args.people,
+        args.frames,
+        args.views,
+        args.width,
+        args.height,
+        args.seed,
+        bodies=bodies,
+        preset=getattr(args, "preset", "realistic"),
+        cloud_width=getattr(args, "cloud_width", 960),
+        noise_scale=args.noise_scale,
+    )
     found = seq.views_detected >= 3
-    print(f"wrote {out}: {args.people} people, {args.frames} frames, {args.views} views; "
-          f"{int(seq.false_detection.sum())} false detections, person-frames seen in >= 3 views: "
-          f"{int(found.sum())} of {int(seq.present.sum())}")  # fmt: skip
+    print(
+        f"wrote {out}: {args.people} people, {args.frames} frames, {args.views} views; "
+        f"{int(seq.false_detection.sum())} false detections, person-frames seen in >= 3 views: "
+        f"{int(found.sum())} of {int(seq.present.sum())}"
+    )
     if bodies:
         info = json.loads((layout.gt_simulation_file(out)).read_text())["bodies"]
-        print(f"bodies: point clouds in {out / 'ptclouds'} ({info['points_per_frame']:.0f} points per frame), "
-              f"meshes per person in {out / 'gt' / 'meshes'}")  # fmt: skip
+        print(
+            f"bodies: point clouds in {out / 'ptclouds'} ({info['points_per_frame']:.0f} points per frame), "
+            f"meshes per person in {out / 'gt' / 'meshes'}"
+        )
     print(f"run it: totalcapture run {out} --work WORK --config {out / 'crowd_config.yaml'}")
     return 0

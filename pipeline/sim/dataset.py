@@ -83,8 +83,9 @@ def _seed_for(outfit: tuple[str, str, str], first: int, thickness: tuple[float, 
     raise RuntimeError(f"no seed in {first}..{first + _SEED_TRIES - 1} draws outfit {outfit}")  # p < 1e-25
 
 
-def plan_population(subjects: int, held_out: int, seed: int = 0, base: SimulationConfig | None = None
-                    ) -> list[SubjectSpec]:  # fmt: skip
+def plan_population(
+    subjects: int, held_out: int, seed: int = 0, base: SimulationConfig | None = None
+) -> list[SubjectSpec]:
     """The subjects of a dataset: `subjects` training then `held_out` held-out ones, names unique over both.
 
     Heights are stratified over `base.height_range_m` per split (subject i of n in stratum i, jittered within its
@@ -153,8 +154,9 @@ def _shared_scheduler(scheduler: str, workers: int | None) -> Iterator[str]:
     from distributed import LocalCluster
 
     n = workers or os.cpu_count() or 1
-    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
-                      silence_logs=logging.WARNING) as cluster:  # fmt: skip
+    with LocalCluster(
+        n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0", silence_logs=logging.WARNING
+    ) as cluster:
         yield cluster.scheduler_address
 
 
@@ -202,18 +204,32 @@ def simulate_dataset(
     with _shared_scheduler(scheduler, workers) as sched:
         for spec in specs:
             folder = out / spec.name if spec.split == "train" else out / HELD_OUT_DIR / spec.name
-            simulate(folder, subject_config(spec, poses, base), scheduler=sched, workers=workers, progress=progress,
-                     model=model)  # fmt: skip
+            simulate(
+                folder,
+                subject_config(spec, poses, base),
+                scheduler=sched,
+                workers=workers,
+                progress=progress,
+                model=model,
+            )
             measured = float(np.load(layout.gt_regions_file(folder))["height_m"])
-            records.append({**asdict(spec), "outfit": list(spec.outfit), "measured_height_m": round(measured, 4),
-                            "path": str(folder.relative_to(out))})  # fmt: skip
+            records.append(
+                {
+                    **asdict(spec),
+                    "outfit": list(spec.outfit),
+                    "measured_height_m": round(measured, 4),
+                    "path": str(folder.relative_to(out)),
+                }
+            )
             log.info("%s: %s, %.2f m, build %.2f, %s", spec.name, spec.split, measured, spec.build_scale, spec.outfit)
     for split, root in (("train", out), (HELD_OUT_DIR, out / HELD_OUT_DIR)):
         names = [s.name for s in specs if s.split == split]
         if not names:
             continue
-        doc = {"name": f"adam_{'population' if split == 'train' else 'held_out'}",
-               "sequences": [{"path": n, "name": n} for n in names]}  # fmt: skip
+        doc = {
+            "name": f"adam_{'population' if split == 'train' else 'held_out'}",
+            "sequences": [{"path": n, "name": n} for n in names],
+        }
         root.mkdir(parents=True, exist_ok=True)
         (root / DATASET_FILE).write_text(yaml.safe_dump(doc, sort_keys=False))
     summary = {
@@ -225,7 +241,7 @@ def simulate_dataset(
         "pose_interval_s": POSE_INTERVAL_S,
         "base": base.model_dump(
             mode="json", exclude={"frames", "fps", "motion", "seed", "population", "height_range_m", "identity_scale"}
-        ),  # fmt: skip
+        ),
         "seconds": round(time.perf_counter() - t0, 2),
         "population": records,
     }
@@ -237,11 +253,21 @@ def simulate_dataset_main(args) -> int:
     """`totalcapture simulate-dataset`: options left at None take `DEFAULT_BASE`."""
     fields = {k: getattr(args, k) for k in ("views", "eval_views", "width", "height", "noise_scale", "clothing")}
     preset = PRESETS[getattr(args, "preset", None) or "legacy"]
-    base = SimulationConfig.model_validate({**DEFAULT_BASE.model_dump(), **preset,
-                                            **{k: v for k, v in fields.items() if v is not None}})  # fmt: skip
+    base = SimulationConfig.model_validate(
+        {**DEFAULT_BASE.model_dump(), **preset, **{k: v for k, v in fields.items() if v is not None}}
+    )
     t0 = time.perf_counter()
-    path = simulate_dataset(args.out, args.subjects, args.poses, args.held_out, args.seed, base, args.scheduler,
-                            args.workers, progress=not args.no_progress)  # fmt: skip
+    path = simulate_dataset(
+        args.out,
+        args.subjects,
+        args.poses,
+        args.held_out,
+        args.seed,
+        base,
+        args.scheduler,
+        args.workers,
+        progress=not args.no_progress,
+    )
     pop = json.loads((path.parent / "population.json").read_text())["population"]
     heights = [p["measured_height_m"] for p in pop]
     print(
@@ -254,5 +280,11 @@ def simulate_dataset_main(args) -> int:
     return 0
 
 
-__all__ = ["SubjectSpec", "outfit_class", "plan_population", "simulate_dataset", "simulate_dataset_main",
-           "subject_config"]  # fmt: skip
+__all__ = [
+    "SubjectSpec",
+    "outfit_class",
+    "plan_population",
+    "simulate_dataset",
+    "simulate_dataset_main",
+    "subject_config",
+]

@@ -28,8 +28,9 @@ def noise_stats(out: str | Path, preset: str = "realistic", frames: int = 6, see
     from totalcapture.tasks.geometry.camera import project_points
 
     out = Path(out)
-    c = preset_config(preset, frames=frames, views=8, eval_views=0, width=1920, height=1080, seed=seed,
-                      background_frames=0)  # fmt: skip
+    c = preset_config(
+        preset, frames=frames, views=8, eval_views=0, width=1920, height=1080, seed=seed, background_frames=0
+    )
     if not simulation_is_current(out, c):
         simulate(out, c, scheduler="synchronous", progress=False)
     cams, fit, _ = make_rig(c)
@@ -54,9 +55,12 @@ def noise_stats(out: str | Path, preset: str = "realistic", frames: int = 6, see
     res: dict = {}
     for g in errs:
         e = np.concatenate(errs[g])
-        res[g] = {"median_px": float(np.median(e)) if e.size else float("nan"),
-                  "p90_px": float(np.percentile(e, 90)) if e.size else float("nan"),
-                  "found": float(np.concatenate(found[g]).mean()), "n": int(e.size)}  # fmt: skip
+        res[g] = {
+            "median_px": float(np.median(e)) if e.size else float("nan"),
+            "p90_px": float(np.percentile(e, 90)) if e.size else float("nan"),
+            "found": float(np.concatenate(found[g]).mean()),
+            "n": int(e.size),
+        }
     res["spearman_confidence_error"] = float(spearmanr(np.concatenate(confs), np.concatenate(es)).statistic)
     return res
 

@@ -215,8 +215,9 @@ def time_offsets(config: SimulationConfig, is_eval: np.ndarray) -> np.ndarray:
     and, with the detector noise, the detections of a fitting view show the subject at frame + offset)."""
     if config.time_offset_frames == 0:
         return np.zeros(len(is_eval))
-    d = seeded_rng(config.seed, SEED_CAMERAS, 2).uniform(-config.time_offset_frames, config.time_offset_frames,
-                                                         len(is_eval))  # fmt: skip
+    d = seeded_rng(config.seed, SEED_CAMERAS, 2).uniform(
+        -config.time_offset_frames, config.time_offset_frames, len(is_eval)
+    )
     return np.where(is_eval, 0.0, d)
 
 
@@ -258,8 +259,15 @@ def _pixel_directions(camera_key: bytes, width: int, height: int) -> np.ndarray:
     return pixel_directions(arr[:9].reshape(3, 3), arr[9:14], width, height).astype(np.float32)
 
 
-def simulate_frame(out_dir: str, frame: int, verts_world: np.ndarray, keypoints_world: np.ndarray, static: dict,
-                   backgrounds: list[np.ndarray], extra: dict | None = None) -> dict:  # fmt: skip
+def simulate_frame(
+    out_dir: str,
+    frame: int,
+    verts_world: np.ndarray,
+    keypoints_world: np.ndarray,
+    static: dict,
+    backgrounds: list[np.ndarray],
+    extra: dict | None = None,
+) -> dict:
     """Render, detect, fuse and write one frame. Returns visibility (view, 137) bool, timings and counts.
 
     `extra` (realism options, else None): "offsets" (view,) time offsets with "verts_near" (3, V, 3) and
@@ -303,7 +311,7 @@ def simulate_frame(out_dir: str, frame: int, verts_world: np.ndarray, keypoints_
                 rng_v,
                 cfg.sensor_noise,
                 gain,
-            )  # fmt: skip
+            )
         )
         if is_eval[v]:
             masks[names[v]] = hits.mask
@@ -320,8 +328,9 @@ def simulate_frame(out_dir: str, frame: int, verts_world: np.ndarray, keypoints_
         if static.get("keypoint_defs") is not None:  # the jaw line each camera sees is a contour
             centres = -np.einsum("vba,vb->va", cam.R, cam.t)
             kp_views[:, JAW] = jaw_contour(static["keypoint_defs"], verts_world, normals, centres)
-        det = simulate_detector_detections(kp_views, scene, cam, cfg, extra["series"], extra["motion"], rng_det,
-                                           nthreads)  # fmt: skip
+        det = simulate_detector_detections(
+            kp_views, scene, cam, cfg, extra["series"], extra["motion"], rng_det, nthreads
+        )
     else:
         det = simulate_detections(keypoints_world, scene, cam, cfg, rng_det, nthreads)
     timings["detect"] += time.perf_counter() - t0
@@ -329,12 +338,23 @@ def simulate_frame(out_dir: str, frame: int, verts_world: np.ndarray, keypoints_
     t0 = time.perf_counter()
     fit = ~is_eval
     cloud = fuse_point_cloud(
-        fit_hits, cam.select(fit), faces, normals,
-        static["sparse_region"], seeded_rng(cfg.seed, SEED_FRAME, frame, 3), stride=cfg.point_stride_px,
-        voxel_size=cfg.voxel_size_m, min_views=cfg.point_min_views, sigma=cfg.point_sigma_m,
-        outlier_rate=cfg.point_outlier_rate, keep_hands=cfg.point_keep_hands, keep_face=cfg.point_keep_face,
-        normal_noise=cfg.normal_noise_rad, normals=cfg.cloud_normals, static_points=static.get("static_points"),
-    )  # fmt: skip
+        fit_hits,
+        cam.select(fit),
+        faces,
+        normals,
+        static["sparse_region"],
+        seeded_rng(cfg.seed, SEED_FRAME, frame, 3),
+        stride=cfg.point_stride_px,
+        voxel_size=cfg.voxel_size_m,
+        min_views=cfg.point_min_views,
+        sigma=cfg.point_sigma_m,
+        outlier_rate=cfg.point_outlier_rate,
+        keep_hands=cfg.point_keep_hands,
+        keep_face=cfg.point_keep_face,
+        normal_noise=cfg.normal_noise_rad,
+        normals=cfg.cloud_normals,
+        static_points=static.get("static_points"),
+    )
     timings["pointcloud"] += time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -415,8 +435,12 @@ def simulate(
     names = [c.name for c in cameras]
     is_eval = np.array([n in ev for n in names])
     arrays = CameraArrays.from_cameras(cameras)
-    write_calibration(out / f"calibration_{SEQUENCE_NAME}.json", perturb_calibration(cameras, config), CM,
-                      source="totalcapture simulate")  # fmt: skip
+    write_calibration(
+        out / f"calibration_{SEQUENCE_NAME}.json",
+        perturb_calibration(cameras, config),
+        CM,
+        source="totalcapture simulate",
+    )
     n_workers = workers or os.cpu_count() or 1
     static = {
         "config": config,
@@ -446,15 +470,25 @@ def simulate(
         key = ("frame", f)
         extra = None
         if series is not None or offsets.any():
-            extra = {"series": None if series is None else series.frame(f),
-                     "motion": None if motion is None else motion[f]}  # fmt: skip
+            extra = {
+                "series": None if series is None else series.frame(f),
+                "motion": None if motion is None else motion[f],
+            }
             if offsets.any():  # the neighbouring frames; each view's subject is interpolated in the task
                 lo, hi = max(f - 1, 0), min(f + 1, config.frames - 1)
                 extra["offsets"] = offsets
                 extra["verts_near"] = subject.verts_world[[lo, f, hi]]
                 extra["keypoints_near"] = subject.keypoints_world[[lo, f, hi]]
-        graph[key] = (simulate_frame, str(out), f, subject.verts_world[f], subject.keypoints_world[f],
-                      "static", bg_keys, extra)  # fmt: skip
+        graph[key] = (
+            simulate_frame,
+            str(out),
+            f,
+            subject.verts_world[f],
+            subject.keypoints_world[f],
+            "static",
+            bg_keys,
+            extra,
+        )
         keys.append(key)
     empty_views = is_eval | config.background_fit_views
     for v in np.flatnonzero(empty_views).tolist() if config.background_frames else ():
@@ -524,8 +558,9 @@ def _static_points(config: SimulationConfig, subject) -> tuple[np.ndarray, np.nd
     if config.cloud_floor:
         parts.append(floor_points(centre, 1.2, spacing))
     if config.cloud_clutter_objects:
-        parts.append(clutter_points(seeded_rng(config.seed, SEED_CLUTTER), centre, config.cloud_clutter_objects,
-                                    spacing))  # fmt: skip
+        parts.append(
+            clutter_points(seeded_rng(config.seed, SEED_CLUTTER), centre, config.cloud_clutter_objects, spacing)
+        )
     return np.concatenate([p for p, _ in parts]), np.concatenate([n for _, n in parts])
 
 
@@ -536,8 +571,11 @@ def write_empty_studio(out_dir: str, cam: str, background: np.ndarray, config: S
     for k in range(config.background_frames):
         img = background.astype(np.float32) * np.float32(255.0)
         img += rng.standard_normal(img.shape, dtype=np.float32) * np.float32(config.sensor_noise) + np.float32(0.5)
-        _write_image(layout.empty_studio_file(out_dir, cam, k, config.image_format), np.clip(img, 0, 255).astype(np.uint8),
-                     config)  # fmt: skip
+        _write_image(
+            layout.empty_studio_file(out_dir, cam, k, config.image_format),
+            np.clip(img, 0, 255).astype(np.uint8),
+            config,
+        )
 
 
 def _write_groundtruth(out: Path, model, config, subject, results, names, ev) -> None:
@@ -577,7 +615,7 @@ def _write_groundtruth(out: Path, model, config, subject, results, names, ev) ->
             name=SEQUENCE_NAME,
             model=model.name,
             eval_cams=", ".join(ev) or "(none)",
-        )  # fmt: skip
+        )
     )
 
 
@@ -640,8 +678,15 @@ def write_preview(seq_dir: str | Path, out_png: str | Path, frame: int | None = 
     for du in (0, 1):
         for dv in (0, 1):
             sheet[np.clip(vv + dv, 0, h - 1), np.clip(u + du, 0, w - 1)] = col[:, ::-1]
-    cv2.putText(sheet, f"point cloud ({len(pts)} points) from {pick[0]}", (8, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.6,
-                (255, 255, 255), 2)  # fmt: skip
+    cv2.putText(
+        sheet,
+        f"point cloud ({len(pts)} points) from {pick[0]}",
+        (8, 24),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        0.6,
+        (255, 255, 255),
+        2,
+    )
     tiles.append(sheet)
     cols = 3
     while len(tiles) % cols:

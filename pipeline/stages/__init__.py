@@ -107,8 +107,16 @@ FLOW_ARRAYS = {
 """What a flow pass writes besides `FIT_ARRAYS`."""
 
 
-def fit_stage(name: str, func, inputs: dict[str, Input], config_section: str, version: str, description: str,
-              outputs: dict | None = None, **kw) -> Stage:  # fmt: skip
+def fit_stage(
+    name: str,
+    func,
+    inputs: dict[str, Input],
+    config_section: str,
+    version: str,
+    description: str,
+    outputs: dict | None = None,
+    **kw,
+) -> Stage:
     """A stage of the fit family: per-frame model parameters (vertices derived from them), keypoints exported."""
     return Stage(
         name=name,
@@ -170,8 +178,9 @@ def flow_stage(name: str, after: str, description: str) -> Stage:
     if after.startswith("flow_"):
         inputs["filled_before"] = Input(f"{after}.filled", optional=True)
     outputs = {**FIT_ARRAYS, **FLOW_ARRAYS}
-    return fit_stage(name, flow_frame, inputs, "flow", "7", description, outputs, dim_sizes=_flow_sizes,
-                     summarize=summarize_flow)  # fmt: skip
+    return fit_stage(
+        name, flow_frame, inputs, "flow", "8", description, outputs, dim_sizes=_flow_sizes, summarize=summarize_flow
+    )
 
 
 STAGES: list[Stage] = [

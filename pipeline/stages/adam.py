@@ -57,8 +57,9 @@ def adam_active(config: AdamConfig) -> bool:
     return config.build
 
 
-def _sequence_samples(name: str, vertices: FrameSeries, fit_keypoints: FrameSeries, keypoints3d: FrameSeries,
-                      max_fit_error_m: float):  # fmt: skip
+def _sequence_samples(
+    name: str, vertices: FrameSeries, fit_keypoints: FrameSeries, keypoints3d: FrameSeries, max_fit_error_m: float
+):
     """Usable (frame, person) samples of one sequence: verts (n, V, 3), fit keypoints (n, 137, 3), detections
     (n, 137, 4); the number of frames used and of frames with a failed fit (not finished, non-finite, or off its
     detections)."""
@@ -84,26 +85,33 @@ def _sequence_samples(name: str, vertices: FrameSeries, fit_keypoints: FrameSeri
     bad = has_person & ~ok
     if bad.any():
         worst = np.nanmax(np.where(bad & finite, err, np.nan)) if (bad & finite).any() else float("nan")
-        log.warning("adam_targets: %s: %d fitted frame(s) not used (failed fit; worst median body keypoint error "
-                    "%.3f m > %.3f m, or non-finite)", name, int(bad.sum()), worst, max_fit_error_m)  # fmt: skip
+        log.warning(
+            "adam_targets: %s: %d fitted frame(s) not used (failed fit; worst median body keypoint error "
+            "%.3f m > %.3f m, or non-finite)",
+            name,
+            int(bad.sum()),
+            worst,
+            max_fit_error_m,
+        )
     return v[ok], fk[ok], kp[ok], int(frame_ok.sum()), failed
 
 
-def _samples_and_distance(verts_al: np.ndarray, kp_al: np.ndarray, valid: np.ndarray
-                          ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def _samples_and_distance(verts_al: np.ndarray, kp_al: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per keypoint: valid samples (keypoint,) int, and the distance (metres) from its mean detected position to
     the nearest vertex of the mean mesh (keypoint,), NaN where it has no sample; all samples aligned."""
     from totalcapture.tasks.adam.targets import nearest_vertex_distance
 
     counts = valid.sum(axis=0)
     with np.errstate(invalid="ignore"):
-        mean_kp = np.where(counts[:, None] > 0, (kp_al * valid[..., None]).sum(0) / np.maximum(counts, 1)[:, None],
-                           np.nan)  # fmt: skip
+        mean_kp = np.where(
+            counts[:, None] > 0, (kp_al * valid[..., None]).sum(0) / np.maximum(counts, 1)[:, None], np.nan
+        )
     return counts, nearest_vertex_distance(verts_al.mean(axis=0), mean_kp)
 
 
-def _cross_validated_rms(learner, cfg, verts, verts_al, kp, kp_al, fit_kp, valid, sequence, learn
-                         ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def _cross_validated_rms(
+    learner, cfg, verts, verts_al, kp, kp_al, fit_kp, valid, sequence, learn
+) -> tuple[np.ndarray, np.ndarray]:
     """(keypoint,) RMS distance (metres) to the detections of held-out subjects: of the targets learned without
     them, and of the fit's own keypoints on the same samples; NaN where a keypoint has no such sample (or
     `cfg.cv_folds` is 0, or fewer than two sequences have samples). Subjects are split into `cfg.cv_folds` groups
@@ -140,8 +148,12 @@ def _cross_validated_rms(learner, cfg, verts, verts_al, kp, kp_al, fit_kp, valid
         return np.where(n > 0, np.sqrt(sq_learned / n), np.nan), np.where(n > 0, np.sqrt(sq_model / n), np.nan)
 
 
-def targets_reduce(vertices: dict[str, FrameSeries], fit_keypoints: dict[str, FrameSeries],
-                   keypoints3d: dict[str, FrameSeries], config: AdamConfig) -> dict[str, np.ndarray]:  # fmt: skip
+def targets_reduce(
+    vertices: dict[str, FrameSeries],
+    fit_keypoints: dict[str, FrameSeries],
+    keypoints3d: dict[str, FrameSeries],
+    config: AdamConfig,
+) -> dict[str, np.ndarray]:
     """Learn the detection targets from every sequence of the dataset (each input: sequence name -> FrameSeries).
 
     vertices (frame, person, V, 3) and fit_keypoints (frame, person, 137, 3) of the fit, metres, world;
@@ -169,8 +181,12 @@ def targets_reduce(vertices: dict[str, FrameSeries], fit_keypoints: dict[str, Fr
         n_failed.append(failed)
     excluded = [n for n, u in zip(names, used) if not u]
     if excluded:
-        log.warning("adam_targets: %d of %d sequence(s) excluded (no usable fit): %s", len(excluded), len(names),
-                    ", ".join(excluded))  # fmt: skip
+        log.warning(
+            "adam_targets: %d of %d sequence(s) excluded (no usable fit): %s",
+            len(excluded),
+            len(names),
+            ", ".join(excluded),
+        )
     if not any(used):
         raise ValueError(f"adam_targets: no sequence has a usable fit (of {len(names)}: {', '.join(names)})")
     verts = np.concatenate([p[0] for p in parts if len(p[0])]).astype(np.float64)  # (S, V, 3)
@@ -193,26 +209,47 @@ def targets_reduce(vertices: dict[str, FrameSeries], fit_keypoints: dict[str, Fr
         )
     if (~learn).any():
         few = [names_k[k] for k in np.flatnonzero(~learn & ~far)]
-        log.warning("adam_targets: %d keypoint(s) not learned: %d with fewer than %d samples%s, %d farther than "
-                    "%.3f m from the mesh", int((~learn).sum()), len(few), cfg.min_samples,
-                    f" ({', '.join(few[:8])}{', ...' if len(few) > 8 else ''})" if few else "", int(far.sum()),
-                    cfg.radius)  # fmt: skip
+        log.warning(
+            "adam_targets: %d keypoint(s) not learned: %d with fewer than %d samples%s, %d farther than "
+            "%.3f m from the mesh",
+            int((~learn).sum()),
+            len(few),
+            cfg.min_samples,
+            f" ({', '.join(few[:8])}{', ...' if len(few) > 8 else ''})" if few else "",
+            int(far.sum()),
+            cfg.radius,
+        )
     if not cfg.learn_contour:  # after the warning above, which names keypoints without enough samples
         learn &= ~FACE_CONTOUR
-        log.info("adam_targets: the jaw line (%d keypoints) keeps the model's own landmarks "
-                 "(adam.targets.learn_contour)", int(FACE_CONTOUR.sum()))  # fmt: skip
-    learner = functools.partial(learn_keypoint_regressor, radius=cfg.radius, max_support=cfg.max_support,
-                                max_candidates=cfg.max_candidates, min_samples=cfg.min_samples)  # fmt: skip
-    cv_learned, cv_model = _cross_validated_rms(learner, cfg, verts, verts_al, kp, kp_al, fit_kp, valid, sequence,
-                                                learn)  # fmt: skip
+        log.info(
+            "adam_targets: the jaw line (%d keypoints) keeps the model's own landmarks (adam.targets.learn_contour)",
+            int(FACE_CONTOUR.sum()),
+        )
+    learner = functools.partial(
+        learn_keypoint_regressor,
+        radius=cfg.radius,
+        max_support=cfg.max_support,
+        max_candidates=cfg.max_candidates,
+        min_samples=cfg.min_samples,
+    )
+    cv_learned, cv_model = _cross_validated_rms(
+        learner, cfg, verts, verts_al, kp, kp_al, fit_kp, valid, sequence, learn
+    )
     if cfg.cv_folds and np.isnan(cv_learned).all():
-        log.warning("adam_targets: the cross-validated check needs samples of at least two subjects (%d here); "
-                    "every learned target is kept", len(np.unique(sequence)))  # fmt: skip
+        log.warning(
+            "adam_targets: the cross-validated check needs samples of at least two subjects (%d here); "
+            "every learned target is kept",
+            len(np.unique(sequence)),
+        )
     elif cfg.cv_folds:
         better = learn & (cv_learned < cv_model)
-        log.info("adam_targets: %d of %d learned targets predict held-out subjects better than the model's own "
-                 "keypoints (%d-fold by subject); the model keeps the rest", int(better.sum()), int(learn.sum()),
-                 cfg.cv_folds)  # fmt: skip
+        log.info(
+            "adam_targets: %d of %d learned targets predict held-out subjects better than the model's own "
+            "keypoints (%d-fold by subject); the model keeps the rest",
+            int(better.sum()),
+            int(learn.sum()),
+            cfg.cv_folds,
+        )
         if not better.any():
             log.warning("adam_targets: no learned target beats the model's own keypoints on held-out subjects")
         learn = better
@@ -233,9 +270,16 @@ def targets_reduce(vertices: dict[str, FrameSeries], fit_keypoints: dict[str, Fr
     m_model = m & np.isfinite(d_model)  # a model without some keypoint has NaN there
     with np.errstate(invalid="ignore"):
         rms_model[rows] = np.sqrt(np.where(m_model, d_model, 0.0).sum(0) / m_model.sum(0))
-    log.info("adam_targets: %d keypoints learned from %d frame(s) of %d of %d sequence(s); RMS %.4f m (fit's own "
-             "keypoints %.4f m)", rows.size, len(verts), sum(used), len(names), float(np.nanmean(rms_learned)),
-             float(np.nanmean(rms_model)))  # fmt: skip
+    log.info(
+        "adam_targets: %d keypoints learned from %d frame(s) of %d of %d sequence(s); RMS %.4f m (fit's own "
+        "keypoints %.4f m)",
+        rows.size,
+        len(verts),
+        sum(used),
+        len(names),
+        float(np.nanmean(rms_learned)),
+        float(np.nanmean(rms_model)),
+    )
     return {
         "vertex_index": index,
         "weight": weight,
@@ -285,8 +329,9 @@ def summarize_targets(inst: Instance, done: np.ndarray) -> dict:
 
 
 # ------------------------------------------------------------------------------------------------ adam_delta
-def delta_frame(vertices: np.ndarray, points: np.ndarray, normals: np.ndarray, count: np.ndarray,
-                config: AdamConfig) -> dict[str, np.ndarray]:  # fmt: skip
+def delta_frame(
+    vertices: np.ndarray, points: np.ndarray, normals: np.ndarray, count: np.ndarray, config: AdamConfig
+) -> dict[str, np.ndarray]:
     """Clothes and hair of one frame: normal offsets of the fitted surface onto the cloud (eq. 11).
 
     vertices (person, V, 3) of the fit, metres, world; points / normals (point, 3) the cloud padded with NaN beyond
@@ -309,10 +354,18 @@ def delta_frame(vertices: np.ndarray, points: np.ndarray, normals: np.ndarray, c
         verts = np.asarray(vertices[p], np.float64)
         if not np.isfinite(verts).all():  # an empty slot (several people) or a failed person
             continue
-        fit = fit_normal_offsets(verts, model.faces, cloud, cloud_n, keep_mask=keep, max_distance=cfg.max_distance,
-                                 max_normal_angle=np.deg2rad(cfg.max_normal_angle_deg),
-                                 smoothing_length=cfg.smoothing_length, keep_weight=cfg.keep_weight,
-                                 smooth_scalar=cfg.smooth_scalar)  # fmt: skip
+        fit = fit_normal_offsets(
+            verts,
+            model.faces,
+            cloud,
+            cloud_n,
+            keep_mask=keep,
+            max_distance=cfg.max_distance,
+            max_normal_angle=np.deg2rad(cfg.max_normal_angle_deg),
+            smoothing_length=cfg.smoothing_length,
+            keep_weight=cfg.keep_weight,
+            smooth_scalar=cfg.smooth_scalar,
+        )
         offsets[p], matched[p], displaced[p] = fit.offsets, fit.matched, fit.verts_displaced
     return {"offsets": offsets, "matched": matched, "vertices": displaced}
 
@@ -335,8 +388,9 @@ def summarize_delta(inst: Instance, done: np.ndarray) -> dict:
 
 
 # ------------------------------------------------------------------------------------------------ adam_shape
-def shape_reduce(vertices: dict[str, FrameSeries], params: dict[str, FrameSeries],
-                 config: AdamConfig) -> dict[str, np.ndarray]:  # fmt: skip
+def shape_reduce(
+    vertices: dict[str, FrameSeries], params: dict[str, FrameSeries], config: AdamConfig
+) -> dict[str, np.ndarray]:
     """Unpose every Δ-fitted surface of the dataset and fit the shape space (PCA, K = `shape.components`).
 
     vertices: sequence -> (frame, person, V, 3) adam_delta's displaced surfaces, metres, world; params: sequence ->
@@ -380,10 +434,16 @@ def shape_reduce(vertices: dict[str, FrameSeries], params: dict[str, FrameSeries
     for si in np.flatnonzero(counts):
         rms[si] = np.sqrt(d2[owner == si].mean())
     if (counts == 0).any():
-        log.warning("adam_shape: sequence(s) without a usable mesh: %s",
-                    ", ".join(n for n, c in zip(names, counts) if c == 0))  # fmt: skip
-    log.info("adam_shape: %d components from %d meshes of %d sequence(s); explained variance %.3f", k, len(rest),
-             int((counts > 0).sum()), float(space.explained_variance_ratio.sum()))  # fmt: skip
+        log.warning(
+            "adam_shape: sequence(s) without a usable mesh: %s", ", ".join(n for n, c in zip(names, counts) if c == 0)
+        )
+    log.info(
+        "adam_shape: %d components from %d meshes of %d sequence(s); explained variance %.3f",
+        k,
+        len(rest),
+        int((counts > 0).sum()),
+        float(space.explained_variance_ratio.sum()),
+    )
     return {
         "mean": space.mean,
         "components": space.components.astype(np.float32),

@@ -83,9 +83,18 @@ def table_rows(stages: list[Stage], config: PipelineConfig | None = None) -> lis
             for arg, inp in s.inputs.items()
         }
         outputs = {name: f"({', '.join(d.dims)}) {d.dtype}" for name, d in s.outputs.items()}
-        rows.append({"name": s.name, "kind": kind, "version": s.version, "config": s.config_section,
-                     "block": block_text(s, config), "inputs": inputs, "outputs": outputs,
-                     "description": s.description})  # fmt: skip
+        rows.append(
+            {
+                "name": s.name,
+                "kind": kind,
+                "version": s.version,
+                "config": s.config_section,
+                "block": block_text(s, config),
+                "inputs": inputs,
+                "outputs": outputs,
+                "description": s.description,
+            }
+        )
     return rows
 
 

@@ -42,8 +42,9 @@ def detect_active_for(context: RunContext, config: DetectConfig) -> bool:
         return False
     if not _cameras_with_images(manifest):
         if config.mode == "always":
-            raise InputError(f"{manifest.root}: detect.mode always, but no fitting camera has images (hdImgs/<cam>/) "
-                             "or a video")  # fmt: skip
+            raise InputError(
+                f"{manifest.root}: detect.mode always, but no fitting camera has images (hdImgs/<cam>/) or a video"
+            )
         return False
     from totalcapture.pipeline.detect.holistic import DetectorMissingError, require_mediapipe
 
@@ -134,10 +135,16 @@ def people_settings(config: DetectConfig):
     """The `PeopleSettings` of a `DetectConfig`."""
     from totalcapture.pipeline.detect.people import PeopleSettings
 
-    return PeopleSettings(max_people=config.max_people, person_score=config.person_score,
-                          min_tracking_confidence=config.min_tracking_confidence,
-                          refine_face_landmarks=config.refine_face_landmarks, part_confidence=config.part_confidence,
-                          tiles=config.tiles, from_3d=config.from_3d, mask_rounds=config.mask_rounds)  # fmt: skip
+    return PeopleSettings(
+        max_people=config.max_people,
+        person_score=config.person_score,
+        min_tracking_confidence=config.min_tracking_confidence,
+        refine_face_landmarks=config.refine_face_landmarks,
+        part_confidence=config.part_confidence,
+        tiles=config.tiles,
+        from_3d=config.from_3d,
+        mask_rounds=config.mask_rounds,
+    )
 
 
 def detect_frame(manifest: SequenceManifest, frame: int, config: DetectConfig, state: DetectState) -> dict:

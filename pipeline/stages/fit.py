@@ -131,12 +131,22 @@ def fit_keypoints_frame(keypoints3d: np.ndarray, params: np.ndarray, config: Fit
     return _fit_outputs(res)
 
 
-def fit_icp_frame(keypoints3d: np.ndarray, params: np.ndarray, points: np.ndarray, normals: np.ndarray,
-                  count: np.ndarray, config: FitIcpConfig, identity: np.ndarray | None = None,
-                  identity_fixed: np.ndarray | None = None, frame: int | None = None,
-                  identity_track: np.ndarray | None = None, track_id: np.ndarray | None = None,
-                  track_frames: np.ndarray | None = None, masks: np.ndarray | None = None,
-                  cameras=None):  # fmt: skip
+def fit_icp_frame(
+    keypoints3d: np.ndarray,
+    params: np.ndarray,
+    points: np.ndarray,
+    normals: np.ndarray,
+    count: np.ndarray,
+    config: FitIcpConfig,
+    identity: np.ndarray | None = None,
+    identity_fixed: np.ndarray | None = None,
+    frame: int | None = None,
+    identity_track: np.ndarray | None = None,
+    track_id: np.ndarray | None = None,
+    track_frames: np.ndarray | None = None,
+    masks: np.ndarray | None = None,
+    cameras=None,
+):
     """Phase 3: keypoints + point-to-plane ICP (new correspondences per solve) + seams + priors, and the silhouette
     term where the `silhouettes` stage ran (`masks` (view, mask_y, mask_x) uint8, `cameras` the fitting views): in
     a frame without a usable cloud, or in every frame with `config.silhouette.with_cloud` (`silhouette_targets`).
@@ -170,8 +180,15 @@ def fit_icp_frame(keypoints3d: np.ndarray, params: np.ndarray, points: np.ndarra
             # correspondences (found once per solve) are taken from a consistent start
             settle = FitPhase(config.weights, phase.settings, fixed_blocks=phase_p.fixed_blocks, irls_rounds=1)
             held = fit_frame(fm, kp, TOTAL_137.names, held, settle).params
-        return fit_frame(fm, kp, TOTAL_137.names, held, phase_p, cloud=cloud if shares is None else shares[p],
-                         silhouettes=silhouettes)  # fmt: skip
+        return fit_frame(
+            fm,
+            kp,
+            TOTAL_137.names,
+            held,
+            phase_p,
+            cloud=cloud if shares is None else shares[p],
+            silhouettes=silhouettes,
+        )
 
     return _fit_outputs(fit_persons(fm, keypoints3d, params, fit_one))
 
@@ -184,9 +201,15 @@ def silhouette_targets(fm, masks: np.ndarray, cameras, config):
 
     px = float(np.mean(cameras.image_width)) / config.reference_width_px
     return SilhouetteTargets.from_masks(
-        masks, cameras, fm.model.faces, sigma_px=config.sigma_px * px, max_inside_px=config.max_inside_px * px,
-        robust_px=config.robust_px * px, max_pairs_per_view=config.max_pairs_per_view, rounds=config.rounds,
-    )  # fmt: skip
+        masks,
+        cameras,
+        fm.model.faces,
+        sigma_px=config.sigma_px * px,
+        max_inside_px=config.max_inside_px * px,
+        robust_px=config.robust_px * px,
+        max_pairs_per_view=config.max_pairs_per_view,
+        rounds=config.rounds,
+    )
 
 
 def person_clouds(fm, params: np.ndarray, cloud: tuple[np.ndarray, np.ndarray], min_matches: int) -> list | None:
@@ -202,8 +225,12 @@ def person_clouds(fm, params: np.ndarray, cloud: tuple[np.ndarray, np.ndarray], 
     out = []
     for p, (pts, nrm) in enumerate(person_shares(cloud[0], cloud[1], surfaces)):
         if surfaces[p] is not None and len(pts) < min_matches:
-            log.warning("fit_icp: person %d has %d cloud points (< min_matches %d): fitted without the ICP term",
-                        p, len(pts), min_matches)  # fmt: skip
+            log.warning(
+                "fit_icp: person %d has %d cloud points (< min_matches %d): fitted without the ICP term",
+                p,
+                len(pts),
+                min_matches,
+            )
         out.append((pts, nrm) if len(pts) >= min_matches else None)
     return out
 
@@ -242,8 +269,12 @@ def _fit_sizes(ctx: RunContext, config) -> dict[str, int]:
     fm = fit_model(config.model, 1, model_source(config))
     from totalcapture.tasks.capture.fitting import TERMS
 
-    return {"param": fm.model.num_params, "vertex": fm.model.num_verts_out, "keypoint": len(TOTAL_137),
-            "term": len(TERMS)}  # fmt: skip
+    return {
+        "param": fm.model.num_params,
+        "vertex": fm.model.num_verts_out,
+        "keypoint": len(TOTAL_137),
+        "term": len(TERMS),
+    }
 
 
 def summarize_fit(inst: Instance, done: np.ndarray) -> dict[str, float]:

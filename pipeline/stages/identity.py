@@ -18,10 +18,17 @@ from totalcapture.schemas.config import IdentityConfig
 log = logging.getLogger(__name__)
 
 
-def identity_reduce(params: FrameSeries, keypoints3d: FrameSeries, points: FrameSeries, normals: FrameSeries,
-                    count: FrameSeries, config: IdentityConfig,
-                    track_id: np.ndarray | None = None, masks: FrameSeries | None = None,
-                    cameras=None) -> dict[str, np.ndarray]:  # fmt: skip
+def identity_reduce(
+    params: FrameSeries,
+    keypoints3d: FrameSeries,
+    points: FrameSeries,
+    normals: FrameSeries,
+    count: FrameSeries,
+    config: IdentityConfig,
+    track_id: np.ndarray | None = None,
+    masks: FrameSeries | None = None,
+    cameras=None,
+) -> dict[str, np.ndarray]:
     """One identity per person from `config.key_frames` key frames of `fit_keypoints`, fitted jointly.
 
     params: (frame, person, param) per-frame fits; keypoints3d: (frame, person, keypoint, xyzc); points, normals:
@@ -59,8 +66,9 @@ def identity_reduce(params: FrameSeries, keypoints3d: FrameSeries, points: Frame
             out["track_id"][p] = ids[np.argmax(n)]
             usable_p &= track_id[:, p] == out["track_id"][p]
             if ids.size > 1:
-                log.info("identity: slot %d held tracks %s; its identity is track %d's", p, ids.tolist(),
-                         out["track_id"][p])  # fmt: skip
+                log.info(
+                    "identity: slot %d held tracks %s; its identity is track %d's", p, ids.tolist(), out["track_id"][p]
+                )
         if not usable_p.any():
             log.warning("identity: person %d has no fit in any frame; identity left free (fitted per frame)", p)
             continue
@@ -77,15 +85,20 @@ def identity_reduce(params: FrameSeries, keypoints3d: FrameSeries, points: Frame
             for k in key:
                 n = int(count.values[k]) if count.done[k] else 0
                 ok = n >= config.min_matches
-                clouds.append((points.values[k][:n].astype(np.float64), normals.values[k][:n].astype(np.float64))
-                              if ok else None)  # fmt: skip
+                clouds.append(
+                    (points.values[k][:n].astype(np.float64), normals.values[k][:n].astype(np.float64)) if ok else None
+                )
         sils = None
         if masks is not None:
-            sils = [silhouette_targets(fm, masks.values[k], cameras, config.silhouette)
-                    if masks.done[k] and (clouds is None or clouds[i] is None or config.silhouette.with_cloud) else None
-                    for i, k in enumerate(key)]  # fmt: skip
-        res = fit_sequence_identity(fm, keypoints3d.values[key, p], x0, FitPhase.icp(config), clouds, config.rounds,
-                                    sils)  # fmt: skip
+            sils = [
+                silhouette_targets(fm, masks.values[k], cameras, config.silhouette)
+                if masks.done[k] and (clouds is None or clouds[i] is None or config.silhouette.with_cloud)
+                else None
+                for i, k in enumerate(key)
+            ]
+        res = fit_sequence_identity(
+            fm, keypoints3d.values[key, p], x0, FitPhase.icp(config), clouds, config.rounds, sils
+        )
         out["params"][p] = res.params
         out["fixed"][p] = 1
         out["cost"][p] = res.cost

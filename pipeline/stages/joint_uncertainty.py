@@ -16,10 +16,17 @@ CALIBRATION = JointUncertaintyConfig()
 part of the stage's code, so a change is a version bump."""
 
 
-def joint_uncertainty_frame(params: np.ndarray, keypoints3d: np.ndarray | None, sigma: np.ndarray | None,
-                            config: FlowConfig, identity_fixed: np.ndarray | None = None,
-                            identity_track: np.ndarray | None = None, track_id: np.ndarray | None = None,
-                            track_frames: np.ndarray | None = None, frame: int | None = None) -> dict[str, np.ndarray]:  # fmt: skip
+def joint_uncertainty_frame(
+    params: np.ndarray,
+    keypoints3d: np.ndarray | None,
+    sigma: np.ndarray | None,
+    config: FlowConfig,
+    identity_fixed: np.ndarray | None = None,
+    identity_track: np.ndarray | None = None,
+    track_id: np.ndarray | None = None,
+    track_frames: np.ndarray | None = None,
+    frame: int | None = None,
+) -> dict[str, np.ndarray]:
     """Per-axis std of every fitted keypoint of one frame.
 
     Args:
@@ -48,8 +55,15 @@ def joint_uncertainty_frame(params: np.ndarray, keypoints3d: np.ndarray | None, 
     for p in range(n_person):
         if not np.isfinite(params[p]).all():
             continue
-        res = joint_covariance(fm, params[p], keypoints3d[p], None if sigma is None else sigma[p], config.weights,
-                               CALIBRATION, identity_fixed=fixed is not None and bool(fixed[p]))  # fmt: skip
+        res = joint_covariance(
+            fm,
+            params[p],
+            keypoints3d[p],
+            None if sigma is None else sigma[p],
+            config.weights,
+            CALIBRATION,
+            identity_fixed=fixed is not None and bool(fixed[p]),
+        )
         std[p] = res.std
         misfit[p] = res.misfit
     return {"std": std, "misfit": misfit}

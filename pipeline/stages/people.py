@@ -23,13 +23,20 @@ from totalcapture.schemas.sequence import SequenceManifest
 log = logging.getLogger(__name__)
 
 _BODY = np.flatnonzero(TOTAL_137.group == GROUP_BODY)
-COUNTS = ("persons_found", "persons_dropped", "detections_ignored", "detections_unassigned", "hands_dropped",
-          "persons_few_views")  # fmt: skip
+COUNTS = (
+    "persons_found",
+    "persons_dropped",
+    "detections_ignored",
+    "detections_unassigned",
+    "hands_dropped",
+    "persons_few_views",
+)
 """The per-frame association summary ingest writes, (frame,) int16 each; -1 = association not run (max_people 1)."""
 
 
-def ingest_people(manifest: SequenceManifest, frame: int, config: IngestConfig,
-                  detected: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, np.ndarray]:  # fmt: skip
+def ingest_people(
+    manifest: SequenceManifest, frame: int, config: IngestConfig, detected: tuple[np.ndarray, np.ndarray] | None = None
+) -> dict[str, np.ndarray]:
     """Read (or take from the built-in detector: `detected` = its (view, detection, 137, xyc) and people per view)
     and associate every person of one frame (max_people > 1).
 
@@ -43,8 +50,7 @@ def ingest_people(manifest: SequenceManifest, frame: int, config: IngestConfig,
 
     cams = manifest.rig.fit_cameras
     if detected is None:
-        det, people = read_frame_people(manifest, frame, cams, config.require_all_views,
-                                        config.max_detections_per_view)  # fmt: skip
+        det, people = read_frame_people(manifest, frame, cams, config.require_all_views, config.max_detections_per_view)
     else:
         det, people = detected
     cameras = manifest.rig.arrays(cams)
@@ -56,15 +62,25 @@ def ingest_people(manifest: SequenceManifest, frame: int, config: IngestConfig,
         enough = n_views[: per.shape[0]] >= config.fit_min_views
         few = int((~enough & (n_views[: per.shape[0]] > 0)).sum())
         if few:
-            log.info("frame %d: %d persons seen by fewer than %d views (views %s): reported, not fitted", frame, few,
-                     config.fit_min_views, n_views[: per.shape[0]][~enough].tolist())  # fmt: skip
+            log.info(
+                "frame %d: %d persons seen by fewer than %d views (views %s): reported, not fitted",
+                frame,
+                few,
+                config.fit_min_views,
+                n_views[: per.shape[0]][~enough].tolist(),
+            )
         per, n_views, body_world = per[enough], n_views[: per.shape[0]][enough], body_world[: per.shape[0]][enough]
     n_k, n_v, n_p = config.max_people, len(cams), per.shape[0]
     if n_p > n_k:
         log.warning(
             "frame %d: %d persons, more than max_people = %d; kept the best supported (views %s), dropped persons "
-            "seen in %s views", frame, n_p, n_k, n_views[:n_k].tolist(), n_views[n_k:n_p].tolist(),
-        )  # fmt: skip
+            "seen in %s views",
+            frame,
+            n_p,
+            n_k,
+            n_views[:n_k].tolist(),
+            n_views[n_k:n_p].tolist(),
+        )
     n = min(n_p, n_k)
     out = np.full((n_k, n_v, len(TOTAL_137), 3), np.nan, np.float32)
     out[..., 2] = 0.0
@@ -97,8 +113,9 @@ def single_person_extras(detections2d: np.ndarray) -> dict[str, np.ndarray]:
 
 
 # ------------------------------------------------------------------------------------------------ track
-def track_reduce(body3d: FrameSeries, person_views: FrameSeries, manifest: SequenceManifest,
-                 config: TrackingConfig) -> dict[str, np.ndarray]:  # fmt: skip
+def track_reduce(
+    body3d: FrameSeries, person_views: FrameSeries, manifest: SequenceManifest, config: TrackingConfig
+) -> dict[str, np.ndarray]:
     """Link the persons of every frame into tracks (`tasks.capture.tracking.track_persons`).
 
     body3d: (frame, person, 137, xyz) coarse bodies of ingest; person_views: (frame, person) views per person

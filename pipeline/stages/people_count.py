@@ -27,8 +27,9 @@ from totalcapture.schemas.sequence import SequenceManifest
 log = logging.getLogger(__name__)
 
 
-def count_sequence_people(manifest: SequenceManifest, config: IngestConfig, tracking: TrackingConfig,
-                          detect_instance: Instance | None = None):  # fmt: skip
+def count_sequence_people(
+    manifest: SequenceManifest, config: IngestConfig, tracking: TrackingConfig, detect_instance: Instance | None = None
+):
     """Count the participants of one sequence (`tasks.capture.tracking.count_people`) from at most
     `config.people.max_frames` frames spread evenly over it: their detections (OpenPose files, or the `detect`
     stage's `detect_instance`) associated across views (`config.association`), the 3D persons tracked (the
@@ -70,8 +71,9 @@ def count_sequence_people(manifest: SequenceManifest, config: IngestConfig, trac
     fps = float(manifest.fps) / stride
     gate = tracking.gate_m + tracking.max_speed_m_s * 0.5 * (stride - 1) / float(manifest.fps)
     cfg = tracking.model_copy(update={"fps": fps, "gate_m": gate})
-    count = count_people(assoc.body_world, assoc.n_views, cfg, people.min_views, people.min_frame_fraction,
-                         people.max_people)  # fmt: skip
+    count = count_people(
+        assoc.body_world, assoc.n_views, cfg, people.min_views, people.min_frame_fraction, people.max_people
+    )
     return count
 
 
@@ -111,8 +113,9 @@ def resolve_people(config, contexts, run_detect=None):
     instances = {}
     if detected:
         if run_detect is None:
-            raise ValueError(f"ingest.max_people auto: sequences {sorted(detected)} need the detector's results "
-                             "first (run_detect)")  # fmt: skip
+            raise ValueError(
+                f"ingest.max_people auto: sequences {sorted(detected)} need the detector's results first (run_detect)"
+            )
         result = run_detect(config.with_people(1))
         for name in detected:
             instances[name] = result.instances[("detect", name)]
@@ -122,10 +125,18 @@ def resolve_people(config, contexts, run_detect=None):
         counts[name] = count_sequence_people(c.manifest, config.ingest, config.track, instances.get(name))
         log.info("max_people auto: %s", describe_count(name, counts[name]))
         if counts[name].over.size:
-            log.warning("%s: %d participants beyond people.max_people = %d left out (the most supported kept)",
-                        name, counts[name].over.size, config.ingest.people.max_people)  # fmt: skip
+            log.warning(
+                "%s: %d participants beyond people.max_people = %d left out (the most supported kept)",
+                name,
+                counts[name].over.size,
+                config.ingest.people.max_people,
+            )
         if counts[name].bystanders.size:
-            log.warning("%s: %d bystander(s) seen by fewer than %d views: reported, not fitted", name,
-                        counts[name].bystanders.size, config.ingest.people.min_views)  # fmt: skip
+            log.warning(
+                "%s: %d bystander(s) seen by fewer than %d views: reported, not fitted",
+                name,
+                counts[name].bystanders.size,
+                config.ingest.people.min_views,
+            )
     n = max([1] + [c.people for c in counts.values()])
     return config.with_people(n, config.ingest.people.min_views if n > 1 else None), counts

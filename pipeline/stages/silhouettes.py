@@ -107,8 +107,9 @@ def silhouettes_frame(manifest: SequenceManifest, frame: int, config: Silhouette
             continue
         if bg is not None:
             if rgb.shape[:2] != bg[0].shape[:2]:
-                raise FrameError(f"silhouettes: {cam}: image {rgb.shape[1]}x{rgb.shape[0]} differs from its "
-                                 "empty-studio frames")  # fmt: skip
+                raise FrameError(
+                    f"silhouettes: {cam}: image {rgb.shape[1]}x{rgb.shape[0]} differs from its empty-studio frames"
+                )
             full = subtract_background(rgb, *bg, threshold=config.threshold)  # at full size: the clean-up's scale
             source[v] = SOURCE_BACKGROUND
         else:

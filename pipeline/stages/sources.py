@@ -22,8 +22,13 @@ log = logging.getLogger(__name__)
 
 
 # ------------------------------------------------------------------------------------------------ ingest
-def ingest_frame(manifest: SequenceManifest, frame: int, config: IngestConfig, detected: np.ndarray | None = None,
-                 detected_people: np.ndarray | None = None) -> dict[str, np.ndarray]:  # fmt: skip
+def ingest_frame(
+    manifest: SequenceManifest,
+    frame: int,
+    config: IngestConfig,
+    detected: np.ndarray | None = None,
+    detected_people: np.ndarray | None = None,
+) -> dict[str, np.ndarray]:
     """Read one frame's OpenPose detections for the fitting cameras, or take the built-in detector's (`detected`
     (view, detection, 137, xyc) and `detected_people` (view,), from the `detect` stage, when it ran on this
     sequence).
@@ -69,8 +74,10 @@ def _warn_unresolved() -> None:
     global _warned
     if not _warned:
         _warned = True
-        log.warning("ingest.max_people is auto but was not resolved before planning: capturing one person "
-                    "(totalcapture.pipeline.stages.people_count.resolve_people resolves it)")  # fmt: skip
+        log.warning(
+            "ingest.max_people is auto but was not resolved before planning: capturing one person "
+            "(totalcapture.pipeline.stages.people_count.resolve_people resolves it)"
+        )
 
 
 def ingest_files(manifest: SequenceManifest, frame: int, config: IngestConfig) -> list[str]:
@@ -100,8 +107,9 @@ def pointcloud_frame(manifest: SequenceManifest, frame: int, config: PointcloudC
         return {"points": pts_out, "normals": nrm_out, "count": np.asarray(0, np.int32)}
     try:
         pts, nrm = read_pointcloud(path, manifest.unit_scale)
-        pts, nrm = prepare_cloud(pts, nrm, config.voxel_size, config.max_points, config.normal_radius,
-                                 config.min_extent, config.max_extent)  # fmt: skip
+        pts, nrm = prepare_cloud(
+            pts, nrm, config.voxel_size, config.max_points, config.normal_radius, config.min_extent, config.max_extent
+        )
     except (FrameError, CloudError) as exc:
         message = str(exc) if str(path) in str(exc) else f"{path}: {exc}"
         if config.on_bad_cloud == "fail":
@@ -113,8 +121,9 @@ def pointcloud_frame(manifest: SequenceManifest, frame: int, config: PointcloudC
     return {"points": pts_out, "normals": nrm_out, "count": np.asarray(len(pts), np.int32)}
 
 
-def derive_cloud(stored: dict[str, np.ndarray], context: RunContext, frame: int,
-                 config: PointcloudConfig) -> dict[str, np.ndarray]:  # fmt: skip
+def derive_cloud(
+    stored: dict[str, np.ndarray], context: RunContext, frame: int, config: PointcloudConfig
+) -> dict[str, np.ndarray]:
     """`points` and `normals` of a frame, prepared again from its file (deterministic: the same arrays the stage
     computed; about 15 ms for 20k points with normals, 90 ms when they are estimated)."""
     if int(stored["count"]) == 0:  # no cloud (or a bad one stored as empty): no need to read the file

@@ -117,8 +117,12 @@ def _read_views(manifest: SequenceManifest, frame: int, cameras) -> tuple[list, 
             where = str(path) if index is None else f"{manifest.root}: camera {name}, frame {frame}"
             img, key = _grey_image(path, index, name, size, where)
         except _NoImage as exc:
-            log.warning("flow: %s, frame %d: %s; view skipped", name, frame,
-                        "no image" if isinstance(source, FrameError) and "no video" in str(exc) else exc)  # fmt: skip
+            log.warning(
+                "flow: %s, frame %d: %s; view skipped",
+                name,
+                frame,
+                "no image" if isinstance(source, FrameError) and "no video" in str(exc) else exc,
+            )
         images.append(img)
         keys.append(key)
     return images, keys
@@ -144,7 +148,9 @@ def _image_sources(root, cameras, frame: int) -> list[tuple[str, int | None] | F
 
             videos = find_videos(root)
         if camera not in videos:
-            out.append(FrameError(f"{Path(root) / 'hdImgs' / camera}: no image for frame {frame} (.jpg or .png) and no video"))  # fmt: skip
+            out.append(
+                FrameError(f"{Path(root) / 'hdImgs' / camera}: no image for frame {frame} (.jpg or .png) and no video")
+            )
             continue
         if offsets is None:
             offsets = read_sequence_yaml(Path(root) / "sequence.yaml").video_offsets
@@ -156,8 +162,9 @@ class _NoImage(FrameError):
     """A view without a decodable image at this frame (skipped, unlike a size no crop or pad explains)."""
 
 
-def _grey_image(path, index: int | None, camera: str, size: tuple[int, int] | None,
-                where: str) -> tuple[np.ndarray, tuple]:  # fmt: skip
+def _grey_image(
+    path, index: int | None, camera: str, size: tuple[int, int] | None, where: str
+) -> tuple[np.ndarray, tuple]:
     """The grey image of an image file (`index` None) or of video frame `index`, at the calibrated `size` (width,
     height; None: as decoded), from the cache or decoded into it, and its cache key; `_NoImage` when it cannot be
     decoded."""
@@ -250,11 +257,23 @@ def _start_params(own, prev, nxt) -> np.ndarray:
     return np.mean(present, axis=0).astype(np.float64)
 
 
-def flow_frame(params: list, vertices: list, keypoints3d: np.ndarray | None, identity: np.ndarray | None,
-               identity_fixed: np.ndarray | None, points: np.ndarray | None, normals: np.ndarray | None,
-               count: np.ndarray | None, manifest: SequenceManifest, frame: int, config: FlowConfig,
-               filled_before: np.ndarray | None = None, identity_track: np.ndarray | None = None,
-               track_id: np.ndarray | None = None, track_frames: np.ndarray | None = None) -> dict[str, np.ndarray]:  # fmt: skip
+def flow_frame(
+    params: list,
+    vertices: list,
+    keypoints3d: np.ndarray | None,
+    identity: np.ndarray | None,
+    identity_fixed: np.ndarray | None,
+    points: np.ndarray | None,
+    normals: np.ndarray | None,
+    count: np.ndarray | None,
+    manifest: SequenceManifest,
+    frame: int,
+    config: FlowConfig,
+    filled_before: np.ndarray | None = None,
+    identity_track: np.ndarray | None = None,
+    track_id: np.ndarray | None = None,
+    track_frames: np.ndarray | None = None,
+) -> dict[str, np.ndarray]:
     """One optical-flow propagation pass at frame t.
 
     params, vertices: [t-1, t, t+1] of the previous pass ((person, param), (person, vertex, xyz) metres; None where
@@ -319,15 +338,27 @@ def flow_frame(params: list, vertices: list, keypoints3d: np.ndarray | None, ide
                 continue
             src = src_v[p].astype(np.float64)
             prop = propagate_mesh(
-                src, fm.model.faces, ids, cameras, images[off], images[0],
-                fb_threshold_px=th_fb, inlier_threshold_px=th_in, min_views=config.min_views,
-                margin_px=config.crop_margin_px, visibility_tolerance=config.visibility_tolerance_m,
-                reference_diagonal_px=config.reference_diagonal_px, method=config.method, preset=config.dis_preset,
-                verts_dst_guess=own_v, nthreads=1,
+                src,
+                fm.model.faces,
+                ids,
+                cameras,
+                images[off],
+                images[0],
+                fb_threshold_px=th_fb,
+                inlier_threshold_px=th_in,
+                min_views=config.min_views,
+                margin_px=config.crop_margin_px,
+                visibility_tolerance=config.visibility_tolerance_m,
+                reference_diagonal_px=config.reference_diagonal_px,
+                method=config.method,
+                preset=config.dis_preset,
+                verts_dst_guess=own_v,
+                nthreads=1,
                 visible=_visible(src, fm.model.faces, cameras, ids, config.visibility_tolerance_m),
-                flows=_cached_flows(images[off], images[0], image_keys[off], image_keys[0], config.method,
-                                    config.dis_preset),
-            )  # fmt: skip
+                flows=_cached_flows(
+                    images[off], images[0], image_keys[off], image_keys[0], config.method, config.dis_preset
+                ),
+            )
             cand[c] = prop.xyz
             conf[c] = np.isfinite(prop.xyz).all(axis=1)
             views[c] = prop.views
@@ -345,8 +376,9 @@ def flow_frame(params: list, vertices: list, keypoints3d: np.ndarray | None, ide
         kp = np.full((len(TOTAL_137), 4), np.nan) if keypoints3d is None else keypoints3d[p]
         vt = VertexTargets(plan, ids, cand, conf, config.sigma_vertex, config.vertex_robust_scale)
         try:
-            res = fit_frame(fm, kp, TOTAL_137.names, x0, phase, cloud=cloud if shares is None else shares[p],
-                            vertex_targets=vt)  # fmt: skip
+            res = fit_frame(
+                fm, kp, TOTAL_137.names, x0, phase, cloud=cloud if shares is None else shares[p], vertex_targets=vt
+            )
         except FitError as exc:
             raise FrameError(str(exc)) from exc
         if is_filled:

@@ -121,8 +121,7 @@ def detect_checkerboard(image: np.ndarray, config: BoardConfig, oriented: bool =
     corners = cv2.cornerSubPix(gray, corners.astype(np.float32).reshape(-1, 1, 2), (half, half), (-1, -1), crit)
     corners = corners.reshape(-1, 2)
     h, w = gray.shape
-    if (corners.min() < BORDER_PX or corners[:, 0].max() > w - 1 - BORDER_PX
-            or corners[:, 1].max() > h - 1 - BORDER_PX):  # fmt: skip
+    if corners.min() < BORDER_PX or corners[:, 0].max() > w - 1 - BORDER_PX or corners[:, 1].max() > h - 1 - BORDER_PX:
         return Detection(None, "partial (touches the border)")
     edge = float(cv2.estimateChessboardSharpness(gray, size, corners.reshape(-1, 1, 2))[0][0])
     if not edge <= MAX_EDGE_PX:

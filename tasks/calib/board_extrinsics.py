@@ -174,8 +174,10 @@ def _explain_split(views, poses, comps, names, min_shared) -> str:
             if shared == 0:
                 lonely.append((v, n_views, len(views[v])))
     if lonely:
-        parts = [f"camera {names[v]} sees the board in {n} views ({tried} found), none at the same moment as another "
-                 "camera" for v, n, tried in lonely]  # fmt: skip
+        parts = [
+            f"camera {names[v]} sees the board in {n} views ({tried} found), none at the same moment as another camera"
+            for v, n, tried in lonely
+        ]
         return "; ".join(parts) + (
             " (moments are matched by file name, or the frame of a video): record views of the board that it "
             "and a neighbouring camera see at once"
@@ -278,17 +280,37 @@ def calibrate_from_board(
     for rnd in range(config.rounds):
         o = keep[view_id]
         objs = RigidObjects(Q, d, cam[o], obj[o], P[o], xn[o])
-        res = bundle_adjust(R, t, empty, none, none, np.zeros((0, 2)), scale, fixed=(root,), scale_camera=None,
-                            loss=config.loss, f_scale=config.loss_scale_px, max_nfev=config.max_nfev,
-                            objects=objs, ftol=config.ftol)  # fmt: skip
+        res = bundle_adjust(
+            R,
+            t,
+            empty,
+            none,
+            none,
+            np.zeros((0, 2)),
+            scale,
+            fixed=(root,),
+            scale_camera=None,
+            loss=config.loss,
+            f_scale=config.loss_scale_px,
+            max_nfev=config.max_nfev,
+            objects=objs,
+            ftol=config.ftol,
+        )
         R, t, Q, d = res.R, res.t, res.Q, res.d
         # view RMS in the image's own pixels (all views, also the ones left out, to re-admit them)
         err = board_errors(R, t, Q, d, cam, obj, P, uv, K, dist)
         view_rms = np.sqrt(np.bincount(view_id, err**2, len(keys)) / np.bincount(view_id, minlength=len(keys)))
         med = float(np.median(view_rms[keep]))
-        rounds.append({"views": int(keep.sum()), "observations": int(o.sum()), "median_view_rms_px": med,
-                       "max_view_rms_px": float(view_rms[keep].max()), "seconds": res.seconds,
-                       "nfev": res.nfev})  # fmt: skip
+        rounds.append(
+            {
+                "views": int(keep.sum()),
+                "observations": int(o.sum()),
+                "median_view_rms_px": med,
+                "max_view_rms_px": float(view_rms[keep].max()),
+                "seconds": res.seconds,
+                "nfev": res.nfev,
+            }
+        )
         if rnd + 1 < config.rounds:
             new_keep = view_rms <= max(config.outlier_view_px, 4.0 * med)
             # a moment needs two views, every camera one
@@ -301,12 +323,22 @@ def calibrate_from_board(
     t_end = time.perf_counter()
     o = keep[view_id]
     return BoardCalibration(
-        R, t, moments, Q, d, reference,
-        {keys[i]: float(view_rms[i]) for i in range(len(keys)) if keep[i]}, used, dropped, edges,
-        [(e.i, e.j) for e in tree], root, rounds,
+        R,
+        t,
+        moments,
+        Q,
+        d,
+        reference,
+        {keys[i]: float(view_rms[i]) for i in range(len(keys)) if keep[i]},
+        used,
+        dropped,
+        edges,
+        [(e.i, e.j) for e in tree],
+        root,
+        rounds,
         {"poses_and_graph": t_chain - t0, "bundle": t_end - t_chain, "total": t_end - t0},
         {"cam": cam[o], "obj": obj[o], "P": P[o], "xn": xn[o], "uv": uv[o], "scale": scale},
-    )  # fmt: skip
+    )
 
 
 def m_index(moments: list[str]) -> dict[str, int]:
@@ -318,8 +350,7 @@ def _still_connected(keys, keep, n_view) -> bool:
     for (v, k), ok in zip(keys, keep):
         if ok:
             by_moment.setdefault(k, []).append(v)
-    edges = [PairEdge(a, b, 1, 1, np.eye(3), np.zeros(3)) for vs in by_moment.values() for a in vs for b in vs
-             if a < b]  # fmt: skip
+    edges = [PairEdge(a, b, 1, 1, np.eye(3), np.zeros(3)) for vs in by_moment.values() for a in vs for b in vs if a < b]
     return len(spanning_tree(n_view, edges)[1]) == 1 and all(len(vs) >= 2 for vs in by_moment.values())
 
 
@@ -417,16 +448,37 @@ def refine_with_people(
             k_res = scale[v_idx] * np.linalg.norm(Xc[:, :2] / Xc[:, 2:3] - xp[p_idx, v_idx], axis=1)
             weight = float(np.clip(np.median(k_res) / max(np.median(b_res), 1e-9), 1.0, bcfg.max_board_weight))
         objs = RigidObjects(Q, d, ob["cam"], ob["obj"], ob["P"], ob["xn"], weight)
-        res = bundle_adjust(R, t, X[pts], v_idx, remap[p_idx], xp[p_idx, v_idx], scale, fixed=(board.root,),
-                            scale_camera=None, loss=config.loss, f_scale=config.loss_scale_px,
-                            max_nfev=config.max_nfev, objects=objs, ftol=config.ftol)  # fmt: skip
+        res = bundle_adjust(
+            R,
+            t,
+            X[pts],
+            v_idx,
+            remap[p_idx],
+            xp[p_idx, v_idx],
+            scale,
+            fixed=(board.root,),
+            scale_camera=None,
+            loss=config.loss,
+            f_scale=config.loss_scale_px,
+            max_nfev=config.max_nfev,
+            objects=objs,
+            ftol=config.ftol,
+        )
         R, t, Q, d = res.R, res.t, res.Q, res.d
         X = np.full_like(X, np.nan)
         X[pts] = res.X
         med = float(np.median(res.residual))
-        rounds.append({"observations": len(p_idx), "points": len(pts), "median_px": med,
-                       "board_median_px": float(np.median(res.object_residual)), "board_weight": weight,
-                       "seconds": res.seconds, "nfev": res.nfev})  # fmt: skip
+        rounds.append(
+            {
+                "observations": len(p_idx),
+                "points": len(pts),
+                "median_px": med,
+                "board_median_px": float(np.median(res.object_residual)),
+                "board_weight": weight,
+                "seconds": res.seconds,
+                "nfev": res.nfev,
+            }
+        )
         if rnd + 1 < config.rounds:
             X, keep = robust_triangulate(xp, okp, R, t, scale, max(config.outlier_px, 4.0 * med))
     points = X.reshape(n_f, n_k, 3)
@@ -435,8 +487,9 @@ def refine_with_people(
     err = reprojection_pixels(X, np.moveaxis(uv, 1, 2).reshape(n_f * n_k, n_view, 2), K, dist, R, t)
     err = np.where(used, np.moveaxis(err.reshape(n_f, n_k, n_view), 2, 1), np.nan)
     b_err = board_errors(R, t, Q, d, ob["cam"], ob["obj"], ob["P"], ob["uv"], K, dist)
-    return JointCalibration(R, t, Q, d, frames, points, used, err, weight, float(np.median(b_err)), rounds,
-                            time.perf_counter() - t0)  # fmt: skip
+    return JointCalibration(
+        R, t, Q, d, frames, points, used, err, weight, float(np.median(b_err)), rounds, time.perf_counter() - t0
+    )
 
 
 def _normalized_residual(R, t, Q, d, ob) -> np.ndarray:

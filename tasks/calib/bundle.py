@@ -104,8 +104,9 @@ class _Problem:
         self.objects = objects
         self.n_obj = 0 if objects is None else len(objects.d0)
         self.s_obj = s_obj  # (object obs,) pixel scale times weight
-        self.obj0 = (np.zeros((0, 6)) if objects is None
-                     else np.concatenate([rotmat_to_rotvec(objects.Q0), objects.d0], axis=1))  # fmt: skip
+        self.obj0 = (
+            np.zeros((0, 6)) if objects is None else np.concatenate([rotmat_to_rotvec(objects.Q0), objects.d0], axis=1)
+        )
         self.n_par = self.n_cam_par + 3 * self.n_pt + 6 * self.n_obj
 
     def pack(self, cams: np.ndarray, X: np.ndarray, O: np.ndarray | None = None) -> np.ndarray:
@@ -357,14 +358,19 @@ def bundle_adjust(
     s_obs = scale[cam] * w_pt
     s_obj = w_obj = None
     if objects is not None:
-        objects = RigidObjects(*(np.asarray(a, np.float64) for a in (objects.Q0, objects.d0)),
-                               np.asarray(objects.cam, np.int64), np.asarray(objects.obj, np.int64),
-                               np.asarray(objects.P, np.float64), np.asarray(objects.xn, np.float64),
-                               objects.weight)  # fmt: skip
+        objects = RigidObjects(
+            *(np.asarray(a, np.float64) for a in (objects.Q0, objects.d0)),
+            np.asarray(objects.cam, np.int64),
+            np.asarray(objects.obj, np.int64),
+            np.asarray(objects.P, np.float64),
+            np.asarray(objects.xn, np.float64),
+            objects.weight,
+        )
         w_obj = np.broadcast_to(np.asarray(objects.weight, np.float64), objects.cam.shape)
         s_obj = scale[objects.cam] * w_obj
-    prob = _Problem(cam, pt, np.asarray(xn, np.float64), s_obs, R0, t0, X0, gauge_mask(t0, fixed, scale_camera),
-                    objects, s_obj)  # fmt: skip
+    prob = _Problem(
+        cam, pt, np.asarray(xn, np.float64), s_obs, R0, t0, X0, gauge_mask(t0, fixed, scale_camera), objects, s_obj
+    )
     x0 = prob.pack(prob.cam0, X0)
     start = time.perf_counter()
     if method == "schur" and objects is not None:
@@ -395,8 +401,9 @@ def bundle_adjust(
         return BundleResult(R, t, X.copy(), resid, cost, nfev, seconds, status)
     O = prob.unpack_objects(x)
     r_obj = r_all[len(cam) :] / np.where(w_obj > 0, w_obj, 1.0)
-    return BundleResult(R, t, X.copy(), resid, cost, nfev, seconds, status, rotvec_to_rotmat(O[:, :3]),
-                        O[:, 3:].copy(), r_obj)  # fmt: skip
+    return BundleResult(
+        R, t, X.copy(), resid, cost, nfev, seconds, status, rotvec_to_rotmat(O[:, :3]), O[:, 3:].copy(), r_obj
+    )
 
 
 __all__ = ["BundleResult", "RigidObjects", "bundle_adjust", "gauge_mask"]

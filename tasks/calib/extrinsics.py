@@ -252,8 +252,12 @@ def _prepare(
     edges = pairwise_poses(xp, okp, thresholds, config.min_shared)
     tree, comps = spanning_tree(n_view, edges)
     if len(comps) > 1:
-        shared = {(min(a, b), max(a, b)): int((okp[:, a] & okp[:, b]).sum()) for a in range(n_view)
-                  for b in range(n_view) if a != b}  # fmt: skip
+        shared = {
+            (min(a, b), max(a, b)): int((okp[:, a] & okp[:, b]).sum())
+            for a in range(n_view)
+            for b in range(n_view)
+            if a != b
+        }
         parts = "; ".join("{" + ", ".join(names[v] for v in c) + "}" for c in comps)
         best = max((shared[(min(a, b), max(a, b))] for c in comps[1:] for a in c for b in comps[0]), default=0)
         raise CalibrationError(
@@ -304,16 +308,36 @@ def calibrate_from_people(
         remap = np.full(len(X), -1)
         remap[pts] = np.arange(len(pts))
         p_idx, v_idx = np.nonzero(keep & valid[:, None])
-        res = bundle_adjust(R, t, X[pts], v_idx, remap[p_idx], xp[p_idx, v_idx], scale, fixed=(root,),
-                            scale_camera=tree[0].j, loss=config.loss, f_scale=config.loss_scale_px,
-                            max_nfev=config.max_nfev, method=method, ftol=config.ftol)  # fmt: skip
+        res = bundle_adjust(
+            R,
+            t,
+            X[pts],
+            v_idx,
+            remap[p_idx],
+            xp[p_idx, v_idx],
+            scale,
+            fixed=(root,),
+            scale_camera=tree[0].j,
+            loss=config.loss,
+            f_scale=config.loss_scale_px,
+            max_nfev=config.max_nfev,
+            method=method,
+            ftol=config.ftol,
+        )
         R, t = res.R, res.t
         X = np.full_like(X, np.nan)
         X[pts] = res.X
         med = float(np.median(res.residual))
-        rounds.append({"observations": len(p_idx), "points": len(pts), "median_px": med,
-                       "p90_px": float(np.percentile(res.residual, 90)), "seconds": res.seconds,
-                       "nfev": res.nfev})  # fmt: skip
+        rounds.append(
+            {
+                "observations": len(p_idx),
+                "points": len(pts),
+                "median_px": med,
+                "p90_px": float(np.percentile(res.residual, 90)),
+                "seconds": res.seconds,
+                "nfev": res.nfev,
+            }
+        )
         thr = max(config.outlier_px, 4.0 * med)
         if rnd + 1 < config.rounds:
             # re-admit every detection within the gate (outliers of the first guess may be good now)
@@ -392,11 +416,28 @@ def first_bundle_problem(detections, K, dist, sizes, config: ExtrinsicsConfig | 
     remap = np.full(len(p.X), -1)
     remap[pts] = np.arange(len(pts))
     p_idx, v_idx = np.nonzero(p.keep & valid[:, None])
-    return {"R0": p.R, "t0": p.t, "X0": p.X[pts], "cam": v_idx, "pt": remap[p_idx], "xn": p.xp[p_idx, v_idx],
-            "scale": p.scale, "fixed": (p.tree[0].i,), "scale_camera": p.tree[0].j, "loss": config.loss,
-            "f_scale": config.loss_scale_px}  # fmt: skip
+    return {
+        "R0": p.R,
+        "t0": p.t,
+        "X0": p.X[pts],
+        "cam": v_idx,
+        "pt": remap[p_idx],
+        "xn": p.xp[p_idx, v_idx],
+        "scale": p.scale,
+        "fixed": (p.tree[0].i,),
+        "scale_camera": p.tree[0].j,
+        "loss": config.loss,
+        "f_scale": config.loss_scale_px,
+    }
 
 
 __all__ = [
-    "first_bundle_problem","CalibrationError", "PairEdge", "PeopleCalibration", "calibrate_from_people", "pairwise_poses",
-           "robust_triangulate", "spanning_tree"]  # fmt: skip
+    "first_bundle_problem",
+    "CalibrationError",
+    "PairEdge",
+    "PeopleCalibration",
+    "calibrate_from_people",
+    "pairwise_poses",
+    "robust_triangulate",
+    "spanning_tree",
+]

@@ -260,16 +260,24 @@ def _refine_multiview(xn, ok, scale, R, t, offsets, v, lo, hi, config, threshold
         Xv, obs = Xv[m], obs[m]
         rv, tv, keep = rv0.copy(), tv0.copy(), np.ones(len(Xv), bool)
         if fresh_pose:
-            found, rv, tv, inl = cv2.solvePnPRansac(Xv, obs, np.eye(3), None, flags=cv2.SOLVEPNP_EPNP,
-                                                    reprojectionError=threshold_px / scale[v], iterationsCount=200)  # fmt: skip
+            found, rv, tv, inl = cv2.solvePnPRansac(
+                Xv,
+                obs,
+                np.eye(3),
+                None,
+                flags=cv2.SOLVEPNP_EPNP,
+                reprojectionError=threshold_px / scale[v],
+                iterationsCount=200,
+            )
             if not found or inl is None or len(inl) < 10:
                 cost[d] = np.nan
                 continue
             keep = np.zeros(len(Xv), bool)
             keep[inl.ravel()] = True
         for _ in range(3):
-            _, rv, tv = cv2.solvePnP(Xv[keep], obs[keep], np.eye(3), None, rv, tv, useExtrinsicGuess=True,
-                                     flags=cv2.SOLVEPNP_ITERATIVE)  # fmt: skip
+            _, rv, tv = cv2.solvePnP(
+                Xv[keep], obs[keep], np.eye(3), None, rv, tv, useExtrinsicGuess=True, flags=cv2.SOLVEPNP_ITERATIVE
+            )
             proj = cv2.projectPoints(Xv, rv, tv, np.eye(3), None)[0].reshape(-1, 2)
             err = np.linalg.norm(proj - obs, axis=1) * scale[v]
             keep = err <= max(3.0 * np.median(err), threshold_px)
@@ -331,8 +339,9 @@ def estimate_offsets(
         costs = _refine(xn, ok, scale, np.asarray(R), np.asarray(t), ref, max_off, config, threshold_px)
     else:
         ecfg = extrinsics_config or ExtrinsicsConfig()
-        ecfg = ecfg.model_copy(update={"rounds": min(ecfg.rounds, 2), "min_motion": 1e-6,
-                                       "keypoints": tuple(range(len(keypoints)))})  # fmt: skip
+        ecfg = ecfg.model_copy(
+            update={"rounds": min(ecfg.rounds, 2), "min_motion": 1e-6, "keypoints": tuple(range(len(keypoints)))}
+        )
         change, full = None, False
         for rounds in range(1, max_rounds + 1):  # noqa: B007 (reported)
             aligned = shift_detections(det, cur)
@@ -346,8 +355,19 @@ def estimate_offsets(
             cal = calibrate_from_people(masked, K, dist, sizes, ecfg)
             new = cur.copy()
             if change is None or n_v < 3:  # the first round: each camera against the reference, every offset
-                costs = _refine(xn, ok, scale, cal.R, cal.t, ref, max_off, config, threshold_px,
-                                None if change is None else cur, max(3, 2 * (change or 0)))  # fmt: skip
+                costs = _refine(
+                    xn,
+                    ok,
+                    scale,
+                    cal.R,
+                    cal.t,
+                    ref,
+                    max_off,
+                    config,
+                    threshold_px,
+                    None if change is None else cur,
+                    max(3, 2 * (change or 0)),
+                )
                 for v, cost in costs.items():
                     new[v] = _best(cost)[0]
             else:  # then each camera against all the others, in turn (Gauss-Seidel), near its last offset
@@ -357,14 +377,16 @@ def estimate_offsets(
                 for v in range(n_v):  # the reference too: it may be the one out of step with the others
                     # a camera much worse than the others, or at the edge of its search, searches everything
                     c_last = costs.get(v, {})
-                    lost = bool(c_last) and (best_cost.get(v, 0) > 2.0 * typical
-                                             or _best(c_last)[0] in (min(c_last), max(c_last)))  # fmt: skip
+                    lost = bool(c_last) and (
+                        best_cost.get(v, 0) > 2.0 * typical or _best(c_last)[0] in (min(c_last), max(c_last))
+                    )
                     if lost:
                         lo, hi = -max_off, max_off
                     else:
                         lo, hi = max(-max_off, new[v] - radius), min(max_off, new[v] + radius)
-                    c_v = _refine_multiview(xn, ok, scale, cal.R, cal.t, new, v, lo, hi, config, threshold_px,
-                                            fresh_pose=lost)  # fmt: skip
+                    c_v = _refine_multiview(
+                        xn, ok, scale, cal.R, cal.t, new, v, lo, hi, config, threshold_px, fresh_pose=lost
+                    )
                     if any(np.isfinite(c) for c in c_v.values()):
                         new[v] = _best(c_v)[0]
                     costs[v] = c_v

@@ -106,9 +106,11 @@ def people_scene(
         return PeopleScene(cams, kp, detector_like_detections(kp, cams, rng))
     uv = project_points(kp, cams.K, cams.dist, cams.R, cams.t).uv  # (view, frame, 137, 2)
     det = np.stack(
-        [noisy_detections(uv[:, f], width, height, rng, sigma_px * width / 1920.0, outlier_rate)
-         for f in range(n_frames)]
-    )  # fmt: skip
+        [
+            noisy_detections(uv[:, f], width, height, rng, sigma_px * width / 1920.0, outlier_rate)
+            for f in range(n_frames)
+        ]
+    )
     return PeopleScene(cams, kp, det)
 
 
@@ -178,8 +180,9 @@ def render_board_view(
         full = np.full((size[1], size[0]), 128.0)
         if x1 > x0 and y1 > y0:
             c = np.array([[1.0, 0, -x0], [0, 1.0, -y0], [0, 0, 1]]) @ K  # the box's own pixel frame
-            full[y0:y1, x0:x1] = render_board_view(board, board_px_to_m, board_origin_px, c, dist, R, t,
-                                                   (x1 - x0, y1 - y0), rng, 0.0, 0.0)  # fmt: skip
+            full[y0:y1, x0:x1] = render_board_view(
+                board, board_px_to_m, board_origin_px, c, dist, R, t, (x1 - x0, y1 - y0), rng, 0.0, 0.0
+            )
         if blur_px > 0:
             full = cv2.GaussianBlur(full, (0, 0), blur_px)
         full += rng.normal(scale=noise, size=full.shape)
@@ -274,9 +277,12 @@ def board_rig_scene(
     uv = project_points(Xw, cameras.K, cameras.dist, cameras.R, cameras.t).uv  # (view, moment, corner, 2)
     w, h = cameras.image_sizes().T.astype(np.float64)
     inside = np.all(
-        (uv[..., 0] >= margin_px) & (uv[..., 0] <= w[:, None, None] - 1 - margin_px) & (uv[..., 1] >= margin_px)
-        & (uv[..., 1] <= h[:, None, None] - 1 - margin_px), axis=2
-    )  # fmt: skip
+        (uv[..., 0] >= margin_px)
+        & (uv[..., 0] <= w[:, None, None] - 1 - margin_px)
+        & (uv[..., 1] >= margin_px)
+        & (uv[..., 1] <= h[:, None, None] - 1 - margin_px),
+        axis=2,
+    )
     to_cam = C[:, None] - (d + np.einsum("mij,j->mi", Q, mid))[None]  # (view, moment, 3)
     cos = -np.einsum("vmi,mi->vm", to_cam, Q[:, :, 2]) / np.linalg.norm(to_cam, axis=-1)
     visible = inside & (cos > np.cos(np.radians(max_view_deg)))
@@ -299,8 +305,19 @@ def board_rig_scene(
             lo = np.floor(uv[v, m].min(axis=0) - 3 * pitch).astype(int)  # the board with its white margin
             hi = np.ceil(uv[v, m].max(axis=0) + 3 * pitch).astype(int)
             box = (max(lo[0], 0), max(lo[1], 0), min(hi[0], int(w[v])), min(hi[1], int(h[v])))
-            images[v][m] = render_board_view(tex, square_m / sq_px, origin, cameras.K[v], cameras.dist[v], R_bc, t_bc,
-                                             (int(w[v]), int(h[v])), rng, blur_px=blur_px, box=box)  # fmt: skip
+            images[v][m] = render_board_view(
+                tex,
+                square_m / sq_px,
+                origin,
+                cameras.K[v],
+                cameras.dist[v],
+                R_bc,
+                t_bc,
+                (int(w[v]), int(h[v])),
+                rng,
+                blur_px=blur_px,
+                box=box,
+            )
     return BoardRigScene(cameras, Q, d, uv, visible, images, P)
 
 

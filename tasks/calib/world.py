@@ -30,8 +30,12 @@ from totalcapture.tasks.calib.geometry import Similarity
 NECK, MID_HIP, R_ANKLE, L_ANKLE, R_EYE, L_EYE = 1, 8, 11, 14, 15, 16
 FOOT = (11, 14, 19, 20, 21, 22, 23, 24)
 """BODY_25 ankles, big toes, small toes, heels."""
-SEGMENTS = {"upper_arm": ((2, 3), (5, 6)), "forearm": ((3, 4), (6, 7)), "thigh": ((9, 10), (12, 13)),
-            "shank": ((10, 11), (13, 14))}  # fmt: skip
+SEGMENTS = {
+    "upper_arm": ((2, 3), (5, 6)),
+    "forearm": ((3, 4), (6, 7)),
+    "thigh": ((9, 10), (12, 13)),
+    "shank": ((10, 11), (13, 14)),
+}
 """Limb segments (BODY_25 index pairs, right and left) of the bone-length prior."""
 SEGMENT_FRACTION = {"upper_arm": 0.186, "forearm": 0.146, "thigh": 0.245, "shank": 0.246}
 """Segment length / stature (Drillis & Contini 1966, as tabulated by Winter, Biomechanics of Human Movement)."""
@@ -153,8 +157,9 @@ def world_frame(
     origin = hip - (hip @ y - floor_level) * y
     sim = Similarity(scale=s, rotation=Q, translation=-s * Q @ origin)
     stature = (s * eye_h + config.foot_keypoint_height_m) / config.eye_height_ratio
-    return WorldFrame(sim, source, float(stature), {k: v * s for k, v in bones.items()}, floor_from,
-                      floor_rms * s, tilt)  # fmt: skip
+    return WorldFrame(
+        sim, source, float(stature), {k: v * s for k, v in bones.items()}, floor_from, floor_rms * s, tilt
+    )
 
 
 def board_world_frame(Q: np.ndarray, d: np.ndarray) -> Similarity:

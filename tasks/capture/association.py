@@ -56,12 +56,23 @@ _HANDS = ("hand_left", "hand_right")
 _BODY_WRIST = np.array([BODY_25.index("LWrist"), BODY_25.index("RWrist")])  # of hand_left, hand_right
 _HAND_WRIST = np.array([TOTAL_137.slices[h].start for h in _HANDS])
 _BONES = np.array(
-    [[BODY_25.index(a), BODY_25.index(b)] for a, b in (
-        ("Neck", "MidHip"), ("RShoulder", "LShoulder"), ("RHip", "LHip"), ("RShoulder", "RElbow"),
-        ("LShoulder", "LElbow"), ("RElbow", "RWrist"), ("LElbow", "LWrist"), ("RHip", "RKnee"), ("LHip", "LKnee"),
-        ("RKnee", "RAnkle"), ("LKnee", "LAnkle"),
-    )]
-)  # fmt: skip
+    [
+        [BODY_25.index(a), BODY_25.index(b)]
+        for a, b in (
+            ("Neck", "MidHip"),
+            ("RShoulder", "LShoulder"),
+            ("RHip", "LHip"),
+            ("RShoulder", "RElbow"),
+            ("LShoulder", "LElbow"),
+            ("RElbow", "RWrist"),
+            ("LElbow", "LWrist"),
+            ("RHip", "RKnee"),
+            ("LHip", "LKnee"),
+            ("RKnee", "RAnkle"),
+            ("LKnee", "LAnkle"),
+        )
+    ]
+)
 _BONE_LENGTH_M = np.array([0.5, 0.36, 0.2, 0.28, 0.28, 0.26, 0.26, 0.42, 0.42, 0.41, 0.41])
 """Typical adult lengths of `_BONES` (between OpenPose keypoints), metres."""
 

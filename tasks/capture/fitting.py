@@ -84,8 +84,13 @@ class FitPhase:
     @classmethod
     def torso(cls, config: FitTorsoConfig) -> FitPhase:
         """Phase 1: global rotation and translation to the shoulders and hips, one plain solve."""
-        return cls(config.weights, cls._settings(config), free_blocks=("translation", "global_rotation"),
-                   torso_only=True, irls_rounds=1)  # fmt: skip
+        return cls(
+            config.weights,
+            cls._settings(config),
+            free_blocks=("translation", "global_rotation"),
+            torso_only=True,
+            irls_rounds=1,
+        )
 
     @classmethod
     def keypoints(cls, config: FitKeypointsConfig) -> FitPhase:
@@ -95,8 +100,13 @@ class FitPhase:
     @classmethod
     def icp(cls, config: FitIcpConfig) -> FitPhase:
         """Phase 3: keypoints + point-to-plane ICP, one solve with fresh correspondences."""
-        return cls(config.weights, cls._settings(config), irls_rounds=1, icp_max_distance=config.max_distance,
-                   icp_max_normal_angle_deg=config.max_normal_angle_deg)  # fmt: skip
+        return cls(
+            config.weights,
+            cls._settings(config),
+            irls_rounds=1,
+            icp_max_distance=config.max_distance,
+            icp_max_normal_angle_deg=config.max_normal_angle_deg,
+        )
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -142,9 +152,14 @@ class FitModel:
     keypoint_basis_cols: np.ndarray | None = None
 
     @staticmethod
-    def build(model: BodyModel, target_names: tuple[str, ...], target_group: np.ndarray,
-              icp_mask: np.ndarray | None = None, seam_map: sp.csr_array | None = None,
-              max_icp_vertices: int = 3000) -> FitModel:  # fmt: skip
+    def build(
+        model: BodyModel,
+        target_names: tuple[str, ...],
+        target_group: np.ndarray,
+        icp_mask: np.ndarray | None = None,
+        seam_map: sp.csr_array | None = None,
+        max_icp_vertices: int = 3000,
+    ) -> FitModel:
         """Match the model's keypoints to target names; choose an evenly spread ICP vertex subset."""
         index = {n: i for i, n in enumerate(target_names)}
         names = [str(n) for n in model.keypoint_names]
@@ -172,14 +187,27 @@ class FitModel:
         row_sum = np.asarray(model.keypoint_regressor.sum(axis=1)).ravel()
         kplan = lbs.keypoint_plan(model)
         ps = model.param_slices
-        basis_cols = np.concatenate([np.arange(ps[b].start, ps[b].stop) for b in ("body_identity", "face_identity")]
-                                    + [np.arange(ps["face_expression"].start, ps["face_expression"].stop)])  # fmt: skip
+        basis_cols = np.concatenate(
+            [np.arange(ps[b].start, ps[b].stop) for b in ("body_identity", "face_identity")]
+            + [np.arange(ps["face_expression"].start, ps["face_expression"].stop)]
+        )
         basis = np.concatenate([model.shapedirs[kplan.vert_used], model.exprdirs[kplan.vert_used]], axis=2)
         contour = np.asarray([n in FACE_CONTOUR_NAMES for n in names], dtype=bool)
-        return FitModel(model, tgt, np.asarray(target_group)[tgt].astype(np.int8), contour, ids, plan, **seam,
-                        icp_cols=icp_cols, rigid_root=rigid, keypoint_row_sum=row_sum,
-                        keypoint_blocks=_keypoint_blocks(model, out, kplan), keypoint_basis=basis,
-                        keypoint_basis_cols=basis_cols)  # fmt: skip
+        return FitModel(
+            model,
+            tgt,
+            np.asarray(target_group)[tgt].astype(np.int8),
+            contour,
+            ids,
+            plan,
+            **seam,
+            icp_cols=icp_cols,
+            rigid_root=rigid,
+            keypoint_row_sum=row_sum,
+            keypoint_blocks=_keypoint_blocks(model, out, kplan),
+            keypoint_basis=basis,
+            keypoint_basis_cols=basis_cols,
+        )
 
 
 def _keypoint_blocks(model: BodyModel, out: lbs.LbsOutput, plan: lbs.MapPlan) -> tuple:
@@ -233,9 +261,18 @@ def keypoint_state(fm: FitModel, x: np.ndarray) -> lbs.LbsOutput:
     transforms[:, :3, :3] = ga
     transforms[:, :3, 3] = joints
     transforms[:, 3, 3] = 1.0
-    return lbs.LbsOutput(verts=None, joints=joints, joint_transforms=transforms, keypoints=plan.a_compact @ posed,
-                         params=params, verts_rest=verts_rest, joints_rest=joints_rest, local_linear=a_loc,
-                         world_linear=ga, world_origin=gt)  # fmt: skip
+    return lbs.LbsOutput(
+        verts=None,
+        joints=joints,
+        joint_transforms=transforms,
+        keypoints=plan.a_compact @ posed,
+        params=params,
+        verts_rest=verts_rest,
+        joints_rest=joints_rest,
+        local_linear=a_loc,
+        world_linear=ga,
+        world_origin=gt,
+    )
 
 
 def _seam_linear(model: BodyModel, seam_rows: sp.csr_array) -> tuple[np.ndarray, np.ndarray]:
@@ -314,11 +351,15 @@ def _prior_layout(model: BodyModel, w: FitWeightsConfig) -> tuple[np.ndarray, np
     """Indices, 1/sigma and mean of every parameter with a prior (P_prior,)."""
     idx, inv, mean = [], [], []
     sigmas = {
-        "body_identity": (w.sigma_identity, 0.0), "face_identity": (w.sigma_identity, 0.0),
-        "face_expression": (w.sigma_expression, 0.0), "body_pose": (w.sigma_body_pose, 0.0),
-        "hand_left_pose": (w.sigma_hand_pose, 0.0), "hand_right_pose": (w.sigma_hand_pose, 0.0),
-        "hand_left_scale": (w.sigma_hand_scale, 1.0), "hand_right_scale": (w.sigma_hand_scale, 1.0),
-    }  # fmt: skip
+        "body_identity": (w.sigma_identity, 0.0),
+        "face_identity": (w.sigma_identity, 0.0),
+        "face_expression": (w.sigma_expression, 0.0),
+        "body_pose": (w.sigma_body_pose, 0.0),
+        "hand_left_pose": (w.sigma_hand_pose, 0.0),
+        "hand_right_pose": (w.sigma_hand_pose, 0.0),
+        "hand_left_scale": (w.sigma_hand_scale, 1.0),
+        "hand_right_scale": (w.sigma_hand_scale, 1.0),
+    }
     for name, sl in model.param_slices.items():
         if name in sigmas and sl.stop > sl.start:
             s, m = sigmas[name]
@@ -472,8 +513,14 @@ class _Problem:
             terms.append(("icp", r, jb, self.fm.icp_cols))
         if with_sil:
             r, g = self._silhouette(out.verts, want_jac)
-            terms.append(("silhouette", r, self._projected_rows(out, self.sil_plan, self.sil_rows, g) if want_jac
-                          else None, None))  # fmt: skip
+            terms.append(
+                (
+                    "silhouette",
+                    r,
+                    self._projected_rows(out, self.sil_plan, self.sil_rows, g) if want_jac else None,
+                    None,
+                )
+            )
         if with_vertices:
             terms.append(("vertices", *self._vertex_term(out, want_jac)))
         if self.use_seam and self.fm.seam_rows is not None:
@@ -531,8 +578,10 @@ class _Problem:
         """(n, P) dense rows ``proj_i^T J_v(rows_i)`` from the sparse Jacobian of the vertices of `plan`."""
         jv = lbs.map_jacobian(self.fm.model, out, plan, sparse=True)  # (3M, P) CSR
         n = rows.size
-        sel = sp.csr_array((proj.ravel(), (np.repeat(np.arange(n), 3), (3 * rows[:, None] + np.arange(3)).ravel())),
-                           shape=(n, jv.shape[0]))  # fmt: skip
+        sel = sp.csr_array(
+            (proj.ravel(), (np.repeat(np.arange(n), 3), (3 * rows[:, None] + np.arange(3)).ravel())),
+            shape=(n, jv.shape[0]),
+        )
         return (sel @ jv).toarray()
 
     def _icp_jacobian(self, out: lbs.LbsOutput) -> np.ndarray:
@@ -540,8 +589,10 @@ class _Problem:
         jv = lbs.map_jacobian(self.fm.model, out, self.fm.icp_plan, sparse=True)  # (3M, P) CSR
         m = self.icp_rows
         n = self.icp_normals / self.weights.sigma_icp
-        proj = sp.csr_array((n.ravel(), (np.repeat(np.arange(m.size), 3), (3 * m[:, None] + np.arange(3)).ravel())),
-                            shape=(m.size, jv.shape[0]))  # fmt: skip
+        proj = sp.csr_array(
+            (n.ravel(), (np.repeat(np.arange(m.size), 3), (3 * m[:, None] + np.arange(3)).ravel())),
+            shape=(m.size, jv.shape[0]),
+        )
         j = proj @ jv  # (M', P) CSR
         pos = np.full(self.fm.model.num_params, -1, np.int64)
         pos[self.fm.icp_cols] = np.arange(self.fm.icp_cols.size)
@@ -705,8 +756,9 @@ class _Problem:
         return hit
 
 
-def _weighted_gram(jtj: np.ndarray, jtr: np.ndarray, data: np.ndarray, groups: list, w: np.ndarray,
-                   wr: np.ndarray) -> None:  # fmt: skip
+def _weighted_gram(
+    jtj: np.ndarray, jtr: np.ndarray, data: np.ndarray, groups: list, w: np.ndarray, wr: np.ndarray
+) -> None:
     """Add ``sum_m w_m J_m^T J_m`` and ``sum_m J_m^T wr_m`` over the map rows m of `groups` (`_Problem._groups`),
     J_m (3, P) the rows 3m..3m+2 of a sparse Jacobian with CSR `data`; w (n,) >= 0, wr (n, 3)."""
     d = np.append(data, 0.0)  # structurally empty entries point one past the data
@@ -719,8 +771,9 @@ def _weighted_gram(jtj: np.ndarray, jtr: np.ndarray, data: np.ndarray, groups: l
         jtr[cols] += b.reshape(-1, cols.size).T @ wr[idx].ravel()
 
 
-def _projected_gram(jtj: np.ndarray, jtr: np.ndarray, data: np.ndarray, groups: list, proj: np.ndarray,
-                    r: np.ndarray) -> None:  # fmt: skip
+def _projected_gram(
+    jtj: np.ndarray, jtr: np.ndarray, data: np.ndarray, groups: list, proj: np.ndarray, r: np.ndarray
+) -> None:
     """Add ``sum_i g_i g_i^T`` and ``sum_i g_i r_i`` for the scalar rows ``g_i = proj_i^T J_m(i)`` (proj (n, 3),
     e.g. point-to-plane normals over sigma), m(i) the map row of `groups`' entry i."""
     d = np.append(data, 0.0)
@@ -734,8 +787,9 @@ def _projected_gram(jtj: np.ndarray, jtr: np.ndarray, data: np.ndarray, groups: 
 
 
 # ------------------------------------------------------------------------------------------------ fitting
-def _keypoint_scale(fm: FitModel, targets_xyz: np.ndarray, conf: np.ndarray, w: FitWeightsConfig,
-                    only: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+def _keypoint_scale(
+    fm: FitModel, targets_xyz: np.ndarray, conf: np.ndarray, w: FitWeightsConfig, only: np.ndarray | None = None
+) -> np.ndarray:
     sig = np.array([w.sigma_body, w.sigma_hand, w.sigma_face])[fm.keypoint_group]
     sig = np.where(fm.keypoint_contour, w.sigma_face_contour, sig)
     ok = np.isfinite(targets_xyz).all(axis=1) & (conf > 0)
@@ -776,10 +830,19 @@ def torso_initialisation(fm: FitModel, targets: np.ndarray, names: tuple[str, ..
     return x
 
 
-def fit_frame(fm: FitModel, targets: np.ndarray, target_names: tuple[str, ...], x0: np.ndarray | None,
-              phase: FitPhase, *, cloud: tuple[np.ndarray, np.ndarray] | None = None, fast: bool = True,
-              solve=None, vertex_targets: VertexTargets | None = None,
-              silhouettes: SilhouetteTargets | None = None) -> FitResult:  # fmt: skip
+def fit_frame(
+    fm: FitModel,
+    targets: np.ndarray,
+    target_names: tuple[str, ...],
+    x0: np.ndarray | None,
+    phase: FitPhase,
+    *,
+    cloud: tuple[np.ndarray, np.ndarray] | None = None,
+    fast: bool = True,
+    solve=None,
+    vertex_targets: VertexTargets | None = None,
+    silhouettes: SilhouetteTargets | None = None,
+) -> FitResult:
     """One fitting phase.
 
     Args:
@@ -849,8 +912,16 @@ def fit_frame(fm: FitModel, targets: np.ndarray, target_names: tuple[str, ...], 
         robust = 1.0 / np.sqrt(1.0 + (np.nan_to_num(d, nan=0.0) / weights.robust_scale) ** 2)
         if round_ == 0 and rounds > 1:
             robust = np.ones_like(robust)  # far from the solution every residual looks like an outlier
-        problem = _Problem(fm, weights, np.nan_to_num(tgt[:, :3]), base * robust, use_prior=phase.use_prior,
-                           rigid=rigid, forward=forward, fast_keypoints=fast)  # fmt: skip
+        problem = _Problem(
+            fm,
+            weights,
+            np.nan_to_num(tgt[:, :3]),
+            base * robust,
+            use_prior=phase.use_prior,
+            rigid=rigid,
+            forward=forward,
+            fast_keypoints=fast,
+        )
         if vt is not None:
             dv = np.linalg.norm(out.verts[vt.vertex_ids][None] - v_tgt, axis=2)  # (C, M)
             v_robust = 1.0 / np.sqrt(1.0 + (dv / vt.robust_scale) ** 2)
@@ -859,8 +930,14 @@ def fit_frame(fm: FitModel, targets: np.ndarray, target_names: tuple[str, ...], 
             problem.vertex_ids, problem.vertex_plan = vt.vertex_ids, vt.plan
             problem.vertex_targets, problem.vertex_scale = v_tgt, v_base * v_robust
         if cloud is not None:
-            rows, pts, nrm = icp_correspondences(out.verts[fm.icp_vertices], vertex_normals(out.verts, model.faces)[fm.icp_vertices],
-                                                 cloud[0], cloud[1], phase.icp_max_distance, phase.icp_max_normal_angle_deg)  # fmt: skip
+            rows, pts, nrm = icp_correspondences(
+                out.verts[fm.icp_vertices],
+                vertex_normals(out.verts, model.faces)[fm.icp_vertices],
+                cloud[0],
+                cloud[1],
+                phase.icp_max_distance,
+                phase.icp_max_normal_angle_deg,
+            )
             problem.icp_rows, problem.icp_points, problem.icp_normals = rows, pts, nrm
             matches = int(rows.size)
         if silhouettes is not None:
@@ -893,8 +970,14 @@ def attach_silhouettes(problem: _Problem, verts: np.ndarray, targets: Silhouette
     return int(view.size)
 
 
-def icp_correspondences(verts: np.ndarray, vert_normals: np.ndarray, points: np.ndarray, normals: np.ndarray,
-                        max_distance: float, max_normal_angle_deg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+def icp_correspondences(
+    verts: np.ndarray,
+    vert_normals: np.ndarray,
+    points: np.ndarray,
+    normals: np.ndarray,
+    max_distance: float,
+    max_normal_angle_deg: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Closest cloud point of each model vertex, kept under the distance and normal-angle thresholds.
 
     Args:

@@ -30,8 +30,14 @@ def even_vertex_subset(num_verts: int, count: int) -> np.ndarray:
     return np.linspace(0, num_verts - 1, count).round().astype(np.int64)
 
 
-def visible_vertices(verts: np.ndarray, faces: np.ndarray, centres: np.ndarray, vertex_ids: np.ndarray,
-                     tolerance: float = 0.01, nthreads: int = 0) -> np.ndarray:  # fmt: skip
+def visible_vertices(
+    verts: np.ndarray,
+    faces: np.ndarray,
+    centres: np.ndarray,
+    vertex_ids: np.ndarray,
+    tolerance: float = 0.01,
+    nthreads: int = 0,
+) -> np.ndarray:
     """(view, M) bool: vertex `vertex_ids[m]` is seen by the camera at `centres[view]`: it faces the camera and no
     surface lies on the ray from the camera towards it closer to the camera than `tolerance` metres before it.
 
@@ -79,8 +85,11 @@ def dense_flow(a: np.ndarray, b: np.ndarray, method: str = "dis", preset: str = 
         cache = _DIS.__dict__.setdefault("by_preset", {})  # one object per thread and preset (calc is stateful)
         dis = cache.get(preset)
         if dis is None:
-            presets = {"ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST, "fast": cv2.DISOPTICAL_FLOW_PRESET_FAST,
-                       "medium": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM}  # fmt: skip
+            presets = {
+                "ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST,
+                "fast": cv2.DISOPTICAL_FLOW_PRESET_FAST,
+                "medium": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM,
+            }
             dis = cache[preset] = cv2.DISOpticalFlow_create(presets[preset])
         return dis.calc(a, b, None)
     if method == "farneback":
@@ -104,15 +113,15 @@ def sample_bilinear(field: np.ndarray, uv: np.ndarray) -> np.ndarray:
     i01 = i00 + (np.minimum(x0 + 1, w - 1) - x0)
     i10 = i00 + (np.minimum(y0 + 1, h - 1) - y0) * w
     i11 = i10 + (i01 - i00)
-    out = (flat[i00] * (1 - fx) * (1 - fy) + flat[i01] * fx * (1 - fy)
-           + flat[i10] * (1 - fx) * fy + flat[i11] * fx * fy)  # fmt: skip
+    out = flat[i00] * (1 - fx) * (1 - fy) + flat[i01] * fx * (1 - fy) + flat[i10] * (1 - fx) * fy + flat[i11] * fx * fy
     out = out.astype(np.float64)
     out[~inside] = np.nan
     return out
 
 
-def crop_flows(src: np.ndarray, dst: np.ndarray, box: tuple[int, int, int, int], method: str = "dis",
-               preset: str = "medium") -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def crop_flows(
+    src: np.ndarray, dst: np.ndarray, box: tuple[int, int, int, int], method: str = "dis", preset: str = "medium"
+) -> tuple[np.ndarray, np.ndarray]:
     """(forward src -> dst, backward dst -> src) dense flows (h, w, 2) float32 on the crop `box` of two grey images."""
     x0, y0, x1, y1 = box
     a = np.ascontiguousarray(src[y0:y1, x0:x1])
@@ -120,9 +129,16 @@ def crop_flows(src: np.ndarray, dst: np.ndarray, box: tuple[int, int, int, int],
     return dense_flow(a, b, method, preset), dense_flow(b, a, method, preset)
 
 
-def track_points(src: np.ndarray, dst: np.ndarray, uv: np.ndarray, box: tuple[int, int, int, int],
-                 fb_threshold: float, method: str = "dis", preset: str = "medium",
-                 flows: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def track_points(
+    src: np.ndarray,
+    dst: np.ndarray,
+    uv: np.ndarray,
+    box: tuple[int, int, int, int],
+    fb_threshold: float,
+    method: str = "dis",
+    preset: str = "medium",
+    flows: tuple[np.ndarray, np.ndarray] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """Move points from image `src` to image `dst` by dense flow on the crop `box`, with a forward–backward check.
 
     Args:
@@ -145,9 +161,15 @@ def track_points(src: np.ndarray, dst: np.ndarray, uv: np.ndarray, box: tuple[in
     return out, fb
 
 
-def triangulate_tracks(uv: np.ndarray, cameras: CameraArrays, start: np.ndarray, gate_px: np.ndarray,
-                       min_views: int = 2, iterations: int = 3, min_angle_deg: float = 2.0,
-                       ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def triangulate_tracks(
+    uv: np.ndarray,
+    cameras: CameraArrays,
+    start: np.ndarray,
+    gate_px: np.ndarray,
+    min_views: int = 2,
+    iterations: int = 3,
+    min_angle_deg: float = 2.0,
+) -> tuple[np.ndarray, np.ndarray]:
     """Triangulate tracked points from a known nearby start: Gauss-Newton on the distorted pixel reprojection error.
 
     A propagated vertex starts where it was in its source frame, a few millimetres to centimetres from where it is
@@ -249,8 +271,13 @@ def _solve_sym3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     with np.errstate(divide="ignore", invalid="ignore"):
         inv = np.where(np.abs(det) > 0, 1.0 / det, np.nan)
     b0, b1, b2 = b
-    return np.stack([(c00 * b0 + c01 * b1 + c02 * b2) * inv, (c01 * b0 + c11 * b1 + c12 * b2) * inv,
-                     (c02 * b0 + c12 * b1 + c22 * b2) * inv])  # fmt: skip
+    return np.stack(
+        [
+            (c00 * b0 + c01 * b1 + c02 * b2) * inv,
+            (c01 * b0 + c11 * b1 + c12 * b2) * inv,
+            (c02 * b0 + c12 * b1 + c22 * b2) * inv,
+        ]
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -267,14 +294,28 @@ class Propagation:
     """(view, M) bool: visible in the source frame."""
 
 
-def propagate_mesh(verts: np.ndarray, faces: np.ndarray, vertex_ids: np.ndarray, cameras: CameraArrays,
-                   src_images: list[np.ndarray | None], dst_images: list[np.ndarray | None], *,
-                   fb_threshold_px: float, inlier_threshold_px: float, min_views: int = 2, margin_px: int = 24,
-                   visibility_tolerance: float = 0.01, reference_diagonal_px: float = 2202.9,
-                   method: str = "dis", preset: str = "medium", verts_dst_guess: np.ndarray | None = None,
-                   nthreads: int = 0, visible: np.ndarray | None = None,
-                   flows: Callable[[int, tuple[int, int, int, int]], tuple[np.ndarray, np.ndarray]] | None = None,
-                   triangulation: str = "tracks") -> Propagation:  # fmt: skip
+def propagate_mesh(
+    verts: np.ndarray,
+    faces: np.ndarray,
+    vertex_ids: np.ndarray,
+    cameras: CameraArrays,
+    src_images: list[np.ndarray | None],
+    dst_images: list[np.ndarray | None],
+    *,
+    fb_threshold_px: float,
+    inlier_threshold_px: float,
+    min_views: int = 2,
+    margin_px: int = 24,
+    visibility_tolerance: float = 0.01,
+    reference_diagonal_px: float = 2202.9,
+    method: str = "dis",
+    preset: str = "medium",
+    verts_dst_guess: np.ndarray | None = None,
+    nthreads: int = 0,
+    visible: np.ndarray | None = None,
+    flows: Callable[[int, tuple[int, int, int, int]], tuple[np.ndarray, np.ndarray]] | None = None,
+    triangulation: str = "tracks",
+) -> Propagation:
     """Propagate the mesh `verts` (its frame = the source images) into the frame of `dst_images`.
 
     Args:
@@ -332,8 +373,13 @@ def propagate_mesh(verts: np.ndarray, faces: np.ndarray, vertex_ids: np.ndarray,
     if triangulation != "robust":
         raise ValueError(f"unknown triangulation {triangulation!r} (tracks or robust)")
     config = TriangulateConfig(
-        min_confidence=0.5, inlier_threshold_px=inlier_threshold_px, reference_diagonal_px=reference_diagonal_px,
-        adaptive_gate=False, min_views_body=min_views, min_views_hand=min_views, min_views_face=min_views,
-    )  # fmt: skip
+        min_confidence=0.5,
+        inlier_threshold_px=inlier_threshold_px,
+        reference_diagonal_px=reference_diagonal_px,
+        adaptive_gate=False,
+        min_views_body=min_views,
+        min_views_hand=min_views,
+        min_views_face=min_views,
+    )
     tri = triangulate(detections[None], cameras, np.full(m, GROUP_BODY, np.int8), config)
     return Propagation(tri.xyz[0], tri.inlier_views[0], tracked, visible)

@@ -62,9 +62,15 @@ class SequenceIdentity:
     iterations: int
 
 
-def fit_sequence_identity(fm: FitModel, targets: np.ndarray, x0: np.ndarray, phase: FitPhase,
-                          clouds: list[tuple[np.ndarray, np.ndarray] | None] | None = None,
-                          rounds: int = 2, silhouettes: list | None = None) -> SequenceIdentity:  # fmt: skip
+def fit_sequence_identity(
+    fm: FitModel,
+    targets: np.ndarray,
+    x0: np.ndarray,
+    phase: FitPhase,
+    clouds: list[tuple[np.ndarray, np.ndarray] | None] | None = None,
+    rounds: int = 2,
+    silhouettes: list | None = None,
+) -> SequenceIdentity:
     """Joint fit of one identity and K per-frame poses.
 
     Args:
@@ -111,8 +117,14 @@ def fit_sequence_identity(fm: FitModel, targets: np.ndarray, x0: np.ndarray, pha
             prob = _Problem(fm, w, np.nan_to_num(tgt[k, :, :3]), base * robust, use_prior=phase.use_prior)
             if clouds[k] is not None:
                 vn = vertex_normals(out.verts, model.faces)[fm.icp_vertices]
-                rows, pts, nrm = icp_correspondences(out.verts[fm.icp_vertices], vn, clouds[k][0], clouds[k][1],
-                                                     phase.icp_max_distance, phase.icp_max_normal_angle_deg)  # fmt: skip
+                rows, pts, nrm = icp_correspondences(
+                    out.verts[fm.icp_vertices],
+                    vn,
+                    clouds[k][0],
+                    clouds[k][1],
+                    phase.icp_max_distance,
+                    phase.icp_max_normal_angle_deg,
+                )
                 prob.icp_rows, prob.icp_points, prob.icp_normals = rows, pts, nrm
             if silhouettes[k] is not None:
                 attach_silhouettes(prob, out.verts, silhouettes[k])
@@ -202,8 +214,9 @@ class _ArrowNormal:
             rhs -= self.ip[k] @ w[:, n_id]
             factors.append(w)
         try:
-            xi = scipy.linalg.cho_solve(scipy.linalg.cho_factor(s, lower=True, check_finite=False), rhs,
-                                        check_finite=False)  # fmt: skip
+            xi = scipy.linalg.cho_solve(
+                scipy.linalg.cho_factor(s, lower=True, check_finite=False), rhs, check_finite=False
+            )
         except np.linalg.LinAlgError:
             return None
         xp = [w[:, n_id] - w[:, :n_id] @ xi for w in factors]  # C_k^-1 (b_k - B_k^T x_id)

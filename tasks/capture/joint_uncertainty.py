@@ -67,8 +67,9 @@ class JointCovariance(NamedTuple):
     """(K, 3) float64 metres: the model keypoints at the fitted parameters."""
 
 
-def information_matrix(fm: FitModel, scale: np.ndarray, weights: FitWeightsConfig, free: np.ndarray,
-                       jac: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def information_matrix(
+    fm: FitModel, scale: np.ndarray, weights: FitWeightsConfig, free: np.ndarray, jac: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Gauss-Newton information on the free columns: the keypoint term's ``sum_k s_k^2 J_k^T J_k`` and the seam +
     prior terms' (constant), each (F, F).
 
@@ -98,9 +99,15 @@ def free_columns(fm: FitModel, identity_fixed: bool) -> np.ndarray:
     return free
 
 
-def joint_covariance(fm: FitModel, params: np.ndarray, targets: np.ndarray, target_sigma: np.ndarray | None,
-                     weights: FitWeightsConfig, config: JointUncertaintyConfig,
-                     identity_fixed: bool = False) -> JointCovariance:  # fmt: skip
+def joint_covariance(
+    fm: FitModel,
+    params: np.ndarray,
+    targets: np.ndarray,
+    target_sigma: np.ndarray | None,
+    weights: FitWeightsConfig,
+    config: JointUncertaintyConfig,
+    identity_fixed: bool = False,
+) -> JointCovariance:
     """Per-axis uncertainty of one person's fitted keypoints.
 
     Args:

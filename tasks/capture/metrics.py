@@ -18,9 +18,9 @@ from totalcapture.tasks.geometry.camera import project_points
 from totalcapture.tasks.geometry.mesh import point_to_surface
 
 KEYPOINT_GROUPS: dict[str, np.ndarray] = {
-    name: np.flatnonzero(TOTAL_137.group == g) for name, g in (("body", GROUP_BODY), ("hands", GROUP_HAND),
-                                                               ("face", GROUP_FACE))
-}  # fmt: skip
+    name: np.flatnonzero(TOTAL_137.group == g)
+    for name, g in (("body", GROUP_BODY), ("hands", GROUP_HAND), ("face", GROUP_FACE))
+}
 """TOTAL_137 keypoint indices of each group: body (BODY_25), hands (both HAND_21), face (FACE_70)."""
 
 
@@ -67,7 +67,7 @@ LIMB_KEYPOINTS = np.asarray(
             "LKnee",
             "LAnkle",
         )
-    ]  # fmt: skip
+    ]
 )
 """TOTAL_137 indices of the limb keypoints (shoulders, elbows, wrists, hips, knees, ankles)."""
 
@@ -227,8 +227,9 @@ def bone_length_cv(points: np.ndarray, bones: np.ndarray | None = None, min_fram
     return coefficient_of_variation(bone_lengths(points, bones), min_frames)
 
 
-def reprojection_errors(points_world: np.ndarray, detections2d: np.ndarray, cameras: CameraArrays,
-                        min_confidence: float = 0.0) -> np.ndarray:  # fmt: skip
+def reprojection_errors(
+    points_world: np.ndarray, detections2d: np.ndarray, cameras: CameraArrays, min_confidence: float = 0.0
+) -> np.ndarray:
     """Pixel distance between each 3D keypoint projected into each camera (with distortion) and its 2D detection.
 
     Args:
@@ -270,8 +271,9 @@ def coverage(points: np.ndarray, keypoints: np.ndarray, min_fraction: float = 0.
     return float((found >= min_fraction - 1e-12).mean())
 
 
-def butterworth_lowpass(points: np.ndarray, frames: np.ndarray, fps: float, cutoff_hz: float = 6.0,
-                        order: int = 4) -> np.ndarray:  # fmt: skip
+def butterworth_lowpass(
+    points: np.ndarray, frames: np.ndarray, fps: float, cutoff_hz: float = 6.0, order: int = 4
+) -> np.ndarray:
     """Zero-phase Butterworth low-pass over time, as Pose2Sim applies it to 3D keypoints.
 
     As in Pose2Sim, `order` is the order of the whole zero-phase filter: a Butterworth of order `order / 2` is
@@ -319,8 +321,13 @@ def butterworth_lowpass(points: np.ndarray, frames: np.ndarray, fps: float, cuto
     return out.reshape(x.shape)
 
 
-def surface_distances(fit_verts: np.ndarray, fit_faces: np.ndarray, gt_verts: np.ndarray, gt_faces: np.ndarray,
-                      mask_fit: np.ndarray | None = None) -> dict[str, np.ndarray]:  # fmt: skip
+def surface_distances(
+    fit_verts: np.ndarray,
+    fit_faces: np.ndarray,
+    gt_verts: np.ndarray,
+    gt_faces: np.ndarray,
+    mask_fit: np.ndarray | None = None,
+) -> dict[str, np.ndarray]:
     """Distances from ground-truth surface points to the fitted surface and back (metres).
 
     The mesh vertices serve as surface samples (both meshes are roughly uniform). `mask_fit` (V_fit,) limits the
@@ -376,9 +383,16 @@ def face_region(vertex_region: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return np.where(same12 & (lab[:, 0] != lab[:, 1]), lab[:, 1], lab[:, 0])
 
 
-def area_surface_distances(fit_verts: np.ndarray, fit_faces: np.ndarray, fit_region: np.ndarray,
-                           gt_verts: np.ndarray, gt_faces: np.ndarray, gt_region: np.ndarray, n: int = 20000,
-                           seed: int = 0) -> dict[str, np.ndarray]:  # fmt: skip
+def area_surface_distances(
+    fit_verts: np.ndarray,
+    fit_faces: np.ndarray,
+    fit_region: np.ndarray,
+    gt_verts: np.ndarray,
+    gt_faces: np.ndarray,
+    gt_region: np.ndarray,
+    n: int = 20000,
+    seed: int = 0,
+) -> dict[str, np.ndarray]:
     """Surface distances sampled uniformly by area, both directions, with the region of every sample.
 
     Args:

@@ -15,8 +15,15 @@ def robust_extent(points: np.ndarray) -> float:
     return float(np.linalg.norm(hi - lo))
 
 
-def prepare_cloud(points: np.ndarray, normals: np.ndarray | None, voxel_size: float, max_points: int,
-                  normal_radius: float, min_extent: float, max_extent: float) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def prepare_cloud(
+    points: np.ndarray,
+    normals: np.ndarray | None,
+    voxel_size: float,
+    max_points: int,
+    normal_radius: float,
+    min_extent: float,
+    max_extent: float,
+) -> tuple[np.ndarray, np.ndarray]:
     """Check, downsample and give normals to a cloud already converted to metres.
 
     Args:

@@ -110,8 +110,18 @@ class SilhouetteTargets:
         scale = np.full(len(keep), 1.0 / reduction)
         dist = np.stack([signed_distance(masks[v] == 1) / np.float32(s) for v, s in zip(keep, scale)])
         edges, edge_faces = mesh_edges(faces)
-        return SilhouetteTargets(dist, scale, cameras.K[keep], cameras.dist[keep], cameras.R[keep], cameras.t[keep],
-                                 edges, edge_faces, np.asarray(faces, np.int64), **settings)  # fmt: skip
+        return SilhouetteTargets(
+            dist,
+            scale,
+            cameras.K[keep],
+            cameras.dist[keep],
+            cameras.R[keep],
+            cameras.t[keep],
+            edges,
+            edge_faces,
+            np.asarray(faces, np.int64),
+            **settings,
+        )
 
     def project(self, points: np.ndarray, view: np.ndarray, want_jac: bool = False):
         """Pixels (n, 2) of `points` (n, 3) world metres in views `view` (n,), depth (n,) metres and, with

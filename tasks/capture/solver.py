@@ -90,8 +90,9 @@ def _normal(jac, r: np.ndarray, free: np.ndarray, all_free: bool) -> tuple[np.nd
     return jf.T @ jf, jf.T @ r
 
 
-def levenberg_marquardt(fn: ResidualFn, x0: np.ndarray, settings: LMSettings = LMSettings(),
-                        free: np.ndarray | None = None) -> LMResult:  # fmt: skip
+def levenberg_marquardt(
+    fn: ResidualFn, x0: np.ndarray, settings: LMSettings = LMSettings(), free: np.ndarray | None = None
+) -> LMResult:
     """Minimise 0.5 ||fn(x)||^2 from `x0`; only the entries where `free` (P,) bool is True move."""
     x = np.asarray(x0, dtype=np.float64).copy()
     free = np.ones(x.size, dtype=bool) if free is None else np.asarray(free, dtype=bool)

@@ -100,8 +100,11 @@ def track_persons(keypoints_world: np.ndarray, support: np.ndarray, config: Trac
             dropped[f, over] = True
             log.warning(
                 "frame %d: %d persons, more than max_people = %d; dropped the least supported: %s",
-                f, cand.size, n_s, over.tolist(),
-            )  # fmt: skip
+                f,
+                cand.size,
+                n_s,
+                over.tolist(),
+            )
             cand = np.sort(cand[order[:n_s]])
         live = np.flatnonzero(alive)
         obs = body[f, cand]  # (C, 25, 3)
@@ -149,8 +152,10 @@ def track_persons(keypoints_world: np.ndarray, support: np.ndarray, config: Trac
                 ended_early[f] += 1
                 log.warning(
                     "frame %d: no free slot for a new person; track %d (missed %d frames) ended, its identity lost",
-                    f, ids[s], missed[s],
-                )  # fmt: skip
+                    f,
+                    ids[s],
+                    missed[s],
+                )
             alive[s] = True
             ids[s] = next_id
             next_id += 1
@@ -189,8 +194,14 @@ class PeopleCount:
     """Frames counted."""
 
 
-def count_people(keypoints_world: np.ndarray, n_views: np.ndarray, config: TrackingConfig, min_views: int = 3,
-                 min_frame_fraction: float = 0.1, max_people: int = 8) -> PeopleCount:  # fmt: skip
+def count_people(
+    keypoints_world: np.ndarray,
+    n_views: np.ndarray,
+    config: TrackingConfig,
+    min_views: int = 3,
+    min_frame_fraction: float = 0.1,
+    max_people: int = 8,
+) -> PeopleCount:
     """Count the participants of a sequence: the 3D persons of its frames are tracked (`track_persons`, with room
     for every person of every frame), and a track is a participant when it has at least `min_views` views in at
     least `min_frame_fraction` of the frames; at most `max_people` are kept, those with most such frames first.
@@ -221,8 +232,9 @@ def count_people(keypoints_world: np.ndarray, n_views: np.ndarray, config: Track
     part = np.flatnonzero(supported >= need)
     part = part[np.argsort(-supported[part], kind="stable")]
     bystanders = np.flatnonzero((supported < need) & (seen >= need) & (most < min_views))
-    return PeopleCount(int(min(part.size, max_people)), part[:max_people], part[max_people:], bystanders,
-                       supported, seen, most, n_f)  # fmt: skip
+    return PeopleCount(
+        int(min(part.size, max_people)), part[:max_people], part[max_people:], bystanders, supported, seen, most, n_f
+    )
 
 
 def to_slots(values: np.ndarray, tracks: Tracks, fill: float = np.nan) -> np.ndarray:

@@ -36,17 +36,78 @@ BODY25_MIDPOINTS = {1: (11, 12), 8: (23, 24)}
 """Neck = mid-shoulders, MidHip = mid-hips (BlazePose indices)."""
 
 FACE68_FROM_FACEMESH = np.array(
-    [127, 234, 93, 132, 58, 136, 150, 176, 152, 400, 379, 365, 288, 361, 323, 454, 356,  # jaw 0-16
-     70, 63, 105, 66, 107,  # right brow 17-21 (outer to inner)
-     336, 296, 334, 293, 300,  # left brow 22-26 (inner to outer)
-     168, 197, 5, 4,  # nose bridge 27-30
-     75, 97, 2, 326, 305,  # nostrils 31-35
-     33, 160, 158, 133, 153, 144,  # right eye 36-41 (outer corner first)
-     362, 385, 387, 263, 373, 380,  # left eye 42-47 (inner corner first)
-     61, 39, 37, 0, 267, 269, 291, 405, 314, 17, 84, 181,  # outer lips 48-59
-     78, 82, 13, 312, 308, 317, 14, 87],  # inner lips 60-67
+    [
+        127,
+        234,
+        93,
+        132,
+        58,
+        136,
+        150,
+        176,
+        152,
+        400,
+        379,
+        365,
+        288,
+        361,
+        323,
+        454,
+        356,  # jaw 0-16
+        70,
+        63,
+        105,
+        66,
+        107,  # right brow 17-21 (outer to inner)
+        336,
+        296,
+        334,
+        293,
+        300,  # left brow 22-26 (inner to outer)
+        168,
+        197,
+        5,
+        4,  # nose bridge 27-30
+        75,
+        97,
+        2,
+        326,
+        305,  # nostrils 31-35
+        33,
+        160,
+        158,
+        133,
+        153,
+        144,  # right eye 36-41 (outer corner first)
+        362,
+        385,
+        387,
+        263,
+        373,
+        380,  # left eye 42-47 (inner corner first)
+        61,
+        39,
+        37,
+        0,
+        267,
+        269,
+        291,
+        405,
+        314,
+        17,
+        84,
+        181,  # outer lips 48-59
+        78,
+        82,
+        13,
+        312,
+        308,
+        317,
+        14,
+        87,
+    ],  # inner lips 60-67
     dtype=np.int64,
-)  # fmt: skip
+)
 IRIS_CENTRE = {"right": 468, "left": 473}
 """Iris-centre landmarks of the refined (478-point) face mesh."""
 

@@ -168,5 +168,17 @@ def body_confidence(keypoints: np.ndarray) -> float:
     return float(np.nan_to_num(np.asarray(keypoints)[:25, 2], nan=0.0).mean())
 
 
-__all__ = ["ROI_SCALE", "alignment_roi", "body_confidence", "body_roi", "convex_hull", "inside_fraction",
-           "is_duplicate", "keep_distinct", "person_size", "roi_corners", "roi_visible", "same_person"]  # fmt: skip
+__all__ = [
+    "ROI_SCALE",
+    "alignment_roi",
+    "body_confidence",
+    "body_roi",
+    "convex_hull",
+    "inside_fraction",
+    "is_duplicate",
+    "keep_distinct",
+    "person_size",
+    "roi_corners",
+    "roi_visible",
+    "same_person",
+]

@@ -87,8 +87,10 @@ def boundary_cycle(faces: np.ndarray, loop: np.ndarray, num_verts: int) -> np.nd
     out_deg = np.bincount(b[:, 0], minlength=num_verts)
     if np.any(out_deg[on] != 1):
         v = int(np.flatnonzero(on & (out_deg != 1))[0])
-        raise ValueError(f"boundary loop of {on.sum()} vertices is not a simple cycle (vertex {v} has "
-                         f"{out_deg[v]} boundary edges leaving it)")  # fmt: skip
+        raise ValueError(
+            f"boundary loop of {on.sum()} vertices is not a simple cycle (vertex {v} has "
+            f"{out_deg[v]} boundary edges leaving it)"
+        )
     nxt[b[:, 0]] = b[:, 1]
     start = int(np.flatnonzero(on)[0])
     cycle = [start]
@@ -165,8 +167,9 @@ def stitch_loops(verts: np.ndarray, faces: np.ndarray, loop_a: np.ndarray, loop_
     return np.asarray(tris, dtype=np.int64)
 
 
-def stitched_faces(base_faces: np.ndarray, verts: np.ndarray, vertex_part: np.ndarray,
-                   seam_loops: dict[int, np.ndarray]) -> tuple[np.ndarray, list[tuple[int, int, int]]]:  # fmt: skip
+def stitched_faces(
+    base_faces: np.ndarray, verts: np.ndarray, vertex_part: np.ndarray, seam_loops: dict[int, np.ndarray]
+) -> tuple[np.ndarray, list[tuple[int, int, int]]]:
     """The base output faces with every part's seam loop stitched to the nearest body boundary loop.
 
     base_faces: (T, 3); verts: (V, 3) metres (the geometry the loops are matched and ordered on); vertex_part: (V,)
@@ -216,9 +219,16 @@ def surface_pieces(faces: np.ndarray, vertex_part: np.ndarray) -> np.ndarray:
 # ------------------------------------------------------------------------------------------ joint regressor
 
 
-def learn_joint_regressor(base: BodyModel, keep: np.ndarray, num_samples: int = 64, seed: int = 0,
-                          num_candidates: int = 400, identity_scale: float = 0.5, ridge: float = 0.1,
-                          candidates: np.ndarray | None = None) -> sp.csr_array:  # fmt: skip
+def learn_joint_regressor(
+    base: BodyModel,
+    keep: np.ndarray,
+    num_samples: int = 64,
+    seed: int = 0,
+    num_candidates: int = 400,
+    identity_scale: float = 0.5,
+    ridge: float = 0.1,
+    candidates: np.ndarray | None = None,
+) -> sp.csr_array:
     """(J, V_keep) sparse, sum-to-one regressor of rest joints from rest output vertices.
 
     Learned on the base model's rest surfaces and rest joints at `num_samples` random identities (normal
@@ -295,10 +305,20 @@ def _remap_columns(reg: sp.csr_array, vertex_map: np.ndarray, n_new: int, n_join
     return sp.csr_array(sp.diags_array(scale) @ out)
 
 
-def build_adam(base: BodyModel, seam_loops: dict[int, np.ndarray], mean: np.ndarray, components: np.ndarray,
-               stddev: np.ndarray, explained_variance_ratio: np.ndarray | None = None,
-               targets: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None, *, joint_samples: int = 64,
-               seed: int = 0, name: str = "adam", metadata: dict | None = None) -> Adam:  # fmt: skip
+def build_adam(
+    base: BodyModel,
+    seam_loops: dict[int, np.ndarray],
+    mean: np.ndarray,
+    components: np.ndarray,
+    stddev: np.ndarray,
+    explained_variance_ratio: np.ndarray | None = None,
+    targets: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    *,
+    joint_samples: int = 64,
+    seed: int = 0,
+    name: str = "adam",
+    metadata: dict | None = None,
+) -> Adam:
     """Assemble the Adam model from a build over a population (see the module docstring).
 
     Args:
@@ -359,8 +379,10 @@ def build_adam(base: BodyModel, seam_loops: dict[int, np.ndarray], mean: np.ndar
     if targets is not None:
         index, weight, learned = (np.asarray(t) for t in targets)
         if index.shape != weight.shape or index.shape[0] != base.num_keypoints or learned.shape != (index.shape[0],):
-            raise ValueError(f"targets: vertex_index {index.shape}, weight {weight.shape}, learned {learned.shape}; "
-                             f"expected ({base.num_keypoints}, support) twice and ({base.num_keypoints},)")  # fmt: skip
+            raise ValueError(
+                f"targets: vertex_index {index.shape}, weight {weight.shape}, learned {learned.shape}; "
+                f"expected ({base.num_keypoints}, support) twice and ({base.num_keypoints},)"
+            )
         learned = learned.astype(bool)
         k, s = np.nonzero((index >= 0) & learned[:, None])
         rows = sp.csr_array((weight[k, s], (k, index[k, s])), shape=(base.num_keypoints, n_out + base.num_joints))
@@ -397,8 +419,13 @@ def build_adam(base: BodyModel, seam_loops: dict[int, np.ndarray], mean: np.ndar
     )
     from totalcapture.tasks.models.frankenstein import boundary_loops
 
-    return Adam(model=model, source_vertex=source.astype(np.int64), shape_stddev=stddev,
-                explained_variance_ratio=evr, open_loops=len(boundary_loops(faces, n_v)))  # fmt: skip
+    return Adam(
+        model=model,
+        source_vertex=source.astype(np.int64),
+        shape_stddev=stddev,
+        explained_variance_ratio=evr,
+        open_loops=len(boundary_loops(faces, n_v)),
+    )
 
 
 def seam_loops_of(fm) -> dict[int, np.ndarray]:

@@ -72,10 +72,18 @@ BODY_JOINTS = (
     ("left_ankle", 4, ["foot.L"], None),
     ("right_ankle", 5, ["foot.R"], None),
     ("spine3", 6, ["spine01"], None),
-    ("left_foot", 7, [f"toe{t}-{k}.L" for t in range(1, 6) for k in range(1, 4) if not (t == 1 and k == 3)],
-     [f"toe{t}-1.L" for t in range(1, 6)]),
-    ("right_foot", 8, [f"toe{t}-{k}.R" for t in range(1, 6) for k in range(1, 4) if not (t == 1 and k == 3)],
-     [f"toe{t}-1.R" for t in range(1, 6)]),
+    (
+        "left_foot",
+        7,
+        [f"toe{t}-{k}.L" for t in range(1, 6) for k in range(1, 4) if not (t == 1 and k == 3)],
+        [f"toe{t}-1.L" for t in range(1, 6)],
+    ),
+    (
+        "right_foot",
+        8,
+        [f"toe{t}-{k}.R" for t in range(1, 6) for k in range(1, 4) if not (t == 1 and k == 3)],
+        [f"toe{t}-1.R" for t in range(1, 6)],
+    ),
     ("neck", 9, ["neck01", "neck02", "neck03"], None),
     ("left_collar", 9, ["clavicle.L", "shoulder01.L"], None),
     ("right_collar", 9, ["clavicle.R", "shoulder01.R"], None),
@@ -86,11 +94,19 @@ BODY_JOINTS = (
     ("right_elbow", 17, ["lowerarm01.R", "lowerarm02.R"], None),
     ("left_wrist", 18, ["wrist.L"] + [f"metacarpal{k}.L" for k in range(1, 5)], None),
     ("right_wrist", 19, ["wrist.R"] + [f"metacarpal{k}.R" for k in range(1, 5)], None),
-    ("left_hand", 20, [f"finger{f}-{k}.L" for f in range(1, 6) for k in range(1, 4)],
-     [f"finger{f}-1.L" for f in range(2, 6)]),
-    ("right_hand", 21, [f"finger{f}-{k}.R" for f in range(1, 6) for k in range(1, 4)],
-     [f"finger{f}-1.R" for f in range(2, 6)]),
-)  # fmt: skip
+    (
+        "left_hand",
+        20,
+        [f"finger{f}-{k}.L" for f in range(1, 6) for k in range(1, 4)],
+        [f"finger{f}-1.L" for f in range(2, 6)],
+    ),
+    (
+        "right_hand",
+        21,
+        [f"finger{f}-{k}.R" for f in range(1, 6) for k in range(1, 4)],
+        [f"finger{f}-1.R" for f in range(2, 6)],
+    ),
+)
 
 
 # ----------------------------------------------------------------------------------------------------- PCA
@@ -131,8 +147,9 @@ def pca_in_coeff_space(dirs_flat: np.ndarray, coeffs: np.ndarray, k: int, refere
     total = float(np.sqrt(var.sum() / (n - 1) / n_v)) * 1e3
     ref = mean if reference is None else np.asarray(reference, dtype=np.float64)
     offset = float(np.linalg.norm((mean - ref) @ dirs_flat) / np.sqrt(n_v)) * 1e3
-    return Pca(coef_mean=ref, coef_dirs=coef_dirs, explained=var[:k] / var.sum(), total_std_mm=total,
-               mean_offset_mm=offset)  # fmt: skip
+    return Pca(
+        coef_mean=ref, coef_dirs=coef_dirs, explained=var[:k] / var.sum(), total_std_mm=total, mean_offset_mm=offset
+    )
 
 
 # ------------------------------------------------------------------------------------------- mesh helpers
@@ -252,9 +269,11 @@ def build_keypoint_defs(
     # ---- midline profile (x = 0) of the skin
     ys = np.linspace(y_eye - 0.16, y_eye + 0.02, 721)
     hit, _, pts = _cast(
-        verts_mean, faces[skin.sub], np.stack([np.zeros_like(ys), ys, np.full_like(ys, 2.0)], 1),
+        verts_mean,
+        faces[skin.sub],
+        np.stack([np.zeros_like(ys), ys, np.full_like(ys, 2.0)], 1),
         np.tile([0.0, 0.0, -1.0], (len(ys), 1)),
-    )  # fmt: skip
+    )
     zs = np.where(hit, pts[:, 2], -np.inf)
     # lip line: the mouth cavity loop
     lip = shared_edge_vertices(faces, seg["head"], seg["mouth_cavity"])
@@ -279,9 +298,11 @@ def build_keypoint_defs(
     y_al = y_sn + 0.3 * (y_tip - y_sn)
     xs = np.linspace(0.35 * eye_w, 1.0 * eye_w, 131)
     hit, _, pts = _cast(
-        verts_mean, faces[skin.sub], np.stack([xs, np.full_like(xs, y_al), np.full_like(xs, 2.0)], 1),
+        verts_mean,
+        faces[skin.sub],
+        np.stack([xs, np.full_like(xs, y_al), np.full_like(xs, 2.0)], 1),
         np.tile([0.0, 0.0, -1.0], (len(xs), 1)),
-    )  # fmt: skip
+    )
     dz = np.diff(np.where(hit, pts[:, 2], np.nan))
     x_al = xs[int(np.nanargmin(dz)) + 1]
     kp_face[35] = skin.closest(skin.ray_front(x_al, y_sn + 0.15 * (y_tip - y_sn)))
@@ -327,9 +348,11 @@ def build_keypoint_defs(
         r0 = 1.0 / np.sqrt((d[0] / a_ell) ** 2 + (d[1] / b_ell) ** 2)
         xy = np.array([0.0, y_eye]) + (r0 + steps)[:, None] * d
         hit, _, pts = _cast(
-            verts_mean, faces[skin.sub], np.column_stack([xy, np.full(len(xy), 2.0)]),
+            verts_mean,
+            faces[skin.sub],
+            np.column_stack([xy, np.full(len(xy), 2.0)]),
             np.tile([0.0, 0.0, -1.0], (len(xy), 1)),
-        )  # fmt: skip
+        )
         z = np.where(hit, pts[:, 2], -np.inf)
         # occluding contour: last point before the skin turns away (slope > 2.5) or the depth jumps (> 10 mm)
         with np.errstate(invalid="ignore"):  # -inf - -inf where both rays miss: NaN, a stop like a miss
@@ -373,8 +396,14 @@ def build_keypoint_defs(
         "MidHip": {"upperleg01.L": 0.5, "upperleg01.R": 0.5},
     }
     for side, s in (("R", "R"), ("L", "L")):
-        for name, b in (("Shoulder", "upperarm01"), ("Elbow", "lowerarm01"), ("Wrist", "wrist"),
-                        ("Hip", "upperleg01"), ("Knee", "lowerleg01"), ("Ankle", "foot")):  # fmt: skip
+        for name, b in (
+            ("Shoulder", "upperarm01"),
+            ("Elbow", "lowerarm01"),
+            ("Wrist", "wrist"),
+            ("Hip", "upperleg01"),
+            ("Knee", "lowerleg01"),
+            ("Ankle", "foot"),
+        ):
             body_joints[side + name] = {f"{b}.{s}": 1.0}
 
     defs: list[KeypointDef] = []
@@ -488,8 +517,9 @@ def merge_matrix(bone_labels: list[str], groups: list[list[str]], default: int) 
     for j, g in enumerate(groups):
         for b in g:
             col[bone_labels.index(b)] = j
-    return sp.csr_array((np.ones(len(bone_labels)), (np.arange(len(bone_labels)), col)),
-                        shape=(len(bone_labels), len(groups)))  # fmt: skip
+    return sp.csr_array(
+        (np.ones(len(bone_labels)), (np.arange(len(bone_labels)), col)), shape=(len(bone_labels), len(groups))
+    )
 
 
 def centre_matrix(bone_labels: list[str], centres: list[list[str]]) -> np.ndarray:

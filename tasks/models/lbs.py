@@ -641,8 +641,9 @@ def point_groups(model: BodyModel, plan: MapPlan, keep: np.ndarray | None = None
     present[row_of // 3, indices] = True
     present &= keep
     packed = np.packbits(present, axis=1)  # one byte string per pattern
-    _, first, inverse = np.unique(packed.view(np.dtype((np.void, packed.shape[1]))).ravel(), return_index=True,
-                                  return_inverse=True)  # fmt: skip
+    _, first, inverse = np.unique(
+        packed.view(np.dtype((np.void, packed.shape[1]))).ravel(), return_index=True, return_inverse=True
+    )
     inverse = inverse.ravel()
     order = np.argsort(inverse, kind="stable")
     bounds = np.searchsorted(inverse[order], np.arange(first.size + 1))

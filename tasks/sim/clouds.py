@@ -184,8 +184,13 @@ def floor_points(centre_xz: np.ndarray, radius: float, spacing: float) -> tuple[
     return pts, nrm
 
 
-def clutter_points(rng: np.random.Generator, centre_xz: np.ndarray, n_objects: int, spacing: float,
-                   distance: tuple[float, float] = (0.9, 1.6)) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def clutter_points(
+    rng: np.random.Generator,
+    centre_xz: np.ndarray,
+    n_objects: int,
+    spacing: float,
+    distance: tuple[float, float] = (0.9, 1.6),
+) -> tuple[np.ndarray, np.ndarray]:
     """Points and outward normals (N, 3) of `n_objects` boxes (edges 0.2-0.6 m) standing on the floor at
     `distance` metres from `centre_xz`, sampled on a `spacing` grid over their five visible faces, world frame."""
     pts, nrms = [np.zeros((0, 3))], [np.zeros((0, 3))]

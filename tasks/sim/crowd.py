@@ -222,8 +222,11 @@ def simulate_crowd(
         uv_src = np.take_along_axis(uv[:, :, p], src[..., None], axis=2)
         ok = np.take_along_axis(reported[:, :, p], src, axis=2)
         # hands and the face missed as a whole when small in the image
-        for part, col, size50 in (("hand_left", 0, dn.HAND_SIZE50_PX), ("hand_right", 0, dn.HAND_SIZE50_PX),
-                                  ("face70", 1, dn.FACE_SIZE50_PX)):  # fmt: skip
+        for part, col, size50 in (
+            ("hand_left", 0, dn.HAND_SIZE50_PX),
+            ("hand_right", 0, dn.HAND_SIZE50_PX),
+            ("face70", 1, dn.FACE_SIZE50_PX),
+        ):
             sl = TOTAL_137.slices[part]
             pts = np.where(inside[:, :, p, sl, None], uv[:, :, p, sl], np.nan)
             with np.errstate(all="ignore"), warnings.catch_warnings():

@@ -56,8 +56,9 @@ class CrowdBodies:
     """(person,) int64 the seed of each person's `SimulationConfig`."""
 
 
-def place_on_path(points: np.ndarray, pelvis: np.ndarray, facing: float, centre_xz: np.ndarray,
-                  heading: np.ndarray) -> np.ndarray:  # fmt: skip
+def place_on_path(
+    points: np.ndarray, pelvis: np.ndarray, facing: float, centre_xz: np.ndarray, heading: np.ndarray
+) -> np.ndarray:
     """Move a subject rigidly per frame onto a path: pelvis (x, z) to `centre_xz`, facing `facing` to `heading`.
 
     Args:
@@ -108,8 +109,9 @@ def crowd_bodies(
         raise ValueError(f"subject_configs: expected one per person ({n_p}), got {len(subject_configs)}")
     for p, sc in enumerate(subject_configs):
         if sc.frames != n_f or sc.fps != config.fps:
-            raise ValueError(f"subject_configs[{p}]: frames {sc.frames}, fps {sc.fps}; expected the crowd's "
-                             f"{n_f}, {config.fps}")  # fmt: skip
+            raise ValueError(
+                f"subject_configs[{p}]: frames {sc.frames}, fps {sc.fps}; expected the crowd's {n_f}, {config.fps}"
+            )
     enter = np.zeros(n_p, np.int64) if enter_frame is None else np.asarray(enter_frame, np.int64)
     leave = np.full(n_p, n_f, np.int64) if leave_frame is None else np.asarray(leave_frame, np.int64)
     if enter.shape != (n_p,) or leave.shape != (n_p,):
@@ -195,12 +197,23 @@ def crowd_cloud(
             xy = directions[v]
         hits.append(cast_view(scene, cameras.select(v), rois[v], nthreads, xy))
     return fuse_point_cloud(
-        hits, cameras, all_f, normals, sparse_region[present].reshape(-1), rng, stride=config.point_stride_px,
-        voxel_size=config.voxel_size_m, min_views=config.point_min_views, sigma=config.point_sigma_m,
-        outlier_rate=config.point_outlier_rate, keep_hands=config.point_keep_hands,
-        keep_face=config.point_keep_face, normal_noise=config.normal_noise_rad, normals=config.cloud_normals,
+        hits,
+        cameras,
+        all_f,
+        normals,
+        sparse_region[present].reshape(-1),
+        rng,
+        stride=config.point_stride_px,
+        voxel_size=config.voxel_size_m,
+        min_views=config.point_min_views,
+        sigma=config.point_sigma_m,
+        outlier_rate=config.point_outlier_rate,
+        keep_hands=config.point_keep_hands,
+        keep_face=config.point_keep_face,
+        normal_noise=config.normal_noise_rad,
+        normals=config.cloud_normals,
         static_points=static_points,
-    )  # fmt: skip
+    )
 
 
 __all__ = ["CrowdBodies", "crowd_bodies", "crowd_cloud", "place_on_path", "scale_cameras", "scene_mesh"]

@@ -239,8 +239,11 @@ def simulate_detector_detections(
     # hands and the face missed as a whole when small, blurred or mostly occluded
     s = TOTAL_137.slices
     ref = config.reference_width_px / width[:, 0]  # (view,) pixels -> reference pixels
-    for part, col, size50 in (("hand_left", 0, dn.HAND_SIZE50_PX), ("hand_right", 0, dn.HAND_SIZE50_PX),
-                              ("face70", 1, dn.FACE_SIZE50_PX)):  # fmt: skip
+    for part, col, size50 in (
+        ("hand_left", 0, dn.HAND_SIZE50_PX),
+        ("hand_right", 0, dn.HAND_SIZE50_PX),
+        ("face70", 1, dn.FACE_SIZE50_PX),
+    ):
         sl = s[part]
         pts = np.where(inside[:, sl, None], uv[:, sl], np.nan)
         with np.errstate(all="ignore"), warnings.catch_warnings():

@@ -89,8 +89,10 @@ def _pairs(a: tuple[str, ...], b: tuple[str, ...]) -> np.ndarray:
 
 
 _ARM_PAIRS = _pairs(("RShoulder", "RElbow", "RWrist"), ("LShoulder", "LElbow", "LWrist"))
-_LEG_PAIRS = _pairs(("RHip", "RKnee", "RAnkle", "RBigToe", "RSmallToe", "RHeel"),
-                    ("LHip", "LKnee", "LAnkle", "LBigToe", "LSmallToe", "LHeel"))  # fmt: skip
+_LEG_PAIRS = _pairs(
+    ("RHip", "RKnee", "RAnkle", "RBigToe", "RSmallToe", "RHeel"),
+    ("LHip", "LKnee", "LAnkle", "LBigToe", "LSmallToe", "LHeel"),
+)
 _HAND_PAIRS = np.stack(
     [np.arange(137)[TOTAL_137.slices["hand_left"]], np.arange(137)[TOTAL_137.slices["hand_right"]]], 1
 )

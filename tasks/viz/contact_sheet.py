@@ -89,8 +89,14 @@ def raycast(verts: np.ndarray, faces: np.ndarray, view: OrthoView) -> dict[str, 
     return {"t": np.where(missed, np.inf, t), "tri": tri, "bary": bary, "normal": hit.normal}
 
 
-def shade(hits: dict[str, np.ndarray], faces: np.ndarray, vertex_colors: np.ndarray, view: OrthoView,
-          background=(1.0, 1.0, 1.0), ambient: float = 0.35) -> np.ndarray:  # fmt: skip
+def shade(
+    hits: dict[str, np.ndarray],
+    faces: np.ndarray,
+    vertex_colors: np.ndarray,
+    view: OrthoView,
+    background=(1.0, 1.0, 1.0),
+    ambient: float = 0.35,
+) -> np.ndarray:
     """(H, W, 3) float image in [0, 1]: Lambert-shaded interpolated vertex colours (V, 3) over the `hits`."""
     tri = hits["tri"]
     img = np.empty(tri.shape + (3,))
@@ -103,8 +109,9 @@ def shade(hits: dict[str, np.ndarray], faces: np.ndarray, vertex_colors: np.ndar
     return img
 
 
-def draw_markers(image: np.ndarray, uv: np.ndarray, colors: np.ndarray, radius: int = 3,
-                 visible: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+def draw_markers(
+    image: np.ndarray, uv: np.ndarray, colors: np.ndarray, radius: int = 3, visible: np.ndarray | None = None
+) -> np.ndarray:
     """Filled circles at `uv` (N, 2) px in `colors` (N, 3) [0, 1] on a uint8 image (H, W, 3), in place; hidden
     ones (``visible`` False) as rings. Returns the image."""
     vis = np.ones(len(uv), bool) if visible is None else np.asarray(visible, bool)
@@ -116,9 +123,16 @@ def draw_markers(image: np.ndarray, uv: np.ndarray, colors: np.ndarray, radius: 
     return image
 
 
-def render_mesh(verts: np.ndarray, faces: np.ndarray, vertex_colors: np.ndarray, view: OrthoView,
-                markers: np.ndarray | None = None, marker_colors: np.ndarray | None = None,
-                marker_radius: int = 3, background=(1.0, 1.0, 1.0)) -> np.ndarray:  # fmt: skip
+def render_mesh(
+    verts: np.ndarray,
+    faces: np.ndarray,
+    vertex_colors: np.ndarray,
+    view: OrthoView,
+    markers: np.ndarray | None = None,
+    marker_colors: np.ndarray | None = None,
+    marker_radius: int = 3,
+    background=(1.0, 1.0, 1.0),
+) -> np.ndarray:
     """(H, W, 3) uint8 RGB image of the mesh (verts (V, 3), faces (T, 3), vertex_colors (V, 3) in [0, 1]) seen
     through `view`, with optional markers (N, 3) world points drawn on top (rings where the mesh hides them)."""
     hits = raycast(verts, faces, view)
@@ -163,5 +177,15 @@ def tile_grid(tiles: list[np.ndarray], columns: int, gap: int = 0, background: i
     return sheet
 
 
-__all__ = ["TITLE_BAR_PX", "OrthoView", "draw_markers", "fit_view", "project", "raycast", "render_mesh", "shade",
-           "tile_grid", "titled"]  # fmt: skip
+__all__ = [
+    "TITLE_BAR_PX",
+    "OrthoView",
+    "draw_markers",
+    "fit_view",
+    "project",
+    "raycast",
+    "render_mesh",
+    "shade",
+    "tile_grid",
+    "titled",
+]

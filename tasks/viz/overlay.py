@@ -39,8 +39,14 @@ def render_silhouette_and_shading(
     return mask, shade
 
 
-def overlay(image: np.ndarray, mask: np.ndarray, shade: np.ndarray, colour=(80, 170, 255), alpha: float = 0.6,
-            outline: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+def overlay(
+    image: np.ndarray,
+    mask: np.ndarray,
+    shade: np.ndarray,
+    colour=(80, 170, 255),
+    alpha: float = 0.6,
+    outline: np.ndarray | None = None,
+) -> np.ndarray:
     """Blend a shaded silhouette over an RGB image (height, width, 3) uint8; `outline` (height, width) bool is
     drawn in yellow (e.g. the ground-truth silhouette's border)."""
     out = image.astype(np.float32).copy()
@@ -51,13 +57,22 @@ def overlay(image: np.ndarray, mask: np.ndarray, shade: np.ndarray, colour=(80, 
     return np.clip(out, 0, 255).astype(np.uint8)
 
 
-PERSON_PALETTE = ((80, 170, 255), (255, 110, 80), (90, 210, 110), (200, 110, 230), (240, 200, 60), (60, 210, 210),
-                  (230, 90, 160), (160, 160, 160))  # fmt: skip
+PERSON_PALETTE = (
+    (80, 170, 255),
+    (255, 110, 80),
+    (90, 210, 110),
+    (200, 110, 230),
+    (240, 200, 60),
+    (60, 210, 210),
+    (230, 90, 160),
+    (160, 160, 160),
+)
 """RGB colour of person slot k (k modulo its length) in the overlays; the first is the single-person colour."""
 
 
-def render_people(verts: np.ndarray, faces: np.ndarray, camera: CameraArrays,
-                  crop: bool = False) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def render_people(
+    verts: np.ndarray, faces: np.ndarray, camera: CameraArrays, crop: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
     """Ray-cast several people's meshes into one camera together (each pixel shows the nearest surface).
 
     Args:
@@ -91,8 +106,14 @@ def render_people(verts: np.ndarray, faces: np.ndarray, camera: CameraArrays,
     return label, shade
 
 
-def overlay_people(image: np.ndarray, label: np.ndarray, shade: np.ndarray, palette=PERSON_PALETTE,
-                   alpha: float = 0.6, outline: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+def overlay_people(
+    image: np.ndarray,
+    label: np.ndarray,
+    shade: np.ndarray,
+    palette=PERSON_PALETTE,
+    alpha: float = 0.6,
+    outline: np.ndarray | None = None,
+) -> np.ndarray:
     """Blend each person's shaded silhouette (label (height, width) slot, -1 none) over an RGB image in the colour
     `palette[slot % len(palette)]`; `outline` as in `overlay`."""
     out = image.astype(np.float32).copy()

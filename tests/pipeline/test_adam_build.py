@@ -43,8 +43,9 @@ BROKEN = "subject_003"
 def population(tmp_path_factory) -> Path:
     """Four subjects x 2 poses; the last one's detections are all empty (its fits fail)."""
     out = tmp_path_factory.mktemp("population")
-    path = simulate_dataset(out, subjects=4, poses=2, held_out=0, seed=3, base=TINY, scheduler="synchronous",
-                            progress=False)  # fmt: skip
+    path = simulate_dataset(
+        out, subjects=4, poses=2, held_out=0, seed=3, base=TINY, scheduler="synchronous", progress=False
+    )
     for f in (out / BROKEN / "openpose").rglob("*.json"):
         f.write_text(json.dumps({"version": 1.3, "people": []}))
     return path
@@ -121,8 +122,13 @@ def test_targets_are_kept_only_where_they_beat_the_model_on_held_out_subjects(bu
 def test_the_jaw_line_is_learned_only_when_asked(built, population):
     """`learn_contour: true` learns the jaw line too (only adam_targets reruns); by default it is left out."""
     work, _ = built
-    cfg = BUILD.model_copy(update={"adam": BUILD.adam.model_copy(
-        update={"targets": BUILD.adam.targets.model_copy(update={"learn_contour": True})})})  # fmt: skip
+    cfg = BUILD.model_copy(
+        update={
+            "adam": BUILD.adam.model_copy(
+                update={"targets": BUILD.adam.targets.model_copy(update={"learn_contour": True})}
+            )
+        }
+    )
     result = run_pipeline(population, str(work), cfg, "synchronous", until="adam_targets", progress=False)
     assert {r.stage for r in result.summary.records if r.status == DONE} == {"adam_targets"}
     inst, _ = _targets(result)
@@ -144,15 +150,22 @@ def test_cross_validation_keeps_the_better_of_a_learned_and_a_model_keypoint():
     fit_kp = kp + np.array([[0.01, 0.0, 0.0], [0.0, 0.0, 0.0]])
     valid = np.ones((12, 2), bool)
     cfg = AdamTargetsConfig(radius=0.2, max_support=4, max_candidates=40, min_samples=3, cv_folds=4)
-    learner = functools.partial(learn_keypoint_regressor, radius=cfg.radius, max_support=cfg.max_support,
-                                max_candidates=cfg.max_candidates, min_samples=cfg.min_samples)  # fmt: skip
-    cv_learned, cv_model = _cross_validated_rms(learner, cfg, verts, verts, kp, kp, fit_kp, valid, sequence,
-                                                np.array([True, True]))  # fmt: skip
+    learner = functools.partial(
+        learn_keypoint_regressor,
+        radius=cfg.radius,
+        max_support=cfg.max_support,
+        max_candidates=cfg.max_candidates,
+        min_samples=cfg.min_samples,
+    )
+    cv_learned, cv_model = _cross_validated_rms(
+        learner, cfg, verts, verts, kp, kp, fit_kp, valid, sequence, np.array([True, True])
+    )
     np.testing.assert_allclose(cv_model, [0.01, 0.0], atol=1e-12)
     assert cv_learned[0] < 1e-6 and not cv_learned[1] < cv_model[1]
     # one subject only: no held-out subject, nothing checked
-    one = _cross_validated_rms(learner, cfg, verts, verts, kp, kp, fit_kp, valid, np.zeros(12, int),
-                               np.array([True, True]))  # fmt: skip
+    one = _cross_validated_rms(
+        learner, cfg, verts, verts, kp, kp, fit_kp, valid, np.zeros(12, int), np.array([True, True])
+    )
     assert np.isnan(one[0]).all() and np.isnan(one[1]).all()
 
 
@@ -227,8 +240,16 @@ def test_delta_brings_the_fit_onto_the_clothed_ground_truth(shaped, population):
                 (read_output(fit, "vertices", i)[0], before),
                 (delta.read_frame("vertices", i)[0], after),
             ):
-                d = area_surface_distances(verts.astype(np.float64), model.faces, np.zeros(len(verts), int), gt_v,
-                                           gt_f, np.zeros(len(gt_v), int), 5000, seed=i)  # fmt: skip
+                d = area_surface_distances(
+                    verts.astype(np.float64),
+                    model.faces,
+                    np.zeros(len(verts), int),
+                    gt_v,
+                    gt_f,
+                    np.zeros(len(gt_v), int),
+                    5000,
+                    seed=i,
+                )
                 out.append(0.5 * (d["gt_to_fit"].mean() + d["fit_to_gt"].mean()))
         offsets = np.abs(delta.read_all("offsets")[:, 0])
         matched = delta.read_all("matched")[:, 0].astype(bool)
@@ -274,8 +295,22 @@ def adam_file(built, shaped, population, tmp_path_factory):
     cfg = tmp / "build.yaml"
     cfg.write_text(BUILD.to_yaml())
     out = tmp / "adam.npz"
-    rc = main(["adam", "build", str(population), "--work", str(work), "--out", str(out), "--config", str(cfg),
-               "--scheduler", "synchronous", "--no-progress"])  # fmt: skip
+    rc = main(
+        [
+            "adam",
+            "build",
+            str(population),
+            "--work",
+            str(work),
+            "--out",
+            str(out),
+            "--config",
+            str(cfg),
+            "--scheduler",
+            "synchronous",
+            "--no-progress",
+        ]
+    )
     assert rc == 0
     return out
 
@@ -329,13 +364,16 @@ def test_fit_stages_and_flow_track_with_the_built_adam(adam_file, built, populat
         for i in range(2):
             verts = read_output(inst, "vertices", i)[0].astype(np.float64)
             gt_v, gt_f = read_mesh(layout.gt_mesh_file(seq, i))
-            d = area_surface_distances(verts, faces, np.zeros(len(verts), int), gt_v, gt_f, np.zeros(len(gt_v), int),
-                                       5000, seed=i)  # fmt: skip
+            d = area_surface_distances(
+                verts, faces, np.zeros(len(verts), int), gt_v, gt_f, np.zeros(len(gt_v), int), 5000, seed=i
+            )
             per.append(0.5 * (d["gt_to_fit"].mean() + d["fit_to_gt"].mean()))
         errors[name] = float(np.mean(per))
     assert read_output(fit, "vertices", 0).shape[1] == adam.model.num_verts
-    print(f"surface error on a training subject: Frankenstein ICP {errors['frankenstein'] * 1000:.2f} mm, Adam ICP "
-          f"{errors['adam'] * 1000:.2f} mm")  # fmt: skip
+    print(
+        f"surface error on a training subject: Frankenstein ICP {errors['frankenstein'] * 1000:.2f} mm, Adam ICP "
+        f"{errors['adam'] * 1000:.2f} mm"
+    )
     assert errors["adam"] < errors["frankenstein"], errors
 
 
@@ -359,17 +397,34 @@ def test_table1_on_a_small_held_out_set(adam_file, held_out_set, tmp_path_factor
 
     work = str(tmp_path_factory.mktemp("table1"))
     runs = {
-        "body_only": run_pipeline(held_out_set, work, PipelineConfig().with_model("body_only"), "synchronous",
-                                  until="fit_keypoints", progress=False),
-        "frankenstein": run_pipeline(held_out_set, work, PipelineConfig(), "synchronous", until="fit_icp_2",
-                                     progress=False),
-        "adam": run_pipeline(held_out_set, work, resolve_model_parts(PipelineConfig().with_model_file(adam_file)),
-                             "synchronous", until="fit_icp_2", progress=False),
-    }  # fmt: skip
+        "body_only": run_pipeline(
+            held_out_set,
+            work,
+            PipelineConfig().with_model("body_only"),
+            "synchronous",
+            until="fit_keypoints",
+            progress=False,
+        ),
+        "frankenstein": run_pipeline(
+            held_out_set, work, PipelineConfig(), "synchronous", until="fit_icp_2", progress=False
+        ),
+        "adam": run_pipeline(
+            held_out_set,
+            work,
+            resolve_model_parts(PipelineConfig().with_model_file(adam_file)),
+            "synchronous",
+            until="fit_icp_2",
+            progress=False,
+        ),
+    }
     seqs = {n: Path(c.manifest.root) for n, c in runs["frankenstein"].plan.contexts.items()}
     assert len(seqs) == 2
-    which = {"body_only": ("body_only", "fit_keypoints"), "frankenstein": ("frankenstein", "fit_keypoints"),
-             "frankenstein_icp": ("frankenstein", "fit_icp_2"), "adam_icp": ("adam", "fit_icp_2")}  # fmt: skip
+    which = {
+        "body_only": ("body_only", "fit_keypoints"),
+        "frankenstein": ("frankenstein", "fit_keypoints"),
+        "frankenstein_icp": ("frankenstein", "fit_icp_2"),
+        "adam_icp": ("adam", "fit_icp_2"),
+    }
     rows = {r: {n: runs[which[r][0]].instances[(which[r][1], n)] for n in seqs} for r in ROW_ORDER}
     table, panels = table1(rows, seqs, surface_samples=5000)
     for r in ROW_ORDER:

@@ -34,8 +34,9 @@ def fitted(sim, tmp_path_factory):
     work = tmp_path_factory.mktemp("capture_work") / "work"
     franken = run_pipeline(sim, str(work), scheduler="threads", workers=2, progress=False)
     franken_eval = evaluate(str(work), sim / "gt")
-    baseline = run_pipeline(sim, str(work), PipelineConfig().with_model("body_only"), scheduler="threads", workers=2,
-                            progress=False)  # fmt: skip
+    baseline = run_pipeline(
+        sim, str(work), PipelineConfig().with_model("body_only"), scheduler="threads", workers=2, progress=False
+    )
     baseline_eval = evaluate(str(work), sim / "gt")
     return work, franken, franken_eval, baseline, baseline_eval
 
@@ -156,8 +157,9 @@ def test_derived_outputs_are_not_stored_and_derive_bit_identically(fitted, sim, 
                 np.testing.assert_array_equal(again[name], inst.read_frame(name, i), err_msg=f"{stage.name}.{name}")
     # the default run's derived vertices equal the stored ones of the run that kept them (same fit, same params)
     franken = store.instance("fit_keypoints", fitted[1].summary.keys["fit_keypoints"])
-    np.testing.assert_array_equal(read_output(franken, "vertices", 1),
-                                  stored.instances("fit_keypoints")[0].read_frame("vertices", 1))  # fmt: skip
+    np.testing.assert_array_equal(
+        read_output(franken, "vertices", 1), stored.instances("fit_keypoints")[0].read_frame("vertices", 1)
+    )
     cloud = layout.pointcloud_file(sim, 2)
     original = cloud.read_bytes()
     try:

@@ -22,8 +22,22 @@ def test_config_defaults_is_the_full_default_yaml(capsys, tmp_path):
 
 def test_export_writes_design_layout(sample_seq, tmp_path, capsys):
     work = tmp_path / "work"
-    assert main(["run", str(sample_seq), "--work", str(work), "--scheduler", "synchronous", "--no-progress",
-                 "--until", "triangulate"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "run",
+                str(sample_seq),
+                "--work",
+                str(work),
+                "--scheduler",
+                "synchronous",
+                "--no-progress",
+                "--until",
+                "triangulate",
+            ]
+        )
+        == 0
+    )
     out = tmp_path / "out"
     assert main(["export", str(work), "--stage", "triangulate", "--out", str(out)]) == 0
     data = np.load(out / "keypoints3d.npz")

@@ -39,8 +39,10 @@ def test_a_cloud_is_prepared_once_per_process_and_again_when_its_file_changes(tm
         assert again[name] is not first[name] and np.shares_memory(again[name], first[name])
         assert not first[name].flags.writeable
     other = PointcloudConfig(voxel_size=2 * config.voxel_size)  # another config is another preparation
-    np.testing.assert_array_equal(sources.derive_cloud({"count": computed["count"]}, ctx, 1, other)["points"],
-                                  sources.pointcloud_frame(manifest, 1, other)["points"])  # fmt: skip
+    np.testing.assert_array_equal(
+        sources.derive_cloud({"count": computed["count"]}, ctx, 1, other)["points"],
+        sources.pointcloud_frame(manifest, 1, other)["points"],
+    )
     assert sources._CLOUDS.misses == 2
     path = pointcloud_path(seq, 1)
     path.write_bytes(pointcloud_path(seq, 0).read_bytes())  # a new file: prepared again

@@ -155,8 +155,10 @@ def test_without_its_inputs_the_reader_names_the_damage_and_the_repair(reference
     # the commands it names repair it (the sequence back in place)
     shutil.copytree(reference[0], seq)
     assert main(["verify", str(work), "--repair"]) == 0
-    assert main(["run", str(seq), "--work", str(work), "--until", STAGE, "--scheduler", "synchronous",
-                 "--no-progress"]) == 0  # fmt: skip
+    assert (
+        main(["run", str(seq), "--work", str(work), "--until", STAGE, "--scheduler", "synchronous", "--no-progress"])
+        == 0
+    )
     _same(_arrays(work), _arrays(reference[1]))
 
 
@@ -199,9 +201,14 @@ def _sharded(tmp_path):
     decl = ArrayDecl(dims=("frame", "point", "xyz"), dtype="float32", chunks=(1, -1, -1))
     small = ArrayDecl(dims=("frame", "xyz"), dtype="float32", chunks=(1, -1))
     store = ArtifactStore(str(tmp_path / "store.zarr"))
-    inst = store.ensure_instance("cloudy", "k", {}, tuple(range(8)),
-                                 [ArraySpec("points", decl, (8, points, 3)), ArraySpec("centre", small, (8, 3))],
-                                 block=4)  # fmt: skip
+    inst = store.ensure_instance(
+        "cloudy",
+        "k",
+        {},
+        tuple(range(8)),
+        [ArraySpec("points", decl, (8, points, 3)), ArraySpec("centre", small, (8, 3))],
+        block=4,
+    )
     rng = np.random.default_rng(0)
     values = [{"points": rng.random((points, 3), np.float32), "centre": rng.random(3, np.float32)} for _ in range(8)]
     for lo in (0, 4):

@@ -105,8 +105,9 @@ def test_every_person_found_with_a_stable_slot_and_oracle_accuracy(crowd, tracke
 def test_fit_keypoints_fits_every_person(crowd, tracked, tmp_path):
     root, _ = crowd
     _, work = tracked
-    res = run_pipeline(root, work, _config(), scheduler="synchronous", until="fit_keypoints", frames="0:2",
-                       progress=False)  # fmt: skip
+    res = run_pipeline(
+        root, work, _config(), scheduler="synchronous", until="fit_keypoints", frames="0:2", progress=False
+    )
     assert res.ok, res.summary.failed
     assert res.summary.cached["triangulate"] == 2  # the slots of the first run are reused
     model_kp = _array(res, "fit_keypoints", "keypoints")[:2].astype(np.float64)
@@ -116,8 +117,9 @@ def test_fit_keypoints_fits_every_person(crowd, tracked, tmp_path):
 
 
 def test_max_people_one_is_the_single_person_pipeline(sample_seq, tmp_path):
-    res = run_pipeline(sample_seq, str(tmp_path / "w"), PipelineConfig(), scheduler="synchronous",
-                       until="triangulate", progress=False)  # fmt: skip
+    res = run_pipeline(
+        sample_seq, str(tmp_path / "w"), PipelineConfig(), scheduler="synchronous", until="triangulate", progress=False
+    )
     assert res.ok
     assert "track" not in res.plan.stage_names and res.plan.inactive == {"track"}
     manifest = discover_sequence(sample_seq)
@@ -134,8 +136,14 @@ def test_max_people_one_is_the_single_person_pipeline(sample_seq, tmp_path):
 def test_more_people_than_the_maximum_keeps_the_best_supported(crowd, tmp_path, caplog):
     root, seq = crowd
     with caplog.at_level(logging.WARNING):
-        res = run_pipeline(root, str(tmp_path / "w"), PipelineConfig.model_validate({"ingest": {"max_people": 2}}),
-                           scheduler="synchronous", until="ingest", progress=False)  # fmt: skip
+        res = run_pipeline(
+            root,
+            str(tmp_path / "w"),
+            PipelineConfig.model_validate({"ingest": {"max_people": 2}}),
+            scheduler="synchronous",
+            until="ingest",
+            progress=False,
+        )
     assert res.ok
     det = _array(res, "ingest", "detections2d")
     assert det.shape[1] == 2
@@ -159,14 +167,19 @@ def test_views_with_people_but_no_body_are_ignored_and_counted(crowd, tracked, t
     write_openpose(path, faces)
     path.write_text(json.dumps({"version": 1.3, "people": people + json.loads(path.read_text())["people"]}))
     with caplog.at_level(logging.WARNING):  # a cap of one more than the view's people: one face-only is cut
-        res = run_pipeline(root, str(tmp_path / "w"), _config(max_detections_per_view=len(people) + 1),
-                           scheduler="synchronous", until="ingest", progress=False)  # fmt: skip
+        res = run_pipeline(
+            root,
+            str(tmp_path / "w"),
+            _config(max_detections_per_view=len(people) + 1),
+            scheduler="synchronous",
+            until="ingest",
+            progress=False,
+        )
     assert res.ok
     ignored = _array(res, "ingest", "detections_ignored")
     before = _array(tracked[0], "ingest", "detections_ignored")
     assert ignored[3] == before[3] + 1 and (np.delete(ignored, 3) == np.delete(before, 3)).all()
-    assert any("more than max_detections_per_view" in r.getMessage() and cam in r.getMessage()
-               for r in caplog.records)  # fmt: skip
+    assert any("more than max_detections_per_view" in r.getMessage() and cam in r.getMessage() for r in caplog.records)
     assert (_array(res, "ingest", "persons_found") == PEOPLE).all()  # the people of that view are still found
 
 
@@ -193,8 +206,27 @@ def test_simulate_crowd_writes_a_sequence_run_accepts(tmp_path, capsys):
     from totalcapture.pipeline.cli import main
 
     out = tmp_path / "crowd"
-    assert main(["simulate-crowd", str(out), "--people", "2", "--frames", "2", "--views", "4", "--width", "640",
-                 "--height", "360", "--seed", "3"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "simulate-crowd",
+                str(out),
+                "--people",
+                "2",
+                "--frames",
+                "2",
+                "--views",
+                "4",
+                "--width",
+                "640",
+                "--height",
+                "360",
+                "--seed",
+                "3",
+            ]
+        )
+        == 0
+    )
     assert "run it: totalcapture run" in capsys.readouterr().out
     manifest = discover_sequence(out)
     assert manifest.units == "cm" and manifest.frames == (0, 1) and len(manifest.rig.fit_cameras) == 4
@@ -228,13 +260,15 @@ def test_a_reused_slot_gets_the_identity_of_the_person_it_held_longest():
     done = np.ones(n_f, bool)
     frames = tuple(range(10, 10 + n_f))
     series = lambda v: FrameSeries(v, done, frames)  # noqa: E731
-    out = identity_reduce(series(params), series(kp), series(None), series(None), series(np.zeros(n_f)), config,
-                          track_id=track)  # fmt: skip
+    out = identity_reduce(
+        series(params), series(kp), series(None), series(None), series(np.zeros(n_f)), config, track_id=track
+    )
     np.testing.assert_array_equal(out["params"][0, cols], 1.0)  # track 0's shape, not a blend with track 5's
     assert out["track_id"].tolist() == [0, -1]
     assert set(out["key_frames"][0][out["key_frames"][0] >= 0]) <= {10, 11, 12, 13}
-    single = identity_reduce(series(params[:, :1]), series(kp[:, :1]), series(None), series(None),
-                             series(np.zeros(n_f)), config)  # fmt: skip
+    single = identity_reduce(
+        series(params[:, :1]), series(kp[:, :1]), series(None), series(None), series(np.zeros(n_f)), config
+    )
     assert single["track_id"].tolist() == [-1]
     # later stages hold it only while the slot holds track 0
     fixed = np.array([1, 0], np.int8)

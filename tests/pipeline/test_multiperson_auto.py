@@ -33,8 +33,9 @@ def test_auto_on_one_person_is_the_single_person_pipeline(sample_seq, tmp_path):
     resolved, counts = resolve_people(PipelineConfig(), load_sequences(str(sample_seq), ""))
     assert counts[next(iter(counts))].people == 1
     assert resolved == ONE and resolved.model_dump(mode="json") == ONE.model_dump(mode="json")
-    auto = run_pipeline(sample_seq, str(tmp_path / "auto"), resolved, "synchronous", until="uncertainty",
-                        progress=False)  # fmt: skip
+    auto = run_pipeline(
+        sample_seq, str(tmp_path / "auto"), resolved, "synchronous", until="uncertainty", progress=False
+    )
     one = run_pipeline(sample_seq, str(tmp_path / "one"), ONE, "synchronous", until="uncertainty", progress=False)
     assert auto.ok and one.ok and auto.summary.instance_keys == one.summary.instance_keys
     a, b = _arrays(auto), _arrays(one)
@@ -78,9 +79,15 @@ def _add_bystander(root, seq, views=(0, 1), offset=(2.6, 0.0, 1.4)):
             path = openpose_path(root, manifest.rig.fit_cameras[v], f)
             data = json.loads(path.read_text())
             pose = np.concatenate([uv[v], np.full((25, 1), 0.9)], axis=1)
-            data["people"].append({"person_id": [-1], "pose_keypoints_2d": pose.reshape(-1).round(2).tolist(),
-                                   "hand_left_keypoints_2d": [], "hand_right_keypoints_2d": [],
-                                   "face_keypoints_2d": []})  # fmt: skip
+            data["people"].append(
+                {
+                    "person_id": [-1],
+                    "pose_keypoints_2d": pose.reshape(-1).round(2).tolist(),
+                    "hand_left_keypoints_2d": [],
+                    "hand_right_keypoints_2d": [],
+                    "face_keypoints_2d": [],
+                }
+            )
             path.write_text(json.dumps(data))
 
 
@@ -92,16 +99,23 @@ def test_auto_counts_the_participants_and_reports_a_bystander(tmp_path, caplog):
     count = counts["crowd"]
     assert resolved.ingest.max_people == 3 and resolved.track.max_people == 3 and resolved.ingest.fit_min_views == 3
     assert count.people == 3 and count.bystanders.size == 1 and count.max_views[count.bystanders[0]] == 2
-    assert any("1 bystander(s) seen by fewer than 3 views: reported, not fitted" in r.getMessage()
-               for r in caplog.records)  # fmt: skip
+    assert any(
+        "1 bystander(s) seen by fewer than 3 views: reported, not fitted" in r.getMessage() for r in caplog.records
+    )
     res = run_pipeline(root, str(tmp_path / "w"), resolved, "synchronous", until="ingest", progress=False)
     ing = res.instances[("ingest", "crowd")]
     assert (ing.read_all("persons_few_views") == 1).all()  # reported in every frame
     assert (ing.read_all("persons_found") == 3).all()
     views = ing.read_all("person_views")
     assert (views >= 3).all()  # the slots hold the participants only
-    explicit = run_pipeline(root, str(tmp_path / "w3"), PipelineConfig.model_validate({"ingest": {"max_people": 4}}),
-                            "synchronous", until="ingest", progress=False)  # fmt: skip
+    explicit = run_pipeline(
+        root,
+        str(tmp_path / "w3"),
+        PipelineConfig.model_validate({"ingest": {"max_people": 4}}),
+        "synchronous",
+        until="ingest",
+        progress=False,
+    )
     found = explicit.instances[("ingest", "crowd")].read_all("person_views")
     assert ((found == 2).sum(axis=1) == 1).all()  # with a number and room, the bystander would be fitted
 

@@ -23,8 +23,9 @@ BODY = TOTAL_137.slices["body25"]
 
 
 def _run(tmp_path_factory, people: int, slots: int, until: str = "triangulate"):
-    root, seq = write_crowd(tmp_path_factory.mktemp("crowd") / "seq", people, FRAMES, VIEWS, width=960, height=540,
-                            seed=0)  # fmt: skip
+    root, seq = write_crowd(
+        tmp_path_factory.mktemp("crowd") / "seq", people, FRAMES, VIEWS, width=960, height=540, seed=0
+    )
     work = str(tmp_path_factory.mktemp("work") / "w")
     config = PipelineConfig.model_validate({"ingest": {"max_people": slots}})
     res = run_pipeline(root, work, config, scheduler="synchronous", until="triangulate", progress=False)
@@ -79,7 +80,9 @@ def test_export_of_a_fit_stage_per_person_round_trips(crowd, tmp_path):
         assert motion.frames.tolist() == [0, 1]
         np.testing.assert_array_equal(motion.params, params[:, k])
         assert sorted(p.name for p in (tmp_path / f"person_{k}" / "meshes").iterdir()) == [
-            "mesh_00000000.ply", "mesh_00000001.ply"]  # fmt: skip
+            "mesh_00000000.ply",
+            "mesh_00000001.ply",
+        ]
         assert written[f"glb_person{k}"] == tmp_path / f"person_{k}" / "fit_keypoints.glb"
 
 

@@ -11,8 +11,17 @@ from totalcapture.pipeline.stages.silhouettes import SOURCE_BACKGROUND
 from totalcapture.schemas.config import PipelineConfig
 from totalcapture.schemas.simulation import preset_config
 
-SIM = preset_config("realistic", frames=2, views=6, eval_views=2, width=480, height=270, seed=21,
-                    background_fit_views=True, background_frames=4)  # fmt: skip
+SIM = preset_config(
+    "realistic",
+    frames=2,
+    views=6,
+    eval_views=2,
+    width=480,
+    height=270,
+    seed=21,
+    background_fit_views=True,
+    background_frames=4,
+)
 
 
 @pytest.fixture(scope="module")

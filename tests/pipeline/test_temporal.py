@@ -77,8 +77,9 @@ def test_per_frame_identity_mode_lets_icp_fit_identity(gap_run):
     cfg = PipelineConfig(identity=IdentityConfig(mode="per_frame"))
     r = run_pipeline(seq, str(work), cfg, scheduler="synchronous", until="fit_icp_1", frames="0:2", progress=False)
     assert r.summary.cached["fit_keypoints"] == 5  # frame 3 has no fit_keypoints (its torso fit failed)
-    (new,) = [i for i in ArtifactStore(str(work) + "/store.zarr", create=False).instances("fit_icp_1")
-              if i.key not in before]  # fmt: skip
+    (new,) = [
+        i for i in ArtifactStore(str(work) + "/store.zarr", create=False).instances("fit_icp_1") if i.key not in before
+    ]
     from totalcapture.pipeline.stages.fit import fit_model
     from totalcapture.tasks.capture.identity import identity_columns
 
@@ -214,8 +215,9 @@ def test_flow_images_of_a_video_are_read_forward_as_a_fresh_decode_reads_them(tm
     for i, n in enumerate("abc"):  # around the origin, 3 m away
         a = 2 * np.pi * i / 3
         R = [[np.cos(a), 0, -np.sin(a)], [0, 1, 0], [np.sin(a), 0, np.cos(a)]]
-        cams.append(Camera(name=n, K=[[50.0, 0, 32], [0, 50.0, 24], [0, 0, 1]], R=R, t=(0.0, 0.0, 3.0),
-                           resolution=(64, 48)))  # fmt: skip
+        cams.append(
+            Camera(name=n, K=[[50.0, 0, 32], [0, 50.0, 24], [0, 0, 1]], R=R, t=(0.0, 0.0, 3.0), resolution=(64, 48))
+        )
     write_cameras(seq / "calibration" / "Calib.toml", cams, "toml")
     for n in "abc":
         write_video(seq / "videos" / f"{n}.mp4", [rng.integers(0, 255, (48, 64, 3), np.uint8) for _ in range(14)])
@@ -245,8 +247,12 @@ def test_a_mesh_is_tested_for_visibility_once_per_process():
     fm = fit_model("frankenstein", 1, None)
     verts = lbs.forward(fm.model, fm.model.default_params()).verts
     ids = even_vertex_subset(fm.model.num_verts_out, 300)
-    cams = CameraArrays(K=np.tile(np.eye(3), (2, 1, 1)), dist=np.zeros((2, 5)), R=np.tile(np.eye(3), (2, 1, 1)),
-                        t=np.array([[0.0, 0.0, 3.0], [0.5, 0.0, -3.0]]))  # fmt: skip
+    cams = CameraArrays(
+        K=np.tile(np.eye(3), (2, 1, 1)),
+        dist=np.zeros((2, 5)),
+        R=np.tile(np.eye(3), (2, 1, 1)),
+        t=np.array([[0.0, 0.0, 3.0], [0.5, 0.0, -3.0]]),
+    )
     temporal.clear_caches()
     first = temporal._visible(verts, fm.model.faces, cams, ids, 0.01)
     assert temporal._visible(verts.copy(), fm.model.faces, cams, ids, 0.01) is first
@@ -289,8 +295,10 @@ def test_the_flow_passes_stop_early_with_the_result_of_a_tight_stop(gap_run):
     assert again.summary.count("flow_3", DONE) == 6
     store = ArtifactStore(str(work) + "/store.zarr", create=False)
     early, full = (store.instance("flow_3", r.summary.keys["flow_3"]) for r in (result, again))
-    iters = {n: [store.instance(n, r.summary.keys[n]).read_all("iterations").sum() for r in (result, again)]
-             for n in ("flow_1", "flow_2", "flow_3")}  # fmt: skip
+    iters = {
+        n: [store.instance(n, r.summary.keys[n]).read_all("iterations").sum() for r in (result, again)]
+        for n in ("flow_1", "flow_2", "flow_3")
+    }
     assert all(a < b for a, b in iters.values()), iters
     diff = np.linalg.norm(early.read_all("keypoints") - full.read_all("keypoints"), axis=-1)
     assert np.nanmax(diff) < 3e-3 and np.nanmean(diff) < 1e-4, (np.nanmax(diff), np.nanmean(diff))

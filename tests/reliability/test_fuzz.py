@@ -34,8 +34,13 @@ COUNT = {"examples": 0}
 
 
 def _settings(n: int):
-    return settings(max_examples=n, deadline=None, database=None, derandomize=True,
-                    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])  # fmt: skip
+    return settings(
+        max_examples=n,
+        deadline=None,
+        database=None,
+        derandomize=True,
+        suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+    )
 
 
 @st.composite
@@ -64,20 +69,24 @@ def mutations(draw, data: bytes) -> bytes:
 READERS = {
     "calibration-json": ("seq/calibration_sample.json", lambda r: read_cameras(r / "seq/calibration_sample.json")),
     "sequence-discovery": ("seq/calibration_sample.json", lambda r: discover_sequence(r / "seq")),
-    "openpose": ("seq/openpose/00_00/00_00_00000001_keypoints.json",
-                 lambda r: read_openpose(openpose_path(r / "seq", "00_00", 1))),
+    "openpose": (
+        "seq/openpose/00_00/00_00_00000001_keypoints.json",
+        lambda r: read_openpose(openpose_path(r / "seq", "00_00", 1)),
+    ),
     "toml": ("formats/toml/Calib.toml", lambda r: read_cameras(r / "formats/toml/Calib.toml")),
     "easymocap-intri": ("formats/easymocap/intri.yml", lambda r: read_cameras(r / "formats/easymocap")),
     "easymocap-extri": ("formats/easymocap/extri.yml", lambda r: read_cameras(r / "formats/easymocap")),
     "opencv-yml": ("formats/opencv/00_01.yml", lambda r: read_cameras(r / "formats/opencv")),
     "sequence-yaml": ("seq/sequence.yaml", lambda r: read_sequence_yaml(r / "seq/sequence.yaml")),
-    "pointcloud": ("seq/ptclouds/ptcloud_00000000.ply",
-                   lambda r: read_pointcloud(r / "seq/ptclouds/ptcloud_00000000.ply", 0.01)),
+    "pointcloud": (
+        "seq/ptclouds/ptcloud_00000000.ply",
+        lambda r: read_pointcloud(r / "seq/ptclouds/ptcloud_00000000.ply", 0.01),
+    ),
     "image": ("seq/hdImgs/00_00/00_00_00000000.png", lambda r: read_image(r / "seq", "00_00", 0)),
     "video": ("video.mp4", lambda r: video_info(r / "video.mp4")),
     "dataset": ("dataset.yaml", lambda r: load_sequences(r / "dataset.yaml", "x")),
     "config": ("config.yaml", lambda r: PipelineConfig.from_yaml(r / "config.yaml")),
-}  # fmt: skip
+}
 
 
 def _only_own_errors(reader, root: Path) -> None:
@@ -158,8 +167,26 @@ def test_random_openpose_values_raise_only_our_errors(fuzz_root, field, value, p
 
 
 @_settings(FUZZ_EXAMPLES * 2)
-@given(value=st.dictionaries(st.sampled_from(["units", "fps", "frames", "fit_cameras", "eval_cameras", "y_down",
-                                              "video_offsets", "on_bad_video", 3, "zzz"]), JSON_VALUES, max_size=4))  # fmt: skip
+@given(
+    value=st.dictionaries(
+        st.sampled_from(
+            [
+                "units",
+                "fps",
+                "frames",
+                "fit_cameras",
+                "eval_cameras",
+                "y_down",
+                "video_offsets",
+                "on_bad_video",
+                3,
+                "zzz",
+            ]
+        ),
+        JSON_VALUES,
+        max_size=4,
+    )
+)
 def test_random_sequence_yaml_values_raise_only_our_errors(fuzz_root, value):
     (fuzz_root / "seq/sequence.yaml").write_text(json.dumps(value))
     _only_own_errors(lambda r: discover_sequence(r / "seq"), fuzz_root)

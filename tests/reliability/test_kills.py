@@ -157,8 +157,15 @@ def _finished_tasks(location: str) -> int:
     return sum(len(list(root.glob(f"{s}/*/_status/c/*"))) for s in STAGES)
 
 
-@settings(max_examples=int(os.environ.get("TC_KILL_EXAMPLES", "2")), deadline=None, database=None, derandomize=True,
-          phases=[Phase.explicit, Phase.generate], print_blob=False, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])  # fmt: skip
+@settings(
+    max_examples=int(os.environ.get("TC_KILL_EXAMPLES", "2")),
+    deadline=None,
+    database=None,
+    derandomize=True,
+    phases=[Phase.explicit, Phase.generate],
+    print_blob=False,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
 @given(points=st.lists(KILL_POINT, min_size=6, max_size=6), url=st.booleans())
 # a chain that kills by time early, while most blocks are still to do (the drawn chains may kill late, when the run
 # can finish before its point): the kinds the next test counts do not depend on the machine's speed
@@ -179,8 +186,18 @@ def test_kill_points_survived():
 def test_sigkill_of_the_real_command_then_resume(kill_seq, reference, tmp_path):
     """The installed `totalcapture` console script, killed at a moment and rerun (no fork tricks)."""
     work = tmp_path / "work"
-    cmd = [str(VENV_BIN / "totalcapture"), "run", str(kill_seq), "--work", str(work), "--scheduler", "synchronous",
-           "--no-progress", "--until", "triangulate"]  # fmt: skip
+    cmd = [
+        str(VENV_BIN / "totalcapture"),
+        "run",
+        str(kill_seq),
+        "--work",
+        str(work),
+        "--scheduler",
+        "synchronous",
+        "--no-progress",
+        "--until",
+        "triangulate",
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
     while time.time() < deadline and proc.poll() is None:

@@ -73,8 +73,17 @@ def _slow_child(argv, out):
 
 def test_a_second_run_on_the_same_instances_refuses_naming_the_holder(sample_master, tmp_path, ref):
     work = tmp_path / "work"
-    argv = ["run", str(sample_master), "--work", str(work), "--scheduler", "synchronous", "--no-progress",
-            "--until", "triangulate"]  # fmt: skip
+    argv = [
+        "run",
+        str(sample_master),
+        "--work",
+        str(work),
+        "--scheduler",
+        "synchronous",
+        "--no-progress",
+        "--until",
+        "triangulate",
+    ]
     ctx = multiprocessing.get_context("fork")
     first = ctx.Process(target=_slow_child, args=(argv, str(tmp_path / "first.json")))
     first.start()
@@ -100,13 +109,24 @@ def test_runs_writing_different_instances_coordinate(sample_master, tmp_path, re
     """Two sweeps values at once: ingest is shared (written once), each triangulate instance has its own writer."""
     work = tmp_path / "work"
     run_pipeline(sample_master, str(work), scheduler="synchronous", until="ingest", progress=False)
-    base = ["run", str(sample_master), "--work", str(work), "--scheduler", "synchronous", "--no-progress",
-            "--until", "triangulate"]  # fmt: skip
+    base = [
+        "run",
+        str(sample_master),
+        "--work",
+        str(work),
+        "--scheduler",
+        "synchronous",
+        "--no-progress",
+        "--until",
+        "triangulate",
+    ]
     cfg = tmp_path / "wide.yaml"
     cfg.write_text("triangulate:\n  inlier_threshold_px: 30.0\n")
     ctx = multiprocessing.get_context("fork")
-    procs = [ctx.Process(target=_slow_child, args=(base + extra, str(tmp_path / f"r{i}.json")))
-             for i, extra in enumerate([[], ["--config", str(cfg)]])]  # fmt: skip
+    procs = [
+        ctx.Process(target=_slow_child, args=(base + extra, str(tmp_path / f"r{i}.json")))
+        for i, extra in enumerate([[], ["--config", str(cfg)]])
+    ]
     for p in procs:
         p.start()
     for p in procs:
@@ -141,8 +161,11 @@ def test_stale_locks_are_detected_and_cleared(sample_master, tmp_path, caplog):
     live = dict(far, heartbeat=time.time(), id="live")
     locks.release()
     Path(location + ".locks/ingest/y.json").write_text(json.dumps(live))
-    with pytest.raises(LockError, match=r"ingest/y: stage instance is being written by another run pid \d+ on host "
-                                        r"elsewhere.*last heartbeat 0 s ago"):  # fmt: skip
+    with pytest.raises(
+        LockError,
+        match=r"ingest/y: stage instance is being written by another run pid \d+ on host "
+        r"elsewhere.*last heartbeat 0 s ago",
+    ):
         InstanceLocks(location).acquire(["ingest/x", "ingest/y"])
     assert not Path(location + ".locks/ingest/x.json").exists()  # all or none
 
@@ -177,8 +200,11 @@ def test_corrupt_chunks_are_reported_by_verify_and_recomputed(sample_seq, tmp_pa
     _same(_arrays(work, "ingest")[0], good)
     # `verify --repair` marks the rest for recomputation; the next run rewrites exactly that frame
     assert main(["verify", str(work), "--repair"]) == 0
-    default_key = next(i.key for i in ArtifactStore(str(work) + "/store.zarr", create=False).instances("triangulate")
-                       if i.attrs["config"]["inlier_threshold_px"] != 30.0)  # fmt: skip
+    default_key = next(
+        i.key
+        for i in ArtifactStore(str(work) + "/store.zarr", create=False).instances("triangulate")
+        if i.attrs["config"]["inlier_threshold_px"] != 30.0
+    )
     r = run_pipeline(sample_seq, str(work), scheduler="synchronous", until="triangulate", progress=False)
     assert [(x.stage, x.frame) for x in r.summary.records] == [("triangulate", 5)]
     assert verify_store(str(work))[1] == 0 and default_key == r.summary.keys["triangulate"]

@@ -37,10 +37,13 @@ class Cluster:
         env = {**os.environ, **env, "PYTHONPATH": os.pathsep.join([str(HERE), str(HERE.parent)])}
         dask = str(VENV_BIN / "dask")
         quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL, "env": env}
-        self.scheduler = subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(self.port),
-                                           "--no-dashboard"], **quiet)  # fmt: skip
-        self.workers = [subprocess.Popen([dask, "worker", self.address, "--nthreads", "1", "--no-dashboard",
-                                          *worker_args], **quiet) for _ in range(2)]  # fmt: skip
+        self.scheduler = subprocess.Popen(
+            [dask, "scheduler", "--host", "127.0.0.1", "--port", str(self.port), "--no-dashboard"], **quiet
+        )
+        self.workers = [
+            subprocess.Popen([dask, "worker", self.address, "--nthreads", "1", "--no-dashboard", *worker_args], **quiet)
+            for _ in range(2)
+        ]
         from distributed import Client
 
         deadline = time.time() + 90
@@ -98,8 +101,7 @@ def test_a_worker_killed_mid_task_is_survived(sample_master, tmp_path, toy_refer
 
         t = threading.Thread(target=killer)
         t.start()
-        r = run_pipeline(sample_master, str(work), scheduler=cluster.address, progress=False,
-                         stages=toys.pipeline())  # fmt: skip
+        r = run_pipeline(sample_master, str(work), scheduler=cluster.address, progress=False, stages=toys.pipeline())
         t.join()
         assert killed and cluster.workers[0].poll() is not None, "the worker was not killed during the run"
         assert r.ok and r.summary.count("centroid", DONE) == 8
@@ -118,8 +120,9 @@ def test_a_worker_out_of_memory_fails_that_frame_only(sample_master, tmp_path, t
     cluster = Cluster(["--memory-limit", "600MB"], env)
     try:
         work = tmp_path / "work"
-        r = run_pipeline(sample_master, str(work), scheduler=cluster.address, progress=False,
-                         stages=toys.pipeline(hungry=True))  # fmt: skip
+        r = run_pipeline(
+            sample_master, str(work), scheduler=cluster.address, progress=False, stages=toys.pipeline(hungry=True)
+        )
         failed = [(x.stage, x.frame) for x in r.summary.failed]
         assert failed == [("centroid", toys.HUNGRY_FRAME)], r.summary.failed
         error = r.summary.failed[0].error

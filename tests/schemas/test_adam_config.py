@@ -42,9 +42,15 @@ def test_fitting_adam_selects_the_bundled_asset_or_a_users_file(tmp_path):
     bundled = PipelineConfig().with_model("adam")
     assert bundled.flow.model == "adam" and bundled.fit_icp.model_file is None
     path = tmp_path / "adam.npz"
-    (tmp_path / "c.yaml").write_text(yaml.safe_dump({"fit_torso": {"model": "adam", "model_file": {"path": str(path)}},
-                                                     "fit_keypoints": {"model": "adam", "model_file": {"path": str(path)}},
-                                                     "fit_icp": {"model": "adam", "model_file": {"path": str(path)}}}))  # fmt: skip
+    (tmp_path / "c.yaml").write_text(
+        yaml.safe_dump(
+            {
+                "fit_torso": {"model": "adam", "model_file": {"path": str(path)}},
+                "fit_keypoints": {"model": "adam", "model_file": {"path": str(path)}},
+                "fit_icp": {"model": "adam", "model_file": {"path": str(path)}},
+            }
+        )
+    )
     cfg = PipelineConfig.from_yaml(tmp_path / "c.yaml")
     assert cfg.identity.model_file.path == path and cfg.flow.model_file.path == path  # inherited
     assert PipelineConfig.model_validate(cfg.model_dump(mode="json")) == cfg

@@ -151,8 +151,12 @@ def test_groundtruth_matches_anny_native_pose(src, models, extras):
         trunc.append(np.linalg.norm(ap.to_model(full) - ap.to_model(rest["rest_vertices"][0].numpy()), axis=1))
         # pose of the exported model from Anny's bone poses: T = W P^-1, G_model = M G M^T
         w_, p_ = out["bone_poses"][0].numpy(), rest["rest_bone_poses"][0].numpy()
-        g = np.einsum("ij,bjk,lk->bil", ap.M_ANNY_TO_MODEL, w_[:, :3, :3] @ np.transpose(p_[:, :3, :3], (0, 2, 1)),
-                      ap.M_ANNY_TO_MODEL)  # fmt: skip
+        g = np.einsum(
+            "ij,bjk,lk->bil",
+            ap.M_ANNY_TO_MODEL,
+            w_[:, :3, :3] @ np.transpose(p_[:, :3, :3], (0, 2, 1)),
+            ap.M_ANNY_TO_MODEL,
+        )
         local = g.copy()
         local[1:] = np.transpose(g[model.parents[1:]], (0, 2, 1)) @ g[1:]
         joints = model.joints_template + model.joint_shapedirs @ beta
@@ -160,8 +164,10 @@ def test_groundtruth_matches_anny_native_pose(src, models, extras):
         ours, _, _ = verify_lbs(model, local, beta, psi, trans)
         errs.append(np.linalg.norm(ours - ap.to_model(out["vertices"][0].numpy()), axis=1))
     e, t = np.concatenate(errs) * 1e3, np.concatenate(trunc) * 1e3
-    print(f"groundtruth vs Anny: max {e.max():.4f} mm mean {e.mean():.5f} mm; "
-          f"PCA truncation mean {t.mean():.2f} mm max {t.max():.2f} mm")  # fmt: skip
+    print(
+        f"groundtruth vs Anny: max {e.max():.4f} mm mean {e.mean():.5f} mm; "
+        f"PCA truncation mean {t.mean():.2f} mm max {t.max():.2f} mm"
+    )
     assert e.max() <= 0.1
 
 
@@ -209,8 +215,10 @@ def test_part_matches_anny(src, models, extras, name):
     if "interp_indptr" in ex:
         import scipy.sparse as sp
 
-        interp = sp.csr_array((ex["interp_data"].astype(np.float64), ex["interp_indices"], ex["interp_indptr"]),
-                              shape=tuple(ex["interp_shape"]))  # fmt: skip
+        interp = sp.csr_array(
+            (ex["interp_data"].astype(np.float64), ex["interp_indices"], ex["interp_indptr"]),
+            shape=tuple(ex["interp_shape"]),
+        )
     errs, trunc = [], []
     ids = random_identity(src, rng, 20)
     for s_ in range(20):
@@ -233,8 +241,10 @@ def test_part_matches_anny(src, models, extras, name):
         errs.append(np.linalg.norm(ours - ref, axis=1))
         trunc.append(np.linalg.norm(full_rest - proj_rest, axis=1))
     e, t = np.concatenate(errs) * 1e3, np.concatenate(trunc) * 1e3
-    print(f"{name} vs Anny: max {e.max():.4f} mm mean {e.mean():.5f} mm; "
-          f"PCA truncation (arbitrary identities) mean {t.mean():.2f} mm max {t.max():.2f} mm")  # fmt: skip
+    print(
+        f"{name} vs Anny: max {e.max():.4f} mm mean {e.mean():.5f} mm; "
+        f"PCA truncation (arbitrary identities) mean {t.mean():.2f} mm max {t.max():.2f} mm"
+    )
     # the body part interpolates skinning weights across the decimated triangles (not exact under pose)
     assert e.max() <= (5.0 if interp is not None else 0.1)
     if interp is not None:

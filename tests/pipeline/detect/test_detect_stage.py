@@ -88,8 +88,9 @@ def test_the_graph_detects_and_ingest_reads_it(undetected, tmp_path):
     from totalcapture.pipeline.stages.sources import most_confident
 
     config = PipelineConfig(detect=DetectConfig(track_frames=3))
-    result = run_pipeline(str(undetected), str(tmp_path / "work"), config, "synchronous", until="triangulate",
-                          progress=False)  # fmt: skip
+    result = run_pipeline(
+        str(undetected), str(tmp_path / "work"), config, "synchronous", until="triangulate", progress=False
+    )
     name = next(iter(result.plan.contexts))
     det, ing, tri = (result.instances[(s, name)] for s in ("detect", "ingest", "triangulate"))
     assert det.block == 3 and (det.status() == DONE).all() and (ing.status() == DONE).all()
@@ -127,16 +128,18 @@ def test_one_person_per_image_is_holistic_on_the_whole_image(undetected, tmp_pat
     from totalcapture.pipeline.io.panoptic import discover_sequence, read_frame_detections
 
     config = PipelineConfig(detect=DetectConfig(track_frames=5, max_people=1))
-    result = run_pipeline(str(undetected), str(tmp_path / "work"), config, "synchronous", until="ingest",
-                          progress=False)  # fmt: skip
+    result = run_pipeline(
+        str(undetected), str(tmp_path / "work"), config, "synchronous", until="ingest", progress=False
+    )
     name = next(iter(result.plan.contexts))
     det = result.instances[("detect", name)]
     kp, count = det.read_all("keypoints2d"), det.read_all("people_count")
     assert kp.shape[2] == 1 and set(np.unique(count)) <= {-1, 0, 1} and (count == 1).mean() >= 0.75
     cli_seq = tmp_path / "cli_seq"
     shutil.copytree(undetected, cli_seq)
-    detect_sequence(discover_sequence(str(cli_seq)), settings=DetectorSettings(max_people=1), chunk_frames=5,
-                    progress=False)  # fmt: skip
+    detect_sequence(
+        discover_sequence(str(cli_seq)), settings=DetectorSettings(max_people=1), chunk_frames=5, progress=False
+    )
     man = discover_sequence(str(cli_seq))
     for i, f in enumerate(man.frames):
         written, _ = read_frame_detections(man, f, man.rig.fit_cameras)

@@ -38,8 +38,16 @@ def test_detect_from_videos_writes_openpose_and_records_a_short_video(tmp_path):
     from totalcapture.schemas.camera import Camera
 
     seq = tmp_path / "seq"
-    cams = [Camera(name=n, K=[[80.0, 0, 64], [0, 80.0, 48], [0, 0, 1]], R=np.eye(3).tolist(), t=(x, 0.0, 3.0),
-                   resolution=(128, 96)) for n, x in (("a", 0.0), ("b", 1.0))]  # fmt: skip
+    cams = [
+        Camera(
+            name=n,
+            K=[[80.0, 0, 64], [0, 80.0, 48], [0, 0, 1]],
+            R=np.eye(3).tolist(),
+            t=(x, 0.0, 3.0),
+            resolution=(128, 96),
+        )
+        for n, x in (("a", 0.0), ("b", 1.0))
+    ]
     write_cameras(seq / "calibration" / "Calib.toml", cams, "toml")
     write_video(seq / "videos" / "a.mp4", [np.full((96, 128, 3), 90, np.uint8)] * 3)
     write_video(seq / "videos" / "b.mp4", [np.full((96, 128, 3), 90, np.uint8)] * 2)

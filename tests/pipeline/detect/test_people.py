@@ -18,8 +18,9 @@ FRAMES, VIEWS = 3, 4
 def rendered(tmp_path_factory):
     from totalcapture.pipeline.sim.crowd_render import write_crowd_images
 
-    return write_crowd_images(tmp_path_factory.mktemp("rendered") / "seq", people=2, frames=FRAMES, views=VIEWS,
-                              width=640, height=360, seed=0)  # fmt: skip
+    return write_crowd_images(
+        tmp_path_factory.mktemp("rendered") / "seq", people=2, frames=FRAMES, views=VIEWS, width=640, height=360, seed=0
+    )
 
 
 def _truth(seq, manifest):

@@ -31,12 +31,15 @@ def _config(block: int) -> PipelineConfig:
 
 @pytest.fixture(scope="module")
 def seq(tmp_path_factory):
-    return write_sample(tmp_path_factory.mktemp("blocks") / "seq", n_frames=11, n_views=5, width=480, height=270,
-                        seed=4)  # fmt: skip
+    return write_sample(
+        tmp_path_factory.mktemp("blocks") / "seq", n_frames=11, n_views=5, width=480, height=270, seed=4
+    )
 
 
 def _run(seq, work, block, scheduler="synchronous", **kw):
-    return run_pipeline(seq, str(work), _config(block), scheduler=scheduler, workers=2, stages=PIPELINE, progress=False, **kw)  # fmt: skip
+    return run_pipeline(
+        seq, str(work), _config(block), scheduler=scheduler, workers=2, stages=PIPELINE, progress=False, **kw
+    )
 
 
 def _arrays(work) -> dict[str, np.ndarray]:
@@ -181,14 +184,16 @@ def test_a_killed_block_keeps_the_frames_it_wrote_and_resume_computes_the_rest(s
             raise _Kill
         return original(keypoints3d, config)
 
-    stages = [s if s.name != "centroid" else
-              dataclasses.replace(s, func=dying, inputs={**s.inputs, "frame": G.Input("context.frame")})
-              for s in PIPELINE]  # fmt: skip
+    stages = [
+        s
+        if s.name != "centroid"
+        else dataclasses.replace(s, func=dying, inputs={**s.inputs, "frame": G.Input("context.frame")})
+        for s in PIPELINE
+    ]
     monkeypatch.setattr(G, "FLUSH_S", 0.0)  # write after every frame
     work = tmp_path / "work"
     with pytest.raises(_Kill):
-        run_pipeline(seq, str(work), _config(4), scheduler="synchronous", stages=stages,
-                     progress=False)  # fmt: skip
+        run_pipeline(seq, str(work), _config(4), scheduler="synchronous", stages=stages, progress=False)
     store = ArtifactStore(str(work) + "/store.zarr", create=False)
     status = store.instances("centroid")[0].status()
     assert (status[4:6] == DONE).all() and (status[6:8] == MISSING).all()  # block 4..7 kept frames 4 and 5

@@ -34,8 +34,9 @@ def test_writing_the_manifest_regenerates_artifacts_and_keeps_assets(tmp_path):
     data = yaml.safe_load(current)
     assert set(data) == {"artifacts", "assets"}
     generated = current.split("\nassets:")[0]
-    assert not any(line.lstrip().startswith(("<<", "&")) or ": &" in line or ": *" in line
-                   for line in generated.splitlines()), "no YAML anchors or aliases"  # fmt: skip
+    assert not any(
+        line.lstrip().startswith(("<<", "&")) or ": &" in line or ": *" in line for line in generated.splitlines()
+    ), "no YAML anchors or aliases"
     with pytest.raises(ValueError, match="no top-level `assets:` section"):
         manifest_text(STAGES, "artifacts: {}\n")
 

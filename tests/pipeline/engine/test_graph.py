@@ -44,8 +44,18 @@ def test_wiring_errors_name_the_offending_pieces():
     def wrong_signature(detections, config):
         return {}
 
-    bad = [*STAGES[:2], Stage("triangulate", wrong_signature, {"detections2d": Input("ingest.detections2d")},
-                            STAGES[3].outputs, "triangulate", "1", _sizes)]  # fmt: skip
+    bad = [
+        *STAGES[:2],
+        Stage(
+            "triangulate",
+            wrong_signature,
+            {"detections2d": Input("ingest.detections2d")},
+            STAGES[3].outputs,
+            "triangulate",
+            "1",
+            _sizes,
+        ),
+    ]
     with pytest.raises(WiringError, match=r"inputs \['detections2d'\] are not parameters of .*wrong_signature"):
         check_wiring(bad)
     undeclared = STAGES + [dataclasses.replace(TOY[0], outputs=("centroid",))]  # names without declarations

@@ -78,8 +78,17 @@ def test_one_bad_frame_does_not_sink_the_run(sample_seq, tmp_path):
 def test_cli_exit_codes_and_messages(sample_seq, tmp_path):
     openpose_path(sample_seq, "00_01", 2).write_text("{not json")
     work = tmp_path / "work"
-    cmd = [str(VENV_BIN / "totalcapture"), "run", str(sample_seq), "--work", str(work), "--scheduler", "synchronous",
-           "--until", "triangulate"]  # fmt: skip
+    cmd = [
+        str(VENV_BIN / "totalcapture"),
+        "run",
+        str(sample_seq),
+        "--work",
+        str(work),
+        "--scheduler",
+        "synchronous",
+        "--until",
+        "triangulate",
+    ]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert p.returncode == 1, p.stderr
     assert "1 task(s) failed" in p.stdout and "00_01_00000002_keypoints.json: malformed JSON" in p.stdout
@@ -131,12 +140,22 @@ def test_real_distributed_cluster(sample_master, tmp_path, reference):
     port = _free_port()
     addr = f"tcp://127.0.0.1:{port}"
     dask = str(VENV_BIN / "dask")
-    procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]  # fmt: skip
+    procs = [
+        subprocess.Popen(
+            [dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+    ]
     try:
         for _ in range(2):
-            procs.append(subprocess.Popen([dask, "worker", addr, "--nthreads", "1", "--no-dashboard"],
-                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))  # fmt: skip
+            procs.append(
+                subprocess.Popen(
+                    [dask, "worker", addr, "--nthreads", "1", "--no-dashboard"],
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL,
+                )
+            )
         deadline = time.time() + 60
         while True:
             try:
@@ -161,8 +180,18 @@ def test_real_distributed_cluster(sample_master, tmp_path, reference):
 def test_resume_after_sigkill_recomputes_only_unfinished_frames(tmp_path):
     seq = write_sample(tmp_path / "seq", n_frames=300, n_views=8, width=640, height=360, seed=3)
     work = tmp_path / "work"
-    cmd = [str(VENV_BIN / "totalcapture"), "run", str(seq), "--work", str(work), "--scheduler", "synchronous",
-           "--no-progress", "--until", "triangulate"]  # fmt: skip
+    cmd = [
+        str(VENV_BIN / "totalcapture"),
+        "run",
+        str(seq),
+        "--work",
+        str(work),
+        "--scheduler",
+        "synchronous",
+        "--no-progress",
+        "--until",
+        "triangulate",
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     store_path = work / "store.zarr"
     deadline = time.time() + 120
@@ -180,8 +209,10 @@ def test_resume_after_sigkill_recomputes_only_unfinished_frames(tmp_path):
     proc.wait(timeout=30)
     assert killed_at is not None, f"run finished before it could be killed: {proc.stderr.read().decode()[-2000:]}"
     store = ArtifactStore(str(store_path), create=False)
-    unfinished = {s: int((store.instances(s)[0].status() != DONE).sum()) if store.instances(s) else 300
-                  for s in ("ingest", "triangulate")}  # fmt: skip
+    unfinished = {
+        s: int((store.instances(s)[0].status() != DONE).sum()) if store.instances(s) else 300
+        for s in ("ingest", "triangulate")
+    }
     assert 0 < unfinished["ingest"] + unfinished["triangulate"] < 600
     subprocess.run(cmd, check=True, capture_output=True, timeout=300)
     logs = sorted((work / "runs").glob("run_*.json"))

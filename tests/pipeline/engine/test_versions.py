@@ -164,8 +164,15 @@ def test_a_config_section_edit_moves_only_the_stages_of_that_section():
 
 def _toy_stage(module, version):
     x = ArrayDecl(dims=("frame",), dtype="float32", chunks=(1,))
-    return Stage(name="toy", func=module.run, inputs={}, outputs={"x": x}, config_section="triangulate",
-                 version=version, dim_sizes=module.sizes)  # fmt: skip
+    return Stage(
+        name="toy",
+        func=module.run,
+        inputs={},
+        outputs={"x": x},
+        config_section="triangulate",
+        version=version,
+        dim_sizes=module.sizes,
+    )
 
 
 def test_a_code_change_without_a_version_bump_fails(tmp_path, monkeypatch):

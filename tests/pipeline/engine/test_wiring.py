@@ -39,7 +39,7 @@ def dataset_file(tmp_path_factory):
 
 
 def _run(seq, work, scheduler, **kw):
-    return run_pipeline(seq, str(work), scheduler=scheduler, workers=2, stages=PIPELINE, progress=False, **kw)  # fmt: skip
+    return run_pipeline(seq, str(work), scheduler=scheduler, workers=2, stages=PIPELINE, progress=False, **kw)
 
 
 def _store(work) -> ArtifactStore:
@@ -189,7 +189,7 @@ def test_optional_stencil_fills_a_failed_frame_and_reruns_when_it_is_fixed(sampl
     path.write_text("{not json")
 
     def run():
-        return run_pipeline(sample_seq, str(work), scheduler=scheduler, workers=2, stages=GAP_PIPELINE, progress=False)  # fmt: skip
+        return run_pipeline(sample_seq, str(work), scheduler=scheduler, workers=2, stages=GAP_PIPELINE, progress=False)
 
     r = run()
     assert [(x.stage, x.frame) for x in r.summary.records if x.status == 2] == [("ingest", 3)]
@@ -227,23 +227,46 @@ def test_wiring_errors_for_the_new_kinds():
     from engine_toys import _stage, centred, centroid, decl, smooth
     from totalcapture.pipeline.engine.graph import Input
 
-    bad_stencil = [*PIPELINE[:5], _stage("smooth", smooth, {"centroid": Input("centroid.centroid", offsets=(-1, 1))},
-                                         PIPELINE[5].outputs)]  # fmt: skip
+    bad_stencil = [
+        *PIPELINE[:5],
+        _stage("smooth", smooth, {"centroid": Input("centroid.centroid", offsets=(-1, 1))}, PIPELINE[5].outputs),
+    ]
     with pytest.raises(WiringError, match=r"a stencil must include offset 0"):
         check_wiring(bad_stencil)
-    stencil_on_reduction = [*PIPELINE[:5], PIPELINE[7],
-                            _stage("centred", centred, {"centroid": Input("centroid.centroid"),
-                                                        "mean_centroid": Input("reduce.mean_centroid", offsets=(-1, 0))},
-                                   {"centred": decl(("frame", "person", "xyz"))})]  # fmt: skip
+    stencil_on_reduction = [
+        *PIPELINE[:5],
+        PIPELINE[7],
+        _stage(
+            "centred",
+            centred,
+            {"centroid": Input("centroid.centroid"), "mean_centroid": Input("reduce.mean_centroid", offsets=(-1, 0))},
+            {"centred": decl(("frame", "person", "xyz"))},
+        ),
+    ]
     with pytest.raises(WiringError, match=r"offsets \(-1, 0\) need a per-frame stage reading a per-frame stage"):
         check_wiring(stencil_on_reduction)
-    frame_dims = [s if s.name != "reduce" else dataclasses.replace(s, outputs={
-        "mean_centroid": decl(("frame", "person", "xyz")), "frames_used": decl(("person",), "int32")}) for s in PIPELINE]  # fmt: skip
+    frame_dims = [
+        s
+        if s.name != "reduce"
+        else dataclasses.replace(
+            s, outputs={"mean_centroid": decl(("frame", "person", "xyz")), "frames_used": decl(("person",), "int32")}
+        )
+        for s in PIPELINE
+    ]
     with pytest.raises(WiringError, match=r"reduce.mean_centroid: a reduction's arrays have dims of their own"):
         check_wiring(frame_dims)
     with pytest.raises(WiringError, match=r"unknown context value 'images'"):
-        check_wiring([*PIPELINE[:4], _stage("centroid", centroid, {"keypoints3d": Input("context.images")},
-                                            {"centroid": decl(("frame", "person", "xyz"))})])  # fmt: skip
+        check_wiring(
+            [
+                *PIPELINE[:4],
+                _stage(
+                    "centroid",
+                    centroid,
+                    {"keypoints3d": Input("context.images")},
+                    {"centroid": decl(("frame", "person", "xyz"))},
+                ),
+            ]
+        )
 
 
 def test_dataset_file_errors_name_the_file(tmp_path, sample_master):
@@ -285,8 +308,14 @@ def test_status_export_and_sweep_understand_datasets(dataset_file, tmp_path):
     gt = dataset_file.parent / "walk_b" / "gt"
     per_stage = evaluate(work, gt, sequence="second")
     assert per_stage["triangulate"]["frames"] == 5 and per_stage["triangulate"]["body_mm"] < 20
-    text, results = runner.run_sweep(dataset_file, work, "triangulate.min_confidence=0.1,0.3", until="triangulate",
-                                     scheduler="synchronous", progress=False)  # fmt: skip
+    text, results = runner.run_sweep(
+        dataset_file,
+        work,
+        "triangulate.min_confidence=0.1,0.3",
+        until="triangulate",
+        scheduler="synchronous",
+        progress=False,
+    )
     assert results[0].summary.records == []  # 0.1 is the default: cached
     assert results[1].summary.count("triangulate", DONE) == 11 and results[1].summary.count("ingest", DONE) == 0
     assert "0.3" in text

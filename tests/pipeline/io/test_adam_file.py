@@ -14,9 +14,12 @@ from totalcapture.tasks.models.synthetic import body_region_masks, make_body, ma
 @pytest.fixture(scope="module")
 def adam():
     masks = body_region_masks()
-    fm = build_frankenstein(make_body(), PartSpec(make_face(), masks["face"], "head"),
-                            PartSpec(make_hand("left"), masks["hand_left"], "left_wrist"),
-                            PartSpec(make_hand("right"), masks["hand_right"], "right_wrist"))  # fmt: skip
+    fm = build_frankenstein(
+        make_body(),
+        PartSpec(make_face(), masks["face"], "head"),
+        PartSpec(make_hand("left"), masks["hand_left"], "left_wrist"),
+        PartSpec(make_hand("right"), masks["hand_right"], "right_wrist"),
+    )
     m = fm.model
     rng = np.random.default_rng(0)
     cols = np.arange(m.param_slices["body_identity"].start, m.param_slices["face_identity"].stop)
@@ -26,8 +29,15 @@ def adam():
         p[cols] = rng.standard_normal(cols.size)
         verts.append(lbs.forward(m, p).verts.copy())
     space = fit_shape_space(np.stack(verts), 4)
-    return build_adam(m, seam_loops_of(fm), space.mean, space.components, space.stddev,
-                      space.explained_variance_ratio, joint_samples=8)  # fmt: skip
+    return build_adam(
+        m,
+        seam_loops_of(fm),
+        space.mean,
+        space.components,
+        space.stddev,
+        space.explained_variance_ratio,
+        joint_samples=8,
+    )
 
 
 def test_round_trip(adam, tmp_path):
@@ -56,12 +66,18 @@ def _rewrite(path, out, **changes):
 def test_files_that_do_not_match_the_code_are_clear_errors(adam, tmp_path):
     good = save_adam(tmp_path / "adam.npz", adam)
     plain = save_model(tmp_path / "plain.npz", adam.model)
-    with pytest.raises(ModelFileError, match=r"plain\.npz: not an Adam model file \(no 'adam_format_version'; looks "
-                                             r"like a plain model file\)"):  # fmt: skip
+    with pytest.raises(
+        ModelFileError,
+        match=r"plain\.npz: not an Adam model file \(no 'adam_format_version'; looks "
+        r"like a plain model file\)",
+    ):
         load_adam(plain)
     future = _rewrite(good, tmp_path / "future.npz", adam_format_version=np.asarray(ADAM_FORMAT_VERSION + 1))
-    with pytest.raises(ModelFileError, match=rf"future\.npz: Adam format version {ADAM_FORMAT_VERSION + 1}, this code "
-                                             rf"reads version {ADAM_FORMAT_VERSION}"):  # fmt: skip
+    with pytest.raises(
+        ModelFileError,
+        match=rf"future\.npz: Adam format version {ADAM_FORMAT_VERSION + 1}, this code "
+        rf"reads version {ADAM_FORMAT_VERSION}",
+    ):
         load_adam(future)
     cut = _rewrite(good, tmp_path / "cut.npz", adam_source_vertex=np.arange(3))
     with pytest.raises(ModelFileError, match=r"cut\.npz: array 'adam_source_vertex' has shape \(3,\), expected"):
@@ -87,8 +103,11 @@ def test_fitting_a_missing_or_wrong_adam_file_names_it(adam, tmp_path, monkeypat
 
     monkeypatch.setattr(models, "ASSETS", tmp_path)
     models.adam_model.cache_clear()  # the bundled one may be loaded already
-    with pytest.raises(FileNotFoundError, match=r"adam\.npz: the bundled Adam model is missing; build one with "
-                                                r"`totalcapture adam build"):  # fmt: skip
+    with pytest.raises(
+        FileNotFoundError,
+        match=r"adam\.npz: the bundled Adam model is missing; build one with "
+        r"`totalcapture adam build",
+    ):
         models.get_model("adam")
     plain = save_model(tmp_path / "plain.npz", adam.model)
     with pytest.raises(InputError, match=r"plain\.npz: not an Adam model file"):

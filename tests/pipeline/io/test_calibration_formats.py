@@ -27,9 +27,16 @@ def _cameras(n=3, seed=0):
     out = []
     for i in range(n):
         R = Rotation.from_rotvec(rng.normal(size=3)).as_matrix()
-        out.append(Camera(name=f"00_{i:02d}", K=[[1100.0 + i, 0, 955.5], [0, 1104.0, 541.25], [0, 0, 1]],
-                          distortion=(-0.2, 0.05, 1e-3, -1e-3, 0.01 * i), R=R.tolist(),
-                          t=tuple(rng.normal(size=3) * 2), resolution=(1920, 1080)))  # fmt: skip
+        out.append(
+            Camera(
+                name=f"00_{i:02d}",
+                K=[[1100.0 + i, 0, 955.5], [0, 1104.0, 541.25], [0, 0, 1]],
+                distortion=(-0.2, 0.05, 1e-3, -1e-3, 0.01 * i),
+                R=R.tolist(),
+                t=tuple(rng.normal(size=3) * 2),
+                resolution=(1920, 1080),
+            )
+        )
     return out
 
 
@@ -92,8 +99,10 @@ def test_cli_convert_chain_and_sequence_recognition(tmp_path):
     assert (
         main(["calib", "convert", str(DATA / "pose2sim_Calib_scene.toml"), str(tmp_path / "calibration_a.json")]) == 0
     )
-    assert main(["calib", "convert", str(tmp_path / "calibration_a.json"), str(seq / "calibration"),
-                 "--to", "easymocap"]) == 0  # fmt: skip
+    assert (
+        main(["calib", "convert", str(tmp_path / "calibration_a.json"), str(seq / "calibration"), "--to", "easymocap"])
+        == 0
+    )
     assert find_calibration(seq) == (seq / "calibration", "easymocap")
     a, _ = read_cameras(DATA / "pose2sim_Calib_scene.toml")
     b, _ = read_cameras(seq / "calibration")

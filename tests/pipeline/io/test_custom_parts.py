@@ -17,8 +17,14 @@ from totalcapture.schemas.keypoints import TOTAL_137
 from totalcapture.tasks.models.synthetic import make_body, make_face, make_hand
 
 # the synthetic body has 19 joints, so the SMPL reader names them joint_<j>
-OPTIONS = {"body_identity": 4, "face_identity": 5, "face_expression": 4, "face_attach": "joint_12",
-           "hand_left_attach": "joint_15", "hand_right_attach": "joint_16"}  # fmt: skip
+OPTIONS = {
+    "body_identity": 4,
+    "face_identity": 5,
+    "face_expression": 4,
+    "face_attach": "joint_12",
+    "hand_left_attach": "joint_15",
+    "hand_right_attach": "joint_16",
+}
 
 
 @pytest.fixture
@@ -39,12 +45,33 @@ def _instances(work, stage):
 
 def test_run_fits_a_frankenstein_of_the_users_parts(part_files, sample_seq, tmp_path):
     cfg = tmp_path / "parts.yaml"
-    cfg.write_text(yaml.safe_dump({s: {"model": "custom", "parts": {"body": {"path": "placeholder.npz"}, **OPTIONS}}
-                                   for s in ("fit_torso", "fit_keypoints", "fit_icp")}))  # fmt: skip
+    cfg.write_text(
+        yaml.safe_dump(
+            {
+                s: {"model": "custom", "parts": {"body": {"path": "placeholder.npz"}, **OPTIONS}}
+                for s in ("fit_torso", "fit_keypoints", "fit_icp")
+            }
+        )
+    )
     spec = ",".join(f"{role}={path}" for role, path in part_files.items())
     work = tmp_path / "work"
-    args = ["run", str(sample_seq), "--work", str(work), "--config", str(cfg), "--model-parts", spec,
-            "--until", "fit_keypoints", "--frames", "0:2", "--scheduler", "synchronous", "--no-progress"]  # fmt: skip
+    args = [
+        "run",
+        str(sample_seq),
+        "--work",
+        str(work),
+        "--config",
+        str(cfg),
+        "--model-parts",
+        spec,
+        "--until",
+        "fit_keypoints",
+        "--frames",
+        "0:2",
+        "--scheduler",
+        "synchronous",
+        "--no-progress",
+    ]
     assert main(args) == 0
     (inst,) = _instances(work, "fit_keypoints")
     parts = inst.attrs["config"]["parts"]

@@ -50,7 +50,9 @@ def test_bvh_of_a_rigid_rig_has_rotation_channels_only(motion, tmp_path):
 
 def test_bvh_reader_names_a_broken_file(tmp_path):
     bad = tmp_path / "bad.bvh"
-    bad.write_text("HIERARCHY\nROOT a\n{\nOFFSET 0 0 0\nCHANNELS 3 Xrotation Yrotation Zrotation\n}\nMOTION\n"
-                   "Frames: 2\nFrame Time: 0.1\n0 0 0\n")  # fmt: skip
+    bad.write_text(
+        "HIERARCHY\nROOT a\n{\nOFFSET 0 0 0\nCHANNELS 3 Xrotation Yrotation Zrotation\n}\nMOTION\n"
+        "Frames: 2\nFrame Time: 0.1\n0 0 0\n"
+    )
     with pytest.raises(ExportError, match="bad.bvh: MOTION has 3 values, expected 2 frames x 3 channels"):
         read_bvh(bad)

@@ -33,8 +33,14 @@ def test_glb_passes_the_khronos_validator(glb):
         pytest.skip(
             f"node or the npm package gltf-validator missing (install with .ci/web-deps.sh into {NODE_MODULES})"
         )
-    run = subprocess.run(["node", str(Path(__file__).with_name("validate_gltf.cjs")), str(glb[0])], capture_output=True,
-                         text=True, env={**os.environ, "NODE_PATH": str(NODE_MODULES)}, timeout=60, check=False)  # fmt: skip
+    run = subprocess.run(
+        ["node", str(Path(__file__).with_name("validate_gltf.cjs")), str(glb[0])],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "NODE_PATH": str(NODE_MODULES)},
+        timeout=60,
+        check=False,
+    )
     assert run.returncode == 0, run.stderr
     report = json.loads(run.stdout)
     assert report["issues"]["numErrors"] == 0, report["issues"]["messages"][:5]

@@ -74,8 +74,10 @@ def test_easymocap_layout(keypoints, motion, tmp_path):
 def test_params_npz_reloads_and_reposes(motion, tmp_path):
     path = write_params_npz(tmp_path / "params.npz", motion)
     data = np.load(path)
-    assert data["body_pose"].shape == (3, motion.model.param_slices["body_pose"].stop
-                                       - motion.model.param_slices["body_pose"].start)  # fmt: skip
+    assert data["body_pose"].shape == (
+        3,
+        motion.model.param_slices["body_pose"].stop - motion.model.param_slices["body_pose"].start,
+    )
     loaded = load_params(path)
     np.testing.assert_array_equal(loaded.frames, motion.frames)
     np.testing.assert_allclose(loaded.repose(1).verts, forward(motion.model, motion.params[1]).verts, atol=1e-9)

@@ -22,8 +22,14 @@ def _camera(name, rng):
     from scipy.spatial.transform import Rotation
 
     R = Rotation.from_rotvec(rng.normal(size=3)).as_matrix()
-    return Camera(name=name, K=[[1100.0, 0, 960], [0, 1105.0, 540], [0, 0, 1]], distortion=(-0.2, 0.05, 1e-3, -1e-3, 0.0),
-                  R=R.tolist(), t=tuple(rng.normal(size=3)), resolution=(1920, 1080))  # fmt: skip
+    return Camera(
+        name=name,
+        K=[[1100.0, 0, 960], [0, 1105.0, 540], [0, 0, 1]],
+        distortion=(-0.2, 0.05, 1e-3, -1e-3, 0.0),
+        R=R.tolist(),
+        t=tuple(rng.normal(size=3)),
+        resolution=(1920, 1080),
+    )
 
 
 def test_calibration_round_trip_converts_cm_to_m(tmp_path):

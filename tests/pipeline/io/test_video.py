@@ -33,8 +33,11 @@ def _rig(names, size=(64, 48)):
     for i, n in enumerate(names):
         a = 2 * np.pi * i / len(names)
         R = np.array([[np.cos(a), 0, -np.sin(a)], [0, 1, 0], [np.sin(a), 0, np.cos(a)]])
-        out.append(Camera(name=n, K=[[50.0, 0, 32], [0, 50.0, 24], [0, 0, 1]], R=R.tolist(), t=(0.0, 0.0, 3.0),
-                          resolution=size))  # fmt: skip
+        out.append(
+            Camera(
+                name=n, K=[[50.0, 0, 32], [0, 50.0, 24], [0, 0, 1]], R=R.tolist(), t=(0.0, 0.0, 3.0), resolution=size
+            )
+        )
     return out
 
 

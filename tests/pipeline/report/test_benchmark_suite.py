@@ -24,12 +24,14 @@ def test_defaults_run_the_whole_pipeline_on_the_dev_seeds():
 
 
 def test_aggregate_is_mean_and_std_over_seeds_and_counts_finite_values():
-    runs = {"realistic": {
-        201: {"stages": {"flow_3": {"body_mm": 10.0, "face_mm": 4.0, "fit_vs_true_iou": 0.9}}},
-        202: {"stages": {"flow_3": {"body_mm": 20.0, "face_mm": 6.0, "fit_vs_true_iou": float("nan")}}},
-        203: {"stages": {"flow_3": {"body_mm": 30.0, "face_mm": 8.0, "fit_vs_true_iou": 0.95}}},
-        204: {"stages": {"gt": {"body_mm": 0.0}}},
-    }}  # fmt: skip
+    runs = {
+        "realistic": {
+            201: {"stages": {"flow_3": {"body_mm": 10.0, "face_mm": 4.0, "fit_vs_true_iou": 0.9}}},
+            202: {"stages": {"flow_3": {"body_mm": 20.0, "face_mm": 6.0, "fit_vs_true_iou": float("nan")}}},
+            203: {"stages": {"flow_3": {"body_mm": 30.0, "face_mm": 8.0, "fit_vs_true_iou": 0.95}}},
+            204: {"stages": {"gt": {"body_mm": 0.0}}},
+        }
+    }
     row = aggregate(runs)["realistic"]["flow_3"]
     assert row["face_mm"] == {"mean": 6.0, "std": math.sqrt(8 / 3), "n": 3}
     assert math.isclose(row["fit_vs_true_iou"]["mean"], 0.925) and row["fit_vs_true_iou"]["n"] == 2

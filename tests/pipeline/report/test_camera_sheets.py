@@ -56,7 +56,9 @@ def test_cli_evaluate_without_gt_writes_a_sheet_per_camera_with_the_mesh_on_the_
     rig = discover_sequence(seq).rig
     assert listing["stage"] == "fit_keypoints" and listing["frames"] == [0, 2, 3] and not listing["skipped"]
     assert {s["camera"]: s["role"] for s in listing["sheets"]} == {
-        **{c: "fit" for c in rig.fit_cameras}, **{c: "eval" for c in rig.eval_cameras}}  # fmt: skip
+        **{c: "fit" for c in rig.fit_cameras},
+        **{c: "eval" for c in rig.eval_cameras},
+    }
     index = (report / "index.html").read_text()
     _, faces = read_mesh(gt / "meshes" / "mesh_00000000.ply")
     for s in listing["sheets"]:
@@ -86,8 +88,9 @@ def test_missing_images_and_a_corrupt_video_skip_their_cameras(fitted, tmp_path,
     shutil.rmtree(broken / "hdImgs" / gone)
     (broken / "videos" / f"{VIDEO_CAM}.mp4").write_bytes(b"not a video" * 100)
     with caplog.at_level(logging.WARNING):
-        listing = write_camera_sheets(str(work), broken, "fit_keypoints", tmp_path / "report", frames_per_camera=2,
-                                      tile_width=160)  # fmt: skip
+        listing = write_camera_sheets(
+            str(work), broken, "fit_keypoints", tmp_path / "report", frames_per_camera=2, tile_width=160
+        )
     assert set(listing["skipped"]) == {gone, VIDEO_CAM}
     assert "cannot open the video" in listing["skipped"][VIDEO_CAM]
     shown = {s["camera"] for s in listing["sheets"]}
@@ -130,8 +133,9 @@ def test_cropped_rendering_is_the_full_rendering(fitted):
         np.testing.assert_array_equal(cropped[1], full[1])
     behind = two.copy()
     behind[0] -= 50.0 * camera.R[0][2]  # far behind the camera: no crop, nothing wrong drawn
-    np.testing.assert_array_equal(render_people(behind, faces, camera, crop=True)[0],
-                                  render_people(behind, faces, camera)[0])  # fmt: skip
+    np.testing.assert_array_equal(
+        render_people(behind, faces, camera, crop=True)[0], render_people(behind, faces, camera)[0]
+    )
 
 
 def test_spread_frames_and_tile_grid():

@@ -38,9 +38,18 @@ from totalcapture.schemas.simulation import SimulationConfig
 from totalcapture.tasks.viz.overlay import PERSON_PALETTE
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-FLAGS = ["--headless", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--hide-scrollbars",
-         "--disable-gpu-sandbox", "--no-first-run", "--virtual-time-budget=8000", "--enable-logging=stderr",
-         "--v=0"]  # fmt: skip
+FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--hide-scrollbars",
+    "--disable-gpu-sandbox",
+    "--no-first-run",
+    "--virtual-time-budget=8000",
+    "--enable-logging=stderr",
+    "--v=0",
+]
 SIM = SimulationConfig(frames=6, views=4, eval_views=1, width=320, height=180, seed=3)
 STAGE = "fit_keypoints"
 
@@ -110,8 +119,18 @@ def test_the_page_is_a_judged_summary_then_tables_figures_cameras_and_the_run(re
     for stage in ("triangulate", "fit_torso", STAGE):
         assert re.search(f">{stage} <span class='(green|amber|red)' title='worst figure: ", summary), stage
     assert len(re.findall(r"<td class='n (green|amber|red)'", summary)) >= 3 * 8
-    for header in ("failed (%)", "cover. body (%)", "reproj. body (px)", "bone CV (%)", "jitter body (mm/frame²)",
-                   "error body (mm)", "surface error (mm)", "σ body (mm)", "error/σ body (ratio)", "silh. IoU"):  # fmt: skip
+    for header in (
+        "failed (%)",
+        "cover. body (%)",
+        "reproj. body (px)",
+        "bone CV (%)",
+        "jitter body (mm/frame²)",
+        "error body (mm)",
+        "surface error (mm)",
+        "σ body (mm)",
+        "error/σ body (ratio)",
+        "silh. IoU",
+    ):
         assert header in summary, header
     # the thresholds are in the page, each with its rule
     for t in THRESHOLDS:
@@ -272,11 +291,20 @@ def test_the_verdict_is_the_last_stages_worst_figure():
     assert rows[1]["values"]["failed_pct"] == 10.0 and rows[1]["values"]["coverage_body_pct"] == 90.0
     v = verdict(rows, ("triangulate", "fit_keypoints"))
     assert v["stage"] == "fit_keypoints" and v["colour"] == RED
-    assert [(key, c) for _, key, c in v["problems"]] == [("failed_pct", RED), ("reproj_body_px", RED),
-                                                          ("coverage_body_pct", AMBER)]  # fmt: skip
-    people = {"triangulate": {"frames": 10, "persons": [
-        {"person": 0, "slot": 1, "frames": 10, "failed_frames": 0, "identity_switches": 0},
-        {"person": 1, "slot": 0, "frames": 10, "failed_frames": 0, "identity_switches": 3}]}}  # fmt: skip
+    assert [(key, c) for _, key, c in v["problems"]] == [
+        ("failed_pct", RED),
+        ("reproj_body_px", RED),
+        ("coverage_body_pct", AMBER),
+    ]
+    people = {
+        "triangulate": {
+            "frames": 10,
+            "persons": [
+                {"person": 0, "slot": 1, "frames": 10, "failed_frames": 0, "identity_switches": 0},
+                {"person": 1, "slot": 0, "frames": 10, "failed_frames": 0, "identity_switches": 3},
+            ],
+        }
+    }
     rows = summary_rows(people)
     assert [r["label"] for r in rows] == ["triangulate · person 0, slot 1", "triangulate · person 1, slot 0"]
     assert rows[1]["judged"]["identity_switch_pct"] == RED and rows[0]["slot"] == 1

@@ -69,8 +69,12 @@ def test_gt_with_a_subset_of_groups(tmp_path):
 
 
 def test_suite_table_gives_mean_and_std_across_seeds():
-    runs = {"realistic": {1: {"stages": {"fit_icp_2": {"body_mm": 10.0, "fit_vs_true_iou": 0.9}}},
-                          2: {"stages": {"fit_icp_2": {"body_mm": 14.0, "fit_vs_true_iou": 0.8}}}}}  # fmt: skip
+    runs = {
+        "realistic": {
+            1: {"stages": {"fit_icp_2": {"body_mm": 10.0, "fit_vs_true_iou": 0.9}}},
+            2: {"stages": {"fit_icp_2": {"body_mm": 14.0, "fit_vs_true_iou": 0.8}}},
+        }
+    }
     s = aggregate(runs)
     assert s["realistic"]["fit_icp_2"]["body_mm"] == {"mean": 12.0, "std": 2.0, "n": 2}
     table = format_suite_table(s)

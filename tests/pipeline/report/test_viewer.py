@@ -16,8 +16,16 @@ from totalcapture.pipeline.report.viewer import VIEW
 from totalcapture.tasks.models.lbs import forward
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-FLAGS = ["--headless", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--hide-scrollbars",
-         "--disable-gpu-sandbox", "--no-first-run", "--virtual-time-budget=6000"]  # fmt: skip
+FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--hide-scrollbars",
+    "--disable-gpu-sandbox",
+    "--no-first-run",
+    "--virtual-time-budget=6000",
+]
 
 
 def _person_box(verts_yup: np.ndarray) -> tuple[float, float, float, float]:
@@ -41,8 +49,9 @@ def report(tmp_path_factory):
     work = tmp_path_factory.mktemp("viewer_work")
     motion = synthetic_motion(default_frankenstein().model, n_frames=2)
     glb = write_glb(work / "results" / "fit_icp_2" / "fit_icp_2.glb", motion).path
-    index = write_index(work / "report", None, {"stage": "fit_icp_2", "frame": 10, "images": [],
-                                                 "silhouette_iou": {}}, "run summary")  # fmt: skip
+    index = write_index(
+        work / "report", None, {"stage": "fit_icp_2", "frame": 10, "images": [], "silhouette_iou": {}}, "run summary"
+    )
     verts = forward(motion.model, motion.params[0]).verts @ WORLD_TO_YUP.T
     return index, glb, verts
 

@@ -20,8 +20,18 @@ PEOPLE, FRAMES, VIEWS = 2, 2, 6
 
 @pytest.fixture(scope="module")
 def bodies(tmp_path_factory):
-    root, seq = write_crowd(tmp_path_factory.mktemp("bodies") / "seq", PEOPLE, FRAMES, VIEWS, width=480, height=270,
-                            seed=3, bodies=True, preset="legacy", cloud_width=960)  # fmt: skip
+    root, seq = write_crowd(
+        tmp_path_factory.mktemp("bodies") / "seq",
+        PEOPLE,
+        FRAMES,
+        VIEWS,
+        width=480,
+        height=270,
+        seed=3,
+        bodies=True,
+        preset="legacy",
+        cloud_width=960,
+    )
     return root, seq
 
 
@@ -65,10 +75,22 @@ def test_cloud_points_near_a_person_go_to_that_person(bodies):
 
 def test_only_keeps_the_same_person_alone_and_the_keypoint_crowd_is_unchanged(bodies, tmp_path):
     root, _ = bodies
-    one, seq = write_crowd(tmp_path / "one", PEOPLE, FRAMES, VIEWS, width=480, height=270, seed=3, bodies=True,
-                           preset="legacy", cloud_width=960, only=(1,))  # fmt: skip
-    np.testing.assert_array_equal(np.load(layout.gt_keypoints_file(one))["body25"][:, 0],
-                                  np.load(layout.gt_keypoints_file(root))["body25"][:, 1])  # fmt: skip
+    one, seq = write_crowd(
+        tmp_path / "one",
+        PEOPLE,
+        FRAMES,
+        VIEWS,
+        width=480,
+        height=270,
+        seed=3,
+        bodies=True,
+        preset="legacy",
+        cloud_width=960,
+        only=(1,),
+    )
+    np.testing.assert_array_equal(
+        np.load(layout.gt_keypoints_file(one))["body25"][:, 0], np.load(layout.gt_keypoints_file(root))["body25"][:, 1]
+    )
     a, _ = read_mesh(one / "gt" / "meshes" / "person_0" / "mesh_00000001.ply")
     b, _ = read_mesh(root / "gt" / "meshes" / "person_1" / "mesh_00000001.ply")
     np.testing.assert_array_equal(a, b)
@@ -78,16 +100,43 @@ def test_only_keeps_the_same_person_alone_and_the_keypoint_crowd_is_unchanged(bo
     with pytest.raises(ValueError, match="only: selecting people needs bodies=True"):
         write_crowd(tmp_path / "bad", PEOPLE, FRAMES, VIEWS, seed=3, only=(0,))
     with pytest.raises(ValueError, match=r"only: expected distinct people in 0\.\.1"):
-        write_crowd(tmp_path / "bad", PEOPLE, FRAMES, VIEWS, width=480, height=270, seed=3, bodies=True,
-                    preset="legacy", only=(2,))  # fmt: skip
+        write_crowd(
+            tmp_path / "bad",
+            PEOPLE,
+            FRAMES,
+            VIEWS,
+            width=480,
+            height=270,
+            seed=3,
+            bodies=True,
+            preset="legacy",
+            only=(2,),
+        )
 
 
 def test_cli_simulate_crowd_with_bodies(tmp_path, capsys):
     from totalcapture.pipeline.cli import main
 
     out = tmp_path / "c"
-    args = ["simulate-crowd", str(out), "--people", "2", "--frames", "1", "--views", "6", "--width", "480",
-            "--height", "270", "--bodies", "--preset", "legacy", "--cloud-width", "480"]  # fmt: skip
+    args = [
+        "simulate-crowd",
+        str(out),
+        "--people",
+        "2",
+        "--frames",
+        "1",
+        "--views",
+        "6",
+        "--width",
+        "480",
+        "--height",
+        "270",
+        "--bodies",
+        "--preset",
+        "legacy",
+        "--cloud-width",
+        "480",
+    ]
     assert main(args) == 0
     assert "point clouds in" in capsys.readouterr().out
     assert (out / "ptclouds" / "ptcloud_00000000.ply").is_file()

@@ -10,8 +10,19 @@ from totalcapture.pipeline.sim.crowd_render import views_seeing, write_crowd_ima
 
 
 def test_a_rendered_crowd_with_a_bystander_and_a_late_person(tmp_path):
-    seq = write_crowd_images(tmp_path / "seq", people=2, frames=4, views=6, width=480, height=270, seed=3,
-                             bystanders=1, rig="arc", enter=(0, 2), leave=(4, 4))  # fmt: skip
+    seq = write_crowd_images(
+        tmp_path / "seq",
+        people=2,
+        frames=4,
+        views=6,
+        width=480,
+        height=270,
+        seed=3,
+        bystanders=1,
+        rig="arc",
+        enter=(0, 2),
+        leave=(4, 4),
+    )
     man = discover_sequence(seq)
     assert man.frames == (0, 1, 2, 3) and len(man.rig.fit_cameras) == 6 and not man.modalities.openpose
     img = read_image(seq, man.rig.fit_cameras[0], 0)
@@ -27,8 +38,18 @@ def test_a_rendered_crowd_with_a_bystander_and_a_late_person(tmp_path):
     info = json.loads((layout.gt_simulation_file(seq)).read_text())
     assert info["bystanders"] == 1 and info["bystander_views"] == [int(by["views"].sum())]
     # the bystander is drawn where it stands, and nothing else changes (same people, paths and noise)
-    without = write_crowd_images(tmp_path / "none", people=2, frames=4, views=6, width=480, height=270, seed=3,
-                                 rig="arc", enter=(0, 2), leave=(4, 4))  # fmt: skip
+    without = write_crowd_images(
+        tmp_path / "none",
+        people=2,
+        frames=4,
+        views=6,
+        width=480,
+        height=270,
+        seed=3,
+        rig="arc",
+        enter=(0, 2),
+        leave=(4, 4),
+    )
     from totalcapture.tasks.geometry.camera import project_points
 
     v = int(np.flatnonzero(by["views"][0])[0])

@@ -22,8 +22,9 @@ TINY = SimulationConfig(views=8, eval_views=1, width=320, height=180, point_stri
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("population")
-    return simulate_dataset(out, subjects=3, poses=2, held_out=2, seed=5, base=TINY, scheduler="synchronous",
-                            progress=False)  # fmt: skip
+    return simulate_dataset(
+        out, subjects=3, poses=2, held_out=2, seed=5, base=TINY, scheduler="synchronous", progress=False
+    )
 
 
 def test_dataset_files_list_the_training_and_held_out_subjects(dataset):
@@ -95,8 +96,17 @@ def test_bad_counts_are_clear_errors(tmp_path, capsys):
 def test_held_out_split_alone_gives_the_same_subjects(dataset, tmp_path):
     """`splits=("held_out",)` simulates only the held-out subjects of the same plan (an existing build's training
     population is never re-simulated), with the same images; bad splits are refused."""
-    only = simulate_dataset(tmp_path, subjects=3, poses=2, held_out=2, seed=5, base=TINY, scheduler="synchronous",
-                            progress=False, splits=("held_out",))  # fmt: skip
+    only = simulate_dataset(
+        tmp_path,
+        subjects=3,
+        poses=2,
+        held_out=2,
+        seed=5,
+        base=TINY,
+        scheduler="synchronous",
+        progress=False,
+        splits=("held_out",),
+    )
     assert not only.exists() and not any(tmp_path.glob("subject_*"))  # no training subject
     held = DatasetManifest.load(tmp_path / "held_out" / "dataset.yaml")
     names = [s.display_name for s in held.sequences]

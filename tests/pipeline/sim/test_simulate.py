@@ -119,8 +119,9 @@ def test_masks_match_projected_gt_mesh_and_depth(sample):
     for name in man.rig.eval_cameras:
         c = cams[name]
         mask = cv2.imread(str(sample / "gt" / "masks" / name / f"{name}_00000001.png"), cv2.IMREAD_GRAYSCALE) > 0
-        uv = project_points(mesh_verts, c.K_array[None], np.asarray(c.distortion)[None], c.R_array[None],
-                            c.t_array[None]).uv[0]  # fmt: skip
+        uv = project_points(
+            mesh_verts, c.K_array[None], np.asarray(c.distortion)[None], c.R_array[None], c.t_array[None]
+        ).uv[0]
         raster = rasterize_triangles(uv[mesh_faces], *c.resolution)
         iou = (mask & raster).sum() / (mask | raster).sum()
         assert iou >= 0.99, (name, iou)
@@ -171,9 +172,20 @@ def test_same_seed_same_files_other_seed_differs(tmp_path):
 
 def test_cli_entry_point_with_preview(tmp_path):
     args = argparse.Namespace(
-        out=str(tmp_path / "seq"), frames=1, views=2, eval_views=0, width=96, height=64, seed=None, motion="hands",
-        clothing=False, noise_scale=None, preview=str(tmp_path / "preview.png"), scheduler="synchronous", workers=None,
-    )  # fmt: skip
+        out=str(tmp_path / "seq"),
+        frames=1,
+        views=2,
+        eval_views=0,
+        width=96,
+        height=64,
+        seed=None,
+        motion="hands",
+        clothing=False,
+        noise_scale=None,
+        preview=str(tmp_path / "preview.png"),
+        scheduler="synchronous",
+        workers=None,
+    )
     with pytest.raises(ValueError, match="point_min_views"):
         simulate_main(args)
     args.views = 4

@@ -41,8 +41,9 @@ def test_aligned_learning_gives_a_regressor_that_holds_for_the_samples_as_captur
     verts = np.einsum("sij,svj->svi", rot, local) + rng.uniform(-1, 1, size=(40, 1, 3))
     kps = apply_regressor(truth, verts)
     r, t = rigid_to_reference(verts, verts[0])
-    reg = learn_keypoint_regressor(apply_rigid(verts, r, t), apply_rigid(kps, r, t), np.ones((40, 2), bool),
-                                   radius=0.15, max_support=8)  # fmt: skip
+    reg = learn_keypoint_regressor(
+        apply_rigid(verts, r, t), apply_rigid(kps, r, t), np.ones((40, 2), bool), radius=0.15, max_support=8
+    )
     np.testing.assert_allclose(apply_regressor(reg, verts), kps, atol=1e-6)
     index, weight = padded_rows(reg, np.array([4, 1]), 6, 8)
     assert index.shape == (6, 8) and np.all(index[[0, 2, 3, 5]] == -1) and np.all(weight[[0, 2, 3, 5]] == 0)

@@ -25,8 +25,12 @@ def _views(texture, px_to_m, origin_px, n, seed, blur=0.6, distance=(0.8, 1.6)):
     rng = np.random.default_rng(seed)
     h, w = texture.shape
     mid = ((w / 2 - origin_px[0]) * px_to_m, (h / 2 - origin_px[1]) * px_to_m)
-    return [render_board_view(texture, px_to_m, origin_px, K, DIST, *board_pose(rng, distance, 40, mid), SIZE,
-                              rng, blur_px=blur) for _ in range(n)]  # fmt: skip
+    return [
+        render_board_view(
+            texture, px_to_m, origin_px, K, DIST, *board_pose(rng, distance, 40, mid), SIZE, rng, blur_px=blur
+        )
+        for _ in range(n)
+    ]
 
 
 @pytest.fixture(scope="module")

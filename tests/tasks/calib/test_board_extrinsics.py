@@ -105,8 +105,11 @@ def test_a_camera_that_never_sees_the_board_with_another_one(rig):
     lonely = [dict(p) for p in views]
     lonely[2] = {f"alone_{k}": view for k, view in views[2].items()}  # its moments match no other camera's
     n = len(views[2])
-    with pytest.raises(CalibrationError, match=rf"camera cam2 sees the board in {n} views \({n} found\), none at the "
-                       "same moment as another camera"):  # fmt: skip
+    with pytest.raises(
+        CalibrationError,
+        match=rf"camera cam2 sees the board in {n} views \({n} found\), none at the "
+        "same moment as another camera",
+    ):
         calibrate_from_board(lonely, c.K, c.dist, c.size, names=["cam0", "cam1", "cam2", "cam3"])
 
 
@@ -137,8 +140,9 @@ def test_a_board_whose_turn_looks_the_same_is_refused_for_poses():
     K = np.array([[610.0, 0, 480], [0, 610.0, 270], [0, 0, 1]])
     tex = checkerboard_image(5, 7, square_px=60, margin_px=60)
     mid = ((tex.shape[1] / 2 - 119.5) * 0.001, (tex.shape[0] / 2 - 119.5) * 0.001)
-    img = render_board_view(tex, 0.001, (119.5, 119.5), K, np.zeros(5), *board_pose(rng, (0.9, 1.2), 20, mid),
-                            (960, 540), rng, blur_px=0.6)  # fmt: skip
+    img = render_board_view(
+        tex, 0.001, (119.5, 119.5), K, np.zeros(5), *board_pose(rng, (0.9, 1.2), 20, mid), (960, 540), rng, blur_px=0.6
+    )
     assert detect_board(img, cfg).view is not None  # fine for the intrinsics
     det = detect_board(img, cfg, oriented=True)
     assert det.view is None and det.reason.startswith("ambiguous orientation")

@@ -36,9 +36,12 @@ def _perturbed(R, t, X, seed=1):
 def test_the_solvers_agree(loss):
     R, t, X, cam, pt, xn = _problem()
     R0, t0, X0 = _perturbed(R, t, X)
-    out = {m: B.bundle_adjust(R0, t0, X0, cam, pt, xn, np.full(3, 1000.0), scale_camera=1, loss=loss,
-                              max_nfev=200, method=m)
-           for m in ("schur", "analytic", "sparsity", "dense")}  # fmt: skip
+    out = {
+        m: B.bundle_adjust(
+            R0, t0, X0, cam, pt, xn, np.full(3, 1000.0), scale_camera=1, loss=loss, max_nfev=200, method=m
+        )
+        for m in ("schur", "analytic", "sparsity", "dense")
+    }
     ref = out["dense"]
     assert np.median(ref.residual) < 1.5
     for m, res in out.items():
@@ -91,8 +94,9 @@ def test_rigid_objects_jacobian_matches_finite_differences():
     R, t, X, cam, pt, xn, Q, d, oc, oo, P, oxn = _board_problem(n_obj=2)
     R0, t0, X0 = _perturbed(R, t, X)
     objs = B.RigidObjects(Q @ rotvec_to_rotmat(np.full((2, 3), 0.02)), d + 0.01, oc, oo, P, oxn)
-    prob = B._Problem(cam, pt, xn, np.full(len(cam), 500.0), R0, t0, X0, B.gauge_mask(t0, (0,), None), objs,
-                      np.full(len(oc), 700.0))  # fmt: skip
+    prob = B._Problem(
+        cam, pt, xn, np.full(len(cam), 500.0), R0, t0, X0, B.gauge_mask(t0, (0,), None), objs, np.full(len(oc), 700.0)
+    )
     x0 = prob.pack(prob.cam0, X0)
     num = approx_derivative(lambda x: prob.residuals(x).ravel(), x0, method="3-point")
     ana = prob.jacobian(x0).toarray()
@@ -110,9 +114,19 @@ def test_cameras_and_board_poses_recovered_in_metres(method):
     Q0 = Q @ rotvec_to_rotmat(rng.normal(scale=0.02, size=(len(Q), 3)))
     d0 = d + rng.normal(scale=0.02, size=d.shape)
     none = np.zeros(0, int)
-    res = B.bundle_adjust(R0, t0, np.zeros((0, 3)), none, none, np.zeros((0, 2)), np.full(3, 1000.0),
-                          scale_camera=None, objects=B.RigidObjects(Q0, d0, oc, oo, P, oxn), method=method,
-                          max_nfev=200)  # fmt: skip
+    res = B.bundle_adjust(
+        R0,
+        t0,
+        np.zeros((0, 3)),
+        none,
+        none,
+        np.zeros((0, 2)),
+        np.full(3, 1000.0),
+        scale_camera=None,
+        objects=B.RigidObjects(Q0, d0, oc, oo, P, oxn),
+        method=method,
+        max_nfev=200,
+    )
     # the board holds the unit: no scale gauge, yet the translations come back in metres
     np.testing.assert_allclose(res.t, t, atol=2e-3)
     np.testing.assert_allclose(res.d, d, atol=2e-3)
@@ -121,12 +135,23 @@ def test_cameras_and_board_poses_recovered_in_metres(method):
     assert np.median(res.object_residual) < 0.5 and res.residual.shape == (0,)
     # points and the board together, the board weighted: the same cameras, and the points too
     X0 = X + rng.normal(scale=0.02, size=X.shape)
-    both = B.bundle_adjust(R0, t0, X0, cam, pt, xn, np.full(3, 1000.0), scale_camera=None,
-                           objects=B.RigidObjects(Q0, d0, oc, oo, P, oxn, weight=5.0), method=method,
-                           max_nfev=200)  # fmt: skip
+    both = B.bundle_adjust(
+        R0,
+        t0,
+        X0,
+        cam,
+        pt,
+        xn,
+        np.full(3, 1000.0),
+        scale_camera=None,
+        objects=B.RigidObjects(Q0, d0, oc, oo, P, oxn, weight=5.0),
+        method=method,
+        max_nfev=200,
+    )
     np.testing.assert_allclose(both.t, t, atol=2e-3)
     np.testing.assert_allclose(both.X, X, atol=1.5e-2)  # 1 px noise at 4 m: a few mm per view
     assert np.median(both.residual) < 1.5 and np.median(both.object_residual) < 0.5  # unweighted pixels
     with pytest.raises(ValueError, match="schur: points only"):
-        B.bundle_adjust(R0, t0, X0, cam, pt, xn, np.full(3, 1000.0), objects=B.RigidObjects(Q0, d0, oc, oo, P, oxn),
-                        method="schur")  # fmt: skip
+        B.bundle_adjust(
+            R0, t0, X0, cam, pt, xn, np.full(3, 1000.0), objects=B.RigidObjects(Q0, d0, oc, oo, P, oxn), method="schur"
+        )

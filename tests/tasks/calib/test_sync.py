@@ -38,8 +38,9 @@ def test_offsets_exact_with_extrinsics_and_windows(scene):
     from totalcapture.schemas.calibration import SyncConfig
 
     c = scene.cameras
-    res = estimate_offsets(desynchronize(scene.detections, TRUE), c.K, c.dist, c.size, SyncConfig(window=50),
-                           R=c.R, t=c.t, reference=0)  # fmt: skip
+    res = estimate_offsets(
+        desynchronize(scene.detections, TRUE), c.K, c.dist, c.size, SyncConfig(window=50), R=c.R, t=c.t, reference=0
+    )
     assert res.integer_offsets().tolist() == _expected(0).tolist()
     assert res.iterations == 0
     for o in res.offsets:  # no drift: every window finds the same offset

@@ -67,8 +67,10 @@ def test_full_residual_jacobian_matches_finite_differences(fm, inside):
     prob.icp_points, prob.icp_normals = verts[prob.icp_rows] + 0.01, nrm[prob.icp_rows]
     r, jac = prob.residuals(x, True)
     icp = prob.residuals(x, False, split=True)[1]["icp"]
-    symmetric = np.einsum("ma,ma->m", prob.icp_normals, prob.forward(x).verts[fm.icp_vertices[prob.icp_rows]]
-                          - prob.icp_points) / prob.weights.sigma_icp  # fmt: skip
+    symmetric = (
+        np.einsum("ma,ma->m", prob.icp_normals, prob.forward(x).verts[fm.icp_vertices[prob.icp_rows]] - prob.icp_points)
+        / prob.weights.sigma_icp
+    )
     assert (symmetric < 0).sum() > 10 and (symmetric > 0).sum() > 10
     np.testing.assert_allclose(icp, np.where(symmetric < 0, inside * symmetric, symmetric), rtol=1e-12)
     cols = rng.choice(model.num_params, 40, replace=False)
@@ -106,8 +108,12 @@ def test_phases_recover_a_known_pose_from_noisy_keypoints(fm):
     tg, out = _targets(fm, x_true, rng, 0.003)
     truth = np.full((len(TOTAL_137), 3), np.nan)
     truth[fm.keypoint_target_index] = out.keypoints
-    torso = FitPhase(settings=LMSettings(max_iterations=15), torso_only=True,
-                     free_blocks=("translation", "global_rotation"), irls_rounds=1)  # fmt: skip
+    torso = FitPhase(
+        settings=LMSettings(max_iterations=15),
+        torso_only=True,
+        free_blocks=("translation", "global_rotation"),
+        irls_rounds=1,
+    )
     r1 = fit_frame(fm, tg, TOTAL_137.names, None, torso)
     r2 = fit_frame(fm, tg, TOTAL_137.names, r1.params, FitPhase(settings=LMSettings(max_iterations=30)))
     err = np.linalg.norm(r2.keypoints - truth, axis=1) * 1000
@@ -148,8 +154,12 @@ def test_fast_paths_equal_the_reference(fm):
     np.testing.assert_allclose(lbs.keypoint_jacobian(model, state), lbs.keypoint_jacobian(model, full), atol=1e-10)
     verts = out.verts[fm.icp_vertices]
     for with_icp in (False, True):
-        prob = _Problem(fm, FitWeightsConfig(), np.nan_to_num(tg[fm.keypoint_target_index, :3]),
-                        np.full(model.num_keypoints, 0.7) / 0.02)  # fmt: skip
+        prob = _Problem(
+            fm,
+            FitWeightsConfig(),
+            np.nan_to_num(tg[fm.keypoint_target_index, :3]),
+            np.full(model.num_keypoints, 0.7) / 0.02,
+        )
         if with_icp:
             prob.icp_rows = np.arange(0, verts.shape[0], 3)
             prob.icp_points, prob.icp_normals = (
@@ -161,8 +171,12 @@ def test_fast_paths_equal_the_reference(fm):
         np.testing.assert_allclose(r2, r, atol=1e-10)
         np.testing.assert_allclose(ne.jtj, jac.T @ jac, rtol=1e-9, atol=1e-6)
         np.testing.assert_allclose(ne.jtr, jac.T @ r, rtol=1e-9, atol=1e-6)
-    torso = FitPhase(settings=LMSettings(max_iterations=15), torso_only=True,
-                     free_blocks=("translation", "global_rotation"), irls_rounds=2)  # fmt: skip
+    torso = FitPhase(
+        settings=LMSettings(max_iterations=15),
+        torso_only=True,
+        free_blocks=("translation", "global_rotation"),
+        irls_rounds=2,
+    )
     fast = fit_frame(fm, tg, TOTAL_137.names, None, torso)
     ref = fit_frame(fm, tg, TOTAL_137.names, None, torso, fast=False)
     assert fm.rigid_root and fast.iterations == ref.iterations
@@ -314,8 +328,14 @@ def test_structured_normal_equations_equal_the_term_by_term_ones(fm, fixed_ident
     nrm = rng.normal(size=(icp_rows.size, 3))
     problems = []
     for structured in (False, True):
-        prob = _Problem(fm, FitWeightsConfig(icp_inside_weight=0.3), np.nan_to_num(tg[fm.keypoint_target_index, :3]),
-                        scale, structured=structured, keep=keep if fixed_identity else None)  # fmt: skip
+        prob = _Problem(
+            fm,
+            FitWeightsConfig(icp_inside_weight=0.3),
+            np.nan_to_num(tg[fm.keypoint_target_index, :3]),
+            scale,
+            structured=structured,
+            keep=keep if fixed_identity else None,
+        )
         prob.icp_rows, prob.icp_points = icp_rows, icp_points
         prob.icp_normals = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
         prob.vertex_ids, prob.vertex_plan = vt.vertex_ids, vt.plan

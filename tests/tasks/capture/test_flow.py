@@ -49,8 +49,17 @@ def rendered_pair():
         views = []
         for v in range(cams.n_views):
             hits = cast_view(scene, cams.select(v))
-            rgb = shade_view(hits, model.faces, normals, rest, region, appearance,
-                             background_image(640, 360, 100 + v), np.random.default_rng(v), 1.0)  # fmt: skip
+            rgb = shade_view(
+                hits,
+                model.faces,
+                normals,
+                rest,
+                region,
+                appearance,
+                background_image(640, 360, 100 + v),
+                np.random.default_rng(v),
+                1.0,
+            )
             views.append(_grey(rgb))
         images[name] = views
     return model, cams, v_a, v_b, images
@@ -118,8 +127,11 @@ def test_visibility_agrees_with_the_rendered_depth_buffer(rendered_pair):
         proj = project_points(v_a[ids], cams.K[v : v + 1], cams.dist[v : v + 1], cams.R[v : v + 1], cams.t[v : v + 1])
         px = proj.uv[0].round().astype(int)
         # the nearest depth-buffer match in the pixel's 3x3 neighbourhood (silhouettes and fingers are a pixel wide)
-        diffs = [np.abs(hits.depth[np.clip(px[:, 1] + dy, 0, 359), np.clip(px[:, 0] + dx, 0, 639)] - proj.depth[0])
-                 for dy in (-1, 0, 1) for dx in (-1, 0, 1)]  # fmt: skip
+        diffs = [
+            np.abs(hits.depth[np.clip(px[:, 1] + dy, 0, 359), np.clip(px[:, 0] + dx, 0, 639)] - proj.depth[0])
+            for dy in (-1, 0, 1)
+            for dx in (-1, 0, 1)
+        ]
         near_ok = np.min(diffs, axis=0) < 0.015
         exact_ok = diffs[4] < 0.015
         assert near_ok[vis].mean() > 0.9 and exact_ok[~vis].mean() < 0.25, (near_ok[vis].mean(), exact_ok[~vis].mean())
@@ -140,8 +152,17 @@ def test_propagated_mesh_triangulates_onto_the_next_frame(rendered_pair):
     frame b's true vertices (median < 6 mm, where one pixel is about 7 mm at this resolution), and a view without images is skipped."""
     model, cams, v_a, v_b, images = rendered_pair
     ids = even_vertex_subset(model.num_verts_out, 1500)
-    prop = propagate_mesh(v_a, model.faces, ids, cams, images["a"], images["b"], fb_threshold_px=2.0,
-                          inlier_threshold_px=8.0, reference_diagonal_px=float(np.hypot(640, 360)) * 2)  # fmt: skip
+    prop = propagate_mesh(
+        v_a,
+        model.faces,
+        ids,
+        cams,
+        images["a"],
+        images["b"],
+        fb_threshold_px=2.0,
+        inlier_threshold_px=8.0,
+        reference_diagonal_px=float(np.hypot(640, 360)) * 2,
+    )
     ok = np.isfinite(prop.xyz).all(axis=1)
     assert ok.mean() > 0.6, (ok.mean(), prop.visible.sum(0).mean(), prop.tracked.sum(0).mean())
     err = np.linalg.norm(prop.xyz[ok] - v_b[ids][ok], axis=1)
@@ -149,8 +170,9 @@ def test_propagated_mesh_triangulates_onto_the_next_frame(rendered_pair):
     assert np.median(err) < 0.006 and np.median(err) < 0.4 * np.median(moved), (np.median(err), np.median(moved))
     assert (prop.views[ok] >= 2).all() and (prop.tracked.sum(0)[ok] >= prop.views[ok]).all()
     no_view0 = [None] + images["b"][1:]
-    prop2 = propagate_mesh(v_a, model.faces, ids, cams, images["a"], no_view0, fb_threshold_px=2.0,
-                           inlier_threshold_px=8.0)  # fmt: skip
+    prop2 = propagate_mesh(
+        v_a, model.faces, ids, cams, images["a"], no_view0, fb_threshold_px=2.0, inlier_threshold_px=8.0
+    )
     assert not prop2.tracked[0].any() and prop2.tracked[1:].any()
 
 
@@ -197,17 +219,36 @@ def test_both_propagations_between_two_frames_crop_alike_and_can_share_their_flo
 
         return flows
 
-    ab = propagate_mesh(v_a, model.faces, ids, cams, images["a"], images["b"], verts_dst_guess=v_b,
-                        flows=recording("ab", images["a"], images["b"]), **kw)  # fmt: skip
-    propagate_mesh(v_b, model.faces, ids, cams, images["b"], images["a"], verts_dst_guess=v_a,
-                   flows=recording("ba", images["b"], images["a"]), **kw)  # fmt: skip
+    ab = propagate_mesh(
+        v_a,
+        model.faces,
+        ids,
+        cams,
+        images["a"],
+        images["b"],
+        verts_dst_guess=v_b,
+        flows=recording("ab", images["a"], images["b"]),
+        **kw,
+    )
+    propagate_mesh(
+        v_b,
+        model.faces,
+        ids,
+        cams,
+        images["b"],
+        images["a"],
+        verts_dst_guess=v_a,
+        flows=recording("ba", images["b"], images["a"]),
+        **kw,
+    )
     assert boxes["ab"] == boxes["ba"] and len(boxes["ab"]) == cams.n_views
     plain = propagate_mesh(v_a, model.faces, ids, cams, images["a"], images["b"], verts_dst_guess=v_b, **kw)
     np.testing.assert_array_equal(ab.xyz, plain.xyz)
     v, box = next(iter(boxes["ab"].items()))
     fwd, bwd = crop_flows(images["b"][v], images["a"][v], box, "dis", "medium")
-    uv = project_points(v_a[ids[:200]], cams.K[v : v + 1], cams.dist[v : v + 1], cams.R[v : v + 1],
-                        cams.t[v : v + 1]).uv[0]  # fmt: skip
+    uv = project_points(
+        v_a[ids[:200]], cams.K[v : v + 1], cams.dist[v : v + 1], cams.R[v : v + 1], cams.t[v : v + 1]
+    ).uv[0]
     shared = track_points(images["a"][v], images["b"][v], uv, box, 2.0, flows=(bwd, fwd))
     computed = track_points(images["a"][v], images["b"][v], uv, box, 2.0)
     np.testing.assert_array_equal(shared[0], computed[0])
@@ -229,8 +270,12 @@ def test_sample_bilinear_and_crop_box_at_the_edges():
             x0, y0 = min(int(np.floor(x)), max(w - 2, 0)), min(int(np.floor(y)), max(h - 2, 0))
             x1, y1 = min(x0 + 1, w - 1), min(y0 + 1, h - 1)
             fx, fy = x - x0, y - y0
-            ref = (field[y0, x0] * (1 - fx) * (1 - fy) + field[y0, x1] * fx * (1 - fy)
-                   + field[y1, x0] * (1 - fx) * fy + field[y1, x1] * fx * fy)  # fmt: skip
+            ref = (
+                field[y0, x0] * (1 - fx) * (1 - fy)
+                + field[y0, x1] * fx * (1 - fy)
+                + field[y1, x0] * (1 - fx) * fy
+                + field[y1, x1] * fx * fy
+            )
             np.testing.assert_allclose(g, ref, rtol=1e-12)
     pts = np.array([[10.2, 20.7], [np.nan, 5.0], [30.0, np.inf], [55.5, 40.1]])
     assert crop_box(pts, 50, 45, 4) == (6, 16, 50, 45)
@@ -265,8 +310,9 @@ def test_tracked_vertex_triangulation_drops_outlier_views_and_unsupported_points
 
     rng = np.random.default_rng(2)
     cams, _ = dome_cameras(8, 0, 640, 360, rng)
-    cams = CameraArrays(K=cams.K, dist=np.tile([-0.1, 0.02, 0.001, -0.001, 0.0], (8, 1)), R=cams.R, t=cams.t,
-                        size=cams.size)  # fmt: skip
+    cams = CameraArrays(
+        K=cams.K, dist=np.tile([-0.1, 0.02, 0.001, -0.001, 0.0], (8, 1)), R=cams.R, t=cams.t, size=cams.size
+    )
     truth = rng.normal([0.0, -1.0, 0.0], 0.3, (200, 3))
     start = truth + rng.normal(0.0, 0.02, truth.shape)
     uv = project_points(truth, cams.K, cams.dist, cams.R, cams.t).uv  # (view, M, 2)
@@ -284,8 +330,13 @@ def test_tracked_vertex_triangulation_drops_outlier_views_and_unsupported_points
     assert (views[:5] == 7).all()
     np.testing.assert_array_equal(views[5:190][good[5:190]], tracked[5:190][good[5:190]])
     # two views along nearly the same ray: a degenerate depth
-    near = CameraArrays(K=cams.K[:2], dist=cams.dist[:2], R=np.stack([cams.R[0]] * 2),
-                        t=np.stack([cams.t[0], cams.t[0] + [0.01, 0.0, 0.0]]), size=cams.size[:2])  # fmt: skip
+    near = CameraArrays(
+        K=cams.K[:2],
+        dist=cams.dist[:2],
+        R=np.stack([cams.R[0]] * 2),
+        t=np.stack([cams.t[0], cams.t[0] + [0.01, 0.0, 0.0]]),
+        size=cams.size[:2],
+    )
     uv2 = project_points(truth[:3], near.K, near.dist, near.R, near.t).uv
     xyz2, views2 = triangulate_tracks(uv2, near, truth[:3] + 0.001, np.full(2, 4.0))
     assert np.isnan(xyz2).all() and (views2 == 0).all()

@@ -91,8 +91,9 @@ def test_the_block_arrow_system_solves_as_the_dense_one():
     x, b, damping = rng.normal(size=(3, dense.shape[0]))
     np.testing.assert_allclose(arrow.matvec(x), dense @ x, rtol=1e-10, atol=1e-10)
     damping = 0.1 * np.abs(damping)
-    np.testing.assert_allclose(arrow.solve_damped(damping, b), np.linalg.solve(dense + np.diag(damping), b),
-                               rtol=1e-8, atol=1e-10)  # fmt: skip
+    np.testing.assert_allclose(
+        arrow.solve_damped(damping, b), np.linalg.solve(dense + np.diag(damping), b), rtol=1e-8, atol=1e-10
+    )
     assert arrow.solve_damped(np.full(dense.shape[0], -1e6), b) is None
 
 

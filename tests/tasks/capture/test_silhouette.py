@@ -14,8 +14,9 @@ from totalcapture.tasks.models import lbs
 from totalcapture.tasks.viz.overlay import render_silhouette_and_shading
 
 
-def ring_cameras(n: int, width: int, height: int, radius: float = 3.0, centre=(0.0, 0.0, 0.0), dist=None,
-                 y_down: bool = False) -> CameraArrays:  # fmt: skip
+def ring_cameras(
+    n: int, width: int, height: int, radius: float = 3.0, centre=(0.0, 0.0, 0.0), dist=None, y_down: bool = False
+) -> CameraArrays:
     """`n` cameras on a horizontal circle looking at `centre` (world y up, or down with `y_down`)."""
     centre = np.asarray(centre, float)
     Ks, Rs, ts = [], [], []
@@ -38,11 +39,42 @@ def ring_cameras(n: int, width: int, height: int, radius: float = 3.0, centre=(0
 def icosphere(level: int = 3) -> tuple[np.ndarray, np.ndarray]:
     """Unit sphere: (V, 3) vertices and (F, 3) outward-oriented triangles."""
     t = (1 + 5**0.5) / 2
-    v = [(-1, t, 0), (1, t, 0), (-1, -t, 0), (1, -t, 0), (0, -1, t), (0, 1, t), (0, -1, -t), (0, 1, -t),
-         (t, 0, -1), (t, 0, 1), (-t, 0, -1), (-t, 0, 1)]  # fmt: skip
-    f = [(0, 11, 5), (0, 5, 1), (0, 1, 7), (0, 7, 10), (0, 10, 11), (1, 5, 9), (5, 11, 4), (11, 10, 2), (10, 7, 6),
-         (7, 1, 8), (3, 9, 4), (3, 4, 2), (3, 2, 6), (3, 6, 8), (3, 8, 9), (4, 9, 5), (2, 4, 11), (6, 2, 10),
-         (8, 6, 7), (9, 8, 1)]  # fmt: skip
+    v = [
+        (-1, t, 0),
+        (1, t, 0),
+        (-1, -t, 0),
+        (1, -t, 0),
+        (0, -1, t),
+        (0, 1, t),
+        (0, -1, -t),
+        (0, 1, -t),
+        (t, 0, -1),
+        (t, 0, 1),
+        (-t, 0, -1),
+        (-t, 0, 1),
+    ]
+    f = [
+        (0, 11, 5),
+        (0, 5, 1),
+        (0, 1, 7),
+        (0, 7, 10),
+        (0, 10, 11),
+        (1, 5, 9),
+        (5, 11, 4),
+        (11, 10, 2),
+        (10, 7, 6),
+        (7, 1, 8),
+        (3, 9, 4),
+        (3, 4, 2),
+        (3, 2, 6),
+        (3, 6, 8),
+        (3, 8, 9),
+        (4, 9, 5),
+        (2, 4, 11),
+        (6, 2, 10),
+        (8, 6, 7),
+        (9, 8, 1),
+    ]
     verts = [np.array(p, float) / np.linalg.norm(p) for p in v]
     faces = f
     for _ in range(level):
@@ -158,8 +190,9 @@ def test_a_sphere_s_size_and_position_are_recovered_from_silhouettes_alone():
     cams = ring_cameras(4, 320, 240)
     unit, faces = icosphere(3)
     true_r, true_c = 0.3, np.array([0.02, -0.03, 0.01])
-    targets = SilhouetteTargets.from_masks(render_masks(true_c + true_r * unit, faces, cams, 2), cams, faces,
-                                           max_inside_px=1e9)  # fmt: skip
+    targets = SilhouetteTargets.from_masks(
+        render_masks(true_c + true_r * unit, faces, cams, 2), cams, faces, max_inside_px=1e9
+    )
     p = np.array([0.225, 0.05, 0.02, -0.03])  # radius, centre
     for _ in range(15):
         verts = p[1:] + p[0] * unit

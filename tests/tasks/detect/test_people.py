@@ -18,9 +18,23 @@ def _body(cx=500.0, cy=400.0, h=300.0, conf=0.9) -> np.ndarray:
     """(137, 3) an upright person: BODY_25 points around (cx, cy), height h; the rest missing."""
     kp = np.full((137, 3), np.nan)
     kp[:, 2] = 0.0
-    pts = {0: (0, -0.45), 1: (0, -0.3), 2: (-0.08, -0.3), 5: (0.08, -0.3), 3: (-0.1, -0.15), 6: (0.1, -0.15),
-           4: (-0.1, 0.0), 7: (0.1, 0.0), 8: (0, 0.0), 9: (-0.05, 0.0), 12: (0.05, 0.0), 10: (-0.05, 0.25),
-           13: (0.05, 0.25), 11: (-0.05, 0.5), 14: (0.05, 0.5)}  # fmt: skip
+    pts = {
+        0: (0, -0.45),
+        1: (0, -0.3),
+        2: (-0.08, -0.3),
+        5: (0.08, -0.3),
+        3: (-0.1, -0.15),
+        6: (0.1, -0.15),
+        4: (-0.1, 0.0),
+        7: (0.1, 0.0),
+        8: (0, 0.0),
+        9: (-0.05, 0.0),
+        12: (0.05, 0.0),
+        10: (-0.05, 0.25),
+        13: (0.05, 0.25),
+        11: (-0.05, 0.5),
+        14: (0.05, 0.5),
+    }
     for j, (x, y) in pts.items():
         kp[j] = (cx + x * h, cy + y * h, conf)
     return kp
@@ -66,7 +80,6 @@ def test_same_person_and_keep_distinct():
     other = _body(cx=560.0)  # another person, 60 px to the right (overlapping boxes)
     far = _body(cx=900.0)
     assert same_person(a, near) and not same_person(a, other) and not same_person(a, far)
-    np.testing.assert_array_equal(keep_distinct([a, near, other, far, other.copy()]),
-                                  [True, False, True, True, False])  # fmt: skip
+    np.testing.assert_array_equal(keep_distinct([a, near, other, far, other.copy()]), [True, False, True, True, False])
     blank = np.zeros((137, 3))
     assert not same_person(a, blank)

@@ -24,8 +24,14 @@ def _tube(n_around, z0, z1, rings, phase, flip=False):
     """An open tube (rings x n_around vertices) along z, counter-clockwise seen from outside (or reversed)."""
     t = phase + 2 * np.pi * np.arange(n_around) / n_around
     z = np.linspace(z0, z1, rings)
-    verts = np.stack([np.repeat(np.cos(t)[None], rings, 0), np.repeat(np.sin(t)[None], rings, 0),
-                      np.repeat(z[:, None], n_around, 1)], axis=-1).reshape(-1, 3)  # fmt: skip
+    verts = np.stack(
+        [
+            np.repeat(np.cos(t)[None], rings, 0),
+            np.repeat(np.sin(t)[None], rings, 0),
+            np.repeat(z[:, None], n_around, 1),
+        ],
+        axis=-1,
+    ).reshape(-1, 3)
     faces = []
     for r in range(rings - 1):
         for i in range(n_around):
@@ -102,8 +108,9 @@ def adam_in_span(franken):
     m = franken.model
     verts, _, _ = _population(m, 30, np.random.default_rng(0))
     space = fit_shape_space(verts, 10)
-    adam = build_adam(m, seam_loops_of(franken), space.mean, space.components, space.stddev,
-                      space.explained_variance_ratio)  # fmt: skip
+    adam = build_adam(
+        m, seam_loops_of(franken), space.mean, space.components, space.stddev, space.explained_variance_ratio
+    )
     return adam, space
 
 
@@ -118,8 +125,11 @@ def test_adam_mesh_is_one_closed_piece_stitched_at_every_seam(adam_in_span, fran
     assert set(counts.values()) <= {1, 2}
     loops = boundary_loops(a.faces, a.num_verts)
     assert adam.open_loops == len(loops)
-    part_holes = [lp for lp in boundary_loops(franken.model.faces, franken.model.num_verts_out)
-                  if np.all(franken.model.vertex_part[lp] != PART_BODY)]  # fmt: skip
+    part_holes = [
+        lp
+        for lp in boundary_loops(franken.model.faces, franken.model.num_verts_out)
+        if np.all(franken.model.vertex_part[lp] != PART_BODY)
+    ]
     for lp in loops:  # what stays open is a part's own small hole (not a seam), never the body's
         src = adam.source_vertex[lp]
         assert np.all(a.vertex_part[lp] != PART_BODY)
@@ -146,8 +156,10 @@ def test_adam_reproduces_shapes_of_its_span_with_regressed_joints(adam_in_span, 
         out = lbs.forward(a, a.pack_params(body_identity=c))
         np.testing.assert_allclose(out.verts, v[adam.source_vertex], atol=1e-7)
         err = np.linalg.norm(out.joints - j, axis=1)
-        print(f"joints: median {np.median(err) * 1000:.2f} mm, max {err.max() * 1000:.1f} mm "
-              f"({a.joint_names[np.argmax(err)]})")  # fmt: skip
+        print(
+            f"joints: median {np.median(err) * 1000:.2f} mm, max {err.max() * 1000:.1f} mm "
+            f"({a.joint_names[np.argmax(err)]})"
+        )
         assert np.median(err) < 0.002 and err.max() < 0.04, err.max()  # knees, spine: ridge-regularised
         assert np.median(np.linalg.norm(out.keypoints - k, axis=1)) < 0.002
     # skinning and pose: a posed Adam follows the posed Frankenstein on the same joints
@@ -155,11 +167,11 @@ def test_adam_reproduces_shapes_of_its_span_with_regressed_joints(adam_in_span, 
     p_m = random_params(m, rng, 0.2)
     p_m[m.param_slices["body_identity"]] = 0.0
     p_m[m.param_slices["face_identity"]] = 0.0
-    c0 = space.project(lbs.forward(m, m.pack_params())
-                       .verts[None])[0]  # fmt: skip
+    c0 = space.project(lbs.forward(m, m.pack_params()).verts[None])[0]
     blocks = m.unpack_params(p_m)
-    p_a = a.pack_params(**{k: v for k, v in blocks.items() if k not in ("body_identity", "face_identity")},
-                        body_identity=c0)  # fmt: skip
+    p_a = a.pack_params(
+        **{k: v for k, v in blocks.items() if k not in ("body_identity", "face_identity")}, body_identity=c0
+    )
     err = np.linalg.norm(lbs.forward(a, p_a).verts - lbs.forward(m, p_m).verts[adam.source_vertex], axis=1)
     assert np.median(err) < 0.002 and np.percentile(err, 99) < 0.01, (np.median(err), err.max())
 
@@ -172,8 +184,9 @@ def test_learned_targets_replace_the_keypoint_rows(franken):
     weight = np.zeros((m.num_keypoints, 4))
     learned = np.zeros(m.num_keypoints, bool)
     index[0, :2], weight[0, :2], learned[0] = (100, 200), (0.25, 0.75), True
-    adam = build_adam(m, seam_loops_of(franken), space.mean, space.components, space.stddev,
-                      targets=(index, weight, learned))  # fmt: skip
+    adam = build_adam(
+        m, seam_loops_of(franken), space.mean, space.components, space.stddev, targets=(index, weight, learned)
+    )
     a = adam.model
     new = {int(np.flatnonzero(adam.source_vertex == v)[0]) for v in (100, 200)}
     row = a.keypoint_regressor[[0]].tocoo()
@@ -201,9 +214,12 @@ def test_adam_keypoint_jacobian_matches_finite_differences(adam_in_span):
 @pytest.fixture(scope="module")
 def small_adam():
     masks = body_region_masks()
-    fm = build_frankenstein(make_body(), PartSpec(make_face(), masks["face"], "head"),
-                            PartSpec(make_hand("left"), masks["hand_left"], "left_wrist"),
-                            PartSpec(make_hand("right"), masks["hand_right"], "right_wrist"))  # fmt: skip
+    fm = build_frankenstein(
+        make_body(),
+        PartSpec(make_face(), masks["face"], "head"),
+        PartSpec(make_hand("left"), masks["hand_left"], "left_wrist"),
+        PartSpec(make_hand("right"), masks["hand_right"], "right_wrist"),
+    )
     m = fm.model
     verts, _, _ = _population(m, 16, np.random.default_rng(5), columns=("body_identity", "face_identity"))
     space = fit_shape_space(verts, 5)

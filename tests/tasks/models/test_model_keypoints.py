@@ -67,13 +67,22 @@ def test_parts_share_the_reference_identity(models):
     ex = read_npz(models_mod.ASSETS / "anny_body.npz")
     np.testing.assert_array_equal(ex["anny_coef_mean"], ref)
     np.testing.assert_allclose(body.verts_template, _interp(ex) @ gt.verts_template, atol=1e-6)
-    for jn, bone in (("pelvis", "root"), ("neck", "neck01"), ("head", "head"), ("left_wrist", "wrist.L"),
-                     ("right_wrist", "wrist.R"), ("left_knee", "lowerleg01.L")):  # fmt: skip
-        np.testing.assert_allclose(body.joints_template[body.joint_index(jn)],
-                                   gt.joints_template[gt.joint_index(bone)], atol=1e-6)  # fmt: skip
-    parts = (("anny_face", "head", {"neck": "neck01", "head": "head", "left_eye": "eye.L", "right_eye": "eye.R"}),
-             ("anny_hand_left", "hand_left", {"left_wrist": "wrist.L", "left_index1": "finger2-1.L"}),
-             ("anny_hand_right", "hand_right", {"right_wrist": "wrist.R", "right_pinky3": "finger5-3.R"}))  # fmt: skip
+    for jn, bone in (
+        ("pelvis", "root"),
+        ("neck", "neck01"),
+        ("head", "head"),
+        ("left_wrist", "wrist.L"),
+        ("right_wrist", "wrist.R"),
+        ("left_knee", "lowerleg01.L"),
+    ):
+        np.testing.assert_allclose(
+            body.joints_template[body.joint_index(jn)], gt.joints_template[gt.joint_index(bone)], atol=1e-6
+        )
+    parts = (
+        ("anny_face", "head", {"neck": "neck01", "head": "head", "left_eye": "eye.L", "right_eye": "eye.R"}),
+        ("anny_hand_left", "hand_left", {"left_wrist": "wrist.L", "left_index1": "finger2-1.L"}),
+        ("anny_hand_right", "hand_right", {"right_wrist": "wrist.R", "right_pinky3": "finger5-3.R"}),
+    )
     for name, region, joints in parts:
         part = load_model(models_mod.ASSETS / f"{name}.npz")
         np.testing.assert_array_equal(read_npz(models_mod.ASSETS / f"{name}.npz")["anny_coef_mean"], ref)

@@ -13,8 +13,9 @@ def test_place_on_path_puts_the_pelvis_on_the_path_facing_along_it_and_is_rigid(
     n_f, facing = 5, 0.7
     pelvis = rng.normal(size=(n_f, 3))
     fwd = np.array([-np.sin(facing), 0.0, -np.cos(facing)])  # the subject's facing (tasks.sim.subject)
-    pts = np.concatenate([pelvis[:, None], pelvis[:, None] + fwd, pelvis[:, None] + rng.normal(size=(n_f, 6, 3))],
-                         axis=1)  # fmt: skip
+    pts = np.concatenate(
+        [pelvis[:, None], pelvis[:, None] + fwd, pelvis[:, None] + rng.normal(size=(n_f, 6, 3))], axis=1
+    )
     centre, heading = rng.uniform(-1, 1, (n_f, 2)), rng.uniform(-np.pi, np.pi, n_f)
     out = place_on_path(pts, pelvis, facing, centre, heading)
     np.testing.assert_allclose(out[:, 0, [0, 2]], centre, atol=1e-12)

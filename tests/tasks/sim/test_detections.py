@@ -102,7 +102,7 @@ def test_keypoint_behind_torso_is_not_confidently_visible():
     occl = occlusion(scene, kp, centres, margin_m=0.015)
     assert occl[0, 4] and not occl[0, 7]
     for seed in range(20):
-        det = simulate_detections(kp, scene, cams, SimulationConfig(), np.random.default_rng(seed))  # fmt: skip
+        det = simulate_detections(kp, scene, cams, SimulationConfig(), np.random.default_rng(seed))
         assert det.occluded[0, 4] and not det.visible[0, 4]
         assert det.keypoints[0, 4, 2] <= 0.3
         assert det.visible[0, 7]

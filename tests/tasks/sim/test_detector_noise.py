@@ -66,10 +66,12 @@ def test_core_errors_match_the_scaled_targets_and_confidence_is_no_oracle():
     errs, confs = [], []
     for _ in range(30):
         series = dn.draw_series(rng, np.zeros((1, n_v), dtype=bool))
-        series = dn.DetectorSeries(series.gauss, series.mix, np.zeros_like(series.swaps), series.conf_jitter,
-                                   np.zeros_like(series.miss_u))  # fmt: skip
-        det = simulate_detector_detections(np.repeat(kp[None], n_v, 0), scene, cams, cfg, series,
-                                           np.zeros((n_v, len(TOTAL_137))), rng)  # fmt: skip
+        series = dn.DetectorSeries(
+            series.gauss, series.mix, np.zeros_like(series.swaps), series.conf_jitter, np.zeros_like(series.miss_u)
+        )
+        det = simulate_detector_detections(
+            np.repeat(kp[None], n_v, 0), scene, cams, cfg, series, np.zeros((n_v, len(TOTAL_137))), rng
+        )
         ok = det.keypoints[..., 2] > 0
         depth = np.einsum("vab,kb->vka", cams.R, kp)[..., 2] + cams.t[:, None, 2]
         e = np.linalg.norm(det.keypoints[..., :2] - det.uv, axis=-1) * depth / dn.REFERENCE_DEPTH_M
@@ -100,14 +102,18 @@ def test_swaps_move_whole_limbs_and_keep_confidence():
     swaps[0, 0, [0, 2]] = True  # arms (and so the hands, as `draw_series` couples them) swapped in view 0
     swaps[0, 1, 1] = True  # legs swapped in view 1
     s = dn.DetectorSeries(s.gauss, s.mix, swaps, s.conf_jitter, np.zeros_like(s.miss_u))
-    det = simulate_detector_detections(np.repeat(kp[None], n_v, 0), scene, cams, cfg, s,
-                                       np.zeros((n_v, len(TOTAL_137))), np.random.default_rng(5))  # fmt: skip
+    det = simulate_detector_detections(
+        np.repeat(kp[None], n_v, 0), scene, cams, cfg, s, np.zeros((n_v, len(TOTAL_137))), np.random.default_rng(5)
+    )
     xy = det.keypoints[..., :2]
     arms, legs, hands = dn.SWAP_INDEX
     np.testing.assert_allclose(xy[0, arms[:, 0]], det.uv[0, arms[:, 1]], atol=1e-3)
     np.testing.assert_allclose(xy[0, arms[:, 1]], det.uv[0, arms[:, 0]], atol=1e-3)
-    np.testing.assert_allclose(xy[0, hands[:, 0]][det.keypoints[0, hands[:, 0], 2] > 0],
-                               det.uv[0, hands[:, 1]][det.keypoints[0, hands[:, 0], 2] > 0], atol=1e-3)  # fmt: skip
+    np.testing.assert_allclose(
+        xy[0, hands[:, 0]][det.keypoints[0, hands[:, 0], 2] > 0],
+        det.uv[0, hands[:, 1]][det.keypoints[0, hands[:, 0], 2] > 0],
+        atol=1e-3,
+    )
     np.testing.assert_allclose(xy[0, legs[:, 0]], det.uv[0, legs[:, 0]], atol=1e-3)  # legs untouched in view 0
     np.testing.assert_allclose(xy[1, legs[:, 0]], det.uv[1, legs[:, 1]], atol=1e-3)
     np.testing.assert_allclose(xy[1, arms[:, 0]], det.uv[1, arms[:, 0]], atol=1e-3)
