@@ -378,6 +378,12 @@ class FlowConfig(FitIcpConfig):
     """Vertices propagated (an even subset of the whole mesh, body, hands and face)."""
     crop_margin_px: int = Field(24, ge=0)
     """Margin around the projected meshes of both frames: flow is computed on that crop only."""
+    crop_grid_px: int = Field(1, ge=1)
+    """The crop's edges are moved out to multiples of this many pixels. The passes move a mesh by a pixel or so, so
+    the crops of a pair of frames mostly stay the same from pass to pass and the later passes find the first pass's
+    flows (cached per process, `stages.temporal.FLOW_CACHE_BYTES`): on the demo the three passes ask for the flows of
+    5664 crops and compute 1307 of them at 1 (the exact box), 978 at 16, whose crops are a few percent larger
+    (flow_2 and flow_3 about 5 % faster; the hands' keypoint error +0.5 % on frames 8-51, so 1 stays the default)."""
     fb_threshold_px: float = Field(2.0, gt=0)
     """Forward-backward consistency threshold at the reference diagonal (scaled by each image's diagonal)."""
     reference_diagonal_px: float = Field(2202.9, gt=0)

@@ -179,7 +179,7 @@ def flow_stage(name: str, after: str, description: str) -> Stage:
         inputs["filled_before"] = Input(f"{after}.filled", optional=True)
     outputs = {**FIT_ARRAYS, **FLOW_ARRAYS}
     return fit_stage(
-        name, flow_frame, inputs, "flow", "8", description, outputs, dim_sizes=_flow_sizes, summarize=summarize_flow
+        name, flow_frame, inputs, "flow", "9", description, outputs, dim_sizes=_flow_sizes, summarize=summarize_flow
     )
 
 

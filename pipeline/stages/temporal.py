@@ -49,10 +49,14 @@ IMAGE_CACHE_BYTES = 256 * 2**20
 three times (as t-1, t and t+1 of its neighbours) and the three passes nine; a block's frames run in order, so a
 window of 3 frames serves one pass, and the scheduler runs a block's later passes soon after its first (dask's
 depth-first order) while the images are still here: 256 MB holds 30 frames of 16 views at 960x540, 4 at 1080p."""
-FLOW_CACHE_BYTES = 128 * 2**20
-"""Dense flows (on the crops around the person) a process keeps: the flows between frames t and t+1 computed at
-frame t (propagating t+1 into t) are the ones frame t+1 needs (propagating t into t+1), the same crop, the same
-images; one pair of frames of 16 views takes about 20 MB at 960x540, 80 MB at 1080p."""
+FLOW_CACHE_BYTES = 384 * 2**20
+"""Dense flows (on the crops around the person, float16) a process keeps: the flows between frames t and t+1
+computed at frame t (propagating t+1 into t) are the ones frame t+1 needs (propagating t into t+1), the same crop,
+the same images; and the later passes need the first pass's flows again (a mesh moves by a pixel or so from pass
+to pass, so most crops stay the same: `flow.crop_grid_px`). One pair of frames of 16 views takes about 11 MB at
+960x540 (float16), 40 MB at 1080p; on the demo (60 frames, synchronous) the passes ask for a pair's flows again up
+to ~40 pairs later, and 384 MB holds them: the three passes compute the flows of 1307 of the 5664 crops they ask
+for (float32 in 128 MB: about 4300)."""
 VISIBILITY_CACHE_BYTES = 16 * 2**20
 """Visibility tests a process keeps: a pass tests the mesh of frame t for its neighbours t-1 and t+1 alike."""
 
@@ -219,8 +223,9 @@ def _visible(verts: np.ndarray, faces: np.ndarray, cameras, ids: np.ndarray, tol
 
 def _cached_flows(src_images: list, dst_images: list, src_keys: list, dst_keys: list, method: str, preset: str):
     """A `flows` argument of `tasks.capture.flow.propagate_mesh`: the dense flows between two frames of a view on a
-    crop from the cache (either direction: the neighbour that propagated the other way computed them), or computed
-    into it; the same bits as computing them."""
+    crop, as float16 (a hundredth of a pixel at 16 px of motion, against DIS's 0.16 px end-point error; half the
+    memory), from the cache (either direction: the neighbour that propagated the other way computed them, or an
+    earlier pass) or computed into it; the same bits as computing them."""
     from totalcapture.tasks.capture.flow import crop_flows
 
     def flows(v: int, box: tuple[int, int, int, int]):
@@ -228,7 +233,7 @@ def _cached_flows(src_images: list, dst_images: list, src_keys: list, dst_keys: 
         bwd_key = (dst_keys[v], src_keys[v], box, method, preset)
         fwd, bwd = _FLOWS.get(fwd_key), _FLOWS.get(bwd_key)
         if fwd is None or bwd is None:
-            fwd, bwd = crop_flows(src_images[v], dst_images[v], box, method, preset)
+            fwd, bwd = (f.astype(np.float16) for f in crop_flows(src_images[v], dst_images[v], box, method, preset))
             _FLOWS.put(fwd_key, fwd)
             _FLOWS.put(bwd_key, bwd)
         return fwd, bwd
@@ -354,6 +359,7 @@ def flow_frame(
                 preset=config.dis_preset,
                 verts_dst_guess=own_v,
                 nthreads=1,
+                crop_grid_px=config.crop_grid_px,
                 visible=_visible(src, fm.model.faces, cameras, ids, config.visibility_tolerance_m),
                 flows=_cached_flows(
                     images[off], images[0], image_keys[off], image_keys[0], config.method, config.dis_preset

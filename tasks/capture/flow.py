@@ -62,9 +62,9 @@ def visible_vertices(
     return out
 
 
-def crop_box(uv: np.ndarray, width: int, height: int, margin: int) -> tuple[int, int, int, int] | None:
-    """(x0, y0, x1, y1) integer pixel box around the finite points `uv` (N, 2) plus `margin`, clipped to the image;
-    None when no point is finite or the box is empty."""
+def crop_box(uv: np.ndarray, width: int, height: int, margin: int, grid: int = 1) -> tuple[int, int, int, int] | None:
+    """(x0, y0, x1, y1) integer pixel box around the finite points `uv` (N, 2) plus `margin`, its edges moved out to
+    multiples of `grid` pixels, clipped to the image; None when no point is finite or the box is empty."""
     x, y = uv[:, 0], uv[:, 1]
     ok = np.isfinite(x) & np.isfinite(y)
     if not ok.any():
@@ -72,6 +72,9 @@ def crop_box(uv: np.ndarray, width: int, height: int, margin: int) -> tuple[int,
     x, y = x[ok], y[ok]
     x0, y0 = int(max(0, np.floor(x.min()) - margin)), int(max(0, np.floor(y.min()) - margin))
     x1, y1 = int(min(width, np.ceil(x.max()) + margin + 1)), int(min(height, np.ceil(y.max()) + margin + 1))
+    if grid > 1:
+        x0, y0 = x0 - x0 % grid, y0 - y0 % grid
+        x1, y1 = min(width, x1 + (-x1) % grid), min(height, y1 + (-y1) % grid)
     if x1 - x0 < 8 or y1 - y0 < 8:
         return None
     return x0, y0, x1, y1
@@ -315,6 +318,7 @@ def propagate_mesh(
     visible: np.ndarray | None = None,
     flows: Callable[[int, tuple[int, int, int, int]], tuple[np.ndarray, np.ndarray]] | None = None,
     triangulation: str = "tracks",
+    crop_grid_px: int = 1,
 ) -> Propagation:
     """Propagate the mesh `verts` (its frame = the source images) into the frame of `dst_images`.
 
@@ -333,6 +337,8 @@ def propagate_mesh(
             the caller has it already.
         flows: flows(view, box) -> `crop_flows(src_images[view], dst_images[view], box, method, preset)`, e.g.
             from a cache of the flows between the two frames; None computes them.
+        crop_grid_px: the crop's edges lie on multiples of this (`crop_box`'s grid), so that the crops of two
+            frames stay the same while their meshes move by a pixel (the later flow passes reuse the first's flows).
         triangulation: "tracks": `triangulate_tracks` from each vertex's source position (Gauss-Newton, the
             views near the point); "robust": the keypoints' RANSAC triangulation (`triangulation.triangulate`, no
             use of the start; about three times the time, the same points to a fraction of a millimetre).
@@ -356,7 +362,7 @@ def propagate_mesh(
         scale = float(np.hypot(w, h)) / reference_diagonal_px
         seen = np.flatnonzero(visible[v])  # only these are tracked (the others would be NaN throughout)
         box_pts = uv_src[v] if uv_guess is None else np.concatenate([uv_src[v], uv_guess[v]])
-        box = crop_box(box_pts, w, h, max(8, int(round(margin_px * scale))))
+        box = crop_box(box_pts, w, h, max(8, int(round(margin_px * scale))), crop_grid_px)
         if box is None:
             continue
         pair = None if flows is None else flows(v, box)

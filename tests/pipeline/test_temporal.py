@@ -278,7 +278,11 @@ def test_the_flows_between_two_frames_are_computed_once_for_both_directions():
     assert temporal._FLOWS.misses == 2
     b2, f2 = backward(1, box)
     assert f2 is f1 and b2 is b1 and temporal._FLOWS.hits == 2
-    assert not f1.flags.writeable and f1.shape == (46, 66, 2)
+    assert not f1.flags.writeable and f1.shape == (46, 66, 2) and f1.dtype == np.float16
+    from totalcapture.tasks.capture.flow import crop_flows
+
+    exact = crop_flows(a[1], b[1], box, "dis", "ultrafast")[0]
+    np.testing.assert_allclose(f1, exact, rtol=1e-3, atol=1e-3)  # float16: a thousandth of the flow
     forward(1, (0, 0, 80, 60))
     assert temporal._FLOWS.misses == 4
 

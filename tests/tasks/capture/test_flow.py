@@ -340,3 +340,47 @@ def test_tracked_vertex_triangulation_drops_outlier_views_and_unsupported_points
     uv2 = project_points(truth[:3], near.K, near.dist, near.R, near.t).uv
     xyz2, views2 = triangulate_tracks(uv2, near, truth[:3] + 0.001, np.full(2, 4.0))
     assert np.isnan(xyz2).all() and (views2 == 0).all()
+
+
+def test_on_the_crop_grid_a_later_pass_asks_for_the_same_crops(rendered_pair):
+    """The passes move a mesh by a pixel or so: with the crops' edges on a 16 px grid (`crop_grid_px`) the
+    propagation of both meshes moved by 2 mm asks for the same crop in every view (so the flows of the first pass
+    serve the later ones: `stages.temporal._cached_flows`), where the exact boxes move; the grid's box holds the
+    exact one and lies on the grid or the image's edge."""
+    from totalcapture.tasks.capture.flow import crop_flows
+
+    model, cams, v_a, v_b, images = rendered_pair
+    ids = even_vertex_subset(model.num_verts_out, 1500)
+    kw = dict(fb_threshold_px=2.0, inlier_threshold_px=8.0)
+
+    def boxes(shift, grid):
+        got = {}
+
+        def flows(v, box):
+            got[v] = box
+            return crop_flows(images["a"][v], images["b"][v], box, "dis", "ultrafast")
+
+        propagate_mesh(
+            v_a + shift,
+            model.faces,
+            ids,
+            cams,
+            images["a"],
+            images["b"],
+            verts_dst_guess=v_b + shift,
+            flows=flows,
+            crop_grid_px=grid,
+            **kw,
+        )
+        return got
+
+    shift = np.array([0.002, 0.0, 0.0])
+    assert boxes(0.0, 16) == boxes(shift, 16)
+    exact, moved = boxes(0.0, 1), boxes(shift, 1)
+    assert exact != moved
+    for v, (x0, y0, x1, y1) in boxes(0.0, 16).items():
+        e = exact[v]
+        assert x0 <= e[0] and y0 <= e[1] and x1 >= e[2] and y1 >= e[3]
+        assert x0 % 16 == 0 and y0 % 16 == 0 and (x1 % 16 == 0 or x1 == 640) and (y1 % 16 == 0 or y1 == 360)
+    assert crop_box(np.array([[3.0, 5.0], [40.2, 30.7]]), 50, 40, 2, 16) == (0, 0, 48, 40)
+    assert crop_box(np.array([[20.0, 17.0], [40.2, 30.7]]), 100, 100, 2, 16) == (16, 0, 48, 48)
