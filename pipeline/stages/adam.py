@@ -361,7 +361,7 @@ def delta_frame(
             cloud_n,
             keep_mask=keep,
             max_distance=cfg.max_distance,
-            max_normal_angle=np.deg2rad(cfg.max_normal_angle_deg),
+            max_normal_angle_deg=cfg.max_normal_angle_deg,
             smoothing_length=cfg.smoothing_length,
             keep_weight=cfg.keep_weight,
             smooth_scalar=cfg.smooth_scalar,
