@@ -122,7 +122,9 @@ def track_reduce(
     (the support: more views = better). The frame rate is the sequence's. Returns frames (seq_frame,) int32 frame
     numbers; source (seq_frame, person) int16, the ingest person in each slot (-1 = none: free slot, coasting
     track or frame not ingested); track_id (seq_frame, person) int32 (-1 where source is -1); new_ids (seq_frame,)
-    int16 tracks started, ended_early (seq_frame,) int16 tracks ended to make room (their identity not kept).
+    int16 tracks started, ended_early (seq_frame,) int16 tracks ended to make room (their identity not kept);
+    merged_with (seq_frame, person) int16, the slot each unobserved track merged into (two people seen as one,
+    `merged_runs`; logged as a warning naming the frames and slots), -1 = none.
     """
     from totalcapture.tasks.capture.tracking import track_persons
 
@@ -137,13 +139,38 @@ def track_reduce(
         first[tracks.person_id[f, s]] = f
     new_ids = np.bincount(first[first >= 0], minlength=len(body3d.frames))
     log.info("track: %d identities over %d frames", tracks.n_ids, len(body3d.frames))
+    for line in merged_runs(tracks.merged_with, np.asarray(body3d.frames)):
+        log.warning("track: %s", line)
     return {
         "frames": np.asarray(body3d.frames, np.int32),
         "source": tracks.source.astype(np.int16),
         "track_id": tracks.person_id.astype(np.int32),
         "new_ids": new_ids.astype(np.int16),
         "ended_early": tracks.ended_early.astype(np.int16),
+        "merged_with": tracks.merged_with.astype(np.int16),
     }
+
+
+def merged_runs(merged_with: np.ndarray, frames: np.ndarray) -> list[str]:
+    """One line per pair of slots whose tracks merged (`tasks.capture.tracking`: an unobserved track whose
+    prediction lies on another track's person — two people seen as one), naming the frames (runs of consecutive
+    rows as 'A-B'). merged_with: (row, slot) the slot merged into, -1 none; frames: (row,) frame numbers."""
+    merged_with = np.asarray(merged_with)
+    lines = []
+    pairs = sorted({(int(s), int(merged_with[r, s])) for r, s in zip(*np.nonzero(merged_with >= 0))})
+    for s, into in pairs:
+        rows = np.flatnonzero(merged_with[:, s] == into)
+        runs, start = [], 0
+        for i in range(1, len(rows) + 1):
+            if i == len(rows) or rows[i] != rows[i - 1] + 1:
+                a, b = int(frames[rows[start]]), int(frames[rows[i - 1]])
+                runs.append(str(a) if a == b else f"{a}-{b}")
+                start = i
+        lines.append(
+            f"slot {s} merged into slot {into} in frames {', '.join(runs)} ({len(rows)} frames): two people seen as "
+            f"one (overlapping in the views); slot {s} was not observed there and may lose its identity"
+        )
+    return lines
 
 
 def _track_sizes(ctx: RunContext, config: TrackingConfig) -> dict[str, int]:
@@ -159,10 +186,12 @@ def summarize_track(inst: Instance, done: np.ndarray) -> dict[str, float]:
     if not done.any():
         return {"frames": 0}
     ids = inst.read_reduction("track_id")
+    merged = np.asarray(inst.read_reduction("merged_with")) >= 0
     return {
         "identities": int(ids.max()) + 1 if (ids >= 0).any() else 0,
         "tracked_person_frames": int((ids >= 0).sum()),
         "ended_early": int(inst.read_reduction("ended_early").sum()),
+        "merged_frames": int(merged.any(axis=1).sum()),
     }
 
 

@@ -14,7 +14,11 @@ Per frame, in order:
 4. an unmatched track coasts; after `max_missed_frames` missed frames it ends; an unmatched person starts a new
    track with a new id in a free slot (one no track held yet, else the one free the longest: a person who enters
    after another left gets a slot of their own while there are slots); if none is free the coasting track missed
-   longest is ended to make room (its identity could not be kept: logged).
+   longest is ended to make room (its identity could not be kept: logged);
+5. a **merge**: an unmatched track whose prediction lies within its gate of a person matched to another track
+   (two tracked people seen as one, e.g. so close that they overlap in every view) is marked merged into that
+   track's slot (`Tracks.merged_with`) — when it was observed the frame before or was merged then already, so a
+   track coasting for other reasons is not marked when someone passes its last position.
 
 A track keeps its slot of the person axis (size `max_people`) for its whole life, so `(frame, slot)` arrays hold
 the same person in a slot while that person is tracked.
@@ -52,6 +56,9 @@ class Tracks:
     """Number of distinct ids given (ids are 0 .. n_ids - 1, in order of first appearance)."""
     ended_early: np.ndarray
     """(frame,) int64: tracks ended that frame to make room for a new person (identities not kept)."""
+    merged_with: np.ndarray
+    """(frame, slot) int64: the slot whose observed person this (unmatched) slot's track merged into that frame
+    (module docstring, step 5); -1 otherwise."""
 
 
 def track_persons(keypoints_world: np.ndarray, support: np.ndarray, config: TrackingConfig) -> Tracks:
@@ -83,6 +90,7 @@ def track_persons(keypoints_world: np.ndarray, support: np.ndarray, config: Trac
     id_of_person = np.full((n_f, n_p), -1, dtype=np.int64)
     dropped = np.zeros((n_f, n_p), dtype=bool)
     ended_early = np.zeros(n_f, dtype=np.int64)
+    merged_with = np.full((n_f, n_s), -1, dtype=np.int64)
     # track state per slot
     alive = np.zeros(n_s, dtype=bool)
     ids = np.full(n_s, -1, dtype=np.int64)
@@ -109,6 +117,7 @@ def track_persons(keypoints_world: np.ndarray, support: np.ndarray, config: Trac
         live = np.flatnonzero(alive)
         obs = body[f, cand]  # (C, 25, 3)
         matched_slot = np.full(cand.size, -1, dtype=np.int64)
+        cost = gate = None
         if live.size and cand.size:
             dt = (f - last_frame[live])[:, None, None]
             pred = last[live] + vel[live, None, :] * dt  # (T, 25, 3)
@@ -135,6 +144,16 @@ def track_persons(keypoints_world: np.ndarray, support: np.ndarray, config: Trac
             last_frame[s] = f
             missed[s] = 0
         unmatched_tracks = np.setdiff1d(live, matched_slot[matched_slot >= 0])
+        if cost is not None and unmatched_tracks.size and (matched_slot >= 0).any():
+            row = {s: i for i, s in enumerate(live)}
+            taken = np.flatnonzero(matched_slot >= 0)
+            for s in unmatched_tracks:
+                if missed[s] > 0 and (f == 0 or merged_with[f - 1, s] < 0):
+                    continue
+                c = cost[row[s], taken]
+                best = int(np.argmin(c))
+                if c[best] < gate[row[s]]:
+                    merged_with[f, s] = matched_slot[taken[best]]
         missed[unmatched_tracks] += 1
         expired = unmatched_tracks[missed[unmatched_tracks] > config.max_missed_frames]
         alive[expired] = False
@@ -169,7 +188,7 @@ def track_persons(keypoints_world: np.ndarray, support: np.ndarray, config: Trac
         person_id[f, matched_slot] = ids[matched_slot]
         source[f, matched_slot] = cand
         id_of_person[f, cand] = ids[matched_slot]
-    return Tracks(person_id, source, id_of_person, dropped, next_id, ended_early)
+    return Tracks(person_id, source, id_of_person, dropped, next_id, ended_early, merged_with)
 
 
 @dataclasses.dataclass(frozen=True)

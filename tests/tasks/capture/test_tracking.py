@@ -136,3 +136,45 @@ def test_bad_input_is_named():
         track_persons(np.zeros((3, 2, 10, 3)), np.ones((3, 2)), TrackingConfig())
     with pytest.raises(ValueError, match=r"support: expected shape \(frame, person\) = \(3, 2\)"):
         track_persons(np.zeros((3, 2, 25, 3)), np.ones((3, 1)), TrackingConfig())
+
+
+def _close_pair(n_f: int, rng):
+    """Two people walking side by side 0.6 m apart (x), then (frames 20-29) so close that the association finds
+    one person where the two are (at their mean), then apart again: (frame, person, 25, 3) with person 1 absent
+    (NaN) in the merged frames, and the merged frames."""
+    body = _body(rng)
+    a = _walk(n_f, [-0.3, 0.0, -1.0], [0.0, 0.0, 1.0], body)
+    b = _walk(n_f, [0.3, 0.0, -1.0], [0.0, 0.0, 1.0], body)
+    merged = np.zeros(n_f, bool)
+    merged[20:30] = True
+    a[merged] = 0.5 * (a[merged] + b[merged])  # one observed person between the two
+    b[merged] = np.nan
+    return np.stack([a, b], axis=1), merged
+
+
+def test_two_people_seen_as_one_are_reported_as_merged_in_exactly_those_frames():
+    rng = np.random.default_rng(3)
+    n_f = 40
+    xyz, merged = _close_pair(n_f, rng)
+    tracks = track_persons(xyz, np.full((n_f, 2), 10.0), TrackingConfig())
+    m = tracks.merged_with
+    assert (m[~merged] == -1).all()
+    # each merged frame: one slot holds the one person seen (either may get it: it is as near to both), the
+    # other's track is unobserved and reported merged into that slot
+    for f in np.flatnonzero(merged):
+        (lost,) = np.flatnonzero(m[f] >= 0)
+        assert m[f, lost] == 1 - lost and tracks.person_id[f, lost] == -1 and tracks.person_id[f, 1 - lost] >= 0
+    assert tracks.n_ids == 2  # the ten frames are within max_missed_frames: both identities kept
+
+
+def test_a_hidden_person_passing_another_is_not_a_merge():
+    # the crossing of the first test: B hidden from frame 24, before A comes within the gate of B's prediction
+    rng = np.random.default_rng(0)
+    n_f = 60
+    body = _body(rng)
+    a = _walk(n_f, [-1.5, 0.0, 0.0], [1.5, 0.0, 0.0], body)
+    b = _walk(n_f, [1.5, 0.0, 0.35], [-1.5, 0.0, 0.0], body)
+    xyz = np.stack([a, b], axis=1)
+    xyz[24:36, 1] = np.nan
+    tracks = track_persons(xyz, np.full((n_f, 2), 10.0), TrackingConfig())
+    assert (tracks.merged_with == -1).all()
