@@ -52,6 +52,8 @@ class RunResult:
     plan: G.Plan
     instances: dict[str, Instance]
     metrics: dict[str, dict[str, float]]
+    people: dict[str, dict] = dataclasses.field(default_factory=dict)
+    """Per sequence, the people the run counted, fitted and reported (`stages.people_count.people_report`)."""
 
     @property
     def ok(self) -> bool:
@@ -119,11 +121,12 @@ def run_pipeline(
     config = config or PipelineConfig()
     location = store_location(work)
     contexts = load_sequences(seq, location)
+    counts = {}
     if not config.people_resolved and until != "detect":
         # ingest.max_people: auto -> the participants found (a pre-pass; sequences needing the detector get it first)
         from totalcapture.pipeline.stages.people_count import resolve_people
 
-        config, _ = resolve_people(
+        config, counts = resolve_people(
             config,
             contexts,
             lambda cfg: run_pipeline(seq, work, cfg, scheduler, workers, frames, "detect", progress, stages),
@@ -157,11 +160,27 @@ def run_pipeline(
     except OSError as exc:
         log.warning("%s: last-run times not recorded (%s)", location, exc.strerror or exc)
     metrics = stage_metrics(plan, instances)
-    _write_run_log(work, summary, metrics, scheduler)
+    people = _people_report(counts, instances, config)
+    _write_run_log(work, summary, metrics, scheduler, people)
     full = [r for r in records if r.status == G.FAILED and "no space left" in r.error]
     if full:
         raise StoreFullError(full[0].error.splitlines()[0] + f" ({len(full)} task(s) could not be written)")
-    return RunResult(summary, plan, instances, metrics)
+    return RunResult(summary, plan, instances, metrics, people)
+
+
+def _people_report(counts: dict, instances: dict, config: PipelineConfig) -> dict[str, dict]:
+    """`people_report` (participants, bystanders reported and not fitted, person-frames with too few views),
+    each sequence's bystanders also logged; {} for a single-person run."""
+    from totalcapture.pipeline.stages.people_count import people_lines, people_report
+
+    try:
+        people = people_report(counts, instances, config)
+    except (CorruptChunkError, StoreError) as exc:  # a damaged ingest chunk: the figures are left out
+        log.warning("people figures left out (%s)", exc)
+        return {}
+    for line in people_lines(people):
+        log.info("%s", line)
+    return people
 
 
 SETUP_LOCK = "_planning"
@@ -353,12 +372,14 @@ def stage_metrics(plan: G.Plan, instances: dict) -> dict[str, dict[str, float]]:
     return out
 
 
-def _write_run_log(work: str, summary: G.RunSummary, metrics: dict, scheduler: str) -> None:
+def _write_run_log(work: str, summary: G.RunSummary, metrics: dict, scheduler: str, people: dict | None = None) -> None:
     if "://" in work:
         return
     runs = Path(work) / "runs"
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S-%f")
     payload = {"scheduler": scheduler, **summary.to_json(), "metrics": metrics}
+    if people:
+        payload["people"] = people
     try:
         runs.mkdir(parents=True, exist_ok=True)
         (runs / f"run_{stamp}.json").write_text(json.dumps(payload, indent=1, default=float))
@@ -385,6 +406,10 @@ def format_summary(result: RunResult) -> str:
         if several and "[" not in stage:
             continue
         lines.append(f"{stage}: " + ", ".join(f"{k}={_fmt(v)}" for k, v in m.items()))
+    if result.people:
+        from totalcapture.pipeline.stages.people_count import people_lines
+
+        lines += people_lines(result.people)
     fails = [r for r in s.records if r.status == G.FAILED]
     if fails:
         lines.append(f"{len(fails)} task(s) failed:")

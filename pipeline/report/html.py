@@ -714,6 +714,9 @@ def run_section(work: Path | None, summary_text: str | None) -> str:
                 "<h3>Stage figures of the run</h3>"
                 + table(["stage", "figures (the stage's own summary)"], mrows, sortable=False)
             )
+        people = people_section(payload.get("people") or {})
+        if people:
+            parts.append(people)
         failed = payload.get("failed", [])
         if failed:
             frows = [
@@ -739,6 +742,48 @@ def run_section(work: Path | None, summary_text: str | None) -> str:
         return ""
     parts.append("</section>")
     return "\n".join(parts)
+
+
+def people_section(people: dict[str, dict]) -> str:
+    """The run's people per sequence (the run log's "people", `stages.people_count.people_report`): participants
+    fitted, bystanders reported and not fitted (with the most views each had), participants left out beyond the
+    maximum, person-frames left out for too few views; "" when the run counted no one (a single-person run)."""
+    if not people:
+        return ""
+    rows = []
+    for name, r in people.items():
+        by = r.get("bystanders")
+        by_views = ", ".join(str(v) for v in r.get("bystander_max_views", []))
+        rows.append(
+            [
+                _label_cell(name),
+                _cell(r.get("participants"), 0),
+                _cell(by, 0, AMBER if by else None, f"seen by at most {by_views} views" if by else ""),
+                f"<td class='text'>{html.escape(by_views) if by_views else '–'}</td>",
+                _cell(r.get("left_out_over_max_people"), 0),
+                _cell(r.get("person_frames_few_views"), 0),
+                _cell(r.get("fit_min_views"), 0),
+            ]
+        )
+    notes = "".join(f"<li>{html.escape(r['description'])}</li>" for r in people.values() if r.get("description"))
+    return (
+        "<h3>People</h3><p>Bystanders are people tracked in enough frames but never seen by "
+        "<code>ingest.people.min_views</code> views: they are reported here, not fitted.</p>"
+        + table(
+            [
+                "sequence",
+                "participants (fitted)",
+                "bystanders (reported, not fitted)",
+                "bystanders' most views",
+                "left out (beyond the maximum)",
+                "person-frames with too few views",
+                "fit_min_views",
+            ],
+            rows,
+            sortable=False,
+        )
+        + (f"<ul>{notes}</ul>" if notes else "")
+    )
 
 
 def _latest_run_log(work: Path | None) -> tuple[dict | None, str]:

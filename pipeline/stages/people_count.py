@@ -140,3 +140,68 @@ def resolve_people(config, contexts, run_detect=None):
             )
     n = max([1] + [c.people for c in counts.values()])
     return config.with_people(n, config.ingest.people.min_views if n > 1 else None), counts
+
+
+def people_report(counts: dict, instances: dict, config) -> dict[str, dict]:
+    """What a run says about its people, per sequence (JSON-able; `totalcapture run` prints it, the run log and
+    the HTML report hold it): for sequences counted by `max_people: auto` (`counts`: {name: PeopleCount}) the
+    participants fitted, the bystanders reported and not fitted (tracks never seen by `people.min_views` views,
+    with the most views each had), the participants left out beyond `people.max_people`; and, where ingest
+    associated several people, the person-frames left out for too few views (ingest's `persons_few_views`, summed
+    over the done frames), with the `fit_min_views` that applied.
+
+    Args:
+        counts: the `PeopleCount` of each sequence (`resolve_people`'s; {} when `max_people` was given).
+        instances: the run's {(stage, sequence): Instance}.
+        config: the resolved `PipelineConfig`.
+    """
+    out: dict[str, dict] = {}
+    for name, count in counts.items():
+        out[name] = {
+            "participants": int(count.people),
+            "bystanders": int(count.bystanders.size),
+            "bystander_max_views": [int(count.max_views[k]) for k in count.bystanders],
+            "left_out_over_max_people": int(count.over.size),
+            "frames_counted": int(count.n_frames),
+            "min_views": int(config.ingest.people.min_views),
+            "description": describe_count(name, count),
+        }
+    if config.ingest.max_people > 1:
+        for (stage, name), inst in instances.items():
+            if stage != "ingest":
+                continue
+            done = inst.status() == 1
+            few = np.asarray(inst.read_all("persons_few_views"), np.int64)[done]
+            row = out.setdefault(name, {})
+            row["person_frames_few_views"] = int(few[few > 0].sum())
+            row["fit_min_views"] = config.ingest.fit_min_views
+    return out
+
+
+def people_lines(report: dict[str, dict]) -> list[str]:
+    """`people_report` as the lines `totalcapture run` prints, one per sequence."""
+    lines = []
+    for name, r in report.items():
+        parts = []
+        if "participants" in r:
+            parts.append(f"{r['participants']} participant(s) fitted")
+            if r["bystanders"]:
+                views = ", ".join(str(v) for v in r["bystander_max_views"])
+                parts.append(
+                    f"{r['bystanders']} bystander(s) reported, not fitted (seen by at most {views} of the "
+                    f"{r['min_views']} views needed)"
+                )
+            else:
+                parts.append("no bystanders")
+            if r["left_out_over_max_people"]:
+                parts.append(f"{r['left_out_over_max_people']} more left out (beyond ingest.people.max_people)")
+        if "person_frames_few_views" in r:
+            parts.append(
+                f"{r['person_frames_few_views']} person-frame(s) seen by fewer than "
+                f"{r['fit_min_views'] if r['fit_min_views'] is not None else '?'} views left out "
+                "(ingest persons_few_views)"
+                if r["fit_min_views"] is not None
+                else "fit_min_views not set: every associated person kept"
+            )
+        lines.append(f"people[{name}]: " + "; ".join(parts))
+    return lines
