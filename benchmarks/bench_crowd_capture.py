@@ -159,6 +159,9 @@ def main() -> None:
     ap.add_argument("--until", default="flow_3", help="last stage of the runs")
     ap.add_argument("--stages", nargs="+", default=list(STAGES), help="stages evaluated")
     ap.add_argument("--surface-every", type=int, default=5)
+    ap.add_argument("--arena-radius", type=float, help="the participants' paths within this radius, m (CrowdConfig)")
+    ap.add_argument("--min-separation", type=float, help="between pelvises at every frame, m (CrowdConfig)")
+    ap.add_argument("--no-single", action="store_true", help="no single-person reference run")
     ap.add_argument("--out", default=str(RESULTS))
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
@@ -176,15 +179,20 @@ def main() -> None:
         "rig": args.rig,
         "clouds": True,
     }
-    seqs = {"crowd": work / "crowd", "single": work / "single"}
+    crowd_kw = {}
+    if args.arena_radius is not None:
+        crowd_kw["arena_radius_m"] = args.arena_radius
+    if args.min_separation is not None:
+        crowd_kw["min_separation_m"] = args.min_separation
+    seqs = {"crowd": work / "crowd"} if args.no_single else {"crowd": work / "crowd", "single": work / "single"}
     render_s = {}
     for label, seq in seqs.items():
         t1 = time.perf_counter()
         if not (seq / "sequence.yaml").exists():
             if label == "crowd":
-                write_crowd_images(seq, people=args.people, bystanders=args.bystanders, **common)
+                write_crowd_images(seq, people=args.people, bystanders=args.bystanders, **common, **crowd_kw)
             else:
-                write_crowd_images(seq, people=1, **common)
+                write_crowd_images(seq, people=1, **common, **crowd_kw)
         render_s[label] = time.perf_counter() - t1
         print(f"rendered {label} in {render_s[label]:.0f} s", flush=True)
     result = {
@@ -192,11 +200,18 @@ def main() -> None:
         + " ".join(
             f"--{k.replace('_', '-')} {' '.join(v) if isinstance(v, list) else v}"
             for k, v in vars(args).items()
-            if k not in ("work", "out")
-        ),
+            if k not in ("work", "out", "no_single") and v is not None
+        )
+        + (" --no-single" if args.no_single else ""),
         "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "threads": 1, "scheduler": "synchronous"},
         "load_average_before": list(load0),
-        "scene": {**common, "people": args.people, "bystanders": args.bystanders, "render_seconds": render_s},
+        "scene": {
+            **common,
+            **crowd_kw,
+            "people": args.people,
+            "bystanders": args.bystanders,
+            "render_seconds": render_s,
+        },
         "found_gate_m": FOUND_M,
     }
     import json
