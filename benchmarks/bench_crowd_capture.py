@@ -229,9 +229,10 @@ def main() -> None:
             f"{runs[label]['seconds_per_frame']:.2f} s/frame",
             flush=True,
         )
-    runs["crowd_over_single_seconds_per_frame"] = (
-        runs["crowd"]["seconds_per_frame"] / runs["single"]["seconds_per_frame"]
-    )
+    if "single" in runs:
+        runs["crowd_over_single_seconds_per_frame"] = (
+            runs["crowd"]["seconds_per_frame"] / runs["single"]["seconds_per_frame"]
+        )
     result["runs"] = runs
     result["load_average_after"] = list(os.getloadavg())
     result["wall_s"] = time.perf_counter() - t0
