@@ -118,6 +118,12 @@ artifacts:
       chunks: [-1]
       compressor: zstd
       description: "tracks ended per frame to make room for a new person (their identity not kept, logged)"
+    merged_with:
+      dims: [seq_frame, person]
+      dtype: int16
+      chunks: [-1, -1]
+      compressor: zstd
+      description: "the slot whose person this slot's unobserved track merged into per frame (two people seen as one, logged); -1 = none"
   triangulate:
     keypoints3d:
       dims: [frame, person, keypoint, xyzc]
