@@ -46,6 +46,16 @@ class SilhouetteTermConfig(StrictModel):
     """At most this many contour vertices per view and solve (an even subset)."""
     rounds: int = Field(3, ge=1, le=10)
     """Solves per fit phase with the term, each with fresh contour vertices."""
+    max_iterations: int = Field(10, ge=1, le=500)
+    """Levenberg-Marquardt iterations per solve with the term (in place of the section's `max_iterations`). Each
+    solve's pairs are fixed while the contour moves with the pose, and the bilinear distance field's gradient is
+    piecewise constant, so LM creeps (relative decreases of 1e-4..1e-2 per step): at the section's 30 iterations and
+    ftol 1e-5, most solves ran to the limit (fit_icp_1: 88 iterations a frame over 3 solves). On the dev seed
+    (`benchmarks/bench_silhouettes.py`, seed 101) 10 iterations and ftol 1e-3 cut identity + fit_icp_1 + fit_icp_2
+    from 23.5 to 10.3 s at surface 11.19 -> 11.33 mm, IoU 0.883 -> 0.882, body 29.8 -> 29.3 mm; 6 iterations: 11.54
+    mm; 2 rounds of 10: 11.65 mm."""
+    ftol: float = Field(1e-3, gt=0)
+    """Relative cost decrease that ends a solve with the term (in place of the section's `ftol`)."""
     with_cloud: bool = False
     """Also use the silhouettes in frames with a usable cloud (both cues); off: only where the cloud is missing."""
 

@@ -209,6 +209,8 @@ def silhouette_targets(fm, masks: np.ndarray, cameras, config):
         robust_px=config.robust_px * px,
         max_pairs_per_view=config.max_pairs_per_view,
         rounds=config.rounds,
+        max_iterations=config.max_iterations,
+        ftol=config.ftol,
     )
 
 

@@ -944,6 +944,8 @@ def fit_frame(
             attach_silhouettes(problem, out.verts, silhouettes)
         problem.structured, problem.keep = fast, free
         fn = problem.normal_equations if fast else problem.residuals
+        if silhouettes is not None:
+            settings = silhouettes.solver_settings(phase.settings)
         res = (solve or levenberg_marquardt)(fn, x, settings, free)
         x = res.x
         iterations += res.iterations

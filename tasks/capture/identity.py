@@ -101,6 +101,10 @@ def fit_sequence_identity(
     clouds = clouds or [None] * n_k
     silhouettes = silhouettes or [None] * n_k
     rounds = max([rounds] + [s.rounds for s in silhouettes if s is not None])
+    settings = phase.settings
+    with_sil = [s for s in silhouettes if s is not None]
+    if with_sil:
+        settings = with_sil[0].solver_settings(settings)
     iterations = 0
     cost = np.nan
     for round_ in range(max(1, rounds)):
@@ -144,7 +148,7 @@ def fit_sequence_identity(
             jtr = np.concatenate([sum(ne.jtr[id_cols] for ne in blocks), *[ne.jtr[pose_cols] for ne in blocks]])
             return r_all, NormalEquations(_ArrowNormal.of(blocks, id_cols, pose_cols), jtr)
 
-        res = levenberg_marquardt(joint, z, phase.settings)
+        res = levenberg_marquardt(joint, z, settings)
         z, cost = res.x, res.cost
         iterations += res.iterations
     key = z[index]  # (K, P)

@@ -88,6 +88,15 @@ class SilhouetteTargets:
     """At most this many contour vertices per view (an even subset), so that the term's cost stays bounded."""
     rounds: int = 3
     """Solves of a fit phase with the silhouette term, each with fresh pairs (the contour moves with the pose)."""
+    max_iterations: int | None = None
+    """Levenberg-Marquardt iterations per solve with the term; None: the phase's."""
+    ftol: float | None = None
+    """Relative cost decrease that ends a solve with the term; None: the phase's."""
+
+    def solver_settings(self, settings):
+        """`settings` (`tasks.capture.solver.LMSettings`) with this term's `max_iterations` and `ftol` where set."""
+        change = {k: v for k, v in (("max_iterations", self.max_iterations), ("ftol", self.ftol)) if v is not None}
+        return dataclasses.replace(settings, **change) if change else settings
 
     @property
     def n_views(self) -> int:

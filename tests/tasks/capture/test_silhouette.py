@@ -289,3 +289,37 @@ def test_silhouettes_recover_the_body_shape_that_keypoints_leave_open(fm):
         verts = lbs.forward(model, x).verts
         errors[name] = float(np.linalg.norm(verts - out_true.verts, axis=1).mean())
     assert errors["silhouettes"] < 0.85 * errors["keypoints"], errors
+
+
+def test_solves_with_the_term_use_its_own_iterations_and_ftol(fm):
+    """The silhouette phases stop at the term's `max_iterations` / `ftol` (the pairs are re-selected each round, so
+    converging a round to the section's ftol bought little); without the term the phase's settings stay."""
+    import dataclasses
+
+    from totalcapture.pipeline.stages.fit import silhouette_targets
+    from totalcapture.schemas.silhouettes import SilhouetteTermConfig
+    from totalcapture.tasks.capture.solver import LMSettings, levenberg_marquardt
+
+    x = _body(fm, np.zeros(fm.model.param_slices["body_identity"].stop - fm.model.param_slices["body_identity"].start))
+    cams, masks, out = _body_scene(fm, x)
+    config = SilhouetteTermConfig(max_iterations=4, ftol=1e-2, rounds=2)
+    targets = silhouette_targets(fm, masks, cams, config)
+    assert (targets.max_iterations, targets.ftol, targets.rounds) == (4, 1e-2, 2)
+    assert targets.solver_settings(LMSettings(max_iterations=30, ftol=1e-5)) == LMSettings(max_iterations=4, ftol=1e-2)
+    plain = dataclasses.replace(targets, max_iterations=None, ftol=None)
+    assert plain.solver_settings(LMSettings(max_iterations=30, ftol=1e-5)) == LMSettings(max_iterations=30, ftol=1e-5)
+    tg = np.full((len(TOTAL_137), 4), np.nan)
+    tg[fm.keypoint_target_index, :3] = out.keypoints
+    tg[:, 3] = 0.9
+    seen = []
+
+    def spy(fn, x0, settings, free):
+        seen.append((settings.max_iterations, settings.ftol))
+        return levenberg_marquardt(fn, x0, settings, free)
+
+    phase = FitPhase.icp(FitIcpConfig())
+    res = fit_frame(fm, tg, TOTAL_137.names, x, phase, silhouettes=targets, solve=spy)
+    assert seen == [(4, 1e-2)] * 2 and res.iterations <= 8
+    seen.clear()
+    fit_frame(fm, tg, TOTAL_137.names, x, phase, solve=spy)
+    assert seen == [(phase.settings.max_iterations, phase.settings.ftol)]
