@@ -12,7 +12,6 @@ iterations, solves and evaluations per frame, the stage's largest costs), and th
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
@@ -213,18 +212,17 @@ def replace_region(text: str, table: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--write", action="store_true", help=f"replace the region of the page between {BEGIN} and {END}")
-    ap.add_argument("--page", type=Path, default=PAGE)
-    ap.add_argument("--result", type=Path, default=RESULT)
-    args = ap.parse_args(argv)
-    table = render(load_result(args.result))
-    if args.write:
-        args.page.write_text(replace_region(args.page.read_text(), table))
-        print(f"wrote the profile table into {args.page}")
-    else:
-        print(table, end="")
-    return 0
+    return pages.generator_main(
+        argv,
+        description=__doc__.splitlines()[0],
+        region=REGION,
+        page=PAGE,
+        results=RESULT,
+        load=load_result,
+        render=render,
+        what="the profile table",
+        results_flag="--result",
+    )
 
 
 if __name__ == "__main__":

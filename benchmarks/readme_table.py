@@ -11,7 +11,6 @@ and whether it was met (where the benchmark has one), and the command that measu
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
@@ -293,18 +292,16 @@ def replace_region(text: str, table: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--write", action="store_true", help="replace the table in the page (docs/speed.md)")
-    ap.add_argument("--results", type=Path, default=RESULTS)
-    ap.add_argument("--page", type=Path, default=PAGE)
-    args = ap.parse_args(argv)
-    table = render(load_results(args.results))
-    if args.write:
-        args.page.write_text(replace_region(args.page.read_text(), table))
-        print(f"wrote the speed table into {args.page}")
-    else:
-        print(table, end="")
-    return 0
+    return pages.generator_main(
+        argv,
+        description=__doc__.splitlines()[0],
+        region=REGION,
+        page=PAGE,
+        results=RESULTS,
+        load=load_results,
+        render=render,
+        what="the speed table",
+    )
 
 
 if __name__ == "__main__":

@@ -3,10 +3,10 @@
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import pytest
+from benchmark_modules import load_benchmark
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULT = ROOT / "benchmarks" / "results" / "pipeline_profile.json"
@@ -14,10 +14,7 @@ RESULT = ROOT / "benchmarks" / "results" / "pipeline_profile.json"
 
 @pytest.fixture(scope="module")
 def table():
-    spec = importlib.util.spec_from_file_location("profile_table", ROOT / "benchmarks" / "profile_table.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("profile_table")
 
 
 def test_the_generator_writes_docs_speed_md(table):

@@ -16,7 +16,7 @@ from collections.abc import Callable
 import numpy as np
 from totalcapture.schemas.camera import CameraArrays
 from totalcapture.schemas.config import TriangulateConfig
-from totalcapture.tasks.capture.triangulation import GROUP_BODY, triangulate
+from totalcapture.tasks.capture.triangulation import GROUP_BODY, solve_sym3, triangulate
 from totalcapture.tasks.geometry.camera import project_points
 from totalcapture.tasks.geometry.mesh import raycasting_scene, segments_occluded, vertex_normals
 
@@ -237,7 +237,7 @@ def triangulate_tracks(
             sums[q] = np.bincount(pt, w * (jac[0, i] * jac[0, j] + jac[1, i] * jac[1, j]), m)
         for i in range(3):
             sums[6 + i] = np.bincount(pt, w * (jac[0, i] * res[0] + jac[1, i] * res[1]), m)
-        step = _solve_sym3(sums[:6], -sums[6:])
+        step = solve_sym3(sums[:6], -sums[6:])
         X = X + np.where(np.isfinite(step), step, 0.0).T
         res, jac, depth = project(X)
         e2 = res[0] * res[0] + res[1] * res[1]
@@ -258,29 +258,6 @@ def triangulate_tracks(
         ok[pp[~(cos <= np.cos(np.deg2rad(min_angle_deg)))]] = False
     ok &= np.isfinite(X).all(axis=1)
     return np.where(ok[:, None], X, np.nan), np.where(ok, n_in, 0).astype(np.int16)
-
-
-def _solve_sym3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(3, M) solutions of the symmetric 3x3 systems with upper entries `a` (6, M: 00 01 02 11 12 22) and right
-    sides `b` (3, M), by the adjugate (NaN where singular)."""
-    a00, a01, a02, a11, a12, a22 = a
-    c00 = a11 * a22 - a12 * a12
-    c01 = a02 * a12 - a01 * a22
-    c02 = a01 * a12 - a02 * a11
-    c11 = a00 * a22 - a02 * a02
-    c12 = a01 * a02 - a00 * a12
-    c22 = a00 * a11 - a01 * a01
-    det = a00 * c00 + a01 * c01 + a02 * c02
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = np.where(np.abs(det) > 0, 1.0 / det, np.nan)
-    b0, b1, b2 = b
-    return np.stack(
-        [
-            (c00 * b0 + c01 * b1 + c02 * b2) * inv,
-            (c01 * b0 + c11 * b1 + c12 * b2) * inv,
-            (c02 * b0 + c12 * b1 + c22 * b2) * inv,
-        ]
-    )
 
 
 @dataclasses.dataclass(frozen=True)

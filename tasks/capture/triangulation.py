@@ -302,7 +302,7 @@ def _triangulate_problems(
         m = np.take(compact, pair_i[pairs] * n_prob + col, axis=1)  # (9, h, A)
         m += np.take(compact, pair_j[pairs] * n_prob + col, axis=1)
         # Inhomogeneous 2-view DLT: minimize |A [X, 1]|^2 -> N33 X = -n3.
-        X_hyp = _solve_sym3_cm(m[:6], -m[6:])  # (3, h, A)
+        X_hyp = solve_sym3(m[:6], -m[6:])  # (3, h, A)
         hyp_ok &= np.all(np.isfinite(X_hyp), axis=0)
         X_hyp = np.where(hyp_ok, X_hyp, 0.0)
         if all_active:
@@ -353,7 +353,7 @@ def _triangulate_problems(
     n_gn = config.gauss_newton_iterations
     cost, jtj, jtr = _residuals(X, cams, u_obs, v_obs, weight, n_gn > 0)
     for it in range(n_gn):
-        step = _solve_sym3_cm(jtj, -jtr)  # (3, P)
+        step = solve_sym3(jtj, -jtr)  # (3, P)
         X_new = X + np.where(np.isfinite(step), step, 0.0)
         cost_new, jtj_new, jtr_new = _residuals(X_new, cams, u_obs, v_obs, weight, it + 1 < n_gn)
         better = cost_new < cost  # keep the previous point where the step did not reduce the cost
@@ -465,7 +465,7 @@ def _residuals(
     return cost, terms[:6], terms[6:]
 
 
-def _solve_sym3_cm(m: np.ndarray, b: np.ndarray) -> np.ndarray:
+def solve_sym3(m: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Solve symmetric 3x3 systems by the adjugate; NaN where (near-)singular. Components first.
 
     `m`: (6, ...) entries 00, 01, 02, 11, 12, 22; `b`: (3, ...). Returns (3, ...).
