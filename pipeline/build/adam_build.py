@@ -63,9 +63,13 @@ def build_adam_file(
 ):
     """Run the build over `dataset` (a dataset.yaml) in `work` and write the Adam model to `out`.
 
-    `config` (default: the defaults) gets `adam.build` switched on. Returns (path written, the `Adam`, the two run
+    `config` (default: the defaults) gets `adam.build` switched on. The model's metadata records the source of the
+    detections its targets were learned from (`pipeline.io.detection_source.targets_metadata`: the built-in
+    detector with its version where the build ran `detect`, e.g. with `detect: {mode: always}`, else the OpenPose
+    files). Returns (path written, the `Adam`, the two run
     results). Raises ValueError when a build stage did not finish (its error is in the run summary)."""
     from totalcapture.pipeline.engine.runner import run_pipeline, with_value
+    from totalcapture.pipeline.io.detection_source import TARGETS_SOURCE_KEY, plan_sources, targets_metadata
     from totalcapture.pipeline.io.model_files import save_adam
 
     config = with_value(config or PipelineConfig(), "adam", "build", True)
@@ -74,7 +78,12 @@ def build_adam_file(
         results.append(run_pipeline(dataset, work, config, scheduler, workers, until=until, progress=progress))
     targets = results[0].instances.get(("adam_targets", None))
     shape = results[1].instances.get(("adam_shape", None))
-    meta = {"dataset": str(Path(dataset).resolve()), "components_config": config.adam.shape.components}
+    meta = {
+        "dataset": str(Path(dataset).resolve()),
+        "components_config": config.adam.shape.components,
+        **targets_metadata(plan_sources(results[0].plan, config.detect), learned_targets),
+    }
+    log.info("adam build: detection targets from %s", meta[TARGETS_SOURCE_KEY])
     adam = adam_from_instances(targets, shape, config.adam.model, meta, learned_targets)
     path = save_adam(out, adam)
     return path, adam, results
@@ -96,6 +105,7 @@ def adam_build_main(args) -> int:
     print(
         f"wrote {path}: Adam with {m.num_verts} vertices, {m.faces.shape[0]} triangles, {m.num_joints} joints, "
         f"{m.num_identity} shape components, {m.num_expression} expressions, "
-        f"{m.metadata.get('keypoints_learned', 0)} learned keypoints"
+        f"{m.metadata.get('keypoints_learned', 0)} learned keypoints, targets from "
+        f"{m.metadata.get('targets_source', 'unknown')}"
     )
     return EXIT_OK

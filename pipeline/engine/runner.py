@@ -137,6 +137,7 @@ def run_pipeline(
     else:
         wanted = {c.manifest.name: tuple(sorted(int(f) for f in frames)) for c in contexts}
     plan = G.plan(stages or STAGES, config, contexts, until, wanted)
+    warn_detection_source(plan, config)
     with InstanceLocks(location) as locks:
         # planning against the store is serialized (a short lock); writing holds one lock per stage instance
         locks.acquire([SETUP_LOCK], wait_s=SETUP_WAIT_S)
@@ -166,6 +167,33 @@ def run_pipeline(
     if full:
         raise StoreFullError(full[0].error.splitlines()[0] + f" ({len(full)} task(s) could not be written)")
     return RunResult(summary, plan, instances, metrics, people)
+
+
+def warn_detection_source(plan: G.Plan, config: PipelineConfig) -> str | None:
+    """Warn (once, for this run) where the plan fits an Adam whose detection targets were learned from another
+    detection source than its sequences' (OpenPose files against the built-in detector:
+    `pipeline.io.detection_source`); returns the warning, or None."""
+    from totalcapture.pipeline.io import detection_source as D
+
+    fitted = [p for p in plan.instances if p.name.startswith(("fit_", "identity", "flow_"))]
+    if not fitted or config.fit_torso.model != "adam":  # every fit stage fits the same model (PipelineConfig)
+        return None
+    model_file = config.fit_torso.model_file
+    try:
+        from totalcapture.pipeline.io.models import adam_model
+
+        metadata = adam_model(
+            None if model_file is None else model_file.path, None if model_file is None else model_file.sha256
+        ).model.metadata
+    except (OSError, ValueError) as exc:  # the fit stages report an unreadable model themselves
+        log.debug("detection source of the Adam model not checked (%s)", exc)
+        return None
+    fitted_sequences = {p.sequence for p in fitted}
+    sources = {n: s for n, s in D.plan_sources(plan, config.detect).items() if n in fitted_sequences}
+    message = D.source_mismatch(D.targets_source(metadata), sources)
+    if message:
+        log.warning("%s", message)
+    return message
 
 
 def _people_report(counts: dict, instances: dict, config: PipelineConfig) -> dict[str, dict]:

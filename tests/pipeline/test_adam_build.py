@@ -326,6 +326,9 @@ def test_adam_build_writes_the_model_of_its_reductions(adam_file, built, shaped)
     assert m.metadata["keypoints_learned"] == int(targets.read_reduction("learned").sum())
     assert m.metadata["targets_key"] == targets.key and m.metadata["shape_key"] == shape.key
     assert m.metadata["subjects_used"] == 3 and m.metadata["meshes"] == 6
+    source = m.metadata["targets_source"]  # the population's detections: the simulator's OpenPose files
+    assert source.startswith("openpose-files (simulator v") and "keypoint_definition model" in source
+    assert m.metadata["targets_sources"] == {source: 4}
     base, _ = adam_base_model("frankenstein")
     np.testing.assert_allclose(m.verts_template, shape.read_reduction("mean")[adam.source_vertex])
     assert m.num_expression == base.num_expression and m.num_joints == base.num_joints
