@@ -16,7 +16,8 @@ seen by `ingest.people.min_views` views), ingest's `persons_few_views` per frame
 slot (it must be none); seconds per frame of the whole run (detection and count included) and per stage, against
 the single-person run.
 
-Seeds: 1 is the development seed (used to try the script, not reported); the reported figures are `--seed 2`.
+Run it on a snapshot of a commit (`PYTHONPATH=<snapshot>`, as `bench_pipeline_profile.snapshot` makes them) when
+others edit the checkout: the result's `code` says which ran. Seeds: 1 is the development seed (used to try the script, not reported); the reported figures are `--seed 2`.
 Writes `benchmarks/results/crowd_capture.json` (or `--out`).
 Run: `nice -n 10 .venv/bin/python benchmarks/bench_crowd_capture.py --seed 2 [--people 2 --bystanders 1 --views 10
 --frames 20 --width 960 --height 540 --until flow_3]`
@@ -36,12 +37,12 @@ from pathlib import Path
 import _prologue  # noqa: F401  (BLAS and OpenMP threads = 1, before numpy loads)
 import numpy as np
 from _results import write_result
-from bench_detect_people import truth
+from bench_detect_people import match_views, truth
 from scipy.optimize import linear_sum_assignment
 
 RESULTS = Path(__file__).resolve().parent / "results" / "crowd_capture.json"
 STAGES = ("triangulate", "fit_keypoints", "fit_icp_2", "flow_3")
-METRICS = ("body_mm", "hands_mm", "face_mm", "surface_mean_mm", "coverage_body")
+METRICS = ("body_mm", "hands_mm", "face_mm", "surface_mean_mm", "coverage_body", "coverage_hands", "coverage_face")
 FOUND_M = 0.15
 
 
@@ -67,6 +68,38 @@ def slot_changes(slot: np.ndarray) -> list[int]:
     for p in range(slot.shape[1]):
         s = slot[:, p][slot[:, p] >= 0]
         out.append(int((s[1:] != s[:-1]).sum()))
+    return out
+
+
+def merge_evidence(raw: np.ndarray, merged_with: np.ndarray, kp: np.ndarray, kp_gt, uv, unhidden, gate_px: float):
+    """What the views hold where a track merged into another (two people seen as one): per merged (frame, slot),
+    the two true people nearest to the absorbing slot's body (the pair), the views with two or more usable
+    detections (at least 6 confident body keypoints), the views where each of the pair has a detection of their
+    own (`match_views`, median body distance below `gate_px`), and the views where neither is half hidden behind
+    the other's box. raw: (frame, view, detection, 137, xyc) the detector's output; merged_with: (frame, slot);
+    kp: (frame, slot, 137, 3) triangulated; kp_gt: (frame, person, 137, 3); uv, unhidden: of `truth`."""
+    usable = (np.nan_to_num(raw[..., :25, 2]) > 0).sum(axis=-1) >= 6  # (frame, view, detection)
+    out = []
+    for f, s in zip(*np.nonzero(merged_with >= 0)):
+        into = int(merged_with[f, s])
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            d = np.nanmedian(np.linalg.norm(kp_gt[f, :, :25] - kp[f, into, None, :25], axis=-1), axis=-1)
+        pair = np.argsort(np.nan_to_num(d, nan=1e3))[:2]
+        present = np.zeros(unhidden.shape[1:], bool)  # (view, person)
+        present[:, pair] = True
+        m = match_views(raw[f : f + 1], uv[f : f + 1], present[None], gate_px)[0]  # (view, person)
+        out.append(
+            {
+                "frame": int(f),
+                "slot": int(s),
+                "into": into,
+                "pair": pair.tolist(),
+                "views_with_two_or_more_detections": int((usable[f].sum(axis=-1) >= 2).sum()),
+                "views_both_detected": int(((m[:, pair[0]] >= 0) & (m[:, pair[1]] >= 0)).sum()),
+                "views_both_unhidden": int((unhidden[f, :, pair[0]] & unhidden[f, :, pair[1]]).sum()),
+            }
+        )
     return out
 
 
@@ -142,7 +175,35 @@ def capture(seq: Path, work: Path, until: str, stages: tuple[str, ...], surface_
             "bystander_in_a_slot_frames": int((slot[:, ~part] >= 0).sum()),
         }
     out["stages"] = per_stage
+    if ("track", name) in res.instances and ("triangulate", name) in res.instances:
+        merged = np.asarray(res.instances[("track", name)].read_reduction("merged_with"))
+        if (merged >= 0).any() and ("detect", name) in res.instances:
+            from totalcapture.schemas.config import IngestConfig
+
+            raw = np.asarray(res.instances[("detect", name)].read_all("keypoints2d"), np.float64)
+            kp = np.asarray(res.instances[("triangulate", name)].read_all("keypoints3d"))[..., :3].astype(np.float64)
+            _, _, uv, _, unhidden = truth(seq, man, with_bystanders=True)
+            width = man.rig.arrays(man.rig.fit_cameras).image_sizes()[0, 0]
+            gate = IngestConfig().association.attach_gate_px * width / 1920.0
+            out["merges"] = merge_evidence(raw, merged, kp, kp_all, uv, unhidden, gate)
     return out
+
+
+def code_info() -> dict:
+    """Which code ran: the `totalcapture` package imported, and its commit (a `bench_pipeline_profile.snapshot`
+    folder is named by it; the checkout's HEAD, with `dirty` when tracked files differ from it)."""
+    import subprocess
+
+    import totalcapture
+
+    pkg = Path(totalcapture.__file__).resolve().parent
+    root = Path(__file__).resolve().parents[1]
+    if pkg != root:
+        return {"package": str(pkg), "commit": pkg.parent.name, "source": "git archive of the commit"}
+    git = ["git", "-C", str(root)]
+    head = subprocess.run([*git, "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+    dirty = subprocess.run([*git, "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True)
+    return {"package": str(pkg), "commit": head, "source": "working tree", "dirty": bool(dirty.stdout.strip())}
 
 
 def main() -> None:
@@ -203,6 +264,7 @@ def main() -> None:
             if k not in ("work", "out", "no_single") and v is not None
         )
         + (" --no-single" if args.no_single else ""),
+        "code": code_info(),
         "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "threads": 1, "scheduler": "synchronous"},
         "load_average_before": list(load0),
         "scene": {

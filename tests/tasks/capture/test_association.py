@@ -158,3 +158,19 @@ def test_views_without_body_keypoints_are_ignored_and_counted_and_bad_input_is_n
         associate(det[:, :5], cams, CONFIG)
     with pytest.raises(TypeError, match="config: expected AssociationConfig"):
         associate(det, cams, CrowdConfig())
+
+
+def test_a_close_pair_detected_apart_in_the_views_is_never_one_person():
+    # Issue 25, undoing merges: two people shoulder to shoulder (pelvises 0.2-0.35 m apart), each reported by the
+    # detector in every view that sees them (the simulator's bottom-up detector, occlusion model on), are two
+    # persons in every frame, each made of their own detections only: when the views do separate a pair, the
+    # association does too, so a merge (`tasks.capture.tracking`, step 5) comes from views holding one detection
+    # for both, which no re-association can split (docs/people.md, "Two people so close they overlap")
+    cams = _cams(10, seed=3)
+    seq = _crowd(cams, 4, people=2, frames=30, arena_radius_m=0.12, min_separation_m=0.0)
+    sep = np.linalg.norm(seq.keypoints_world[:, 0, 8] - seq.keypoints_world[:, 1, 8], axis=-1)
+    assert 0.2 < sep.min() and sep.max() < 0.35
+    assoc = associate(seq.detections, cams, CONFIG)
+    np.testing.assert_array_equal(assoc.n_persons, 2)
+    who = _true_person(seq, assoc)
+    assert np.all(np.sort(who, axis=1) == [0, 1])
