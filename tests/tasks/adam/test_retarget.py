@@ -1,0 +1,64 @@
+"""`adam_with_targets`: one build's targets on another's assembled Adam give the regressor `build_adam` assembles
+with those targets itself; None gives the base's hand-made keypoints."""
+
+import numpy as np
+import pytest
+from totalcapture.tasks.adam.retarget import adam_with_targets
+from totalcapture.tasks.adam.shape_space import fit_shape_space
+from totalcapture.tasks.models import lbs
+from totalcapture.tasks.models.adam import build_adam, seam_loops_of
+from totalcapture.tasks.models.frankenstein import PartSpec, build_frankenstein
+from totalcapture.tasks.models.synthetic import body_region_masks, make_body, make_face, make_hand
+
+
+@pytest.fixture(scope="module")
+def build():
+    masks = body_region_masks()
+    fm = build_frankenstein(
+        make_body(),
+        PartSpec(make_face(), masks["face"], "head"),
+        PartSpec(make_hand("left"), masks["hand_left"], "left_wrist"),
+        PartSpec(make_hand("right"), masks["hand_right"], "right_wrist"),
+    )
+    m = fm.model
+    rng = np.random.default_rng(0)
+    cols = np.arange(m.param_slices["body_identity"].start, m.param_slices["face_identity"].stop)
+    verts = []
+    for _ in range(8):
+        p = m.default_params()
+        p[cols] = rng.standard_normal(cols.size)
+        verts.append(lbs.forward(m, p).verts.copy())
+    space = fit_shape_space(np.stack(verts), 4)
+    args = (m, seam_loops_of(fm), space.mean, space.components, space.stddev, space.explained_variance_ratio)
+    k = m.num_keypoints
+    index = rng.integers(0, m.num_verts_out, size=(k, 3))
+    index[:, 2] = -1  # two vertices per target
+    weight = np.full((k, 3), 0.5)
+    weight[:, 2] = 0.0
+    learned = np.arange(k) % 3 == 0
+    return m, args, (index, weight, learned)
+
+
+def test_targets_on_an_assembled_adam_equal_those_assembled_with_it(build):
+    base, args, targets = build
+    plain = build_adam(*args, joint_samples=8)
+    with_them = build_adam(*args, targets=targets, joint_samples=8)
+    moved = adam_with_targets(plain, base, targets, {"targets_source": "x"})
+    np.testing.assert_allclose(moved.model.keypoint_regressor.toarray(), with_them.model.keypoint_regressor.toarray())
+    assert (
+        moved.model.metadata["keypoints_learned"]
+        == int(targets[2].sum())
+        == with_them.model.metadata["keypoints_learned"]
+    )
+    assert moved.model.metadata["targets_source"] == "x" and plain.model.metadata.get("targets_source") is None
+    back = adam_with_targets(with_them, base, None)  # the learned rows back to the hand-made keypoints
+    np.testing.assert_allclose(back.model.keypoint_regressor.toarray(), plain.model.keypoint_regressor.toarray())
+    assert back.model.metadata["keypoints_learned"] == 0
+    np.testing.assert_array_equal(back.model.verts_template, with_them.model.verts_template)
+
+
+def test_targets_of_another_layout_are_refused(build):
+    base, args, (index, weight, learned) = build
+    plain = build_adam(*args, joint_samples=8)
+    with pytest.raises(ValueError, match=r"targets: vertex_index \(3, 3\).*expected \("):
+        adam_with_targets(plain, base, (index[:3], weight[:3], learned[:3]))
