@@ -197,11 +197,11 @@ def code_info() -> dict:
     import totalcapture
 
     pkg = Path(totalcapture.__file__).resolve().parent
-    root = Path(__file__).resolve().parents[1]
-    if pkg != root:
+    git = ["git", "-C", str(pkg)]
+    head = subprocess.run([*git, "rev-parse", "--show-toplevel", "HEAD"], capture_output=True, text=True)
+    if head.returncode or Path(head.stdout.split()[0]).resolve() != pkg:  # not a checkout: a snapshot
         return {"package": str(pkg), "commit": pkg.parent.name, "source": "git archive of the commit"}
-    git = ["git", "-C", str(root)]
-    head = subprocess.run([*git, "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+    head = head.stdout.split()[1]
     dirty = subprocess.run([*git, "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True)
     return {"package": str(pkg), "commit": head, "source": "working tree", "dirty": bool(dirty.stdout.strip())}
 
