@@ -298,9 +298,11 @@ class FitKeypointsConfig(_FitBase):
     """Phase 2: every keypoint, every parameter, weak priors."""
 
     weights: FitWeightsConfig = FitWeightsConfig(sigma_face_contour=FACE_CONTOUR_SIGMA)
-    ftol: float = Field(1e-4, gt=0)
-    """Stop when the relative cost decrease of an accepted step falls below this (the last 1e-4 of the cost moves
-    no keypoint by a visible amount, and costs a third of the phase's time)."""
+    ftol: float = Field(1e-3, gt=0)
+    """Stop when the relative cost decrease of an accepted step falls below this. From the torso's pose the solve
+    creeps (each Gauss-Newton step overshoots along the limbs' rotations): on the demo 1e-3 takes 17.4 LM iterations
+    a frame against 25.6 at 1e-4 and 21.9 at 3e-4, with body / hands / face errors 7.49 / 2.62 / 0.76 mm against
+    7.49 / 2.64 / 0.76 (the later stages start from this fit)."""
     robust_rounds: int = Field(2, ge=1, le=10)
     """Solves with re-computed robust weights."""
 
@@ -321,6 +323,10 @@ class FitIcpConfig(_FitBase):
     prior. On 2 held-out dev subjects of the previous bundled build (`benchmarks/bench_table1.py --adam assets/adam.npz
     --held-out 8`, the first two), silhouette IoU 0.903 -> 0.931 (symmetric) -> 0.934 (and sigma 1)."""
     max_iterations: int = Field(30, ge=1, le=500)
+    ftol: float = Field(1e-4, gt=0)
+    """Stop when the relative cost decrease of an accepted step falls below this. The solves start from the
+    previous fit; past a relative decrease of 1e-4 the ICP steps slide the body along the cloud by fractions of a
+    millimetre (1e-5 took about twice the iterations; docs/speed.md)."""
     max_distance: float = Field(0.05, gt=0)
     """Correspondences farther than this (metres) are dropped."""
     max_normal_angle_deg: float = Field(45.0, gt=0, le=180)

@@ -683,17 +683,21 @@ class _Problem:
             if name == "keypoints":  # few rows on many small chains: by the coarse keypoint blocks
                 s = self.keypoint_scale[self.kp_rows]
                 jac = lbs.map_jacobian(model, state, lbs.keypoint_plan(model), sparse=True, columns=self.keep)
-                _weighted_gram(jtj, jtr, jac.data, self._keypoint_groups(), s * s, r.reshape(-1, 3) * s[:, None])
+                _weighted_gram(
+                    jtj, jtr, lbs.padded_data(jac), self._keypoint_groups(), s * s, r.reshape(-1, 3) * s[:, None]
+                )
             elif name == "icp":
                 plan = self.fm.icp_plan
                 jac = lbs.map_jacobian(model, state, plan, sparse=True, columns=self.keep)
                 side = np.where(r < 0, self.weights.icp_inside_weight, 1.0)  # r < 0 exactly where inside
                 proj = self.icp_normals * (side / self.weights.sigma_icp)[:, None]
-                _projected_gram(jtj, jtr, jac.data, self._groups("icp", plan, self.icp_rows), proj, r)
+                _projected_gram(jtj, jtr, lbs.padded_data(jac), self._groups("icp", plan, self.icp_rows), proj, r)
             elif name == "silhouette":
                 jac = lbs.map_jacobian(model, state, self.sil_plan, sparse=True, columns=self.keep)
                 _, g = self._silhouette(state.verts, True)
-                _projected_gram(jtj, jtr, jac.data, self._groups("silhouette", self.sil_plan, self.sil_rows), g, r)
+                _projected_gram(
+                    jtj, jtr, lbs.padded_data(jac), self._groups("silhouette", self.sil_plan, self.sil_rows), g, r
+                )
             elif name == "vertices":
                 s2 = self.vertex_scale**2  # (C, M)
                 w = s2.sum(axis=0)
@@ -703,7 +707,9 @@ class _Problem:
                 diff = state.verts[self.vertex_ids[used]][None] - self.vertex_targets[:, used]  # (C, m, 3)
                 wr = (s2[:, used, None] * diff).sum(axis=0)  # (m, 3)
                 jac = lbs.map_jacobian(model, state, self.vertex_plan, sparse=True, columns=self.keep)
-                _weighted_gram(jtj, jtr, jac.data, self._groups("vertices", self.vertex_plan, used), w[used], wr)
+                _weighted_gram(
+                    jtj, jtr, lbs.padded_data(jac), self._groups("vertices", self.vertex_plan, used), w[used], wr
+                )
             elif name == "seam":
                 inv = 1.0 / self.weights.sigma_seam
                 jtj[np.ix_(cols, cols)] += self.fm.seam_jtj * (inv * inv)
@@ -760,8 +766,9 @@ def _weighted_gram(
     jtj: np.ndarray, jtr: np.ndarray, data: np.ndarray, groups: list, w: np.ndarray, wr: np.ndarray
 ) -> None:
     """Add ``sum_m w_m J_m^T J_m`` and ``sum_m J_m^T wr_m`` over the map rows m of `groups` (`_Problem._groups`),
-    J_m (3, P) the rows 3m..3m+2 of a sparse Jacobian with CSR `data`; w (n,) >= 0, wr (n, 3)."""
-    d = np.append(data, 0.0)  # structurally empty entries point one past the data
+    J_m (3, P) the rows 3m..3m+2 of a sparse Jacobian whose CSR data, a zero appended, is `data`
+    (`lbs.padded_data`); w (n,) >= 0, wr (n, 3)."""
+    d = data
     root = np.sqrt(w)
     flat = jtj.reshape(-1)
     for idx, cols, pos, block in groups:
@@ -775,8 +782,8 @@ def _projected_gram(
     jtj: np.ndarray, jtr: np.ndarray, data: np.ndarray, groups: list, proj: np.ndarray, r: np.ndarray
 ) -> None:
     """Add ``sum_i g_i g_i^T`` and ``sum_i g_i r_i`` for the scalar rows ``g_i = proj_i^T J_m(i)`` (proj (n, 3),
-    e.g. point-to-plane normals over sigma), m(i) the map row of `groups`' entry i."""
-    d = np.append(data, 0.0)
+    e.g. point-to-plane normals over sigma), m(i) the map row of `groups`' entry i; `data` as in `_weighted_gram`."""
+    d = data
     flat = jtj.reshape(-1)
     for idx, cols, pos, block in groups:
         b = d[pos]  # (n, 3, c)

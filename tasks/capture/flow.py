@@ -113,11 +113,15 @@ def sample_bilinear(field: np.ndarray, uv: np.ndarray) -> np.ndarray:
     fx, fy = (xs - x0)[:, None], (ys - y0)[:, None]
     flat = field.reshape(h * w, -1)
     i00 = y0 * w + x0
-    i01 = i00 + (np.minimum(x0 + 1, w - 1) - x0)
-    i10 = i00 + (np.minimum(y0 + 1, h - 1) - y0) * w
-    i11 = i10 + (i01 - i00)
-    out = flat[i00] * (1 - fx) * (1 - fy) + flat[i01] * fx * (1 - fy) + flat[i10] * (1 - fx) * fy + flat[i11] * fx * fy
-    out = out.astype(np.float64)
+    dx = np.minimum(x0 + 1, w - 1) - x0
+    dy = (np.minimum(y0 + 1, h - 1) - y0) * w
+    corners = flat[np.stack([i00, i00 + dx, i00 + dy, i00 + dy + dx])].astype(np.float64)  # (4, N, C), one gather
+    out = (
+        corners[0] * (1 - fx) * (1 - fy)
+        + corners[1] * fx * (1 - fy)
+        + corners[2] * (1 - fx) * fy
+        + corners[3] * fx * fy
+    )
     out[~inside] = np.nan
     return out
 

@@ -8,6 +8,9 @@ the functions that need it (capture code imports this module for `vertex_normals
 
 from __future__ import annotations
 
+import collections
+import hashlib
+import threading
 from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
@@ -167,6 +170,37 @@ def point_to_surface(points: np.ndarray, verts: np.ndarray, faces: np.ndarray) -
 
 
 # ------------------------------------------------------------------------------------------------ closest points
+_TREES: collections.OrderedDict = collections.OrderedDict()
+_TREES_LOCK = threading.Lock()
+CLOUD_TREES = 8
+"""KD-trees a process keeps (`cloud_tree`): the stages that fit one frame's cloud (identity, fit_icp_1/2, the three
+flow passes, each solve round) query the same points; building the tree of 20k points costs about twice a query
+of 2,500 vertices."""
+
+
+def cloud_tree(points: np.ndarray):
+    """scipy's `cKDTree` of `points` (N, 3), built once per content among the last `CLOUD_TREES` clouds asked for
+    (keyed by a digest of the array: the same answers as a fresh tree)."""
+    from scipy.spatial import cKDTree
+
+    points = np.ascontiguousarray(points)
+    h = hashlib.blake2b(digest_size=16)
+    h.update(repr((points.dtype.str, points.shape)).encode())
+    h.update(points.data)
+    key = h.digest()
+    with _TREES_LOCK:
+        tree = _TREES.get(key)
+        if tree is not None:
+            _TREES.move_to_end(key)
+            return tree
+    tree = cKDTree(points)
+    with _TREES_LOCK:
+        _TREES[key] = tree
+        while len(_TREES) > CLOUD_TREES:
+            _TREES.popitem(last=False)
+    return tree
+
+
 def match_to_cloud(
     query: np.ndarray,
     query_normals: np.ndarray | None,
@@ -182,11 +216,9 @@ def match_to_cloud(
     query: (Q, 3) metres, query_normals: (Q, 3) unit or None; points: (N, 3) metres, point_normals: (N, 3) unit or
     None. Returns matched (Q,) bool and index (Q,) int64 into `points` (0 where not matched).
     """
-    from scipy.spatial import cKDTree
-
     if points.shape[0] == 0:
         return np.zeros(len(query), bool), np.zeros(len(query), np.int64)
-    dist, idx = cKDTree(points).query(query, k=1, distance_upper_bound=max_distance)
+    dist, idx = cloud_tree(points).query(query, k=1, distance_upper_bound=max_distance)
     matched = np.isfinite(dist)
     idx = np.where(matched, idx, 0)
     if max_normal_angle_deg is not None and query_normals is not None and point_normals is not None:

@@ -732,7 +732,9 @@ def map_jacobian(
     tcols = model.param_slices["translation"].start + np.arange(3)
     if sparse:
         indptr, indices, pos_tr, mt, chunk_pos, group_pos = _sparse_layout(model, plan)
-        data = np.empty(indices.size)
+        padded = np.empty(indices.size + 1)  # a zero past the end: see `padded_data`
+        padded[-1] = 0.0
+        data = padded[:-1]
         data[pos_tr] = plan.row_sum[mt, None]
     elif project is None:
         jac = np.zeros((m_rows, 3, n_p))
@@ -792,6 +794,23 @@ def map_jacobian(
     result = sp.csr_array((data, indices, indptr), shape=(3 * m_rows, n_p), copy=False)
     result.has_sorted_indices = True
     return result
+
+
+def padded_data(jac: sp.csr_array) -> np.ndarray:
+    """(nnz + 1,) the CSR data of a sparse `map_jacobian` with a zero appended, for gathers where a structurally
+    empty entry points one past the data (`PointGroup.pos`): the buffer `map_jacobian` allocated, not a copy."""
+    data = jac.data
+    base = data.base
+    if (
+        isinstance(base, np.ndarray)
+        and base.ndim == 1
+        and base.size == data.size + 1
+        and base.dtype == data.dtype
+        and base.ctypes.data == data.ctypes.data
+        and base[-1] == 0.0
+    ):
+        return base
+    return np.append(data, 0.0)
 
 
 def linear_map_jacobian(
