@@ -608,13 +608,15 @@ def derive_frame(
     context: RunContext | None,
     config: BaseModel,
     read: Callable[[str], np.ndarray],
+    stamp: Callable[[], str] | None = None,
 ) -> dict[str, np.ndarray]:
     """The derived outputs of finished frame `index` of `inst`, recomputed from its stored outputs (`read(name)`
-    reads one) and, for a stage with `files`, the files (which must be those it was computed from)."""
+    reads one) and, for a stage with `files`, the files (which must be those it was computed from: its stamp,
+    `stamp()` when given, e.g. from one read of a block's stamps, else read here)."""
     frame = inst.frames[index]
     if stage.files is not None:
         files = stage.files(context.manifest, frame, config)
-        if inst.stamp_at(index) != _combine(["files:" + file_fingerprint(files)]):
+        if (stamp() if stamp is not None else inst.stamp_at(index)) != _combine(["files:" + file_fingerprint(files)]):
             raise StoreError(
                 f"{inst.path}: frame {frame}: {', '.join(str(f) for f in files) or 'its input files'} changed since "
                 f"stage {stage.name!r} read them; rerun to update the frame"
@@ -806,6 +808,7 @@ class _BlockInputs:
         self.plan, self.pi, self.store = plan, pi, store
         self.lo, self.hi = min(indices), max(indices)
         self._status: dict[tuple, np.ndarray] = {}
+        self._stamps: dict[tuple, np.ndarray] = {}
         self._spans: dict[tuple, Any] = {}
         self._broadcast: dict[tuple, Any] = {}
         self._derived: dict[tuple, dict[str, np.ndarray]] = {}
@@ -868,9 +871,17 @@ class _BlockInputs:
             dk = (up.name, up.sequence, j)
             if dk not in self._derived:  # derived once per frame for every input and offset that reads it
                 read = lambda n, j=j: self._frame(up, inst, n, j, lo, hi, status)  # noqa: E731
-                self._derived[dk] = derive_frame(up.stage, inst, j, up.context, up.config, read)
+                stamp = lambda j=j: self._stamp(inst, sk, j - lo)  # noqa: E731
+                self._derived[dk] = derive_frame(up.stage, inst, j, up.context, up.config, read, stamp)
             values.append(self._derived[dk][inp.artifact].copy())
         return values[0] if inp.offsets == (0,) else values
+
+    def _stamp(self, inst: Instance, sk: tuple, i: int) -> str:
+        """The stamp of frame lo + i of the span `sk` (name, sequence, lo, hi), from one read of the span's stamps
+        (a stamp read alone costs a zarr read per frame)."""
+        if sk not in self._stamps:
+            self._stamps[sk] = inst.stamp_span(sk[2], sk[3])
+        return str(self._stamps[sk][i])
 
     def _frame(
         self, up: PlannedInstance, inst: Instance, name: str, j: int, lo: int, hi: int, status: np.ndarray
@@ -1054,6 +1065,25 @@ def build_graph(p: Plan, instances: dict[tuple[str, str | None], Instance]) -> t
             outputs.append(task_key)
         task_of[k] = mine
     return graph, outputs, cached
+
+
+def frame_affinity(graph: dict) -> dict[str, float]:
+    """Per block task of `build_graph`'s graph that depends on other tasks: where its first frame lies in its
+    sequence's frames in this run, in [0, 1). A scheduler that places the tasks of a stretch of frames on one worker
+    (every later stage's blocks of that stretch) lets the worker's caches (decoded images, dense flows, prepared
+    clouds) serve all the passes over those frames (`scheduling.compute`). Tasks without upstream tasks (the first
+    stages, reductions) get none: distributed queues those on the scheduler until a worker is free, where a
+    placement would hand them all to their workers at once, and a worker that dies (out of memory) counts against
+    every task it holds."""
+    firsts: dict[str | None, set[int]] = {}
+    specs: dict[str, TaskSpec] = {}
+    for key, value in graph.items():
+        if isinstance(value, tuple) and len(value) > 1 and isinstance(value[1], TaskSpec) and value[1].frames:
+            firsts.setdefault(value[1].sequence, set()).update(value[1].frames)
+            if len(value) > 3:  # (run_task, spec, plan, *upstream tasks)
+                specs[key] = value[1]
+    rank = {seq: {f: i / len(fs) for i, f in enumerate(sorted(fs))} for seq, fs in firsts.items()}
+    return {key: rank[spec.sequence][spec.frames[0]] for key, spec in specs.items()}
 
 
 def frames_status(inst: Instance) -> dict[str, int]:

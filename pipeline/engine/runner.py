@@ -149,7 +149,7 @@ def run_pipeline(
         locks.acquire(_written_instances(plan, graph, keys))
         locks.release([SETUP_LOCK])
         t0 = time.perf_counter()
-        raw = compute(graph, keys, scheduler, workers, progress=progress)
+        raw = compute(graph, keys, scheduler, workers, progress=progress, affinity=G.frame_affinity(graph))
         records = _task_records(raw, graph, plan, store)
     summary = G.RunSummary(records=records, cached=cached)
     for pi in plan.instances:

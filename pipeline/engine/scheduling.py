@@ -102,9 +102,19 @@ def distributed_client(scheduler: str, workers: int | None) -> Iterator[object]:
             yield client
 
 
-def compute(graph: dict, keys: list[str], scheduler: str, workers: int | None, progress: bool = True) -> list:
+def compute(
+    graph: dict,
+    keys: list[str],
+    scheduler: str,
+    workers: int | None,
+    progress: bool = True,
+    affinity: dict[str, float] | None = None,
+) -> list:
     """Compute `keys` of a dict graph; returns their results in order.
 
+    `affinity` (task key -> position in [0, 1), e.g. `graph.frame_affinity`): on a distributed cluster of W workers
+    a task prefers worker floor(position * W) (a loose restriction: another worker may still take it, or steal it
+    when idle), so that each worker computes every stage of its own stretch of frames and finds its own caches.
     BLAS thread limits and the collector's thresholds (`task_process`) are set per process: once around
     the whole computation for the in-process schedulers (never from several threads at once), by a worker plugin
     for distributed workers."""
@@ -114,7 +124,26 @@ def compute(graph: dict, keys: list[str], scheduler: str, workers: int | None, p
     if scheduler in ("synchronous", "threads"):
         with task_process():
             return _compute_local(graph, keys, scheduler, workers, show)
-    return _compute_distributed(graph, keys, scheduler, workers, show)
+    return _compute_distributed(graph, keys, scheduler, workers, show, affinity)
+
+
+def _with_affinity(graph: dict, affinity: dict[str, float], addresses: list[str]):
+    """`graph` as a HighLevelGraph: one layer per worker of `addresses` holding the tasks that prefer it (dask's
+    per-layer annotations), one for the rest."""
+    from dask.highlevelgraph import HighLevelGraph, MaterializedLayer
+
+    n = len(addresses)
+    parts: list[dict] = [{} for _ in range(n + 1)]
+    for key, value in graph.items():
+        pos = affinity.get(key)
+        parts[n if pos is None else min(n - 1, int(pos * n))][key] = value
+    layers = {
+        f"worker-{w}": MaterializedLayer(part, annotations={"workers": [addresses[w]], "allow_other_workers": True})
+        for w, part in enumerate(parts[:n])
+        if part
+    }
+    layers["unplaced"] = MaterializedLayer(parts[n])
+    return HighLevelGraph(layers, {name: set() for name in layers})
 
 
 def _compute_local(graph: dict, keys: list[str], scheduler: str, workers: int | None, show: bool) -> list:
@@ -137,7 +166,9 @@ def _compute_local(graph: dict, keys: list[str], scheduler: str, workers: int | 
     return list(results)
 
 
-def _compute_distributed(graph: dict, keys: list[str], scheduler: str, workers: int | None, show: bool) -> list:
+def _compute_distributed(
+    graph: dict, keys: list[str], scheduler: str, workers: int | None, show: bool, affinity: dict[str, float] | None
+) -> list:
     from distributed import as_completed
     from totalcapture.pipeline.engine.worker_setup import WorkerSetup
 
@@ -145,6 +176,9 @@ def _compute_distributed(graph: dict, keys: list[str], scheduler: str, workers: 
         client.register_plugin(WorkerSetup(), name=WorkerSetup.name)
         # graphs that embed per-frame arrays (the simulator's posed meshes, ~20 MB) are sent once, knowingly
         warnings.filterwarnings("ignore", message="Sending large graph", category=UserWarning)
+        addresses = sorted(client.scheduler_info()["workers"])
+        if affinity and len(addresses) > 1:
+            graph = _with_affinity(graph, affinity, addresses)
         futures = client.get(graph, keys, sync=False)
         bar = tqdm(total=len(keys), desc="tasks", unit="task", file=sys.stderr, disable=not show, leave=False)
         for _ in as_completed(futures):

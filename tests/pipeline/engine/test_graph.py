@@ -107,3 +107,31 @@ def test_store_arrays_match_the_declarations(sample_seq, tmp_path):
     derived = {f"{s.name}.{a}" for s in STAGES for a in s.derived}  # recomputed when read unless asked for
     declared = {f"{s}.{a}" for s, arrays in declared_by.items() if s in ran for a in arrays}
     assert seen == declared - derived and derived & declared
+
+
+def test_frame_affinity_places_dependent_tasks_by_their_frames(sample_seq, tmp_path):
+    """Stretches of frames go to one worker each; root tasks and reductions are left to the scheduler."""
+    from totalcapture.pipeline.engine import graph as G
+    from totalcapture.pipeline.engine.scheduling import _with_affinity
+    from totalcapture.pipeline.io.panoptic import discover_sequence
+
+    ctx = RunContext(discover_sequence(sample_seq), str(tmp_path / "store.zarr"))
+    plan = G.plan(STAGES[:4] + TOY, PipelineConfig(), ctx)
+    instances = G.ensure_instances(plan, ArtifactStore(ctx.store_location))
+    graph, keys, _ = G.build_graph(plan, instances)
+    affinity = G.frame_affinity(graph)
+    roots = [k for k in keys if len(graph[k]) == 3]
+    assert roots and not any(k in affinity for k in roots)  # e.g. ingest: queued on the scheduler
+    assert not any(k.startswith(("reduce-", "dataset_mean-")) for k in affinity)
+    smooth = {int(k.rsplit("-", 1)[1]): affinity[k] for k in affinity if k.startswith("smooth-")}
+    assert sorted(smooth) == list(range(8))
+    assert [smooth[f] for f in range(8)] == [f / 8 for f in range(8)]  # rank of the first frame among 8
+    hlg = _with_affinity(graph, affinity, ["tcp://a:1", "tcp://b:2"])
+    layers = dict(hlg.layers)
+    assert set(layers) == {"worker-0", "worker-1", "unplaced"}
+    assert layers["worker-0"].annotations == {"workers": ["tcp://a:1"], "allow_other_workers": True}
+    assert {k for k in layers["worker-0"] if k.startswith("smooth-")} == {
+        k for k in affinity if k.startswith("smooth-") and int(k.rsplit("-", 1)[1]) < 4
+    }
+    assert set().union(*(set(layer) for layer in layers.values())) == set(graph)  # every task once
+    assert sum(len(layer) for layer in layers.values()) == len(graph)
