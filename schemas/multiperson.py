@@ -123,3 +123,13 @@ class TrackingConfig(StrictModel):
     """Frame rate, frames per second (for `max_speed_m_s`)."""
     min_body_keypoints: int = Field(4, ge=1, le=25)
     """A person with fewer triangulated body keypoints is not tracked."""
+    split: bool = True
+    """Undo merges where the views allow it (`tasks.capture.tracking`, step 6): the views of a person that two
+    tracks' people were seen as are shared between the two tracks by their predictions (needs the detections)."""
+    split_gate_px: float = Field(40.0, gt=0.0)
+    """A view goes to the track whose predicted body lies within this median distance of its detection's body
+    keypoints, pixels at 1920 px image width."""
+    split_margin: float = Field(1.5, ge=1.0)
+    """... and only when the other track's predicted body lies this many times as far (else neither takes it)."""
+    split_min_views: int = Field(3, ge=2)
+    """A split needs this many views for each of the two tracks."""

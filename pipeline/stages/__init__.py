@@ -273,6 +273,8 @@ STAGES: list[Stage] = [
             "body3d": Input("ingest.body3d"),
             "person_views": Input("ingest.person_views"),
             "manifest": Input("context.manifest"),
+            "detections2d": Input("ingest.detections2d", lazy=True),
+            "cameras": Input("context.cameras"),
         },
         outputs={
             "frames": output("seq_frame", "int32", "frame number of each row of the other track arrays"),
@@ -297,9 +299,19 @@ STAGES: list[Stage] = [
                 "int16",
                 "the slot whose person this slot's unobserved track merged into per frame (two people seen as one, logged); -1 = none",
             ),
+            "split_with": output(
+                "seq_frame person",
+                "int16",
+                "the slot whose ingest person this slot shares per frame (a merge undone: each takes the views nearest its prediction, logged); -1 = none",
+            ),
+            "source_views": output(
+                "seq_frame person view",
+                "int8",
+                "1 where the slot uses its source person's detection of the view; 0 where a split gave the view to the other slot",
+            ),
         },
         config_section="track",
-        version="3",
+        version="4",
         kind="reduction",
         dim_sizes=_track_sizes,
         summarize=summarize_track,
@@ -315,6 +327,7 @@ STAGES: list[Stage] = [
             "frame": Input("context.frame"),
             "track_source": Input("track.source"),
             "track_frames": Input("track.frames"),
+            "track_views": Input("track.source_views"),
         },
         outputs={
             "keypoints3d": output(
@@ -348,6 +361,7 @@ STAGES: list[Stage] = [
             "frame": Input("context.frame"),
             "track_source": Input("track.source"),
             "track_frames": Input("track.frames"),
+            "track_views": Input("track.source_views"),
         },
         outputs={
             "sigma": output(

@@ -15,6 +15,7 @@ import numpy as np
 from totalcapture.pipeline.engine.graph import FrameSeries, RunContext
 from totalcapture.pipeline.engine.store import Instance
 from totalcapture.pipeline.io.panoptic import read_frame_people
+from totalcapture.schemas.camera import CameraArrays
 from totalcapture.schemas.config import IngestConfig
 from totalcapture.schemas.keypoints import GROUP_BODY, TOTAL_137
 from totalcapture.schemas.multiperson import TrackingConfig
@@ -114,17 +115,26 @@ def single_person_extras(detections2d: np.ndarray) -> dict[str, np.ndarray]:
 
 # ------------------------------------------------------------------------------------------------ track
 def track_reduce(
-    body3d: FrameSeries, person_views: FrameSeries, manifest: SequenceManifest, config: TrackingConfig
+    body3d: FrameSeries,
+    person_views: FrameSeries,
+    manifest: SequenceManifest,
+    config: TrackingConfig,
+    detections2d: FrameSeries | None = None,
+    cameras: CameraArrays | None = None,
 ) -> dict[str, np.ndarray]:
     """Link the persons of every frame into tracks (`tasks.capture.tracking.track_persons`).
 
     body3d: (frame, person, 137, xyz) coarse bodies of ingest; person_views: (frame, person) views per person
-    (the support: more views = better). The frame rate is the sequence's. Returns frames (seq_frame,) int32 frame
-    numbers; source (seq_frame, person) int16, the ingest person in each slot (-1 = none: free slot, coasting
-    track or frame not ingested); track_id (seq_frame, person) int32 (-1 where source is -1); new_ids (seq_frame,)
-    int16 tracks started, ended_early (seq_frame,) int16 tracks ended to make room (their identity not kept);
-    merged_with (seq_frame, person) int16, the slot each unobserved track merged into (two people seen as one,
-    `merged_runs`; logged as a warning naming the frames and slots), -1 = none.
+    (the support: more views = better); detections2d: (frame, person, view, 137, xyc) of ingest (lazy: read in
+    merged frames only) and cameras: the fitting cameras, for undoing merges (`config.split`; None: not undone).
+    The frame rate is the sequence's. Returns frames (seq_frame,) int32 frame numbers; source (seq_frame, person)
+    int16, the ingest person in each slot (-1 = none: free slot, coasting track or frame not ingested); track_id
+    (seq_frame, person) int32 (-1 where source is -1); new_ids (seq_frame,) int16 tracks started, ended_early
+    (seq_frame,) int16 tracks ended to make room (their identity not kept); merged_with (seq_frame, person) int16,
+    the slot each unobserved track merged into (two people seen as one, `merged_runs`; logged as a warning naming
+    the frames and slots), -1 = none; split_with (seq_frame, person) int16, the slot whose ingest person this slot
+    shares (a merge undone, logged), -1 = none; source_views (seq_frame, person, view) int8, 1 where the slot uses
+    its source person's detection of that view (0: a split gave it to the other slot; 1 everywhere else).
     """
     from totalcapture.tasks.capture.tracking import track_persons
 
@@ -132,7 +142,10 @@ def track_reduce(
     xyz = np.array(body3d.values, dtype=np.float64)
     xyz[~body3d.done] = np.nan
     support = np.where(person_views.done[:, None], np.asarray(person_views.values, np.float64), 0.0)
-    tracks = track_persons(xyz, support, cfg)
+    split = None
+    if config.split and detections2d is not None and cameras is not None:
+        split = _split_from_views(detections2d, cameras, config)
+    tracks = track_persons(xyz, support, cfg, split=split)
     first = np.full(tracks.n_ids, -1)
     f_i, s_i = np.nonzero(tracks.person_id >= 0)
     for f, s in zip(f_i[::-1], s_i[::-1]):  # first frame of each id
@@ -141,6 +154,12 @@ def track_reduce(
     log.info("track: %d identities over %d frames", tracks.n_ids, len(body3d.frames))
     for line in merged_runs(tracks.merged_with, np.asarray(body3d.frames)):
         log.warning("track: %s", line)
+    for line in split_runs(tracks.split_with, np.asarray(body3d.frames)):
+        log.info("track: %s", line)
+    n_v = cameras.n_views if cameras is not None else len(manifest.rig.fit_cameras)
+    source_views = np.ones((*tracks.source.shape, n_v), np.int8)
+    for (f, s), views in tracks.split_views.items():
+        source_views[f, s] = views
     return {
         "frames": np.asarray(body3d.frames, np.int32),
         "source": tracks.source.astype(np.int16),
@@ -148,7 +167,53 @@ def track_reduce(
         "new_ids": new_ids.astype(np.int16),
         "ended_early": tracks.ended_early.astype(np.int16),
         "merged_with": tracks.merged_with.astype(np.int16),
+        "split_with": tracks.split_with.astype(np.int16),
+        "source_views": source_views,
     }
+
+
+def _split_from_views(detections2d: FrameSeries, cameras: CameraArrays, config: TrackingConfig):
+    """`track_persons`' split: the views of ingest person `person` of row `f` shared between the two predicted
+    bodies (`tasks.capture.association.split_person`, with the association's default thresholds)."""
+    from totalcapture.schemas.multiperson import AssociationConfig
+    from totalcapture.tasks.capture.association import split_person
+
+    assoc = AssociationConfig()
+
+    def split(f: int, person: int, predicted: np.ndarray):
+        if not detections2d.done[f]:
+            return None
+        det = np.asarray(detections2d.values[f], np.float64)[person]  # (view, 137, 3)
+        return split_person(
+            det, predicted, cameras, config.split_gate_px, config.split_margin, config.split_min_views, assoc
+        )
+
+    return split
+
+
+def split_runs(split_with: np.ndarray, frames: np.ndarray) -> list[str]:
+    """One line per pair of slots whose merge was undone (`tasks.capture.tracking`, step 6), naming the frames.
+    split_with: (row, slot) the partner slot, -1 none; frames: (row,) frame numbers."""
+    split_with = np.asarray(split_with)
+    lines = []
+    for a, b in sorted({tuple(sorted((int(s), int(split_with[r, s])))) for r, s in zip(*np.nonzero(split_with >= 0))}):
+        rows = np.flatnonzero(split_with[:, a] == b)
+        lines.append(
+            f"slots {a} and {b} seen as one person in frames {_runs(frames, rows)} ({len(rows)} frames): told apart "
+            "by their predictions, each with the views nearest its own"
+        )
+    return lines
+
+
+def _runs(frames: np.ndarray, rows: np.ndarray) -> str:
+    """'A-B, C' for the frame numbers of `rows` (runs of consecutive rows)."""
+    runs, start = [], 0
+    for i in range(1, len(rows) + 1):
+        if i == len(rows) or rows[i] != rows[i - 1] + 1:
+            a, b = int(frames[rows[start]]), int(frames[rows[i - 1]])
+            runs.append(str(a) if a == b else f"{a}-{b}")
+            start = i
+    return ", ".join(runs)
 
 
 def merged_runs(merged_with: np.ndarray, frames: np.ndarray) -> list[str]:
@@ -160,21 +225,15 @@ def merged_runs(merged_with: np.ndarray, frames: np.ndarray) -> list[str]:
     pairs = sorted({(int(s), int(merged_with[r, s])) for r, s in zip(*np.nonzero(merged_with >= 0))})
     for s, into in pairs:
         rows = np.flatnonzero(merged_with[:, s] == into)
-        runs, start = [], 0
-        for i in range(1, len(rows) + 1):
-            if i == len(rows) or rows[i] != rows[i - 1] + 1:
-                a, b = int(frames[rows[start]]), int(frames[rows[i - 1]])
-                runs.append(str(a) if a == b else f"{a}-{b}")
-                start = i
         lines.append(
-            f"slot {s} merged into slot {into} in frames {', '.join(runs)} ({len(rows)} frames): two people seen as "
+            f"slot {s} merged into slot {into} in frames {_runs(frames, rows)} ({len(rows)} frames): two people seen as "
             f"one (overlapping in the views); slot {s} was not observed there and may lose its identity"
         )
     return lines
 
 
 def _track_sizes(ctx: RunContext, config: TrackingConfig) -> dict[str, int]:
-    return {"seq_frame": len(ctx.manifest.frames)}
+    return {"seq_frame": len(ctx.manifest.frames), "view": len(ctx.manifest.rig.fit_cameras)}
 
 
 def track_active(config: TrackingConfig) -> bool:
@@ -187,18 +246,27 @@ def summarize_track(inst: Instance, done: np.ndarray) -> dict[str, float]:
         return {"frames": 0}
     ids = inst.read_reduction("track_id")
     merged = np.asarray(inst.read_reduction("merged_with")) >= 0
+    split = np.asarray(inst.read_reduction("split_with")) >= 0
     return {
         "identities": int(ids.max()) + 1 if (ids >= 0).any() else 0,
         "tracked_person_frames": int((ids >= 0).sum()),
         "ended_early": int(inst.read_reduction("ended_early").sum()),
         "merged_frames": int(merged.any(axis=1).sum()),
+        "split_frames": int(split.any(axis=1).sum()),
     }
 
 
-def to_track_slots(detections2d: np.ndarray, source: np.ndarray, frames: np.ndarray, frame: int) -> np.ndarray:
+def to_track_slots(
+    detections2d: np.ndarray,
+    source: np.ndarray,
+    frames: np.ndarray,
+    frame: int,
+    source_views: np.ndarray | None = None,
+) -> np.ndarray:
     """(slot, view, 137, xyc) the persons of `frame` moved to their track's slot (empty slots NaN, NaN, 0).
 
-    detections2d: (person, view, 137, xyc) of ingest; source (seq_frame, slot) and frames (seq_frame,) of `track`.
+    detections2d: (person, view, 137, xyc) of ingest; source (seq_frame, slot) and frames (seq_frame,) of `track`;
+    source_views (seq_frame, slot, view) of `track`: a view at 0 is left out of the slot (a split merge).
     """
     hit = np.flatnonzero(np.asarray(frames) == frame)
     if hit.size != 1:
@@ -206,4 +274,6 @@ def to_track_slots(detections2d: np.ndarray, source: np.ndarray, frames: np.ndar
     src = np.asarray(source[hit[0]], np.int64)
     out = detections2d[np.maximum(src, 0)].copy()
     out[src < 0] = (np.nan, np.nan, 0.0)
+    if source_views is not None:
+        out[np.asarray(source_views[hit[0]]) == 0] = (np.nan, np.nan, 0.0)
     return out

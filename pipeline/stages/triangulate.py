@@ -24,14 +24,16 @@ def triangulate_frame(
     frame: int | None = None,
     track_source: np.ndarray | None = None,
     track_frames: np.ndarray | None = None,
+    track_views: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """Triangulate one frame.
 
     Args:
         detections2d: (person, view, keypoint, xyc) float32 pixels.
         cameras: the fitting cameras (`CameraRig.arrays`), metres, with their image sizes.
-        frame, track_source, track_frames: with several people, the `track` slots ((seq_frame, person) and
-            (seq_frame,)): person k of the outputs is the track in slot k; None (single person): as given.
+        frame, track_source, track_frames, track_views: with several people, the `track` slots ((seq_frame,
+            person), (seq_frame,) and the views each slot uses, (seq_frame, person, view)): person k of the outputs
+            is the track in slot k; None (single person): as given.
     Returns keypoints3d (person, keypoint, xyzc) float32 metres + confidence, inlier_views (person, keypoint)
     int16, reprojection_error (person, keypoint) float32 pixels.
     """
@@ -40,7 +42,7 @@ def triangulate_frame(
     if track_source is not None:
         from totalcapture.pipeline.stages.people import to_track_slots
 
-        detections2d = to_track_slots(detections2d, track_source, track_frames, frame)
+        detections2d = to_track_slots(detections2d, track_source, track_frames, frame, track_views)
     res = triangulate(detections2d.astype(np.float64), cameras, TOTAL_137.group, config)  # persons as frames
     xyzc = np.concatenate([res.xyz, res.confidence[..., None]], axis=-1)
     return {

@@ -19,6 +19,7 @@ def uncertainty_frame(
     frame: int | None = None,
     track_source: np.ndarray | None = None,
     track_frames: np.ndarray | None = None,
+    track_views: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """How sure each keypoint of one frame is (`tasks.capture.uncertainty`).
 
@@ -35,7 +36,7 @@ def uncertainty_frame(
     if track_source is not None:
         from totalcapture.pipeline.stages.people import to_track_slots
 
-        detections2d = to_track_slots(detections2d, track_source, track_frames, frame)
+        detections2d = to_track_slots(detections2d, track_source, track_frames, frame, track_views)
     previous, current, following = keypoints3d
     if current is None:
         raise FrameSkipped("the frame's triangulation failed")

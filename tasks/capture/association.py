@@ -273,6 +273,80 @@ def triangulate_persons(
     return PersonKeypoints(xyz.reshape(*shape, 3), conf.reshape(shape), n_in.reshape(shape), err.reshape(shape))
 
 
+@dataclasses.dataclass(frozen=True)
+class Split:
+    """The views of one associated person shared between two tracks (`split_person`)."""
+
+    views: np.ndarray
+    """(2, view) bool: the views each of the two takes (a view to at most one)."""
+    body_world: np.ndarray
+    """(2, 25, 3) float64 body keypoints of each, triangulated from its views, metres; NaN where unsupported."""
+
+
+def split_person(
+    detections: np.ndarray,
+    predicted_world: np.ndarray,
+    cameras: CameraArrays,
+    gate_px: float,
+    margin: float,
+    min_views: int,
+    config: AssociationConfig,
+) -> Split | None:
+    """Share the views of one associated person between two tracked people seen as that one person.
+
+    Two people close together are often each detected in some views only (one detection per view, of either
+    person), and the association, which never puts two detections of one view together, can then group the views
+    of both into one person. Given the two people's predicted bodies, a view goes to the one whose reprojected body
+    lies within `gate_px` (median over the view's confident body keypoints, pixels at 1920 px width) of its
+    detection and `margin` times nearer than the other's; ambiguous views go to neither. The split holds when each
+    of the two gets `min_views` views and its body, triangulated from them (`config.triangulate`), lies nearer its
+    own prediction than the other's; else None (the views cannot tell the two apart).
+
+    Args:
+        detections: (view, 137, 3) the person's detections, pixels and confidence; NaN / 0 = none.
+        predicted_world: (2, 25, 3) the two people's predicted bodies, metres, world; NaN = unknown.
+        cameras: the views (with image sizes).
+        gate_px, margin, min_views: as above.
+        config: the association's confidence and keypoint thresholds and its triangulation.
+    """
+    det = np.asarray(detections, dtype=np.float64)
+    pred = np.asarray(predicted_world, dtype=np.float64)
+    n_v = cameras.n_views
+    if det.shape != (n_v, _N_KP, 3):
+        raise ValueError(f"detections: expected shape (view, {_N_KP}, 3) with view = {n_v}, got {det.shape}")
+    if pred.shape != (2, _BODY.size, 3):
+        raise ValueError(f"predicted_world: expected shape (2, {_BODY.size}, 3), got {pred.shape}")
+    body = det[:, _BODY]  # (view, 25, 3)
+    ok = np.isfinite(body[..., 0]) & np.isfinite(body[..., 1]) & (np.nan_to_num(body[..., 2]) >= config.min_confidence)
+    ok &= np.nan_to_num(body[..., 2]) > 0
+    usable = ok.sum(axis=-1) >= config.min_body_keypoints  # (view,)
+    uv = project_points(np.nan_to_num(pred, nan=0.0), cameras.K, cameras.dist, cameras.R, cameras.t).uv
+    uv = np.where(np.isfinite(pred[None, ..., :1]), uv, np.nan)  # (view, 2, 25, 2)
+    d = np.linalg.norm(body[:, None, :, :2] - uv, axis=-1)  # (view, 2, 25)
+    d = np.where(ok[:, None] & np.isfinite(d), d, np.inf)
+    n_common = np.sum(np.isfinite(d), axis=-1)
+    scale = cameras.image_sizes()[:, 0] / 1920.0
+    cost = np.where(n_common >= config.min_common_keypoints, _finite_median(d), np.inf) / scale[:, None]  # (v, 2)
+    near = np.argmin(cost, axis=1)
+    best = cost[np.arange(n_v), near]
+    other = cost[np.arange(n_v), 1 - near]
+    clear = usable & (best < gate_px) & (best * margin <= other)
+    views = np.stack([clear & (near == 0), clear & (near == 1)])  # (2, view)
+    if (views.sum(axis=1) < min_views).any():
+        return None
+    both = np.where(views[..., None, None], body[None], np.array([np.nan, np.nan, 0.0]))  # (2, view, 25, 3)
+    tri = triangulate(both, cameras, np.full(_BODY.size, GROUP_BODY, np.int8), config.triangulate)
+    xyz = tri.xyz  # (2, 25, 3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a body with no keypoint
+        dist = np.nanmean(np.linalg.norm(xyz[:, None] - pred[None], axis=-1), axis=-1)  # (own, pred)
+    if not (np.isfinite(xyz[..., 0]).sum(axis=1) >= config.min_body_keypoints_3d).all():
+        return None
+    if not (dist[0, 0] < dist[0, 1] and dist[1, 1] < dist[1, 0]):
+        return None
+    return Split(views, xyz)
+
+
 # ------------------------------------------------------------------------------------------------ internals
 def _check(detections: np.ndarray, cameras: CameraArrays, config: AssociationConfig) -> np.ndarray:
     if not isinstance(cameras, CameraArrays):
@@ -603,4 +677,12 @@ def _check_hands(
     return kept & ~bad
 
 
-__all__ = ["Association", "PersonKeypoints", "associate", "person_detections", "triangulate_persons"]
+__all__ = [
+    "Association",
+    "PersonKeypoints",
+    "Split",
+    "associate",
+    "person_detections",
+    "split_person",
+    "triangulate_persons",
+]

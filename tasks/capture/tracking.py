@@ -18,7 +18,11 @@ Per frame, in order:
 5. a **merge**: an unmatched track whose prediction lies within its gate of a person matched to another track
    (two tracked people seen as one, e.g. so close that they overlap in every view) is marked merged into that
    track's slot (`Tracks.merged_with`) — when it was observed the frame before or was merged then already, so a
-   track coasting for other reasons is not marked when someone passes its last position.
+   track coasting for other reasons is not marked when someone passes its last position;
+6. a **split** (with `split`, a function of the frame, the person and the two predictions): a merge is undone
+   where the views allow it — the views of the person both were seen as are shared between the two tracks by
+   their predicted bodies (`tasks.capture.association.split_person`); both tracks are then observed, at the bodies
+   triangulated from their views, and share the person (`Tracks.split_with`, `Tracks.split_views`).
 
 A track keeps its slot of the person axis (size `max_people`) for its whole life, so `(frame, slot)` arrays hold
 the same person in a slot while that person is tracked.
@@ -28,6 +32,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+from collections.abc import Callable
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -58,10 +63,17 @@ class Tracks:
     """(frame,) int64: tracks ended that frame to make room for a new person (identities not kept)."""
     merged_with: np.ndarray
     """(frame, slot) int64: the slot whose observed person this (unmatched) slot's track merged into that frame
-    (module docstring, step 5); -1 otherwise."""
+    (module docstring, step 5) and that could not be split; -1 otherwise."""
+    split_with: np.ndarray
+    """(frame, slot) int64: the slot whose input person this slot's track shares that frame (step 6, a merge undone:
+    each takes some of the person's views); -1 otherwise."""
+    split_views: dict
+    """(frame, slot) -> (view,) bool: the views of its source person each slot of a split takes (step 6)."""
 
 
-def track_persons(keypoints_world: np.ndarray, support: np.ndarray, config: TrackingConfig) -> Tracks:
+def track_persons(
+    keypoints_world: np.ndarray, support: np.ndarray, config: TrackingConfig, split: Callable | None = None
+) -> Tracks:
     """Link the 3D persons of every frame into tracks (module docstring).
 
     Args:
@@ -69,6 +81,9 @@ def track_persons(keypoints_world: np.ndarray, support: np.ndarray, config: Trac
             whose first 25 are BODY_25); NaN = missing, a person with no body keypoint = absent (padding).
         support: (frame, person) evidence of each person (e.g. its number of views); higher is better.
         config: gates, misses, maximum number of people.
+        split: step 6, `split(frame, person, predicted)` with predicted (2, 25, 3) metres the bodies predicted for
+            the merged track and for the track matched to input `person`: None, or a
+            `tasks.capture.association.Split` of that person's views between the two (same order).
     """
     xyz = np.asarray(keypoints_world, dtype=np.float64)
     if xyz.ndim != 4 or xyz.shape[-1] != 3 or xyz.shape[2] not in (_N_BODY, 137):
@@ -91,6 +106,8 @@ def track_persons(keypoints_world: np.ndarray, support: np.ndarray, config: Trac
     dropped = np.zeros((n_f, n_p), dtype=bool)
     ended_early = np.zeros(n_f, dtype=np.int64)
     merged_with = np.full((n_f, n_s), -1, dtype=np.int64)
+    split_with = np.full((n_f, n_s), -1, dtype=np.int64)
+    split_views: dict[tuple[int, int], np.ndarray] = {}
     # track state per slot
     alive = np.zeros(n_s, dtype=bool)
     ids = np.full(n_s, -1, dtype=np.int64)
@@ -129,20 +146,8 @@ def track_persons(keypoints_world: np.ndarray, support: np.ndarray, config: Trac
             r, c = linear_sum_assignment(np.where(allowed, cost, _NO_MATCH))
             ok = allowed[r, c]
             matched_slot[c[ok]] = live[r[ok]]
-        # update matched tracks
-        for ci in np.flatnonzero(matched_slot >= 0):
-            s = matched_slot[ci]
-            dt = f - last_frame[s]
-            diff = obs[ci] - last[s]  # (25, 3)
-            common = np.isfinite(diff[:, 0])
-            step = diff[common].sum(axis=0) / max(int(common.sum()), 1) / dt  # mean displacement per frame
-            speed = np.linalg.norm(step)
-            if speed > max_step:
-                step *= max_step / speed
-            vel[s] = config.velocity_smoothing * vel[s] + (1.0 - config.velocity_smoothing) * step
-            last[s] = np.where(np.isfinite(obs[ci]), obs[ci], last[s] + vel[s] * dt)
-            last_frame[s] = f
-            missed[s] = 0
+        # merges (step 5) and, where the views allow, splits (step 6)
+        seen = {int(matched_slot[ci]): obs[ci] for ci in np.flatnonzero(matched_slot >= 0)}  # slot -> body
         unmatched_tracks = np.setdiff1d(live, matched_slot[matched_slot >= 0])
         if cost is not None and unmatched_tracks.size and (matched_slot >= 0).any():
             row = {s: i for i, s in enumerate(live)}
@@ -152,8 +157,32 @@ def track_persons(keypoints_world: np.ndarray, support: np.ndarray, config: Trac
                     continue
                 c = cost[row[s], taken]
                 best = int(np.argmin(c))
-                if c[best] < gate[row[s]]:
-                    merged_with[f, s] = matched_slot[taken[best]]
+                if c[best] >= gate[row[s]]:
+                    continue
+                into = int(matched_slot[taken[best]])
+                res = None
+                if split is not None and split_with[f, into] < 0:
+                    res = split(f, int(cand[taken[best]]), np.stack([pred[row[s]], pred[row[into]]]))
+                if res is None:
+                    merged_with[f, s] = into
+                    continue
+                split_with[f, s], split_with[f, into] = into, s
+                split_views[(f, int(s))], split_views[(f, into)] = res.views[0], res.views[1]
+                seen[int(s)], seen[into] = res.body_world[0], res.body_world[1]
+            unmatched_tracks = np.setdiff1d(unmatched_tracks, list(seen))
+        # update the observed tracks
+        for s, body_s in seen.items():
+            dt = f - last_frame[s]
+            diff = body_s - last[s]  # (25, 3)
+            common = np.isfinite(diff[:, 0])
+            step = diff[common].sum(axis=0) / max(int(common.sum()), 1) / dt  # mean displacement per frame
+            speed = np.linalg.norm(step)
+            if speed > max_step:
+                step *= max_step / speed
+            vel[s] = config.velocity_smoothing * vel[s] + (1.0 - config.velocity_smoothing) * step
+            last[s] = np.where(np.isfinite(body_s), body_s, last[s] + vel[s] * dt)
+            last_frame[s] = f
+            missed[s] = 0
         missed[unmatched_tracks] += 1
         expired = unmatched_tracks[missed[unmatched_tracks] > config.max_missed_frames]
         alive[expired] = False
@@ -188,7 +217,11 @@ def track_persons(keypoints_world: np.ndarray, support: np.ndarray, config: Trac
         person_id[f, matched_slot] = ids[matched_slot]
         source[f, matched_slot] = cand
         id_of_person[f, cand] = ids[matched_slot]
-    return Tracks(person_id, source, id_of_person, dropped, next_id, ended_early, merged_with)
+        for s in np.flatnonzero(split_with[f] >= 0):  # the split's second track shares its partner's person
+            if source[f, s] < 0:
+                person_id[f, s] = ids[s]
+                source[f, s] = source[f, split_with[f, s]]
+    return Tracks(person_id, source, id_of_person, dropped, next_id, ended_early, merged_with, split_with, split_views)
 
 
 @dataclasses.dataclass(frozen=True)

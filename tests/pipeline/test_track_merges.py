@@ -38,7 +38,7 @@ def _merged_sequence():
 
 def test_the_track_stage_reports_merged_tracks_with_their_frames_and_slots(caplog):
     body3d, views, merged = _merged_sequence()
-    manifest = SimpleNamespace(fps=30.0)
+    manifest = SimpleNamespace(fps=30.0, rig=SimpleNamespace(fit_cameras=["a", "b"]))
     with caplog.at_level(logging.WARNING, logger="totalcapture.pipeline.stages.people"):
         out = track_reduce(body3d, views, manifest, TrackingConfig(max_people=2))
     m = out["merged_with"]
@@ -75,3 +75,60 @@ def test_no_merge_no_warning_and_runs_of_frames_are_named():
         "slot 1 merged into slot 2 in frames 13 (1 frames)",
         "slot 2 merged into slot 0 in frames 10-12, 15 (4 frames)",
     ]
+
+
+def test_a_merge_the_views_can_undo_is_split_between_the_two_tracks():
+    # Two people 0.22-0.27 m apart, tracked apart in rows 0-9; in rows 10-14 every view shows one of them (A in
+    # views 0-5, B in 6-9) and the association made one person of all ten views (its body the mean of the two).
+    # The track stage gives each track its own views back, and triangulation then finds both people there.
+    from totalcapture.pipeline.stages.people import to_track_slots
+    from totalcapture.pipeline.stages.triangulate import triangulate_frame
+    from totalcapture.schemas.keypoints import TOTAL_137 as LAYOUT
+    from totalcapture.schemas.multiperson import CrowdConfig
+    from totalcapture.schemas.triangulation import TriangulateConfig
+    from totalcapture.tasks.geometry.camera import project_points
+    from totalcapture.tasks.sim.crowd import crowd_keypoints
+    from totalcapture.tasks.sim.render import dome_cameras
+
+    n_f, n_v = 15, 10
+    cams = dome_cameras(n_v, 0, 1920, 1080, np.random.default_rng(3), radius_m=(3.0, 3.4))[0]
+    kp, _, _ = crowd_keypoints(
+        CrowdConfig(people=2, frames=n_f, arena_radius_m=0.12, min_separation_m=0.0), np.random.default_rng(5)
+    )
+    uv = project_points(kp, cams.K, cams.dist, cams.R, cams.t).uv.transpose(1, 2, 0, 3, 4)  # (f, 2, view, 137, 2)
+    det = np.concatenate([uv, np.ones(uv.shape[:-1] + (1,))], axis=-1).astype(np.float32)
+    body = np.full((n_f, 2, len(LAYOUT), 3), np.nan, np.float32)
+    body[:, :, :25] = kp[:, :, :25]
+    views = np.full((n_f, 2), n_v, np.int16)
+    merged = np.arange(n_f) >= 10
+    det[merged, 0, 6:] = det[merged, 1, 6:]  # person 0 of those rows: A's views 0-5, B's 6-9
+    det[merged, 1] = (np.nan, np.nan, 0.0)
+    body[merged, 0, :25] = kp[merged][:, :, :25].mean(axis=1)
+    body[merged, 1] = np.nan
+    views[merged] = (n_v, 0)
+    frames = tuple(range(n_f))
+    done = np.ones(n_f, bool)
+    manifest = SimpleNamespace(fps=30.0)
+    series = [FrameSeries(a, done, frames) for a in (body, views, det)]
+    config = TrackingConfig(max_people=2)
+    out = track_reduce(series[0], series[1], manifest, config, detections2d=series[2], cameras=cams)
+    assert (out["merged_with"] == -1).all()
+    a, b = out["source"][0].tolist().index(0), out["source"][0].tolist().index(1)  # the slots of A and B
+    np.testing.assert_array_equal(out["split_with"][merged], [[1, 0]] * 5)  # each slot names the other
+    np.testing.assert_array_equal(out["track_id"][merged], out["track_id"][:1].repeat(5, axis=0))
+    np.testing.assert_array_equal(out["source_views"][merged, a], [[1] * 6 + [0] * 4] * 5)
+    np.testing.assert_array_equal(out["source_views"][merged, b], [[0] * 6 + [1] * 4] * 5)
+    np.testing.assert_array_equal(out["source_views"][~merged], 1)
+    inst = SimpleNamespace(read_reduction=lambda name: out[name])
+    assert summarize_track(inst, np.ones(1, bool))["split_frames"] == 5
+    for f in np.flatnonzero(merged):
+        slots = to_track_slots(det[f], out["source"], out["frames"], f, out["source_views"])
+        np.testing.assert_array_equal(slots[a, :6], det[f, 0, :6])
+        assert (slots[a, 6:, :, 2] == 0).all() and (slots[b, :6, :, 2] == 0).all()
+        xyz = triangulate_frame(det[f], cams, TriangulateConfig(), f, out["source"], out["frames"], out["source_views"])
+        for slot, person in ((a, 0), (b, 1)):
+            err = np.linalg.norm(xyz["keypoints3d"][slot, :25, :3] - kp[f, person, :25], axis=-1)
+            assert np.nanmax(err) < 1e-3
+    # without the detections (or with config.split off) the merge is only reported, as before
+    out = track_reduce(series[0], series[1], manifest, config.model_copy(update={"split": False}), series[2], cams)
+    assert (out["split_with"] == -1).all() and (out["merged_with"][merged] >= 0).any(axis=1).all()

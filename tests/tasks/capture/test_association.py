@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from totalcapture.schemas.keypoints import TOTAL_137
 from totalcapture.schemas.multiperson import AssociationConfig, CrowdConfig
-from totalcapture.tasks.capture.association import associate, person_detections, triangulate_persons
+from totalcapture.tasks.capture.association import associate, person_detections, split_person, triangulate_persons
 from totalcapture.tasks.sim.crowd import crowd_keypoints, simulate_crowd
 from totalcapture.tasks.sim.render import dome_cameras
 
@@ -161,16 +161,62 @@ def test_views_without_body_keypoints_are_ignored_and_counted_and_bad_input_is_n
 
 
 def test_a_close_pair_detected_apart_in_the_views_is_never_one_person():
-    # Issue 25, undoing merges: two people shoulder to shoulder (pelvises 0.2-0.35 m apart), each reported by the
-    # detector in every view that sees them (the simulator's bottom-up detector, occlusion model on), are two
-    # persons in every frame, each made of their own detections only: when the views do separate a pair, the
-    # association does too, so a merge (`tasks.capture.tracking`, step 5) comes from views holding one detection
-    # for both, which no re-association can split (docs/people.md, "Two people so close they overlap")
+    # Issue 25, undoing merges: two people shoulder to shoulder (pelvises 0.22-0.27 m apart), each reported by
+    # the detector in every view where the other covers less than 60 % of them (the simulator's bottom-up
+    # detector), are two persons in every frame, each made of their own detections only. When the views do
+    # separate a pair, the association does too; a merge (`tasks.capture.tracking`, step 5) comes from views that
+    # hold one detection for both, which no re-association can split (docs/people.md, "Two people so close they
+    # overlap").
     cams = _cams(10, seed=3)
     seq = _crowd(cams, 4, people=2, frames=30, arena_radius_m=0.12, min_separation_m=0.0)
     sep = np.linalg.norm(seq.keypoints_world[:, 0, 8] - seq.keypoints_world[:, 1, 8], axis=-1)
-    assert 0.2 < sep.min() and sep.max() < 0.35
+    assert 0.2 < sep.min() and sep.max() < 0.3
+    assert seq.occluded.any()  # one hides the other in some views
     assoc = associate(seq.detections, cams, CONFIG)
     np.testing.assert_array_equal(assoc.n_persons, 2)
     who = _true_person(seq, assoc)
     assert np.all(np.sort(who, axis=1) == [0, 1])
+
+
+def _close_pair_views(n_frames=1, seed=5):
+    """Two people side by side 0.22-0.27 m apart, 10 cameras, exact projections: (cams, keypoints (frame, 2, 137,
+    3), uv (frame, view, 2, 137, 3) with confidence 1)."""
+    from totalcapture.tasks.geometry.camera import project_points
+
+    cams = _cams(10, seed=3)
+    kp, _, _ = crowd_keypoints(
+        CrowdConfig(people=2, frames=n_frames, arena_radius_m=0.12, min_separation_m=0.0), np.random.default_rng(seed)
+    )
+    uv = project_points(kp, cams.K, cams.dist, cams.R, cams.t).uv  # (view, frame, 2, 137, 2)
+    det = np.concatenate([uv, np.ones(uv.shape[:-1] + (1,))], axis=-1).transpose(1, 0, 2, 3, 4)
+    return cams, kp, det
+
+
+def test_a_person_made_of_two_peoples_views_is_split_by_their_predictions():
+    # the association's one person of views 0-5 of A and views 6-9 of B (each view showing one of them): with the
+    # two predictions (the truth 3 cm off), each gets its own views back and its body from them
+    cams, kp, det = _close_pair_views()
+    merged = np.concatenate([det[0, :6, 0], det[0, 6:, 1]])  # (view, 137, 3)
+    rng = np.random.default_rng(0)
+    predicted = kp[0, :, :25] + rng.normal(0.0, 0.03, size=(2, 25, 3))
+    split = split_person(merged, predicted, cams, 40.0, 1.5, 3, CONFIG)
+    assert split is not None
+    np.testing.assert_array_equal(split.views, [[True] * 6 + [False] * 4, [False] * 6 + [True] * 4])
+    np.testing.assert_allclose(split.body_world, kp[0, :, :25], atol=1e-6)
+    # in the other order, the same split the other way round
+    other = split_person(merged, predicted[::-1], cams, 40.0, 1.5, 3, CONFIG)
+    np.testing.assert_array_equal(other.views, split.views[::-1])
+
+
+def test_no_split_when_the_predictions_cannot_tell_the_views_apart():
+    cams, kp, det = _close_pair_views()
+    merged = np.concatenate([det[0, :6, 0], det[0, 6:, 1]])
+    same = np.stack([kp[0, 0, :25], kp[0, 0, :25] + 0.01])  # both predictions on A: no view is nearer the second
+    assert split_person(merged, same, cams, 40.0, 1.5, 3, CONFIG) is None
+    only_a = det[0, :, 0]  # every view shows A: B gets no view
+    assert split_person(only_a, kp[0, :, :25], cams, 40.0, 1.5, 3, CONFIG) is None
+    # B in two views only: fewer than min_views
+    two = np.concatenate([det[0, :8, 0], det[0, 8:, 1]])
+    assert split_person(two, kp[0, :, :25], cams, 40.0, 1.5, 3, CONFIG) is None
+    with pytest.raises(ValueError, match=r"predicted_world: expected shape \(2, 25, 3\)"):
+        split_person(merged, kp[0, :1, :25], cams, 40.0, 1.5, 3, CONFIG)
