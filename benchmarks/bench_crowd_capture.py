@@ -74,8 +74,9 @@ def slot_changes(slot: np.ndarray) -> list[int]:
 def merge_evidence(raw: np.ndarray, merged_with: np.ndarray, kp: np.ndarray, kp_gt, uv, unhidden, gate_px: float):
     """What the views hold where a track merged into another (two people seen as one): per merged (frame, slot),
     the two true people nearest to the absorbing slot's body (the pair) and their pelvises' distance (m), the
-    views with two or more usable detections (at least 6 confident body keypoints), the views where each of the
-    pair has a detection of their own (`match_views`, median body distance below `gate_px`), and the views where
+    views with two or more usable detections (at least 6 confident body keypoints), the views where both of the
+    pair have a detection of their own (`match_views`, median body distance below `gate_px`), the views where
+    each of them has one (in views of its own, as the track stage's split needs), and the views where
     neither is half hidden behind the other's box (`truth`: a box 0.1 m nearer covering half of it). raw: (frame, view, detection, 137, xyc) the detector's output; merged_with: (frame, slot);
     kp: (frame, slot, 137, 3) triangulated; kp_gt: (frame, person, 137, 3); uv, unhidden: of `truth`."""
     usable = (np.nan_to_num(raw[..., :25, 2]) > 0).sum(axis=-1) >= 6  # (frame, view, detection)
@@ -98,6 +99,7 @@ def merge_evidence(raw: np.ndarray, merged_with: np.ndarray, kp: np.ndarray, kp_
                 "pair_pelvis_distance_m": float(np.linalg.norm(kp_gt[f, pair[0], 8] - kp_gt[f, pair[1], 8])),
                 "views_with_two_or_more_detections": int((usable[f].sum(axis=-1) >= 2).sum()),
                 "views_both_detected": int(((m[:, pair[0]] >= 0) & (m[:, pair[1]] >= 0)).sum()),
+                "views_each_detected": [int((m[:, p] >= 0).sum()) for p in pair],
                 "views_both_unhidden": int((unhidden[f, :, pair[0]] & unhidden[f, :, pair[1]]).sum()),
             }
         )
