@@ -124,6 +124,18 @@ artifacts:
       chunks: [-1, -1]
       compressor: zstd
       description: "the slot whose person this slot's unobserved track merged into per frame (two people seen as one, logged); -1 = none"
+    split_with:
+      dims: [seq_frame, person]
+      dtype: int16
+      chunks: [-1, -1]
+      compressor: zstd
+      description: "the slot whose ingest person this slot shares per frame (a merge undone: each takes the views nearest its prediction, logged); -1 = none"
+    source_views:
+      dims: [seq_frame, person, view]
+      dtype: int8
+      chunks: [-1, -1, -1]
+      compressor: zstd
+      description: "1 where the slot uses its source person's detection of the view; 0 where a split gave the view to the other slot"
   triangulate:
     keypoints3d:
       dims: [frame, person, keypoint, xyzc]

@@ -305,6 +305,10 @@ class FitKeypointsConfig(_FitBase):
     7.49 / 2.64 / 0.76 (the later stages start from this fit)."""
     robust_rounds: int = Field(2, ge=1, le=10)
     """Solves with re-computed robust weights."""
+    limb_start: bool = True
+    """Before solving, turn each limb joint so that its bones point at the triangulated keypoints (closed form,
+    `tasks.capture.limb_start`): on the demo 9.9 LM iterations a frame instead of 17.4, 40 % of the phase's
+    time, body / hands errors +0.02 mm at this stage (the later stages start from it)."""
 
 
 class FitIcpConfig(_FitBase):

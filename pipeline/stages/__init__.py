@@ -445,8 +445,8 @@ STAGES: list[Stage] = [
         fit_keypoints_frame,
         {"keypoints3d": Input("triangulate.keypoints3d"), "params": Input("fit_torso.params")},
         config_section="fit_keypoints",
-        version="4",
-        description="phase 2: all keypoints, weak priors",
+        version="5",
+        description="phase 2: all keypoints, weak priors, from the limbs turned towards them",
     ),
     Stage(
         name="identity",

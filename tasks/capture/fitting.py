@@ -31,6 +31,7 @@ import numpy as np
 import scipy.sparse as sp
 from totalcapture.schemas.config import FitIcpConfig, FitKeypointsConfig, FitTorsoConfig, FitWeightsConfig
 from totalcapture.schemas.keypoints import FACE_CONTOUR_NAMES
+from totalcapture.tasks.capture.limb_start import limb_start
 from totalcapture.tasks.capture.silhouette import SilhouetteTargets
 from totalcapture.tasks.capture.solver import LMSettings, NormalEquations, levenberg_marquardt
 from totalcapture.tasks.geometry.mesh import match_to_cloud, vertex_normals
@@ -73,6 +74,8 @@ class FitPhase:
     use_prior: bool = True
     fixed_blocks: tuple[str, ...] = ()
     """Parameter blocks held at their start values (e.g. `IDENTITY_BLOCKS` under a sequence identity)."""
+    limb_start: bool = False
+    """Turn the limbs towards their keypoints in closed form before solving (`tasks.capture.limb_start`)."""
 
     def with_fixed(self, blocks: tuple[str, ...]) -> FitPhase:
         return dataclasses.replace(self, fixed_blocks=tuple(blocks))
@@ -94,8 +97,11 @@ class FitPhase:
 
     @classmethod
     def keypoints(cls, config: FitKeypointsConfig) -> FitPhase:
-        """Phase 2: every keypoint, every parameter, `robust_rounds` solves."""
-        return cls(config.weights, cls._settings(config), irls_rounds=config.robust_rounds)
+        """Phase 2: every keypoint, every parameter, `robust_rounds` solves, from the limbs turned towards their
+        keypoints (`config.limb_start`)."""
+        return cls(
+            config.weights, cls._settings(config), irls_rounds=config.robust_rounds, limb_start=config.limb_start
+        )
 
     @classmethod
     def icp(cls, config: FitIcpConfig) -> FitPhase:
@@ -899,6 +905,8 @@ def fit_frame(
     if not (base > 0).any() and vt is None:
         raise FitError("no keypoint target available for this phase")
     x = np.asarray(x0, dtype=np.float64).copy()
+    if phase.limb_start:
+        x = limb_start(model, x, np.where(base[:, None] > 0, tgt, np.nan), free)
     rigid = None
     if fast and cloud is None and vt is None and silhouettes is None and free is not None and fm.rigid_root:
         moving = np.zeros(model.num_params, bool)
