@@ -166,7 +166,8 @@ def people_report(counts: dict, instances: dict, config) -> dict[str, dict]:
             "min_views": int(config.ingest.people.min_views),
             "description": describe_count(name, count),
         }
-    if config.ingest.max_people > 1:
+    # "auto" stays unresolved where the run plans no ingest (e.g. `--until detect`): no person-frames to count
+    if isinstance(config.ingest.max_people, int) and config.ingest.max_people > 1:
         for (stage, name), inst in instances.items():
             if stage != "ingest":
                 continue

@@ -77,3 +77,14 @@ def _config(tmp_path):
     path = tmp_path / "one.yaml"
     path.write_text("ingest:\n  max_people: 1\n")
     return path
+
+
+def test_a_run_without_ingest_reports_no_people():
+    """`run --until detect` with `max_people: auto` (the default): the count is never resolved, so there is
+    nothing to report (it raised a TypeError comparing 'auto' with 1)."""
+    from totalcapture.pipeline.stages.people_count import people_report
+    from totalcapture.schemas.config import PipelineConfig
+
+    config = PipelineConfig()
+    assert config.ingest.max_people == "auto"
+    assert people_report({}, {}, config) == {}
