@@ -13,7 +13,8 @@ per-person rows: ground-truth persons matched to slots once per sequence) and th
 slot, and the per-frame slot changes of each true person); participants found per frame (a slot within 0.15 m
 median body distance, per-frame assignment); the count (`describe_count`), the bystanders reported (tracks never
 seen by `ingest.people.min_views` views), ingest's `persons_few_views` per frame, and the frames a bystander holds a
-slot (it must be none); seconds per frame of the whole run (detection and count included) and per stage, against
+slot (it must be none); the track summary (merged and split frames) and, per frame still merged, what the views
+hold (`merge_evidence`); seconds per frame of the whole run (detection and count included) and per stage, against
 the single-person run.
 
 Run it on a snapshot of a commit (`PYTHONPATH=<snapshot>`, as `bench_pipeline_profile.snapshot` makes them) when

@@ -191,6 +191,12 @@ def _slot_detections(store: ArtifactStore, sequence: str | None, ing, done: np.n
     det = ing.read_all("detections2d")[done].astype(np.float64)  # (frame, person, view, keypoint, xyc)
     out = det[np.arange(len(frames)), np.maximum(src, 0)]
     out[src < 0] = (np.nan, np.nan, 0.0)
+    try:  # a merge undone: each of the two slots sharing a person has some of its views (track 4 on)
+        views = np.asarray(track.read_reduction("source_views"))[np.minimum(pos, len(track_frames) - 1), slot]
+    except Exception:  # a track instance from before the split
+        views = None
+    if views is not None:
+        out[ok[:, None] & (views == 0)] = (np.nan, np.nan, 0.0)
     return out
 
 
