@@ -164,3 +164,26 @@ def test_a_run_logs_the_warning_once(simulated, models, tmp_path, caplog):
     found = [r.getMessage() for r in caplog.records if "detection targets were learned from" in r.getMessage()]
     assert len(found) == 1 and BUILTIN in found[0] and "openpose-files (simulator v" in found[0]
     assert np.all(result.instances[("fit_torso", next(iter(result.plan.contexts)))].status() == 1)
+
+
+def test_a_build_with_the_detector_learns_from_its_triangulated_detections(simulated, tmp_path):
+    """With `detect: {mode: always}` the build's `adam_targets` reads the triangulation of the detector's
+    detections (adam_targets <- triangulate <- ingest <- detect), and the source recorded is the detector's."""
+    need("mediapipe")
+    from totalcapture.schemas.adam import AdamConfig
+
+    dataset = tmp_path / "dataset.yaml"
+    dataset.write_text(f"name: pop\nsequences:\n- path: {simulated}\n  name: s0\n")
+    config = PipelineConfig(adam=AdamConfig(build=True), detect=DetectConfig(mode="always", max_people=1))
+    plan = G.plan(STAGES, config, load_sequences(str(dataset), ""), until="adam_targets")
+    (targets,) = plan.instances_of("adam_targets")
+    triangulate, ingest = plan.lookup("triangulate", "s0"), plan.lookup("ingest", "s0")
+    assert targets.upstream["triangulate"] == {"s0": triangulate.key}
+    assert triangulate.upstream["ingest"] == ingest.key
+    assert ingest.upstream["detect"] == plan.lookup("detect", "s0").key
+    assert D.plan_sources(plan, config.detect) == {"s0": D.builtin_source(1)}
+    files = G.plan(
+        STAGES, PipelineConfig(adam=AdamConfig(build=True)), load_sequences(str(dataset), ""), "adam_targets"
+    )
+    assert "detect" not in files.lookup("ingest", "s0").upstream
+    assert D.plan_sources(files, PipelineConfig().detect)["s0"].startswith("openpose-files (simulator v")
