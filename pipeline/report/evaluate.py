@@ -381,6 +381,7 @@ def evaluate_store(
     if not results:
         what = f" against {gt_dir}" if gt_dir is not None else ""
         raise ValueError(f"{work}: no finished stage to evaluate{what}")
+    _improvement(results, present)
     if gt_people is not None:
         persons = []
         for g in range(gt_people.shape[1]):
@@ -393,6 +394,35 @@ def evaluate_store(
         else:
             results[GT_ROW] = people_entry(persons[0], persons, None)
     return results
+
+
+IMPROVED_PX = 0.05
+"""A frame's median reprojection error must move by more than this (px) to count as improved or made worse."""
+
+
+def _improvement(results: dict[str, dict], order: list[str]) -> None:
+    """Per stage after the first: in how many frames it made each group's median reprojection error against the
+    detections lower (`improved_<group>`) or higher (`worse_<group>`) than the stage before it did, over the
+    frames both have (`compared_frames`): without ground truth, which stages did any work on a sequence (a fit
+    stage without a cloud or silhouettes repeats its input; a failed pass improves nothing)."""
+    prev = None
+    for stage in order:
+        row = results.get(stage)
+        if row is None or "reproj_body_px" not in row.get("per_frame", {}):
+            continue
+        if prev is not None:
+            a, b = prev["per_frame"], row["per_frame"]
+            common, ia, ib = np.intersect1d(a["frame"], b["frame"], return_indices=True)
+            row["compared_frames"] = int(common.size)
+            for g in ("body", "hands", "face"):
+                k = f"reproj_{g}_px"
+                if k not in a or k not in b:
+                    continue
+                with np.errstate(invalid="ignore"):
+                    d = np.asarray(b[k], float)[ib] - np.asarray(a[k], float)[ia]
+                row[f"improved_{g}"] = int((d < -IMPROVED_PX).sum())
+                row[f"worse_{g}"] = int((d > IMPROVED_PX).sum())
+        prev = row
 
 
 def _evaluate_people(
@@ -668,6 +698,17 @@ GT_FREE_COLUMNS = (
     ("face_found", "found face"),
 )
 """Median reprojection error in px; coverage as fractions of frames."""
+IMPROVEMENT_COLUMNS = (
+    ("compared_frames", "compared"),
+    ("improved_body", "body +"),
+    ("worse_body", "body -"),
+    ("improved_hands", "hands +"),
+    ("worse_hands", "hands -"),
+    ("improved_face", "face +"),
+    ("worse_face", "face -"),
+)
+"""Frames in which a stage lowered / raised a group's median reprojection error by more than `IMPROVED_PX` against
+the stage before it (`_improvement`)."""
 UNCERTAINTY_COLUMNS = (
     ("sigma_body_mm", "σ body"),
     ("sigma_hands_mm", "σ hands"),
@@ -719,6 +760,9 @@ def format_table(results: dict[str, dict]) -> str:
     parts.append(_table(results, TEMPORAL_COLUMNS, "stage (mm/frame²)"))
     if any("reproj_body_px" in r for r in results.values()) or any("coverage_body" in r for r in results.values()):
         parts.append(_table(gt_free, GT_FREE_COLUMNS, "stage (px, frac)"))
+    with_change = {s: r for s, r in gt_free.items() if "compared_frames" in r}
+    if with_change:
+        parts.append(_table(with_change, IMPROVEMENT_COLUMNS, "frames better+/worse-", "d"))
     with_sigma = {s: r for s, r in gt_free.items() if any(k in r for k, _ in UNCERTAINTY_COLUMNS)}
     if with_sigma:
         parts.append(_table(with_sigma, UNCERTAINTY_COLUMNS, "uncertainty (mm)"))

@@ -514,6 +514,22 @@ COLUMN_GROUPS: tuple[tuple[str, str, tuple[tuple[str, str, float, int], ...]], .
         ),
     ),
     (
+        "What each stage changed",
+        "Frames in which the stage lowered (better) or raised (worse) a group's median reprojection error against the "
+        "detections by more than 0.05 px, compared with the stage before it over the frames both finished: without "
+        "ground truth, the stages that did work (a fit stage with neither a cloud nor silhouettes repeats its input; "
+        "a failed pass improves nothing).",
+        (
+            ("compared_frames", "frames compared", 1, 0),
+            ("improved_body", "better, body", 1, 0),
+            ("worse_body", "worse, body", 1, 0),
+            ("improved_hands", "better, hands", 1, 0),
+            ("worse_hands", "worse, hands", 1, 0),
+            ("improved_face", "better, face", 1, 0),
+            ("worse_face", "worse, face", 1, 0),
+        ),
+    ),
+    (
         "Uncertainty of the triangulation",
         "The uncertainty stage's expected 3D error per group (median σ) and, with ground truth, RMS actual error / RMS "
         "σ (1 = the uncertainty is right; above 1 it is too confident).",

@@ -83,3 +83,30 @@ def test_sequence_fps(tmp_path):
     (tmp_path / "sequence.yaml").write_text("units: cm\nfps: 60\n")
     assert sequence_fps(tmp_path) == 60.0
     assert sequence_fps(tmp_path / "missing") == 30.0
+
+
+def test_each_stage_counts_the_frames_it_made_better_or_worse():
+    """Known answer: per frame and group, a stage's median reprojection error against the one before it."""
+    from totalcapture.pipeline.report.evaluate import _improvement, format_table
+
+    def row(frames, body, hands=None):
+        pf = {"frame": frames, "reproj_body_px": body}
+        if hands is not None:
+            pf["reproj_hands_px"] = hands
+        return {"frames": len(frames), "reproj_body_px": float(np.nanmedian(body)), "per_frame": pf}
+
+    nan = float("nan")
+    results = {
+        "triangulate": row([0, 1, 2, 3], [5.0, 5.0, 5.0, 5.0], [9.0, 9.0, nan, 9.0]),
+        "fit_keypoints": row([0, 1, 2, 3], [4.0, 5.02, 6.0, nan], [8.0, 9.0, 7.0, 9.0]),
+        "flow_1": row([1, 2, 3], [5.02, 6.0, 3.0]),  # frame 0 failed; an identical pass changes nothing
+    }
+    _improvement(results, ["triangulate", "fit_keypoints", "fit_icp_1", "flow_1"])
+    assert "compared_frames" not in results["triangulate"]
+    kp = results["fit_keypoints"]
+    assert (kp["compared_frames"], kp["improved_body"], kp["worse_body"]) == (4, 1, 1)  # 0.02 px is no change
+    assert (kp["improved_hands"], kp["worse_hands"]) == (1, 0)  # NaN frames (not found) count as neither
+    fl = results["flow_1"]
+    assert (fl["compared_frames"], fl["improved_body"], fl["worse_body"]) == (3, 0, 0)  # frame 3: NaN before
+    assert "improved_hands" not in fl
+    assert "frames better+/worse-" in format_table(results)
