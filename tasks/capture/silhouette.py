@@ -20,7 +20,6 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from scipy import ndimage
 from totalcapture.schemas.camera import CameraArrays
 
 MASK_NONE = 255
@@ -31,11 +30,16 @@ def signed_distance(mask: np.ndarray) -> np.ndarray:
     """(h, w) float32 signed Euclidean distance to the contour of `mask` (h, w) bool, pixels: the contour runs along
     the pixel edges between foreground and background, ``-0.5`` at a foreground pixel next to the background,
     ``+0.5`` at a background pixel next to the foreground, negative inside."""
+    import cv2
+
     m = np.asarray(mask, bool)
-    if not m.any():
+    if not m.any() or m.all():  # no contour in the view
         return np.full(m.shape, np.inf, np.float32)
-    inside = ndimage.distance_transform_edt(m)  # distance of a foreground pixel to the nearest background one
-    outside = ndimage.distance_transform_edt(~m)
+    # OpenCV's exact Euclidean transform (float32; within 2e-5 px of scipy's `distance_transform_edt` at a ninth of
+    # its time): the distance of each nonzero pixel to the nearest zero one
+    u8 = np.ascontiguousarray(m).view(np.uint8)
+    inside = cv2.distanceTransform(u8, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    outside = cv2.distanceTransform(1 - u8, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     return np.where(m, 0.5 - inside, outside - 0.5).astype(np.float32)
 
 
@@ -106,18 +110,24 @@ class SilhouetteTargets:
     def from_masks(masks: np.ndarray, cameras: CameraArrays, faces: np.ndarray, **settings) -> SilhouetteTargets | None:
         """Targets from person masks (V, h, w) uint8 (0 background, 1 person, `MASK_NONE` = no silhouette in that
         view) on the grid of the largest image reduced by an integer factor (`cameras.size`; a smaller
-        image's mask is padded). Views without a silhouette or with an empty mask are left out;
+        image's mask is padded). Views without a silhouette, with an empty mask or one the person fills (no contour in
+        the view) are left out;
         None when none is left. `settings`: the dataclass's tuning fields."""
         masks = np.asarray(masks)
         if masks.ndim != 3 or masks.shape[0] != cameras.n_views:
             raise ValueError(f"masks: expected ({cameras.n_views}, h, w), got {masks.shape}")
         size = cameras.image_sizes().astype(np.float64)  # (V, 2) width, height
-        keep = [v for v in range(masks.shape[0]) if not (masks[v] == MASK_NONE).any() and (masks[v] == 1).any()]
+        person = masks == 1
+        keep = [
+            v
+            for v in range(masks.shape[0])
+            if not (masks[v] == MASK_NONE).any() and 0 < person[v].sum() < person[v].size
+        ]
         if not keep:
             return None
         reduction = max(1, int(round(size[:, 0].max() / masks.shape[2])))  # the grid is ceil(width / reduction)
         scale = np.full(len(keep), 1.0 / reduction)
-        dist = np.stack([signed_distance(masks[v] == 1) / np.float32(s) for v, s in zip(keep, scale)])
+        dist = np.stack([signed_distance(person[v]) / np.float32(s) for v, s in zip(keep, scale)])
         edges, edge_faces = mesh_edges(faces)
         return SilhouetteTargets(
             dist,

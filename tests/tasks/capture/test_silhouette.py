@@ -323,3 +323,19 @@ def test_solves_with_the_term_use_its_own_iterations_and_ftol(fm):
     seen.clear()
     fit_frame(fm, tg, TOTAL_137.names, x, phase, solve=spy)
     assert seen == [(phase.settings.max_iterations, phase.settings.ftol)]
+
+
+def test_signed_distance_is_the_exact_euclidean_transform():
+    """Against scipy's exact EDT on blobs touching the image edge, and a view with no contour at all."""
+    from scipy import ndimage
+
+    rng = np.random.default_rng(7)
+    yy, xx = np.mgrid[:90, :120]
+    for _ in range(3):
+        cy, cx, ry, rx = rng.uniform(0, 90), rng.uniform(0, 120), rng.uniform(5, 40), rng.uniform(5, 40)
+        mask = ((yy - cy) / ry) ** 2 + ((xx - cx) / rx) ** 2 < 1
+        mask[rng.integers(0, 90, 5), rng.integers(0, 120, 5)] ^= True  # specks inside and out
+        ref = np.where(mask, 0.5 - ndimage.distance_transform_edt(mask), ndimage.distance_transform_edt(~mask) - 0.5)
+        np.testing.assert_allclose(signed_distance(mask), ref, atol=1e-4)
+    assert np.isinf(signed_distance(np.ones((4, 4), bool))).all()  # the person fills the view: no contour
+    np.testing.assert_allclose(signed_distance(mask[::2, ::3]), signed_distance(mask[::2, ::3].copy()))
