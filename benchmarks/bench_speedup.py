@@ -76,9 +76,9 @@ def one_run(seq: Path, work: Path, scheduler: str, workers: int | None, evaluate
     shutil.rmtree(work, ignore_errors=True)
     config = _load_config()
     load_start = list(os.getloadavg())
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     result = run_pipeline(seq, str(work), config, scheduler, workers, until=UNTIL, progress=False)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
     load_end = list(os.getloadavg())
     stages: dict[str, dict] = {}
     for name in result.plan.stage_names:
@@ -90,6 +90,7 @@ def one_run(seq: Path, work: Path, scheduler: str, workers: int | None, evaluate
         }
     out = {
         "wall_seconds": wall,
+        "cpu_seconds": cpu,
         "ok": result.ok,
         "stages": stages,
         "load_average_1_5_15_min": {"start": load_start, "end": load_end},
@@ -173,6 +174,9 @@ def compare(base: list[dict], new: list[dict], frames: int) -> dict:
         "new_total_task_s_per_frame": sum(n.values()),
         "ratio": sum(b.values()) / sum(n.values()),
         "baseline_wall_s": [r["wall_seconds"] for r in base],
+        "baseline_cpu_s_per_frame": float(np.mean([r["cpu_seconds"] for r in base])) / frames,
+        "new_cpu_s_per_frame": float(np.mean([r["cpu_seconds"] for r in new])) / frames,
+        "ratio_cpu": float(np.mean([r["cpu_seconds"] for r in base]) / np.mean([r["cpu_seconds"] for r in new])),
         "new_wall_s": [r["wall_seconds"] for r in new],
     }
     if "accuracy" in base[0] and "accuracy" in new[0]:
@@ -251,7 +255,8 @@ def main(argv: list[str] | None = None) -> int:
         }
         print(
             f"{label}: {entry['baseline_total_task_s_per_frame']:.3f} -> {entry['new_total_task_s_per_frame']:.3f} "
-            f"task-s/frame, {entry['ratio']:.2f}x",
+            f"task-s/frame, {entry['ratio']:.2f}x; process CPU {entry['baseline_cpu_s_per_frame']:.3f} -> "
+            f"{entry['new_cpu_s_per_frame']:.3f} s/frame, {entry['ratio_cpu']:.2f}x",
             flush=True,
         )
         entries.append(entry)
@@ -268,15 +273,26 @@ def main(argv: list[str] | None = None) -> int:
     if args.workers:
         demo = sequences[0][1]
         frames = len(discover_sequence(demo).frames)
-        walls = {}
-        for n in (1, 2):
-            res = run_in_process(demo, work_root / f"demo_workers_{n}", new_code, "local", n, evaluate=False)
-            walls[n] = {
-                "wall_seconds": res["wall_seconds"],
-                "task_s_per_frame": sum(s["tasks_seconds"] for s in res["stages"].values()) / frames,
-                "load": res["load_average_1_5_15_min"],
-            }
-        result["workers"] = {"runs": walls, "ratio_2_over_1": walls[1]["wall_seconds"] / walls[2]["wall_seconds"]}
+        walls: dict[int, list[dict]] = {1: [], 2: []}
+        for rep in range(args.repeats):
+            for n in (1, 2) if rep % 2 == 0 else (2, 1):
+                res = run_in_process(demo, work_root / f"demo_workers_{n}", new_code, "local", n, evaluate=False)
+                walls[n].append(
+                    {
+                        "wall_seconds": res["wall_seconds"],
+                        "task_s_per_frame": sum(s["tasks_seconds"] for s in res["stages"].values()) / frames,
+                        "load": res["load_average_1_5_15_min"],
+                    }
+                )
+        mean_wall = {n: float(np.mean([r["wall_seconds"] for r in rs])) for n, rs in walls.items()}
+        result["workers"] = {
+            "runs": walls,
+            "mean_wall_seconds": mean_wall,
+            "ratio_2_over_1": mean_wall[1] / mean_wall[2],
+        }
+        print(
+            f"LocalCluster: 1 worker {mean_wall[1]:.1f} s, 2 workers {mean_wall[2]:.1f} s: {mean_wall[1] / mean_wall[2]:.2f}x"
+        )
     result["machine"] = {
         "platform": platform.platform(),
         "python": platform.python_version(),
