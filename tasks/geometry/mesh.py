@@ -172,10 +172,11 @@ def point_to_surface(points: np.ndarray, verts: np.ndarray, faces: np.ndarray) -
 # ------------------------------------------------------------------------------------------------ closest points
 _TREES: collections.OrderedDict = collections.OrderedDict()
 _TREES_LOCK = threading.Lock()
-CLOUD_TREES = 8
-"""KD-trees a process keeps (`cloud_tree`): the stages that fit one frame's cloud (identity, fit_icp_1/2, the three
-flow passes, each solve round) query the same points; building the tree of 20k points costs about twice a query
-of 2,500 vertices."""
+CLOUD_TREES = 64
+"""KD-trees a process keeps (`cloud_tree`, about 0.8 MB each at 20k points): the stages that fit one frame's cloud
+(identity, fit_icp_1/2, the three flow passes, each solve round) query the same points, and building the tree costs
+about twice a query of 2,500 vertices. On the demo (60 frames, synchronous) the fits ask for 316 trees: 8 kept
+build 220 of them, 32 build 109, 64 build 60, one per frame."""
 
 
 def cloud_tree(points: np.ndarray):
