@@ -300,9 +300,9 @@ class FitKeypointsConfig(_FitBase):
     weights: FitWeightsConfig = FitWeightsConfig(sigma_face_contour=FACE_CONTOUR_SIGMA)
     ftol: float = Field(1e-3, gt=0)
     """Stop when the relative cost decrease of an accepted step falls below this. From the torso's pose the solve
-    creeps (each Gauss-Newton step overshoots along the limbs' rotations): on the demo 1e-3 takes 17.4 LM iterations
-    a frame against 25.6 at 1e-4 and 21.9 at 3e-4, with body / hands / face errors 7.49 / 2.62 / 0.76 mm against
-    7.49 / 2.64 / 0.76 (the later stages start from this fit)."""
+    creeps (each Gauss-Newton step overshoots along the limbs' rotations): on the demo, without `limb_start`, 1e-3
+    takes 17.4 LM iterations a frame against 25.6 at 1e-4 and 21.9 at 3e-4, with body / hands / face errors 7.49 /
+    2.62 / 0.76 mm against 7.49 / 2.64 / 0.76 (the later stages start from this fit)."""
     robust_rounds: int = Field(2, ge=1, le=10)
     """Solves with re-computed robust weights."""
     limb_start: bool = True
