@@ -8,8 +8,10 @@ are missing for that camera.
 
 from __future__ import annotations
 
+import collections
 import logging
 import re
+import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -86,12 +88,40 @@ def video_info(path: str | Path) -> VideoInfo:
     return VideoInfo(str(path), frames, width, height, fps)
 
 
+_OPEN_READERS = threading.local()
+OPEN_READERS = 16
+"""Videos a thread keeps open for `read_video_frame` (the oldest closed beyond that)."""
+
+
 def read_video_frame(path: str | Path, index: int) -> np.ndarray:
-    """Decode one frame (video frame number `index`) as (height, width, 3) uint8 RGB; `FrameError` if absent."""
-    with VideoReader(path) as video:
-        if index < 0:
-            raise FrameError(f"{path}: frame {index} is before the start of the video")
+    """Decode one frame (video frame number `index`) as (height, width, 3) uint8 RGB; `FrameError` if absent.
+
+    The thread keeps the video open (up to `OPEN_READERS`, keyed by the file's path, size and modification time, so
+    a rewritten file is opened again): reading a camera's frames in order decodes each once instead of opening the
+    video and seeking to every frame (about 40 ms a 1080p frame)."""
+    if index < 0:
+        raise FrameError(f"{path}: frame {index} is before the start of the video")
+    path = Path(path)
+    try:
+        st = path.stat()
+        key = (str(path), st.st_size, st.st_mtime_ns, st.st_ino)
+    except OSError:
+        key = None
+    readers = _OPEN_READERS.__dict__.setdefault("readers", collections.OrderedDict())
+    video = readers.pop(key, None) if key is not None else None
+    if video is None:
+        video = VideoReader(path)  # raises InputError naming a missing or unreadable file
+    try:
         img = video.read(index)
+    except BaseException:
+        video.close()
+        raise
+    if key is None:
+        video.close()
+    else:
+        readers[key] = video
+        while len(readers) > OPEN_READERS:
+            readers.popitem(last=False)[1].close()
     if img is None:
         raise FrameError(f"{path}: no frame {index} (the video is shorter, or the frame is corrupt)")
     return img

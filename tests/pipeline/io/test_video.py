@@ -105,3 +105,25 @@ def test_calibration_in_another_unit_is_named(tmp_path):
     (tmp_path / "openpose" / "a" / "a_00000000_keypoints.json").write_text(json.dumps({"people": []}))
     with pytest.raises(InputError, match=r"span 0.052 m when read in 'cm'.*looks like it is in 'm'.*units: m"):
         discover_sequence(tmp_path)
+
+
+def test_read_video_frame_keeps_the_video_open_and_sees_a_rewritten_file(tmp_path):
+    """In order, out of order and again: the frames a fresh reader decodes; a file rewritten at the same path is
+    opened again (its new frames, not the old reader's)."""
+    from totalcapture.pipeline.io.video import VideoReader
+
+    path = write_video(tmp_path / "a.mp4", _frames(8))
+    with VideoReader(path) as fresh:
+        want = [fresh.read(i) for i in range(8)]
+    for i in [0, 1, 2, 6, 3, 3, 7, 0]:
+        np.testing.assert_array_equal(read_video_frame(path, i), want[i])
+    with pytest.raises(FrameError, match="no frame 8"):
+        read_video_frame(path, 8)
+    np.testing.assert_array_equal(read_video_frame(path, 5), want[5])  # the reader survives reading past the end
+    import os
+
+    brighter = [np.clip(f.astype(int) + 60, 0, 255).astype(np.uint8) for f in _frames(9)]
+    write_video(tmp_path / "b.mp4", brighter)
+    os.replace(tmp_path / "b.mp4", path)
+    assert _level(read_video_frame(path, 1)) == _level(want[1]) + 3  # 60 grey levels brighter
+    np.testing.assert_array_equal(read_video_frame(path, 8), VideoReader(path).read(8))
