@@ -154,7 +154,7 @@ def fit_icp_stage(name: str, after: str, description: str) -> Stage:
         "masks": Input("silhouettes.masks"),
         "cameras": Input("context.cameras"),
     }
-    return fit_stage(name, fit_icp_frame, inputs, "fit_icp", "9", description)
+    return fit_stage(name, fit_icp_frame, inputs, "fit_icp", "10", description)
 
 
 def flow_stage(name: str, after: str, description: str) -> Stage:
@@ -487,7 +487,7 @@ STAGES: list[Stage] = [
             ),
         },
         config_section="identity",
-        version="6",
+        version="7",
         kind="reduction",
         key_extra=models_key,
         dim_sizes=_identity_sizes,

@@ -30,17 +30,27 @@ def signed_distance(mask: np.ndarray) -> np.ndarray:
     """(h, w) float32 signed Euclidean distance to the contour of `mask` (h, w) bool, pixels: the contour runs along
     the pixel edges between foreground and background, ``-0.5`` at a foreground pixel next to the background,
     ``+0.5`` at a background pixel next to the foreground, negative inside."""
-    import cv2
 
     m = np.asarray(mask, bool)
     if not m.any() or m.all():  # no contour in the view
         return np.full(m.shape, np.inf, np.float32)
-    # OpenCV's exact Euclidean transform (float32; within 2e-5 px of scipy's `distance_transform_edt` at a ninth of
-    # its time): the distance of each nonzero pixel to the nearest zero one
     u8 = np.ascontiguousarray(m).view(np.uint8)
-    inside = cv2.distanceTransform(u8, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    outside = cv2.distanceTransform(1 - u8, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    inside = _exact_distance(u8)
+    outside = _exact_distance(1 - u8)
     return np.where(m, 0.5 - inside, outside - 0.5).astype(np.float32)
+
+
+def _exact_distance(nonzero: np.ndarray) -> np.ndarray:
+    """(h, w) float64 Euclidean distance of each nonzero pixel of `nonzero` (h, w) uint8 to the nearest zero one.
+
+    OpenCV's exact transform (`DIST_MASK_PRECISE`) takes a sixth of scipy's `distance_transform_edt` time, but its
+    float32 answer varies from call to call by a few 1e-6 px (it reads memory it did not write). An exact distance is
+    the root of an integer (dx² + dy²), so the integer is recovered by rounding the square: the same bits as scipy's
+    on every call, for distances up to about 1,500 px (beyond, the float32 square may round to a neighbour)."""
+    import cv2
+
+    d = cv2.distanceTransform(nonzero, cv2.DIST_L2, cv2.DIST_MASK_PRECISE).astype(np.float64)
+    return np.sqrt(np.rint(d * d))
 
 
 def mesh_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -326,7 +326,8 @@ def test_solves_with_the_term_use_its_own_iterations_and_ftol(fm):
 
 
 def test_signed_distance_is_the_exact_euclidean_transform():
-    """Against scipy's exact EDT on blobs touching the image edge, and a view with no contour at all."""
+    """Against scipy's exact EDT on blobs touching the image edge, the same on every call, and a view with no
+    contour at all."""
     from scipy import ndimage
 
     rng = np.random.default_rng(7)
@@ -336,6 +337,10 @@ def test_signed_distance_is_the_exact_euclidean_transform():
         mask = ((yy - cy) / ry) ** 2 + ((xx - cx) / rx) ** 2 < 1
         mask[rng.integers(0, 90, 5), rng.integers(0, 120, 5)] ^= True  # specks inside and out
         ref = np.where(mask, 0.5 - ndimage.distance_transform_edt(mask), ndimage.distance_transform_edt(~mask) - 0.5)
-        np.testing.assert_allclose(signed_distance(mask), ref, atol=1e-4)
+        np.testing.assert_array_equal(signed_distance(mask), ref.astype(np.float32))  # the same bits
+        strided = mask[::2, ::3]
+        first = signed_distance(strided)
+        for _ in range(3):  # OpenCV's own answer varies between calls; this one must not
+            np.testing.assert_array_equal(signed_distance(strided), first)
+            np.testing.assert_array_equal(signed_distance(strided.copy()), first)
     assert np.isinf(signed_distance(np.ones((4, 4), bool))).all()  # the person fills the view: no contour
-    np.testing.assert_allclose(signed_distance(mask[::2, ::3]), signed_distance(mask[::2, ::3].copy()))
