@@ -89,39 +89,37 @@ def video_info(path: str | Path) -> VideoInfo:
 
 
 _OPEN_READERS = threading.local()
-OPEN_READERS = 16
-"""Videos a thread keeps open for `read_video_frame` (the oldest closed beyond that)."""
+OPEN_READERS = 64
+"""Videos a thread keeps open (`thread_reader`: cameras x sequences it reads; the oldest closed beyond that)."""
 
 
-def read_video_frame(path: str | Path, index: int) -> np.ndarray:
-    """Decode one frame (video frame number `index`) as (height, width, 3) uint8 RGB; `FrameError` if absent.
-
-    The thread keeps the video open (up to `OPEN_READERS`, keyed by the file's path, size and modification time, so
-    a rewritten file is opened again): reading a camera's frames in order decodes each once instead of opening the
-    video and seeking to every frame (about 40 ms a 1080p frame)."""
-    if index < 0:
-        raise FrameError(f"{path}: frame {index} is before the start of the video")
+def thread_reader(path: str | Path) -> VideoReader:
+    """This thread's open `VideoReader` of `path`, opened on first use and kept (up to `OPEN_READERS`, keyed by the
+    file's path, size, modification time and inode, so a rewritten file is opened again): reading a camera's frames
+    in order decodes each once instead of opening the video and seeking to every frame (about 40 ms a 1080p
+    frame). `InputError` naming a missing or unreadable file."""
     path = Path(path)
     try:
         st = path.stat()
-        key = (str(path), st.st_size, st.st_mtime_ns, st.st_ino)
     except OSError:
-        key = None
+        return VideoReader(path)  # raises the error naming the file
+    key = (str(path), st.st_size, st.st_mtime_ns, st.st_ino)
     readers = _OPEN_READERS.__dict__.setdefault("readers", collections.OrderedDict())
-    video = readers.pop(key, None) if key is not None else None
+    video = readers.pop(key, None)
     if video is None:
-        video = VideoReader(path)  # raises InputError naming a missing or unreadable file
-    try:
-        img = video.read(index)
-    except BaseException:
-        video.close()
-        raise
-    if key is None:
-        video.close()
-    else:
-        readers[key] = video
-        while len(readers) > OPEN_READERS:
-            readers.popitem(last=False)[1].close()
+        video = VideoReader(path)
+    readers[key] = video
+    while len(readers) > OPEN_READERS:
+        readers.popitem(last=False)[1].close()
+    return video
+
+
+def read_video_frame(path: str | Path, index: int) -> np.ndarray:
+    """Decode one frame (video frame number `index`) as (height, width, 3) uint8 RGB from this thread's open
+    reader (`thread_reader`); `FrameError` if absent."""
+    if index < 0:
+        raise FrameError(f"{path}: frame {index} is before the start of the video")
+    img = thread_reader(path).read(index)
     if img is None:
         raise FrameError(f"{path}: no frame {index} (the video is shorter, or the frame is corrupt)")
     return img
@@ -135,6 +133,11 @@ class VideoReader:
         self.path = Path(path)
         self._cap = _open(self.path)
         self._next, self._ended = 0, False
+
+    @property
+    def next_index(self) -> int:
+        """The frame `read` decodes without seeking."""
+        return self._next
 
     def read(self, index: int) -> np.ndarray | None:
         import cv2

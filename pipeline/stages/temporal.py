@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 import functools
 import hashlib
 import logging
-import threading
 
 import numpy as np
 from totalcapture.pipeline.engine.errors import FrameError, FrameSkipped
@@ -64,8 +62,6 @@ VISIBILITY_CACHE_BYTES = 16 * 2**20
 _IMAGES = _ArrayCache(IMAGE_CACHE_BYTES)
 _FLOWS = _ArrayCache(FLOW_CACHE_BYTES)
 _VISIBLE = _ArrayCache(VISIBILITY_CACHE_BYTES)
-_VIDEOS = threading.local()
-"""Per thread: open `VideoReader`s by video path with the next frame each would decode without seeking."""
 _VIDEO_READ_AHEAD = 8
 """A video frame at most this far after the next one is reached by decoding forward instead of seeking (the frames
 in between go to the image cache: a block asks for them next)."""
@@ -79,19 +75,13 @@ def clear_caches() -> None:
 
 def _video_frames(path, index: int):
     """(video frame number, RGB image) pairs ending with `index` (None where the video has no such frame), decoding
-    forward from this thread's open reader of `path` when `index` is at most `_VIDEO_READ_AHEAD` frames ahead."""
-    from totalcapture.pipeline.io.video import VideoReader
+    forward from this thread's open reader of `path` (`pipeline.io.video.thread_reader`) when `index` is at most
+    `_VIDEO_READ_AHEAD` frames ahead of the frame it would decode next."""
+    from totalcapture.pipeline.io.video import thread_reader
 
-    readers = _VIDEOS.__dict__.setdefault("readers", collections.OrderedDict())
-    hit = readers.pop(str(path), None)
-    reader, next_index = hit if hit is not None else (VideoReader(path), 0)
-    readers[str(path)] = (reader, next_index)
-    while len(readers) > 64:  # cameras x sequences this thread reads; the oldest closed
-        readers.popitem(last=False)[1][0].close()
-    first = next_index if 0 <= index - next_index <= _VIDEO_READ_AHEAD else index
-    out = [(i, reader.read(i)) for i in range(first, index + 1)]
-    readers[str(path)] = (reader, index + 1)
-    return out
+    reader = thread_reader(path)
+    first = reader.next_index if 0 <= index - reader.next_index <= _VIDEO_READ_AHEAD else index
+    return [(i, reader.read(i)) for i in range(first, index + 1)]
 
 
 def read_grey_images(manifest: SequenceManifest, frame: int, cameras) -> list[np.ndarray | None]:

@@ -113,9 +113,7 @@ def limb_start(model: BodyModel, x: np.ndarray, targets: np.ndarray, free: np.nd
     tgt = np.asarray(targets, dtype=np.float64)
     usable = np.isfinite(tgt[:, :3]).all(axis=1) & (tgt[:, 3] > 0)
     s = lbs._structure(model)
-    sl = model.param_slices
-    beta = x[sl["body_identity"].start : sl["face_identity"].stop]
-    joints_rest = model.joints_template + model.joint_shapedirs @ beta
+    joints_rest = lbs.rest_joints(model, x)
     for level in limb_plan(model):
         a_loc, _ = lbs.local_linear_parts(model, x)
         ga, gt = lbs.kinematic_chain(model, a_loc, joints_rest)

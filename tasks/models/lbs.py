@@ -166,6 +166,13 @@ class LbsOutput:
     """Derivative data shared by the Jacobians taken at this state (filled lazily; not part of the result)."""
 
 
+def rest_joints(model: BodyModel, params: np.ndarray) -> np.ndarray:
+    """(J, 3) fresh joint centres at rest for the identity in `params` (P,): the template's plus its shape offsets."""
+    sl = model.param_slices
+    beta = params[sl["body_identity"].start : sl["face_identity"].stop]  # (Ks,)
+    return model.joints_template + model.joint_shapedirs @ beta  # (J, 3, Ks) @ (Ks,) -> (J, 3)
+
+
 def _rest_verts(model: BodyModel, params: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Read-only rest vertices (V, 3) and their transpose (3, V), and fresh joints (J, 3).
 
@@ -173,8 +180,7 @@ def _rest_verts(model: BodyModel, params: np.ndarray) -> tuple[np.ndarray, np.nd
     only the expression reuses the identity products); see the module docstring."""
     s = _structure(model)
     sl = model.param_slices
-    beta = params[sl["body_identity"].start : sl["face_identity"].stop]  # (Ks,)
-    joints = model.joints_template + model.joint_shapedirs @ beta  # (J, 3, Ks) @ (Ks,) -> (J, 3)
+    joints = rest_joints(model, params)
     coeffs = params[sl["body_identity"].start : sl["face_expression"].stop]
     key = coeffs.tobytes()
     hit = s.memo.get("rest")

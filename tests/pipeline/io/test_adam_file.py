@@ -3,32 +3,17 @@ what the code expects."""
 
 import numpy as np
 import pytest
+from adam_toys import synthetic_build_inputs
 from totalcapture.pipeline.io.model_files import ModelFileError, load_adam, read_npz, save_adam, save_model
-from totalcapture.tasks.adam.shape_space import fit_shape_space
 from totalcapture.tasks.models import lbs
 from totalcapture.tasks.models.adam import ADAM_FORMAT_VERSION, build_adam, seam_loops_of
-from totalcapture.tasks.models.frankenstein import PartSpec, build_frankenstein
-from totalcapture.tasks.models.synthetic import body_region_masks, make_body, make_face, make_hand
 
 
 @pytest.fixture(scope="module")
 def adam():
-    masks = body_region_masks()
-    fm = build_frankenstein(
-        make_body(),
-        PartSpec(make_face(), masks["face"], "head"),
-        PartSpec(make_hand("left"), masks["hand_left"], "left_wrist"),
-        PartSpec(make_hand("right"), masks["hand_right"], "right_wrist"),
-    )
-    m = fm.model
     rng = np.random.default_rng(0)
-    cols = np.arange(m.param_slices["body_identity"].start, m.param_slices["face_identity"].stop)
-    verts = []
-    for _ in range(8):
-        p = m.default_params()
-        p[cols] = rng.standard_normal(cols.size)
-        verts.append(lbs.forward(m, p).verts.copy())
-    space = fit_shape_space(np.stack(verts), 4)
+    fm, space = synthetic_build_inputs(rng)
+    m = fm.model
     return build_adam(
         m,
         seam_loops_of(fm),
