@@ -47,7 +47,7 @@ Each sample goes to one category (`classify`: the first rule that matches anywhe
   fit set-up outside the solver (`fitting.fit_frame`, `identity.fit_sequence_identity`: start, robust weights,
   vertex normals, the final model evaluation); flow visibility (`flow.visible_vertices`, `stages.temporal._visible`:
   open3d ray casting); optical flow (`flow.dense_flow`: cv2 DIS); image reading and decoding
-  (`stages.temporal.read_grey_images`, `_read_views`, `_grey_image`: cv2.imread or video, and the image cache);
+  (`stages.temporal.read_grey_images`, `FrameImages`, `_grey_image`: cv2.imread or video, and the image cache);
   triangulation of the tracked flow vertices (`triangulation` inside `flow.propagate_mesh`); the rest of the
   propagation (projection, crops, bilinear sampling); keypoint
   triangulation (`tasks.capture.triangulation`); association and tracking; uncertainty; OpenPose JSON reading
@@ -161,7 +161,8 @@ STAGE_RULES = (
     (
         {
             ("pipeline/stages/temporal.py", "read_grey_images"),
-            ("pipeline/stages/temporal.py", "_read_views"),
+            ("pipeline/stages/temporal.py", "FrameImages.__init__"),
+            ("pipeline/stages/temporal.py", "FrameImages.image"),
             ("pipeline/stages/temporal.py", "_grey_image"),
         },
         IMAGES,

@@ -93,33 +93,52 @@ def read_grey_images(manifest: SequenceManifest, frame: int, cameras) -> list[np
     Each image is decoded once per process while it stays in the cache (`IMAGE_CACHE_BYTES`; keyed by the file's
     size, times and inode, so a rewritten file is read again); the arrays are read-only. A video is read forward
     by one open reader per camera (`_video_frames`) instead of being opened and sought for every frame."""
-    return _read_views(manifest, frame, cameras)[0]
+    views = FrameImages(manifest, frame, cameras)
+    return [views.image(v) for v in range(len(views.keys))]
 
 
-def _read_views(manifest: SequenceManifest, frame: int, cameras) -> tuple[list, list]:
-    """`read_grey_images` and, per view, the image's cache key (None where there is no image)."""
-    names = manifest.rig.fit_cameras
-    images: list[np.ndarray | None] = []
-    keys: list[tuple | None] = []
-    for v, (name, source) in enumerate(zip(names, _image_sources(manifest.root, names, frame))):
-        size = None if cameras.size is None else tuple(int(x) for x in cameras.size[v])
-        img = key = None
-        try:
+class FrameImages:
+    """The grey images of one frame's fitting views (`read_grey_images`), each decoded when first asked for: a
+    flow pass whose dense flows are all in the cache (`_cached_flows`; the later passes, mostly) decodes none.
+
+    `keys[v]` is view v's image-cache key, None where the view has no image source (no file, no video)."""
+
+    def __init__(self, manifest: SequenceManifest, frame: int, cameras):
+        names = manifest.rig.fit_cameras
+        self.frame = frame
+        self.names = names
+        self.keys: list[tuple | None] = []
+        self._reads: list[tuple | FrameError] = []
+        for v, (name, source) in enumerate(zip(names, _image_sources(manifest.root, names, frame))):
             if isinstance(source, FrameError):
-                raise _NoImage(str(source))
+                self._reads.append(source)
+                self.keys.append(None)
+                continue
+            size = None if cameras.size is None else tuple(int(x) for x in cameras.size[v])
             path, index = source
             where = str(path) if index is None else f"{manifest.root}: camera {name}, frame {frame}"
-            img, key = _grey_image(path, index, name, size, where)
-        except _NoImage as exc:
-            log.warning(
-                "flow: %s, frame %d: %s; view skipped",
-                name,
-                frame,
-                "no image" if isinstance(source, FrameError) and "no video" in str(exc) else exc,
-            )
-        images.append(img)
-        keys.append(key)
-    return images, keys
+            self._reads.append((path, index, name, size, where))
+            self.keys.append((*file_key(path), size, index))
+        self._images: dict[int, np.ndarray | None] = {}
+
+    def image(self, v: int) -> np.ndarray | None:
+        """View v's (H, W) uint8 grey image, None where it is missing or cannot be decoded (logged once)."""
+        if v not in self._images:
+            read = self._reads[v]
+            img = None
+            try:
+                if isinstance(read, FrameError):
+                    raise _NoImage(str(read))
+                img = _grey_image(*read)
+            except _NoImage as exc:
+                log.warning(
+                    "flow: %s, frame %d: %s; view skipped",
+                    self.names[v],
+                    self.frame,
+                    "no image" if isinstance(read, FrameError) and "no video" in str(exc) else exc,
+                )
+            self._images[v] = img
+        return self._images[v]
 
 
 def _image_sources(root, cameras, frame: int) -> list[tuple[str, int | None] | FrameError]:
@@ -158,10 +177,10 @@ class _NoImage(FrameError):
 
 def _grey_image(
     path, index: int | None, camera: str, size: tuple[int, int] | None, where: str
-) -> tuple[np.ndarray, tuple]:
+) -> np.ndarray:
     """The grey image of an image file (`index` None) or of video frame `index`, at the calibrated `size` (width,
-    height; None: as decoded), from the cache or decoded into it, and its cache key; `_NoImage` when it cannot be
-    decoded."""
+    height; None: as decoded), from the cache or decoded into it (key: `FrameImages.keys`); `_NoImage` when it
+    cannot be decoded."""
     import cv2
     from totalcapture.pipeline.io.video import match_calibration_size
 
@@ -169,7 +188,7 @@ def _grey_image(
     key = (*base, index)
     img = _IMAGES.get(key)
     if img is not None:
-        return img, key
+        return img
     if index is None:
         grey = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
         if grey is None:
@@ -185,7 +204,7 @@ def _grey_image(
             grey = match_calibration_size(grey, size, camera, where)
         img = np.ascontiguousarray(grey)
         _IMAGES.put((*base, i), img)
-    return img, key
+    return img
 
 
 def _digest(*arrays: np.ndarray) -> bytes:
@@ -211,19 +230,27 @@ def _visible(verts: np.ndarray, faces: np.ndarray, cameras, ids: np.ndarray, tol
     return hit
 
 
-def _cached_flows(src_images: list, dst_images: list, src_keys: list, dst_keys: list, method: str, preset: str):
+def _cached_flows(src: FrameImages, dst: FrameImages, method: str, preset: str):
     """A `flows` argument of `tasks.capture.flow.propagate_mesh`: the dense flows between two frames of a view on a
     crop, as float16 (a hundredth of a pixel at 16 px of motion, against DIS's 0.16 px end-point error; half the
     memory), from the cache (either direction: the neighbour that propagated the other way computed them, or an
-    earlier pass) or computed into it; the same bits as computing them."""
+    earlier pass) or computed into it from the two images (decoded only then); the same bits as computing them;
+    None where the view lacks an image at either frame."""
+    import cv2
     from totalcapture.tasks.capture.flow import crop_flows
 
     def flows(v: int, box: tuple[int, int, int, int]):
-        fwd_key = (src_keys[v], dst_keys[v], box, method, preset)
-        bwd_key = (dst_keys[v], src_keys[v], box, method, preset)
+        if src.keys[v] is None or dst.keys[v] is None:
+            return None
+        fwd_key = (src.keys[v], dst.keys[v], box, method, preset)
+        bwd_key = (dst.keys[v], src.keys[v], box, method, preset)
         fwd, bwd = _FLOWS.get(fwd_key), _FLOWS.get(bwd_key)
         if fwd is None or bwd is None:
-            fwd, bwd = (f.astype(np.float16) for f in crop_flows(src_images[v], dst_images[v], box, method, preset))
+            a, b = src.image(v), dst.image(v)
+            if a is None or b is None:
+                return None
+            # OpenCV's conversion: numpy's astype bits (with -0.0 kept) at half its time
+            fwd, bwd = (cv2.multiply(f, 1.0, dtype=cv2.CV_16F) for f in crop_flows(a, b, box, method, preset))
             _FLOWS.put(fwd_key, fwd)
             _FLOWS.put(bwd_key, bwd)
         return fwd, bwd
@@ -298,12 +325,11 @@ def flow_frame(
         raise FrameSkipped("no fit in the previous pass at this frame or at a neighbour within max_frame_gap")
     n_person = next(x for x in (own_params, nb[-1][0], nb[1][0]) if x is not None).shape[0]
     cameras = manifest.rig.arrays(manifest.rig.fit_cameras)
-    images, image_keys = {}, {}
-    for off in (-1, 0, 1):  # in frame order: a video is decoded forward
+    images = {}
+    for off in (-1, 0, 1):
         if off == 0 or nb[off][1] is not None:
-            t = manifest.frames.index(frame) + off
-            images[off], image_keys[off] = _read_views(manifest, manifest.frames[t], cameras)
-    if all(img is None for img in images[0]):
+            images[off] = FrameImages(manifest, manifest.frames[manifest.frames.index(frame) + off], cameras)
+    if all(key is None for key in images[0].keys):
         log.warning("flow: frame %d: no image in any fitting view: re-fitting without propagated vertices", frame)
     th_fb, th_in = config.fb_threshold_px, config.inlier_threshold_px
     n = int(count) if count is not None else 0
@@ -337,8 +363,8 @@ def flow_frame(
                 fm.model.faces,
                 ids,
                 cameras,
-                images[off],
-                images[0],
+                None,
+                None,
                 fb_threshold_px=th_fb,
                 inlier_threshold_px=th_in,
                 min_views=config.min_views,
@@ -351,9 +377,7 @@ def flow_frame(
                 nthreads=1,
                 crop_grid_px=config.crop_grid_px,
                 visible=_visible(src, fm.model.faces, cameras, ids, config.visibility_tolerance_m),
-                flows=_cached_flows(
-                    images[off], images[0], image_keys[off], image_keys[0], config.method, config.dis_preset
-                ),
+                flows=_cached_flows(images[off], images[0], config.method, config.dis_preset),
             )
             cand[c] = prop.xyz
             conf[c] = np.isfinite(prop.xyz).all(axis=1)

@@ -307,7 +307,8 @@ def propagate_mesh(
         verts: (V, 3) fitted vertices in the source frame, metres, world; faces (F, 3).
         vertex_ids: (M,) vertices to propagate.
         cameras: the fitting views (with image sizes); `src_images`, `dst_images`: per view (H, W) uint8 grey, or
-            None where the view has no image (skipped).
+            None where the view has no image (skipped); both may be None where `flows` is given (the crops are then
+            laid out on the cameras' image sizes).
         fb_threshold_px, inlier_threshold_px: pixels at the reference diagonal, scaled by each view's diagonal.
         verts_dst_guess: (V, 3) the target frame's own fit, if any: its projection widens the crop so fast motion
             stays inside it. The crop of a view is the box around the projections of the `vertex_ids` of both
@@ -317,7 +318,8 @@ def propagate_mesh(
         visible: `visible_vertices(verts, faces, cameras.centres_world, vertex_ids, visibility_tolerance)` when
             the caller has it already.
         flows: flows(view, box) -> `crop_flows(src_images[view], dst_images[view], box, method, preset)`, e.g.
-            from a cache of the flows between the two frames; None computes them.
+            from a cache of the flows between the two frames, or None where the view has no images (skipped); None
+            computes them from the images.
         crop_grid_px: the crop's edges lie on multiples of this (`crop_box`'s grid), so that the crops of two
             frames stay the same while their meshes move by a pixel (the later flow passes reuse the first's flows).
         triangulation: "tracks": `triangulate_tracks` from each vertex's source position (Gauss-Newton, the
@@ -335,11 +337,20 @@ def propagate_mesh(
     detections = np.full((n_view, m, 3), np.nan)
     detections[..., 2] = 0.0
     tracked = np.zeros((n_view, m), bool)
+    with_images = src_images is not None and dst_images is not None
+    if not with_images and flows is None:
+        raise ValueError("propagate_mesh: give the images, or the flows between them")
     for v in range(n_view):
-        src, dst = src_images[v], dst_images[v]
-        if src is None or dst is None or not visible[v].any():
+        if not visible[v].any():
             continue
-        h, w = src.shape[:2]
+        if with_images:
+            src, dst = src_images[v], dst_images[v]
+            if src is None or dst is None:
+                continue
+            h, w = src.shape[:2]
+        else:
+            src = dst = None
+            w, h = (int(x) for x in cameras.image_sizes()[v])
         scale = float(np.hypot(w, h)) / reference_diagonal_px
         seen = np.flatnonzero(visible[v])  # only these are tracked (the others would be NaN throughout)
         box_pts = uv_src[v] if uv_guess is None else np.concatenate([uv_src[v], uv_guess[v]])
@@ -347,6 +358,8 @@ def propagate_mesh(
         if box is None:
             continue
         pair = None if flows is None else flows(v, box)
+        if flows is not None and pair is None:
+            continue
         moved, _ = track_points(src, dst, uv_src[v, seen], box, fb_threshold_px * scale, method, preset, pair)
         ok = np.isfinite(moved).all(axis=1)
         rows = seen[ok]

@@ -116,6 +116,12 @@ def test_flow_images_missing_views_are_skipped_and_wrong_sizes_named(tmp_path, c
         (seq / "hdImgs" / name).mkdir(parents=True)
         cv2.imwrite(str(seq / "hdImgs" / name / f"{name}_00000001.jpg"), np.zeros((180, 320, 3), np.uint8))
     (seq / "hdImgs" / names[1] / f"{names[1]}_00000002.jpg").write_bytes(b"not a jpeg")
+    from totalcapture.pipeline.stages import temporal
+
+    temporal.clear_caches()
+    lazy = temporal.FrameImages(manifest, 1, cams)
+    assert lazy.keys[2] is None and lazy.keys[0] is not None and temporal._IMAGES.misses == 0  # nothing decoded yet
+    assert lazy.image(1).shape == (180, 320) and temporal._IMAGES.misses == 1
     got = read_grey_images(manifest, 1, cams)
     assert [g is None for g in got] == [False, False, True] and got[0].shape == (180, 320)
     assert "no image; view skipped" in caplog.text
@@ -271,13 +277,15 @@ def test_the_flows_between_two_frames_are_computed_once_for_both_directions():
     a = [rng.integers(0, 255, (60, 80), np.uint8) for _ in range(2)]
     b = [np.roll(x, 2, axis=1) for x in a]
     temporal.clear_caches()
-    forward = temporal._cached_flows(a, b, ["a0", "a1"], ["b0", "b1"], "dis", "ultrafast")
-    backward = temporal._cached_flows(b, a, ["b0", "b1"], ["a0", "a1"], "dis", "ultrafast")
+    frame_a, frame_b = _Views(a, ["a0", "a1"]), _Views(b, ["b0", "b1"])
+    forward = temporal._cached_flows(frame_a, frame_b, "dis", "ultrafast")
+    backward = temporal._cached_flows(frame_b, frame_a, "dis", "ultrafast")
     box = (4, 4, 70, 50)
     f1, b1 = forward(1, box)
-    assert temporal._FLOWS.misses == 2
+    assert temporal._FLOWS.misses == 2 and frame_a.decoded == [1] and frame_b.decoded == [1]
     b2, f2 = backward(1, box)
     assert f2 is f1 and b2 is b1 and temporal._FLOWS.hits == 2
+    assert frame_a.decoded == [1] and frame_b.decoded == [1]  # a hit decodes nothing
     assert not f1.flags.writeable and f1.shape == (46, 66, 2) and f1.dtype == np.float16
     from totalcapture.tasks.capture.flow import crop_flows
 
@@ -285,6 +293,19 @@ def test_the_flows_between_two_frames_are_computed_once_for_both_directions():
     np.testing.assert_allclose(f1, exact, rtol=1e-3, atol=1e-3)  # float16: a thousandth of the flow
     forward(1, (0, 0, 80, 60))
     assert temporal._FLOWS.misses == 4
+    frame_b.keys[0] = None  # no image of view 0 at the second frame: no flows, the view is skipped
+    assert forward(0, box) is None and 0 not in frame_a.decoded
+
+
+class _Views:
+    """A stand-in for `temporal.FrameImages`: images by view, their cache keys, which were asked for."""
+
+    def __init__(self, images, keys):
+        self._images, self.keys, self.decoded = images, list(keys), []
+
+    def image(self, v):
+        self.decoded.append(v)
+        return self._images[v]
 
 
 def test_the_flow_passes_stop_early_with_the_result_of_a_tight_stop(gap_run):
