@@ -175,9 +175,7 @@ class _NoImage(FrameError):
     """A view without a decodable image at this frame (skipped, unlike a size no crop or pad explains)."""
 
 
-def _grey_image(
-    path, index: int | None, camera: str, size: tuple[int, int] | None, where: str
-) -> np.ndarray:
+def _grey_image(path, index: int | None, camera: str, size: tuple[int, int] | None, where: str) -> np.ndarray:
     """The grey image of an image file (`index` None) or of video frame `index`, at the calibrated `size` (width,
     height; None: as decoded), from the cache or decoded into it (key: `FrameImages.keys`); `_NoImage` when it
     cannot be decoded."""
