@@ -154,7 +154,7 @@ def fit_icp_stage(name: str, after: str, description: str) -> Stage:
         "masks": Input("silhouettes.masks"),
         "cameras": Input("context.cameras"),
     }
-    return fit_stage(name, fit_icp_frame, inputs, "fit_icp", "10", description)
+    return fit_stage(name, fit_icp_frame, inputs, "fit_icp", "11", description)
 
 
 def flow_stage(name: str, after: str, description: str) -> Stage:
@@ -179,7 +179,7 @@ def flow_stage(name: str, after: str, description: str) -> Stage:
         inputs["filled_before"] = Input(f"{after}.filled", optional=True)
     outputs = {**FIT_ARRAYS, **FLOW_ARRAYS}
     return fit_stage(
-        name, flow_frame, inputs, "flow", "9", description, outputs, dim_sizes=_flow_sizes, summarize=summarize_flow
+        name, flow_frame, inputs, "flow", "10", description, outputs, dim_sizes=_flow_sizes, summarize=summarize_flow
     )
 
 
@@ -437,7 +437,7 @@ STAGES: list[Stage] = [
         fit_torso_frame,
         {"keypoints3d": Input("triangulate.keypoints3d")},
         config_section="fit_torso",
-        version="4",
+        version="5",
         description="phase 1: torso keypoints, global rotation + translation",
     ),
     fit_stage(
@@ -445,7 +445,7 @@ STAGES: list[Stage] = [
         fit_keypoints_frame,
         {"keypoints3d": Input("triangulate.keypoints3d"), "params": Input("fit_torso.params")},
         config_section="fit_keypoints",
-        version="5",
+        version="6",
         description="phase 2: all keypoints, weak priors, from the limbs turned towards them",
     ),
     Stage(
@@ -487,7 +487,7 @@ STAGES: list[Stage] = [
             ),
         },
         config_section="identity",
-        version="7",
+        version="8",
         kind="reduction",
         key_extra=models_key,
         dim_sizes=_identity_sizes,

@@ -82,7 +82,7 @@ class FitPhase:
 
     @staticmethod
     def _settings(config) -> LMSettings:
-        return LMSettings(max_iterations=config.max_iterations, ftol=config.ftol)
+        return LMSettings(max_iterations=config.max_iterations, ftol=config.ftol, model_stop=True)
 
     @classmethod
     def torso(cls, config: FitTorsoConfig) -> FitPhase:

@@ -35,6 +35,10 @@ class LMSettings:
     initial_mu: float = 1e-4
     min_diagonal: float = 1e-6
     max_diagonal: float = 1e32
+    model_stop: bool = False
+    """Also stop after an accepted step of small damping (at most `initial_mu`) whose decrease the linear model
+    predicted to within `ftol` of the cost: the model is then exact to that precision along the step, and the next
+    step would gain about `ftol` or less (this saves the Jacobian evaluation that would only show it)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -140,12 +144,20 @@ def levenberg_marquardt(
         actual = cost - cost_new
         rho = actual / predicted if predicted > 0 else -1.0
         if np.isfinite(cost_new) and rho > 0:
+            mu_step = mu
             x_norm = np.linalg.norm(x[free])
             x, cost = x_new, cost_new
             mu *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
             nu = 2.0
             if actual <= settings.ftol * (cost + actual):
                 reason = "ftol"
+                break
+            if (
+                settings.model_stop
+                and mu_step <= settings.initial_mu
+                and abs(actual - predicted) <= settings.ftol * cost
+            ):
+                reason = "model"
                 break
             if np.linalg.norm(step) <= settings.xtol * (x_norm + settings.xtol):
                 reason = "xtol"

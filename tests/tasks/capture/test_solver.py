@@ -33,6 +33,29 @@ def test_exponential_fit_matches_scipy():
     assert ours.cost <= ref.cost * (1 + 1e-9)
 
 
+def test_the_model_stop_saves_the_confirming_evaluation_and_keeps_the_optimum():
+    """`model_stop`: a linear problem (the model exact) stops after its first step; mildly and strongly nonlinear
+    ones stop where the model predicts the step's decrease to within ftol of the cost: fewer evaluations than ftol
+    alone, a cost within ftol of the optimum."""
+    a = np.array([[1.0, 2.0], [3.0, -1.0], [0.5, 0.5]])
+    b = np.array([1.0, 2.0, -1.0])
+    best = 0.5 * np.sum((a @ np.linalg.lstsq(a, b, rcond=None)[0] - b) ** 2)
+    linear = levenberg_marquardt(lambda x, j: (a @ x - b, a if j else None), np.zeros(2), LMSettings(model_stop=True))
+    assert linear.reason == "model" and linear.iterations == 1 and linear.evaluations == 2
+    assert best <= linear.cost <= best * (1 + 1e-6)
+    for k in (0.05, 0.5):  # r = A x + k sin(3 x) - b
+
+        def fn(x, want_jac, k=k):
+            r = a @ x + k * np.array([np.sin(3 * x[0]), np.sin(3 * x[1]), 0.0]) - b
+            return r, (a + k * np.diag([3 * np.cos(3 * x[0]), 3 * np.cos(3 * x[1]), 0.0])[:, :2] if want_jac else None)
+
+        plain = levenberg_marquardt(fn, np.zeros(2), LMSettings(ftol=1e-4))
+        model = levenberg_marquardt(fn, np.zeros(2), LMSettings(ftol=1e-4, model_stop=True))
+        optimum = levenberg_marquardt(fn, np.zeros(2), LMSettings(ftol=1e-15, max_iterations=100)).cost
+        assert model.reason == "model" and model.evaluations < plain.evaluations
+        assert optimum <= model.cost <= optimum * (1 + 1e-4)
+
+
 def test_free_mask_keeps_fixed_parameters():
     def fn(x, want_jac):
         return x - np.array([1.0, 2.0, 3.0]), (np.eye(3) if want_jac else None)
