@@ -9,7 +9,7 @@ Sequences: the demo's built-in sample (`pipeline.demo.DEMO_SIMULATION`: 60 frame
 the same), each simulated once into `--cache` (`pipeline.demo.ensure_sample`; reused while current).
 
 Each sequence runs twice through `run_pipeline(..., scheduler="synchronous", until="flow_3")` with the CLI's
-default config (`load_config(None)`), each run in a fresh process (cold model caches, as a `totalcapture run`) into
+default config (`load_config(None)`) fitting the Frankenstein (issue 26's model), each run in a fresh process (cold model caches, as a `totalcapture run`) into
 a fresh work folder, on the code of one commit (`--code`, default HEAD: a `git archive` of it under `--cache`,
 first on the runs' PYTHONPATH, so edits in the checkout while the benchmark runs change nothing; ``code`` in the
 JSON; `--code worktree` runs the checkout as it is):
@@ -402,7 +402,7 @@ def one_run(seq: Path, work: Path, sampled: bool, interval_s: float) -> dict:
     from totalcapture.pipeline.engine.store import DONE
 
     shutil.rmtree(work, ignore_errors=True)
-    config = load_config(None)
+    config = load_config(None).with_model("frankenstein")  # issue 26's model (bench_speedup's baseline fits it)
     probe = Probe(interval_s) if sampled else None
     load_start = list(os.getloadavg())
     if probe is not None:

@@ -61,12 +61,16 @@ LIMITS = {
 # ------------------------------------------------------------------------------------------------ one run (child)
 def _load_config():
     """The default config as the command line builds it (`pipeline.commands.common.load_config`; before the
-    command modules existed, `pipeline.cli._load_config`)."""
+    command modules existed, `pipeline.cli._load_config`), fitting the Frankenstein: the baseline's default model,
+    so that both codes do the same work (the default is the bundled Adam since issue 28's switch)."""
     try:
         from totalcapture.pipeline.commands.common import load_config
     except ImportError:
         from totalcapture.pipeline.cli import _load_config as load_config
-    return load_config(None)
+    config = load_config(None)
+    if config.fit_icp.model != "frankenstein":
+        config = config.with_model("frankenstein")
+    return config
 
 
 def one_run(seq: Path, work: Path, scheduler: str, workers: int | None, evaluate: bool) -> dict:

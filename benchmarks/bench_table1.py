@@ -137,7 +137,7 @@ def main() -> int:
         adam_cfg = PipelineConfig.from_yaml(args.adam_config) if args.adam_config else PipelineConfig()
         runs = {
             "body_only": (PipelineConfig().with_model("body_only"), "fit_keypoints"),
-            "frankenstein": (PipelineConfig(), "fit_icp_2"),
+            "frankenstein": (PipelineConfig().with_model("frankenstein"), "fit_icp_2"),
             "adam": (resolve_model_parts(adam_cfg.with_model_file(adam_path)), "fit_icp_2"),
         }
         results = {}

@@ -231,9 +231,11 @@ class FitWeightsConfig(StrictModel):
 
 
 class _FitBase(StrictModel):
-    model: FitModelName = "frankenstein"
-    """Model to fit: the Frankenstein, the body-only baseline (paper Table 1 "SMPL"), or "custom" (a Frankenstein
-    from `parts`). Same in every fit stage."""
+    model: FitModelName = "adam"
+    """Model to fit: the bundled Adam (the default: under the built-in detector it fits body, surface and held-out
+    silhouettes better than the Frankenstein, docs/accuracy.md), the Frankenstein, the body-only baseline (paper
+    Table 1 "SMPL"), or "custom" (a Frankenstein from `parts`). Same in every fit stage. An Adam build
+    (`adam.build`) fits `adam.model` (the Frankenstein) unless a fit section names a model."""
     parts: ModelPartsConfig | None = None
     """The part files of `model: custom` (nothing otherwise)."""
     model_file: ModelPartFile | None = None
@@ -510,6 +512,18 @@ class PipelineConfig(StrictModel):
         if people is not None and (track is None or (isinstance(track, dict) and "max_people" not in track)):
             data = dict(data)
             data["track"] = {**(track or {}), "max_people": people}
+        adam = data.get("adam")
+        if (adam.get("build") if isinstance(adam, dict) else getattr(adam, "build", False)) and not any(
+            isinstance(data.get(s), dict) and "model" in data[s] for s in FIT_STAGES
+        ):
+            # an Adam build learns from the fits of `adam.model` (the Frankenstein): the fit stages fit it unless
+            # the config names a model for them
+            built_from = adam.get("model", "frankenstein") if isinstance(adam, dict) else adam.model
+            data = dict(data)
+            for section in FIT_STAGES:
+                own = data.get(section)
+                if own is None or isinstance(own, dict):
+                    data[section] = {**(own or {}), "model": built_from}
         source = next(
             (
                 data[s]
@@ -570,7 +584,8 @@ class PipelineConfig(StrictModel):
         if self.adam.build and self.adam.model != self.fit_icp.model:
             raise ValueError(
                 f"adam.model ({self.adam.model}) must be the fit stages' model ({self.fit_icp.model}) when adam.build "
-                "is on: the build reads their meshes"
+                f"is on: the build reads their meshes (fit it: `--model {self.adam.model}`, or `model:` in every fit "
+                "section)"
             )
         return self
 

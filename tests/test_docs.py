@@ -275,7 +275,7 @@ def test_the_readme_is_one_screen_with_the_three_commands_first():
     lines = (ROOT / "README.md").read_text(encoding="utf-8").splitlines()
     assert len(lines) <= 120, f"README.md has {len(lines)} lines: move the detail to docs/"
     first = "\n".join(lines[:60])
-    for command in ("totalcapture run ", "--model adam", "totalcapture export ", "totalcapture evaluate "):
+    for command in ("totalcapture run ", "--model frankenstein", "totalcapture export ", "totalcapture evaluate "):
         assert command in first, f"the README's first 60 lines do not show `{command.strip()}`"
     assert re.search(r"^## Set up", first, flags=re.M), "the set-up section is not in the first 60 lines"
     assert re.search(r"!\[[^\]]*\]\(assets/[^)]+\)", first), "the README's picture is not in the first 60 lines"

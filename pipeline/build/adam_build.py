@@ -63,7 +63,8 @@ def build_adam_file(
 ):
     """Run the build over `dataset` (a dataset.yaml) in `work` and write the Adam model to `out`.
 
-    `config` (default: the defaults) gets `adam.build` switched on. The model's metadata records the source of the
+    `config` (default: the defaults) gets `adam.build` switched on, and fits `adam.model` (the Frankenstein, not the
+    default Adam) in every fit stage. The model's metadata records the source of the
     detections its targets were learned from (`pipeline.io.detection_source.targets_metadata`: the built-in
     detector with its version where the build ran `detect`, e.g. with `detect: {mode: always}`, else the OpenPose
     files). Returns (path written, the `Adam`, the two run
@@ -72,7 +73,10 @@ def build_adam_file(
     from totalcapture.pipeline.io.detection_source import TARGETS_SOURCE_KEY, plan_sources, targets_metadata
     from totalcapture.pipeline.io.model_files import save_adam
 
-    config = with_value(config or PipelineConfig(), "adam", "build", True)
+    config = config or PipelineConfig()
+    if config.fit_icp.model != config.adam.model:
+        config = config.with_model(config.adam.model)  # the build learns from fits of `adam.model` (the Frankenstein)
+    config = with_value(config, "adam", "build", True)
     results = []
     for until in ("adam_targets", "adam_shape"):
         results.append(run_pipeline(dataset, work, config, scheduler, workers, until=until, progress=progress))

@@ -409,7 +409,12 @@ def test_table1_on_a_small_held_out_set(adam_file, held_out_set, tmp_path_factor
             progress=False,
         ),
         "frankenstein": run_pipeline(
-            held_out_set, work, PipelineConfig(), "synchronous", until="fit_icp_2", progress=False
+            held_out_set,
+            work,
+            PipelineConfig().with_model("frankenstein"),
+            "synchronous",
+            until="fit_icp_2",
+            progress=False,
         ),
         "adam": run_pipeline(
             held_out_set,

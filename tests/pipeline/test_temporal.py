@@ -8,18 +8,24 @@ from totalcapture.pipeline.engine.runner import run_pipeline
 from totalcapture.pipeline.engine.store import DONE, FAILED, ArtifactStore
 from totalcapture.pipeline.report.evaluate import evaluate
 from totalcapture.pipeline.sim.simulate import simulate
-from totalcapture.schemas.config import IdentityConfig, PipelineConfig
+from totalcapture.schemas.config import PipelineConfig
 from totalcapture.schemas.simulation import SimulationConfig
 from totalcapture.tasks.capture.metrics import BODY_LIMBS, bone_index, bone_length_cv
 
 SIM = SimulationConfig(frames=6, views=10, eval_views=0, width=640, height=360, seed=11, drop_frames=(3, 1))
 
 
+FRANKENSTEIN = PipelineConfig().with_model("frankenstein")
+"""The gap sequence's mechanism tests (filled frames, the identity held, the flow stop) fit the Frankenstein, whose
+keypoints sit at its joints (the default Adam regresses them from a surface that deforms with the pose); the
+suite (`docs/accuracy.md`) measures both models."""
+
+
 @pytest.fixture(scope="module")
 def gap_run(tmp_path_factory):
     seq = simulate(tmp_path_factory.mktemp("gap") / "seq", SIM, scheduler="threads", workers=2, progress=False)
     work = tmp_path_factory.mktemp("gap_work") / "work"
-    result = run_pipeline(seq, str(work), scheduler="threads", workers=2, progress=False)
+    result = run_pipeline(seq, str(work), FRANKENSTEIN, scheduler="threads", workers=2, progress=False)
     return seq, work, result
 
 
@@ -74,7 +80,7 @@ def test_per_frame_identity_mode_lets_icp_fit_identity(gap_run):
     columns differ from frame to frame; the upstream fits are reused."""
     seq, work, _ = gap_run
     before = {i.key for i in ArtifactStore(str(work) + "/store.zarr", create=False).instances("fit_icp_1")}
-    cfg = PipelineConfig(identity=IdentityConfig(mode="per_frame"))
+    cfg = FRANKENSTEIN.model_copy(update={"identity": FRANKENSTEIN.identity.model_copy(update={"mode": "per_frame"})})
     r = run_pipeline(seq, str(work), cfg, scheduler="synchronous", until="fit_icp_1", frames="0:2", progress=False)
     assert r.summary.cached["fit_keypoints"] == 5  # frame 3 has no fit_keypoints (its torso fit failed)
     (new,) = [
@@ -314,7 +320,7 @@ def test_the_flow_passes_stop_early_with_the_result_of_a_tight_stop(gap_run):
     ~10 mm)."""
     seq, work, result = gap_run
     assert PipelineConfig().flow.ftol == 1e-3
-    tight = PipelineConfig.model_validate({"flow": {"ftol": 1e-5}})
+    tight = FRANKENSTEIN.model_copy(update={"flow": FRANKENSTEIN.flow.model_copy(update={"ftol": 1e-5})})
     again = run_pipeline(seq, str(work), tight, scheduler="threads", workers=2, progress=False)
     assert again.summary.keys["fit_icp_2"] == result.summary.keys["fit_icp_2"]  # only the flow passes ran again
     assert again.summary.count("flow_3", DONE) == 6

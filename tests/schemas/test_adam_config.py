@@ -57,7 +57,7 @@ def test_fitting_adam_selects_the_bundled_asset_or_a_users_file(tmp_path):
     assert cfg.with_model("frankenstein").fit_icp.model_file is None
     assert PipelineConfig().with_model_file(path).fit_torso.model == "adam"
     with pytest.raises(ValidationError, match=r"model 'frankenstein' with model_file .*goes with `model: adam` only"):
-        PipelineConfig.model_validate({"fit_icp": {"model_file": {"path": str(path)}}})
+        PipelineConfig.model_validate({"fit_icp": {"model": "frankenstein", "model_file": {"path": str(path)}}})
     data = PipelineConfig().with_model_file(path).model_dump(mode="json")
     data["flow"]["model_file"] = {"path": str(tmp_path / "other.npz")}
     with pytest.raises(ValidationError, match="every fit stage must fit the same Adam file"):

@@ -89,7 +89,8 @@ def test_adam_defaults_to_symmetric_icp(tmp_path):
     """Adam's shape space holds the clothing, so its ICP sections default to icp_inside_weight 1.0 (and a
     standard-normal shape prior); the Frankenstein's stay at 0.3, and a value the user changed survives a switch
     of model."""
-    defaults = PipelineConfig()
+    defaults = PipelineConfig().with_model("frankenstein")
+    assert PipelineConfig() == defaults.with_model("adam")  # Adam is the default model
     icp_sections = ("fit_icp", "identity", "flow")
     assert all(getattr(defaults, s).weights.icp_inside_weight == 0.3 for s in icp_sections)
     adam = defaults.with_model("adam")
@@ -122,7 +123,7 @@ def test_face_contour_sigma_defaults_and_round_trips(tmp_path):
     from totalcapture.schemas.config import FACE_CONTOUR_SIGMA
 
     sections = ("fit_keypoints", "fit_icp", "identity", "flow")
-    cfg = PipelineConfig()
+    cfg = PipelineConfig().with_model("frankenstein")
     assert all(getattr(cfg, s).weights.sigma_face_contour == FACE_CONTOUR_SIGMA == 0.018 for s in sections)
     assert cfg.fit_torso.weights.sigma_face_contour == cfg.fit_torso.weights.sigma_face == 0.006
     adam = cfg.with_model("adam")
@@ -132,7 +133,7 @@ def test_face_contour_sigma_defaults_and_round_trips(tmp_path):
     path.write_text("fit_icp:\n  weights:\n    sigma_face_contour: 0.006\n")
     mine = PipelineConfig.from_yaml(path)
     assert mine.fit_icp.weights.sigma_face_contour == 0.006 and mine.fit_keypoints.weights.sigma_face_contour == 0.018
-    assert mine.fit_icp.weights.icp_inside_weight == 0.3  # the section's other defaults stay
+    assert mine.fit_icp.weights.icp_inside_weight == 1.0  # the section's other defaults stay (the default Adam's)
     assert PipelineConfig.model_validate(mine.model_dump(mode="json")) == mine
     assert mine.with_model("adam").fit_icp.weights.sigma_face_contour == 0.006
     path.write_text("fit_icp:\n  weights:\n    sigma_face_contour: -1\n")

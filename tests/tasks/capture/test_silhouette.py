@@ -280,7 +280,7 @@ def test_silhouettes_recover_the_body_shape_that_keypoints_leave_open(fm):
     tg[:, 3] = 0.9
     x0 = x_true.copy()
     x0[ps["body_identity"]] = 0.0
-    phase = FitPhase.icp(FitIcpConfig())
+    phase = FitPhase.icp(FitIcpConfig(model="frankenstein"))
     errors = {}
     for name, sil in (("keypoints", None), ("silhouettes", targets)):
         x = x0
@@ -317,7 +317,7 @@ def test_solves_with_the_term_use_its_own_iterations_and_ftol(fm):
         seen.append((settings.max_iterations, settings.ftol))
         return levenberg_marquardt(fn, x0, settings, free)
 
-    phase = FitPhase.icp(FitIcpConfig())
+    phase = FitPhase.icp(FitIcpConfig(model="frankenstein"))
     res = fit_frame(fm, tg, TOTAL_137.names, x, phase, silhouettes=targets, solve=spy)
     assert seen == [(4, 1e-2)] * 2 and res.iterations <= 8
     seen.clear()
