@@ -27,7 +27,21 @@ import numpy as np
 
 RESULTS = Path(__file__).resolve().parent / "results" / "real_job.json"
 DETECTION = ("detect",)
-METRICS = ("body_mm", "hands_mm", "face_mm", "accel_body_mm", "accel_hands_mm", "accel_face_mm", "surface_area_mm")
+METRICS = (
+    "body_mm",
+    "hands_mm",
+    "face_mm",
+    "accel_body_mm",
+    "accel_hands_mm",
+    "accel_face_mm",
+    "jitter_body_mm",
+    "surface_area_mm",
+    "reproj_body_px",
+    "reproj_hands_px",
+    "reproj_face_px",
+)
+"""`flow_3` against the simulator's ground truth, and two figures a user without ground truth has too (issue 28's
+real-footage targets): the body's jitter (mm/frame²) and the median reprojection against the detections (px)."""
 
 
 def users_folder(seq: Path, dst: Path) -> Path:
