@@ -7,7 +7,7 @@ from typing import get_args
 import pytest
 from pydantic import ValidationError
 from totalcapture.schemas.adam import AdamFitModel, AdamTargetsConfig
-from totalcapture.schemas.config import BUNDLED_FIT_MODELS, PipelineConfig
+from totalcapture.schemas.config import BUNDLED_FIT_MODELS, FIT_STAGES, PipelineConfig
 
 
 def test_the_build_is_off_by_default_and_turned_on_by_a_flag():
@@ -15,6 +15,12 @@ def test_the_build_is_off_by_default_and_turned_on_by_a_flag():
     cfg = PipelineConfig.model_validate({"adam": {"build": True}})
     assert cfg.adam.build and cfg.adam.model == "frankenstein" and cfg.adam.shape.components == 40
     assert set(get_args(AdamFitModel)) == set(BUNDLED_FIT_MODELS)
+    # the default model is Adam; a build learns from Frankenstein fits, so its fit stages fit the Frankenstein
+    assert PipelineConfig().fit_icp.model == "adam"
+    assert {getattr(cfg, s).model for s in FIT_STAGES} == {"frankenstein"}
+    assert cfg == PipelineConfig().with_model("frankenstein").model_copy(update={"adam": cfg.adam})
+    with pytest.raises(ValidationError, match=r"adam.model \(frankenstein\) must be .*\(adam\).*--model frankenstein"):
+        PipelineConfig.model_validate({"adam": {"build": True}, "fit_icp": {"model": "adam"}})
 
 
 def test_the_build_model_must_be_the_fit_model():
