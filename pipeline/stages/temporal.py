@@ -108,10 +108,12 @@ class FrameImages:
         self.frame = frame
         self.names = names
         self.keys: list[tuple | None] = []
-        self._reads: list[tuple | FrameError] = []
+        self._reads: list[tuple | None] = []
+        self._images: dict[int, np.ndarray | None] = {}
         for v, (name, source) in enumerate(zip(names, _image_sources(manifest.root, names, frame))):
-            if isinstance(source, FrameError):
-                self._reads.append(source)
+            if isinstance(source, FrameError):  # no source: said now, whether or not a flow asks for the view
+                self._skipped(v, "no image" if "no video" in str(source) else source)
+                self._reads.append(None)
                 self.keys.append(None)
                 continue
             size = None if cameras.size is None else tuple(int(x) for x in cameras.size[v])
@@ -119,26 +121,19 @@ class FrameImages:
             where = str(path) if index is None else f"{manifest.root}: camera {name}, frame {frame}"
             self._reads.append((path, index, name, size, where))
             self.keys.append((*file_key(path), size, index))
-        self._images: dict[int, np.ndarray | None] = {}
 
     def image(self, v: int) -> np.ndarray | None:
         """View v's (H, W) uint8 grey image, None where it is missing or cannot be decoded (logged once)."""
         if v not in self._images:
-            read = self._reads[v]
-            img = None
             try:
-                if isinstance(read, FrameError):
-                    raise _NoImage(str(read))
-                img = _grey_image(*read)
+                self._images[v] = _grey_image(*self._reads[v])
             except _NoImage as exc:
-                log.warning(
-                    "flow: %s, frame %d: %s; view skipped",
-                    self.names[v],
-                    self.frame,
-                    "no image" if isinstance(read, FrameError) and "no video" in str(exc) else exc,
-                )
-            self._images[v] = img
+                self._skipped(v, exc)
         return self._images[v]
+
+    def _skipped(self, v: int, why) -> None:
+        log.warning("flow: %s, frame %d: %s; view skipped", self.names[v], self.frame, why)
+        self._images[v] = None
 
 
 def _image_sources(root, cameras, frame: int) -> list[tuple[str, int | None] | FrameError]:

@@ -127,6 +127,7 @@ def test_flow_images_missing_views_are_skipped_and_wrong_sizes_named(tmp_path, c
     temporal.clear_caches()
     lazy = temporal.FrameImages(manifest, 1, cams)
     assert lazy.keys[2] is None and lazy.keys[0] is not None and temporal._IMAGES.misses == 0  # nothing decoded yet
+    assert "no image; view skipped" in caplog.text  # a view without a source is said at once, decoded or not
     assert lazy.image(1).shape == (180, 320) and temporal._IMAGES.misses == 1
     got = read_grey_images(manifest, 1, cams)
     assert [g is None for g in got] == [False, False, True] and got[0].shape == (180, 320)
