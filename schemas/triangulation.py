@@ -42,6 +42,12 @@ class TriangulateConfig(StrictModel):
     """Minimum inlier views for a HAND_21 keypoint."""
     min_views_face: int = Field(2, ge=2)
     """Minimum inlier views for a FACE_70 keypoint."""
+    max_face_offset_m: float = Field(0.3, gt=0.0)
+    """A frame's triangulated face is dropped (logged) where the centre of its keypoints lies farther than this from
+    the body's nose: the views agreed on a face that is not this person's (a detector's face on the back of a head
+    or on another person); on the simulator's renders the centre sits 7-14 cm from the nose."""
+    max_hand_offset_m: float = Field(0.3, gt=0.0)
+    """The same for each hand, from the body's wrist on its side."""
 
 
 __all__ = ["TriangulateConfig"]

@@ -193,6 +193,33 @@ def _triangulate_all(
     return _Pass(Triangulation(xyz, confidence, inlier_views, reprojection_error, inlier_mask), residual)
 
 
+PART_ANCHORS = {"face70": "body25.Nose", "hand_left": "body25.LWrist", "hand_right": "body25.RWrist"}
+"""The body keypoint each detected part hangs from (`detached_parts`)."""
+
+
+def detached_parts(xyz: np.ndarray, names, max_offset_m: dict[str, float]) -> np.ndarray:
+    """Which parts lie too far from the body to be this person's: (person, part) bool, parts in `PART_ANCHORS` order.
+
+    Args:
+        xyz: (person, keypoint, 3) triangulated keypoints in metres, NaN where missing; `names` (keypoint,) their
+            TOTAL_137 names.
+        max_offset_m: part -> the largest distance from the centre of its keypoints to its anchor (the body's nose,
+            its wrists) that is kept. A part without an anchor or without keypoints is kept.
+    """
+    names = list(names)
+    out = np.zeros((xyz.shape[0], len(PART_ANCHORS)), bool)
+    for j, (part, anchor) in enumerate(PART_ANCHORS.items()):
+        rows = [i for i, n in enumerate(names) if n.startswith(part + ".")]
+        pts = xyz[:, rows]
+        seen = np.isfinite(pts).all(axis=-1)
+        count = seen.sum(axis=1)
+        centre = np.where(seen[..., None], pts, 0.0).sum(axis=1) / np.maximum(count, 1)[:, None]
+        offset = np.linalg.norm(centre - xyz[:, names.index(anchor)], axis=1)
+        with np.errstate(invalid="ignore"):  # a NaN anchor keeps its part
+            out[:, j] = (count > 0) & (offset > max_offset_m[part])
+    return out
+
+
 def _apply_min_angle(res: Triangulation, cameras: CameraArrays, min_angle_deg: float) -> Triangulation:
     """Drop 2-view points whose two rays meet at less than `min_angle_deg` (a near-degenerate depth)."""
     two = res.inlier_views == 2  # (frame, keypoint)

@@ -200,3 +200,44 @@ def test_input_errors_name_the_argument():
         triangulate(det, _cams(K, dist, R, t, width), group, {"min_confidence": 0.1})
     with pytest.raises(TypeError, match="cameras: expected CameraArrays, got tuple"):
         triangulate(det, (K, dist, R, t), group, cfg)
+
+
+def test_a_face_or_hand_far_from_its_body_anchor_is_dropped(caplog):
+    """`detached_parts` / the stage's `drop_detached`: a face whose keypoints' centre lies 0.77 m from the nose (the
+    views agreed on a face that is not this person's: measured on a 1080p render through the built-in detector) is
+    dropped with a warning; one 8 cm from it, a hand at its wrist, a part with a missing anchor or without keypoints
+    are kept."""
+    import logging
+
+    from totalcapture.pipeline.stages.triangulate import drop_detached
+    from totalcapture.schemas.config import TriangulateConfig
+    from totalcapture.schemas.keypoints import TOTAL_137
+    from totalcapture.tasks.capture.triangulation import detached_parts
+
+    names = list(TOTAL_137.names)
+    sl = TOTAL_137.slices
+    rng = np.random.default_rng(0)
+    xyz = np.full((4, len(names), 3), np.nan)
+    for p in range(4):
+        xyz[p, sl["body25"]] = rng.normal(0, 0.3, (25, 3)) + [0, 1.0, 0]
+        nose, lw, rw = (xyz[p, names.index(f"body25.{n}")] for n in ("Nose", "LWrist", "RWrist"))
+        xyz[p, sl["face70"]] = nose + [0, 0, -0.08] + rng.normal(0, 0.05, (70, 3))
+        xyz[p, sl["hand_left"]] = lw + rng.normal(0, 0.04, (21, 3))
+        xyz[p, sl["hand_right"]] = rw + rng.normal(0, 0.04, (21, 3))
+    xyz[1, sl["face70"]] += [0.77, 0, 0]  # a face that is not this person's
+    xyz[1, sl["hand_right"]] = xyz[1, names.index("body25.LWrist")]  # the right hand at the left wrist: 0.3+ m
+    xyz[2, names.index("body25.Nose")] = np.nan  # no anchor: kept
+    xyz[3, sl["face70"]] = np.nan  # no face: nothing to drop
+    limits = {"face70": 0.3, "hand_left": 0.3, "hand_right": 0.3}
+    far = detached_parts(xyz, names, limits)
+    right_gap = np.linalg.norm(xyz[1, names.index("body25.LWrist")] - xyz[1, names.index("body25.RWrist")])
+    assert far.tolist() == [[False] * 3, [True, False, right_gap > 0.3], [False] * 3, [False] * 3]
+    xyzc = np.concatenate([xyz, np.ones(xyz.shape[:2] + (1,))], axis=-1)
+    views = np.full(xyz.shape[:2], 5)
+    error = np.ones(xyz.shape[:2])
+    caplog.set_level(logging.WARNING)
+    drop_detached(xyzc, views, error, TriangulateConfig(), frame=3)
+    face = sl["face70"]
+    assert np.isnan(xyzc[1, face, :3]).all() and (xyzc[1, face, 3] == 0).all() and (views[1, face] == 0).all()
+    assert np.isfinite(xyzc[0, face, :3]).all() and np.isfinite(xyzc[1, sl["hand_left"], :3]).all()
+    assert "frame 3 person 1: the face70 lies more than 0.30 m from the body's Nose; dropped" in caplog.text
