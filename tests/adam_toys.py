@@ -9,16 +9,21 @@ from totalcapture.tasks.models.frankenstein import PartSpec, build_frankenstein
 from totalcapture.tasks.models.synthetic import body_region_masks, make_body, make_face, make_hand
 
 
-def synthetic_build_inputs(rng: np.random.Generator, subjects: int = 8, components: int = 4):
-    """(the synthetic Frankenstein (`build_frankenstein`'s result), its shape space of `subjects` random body and
-    face identities with `components` components)."""
+def synthetic_frankenstein():
+    """`build_frankenstein`'s result for the synthetic body, face and two hands."""
     masks = body_region_masks()
-    fm = build_frankenstein(
+    return build_frankenstein(
         make_body(),
         PartSpec(make_face(), masks["face"], "head"),
         PartSpec(make_hand("left"), masks["hand_left"], "left_wrist"),
         PartSpec(make_hand("right"), masks["hand_right"], "right_wrist"),
     )
+
+
+def synthetic_build_inputs(rng: np.random.Generator, subjects: int = 8, components: int = 4):
+    """(the synthetic Frankenstein (`synthetic_frankenstein`), its shape space of `subjects` random body and face
+    identities with `components` components)."""
+    fm = synthetic_frankenstein()
     m = fm.model
     cols = np.arange(m.param_slices["body_identity"].start, m.param_slices["face_identity"].stop)
     verts = []

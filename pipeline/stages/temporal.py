@@ -119,8 +119,9 @@ class FrameImages:
             size = None if cameras.size is None else tuple(int(x) for x in cameras.size[v])
             path, index = source
             where = str(path) if index is None else f"{manifest.root}: camera {name}, frame {frame}"
-            self._reads.append((path, index, name, size, where))
-            self.keys.append((*file_key(path), size, index))
+            file_id = file_key(path)
+            self._reads.append((path, index, name, size, where, file_id))
+            self.keys.append((*file_id, size, index))
 
     def image(self, v: int) -> np.ndarray | None:
         """View v's (H, W) uint8 grey image, None where it is missing or cannot be decoded (logged once)."""
@@ -170,14 +171,16 @@ class _NoImage(FrameError):
     """A view without a decodable image at this frame (skipped, unlike a size no crop or pad explains)."""
 
 
-def _grey_image(path, index: int | None, camera: str, size: tuple[int, int] | None, where: str) -> np.ndarray:
+def _grey_image(
+    path, index: int | None, camera: str, size: tuple[int, int] | None, where: str, file_id: tuple
+) -> np.ndarray:
     """The grey image of an image file (`index` None) or of video frame `index`, at the calibrated `size` (width,
-    height; None: as decoded), from the cache or decoded into it (key: `FrameImages.keys`); `_NoImage` when it
-    cannot be decoded."""
+    height; None: as decoded), from the cache or decoded into it (key: `FrameImages.keys`, from the file's
+    `file_key` `file_id`); `_NoImage` when it cannot be decoded."""
     import cv2
     from totalcapture.pipeline.io.video import match_calibration_size
 
-    base = (*file_key(path), size)
+    base = (*file_id, size)
     key = (*base, index)
     img = _IMAGES.get(key)
     if img is not None:

@@ -45,12 +45,11 @@ def triangulate_frame(
         detections2d = to_track_slots(detections2d, track_source, track_frames, frame, track_views)
     res = triangulate(detections2d.astype(np.float64), cameras, TOTAL_137.group, config)  # persons as frames
     xyzc = np.concatenate([res.xyz, res.confidence[..., None]], axis=-1)
-    views, error = res.inlier_views.copy(), res.reprojection_error.copy()
-    drop_detached(xyzc, views, error, config, frame)
+    drop_detached(xyzc, res.inlier_views, res.reprojection_error, config, frame)
     return {
         "keypoints3d": xyzc.astype(np.float32),
-        "inlier_views": views.astype(np.int16),
-        "reprojection_error": error.astype(np.float32),
+        "inlier_views": res.inlier_views.astype(np.int16),
+        "reprojection_error": res.reprojection_error.astype(np.float32),
     }
 
 
@@ -59,11 +58,11 @@ def drop_detached(xyzc: np.ndarray, views: np.ndarray, error: np.ndarray, config
     from its body anchor than the config allows (`tasks.capture.triangulation.detached_parts`), with a warning."""
     from totalcapture.tasks.capture.triangulation import PART_ANCHORS, detached_parts
 
-    limits = {"face70": config.max_face_offset_m, "hand_left": config.max_hand_offset_m}
-    limits["hand_right"] = config.max_hand_offset_m
+    parts = list(PART_ANCHORS)
+    limits = {part: config.max_face_offset_m if part == "face70" else config.max_hand_offset_m for part in parts}
     far = detached_parts(xyzc[..., :3], TOTAL_137.names, limits)
     for p, j in zip(*np.nonzero(far)):
-        part = list(PART_ANCHORS)[j]
+        part = parts[j]
         sl = TOTAL_137.slices[part]
         log.warning(
             "triangulate: frame %s person %d: the %s lies more than %.2f m from the body's %s; dropped",

@@ -3,13 +3,13 @@
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from adam_toys import synthetic_frankenstein
 from jacobian_checks import assert_jacobian_blocks, finite_difference, random_params
 from totalcapture.tasks.adam.shape_space import fit_shape_space
 from totalcapture.tasks.models import lbs
 from totalcapture.tasks.models.adam import build_adam, seam_loops_of, stitch_loops
 from totalcapture.tasks.models.body_model import PART_BODY
-from totalcapture.tasks.models.frankenstein import PartSpec, boundary_loops, build_frankenstein
-from totalcapture.tasks.models.synthetic import body_region_masks, make_body, make_face, make_hand
+from totalcapture.tasks.models.frankenstein import boundary_loops
 
 
 def _edge_counts(faces):
@@ -213,13 +213,7 @@ def test_adam_keypoint_jacobian_matches_finite_differences(adam_in_span):
 
 @pytest.fixture(scope="module")
 def small_adam():
-    masks = body_region_masks()
-    fm = build_frankenstein(
-        make_body(),
-        PartSpec(make_face(), masks["face"], "head"),
-        PartSpec(make_hand("left"), masks["hand_left"], "left_wrist"),
-        PartSpec(make_hand("right"), masks["hand_right"], "right_wrist"),
-    )
+    fm = synthetic_frankenstein()
     m = fm.model
     verts, _, _ = _population(m, 16, np.random.default_rng(5), columns=("body_identity", "face_identity"))
     space = fit_shape_space(verts, 5)
