@@ -48,6 +48,16 @@ class TriangulateConfig(StrictModel):
     or on another person); on the simulator's renders the centre sits 7-14 cm from the nose."""
     max_hand_offset_m: float = Field(0.3, gt=0.0)
     """The same for each hand, from the body's wrist on its side."""
+    max_face_head_gap_m: float = Field(0.06, gt=0.0)
+    """A frame's triangulated face is also dropped (logged) where its nose tip and pupils lie farther than this (the
+    median of the three distances) from the body's nose and eyes (`tasks.capture.triangulation.face_head_gap`): two
+    views agreed on a face centimetres off in depth. On the dev seeds' 1080p renders through the built-in detector
+    the faces kept lie 15-42 mm from the head by this measure."""
+    max_face_view_angle_deg: float = Field(45.0, gt=0.0, le=180.0)
+    """A view whose camera lies more than this off the face's front (the angle at the nose between the face's
+    forward direction, nose minus the middle of the ears, and the camera) does not triangulate the face: a face
+    detector's keypoints on a profile or the back of a head are tens of pixels off
+    (`tasks.capture.triangulation.retriangulate_face_from_front`). 180 keeps every view."""
 
 
 __all__ = ["TriangulateConfig"]

@@ -37,13 +37,22 @@ def triangulate_frame(
     Returns keypoints3d (person, keypoint, xyzc) float32 metres + confidence, inlier_views (person, keypoint)
     int16, reprojection_error (person, keypoint) float32 pixels.
     """
-    from totalcapture.tasks.capture.triangulation import triangulate
+    from totalcapture.tasks.capture.triangulation import retriangulate_face_from_front, triangulate
 
     if track_source is not None:
         from totalcapture.pipeline.stages.people import to_track_slots
 
         detections2d = to_track_slots(detections2d, track_source, track_frames, frame, track_views)
-    res = triangulate(detections2d.astype(np.float64), cameras, TOTAL_137.group, config)  # persons as frames
+    detections = detections2d.astype(np.float64)
+    res = triangulate(detections, cameras, TOTAL_137.group, config)  # persons as frames
+    res, away = retriangulate_face_from_front(detections, res, cameras, TOTAL_137.group, TOTAL_137.names, config)
+    if away.any():
+        log.debug(
+            "triangulate: frame %s: face detections of %d view(s) more than %.0f degrees off the face's front left out",
+            frame,
+            int(away.sum()),
+            config.max_face_view_angle_deg,
+        )
     xyzc = np.concatenate([res.xyz, res.confidence[..., None]], axis=-1)
     drop_detached(xyzc, res.inlier_views, res.reprojection_error, config, frame)
     return {
@@ -55,15 +64,15 @@ def triangulate_frame(
 
 def drop_detached(xyzc: np.ndarray, views: np.ndarray, error: np.ndarray, config, frame: int | None) -> None:
     """Drop in place (NaN, confidence 0, no views) each person's face or hand whose keypoints' centre lies farther
-    from its body anchor than the config allows (`tasks.capture.triangulation.detached_parts`), with a warning."""
-    from totalcapture.tasks.capture.triangulation import PART_ANCHORS, detached_parts
+    from its body anchor than the config allows (`tasks.capture.triangulation.detached_parts`), and each face whose
+    nose and pupils lie too far from the body's head (`face_head_gap`), with a warning."""
+    from totalcapture.tasks.capture.triangulation import PART_ANCHORS, detached_parts, face_head_gap
 
     parts = list(PART_ANCHORS)
     limits = {part: config.max_face_offset_m if part == "face70" else config.max_hand_offset_m for part in parts}
     far = detached_parts(xyzc[..., :3], TOTAL_137.names, limits)
     for p, j in zip(*np.nonzero(far)):
         part = parts[j]
-        sl = TOTAL_137.slices[part]
         log.warning(
             "triangulate: frame %s person %d: the %s lies more than %.2f m from the body's %s; dropped",
             frame,
@@ -72,10 +81,27 @@ def drop_detached(xyzc: np.ndarray, views: np.ndarray, error: np.ndarray, config
             limits[part],
             PART_ANCHORS[part].split(".")[1],
         )
-        xyzc[p, sl, :3] = np.nan
-        xyzc[p, sl, 3] = 0.0
-        views[p, sl] = 0
-        error[p, sl] = np.nan
+        _drop(xyzc, views, error, p, TOTAL_137.slices[part])
+    gap = face_head_gap(xyzc[..., :3], TOTAL_137.names)
+    with np.errstate(invalid="ignore"):  # NaN: no pair to compare, kept
+        off_head = np.nonzero(gap > config.max_face_head_gap_m)[0]
+    for p in off_head:
+        log.warning(
+            "triangulate: frame %s person %d: the face's nose and pupils lie %.0f mm from the body's nose and eyes "
+            "(more than %.0f mm); the face is dropped",
+            frame,
+            p,
+            gap[p] * 1e3,
+            config.max_face_head_gap_m * 1e3,
+        )
+        _drop(xyzc, views, error, p, TOTAL_137.slices["face70"])
+
+
+def _drop(xyzc: np.ndarray, views: np.ndarray, error: np.ndarray, person: int, rows: slice) -> None:
+    xyzc[person, rows, :3] = np.nan
+    xyzc[person, rows, 3] = 0.0
+    views[person, rows] = 0
+    error[person, rows] = np.nan
 
 
 def _triangulate_sizes(ctx: RunContext, config) -> dict[str, int]:

@@ -220,6 +220,112 @@ def detached_parts(xyz: np.ndarray, names, max_offset_m: dict[str, float]) -> np
     return out
 
 
+FACE_HEAD_PAIRS = (
+    ("face70.NoseBridge3", "body25.Nose"),
+    ("face70.RPupil", "body25.REye"),
+    ("face70.LPupil", "body25.LEye"),
+)
+"""The face keypoints that are the body's head keypoints under another detector's definition (`face_head_gap`)."""
+
+
+def face_head_gap(xyz: np.ndarray, names) -> np.ndarray:
+    """(person,) metres: the median distance between the face's nose tip and pupils and the body's nose and eyes
+    (`FACE_HEAD_PAIRS`, the pairs both triangulated); NaN where no pair is.
+
+    On the simulator's 1080p renders through the built-in detector a face triangulated from views that see it
+    lies 15-45 mm from the body's head by this measure, a face two views wrongly agree on 87-107 mm.
+    """
+    names = list(names)
+    a = xyz[:, [names.index(f) for f, _ in FACE_HEAD_PAIRS]]
+    b = xyz[:, [names.index(h) for _, h in FACE_HEAD_PAIRS]]
+    gap = np.linalg.norm(a - b, axis=-1)  # (person, pair), NaN where either is missing
+    out = np.full(xyz.shape[0], np.nan)
+    known = np.isfinite(gap).any(axis=1)
+    out[known] = np.nanmedian(gap[known], axis=1)
+    return out
+
+
+FACE_DIRECTION = ("body25.Nose", "body25.LEar", "body25.REar")
+"""The body keypoints the face's forward direction is read from: the nose minus the middle of the ears
+(`face_view_angles`)."""
+
+
+def face_view_angles(xyz: np.ndarray, names, centres: np.ndarray) -> np.ndarray:
+    """How far off the face's front each camera looks at it: (person, view) degrees, NaN where unknown.
+
+    The face's forward direction is the nose minus the middle of the two ears (`FACE_DIRECTION`), from the body's
+    triangulated keypoints; the angle is between it and the direction from the nose to the camera's centre (0: the
+    camera looks the face in the eye, 90: a profile, 180: the back of the head).
+
+    Args:
+        xyz: (person, keypoint, 3) triangulated keypoints, metres, NaN where missing; `names` (keypoint,) their
+            TOTAL_137 names.
+        centres: (view, 3) camera centres, metres, the same frame.
+    """
+    names = list(names)
+    nose, left, right = (xyz[:, names.index(n)] for n in FACE_DIRECTION)  # (person, 3) each
+    forward = nose - 0.5 * (left + right)
+    to_camera = centres[None, :, :] - nose[:, None, :]  # (person, view, 3)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cos = np.einsum("pi,pvi->pv", forward, to_camera) / (
+            np.linalg.norm(forward, axis=-1)[:, None] * np.linalg.norm(to_camera, axis=-1)
+        )
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def retriangulate_face_from_front(
+    detections: np.ndarray,
+    res: Triangulation,
+    cameras: CameraArrays,
+    keypoint_group: np.ndarray,
+    names,
+    config: TriangulateConfig,
+) -> tuple[Triangulation, np.ndarray]:
+    """`res` with each person's face triangulated again from the views that see it from the front only.
+
+    A face detector still returns a face for a camera that sees a profile or the back of the head, and there its
+    keypoints lie tens of pixels off (on the simulator's 1080p renders through the built-in detector: a median of
+    3-4 px within 20 degrees of the face's front, 44-65 px beyond 50 degrees); two such views agree on a face
+    centimetres off in depth. Views more than `config.max_face_view_angle_deg` off the face's front
+    (`face_view_angles`, from the body's keypoints in `res`) lose their face detections; a person whose forward
+    direction is unknown (no nose or ear) keeps every view.
+
+    Args:
+        detections: (frame, view, keypoint, 3) as `triangulate` (persons as frames).
+        res: `triangulate`'s result on them.
+        keypoint_group, names: (keypoint,) the keypoints' groups and TOTAL_137 names.
+
+    Returns:
+        The new triangulation (face keypoints replaced, the others as in `res`) and the (frame, view) bool mask of
+        views whose face detections were dropped.
+    """
+    face = np.asarray(keypoint_group) == GROUP_FACE
+    dropped = np.zeros(detections.shape[:2], bool)
+    if config.max_face_view_angle_deg >= 180.0 or not face.any():
+        return res, dropped
+    angles = face_view_angles(res.xyz, names, cameras.centres_world)  # (frame, view), NaN: unknown
+    face_det = detections[:, :, face]
+    seen = (np.isfinite(face_det).all(axis=-1) & (face_det[..., 2] > 0)).any(axis=-1)  # (frame, view)
+    with np.errstate(invalid="ignore"):
+        dropped = seen & (angles > config.max_face_view_angle_deg)
+    if not dropped.any():
+        return res, dropped
+    rows = np.nonzero(dropped.any(axis=1))[0]
+    sub_det = face_det[rows].copy()
+    sub_det[dropped[rows]] = np.nan
+    sub = triangulate(sub_det, cameras, np.asarray(keypoint_group)[face], config)
+    cols = np.nonzero(face)[0]
+    xyz, conf, n_in = res.xyz.copy(), res.confidence.copy(), res.inlier_views.copy()
+    err, mask = res.reprojection_error.copy(), res.inlier_mask.copy()
+    ix = np.ix_(rows, cols)
+    xyz[ix] = sub.xyz
+    conf[ix] = sub.confidence
+    n_in[ix] = sub.inlier_views
+    err[ix] = sub.reprojection_error
+    mask[np.ix_(rows, np.arange(mask.shape[1]), cols)] = sub.inlier_mask
+    return Triangulation(xyz, conf, n_in, err, mask), dropped
+
+
 def _apply_min_angle(res: Triangulation, cameras: CameraArrays, min_angle_deg: float) -> Triangulation:
     """Drop 2-view points whose two rays meet at less than `min_angle_deg` (a near-degenerate depth)."""
     two = res.inlier_views == 2  # (frame, keypoint)

@@ -222,6 +222,8 @@ def test_a_face_or_hand_far_from_its_body_anchor_is_dropped(caplog):
         xyz[p, sl["body25"]] = rng.normal(0, 0.3, (25, 3)) + [0, 1.0, 0]
         nose, lw, rw = (xyz[p, names.index(f"body25.{n}")] for n in ("Nose", "LWrist", "RWrist"))
         xyz[p, sl["face70"]] = nose + [0, 0, -0.08] + rng.normal(0, 0.05, (70, 3))
+        for face_kp, head_kp in (("NoseBridge3", "Nose"), ("RPupil", "REye"), ("LPupil", "LEye")):
+            xyz[p, names.index(f"face70.{face_kp}")] = xyz[p, names.index(f"body25.{head_kp}")] + 0.01
         xyz[p, sl["hand_left"]] = lw + rng.normal(0, 0.04, (21, 3))
         xyz[p, sl["hand_right"]] = rw + rng.normal(0, 0.04, (21, 3))
     xyz[1, sl["face70"]] += [0.77, 0, 0]  # a face that is not this person's
@@ -241,3 +243,108 @@ def test_a_face_or_hand_far_from_its_body_anchor_is_dropped(caplog):
     assert np.isnan(xyzc[1, face, :3]).all() and (xyzc[1, face, 3] == 0).all() and (views[1, face] == 0).all()
     assert np.isfinite(xyzc[0, face, :3]).all() and np.isfinite(xyzc[1, sl["hand_left"], :3]).all()
     assert "frame 3 person 1: the face70 lies more than 0.30 m from the body's Nose; dropped" in caplog.text
+
+
+def _ring_cameras(angles_deg, radius=3.0):
+    """Cameras on a horizontal circle (z up) at `angles_deg` around the origin, looking at it, HD, no distortion."""
+    K, R, t = [], [], []
+    for a in np.deg2rad(angles_deg):
+        centre = radius * np.array([np.cos(a), np.sin(a), 0.0])
+        z = -centre / radius
+        x = np.cross(z, [0.0, 0.0, 1.0])
+        x /= np.linalg.norm(x)
+        rot = np.stack([x, np.cross(z, x), z])
+        K.append([[1500.0, 0.0, 960.0], [0.0, 1500.0, 540.0], [0.0, 0.0, 1.0]])
+        R.append(rot)
+        t.append(-rot @ centre)
+    n = len(angles_deg)
+    return np.array(K), np.zeros((n, 5)), np.array(R), np.array(t), np.full(n, 1920.0)
+
+
+def test_a_face_is_triangulated_from_the_views_that_see_its_front():
+    """`face_view_angles` / `retriangulate_face_from_front`: a head at the origin facing +x, 8 cameras around it.
+    The angles are the cameras' azimuths (known answer). The three cameras within 30 degrees of the face's front see
+    it where it is; the five at the sides and the back agree on a face 0.2 m behind (a face detector's answer on the
+    back of a head, as on the 1080p renders through the built-in detector), so without the gate the most-inlier
+    hypothesis is the wrong face; with it (45 degrees) the face is exact and the body untouched. A head without
+    ears keeps every view."""
+    from totalcapture.schemas.keypoints import GROUP_FACE, TOTAL_137
+    from totalcapture.tasks.capture.triangulation import face_view_angles, retriangulate_face_from_front
+
+    names = list(TOTAL_137.names)
+    group = TOTAL_137.group
+    azimuths = [0, 30, -30, 90, -90, 135, 180, -135]
+    K, dist, R, t, width = _ring_cameras(azimuths)
+    cameras = _cams(K, dist, R, t, width)
+    rng = np.random.default_rng(4)
+    truth = rng.uniform(-0.5, 0.5, (1, len(names), 3)) + [0.0, 0.0, 0.0]
+    truth[0, names.index("body25.Nose")] = 0.0
+    truth[0, names.index("body25.LEar")] = [-0.1, 0.07, 0.0]
+    truth[0, names.index("body25.REar")] = [-0.1, -0.07, 0.0]
+    face = group == GROUP_FACE
+    truth[0, face] = rng.normal(0, 0.04, (face.sum(), 3)) + [-0.03, 0.0, 0.0]
+    det = _detect(truth, K, dist, R, t)  # (1, view, keypoint, 3)
+    back_face = truth.copy()
+    back_face[0, face] += [-0.2, 0.0, 0.0]
+    det_back = _detect(back_face, K, dist, R, t)
+    sides = np.abs(np.array(azimuths)) > 45
+    det[0][np.ix_(sides, face)] = det_back[0][np.ix_(sides, face)]
+
+    angles = face_view_angles(truth, names, cameras.centres_world)
+    np.testing.assert_allclose(angles[0], np.abs(azimuths), atol=1e-9)
+
+    first = triangulate(det, cameras, group, TriangulateConfig(max_face_view_angle_deg=180))
+    kept, dropped = retriangulate_face_from_front(
+        det, first, cameras, group, names, TriangulateConfig(max_face_view_angle_deg=180)
+    )
+    assert kept is first and not dropped.any()
+    assert np.nanmedian(np.linalg.norm(first.xyz[0, face] - truth[0, face], axis=-1)) > 0.15  # the back face won
+
+    res, dropped = retriangulate_face_from_front(det, first, cameras, group, names, TriangulateConfig())
+    assert dropped[0].tolist() == sides.tolist()
+    np.testing.assert_allclose(res.xyz[0, face], truth[0, face], atol=1e-6)
+    assert (res.inlier_views[0, face] == 3).all() and not res.inlier_mask[0][np.ix_(sides, face)].any()
+    np.testing.assert_array_equal(res.xyz[0, ~face], first.xyz[0, ~face])
+
+    no_ears = first.xyz.copy()
+    no_ears[0, names.index("body25.LEar")] = np.nan
+    assert np.isnan(face_view_angles(no_ears, names, cameras.centres_world)).all()
+    blind = Triangulation(no_ears, first.confidence, first.inlier_views, first.reprojection_error, first.inlier_mask)
+    assert not retriangulate_face_from_front(det, blind, cameras, group, names, TriangulateConfig())[1].any()
+
+
+def test_a_face_whose_nose_and_pupils_miss_the_head_is_dropped(caplog):
+    """`face_head_gap`: the median of the nose-tip / pupil distances to the body's nose / eyes (known answers: 3
+    pairs, 2 pairs, none); the stage drops a face 90 mm off the head (two views agreeing on a face off in depth, as
+    on the 1080p test renders), keeps one 30 mm off and one it cannot compare."""
+    import logging
+
+    from totalcapture.pipeline.stages.triangulate import drop_detached
+    from totalcapture.schemas.keypoints import TOTAL_137
+    from totalcapture.tasks.capture.triangulation import face_head_gap
+
+    names = list(TOTAL_137.names)
+    ix = names.index
+    xyz = np.zeros((3, len(names), 3))
+    xyz[:, ix("body25.Nose")] = [0.0, 1.6, 0.1]
+    xyz[:, ix("body25.REye")] = [-0.03, 1.64, 0.08]
+    xyz[:, ix("body25.LEye")] = [0.03, 1.64, 0.08]
+    xyz[:, TOTAL_137.slices["face70"]] = [0.0, 1.6, 0.05]
+    offsets = {0: ([0.09, 0, 0], [0.0, 0.09, 0], [0.0, 0.0, 0.2]), 1: ([0.01, 0, 0], [0.03, 0, 0], [0.05, 0, 0])}
+    for p, offs in offsets.items():
+        for (face_kp, head_kp), off in zip((("NoseBridge3", "Nose"), ("RPupil", "REye"), ("LPupil", "LEye")), offs):
+            xyz[p, ix(f"face70.{face_kp}")] = xyz[p, ix(f"body25.{head_kp}")] + off
+    xyz[1, ix("face70.LPupil")] = np.nan  # two pairs left: 10 and 30 mm
+    xyz[2, ix("face70.NoseBridge3")] = xyz[2, ix("face70.RPupil")] = xyz[2, ix("face70.LPupil")] = np.nan
+    np.testing.assert_allclose(face_head_gap(xyz, names)[:2], [0.09, 0.02], atol=1e-12)
+    assert np.isnan(face_head_gap(xyz, names)[2])
+
+    xyzc = np.concatenate([xyz, np.ones(xyz.shape[:2] + (1,))], axis=-1)
+    views, error = np.full(xyz.shape[:2], 4), np.ones(xyz.shape[:2])
+    caplog.set_level(logging.WARNING)
+    drop_detached(xyzc, views, error, TriangulateConfig(), frame=5)
+    face = TOTAL_137.slices["face70"]
+    assert np.isnan(xyzc[0, face, :3]).all() and (views[0, face] == 0).all() and np.isnan(error[0, face]).all()
+    assert np.isfinite(xyzc[0, TOTAL_137.slices["body25"], :3]).all()
+    assert (views[1:, face] == 4).all()
+    assert "frame 5 person 0: the face's nose and pupils lie 90 mm from the body's nose and eyes" in caplog.text
