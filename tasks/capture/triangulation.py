@@ -287,7 +287,9 @@ def retriangulate_face_from_front(
     keypoints lie tens of pixels off (on the simulator's 1080p renders through the built-in detector: a median of
     3-4 px within 20 degrees of the face's front, 44-65 px beyond 50 degrees); two such views agree on a face
     centimetres off in depth. Views more than `config.max_face_view_angle_deg` off the face's front
-    (`face_view_angles`, from the body's keypoints in `res`) lose their face detections; a person whose forward
+    (`face_view_angles`, from the body's keypoints in `res`) lose their face detections where enough views
+    (`config.min_views_face`) see the face from the front to triangulate it without them; otherwise (a sparse rig,
+    a detector accurate in profile) every view stays and `face_head_gap` is the check. A person whose forward
     direction is unknown (no nose or ear) keeps every view.
 
     Args:
@@ -307,7 +309,9 @@ def retriangulate_face_from_front(
     face_det = detections[:, :, face]
     seen = (np.isfinite(face_det).all(axis=-1) & (face_det[..., 2] > 0)).any(axis=-1)  # (frame, view)
     with np.errstate(invalid="ignore"):
-        dropped = seen & (angles > config.max_face_view_angle_deg)
+        away = angles > config.max_face_view_angle_deg
+        front = seen & (angles <= config.max_face_view_angle_deg)
+    dropped = seen & away & (front.sum(axis=1) >= config.min_views_face)[:, None]
     if not dropped.any():
         return res, dropped
     rows = np.nonzero(dropped.any(axis=1))[0]

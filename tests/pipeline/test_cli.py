@@ -60,8 +60,11 @@ def test_sweep_reuses_ingest_and_prints_metrics(sample_seq, tmp_path, capsys):
     assert [ln.split()[0] for ln in lines[1:]] == ["4", "12", "40"]
     computed = [int(ln.split()[2]) for ln in lines[1:]]
     assert computed == [16, 8, 8]  # ingest (8 frames) runs once, triangulation once per value
-    views = [float(ln.split()[lines[0].split().index("inlier_views")]) for ln in lines[1:]]
-    assert views[0] <= views[1] <= views[2]  # a looser threshold admits more views
+    header = lines[0].split()
+    views = [float(ln.split()[header.index("inlier_views")]) for ln in lines[1:]]
+    share = [float(ln.split()[header.index("triangulated")]) for ln in lines[1:]]
+    inliers = [v * s for v, s in zip(views, share)]  # inlier detections per keypoint slot (the mean of
+    assert inliers[0] <= inliers[1] <= inliers[2]  # inlier_views is over the triangulated points only)
     assert main(args + ["--set", "triangulate.nope=1"]) == 2
     assert "triangulate has no parameter 'nope'" in capsys.readouterr().err
     assert main(args + ["--set", "triangulate.min_confidence=0.1,7"]) == 2

@@ -17,6 +17,7 @@ from totalcapture.pipeline.engine.runner import run_pipeline
 from totalcapture.pipeline.io import layout
 from totalcapture.pipeline.io.panoptic import discover_sequence, openpose_path, read_openpose, write_openpose
 from totalcapture.pipeline.sim.crowd_sample import write_crowd
+from totalcapture.pipeline.stages.triangulate import triangulate_frame
 from totalcapture.schemas.config import PipelineConfig, TriangulateConfig
 from totalcapture.schemas.keypoints import TOTAL_137
 from totalcapture.tasks.capture.triangulation import triangulate
@@ -127,9 +128,12 @@ def test_max_people_one_is_the_single_person_pipeline(sample_seq, tmp_path):
     det = _array(res, "ingest", "detections2d")
     expected = np.stack([[read_openpose(openpose_path(sample_seq, c, f))[0] for c in cams] for f in manifest.frames])
     np.testing.assert_array_equal(det, expected[:, None])  # the most confident person of each view, as before
-    tri = triangulate(expected.astype(np.float64), manifest.rig.arrays(cams), TOTAL_137.group, TriangulateConfig())
+    rig = manifest.rig.arrays(cams)
+    tri = np.stack(
+        [triangulate_frame(e[None], rig, TriangulateConfig(), f)["keypoints3d"] for f, e in enumerate(expected)]
+    )
     kp = _array(res, "triangulate", "keypoints3d")
-    np.testing.assert_array_equal(kp[:, 0, :, :3], tri.xyz.astype(np.float32))
+    np.testing.assert_array_equal(kp, tri)  # the one-person triangulation, its face gates included
     assert (_array(res, "ingest", "persons_found") == -1).all()  # no association was run
 
 

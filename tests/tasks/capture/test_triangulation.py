@@ -266,8 +266,8 @@ def test_a_face_is_triangulated_from_the_views_that_see_its_front():
     The angles are the cameras' azimuths (known answer). The three cameras within 30 degrees of the face's front see
     it where it is; the five at the sides and the back agree on a face 0.2 m behind (a face detector's answer on the
     back of a head, as on the 1080p renders through the built-in detector), so without the gate the most-inlier
-    hypothesis is the wrong face; with it (45 degrees) the face is exact and the body untouched. A head without
-    ears keeps every view."""
+    hypothesis is the wrong face; with it (45 degrees) the face is exact and the body untouched. With one front view
+    left (too few without the others) and for a head without ears every view stays."""
     from totalcapture.schemas.keypoints import GROUP_FACE, TOTAL_137
     from totalcapture.tasks.capture.triangulation import face_view_angles, retriangulate_face_from_front
 
@@ -305,6 +305,11 @@ def test_a_face_is_triangulated_from_the_views_that_see_its_front():
     np.testing.assert_allclose(res.xyz[0, face], truth[0, face], atol=1e-6)
     assert (res.inlier_views[0, face] == 3).all() and not res.inlier_mask[0][np.ix_(sides, face)].any()
     np.testing.assert_array_equal(res.xyz[0, ~face], first.xyz[0, ~face])
+
+    lone = det.copy()  # one view left that sees the front: too few to triangulate without the others
+    lone[0][np.ix_(np.isin(azimuths, [30, -30]), face)] = np.nan
+    lone_first = triangulate(lone, cameras, group, TriangulateConfig())
+    assert retriangulate_face_from_front(lone, lone_first, cameras, group, names, TriangulateConfig())[0] is lone_first
 
     no_ears = first.xyz.copy()
     no_ears[0, names.index("body25.LEar")] = np.nan
