@@ -54,9 +54,10 @@ class TriangulateConfig(StrictModel):
     views agreed on a face centimetres off in depth. On the dev seeds' 1080p renders through the built-in detector
     the faces kept lie 15-42 mm from the head by this measure."""
     max_face_view_angle_deg: float = Field(45.0, gt=0.0, le=180.0)
-    """A view whose camera lies more than this off the face's front (the angle at the nose between the face's
-    forward direction, nose minus the middle of the ears, and the camera) does not triangulate the face: a face
-    detector's keypoints on a profile or the back of a head are tens of pixels off
+    """A face keypoint that `min_views_face` views within this angle of the face's front detect (the angle at the
+    nose between the face's forward direction, nose minus the middle of the ears, and the camera) is triangulated
+    from them, and from the other views only where their detection lies within `inlier_threshold_px` of that point:
+    a face detector's keypoints on a profile or the back of a head can be tens of pixels off
     (`tasks.capture.triangulation.retriangulate_face_from_front`). 180 keeps every view."""
 
 

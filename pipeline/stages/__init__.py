@@ -343,7 +343,7 @@ STAGES: list[Stage] = [
             ),
         },
         config_section="triangulate",
-        version="5",
+        version="6",
         keypoints_artifact="keypoints3d",
         dim_sizes=_triangulate_sizes,
         block=CHEAP_BLOCK,

@@ -32,7 +32,12 @@ from dataclasses import dataclass
 import numpy as np
 from totalcapture.schemas.config import TriangulateConfig
 from totalcapture.schemas.keypoints import GROUP_BODY, GROUP_FACE, GROUP_HAND
-from totalcapture.tasks.geometry.camera import CameraArrays, projection_matrices, undistort_normalized_xy
+from totalcapture.tasks.geometry.camera import (
+    CameraArrays,
+    project_points,
+    projection_matrices,
+    undistort_normalized_xy,
+)
 
 # Problems (frame x keypoint) per block, chosen so that the RANSAC scoring arrays
 # (problem, hypothesis, view, 3) float64 stay around 16 MB.
@@ -281,16 +286,19 @@ def retriangulate_face_from_front(
     names,
     config: TriangulateConfig,
 ) -> tuple[Triangulation, np.ndarray]:
-    """`res` with each person's face triangulated again from the views that see it from the front only.
+    """`res` with each person's face keypoints triangulated again from the views that see the face from the front,
+    and from the other views only where they agree with those.
 
     A face detector still returns a face for a camera that sees a profile or the back of the head, and there its
-    keypoints lie tens of pixels off (on the simulator's 1080p renders through the built-in detector: a median of
-    3-4 px within 20 degrees of the face's front, 44-65 px beyond 50 degrees); two such views agree on a face
-    centimetres off in depth. Views more than `config.max_face_view_angle_deg` off the face's front
-    (`face_view_angles`, from the body's keypoints in `res`) lose their face detections where enough views
-    (`config.min_views_face`) see the face from the front to triangulate it without them; otherwise (a sparse rig,
-    a detector accurate in profile) every view stays and `face_head_gap` is the check. A person whose forward
-    direction is unknown (no nose or ear) keeps every view.
+    keypoints can lie tens of pixels off (on the simulator's 1080p renders through the built-in detector: a median
+    of 3-4 px within 20 degrees of the face's front, 44-65 px beyond 50 degrees); two such views agree on a face
+    centimetres off in depth. A view is off the front where its camera lies more than
+    `config.max_face_view_angle_deg` from the face's forward direction (`face_view_angles`, from the body's
+    keypoints in `res`). Each face keypoint that at least `config.min_views_face` front views detect is
+    triangulated from them; a detection of the other views is then kept only if it lies within
+    `config.inlier_threshold_px` (scaled by the image diagonal) of that point's projection, and the keypoint is
+    triangulated again from the front views and the views kept. A keypoint too few front views detect (a sparse
+    rig; a person whose forward direction is unknown) keeps `res`'s point, for `face_head_gap` to check.
 
     Args:
         detections: (frame, view, keypoint, 3) as `triangulate` (persons as frames).
@@ -298,35 +306,49 @@ def retriangulate_face_from_front(
         keypoint_group, names: (keypoint,) the keypoints' groups and TOTAL_137 names.
 
     Returns:
-        The new triangulation (face keypoints replaced, the others as in `res`) and the (frame, view) bool mask of
-        views whose face detections were dropped.
+        The new triangulation (face keypoints replaced where the front views see them, the rest as in `res`) and
+        the (frame, view) bool mask of views that lost a face detection.
     """
-    face = np.asarray(keypoint_group) == GROUP_FACE
+    group = np.asarray(keypoint_group)
+    face = group == GROUP_FACE
     dropped = np.zeros(detections.shape[:2], bool)
     if config.max_face_view_angle_deg >= 180.0 or not face.any():
         return res, dropped
     angles = face_view_angles(res.xyz, names, cameras.centres_world)  # (frame, view), NaN: unknown
-    face_det = detections[:, :, face]
-    seen = (np.isfinite(face_det).all(axis=-1) & (face_det[..., 2] > 0)).any(axis=-1)  # (frame, view)
     with np.errstate(invalid="ignore"):
+        front = angles <= config.max_face_view_angle_deg
         away = angles > config.max_face_view_angle_deg
-        front = seen & (angles <= config.max_face_view_angle_deg)
-    dropped = seen & away & (front.sum(axis=1) >= config.min_views_face)[:, None]
-    if not dropped.any():
+    face_det = detections[:, :, face]  # (frame, view, face keypoint, 3)
+    valid = np.isfinite(face_det).all(axis=-1) & (face_det[..., 2] > 0)
+    fronted = (valid & front[..., None]).sum(axis=1) >= config.min_views_face  # (frame, face keypoint)
+    contested = fronted & (valid & away[..., None]).any(axis=1)
+    rows = np.nonzero(contested.any(axis=1))[0]
+    if rows.size == 0:
         return res, dropped
-    rows = np.nonzero(dropped.any(axis=1))[0]
-    sub_det = face_det[rows].copy()
-    sub_det[dropped[rows]] = np.nan
-    sub = triangulate(sub_det, cameras, np.asarray(keypoint_group)[face], config)
-    cols = np.nonzero(face)[0]
+    det, ok, fr = face_det[rows], valid[rows], front[rows]
+    sub_group = group[face]
+    from_front = triangulate(np.where(fr[:, :, None, None], det, np.nan), cameras, sub_group, config)
+    uv = project_points(from_front.xyz, cameras.K, cameras.dist, cameras.R, cameras.t).uv  # (view, row, kp, 2)
+    miss = np.linalg.norm(det[..., :2] - uv.transpose(1, 0, 2, 3), axis=-1)  # (row, view, kp) px, NaN: no point
+    gate = config.inlier_threshold_px * np.hypot(*cameras.image_sizes().T.astype(np.float64))
+    gate /= config.reference_diagonal_px  # (view,)
+    with np.errstate(invalid="ignore"):
+        agree = miss <= gate[None, :, None]
+    keep = ok & (fr[:, :, None] | agree)
+    final = triangulate(np.where(keep[..., None], det, np.nan), cameras, sub_group, config)
+    use = fronted[rows]  # (row, kp): the front views decide these keypoints
+    lost = ok & ~keep & use[:, None, :]
+    dropped[rows] = lost.any(axis=2)
+    r_idx, k_idx = np.nonzero(use)
+    cols = np.nonzero(face)[0][k_idx]
+    f_idx = rows[r_idx]
     xyz, conf, n_in = res.xyz.copy(), res.confidence.copy(), res.inlier_views.copy()
     err, mask = res.reprojection_error.copy(), res.inlier_mask.copy()
-    ix = np.ix_(rows, cols)
-    xyz[ix] = sub.xyz
-    conf[ix] = sub.confidence
-    n_in[ix] = sub.inlier_views
-    err[ix] = sub.reprojection_error
-    mask[np.ix_(rows, np.arange(mask.shape[1]), cols)] = sub.inlier_mask
+    xyz[f_idx, cols] = final.xyz[r_idx, k_idx]
+    conf[f_idx, cols] = final.confidence[r_idx, k_idx]
+    n_in[f_idx, cols] = final.inlier_views[r_idx, k_idx]
+    err[f_idx, cols] = final.reprojection_error[r_idx, k_idx]
+    mask[f_idx, :, cols] = final.inlier_mask[r_idx, :, k_idx]
     return Triangulation(xyz, conf, n_in, err, mask), dropped
 
 

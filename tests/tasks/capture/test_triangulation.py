@@ -264,10 +264,11 @@ def _ring_cameras(angles_deg, radius=3.0):
 def test_a_face_is_triangulated_from_the_views_that_see_its_front():
     """`face_view_angles` / `retriangulate_face_from_front`: a head at the origin facing +x, 8 cameras around it.
     The angles are the cameras' azimuths (known answer). The three cameras within 30 degrees of the face's front see
-    it where it is; the five at the sides and the back agree on a face 0.2 m behind (a face detector's answer on the
+    it where it is; the five at the sides and the back agree on a face 0.25 m behind and aside (a face detector's answer on the
     back of a head, as on the 1080p renders through the built-in detector), so without the gate the most-inlier
-    hypothesis is the wrong face; with it (45 degrees) the face is exact and the body untouched. With one front view
-    left (too few without the others) and for a head without ears every view stays."""
+    hypothesis is the wrong face; with it (45 degrees) the face is exact and the body untouched. Side views that
+    agree with the front ones stay. With one front view left (too few without the others) and for a head without
+    ears every view stays."""
     from totalcapture.schemas.keypoints import GROUP_FACE, TOTAL_137
     from totalcapture.tasks.capture.triangulation import face_view_angles, retriangulate_face_from_front
 
@@ -285,7 +286,7 @@ def test_a_face_is_triangulated_from_the_views_that_see_its_front():
     truth[0, face] = rng.normal(0, 0.04, (face.sum(), 3)) + [-0.03, 0.0, 0.0]
     det = _detect(truth, K, dist, R, t)  # (1, view, keypoint, 3)
     back_face = truth.copy()
-    back_face[0, face] += [-0.2, 0.0, 0.0]
+    back_face[0, face] += [-0.2, 0.12, 0.08]
     det_back = _detect(back_face, K, dist, R, t)
     sides = np.abs(np.array(azimuths)) > 45
     det[0][np.ix_(sides, face)] = det_back[0][np.ix_(sides, face)]
@@ -305,6 +306,12 @@ def test_a_face_is_triangulated_from_the_views_that_see_its_front():
     np.testing.assert_allclose(res.xyz[0, face], truth[0, face], atol=1e-6)
     assert (res.inlier_views[0, face] == 3).all() and not res.inlier_mask[0][np.ix_(sides, face)].any()
     np.testing.assert_array_equal(res.xyz[0, ~face], first.xyz[0, ~face])
+
+    honest = _detect(truth, K, dist, R, t)  # the side views right too (a detector good in profile): they stay
+    honest_first = triangulate(honest, cameras, group, TriangulateConfig())
+    again, none = retriangulate_face_from_front(honest, honest_first, cameras, group, names, TriangulateConfig())
+    assert not none.any() and (again.inlier_views[0, face] == len(azimuths)).all()
+    np.testing.assert_allclose(again.xyz[0, face], truth[0, face], atol=1e-6)
 
     lone = det.copy()  # one view left that sees the front: too few to triangulate without the others
     lone[0][np.ix_(np.isin(azimuths, [30, -30]), face)] = np.nan
