@@ -250,6 +250,9 @@ def face_head_gap(xyz: np.ndarray, names) -> np.ndarray:
     return out
 
 
+FACE_RADIUS_M = 0.2
+"""A face keypoint the front views put farther than this from the body's nose keeps every view's point
+(`retriangulate_face_from_front`): no face70 landmark lies that far from the nose."""
 FACE_DIRECTION = ("body25.Nose", "body25.LEar", "body25.REar")
 """The body keypoints the face's forward direction is read from: the nose minus the middle of the ears
 (`face_view_angles`)."""
@@ -336,7 +339,10 @@ def retriangulate_face_from_front(
         agree = miss <= gate[None, :, None]
     keep = ok & (fr[:, :, None] | agree)
     final = triangulate(np.where(keep[..., None], det, np.nan), cameras, sub_group, config)
-    use = fronted[rows]  # (row, kp): the front views decide these keypoints
+    nose = res.xyz[rows, list(names).index(FACE_DIRECTION[0])]  # (row, 3)
+    with np.errstate(invalid="ignore"):  # a front pair can meet far off (two near-parallel rays, one bad view)
+        on_head = np.linalg.norm(final.xyz - nose[:, None, :], axis=-1) <= FACE_RADIUS_M
+    use = fronted[rows] & on_head  # (row, kp): the front views decide these keypoints
     lost = ok & ~keep & use[:, None, :]
     dropped[rows] = lost.any(axis=2)
     r_idx, k_idx = np.nonzero(use)

@@ -267,7 +267,8 @@ def test_a_face_is_triangulated_from_the_views_that_see_its_front():
     it where it is; the five at the sides and the back agree on a face 0.25 m behind and aside (a face detector's answer on the
     back of a head, as on the 1080p renders through the built-in detector), so without the gate the most-inlier
     hypothesis is the wrong face; with it (45 degrees) the face is exact and the body untouched. Side views that
-    agree with the front ones stay. With one front view left (too few without the others) and for a head without
+    agree with the front ones stay; a keypoint the front views put 0.5 m off the nose keeps every view's point. With
+    one front view left (too few without the others) and for a head without
     ears every view stays."""
     from totalcapture.schemas.keypoints import GROUP_FACE, TOTAL_137
     from totalcapture.tasks.capture.triangulation import face_view_angles, retriangulate_face_from_front
@@ -312,6 +313,14 @@ def test_a_face_is_triangulated_from_the_views_that_see_its_front():
     again, none = retriangulate_face_from_front(honest, honest_first, cameras, group, names, TriangulateConfig())
     assert not none.any() and (again.inlier_views[0, face] == len(azimuths)).all()
     np.testing.assert_allclose(again.xyz[0, face], truth[0, face], atol=1e-6)
+    j = np.nonzero(face)[0][5]  # the front views meet 0.5 m off the nose for one keypoint: every view's point stays
+    far = truth.copy()
+    far[0, j] += [0.3, 0.3, 0.3]
+    wild = honest.copy()
+    wild[0][np.ix_(~sides, [j])] = _detect(far, K, dist, R, t)[0][np.ix_(~sides, [j])]
+    wild_first = triangulate(wild, cameras, group, TriangulateConfig())
+    kept_wild, _ = retriangulate_face_from_front(wild, wild_first, cameras, group, names, TriangulateConfig())
+    np.testing.assert_allclose(kept_wild.xyz[0, j], truth[0, j], atol=1e-6)
 
     lone = det.copy()  # one view left that sees the front: too few to triangulate without the others
     lone[0][np.ix_(np.isin(azimuths, [30, -30]), face)] = np.nan
