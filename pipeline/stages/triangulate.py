@@ -63,11 +63,31 @@ def triangulate_frame(
 
 
 def drop_detached(xyzc: np.ndarray, views: np.ndarray, error: np.ndarray, config, frame: int | None) -> None:
-    """Drop in place (NaN, confidence 0, no views) each person's face or hand whose keypoints' centre lies farther
-    from its body anchor than the config allows (`tasks.capture.triangulation.detached_parts`), and each face whose
+    """Drop in place (NaN, confidence 0, no views) each body wrist too far from its elbow to be one
+    (`tasks.capture.triangulation.stray_wrists`: its hand is then kept), each face or hand whose keypoints' centre lies
+    farther from its body anchor than the config allows (`tasks.capture.triangulation.detached_parts`), and each face whose
     nose and pupils lie too far from the body's head (`face_head_gap`), with a warning."""
-    from totalcapture.tasks.capture.triangulation import PART_ANCHORS, detached_parts, face_head_gap
+    from totalcapture.tasks.capture.triangulation import (
+        FOREARM_MAX_M,
+        PART_ANCHORS,
+        WRIST_ELBOWS,
+        detached_parts,
+        face_head_gap,
+        stray_wrists,
+    )
 
+    wrists = list(WRIST_ELBOWS)
+    for p, j in zip(*np.nonzero(stray_wrists(xyzc[..., :3], TOTAL_137.names))):
+        log.warning(
+            "triangulate: frame %s person %d: the body's %s lies more than %.2f m from its elbow; the wrist is dropped "
+            "(its hand is kept)",
+            frame,
+            p,
+            wrists[j].split(".")[1],
+            FOREARM_MAX_M,
+        )
+        i = TOTAL_137.names.index(wrists[j])
+        _drop(xyzc, views, error, p, slice(i, i + 1))
     parts = list(PART_ANCHORS)
     limits = {part: config.max_face_offset_m if part == "face70" else config.max_hand_offset_m for part in parts}
     far = detached_parts(xyzc[..., :3], TOTAL_137.names, limits)

@@ -202,6 +202,23 @@ PART_ANCHORS = {"face70": "body25.Nose", "hand_left": "body25.LWrist", "hand_rig
 """The body keypoint each detected part hangs from (`detached_parts`)."""
 
 
+WRIST_ELBOWS = {"body25.LWrist": "body25.LElbow", "body25.RWrist": "body25.RElbow"}
+FOREARM_MAX_M = 0.45
+"""A body wrist farther than this from its elbow is a bad triangulation, not an arm (forearms are 0.2-0.3 m long):
+`stray_wrists`."""
+
+
+def stray_wrists(xyz: np.ndarray, names) -> np.ndarray:
+    """(person, 2) bool, wrists in `WRIST_ELBOWS` order: the body's wrist lies more than `FOREARM_MAX_M` from its
+    elbow (both triangulated). On a realistic 8-view simulation (seed 201) a wrist two views agreed on lay 0.49 m
+    from its hand, and the hand, 25 mm from the truth, was dropped as detached from it."""
+    names = list(names)
+    wrist = xyz[:, [names.index(w) for w in WRIST_ELBOWS]]
+    elbow = xyz[:, [names.index(e) for e in WRIST_ELBOWS.values()]]
+    with np.errstate(invalid="ignore"):
+        return np.linalg.norm(wrist - elbow, axis=-1) > FOREARM_MAX_M
+
+
 def detached_parts(xyz: np.ndarray, names, max_offset_m: dict[str, float]) -> np.ndarray:
     """Which parts lie too far from the body to be this person's: (person, part) bool, parts in `PART_ANCHORS` order.
 

@@ -369,3 +369,37 @@ def test_a_face_whose_nose_and_pupils_miss_the_head_is_dropped(caplog):
     assert np.isfinite(xyzc[0, TOTAL_137.slices["body25"], :3]).all()
     assert (views[1:, face] == 4).all()
     assert "frame 5 person 0: the face's nose and pupils lie 90 mm from the body's nose and eyes" in caplog.text
+
+
+def test_a_wrist_far_from_its_elbow_is_dropped_and_its_hand_kept(caplog):
+    """`stray_wrists`: a body wrist 0.5 m from its elbow (two views agreeing on a wrong wrist, seed 201 of a
+    realistic 8-view simulation) is dropped with a warning, and its hand, right where the true wrist is, is kept
+    rather than dropped as detached from that wrist; a wrist 0.27 m from its elbow and a missing elbow are kept."""
+    import logging
+
+    from totalcapture.pipeline.stages.triangulate import drop_detached
+    from totalcapture.schemas.keypoints import TOTAL_137
+    from totalcapture.tasks.capture.triangulation import stray_wrists
+
+    names = TOTAL_137.names
+    ix = names.index
+    xyz = np.full((3, len(names), 3), np.nan)
+    for p in range(3):
+        xyz[p, ix("body25.LElbow")] = [0.3, 1.1, 0.0]
+        xyz[p, ix("body25.LWrist")] = [0.3, 0.83, 0.0]  # a 0.27 m forearm
+        xyz[p, ix("body25.RElbow")] = [-0.3, 1.1, 0.0]
+        xyz[p, ix("body25.RWrist")] = [-0.3, 0.83, 0.0]
+        xyz[p, TOTAL_137.slices["hand_left"]] = [0.3, 0.78, 0.0]
+    xyz[0, ix("body25.LWrist")] = [0.3, 0.6, 0.0] + np.array([0.0, 0.0, 0.5])  # 0.71 m from the elbow
+    xyz[2, ix("body25.RElbow")] = np.nan
+    xyz[2, ix("body25.RWrist")] = [3.0, 0.0, 0.0]  # far from everything, but no elbow to tell
+    assert stray_wrists(xyz, names).tolist() == [[True, False], [False, False], [False, False]]
+    xyzc = np.concatenate([xyz, np.ones(xyz.shape[:2] + (1,))], axis=-1)
+    views, error = np.full(xyz.shape[:2], 3), np.ones(xyz.shape[:2])
+    caplog.set_level(logging.WARNING)
+    drop_detached(xyzc, views, error, TriangulateConfig(), frame=0)
+    assert np.isnan(xyzc[0, ix("body25.LWrist"), :3]).all() and views[0, ix("body25.LWrist")] == 0
+    assert np.isfinite(xyzc[:, TOTAL_137.slices["hand_left"], :3]).all()  # every left hand kept
+    assert (
+        "frame 0 person 0: the body's LWrist lies more than 0.45 m from its elbow; the wrist is dropped" in caplog.text
+    )
