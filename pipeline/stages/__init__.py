@@ -343,7 +343,7 @@ STAGES: list[Stage] = [
             ),
         },
         config_section="triangulate",
-        version="8",
+        version="9",
         keypoints_artifact="keypoints3d",
         dim_sizes=_triangulate_sizes,
         block=CHEAP_BLOCK,

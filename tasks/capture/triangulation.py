@@ -298,6 +298,24 @@ def face_view_angles(xyz: np.ndarray, names, centres: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
 
 
+FRONT_SPAN_DEG = 30.0
+"""The front views must see the face from directions at least this far apart (`front_span`) to triangulate it
+without the others: two close cameras fix its depth worse than good profile views do (on a realistic 8-view
+simulation at 960 x 540, dev seed 101, the face went from 8-19 mm a frame with every view to as much as 51 mm
+from the front pair; its front pairs span under 20 degrees, those that mend the 1080p dev faces 40 or more)."""
+
+
+def front_span(xyz: np.ndarray, names, centres: np.ndarray, views: np.ndarray) -> np.ndarray:
+    """(person,) degrees: the largest angle at the body's nose between two of `views` ((person, view) bool); 0
+    with fewer than two, or without a nose."""
+    nose = xyz[:, list(names).index(FACE_DIRECTION[0])]  # (person, 3)
+    rays = centres[None, :, :] - nose[:, None, :]
+    rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
+    pair = views[:, :, None] & views[:, None, :]
+    cos = np.where(pair, np.einsum("pvi,pwi->pvw", rays, rays), 1.0)
+    return np.nan_to_num(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).max(axis=(1, 2)))
+
+
 def retriangulate_face_from_front(
     detections: np.ndarray,
     res: Triangulation,
@@ -341,6 +359,7 @@ def retriangulate_face_from_front(
     face_det = detections[:, :, face]  # (frame, view, face keypoint, 3)
     valid = np.isfinite(face_det).all(axis=-1) & (face_det[..., 2] > 0)
     fronted = (valid & front[..., None]).sum(axis=1) >= config.min_views_face  # (frame, face keypoint)
+    fronted &= front_span(res.xyz, names, cameras.centres_world, front & valid.any(axis=2))[:, None] >= FRONT_SPAN_DEG
     contested = fronted & (valid & away[..., None]).any(axis=1)
     rows = np.nonzero(contested.any(axis=1))[0]
     if rows.size == 0:

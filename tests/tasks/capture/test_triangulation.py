@@ -268,7 +268,7 @@ def test_a_face_is_triangulated_from_the_views_that_see_its_front():
     back of a head, as on the 1080p renders through the built-in detector), so without the gate the most-inlier
     hypothesis is the wrong face; with it (45 degrees) the face is exact and the body untouched. Side views that
     agree with the front ones stay; a keypoint the front views put 0.5 m off the nose keeps every view's point. With
-    one front view left (too few without the others) and for a head without
+    two front views 10 degrees apart or one front view left (too few without the others) and for a head without
     ears every view stays."""
     from totalcapture.schemas.keypoints import GROUP_FACE, TOTAL_137
     from totalcapture.tasks.capture.triangulation import face_view_angles, retriangulate_face_from_front
@@ -326,6 +326,17 @@ def test_a_face_is_triangulated_from_the_views_that_see_its_front():
     lone[0][np.ix_(np.isin(azimuths, [30, -30]), face)] = np.nan
     lone_first = triangulate(lone, cameras, group, TriangulateConfig())
     assert retriangulate_face_from_front(lone, lone_first, cameras, group, names, TriangulateConfig())[0] is lone_first
+
+    close = [0, 10, 90, -90, 180]  # two front views 10 degrees apart: too close to fix the depth alone
+    Kc, dc, Rc, tc, wc = _ring_cameras(close)
+    cams_close = _cams(Kc, dc, Rc, tc, wc)
+    det_close = _detect(truth, Kc, dc, Rc, tc)
+    off = np.abs(np.array(close)) > 45
+    det_close[0][np.ix_(off, face)] = _detect(back_face, Kc, dc, Rc, tc)[0][np.ix_(off, face)]
+    close_first = triangulate(det_close, cams_close, group, TriangulateConfig())
+    assert retriangulate_face_from_front(det_close, close_first, cams_close, group, names, TriangulateConfig())[0] is (
+        close_first
+    )
 
     no_ears = first.xyz.copy()
     no_ears[0, names.index("body25.LEar")] = np.nan
