@@ -119,7 +119,7 @@ def triangulate(
     P_norm = np.concatenate([R, t[:, :, None]], axis=2)  # (view, 3, 4), normalized coordinates
     dlt_map, gn_map = _camera_maps(P_pix, P_norm)
     pair_i, pair_j = np.triu_indices(n_view, 1)
-    diag_scale = np.hypot(*cameras.image_sizes().T.astype(np.float64)) / config.reference_diagonal_px  # (view,)
+    diag_scale = _diagonal_scale(cameras, config)  # (view,)
     cams = _Cameras(
         K=K,
         K_inv=np.linalg.inv(K),
@@ -148,6 +148,11 @@ def triangulate(
         gate = np.repeat(base_gate[:, None], n_kp, 1)
     out = _triangulate_all(detections, cams, config, gate, min_views)
     return _apply_min_angle(out.result, cameras, config.min_angle_deg)
+
+
+def _diagonal_scale(cameras: CameraArrays, config: TriangulateConfig) -> np.ndarray:
+    """(view,) each camera's image diagonal / `config.reference_diagonal_px`: the factor its pixel gates scale by."""
+    return np.hypot(*cameras.image_sizes().T.astype(np.float64)) / config.reference_diagonal_px
 
 
 @dataclass(frozen=True)
@@ -369,8 +374,7 @@ def retriangulate_face_from_front(
     from_front = triangulate(np.where(fr[:, :, None, None], det, np.nan), cameras, sub_group, config)
     uv = project_points(from_front.xyz, cameras.K, cameras.dist, cameras.R, cameras.t).uv  # (view, row, kp, 2)
     miss = np.linalg.norm(det[..., :2] - uv.transpose(1, 0, 2, 3), axis=-1)  # (row, view, kp) px, NaN: no point
-    gate = config.inlier_threshold_px * np.hypot(*cameras.image_sizes().T.astype(np.float64))
-    gate /= config.reference_diagonal_px  # (view,)
+    gate = config.inlier_threshold_px * _diagonal_scale(cameras, config)  # (view,): `triangulate`'s smallest gate
     with np.errstate(invalid="ignore"):
         agree = miss <= gate[None, :, None]
     keep = ok & (fr[:, :, None] | agree)
