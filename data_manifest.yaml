@@ -155,6 +155,12 @@ artifacts:
       chunks: [1, -1, -1]
       compressor: zstd
       description: "mean reprojection error over the inlier views, pixels; NaN = unsupported"
+    face_views:
+      dims: [frame, person, view, keypoint, xyc]
+      dtype: float32
+      chunks: [1, -1, -1, -1, -1]
+      compressor: zstd
+      description: "the face detections the fits match in 2D: face keypoints without a 3D point, in the views that see the face's front, pixels (distorted image), confidence; NaN elsewhere"
   uncertainty:
     sigma:
       dims: [frame, person, keypoint]

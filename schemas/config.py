@@ -210,6 +210,13 @@ class FitWeightsConfig(StrictModel):
     with `adam.targets.learn_contour` (jaw targets regressed from such detections) wants `sigma_face`'s value."""
     robust_scale: float = Field(0.05, gt=0)
     """Cauchy scale of the keypoint term, metres: residuals much larger count less."""
+    sigma_face_px: float = Field(4.0, gt=0)
+    """Sigma of a face detection matched in 2D (a face keypoint without a 3D point, in a view that sees the face's
+    front: triangulate's `face_views`), pixels of a 1920-pixel-wide image (scaled by each view's width). The built-in
+    detector's face keypoints lie a median 3-4 px from the simulator's within 20 degrees of the face's front at
+    1080p (docs/accuracy.md)."""
+    robust_face_px: float = Field(10.0, gt=0)
+    """Cauchy scale of those 2D residuals, pixels of a 1920-pixel-wide image."""
     sigma_icp: float = Field(0.01, gt=0)
     """Point-to-plane sigma, metres."""
     icp_inside_weight: float = Field(1.0, gt=0, le=1)

@@ -58,7 +58,13 @@ class TriangulateConfig(StrictModel):
     nose between the face's forward direction, nose minus the middle of the ears, and the camera) is triangulated
     from them, and from the other views only where their detection lies within `inlier_threshold_px` of that point:
     a face detector's keypoints on a profile or the back of a head can be tens of pixels off
-    (`tasks.capture.triangulation.retriangulate_face_from_front`). 180 keeps every view."""
+    (`tasks.capture.triangulation.retriangulate_face_from_front`), where those views span at least
+    `FRONT_SPAN_DEG` (30) at the nose (two close cameras fix the depth worse than the others). 180 keeps every view."""
+    face_views: bool = True
+    """Hand the fits the face detections of the views within `max_face_view_angle_deg` of the face's front for the
+    face keypoints left without a 3D point (the `face_views` output; the fits match them in 2D,
+    `tasks.capture.reprojection`): on a rig that shows the face to one camera from the front the face is still
+    fitted. False: such a face follows the head."""
 
 
 __all__ = ["TriangulateConfig"]

@@ -153,8 +153,9 @@ def fit_icp_stage(name: str, after: str, description: str) -> Stage:
         "frame": Input("context.frame"),
         "masks": Input("silhouettes.masks"),
         "cameras": Input("context.cameras"),
+        "face_views": Input("triangulate.face_views"),
     }
-    return fit_stage(name, fit_icp_frame, inputs, "fit_icp", "11", description)
+    return fit_stage(name, fit_icp_frame, inputs, "fit_icp", "12", description)
 
 
 def flow_stage(name: str, after: str, description: str) -> Stage:
@@ -174,12 +175,13 @@ def flow_stage(name: str, after: str, description: str) -> Stage:
         "count": Input("pointcloud.count", optional=True),
         "manifest": Input("context.manifest"),
         "frame": Input("context.frame"),
+        "face_views": Input("triangulate.face_views", optional=True),
     }
     if after.startswith("flow_"):
         inputs["filled_before"] = Input(f"{after}.filled", optional=True)
     outputs = {**FIT_ARRAYS, **FLOW_ARRAYS}
     return fit_stage(
-        name, flow_frame, inputs, "flow", "10", description, outputs, dim_sizes=_flow_sizes, summarize=summarize_flow
+        name, flow_frame, inputs, "flow", "11", description, outputs, dim_sizes=_flow_sizes, summarize=summarize_flow
     )
 
 
@@ -341,9 +343,14 @@ STAGES: list[Stage] = [
                 "float32",
                 "mean reprojection error over the inlier views, pixels; NaN = unsupported",
             ),
+            "face_views": output(
+                "frame person view keypoint xyc",
+                "float32",
+                "the face detections the fits match in 2D: face keypoints without a 3D point, in the views that see the face's front, pixels (distorted image), confidence; NaN elsewhere",
+            ),
         },
         config_section="triangulate",
-        version="9",
+        version="10",
         keypoints_artifact="keypoints3d",
         dim_sizes=_triangulate_sizes,
         block=CHEAP_BLOCK,
@@ -443,9 +450,14 @@ STAGES: list[Stage] = [
     fit_stage(
         "fit_keypoints",
         fit_keypoints_frame,
-        {"keypoints3d": Input("triangulate.keypoints3d"), "params": Input("fit_torso.params")},
+        {
+            "keypoints3d": Input("triangulate.keypoints3d"),
+            "params": Input("fit_torso.params"),
+            "face_views": Input("triangulate.face_views"),
+            "cameras": Input("context.cameras"),
+        },
         config_section="fit_keypoints",
-        version="6",
+        version="7",
         description="phase 2: all keypoints, weak priors, from the limbs turned towards them",
     ),
     Stage(

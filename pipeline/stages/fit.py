@@ -121,14 +121,39 @@ def fit_torso_frame(keypoints3d: np.ndarray, config: FitTorsoConfig) -> dict[str
     return _fit_outputs(res)
 
 
-def fit_keypoints_frame(keypoints3d: np.ndarray, params: np.ndarray, config: FitKeypointsConfig):
-    """Phase 2: all keypoints, all parameters, weak priors, from the torso fit (`params` (person, param))."""
+def fit_keypoints_frame(
+    keypoints3d: np.ndarray,
+    params: np.ndarray,
+    config: FitKeypointsConfig,
+    face_views: np.ndarray | None = None,
+    cameras=None,
+):
+    """Phase 2: all keypoints, all parameters, weak priors, from the torso fit (`params` (person, param)); the face
+    keypoints without a 3D point matched in 2D where `face_views` (person, view, keypoint, xyc) has detections
+    (`views_2d`)."""
     from totalcapture.tasks.capture.fitting import FitPhase, fit_frame
 
     fm = fit_model(config.model, 1, model_source(config))
     phase = FitPhase.keypoints(config)
-    res = fit_persons(fm, keypoints3d, params, lambda p, kp, x0: fit_frame(fm, kp, TOTAL_137.names, x0, phase))
-    return _fit_outputs(res)
+
+    def fit_one(p, kp, x0):
+        return fit_frame(fm, kp, TOTAL_137.names, x0, phase, views2d=views_2d(fm, face_views, cameras, p, config))
+
+    return _fit_outputs(fit_persons(fm, keypoints3d, params, fit_one))
+
+
+def views_2d(fm, face_views: np.ndarray | None, cameras, person: int, config):
+    """Person `person`'s detections of `face_views` (person, view, keypoint, xyc) for the fits' reprojection term
+    (`tasks.capture.reprojection.KeypointViews`, sigma and Cauchy scale from `config.weights`), or None (no such
+    detections, or no `face_views` input: a store written before triangulate had it)."""
+    if face_views is None or cameras is None or not np.isfinite(face_views[person, ..., 0]).any():
+        return None
+    from totalcapture.tasks.capture.reprojection import KeypointViews
+
+    w = config.weights
+    return KeypointViews.from_detections(
+        face_views[person], cameras, fm.keypoint_target_index, w.sigma_face_px, w.robust_face_px
+    )
 
 
 def fit_icp_frame(
@@ -146,6 +171,7 @@ def fit_icp_frame(
     track_frames: np.ndarray | None = None,
     masks: np.ndarray | None = None,
     cameras=None,
+    face_views: np.ndarray | None = None,
 ):
     """Phase 3: keypoints + point-to-plane ICP (new correspondences per solve) + seams + priors, and the silhouette
     term where the `silhouettes` stage ran (`masks` (view, mask_y, mask_x) uint8, `cameras` the fitting views): in
@@ -155,7 +181,7 @@ def fit_icp_frame(
     `min_matches`) the frame is fitted without the ICP term (icp_matches = 0 records it). identity (person, param)
     with identity_fixed (person,): the sequence identity, set and held fixed where `identity_fixed` says so (with
     several people, only in the frames where the slot holds the track the identity is of: `identity_track`,
-    `track_id`, `track_frames`, `frame`; see `identity_here`).
+    `track_id`, `track_frames`, `frame`; see `identity_here`). face_views: as `fit_keypoints_frame`'s.
     """
     from totalcapture.tasks.capture.fitting import FitPhase, fit_frame
 
@@ -188,6 +214,7 @@ def fit_icp_frame(
             phase_p,
             cloud=cloud if shares is None else shares[p],
             silhouettes=silhouettes,
+            views2d=views_2d(fm, face_views, cameras, p, config),
         )
 
     return _fit_outputs(fit_persons(fm, keypoints3d, params, fit_one))

@@ -22,6 +22,7 @@ from totalcapture.pipeline.stages.fit import (
     identity_here,
     model_source,
     summarize_fit,
+    views_2d,
 )
 from totalcapture.schemas.config import FlowConfig
 from totalcapture.schemas.keypoints import TOTAL_137
@@ -291,6 +292,7 @@ def flow_frame(
     identity_track: np.ndarray | None = None,
     track_id: np.ndarray | None = None,
     track_frames: np.ndarray | None = None,
+    face_views: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """One optical-flow propagation pass at frame t.
 
@@ -298,7 +300,8 @@ def flow_frame(
     absent); keypoints3d: (person, keypoint, xyzc) or None; identity: (person, param) the sequence identity with
     `identity_fixed` (person,); points, normals: (point, xyz) padded cloud with `count` valid points;
     filled_before: (person,) the previous flow pass's `filled` (None for the first pass); identity_track, track_id,
-    track_frames: several people, see `identity_here`.
+    track_frames: several people, see `identity_here`; face_views: (person, view, keypoint, xyc) the face
+    detections matched in 2D (`views_2d`), or None.
     Outputs the fit stages' arrays plus propagated (person, candidate=2 (from t-1, from t+1), flow_vertex, xyz)
     float32 metres, support (person, candidate, flow_vertex) int16 views, filled (person,) int8.
     """
@@ -393,7 +396,14 @@ def flow_frame(
         vt = VertexTargets(plan, ids, cand, conf, config.sigma_vertex, config.vertex_robust_scale)
         try:
             res = fit_frame(
-                fm, kp, TOTAL_137.names, x0, phase, cloud=cloud if shares is None else shares[p], vertex_targets=vt
+                fm,
+                kp,
+                TOTAL_137.names,
+                x0,
+                phase,
+                cloud=cloud if shares is None else shares[p],
+                vertex_targets=vt,
+                views2d=views_2d(fm, face_views, cameras, p, config),
             )
         except FitError as exc:
             raise FrameError(str(exc)) from exc

@@ -35,9 +35,10 @@ def triangulate_frame(
             person), (seq_frame,) and the views each slot uses, (seq_frame, person, view)): person k of the outputs
             is the track in slot k; None (single person): as given.
     Returns keypoints3d (person, keypoint, xyzc) float32 metres + confidence, inlier_views (person, keypoint)
-    int16, reprojection_error (person, keypoint) float32 pixels.
+    int16, reprojection_error (person, keypoint) float32 pixels, face_views (person, view, keypoint, xyc) float32
+    pixels + confidence (`tasks.capture.triangulation.face_views`; all NaN with `config.face_views` off).
     """
-    from totalcapture.tasks.capture.triangulation import retriangulate_face_from_front, triangulate
+    from totalcapture.tasks.capture.triangulation import face_views, retriangulate_face_from_front, triangulate
 
     if track_source is not None:
         from totalcapture.pipeline.stages.people import to_track_slots
@@ -55,10 +56,15 @@ def triangulate_frame(
         )
     xyzc = np.concatenate([res.xyz, res.confidence[..., None]], axis=-1)
     drop_detached(xyzc, res.inlier_views, res.reprojection_error, config, frame)
+    if config.face_views:
+        in_2d = face_views(detections, xyzc[..., :3], cameras, TOTAL_137.group, TOTAL_137.names, config)
+    else:
+        in_2d = np.full(detections.shape, np.nan)
     return {
         "keypoints3d": xyzc.astype(np.float32),
         "inlier_views": res.inlier_views.astype(np.int16),
         "reprojection_error": res.reprojection_error.astype(np.float32),
+        "face_views": in_2d.astype(np.float32),
     }
 
 
@@ -125,7 +131,7 @@ def _drop(xyzc: np.ndarray, views: np.ndarray, error: np.ndarray, person: int, r
 
 
 def _triangulate_sizes(ctx: RunContext, config) -> dict[str, int]:
-    return {"keypoint": len(TOTAL_137)}
+    return {"view": len(ctx.manifest.rig.fit_cameras), "keypoint": len(TOTAL_137)}
 
 
 def summarize_triangulation(inst: Instance, done: np.ndarray) -> dict[str, float]:
@@ -141,4 +147,6 @@ def summarize_triangulation(inst: Instance, done: np.ndarray) -> dict[str, float
         out[f"triangulated_{name}"] = float(ok[..., sl].mean())
     out["reproj_err_px"] = float(np.nanmean(err[ok])) if ok.any() else float("nan")
     out["inlier_views"] = float(views[ok].mean()) if ok.any() else 0.0
+    face_2d = np.isfinite(inst.read_all("face_views")[done][..., 0]).any(axis=2)  # (frame, person, keypoint)
+    out["face_in_2d"] = float(face_2d.any(axis=-1).mean())
     return out

@@ -10,6 +10,9 @@ Jacobians of `tasks.models.lbs`:
   with a KD-tree once per solve, kept when within `max_distance` and when the normals agree within
   `max_normal_angle_deg`; hand and face vertices are masked out (paper footnote); a vertex inside the cloud
   (``n_i^T (v_j - x_i) < 0``, under clothing) counts `icp_inside_weight` times;
+- keypoints2d (optional, `tasks.capture.reprojection`): ``sqrt(c) w (pi_c(J_k V) - uv) / sigma_px`` for 2D detections
+  of keypoints that have no 3D target (a face one camera sees from the front), Cauchy-reweighted between solves in
+  pixels; its cost is reported in the ``keypoints`` entry of the costs;
 - silhouette (optional, `tasks.capture.silhouette`): the signed distance (image pixels) of each contour-generator
   vertex's projection to the person mask's contour in every view, ``w D_c(pi_c(v_j)) / sigma_px``, pairs and
   Cauchy weights fixed per solve; its cost is reported in the ``icp`` entry of the costs (the surface terms);
@@ -32,6 +35,7 @@ import scipy.sparse as sp
 from totalcapture.schemas.config import FitIcpConfig, FitKeypointsConfig, FitTorsoConfig, FitWeightsConfig
 from totalcapture.schemas.keypoints import FACE_CONTOUR_NAMES
 from totalcapture.tasks.capture.limb_start import limb_start
+from totalcapture.tasks.capture.reprojection import KeypointViews
 from totalcapture.tasks.capture.silhouette import SilhouetteTargets
 from totalcapture.tasks.capture.solver import LMSettings, NormalEquations, levenberg_marquardt
 from totalcapture.tasks.geometry.mesh import match_to_cloud, vertex_normals
@@ -471,6 +475,9 @@ class _Problem:
     sil_ids: np.ndarray | None = None  # (m,) output vertices of the pairs
     sil_plan: lbs.MapPlan | None = None
     sil_scale: np.ndarray | None = None  # (n,) robust weight * term weight / sigma_px
+    views2d: KeypointViews | None = None
+    """2D detections of the reprojection term (keypoints without a 3D target), or None."""
+    views2d_scale: np.ndarray | None = None  # (n,) weight * robust weight of each detection
 
     def __post_init__(self):
         self._keypoint_states = _ForwardCache(self.fm.model, lambda x: keypoint_state(self.fm, x))
@@ -507,6 +514,10 @@ class _Problem:
         r = ((kp[rows] - self.targets[rows]) * kp_scale).ravel()
         jb = (jk[rows] * kp_scale[:, :, None]).reshape(r.size, jk.shape[-1]) if want_jac else None
         terms.append(("keypoints", r, jb, kcols))
+        if self.views2d is not None:
+            r, g = self.views2d.residuals(kp, self.views2d_scale, want_jac)
+            jb = np.einsum("na,nap->np", g, jk[self.views2d.residual_rows]) if want_jac else None
+            terms.append(("keypoints2d", r, jb, kcols))
         if with_icp:
             v = out.verts[self.fm.icp_vertices[self.icp_rows]]
             r = np.einsum("ma,ma->m", self.icp_normals, v - self.icp_points) / self.weights.sigma_icp
@@ -698,6 +709,12 @@ class _Problem:
                 side = np.where(r < 0, self.weights.icp_inside_weight, 1.0)  # r < 0 exactly where inside
                 proj = self.icp_normals * (side / self.weights.sigma_icp)[:, None]
                 _projected_gram(jtj, jtr, lbs.padded_data(jac), self._groups("icp", plan, self.icp_rows), proj, r)
+            elif name == "keypoints2d":
+                plan = lbs.keypoint_plan(model)
+                jac = lbs.map_jacobian(model, state, plan, sparse=True, columns=self.keep)
+                _, g = self.views2d.residuals(state.keypoints, self.views2d_scale, True)
+                rows2 = self.views2d.residual_rows
+                _projected_gram(jtj, jtr, lbs.padded_data(jac), self._groups("keypoints2d", plan, rows2), g, r)
             elif name == "silhouette":
                 jac = lbs.map_jacobian(model, state, self.sil_plan, sparse=True, columns=self.keep)
                 _, g = self._silhouette(state.verts, True)
@@ -855,6 +872,7 @@ def fit_frame(
     solve=None,
     vertex_targets: VertexTargets | None = None,
     silhouettes: SilhouetteTargets | None = None,
+    views2d: KeypointViews | None = None,
 ) -> FitResult:
     """One fitting phase.
 
@@ -872,6 +890,8 @@ def fit_frame(
         vertex_targets: 3D targets for a subset of vertices (`VertexTargets`), or None.
         silhouettes: the views' person masks as distance fields (`SilhouetteTargets`) for the silhouette term, or
             None; its pairs (contour vertices per view) are chosen once per solve, like ICP's correspondences.
+        views2d: 2D detections of keypoints without a 3D target for the reprojection term (`KeypointViews`), or
+            None; their Cauchy weights are recomputed per solve, like the keypoints'.
     """
     if not isinstance(phase, FitPhase):
         raise TypeError(f"phase: expected FitPhase, got {type(phase).__name__}")
@@ -902,6 +922,8 @@ def fit_frame(
         v_tgt = np.where(v_ok[:, :, None], vt.targets, 0.0)
         if not (v_base > 0).any():
             vt = None
+    if views2d is not None:
+        views2d = _without_3d_targets(views2d, base > 0, only)
     if not (base > 0).any() and vt is None:
         raise FitError("no keypoint target available for this phase")
     x = np.asarray(x0, dtype=np.float64).copy()
@@ -937,6 +959,11 @@ def fit_frame(
             forward=forward,
             fast_keypoints=fast,
         )
+        if views2d is not None:
+            problem.views2d = views2d
+            problem.views2d_scale = views2d.weight * (
+                views2d.robust_weights(kp_now) if round_ > 0 or rounds == 1 else 1.0
+            )
         if vt is not None:
             dv = np.linalg.norm(out.verts[vt.vertex_ids][None] - v_tgt, axis=2)  # (C, M)
             v_robust = 1.0 / np.sqrt(1.0 + (dv / vt.robust_scale) ** 2)
@@ -969,9 +996,23 @@ def fit_frame(
     costs = np.array([float(parts[t] @ parts[t]) if t in parts else 0.0 for t in TERMS])
     if "silhouette" in parts:
         costs[TERMS.index("icp")] += float(parts["silhouette"] @ parts["silhouette"])
+    if "keypoints2d" in parts:
+        costs[TERMS.index("keypoints")] += float(parts["keypoints2d"] @ parts["keypoints2d"])
     kp = np.full((len(target_names), 3), np.nan)
     kp[fm.keypoint_target_index] = out.keypoints
     return FitResult(x, out.verts, kp, costs, iterations, matches)
+
+
+def _without_3d_targets(views: KeypointViews, has_3d: np.ndarray, only: np.ndarray | None) -> KeypointViews | None:
+    """`views` less the detections of keypoints that have a 3D target in this phase (`has_3d` (K_model,) bool: a
+    triangulated keypoint is fitted in 3D only) and of keypoints the phase leaves out (`only` (K_model,) bool or
+    None). None when nothing is left."""
+    keep = ~has_3d[views.rows] & (True if only is None else only[views.rows])
+    if keep.all():
+        return views
+    if not keep.any():
+        return None
+    return KeypointViews(**{f.name: getattr(views, f.name)[keep] for f in dataclasses.fields(views)})
 
 
 def attach_silhouettes(problem: _Problem, verts: np.ndarray, targets: SilhouetteTargets) -> int:

@@ -21,6 +21,7 @@ import dataclasses
 
 import numpy as np
 from totalcapture.schemas.camera import CameraArrays
+from totalcapture.tasks.geometry.camera import project_with_jacobian
 
 MASK_NONE = 255
 """Mask value of a view without a silhouette (no image, no source): the view is left out of the term."""
@@ -155,33 +156,7 @@ class SilhouetteTargets:
     def project(self, points: np.ndarray, view: np.ndarray, want_jac: bool = False):
         """Pixels (n, 2) of `points` (n, 3) world metres in views `view` (n,), depth (n,) metres and, with
         `want_jac`, the Jacobian (n, 2, 3) of the pixels with respect to the points (distortion included)."""
-        pc = np.einsum("nab,nb->na", self.R[view], points) + self.t[view]
-        z = pc[:, 2]
-        with np.errstate(all="ignore"):
-            x, y = pc[:, 0] / z, pc[:, 1] / z
-        k1, k2, p1, p2, k3 = (self.dist[view, i] for i in range(5))
-        r2 = x * x + y * y
-        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
-        yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-        k = self.K[view]
-        uv = np.stack([k[:, 0, 0] * xd + k[:, 0, 1] * yd + k[:, 0, 2], k[:, 1, 1] * yd + k[:, 1, 2]], axis=1)
-        if not want_jac:
-            return uv, z, None
-        dr = 2.0 * (k1 + r2 * (2.0 * k2 + 3.0 * r2 * k3))  # d radial / d r2, times 2 (d r2 = 2x dx + 2y dy)
-        jd = np.empty((x.size, 2, 2))  # d (xd, yd) / d (x, y)
-        jd[:, 0, 0] = radial + x * x * dr + 2.0 * p1 * y + 6.0 * p2 * x
-        jd[:, 0, 1] = x * y * dr + 2.0 * p1 * x + 2.0 * p2 * y
-        jd[:, 1, 0] = x * y * dr + 2.0 * p1 * x + 2.0 * p2 * y
-        jd[:, 1, 1] = radial + y * y * dr + 6.0 * p1 * y + 2.0 * p2 * x
-        ku = k[:, :2, :2]  # (n, 2, 2): [[fx, skew], [0, fy]]
-        jn = np.zeros((x.size, 2, 3))  # d (x, y) / d camera point
-        with np.errstate(all="ignore"):
-            jn[:, 0, 0] = jn[:, 1, 1] = 1.0 / z
-            jn[:, 0, 2] = -x / z
-            jn[:, 1, 2] = -y / z
-        jac = ku @ jd @ jn @ self.R[view]
-        return uv, z, jac
+        return project_with_jacobian(points, self.K[view], self.dist[view], self.R[view], self.t[view], want_jac)
 
     def sample(self, uv: np.ndarray, view: np.ndarray, want_grad: bool = False):
         """The distance field at pixels `uv` (n, 2) of views `view` (n,), bilinear: values (n,) image pixels,

@@ -398,6 +398,57 @@ def retriangulate_face_from_front(
     return Triangulation(xyz, conf, n_in, err, mask), dropped
 
 
+def face_views(
+    detections: np.ndarray, xyz: np.ndarray, cameras: CameraArrays, keypoint_group: np.ndarray, names, config
+) -> np.ndarray:
+    """The face detections the fits match in 2D (`tasks.capture.reprojection`): each face keypoint left without a 3D
+    point, in the views that see the face's front.
+
+    A rig of a few cameras shows a face to one or two of them from the front; the others see a profile or the back
+    of the head, where a face detector's keypoints lie tens of pixels off (`retriangulate_face_from_front`). Such a
+    face has no triangulated keypoints (or loses them to `face_head_gap`), yet its detection in a front view is good
+    to a few pixels. A view counts as a front view within `config.max_face_view_angle_deg` of the face's forward
+    direction (`face_view_angles`, from the body's keypoints `xyz`); its detections are kept at or above
+    `config.min_confidence`, and only where the detected nose tip and pupils lie within `config.max_face_head_gap_m`
+    (at the nose's depth, in pixels) of the body's nose and eyes projected into the view (`FACE_HEAD_PAIRS`; a view
+    where neither is known is left out).
+
+    Args:
+        detections: (person, view, keypoint, 3) pixels + confidence, NaN = missing.
+        xyz: (person, keypoint, 3) the triangulated keypoints after every check, metres, NaN = none.
+        keypoint_group, names: (keypoint,) the keypoints' groups and TOTAL_137 names.
+
+    Returns:
+        (person, view, keypoint, 3) float64: `detections` where kept, NaN elsewhere (every non-face keypoint).
+    """
+    names = list(names)
+    face = np.asarray(keypoint_group) == GROUP_FACE
+    out = np.full(detections.shape, np.nan)
+    if not face.any() or detections.shape[0] == 0:
+        return out
+    with np.errstate(invalid="ignore"):
+        front = face_view_angles(xyz, names, cameras.centres_world) <= config.max_face_view_angle_deg  # (P, V)
+    pairs_face = detections[:, :, [names.index(f) for f, _ in FACE_HEAD_PAIRS], :2]  # (P, V, 3, 2)
+    proj = project_points(
+        xyz[:, [names.index(h) for _, h in FACE_HEAD_PAIRS]], cameras.K, cameras.dist, cameras.R, cameras.t
+    )
+    gap = np.linalg.norm(pairs_face - proj.uv.transpose(1, 0, 2, 3), axis=-1)  # (P, V, 3) px, NaN: either missing
+    known = np.isfinite(gap).any(axis=-1)
+    gap_px = np.full(known.shape, np.inf)
+    gap_px[known] = np.nanmedian(gap[known], axis=-1)
+    nose_depth = proj.depth[:, :, 0].T  # (P, V) metres
+    with np.errstate(invalid="ignore", divide="ignore"):
+        limit_px = config.max_face_head_gap_m * cameras.K[None, :, 0, 0] / nose_depth
+        on_head = front & (gap_px <= limit_px)
+    det = detections[:, :, face]
+    conf = det[..., 2]
+    valid = np.isfinite(det).all(axis=-1) & (conf > 0) & (conf >= config.min_confidence)
+    missing = ~np.isfinite(xyz[:, face]).all(axis=-1)  # (P, face keypoint)
+    use = valid & on_head[..., None] & missing[:, None, :]
+    out[:, :, face] = np.where(use[..., None], det, np.nan)
+    return out
+
+
 def _apply_min_angle(res: Triangulation, cameras: CameraArrays, min_angle_deg: float) -> Triangulation:
     """Drop 2-view points whose two rays meet at less than `min_angle_deg` (a near-degenerate depth)."""
     two = res.inlier_views == 2  # (frame, keypoint)

@@ -283,6 +283,45 @@ def project_points(
     return Projection(uv=unflatten(uv, 1, 1), depth=unflatten(depth, 1, 0))
 
 
+def project_with_jacobian(
+    points: np.ndarray, K: np.ndarray, dist: np.ndarray, R: np.ndarray, t: np.ndarray, want_jac: bool = False
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Project each point into its own camera, with the Jacobian of its pixels (distortion included).
+
+    Args:
+        points: (n, 3) world points, metres.
+        K, dist, R, t: (n, 3, 3), (n, 5), (n, 3, 3), (n, 3): each point's camera.
+
+    Returns:
+        uv (n, 2) pixels (distorted image), depth (n,) metres and, with `want_jac`, d uv / d point (n, 2, 3)
+        (else None). Points at depth <= 0 give non-finite values; callers mask them.
+    """
+    pc = np.einsum("nab,nb->na", R, points) + t
+    z = pc[:, 2]
+    with np.errstate(all="ignore"):
+        x, y = pc[:, 0] / z, pc[:, 1] / z
+    k1, k2, p1, p2, k3 = (dist[:, i] for i in range(5))
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+    yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+    uv = np.stack([K[:, 0, 0] * xd + K[:, 0, 1] * yd + K[:, 0, 2], K[:, 1, 1] * yd + K[:, 1, 2]], axis=1)
+    if not want_jac:
+        return uv, z, None
+    dr = 2.0 * (k1 + r2 * (2.0 * k2 + 3.0 * r2 * k3))  # d radial / d r2, times 2 (d r2 = 2x dx + 2y dy)
+    jd = np.empty((x.size, 2, 2))  # d (xd, yd) / d (x, y)
+    jd[:, 0, 0] = radial + x * x * dr + 2.0 * p1 * y + 6.0 * p2 * x
+    jd[:, 0, 1] = x * y * dr + 2.0 * p1 * x + 2.0 * p2 * y
+    jd[:, 1, 0] = x * y * dr + 2.0 * p1 * x + 2.0 * p2 * y
+    jd[:, 1, 1] = radial + y * y * dr + 6.0 * p1 * y + 2.0 * p2 * x
+    jn = np.zeros((x.size, 2, 3))  # d (x, y) / d camera point
+    with np.errstate(all="ignore"):
+        jn[:, 0, 0] = jn[:, 1, 1] = 1.0 / z
+        jn[:, 0, 2] = -x / z
+        jn[:, 1, 2] = -y / z
+    return uv, z, K[:, :2, :2] @ jd @ jn @ R
+
+
 def undistort_pixels(uv: np.ndarray, K: np.ndarray, dist: np.ndarray, iterations: int = 10) -> np.ndarray:
     """Map distorted pixels to undistorted normalized coordinates (ideal pinhole, z = 1 plane).
 

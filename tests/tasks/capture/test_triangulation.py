@@ -414,3 +414,56 @@ def test_a_wrist_far_from_its_elbow_is_dropped_and_its_hand_kept(caplog):
     assert (
         "frame 0 person 0: the body's LWrist lies more than 0.45 m from its elbow; the wrist is dropped" in caplog.text
     )
+
+
+def test_the_face_views_the_fits_match_in_2d():
+    """`face_views`: a head at the origin facing +x, 8 cameras around it, its face not triangulated. The fits get
+    the face detections of the three views within 45 degrees of the front (known answer: the detections
+    themselves), none of the side or back views, none of a keypoint that has a 3D point, none below
+    `min_confidence`, and none of a front view whose face lies 12 cm off the head (another person's face): its
+    nose tip and pupils miss the body's projected nose and eyes by more than `max_face_head_gap_m`."""
+    from totalcapture.schemas.keypoints import GROUP_FACE, TOTAL_137
+    from totalcapture.tasks.capture.triangulation import face_views
+
+    names = list(TOTAL_137.names)
+    group = TOTAL_137.group
+    face = group == GROUP_FACE
+    azimuths = [0, 30, -30, 90, -90, 135, 180, -135]
+    K, dist, R, t, width = _ring_cameras(azimuths)
+    cameras = _cams(K, dist, R, t, width)
+    rng = np.random.default_rng(6)
+    truth = rng.uniform(-0.5, 0.5, (1, len(names), 3))
+    truth[0, face] = rng.normal(0, 0.04, (face.sum(), 3)) + [0.05, 0.0, 0.0]
+    truth[0, names.index("body25.Nose")] = [0.1, 0.0, 0.0]
+    truth[0, names.index("body25.LEar")] = [0.0, 0.07, 0.0]
+    truth[0, names.index("body25.REar")] = [0.0, -0.07, 0.0]
+    truth[0, names.index("face70.NoseBridge3")] = [0.105, 0.0, 0.0]
+    for side in "LR":
+        truth[0, names.index(f"body25.{side}Eye")] = truth[0, names.index(f"face70.{side}Pupil")] = [0.08, 0.03, 0.04]
+    det = _detect(truth, K, dist, R, t)  # (1, view, keypoint, 3), confidence 1
+    xyz = truth.copy()
+    xyz[0, face] = np.nan
+    front = np.abs(np.array(azimuths)) <= 45
+
+    out = face_views(det, xyz, cameras, group, names, TriangulateConfig())
+    assert out.shape == det.shape and np.isnan(out[:, :, ~face]).all()
+    np.testing.assert_array_equal(out[0][np.ix_(front, face)], det[0][np.ix_(front, face)])
+    assert np.isnan(out[0][np.ix_(~front, face)]).all()
+
+    some = xyz.copy()  # keypoints with a 3D point are fitted in 3D: not handed over in 2D
+    j = np.nonzero(face)[0][:10]
+    some[0, j] = truth[0, j]
+    part = face_views(det, some, cameras, group, names, TriangulateConfig())
+    assert np.isnan(part[0][:, j]).all() and np.isfinite(part[0][np.ix_(front, np.nonzero(face)[0][10:])]).all()
+
+    weak = det.copy()
+    weak[0, 1, face, 2] = 0.05  # below min_confidence (0.1) in the 30-degree view
+    other = truth.copy()
+    other[0, face] += [0.0, 0.12, 0.0]  # the 0-degree view's face belongs to someone 12 cm aside
+    weak[0, 0] = np.where(face[:, None], _detect(other, K, dist, R, t)[0, 0], weak[0, 0])
+    kept = face_views(weak, xyz, cameras, group, names, TriangulateConfig())
+    seen = np.isfinite(kept[0][:, face, 0]).any(axis=1)
+    assert seen.tolist() == [False, False, True, False, False, False, False, False]
+    assert not np.isfinite(
+        face_views(det, xyz, cameras, group, names, TriangulateConfig(max_face_view_angle_deg=20))[0][1:]
+    ).any()
