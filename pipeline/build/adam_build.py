@@ -113,3 +113,41 @@ def adam_build_main(args) -> int:
         f"{m.metadata.get('targets_source', 'unknown')}"
     )
     return EXIT_OK
+
+
+def detector_targets_main(model_path: str, source_path: str, out: str, rows: str = "body") -> int:
+    """`totalcapture adam detector-targets MODEL SOURCE --out OUT`: MODEL with SOURCE's keypoint regressor (rows
+    `rows`, `tasks.adam.retarget.detector_rows`) as its detection targets for the built-in detector; SOURCE must be
+    an Adam on the same mesh whose targets were learned from that detector. Errors name the file and the problem."""
+    from totalcapture.pipeline.commands.common import EXIT_OK
+    from totalcapture.pipeline.io import detection_source as D
+    from totalcapture.pipeline.io.model_files import ModelFileError, load_adam, save_adam
+    from totalcapture.pipeline.io.models import file_sha256
+    from totalcapture.tasks.adam.retarget import detector_rows, with_detector_targets
+
+    adam, source = load_adam(model_path), load_adam(source_path)
+    learned_from = D.targets_source(source.model.metadata)
+    if D.family(learned_from) != D.BUILTIN:
+        raise ModelFileError(
+            f"{source_path}: its targets were learned from {learned_from}, not the built-in detector; build it with "
+            "`totalcapture adam build ... --config` and `detect: {mode: always, max_people: 1}`"
+        )
+    same = (
+        source.model.num_verts == adam.model.num_verts
+        and np.array_equal(source.source_vertex, adam.source_vertex)
+        and list(source.model.keypoint_names) == list(adam.model.keypoint_names)
+    )
+    if not same:
+        raise ModelFileError(
+            f"{source_path}: not on the mesh of {model_path} (other vertices or keypoints); its targets must come "
+            "from a build on the same base model (`tasks.adam.retarget.adam_with_targets` moves them)"
+        )
+    take = detector_rows(adam.model.keypoint_names, rows)
+    meta = {
+        D.DETECTOR_TARGETS_SOURCE_KEY: learned_from,
+        "detector_targets_file": f"{Path(source_path).name} sha256 {file_sha256(Path(source_path))[:16]}",
+        "detector_targets_rows": rows,
+    }
+    path = save_adam(out, with_detector_targets(adam, source.model.keypoint_regressor, take, meta))
+    print(f"wrote {path}: {int(take.sum())} detection targets for {learned_from} (rows {rows}) from {source_path}")
+    return EXIT_OK

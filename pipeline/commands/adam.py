@@ -1,4 +1,4 @@
-"""`totalcapture adam build`: the Adam model (paper §5), built from a captured population (`pipeline.build`)."""
+"""`totalcapture adam build | detector-targets`: the Adam model (paper §5), built from a captured population (`pipeline.build`)."""
 
 from __future__ import annotations
 
@@ -16,6 +16,31 @@ def register(subparsers) -> None:
     ab.add_argument("--workers", type=int, default=None)
     ab.add_argument("--no-progress", action="store_true", help="no progress bar")
     ab.set_defaults(handler=handle_build)
+    dt = asub.add_parser(
+        "detector-targets",
+        help="add detection targets for the built-in detector to an Adam (the fits of its detections match them and "
+        "report the model's own keypoints)",
+    )
+    dt.add_argument("model", help="the Adam model file (.npz) to add them to")
+    dt.add_argument(
+        "source",
+        help="an Adam on the same mesh whose targets were learned from the built-in detector (`adam build` "
+        "with `detect: {mode: always}`, or benchmarks/bench_detector_targets.py --keep)",
+    )
+    dt.add_argument("--out", required=True, help="the model file to write (.npz)")
+    dt.add_argument(
+        "--rows",
+        choices=("body", "all"),
+        default="body",
+        help="body: the BODY_25 keypoints off the head (default); all: every keypoint",
+    )
+    dt.set_defaults(handler=handle_detector_targets)
+
+
+def handle_detector_targets(args) -> int:
+    from totalcapture.pipeline.build.adam_build import detector_targets_main
+
+    return detector_targets_main(args.model, args.source, args.out, args.rows)
 
 
 def handle_build(args) -> int:

@@ -190,6 +190,9 @@ def warn_detection_source(plan: G.Plan, config: PipelineConfig) -> str | None:
         return None
     fitted_sequences = {p.sequence for p in fitted}
     sources = {n: s for n, s in D.plan_sources(plan, config.detect).items() if n in fitted_sequences}
+    covered = metadata.get(D.DETECTOR_TARGETS_SOURCE_KEY)  # the fits of that detector's detections match its targets
+    if covered:
+        sources = {n: s for n, s in sources.items() if D.family(s) != D.family(str(covered))}
     message = D.source_mismatch(D.targets_source(metadata), sources)
     if message:
         log.warning("%s", message)

@@ -39,6 +39,9 @@ UNKNOWN = "unknown"
 """A model file without a recorded source (written before it was recorded)."""
 TARGETS_SOURCE_KEY = "targets_source"
 """Key of the source in an Adam model's metadata (the ``metadata_json`` of its file)."""
+DETECTOR_TARGETS_SOURCE_KEY = "detector_targets_source"
+"""Key of the source of an Adam's detection targets for the built-in detector (`Adam.detector_regressor`, written by
+`totalcapture adam detector-targets`): the fits of that detector's detections match those targets."""
 TARGETS_SOURCES_KEY = "targets_sources"
 """Key of {source: training sequences} in an Adam model's metadata (several where the population was mixed)."""
 
@@ -145,6 +148,7 @@ def source_mismatch(model_source: str, run_sources: Mapping[str, str]) -> str | 
 
 __all__ = [
     "BUILTIN",
+    "DETECTOR_TARGETS_SOURCE_KEY",
     "HAND_MADE",
     "OPENPOSE_FILES",
     "TARGETS_SOURCES_KEY",

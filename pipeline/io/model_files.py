@@ -208,6 +208,8 @@ def save_adam(path: str | Path, adam) -> Path:
     extra = {f"adam_{k}": np.asarray(getattr(adam, k)) for k in _ADAM_ARRAYS}
     extra["adam_format_version"] = np.asarray(ADAM_FORMAT_VERSION)
     extra["adam_open_loops"] = np.asarray(adam.open_loops, dtype=np.int64)
+    if adam.detector_regressor is not None:
+        extra.update(_sparse_to_arrays("adam_detector_regressor", adam.detector_regressor))
     return save_model(path, adam.model, extra)
 
 
@@ -245,8 +247,17 @@ def load_adam(path: str | Path):
                 f"{path}: array 'adam_{k}' has shape {kw[k].shape}, expected "
                 f"({model.num_identity},) (one per shape component)"
             )
+    detector = None
+    if "adam_detector_regressor_indptr" in arrays:
+        detector = _sparse_from_arrays(arrays, "adam_detector_regressor", path)
+        if detector.shape != model.keypoint_regressor.shape:
+            raise ModelFileError(
+                f"{path}: array 'adam_detector_regressor' has shape {detector.shape}, expected "
+                f"{model.keypoint_regressor.shape} (the keypoint regressor's)"
+            )
     return Adam(
         model=model,
+        detector_regressor=detector,
         source_vertex=kw["source_vertex"].astype(np.int64),
         shape_stddev=kw["shape_stddev"].astype(np.float64),
         explained_variance_ratio=kw["explained_variance_ratio"].astype(np.float64),

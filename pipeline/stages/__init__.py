@@ -154,6 +154,7 @@ def fit_icp_stage(name: str, after: str, description: str) -> Stage:
         "masks": Input("silhouettes.masks"),
         "cameras": Input("context.cameras"),
         "face_views": Input("triangulate.face_views"),
+        "detected": Input("detect.people_count", optional=True),
     }
     return fit_stage(name, fit_icp_frame, inputs, "fit_icp", "12", description)
 
@@ -176,6 +177,7 @@ def flow_stage(name: str, after: str, description: str) -> Stage:
         "manifest": Input("context.manifest"),
         "frame": Input("context.frame"),
         "face_views": Input("triangulate.face_views", optional=True),
+        "detected": Input("detect.people_count", optional=True),
     }
     if after.startswith("flow_"):
         inputs["filled_before"] = Input(f"{after}.filled", optional=True)
@@ -442,9 +444,9 @@ STAGES: list[Stage] = [
     fit_stage(
         "fit_torso",
         fit_torso_frame,
-        {"keypoints3d": Input("triangulate.keypoints3d")},
+        {"keypoints3d": Input("triangulate.keypoints3d"), "detected": Input("detect.people_count", optional=True)},
         config_section="fit_torso",
-        version="5",
+        version="6",
         description="phase 1: torso keypoints, global rotation + translation",
     ),
     fit_stage(
@@ -455,6 +457,7 @@ STAGES: list[Stage] = [
             "params": Input("fit_torso.params"),
             "face_views": Input("triangulate.face_views"),
             "cameras": Input("context.cameras"),
+            "detected": Input("detect.people_count", optional=True),
         },
         config_section="fit_keypoints",
         version="7",
@@ -472,6 +475,7 @@ STAGES: list[Stage] = [
             "track_id": Input("track.track_id"),
             "masks": Input("silhouettes.masks", lazy=True),
             "cameras": Input("context.cameras"),
+            "detected": Input("detect.people_count", lazy=True),
         },
         outputs={
             "params": output(
@@ -499,7 +503,7 @@ STAGES: list[Stage] = [
             ),
         },
         config_section="identity",
-        version="8",
+        version="9",
         kind="reduction",
         key_extra=models_key,
         dim_sizes=_identity_sizes,
@@ -535,6 +539,7 @@ STAGES: list[Stage] = [
             "track_id": Input("track.track_id"),
             "track_frames": Input("track.frames"),
             "frame": Input("context.frame"),
+            "detected": Input("detect.people_count", optional=True),
         },
         outputs={
             "std": output(
@@ -552,7 +557,7 @@ STAGES: list[Stage] = [
             ),
         },
         config_section="flow",
-        version="1",
+        version="2",
         dim_sizes=_joint_uncertainty_sizes,
         block=CHEAP_BLOCK,
         summarize=summarize_joint_uncertainty,

@@ -28,22 +28,34 @@ def model_source(config) -> ModelPartsConfig | ModelPartFile | None:
 
 
 @functools.lru_cache(maxsize=8)
-def fit_model(name: str, max_icp_vertices: int, parts: ModelPartsConfig | ModelPartFile | None = None):
+def fit_model(
+    name: str,
+    max_icp_vertices: int,
+    parts: ModelPartsConfig | ModelPartFile | None = None,
+    detector: bool = False,
+):
     """The model to fit (a bundled name, "custom" with its `parts`, or "adam" with its `model_file` or None for the
     bundled Adam: `model_source`), prepared once per process (`tasks.capture.fitting.FitModel`). ICP uses the body vertices
-    (hands and face masked out) of every model."""
+    (hands and face masked out) of every model. With `detector` (the sequence's detections come from the built-in
+    detector) an Adam with detection targets for it matches those and reports its own keypoints
+    (`tasks.models.adam.Adam.fitting_model`)."""
     from totalcapture.pipeline.io.model_files import ModelFileError
-    from totalcapture.pipeline.io.models import get_model
+    from totalcapture.pipeline.io.models import adam_model, get_model
     from totalcapture.tasks.capture.fitting import FitModel
     from totalcapture.tasks.models.body_model import PART_BODY
 
+    report = None
     try:
         model, fm = get_model(name, parts)
+        if name == "adam" and detector:
+            adam = adam_model(None if parts is None else parts.path, None if parts is None else parts.sha256)
+            if adam.detector_regressor is not None:
+                model, report = adam.fitting_model(True), adam.model.keypoint_regressor
     except (ModelFileError, FileNotFoundError) as exc:
         raise InputError(str(exc)) from exc
     icp_mask = fm.icp_mask if fm is not None else model.vertex_part == PART_BODY
     seam = fm.seam_map() if fm is not None else None
-    return FitModel.build(model, TOTAL_137.names, TOTAL_137.group, icp_mask, seam, max_icp_vertices)
+    return FitModel.build(model, TOTAL_137.names, TOTAL_137.group, icp_mask, seam, max_icp_vertices, report)
 
 
 def _fit_outputs(results) -> dict[str, np.ndarray]:
@@ -103,15 +115,19 @@ def _check_targets(keypoints3d: np.ndarray) -> None:
         raise FrameError("no triangulated keypoint in this frame")
 
 
-def fit_torso_frame(keypoints3d: np.ndarray, config: FitTorsoConfig) -> dict[str, np.ndarray]:
+def fit_torso_frame(
+    keypoints3d: np.ndarray, config: FitTorsoConfig, detected: np.ndarray | None = None
+) -> dict[str, np.ndarray]:
     """Phase 1: global rotation and translation to the shoulders and hips (closed-form start, then LM).
 
     keypoints3d: (person, keypoint, xyzc) metres. Outputs per person: params (param,) float64, vertices
     (vertex, xyz), keypoints (keypoint, xyz) in TOTAL_137 order, costs (term,), iterations, icp_matches.
+    `detected`: the `detect` stage's people counts where it ran on the sequence (None otherwise): the detections
+    are the built-in detector's (`fit_model`'s `detector`; the same in every fit stage).
     """
     from totalcapture.tasks.capture.fitting import FitError, FitPhase, fit_frame
 
-    fm = fit_model(config.model, 1, model_source(config))
+    fm = fit_model(config.model, 1, model_source(config), detected is not None)
     _check_targets(keypoints3d)
     phase = FitPhase.torso(config)
     try:
@@ -127,13 +143,14 @@ def fit_keypoints_frame(
     config: FitKeypointsConfig,
     face_views: np.ndarray | None = None,
     cameras=None,
+    detected: np.ndarray | None = None,
 ):
     """Phase 2: all keypoints, all parameters, weak priors, from the torso fit (`params` (person, param)); the face
     keypoints without a 3D point matched in 2D where `face_views` (person, view, keypoint, xyc) has detections
-    (`views_2d`)."""
+    (`views_2d`); `detected` as `fit_torso_frame`'s."""
     from totalcapture.tasks.capture.fitting import FitPhase, fit_frame
 
-    fm = fit_model(config.model, 1, model_source(config))
+    fm = fit_model(config.model, 1, model_source(config), detected is not None)
     phase = FitPhase.keypoints(config)
 
     def fit_one(p, kp, x0):
@@ -172,6 +189,7 @@ def fit_icp_frame(
     masks: np.ndarray | None = None,
     cameras=None,
     face_views: np.ndarray | None = None,
+    detected: np.ndarray | None = None,
 ):
     """Phase 3: keypoints + point-to-plane ICP (new correspondences per solve) + seams + priors, and the silhouette
     term where the `silhouettes` stage ran (`masks` (view, mask_y, mask_x) uint8, `cameras` the fitting views): in
@@ -181,11 +199,11 @@ def fit_icp_frame(
     `min_matches`) the frame is fitted without the ICP term (icp_matches = 0 records it). identity (person, param)
     with identity_fixed (person,): the sequence identity, set and held fixed where `identity_fixed` says so (with
     several people, only in the frames where the slot holds the track the identity is of: `identity_track`,
-    `track_id`, `track_frames`, `frame`; see `identity_here`). face_views: as `fit_keypoints_frame`'s.
+    `track_id`, `track_frames`, `frame`; see `identity_here`). face_views, detected: as `fit_keypoints_frame`'s.
     """
     from totalcapture.tasks.capture.fitting import FitPhase, fit_frame
 
-    fm = fit_model(config.model, config.max_vertices, model_source(config))
+    fm = fit_model(config.model, config.max_vertices, model_source(config), detected is not None)
     identity_fixed = identity_here(identity_fixed, identity_track, track_id, track_frames, frame)
     phase = FitPhase.icp(config)
     n = int(count)

@@ -28,6 +28,7 @@ def identity_reduce(
     track_id: np.ndarray | None = None,
     masks: FrameSeries | None = None,
     cameras=None,
+    detected: FrameSeries | None = None,
 ) -> dict[str, np.ndarray]:
     """One identity per person from `config.key_frames` key frames of `fit_keypoints`, fitted jointly.
 
@@ -39,12 +40,13 @@ def identity_reduce(
     int8 (1: later stages hold the identity fixed), cost (person,) float32, track_id (person,) int32 the track the
     identity is of (-1: a single person, or none). masks: lazily read person masks (view, mask_y, mask_x) of the
     `silhouettes` stage (None where it did not run), with `cameras` the fitting views: the silhouette term in the
-    key frames without a usable cloud (in all with `config.silhouette.with_cloud`).
+    key frames without a usable cloud (in all with `config.silhouette.with_cloud`). detected: the `detect` stage's
+    people counts where it ran (the built-in detector's detections: `fit_model`'s `detector`), else None.
     """
     from totalcapture.tasks.capture.fitting import FitPhase
     from totalcapture.tasks.capture.identity import choose_key_frames, fit_sequence_identity, identity_columns
 
-    fm = fit_model(config.model, config.max_vertices, model_source(config))
+    fm = fit_model(config.model, config.max_vertices, model_source(config), detected is not None)
     usable = params.done & keypoints3d.done
     if not usable.any():
         raise FrameError("identity: no frame has both a fit_keypoints result and triangulated keypoints")

@@ -26,6 +26,7 @@ def joint_uncertainty_frame(
     track_id: np.ndarray | None = None,
     track_frames: np.ndarray | None = None,
     frame: int | None = None,
+    detected: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """Per-axis std of every fitted keypoint of one frame.
 
@@ -37,13 +38,15 @@ def joint_uncertainty_frame(
         config: the final fit's section (`flow`): its model and term sigmas.
         identity_fixed, identity_track, track_id, track_frames, frame: whether the fit held the sequence identity
             (`stages.fit.identity_here`).
+        detected: the `detect` stage's people counts where it ran (the fit matched the built-in detector's
+            detection targets: `fit_model`'s `detector`), else None.
     Returns std (person, keypoint, xyz) float32 metres, per axis of the world frame (NaN where there is no fit or
     the model has no such keypoint), misfit (person, group) float32 metres.
     """
     from totalcapture.pipeline.stages.fit import fit_model, identity_here, model_source
     from totalcapture.tasks.capture.joint_uncertainty import joint_covariance
 
-    fm = fit_model(config.model, 1, model_source(config))
+    fm = fit_model(config.model, 1, model_source(config), detected is not None)
     fixed = identity_here(identity_fixed, identity_track, track_id, track_frames, frame)
     n_person, n_kp = params.shape[0], len(TOTAL_137)
     std = np.full((n_person, n_kp, 3), np.nan, np.float32)

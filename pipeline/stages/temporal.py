@@ -293,6 +293,7 @@ def flow_frame(
     track_id: np.ndarray | None = None,
     track_frames: np.ndarray | None = None,
     face_views: np.ndarray | None = None,
+    detected: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """One optical-flow propagation pass at frame t.
 
@@ -301,14 +302,15 @@ def flow_frame(
     `identity_fixed` (person,); points, normals: (point, xyz) padded cloud with `count` valid points;
     filled_before: (person,) the previous flow pass's `filled` (None for the first pass); identity_track, track_id,
     track_frames: several people, see `identity_here`; face_views: (person, view, keypoint, xyc) the face
-    detections matched in 2D (`views_2d`), or None.
+    detections matched in 2D (`views_2d`), or None; detected: the `detect` stage's people counts where it ran
+    (`fit_model`'s `detector`), else None.
     Outputs the fit stages' arrays plus propagated (person, candidate=2 (from t-1, from t+1), flow_vertex, xyz)
     float32 metres, support (person, candidate, flow_vertex) int16 views, filled (person,) int8.
     """
     from totalcapture.tasks.capture.fitting import FitError, FitPhase, VertexTargets, fit_frame
     from totalcapture.tasks.capture.flow import propagate_mesh
 
-    fm = fit_model(config.model, config.max_vertices, model_source(config))
+    fm = fit_model(config.model, config.max_vertices, model_source(config), detected is not None)
     identity_fixed = identity_here(identity_fixed, identity_track, track_id, track_frames, frame)
     ids, plan = flow_vertices(config.model, config.max_vertices, config.max_flow_vertices, model_source(config))
     prev_ok, next_ok = _neighbours(manifest, frame, config.max_frame_gap)

@@ -54,4 +54,39 @@ def adam_with_targets(
     return dataclasses.replace(adam, model=dataclasses.replace(model, keypoint_regressor=kreg, metadata=meta))
 
 
-__all__ = ["adam_with_targets"]
+HEAD_KEYPOINTS = ("body25.Nose", "body25.REye", "body25.LEye", "body25.REar", "body25.LEar")
+"""The body keypoints on the head: `detector_rows` leaves them to the model's own keypoints by default."""
+
+
+def detector_rows(names, rows: str = "body") -> np.ndarray:
+    """(K,) bool: the keypoints whose detection targets `with_detector_targets` takes, by `rows`: "body" the BODY_25
+    keypoints off the head (`HEAD_KEYPOINTS`: a build's head targets come from faces its triangulation saw in
+    profile too), "all" every keypoint."""
+    names = [str(n) for n in names]
+    if rows == "all":
+        return np.ones(len(names), bool)
+    if rows == "body":
+        return np.array([n.startswith("body25.") and n not in HEAD_KEYPOINTS for n in names])
+    raise ValueError(f"rows: {rows!r}; expected 'body' or 'all'")
+
+
+def with_detector_targets(adam: Adam, targets: sp.csr_array, take: np.ndarray, metadata: dict | None = None) -> Adam:
+    """`adam` carrying detection targets for the built-in detector (`Adam.detector_regressor`): the rows `take`
+    (K,) bool of `targets` (K, V + J) (another build's keypoint regressor on the same mesh, learned from that
+    detector's detections), the model's own keypoints elsewhere. The model's own keypoint regressor, which the fits
+    report, is unchanged; `metadata` is added to the model's."""
+    own = sp.csr_array(adam.model.keypoint_regressor)
+    targets = sp.csr_array(targets)
+    if targets.shape != own.shape:
+        raise ValueError(f"targets: shape {targets.shape}, expected the model's keypoint regressor's {own.shape}")
+    take = np.asarray(take, bool)
+    if take.shape != (own.shape[0],):
+        raise ValueError(f"take: shape {take.shape}, expected ({own.shape[0]},)")
+    keep = sp.diags_array(take.astype(float))
+    detector = sp.csr_array(keep @ targets + sp.diags_array((~take).astype(float)) @ own)
+    detector.eliminate_zeros()
+    meta = {**adam.model.metadata, **(metadata or {})}
+    return dataclasses.replace(adam, model=dataclasses.replace(adam.model, metadata=meta), detector_regressor=detector)
+
+
+__all__ = ["HEAD_KEYPOINTS", "adam_with_targets", "detector_rows", "with_detector_targets"]

@@ -160,6 +160,16 @@ class FitModel:
     """(U_v, 3, C_rest) identity + expression basis of the internal vertices the keypoint regressor uses
     (`lbs.keypoint_plan(model).vert_used`), on the columns `keypoint_basis_cols`: keypoints without the mesh."""
     keypoint_basis_cols: np.ndarray | None = None
+    report_regressor: sp.csr_array | None = None
+    """(K_model, V_out + J) the keypoints a fit reports (`FitResult.keypoints`) where they differ from the ones it
+    matches to the detections (an Adam's detection targets for the built-in detector: `Adam.fitting_model`);
+    None: the model's keypoint regressor."""
+
+    def reported_keypoints(self, out: lbs.LbsOutput) -> np.ndarray:
+        """(K_model, 3) the keypoints a fit reports at the posed model `out`."""
+        if self.report_regressor is None:
+            return out.keypoints
+        return self.report_regressor @ np.concatenate([out.verts, out.joints], axis=0)
 
     @staticmethod
     def build(
@@ -169,8 +179,10 @@ class FitModel:
         icp_mask: np.ndarray | None = None,
         seam_map: sp.csr_array | None = None,
         max_icp_vertices: int = 3000,
+        report_regressor: sp.csr_array | None = None,
     ) -> FitModel:
-        """Match the model's keypoints to target names; choose an evenly spread ICP vertex subset."""
+        """Match the model's keypoints to target names; choose an evenly spread ICP vertex subset; `report_regressor`
+        (same shape as the model's keypoint regressor) the keypoints the fits report, None: the model's own."""
         index = {n: i for i, n in enumerate(target_names)}
         names = [str(n) for n in model.keypoint_names]
         unknown = [n for n in names if n not in index]
@@ -217,6 +229,7 @@ class FitModel:
             keypoint_blocks=_keypoint_blocks(model, out, kplan),
             keypoint_basis=basis,
             keypoint_basis_cols=basis_cols,
+            report_regressor=None if report_regressor is None else sp.csr_array(report_regressor),
         )
 
 
@@ -999,7 +1012,7 @@ def fit_frame(
     if "keypoints2d" in parts:
         costs[TERMS.index("keypoints")] += float(parts["keypoints2d"] @ parts["keypoints2d"])
     kp = np.full((len(target_names), 3), np.nan)
-    kp[fm.keypoint_target_index] = out.keypoints
+    kp[fm.keypoint_target_index] = fm.reported_keypoints(out)
     return FitResult(x, out.verts, kp, costs, iterations, matches)
 
 

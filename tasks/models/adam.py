@@ -54,6 +54,19 @@ class Adam:
     """(K,) float64: share of the training meshes' variance along each component."""
     open_loops: int = 0
     """Boundary loops left open (the parts' own holes)."""
+    detector_regressor: sp.csr_array | None = None
+    """(K, V + J) detection targets for the built-in detector's keypoints (paper §5.1: where that detector puts
+    each keypoint on this surface), in `model.keypoint_names` order, or None. The fits of detections from that
+    detector match these and report `model.keypoint_regressor`'s keypoints (the model's own definitions); its
+    source is the metadata's `detector_targets_source`."""
+
+    def fitting_model(self, detector: bool) -> BodyModel:
+        """The model whose keypoints the fits match to the detections: with `detector` (the built-in detector's
+        detections) and detection targets in the file, `model` with `detector_regressor` as its keypoint
+        regressor; otherwise `model`."""
+        if not detector or self.detector_regressor is None:
+            return self.model
+        return dataclasses.replace(self.model, keypoint_regressor=self.detector_regressor)
 
     @property
     def icp_mask(self) -> np.ndarray:

@@ -1,0 +1,129 @@
+"""Detection targets for the built-in detector in an Adam file (paper §5.1): the file round trip, `totalcapture adam
+detector-targets`' checks, and the fits of that detector's detections matching them while reporting the model's own
+keypoints (known answer: hips the detector puts 5 cm off the model's own)."""
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from totalcapture.pipeline.io.model_files import ModelFileError, load_adam, read_npz, save_adam
+from totalcapture.pipeline.io.models import bundled_adam_path, file_sha256
+from totalcapture.schemas.config import FitKeypointsConfig, FitTorsoConfig, ModelPartFile
+from totalcapture.schemas.keypoints import TOTAL_137
+from totalcapture.tasks.adam.retarget import HEAD_KEYPOINTS, detector_rows, with_detector_targets
+from totalcapture.tasks.models import lbs
+
+HIPS = ("body25.MidHip", "body25.RHip", "body25.LHip")
+
+
+def _detector_hips(adam) -> sp.csr_array:
+    """The model's keypoint regressor with each hip row replaced by the output vertex nearest to a point 5 cm in
+    front of the hip at rest (a detector whose hips sit on the body's front)."""
+    m = adam.model
+    reg = sp.lil_array(m.keypoint_regressor)
+    rest = lbs.forward(m, m.default_params())
+    names = [str(n) for n in m.keypoint_names]
+    front = np.cross(
+        rest.keypoints[names.index("body25.RHip")] - rest.keypoints[names.index("body25.LHip")],
+        rest.keypoints[names.index("body25.Neck")] - rest.keypoints[names.index("body25.MidHip")],
+    )
+    front /= np.linalg.norm(front)
+    for h in HIPS:
+        k = names.index(h)
+        v = int(np.argmin(np.linalg.norm(rest.verts - (rest.keypoints[k] + 0.05 * front), axis=1)))
+        reg[[k], :] = 0.0
+        reg[k, v] = 1.0
+    return sp.csr_array(reg)
+
+
+@pytest.fixture(scope="module")
+def detector_adam(tmp_path_factory):
+    adam = load_adam(bundled_adam_path())
+    take = detector_rows(adam.model.keypoint_names)
+    out = with_detector_targets(adam, _detector_hips(adam), take, {"detector_targets_source": "builtin:mediapipe==x"})
+    path = save_adam(tmp_path_factory.mktemp("adam") / "adam_dt.npz", out)
+    return adam, out, path
+
+
+def test_the_file_keeps_its_detection_targets(detector_adam, tmp_path):
+    adam, out, path = detector_adam
+    back = load_adam(path)
+    assert (back.detector_regressor != out.detector_regressor).nnz == 0
+    assert (back.model.keypoint_regressor != adam.model.keypoint_regressor).nnz == 0  # the reported keypoints
+    names = [str(n) for n in adam.model.keypoint_names]
+    take = detector_rows(names)
+    assert take.sum() == 20 and not take[[names.index(n) for n in HEAD_KEYPOINTS]].any()
+    assert detector_rows(names, "all").all()
+    fitting = back.fitting_model(True)
+    assert (fitting.keypoint_regressor != back.detector_regressor).nnz == 0 and back.fitting_model(False) is back.model
+    bundled = load_adam(bundled_adam_path())
+    assert bundled.fitting_model(True) is bundled.model  # no detection targets: the model itself
+    from totalcapture.pipeline.io.model_files import _sparse_to_arrays
+
+    arrays = read_npz(path)
+    arrays.update(_sparse_to_arrays("adam_detector_regressor", sp.eye_array(137, 7, format="csr")))
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, **arrays)
+    with pytest.raises(
+        ModelFileError, match=r"bad\.npz: array 'adam_detector_regressor' has shape \(137, 7\), expected"
+    ):
+        load_adam(bad)
+
+
+def test_the_command_checks_where_the_targets_come_from(detector_adam, tmp_path, capsys):
+    from totalcapture.pipeline.build.adam_build import detector_targets_main
+
+    adam, out, path = detector_adam
+    with pytest.raises(ModelFileError, match=r"adam\.npz: its targets were learned from unknown, not the built-in"):
+        detector_targets_main(str(bundled_adam_path()), str(bundled_adam_path()), str(tmp_path / "x.npz"))
+    import dataclasses
+
+    learned = dataclasses.replace(  # a build whose own keypoints were learned from the detector
+        adam.model,
+        keypoint_regressor=_detector_hips(adam),
+        metadata={**adam.model.metadata, "targets_source": "builtin:mediapipe==0.10.14 holistic"},
+    )
+    src = save_adam(tmp_path / "source.npz", dataclasses.replace(adam, model=learned))
+    detector_targets_main(str(bundled_adam_path()), str(src), str(tmp_path / "made.npz"), "all")
+    made = load_adam(tmp_path / "made.npz")
+    assert made.model.metadata["detector_targets_source"] == "builtin:mediapipe==0.10.14 holistic"
+    assert (made.detector_regressor != out.detector_regressor).nnz == 0  # "all": the source's rows everywhere
+    assert ": 137 detection targets for builtin:mediapipe==0.10.14 holistic (rows all)" in capsys.readouterr().out
+    other = read_npz(src)
+    other["adam_source_vertex"] = other["adam_source_vertex"][::-1].copy()
+    np.savez(tmp_path / "other.npz", **other)
+    with pytest.raises(ModelFileError, match=r"other\.npz: not on the mesh of"):
+        detector_targets_main(str(bundled_adam_path()), str(tmp_path / "other.npz"), str(tmp_path / "y.npz"))
+
+
+def test_the_built_in_detectors_detections_are_fitted_to_its_targets(detector_adam):
+    """Targets made from a pose through the detector's hips (5 cm in front of the model's own): a fit told they are
+    the built-in detector's (`detected` given) matches its targets and reports hips at the model's own, within a
+    few mm of the truth; the same targets fitted as OpenPose files pull the model's own hips towards the detector's."""
+    from totalcapture.pipeline.stages.fit import fit_keypoints_frame, fit_torso_frame
+
+    adam, out, path = detector_adam
+    m = adam.model
+    rng = np.random.default_rng(2)
+    x = m.default_params()
+    ps = m.param_slices
+    x[ps["global_rotation"]] = [np.pi, 0.3, 0.0]
+    x[ps["translation"]] = [0.1, -1.0, 2.5]
+    x[ps["body_pose"]] += rng.normal(0, 0.08, x[ps["body_pose"]].size)
+    fitting = out.fitting_model(True)
+    own = np.full((len(TOTAL_137), 3), np.nan)
+    seen = np.full((len(TOTAL_137), 3), np.nan)
+    index = [TOTAL_137.names.index(str(n)) for n in m.keypoint_names]
+    own[index] = lbs.forward(m, x).keypoints
+    seen[index] = lbs.forward(fitting, x).keypoints
+    targets = np.concatenate([seen, np.where(np.isfinite(seen[:, :1]), 0.9, 0.0)], axis=1)[None]
+    model_file = ModelPartFile(path=path, sha256=file_sha256(path))
+    hips = [TOTAL_137.names.index(h) for h in HIPS]
+    err = {}
+    for name, detected in (("detector", np.ones((1, 4), np.int16)), ("files", None)):
+        torso = fit_torso_frame(targets, FitTorsoConfig(model_file=model_file), detected=detected)
+        res = fit_keypoints_frame(
+            targets, torso["params"], FitKeypointsConfig(model_file=model_file), detected=detected
+        )
+        err[name] = np.linalg.norm(res["keypoints"][0, hips] - own[hips], axis=1)
+    assert err["detector"].max() < 0.01, err
+    assert err["files"].mean() > 0.02, err
