@@ -2,6 +2,8 @@
 detector-targets`' checks, and the fits of that detector's detections matching them while reporting the model's own
 keypoints (known answer: hips the detector puts 5 cm off the model's own)."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -55,8 +57,8 @@ def test_the_file_keeps_its_detection_targets(detector_adam, tmp_path):
     assert detector_rows(names, "all").all()
     fitting = back.fitting_model(True)
     assert (fitting.keypoint_regressor != back.detector_regressor).nnz == 0 and back.fitting_model(False) is back.model
-    bundled = load_adam(bundled_adam_path())
-    assert bundled.fitting_model(True) is bundled.model  # no detection targets: the model itself
+    plain = dataclasses.replace(load_adam(bundled_adam_path()), detector_regressor=None)
+    assert plain.fitting_model(True) is plain.model  # no detection targets: the model itself
     from totalcapture.pipeline.io.model_files import _sparse_to_arrays
 
     arrays = read_npz(path)
@@ -75,8 +77,6 @@ def test_the_command_checks_where_the_targets_come_from(detector_adam, tmp_path,
     adam, out, path = detector_adam
     with pytest.raises(ModelFileError, match=r"adam\.npz: its targets were learned from unknown, not the built-in"):
         detector_targets_main(str(bundled_adam_path()), str(bundled_adam_path()), str(tmp_path / "x.npz"))
-    import dataclasses
-
     learned = dataclasses.replace(  # a build whose own keypoints were learned from the detector
         adam.model,
         keypoint_regressor=_detector_hips(adam),

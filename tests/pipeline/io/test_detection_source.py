@@ -83,14 +83,22 @@ def test_no_warning_within_a_family_or_without_a_known_source(model, run):
 
 
 # ------------------------------------------------------------------------------------------- the model file
-def _adam_with_source(source: str | None):
+def _adam_with_source(source: str | None, detector_targets: bool = False):
     """The bundled Adam (its mesh and keypoints fit the default layout) with `source` in its metadata (None: left
-    out, as in files written before it was recorded)."""
+    out, as in files written before it was recorded), with its detection targets for the built-in detector only
+    where `detector_targets`."""
     adam = adam_model()
-    meta = {k: v for k, v in adam.model.metadata.items() if k != D.TARGETS_SOURCE_KEY}
+    drop = (D.TARGETS_SOURCE_KEY, D.DETECTOR_TARGETS_SOURCE_KEY)
+    meta = {k: v for k, v in adam.model.metadata.items() if k not in drop}
     if source is not None:
         meta[D.TARGETS_SOURCE_KEY] = source
-    return dataclasses.replace(adam, model=dataclasses.replace(adam.model, metadata=meta))
+    if detector_targets:
+        meta[D.DETECTOR_TARGETS_SOURCE_KEY] = adam.model.metadata[D.DETECTOR_TARGETS_SOURCE_KEY]
+    return dataclasses.replace(
+        adam,
+        model=dataclasses.replace(adam.model, metadata=meta),
+        detector_regressor=adam.detector_regressor if detector_targets else None,
+    )
 
 
 def test_the_source_survives_the_file_and_an_old_file_reads_unknown(tmp_path):
@@ -116,7 +124,7 @@ def models(tmp_path_factory) -> dict[str, Path]:
     return {
         name: save_adam(out / f"{name}.npz", _adam_with_source(source))
         for name, source in (("builtin", BUILTIN), ("files", FILES), ("old", None))
-    }
+    } | {"files_and_detector": save_adam(out / "files_and_detector.npz", _adam_with_source(FILES, True))}
 
 
 def _warning(seq, config: PipelineConfig, until="fit_icp_2"):
@@ -145,6 +153,9 @@ def test_fitting_file_targets_on_the_detector_warns(simulated, models):
     message = _warning(simulated, detector_run)
     assert message is not None and f"learned from {FILES}" in message
     assert f"fits detections from {D.builtin_source(1)} (1 sequence: " in message
+    both = resolve_model_parts(PipelineConfig().with_model_file(models["files_and_detector"]))
+    assert _warning(simulated, both.model_copy(update={"detect": DetectConfig(mode="always", max_people=1)})) is None
+    assert _warning(simulated, both) is None  # the detector's targets cover its detections, the files' theirs
 
 
 def test_old_files_and_the_frankenstein_never_warn(simulated, models):
