@@ -709,13 +709,14 @@ class _Problem:
             state = self._keypoint_states(x, pin=True)  # the state `_terms` just evaluated
         else:
             state = self.forward(x, pin=True)
+        kplan = lbs.keypoint_plan(model)
+        kp_data = None  # the keypoint Jacobian's padded CSR data, shared by the 3D and 2D keypoint terms
+        if names & {"keypoints", "keypoints2d"}:
+            kp_data = lbs.padded_data(lbs.map_jacobian(model, state, kplan, sparse=True, columns=self.keep))
         for name, r, _, cols in terms:
             if name == "keypoints":  # few rows on many small chains: by the coarse keypoint blocks
                 s = self.keypoint_scale[self.kp_rows]
-                jac = lbs.map_jacobian(model, state, lbs.keypoint_plan(model), sparse=True, columns=self.keep)
-                _weighted_gram(
-                    jtj, jtr, lbs.padded_data(jac), self._keypoint_groups(), s * s, r.reshape(-1, 3) * s[:, None]
-                )
+                _weighted_gram(jtj, jtr, kp_data, self._keypoint_groups(), s * s, r.reshape(-1, 3) * s[:, None])
             elif name == "icp":
                 plan = self.fm.icp_plan
                 jac = lbs.map_jacobian(model, state, plan, sparse=True, columns=self.keep)
@@ -723,11 +724,9 @@ class _Problem:
                 proj = self.icp_normals * (side / self.weights.sigma_icp)[:, None]
                 _projected_gram(jtj, jtr, lbs.padded_data(jac), self._groups("icp", plan, self.icp_rows), proj, r)
             elif name == "keypoints2d":
-                plan = lbs.keypoint_plan(model)
-                jac = lbs.map_jacobian(model, state, plan, sparse=True, columns=self.keep)
                 _, g = self.views2d.residuals(state.keypoints, self.views2d_scale, True)
-                rows2 = self.views2d.residual_rows
-                _projected_gram(jtj, jtr, lbs.padded_data(jac), self._groups("keypoints2d", plan, rows2), g, r)
+                groups = self._groups("keypoints2d", kplan, self.views2d.residual_rows)
+                _projected_gram(jtj, jtr, kp_data, groups, g, r)
             elif name == "silhouette":
                 jac = lbs.map_jacobian(model, state, self.sil_plan, sparse=True, columns=self.keep)
                 _, g = self._silhouette(state.verts, True)

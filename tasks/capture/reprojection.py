@@ -92,11 +92,9 @@ class KeypointViews:
         return np.where((z > 0) & np.isfinite(d), d, np.inf)
 
     def robust_weights(self, keypoints: np.ndarray) -> np.ndarray:
-        """(n,) Cauchy weights of the detections at `keypoints` (K_model, 3) metres (0 behind the camera)."""
-        d = self.pixel_distances(keypoints)
-        return np.where(
-            np.isfinite(d), 1.0 / np.sqrt(1.0 + (np.where(np.isfinite(d), d, 0.0) / self.robust_px) ** 2), 0.0
-        )
+        """(n,) Cauchy weights of the detections at `keypoints` (K_model, 3) metres (0 behind the camera: the
+        distance is inf there)."""
+        return 1.0 / np.sqrt(1.0 + (self.pixel_distances(keypoints) / self.robust_px) ** 2)
 
     def residuals(self, keypoints: np.ndarray, scale: np.ndarray, want_jac: bool = False):
         """Residuals (2n,) in sigmas at the model keypoints `keypoints` (K_model, 3) metres, each detection's two
