@@ -12,6 +12,14 @@ def register(subparsers) -> None:
     ab.add_argument("--out", required=True, help="the Adam model file to write (.npz)")
     ab.add_argument("--config", help="pipeline config YAML (its `adam:` section; `build` is switched on)")
     ab.add_argument("--components", type=int, default=None, help="shape components K (default adam.shape: 40)")
+    ab.add_argument(
+        "--anchor",
+        choices=("fits", "truth"),
+        default="fits",
+        help="the meshes the detection targets are learned on: fits: the build's own fits of its detections "
+        "(default); truth: fits of the population's truth keypoints (a simulated population: gt/keypoints3d.npz), "
+        "so that the targets learn the detector's offsets from the truth, not from fits that follow them",
+    )
     ab.add_argument("--scheduler", default="local", help="synchronous | threads | local | tcp://HOST:PORT")
     ab.add_argument("--workers", type=int, default=None)
     ab.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -30,9 +38,9 @@ def register(subparsers) -> None:
     dt.add_argument("--out", required=True, help="the model file to write (.npz)")
     dt.add_argument(
         "--rows",
-        choices=("body", "all"),
         default="body",
-        help="body: the BODY_25 keypoints off the head (default); all: every keypoint",
+        help="the keypoints taken, comma-separated: body (the BODY_25 keypoints off the head; the default), hands, "
+        "head (the BODY_25 keypoints on it), face, all",
     )
     dt.set_defaults(handler=handle_detector_targets)
 

@@ -921,6 +921,12 @@ def _read_one(store: ArtifactStore, up: PlannedInstance, inp: Input, frame: int 
     return FrameSeries(values, done, tuple(inst.frames))
 
 
+def read_series(store: ArtifactStore, planned: PlannedInstance, artifact: str) -> FrameSeries:
+    """Every frame of the per-frame artifact `artifact` of a planned instance (stored or derived), as a reduction of
+    the same run would read it: for builds that combine two runs' results (`pipeline.build.adam_build`)."""
+    return _read_one(store, planned, Input(f"{planned.name}.{artifact}"), None)
+
+
 # ------------------------------------------------------------------------------------------------ graph
 @dataclass
 class RunSummary:

@@ -58,24 +58,42 @@ HEAD_KEYPOINTS = ("body25.Nose", "body25.REye", "body25.LEye", "body25.REar", "b
 """The body keypoints on the head: `detector_rows` leaves them to the model's own keypoints by default."""
 
 
+ROW_GROUPS = ("body", "hands", "head", "face", "all")
+"""The row groups `detector_rows` takes (comma-separated)."""
+
+
 def detector_rows(names, rows: str = "body") -> np.ndarray:
-    """(K,) bool: the keypoints whose detection targets `with_detector_targets` takes, by `rows`: "body" the BODY_25
-    keypoints off the head (`HEAD_KEYPOINTS`: a build's head targets come from faces its triangulation saw in
-    profile too), "all" every keypoint."""
+    """(K,) bool: the keypoints whose detection targets `with_detector_targets` takes, by `rows`, comma-separated
+    groups of `ROW_GROUPS`: "body" the BODY_25 keypoints off the head (`HEAD_KEYPOINTS`: a build's head targets come
+    from faces its triangulation saw in profile too), "hands" both hands' 21, "head" the BODY_25 keypoints on the
+    head, "face" the 70 face keypoints, "all" every keypoint."""
     names = [str(n) for n in names]
-    if rows == "all":
-        return np.ones(len(names), bool)
-    if rows == "body":
-        return np.array([n.startswith("body25.") and n not in HEAD_KEYPOINTS for n in names])
-    raise ValueError(f"rows: {rows!r}; expected 'body' or 'all'")
+    groups = [g.strip() for g in str(rows).split(",") if g.strip()]
+    unknown = [g for g in groups if g not in ROW_GROUPS]
+    if unknown or not groups:
+        raise ValueError(f"rows: {rows!r}; expected comma-separated groups of {', '.join(ROW_GROUPS)}")
+    take = np.zeros(len(names), bool)
+    for g in groups:
+        if g == "all":
+            take[:] = True
+        elif g == "body":
+            take |= [n.startswith("body25.") and n not in HEAD_KEYPOINTS for n in names]
+        elif g == "head":
+            take |= [n in HEAD_KEYPOINTS for n in names]
+        elif g == "hands":
+            take |= [n.startswith(("hand_left.", "hand_right.")) for n in names]
+        else:
+            take |= [n.startswith("face70.") for n in names]
+    return take
 
 
 def with_detector_targets(adam: Adam, targets: sp.csr_array, take: np.ndarray, metadata: dict | None = None) -> Adam:
     """`adam` carrying detection targets for the built-in detector (`Adam.detector_regressor`): the rows `take`
     (K,) bool of `targets` (K, V + J) (another build's keypoint regressor on the same mesh, learned from that
-    detector's detections), the model's own keypoints elsewhere. The model's own keypoint regressor, which the fits
-    report, is unchanged; `metadata` is added to the model's."""
+    detector's detections); elsewhere the detection targets `adam` already has, or its own keypoints. The model's
+    own keypoint regressor, which the fits report, is unchanged; `metadata` is added to the model's."""
     own = sp.csr_array(adam.model.keypoint_regressor)
+    before = own if adam.detector_regressor is None else sp.csr_array(adam.detector_regressor)
     targets = sp.csr_array(targets)
     if targets.shape != own.shape:
         raise ValueError(f"targets: shape {targets.shape}, expected the model's keypoint regressor's {own.shape}")
@@ -83,10 +101,10 @@ def with_detector_targets(adam: Adam, targets: sp.csr_array, take: np.ndarray, m
     if take.shape != (own.shape[0],):
         raise ValueError(f"take: shape {take.shape}, expected ({own.shape[0]},)")
     keep = sp.diags_array(take.astype(float))
-    detector = sp.csr_array(keep @ targets + sp.diags_array((~take).astype(float)) @ own)
+    detector = sp.csr_array(keep @ targets + sp.diags_array((~take).astype(float)) @ before)
     detector.eliminate_zeros()
     meta = {**adam.model.metadata, **(metadata or {})}
     return dataclasses.replace(adam, model=dataclasses.replace(adam.model, metadata=meta), detector_regressor=detector)
 
 
-__all__ = ["HEAD_KEYPOINTS", "adam_with_targets", "detector_rows", "with_detector_targets"]
+__all__ = ["HEAD_KEYPOINTS", "ROW_GROUPS", "adam_with_targets", "detector_rows", "with_detector_targets"]

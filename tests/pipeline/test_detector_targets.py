@@ -127,3 +127,32 @@ def test_the_built_in_detectors_detections_are_fitted_to_its_targets(detector_ad
         err[name] = np.linalg.norm(res["keypoints"][0, hips] - own[hips], axis=1)
     assert err["detector"].max() < 0.01, err
     assert err["files"].mean() > 0.02, err
+
+
+def test_rows_add_to_the_targets_a_model_already_has(detector_adam, tmp_path):
+    """`--rows hands` onto a model with body targets: the hands' rows come from the source, the body's stay."""
+    from totalcapture.pipeline.build.adam_build import detector_targets_main
+
+    adam, out, path = detector_adam  # `out` has the 5 cm hips among its body targets
+    names = [str(n) for n in adam.model.keypoint_names]
+    hands = detector_rows(names, "hands")
+    assert hands.sum() == 42 and detector_rows(names, "body,hands").sum() == 62
+    assert detector_rows(names, "head").sum() == len(HEAD_KEYPOINTS) and detector_rows(names, "face").sum() == 70
+    shifted = sp.lil_array(adam.model.keypoint_regressor)
+    first = names.index("hand_left.Thumb4")
+    shifted[[first], :] = sp.lil_array(adam.model.keypoint_regressor)[[names.index("hand_left.Index4")], :]
+    learned = dataclasses.replace(
+        adam.model,
+        keypoint_regressor=sp.csr_array(shifted),
+        metadata={**adam.model.metadata, "targets_source": "builtin:mediapipe==0.10.14 holistic"},
+    )
+    src = save_adam(tmp_path / "source.npz", dataclasses.replace(adam, model=learned))
+    detector_targets_main(str(path), str(src), str(tmp_path / "made.npz"), "hands")
+    made = load_adam(tmp_path / "made.npz")
+    det = sp.csr_array(made.detector_regressor)
+    body = detector_rows(names, "body")
+    assert (det[np.flatnonzero(body)] != sp.csr_array(out.detector_regressor)[np.flatnonzero(body)]).nnz == 0
+    assert (det[np.flatnonzero(hands)] != sp.csr_array(shifted)[np.flatnonzero(hands)]).nnz == 0
+    assert "then source.npz" in made.model.metadata["detector_targets_file"]
+    with pytest.raises(ModelFileError, match=r"--rows: rows: 'hand'; expected comma-separated groups of body, hands"):
+        detector_targets_main(str(path), str(src), str(tmp_path / "x.npz"), "hand")
