@@ -23,6 +23,14 @@ class AdamTargetsConfig(StrictModel):
     errors of 25-35 mm, 0.15 gave 8-16 mm (`benchmarks/bench_adam_build.py`)."""
     max_candidates: int = Field(256, ge=1)
     """Nearest candidates within `radius` the first non-negative solve considers."""
+    hand_radius: float | None = Field(None, gt=0)
+    """Metres: `radius` for the hands' keypoints (None: `radius`). A finger joint lies 5-10 mm under the skin; with
+    the body's 0.15 m its learned row mixes vertices of other fingers and the palm, 25-40 mm away, and follows the
+    hand's pose."""
+    candidates: Literal["mean_mesh", "per_sample"] = "mean_mesh"
+    """How "nearest" is measured (`tasks.adam.regressor.learn_keypoint_regressor`): on the samples' mean mesh
+    (aligned rigidly), or as the median over samples of each vertex's distance to that sample's detection, which
+    keeps to the vertices near a finger joint in every pose rather than the blur of hands in different poses."""
     min_samples: int = Field(5, ge=1)
     """Frames with a valid detection a keypoint needs; keypoints with fewer are not learned (their rows empty)."""
     min_confidence: float = Field(0.0, ge=0)

@@ -26,11 +26,12 @@ import scipy.sparse as sp
 from totalcapture.pipeline.engine.graph import DatasetContext, FrameSeries
 from totalcapture.pipeline.engine.store import Instance
 from totalcapture.schemas.adam import AdamConfig
-from totalcapture.schemas.keypoints import FACE_CONTOUR, GROUP_BODY, TOTAL_137
+from totalcapture.schemas.keypoints import FACE_CONTOUR, GROUP_BODY, GROUP_HAND, TOTAL_137
 
 log = logging.getLogger(__name__)
 
 _BODY = TOTAL_137.group == GROUP_BODY
+_HANDS = TOTAL_137.group == GROUP_HAND
 
 
 @functools.lru_cache(maxsize=4)
@@ -109,6 +110,42 @@ def _samples_and_distance(verts_al: np.ndarray, kp_al: np.ndarray, valid: np.nda
     return counts, nearest_vertex_distance(verts_al.mean(axis=0), mean_kp)
 
 
+def _learn_rows(cfg, verts, keypoints, valid, rows, keypoint_names=None) -> sp.csr_array:
+    """`learn_keypoint_regressor` for the TOTAL_137 keypoints `rows` (the columns of `keypoints` / `valid`), the
+    hands' with `cfg.hand_radius` where set (a hand keypoint with no vertex that close, the wrist's, gets
+    `cfg.radius`), the others with `cfg.radius`; (len(rows), vertex) in `rows`' order."""
+    from totalcapture.tasks.adam.regressor import learn_keypoint_regressor
+
+    rows = np.asarray(rows)
+    names = list(keypoint_names if keypoint_names is not None else [TOTAL_137.names[k] for k in rows])
+
+    def learn(cols: np.ndarray, radius: float) -> sp.csr_array:
+        return learn_keypoint_regressor(
+            verts,
+            keypoints[:, cols],
+            valid[:, cols],
+            radius=radius,
+            max_support=cfg.max_support,
+            max_candidates=cfg.max_candidates,
+            min_samples=cfg.min_samples,
+            keypoint_names=[names[c] for c in cols],
+            candidates=cfg.candidates,
+        )
+
+    hand = _HANDS[rows] if cfg.hand_radius is not None else np.zeros(len(rows), bool)
+    if not hand.any():
+        return learn(np.arange(len(rows)), cfg.radius)
+    out = sp.lil_array((len(rows), verts.shape[1]))
+    if (~hand).any():
+        out[np.flatnonzero(~hand)] = learn(np.flatnonzero(~hand), cfg.radius)
+    for c in np.flatnonzero(hand):
+        try:
+            out[[c]] = learn(np.array([c]), cfg.hand_radius)
+        except ValueError:  # no vertex within hand_radius
+            out[[c]] = learn(np.array([c]), cfg.radius)
+    return sp.csr_array(out)
+
+
 def _cross_validated_rms(
     learner, cfg, verts, verts_al, kp, kp_al, fit_kp, valid, sequence, learn
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -134,7 +171,7 @@ def _cross_validated_rms(
         if rows.size == 0:
             continue
         try:
-            reg = learner(verts_al[train], kp_al[train][:, rows], valid[train][:, rows])
+            reg = learner(verts_al[train], kp_al[train][:, rows], valid[train][:, rows], rows)
         except ValueError as exc:  # a keypoint at the edge of `radius` in this fold: the fold checks nothing
             log.warning("adam_targets: cross-validation fold %d of %d skipped: %s", f + 1, folds, exc)
             continue
@@ -165,7 +202,7 @@ def targets_reduce(
     is learned only where the first is the lower), and per
     sequence (dataset order) sequence_used int8, sequence_frames int32 (frames used), sequence_failed int32.
     """
-    from totalcapture.tasks.adam.regressor import apply_regressor, learn_keypoint_regressor
+    from totalcapture.tasks.adam.regressor import apply_regressor
     from totalcapture.tasks.adam.targets import apply_rigid, padded_rows, rigid_to_reference
 
     cfg = config.targets
@@ -225,13 +262,7 @@ def targets_reduce(
             "adam_targets: the jaw line (%d keypoints) keeps the model's own landmarks (adam.targets.learn_contour)",
             int(FACE_CONTOUR.sum()),
         )
-    learner = functools.partial(
-        learn_keypoint_regressor,
-        radius=cfg.radius,
-        max_support=cfg.max_support,
-        max_candidates=cfg.max_candidates,
-        min_samples=cfg.min_samples,
-    )
+    learner = functools.partial(_learn_rows, cfg)
     cv_learned, cv_model = _cross_validated_rms(
         learner, cfg, verts, verts_al, kp, kp_al, fit_kp, valid, sequence, learn
     )
@@ -255,7 +286,7 @@ def targets_reduce(
         learn = better
     rows = np.flatnonzero(learn)
     if rows.size:
-        reg = learner(verts_al, kp_al[:, rows], valid[:, rows], keypoint_names=[names_k[k] for k in rows])
+        reg = learner(verts_al, kp_al[:, rows], valid[:, rows], rows, keypoint_names=[names_k[k] for k in rows])
     else:
         reg = sp.csr_array((0, verts.shape[1]))
     index, weight = padded_rows(reg, rows, len(TOTAL_137), cfg.max_support)

@@ -37,6 +37,18 @@ def _solve_simplex_ls(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return w / total
 
 
+def _per_sample_nearest(verts: np.ndarray, x: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The `k` vertices with the smallest median (over samples) distance to the samples' detections: distances (k,)
+    metres ascending and vertex indices (k,). verts (n, V, 3), x (n, 3) metres."""
+    d = np.empty((len(x), verts.shape[1]), np.float32)
+    for i in range(len(x)):  # one sample at a time: (V, 3) temporaries, not (n, V, 3)
+        d[i] = np.linalg.norm(verts[i] - x[i], axis=1)
+    med = np.median(d, axis=0)
+    cand = np.argpartition(med, k - 1)[:k] if k < med.size else np.arange(med.size)
+    order = np.argsort(med[cand], kind="stable")
+    return med[cand][order].astype(np.float64), cand[order]
+
+
 def learn_keypoint_regressor(
     verts: np.ndarray,
     keypoints: np.ndarray,
@@ -46,6 +58,7 @@ def learn_keypoint_regressor(
     max_candidates: int = 256,
     min_samples: int = 5,
     keypoint_names: list[str] | None = None,
+    candidates: str = "mean_mesh",
 ) -> sp.csr_array:
     """Learn a sparse, non-negative, sum-to-one (keypoint, vertex) regressor from fitted meshes and detections.
 
@@ -60,6 +73,11 @@ def learn_keypoint_regressor(
         max_candidates: the nearest candidates within `radius` the first solve considers.
         min_samples: fewest valid samples a keypoint needs.
         keypoint_names: (keypoint,) names used in error messages.
+        candidates: how "near" is measured: "mean_mesh", the distance of each vertex of the samples' mean mesh to
+            the mean detected position; "per_sample", the median over the samples of each vertex's distance to that
+            sample's detection. The mean mesh of subjects in different poses blurs the limbs (a finger's nearest
+            vertices there belong to other fingers in most poses, and a row built on them follows the pose);
+            the per-sample median keeps the vertices that stay near the keypoint in every pose.
 
     Returns:
         (keypoint, vertex) scipy.sparse CSR float64: rows >= 0, summing to 1, at most `max_support` non-zeros.
@@ -82,6 +100,8 @@ def learn_keypoint_regressor(
             f"radius / max_support / max_candidates / min_samples: {radius} / {max_support} / {max_candidates} / "
             f"{min_samples}, expected radius > 0, 1 <= max_support <= max_candidates, min_samples >= 1"
         )
+    if candidates not in ("mean_mesh", "per_sample"):
+        raise ValueError(f"candidates: {candidates!r}; expected 'mean_mesh' or 'per_sample'")
     names = list(keypoint_names) if keypoint_names is not None else [str(k) for k in range(n_k)]
     if len(names) != n_k:
         raise ValueError(f"keypoint_names: {len(names)} names, expected {n_k}")
@@ -101,10 +121,13 @@ def learn_keypoint_regressor(
     for k in range(n_k):
         s = np.nonzero(valid[:, k])[0]
         x = keypoints[s, k]  # (n, 3)
-        if tree_key is None or not np.array_equal(s, tree_key):  # keypoints valid in the same samples share it
-            tree, tree_key = cKDTree(verts[s].mean(axis=0)), s  # the mean mesh (V, 3) of these samples
-        dist, cand = tree.query(x.mean(axis=0), k=min(max_candidates, n_v))
-        dist, cand = np.atleast_1d(dist), np.atleast_1d(cand)
+        if candidates == "per_sample":
+            dist, cand = _per_sample_nearest(verts[s], x, min(max_candidates, n_v))
+        else:
+            if tree_key is None or not np.array_equal(s, tree_key):  # keypoints valid in the same samples share it
+                tree, tree_key = cKDTree(verts[s].mean(axis=0)), s  # the mean mesh (V, 3) of these samples
+            dist, cand = tree.query(x.mean(axis=0), k=min(max_candidates, n_v))
+            dist, cand = np.atleast_1d(dist), np.atleast_1d(cand)
         cand = cand[dist <= radius]
         if cand.size == 0:
             raise ValueError(

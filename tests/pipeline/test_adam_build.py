@@ -140,8 +140,7 @@ def test_cross_validation_keeps_the_better_of_a_learned_and_a_model_keypoint():
     keypoint 1 is exactly the model's keypoint (the learned one cannot beat it)."""
     import functools
 
-    from totalcapture.pipeline.stages.adam import _cross_validated_rms
-    from totalcapture.tasks.adam.regressor import learn_keypoint_regressor
+    from totalcapture.pipeline.stages.adam import _cross_validated_rms, _learn_rows
 
     rng = np.random.default_rng(0)
     verts = rng.uniform(-0.05, 0.05, (12, 40, 3))  # 4 subjects x 3 frames
@@ -150,13 +149,7 @@ def test_cross_validation_keeps_the_better_of_a_learned_and_a_model_keypoint():
     fit_kp = kp + np.array([[0.01, 0.0, 0.0], [0.0, 0.0, 0.0]])
     valid = np.ones((12, 2), bool)
     cfg = AdamTargetsConfig(radius=0.2, max_support=4, max_candidates=40, min_samples=3, cv_folds=4)
-    learner = functools.partial(
-        learn_keypoint_regressor,
-        radius=cfg.radius,
-        max_support=cfg.max_support,
-        max_candidates=cfg.max_candidates,
-        min_samples=cfg.min_samples,
-    )
+    learner = functools.partial(_learn_rows, cfg)
     cv_learned, cv_model = _cross_validated_rms(
         learner, cfg, verts, verts, kp, kp, fit_kp, valid, sequence, np.array([True, True])
     )

@@ -136,3 +136,32 @@ def test_targets_learned_on_the_truth_learn_the_detectors_offset(biased, tmp_pat
     along = {name: (_rest_hips(p)[0] - ref) @ front for name, p in (("fits", fits_path), ("truth", truth_path))}
     assert np.all(np.abs(along["truth"] - OFFSET_M) < 0.015), along
     assert np.all(along["truth"] > along["fits"] + 0.006), along
+
+
+def test_hand_keypoints_learn_from_vertices_within_hand_radius():
+    """`adam.targets.hand_radius`: a finger joint's row keeps to vertices that close (per-sample distance); a hand
+    keypoint with none that close (the wrist, deep in the arm) falls back to `radius`; body rows are unchanged."""
+    from totalcapture.pipeline.stages.adam import _learn_rows
+
+    rng = np.random.default_rng(0)
+    n = 30
+    base = rng.uniform(-0.1, 0.1, (200, 3))
+    verts = base[None] + rng.normal(0, 0.003, (n, 200, 3))
+    tip, wrist, hip = (TOTAL_137.names.index(k) for k in ("hand_left.Index4", "hand_left.Wrist", "body25.MidHip"))
+    near = np.argsort(np.linalg.norm(base - base[0], axis=1))
+    kps = np.stack(
+        [
+            verts[:, near[:3]].mean(axis=1),  # a fingertip among its nearest vertices
+            verts[:, near[:3]].mean(axis=1) + np.array([0.0, 0.0, 0.2]),  # 20 cm from every vertex
+            verts[:, near[60:64]].mean(axis=1),
+        ],
+        axis=1,
+    )
+    valid = np.ones((n, 3), bool)
+    targets = AdamTargetsConfig(hand_radius=0.02, candidates="per_sample", radius=0.3)
+    reg = _learn_rows(targets, verts, kps, valid, np.array([tip, wrist, hip]))
+    assert reg.shape == (3, 200)
+    d = np.linalg.norm(base[reg[[0]].indices] - kps[:, 0].mean(axis=0), axis=1)
+    assert d.max() <= 0.02 + 0.01 and reg[[1]].nnz >= 1  # the "wrist" fell back to radius (0.3 m)
+    plain = _learn_rows(AdamTargetsConfig(candidates="per_sample", radius=0.3), verts, kps, valid, [tip, wrist, hip])
+    assert (plain[[2]] != reg[[2]]).nnz == 0

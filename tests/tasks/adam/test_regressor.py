@@ -109,3 +109,32 @@ def test_bad_input_gives_clear_errors():
     nan[0, 0] = np.nan
     with pytest.raises(ValueError, match=r"sample 0, keypoint '0' is marked valid but not finite"):
         learn_keypoint_regressor(verts, nan, valid)
+
+
+def _blurred(n_samples: int, seed: int):
+    """A keypoint 4 mm off vertex 0 (which moves with the pose) and vertex 1, which sits 3 cm to one side or the
+    other in every sample, so that on the samples' mean mesh it lies on the keypoint's mean position (the blur of a
+    finger seen in different poses); vertices 2.. are far away."""
+    rng = np.random.default_rng(seed)
+    p = np.array([0.05, 0.0, 0.0]) + rng.normal(0, 0.005, (n_samples, 3))
+    side = np.where(np.arange(n_samples) % 2 == 0, 1.0, -1.0)[:, None] * np.array([0.0, 0.03, 0.0])
+    far = np.array([0.3, 0.3, 0.3]) + rng.normal(0, 0.01, (n_samples, 10, 3))
+    offset = np.array([0.004, 0.0, 0.0])
+    verts = np.concatenate([p[:, None], (p.mean(axis=0) + offset + side)[:, None], far], axis=1)
+    return verts, (p + offset)[:, None], np.ones((n_samples, 1), bool)
+
+
+def test_per_sample_candidates_keep_to_vertices_near_the_keypoint_in_every_pose():
+    """With one candidate: on the mean mesh the nearest vertex is the one the blur puts there (3 cm off in every
+    sample); the per-sample median distance picks the vertex that moves with the keypoint."""
+    verts, kps, valid = _blurred(40, 0)
+    held_v, held_k, _ = _blurred(20, 1)
+    err, support = {}, {}
+    for how in ("mean_mesh", "per_sample"):
+        reg = learn_keypoint_regressor(verts, kps, valid, radius=0.05, max_support=1, max_candidates=1, candidates=how)
+        support[how] = sorted(reg.indices.tolist())
+        err[how] = np.linalg.norm(apply_regressor(reg, held_v) - held_k, axis=-1).mean()
+    assert support == {"mean_mesh": [1], "per_sample": [0]}, support
+    assert err["per_sample"] < 0.0045 and err["mean_mesh"] > 0.025, err
+    with pytest.raises(ValueError, match="candidates: 'x'"):
+        learn_keypoint_regressor(verts, kps, valid, candidates="x")
