@@ -39,7 +39,7 @@ def _detector_hips(adam) -> sp.csr_array:
 
 @pytest.fixture(scope="module")
 def detector_adam(tmp_path_factory):
-    adam = load_adam(bundled_adam_path())
+    adam = dataclasses.replace(load_adam(bundled_adam_path()), detector_regressor=None)  # the model's own elsewhere
     take = detector_rows(adam.model.keypoint_names)
     out = with_detector_targets(adam, _detector_hips(adam), take, {"detector_targets_source": "builtin:mediapipe==x"})
     path = save_adam(tmp_path_factory.mktemp("adam") / "adam_dt.npz", out)

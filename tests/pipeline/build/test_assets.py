@@ -55,17 +55,13 @@ def test_bundled_adam_is_the_table1_build():
     # the jaw line left out (adam.targets.learn_contour)
     assert m.name == "adam" and m.num_identity == 40 and m.metadata["keypoints_learned"] == 82
     assert m.metadata["subjects_used"] == 70 and m.metadata["meshes"] == 350
-    # detection targets for the built-in detector on the body off the head; the reported keypoints are the build's
+    # detection targets for the built-in detector on BODY_25, learned on fits of the truth; the hands, the face and
+    # the reported keypoints are the build's
     names = [str(n) for n in m.keypoint_names]
     assert m.metadata["detector_targets_source"].startswith("builtin:mediapipe") and adam.detector_regressor is not None
+    assert m.metadata["detector_targets_anchor"].startswith("truth")
     differs = np.flatnonzero(np.abs(adam.detector_regressor - m.keypoint_regressor).sum(axis=1) > 0)
-    assert {names[k] for k in differs} <= {n for n in names if n.startswith("body25.")} - {
-        "body25.Nose",
-        "body25.REye",
-        "body25.LEye",
-        "body25.REar",
-        "body25.LEar",
-    } and len(differs) >= 15
+    assert {names[k] for k in differs} <= {n for n in names if n.startswith("body25.")} and len(differs) >= 20
     model, extras = get_model("adam")
     assert extras is None and model.num_verts == m.num_verts and model.blend is None
     # the skeleton sits in the body (a joint regressor that extrapolates put the head joint 0.96 m off once) and a
