@@ -33,17 +33,17 @@ def adam_from_instances(targets, shape, base_name: str, metadata: dict | None = 
     from totalcapture.tasks.models.adam import build_adam, seam_loops_of
 
     for inst, name in ((targets, "adam_targets"), (shape, "adam_shape")):
-        if isinstance(inst, dict):
-            continue
-        if inst is None or inst.status()[0] != DONE:
+        if not isinstance(inst, dict) and (inst is None or inst.status()[0] != DONE):
             raise ValueError(f"{name} has not finished: no Adam model to write (see the run summary)")
-    read = targets.get if isinstance(targets, dict) else targets.read_reduction
+    read, targets_key = (
+        (targets.__getitem__, targets["key"]) if isinstance(targets, dict) else (targets.read_reduction, targets.key)
+    )
     base, fm = get_model(base_name)
     seams = seam_loops_of(fm) if fm is not None else {}
     info = {
         "subjects_used": int(np.count_nonzero(shape.read_reduction("sequence_meshes"))),
         "meshes": int(shape.read_reduction("sequence_meshes").sum()),
-        "targets_key": targets["key"] if isinstance(targets, dict) else targets.key,
+        "targets_key": targets_key,
         "shape_key": shape.key,
         **(metadata or {}),
     }
@@ -116,14 +116,14 @@ def anchored_targets(truth, detections, config) -> dict:
     the detector's offsets from it, however large, are what is learned."""
     from totalcapture.pipeline.engine.graph import FrameSeries, read_series
     from totalcapture.pipeline.stages.adam import targets_reduce
+    from totalcapture.schemas.keypoints import GROUP_BODY, TOTAL_137
     from totalcapture.tasks.adam.targets import fit_keypoint_error
 
     def series(result, stage: str, name: str, artifact: str):
         planned = result.plan.lookup(stage, name)
         return read_series(result.instances[(planned.name, planned.sequence)].store, planned, artifact)
 
-    body = np.zeros(137, bool)
-    body[:25] = True
+    body = TOTAL_137.group == GROUP_BODY
     verts, fit_kp, det_kp = {}, {}, {}
     for name in truth.plan.contexts:
         v, fk = series(truth, "fit_icp_2", name, "vertices"), series(truth, "fit_icp_2", name, "keypoints")

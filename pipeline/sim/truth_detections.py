@@ -18,36 +18,30 @@ from totalcapture.pipeline.engine.errors import InputError
 from totalcapture.pipeline.io import layout
 from totalcapture.pipeline.io.panoptic import discover_sequence, write_openpose
 from totalcapture.schemas.dataset import DatasetManifest
-from totalcapture.schemas.keypoints import TOTAL_137
 from totalcapture.tasks.geometry.camera import project_points
 
 DETECTIONS_DIR = "openpose"
-GROUPS = ("body25", "hand_left", "hand_right", "face70")
-"""The groups of `gt/keypoints3d.npz`, in TOTAL_137 order."""
 
 
 def truth_keypoints(root: str | Path, frames: tuple[int, ...]) -> np.ndarray:
-    """(frame, 137, 3) metres, world: the truth keypoints of the sequence at `root` for `frames` (TOTAL_137 order).
+    """(frame, 137, 3) metres, world: the truth keypoints of the sequence at `root` for `frames` (TOTAL_137 order;
+    parts the file lacks are NaN), read by `pipeline.report.evaluate_people.load_gt_people`.
 
-    Raises InputError naming the file where it is missing, unreadable, lacks a group or a frame."""
+    Raises InputError naming the file where it is missing, unreadable, of several people or lacks a frame."""
+    from totalcapture.pipeline.report.evaluate_people import load_gt_people
+
     path = layout.gt_keypoints_file(root)
     try:
-        with np.load(path) as data:
-            arrays = {k: np.asarray(data[k]) for k in data.files}
+        gt_frames, people = load_gt_people(path.parent)
     except (OSError, ValueError) as exc:
         raise InputError(f"{path}: cannot read the truth keypoints ({exc}); a simulated sequence has them") from exc
-    missing = [g for g in ("frames", *GROUPS) if g not in arrays]
-    if missing:
-        raise InputError(f"{path}: lacks {', '.join(missing)}")
-    index = {int(f): i for i, f in enumerate(arrays["frames"])}
+    if people.shape[1] != 1:
+        raise InputError(f"{path}: {people.shape[1]} people; truth detections are written for one person")
+    index = {int(f): i for i, f in enumerate(gt_frames)}
     absent = [f for f in frames if f not in index]
     if absent:
         raise InputError(f"{path}: no truth for frame(s) {absent[:5]} of the sequence")
-    rows = [index[f] for f in frames]
-    xyz = np.concatenate([arrays[g][rows] for g in GROUPS], axis=1).astype(np.float64)
-    if xyz.shape[1:] != (len(TOTAL_137), 3):
-        raise InputError(f"{path}: keypoints of shape {xyz.shape[1:]}, expected ({len(TOTAL_137)}, 3)")
-    return xyz
+    return people[[index[f] for f in frames], 0]
 
 
 def truth_detections(xyz: np.ndarray, cameras) -> np.ndarray:
