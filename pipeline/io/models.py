@@ -197,6 +197,23 @@ def get_model(
     raise ValueError(f"unknown model {name!r}; known: {', '.join(MODEL_NAMES)}, custom")
 
 
+def detector_model_of_config(config: dict) -> BodyModel | None:
+    """The model a fit stage instance matched to the built-in detector's detections, from its stored config: its
+    Adam with the file's detection targets as keypoint regressor (`Adam.fitting_model`); None where that model has
+    none (a Frankenstein, a custom model, an Adam file without detection targets)."""
+    if config.get("model") != "adam":
+        return None
+    model_file = config.get("model_file")
+    part = None if model_file is None else ModelPartFile.model_validate(model_file)
+    return _detector_model(None if part is None else part.path, None if part is None else part.sha256)
+
+
+@functools.cache
+def _detector_model(path: Path | None, sha256: str | None) -> BodyModel | None:
+    adam = adam_model(path, sha256)
+    return None if adam.detector_regressor is None else adam.fitting_model(True)
+
+
 def model_of_config(config: dict) -> tuple[BodyModel, Frankenstein | None]:
     """The model a fit stage instance fitted, from its stored config (`model`, and `parts` for "custom" or
     `model_file` for "adam")."""

@@ -9,6 +9,7 @@ low-pass Pose2Sim users apply can be added as a pseudo-stage row "<stage>+butter
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import logging
 import warnings
@@ -206,6 +207,7 @@ def keypoint_metrics(
     all_frames: int,
     gt_kp: np.ndarray | None = None,
     detections: Detections | None = None,
+    detector_points: np.ndarray | None = None,
 ) -> dict:
     """The temporal, skeletal, reprojection and coverage metrics of one stage's keypoints.
 
@@ -214,6 +216,10 @@ def keypoint_metrics(
         all_frames: number of frames the stage was asked for (coverage counts unfinished ones as not found).
         gt_kp: (frame, keypoint, 3) metres, ground truth at `frames`, or None.
         detections: the 2D detections and cameras, or None (no reprojection error).
+        detector_points: (frame, keypoint, 3) metres, where the fit put the detector's keypoints
+            (`detector_keypoints`), or None. Given, the reprojection error (`reproj_<group>_px`) is theirs, and
+            the model's own keypoints' is `reproj_<group>_model_px` (`_model_mean_px`): a fit to the built-in detector's detections
+            matches its Adam's detection targets, which lie off the model's own joints by definition (§5.1).
     Returns a flat dict (mm/frame², %, px, fractions) plus "per_frame" and "per_camera" lists.
     """
     out: dict = {"per_frame": {}}
@@ -238,7 +244,9 @@ def keypoint_metrics(
         out[f"coverage_{g}"] = coverage(kp, idx, 0.5) * scale if len(kp) else 0.0
     out["coverage_limbs"] = coverage(kp, LIMB_KEYPOINTS, 1.0) * scale if len(kp) else 0.0
     if detections is not None:
-        err = reprojection_errors(kp, detections.at(frames), detections.cameras, detections.min_confidence)
+        det = detections.at(frames)
+        points = kp if detector_points is None else detector_points
+        err = reprojection_errors(points, det, detections.cameras, detections.min_confidence)
         per_cam: dict = {"camera": list(detections.names)}
         with _nan_quiet():
             for g, idx in KEYPOINT_GROUPS.items():
@@ -250,7 +258,36 @@ def keypoint_metrics(
                 per_cam[f"{g}_median_px"] = np.nanmedian(e_v, axis=1).tolist()
                 per_cam[f"{g}_mean_px"] = np.nanmean(e_v, axis=1).tolist()
                 pf[f"reproj_{g}_px"] = np.nanmedian(e.reshape(len(e), -1), axis=1).tolist()
+            if detector_points is not None:
+                own = reprojection_errors(kp, det, detections.cameras, detections.min_confidence)
+                for g, idx in KEYPOINT_GROUPS.items():
+                    e = own[:, :, idx][np.isfinite(own[:, :, idx])]
+                    out[f"reproj_{g}_model_px"] = float(np.median(e)) if e.size else float("nan")
+                    out[f"reproj_{g}_model_mean_px"] = float(e.mean()) if e.size else float("nan")
+        out["reprojected"] = "keypoints" if detector_points is None else "detection targets"
         out["per_camera"] = per_cam
+    return out
+
+
+def detector_keypoints(inst, sel: np.ndarray) -> np.ndarray | None:
+    """(frame, slot, 137, 3) metres: where the fits of `inst` (a fit stage instance) at its frames `sel` put the
+    built-in detector's keypoints: its Adam's detection targets on the fitted surface, the points those fits matched
+    to the detections (`tasks.models.adam.Adam.fitting_model`). None where the fits matched the model's own
+    keypoints: the detector did not feed them, or the model has no detection targets. NaN for empty slots."""
+    if "detect" not in (inst.attrs.get("upstream") or {}) or not has_output(inst, "params"):
+        return None
+    from totalcapture.pipeline.io.models import detector_model_of_config
+    from totalcapture.tasks.models.lbs import forward
+
+    model = detector_model_of_config(inst.attrs["config"])
+    if model is None:
+        return None
+    index = {n: i for i, n in enumerate(TOTAL_137.names)}
+    cols = np.asarray([index[str(n)] for n in model.keypoint_names], np.int64)
+    params = np.asarray(inst.read_all("params"), np.float64)[sel]  # (frame, slot, param)
+    out = np.full((*params.shape[:2], len(TOTAL_137), 3), np.nan)
+    for f, s in np.argwhere(np.isfinite(params).all(axis=-1)):
+        out[f, s, cols] = forward(model, params[f, s]).keypoints
     return out
 
 
@@ -333,7 +370,9 @@ def evaluate_store(
             continue
         gi = None if gt_frames is None else np.searchsorted(gt_frames, frames[sel])
         est_people = inst.read_all(KEYPOINT_STAGES[stage])[sel][..., :3].astype(np.float64)  # (F, slot, 137, 3)
-        if est_people.shape[1] > 1 or (gt_people is not None and gt_people.shape[1] > 1):
+        several = est_people.shape[1] > 1 or (gt_people is not None and gt_people.shape[1] > 1)
+        detector_people = detector_keypoints(inst, sel) if detections is not None or several else None
+        if several:
             for s in range(est_people.shape[1]):
                 if s not in slot_detections:
                     slot_detections[s] = load_detections(store, sequence, root, slot=s)
@@ -354,17 +393,20 @@ def evaluate_store(
                     gt_frames,
                     gt_dir,
                     surface_every,
+                    detector_people,
                 )
             )
             continue
         gt_sel = None if gi is None else gt_kp[gi]
         est = est_people[:, 0]
-        rows = [(stage, est)]
+        on_det = None if detector_people is None else detector_people[:, 0]
+        rows = [(stage, est, on_det)]
         if stage in butterworth:
-            rows.append((butterworth_row(stage, cutoff_hz), butterworth_lowpass(est, frames[sel], fps, cutoff_hz)))
-        for name, kp in rows:
+            smooth = functools.partial(butterworth_lowpass, frames=frames[sel], fps=fps, cutoff_hz=cutoff_hz)
+            rows.append((butterworth_row(stage, cutoff_hz), smooth(est), None if on_det is None else smooth(on_det)))
+        for name, kp, kp_det in rows:
             entry: dict = {"frames": int(sel.size), "key": inst.key, "fps": fps}
-            entry.update(keypoint_metrics(kp, frames[sel], len(frames), gt_sel, detections))
+            entry.update(keypoint_metrics(kp, frames[sel], len(frames), gt_sel, detections, kp_det))
             entry["per_frame"]["frame"] = frames[sel].tolist()
             entry["failed_frames"] = int(len(frames) - done.sum())
             if gt_sel is not None:
@@ -440,9 +482,11 @@ def _evaluate_people(
     gt_frames: np.ndarray | None,
     gt_dir: Path | None = None,
     surface_every: int = 1,
+    detector_people: np.ndarray | None = None,
 ) -> dict[str, dict]:
     """The rows of one multi-person stage (`evaluate_people`): est (F, slot, 137, 3) and gt (F, person, 137, 3)
-    metres at frames[sel]; detections {slot: Detections | None}. A fit stage's surfaces are evaluated per matched
+    metres at frames[sel]; detections {slot: Detections | None}; detector_people (F, slot, 137, 3) or None, as
+    `keypoint_metrics`' `detector_points`. A fit stage's surfaces are evaluated per matched
     (gt person, slot) pair where the ground truth has that person's meshes (`gt/meshes/person_<g>/`,
     `simulate-crowd --bodies`), as `_surface_errors` does for one person."""
     match = None if gt is None else match_people(est, gt)
@@ -462,8 +506,10 @@ def _evaluate_people(
         persons = []
         for g, s in pairs + [(None, s) for s in unmatched]:
             kp = np.full(est.shape[:1] + est.shape[2:], np.nan) if s is None else est[:, s]
+            kp_det = None if detector_people is None or s is None else detector_people[:, s]
             if name != stage and s is not None:
                 kp = butterworth_lowpass(kp, frames[sel], fps, cutoff_hz)
+                kp_det = None if kp_det is None else butterworth_lowpass(kp_det, frames[sel], fps, cutoff_hz)
             entry: dict = {
                 "person": None if g is None else int(g),
                 "slot": None if s is None else int(s),
@@ -479,6 +525,7 @@ def _evaluate_people(
                         len(frames),
                         None if g is None else gt[:, g],
                         None if s is None else detections.get(int(s)),
+                        kp_det,
                     )
                 )
             entry["per_frame"]["frame"] = frames[sel].tolist()

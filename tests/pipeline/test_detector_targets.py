@@ -156,3 +156,54 @@ def test_rows_add_to_the_targets_a_model_already_has(detector_adam, tmp_path):
     assert "then source.npz" in made.model.metadata["detector_targets_file"]
     with pytest.raises(ModelFileError, match=r"--rows: rows: 'hand'; expected comma-separated groups of body, hands"):
         detector_targets_main(str(path), str(src), str(tmp_path / "x.npz"), "hand")
+
+
+def test_the_report_reprojects_the_points_the_fit_matched(detector_adam):
+    """Known answer: a fit of the built-in detector's detections matched its Adam's detection targets, so those are
+    what `evaluate` reprojects against the detections (detections made by projecting them: 0 px), and the model's
+    own keypoints, whose hips lie 5 cm behind, are reported beside them; fits of files, or of a Frankenstein, keep
+    the keypoints."""
+    from types import SimpleNamespace
+
+    from totalcapture.pipeline.report.evaluate import Detections, detector_keypoints, keypoint_metrics
+    from totalcapture.schemas.camera import CameraArrays
+    from totalcapture.tasks.geometry.camera import project_points
+
+    adam, out, path = detector_adam
+    m = adam.model
+    x = m.default_params()
+    x[m.param_slices["global_rotation"]] = [np.pi, 0.3, 0.0]
+    x[m.param_slices["translation"]] = [0.1, -1.0, 2.5]
+    index = [TOTAL_137.names.index(str(n)) for n in m.keypoint_names]
+    own = np.full((1, len(TOTAL_137), 3), np.nan)
+    seen = np.full((1, len(TOTAL_137), 3), np.nan)
+    own[0, index] = lbs.forward(m, x).keypoints
+    seen[0, index] = lbs.forward(out.fitting_model(True), x).keypoints
+    params = np.stack([x, np.full_like(x, np.nan)])[:, None]  # (frame, slot, param): frame 1's slot is empty
+    config = FitKeypointsConfig(model_file=ModelPartFile(path=path, sha256=file_sha256(path))).model_dump(mode="json")
+
+    def instance(cfg, upstream):
+        return SimpleNamespace(
+            attrs={"config": cfg, "upstream": upstream}, stored_names=("params",), read_all=lambda _: params
+        )
+
+    got = detector_keypoints(instance(config, {"detect": "k", "triangulate": "k"}), np.arange(2))
+    assert got.shape == (2, 1, len(TOTAL_137), 3) and np.isnan(got[1]).all()
+    np.testing.assert_allclose(got[0, 0], seen[0], atol=1e-12)
+    assert detector_keypoints(instance(config, {"triangulate": "k"}), np.arange(2)) is None  # fitted to files
+    franken = FitKeypointsConfig(model="frankenstein").model_dump(mode="json")
+    assert detector_keypoints(instance(franken, {"detect": "k"}), np.arange(2)) is None
+
+    rot = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])  # a second camera, 90 degrees round
+    K = np.array([[1000.0, 0.0, 960.0], [0.0, 1000.0, 540.0], [0.0, 0.0, 1.0]])
+    cams = CameraArrays(
+        K=np.stack([K, K]), dist=None, R=np.stack([np.eye(3), rot]), t=np.array([[0, 0, 0], [0, 1.0, 2.5]])
+    )
+    uv = np.moveaxis(project_points(seen, cams.K, cams.dist, cams.R, cams.t).uv, 0, 1)  # (frame, view, keypoint, 2)
+    det = np.concatenate([uv, np.where(np.isfinite(uv[..., :1]), 1.0, 0.0)], axis=-1)
+    detections = Detections(np.array([0]), np.nan_to_num(det), cams, ("front", "side"), 0.0)
+    r = keypoint_metrics(own, np.array([0]), 1, None, detections, got[:1, 0])
+    assert r["reprojected"] == "detection targets" and r["reproj_body_mean_px"] < 1e-6
+    assert r["reproj_body_model_mean_px"] > 1.0  # 3 of 25 keypoints 5 cm off at 2.5 m: about 2.4 px
+    plain = keypoint_metrics(own, np.array([0]), 1, None, detections)
+    assert plain["reprojected"] == "keypoints" and plain["reproj_body_mean_px"] == r["reproj_body_model_mean_px"]
