@@ -39,9 +39,12 @@ METRICS = (
     "reproj_body_px",
     "reproj_hands_px",
     "reproj_face_px",
+    "reproj_body_model_px",
+    "reprojected",
 )
 """`flow_3` against the simulator's ground truth, and two figures a user without ground truth has too (issue 28's
-real-footage targets): the body's jitter (mm/frame²) and the median reprojection against the detections (px)."""
+real-footage targets): the body's jitter (mm/frame²) and the median reprojection against the detections (px) of the
+points the fits matched (`reprojected`: the Adam's detection targets), with the model's own keypoints' beside it."""
 
 
 def users_folder(seq: Path, dst: Path) -> Path:
