@@ -248,6 +248,9 @@ def keypoint_metrics(
         points = kp if detector_points is None else detector_points
         err = reprojection_errors(points, det, detections.cameras, detections.min_confidence)
         per_cam: dict = {"camera": list(detections.names)}
+        if detections.cameras.size is not None:  # the pixel figures' scale (the report judges them at 1080 rows)
+            per_cam["image_height_px"] = detections.cameras.size[:, 1].astype(float).tolist()
+            out["image_height_px"] = float(np.median(detections.cameras.size[:, 1]))
         with _nan_quiet():
             for g, idx in KEYPOINT_GROUPS.items():
                 e = err[:, :, idx]  # (frame, view, keypoint) px

@@ -39,6 +39,9 @@ RANK = {GREEN: 0, AMBER: 1, RED: 2}
 REFERENCE_FPS = 30.0
 """Jitter and acceleration thresholds are per frame² at this frame rate; at another rate the value is judged as
 value × (fps / 30)² (the same acceleration in m/s²)."""
+REFERENCE_HEIGHT_PX = 1080.0
+"""Pixel thresholds are for images of this height; a figure from images H rows high is judged as value × 1080 / H
+(the same angle in the image)."""
 
 
 @dataclass(frozen=True)
@@ -57,15 +60,21 @@ class Threshold:
     band: bool = False
     per_frame2: bool = False
     """A per-frame² figure (jitter, acceleration): judged at `REFERENCE_FPS`."""
+    pixels: bool = False
+    """A pixel figure (reprojection): judged at `REFERENCE_HEIGHT_PX`."""
     digits: int = 1
     short: str = ""
     """The summary table's header (default: `label`)."""
 
-    def judge(self, value: float | None, fps: float = REFERENCE_FPS) -> str | None:
+    def judge(self, value: float | None, fps: float = REFERENCE_FPS, image_height: float | None = None) -> str | None:
+        """The colour of `value` at `fps` frames per second, from images `image_height` px high (None: judged as
+        it is), or None for a missing value."""
         if value is None or not math.isfinite(value):
             return None
         if self.per_frame2:
             value = value * (fps / REFERENCE_FPS) ** 2
+        if self.pixels and image_height is not None and image_height > 0:
+            value = value * REFERENCE_HEIGHT_PX / image_height
         if self.band:
             if value <= 0:
                 return RED
@@ -136,8 +145,10 @@ THRESHOLDS: tuple[Threshold, ...] = (
         "px",
         8.0,
         16.0,
-        "median distance of the body keypoints projected into the fitting cameras from their 2D detections; "
-        "target ≤ 8 px at 1080p (scale with the image height)",
+        "median distance of the body keypoints projected into the fitting cameras from their 2D detections (a fit "
+        "of the built-in detector's detections: its Adam's detection targets, the points it matched); target ≤ 8 px "
+        "at 1080p, the figure judged × 1080 / the image height",
+        pixels=True,
         short="reproj. body",
     ),
     Threshold(
@@ -147,10 +158,18 @@ THRESHOLDS: tuple[Threshold, ...] = (
         8.0,
         16.0,
         "the same for the hand keypoints",
+        pixels=True,
         short="reproj. hands",
     ),
     Threshold(
-        "reproj_face_px", "reprojection, face", "px", 8.0, 16.0, "the same for the face keypoints", short="reproj. face"
+        "reproj_face_px",
+        "reprojection, face",
+        "px",
+        8.0,
+        16.0,
+        "the same for the face keypoints",
+        pixels=True,
+        short="reproj. face",
     ),
     Threshold(
         "bone_cv_limbs_pct",
@@ -322,13 +341,15 @@ def summary_rows(evaluation: dict[str, dict], iou: dict[str, float] | None = Non
                 parts.append((f"{stage} · {who}", p.get("slot"), {**p, "frames": p.get("frames", r.get("frames"))}))
         for label, slot, row in parts:
             values = summary_values(row, (iou or {}).get(stage))
-            judged = {k: THRESHOLD_BY_KEY[k].judge(v, fps) for k, v in values.items() if k in THRESHOLD_BY_KEY}
+            height = row.get("image_height_px", r.get("image_height_px"))
+            judged = {k: THRESHOLD_BY_KEY[k].judge(v, fps, height) for k, v in values.items() if k in THRESHOLD_BY_KEY}
             rows.append(
                 {
                     "label": label,
                     "stage": stage,
                     "slot": slot,
                     "fps": fps,
+                    "image_height_px": height,
                     "values": values,
                     "judged": {k: c for k, c in judged.items() if c is not None},
                 }
@@ -612,6 +633,7 @@ def cameras_section(
     for path, cam in zip(overlays.get("images", []), overlays.get("cameras", [])):
         cams.setdefault(cam, {"role": None}).setdefault("overlays", []).append(path)
     reproj: dict[str, dict[str, float]] = {}
+    heights: dict[str, float | None] = {}
     reproj_stage = None
     for stage in reversed([s for s in stage_order if s in (evaluation or {})]):
         pc = evaluation[stage].get("per_camera")
@@ -619,6 +641,7 @@ def cameras_section(
             reproj_stage = stage
             for i, cam in enumerate(pc["camera"]):
                 reproj[cam] = {g: pc[f"{g}_median_px"][i] for g in ("body", "hands", "face")}
+                heights[cam] = pc["image_height_px"][i] if "image_height_px" in pc else None
                 cams.setdefault(cam, {"role": "fit"})
             break
     if not cams:
@@ -639,7 +662,7 @@ def cameras_section(
         facts = []
         if cam in reproj:
             vals = ", ".join(f"{g} {_fmt(v)} px" for g, v in reproj[cam].items() if v is not None and math.isfinite(v))
-            colour = t_rep.judge(reproj[cam].get("body"))
+            colour = t_rep.judge(reproj[cam].get("body"), image_height=heights.get(cam))
             mark = f"<span class='{colour}'>{MARK[colour]}</span> " if colour else ""
             facts.append(f"{mark}median reprojection error of {html.escape(reproj_stage)}: {vals or '–'}")
         if cam in iou:

@@ -26,6 +26,7 @@ from totalcapture.pipeline.report.html import (
     AMBER,
     GREEN,
     RED,
+    THRESHOLD_BY_KEY,
     THRESHOLDS,
     Threshold,
     summary_rows,
@@ -341,3 +342,16 @@ def _canvas(img: np.ndarray) -> np.ndarray:
 
 def test_person_palette_is_what_the_viewer_colours():
     assert tuple(PERSON_PALETTE[0]) == (80, 170, 255)  # blue: the assertion on the screenshot above relies on it
+
+
+def test_pixel_figures_are_judged_at_1080_rows():
+    """Known answer: 6 px from 540-row images is 12 px at 1080 (amber), 12 px from 2160 rows is 6 px (green); the
+    summary takes the evaluation's image height, and a figure without one is judged as it is."""
+    rep = THRESHOLD_BY_KEY["reproj_body_px"]
+    assert rep.judge(6.0) == GREEN and rep.judge(6.0, image_height=540) == AMBER
+    assert rep.judge(12.0, image_height=2160) == GREEN and rep.judge(12.0) == AMBER
+    assert THRESHOLD_BY_KEY["body_mm"].judge(15.0, image_height=540) == GREEN  # not a pixel figure
+    evaluation = {"fit_keypoints": {"frames": 4, "failed_frames": 0, "reproj_body_px": 6.0, "fps": 30}}
+    assert summary_rows(evaluation)[0]["judged"]["reproj_body_px"] == GREEN
+    evaluation["fit_keypoints"]["image_height_px"] = 540.0
+    assert summary_rows(evaluation)[0]["judged"]["reproj_body_px"] == AMBER
