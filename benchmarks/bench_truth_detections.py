@@ -17,7 +17,7 @@ preset, the seeds of `--split`):
 - `noise`: the same sequence with the simulator's detections (the `realistic` noise model), for reference.
 
     python benchmarks/bench_truth_detections.py OUT [--split dev] [--seeds 101,102] [--workers 2] [--until flow_3]
-        [--width 960 --height 540] [--model frankenstein]
+        [--width 960 --height 540] [--model frankenstein | --model-file adam.npz]
 
 Results: benchmarks/results/truth_detections_<split>.json (or --out) and a table on stdout. The simulated sequences
 and work stores are kept under OUT (a rerun only evaluates).
@@ -76,12 +76,16 @@ def body_keypoint_errors(work: Path, seq: Path, stage: str) -> dict[str, float]:
     return {str(n): float(np.nanmean(err[:, k])) for k, n in enumerate(BODY_25.names)}
 
 
-def run_case(seq: Path, work: Path, until: str, workers: int, model: str | None) -> dict:
+def run_case(
+    seq: Path, work: Path, until: str, workers: int, model: str | None, model_file: Path | None, config_file=None
+) -> dict:
+    from totalcapture.pipeline.commands.common import load_config
     from totalcapture.pipeline.engine import runner
     from totalcapture.pipeline.report.evaluate import evaluate
-    from totalcapture.schemas.config import PipelineConfig
 
-    config = PipelineConfig() if model is None else PipelineConfig().with_model(model)
+    config = load_config(None if config_file is None else str(config_file))
+    config = config if model is None else config.with_model(model)
+    config = config if model_file is None else config.with_model_file(model_file)
     t0 = time.perf_counter()
     result = runner.run_pipeline(seq, str(work), config, "local", workers, None, until, progress=False)
     seconds = time.perf_counter() - t0
@@ -109,6 +113,11 @@ def main() -> int:
     ap.add_argument("--width", type=int, default=960)
     ap.add_argument("--height", type=int, default=540)
     ap.add_argument("--model", default=None, help="fit model (default: the pipeline's, the bundled Adam)")
+    ap.add_argument("--model-file", type=Path, default=None, help="an Adam file to fit instead of the bundled one")
+    ap.add_argument(
+        "--config", type=Path, default=None, help="pipeline config YAML of every run (default: the defaults)"
+    )
+    ap.add_argument("--tag", default=None, help="name of the work stores and results (default: the model's)")
     ap.add_argument("--results", type=Path, default=None)
     args = ap.parse_args()
     seeds = (
@@ -125,12 +134,11 @@ def main() -> int:
         truth_seq = args.out / "truth" / f"realistic_{seed}"
         if not truth_seq.exists():
             write_truth_sequence(seq, truth_seq)
-        tag = args.model or "default"
+        tag = args.tag or args.model or (args.model_file.stem if args.model_file else "default")
         entry = {"invisible": invisible_offsets(config)}
         for case, path in (("truth", truth_seq), ("noise", seq)):
-            entry[case] = run_case(
-                path, args.out / "work" / f"{case}_{seed}_{tag}", args.until, args.workers, args.model
-            )
+            work = args.out / "work" / f"{case}_{seed}_{tag}"
+            entry[case] = run_case(path, work, args.until, args.workers, args.model, args.model_file, args.config)
         report["seeds"][str(seed)] = entry
         print(f"seed {seed}: invisible offsets " + ", ".join(f"{g} {v:.1f}" for g, v in entry["invisible"].items()))
         for case in ("truth", "noise"):
@@ -156,9 +164,7 @@ def main() -> int:
         print(f"  {case} {args.until}: " + ", ".join(f"{k} {v:.2f}" for k, v in row.items() if v is not None))
         worst = sorted(mean["body_keypoints"][case].items(), key=lambda kv: -kv[1])[:6]
         print(f"  {case} worst body keypoints: " + ", ".join(f"{n} {v:.1f}" for n, v in worst))
-    path = (
-        args.results or RESULTS / f"truth_detections_{args.split}{'' if args.model is None else '_' + args.model}.json"
-    )
+    path = args.results or RESULTS / f"truth_detections_{args.split}{'' if tag == 'default' else '_' + tag}.json"
     path.write_text(json.dumps(report, indent=1))
     print(f"results: {path}")
     return 0
