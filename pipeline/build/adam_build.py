@@ -82,7 +82,12 @@ def build_adam_file(
     files). Returns (path written, the `Adam`, the two run
     results). Raises ValueError when a build stage did not finish (its error is in the run summary)."""
     from totalcapture.pipeline.engine.runner import run_pipeline, with_value
-    from totalcapture.pipeline.io.detection_source import TARGETS_SOURCE_KEY, plan_sources, targets_metadata
+    from totalcapture.pipeline.io.detection_source import (
+        TARGETS_SOURCE_KEY,
+        plan_image_heights,
+        plan_sources,
+        targets_metadata,
+    )
     from totalcapture.pipeline.io.model_files import save_adam
 
     config = config or PipelineConfig()
@@ -101,7 +106,9 @@ def build_adam_file(
     meta = {
         "dataset": str(Path(dataset).resolve()),
         "components_config": config.adam.shape.components,
-        **targets_metadata(plan_sources(results[0].plan, config.detect), learned_targets),
+        **targets_metadata(
+            plan_sources(results[0].plan, config.detect), learned_targets, plan_image_heights(results[0].plan)
+        ),
     }
     log.info("adam build: detection targets from %s", meta[TARGETS_SOURCE_KEY])
     adam = adam_from_instances(targets, shape, config.adam.model, meta, learned_targets)
@@ -157,7 +164,12 @@ def _build_anchored(dataset, work, out, config, scheduler, workers, progress, le
     its OpenPose files (the built-in detector off), `dataset` itself to `triangulate` under `config`, the targets
     learned across the two (`anchored_targets`)."""
     from totalcapture.pipeline.engine.runner import run_pipeline, with_value
-    from totalcapture.pipeline.io.detection_source import TARGETS_SOURCE_KEY, plan_sources, targets_metadata
+    from totalcapture.pipeline.io.detection_source import (
+        TARGETS_SOURCE_KEY,
+        plan_image_heights,
+        plan_sources,
+        targets_metadata,
+    )
     from totalcapture.pipeline.io.model_files import save_adam
     from totalcapture.pipeline.sim.truth_detections import write_truth_dataset
 
@@ -175,7 +187,9 @@ def _build_anchored(dataset, work, out, config, scheduler, workers, progress, le
     meta = {
         "dataset": str(Path(dataset).resolve()),
         "components_config": config.adam.shape.components,
-        **targets_metadata(plan_sources(results[1].plan, config.detect), learned_targets),
+        **targets_metadata(
+            plan_sources(results[1].plan, config.detect), learned_targets, plan_image_heights(results[1].plan)
+        ),
         "targets_anchor": "truth (fits of the population's truth keypoints; pipeline.sim.truth_detections)",
     }
     log.info("adam build: detection targets from %s, learned on fits of the truth", meta[TARGETS_SOURCE_KEY])
@@ -253,6 +267,9 @@ def detector_targets_main(model_path: str, source_path: str, out: str, rows: str
     anchor = source.model.metadata.get("targets_anchor")
     if anchor:
         meta["detector_targets_anchor"] = anchor
+    height = source.model.metadata.get(D.IMAGE_HEIGHT_KEY)
+    if height:
+        meta[D.DETECTOR_IMAGE_HEIGHT_KEY] = height
     path = save_adam(out, with_detector_targets(adam, source.model.keypoint_regressor, take, meta))
     print(f"wrote {path}: {int(take.sum())} detection targets for {learned_from} (rows {rows}) from {source_path}")
     return EXIT_OK

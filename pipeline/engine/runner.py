@@ -172,7 +172,8 @@ def run_pipeline(
 def warn_detection_source(plan: G.Plan, config: PipelineConfig) -> str | None:
     """Warn (once, for this run) where the plan fits an Adam whose detection targets were learned from another
     detection source than its sequences' (OpenPose files against the built-in detector:
-    `pipeline.io.detection_source`); returns the warning, or None."""
+    `pipeline.io.detection_source`), or where its detection targets for the built-in detector were learned at
+    another image height than the detector runs on here (`resolution_mismatch`); returns the warning(s), or None."""
     from totalcapture.pipeline.io import detection_source as D
 
     fitted = [p for p in plan.instances if p.name.startswith(("fit_", "identity", "flow_"))]
@@ -196,6 +197,16 @@ def warn_detection_source(plan: G.Plan, config: PipelineConfig) -> str | None:
     message = D.source_mismatch(D.targets_source(metadata), sources)
     if message:
         log.warning("%s", message)
+    height = metadata.get(D.DETECTOR_IMAGE_HEIGHT_KEY) if covered else None
+    detected = {
+        n for n, s in D.plan_sources(plan, config.detect).items() if n in fitted_sequences and D.family(s) == D.BUILTIN
+    }
+    if height and detected:
+        heights = {n: h for n, h in D.plan_image_heights(plan).items() if n in detected}
+        resolution = D.resolution_mismatch(float(height), heights)
+        if resolution:
+            log.warning("%s", resolution)
+            message = resolution if message is None else f"{message}; {resolution}"
     return message
 
 

@@ -25,6 +25,7 @@ from collections import Counter
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 
+import numpy as np
 from totalcapture.pipeline.io import layout
 
 log = logging.getLogger(__name__)
@@ -44,6 +45,14 @@ DETECTOR_TARGETS_SOURCE_KEY = "detector_targets_source"
 `totalcapture adam detector-targets`): the fits of that detector's detections match those targets."""
 TARGETS_SOURCES_KEY = "targets_sources"
 """Key of {source: training sequences} in an Adam model's metadata (several where the population was mixed)."""
+IMAGE_HEIGHT_KEY = "targets_image_height_px"
+"""Key of the training population's image height (median over its sequences' fitting cameras, pixels) in an Adam
+model's metadata: a detector's offsets from the body depend on the resolution it ran at (docs/adam.md)."""
+DETECTOR_IMAGE_HEIGHT_KEY = "detector_targets_image_height_px"
+"""The same for the detection targets for the built-in detector (`totalcapture adam detector-targets` copies the
+source build's `IMAGE_HEIGHT_KEY`; after several such calls, the last one's)."""
+RESOLUTION_TOLERANCE = 0.25
+"""A run's image height may differ from the targets' by this fraction before `resolution_mismatch` warns."""
 
 
 def mediapipe_version() -> str:
@@ -108,11 +117,49 @@ def plan_sources(plan, detect_config) -> dict[str, str]:
     }
 
 
-def targets_metadata(sources: Mapping[str, str], learned: bool = True) -> dict:
+def plan_image_heights(plan) -> dict[str, float]:
+    """Sequence name -> the median image height of its fitting cameras (pixels) in a planned run; sequences whose
+    cameras give no image size are left out."""
+    out = {}
+    for name, context in plan.contexts.items():
+        rig = context.manifest.rig
+        sizes = rig.arrays(rig.fit_cameras).size
+        if sizes is not None and len(sizes):
+            out[name] = float(np.median(sizes[:, 1]))
+    return out
+
+
+def targets_metadata(
+    sources: Mapping[str, str], learned: bool = True, heights: Mapping[str, float] | None = None
+) -> dict:
     """The metadata an Adam build records: `TARGETS_SOURCE_KEY` (the population's source, `HAND_MADE` without
-    learned targets) and `TARGETS_SOURCES_KEY` ({source: sequences})."""
+    learned targets), `TARGETS_SOURCES_KEY` ({source: sequences}) and, with `heights` (sequence -> image height,
+    `plan_image_heights`), `IMAGE_HEIGHT_KEY` (their median)."""
     counts = dict(sorted(Counter(sources.values()).items()))
-    return {TARGETS_SOURCE_KEY: combined(sources.values()) if learned else HAND_MADE, TARGETS_SOURCES_KEY: counts}
+    meta = {TARGETS_SOURCE_KEY: combined(sources.values()) if learned else HAND_MADE, TARGETS_SOURCES_KEY: counts}
+    if learned and heights:
+        meta[IMAGE_HEIGHT_KEY] = float(np.median(list(heights.values())))
+    return meta
+
+
+def resolution_mismatch(targets_height: float, run_heights: Mapping[str, float]) -> str | None:
+    """The warning for fitting detection targets learned at `targets_height` (pixels) to detections of the built-in
+    detector on sequences of other image heights (`run_heights`: sequence -> height; more than
+    `RESOLUTION_TOLERANCE` apart), or None."""
+    other = {
+        n: h for n, h in run_heights.items() if abs(h - targets_height) > RESOLUTION_TOLERANCE * float(targets_height)
+    }
+    if not other:
+        return None
+    names = sorted(other)
+    heights = sorted({int(round(h)) for h in other.values()})
+    return (
+        f"the Adam model's detection targets for the built-in detector were learned on {int(round(targets_height))}-row "
+        f"images, but this run detects on {'/'.join(map(str, heights))}-row images ({len(names)} sequence"
+        f"{'s' if len(names) > 1 else ''}: {', '.join(names[:3])}{', ...' if len(names) > 3 else ''}): the detector's "
+        "offsets from the body change with the resolution, expect a less accurate fit (build detection targets at "
+        "this resolution: `totalcapture adam build ... --anchor truth` and `adam detector-targets`, docs/adam.md)"
+    )
 
 
 def targets_source(metadata: Mapping) -> str:
@@ -148,9 +195,12 @@ def source_mismatch(model_source: str, run_sources: Mapping[str, str]) -> str | 
 
 __all__ = [
     "BUILTIN",
+    "DETECTOR_IMAGE_HEIGHT_KEY",
     "DETECTOR_TARGETS_SOURCE_KEY",
     "HAND_MADE",
+    "IMAGE_HEIGHT_KEY",
     "OPENPOSE_FILES",
+    "RESOLUTION_TOLERANCE",
     "TARGETS_SOURCES_KEY",
     "TARGETS_SOURCE_KEY",
     "UNKNOWN",
@@ -159,7 +209,9 @@ __all__ = [
     "family",
     "mediapipe_version",
     "openpose_files_source",
+    "plan_image_heights",
     "plan_sources",
+    "resolution_mismatch",
     "source_mismatch",
     "targets_metadata",
     "targets_source",

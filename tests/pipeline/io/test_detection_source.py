@@ -83,17 +83,19 @@ def test_no_warning_within_a_family_or_without_a_known_source(model, run):
 
 
 # ------------------------------------------------------------------------------------------- the model file
-def _adam_with_source(source: str | None, detector_targets: bool = False):
+def _adam_with_source(source: str | None, detector_targets: bool = False, height: float | None = None):
     """The bundled Adam (its mesh and keypoints fit the default layout) with `source` in its metadata (None: left
     out, as in files written before it was recorded), with its detection targets for the built-in detector only
-    where `detector_targets`."""
+    where `detector_targets`, learned at image height `height` (None: not recorded)."""
     adam = adam_model()
-    drop = (D.TARGETS_SOURCE_KEY, D.DETECTOR_TARGETS_SOURCE_KEY)
+    drop = (D.TARGETS_SOURCE_KEY, D.DETECTOR_TARGETS_SOURCE_KEY, D.DETECTOR_IMAGE_HEIGHT_KEY)
     meta = {k: v for k, v in adam.model.metadata.items() if k not in drop}
     if source is not None:
         meta[D.TARGETS_SOURCE_KEY] = source
     if detector_targets:
         meta[D.DETECTOR_TARGETS_SOURCE_KEY] = adam.model.metadata[D.DETECTOR_TARGETS_SOURCE_KEY]
+    if height is not None:
+        meta[D.DETECTOR_IMAGE_HEIGHT_KEY] = height
     return dataclasses.replace(
         adam,
         model=dataclasses.replace(adam.model, metadata=meta),
@@ -124,7 +126,11 @@ def models(tmp_path_factory) -> dict[str, Path]:
     return {
         name: save_adam(out / f"{name}.npz", _adam_with_source(source))
         for name, source in (("builtin", BUILTIN), ("files", FILES), ("old", None))
-    } | {"files_and_detector": save_adam(out / "files_and_detector.npz", _adam_with_source(FILES, True))}
+    } | {
+        "files_and_detector": save_adam(out / "files_and_detector.npz", _adam_with_source(FILES, True)),
+        "detector_at_1080": save_adam(out / "detector_at_1080.npz", _adam_with_source(FILES, True, 1080.0)),
+        "detector_at_180": save_adam(out / "detector_at_180.npz", _adam_with_source(FILES, True, 180.0)),
+    }
 
 
 def _warning(seq, config: PipelineConfig, until="fit_icp_2"):
@@ -158,12 +164,37 @@ def test_fitting_file_targets_on_the_detector_warns(simulated, models):
     assert _warning(simulated, both) is None  # the detector's targets cover its detections, the files' theirs
 
 
+def test_detection_targets_learned_at_another_resolution_warn(simulated, models):
+    """Known answers: 1088 and 900 rows are within 25 % of 1080, 540 is not; a detector run on the 180-row
+    simulated sequence warns with targets learned at 1080 rows, not with targets learned at 180, and a run on its
+    OpenPose files (the detector's targets unused) never."""
+    assert D.resolution_mismatch(1080.0, {"a": 1088.0, "b": 900.0}) is None
+    message = D.resolution_mismatch(1080.0, {"a": 540.0, "b": 1080.0})
+    assert "learned on 1080-row images" in message and "on 540-row images (1 sequence: a)" in message
+    need("mediapipe")
+    detector = DetectConfig(mode="always", max_people=1)
+    at_1080 = resolve_model_parts(PipelineConfig().with_model_file(models["detector_at_1080"]))
+    message = _warning(simulated, at_1080.model_copy(update={"detect": detector}))
+    assert message is not None and "on 180-row images (1 sequence: " in message
+    assert _warning(simulated, at_1080) is None  # fitted to the OpenPose files: the detection targets are not used
+    at_180 = resolve_model_parts(PipelineConfig().with_model_file(models["detector_at_180"]))
+    assert _warning(simulated, at_180.model_copy(update={"detect": detector})) is None
+    plan = G.plan(STAGES, at_1080, load_sequences(str(simulated), ""), until="triangulate")
+    assert list(D.plan_image_heights(plan).values()) == [180.0]
+    meta = D.targets_metadata({"a": BUILTIN, "b": BUILTIN}, True, {"a": 1080.0, "b": 540.0, "c": 1080.0})
+    assert meta[D.IMAGE_HEIGHT_KEY] == 1080.0
+    assert D.IMAGE_HEIGHT_KEY not in D.targets_metadata({"a": BUILTIN}, False, {"a": 1080.0})  # nothing learned
+
+
 def test_old_files_and_the_frankenstein_never_warn(simulated, models):
     need("mediapipe")
     detector = DetectConfig(mode="always", max_people=1)
     old = resolve_model_parts(PipelineConfig().with_model_file(models["old"]))
     assert _warning(simulated, old.model_copy(update={"detect": detector})) is None
-    assert _warning(simulated, PipelineConfig(detect=detector)) is None
+    assert _warning(simulated, PipelineConfig(detect=detector).with_model("frankenstein")) is None
+    bundled = _warning(simulated, PipelineConfig(detect=detector))  # its detection targets cover the detector...
+    assert bundled is not None and "learned from" not in bundled  # ...learned on 1080-row images, not these 180
+    assert "were learned on 1080-row images" in bundled
 
 
 def test_a_run_logs_the_warning_once(simulated, models, tmp_path, caplog):
