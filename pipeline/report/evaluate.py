@@ -276,13 +276,18 @@ def detector_keypoints(inst, sel: np.ndarray) -> np.ndarray | None:
     """(frame, slot, 137, 3) metres: where the fits of `inst` (a fit stage instance) at its frames `sel` put the
     built-in detector's keypoints: its Adam's detection targets on the fitted surface, the points those fits matched
     to the detections (`tasks.models.adam.Adam.fitting_model`). None where the fits matched the model's own
-    keypoints: the detector did not feed them, or the model has no detection targets. NaN for empty slots."""
+    keypoints (the detector did not feed them, or the model has no detection targets) or the model file cannot be
+    read any more (with a warning). NaN for empty slots."""
     if "detect" not in (inst.attrs.get("upstream") or {}) or not has_output(inst, "params"):
         return None
     from totalcapture.pipeline.io.models import detector_model_of_config
     from totalcapture.tasks.models.lbs import forward
 
-    model = detector_model_of_config(inst.attrs["config"])
+    try:
+        model = detector_model_of_config(inst.attrs["config"])
+    except (OSError, ValueError) as exc:  # the model file moved or changed since the run: evaluate the rest
+        log.warning("%s: cannot read its Adam's detection targets (%s); reprojecting its keypoints", inst.path, exc)
+        return None
     if model is None:
         return None
     index = {n: i for i, n in enumerate(TOTAL_137.names)}

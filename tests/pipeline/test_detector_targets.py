@@ -193,6 +193,10 @@ def test_the_report_reprojects_the_points_the_fit_matched(detector_adam):
     assert detector_keypoints(instance(config, {"triangulate": "k"}), np.arange(2)) is None  # fitted to files
     franken = FitKeypointsConfig(model="frankenstein").model_dump(mode="json")
     assert detector_keypoints(instance(franken, {"detect": "k"}), np.arange(2)) is None
+    moved = {**config, "model_file": {"path": str(path) + ".moved", "sha256": config["model_file"]["sha256"]}}
+    gone = instance(moved, {"detect": "k"})
+    gone.path = "W/fit_keypoints/k"
+    assert detector_keypoints(gone, np.arange(2)) is None  # a warning; the report goes on with the keypoints
 
     rot = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])  # a second camera, 90 degrees round
     K = np.array([[1000.0, 0.0, 960.0], [0.0, 1000.0, 540.0], [0.0, 0.0, 1.0]])
