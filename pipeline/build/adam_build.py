@@ -82,12 +82,7 @@ def build_adam_file(
     files). Returns (path written, the `Adam`, the two run
     results). Raises ValueError when a build stage did not finish (its error is in the run summary)."""
     from totalcapture.pipeline.engine.runner import run_pipeline, with_value
-    from totalcapture.pipeline.io.detection_source import (
-        TARGETS_SOURCE_KEY,
-        plan_image_heights,
-        plan_sources,
-        targets_metadata,
-    )
+    from totalcapture.pipeline.io.detection_source import TARGETS_SOURCE_KEY, plan_targets_metadata
     from totalcapture.pipeline.io.model_files import save_adam
 
     config = config or PipelineConfig()
@@ -106,9 +101,7 @@ def build_adam_file(
     meta = {
         "dataset": str(Path(dataset).resolve()),
         "components_config": config.adam.shape.components,
-        **targets_metadata(
-            plan_sources(results[0].plan, config.detect), learned_targets, plan_image_heights(results[0].plan)
-        ),
+        **plan_targets_metadata(results[0].plan, config.detect, learned_targets),
     }
     log.info("adam build: detection targets from %s", meta[TARGETS_SOURCE_KEY])
     adam = adam_from_instances(targets, shape, config.adam.model, meta, learned_targets)
@@ -164,12 +157,7 @@ def _build_anchored(dataset, work, out, config, scheduler, workers, progress, le
     its OpenPose files (the built-in detector off), `dataset` itself to `triangulate` under `config`, the targets
     learned across the two (`anchored_targets`)."""
     from totalcapture.pipeline.engine.runner import run_pipeline, with_value
-    from totalcapture.pipeline.io.detection_source import (
-        TARGETS_SOURCE_KEY,
-        plan_image_heights,
-        plan_sources,
-        targets_metadata,
-    )
+    from totalcapture.pipeline.io.detection_source import TARGETS_SOURCE_KEY, plan_targets_metadata
     from totalcapture.pipeline.io.model_files import save_adam
     from totalcapture.pipeline.sim.truth_detections import write_truth_dataset
 
@@ -187,9 +175,7 @@ def _build_anchored(dataset, work, out, config, scheduler, workers, progress, le
     meta = {
         "dataset": str(Path(dataset).resolve()),
         "components_config": config.adam.shape.components,
-        **targets_metadata(
-            plan_sources(results[1].plan, config.detect), learned_targets, plan_image_heights(results[1].plan)
-        ),
+        **plan_targets_metadata(results[1].plan, config.detect, learned_targets),
         "targets_anchor": "truth (fits of the population's truth keypoints; pipeline.sim.truth_detections)",
     }
     log.info("adam build: detection targets from %s, learned on fits of the truth", meta[TARGETS_SOURCE_KEY])

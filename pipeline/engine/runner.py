@@ -190,17 +190,16 @@ def warn_detection_source(plan: G.Plan, config: PipelineConfig) -> str | None:
         log.debug("detection source of the Adam model not checked (%s)", exc)
         return None
     fitted_sequences = {p.sequence for p in fitted}
-    sources = {n: s for n, s in D.plan_sources(plan, config.detect).items() if n in fitted_sequences}
+    all_sources = {n: s for n, s in D.plan_sources(plan, config.detect).items() if n in fitted_sequences}
     covered = metadata.get(D.DETECTOR_TARGETS_SOURCE_KEY)  # the fits of that detector's detections match its targets
+    sources = all_sources
     if covered:
-        sources = {n: s for n, s in sources.items() if D.family(s) != D.family(str(covered))}
+        sources = {n: s for n, s in all_sources.items() if D.family(s) != D.family(str(covered))}
     message = D.source_mismatch(D.targets_source(metadata), sources)
     if message:
         log.warning("%s", message)
     height = metadata.get(D.DETECTOR_IMAGE_HEIGHT_KEY) if covered else None
-    detected = {
-        n for n, s in D.plan_sources(plan, config.detect).items() if n in fitted_sequences and D.family(s) == D.BUILTIN
-    }
+    detected = {n for n, s in all_sources.items() if D.family(s) == D.BUILTIN}
     if height and detected:
         heights = {n: h for n, h in D.plan_image_heights(plan).items() if n in detected}
         resolution = D.resolution_mismatch(float(height), heights)

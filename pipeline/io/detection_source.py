@@ -142,6 +142,12 @@ def targets_metadata(
     return meta
 
 
+def plan_targets_metadata(plan, detect_config, learned: bool = True) -> dict:
+    """`targets_metadata` of a planned build run: its sequences' sources (`plan_sources`) and image heights
+    (`plan_image_heights`)."""
+    return targets_metadata(plan_sources(plan, detect_config), learned, plan_image_heights(plan))
+
+
 def resolution_mismatch(targets_height: float, run_heights: Mapping[str, float]) -> str | None:
     """The warning for fitting detection targets learned at `targets_height` (pixels) to detections of the built-in
     detector on sequences of other image heights (`run_heights`: sequence -> height; more than
@@ -211,6 +217,7 @@ __all__ = [
     "openpose_files_source",
     "plan_image_heights",
     "plan_sources",
+    "plan_targets_metadata",
     "resolution_mismatch",
     "source_mismatch",
     "targets_metadata",

@@ -254,9 +254,7 @@ def keypoint_metrics(
         with _nan_quiet():
             for g, idx in KEYPOINT_GROUPS.items():
                 e = err[:, :, idx]  # (frame, view, keypoint) px
-                ok = np.isfinite(e)
-                out[f"reproj_{g}_px"] = float(np.median(e[ok])) if ok.any() else float("nan")
-                out[f"reproj_{g}_mean_px"] = float(e[ok].mean()) if ok.any() else float("nan")
+                out[f"reproj_{g}_px"], out[f"reproj_{g}_mean_px"] = _median_mean(e)
                 e_v = np.moveaxis(e, 1, 0).reshape(e.shape[1], -1)  # (view, frame * keypoint)
                 per_cam[f"{g}_median_px"] = np.nanmedian(e_v, axis=1).tolist()
                 per_cam[f"{g}_mean_px"] = np.nanmean(e_v, axis=1).tolist()
@@ -264,12 +262,16 @@ def keypoint_metrics(
             if detector_points is not None:
                 own = reprojection_errors(kp, det, detections.cameras, detections.min_confidence)
                 for g, idx in KEYPOINT_GROUPS.items():
-                    e = own[:, :, idx][np.isfinite(own[:, :, idx])]
-                    out[f"reproj_{g}_model_px"] = float(np.median(e)) if e.size else float("nan")
-                    out[f"reproj_{g}_model_mean_px"] = float(e.mean()) if e.size else float("nan")
+                    out[f"reproj_{g}_model_px"], out[f"reproj_{g}_model_mean_px"] = _median_mean(own[:, :, idx])
         out["reprojected"] = "keypoints" if detector_points is None else "detection targets"
         out["per_camera"] = per_cam
     return out
+
+
+def _median_mean(err: np.ndarray) -> tuple[float, float]:
+    """Median and mean of the finite values of `err` (NaN, NaN where there are none)."""
+    e = err[np.isfinite(err)]
+    return (float(np.median(e)), float(e.mean())) if e.size else (float("nan"), float("nan"))
 
 
 def detector_keypoints(inst, sel: np.ndarray) -> np.ndarray | None:
@@ -290,8 +292,7 @@ def detector_keypoints(inst, sel: np.ndarray) -> np.ndarray | None:
         return None
     if model is None:
         return None
-    index = {n: i for i, n in enumerate(TOTAL_137.names)}
-    cols = np.asarray([index[str(n)] for n in model.keypoint_names], np.int64)
+    cols = np.asarray([TOTAL_137.names.index(str(n)) for n in model.keypoint_names], np.int64)
     params = np.asarray(inst.read_all("params"), np.float64)[sel]  # (frame, slot, param)
     out = np.full((*params.shape[:2], len(TOTAL_137), 3), np.nan)
     for f, s in np.argwhere(np.isfinite(params).all(axis=-1)):
