@@ -330,11 +330,17 @@ class FitIcpConfig(_FitBase):
     (clothing) than outside it. Chosen on the dev seed (demo sample): with symmetric ICP, fit_icp_2's body keypoint
     error was 30 % above fit_keypoints'; at 0.3 it is 15 % below, at 0.7 mm more area-weighted surface error.
     With `model: adam` the ICP is symmetric and the shape prior a standard normal (`model_weights`)."""
-    model_weights: ClassVar[dict[str, dict[str, float]]] = {"adam": {"icp_inside_weight": 1.0, "sigma_identity": 1.0}}
+    model_weights: ClassVar[dict[str, dict[str, float]]] = {
+        "adam": {"icp_inside_weight": 1.0, "sigma_identity": 1.0, "sigma_hand": 0.007}
+    }
     """Adam's shape space holds clothing and hair (paper §5.2-5.3), so its surface belongs on the cloud from both
     sides, and its components are scaled to the population's standard deviations, so a standard normal is their
     prior. On 2 held-out dev subjects of the previous bundled build (`benchmarks/bench_table1.py --adam assets/adam.npz
-    --held-out 8`, the first two), silhouette IoU 0.903 -> 0.931 (symmetric) -> 0.934 (and sigma 1)."""
+    --held-out 8`, the first two), silhouette IoU 0.903 -> 0.931 (symmetric) -> 0.934 (and sigma 1).
+    The hands' sigma 0.007 (0.01): the cloud holds little of a hand, so its keypoints decide it. Dev seeds, `flow_3`,
+    hands mm: the built-in detector at 1080p 12.31 -> 12.16 (seeds 101-103) and 10.81 -> 10.61 (104-106), the noise
+    models 5.84 -> 4.97 (legacy) and 6.95 -> 6.39 (realistic); body within 0.05 mm, surface within 0.03 mm; 0.005
+    and 0.014 were worse under the detector (docs/accuracy.md)."""
     max_iterations: int = Field(30, ge=1, le=500)
     ftol: float = Field(1e-4, gt=0)
     """Stop when the relative cost decrease of an accepted step falls below this. The solves start from the

@@ -156,7 +156,7 @@ def fit_icp_stage(name: str, after: str, description: str) -> Stage:
         "face_views": Input("triangulate.face_views"),
         "detected": Input("detect.people_count", optional=True),
     }
-    return fit_stage(name, fit_icp_frame, inputs, "fit_icp", "12", description)
+    return fit_stage(name, fit_icp_frame, inputs, "fit_icp", "13", description)
 
 
 def flow_stage(name: str, after: str, description: str) -> Stage:
@@ -183,7 +183,7 @@ def flow_stage(name: str, after: str, description: str) -> Stage:
         inputs["filled_before"] = Input(f"{after}.filled", optional=True)
     outputs = {**FIT_ARRAYS, **FLOW_ARRAYS}
     return fit_stage(
-        name, flow_frame, inputs, "flow", "11", description, outputs, dim_sizes=_flow_sizes, summarize=summarize_flow
+        name, flow_frame, inputs, "flow", "12", description, outputs, dim_sizes=_flow_sizes, summarize=summarize_flow
     )
 
 
@@ -503,7 +503,7 @@ STAGES: list[Stage] = [
             ),
         },
         config_section="identity",
-        version="9",
+        version="10",
         kind="reduction",
         key_extra=models_key,
         dim_sizes=_identity_sizes,
@@ -557,7 +557,7 @@ STAGES: list[Stage] = [
             ),
         },
         config_section="flow",
-        version="2",
+        version="3",
         dim_sizes=_joint_uncertainty_sizes,
         block=CHEAP_BLOCK,
         summarize=summarize_joint_uncertainty,

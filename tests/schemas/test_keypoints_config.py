@@ -87,8 +87,8 @@ def test_partial_weights_keep_the_section_defaults(tmp_path):
 
 def test_adam_defaults_to_symmetric_icp(tmp_path):
     """Adam's shape space holds the clothing, so its ICP sections default to icp_inside_weight 1.0 (and a
-    standard-normal shape prior); the Frankenstein's stay at 0.3, and a value the user changed survives a switch
-    of model."""
+    standard-normal shape prior, and the hands' sigma 0.007); the Frankenstein's stay at 0.3, and a value the user
+    changed survives a switch of model."""
     defaults = PipelineConfig().with_model("frankenstein")
     assert PipelineConfig() == defaults.with_model("adam")  # Adam is the default model
     icp_sections = ("fit_icp", "identity", "flow")
@@ -97,7 +97,11 @@ def test_adam_defaults_to_symmetric_icp(tmp_path):
     assert all(getattr(adam, s).weights.icp_inside_weight == 1.0 for s in icp_sections)
     # nothing else moves, and switching back gives the defaults exactly (same cache keys)
     assert adam.fit_icp.weights.sigma_identity == 1.0 != defaults.fit_icp.weights.sigma_identity
-    restored = adam.fit_icp.weights.model_copy(update={"icp_inside_weight": 0.3, "sigma_identity": 0.5})
+    assert all(getattr(adam, s).weights.sigma_hand == 0.007 for s in icp_sections)
+    assert all(getattr(defaults, s).weights.sigma_hand == 0.01 for s in icp_sections)
+    restored = adam.fit_icp.weights.model_copy(
+        update={"icp_inside_weight": 0.3, "sigma_identity": 0.5, "sigma_hand": 0.01}
+    )
     assert restored == defaults.fit_icp.weights
     assert adam.with_model("frankenstein") == defaults
     assert defaults.with_model_file(tmp_path / "a.npz").flow.weights.icp_inside_weight == 1.0
