@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import Field
 from totalcapture.schemas.base import StrictModel
 
@@ -60,6 +62,14 @@ class TriangulateConfig(StrictModel):
     a face detector's keypoints on a profile or the back of a head can be tens of pixels off
     (`tasks.capture.triangulation.retriangulate_face_from_front`), where those views span at least
     `FRONT_SPAN_DEG` (30) at the nose (two close cameras fix the depth worse than the others). 180 keeps every view."""
+    detector_offsets: tuple[Literal["hands", "face"], ...] = ("hands",)
+    """Where the built-in detector made the detections (the `detect` stage fed the run), move its triangulated
+    keypoints of these parts back by its learned constant offsets in the palm's and the head's own frames
+    (`tasks.capture.detector_offsets`, the bundled `assets/detector_offsets.npz`; with "face", the face's 2D
+    detections in `face_views` too): its knuckles and face landmarks lie by its own definition, the same way on
+    every subject. `[]`: off. OpenPose files are left as they are. Dev seeds at 1080p, `flow_3`, mean of 101-106:
+    hands 11.39 -> 8.30 mm with "hands", body 21.63 -> 21.47, face and surface level; "face" too lowered the
+    triangulated face (101-103: 16.0 -> 9.7 mm) but not the fitted one (9.40 -> 9.58; docs/capture.md)."""
     face_views: bool = True
     """Hand the fits the face detections of the views within `max_face_view_angle_deg` of the face's front for the
     face keypoints left without a 3D point (the `face_views` output; the fits match them in 2D,

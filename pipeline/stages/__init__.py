@@ -332,12 +332,13 @@ STAGES: list[Stage] = [
             "track_source": Input("track.source"),
             "track_frames": Input("track.frames"),
             "track_views": Input("track.source_views"),
+            "detected": Input("detect.people_count", optional=True),
         },
         outputs={
             "keypoints3d": output(
                 "frame person keypoint xyzc",
                 "float32",
-                "triangulated keypoints (TOTAL_137 layout), metres, world frame, plus confidence; NaN = unsupported",
+                "triangulated keypoints (TOTAL_137 layout), metres, world frame, plus confidence; NaN = unsupported; the built-in detector's hands and face without its learned offsets (triangulate.detector_offsets)",
             ),
             "inlier_views": output("frame person keypoint", "int16", "number of inlier views per keypoint"),
             "reprojection_error": output(
@@ -352,7 +353,7 @@ STAGES: list[Stage] = [
             ),
         },
         config_section="triangulate",
-        version="10",
+        version="11",
         keypoints_artifact="keypoints3d",
         dim_sizes=_triangulate_sizes,
         block=CHEAP_BLOCK,

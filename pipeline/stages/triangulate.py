@@ -25,6 +25,7 @@ def triangulate_frame(
     track_source: np.ndarray | None = None,
     track_frames: np.ndarray | None = None,
     track_views: np.ndarray | None = None,
+    detected: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """Triangulate one frame.
 
@@ -34,6 +35,8 @@ def triangulate_frame(
         frame, track_source, track_frames, track_views: with several people, the `track` slots ((seq_frame,
             person), (seq_frame,) and the views each slot uses, (seq_frame, person, view)): person k of the outputs
             is the track in slot k; None (single person): as given.
+        detected: the `detect` stage's people counts where the built-in detector made the detections (its hand and
+            face keypoints then lose the detector's offsets, `config.detector_offsets`), else None.
     Returns keypoints3d (person, keypoint, xyzc) float32 metres + confidence, inlier_views (person, keypoint)
     int16, reprojection_error (person, keypoint) float32 pixels, face_views (person, view, keypoint, xyc) float32
     pixels + confidence (`tasks.capture.triangulation.face_views`; all NaN with `config.face_views` off).
@@ -56,8 +59,17 @@ def triangulate_frame(
         )
     xyzc = np.concatenate([res.xyz, res.confidence[..., None]], axis=-1)
     drop_detached(xyzc, res.inlier_views, res.reprojection_error, config, frame)
+    offsets = None
+    if detected is not None and config.detector_offsets:
+        from totalcapture.pipeline.io.detector_offsets import bundled_detector_offsets
+        from totalcapture.tasks.capture.detector_offsets import remove_face_offsets_2d, remove_offsets
+
+        offsets = bundled_detector_offsets()
+        xyzc[..., :3] = remove_offsets(xyzc[..., :3], offsets, config.detector_offsets)
     if config.face_views:
         in_2d = face_views(detections, xyzc[..., :3], cameras, TOTAL_137.group, TOTAL_137.names, config)
+        if offsets is not None and "face" in config.detector_offsets:
+            in_2d = remove_face_offsets_2d(in_2d, xyzc[..., :3], offsets, cameras)
     else:
         in_2d = np.full(detections.shape, np.nan)
     return {

@@ -22,6 +22,8 @@ def test_every_asset_is_declared_with_its_sha256():
         assert digest == decl.sha256, f"{name}: sha256 {digest} != declared {decl.sha256}"
         if name == "adam.npz":  # built by the project from its simulated population (the command is the source)
             assert "totalcapture adam build" in decl.source and "CC0" in decl.license
+        elif name == "detector_offsets.npz":  # learned by the project from the built-in detector on its renders
+            assert "totalcapture.pipeline.build.detector_offsets" in decl.source and "CC0" in decl.license
         else:
             assert decl.source == "anny==0.6.2" and "Apache-2.0" in decl.license and "CC0" in decl.license
     generated = yaml.safe_load((PACKAGE_ROOT / "assets" / "assets_manifest.yaml").read_text())["assets"]

@@ -1,0 +1,63 @@
+"""The built-in detector's learned hand and face offsets (`tasks.capture.detector_offsets`): the file and the
+bundled one (`pipeline.build.detector_offsets` learns them).
+
+The file is an .npz with `hand` (21, 3), `face` (70, 3), `hand_samples` (21,), `face_samples` (70,) and `metadata`
+(a JSON string: the detector, the image height the renders had, the sequences it was learned from).
+
+Learning (`python -m totalcapture.pipeline.build.detector_offsets`) reads `totalcapture benchmark OUT` folders whose
+runs detected with the built-in detector and triangulated with the offsets off (`triangulate: {detector_offsets:
+[]}`): each sequence's truth (`sequences/<name>/gt`) and its newest run's `triangulate` keypoints.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+from pathlib import Path
+
+import numpy as np
+from totalcapture import ASSETS_DIR, resource_path
+from totalcapture.pipeline.engine.errors import InputError
+from totalcapture.tasks.capture.detector_offsets import DetectorOffsets
+
+DETECTOR_OFFSETS_ASSET = "detector_offsets.npz"
+ARRAYS = ("hand", "face", "hand_samples", "face_samples")
+
+
+def save_detector_offsets(path: Path, offsets: DetectorOffsets, metadata: dict) -> None:
+    """Write `offsets` and `metadata` (JSON-serializable) to `path` (.npz)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    arrays = {name: np.asarray(getattr(offsets, name)) for name in ARRAYS}
+    with open(path, "wb") as fh:
+        np.savez(fh, metadata=np.array(json.dumps(metadata, sort_keys=True)), **arrays)
+
+
+def load_detector_offsets(path: Path) -> tuple[DetectorOffsets, dict]:
+    """The offsets and metadata of a file written by `save_detector_offsets`; `InputError` naming the file and
+    the problem otherwise."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: detector offsets file not found")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            missing = [n for n in (*ARRAYS, "metadata") if n not in data]
+            if missing:
+                raise InputError(f"{path}: not a detector offsets file (missing {', '.join(missing)})")
+            arrays = {n: np.asarray(data[n]) for n in ARRAYS}
+            metadata = json.loads(str(data["metadata"]))
+        return DetectorOffsets(**arrays), metadata
+    except InputError:
+        raise
+    except (ValueError, OSError, json.JSONDecodeError) as exc:
+        raise InputError(f"{path}: unreadable detector offsets file ({exc})") from exc
+
+
+def bundled_detector_offsets_path() -> Path:
+    return resource_path(ASSETS_DIR) / DETECTOR_OFFSETS_ASSET
+
+
+@functools.cache
+def bundled_detector_offsets() -> DetectorOffsets:
+    """The bundled offsets of the built-in detector (`assets/detector_offsets.npz`), loaded once per process."""
+    return load_detector_offsets(bundled_detector_offsets_path())[0]
