@@ -68,8 +68,8 @@ class TriangulateConfig(StrictModel):
     (`tasks.capture.detector_offsets`, the bundled `assets/detector_offsets.npz`; with "face", the face's 2D
     detections in `face_views` too): its knuckles and face landmarks lie by its own definition, the same way on
     every subject. `[]`: off. OpenPose files are left as they are. Dev seeds at 1080p, `flow_3`, mean of 101-106:
-    hands 11.39 -> 8.30 mm with "hands", body 21.63 -> 21.47, face and surface level; "face" too lowered the
-    triangulated face (101-103: 16.0 -> 9.7 mm) but not the fitted one (9.40 -> 9.58; docs/capture.md)."""
+    hands 11.38 -> 8.30 mm with "hands", body 21.62 -> 21.47, face and surface level; "face" too lowered the
+    triangulated face (101-103: 16.0 -> 9.7 mm) but not the fitted one (9.39 -> 9.57; docs/capture.md)."""
     face_views: bool = True
     """Hand the fits the face detections of the views within `max_face_view_angle_deg` of the face's front for the
     face keypoints left without a 3D point (the `face_views` output; the fits match them in 2D,
