@@ -138,6 +138,7 @@ def run_pipeline(
         wanted = {c.manifest.name: tuple(sorted(int(f) for f in frames)) for c in contexts}
     plan = G.plan(stages or STAGES, config, contexts, until, wanted)
     warn_detection_source(plan, config)
+    warn_offsets_resolution(plan, config)
     with InstanceLocks(location) as locks:
         # planning against the store is serialized (a short lock); writing holds one lock per stage instance
         locks.acquire([SETUP_LOCK], wait_s=SETUP_WAIT_S)
@@ -206,6 +207,40 @@ def warn_detection_source(plan: G.Plan, config: PipelineConfig) -> str | None:
         if resolution:
             log.warning("%s", resolution)
             message = resolution if message is None else f"{message}; {resolution}"
+    return message
+
+
+def warn_offsets_resolution(plan: G.Plan, config: PipelineConfig) -> str | None:
+    """Warn (once, for this run) where `triangulate` takes the built-in detector's learned offsets
+    (`triangulate.detector_offsets`) off its detections of images more than 25 % taller or shorter than the ones
+    the offsets were learned on (`pipeline.io.detection_source.resolution_mismatch`); returns the warning, or None."""
+    from totalcapture.pipeline.io import detection_source as D
+
+    if not config.triangulate.detector_offsets:
+        return None
+    triangulated = {p.sequence for p in plan.instances_of("triangulate")}
+    detected = {p.sequence for p in plan.instances_of("detect")} & triangulated
+    if not detected:
+        return None
+    from totalcapture.pipeline.io.detector_offsets import bundled_detector_offsets_path, load_detector_offsets
+
+    try:
+        height = load_detector_offsets(bundled_detector_offsets_path())[1].get("image_height_px")
+    except InputError as exc:  # the triangulate stage reports an unreadable file itself
+        log.debug("the detector offsets' resolution not checked (%s)", exc)
+        return None
+    if not height:
+        return None
+    heights = {n: h for n, h in D.plan_image_heights(plan).items() if n in detected}
+    message = D.resolution_mismatch(
+        float(height),
+        heights,
+        subject="the built-in detector's hand offsets (assets/detector_offsets.npz)",
+        remedy="learn them at this resolution: `python -m totalcapture.pipeline.build.detector_offsets`, "
+        "docs/capture.md; or `triangulate: {detector_offsets: []}`",
+    )
+    if message:
+        log.warning("%s", message)
     return message
 
 

@@ -148,10 +148,22 @@ def plan_targets_metadata(plan, detect_config, learned: bool = True) -> dict:
     return targets_metadata(plan_sources(plan, detect_config), learned, plan_image_heights(plan))
 
 
-def resolution_mismatch(targets_height: float, run_heights: Mapping[str, float]) -> str | None:
-    """The warning for fitting detection targets learned at `targets_height` (pixels) to detections of the built-in
-    detector on sequences of other image heights (`run_heights`: sequence -> height; more than
-    `RESOLUTION_TOLERANCE` apart), or None."""
+ADAM_TARGETS = "the Adam model's detection targets for the built-in detector"
+ADAM_TARGETS_REMEDY = (
+    "build detection targets at this resolution: `totalcapture adam build ... --anchor truth` and `adam "
+    "detector-targets`, docs/adam.md"
+)
+
+
+def resolution_mismatch(
+    targets_height: float,
+    run_heights: Mapping[str, float],
+    subject: str = ADAM_TARGETS,
+    remedy: str = ADAM_TARGETS_REMEDY,
+) -> str | None:
+    """The warning for using `subject` (what was learned from the built-in detector at `targets_height` pixels:
+    an Adam's detection targets, the detector's hand offsets) on its detections of sequences of other image heights
+    (`run_heights`: sequence -> height; more than `RESOLUTION_TOLERANCE` apart), with `remedy`, or None."""
     other = {
         n: h for n, h in run_heights.items() if abs(h - targets_height) > RESOLUTION_TOLERANCE * float(targets_height)
     }
@@ -160,11 +172,10 @@ def resolution_mismatch(targets_height: float, run_heights: Mapping[str, float])
     names = sorted(other)
     heights = sorted({int(round(h)) for h in other.values()})
     return (
-        f"the Adam model's detection targets for the built-in detector were learned on {int(round(targets_height))}-row "
+        f"{subject} were learned on {int(round(targets_height))}-row "
         f"images, but this run detects on {'/'.join(map(str, heights))}-row images ({len(names)} sequence"
         f"{'s' if len(names) > 1 else ''}: {', '.join(names[:3])}{', ...' if len(names) > 3 else ''}): the detector's "
-        "offsets from the body change with the resolution, expect a less accurate fit (build detection targets at "
-        "this resolution: `totalcapture adam build ... --anchor truth` and `adam detector-targets`, docs/adam.md)"
+        f"offsets from the body change with the resolution, expect a less accurate fit ({remedy})"
     )
 
 

@@ -12,7 +12,12 @@ import numpy as np
 import pytest
 from optional import need
 from totalcapture.pipeline.engine import graph as G
-from totalcapture.pipeline.engine.runner import load_sequences, run_pipeline, warn_detection_source
+from totalcapture.pipeline.engine.runner import (
+    load_sequences,
+    run_pipeline,
+    warn_detection_source,
+    warn_offsets_resolution,
+)
 from totalcapture.pipeline.io import detection_source as D
 from totalcapture.pipeline.io.model_files import load_adam, read_npz, save_adam
 from totalcapture.pipeline.io.models import adam_model, resolve_model_parts
@@ -184,6 +189,30 @@ def test_detection_targets_learned_at_another_resolution_warn(simulated, models)
     meta = D.targets_metadata({"a": BUILTIN, "b": BUILTIN}, True, {"a": 1080.0, "b": 540.0, "c": 1080.0})
     assert meta[D.IMAGE_HEIGHT_KEY] == 1080.0
     assert D.IMAGE_HEIGHT_KEY not in D.targets_metadata({"a": BUILTIN}, False, {"a": 1080.0})  # nothing learned
+
+
+def test_the_detectors_hand_offsets_learned_at_another_resolution_warn(simulated):
+    """The bundled offsets were learned on 1080-row renders: a detector run on the 180-row sequence warns, naming
+    the file and how to turn them off; without them, or on the OpenPose files (no offsets taken), it does not."""
+    need("mediapipe")
+    detector = PipelineConfig(detect=DetectConfig(mode="always", max_people=1))
+
+    def warning(config, until="triangulate"):
+        return warn_offsets_resolution(G.plan(STAGES, config, load_sequences(str(simulated), ""), until=until), config)
+
+    message = warning(detector)
+    assert message is not None and "hand offsets (assets/detector_offsets.npz) were learned on 1080-row" in message
+    assert "on 180-row images (1 sequence: " in message and "detector_offsets: []" in message
+    assert (
+        warning(
+            detector.model_copy(
+                update={"triangulate": detector.triangulate.model_copy(update={"detector_offsets": ()})}
+            )
+        )
+        is None
+    )
+    assert warning(PipelineConfig()) is None  # the OpenPose files
+    assert warning(detector, until="detect") is None  # nothing triangulated
 
 
 def test_old_files_and_the_frankenstein_never_warn(simulated, models):
