@@ -142,7 +142,7 @@ artifacts:
       dtype: float32
       chunks: [1, -1, -1, -1]
       compressor: zstd
-      description: "triangulated keypoints (TOTAL_137 layout), metres, world frame, plus confidence; NaN = unsupported; the built-in detector's hands and face without its learned offsets (triangulate.detector_offsets)"
+      description: "triangulated keypoints (TOTAL_137 layout), metres, world frame, plus confidence; NaN = unsupported; the built-in detector's hands (and face, if configured) without its learned offsets (triangulate.detector_offsets)"
     inlier_views:
       dims: [frame, person, keypoint]
       dtype: int16

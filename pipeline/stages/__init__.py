@@ -338,7 +338,7 @@ STAGES: list[Stage] = [
             "keypoints3d": output(
                 "frame person keypoint xyzc",
                 "float32",
-                "triangulated keypoints (TOTAL_137 layout), metres, world frame, plus confidence; NaN = unsupported; the built-in detector's hands and face without its learned offsets (triangulate.detector_offsets)",
+                "triangulated keypoints (TOTAL_137 layout), metres, world frame, plus confidence; NaN = unsupported; the built-in detector's hands (and face, if configured) without its learned offsets (triangulate.detector_offsets)",
             ),
             "inlier_views": output("frame person keypoint", "int16", "number of inlier views per keypoint"),
             "reprojection_error": output(
