@@ -14,12 +14,12 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 from totalcapture.pipeline.engine.errors import InputError
+from totalcapture.pipeline.engine.runner import latest_run_log
 from totalcapture.pipeline.engine.store import DONE, ArtifactStore
 from totalcapture.pipeline.io.detector_offsets import save_detector_offsets
 from totalcapture.pipeline.io.panoptic import discover_sequence
@@ -29,10 +29,10 @@ from totalcapture.tasks.capture.detector_offsets import DetectorOffsets, learn_o
 
 def newest_run_keys(work: Path) -> dict[str, str]:
     """{stage: instance key} of the newest run record in a sequence's work folder."""
-    runs = sorted((work / "runs").glob("run_*.json"))
-    if not runs:
+    record, _ = latest_run_log(work)
+    if record is None or "keys" not in record:
         raise InputError(f"{work / 'runs'}: no run record (run `totalcapture benchmark` first)")
-    return json.loads(runs[-1].read_text())["keys"]
+    return record["keys"]
 
 
 def sequence_samples(seq_dir: Path, work: Path) -> tuple[np.ndarray, np.ndarray, int]:

@@ -463,6 +463,20 @@ def _write_run_log(work: str, summary: G.RunSummary, metrics: dict, scheduler: s
         log.warning("%s: run log not written (%s)", runs, exc.strerror or exc)
 
 
+def latest_run_log(work: str | Path | None) -> tuple[dict | None, str]:
+    """The newest readable run log of a work folder (`_write_run_log`'s `runs/run_*.json`) and its file name, or
+    (None, "") where there is none."""
+    runs = None if work is None else Path(work) / "runs"
+    if runs is None or not runs.is_dir():
+        return None, ""
+    for path in sorted(runs.glob("run_*.json"), reverse=True):
+        try:
+            return json.loads(path.read_text()), path.name
+        except (OSError, ValueError):
+            continue
+    return None, ""
+
+
 def _now() -> str:
     return _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
 

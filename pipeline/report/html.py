@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import datetime as _dt
 import html
-import json
 import logging
 import math
 from dataclasses import dataclass
@@ -698,7 +697,9 @@ def cameras_section(
 def run_section(work: Path | None, summary_text: str | None) -> str:
     """The latest run (WORK/runs/run_*.json) and the store's stage instances, as tables."""
     parts = ["<section id='run'><h2>Run</h2>"]
-    payload, name = _latest_run_log(work)
+    from totalcapture.pipeline.engine.runner import latest_run_log
+
+    payload, name = latest_run_log(work)
     if payload is not None:
         stages = list(payload.get("keys", {}))
         fails = {}
@@ -823,17 +824,6 @@ def people_section(people: dict[str, dict]) -> str:
         )
         + (f"<ul>{notes}</ul>" if notes else "")
     )
-
-
-def _latest_run_log(work: Path | None) -> tuple[dict | None, str]:
-    if work is None or not (work / "runs").is_dir():
-        return None, ""
-    for path in sorted((work / "runs").glob("run_*.json"), reverse=True):
-        try:
-            return json.loads(path.read_text()), path.name
-        except (OSError, ValueError):
-            continue
-    return None, ""
 
 
 def _status_rows(work: Path | None) -> list[list[str]]:

@@ -23,11 +23,12 @@ from dataclasses import dataclass
 
 import numpy as np
 from totalcapture.schemas.keypoints import TOTAL_137
+from totalcapture.tasks.capture.triangulation import FACE_DIRECTION
 
 PALM = (0, 5, 9, 17)
 """HAND_21 indices of the palm frame: wrist, index, middle and little finger knuckles (MCP)."""
-HEAD = ("body25.Nose", "body25.LEar", "body25.REar")
-"""The body keypoints the head frame is built from."""
+HEAD = FACE_DIRECTION
+"""The body keypoints the head frame is built from (the triangulation's face direction: nose, left ear, right ear)."""
 HANDS = ("hand_left", "hand_right")
 
 
@@ -79,11 +80,11 @@ def head_frames(keypoints: np.ndarray) -> np.ndarray:
     return np.stack([x, np.cross(z, x), z], axis=1)
 
 
-def _part_frames(keypoints: np.ndarray) -> dict[str, np.ndarray]:
-    """Each part's (n, 3, 3) frames from `keypoints` (n, 137, 3) themselves."""
-    out = {side: palm_frames(keypoints[:, TOTAL_137.slices[side]], side == "hand_right") for side in HANDS}
-    out["face70"] = head_frames(keypoints)
-    return out
+def _part_frame(keypoints: np.ndarray, part: str) -> np.ndarray:
+    """(n, 3, 3) frames of one part ("hand_left", "hand_right" or "face70") from `keypoints` (n, 137, 3) themselves."""
+    if part == "face70":
+        return head_frames(keypoints)
+    return palm_frames(keypoints[:, TOTAL_137.slices[part]], part == "hand_right")
 
 
 def learn_offsets(detected: np.ndarray, truth: np.ndarray) -> DetectorOffsets:
@@ -101,10 +102,11 @@ def learn_offsets(detected: np.ndarray, truth: np.ndarray) -> DetectorOffsets:
         raise ValueError(
             f"detected, truth: shapes {detected.shape} and {truth.shape}, expected the same (sample, 137, 3)"
         )
-    frames = _part_frames(detected)
     local = {
         part: np.einsum(
-            "nij,nkj->nki", frames[part], detected[:, TOTAL_137.slices[part]] - truth[:, TOTAL_137.slices[part]]
+            "nij,nkj->nki",
+            _part_frame(detected, part),
+            detected[:, TOTAL_137.slices[part]] - truth[:, TOTAL_137.slices[part]],
         )
         for part in (*HANDS, "face70")
     }
@@ -129,14 +131,13 @@ def remove_offsets(
     or head keypoint missing) is left as it is, as are the body keypoints and NaN points."""
     keypoints = np.asarray(keypoints, np.float64)
     out = keypoints.copy()
-    frames = _part_frames(keypoints)
     tables = []
     if "hands" in parts:
         tables += [(HANDS[0], offsets.hand), (HANDS[1], offsets.hand)]
     if "face" in parts:
         tables.append(("face70", offsets.face))
     for part, table in tables:
-        f = frames[part]  # (n, 3, 3)
+        f = _part_frame(keypoints, part)  # (n, 3, 3)
         ok = np.isfinite(f).all(axis=(1, 2))
         sl = TOTAL_137.slices[part]
         out[ok, sl] = keypoints[ok, sl] - np.einsum("nji,kj->nki", f[ok], table)
