@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Literal
 
 from pydantic import Field
@@ -70,6 +71,11 @@ class TriangulateConfig(StrictModel):
     every subject. `[]`: off. OpenPose files are left as they are. Dev seeds at 1080p, `flow_3`, mean of 101-106:
     hands 11.38 -> 8.30 mm with "hands", body 21.62 -> 21.47, face and surface level; "face" too lowered the
     triangulated face (101-103: 16.0 -> 9.7 mm) but not the fitted one (9.39 -> 9.57; docs/capture.md)."""
+    detector_offsets_file: Path | None = None
+    """The offsets file `detector_offsets` takes off: one learned for this rig's cameras and resolution with
+    `python -m totalcapture.pipeline.build.detector_offsets` (docs/capture.md); None: the bundled one, learned on
+    1920 x 1080 renders. A relative path is taken from the working directory. The file's sha256 is part of the
+    stage's cache key, so a file learned anew (at the same path) triangulates again."""
     face_views: bool = True
     """Hand the fits the face detections of the views within `max_face_view_angle_deg` of the face's front for the
     face keypoints left without a 3D point (the `face_views` output; the fits match them in 2D,

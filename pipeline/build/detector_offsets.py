@@ -7,7 +7,8 @@ the offsets off, e.g. `totalcapture benchmark OUT --split dev --seeds 11,12,13,1
 --until triangulate --width 1920 --height 1080` with C = `{detect: {mode: always, max_people: 1}, ingest:
 {max_people: 1}, triangulate: {detector_offsets: []}}`. Train on seeds that are neither the suite's dev nor its
 test seeds. For every sequence the newest run's `triangulate` keypoints (person 0) are paired with the truth
-(`sequences/<name>/gt/keypoints3d.npz`).
+(`sequences/<name>/gt/keypoints3d.npz`). A run uses a file learned here with `triangulate: {detector_offsets_file:
+FILE}` (`schemas.triangulation.TriangulateConfig`).
 """
 
 from __future__ import annotations
@@ -112,7 +113,8 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"{args.out}: from {metadata['samples']} frames of {len(metadata['sequences'])} sequences at "
         f"{metadata['image_height_px']} rows; hand offsets {hand.min():.1f}-{hand.max():.1f} mm (mean {hand.mean():.1f}), "
-        f"face {face.min():.1f}-{face.max():.1f} mm (mean {face.mean():.1f})"
+        f"face {face.min():.1f}-{face.max():.1f} mm (mean {face.mean():.1f}); a run takes them off with "
+        f"`triangulate: {{detector_offsets_file: {args.out}}}` in its config"
     )
     return 0
 

@@ -13,7 +13,8 @@ EXIT_OK, EXIT_FAILED_FRAMES, EXIT_BAD_INPUT = 0, 1, 2
 def load_config(path: str | None, model=None):
     """The pipeline config of a run: the file (or the defaults), `model` (a bundled name from --model, or the
     `ModelPartsConfig` of --model-parts, whose files replace those of the config's `parts`) applied to every fit
-    stage, custom part files resolved (absolute paths, sha256)."""
+    stage, custom part files resolved (absolute paths, sha256), the detector offsets file made absolute."""
+    from totalcapture.pipeline.io.detector_offsets import resolve_detector_offsets_file
     from totalcapture.pipeline.io.models import resolve_model_parts
     from totalcapture.schemas.config import ModelPartsConfig, PipelineConfig
 
@@ -26,7 +27,7 @@ def load_config(path: str | None, model=None):
         config = config.with_model_file(model)
     elif model:
         config = config.with_model(model)
-    return resolve_model_parts(config)
+    return resolve_detector_offsets_file(resolve_model_parts(config))
 
 
 def model_parts(spec: str):

@@ -222,10 +222,11 @@ def warn_offsets_resolution(plan: G.Plan, config: PipelineConfig) -> str | None:
     detected = {p.sequence for p in plan.instances_of("detect")} & triangulated
     if not detected:
         return None
-    from totalcapture.pipeline.io.detector_offsets import bundled_detector_offsets_path, load_detector_offsets
+    from totalcapture.pipeline.io.detector_offsets import detector_offsets_path, load_detector_offsets
 
+    path = detector_offsets_path(config.triangulate)
     try:
-        height = load_detector_offsets(bundled_detector_offsets_path())[1].get("image_height_px")
+        height = load_detector_offsets(path)[1].get("image_height_px")
     except InputError as exc:  # the triangulate stage reports an unreadable file itself
         log.debug("the detector offsets' resolution not checked (%s)", exc)
         return None
@@ -235,9 +236,10 @@ def warn_offsets_resolution(plan: G.Plan, config: PipelineConfig) -> str | None:
     message = D.resolution_mismatch(
         float(height),
         heights,
-        subject="the built-in detector's hand offsets (assets/detector_offsets.npz)",
-        remedy="learn them at this resolution: `python -m totalcapture.pipeline.build.detector_offsets`, "
-        "docs/capture.md; or `triangulate: {detector_offsets: []}`",
+        subject=f"the built-in detector's hand offsets ({path})",
+        remedy="learn them at this resolution (`python -m totalcapture.pipeline.build.detector_offsets`, "
+        "docs/capture.md) and set `triangulate: {detector_offsets_file: FILE}`; or `triangulate: {detector_offsets: "
+        "[]}`",
     )
     if message:
         log.warning("%s", message)

@@ -18,6 +18,8 @@ from pathlib import Path
 import numpy as np
 from totalcapture import ASSETS_DIR, resource_path
 from totalcapture.pipeline.engine.errors import InputError
+from totalcapture.pipeline.io.digest import file_sha256
+from totalcapture.schemas.triangulation import TriangulateConfig
 from totalcapture.tasks.capture.detector_offsets import DetectorOffsets
 
 DETECTOR_OFFSETS_ASSET = "detector_offsets.npz"
@@ -57,7 +59,57 @@ def bundled_detector_offsets_path() -> Path:
     return resource_path(ASSETS_DIR) / DETECTOR_OFFSETS_ASSET
 
 
-@functools.cache
 def bundled_detector_offsets() -> DetectorOffsets:
-    """The bundled offsets of the built-in detector (`assets/detector_offsets.npz`), loaded once per process."""
-    return load_detector_offsets(bundled_detector_offsets_path())[0]
+    """The bundled offsets of the built-in detector (`assets/detector_offsets.npz`)."""
+    return _load_once(str(bundled_detector_offsets_path()), _sha256_of(bundled_detector_offsets_path()))
+
+
+def detector_offsets_path(config: TriangulateConfig) -> Path:
+    """The offsets file a triangulation with `config` takes off: its `detector_offsets_file`, else the bundled one."""
+    if config.detector_offsets_file is None:
+        return bundled_detector_offsets_path()
+    return Path(config.detector_offsets_file).expanduser()
+
+
+def detector_offsets_of(config: TriangulateConfig) -> DetectorOffsets:
+    """The offsets of `detector_offsets_path(config)`, read again when the file's content changes; `InputError`
+    naming the file otherwise."""
+    path = detector_offsets_path(config)
+    return _load_once(str(path), _sha256_of(path))
+
+
+def detector_offsets_key(config: TriangulateConfig) -> str:
+    """Extra cache-key text of the `triangulate` stage (computed when planning): the sha256 of the offsets file in
+    use, so a file learned anew triangulates again; "" with the offsets off. `InputError` naming the file (and the
+    setting) where it is missing."""
+    if not config.detector_offsets:
+        return ""
+    path = detector_offsets_path(config)
+    return f"offsets.{_sha256_of(path)[:12]}"
+
+
+def resolve_detector_offsets_file(config):
+    """`config` (a `PipelineConfig`) with `triangulate.detector_offsets_file` made absolute (from the working
+    directory: the workers of a cluster read it too); `InputError` naming the file where it is not one."""
+    given = config.triangulate.detector_offsets_file
+    if given is None:
+        return config
+    path = Path(given).expanduser().resolve()
+    _sha256_of(path)
+    triangulate = config.triangulate.model_copy(update={"detector_offsets_file": path})
+    return config.model_copy(update={"triangulate": triangulate})
+
+
+def _sha256_of(path: Path) -> str:
+    if not path.is_file():
+        raise InputError(
+            f"{path}: detector offsets file not found (triangulate.detector_offsets_file; "
+            "`triangulate: {detector_offsets: []}` turns the offsets off)"
+        )
+    return file_sha256(path)
+
+
+@functools.cache
+def _load_once(path: str, sha256: str) -> DetectorOffsets:
+    """One file's offsets per process and content (`sha256` only keys the cache)."""
+    return load_detector_offsets(Path(path))[0]

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import functools
-import hashlib
 import logging
 from pathlib import Path
 
 import numpy as np
 from totalcapture import ASSETS_DIR, resource_path
+from totalcapture.pipeline.io.digest import file_sha256
 from totalcapture.pipeline.io.model_files import ModelFileError, load_flame, load_mano, load_model, load_smpl
 from totalcapture.schemas.config import BUNDLED_FIT_MODELS, ModelPartFile, ModelPartsConfig, PipelineConfig
 from totalcapture.schemas.keypoints import TOTAL_137
@@ -63,15 +63,6 @@ def default_frankenstein() -> Frankenstein:
 def body_only_model() -> BodyModel:
     """The body part alone with rigid hands and no face expressions (the paper's "SMPL" baseline)."""
     return body_only_baseline(body_part())
-
-
-def file_sha256(path: str | Path) -> str:
-    """Hex sha256 of a file's bytes."""
-    digest = hashlib.sha256()
-    with Path(path).open("rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
 
 
 ADAM_ASSET = "adam.npz"

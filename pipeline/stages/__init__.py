@@ -7,6 +7,7 @@ compute lives in `totalcapture.tasks`). `data_manifest.yaml`'s `artifacts` are g
 from __future__ import annotations
 
 from totalcapture.pipeline.engine.graph import Input, Stage, output
+from totalcapture.pipeline.io.detector_offsets import detector_offsets_key
 from totalcapture.pipeline.stages.adam import (
     _delta_sizes,
     _shape_sizes,
@@ -354,6 +355,7 @@ STAGES: list[Stage] = [
         },
         config_section="triangulate",
         version="11",
+        key_extra=detector_offsets_key,
         keypoints_artifact="keypoints3d",
         dim_sizes=_triangulate_sizes,
         block=CHEAP_BLOCK,

@@ -61,10 +61,10 @@ def triangulate_frame(
     drop_detached(xyzc, res.inlier_views, res.reprojection_error, config, frame)
     offsets = None
     if detected is not None and config.detector_offsets:
-        from totalcapture.pipeline.io.detector_offsets import bundled_detector_offsets
+        from totalcapture.pipeline.io.detector_offsets import detector_offsets_of
         from totalcapture.tasks.capture.detector_offsets import remove_face_offsets_2d, remove_offsets
 
-        offsets = bundled_detector_offsets()
+        offsets = detector_offsets_of(config)
         xyzc[..., :3] = remove_offsets(xyzc[..., :3], offsets, config.detector_offsets)
     if config.face_views:
         in_2d = face_views(detections, xyzc[..., :3], cameras, TOTAL_137.group, TOTAL_137.names, config)

@@ -19,11 +19,13 @@ from totalcapture.pipeline.engine.runner import (
     warn_offsets_resolution,
 )
 from totalcapture.pipeline.io import detection_source as D
+from totalcapture.pipeline.io.detector_offsets import bundled_detector_offsets, save_detector_offsets
 from totalcapture.pipeline.io.model_files import load_adam, read_npz, save_adam
 from totalcapture.pipeline.io.models import adam_model, resolve_model_parts
 from totalcapture.pipeline.stages import STAGES
 from totalcapture.schemas.config import DetectConfig, PipelineConfig
 from totalcapture.schemas.simulation import SimulationConfig
+from totalcapture.schemas.triangulation import TriangulateConfig
 
 SIM = SimulationConfig(views=4, eval_views=0, frames=2, width=320, height=180, clothing=False)
 BUILTIN = "builtin:mediapipe==0.10.14 holistic"
@@ -191,7 +193,7 @@ def test_detection_targets_learned_at_another_resolution_warn(simulated, models)
     assert D.IMAGE_HEIGHT_KEY not in D.targets_metadata({"a": BUILTIN}, False, {"a": 1080.0})  # nothing learned
 
 
-def test_the_detectors_hand_offsets_learned_at_another_resolution_warn(simulated):
+def test_the_detectors_hand_offsets_learned_at_another_resolution_warn(simulated, tmp_path):
     """The bundled offsets were learned on 1080-row renders: a detector run on the 180-row sequence warns, naming
     the file and how to turn them off; without them, or on the OpenPose files (no offsets taken), it does not."""
     need("mediapipe")
@@ -201,8 +203,9 @@ def test_the_detectors_hand_offsets_learned_at_another_resolution_warn(simulated
         return warn_offsets_resolution(G.plan(STAGES, config, load_sequences(str(simulated), ""), until=until), config)
 
     message = warning(detector)
-    assert message is not None and "hand offsets (assets/detector_offsets.npz) were learned on 1080-row" in message
+    assert message is not None and "detector_offsets.npz) were learned on 1080-row" in message
     assert "on 180-row images (1 sequence: " in message and "detector_offsets: []" in message
+    assert "detector_offsets_file: FILE" in message  # where a file learned at this resolution goes
     assert (
         warning(
             detector.model_copy(
@@ -212,6 +215,11 @@ def test_the_detectors_hand_offsets_learned_at_another_resolution_warn(simulated
         is None
     )
     assert warning(PipelineConfig()) is None  # the OpenPose files
+    learned = tmp_path / "at_180.npz"  # learned at this resolution: no warning
+    save_detector_offsets(learned, bundled_detector_offsets(), {"detector": "test", "image_height_px": 180})
+    assert (
+        warning(detector.model_copy(update={"triangulate": TriangulateConfig(detector_offsets_file=learned)})) is None
+    )
     assert warning(detector, until="detect") is None  # nothing triangulated
 
 
