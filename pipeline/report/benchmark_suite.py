@@ -3,8 +3,9 @@
 Two seed sets: `DEV_SEEDS` for tuning (defaults of the fit may be tuned on them only) and `TEST_SEEDS` for reporting
 (the table of docs/accuracy.md#the-benchmark-suite). Every seed is simulated under each noise setting (`legacy`: the
 simulator's defaults; `realistic`: `schemas.simulation.REALISTIC`), the pipeline runs up to `until` (default
-`flow_3`, the last stage, as `totalcapture run` does), `evaluate` measures every stage against the ground truth and
-the silhouette evaluation runs on the held-out views. The table gives mean ± std across seeds per noise setting,
+`joint_uncertainty`: the last fit, `flow_3`, and each joint's uncertainty on it, as `totalcapture run` delivers
+them), `evaluate` measures every stage against the ground truth (and, on the last fit's row, how often the joints'
+95 % intervals hold the truth) and the silhouette evaluation runs on the held-out views. The table gives mean ± std across seeds per noise setting,
 stage and metric; the JSON keeps every seed's figures.
 
 The default runs are small (8 frames at 960x540, 16 fitting + 3 held-out views: about 2-3 min per run on two
@@ -43,8 +44,12 @@ METRICS = (
     ("surface_mean_mm", "surf vertex"),
     ("fit_vs_true_iou", "sil IoU"),
     ("bgsub_vs_true_iou", "bgsub IoU"),
+    ("cover95_body", "in95 body"),
+    ("cover95_hands", "in95 hands"),
+    ("cover95_face", "in95 face"),
 )
-"""(key, column title) of the table; the silhouette columns belong to the last fit stage."""
+"""(key, column title) of the table; the silhouette and `in95` columns (the share of per-axis errors within the
+joints' 95 % intervals, `joint_uncertainty`; calibrated: 0.95) belong to the last fit stage."""
 
 
 def _simulation(noise: str, seed: int, overrides: dict):
@@ -136,7 +141,7 @@ def format_suite_table(summary: dict, stages: tuple[str, ...] | None = None) -> 
                 m = row.get(k)
                 if m is None or not np.isfinite(m["mean"]):
                     cells.append("-")
-                elif k.endswith(("_found", "_iou")):
+                elif k.endswith(("_found", "_iou")) or k.startswith("cover95_"):
                     cells.append(f"{m['mean']:.3f} ± {m['std']:.3f}")
                 else:
                     cells.append(f"{m['mean']:.1f} ± {m['std']:.1f}")
@@ -148,7 +153,7 @@ def run_suite(
     out: str | Path,
     split: str = "dev",
     noise: tuple[str, ...] = NOISE_SETTINGS,
-    until: str = "flow_3",
+    until: str = "joint_uncertainty",
     seeds: tuple[int, ...] | None = None,
     workers: int | None = None,
     scheduler: str = "local",
@@ -219,8 +224,9 @@ def register(subparsers) -> None:
     p.add_argument("--noise", default="legacy,realistic", help="comma-separated subset of legacy,realistic")
     p.add_argument(
         "--until",
-        default="flow_3",
-        help="last stage of each run (default flow_3, the pipeline's last; fit_icp_2 skips the flow passes)",
+        default="joint_uncertainty",
+        help="last stage of each run (default joint_uncertainty: the last fit, flow_3, and its joints' uncertainty; "
+        "flow_3 skips the uncertainty, fit_icp_2 the flow passes)",
     )
     p.add_argument("--seeds", help="comma-separated seeds replacing the split's")
     p.add_argument("--frames", type=int, help=f"frames per sequence (default {SIM_DEFAULTS['frames']})")
