@@ -107,16 +107,19 @@ def merge_evidence(raw: np.ndarray, merged_with: np.ndarray, kp: np.ndarray, kp_
     return out
 
 
-def capture(seq: Path, work: Path, until: str, stages: tuple[str, ...], surface_every: int) -> dict:
-    """auto resolved (the detector run first), the run through `until`, the evaluation and the slot figures."""
+def capture(
+    seq: Path, work: Path, until: str, stages: tuple[str, ...], surface_every: int, config_path: str | None = None
+) -> dict:
+    """auto resolved (the detector run first), the run through `until` (with the pipeline config of `config_path`,
+    default the defaults), the evaluation and the slot figures."""
+    from totalcapture.pipeline.commands.common import load_config
     from totalcapture.pipeline.engine.runner import load_sequences, run_pipeline
     from totalcapture.pipeline.io.panoptic import discover_sequence
     from totalcapture.pipeline.report.evaluate import evaluate
     from totalcapture.pipeline.stages import KEYPOINT_STAGES
     from totalcapture.pipeline.stages.people_count import describe_count, resolve_people
-    from totalcapture.schemas.config import PipelineConfig
 
-    config = PipelineConfig()
+    config = load_config(config_path)
     t0 = time.perf_counter()
     detect_runs = []
 
@@ -227,6 +230,7 @@ def main() -> None:
     ap.add_argument("--arena-radius", type=float, help="the participants' paths within this radius, m (CrowdConfig)")
     ap.add_argument("--min-separation", type=float, help="between pelvises at every frame, m (CrowdConfig)")
     ap.add_argument("--no-single", action="store_true", help="no single-person reference run")
+    ap.add_argument("--config", help="pipeline config YAML of every run (default: the defaults), to compare a setting")
     ap.add_argument("--out", default=str(RESULTS))
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
@@ -286,7 +290,9 @@ def main() -> None:
     result["scene"]["bystander_views"] = by.get("bystander_views")
     runs = {}
     for label, seq in seqs.items():
-        runs[label] = capture(seq, work / f"store_{label}", args.until, tuple(args.stages), args.surface_every)
+        runs[label] = capture(
+            seq, work / f"store_{label}", args.until, tuple(args.stages), args.surface_every, args.config
+        )
         last = runs[label]["stages"].get(args.stages[-1], {})
         print(
             label,
