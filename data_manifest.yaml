@@ -160,7 +160,7 @@ artifacts:
       dtype: float32
       chunks: [1, -1, -1, -1, -1]
       compressor: zstd
-      description: "the face detections the fits match in 2D: face keypoints without a 3D point, in the views that see the face's front, pixels (distorted image), confidence; NaN elsewhere"
+      description: "the face and hand detections the fits match in 2D: face keypoints without a 3D point in the views that see the face's front, hand keypoints without one in the views whose hand hangs from the body's wrist; pixels (distorted image), confidence; NaN elsewhere"
   uncertainty:
     sigma:
       dims: [frame, person, keypoint]

@@ -8,7 +8,7 @@ triangulation, the fits with MediaPipe's person segmentation as the surface cue,
 LocalCluster with `--workers` workers. Reports the wall time, the task seconds per stage (detection's share beside
 the capture's) and the accuracy of `flow_3` against the simulator's ground truth (keypoints, surface, jitter).
 
-    python benchmarks/bench_real_job.py OUT [--frames 100] [--views 4] [--workers 2] [--seed 31]
+    python benchmarks/bench_real_job.py OUT [--frames 100] [--views 4] [--workers 2] [--seed 31] [--config CFG.yaml]
 
 Results: benchmarks/results/real_job.json (or --out) and a table on stdout.
 """
@@ -77,15 +77,17 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=31)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--until", default="flow_3")
+    ap.add_argument("--config", help="pipeline config YAML (default: the defaults), to compare a setting")
     ap.add_argument("--out", dest="results", default=str(RESULTS))
     args = ap.parse_args()
 
+    from totalcapture.pipeline.commands.common import load_config
     from totalcapture.pipeline.engine.runner import run_pipeline
     from totalcapture.pipeline.report.evaluate import evaluate
     from totalcapture.pipeline.sim.simulate import simulate, simulation_is_current
-    from totalcapture.schemas.config import PipelineConfig
     from totalcapture.schemas.simulation import preset_config
 
+    config = load_config(args.config)
     out = Path(args.out).resolve()
     sim = preset_config(
         "realistic",
@@ -111,7 +113,7 @@ def main() -> int:
     walls, stages = {}, {}
     for part in ("detect", args.until):  # detection alone first (it also feeds the person count), then the capture
         t0 = time.perf_counter()
-        result = run_pipeline(user, str(work), PipelineConfig(), "local", args.workers, until=part, progress=False)
+        result = run_pipeline(user, str(work), config, "local", args.workers, until=part, progress=False)
         walls[part] = time.perf_counter() - t0
         for name in result.plan.stage_names:
             recs = [r for r in result.summary.records if r.stage == name]

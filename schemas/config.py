@@ -217,6 +217,12 @@ class FitWeightsConfig(StrictModel):
     1080p (docs/accuracy.md)."""
     robust_face_px: float = Field(10.0, gt=0)
     """Cauchy scale of those 2D residuals, pixels of a 1920-pixel-wide image."""
+    sigma_hand_px: float = Field(4.0, gt=0)
+    """Sigma of a hand detection matched in 2D (a hand keypoint without a 3D point: triangulate's `hand_views`),
+    pixels of a 1920-pixel-wide image. The built-in detector's hand keypoints lie a median 3.9-4.0 px from the
+    simulator's at 1080p (docs/accuracy.md)."""
+    robust_hand_px: float = Field(10.0, gt=0)
+    """Cauchy scale of those 2D residuals, pixels of a 1920-pixel-wide image."""
     sigma_icp: float = Field(0.01, gt=0)
     """Point-to-plane sigma, metres."""
     icp_inside_weight: float = Field(1.0, gt=0, le=1)

@@ -76,6 +76,13 @@ class TriangulateConfig(StrictModel):
     `python -m totalcapture.pipeline.build.detector_offsets` (docs/capture.md); None: the bundled one, learned on
     1920 x 1080 renders. A relative path is taken from the working directory. The file's sha256 is part of the
     stage's cache key, so a file learned anew (at the same path) triangulates again."""
+    hand_views: bool = True
+    """Hand the fits the hand detections of the views whose detection hangs from the body's wrist for the hand
+    keypoints left without a 3D point (in the `face_views` output, beside the face's;
+    `tasks.capture.triangulation.hand_views`; the fits' `weights.sigma_hand_px`): on a rig of a few cameras that
+    shows a hand to one of them, the hand is still fitted. Four videos at 1920 x 1088 (`benchmarks/bench_real_job.py`,
+    `flow_3`): hands 48.9 -> 41.2 mm on dev seed 101 (40 frames), 27.2 -> 23.0 on seed 31 (100 frames), body +0.3
+    mm (docs/capture.md). False: such a hand follows its pose prior on the wrist."""
     face_views: bool = True
     """Hand the fits the face detections of the views within `max_face_view_angle_deg` of the face's front for the
     face keypoints left without a 3D point (the `face_views` output; the fits match them in 2D,

@@ -157,7 +157,7 @@ def fit_icp_stage(name: str, after: str, description: str) -> Stage:
         "face_views": Input("triangulate.face_views"),
         "detected": Input("detect.people_count", optional=True),
     }
-    return fit_stage(name, fit_icp_frame, inputs, "fit_icp", "13", description)
+    return fit_stage(name, fit_icp_frame, inputs, "fit_icp", "14", description)
 
 
 def flow_stage(name: str, after: str, description: str) -> Stage:
@@ -184,7 +184,7 @@ def flow_stage(name: str, after: str, description: str) -> Stage:
         inputs["filled_before"] = Input(f"{after}.filled", optional=True)
     outputs = {**FIT_ARRAYS, **FLOW_ARRAYS}
     return fit_stage(
-        name, flow_frame, inputs, "flow", "12", description, outputs, dim_sizes=_flow_sizes, summarize=summarize_flow
+        name, flow_frame, inputs, "flow", "13", description, outputs, dim_sizes=_flow_sizes, summarize=summarize_flow
     )
 
 
@@ -350,11 +350,11 @@ STAGES: list[Stage] = [
             "face_views": output(
                 "frame person view keypoint xyc",
                 "float32",
-                "the face detections the fits match in 2D: face keypoints without a 3D point, in the views that see the face's front, pixels (distorted image), confidence; NaN elsewhere",
+                "the face and hand detections the fits match in 2D: face keypoints without a 3D point in the views that see the face's front, hand keypoints without one in the views whose hand hangs from the body's wrist; pixels (distorted image), confidence; NaN elsewhere",
             ),
         },
         config_section="triangulate",
-        version="11",
+        version="12",
         key_extra=detector_offsets_key,
         keypoints_artifact="keypoints3d",
         dim_sizes=_triangulate_sizes,
@@ -463,7 +463,7 @@ STAGES: list[Stage] = [
             "detected": Input("detect.people_count", optional=True),
         },
         config_section="fit_keypoints",
-        version="7",
+        version="8",
         description="phase 2: all keypoints, weak priors, from the limbs turned towards them",
     ),
     Stage(

@@ -16,7 +16,7 @@ from totalcapture.schemas.config import (
     ModelPartFile,
     ModelPartsConfig,
 )
-from totalcapture.schemas.keypoints import TOTAL_137
+from totalcapture.schemas.keypoints import GROUP_HAND, TOTAL_137
 
 log = logging.getLogger(__name__)
 
@@ -146,8 +146,8 @@ def fit_keypoints_frame(
     detected: np.ndarray | None = None,
 ):
     """Phase 2: all keypoints, all parameters, weak priors, from the torso fit (`params` (person, param)); the face
-    keypoints without a 3D point matched in 2D where `face_views` (person, view, keypoint, xyc) has detections
-    (`views_2d`); `detected` as `fit_torso_frame`'s."""
+    and hand keypoints without a 3D point matched in 2D where `face_views` (person, view, keypoint, xyc) has
+    detections (`views_2d`); `detected` as `fit_torso_frame`'s."""
     from totalcapture.tasks.capture.fitting import FitPhase, fit_frame
 
     fm = fit_model(config.model, 1, model_source(config), detected is not None)
@@ -161,15 +161,21 @@ def fit_keypoints_frame(
 
 def views_2d(fm, face_views: np.ndarray | None, cameras, person: int, config):
     """Person `person`'s detections of `face_views` (person, view, keypoint, xyc) for the fits' reprojection term
-    (`tasks.capture.reprojection.KeypointViews`, sigma and Cauchy scale from `config.weights`), or None (no such
-    detections, or no `face_views` input: a store written before triangulate had it)."""
+    (`tasks.capture.reprojection.KeypointViews`; sigma and Cauchy scale from `config.weights`: the hands' for hand
+    keypoints, the face's for the others), or None (no such detections, or no `face_views` input: a store written
+    before triangulate had it)."""
     if face_views is None or cameras is None or not np.isfinite(face_views[person, ..., 0]).any():
         return None
     from totalcapture.tasks.capture.reprojection import KeypointViews
 
     w = config.weights
+    hand = TOTAL_137.group == GROUP_HAND
     return KeypointViews.from_detections(
-        face_views[person], cameras, fm.keypoint_target_index, w.sigma_face_px, w.robust_face_px
+        face_views[person],
+        cameras,
+        fm.keypoint_target_index,
+        np.where(hand, w.sigma_hand_px, w.sigma_face_px),
+        np.where(hand, w.robust_hand_px, w.robust_face_px),
     )
 
 

@@ -11,7 +11,7 @@ from totalcapture.schemas.camera import CameraArrays
 from totalcapture.schemas.config import (
     TriangulateConfig,
 )
-from totalcapture.schemas.keypoints import TOTAL_137
+from totalcapture.schemas.keypoints import GROUP_FACE, GROUP_HAND, TOTAL_137
 
 log = logging.getLogger(__name__)
 
@@ -41,7 +41,12 @@ def triangulate_frame(
     int16, reprojection_error (person, keypoint) float32 pixels, face_views (person, view, keypoint, xyc) float32
     pixels + confidence (`tasks.capture.triangulation.face_views`; all NaN with `config.face_views` off).
     """
-    from totalcapture.tasks.capture.triangulation import face_views, retriangulate_face_from_front, triangulate
+    from totalcapture.tasks.capture.triangulation import (
+        face_views,
+        hand_views,
+        retriangulate_face_from_front,
+        triangulate,
+    )
 
     if track_source is not None:
         from totalcapture.pipeline.stages.people import to_track_slots
@@ -72,6 +77,9 @@ def triangulate_frame(
             in_2d = remove_face_offsets_2d(in_2d, xyzc[..., :3], offsets, cameras)
     else:
         in_2d = np.full(detections.shape, np.nan)
+    if config.hand_views:
+        hands = hand_views(detections, xyzc[..., :3], cameras, TOTAL_137.names, config)
+        in_2d = np.where(np.isfinite(hands), hands, in_2d)
     return {
         "keypoints3d": xyzc.astype(np.float32),
         "inlier_views": res.inlier_views.astype(np.int16),
@@ -81,10 +89,14 @@ def triangulate_frame(
 
 
 def drop_detached(xyzc: np.ndarray, views: np.ndarray, error: np.ndarray, config, frame: int | None) -> None:
-    """Drop in place (NaN, confidence 0, no views) each body wrist too far from its elbow to be one
-    (`tasks.capture.triangulation.stray_wrists`: its hand is then kept), each face or hand whose keypoints' centre lies
-    farther from its body anchor than the config allows (`tasks.capture.triangulation.detached_parts`), and each face whose
-    nose and pupils lie too far from the body's head (`face_head_gap`), with a warning."""
+    """Drop in place (NaN, confidence 0, no views), with a warning:
+    - the worse of each body wrist and elbow too far apart to be a forearm (`tasks.capture.triangulation.stray_wrists`):
+      the one fewer views agree on, or with as many views the one with the larger reprojection error, the wrist where
+      nothing tells them apart; the hand is kept. In a crowd of four (seed 2, 10 views of 960 x 540) an elbow 3 views
+      agreed on lay 16-22 cm off while its wrist, 4 views, lay 3-4 cm off;
+    - each face or hand whose keypoints' centre lies farther from its body anchor than the config allows
+      (`tasks.capture.triangulation.detached_parts`);
+    - each face whose nose and pupils lie too far from the body's head (`face_head_gap`)."""
     from totalcapture.tasks.capture.triangulation import (
         FOREARM_MAX_M,
         PART_ANCHORS,
@@ -96,15 +108,23 @@ def drop_detached(xyzc: np.ndarray, views: np.ndarray, error: np.ndarray, config
 
     wrists = list(WRIST_ELBOWS)
     for p, j in zip(*np.nonzero(stray_wrists(xyzc[..., :3], TOTAL_137.names))):
+        wrist, elbow = TOTAL_137.names.index(wrists[j]), TOTAL_137.names.index(WRIST_ELBOWS[wrists[j]])
+        # the one fewer views agree on, or as many but worse; the wrist where nothing tells them apart
+        elbow_worse = (views[p, elbow], -error[p, elbow]) < (views[p, wrist], -error[p, wrist])
+        i, kept = (elbow, wrist) if elbow_worse else (wrist, elbow)
         log.warning(
-            "triangulate: frame %s person %d: the body's %s lies more than %.2f m from its elbow; the wrist is dropped "
-            "(its hand is kept)",
+            "triangulate: frame %s person %d: the body's %s lies more than %.2f m from its elbow; the %s is dropped "
+            "(%d views, %.1f px, against %d views, %.1f px; the hand is kept)",
             frame,
             p,
             wrists[j].split(".")[1],
             FOREARM_MAX_M,
+            "elbow" if elbow_worse else "wrist",
+            views[p, i],
+            error[p, i],
+            views[p, kept],
+            error[p, kept],
         )
-        i = TOTAL_137.names.index(wrists[j])
         _drop(xyzc, views, error, p, slice(i, i + 1))
     parts = list(PART_ANCHORS)
     limits = {part: config.max_face_offset_m if part == "face70" else config.max_hand_offset_m for part in parts}
@@ -159,6 +179,7 @@ def summarize_triangulation(inst: Instance, done: np.ndarray) -> dict[str, float
         out[f"triangulated_{name}"] = float(ok[..., sl].mean())
     out["reproj_err_px"] = float(np.nanmean(err[ok])) if ok.any() else float("nan")
     out["inlier_views"] = float(views[ok].mean()) if ok.any() else 0.0
-    face_2d = np.isfinite(inst.read_all("face_views")[done][..., 0]).any(axis=2)  # (frame, person, keypoint)
-    out["face_in_2d"] = float(face_2d.any(axis=-1).mean())
+    in_2d = np.isfinite(inst.read_all("face_views")[done][..., 0]).any(axis=2)  # (frame, person, keypoint)
+    out["face_in_2d"] = float(in_2d[..., TOTAL_137.group == GROUP_FACE].any(axis=-1).mean())
+    out["hands_in_2d"] = float(in_2d[..., TOTAL_137.group == GROUP_HAND].any(axis=-1).mean())
     return out

@@ -4,7 +4,8 @@ A keypoint triangulated from two or more views is fitted in 3D (`tasks.capture.f
 few views see it to triangulate it — a face that one camera sees from the front and the others in profile, where a
 face detector's keypoints lie tens of pixels off (`tasks.capture.triangulation.retriangulate_face_from_front`) —
 its detection in a good view still fixes two of its three coordinates, and a face's seventy keypoints together fix
-the face's pose and expression against the head the body's keypoints place. For each detection (view c, model
+the face's pose and expression against the head the body's keypoints place. A hand that one of a few cameras sees
+(`tasks.capture.triangulation.hand_views`) is fitted the same way against the wrist, with its own sigma. For each detection (view c, model
 keypoint k) the residuals are ``sqrt(conf) * w * (pi_c(k(x)) - uv) / sigma_px`` (two rows, pixels of the distorted
 image), with a Cauchy weight ``w = 1 / sqrt(1 + (d / robust_px)^2)`` of the pixel distance d, fixed per solve
 like the keypoint term's. The Jacobian is analytic: the projection's (2, 3) Jacobian (distortion included,
@@ -55,14 +56,14 @@ class KeypointViews:
         detections: np.ndarray,
         cameras: CameraArrays,
         target_index: np.ndarray,
-        sigma_px: float,
-        robust_px: float,
+        sigma_px: float | np.ndarray,
+        robust_px: float | np.ndarray,
         reference_width_px: float = 1920.0,
     ) -> KeypointViews | None:
         """The term's detections from (view, target keypoint, xyc) pixels + confidence (NaN or confidence 0 =
         none) in the layout the model's keypoints index with `target_index` (K_model,) (`FitModel.keypoint_target_index`).
-        `sigma_px` and `robust_px` are pixels of a `reference_width_px`-wide image, scaled by each view's width.
-        None when no detection is left."""
+        `sigma_px` and `robust_px` (scalars, or (target keypoint,) per keypoint) are pixels of a
+        `reference_width_px`-wide image, scaled by each view's width. None when no detection is left."""
         det = np.asarray(detections, np.float64)
         if det.ndim != 3 or det.shape[0] != cameras.n_views or det.shape[2] != 3:
             raise ValueError(f"detections: expected ({cameras.n_views}, keypoint, 3), got {det.shape}")
@@ -73,11 +74,14 @@ class KeypointViews:
             return None
         px = np.asarray(cameras.image_width, np.float64)[view] / reference_width_px
         conf = np.clip(per_model[view, row, 2], 0.0, 1.0)
+        target = np.asarray(target_index)[row]
+        sigma = np.broadcast_to(np.asarray(sigma_px, np.float64), det.shape[1:2])[target]
+        robust = np.broadcast_to(np.asarray(robust_px, np.float64), det.shape[1:2])[target]
         return KeypointViews(
             rows=row.astype(np.int64),
             uv=per_model[view, row, :2],
-            weight=np.sqrt(conf) / (sigma_px * px),
-            robust_px=robust_px * px,
+            weight=np.sqrt(conf) / (sigma * px),
+            robust_px=robust * px,
             K=cameras.K[view],
             dist=cameras.dist[view],
             R=cameras.R[view],

@@ -449,6 +449,54 @@ def face_views(
     return out
 
 
+HAND_WRIST_GAP_M = 0.1
+"""A hand's detection in a view is matched in 2D (`hand_views`) only where its wrist lies within this (at the body
+wrist's depth, in pixels) of the body's wrist on its side projected into the view: another hand's detection, or the
+other side's, lies farther."""
+HAND_MIN_KEYPOINTS = 11
+"""A view's hand detection with fewer keypoints at or above `min_confidence` is left out of `hand_views`."""
+
+
+def hand_views(detections: np.ndarray, xyz: np.ndarray, cameras: CameraArrays, names, config) -> np.ndarray:
+    """The hand detections the fits match in 2D (`tasks.capture.reprojection`): each hand keypoint left without a
+    3D point, in the views whose detection of that hand hangs from the body's wrist.
+
+    A rig of four cameras shows a hand to one camera in a third to three quarters of the frames (the body hides it
+    from the others, or the detector misses it there), so it is not triangulated; its detection in that view still
+    fixes two of each keypoint's coordinates against the wrist the body's keypoints place. A view's detection of a
+    hand is kept where at least `HAND_MIN_KEYPOINTS` of its keypoints reach `config.min_confidence` and its wrist
+    lies within `HAND_WRIST_GAP_M` (at the body wrist's depth, in pixels) of the body's wrist on its side
+    (`PART_ANCHORS`) projected into the view; a view where the body's wrist is unknown is left out.
+
+    Args:
+        detections: (person, view, keypoint, 3) pixels + confidence, NaN = missing.
+        xyz: (person, keypoint, 3) the triangulated keypoints after every check, metres, NaN = none.
+        names: (keypoint,) TOTAL_137 names.
+
+    Returns:
+        (person, view, keypoint, 3) float64: `detections` where kept, NaN elsewhere (every non-hand keypoint).
+    """
+    names = list(names)
+    out = np.full(detections.shape, np.nan)
+    if detections.shape[0] == 0:
+        return out
+    for part in ("hand_left", "hand_right"):
+        rows = np.array([i for i, n in enumerate(names) if n.startswith(part + ".")])
+        wrist = names.index(PART_ANCHORS[part])
+        det = detections[:, :, rows]  # (P, V, 21, 3)
+        conf = det[..., 2]
+        valid = np.isfinite(det).all(axis=-1) & (conf > 0) & (conf >= config.min_confidence)
+        proj = project_points(xyz[:, [wrist]], cameras.K, cameras.dist, cameras.R, cameras.t)
+        gap = np.linalg.norm(det[:, :, 0, :2] - proj.uv[:, :, 0].transpose(1, 0, 2), axis=-1)  # (P, V) px
+        with np.errstate(invalid="ignore", divide="ignore"):
+            limit_px = HAND_WRIST_GAP_M * cameras.K[None, :, 0, 0] / proj.depth[:, :, 0].T
+            on_wrist = (gap <= limit_px) & valid[:, :, 0] & (valid.sum(axis=-1) >= HAND_MIN_KEYPOINTS)
+        missing = ~np.isfinite(xyz[:, rows]).all(axis=-1)  # (P, 21)
+        use = valid & on_wrist[..., None] & missing[:, None, :]
+        out[:, :, rows] = np.where(use[..., None], det, np.nan)
+    return out
+
+
 def _apply_min_angle(res: Triangulation, cameras: CameraArrays, min_angle_deg: float) -> Triangulation:
     """Drop 2-view points whose two rays meet at less than `min_angle_deg` (a near-degenerate depth)."""
     two = res.inlier_views == 2  # (frame, keypoint)

@@ -176,6 +176,51 @@ def test_detections_are_checked_and_scaled_by_image_width():
     np.testing.assert_array_equal(views.rows, [0, 1])
     np.testing.assert_allclose(views.weight, [0.9 / 4.0, 0.5 / 2.0])
     np.testing.assert_allclose(views.robust_px, [10.0, 5.0])
+    per_keypoint = KeypointViews.from_detections(  # sigma and scale per target keypoint (a hand's and a face's)
+        det, cams, np.array([1, 2, 3]), np.array([9.0, 4.0, 8.0, 9.0]), np.array([9.0, 10.0, 20.0, 9.0])
+    )
+    np.testing.assert_allclose(per_keypoint.weight, [0.9 / 4.0, 0.5 / 4.0])
+    np.testing.assert_allclose(per_keypoint.robust_px, [10.0, 10.0])
     with pytest.raises(ValueError, match=r"expected \(2, keypoint, 3\)"):
         KeypointViews.from_detections(det[:1], cams, np.array([1, 2, 3]), 4.0, 10.0)
     assert KeypointViews.from_detections(np.full((2, 4, 3), np.nan), cams, np.array([1, 2, 3]), 4.0, 10.0) is None
+
+
+@pytest.mark.parametrize("model_name", ["frankenstein", "adam"])
+def test_a_hand_one_camera_sees_is_fitted_from_its_2d_detections(model_name):
+    """Body and face triangulated exactly, the left hand by no two views (`hand_views`): one camera 1.5 m away, in
+    front of the body, sees it (1 px noise at 1080p, the hands' sigma). Started from the hand's rest pose, without
+    the term the fitted hand keeps the start's pose on the wrist; with it its keypoints' error falls below 30 % of
+    that (frankenstein 42 -> 7.2 mm, Adam 35 -> 7.3 mm)."""
+    model, parts = get_model(model_name)
+    icp_mask = parts.icp_mask if parts is not None else model.vertex_part == PART_BODY
+    seam = parts.seam_map() if parts is not None else None
+    fm = FitModel.build(model, TOTAL_137.names, TOTAL_137.group, icp_mask, seam, 400)
+    rng = np.random.default_rng(12)
+    x_true = _person(fm, rng)
+    ps = fm.model.param_slices
+    hand_pose = [k for k in ps if "hand" in k and "pose" in k and "left" in k]
+    assert hand_pose, list(ps)
+    x_true[ps[hand_pose[0]]] += rng.normal(0, 0.3, x_true[ps[hand_pose[0]]].size)
+    kp_true = np.full((len(TOTAL_137), 3), np.nan)
+    kp_true[fm.keypoint_target_index] = lbs.forward(fm.model, x_true).keypoints
+    hand = TOTAL_137.slices["hand_left"]
+    nose, forward = _face_forward(kp_true)
+    cams = _camera_facing(kp_true[hand].mean(axis=0), forward, 1.5)
+    uv = project_points(kp_true, cams.K, cams.dist, cams.R, cams.t).uv
+    det = np.full((1, len(TOTAL_137), 3), np.nan)
+    det[:, hand, :2] = uv[:, hand] + rng.normal(0, 1.0, uv[:, hand].shape)
+    det[:, hand, 2] = 0.9
+    w = FitWeightsConfig()
+    views = KeypointViews.from_detections(det, cams, fm.keypoint_target_index, w.sigma_hand_px, w.robust_hand_px)
+    x0 = x_true.copy()
+    x0[ps[hand_pose[0]]] = fm.model.default_params()[ps[hand_pose[0]]]
+    tg = np.concatenate([kp_true, np.full((len(kp_true), 1), 0.9)], axis=1)
+    tg[hand] = [np.nan, np.nan, np.nan, 0.0]
+    phase = FitPhase.keypoints(FitKeypointsConfig(model=model_name))
+    errors = {}
+    for name, v in (("without", None), ("with", views)):
+        res = fit_frame(fm, tg, TOTAL_137.names, x0, phase, views2d=v)
+        errors[name] = float(np.linalg.norm(res.keypoints[hand] - kp_true[hand], axis=1).mean())
+    assert errors["without"] > 5e-3, errors  # the hand's pose matters
+    assert errors["with"] < 0.3 * errors["without"], errors

@@ -385,7 +385,8 @@ def test_a_face_whose_nose_and_pupils_miss_the_head_is_dropped(caplog):
 def test_a_wrist_far_from_its_elbow_is_dropped_and_its_hand_kept(caplog):
     """`stray_wrists`: a body wrist 0.5 m from its elbow (two views agreeing on a wrong wrist, seed 201 of a
     realistic 8-view simulation) is dropped with a warning, and its hand, right where the true wrist is, is kept
-    rather than dropped as detached from that wrist; a wrist 0.27 m from its elbow and a missing elbow are kept."""
+    rather than dropped as detached from that wrist; a wrist 0.27 m from its elbow and a missing elbow are kept.
+    Where the elbow has fewer views (or as many and a larger reprojection error), the elbow goes instead."""
     import logging
 
     from totalcapture.pipeline.stages.triangulate import drop_detached
@@ -414,6 +415,17 @@ def test_a_wrist_far_from_its_elbow_is_dropped_and_its_hand_kept(caplog):
     assert (
         "frame 0 person 0: the body's LWrist lies more than 0.45 m from its elbow; the wrist is dropped" in caplog.text
     )
+    # an elbow fewer views agree on (or as many, with a larger reprojection error) is the one dropped
+    for elbow_views, elbow_error in ((2, 1.0), (3, 5.0)):
+        xyzc = np.concatenate([xyz, np.ones(xyz.shape[:2] + (1,))], axis=-1)
+        views, error = np.full(xyz.shape[:2], 3), np.ones(xyz.shape[:2])
+        views[0, ix("body25.LElbow")], error[0, ix("body25.LElbow")] = elbow_views, elbow_error
+        caplog.clear()
+        drop_detached(xyzc, views, error, TriangulateConfig(), frame=0)
+        assert np.isnan(xyzc[0, ix("body25.LElbow"), :3]).all() and np.isfinite(xyzc[0, ix("body25.LWrist"), :3]).all()
+        assert (
+            f"the elbow is dropped ({elbow_views} views, {elbow_error:.1f} px, against 3 views, 1.0 px" in caplog.text
+        )
 
 
 def test_the_face_views_the_fits_match_in_2d():
@@ -467,3 +479,54 @@ def test_the_face_views_the_fits_match_in_2d():
     assert not np.isfinite(
         face_views(det, xyz, cameras, group, names, TriangulateConfig(max_face_view_angle_deg=20))[0][1:]
     ).any()
+
+
+def test_the_hand_views_the_fits_match_in_2d():
+    """`hand_views`: the hands not triangulated, seen by 4 cameras. The fits get each hand's detections (known answer:
+    the detections themselves) in every view where they hang from the body's wrist on their side; none of a keypoint
+    that has a 3D point, none of a view whose detection lies on the other wrist (a left hand where the right one is)
+    or 15 cm from it, none with fewer than `HAND_MIN_KEYPOINTS` keypoints, none where the body's wrist is unknown."""
+    from totalcapture.schemas.keypoints import TOTAL_137
+    from totalcapture.tasks.capture.triangulation import HAND_MIN_KEYPOINTS, hand_views
+
+    names = list(TOTAL_137.names)
+    sl = TOTAL_137.slices
+    K, dist, R, t, width = _ring_cameras([0, 90, 180, 270])
+    cameras = _cams(K, dist, R, t, width)
+    rng = np.random.default_rng(3)
+    truth = rng.uniform(-0.5, 0.5, (1, len(names), 3))
+    for part, wrist, centre in (
+        ("hand_left", "body25.LWrist", [0.0, 0.3, 0.0]),
+        ("hand_right", "body25.RWrist", [0.0, -0.3, 0.0]),
+    ):
+        truth[0, sl[part]] = rng.normal(0, 0.05, (21, 3)) + centre
+        truth[0, names.index(wrist)] = truth[0, sl[part].start]  # the body's wrist where the hand's is
+    det = _detect(truth, K, dist, R, t)
+    hands = np.zeros(len(names), bool)
+    hands[sl["hand_left"]] = hands[sl["hand_right"]] = True
+    xyz = truth.copy()
+    xyz[0, hands] = np.nan
+
+    out = hand_views(det, xyz, cameras, names, TriangulateConfig())
+    assert out.shape == det.shape and np.isnan(out[:, :, ~hands]).all()
+    np.testing.assert_array_equal(out[0][:, hands], det[0][:, hands])
+
+    some = xyz.copy()  # a keypoint with a 3D point is fitted in 3D
+    some[0, sl["hand_left"].start + 5] = truth[0, sl["hand_left"].start + 5]
+    assert np.isnan(hand_views(det, some, cameras, names, TriangulateConfig())[0][:, sl["hand_left"].start + 5]).all()
+
+    moved = det.copy()
+    moved[0, 0, sl["hand_left"]] = det[0, 0, sl["hand_right"]]  # view 0: a left hand detected on the right wrist
+    other = truth.copy()
+    other[0, sl["hand_right"]] += [0.0, 0.0, 0.15]  # view 1: the right hand's detection 15 cm off its wrist
+    moved[0, 1, sl["hand_right"]] = _detect(other, K, dist, R, t)[0, 1, sl["hand_right"]]
+    moved[0, 2, sl["hand_left"].start + HAND_MIN_KEYPOINTS - 1 :] = np.nan  # view 2: 10 of the left hand's keypoints
+    moved[0, 2, sl["hand_right"]] = det[0, 2, sl["hand_right"]]
+    kept = hand_views(moved, xyz, cameras, names, TriangulateConfig())
+    seen_left = np.isfinite(kept[0][:, sl["hand_left"], 0]).any(axis=1)
+    seen_right = np.isfinite(kept[0][:, sl["hand_right"], 0]).any(axis=1)
+    assert seen_left.tolist() == [False, True, False, True] and seen_right.tolist() == [True, False, True, True]
+
+    no_wrist = xyz.copy()
+    no_wrist[0, names.index("body25.RWrist")] = np.nan
+    assert not np.isfinite(hand_views(det, no_wrist, cameras, names, TriangulateConfig())[0][:, sl["hand_right"]]).any()
