@@ -61,7 +61,7 @@ def bundled_detector_offsets_path() -> Path:
 
 def bundled_detector_offsets() -> DetectorOffsets:
     """The bundled offsets of the built-in detector (`assets/detector_offsets.npz`)."""
-    return _load_once(str(bundled_detector_offsets_path()), _sha256_of(bundled_detector_offsets_path()))
+    return _offsets_of(bundled_detector_offsets_path())
 
 
 def detector_offsets_path(config: TriangulateConfig) -> Path:
@@ -74,8 +74,7 @@ def detector_offsets_path(config: TriangulateConfig) -> Path:
 def detector_offsets_of(config: TriangulateConfig) -> DetectorOffsets:
     """The offsets of `detector_offsets_path(config)`, read again when the file's content changes; `InputError`
     naming the file otherwise."""
-    path = detector_offsets_path(config)
-    return _load_once(str(path), _sha256_of(path))
+    return _offsets_of(detector_offsets_path(config))
 
 
 def detector_offsets_key(config: TriangulateConfig) -> str:
@@ -95,21 +94,30 @@ def resolve_detector_offsets_file(config):
     if given is None:
         return config
     path = Path(given).expanduser().resolve()
-    _sha256_of(path)
+    _require_file(path)
     triangulate = config.triangulate.model_copy(update={"detector_offsets_file": path})
     return config.model_copy(update={"triangulate": triangulate})
 
 
-def _sha256_of(path: Path) -> str:
+def _require_file(path: Path) -> None:
     if not path.is_file():
         raise InputError(
             f"{path}: detector offsets file not found (triangulate.detector_offsets_file; "
             "`triangulate: {detector_offsets: []}` turns the offsets off)"
         )
+
+
+def _sha256_of(path: Path) -> str:
+    _require_file(path)
     return file_sha256(path)
+
+
+def _offsets_of(path: Path) -> DetectorOffsets:
+    """The offsets of the file `path`, loaded once per process and content."""
+    return _load_once(str(path), _sha256_of(path))
 
 
 @functools.cache
 def _load_once(path: str, sha256: str) -> DetectorOffsets:
-    """One file's offsets per process and content (`sha256` only keys the cache)."""
+    """One file's offsets (`sha256` only keys the cache)."""
     return load_detector_offsets(Path(path))[0]

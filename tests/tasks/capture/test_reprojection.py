@@ -18,8 +18,15 @@ FACE = TOTAL_137.slices["face70"]
 
 @pytest.fixture(scope="module")
 def fm():
-    model, frank = get_model("frankenstein")
-    return FitModel.build(model, TOTAL_137.names, TOTAL_137.group, frank.icp_mask, frank.seam_map(), 400)
+    return _fit_model("frankenstein")
+
+
+def _fit_model(model_name: str) -> FitModel:
+    """`model_name`'s fit model in the TOTAL_137 layout (its ICP mask and seams, or the body's for a plain model)."""
+    model, parts = get_model(model_name)
+    icp_mask = parts.icp_mask if parts is not None else model.vertex_part == PART_BODY
+    seam = parts.seam_map() if parts is not None else None
+    return FitModel.build(model, TOTAL_137.names, TOTAL_137.group, icp_mask, seam, 400)
 
 
 def _person(fm, rng):
@@ -132,10 +139,7 @@ def test_a_face_one_camera_sees_is_fitted_from_its_2d_detections(model_name):
     face's front, sees it (1 px noise at 1080p). Without the term the fitted face is the start's expression on the
     head; with it its keypoints' error falls below 40 % of that (frankenstein 33 %, Adam 29 %), and a triangulated face keeps its 3D fit
     (the detections of keypoints with a 3D target are left out)."""
-    model, parts = get_model(model_name)
-    icp_mask = parts.icp_mask if parts is not None else model.vertex_part == PART_BODY
-    seam = parts.seam_map() if parts is not None else None
-    fm = FitModel.build(model, TOTAL_137.names, TOTAL_137.group, icp_mask, seam, 400)
+    fm = _fit_model(model_name)
     rng = np.random.default_rng(11)
     x_true = _person(fm, rng)
     kp_true = np.full((len(TOTAL_137), 3), np.nan)
@@ -192,10 +196,7 @@ def test_a_hand_one_camera_sees_is_fitted_from_its_2d_detections(model_name):
     front of the body, sees it (1 px noise at 1080p, the hands' sigma). Started from the hand's rest pose, without
     the term the fitted hand keeps the start's pose on the wrist; with it its keypoints' error falls below 30 % of
     that (frankenstein 42 -> 7.2 mm, Adam 35 -> 7.3 mm)."""
-    model, parts = get_model(model_name)
-    icp_mask = parts.icp_mask if parts is not None else model.vertex_part == PART_BODY
-    seam = parts.seam_map() if parts is not None else None
-    fm = FitModel.build(model, TOTAL_137.names, TOTAL_137.group, icp_mask, seam, 400)
+    fm = _fit_model(model_name)
     rng = np.random.default_rng(12)
     x_true = _person(fm, rng)
     ps = fm.model.param_slices
